@@ -1,0 +1,143 @@
+"""The formation config: one YAML file a user writes, validated by pydantic.
+
+Field names are a contract (see README "Config reference"). Every model forbids
+unknown keys so that a typo is an error, not a silently ignored setting.
+Graph-level checks (Henneberg order, adjacency, ids) live in `formation.graph`;
+`load_config` runs both and raises one `ConfigError` listing every problem.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from formation.errors import ConfigError
+
+Point = tuple[float, float]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class InitialConfig(Strict):
+    """Initial positions: explicit per agent, or uniform in a seeded random box.
+
+    With neither given, the box is the target's bounding box grown by `d` on
+    every side.
+    """
+
+    positions: Optional[dict[int, Point]] = None
+    box: Optional[tuple[float, float, float, float]] = Field(
+        default=None, description="x_min, y_min, x_max, y_max"
+    )
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> "InitialConfig":
+        if self.positions is not None and self.box is not None:
+            raise ValueError("give either positions or box, not both")
+        if self.box is not None:
+            x0, y0, x1, y1 = self.box
+            if not (x1 > x0 and y1 > y0):
+                raise ValueError("box must be [x_min, y_min, x_max, y_max] with max > min")
+        return self
+
+
+class TransportConfig(Strict):
+    """How processes reach each other over zenoh.
+
+    Defaults work on one machine with no set-up: the bridge listens on a free
+    loopback port chosen at start, agents connect to it in client mode, and
+    multicast scouting stays off.
+    """
+
+    mode: Literal["peer", "client"] = "client"
+    listen: list[str] = Field(default_factory=list)
+    connect: list[str] = Field(default_factory=list)
+    config_file: Optional[str] = Field(
+        default=None, description="a zenoh JSON5 config file applied before these settings"
+    )
+
+
+class FormationConfig(Strict):
+    name: str = Field(min_length=1)
+    d: float = Field(gt=0, description="desired edge length")
+    K: float = Field(gt=0, description="signed-area gain")
+    kappa: float = Field(default=1.0, gt=0, description="gradient gain")
+    v_max: Optional[float] = Field(default=None, gt=0, description="speed saturation; null for none")
+    triangles: list[tuple[int, int, int]] = Field(min_length=1)
+    extra_edges: list[tuple[int, int]] = Field(default_factory=list)
+    target: Optional[dict[int, Point]] = None
+    initial: InitialConfig = Field(default_factory=InitialConfig)
+
+    # Runtime settings, used by the networked processes.
+    rate_hz: float = Field(default=50.0, gt=0, le=10_000, description="agent control rate")
+    plant_hz: float = Field(default=200.0, gt=0, le=100_000, description="bridge integration rate")
+    cmd_timeout: float = Field(default=0.5, gt=0, description="s of silence before the bridge zeroes a command")
+    stale_after: float = Field(default=0.2, gt=0, description="s after which an agent treats its measurement as stale")
+    seed: int = Field(default=0, description="seeds frame rotations and fault injection")
+    transport: TransportConfig = Field(default_factory=TransportConfig)
+    faults: Optional[dict] = Field(default=None, description="fault injection (not yet supported)")
+
+    @field_validator("faults")
+    @classmethod
+    def _faults_not_yet(cls, value):
+        if value:
+            raise ValueError("fault injection is not yet supported")
+        return value
+
+
+def _pydantic_lines(error: ValidationError) -> list[str]:
+    lines = []
+    for item in error.errors():
+        loc = ".".join(str(part) for part in item["loc"]) or "config"
+        msg = item["msg"]
+        if item["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"{loc}: {msg}")
+    return lines
+
+
+def parse_config(data: object, source: str = "config") -> FormationConfig:
+    """Validate a parsed YAML/JSON document; raise ConfigError with every problem."""
+    from formation.graph import graph_errors
+
+    if not isinstance(data, dict):
+        raise ConfigError([f"{source}: expected a mapping of config fields"])
+    try:
+        config = FormationConfig.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(_pydantic_lines(error)) from None
+    problems = graph_errors(config)
+    if problems:
+        raise ConfigError(problems)
+    return config
+
+
+def load_config(path: str | Path) -> FormationConfig:
+    """Read and validate a YAML config file."""
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise ConfigError([f"{path}: cannot read ({error.strerror or error})"]) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark else str(path)
+        problem = getattr(error, "problem", None) or "invalid YAML"
+        raise ConfigError([f"{where}: {problem}"]) from None
+    return parse_config(data, source=str(path))
+
+
+def with_overrides(config: FormationConfig, **changes) -> FormationConfig:
+    """A copy with some fields changed, validated again (e.g. --K on the CLI)."""
+    data = config.model_dump()
+    data.update({key: value for key, value in changes.items() if value is not None})
+    return parse_config(data)

@@ -1,0 +1,1 @@
+"""The `swarm` command line: launching, analysis, plots, sweeps and benchmarks."""
