@@ -14,6 +14,7 @@ from typing import Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from formation.errors import ConfigError
+from formation.faults_config import FaultsConfig, error_line, fault_agent_errors
 
 Point = tuple[float, float]
 
@@ -80,19 +81,20 @@ class FormationConfig(Strict):
     stale_after: float = Field(default=0.2, gt=0, description="s after which an agent treats its measurement as stale")
     seed: int = Field(default=0, description="seeds frame rotations and fault injection")
     transport: TransportConfig = Field(default_factory=TransportConfig)
-    faults: Optional[dict] = Field(default=None, description="fault injection (not yet supported)")
+    faults: FaultsConfig = Field(default_factory=FaultsConfig, description="fault injection (formation/faults_config.py)")
 
-    @field_validator("faults")
+    @field_validator("faults", mode="before")
     @classmethod
-    def _faults_not_yet(cls, value):
-        if value:
-            raise ValueError("fault injection is not yet supported")
-        return value
+    def _no_faults_is_empty(cls, value):
+        return {} if value is None else value
 
 
 def _pydantic_lines(error: ValidationError) -> list[str]:
     lines = []
     for item in error.errors():
+        if item["loc"][:1] == ("faults",):
+            lines.append(error_line(item))
+            continue
         loc = ".".join(str(part) for part in item["loc"]) or "config"
         msg = item["msg"]
         if item["type"] == "extra_forbidden":
@@ -112,6 +114,9 @@ def parse_config(data: object, source: str = "config") -> FormationConfig:
     except ValidationError as error:
         raise ConfigError(_pydantic_lines(error)) from None
     problems = graph_errors(config)
+    if not problems:
+        ids = {agent for triangle in config.triangles for agent in triangle}
+        problems = fault_agent_errors(config.faults, ids)
     if problems:
         raise ConfigError(problems)
     return config

@@ -1,0 +1,287 @@
+"""The `faults:` section of a formation config: what the bridge does to messages.
+
+    faults:
+      seed: 7                      # optional; defaults to the config's `seed`
+      links:                       # later rules override earlier ones, field by field
+        - agent: "*"               # an agent id or "*"
+          direction: both          # sense (bridge -> agent), cmd (agent -> bridge), or both
+          delay: {ms: 50, jitter_ms: 10, jitter: normal, reorder: false}
+          loss: {kind: iid, p: 0.1}
+          duplicate: 0.01
+        - agent: 3
+          direction: cmd
+          loss: {kind: gilbert_elliott, p: 0.05, r: 0.25, loss_good: 0.0, loss_bad: 1.0}
+      outages:
+        - {agent: 4, kind: deaf, start: 1.0, end: 2.5}   # hears nothing (its sense is lost)
+        - {agent: 2, kind: mute, start: 3.0, end: 3.5}   # says nothing (its cmd is lost)
+
+Delays count in plant time (seconds of the simulated world), so they mean the
+same thing in wall-clock and lockstep mode. A delay draw is `ms` plus jitter,
+clipped at zero. With `reorder: false` a late message never overtakes an
+earlier one on the same link; with `reorder: true` it may.
+
+Gilbert-Elliott loss is a two-state Markov chain per link, stepped once per
+message: in the good state a message is lost with `loss_good`, in the bad
+state with `loss_bad`; `p` is P(good -> bad) and `r` is P(bad -> good), so a
+bad spell lasts 1/r messages on average and the long-run share of bad-state
+messages is p / (p + r).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Optional, Union
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Direction = Literal["sense", "cmd"]
+DIRECTIONS: tuple[Direction, ...] = ("sense", "cmd")
+
+
+def _probability(value: float) -> float:
+    if not (0.0 <= value <= 1.0):  # also rejects NaN
+        raise ValueError("must be in [0, 1]")
+    return value
+
+
+def _non_negative(value: float) -> float:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError("must be a finite number >= 0")
+    return value
+
+
+Probability = Annotated[float, AfterValidator(_probability)]
+NonNegative = Annotated[float, AfterValidator(_non_negative)]
+
+
+def _agent_selector(value: object) -> object:
+    if value == "*":
+        return value
+    if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+        return value
+    raise ValueError("must be an agent id (1, 2, ...) or '*'")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DelayModel(_Strict):
+    """Per-message delay: `ms` plus jitter drawn from `jitter`, never negative."""
+
+    ms: NonNegative = Field(default=0.0, description="base delay, ms of plant time")
+    jitter_ms: NonNegative = Field(default=0.0, description="normal: std dev; uniform: half-width")
+    jitter: Literal["normal", "uniform"] = "normal"
+    reorder: bool = Field(default=False, description="may a late message overtake an earlier one")
+
+    @model_validator(mode="after")
+    def _uniform_stays_positive(self) -> "DelayModel":
+        if self.jitter == "uniform" and self.jitter_ms > self.ms:
+            raise ValueError("uniform jitter_ms must not exceed ms (the delay would go negative)")
+        return self
+
+    @property
+    def is_zero(self) -> bool:
+        return self.ms == 0.0 and self.jitter_ms == 0.0
+
+
+class LossModel(_Strict):
+    """i.i.d. loss with probability `p`, or Gilbert-Elliott bursts."""
+
+    kind: Literal["iid", "gilbert_elliott"] = "iid"
+    p: Probability = Field(description="iid: loss probability; gilbert_elliott: P(good -> bad)")
+    r: Optional[Probability] = Field(default=None, description="gilbert_elliott: P(bad -> good)")
+    loss_good: Optional[Probability] = Field(default=None, description="gilbert_elliott: loss in the good state (0)")
+    loss_bad: Optional[Probability] = Field(default=None, description="gilbert_elliott: loss in the bad state (1)")
+
+    @model_validator(mode="after")
+    def _fields_match_kind(self) -> "LossModel":
+        ge_fields = [name for name in ("r", "loss_good", "loss_bad") if getattr(self, name) is not None]
+        if self.kind == "iid" and ge_fields:
+            raise ValueError(f"{ge_fields[0]} is a gilbert_elliott parameter; set kind: gilbert_elliott")
+        if self.kind == "gilbert_elliott" and self.r is None:
+            raise ValueError("gilbert_elliott needs r, the P(bad -> good) per message")
+        if self.kind == "gilbert_elliott" and self.r == 0.0 and self.p > 0.0:
+            raise ValueError("r = 0 makes the bad state permanent; use an outage instead")
+        return self
+
+    @property
+    def good_loss(self) -> float:
+        return 0.0 if self.loss_good is None else self.loss_good
+
+    @property
+    def bad_loss(self) -> float:
+        return 1.0 if self.loss_bad is None else self.loss_bad
+
+    def mean_loss(self) -> float:
+        """Long-run fraction of messages lost."""
+        if self.kind == "iid":
+            return self.p
+        if self.p == 0.0:
+            return self.good_loss
+        share_bad = self.p / (self.p + self.r)
+        return share_bad * self.bad_loss + (1.0 - share_bad) * self.good_loss
+
+
+# Gilbert-Elliott presets for `--burst NAME`: mean bad spell 1/r messages,
+# long-run loss p / (p + r) with loss_bad = 1 and loss_good = 0.
+GE_PRESETS: dict[str, dict] = {
+    "light": {"kind": "gilbert_elliott", "p": 0.01, "r": 0.5},  # 2 % lost, bursts of ~2
+    "moderate": {"kind": "gilbert_elliott", "p": 0.05, "r": 0.25},  # 17 % lost, bursts of ~4
+    "heavy": {"kind": "gilbert_elliott", "p": 0.1, "r": 0.1},  # 50 % lost, bursts of ~10
+}
+
+
+class LinkRule(_Strict):
+    """Faults on the links that match `agent` and `direction`."""
+
+    agent: Union[int, Literal["*"]] = "*"
+    direction: Literal["sense", "cmd", "both"] = "both"
+    delay: Optional[DelayModel] = None
+    loss: Optional[LossModel] = None
+    duplicate: Optional[Probability] = Field(default=None, description="P(a message is delivered twice)")
+
+    @field_validator("agent", mode="before")
+    @classmethod
+    def _agent_id_or_star(cls, value: object) -> object:
+        return _agent_selector(value)
+
+    def matches(self, agent: int, direction: Direction) -> bool:
+        return (self.agent == "*" or self.agent == agent) and self.direction in ("both", direction)
+
+
+class Outage(_Strict):
+    """Agent `agent` is deaf (its sense is lost) or mute (its cmd is lost) in [start, end)."""
+
+    agent: Union[int, Literal["*"]]
+    kind: Literal["deaf", "mute"]
+    start: NonNegative = Field(description="plant time s")
+    end: NonNegative = Field(description="plant time s")
+
+    @field_validator("agent", mode="before")
+    @classmethod
+    def _agent_id_or_star(cls, value: object) -> object:
+        return _agent_selector(value)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "Outage":
+        if self.end <= self.start:
+            raise ValueError("end must be after start")
+        return self
+
+    @property
+    def direction(self) -> Direction:
+        return "sense" if self.kind == "deaf" else "cmd"
+
+    def covers(self, agent: int, direction: Direction, t: float) -> bool:
+        return (
+            (self.agent == "*" or self.agent == agent)
+            and direction == self.direction
+            and self.start <= t < self.end
+        )
+
+
+class FaultsConfig(_Strict):
+    seed: Optional[int] = Field(default=None, description="fault randomness; defaults to the config's seed")
+    links: list[LinkRule] = Field(default_factory=list)
+    outages: list[Outage] = Field(default_factory=list)
+
+    @property
+    def empty(self) -> bool:
+        return not self.outages and all(
+            (rule.delay is None or rule.delay.is_zero)
+            and (rule.loss is None or rule.loss.mean_loss() == 0.0)
+            and not rule.duplicate
+            for rule in self.links
+        )
+
+    def link(self, agent: int, direction: Direction) -> "LinkFaults":
+        """The faults of one link: every matching rule applied in order, field by field."""
+        delay, loss, duplicate = None, None, 0.0
+        for rule in self.links:
+            if not rule.matches(agent, direction):
+                continue
+            delay = rule.delay if rule.delay is not None else delay
+            loss = rule.loss if rule.loss is not None else loss
+            duplicate = rule.duplicate if rule.duplicate is not None else duplicate
+        return LinkFaults(delay=delay, loss=loss, duplicate=duplicate)
+
+
+class LinkFaults(_Strict):
+    delay: Optional[DelayModel] = None
+    loss: Optional[LossModel] = None
+    duplicate: float = 0.0
+
+
+def faults_from_flags(
+    base: FaultsConfig,
+    delay_ms: Optional[float] = None,
+    jitter_ms: Optional[float] = None,
+    drop: Optional[float] = None,
+    burst: Optional[str] = None,
+) -> FaultsConfig:
+    """`base` with the CLI's common cases appended as one rule for every link.
+
+    Appended last, the rule overrides the config's rules for what it sets.
+    Raises ValueError with a one-line message on bad values.
+    """
+    if drop is not None and burst is not None:
+        raise ValueError("--drop and --burst both set the loss; give one of them")
+    if burst is not None and burst not in GE_PRESETS:
+        raise ValueError(f"--burst: unknown preset {burst!r}; choose from {', '.join(GE_PRESETS)}")
+    rule: dict = {"agent": "*", "direction": "both"}
+    if delay_ms is not None or jitter_ms is not None:
+        rule["delay"] = {"ms": 0.0 if delay_ms is None else delay_ms, "jitter_ms": jitter_ms or 0.0}
+    if drop is not None:
+        rule["loss"] = {"kind": "iid", "p": drop}
+    if burst is not None:
+        rule["loss"] = GE_PRESETS[burst]
+    if len(rule) == 2:
+        return base
+    data = base.model_dump()
+    data["links"] = data["links"] + [rule]
+    from pydantic import ValidationError
+
+    try:
+        return FaultsConfig.model_validate(data)
+    except ValidationError as error:
+        item = error.errors()[0]
+        field = {"delay": "--delay-ms/--jitter-ms", "loss": "--drop"}.get(str(item["loc"][2]), "faults")
+        raise ValueError(f"{field}: {_message(item)}") from None
+
+
+def fault_agent_errors(faults: FaultsConfig, ids: set[int]) -> list[str]:
+    """Rules and outages that name an agent the formation does not have."""
+    lines = []
+    for section, items in (("links", faults.links), ("outages", faults.outages)):
+        for index, item in enumerate(items):
+            if item.agent != "*" and item.agent not in ids:
+                lines.append(f"faults.{section}[{index}].agent: no agent {item.agent} in this formation")
+    return lines
+
+
+def _message(item: dict) -> str:
+    if item["type"] == "extra_forbidden":
+        return "unknown key"
+    if item["type"] in ("model_type", "model_attributes_type", "dict_type"):
+        return "expected a mapping"
+    if item["type"] == "list_type":
+        return "expected a list"
+    msg = item["msg"]
+    for prefix in ("Value error, ", "Assertion failed, "):
+        if msg.startswith(prefix):
+            msg = msg[len(prefix):]
+    return msg
+
+
+def error_line(item: dict) -> str:
+    """One pydantic error under `faults` as `faults.links[0].loss.p: must be in [0, 1]`."""
+    place = ""
+    for part in item["loc"]:
+        if isinstance(part, int):
+            place += f"[{part}]"
+        elif part.startswith(("function-", "literal[", "int", "lax-or-strict")):
+            continue  # pydantic's names for union members add nothing for the user
+        else:
+            place += f".{part}" if place else part
+    return f"{place}: {_message(item)}"

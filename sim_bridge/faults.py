@@ -1,0 +1,239 @@
+"""Fault injection: every sense and cmd message of the bridge passes through here.
+
+Pure (numpy + stdlib) and clock-free: the caller passes `now` in plant time, so
+delays mean the same thing in wall-clock and lockstep mode.
+
+    injector = FaultInjector(config.faults, agents=formation.ids, seed=config.seed)
+    for delivery in injector.submit(agent, "sense", msg, now):   # [] when lost
+        ...                                                       # scheduled copies
+    for delivery in injector.due(now):                            # what to hand on now
+        publish(delivery.msg)
+    for record in injector.take_faults():                         # for /faults
+        recorder.fault(record, record["t"])
+
+Each link (agent, direction) has its own random stream, seeded from (seed,
+agent, direction), so what happens on one link does not depend on how messages
+of other links interleave with it (which varies between runs in wall-clock mode).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Optional
+
+import numpy as np
+
+from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFaults
+
+# Plant times are sums of float steps; a message due at 0.15000000000000002 is due at 0.15.
+TIME_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Delivery:
+    """One scheduled hand-over of a message (a duplicate is a second Delivery)."""
+
+    agent: int
+    direction: Direction
+    msg: Any
+    sent_at: float
+    deliver_at: float
+    tag: Optional[str]  # None: on time; "delay"; "duplicate"
+
+    @property
+    def age(self) -> float:
+        return self.deliver_at - self.sent_at
+
+
+@dataclass
+class LinkCounts:
+    submitted: int = 0
+    dropped: int = 0
+    delivered: int = 0  # scheduled deliveries, duplicates included
+    duplicated: int = 0
+    delayed: int = 0
+
+
+@dataclass
+class _Link:
+    faults: LinkFaults
+    rng: np.random.Generator
+    bad: bool = False  # Gilbert-Elliott state
+    last_deliver_at: float = -np.inf
+    counts: LinkCounts = field(default_factory=LinkCounts)
+
+    @property
+    def trivial(self) -> bool:
+        f = self.faults
+        return (f.delay is None or f.delay.is_zero) and f.loss is None and not f.duplicate
+
+
+def seq_of(msg: Any) -> Optional[int]:
+    if isinstance(msg, dict):
+        return msg.get("seq")
+    return getattr(msg, "seq", None)
+
+
+def message_record(msg: Any, sent_at: float, delivered_at: Optional[float], fault: Optional[str]) -> dict:
+    """The recorded form of a sense/cmd message: the message plus its fate and age."""
+    if isinstance(msg, dict):
+        record = dict(msg)
+    elif hasattr(msg, "model_dump"):
+        record = msg.model_dump(mode="json")
+    else:
+        raise TypeError(f"cannot record a message of type {type(msg).__name__}")
+    record["sent_at"] = sent_at
+    record["delivered_at"] = delivered_at
+    record["age"] = None if delivered_at is None else delivered_at - sent_at
+    record["fault"] = fault
+    return record
+
+
+class FaultInjector:
+    def __init__(self, faults: FaultsConfig, agents: Iterable[int], seed: int = 0):
+        self.config = faults
+        self.agents = list(agents)
+        self.seed = faults.seed if faults.seed is not None else seed
+        self._links: dict[tuple[int, Direction], _Link] = {}
+        for agent in self.agents:
+            for index, direction in enumerate(DIRECTIONS):
+                stream = np.random.SeedSequence([self.seed & 0xFFFFFFFF, agent, index])
+                self._links[(agent, direction)] = _Link(
+                    faults=faults.link(agent, direction), rng=np.random.default_rng(stream)
+                )
+        self._queue: list[tuple[float, int, Delivery]] = []
+        self._order = itertools.count()
+        self._faults: list[dict] = []
+        # Outage phases already announced: 0 none, 1 start, 2 end.
+        self._outage_phase = [0] * len(faults.outages)
+
+    # -- the message path ---------------------------------------------------
+
+    def submit(self, agent: int, direction: Direction, msg: Any, now: float) -> list[Delivery]:
+        """Decide the fate of one message sent at `now`; queue and return its deliveries."""
+        link = self._links.get((agent, direction))
+        if link is None:
+            raise KeyError(f"no link for agent {agent!r}, direction {direction!r}")
+        link.counts.submitted += 1
+        if any(outage.covers(agent, direction, now) for outage in self.config.outages):
+            return self._drop(link, agent, direction, msg, now, "outage")
+        if link.trivial:
+            return [self._schedule(link, agent, direction, msg, now, now, None)]
+
+        faults = link.faults
+        u_state, u_loss, u_dup, u_jitter, u_jitter_dup = link.rng.random(5)
+        z_jitter, z_jitter_dup = link.rng.standard_normal(2)
+
+        if faults.loss is not None:
+            lost, cause = self._loss(link, u_state, u_loss)
+            if lost:
+                return self._drop(link, agent, direction, msg, now, cause)
+
+        deliveries = [self._delayed(link, agent, direction, msg, now, u_jitter, z_jitter, None)]
+        if faults.duplicate and u_dup < faults.duplicate:
+            copy = self._delayed(link, agent, direction, msg, now, u_jitter_dup, z_jitter_dup, "duplicate")
+            link.counts.duplicated += 1
+            self._note(now, "duplicate", agent, direction, msg, delay=copy.age)
+            deliveries.append(copy)
+        return deliveries
+
+    def due(self, now: float) -> list[Delivery]:
+        """Every queued delivery whose time has come, in delivery order."""
+        self._announce_outages(now)
+        ready = []
+        while self._queue and self._queue[0][0] <= now + TIME_EPS:
+            ready.append(heapq.heappop(self._queue)[2])
+        return ready
+
+    def next_due(self) -> Optional[float]:
+        return self._queue[0][0] if self._queue else None
+
+    @property
+    def pending(self) -> int:
+        return len(self._queue)
+
+    # -- what happened ------------------------------------------------------
+
+    def take_faults(self) -> list[dict]:
+        """The fault records since the last call, oldest first, for `/faults`."""
+        records, self._faults = self._faults, []
+        return records
+
+    def counts(self, agent: int, direction: Direction) -> LinkCounts:
+        return self._links[(agent, direction)].counts
+
+    # -- internals ----------------------------------------------------------
+
+    def _loss(self, link: _Link, u_state: float, u_loss: float) -> tuple[bool, str]:
+        loss = link.faults.loss
+        if loss.kind == "iid":
+            return u_loss < loss.p, "iid"
+        # Gilbert-Elliott: lose by the current state, then step the chain.
+        bad = link.bad
+        lost = u_loss < (loss.bad_loss if bad else loss.good_loss)
+        link.bad = (u_state >= loss.r) if bad else (u_state < loss.p)
+        return lost, "burst" if bad else "good_state"
+
+    def _delayed(self, link, agent, direction, msg, now, u_jitter, z_jitter, tag) -> Delivery:
+        delay = link.faults.delay
+        seconds = 0.0
+        if delay is not None and not delay.is_zero:
+            if delay.jitter == "normal":
+                ms = delay.ms + delay.jitter_ms * z_jitter
+            else:
+                ms = delay.ms + delay.jitter_ms * (2.0 * u_jitter - 1.0)
+            seconds = max(0.0, ms) / 1000.0
+        deliver_at = now + seconds
+        if delay is not None and not delay.reorder:
+            deliver_at = max(deliver_at, link.last_deliver_at)
+        if deliver_at > now and tag is None:
+            link.counts.delayed += 1
+            self._note(now, "delay", agent, direction, msg, delay=deliver_at - now)
+            tag = "delay"
+        return self._schedule(link, agent, direction, msg, now, deliver_at, tag)
+
+    def _schedule(self, link, agent, direction, msg, now, deliver_at, tag) -> Delivery:
+        link.last_deliver_at = max(link.last_deliver_at, deliver_at)
+        link.counts.delivered += 1
+        delivery = Delivery(agent, direction, msg, now, deliver_at, tag)
+        heapq.heappush(self._queue, (deliver_at, next(self._order), delivery))
+        return delivery
+
+    def _drop(self, link, agent, direction, msg, now, cause) -> list[Delivery]:
+        link.counts.dropped += 1
+        self._note(now, "drop", agent, direction, msg, cause=cause)
+        return []
+
+    def _note(self, t, kind, agent, direction, msg, **extra) -> None:
+        record = {"t": t, "kind": kind, "agent": agent, "direction": direction, "seq": seq_of(msg)}
+        record.update(extra)
+        self._faults.append(record)
+
+    def _announce_outages(self, now: float) -> None:
+        for index, outage in enumerate(self.config.outages):
+            phase = self._outage_phase[index]
+            if phase == 2:
+                continue
+            agents = self.agents if outage.agent == "*" else [outage.agent]
+            if phase == 0 and now + TIME_EPS >= outage.start:
+                for agent in agents:
+                    self._faults.append(self._outage_record(outage, agent, "start", outage.start))
+                phase = self._outage_phase[index] = 1
+            if phase == 1 and now + TIME_EPS >= outage.end:
+                for agent in agents:
+                    self._faults.append(self._outage_record(outage, agent, "end", outage.end))
+                self._outage_phase[index] = 2
+
+    @staticmethod
+    def _outage_record(outage, agent, phase, t) -> dict:
+        return {
+            "t": t,
+            "kind": "outage",
+            "agent": agent,
+            "direction": outage.direction,
+            "seq": None,
+            "outage": outage.kind,
+            "phase": phase,
+        }
