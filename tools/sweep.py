@@ -1,0 +1,395 @@
+"""The robustness map: a grid of delay x drop x K, each cell run `repeats` times.
+
+Layout of a sweep directory:
+
+    DIR/sweep.json                 the settings; a resumed sweep must match them
+    DIR/configs/K<K>_r<rep>.yaml   the config of each (K, repeat): K, seed and initial.seed set
+    DIR/runs/<cell>/r<rep>.mcap    each run's recording
+    DIR/runs/<cell>/r<rep>.json    each run's outcome; its presence marks the run done
+    DIR/results.json, results.csv  per cell: success rate, median convergence time, ...
+    DIR/heatmap_K<K>.png           one map per K
+
+A run is one `swarm up` process; the function that performs a run is passed in,
+so the grid, resume and aggregation logic is tested without processes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Optional
+
+from tools.errors import UserError
+
+CSV_COLUMNS = [
+    "K",
+    "delay_ms",
+    "drop",
+    "runs",
+    "errors",
+    "success_rate",
+    "median_convergence_time",
+    "median_final_edge_error",
+    "mean_flips",
+]
+
+
+@dataclass(frozen=True)
+class Cell:
+    K: float
+    delay_ms: float
+    drop: float
+
+    @property
+    def key(self) -> str:
+        return f"K{self.K:g}_delay{self.delay_ms:g}ms_drop{self.drop:g}"
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What every run of a sweep shares; resuming with other settings is an error."""
+
+    config: dict  # the base config, model_dump(mode="json")
+    duration: float
+    lockstep: bool
+    jitter_ms: float = 0.0
+    until_converged: bool = False
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    cell: Cell
+    repeat: int
+    config_path: Path
+    record_path: Path
+    result_path: Path
+    settings: Settings = field(repr=False)
+
+
+@dataclass
+class RunOutcome:
+    """What one run produced: the verdict of `swarm up --json`, or why there is none."""
+
+    exit_code: int
+    verdict: Optional[dict] = None
+    error: Optional[str] = None
+    wall_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.verdict is not None and self.exit_code in (0, 3)
+
+
+RunFn = Callable[[RunSpec], RunOutcome]
+
+
+def grid(Ks: Iterable[float], delays_ms: Iterable[float], drops: Iterable[float]) -> list[Cell]:
+    return [Cell(float(K), float(d), float(p)) for K in Ks for d in delays_ms for p in drops]
+
+
+class Sweep:
+    def __init__(self, out: Path, settings: Settings, cells: list[Cell], repeats: int, run_fn: RunFn):
+        self.out = Path(out)
+        self.settings = settings
+        self.cells = cells
+        self.repeats = repeats
+        self.run_fn = run_fn
+
+    # -- planning -------------------------------------------------------
+
+    def specs(self) -> list[RunSpec]:
+        return [
+            RunSpec(
+                cell=cell,
+                repeat=rep,
+                config_path=self.out / "configs" / f"K{cell.K:g}_r{rep}.yaml",
+                record_path=self.out / "runs" / cell.key / f"r{rep}.mcap",
+                result_path=self.out / "runs" / cell.key / f"r{rep}.json",
+                settings=self.settings,
+            )
+            for cell in self.cells
+            for rep in range(self.repeats)
+        ]
+
+    def pending(self) -> list[RunSpec]:
+        """Runs without a usable outcome: never run, interrupted, or failed with an error."""
+        return [spec for spec in self.specs() if not (load_outcome(spec.result_path) or RunOutcome(1)).ok]
+
+    def prepare(self) -> None:
+        """Create DIR, or check that an existing sweep there has the same settings."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        marker = self.out / "sweep.json"
+        mine = asdict(self.settings)
+        if marker.exists():
+            try:
+                theirs = json.loads(marker.read_text())
+            except (OSError, ValueError):
+                raise UserError(f"{marker}: unreadable; use another --out") from None
+            differing = sorted(key for key in mine if theirs.get(key) != mine[key])
+            if differing:
+                raise UserError(
+                    f"{self.out}: holds a sweep with other settings ({', '.join(differing)}); "
+                    "use another --out to start a new one"
+                )
+        else:
+            marker.write_text(json.dumps(mine, indent=2) + "\n")
+        for spec in self.specs():
+            if not spec.config_path.exists():
+                write_run_config(spec)
+
+    # -- running --------------------------------------------------------
+
+    def run(
+        self,
+        jobs: int = 1,
+        progress: Optional[Callable[[RunSpec, RunOutcome], None]] = None,
+        on_interrupt: Optional[Callable[[], None]] = None,
+    ) -> list[dict]:
+        """Run every pending run on `jobs` workers, then aggregate everything on disk.
+
+        On an interrupt, `on_interrupt` stops the runs in flight (their outcomes are
+        saved as errors, so a resumed sweep runs them again).
+        """
+        self.prepare()
+        todo = self.pending()
+        with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+            futures = {pool.submit(self._one, spec): spec for spec in todo}
+            try:
+                for future in as_completed(futures):
+                    spec = futures[future]
+                    outcome = future.result()
+                    if progress is not None:
+                        progress(spec, outcome)
+            except BaseException:
+                for future in futures:
+                    future.cancel()
+                if on_interrupt is not None:
+                    on_interrupt()
+                raise
+        return self.summarize()
+
+    def _one(self, spec: RunSpec) -> RunOutcome:
+        start = time.monotonic()
+        try:
+            outcome = self.run_fn(spec)
+        except Exception as error:  # a broken run is recorded, not fatal to the sweep
+            outcome = RunOutcome(exit_code=1, error=f"{type(error).__name__}: {error}")
+        outcome.wall_s = outcome.wall_s or time.monotonic() - start
+        save_outcome(spec.result_path, outcome)
+        return outcome
+
+    # -- results --------------------------------------------------------
+
+    def summarize(self) -> list[dict]:
+        rows = []
+        for cell in self.cells:
+            outcomes = [load_outcome(spec.result_path) for spec in self.specs() if spec.cell == cell]
+            rows.append(aggregate(cell, [o for o in outcomes if o is not None]))
+        write_results(self.out, self.settings, self.repeats, rows)
+        return rows
+
+
+def aggregate(cell: Cell, outcomes: list[RunOutcome]) -> dict:
+    """One cell's row. Runs that errored count in `errors` and nowhere else."""
+    good = [o.verdict for o in outcomes if o.ok]
+    converged = [v for v in good if v.get("converged")]
+    times = [v["convergence_time"] for v in converged if v.get("convergence_time") is not None]
+    errors = [v["final_max_edge_error"] for v in good if _finite(v.get("final_max_edge_error"))]
+    flips = [v.get("flips", 0) for v in good]
+    return {
+        "K": cell.K,
+        "delay_ms": cell.delay_ms,
+        "drop": cell.drop,
+        "runs": len(good),
+        "errors": len(outcomes) - len(good),
+        "success_rate": len(converged) / len(good) if good else None,
+        "median_convergence_time": statistics.median(times) if times else None,
+        "median_final_edge_error": statistics.median(errors) if errors else None,
+        "mean_flips": statistics.fmean(flips) if flips else None,
+    }
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def write_results(out: Path, settings: Settings, repeats: int, rows: list[dict]) -> None:
+    summary = {"settings": asdict(settings), "repeats": repeats, "cells": rows}
+    _atomic_write(out / "results.json", json.dumps(summary, indent=2) + "\n")
+    tmp = out / "results.csv.tmp"
+    with tmp.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({key: "" if row[key] is None else row[key] for key in CSV_COLUMNS})
+    tmp.replace(out / "results.csv")
+
+
+def save_outcome(path: Path, outcome: RunOutcome) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(path, json.dumps(asdict(outcome), indent=2) + "\n")
+
+
+def load_outcome(path: Path) -> Optional[RunOutcome]:
+    try:
+        data = json.loads(path.read_text())
+        return RunOutcome(**data)
+    except (OSError, ValueError, TypeError):
+        return None
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def write_run_config(spec: RunSpec) -> None:
+    """The base config with this run's K and seeds; repeats differ in start and faults."""
+    import yaml
+
+    data = json.loads(json.dumps(spec.settings.config))
+    data["K"] = spec.cell.K
+    data["seed"] = int(data.get("seed", 0)) + spec.repeat
+    initial = dict(data.get("initial") or {})
+    initial["seed"] = int(initial.get("seed", 0)) + spec.repeat
+    data["initial"] = initial
+    spec.config_path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(spec.config_path, yaml.safe_dump(data, sort_keys=False))
+
+
+# -- the real run: one `swarm up` process -----------------------------------
+
+
+class SwarmUpRunner:
+    """Runs `swarm up ... --json --record` in its own process group, with a timeout."""
+
+    def __init__(self, timeout_s: float):
+        self.timeout_s = timeout_s
+        self._running: set[int] = set()
+        self._lock = threading.Lock()
+
+    def command(self, spec: RunSpec) -> list[str]:
+        s = spec.settings
+        args = [
+            sys.executable, "-c", "from tools.cli import main; main()",
+            "up", str(spec.config_path),
+            "--duration", f"{s.duration:g}",
+            "--json",
+            "--record", str(spec.record_path),
+            "--delay-ms", f"{spec.cell.delay_ms:g}",
+            "--drop", f"{spec.cell.drop:g}",
+        ]  # fmt: skip
+        if s.jitter_ms:
+            args += ["--jitter-ms", f"{s.jitter_ms:g}"]
+        if s.lockstep:
+            args.append("--lockstep")
+        if s.until_converged:
+            args.append("--until-converged")
+        return args
+
+    def __call__(self, spec: RunSpec) -> RunOutcome:
+        spec.record_path.parent.mkdir(parents=True, exist_ok=True)
+        start = time.monotonic()
+        process = subprocess.Popen(
+            self.command(spec),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        with self._lock:
+            self._running.add(process.pid)
+        try:
+            out, err = process.communicate(timeout=self.timeout_s)
+        except subprocess.TimeoutExpired:
+            _kill_group(process.pid)
+            process.communicate()
+            return RunOutcome(exit_code=1, error=f"timed out after {self.timeout_s:g} s")
+        finally:
+            with self._lock:
+                self._running.discard(process.pid)
+        wall = time.monotonic() - start
+        if process.returncode not in (0, 3):
+            last = (err.strip().splitlines() or ["(no message)"])[-1]
+            return RunOutcome(exit_code=process.returncode, error=last, wall_s=wall)
+        try:
+            verdict = json.loads(out)
+        except ValueError:
+            return RunOutcome(exit_code=1, error="swarm up --json printed no JSON verdict", wall_s=wall)
+        return RunOutcome(exit_code=process.returncode, verdict=verdict, wall_s=wall)
+
+    def kill_all(self) -> None:
+        with self._lock:
+            pids = list(self._running)
+        for pid in pids:
+            _kill_group(pid, signal.SIGTERM)
+
+
+def _kill_group(pid: int, sig: int = signal.SIGKILL) -> None:
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+# -- heatmaps ---------------------------------------------------------------
+
+
+def heatmaps(out: Path, rows: list[dict]) -> list[Path]:
+    """One PNG per K: success rate and median convergence time over delay x drop."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    paths = []
+    for K in sorted({row["K"] for row in rows}):
+        mine = [row for row in rows if row["K"] == K]
+        delays = sorted({row["delay_ms"] for row in mine})
+        drops = sorted({row["drop"] for row in mine})
+        success = np.full((len(delays), len(drops)), np.nan)
+        conv = np.full_like(success, np.nan)
+        for row in mine:
+            i, j = delays.index(row["delay_ms"]), drops.index(row["drop"])
+            if row["success_rate"] is not None:
+                success[i, j] = row["success_rate"]
+            if row["median_convergence_time"] is not None:
+                conv[i, j] = row["median_convergence_time"]
+
+        fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+        runs = max((row["runs"] + row["errors"] for row in mine), default=0)
+        fig.suptitle(f"K = {K:g}: {runs} run(s) per cell")
+        panels = (
+            (left, success, "success rate", "RdYlGn", 0.0, 1.0, lambda v: f"{v:.0%}"),
+            (right, conv, "median convergence time (s)", "viridis_r", None, None, lambda v: f"{v:.2g}"),
+        )
+        for ax, data, title, cmap, vmin, vmax, fmt in panels:
+            image = ax.imshow(np.ma.masked_invalid(data), cmap=cmap, vmin=vmin, vmax=vmax, origin="lower", aspect="auto")
+            ax.set_xticks(range(len(drops)), [f"{p:g}" for p in drops])
+            ax.set_yticks(range(len(delays)), [f"{d:g}" for d in delays])
+            ax.set_xlabel("loss probability per message")
+            ax.set_ylabel("one-way delay per message (ms)")
+            ax.set_title(title)
+            for i in range(len(delays)):
+                for j in range(len(drops)):
+                    text = fmt(data[i, j]) if np.isfinite(data[i, j]) else "-"
+                    ax.text(j, i, text, ha="center", va="center", fontsize=9)
+            fig.colorbar(image, ax=ax)
+        path = out / f"heatmap_K{K:g}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
