@@ -71,6 +71,8 @@ class _Link:
 
 
 def seq_of(msg: Any) -> Optional[int]:
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        return None
     if isinstance(msg, dict):
         return msg.get("seq")
     return getattr(msg, "seq", None)
@@ -108,15 +110,23 @@ class FaultInjector:
         self._faults: list[dict] = []
         # Outage phases already announced: 0 none, 1 start, 2 end.
         self._outage_phase = [0] * len(faults.outages)
+        self._seq: Optional[int] = None  # of the message being submitted
 
     # -- the message path ---------------------------------------------------
 
-    def submit(self, agent: int, direction: Direction, msg: Any, now: float) -> list[Delivery]:
-        """Decide the fate of one message sent at `now`; queue and return its deliveries."""
+    def submit(
+        self, agent: int, direction: Direction, msg: Any, now: float, seq: Optional[int] = None
+    ) -> list[Delivery]:
+        """Decide the fate of one message sent at `now`; queue and return its deliveries.
+
+        `msg` is opaque (a dict, a model, raw bytes); `seq` names it in fault
+        records and defaults to `msg["seq"]` or `msg.seq`.
+        """
         link = self._links.get((agent, direction))
         if link is None:
             raise KeyError(f"no link for agent {agent!r}, direction {direction!r}")
         link.counts.submitted += 1
+        self._seq = seq if seq is not None else seq_of(msg)
         if any(outage.covers(agent, direction, now) for outage in self.config.outages):
             return self._drop(link, agent, direction, msg, now, "outage")
         if link.trivial:
@@ -207,7 +217,7 @@ class FaultInjector:
         return []
 
     def _note(self, t, kind, agent, direction, msg, **extra) -> None:
-        record = {"t": t, "kind": kind, "agent": agent, "direction": direction, "seq": seq_of(msg)}
+        record = {"t": t, "kind": kind, "agent": agent, "direction": direction, "seq": self._seq}
         record.update(extra)
         self._faults.append(record)
 
