@@ -20,8 +20,37 @@ from tools import (
 )
 from tools.errors import EXIT_ERROR, UserError
 
+
+class OneLineErrors(typer.core.TyperGroup):
+    """Usage errors (bad option values, unknown verbs) as one `error: ...` line, exit 1."""
+
+    def main(self, *args, standalone_mode: bool = True, **kwargs):
+        try:  # recent typer vendors click as typer._click
+            from typer._click import exceptions
+        except ImportError:
+            from click import exceptions
+
+        try:
+            result = super().main(*args, standalone_mode=False, **kwargs)
+        except exceptions.NoArgsIsHelpError as error:
+            error.show()  # `swarm` alone prints its help
+            sys.exit(EXIT_ERROR)
+        except exceptions.ClickException as error:
+            where = error.ctx.command_path if getattr(error, "ctx", None) else "swarm"
+            message = " ".join(error.format_message().split())
+            print(f"error: {where}: {message}", file=sys.stderr)
+            sys.exit(EXIT_ERROR)
+        except typer.Abort:
+            print("error: aborted", file=sys.stderr)
+            sys.exit(EXIT_ERROR)
+        if not standalone_mode:
+            return result
+        sys.exit(result if isinstance(result, int) else 0)
+
+
 app = typer.Typer(
     name="swarm",
+    cls=OneLineErrors,
     help="Deployment-style testing of reflection-free formation control over zenoh.",
     no_args_is_help=True,
     add_completion=False,
