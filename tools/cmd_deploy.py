@@ -1,9 +1,263 @@
-"""Verbs of this group are not yet implemented."""
+"""`swarm router` (a zenoh router, no extra binary) and `swarm compose` (the
+docker-compose file for any formation)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import List, Optional
+
 import typer
+
+from tools.errors import fail, load_config_or_fail
+
+
+def router(
+    listen: List[str] = typer.Option(
+        [], "--listen", help="endpoint to accept sessions on, repeatable (default tcp/127.0.0.1:7447)"
+    ),
+    connect: List[str] = typer.Option([], "--connect", help="another router to link to, repeatable"),
+    zenoh_config: Optional[Path] = typer.Option(
+        None,
+        "--zenoh-config",
+        "--config",
+        envvar="ZENOH_CONFIG",
+        help="zenoh JSON5 config file (TLS, access control, endpoints); also $ZENOH_CONFIG",
+    ),
+) -> None:
+    """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
+    import signal
+    import threading
+
+    import zenoh
+
+    from formation.errors import ConfigError
+    from runtime.router import router_config, router_locators, zenoh_error_text
+
+    try:
+        config = router_config(listen, connect, str(zenoh_config) if zenoh_config else None)
+    except ConfigError as error:
+        fail(*(f"router: {line}" for line in error.lines))
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as error:
+        where = " ".join([*(f"listen {e}" for e in listen), *(f"connect {e}" for e in connect)])
+        fail(f"router: cannot start{' (' + where + ')' if where else ''}: {zenoh_error_text(error)}")
+    try:
+        listener = session.info.declare_transport_events_listener(_print_transport_event, history=True)
+        for locator in router_locators(session):
+            print(f"router {session.zid()}: listening on {locator}", flush=True)
+        for endpoint in connect:
+            print(f"router {session.zid()}: linking to {endpoint}", flush=True)
+        print("router ready", flush=True)
+        while not stop.wait(0.5):
+            pass
+        listener.undeclare()
+    finally:
+        session.close()
+    print("router stopped", flush=True)
+
+
+def _print_transport_event(event) -> None:
+    import zenoh
+
+    verb = "opened" if event.kind == zenoh.SampleKind.PUT else "closed"
+    kind = str(event.transport.whatami).split(".")[-1].lower()
+    print(f"session {verb}: {kind} {event.transport.zid}", flush=True)
+
+
+def compose(
+    config: Path = typer.Argument(..., help="formation YAML file"),
+    sites: int = typer.Option(2, "--sites", min=1, help="sites in the `sites` profile (1 for none)"),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="write here instead of stdout"),
+    image: str = typer.Option("swarm-formation:latest", "--image", help="image every service runs"),
+) -> None:
+    """Write the docker-compose file running CONFIG: routers, the bridge, one service per agent."""
+    from formation.graph import Formation
+
+    formation_config = load_config_or_fail(config)
+    formation = Formation(formation_config)
+    out_dir = (output.parent if output else Path.cwd()).resolve()
+    if sites > formation.n:
+        fail(f"--sites: {sites} sites for {formation.n} agents; at most one site per agent")
+    if sites > len(SITE_LETTERS):
+        fail(f"--sites: at most {len(SITE_LETTERS)} sites")
+    text = compose_text(formation, config, out_dir, sites=sites, image=image)
+    if output is None:
+        typer.echo(text, nl=False)
+        return
+    try:
+        output.write_text(text)
+    except OSError as error:
+        fail(f"{output}: cannot write ({error.strerror or error})")
+    typer.echo(f"wrote {output} ({formation.n} agents, {sites} site(s) in profile `sites`)", err=True)
+
+
+# --- the compose file -------------------------------------------------------------
+# Every container runs the same image; the formation file is mounted (compose `configs`)
+# so any formation, inside the project or not, runs without rebuilding the image.
+
+ROUTER_PORT = 7447
+CONFIG_TARGET = "/etc/swarm/formation.yaml"
+RECORDINGS_DIR = "/data"
+SITE_LETTERS = "abcdefghijklmnopqrstuvwxyz"
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+def router_endpoint(host: str) -> str:
+    return f"tcp/{host}:{ROUTER_PORT}"
+
+
+def site_router(site: int) -> str:
+    """Site 0 is served by the main `router`; site s > 0 by `router-<letter>`."""
+    return "router" if site == 0 else f"router-{SITE_LETTERS[site]}"
+
+
+def agent_sites(ids: list[int], sites: int) -> dict[int, int]:
+    """Agents split over the sites in contiguous blocks of near-equal size."""
+    return {agent: index * sites // len(ids) for index, agent in enumerate(ids)}
+
+
+def router_command(connect: list[str]) -> list[str]:
+    command = ["swarm", "router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}"]
+    for endpoint in connect:
+        command += ["--connect", endpoint]
+    return command
+
+
+def bridge_command(config_path: str, connect: list[str], record: str) -> list[str]:
+    command = ["swarm", "bridge", config_path]
+    for endpoint in connect:
+        command += ["--connect", endpoint]
+    return command + ["--record", record]
+
+
+def agent_command(config_path: str, agent: int, connect: list[str]) -> list[str]:
+    command = ["swarm", "agent", config_path, "--id", str(agent)]
+    for endpoint in connect:
+        command += ["--connect", endpoint]
+    return command
+
+
+def _healthcheck() -> dict:
+    probe = f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)"
+    return {"test": ["CMD", "python", "-c", probe], "interval": "2s", "timeout": "2s", "retries": 15}
+
+
+def compose_project_name(name: str) -> str:
+    import re
+
+    slug = re.sub(r"[^a-z0-9_-]+", "-", name.lower()).strip("-_")
+    return f"swarm-{slug}" if slug else "swarm"
+
+
+def recording_path(name: str) -> str:
+    return f"{RECORDINGS_DIR}/{compose_project_name(name)}.mcap"
+
+
+def compose_document(formation, config_source: str, build_context: Optional[str], sites: int, image: str) -> dict:
+    """The compose file as a dict. config_source: the formation file, relative to the compose file."""
+    name = formation.config.name
+    record = recording_path(name)
+    base = {"image": image}
+    if build_context is not None:
+        base["build"] = build_context
+    mount = [{"source": "formation", "target": CONFIG_TARGET}]
+    healthy_router = {"router": {"condition": "service_healthy"}}
+
+    services: dict = {
+        "router": {
+            **base,
+            "command": router_command([]),
+            "ports": [f"127.0.0.1:{ROUTER_PORT}:{ROUTER_PORT}"],
+            "healthcheck": _healthcheck(),
+            "labels": {"swarm.role": "router", "swarm.site": "a"},
+            "networks": ["swarm"],
+        }
+    }
+    for site in range(1, sites):
+        services[site_router(site)] = {
+            **base,
+            "command": router_command([router_endpoint("router")]),
+            "healthcheck": _healthcheck(),
+            "depends_on": healthy_router,
+            "profiles": ["sites"],
+            "labels": {"swarm.role": "router", "swarm.site": SITE_LETTERS[site]},
+            "networks": ["swarm"],
+        }
+    services["bridge"] = {
+        **base,
+        "command": bridge_command(CONFIG_TARGET, [router_endpoint("router")], record),
+        "configs": mount,
+        "volumes": [f"recordings:{RECORDINGS_DIR}"],
+        "depends_on": healthy_router,
+        "stop_grace_period": "10s",
+        "labels": {"swarm.role": "bridge", "swarm.site": "a"},
+        "networks": ["swarm"],
+    }
+    for agent, site in agent_sites(list(formation.ids), sites).items():
+        # A site's agents try their own router first and fall back to the main one, so
+        # the same service runs with and without the `sites` profile.
+        connect = [router_endpoint(site_router(site))]
+        depends_on = dict(healthy_router)
+        if site > 0:
+            connect.append(router_endpoint("router"))
+            depends_on[site_router(site)] = {"condition": "service_healthy", "required": False}
+        services[f"agent-{agent}"] = {
+            **base,
+            "command": agent_command(CONFIG_TARGET, agent, connect),
+            "configs": mount,
+            "depends_on": depends_on,
+            "restart": "on-failure",
+            "labels": {"swarm.role": "agent", "swarm.site": SITE_LETTERS[site], "swarm.agent": str(agent)},
+            "networks": ["swarm"],
+        }
+    services["analyze"] = {
+        **base,
+        "command": ["swarm", "analyze", record],
+        "volumes": [f"recordings:{RECORDINGS_DIR}:ro"],
+        "profiles": ["analyze"],
+        "labels": {"swarm.role": "analyze"},
+        "networks": ["swarm"],
+    }
+    return {
+        "name": compose_project_name(name),
+        "services": services,
+        "configs": {"formation": {"file": config_source}},
+        "volumes": {"recordings": {}},
+        "networks": {"swarm": {}},
+    }
+
+
+def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image: str) -> str:
+    """The compose file as written: a header saying how it was made, then the YAML."""
+    import os
+
+    import yaml
+
+    def relative(path: Path) -> str:
+        rel = Path(os.path.relpath(path.resolve(), out_dir)).as_posix()
+        return rel if rel.startswith((".", "/")) else f"./{rel}"
+
+    build_context = relative(PROJECT_ROOT) if (PROJECT_ROOT / "Dockerfile").is_file() else None
+    document = compose_document(formation, relative(config_path), build_context, sites, image)
+    header = (
+        f"# Generated by `swarm compose {config_path.as_posix()}` for formation "
+        f"{formation.config.name!r} ({formation.n} agents); regenerate rather than edit.\n"
+        "# docker compose up                     one router, the bridge, one service per agent\n"
+        f"# docker compose --profile sites up     agents split over {sites} site(s), routers linked\n"
+        "# docker compose run --rm analyze       the verdict from the recording\n"
+    )
+    class Dumper(yaml.SafeDumper):
+        def ignore_aliases(self, data) -> bool:  # repeat shared blocks instead of &id001 anchors
+            return True
+
+    return header + yaml.dump(document, Dumper=Dumper, sort_keys=False, default_flow_style=None, width=120)
 
 
 def register(app: typer.Typer) -> None:
-    pass
+    app.command("router")(router)
+    app.command("compose")(compose)
