@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -177,3 +178,92 @@ def test_bad_router_arguments_are_one_error_line_and_exit_1(args, message):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], result.stderr
     assert "Traceback" not in result.stderr
+
+
+# --- the README's bring-your-own-config examples, run as written -------------------------
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def readme_json5(name: str) -> str:
+    """The ```json5 block of the README's deploy section whose first line names `name`."""
+    text = README.read_text()
+    section = text[text.index("<!-- section: deploy -->"):]
+    section = section[: section.index("\n## ")] if "\n## " in section else section
+    for block in re.findall(r"```json5\n(.*?)```", section, flags=re.S):
+        if block.startswith(f"// {name}"):
+            return block
+    raise AssertionError(f"no json5 block for {name} in the README's deploy section")
+
+
+def make_certificates(directory: Path) -> Path:
+    """A throw-away CA and a router certificate for localhost / 127.0.0.1 (openssl CLI)."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed")
+    certs = directory / "certs"
+    certs.mkdir()
+    (certs / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    for args in (
+        ["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem",
+         "-days", "2", "-subj", "/CN=swarm-test-ca"],
+        ["req", "-newkey", "rsa:2048", "-nodes", "-keyout", "router.key", "-out", "router.csr",
+         "-subj", "/CN=localhost"],
+        ["x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+         "-out", "router.pem", "-days", "2", "-extfile", "san.cnf"],
+    ):
+        subprocess.run(["openssl", *args], cwd=certs, check=True, capture_output=True, timeout=60)
+    return certs
+
+
+def client_from_file(path: Path, endpoint: str) -> zenoh.Session:
+    config = zenoh.Config.from_file(str(path))
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(config)
+
+
+@pytest.mark.timeout(90)
+def test_the_readme_tls_router_and_client_files_work_and_a_client_without_the_ca_is_refused(processes, tmp_path):
+    certs = make_certificates(tmp_path)
+    router_file, client_file = tmp_path / "router-tls.json5", tmp_path / "client-tls.json5"
+    router_file.write_text(readme_json5("router-tls.json5").replace('"certs/', f'"{certs}/'))
+    client_file.write_text(readme_json5("client-tls.json5").replace('"certs/', f'"{certs}/'))
+    # The file's endpoint is overridden to a free loopback port, as `--listen` always does.
+    _, _, endpoint = start_router(processes, "router", "--zenoh-config", str(router_file),
+                                  "--listen", "tls/127.0.0.1:0")
+    assert endpoint.startswith("tls/127.0.0.1:")
+    port = endpoint.rsplit(":", 1)[1]
+    session = client_from_file(client_file, f"tls/localhost:{port}")
+    try:
+        assert session.info.routers_zid(), "no router behind the TLS link"
+    finally:
+        session.close()
+    no_ca = tmp_path / "no-ca.json5"
+    no_ca.write_text("{}")
+    with pytest.raises(zenoh.ZError):
+        client_from_file(no_ca, f"tls/localhost:{port}").close()
+
+
+@pytest.mark.timeout(60)
+def test_the_readme_acl_router_passes_the_swarm_keys_and_drops_the_rest(processes, tmp_path):
+    router_file = tmp_path / "router-acl.json5"
+    router_file.write_text(readme_json5("router-acl.json5"))
+    _, _, endpoint = start_router(processes, "router", "--zenoh-config", str(router_file),
+                                  "--listen", "tcp/127.0.0.1:0")
+    received: list[str] = []
+    subscriber, publisher = client(endpoint), client(endpoint)
+    try:
+        for key in ("swarm/**", "elsewhere/**"):
+            subscriber.declare_subscriber(key, lambda sample: received.append(str(sample.key_expr)))
+        deadline = time.monotonic() + 10
+        while received.count("swarm/acl/probe") < 10 and time.monotonic() < deadline:
+            publisher.put("swarm/acl/probe", "ok")
+            publisher.put("elsewhere/probe", "blocked")
+            time.sleep(0.02)
+        time.sleep(0.3)
+    finally:
+        publisher.close()
+        subscriber.close()
+    assert received.count("swarm/acl/probe") >= 10
+    assert "elsewhere/probe" not in received
