@@ -1,9 +1,97 @@
-"""Verbs of this group are not yet implemented."""
+"""`swarm analyze` and `swarm plot`: a run's verdict and pictures from its recording alone."""
 
 from __future__ import annotations
 
+import json
+import sys
+from pathlib import Path
+
 import typer
+
+from tools.errors import fail
+
+EXIT_NOT_CONVERGED = 3
 
 
 def register(app: typer.Typer) -> None:
-    pass
+    app.command("analyze")(analyze)
+    app.command("plot")(plot)
+
+
+def _read(path: Path):
+    from tools.recording import RecordingError, read_run
+
+    try:
+        run = read_run(path)
+    except RecordingError as error:
+        fail(*error.lines)
+    if len(run.times) == 0:
+        fail(f"{path}: no /state samples recorded"
+             + (f" ({run.reason})" if run.reason else " (the run stopped before its first plant step)"))
+    return run
+
+
+def _warn_if_truncated(run) -> None:
+    if run.truncated:
+        last = run.times[-1]
+        print(f"warning: {run.path}: incomplete recording, read up to t = {last:.3f} s: {run.reason}",
+              file=sys.stderr)
+
+
+def analyze(
+    recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
+    as_json: bool = typer.Option(False, "--json", help="print the verdict as JSON on stdout"),
+) -> None:
+    """Recompute a run's verdict from its recording (exit 0 converged, 3 not, 1 error)."""
+    from formation.verdict import verdict_from_states
+
+    run = _read(recording)
+    _warn_if_truncated(run)
+    verdict = verdict_from_states(run.formation, run.times, run.positions)
+    recorded = run.verdict
+    matches = None if recorded is None else all(recorded.get(k) == v for k, v in verdict.items())
+    if as_json:
+        report = {**verdict, "file": str(recording), "run": run.run_id, "truncated": run.truncated,
+                  "truncation": run.reason or None, "matches_recorded_verdict": matches}
+        print(json.dumps(report))
+    else:
+        _print_verdict(run, verdict, matches)
+    raise typer.Exit(0 if verdict["converged"] else EXIT_NOT_CONVERGED)
+
+
+def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
+    config = run.config
+    mode = run.info.get("mode", "?")
+    print(f"{run.path}: run {run.run_id}, {config.name}, {run.formation.n} agents, {mode} mode")
+    error = verdict["final_max_edge_error"]
+    error_text = "n/a" if error is None else f"{100 * error:.3g} %"
+    if verdict["converged"]:
+        head = f"converged at t = {verdict['convergence_time']:.3f} s"
+    else:
+        head = "did NOT converge"
+    print(f"{head}; final max edge error {error_text}; flips {verdict['flips']}; "
+          f"{verdict['samples']} samples over {verdict['duration']:.3f} s")
+    if verdict["flipped_cliques"]:
+        print("flipped at the end: " + ", ".join(str(tuple(c)) for c in verdict["flipped_cliques"]))
+    if matches is None:
+        print("no verdict recorded at close" + (" (the recording is incomplete)" if run.truncated else ""))
+    else:
+        print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one"))
+
+
+def plot(
+    recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
+    output: Path = typer.Option(..., "-o", "--output", help="the PNG to write", show_default=False),
+) -> None:
+    """Draw trajectories, edge error over time (log scale) and the final formation."""
+    if output.suffix.lower() != ".png":
+        fail(f"{output}: the plot is written as PNG; give a .png file name")
+    run = _read(recording)
+    _warn_if_truncated(run)
+    from tools.run_plot import plot_run
+
+    try:
+        plot_run(run, output)
+    except OSError as error:
+        fail(f"{output}: cannot write ({error.strerror or error})")
+    print(f"wrote {output}")

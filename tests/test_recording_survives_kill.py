@@ -1,0 +1,101 @@
+"""A real recording process killed with SIGKILL leaves a file readable up to its last flush."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tools.recording import read_run
+from recording_helpers import PAPER
+
+# Records /state at 200 Hz in real time (plant time = wall time since start), flushing
+# through maybe_flush like the bridge, and prints each recorded time once it is recorded.
+WRITER = r"""
+import sys, time
+import numpy as np
+from formation.config import load_config
+from formation.graph import Formation
+from sim_bridge.recorder import Recorder
+
+formation = Formation(load_config(sys.argv[1]))
+rec = Recorder(sys.argv[2], {"run": "killed", "mode": "wall"}, formation, flush_interval=float(sys.argv[3]))
+base = formation.initial_positions()[0]
+dt = 0.005
+start = time.monotonic()
+step = 0
+while True:
+    t = step * dt
+    delay = start + t - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+    rec.state(t, base + t)
+    rec.sense(1, {"v": 1, "seq": step, "t": t, "rel": {}, "sent_at": t, "delivered_at": t, "age": 0.0,
+                  "fault": None}, t)
+    rec.maybe_flush(time.monotonic())
+    print(repr(t), flush=True)
+    step += 1
+"""
+
+
+@pytest.fixture
+def spawn():
+    """Start processes in their own process group; kill the group at teardown."""
+    started: list[subprocess.Popen] = []
+
+    def start(args, **kwargs):
+        process = subprocess.Popen(args, start_new_session=True, **kwargs)
+        started.append(process)
+        return process
+
+    yield start
+    for process in started:
+        if process.poll() is None:
+            try:
+                os.killpg(process.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        process.wait(timeout=10)
+
+
+@pytest.mark.timeout(60)
+def test_kill_9_mid_run_loses_at_most_the_last_second_and_analyze_reports_the_cut(tmp_path, spawn):
+    path = tmp_path / "killed.mcap"
+    writer = spawn([sys.executable, "-c", WRITER, str(PAPER), str(path), "0.5"],
+                   stdout=subprocess.PIPE, text=True)
+    recorded = 0.0
+    deadline = time.monotonic() + 30
+    while recorded < 2.3:  # let it record for a while, across several flushes
+        line = writer.stdout.readline()
+        assert line, "the writer died on its own"
+        recorded = float(line)
+        assert time.monotonic() < deadline, "the writer is far slower than real time"
+    os.killpg(writer.pid, signal.SIGKILL)
+    writer.wait(timeout=10)
+    recorded = max([recorded] + [float(line) for line in writer.stdout.read().split()])
+    assert writer.returncode == -signal.SIGKILL
+
+    run = read_run(path)
+    assert run.truncated and ("no footer" in run.reason or "cut off" in run.reason)
+    assert run.verdict is None
+    last = run.times[-1]
+    assert recorded - 1.0 <= last <= recorded, (recorded, last)
+    print(f"lost {recorded - last:.3f} s of plant time")
+    # what was kept is the exact beginning of what was recorded
+    steps = np.arange(len(run.times))
+    assert np.array_equal(run.times, steps * 0.005)
+    base = run.formation.initial_positions()[0]
+    assert np.array_equal(run.positions, base[None] + run.times[:, None, None])
+    assert run.message_counts["/agent/1/sense"] == len(run.times)
+
+    done = subprocess.run([sys.executable, "-c", "from tools.cli import main; main()", "analyze", "--json", str(path)],
+                          capture_output=True, text=True, timeout=60, start_new_session=True)
+    assert done.returncode in (0, 3), done.stderr
+    assert "Traceback" not in done.stderr
+    assert "incomplete recording" in done.stderr
+    report = json.loads(done.stdout)
+    assert report["truncated"] is True and report["samples"] == len(run.times)

@@ -1,0 +1,236 @@
+"""Benchmark `mcap_us_per_msg`: the recorder's cost per recorded message.
+
+The workload is one run of the paper's formation (10 agents) at its configured
+rates, as the bridge records it: a `/state` per plant step (200 Hz), a sense and
+a cmd per agent per control tick (50 Hz), a status per agent per second, the
+scene at 10 Hz, and `maybe_flush` every plant step. The records are built before
+the clock starts, so only the recorder is timed: JSON encoding, framing, chunk
+compression and writing.
+
+Baselines measured in the same run, on the same records:
+- `json_dumps_us_per_msg`: `json.dumps` alone, the floor for any JSON recording;
+- `mcap_writer_us_per_msg`: the `mcap` package's own `Writer` storing the same
+  bytes (framing only), against ours (`framing_us_per_msg`).
+
+    python -m tools.bench.mcap [--quick]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+GOAL_US = 5.0
+
+
+def _workload(seconds: float, seed: int = 0):
+    """[(kind, args)] in recording order, for `seconds` of plant time."""
+    from formation.config import load_config
+    from formation.graph import Formation
+    from formation.law import LayeredLaw
+
+    root = Path(__file__).resolve().parents[2]
+    config = load_config(root / "configs" / "paper-fig1.yaml")
+    formation = Formation(config)
+    law = LayeredLaw(formation)
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / config.plant_hz
+    per_tick = int(round(config.plant_hz / config.rate_hz))
+    p = formation.initial_positions()[0]
+    work = []
+    for step in range(int(round(seconds * config.plant_hz))):
+        t = step * dt
+        work.append(("state", (t, p.copy())))
+        work.append(("scene", (t, p.copy())))
+        if step % per_tick == 0:
+            seq = step // per_tick
+            for agent in formation.ids:
+                rel = {str(b): (p[b - 1] - p[agent - 1] + rng.normal(0, 1e-3, 2)).tolist()
+                       for b in formation.sensed_neighbours(agent)}
+                delivered = t + float(rng.uniform(1e-4, 5e-4))
+                work.append(("sense", (agent, {"v": 1, "seq": seq, "t": t, "rel": rel, "sent_at": t,
+                                               "delivered_at": delivered, "age": delivered - t, "fault": None}, t)))
+                u = rng.normal(0, 0.3, 2).tolist()
+                work.append(("cmd", (agent, {"v": 1, "seq": seq, "t": t, "u": u, "sense_seq": seq,
+                                             "sent_at": delivered, "delivered_at": delivered + 2e-4, "age": 2e-4,
+                                             "fault": None}, delivered + 2e-4)))
+        if step % int(config.plant_hz) == 0:
+            for agent in formation.ids:
+                work.append(("status", ({"v": 1, "id": agent, "ticks": step // per_tick, "overruns": 0,
+                                         "max_lateness_us": float(rng.uniform(50, 900)), "stale_ticks": 0,
+                                         "malformed": 0}, t)))
+        p = p + dt * law(p)
+    return formation, work
+
+
+_DELIVERY_KEYS = ("sent_at", "delivered_at", "age", "fault")
+
+
+def _as_raw(work):
+    """The workload with each sense/cmd as (wire JSON bytes, delivery fields), for sense_raw/cmd_raw."""
+    out = []
+    for kind, args in work:
+        if kind in ("sense", "cmd"):
+            agent, record, t = args
+            wire = {k: v for k, v in record.items() if k not in _DELIVERY_KEYS}
+            delivery = {k: record[k] for k in _DELIVERY_KEYS}
+            out.append((kind + "_raw", (agent, json.dumps(wire, separators=(",", ":")).encode(), t, delivery)))
+        else:
+            out.append((kind, args))
+    return out
+
+
+def _record(formation, work, path: Path, only: str | None = None) -> tuple[float, float, int]:
+    """Record the workload (or only its `only` kind).
+
+    Returns (seconds recording messages, the same plus closing the file, messages).
+    """
+    from sim_bridge.recorder import Recorder
+
+    rec = Recorder(path, {"run": "bench", "mode": "lockstep"}, formation)
+    calls = {
+        "state": rec.state, "scene": rec.scene, "sense": rec.sense, "cmd": rec.cmd, "status": rec.status,
+        "sense_raw": lambda agent, wire, t, delivery: rec.sense_raw(agent, wire, t, **delivery),
+        "cmd_raw": lambda agent, wire, t, delivery: rec.cmd_raw(agent, wire, t, **delivery),
+    }
+    chosen = [(calls[kind], kind == "state", args) for kind, args in work if only in (None, kind)]
+    monotonic = time.monotonic
+    start = time.perf_counter()  # registering channels at start is not per message
+    for call, plant_step, args in chosen:
+        call(*args)
+        if plant_step:  # the bridge offers a flush once per plant step
+            rec.maybe_flush(monotonic())
+    recording = time.perf_counter() - start
+    rec.close({"converged": False})
+    return recording, time.perf_counter() - start, rec.message_count
+
+
+def _encoded(work) -> list[tuple[int, bytes]]:
+    """Each workload message as JSON bytes with a channel number, for the framing baselines."""
+    channels = {"state": 1, "sense": 2, "cmd": 3, "status": 4}
+    out = []
+    last_scene = -1.0
+    for kind, args in work:
+        if kind == "state":
+            t, p = args
+            body = {"t": t, "positions": {str(a): xy for a, xy in enumerate(p.tolist(), 1)}}
+        elif kind == "scene":
+            if args[0] - last_scene < 0.0999:
+                continue
+            last_scene = args[0]
+            continue  # scenes are encoded by the recorder itself; framing cost is per byte anyway
+        elif kind in ("sense", "cmd"):
+            body = args[1]
+        else:
+            body = args[0]
+        out.append((channels[kind], json.dumps(body, separators=(",", ":")).encode()))
+    return out
+
+
+def _framing_ours(encoded, path: Path, compression: str, chunk_size: int) -> float:
+    from sim_bridge.mcap_writer import ChunkedMcapWriter
+
+    start = time.perf_counter()
+    writer = ChunkedMcapWriter(path, chunk_size=chunk_size, compression=compression)
+    schema = writer.register_schema("s", "jsonschema", b"{}")
+    for channel in range(1, 5):
+        writer.register_channel(f"/{channel}", "json", schema)
+    for k, (channel, data) in enumerate(encoded):
+        writer.add_message(channel, k * 1000, data, k)
+    writer.finish()
+    return time.perf_counter() - start
+
+
+def _framing_mcap_library(encoded, path: Path, chunk_size: int) -> float:
+    from mcap.writer import CompressionType, Writer
+
+    start = time.perf_counter()
+    with open(path, "wb") as handle:
+        writer = Writer(handle, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        writer.start()
+        schema = writer.register_schema("s", "jsonschema", b"{}")
+        for channel in range(1, 5):
+            writer.register_channel(f"/{channel}", "json", schema)
+        for k, (channel, data) in enumerate(encoded):
+            writer.add_message(channel, k * 1000, data, k)
+        writer.finish()
+    return time.perf_counter() - start
+
+
+def _json_dumps(work) -> tuple[float, int]:
+    bodies = [args[1] if kind in ("sense", "cmd") else args[0] for kind, args in work
+              if kind in ("sense", "cmd", "status")]
+    states = [args for kind, args in work if kind == "state"]
+    start = time.perf_counter()
+    for t, p in states:
+        json.dumps({"t": t, "positions": {str(a): xy for a, xy in enumerate(p.tolist(), 1)}})
+    for body in bodies:
+        json.dumps(body)
+    return time.perf_counter() - start, len(bodies) + len(states)
+
+
+def run(quick: bool = False) -> dict:
+    from sim_bridge.recorder import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION
+
+    seconds = 2.0 if quick else 10.0
+    repeats = 1 if quick else 3  # each figure is the fastest of its repeats: noise only adds time
+
+    def best(measure) -> float:
+        return min(measure() for _ in range(repeats))
+
+    formation, work = _workload(seconds)
+    raw_work = _as_raw(work)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        run_file = tmp / "run.mcap"
+        messages = _record(formation, work, run_file)[2]
+        size = run_file.stat().st_size
+        total = best(lambda: _record(formation, work, run_file)[1])
+        raw_total = best(lambda: _record(formation, raw_work, tmp / "raw.mcap")[1])
+        per_topic = {}
+        for kind in ("state", "sense", "cmd", "status", "scene", "sense_raw", "cmd_raw"):
+            chosen = raw_work if kind.endswith("_raw") else work
+            count = _record(formation, chosen, tmp / "one.mcap", kind)[2]
+            per_topic[kind] = round(1e6 * best(lambda: _record(formation, chosen, tmp / "one.mcap", kind)[0])
+                                    / count, 3)
+        dumps_messages = _json_dumps(work)[1]
+        dumps = best(lambda: _json_dumps(work)[0])
+        encoded = _encoded(work)
+        by_compression = {}
+        for name in ("", "lz4", "zstd"):
+            path = tmp / f"framing-{name or 'none'}.mcap"
+            spent = best(lambda: _framing_ours(encoded, path, name, DEFAULT_CHUNK_SIZE))
+            by_compression[name or "none"] = {"framing_us_per_msg": round(1e6 * spent / len(encoded), 3),
+                                              "bytes_per_msg": round(path.stat().st_size / len(encoded), 1)}
+        library = best(lambda: _framing_mcap_library(encoded, tmp / "library.mcap", DEFAULT_CHUNK_SIZE))
+
+    mean = 1e6 * total / messages
+    return {
+        "name": "mcap_us_per_msg",
+        "value": round(mean, 3),
+        "unit": "us/msg",
+        "goal": GOAL_US,
+        "meets_goal": mean <= GOAL_US,
+        "workload": f"paper-fig1, {seconds:g} s of plant time at its config rates, {messages} messages",
+        "per_topic_us_per_msg": per_topic,
+        "with_raw_sense_cmd_us_per_msg": round(1e6 * raw_total / messages, 3),
+        "recorder_cpu_share_of_realtime": round(total / seconds, 5),
+        "bytes_per_msg": round(size / messages, 1),
+        "compression": DEFAULT_COMPRESSION,
+        "chunk_size": DEFAULT_CHUNK_SIZE,
+        "baseline": {
+            "json_dumps_us_per_msg": round(1e6 * dumps / dumps_messages, 3),
+            "framing_us_per_msg": by_compression[DEFAULT_COMPRESSION or "none"]["framing_us_per_msg"],
+            "mcap_writer_us_per_msg": round(1e6 * library / len(encoded), 3),
+            "by_compression": by_compression,
+        },
+    }
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(quick="--quick" in sys.argv[1:]), indent=2))
