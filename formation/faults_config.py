@@ -225,6 +225,16 @@ def faults_from_flags(
     Appended last, the rule overrides the config's rules for what it sets.
     Raises ValueError with a one-line message on bad values.
     """
+    for flag, value, check in (
+        ("--delay-ms", delay_ms, _non_negative),
+        ("--jitter-ms", jitter_ms, _non_negative),
+        ("--drop", drop, _probability),
+    ):
+        if value is not None:
+            try:
+                check(float(value))
+            except ValueError as error:
+                raise ValueError(f"{flag}: {value:g} {error}") from None
     if drop is not None and burst is not None:
         raise ValueError("--drop and --burst both set the loss; give one of them")
     if burst is not None and burst not in GE_PRESETS:
@@ -240,14 +250,7 @@ def faults_from_flags(
         return base
     data = base.model_dump()
     data["links"] = data["links"] + [rule]
-    from pydantic import ValidationError
-
-    try:
-        return FaultsConfig.model_validate(data)
-    except ValidationError as error:
-        item = error.errors()[0]
-        field = {"delay": "--delay-ms/--jitter-ms", "loss": "--drop"}.get(str(item["loc"][2]), "faults")
-        raise ValueError(f"{field}: {_message(item)}") from None
+    return FaultsConfig.model_validate(data)
 
 
 def fault_agent_errors(faults: FaultsConfig, ids: set[int]) -> list[str]:

@@ -278,8 +278,9 @@ def test_cli_flags_add_one_rule_for_every_link_that_overrides_the_config():
 @pytest.mark.parametrize(
     "flags, message",
     [
-        ({"drop": 1.5}, "--drop: must be in [0, 1]"),
-        ({"delay_ms": -1}, "--delay-ms/--jitter-ms: must be a finite number >= 0"),
+        ({"drop": 1.5}, "--drop: 1.5 must be in [0, 1]"),
+        ({"delay_ms": -1}, "--delay-ms: -1 must be a finite number >= 0"),
+        ({"jitter_ms": float("nan")}, "--jitter-ms: nan must be a finite number >= 0"),
         ({"burst": "storm"}, "--burst: unknown preset 'storm'; choose from light, moderate, heavy"),
         ({"drop": 0.1, "burst": "light"}, "--drop and --burst both set the loss; give one of them"),
     ],
