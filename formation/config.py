@@ -9,14 +9,15 @@ Graph-level checks (Henneberg order, adjacency, ids) live in `formation.graph`;
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from formation.errors import ConfigError
 from formation.faults_config import FaultsConfig, error_line, fault_agent_errors
 
-Point = tuple[float, float]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Point = tuple[Finite, Finite]
 
 
 class Strict(BaseModel):
@@ -31,7 +32,7 @@ class InitialConfig(Strict):
     """
 
     positions: Optional[dict[int, Point]] = None
-    box: Optional[tuple[float, float, float, float]] = Field(
+    box: Optional[tuple[Finite, Finite, Finite, Finite]] = Field(
         default=None, description="x_min, y_min, x_max, y_max"
     )
     seed: int = 0
@@ -61,14 +62,18 @@ class TransportConfig(Strict):
     config_file: Optional[str] = Field(
         default=None, description="a zenoh JSON5 config file applied before these settings"
     )
+    lowlatency: bool = Field(
+        default=False,
+        description="zenoh's low-latency unicast transport (no batching, no QoS lanes)",
+    )
 
 
 class FormationConfig(Strict):
     name: str = Field(min_length=1)
-    d: float = Field(gt=0, description="desired edge length")
-    K: float = Field(gt=0, description="signed-area gain")
-    kappa: float = Field(default=1.0, gt=0, description="gradient gain")
-    v_max: Optional[float] = Field(default=None, gt=0, description="speed saturation; null for none")
+    d: float = Field(gt=0, allow_inf_nan=False, description="desired edge length")
+    K: float = Field(gt=0, allow_inf_nan=False, description="signed-area gain")
+    kappa: float = Field(default=1.0, gt=0, allow_inf_nan=False, description="gradient gain")
+    v_max: Optional[float] = Field(default=None, gt=0, allow_inf_nan=False, description="speed saturation; null for none")
     triangles: list[tuple[int, int, int]] = Field(min_length=1)
     extra_edges: list[tuple[int, int]] = Field(default_factory=list)
     target: Optional[dict[int, Point]] = None
@@ -77,8 +82,8 @@ class FormationConfig(Strict):
     # Runtime settings, used by the networked processes.
     rate_hz: float = Field(default=50.0, gt=0, le=10_000, description="agent control rate")
     plant_hz: float = Field(default=200.0, gt=0, le=100_000, description="bridge integration rate")
-    cmd_timeout: float = Field(default=0.5, gt=0, description="s of silence before the bridge zeroes a command")
-    stale_after: float = Field(default=0.2, gt=0, description="s after which an agent treats its measurement as stale")
+    cmd_timeout: float = Field(default=0.5, gt=0, allow_inf_nan=False, description="s of silence before the bridge zeroes a command")
+    stale_after: float = Field(default=0.2, gt=0, allow_inf_nan=False, description="s after which an agent treats its measurement as stale")
     seed: int = Field(default=0, description="seeds frame rotations and fault injection")
     transport: TransportConfig = Field(default_factory=TransportConfig)
     faults: FaultsConfig = Field(default_factory=FaultsConfig, description="fault injection (formation/faults_config.py)")
@@ -93,14 +98,26 @@ def _pydantic_lines(error: ValidationError) -> list[str]:
     lines = []
     for item in error.errors():
         if item["loc"][:1] == ("faults",):
-            lines.append(error_line(item))
+            lines.append(_one_line(error_line(item)))
             continue
-        loc = ".".join(str(part) for part in item["loc"]) or "config"
-        msg = item["msg"]
+        msg = item["msg"].removeprefix("Value error, ")
         if item["type"] == "extra_forbidden":
             msg = "unknown key"
-        lines.append(f"{loc}: {msg}")
+        lines.append(_one_line(f"{_place(item['loc'])}: {msg}"))
     return lines
+
+
+def _place(loc: tuple) -> str:
+    """('triangles', 3, 0) -> 'triangles[3][0]', the style of the graph checks."""
+    text = ""
+    for part in loc:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text or "config"
+
+
+def _one_line(line: str) -> str:
+    """Escape control characters (a key may contain a newline) so each problem stays one line."""
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in line)
 
 
 def parse_config(data: object, source: str = "config") -> FormationConfig:
@@ -131,13 +148,20 @@ def load_config(path: str | Path) -> FormationConfig:
         text = path.read_text()
     except OSError as error:
         raise ConfigError([f"{path}: cannot read ({error.strerror or error})"]) from None
+    except UnicodeDecodeError:
+        raise ConfigError([f"{path}: not a text file (expected UTF-8 YAML)"]) from None
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f"{path}:{mark.line + 1}" if mark else str(path)
-        problem = getattr(error, "problem", None) or "invalid YAML"
-        raise ConfigError([f"{where}: {problem}"]) from None
+        # libyaml first (a 10,000-agent config loads ~10x faster); on a syntax error the
+        # pure-Python parser, whose messages are clearer, explains it.
+        data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except yaml.YAMLError:
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            where = f"{path}:{mark.line + 1}" if mark else str(path)
+            problem = getattr(error, "problem", None) or "invalid YAML"
+            raise ConfigError([f"{where}: {problem}"]) from None
     return parse_config(data, source=str(path))
 
 

@@ -7,3 +7,7 @@ class ConfigError(Exception):
     def __init__(self, lines: list[str]):
         self.lines = list(lines)
         super().__init__("\n".join(self.lines))
+
+
+class SimulationError(Exception):
+    """The offline integration could not finish (step budget spent, non-finite state)."""

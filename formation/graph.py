@@ -72,6 +72,7 @@ def graph_errors(config: FormationConfig) -> list[str]:
         placed[k] = where
         edges |= {frozenset((i, k)), frozenset((j, k))}
 
+    extra: dict[frozenset[int], str] = {}
     for e, (a, b) in enumerate(config.extra_edges):
         where = f"extra_edges[{e}]"
         if a == b:
@@ -79,53 +80,100 @@ def graph_errors(config: FormationConfig) -> list[str]:
         elif a not in placed or b not in placed:
             unknown = a if a not in placed else b
             errors.append(f"{where}: agent {unknown} is not in any triangle")
+        elif frozenset((a, b)) in extra:
+            errors.append(f"{where}: ({a}, {b}) is listed twice (first in {extra[frozenset((a, b))]})")
         elif frozenset((a, b)) in edges:
             errors.append(f"{where}: ({a}, {b}) is already an edge of the triangles")
         else:
-            edges.add(frozenset((a, b)))
+            extra[frozenset((a, b))] = where
 
     if not placed:
         return errors
     n = max(placed)
-    absent = sorted(set(range(1, n + 1)) - set(placed))
-    if absent:
+    if n != len(placed):
+        absent = _missing_ids(placed, n)
         errors.append(
-            f"triangles: agent ids must run 1..{n} with none missing; missing {_list(absent)}"
+            f"triangles: agent ids must run 1..{n} with none missing; missing {_list(absent, n - len(placed))}"
         )
 
-    ids = set(range(1, n + 1))
     for field, mapping in (("target", config.target), ("initial.positions", config.initial.positions)):
         if mapping is None:
             continue
-        if set(mapping) - ids:
-            errors.append(f"{field}: unknown agent {_list(sorted(set(mapping) - ids))}")
-        if ids - set(mapping):
-            errors.append(f"{field}: missing agent {_list(sorted(ids - set(mapping)))}")
+        unknown = sorted(a for a in mapping if a not in placed)
+        if unknown:
+            errors.append(f"{field}: unknown agent {_list(unknown)}")
+        if len(mapping) - len(unknown) < len(placed):
+            errors.append(f"{field}: missing agent {_list(_missing_ids(mapping, n, among=placed))}")
 
     if errors:
         return errors
     target = _target_positions(config, n)
     scale = config.d
-    for t, (i, j, k) in enumerate(config.triangles):
-        area = float(signed_area(target[i - 1], target[j - 1], target[k - 1]))
-        if abs(area) < 1e-9 * scale * scale:
+    tri = np.array(config.triangles, dtype=np.int64) - 1
+    areas = signed_area(target[tri[:, 0]], target[tri[:, 1]], target[tri[:, 2]])
+    for t in np.flatnonzero(~(areas >= 1e-9 * scale * scale)):
+        i, j, k = config.triangles[t]
+        if abs(areas[t]) < 1e-9 * scale * scale:
             errors.append(f"triangles[{t}]: target triangle ({i}, {j}, {k}) is degenerate (zero area)")
-        elif area < 0:
+        else:
             errors.append(
                 f"triangles[{t}]: target triangle ({i}, {j}, {k}) is clockwise; "
                 "its signed area must be positive (swap i and j, or fix the target)"
             )
-    gaps = np.linalg.norm(target[:, None, :] - target[None, :, :], axis=-1) if n <= 3000 else None
-    if gaps is not None:
-        gaps[np.diag_indices(n)] = np.inf
-        a, b = np.unravel_index(np.argmin(gaps), gaps.shape)
-        if gaps[a, b] < 1e-9 * scale:
-            errors.append(f"target: agents {min(a, b) + 1} and {max(a, b) + 1} coincide")
+    pair = _coinciding_pair(target, 1e-9 * scale)
+    if pair is not None:
+        errors.append(f"target: agents {pair[0] + 1} and {pair[1] + 1} coincide")
     return errors
 
 
-def _list(values: list[int]) -> str:
-    return ", ".join(str(v) for v in values)
+def _missing_ids(present, n: int, among=None, limit: int = 10) -> list[int]:
+    """Up to `limit` ids of 1..n (or of `among`) not in `present`, without building 1..n.
+
+    A typo such as agent 10**12 must not make validation allocate a range of that size.
+    """
+    candidates = sorted(among) if among is not None else None
+    missing = []
+    if candidates is not None:
+        for a in candidates:
+            if a not in present:
+                missing.append(a)
+                if len(missing) == limit:
+                    break
+        return missing
+    expected = 1
+    for a in sorted(present):
+        while expected < a and len(missing) < limit:
+            missing.append(expected)
+            expected += 1
+        if len(missing) == limit:
+            break
+        expected = a + 1
+    return missing
+
+
+def _list(values: list[int], total: int | None = None) -> str:
+    text = ", ".join(str(v) for v in values)
+    if total is not None and total > len(values):
+        text += f" ({total} in all)"
+    return text
+
+
+def _coinciding_pair(points: np.ndarray, tol: float) -> tuple[int, int] | None:
+    """Two points closer than `tol`, or None: a hash grid of cell `tol`, O(n).
+
+    Any such pair lies in the same or in neighbouring cells, so each point is
+    compared only with the points of its 3 x 3 block of cells.
+    """
+    cells: dict[tuple[float, float], list[int]] = {}
+    keys = np.floor(points / tol).tolist()
+    for a, (cx, cy) in enumerate(keys):
+        for dx in (-1.0, 0.0, 1.0):
+            for dy in (-1.0, 0.0, 1.0):
+                for b in cells.get((cx + dx, cy + dy), ()):
+                    if np.hypot(*(points[a] - points[b])) < tol:
+                        return (b, a)
+        cells.setdefault((cx, cy), []).append(a)
+    return None
 
 
 def _target_positions(config: FormationConfig, n: int) -> np.ndarray:
@@ -213,11 +261,12 @@ class Formation:
         for a, b in sorted(self.edges):
             for c in sorted(adjacency[a] & adjacency[b]):
                 if c > b:
-                    tri = (a, b, c)
-                    if signed_area(*(self.target[x - 1] for x in tri)) < 0:
-                        tri = (a, c, b)
-                    found.append(tri)
-        return found
+                    found.append((a, b, c))
+        if not found:
+            return []
+        idx = np.array(found, dtype=np.int64) - 1
+        clockwise = signed_area(self.target[idx[:, 0]], self.target[idx[:, 1]], self.target[idx[:, 2]]) < 0
+        return [(a, c, b) if cw else (a, b, c) for (a, b, c), cw in zip(found, clockwise.tolist())]
 
     @cached_property
     def clique_index(self) -> np.ndarray:

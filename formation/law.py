@@ -9,7 +9,9 @@ itself: `r_i = p_i - p_k`, `r_j = p_j - p_k` in its own (rotated) frame.
 
 The same functions serve one agent (shape (2,)) and whole batches (shape (..., 2)).
 `LayeredLaw` gathers every agent of a formation into a few numpy arrays so the
-offline simulator evaluates all agents of all samples at once.
+offline simulator evaluates all agents of all samples at once; `LayeredLaw.batch`
+gives the simulator's fast kernel `BatchLaw`, the same law on a layout chosen for
+speed (see its docstring).
 """
 
 from __future__ import annotations
@@ -86,6 +88,7 @@ class LayeredLaw:
         self.kappa = config.kappa if kappa is None else kappa
         self.v_max = config.v_max if v_max is FROM_CONFIG else v_max
         roles = formation.roles.values()
+        self.leader_k = np.array([r.agent - 1 for r in roles if r.kind == "leader"], dtype=np.int64)
         dist = [r for r in roles if r.kind == "distance"]
         tri = [r for r in roles if r.kind == "triangle"]
         self.dist_k = np.array([r.agent - 1 for r in dist], dtype=np.int64)
@@ -110,3 +113,114 @@ class LayeredLaw:
             p[..., self.dist_i, :] - p[..., self.dist_k, :], self.dist_d, self.kappa
         )
         return saturate(u, self.v_max)
+
+    # --- the simulator's layout: (2, n, B), rows grouped by role ----------------------
+
+    @property
+    def order(self) -> np.ndarray:
+        """Agent index (id - 1) of each row of the simulator's layout: the leader, the
+        distance agent, then the triangle agents (each kind is one slice of rows)."""
+        return np.concatenate([self.leader_k, self.dist_k, self.tri_k])
+
+    def to_rows(self, p: np.ndarray) -> np.ndarray:
+        """(B, n, 2) positions -> contiguous (2, n, B) state in row order."""
+        return np.ascontiguousarray(np.transpose(p[:, self.order, :], (2, 1, 0)))
+
+    def from_rows(self, x: np.ndarray) -> np.ndarray:
+        """(2, n, B) state in row order -> (B, n, 2) positions in id order."""
+        p = np.empty((x.shape[2], self.n, 2))
+        p[:, self.order, :] = np.transpose(x, (2, 1, 0))
+        return p
+
+    def batch(self, samples: int) -> "BatchLaw":
+        return BatchLaw(self, samples)
+
+
+class BatchLaw:
+    """The layered law for B samples at once, on a (2, n, B) state in row order.
+
+    Speed is the point of this class (the offline simulator spends its time here):
+    - coordinates are separate planes and samples the fastest axis, so every
+      operation runs over long contiguous rows and parent look-ups copy whole rows;
+    - rows are ordered leader, distance agent, triangle agents (`LayeredLaw.order`),
+      so each kind of agent is one slice of rows and no scatter is needed;
+    - all temporaries are allocated once and every step writes into them (`out=`);
+    - per-agent constants are scalars when all equal (equilateral targets), else
+      full-size arrays: broadcasting a (m, 1) column along the sample axis is ~3x slower.
+    Same results as `LayeredLaw.__call__` (tests compare them).
+    """
+
+    def __init__(self, law: LayeredLaw, samples: int):
+        self.n, self.samples = law.n, samples
+        row = np.empty(law.n, dtype=np.int64)
+        row[law.order] = np.arange(law.n)
+        m = len(law.tri_k)
+        self.parents = np.stack([row[law.tri_i], row[law.tri_j]])  # (2, m) rows of parents i, j
+        self.dist_parent = int(row[law.dist_i[0]])
+        self.dist_d2 = float(law.dist_d[0]) ** 2
+        shape = (m, samples)
+        d2 = np.stack([law.tri_dki**2, law.tri_dkj**2])  # (2, m)
+        self.tri_d2 = _scalar_or_full(d2, (2, *shape))
+        self.half_k = 0.5 * float(law.K)
+        self.k_area = _scalar_or_full(self.half_k * law.tri_area, shape)
+        self.kappa = float(law.kappa)
+        self.v_max = None if law.v_max is None else float(law.v_max)
+        self._r = np.empty((2, 2, *shape))  # coordinate, parent (i, j), agent, sample
+        self._e = np.empty((2, *shape))
+        self._t2 = np.empty((2, *shape))
+        self._c = np.empty(shape)
+        self._t = np.empty(shape)
+        self._speed = np.empty((law.n, samples))
+
+    def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write the velocities for state `x` (2, n, B) into `out` (same shape)."""
+        r, e, t2, c, t = self._r, self._e, self._t2, self._c, self._t
+        rx, ry = r  # each (2, m, B): parent i, parent j
+        np.take(x, self.parents, axis=1, out=r)
+        np.subtract(rx, x[0, None, 2:], out=rx)  # r_i, r_j = p_parent - p_k
+        np.subtract(ry, x[1, None, 2:], out=ry)
+        np.multiply(rx, rx, out=e)
+        np.multiply(ry, ry, out=t2)
+        np.add(e, t2, out=e)
+        np.subtract(e, self.tri_d2, out=e)  # |r|^2 - d^2 for both parents
+        np.multiply(rx[0], ry[1], out=c)
+        np.multiply(ry[0], rx[1], out=t)
+        np.subtract(c, t, out=c)  # r_i x r_j = 2 Z
+        np.multiply(c, 0.5 * self.half_k, out=c)
+        np.subtract(c, self.k_area, out=c)  # c = K/2 (Z - Z*)
+        ux, uy = out[0, 2:], out[1, 2:]
+        # u = e_i r_i + e_j r_j - c J (r_j - r_i),  -J (w_x, w_y) = (w_y, -w_x)
+        np.multiply(e, rx, out=t2)
+        np.add(t2[0], t2[1], out=ux)
+        np.subtract(ry[1], ry[0], out=t)
+        np.multiply(t, c, out=t)
+        np.add(ux, t, out=ux)
+        np.multiply(e, ry, out=t2)
+        np.add(t2[0], t2[1], out=uy)
+        np.subtract(rx[1], rx[0], out=t)
+        np.multiply(t, c, out=t)
+        np.subtract(uy, t, out=uy)
+
+        out[:, 0] = 0.0  # the leader
+        d = out[:, 1]  # the distance agent: u = (|r|^2 - d^2) r
+        np.subtract(x[:, self.dist_parent], x[:, 1], out=d)
+        err = d[0] * d[0] + d[1] * d[1] - self.dist_d2
+        np.multiply(d, err, out=d)
+
+        if self.kappa != 1.0:
+            np.multiply(out, self.kappa, out=out)
+        if self.v_max is not None:
+            speed = self._speed
+            np.hypot(out[0], out[1], out=speed)
+            np.maximum(speed, self.v_max, out=speed)
+            np.divide(self.v_max, speed, out=speed)  # min(1, v_max / |u|)
+            np.multiply(out, speed, out=out)
+        return out
+
+
+def _scalar_or_full(values: np.ndarray, shape: tuple[int, ...]):
+    """A float if every entry is equal, else `values` broadcast over the sample axis."""
+    flat = values.ravel()
+    if flat.size == 0 or np.all(flat == flat[0]):
+        return float(flat[0]) if flat.size else 0.0
+    return np.ascontiguousarray(np.broadcast_to(values[..., None], shape))
