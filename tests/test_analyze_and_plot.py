@@ -212,3 +212,20 @@ def test_the_real_swarm_command_exits_1_with_one_line_and_no_traceback_on_damage
         else:
             assert json.loads(done.stdout)["truncated"] is True
             assert done.stderr.startswith("warning: ")
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(where=st.floats(min_value=0.0, max_value=1.0), value=st.integers(min_value=1, max_value=255))
+def test_a_recording_with_any_one_byte_damaged_reads_or_fails_with_a_recording_error(
+        tmp_path, complete, where, value):
+    path = complete[0]
+    data = bytearray(path.read_bytes())
+    data[int(where * (len(data) - 1))] ^= value
+    damaged = tmp_path / "byte.mcap"
+    damaged.write_bytes(bytes(data))
+    try:
+        run = read_run(damaged)
+    except RecordingError as error:
+        assert len(error.lines) == 1
+        return
+    assert run.positions.shape[1:] == (3, 2)

@@ -14,6 +14,7 @@ import json
 import math
 import struct
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +47,7 @@ class Run:
     reason: str = ""  # what was wrong, one line; "" for a complete file
     undecodable: int = 0  # messages whose JSON could not be read (skipped)
 
-    @property
+    @cached_property
     def formation(self):
         from formation.graph import Formation
 
