@@ -48,7 +48,8 @@ from formation.graph import Formation
 K_MIN = 1e-3
 K_MAX = 1e4
 K_CEILING = 1e8  # the grid is extended up to here while it disagrees with the K -> inf limit
-PER_DECADE = 60
+K_FLOOR = 1e-9  # and down to here while a property already holds at its bottom
+PER_DECADE = 200  # grid points per decade of K: steps of 1.2 %
 RESIDUAL_TOL = 1e-10  # relative to the size of the terms of the gradient
 DUPLICATE_TOL = 1e-7  # relative to max(1, |p|), in units of a
 EIGEN_TOL = 1e-9  # relative to the size of the Hessian's terms
@@ -80,11 +81,14 @@ class PinnedTriangle:
     @classmethod
     def from_apex(cls, x: float, y: float, half_base: float = 1.0,
                   triangle: tuple[int, int, int] = (1, 2, 3)) -> "PinnedTriangle":
-        """The triangle with p_i = (-a, 0), p_j = (a, 0) and target apex (x, y), y > 0."""
+        """The triangle with p_i = (-a, 0), p_j = (a, 0) and target apex a (x, y), y > 0.
+
+        (x, y) is in units of a = half_base, like the axes of `threshold_map`.
+        """
         if not y > 0:
             raise ValueError("the apex must lie above the base (positive signed area)")
         a = half_base
-        return cls(triangle, a, float(np.hypot(x + a, y)), float(np.hypot(x - a, y)), a * y)
+        return cls(triangle, a, a * float(np.hypot(x + 1, y)), a * float(np.hypot(x - 1, y)), a * a * y)
 
     @property
     def shape(self) -> tuple[float, float, float]:
@@ -447,18 +451,22 @@ def thresholds(triangle: PinnedTriangle, K_min: float = K_MIN, K_max: float = K_
     """K_unique and K_safe of one triangle, with every interval where each property holds."""
     shape = triangle.shape
     limit = _limit_property(*shape)
-    top = K_max
+    top, bottom = K_max, K_min
     while True:
-        decades = np.log10(top / K_min)
-        grid = np.logspace(np.log10(K_min), np.log10(top), int(np.ceil(decades * per_decade)) + 1)
+        decades = np.log10(top / bottom)
+        grid = np.logspace(np.log10(bottom), np.log10(top), int(np.ceil(decades * per_decade)) + 1)
         batch = _solve(*shape, grid)
         if not batch.correct.any(axis=1).all():
             raise SolverError(f"triangle {triangle.triangle}: the solver lost the correct point")
         props = {"unique": batch.unique, "safe": batch.safe}
         agrees = limit is not None and props["unique"][-1] == limit[0] and props["safe"][-1] == limit[1]
-        if agrees or top >= K_CEILING:
+        holds_at_bottom = props["unique"][0] or props["safe"][0]  # very flat triangles
+        if holds_at_bottom and bottom > K_FLOOR:
+            bottom /= 100.0
+        elif not agrees and top < K_CEILING:
+            top *= 100.0
+        else:
             break
-        top *= 100.0
     results = {}
     for which, holds in props.items():
         change = np.flatnonzero(holds[:-1] != holds[1:])
@@ -474,7 +482,7 @@ def thresholds(triangle: PinnedTriangle, K_min: float = K_MIN, K_max: float = K_
         results[which] = (threshold, intervals)
     return Thresholds(
         results["unique"][0], results["safe"][0], results["unique"][1], results["safe"][1],
-        (float(K_min), float(grid[-1])), bool(agrees),
+        (float(grid[0]), float(grid[-1])), bool(agrees),
     )
 
 
@@ -561,13 +569,17 @@ def certify(formation: Formation, K: float | None = None) -> Certificate:
     """Thresholds, equilibria at K (the config's unless given) and cross-checks, per triangle."""
     K = formation.config.K if K is None else float(K)
     certificate = Certificate(K)
-    cache: dict[tuple, Thresholds] = {}
+    shapes: dict[tuple, Thresholds] = {}  # thresholds depend on the shape only
+    checks: dict[tuple, dict] = {}  # the cross-check also on the size
     for triangle in pinned_triangles(formation):
         key = tuple(np.round(triangle.shape, 12))
-        if key not in cache:
-            cache[key] = thresholds(triangle)
+        if key not in shapes:
+            shapes[key] = thresholds(triangle)
+        sized = key + (round(triangle.half_base, 12),)
+        if sized not in checks:
+            checks[sized] = cross_check(triangle, K)
         certificate.triangles.append(TriangleReport(
-            triangle, cache[key], K, equilibria(triangle, K), cross_check(triangle, K),
+            triangle, shapes[key], K, equilibria(triangle, K), checks[sized],
         ))
     return certificate
 
