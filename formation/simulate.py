@@ -27,6 +27,8 @@ error-controlled step size *per sample*:
   safety factor 0.9 and step ratios clipped to [0.2, 10] (no growth after a rejection).
 - Convergence is checked on a time grid (`times`), with states in between steps
   taken from the dense output, so the grid does not constrain the step size.
+  With a speed limit `v_max` the law has kinks (where saturation starts or stops)
+  that spoil the interpolation, so then steps end exactly on the grid times instead.
 
 Pure numpy; the law itself is `formation.law.BatchLaw`.
 """
@@ -154,6 +156,10 @@ class _Run:
     def __init__(self, formation, law, p0, grid, record, rtol, atol, tol):
         self.formation, self.law, self.grid = formation, law, grid
         self.rtol, self.atol, self.tol = rtol, atol, tol
+        # With v_max the law is only Lipschitz where saturation switches, and the dense
+        # output between step ends loses its order there (errors ~1e-4 d were seen);
+        # the step ends stay error-controlled, so then every grid time is a step end.
+        self.land_on_grid = law.v_max is not None
         self.t_end = float(grid[-1])
         B, n = p0.shape[0], formation.n
         self.B = B
@@ -233,9 +239,13 @@ class _Run:
         )
 
     def _step(self) -> None:
-        remaining = self.t_end - self.t
-        running = remaining > 0  # finished samples idle (h = 0) until they are retired
-        last = self.h >= remaining * (1 - 1e-12)
+        running = self.t < self.t_end  # finished samples idle (h = 0) until they are retired
+        if self.land_on_grid:
+            stop = self.grid[np.minimum(self.next_grid, len(self.grid) - 1)]
+        else:
+            stop = self.t_end
+        remaining = stop - self.t
+        last = self.h >= remaining * (1 - 1e-12)  # this step ends exactly at `stop`
         h = np.where(last, remaining, self.h)
         k, y = self.k, self.y
         for s in range(1, 6):
@@ -252,7 +262,7 @@ class _Run:
         error = np.where(np.isfinite(error), error, np.inf)
         accepted = error <= 1.0
 
-        t_new = np.where(last, self.t_end, self.t + h)
+        t_new = np.where(last, stop, self.t + h)
         self._output(accepted, h, t_new, x_new)
 
         mask = accepted[None, None, :]
@@ -273,7 +283,8 @@ class _Run:
             FAC_MIN,
         )
         factor = np.clip(factor, FAC_MIN, np.where(accepted, FAC_MAX, 1.0))
-        self.h = h * factor
+        # a step shortened to land on `stop` does not shrink the next one
+        self.h = np.where(last & accepted, np.maximum(self.h, h * factor), h * factor)
         self.fac_old = np.where(accepted, np.maximum(error, 1e-4), self.fac_old)
 
         done = self.t >= self.t_end

@@ -1,0 +1,25 @@
+"""`swarm bench`: every benchmark by name.
+
+BENCHMARKS maps a name (`swarm bench --only NAME`) to a function that measures and
+returns a dict of JSON-ready results; `swarm bench --json` prints all of them merged
+into one object, so each benchmark's keys must be its own (e.g.
+`offline_agent_steps_per_s`). Entries import their module only when run.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Callable
+
+
+def _lazy(module: str, function: str = "run") -> Callable[[], dict]:
+    def run() -> dict:
+        return getattr(importlib.import_module(module), function)()
+
+    run.__doc__ = f"{module}.{function}"
+    return run
+
+
+BENCHMARKS: dict[str, Callable[[], dict]] = {
+    "offline": _lazy("tools.bench.offline"),
+}
