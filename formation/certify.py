@@ -434,56 +434,105 @@ def _intervals(grid, holds, crossings, top_inf):
     """Intervals of the grid where `holds`, with refined ends."""
     out = []
     start = grid[0] if holds[0] else None
-    for g in range(len(grid) - 1):
-        if holds[g] != holds[g + 1]:
-            if holds[g + 1]:
-                start = crossings[g]
-            else:
-                out.append((float(start), float(crossings[g])))
-                start = None
+    for g in np.flatnonzero(holds[:-1] != holds[1:]):
+        if holds[g + 1]:
+            start = crossings[g]
+        else:
+            out.append((float(start), float(crossings[g])))
+            start = None
     if start is not None:
         out.append((float(start), np.inf if top_inf else float(grid[-1])))
     return out
 
 
+def _log_grid(bottom: float, top: float, per_decade: int) -> np.ndarray:
+    return np.logspace(np.log10(bottom), np.log10(top), int(np.ceil(np.log10(top / bottom) * per_decade)) + 1)
+
+
+def _scan(shapes: np.ndarray, grid: np.ndarray, names) -> dict[str, np.ndarray]:
+    """Both properties (M, G) for M shapes (M, 3) over one grid of K."""
+    out = {"unique": np.zeros((len(shapes), grid.size), dtype=bool)}
+    out["safe"] = np.zeros_like(out["unique"])
+    chunk = max(1, 50_000 // grid.size)
+    for start in range(0, len(shapes), chunk):
+        part = shapes[start:start + chunk]
+        batch = _solve(part[:, 0, None], part[:, 1, None], part[:, 2, None], grid[None, :])
+        found = batch.correct.any(axis=1).reshape(len(part), grid.size)
+        if not found.all():
+            lost = start + int(np.flatnonzero(~found.all(axis=1))[0])
+            raise SolverError(f"triangle {names[lost]}: the solver lost the correct point")
+        out["unique"][start:start + chunk] = batch.unique.reshape(len(part), grid.size)
+        out["safe"][start:start + chunk] = batch.safe.reshape(len(part), grid.size)
+    return out
+
+
+def _agrees(props: dict, limit, index: int = -1) -> bool:
+    return limit is not None and props["unique"][index] == limit[0] and props["safe"][index] == limit[1]
+
+
 def thresholds(triangle: PinnedTriangle, K_min: float = K_MIN, K_max: float = K_MAX,
                per_decade: int = PER_DECADE) -> Thresholds:
     """K_unique and K_safe of one triangle, with every interval where each property holds."""
-    shape = triangle.shape
-    limit = _limit_property(*shape)
-    top, bottom = K_max, K_min
-    while True:
-        decades = np.log10(top / bottom)
-        grid = np.logspace(np.log10(bottom), np.log10(top), int(np.ceil(decades * per_decade)) + 1)
-        batch = _solve(*shape, grid)
-        if not batch.correct.any(axis=1).all():
-            raise SolverError(f"triangle {triangle.triangle}: the solver lost the correct point")
-        props = {"unique": batch.unique, "safe": batch.safe}
-        agrees = limit is not None and props["unique"][-1] == limit[0] and props["safe"][-1] == limit[1]
-        holds_at_bottom = props["unique"][0] or props["safe"][0]  # very flat triangles
-        if holds_at_bottom and bottom > K_FLOOR:
-            bottom /= 100.0
-        elif not agrees and top < K_CEILING:
-            top *= 100.0
-        else:
-            break
-    results = {}
-    for which, holds in props.items():
-        change = np.flatnonzero(holds[:-1] != holds[1:])
-        crossings = np.full(len(grid) - 1, np.nan)
-        if change.size:
-            crossings[change] = _bisect(shape, grid[change], grid[change + 1], holds[change + 1], which)
-        top_inf = bool(holds[-1]) and agrees
-        intervals = _intervals(grid, holds, crossings, top_inf)
-        if intervals and np.isinf(intervals[-1][1]):
-            threshold = intervals[-1][0]
-        else:
-            threshold = np.inf
-        results[which] = (threshold, intervals)
-    return Thresholds(
-        results["unique"][0], results["safe"][0], results["unique"][1], results["safe"][1],
-        (float(grid[0]), float(grid[-1])), bool(agrees),
-    )
+    return thresholds_many([triangle], K_min, K_max, per_decade)[0]
+
+
+def thresholds_many(triangles: list[PinnedTriangle], K_min: float = K_MIN, K_max: float = K_MAX,
+                    per_decade: int = PER_DECADE) -> list[Thresholds]:
+    """`thresholds` for many triangles at once (one batched scan and bisection)."""
+    shapes = np.array([t.shape for t in triangles], dtype=float).reshape(-1, 3)
+    names = [t.triangle for t in triangles]
+    limits = [_limit_property(*shape) for shape in shapes]
+    grid = _log_grid(K_min, K_max, per_decade)
+    scanned = _scan(shapes, grid, names)
+    grids, props, agrees = [], [], []
+    for m, limit in enumerate(limits):
+        mine = {which: holds[m] for which, holds in scanned.items()}
+        top, bottom = K_max, K_min
+        mine_grid = grid
+        while True:  # rare: a property holds at the bottom, or the top is not yet the limit
+            agree = _agrees(mine, limit)
+            if (mine["unique"][0] or mine["safe"][0]) and bottom > K_FLOOR:
+                bottom /= 100.0
+            elif not agree and top < K_CEILING:
+                top *= 100.0
+            else:
+                break
+            mine_grid = _log_grid(bottom, top, per_decade)
+            mine = {which: holds[0] for which, holds in _scan(shapes[m:m + 1], mine_grid, names[m:m + 1]).items()}
+        grids.append(mine_grid)
+        props.append(mine)
+        agrees.append(agree)
+
+    crossings = [{which: np.full(len(g) - 1, np.nan) for which in ("unique", "safe")} for g in grids]
+    for which in ("unique", "safe"):
+        owner, cell = [], []
+        for m, mine in enumerate(props):
+            change = np.flatnonzero(mine[which][:-1] != mine[which][1:])
+            owner += [m] * change.size
+            cell += list(change)
+        if not owner:
+            continue
+        owner, cell = np.array(owner), np.array(cell)
+        lo = np.array([grids[m][g] for m, g in zip(owner, cell)])
+        hi = np.array([grids[m][g + 1] for m, g in zip(owner, cell)])
+        holds_at_hi = np.array([props[m][which][g + 1] for m, g in zip(owner, cell)])
+        refined = _bisect(tuple(shapes[owner].T), lo, hi, holds_at_hi, which)
+        for m, g, k in zip(owner, cell, refined):
+            crossings[m][which][g] = k
+
+    results = []
+    for m in range(len(shapes)):
+        found = {}
+        for which in ("unique", "safe"):
+            holds = props[m][which]
+            intervals = _intervals(grids[m], holds, crossings[m][which], bool(holds[-1]) and agrees[m])
+            threshold = intervals[-1][0] if intervals and np.isinf(intervals[-1][1]) else np.inf
+            found[which] = (threshold, intervals)
+        results.append(Thresholds(
+            found["unique"][0], found["safe"][0], found["unique"][1], found["safe"][1],
+            (float(grids[m][0]), float(grids[m][-1])), bool(agrees[m]),
+        ))
+    return results
 
 
 # --------------------------------------------------------------------------- a formation
@@ -569,17 +618,19 @@ def certify(formation: Formation, K: float | None = None) -> Certificate:
     """Thresholds, equilibria at K (the config's unless given) and cross-checks, per triangle."""
     K = formation.config.K if K is None else float(K)
     certificate = Certificate(K)
-    shapes: dict[tuple, Thresholds] = {}  # thresholds depend on the shape only
+    triangles = pinned_triangles(formation)
+    shapes: dict[tuple, PinnedTriangle] = {}  # thresholds depend on the shape only
+    for triangle in triangles:
+        shapes.setdefault(tuple(np.round(triangle.shape, 12)), triangle)
+    by_shape = dict(zip(shapes, thresholds_many(list(shapes.values()))))
     checks: dict[tuple, dict] = {}  # the cross-check also on the size
-    for triangle in pinned_triangles(formation):
+    for triangle in triangles:
         key = tuple(np.round(triangle.shape, 12))
-        if key not in shapes:
-            shapes[key] = thresholds(triangle)
         sized = key + (round(triangle.half_base, 12),)
         if sized not in checks:
             checks[sized] = cross_check(triangle, K)
         certificate.triangles.append(TriangleReport(
-            triangle, shapes[key], K, equilibria(triangle, K), checks[sized],
+            triangle, by_shape[key], K, equilibria(triangle, K), checks[sized],
         ))
     return certificate
 

@@ -167,3 +167,10 @@ def test_the_shape_map_agrees_with_the_per_triangle_thresholds():
 def test_a_clockwise_apex_is_refused():
     with pytest.raises(ValueError):
         PinnedTriangle.from_apex(0.0, -1.0)
+
+
+def test_thresholds_of_many_triangles_at_once_equal_those_one_at_a_time():
+    from formation.certify import thresholds_many
+
+    triangles = [PinnedTriangle.from_apex(x, y) for x, y in ((0.0, SQRT3), (3.5, 1.0), (1.8, 0.6), (0.3, 0.01))]
+    assert thresholds_many(triangles) == [thresholds(t) for t in triangles]
