@@ -166,40 +166,36 @@ class BatchLaw:
         self.kappa = float(law.kappa)
         self.v_max = None if law.v_max is None else float(law.v_max)
         self._r = np.empty((2, 2, *shape))  # coordinate, parent (i, j), agent, sample
-        self._e = np.empty((2, *shape))
-        self._t2 = np.empty((2, *shape))
+        self._rr = np.empty((2, 2, *shape))
+        self._e = np.empty((2, *shape))  # parent, agent, sample
+        self._w = np.empty((2, *shape))  # coordinate, agent, sample
         self._c = np.empty(shape)
         self._t = np.empty(shape)
         self._speed = np.empty((law.n, samples))
 
     def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write the velocities for state `x` (2, n, B) into `out` (same shape)."""
-        r, e, t2, c, t = self._r, self._e, self._t2, self._c, self._t
-        rx, ry = r  # each (2, m, B): parent i, parent j
-        np.take(x, self.parents, axis=1, out=r)
-        np.subtract(rx, x[0, None, 2:], out=rx)  # r_i, r_j = p_parent - p_k
-        np.subtract(ry, x[1, None, 2:], out=ry)
-        np.multiply(rx, rx, out=e)
-        np.multiply(ry, ry, out=t2)
-        np.add(e, t2, out=e)
-        np.subtract(e, self.tri_d2, out=e)  # |r|^2 - d^2 for both parents
-        np.multiply(rx[0], ry[1], out=c)
-        np.multiply(ry[0], rx[1], out=t)
+        r, rr, e, w, c, t = self._r, self._rr, self._e, self._w, self._c, self._t
+        # r[:, 0] = r_i and r[:, 1] = r_j, both coordinates; mode="clip" skips take's
+        # output buffering (the indices are valid by construction)
+        np.take(x, self.parents, axis=1, out=r, mode="clip")
+        np.subtract(r, x[:, None, 2:], out=r)
+        np.multiply(r, r, out=rr)
+        np.add(rr[0], rr[1], out=e)
+        np.subtract(e, self.tri_d2, out=e)  # e_p = |r_p|^2 - d_kp^2
+        np.multiply(r[0, 0], r[1, 1], out=c)
+        np.multiply(r[1, 0], r[0, 1], out=t)
         np.subtract(c, t, out=c)  # r_i x r_j = 2 Z
         np.multiply(c, 0.5 * self.half_k, out=c)
         np.subtract(c, self.k_area, out=c)  # c = K/2 (Z - Z*)
-        ux, uy = out[0, 2:], out[1, 2:]
-        # u = e_i r_i + e_j r_j - c J (r_j - r_i),  -J (w_x, w_y) = (w_y, -w_x)
-        np.multiply(e, rx, out=t2)
-        np.add(t2[0], t2[1], out=ux)
-        np.subtract(ry[1], ry[0], out=t)
-        np.multiply(t, c, out=t)
-        np.add(ux, t, out=ux)
-        np.multiply(e, ry, out=t2)
-        np.add(t2[0], t2[1], out=uy)
-        np.subtract(rx[1], rx[0], out=t)
-        np.multiply(t, c, out=t)
-        np.subtract(uy, t, out=uy)
+        # u = e_i r_i + e_j r_j - c J w,  w = r_j - r_i,  -J (w_x, w_y) = (w_y, -w_x)
+        u = out[:, 2:]
+        np.multiply(r, e, out=rr)
+        np.add(rr[:, 0], rr[:, 1], out=u)
+        np.subtract(r[:, 1], r[:, 0], out=w)
+        np.multiply(w, c, out=w)
+        np.add(u[0], w[1], out=u[0])
+        np.subtract(u[1], w[0], out=u[1])
 
         out[:, 0] = 0.0  # the leader
         d = out[:, 1]  # the distance agent: u = (|r|^2 - d^2) r

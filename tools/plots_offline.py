@@ -22,23 +22,26 @@ def _pyplot():
 
 def draw_formation(ax, formation, p: np.ndarray, title: str = "", labels: bool = True) -> None:
     """One formation: cliques shaded by orientation, control edges solid, extra
-    edges dashed, agents numbered."""
-    from matplotlib.patches import Polygon
+    edges dashed, agents numbered. Collections, so 10,000 agents draw quickly."""
+    from matplotlib.collections import LineCollection, PolyCollection
 
     from formation.metrics import clique_areas
 
     areas = clique_areas(formation, p)
-    for (a, b, c), area in zip(formation.cliques, areas):
-        corners = p[[a - 1, b - 1, c - 1]]
-        ax.add_patch(Polygon(corners, closed=True, facecolor=RIGHT if area > 0 else FLIPPED, alpha=0.25, lw=0))
-    for a, b in formation.control_edges:
-        ax.plot(*p[[a - 1, b - 1]].T, color="0.25", lw=1.0, zorder=2)
-    for a, b in formation.extra_edges:
-        ax.plot(*p[[a - 1, b - 1]].T, color="0.45", lw=1.0, ls="--", zorder=2)
-    ax.scatter(*p.T, s=120 if labels else 8, color="white", edgecolor="black", zorder=3, lw=1.0)
+    colours = np.where(areas > 0, RIGHT, FLIPPED)
+    ax.add_collection(PolyCollection(p[formation.clique_index], facecolors=colours, alpha=0.25, linewidths=0))
+    control = np.array(formation.control_edges) - 1
+    ax.add_collection(LineCollection(p[control], colors="0.25", linewidths=1.0 if labels else 0.4, zorder=2))
+    if formation.extra_edges:
+        extra = np.array(formation.extra_edges) - 1
+        ax.add_collection(LineCollection(p[extra], colors="0.45", linewidths=1.0 if labels else 0.4,
+                                         linestyles="--", zorder=2))  # fmt: skip
+    ax.scatter(*p.T, s=120 if labels else 4, color="white" if labels else "black", edgecolor="black",
+               zorder=3, lw=1.0 if labels else 0)  # fmt: skip
     if labels:
         for agent, (x, y) in zip(formation.ids, p):
             ax.annotate(str(agent), (x, y), ha="center", va="center", fontsize=7, zorder=4)
+    ax.autoscale_view()
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title, fontsize=10)
     ax.grid(True, lw=0.3, alpha=0.5)
