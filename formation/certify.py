@@ -58,7 +58,6 @@ CORRECT_TOL = 1e-6
 KINDS = ("stable", "saddle", "unstable", "degenerate")
 
 
-
 class SolverError(RuntimeError):
     """The numerics failed a self-check (e.g. lost the correct point); never silently ignored."""
 
@@ -333,7 +332,8 @@ def bound_radius(triangle: PinnedTriangle, K: float) -> float:
 
     At an equilibrium 0 = x f + y g = 2 r^4 + A x^2 + C0 y^2 - B x + K (y^2 - y* y) with
     C0 = C - K. With m = min(A, C0): A x^2 + C0 y^2 >= m r^2 and -B x >= -|B| r, and either
-    K (y^2 - y* y) >= -K y*^2 / 4, or >= -K y* r. So r is at most the positive root of
+    K (y^2 - y* y) >= -K y*^2 / 4, or >= -K y* r (y* > 0: the target area is positive).
+    So r is at most the positive root of
     2 r^4 + m r^2 - |B| r - K y*^2 / 4 and of 2 r^3 + m r - |B| - K y*.
     """
     s, delta, ystar = triangle.shape
@@ -397,8 +397,11 @@ def _limit_property(s, delta, ystar):
 
 @dataclass(frozen=True)
 class Thresholds:
-    K_unique: float  # inf when no K makes the correct point the only equilibrium
-    K_safe: float  # inf when no K makes it the only stable one
+    """Where each property holds over K. A threshold is the lower end of the interval that
+    reaches infinity; inf when there is none (e.g. a window of safe gains only)."""
+
+    K_unique: float  # above it the correct point is the only equilibrium
+    K_safe: float  # above it the correct point is the only stable equilibrium
     unique_intervals: list[tuple[float, float]]  # where the property holds
     safe_intervals: list[tuple[float, float]]
     K_range: tuple[float, float]  # the scanned grid; inf above it comes from the limit
@@ -650,16 +653,9 @@ def threshold_map(apex_x: np.ndarray, apex_y: np.ndarray, K_min: float = K_MIN, 
     x, y = X.ravel(), Y.ravel()
     s = 2 * x * x + 2 * y * y + 2.0
     delta = 4.0 * x
-    grid = np.logspace(np.log10(K_min), np.log10(K_max), int(np.ceil(np.log10(K_max / K_min) * per_decade)) + 1)
-    unique = np.zeros((x.size, grid.size), dtype=bool)
-    safe = np.zeros_like(unique)
-    chunk = max(1, 40000 // grid.size)
-    for start in range(0, x.size, chunk):
-        sl = slice(start, start + chunk)
-        batch = _solve(s[sl, None], delta[sl, None], y[sl, None], grid[None, :])
-        n = batch.valid.shape[0] // grid.size
-        unique[sl] = batch.unique.reshape(n, grid.size)
-        safe[sl] = batch.safe.reshape(n, grid.size)
+    grid = _log_grid(K_min, K_max, per_decade)
+    scanned = _scan(np.stack([s, delta, y], axis=1), grid, [f"apex ({a:g}, {b:g})" for a, b in zip(x, y)])
+    unique, safe = scanned["unique"], scanned["safe"]
     limits = [_limit_property(*v) for v in zip(s, delta, y)]
     out = []
     for col, holds in enumerate((unique, safe)):
