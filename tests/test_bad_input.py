@@ -70,3 +70,42 @@ def test_a_missing_config_file_is_one_line(tmp_path):
 def test_a_usage_error_is_one_line_and_exit_1(args, expected):
     (line,) = error_lines(invoke(*args))
     assert line.startswith(expected), line
+
+
+# -- damaged recordings ------------------------------------------------------
+
+
+def damaged_recordings(tmp_path: Path) -> dict[str, Path]:
+    from recording_helpers import record_synthetic_run
+
+    good = tmp_path / "good.mcap"
+    record_synthetic_run(good, seconds=1.0)
+    data = good.read_bytes()
+    cases = {
+        "empty": b"",
+        "not mcap": b"hello, I am a text file\n",
+        "magic only": data[:8],
+        "cut in the middle": data[: len(data) // 2],
+        "garbage in the middle": data[: 2 * len(data) // 3] + bytes(range(256)) * 8 + data[2 * len(data) // 3 + 2048 :],
+    }
+    paths = {}
+    for name, content in cases.items():
+        path = tmp_path / (name.replace(" ", "_") + ".mcap")
+        path.write_bytes(content)
+        paths[name] = path
+    return paths
+
+
+@pytest.mark.parametrize("verb", ["analyze", "plot"])
+def test_a_damaged_recording_gives_a_clear_message_and_never_a_traceback(tmp_path, verb):
+    for name, path in damaged_recordings(tmp_path).items():
+        args = [verb, path] + (["-o", tmp_path / "out.png"] if verb == "plot" else [])
+        result = invoke(*args)
+        assert "Traceback" not in result.output, (name, result.output)
+        assert result.exception is None or isinstance(result.exception, SystemExit), (name, result.exception)
+        if result.exit_code == 1:  # unreadable: exactly one error line naming the file
+            lines = [line for line in result.output.strip().splitlines() if line.startswith("error: ")]
+            assert len(lines) == 1 and str(path) in lines[0], (name, result.output)
+        else:  # readable up to the damage: it says the recording is incomplete
+            assert result.exit_code in (0, 3), (name, result.output)
+            assert "incomplete" in result.output or "truncated" in result.output, (name, result.output)
