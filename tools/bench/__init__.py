@@ -22,4 +22,5 @@ def _lazy(module: str, function: str = "run") -> Callable[[], dict]:
 
 BENCHMARKS: dict[str, Callable[[], dict]] = {
     "offline": _lazy("tools.bench.offline"),
+    "mcap": _lazy("tools.bench.mcap"),
 }

@@ -1,18 +1,21 @@
 """Benchmark `mcap_us_per_msg`: the recorder's cost per recorded message.
 
 The workload is one run of the paper's formation (10 agents) at its configured
-rates, as the bridge records it: a `/state` per plant step (200 Hz), a sense and
-a cmd per agent per control tick (50 Hz), a status per agent per second, the
-scene at 10 Hz, and `maybe_flush` every plant step. The records are built before
+rates, as the bridge records it: per control tick (50 Hz) a `/state` and a
+sense and a cmd per agent, a status per agent per second, the scene at 10 Hz,
+and `maybe_flush` after every `/state`. `value` records sense and cmd from their wire
+bytes (`sense_raw`/`cmd_raw`, as the bridge does); `with_dict_sense_cmd_us_per_msg`
+through `sense`/`cmd` with dicts. The records are built before
 the clock starts, so only the recorder is timed: JSON encoding, framing, chunk
 compression and writing.
 
-Baselines measured in the same run, on the same records:
+Times are CPU time of this process, best of 3. Baselines measured in the same
+run, on the same records:
 - `json_dumps_us_per_msg`: `json.dumps` alone, the floor for any JSON recording;
 - `mcap_writer_us_per_msg`: the `mcap` package's own `Writer` storing the same
   bytes (framing only), against ours (`framing_us_per_msg`).
 
-    python -m tools.bench.mcap [--quick]
+    swarm bench --only mcap        (or: python -m tools.bench.mcap [--quick])
 """
 
 from __future__ import annotations
@@ -26,6 +29,10 @@ from pathlib import Path
 import numpy as np
 
 GOAL_US = 5.0
+
+# CPU time of this process: what recording costs the bridge, whatever else the
+# (shared) machine is doing; wall time under load says more about the neighbours.
+_clock = time.process_time
 
 
 def _workload(seconds: float, seed: int = 0):
@@ -45,9 +52,9 @@ def _workload(seconds: float, seed: int = 0):
     work = []
     for step in range(int(round(seconds * config.plant_hz))):
         t = step * dt
-        work.append(("state", (t, p.copy())))
-        work.append(("scene", (t, p.copy())))
-        if step % per_tick == 0:
+        if step % per_tick == 0:  # the bridge samples /state (and offers a scene) per control tick
+            work.append(("state", (t, p.copy())))
+            work.append(("scene", (t, p.copy())))
             seq = step // per_tick
             for agent in formation.ids:
                 rel = {str(b): (p[b - 1] - p[agent - 1] + rng.normal(0, 1e-3, 2)).tolist()
@@ -100,14 +107,14 @@ def _record(formation, work, path: Path, only: str | None = None) -> tuple[float
     }
     chosen = [(calls[kind], kind == "state", args) for kind, args in work if only in (None, kind)]
     monotonic = time.monotonic
-    start = time.perf_counter()  # registering channels at start is not per message
-    for call, plant_step, args in chosen:
+    start = _clock()  # registering channels at start is not per message
+    for call, flush_after, args in chosen:
         call(*args)
-        if plant_step:  # the bridge offers a flush once per plant step
+        if flush_after:  # the bridge offers a flush at least once per control tick
             rec.maybe_flush(monotonic())
-    recording = time.perf_counter() - start
+    recording = _clock() - start
     rec.close({"converged": False})
-    return recording, time.perf_counter() - start, rec.message_count
+    return recording, _clock() - start, rec.message_count
 
 
 def _encoded(work) -> list[tuple[int, bytes]]:
@@ -135,7 +142,7 @@ def _encoded(work) -> list[tuple[int, bytes]]:
 def _framing_ours(encoded, path: Path, compression: str, chunk_size: int) -> float:
     from sim_bridge.mcap_writer import ChunkedMcapWriter
 
-    start = time.perf_counter()
+    start = _clock()
     writer = ChunkedMcapWriter(path, chunk_size=chunk_size, compression=compression)
     schema = writer.register_schema("s", "jsonschema", b"{}")
     for channel in range(1, 5):
@@ -143,13 +150,13 @@ def _framing_ours(encoded, path: Path, compression: str, chunk_size: int) -> flo
     for k, (channel, data) in enumerate(encoded):
         writer.add_message(channel, k * 1000, data, k)
     writer.finish()
-    return time.perf_counter() - start
+    return _clock() - start
 
 
 def _framing_mcap_library(encoded, path: Path, chunk_size: int) -> float:
     from mcap.writer import CompressionType, Writer
 
-    start = time.perf_counter()
+    start = _clock()
     with open(path, "wb") as handle:
         writer = Writer(handle, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         writer.start()
@@ -159,22 +166,26 @@ def _framing_mcap_library(encoded, path: Path, chunk_size: int) -> float:
         for k, (channel, data) in enumerate(encoded):
             writer.add_message(channel, k * 1000, data, k)
         writer.finish()
-    return time.perf_counter() - start
+    return _clock() - start
 
 
 def _json_dumps(work) -> tuple[float, int]:
     bodies = [args[1] if kind in ("sense", "cmd") else args[0] for kind, args in work
               if kind in ("sense", "cmd", "status")]
     states = [args for kind, args in work if kind == "state"]
-    start = time.perf_counter()
+    start = _clock()
     for t, p in states:
         json.dumps({"t": t, "positions": {str(a): xy for a, xy in enumerate(p.tolist(), 1)}})
     for body in bodies:
         json.dumps(body)
-    return time.perf_counter() - start, len(bodies) + len(states)
+    return _clock() - start, len(bodies) + len(states)
 
 
 def run(quick: bool = False) -> dict:
+    return {"mcap_us_per_msg": measure(quick)}
+
+
+def measure(quick: bool = False) -> dict:
     from sim_bridge.recorder import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION
 
     seconds = 2.0 if quick else 10.0
@@ -209,20 +220,21 @@ def run(quick: bool = False) -> dict:
                                               "bytes_per_msg": round(path.stat().st_size / len(encoded), 1)}
         library = best(lambda: _framing_mcap_library(encoded, tmp / "library.mcap", DEFAULT_CHUNK_SIZE))
 
-    mean = 1e6 * total / messages
+    mean = 1e6 * raw_total / messages  # the bridge records sense/cmd from their wire bytes
     return {
-        "name": "mcap_us_per_msg",
         "value": round(mean, 3),
         "unit": "us/msg",
         "goal": GOAL_US,
         "meets_goal": mean <= GOAL_US,
         "workload": f"paper-fig1, {seconds:g} s of plant time at its config rates, {messages} messages",
         "per_topic_us_per_msg": per_topic,
-        "with_raw_sense_cmd_us_per_msg": round(1e6 * raw_total / messages, 3),
-        "recorder_cpu_share_of_realtime": round(total / seconds, 5),
+        "with_dict_sense_cmd_us_per_msg": round(1e6 * total / messages, 3),
+        "recorder_cpu_share_of_realtime": round(raw_total / seconds, 5),
         "bytes_per_msg": round(size / messages, 1),
         "compression": DEFAULT_COMPRESSION,
         "chunk_size": DEFAULT_CHUNK_SIZE,
+        "clock": "process CPU time, best of %d" % repeats,
+        "vs_json_dumps": round(mean / (1e6 * dumps / dumps_messages), 3),
         "baseline": {
             "json_dumps_us_per_msg": round(1e6 * dumps / dumps_messages, 3),
             "framing_us_per_msg": by_compression[DEFAULT_COMPRESSION or "none"]["framing_us_per_msg"],
