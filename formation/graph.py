@@ -107,10 +107,12 @@ def graph_errors(config: FormationConfig) -> list[str]:
 
     if errors:
         return errors
-    target = _target_positions(config, n)
     scale = config.d
     tri = np.array(config.triangles, dtype=np.int64) - 1
-    areas = signed_area(target[tri[:, 0]], target[tri[:, 1]], target[tri[:, 2]])
+    with np.errstate(all="ignore"):  # absurd but finite coordinates must not print warnings
+        target = _target_positions(config, n)
+        areas = signed_area(target[tri[:, 0]], target[tri[:, 1]], target[tri[:, 2]])
+        pair = _coinciding_pair(target, 1e-9 * scale)
     for t in np.flatnonzero(~(areas >= 1e-9 * scale * scale)):
         i, j, k = config.triangles[t]
         if abs(areas[t]) < 1e-9 * scale * scale:
@@ -120,7 +122,6 @@ def graph_errors(config: FormationConfig) -> list[str]:
                 f"triangles[{t}]: target triangle ({i}, {j}, {k}) is clockwise; "
                 "its signed area must be positive (swap i and j, or fix the target)"
             )
-    pair = _coinciding_pair(target, 1e-9 * scale)
     if pair is not None:
         errors.append(f"target: agents {pair[0] + 1} and {pair[1] + 1} coincide")
     return errors

@@ -120,8 +120,8 @@ def simulate(
     p0 = np.asarray(initial, dtype=float)
     if p0.ndim == 2:
         p0 = p0[None]
-    if p0.ndim != 3 or p0.shape[1:] != (formation.n, 2):
-        raise ValueError(f"initial positions must have shape (B, {formation.n}, 2), got {p0.shape}")
+    if p0.ndim != 3 or p0.shape[1:] != (formation.n, 2) or p0.shape[0] == 0:
+        raise ValueError(f"initial positions must have shape (B >= 1, {formation.n}, 2), got {p0.shape}")
     if not np.all(np.isfinite(p0)):
         raise ValueError("initial positions must be finite")
     if not (np.isfinite(t_end) and t_end > 0):

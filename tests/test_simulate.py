@@ -94,6 +94,7 @@ def test_the_step_budget_is_a_clear_error():
     "initial, t_end, message",
     [
         (np.zeros((2, 4, 2)), 1.0, "shape"),
+        (np.zeros((0, 3, 2)), 1.0, "shape"),
         (np.full((1, 3, 2), np.nan), 1.0, "finite"),
         (np.zeros((1, 3, 2)), 0.0, "t_end"),
         (np.zeros((1, 3, 2)), float("inf"), "t_end"),
