@@ -178,6 +178,7 @@ def test_the_swarm_up_command_carries_the_cells_faults_and_the_sweeps_settings(t
         (["--repeats", "0"], "error: --repeats: 0 must be >= 1"),
         (["--jobs", "0"], "error: --jobs: 0 must be >= 1"),
         (["--duration", "0"], "error: --duration: 0 must be > 0"),
+        (["--v-max", "-1"], "error: --v-max: -1 must be > 0"),
     ],
 )
 def test_bad_sweep_arguments_give_one_line_and_exit_1(tmp_path, extra, message):

@@ -43,6 +43,7 @@ def sweep(
     jobs: int = typer.Option(1, "--jobs", help="runs in parallel"),
     out: Path = typer.Option(..., "--out", help="sweep directory (resumed if it exists)"),
     jitter_ms: float = typer.Option(0.0, "--jitter-ms", help="normal jitter on every delay, ms"),
+    v_max: Optional[float] = typer.Option(None, "--v-max", help="speed saturation for every run (default: the config's)"),
     until_converged: bool = typer.Option(False, "--until-converged", help="stop each run once converged"),
     run_timeout: Optional[float] = typer.Option(None, "--run-timeout", help="s before a run is killed"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
@@ -51,6 +52,12 @@ def sweep(
     from tools import sweep as sweeps
 
     base = load_config_or_fail(config)
+    if v_max is not None:
+        if not (math.isfinite(v_max) and v_max > 0):
+            fail(f"--v-max: {v_max:g} must be > 0")
+        from formation.config import with_overrides
+
+        base = with_overrides(base, v_max=v_max)
     delays = parse_list(delay_ms, "--delay-ms")
     drops = parse_list(drop, "--drop", high=1.0)
     gains = parse_list(K, "--K", low_open=True) if K is not None else [base.K]
