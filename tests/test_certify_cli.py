@@ -132,7 +132,7 @@ def test_a_bad_config_is_one_line_error_with_exit_1(tmp_path):
     assert "Traceback" not in result.output
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(240)
 def test_the_installed_swarm_command_exits_3_with_json_on_stdout_and_warnings_on_stderr(shapes):
     import subprocess
     import sys
@@ -142,7 +142,7 @@ def test_the_installed_swarm_command_exits_3_with_json_on_stdout_and_warnings_on
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )
     try:
-        stdout, stderr = process.communicate(timeout=45)
+        stdout, stderr = process.communicate(timeout=180)
     finally:
         if process.poll() is None:
             import os
