@@ -98,7 +98,8 @@ def sweep(
                            on_interrupt=runner.kill_all)  # fmt: skip
     except KeyboardInterrupt:
         fail(f"interrupted; finished runs are kept in {out}, run the same command again to resume")
-    pictures = sweeps.heatmaps(out, rows)
+    saturation = "no speed limit" if base.v_max is None else f"v_max = {base.v_max:g}"
+    pictures = sweeps.heatmaps(out, rows, label=f"{base.name} ({saturation}, {'lockstep' if lockstep else 'wall clock'})")
     typer.echo(f"{out / 'results.json'}\n{out / 'results.csv'}")
     for picture in pictures:
         typer.echo(str(picture))

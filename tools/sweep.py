@@ -347,37 +347,49 @@ def _kill_group(pid: int, sig: int = signal.SIGKILL) -> None:
 # -- heatmaps ---------------------------------------------------------------
 
 
-def heatmaps(out: Path, rows: list[dict]) -> list[Path]:
-    """One PNG per K: success rate and median convergence time over delay x drop."""
+def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
+    """One PNG per K: success rate and median convergence time over delay x drop.
+
+    `label` (e.g. the config's name and saturation) goes into each title.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.patheffects as effects
     import matplotlib.pyplot as plt
     import numpy as np
+
+    outline = [effects.withStroke(linewidth=2.5, foreground="white")]  # readable on any colour
 
     paths = []
     for K in sorted({row["K"] for row in rows}):
         mine = [row for row in rows if row["K"] == K]
         delays = sorted({row["delay_ms"] for row in mine})
         drops = sorted({row["drop"] for row in mine})
-        success = np.full((len(delays), len(drops)), np.nan)
-        conv = np.full_like(success, np.nan)
-        for row in mine:
-            i, j = delays.index(row["delay_ms"]), drops.index(row["drop"])
-            if row["success_rate"] is not None:
-                success[i, j] = row["success_rate"]
-            if row["median_convergence_time"] is not None:
-                conv[i, j] = row["median_convergence_time"]
+        def grid_of(key):
+            data = np.full((len(delays), len(drops)), np.nan)
+            for row in mine:
+                if row[key] is not None:
+                    data[delays.index(row["delay_ms"]), drops.index(row["drop"])] = row[key]
+            return data
 
-        fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+        success, conv = grid_of("success_rate"), grid_of("median_convergence_time")
+        error = grid_of("median_final_edge_error")
+        error[error <= 0] = np.nan
+
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
         runs = max((row["runs"] + row["errors"] for row in mine), default=0)
-        fig.suptitle(f"K = {K:g}: {runs} run(s) per cell")
+        fig.suptitle(f"{label + ': ' if label else ''}K = {K:g}, {runs} run(s) per cell")
+        log = matplotlib.colors.LogNorm(vmin=max(np.nanmin(error), 1e-12), vmax=max(np.nanmax(error), 1e-11)) \
+            if np.isfinite(error).any() else None
         panels = (
-            (left, success, "success rate", "RdYlGn", 0.0, 1.0, lambda v: f"{v:.0%}"),
-            (right, conv, "median convergence time (s)", "viridis_r", None, None, lambda v: f"{v:.2g}"),
+            (axes[0], success, "success rate", "RdYlGn", dict(vmin=0.0, vmax=1.0), lambda v: f"{v:.0%}"),
+            (axes[1], conv, "median convergence time (s)", "viridis_r", {}, lambda v: f"{v:.3g}"),
+            (axes[2], error, "median final max edge error (relative)", "magma_r", dict(norm=log),
+             lambda v: f"{v:.0e}"),
         )
-        for ax, data, title, cmap, vmin, vmax, fmt in panels:
-            image = ax.imshow(np.ma.masked_invalid(data), cmap=cmap, vmin=vmin, vmax=vmax, origin="lower", aspect="auto")
+        for ax, data, title, cmap, scale, fmt in panels:
+            image = ax.imshow(np.ma.masked_invalid(data), cmap=cmap, origin="lower", aspect="auto", **scale)
             ax.set_xticks(range(len(drops)), [f"{p:g}" for p in drops])
             ax.set_yticks(range(len(delays)), [f"{d:g}" for d in delays])
             ax.set_xlabel("loss probability per message")
@@ -386,7 +398,7 @@ def heatmaps(out: Path, rows: list[dict]) -> list[Path]:
             for i in range(len(delays)):
                 for j in range(len(drops)):
                     text = fmt(data[i, j]) if np.isfinite(data[i, j]) else "-"
-                    ax.text(j, i, text, ha="center", va="center", fontsize=9)
+                    ax.text(j, i, text, ha="center", va="center", fontsize=9, path_effects=outline)
             fig.colorbar(image, ax=ax)
         path = out / f"heatmap_K{K:g}.png"
         fig.savefig(path, dpi=110)
