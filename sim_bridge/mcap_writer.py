@@ -155,6 +155,11 @@ class ChunkedMcapWriter:
         index_offsets: dict[int, int] = {}
         indexes = bytearray()
         for channel, entries in used.items():
+            times = entries[0::2]
+            if any(later < earlier for earlier, later in zip(times, times[1:])):
+                # e.g. a fault recorded at its own (earlier) time: keep the index in time order
+                pairs = sorted(zip(times, entries[1::2]), key=lambda pair: pair[0])
+                entries = [value for pair in pairs for value in pair]
             index_offsets[channel] = chunk_offset + len(chunk) + len(indexes)
             indexes += _MESSAGE_INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(entries), channel,
                                                   8 * len(entries))

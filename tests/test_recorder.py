@@ -184,3 +184,21 @@ def test_maybe_flush_writes_the_open_chunk_only_once_per_flush_interval(tmp_path
     assert run.times.tolist() == [0.0, 0.005]
     rec.close(None)
     assert read_run(path).truncated is False
+
+
+def test_messages_recorded_out_of_time_order_are_indexed_in_time_order(tmp_path):
+    path = tmp_path / "order.mcap"
+    with Recorder(path, {"run": "o"}, FORMATION) as rec:
+        for t in (0.3, 0.1, 0.2):
+            rec.fault({"t": t, "kind": "delay", "agent": 1, "direction": "cmd"}, t)
+    with open(path, "rb") as handle:
+        reader = make_reader(handle)
+        in_time_order = [json.loads(m.data)["t"] for _, _, m in reader.iter_messages(log_time_order=True)]
+        as_written = [json.loads(m.data)["t"] for _, _, m in reader.iter_messages(log_time_order=False)]
+    assert in_time_order == [0.1, 0.2, 0.3]
+    assert as_written == [0.3, 0.1, 0.2]
+    with open(path, "rb") as handle:
+        indexes = [r for r in StreamReader(handle).records if type(r).__name__ == "MessageIndex"]
+    (index,) = indexes
+    assert [log_time for log_time, _ in index.records] == [100_000_000, 200_000_000, 300_000_000]
+    assert [f["t"] for f in read_run(path).faults] == [0.3, 0.1, 0.2]  # read_run keeps file order
