@@ -227,3 +227,48 @@ def wait_for_line(path: Path, pattern: str, timeout: float, process: subprocess.
         if time.monotonic() > deadline:
             raise AssertionError(f"no line matching /{pattern}/ within {timeout} s in {path}:\n{text[-3000:]}")
         time.sleep(0.1)
+
+
+class Deployment:
+    """A compose file's services, each on its own host of a Lan, running the very commands
+    the containers run. Only names change: a service name in an endpoint becomes that
+    host's address, the mounted formation file is the local one, /data is a local folder."""
+
+    def __init__(self, lan: Lan, compose: dict, config_path: Path, data_dir: Path, swarm: str,
+                 profiles: tuple[str, ...] = ()):
+        self.lan = lan
+        self.config_path = Path(config_path)
+        self.data_dir = Path(data_dir)
+        self.swarm = swarm
+        self.services = {
+            name: spec for name, spec in compose["services"].items()
+            if set(spec.get("profiles", [])) <= set(profiles)
+        }
+        self.hosts = {name: lan.add_host(name) for name in self.services}
+        self.processes: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+
+    def argv(self, name: str) -> list[str]:
+        from tools.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR
+
+        argv = []
+        for arg in self.services[name]["command"]:
+            if arg == CONFIG_TARGET:
+                arg = str(self.config_path)
+            elif arg.startswith(RECORDINGS_DIR + "/"):
+                arg = str(self.data_dir / arg[len(RECORDINGS_DIR) + 1:])
+            else:
+                match = re.fullmatch(r"tcp/([a-z0-9-]+):(\d+)", arg)
+                if match and match.group(1) in self.hosts:
+                    arg = f"tcp/{self.hosts[match.group(1)].address}:{match.group(2)}"
+            argv.append(arg)
+        return [self.swarm if argv[0] == "swarm" else argv[0], *argv[1:]]
+
+    def start(self, name: str, log_suffix: str = "") -> subprocess.Popen:
+        log = self.data_dir / f"{name}{log_suffix}.log"
+        process = self.lan.spawn(self.hosts[name], self.argv(name), log)
+        self.processes[name], self.logs[name] = process, log
+        return process
+
+    def names(self, role: str) -> list[str]:
+        return [name for name, spec in self.services.items() if spec.get("labels", {}).get("swarm.role") == role]
