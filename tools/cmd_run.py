@@ -1,9 +1,269 @@
-"""Verbs of this group are not yet implemented."""
+"""`swarm bridge`, `swarm agent`, `swarm up`: the networked runtime (README "Running the swarm").
+
+Heavy imports (zenoh, numpy-heavy modules) stay inside the commands so that
+starting a `swarm agent` process stays cheap.
+"""
 
 from __future__ import annotations
 
+import json
+import sys
+from typing import Annotated, Optional
+
 import typer
+
+from tools.errors import fail, load_config_or_fail
+
+DEFAULT_DURATION = 10.0  # plant s, without --until-converged
+DEFAULT_CONVERGE_LIMIT = 60.0  # plant s, with --until-converged
+
+
+def _check_run(run: str) -> str:
+    from runtime.keys import check_run_id
+
+    try:
+        return check_run_id(run)
+    except ValueError as error:
+        fail(f"--run: {error}")
+
+
+def _default_run(config) -> str:
+    from runtime.keys import run_id_from_name
+
+    return run_id_from_name(config.name)
+
+
+def _with_seed(config, seed: Optional[int]):
+    if seed is None:
+        return config
+    from formation.config import with_overrides
+    from formation.errors import ConfigError
+
+    try:
+        return with_overrides(config, seed=seed)
+    except ConfigError as error:
+        fail(*error.lines)
+
+
+FaultFlags = dict  # --delay-ms, --jitter-ms, --drop, --burst, as given (None when absent)
+
+
+def _with_fault_flags(config, flags: FaultFlags):
+    """The config with the fault flags applied over its `faults:` section (see formation/faults_config.py)."""
+    from formation.faults_config import faults_from_flags
+
+    try:
+        faults = faults_from_flags(config.faults, **flags)
+    except ValueError as error:
+        fail(str(error))
+    return config if faults is config.faults else config.model_copy(update={"faults": faults})
+
+
+def _fault_args(flags: FaultFlags) -> list[str]:
+    """The fault flags again, for the bridge that `swarm up` starts."""
+    names = {"delay_ms": "--delay-ms", "jitter_ms": "--jitter-ms", "drop": "--drop", "burst": "--burst"}
+    args = []
+    for key, value in flags.items():
+        if value is not None:
+            args += [names[key], value if isinstance(value, str) else repr(float(value))]
+    return args
+
+
+def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
+    """`swarm up --misbehave 3:hang` -> {3: ("--misbehave", "hang")} (chaos tests only)."""
+    if not specs:
+        return {}
+    from agent.misbehave import check
+
+    ids = {agent for triangle in config.triangles for agent in triangle}
+    table = {}
+    for spec in specs:
+        agent, _, kind = spec.partition(":")
+        try:
+            if not agent.isdigit() or int(agent) not in ids:
+                raise ValueError(f"--misbehave: {spec!r} must be ID:KIND with an agent id of this formation")
+            table[int(agent)] = ("--misbehave", check(kind))
+        except ValueError as error:
+            fail(str(error))
+    return table
+
+
+def _positive(name: str, value: Optional[float]) -> None:
+    if value is not None and not (value > 0 and value < float("inf")):
+        fail(f"{name}: must be a positive number of seconds, got {value}")
+
+
+def _duration(duration: Optional[float], until_converged: bool) -> float:
+    _positive("--duration", duration)
+    if duration is not None:
+        return duration
+    return DEFAULT_CONVERGE_LIMIT if until_converged else DEFAULT_DURATION
+
+
+class _Reporter:
+    """Bridge events: JSON lines on stdout (for `swarm up`), or short human lines on stderr."""
+
+    def __init__(self, jsonl: bool, config_path: str):
+        self.jsonl = jsonl
+        self.config_path = config_path
+        self.broken = False
+
+    def __call__(self, event: dict) -> None:
+        if self.jsonl:
+            if self.broken:
+                return
+            try:
+                print(json.dumps(event), flush=True)
+            except (BrokenPipeError, OSError):
+                self.broken = True  # nobody listens any more; the run and its recording go on
+            return
+        kind = event.get("event")
+        say = lambda text: print(f"bridge: {text}", file=sys.stderr, flush=True)  # noqa: E731
+        if kind == "ready":
+            say(f"run {event['run']} listening on {', '.join(event['endpoints'])}")
+            say(f"start the agents with: swarm agent {self.config_path} --id N --run {event['run']} "
+                f"--connect {event['connect']}")
+        elif kind == "waiting":
+            say(f"waiting for agents ({event['alive']}/{event['n']} alive)")
+        elif kind == "progress":
+            from tools.swarm_up import progress_text
+
+            say(progress_text(event))
+        elif kind in ("joined", "died", "start", "stop"):
+            extra = {k: v for k, v in event.items() if k not in ("event", "t")}
+            say(f"{kind} at t = {event.get('t', 0):.2f} s {extra if extra else ''}".rstrip())
+
+
+def bridge_command(
+    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    listen: Annotated[Optional[list[str]], typer.Option(
+        "--listen", help="zenoh endpoint to listen on (repeatable); default tcp/127.0.0.1:<free port>")] = None,
+    run: Annotated[Optional[str], typer.Option(help="run id; keys live under swarm/<run>/ (default: config name)")] = None,
+    duration: Annotated[Optional[float], typer.Option(help="plant seconds to run (default 10; 60 with --until-converged)")] = None,
+    until_converged: Annotated[bool, typer.Option("--until-converged", help="stop once converged for 1 s")] = False,
+    record: Annotated[Optional[str], typer.Option(help="write the run to this MCAP file")] = None,
+    lockstep: Annotated[bool, typer.Option("--lockstep", help="virtual time: each tick waits for every live agent")] = False,
+    seed: Annotated[Optional[int], typer.Option(help="seed of frame rotations and faults (default: config seed)")] = None,
+    jsonl: Annotated[bool, typer.Option("--jsonl", help="events as JSON lines on stdout (used by swarm up)")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="print the verdict as JSON on stdout")] = False,
+    start_timeout: Annotated[float, typer.Option(help="s to wait for all agents before starting anyway")] = 30.0,
+    finish_grace: Annotated[float, typer.Option(help="s to wait for the agents' final statuses at the end")] = 0.0,
+    lockstep_timeout: Annotated[float, typer.Option(help="s without an answer before a lockstep agent is dead")] = 2.0,
+    delay_ms: Annotated[Optional[float], typer.Option("--delay-ms", help="delay every message by this many ms (plant time)")] = None,
+    jitter_ms: Annotated[Optional[float], typer.Option("--jitter-ms", help="normal jitter (std dev, ms) on the delay")] = None,
+    drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
+    burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
+) -> None:
+    """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
+
+    The fault flags override the config's `faults:` section for every link and direction.
+    """
+    from formation.errors import ConfigError
+    from runtime.session import TransportError
+    from sim_bridge.bridge import BridgeOptions, Limits
+    from sim_bridge.main import main
+    from tools.swarm_up import print_verdict
+
+    formation_config = _with_seed(load_config_or_fail(config), seed)
+    formation_config = _with_fault_flags(
+        formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst))
+    run_id = _check_run(run) if run else _default_run(formation_config)
+    for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
+        _positive(name, value)
+    if not (finish_grace >= 0):
+        fail(f"--finish-grace: must be >= 0, got {finish_grace}")
+    options = BridgeOptions(
+        lockstep=lockstep, start_timeout=start_timeout, finish_grace=finish_grace,
+        lockstep_timeout=lockstep_timeout,
+        limits=Limits(duration=_duration(duration, until_converged), until_converged=until_converged),
+    )
+    try:
+        verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config), listen=listen,
+                       record=record, options=options)
+    except ConfigError as error:
+        fail(*error.lines)
+    except TransportError as error:
+        fail(f"bridge: {error}")
+    except OSError as error:
+        fail(f"bridge: {error}")
+    if json_out:
+        print(json.dumps(verdict))
+    elif not jsonl:
+        print_verdict(verdict)
+    raise typer.Exit(int(verdict["exit_status"]))
+
+
+def agent_command(
+    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    agent_id: Annotated[int, typer.Option("--id", help="this agent's id (1..n)")],
+    connect: Annotated[Optional[list[str]], typer.Option(
+        "--connect", help="the bridge's zenoh endpoint (repeatable); default: transport.connect")] = None,
+    run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
+    lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
+    connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
+    misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos tests: ignore-sigterm, hang, silent")] = None,
+) -> None:
+    """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM."""
+    from formation.errors import ConfigError
+    from runtime.session import TransportError
+
+    formation_config = load_config_or_fail(config)
+    run_id = _check_run(run) if run else _default_run(formation_config)
+    _positive("--connect-timeout", connect_timeout)
+    if misbehave is not None:
+        from agent.misbehave import check
+
+        try:
+            check(misbehave)
+        except ValueError as error:
+            fail(str(error))
+    from agent.main import main
+
+    try:
+        main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
+             connect_timeout=connect_timeout, misbehave=misbehave)
+    except ConfigError as error:
+        fail(*error.lines)
+    except TransportError as error:
+        fail(f"agent {agent_id}: {error}")
+    except ValueError as error:
+        fail(str(error))
+
+
+def up_command(
+    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    duration: Annotated[Optional[float], typer.Option(help="plant seconds to run (default 10; 60 with --until-converged)")] = None,
+    until_converged: Annotated[bool, typer.Option("--until-converged", help="stop once converged for 1 s")] = False,
+    record: Annotated[Optional[str], typer.Option(help="write the run to this MCAP file")] = None,
+    lockstep: Annotated[bool, typer.Option("--lockstep", help="virtual time owned by the bridge; same seed, same run")] = False,
+    seed: Annotated[Optional[int], typer.Option(help="seed of frame rotations and faults (default: config seed)")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="print the verdict as JSON on stdout")] = False,
+    run: Annotated[Optional[str], typer.Option(help="run id (default: config name plus a random suffix)")] = None,
+    delay_ms: Annotated[Optional[float], typer.Option("--delay-ms", help="delay every message by this many ms (plant time)")] = None,
+    jitter_ms: Annotated[Optional[float], typer.Option("--jitter-ms", help="normal jitter (std dev, ms) on the delay")] = None,
+    drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
+    burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
+    misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
+) -> None:
+    """The bridge plus one `swarm agent` process per agent; verdict at the end.
+
+    The fault flags override the config's `faults:` section for every link and direction.
+    Exit status: 0 converged, 3 ran but did not converge, 1 error.
+    """
+    from tools.swarm_up import UpOptions, up
+
+    formation_config = _with_seed(load_config_or_fail(config), seed)
+    fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
+    formation_config = _with_fault_flags(formation_config, fault_flags)
+    _duration(duration, until_converged)
+    options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
+                        seed=seed, json_out=json_out, run=_check_run(run) if run else None,
+                        bridge_args=tuple(_fault_args(fault_flags)),
+                        agent_args=_misbehaving_agents(misbehave or [], formation_config))
+    raise typer.Exit(up(config, formation_config, options))
 
 
 def register(app: typer.Typer) -> None:
-    pass
+    app.command("bridge")(bridge_command)
+    app.command("agent")(agent_command)
+    app.command("up")(up_command)

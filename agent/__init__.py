@@ -1,0 +1,1 @@
+"""The agent process: its role, its loop, the local-frame law applied."""

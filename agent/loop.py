@@ -1,0 +1,41 @@
+"""Drivers that run `Agent`s: the wall-clock loop and the lockstep hook-up.
+
+Both take a list of agents so that one process can host many; each agent keeps
+its own absolute-deadline schedule.
+"""
+
+from __future__ import annotations
+
+import heapq
+import threading
+import time
+from typing import Callable, Sequence
+
+from agent.core import Agent
+from runtime.clock import sleep_until
+
+
+def run_wall(agents: Sequence[Agent], stop: threading.Event,
+             clock: Callable[[], float] = time.monotonic) -> None:
+    """Announce every agent, then tick each at its own deadlines until `stop` is set
+    (checked at least every 0.2 s)."""
+    for agent in agents:
+        agent.bus.announce()
+    queue = [(agent.schedule.next_deadline, index) for index, agent in enumerate(agents)]
+    heapq.heapify(queue)
+    while queue and not stop.is_set():
+        deadline, index = queue[0]
+        if not sleep_until(deadline, clock, stop.is_set):
+            return
+        agent = agents[index]
+        agent.tick(clock())
+        heapq.heapreplace(queue, (agent.schedule.next_deadline, index))
+
+
+def run_lockstep(agents: Sequence[Agent], stop: threading.Event) -> None:
+    """Answer the bridge's ticks (on zenoh's thread) until `stop` is set."""
+    for agent in agents:
+        agent.bus.on_tick(agent.on_tick)
+        agent.bus.announce()  # after the tick subscription: the bridge starts ticking once it sees this
+    while not stop.wait(0.2):
+        pass

@@ -1,0 +1,56 @@
+"""The `swarm agent` process: one agent on its own zenoh session (client of the bridge).
+
+A thin shell: parse nothing (the CLI does), open the session, run the `Agent`, and
+on SIGINT / SIGTERM publish a final status, undeclare, close the session and
+return within a second.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from typing import Optional
+
+from formation.config import FormationConfig
+
+
+def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[list[str]] = None,
+         lockstep: bool = False, connect_timeout: float = 30.0, misbehave: Optional[str] = None) -> None:
+    from agent.bus import ZenohAgentBus
+    from agent.core import Agent
+    from agent.loop import run_lockstep, run_wall
+    from formation.graph import Formation
+    from runtime.keys import Keys
+    from runtime.session import open_with_retry, zenoh_config
+
+    formation = Formation(config)
+    if agent_id not in formation.roles:
+        raise ValueError(f"--id {agent_id}: formation {config.name!r} has agents 1..{formation.n}")
+    keys = Keys(run)
+    zconf = zenoh_config(config.transport, "agent", connect=connect)
+
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    if misbehave:  # chaos tests only (agent/misbehave.py)
+        from agent import misbehave as chaos
+
+        chaos.prepare(misbehave)
+    try:
+        session = open_with_retry(zconf, connect_timeout, stop.is_set)
+        if session is None:
+            return
+        try:
+            bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep)
+            agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=time.monotonic())
+            try:
+                loop = lambda: (run_lockstep if lockstep else run_wall)([agent], stop)  # noqa: E731
+                chaos.run(misbehave, loop, stop, bus.announce) if misbehave else loop()
+            finally:
+                agent.publish_status(final=True)
+                bus.close()
+        finally:
+            session.close()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -1,0 +1,64 @@
+"""A fake bus behind the same interface as `ZenohAgentBus`, for unit tests of the
+agent logic without processes or a network (DESIGN section 4, after dora's testing.py).
+
+    bus = FakeAgentBus()
+    agent = Agent(formation, 3, bus)
+    bus.deliver_sense(encode_sense(0, 0.0, {1: (1.0, 0.0), 2: (0.5, 0.8)}))
+    agent.tick(agent.schedule.next_deadline)
+    bus.cmds[-1]          # the decoded Cmd it published
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+from runtime.messages import Cmd, Status, decode_cmd, decode_status
+
+
+class FakeAgentBus:
+    def __init__(self) -> None:
+        self._newest: Optional[bytes] = None
+        self.cmd_payloads: list[bytes] = []
+        self.status_payloads: list[bytes] = []
+        self._tick: Optional[Callable[[bytes], None]] = None
+        self.announced = False
+        self.closed = False
+
+    # what the network would do
+    def deliver_sense(self, payload: bytes) -> None:
+        """A measurement arrives; like a ring channel of one slot, it replaces an unread one."""
+        self._newest = payload
+
+    def deliver_tick(self, payload: bytes) -> None:
+        if self._tick is None:
+            raise RuntimeError("no tick callback registered (run_lockstep or agent.bus.on_tick)")
+        self._tick(payload)
+
+    # the AgentBus interface
+    def take_sense(self) -> Optional[bytes]:
+        payload, self._newest = self._newest, None
+        return payload
+
+    def publish_cmd(self, payload: bytes) -> None:
+        self.cmd_payloads.append(payload)
+
+    def publish_status(self, payload: bytes) -> None:
+        self.status_payloads.append(payload)
+
+    def on_tick(self, callback: Callable[[bytes], None]) -> None:
+        self._tick = callback
+
+    def announce(self) -> None:
+        self.announced = True
+
+    def close(self) -> None:
+        self.closed = True
+
+    # decoded views for assertions
+    @property
+    def cmds(self) -> list[Cmd]:
+        return [decode_cmd(p) for p in self.cmd_payloads]
+
+    @property
+    def statuses(self) -> list[Status]:
+        return [decode_status(p) for p in self.status_payloads]

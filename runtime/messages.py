@@ -1,0 +1,191 @@
+"""Wire messages: versioned JSON, validated by pydantic (DESIGN section 3).
+
+    sense   bridge -> agent  {v, seq, t, rel: {"<neighbour id>": [dx, dy]}}   agent's own frame
+    cmd     agent -> bridge  {v, seq, t, u: [ux, uy], sense_seq}               agent's own frame
+    status  agent -> any     {v, id, t, ticks, overruns, max_lateness_us, stale_ticks, malformed, ...}
+    tick    bridge -> agents {v, tick, t}                                      lockstep clock
+
+Decoding goes straight from bytes through pydantic-core (`model_validate_json`,
+about 2 us for a sense); anything malformed, non-finite, out of range or of another
+version raises `DecodeError`, which callers count and drop: a process never dies
+of someone else's message. Encoding formats the few fields by hand (a float's
+`repr` round-trips exactly, which lockstep runs rely on for bit-identical
+trajectories) and refuses non-finite or out-of-range values with `EncodeError`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Mapping, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+VERSION = 1
+MAX_ABS = 1e9  # metres or metres/second: anything larger is out of range
+MAX_TIME = 1e9  # seconds
+MAX_COUNT = 2**53  # sequence numbers and counters stay exact as JSON numbers
+
+
+class DecodeError(ValueError):
+    """A message that cannot be used. `str(error)` is one line naming the problem."""
+
+
+class EncodeError(ValueError):
+    """A message that must not be sent (non-finite or out-of-range values)."""
+
+
+Coordinate = Annotated[float, Field(ge=-MAX_ABS, le=MAX_ABS)]
+Vector = tuple[Coordinate, Coordinate]
+Count = Annotated[int, Field(ge=0, le=MAX_COUNT)]
+Seconds = Annotated[float, Field(ge=0.0, le=MAX_TIME)]
+AgentKey = Annotated[int, Field(strict=False, ge=1, le=1_000_000)]  # JSON object keys are strings
+
+
+class Wire(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class Sense(Wire):
+    v: Literal[1]
+    seq: Count
+    t: Seconds = Field(description="plant time of the measurement (s)")
+    rel: dict[AgentKey, Vector] = Field(description="neighbour id -> [dx, dy] in the agent's frame")
+
+
+class Cmd(Wire):
+    v: Literal[1]
+    seq: Count = Field(description="the agent's tick; in lockstep, the bridge's tick it answers")
+    t: Seconds = Field(description="the tick's time on the agent's clock (lockstep: plant time)")
+    u: Vector = Field(description="velocity command in the agent's frame")
+    sense_seq: Optional[Count] = Field(description="seq of the measurement it was computed from")
+
+
+class Status(Wire):
+    v: Literal[1]
+    id: AgentKey
+    t: Seconds = Field(description="the agent's clock (s since it started; lockstep: plant time)")
+    mode: Literal["wall", "lockstep"]
+    ticks: Count
+    overruns: Count = Field(description="deadlines missed and skipped (never burst)")
+    late_ticks: Count = Field(description="ticks that started later than the late threshold")
+    max_lateness_us: Annotated[float, Field(ge=0.0, le=MAX_TIME * 1e6)]
+    stale_ticks: Count = Field(description="ticks that commanded zero on a stale measurement")
+    waiting_ticks: Count = Field(description="ticks before the first measurement (nothing sent)")
+    malformed: Count = Field(description="messages dropped as malformed")
+    received: Count = Field(description="measurements accepted")
+    sent: Count = Field(description="commands published")
+    final: bool = Field(description="the last status before the agent exits")
+
+
+class Tick(Wire):
+    v: Literal[1]
+    tick: Count
+    t: Seconds
+
+
+def _decoder(model: type[Wire]):
+    validate = model.model_validate_json
+    name = model.__name__.lower()
+
+    def decode(payload: bytes | bytearray | memoryview | str):
+        try:
+            return validate(payload)
+        except ValidationError as error:
+            raise DecodeError(f"{name}: {_first_problem(error)}") from None
+        except (TypeError, ValueError, RecursionError) as error:  # not bytes at all, or too deep
+            raise DecodeError(f"{name}: {type(error).__name__}") from None
+
+    decode.__name__ = f"decode_{name}"
+    decode.__doc__ = f"bytes -> {model.__name__}, or DecodeError."
+    return decode
+
+
+def _first_problem(error: ValidationError) -> str:
+    item = error.errors(include_url=False)[0]
+    where = ".".join(str(part) for part in item["loc"])
+    more = f" (+{error.error_count() - 1} more)" if error.error_count() > 1 else ""
+    return f"{where + ': ' if where else ''}{item['msg']}{more}"
+
+
+decode_sense = _decoder(Sense)
+decode_cmd = _decoder(Cmd)
+decode_status = _decoder(Status)
+decode_tick = _decoder(Tick)
+
+
+# ---- encoding -------------------------------------------------------------------------------
+
+def _finite(value: float, limit: float, what: str) -> float:
+    value = float(value)
+    if not (-limit <= value <= limit):  # also false for NaN
+        raise EncodeError(f"{what} = {value!r} is not a finite number within +-{limit:g}")
+    return value
+
+
+def _count(value: int, what: str) -> int:
+    if not (isinstance(value, int) and 0 <= value <= MAX_COUNT):
+        raise EncodeError(f"{what} = {value!r} is not a count in [0, 2^53]")
+    return value
+
+
+def _time(value: float, what: str = "t") -> float:
+    value = float(value)
+    if not (0.0 <= value <= MAX_TIME):
+        raise EncodeError(f"{what} = {value!r} is not a time in [0, {MAX_TIME:g}] s")
+    return value
+
+
+def encode_cmd(seq: int, t: float, ux: float, uy: float, sense_seq: int | None) -> bytes:
+    ux = _finite(ux, MAX_ABS, "u[0]")
+    uy = _finite(uy, MAX_ABS, "u[1]")
+    last = "null" if sense_seq is None else str(_count(sense_seq, "sense_seq"))
+    return b'{"v":1,"seq":%d,"t":%b,"u":[%b,%b],"sense_seq":%b}' % (
+        _count(seq, "seq"), repr(_time(t)).encode(), repr(ux).encode(), repr(uy).encode(), last.encode())
+
+
+def encode_sense(seq: int, t: float, rel: Mapping[int, tuple[float, float]]) -> bytes:
+    parts = []
+    for agent, (dx, dy) in rel.items():
+        parts.append('"%d":[%r,%r]' % (agent, _finite(dx, MAX_ABS, f"rel[{agent}][0]"),
+                                         _finite(dy, MAX_ABS, f"rel[{agent}][1]")))
+    return ('{"v":1,"seq":%d,"t":%r,"rel":{%s}}' % (_count(seq, "seq"), _time(t), ",".join(parts))).encode()
+
+
+class SenseEncoder:
+    """Fast sense encoding for one agent whose neighbours never change (the bridge's hot path).
+
+    `encode(seq, t, flat)` takes `flat = [dx_1, dy_1, dx_2, dy_2, ...]` in the order of
+    `neighbours`, already known to be finite and within range (the bridge checks whole
+    arrays at once with numpy).
+    """
+
+    def __init__(self, neighbours: tuple[int, ...]):
+        self.neighbours = tuple(neighbours)
+        pairs = ",".join(f'"{a}":[%r,%r]' for a in self.neighbours)
+        self._template = '{"v":1,"seq":%d,"t":%r,"rel":{' + pairs + "}}"
+
+    def encode(self, seq: int, t: float, flat) -> bytes:
+        return (self._template % (seq, t, *flat)).encode()
+
+
+def encode_tick(tick: int, t: float) -> bytes:
+    return b'{"v":1,"tick":%d,"t":%b}' % (_count(tick, "tick"), repr(_time(t)).encode())
+
+
+def encode_status(status: Status) -> bytes:
+    return status.model_dump_json().encode()
+
+
+def vectors_in_range(values) -> bool:
+    """True if every number (a numpy array or a sequence) is finite and within +-MAX_ABS."""
+    try:
+        import numpy as np
+
+        array = np.asarray(values, dtype=float)
+        return bool(np.all(np.abs(array) <= MAX_ABS))  # NaN compares False
+    except (TypeError, ValueError):
+        return False
+
+
+def is_finite_pair(x: float, y: float) -> bool:
+    return math.isfinite(x) and math.isfinite(y)

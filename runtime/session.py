@@ -1,0 +1,179 @@
+"""The one place that turns a `TransportConfig` into a `zenoh.Config` and opens sessions.
+
+Defaults (no set-up, one machine):
+- the bridge is a zenoh peer listening on `tcp/127.0.0.1:0` (a free loopback port,
+  chosen at start; `bound_endpoints` reads back which one from the admin space);
+- agents are zenoh clients that connect to the bridge's endpoint, so every agent
+  has exactly one link (no peer mesh);
+- multicast scouting is off.
+
+Listening anywhere else must be asked for (`--listen` or `transport.listen`). A
+zenoh JSON5 file (`transport.config_file`, else the `ZENOH_CONFIG` environment
+variable) is the base: explicit endpoints override it, and our safe defaults only
+fill what the file leaves unset, so TLS, access control or custom endpoints in the
+file stay as written.
+
+Every session must be closed explicitly (`session.close()` in a `finally`); a
+process that left one open was seen hanging at exit for 40 minutes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from typing import Callable, Literal, Optional
+
+import zenoh
+
+from formation.config import TransportConfig
+from formation.errors import ConfigError
+
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+Role = Literal["bridge", "agent", "viewer"]
+
+
+class TransportError(RuntimeError):
+    """A session could not be opened; `str(error)` is one line."""
+
+
+def zenoh_error_text(error: BaseException) -> str:
+    """zenoh's messages span lines and end with a Rust source location; keep one line."""
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(error))
+    return " ".join(text.split()) or type(error).__name__
+
+
+def _base(transport: TransportConfig) -> tuple[zenoh.Config, Optional[str]]:
+    path = transport.config_file or os.environ.get("ZENOH_CONFIG") or None
+    if path is None:
+        return zenoh.Config(), None
+    if not os.path.isfile(path):
+        raise ConfigError([f"transport.config_file: {path}: zenoh config file not found"])
+    try:
+        return zenoh.Config.from_file(path), path
+    except zenoh.ZError as error:
+        raise ConfigError([f"transport.config_file: {path}: {zenoh_error_text(error)}"]) from None
+
+
+_DEFAULTS = zenoh.Config()
+
+
+def _unset(config: zenoh.Config, key: str) -> bool:
+    """True while `key` still holds zenoh's built-in default (the file did not set it)."""
+    return json.loads(config.get_json(key)) == json.loads(_DEFAULTS.get_json(key))
+
+
+def _insert(config: zenoh.Config, key: str, value, where: str) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as error:
+        raise ConfigError([f"{where}: {zenoh_error_text(error)}"]) from None
+
+
+def zenoh_config(
+    transport: TransportConfig,
+    role: Role,
+    *,
+    listen: Optional[list[str]] = None,
+    connect: Optional[list[str]] = None,
+) -> zenoh.Config:
+    """The zenoh config of one process. `listen` / `connect` (from the command line)
+    override the transport config's endpoints. Raises ConfigError (one line per problem)."""
+    config, path = _base(transport)
+    from_file = path is not None
+
+    mode = "peer" if role == "bridge" else transport.mode
+    _insert(config, "mode", mode, "transport.mode")
+
+    listen = list(listen or transport.listen)
+    connect = list(connect or transport.connect)
+    if role == "bridge":
+        if listen:
+            _insert(config, "listen/endpoints", listen, "listen")
+        elif not from_file or _unset(config, "listen/endpoints"):
+            _insert(config, "listen/endpoints", [LOOPBACK_ANY_PORT], "listen")
+        if connect:
+            _insert(config, "connect/endpoints", connect, "connect")
+        # The admin space tells us which port `:0` became (read-only by default).
+        if not from_file or _unset(config, "adminspace/enabled"):
+            _insert(config, "adminspace/enabled", True, "adminspace")
+    else:
+        if connect:
+            _insert(config, "connect/endpoints", connect, "connect")
+        elif not from_file or _unset(config, "connect/endpoints"):
+            who = "an agent" if role == "agent" else "a viewer"
+            raise ConfigError([
+                f"connect: {who} needs the bridge's endpoint: pass --connect ENDPOINT "
+                "(the bridge prints it when it starts) or set transport.connect"
+            ])
+        if mode == "peer" and (not from_file or _unset(config, "listen/endpoints")):
+            # zenoh peers listen on every interface by default; ours listen nowhere unless asked.
+            _insert(config, "listen/endpoints", listen, "listen")
+        # Once connected, come back quickly after the bridge restarts.
+        if not from_file or _unset(config, "connect/retry"):
+            _insert(config, "connect/retry",
+                    {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
+                    "connect/retry")
+
+    if not from_file or _unset(config, "scouting/multicast/enabled"):
+        _insert(config, "scouting/multicast/enabled", False, "scouting")
+    if transport.lowlatency and (not from_file or _unset(config, "transport/unicast/lowlatency")):
+        # No batching and no tx thread: the publishing thread writes the socket itself.
+        _insert(config, "transport/unicast/lowlatency", True, "transport.lowlatency")
+        _insert(config, "transport/unicast/qos/enabled", False, "transport.lowlatency")
+    return config
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as error:
+        raise TransportError(zenoh_error_text(error)) from None
+
+
+def open_with_retry(config: zenoh.Config, timeout: float,
+                    should_stop: Callable[[], bool] = lambda: False,
+                    retry_every: float = 0.1) -> Optional[zenoh.Session]:
+    """Open a client session, retrying until `timeout` s (the bridge may start later).
+
+    Each attempt fails fast, so a stop request is noticed within `retry_every` s;
+    returns None if stopped, raises TransportError when the time is up.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as error:
+            if time.monotonic() >= deadline:
+                raise TransportError(f"{zenoh_error_text(error)} (gave up after {timeout:g} s)") from None
+        end = time.monotonic() + retry_every
+        while time.monotonic() < end:
+            if should_stop():
+                return None
+            time.sleep(0.02)
+
+
+def bound_endpoints(session: zenoh.Session, timeout: float = 2.0) -> list[str]:
+    """The endpoints this (peer or router) session really listens on, ports resolved."""
+    zid = str(session.zid())
+    for kind in ("peer", "router"):
+        for reply in session.get(f"@/{zid}/{kind}", timeout=timeout):
+            if reply.ok is None:
+                continue
+            try:
+                info = json.loads(reply.ok.payload.to_string())
+            except (ValueError, UnicodeDecodeError):
+                continue
+            locators = [str(locator) for locator in info.get("locators", [])]
+            if locators:
+                return locators
+    return []
+
+
+def loopback_first(endpoints: list[str]) -> Optional[str]:
+    """The endpoint a local process should connect to: loopback if there is one."""
+    for endpoint in endpoints:
+        if "127.0.0.1" in endpoint or "[::1]" in endpoint or "localhost" in endpoint:
+            return endpoint
+    return endpoints[0] if endpoints else None

@@ -1,0 +1,1 @@
+"""The plant process: integration, simulated sensors, fault injection, MCAP recorder."""

@@ -1,0 +1,491 @@
+"""The bridge loop: plant, sensors, fault seam, watchdog, liveliness, lockstep, record.
+
+Every plant step (plant time `t = step / plant_hz`):
+
+1. take what arrived: commands (wall mode), statuses, liveliness changes;
+2. on a control tick (every `1 / rate_hz`): record `/state`, measure every agent in
+   its own frame and submit the measurements; in lockstep mode publish them, then
+   the tick, and wait until every live agent has answered;
+3. hand on whatever the fault seam says is due now (measurements are published,
+   commands rotated into the world frame and held);
+4. the watchdog zeroes commands older than `cmd_timeout`; integrate one step.
+
+Every sense and cmd message passes through one object, `sim_bridge.faults.FaultInjector`
+(`submit` / `due`, deliver-at times in plant time), so delays, losses and
+duplicates mean the same in both time modes. With no faults configured it hands
+everything on at once.
+
+Wall-clock mode keeps plant steps on an absolute-deadline schedule; lockstep mode
+runs them back to back, as fast as the agents answer.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from formation.graph import Formation
+from formation.metrics import edge_errors, is_converged
+from formation.verdict import verdict_from_states
+from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until, tick_time
+from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
+from sim_bridge.bus import BridgeBus
+from sim_bridge.faults import FaultInjector
+from sim_bridge.plant import Plant
+from sim_bridge.sensors import Sensors
+
+Report = Callable[[dict], None]
+
+
+@dataclass
+class Limits:
+    duration: float = 10.0  # plant seconds
+    until_converged: bool = False
+    hold: float = 1.0  # plant seconds the formation must stay converged before an early stop
+
+
+@dataclass
+class Ledger:
+    """The bridge's own counts for one agent."""
+
+    cmd_received: int = 0
+    cmd_malformed: int = 0
+    cmd_dropped: int = 0  # lost by the fault seam
+    cmd_delivered: int = 0  # handed to the plant
+    cmd_discarded: int = 0  # delivered but older than the held one, or for a past lockstep tick
+    sense_sent: int = 0
+    sense_dropped: int = 0
+    sense_delivered: int = 0
+    status_malformed: int = 0
+    joins: int = 0
+    deaths: int = 0
+    held_seq: int = -1
+    status: Optional[Status] = None
+
+
+@dataclass(slots=True)
+class Packet:
+    """A message in the fault seam: its payload as on the wire, and its decoded form."""
+
+    seq: int
+    payload: bytes
+    cmd: Optional[Cmd] = None
+
+
+@dataclass
+class BridgeOptions:
+    lockstep: bool = False
+    seed: Optional[int] = None  # None: the config's seed
+    lockstep_timeout: float = 2.0  # wall s without an answer before an agent is declared dead
+    start_timeout: float = 30.0  # wall s to wait for every agent before starting anyway
+    finish_grace: float = 0.0  # wall s to wait for the agents' final statuses at the end
+    progress_every: float = 0.5  # wall s between progress reports
+    state_every: float = 0.1  # wall s between ground-truth publications on `state`
+    run: str = ""
+    limits: Limits = field(default_factory=Limits)
+
+
+class Bridge:
+    def __init__(self, formation: Formation, bus: BridgeBus, options: BridgeOptions,
+                 recorder=None, report: Report = lambda event: None,
+                 clock: Callable[[], float] = time.monotonic):
+        config = formation.config
+        self.formation = formation
+        self.config = config
+        self.bus = bus
+        self.options = options
+        self.recorder = recorder
+        self.report = report
+        self.clock = clock
+        self.seed = config.seed if options.seed is None else options.seed
+        self.ids = formation.ids
+        self.plant = Plant(formation.initial_positions()[0])
+        self.sensors = Sensors(formation, self.seed)
+        self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
+        self.ledger = {a: Ledger() for a in self.ids}
+        self.alive: set[int] = set()
+        self.barrier = TickBarrier()
+
+        self.plant_dt = 1.0 / config.plant_hz
+        self.step_index = 0  # the next plant step to work on
+        self.last_tick = -1
+        self.t = 0.0
+        self.times: list[float] = []
+        self.samples: list[np.ndarray] = []
+        self.converged_since: Optional[float] = None
+        self.stopped_by: Optional[str] = None
+        self.started = False
+        self.alive_at_end: Optional[set[int]] = None
+        self.bridge_overruns = 0  # control ticks the bridge itself missed (wall mode)
+        self.exchange_s: list[float] = []  # lockstep: wall s from publishing a tick to its last answer
+        self._stop = threading.Event()
+        self._last_progress = -math.inf
+        self._last_state = -math.inf
+
+    # ---- control from outside --------------------------------------------------------------
+
+    def stop(self, reason: str = "signal") -> None:
+        """Ask the run to end (safe from a signal handler)."""
+        if self.stopped_by is None:
+            self.stopped_by = reason
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    # ---- the run ---------------------------------------------------------------------------
+
+    def run(self) -> dict:
+        """Wait for the agents, run until a limit or `stop()`, then return the verdict."""
+        self._wait_for_agents()
+        if not self.stopping:
+            self.started = True
+            self._event("start", missing=sorted(set(self.ids) - self.alive))
+            if self.options.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_wall()
+        if not self.times:  # stopped before the first tick: the start is the whole trajectory
+            self._sample(0.0)
+        self.alive_at_end = set(self.alive)  # agents leaving after this are not deaths
+        self._event("stop", reason=self.stopped_by or "signal")
+        self.report({"event": "finished", "t": self.t, "stopped_by": self.stopped_by})
+        self._await_final_statuses()
+        return self.verdict()
+
+    def _wait_for_agents(self) -> None:
+        deadline = self.clock() + self.options.start_timeout
+        last_report = -math.inf
+        while not self.stopping:
+            self._take_liveliness()
+            self._take_statuses()
+            self.bus.take_cmds()  # commands before the start are not for this plant
+            if len(self.alive) == len(self.ids):
+                return
+            now = self.clock()
+            if now >= deadline:
+                return
+            if now - last_report >= 1.0:
+                last_report = now
+                self.report({"event": "waiting", "alive": len(self.alive), "n": len(self.ids)})
+            time.sleep(0.01)
+
+    def _run_wall(self) -> None:
+        schedule = FixedRateSchedule(self.config.plant_hz, self.clock())
+        while not self.stopping:
+            if not sleep_until(schedule.next_deadline, self.clock, self._stop.is_set):
+                return
+            schedule.begin_tick(self.clock())
+            latest = schedule.index - 1  # the newest plant step whose time has come
+            skipped = latest - self.step_index
+            if skipped > 0:  # a stall: the world moved on, with the commands it held
+                self.plant.step(self.plant_dt, skipped)
+                self.step_index = latest
+            if self._plant_step():
+                return
+
+    def _run_lockstep(self) -> None:
+        while not self.stopping:
+            if self._plant_step():
+                return
+
+    def _plant_step(self) -> bool:
+        """Work on plant step `step_index`, then integrate it. True when the run is over."""
+        step = self.step_index
+        t = self.t = step / self.config.plant_hz
+        if not self.options.lockstep:
+            self._take_cmds(t)
+        self._take_statuses()
+        self._take_liveliness()
+        tick = math.floor(step * self.config.rate_hz / self.config.plant_hz + 1e-9)
+        if tick > self.last_tick:
+            if tick > self.last_tick + 1 and self.last_tick >= 0:
+                self.bridge_overruns += tick - self.last_tick - 1
+            self.last_tick = tick
+            if self._control_tick(tick, t):
+                return True
+        self._deliver(t)
+        self._watchdog(t)
+        self.plant.step(self.plant_dt)
+        self.step_index = step + 1
+        self._housekeeping(t)
+        return False
+
+    def _control_tick(self, tick: int, t: float) -> bool:
+        """Record, measure, (lockstep: exchange). True if the run ends at this tick."""
+        p = self.plant.p
+        self._sample(t)
+        if self._limit_reached(t, p):
+            return True
+        for agent, payload in self.sensors.encode_all(tick, t, p, self._sense_targets()).items():
+            self._submit_sense(agent, tick, payload, t)
+        self._deliver(t)
+        if self.options.lockstep:
+            self._lockstep_exchange(tick, t)
+            self._deliver(t)
+        return False
+
+    def _sense_targets(self):
+        # Wall mode measures everyone (an agent that is not yet seen alive may still listen);
+        # lockstep only the live ones, whose answers the tick waits for.
+        return sorted(self.alive) if self.options.lockstep else self.ids
+
+    def _limit_reached(self, t: float, p: np.ndarray) -> bool:
+        limits = self.options.limits
+        if limits.until_converged:
+            if bool(is_converged(self.formation, p)):
+                if self.converged_since is None:
+                    self.converged_since = t
+                if t - self.converged_since >= limits.hold - 1e-9:
+                    self.stop("converged")
+                    return True
+            else:
+                self.converged_since = None
+        if t >= limits.duration - 1e-9:
+            self.stop("duration")
+            return True
+        return False
+
+    # ---- lockstep ----------------------------------------------------------------------------
+
+    def _lockstep_exchange(self, tick: int, t: float) -> None:
+        began = self.clock()
+        self.barrier.open(tick, self.alive, began)
+        self.bus.publish_tick(encode_tick(tick, t))
+        answers: dict[int, Packet] = {}
+        while not self.barrier.complete and not self.stopping:
+            item = self.bus.wait_cmd(0.05)
+            self._take_liveliness()
+            if item is None:
+                if self.barrier.timed_out(self.clock(), self.options.lockstep_timeout):
+                    for agent in sorted(self.barrier.missing):
+                        self._died(agent, t, "no answer")
+                    break
+                continue
+            agent, payload = item
+            packet = self._decode_cmd(agent, payload, t)
+            if packet is None:
+                continue
+            if self.barrier.answer(agent, packet.cmd.seq):
+                answers[agent] = packet
+                if agent not in self.alive:  # declared dead after a timeout, but back
+                    self._joined(agent, t)
+            else:
+                self.ledger[agent].cmd_discarded += 1
+        if self.barrier.complete and self.barrier.expected:
+            self.exchange_s.append(self.clock() - began)
+        for agent in sorted(answers):  # arrival order varies between runs; this order does not
+            self._submit_cmd(agent, answers[agent], t)
+
+    # ---- messages ------------------------------------------------------------------------------
+
+    def _submit_sense(self, agent: int, seq: int, payload: bytes, t: float) -> None:
+        ledger = self.ledger[agent]
+        ledger.sense_sent += 1
+        if not self.injector.submit(agent, "sense", Packet(seq, payload), t):
+            ledger.sense_dropped += 1
+            if self.recorder is not None:
+                self.recorder.sense_raw(agent, payload, t, sent_at=t, delivered_at=None, age=None, fault="drop")
+
+    def _decode_cmd(self, agent: int, payload: bytes, t: float) -> Optional[Packet]:
+        ledger = self.ledger[agent]
+        ledger.cmd_received += 1
+        try:
+            cmd = decode_cmd(payload)
+        except DecodeError:
+            ledger.cmd_malformed += 1
+            return None
+        return Packet(cmd.seq, payload, cmd)
+
+    def _take_cmds(self, t: float) -> None:
+        for agent, payload in self.bus.take_cmds():
+            packet = self._decode_cmd(agent, payload, t)
+            if packet is not None:
+                self._submit_cmd(agent, packet, t)
+
+    def _submit_cmd(self, agent: int, packet: Packet, t: float) -> None:
+        if not self.injector.submit(agent, "cmd", packet, t):
+            self.ledger[agent].cmd_dropped += 1
+            if self.recorder is not None:
+                self.recorder.cmd_raw(agent, packet.payload, t, sent_at=t, delivered_at=None, age=None,
+                                      fault="drop")
+
+    def _deliver(self, t: float) -> None:
+        recorder = self.recorder
+        for delivery in self.injector.due(t):
+            agent, packet = delivery.agent, delivery.msg
+            ledger = self.ledger[agent]
+            if delivery.direction == "sense":
+                self.bus.publish_sense(agent, packet.payload)
+                ledger.sense_delivered += 1
+                if recorder is not None:
+                    recorder.sense_raw(agent, packet.payload, t, sent_at=delivery.sent_at, delivered_at=t,
+                                       age=t - delivery.sent_at, fault=delivery.tag)
+                continue
+            cmd = packet.cmd
+            newer = cmd.seq > ledger.held_seq
+            timed_out = t - self.plant.held_since[agent - 1] > self.config.cmd_timeout
+            if newer or timed_out:  # an agent that restarted counts from 0 again
+                ux, uy = self.sensors.to_world(agent, cmd.u[0], cmd.u[1])
+                self.plant.hold(agent - 1, ux, uy, t)
+                ledger.held_seq = cmd.seq
+                ledger.cmd_delivered += 1
+            else:
+                ledger.cmd_discarded += 1
+            if recorder is not None:
+                recorder.cmd_raw(agent, packet.payload, t, sent_at=delivery.sent_at, delivered_at=t,
+                                 age=t - delivery.sent_at, fault=delivery.tag)
+        if recorder is not None:
+            for record in self.injector.take_faults():
+                recorder.fault(record, record["t"])
+        else:
+            self.injector.take_faults()
+
+    def _watchdog(self, t: float) -> None:
+        self.plant.watchdog(t, self.config.cmd_timeout)
+
+    def _take_statuses(self) -> None:
+        for agent, payload in self.bus.take_statuses():
+            ledger = self.ledger[agent]
+            try:
+                status = decode_status(payload)
+            except DecodeError:
+                ledger.status_malformed += 1
+                continue
+            if status.id != agent:
+                ledger.status_malformed += 1
+                continue
+            ledger.status = status
+            if self.recorder is not None:
+                self.recorder.status(status.model_dump(mode="json"), self.t)
+
+    # ---- liveliness ------------------------------------------------------------------------
+
+    def _take_liveliness(self) -> None:
+        for agent, alive in self.bus.take_liveliness():
+            if alive:
+                self._joined(agent, self.t)
+            else:
+                self._died(agent, self.t, "liveliness")
+
+    def _joined(self, agent: int, t: float) -> None:
+        if agent in self.alive:
+            return
+        self.alive.add(agent)
+        ledger = self.ledger[agent]
+        ledger.joins += 1
+        ledger.held_seq = -1  # a restarted agent counts its ticks from 0 again
+        self._event("joined", agent=agent)
+
+    def _died(self, agent: int, t: float, reason: str) -> None:
+        if agent not in self.alive:
+            return
+        self.alive.discard(agent)
+        self.barrier.forget(agent)
+        self.plant.zero(agent - 1)
+        if self.alive_at_end is None:  # leaving after the stop is no death
+            self.ledger[agent].deaths += 1
+            self._event("died", agent=agent, reason=reason)
+
+    def _event(self, kind: str, **fields) -> None:
+        record = {"t": self.t, "kind": kind, **fields}
+        if self.recorder is not None:
+            self.recorder.event(record, self.t)
+        self.report({"event": kind, **{k: v for k, v in record.items() if k != "kind"}})
+
+    # ---- recording and progress --------------------------------------------------------------
+
+    def _sample(self, t: float) -> None:
+        p = self.plant.p.copy()
+        self.times.append(t)
+        self.samples.append(p)
+        if self.recorder is not None:
+            self.recorder.state(t, p)
+            self.recorder.scene(t, p)
+
+    def _housekeeping(self, t: float) -> None:
+        now = self.clock()
+        if now - self._last_state >= self.options.state_every:
+            self._last_state = now
+            self.bus.publish_state(self.state_json(t, self.plant.p))
+        if now - self._last_progress >= self.options.progress_every:
+            self._last_progress = now
+            self.report(self.progress())
+        if self.recorder is not None:
+            self.recorder.maybe_flush(now)
+
+    def state_json(self, t: float, p: np.ndarray) -> bytes:
+        flat = p.ravel().tolist()
+        body = ",".join(f'"{a}":[{flat[2 * i]!r},{flat[2 * i + 1]!r}]' for i, a in enumerate(self.ids))
+        return f'{{"t":{t!r},"positions":{{{body}}}}}'.encode()
+
+    def progress(self) -> dict:
+        errors = edge_errors(self.formation, self.plant.p)
+        worst = float(errors.max()) if errors.size else 0.0
+        return {"event": "progress", "t": self.t, "max_edge_error": worst if math.isfinite(worst) else None,
+                "alive": len(self.alive), "n": len(self.ids)}
+
+    # ---- the end -------------------------------------------------------------------------------
+
+    def _await_final_statuses(self) -> None:
+        deadline = self.clock() + self.options.finish_grace
+        while self.clock() < deadline:
+            self._take_statuses()
+            self._take_liveliness()
+            self.bus.take_cmds()
+            waiting = [a for a in self.alive if not (self.ledger[a].status and self.ledger[a].status.final)]
+            if not waiting:
+                return
+            time.sleep(0.02)
+
+    def per_agent(self) -> dict[str, dict]:
+        table = {}
+        alive = self.alive if self.alive_at_end is None else self.alive_at_end
+        for agent in self.ids:
+            ledger = self.ledger[agent]
+            status = ledger.status
+            table[str(agent)] = {
+                "alive": agent in alive,
+                "overruns": None if status is None else status.overruns,
+                "late_ticks": None if status is None else status.late_ticks,
+                "max_lateness_us": None if status is None else status.max_lateness_us,
+                "stale_ticks": None if status is None else status.stale_ticks,
+                "sent": None if status is None else status.sent,
+                "delivered": ledger.cmd_delivered,
+                "dropped": ledger.cmd_dropped + ledger.cmd_discarded,
+                "malformed": ledger.cmd_malformed + ledger.status_malformed
+                + (0 if status is None else status.malformed),
+                "sense_sent": ledger.sense_sent,
+                "sense_delivered": ledger.sense_delivered,
+                "sense_dropped": ledger.sense_dropped,
+                "watchdog": int(self.plant.watchdog_zeroed[agent - 1]),
+                "joins": ledger.joins,
+                "deaths": ledger.deaths,
+            }
+        return table
+
+    def verdict(self) -> dict:
+        verdict = verdict_from_states(self.formation, np.array(self.times), np.stack(self.samples))
+        verdict.update({
+            "run": self.options.run,
+            "mode": "lockstep" if self.options.lockstep else "wall",
+            "seed": self.seed,
+            "stopped_by": self.stopped_by,
+            "agents": len(self.ids),
+            "agents_alive": len(self.alive if self.alive_at_end is None else self.alive_at_end),
+            "bridge_overruns": self.bridge_overruns,
+            "foreign_messages": getattr(self.bus, "foreign", 0),  # on our keys, from ids not in the formation
+            "per_agent": self.per_agent(),
+            "exit_status": 0 if verdict["converged"] else 3,
+        })
+        if self.exchange_s:
+            micros = np.array(self.exchange_s) * 1e6
+            verdict["tick_exchange_us"] = {"p50": float(np.percentile(micros, 50)),
+                                           "p99": float(np.percentile(micros, 99)), "max": float(micros.max())}
+        return verdict

@@ -1,0 +1,150 @@
+"""What the bridge needs from the network, as a small interface, and its zenoh form.
+
+Incoming commands and statuses land in zenoh FIFO channels that the bridge loop
+drains once per plant step (no Python runs on zenoh's threads per message). In
+lockstep mode commands go through a callback into a queue instead, so the
+bridge can block on "the next answer" with a timeout. Liveliness changes (rare)
+always come through a callback.
+"""
+
+from __future__ import annotations
+
+import queue
+from typing import Iterable, Optional, Protocol
+
+from runtime.keys import BRIDGE, Keys
+
+CMD_QUEUE = 1 << 16
+STATUS_QUEUE = 1 << 12
+
+
+class BridgeBus(Protocol):
+    def publish_sense(self, agent: int, payload: bytes) -> None: ...
+    def publish_tick(self, payload: bytes) -> None: ...
+    def publish_state(self, payload: bytes) -> None: ...
+    def take_cmds(self) -> list[tuple[int, bytes]]: ...
+    def wait_cmd(self, timeout: float) -> Optional[tuple[int, bytes]]: ...
+    def take_statuses(self) -> list[tuple[int, bytes]]: ...
+    def take_liveliness(self) -> list[tuple[int, bool]]: ...
+    def close(self) -> None: ...
+
+
+class ZenohBridgeBus:
+    def __init__(self, session, keys: Keys, agents: Iterable[int], lockstep: bool):
+        import zenoh
+
+        self._zerror = zenoh.ZError
+        self.keys = keys
+        self.lockstep = lockstep
+        self.publish_errors = 0
+        self.foreign = 0  # messages on our keys from ids outside the formation
+        self._agents = set(agents)
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        fast = dict(express=True, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME)
+        self._sense = {a: session.declare_publisher(keys.sense(a), **fast) for a in self._agents}
+        self._clock = session.declare_publisher(
+            keys.clock, express=True, congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.REAL_TIME)
+        self._state = session.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP)
+
+        self._cmd_queue: "queue.SimpleQueue[tuple[int, bytes]]" = queue.SimpleQueue()
+        if lockstep:
+            self._cmds = session.declare_subscriber(keys.every_cmd, self._on_cmd)
+        else:
+            self._cmds = session.declare_subscriber(keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE))
+        self._statuses = session.declare_subscriber(keys.every_status, zenoh.handlers.FifoChannel(STATUS_QUEUE))
+        self._live_queue: "queue.SimpleQueue[tuple[int, bool]]" = queue.SimpleQueue()
+        self._put = zenoh.SampleKind.PUT
+        self._liveliness = session.liveliness().declare_subscriber(
+            keys.every_alive, self._on_liveliness, history=True)
+        self._token = session.liveliness().declare_token(keys.alive(BRIDGE))
+
+    # ---- zenoh threads --------------------------------------------------------------------
+
+    def _agent(self, sample) -> Optional[int]:
+        agent = self.keys.agent_of(str(sample.key_expr))
+        if agent not in self._agents:
+            self.foreign += 1
+            return None
+        return agent
+
+    def _on_cmd(self, sample) -> None:
+        agent = self._agent(sample)
+        if agent is not None:
+            self._cmd_queue.put((agent, sample.payload.to_bytes()))
+
+    def _on_liveliness(self, sample) -> None:
+        key = str(sample.key_expr)
+        if key.endswith("/" + BRIDGE):
+            return
+        agent = self._agent(sample)
+        if agent is not None:
+            self._live_queue.put((agent, sample.kind == self._put))
+
+    # ---- bridge loop ----------------------------------------------------------------------
+
+    def publish_sense(self, agent: int, payload: bytes) -> None:
+        try:
+            self._sense[agent].put(payload)
+        except self._zerror:
+            self.publish_errors += 1
+
+    def publish_tick(self, payload: bytes) -> None:
+        try:
+            self._clock.put(payload)
+        except self._zerror:
+            self.publish_errors += 1
+
+    def publish_state(self, payload: bytes) -> None:
+        try:
+            self._state.put(payload)
+        except self._zerror:
+            self.publish_errors += 1
+
+    def _drain(self, subscriber) -> list[tuple[int, bytes]]:
+        out = []
+        while True:
+            sample = subscriber.try_recv()
+            if sample is None:
+                return out
+            agent = self._agent(sample)
+            if agent is not None:
+                out.append((agent, sample.payload.to_bytes()))
+
+    def take_cmds(self) -> list[tuple[int, bytes]]:
+        if not self.lockstep:
+            return self._drain(self._cmds)
+        out = []
+        while True:
+            try:
+                out.append(self._cmd_queue.get_nowait())
+            except queue.Empty:
+                return out
+
+    def wait_cmd(self, timeout: float) -> Optional[tuple[int, bytes]]:
+        if not self.lockstep:
+            raise RuntimeError("wait_cmd is for lockstep mode")
+        try:
+            return self._cmd_queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def take_statuses(self) -> list[tuple[int, bytes]]:
+        return self._drain(self._statuses)
+
+    def take_liveliness(self) -> list[tuple[int, bool]]:
+        out = []
+        while True:
+            try:
+                out.append(self._live_queue.get_nowait())
+            except queue.Empty:
+                return out
+
+    def close(self) -> None:
+        entities = [self._token, self._liveliness, self._cmds, self._statuses, self._clock, self._state,
+                    *self._sense.values()]
+        for entity in entities:
+            try:
+                entity.undeclare()
+            except self._zerror:
+                pass

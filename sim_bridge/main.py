@@ -1,0 +1,77 @@
+"""The `swarm bridge` process: the plant on a zenoh peer session that agents connect to.
+
+A thin shell around `sim_bridge.bridge.Bridge`: open the session (loopback, free
+port unless told otherwise), announce the endpoint, open the recorder, run,
+close everything in `finally` blocks. SIGINT / SIGTERM end the run gracefully:
+the recording gets its verdict and summary section.
+"""
+
+from __future__ import annotations
+
+import signal
+from datetime import datetime, timezone
+from typing import Callable, Optional
+
+from formation.config import FormationConfig
+
+
+def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
+         listen: Optional[list[str]] = None, record: Optional[str] = None, options=None) -> dict:
+    from formation.graph import Formation
+    from runtime.keys import Keys
+    from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
+    from sim_bridge.bridge import Bridge, BridgeOptions
+    from sim_bridge.bus import ZenohBridgeBus
+
+    options = options or BridgeOptions()
+    options.run = run
+    formation = Formation(config)
+    keys = Keys(run)
+    zconf = zenoh_config(config.transport, "bridge", listen=listen)
+
+    holder: dict = {}
+
+    def on_signal(signum, _frame):
+        bridge = holder.get("bridge")
+        if bridge is not None:
+            bridge.stop("signal")
+        else:
+            holder["stop"] = True
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        session = open_session(zconf)
+        try:
+            endpoints = bound_endpoints(session)
+            bus = ZenohBridgeBus(session, keys, formation.ids, lockstep=options.lockstep)
+            recorder = None
+            try:
+                if record:
+                    from sim_bridge.recorder import Recorder
+
+                    recorder = Recorder(record, {
+                        "run": run,
+                        "mode": "lockstep" if options.lockstep else "wall",
+                        "seed": config.seed if options.seed is None else options.seed,
+                        "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                    }, formation)
+                bridge = Bridge(formation, bus, options, recorder=recorder, report=report)
+                holder["bridge"] = bridge
+                if holder.get("stop"):
+                    bridge.stop("signal")
+                report({"event": "ready", "run": run, "endpoints": endpoints,
+                        "connect": loopback_first(endpoints), "record": record})
+                verdict = bridge.run()
+                if recorder is not None:
+                    recorder.close(verdict)
+                report({"event": "verdict", "verdict": verdict})
+                return verdict
+            finally:
+                if recorder is not None:
+                    recorder.close()  # idempotent; without a verdict only if the run failed
+                bus.close()
+        finally:
+            session.close()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -1,0 +1,48 @@
+"""The plant: single integrators p' = u in the world frame, zero-order hold.
+
+All agents at once in numpy: `hold` sets an agent's command (held until the next),
+`watchdog` zeroes the commands of agents silent for longer than `cmd_timeout`, and
+`step` integrates every agent over one plant step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Plant:
+    def __init__(self, positions: np.ndarray):
+        self.p = np.array(positions, dtype=float, copy=True)  # (n, 2) world frame
+        n = self.p.shape[0]
+        self.u = np.zeros((n, 2))
+        self.held_since = np.full(n, -np.inf)  # plant time of each agent's latest command
+        self.watchdog_zeroed = np.zeros(n, dtype=np.int64)  # times the watchdog stepped in
+        self._silent = np.zeros(n, dtype=bool)
+
+    @property
+    def n(self) -> int:
+        return self.p.shape[0]
+
+    def hold(self, index: int, ux: float, uy: float, t: float) -> None:
+        self.u[index, 0] = ux
+        self.u[index, 1] = uy
+        self.held_since[index] = t
+        self._silent[index] = False
+
+    def zero(self, index: int) -> None:
+        self.u[index] = 0.0
+
+    def watchdog(self, t: float, cmd_timeout: float) -> np.ndarray:
+        """Zero the command of every agent whose latest one is older than `cmd_timeout`;
+        return the indices zeroed just now (each silence counts once)."""
+        silent = (t - self.held_since) > cmd_timeout
+        newly = silent & ~self._silent & np.isfinite(self.held_since)
+        self._silent = silent
+        if silent.any():
+            self.u[silent] = 0.0
+        self.watchdog_zeroed += newly
+        return np.flatnonzero(newly)
+
+    def step(self, dt: float, steps: int = 1) -> None:
+        for _ in range(steps):
+            self.p += dt * self.u

@@ -1,0 +1,79 @@
+"""Simulated sensors: what each agent's law needs, in that agent's own frame.
+
+Agent k measures `p_nb - p_k` for each neighbour `nb` of its law (its parents),
+rotated into its frame by a fixed random rotation, seeded per run; its commands
+come back in that frame and are rotated out again. All agents at once in numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formation.graph import Formation
+from runtime.messages import MAX_ABS, SenseEncoder
+
+ROTATION_STREAM = 0x5E7507  # keeps the rotations' random stream apart from others drawn from the seed
+
+
+def frame_angles(n: int, seed: int) -> np.ndarray:
+    """Each agent's frame angle (rad, world -> agent is a rotation by -angle)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed & 0xFFFFFFFF, ROTATION_STREAM]))
+    return rng.uniform(0.0, 2.0 * np.pi, n)
+
+
+class Sensors:
+    def __init__(self, formation: Formation, seed: int):
+        self.formation = formation
+        self.ids = formation.ids
+        self.angles = frame_angles(formation.n, seed)
+        c, s = np.cos(self.angles), np.sin(self.angles)
+        # world_from_agent[k] rotates a vector from agent k's frame into the world frame.
+        self.world_from_agent = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+        self.neighbours = {a: formation.sensed_neighbours(a) for a in self.ids}
+        pairs = [(a - 1, b - 1) for a in self.ids for b in self.neighbours[a]]
+        self._k = np.array([k for k, _ in pairs], dtype=np.int64)
+        self._nb = np.array([b for _, b in pairs], dtype=np.int64)
+        self._cos, self._sin = c[self._k], s[self._k]
+        self._c, self._s = c.tolist(), s.tolist()  # plain floats for one command at a time
+        # slices of the flat measurement vector belonging to each agent
+        self._slices, start = {}, 0
+        for a in self.ids:
+            width = 2 * len(self.neighbours[a])
+            self._slices[a] = (start, start + width)
+            start += width
+        self.encoders = {a: SenseEncoder(self.neighbours[a]) for a in self.ids}
+
+    def measure(self, p: np.ndarray) -> np.ndarray:
+        """Every (agent, neighbour) relative position in the agent's frame, flat [dx, dy, ...]."""
+        d = p[self._nb] - p[self._k]
+        # agent_from_world = transpose of world_from_agent
+        local = np.empty_like(d)
+        local[:, 0] = self._cos * d[:, 0] + self._sin * d[:, 1]
+        local[:, 1] = -self._sin * d[:, 0] + self._cos * d[:, 1]
+        return local.ravel()
+
+    def rel(self, p: np.ndarray, agent: int) -> dict[int, tuple[float, float]]:
+        """One agent's measurement as a dict (for tests and viewers)."""
+        flat = self.measure(p)
+        lo, hi = self._slices[agent]
+        values = flat[lo:hi].tolist()
+        return {nb: (values[2 * i], values[2 * i + 1]) for i, nb in enumerate(self.neighbours[agent])}
+
+    def encode_all(self, seq: int, t: float, p: np.ndarray, agents) -> dict[int, bytes]:
+        """The sense message of each of `agents`; an agent whose numbers are not finite or
+        out of range (a blown-up plant) gets none."""
+        flat = self.measure(p)
+        ok_pairs = np.abs(flat) <= MAX_ABS
+        values = flat.tolist()
+        out = {}
+        all_ok = bool(ok_pairs.all())
+        for a in agents:
+            lo, hi = self._slices[a]
+            if all_ok or ok_pairs[lo:hi].all():
+                out[a] = self.encoders[a].encode(seq, t, values[lo:hi])
+        return out
+
+    def to_world(self, agent: int, ux: float, uy: float) -> tuple[float, float]:
+        """A command from agent's frame into the world frame."""
+        c, s = self._c[agent - 1], self._s[agent - 1]
+        return c * ux - s * uy, s * ux + c * uy

@@ -1,0 +1,184 @@
+"""The agent's logic with a fake bus: newest measurement only, stale -> zero, malformed
+dropped and counted, lockstep answers, statuses, and its law in its own frame."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from agent.core import Agent
+from agent.law import make_local_law
+from agent.loop import run_wall
+from agent.testing import FakeAgentBus
+from formation.config import load_config
+from formation.graph import Formation
+from formation.law import distance_law, triangle_law
+from runtime.messages import encode_sense, encode_tick
+from harness import CONFIGS
+
+
+@pytest.fixture(scope="module")
+def paper() -> Formation:
+    return Formation(load_config(CONFIGS / "paper-fig1.yaml"))
+
+
+def make_agent(formation, agent_id, **kwargs):
+    bus = FakeAgentBus()
+    return Agent(formation, agent_id, bus, start=0.0, **kwargs), bus
+
+
+def tick_at(agent, now):
+    assert now >= agent.schedule.next_deadline
+    agent.tick(now)
+    return agent.bus.cmds[-1]
+
+
+def test_a_triangle_agent_applies_the_layered_law_to_what_it_measures(paper):
+    agent, bus = make_agent(paper, 6)  # triangle (3, 5, 6)
+    rel = {3: (0.4, 0.9), 5: (-0.7, 0.3)}
+    bus.deliver_sense(encode_sense(0, 0.0, rel))
+    cmd = tick_at(agent, 0.0)
+    role = paper.roles[6]
+    expected = triangle_law(np.array(rel[3]), np.array(rel[5]), *role.distances, role.area, paper.config.K,
+                            paper.config.kappa)
+    assert cmd.u == pytest.approx(tuple(expected), rel=1e-12)
+    assert cmd.sense_seq == 0 and agent.received == 1
+
+
+def test_the_local_law_turns_with_the_frame_so_no_agent_needs_world_coordinates(paper):
+    rng = np.random.default_rng(3)
+    for agent_id in (2, 6, 10):
+        role = paper.roles[agent_id]
+        law = make_local_law(role, paper.config.K, paper.config.kappa, paper.config.v_max)
+        for _ in range(20):
+            world = {nb: rng.normal(size=2) for nb in role.parents}
+            angle = rng.uniform(0, 2 * np.pi)
+            turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+            u_world = np.array(law({nb: tuple(v) for nb, v in world.items()}))
+            u_turned = np.array(law({nb: tuple(turn.T @ v) for nb, v in world.items()}))
+            assert turn @ u_turned == pytest.approx(u_world, abs=1e-9)
+            if role.kind == "distance":
+                assert u_world == pytest.approx(distance_law(world[role.parents[0]], role.distances[0]), rel=1e-12)
+
+
+def test_the_leader_commands_zero(paper):
+    agent, bus = make_agent(paper, 1)
+    bus.deliver_sense(encode_sense(0, 0.0, {}))
+    assert tick_at(agent, 0.0).u == (0.0, 0.0)
+
+
+def test_only_the_newest_measurement_counts_and_an_older_one_is_ignored(paper):
+    agent, bus = make_agent(paper, 2)  # distance agent, parent 1
+    bus.deliver_sense(encode_sense(5, 0.1, {1: (2.0, 0.0)}))
+    tick_at(agent, 0.0)
+    bus.deliver_sense(encode_sense(4, 0.08, {1: (3.0, 0.0)}))  # arrives late, older
+    cmd = tick_at(agent, 0.02)
+    assert cmd.sense_seq == 5 and agent.ignored_old == 1
+    assert cmd.u == pytest.approx((3.0 * 2.0, 0.0))  # (|r|^2 - d^2) r with r = (2, 0), d = 1
+
+
+def test_an_agent_commands_zero_and_counts_while_its_measurement_is_stale(paper):
+    agent, bus = make_agent(paper, 2)
+    assert paper.config.stale_after == 0.2  # the ticks below are placed around it
+    bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0)}))
+    assert tick_at(agent, 0.0).u != (0.0, 0.0)
+    moving = [tick_at(agent, k * 0.02).u for k in range(1, 11)]  # up to 0.2 s: still fresh enough
+    assert all(u != (0.0, 0.0) for u in moving) and agent.stale_ticks == 0
+    late = [tick_at(agent, k * 0.02).u for k in range(11, 16)]
+    assert all(u == (0.0, 0.0) for u in late) and agent.stale_ticks == 5
+    bus.deliver_sense(encode_sense(1, 0.3, {1: (2.0, 0.0)}))
+    assert tick_at(agent, 16 * 0.02).u != (0.0, 0.0)  # fresh again
+
+
+def test_before_its_first_measurement_an_agent_commands_zero_and_counts_waiting_not_stale(paper):
+    agent, bus = make_agent(paper, 3)
+    cmds = [tick_at(agent, k * 0.02) for k in range(3)]
+    assert all(c.u == (0.0, 0.0) and c.sense_seq is None for c in cmds)
+    assert (agent.waiting_ticks, agent.stale_ticks) == (3, 0)
+
+
+@pytest.mark.parametrize("payload", [
+    b"garbage", b'{"v":1,"seq":1,"t":0.0,"rel":{"1":[NaN,0]}}', b'{"v":9,"seq":1,"t":0.0,"rel":{"1":[1,0]}}',
+    b'{"v":1,"seq":1,"t":0.0,"rel":{"7":[1,0]}}',  # lacks the neighbour agent 2 needs
+])
+def test_a_malformed_measurement_is_dropped_and_counted_and_the_held_one_kept(paper, payload):
+    agent, bus = make_agent(paper, 2)
+    bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0)}))
+    good = tick_at(agent, 0.0)
+    bus.deliver_sense(payload)
+    cmd = tick_at(agent, 0.02)
+    assert agent.malformed == 1 and cmd.sense_seq == 0 and cmd.u == good.u
+
+
+def test_in_lockstep_an_agent_answers_each_tick_with_its_number_and_ages_by_plant_time(paper):
+    agent, bus = make_agent(paper, 2, lockstep=True)
+    bus.on_tick(agent.on_tick)
+    bus.deliver_sense(encode_sense(10, 0.2, {1: (2.0, 0.0)}))
+    bus.deliver_tick(encode_tick(10, 0.2))
+    bus.deliver_tick(encode_tick(11, 0.22))  # no new measurement: 0.02 s old, still fresh
+    bus.deliver_tick(encode_tick(21, 0.42))  # 0.22 s old: stale
+    cmds = bus.cmds
+    assert [c.seq for c in cmds] == [10, 11, 21] and [c.t for c in cmds] == [0.2, 0.22, 0.42]
+    assert cmds[0].u == cmds[1].u != (0.0, 0.0) and cmds[2].u == (0.0, 0.0)
+    assert agent.stale_ticks == 1
+    bus.deliver_tick(b"not a tick")
+    assert agent.malformed == 1 and len(bus.cmds) == 3
+
+
+def test_an_agent_publishes_its_statistics_about_once_a_second_and_a_final_one(paper):
+    agent, bus = make_agent(paper, 2)
+    bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0)}))
+    for k in range(120):  # 2.4 s at 50 Hz
+        agent.tick(k * 0.02 + (0.05 if k == 60 else 0.0))  # one tick 50 ms late: 2 deadlines skipped
+    statuses = bus.statuses
+    assert len(statuses) == 2  # after 50 and 100 ticks
+    agent.publish_status(final=True)
+    final = bus.statuses[-1]
+    assert final.final and final.id == 2 and final.ticks == 120 and final.sent == 120
+    assert final.late_ticks == 1 and final.max_lateness_us == pytest.approx(50_000)
+
+
+def test_run_wall_ticks_on_time_without_bursts_and_stops_when_asked(paper):
+    agent, bus = make_agent(paper, 1)
+    agent.schedule.start = time.monotonic()
+    stop = threading.Event()
+    timer = threading.Timer(0.3, stop.set)
+    timer.start()
+    began = time.monotonic()
+    run_wall([agent], stop)
+    assert time.monotonic() - began < 0.6
+    ticks = agent.schedule.stats.ticks + agent.schedule.stats.overruns  # every deadline, run or skipped
+    assert 12 <= ticks <= 18  # 0.3 s at 50 Hz
+    seqs = [c.seq for c in bus.cmds]
+    assert seqs == sorted(set(seqs))  # never twice the same deadline
+
+
+def test_an_id_outside_the_formation_is_refused(paper):
+    with pytest.raises(ValueError, match="not in formation"):
+        Agent(paper, 11, FakeAgentBus())
+
+
+def test_an_agent_announces_itself_only_after_it_listens_to_the_ticks(paper):
+    """The bridge starts ticking when it sees the liveliness token; a tick before the
+    subscription would go unanswered."""
+    order = []
+
+    class Recording(FakeAgentBus):
+        def on_tick(self, callback):
+            order.append("on_tick")
+            super().on_tick(callback)
+
+        def announce(self):
+            order.append("announce")
+            super().announce()
+
+    from agent.loop import run_lockstep
+
+    agent = Agent(paper, 2, Recording(), lockstep=True)
+    stop = threading.Event()
+    stop.set()
+    run_lockstep([agent], stop)
+    assert order == ["on_tick", "announce"]

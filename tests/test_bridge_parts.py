@@ -1,0 +1,71 @@
+"""The bridge's parts without a network: sensors in rotated frames, plant, watchdog."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formation.config import load_config
+from formation.graph import Formation
+from harness import CONFIGS
+from runtime.messages import decode_sense
+from sim_bridge.plant import Plant
+from sim_bridge.sensors import Sensors, frame_angles
+
+
+@pytest.fixture(scope="module")
+def paper() -> Formation:
+    return Formation(load_config(CONFIGS / "paper-fig1.yaml"))
+
+
+def test_every_agent_measures_its_parents_in_its_own_turned_frame(paper):
+    sensors = Sensors(paper, seed=4)
+    p = paper.initial_positions()[0]
+    for agent in paper.ids:
+        rel = sensors.rel(p, agent)
+        assert sorted(rel) == sorted(paper.roles[agent].parents)
+        for nb, (dx, dy) in rel.items():
+            world = p[nb - 1] - p[agent - 1]
+            assert np.hypot(dx, dy) == pytest.approx(np.linalg.norm(world), rel=1e-12)  # a rotation
+            assert not np.allclose((dx, dy), world, atol=1e-3)  # but not the world vector
+            back = sensors.to_world(agent, dx, dy)
+            assert back == pytest.approx(tuple(world), abs=1e-12)  # commands are turned back the same way
+
+
+def test_frame_rotations_are_fixed_by_the_seed_and_differ_between_seeds():
+    assert np.array_equal(frame_angles(10, 1), frame_angles(10, 1))
+    assert not np.allclose(frame_angles(10, 1), frame_angles(10, 2))
+
+
+def test_encoded_measurements_are_valid_sense_messages_and_skip_blown_up_agents(paper):
+    sensors = Sensors(paper, seed=0)
+    p = paper.initial_positions()[0].copy()
+    messages = sensors.encode_all(7, 0.14, p, paper.ids)
+    assert sorted(messages) == paper.ids
+    sense = decode_sense(messages[6])
+    assert (sense.seq, sense.t) == (7, 0.14)
+    assert sense.rel == pytest.approx(sensors.rel(p, 6))
+    p[2] = np.nan  # agent 3 blew up: it and the agents that measure it get nothing
+    broken = sensors.encode_all(8, 0.16, p, paper.ids)
+    measuring_3 = {a for a in paper.ids if 3 in paper.roles[a].parents} | {3}
+    assert set(broken) == set(paper.ids) - measuring_3
+
+
+def test_the_plant_holds_each_command_and_integrates_it():
+    plant = Plant(np.zeros((2, 2)))
+    plant.hold(0, 1.0, -2.0, t=0.0)
+    plant.step(0.01, steps=10)
+    assert plant.p[0] == pytest.approx((0.1, -0.2)) and plant.p[1] == pytest.approx((0.0, 0.0))
+
+
+def test_the_watchdog_zeroes_a_silent_agent_once_and_lets_it_resume():
+    plant = Plant(np.zeros((2, 2)))
+    plant.hold(0, 1.0, 0.0, t=0.0)
+    plant.hold(1, 1.0, 0.0, t=0.0)
+    assert list(plant.watchdog(0.4, cmd_timeout=0.5)) == []
+    plant.hold(1, 1.0, 0.0, t=0.45)
+    assert list(plant.watchdog(0.6, cmd_timeout=0.5)) == [0]
+    assert list(plant.watchdog(0.7, cmd_timeout=0.5)) == []  # counted once per silence
+    assert plant.u[0] == pytest.approx((0.0, 0.0)) and plant.u[1] == pytest.approx((1.0, 0.0))
+    plant.hold(0, 0.5, 0.0, t=0.8)
+    assert plant.u[0] == pytest.approx((0.5, 0.0)) and list(plant.watchdog_zeroed) == [1, 0]

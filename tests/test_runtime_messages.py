@@ -1,0 +1,121 @@
+"""Wire messages: exact round trips, and every kind of bad input refused with DecodeError."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from runtime.messages import (
+    MAX_ABS,
+    DecodeError,
+    EncodeError,
+    SenseEncoder,
+    Status,
+    decode_cmd,
+    decode_sense,
+    decode_status,
+    decode_tick,
+    encode_cmd,
+    encode_sense,
+    encode_status,
+    encode_tick,
+)
+
+finite = st.floats(min_value=-MAX_ABS, max_value=MAX_ABS, allow_nan=False, allow_infinity=False)
+times = st.floats(min_value=0.0, max_value=1e6, allow_nan=False)
+counts = st.integers(min_value=0, max_value=2**53)
+
+
+@settings(max_examples=200, deadline=None)
+@given(seq=counts, t=times, ux=finite, uy=finite, sense_seq=st.one_of(st.none(), counts))
+def test_a_cmd_decodes_to_exactly_the_numbers_encoded(seq, t, ux, uy, sense_seq):
+    cmd = decode_cmd(encode_cmd(seq, t, ux, uy, sense_seq))
+    assert (cmd.seq, cmd.t, cmd.u, cmd.sense_seq) == (seq, t, (ux, uy), sense_seq)
+
+
+@settings(max_examples=200, deadline=None)
+@given(seq=counts, t=times, rel=st.dictionaries(st.integers(1, 10_000), st.tuples(finite, finite), max_size=4))
+def test_a_sense_decodes_to_exactly_the_numbers_encoded_by_both_encoders(seq, t, rel):
+    assert decode_sense(encode_sense(seq, t, rel)).rel == rel
+    encoder = SenseEncoder(tuple(rel))
+    flat = [value for pair in rel.values() for value in pair]
+    sense = decode_sense(encoder.encode(seq, t, flat))
+    assert (sense.seq, sense.t, sense.rel) == (seq, t, rel)
+
+
+def test_a_tick_and_a_status_round_trip():
+    assert decode_tick(encode_tick(7, 0.14)).model_dump() == {"v": 1, "tick": 7, "t": 0.14}
+    status = Status(v=1, id=3, t=2.0, mode="wall", ticks=100, overruns=1, late_ticks=2, max_lateness_us=812.5,
+                    stale_ticks=4, waiting_ticks=5, malformed=6, received=90, sent=100, final=True)
+    assert decode_status(encode_status(status)) == status
+
+
+GOOD_SENSE = b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[0.1,-0.2]}}'
+
+
+@pytest.mark.parametrize("payload, problem", [
+    (b"", "json"),
+    (b"\xff\xfe\x00", "json"),
+    (b"not json", "json"),
+    (b"[1, 2]", "object"),
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[0.1,-0.2]}', "json"),  # truncated
+    (b'{"v":2,"seq":3,"t":0.5,"rel":{}}', "v"),  # another version
+    (b'{"seq":3,"t":0.5,"rel":{}}', "v"),  # no version
+    (b'{"v":1,"seq":3,"t":NaN,"rel":{}}', "t"),
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[Infinity,0]}}', "rel"),
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[1e400,0]}}', "rel"),  # overflows to inf
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[2e9,0]}}', "rel"),  # out of range
+    (b'{"v":1,"seq":-1,"t":0.5,"rel":{}}', "seq"),
+    (b'{"v":1,"seq":true,"t":0.5,"rel":{}}', "seq"),
+    (b'{"v":1,"seq":"3","t":0.5,"rel":{}}', "seq"),
+    (b'{"v":1,"seq":3.5,"t":0.5,"rel":{}}', "seq"),
+    (b'{"v":1,"seq":3,"t":-1,"rel":{}}', "t"),
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{"0":[1,2]}}', "rel"),  # ids start at 1
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{"x":[1,2]}}', "rel"),
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[1,2,3]}}', "rel"),
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":"near"}}', "rel"),
+    (b'{"v":1,"seq":3,"t":0.5,"rel":{},"extra":1}', "extra"),
+    (b'{"v":1,"seq":3,"t":0.5}', "rel"),
+    (b"[" * 10_000 + b"]" * 10_000, "json"),  # deep nesting
+])
+def test_a_malformed_sense_raises_one_line_decode_error(payload, problem):
+    with pytest.raises(DecodeError) as error:
+        decode_sense(payload)
+    text = str(error.value)
+    assert "\n" not in text and text.startswith("sense")
+    assert problem in text.lower()
+
+
+def test_the_good_sense_of_the_malformed_table_is_accepted():
+    assert decode_sense(GOOD_SENSE).rel == {2: (0.1, -0.2)}
+
+
+@pytest.mark.parametrize("payload", [
+    b'{"v":1,"seq":1,"t":0.1,"u":[NaN,0],"sense_seq":0}',
+    b'{"v":1,"seq":1,"t":0.1,"u":[0],"sense_seq":0}',
+    b'{"v":1,"seq":1,"t":0.1,"u":[0,0]}',
+    b'{"v":1,"seq":1,"t":0.1,"u":[0,-Infinity],"sense_seq":0}',
+    b'{"v":1,"seq":1,"t":0.1,"u":[0,0],"sense_seq":-3}',
+    b'{"v":0,"seq":1,"t":0.1,"u":[0,0],"sense_seq":0}',
+])
+def test_a_malformed_cmd_raises_decode_error(payload):
+    with pytest.raises(DecodeError):
+        decode_cmd(payload)
+
+
+@pytest.mark.parametrize("ux", [math.nan, math.inf, -math.inf, 2 * MAX_ABS])
+def test_encoding_a_non_finite_or_out_of_range_command_is_refused(ux):
+    with pytest.raises(EncodeError):
+        encode_cmd(1, 0.0, ux, 0.0, 0)
+
+
+def test_encoding_a_negative_time_or_count_is_refused():
+    with pytest.raises(EncodeError):
+        encode_cmd(1, -0.5, 0.0, 0.0, 0)
+    with pytest.raises(EncodeError):
+        encode_tick(-1, 0.0)
+    with pytest.raises(EncodeError):
+        encode_sense(0, 0.0, {2: (math.nan, 0.0)})

@@ -1,0 +1,186 @@
+"""The networked runtime through real processes on loopback: `swarm up` starts the bridge
+and one `swarm agent` process per agent, talking only through zenoh."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import numpy as np
+import pytest
+
+import harness
+from harness import CONFIGS
+
+pytestmark = pytest.mark.network
+
+TRIANGLE = CONFIGS / "triangle.yaml"
+PAPER = CONFIGS / "paper-fig1.yaml"
+SAME_VERDICT = ("converged", "convergence_time", "final_max_edge_error", "flipped_cliques", "flips", "duration")
+
+
+def up(*args, timeout: float = 90.0):
+    """`swarm up ... --json`: (exit status, verdict or None, stderr)."""
+    result = harness.run_swarm("up", *map(str, args), "--json", timeout=timeout)
+    verdict = json.loads(result.stdout.strip().splitlines()[-1]) if result.stdout.strip() else None
+    return result.returncode, verdict, result.stderr
+
+
+def messages(path, topic_prefix: str):
+    """(topic, log_time ns, decoded JSON) of every message on topics starting with the prefix."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as handle:
+        for _schema, channel, message in make_reader(handle).iter_messages():
+            if channel.topic.startswith(topic_prefix):
+                yield channel.topic, message.log_time, json.loads(message.data)
+
+
+def state_bytes(path) -> list[tuple[int, bytes]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as handle:
+        return [(m.log_time, bytes(m.data)) for _s, c, m in make_reader(handle).iter_messages(topics=["/state"])]
+
+
+@pytest.fixture(scope="module")
+def lockstep_paper(tmp_path_factory):
+    """The paper's formation in lockstep until converged, recorded twice with one seed."""
+    folder = tmp_path_factory.mktemp("lockstep")
+    runs = []
+    for name in ("a", "b"):
+        path = folder / f"{name}.mcap"
+        code, verdict, stderr = up(PAPER, "--lockstep", "--until-converged", "--seed", "5", "--record", path)
+        runs.append((code, verdict, stderr, path))
+    return runs
+
+
+@pytest.mark.timeout(120)
+def test_the_paper_formation_converges_in_lockstep_with_every_agent_answering_every_tick(lockstep_paper):
+    code, verdict, stderr, _ = lockstep_paper[0]
+    assert code == 0, stderr
+    assert verdict["converged"] and verdict["mode"] == "lockstep" and verdict["stopped_by"] == "converged"
+    assert verdict["final_max_edge_error"] <= 0.01 and verdict["flipped_cliques"] == []
+    ticks = round(verdict["duration"] * 50) + 1
+    for agent, row in verdict["per_agent"].items():
+        assert row["alive"] and row["deaths"] == 0, agent
+        assert row["delivered"] == row["sense_delivered"] == ticks - 1, agent  # none at the final tick
+        assert row["dropped"] == row["malformed"] == row["stale_ticks"] == 0, agent
+
+
+@pytest.mark.timeout(120)
+def test_two_lockstep_runs_with_one_seed_record_bit_identical_states(lockstep_paper):
+    (_, first, _, path_a), (_, second, _, path_b) = lockstep_paper
+    states_a, states_b = state_bytes(path_a), state_bytes(path_b)
+    assert len(states_a) > 100
+    assert states_a == states_b
+    assert {k: first[k] for k in SAME_VERDICT} == {k: second[k] for k in SAME_VERDICT}
+    assert first["run"] != second["run"]  # two separate runs, separate keys
+
+
+@pytest.mark.timeout(120)
+def test_agents_see_only_turned_frames_yet_the_formation_converges(lockstep_paper):
+    _, verdict, _, path = lockstep_paper[0]
+    states = {t: np.array([msg["positions"][str(a)] for a in range(1, 11)]) for _, t, msg in messages(path, "/state")}
+    checked = 0
+    angles = {}
+    for topic, t, sense in messages(path, "/agent/"):
+        if not topic.endswith("/sense") or t not in states:
+            continue
+        agent = int(topic.split("/")[2])
+        p = states[t]
+        for nb, (dx, dy) in sense["rel"].items():
+            world = p[int(nb) - 1] - p[agent - 1]
+            assert np.hypot(dx, dy) == pytest.approx(np.linalg.norm(world), rel=1e-9)
+            turn = np.arctan2(dy, dx) - np.arctan2(world[1], world[0])
+            angles.setdefault(agent, set()).add(round(float(np.mod(turn, 2 * np.pi)), 6))
+            checked += 1
+    assert checked > 1000
+    for agent, seen in angles.items():
+        assert len(seen) == 1, agent  # one fixed rotation per agent ...
+        assert min(abs(a) for a in seen) > 1e-3 and min(abs(a - 2 * np.pi) for a in seen) > 1e-3  # ... not identity
+    assert len({next(iter(s)) for s in angles.values()}) == len(angles)  # and each agent its own
+    assert verdict["converged"]
+
+
+@pytest.mark.timeout(120)
+def test_analyze_on_the_recording_gives_the_verdict_of_the_run(lockstep_paper):
+    _, verdict, _, path = lockstep_paper[0]
+    result = harness.run_swarm("analyze", path, "--json", timeout=60)
+    assert result.returncode == 0, result.stderr
+    analysed = json.loads(result.stdout)
+    assert {k: analysed[k] for k in SAME_VERDICT} == {k: verdict[k] for k in SAME_VERDICT}
+
+
+@pytest.mark.timeout(120)
+def test_the_triangle_converges_in_lockstep():
+    code, verdict, stderr = up(TRIANGLE, "--lockstep", "--until-converged")
+    assert code == 0 and verdict["converged"], stderr
+    assert verdict["agents_alive"] == 3
+
+
+def saturated_paper(folder) -> str:
+    """The paper's formation with v_max = 5. Unsaturated, its agents start at up to ~170 m/s,
+    and a loaded machine stalling one process for 0.1 s (which a wall-clock run cannot
+    rule out) then throws it metres off and the quartic law blows up; lockstep runs
+    cannot stall and keep the paper's unsaturated law."""
+    import yaml
+
+    data = yaml.safe_load(PAPER.read_text())
+    data["v_max"] = 5.0
+    path = folder / "paper-fig1-vmax5.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("which", ["triangle", "paper"])
+def test_the_formation_converges_in_wall_clock_mode(which, tmp_path):
+    config = TRIANGLE if which == "triangle" else saturated_paper(tmp_path)
+    code, verdict, stderr = up(config, "--until-converged", "--duration", "30")
+    assert code == 0, stderr
+    assert verdict["converged"] and verdict["mode"] == "wall" and verdict["stopped_by"] == "converged"
+    for agent, row in verdict["per_agent"].items():
+        assert row["alive"] and row["sent"] > 0 and row["delivered"] > 0, agent
+        assert row["malformed"] == 0, agent
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_to_swarm_up_leaves_a_complete_recording_and_no_process(tmp_path, no_leftovers):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "cut.mcap"
+    run = harness.swarm("up", TRIANGLE, "--duration", "60", "--record", path, timeout=90)
+    run.wait_for_line(lambda line: "t =" in line and "agents alive 3/3" in line, timeout=40, stream="stderr")
+    time.sleep(1.0)
+    run.signal_leader(signal.SIGTERM)  # as `kill <pid>` would
+    code = run.wait(timeout=30)
+    assert code in (0, 3), run.stderr
+    assert no_leftovers() == []
+    with open(path, "rb") as handle:
+        reader = make_reader(handle)
+        summary = reader.get_summary()
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert summary is not None and summary.statistics.message_count > 0
+    verdict = json.loads(metadata["verdict"]["verdict"])
+    assert verdict["stopped_by"] == "signal" and 0 < verdict["duration"] < 60
+    kinds = [event["kind"] for _, _, event in messages(path, "/events")]
+    assert kinds[-1] == "stop" and kinds.count("joined") == 3
+
+
+@pytest.mark.timeout(60)
+def test_an_agent_exits_within_a_second_of_sigterm_and_closes_its_session():
+    bridge = harness.swarm("bridge", TRIANGLE, "--jsonl", "--run", "exit-test", "--duration", "30", timeout=60)
+    ready = json.loads(bridge.wait_for_line(lambda line: '"ready"' in line, timeout=20))
+    agent = harness.swarm("agent", TRIANGLE, "--id", "2", "--run", "exit-test", "--connect", ready["connect"],
+                          timeout=60)
+    bridge.wait_for_line(lambda line: '"joined"' in line, timeout=20)
+    began = time.monotonic()
+    agent.terminate()
+    assert agent.wait(timeout=10) == 0, agent.stderr
+    took = time.monotonic() - began
+    assert took < 1.5, took  # the contract is 1 s; margin for a loaded machine
+    bridge.wait_for_line(lambda line: '"died"' in line and '"liveliness"' in line, timeout=10)
+    bridge.terminate()
+    assert bridge.wait(timeout=20) in (0, 3)

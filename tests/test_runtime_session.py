@@ -1,0 +1,85 @@
+"""The one zenoh config helper: safe defaults, explicit overrides, and a real loopback session."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from formation.config import TransportConfig
+from formation.errors import ConfigError
+from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
+
+
+def get(config, key):
+    return json.loads(config.get_json(key))
+
+
+def test_by_default_the_bridge_listens_on_a_free_loopback_port_with_multicast_scouting_off():
+    config = zenoh_config(TransportConfig(), "bridge")
+    assert get(config, "mode") == "peer"
+    assert get(config, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert get(config, "scouting/multicast/enabled") is False
+
+
+def test_agents_are_clients_of_the_endpoint_they_are_given():
+    config = zenoh_config(TransportConfig(), "agent", connect=["tcp/127.0.0.1:7500"])
+    assert get(config, "mode") == "client"
+    assert get(config, "connect/endpoints") == ["tcp/127.0.0.1:7500"]
+    assert get(config, "scouting/multicast/enabled") is False
+
+
+def test_an_agent_without_an_endpoint_gets_a_clear_error():
+    with pytest.raises(ConfigError) as error:
+        zenoh_config(TransportConfig(), "agent")
+    assert "--connect" in error.value.lines[0]
+
+
+def test_listening_elsewhere_happens_only_when_asked():
+    transport = TransportConfig(listen=["tcp/0.0.0.0:7600"])
+    assert get(zenoh_config(transport, "bridge"), "listen/endpoints") == ["tcp/0.0.0.0:7600"]
+    override = zenoh_config(transport, "bridge", listen=["tcp/127.0.0.1:7601"])
+    assert get(override, "listen/endpoints") == ["tcp/127.0.0.1:7601"]
+
+
+def test_a_zenoh_file_is_the_base_and_its_own_settings_are_kept(tmp_path):
+    path = tmp_path / "zenoh.json5"
+    path.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:7700"] }, scouting: { multicast: { enabled: true } } }')
+    config = zenoh_config(TransportConfig(config_file=str(path)), "bridge")
+    assert get(config, "listen/endpoints") == ["tcp/127.0.0.1:7700"]
+    assert get(config, "scouting/multicast/enabled") is True
+
+
+def test_a_missing_or_broken_zenoh_file_is_one_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        zenoh_config(TransportConfig(config_file=str(tmp_path / "nope.json5")), "bridge")
+    broken = tmp_path / "broken.json5"
+    broken.write_text("{ mode: ")
+    with pytest.raises(ConfigError):
+        zenoh_config(TransportConfig(config_file=str(broken)), "bridge")
+
+
+def test_a_bridge_session_reports_the_port_it_got_and_a_client_reaches_it():
+    import time
+
+    import zenoh
+
+    bridge = open_session(zenoh_config(TransportConfig(), "bridge"))
+    try:
+        endpoint = loopback_first(bound_endpoints(bridge))
+        assert endpoint.startswith("tcp/127.0.0.1:") and not endpoint.endswith(":0")
+        client = open_session(zenoh_config(TransportConfig(), "agent", connect=[endpoint]))
+        try:
+            inbox = bridge.declare_subscriber("swarm/test/agent/1/cmd", zenoh.handlers.FifoChannel(8))
+            time.sleep(0.2)
+            client.put("swarm/test/agent/1/cmd", b"hello")
+            deadline = time.monotonic() + 5
+            sample = None
+            while sample is None and time.monotonic() < deadline:
+                sample = inbox.try_recv()
+                time.sleep(0.01)
+            assert sample is not None and sample.payload.to_bytes() == b"hello"
+        finally:
+            client.close()
+    finally:
+        bridge.close()

@@ -1,0 +1,232 @@
+"""`swarm up`: the bridge and one real `swarm agent` process per agent, then the verdict.
+
+The bridge picks a free loopback port and announces it (with progress, the end of
+the run and the verdict) as JSON lines on its stdout; agents are started once it
+is ready. When the bridge reports the run finished, the agents are stopped (they
+publish a final status first), the bridge closes the recording with the verdict
+and exits. SIGINT / SIGTERM to `swarm up` ends the run the same way; nothing is
+left behind in any case (see tools/launch.py).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+from tools.launch import signal_group, spawn, stop_all, swarm_command
+
+READY_TIMEOUT = 30.0  # s for the bridge to announce its endpoint
+BRIDGE_GRACE = 10.0  # s for the bridge to finish (final statuses, verdict, recording) once stopped
+AGENT_GRACE = 3.0  # s for an agent to exit after SIGTERM
+
+
+@dataclass
+class UpOptions:
+    duration: Optional[float] = None
+    until_converged: bool = False
+    record: Optional[str] = None
+    lockstep: bool = False
+    seed: Optional[int] = None
+    json_out: bool = False
+    run: Optional[str] = None
+    bridge_args: tuple[str, ...] = ()  # more `swarm bridge` flags (the fault flags)
+    agent_args: Optional[dict] = None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
+
+
+def _reader(stream, events: "queue.Queue") -> None:
+    for line in stream:
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            events.put(json.loads(line))
+        except ValueError:
+            events.put({"event": "text", "text": line})
+    events.put({"event": "eof"})
+
+
+class Progress:
+    """One live line on stderr while the run goes (plain lines when stderr is not a terminal)."""
+
+    def __init__(self, n: int):
+        from rich.console import Console
+
+        self.console = Console(stderr=True, highlight=False)
+        self.n = n
+        self.live = None
+        self._last_plain = 0.0
+        if self.console.is_terminal:
+            from rich.live import Live
+
+            self.live = Live(console=self.console, refresh_per_second=8, transient=True)
+            self.live.start()
+
+    def show(self, text: str) -> None:
+        if self.live is not None:
+            self.live.update(text)
+        elif time.monotonic() - self._last_plain >= 1.0:
+            self._last_plain = time.monotonic()
+            self.console.print(text)
+
+    def note(self, text: str) -> None:
+        self.console.print(text)
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
+
+
+def progress_text(event: dict) -> str:
+    error = event.get("max_edge_error")
+    error_text = "-" if error is None else f"{100 * error:.2f} %"
+    return (f"t = {event.get('t', 0.0):7.2f} s   max edge error {error_text:>9}   "
+            f"agents alive {event.get('alive', 0)}/{event.get('n', 0)}")
+
+
+def up(config_path: str, config, options: UpOptions) -> int:
+    """Run the swarm; return the exit status (0 converged, 3 not converged, 1 error)."""
+    from formation.graph import Formation
+    from runtime.keys import run_id_from_name
+
+    formation = Formation(config)
+    run = options.run or f"{run_id_from_name(config.name)}-{secrets.token_hex(3)}"
+    swarm = swarm_command()
+    bridge_args = [*swarm, "bridge", config_path, "--run", run, "--jsonl", "--finish-grace", str(AGENT_GRACE)]
+    if options.lockstep:
+        bridge_args.append("--lockstep")
+    if options.until_converged:
+        bridge_args.append("--until-converged")
+    if options.duration is not None:
+        bridge_args += ["--duration", repr(float(options.duration))]
+    if options.record:
+        bridge_args += ["--record", options.record]
+    if options.seed is not None:
+        bridge_args += ["--seed", str(options.seed)]
+    bridge_args += list(options.bridge_args)
+
+    progress = Progress(formation.n)
+    events: "queue.Queue[dict]" = queue.Queue()
+    interrupted = threading.Event()
+
+    def on_signal(signum, _frame):
+        interrupted.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
+    agents: list[subprocess.Popen] = []
+    verdict: Optional[dict] = None
+    error: Optional[str] = None
+    threading.Thread(target=_reader, args=(bridge.stdout, events), daemon=True).start()
+    try:
+        verdict, error = _supervise(config_path, formation, run, options, swarm, bridge, agents, events,
+                                    interrupted, progress)
+    finally:
+        progress.close()
+        stop_all(agents, grace=AGENT_GRACE)
+        stop_all([bridge], grace=BRIDGE_GRACE)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    if verdict is None:
+        print(f"error: up: {error or 'the bridge ended without a verdict'}", file=sys.stderr)
+        return 1
+    verdict["interrupted"] = interrupted.is_set()
+    print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
+    if options.json_out:
+        print(json.dumps(verdict))
+    return int(verdict.get("exit_status", 1))
+
+
+def _supervise(config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress):
+    """The event loop of `up`. Returns (verdict or None, error text or None)."""
+    ready_by = time.monotonic() + READY_TIMEOUT
+    endpoint = None
+    stopping_since: Optional[float] = None
+    agents_stopped = False
+    verdict = None
+    exited_reported: set[int] = set()
+    while True:
+        if interrupted.is_set() and stopping_since is None:
+            stopping_since = time.monotonic()
+            progress.note("up: stopping (signal) ...")
+            signal_group(bridge, signal.SIGTERM)
+            for proc in agents:
+                signal_group(proc, signal.SIGTERM)
+            agents_stopped = True
+        if stopping_since is not None and time.monotonic() - stopping_since > BRIDGE_GRACE:
+            return verdict, "the bridge did not finish in time"
+        if endpoint is None and time.monotonic() > ready_by:
+            return None, f"the bridge did not get ready within {READY_TIMEOUT:g} s"
+        try:
+            event = events.get(timeout=0.1)
+        except queue.Empty:
+            for index, proc in enumerate(agents):
+                code = proc.poll()
+                if code is not None and index not in exited_reported and not agents_stopped:
+                    exited_reported.add(index)
+                    progress.note(f"up: agent {index + 1} exited with status {code}")
+            continue
+        kind = event.get("event")
+        if kind == "ready":
+            endpoint = event.get("connect")
+            if not endpoint:
+                return None, "the bridge announced no endpoint"
+            if stopping_since is None:
+                for agent_id in formation.ids:
+                    args = [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
+                            "--connect", endpoint]
+                    if options.lockstep:
+                        args.append("--lockstep")
+                    args += (options.agent_args or {}).get(agent_id, ())
+                    agents.append(spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
+        elif kind == "progress":
+            progress.show(progress_text(event))
+        elif kind == "died" and not agents_stopped:
+            progress.note(f"up: agent {event.get('agent')} died ({event.get('reason')}) at t = {event.get('t', 0):.2f} s")
+        elif kind == "finished":
+            if not agents_stopped:
+                for proc in agents:
+                    signal_group(proc, signal.SIGTERM)
+                agents_stopped = True
+        elif kind == "verdict":
+            verdict = event.get("verdict")
+        elif kind == "text":
+            progress.note(event.get("text", ""))
+        elif kind == "eof":
+            code = bridge.wait()
+            if verdict is None:
+                return None, f"the bridge exited with status {code} before its verdict"
+            return verdict, None
+
+
+def print_verdict(verdict: dict, file=sys.stdout) -> None:
+    converged = verdict.get("converged")
+    when = verdict.get("convergence_time")
+    error = verdict.get("final_max_edge_error")
+    head = "converged" if converged else "NOT converged"
+    if converged and when is not None:
+        head += f" at t = {when:.2f} s"
+    error_text = "n/a" if error is None else f"{100 * error:.3f} %"
+    print(f"{head}; final max edge error {error_text}; flips {verdict.get('flips')}; "
+          f"flipped now {verdict.get('flipped_cliques')}; {verdict.get('duration', 0):.2f} s "
+          f"({verdict.get('mode')}, stopped by {verdict.get('stopped_by')})", file=file)
+    table = verdict.get("per_agent") or {}
+    if table:
+        print(f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
+              f"{'dropped':>7} {'malformed':>9}", file=file)
+        for agent, row in table.items():
+            def cell(key):
+                value = row.get(key)
+                return "-" if value is None else str(value)
+            print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "
+                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} {cell('dropped'):>7} "
+                  f"{cell('malformed'):>9}", file=file)
