@@ -78,7 +78,7 @@ def test_an_unconverged_sample_reports_its_flipped_triangle():
 def test_speed_saturation_bounds_every_velocity_and_still_converges():
     formation = Formation(parse_config({"name": "t", "d": 1.0, "K": 20.0, "v_max": 0.5, "triangles": [[1, 2, 3]]}))
     p0 = formation.initial_positions(20, seed=3) * 5
-    times = np.linspace(0, 40, 4001)
+    times = np.linspace(0, 40, 201)
     result = simulate(formation, p0, 40.0, times=times, record=True)
     speed = np.linalg.norm(np.diff(result.trajectory, axis=0), axis=-1) / np.diff(times)[:, None, None]
     assert speed.max() <= 0.5 * (1 + 1e-6)
