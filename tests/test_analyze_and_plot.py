@@ -2,8 +2,6 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -11,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+import harness
 from tools.cli import app
 from tools.recording import RecordingError, read_run
 from recording_helpers import PAPER, TRIANGLE, chunk_spans, cut, flip_byte, record_synthetic_run, with_bad_chunk_crc
@@ -203,8 +202,7 @@ def test_the_real_swarm_command_exits_1_with_one_line_and_no_traceback_on_damage
         (["analyze", "--json", str(cut(path, tmp_path / "c.mcap", offset + 7))], 3),  # 0.06 s: not yet
     ]
     for args, code in cases:
-        done = subprocess.run([sys.executable, "-c", "from tools.cli import main; main()", *args],
-                              capture_output=True, text=True, timeout=60, start_new_session=True)
+        done = harness.run_swarm(*args, timeout=60)
         assert done.returncode == code, (args, done.stderr)
         assert "Traceback" not in done.stderr
         if code == 1:

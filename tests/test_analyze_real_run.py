@@ -1,59 +1,32 @@
 """`swarm analyze` on the recording of a real `swarm up` run gives that run's verdict."""
 
 import json
-import os
-import signal
-import subprocess
-import sys
 
+import jsonschema
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
+import harness
 from tools.recording import read_run
 from recording_helpers import PAPER
-
-SWARM = [sys.executable, "-c", "from tools.cli import main; main()"]
-
-
-def run_swarm(args, timeout: float):
-    """Run `swarm ARGS` in its own process group; on timeout, end the whole group."""
-    process = subprocess.Popen(SWARM + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
-    try:
-        out, err = process.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            try:
-                os.killpg(process.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                process.wait(timeout=5)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-        out, err = process.communicate()
-        pytest.fail(f"swarm {' '.join(args)} did not finish in {timeout} s:\n{err[-2000:]}")
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait(timeout=5)
-    return process.returncode, out, err
 
 
 @pytest.mark.network
 @pytest.mark.timeout(180)
-def test_analyze_on_the_recording_of_the_networked_paper_formation_reproduces_its_json_verdict(tmp_path):
+def test_analyze_on_the_recording_of_the_networked_paper_formation_reproduces_its_json_verdict(
+        tmp_path, no_leftovers):
     recording = tmp_path / "paper.mcap"
-    code, out, err = run_swarm(["up", str(PAPER), "--lockstep", "--duration", "10", "--record", str(recording),
-                                "--json"], timeout=150)
-    assert code == 0, err[-2000:]
-    verdict = json.loads(out)
+    up = harness.run_swarm("up", PAPER, "--lockstep", "--duration", "10", "--record", recording, "--json",
+                           timeout=150)
+    assert up.returncode == 0, up.stderr[-2000:]
+    verdict = json.loads(up.stdout)
     assert verdict["converged"] is True
+    assert no_leftovers() == []
 
-    code, out, err = run_swarm(["analyze", "--json", str(recording)], timeout=60)
-    assert code == 0, err
-    report = json.loads(out)
+    analyzed = harness.run_swarm("analyze", "--json", recording, timeout=60)
+    assert analyzed.returncode == 0, analyzed.stderr
+    report = json.loads(analyzed.stdout)
     recomputed = {k: v for k, v in report.items()
                   if k not in ("file", "run", "truncated", "truncation", "matches_recorded_verdict")}
     assert recomputed == {k: verdict[k] for k in recomputed}  # exactly, floats included
@@ -74,6 +47,18 @@ def test_analyze_on_the_recording_of_the_networked_paper_formation_reproduces_it
     joined = {e["agent"] for e in run.events if e["kind"] == "joined"}
     assert joined == set(range(1, 11))
 
-    code, out, err = run_swarm(["plot", str(recording), "-o", str(tmp_path / "paper.png")], timeout=60)
-    assert code == 0, err
+    # what the bridge records matches the JSON Schema each channel declares (first 40 per topic)
+    with open(recording, "rb") as handle:
+        reader = make_reader(handle)
+        summary = reader.get_summary()
+        schemas = {c.id: json.loads(summary.schemas[c.schema_id].data) for c in summary.channels.values()}
+        checked: dict[str, int] = {}
+        for _, channel, message in reader.iter_messages():
+            if checked.get(channel.topic, 0) < 40:
+                jsonschema.validate(json.loads(message.data), schemas[channel.id])
+                checked[channel.topic] = checked.get(channel.topic, 0) + 1
+    assert {"/state", "/scene", "/status", "/events", "/agent/10/sense", "/agent/10/cmd"} <= set(checked)
+
+    plotted = harness.run_swarm("plot", recording, "-o", tmp_path / "paper.png", timeout=60)
+    assert plotted.returncode == 0, plotted.stderr
     assert (tmp_path / "paper.png").read_bytes()[:4] == b"\x89PNG"

@@ -1,15 +1,13 @@
 """A real recording process killed with SIGKILL leaves a file readable up to its last flush."""
 
 import json
-import os
 import signal
-import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
+import harness
 from tools.recording import read_run
 from recording_helpers import PAPER
 
@@ -42,42 +40,15 @@ while True:
 """
 
 
-@pytest.fixture
-def spawn():
-    """Start processes in their own process group; kill the group at teardown."""
-    started: list[subprocess.Popen] = []
-
-    def start(args, **kwargs):
-        process = subprocess.Popen(args, start_new_session=True, **kwargs)
-        started.append(process)
-        return process
-
-    yield start
-    for process in started:
-        if process.poll() is None:
-            try:
-                os.killpg(process.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-        process.wait(timeout=10)
-
-
 @pytest.mark.timeout(60)
-def test_kill_9_mid_run_loses_at_most_the_last_second_and_analyze_reports_the_cut(tmp_path, spawn):
+def test_kill_9_mid_run_loses_at_most_the_last_second_and_analyze_reports_the_cut(tmp_path):
     path = tmp_path / "killed.mcap"
-    writer = spawn([sys.executable, "-c", WRITER, str(PAPER), str(path), "0.5"],
-                   stdout=subprocess.PIPE, text=True)
-    recorded = 0.0
-    deadline = time.monotonic() + 30
-    while recorded < 2.3:  # let it record for a while, across several flushes
-        line = writer.stdout.readline()
-        assert line, "the writer died on its own"
-        recorded = float(line)
-        assert time.monotonic() < deadline, "the writer is far slower than real time"
-    os.killpg(writer.pid, signal.SIGKILL)
-    writer.wait(timeout=10)
-    recorded = max([recorded] + [float(line) for line in writer.stdout.read().split()])
-    assert writer.returncode == -signal.SIGKILL
+    writer = harness.spawn([sys.executable, "-c", WRITER, PAPER, path, "0.5"], timeout=60)
+    # let it record for a while, across several flushes
+    writer.wait_for_line(lambda line: float(line) >= 2.3, timeout=30)
+    writer.kill()
+    assert writer.wait(timeout=10) == -signal.SIGKILL
+    recorded = max(float(line) for line in writer.stdout.split())  # the last /state it recorded
 
     run = read_run(path)
     assert run.truncated and ("no footer" in run.reason or "cut off" in run.reason)
@@ -92,8 +63,7 @@ def test_kill_9_mid_run_loses_at_most_the_last_second_and_analyze_reports_the_cu
     assert np.array_equal(run.positions, base[None] + run.times[:, None, None])
     assert run.message_counts["/agent/1/sense"] == len(run.times)
 
-    done = subprocess.run([sys.executable, "-c", "from tools.cli import main; main()", "analyze", "--json", str(path)],
-                          capture_output=True, text=True, timeout=60, start_new_session=True)
+    done = harness.run_swarm("analyze", "--json", path, timeout=60)
     assert done.returncode in (0, 3), done.stderr
     assert "Traceback" not in done.stderr
     assert "incomplete recording" in done.stderr
