@@ -7,15 +7,19 @@ its own absolute-deadline schedule.
 from __future__ import annotations
 
 import heapq
-import threading
 import time
-from typing import Callable, Sequence
+from typing import Callable, Protocol, Sequence
 
 from agent.core import Agent
 from runtime.clock import sleep_until
 
 
-def run_wall(agents: Sequence[Agent], stop: threading.Event,
+class Stop(Protocol):  # runtime.signals.StopFlag, or a threading.Event
+    def is_set(self) -> bool: ...
+    def wait(self, timeout: float) -> bool: ...
+
+
+def run_wall(agents: Sequence[Agent], stop: Stop,
              clock: Callable[[], float] = time.monotonic) -> None:
     """Announce every agent, then tick each at its own deadlines until `stop` is set
     (checked at least every 0.2 s)."""
@@ -32,7 +36,7 @@ def run_wall(agents: Sequence[Agent], stop: threading.Event,
         heapq.heapreplace(queue, (agent.schedule.next_deadline, index))
 
 
-def run_lockstep(agents: Sequence[Agent], stop: threading.Event) -> None:
+def run_lockstep(agents: Sequence[Agent], stop: Stop) -> None:
     """Answer the bridge's ticks (on zenoh's thread) until `stop` is set."""
     for agent in agents:
         agent.bus.on_tick(agent.on_tick)

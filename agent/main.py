@@ -7,8 +7,6 @@ return within a second.
 
 from __future__ import annotations
 
-import signal
-import threading
 import time
 from typing import Optional
 
@@ -23,6 +21,7 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
     from formation.graph import Formation
     from runtime.keys import Keys
     from runtime.session import open_with_retry, zenoh_config
+    from runtime.signals import StopFlag, on_stop_signals
 
     formation = Formation(config)
     if agent_id not in formation.roles:
@@ -30,8 +29,8 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
     keys = Keys(run)
     zconf = zenoh_config(config.transport, "agent", connect=connect)
 
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopFlag()
+    restore_signals = on_stop_signals(stop.set)
     if misbehave:  # chaos tests only (agent/misbehave.py)
         from agent import misbehave as chaos
 
@@ -52,5 +51,4 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
         finally:
             session.close()
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore_signals()

@@ -32,12 +32,16 @@ def prepare(kind: str) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def run(kind: str, loop: Callable[[], None], stop: threading.Event) -> None:
-    """Run the agent's loop the way `kind` misbehaves."""
+def run(kind: str, loop: Callable[[], None], stop: threading.Event,
+        announce: Callable[[], None] = lambda: None) -> None:
+    """Run the agent's loop the way `kind` misbehaves. `announce` declares the liveliness
+    token (the normal loops do it themselves, once they listen)."""
     if kind == "ignore-sigterm":
         loop()
     elif kind == "hang":
+        announce()
         while True:  # only SIGKILL gets us out
             time.sleep(3600)
     elif kind == "silent":
+        announce()
         stop.wait()

@@ -5,6 +5,7 @@ Defaults (no set-up, one machine):
   chosen at start; `bound_endpoints` reads back which one from the admin space);
 - agents are zenoh clients that connect to the bridge's endpoint, so every agent
   has exactly one link (no peer mesh);
+- a `swarm router` is a zenoh router listening on `tcp/127.0.0.1:7447`;
 - multicast scouting is off.
 
 Listening anywhere else must be asked for (`--listen` or `transport.listen`). A
@@ -31,7 +32,8 @@ from formation.config import TransportConfig
 from formation.errors import ConfigError
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
-Role = Literal["bridge", "agent", "viewer"]
+ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # zenoh's usual router port, loopback only
+Role = Literal["bridge", "agent", "viewer", "router"]
 
 
 class TransportError(RuntimeError):
@@ -41,6 +43,9 @@ class TransportError(RuntimeError):
 def zenoh_error_text(error: BaseException) -> str:
     """zenoh's messages span lines and end with a Rust source location; keep one line."""
     text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(error))
+    inner = re.search(r'msg: "(.*?)", location', text)  # serde's Json5Err(Message { msg: ... })
+    if inner:
+        text = inner.group(1)
     return " ".join(text.split()) or type(error).__name__
 
 
@@ -83,16 +88,16 @@ def zenoh_config(
     config, path = _base(transport)
     from_file = path is not None
 
-    mode = "peer" if role == "bridge" else transport.mode
+    mode = {"bridge": "peer", "router": "router"}.get(role, transport.mode)
     _insert(config, "mode", mode, "transport.mode")
 
     listen = list(listen or transport.listen)
     connect = list(connect or transport.connect)
-    if role == "bridge":
+    if role in ("bridge", "router"):
         if listen:
             _insert(config, "listen/endpoints", listen, "listen")
         elif not from_file or _unset(config, "listen/endpoints"):
-            _insert(config, "listen/endpoints", [LOOPBACK_ANY_PORT], "listen")
+            _insert(config, "listen/endpoints", [ROUTER_LISTEN if role == "router" else LOOPBACK_ANY_PORT], "listen")
         if connect:
             _insert(config, "connect/endpoints", connect, "connect")
         # The admin space tells us which port `:0` became (read-only by default).

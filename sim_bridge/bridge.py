@@ -22,7 +22,6 @@ runs them back to back, as fast as the agents answer.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -33,6 +32,7 @@ from formation.graph import Formation
 from formation.metrics import edge_errors, is_converged
 from formation.verdict import verdict_from_states
 from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until, tick_time
+from runtime.signals import StopFlag
 from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
 from sim_bridge.bus import BridgeBus
 from sim_bridge.faults import FaultInjector
@@ -123,7 +123,7 @@ class Bridge:
         self.alive_at_end: Optional[set[int]] = None
         self.bridge_overruns = 0  # control ticks the bridge itself missed (wall mode)
         self.exchange_s: list[float] = []  # lockstep: wall s from publishing a tick to its last answer
-        self._stop = threading.Event()
+        self._stop = StopFlag()  # set from a signal handler: no locks
         self._last_progress = -math.inf
         self._last_state = -math.inf
 

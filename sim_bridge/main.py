@@ -8,7 +8,6 @@ the recording gets its verdict and summary section.
 
 from __future__ import annotations
 
-import signal
 from datetime import datetime, timezone
 from typing import Callable, Optional
 
@@ -16,10 +15,12 @@ from formation.config import FormationConfig
 
 
 def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
-         listen: Optional[list[str]] = None, record: Optional[str] = None, options=None) -> dict:
+         listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
+         connect: Optional[list[str]] = None) -> dict:
     from formation.graph import Formation
     from runtime.keys import Keys
     from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
+    from runtime.signals import on_stop_signals
     from sim_bridge.bridge import Bridge, BridgeOptions
     from sim_bridge.bus import ZenohBridgeBus
 
@@ -27,18 +28,18 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
     options.run = run
     formation = Formation(config)
     keys = Keys(run)
-    zconf = zenoh_config(config.transport, "bridge", listen=listen)
+    zconf = zenoh_config(config.transport, "bridge", listen=listen, connect=connect)
 
     holder: dict = {}
 
-    def on_signal(signum, _frame):
+    def on_signal() -> None:  # takes no lock (see runtime/signals.py)
         bridge = holder.get("bridge")
         if bridge is not None:
             bridge.stop("signal")
         else:
             holder["stop"] = True
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    restore_signals = on_stop_signals(on_signal)
     try:
         session = open_session(zconf)
         try:
@@ -73,5 +74,4 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
         finally:
             session.close()
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore_signals()

@@ -74,3 +74,22 @@ def test_a_run_id_that_would_break_key_expressions_is_refused(bad):
 def test_a_config_name_becomes_a_valid_run_id():
     assert run_id_from_name("paper fig/1") == "paper-fig-1"
     assert check_run_id(run_id_from_name("***")) == "run"
+
+
+def test_a_stop_flag_set_by_signals_ends_a_wait_and_restores_the_handlers():
+    import os
+    import signal
+    import threading
+
+    from runtime.signals import StopFlag, on_stop_signals
+
+    flag = StopFlag()
+    before = signal.getsignal(signal.SIGTERM)
+    restore = on_stop_signals(flag.set, [signal.SIGTERM])
+    try:
+        assert not flag.wait(0.05)
+        threading.Timer(0.1, lambda: [os.kill(os.getpid(), signal.SIGTERM) for _ in range(50)]).start()
+        assert flag.wait(5.0)
+    finally:
+        restore()
+    assert signal.getsignal(signal.SIGTERM) is before

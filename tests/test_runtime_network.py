@@ -177,7 +177,8 @@ def test_an_agent_exits_within_a_second_of_sigterm_and_closes_its_session():
                           timeout=60)
     bridge.wait_for_line(lambda line: '"joined"' in line, timeout=20)
     began = time.monotonic()
-    agent.terminate()
+    for _ in range(20):  # a burst, as impatient supervisors send (a handler must take no lock)
+        agent.signal_leader(signal.SIGTERM)
     assert agent.wait(timeout=10) == 0, agent.stderr
     took = time.monotonic() - began
     assert took < 1.5, took  # the contract is 1 s; margin for a loaded machine

@@ -88,6 +88,16 @@ def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
     return table
 
 
+ZENOH_CONFIG_HELP = "zenoh JSON5 config file (TLS, access control, endpoints); default: transport.config_file, else $ZENOH_CONFIG"
+
+
+def _with_zenoh_config(config, path: Optional[str]):
+    """--zenoh-config stands in for the config's transport.config_file."""
+    if path is None:
+        return config
+    return config.model_copy(update={"transport": config.transport.model_copy(update={"config_file": path})})
+
+
 def _positive(name: str, value: Optional[float]) -> None:
     if value is not None and not (value > 0 and value < float("inf")):
         fail(f"{name}: must be a positive number of seconds, got {value}")
@@ -138,6 +148,9 @@ def bridge_command(
     config: Annotated[str, typer.Argument(help="formation config (YAML)")],
     listen: Annotated[Optional[list[str]], typer.Option(
         "--listen", help="zenoh endpoint to listen on (repeatable); default tcp/127.0.0.1:<free port>")] = None,
+    connect: Annotated[Optional[list[str]], typer.Option(
+        "--connect", help="a zenoh router to connect to (repeatable); default: transport.connect")] = None,
+    zenoh_config_file: Annotated[Optional[str], typer.Option("--zenoh-config", help=ZENOH_CONFIG_HELP)] = None,
     run: Annotated[Optional[str], typer.Option(help="run id; keys live under swarm/<run>/ (default: config name)")] = None,
     duration: Annotated[Optional[float], typer.Option(help="plant seconds to run (default 10; 60 with --until-converged)")] = None,
     until_converged: Annotated[bool, typer.Option("--until-converged", help="stop once converged for 1 s")] = False,
@@ -167,6 +180,7 @@ def bridge_command(
     formation_config = _with_seed(load_config_or_fail(config), seed)
     formation_config = _with_fault_flags(
         formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst))
+    formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
         _positive(name, value)
@@ -179,7 +193,7 @@ def bridge_command(
     )
     try:
         verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config), listen=listen,
-                       record=record, options=options)
+                       connect=connect, record=record, options=options)
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -198,6 +212,7 @@ def agent_command(
     agent_id: Annotated[int, typer.Option("--id", help="this agent's id (1..n)")],
     connect: Annotated[Optional[list[str]], typer.Option(
         "--connect", help="the bridge's zenoh endpoint (repeatable); default: transport.connect")] = None,
+    zenoh_config_file: Annotated[Optional[str], typer.Option("--zenoh-config", help=ZENOH_CONFIG_HELP)] = None,
     run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
@@ -207,7 +222,7 @@ def agent_command(
     from formation.errors import ConfigError
     from runtime.session import TransportError
 
-    formation_config = load_config_or_fail(config)
+    formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
     _positive("--connect-timeout", connect_timeout)
     if misbehave is not None:

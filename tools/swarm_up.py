@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
+from runtime.signals import StopFlag, on_stop_signals
 from tools.launch import signal_group, spawn, stop_all, swarm_command
 
 READY_TIMEOUT = 30.0  # s for the bridge to announce its endpoint
@@ -115,12 +116,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
 
     progress = Progress(formation.n)
     events: "queue.Queue[dict]" = queue.Queue()
-    interrupted = threading.Event()
-
-    def on_signal(signum, _frame):
-        interrupted.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
+    restore_signals = on_stop_signals(interrupted.set)
     bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
     agents: list[subprocess.Popen] = []
     verdict: Optional[dict] = None
@@ -133,8 +130,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
         progress.close()
         stop_all(agents, grace=AGENT_GRACE)
         stop_all([bridge], grace=BRIDGE_GRACE)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore_signals()
 
     if verdict is None:
         print(f"error: up: {error or 'the bridge ended without a verdict'}", file=sys.stderr)
