@@ -23,4 +23,8 @@ def _lazy(module: str, function: str = "run") -> Callable[[], dict]:
 BENCHMARKS: dict[str, Callable[[], dict]] = {
     "offline": _lazy("tools.bench.offline"),
     "mcap": _lazy("tools.bench.mcap"),
+    "zenoh_rtt": _lazy("tools.bench.zenoh_floor"),
+    "control_rtt": _lazy("tools.bench.runtime", "control_rtt"),
+    "loop_lateness": _lazy("tools.bench.runtime", "loop_lateness"),
+    "lockstep_rtf": _lazy("tools.bench.runtime", "lockstep_rtf"),
 }

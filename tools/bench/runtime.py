@@ -1,0 +1,278 @@
+"""Benchmarks of the networked runtime, each against a baseline measured in the same run.
+
+- `control_rtt_us`: one real `swarm agent --lockstep` process; this process plays the
+  bridge with the bridge's own bus (`ZenohBridgeBus`, lockstep mode) and times each
+  measurement from its publish to the arrival of the command computed from it (the
+  agent answers the tick that follows the measurement). Interleaved in blocks with
+  the zenoh ping-pong floor (`tools.bench.zenoh_floor`), same transport settings.
+  The control path carries two messages out (measurement, tick) and one back; the
+  floor one each way.
+- `loop_lateness_us`: the paper formation at 100 Hz, 10 real agent processes and a
+  real bridge in wall-clock mode. Every command carries its tick's deadline index
+  and the time the tick really started, so each tick's lateness is read off the
+  command stream. Baseline: a bare Python loop on the same absolute-deadline
+  schedule, in this process, at the same time.
+- `max_agents_50hz`: see `max_agents` below.
+- `lockstep_rtf`: the paper formation at 100 Hz in lockstep, plant seconds per wall
+  second between the bridge's "start" and "finished" events; with and without
+  recording. Baseline: one floor round trip per tick, the bound no lockstep
+  runtime can pass.
+
+    python -m tools.bench.runtime control_rtt|loop_lateness|max_agents|lockstep_rtf
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import secrets
+import sys
+import threading
+import time
+from typing import Optional
+
+from tools.bench.procs import BenchError, Processes
+from tools.bench.settings import paper_config
+
+CONTROL_AGENT = 3  # a triangle agent: its law needs two neighbours, the common case
+
+
+def _percentiles(values_us, keys=(50, 99)) -> dict:
+    import numpy as np
+
+    values = np.asarray(values_us, dtype=float)
+    if values.size == 0:
+        return {f"p{k}": None for k in keys} | {"max": None, "samples": 0}
+    out = {f"p{k}": round(float(np.percentile(values, k)), 1) for k in keys}
+    out["max"] = round(float(values.max()), 1)
+    out["samples"] = int(values.size)
+    return out
+
+
+# ---- control_rtt_us -------------------------------------------------------------------------
+
+class ControlPeer:
+    """This process as the bridge (real bridge bus, lockstep) and one real lockstep agent."""
+
+    def __init__(self, procs: Processes, config, agent: int = CONTROL_AGENT):
+        from formation.graph import Formation
+        from runtime.keys import Keys
+        from runtime.messages import SenseEncoder
+        from runtime.session import LOOPBACK_ANY_PORT, bound_endpoints, loopback_first, open_session, zenoh_config
+        from sim_bridge.bus import ZenohBridgeBus
+        from sim_bridge.sensors import Sensors
+
+        formation = Formation(config)
+        self.agent = agent
+        self.run = f"bench-control-{secrets.token_hex(3)}"
+        self.session = open_session(zenoh_config(config.transport, "bridge", listen=[LOOPBACK_ANY_PORT]))
+        procs.sessions.append(self.session)
+        endpoint = loopback_first(bound_endpoints(self.session))
+        self.bus = ZenohBridgeBus(self.session, Keys(self.run), [agent], lockstep=True)
+        sensors = Sensors(formation, config.seed)
+        self.encoder = SenseEncoder(sensors.neighbours[agent])
+        # a realistic measurement: the agent and its parents at their target places
+        target = formation.target
+        flat = sensors.measure(target)
+        lo, hi = sensors._slices[agent]
+        self.values = flat[lo:hi].tolist()
+        path = procs.write_config(config, "control.yaml")
+        procs.command(["agent", path, "--id", str(agent), "--run", self.run, "--connect", endpoint, "--lockstep"])
+        deadline = time.monotonic() + 30.0
+        while (agent, True) not in self.bus.take_liveliness():
+            if time.monotonic() > deadline:
+                raise BenchError("control_rtt: the agent did not come up within 30 s")
+            time.sleep(0.01)
+        self.tick = 0
+        self.round_trips(200)  # warm-up
+
+    def round_trips(self, n: int) -> list[int]:
+        from runtime.messages import decode_cmd, encode_tick
+
+        bus, clock = self.bus, time.perf_counter_ns
+        out = []
+        for _ in range(n):
+            tick = self.tick
+            self.tick += 1
+            t = tick * 0.01
+            sense = self.encoder.encode(tick, t, self.values)
+            tick_payload = encode_tick(tick, t)
+            start = clock()
+            bus.publish_sense(self.agent, sense)
+            bus.publish_tick(tick_payload)
+            while True:
+                item = bus.wait_cmd(2.0)
+                end = clock()
+                if item is None:
+                    raise BenchError(f"control_rtt: no command for tick {tick} within 2 s")
+                cmd = decode_cmd(item[1])
+                if cmd.seq == tick:
+                    break
+            if cmd.sense_seq != tick:
+                raise BenchError(f"control_rtt: the command of tick {tick} used measurement {cmd.sense_seq}")
+            out.append(end - start)
+        return out
+
+
+def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
+    """`control_rtt_us` with `ratio_p50` to the floor measured in the same run (interleaved)."""
+    from tools.bench.zenoh_floor import FloorPeer, percentiles_us
+
+    config = paper_config()
+    per_block = max(1, rounds // blocks)
+    control_ns: list[int] = []
+    floor_ns: list[int] = []
+    with Processes() as procs, FloorPeer(config.transport) as floor:
+        peer = ControlPeer(procs, config)
+        for _ in range(blocks):
+            floor_ns += floor.round_trips(per_block)
+            control_ns += peer.round_trips(per_block)
+        floor_cpu = floor.cpu_per_round_trip_us()
+    control = percentiles_us(control_ns)
+    base = percentiles_us(floor_ns)
+    control["ratio_p50"] = round(control["p50"] / base["p50"], 2)
+    control["ratio_p99"] = round(control["p99"] / base["p99"], 2)
+    control["floor"] = base | {"cpu_us_per_round_trip": floor_cpu}
+    control["lowlatency"] = config.transport.lowlatency
+    control["zenoh_runtime"] = os.environ.get("ZENOH_RUNTIME")
+    return {"control_rtt_us": control}
+
+
+# ---- loop_lateness_us ------------------------------------------------------------------------
+
+def _sleep_loop_lateness(rate_hz: float, seconds: float, out: list[float], stop: threading.Event) -> None:
+    """The baseline: a bare loop on the agents' own absolute-deadline schedule."""
+    from runtime.clock import FixedRateSchedule, sleep_until
+
+    schedule = FixedRateSchedule(rate_hz, time.monotonic())
+    end = time.monotonic() + seconds
+    while not stop.is_set() and time.monotonic() < end:
+        if not sleep_until(schedule.next_deadline, time.monotonic, stop.is_set):
+            return
+        out.append(schedule.begin_tick(time.monotonic()) * 1e6)
+
+
+def _lateness_from_cmds(payloads: list[bytes], rate_hz: float) -> list[float]:
+    """Each wall-clock tick's lateness (us): its command's `t` minus its deadline `seq / rate`."""
+    from runtime.messages import DecodeError, decode_cmd
+
+    out = []
+    for payload in payloads:
+        try:
+            cmd = decode_cmd(payload)
+        except DecodeError:
+            continue
+        out.append(max(0.0, cmd.t - cmd.seq / rate_hz) * 1e6)
+    return out
+
+
+def _drain(subscriber) -> list:
+    out = []
+    while True:
+        sample = subscriber.try_recv()
+        if sample is None:
+            return out
+        out.append(sample)
+
+
+def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0, settle: float = 1.5) -> dict:
+    import zenoh
+
+    from formation.config import with_overrides
+    from runtime.keys import Keys
+
+    base = paper_config()
+    config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
+    ids = list(range(1, min(agents, len(config.triangles) + 2) + 1))
+    baseline: list[float] = []
+    with Processes() as procs:
+        path = procs.write_config(config)
+        bridge = procs.bridge(path, "--duration", repr(seconds + settle + 60), "--start-timeout", "60")
+        observer = procs.observer(config, bridge)
+        keys = Keys(bridge.run)
+        cmds = observer.declare_subscriber(keys.every_cmd, zenoh.handlers.FifoChannel(1 << 18))
+        statuses = observer.declare_subscriber(keys.every_status, zenoh.handlers.FifoChannel(1 << 14))
+        procs.agents(path, ids, bridge)
+        bridge.wait_event("start", timeout=60)
+        time.sleep(settle)
+        _drain(cmds)
+        stop = threading.Event()
+        base_thread = threading.Thread(target=_sleep_loop_lateness, args=(rate_hz, seconds, baseline, stop),
+                                       daemon=True)
+        base_thread.start()
+        time.sleep(seconds)
+        stop.set()
+        base_thread.join(2.0)
+        window = [s.payload.to_bytes() for s in _drain(cmds)]
+        status_count = len(_drain(statuses))
+    lateness = _lateness_from_cmds(window, rate_hz)
+    result = _percentiles(lateness)
+    result["late_fraction"] = round(sum(1 for x in lateness if x > 1e6 / rate_hz / 10) / max(1, len(lateness)), 4)
+    result["agents"] = len(ids)
+    result["rate_hz"] = rate_hz
+    result["seconds"] = seconds
+    result["expected_ticks"] = int(len(ids) * rate_hz * seconds)
+    result["statuses_seen"] = status_count
+    result["baseline_sleep_loop"] = _percentiles(baseline)
+    return {"loop_lateness_us": result}
+
+
+# ---- lockstep_rtf ----------------------------------------------------------------------------
+
+def _lockstep_run(config, seconds: float, record: bool) -> dict:
+    with Processes() as procs:
+        path = procs.write_config(config)
+        args = ["--lockstep", "--duration", repr(seconds), "--start-timeout", "60", "--finish-grace", "2"]
+        if record:
+            args += ["--record", str(procs.directory / "run.mcap")]
+        bridge = procs.bridge(path, *args)
+        procs.agents(path, range(1, len(config.triangles) + 3), bridge, "--lockstep")
+        started, _ = bridge.wait_event("start", timeout=90)
+        finished, event = bridge.wait_event("finished", timeout=seconds * 50 + 60)
+        _, verdict = bridge.wait_event("verdict", timeout=30)
+    wall = finished - started
+    plant = float(event.get("t") or seconds)
+    return {"rtf": round(plant / wall, 2), "plant_s": round(plant, 3), "wall_s": round(wall, 3),
+            "converged": verdict["verdict"].get("converged")}
+
+
+def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool = True) -> dict:
+    from formation.config import with_overrides
+    from tools.bench.zenoh_floor import FloorPeer, percentiles_us
+
+    base = paper_config()
+    config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
+    plain = _lockstep_run(config, seconds, record=False)
+    recorded = _lockstep_run(config, seconds, record=True) if recording else {"rtf": None, "wall_s": None}
+    with FloorPeer(config.transport) as floor:
+        floor_p50 = percentiles_us(floor.round_trips(1000))["p50"]
+    return {"lockstep_rtf": {
+        "rtf": plain["rtf"],
+        "rtf_recording": recorded["rtf"],
+        "plant_s": plain["plant_s"],
+        "wall_s": plain["wall_s"],
+        "wall_s_recording": recorded["wall_s"],
+        "rate_hz": rate_hz,
+        "agents": len(config.triangles) + 2,
+        "floor_p50_us": floor_p50,
+        # one round trip per tick at the floor, nothing else: the bound for any lockstep runtime
+        "rtf_bound_from_floor": round(1e6 / rate_hz / floor_p50, 1),
+    }}
+
+
+# ---- command line ----------------------------------------------------------------------------
+
+BENCHES = {"control_rtt": control_rtt, "loop_lateness": loop_lateness, "lockstep_rtf": lockstep_rtf}
+
+
+def main(argv: list[str]) -> None:
+    names = argv or list(BENCHES)
+    for name in names:
+        if name not in BENCHES:
+            raise SystemExit(f"unknown benchmark {name!r} (known: {', '.join(BENCHES)})")
+        print(json.dumps(BENCHES[name](), indent=2), flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,23 @@
+"""What the runtime benchmarks share: the configs they run and the transport they use.
+
+The floor (`zenoh_rtt_us`) and the runtime figures must use the same zenoh
+settings, so both take them from here: the transport section of the paper's
+config, which is what `swarm up configs/paper-fig1.yaml` uses.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper-fig1.yaml"
+
+
+def paper_config():
+    from formation.config import load_config
+
+    return load_config(PAPER)
+
+
+def bench_transport():
+    return paper_config().transport
