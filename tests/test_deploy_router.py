@@ -168,7 +168,7 @@ def test_a_port_already_in_use_is_one_error_line_and_exit_1(processes):
     "args, message",
     [
         (["--listen", "tcp/not-an-endpoint"], "error: router: cannot start"),
-        (["--listen", "bogus"], "error: router: --listen:"),
+        (["--listen", "bogus"], "error: router: listen: Endpoints must be of the form"),
         (["--zenoh-config", "/nonexistent/z.json5"], "zenoh config file not found"),
     ],
 )

@@ -1,4 +1,5 @@
-"""The router's zenoh config: safe defaults, a user's JSON5 file, command-line overrides."""
+"""The router's zenoh config from the one session helper (role "router"): safe defaults,
+a user's JSON5 file, command-line overrides."""
 
 from __future__ import annotations
 
@@ -6,8 +7,13 @@ import json
 
 import pytest
 
+from formation.config import TransportConfig
 from formation.errors import ConfigError
-from runtime.router import router_config, zenoh_error_text
+from runtime.session import zenoh_config, zenoh_error_text
+
+
+def router_config(listen=None, connect=None, config_file=None):
+    return zenoh_config(TransportConfig(config_file=config_file), "router", listen=listen, connect=connect)
 
 
 def value(config, key):
@@ -79,9 +85,9 @@ def test_a_flag_file_wins_over_the_environment_variable(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "text, expected",
     [
-        ("{ listen: ", "invalid zenoh config"),
-        ('{ mode: "rooter" }', "invalid zenoh config"),
-        ('{ no_such_key: 1 }', "invalid zenoh config"),
+        ("{ listen: ", "expected"),
+        ('{ mode: "rooter" }', "unknown variant `rooter`"),
+        ('{ no_such_key: 1 }', "unknown field `no_such_key`"),
     ],
 )
 def test_a_broken_zenoh_file_is_one_clear_line_naming_the_file(tmp_path, text, expected):
@@ -90,8 +96,9 @@ def test_a_broken_zenoh_file_is_one_clear_line_naming_the_file(tmp_path, text, e
     with pytest.raises(ConfigError) as raised:
         router_config(config_file=str(file))
     (line,) = raised.value.lines
-    assert line.startswith(f"{file}: {expected}")
-    assert "\n" not in line and ".rs:" not in line
+    assert line.startswith(f"transport.config_file: {file}: ")
+    assert expected in line
+    assert "\n" not in line and ".rs:" not in line and "Json5Err" not in line
 
 
 def test_a_missing_zenoh_file_is_reported_as_not_found(tmp_path):
@@ -102,3 +109,9 @@ def test_a_missing_zenoh_file_is_reported_as_not_found(tmp_path):
 def test_zenoh_error_text_drops_the_rust_source_location_and_newlines():
     error = RuntimeError("bad thing\n  | here\n at /root/.cargo/x/src/lib.rs:1486.")
     assert zenoh_error_text(error) == "bad thing | here"
+
+
+def test_zenoh_error_text_keeps_only_the_message_of_a_json5_error():
+    error = RuntimeError('Json5Err(Message { msg: "unknown variant `rooter`", location: Some(Location '
+                         '{ line: 1, column: 1 }) }) at /root/.cargo/x/config.rs:86.')
+    assert zenoh_error_text(error) == "unknown variant `rooter`"

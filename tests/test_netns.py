@@ -10,10 +10,13 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from netns import Lan, namespaces, remove_orphans, unavailable_reason, wait_for_line
+from netns import Deployment, Lan, namespaces, remove_orphans, unavailable_reason, wait_for_line
 
 pytestmark = [pytest.mark.netns, pytest.mark.network, pytest.mark.slow]
 
@@ -114,3 +117,196 @@ def test_namespaces_left_by_a_killed_run_are_removed_by_the_next_one():
         assert orphan not in namespaces()
     finally:
         subprocess.run(["ip", "netns", "del", orphan], capture_output=True)
+
+
+# --- the compose topology on real hosts: router host, bridge host, one host per agent -------
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "configs" / "paper-fig1.yaml"
+
+
+# The paper's formation (graph, d, K, kappa, initial box) with a speed limit. Without one,
+# the quartic terms make far-away agents so fast that a 50 Hz loop with a few ms of network
+# latency overshoots: across router hops about half of the unsaturated runs diverge in the
+# first 0.2 s (measured; see the deploy notes in README). Saturation keeps the direction of
+# every command and so the equilibria.
+DEPLOYED_V_MAX = 2.0
+
+
+def deployed_paper_config(tmp_path: Path) -> Path:
+    import yaml
+
+    from formation.config import load_config, with_overrides
+
+    config = with_overrides(load_config(PAPER), v_max=DEPLOYED_V_MAX)
+    path = tmp_path / "paper-fig1-vmax.yaml"
+    path.write_text(yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
+    return path
+
+
+def deploy(lan, tmp_path, sites: int = 1) -> Deployment:
+    from formation.config import load_config
+    from formation.graph import Formation
+    from tools.cmd_deploy import compose_document
+
+    config_path = deployed_paper_config(tmp_path)
+    formation = Formation(load_config(config_path))
+    compose = compose_document(formation, str(config_path), None, sites=sites, image="unused")
+    return Deployment(lan, compose, config_path, tmp_path, SWARM, profiles=("sites",) if sites > 1 else ())
+
+
+def start_all(deployment: Deployment) -> float:
+    """Routers first (ready), then the bridge and every agent; returns the wall time of the
+    bridge's `start` (all agents alive, plant time 0)."""
+    for name in deployment.names("router"):
+        process = deployment.start(name)
+        wait_for_line(deployment.logs[name], "router ready", 30, process)
+    bridge = deployment.start("bridge")
+    for name in deployment.names("agent"):
+        deployment.start(name)
+    wait_for_line(deployment.logs["bridge"], r"bridge: start at t", 60, bridge)
+    return time.monotonic()
+
+
+def finish(deployment: Deployment, timeout: float = 90) -> tuple[int, object]:
+    """Wait for the bridge to end the run by itself; return its exit code and the recording."""
+    from tools.recording import read_run
+
+    bridge = deployment.processes["bridge"]
+    try:
+        code = bridge.wait(timeout)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"bridge still running after {timeout} s:\n{deployment.logs['bridge'].read_text()[-3000:]}")
+    (record,) = [arg for arg in deployment.argv("bridge") if arg.endswith(".mcap")]
+    return code, read_run(record, agent_messages=True)
+
+
+def delivered_times(run, agent: int) -> np.ndarray:
+    return np.array(sorted(m["delivered_at"] for m in run.cmd.get(agent, []) if m.get("delivered_at") is not None))
+
+
+def longest_gap(times: np.ndarray, start: float = 0.0, end: float = float("inf")) -> tuple[float, float]:
+    """(from, to) of the longest silence between deliveries inside [start, end]."""
+    inside = times[(times >= start) & (times <= end)]
+    if len(inside) < 2:
+        return (start, end)
+    gaps = np.diff(inside)
+    i = int(np.argmax(gaps))
+    return float(inside[i]), float(inside[i + 1])
+
+
+@pytest.mark.timeout(150)
+def test_the_paper_formation_converges_across_hosts_through_two_linked_site_routers(lan, tmp_path):
+    deployment = deploy(lan, tmp_path, sites=2)
+    assert sorted(deployment.names("router")) == ["router", "router-b"]
+    start_all(deployment)
+    code, run = finish(deployment)
+    log = deployment.logs["bridge"].read_text()
+    assert code == 0, log[-3000:]
+    assert run.verdict["converged"] and run.verdict["flipped_cliques"] == []
+    assert run.verdict["agents_alive"] == 10
+    for agent in run.formation.ids:
+        assert len(delivered_times(run, agent)) > 50, agent
+    # Site b's five agents came in through router-b, which is linked to the main router.
+    site_b = deployment.logs["router-b"].read_text()
+    assert site_b.count("session opened: client") == 5, site_b
+    assert "session opened: router" in site_b
+    main_router = deployment.logs["router"].read_text()
+    assert main_router.count("session opened: client") == 5, main_router
+    assert "session opened: router" in main_router and "session opened: peer" in main_router
+
+
+CUT_AGENT = 5  # parents 3 and 2; agents 4 and 6 depend on it, and 8, 9 on them
+CUT_AT, CUT_FOR = 1.0, 3.0  # s after the plant starts (the formation converges at ~9 s)
+
+
+def dependants(formation, agent: int) -> list[int]:
+    return [a for a, role in formation.roles.items() if agent in role.parents]
+
+
+def distance_errors(run, agent: int, others: list[int], t: float) -> list[float]:
+    row = int(np.searchsorted(run.times, t))
+    p = run.positions[min(row, len(run.times) - 1)]
+    formation = run.formation
+    errors = []
+    for other in others:
+        role = formation.roles[other]
+        d = role.distances[role.parents.index(agent)]
+        errors.append(abs(float(np.linalg.norm(p[other - 1] - p[agent - 1])) - d))
+    return errors
+
+
+@pytest.mark.timeout(150)
+def test_an_agent_cut_off_goes_stale_its_dependants_hold_and_all_converge_once_it_returns(lan, tmp_path):
+    deployment = deploy(lan, tmp_path)
+    start_all(deployment)
+    time.sleep(CUT_AT)
+    lan.unplug(deployment.hosts[f"agent-{CUT_AGENT}"])
+    time.sleep(CUT_FOR)
+    lan.plug(deployment.hosts[f"agent-{CUT_AGENT}"])
+    code, run = finish(deployment)
+    assert code == 0, deployment.logs["bridge"].read_text()[-3000:]
+    assert run.verdict["converged"] and run.verdict["agents_alive"] == 10
+
+    # The bridge heard nothing from the cut agent for most of the cut, and the others went on.
+    gap_from, gap_to = longest_gap(delivered_times(run, CUT_AGENT))
+    assert gap_to - gap_from >= CUT_FOR - 1.0, (gap_from, gap_to)
+    assert gap_from < CUT_AT + 2.0
+    for agent in run.formation.ids:
+        if agent != CUT_AGENT:
+            quiet_from, quiet_to = longest_gap(delivered_times(run, agent), gap_from, gap_to)
+            assert quiet_to - quiet_from < 0.5, (agent, quiet_from, quiet_to)
+    assert len(delivered_times(run, CUT_AGENT)[delivered_times(run, CUT_AGENT) > gap_to]) > 50
+
+    # Its last command expired (cmd_timeout) and the watchdog held it in place.
+    hold_from = gap_from + run.config.cmd_timeout + 0.1
+    held = (run.times >= hold_from) & (run.times <= gap_to)
+    track = run.positions[held, CUT_AGENT - 1]
+    assert len(track) > 10 and np.ptp(track, axis=0).max() < 1e-9
+
+    # The agent itself saw its measurements go stale and counted it.
+    stale = {agent: max((s["stale_ticks"] for s in run.status if s["id"] == agent), default=0)
+             for agent in run.formation.ids}
+    expected = (gap_to - gap_from - run.config.stale_after) * run.config.rate_hz
+    assert stale[CUT_AGENT] >= 0.5 * expected, stale
+    assert all(stale[agent] < 0.2 * stale[CUT_AGENT] for agent in stale if agent != CUT_AGENT), stale
+
+    # Its dependants (their commands kept coming, above) closed up on where it stood: their
+    # distance errors to it shrank while it was held, instead of waiting or running off.
+    held_dependants = dependants(run.formation, CUT_AGENT)
+    assert sorted(held_dependants) == [4, 6, 8, 9]
+    before = distance_errors(run, CUT_AGENT, held_dependants, hold_from)
+    after = distance_errors(run, CUT_AGENT, held_dependants, gap_to)
+    assert max(after) <= max(0.5 * max(before), 0.05), (before, after)
+
+
+ROUTER_DOWN_AT, ROUTER_DOWN_FOR = 1.5, 1.5  # s after the plant starts
+
+
+@pytest.mark.timeout(150)
+def test_after_a_router_restart_every_session_reconnects_without_restarting_any_agent(lan, tmp_path):
+    deployment = deploy(lan, tmp_path)
+    start_all(deployment)
+    agents = {name: deployment.processes[name] for name in deployment.names("agent")}
+    time.sleep(ROUTER_DOWN_AT)
+    assert lan.stop(deployment.processes["router"]) == 0
+    first_router_log = deployment.logs["router"]
+    time.sleep(ROUTER_DOWN_FOR)
+    router = deployment.start("router", log_suffix="-restarted")
+    wait_for_line(deployment.logs["router"], "router ready", 30, router)
+    code, run = finish(deployment)
+    assert code == 0, deployment.logs["bridge"].read_text()[-3000:]
+    assert run.verdict["converged"]
+
+    # The same agent processes ran throughout; none exited or was started again.
+    assert all(process.poll() is None for process in agents.values())
+    assert deployment.processes["router"] is router and first_router_log != deployment.logs["router"]
+    # Every session came back to the new router: the bridge (a peer) and all ten agents.
+    log = deployment.logs["router"].read_text()
+    assert log.count("session opened: client") == 10 and "session opened: peer" in log, log
+    # In the recording: every agent fell silent while the router was away, then came back.
+    for agent in run.formation.ids:
+        times = delivered_times(run, agent)
+        gap_from, gap_to = longest_gap(times)
+        assert gap_to - gap_from >= ROUTER_DOWN_FOR - 0.5, (agent, gap_from, gap_to)
+        assert len(times[times > gap_to]) > 25, agent

@@ -16,7 +16,7 @@ def router(
         [], "--listen", help="endpoint to accept sessions on, repeatable (default tcp/127.0.0.1:7447)"
     ),
     connect: List[str] = typer.Option([], "--connect", help="another router to link to, repeatable"),
-    zenoh_config: Optional[Path] = typer.Option(
+    zenoh_config_file: Optional[Path] = typer.Option(
         None,
         "--zenoh-config",
         "--config",
@@ -28,27 +28,27 @@ def router(
     import signal
     import threading
 
-    import zenoh
-
+    from formation.config import TransportConfig
     from formation.errors import ConfigError
-    from runtime.router import router_config, router_locators, zenoh_error_text
+    from runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
 
     try:
-        config = router_config(listen, connect, str(zenoh_config) if zenoh_config else None)
+        transport = TransportConfig(config_file=str(zenoh_config_file) if zenoh_config_file else None)
+        config = zenoh_config(transport, "router", listen=listen, connect=connect)
     except ConfigError as error:
-        fail(*(f"router: {line}" for line in error.lines))
+        fail(*(f"router: {line.replace('transport.config_file: ', '', 1)}" for line in error.lines))
 
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        session = zenoh.open(config)
-    except zenoh.ZError as error:
+        session = open_session(config)
+    except TransportError as error:
         where = " ".join([*(f"listen {e}" for e in listen), *(f"connect {e}" for e in connect)])
-        fail(f"router: cannot start{' (' + where + ')' if where else ''}: {zenoh_error_text(error)}")
+        fail(f"router: cannot start{' (' + where + ')' if where else ''}: {error}")
     try:
         listener = session.info.declare_transport_events_listener(_print_transport_event, history=True)
-        for locator in router_locators(session):
+        for locator in bound_endpoints(session):
             print(f"router {session.zid()}: listening on {locator}", flush=True)
         for endpoint in connect:
             print(f"router {session.zid()}: linking to {endpoint}", flush=True)

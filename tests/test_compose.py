@@ -1,0 +1,234 @@
+"""What the compose demo means, checked without a container engine.
+
+The compose file parses, every service command is parsed by the real `swarm` CLI (without
+running it), and images, volumes, networks, configs and endpoints refer to each other
+consistently. The committed docker-compose.yml is exactly `swarm compose`'s output.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.main import get_command
+from typer.testing import CliRunner
+
+from tools.cli import app
+from tools.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR, ROUTER_PORT
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMITTED = ROOT / "docker-compose.yml"
+ENDPOINT = re.compile(r"^tcp/([a-z0-9.-]+):(\d+)$")
+
+
+def run_swarm(*args: str, cwd: Path = ROOT):
+    old = Path.cwd()
+    os.chdir(cwd)
+    try:
+        return CliRunner().invoke(app, list(args))
+    finally:
+        os.chdir(old)
+
+
+def parse_with_real_cli(argv: list[str]) -> tuple[str, dict]:
+    """Parse argv like `swarm` would, down to the leaf command, without invoking it.
+    Raises the CLI's usage error on an unknown verb, flag or bad value."""
+    assert argv[0] == "swarm", argv
+    command, args, name, context = get_command(app), list(argv[1:]), "swarm", None
+    while True:
+        context = command.make_context(name, list(args), parent=context)
+        if not hasattr(command, "get_command"):
+            return context.command_path, context.params
+        if not args:
+            raise AssertionError(f"{argv}: no verb")
+        name, args = args[0], args[1:]
+        sub = command.get_command(context, name)
+        if sub is None:
+            raise AssertionError(f"{argv}: no such verb {name!r}")
+        command = sub
+
+
+class Compose:
+    """A compose file and the directory its relative paths are resolved from."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.doc = yaml.safe_load(path.read_text())
+        self.services: dict = self.doc["services"]
+
+    def role(self, role: str) -> dict:
+        return {name: s for name, s in self.services.items() if s.get("labels", {}).get("swarm.role") == role}
+
+    def config_source(self) -> Path:
+        return (self.path.parent / self.doc["configs"]["formation"]["file"]).resolve()
+
+    def host_argv(self, service: dict, data_dir: Path) -> list[str]:
+        """The service command with container paths replaced by what is mounted there."""
+        mounted = {c["target"]: str(self.config_source()) for c in service.get("configs", [])}
+        argv = []
+        for arg in service["command"]:
+            arg = mounted.get(arg, arg)
+            if arg.startswith(RECORDINGS_DIR + "/"):
+                arg = str(data_dir / arg[len(RECORDINGS_DIR) + 1 :])
+            argv.append(arg)
+        return argv
+
+
+def generated(tmp_path: Path, *args: str) -> Compose:
+    out = tmp_path / "elsewhere" / "compose.yml"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = run_swarm("compose", *args, "-o", str(out))
+    assert result.exit_code == 0, result.output
+    return Compose(out)
+
+
+@pytest.fixture(params=["committed", "triangle-3-sites", "paper-written-elsewhere"])
+def compose(request, tmp_path) -> Compose:
+    if request.param == "committed":
+        return Compose(COMMITTED)
+    if request.param == "triangle-3-sites":
+        return generated(tmp_path, str(ROOT / "configs/triangle.yaml"), "--sites", "3")
+    return generated(tmp_path, str(ROOT / "configs/paper-fig1.yaml"))
+
+
+def flag_values(command: list[str], flag: str) -> list[str]:
+    return [command[i + 1] for i, arg in enumerate(command) if arg == flag]
+
+
+def test_the_committed_compose_file_is_exactly_what_swarm_compose_writes_for_the_paper_formation():
+    result = run_swarm("compose", "configs/paper-fig1.yaml")
+    assert result.exit_code == 0, result.output
+    assert result.stdout == COMMITTED.read_text(), "regenerate: swarm compose configs/paper-fig1.yaml > docker-compose.yml"
+
+
+def test_every_service_command_is_a_valid_swarm_invocation(compose, tmp_path):
+    verbs = set()
+    for name, service in compose.services.items():
+        path, _ = parse_with_real_cli(compose.host_argv(service, tmp_path))
+        verbs.add(path.split()[1])
+    assert {"router", "bridge", "agent", "analyze"} <= verbs
+
+
+def test_the_cli_check_rejects_a_service_command_with_a_wrong_flag(tmp_path):
+    compose = Compose(COMMITTED)
+    router = dict(compose.services["router-b"])
+    parse_with_real_cli(compose.host_argv(router, tmp_path))
+    router["command"] = [*router["command"], "--no-such-flag"]
+    with pytest.raises(Exception, match="No such option"):
+        parse_with_real_cli(compose.host_argv(router, tmp_path))
+    router["command"] = ["swarm", "ruoter", *router["command"][2:]]
+    with pytest.raises(AssertionError, match="no such verb 'ruoter'"):
+        parse_with_real_cli(compose.host_argv(router, tmp_path))
+
+
+def test_images_volumes_networks_and_configs_are_declared_and_consistent(compose):
+    images = {service["image"] for service in compose.services.values()}
+    assert len(images) == 1
+    for name, service in compose.services.items():
+        context = compose.path.parent / service["build"]
+        assert (context / "Dockerfile").is_file(), name
+        assert (context / "pyproject.toml").is_file(), name
+        for network in service["networks"]:
+            assert network in compose.doc["networks"], (name, network)
+        for volume in service.get("volumes", []):
+            assert volume.split(":")[0] in compose.doc["volumes"], (name, volume)
+        for config in service.get("configs", []):
+            assert config["source"] in compose.doc["configs"], (name, config)
+        for target, condition in service.get("depends_on", {}).items():
+            assert target in compose.services, (name, target)
+            if condition.get("required", True):
+                # a service always started never needs one that only a profile starts
+                assert not compose.services[target].get("profiles") or service.get("profiles"), (name, target)
+    assert compose.config_source().is_file()
+    assert compose.config_source().suffix in {".yaml", ".yml"}
+
+
+def test_every_agent_has_one_service_that_reaches_the_bridge_through_a_router(compose):
+    from formation.config import load_config
+    from formation.graph import Formation
+
+    formation = Formation(load_config(compose.config_source()))
+    routers = compose.role("router")
+    agents = compose.role("agent")
+    ids = sorted(int(flag_values(s["command"], "--id")[0]) for s in agents.values())
+    assert ids == list(formation.ids)
+    for name, service in list(agents.items()) + list(compose.role("bridge").items()):
+        assert service["command"][2] == CONFIG_TARGET
+        assert {"source": "formation", "target": CONFIG_TARGET} in service["configs"]
+        endpoints = flag_values(service["command"], "--connect")
+        assert endpoints and endpoints[-1] == f"tcp/router:{ROUTER_PORT}", name
+        for endpoint in endpoints:
+            host, port = ENDPOINT.match(endpoint).groups()
+            assert host in routers and int(port) == ROUTER_PORT, (name, endpoint)
+        assert service["depends_on"]["router"]["condition"] == "service_healthy"
+    for name, service in routers.items():
+        assert flag_values(service["command"], "--listen") == [f"tcp/0.0.0.0:{ROUTER_PORT}"]
+        assert f"{ROUTER_PORT}" in " ".join(service["healthcheck"]["test"])
+
+
+def test_the_sites_profile_links_each_site_router_to_the_main_one_and_splits_the_agents(compose):
+    routers = compose.role("router")
+    site_routers = {name: s for name, s in routers.items() if name != "router"}
+    assert site_routers, "no second site"
+    assert "profiles" not in routers["router"]
+    for name, service in site_routers.items():
+        assert service["profiles"] == ["sites"]
+        assert flag_values(service["command"], "--connect") == [f"tcp/router:{ROUTER_PORT}"]
+    by_site: dict[str, list[str]] = {}
+    for name, service in compose.role("agent").items():
+        site = service["labels"]["swarm.site"]
+        by_site.setdefault(site, []).append(name)
+        first = ENDPOINT.match(flag_values(service["command"], "--connect")[0]).group(1)
+        assert routers[first]["labels"]["swarm.site"] == site, name
+        if first != "router":
+            assert service["depends_on"][first] == {"condition": "service_healthy", "required": False}
+    assert sorted(by_site) == sorted(s["labels"]["swarm.site"] for s in routers.values())
+    sizes = [len(names) for names in by_site.values()]
+    assert max(sizes) - min(sizes) <= 1
+
+
+def test_the_bridge_records_into_the_volume_that_analyze_reads(compose):
+    (bridge,) = compose.role("bridge").values()
+    (analyze,) = compose.role("analyze").values()
+    (record,) = flag_values(bridge["command"], "--record")
+    assert record.startswith(RECORDINGS_DIR + "/") and record.endswith(".mcap")
+    assert analyze["command"][:3] == ["swarm", "analyze", record]
+    assert bridge["volumes"] == [f"recordings:{RECORDINGS_DIR}"]
+    assert analyze["volumes"] == [f"recordings:{RECORDINGS_DIR}:ro"]
+    assert analyze["profiles"] == ["analyze"]
+
+
+def test_compose_with_one_site_has_no_sites_profile(tmp_path):
+    compose = generated(tmp_path, str(ROOT / "configs/triangle.yaml"), "--sites", "1")
+    assert list(compose.role("router")) == ["router"]
+    assert not any("sites" in s.get("profiles", []) for s in compose.services.values())
+    for service in compose.role("agent").values():
+        assert flag_values(service["command"], "--connect") == [f"tcp/router:{ROUTER_PORT}"]
+
+
+def test_compose_rejects_more_sites_than_agents_in_one_line(tmp_path):
+    result = run_swarm("compose", "configs/triangle.yaml", "--sites", "4")
+    assert result.exit_code == 1
+    assert result.output.strip().splitlines() == ["error: --sites: 4 sites for 3 agents; at most one site per agent"]
+
+
+def test_compose_on_a_broken_config_prints_its_problems_and_writes_nothing(tmp_path):
+    config = tmp_path / "bad.yaml"
+    config.write_text("name: bad\nd: 1\nK: 20\ntriangles: [[1, 2, 3]]\ntypo_key: 1\n")
+    out = tmp_path / "compose.yml"
+    result = run_swarm("compose", str(config), "-o", str(out))
+    assert result.exit_code == 1
+    assert "typo_key: unknown key" in result.output
+    assert "Traceback" not in result.output
+    assert not out.exists()
+
+
+def test_two_formations_get_distinct_project_names_and_recordings(tmp_path):
+    paper = generated(tmp_path / "a", str(ROOT / "configs/paper-fig1.yaml"))
+    triangle = generated(tmp_path / "b", str(ROOT / "configs/triangle.yaml"))
+    assert paper.doc["name"] == "swarm-paper-fig1" and triangle.doc["name"] == "swarm-triangle"
+    records = {flag_values(c.services["bridge"]["command"], "--record")[0] for c in (paper, triangle)}
+    assert len(records) == 2
