@@ -259,6 +259,7 @@ def up_command(
     drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
     misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
+    hosts: Annotated[int, typer.Option("--hosts", help="run the agents in this many `swarm host` processes (0: one process per agent)")] = 0,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -271,10 +272,14 @@ def up_command(
     fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
     formation_config = _with_fault_flags(formation_config, fault_flags)
     _duration(duration, until_converged)
+    if hosts < 0:
+        fail(f"--hosts: must be 0 or more, got {hosts}")
+    if hosts and misbehave:
+        fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
                         bridge_args=tuple(_fault_args(fault_flags)),
-                        agent_args=_misbehaving_agents(misbehave or [], formation_config))
+                        agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
     raise typer.Exit(up(config, formation_config, options))
 
 

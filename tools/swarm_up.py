@@ -40,6 +40,7 @@ class UpOptions:
     run: Optional[str] = None
     bridge_args: tuple[str, ...] = ()  # more `swarm bridge` flags (the fault flags)
     agent_args: Optional[dict] = None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
+    hosts: int = 0  # > 0: the agents run in this many `swarm host` processes instead of one process each
 
 
 def _reader(stream, events: "queue.Queue") -> None:
@@ -142,6 +143,21 @@ def up(config_path: str, config, options: UpOptions) -> int:
     return int(verdict.get("exit_status", 1))
 
 
+def agent_commands(config_path, formation, run, endpoint, options: UpOptions, swarm) -> list[tuple[str, list[str]]]:
+    """(label, command line) of each agent process: one `swarm agent` per agent, or with
+    `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
+    lockstep = ["--lockstep"] if options.lockstep else []
+    if options.hosts > 0:
+        from agent.host import format_ids, split_ids
+
+        return [(f"host {format_ids(ids)}", [*swarm, "host", config_path, "--ids", format_ids(ids), "--run", run,
+                                             "--connect", endpoint, *lockstep])
+                for ids in split_ids(list(formation.ids), options.hosts)]
+    return [(f"agent {agent_id}", [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
+                                   "--connect", endpoint, *lockstep, *(options.agent_args or {}).get(agent_id, ())])
+            for agent_id in formation.ids]
+
+
 def _supervise(config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress):
     """The event loop of `up`. Returns (verdict or None, error text or None)."""
     ready_by = time.monotonic() + READY_TIMEOUT
@@ -150,6 +166,7 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
     agents_stopped = False
     verdict = None
     exited_reported: set[int] = set()
+    labels: list[str] = []  # what each of `agents` runs, for messages
     while True:
         if interrupted.is_set() and stopping_since is None:
             stopping_since = time.monotonic()
@@ -169,7 +186,7 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
                 code = proc.poll()
                 if code is not None and index not in exited_reported and not agents_stopped:
                     exited_reported.add(index)
-                    progress.note(f"up: agent {index + 1} exited with status {code}")
+                    progress.note(f"up: {labels[index]} exited with status {code}")
             continue
         kind = event.get("event")
         if kind == "ready":
@@ -177,12 +194,8 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             if not endpoint:
                 return None, "the bridge announced no endpoint"
             if stopping_since is None:
-                for agent_id in formation.ids:
-                    args = [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
-                            "--connect", endpoint]
-                    if options.lockstep:
-                        args.append("--lockstep")
-                    args += (options.agent_args or {}).get(agent_id, ())
+                for label, args in agent_commands(config_path, formation, run, endpoint, options, swarm):
+                    labels.append(label)
                     agents.append(spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
         elif kind == "progress":
             progress.show(progress_text(event))

@@ -1,0 +1,58 @@
+"""`swarm host CONFIG --ids 1-250`: many agents in one process (agent/host.py)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from tools.cmd_run import ZENOH_CONFIG_HELP, _with_zenoh_config
+from tools.errors import fail, load_config_or_fail
+
+
+def host_command(
+    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    ids: Annotated[str, typer.Option("--ids", help="the agents to run here: 1-250, or 1-5,9,12-14")],
+    connect: Annotated[Optional[list[str]], typer.Option(
+        "--connect", help="the bridge's zenoh endpoint (repeatable); default: transport.connect")] = None,
+    zenoh_config_file: Annotated[Optional[str], typer.Option("--zenoh-config", help=ZENOH_CONFIG_HELP)] = None,
+    run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
+    lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
+    connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
+) -> None:
+    """Many agents in one process, each with its own state, schedule, keys and liveliness.
+
+    Interchangeable with one `swarm agent` process per id; exits cleanly on SIGINT/SIGTERM.
+    """
+    from formation.errors import ConfigError
+    from runtime.keys import check_run_id, run_id_from_name
+    from runtime.session import TransportError
+
+    formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
+    if run is not None:
+        try:
+            check_run_id(run)
+        except ValueError as error:
+            fail(f"--run: {error}")
+    run_id = run or run_id_from_name(formation_config.name)
+    if not (connect_timeout > 0 and connect_timeout < float("inf")):
+        fail(f"--connect-timeout: must be a positive number of seconds, got {connect_timeout}")
+    from agent.host import main, parse_ids
+
+    try:
+        agent_ids = parse_ids(ids, len(formation_config.triangles) + 2)
+    except ValueError as error:
+        fail(str(error))
+    try:
+        main(formation_config, agent_ids, run=run_id, connect=connect, lockstep=lockstep,
+             connect_timeout=connect_timeout)
+    except ConfigError as error:
+        fail(*error.lines)
+    except TransportError as error:
+        fail(f"host {ids}: {error}")
+    except ValueError as error:
+        fail(str(error))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("host")(host_command)
