@@ -83,10 +83,10 @@ _DELIVERY_TAIL = '"sent_at":%.17g,"delivered_at":%.17g,"age":%.17g,"fault":null}
 def _with_delivery(message: bytes, sent_at: float, delivered_at: float | None, age: float | None,
                    fault: str | None) -> bytes:
     """`{...}` + sent_at, delivered_at, age, fault -> `{..., "sent_at": ..., ...}`."""
-    body = bytes(message).rstrip()
-    if not (body.startswith(b"{") and body.endswith(b"}")):
+    body = message if type(message) is bytes and message[-1:] == b"}" else bytes(message).rstrip()
+    if body[:1] != b"{" or body[-1:] != b"}":
         raise ValueError("recorder: a raw message must be one JSON object")
-    comma = "," if body[1:-1].strip() else ""
+    comma = "," if len(body) > 2 and (body[1] not in b" \t\r\n" or body[1:-1].strip()) else ""
     try:
         total = sent_at + delivered_at + age
     except TypeError:  # a None among them
