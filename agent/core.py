@@ -34,9 +34,12 @@ from runtime.messages import (
 )
 
 
+ANCHOR_MARGIN = 0.002  # s between a measurement's arrival and the tick that uses it
+
+
 class Agent:
     def __init__(self, formation: Formation, agent_id: int, bus: AgentBus, *,
-                 lockstep: bool = False, start: float = 0.0):
+                 lockstep: bool = False, start: Optional[float] = 0.0):
         if agent_id not in formation.roles:
             raise ValueError(f"agent {agent_id} is not in formation {formation.config.name!r} "
                              f"(ids run 1..{formation.n})")
@@ -48,7 +51,9 @@ class Agent:
         self.bus = bus
         self.lockstep = lockstep
         self.stale_after = config.stale_after
-        self.schedule = FixedRateSchedule(config.rate_hz, start)
+        # start=None: the schedule is anchored when the first measurement arrives (`anchor`).
+        self.schedule = FixedRateSchedule(config.rate_hz, 0.0 if start is None else start)
+        self.anchored = start is not None
         self.status_every = max(1, round(config.rate_hz))  # ticks, about one second
 
         self.sense: Optional[Sense] = None
@@ -103,6 +108,26 @@ class Agent:
         return self._age(now, now_plant) > self.stale_after
 
     # ---- ticks ------------------------------------------------------------------------------
+
+    def anchor(self, payload: bytes, now: float) -> bool:
+        """Before the first tick: take the first measurement, seen at `now`, and put the
+        deadlines `ANCHOR_MARGIN` after it.
+
+        The bridge measures at `rate_hz` too, so every later measurement then arrives just
+        before a tick instead of at a random phase: that phase would add up to a whole
+        period of delay, which the quartic law does not always survive (the paper's
+        formation diverges with 20 ms of delay at 50 Hz and converges with 15 ms).
+        Returns whether the agent is anchored now (a malformed first payload is not enough).
+        """
+        if self.anchored:
+            raise RuntimeError("anchor: the schedule already has its start")
+        self.offer(payload, seen_at=now)
+        if self.sense is None:
+            return False
+        margin = min(ANCHOR_MARGIN, self.schedule.period / 4)
+        self.schedule = FixedRateSchedule(self.schedule.rate_hz, now + margin)
+        self.anchored = True
+        return True
 
     def tick(self, now: float) -> None:
         """One wall-clock tick at `now` (>= `schedule.next_deadline`), same clock as `start`."""

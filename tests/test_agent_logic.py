@@ -182,3 +182,77 @@ def test_an_agent_announces_itself_only_after_it_listens_to_the_ticks(paper):
     stop.set()
     run_lockstep([agent], stop)
     assert order == ["on_tick", "announce"]
+
+
+class FakeTime:
+    """A clock that only moves when the loop sleeps, with deliveries due at given times."""
+
+    def __init__(self, now: float, stop: threading.Event, stop_at: float):
+        self.now = now
+        self.due: list[tuple[float, object]] = []  # (time, action), in time order
+        self.stop, self.stop_at = stop, stop_at
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(seconds, 1e-9)
+        while self.due and self.due[0][0] <= self.now:
+            self.due.pop(0)[1]()
+        if self.now >= self.stop_at:
+            self.stop.set()
+
+
+def test_a_wall_clock_agent_anchors_its_ticks_just_after_its_first_valid_measurement(paper, monkeypatch):
+    """A bridge measuring at 50 Hz with up to 1 ms of jitter: once anchored, every tick uses
+    the measurement of its own period. Anchoring on the malformed payload that came 7 ms
+    earlier would put each tick before its measurement, so each would use the one before."""
+    import agent.loop
+    import runtime.clock
+    from agent.core import ANCHOR_MARGIN
+
+    stop = threading.Event()
+    clock = FakeTime(100.0, stop, stop_at=100.41)  # 20 periods after the anchor
+    monkeypatch.setattr(agent.loop, "time", clock)
+    monkeypatch.setattr(runtime.clock, "time", clock)
+    bus = FakeAgentBus()
+    agent = Agent(paper, 2, bus, start=None)
+    first, period, poll = 100.0173, 0.02, 0.001
+    arrivals = [first + k * period + (k % 5) * 0.0002 for k in range(20)]
+    clock.due = [(first - 0.007, lambda: bus.deliver_sense(b"not a measurement"))]
+    clock.due += [(at, lambda k=k: bus.deliver_sense(encode_sense(k, k * period, {1: (2.0, 0.0)})))
+                  for k, at in enumerate(arrivals)]
+    ticked_at = []
+    tick = agent.tick
+    monkeypatch.setattr(agent, "tick", lambda now: (ticked_at.append(now), tick(now)))
+
+    run_wall([agent], stop, clock=clock.monotonic, poll=poll)
+
+    assert agent.anchored and agent.malformed == 1
+    assert first + ANCHOR_MARGIN <= agent.schedule.start <= first + poll + ANCHOR_MARGIN + 1e-9
+    cmds = bus.cmds
+    assert len(cmds) == len(ticked_at) == 20  # nothing sent before the anchor, one per period after
+    assert [c.sense_seq for c in cmds] == [c.seq for c in cmds] == list(range(20))
+    for now, at in zip(ticked_at, arrivals):
+        assert 0 < now - at <= ANCHOR_MARGIN + poll + 1e-9  # each measurement just before its tick
+    assert agent.stale_ticks == agent.waiting_ticks == agent.schedule.stats.overruns == 0
+
+
+def test_a_wall_clock_agent_with_no_measurement_yet_stops_when_asked_and_sends_nothing(paper):
+    bus = FakeAgentBus()
+    agent = Agent(paper, 2, bus, start=None)
+    bus.deliver_sense(b'{"v":1,"seq":0,"t":0.0,"rel":{"7":[1,0]}}')  # lacks neighbour 1: no anchor
+    stop = threading.Event()
+    timer = threading.Timer(0.2, stop.set)
+    timer.start()
+    began = time.monotonic()
+    run_wall([agent], stop)
+    assert time.monotonic() - began < 0.5
+    assert bus.announced and not agent.anchored and agent.malformed == 1
+    assert bus.cmd_payloads == [] and agent.ticks == 0
+
+
+def test_an_anchored_agent_cannot_be_anchored_again(paper):
+    agent, _ = make_agent(paper, 2)
+    with pytest.raises(RuntimeError, match="already"):
+        agent.anchor(encode_sense(0, 0.0, {1: (2.0, 0.0)}), 1.0)
