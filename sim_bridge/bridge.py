@@ -16,7 +16,9 @@ duplicates mean the same in both time modes. With no faults configured it hands
 everything on at once.
 
 Wall-clock mode keeps plant steps on an absolute-deadline schedule; lockstep mode
-runs them back to back, as fast as the agents answer.
+runs them back to back, as fast as the agents answer. In wall mode the verdict's
+`control_latency_us` is the wall time from measuring a control tick to taking a
+command computed from that measurement (what `swarm bench` reads for `max_agents_50hz`).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from sim_bridge.plant import Plant
 from sim_bridge.sensors import Sensors
 
 Report = Callable[[dict], None]
+LATENCY_TICKS = 256  # control ticks whose measurement times are kept for `control_latency_us`
 
 
 @dataclass
@@ -123,6 +126,9 @@ class Bridge:
         self.alive_at_end: Optional[set[int]] = None
         self.bridge_overruns = 0  # control ticks the bridge itself missed (wall mode)
         self.exchange_s: list[float] = []  # lockstep: wall s from publishing a tick to its last answer
+        # wall mode: wall s from measuring a tick to taking a command computed from it
+        self.control_latency_s: list[float] = []
+        self._measured_at: dict[int, float] = {}  # tick -> wall clock of its measurements, recent ticks
         self._stop = StopFlag()  # set from a signal handler: no locks
         self._last_progress = -math.inf
         self._last_state = -math.inf
@@ -223,6 +229,9 @@ class Bridge:
         self._sample(t)
         if self._limit_reached(t, p):
             return True
+        if not self.options.lockstep:
+            self._measured_at[tick] = self.clock()
+            self._measured_at.pop(tick - LATENCY_TICKS, None)
         for agent, payload in self.sensors.encode_all(tick, t, p, self._sense_targets()).items():
             self._submit_sense(agent, tick, payload, t)
         self._deliver(t)
@@ -304,9 +313,16 @@ class Bridge:
         return Packet(cmd.seq, payload, cmd)
 
     def _take_cmds(self, t: float) -> None:
-        for agent, payload in self.bus.take_cmds():
+        taken = self.bus.take_cmds()
+        if not taken:
+            return
+        now, measured_at, latency = self.clock(), self._measured_at, self.control_latency_s
+        for agent, payload in taken:
             packet = self._decode_cmd(agent, payload, t)
             if packet is not None:
+                measured = measured_at.get(packet.cmd.sense_seq)
+                if measured is not None:
+                    latency.append(now - measured)
                 self._submit_cmd(agent, packet, t)
 
     def _submit_cmd(self, agent: int, packet: Packet, t: float) -> None:
@@ -488,4 +504,9 @@ class Bridge:
             micros = np.array(self.exchange_s) * 1e6
             verdict["tick_exchange_us"] = {"p50": float(np.percentile(micros, 50)),
                                            "p99": float(np.percentile(micros, 99)), "max": float(micros.max())}
+        if self.control_latency_s:
+            micros = np.array(self.control_latency_s) * 1e6
+            verdict["control_latency_us"] = {"p50": float(np.percentile(micros, 50)),
+                                             "p99": float(np.percentile(micros, 99)), "max": float(micros.max()),
+                                             "samples": int(micros.size)}
         return verdict

@@ -73,3 +73,45 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     assert rtf["plant_s"] == pytest.approx(1.0, abs=0.02)
     assert rtf["rtf"] == pytest.approx(rtf["plant_s"] / rtf["wall_s"], rel=0.01)
     assert rtf["agents"] == 10 and rtf["rate_hz"] == 100.0
+
+
+def test_late_fraction_counts_skipped_deadlines_as_late_ticks_that_never_ran():
+    from tools.bench.max_agents import late_fraction
+
+    # (ticks, late_ticks, overruns) at the first and the last status of each agent
+    spans = {1: ((50, 0, 0), (250, 2, 0)), 2: ((50, 1, 0), (248, 1, 2))}
+    fraction, late, deadlines = late_fraction(spans)
+    assert (late, deadlines) == (4, 400)
+    assert fraction == pytest.approx(0.01)
+    assert late_fraction({}) == (None, 0, 0)
+
+
+@pytest.mark.timeout(240)
+def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_every_trial():
+    from tools.bench.max_agents import max_agents
+
+    found = max_agents(steps=(4, 8), settle=1.0, window=2.5)["max_agents_50hz"]
+    assert found["n"] in (0, 4, 8)
+    assert found["first_failing_n"] in (None, 4, 8)
+    trials = found["trials"]
+    assert [t["n"] for t in trials][:1] == [4] and 1 <= len(trials) <= 2
+    for t in trials:
+        assert t["processes"] == t["n"] and t["missing_at_start"] == 0
+        assert t["agents_reporting"] == t["n"]  # every agent's statuses came through
+        assert 0.0 <= t["late_fraction"] <= 1.0
+        # about n x 50 Hz over the span between each agent's first and last status
+        assert 0.5 * t["n"] * 50 * 1.0 <= t["deadlines"] <= 1.2 * t["n"] * 50 * 3.5
+        assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
+        assert t["holds"] == (t["late_fraction"] <= 0.01 and t["control_p99_us"] < 20_000)
+    assert found["n"] == max([0] + [t["n"] for t in trials if t["holds"]])
+
+
+@pytest.mark.timeout(180)
+def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
+    from tools.bench.max_agents import max_hosted_agents
+
+    found = max_hosted_agents(hosts=2, steps=(12,), settle=1.0, window=2.5)["max_hosted_agents_50hz"]
+    (t,) = found["trials"]
+    assert found["hosts"] == 2 and t["processes"] == 2 and t["n"] == 12
+    assert t["agents_reporting"] == 12 and t["missing_at_start"] == 0
+    assert found["n"] == (12 if t["holds"] else 0)

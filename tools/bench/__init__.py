@@ -27,4 +27,6 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "control_rtt": _lazy("tools.bench.runtime", "control_rtt"),
     "loop_lateness": _lazy("tools.bench.runtime", "loop_lateness"),
     "lockstep_rtf": _lazy("tools.bench.runtime", "lockstep_rtf"),
+    "max_agents": _lazy("tools.bench.max_agents", "max_agents"),
+    "max_hosted_agents": _lazy("tools.bench.max_agents", "max_hosted_agents"),
 }

@@ -53,6 +53,17 @@ class BridgeProcess:
             self.events.put((time.monotonic(), event))
         self.events.put((time.monotonic(), {"event": "eof"}))
 
+    def drain_events(self) -> list[tuple[float, dict]]:
+        """Every event that arrived since the last look, without waiting."""
+        out = []
+        while True:
+            try:
+                stamped = self.events.get_nowait()
+            except queue.Empty:
+                return out
+            self.seen.append(stamped)
+            out.append(stamped)
+
     def wait_event(self, kind: str, timeout: float) -> tuple[float, dict]:
         """(arrival time, event) of the next event of `kind`; BenchError on timeout or exit."""
         deadline = time.monotonic() + timeout

@@ -12,13 +12,13 @@
   and the time the tick really started, so each tick's lateness is read off the
   command stream. Baseline: a bare Python loop on the same absolute-deadline
   schedule, in this process, at the same time.
-- `max_agents_50hz`: see `max_agents` below.
+- `max_agents_50hz`: see `tools.bench.max_agents`.
 - `lockstep_rtf`: the paper formation at 100 Hz in lockstep, plant seconds per wall
   second between the bridge's "start" and "finished" events; with and without
   recording. Baseline: one floor round trip per tick, the bound no lockstep
   runtime can pass.
 
-    python -m tools.bench.runtime control_rtt|loop_lateness|max_agents|lockstep_rtf
+    python -m tools.bench.runtime control_rtt|loop_lateness|lockstep_rtf
 """
 
 from __future__ import annotations
