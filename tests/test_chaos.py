@@ -197,6 +197,27 @@ def assert_rate_kept(path: Path, agent: int, since: float, until: float) -> None
     assert 0.8 * RATE_HZ <= rate <= 1.2 * RATE_HZ, f"agent {agent}: {rate:.1f} commands/s in [{since:.2f}, {until:.2f}]"
 
 
+def tick_lateness(path: Path, agent: int, inside: tuple[float, float]) -> tuple[list[float], list[float]]:
+    """How late agent `agent` started each tick (s), for ticks recorded inside / outside a window.
+
+    A command carries its tick index `seq` and the tick's start `t` on the agent's clock,
+    whose deadlines are `seq / RATE_HZ`, so `t - seq / RATE_HZ` is the loop's lateness.
+    The first half second (start-up) is left out of both.
+    """
+    within, without = [], []
+    for _topic, log, _p, cmd in read_messages(path, f"/agent/{agent}/cmd"):
+        if log < 0.5:
+            continue
+        late = cmd["t"] - cmd["seq"] / RATE_HZ
+        (within if inside[0] <= log <= inside[1] else without).append(late)
+    return within, without
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
 # ---- crashes -----------------------------------------------------------------------------------
 
 
@@ -421,8 +442,10 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
     Expected: every bad cmd and status is counted exactly by the bridge, every message from an
     unknown id is counted as foreign, the agents count the bad measurements they saw, and the
     run ends normally with the formation converged.
-    Invariant: no process dies, and every agent's commands keep arriving at rate_hz while the
-    junk flows, with no more overruns than a loaded machine explains."""
+    Invariant: no process dies, every agent's commands keep arriving at rate_hz while the
+    junk flows, with no more overruns than a loaded machine explains, and each agent's tick
+    lateness (p90) while the junk flows stays within twice its usual p90 in the same run plus
+    a quarter period."""
     import zenoh
 
     from formation.config import TransportConfig
@@ -477,5 +500,11 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
         assert final[agent]["overruns"] <= 0.05 * final[agent]["ticks"]
         t0, t1 = plant_time_at(up.record, junk_from), plant_time_at(up.record, junk_until)
         assert_rate_kept(up.record, agent, since=t0, until=t1)
+        during, usual = tick_lateness(up.record, agent, (t0, t1))
+        assert len(during) >= RATE_HZ / 2 and len(usual) >= RATE_HZ, (len(during), len(usual))
+        # The usual spread is this run's own, outside the junk window (a loaded machine moves both).
+        during_p90, usual_p90 = percentile(during, 0.9), percentile(usual, 0.9)
+        print(f"agent {agent}: tick lateness p90 {1e3 * during_p90:.2f} ms with junk, {1e3 * usual_p90:.2f} ms without")
+        assert during_p90 <= 2 * usual_p90 + 0.25 / RATE_HZ, (agent, during_p90, usual_p90)
     assert verdict["foreign_messages"] == foreign
     assert verdict["bridge_overruns"] <= 0.05 * 5 * RATE_HZ
