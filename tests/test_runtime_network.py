@@ -185,3 +185,33 @@ def test_an_agent_exits_within_a_second_of_sigterm_and_closes_its_session():
     bridge.wait_for_line(lambda line: '"died"' in line and '"liveliness"' in line, timeout=10)
     bridge.terminate()
     assert bridge.wait(timeout=20) in (0, 3)
+
+
+def readme_first_command() -> list[str]:
+    """The `swarm ...` part of the README's first command (after `pip install -e . &&`)."""
+    import re
+    import shlex
+
+    block = re.search(r"```bash\n(.*?)```", (harness.ROOT / "README.md").read_text(), re.S).group(1)
+    install, _, command = block.splitlines()[0].partition(" && ")
+    assert install == "pip install -e ."
+    return shlex.split(command)
+
+
+@pytest.mark.timeout(150)
+def test_the_readme_first_command_runs_the_networked_paper_formation_and_leaves_its_recording(tmp_path, no_leftovers):
+    """As a user would run it from a fresh checkout: wall clock, the unsaturated paper law,
+    and a `runs/` folder that does not exist yet."""
+    command = readme_first_command()
+    assert command[:3] == ["swarm", "up", "configs/paper-fig1.yaml"], command
+    (tmp_path / "configs").symlink_to(CONFIGS)
+    record = tmp_path / command[command.index("--record") + 1]
+    assert not record.parent.exists()
+    run = harness.run_swarm(*command[1:], timeout=120, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.startswith("converged at t = ") and "agents alive 10/10" in run.stderr
+    assert no_leftovers() == []
+    analyzed = harness.run_swarm("analyze", "--json", record, timeout=60)
+    assert analyzed.returncode == 0, analyzed.stderr
+    report = json.loads(analyzed.stdout)
+    assert report["converged"] and report["matches_recorded_verdict"] and not report["truncated"]
