@@ -31,9 +31,9 @@ from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFau
 TIME_EPS = 1e-9
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs 1 us more, and there is one per message
 class Delivery:
-    """One scheduled hand-over of a message (a duplicate is a second Delivery)."""
+    """One scheduled hand-over of a message (a duplicate is a second Delivery); read-only by convention."""
 
     agent: int
     direction: Direction
@@ -107,6 +107,10 @@ class FaultInjector:
                 )
         self._queue: list[tuple[float, int, Delivery]] = []
         self._order = itertools.count()
+        # No faults anywhere: everything is due the moment it is sent, so a plain FIFO
+        # replaces the heap and no message needs a fate drawn (the common, large-swarm case).
+        self._passthrough = not faults.outages and all(link.trivial for link in self._links.values())
+        self._fifo: list[Delivery] = []
         self._faults: list[dict] = []
         # Outage phases already announced: 0 none, 1 start, 2 end.
         self._outage_phase = [0] * len(faults.outages)
@@ -125,7 +129,13 @@ class FaultInjector:
         link = self._links.get((agent, direction))
         if link is None:
             raise KeyError(f"no link for agent {agent!r}, direction {direction!r}")
-        link.counts.submitted += 1
+        counts = link.counts
+        counts.submitted += 1
+        if self._passthrough:
+            counts.delivered += 1
+            delivery = Delivery(agent, direction, msg, now, now, None)
+            self._fifo.append(delivery)
+            return [delivery]
         self._seq = seq if seq is not None else seq_of(msg)
         if any(outage.covers(agent, direction, now) for outage in self.config.outages):
             return self._drop(link, agent, direction, msg, now, "outage")
@@ -151,6 +161,9 @@ class FaultInjector:
 
     def due(self, now: float) -> list[Delivery]:
         """Every queued delivery whose time has come, in delivery order."""
+        if self._passthrough:
+            ready, self._fifo = self._fifo, []
+            return ready
         self._announce_outages(now)
         ready = []
         while self._queue and self._queue[0][0] <= now + TIME_EPS:
@@ -158,11 +171,13 @@ class FaultInjector:
         return ready
 
     def next_due(self) -> Optional[float]:
+        if self._fifo:
+            return self._fifo[0].deliver_at
         return self._queue[0][0] if self._queue else None
 
     @property
     def pending(self) -> int:
-        return len(self._queue)
+        return len(self._queue) + len(self._fifo)
 
     # -- what happened ------------------------------------------------------
 
