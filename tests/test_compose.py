@@ -232,3 +232,13 @@ def test_two_formations_get_distinct_project_names_and_recordings(tmp_path):
     assert paper.doc["name"] == "swarm-paper-fig1" and triangle.doc["name"] == "swarm-triangle"
     records = {flag_values(c.services["bridge"]["command"], "--record")[0] for c in (paper, triangle)}
     assert len(records) == 2
+
+
+def test_routers_get_the_low_latency_transport_when_the_formation_asks_for_it(tmp_path):
+    config = tmp_path / "fast.yaml"
+    config.write_text((ROOT / "configs/triangle.yaml").read_text() + "transport:\n  lowlatency: true\n")
+    fast = generated(tmp_path, str(config), "--sites", "2")
+    for name, router in fast.role("router").items():
+        assert router["command"][-1] == "--lowlatency", name
+        parse_with_real_cli(fast.host_argv(router, tmp_path))
+    assert not any("--lowlatency" in s["command"] for s in Compose(COMMITTED).services.values())

@@ -105,6 +105,32 @@ def test_the_router_takes_its_endpoints_from_a_zenoh_config_file_given_by_flag_o
         assert len(delivered(endpoint, endpoint, count=5)) >= 5
 
 
+def lowlatency_client(endpoint: str) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("transport/unicast/lowlatency", "true")
+    config.insert_json5("transport/unicast/qos/enabled", "false")
+    return zenoh.open(config)
+
+
+@pytest.mark.timeout(60)
+def test_a_lowlatency_router_carries_samples_between_lowlatency_clients():
+    _, endpoint = start_router("--lowlatency")
+    subscriber_session, publisher_session = lowlatency_client(endpoint), lowlatency_client(endpoint)
+    received: list[str] = []
+    try:
+        assert subscriber_session.info.routers_zid() and publisher_session.info.routers_zid()
+        subscriber_session.declare_subscriber("deploy/fast", lambda sample: received.append(sample.payload.to_string()))
+        publisher = publisher_session.declare_publisher("deploy/fast")
+        harness.wait_for(lambda: publisher.put("probe") or bool(received), timeout=10, interval=0.05)
+    finally:
+        subscriber_session.close()
+        publisher_session.close()
+    assert received and set(received) == {"probe"}
+
+
 @pytest.mark.timeout(30)
 def test_a_port_already_in_use_is_one_error_line_and_exit_1():
     with socket.socket() as taken:

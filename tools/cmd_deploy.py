@@ -23,6 +23,9 @@ def router(
         envvar="ZENOH_CONFIG",
         help="zenoh JSON5 config file (TLS, access control, endpoints); also $ZENOH_CONFIG",
     ),
+    lowlatency: bool = typer.Option(
+        False, "--lowlatency", help="zenoh's low-latency transport, for formations with transport.lowlatency"
+    ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
     import signal
@@ -33,7 +36,9 @@ def router(
     from runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
 
     try:
-        transport = TransportConfig(config_file=str(zenoh_config_file) if zenoh_config_file else None)
+        transport = TransportConfig(
+            config_file=str(zenoh_config_file) if zenoh_config_file else None, lowlatency=lowlatency
+        )
         config = zenoh_config(transport, "router", listen=listen, connect=connect)
     except ConfigError as error:
         fail(*(f"router: {line.replace('transport.config_file: ', '', 1)}" for line in error.lines))
@@ -125,11 +130,12 @@ def agent_sites(ids: list[int], sites: int) -> dict[int, int]:
     return {agent: index * sites // len(ids) for index, agent in enumerate(ids)}
 
 
-def router_command(connect: list[str]) -> list[str]:
+def router_command(connect: list[str], lowlatency: bool = False) -> list[str]:
     command = ["swarm", "router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}"]
     for endpoint in connect:
         command += ["--connect", endpoint]
-    return command
+    # Routers use the formation's transport, so every hop of a low-latency formation is low-latency.
+    return command + ["--lowlatency"] if lowlatency else command
 
 
 def bridge_command(config_path: str, connect: list[str], record: str) -> list[str]:
@@ -168,6 +174,7 @@ def compose_document(formation, config_source: str, build_context: Optional[str]
     """The compose file as a dict. config_source: the formation file, relative to the compose file."""
     name = formation.config.name
     record = recording_path(name)
+    lowlatency = formation.config.transport.lowlatency
     base = {"image": image}
     if build_context is not None:
         base["build"] = build_context
@@ -177,7 +184,7 @@ def compose_document(formation, config_source: str, build_context: Optional[str]
     services: dict = {
         "router": {
             **base,
-            "command": router_command([]),
+            "command": router_command([], lowlatency),
             "ports": [f"127.0.0.1:{ROUTER_PORT}:{ROUTER_PORT}"],
             "healthcheck": _healthcheck(),
             "labels": {"swarm.role": "router", "swarm.site": "a"},
@@ -187,7 +194,7 @@ def compose_document(formation, config_source: str, build_context: Optional[str]
     for site in range(1, sites):
         services[site_router(site)] = {
             **base,
-            "command": router_command([router_endpoint("router")]),
+            "command": router_command([router_endpoint("router")], lowlatency),
             "healthcheck": _healthcheck(),
             "depends_on": healthy_router,
             "profiles": ["sites"],
