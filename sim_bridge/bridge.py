@@ -317,13 +317,40 @@ class Bridge:
         if not taken:
             return
         now, measured_at, latency = self.clock(), self._measured_at, self.control_latency_s
+        packets = []
         for agent, payload in taken:
             packet = self._decode_cmd(agent, payload, t)
             if packet is not None:
-                measured = measured_at.get(packet.cmd.sense_seq)
-                if measured is not None:
-                    latency.append(now - measured)
-                self._submit_cmd(agent, packet, t)
+                packets.append((agent, packet))
+        if self.injector.passthrough and len(packets) > 1:
+            packets = self._newest_only(packets, t)
+        for agent, packet in packets:
+            measured = measured_at.get(packet.cmd.sense_seq)
+            if measured is not None:
+                latency.append(now - measured)
+            self._submit_cmd(agent, packet, t)
+
+    def _newest_only(self, packets: list[tuple[int, Packet]], t: float) -> list[tuple[int, Packet]]:
+        """Of several commands an agent sent since the last plant step, the last one.
+
+        Without faults they would all be delivered at this same plant time, each
+        replacing the one before, so only the last can reach the plant. Skipping the
+        others keeps a bridge that fell behind (a backlog of every agent's commands)
+        from spending its time on commands it is about to replace. They still count
+        (received, discarded) and are recorded.
+        """
+        last = {agent: index for index, (agent, _) in enumerate(packets)}
+        if len(last) == len(packets):
+            return packets
+        kept = []
+        for index, (agent, packet) in enumerate(packets):
+            if last[agent] == index:
+                kept.append((agent, packet))
+                continue
+            self.ledger[agent].cmd_discarded += 1
+            if self.recorder is not None:
+                self.recorder.cmd_raw(agent, packet.payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None)
+        return kept
 
     def _submit_cmd(self, agent: int, packet: Packet, t: float) -> None:
         if not self.injector.submit(agent, "cmd", packet, t):

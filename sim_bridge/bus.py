@@ -39,6 +39,7 @@ class ZenohBridgeBus:
         self.publish_errors = 0
         self.foreign = 0  # messages on our keys from ids outside the formation
         self._agents = set(agents)
+        self._agent_of_key: dict[str, int] = {}  # key expression -> agent, parsed once per key
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         fast = dict(express=True, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME)
         self._sense = {a: session.declare_publisher(keys.sense(a), **fast) for a in self._agents}
@@ -62,10 +63,14 @@ class ZenohBridgeBus:
     # ---- zenoh threads --------------------------------------------------------------------
 
     def _agent(self, sample) -> Optional[int]:
-        agent = self.keys.agent_of(str(sample.key_expr))
-        if agent not in self._agents:
-            self.foreign += 1
-            return None
+        key = str(sample.key_expr)
+        agent = self._agent_of_key.get(key)
+        if agent is None:
+            agent = self.keys.agent_of(key)
+            if agent not in self._agents:
+                self.foreign += 1
+                return None
+            self._agent_of_key[key] = agent  # only our agents' keys: the cache stays bounded
         return agent
 
     def _on_cmd(self, sample) -> None:

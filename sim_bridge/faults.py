@@ -170,6 +170,11 @@ class FaultInjector:
             ready.append(heapq.heappop(self._queue)[2])
         return ready
 
+    @property
+    def passthrough(self) -> bool:
+        """No faults anywhere: every message is handed on as it is submitted."""
+        return self._passthrough
+
     def next_due(self) -> Optional[float]:
         if self._fifo:
             return self._fifo[0].deliver_at

@@ -1,0 +1,74 @@
+"""The bridge's intake of commands in batches, without a network (a fake bus)."""
+
+from __future__ import annotations
+
+import pytest
+
+from formation.config import load_config, with_overrides
+from formation.graph import Formation
+from runtime.messages import encode_cmd
+from sim_bridge.bridge import Bridge, BridgeOptions
+from tools.bench.settings import PAPER
+
+
+class FakeBridgeBus:
+    def __init__(self):
+        self.pending: list[tuple[int, bytes]] = []
+        self.senses: list[tuple[int, bytes]] = []
+
+    def publish_sense(self, agent, payload):
+        self.senses.append((agent, payload))
+
+    def publish_tick(self, payload):
+        pass
+
+    def publish_state(self, payload):
+        pass
+
+    def take_cmds(self):
+        out, self.pending = self.pending, []
+        return out
+
+    def take_statuses(self):
+        return []
+
+    def take_liveliness(self):
+        return []
+
+    def close(self):
+        pass
+
+
+def wall_bridge(config):
+    bus = FakeBridgeBus()
+    bridge = Bridge(Formation(config), bus, BridgeOptions())
+    bridge.alive = set(bridge.ids)
+    bridge.options.limits.duration = 1e9
+    return bridge, bus
+
+
+def test_of_several_commands_in_one_batch_only_an_agents_last_reaches_the_plant():
+    bridge, bus = wall_bridge(load_config(PAPER))
+    bridge._plant_step()  # tick 0: measurements go out
+    bus.pending = [(3, encode_cmd(0, 0.0, 1.0, 0.0, 0)), (4, encode_cmd(0, 0.0, 0.5, 0.0, 0)),
+                   (3, encode_cmd(1, 0.02, 0.0, 2.0, 0))]
+    bridge._plant_step()
+    ledger = bridge.ledger[3]
+    assert (ledger.cmd_received, ledger.cmd_delivered, ledger.cmd_discarded) == (2, 1, 1)
+    assert ledger.held_seq == 1
+    ux, uy = bridge.sensors.to_world(3, 0.0, 2.0)
+    assert tuple(bridge.plant.u[2]) == pytest.approx((ux, uy))
+    assert bridge.ledger[4].cmd_delivered == 1 and bridge.ledger[4].cmd_discarded == 0
+    # the bridge timed each applied command from its measurement's tick
+    assert len(bridge.control_latency_s) == 2 and min(bridge.control_latency_s) >= 0.0
+
+
+def test_with_faults_configured_every_command_goes_through_the_fault_seam():
+    config = with_overrides(load_config(PAPER), faults={"links": [{"agent": "*", "direction": "cmd", "loss": {"kind": "iid", "p": 0.0}}]})
+    bridge, bus = wall_bridge(config)
+    assert not bridge.injector.passthrough
+    bridge._plant_step()
+    bus.pending = [(3, encode_cmd(0, 0.0, 1.0, 0.0, 0)), (3, encode_cmd(1, 0.02, 0.0, 2.0, 0))]
+    bridge._plant_step()
+    ledger = bridge.ledger[3]
+    assert (ledger.cmd_received, ledger.cmd_delivered, ledger.cmd_discarded) == (2, 2, 0)
