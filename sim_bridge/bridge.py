@@ -316,40 +316,44 @@ class Bridge:
         taken = self.bus.take_cmds()
         if not taken:
             return
+        if self.injector.passthrough and len(taken) > 1:
+            taken = self._newest_only(taken, t)
         now, measured_at, latency = self.clock(), self._measured_at, self.control_latency_s
-        packets = []
         for agent, payload in taken:
             packet = self._decode_cmd(agent, payload, t)
-            if packet is not None:
-                packets.append((agent, packet))
-        if self.injector.passthrough and len(packets) > 1:
-            packets = self._newest_only(packets, t)
-        for agent, packet in packets:
+            if packet is None:
+                continue
             measured = measured_at.get(packet.cmd.sense_seq)
             if measured is not None:
                 latency.append(now - measured)
             self._submit_cmd(agent, packet, t)
 
-    def _newest_only(self, packets: list[tuple[int, Packet]], t: float) -> list[tuple[int, Packet]]:
+    def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, bytes]]:
         """Of several commands an agent sent since the last plant step, the last one.
 
         Without faults they would all be delivered at this same plant time, each
         replacing the one before, so only the last can reach the plant. Skipping the
         others keeps a bridge that fell behind (a backlog of every agent's commands)
-        from spending its time on commands it is about to replace. They still count
-        (received, discarded) and are recorded.
+        from spending itself on commands it would replace at once: parsing them was
+        most of its time in a starved 1,000-agent run. They still count (received,
+        discarded); a recording run parses them anyway, to record the valid ones.
         """
-        last = {agent: index for index, (agent, _) in enumerate(packets)}
-        if len(last) == len(packets):
-            return packets
+        last = {agent: index for index, (agent, _) in enumerate(taken)}
+        if len(last) == len(taken):
+            return taken
         kept = []
-        for index, (agent, packet) in enumerate(packets):
+        for index, (agent, payload) in enumerate(taken):
             if last[agent] == index:
-                kept.append((agent, packet))
+                kept.append((agent, payload))
                 continue
+            if self.recorder is None:
+                self.ledger[agent].cmd_received += 1
+            else:
+                packet = self._decode_cmd(agent, payload, t)  # counts it received (or malformed)
+                if packet is None:
+                    continue
+                self.recorder.cmd_raw(agent, payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None)
             self.ledger[agent].cmd_discarded += 1
-            if self.recorder is not None:
-                self.recorder.cmd_raw(agent, packet.payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None)
         return kept
 
     def _submit_cmd(self, agent: int, packet: Packet, t: float) -> None:

@@ -72,3 +72,31 @@ def test_with_faults_configured_every_command_goes_through_the_fault_seam():
     bridge._plant_step()
     ledger = bridge.ledger[3]
     assert (ledger.cmd_received, ledger.cmd_delivered, ledger.cmd_discarded) == (2, 2, 0)
+
+
+class ListRecorder:
+    """Stands in for sim_bridge.recorder.Recorder: keeps what the bridge records."""
+
+    def __init__(self):
+        self.cmds: list[tuple[int, bytes]] = []
+
+    def cmd_raw(self, agent, payload, t, **delivery):
+        self.cmds.append((agent, payload))
+
+    def __getattr__(self, name):  # sense_raw, state, scene, fault, event, status, maybe_flush
+        return lambda *args, **kwargs: None
+
+
+def test_a_recording_run_still_records_every_valid_superseded_command_and_counts_malformed_ones():
+    bus = FakeBridgeBus()
+    recorder = ListRecorder()
+    bridge = Bridge(Formation(load_config(PAPER)), bus, BridgeOptions(), recorder=recorder)
+    bridge.alive = set(bridge.ids)
+    bridge.options.limits.duration = 1e9
+    bridge._plant_step()
+    first, second = encode_cmd(0, 0.0, 1.0, 0.0, 0), encode_cmd(1, 0.02, 0.0, 2.0, 0)
+    bus.pending = [(3, b"not json"), (3, first), (3, second)]
+    bridge._plant_step()
+    ledger = bridge.ledger[3]
+    assert (ledger.cmd_received, ledger.cmd_malformed, ledger.cmd_discarded, ledger.cmd_delivered) == (3, 1, 1, 1)
+    assert recorder.cmds == [(3, first), (3, second)]
