@@ -98,7 +98,7 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
     for t in trials:
         assert t["processes"] == t["n"] and t["missing_at_start"] == 0
         assert t["agents_reporting"] == t["n"]  # every agent's statuses came through
-        assert 0.0 <= t["late_fraction"] <= 1.0
+        assert 0.0 <= t["late_fraction"] <= 1.0 and 0.0 <= t["baseline_late_fraction"] <= 1.0
         # about n x 50 Hz over the span between each agent's first and last status
         assert 0.5 * t["n"] * 50 * 1.0 <= t["deadlines"] <= 1.2 * t["n"] * 50 * 3.5
         assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]

@@ -12,6 +12,8 @@ real `swarm bridge` in wall-clock mode, for `settle + window` plant seconds:
 - control latency: as the bridge measures it (its verdict's `control_latency_us`):
   wall time from measuring a control tick to taking a command computed from that
   measurement, over the whole run.
+- baseline: a bare Python loop on the same schedule in this process during the
+  window (`baseline_late_fraction`): what the machine itself allows.
 
 N holds when late ticks are at most 1 % and the control p99 is under 20 ms. The
 search steps N up (`steps`) until a trial fails, then bisects between the last
@@ -114,6 +116,7 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
             children = list(procs.agents(path, ids, bridge).values())
         started, event = bridge.wait_event("start", timeout=start_timeout + 30)
         missing = event.get("missing") or []
+        baseline = _Baseline(rate_hz, delay=settle, seconds=window)
         finished, _ = _wait_collecting(bridge, "finished", settle + window + 60, channel, statuses)
         procs.stop(children)
         _, verdict = _wait_collecting(bridge, "verdict", 30, channel, statuses)
@@ -134,6 +137,8 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
         "control_p99_us": _round(latency.get("p99")),
         "control_max_us": _round(latency.get("max")),
         "bridge_overruns": verdict["verdict"].get("bridge_overruns"),
+        # a bare Python loop on the same 50 Hz schedule in this process, during the window
+        "baseline_late_fraction": _late_share(baseline.result(), rate_hz),
         "wall_s": round(wall, 2),
         # children's CPU (user + sys) from their start to their exit, over the run's wall time
         "cpu_cores_children": round((cpu1.children_user + cpu1.children_system
@@ -141,6 +146,37 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
     }
     result["holds"] = holds(result, n)
     return result
+
+
+class _Baseline:
+    """The sleep loop of `loop_lateness_us` on its own thread, `delay` s from now."""
+
+    def __init__(self, rate_hz: float, delay: float, seconds: float):
+        import threading
+
+        self.samples: list[float] = []
+        self._thread = threading.Thread(target=self._run, args=(rate_hz, delay, seconds), daemon=True)
+        self._thread.start()
+
+    def _run(self, rate_hz: float, delay: float, seconds: float) -> None:
+        import threading
+
+        from tools.bench.runtime import _sleep_loop_lateness
+
+        time.sleep(delay)
+        _sleep_loop_lateness(rate_hz, seconds, self.samples, threading.Event())
+
+    def result(self) -> list[float]:
+        self._thread.join(5.0)
+        return self.samples
+
+
+def _late_share(lateness_us: list[float], rate_hz: float) -> Optional[float]:
+    """Share of ticks later than the schedule's threshold (a tenth of a period)."""
+    if not lateness_us:
+        return None
+    threshold = 1e6 / rate_hz / 10
+    return round(sum(1 for x in lateness_us if x > threshold) / len(lateness_us), 4)
 
 
 def holds(result: dict, n: int) -> bool:
