@@ -212,6 +212,8 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             progress.note(event.get("text", ""))
         elif kind == "eof":
             code = bridge.wait()
+            if verdict is None and endpoint is None and interrupted.is_set():
+                return None, "interrupted while the bridge was starting: nothing ran, nothing was recorded"
             if verdict is None:
                 return None, f"the bridge exited with status {code} before its verdict"
             return verdict, None
