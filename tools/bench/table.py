@@ -1,0 +1,103 @@
+"""The figures of a `swarm bench --json` result as a Markdown table, against the goals.
+
+    python -m tools.bench.table benchmarks/results-2026-12-15.json
+
+One row per contract key: what is measured, the goal, the measured value (with its
+baseline from the same run where there is one) and whether the goal is met. The
+goals are those of the performance issue; a key that is missing from the file is
+listed as not run.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Callable, Optional
+
+
+def _fmt(value, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}" if abs(value) < 1e5 else f"{value:.3g}"
+    return str(value)
+
+
+def _us(value) -> str:
+    return "-" if value is None else (f"{value:,.0f}" if value >= 100 else f"{value:.3g}")
+
+
+def _pct(value) -> str:
+    return "-" if value is None else f"{100 * value:.2g} %"
+
+
+def _zenoh(r: dict) -> tuple[str, Optional[bool]]:
+    return f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs", None
+
+
+def _control(r: dict) -> tuple[str, Optional[bool]]:
+    floor = r["floor"]
+    text = (f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs; floor in the same run p50 "
+            f"{_us(floor['p50'])}, p99 {_us(floor['p99'])}: **ratio_p50 {_fmt(r['ratio_p50'])}**")
+    return text, r["ratio_p50"] <= 1.5
+
+
+def _lateness(r: dict) -> tuple[str, Optional[bool]]:
+    base = r["baseline_sleep_loop"]
+    text = (f"**p99 {_us(r['p99'])} µs**, p50 {_us(r['p50'])}, max {_us(r['max'])}; bare sleep loop "
+            f"p99 {_us(base['p99'])}, max {_us(base['max'])}; {_pct(r['late_fraction'])} of ticks late")
+    return text, r["p99"] <= 1000
+
+
+def _max_agents(r: dict) -> tuple[str, Optional[bool]]:
+    trials = ", ".join(
+        f"N {t['n']}: late {_pct(t['late_fraction'])} (bare loop {_pct(t.get('baseline_late_fraction'))}),"
+        f" control p99 {_fmt(t['control_p99_us'] / 1000)} ms" for t in r["trials"])
+    return f"**{r['n']}** (first failing N {r['first_failing_n']}; {trials})", r["n"] >= 100
+
+
+def _rtf(r: dict) -> tuple[str, Optional[bool]]:
+    text = (f"**{_fmt(r['rtf'])}** ({_fmt(r['rtf_recording'])} recording); "
+            f"bound from one floor round trip per tick {_fmt(r['rtf_bound_from_floor'])}")
+    return text, r["rtf"] >= 20
+
+
+def _offline(r: dict) -> tuple[str, Optional[bool]]:
+    text = (f"**{_fmt(r['lattice_1000'])}** on the 1,000-agent lattice ({_fmt(r['ratio_lattice'])}× a Python loop); "
+            f"8 starts at once {_fmt(r['lattice_1000_x8'])}; 4,000-sample triangle batch "
+            f"{_fmt(r['triangle_batch_4000'])}")
+    return text, r["lattice_1000"] >= 2e7
+
+
+def _mcap(r: dict) -> tuple[str, Optional[bool]]:
+    return (f"**{_fmt(r['value'])} µs/msg** ({r['workload']}; json.dumps alone "
+            f"{_fmt(r['baseline']['json_dumps_us_per_msg'])})"), r["value"] <= 5
+
+
+ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] = [
+    ("zenoh_rtt_us", "raw zenoh ping-pong on loopback (the floor)", "baseline", _zenoh),
+    ("control_rtt_us", "measurement publish -> its command's arrival", "ratio_p50 <= 1.5", _control),
+    ("loop_lateness_us", "agent tick lateness, 10 agents at 100 Hz", "p99 <= 1000 µs", _lateness),
+    ("max_agents_50hz", "largest N of agent processes holding 50 Hz", ">= 100", _max_agents),
+    ("max_hosted_agents_50hz", "the same, agents in 2 `swarm host` processes", "(no goal; >= 100 to match)",
+     _max_agents),
+    ("lockstep_rtf", "real-time factor, paper formation, 100 Hz lockstep", ">= 20", _rtf),
+    ("offline_agent_steps_per_s", "offline simulator, agent-steps/s", ">= 2e7", _offline),
+    ("mcap_us_per_msg", "recording cost per message", "<= 5 µs", _mcap),
+]
+
+
+def table(results: dict) -> str:
+    lines = ["| key | what | goal | measured | met |", "|---|---|---|---|---|"]
+    for key, what, goal, describe in ROWS:
+        if key not in results:
+            lines.append(f"| `{key}` | {what} | {goal} | not run | - |")
+            continue
+        text, met = describe(results[key])
+        lines.append(f"| `{key}` | {what} | {goal} | {text} | {'-' if met is None else ('yes' if met else 'no')} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    with open(sys.argv[1]) as handle:
+        print(table(json.load(handle)))
