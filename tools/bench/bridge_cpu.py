@@ -1,0 +1,106 @@
+"""The bridge's own CPU per agent and control tick, without a network.
+
+The real `sim_bridge.bridge.Bridge` (wall-clock mode, no faults) on a fake bus: every
+control tick it measures and "publishes" N measurements, and one plant step later N
+commands answering them arrive (`--backlog B`: B commands per agent, as when the
+bridge has fallen behind). Process CPU time over `--ticks` control ticks; the
+commands are encoded beforehand, so only the bridge's work is timed. zenoh's own
+costs (publishing, taking samples off the bus) are not in this figure.
+
+    python -m tools.bench.bridge_cpu [--n 1000] [--backlog 1] [--record FILE.mcap] [--profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+
+class FakeBus:
+    def __init__(self):
+        self.pending: list[tuple[int, bytes]] = []
+
+    def publish_sense(self, agent, payload):
+        pass
+
+    def publish_tick(self, payload):
+        pass
+
+    def publish_state(self, payload):
+        pass
+
+    def take_cmds(self):
+        out, self.pending = self.pending, []
+        return out
+
+    def take_statuses(self):
+        return []
+
+    def take_liveliness(self):
+        return []
+
+    def close(self):
+        pass
+
+
+def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str | None = None,
+                  rate_hz: float = 20.0) -> float:
+    """Bridge CPU (us) per agent and control tick."""
+    from formation.config import parse_config
+    from formation.graph import Formation
+    from runtime.messages import encode_cmd
+    from sim_bridge.bridge import Bridge, BridgeOptions
+    from tools.bench.max_agents import lattice
+
+    config = parse_config(lattice(n, rate_hz))
+    formation = Formation(config)
+    recorder = None
+    if record:
+        from sim_bridge.recorder import Recorder
+
+        recorder = Recorder(record, {"run": "bridge-cpu", "mode": "wall", "seed": 0, "started_at": "-"}, formation)
+    bus = FakeBus()
+    bridge = Bridge(formation, bus, BridgeOptions(), recorder=recorder)
+    bridge.alive = set(formation.ids)
+    bridge.options.limits.duration = 1e9
+    steps_per_tick = round(config.plant_hz / config.rate_hz)
+    warmup = 5
+    answers = [[(agent, encode_cmd(tick + backlog - b, tick / rate_hz, 0.01, -0.02, tick + backlog - b))
+                for b in range(backlog, 0, -1) for agent in formation.ids]
+               for tick in range(warmup + ticks + 1)]
+
+    def run(count: int) -> None:
+        for _ in range(count):
+            for step in range(steps_per_tick):
+                if step == 1:  # the answers to this tick arrive one plant step later
+                    bus.pending = answers[bridge.last_tick]
+                bridge._plant_step()
+
+    try:
+        run(warmup)
+        began = time.process_time()
+        run(ticks)
+        return (time.process_time() - began) / ticks / n * 1e6
+    finally:
+        if recorder is not None:
+            recorder.close()
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=1000)
+    parser.add_argument("--backlog", type=int, default=1)
+    parser.add_argument("--ticks", type=int, default=30)
+    parser.add_argument("--record", help="also record to this MCAP file")
+    parser.add_argument("--profile", action="store_true", help="cProfile the run, top 20 by own time")
+    args = parser.parse_args()
+    if args.profile:
+        import cProfile
+        import pstats
+
+        profile = cProfile.Profile()
+        profile.runcall(bridge_cpu_us, args.n, args.backlog, args.ticks, args.record)
+        pstats.Stats(profile).sort_stats("tottime").print_stats(20)
+    else:
+        us = bridge_cpu_us(args.n, args.backlog, args.ticks, args.record)
+        print(f"n={args.n} backlog={args.backlog}: bridge CPU {us:.1f} us per agent and control tick")
