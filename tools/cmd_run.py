@@ -169,7 +169,10 @@ def bridge_command(
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
+    Listens on a free loopback port unless told otherwise, prints how to start the agents,
+    waits for them (--start-timeout), runs, and prints the verdict.
     The fault flags override the config's `faults:` section for every link and direction.
+    Exit status: 0 converged, 3 ran but did not converge, 1 error.
     """
     from formation.errors import ConfigError
     from runtime.session import TransportError
@@ -218,7 +221,12 @@ def agent_command(
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
     misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos tests: ignore-sigterm, hang, silent")] = None,
 ) -> None:
-    """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM."""
+    """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
+
+    In wall-clock mode its ticks start 2 ms after its first measurement arrives (README,
+    "Why agents anchor their schedule"); it keeps running, and reconnecting, until stopped.
+    Exit status: 0 when stopped by a signal, 1 on error.
+    """
     from formation.errors import ConfigError
     from runtime.session import TransportError
 
@@ -263,6 +271,8 @@ def up_command(
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
+    Progress goes to stderr, the verdict to stdout (with --json: the JSON on stdout, the
+    table on stderr). Ctrl-C ends the run early with a verdict and a complete recording.
     The fault flags override the config's `faults:` section for every link and direction.
     Exit status: 0 converged, 3 ran but did not converge, 1 error.
     """
