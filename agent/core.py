@@ -35,6 +35,9 @@ from runtime.messages import (
 
 
 ANCHOR_MARGIN = 0.002  # s between a measurement's arrival and the tick that uses it
+# Lockstep ages are differences of float sums of plant steps: a measurement exactly
+# `stale_after` old must not count as stale on some ticks and fresh on others.
+STALE_TOLERANCE = 1e-9  # s
 
 
 class Agent:
@@ -105,7 +108,10 @@ class Agent:
         return now - self.seen_at
 
     def _stale(self, now: float, now_plant: Optional[float]) -> bool:
-        return self._age(now, now_plant) > self.stale_after
+        return self._too_old(self._age(now, now_plant))
+
+    def _too_old(self, age: float) -> bool:
+        return age > self.stale_after + STALE_TOLERANCE
 
     # ---- ticks ------------------------------------------------------------------------------
 
@@ -115,8 +121,8 @@ class Agent:
 
         The bridge measures at `rate_hz` too, so every later measurement then arrives just
         before a tick instead of at a random phase: that phase would add up to a whole
-        period of delay, which the quartic law does not always survive (the paper's
-        formation diverges with 20 ms of delay at 50 Hz and converges with 15 ms).
+        period of delay, which the quartic law does not always survive (README, "Why agents
+        anchor their schedule").
         Returns whether the agent is anchored now (a malformed first payload is not enough).
         """
         if self.anchored:
@@ -158,7 +164,7 @@ class Agent:
         if sense is None:
             self.waiting_ticks += 1
             ux = uy = 0.0
-        elif age > self.stale_after:
+        elif self._too_old(age):
             self.stale_ticks += 1
             ux = uy = 0.0
         else:

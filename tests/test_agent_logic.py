@@ -128,6 +128,18 @@ def test_in_lockstep_an_agent_answers_each_tick_with_its_number_and_ages_by_plan
     assert agent.malformed == 1 and len(bus.cmds) == 3
 
 
+def test_in_lockstep_a_measurement_exactly_stale_after_old_is_fresh_despite_float_sums(paper):
+    """Plant times are sums of 5 ms steps: 0.2 s after t = 0.3 s is not exactly 0.5 s."""
+    agent, bus = make_agent(paper, 2, lockstep=True)
+    bus.on_tick(agent.on_tick)
+    taken = sum([0.005] * 60)
+    now = sum([0.005] * 100)
+    assert now - taken > paper.config.stale_after  # the float sums overshoot 0.2 s
+    bus.deliver_sense(encode_sense(60, taken, {1: (2.0, 0.0)}))
+    bus.deliver_tick(encode_tick(100, now))
+    assert agent.stale_ticks == 0 and bus.cmds[-1].u != (0.0, 0.0)
+
+
 def test_an_agent_publishes_its_statistics_about_once_a_second_and_a_final_one(paper):
     agent, bus = make_agent(paper, 2)
     bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0)}))
