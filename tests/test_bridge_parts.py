@@ -44,7 +44,9 @@ def test_encoded_measurements_are_valid_sense_messages_and_skip_blown_up_agents(
     assert sorted(messages) == paper.ids
     sense = decode_sense(messages[6])
     assert (sense.seq, sense.t) == (7, 0.14)
-    assert sense.rel == pytest.approx(sensors.rel(p, 6))
+    expected = sensors.rel(p, 6)
+    assert sense.rel.keys() == expected.keys()
+    assert all(sense.rel[k] == pytest.approx(expected[k]) for k in expected)
     p[2] = np.nan  # agent 3 blew up: it and the agents that measure it get nothing
     broken = sensors.encode_all(8, 0.16, p, paper.ids)
     measuring_3 = {a for a in paper.ids if 3 in paper.roles[a].parents} | {3}
