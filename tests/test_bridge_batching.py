@@ -8,35 +8,8 @@ from formation.config import load_config, with_overrides
 from formation.graph import Formation
 from runtime.messages import encode_cmd
 from sim_bridge.bridge import Bridge, BridgeOptions
+from sim_bridge.testing import FakeBridgeBus
 from tools.bench.settings import PAPER
-
-
-class FakeBridgeBus:
-    def __init__(self):
-        self.pending: list[tuple[int, bytes]] = []
-        self.senses: list[tuple[int, bytes]] = []
-
-    def publish_sense(self, agent, payload):
-        self.senses.append((agent, payload))
-
-    def publish_tick(self, payload):
-        pass
-
-    def publish_state(self, payload):
-        pass
-
-    def take_cmds(self):
-        out, self.pending = self.pending, []
-        return out
-
-    def take_statuses(self):
-        return []
-
-    def take_liveliness(self):
-        return []
-
-    def close(self):
-        pass
 
 
 def wall_bridge(config):

@@ -16,33 +16,6 @@ import argparse
 import time
 
 
-class FakeBus:
-    def __init__(self):
-        self.pending: list[tuple[int, bytes]] = []
-
-    def publish_sense(self, agent, payload):
-        pass
-
-    def publish_tick(self, payload):
-        pass
-
-    def publish_state(self, payload):
-        pass
-
-    def take_cmds(self):
-        out, self.pending = self.pending, []
-        return out
-
-    def take_statuses(self):
-        return []
-
-    def take_liveliness(self):
-        return []
-
-    def close(self):
-        pass
-
-
 def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str | None = None,
                   rate_hz: float = 20.0) -> float:
     """Bridge CPU (us) per agent and control tick."""
@@ -50,6 +23,7 @@ def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str 
     from formation.graph import Formation
     from runtime.messages import encode_cmd
     from sim_bridge.bridge import Bridge, BridgeOptions
+    from sim_bridge.testing import FakeBridgeBus
     from tools.bench.max_agents import lattice
 
     config = parse_config(lattice(n, rate_hz))
@@ -59,7 +33,7 @@ def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str 
         from sim_bridge.recorder import Recorder
 
         recorder = Recorder(record, {"run": "bridge-cpu", "mode": "wall", "seed": 0, "started_at": "-"}, formation)
-    bus = FakeBus()
+    bus = FakeBridgeBus()
     bridge = Bridge(formation, bus, BridgeOptions(), recorder=recorder)
     bridge.alive = set(formation.ids)
     bridge.options.limits.duration = 1e9
