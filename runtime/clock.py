@@ -28,6 +28,11 @@ class ScheduleStats:
     total_lateness: float = 0.0  # s, for the mean
 
 
+def late_threshold(rate_hz: float) -> float:
+    """How late (s) a tick may start before it counts as late: a tenth of a period."""
+    return 1.0 / rate_hz / 10
+
+
 class FixedRateSchedule:
     """Absolute deadlines at `rate_hz` from `start` (same clock as the `now` you pass)."""
 
@@ -37,7 +42,7 @@ class FixedRateSchedule:
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
         self.start = float(start)
-        self.late_after = self.period / 10 if late_after is None else float(late_after)
+        self.late_after = late_threshold(self.rate_hz) if late_after is None else float(late_after)
         self.index = 0  # the next deadline is start + index * period (no accumulated drift)
         self.stats = ScheduleStats()
 

@@ -153,15 +153,19 @@ def test_an_agent_publishes_its_statistics_about_once_a_second_and_a_final_one(p
     assert final.late_ticks == 1 and final.max_lateness_us == pytest.approx(50_000)
 
 
+def run_wall_for(agent: Agent, seconds: float) -> float:
+    """Run `agent` on the real clock until a timer stops it after `seconds`; the wall s it took."""
+    stop = threading.Event()
+    threading.Timer(seconds, stop.set).start()
+    began = time.monotonic()
+    run_wall([agent], stop)
+    return time.monotonic() - began
+
+
 def test_run_wall_ticks_on_time_without_bursts_and_stops_when_asked(paper):
     agent, bus = make_agent(paper, 1)
     agent.schedule.start = time.monotonic()
-    stop = threading.Event()
-    timer = threading.Timer(0.3, stop.set)
-    timer.start()
-    began = time.monotonic()
-    run_wall([agent], stop)
-    assert time.monotonic() - began < 0.6
+    assert run_wall_for(agent, 0.3) < 0.6
     ticks = agent.schedule.stats.ticks + agent.schedule.stats.overruns  # every deadline, run or skipped
     assert 12 <= ticks <= 18  # 0.3 s at 50 Hz
     seqs = [c.seq for c in bus.cmds]
@@ -254,12 +258,7 @@ def test_a_wall_clock_agent_with_no_measurement_yet_stops_when_asked_and_sends_n
     bus = FakeAgentBus()
     agent = Agent(paper, 2, bus, start=None)
     bus.deliver_sense(b'{"v":1,"seq":0,"t":0.0,"rel":{"7":[1,0]}}')  # lacks neighbour 1: no anchor
-    stop = threading.Event()
-    timer = threading.Timer(0.2, stop.set)
-    timer.start()
-    began = time.monotonic()
-    run_wall([agent], stop)
-    assert time.monotonic() - began < 0.5
+    assert run_wall_for(agent, 0.2) < 0.5
     assert bus.announced and not agent.anchored and agent.malformed == 1
     assert bus.cmd_payloads == [] and agent.ticks == 0
 

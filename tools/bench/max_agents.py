@@ -23,7 +23,7 @@ pass and the first failure down to `resolution`.
 `max_hosted_agents_50hz` runs the same trials with the agents in `hosts` processes
 of `swarm host`.
 
-    python -m tools.bench.max_agents [--hosts H] [--max N]
+    python -m tools.bench.max_agents [--hosts H] [--n N ...]
 """
 
 from __future__ import annotations
@@ -175,8 +175,10 @@ def _late_share(lateness_us: list[float], rate_hz: float) -> Optional[float]:
     """Share of ticks later than the schedule's threshold (a tenth of a period)."""
     if not lateness_us:
         return None
-    threshold = 1e6 / rate_hz / 10
-    return round(sum(1 for x in lateness_us if x > threshold) / len(lateness_us), 4)
+    from runtime.clock import late_threshold
+
+    threshold_us = late_threshold(rate_hz) * 1e6
+    return round(sum(1 for x in lateness_us if x > threshold_us) / len(lateness_us), 4)
 
 
 def holds(result: dict, n: int) -> bool:

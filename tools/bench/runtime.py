@@ -32,6 +32,7 @@ import threading
 import time
 from typing import Optional
 
+from runtime.clock import late_threshold
 from tools.bench.procs import BenchError, Processes
 from tools.bench.settings import paper_config
 
@@ -208,7 +209,8 @@ def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0
         status_count = len(_drain(statuses))
     lateness = _lateness_from_cmds(window, rate_hz)
     result = _percentiles(lateness)
-    result["late_fraction"] = round(sum(1 for x in lateness if x > 1e6 / rate_hz / 10) / max(1, len(lateness)), 4)
+    threshold_us = late_threshold(rate_hz) * 1e6
+    result["late_fraction"] = round(sum(1 for x in lateness if x > threshold_us) / max(1, len(lateness)), 4)
     result["agents"] = len(ids)
     result["rate_hz"] = rate_hz
     result["seconds"] = seconds
