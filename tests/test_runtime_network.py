@@ -200,32 +200,22 @@ def readme_first_command() -> list[str]:
 
 @pytest.mark.timeout(150)
 def test_the_readme_first_command_runs_the_networked_paper_formation_and_leaves_its_recording(tmp_path, no_leftovers):
-    """As a user would run it from a fresh checkout: wall clock, the unsaturated paper law,
-    and a `runs/` folder that does not exist yet."""
+    """As a user would run it from a fresh checkout: the unsaturated paper law in lockstep,
+    and a `runs/` folder that does not exist yet. Lockstep makes the verdict the machine's
+    load cannot change, so it must converge."""
     command = readme_first_command()
-    assert command[:3] == ["swarm", "up", "configs/paper-fig1.yaml"], command
+    assert command[:3] == ["swarm", "up", "configs/paper-fig1.yaml"] and "--lockstep" in command, command
     (tmp_path / "configs").symlink_to(CONFIGS)
     record = tmp_path / command[command.index("--record") + 1]
     assert not record.parent.exists()
     run = harness.run_swarm(*command[1:], timeout=120, cwd=tmp_path)
-    assert run.returncode in (0, 3), run.stderr[-2000:]
-    assert "agents alive 10/10" in run.stderr
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "agents alive 10/10" in run.stderr and run.stdout.startswith("converged at t = ")
     assert no_leftovers() == []
     analyzed = harness.run_swarm("analyze", "--json", record, timeout=60)
-    assert analyzed.returncode == run.returncode, analyzed.stderr
+    assert analyzed.returncode == 0, analyzed.stderr
     report = json.loads(analyzed.stdout)
-    assert report["matches_recorded_verdict"] and not report["truncated"]
-    if run.returncode == 3:
-        # The unsaturated law starts at ~170 m/s: an agent process stalled for more than a
-        # control period by a loaded machine can throw it off (saturated_paper). Only a run
-        # without such a stall must converge.
-        from tools.recording import read_run
-
-        verdict = read_run(record).verdict
-        worst_ms = max(row["max_lateness_us"] or 0.0 for row in verdict["per_agent"].values()) / 1e3
-        assert worst_ms > 20.0, f"diverged without a stall (worst agent lateness {worst_ms:.1f} ms)"
-        pytest.skip(f"did not converge after an agent was {worst_ms:.0f} ms late on a loaded machine")
-    assert run.stdout.startswith("converged at t = ") and report["converged"]
+    assert report["matches_recorded_verdict"] and not report["truncated"] and report["converged"]
 
 
 def children(pid: int) -> list[int]:
