@@ -7,6 +7,8 @@ process (`swarm host`) share one zenoh session, each with its own bus.
 
 from __future__ import annotations
 
+import threading
+import time
 from typing import Callable, Optional, Protocol
 
 from runtime.keys import Keys
@@ -15,6 +17,14 @@ from runtime.keys import Keys
 class AgentBus(Protocol):
     def take_sense(self) -> Optional[bytes]:
         """The newest measurement payload that arrived since the last call, or None."""
+
+    @property
+    def sense_arrived_at(self) -> Optional[float]:
+        """When (`time.monotonic()`) the payload `take_sense` last returned arrived."""
+
+    def on_sense(self, notify: Callable[[], None]) -> None:
+        """Call `notify()` (from any thread) whenever a measurement arrives (and now, if
+        one is waiting)."""
 
     def publish_cmd(self, payload: bytes) -> None: ...
 
@@ -33,23 +43,39 @@ class AgentBus(Protocol):
 class ZenohAgentBus:
     """One agent's keys on a zenoh session.
 
-    Measurements arrive in a ring channel of one slot: zenoh's own thread overwrites
-    an unread older one, so the agent only ever reads the newest (no Python work per
-    message it does not use). Publishers are express (no batching delay) and drop
-    rather than block under congestion, except in lockstep mode, where a lost tick or
-    command would stall the run and so they block.
+    Wall clock: measurements land in a slot of one; zenoh's receive thread stamps each
+    with its arrival time, overwrites an unread older one (the agent only ever reads
+    the newest) and calls the `on_sense` notifier, which wakes the agent's loop.
+    Lockstep: a ring channel of one slot, read when the tick comes. Publishers
+    are express (no batching delay; `express=False` lets zenoh batch the commands of
+    many agents sharing a session) and drop rather than block under congestion,
+    except in lockstep mode, where a lost tick or command would stall the run and so
+    they block.
     """
 
-    def __init__(self, session, keys: Keys, agent_id: int, lockstep: bool = False):
+    def __init__(self, session, keys: Keys, agent_id: int, lockstep: bool = False, express: bool = True):
         import zenoh
 
         self._session = session
         self.agent_id = agent_id
         self.publish_errors = 0
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
-        self._sense = session.declare_subscriber(keys.sense(agent_id), zenoh.handlers.RingChannel(1))
+        self._slot: Optional[tuple[bytes, float]] = None
+        self._slot_lock = threading.Lock()
+        self._notify: Optional[Callable[[], None]] = None
+        self.sense_arrived_at: Optional[float] = None
+        if lockstep:
+            # filled on zenoh's receive thread, in the order of the link (see `on_tick`)
+            self._ring = session.declare_subscriber(keys.sense(agent_id), zenoh.handlers.RingChannel(1))
+            self._sense = self._ring
+        else:
+            # indirect=False: run on zenoh's receive thread (it only stores and notifies)
+            # rather than on a Python thread zenoh-python would start for each subscriber.
+            self._ring = None
+            self._sense = session.declare_subscriber(
+                keys.sense(agent_id), zenoh.handlers.Callback(self._arrived, indirect=False))
         self._cmd = session.declare_publisher(
-            keys.cmd(agent_id), express=True, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME)
+            keys.cmd(agent_id), express=express, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME)
         self._status = session.declare_publisher(
             keys.status(agent_id), express=True, congestion_control=zenoh.CongestionControl.DROP)
         self._keys = keys
@@ -62,9 +88,29 @@ class ZenohAgentBus:
         knows this agent's subscribers are already declared."""
         self._token = self._session.liveliness().declare_token(self._keys.alive(self.agent_id))
 
+    def _arrived(self, sample) -> None:  # on zenoh's thread
+        item = (sample.payload.to_bytes(), time.monotonic())
+        with self._slot_lock:
+            self._slot = item
+        notify = self._notify
+        if notify is not None:
+            notify()
+
+    def on_sense(self, notify: Callable[[], None]) -> None:
+        self._notify = notify
+        if self._slot is not None:  # it came before anyone listened
+            notify()
+
     def take_sense(self) -> Optional[bytes]:
-        sample = self._sense.try_recv()
-        return None if sample is None else sample.payload.to_bytes()
+        if self._ring is not None:
+            sample = self._ring.try_recv()
+            return None if sample is None else sample.payload.to_bytes()
+        with self._slot_lock:
+            item, self._slot = self._slot, None
+        if item is None:
+            return None
+        payload, self.sense_arrived_at = item
+        return payload
 
     def publish_cmd(self, payload: bytes) -> None:
         try:
@@ -85,8 +131,10 @@ class ZenohAgentBus:
         def deliver(sample) -> None:
             callback(sample.payload.to_bytes())
 
-        # The callback runs on zenoh's receive thread, right after that thread has put
-        # the tick's measurement into the ring (same link, same order): no thread hop.
+        # The callback runs on a thread zenoh-python starts for this subscriber, after
+        # zenoh's receive thread has put the tick's measurement into the ring (same link,
+        # same order), so the tick finds its measurement (tests/test_runtime_network.py
+        # compares two lockstep recordings byte for byte).
         self._tick_subscriber = self._session.declare_subscriber(self._keys.clock, deliver)
 
     def close(self) -> None:

@@ -4,8 +4,17 @@
 several can share a process (each with its own bus, keys, schedule and
 liveliness), so they stay interchangeable. Drive it with
 
-- `tick(now)` at each deadline of `agent.schedule` (wall clock; `run_wall` does it), or
+- `sensed(now)` whenever its bus signals a measurement, and `tick(now)` at each
+  deadline of `agent.schedule` (wall clock; `run_wall` does both), or
 - `on_tick(payload)` for each lockstep tick the bridge publishes.
+
+Wall clock: a new measurement starts a tick at once (at most one tick per
+`MIN_SPACING` periods). The bridge measures at `rate_hz`, so in steady state the
+agent ticks at that rate, each tick right after its measurement. When none comes,
+a tick would only repeat the command the bridge already holds, until the held
+measurement goes stale: so the schedule's first deadline is then (half a period
+after `stale_after`), and from there it ticks at `rate_hz`, commanding zero, until
+measurements return (README, "When a wall-clock agent ticks").
 
 Each tick it takes the newest measurement (older or malformed ones are dropped and
 counted), commands zero while that measurement is older than `stale_after` (or
@@ -34,7 +43,8 @@ from runtime.messages import (
 )
 
 
-ANCHOR_MARGIN = 0.002  # s between a measurement's arrival and the tick that uses it
+DEADLINE_SLACK = 0.5  # periods past going stale before a deadline tick
+MIN_SPACING = 0.25  # periods between two ticks at least, however fast measurements come
 # Lockstep ages are differences of float sums of plant steps: a measurement exactly
 # `stale_after` old must not count as stale on some ticks and fresh on others.
 STALE_TOLERANCE = 1e-9  # s
@@ -54,9 +64,12 @@ class Agent:
         self.bus = bus
         self.lockstep = lockstep
         self.stale_after = config.stale_after
-        # start=None: the schedule is anchored when the first measurement arrives (`anchor`).
-        self.schedule = FixedRateSchedule(config.rate_hz, 0.0 if start is None else start)
-        self.anchored = start is not None
+        # start=None (wall clock): no ticks until the first measurement arrives (`sensed`).
+        self.schedule = FixedRateSchedule(config.rate_hz, math.inf if start is None else start)
+        self.started = start is not None
+        self.origin = 0.0 if start is None else start  # wall clock: commands' `t` counts from here
+        self.earliest = -math.inf  # wall clock: no tick before this
+        self.measured_ticks = 0
         self.status_every = max(1, round(config.rate_hz))  # ticks, about one second
 
         self.sense: Optional[Sense] = None
@@ -115,34 +128,46 @@ class Agent:
 
     # ---- ticks ------------------------------------------------------------------------------
 
-    def anchor(self, payload: bytes, now: float) -> bool:
-        """Before the first tick: take the first measurement, seen at `now`, and put the
-        deadlines `ANCHOR_MARGIN` after it.
-
-        The bridge measures at `rate_hz` too, so every later measurement then arrives just
-        before a tick instead of at a random phase: that phase would add up to a whole
-        period of delay, which the quartic law does not always survive (README, "Why agents
-        anchor their schedule").
-        Returns whether the agent is anchored now (a malformed first payload is not enough).
+    def sensed(self, now: float) -> bool:
+        """Wall clock: the bus signalled a measurement. If it is new, tick now (or at
+        `earliest`, if the last tick was too recent) and put the next deadline where it
+        goes stale (`stale_after`, at least a period, plus `DEADLINE_SLACK` periods after
+        its arrival). Returns whether the deadline moved.
         """
-        if self.anchored:
-            raise RuntimeError("anchor: the schedule already has its start")
-        self.offer(payload, seen_at=now)
-        if self.sense is None:
+        payload = self.bus.take_sense()
+        if payload is None:
             return False
-        margin = min(ANCHOR_MARGIN, self.schedule.period / 4)
-        self.schedule = FixedRateSchedule(self.schedule.rate_hz, now + margin)
-        self.anchored = True
+        arrived_at = self._arrival(now)
+        if not self.offer(payload, seen_at=arrived_at):
+            return False
+        if not self.started:
+            self.started = True
+            self.origin = arrived_at
+        period = self.schedule.period
+        if now < self.earliest:
+            self.schedule.rephase(self.earliest)  # a deadline tick then uses it
+            return True
+        self.schedule.note_tick(now - max(arrived_at, self.earliest))
+        self.measured_ticks += 1
+        self._wall_act(now)
+        self.schedule.rephase(arrived_at + max(self.stale_after, period) + DEADLINE_SLACK * period)
         return True
 
     def tick(self, now: float) -> None:
-        """One wall-clock tick at `now` (>= `schedule.next_deadline`), same clock as `start`."""
-        seq = self.schedule.index
+        """A wall-clock tick at a deadline: `now` >= `schedule.next_deadline`, same clock."""
         self.schedule.begin_tick(now)
         payload = self.bus.take_sense()
         if payload is not None:
-            self.offer(payload, seen_at=now)
-        self._act(seq, max(0.0, now - self.schedule.start), self._age(now, None))
+            self.offer(payload, seen_at=self._arrival(now))
+        self._wall_act(now)
+
+    def _arrival(self, now: float) -> float:
+        arrived_at = self.bus.sense_arrived_at
+        return now if arrived_at is None else min(arrived_at, now)
+
+    def _wall_act(self, now: float) -> None:
+        self.earliest = now + MIN_SPACING * self.schedule.period
+        self._act(self.ticks, max(0.0, now - self.origin), self._age(now, None))
 
     def on_tick(self, payload: bytes) -> None:
         """One lockstep tick: answer it with a command computed from the newest measurement."""
@@ -188,7 +213,8 @@ class Agent:
             ticks=self.ticks, overruns=stats.overruns, late_ticks=stats.late_ticks,
             max_lateness_us=stats.max_lateness * 1e6, stale_ticks=self.stale_ticks,
             waiting_ticks=self.waiting_ticks, malformed=self.malformed, received=self.received,
-            sent=self.sent, final=final,
+            sent=self.sent, final=final, measured_ticks=self.measured_ticks,
+            lateness_hist=tuple(stats.histogram),
         )
 
     def publish_status(self, final: bool = False) -> None:

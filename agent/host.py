@@ -2,28 +2,21 @@
 
 Each hosted agent is the same `Agent` that `swarm agent` runs, on its own
 `ZenohAgentBus`: its own measurement subscriber, command and status publishers,
-liveliness token and absolute-deadline schedule. On the bus nothing tells a
-hosted agent from a lone one, so a formation can mix both freely.
+liveliness token and schedule. On the bus nothing tells a hosted agent from a
+lone one, so a formation can mix both freely.
 
 What the agents share is the process: one session (one link to the bridge), one
-thread ticking them all, and in lockstep mode one subscriber on the bridge's clock
-that hands each tick to every hosted agent in turn.
-
-Wall-clock schedules are staggered: the agents are split into up to `PHASES`
-groups spread evenly over one period, so the process wakes a few dozen times per
-period instead of once per agent, and the ticks of a group run back to back.
+loop ticking them all (each on its own measurements' arrivals, as in
+`swarm agent`), and in lockstep mode one subscriber on the bridge's clock that
+hands each tick to every hosted agent in turn.
 """
 
 from __future__ import annotations
 
 import re
-import time
 from typing import Optional
 
 from formation.config import FormationConfig
-
-PHASES = 50  # wall-clock phase groups per period, at most
-
 
 def parse_ids(spec: str, n: int) -> list[int]:
     """`"1-250"`, `"3"`, `"1-5,9,12-14"` -> sorted ids; ValueError naming the problem."""
@@ -73,12 +66,6 @@ def split_ids(ids: list[int], hosts: int) -> list[list[int]]:
     return out
 
 
-def staggered_starts(count: int, period: float, start: float, phases: int = PHASES) -> list[float]:
-    """Schedule starts for `count` agents: `min(count, phases)` groups spread over one period."""
-    groups = max(1, min(count, phases))
-    return [start + (index % groups) * period / groups for index in range(count)]
-
-
 class TickFanout:
     """One subscriber on the bridge's clock; each tick goes to every hosted agent in turn."""
 
@@ -126,10 +113,11 @@ def main(config: FormationConfig, ids: list[int], *, run: str, connect: Optional
         agents: list[Agent] = []
         fanout = None
         try:
-            starts = staggered_starts(len(ids), 1.0 / config.rate_hz, time.monotonic())
-            for agent_id, start in zip(ids, starts):
-                bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep)
-                agents.append(Agent(formation, agent_id, bus, lockstep=lockstep, start=start))
+            for agent_id in ids:
+                # wall clock: a host answers a burst of measurements at once, and zenoh
+                # batching those commands cost a third of express puts (README, performance)
+                bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep, express=lockstep)
+                agents.append(Agent(formation, agent_id, bus, lockstep=lockstep, start=None))
             if lockstep:
                 fanout = TickFanout(session, keys, agents)
                 for agent in agents:  # after the tick subscription: the bridge starts ticking once it sees them

@@ -1,17 +1,20 @@
 """Drivers that run `Agent`s: the wall-clock loop and the lockstep hook-up.
 
 Both take a list of agents so that one process can host many; each agent keeps
-its own absolute-deadline schedule.
+its own schedule.
 """
 
 from __future__ import annotations
 
 import heapq
+import math
+import queue
 import time
 from typing import Callable, Protocol, Sequence
 
 from agent.core import Agent
-from runtime.clock import sleep_until
+
+STOP_CHECK = 0.2  # s between checks of the stop flag, at most
 
 
 class Stop(Protocol):  # runtime.signals.StopFlag, or a threading.Event
@@ -19,41 +22,42 @@ class Stop(Protocol):  # runtime.signals.StopFlag, or a threading.Event
     def wait(self, timeout: float) -> bool: ...
 
 
-def run_wall(agents: Sequence[Agent], stop: Stop,
-             clock: Callable[[], float] = time.monotonic, poll: float = 0.001) -> None:
-    """Announce every agent, then tick each at its own deadlines until `stop` is set
-    (checked at least every 0.2 s).
+def run_wall(agents: Sequence[Agent], stop: Stop, clock: Callable[[], float] = time.monotonic) -> None:
+    """Announce every agent, then tick each on its measurements' arrivals (`Agent.sensed`)
+    and at its deadlines (`Agent.tick`) until `stop` is set (checked at least every 0.2 s).
 
-    An agent without a start yet (`not agent.anchored`) is polled every `poll` s for its
-    first measurement, which anchors its schedule (`Agent.anchor`).
+    One thread serves all the agents: the buses' notifiers put an agent's index on a
+    queue, which this thread waits on until the earliest deadline, so a burst of
+    arrivals (a host's agents) is served in one wake-up.
     """
-    for agent in agents:
+    arrivals: queue.SimpleQueue[int] = queue.SimpleQueue()
+    for index, agent in enumerate(agents):
+        agent.bus.on_sense(lambda index=index: arrivals.put(index))
         agent.bus.announce()
-    queue = [(agent.schedule.next_deadline, index) for index, agent in enumerate(agents) if agent.anchored]
-    heapq.heapify(queue)
-    waiting = [index for index, agent in enumerate(agents) if not agent.anchored]
+    queued = [agent.schedule.next_deadline for agent in agents]  # each agent's one live heap entry
+    deadlines = [(deadline, index) for index, deadline in enumerate(queued) if deadline < math.inf]
+    heapq.heapify(deadlines)
+
+    def requeue(index: int) -> None:
+        deadline = queued[index] = agents[index].schedule.next_deadline
+        if deadline < math.inf:
+            heapq.heappush(deadlines, (deadline, index))
+
     while not stop.is_set():
-        if waiting:
-            now = clock()
-            for index in list(waiting):
-                payload = agents[index].bus.take_sense()
-                if payload is not None and agents[index].anchor(payload, now):
-                    waiting.remove(index)
-                    heapq.heappush(queue, (agents[index].schedule.next_deadline, index))
-        if not queue:
-            time.sleep(poll)
-            continue
-        deadline, index = queue[0]
-        if waiting:
-            deadline = min(deadline, clock() + poll)
-        if not sleep_until(deadline, clock, stop.is_set):
-            return
-        deadline, index = queue[0]
-        if clock() < deadline:
-            continue  # woke to poll the waiting agents
-        agent = agents[index]
-        agent.tick(clock())
-        heapq.heapreplace(queue, (agent.schedule.next_deadline, index))
+        wait = STOP_CHECK if not deadlines else min(STOP_CHECK, deadlines[0][0] - clock())
+        try:
+            index = arrivals.get(timeout=wait) if wait > 0 else arrivals.get_nowait()
+        except queue.Empty:
+            index = None
+        if index is not None and agents[index].sensed(clock()):
+            requeue(index)
+        now = clock()
+        while deadlines and deadlines[0][0] <= now:
+            deadline, index = heapq.heappop(deadlines)
+            if deadline != queued[index]:
+                continue  # an arrival moved it
+            agents[index].tick(clock())
+            requeue(index)
 
 
 def run_lockstep(agents: Sequence[Agent], stop: Stop) -> None:

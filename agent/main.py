@@ -40,7 +40,7 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
             return
         try:
             bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep)
-            agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)  # anchored by run_wall
+            agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)  # ticks from its first measurement
             try:
                 loop = lambda: (run_lockstep if lockstep else run_wall)([agent], stop)  # noqa: E731
                 chaos.run(misbehave, loop, stop, bus.announce) if misbehave else loop()

@@ -4,7 +4,7 @@ agent logic without processes or a network (DESIGN section 4, after dora's testi
     bus = FakeAgentBus()
     agent = Agent(formation, 3, bus)
     bus.deliver_sense(encode_sense(0, 0.0, {1: (1.0, 0.0), 2: (0.5, 0.8)}))
-    agent.tick(agent.schedule.next_deadline)
+    agent.tick(agent.schedule.next_deadline)   # or agent.sensed(now): a tick on arrival
     bus.cmds[-1]          # the decoded Cmd it published
 """
 
@@ -17,7 +17,9 @@ from runtime.messages import Cmd, Status, decode_cmd, decode_status
 
 class FakeAgentBus:
     def __init__(self) -> None:
-        self._newest: Optional[bytes] = None
+        self._newest: Optional[tuple[bytes, Optional[float]]] = None
+        self._notify: Optional[Callable[[], None]] = None
+        self.sense_arrived_at: Optional[float] = None
         self.cmd_payloads: list[bytes] = []
         self.status_payloads: list[bytes] = []
         self._tick: Optional[Callable[[bytes], None]] = None
@@ -25,9 +27,12 @@ class FakeAgentBus:
         self.closed = False
 
     # what the network would do
-    def deliver_sense(self, payload: bytes) -> None:
-        """A measurement arrives; like a ring channel of one slot, it replaces an unread one."""
-        self._newest = payload
+    def deliver_sense(self, payload: bytes, at: Optional[float] = None) -> None:
+        """A measurement arrives (at `at`; None: whenever the agent takes it); like the
+        real bus's slot of one, it replaces an unread one, and the notifier is called."""
+        self._newest = (payload, at)
+        if self._notify is not None:
+            self._notify()
 
     def deliver_tick(self, payload: bytes) -> None:
         if self._tick is None:
@@ -36,8 +41,16 @@ class FakeAgentBus:
 
     # the AgentBus interface
     def take_sense(self) -> Optional[bytes]:
-        payload, self._newest = self._newest, None
+        item, self._newest = self._newest, None
+        if item is None:
+            return None
+        payload, self.sense_arrived_at = item
         return payload
+
+    def on_sense(self, notify: Callable[[], None]) -> None:
+        self._notify = notify
+        if self._newest is not None:
+            notify()
 
     def publish_cmd(self, payload: bytes) -> None:
         self.cmd_payloads.append(payload)

@@ -3,7 +3,9 @@
 Wall-clock mode: `FixedRateSchedule` keeps absolute deadlines `start + k * period`.
 A tick that starts late is measured (lateness, late ticks); deadlines that passed
 entirely during a stall are skipped and counted as overruns, so the loop never
-bursts to catch up and never skips silently.
+bursts to catch up and never skips silently. An agent also ticks on the arrival of
+a new measurement (`note_tick` records how long after its trigger it started) and
+then moves its deadlines with `rephase`.
 
 Lockstep mode: the bridge owns virtual time. Tick `k` happens at plant time
 `tick_time(k, rate_hz)`; the bridge publishes the measurements, then the tick,
@@ -13,19 +15,50 @@ may advance.
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Optional
 
 
+# Upper edges (us) of the lateness histogram in `ScheduleStats.histogram` (and in agent
+# statuses); the last bucket holds everything later than the last edge.
+LATENESS_EDGES_US = (50, 100, 200, 300, 500, 750, 1000, 1500, 2000, 3000, 5000, 10000, 20000, 50000)
+
+
 @dataclass
 class ScheduleStats:
     ticks: int = 0
     overruns: int = 0  # deadlines skipped because a whole period had passed
-    late_ticks: int = 0  # ticks that started more than `late_after` after their deadline
+    late_ticks: int = 0  # ticks that started more than `late_after` after their trigger
     max_lateness: float = 0.0  # s
     total_lateness: float = 0.0  # s, for the mean
+    histogram: list[int] = field(default_factory=lambda: [0] * (len(LATENESS_EDGES_US) + 1))
+
+    def note(self, lateness: float, late_after: float) -> None:
+        self.ticks += 1
+        self.total_lateness += lateness
+        if lateness > self.max_lateness:
+            self.max_lateness = lateness
+        if lateness > late_after:
+            self.late_ticks += 1
+        self.histogram[bisect.bisect_left(LATENESS_EDGES_US, lateness * 1e6)] += 1
+
+
+def histogram_percentile(counts: list[int], q: float) -> Optional[float]:
+    """The `q`-th percentile (0-100) of a lateness histogram, as the upper edge (us) of the
+    bucket it falls in (so never an underestimate); inf past the last edge, None if empty."""
+    total = sum(counts)
+    if total == 0:
+        return None
+    rank = q / 100 * total
+    running = 0
+    for edge, count in zip(LATENESS_EDGES_US + (math.inf,), counts):
+        running += count
+        if running >= rank and count:
+            return float(edge)
+    return math.inf
 
 
 def late_threshold(rate_hz: float) -> float:
@@ -59,16 +92,19 @@ class FixedRateSchedule:
         deadline = self.next_deadline
         lateness = max(0.0, now - deadline)
         missed = int(lateness // self.period)
-        stats = self.stats
-        stats.ticks += 1
-        stats.overruns += missed
-        stats.total_lateness += lateness
-        if lateness > stats.max_lateness:
-            stats.max_lateness = lateness
-        if lateness > self.late_after:
-            stats.late_ticks += 1
+        self.stats.overruns += missed
+        self.stats.note(lateness, self.late_after)
         self.index += missed + 1
         return lateness
+
+    def note_tick(self, lateness: float) -> None:
+        """Count a tick that something other than a deadline triggered, `lateness` s after it."""
+        self.stats.note(max(0.0, lateness), self.late_after)
+
+    def rephase(self, start: float) -> None:
+        """Put the next deadline at `start` and the following ones a period apart."""
+        self.start = float(start)
+        self.index = 0
 
 
 def sleep_until(deadline: float, clock: Callable[[], float] = time.monotonic,

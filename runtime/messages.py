@@ -75,6 +75,10 @@ class Status(Wire):
     received: Count = Field(description="measurements accepted")
     sent: Count = Field(description="commands published")
     final: bool = Field(description="the last status before the agent exits")
+    measured_ticks: Count = Field(0, description="wall mode: ticks started by a new measurement's arrival")
+    lateness_hist: tuple[Count, ...] = Field(
+        (), max_length=64,
+        description="ticks per lateness bucket since the start (edges: runtime.clock.LATENESS_EDGES_US)")
 
 
 class Tick(Wire):

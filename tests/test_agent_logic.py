@@ -16,6 +16,7 @@ from agent.testing import FakeAgentBus
 from formation.config import load_config
 from formation.graph import Formation
 from formation.law import distance_law, triangle_law
+from runtime.clock import LATENESS_EDGES_US
 from runtime.messages import encode_sense, encode_tick
 from harness import CONFIGS
 
@@ -200,70 +201,105 @@ def test_an_agent_announces_itself_only_after_it_listens_to_the_ticks(paper):
     assert order == ["on_tick", "announce"]
 
 
-class FakeTime:
-    """A clock that only moves when the loop sleeps, with deliveries due at given times."""
-
-    def __init__(self, now: float, stop: threading.Event, stop_at: float):
-        self.now = now
-        self.due: list[tuple[float, object]] = []  # (time, action), in time order
-        self.stop, self.stop_at = stop, stop_at
-
-    def monotonic(self) -> float:
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.now += max(seconds, 1e-9)
-        while self.due and self.due[0][0] <= self.now:
-            self.due.pop(0)[1]()
-        if self.now >= self.stop_at:
-            self.stop.set()
-
-
-def test_a_wall_clock_agent_anchors_its_ticks_just_after_its_first_valid_measurement(paper, monkeypatch):
-    """A bridge measuring at 50 Hz with up to 1 ms of jitter: once anchored, every tick uses
-    the measurement of its own period. Anchoring on the malformed payload that came 7 ms
-    earlier would put each tick before its measurement, so each would use the one before."""
-    import agent.loop
-    import runtime.clock
-    from agent.core import ANCHOR_MARGIN
-
-    stop = threading.Event()
-    clock = FakeTime(100.0, stop, stop_at=100.41)  # 20 periods after the anchor
-    monkeypatch.setattr(agent.loop, "time", clock)
-    monkeypatch.setattr(runtime.clock, "time", clock)
+def wall_agent(formation, agent_id=2):
+    """An agent as `swarm agent` makes it: no ticks until its first measurement."""
     bus = FakeAgentBus()
-    agent = Agent(paper, 2, bus, start=None)
-    first, period, poll = 100.0173, 0.02, 0.001
-    arrivals = [first + k * period + (k % 5) * 0.0002 for k in range(20)]
-    clock.due = [(first - 0.007, lambda: bus.deliver_sense(b"not a measurement"))]
-    clock.due += [(at, lambda k=k: bus.deliver_sense(encode_sense(k, k * period, {1: (2.0, 0.0)})))
-                  for k, at in enumerate(arrivals)]
-    ticked_at = []
-    tick = agent.tick
-    monkeypatch.setattr(agent, "tick", lambda now: (ticked_at.append(now), tick(now)))
+    return Agent(formation, agent_id, bus, start=None), bus
 
-    run_wall([agent], stop, clock=clock.monotonic, poll=poll)
 
-    assert agent.anchored and agent.malformed == 1
-    assert first + ANCHOR_MARGIN <= agent.schedule.start <= first + poll + ANCHOR_MARGIN + 1e-9
+def sense(seq, period=0.02):
+    return encode_sense(seq, seq * period, {1: (2.0, 0.0)})
+
+
+def test_a_wall_clock_agent_ticks_on_each_new_measurement_right_when_it_takes_it(paper):
+    agent, bus = wall_agent(paper)
+    assert agent.schedule.next_deadline == float("inf")  # nothing to do before a measurement
+    t0, period = 100.0, 0.02
+    for k in range(5):
+        bus.deliver_sense(sense(k), at=t0 + k * period)
+        assert agent.sensed(t0 + k * period + 0.0004)
+        # the next deadline: when this measurement goes stale (0.2 s), plus half a period
+        assert agent.schedule.next_deadline == pytest.approx(t0 + k * period + 0.2 + 0.01)
     cmds = bus.cmds
-    assert len(cmds) == len(ticked_at) == 20  # nothing sent before the anchor, one per period after
-    assert [c.sense_seq for c in cmds] == [c.seq for c in cmds] == list(range(20))
-    for now, at in zip(ticked_at, arrivals):
-        assert 0 < now - at <= ANCHOR_MARGIN + poll + 1e-9  # each measurement just before its tick
-    assert agent.stale_ticks == agent.waiting_ticks == agent.schedule.stats.overruns == 0
+    assert [c.sense_seq for c in cmds] == [c.seq for c in cmds] == [0, 1, 2, 3, 4]
+    assert [c.t for c in cmds] == pytest.approx([k * period + 0.0004 for k in range(5)])
+    assert agent.measured_ticks == agent.schedule.stats.ticks == 5
+    assert agent.schedule.stats.max_lateness == pytest.approx(0.0004)
+    status = agent.status()
+    assert status.measured_ticks == 5 and sum(status.lateness_hist) == 5
+    assert status.lateness_hist[LATENESS_EDGES_US.index(500)] == 5  # each 400 us after its arrival
+
+
+def test_a_repeated_or_malformed_measurement_does_not_tick(paper):
+    agent, bus = wall_agent(paper)
+    bus.deliver_sense(sense(3), at=1.0)
+    assert agent.sensed(1.001)
+    deadline = agent.schedule.next_deadline
+    bus.deliver_sense(sense(3), at=1.02)  # a duplicate
+    assert not agent.sensed(1.021)
+    bus.deliver_sense(b"garbage", at=1.022)
+    assert not agent.sensed(1.023)
+    assert not agent.sensed(1.024)  # nothing new at all
+    assert len(bus.cmds) == 1 and agent.malformed == 1 and agent.schedule.next_deadline == deadline
+
+
+def test_measurements_faster_than_a_quarter_period_wait_for_the_earliest_next_tick(paper):
+    agent, bus = wall_agent(paper)
+    bus.deliver_sense(sense(0), at=1.0)
+    agent.sensed(1.0)
+    bus.deliver_sense(sense(1), at=1.001)
+    assert agent.sensed(1.001) and len(bus.cmds) == 1  # taken, not yet acted on
+    assert agent.schedule.next_deadline == pytest.approx(1.0 + 0.25 * 0.02)
+    agent.tick(agent.schedule.next_deadline)
+    assert [c.sense_seq for c in bus.cmds] == [0, 1] and agent.measured_ticks == 1
+
+
+def test_without_measurements_a_wall_clock_agent_ticks_zero_at_its_rate_once_it_holds_a_stale_one(paper):
+    agent, bus = wall_agent(paper)
+    bus.deliver_sense(sense(0), at=5.0)
+    agent.sensed(5.0)
+    assert bus.cmds[0].u != (0.0, 0.0)
+    for k in range(5):  # deadlines from stale_after + half a period after the arrival, a period apart
+        deadline = agent.schedule.next_deadline
+        assert deadline == pytest.approx(5.0 + 0.21 + k * 0.02)
+        agent.tick(deadline)
+    cmds = bus.cmds
+    assert len(cmds) == 6 and all(c.sense_seq == 0 for c in cmds)
+    assert all(c.u == (0.0, 0.0) for c in cmds[1:]) and agent.stale_ticks == 5
+    bus.deliver_sense(sense(20), at=5.31)  # measurements return: a tick at once, the law again
+    assert agent.sensed(5.3101) and bus.cmds[-1].u != (0.0, 0.0) and bus.cmds[-1].sense_seq == 20
+
+
+def test_run_wall_ticks_on_measurements_from_another_thread_and_stops_when_asked(paper):
+    """Measurements at 50 Hz from a thread, as zenoh's would deliver them: one tick each."""
+    agent, bus = wall_agent(paper)
+    stop = threading.Event()
+    delivered = 25
+
+    def bridge():
+        start = time.monotonic()
+        for k in range(delivered):
+            time.sleep(max(0.0, start + k * 0.02 - time.monotonic()))
+            bus.deliver_sense(sense(k), at=time.monotonic())
+        time.sleep(0.05)
+        stop.set()
+
+    thread = threading.Thread(target=bridge)
+    thread.start()
+    began = time.monotonic()
+    run_wall([agent], stop)
+    thread.join()
+    assert time.monotonic() - began < 2.0
+    used = [c.sense_seq for c in bus.cmds]
+    assert used == sorted(used) and used[0] == 0 and used[-1] == delivered - 1
+    assert agent.measured_ticks >= delivered - 5  # a loaded machine may merge a few
+    assert bus.announced
 
 
 def test_a_wall_clock_agent_with_no_measurement_yet_stops_when_asked_and_sends_nothing(paper):
     bus = FakeAgentBus()
     agent = Agent(paper, 2, bus, start=None)
-    bus.deliver_sense(b'{"v":1,"seq":0,"t":0.0,"rel":{"7":[1,0]}}')  # lacks neighbour 1: no anchor
+    bus.deliver_sense(b'{"v":1,"seq":0,"t":0.0,"rel":{"7":[1,0]}}')  # lacks neighbour 1: no start
     assert run_wall_for(agent, 0.2) < 0.5
-    assert bus.announced and not agent.anchored and agent.malformed == 1
+    assert bus.announced and not agent.started and agent.malformed == 1
     assert bus.cmd_payloads == [] and agent.ticks == 0
-
-
-def test_an_anchored_agent_cannot_be_anchored_again(paper):
-    agent, _ = make_agent(paper, 2)
-    with pytest.raises(RuntimeError, match="already"):
-        agent.anchor(encode_sense(0, 0.0, {1: (2.0, 0.0)}), 1.0)

@@ -50,15 +50,17 @@ def test_control_rtt_reports_its_ratio_to_a_floor_measured_in_the_same_run():
 
 
 @pytest.mark.timeout(120)
-def test_loop_lateness_reads_every_tick_of_ten_agents_from_their_commands():
+def test_loop_lateness_sums_the_lateness_histograms_of_ten_agents_statuses():
     from tools.bench.runtime import loop_lateness
 
-    lateness = loop_lateness(agents=10, rate_hz=100.0, seconds=1.5, settle=0.5)["loop_lateness_us"]
+    lateness = loop_lateness(agents=10, rate_hz=100.0, seconds=3.0, settle=0.5)["loop_lateness_us"]
     assert_percentiles(lateness)
     assert_percentiles(lateness["baseline_sleep_loop"])
     assert lateness["agents"] == 10
-    # ticks are read off the command stream: about as many as 10 agents x 100 Hz x 1.5 s
-    assert 0.5 * lateness["expected_ticks"] <= lateness["samples"] <= 1.2 * lateness["expected_ticks"]
+    # statuses come about once a second, so the window holds 1-3 s of each agent's ticks
+    assert 0.3 * lateness["expected_ticks"] <= lateness["samples"] <= 1.1 * lateness["expected_ticks"]
+    assert lateness["histogram_edges_us"][0] <= lateness["p50"] <= lateness["p99"] <= lateness["max"]
+    assert lateness["measured_fraction"] > 0.9  # the bridge measures at the agents' rate: ticks follow it
     assert 0.0 <= lateness["late_fraction"] <= 1.0
 
 

@@ -1,11 +1,11 @@
-"""`swarm host`: the pure parts (id ranges, splitting, staggered schedules) and bad input."""
+"""`swarm host`: the pure parts (id ranges, splitting) and bad input."""
 
 from __future__ import annotations
 
 import pytest
 
 import harness
-from agent.host import format_ids, parse_ids, split_ids, staggered_starts
+from agent.host import format_ids, parse_ids, split_ids
 from harness import CONFIGS
 
 
@@ -36,13 +36,6 @@ def test_split_ids_gives_contiguous_nearly_equal_groups_covering_every_id_once()
     assert [len(g) for g in groups] == [334, 333, 333]
     assert [a for g in groups for a in g] == ids
     assert split_ids([1, 2], 5) == [[1], [2]]  # never an empty host
-
-
-def test_staggered_starts_spread_the_agents_over_one_period_in_a_few_groups():
-    starts = staggered_starts(1000, 0.05, 10.0, phases=50)
-    assert min(starts) == 10.0 and max(starts) < 10.05
-    assert len(set(starts)) == 50
-    assert staggered_starts(3, 0.02, 0.0) == pytest.approx([0.0, 0.02 / 3, 0.04 / 3])
 
 
 @pytest.mark.parametrize("ids", ["0-3", "4", "3-1", "x"])

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from runtime.clock import FixedRateSchedule, TickBarrier, tick_time
+import math
+
+from runtime.clock import LATENESS_EDGES_US, FixedRateSchedule, TickBarrier, histogram_percentile, tick_time
 from runtime.keys import Keys, check_run_id, run_id_from_name
 
 
@@ -33,6 +35,36 @@ def test_a_tick_later_than_a_tenth_of_the_period_counts_as_late_but_not_as_overr
     schedule = FixedRateSchedule(100.0, start=0.0)
     schedule.begin_tick(0.002)  # 2 ms late at 100 Hz
     assert (schedule.stats.late_ticks, schedule.stats.overruns) == (1, 0)
+
+
+def test_ticks_on_other_triggers_count_their_lateness_and_rephase_moves_the_deadlines():
+    schedule = FixedRateSchedule(50.0, 0.0)
+    schedule.note_tick(0.0003)
+    schedule.note_tick(0.004)  # later than a tenth of the 20 ms period
+    schedule.rephase(7.0)
+    assert schedule.next_deadline == 7.0
+    schedule.begin_tick(7.0001)
+    assert schedule.next_deadline == pytest.approx(7.02)
+    stats = schedule.stats
+    assert (stats.ticks, stats.late_ticks, stats.overruns) == (3, 1, 0)
+    assert stats.max_lateness == pytest.approx(0.004)
+    assert sum(stats.histogram) == 3
+    assert stats.histogram[LATENESS_EDGES_US.index(300)] == 1  # 300 us: in the bucket up to 300
+    assert stats.histogram[LATENESS_EDGES_US.index(5000)] == 1
+    assert stats.histogram[LATENESS_EDGES_US.index(100)] == 1
+
+
+def test_histogram_percentiles_are_bucket_upper_edges_so_they_never_understate():
+    counts = [0] * (len(LATENESS_EDGES_US) + 1)
+    counts[LATENESS_EDGES_US.index(100)] = 98  # 98 ticks 50-100 us late
+    counts[LATENESS_EDGES_US.index(2000)] = 2  # 2 ticks 1.5-2 ms late
+    assert histogram_percentile(counts, 50) == 100.0
+    assert histogram_percentile(counts, 98) == 100.0
+    assert histogram_percentile(counts, 99) == 2000.0
+    assert histogram_percentile(counts, 100) == 2000.0
+    counts[-1] = 1  # one past the last edge
+    assert histogram_percentile(counts, 100) == math.inf
+    assert histogram_percentile([0] * len(counts), 50) is None
 
 
 def test_lockstep_tick_times_come_from_the_index():

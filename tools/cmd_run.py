@@ -223,8 +223,8 @@ def agent_command(
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
-    In wall-clock mode its ticks start 2 ms after its first measurement arrives (README,
-    "Why agents anchor their schedule"); it keeps running, and reconnecting, until stopped.
+    In wall-clock mode it ticks on each new measurement, and at rate_hz when they stop
+    (README, "When a wall-clock agent ticks"); it keeps running, and reconnecting, until stopped.
     Exit status: 0 when stopped by a signal, 1 on error.
     """
     from formation.errors import ConfigError

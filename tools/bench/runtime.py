@@ -8,10 +8,13 @@
   The control path carries two messages out (measurement, tick) and one back; the
   floor one each way.
 - `loop_lateness_us`: the paper formation at 100 Hz, 10 real agent processes and a
-  real bridge in wall-clock mode. Every command carries its tick's deadline index
-  and the time the tick really started, so each tick's lateness is read off the
-  command stream. Baseline: a bare Python loop on the same absolute-deadline
-  schedule, in this process, at the same time.
+  real bridge in wall-clock mode. Each agent stamps every measurement as zenoh hands
+  it over and counts, per tick, how long after its trigger (that arrival, or a
+  deadline) the tick started, in a histogram it publishes in its statuses
+  (`lateness_hist`, buckets `runtime.clock.LATENESS_EDGES_US`); the window's ticks
+  are the difference between each agent's first and last status in it. Percentiles
+  are bucket upper edges, so they never understate. Baseline: a bare Python loop on
+  an absolute-deadline schedule, in this process, at the same time.
 - `max_agents_50hz`: see `tools.bench.max_agents`.
 - `lockstep_rtf`: the paper formation at 100 Hz in lockstep, plant seconds per wall
   second between the bridge's "start" and "finished" events; with and without
@@ -32,7 +35,7 @@ import threading
 import time
 from typing import Optional
 
-from runtime.clock import late_threshold
+from runtime.clock import LATENESS_EDGES_US, histogram_percentile
 from tools.bench.procs import BenchError, Processes
 from tools.bench.settings import paper_config
 
@@ -154,18 +157,32 @@ def _sleep_loop_lateness(rate_hz: float, seconds: float, out: list[float], stop:
         out.append(schedule.begin_tick(time.monotonic()) * 1e6)
 
 
-def _lateness_from_cmds(payloads: list[bytes], rate_hz: float) -> list[float]:
-    """Each wall-clock tick's lateness (us): its command's `t` minus its deadline `seq / rate`."""
-    from runtime.messages import DecodeError, decode_cmd
+def _window_histogram(payloads: list[bytes]) -> tuple[list[int], int, int, int]:
+    """(lateness histogram, ticks, late ticks, measured ticks) between each agent's first
+    and last status among `payloads`, summed over the agents."""
+    from runtime.clock import LATENESS_EDGES_US
+    from runtime.messages import DecodeError, decode_status
 
-    out = []
+    first: dict = {}
+    last: dict = {}
     for payload in payloads:
         try:
-            cmd = decode_cmd(payload)
+            status = decode_status(payload)
         except DecodeError:
             continue
-        out.append(max(0.0, cmd.t - cmd.seq / rate_hz) * 1e6)
-    return out
+        if len(status.lateness_hist) != len(LATENESS_EDGES_US) + 1:
+            continue
+        first.setdefault(status.id, status)
+        last[status.id] = status
+    counts = [0] * (len(LATENESS_EDGES_US) + 1)
+    ticks = late = measured = 0
+    for agent, begin in first.items():
+        end = last[agent]
+        counts = [c + b - a for c, a, b in zip(counts, begin.lateness_hist, end.lateness_hist)]
+        ticks += end.ticks - begin.ticks
+        late += end.late_ticks - begin.late_ticks
+        measured += end.measured_ticks - begin.measured_ticks
+    return counts, ticks, late, measured
 
 
 def _drain(subscriber) -> list:
@@ -192,12 +209,11 @@ def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0
         bridge = procs.bridge(path, "--duration", repr(seconds + settle + 60), "--start-timeout", "60")
         observer = procs.observer(config, bridge)
         keys = Keys(bridge.run)
-        cmds = observer.declare_subscriber(keys.every_cmd, zenoh.handlers.FifoChannel(1 << 18))
         statuses = observer.declare_subscriber(keys.every_status, zenoh.handlers.FifoChannel(1 << 14))
         procs.agents(path, ids, bridge)
         bridge.wait_event("start", timeout=60)
         time.sleep(settle)
-        _drain(cmds)
+        _drain(statuses)
         stop = threading.Event()
         base_thread = threading.Thread(target=_sleep_loop_lateness, args=(rate_hz, seconds, baseline, stop),
                                        daemon=True)
@@ -205,17 +221,23 @@ def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0
         time.sleep(seconds)
         stop.set()
         base_thread.join(2.0)
-        window = [s.payload.to_bytes() for s in _drain(cmds)]
-        status_count = len(_drain(statuses))
-    lateness = _lateness_from_cmds(window, rate_hz)
-    result = _percentiles(lateness)
-    threshold_us = late_threshold(rate_hz) * 1e6
-    result["late_fraction"] = round(sum(1 for x in lateness if x > threshold_us) / max(1, len(lateness)), 4)
+        window = [s.payload.to_bytes() for s in _drain(statuses)]
+    counts, ticks, late, measured = _window_histogram(window)
+    def edge(q: float):  # None: past the last bucket edge (see `histogram`)
+        value = histogram_percentile(counts, q)
+        return value if value is not None and math.isfinite(value) else None
+
+    result = {"p50": edge(50), "p99": edge(99), "max": edge(100)}
+    result["samples"] = sum(counts)
+    result["late_fraction"] = round(late / ticks, 4) if ticks else None
+    result["measured_fraction"] = round(measured / ticks, 4) if ticks else None  # ticks started by an arrival
+    result["histogram_edges_us"] = list(LATENESS_EDGES_US)
+    result["histogram"] = counts
     result["agents"] = len(ids)
     result["rate_hz"] = rate_hz
     result["seconds"] = seconds
     result["expected_ticks"] = int(len(ids) * rate_hz * seconds)
-    result["statuses_seen"] = status_count
+    result["statuses_seen"] = len(window)
     result["baseline_sleep_loop"] = _percentiles(baseline)
     return {"loop_lateness_us": result}
 
