@@ -24,7 +24,8 @@ from typing import Callable, Iterable, Optional
 
 # Upper edges (us) of the lateness histogram in `ScheduleStats.histogram` (and in agent
 # statuses); the last bucket holds everything later than the last edge.
-LATENESS_EDGES_US = (50, 100, 200, 300, 500, 750, 1000, 1500, 2000, 3000, 5000, 10000, 20000, 50000)
+LATENESS_EDGES_US = (25, 50, 75, 100, 150, 200, 250, 300, 400, 500, 600, 700, 800, 900, 1000, 1250, 1500,
+                     1750, 2000, 2500, 3000, 4000, 5000, 7500, 10000, 20000, 50000)
 
 
 @dataclass

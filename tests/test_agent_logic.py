@@ -217,17 +217,17 @@ def test_a_wall_clock_agent_ticks_on_each_new_measurement_right_when_it_takes_it
     t0, period = 100.0, 0.02
     for k in range(5):
         bus.deliver_sense(sense(k), at=t0 + k * period)
-        assert agent.sensed(t0 + k * period + 0.0004)
+        assert agent.sensed(t0 + k * period + 0.00045)
         # the next deadline: when this measurement goes stale (0.2 s), plus half a period
         assert agent.schedule.next_deadline == pytest.approx(t0 + k * period + 0.2 + 0.01)
     cmds = bus.cmds
     assert [c.sense_seq for c in cmds] == [c.seq for c in cmds] == [0, 1, 2, 3, 4]
-    assert [c.t for c in cmds] == pytest.approx([k * period + 0.0004 for k in range(5)])
+    assert [c.t for c in cmds] == pytest.approx([k * period + 0.00045 for k in range(5)])
     assert agent.measured_ticks == agent.schedule.stats.ticks == 5
-    assert agent.schedule.stats.max_lateness == pytest.approx(0.0004)
+    assert agent.schedule.stats.max_lateness == pytest.approx(0.00045)
     status = agent.status()
     assert status.measured_ticks == 5 and sum(status.lateness_hist) == 5
-    assert status.lateness_hist[LATENESS_EDGES_US.index(500)] == 5  # each 400 us after its arrival
+    assert status.lateness_hist[LATENESS_EDGES_US.index(500)] == 5  # each 450 us after its arrival
 
 
 def test_a_repeated_or_malformed_measurement_does_not_tick(paper):

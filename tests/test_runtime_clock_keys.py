@@ -50,7 +50,7 @@ def test_ticks_on_other_triggers_count_their_lateness_and_rephase_moves_the_dead
     assert stats.max_lateness == pytest.approx(0.004)
     assert sum(stats.histogram) == 3
     assert stats.histogram[LATENESS_EDGES_US.index(300)] == 1  # 300 us: in the bucket up to 300
-    assert stats.histogram[LATENESS_EDGES_US.index(5000)] == 1
+    assert stats.histogram[LATENESS_EDGES_US.index(4000)] == 1  # 4 ms
     assert stats.histogram[LATENESS_EDGES_US.index(100)] == 1
 
 
