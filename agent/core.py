@@ -11,10 +11,10 @@ liveliness), so they stay interchangeable. Drive it with
 Wall clock: a new measurement starts a tick at once (at most one tick per
 `MIN_SPACING` periods). The bridge measures at `rate_hz`, so in steady state the
 agent ticks at that rate, each tick right after its measurement. When none comes,
-a tick would only repeat the command the bridge already holds, until the held
-measurement goes stale: so the schedule's first deadline is then (half a period
-after `stale_after`), and from there it ticks at `rate_hz`, commanding zero, until
-measurements return (README, "When a wall-clock agent ticks").
+a tick would only repeat the command the bridge already holds until the held
+measurement goes stale. So the first deadline comes half a period after that, and
+from there the agent ticks at `rate_hz`, commanding zero, until measurements return
+(README, "When a wall-clock agent ticks").
 
 Each tick it takes the newest measurement (older or malformed ones are dropped and
 counted), commands zero while that measurement is older than `stale_after` (or

@@ -18,6 +18,7 @@ from typing import Optional
 
 from formation.config import FormationConfig
 
+
 def parse_ids(spec: str, n: int) -> list[int]:
     """`"1-250"`, `"3"`, `"1-5,9,12-14"` -> sorted ids; ValueError naming the problem."""
     ids: set[int] = set()

@@ -160,7 +160,6 @@ def _sleep_loop_lateness(rate_hz: float, seconds: float, out: list[float], stop:
 def _window_histogram(payloads: list[bytes]) -> tuple[list[int], int, int, int]:
     """(lateness histogram, ticks, late ticks, measured ticks) between each agent's first
     and last status among `payloads`, summed over the agents."""
-    from runtime.clock import LATENESS_EDGES_US
     from runtime.messages import DecodeError, decode_status
 
     first: dict = {}
