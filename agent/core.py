@@ -147,7 +147,10 @@ class Agent:
         if now < self.earliest:
             self.schedule.rephase(self.earliest)  # a deadline tick then uses it
             return True
-        self.schedule.note_tick(now - max(arrived_at, self.earliest))
+        if now >= self.schedule.next_deadline:  # stalled past a deadline: late, and skipped ones count
+            self.schedule.begin_tick(now)
+        else:
+            self.schedule.note_tick(now - max(arrived_at, self.earliest))
         self.measured_ticks += 1
         self._wall_act(now)
         self.schedule.rephase(arrived_at + max(self.stale_after, period) + DEADLINE_SLACK * period)

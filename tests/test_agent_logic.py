@@ -270,6 +270,26 @@ def test_without_measurements_a_wall_clock_agent_ticks_zero_at_its_rate_once_it_
     assert agent.sensed(5.3101) and bus.cmds[-1].u != (0.0, 0.0) and bus.cmds[-1].sense_seq == 20
 
 
+def test_a_wall_clock_agent_stalled_past_its_deadline_counts_the_skipped_ones_whatever_wakes_it(paper):
+    """A stopped process resumes with a measurement and a passed deadline both waiting;
+    either may be served first, and the stall must count the same."""
+    counts = []
+    for first in ("measurement", "deadline"):
+        agent, bus = wall_agent(paper)
+        bus.deliver_sense(sense(0), at=1.0)
+        agent.sensed(1.0)  # deadline at 1.21
+        resumed = 2.2  # stopped for 1.2 s
+        bus.deliver_sense(sense(60), at=resumed)
+        if first == "measurement":
+            agent.sensed(resumed)
+        else:
+            agent.tick(resumed)
+        stats = agent.schedule.stats
+        counts.append((stats.overruns, stats.late_ticks))
+        assert stats.max_lateness == pytest.approx(resumed - 1.21) and bus.cmds[-1].sense_seq == 60
+    assert counts[0] == counts[1] == (int((2.2 - 1.21) / 0.02), 1)
+
+
 def test_run_wall_ticks_on_measurements_from_another_thread_and_stops_when_asked(paper):
     """Measurements at 50 Hz from a thread, as zenoh's would deliver them: one tick each."""
     agent, bus = wall_agent(paper)
