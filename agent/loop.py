@@ -34,11 +34,15 @@ def run_wall(agents: Sequence[Agent], stop: Stop, clock: Callable[[], float] = t
     for index, agent in enumerate(agents):
         agent.bus.on_sense(lambda index=index: arrivals.put(index))
         agent.bus.announce()
-    queued = [agent.schedule.next_deadline for agent in agents]  # each agent's one live heap entry
+    # Each agent has one live heap entry, at `queued[index]`, never later than its deadline.
+    # An arrival moves a deadline later almost every tick; the entry then stays and is
+    # re-queued when it comes up, so the heap sees about one push per `stale_after`, not
+    # one per tick. Only a deadline moved earlier gets a new entry (the old one is skipped).
+    queued = [agent.schedule.next_deadline for agent in agents]
     deadlines = [(deadline, index) for index, deadline in enumerate(queued) if deadline < math.inf]
     heapq.heapify(deadlines)
 
-    def requeue(index: int) -> None:
+    def queue_deadline(index: int) -> None:
         deadline = queued[index] = agents[index].schedule.next_deadline
         if deadline < math.inf:
             heapq.heappush(deadlines, (deadline, index))
@@ -50,14 +54,17 @@ def run_wall(agents: Sequence[Agent], stop: Stop, clock: Callable[[], float] = t
         except queue.Empty:
             index = None
         if index is not None and agents[index].sensed(clock()):
-            requeue(index)
+            if agents[index].schedule.next_deadline < queued[index]:
+                queue_deadline(index)
         now = clock()
         while deadlines and deadlines[0][0] <= now:
             deadline, index = heapq.heappop(deadlines)
             if deadline != queued[index]:
-                continue  # an arrival moved it
-            agents[index].tick(clock())
-            requeue(index)
+                continue  # superseded by an earlier one
+            agent = agents[index]
+            if agent.schedule.next_deadline <= now:
+                agent.tick(clock())
+            queue_deadline(index)
 
 
 def run_lockstep(agents: Sequence[Agent], stop: Stop) -> None:
