@@ -54,7 +54,10 @@ class ZenohBridgeBus:
 
         self._cmd_queue: "queue.SimpleQueue[tuple[int, bytes]]" = queue.SimpleQueue()
         if lockstep:
-            self._cmds = session.declare_subscriber(keys.every_cmd, self._on_cmd)
+            # on zenoh's receive thread (indirect=False): the answers reach the waiting bridge
+            # without a hop through a Python thread of zenoh-python's
+            self._cmds = session.declare_subscriber(
+                keys.every_cmd, zenoh.handlers.Callback(self._on_cmd, indirect=False))
         else:
             self._cmds = session.declare_subscriber(keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE))
         self._statuses = session.declare_subscriber(keys.every_status, zenoh.handlers.FifoChannel(STATUS_QUEUE))
