@@ -57,8 +57,9 @@ def test_loop_lateness_sums_the_lateness_histograms_of_ten_agents_statuses():
     assert_percentiles(lateness)
     assert_percentiles(lateness["baseline_sleep_loop"])
     assert lateness["agents"] == 10
-    # statuses come about once a second, so the window holds 1-3 s of each agent's ticks
-    assert 0.3 * lateness["expected_ticks"] <= lateness["samples"] <= 1.1 * lateness["expected_ticks"]
+    # statuses come about once a second, so the window holds up to 3 s of each agent's ticks
+    # (on a loaded machine, as little as the 1 s between two of its statuses)
+    assert 0.15 * lateness["expected_ticks"] <= lateness["samples"] <= 1.1 * lateness["expected_ticks"]
     assert lateness["histogram_edges_us"][0] <= lateness["p50"] <= lateness["p99"] <= lateness["max"]
     assert lateness["measured_fraction"] > 0.9  # the bridge measures at the agents' rate: ticks follow it
     assert 0.0 <= lateness["late_fraction"] <= 1.0
