@@ -25,6 +25,7 @@ import pytest
 import yaml
 
 import harness
+from runtime.clock import histogram_percentile
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
@@ -197,25 +198,19 @@ def assert_rate_kept(path: Path, agent: int, since: float, until: float) -> None
     assert 0.8 * RATE_HZ <= rate <= 1.2 * RATE_HZ, f"agent {agent}: {rate:.1f} commands/s in [{since:.2f}, {until:.2f}]"
 
 
-def tick_lateness(path: Path, agent: int, inside: tuple[float, float]) -> tuple[list[float], list[float]]:
-    """How late agent `agent` started each tick (s), for ticks recorded inside / outside a window.
-
-    A command carries its tick index `seq` and the tick's start `t` on the agent's clock,
-    whose deadlines are `seq / RATE_HZ`, so `t - seq / RATE_HZ` is the loop's lateness.
-    The first half second (start-up) is left out of both.
-    """
-    within, without = [], []
-    for _topic, log, _p, cmd in read_messages(path, f"/agent/{agent}/cmd"):
-        if log < 0.5:
-            continue
-        late = cmd["t"] - cmd["seq"] / RATE_HZ
-        (within if inside[0] <= log <= inside[1] else without).append(late)
-    return within, without
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+def tick_lateness(path: Path, agent: int, inside: tuple[float, float]) -> tuple[list[int], list[int]]:
+    """Agent `agent`'s ticks per lateness bucket (`runtime.clock.LATENESS_EDGES_US`) inside
+    a window of plant time and outside it, from the cumulative histograms of its recorded
+    statuses (about one a second, so the window runs from the status at or before its start
+    to the one at or before its end). Each tick's lateness is how long after its trigger, the arrival of its
+    measurement or a deadline, it started. Ticks before the first status are left out."""
+    statuses = [(log, s) for _topic, log, _p, s in read_messages(path, "/status") if s["id"] == agent]
+    first, last = statuses[0][1], statuses[-1][1]
+    start = [s for log, s in statuses if log <= inside[0]][-1:] or [first]
+    end = [s for log, s in statuses if log <= inside[1]][-1:] or [first]
+    during = [b - a for a, b in zip(start[0]["lateness_hist"], end[0]["lateness_hist"])]
+    total = [b - a for a, b in zip(first["lateness_hist"], last["lateness_hist"])]
+    return during, [t - d for t, d in zip(total, during)]
 
 
 # ---- crashes -----------------------------------------------------------------------------------
@@ -501,10 +496,10 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
         t0, t1 = plant_time_at(up.record, junk_from), plant_time_at(up.record, junk_until)
         assert_rate_kept(up.record, agent, since=t0, until=t1)
         during, usual = tick_lateness(up.record, agent, (t0, t1))
-        assert len(during) >= RATE_HZ / 2 and len(usual) >= RATE_HZ, (len(during), len(usual))
+        assert sum(during) >= RATE_HZ / 2 and sum(usual) >= RATE_HZ, (sum(during), sum(usual))
         # The usual spread is this run's own, outside the junk window (a loaded machine moves both).
-        during_p90, usual_p90 = percentile(during, 0.9), percentile(usual, 0.9)
-        print(f"agent {agent}: tick lateness p90 {1e3 * during_p90:.2f} ms with junk, {1e3 * usual_p90:.2f} ms without")
-        assert during_p90 <= 2 * usual_p90 + 0.25 / RATE_HZ, (agent, during_p90, usual_p90)
+        during_p90, usual_p90 = histogram_percentile(during, 90), histogram_percentile(usual, 90)
+        print(f"agent {agent}: tick lateness p90 <= {during_p90:.0f} us with junk, <= {usual_p90:.0f} us without")
+        assert during_p90 <= 2 * usual_p90 + 0.25e6 / RATE_HZ, (agent, during_p90, usual_p90)
     assert verdict["foreign_messages"] == foreign
     assert verdict["bridge_overruns"] <= 0.05 * 5 * RATE_HZ
