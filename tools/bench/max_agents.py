@@ -33,7 +33,7 @@ import sys
 import time
 from typing import Optional
 
-from tools.bench.procs import BenchError, Processes
+from tools.bench.procs import BenchError, Processes, status_spans
 
 RATE_HZ = 50.0
 LATE_LIMIT = 0.01  # fraction of ticks
@@ -57,21 +57,8 @@ def lattice(n: int, rate_hz: float = RATE_HZ) -> dict:
 
 def _status_counts(samples: list[tuple[float, bytes]], since: float, until: float) -> dict[int, tuple]:
     """Per agent: (ticks, late_ticks, overruns) of its first and last status in [since, until]."""
-    from runtime.messages import DecodeError, decode_status
-
-    first: dict[int, tuple] = {}
-    last: dict[int, tuple] = {}
-    for arrived, payload in samples:
-        if not since <= arrived <= until:
-            continue
-        try:
-            status = decode_status(payload)
-        except DecodeError:
-            continue
-        counts = (status.ticks, status.late_ticks, status.overruns)
-        first.setdefault(status.id, counts)
-        last[status.id] = counts
-    return {agent: (first[agent], last[agent]) for agent in first}
+    spans = status_spans(payload for arrived, payload in samples if since <= arrived <= until)
+    return {agent: tuple((s.ticks, s.late_ticks, s.overruns) for s in span) for agent, span in spans.items()}
 
 
 def late_fraction(spans: dict[int, tuple]) -> tuple[Optional[float], int, int]:

@@ -30,6 +30,23 @@ class BenchError(RuntimeError):
     """A benchmark could not run (a process failed to start, nothing arrived)."""
 
 
+def status_spans(payloads: Iterable[bytes]) -> dict:
+    """Per agent id: (its first, its last) decoded status among `payloads`, in order;
+    malformed ones are skipped. Statuses are cumulative, so last minus first is the span."""
+    from runtime.messages import DecodeError, decode_status
+
+    first: dict = {}
+    last: dict = {}
+    for payload in payloads:
+        try:
+            status = decode_status(payload)
+        except DecodeError:
+            continue
+        first.setdefault(status.id, status)
+        last[status.id] = status
+    return {agent: (first[agent], last[agent]) for agent in first}
+
+
 class BridgeProcess:
     """A `swarm bridge --jsonl` child; its events arrive stamped with `time.monotonic()`."""
 

@@ -36,7 +36,7 @@ import time
 from typing import Optional
 
 from runtime.clock import LATENESS_EDGES_US, histogram_percentile
-from tools.bench.procs import BenchError, Processes
+from tools.bench.procs import BenchError, Processes, status_spans
 from tools.bench.settings import paper_config
 
 CONTROL_AGENT = 3  # a triangle agent: its law needs two neighbours, the common case
@@ -160,23 +160,11 @@ def _sleep_loop_lateness(rate_hz: float, seconds: float, out: list[float], stop:
 def _window_histogram(payloads: list[bytes]) -> tuple[list[int], int, int, int]:
     """(lateness histogram, ticks, late ticks, measured ticks) between each agent's first
     and last status among `payloads`, summed over the agents."""
-    from runtime.messages import DecodeError, decode_status
-
-    first: dict = {}
-    last: dict = {}
-    for payload in payloads:
-        try:
-            status = decode_status(payload)
-        except DecodeError:
-            continue
-        if len(status.lateness_hist) != len(LATENESS_EDGES_US) + 1:
-            continue
-        first.setdefault(status.id, status)
-        last[status.id] = status
     counts = [0] * (len(LATENESS_EDGES_US) + 1)
     ticks = late = measured = 0
-    for agent, begin in first.items():
-        end = last[agent]
+    for begin, end in status_spans(payloads).values():
+        if not len(begin.lateness_hist) == len(end.lateness_hist) == len(counts):
+            continue
         counts = [c + b - a for c, a, b in zip(counts, begin.lateness_hist, end.lateness_hist)]
         ticks += end.ticks - begin.ticks
         late += end.late_ticks - begin.late_ticks
