@@ -30,7 +30,7 @@ error-controlled step size *per sample*:
   With a speed limit `v_max` the law has kinks (where saturation starts or stops)
   that spoil the interpolation, so then steps end exactly on the grid times instead.
 
-Pure numpy; the law itself is `formation.law.BatchLaw`.
+numpy; the law itself is `formation.law.BatchLaw`, one numba-compiled pass.
 """
 
 from __future__ import annotations

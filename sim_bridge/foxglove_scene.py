@@ -38,7 +38,6 @@ def _json(value) -> str:
 # formation, only coordinates and colours change, and this is ~7x cheaper than
 # building and encoding nested dicts. Coordinates are written to 0.1 mm.
 _POINT = '{"x":%.4f,"y":%.4f,"z":%s}'
-_POSE = '{"position":' + _POINT + ',"orientation":{"x":0,"y":0,"z":0,"w":1}}'
 _IDENTITY = '{"position":{"x":0,"y":0,"z":0},"orientation":{"x":0,"y":0,"z":0,"w":1}}'
 _LINES = ('{"type":%d,"pose":%s,"thickness":3,"scale_invariant":true,"points":[%%s],"color":%%s,'
           '"colors":[],"indices":[]}' % (LINE_LIST, _IDENTITY))
@@ -58,13 +57,15 @@ class SceneEncoder:
         self._label_offset = size
         leader = next(a for a, role in formation.roles.items() if role.kind == "leader")
         box = _json({"x": size, "y": size, "z": size})
+        # each sphere and label is its agent's point between fixed text
         self._spheres = [
-            '{"pose":' + _POSE + ',"size":' + box + ',"color":' + _json(LEADER if a == leader else AGENT) + "}"
+            ('{"pose":{"position":', ',"orientation":{"x":0,"y":0,"z":0,"w":1}},"size":' + box + ',"color":'
+             + _json(LEADER if a == leader else AGENT) + "}")
             for a in formation.ids
         ]
         self._texts = [
-            '{"pose":' + _POSE + ',"billboard":true,"font_size":14,"scale_invariant":true,"color":'
-            + _json(TEXT) + ',"text":"%d"}' % a
+            ('{"pose":{"position":', ',"orientation":{"x":0,"y":0,"z":0,"w":1}},"billboard":true,"font_size":14,'
+             '"scale_invariant":true,"color":' + _json(TEXT) + ',"text":"%d"}' % a)
             for a in formation.ids
         ]
         self._edge_ends = [(a - 1, b - 1) for a, b in formation.edges]
@@ -79,23 +80,26 @@ class SceneEncoder:
             return None
         xy = p.tolist()
         nanoseconds = max(0, int(round(t * 1e9)))
-        spheres = ",".join(template % (x, y, "0") for template, (x, y) in zip(self._spheres, xy))
+        # every point is formatted once per agent, then only joined
+        on_ground = [_POINT % (x, y, "0") for x, y in xy]
+        below = [_POINT % (x, y, "-0.01") for x, y in xy]
         lift = self._label_offset
-        texts = ",".join(template % (x, y + lift, "0.05") for template, (x, y) in zip(self._texts, xy))
+        labelled = [_POINT % (x, y + lift, "0.05") for x, y in xy]
+        spheres = ",".join([head + point + tail for (head, tail), point in zip(self._spheres, on_ground)])
+        texts = ",".join([head + point + tail for (head, tail), point in zip(self._texts, labelled)])
 
         within = (edge_errors(self.formation, p) <= self.tol).tolist()
         lines = []
         for name, wanted in (("ok", True), ("off", False)):
-            points = [_POINT % (*xy[end], "0") for ends, ok in zip(self._edge_ends, within) if ok == wanted
-                      for end in ends]
+            points = [on_ground[end] for ends, ok in zip(self._edge_ends, within) if ok == wanted for end in ends]
             if points:
                 lines.append(_LINES % (",".join(points), self._colours[name]))
 
         right_side = (clique_areas(self.formation, p) > 0).tolist()
         triangles = []
         for name, wanted in (("right", True), ("flipped", False)):
-            points = [_POINT % (*xy[corner], "-0.01") for corners, ok in zip(self._corners, right_side)
-                      if ok == wanted for corner in corners]
+            points = [below[corner] for corners, ok in zip(self._corners, right_side) if ok == wanted
+                      for corner in corners]
             if points:
                 triangles.append(_TRIANGLES % (",".join(points), self._colours[name]))
 

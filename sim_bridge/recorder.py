@@ -77,25 +77,26 @@ def _number(value) -> str:
     return "%.17g" % value if math.isfinite(value) else "null"
 
 
-_DELIVERY_TAIL = '"sent_at":%.17g,"delivered_at":%.17g,"age":%.17g,"fault":null}'
+# the usual case: a non-empty wire object (its closing brace dropped), delivered, all finite
+_DELIVERED = b'%b,"sent_at":%.17g,"delivered_at":%.17g,"age":%.17g,"fault":null}'
 
 
 def _with_delivery(message: bytes, sent_at: float, delivered_at: float | None, age: float | None,
                    fault: str | None) -> bytes:
     """`{...}` + sent_at, delivered_at, age, fault -> `{..., "sent_at": ..., ...}`."""
-    body = message if type(message) is bytes and message[-1:] == b"}" else bytes(message).rstrip()
+    if fault is None and type(message) is bytes and message[-1:] == b"}" and message[1:2] == b'"':
+        try:
+            total = sent_at + delivered_at + age
+        except TypeError:  # a None among them
+            total = math.nan
+        if total - total == 0.0:
+            return _DELIVERED % (message[:-1], sent_at, delivered_at, age)
+    body = bytes(message).strip()
     if body[:1] != b"{" or body[-1:] != b"}":
         raise ValueError("recorder: a raw message must be one JSON object")
-    comma = "," if len(body) > 2 and (body[1] not in b" \t\r\n" or body[1:-1].strip()) else ""
-    try:
-        total = sent_at + delivered_at + age
-    except TypeError:  # a None among them
-        total = math.nan
-    if fault is None and total - total == 0.0:  # the usual case: delivered, all finite
-        tail = comma + _DELIVERY_TAIL % (sent_at, delivered_at, age)
-    else:
-        tail = (f'{comma}"sent_at":{_number(sent_at)},"delivered_at":{_number(delivered_at)},'
-                f'"age":{_number(age)},"fault":{_encode(fault)}}}')
+    comma = "," if body[1:-1].strip() else ""
+    tail = (f'{comma}"sent_at":{_number(sent_at)},"delivered_at":{_number(delivered_at)},'
+            f'"age":{_number(age)},"fault":{_encode(fault)}}}')
     return body[:-1] + tail.encode()
 
 

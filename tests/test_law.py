@@ -119,14 +119,15 @@ NON_EQUILATERAL = {
 }  # fmt: skip
 
 
+@pytest.mark.parametrize("samples", [1, 37])
 @pytest.mark.parametrize("v_max", [None, 0.5])
 @pytest.mark.parametrize("document", ["paper", "kite"])
-def test_the_batch_kernel_equals_the_reference_law(document, v_max):
+def test_the_batch_kernel_equals_the_reference_law(document, v_max, samples):
     config = load_config(ROOT / "configs" / "paper-fig1.yaml") if document == "paper" else parse_config(NON_EQUILATERAL)
     formation = Formation(config)
     law = LayeredLaw(formation, v_max=v_max)
-    p = rng.normal(scale=3, size=(37, formation.n, 2))
-    kernel = law.batch(37)
+    p = rng.normal(scale=3, size=(samples, formation.n, 2))
+    kernel = law.batch(samples)
     x = law.to_rows(p)
     out = np.empty_like(x)
     kernel(x, out)

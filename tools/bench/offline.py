@@ -2,8 +2,8 @@
 step, against a straightforward per-agent Python loop on the same work, in the same run.
 
 - "rk4" rows: fixed-step classic RK4 (4 law evaluations per step) driving the
-  simulator's own law kernel (`formation.law.BatchLaw`), on one core (numpy
-  element-wise operations; no BLAS, no threads).
+  simulator's own law kernel (`formation.law.BatchLaw`, compiled by numba; the RK4
+  stage sums are numpy), on one core (no BLAS, no threads).
 - "naive" rows: the same RK4 step, written as a plain Python loop over agents with
   float arithmetic, on the same formation and starts (fewer steps: it is slow).
 - "simulate" rows: the real adaptive Dormand-Prince integration end to end (6 law
