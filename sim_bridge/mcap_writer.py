@@ -139,9 +139,26 @@ class ChunkedMcapWriter:
     def _finish_chunk(self) -> None:
         data = bytes(self._chunk)
         self._chunk.clear()
-        used = {channel: entries for channel, entries in self._index.items() if entries}
-        start = min(min(entries[0::2]) for entries in used.values())
-        end = max(max(entries[0::2]) for entries in used.values())
+        # each channel's message index, built before the chunk record (whose times span
+        # them all); the offsets inside the file follow once the chunk's length is known
+        indexes: list[tuple[int, bytes]] = []
+        start = end = None
+        for channel, entries in self._index.items():
+            if not entries:
+                continue
+            times = entries[0::2]
+            ordered = sorted(times)
+            if times != ordered:
+                # e.g. a fault recorded at its own (earlier) time: keep the index in time order
+                pairs = sorted(zip(times, entries[1::2]), key=lambda pair: pair[0])
+                entries = [value for pair in pairs for value in pair]
+            start = ordered[0] if start is None else min(start, ordered[0])
+            end = ordered[-1] if end is None else max(end, ordered[-1])
+            indexes.append((channel, _MESSAGE_INDEX_HEADER.pack(
+                Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(entries), channel, 8 * len(entries))
+                + struct.pack(f"<{len(entries)}Q", *entries)))
+            self._message_counts[channel] += len(entries) // 2
+            self._index[channel] = []
         compressed = self._compress(data)
         chunk = _serialise(Chunk(
             compression=self._compression,
@@ -153,33 +170,25 @@ class ChunkedMcapWriter:
         ))
         chunk_offset = self._offset
         index_offsets: dict[int, int] = {}
-        indexes = bytearray()
-        for channel, entries in used.items():
-            times = entries[0::2]
-            if any(later < earlier for earlier, later in zip(times, times[1:])):
-                # e.g. a fault recorded at its own (earlier) time: keep the index in time order
-                pairs = sorted(zip(times, entries[1::2]), key=lambda pair: pair[0])
-                entries = [value for pair in pairs for value in pair]
-            index_offsets[channel] = chunk_offset + len(chunk) + len(indexes)
-            indexes += _MESSAGE_INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(entries), channel,
-                                                  8 * len(entries))
-            indexes += struct.pack(f"<{len(entries)}Q", *entries)
-            self._message_counts[channel] += len(entries) // 2
-            self._index[channel] = []
+        offset = chunk_offset + len(chunk)
+        for channel, index in indexes:
+            index_offsets[channel] = offset
+            offset += len(index)
+        index_bytes = b"".join(index for _, index in indexes)
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=start,
             message_end_time=end,
             chunk_start_offset=chunk_offset,
             chunk_length=len(chunk),
             message_index_offsets=index_offsets,
-            message_index_length=len(indexes),
+            message_index_length=len(index_bytes),
             compression=self._compression,
             compressed_size=len(compressed),
             uncompressed_size=len(data),
         ))
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)
-        self._write(chunk + indexes)
+        self._write(chunk + index_bytes)
 
     def finish(self) -> None:
         """Write the last chunk, the data end, the summary section and the footer; close."""

@@ -202,3 +202,21 @@ def test_messages_recorded_out_of_time_order_are_indexed_in_time_order(tmp_path)
     (index,) = indexes
     assert [log_time for log_time, _ in index.records] == [100_000_000, 200_000_000, 300_000_000]
     assert [f["t"] for f in read_run(path).faults] == [0.3, 0.1, 0.2]  # read_run keeps file order
+
+
+def test_a_chunk_spans_the_earliest_and_latest_message_of_all_its_channels(tmp_path):
+    path = tmp_path / "late.mcap"
+    with Recorder(path, {"run": "o"}, FORMATION) as rec:
+        rec.event({"kind": "a"}, 0.3)
+        rec.fault({"kind": "drop"}, 0.1)  # a fault recorded at its own, earlier time
+        rec.event({"kind": "b"}, 0.2)
+        rec.fault({"kind": "drop"}, 0.05)
+        rec.event({"kind": "c"}, 0.4)
+    with open(path, "rb") as handle:
+        reader = make_reader(handle, validate_crcs=True)
+        summary = reader.get_summary()
+        ordered = [message.log_time for _, _, message in reader.iter_messages(log_time_order=True)]
+    assert ordered == sorted(ordered) and len(ordered) == 5
+    (chunk,) = summary.chunk_indexes
+    assert (chunk.message_start_time, chunk.message_end_time) == (50_000_000, 400_000_000)
+    assert summary.statistics.message_count == 5

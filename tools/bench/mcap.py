@@ -79,14 +79,14 @@ _DELIVERY_KEYS = ("sent_at", "delivered_at", "age", "fault")
 
 
 def _as_raw(work):
-    """The workload with each sense/cmd as (wire JSON bytes, delivery fields), for sense_raw/cmd_raw."""
+    """The workload with each sense/cmd as (wire JSON bytes, delivery keywords), for sense_raw/cmd_raw."""
     out = []
     for kind, args in work:
         if kind in ("sense", "cmd"):
             agent, record, t = args
             wire = {k: v for k, v in record.items() if k not in _DELIVERY_KEYS}
             delivery = {k: record[k] for k in _DELIVERY_KEYS}
-            out.append((kind + "_raw", (agent, json.dumps(wire, separators=(",", ":")).encode(), t, delivery)))
+            out.append((kind + "_raw", (agent, json.dumps(wire, separators=(",", ":")).encode(), t), delivery))
         else:
             out.append((kind, args))
     return out
@@ -100,16 +100,15 @@ def _record(formation, work, path: Path, only: str | None = None) -> tuple[float
     from sim_bridge.recorder import Recorder
 
     rec = Recorder(path, {"run": "bench", "mode": "lockstep"}, formation)
-    calls = {
-        "state": rec.state, "scene": rec.scene, "sense": rec.sense, "cmd": rec.cmd, "status": rec.status,
-        "sense_raw": lambda agent, wire, t, delivery: rec.sense_raw(agent, wire, t, **delivery),
-        "cmd_raw": lambda agent, wire, t, delivery: rec.cmd_raw(agent, wire, t, **delivery),
-    }
-    chosen = [(calls[kind], kind == "state", args) for kind, args in work if only in (None, kind)]
+    calls = {"state": rec.state, "scene": rec.scene, "sense": rec.sense, "cmd": rec.cmd, "status": rec.status,
+             "sense_raw": rec.sense_raw, "cmd_raw": rec.cmd_raw}
+    # (call, args, keywords): the raw kinds take their delivery fields as keywords, as in the bridge
+    chosen = [(calls[item[0]], item[0] == "state", item[1], item[2] if len(item) > 2 else {})
+              for item in work if only in (None, item[0])]
     monotonic = time.monotonic
     start = _clock()  # registering channels at start is not per message
-    for call, flush_after, args in chosen:
-        call(*args)
+    for call, flush_after, args, keywords in chosen:
+        call(*args, **keywords)
         if flush_after:  # the bridge offers a flush at least once per control tick
             rec.maybe_flush(monotonic())
     recording = _clock() - start
