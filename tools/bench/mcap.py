@@ -9,7 +9,7 @@ through `sense`/`cmd` with dicts. The records are built before
 the clock starts, so only the recorder is timed: JSON encoding, framing, chunk
 compression and writing.
 
-Times are CPU time of this process, best of 3. Baselines measured in the same
+Times are CPU time of this process, best of 7. Baselines measured in the same
 run, on the same records:
 - `json_dumps_us_per_msg`: `json.dumps` alone, the floor for any JSON recording;
 - `mcap_writer_us_per_msg`: the `mcap` package's own `Writer` storing the same
@@ -188,7 +188,7 @@ def measure(quick: bool = False) -> dict:
     from sim_bridge.recorder import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION
 
     seconds = 2.0 if quick else 10.0
-    repeats = 1 if quick else 3  # each figure is the fastest of its repeats: noise only adds time
+    repeats = 1 if quick else 7  # each figure is the fastest of its repeats: noise only adds time
 
     def best(measure) -> float:
         return min(measure() for _ in range(repeats))
