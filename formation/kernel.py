@@ -9,7 +9,7 @@ the arrays through memory once more.
 
 Compiled on first use and cached beside this file (numba's `cache=True`), so
 only the first process after an install pays the compile (about half a second).
-Imported lazily by `formation.law.BatchLaw`, so agent processes never load numba.
+Imported lazily by `formation.law.CompiledBatchLaw`, so agent processes never load numba.
 """
 
 from __future__ import annotations

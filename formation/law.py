@@ -10,8 +10,9 @@ itself: `r_i = p_i - p_k`, `r_j = p_j - p_k` in its own (rotated) frame.
 The same functions serve one agent (shape (2,)) and whole batches (shape (..., 2)).
 `LayeredLaw` gathers every agent of a formation into a few numpy arrays so the
 offline simulator evaluates all agents of all samples at once; `LayeredLaw.batch`
-gives the simulator's fast kernel `BatchLaw`, the same law on a layout chosen for
-speed (see its docstring).
+gives the simulator's fast kernel, the same law on a layout chosen for speed:
+`BatchLaw` (numpy), or `CompiledBatchLaw` (numba) for formations of
+`COMPILED_FROM_AGENTS` or more (see their docstrings).
 """
 
 from __future__ import annotations
@@ -75,6 +76,8 @@ def triangle_potential(p_i, p_j, p_k, d_ij, d_jk, d_ki, area, K):
 
 
 FROM_CONFIG = object()  # sentinel: take v_max from the config (None means "no saturation")
+# From this many agents `LayeredLaw.batch` compiles its kernel (README, "Offline simulation").
+COMPILED_FROM_AGENTS = 100
 
 
 class LayeredLaw:
@@ -132,20 +135,110 @@ class LayeredLaw:
         p[:, self.order, :] = np.transpose(x, (2, 1, 0))
         return p
 
-    def batch(self, samples: int) -> "BatchLaw":
-        return BatchLaw(self, samples)
+    def batch(self, samples: int, compiled: bool | None = None) -> "BatchLaw | CompiledBatchLaw":
+        """The simulator's kernel for `samples` samples: compiled (numba) for formations of
+        `COMPILED_FROM_AGENTS` or more, numpy below (`compiled` overrides the choice)."""
+        if compiled is None:
+            compiled = self.n >= COMPILED_FROM_AGENTS
+        return CompiledBatchLaw(self, samples) if compiled else BatchLaw(self, samples)
 
 
 class BatchLaw:
     """The layered law for B samples at once, on a (2, n, B) state in row order.
 
-    The offline simulator spends its time here, so the work is one compiled pass
-    (`formation.kernel.velocities`, numba):
+    Speed is the point of this class (the offline simulator spends its time here):
+    - coordinates are separate planes and samples the fastest axis, so every
+      operation runs over long contiguous rows and parent look-ups copy whole rows;
+    - rows are ordered leader, distance agent, triangle agents (`LayeredLaw.order`),
+      so each kind of agent is one slice of rows and no scatter is needed;
+    - all temporaries are allocated once and every step writes into them (`out=`);
+    - per-agent constants are scalars when all equal (equilateral targets), else
+      full-size arrays: broadcasting a (m, 1) column along the sample axis is ~3x slower.
+    Same results as `LayeredLaw.__call__` (tests compare them).
+    """
+
+    def __init__(self, law: LayeredLaw, samples: int):
+        self.n, self.samples = law.n, samples
+        row = np.empty(law.n, dtype=np.int64)
+        row[law.order] = np.arange(law.n)
+        m = len(law.tri_k)
+        self.parents = np.stack([row[law.tri_i], row[law.tri_j]])  # (2, m) rows of parents i, j
+        self.dist_parent = int(row[law.dist_i[0]])
+        self.dist_d2 = float(law.dist_d[0]) ** 2
+        shape = (m, samples)
+        d2 = np.stack([law.tri_dki**2, law.tri_dkj**2])  # (2, m)
+        self.tri_d2 = _scalar_or_full(d2, (2, *shape))
+        self.half_k = 0.5 * float(law.K)
+        self.k_area = _scalar_or_full(self.half_k * law.tri_area, shape)
+        self.kappa = float(law.kappa)
+        self.v_max = None if law.v_max is None else float(law.v_max)
+        self._r = np.empty((2, 2, *shape))  # coordinate, parent (i, j), agent, sample
+        self._rr = np.empty((2, 2, *shape))
+        self._e = np.empty((2, *shape))  # parent, agent, sample
+        self._w = np.empty((2, *shape))  # coordinate, agent, sample
+        self._c = np.empty(shape)
+        self._t = np.empty(shape)
+        self._speed = np.empty((law.n, samples))
+
+    def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write the velocities for state `x` (2, n, B) into `out` (same shape)."""
+        r, rr, e, w, c, t = self._r, self._rr, self._e, self._w, self._c, self._t
+        # r[:, 0] = r_i and r[:, 1] = r_j, both coordinates; mode="clip" skips take's
+        # output buffering (the indices are valid by construction)
+        np.take(x, self.parents, axis=1, out=r, mode="clip")
+        np.subtract(r, x[:, None, 2:], out=r)
+        np.multiply(r, r, out=rr)
+        np.add(rr[0], rr[1], out=e)
+        np.subtract(e, self.tri_d2, out=e)  # e_p = |r_p|^2 - d_kp^2
+        np.multiply(r[0, 0], r[1, 1], out=c)
+        np.multiply(r[1, 0], r[0, 1], out=t)
+        np.subtract(c, t, out=c)  # r_i x r_j = 2 Z
+        np.multiply(c, 0.5 * self.half_k, out=c)
+        np.subtract(c, self.k_area, out=c)  # c = K/2 (Z - Z*)
+        # u = e_i r_i + e_j r_j - c J w,  w = r_j - r_i,  -J (w_x, w_y) = (w_y, -w_x)
+        u = out[:, 2:]
+        np.multiply(r, e, out=rr)
+        np.add(rr[:, 0], rr[:, 1], out=u)
+        np.subtract(r[:, 1], r[:, 0], out=w)
+        np.multiply(w, c, out=w)
+        np.add(u[0], w[1], out=u[0])
+        np.subtract(u[1], w[0], out=u[1])
+
+        out[:, 0] = 0.0  # the leader
+        d = out[:, 1]  # the distance agent: u = (|r|^2 - d^2) r
+        np.subtract(x[:, self.dist_parent], x[:, 1], out=d)
+        err = d[0] * d[0] + d[1] * d[1] - self.dist_d2
+        np.multiply(d, err, out=d)
+
+        if self.kappa != 1.0:
+            np.multiply(out, self.kappa, out=out)
+        if self.v_max is not None:
+            speed = self._speed
+            np.hypot(out[0], out[1], out=speed)
+            np.maximum(speed, self.v_max, out=speed)
+            np.divide(self.v_max, speed, out=speed)  # min(1, v_max / |u|)
+            np.multiply(out, speed, out=out)
+        return out
+
+
+def _scalar_or_full(values: np.ndarray, shape: tuple[int, ...]):
+    """A float if every entry is equal, else `values` broadcast over the sample axis."""
+    flat = values.ravel()
+    if flat.size == 0 or np.all(flat == flat[0]):
+        return float(flat[0]) if flat.size else 0.0
+    return np.ascontiguousarray(np.broadcast_to(values[..., None], shape))
+
+
+class CompiledBatchLaw:
+    """`BatchLaw` as one compiled pass (`formation.kernel.velocities`, numba):
     - coordinates are separate planes and samples the fastest axis, so the inner
       loop runs along contiguous rows;
     - rows are ordered leader, distance agent, triangle agents (`LayeredLaw.order`),
       so each kind of agent is one range of rows and no scatter is needed.
-    Same results as `LayeredLaw.__call__` (tests compare them).
+    Same results as `LayeredLaw.__call__` (tests compare them). About 4x faster per
+    evaluation than `BatchLaw` on a 1,000-agent lattice, but the first one in a process
+    costs about 0.6 s (importing numba and loading the cached kernel), which pays only
+    on large formations.
     """
 
     def __init__(self, law: LayeredLaw, samples: int):

@@ -30,7 +30,8 @@ error-controlled step size *per sample*:
   With a speed limit `v_max` the law has kinks (where saturation starts or stops)
   that spoil the interpolation, so then steps end exactly on the grid times instead.
 
-numpy; the law itself is `formation.law.BatchLaw`, one numba-compiled pass.
+numpy; the law itself is `LayeredLaw.batch` (numpy, or compiled by numba for large
+formations).
 """
 
 from __future__ import annotations

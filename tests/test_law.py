@@ -119,17 +119,29 @@ NON_EQUILATERAL = {
 }  # fmt: skip
 
 
+@pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("samples", [1, 37])
 @pytest.mark.parametrize("v_max", [None, 0.5])
 @pytest.mark.parametrize("document", ["paper", "kite"])
-def test_the_batch_kernel_equals_the_reference_law(document, v_max, samples):
+def test_the_batch_kernel_equals_the_reference_law(document, v_max, samples, compiled):
     config = load_config(ROOT / "configs" / "paper-fig1.yaml") if document == "paper" else parse_config(NON_EQUILATERAL)
     formation = Formation(config)
     law = LayeredLaw(formation, v_max=v_max)
     p = rng.normal(scale=3, size=(samples, formation.n, 2))
-    kernel = law.batch(samples)
+    kernel = law.batch(samples, compiled=compiled)
     x = law.to_rows(p)
     out = np.empty_like(x)
     kernel(x, out)
     assert np.array_equal(law.from_rows(x), p)
     assert np.allclose(law.from_rows(out), law(p), rtol=1e-12, atol=1e-9)
+
+
+def test_large_formations_get_the_compiled_kernel_and_small_ones_numpy():
+    from formation.law import COMPILED_FROM_AGENTS, BatchLaw, CompiledBatchLaw
+    from formation.lattice import lattice_config
+
+    small = LayeredLaw(Formation(load_config(ROOT / "configs" / "paper-fig1.yaml")))
+    large = LayeredLaw(Formation(parse_config(lattice_config(COMPILED_FROM_AGENTS, "hex"))))
+    assert type(small.batch(4000)) is BatchLaw
+    assert type(large.batch(1)) is CompiledBatchLaw
+    assert type(large.batch(1, compiled=False)) is BatchLaw

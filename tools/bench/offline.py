@@ -2,8 +2,9 @@
 step, against a straightforward per-agent Python loop on the same work, in the same run.
 
 - "rk4" rows: fixed-step classic RK4 (4 law evaluations per step) driving the
-  simulator's own law kernel (`formation.law.BatchLaw`, compiled by numba; the RK4
-  stage sums are numpy), on one core (no BLAS, no threads).
+  simulator's own law kernel (`LayeredLaw.batch`: compiled by numba for the
+  1,000-agent lattice, numpy for the triangle; the RK4 stage sums are numpy), on one
+  core (no BLAS, no threads).
 - "naive" rows: the same RK4 step, written as a plain Python loop over agents with
   float arithmetic, on the same formation and starts (fewer steps: it is slow).
 - "simulate" rows: the real adaptive Dormand-Prince integration end to end (6 law
@@ -53,7 +54,7 @@ def measure(
     agree = max(_disagreement(lattice, lattice_starts[0]), _disagreement(triangle, triangle_starts[:50]))
 
     return {
-        "method": "fixed-step RK4 on the simulator's law kernel (BatchLaw), one core",
+        "method": "fixed-step RK4 on the simulator's law kernel (LayeredLaw.batch: compiled from 100 agents, numpy below), one core",
         f"lattice_{lattice_n}": lattice_one,
         f"lattice_{lattice_n}_x{lattice_batch}": lattice_many,
         f"triangle_batch_{triangle_samples}": triangles,
