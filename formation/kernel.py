@@ -9,6 +9,8 @@ the arrays through memory once more.
 
 Compiled on first use and cached beside this file (numba's `cache=True`), so
 only the first process after an install pays the compile (about half a second).
+Where numba finds no writable cache directory (a read-only install, no home), every
+process compiles it afresh instead.
 Imported lazily by `formation.law.CompiledBatchLaw`, so agent processes never load numba.
 """
 
@@ -18,8 +20,15 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True, nogil=True)
-def velocities(x, parent_i, parent_j, d2_i, d2_j, k_area, half_k, dist_parent, dist_d2, kappa, v_max, out):
+def _compiled(function):
+    """numba's njit with its on-disk cache, or without it where nothing is writable."""
+    try:
+        return numba.njit(cache=True, nogil=True)(function)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(nogil=True)(function)
+
+
+def _velocities(x, parent_i, parent_j, d2_i, d2_j, k_area, half_k, dist_parent, dist_d2, kappa, v_max, out):
     """Write the layered law's velocities for state `x` into `out` (both (2, n, B)).
 
     Triangle agent a sits in row a + 2 with parents in rows parent_i[a], parent_j[a]:
@@ -70,3 +79,6 @@ def velocities(x, parent_i, parent_j, d2_i, d2_j, k_area, half_k, dist_parent, d
                     ux[k, b] *= scale
                     uy[k, b] *= scale
     return out
+
+
+velocities = _compiled(_velocities)

@@ -103,3 +103,33 @@ def test_the_step_budget_is_a_clear_error():
 def test_bad_arguments_are_rejected(initial, t_end, message):
     with pytest.raises(ValueError, match=message):
         simulate(TRIANGLE, initial, t_end)
+
+
+def test_the_compiled_kernel_runs_where_numba_cannot_write_its_cache(tmp_path):
+    """A read-only install without a home: numba compiles in memory, and `swarm simulate`
+    of a formation large enough for the compiled kernel prints what it prints elsewhere."""
+    import os
+    import shutil
+
+    import yaml
+
+    import harness
+    from formation.lattice import lattice_config
+    from formation.law import COMPILED_FROM_AGENTS
+
+    config = tmp_path / "lattice.yaml"
+    config.write_text(yaml.safe_dump(lattice_config(COMPILED_FROM_AGENTS + 20, "hex")))
+    site = tmp_path / "site"
+    shutil.copytree(ROOT / "formation", site / "formation", ignore=shutil.ignore_patterns("__pycache__"))
+    (site / "formation" / "__pycache__").write_text("")  # a file: no cache directory beside the source
+    not_a_directory = tmp_path / "file"
+    not_a_directory.write_text("")
+    env = {**os.environ, "PYTHONPATH": str(site), "HOME": str(not_a_directory),
+           "NUMBA_CACHE_DIR": str(not_a_directory / "numba")}
+
+    uncached = harness.run_swarm("simulate", config, "--t-end", "1", env=env, timeout=120)
+    usual = harness.run_swarm("simulate", config, "--t-end", "1", timeout=120)
+    assert "Traceback" not in uncached.stderr, uncached.stderr[-2000:]
+    assert (uncached.returncode, uncached.stdout) == (usual.returncode, usual.stdout)
+    assert "lattice-hex-120" in usual.stdout and usual.returncode in (0, 3)
+    assert (site / "formation" / "__pycache__").is_file()
