@@ -167,6 +167,24 @@ class Proc:
                 self._changed.wait(min(remaining, 0.1))
 
 
+def thread_states(pid: int) -> str:
+    """`name:state:wchan` of every thread of `pid`, from /proc: what a stuck process waits on."""
+    parts = []
+    try:
+        tids = sorted(os.listdir(f"/proc/{pid}/task"), key=int)
+    except OSError:
+        return "gone"
+    for tid in tids:
+        base = f"/proc/{pid}/task/{tid}"
+        try:
+            with open(f"{base}/comm") as comm, open(f"{base}/stat") as stat, open(f"{base}/wchan") as wchan:
+                state = stat.read().rsplit(")", 1)[1].split()[0]
+                parts.append(f"{comm.read().strip()}:{state}:{wchan.read().strip() or '-'}")
+        except OSError:
+            continue
+    return " ".join(parts)
+
+
 def spawn(args: list[str], *, timeout: float = 120.0, env: Optional[dict] = None, cwd=None,
           capture: bool = True, text_input: Optional[str] = None) -> Proc:
     """Start `args` in its own process group, killed (group) after `timeout` s at the latest."""

@@ -126,10 +126,6 @@ class Up:
         return mine
 
 
-def spawn_agent(*args) -> "harness.Proc":
-    return harness.swarm("agent", *args, timeout=50.0, capture=False)
-
-
 # ---- the recording -----------------------------------------------------------------------------
 
 
@@ -260,10 +256,15 @@ def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_con
     time.sleep(1.0)
     os.kill(victim, signal.SIGKILL)
     time.sleep(1.0)
-    again = spawn_agent(TRIANGLE, "--id", "3", "--run", up.run, "--connect", endpoint)
+    again = harness.swarm("agent", TRIANGLE, "--id", "3", "--run", up.run, "--connect", endpoint, timeout=50.0)
     code = up.wait(40)
     again.terminate()
-    assert again.wait(10) == 0  # the restarted agent exits cleanly on SIGTERM
+    try:
+        exited = again.wait(10)
+    except subprocess.TimeoutExpired:  # what it was stuck on, for the next one who meets this
+        raise AssertionError(f"the restarted agent ignored SIGTERM for 10 s; threads: "
+                             f"{harness.thread_states(again.pid)}; stderr: {again.stderr[-1500:]}") from None
+    assert exited == 0  # the restarted agent exits cleanly on SIGTERM
 
     kinds = [e["kind"] for e in events(up.record, "joined", 3) + events(up.record, "died", 3)]
     assert sorted(kinds) == ["died", "joined", "joined"]
