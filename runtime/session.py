@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import threading
 import time
 from typing import Callable, Literal, Optional
 
@@ -142,21 +143,63 @@ def open_with_retry(config: zenoh.Config, timeout: float,
                     retry_every: float = 0.1) -> Optional[zenoh.Session]:
     """Open a client session, retrying until `timeout` s (the bridge may start later).
 
-    Each attempt fails fast, so a stop request is noticed within `retry_every` s;
-    returns None if stopped, raises TransportError when the time is up.
+    A stop request is noticed within 20 ms, even during an attempt: each runs on a
+    helper thread, because against an endpoint that accepts the connection but never
+    answers (a bridge shutting down), `zenoh.open` waits out zenoh's open timeout of
+    about 10 s. Returns None if stopped, raises TransportError when the time is up.
     """
     deadline = time.monotonic() + timeout
     while True:
-        try:
-            return zenoh.open(config)
-        except zenoh.ZError as error:
-            if time.monotonic() >= deadline:
-                raise TransportError(f"{zenoh_error_text(error)} (gave up after {timeout:g} s)") from None
+        attempt = _OpenAttempt(config)
+        while not attempt.done.wait(0.02):
+            if should_stop():
+                attempt.abandon()
+                return None
+        if attempt.session is not None:
+            return attempt.session
+        if not isinstance(attempt.error, zenoh.ZError):
+            raise attempt.error
+        if time.monotonic() >= deadline:
+            raise TransportError(f"{zenoh_error_text(attempt.error)} (gave up after {timeout:g} s)") from None
         end = time.monotonic() + retry_every
         while time.monotonic() < end:
             if should_stop():
                 return None
             time.sleep(0.02)
+
+
+class _OpenAttempt:
+    """One `zenoh.open` on a daemon thread. If the caller gives up on it (`abandon`)
+    and the session opens after all, the thread closes it."""
+
+    def __init__(self, config: zenoh.Config):
+        self.session: Optional[zenoh.Session] = None
+        self.error: Optional[BaseException] = None
+        self.done = threading.Event()
+        self._lock = threading.Lock()
+        self._abandoned = False
+        threading.Thread(target=self._open, args=(config,), name="zenoh-open", daemon=True).start()
+
+    def _open(self, config: zenoh.Config) -> None:
+        try:
+            session = zenoh.open(config)
+        except BaseException as error:  # handed to the caller's thread
+            self.error = error
+        else:
+            with self._lock:
+                if self._abandoned:
+                    session.close()
+                else:
+                    self.session = session
+        finally:
+            self.done.set()
+
+    def abandon(self) -> None:
+        with self._lock:
+            self._abandoned = True
+            session, self.session = self.session, None
+        if session is not None:
+            session.close()
 
 
 def bound_endpoints(session: zenoh.Session, timeout: float = 2.0) -> list[str]:

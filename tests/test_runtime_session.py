@@ -83,3 +83,75 @@ def test_a_bridge_session_reports_the_port_it_got_and_a_client_reaches_it():
             client.close()
     finally:
         bridge.close()
+
+
+class SilentListener:
+    """A loopback TCP listener that accepts connections and never answers: a zenoh
+    client's handshake with it waits out zenoh's open timeout (about 10 s)."""
+
+    def __init__(self):
+        import socket
+        import threading
+
+        self._server = socket.socket()
+        self._server.bind(("127.0.0.1", 0))
+        self._server.listen(16)
+        self.endpoint = f"tcp/127.0.0.1:{self._server.getsockname()[1]}"
+        self.accepted = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self):
+        while True:
+            try:
+                self.accepted.append(self._server.accept()[0])
+            except OSError:
+                return
+
+    def close(self):
+        self._server.close()
+        for connection in self.accepted:
+            connection.close()
+
+
+@pytest.fixture
+def silent_listener():
+    listener = SilentListener()
+    yield listener
+    listener.close()
+
+
+def test_a_stop_request_ends_an_open_that_waits_on_an_endpoint_that_never_answers(silent_listener):
+    import time
+
+    from runtime.session import open_with_retry
+
+    started = time.monotonic()
+    config = zenoh_config(TransportConfig(), "agent", connect=[silent_listener.endpoint])
+    session = open_with_retry(config, timeout=30, should_stop=lambda: time.monotonic() - started > 0.5)
+    assert session is None
+    assert time.monotonic() - started < 2.0  # not zenoh's 10 s open timeout
+
+
+def test_an_endpoint_nobody_listens_on_is_a_transport_error_once_the_time_is_up():
+    import socket
+
+    from runtime.session import TransportError, open_with_retry
+
+    with socket.socket() as probe:  # a free port, closed again: nothing listens there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    with pytest.raises(TransportError, match=r"gave up after 0\.5 s"):
+        open_with_retry(zenoh_config(TransportConfig(), "agent", connect=[f"tcp/127.0.0.1:{port}"]), timeout=0.5)
+
+
+@pytest.mark.network
+@pytest.mark.parametrize("command", [["agent", "--id", "3"], ["host", "--ids", "1-3"]])
+def test_an_agent_still_connecting_to_a_silent_endpoint_exits_promptly_on_sigterm(silent_listener, command):
+    import harness
+
+    agent = harness.swarm(command[0], harness.CONFIGS / "triangle.yaml", *command[1:], "--run", "silent",
+                          "--connect", silent_listener.endpoint, timeout=60)
+    harness.wait_for(lambda: len(silent_listener.accepted) > 0, timeout=20)
+    assert agent.returncode is None  # it is waiting on the handshake
+    agent.terminate()
+    assert agent.wait(3) == 0, agent.stderr[-1500:]
