@@ -151,10 +151,14 @@ def open_with_retry(config: zenoh.Config, timeout: float,
     deadline = time.monotonic() + timeout
     while True:
         attempt = _OpenAttempt(config)
-        while not attempt.done.wait(0.02):
-            if should_stop():
-                attempt.abandon()
-                return None
+        try:
+            while not attempt.done.wait(0.02):
+                if should_stop():
+                    attempt.abandon()
+                    return None
+        except BaseException:  # e.g. KeyboardInterrupt where no stop handler is installed
+            attempt.abandon()
+            raise
         if attempt.session is not None:
             return attempt.session
         if not isinstance(attempt.error, zenoh.ZError):
