@@ -28,7 +28,7 @@ import math
 from typing import Optional
 
 from agent.bus import AgentBus
-from agent.law import make_local_law
+from agent.law import agent_law
 from formation.graph import Formation
 from runtime.clock import FixedRateSchedule
 from runtime.messages import (
@@ -60,7 +60,7 @@ class Agent:
         self.id = agent_id
         self.role = formation.roles[agent_id]
         self.parents = self.role.parents
-        self.law = make_local_law(self.role, config.K, config.kappa, config.v_max)
+        self.law = agent_law(config, self.role)
         self.bus = bus
         self.lockstep = lockstep
         self.stale_after = config.stale_after

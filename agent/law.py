@@ -59,3 +59,14 @@ def _saturate(ux: float, uy: float, v_max: Optional[float]) -> tuple[float, floa
         scale = v_max / speed
         return ux * scale, uy * scale
     return ux, uy
+
+
+def agent_law(config, role: Role) -> LocalLaw:
+    """The law the config names (`law:`, formation/laws.py) for the agent with `role`: the
+    plain-float code above for a law of the layered family, else the law's own functions."""
+    from formation.laws import law_by_name
+
+    law = law_by_name(config.law)
+    if law.layered_K is not None:
+        return make_local_law(role, law.layered_K(config.K), config.kappa, config.v_max)
+    return law.local(role, config.K, config.kappa, config.v_max)

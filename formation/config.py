@@ -78,6 +78,8 @@ class FormationConfig(Strict):
     extra_edges: list[tuple[int, int]] = Field(default_factory=list)
     target: Optional[dict[int, Point]] = None
     initial: InitialConfig = Field(default_factory=InitialConfig)
+    law: str = Field(default="hierarchical", min_length=1,
+                     description="the control law by name (formation/laws.py, docs/laws.md)")
 
     # Runtime settings, used by the networked processes.
     rate_hz: float = Field(default=50.0, gt=0, le=10_000, description="agent control rate")
@@ -120,9 +122,13 @@ def _one_line(line: str) -> str:
     return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in line)
 
 
-def parse_config(data: object, source: str = "config") -> FormationConfig:
-    """Validate a parsed YAML/JSON document; raise ConfigError with every problem."""
+def parse_config(data: object, source: str = "config", *, check_law: bool = True) -> FormationConfig:
+    """Validate a parsed YAML/JSON document; raise ConfigError with every problem.
+
+    `check_law=False` skips resolving `law:` (reading a recording needs no law, and the
+    law of a user's recording may not be installed where it is read)."""
     from formation.graph import graph_errors
+    from formation.laws import law_errors
 
     if not isinstance(data, dict):
         raise ConfigError([f"{source}: expected a mapping of config fields"])
@@ -134,6 +140,8 @@ def parse_config(data: object, source: str = "config") -> FormationConfig:
     if not problems:
         ids = {agent for triangle in config.triangles for agent in triangle}
         problems = fault_agent_errors(config.faults, ids)
+    if check_law:
+        problems += law_errors(config.law)
     if problems:
         raise ConfigError(problems)
     return config

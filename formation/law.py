@@ -81,13 +81,22 @@ COMPILED_FROM_AGENTS = 100
 
 
 class LayeredLaw:
-    """Every agent's law at once, over positions of shape (..., n, 2) in one frame."""
+    """Every agent's law at once, over positions of shape (..., n, 2) in one frame.
+
+    `law` is a `formation.laws.Law` (default: the config's `law:`); the name keeps to
+    the layered structure, which every law shares: each agent follows its parents.
+    """
 
     def __init__(self, formation: Formation, K: float | None = None, kappa: float | None = None,
-                 v_max: float | None | object = FROM_CONFIG):
+                 v_max: float | None | object = FROM_CONFIG, law=None):
+        from formation.laws import law_by_name  # formation.laws builds on this module
+
         config = formation.config
         self.n = formation.n
+        self.law = law_by_name(config.law) if law is None else law
         self.K = config.K if K is None else K
+        # the area gain of the fast kernels; None: the law runs through its own functions
+        self.kernel_K = None if self.law.layered_K is None else self.law.layered_K(self.K)
         self.kappa = config.kappa if kappa is None else kappa
         self.v_max = config.v_max if v_max is FROM_CONFIG else v_max
         roles = formation.roles.values()
@@ -108,11 +117,11 @@ class LayeredLaw:
         """Velocities u of shape (..., n, 2); the leader's is zero."""
         u = np.zeros_like(p)
         p_k = p[..., self.tri_k, :]
-        u[..., self.tri_k, :] = triangle_law(
+        u[..., self.tri_k, :] = self.law.triangle(
             p[..., self.tri_i, :] - p_k, p[..., self.tri_j, :] - p_k,
             self.tri_dki, self.tri_dkj, self.tri_area, self.K, self.kappa,
         )
-        u[..., self.dist_k, :] = distance_law(
+        u[..., self.dist_k, :] = self.law.distance(
             p[..., self.dist_i, :] - p[..., self.dist_k, :], self.dist_d, self.kappa
         )
         return saturate(u, self.v_max)
@@ -137,7 +146,10 @@ class LayeredLaw:
 
     def batch(self, samples: int, compiled: bool | None = None) -> "BatchLaw | CompiledBatchLaw":
         """The simulator's kernel for `samples` samples: compiled (numba) for formations of
-        `COMPILED_FROM_AGENTS` or more, numpy below (`compiled` overrides the choice)."""
+        `COMPILED_FROM_AGENTS` or more, numpy below (`compiled` overrides the choice); for
+        a law outside the layered family, its own functions (`OwnFunctionsBatchLaw`)."""
+        if self.kernel_K is None:
+            return OwnFunctionsBatchLaw(self)
         if compiled is None:
             compiled = self.n >= COMPILED_FROM_AGENTS
         return CompiledBatchLaw(self, samples) if compiled else BatchLaw(self, samples)
@@ -168,7 +180,7 @@ class BatchLaw:
         shape = (m, samples)
         d2 = np.stack([law.tri_dki**2, law.tri_dkj**2])  # (2, m)
         self.tri_d2 = _scalar_or_full(d2, (2, *shape))
-        self.half_k = 0.5 * float(law.K)
+        self.half_k = 0.5 * float(law.kernel_K)
         self.k_area = _scalar_or_full(self.half_k * law.tri_area, shape)
         self.kappa = float(law.kappa)
         self.v_max = None if law.v_max is None else float(law.v_max)
@@ -221,6 +233,19 @@ class BatchLaw:
         return out
 
 
+class OwnFunctionsBatchLaw:
+    """A law outside the layered family (a user's) on the simulator's (2, n, B) layout,
+    through `LayeredLaw.__call__` and so the law's own vectorised functions."""
+
+    def __init__(self, law: LayeredLaw):
+        self.law = law
+
+    def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write the velocities for state `x` (2, n, B) into `out` (same shape)."""
+        out[...] = self.law.to_rows(self.law(self.law.from_rows(x)))
+        return out
+
+
 def _scalar_or_full(values: np.ndarray, shape: tuple[int, ...]):
     """A float if every entry is equal, else `values` broadcast over the sample axis."""
     flat = values.ravel()
@@ -254,7 +279,7 @@ class CompiledBatchLaw:
         self.dist_d2 = float(law.dist_d[0]) ** 2
         self.d2_i = np.ascontiguousarray(law.tri_dki**2, dtype=float)
         self.d2_j = np.ascontiguousarray(law.tri_dkj**2, dtype=float)
-        self.half_k = 0.5 * float(law.K)
+        self.half_k = 0.5 * float(law.kernel_K)
         self.k_area = np.ascontiguousarray(self.half_k * law.tri_area, dtype=float)
         self.kappa = float(law.kappa)
         self.v_max = np.inf if law.v_max is None else float(law.v_max)

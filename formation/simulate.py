@@ -30,8 +30,8 @@ error-controlled step size *per sample*:
   With a speed limit `v_max` the law has kinks (where saturation starts or stops)
   that spoil the interpolation, so then steps end exactly on the grid times instead.
 
-numpy; the law itself is `LayeredLaw.batch` (numpy, or compiled by numba for large
-formations).
+numpy; the law itself (the config's `law:`, formation/laws.py) is `LayeredLaw.batch`
+(numpy, or compiled by numba for large formations).
 """
 
 from __future__ import annotations
@@ -107,6 +107,7 @@ def simulate(
     atol: float | None = None,
     tol: float = EDGE_TOL,
     max_steps: int = 200_000,
+    law=None,
 ) -> SimulationResult:
     """Integrate the layered flow from `initial` (B, n, 2) or (n, 2) to `t_end`.
 
@@ -114,6 +115,7 @@ def simulate(
       t_end (default: 501 evenly spaced points);
     - `record`: keep the state at every grid time in `trajectory`;
     - `K`, `kappa`, `v_max`: override the config's gains;
+    - `law`: a `formation.laws.Law` to use instead of the config's `law:`;
     - `rtol`, `atol`: the error tolerances (atol defaults to 1e-9 d);
     - `tol`: the relative edge tolerance of "converged" (1 %);
     - `max_steps`: a guard on the number of batch steps; past it, SimulationError.
@@ -128,7 +130,7 @@ def simulate(
     if not (np.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive number of seconds, got {t_end}")
     grid = _grid(times, t_end)
-    law = LayeredLaw(formation, K=K, kappa=kappa, v_max=v_max)
+    law = LayeredLaw(formation, K=K, kappa=kappa, v_max=v_max, law=law)
     if atol is None:
         atol = 1e-9 * formation.config.d
     run = _Run(formation, law, p0, grid, record, rtol, atol, tol)

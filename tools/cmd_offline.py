@@ -26,6 +26,10 @@ def simulate(
     t_end: float = typer.Option(20.0, "--t-end", help="simulated seconds"),
     out: Optional[Path] = typer.Option(None, "--out", help="write the results as JSON here"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="draw formation snapshots of sample 0 (PNG)"),
+    law: Optional[str] = typer.Option(None, "--law", help="control law by name (default: the config's law:)"),
+    plot_compare: Optional[str] = typer.Option(
+        None, "--plot-compare", help="with --plot: also draw sample 0 under this law, side by side"
+    ),
 ) -> None:
     """Integrate the layered flow for a batch of starts; print a verdict.
 
@@ -40,16 +44,18 @@ def simulate(
         fail("--init: give either --init or --samples/--seed, not both")
     if samples is not None and samples < 1:
         fail(f"--samples: must be at least 1, got {samples}")
+    if plot_compare is not None and plot is None:
+        fail("--plot-compare: needs --plot")
 
     import numpy as np
 
-    from formation.config import with_overrides
     from formation.graph import Formation
     from formation.simulate import DEFAULT_GRID, simulate as run
 
-    if K is not None:
-        formation_config = with_overrides(formation_config, K=K)
+    if K is not None or law is not None:
+        formation_config = _overridden(formation_config, K=K, law=law)
     formation = Formation(formation_config)
+    compared = None if plot_compare is None else Formation(_overridden(formation_config, law=plot_compare))
     if init is not None:
         p0 = read_initial(init, formation.n)
     else:
@@ -69,8 +75,15 @@ def simulate(
         # the whole batch's.
         shown = np.array([t for t in SNAPSHOT_TIMES if t < t_end] + [t_end])
         again = _run(run, formation, p0[:1], t_end, times=shown, record=True)
-        title = f"{formation.config.name}: K = {formation.config.K:g}, sample 0 of {result.samples}"
-        _plot(plot, plots_offline.snapshots, formation, shown, again.trajectory[:, 0], plot, title)
+        if compared is None:
+            title = f"{formation.config.name}: K = {formation.config.K:g}, sample 0 of {result.samples}"
+            _plot(plot, plots_offline.snapshots, formation, shown, again.trajectory[:, 0], plot, title)
+        else:
+            other = _run(run, compared, p0[:1], t_end, times=shown, record=True)
+            rows = [(_law_label(f), r.trajectory[:, 0]) for f, r in ((formation, again), (compared, other))]
+            start = f"seed {seed if seed is not None else formation.config.initial.seed}" if init is None else init.name
+            title = f"{formation.config.name}: sample 0 of {start}, the same start for both laws"
+            _plot(plot, plots_offline.law_rows, formation, shown, rows, plot, title)
         typer.echo(f"plot: {plot}")
     if not result.converged.all():
         raise typer.Exit(EXIT_NOT_CONVERGED)
@@ -129,6 +142,29 @@ def plot_basin(
 
 
 # --- helpers -------------------------------------------------------------------------
+
+
+def _overridden(formation_config, **changes):
+    """The config with --K / --law applied, or its problems (an unknown law) as errors."""
+    from formation.config import with_overrides
+    from formation.errors import ConfigError
+
+    try:
+        return with_overrides(formation_config, **changes)
+    except ConfigError as error:
+        fail(*error.lines)
+
+
+def _law_label(formation, name_default: bool = True) -> str:
+    """`law NAME, K = ...`: the law's name (unless the default and not asked for), and K
+    unless the law ignores it."""
+    from formation.laws import DEFAULT_LAW
+
+    config = formation.config
+    parts = [f"law {config.law}"] if name_default or config.law != DEFAULT_LAW else []
+    if config.law != "distance_only":  # the one law that ignores K
+        parts.append(f"K = {config.K:g}")
+    return ", ".join(parts)
 
 
 def pinned_root(formation):
@@ -201,6 +237,7 @@ def results_json(formation, result, t_end: float, seed, init) -> dict:
     return {
         "config": formation.config.name,
         "ids": formation.ids,
+        "law": formation.config.law,
         "K": formation.config.K,
         "kappa": formation.config.kappa,
         "v_max": formation.config.v_max,
@@ -215,6 +252,7 @@ def results_json(formation, result, t_end: float, seed, init) -> dict:
         "converged": [bool(c) for c in result.converged],
         "convergence_time": [number(t) for t in result.convergence_time],
         "flipped_triangles": [[list(c) for c in flips] for flips in result.flipped_triangles],
+        "flipped_samples": sum(1 for flips in result.flipped_triangles if flips),
         "max_edge_error": [float(e) for e in result.max_edge_error],
     }
 
@@ -223,10 +261,10 @@ def verdict_text(formation, result, t_end: float) -> str:
     import numpy as np
 
     count, total = int(result.converged.sum()), result.samples
-    name, K = formation.config.name, formation.config.K
+    name = formation.config.name
     lines = [
         f"{name}: {count} of {total} sample{'s' if total != 1 else ''} converged by t = {t_end:g} s "
-        f"(K = {K:g}; converged = every one of {len(formation.edges)} edges within 1 % and "
+        f"({_law_label(formation, name_default=False)}; converged = every one of {len(formation.edges)} edges within 1 % and "
         f"all {len(formation.cliques)} triangles counter-clockwise)"
     ]
     if count:
@@ -236,6 +274,9 @@ def verdict_text(formation, result, t_end: float) -> str:
             f"worst final edge error {result.max_edge_error[result.converged].max():.2g}"
         )
     failed = np.flatnonzero(~result.converged)
+    flipped_samples = sum(1 for flips in result.flipped_triangles if flips)
+    if flipped_samples:
+        lines.append(f"  {flipped_samples} of {total} samples end with flipped triangles")
     for b in failed[:10]:
         flips = result.flipped_triangles[b]
         why = [f"max edge error {100 * result.max_edge_error[b]:.3g} %"]

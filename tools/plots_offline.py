@@ -112,3 +112,25 @@ def basin(
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def law_rows(formation, times: np.ndarray, rows: list, path: Path, suptitle: str) -> None:
+    """Snapshots of one start under several laws: `rows` is [(label, states (T, n, 2))],
+    one row per law, one column per time of `times` (the paper's Figs. 4-5, side by side)."""
+    from formation.metrics import flipped
+
+    plt = _pyplot()
+    cols = len(times)
+    fig, axes = plt.subplots(len(rows), cols, figsize=(3.2 * cols, 3.4 * len(rows)), squeeze=False)
+    labels = formation.n <= 60
+    for axes_row, (label, states) in zip(axes, rows):
+        for ax, t, p in zip(axes_row, times, states):
+            draw_formation(ax, formation, p, f"t = {t:g} s", labels=labels)
+        flips = int(np.sum(flipped(formation, states[-1])))
+        end = "all triangles right" if not flips else f"{flips} triangle{'s' if flips != 1 else ''} flipped"
+        axes_row[0].set_ylabel(f"{label}\n(end: {end})", fontsize=10)
+    fig.suptitle(suptitle, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+

@@ -206,7 +206,8 @@ class _RunReader:
                 self.fail(f"no `run` metadata before the file breaks off ({self.problems[0]})")
             self.fail("not a swarm recording (it has no `run` metadata record)")
         try:
-            config = parse_config(json.loads(info["config"]), source="run metadata config")
+            config = parse_config(json.loads(info["config"]), source="run metadata config",
+                                  check_law=False)
         except KeyError:
             self.fail("the `run` metadata has no config")
         except ValueError as error:
