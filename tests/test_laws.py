@@ -169,3 +169,78 @@ def test_a_recording_of_a_law_not_installed_here_still_reads():
     config = parse_config({**TRIANGLE, "law": "someone_elses"}, check_law=False)
     assert config.law == "someone_elses"
     assert json.loads(config.model_dump_json())["law"] == "someone_elses"
+
+
+def test_the_example_law_of_the_docs_loads_from_its_entry_point_and_forms_the_paper_shape(
+        tmp_path, monkeypatch):
+    text = (ROOT / "docs" / "laws.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    entry = text.split('[project.entry-points."swarm.laws"]\n', 1)[1].splitlines()[0]
+    assert entry == 'bounded_area = "my_laws:bounded_area"'
+    package = tmp_path / "my_laws"
+    package.mkdir()
+    (package / "__init__.py").write_text(code)
+    info = tmp_path / "my_laws-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: my-laws\nVersion: 0.1\n")
+    # what pip writes from that pyproject table (entry_points.txt has no quotes)
+    (info / "entry_points.txt").write_text("[swarm.laws]\nbounded_area = my_laws:bounded_area\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        formation = paper("bounded_area")
+        starts = formation.initial_positions(6, 1)
+        assert simulate(formation, starts, 30.0).converged.all()
+    finally:
+        sys.modules.pop("my_laws", None)
+
+
+def test_the_shipped_distance_only_config_is_the_paper_formation_with_that_law():
+    shipped = load_config(ROOT / "configs" / "paper-fig1-distance-only.yaml")
+    assert shipped.law == "distance_only"
+    expected = with_overrides(load_config(PAPER), law="distance_only", name=shipped.name)
+    assert shipped == expected
+
+
+# --- the command line -------------------------------------------------------------------
+
+
+def invoke(*args):
+    from typer.testing import CliRunner
+
+    from tools.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_swarm_simulate_counts_flipped_samples_under_another_law(tmp_path):
+    out = tmp_path / "run.json"
+    result = invoke("simulate", PAPER, "--samples", 3, "--seed", 1, "--law", "distance_only",
+                    "--out", out)
+    assert result.exit_code == 3, result.output
+    assert "(law distance_only; converged" in result.stdout.splitlines()[0]
+    assert "  3 of 3 samples end with flipped triangles" in result.stdout
+    report = json.loads(out.read_text())
+    assert report["law"] == "distance_only" and report["flipped_samples"] == 3
+
+
+def test_swarm_simulate_draws_both_laws_side_by_side(tmp_path):
+    plot = tmp_path / "both.png"
+    result = invoke("simulate", PAPER, "--t-end", 2, "--plot", plot, "--plot-compare", "distance_only")
+    assert result.exit_code == 3, result.output  # 2 s is too short for the paper's law
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("args, line", [
+    (("simulate", PAPER, "--law", "fancy"),
+     "error: law: unknown law 'fancy' (known: hierarchical, distance_only)"),
+    (("simulate", PAPER, "--plot-compare", "distance_only"), "error: --plot-compare: needs --plot"),
+    (("plot-basin", PAPER, "-o", "x.png", "--law", "fancy"),
+     "error: law: unknown law 'fancy' (known: hierarchical, distance_only)"),
+    (("certify", ROOT / "configs" / "paper-fig1-distance-only.yaml"),
+     "error: certify: certifies the gain K of the hierarchical law only; "
+     f"{ROOT / 'configs' / 'paper-fig1-distance-only.yaml'} has law 'distance_only'"),
+])
+def test_bad_law_arguments_are_one_line_and_exit_1(args, line):
+    result = invoke(*args)
+    assert result.exit_code == 1, result.output
+    assert result.stderr.splitlines() == [line]

@@ -126,6 +126,8 @@ def certify(
         if not plot.parent.resolve().is_dir():
             fail(f"--plot: directory {plot.parent} does not exist")
     base = load_config_or_fail(config)
+    if base.law != "hierarchical":
+        fail(f"certify: certifies the gain K of the hierarchical law only; {config} has law {base.law!r}")
 
     from formation.certify import SolverError
     from formation.certify import certify as run_certify

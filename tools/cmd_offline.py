@@ -96,6 +96,7 @@ def plot_basin(
     grid: int = typer.Option(11, "--grid", help="starts per side of the square grid"),
     span: float = typer.Option(3.0, "--span", help="the grid covers [-span, span]^2"),
     t_end: float = typer.Option(30.0, "--t-end", help="simulated seconds"),
+    law: Optional[str] = typer.Option(None, "--law", help="control law by name (default: the config's law:)"),
 ) -> None:
     """Agent k's trajectories from a grid of starts, with i, j pinned (Figs. 2-3).
 
@@ -109,6 +110,8 @@ def plot_basin(
         _check_positive("--K", K)
     if not 2 <= grid <= 60:
         fail(f"--grid: must be between 2 and 60, got {grid}")
+    if law is not None:
+        formation_config = _overridden(formation_config, law=law)
 
     import numpy as np
 
@@ -129,11 +132,15 @@ def plot_basin(
     result = _run(run, triangle, p0, t_end, times=times, record=True)
     correct = result.converged
     wrong = None
-    if _is_equilateral(target) and K < 2 * math.sqrt(3) - 2:  # Theorem 2 (iii): a stable wrong equilibrium
+    law = formation_config.law
+    if law == "hierarchical" and _is_equilateral(target) and K < 2 * math.sqrt(3) - 2:
+        # Theorem 2 (iii): a stable wrong equilibrium
         wrong = np.array([0.0, -(math.sqrt(3 / 4 - K / 2) + math.sqrt(3) / 2)])
+    elif law == "distance_only":  # the target's mirror image in the line through i, j
+        wrong = np.array([target[0], -target[1]])
     i, j, k = formation_config.triangles[0]
     title = (
-        f"{formation_config.name}: agent {k} with agents {i}, {j} pinned, K = {K:g}\n"
+        f"{formation_config.name}: agent {k} with agents {i}, {j} pinned, {_law_label(triangle, name_default=False)}\n"
         f"{int(correct.sum())} of {len(correct)} starts end correct (t = {t_end:g} s)"
     )
     paths = result.trajectory[:, :, 2].transpose(1, 0, 2)  # (starts, T, 2)
@@ -189,6 +196,7 @@ def pinned_triangle(formation_config, K: float, target_k):
         "K": K,
         "kappa": formation_config.kappa,
         "v_max": formation_config.v_max,
+        "law": formation_config.law,
         "triangles": [[1, 2, 3]],
     }
     if not _is_equilateral(target_k):
