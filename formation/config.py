@@ -122,7 +122,8 @@ def _one_line(line: str) -> str:
     return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in line)
 
 
-def parse_config(data: object, source: str = "config", *, check_law: bool = True) -> FormationConfig:
+def parse_config(data: object, source: str = "config", *,
+                 check_law: bool = True) -> FormationConfig:
     """Validate a parsed YAML/JSON document; raise ConfigError with every problem.
 
     `check_law=False` skips resolving `law:` (reading a recording needs no law, and the

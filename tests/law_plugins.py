@@ -21,7 +21,8 @@ def _triangle(r_i, r_j, d_ki, d_kj, area, K, kappa):
     z = 0.5 * (r_i[..., 0] * r_j[..., 1] - r_i[..., 1] * r_j[..., 0]) - area
     w = r_j - r_i
     jw = np.stack([-w[..., 1], w[..., 0]], axis=-1)
-    return 0.5 * kappa * (e_i[..., None] * r_i + e_j[..., None] * r_j - (0.5 * K * z)[..., None] * jw)
+    u = e_i[..., None] * r_i + e_j[..., None] * r_j - (0.5 * K * z)[..., None] * jw
+    return 0.5 * kappa * u
 
 slow = Law(distance=_distance, triangle=_triangle)
 not_a_law = 42

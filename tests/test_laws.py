@@ -148,7 +148,8 @@ def test_a_users_law_loads_by_name_and_runs_in_the_simulator_and_the_agents(user
     rel = {1: (0.8, 0.3), 2: (-0.2, 0.9)}
     for agent in (2, 3):
         paper_law = make_local_law(formation.roles[agent], config.K, config.kappa, None)(rel)
-        assert np.allclose(agent_law(config, formation.roles[agent])(rel), 0.5 * np.array(paper_law))
+        mine = agent_law(config, formation.roles[agent])(rel)
+        assert np.allclose(mine, 0.5 * np.array(paper_law))
 
 
 @pytest.mark.parametrize("name, problem", [
@@ -225,7 +226,8 @@ def test_swarm_simulate_counts_flipped_samples_under_another_law(tmp_path):
 
 def test_swarm_simulate_draws_both_laws_side_by_side(tmp_path):
     plot = tmp_path / "both.png"
-    result = invoke("simulate", PAPER, "--t-end", 2, "--plot", plot, "--plot-compare", "distance_only")
+    result = invoke("simulate", PAPER, "--t-end", 2, "--plot", plot,
+                    "--plot-compare", "distance_only")
     assert result.exit_code == 3, result.output  # 2 s is too short for the paper's law
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -61,8 +61,8 @@ def test_distance_only_agents_end_flipped_and_the_paper_laws_do_not_from_the_sam
 @pytest.mark.slow
 def test_agents_and_the_simulator_load_a_users_law_from_its_entry_point(tmp_path):
     plugins = install_laws(tmp_path, mirrored="tmp_laws:mirrored")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(plugins),
-                                                                      os.environ.get("PYTHONPATH")]))}
+    path = os.pathsep.join(filter(None, [str(plugins), os.environ.get("PYTHONPATH")]))
+    env = {**os.environ, "PYTHONPATH": path}
     config = with_law(tmp_path, TRIANGLE, "mirrored")
     # the triangle's start converges under the paper's law; the mirrored law turns it over
     code, verdict = up(config, "--duration", 6, env=env)
@@ -80,7 +80,8 @@ def test_agents_and_the_simulator_load_a_users_law_from_its_entry_point(tmp_path
 
 
 def test_an_unknown_law_stops_swarm_up_with_one_line_before_anything_starts(tmp_path):
-    result = harness.run_swarm("up", with_law(tmp_path, TRIANGLE, "fancy"), "--lockstep", timeout=60)
+    config = with_law(tmp_path, TRIANGLE, "fancy")
+    result = harness.run_swarm("up", config, "--lockstep", timeout=60)
     assert result.returncode == 1
     assert result.stderr.strip().splitlines() == [
         "error: law: unknown law 'fancy' (known: hierarchical, distance_only)"]

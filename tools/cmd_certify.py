@@ -127,7 +127,8 @@ def certify(
             fail(f"--plot: directory {plot.parent} does not exist")
     base = load_config_or_fail(config)
     if base.law != "hierarchical":
-        fail(f"certify: certifies the gain K of the hierarchical law only; {config} has law {base.law!r}")
+        fail(f"certify: certifies the gain K of the hierarchical law only; "
+             f"{config} has law {base.law!r}")
 
     from formation.certify import SolverError
     from formation.certify import certify as run_certify

@@ -12,6 +12,7 @@ import typer
 from tools.errors import fail, load_config_or_fail
 
 EXIT_NOT_CONVERGED = 3
+LAW_HELP = "control law by name (default: the config's law:)"
 SNAPSHOT_TIMES = (0.0, 0.01, 0.02, 0.1, 1.0)  # the paper's Figs. 4-5 show t = 0, 0.01, 0.02, 1
 
 
@@ -26,7 +27,7 @@ def simulate(
     t_end: float = typer.Option(20.0, "--t-end", help="simulated seconds"),
     out: Optional[Path] = typer.Option(None, "--out", help="write the results as JSON here"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="draw formation snapshots of sample 0 (PNG)"),
-    law: Optional[str] = typer.Option(None, "--law", help="control law by name (default: the config's law:)"),
+    law: Optional[str] = typer.Option(None, "--law", help=LAW_HELP),
     plot_compare: Optional[str] = typer.Option(
         None, "--plot-compare", help="with --plot: also draw sample 0 under this law, side by side"
     ),
@@ -55,7 +56,9 @@ def simulate(
     if K is not None or law is not None:
         formation_config = _overridden(formation_config, K=K, law=law)
     formation = Formation(formation_config)
-    compared = None if plot_compare is None else Formation(_overridden(formation_config, law=plot_compare))
+    compared = None
+    if plot_compare is not None:
+        compared = Formation(_overridden(formation_config, law=plot_compare))
     if init is not None:
         p0 = read_initial(init, formation.n)
     else:
@@ -68,22 +71,10 @@ def simulate(
         _write(out, json.dumps(report, indent=1) + "\n")
         typer.echo(f"results: {out}")
     if plot is not None:
-        from tools import plots_offline
-
-        # Samples do not interact (each has its own steps), so re-running sample 0 alone,
-        # recording only the snapshot times, gives its exact trajectory without keeping
-        # the whole batch's.
-        shown = np.array([t for t in SNAPSHOT_TIMES if t < t_end] + [t_end])
-        again = _run(run, formation, p0[:1], t_end, times=shown, record=True)
-        if compared is None:
-            title = f"{formation.config.name}: K = {formation.config.K:g}, sample 0 of {result.samples}"
-            _plot(plot, plots_offline.snapshots, formation, shown, again.trajectory[:, 0], plot, title)
-        else:
-            other = _run(run, compared, p0[:1], t_end, times=shown, record=True)
-            rows = [(_law_label(f), r.trajectory[:, 0]) for f, r in ((formation, again), (compared, other))]
-            start = f"seed {seed if seed is not None else formation.config.initial.seed}" if init is None else init.name
-            title = f"{formation.config.name}: sample 0 of {start}, the same start for both laws"
-            _plot(plot, plots_offline.law_rows, formation, shown, rows, plot, title)
+        start = f"seed {formation.config.initial.seed if seed is None else seed}"
+        if init is not None:
+            start = init.name
+        _snapshots(plot, run, formation, compared, p0[:1], t_end, result.samples, start)
         typer.echo(f"plot: {plot}")
     if not result.converged.all():
         raise typer.Exit(EXIT_NOT_CONVERGED)
@@ -96,7 +87,7 @@ def plot_basin(
     grid: int = typer.Option(11, "--grid", help="starts per side of the square grid"),
     span: float = typer.Option(3.0, "--span", help="the grid covers [-span, span]^2"),
     t_end: float = typer.Option(30.0, "--t-end", help="simulated seconds"),
-    law: Optional[str] = typer.Option(None, "--law", help="control law by name (default: the config's law:)"),
+    law: Optional[str] = typer.Option(None, "--law", help=LAW_HELP),
 ) -> None:
     """Agent k's trajectories from a grid of starts, with i, j pinned (Figs. 2-3).
 
@@ -140,7 +131,8 @@ def plot_basin(
         wrong = np.array([target[0], -target[1]])
     i, j, k = formation_config.triangles[0]
     title = (
-        f"{formation_config.name}: agent {k} with agents {i}, {j} pinned, {_law_label(triangle, name_default=False)}\n"
+        f"{formation_config.name}: agent {k} with agents {i}, {j} pinned, "
+        f"{_law_label(triangle, name_default=False)}\n"
         f"{int(correct.sum())} of {len(correct)} starts end correct (t = {t_end:g} s)"
     )
     paths = result.trajectory[:, :, 2].transpose(1, 0, 2)  # (starts, T, 2)
@@ -149,6 +141,27 @@ def plot_basin(
 
 
 # --- helpers -------------------------------------------------------------------------
+
+
+def _snapshots(plot: Path, run, formation, compared, p0, t_end: float, samples: int, start: str):
+    """Snapshots of sample 0 (`p0`, shape (1, n, 2)); with `compared`, one row per law."""
+    import numpy as np
+
+    from tools import plots_offline
+
+    # Samples do not interact (each has its own steps), so re-running sample 0 alone,
+    # recording only the snapshot times, gives its exact trajectory without keeping
+    # the whole batch's.
+    shown = np.array([t for t in SNAPSHOT_TIMES if t < t_end] + [t_end])
+    again = _run(run, formation, p0, t_end, times=shown, record=True)
+    if compared is None:
+        title = f"{formation.config.name}: {_law_label(formation, False)}, sample 0 of {samples}"
+        _plot(plot, plots_offline.snapshots, formation, shown, again.trajectory[:, 0], plot, title)
+        return
+    other = _run(run, compared, p0, t_end, times=shown, record=True)
+    rows = [(_law_label(f), r.trajectory[:, 0]) for f, r in ((formation, again), (compared, other))]
+    title = f"{formation.config.name}: sample 0 of {start}, the same start for both laws"
+    _plot(plot, plots_offline.law_rows, formation, shown, rows, plot, title)
 
 
 def _overridden(formation_config, **changes):
@@ -272,7 +285,8 @@ def verdict_text(formation, result, t_end: float) -> str:
     name = formation.config.name
     lines = [
         f"{name}: {count} of {total} sample{'s' if total != 1 else ''} converged by t = {t_end:g} s "
-        f"({_law_label(formation, name_default=False)}; converged = every one of {len(formation.edges)} edges within 1 % and "
+        f"({_law_label(formation, name_default=False)}; "
+        f"converged = every one of {len(formation.edges)} edges within 1 % and "
         f"all {len(formation.cliques)} triangles counter-clockwise)"
     ]
     if count:

@@ -127,7 +127,7 @@ def law_rows(formation, times: np.ndarray, rows: list, path: Path, suptitle: str
         for ax, t, p in zip(axes_row, times, states):
             draw_formation(ax, formation, p, f"t = {t:g} s", labels=labels)
         flips = int(np.sum(flipped(formation, states[-1])))
-        end = "all triangles right" if not flips else f"{flips} triangle{'s' if flips != 1 else ''} flipped"
+        end = f"{flips} flipped" if flips else "all triangles right"
         axes_row[0].set_ylabel(f"{label}\n(end: {end})", fontsize=10)
     fig.suptitle(suptitle, fontsize=11)
     fig.tight_layout()
