@@ -83,8 +83,8 @@ COMPILED_FROM_AGENTS = 100
 class LayeredLaw:
     """Every agent's law at once, over positions of shape (..., n, 2) in one frame.
 
-    `law` is a `formation.laws.Law` (default: the config's `law:`); the name keeps to
-    the layered structure, which every law shares: each agent follows its parents.
+    `law` is a `formation.laws.Law` (default: the config's `law:`). Every law keeps the
+    layers: each agent steers by its parents only.
     """
 
     def __init__(self, formation: Formation, K: float | None = None, kappa: float | None = None,
@@ -144,7 +144,8 @@ class LayeredLaw:
         p[:, self.order, :] = np.transpose(x, (2, 1, 0))
         return p
 
-    def batch(self, samples: int, compiled: bool | None = None) -> "BatchLaw | CompiledBatchLaw":
+    def batch(self, samples: int, compiled: bool | None = None
+              ) -> "BatchLaw | CompiledBatchLaw | OwnFunctionsBatchLaw":
         """The simulator's kernel for `samples` samples: compiled (numba) for formations of
         `COMPILED_FROM_AGENTS` or more, numpy below (`compiled` overrides the choice); for
         a law outside the layered family, its own functions (`OwnFunctionsBatchLaw`)."""

@@ -130,10 +130,10 @@ def simulate(
     if not (np.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive number of seconds, got {t_end}")
     grid = _grid(times, t_end)
-    law = LayeredLaw(formation, K=K, kappa=kappa, v_max=v_max, law=law)
+    layered = LayeredLaw(formation, K=K, kappa=kappa, v_max=v_max, law=law)
     if atol is None:
         atol = 1e-9 * formation.config.d
-    run = _Run(formation, law, p0, grid, record, rtol, atol, tol)
+    run = _Run(formation, layered, p0, grid, record, rtol, atol, tol)
     run.integrate(max_steps)
     return run.result()
 

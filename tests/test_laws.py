@@ -109,6 +109,8 @@ def test_from_random_starts_distance_only_flips_and_the_paper_law_never_does():
     ends = {law: simulate(paper(law), starts, 20.0) for law in ("hierarchical", "distance_only")}
     flipped = {law: sum(1 for flips in r.flipped_triangles if flips) for law, r in ends.items()}
     assert flipped == {"hierarchical": 0, "distance_only": 12}
+    given = simulate(paper(), starts[:2], 20.0, law=DISTANCE_ONLY)  # the config's law overridden
+    assert np.allclose(given.final_positions, ends["distance_only"].final_positions[:2], atol=1e-12)
     assert ends["hierarchical"].converged.all()
     # distance-only gets every edge it steers by right: what it misses is the orientation
     # (and so the edge (8, 9) that no agent controls)
