@@ -78,6 +78,7 @@ class Agent:
         self.ticks = 0
         self.stale_ticks = 0
         self.waiting_ticks = 0
+        self.blind_ticks = 0  # a parent out of sensor range: held still
         self.malformed = 0
         self.received = 0
         self.ignored_old = 0
@@ -100,7 +101,7 @@ class Agent:
             self.last_error = str(error)
             return False
         for parent in self.parents:
-            if parent not in sense.rel:
+            if parent not in sense.rel and parent not in sense.unseen:
                 self.malformed += 1
                 self.last_error = f"sense: rel lacks neighbour {parent}"
                 return False
@@ -195,6 +196,9 @@ class Agent:
         elif self._too_old(age):
             self.stale_ticks += 1
             ux = uy = 0.0
+        elif sense.unseen and any(parent in sense.unseen for parent in self.parents):
+            self.blind_ticks += 1  # without a parent the law has nothing to act on: hold still
+            ux = uy = 0.0
         else:
             ux, uy = self.law(sense.rel)
         try:
@@ -217,7 +221,7 @@ class Agent:
             max_lateness_us=stats.max_lateness * 1e6, stale_ticks=self.stale_ticks,
             waiting_ticks=self.waiting_ticks, malformed=self.malformed, received=self.received,
             sent=self.sent, final=final, measured_ticks=self.measured_ticks,
-            lateness_hist=tuple(stats.histogram),
+            lateness_hist=tuple(stats.histogram), blind_ticks=self.blind_ticks,
         )
 
     def publish_status(self, final: bool = False) -> None:

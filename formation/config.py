@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from formation.errors import ConfigError
 from formation.faults_config import FaultsConfig, error_line, fault_agent_errors
+from formation.realism_config import DisturbanceConfig, PlantConfig, SensingConfig, realism_errors
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
@@ -87,17 +88,26 @@ class FormationConfig(Strict):
     seed: int = Field(default=0, description="seeds frame rotations and fault injection")
     transport: TransportConfig = Field(default_factory=TransportConfig)
     faults: FaultsConfig = Field(default_factory=FaultsConfig, description="fault injection (formation/faults_config.py)")
+    # Deployment realism (formation/realism_config.py, docs/realism.md); absent: the ideal world.
+    sensing: Optional[SensingConfig] = None
+    plant: PlantConfig = Field(default_factory=PlantConfig)
+    disturbance: Optional[DisturbanceConfig] = None
 
     @field_validator("faults", mode="before")
     @classmethod
     def _no_faults_is_empty(cls, value):
         return {} if value is None else value
 
+    @field_validator("plant", mode="before")
+    @classmethod
+    def _no_plant_is_default(cls, value):
+        return {} if value is None else value
+
 
 def _pydantic_lines(error: ValidationError) -> list[str]:
     lines = []
     for item in error.errors():
-        if item["loc"][:1] == ("faults",):
+        if item["loc"][:1] in (("faults",), ("sensing",), ("plant",), ("disturbance",)):
             lines.append(_one_line(error_line(item)))
             continue
         msg = item["msg"].removeprefix("Value error, ")
@@ -133,7 +143,7 @@ def parse_config(data: object, source: str = "config") -> FormationConfig:
     problems = graph_errors(config)
     if not problems:
         ids = {agent for triangle in config.triangles for agent in triangle}
-        problems = fault_agent_errors(config.faults, ids)
+        problems = fault_agent_errors(config.faults, ids) + realism_errors(config)
     if problems:
         raise ConfigError(problems)
     return config

@@ -50,6 +50,8 @@ class Sense(Wire):
     seq: Count
     t: Seconds = Field(description="plant time of the measurement (s)")
     rel: dict[AgentKey, Vector] = Field(description="neighbour id -> [dx, dy] in the agent's frame")
+    unseen: tuple[AgentKey, ...] = Field(
+        (), max_length=1024, description="neighbours out of sensor range at this measurement")
 
 
 class Cmd(Wire):
@@ -79,6 +81,7 @@ class Status(Wire):
     lateness_hist: tuple[Count, ...] = Field(
         (), max_length=64,
         description="ticks per lateness bucket since the start (edges: runtime.clock.LATENESS_EDGES_US)")
+    blind_ticks: Count = Field(0, description="ticks that held still: a parent was out of sensor range")
 
 
 class Tick(Wire):
@@ -147,12 +150,14 @@ def encode_cmd(seq: int, t: float, ux: float, uy: float, sense_seq: int | None) 
         _count(seq, "seq"), repr(_time(t)).encode(), repr(ux).encode(), repr(uy).encode(), last.encode())
 
 
-def encode_sense(seq: int, t: float, rel: Mapping[int, tuple[float, float]]) -> bytes:
+def encode_sense(seq: int, t: float, rel: Mapping[int, tuple[float, float]], unseen=()) -> bytes:
     parts = []
     for agent, (dx, dy) in rel.items():
         parts.append('"%d":[%r,%r]' % (agent, _finite(dx, MAX_ABS, f"rel[{agent}][0]"),
                                          _finite(dy, MAX_ABS, f"rel[{agent}][1]")))
-    return ('{"v":1,"seq":%d,"t":%r,"rel":{%s}}' % (_count(seq, "seq"), _time(t), ",".join(parts))).encode()
+    tail = ',"unseen":[%s]' % ",".join("%d" % a for a in unseen) if unseen else ""
+    return ('{"v":1,"seq":%d,"t":%r,"rel":{%s}%s}' % (_count(seq, "seq"), _time(t), ",".join(parts),
+                                                     tail)).encode()
 
 
 class SenseEncoder:

@@ -31,14 +31,14 @@ from typing import Callable, Optional
 import numpy as np
 
 from formation.graph import Formation
-from formation.metrics import edge_errors, is_converged
+from formation.metrics import EDGE_TOL, edge_errors, is_converged
 from formation.verdict import verdict_from_states
 from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until, tick_time
 from runtime.signals import StopFlag
 from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
 from sim_bridge.bus import BridgeBus
+from sim_bridge import realism
 from sim_bridge.faults import FaultInjector
-from sim_bridge.plant import Plant
 from sim_bridge.sensors import Sensors
 
 Report = Callable[[dict], None]
@@ -78,6 +78,7 @@ class Packet:
     seq: int
     payload: bytes
     cmd: Optional[Cmd] = None
+    note: Optional[bytes] = None  # recorded beside a sense message (its `true_rel`)
 
 
 @dataclass
@@ -91,6 +92,7 @@ class BridgeOptions:
     state_every: float = 0.1  # wall s between ground-truth publications on `state`
     run: str = ""
     limits: Limits = field(default_factory=Limits)
+    tolerance: float = EDGE_TOL  # relative edge error that counts as converged
 
 
 class Bridge:
@@ -107,8 +109,10 @@ class Bridge:
         self.clock = clock
         self.seed = config.seed if options.seed is None else options.seed
         self.ids = formation.ids
-        self.plant = Plant(formation.initial_positions()[0])
         self.sensors = Sensors(formation, self.seed)
+        # the ideal world's Plant and no sensor model unless the config asks (docs/realism.md)
+        self.plant, self.sensing = realism.build(config, formation, self.seed, self.sensors,
+                                                 1.0 / config.plant_hz)
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
         self.ledger = {a: Ledger() for a in self.ids}
         self.alive: set[int] = set()
@@ -232,8 +236,12 @@ class Bridge:
         if not self.options.lockstep:
             self._measured_at[tick] = self.clock()
             self._measured_at.pop(tick - LATENCY_TICKS, None)
-        for agent, payload in self.sensors.encode_all(tick, t, p, self._sense_targets()).items():
-            self._submit_sense(agent, tick, payload, t)
+        if self.sensing is None:
+            for agent, payload in self.sensors.encode_all(tick, t, p, self._sense_targets()).items():
+                self._submit_sense(agent, tick, payload, t)
+        else:
+            for agent, (payload, note) in self.sensing.encode_all(tick, t, p, self._sense_targets()).items():
+                self._submit_sense(agent, tick, payload, t, note)
         self._deliver(t)
         if self.options.lockstep:
             self._lockstep_exchange(tick, t)
@@ -248,7 +256,7 @@ class Bridge:
     def _limit_reached(self, t: float, p: np.ndarray) -> bool:
         limits = self.options.limits
         if limits.until_converged:
-            if bool(is_converged(self.formation, p)):
+            if bool(is_converged(self.formation, p, self.options.tolerance)):
                 if self.converged_since is None:
                     self.converged_since = t
                 if t - self.converged_since >= limits.hold - 1e-9:
@@ -294,13 +302,15 @@ class Bridge:
 
     # ---- messages ------------------------------------------------------------------------------
 
-    def _submit_sense(self, agent: int, seq: int, payload: bytes, t: float) -> None:
+    def _submit_sense(self, agent: int, seq: int, payload: bytes, t: float,
+                      note: Optional[bytes] = None) -> None:
         ledger = self.ledger[agent]
         ledger.sense_sent += 1
-        if not self.injector.submit(agent, "sense", Packet(seq, payload), t):
+        if not self.injector.submit(agent, "sense", Packet(seq, payload, note=note), t):
             ledger.sense_dropped += 1
             if self.recorder is not None:
-                self.recorder.sense_raw(agent, payload, t, sent_at=t, delivered_at=None, age=None, fault="drop")
+                self.recorder.sense_raw(agent, payload, t, sent_at=t, delivered_at=None, age=None, fault="drop",
+                                        extra=note)
 
     def _decode_cmd(self, agent: int, payload: bytes, t: float) -> Optional[Packet]:
         ledger = self.ledger[agent]
@@ -373,7 +383,7 @@ class Bridge:
                 ledger.sense_delivered += 1
                 if recorder is not None:
                     recorder.sense_raw(agent, packet.payload, t, sent_at=delivery.sent_at, delivered_at=t,
-                                       age=t - delivery.sent_at, fault=delivery.tag)
+                                       age=t - delivery.sent_at, fault=delivery.tag, extra=packet.note)
                 continue
             cmd = packet.cmd
             newer = cmd.seq > ledger.held_seq
@@ -454,7 +464,9 @@ class Bridge:
         self.samples.append(p)
         if self.recorder is not None:
             self.recorder.state(t, p)
-            self.recorder.scene(t, p)
+            self.recorder.scene(t, p, headings=self.plant.headings())
+            if isinstance(self.plant, realism.DynamicPlant):
+                self.recorder.plant(t, self.plant.record(t, self.ids))
 
     def _housekeeping(self, t: float) -> None:
         now = self.clock()
@@ -518,7 +530,8 @@ class Bridge:
         return table
 
     def verdict(self) -> dict:
-        verdict = verdict_from_states(self.formation, np.array(self.times), np.stack(self.samples))
+        verdict = verdict_from_states(self.formation, np.array(self.times), np.stack(self.samples),
+                                      tol=self.options.tolerance)
         verdict.update({
             "run": self.options.run,
             "mode": "lockstep" if self.options.lockstep else "wall",
@@ -531,6 +544,8 @@ class Bridge:
             "per_agent": self.per_agent(),
             "exit_status": 0 if verdict["converged"] else 3,
         })
+        if self.sensing is not None:
+            verdict.update(realism.sensing_verdict(self.sensing, verdict["per_agent"]))
         if self.exchange_s:
             micros = np.array(self.exchange_s) * 1e6
             verdict["tick_exchange_us"] = {"p50": float(np.percentile(micros, 50)),

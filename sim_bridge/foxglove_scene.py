@@ -28,6 +28,7 @@ EDGE_OFF = {"r": 0.6, "g": 0.6, "b": 0.6, "a": 1.0}
 RIGHT_SIDE = {"r": 0.2, "g": 0.45, "b": 0.95, "a": 0.35}
 FLIPPED = {"r": 0.95, "g": 0.15, "b": 0.15, "a": 0.55}
 TEXT = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
+HEADING = {"r": 1.0, "g": 0.45, "b": 0.0, "a": 1.0}
 
 
 def _json(value) -> str:
@@ -73,8 +74,12 @@ class SceneEncoder:
         self._colours = {name: _json(colour) for name, colour in
                          (("ok", EDGE_OK), ("off", EDGE_OFF), ("right", RIGHT_SIDE), ("flipped", FLIPPED))}
 
-    def __call__(self, t: float, positions: np.ndarray) -> str | None:
-        """The JSON text, or None if a position is not finite (nothing sensible to draw)."""
+    def __call__(self, t: float, positions: np.ndarray, headings=None) -> str | None:
+        """The JSON text, or None if a position is not finite (nothing sensible to draw).
+
+        With `headings` (rad, one per agent: unicycles) each agent also gets an orange
+        line along its heading.
+        """
         p = np.asarray(positions, dtype=float)
         if not np.isfinite(p).all():
             return None
@@ -94,6 +99,11 @@ class SceneEncoder:
             points = [on_ground[end] for ends, ok in zip(self._edge_ends, within) if ok == wanted for end in ends]
             if points:
                 lines.append(_LINES % (",".join(points), self._colours[name]))
+        if headings is not None:
+            length = 3.0 * self._label_offset
+            tips = p + length * np.stack([np.cos(headings), np.sin(headings)], -1)
+            points = [point + "," + _POINT % (x, y, "0") for point, (x, y) in zip(on_ground, tips.tolist())]
+            lines.append(_LINES % (",".join(points), _json(HEADING)))
 
         right_side = (clique_areas(self.formation, p) > 0).tolist()
         triangles = []

@@ -46,3 +46,7 @@ class Plant:
     def step(self, dt: float, steps: int = 1) -> None:
         for _ in range(steps):
             self.p += dt * self.u
+
+    def headings(self):
+        """Each agent's heading (rad), for models that have one (sim_bridge/dynamics.py)."""
+        return None

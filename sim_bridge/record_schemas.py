@@ -10,6 +10,7 @@ SCENE = "/scene"
 STATUS = "/status"
 FAULTS = "/faults"
 EVENTS = "/events"
+PLANT = "/plant"  # only with a `plant:` model other than single_integrator, or a disturbance
 
 RUN_METADATA = "run"
 VERDICT_METADATA = "verdict"
@@ -61,6 +62,10 @@ SENSE_SCHEMA = {
         "t": {"type": "number", "description": "plant time of the measurement (s)"},
         "rel": {"type": "object", "additionalProperties": _VECTOR,
                 "description": "neighbour id -> [dx, dy] in the agent's frame"},
+        "unseen": {"type": "array", "items": {"type": "integer"},
+                   "description": "neighbours out of sensor range (only with sensing.range)"},
+        "true_rel": {"type": "object", "additionalProperties": _VECTOR,
+                     "description": "with a `sensing:` model: the true [dx, dy] in the agent's frame"},
         **_DELIVERY,
     },
     "required": ["t", "sent_at", "delivered_at", "age", "fault"],
@@ -119,4 +124,31 @@ EVENT_SCHEMA = {
         "agent": {"type": ["integer", "null"]},
     },
     "required": ["t", "kind"],
+}
+
+PLANT_SCHEMA = {
+    "title": "swarm.Plant",
+    "description": "The robots' state beyond /state's positions, at plant time t (docs/realism.md)",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "plant time (s)"},
+        "model": {"type": "string", "enum": ["single_integrator", "first_order", "double_integrator",
+                                             "unicycle"]},
+        "agents": {
+            "type": "object",
+            "patternProperties": {"^[1-9][0-9]*$": {
+                "type": "object",
+                "properties": {
+                    "disturbance": {**_VECTOR, "description": "velocity added by the disturbance"},
+                    "velocity": {**_VECTOR, "description": "first_order, double_integrator: velocity"},
+                    "heading": {"type": "number", "description": "unicycle: heading (rad, world)"},
+                    "v": {"type": "number", "description": "unicycle: forward speed held"},
+                    "w": {"type": "number", "description": "unicycle: turn rate held (rad/s)"},
+                },
+                "required": ["disturbance"],
+            }},
+            "additionalProperties": False,
+        },
+    },
+    "required": ["t", "model", "agents"],
 }

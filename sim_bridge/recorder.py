@@ -82,8 +82,13 @@ _DELIVERED = b'%b,"sent_at":%.17g,"delivered_at":%.17g,"age":%.17g,"fault":null}
 
 
 def _with_delivery(message: bytes, sent_at: float, delivered_at: float | None, age: float | None,
-                   fault: str | None) -> bytes:
-    """`{...}` + sent_at, delivered_at, age, fault -> `{..., "sent_at": ..., ...}`."""
+                   fault: str | None, extra: bytes | None = None) -> bytes:
+    """`{...}` + sent_at, delivered_at, age, fault -> `{..., "sent_at": ..., ...}`.
+
+    `extra`, a JSON fragment `"key":value`, goes in before the delivery fields.
+    """
+    if extra:
+        message = bytes(message).rstrip()[:-1] + b"," + extra + b"}"
     if fault is None and type(message) is bytes and message[-1:] == b"}" and message[1:2] == b'"':
         try:
             total = sent_at + delivered_at + age
@@ -148,6 +153,11 @@ class Recorder:
         self._status_channel = channel(topics.STATUS, schema(topics.STATUS_SCHEMA))
         self._fault_channel = channel(topics.FAULTS, schema(topics.FAULT_SCHEMA))
         self._event_channel = channel(topics.EVENTS, schema(topics.EVENT_SCHEMA))
+        from sim_bridge.realism import needs_plant_topic
+
+        self._plant_channel = None
+        if needs_plant_topic(formation.config):
+            self._plant_channel = channel(topics.PLANT, schema(topics.PLANT_SCHEMA))
         self._sense_channels = {a: channel(topics.sense_topic(a), sense_schema) for a in formation.ids}
         self._cmd_channels = {a: channel(topics.cmd_topic(a), cmd_schema) for a in formation.ids}
         writer.add_metadata(topics.RUN_METADATA, run_metadata(run_info, formation))
@@ -198,14 +208,15 @@ class Recorder:
         self._record(self._agent_channel(self._cmd_channels, agent), record, t)
 
     def sense_raw(self, agent: int, message: bytes, t: float, *, sent_at: float,
-                  delivered_at: float | None, age: float | None, fault: str | None = None) -> None:
+                  delivered_at: float | None, age: float | None, fault: str | None = None,
+                  extra: bytes | None = None) -> None:
         """Like `sense`, from the JSON bytes as sent; cheaper (nothing is encoded twice).
 
         `message` must be one JSON object (the validated wire message); the delivery
-        fields are appended to it.
+        fields (and `extra`, e.g. the `true_rel` of a sensor model) are appended to it.
         """
         self._add(self._agent_channel(self._sense_channels, agent), t,
-                  _with_delivery(message, sent_at, delivered_at, age, fault))
+                  _with_delivery(message, sent_at, delivered_at, age, fault, extra))
 
     def cmd_raw(self, agent: int, message: bytes, t: float, *, sent_at: float,
                 delivered_at: float | None, age: float | None, fault: str | None = None) -> None:
@@ -222,14 +233,19 @@ class Recorder:
     def event(self, record: dict, t: float) -> None:
         self._record(self._event_channel, record, t)
 
-    def scene(self, t: float, positions: np.ndarray) -> bool:
+    def plant(self, t: float, record: dict) -> None:
+        """`/plant`: the robots' extra state (headings, velocities, disturbances)."""
+        if self._plant_channel is not None:
+            self._record(self._plant_channel, record, t)
+
+    def scene(self, t: float, positions: np.ndarray, headings=None) -> bool:
         """Record a `foxglove.SceneUpdate` at most `scene_hz` times per plant second.
 
         Returns whether this call recorded one (never for non-finite positions).
         """
         if t - self._last_scene_t < self.scene_period * 0.999:
             return False
-        text = self._scene(t, positions)
+        text = self._scene(t, positions) if headings is None else self._scene(t, positions, headings)
         if text is None:
             return False
         self._last_scene_t = t

@@ -43,6 +43,14 @@ class Sensors:
             start += width
         self.encoders = {a: SenseEncoder(self.neighbours[a]) for a in self.ids}
 
+    def set_angles(self, angles: np.ndarray) -> None:
+        """Turn the agents' frames (a frame-rotation bias; a unicycle's body as it turns)."""
+        self.angles = np.asarray(angles, dtype=float)
+        c, s = np.cos(self.angles), np.sin(self.angles)
+        self.world_from_agent = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+        self._cos, self._sin = c[self._k], s[self._k]
+        self._c, self._s = c.tolist(), s.tolist()
+
     def measure(self, p: np.ndarray) -> np.ndarray:
         """Every (agent, neighbour) relative position in the agent's frame, flat [dx, dy, ...]."""
         d = p[self._nb] - p[self._k]

@@ -1,0 +1,182 @@
+"""The `sensing:`, `plant:` and `disturbance:` sections of a formation config.
+
+    sensing:                       # what each agent's relative-position sensor does
+      seed: 3                      # optional; defaults to the config's `seed`
+      noise: {sigma: 0.01, rel: 0.02}   # std dev per axis: sigma + rel * range (length units)
+      bias:
+        offset: [0.02, 0.0]        # constant offset on every link, agent frame
+        offset_sigma: 0.01         # plus a constant offset per link, drawn once ~ N(0, sigma^2)
+        frame_deg: 5.0             # constant frame-rotation error of every agent (deg)
+        frame_sigma_deg: 2.0       # plus one per agent, drawn once ~ N(0, sigma^2)
+      quantization: 0.005          # resolution in length units (0: none)
+      outliers: {p: 0.01, size: 2.0}    # with prob. p a measurement jumps by `size`
+      range: 3.0                   # neighbours farther than this are not measured
+      sensor_hz: 25                # at most rate_hz; between samples agents reuse the last one
+    plant:
+      model: single_integrator     # first_order (tau), double_integrator (k_v, a_max),
+                                   # unicycle (v_max, w_max, l)
+    disturbance:
+      drift: [0.05, 0.0]           # velocity added to every agent (wind, current)
+      random_walk: 0.02            # per-agent velocity random walk, std dev growth per sqrt(s)
+      seed: 4                      # optional; defaults to the config's `seed`
+
+With none of them, a run is exactly what it was before they existed (docs/realism.md).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from formation.faults_config import NonNegative, Probability
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Finite = Field(allow_inf_nan=False)
+
+
+def _positive(value: float) -> float:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError("must be a finite number > 0")
+    return value
+
+
+class NoiseModel(_Strict):
+    sigma: NonNegative = Field(default=0.0, description="std dev per axis, length units")
+    rel: NonNegative = Field(default=0.0, description="extra std dev per unit of range")
+
+
+class BiasModel(_Strict):
+    offset: tuple[float, float] = Field(default=(0.0, 0.0), description="constant offset, agent frame")
+    offset_sigma: NonNegative = Field(default=0.0, description="per-link constant offset, std dev")
+    frame_deg: float = Field(default=0.0, allow_inf_nan=False, description="frame rotation error, deg")
+    frame_sigma_deg: NonNegative = Field(default=0.0, description="per-agent frame error, std dev deg")
+
+    @model_validator(mode="after")
+    def _finite_offset(self) -> "BiasModel":
+        if not all(math.isfinite(v) for v in self.offset):
+            raise ValueError("offset must be two finite numbers")
+        return self
+
+    @property
+    def has_offset(self) -> bool:
+        return self.offset != (0.0, 0.0) or self.offset_sigma > 0.0
+
+    @property
+    def has_frame(self) -> bool:
+        return self.frame_deg != 0.0 or self.frame_sigma_deg > 0.0
+
+
+class OutlierModel(_Strict):
+    p: Probability = Field(default=0.0, description="P(a measurement is an outlier)")
+    size: NonNegative = Field(default=1.0, description="length of the outlier's jump")
+
+
+class SensingConfig(_Strict):
+    seed: Optional[int] = Field(default=None, description="defaults to the config's seed")
+    noise: NoiseModel = Field(default_factory=NoiseModel)
+    bias: BiasModel = Field(default_factory=BiasModel)
+    quantization: NonNegative = Field(default=0.0, description="resolution, length units; 0: none")
+    outliers: OutlierModel = Field(default_factory=OutlierModel)
+    range: Optional[float] = Field(default=None, description="sensor range; null: unlimited")
+    sensor_hz: Optional[float] = Field(default=None, description="measurement rate; null: rate_hz")
+
+    @model_validator(mode="after")
+    def _positive_fields(self) -> "SensingConfig":
+        for name in ("range", "sensor_hz"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0")
+        return self
+
+
+class PlantConfig(_Strict):
+    """The robots' dynamics. Every model takes the agents' velocity commands."""
+
+    model: Literal["single_integrator", "first_order", "double_integrator", "unicycle"] = (
+        "single_integrator")
+    tau: Optional[float] = Field(default=None, description="first_order: velocity time constant, s")
+    k_v: Optional[float] = Field(default=None, description="double_integrator: velocity loop gain, 1/s")
+    a_max: Optional[float] = Field(default=None, description="double_integrator: acceleration limit")
+    v_max: Optional[float] = Field(default=None, description="unicycle: forward speed limit")
+    w_max: Optional[float] = Field(default=None, description="unicycle: turn rate limit, rad/s")
+    l: Optional[float] = Field(default=None, description="unicycle: offset of the controlled point")
+
+    @model_validator(mode="after")
+    def _parameters_of_the_model(self) -> "PlantConfig":
+        needed = {"single_integrator": (), "first_order": ("tau",),
+                  "double_integrator": ("k_v",), "unicycle": ("l",)}[self.model]
+        allowed = {"single_integrator": (), "first_order": ("tau",),
+                   "double_integrator": ("k_v", "a_max"), "unicycle": ("v_max", "w_max", "l")}[self.model]
+        for name in ("tau", "k_v", "a_max", "v_max", "w_max", "l"):
+            value = getattr(self, name)
+            if value is None:
+                if name in needed:
+                    raise ValueError(f"{self.model} needs {name}")
+                continue
+            if name not in allowed:
+                raise ValueError(f"{name} is not a parameter of {self.model}")
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0")
+        return self
+
+    @property
+    def is_default(self) -> bool:
+        return self.model == "single_integrator"
+
+
+class DisturbanceConfig(_Strict):
+    seed: Optional[int] = Field(default=None, description="defaults to the config's seed")
+    drift: tuple[float, float] = Field(default=(0.0, 0.0), description="velocity added to every agent")
+    random_walk: NonNegative = Field(default=0.0, description="per-agent velocity walk, per sqrt(s)")
+
+    @model_validator(mode="after")
+    def _finite_drift(self) -> "DisturbanceConfig":
+        if not all(math.isfinite(v) for v in self.drift):
+            raise ValueError("drift must be two finite numbers")
+        return self
+
+    @property
+    def empty(self) -> bool:
+        return self.drift == (0.0, 0.0) and self.random_walk == 0.0
+
+
+def realism_errors(config) -> list[str]:
+    """Checks across sections: the sensor rate against the control rate and staleness."""
+    sensing = config.sensing
+    if sensing is None or sensing.sensor_hz is None:
+        return []
+    if sensing.sensor_hz > config.rate_hz:
+        return [f"sensing.sensor_hz: {sensing.sensor_hz:g} must not exceed rate_hz ({config.rate_hz:g})"]
+    if 1.0 / sensing.sensor_hz > config.stale_after:
+        return [f"sensing.sensor_hz: a measurement every {1.0 / sensing.sensor_hz:g} s goes stale "
+                f"before the next (stale_after = {config.stale_after:g} s); raise stale_after"]
+    return []
+
+
+def sensing_from_flags(base: Optional[SensingConfig], noise: Optional[float] = None,
+                       noise_rel: Optional[float] = None,
+                       range_: Optional[float] = None) -> Optional[SensingConfig]:
+    """`base` with `--noise`, `--noise-rel`, `--range` applied; ValueError with one line."""
+    for flag, value in (("--noise", noise), ("--noise-rel", noise_rel)):
+        if value is not None and not (math.isfinite(value) and value >= 0.0):
+            raise ValueError(f"{flag}: {value:g} must be a finite number >= 0")
+    if range_ is not None and not (math.isfinite(range_) and range_ > 0.0):
+        raise ValueError(f"--range: {range_:g} must be a finite number > 0")
+    if noise is None and noise_rel is None and range_ is None:
+        return base
+    data = base.model_dump() if base is not None else {}
+    noise_data = dict(data.get("noise") or {})
+    if noise is not None:
+        noise_data["sigma"] = noise
+    if noise_rel is not None:
+        noise_data["rel"] = noise_rel
+    data["noise"] = noise_data
+    if range_ is not None:
+        data["range"] = range_
+    return SensingConfig.model_validate(data)

@@ -1,0 +1,174 @@
+"""Deployment realism in the bridge: the sensor model, robot dynamics and disturbances.
+
+`build(config, formation, seed, sensors, dt)` returns the plant and the sensing
+stage for a run. With no `sensing:`, `plant:` or `disturbance:` section these are
+the ideal world's `Plant` and `None`, and the bridge runs exactly as it did before
+(docs/realism.md). The pure models live in `formation.sensing` and `formation.plant`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formation.plant import Disturbance, Unicycle, make_model
+from formation.sensing import SensorModel, frame_errors, sample_ticks
+from runtime.messages import MAX_ABS, encode_sense
+from sim_bridge.plant import Plant
+
+
+def needs_plant_topic(config) -> bool:
+    """Does a run of this config record `/plant`?"""
+    return not config.plant.is_default or (config.disturbance is not None and not config.disturbance.empty)
+
+
+def build(config, formation, seed: int, sensors, dt: float):
+    """(plant, sensing stage or None) for a run seeded with `seed`."""
+    positions = formation.initial_positions()[0]
+    sensing = config.sensing
+    frame_error = None
+    if sensing is not None and sensing.bias.has_frame:
+        frame_error = frame_errors(sensing, formation.n, _seed(sensing, seed))
+    stage = None if sensing is None else SensingStage(sensing, formation, _seed(sensing, seed), sensors,
+                                                      config.rate_hz)
+    if needs_plant_topic(config):
+        plant = DynamicPlant(config, positions, seed, sensors, frame_error, dt)
+    else:
+        plant = Plant(positions)
+        if frame_error is not None:
+            sensors.set_angles(sensors.angles + frame_error)
+    return plant, stage
+
+
+def _seed(section, seed: int) -> int:
+    return seed if section.seed is None else section.seed
+
+
+class DynamicPlant(Plant):
+    """The bridge's plant (hold, watchdog, zero) driving a model of `formation.plant`.
+
+    A unicycle holds the body command `(v, w)` computed when its command arrives,
+    and turns its agent's frame (in `sensors`) with its heading after every step.
+    """
+
+    def __init__(self, config, positions, seed: int, sensors, frame_error, dt: float):
+        super().__init__(positions)
+        self.model = make_model(config.plant, positions, sensors.angles)
+        self.unicycle = isinstance(self.model, Unicycle)
+        disturbance = config.disturbance
+        self.disturbance = None
+        if disturbance is not None and not disturbance.empty:
+            self.disturbance = Disturbance(disturbance, self.n, _seed(disturbance, seed), dt)
+        self.w = np.zeros((self.n, 2))
+        self.sensors = sensors
+        self.frame_error = np.zeros(self.n) if frame_error is None else frame_error
+        self.p = self.model.position().copy()
+        self._turn_frames()
+
+    def _turn_frames(self) -> None:
+        if self.unicycle:
+            self.sensors.set_angles(self.model.theta + self.frame_error)
+        elif self.frame_error.any():
+            self.sensors.set_angles(self.sensors.angles + self.frame_error)
+            self.frame_error = np.zeros(self.n)  # a fixed frame turns once
+
+    def hold(self, index: int, ux: float, uy: float, t: float) -> None:
+        super().hold(index, ux, uy, t)
+        if self.unicycle:
+            self.model.body[index] = self.model.body_command(ux, uy, index)
+
+    def zero(self, index: int) -> None:
+        super().zero(index)
+        if self.unicycle:
+            self.model.body[index] = 0.0
+
+    def watchdog(self, t: float, cmd_timeout: float) -> np.ndarray:
+        zeroed = super().watchdog(t, cmd_timeout)
+        if self.unicycle and self._silent.any():
+            self.model.body[self._silent] = 0.0
+        return zeroed
+
+    def step(self, dt: float, steps: int = 1) -> None:
+        command = self.model.body if self.unicycle else self.u
+        for _ in range(steps):
+            w = None
+            if self.disturbance is not None:
+                w = self.w = self.disturbance.step()
+            self.model.step(command, dt, w)
+        self.p[:] = self.model.position()
+        if self.unicycle:
+            self._turn_frames()
+
+    def headings(self):
+        return self.model.theta if self.unicycle else None
+
+    def record(self, t: float, ids) -> dict:
+        """The `/plant` record: the model's extra state and the disturbance, per agent."""
+        extra = self.model.extra()
+        agents = {}
+        for i, agent in enumerate(ids):
+            row = {"disturbance": self.w[i].tolist()}
+            if "heading" in extra:
+                row["heading"] = float(extra["heading"][i])
+                row["v"], row["w"] = (float(x) for x in extra["body"][i])
+            if "velocity" in extra:
+                row["velocity"] = extra["velocity"][i].tolist()
+            agents[str(agent)] = row
+        return {"t": t, "model": self.model.name, "agents": agents}
+
+
+class SensingStage:
+    """What each agent's sensor reports at a control tick, with the true vectors beside it."""
+
+    def __init__(self, config, formation, seed: int, sensors, rate_hz: float):
+        self.config = config
+        self.sensors = sensors
+        self.model = SensorModel(config, links=len(sensors._k), seed=seed)
+        self.is_sample = sample_ticks(config.sensor_hz, rate_hz)
+        self.rows = {a: (lo // 2, hi // 2) for a, (lo, hi) in sensors._slices.items()}
+        self.blind_now: set[int] = set()  # agents whose latest measurement lacks a neighbour
+        self.out_of_range = {a: 0 for a in formation.ids}  # control ticks blind, per agent
+        self.samples = 0
+
+    def encode_all(self, tick: int, t: float, p: np.ndarray, agents) -> dict[int, tuple[bytes, bytes]]:
+        """agent -> (sense payload, `"true_rel":{...}` for the recording); nothing between the
+        sensor's samples (the agents keep their last measurement)."""
+        if not self.is_sample(tick):
+            for agent in agents:
+                if agent in self.blind_now:
+                    self.out_of_range[agent] += 1
+            return {}
+        self.samples += 1
+        true = self.sensors.measure(p).reshape(-1, 2)
+        measured, visible = self.model.apply(tick, true)
+        ok = np.abs(measured).max(axis=1, initial=0.0) <= MAX_ABS
+        ok &= np.abs(true).max(axis=1, initial=0.0) <= MAX_ABS
+        out = {}
+        for agent in agents:
+            lo, hi = self.rows[agent]
+            if not ok[lo:hi].all():
+                continue  # a blown-up plant: no message, as in the ideal world
+            neighbours = self.sensors.neighbours[agent]
+            seen = visible[lo:hi]
+            values = measured[lo:hi].tolist()
+            truth = true[lo:hi].tolist()
+            if seen.all():
+                payload = self.sensors.encoders[agent].encode(tick, t, [x for pair in values for x in pair])
+                self.blind_now.discard(agent)
+            else:
+                rel = {nb: values[i] for i, nb in enumerate(neighbours) if seen[i]}
+                unseen = [nb for i, nb in enumerate(neighbours) if not seen[i]]
+                payload = encode_sense(tick, t, rel, unseen)
+                self.blind_now.add(agent)
+                self.out_of_range[agent] += 1
+            note = ",".join('"%d":[%r,%r]' % (nb, truth[i][0], truth[i][1]) for i, nb in enumerate(neighbours))
+            out[agent] = (payload, b'"true_rel":{' + note.encode() + b"}")
+        return out
+
+
+def sensing_verdict(stage: SensingStage, per_agent: dict) -> dict:
+    """The verdict's sensing fields; adds `out_of_range_ticks` to each agent's row."""
+    for agent, ticks in stage.out_of_range.items():
+        per_agent[str(agent)]["out_of_range_ticks"] = ticks
+    blind = sorted(agent for agent, ticks in stage.out_of_range.items() if ticks)
+    return {"out_of_range_ticks": sum(stage.out_of_range.values()), "agents_out_of_range": blind,
+            "sensor_samples": stage.samples, "outliers_applied": stage.model.outliers}
