@@ -21,7 +21,9 @@ def verdict_from_states(formation: Formation, times, positions, tol: float = EDG
       `convergence_time` to the last sample;
     - `final_max_edge_error`: the largest relative edge error at the last sample;
     - `flipped_cliques`: cliques whose orientation at the end is opposite to the target's;
-    - `flips`: how many times any clique changed between right and flipped over the run.
+    - `flips`: how many times any clique changed between right and flipped over the run;
+    - `steady_error`: the median and p95 of the max edge error over the last 25 % of the
+      samples (under sensor noise the error settles at a floor instead of vanishing).
     """
     times = np.asarray(times, dtype=float)
     positions = np.asarray(positions, dtype=float)
@@ -45,7 +47,17 @@ def verdict_from_states(formation: Formation, times, positions, tol: float = EDG
         "duration": float(times[-1] - times[0]),
         "samples": int(len(times)),
         "edge_tol": float(tol),
+        "steady_error": steady_error(errors),
     }
+
+
+def steady_error(max_errors) -> dict:
+    """Median and p95 of the max edge error (T,) over the last quarter of the samples."""
+    errors = np.asarray(max_errors, dtype=float)
+    tail = errors[len(errors) - max(1, len(errors) // 4):]
+    if not np.isfinite(tail).all():
+        return {"median": None, "p95": None}
+    return {"median": float(np.median(tail)), "p95": float(np.percentile(tail, 95))}
 
 
 def _finite_or_none(value) -> float | None:

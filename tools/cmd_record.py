@@ -18,11 +18,11 @@ def register(app: typer.Typer) -> None:
     app.command("plot")(plot)
 
 
-def _read(path: Path):
+def _read(path: Path, agent_messages: bool = False):
     from tools.recording import RecordingError, read_run
 
     try:
-        run = read_run(path)
+        run = read_run(path, agent_messages=agent_messages)
     except RecordingError as error:
         fail(*error.lines)
     if len(run.times) == 0:
@@ -41,21 +41,44 @@ def _warn_if_truncated(run) -> None:
 def analyze(
     recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
     as_json: bool = typer.Option(False, "--json", help="print the verdict as JSON on stdout"),
+    tolerance: float = typer.Option(None, "--tolerance", help="relative edge error that counts as converged (default: 0.01)"),
 ) -> None:
-    """Recompute a run's verdict from its recording (exit 0 converged, 3 not, 1 error)."""
-    from formation.verdict import verdict_from_states
+    """Recompute a run's verdict from its recording (exit 0 converged, 3 not, 1 error).
 
+    With a `sensing:` model it also reports the measurement error actually applied.
+    """
+    from formation.metrics import EDGE_TOL
+    from formation.verdict import verdict_from_states
+    from tools.recording import RecordingError, read_run
+
+    if tolerance is not None and not (0.0 < tolerance < float("inf")):
+        fail(f"--tolerance: must be a relative edge error > 0, got {tolerance}")
     run = _read(recording)
     _warn_if_truncated(run)
-    verdict = verdict_from_states(run.formation, run.times, run.positions)
+    verdict = verdict_from_states(run.formation, run.times, run.positions,
+                                  tol=EDGE_TOL if tolerance is None else tolerance)
     recorded = run.verdict
-    matches = None if recorded is None else all(recorded.get(k) == v for k, v in verdict.items())
+    # a recording older than a verdict field (e.g. steady_error) is compared on the fields it has
+    matches = None if recorded is None else all(recorded.get(k) == v for k, v in verdict.items()
+                                                 if k in recorded)
+    measurement = None
+    if run.config.sensing is not None:
+        from tools.measurement_report import measurement_report
+
+        try:
+            measurement = measurement_report(read_run(recording, agent_messages=True).sense, run.config.sensing)
+        except RecordingError as error:
+            fail(*error.lines)
     if as_json:
         report = {**verdict, "file": str(recording), "run": run.run_id, "truncated": run.truncated,
                   "truncation": run.reason or None, "matches_recorded_verdict": matches}
+        if measurement is not None:
+            report["measurement_error"] = measurement
         print(json.dumps(report))
     else:
         _print_verdict(run, verdict, matches)
+        if measurement is not None:
+            _print_measurement(measurement)
     raise typer.Exit(0 if verdict["converged"] else EXIT_NOT_CONVERGED)
 
 
@@ -77,6 +100,18 @@ def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
         print("no verdict recorded at close" + (" (the recording is incomplete)" if run.truncated else ""))
     else:
         print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one"))
+
+
+def _print_measurement(report: dict) -> None:
+    if not report["measurements"]:
+        print(f"measurement error: no measurements recorded ({report['out_of_range']} out of range)")
+        return
+    mean, std = report["mean"], report["std"]
+    outliers = report.get("outlier_rate")
+    print(f"measurement error over {report['measurements']} measured vectors: mean "
+          f"[{mean[0]:.3g}, {mean[1]:.3g}], std [{std[0]:.3g}, {std[1]:.3g}], rms {report['rms']:.3g}"
+          + ("" if outliers is None else f", outliers {100 * outliers:.2f} %")
+          + f"; {report['out_of_range']} neighbours out of range")
 
 
 def plot(

@@ -69,6 +69,47 @@ def _fault_args(flags: FaultFlags) -> list[str]:
     return args
 
 
+def _with_sensing_flags(config, noise: Optional[float], noise_rel: Optional[float],
+                        range_: Optional[float]):
+    """--noise, --noise-rel, --range over the config's `sensing:` section (docs/realism.md)."""
+    from formation.config import parse_config
+    from formation.errors import ConfigError
+    from formation.realism_config import sensing_from_flags
+
+    try:
+        sensing = sensing_from_flags(config.sensing, noise, noise_rel, range_)
+    except ValueError as error:
+        fail(str(error))
+    if sensing is config.sensing:
+        return config
+    try:  # validated again with the rest (sensor_hz against rate_hz, ...)
+        return parse_config({**config.model_dump(), "sensing": sensing.model_dump()})
+    except ConfigError as error:
+        fail(*error.lines)
+
+
+def _sensing_args(noise, noise_rel, range_, tolerance) -> list[str]:
+    """The sensing flags and --tolerance again, for the bridge that `swarm up` starts."""
+    args = []
+    for flag, value in (("--noise", noise), ("--noise-rel", noise_rel), ("--range", range_),
+                        ("--tolerance", tolerance)):
+        if value is not None:
+            args += [flag, repr(float(value))]
+    return args
+
+
+def _tolerance(value: Optional[float]) -> Optional[float]:
+    if value is not None and not (0.0 < value < float("inf")):
+        fail(f"--tolerance: must be a relative edge error > 0, got {value}")
+    return value
+
+
+NOISE_HELP = "sensor noise: std dev per axis of every measured vector (length units)"
+NOISE_REL_HELP = "sensor noise growing with range: extra std dev per unit of distance"
+RANGE_HELP = "sensor range: neighbours farther than this are not measured"
+TOLERANCE_HELP = "relative edge error that counts as converged (default 0.01)"
+
+
 def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
     """`swarm up --misbehave 3:hang` -> {3: ("--misbehave", "hang")} (chaos tests only)."""
     if not specs:
@@ -166,6 +207,10 @@ def bridge_command(
     jitter_ms: Annotated[Optional[float], typer.Option("--jitter-ms", help="normal jitter (std dev, ms) on the delay")] = None,
     drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
+    noise: Annotated[Optional[float], typer.Option("--noise", help=NOISE_HELP)] = None,
+    noise_rel: Annotated[Optional[float], typer.Option("--noise-rel", help=NOISE_REL_HELP)] = None,
+    range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
+    tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -183,6 +228,7 @@ def bridge_command(
     formation_config = _with_seed(load_config_or_fail(config), seed)
     formation_config = _with_fault_flags(
         formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst))
+    formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
     formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
@@ -194,6 +240,8 @@ def bridge_command(
         lockstep_timeout=lockstep_timeout,
         limits=Limits(duration=_duration(duration, until_converged), until_converged=until_converged),
     )
+    if _tolerance(tolerance) is not None:
+        options.tolerance = tolerance
     try:
         verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config), listen=listen,
                        connect=connect, record=record, options=options)
@@ -268,6 +316,10 @@ def up_command(
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
     misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
     hosts: Annotated[int, typer.Option("--hosts", help="run the agents in this many `swarm host` processes (0: one process per agent)")] = 0,
+    noise: Annotated[Optional[float], typer.Option("--noise", help=NOISE_HELP)] = None,
+    noise_rel: Annotated[Optional[float], typer.Option("--noise-rel", help=NOISE_REL_HELP)] = None,
+    range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
+    tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -281,6 +333,8 @@ def up_command(
     formation_config = _with_seed(load_config_or_fail(config), seed)
     fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
     formation_config = _with_fault_flags(formation_config, fault_flags)
+    formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
+    _tolerance(tolerance)
     _duration(duration, until_converged)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
@@ -288,7 +342,8 @@ def up_command(
         fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
-                        bridge_args=tuple(_fault_args(fault_flags)),
+                        bridge_args=tuple(_fault_args(fault_flags)
+                                          + _sensing_args(noise, noise_rel, range_, tolerance)),
                         agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
     raise typer.Exit(up(config, formation_config, options))
 

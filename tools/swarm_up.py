@@ -230,6 +230,13 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     print(f"{head}; final max edge error {error_text}; flips {verdict.get('flips')}; "
           f"flipped now {verdict.get('flipped_cliques')}; {verdict.get('duration', 0):.2f} s "
           f"({verdict.get('mode')}, stopped by {verdict.get('stopped_by')})", file=file)
+    steady = verdict.get("steady_error") or {}
+    if steady.get("median") is not None:
+        print(f"steady error (last 25 %): median {100 * steady['median']:.3f} %, p95 {100 * steady['p95']:.3f} %"
+              f" (tolerance {100 * verdict.get('edge_tol', 0.01):g} %)", file=file)
+    if verdict.get("out_of_range_ticks"):
+        print(f"out of sensor range: {verdict['out_of_range_ticks']} agent-ticks held still "
+              f"(agents {verdict.get('agents_out_of_range')})", file=file)
     table = verdict.get("per_agent") or {}
     if table:
         print(f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
