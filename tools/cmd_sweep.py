@@ -47,6 +47,10 @@ def sweep(
     until_converged: bool = typer.Option(False, "--until-converged", help="stop each run once converged"),
     run_timeout: Optional[float] = typer.Option(None, "--run-timeout", help="s before a run is killed"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+    set_axes: Optional[list[str]] = typer.Option(None, "--set", help="FIELD=v1,v2: sweep any config field too (repeatable)"),
+    noise: Optional[str] = typer.Option(None, "--noise", help="sensor noise std devs (sensing.noise.sigma)"),
+    plant_tau: Optional[str] = typer.Option(None, "--plant-tau", help="first_order plant time constants, s"),
+    tolerance: Optional[float] = typer.Option(None, "--tolerance", help="relative edge error that counts as converged (0.01)"),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from tools import sweep as sweeps
@@ -71,6 +75,9 @@ def sweep(
         fail(f"--jitter-ms: {jitter_ms:g} must be >= 0")
     if out.exists() and not out.is_dir():
         fail(f"--out: {out} exists and is not a directory")
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        fail(f"--tolerance: {tolerance:g} must be > 0")
+    extras, axis_fields = _extra_axes(base, set_axes or [], noise, plant_tau)
 
     settings = sweeps.Settings(
         config=base.model_dump(mode="json"),
@@ -78,9 +85,10 @@ def sweep(
         lockstep=lockstep,
         jitter_ms=jitter_ms,
         until_converged=until_converged,
+        tolerance=tolerance,
     )
     runner = sweeps.SwarmUpRunner(timeout_s=run_timeout or 3 * duration + 60)
-    job = sweeps.Sweep(out, settings, sweeps.grid(gains, delays, drops), repeats, runner)
+    job = sweeps.Sweep(out, settings, sweeps.grid(gains, delays, drops, extras), repeats, runner)
     try:
         job.prepare()
     except sweeps.UserError as error:
@@ -99,12 +107,39 @@ def sweep(
     except KeyboardInterrupt:
         fail(f"interrupted; finished runs are kept in {out}, run the same command again to resume")
     saturation = "no speed limit" if base.v_max is None else f"v_max = {base.v_max:g}"
-    pictures = sweeps.heatmaps(out, rows, label=f"{base.name} ({saturation}, {'lockstep' if lockstep else 'wall clock'})")
+    label = f"{base.name} ({saturation}, {'lockstep' if lockstep else 'wall clock'})"
+    if not axis_fields:
+        pictures = sweeps.heatmaps(out, rows, label=label)
+    elif len(axis_fields) == 1:
+        from tools.sweep_axes import axis_heatmaps
+
+        pictures = axis_heatmaps(out, rows, axis_fields[0], label=label)
+    else:
+        pictures = []
+        typer.echo("sweep: no heatmap with more than one --set/--noise/--plant-tau axis", err=True)
     typer.echo(f"{out / 'results.json'}\n{out / 'results.csv'}")
     for picture in pictures:
         typer.echo(str(picture))
     if failed:
         fail(f"{len(failed)} run(s) failed (see {out}/runs/*/r*.json); run again to retry them")
+
+
+def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optional[str]):
+    """The `--set` / `--noise` / `--plant-tau` axes: (combinations, their fields)."""
+    from tools import sweep_axes
+
+    try:
+        axes = [sweep_axes.parse_set(spec) for spec in specs]
+        if noise is not None:
+            axes.append(("sensing.noise.sigma", parse_list(noise, "--noise")))
+        if plant_tau is not None:
+            axes.append(("plant.tau", parse_list(plant_tau, "--plant-tau", low_open=True)))
+        extras = sweep_axes.products(axes)
+        if axes:
+            sweep_axes.check_combinations(base.model_dump(mode="json"), extras)
+    except sweep_axes.UserError as error:
+        fail(*error.lines)
+    return extras, [field for field, _ in axes]
 
 
 def _run_with_bar(job, jobs, todo, runner, failed):

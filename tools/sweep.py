@@ -42,6 +42,7 @@ CSV_COLUMNS = [
     "median_convergence_time",
     "median_final_edge_error",
     "mean_flips",
+    "median_steady_error",
 ]
 
 
@@ -50,10 +51,16 @@ class Cell:
     K: float
     delay_ms: float
     drop: float
+    extra: tuple = ()  # ((config field, value), ...) from `--set` (tools/sweep_axes.py)
 
     @property
     def key(self) -> str:
-        return f"K{self.K:g}_delay{self.delay_ms:g}ms_drop{self.drop:g}"
+        return f"K{self.K:g}_delay{self.delay_ms:g}ms_drop{self.drop:g}" + _extra_key(self.extra)
+
+
+def _extra_key(extra: tuple) -> str:
+    return "".join(f"_{field}{value:g}" if isinstance(value, float) else f"_{field}{value}"
+                   for field, value in extra)
 
 
 @dataclass(frozen=True)
@@ -65,6 +72,7 @@ class Settings:
     lockstep: bool
     jitter_ms: float = 0.0
     until_converged: bool = False
+    tolerance: Optional[float] = None  # relative edge error counted as converged; None: 0.01
 
 
 @dataclass(frozen=True)
@@ -94,8 +102,10 @@ class RunOutcome:
 RunFn = Callable[[RunSpec], RunOutcome]
 
 
-def grid(Ks: Iterable[float], delays_ms: Iterable[float], drops: Iterable[float]) -> list[Cell]:
-    return [Cell(float(K), float(d), float(p)) for K in Ks for d in delays_ms for p in drops]
+def grid(Ks: Iterable[float], delays_ms: Iterable[float], drops: Iterable[float],
+         extras: Iterable[tuple] = ((),)) -> list[Cell]:
+    extras = list(extras)
+    return [Cell(float(K), float(d), float(p), e) for K in Ks for d in delays_ms for p in drops for e in extras]
 
 
 class Sweep:
@@ -113,7 +123,7 @@ class Sweep:
             RunSpec(
                 cell=cell,
                 repeat=rep,
-                config_path=self.out / "configs" / f"K{cell.K:g}_r{rep}.yaml",
+                config_path=self.out / "configs" / f"K{cell.K:g}{_extra_key(cell.extra)}_r{rep}.yaml",
                 record_path=self.out / "runs" / cell.key / f"r{rep}.mcap",
                 result_path=self.out / "runs" / cell.key / f"r{rep}.json",
                 settings=self.settings,
@@ -207,6 +217,8 @@ def aggregate(cell: Cell, outcomes: list[RunOutcome]) -> dict:
     times = [v["convergence_time"] for v in converged if v.get("convergence_time") is not None]
     errors = [v["final_max_edge_error"] for v in good if _finite(v.get("final_max_edge_error"))]
     flips = [v.get("flips", 0) for v in good]
+    steady = [v["steady_error"]["median"] for v in good
+              if _finite((v.get("steady_error") or {}).get("median"))]
     return {
         "K": cell.K,
         "delay_ms": cell.delay_ms,
@@ -217,6 +229,8 @@ def aggregate(cell: Cell, outcomes: list[RunOutcome]) -> dict:
         "median_convergence_time": statistics.median(times) if times else None,
         "median_final_edge_error": statistics.median(errors) if errors else None,
         "mean_flips": statistics.fmean(flips) if flips else None,
+        "median_steady_error": statistics.median(steady) if steady else None,
+        **{field: value for field, value in cell.extra},
     }
 
 
@@ -229,10 +243,11 @@ def write_results(out: Path, settings: Settings, repeats: int, rows: list[dict])
     _atomic_write(out / "results.json", json.dumps(summary, indent=2) + "\n")
     tmp = out / "results.csv.tmp"
     with tmp.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS)
+        columns = [key for key in rows[0] if key not in CSV_COLUMNS] if rows else []
+        writer = csv.DictWriter(handle, fieldnames=columns + CSV_COLUMNS)
         writer.writeheader()
         for row in rows:
-            writer.writerow({key: "" if row[key] is None else row[key] for key in CSV_COLUMNS})
+            writer.writerow({key: "" if row[key] is None else row[key] for key in columns + CSV_COLUMNS})
     tmp.replace(out / "results.csv")
 
 
@@ -265,6 +280,10 @@ def write_run_config(spec: RunSpec) -> None:
     initial = dict(data.get("initial") or {})
     initial["seed"] = int(initial.get("seed", 0)) + spec.repeat
     data["initial"] = initial
+    if spec.cell.extra:
+        from tools.sweep_axes import set_fields
+
+        data = set_fields(data, spec.cell.extra)
     spec.config_path.parent.mkdir(parents=True, exist_ok=True)
     _atomic_write(spec.config_path, yaml.safe_dump(data, sort_keys=False))
 
@@ -297,6 +316,8 @@ class SwarmUpRunner:
             args.append("--lockstep")
         if s.until_converged:
             args.append("--until-converged")
+        if s.tolerance is not None:
+            args += ["--tolerance", repr(s.tolerance)]
         return args
 
     def __call__(self, spec: RunSpec) -> RunOutcome:
