@@ -175,3 +175,19 @@ def test_a_drift_field_is_applied_and_recorded(tmp_path):
         records = [json.loads(m.data) for _, _, m in make_reader(handle).iter_messages(topics=["/plant"])]
     walk = np.array(records[-1]["agents"]["1"]["disturbance"]) - drift
     assert 0 < np.linalg.norm(walk) < 1.0
+
+
+@pytest.mark.timeout(300)
+def test_a_sweep_over_noise_runs_each_sigma_and_maps_delay_by_sigma(tmp_path):
+    out = tmp_path / "sweep"
+    result = harness.run_swarm("sweep", TRIANGLE, "--noise", "0,0.05", "--delay-ms", "0", "--drop", "0",
+                               "--lockstep", "--duration", "3", "--jobs", "2", "--out", out,
+                               "--no-progress", "--tolerance", "0.05", timeout=240)
+    assert result.returncode == 0, result.stderr
+    rows = {row["sensing.noise.sigma"]: row for row in json.loads((out / "results.json").read_text())["cells"]}
+    assert set(rows) == {0.0, 0.05} and all(row["errors"] == 0 for row in rows.values())
+    assert rows[0.05]["median_steady_error"] > 2 * rows[0.0]["median_steady_error"]
+    written = yaml.safe_load((out / "configs" / "K20_sensing.noise.sigma0.05_r0.yaml").read_text())
+    assert written["sensing"]["noise"]["sigma"] == 0.05
+    assert (out / "heatmap_K20_drop0_sensing.noise.sigma.png").stat().st_size > 10_000
+    assert (out / "results.csv").read_text().startswith("sensing.noise.sigma,K,")
