@@ -18,8 +18,9 @@ from there the agent ticks at `rate_hz`, commanding zero, until measurements ret
 
 Each tick it takes the newest measurement (older or malformed ones are dropped and
 counted), commands zero while that measurement is older than `stale_after` (or
-before there is one), otherwise applies its law in its own frame, and publishes
-the command; every ~1 s of its clock it publishes its statistics.
+before there is one) or while a parent it needs is out of sensor range (listed in
+the measurement's `unseen`, docs/realism.md), otherwise applies its law in its own
+frame, and publishes the command; every ~1 s of its clock it publishes its statistics.
 """
 
 from __future__ import annotations

@@ -49,6 +49,8 @@ def sweep(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
     set_axes: Optional[list[str]] = typer.Option(None, "--set", help="FIELD=v1,v2: sweep any config field too (repeatable)"),
     noise: Optional[str] = typer.Option(None, "--noise", help="sensor noise std devs (sensing.noise.sigma)"),
+    noise_rel: Optional[str] = typer.Option(None, "--noise-rel", help="range-proportional noise (sensing.noise.rel)"),
+    range_: Optional[str] = typer.Option(None, "--range", help="sensor ranges (sensing.range)"),
     plant_tau: Optional[str] = typer.Option(None, "--plant-tau", help="first_order plant time constants, s"),
     tolerance: Optional[float] = typer.Option(None, "--tolerance", help="relative edge error that counts as converged (0.01)"),
 ) -> None:
@@ -77,7 +79,7 @@ def sweep(
         fail(f"--out: {out} exists and is not a directory")
     if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
         fail(f"--tolerance: {tolerance:g} must be > 0")
-    extras, axis_fields = _extra_axes(base, set_axes or [], noise, plant_tau)
+    extras, axis_fields = _extra_axes(base, set_axes or [], noise, plant_tau, noise_rel, range_)
 
     settings = sweeps.Settings(
         config=base.model_dump(mode="json"),
@@ -124,14 +126,19 @@ def sweep(
         fail(f"{len(failed)} run(s) failed (see {out}/runs/*/r*.json); run again to retry them")
 
 
-def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optional[str]):
-    """The `--set` / `--noise` / `--plant-tau` axes: (combinations, their fields)."""
+def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optional[str],
+                noise_rel: Optional[str] = None, range_: Optional[str] = None):
+    """The `--set`, `--noise`, `--noise-rel`, `--range`, `--plant-tau` axes: (combinations, fields)."""
     from tools import sweep_axes
 
     try:
         axes = [sweep_axes.parse_set(spec) for spec in specs]
         if noise is not None:
             axes.append(("sensing.noise.sigma", parse_list(noise, "--noise")))
+        if noise_rel is not None:
+            axes.append(("sensing.noise.rel", parse_list(noise_rel, "--noise-rel")))
+        if range_ is not None:
+            axes.append(("sensing.range", parse_list(range_, "--range", low_open=True)))
         if plant_tau is not None:
             axes.append(("plant.tau", parse_list(plant_tau, "--plant-tau", low_open=True)))
         extras = sweep_axes.products(axes)

@@ -2,7 +2,7 @@
 
 A field is a dotted path into the config (`sensing.noise.sigma`, `v_max`,
 `plant.k_v`); each value is read as YAML (`0.1`, `null`, `true`, `unicycle`).
-Several axes make their product. `--noise S` is `--set sensing.noise.sigma=S`;
+Several axes make their product. `--noise S` is `--set sensing.noise.sigma=S` (`--noise-rel`, `--range` likewise);
 `--plant-tau T` is `--set plant.tau=T` and makes the plant `first_order` unless
 the config names another model. With exactly one such axis the sweep draws a
 map of delay x that axis per K and drop (`heatmap_K<K>_drop<p>_<field>.png`).
