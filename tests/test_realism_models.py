@@ -164,7 +164,7 @@ def test_double_integrator_with_its_limit_matches_a_fine_step_solution():
         plant.step(u, 0.01)
     for i in range(2):
         u_now = u[i]
-        expected = _fine(f, np.zeros(4), 1.0, steps=20000)
+        expected = _fine(f, np.zeros(4), 1.0, steps=4000)
         assert plant.p[i] == pytest.approx(expected[:2], abs=1e-5)
         assert plant.v[i] == pytest.approx(expected[2:], abs=1e-5)
 
