@@ -49,6 +49,20 @@ def test_steady_error_grows_with_sensor_noise():
 
 
 @pytest.mark.timeout(240)
+def test_quantisation_and_a_slower_sensor_do_what_docs_realism_says(tmp_path):
+    coarse = _config(tmp_path, TRIANGLE, "coarse", sensing={"quantization": 0.05})
+    verdict = _up(coarse, "--duration", "4", "--seed", "1")
+    assert not verdict["converged"] and 0.01 < verdict["steady_error"]["median"] < 0.04
+    slower = _config(tmp_path, TRIANGLE, "slower", sensing={"sensor_hz": 25})
+    verdict = _up(slower, "--duration", "4", "--seed", "1")
+    assert verdict["converged"] and verdict["sensor_samples"] == 100  # every other tick
+    slowest = _config(tmp_path, TRIANGLE, "slowest", sensing={"sensor_hz": 10})
+    verdict = _up(slowest, "--duration", "4", "--seed", "1")
+    assert not verdict["converged"] and verdict["sensor_samples"] == 40
+    assert verdict["final_max_edge_error"] is None or verdict["final_max_edge_error"] > 1.0  # diverged
+
+
+@pytest.mark.timeout(240)
 def test_a_frame_rotation_bias_leaves_the_lockstep_trajectory_unchanged(tmp_path):
     biased = _config(tmp_path, TRIANGLE, "biased",
                      sensing={"bias": {"frame_deg": 40.0, "frame_sigma_deg": 30.0}})
@@ -133,6 +147,7 @@ def test_sensor_draws_are_the_same_in_wall_clock_and_lockstep_and_two_lockstep_r
 @pytest.mark.parametrize("name, v_max, plant", [
     ("unicycle", None, {"model": "unicycle", "l": 0.2, "v_max": 2.0, "w_max": 6.0}),
     ("double", 2.0, {"model": "double_integrator", "k_v": 10.0, "a_max": 5.0}),
+    ("lag", None, {"model": "first_order", "tau": 0.1}),
 ])
 def test_robots_with_dynamics_converge_on_the_paper_formation(tmp_path, name, v_max, plant):
     config = _config(tmp_path, PAPER, name, plant=plant, v_max=v_max)
