@@ -45,8 +45,13 @@ class SingleIntegrator:
 class VelocityLoop:
     """`v' = sat(k (u - v), a_max)`, `p' = v + w`; starts at rest."""
 
-    def __init__(self, positions: np.ndarray, k: float, a_max: float = math.inf,
-                 name: str = "double_integrator"):
+    def __init__(
+        self,
+        positions: np.ndarray,
+        k: float,
+        a_max: float = math.inf,
+        name: str = "double_integrator",
+    ):
         self.name = name
         self.p = np.array(positions, dtype=float, copy=True)
         self.v = np.zeros_like(self.p)
@@ -67,7 +72,7 @@ class VelocityLoop:
             with np.errstate(invalid="ignore", divide="ignore"):
                 direction = np.where(size[:, None] > 0.0, gap / size[:, None], 0.0)
             accel = a_max * direction
-            p += v * t_sat[:, None] + 0.5 * accel * (t_sat ** 2)[:, None]
+            p += v * t_sat[:, None] + 0.5 * accel * (t_sat**2)[:, None]
             v += accel * t_sat[:, None]
         else:
             t_sat = np.zeros(len(p))
@@ -89,8 +94,14 @@ class Unicycle:
 
     name = "unicycle"
 
-    def __init__(self, positions: np.ndarray, headings: np.ndarray, l: float,
-                 v_max: float = math.inf, w_max: float = math.inf):
+    def __init__(
+        self,
+        positions: np.ndarray,
+        headings: np.ndarray,
+        l: float,
+        v_max: float = math.inf,
+        w_max: float = math.inf,
+    ):
         self.theta = np.array(headings, dtype=float, copy=True)
         self.l = float(l)
         self.v_max = float(v_max)
@@ -118,8 +129,12 @@ class Unicycle:
         theta1 = theta0 + w * dt
         turning = np.abs(w * dt) > 1e-12
         safe_w = np.where(turning, w, 1.0)
-        arc_x = np.where(turning, v / safe_w * (np.sin(theta1) - np.sin(theta0)), v * dt * np.cos(theta0))
-        arc_y = np.where(turning, v / safe_w * (np.cos(theta0) - np.cos(theta1)), v * dt * np.sin(theta0))
+        arc_x = np.where(
+            turning, v / safe_w * (np.sin(theta1) - np.sin(theta0)), v * dt * np.cos(theta0)
+        )
+        arc_y = np.where(
+            turning, v / safe_w * (np.cos(theta0) - np.cos(theta1)), v * dt * np.sin(theta0)
+        )
         self.c[:, 0] += arc_x
         self.c[:, 1] += arc_y
         self.theta = theta1
@@ -137,10 +152,16 @@ def make_model(plant, positions: np.ndarray, headings: np.ndarray):
     if plant.model == "first_order":
         return VelocityLoop(positions, k=1.0 / plant.tau, name="first_order")
     if plant.model == "double_integrator":
-        return VelocityLoop(positions, k=plant.k_v, a_max=math.inf if plant.a_max is None else plant.a_max)
-    return Unicycle(positions, headings, l=plant.l,
-                    v_max=math.inf if plant.v_max is None else plant.v_max,
-                    w_max=math.inf if plant.w_max is None else plant.w_max)
+        return VelocityLoop(
+            positions, k=plant.k_v, a_max=math.inf if plant.a_max is None else plant.a_max
+        )
+    return Unicycle(
+        positions,
+        headings,
+        l=plant.l,
+        v_max=math.inf if plant.v_max is None else plant.v_max,
+        w_max=math.inf if plant.w_max is None else plant.w_max,
+    )
 
 
 class Disturbance:
@@ -150,7 +171,9 @@ class Disturbance:
         self.drift = np.asarray(config.drift, dtype=float)
         self.scale = config.random_walk * math.sqrt(dt)
         self.walk = np.zeros((n, 2))
-        self._rng = np.random.default_rng(np.random.SeedSequence([seed & 0xFFFFFFFF, DISTURBANCE_STREAM]))
+        self._rng = np.random.default_rng(
+            np.random.SeedSequence([seed & 0xFFFFFFFF, DISTURBANCE_STREAM])
+        )
 
     def step(self) -> np.ndarray:
         """The disturbance velocity (n, 2) for the next step."""

@@ -52,10 +52,16 @@ class NoiseModel(_Strict):
 
 
 class BiasModel(_Strict):
-    offset: tuple[float, float] = Field(default=(0.0, 0.0), description="constant offset, agent frame")
+    offset: tuple[float, float] = Field(
+        default=(0.0, 0.0), description="constant offset, agent frame"
+    )
     offset_sigma: NonNegative = Field(default=0.0, description="per-link constant offset, std dev")
-    frame_deg: float = Field(default=0.0, allow_inf_nan=False, description="frame rotation error, deg")
-    frame_sigma_deg: NonNegative = Field(default=0.0, description="per-agent frame error, std dev deg")
+    frame_deg: float = Field(
+        default=0.0, allow_inf_nan=False, description="frame rotation error, deg"
+    )
+    frame_sigma_deg: NonNegative = Field(
+        default=0.0, description="per-agent frame error, std dev deg"
+    )
 
     @model_validator(mode="after")
     def _finite_offset(self) -> "BiasModel":
@@ -99,20 +105,33 @@ class PlantConfig(_Strict):
     """The robots' dynamics. Every model takes the agents' velocity commands."""
 
     model: Literal["single_integrator", "first_order", "double_integrator", "unicycle"] = (
-        "single_integrator")
+        "single_integrator"
+    )
     tau: Optional[float] = Field(default=None, description="first_order: velocity time constant, s")
-    k_v: Optional[float] = Field(default=None, description="double_integrator: velocity loop gain, 1/s")
-    a_max: Optional[float] = Field(default=None, description="double_integrator: acceleration limit")
+    k_v: Optional[float] = Field(
+        default=None, description="double_integrator: velocity loop gain, 1/s"
+    )
+    a_max: Optional[float] = Field(
+        default=None, description="double_integrator: acceleration limit"
+    )
     v_max: Optional[float] = Field(default=None, description="unicycle: forward speed limit")
     w_max: Optional[float] = Field(default=None, description="unicycle: turn rate limit, rad/s")
     l: Optional[float] = Field(default=None, description="unicycle: offset of the controlled point")
 
     @model_validator(mode="after")
     def _parameters_of_the_model(self) -> "PlantConfig":
-        needed = {"single_integrator": (), "first_order": ("tau",),
-                  "double_integrator": ("k_v",), "unicycle": ("l",)}[self.model]
-        allowed = {"single_integrator": (), "first_order": ("tau",),
-                   "double_integrator": ("k_v", "a_max"), "unicycle": ("v_max", "w_max", "l")}[self.model]
+        needed = {
+            "single_integrator": (),
+            "first_order": ("tau",),
+            "double_integrator": ("k_v",),
+            "unicycle": ("l",),
+        }[self.model]
+        allowed = {
+            "single_integrator": (),
+            "first_order": ("tau",),
+            "double_integrator": ("k_v", "a_max"),
+            "unicycle": ("v_max", "w_max", "l"),
+        }[self.model]
         for name in ("tau", "k_v", "a_max", "v_max", "w_max", "l"):
             value = getattr(self, name)
             if value is None:
@@ -132,8 +151,12 @@ class PlantConfig(_Strict):
 
 class DisturbanceConfig(_Strict):
     seed: Optional[int] = Field(default=None, description="defaults to the config's seed")
-    drift: tuple[float, float] = Field(default=(0.0, 0.0), description="velocity added to every agent")
-    random_walk: NonNegative = Field(default=0.0, description="per-agent velocity walk, per sqrt(s)")
+    drift: tuple[float, float] = Field(
+        default=(0.0, 0.0), description="velocity added to every agent"
+    )
+    random_walk: NonNegative = Field(
+        default=0.0, description="per-agent velocity walk, per sqrt(s)"
+    )
 
     @model_validator(mode="after")
     def _finite_drift(self) -> "DisturbanceConfig":
@@ -152,16 +175,23 @@ def realism_errors(config) -> list[str]:
     if sensing is None or sensing.sensor_hz is None:
         return []
     if sensing.sensor_hz > config.rate_hz:
-        return [f"sensing.sensor_hz: {sensing.sensor_hz:g} must not exceed rate_hz ({config.rate_hz:g})"]
+        return [
+            f"sensing.sensor_hz: {sensing.sensor_hz:g} must not exceed rate_hz ({config.rate_hz:g})"
+        ]
     if 1.0 / sensing.sensor_hz > config.stale_after:
-        return [f"sensing.sensor_hz: a measurement every {1.0 / sensing.sensor_hz:g} s goes stale "
-                f"before the next (stale_after = {config.stale_after:g} s); raise stale_after"]
+        return [
+            f"sensing.sensor_hz: a measurement every {1.0 / sensing.sensor_hz:g} s goes stale "
+            f"before the next (stale_after = {config.stale_after:g} s); raise stale_after"
+        ]
     return []
 
 
-def sensing_from_flags(base: Optional[SensingConfig], noise: Optional[float] = None,
-                       noise_rel: Optional[float] = None,
-                       range_: Optional[float] = None) -> Optional[SensingConfig]:
+def sensing_from_flags(
+    base: Optional[SensingConfig],
+    noise: Optional[float] = None,
+    noise_rel: Optional[float] = None,
+    range_: Optional[float] = None,
+) -> Optional[SensingConfig]:
     """`base` with `--noise`, `--noise-rel`, `--range` applied; ValueError with one line."""
     for flag, value in (("--noise", noise), ("--noise-rel", noise_rel)):
         if value is not None and not (math.isfinite(value) and value >= 0.0):

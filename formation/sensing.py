@@ -61,13 +61,14 @@ class SensorModel:
         self.seed = seed
         bias = config.bias
         rng = _rng(seed, SENSING_STREAM, BIAS_STREAM, 0)
-        self.offsets = np.asarray(bias.offset, dtype=float) + bias.offset_sigma * rng.standard_normal(
-            (links, 2))
+        self.offsets = np.asarray(
+            bias.offset, dtype=float
+        ) + bias.offset_sigma * rng.standard_normal((links, 2))
         self.range = math.inf if config.range is None else float(config.range)
         self.outliers = 0  # outliers applied so far
 
     def apply(self, tick: int, true_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(links, 2) true vectors in the agents' frames -> (measured (links, 2), visible (links,))."""
+        """True vectors (links, 2) in the agents' frames -> (measured (links, 2), visible)."""
         config = self.config
         distance = np.hypot(true_rel[:, 0], true_rel[:, 1])
         rng = _rng(self.seed, SENSING_STREAM, tick)

@@ -81,7 +81,8 @@ class Status(Wire):
     lateness_hist: tuple[Count, ...] = Field(
         (), max_length=64,
         description="ticks per lateness bucket since the start (edges: runtime.clock.LATENESS_EDGES_US)")
-    blind_ticks: Count = Field(0, description="ticks that held still: a parent was out of sensor range")
+    blind_ticks: Count = Field(
+        0, description="ticks that held still: a parent was out of sensor range")
 
 
 class Tick(Wire):

@@ -15,6 +15,10 @@ Every sense and cmd message passes through one object, `sim_bridge.faults.FaultI
 duplicates mean the same in both time modes. With no faults configured it hands
 everything on at once.
 
+A config's `sensing:`, `plant:` and `disturbance:` sections (docs/realism.md) swap in a
+sensor model and robot dynamics from `sim_bridge.realism`; without them the plant is
+the ideal `Plant` and measurements are exact, as before those sections existed.
+
 Wall-clock mode keeps plant steps on an absolute-deadline schedule; lockstep mode
 runs them back to back, as fast as the agents answer. In wall mode the verdict's
 `control_latency_us` is the wall time from measuring a control tick to taking a
@@ -36,8 +40,8 @@ from formation.verdict import verdict_from_states
 from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until, tick_time
 from runtime.signals import StopFlag
 from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
-from sim_bridge.bus import BridgeBus
 from sim_bridge import realism
+from sim_bridge.bus import BridgeBus
 from sim_bridge.faults import FaultInjector
 from sim_bridge.sensors import Sensors
 
@@ -236,11 +240,12 @@ class Bridge:
         if not self.options.lockstep:
             self._measured_at[tick] = self.clock()
             self._measured_at.pop(tick - LATENCY_TICKS, None)
+        targets = self._sense_targets()
         if self.sensing is None:
-            for agent, payload in self.sensors.encode_all(tick, t, p, self._sense_targets()).items():
+            for agent, payload in self.sensors.encode_all(tick, t, p, targets).items():
                 self._submit_sense(agent, tick, payload, t)
         else:
-            for agent, (payload, note) in self.sensing.encode_all(tick, t, p, self._sense_targets()).items():
+            for agent, (payload, note) in self.sensing.encode_all(tick, t, p, targets).items():
                 self._submit_sense(agent, tick, payload, t, note)
         self._deliver(t)
         if self.options.lockstep:
@@ -309,8 +314,8 @@ class Bridge:
         if not self.injector.submit(agent, "sense", Packet(seq, payload, note=note), t):
             ledger.sense_dropped += 1
             if self.recorder is not None:
-                self.recorder.sense_raw(agent, payload, t, sent_at=t, delivered_at=None, age=None, fault="drop",
-                                        extra=note)
+                self.recorder.sense_raw(agent, payload, t, sent_at=t, delivered_at=None, age=None,
+                                        fault="drop", extra=note)
 
     def _decode_cmd(self, agent: int, payload: bytes, t: float) -> Optional[Packet]:
         ledger = self.ledger[agent]
@@ -383,7 +388,8 @@ class Bridge:
                 ledger.sense_delivered += 1
                 if recorder is not None:
                     recorder.sense_raw(agent, packet.payload, t, sent_at=delivery.sent_at, delivered_at=t,
-                                       age=t - delivery.sent_at, fault=delivery.tag, extra=packet.note)
+                                       age=t - delivery.sent_at, fault=delivery.tag,
+                                       extra=packet.note)
                 continue
             cmd = packet.cmd
             newer = cmd.seq > ledger.held_seq

@@ -102,7 +102,8 @@ class SceneEncoder:
         if headings is not None:
             length = 3.0 * self._label_offset
             tips = p + length * np.stack([np.cos(headings), np.sin(headings)], -1)
-            points = [point + "," + _POINT % (x, y, "0") for point, (x, y) in zip(on_ground, tips.tolist())]
+            points = [point + "," + _POINT % (x, y, "0")
+                      for point, (x, y) in zip(on_ground, tips.tolist())]
             lines.append(_LINES % (",".join(points), _json(HEADING)))
 
         right_side = (clique_areas(self.formation, p) > 0).tolist()

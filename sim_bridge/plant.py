@@ -48,5 +48,5 @@ class Plant:
             self.p += dt * self.u
 
     def headings(self):
-        """Each agent's heading (rad), for models that have one (sim_bridge/dynamics.py)."""
+        """Each agent's heading (rad), for models that have one (sim_bridge/realism.py)."""
         return None

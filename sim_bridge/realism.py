@@ -18,7 +18,9 @@ from sim_bridge.plant import Plant
 
 def needs_plant_topic(config) -> bool:
     """Does a run of this config record `/plant`?"""
-    return not config.plant.is_default or (config.disturbance is not None and not config.disturbance.empty)
+    return not config.plant.is_default or (
+        config.disturbance is not None and not config.disturbance.empty
+    )
 
 
 def build(config, formation, seed: int, sensors, dt: float):
@@ -28,8 +30,11 @@ def build(config, formation, seed: int, sensors, dt: float):
     frame_error = None
     if sensing is not None and sensing.bias.has_frame:
         frame_error = frame_errors(sensing, formation.n, _seed(sensing, seed))
-    stage = None if sensing is None else SensingStage(sensing, formation, _seed(sensing, seed), sensors,
-                                                      config.rate_hz)
+    stage = (
+        None
+        if sensing is None
+        else SensingStage(sensing, formation, _seed(sensing, seed), sensors, config.rate_hz)
+    )
     if needs_plant_topic(config):
         plant = DynamicPlant(config, positions, seed, sensors, frame_error, dt)
     else:
@@ -129,7 +134,9 @@ class SensingStage:
         self.out_of_range = {a: 0 for a in formation.ids}  # control ticks blind, per agent
         self.samples = 0
 
-    def encode_all(self, tick: int, t: float, p: np.ndarray, agents) -> dict[int, tuple[bytes, bytes]]:
+    def encode_all(
+        self, tick: int, t: float, p: np.ndarray, agents
+    ) -> dict[int, tuple[bytes, bytes]]:
         """agent -> (sense payload, `"true_rel":{...}` for the recording); nothing between the
         sensor's samples (the agents keep their last measurement)."""
         if not self.is_sample(tick):
@@ -152,7 +159,9 @@ class SensingStage:
             values = measured[lo:hi].tolist()
             truth = true[lo:hi].tolist()
             if seen.all():
-                payload = self.sensors.encoders[agent].encode(tick, t, [x for pair in values for x in pair])
+                payload = self.sensors.encoders[agent].encode(
+                    tick, t, [x for pair in values for x in pair]
+                )
                 self.blind_now.discard(agent)
             else:
                 rel = {nb: values[i] for i, nb in enumerate(neighbours) if seen[i]}
@@ -160,7 +169,9 @@ class SensingStage:
                 payload = encode_sense(tick, t, rel, unseen)
                 self.blind_now.add(agent)
                 self.out_of_range[agent] += 1
-            note = ",".join('"%d":[%r,%r]' % (nb, truth[i][0], truth[i][1]) for i, nb in enumerate(neighbours))
+            note = ",".join(
+                '"%d":[%r,%r]' % (nb, truth[i][0], truth[i][1]) for i, nb in enumerate(neighbours)
+            )
             out[agent] = (payload, b'"true_rel":{' + note.encode() + b"}")
         return out
 
@@ -170,5 +181,9 @@ def sensing_verdict(stage: SensingStage, per_agent: dict) -> dict:
     for agent, ticks in stage.out_of_range.items():
         per_agent[str(agent)]["out_of_range_ticks"] = ticks
     blind = sorted(agent for agent, ticks in stage.out_of_range.items() if ticks)
-    return {"out_of_range_ticks": sum(stage.out_of_range.values()), "agents_out_of_range": blind,
-            "sensor_samples": stage.samples, "outliers_applied": stage.model.outliers}
+    return {
+        "out_of_range_ticks": sum(stage.out_of_range.values()),
+        "agents_out_of_range": blind,
+        "sensor_samples": stage.samples,
+        "outliers_applied": stage.model.outliers,
+    }

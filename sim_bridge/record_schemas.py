@@ -65,7 +65,7 @@ SENSE_SCHEMA = {
         "unseen": {"type": "array", "items": {"type": "integer"},
                    "description": "neighbours out of sensor range (only with sensing.range)"},
         "true_rel": {"type": "object", "additionalProperties": _VECTOR,
-                     "description": "with a `sensing:` model: the true [dx, dy] in the agent's frame"},
+                     "description": "with a `sensing:` model: the true vectors, agent's frame"},
         **_DELIVERY,
     },
     "required": ["t", "sent_at", "delivered_at", "age", "fault"],
@@ -132,15 +132,15 @@ PLANT_SCHEMA = {
     "type": "object",
     "properties": {
         "t": {"type": "number", "description": "plant time (s)"},
-        "model": {"type": "string", "enum": ["single_integrator", "first_order", "double_integrator",
-                                             "unicycle"]},
+        "model": {"type": "string",
+                  "enum": ["single_integrator", "first_order", "double_integrator", "unicycle"]},
         "agents": {
             "type": "object",
             "patternProperties": {"^[1-9][0-9]*$": {
                 "type": "object",
                 "properties": {
                     "disturbance": {**_VECTOR, "description": "velocity added by the disturbance"},
-                    "velocity": {**_VECTOR, "description": "first_order, double_integrator: velocity"},
+                    "velocity": {**_VECTOR, "description": "lag models: the velocity"},
                     "heading": {"type": "number", "description": "unicycle: heading (rad, world)"},
                     "v": {"type": "number", "description": "unicycle: forward speed held"},
                     "w": {"type": "number", "description": "unicycle: turn rate held (rad/s)"},

@@ -245,7 +245,10 @@ class Recorder:
         """
         if t - self._last_scene_t < self.scene_period * 0.999:
             return False
-        text = self._scene(t, positions) if headings is None else self._scene(t, positions, headings)
+        if headings is None:
+            text = self._scene(t, positions)
+        else:
+            text = self._scene(t, positions, headings)
         if text is None:
             return False
         self._last_scene_t = t

@@ -11,7 +11,11 @@ import pytest
 from formation.config import parse_config
 from formation.errors import ConfigError
 from formation.plant import Disturbance, SingleIntegrator, Unicycle, VelocityLoop
-from formation.realism_config import DisturbanceConfig, SensingConfig, sensing_from_flags
+from formation.realism_config import (
+    DisturbanceConfig,
+    SensingConfig,
+    sensing_from_flags,
+)
 from formation.sensing import SensorModel, frame_errors, sample_ticks
 
 BASE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}
@@ -23,18 +27,33 @@ def _errors(**sections) -> list[str]:
     return caught.value.lines
 
 
-@pytest.mark.parametrize("sections, line", [
-    ({"sensing": {"noise": {"sigma": -0.1}}}, "sensing.noise.sigma: must be a finite number >= 0"),
-    ({"sensing": {"noise": {"rel": float("nan")}}}, "sensing.noise.rel: must be a finite number >= 0"),
-    ({"sensing": {"sensor_hz": 100}}, "sensing.sensor_hz: 100 must not exceed rate_hz (50)"),
-    ({"sensing": {"outliers": {"p": 1.5}}}, "sensing.outliers.p: must be in [0, 1]"),
-    ({"sensing": {"range": 0}}, "sensing: range must be a finite number > 0"),
-    ({"sensing": {"nosie": {}}}, "sensing.nosie: unknown key"),
-    ({"plant": {"model": "unicycle"}}, "plant: unicycle needs l"),
-    ({"plant": {"model": "first_order", "tau": -1}}, "plant: tau must be a finite number > 0"),
-    ({"plant": {"model": "first_order", "tau": 1, "k_v": 2}}, "plant: k_v is not a parameter of first_order"),
-    ({"disturbance": {"random_walk": -1}}, "disturbance.random_walk: must be a finite number >= 0"),
-])
+@pytest.mark.parametrize(
+    "sections, line",
+    [
+        (
+            {"sensing": {"noise": {"sigma": -0.1}}},
+            "sensing.noise.sigma: must be a finite number >= 0",
+        ),
+        (
+            {"sensing": {"noise": {"rel": float("nan")}}},
+            "sensing.noise.rel: must be a finite number >= 0",
+        ),
+        ({"sensing": {"sensor_hz": 100}}, "sensing.sensor_hz: 100 must not exceed rate_hz (50)"),
+        ({"sensing": {"outliers": {"p": 1.5}}}, "sensing.outliers.p: must be in [0, 1]"),
+        ({"sensing": {"range": 0}}, "sensing: range must be a finite number > 0"),
+        ({"sensing": {"nosie": {}}}, "sensing.nosie: unknown key"),
+        ({"plant": {"model": "unicycle"}}, "plant: unicycle needs l"),
+        ({"plant": {"model": "first_order", "tau": -1}}, "plant: tau must be a finite number > 0"),
+        (
+            {"plant": {"model": "first_order", "tau": 1, "k_v": 2}},
+            "plant: k_v is not a parameter of first_order",
+        ),
+        (
+            {"disturbance": {"random_walk": -1}},
+            "disturbance.random_walk: must be a finite number >= 0",
+        ),
+    ],
+)
 def test_bad_realism_values_are_one_line_naming_the_field(sections, line):
     assert _errors(**sections) == [line]
 
@@ -70,8 +89,9 @@ def _model(links: int, seed: int = 3, **config) -> SensorModel:
 def test_noise_bias_and_outliers_have_the_configured_statistics():
     links, ticks = 400, 50
     sigma, p, size = 0.05, 0.04, 3.0
-    model = _model(links, noise={"sigma": sigma}, bias={"offset": [0.1, -0.2]},
-                   outliers={"p": p, "size": size})
+    model = _model(
+        links, noise={"sigma": sigma}, bias={"offset": [0.1, -0.2]}, outliers={"p": p, "size": size}
+    )
     true = np.random.default_rng(0).uniform(-2, 2, (links, 2))
     errors = np.concatenate([model.apply(tick, true)[0] - true for tick in range(ticks)])
     n = len(errors)
@@ -112,7 +132,9 @@ def test_draws_depend_on_seed_and_tick_only():
     b.apply(0, true)  # another history of calls
     assert np.array_equal(a.apply(5, true)[0], b.apply(5, true)[0])
     assert not np.array_equal(a.apply(5, true)[0], a.apply(6, true)[0])
-    assert not np.array_equal(_model(10, seed=2, noise={"sigma": 1.0}).apply(5, true)[0], a.apply(5, true)[0])
+    assert not np.array_equal(
+        _model(10, seed=2, noise={"sigma": 1.0}).apply(5, true)[0], a.apply(5, true)[0]
+    )
     config = SensingConfig.model_validate({"bias": {"frame_deg": 10, "frame_sigma_deg": 1}})
     assert np.array_equal(frame_errors(config, 4, 7), frame_errors(config, 4, 7))
 
@@ -124,6 +146,7 @@ def test_a_slower_sensor_samples_at_its_own_rate():
 
 
 # ---- plants ---------------------------------------------------------------------------------
+
 
 def _fine(f, state, dt, steps=4000):
     """RK4 over dt in `steps` steps of the ODE state' = f(state)."""
@@ -185,16 +208,23 @@ def test_unicycle_arcs_match_a_fine_step_solution_and_the_point_follows_the_comm
     centre = plant.c[0].copy()
     for _ in range(100):
         plant.step(plant.body, 0.01)
-    expected = _fine(lambda x: np.array([v * math.cos(x[2]), v * math.sin(x[2]), w]),
-                     np.array([centre[0], centre[1], 0.0]), 1.0)
+    expected = _fine(
+        lambda x: np.array([v * math.cos(x[2]), v * math.sin(x[2]), w]),
+        np.array([centre[0], centre[1], 0.0]),
+        1.0,
+    )
     assert plant.c[0] == pytest.approx(expected[:2], abs=1e-9)
     assert plant.theta[0] == pytest.approx(expected[2], abs=1e-12)
 
 
 def test_disturbance_drift_adds_and_the_walk_spreads_like_a_random_walk():
     n, dt, steps = 2000, 0.01, 100
-    dist = Disturbance(DisturbanceConfig.model_validate({"drift": [0.5, 0.0], "random_walk": 0.2}),
-                       n, seed=1, dt=dt)
+    dist = Disturbance(
+        DisturbanceConfig.model_validate({"drift": [0.5, 0.0], "random_walk": 0.2}),
+        n,
+        seed=1,
+        dt=dt,
+    )
     plant = SingleIntegrator(np.zeros((n, 2)))
     for _ in range(steps):
         plant.step(np.zeros((n, 2)), dt, dist.step())

@@ -6,11 +6,11 @@ import json
 import math
 from pathlib import Path
 
+import harness
 import numpy as np
 import pytest
 import yaml
 
-import harness
 from tools.recording import read_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,13 +59,16 @@ def test_quantisation_and_a_slower_sensor_do_what_docs_realism_says(tmp_path):
     slowest = _config(tmp_path, TRIANGLE, "slowest", sensing={"sensor_hz": 10})
     verdict = _up(slowest, "--duration", "4", "--seed", "1")
     assert not verdict["converged"] and verdict["sensor_samples"] == 40
-    assert verdict["final_max_edge_error"] is None or verdict["final_max_edge_error"] > 1.0  # diverged
+    assert (
+        verdict["final_max_edge_error"] is None or verdict["final_max_edge_error"] > 1.0
+    )  # diverged
 
 
 @pytest.mark.timeout(240)
 def test_a_frame_rotation_bias_leaves_the_lockstep_trajectory_unchanged(tmp_path):
-    biased = _config(tmp_path, TRIANGLE, "biased",
-                     sensing={"bias": {"frame_deg": 40.0, "frame_sigma_deg": 30.0}})
+    biased = _config(
+        tmp_path, TRIANGLE, "biased", sensing={"bias": {"frame_deg": 40.0, "frame_sigma_deg": 30.0}}
+    )
     plain, turned = tmp_path / "plain.mcap", tmp_path / "turned.mcap"
     _up(TRIANGLE, "--duration", "3", "--seed", "1", record=plain)
     _up(biased, "--duration", "3", "--seed", "1", record=turned)
@@ -104,8 +107,16 @@ def test_agents_out_of_range_hold_still_and_are_counted_and_the_run_ends_cleanly
 @pytest.mark.timeout(240)
 def test_measurement_error_statistics_match_the_configured_sensor(tmp_path):
     sigma, offset, p, size = 0.02, [0.03, -0.01], 0.05, 2.0
-    config = _config(tmp_path, TRIANGLE, "sensor", sensing={
-        "noise": {"sigma": sigma}, "bias": {"offset": offset}, "outliers": {"p": p, "size": size}})
+    config = _config(
+        tmp_path,
+        TRIANGLE,
+        "sensor",
+        sensing={
+            "noise": {"sigma": sigma},
+            "bias": {"offset": offset},
+            "outliers": {"p": p, "size": size},
+        },
+    )
     record = tmp_path / "sensor.mcap"
     _up(config, "--duration", "5", "--seed", "2", "--tolerance", "0.2", record=record)
     result = harness.run_swarm("analyze", record, "--json", "--tolerance", "0.2")
@@ -127,15 +138,19 @@ def test_sensor_draws_are_the_same_in_wall_clock_and_lockstep_and_two_lockstep_r
     one, two, wall = tmp_path / "one.mcap", tmp_path / "two.mcap", tmp_path / "wall.mcap"
     _up(config, "--duration", "2", "--seed", "4", record=one)
     _up(config, "--duration", "2", "--seed", "4", record=two)
-    result = harness.run_swarm("up", config, "--duration", "2", "--seed", "4", "--json", "--record", wall,
-                               timeout=120)
+    result = harness.run_swarm(
+        "up", config, "--duration", "2", "--seed", "4", "--json", "--record", wall, timeout=120
+    )
     assert result.returncode in (0, 3), result.stderr
     a, b, w = (read_run(path, agent_messages=True) for path in (one, two, wall))
     assert np.array_equal(a.positions, b.positions)
 
     def errors(run):
-        return {(r["seq"], nb): np.subtract(r["rel"][nb], r["true_rel"][nb])
-                for r in run.sense[3] for nb in r["rel"]}
+        return {
+            (r["seq"], nb): np.subtract(r["rel"][nb], r["true_rel"][nb])
+            for r in run.sense[3]
+            for nb in r["rel"]
+        }
 
     lock, clock = errors(a), errors(w)
     common = sorted(set(lock) & set(clock))
@@ -144,11 +159,14 @@ def test_sensor_draws_are_the_same_in_wall_clock_and_lockstep_and_two_lockstep_r
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("name, v_max, plant", [
-    ("unicycle", None, {"model": "unicycle", "l": 0.2, "v_max": 2.0, "w_max": 6.0}),
-    ("double", 2.0, {"model": "double_integrator", "k_v": 10.0, "a_max": 5.0}),
-    ("lag", None, {"model": "first_order", "tau": 0.1}),
-])
+@pytest.mark.parametrize(
+    "name, v_max, plant",
+    [
+        ("unicycle", None, {"model": "unicycle", "l": 0.2, "v_max": 2.0, "w_max": 6.0}),
+        ("double", 2.0, {"model": "double_integrator", "k_v": 10.0, "a_max": 5.0}),
+        ("lag", None, {"model": "first_order", "tau": 0.1}),
+    ],
+)
 def test_robots_with_dynamics_converge_on_the_paper_formation(tmp_path, name, v_max, plant):
     config = _config(tmp_path, PAPER, name, plant=plant, v_max=v_max)
     record = tmp_path / f"{name}.mcap"
@@ -166,7 +184,10 @@ def test_robots_with_dynamics_converge_on_the_paper_formation(tmp_path, name, v_
     if name == "unicycle":
         assert all(abs(row["v"]) <= 2.0 and abs(row["w"]) <= 6.0 for row in agents.values())
         with open(record, "rb") as handle:
-            scene = next(json.loads(m.data) for _, _, m in make_reader(handle).iter_messages(topics=["/scene"]))
+            scene = next(
+                json.loads(m.data)
+                for _, _, m in make_reader(handle).iter_messages(topics=["/scene"])
+            )
         colours = [line["color"] for line in scene["entities"][0]["lines"]]
         assert {"r": 1.0, "g": 0.45, "b": 0.0, "a": 1.0} in colours  # the heading lines
     else:
@@ -187,7 +208,9 @@ def test_a_drift_field_is_applied_and_recorded(tmp_path):
     from mcap.reader import make_reader
 
     with open(record, "rb") as handle:
-        records = [json.loads(m.data) for _, _, m in make_reader(handle).iter_messages(topics=["/plant"])]
+        records = [
+            json.loads(m.data) for _, _, m in make_reader(handle).iter_messages(topics=["/plant"])
+        ]
     walk = np.array(records[-1]["agents"]["1"]["disturbance"]) - drift
     assert 0 < np.linalg.norm(walk) < 1.0
 
@@ -195,11 +218,32 @@ def test_a_drift_field_is_applied_and_recorded(tmp_path):
 @pytest.mark.timeout(300)
 def test_a_sweep_over_noise_runs_each_sigma_and_maps_delay_by_sigma(tmp_path):
     out = tmp_path / "sweep"
-    result = harness.run_swarm("sweep", TRIANGLE, "--noise", "0,0.05", "--delay-ms", "0", "--drop", "0",
-                               "--lockstep", "--duration", "3", "--jobs", "2", "--out", out,
-                               "--no-progress", "--tolerance", "0.05", timeout=240)
+    result = harness.run_swarm(
+        "sweep",
+        TRIANGLE,
+        "--noise",
+        "0,0.05",
+        "--delay-ms",
+        "0",
+        "--drop",
+        "0",
+        "--lockstep",
+        "--duration",
+        "3",
+        "--jobs",
+        "2",
+        "--out",
+        out,
+        "--no-progress",
+        "--tolerance",
+        "0.05",
+        timeout=240,
+    )
     assert result.returncode == 0, result.stderr
-    rows = {row["sensing.noise.sigma"]: row for row in json.loads((out / "results.json").read_text())["cells"]}
+    rows = {
+        row["sensing.noise.sigma"]: row
+        for row in json.loads((out / "results.json").read_text())["cells"]
+    }
     assert set(rows) == {0.0, 0.05} and all(row["errors"] == 0 for row in rows.values())
     assert rows[0.05]["median_steady_error"] > 2 * rows[0.0]["median_steady_error"]
     written = yaml.safe_load((out / "configs" / "K20_sensing.noise.sigma0.05_r0.yaml").read_text())

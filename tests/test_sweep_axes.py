@@ -41,4 +41,5 @@ def test_cells_without_extra_axes_keep_their_keys():
     assert grid([20.0], [0.0], [0.1]) == [Cell(20.0, 0.0, 0.1)]
     assert Cell(20.0, 0.0, 0.1).key == "K20_delay0ms_drop0.1"
     assert Cell(20.0, 0.0, 0.1, (("sensing.noise.sigma", 0.05),)).key == (
-        "K20_delay0ms_drop0.1_sensing.noise.sigma0.05")
+        "K20_delay0ms_drop0.1_sensing.noise.sigma0.05"
+    )

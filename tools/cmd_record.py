@@ -41,7 +41,8 @@ def _warn_if_truncated(run) -> None:
 def analyze(
     recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
     as_json: bool = typer.Option(False, "--json", help="print the verdict as JSON on stdout"),
-    tolerance: float = typer.Option(None, "--tolerance", help="relative edge error that counts as converged (default: 0.01)"),
+    tolerance: float = typer.Option(
+        None, "--tolerance", help="relative edge error that counts as converged (default: 0.01)"),
 ) -> None:
     """Recompute a run's verdict from its recording (exit 0 converged, 3 not, 1 error).
 
@@ -66,7 +67,8 @@ def analyze(
         from tools.measurement_report import measurement_report
 
         try:
-            measurement = measurement_report(read_run(recording, agent_messages=True).sense, run.config.sensing)
+            sense = read_run(recording, agent_messages=True).sense
+            measurement = measurement_report(sense, run.config.sensing)
         except RecordingError as error:
             fail(*error.lines)
     if as_json:
@@ -104,12 +106,14 @@ def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
 
 def _print_measurement(report: dict) -> None:
     if not report["measurements"]:
-        print(f"measurement error: no measurements recorded ({report['out_of_range']} out of range)")
+        print(f"measurement error: no measurements recorded "
+              f"({report['out_of_range']} out of range)")
         return
     mean, std = report["mean"], report["std"]
     outliers = report.get("outlier_rate")
     print(f"measurement error over {report['measurements']} measured vectors: mean "
-          f"[{mean[0]:.3g}, {mean[1]:.3g}], std [{std[0]:.3g}, {std[1]:.3g}], rms {report['rms']:.3g}"
+          f"[{mean[0]:.3g}, {mean[1]:.3g}], std [{std[0]:.3g}, {std[1]:.3g}], "
+          f"rms {report['rms']:.3g}"
           + ("" if outliers is None else f", outliers {100 * outliers:.2f} %")
           + f"; {report['out_of_range']} neighbours out of range")
 

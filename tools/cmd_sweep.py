@@ -47,12 +47,14 @@ def sweep(
     until_converged: bool = typer.Option(False, "--until-converged", help="stop each run once converged"),
     run_timeout: Optional[float] = typer.Option(None, "--run-timeout", help="s before a run is killed"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
-    set_axes: Optional[list[str]] = typer.Option(None, "--set", help="FIELD=v1,v2: sweep any config field too (repeatable)"),
-    noise: Optional[str] = typer.Option(None, "--noise", help="sensor noise std devs (sensing.noise.sigma)"),
-    noise_rel: Optional[str] = typer.Option(None, "--noise-rel", help="range-proportional noise (sensing.noise.rel)"),
-    range_: Optional[str] = typer.Option(None, "--range", help="sensor ranges (sensing.range)"),
-    plant_tau: Optional[str] = typer.Option(None, "--plant-tau", help="first_order plant time constants, s"),
-    tolerance: Optional[float] = typer.Option(None, "--tolerance", help="relative edge error that counts as converged (0.01)"),
+    set_axes: Optional[list[str]] = typer.Option(
+        None, "--set", help="FIELD=v1,v2: sweep any config field too (repeatable)"),
+    noise: Optional[str] = typer.Option(None, "--noise", help="sensor noise std devs"),
+    noise_rel: Optional[str] = typer.Option(None, "--noise-rel", help="range-proportional noise"),
+    range_: Optional[str] = typer.Option(None, "--range", help="sensor ranges"),
+    plant_tau: Optional[str] = typer.Option(None, "--plant-tau", help="first_order taus, s"),
+    tolerance: Optional[float] = typer.Option(
+        None, "--tolerance", help="relative edge error that counts as converged (0.01)"),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from tools import sweep as sweeps
@@ -128,7 +130,9 @@ def sweep(
 
 def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optional[str],
                 noise_rel: Optional[str] = None, range_: Optional[str] = None):
-    """The `--set`, `--noise`, `--noise-rel`, `--range`, `--plant-tau` axes: (combinations, fields)."""
+    """The `--set`, `--noise`, `--noise-rel`, `--range`, `--plant-tau` axes.
+
+    Returns (every combination, the axes' fields)."""
     from tools import sweep_axes
 
     try:

@@ -46,12 +46,16 @@ def measurement_report(sense: dict[int, list[dict]], sensing) -> dict:
         centre = np.median(errors, axis=0)
         outlier = np.hypot(*(errors - centre).T) > 0.5 * sensing.outliers.size
     inliers = errors[~outlier] if (~outlier).any() else errors
-    report.update({
-        "mean": inliers.mean(axis=0).tolist(),
-        "std": inliers.std(axis=0, ddof=1).tolist() if len(inliers) > 1 else [0.0, 0.0],
-        "rms": float(np.sqrt((inliers ** 2).sum(axis=1).mean())),
-        "max_norm": float(np.hypot(*errors.T).max()),
-        "outlier_rate": float(outlier.mean()) if sensing is not None and sensing.outliers.p > 0 else None,
-        "mean_range": float(distances.mean()),
-    })
+    report.update(
+        {
+            "mean": inliers.mean(axis=0).tolist(),
+            "std": inliers.std(axis=0, ddof=1).tolist() if len(inliers) > 1 else [0.0, 0.0],
+            "rms": float(np.sqrt((inliers**2).sum(axis=1).mean())),
+            "max_norm": float(np.hypot(*errors.T).max()),
+            "outlier_rate": float(outlier.mean())
+            if sensing is not None and sensing.outliers.p > 0
+            else None,
+            "mean_range": float(distances.mean()),
+        }
+    )
     return report

@@ -232,8 +232,9 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
           f"({verdict.get('mode')}, stopped by {verdict.get('stopped_by')})", file=file)
     steady = verdict.get("steady_error") or {}
     if steady.get("median") is not None:
-        print(f"steady error (last 25 %): median {100 * steady['median']:.3f} %, p95 {100 * steady['p95']:.3f} %"
-              f" (tolerance {100 * verdict.get('edge_tol', 0.01):g} %)", file=file)
+        print(f"steady error (last 25 %): median {100 * steady['median']:.3f} %, "
+              f"p95 {100 * steady['p95']:.3f} % "
+              f"(tolerance {100 * verdict.get('edge_tol', 0.01):g} %)", file=file)
     if verdict.get("out_of_range_ticks"):
         print(f"out of sensor range: {verdict['out_of_range_ticks']} agent-ticks held still "
               f"(agents {verdict.get('agents_out_of_range')})", file=file)

@@ -105,7 +105,8 @@ RunFn = Callable[[RunSpec], RunOutcome]
 def grid(Ks: Iterable[float], delays_ms: Iterable[float], drops: Iterable[float],
          extras: Iterable[tuple] = ((),)) -> list[Cell]:
     extras = list(extras)
-    return [Cell(float(K), float(d), float(p), e) for K in Ks for d in delays_ms for p in drops for e in extras]
+    return [Cell(float(K), float(d), float(p), e)
+            for K in Ks for d in delays_ms for p in drops for e in extras]
 
 
 class Sweep:
@@ -123,7 +124,8 @@ class Sweep:
             RunSpec(
                 cell=cell,
                 repeat=rep,
-                config_path=self.out / "configs" / f"K{cell.K:g}{_extra_key(cell.extra)}_r{rep}.yaml",
+                config_path=self.out / "configs"
+                / f"K{cell.K:g}{_extra_key(cell.extra)}_r{rep}.yaml",
                 record_path=self.out / "runs" / cell.key / f"r{rep}.mcap",
                 result_path=self.out / "runs" / cell.key / f"r{rep}.json",
                 settings=self.settings,
@@ -247,7 +249,8 @@ def write_results(out: Path, settings: Settings, repeats: int, rows: list[dict])
         writer = csv.DictWriter(handle, fieldnames=columns + CSV_COLUMNS)
         writer.writeheader()
         for row in rows:
-            writer.writerow({key: "" if row[key] is None else row[key] for key in columns + CSV_COLUMNS})
+            writer.writerow({key: "" if row[key] is None else row[key]
+                             for key in columns + CSV_COLUMNS})
     tmp.replace(out / "results.csv")
 
 

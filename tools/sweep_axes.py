@@ -2,10 +2,11 @@
 
 A field is a dotted path into the config (`sensing.noise.sigma`, `v_max`,
 `plant.k_v`); each value is read as YAML (`0.1`, `null`, `true`, `unicycle`).
-Several axes make their product. `--noise S` is `--set sensing.noise.sigma=S` (`--noise-rel`, `--range` likewise);
-`--plant-tau T` is `--set plant.tau=T` and makes the plant `first_order` unless
-the config names another model. With exactly one such axis the sweep draws a
-map of delay x that axis per K and drop (`heatmap_K<K>_drop<p>_<field>.png`).
+Several axes make their product. `--noise S` is `--set sensing.noise.sigma=S`
+(`--noise-rel`, `--range` likewise); `--plant-tau T` is `--set plant.tau=T` and makes
+the plant `first_order` unless the config names another model. With exactly one such
+axis the sweep draws a map of delay x that axis per K and drop
+(`heatmap_K<K>_drop<p>_<field>.png`).
 """
 
 from __future__ import annotations
@@ -18,13 +19,15 @@ from tools.errors import UserError
 
 
 def parse_set(spec: str) -> tuple[str, list]:
-    """`sensing.noise.sigma=0,0.01` -> ("sensing.noise.sigma", [0, 0.01]); UserError if malformed."""
+    """`sensing.noise.sigma=0,0.01` -> ("sensing.noise.sigma", [0, 0.01]), or UserError."""
     import yaml
 
     field, sep, values = spec.partition("=")
     field = field.strip()
     if not sep or not field or not values.strip():
-        raise UserError(f"--set: {spec!r} must be FIELD=v1,v2,... (e.g. sensing.noise.sigma=0,0.01)")
+        raise UserError(
+            f"--set: {spec!r} must be FIELD=v1,v2,... (e.g. sensing.noise.sigma=0,0.01)"
+        )
     if not all(part.isidentifier() for part in field.split(".")):
         raise UserError(f"--set: {field!r} is not a dotted config field (e.g. plant.tau)")
     parsed = []
@@ -48,7 +51,9 @@ def products(axes: list[tuple[str, list]]) -> list[tuple]:
     fields = [field for field, _ in axes]
     if len(set(fields)) != len(fields):
         raise UserError(f"--set: a field is given twice ({', '.join(fields)})")
-    return [tuple(zip(fields, combo)) for combo in itertools.product(*(values for _, values in axes))]
+    return [
+        tuple(zip(fields, combo)) for combo in itertools.product(*(values for _, values in axes))
+    ]
 
 
 def set_fields(data: dict, extra: tuple) -> dict:
@@ -109,17 +114,41 @@ def axis_heatmaps(out: Path, rows: list[dict], field: str, label: str = "") -> l
             return data
 
         panels = (
-            ("success_rate", "success rate", "RdYlGn", dict(vmin=0.0, vmax=1.0), lambda v: f"{v:.0%}"),
-            ("median_steady_error", "median steady error (relative)", "magma_r", {}, lambda v: f"{v:.2g}"),
-            ("median_convergence_time", "median convergence time (s)", "viridis_r", {}, lambda v: f"{v:.3g}"),
+            (
+                "success_rate",
+                "success rate",
+                "RdYlGn",
+                dict(vmin=0.0, vmax=1.0),
+                lambda v: f"{v:.0%}",
+            ),
+            (
+                "median_steady_error",
+                "median steady error (relative)",
+                "magma_r",
+                {},
+                lambda v: f"{v:.2g}",
+            ),
+            (
+                "median_convergence_time",
+                "median convergence time (s)",
+                "viridis_r",
+                {},
+                lambda v: f"{v:.3g}",
+            ),
         )
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
         runs = max((row["runs"] + row["errors"] for row in mine), default=0)
-        fig.suptitle(f"{label + ': ' if label else ''}K = {K:g}, drop = {drop:g}, {runs} run(s) per cell")
+        fig.suptitle(
+            f"{label + ': ' if label else ''}K = {K:g}, drop = {drop:g}, {runs} run(s) per cell"
+        )
         for ax, (key, title, cmap, scale, fmt) in zip(axes, panels):
             data = grid_of(key)
-            image = ax.imshow(np.ma.masked_invalid(data), cmap=cmap, origin="lower", aspect="auto", **scale)
-            ax.set_xticks(range(len(values)), [f"{v:g}" if isinstance(v, float) else str(v) for v in values])
+            image = ax.imshow(
+                np.ma.masked_invalid(data), cmap=cmap, origin="lower", aspect="auto", **scale
+            )
+            ax.set_xticks(
+                range(len(values)), [f"{v:g}" if isinstance(v, float) else str(v) for v in values]
+            )
             ax.set_yticks(range(len(delays)), [f"{d:g}" for d in delays])
             ax.set_xlabel(field)
             ax.set_ylabel("one-way delay per message (ms)")
