@@ -190,8 +190,36 @@ def test_robots_with_dynamics_converge_on_the_paper_formation(tmp_path, name, v_
             )
         colours = [line["color"] for line in scene["entities"][0]["lines"]]
         assert {"r": 1.0, "g": 0.45, "b": 0.0, "a": 1.0} in colours  # the heading lines
+        _measures_in_its_turning_body_frame(record)
     else:
         assert all(len(row["velocity"]) == 2 for row in agents.values())
+
+
+def _measures_in_its_turning_body_frame(record: Path) -> None:
+    """Agent 2's measurement of agent 1 is p1 - p2 turned by minus agent 2's heading then."""
+    from mcap.reader import make_reader
+
+    run = read_run(record, agent_messages=True)
+    with open(record, "rb") as handle:
+        reader = make_reader(handle)
+        headings = {
+            round(json.loads(m.data)["t"], 9): json.loads(m.data)["agents"]["2"]["heading"]
+            for _, _, m in reader.iter_messages(topics=["/plant"])
+        }
+    rows = {round(t, 9): i for i, t in enumerate(run.times)}
+    checked, turned = 0, []
+    for sense in run.sense[2]:
+        t = round(sense["t"], 9)
+        if t not in rows or t not in headings:
+            continue
+        theta = headings[t]
+        world = run.positions[rows[t], 0] - run.positions[rows[t], 1]
+        c, s = math.cos(theta), math.sin(theta)
+        body = (c * world[0] + s * world[1], -s * world[0] + c * world[1])
+        assert np.allclose(sense["rel"]["1"], body, atol=1e-9)
+        checked += 1
+        turned.append(theta)
+    assert checked > 100 and max(turned) - min(turned) > 0.1  # and the frame did turn
 
 
 @pytest.mark.timeout(240)
