@@ -14,7 +14,7 @@ agent ticks at that rate, each tick right after its measurement. When none comes
 a tick would only repeat the command the bridge already holds until the held
 measurement goes stale. So the first deadline comes half a period after that, and
 from there the agent ticks at `rate_hz`, commanding zero, until measurements return
-(README, "When a wall-clock agent ticks").
+(docs/running.md, "When a wall-clock agent ticks").
 
 Each tick it takes the newest measurement (older or malformed ones are dropped and
 counted), commands zero while that measurement is older than `stale_after` (or

@@ -116,7 +116,7 @@ def main(config: FormationConfig, ids: list[int], *, run: str, connect: Optional
         try:
             for agent_id in ids:
                 # wall clock: a host answers a burst of measurements at once, and zenoh
-                # batching those commands cost a third of express puts (README, performance)
+                # batching those commands costs much less CPU than express puts (docs/performance.md)
                 bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep, express=lockstep)
                 agents.append(Agent(formation, agent_id, bus, lockstep=lockstep, start=None))
             if lockstep:

@@ -1,6 +1,6 @@
 """The formation config: one YAML file a user writes, validated by pydantic.
 
-Field names are a contract (see README "Config reference"). Every model forbids
+Field names are a contract (docs/config.md). Every model forbids
 unknown keys so that a typo is an error, not a silently ignored setting.
 Graph-level checks (Henneberg order, adjacency, ids) live in `formation.graph`;
 `load_config` runs both and raises one `ConfigError` listing every problem.

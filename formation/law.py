@@ -76,7 +76,7 @@ def triangle_potential(p_i, p_j, p_k, d_ij, d_jk, d_ki, area, K):
 
 
 FROM_CONFIG = object()  # sentinel: take v_max from the config (None means "no saturation")
-# From this many agents `LayeredLaw.batch` compiles its kernel (README, "Offline simulation").
+# From this many agents `LayeredLaw.batch` compiles its kernel (docs/paper.md, "The law kernel").
 COMPILED_FROM_AGENTS = 100
 
 

@@ -1,4 +1,4 @@
-"""The run's MCAP recording (README "Recordings"; topics in `record_schemas`).
+"""The run's MCAP recording (docs/recordings.md; topics in `record_schemas`).
 
     rec = Recorder(path, run_info, formation)
     rec.state(t, positions); rec.sense(agent, record, t); rec.cmd(agent, record, t)

@@ -161,20 +161,17 @@ def test_bad_router_arguments_are_one_error_line_and_exit_1(args, message):
     assert "Traceback" not in result.stderr
 
 
-# --- the README's bring-your-own-config examples, run as written -------------------------
+# --- docs/deploy.md's bring-your-own-config examples, run as written ----------------------
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+DEPLOY_DOC = Path(__file__).resolve().parents[1] / "docs" / "deploy.md"
 
 
-def readme_json5(name: str) -> str:
-    """The ```json5 block of the README's deploy section whose first line names `name`."""
-    text = README.read_text()
-    section = text[text.index("<!-- section: deploy -->"):]
-    section = section[: section.index("\n## ")] if "\n## " in section else section
-    for block in re.findall(r"```json5\n(.*?)```", section, flags=re.S):
+def doc_json5(name: str) -> str:
+    """The ```json5 block of docs/deploy.md whose first line names `name`."""
+    for block in re.findall(r"```json5\n(.*?)```", DEPLOY_DOC.read_text(), flags=re.S):
         if block.startswith(f"// {name}"):
             return block
-    raise AssertionError(f"no json5 block for {name} in the README's deploy section")
+    raise AssertionError(f"no json5 block for {name} in docs/deploy.md")
 
 
 def make_certificates(directory: Path) -> Path:
@@ -208,8 +205,8 @@ def client_from_file(path: Path, endpoint: str) -> zenoh.Session:
 def test_the_readme_tls_router_and_client_files_work_and_a_client_without_the_ca_is_refused(tmp_path):
     certs = make_certificates(tmp_path)
     router_file, client_file = tmp_path / "router-tls.json5", tmp_path / "client-tls.json5"
-    router_file.write_text(readme_json5("router-tls.json5").replace('"certs/', f'"{certs}/'))
-    client_file.write_text(readme_json5("client-tls.json5").replace('"certs/', f'"{certs}/'))
+    router_file.write_text(doc_json5("router-tls.json5").replace('"certs/', f'"{certs}/'))
+    client_file.write_text(doc_json5("client-tls.json5").replace('"certs/', f'"{certs}/'))
     # The file's endpoint is overridden to a free loopback port, as `--listen` always does.
     _, endpoint = start_router("--zenoh-config", str(router_file), "--listen", "tls/127.0.0.1:0")
     assert endpoint.startswith("tls/127.0.0.1:")
@@ -228,7 +225,7 @@ def test_the_readme_tls_router_and_client_files_work_and_a_client_without_the_ca
 @pytest.mark.timeout(60)
 def test_the_readme_acl_router_passes_the_swarm_keys_and_drops_the_rest(tmp_path):
     router_file = tmp_path / "router-acl.json5"
-    router_file.write_text(readme_json5("router-acl.json5"))
+    router_file.write_text(doc_json5("router-acl.json5"))
     _, endpoint = start_router("--zenoh-config", str(router_file), "--listen", "tcp/127.0.0.1:0")
     received: list[str] = []
     subscriber, publisher = client(endpoint), client(endpoint)

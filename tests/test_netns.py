@@ -128,7 +128,7 @@ PAPER = ROOT / "configs" / "paper-fig1.yaml"
 # The paper's formation (graph, d, K, kappa, initial box) with a speed limit. Without one,
 # the quartic terms make far-away agents so fast that a 50 Hz loop with a few ms of network
 # latency overshoots: across router hops about half of the unsaturated runs diverge in the
-# first 0.2 s (measured; see the deploy notes in README). Saturation keeps the direction of
+# first 0.2 s (measured). Saturation keeps the direction of
 # every command and so the equilibria.
 DEPLOYED_V_MAX = 2.0
 

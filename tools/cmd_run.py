@@ -1,4 +1,4 @@
-"""`swarm bridge`, `swarm agent`, `swarm up`: the networked runtime (README "Running the swarm").
+"""`swarm bridge`, `swarm agent`, `swarm up`: the networked runtime (docs/running.md).
 
 Heavy imports (zenoh, numpy-heavy modules) stay inside the commands so that
 starting a `swarm agent` process stays cheap.
@@ -224,7 +224,7 @@ def agent_command(
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
     In wall-clock mode it ticks on each new measurement, and at rate_hz when they stop
-    (README, "When a wall-clock agent ticks"); it keeps running, and reconnecting, until stopped.
+    (docs/running.md, "When a wall-clock agent ticks"); it keeps running, and reconnecting, until stopped.
     Exit status: 0 when stopped by a signal, 1 on error.
     """
     from formation.errors import ConfigError

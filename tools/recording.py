@@ -1,4 +1,4 @@
-"""Reading a run's MCAP recording back, robustly (README "Recordings").
+"""Reading a run's MCAP recording back, robustly (docs/recordings.md).
 
 `read_run(path)` walks the file from the start, record by record, so it needs
 neither the summary section nor the footer: a recording cut short by a crash is
