@@ -1,7 +1,7 @@
 """What an agent needs from the network, as a small interface.
 
 `ZenohAgentBus` is the real one; `agent.testing.FakeAgentBus` stands in for it in
-unit tests (DESIGN section 4, after dora's testing.py). Several agents of one
+unit tests (docs/design.md, "Testing seams"). Several agents of one
 process (`swarm host`) share one zenoh session, each with its own bus.
 """
 

@@ -1,7 +1,7 @@
 """One agent's law in its own frame, in plain floats.
 
-The same formulas as `formation.law` (DESIGN section 2); for a single agent,
-scalar arithmetic is about ten times faster than numpy on 2-vectors. The unit
+The same formulas as `formation.law` (docs/design.md, "The law"); for a single agent,
+scalar arithmetic is much faster than numpy on 2-vectors. The unit
 tests check it against `formation.law` on random inputs.
 """
 

@@ -1,5 +1,5 @@
 """A fake bus behind the same interface as `ZenohAgentBus`, for unit tests of the
-agent logic without processes or a network (DESIGN section 4, after dora's testing.py).
+agent logic without processes or a network (docs/design.md, "Testing seams").
 
     bus = FakeAgentBus()
     agent = Agent(formation, 3, bus)

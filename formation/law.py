@@ -1,4 +1,4 @@
-"""The layered gradient law of DESIGN section 2.
+"""The layered gradient law (docs/design.md, "The law").
 
 Each agent descends only its own potential, written with what it measures
 itself: `r_i = p_i - p_k`, `r_j = p_j - p_k` in its own (rotated) frame.

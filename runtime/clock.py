@@ -1,4 +1,4 @@
-"""Time for the processes (DESIGN section 3, "Time").
+"""Time for the processes (docs/design.md, "Time").
 
 Wall-clock mode: `FixedRateSchedule` keeps absolute deadlines `start + k * period`.
 A tick that starts late is measured (lateness, late ticks); deadlines that passed

@@ -1,5 +1,5 @@
 """Key expressions of one run: everything lives under `swarm/<run>/`, so two runs on
-one network never mix (DESIGN section 3).
+one network never mix (docs/design.md, "Contracts").
 
     keys = Keys("paper-fig1-3fa2c1")
     keys.sense(3)    -> "swarm/paper-fig1-3fa2c1/agent/3/sense"   bridge -> agent

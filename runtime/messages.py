@@ -1,12 +1,12 @@
-"""Wire messages: versioned JSON, validated by pydantic (DESIGN section 3).
+"""Wire messages: versioned JSON, validated by pydantic (docs/design.md, "Contracts").
 
     sense   bridge -> agent  {v, seq, t, rel: {"<neighbour id>": [dx, dy]}}   agent's own frame
     cmd     agent -> bridge  {v, seq, t, u: [ux, uy], sense_seq}               agent's own frame
     status  agent -> any     {v, id, t, ticks, overruns, max_lateness_us, stale_ticks, malformed, ...}
     tick    bridge -> agents {v, tick, t}                                      lockstep clock
 
-Decoding goes straight from bytes through pydantic-core (`model_validate_json`,
-about 2 us for a sense); anything malformed, non-finite, out of range or of another
+Decoding goes straight from bytes through pydantic-core (`model_validate_json`);
+anything malformed, non-finite, out of range or of another
 version raises `DecodeError`, which callers count and drop: a process never dies
 of someone else's message. Encoding formats the few fields by hand (a float's
 `repr` round-trips exactly, which lockstep runs rely on for bit-identical
