@@ -11,17 +11,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from formation.errors import ConfigError
 from formation.faults_config import FaultsConfig, error_line, fault_agent_errors
+from formation.strict_model import Strict
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class InitialConfig(Strict):
@@ -31,11 +28,16 @@ class InitialConfig(Strict):
     every side.
     """
 
-    positions: Optional[dict[int, Point]] = None
-    box: Optional[tuple[Finite, Finite, Finite, Finite]] = Field(
-        default=None, description="x_min, y_min, x_max, y_max"
+    positions: Optional[dict[int, Point]] = Field(
+        default=None, description="explicit start: map of agent id to `[x, y]`"
     )
-    seed: int = 0
+    box: Optional[tuple[Finite, Finite, Finite, Finite]] = Field(
+        default=None,
+        description="`[x_min, y_min, x_max, y_max]` for uniformly random starts",
+    )
+    seed: int = Field(
+        default=0, description="seed of the random starts (`swarm simulate --seed` overrides it)"
+    )
 
     @model_validator(mode="after")
     def _one_kind(self) -> "InitialConfig":
@@ -56,9 +58,16 @@ class TransportConfig(Strict):
     multicast scouting stays off.
     """
 
-    mode: Literal["peer", "client"] = "client"
-    listen: list[str] = Field(default_factory=list)
-    connect: list[str] = Field(default_factory=list)
+    mode: Literal["peer", "client"] = Field(
+        default="client", description="zenoh mode of the processes"
+    )
+    listen: list[str] = Field(
+        default_factory=list,
+        description="zenoh endpoints the bridge listens on (default: a free loopback port)",
+    )
+    connect: list[str] = Field(
+        default_factory=list, description="zenoh endpoints to connect to, such as a router"
+    )
     config_file: Optional[str] = Field(
         default=None, description="a zenoh JSON5 config file applied before these settings"
     )
@@ -69,24 +78,87 @@ class TransportConfig(Strict):
 
 
 class FormationConfig(Strict):
-    name: str = Field(min_length=1)
-    d: float = Field(gt=0, allow_inf_nan=False, description="desired edge length")
-    K: float = Field(gt=0, allow_inf_nan=False, description="signed-area gain")
-    kappa: float = Field(default=1.0, gt=0, allow_inf_nan=False, description="gradient gain")
-    v_max: Optional[float] = Field(default=None, gt=0, allow_inf_nan=False, description="speed saturation; null for none")
-    triangles: list[tuple[int, int, int]] = Field(min_length=1)
-    extra_edges: list[tuple[int, int]] = Field(default_factory=list)
-    target: Optional[dict[int, Point]] = None
-    initial: InitialConfig = Field(default_factory=InitialConfig)
+    """A formation: its graph and target shape, the law's gains, the runtime's settings."""
+
+    name: str = Field(
+        min_length=1, description="a non-empty label, used in outputs, run ids and file names"
+    )
+    d: float = Field(
+        gt=0,
+        allow_inf_nan=False,
+        description="desired edge length. With no `target`, every triangle is equilateral "
+        "with side `d`; with a `target`, `d` only sets the scale of tolerances and of the "
+        "default initial box",
+    )
+    K: float = Field(
+        gt=0,
+        allow_inf_nan=False,
+        description="signed-area gain (the paper uses 20; Theorem 2 needs K > 2√3 − 2 to "
+        "rule out the stable wrong equilibrium, K > 3/2 for a unique one; `swarm certify` "
+        "checks any shape)",
+    )
+    kappa: float = Field(
+        default=1.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="gradient gain κ; scales every velocity, does not move equilibria",
+    )
+    v_max: Optional[float] = Field(
+        default=None,
+        gt=0,
+        allow_inf_nan=False,
+        description="speed limit per agent; null means none. Saturation keeps the "
+        "direction, so the equilibria stay",
+    )
+    triangles: list[tuple[int, int, int]] = Field(
+        min_length=1,
+        description="the Henneberg sequence, a list of `[i, j, k]`. The first is the root: "
+        "`i` leads (never moves), `j` keeps distance to `i`, `k` closes the triangle. In "
+        "every later entry `k` is new and `i`, `j` are placed and adjacent. Each "
+        "triangle's desired signed area is positive: counter-clockwise as written",
+    )
+    extra_edges: list[tuple[int, int]] = Field(
+        default_factory=list,
+        description="edges of the graph the control does not use, such as the paper's "
+        "`(8, 9)`; they are measured (edge errors, cliques) but no agent steers by them",
+    )
+    target: Optional[dict[int, Point]] = Field(
+        default=None,
+        description="map of agent id to `[x, y]`. When given, each edge's length and each "
+        "triangle's signed area come from it, so any triangulated shape works",
+    )
+    initial: InitialConfig = Field(
+        default_factory=InitialConfig, description="where the agents start"
+    )
 
     # Runtime settings, used by the networked processes.
-    rate_hz: float = Field(default=50.0, gt=0, le=10_000, description="agent control rate")
-    plant_hz: float = Field(default=200.0, gt=0, le=100_000, description="bridge integration rate")
-    cmd_timeout: float = Field(default=0.5, gt=0, allow_inf_nan=False, description="s of silence before the bridge zeroes a command")
-    stale_after: float = Field(default=0.2, gt=0, allow_inf_nan=False, description="s after which an agent treats its measurement as stale")
+    rate_hz: float = Field(
+        default=50.0, gt=0, le=10_000, description="agent control rate (networked runtime)"
+    )
+    plant_hz: float = Field(
+        default=200.0, gt=0, le=100_000, description="the bridge's integration rate"
+    )
+    cmd_timeout: float = Field(
+        default=0.5,
+        gt=0,
+        allow_inf_nan=False,
+        description="seconds without a command before the bridge zeroes an agent's velocity",
+    )
+    stale_after: float = Field(
+        default=0.2,
+        gt=0,
+        allow_inf_nan=False,
+        description="seconds after which an agent treats its measurement as stale",
+    )
     seed: int = Field(default=0, description="seeds frame rotations and fault injection")
-    transport: TransportConfig = Field(default_factory=TransportConfig)
-    faults: FaultsConfig = Field(default_factory=FaultsConfig, description="fault injection (formation/faults_config.py)")
+    transport: TransportConfig = Field(
+        default_factory=TransportConfig, description="how the processes reach each other"
+    )
+    faults: FaultsConfig = Field(
+        default_factory=FaultsConfig,
+        description="fault injection on the links between bridge and agents "
+        "([faults.md](faults.md))",
+    )
 
     @field_validator("faults", mode="before")
     @classmethod

@@ -32,7 +32,9 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal, Optional, Union
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, Field, field_validator, model_validator
+
+from formation.strict_model import Strict
 
 Direction = Literal["sense", "cmd"]
 DIRECTIONS: tuple[Direction, ...] = ("sense", "cmd")
@@ -62,17 +64,23 @@ def _agent_selector(value: object) -> object:
     raise ValueError("must be an agent id (1, 2, ...) or '*'")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class DelayModel(_Strict):
+class DelayModel(Strict):
     """Per-message delay: `ms` plus jitter drawn from `jitter`, never negative."""
 
     ms: NonNegative = Field(default=0.0, description="base delay, ms of plant time")
-    jitter_ms: NonNegative = Field(default=0.0, description="normal: std dev; uniform: half-width")
-    jitter: Literal["normal", "uniform"] = "normal"
-    reorder: bool = Field(default=False, description="may a late message overtake an earlier one")
+    jitter_ms: NonNegative = Field(
+        default=0.0,
+        description="`normal`: standard deviation; `uniform`: half-width (at most `ms`). "
+        "A draw below zero is clipped to zero",
+    )
+    jitter: Literal["normal", "uniform"] = Field(
+        default="normal", description="the jitter's distribution"
+    )
+    reorder: bool = Field(
+        default=False,
+        description="`false`: a late message never overtakes an earlier one on its link; "
+        "`true`: it may",
+    )
 
     @model_validator(mode="after")
     def _uniform_stays_positive(self) -> "DelayModel":
@@ -85,10 +93,14 @@ class DelayModel(_Strict):
         return self.ms == 0.0 and self.jitter_ms == 0.0
 
 
-class LossModel(_Strict):
+class LossModel(Strict):
     """i.i.d. loss with probability `p`, or Gilbert-Elliott bursts."""
 
-    kind: Literal["iid", "gilbert_elliott"] = "iid"
+    kind: Literal["iid", "gilbert_elliott"] = Field(
+        default="iid",
+        description="`iid`: each message lost independently; `gilbert_elliott`: a two-state "
+        "chain per link, stepped per message (bursts last 1/r messages on average)",
+    )
     p: Probability = Field(description="iid: loss probability; gilbert_elliott: P(good -> bad)")
     r: Optional[Probability] = Field(default=None, description="gilbert_elliott: P(bad -> good)")
     loss_good: Optional[Probability] = Field(default=None, description="gilbert_elliott: loss in the good state (0)")
@@ -132,13 +144,15 @@ GE_PRESETS: dict[str, dict] = {
 }
 
 
-class LinkRule(_Strict):
+class LinkRule(Strict):
     """Faults on the links that match `agent` and `direction`."""
 
-    agent: Union[int, Literal["*"]] = "*"
-    direction: Literal["sense", "cmd", "both"] = "both"
-    delay: Optional[DelayModel] = None
-    loss: Optional[LossModel] = None
+    agent: Union[int, Literal["*"]] = Field(default="*", description="an agent id, or `*` for all")
+    direction: Literal["sense", "cmd", "both"] = Field(
+        default="both", description="`sense` (bridge → agent), `cmd` (agent → bridge) or both"
+    )
+    delay: Optional[DelayModel] = Field(default=None, description="per-message delay")
+    loss: Optional[LossModel] = Field(default=None, description="message loss")
     duplicate: Optional[Probability] = Field(default=None, description="P(a message is delivered twice)")
 
     @field_validator("agent", mode="before")
@@ -150,13 +164,15 @@ class LinkRule(_Strict):
         return (self.agent == "*" or self.agent == agent) and self.direction in ("both", direction)
 
 
-class Outage(_Strict):
+class Outage(Strict):
     """Agent `agent` is deaf (its sense is lost) or mute (its cmd is lost) in [start, end)."""
 
-    agent: Union[int, Literal["*"]]
-    kind: Literal["deaf", "mute"]
-    start: NonNegative = Field(description="plant time s")
-    end: NonNegative = Field(description="plant time s")
+    agent: Union[int, Literal["*"]] = Field(description="an agent id, or `*` for all")
+    kind: Literal["deaf", "mute"] = Field(
+        description="`deaf`: its sense is lost; `mute`: its cmd is lost"
+    )
+    start: NonNegative = Field(description="start, plant time in s")
+    end: NonNegative = Field(description="end (excluded), plant time in s")
 
     @field_validator("agent", mode="before")
     @classmethod
@@ -181,10 +197,19 @@ class Outage(_Strict):
         )
 
 
-class FaultsConfig(_Strict):
-    seed: Optional[int] = Field(default=None, description="fault randomness; defaults to the config's seed")
-    links: list[LinkRule] = Field(default_factory=list)
-    outages: list[Outage] = Field(default_factory=list)
+class FaultsConfig(Strict):
+    """Faults per link (an agent and a direction) and outages; delays count in plant time."""
+
+    seed: Optional[int] = Field(
+        default=None, description="fault randomness; defaults to the config's seed"
+    )
+    links: list[LinkRule] = Field(
+        default_factory=list,
+        description="every matching rule applies in order; later ones override, field by field",
+    )
+    outages: list[Outage] = Field(
+        default_factory=list, description="windows of plant time in which an agent is cut off"
+    )
 
     @property
     def empty(self) -> bool:
@@ -207,7 +232,7 @@ class FaultsConfig(_Strict):
         return LinkFaults(delay=delay, loss=loss, duplicate=duplicate)
 
 
-class LinkFaults(_Strict):
+class LinkFaults(Strict):
     delay: Optional[DelayModel] = None
     loss: Optional[LossModel] = None
     duplicate: float = 0.0

@@ -13,6 +13,7 @@ from tools import (
     cmd_certify,
     cmd_config,
     cmd_deploy,
+    cmd_docs,
     cmd_host,
     cmd_offline,
     cmd_record,
@@ -58,7 +59,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench):
+for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench, cmd_docs):
     module.register(app)
 
 
