@@ -58,7 +58,6 @@ class ZenohAgentBus:
 
         self._session = session
         self.agent_id = agent_id
-        self.publish_errors = 0
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         self._slot: Optional[tuple[bytes, float]] = None
         self._slot_lock = threading.Lock()
@@ -116,13 +115,13 @@ class ZenohAgentBus:
         try:
             self._cmd.put(payload)
         except self._zerror:
-            self.publish_errors += 1
+            pass  # a put that fails is a lost message; the receiver already copes with loss
 
     def publish_status(self, payload: bytes) -> None:
         try:
             self._status.put(payload)
         except self._zerror:
-            self.publish_errors += 1
+            pass  # a put that fails is a lost message; the receiver already copes with loss
 
     def on_tick(self, callback: Callable[[bytes], None]) -> None:
         if self._tick_subscriber is not None:

@@ -42,7 +42,6 @@ from runtime.messages import (
     encode_status,
 )
 
-
 DEADLINE_SLACK = 0.5  # periods past going stale before a deadline tick
 MIN_SPACING = 0.25  # periods between two ticks at least, however fast measurements come
 # Lockstep ages are differences of float sums of plant steps: a measurement exactly
@@ -82,7 +81,6 @@ class Agent:
         self.received = 0
         self.ignored_old = 0
         self.sent = 0
-        self.last_error: Optional[str] = None  # the latest DecodeError text, for logs
 
     # ---- measurements -----------------------------------------------------------------------
 
@@ -95,14 +93,12 @@ class Agent:
         """
         try:
             sense = decode_sense(payload)
-        except DecodeError as error:
+        except DecodeError:
             self.malformed += 1
-            self.last_error = str(error)
             return False
         for parent in self.parents:
             if parent not in sense.rel:
                 self.malformed += 1
-                self.last_error = f"sense: rel lacks neighbour {parent}"
                 return False
         held = self.sense
         if held is not None and sense.seq <= held.seq and not self._stale(seen_at, now_plant):
@@ -176,9 +172,8 @@ class Agent:
         """One lockstep tick: answer it with a command computed from the newest measurement."""
         try:
             tick = decode_tick(payload)
-        except DecodeError as error:
+        except DecodeError:
             self.malformed += 1
-            self.last_error = str(error)
             return
         measurement = self.bus.take_sense()
         if measurement is not None:
@@ -199,8 +194,7 @@ class Agent:
             ux, uy = self.law(sense.rel)
         try:
             message = encode_cmd(seq, t, ux, uy, None if sense is None else sense.seq)
-        except EncodeError as error:  # a blown-up measurement: command zero rather than garbage
-            self.last_error = str(error)
+        except EncodeError:  # a blown-up measurement: command zero rather than garbage
             message = encode_cmd(seq, t, 0.0, 0.0, None if sense is None else sense.seq)
         self.bus.publish_cmd(message)
         self.sent += 1

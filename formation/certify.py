@@ -79,7 +79,7 @@ class PinnedTriangle:
 
     @classmethod
     def from_apex(cls, x: float, y: float, half_base: float = 1.0,
-                  triangle: tuple[int, int, int] = (1, 2, 3)) -> "PinnedTriangle":
+                  triangle: tuple[int, int, int] = (1, 2, 3)) -> PinnedTriangle:
         """The triangle with p_i = (-a, 0), p_j = (a, 0) and target apex a (x, y), y > 0.
 
         (x, y) is in units of a = half_base, like the axes of `threshold_map`.

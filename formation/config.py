@@ -40,7 +40,7 @@ class InitialConfig(Strict):
     )
 
     @model_validator(mode="after")
-    def _one_kind(self) -> "InitialConfig":
+    def _one_kind(self) -> InitialConfig:
         if self.positions is not None and self.box is not None:
             raise ValueError("give either positions or box, not both")
         if self.box is not None:

@@ -83,7 +83,7 @@ class DelayModel(Strict):
     )
 
     @model_validator(mode="after")
-    def _uniform_stays_positive(self) -> "DelayModel":
+    def _uniform_stays_positive(self) -> DelayModel:
         if self.jitter == "uniform" and self.jitter_ms > self.ms:
             raise ValueError("uniform jitter_ms must not exceed ms (the delay would go negative)")
         return self
@@ -107,7 +107,7 @@ class LossModel(Strict):
     loss_bad: Optional[Probability] = Field(default=None, description="gilbert_elliott: loss in the bad state (1)")
 
     @model_validator(mode="after")
-    def _fields_match_kind(self) -> "LossModel":
+    def _fields_match_kind(self) -> LossModel:
         ge_fields = [name for name in ("r", "loss_good", "loss_bad") if getattr(self, name) is not None]
         if self.kind == "iid" and ge_fields:
             raise ValueError(f"{ge_fields[0]} is a gilbert_elliott parameter; set kind: gilbert_elliott")
@@ -180,7 +180,7 @@ class Outage(Strict):
         return _agent_selector(value)
 
     @model_validator(mode="after")
-    def _ordered(self) -> "Outage":
+    def _ordered(self) -> Outage:
         if self.end <= self.start:
             raise ValueError("end must be after start")
         return self
@@ -220,7 +220,7 @@ class FaultsConfig(Strict):
             for rule in self.links
         )
 
-    def link(self, agent: int, direction: Direction) -> "LinkFaults":
+    def link(self, agent: int, direction: Direction) -> LinkFaults:
         """The faults of one link: every matching rule applied in order, field by field."""
         delay, loss, duplicate = None, None, 0.0
         for rule in self.links:

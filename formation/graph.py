@@ -298,7 +298,3 @@ class Formation:
         low = np.array([x0, y0])
         high = np.array([x1, y1])
         return low + (high - low) * rng.random((samples, self.n, 2))
-
-
-def build_formation(config: FormationConfig) -> Formation:
-    return Formation(config)

@@ -76,14 +76,6 @@ def position(point: tuple[int, int], d: float = 1.0) -> tuple[float, float]:
     return (d * (q + 0.5 * r), d * (math.sqrt(3) / 2) * r)
 
 
-def lattice_sequence(points: list[tuple[int, int]]) -> list[tuple[int, int, int]]:
-    """A Henneberg sequence over the ranked points; agent ids follow placement order.
-
-    Raises ValueError if the points cannot all be reached by triangles.
-    """
-    return _place(points)[0]
-
-
 def _place(points):
     """(triangles, extra edges, the points in agent-id order).
 

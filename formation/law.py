@@ -135,7 +135,7 @@ class LayeredLaw:
         p[:, self.order, :] = np.transpose(x, (2, 1, 0))
         return p
 
-    def batch(self, samples: int, compiled: bool | None = None) -> "BatchLaw | CompiledBatchLaw":
+    def batch(self, samples: int, compiled: bool | None = None) -> BatchLaw | CompiledBatchLaw:
         """The simulator's kernel for `samples` samples: compiled (numba) for formations of
         `COMPILED_FROM_AGENTS` or more, numpy below (`compiled` overrides the choice)."""
         if compiled is None:

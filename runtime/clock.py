@@ -21,7 +21,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Optional
 
-
 # Upper edges (us) of the lateness histogram in `ScheduleStats.histogram` (and in agent
 # statuses); the last bucket holds everything later than the last edge.
 LATENESS_EDGES_US = (25, 50, 75, 100, 150, 200, 250, 300, 400, 500, 600, 700, 800, 900, 1000, 1250, 1500,

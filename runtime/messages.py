@@ -15,7 +15,6 @@ trajectories) and refuses non-finite or out-of-range values with `EncodeError`.
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Literal, Mapping, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -178,18 +177,3 @@ def encode_tick(tick: int, t: float) -> bytes:
 
 def encode_status(status: Status) -> bytes:
     return status.model_dump_json().encode()
-
-
-def vectors_in_range(values) -> bool:
-    """True if every number (a numpy array or a sequence) is finite and within +-MAX_ABS."""
-    try:
-        import numpy as np
-
-        array = np.asarray(values, dtype=float)
-        return bool(np.all(np.abs(array) <= MAX_ABS))  # NaN compares False
-    except (TypeError, ValueError):
-        return False
-
-
-def is_finite_pair(x: float, y: float) -> bool:
-    return math.isfinite(x) and math.isfinite(y)

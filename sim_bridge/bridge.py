@@ -33,9 +33,9 @@ import numpy as np
 from formation.graph import Formation
 from formation.metrics import edge_errors, is_converged
 from formation.verdict import verdict_from_states
-from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until, tick_time
-from runtime.signals import StopFlag
+from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
 from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
+from runtime.signals import StopFlag
 from sim_bridge.bus import BridgeBus
 from sim_bridge.faults import FaultInjector
 from sim_bridge.plant import Plant

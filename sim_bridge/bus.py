@@ -36,7 +36,6 @@ class ZenohBridgeBus:
         self._zerror = zenoh.ZError
         self.keys = keys
         self.lockstep = lockstep
-        self.publish_errors = 0
         self.foreign = 0  # messages on our keys from ids outside the formation
         self._agents = set(agents)
         self._agent_of_key: dict[str, int] = {}  # key expression -> agent, parsed once per key
@@ -52,7 +51,7 @@ class ZenohBridgeBus:
             priority=zenoh.Priority.REAL_TIME)
         self._state = session.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP)
 
-        self._cmd_queue: "queue.SimpleQueue[tuple[int, bytes]]" = queue.SimpleQueue()
+        self._cmd_queue: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
         if lockstep:
             # on zenoh's receive thread (indirect=False): the answers reach the waiting bridge
             # without a hop through a Python thread of zenoh-python's
@@ -61,7 +60,7 @@ class ZenohBridgeBus:
         else:
             self._cmds = session.declare_subscriber(keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE))
         self._statuses = session.declare_subscriber(keys.every_status, zenoh.handlers.FifoChannel(STATUS_QUEUE))
-        self._live_queue: "queue.SimpleQueue[tuple[int, bool]]" = queue.SimpleQueue()
+        self._live_queue: queue.SimpleQueue[tuple[int, bool]] = queue.SimpleQueue()
         self._put = zenoh.SampleKind.PUT
         self._liveliness = session.liveliness().declare_subscriber(
             keys.every_alive, self._on_liveliness, history=True)
@@ -99,19 +98,19 @@ class ZenohBridgeBus:
         try:
             self._sense[agent].put(payload)
         except self._zerror:
-            self.publish_errors += 1
+            pass  # a put that fails is a lost message; the receiver already copes with loss
 
     def publish_tick(self, payload: bytes) -> None:
         try:
             self._clock.put(payload)
         except self._zerror:
-            self.publish_errors += 1
+            pass  # a put that fails is a lost message; the receiver already copes with loss
 
     def publish_state(self, payload: bytes) -> None:
         try:
             self._state.put(payload)
         except self._zerror:
-            self.publish_errors += 1
+            pass  # a put that fails is a lost message; the receiver already copes with loss
 
     def _drain(self, subscriber) -> list[tuple[int, bytes]]:
         out = []

@@ -175,11 +175,6 @@ class FaultInjector:
         """No faults anywhere: every message is handed on as it is submitted."""
         return self._passthrough
 
-    def next_due(self) -> Optional[float]:
-        if self._fifo:
-            return self._fifo[0].deliver_at
-        return self._queue[0][0] if self._queue else None
-
     @property
     def pending(self) -> int:
         return len(self._queue) + len(self._fifo)

@@ -112,12 +112,6 @@ class SceneEncoder:
         )
 
 
-def scene_update(formation: Formation, t: float, positions: np.ndarray, tol: float = EDGE_TOL) -> dict | None:
-    """The SceneUpdate as a dict (for inspection; the recorder keeps a SceneEncoder)."""
-    text = SceneEncoder(formation, tol)(t, positions)
-    return None if text is None else json.loads(text)
-
-
 # ---- JSON Schema (the subset of foxglove.SceneUpdate used above) -------------------------------
 
 def _object(title: str, properties: dict, required: list[str] | None = None) -> dict:

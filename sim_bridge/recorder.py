@@ -283,7 +283,7 @@ class Recorder:
     def message_count(self) -> int:
         return self._writer.message_count
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -40,7 +40,7 @@ SWARM = swarm_command()
 TAG_ENV = "SWARM_TEST_TAG"
 TAG = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
-_registry: list["Proc"] = []
+_registry: list[Proc] = []
 _lock = threading.Lock()
 
 

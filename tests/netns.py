@@ -116,7 +116,7 @@ class Lan:
         _ip("-n", self.hub, "link", "add", "br0", "type", "bridge")
         _ip("-n", self.hub, "link", "set", "br0", "up")
 
-    def __enter__(self) -> "Lan":
+    def __enter__(self) -> Lan:
         return self
 
     def __exit__(self, *exc) -> None:

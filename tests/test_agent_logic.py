@@ -16,9 +16,9 @@ from agent.testing import FakeAgentBus
 from formation.config import load_config
 from formation.graph import Formation
 from formation.law import distance_law, triangle_law
+from harness import CONFIGS
 from runtime.clock import LATENESS_EDGES_US
 from runtime.messages import encode_sense, encode_tick
-from harness import CONFIGS
 
 
 @pytest.fixture(scope="module")

@@ -10,9 +10,17 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 import harness
+from recording_helpers import (
+    PAPER,
+    TRIANGLE,
+    chunk_spans,
+    cut,
+    flip_byte,
+    record_synthetic_run,
+    with_bad_chunk_crc,
+)
 from tools.cli import app
 from tools.recording import RecordingError, read_run
-from recording_helpers import PAPER, TRIANGLE, chunk_spans, cut, flip_byte, record_synthetic_run, with_bad_chunk_crc
 
 runner = CliRunner()
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

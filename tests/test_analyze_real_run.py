@@ -8,8 +8,8 @@ import pytest
 from mcap.reader import make_reader
 
 import harness
-from tools.recording import read_run
 from recording_helpers import PAPER
+from tools.recording import read_run
 
 
 @pytest.mark.network

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from test_certify_evidence import SHAPES, TRIANGLES, shapes_document
 from typer.testing import CliRunner
 
-from test_certify_evidence import SHAPES, TRIANGLES, shapes_document
 from tools import cmd_certify
 from tools.cli import app
 

@@ -106,7 +106,7 @@ def test_the_committed_compose_file_is_exactly_what_swarm_compose_writes_for_the
 
 def test_every_service_command_is_a_valid_swarm_invocation(compose, tmp_path):
     verbs = set()
-    for name, service in compose.services.items():
+    for service in compose.services.values():
         path, _ = parse_with_real_cli(compose.host_argv(service, tmp_path))
         verbs.add(path.split()[1])
     assert {"router", "bridge", "agent", "analyze"} <= verbs
@@ -164,7 +164,7 @@ def test_every_agent_has_one_service_that_reaches_the_bridge_through_a_router(co
             host, port = ENDPOINT.match(endpoint).groups()
             assert host in routers and int(port) == ROUTER_PORT, (name, endpoint)
         assert service["depends_on"]["router"]["condition"] == "service_healthy"
-    for name, service in routers.items():
+    for service in routers.values():
         assert flag_values(service["command"], "--listen") == [f"tcp/0.0.0.0:{ROUTER_PORT}"]
         assert f"{ROUTER_PORT}" in " ".join(service["healthcheck"]["test"])
 
@@ -174,7 +174,7 @@ def test_the_sites_profile_links_each_site_router_to_the_main_one_and_splits_the
     site_routers = {name: s for name, s in routers.items() if name != "router"}
     assert site_routers, "no second site"
     assert "profiles" not in routers["router"]
-    for name, service in site_routers.items():
+    for service in site_routers.values():
         assert service["profiles"] == ["sites"]
         assert flag_values(service["command"], "--connect") == [f"tcp/router:{ROUTER_PORT}"]
     by_site: dict[str, list[str]] = {}

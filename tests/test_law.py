@@ -137,8 +137,8 @@ def test_the_batch_kernel_equals_the_reference_law(document, v_max, samples, com
 
 
 def test_large_formations_get_the_compiled_kernel_and_small_ones_numpy():
-    from formation.law import COMPILED_FROM_AGENTS, BatchLaw, CompiledBatchLaw
     from formation.lattice import lattice_config
+    from formation.law import COMPILED_FROM_AGENTS, BatchLaw, CompiledBatchLaw
 
     small = LayeredLaw(Formation(load_config(ROOT / "configs" / "paper-fig1.yaml")))
     large = LayeredLaw(Formation(parse_config(lattice_config(COMPILED_FROM_AGENTS, "hex"))))

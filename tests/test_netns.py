@@ -97,7 +97,7 @@ def test_the_harness_removes_every_namespace_it_made_even_when_the_test_body_fai
     sleeper = network.spawn(host, ["sleep", "60"], tmp_path / "sleep.log")
     with pytest.raises(ZeroDivisionError):
         try:
-            1 / 0
+            raise ZeroDivisionError
         finally:
             network.close()
     assert sleeper.poll() is not None
@@ -176,7 +176,7 @@ def finish(deployment: Deployment, timeout: float = 90) -> tuple[int, object]:
     try:
         code = bridge.wait(timeout)
     except subprocess.TimeoutExpired:
-        raise AssertionError(f"bridge still running after {timeout} s:\n{deployment.logs['bridge'].read_text()[-3000:]}")
+        raise AssertionError(f"bridge still running after {timeout} s:\n{deployment.logs['bridge'].read_text()[-3000:]}") from None
     (record,) = [arg for arg in deployment.argv("bridge") if arg.endswith(".mcap")]
     return code, read_run(record, agent_messages=True)
 

@@ -11,9 +11,9 @@ from mcap.stream_reader import StreamReader
 
 from formation.config import load_config
 from formation.graph import Formation
+from recording_helpers import PAPER, TRIANGLE
 from sim_bridge.recorder import Recorder
 from tools.recording import read_run
-from recording_helpers import PAPER, TRIANGLE
 
 FORMATION = Formation(load_config(TRIANGLE))
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import harness
-from tools.recording import read_run
 from recording_helpers import PAPER
+from tools.recording import read_run
 
 # Records /state at 200 Hz in real time (plant time = wall time since start), flushing
 # through maybe_flush like the bridge, and prints each recorded time once it is recorded.

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
-import pytest
-
 import math
 
-from runtime.clock import LATENESS_EDGES_US, FixedRateSchedule, TickBarrier, histogram_percentile, tick_time
+import pytest
+
+from runtime.clock import (
+    LATENESS_EDGES_US,
+    FixedRateSchedule,
+    TickBarrier,
+    histogram_percentile,
+    tick_time,
+)
 from runtime.keys import Keys, check_run_id, run_id_from_name
 
 

@@ -12,7 +12,7 @@ import harness
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def sweep(out: Path) -> "harness.Result":
+def sweep(out: Path) -> harness.Result:
     return harness.run_swarm("sweep", ROOT / "configs" / "triangle.yaml", "--delay-ms", "0,40", "--drop", "0",
                              "--K", "20", "--lockstep", "--duration", "3", "--jobs", "2", "--out", out,
                              "--no-progress", timeout=240)

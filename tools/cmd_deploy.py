@@ -4,7 +4,7 @@ docker-compose file for any formation)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
+from typing import Optional
 
 import typer
 
@@ -12,10 +12,10 @@ from tools.errors import fail, load_config_or_fail
 
 
 def router(
-    listen: List[str] = typer.Option(
+    listen: list[str] = typer.Option(
         [], "--listen", help="endpoint to accept sessions on, repeatable (default tcp/127.0.0.1:7447)"
     ),
-    connect: List[str] = typer.Option([], "--connect", help="another router to link to, repeatable"),
+    connect: list[str] = typer.Option([], "--connect", help="another router to link to, repeatable"),
     zenoh_config_file: Optional[Path] = typer.Option(
         None,
         "--zenoh-config",

@@ -45,7 +45,8 @@ def simulate(
 
     from formation.config import with_overrides
     from formation.graph import Formation
-    from formation.simulate import DEFAULT_GRID, simulate as run
+    from formation.simulate import DEFAULT_GRID
+    from formation.simulate import simulate as run
 
     if K is not None:
         formation_config = with_overrides(formation_config, K=K)

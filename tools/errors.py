@@ -24,10 +24,6 @@ def fail(*lines: str) -> NoReturn:
     raise typer.Exit(EXIT_ERROR)
 
 
-def not_yet(feature: str) -> NoReturn:
-    fail(f"{feature} is not yet implemented")
-
-
 def load_config_or_fail(path):
     """Load and validate a formation config, or print its problems and exit 1."""
     from formation.config import load_config

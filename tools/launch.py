@@ -15,7 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Iterable, Optional
+from typing import Iterable
 
 
 def swarm_command() -> list[str]:
@@ -84,10 +84,3 @@ def stop_all(procs: Iterable[subprocess.Popen], grace: float = 3.0, already_sign
             proc.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
             pass
-
-
-def wait_any(procs: Iterable[subprocess.Popen]) -> Optional[subprocess.Popen]:
-    for proc in procs:
-        if proc.poll() is not None:
-            return proc
-    return None

@@ -87,8 +87,8 @@ def plot_run(run, output: Path) -> None:
         ax_final.annotate(str(agent), final[k], ha="center", va="center", fontsize=8, weight="bold", zorder=4)
     ax_final.set_title(f"final formation, t = {times[-1]:.2f} s")
     _square(ax_final, final)
-    from matplotlib.patches import Patch
     from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     ax_final.legend(handles=[
         Patch(facecolor=RIGHT_SIDE, alpha=0.4, label="clique oriented as target"),

@@ -43,7 +43,7 @@ class UpOptions:
     hosts: int = 0  # > 0: the agents run in this many `swarm host` processes instead of one process each
 
 
-def _reader(stream, events: "queue.Queue") -> None:
+def _reader(stream, events: queue.Queue) -> None:
     for line in stream:
         line = line.strip()
         if not line:
@@ -116,7 +116,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
     bridge_args += list(options.bridge_args)
 
     progress = Progress(formation.n)
-    events: "queue.Queue[dict]" = queue.Queue()
+    events: queue.Queue[dict] = queue.Queue()
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
     bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
@@ -235,7 +235,7 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
         print(f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
               f"{'dropped':>7} {'malformed':>9}", file=file)
         for agent, row in table.items():
-            def cell(key):
+            def cell(key, row=row):
                 value = row.get(key)
                 return "-" if value is None else str(value)
             print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "

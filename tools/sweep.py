@@ -366,7 +366,7 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         mine = [row for row in rows if row["K"] == K]
         delays = sorted({row["delay_ms"] for row in mine})
         drops = sorted({row["drop"] for row in mine})
-        def grid_of(key):
+        def grid_of(key, mine=mine, delays=delays, drops=drops):
             data = np.full((len(delays), len(drops)), np.nan)
             for row in mine:
                 if row[key] is not None:

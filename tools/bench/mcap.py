@@ -206,7 +206,7 @@ def measure(quick: bool = False) -> dict:
         for kind in ("state", "sense", "cmd", "status", "scene", "sense_raw", "cmd_raw"):
             chosen = raw_work if kind.endswith("_raw") else work
             count = _record(formation, chosen, tmp / "one.mcap", kind)[2]
-            per_topic[kind] = round(1e6 * best(lambda: _record(formation, chosen, tmp / "one.mcap", kind)[0])
+            per_topic[kind] = round(1e6 * best(lambda chosen=chosen, kind=kind: _record(formation, chosen, tmp / "one.mcap", kind)[0])
                                     / count, 3)
         dumps_messages = _json_dumps(work)[1]
         dumps = best(lambda: _json_dumps(work)[0])
@@ -214,7 +214,7 @@ def measure(quick: bool = False) -> dict:
         by_compression = {}
         for name in ("", "lz4", "zstd"):
             path = tmp / f"framing-{name or 'none'}.mcap"
-            spent = best(lambda: _framing_ours(encoded, path, name, DEFAULT_CHUNK_SIZE))
+            spent = best(lambda path=path, name=name: _framing_ours(encoded, path, name, DEFAULT_CHUNK_SIZE))
             by_compression[name or "none"] = {"framing_us_per_msg": round(1e6 * spent / len(encoded), 3),
                                               "bytes_per_msg": round(path.stat().st_size / len(encoded), 1)}
         library = best(lambda: _framing_mcap_library(encoded, tmp / "library.mcap", DEFAULT_CHUNK_SIZE))

@@ -59,7 +59,7 @@ def measure(
         f"lattice_{lattice_n}_x{lattice_batch}": lattice_many,
         f"triangle_batch_{triangle_samples}": triangles,
         f"naive_lattice_{lattice_n}": naive_lattice,
-        f"naive_triangle_batch": naive_triangles,
+        "naive_triangle_batch": naive_triangles,
         "ratio_lattice": lattice_one / naive_lattice,
         f"ratio_lattice_x{lattice_batch}": lattice_many / naive_lattice,
         "ratio_triangle_batch": triangles / naive_triangles,
@@ -137,7 +137,7 @@ def _best(window) -> float:
 def _simulate_rate(formation, p0: np.ndarray, t_end: float) -> float:
     from formation.simulate import simulate
 
-    formation.cliques  # built once per formation; not part of the integration
+    _ = formation.cliques  # built once per formation; not part of the integration
     start = time.perf_counter()
     result = simulate(formation, p0, t_end, times=np.array([0.0, t_end]))
     elapsed = time.perf_counter() - start

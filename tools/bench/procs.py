@@ -52,7 +52,7 @@ class BridgeProcess:
 
     def __init__(self, popen: subprocess.Popen):
         self.popen = popen
-        self.events: "queue.Queue[tuple[float, dict]]" = queue.Queue()
+        self.events: queue.Queue[tuple[float, dict]] = queue.Queue()
         self.seen: list[tuple[float, dict]] = []
         self.endpoint: Optional[str] = None
         self.run: Optional[str] = None
@@ -108,7 +108,7 @@ class Processes:
         self.sessions = []
         self._dir = tempfile.TemporaryDirectory(prefix="swarm-bench-")
 
-    def __enter__(self) -> "Processes":
+    def __enter__(self) -> Processes:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -33,7 +33,6 @@ import secrets
 import sys
 import threading
 import time
-from typing import Optional
 
 from runtime.clock import LATENESS_EDGES_US, histogram_percentile
 from tools.bench.procs import BenchError, Processes, status_spans
@@ -63,7 +62,13 @@ class ControlPeer:
         from formation.graph import Formation
         from runtime.keys import Keys
         from runtime.messages import SenseEncoder
-        from runtime.session import LOOPBACK_ANY_PORT, bound_endpoints, loopback_first, open_session, zenoh_config
+        from runtime.session import (
+            LOOPBACK_ANY_PORT,
+            bound_endpoints,
+            loopback_first,
+            open_session,
+            zenoh_config,
+        )
         from sim_bridge.bus import ZenohBridgeBus
         from sim_bridge.sensors import Sensors
 

@@ -89,7 +89,7 @@ class FloorPeer:
         self.rounds = 0
         self.cpu_here = 0.0
 
-    def __enter__(self) -> "FloorPeer":
+    def __enter__(self) -> FloorPeer:
         try:
             self._start()
         except BaseException:
@@ -104,7 +104,13 @@ class FloorPeer:
         import zenoh
 
         from formation.config import TransportConfig
-        from runtime.session import LOOPBACK_ANY_PORT, bound_endpoints, loopback_first, open_session, zenoh_config
+        from runtime.session import (
+            LOOPBACK_ANY_PORT,
+            bound_endpoints,
+            loopback_first,
+            open_session,
+            zenoh_config,
+        )
 
         self.transport = self.transport or TransportConfig()
         self.session = open_session(zenoh_config(self.transport, "bridge", listen=[LOOPBACK_ANY_PORT]))
