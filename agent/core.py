@@ -32,6 +32,7 @@ from agent.law import make_local_law
 from formation.graph import Formation
 from runtime.clock import FixedRateSchedule
 from runtime.messages import (
+    VERSION,
     DecodeError,
     EncodeError,
     Sense,
@@ -206,7 +207,7 @@ class Agent:
     def status(self, final: bool = False) -> Status:
         stats = self.schedule.stats
         return Status(
-            v=1, id=self.id, t=self.last_t, mode="lockstep" if self.lockstep else "wall",
+            v=VERSION, id=self.id, t=self.last_t, mode="lockstep" if self.lockstep else "wall",
             ticks=self.ticks, overruns=stats.overruns, late_ticks=stats.late_ticks,
             max_lateness_us=stats.max_lateness * 1e6, stale_ticks=self.stale_ticks,
             waiting_ticks=self.waiting_ticks, malformed=self.malformed, received=self.received,

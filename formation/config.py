@@ -15,6 +15,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from formation.errors import ConfigError
 from formation.faults_config import FaultsConfig, error_line, fault_agent_errors
+from formation.graph import graph_errors
 from formation.strict_model import Strict
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -160,6 +161,11 @@ class FormationConfig(Strict):
         "([faults.md](faults.md))",
     )
 
+    @property
+    def agent_ids(self) -> list[int]:
+        """1..n, n the largest id in `triangles` (validation checks that none is missing)."""
+        return list(range(1, max(max(triangle) for triangle in self.triangles) + 1))
+
     @field_validator("faults", mode="before")
     @classmethod
     def _no_faults_is_empty(cls, value):
@@ -194,8 +200,6 @@ def _one_line(line: str) -> str:
 
 def parse_config(data: object, source: str = "config") -> FormationConfig:
     """Validate a parsed YAML/JSON document; raise ConfigError with every problem."""
-    from formation.graph import graph_errors
-
     if not isinstance(data, dict):
         raise ConfigError([f"{source}: expected a mapping of config fields"])
     try:
@@ -204,8 +208,7 @@ def parse_config(data: object, source: str = "config") -> FormationConfig:
         raise ConfigError(_pydantic_lines(error)) from None
     problems = graph_errors(config)
     if not problems:
-        ids = {agent for triangle in config.triangles for agent in triangle}
-        problems = fault_agent_errors(config.faults, ids)
+        problems = fault_agent_errors(config.faults, set(config.agent_ids))
     if problems:
         raise ConfigError(problems)
     return config

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from formation.config import FormationConfig
+if TYPE_CHECKING:  # only for annotations: formation.config imports this module to validate
+    from formation.config import FormationConfig
 
 RoleKind = Literal["leader", "distance", "triangle"]
 
@@ -179,7 +180,7 @@ def _coinciding_pair(points: np.ndarray, tol: float) -> tuple[int, int] | None:
 
 def _target_positions(config: FormationConfig, n: int) -> np.ndarray:
     if config.target is not None:
-        return np.array([config.target[a] for a in range(1, n + 1)], dtype=float)
+        return np.array([config.target[a] for a in config.agent_ids], dtype=float)
     # Equilateral triangles of side d, each new agent to the left of i -> j.
     target = np.zeros((n, 2))
     i0, j0, _ = config.triangles[0]
@@ -202,8 +203,8 @@ class Formation:
 
             raise ConfigError(problems)
         self.config = config
-        self.n = max(max(tri) for tri in config.triangles)
-        self.ids = list(range(1, self.n + 1))
+        self.ids = config.agent_ids
+        self.n = len(self.ids)
         self.target = _target_positions(config, self.n)
         self.triangles = [tuple(tri) for tri in config.triangles]
 

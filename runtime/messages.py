@@ -20,6 +20,8 @@ from typing import Annotated, Literal, Mapping, Optional
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 VERSION = 1
+_HEAD_TEXT = '{"v":%d,' % VERSION  # every encoded message starts with its version
+_HEAD = _HEAD_TEXT.encode()
 MAX_ABS = 1e9  # metres or metres/second: anything larger is out of range
 MAX_TIME = 1e9  # seconds
 MAX_COUNT = 2**53  # sequence numbers and counters stay exact as JSON numbers
@@ -45,14 +47,14 @@ class Wire(BaseModel):
 
 
 class Sense(Wire):
-    v: Literal[1]
+    v: Literal[VERSION]
     seq: Count
     t: Seconds = Field(description="plant time of the measurement (s)")
     rel: dict[AgentKey, Vector] = Field(description="neighbour id -> [dx, dy] in the agent's frame")
 
 
 class Cmd(Wire):
-    v: Literal[1]
+    v: Literal[VERSION]
     seq: Count = Field(description="the agent's tick; in lockstep, the bridge's tick it answers")
     t: Seconds = Field(description="the tick's time on the agent's clock (lockstep: plant time)")
     u: Vector = Field(description="velocity command in the agent's frame")
@@ -60,7 +62,7 @@ class Cmd(Wire):
 
 
 class Status(Wire):
-    v: Literal[1]
+    v: Literal[VERSION]
     id: AgentKey
     t: Seconds = Field(description="the agent's clock (s since it started; lockstep: plant time)")
     mode: Literal["wall", "lockstep"]
@@ -81,7 +83,7 @@ class Status(Wire):
 
 
 class Tick(Wire):
-    v: Literal[1]
+    v: Literal[VERSION]
     tick: Count
     t: Seconds
 
@@ -142,7 +144,7 @@ def encode_cmd(seq: int, t: float, ux: float, uy: float, sense_seq: int | None) 
     ux = _finite(ux, MAX_ABS, "u[0]")
     uy = _finite(uy, MAX_ABS, "u[1]")
     last = "null" if sense_seq is None else str(_count(sense_seq, "sense_seq"))
-    return b'{"v":1,"seq":%d,"t":%b,"u":[%b,%b],"sense_seq":%b}' % (
+    return _HEAD + b'"seq":%d,"t":%b,"u":[%b,%b],"sense_seq":%b}' % (
         _count(seq, "seq"), repr(_time(t)).encode(), repr(ux).encode(), repr(uy).encode(), last.encode())
 
 
@@ -151,7 +153,7 @@ def encode_sense(seq: int, t: float, rel: Mapping[int, tuple[float, float]]) -> 
     for agent, (dx, dy) in rel.items():
         parts.append('"%d":[%r,%r]' % (agent, _finite(dx, MAX_ABS, f"rel[{agent}][0]"),
                                          _finite(dy, MAX_ABS, f"rel[{agent}][1]")))
-    return ('{"v":1,"seq":%d,"t":%r,"rel":{%s}}' % (_count(seq, "seq"), _time(t), ",".join(parts))).encode()
+    return (_HEAD_TEXT + '"seq":%d,"t":%r,"rel":{%s}}' % (_count(seq, "seq"), _time(t), ",".join(parts))).encode()
 
 
 class SenseEncoder:
@@ -165,14 +167,14 @@ class SenseEncoder:
     def __init__(self, neighbours: tuple[int, ...]):
         self.neighbours = tuple(neighbours)
         pairs = ",".join(f'"{a}":[%r,%r]' for a in self.neighbours)
-        self._template = '{"v":1,"seq":%d,"t":%r,"rel":{' + pairs + "}}"
+        self._template = _HEAD_TEXT + '"seq":%d,"t":%r,"rel":{' + pairs + "}}"
 
     def encode(self, seq: int, t: float, flat) -> bytes:
         return (self._template % (seq, t, *flat)).encode()
 
 
 def encode_tick(tick: int, t: float) -> bytes:
-    return b'{"v":1,"tick":%d,"t":%b}' % (_count(tick, "tick"), repr(_time(t)).encode())
+    return _HEAD + b'"tick":%d,"t":%b}' % (_count(tick, "tick"), repr(_time(t)).encode())
 
 
 def encode_status(status: Status) -> bytes:

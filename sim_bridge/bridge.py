@@ -34,6 +34,7 @@ from formation.graph import Formation
 from formation.metrics import edge_errors, is_converged
 from formation.verdict import verdict_from_states
 from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
+from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
 from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
 from runtime.signals import StopFlag
 from sim_bridge.bus import BridgeBus
@@ -529,7 +530,7 @@ class Bridge:
             "bridge_overruns": self.bridge_overruns,
             "foreign_messages": getattr(self.bus, "foreign", 0),  # on our keys, from ids not in the formation
             "per_agent": self.per_agent(),
-            "exit_status": 0 if verdict["converged"] else 3,
+            "exit_status": EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED,
         })
         if self.exchange_s:
             micros = np.array(self.exchange_s) * 1e6

@@ -111,8 +111,8 @@ def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--K", "0"], "error: --K: 0 must be a positive number"),
-        (["--K", "nan"], "error: --K: nan must be a positive number"),
+        (["--K", "0"], "error: --K: must be a positive number, got 0"),
+        (["--K", "nan"], "error: --K: must be a positive number, got nan"),
         (["--plot", "map.pdf"], "error: --plot: map.pdf must end in .png"),
         (["--plot", "no/such/dir/map.png"], "error: --plot: directory no/such/dir does not exist"),
     ],

@@ -177,8 +177,8 @@ def test_the_swarm_up_command_carries_the_cells_faults_and_the_sweeps_settings(t
         (["--K", "2,2"], "error: --K: 2,2 repeats a value"),
         (["--repeats", "0"], "error: --repeats: 0 must be >= 1"),
         (["--jobs", "0"], "error: --jobs: 0 must be >= 1"),
-        (["--duration", "0"], "error: --duration: 0 must be > 0"),
-        (["--v-max", "-1"], "error: --v-max: -1 must be > 0"),
+        (["--duration", "0"], "error: --duration: must be a positive number of seconds, got 0"),
+        (["--v-max", "-1"], "error: --v-max: must be a positive number, got -1"),
     ],
 )
 def test_bad_sweep_arguments_give_one_line_and_exit_1(tmp_path, extra, message):

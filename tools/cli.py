@@ -8,6 +8,7 @@ import sys
 
 import typer
 
+from runtime.exit_codes import EXIT_ERROR
 from tools import (
     cmd_bench,
     cmd_certify,
@@ -20,7 +21,7 @@ from tools import (
     cmd_run,
     cmd_sweep,
 )
-from tools.errors import EXIT_ERROR, UserError
+from tools.errors import UserError
 
 
 class OneLineErrors(typer.core.TyperGroup):

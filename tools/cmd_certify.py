@@ -14,9 +14,8 @@ from typing import Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
-
-EXIT_UNSAFE = 3
+from runtime.exit_codes import EXIT_UNSAFE
+from tools.errors import fail, load_config_or_fail, positive
 
 
 def _gain(value: float) -> str:
@@ -118,8 +117,7 @@ def certify(
 
     Exit 0 when K is safe for every triangle, 3 when some triangle is not, 1 on errors.
     """
-    if K is not None and not (math.isfinite(K) and K > 0):
-        fail(f"--K: {K:g} must be a positive number")
+    positive("--K", K)
     if plot is not None:
         if plot.suffix.lower() != ".png":
             fail(f"--plot: {plot} must end in .png")

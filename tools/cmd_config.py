@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
+from tools.errors import fail, load_config_or_fail, positive
 
 
 def validate(config: Path = typer.Argument(..., help="formation YAML file")) -> None:
@@ -41,8 +41,7 @@ def make_config(
     if shape == "strip" and rows < 2:
         fail(f"--rows: a strip needs at least 2 rows, got {rows}")
     for option, value in (("--d", d), ("--K", K)):
-        if not (value > 0 and value != float("inf")):
-            fail(f"{option}: must be a positive number, got {value:g}")
+        positive(option, value)
     typer.echo(config_yaml(lattice_config(n, shape, d=d, K=K, rows=rows)), nl=False)
 
 

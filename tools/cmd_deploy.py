@@ -28,12 +28,10 @@ def router(
     ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
-    import signal
-    import threading
-
     from formation.config import TransportConfig
     from formation.errors import ConfigError
     from runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
+    from runtime.signals import StopFlag, on_stop_signals
 
     try:
         transport = TransportConfig(
@@ -43,9 +41,8 @@ def router(
     except ConfigError as error:
         fail(*(f"router: {line.replace('transport.config_file: ', '', 1)}" for line in error.lines))
 
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = StopFlag()  # a handler must not take a lock (runtime/signals.py)
+    on_stop_signals(stop.set)
     try:
         session = open_session(config)
     except TransportError as error:

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from tools.cmd_run import ZENOH_CONFIG_HELP, _with_zenoh_config
-from tools.errors import fail, load_config_or_fail
+from tools.errors import fail, load_config_or_fail, positive
 
 
 def host_command(
@@ -35,12 +35,11 @@ def host_command(
         except ValueError as error:
             fail(f"--run: {error}")
     run_id = run or run_id_from_name(formation_config.name)
-    if not (connect_timeout > 0 and connect_timeout < float("inf")):
-        fail(f"--connect-timeout: must be a positive number of seconds, got {connect_timeout}")
+    positive("--connect-timeout", connect_timeout, "number of seconds")
     from agent.host import main, parse_ids
 
     try:
-        agent_ids = parse_ids(ids, len(formation_config.triangles) + 2)
+        agent_ids = parse_ids(ids, len(formation_config.agent_ids))
     except ValueError as error:
         fail(str(error))
     try:

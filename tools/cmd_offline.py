@@ -9,9 +9,9 @@ from typing import Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
+from runtime.exit_codes import EXIT_NOT_CONVERGED
+from tools.errors import fail, load_config_or_fail, positive
 
-EXIT_NOT_CONVERGED = 3
 SNAPSHOT_TIMES = (0.0, 0.01, 0.02, 0.1, 1.0)  # the paper's Figs. 4-5 show t = 0, 0.01, 0.02, 1
 
 
@@ -33,9 +33,9 @@ def simulate(
     right way round), 3 if some did not, 1 on bad input.
     """
     formation_config = load_config_or_fail(config)
-    _check_positive("--t-end", t_end)
+    positive("--t-end", t_end)
     if K is not None:
-        _check_positive("--K", K)
+        positive("--K", K)
     if init is not None and (samples is not None or seed is not None):
         fail("--init: give either --init or --samples/--seed, not both")
     if samples is not None and samples < 1:
@@ -91,10 +91,10 @@ def plot_basin(
     (so d = 2 for an equilateral formation; a given target is scaled to match).
     """
     formation_config = load_config_or_fail(config)
-    _check_positive("--t-end", t_end)
-    _check_positive("--span", span)
+    positive("--t-end", t_end)
+    positive("--span", span)
     if K is not None:
-        _check_positive("--K", K)
+        positive("--K", K)
     if not 2 <= grid <= 60:
         fail(f"--grid: must be between 2 and 60, got {grid}")
 
@@ -271,11 +271,6 @@ def _write(path: Path, text: str) -> None:
         path.write_text(text)
     except OSError as error:
         fail(f"{path}: cannot write ({error.strerror or error})")
-
-
-def _check_positive(option: str, value: float) -> None:
-    if not (math.isfinite(value) and value > 0):
-        fail(f"{option}: must be a positive number, got {value:g}")
 
 
 def register(app: typer.Typer) -> None:

@@ -8,9 +8,8 @@ from pathlib import Path
 
 import typer
 
+from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
 from tools.errors import fail
-
-EXIT_NOT_CONVERGED = 3
 
 
 def register(app: typer.Typer) -> None:
@@ -56,7 +55,7 @@ def analyze(
         print(json.dumps(report))
     else:
         _print_verdict(run, verdict, matches)
-    raise typer.Exit(0 if verdict["converged"] else EXIT_NOT_CONVERGED)
+    raise typer.Exit(EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED)
 
 
 def _print_verdict(run, verdict: dict, matches: bool | None) -> None:

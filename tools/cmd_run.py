@@ -12,7 +12,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
+from tools.errors import fail, load_config_or_fail, positive
 
 DEFAULT_DURATION = 10.0  # plant s, without --until-converged
 DEFAULT_CONVERGE_LIMIT = 60.0  # plant s, with --until-converged
@@ -75,7 +75,7 @@ def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
         return {}
     from agent.misbehave import check
 
-    ids = {agent for triangle in config.triangles for agent in triangle}
+    ids = set(config.agent_ids)
     table = {}
     for spec in specs:
         agent, _, kind = spec.partition(":")
@@ -98,13 +98,8 @@ def _with_zenoh_config(config, path: Optional[str]):
     return config.model_copy(update={"transport": config.transport.model_copy(update={"config_file": path})})
 
 
-def _positive(name: str, value: Optional[float]) -> None:
-    if value is not None and not (value > 0 and value < float("inf")):
-        fail(f"{name}: must be a positive number of seconds, got {value}")
-
-
 def _duration(duration: Optional[float], until_converged: bool) -> float:
-    _positive("--duration", duration)
+    positive("--duration", duration, "number of seconds")
     if duration is not None:
         return duration
     return DEFAULT_CONVERGE_LIMIT if until_converged else DEFAULT_DURATION
@@ -186,7 +181,7 @@ def bridge_command(
     formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
-        _positive(name, value)
+        positive(name, value, "number of seconds")
     if not (finish_grace >= 0):
         fail(f"--finish-grace: must be >= 0, got {finish_grace}")
     options = BridgeOptions(
@@ -232,7 +227,7 @@ def agent_command(
 
     formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
-    _positive("--connect-timeout", connect_timeout)
+    positive("--connect-timeout", connect_timeout, "number of seconds")
     if misbehave is not None:
         from agent.misbehave import check
 

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
+from tools.errors import fail, load_config_or_fail, positive
 
 
 def parse_list(text: str, option: str, low: float = 0.0, high: float = math.inf, low_open: bool = False) -> list[float]:
@@ -53,8 +53,7 @@ def sweep(
 
     base = load_config_or_fail(config)
     if v_max is not None:
-        if not (math.isfinite(v_max) and v_max > 0):
-            fail(f"--v-max: {v_max:g} must be > 0")
+        positive("--v-max", v_max)
         from formation.config import with_overrides
 
         base = with_overrides(base, v_max=v_max)
@@ -65,8 +64,7 @@ def sweep(
         fail(f"--repeats: {repeats} must be >= 1")
     if jobs < 1:
         fail(f"--jobs: {jobs} must be >= 1")
-    if not (math.isfinite(duration) and duration > 0):
-        fail(f"--duration: {duration:g} must be > 0")
+    positive("--duration", duration, "number of seconds")
     if not (math.isfinite(jitter_ms) and jitter_ms >= 0):
         fail(f"--jitter-ms: {jitter_ms:g} must be >= 0")
     if out.exists() and not out.is_dir():

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import sys
-from typing import NoReturn
+from typing import NoReturn, Optional
 
 import typer
 
-EXIT_ERROR = 1
+from runtime.exit_codes import EXIT_ERROR
 
 
 class UserError(Exception):
@@ -22,6 +23,12 @@ def fail(*lines: str) -> NoReturn:
     for line in lines:
         print(f"error: {line}", file=sys.stderr)
     raise typer.Exit(EXIT_ERROR)
+
+
+def positive(option: str, value: Optional[float], what: str = "number") -> None:
+    """Fail with one line unless `value` is None or a finite number > 0."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        fail(f"{option}: must be a positive {what}, got {value:g}")
 
 
 def load_config_or_fail(path):

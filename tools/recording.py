@@ -214,8 +214,8 @@ class _RunReader:
         except ConfigError as error:
             self.fail(f"the `run` metadata config is invalid ({error.lines[0]})")
 
-        n = max(max(tri) for tri in config.triangles)
-        keys = [str(a) for a in range(1, n + 1)]
+        keys = [str(a) for a in config.agent_ids]
+        n = len(keys)
         positions = np.full((len(self.samples), n, 2), np.nan)
         malformed = 0
         for row, sample in enumerate(self.samples):

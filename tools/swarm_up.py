@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
+from runtime.exit_codes import EXIT_ERROR
 from runtime.signals import StopFlag, on_stop_signals
 from tools.launch import signal_group, spawn, stop_all, swarm_command
 
@@ -135,12 +136,12 @@ def up(config_path: str, config, options: UpOptions) -> int:
 
     if verdict is None:
         print(f"error: up: {error or 'the bridge ended without a verdict'}", file=sys.stderr)
-        return 1
+        return EXIT_ERROR
     verdict["interrupted"] = interrupted.is_set()
     print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
     if options.json_out:
         print(json.dumps(verdict))
-    return int(verdict.get("exit_status", 1))
+    return int(verdict.get("exit_status", EXIT_ERROR))
 
 
 def agent_commands(config_path, formation, run, endpoint, options: UpOptions, swarm) -> list[tuple[str, list[str]]]:

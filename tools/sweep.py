@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Optional
 
+from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
 from tools.errors import UserError
 
 CSV_COLUMNS = [
@@ -88,7 +89,7 @@ class RunOutcome:
 
     @property
     def ok(self) -> bool:
-        return self.verdict is not None and self.exit_code in (0, 3)
+        return self.verdict is not None and self.exit_code in (EXIT_OK, EXIT_NOT_CONVERGED)
 
 
 RunFn = Callable[[RunSpec], RunOutcome]
@@ -321,7 +322,7 @@ class SwarmUpRunner:
             with self._lock:
                 self._running.discard(process.pid)
         wall = time.monotonic() - start
-        if process.returncode not in (0, 3):
+        if process.returncode not in (EXIT_OK, EXIT_NOT_CONVERGED):
             last = (err.strip().splitlines() or ["(no message)"])[-1]
             return RunOutcome(exit_code=process.returncode, error=last, wall_s=wall)
         try:

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.messages import VERSION
+
 GOAL_US = 5.0
 
 # CPU time of this process: what recording costs the bridge, whatever else the
@@ -60,15 +62,15 @@ def _workload(seconds: float, seed: int = 0):
                 rel = {str(b): (p[b - 1] - p[agent - 1] + rng.normal(0, 1e-3, 2)).tolist()
                        for b in formation.sensed_neighbours(agent)}
                 delivered = t + float(rng.uniform(1e-4, 5e-4))
-                work.append(("sense", (agent, {"v": 1, "seq": seq, "t": t, "rel": rel, "sent_at": t,
+                work.append(("sense", (agent, {"v": VERSION, "seq": seq, "t": t, "rel": rel, "sent_at": t,
                                                "delivered_at": delivered, "age": delivered - t, "fault": None}, t)))
                 u = rng.normal(0, 0.3, 2).tolist()
-                work.append(("cmd", (agent, {"v": 1, "seq": seq, "t": t, "u": u, "sense_seq": seq,
+                work.append(("cmd", (agent, {"v": VERSION, "seq": seq, "t": t, "u": u, "sense_seq": seq,
                                              "sent_at": delivered, "delivered_at": delivered + 2e-4, "age": 2e-4,
                                              "fault": None}, delivered + 2e-4)))
         if step % int(config.plant_hz) == 0:
             for agent in formation.ids:
-                work.append(("status", ({"v": 1, "id": agent, "ticks": step // per_tick, "overruns": 0,
+                work.append(("status", ({"v": VERSION, "id": agent, "ticks": step // per_tick, "overruns": 0,
                                          "max_lateness_us": float(rng.uniform(50, 900)), "stale_ticks": 0,
                                          "malformed": 0}, t)))
         p = p + dt * law(p)
