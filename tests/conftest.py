@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import settings
 
 import harness
+from tiers import CI, CI_EXAMPLES, examples
+
+settings.register_profile("ci", max_examples=CI_EXAMPLES, deadline=None)
+settings.register_profile("local", max_examples=examples(CI_EXAMPLES), deadline=None)
+settings.load_profile("ci" if CI else "local")
 
 
 @pytest.fixture(autouse=True)

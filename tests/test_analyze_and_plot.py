@@ -19,6 +19,7 @@ from recording_helpers import (
     record_synthetic_run,
     with_bad_chunk_crc,
 )
+from tiers import examples
 from tools.cli import app
 from tools.recording import RecordingError, read_run
 
@@ -159,7 +160,7 @@ def test_a_recording_cut_before_its_first_state_gives_a_one_line_error(tmp_path,
     assert "before the file breaks off" in one_line_error(analyze(cut(path, tmp_path / "h2.mcap", 40)))
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(fraction=st.floats(min_value=0.0, max_value=1.0))
 def test_a_recording_cut_anywhere_reads_as_a_clean_prefix_or_fails_with_a_recording_error(
         tmp_path, complete, fraction):
@@ -174,6 +175,7 @@ def test_a_recording_cut_anywhere_reads_as_a_clean_prefix_or_fails_with_a_record
     assert run.truncated == (damaged.stat().st_size < size)
     assert np.array_equal(run.positions, positions[: len(run.times)])
 
+@pytest.mark.slow
 
 def test_plot_draws_a_png_of_a_complete_and_of_a_cut_recording(tmp_path, complete):
     path = complete[0]
@@ -197,6 +199,8 @@ def test_plot_refuses_an_output_that_is_not_a_png_or_cannot_be_written(tmp_path,
     assert "cannot write" in one_line_error(runner.invoke(app, ["plot", str(path), "-o", str(blocked)]))
 
 
+@pytest.mark.network
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_the_real_swarm_command_exits_1_with_one_line_and_no_traceback_on_damaged_files(tmp_path, complete):
     path = complete[0]
@@ -220,7 +224,7 @@ def test_the_real_swarm_command_exits_1_with_one_line_and_no_traceback_on_damage
             assert done.stderr.startswith("warning: ")
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(where=st.floats(min_value=0.0, max_value=1.0), value=st.integers(min_value=1, max_value=255))
 def test_a_recording_with_any_one_byte_damaged_reads_or_fails_with_a_recording_error(
         tmp_path, complete, where, value):

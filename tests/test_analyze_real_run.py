@@ -12,6 +12,7 @@ from recording_helpers import PAPER
 from tools.recording import read_run
 
 
+@pytest.mark.slow
 @pytest.mark.network
 @pytest.mark.timeout(180)
 def test_analyze_on_the_recording_of_the_networked_paper_formation_reproduces_its_json_verdict(

@@ -96,7 +96,7 @@ def damaged_recordings(tmp_path: Path) -> dict[str, Path]:
     return paths
 
 
-@pytest.mark.parametrize("verb", ["analyze", "plot"])
+@pytest.mark.parametrize("verb", ["analyze", pytest.param("plot", marks=pytest.mark.slow)])
 def test_a_damaged_recording_gives_a_clear_message_and_never_a_traceback(tmp_path, verb):
     for name, path in damaged_recordings(tmp_path).items():
         args = [verb, path] + (["-o", tmp_path / "out.png"] if verb == "plot" else [])

@@ -147,6 +147,7 @@ def test_equilibria_are_mapped_back_to_the_config_frame():
         correct = next(e for e in equilibria(t, 0.7) if e.correct)
         assert correct.world == pytest.approx(tuple(formation.target[t.triangle[2] - 1]), abs=1e-9)
 
+@pytest.mark.slow
 
 def test_the_shape_map_agrees_with_the_per_triangle_thresholds():
     xs = np.array([-3.5, -1.0, 0.0, 1.8])

@@ -94,6 +94,7 @@ def test_json_gives_the_same_certificate(shapes):
     assert all(set(e) == {"position", "world", "kind", "eigenvalues", "correct"} for e in tall["equilibria"])
     assert document["K_safe_max"] is None and document["K_safe_triangle"] == [int(a) for a in NAMES["far off-centre"][1:-1].split(",")]
 
+@pytest.mark.slow
 
 def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
     import matplotlib.image
@@ -132,6 +133,7 @@ def test_a_bad_config_is_one_line_error_with_exit_1(tmp_path):
     assert "Traceback" not in result.output
 
 
+@pytest.mark.network
 @pytest.mark.timeout(240)
 def test_the_installed_swarm_command_exits_3_with_json_on_stdout_and_warnings_on_stderr(shapes):
     import subprocess

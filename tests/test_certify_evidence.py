@@ -168,6 +168,7 @@ def test_the_shapes_config_realises_the_intended_apexes(pinned):
         assert apex == pytest.approx([x, y], abs=1e-9), name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["obtuse", "flat", "off-centre", "tall"])
 def test_agent_k_converges_from_every_start_above_K_safe_and_can_stick_below_it(formation, pinned, name):
     triangle = pinned[name]
@@ -186,6 +187,7 @@ def test_agent_k_converges_from_every_start_above_K_safe_and_can_stick_below_it(
     assert len(below.stable) == 2
     assert (settled != below.correct).any(), "no start reached the certified wrong stable point"
 
+@pytest.mark.slow
 
 def test_a_far_off_centre_triangle_is_safe_only_inside_a_window_of_gains(formation, pinned):
     triangle = pinned["far off-centre"]
@@ -204,6 +206,7 @@ def test_a_far_off_centre_triangle_is_safe_only_inside_a_window_of_gains(formati
     assert (settled >= 0).all() and (settled != Outcome(formation, triangle, 0.95 * low).correct).any()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name, factor, t_end",
     [("obtuse", 1.05, 200.0), ("obtuse", 0.95, 200.0), ("tall", 1.05, 200.0),

@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
 RATE_HZ = 50  # the triangle config's default control rate
 
-pytestmark = [pytest.mark.chaos, pytest.mark.network]
+pytestmark = [pytest.mark.chaos, pytest.mark.network, pytest.mark.slow]
 
 
 # ---- processes ---------------------------------------------------------------------------------

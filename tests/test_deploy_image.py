@@ -86,6 +86,7 @@ def test_dockerignore_keeps_what_pip_install_needs_and_drops_tests_and_recording
         assert ignored(dropped, patterns), dropped
 
 
+@pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_the_build_context_installs_every_module_and_the_swarm_command(tmp_path):

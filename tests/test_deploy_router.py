@@ -70,6 +70,7 @@ def test_swarm_router_prints_the_port_it_bound_and_routes_between_two_clients():
     assert [int(x) for x in received] == sorted(int(x) for x in received)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_two_linked_routers_carry_traffic_between_sites():
     _, site_a = start_router()
@@ -201,8 +202,9 @@ def client_from_file(path: Path, endpoint: str) -> zenoh.Session:
     return zenoh.open(config)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(90)
-def test_the_readme_tls_router_and_client_files_work_and_a_client_without_the_ca_is_refused(tmp_path):
+def test_the_documented_tls_router_and_client_files_work_and_a_client_without_the_ca_is_refused(tmp_path):
     certs = make_certificates(tmp_path)
     router_file, client_file = tmp_path / "router-tls.json5", tmp_path / "client-tls.json5"
     router_file.write_text(doc_json5("router-tls.json5").replace('"certs/', f'"{certs}/'))
@@ -223,7 +225,7 @@ def test_the_readme_tls_router_and_client_files_work_and_a_client_without_the_ca
 
 
 @pytest.mark.timeout(60)
-def test_the_readme_acl_router_passes_the_swarm_keys_and_drops_the_rest(tmp_path):
+def test_the_documented_acl_router_passes_the_swarm_keys_and_drops_the_rest(tmp_path):
     router_file = tmp_path / "router-acl.json5"
     router_file.write_text(doc_json5("router-acl.json5"))
     _, endpoint = start_router("--zenoh-config", str(router_file), "--listen", "tcp/127.0.0.1:0")

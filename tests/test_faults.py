@@ -108,6 +108,7 @@ def test_a_fixed_delay_delays_every_message_by_exactly_that_much():
     assert inj.due(0.0499) == []
     assert [d.msg["seq"] for d in inj.due(0.05)] == [0]
 
+@pytest.mark.slow
 
 def test_normal_jitter_has_the_configured_mean_and_spread():
     inj = injector(links=[{"delay": {"ms": 100, "jitter_ms": 10, "reorder": True}}])
@@ -115,6 +116,7 @@ def test_normal_jitter_has_the_configured_mean_and_spread():
     assert within(a.mean(), 100, 10 / math.sqrt(N))
     assert abs(a.std() - 10) < 0.3
 
+@pytest.mark.slow
 
 def test_normal_jitter_is_clipped_at_zero_and_never_delivers_before_sending():
     inj = injector(links=[{"delay": {"ms": 5, "jitter_ms": 20, "reorder": True}}])
@@ -122,6 +124,7 @@ def test_normal_jitter_is_clipped_at_zero_and_never_delivers_before_sending():
     assert a.min() == 0.0
     assert np.mean(a == 0.0) > 0.3  # P(N(5, 20) < 0) is about 0.4
 
+@pytest.mark.slow
 
 def test_uniform_jitter_stays_in_its_band_with_the_right_spread():
     inj = injector(links=[{"delay": {"ms": 40, "jitter_ms": 20, "jitter": "uniform", "reorder": True}}])
@@ -130,6 +133,7 @@ def test_uniform_jitter_stays_in_its_band_with_the_right_spread():
     assert within(a.mean(), 40, 20 / math.sqrt(3 * N))
     assert abs(a.std() - 20 / math.sqrt(3)) < 0.3
 
+@pytest.mark.slow
 
 def test_late_messages_keep_their_order_unless_reordering_is_allowed():
     jitter = {"ms": 60, "jitter_ms": 30}
@@ -166,6 +170,7 @@ def test_a_link_without_faults_delivers_at_once_and_records_nothing():
 
 # -- duplication -------------------------------------------------------------
 
+@pytest.mark.slow
 
 def test_duplication_delivers_the_configured_share_twice():
     q = 0.2
@@ -241,6 +246,7 @@ FAULTY = {
     "links": [{"delay": {"ms": 30, "jitter_ms": 10}, "loss": GE_PRESETS["moderate"], "duplicate": 0.1}]
 }
 
+@pytest.mark.slow
 
 def test_the_same_seed_gives_the_same_faults_and_another_seed_does_not():
     assert fate_log(injector(4, **FAULTY)) == fate_log(injector(4, **FAULTY))

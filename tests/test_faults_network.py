@@ -15,7 +15,7 @@ import harness
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
 
-pytestmark = pytest.mark.network
+pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 
 def swarm_up(*args, timeout: float = 120.0) -> tuple[int, dict, str]:

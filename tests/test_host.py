@@ -38,6 +38,7 @@ def test_split_ids_gives_contiguous_nearly_equal_groups_covering_every_id_once()
     assert split_ids([1, 2], 5) == [[1], [2]]  # never an empty host
 
 
+@pytest.mark.network
 @pytest.mark.parametrize("ids", ["0-3", "4", "3-1", "x"])
 def test_swarm_host_with_bad_ids_prints_one_error_line_and_exits_1(ids):
     result = harness.run_swarm("host", CONFIGS / "triangle.yaml", "--ids", ids, "--connect",
@@ -63,6 +64,7 @@ def test_swarm_up_with_hosts_starts_that_many_host_processes_sharing_the_ids_out
     assert alone[2][1] == ["swarm", "agent", "c.yaml", "--id", "3", "--run", "r", "--connect", "e"]
 
 
+@pytest.mark.network
 @pytest.mark.parametrize("args, problem", [(["--hosts", "-1"], "--hosts"),
                                            (["--hosts", "2", "--misbehave", "2:hang"], "--hosts")])
 def test_swarm_up_refuses_a_bad_hosts_option_with_one_line(args, problem):

@@ -18,7 +18,7 @@ import pytest
 import harness
 from harness import CONFIGS
 
-pytestmark = pytest.mark.network
+pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 PAPER = CONFIGS / "paper-fig1.yaml"
 TRIANGLE = CONFIGS / "triangle.yaml"

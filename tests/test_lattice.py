@@ -53,6 +53,7 @@ def test_a_strip_is_a_band_of_the_asked_height():
     assert heights.tolist() == [0, 1, 2, 3]
     assert parse_config(lattice_config(40, "strip", rows=4))
 
+@pytest.mark.slow
 
 def test_ten_thousand_agent_lattices_generate_and_validate():
     for shape in ("hex", "strip"):
@@ -89,6 +90,7 @@ def test_the_yaml_round_trips(tmp_path):
     assert [list(e) for e in config.extra_edges] == document["extra_edges"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", ["hex", "strip"])
 def test_a_small_lattice_converges_from_random_starts(shape):
     formation = Formation(parse_config(lattice_config(19, shape)))

@@ -119,6 +119,7 @@ def test_with_K_0_6_a_substantial_share_of_random_starts_ends_at_the_wrong_equil
 
 # --- Section IV: the 10-agent formation of Fig. 1 ------------------------------------
 
+@pytest.mark.slow
 
 def test_the_fig_1_formation_converges_from_random_starts_with_K_20():
     formation = Formation(load_config(ROOT / "configs" / "paper-fig1.yaml"))

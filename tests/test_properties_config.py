@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -17,6 +18,7 @@ from formation.config import parse_config
 from formation.errors import ConfigError
 from formation.faults_config import FaultsConfig
 from sim_bridge.faults import FaultInjector
+from tiers import examples
 
 TRIANGLE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}
 
@@ -53,13 +55,14 @@ def assert_parses_or_explains(document) -> None:
             assert "\n" not in line and ": " in line, line
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@pytest.mark.slow
+@settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(faults=near_faults)
 def test_any_faults_section_parses_or_gives_one_line_per_problem(faults):
     assert_parses_or_explains({**TRIANGLE, "faults": faults})
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(changes=st.dictionaries(st.sampled_from(CONFIG_KEYS), junk, max_size=4))
 def test_any_config_document_parses_or_gives_one_line_per_problem(changes):
     assert_parses_or_explains({**TRIANGLE, **changes})
@@ -100,7 +103,7 @@ valid_faults = st.fixed_dictionaries(
 )
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(faults=valid_faults)
 def test_a_valid_faults_section_parses_and_survives_a_json_round_trip(faults):
     config = parse_config({**TRIANGLE, "faults": faults})
@@ -120,7 +123,7 @@ def schedule(faults: FaultsConfig, seed: int) -> list:
     return log, released
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(faults=valid_faults, seed=st.integers(0, 2**32 - 1))
 def test_the_injector_never_delivers_early_keeps_fifo_when_asked_and_repeats_from_its_seed(faults, seed):
     model = FaultsConfig.model_validate(faults)

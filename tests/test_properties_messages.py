@@ -15,9 +15,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from runtime import messages as m
+from tiers import examples
 
 DECODERS = [m.decode_sense, m.decode_cmd, m.decode_status, m.decode_tick]
-FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 json_value = st.recursive(
     st.none()

@@ -40,6 +40,8 @@ while True:
 """
 
 
+@pytest.mark.network
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_kill_9_mid_run_loses_at_most_the_last_second_and_analyze_reports_the_cut(tmp_path):
     path = tmp_path / "killed.mcap"

@@ -23,20 +23,21 @@ from runtime.messages import (
     encode_status,
     encode_tick,
 )
+from tiers import examples
 
 finite = st.floats(min_value=-MAX_ABS, max_value=MAX_ABS, allow_nan=False, allow_infinity=False)
 times = st.floats(min_value=0.0, max_value=1e6, allow_nan=False)
 counts = st.integers(min_value=0, max_value=2**53)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(seq=counts, t=times, ux=finite, uy=finite, sense_seq=st.one_of(st.none(), counts))
 def test_a_cmd_decodes_to_exactly_the_numbers_encoded(seq, t, ux, uy, sense_seq):
     cmd = decode_cmd(encode_cmd(seq, t, ux, uy, sense_seq))
     assert (cmd.seq, cmd.t, cmd.u, cmd.sense_seq) == (seq, t, (ux, uy), sense_seq)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(seq=counts, t=times, rel=st.dictionaries(st.integers(1, 10_000), st.tuples(finite, finite), max_size=4))
 def test_a_sense_decodes_to_exactly_the_numbers_encoded_by_both_encoders(seq, t, rel):
     assert decode_sense(encode_sense(seq, t, rel)).rel == rel

@@ -29,6 +29,7 @@ def test_the_distance_agent_follows_the_closed_form_solution_from_far_away(x0):
     assert np.abs(x - exact).max() < 1e-6 * x0
     assert np.all(result.trajectory[:, 0, 1, 1] == 0.0)
 
+@pytest.mark.slow
 
 def test_starts_5_d_away_match_a_tight_tolerance_reference():
     rng = np.random.default_rng(7)
@@ -74,6 +75,7 @@ def test_an_unconverged_sample_reports_its_flipped_triangle():
     assert result.flipped_triangles == [[(1, 2, 3)], []]
     assert np.isnan(result.convergence_time).all()
 
+@pytest.mark.slow
 
 def test_speed_saturation_bounds_every_velocity_and_still_converges():
     formation = Formation(parse_config({"name": "t", "d": 1.0, "K": 20.0, "v_max": 0.5, "triangles": [[1, 2, 3]]}))
@@ -105,6 +107,8 @@ def test_bad_arguments_are_rejected(initial, t_end, message):
         simulate(TRIANGLE, initial, t_end)
 
 
+@pytest.mark.network
+@pytest.mark.slow
 def test_the_compiled_kernel_runs_where_numba_cannot_write_its_cache(tmp_path):
     """A read-only install without a home: numba compiles in memory, and `swarm simulate`
     of a formation large enough for the compiled kernel prints what it prints elsewhere."""

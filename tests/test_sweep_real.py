@@ -18,6 +18,7 @@ def sweep(out: Path) -> harness.Result:
                              "--no-progress", timeout=240)
 
 
+@pytest.mark.slow
 @pytest.mark.network
 @pytest.mark.timeout(300)
 def test_a_real_sweep_maps_the_triangle_keeps_each_recording_and_resumes_without_rerunning(tmp_path):
