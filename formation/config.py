@@ -226,7 +226,7 @@ def load_config(path: str | Path) -> FormationConfig:
     except UnicodeDecodeError:
         raise ConfigError([f"{path}: not a text file (expected UTF-8 YAML)"]) from None
     try:
-        # libyaml first (a 10,000-agent config loads ~10x faster); on a syntax error the
+        # libyaml first (much faster on large configs); on a syntax error the
         # pure-Python parser, whose messages are clearer, explains it.
         data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError:

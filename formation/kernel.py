@@ -3,8 +3,7 @@
 One fused pass over every agent of every sample: the state `x` is (2, n, B), rows
 in `LayeredLaw.order` (leader, distance agent, triangle agents), samples the
 fastest axis. A numpy version needs ~20 whole-array operations per evaluation; on
-a single 1,000-agent lattice their fixed cost per call dominated (28 us per
-evaluation against 6.4 us here), and on large batches every one of them streamed
+a single large lattice their fixed cost per call dominates, and on large batches every one of them streamed
 the arrays through memory once more.
 
 Compiled on first use and cached beside this file (numba's `cache=True`), so

@@ -153,7 +153,7 @@ class BatchLaw:
       so each kind of agent is one slice of rows and no scatter is needed;
     - all temporaries are allocated once and every step writes into them (`out=`);
     - per-agent constants are scalars when all equal (equilateral targets), else
-      full-size arrays: broadcasting a (m, 1) column along the sample axis is ~3x slower.
+      full-size arrays: broadcasting a (m, 1) column along the sample axis is slower.
     Same results as `LayeredLaw.__call__` (tests compare them).
     """
 
@@ -235,10 +235,10 @@ class CompiledBatchLaw:
       loop runs along contiguous rows;
     - rows are ordered leader, distance agent, triangle agents (`LayeredLaw.order`),
       so each kind of agent is one range of rows and no scatter is needed.
-    Same results as `LayeredLaw.__call__` (tests compare them). About 4x faster per
-    evaluation than `BatchLaw` on a 1,000-agent lattice, but the first one in a process
-    costs about 0.6 s (importing numba and loading the cached kernel), which pays only
-    on large formations.
+    Same results as `LayeredLaw.__call__` (tests compare them). Several times faster per
+    evaluation than `BatchLaw` on a large lattice, but the first one in a process pays
+    for importing numba and loading the cached kernel, which pays off only on large
+    formations.
     """
 
     def __init__(self, law: LayeredLaw, samples: int):

@@ -14,8 +14,8 @@ variable) is the base: explicit endpoints override it, and our safe defaults onl
 fill what the file leaves unset, so TLS, access control or custom endpoints in the
 file stay as written.
 
-Every session must be closed explicitly (`session.close()` in a `finally`); a
-process that left one open was seen hanging at exit for 40 minutes.
+Every session must be closed explicitly (`session.close()` in a `finally`): a
+process that leaves one open can hang at exit.
 """
 
 from __future__ import annotations

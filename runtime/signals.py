@@ -3,8 +3,7 @@
 A signal handler runs between two bytecodes of the main thread, possibly while
 that thread is inside a lock. `threading.Event.set` takes a lock, so a handler
 calling it deadlocks the process when a second signal arrives while the first
-handler is still inside `set` (seen: an agent stuck for 20 minutes after two
-quick SIGTERMs). `StopFlag` holds a plain attribute instead: setting it takes
+handler is still inside `set`. `StopFlag` holds a plain attribute instead: setting it takes
 no lock, and waiting on it polls.
 """
 

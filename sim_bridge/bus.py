@@ -41,8 +41,8 @@ class ZenohBridgeBus:
         self._agent_of_key: dict[str, int] = {}  # key expression -> agent, parsed once per key
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         # Measurements are not express: the bridge publishes one per agent back to back, and
-        # an express put is one socket write each (15-19 us of CPU at 1,000 agents, against
-        # 1.3-2.1 us batched). Nothing waits: zenoh sends a batch as soon as its link is free,
+        # an express put is one socket write each, many times the CPU of a batched one.
+        # Nothing waits: zenoh sends a batch as soon as its link is free,
         # and the express tick of lockstep mode flushes them ahead of itself.
         batched = dict(express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME)
         self._sense = {a: session.declare_publisher(keys.sense(a), **batched) for a in self._agents}

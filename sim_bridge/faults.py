@@ -31,7 +31,7 @@ from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFau
 TIME_EPS = 1e-9
 
 
-@dataclass(slots=True)  # not frozen: a frozen __init__ costs 1 us more, and there is one per message
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs more, and there is one per message
 class Delivery:
     """One scheduled hand-over of a message (a duplicate is a second Delivery); read-only by convention."""
 

@@ -1,6 +1,6 @@
 """A lean, crash-safe MCAP writer for one run's recording.
 
-Why not `mcap.writer.Writer`: it spends ~5 us of Python per message (a dataclass,
+Why not `mcap.writer.Writer`: it spends several us of Python per message (a dataclass,
 a dozen small writes and seeks into a BytesIO), which alone is the recorder's
 whole budget. Here a message is one `struct.pack` and two `bytearray` appends;
 every other record (header, schemas, channels, chunks, indexes, metadata,
