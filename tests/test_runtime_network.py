@@ -113,6 +113,7 @@ def test_analyze_on_the_recording_gives_the_verdict_of_the_run(lockstep_paper):
     assert {k: analysed[k] for k in SAME_VERDICT} == {k: verdict[k] for k in SAME_VERDICT}
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_the_triangle_converges_in_lockstep():
     code, verdict, stderr = up(TRIANGLE, "--lockstep", "--until-converged")
@@ -134,6 +135,7 @@ def saturated_paper(folder) -> str:
     return str(path)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("which", ["triangle", "paper"])
 def test_the_formation_converges_in_wall_clock_mode(which, tmp_path):
@@ -146,6 +148,7 @@ def test_the_formation_converges_in_wall_clock_mode(which, tmp_path):
         assert row["malformed"] == 0, agent
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_sigterm_to_swarm_up_leaves_a_complete_recording_and_no_process(tmp_path, no_leftovers):
     from mcap.reader import make_reader
@@ -169,6 +172,7 @@ def test_sigterm_to_swarm_up_leaves_a_complete_recording_and_no_process(tmp_path
     assert kinds[-1] == "stop" and kinds.count("joined") == 3
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_an_agent_exits_within_a_second_of_sigterm_and_closes_its_session():
     bridge = harness.swarm("bridge", TRIANGLE, "--jsonl", "--run", "exit-test", "--duration", "30", timeout=60)
@@ -198,6 +202,7 @@ def readme_first_command() -> list[str]:
     return shlex.split(command)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(150)
 def test_the_readme_first_command_runs_the_networked_paper_formation_and_leaves_its_recording(tmp_path, no_leftovers):
     """As a user would run it from a fresh checkout: the unsaturated paper law in lockstep,
