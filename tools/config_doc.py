@@ -144,7 +144,9 @@ def _bounds(field: FieldInfo) -> str:
 def _default(field: FieldInfo) -> str:
     if field.default_factory is not None:
         value = field.default_factory()
-        return "`[]`" if value == [] else "see below" if isinstance(value, BaseModel) else f"`{value}`"
+        if isinstance(value, BaseModel):
+            return "see below"
+        return "`[]`" if value == [] else f"`{value}`"
     if field.default is PydanticUndefined:
         return "(required)"
     if field.default is None:
