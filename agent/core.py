@@ -14,7 +14,7 @@ agent ticks at that rate, each tick right after its measurement. When none comes
 a tick would only repeat the command the bridge already holds until the held
 measurement goes stale. So the first deadline comes half a period after that, and
 from there the agent ticks at `rate_hz`, commanding zero, until measurements return
-(README, "When a wall-clock agent ticks").
+(docs/running.md, "When a wall-clock agent ticks").
 
 Each tick it takes the newest measurement (older or malformed ones are dropped and
 counted), commands zero while that measurement is older than `stale_after` (or
@@ -33,6 +33,7 @@ from agent.law import agent_law
 from formation.graph import Formation
 from runtime.clock import FixedRateSchedule
 from runtime.messages import (
+    VERSION,
     DecodeError,
     EncodeError,
     Sense,
@@ -42,7 +43,6 @@ from runtime.messages import (
     encode_cmd,
     encode_status,
 )
-
 
 DEADLINE_SLACK = 0.5  # periods past going stale before a deadline tick
 MIN_SPACING = 0.25  # periods between two ticks at least, however fast measurements come
@@ -84,7 +84,6 @@ class Agent:
         self.received = 0
         self.ignored_old = 0
         self.sent = 0
-        self.last_error: Optional[str] = None  # the latest DecodeError text, for logs
 
     # ---- measurements -----------------------------------------------------------------------
 
@@ -97,14 +96,12 @@ class Agent:
         """
         try:
             sense = decode_sense(payload)
-        except DecodeError as error:
+        except DecodeError:
             self.malformed += 1
-            self.last_error = str(error)
             return False
         for parent in self.parents:
             if parent not in sense.rel and parent not in sense.unseen:
                 self.malformed += 1
-                self.last_error = f"sense: rel lacks neighbour {parent}"
                 return False
         held = self.sense
         if held is not None and sense.seq <= held.seq and not self._stale(seen_at, now_plant):
@@ -178,9 +175,8 @@ class Agent:
         """One lockstep tick: answer it with a command computed from the newest measurement."""
         try:
             tick = decode_tick(payload)
-        except DecodeError as error:
+        except DecodeError:
             self.malformed += 1
-            self.last_error = str(error)
             return
         measurement = self.bus.take_sense()
         if measurement is not None:
@@ -204,8 +200,7 @@ class Agent:
             ux, uy = self.law(sense.rel)
         try:
             message = encode_cmd(seq, t, ux, uy, None if sense is None else sense.seq)
-        except EncodeError as error:  # a blown-up measurement: command zero rather than garbage
-            self.last_error = str(error)
+        except EncodeError:  # a blown-up measurement: command zero rather than garbage
             message = encode_cmd(seq, t, 0.0, 0.0, None if sense is None else sense.seq)
         self.bus.publish_cmd(message)
         self.sent += 1
@@ -217,7 +212,7 @@ class Agent:
     def status(self, final: bool = False) -> Status:
         stats = self.schedule.stats
         return Status(
-            v=1, id=self.id, t=self.last_t, mode="lockstep" if self.lockstep else "wall",
+            v=VERSION, id=self.id, t=self.last_t, mode="lockstep" if self.lockstep else "wall",
             ticks=self.ticks, overruns=stats.overruns, late_ticks=stats.late_ticks,
             max_lateness_us=stats.max_lateness * 1e6, stale_ticks=self.stale_ticks,
             waiting_ticks=self.waiting_ticks, malformed=self.malformed, received=self.received,

@@ -1,6 +1,6 @@
 """The formation config: one YAML file a user writes, validated by pydantic.
 
-Field names are a contract (see README "Config reference"). Every model forbids
+Field names are a contract (docs/config.md). Every model forbids
 unknown keys so that a typo is an error, not a silently ignored setting.
 Graph-level checks (Henneberg order, adjacency, ids) live in `formation.graph`;
 `load_config` runs both and raises one `ConfigError` listing every problem.
@@ -11,18 +11,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from formation.errors import ConfigError
 from formation.faults_config import FaultsConfig, error_line, fault_agent_errors
+from formation.graph import graph_errors
 from formation.realism_config import DisturbanceConfig, PlantConfig, SensingConfig, realism_errors
+from formation.strict_model import Strict
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class InitialConfig(Strict):
@@ -32,14 +30,19 @@ class InitialConfig(Strict):
     every side.
     """
 
-    positions: Optional[dict[int, Point]] = None
-    box: Optional[tuple[Finite, Finite, Finite, Finite]] = Field(
-        default=None, description="x_min, y_min, x_max, y_max"
+    positions: Optional[dict[int, Point]] = Field(
+        default=None, description="explicit start: map of agent id to `[x, y]`"
     )
-    seed: int = 0
+    box: Optional[tuple[Finite, Finite, Finite, Finite]] = Field(
+        default=None,
+        description="`[x_min, y_min, x_max, y_max]` for uniformly random starts",
+    )
+    seed: int = Field(
+        default=0, description="seed of the random starts (`swarm simulate --seed` overrides it)"
+    )
 
     @model_validator(mode="after")
-    def _one_kind(self) -> "InitialConfig":
+    def _one_kind(self) -> InitialConfig:
         if self.positions is not None and self.box is not None:
             raise ValueError("give either positions or box, not both")
         if self.box is not None:
@@ -57,9 +60,16 @@ class TransportConfig(Strict):
     multicast scouting stays off.
     """
 
-    mode: Literal["peer", "client"] = "client"
-    listen: list[str] = Field(default_factory=list)
-    connect: list[str] = Field(default_factory=list)
+    mode: Literal["peer", "client"] = Field(
+        default="client", description="zenoh mode of the processes"
+    )
+    listen: list[str] = Field(
+        default_factory=list,
+        description="zenoh endpoints the bridge listens on (default: a free loopback port)",
+    )
+    connect: list[str] = Field(
+        default_factory=list, description="zenoh endpoints to connect to, such as a router"
+    )
     config_file: Optional[str] = Field(
         default=None, description="a zenoh JSON5 config file applied before these settings"
     )
@@ -70,30 +80,115 @@ class TransportConfig(Strict):
 
 
 class FormationConfig(Strict):
-    name: str = Field(min_length=1)
-    d: float = Field(gt=0, allow_inf_nan=False, description="desired edge length")
-    K: float = Field(gt=0, allow_inf_nan=False, description="signed-area gain")
-    kappa: float = Field(default=1.0, gt=0, allow_inf_nan=False, description="gradient gain")
-    v_max: Optional[float] = Field(default=None, gt=0, allow_inf_nan=False, description="speed saturation; null for none")
-    triangles: list[tuple[int, int, int]] = Field(min_length=1)
-    extra_edges: list[tuple[int, int]] = Field(default_factory=list)
-    target: Optional[dict[int, Point]] = None
-    initial: InitialConfig = Field(default_factory=InitialConfig)
-    law: str = Field(default="hierarchical", min_length=1,
-                     description="the control law by name (formation/laws.py, docs/laws.md)")
+    """A formation: its graph and target shape, the law's gains, the runtime's settings."""
+
+    name: str = Field(
+        min_length=1, description="a non-empty label, used in outputs, run ids and file names"
+    )
+    d: float = Field(
+        gt=0,
+        allow_inf_nan=False,
+        description="desired edge length. With no `target`, every triangle is equilateral "
+        "with side `d`; with a `target`, `d` only sets the scale of tolerances and of the "
+        "default initial box",
+    )
+    K: float = Field(
+        gt=0,
+        allow_inf_nan=False,
+        description="signed-area gain (the paper uses 20; Theorem 2 needs K > 2√3 − 2 to "
+        "rule out the stable wrong equilibrium, K > 3/2 for a unique one; `swarm certify` "
+        "checks any shape)",
+    )
+    kappa: float = Field(
+        default=1.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="gradient gain κ; scales every velocity, does not move equilibria",
+    )
+    v_max: Optional[float] = Field(
+        default=None,
+        gt=0,
+        allow_inf_nan=False,
+        description="speed limit per agent; null means none. Saturation keeps the "
+        "direction, so the equilibria stay",
+    )
+    triangles: list[tuple[int, int, int]] = Field(
+        min_length=1,
+        description="the Henneberg sequence, a list of `[i, j, k]`. The first is the root: "
+        "`i` leads (never moves), `j` keeps distance to `i`, `k` closes the triangle. In "
+        "every later entry `k` is new and `i`, `j` are placed and adjacent. Each "
+        "triangle's desired signed area is positive: counter-clockwise as written",
+    )
+    extra_edges: list[tuple[int, int]] = Field(
+        default_factory=list,
+        description="edges of the graph the control does not use, such as the paper's "
+        "`(8, 9)`; they are measured (edge errors, cliques) but no agent steers by them",
+    )
+    target: Optional[dict[int, Point]] = Field(
+        default=None,
+        description="map of agent id to `[x, y]`. When given, each edge's length and each "
+        "triangle's signed area come from it, so any triangulated shape works",
+    )
+    initial: InitialConfig = Field(
+        default_factory=InitialConfig, description="where the agents start"
+    )
+    law: str = Field(
+        default="hierarchical",
+        min_length=1,
+        description="the control law by name: `hierarchical` (the paper's), `distance_only`, "
+        "or a law registered in the `swarm.laws` entry point group ([laws.md](laws.md))",
+    )
 
     # Runtime settings, used by the networked processes.
-    rate_hz: float = Field(default=50.0, gt=0, le=10_000, description="agent control rate")
-    plant_hz: float = Field(default=200.0, gt=0, le=100_000, description="bridge integration rate")
-    cmd_timeout: float = Field(default=0.5, gt=0, allow_inf_nan=False, description="s of silence before the bridge zeroes a command")
-    stale_after: float = Field(default=0.2, gt=0, allow_inf_nan=False, description="s after which an agent treats its measurement as stale")
+    rate_hz: float = Field(
+        default=50.0, gt=0, le=10_000, description="agent control rate (networked runtime)"
+    )
+    plant_hz: float = Field(
+        default=200.0, gt=0, le=100_000, description="the bridge's integration rate"
+    )
+    cmd_timeout: float = Field(
+        default=0.5,
+        gt=0,
+        allow_inf_nan=False,
+        description="seconds without a command before the bridge zeroes an agent's velocity",
+    )
+    stale_after: float = Field(
+        default=0.2,
+        gt=0,
+        allow_inf_nan=False,
+        description="seconds after which an agent treats its measurement as stale",
+    )
     seed: int = Field(default=0, description="seeds frame rotations and fault injection")
-    transport: TransportConfig = Field(default_factory=TransportConfig)
-    faults: FaultsConfig = Field(default_factory=FaultsConfig, description="fault injection (formation/faults_config.py)")
-    # Deployment realism (formation/realism_config.py, docs/realism.md); absent: the ideal world.
-    sensing: Optional[SensingConfig] = None
-    plant: PlantConfig = Field(default_factory=PlantConfig)
-    disturbance: Optional[DisturbanceConfig] = None
+    transport: TransportConfig = Field(
+        default_factory=TransportConfig, description="how the processes reach each other"
+    )
+    faults: FaultsConfig = Field(
+        default_factory=FaultsConfig,
+        description="fault injection on the links between bridge and agents "
+        "([faults.md](faults.md))",
+    )
+
+    # Deployment realism ([realism.md](realism.md)); absent: the ideal world.
+    sensing: Optional[SensingConfig] = Field(
+        default=None,
+        description="the agents' relative-position sensor: noise, bias, quantisation, "
+        "outliers, range limit, rate ([realism.md](realism.md)); null: exact and unlimited",
+    )
+    plant: PlantConfig = Field(
+        default_factory=PlantConfig,
+        description="the robots' dynamics: single_integrator (the paper's), first_order, "
+        "double_integrator or unicycle ([realism.md](realism.md))",
+    )
+    disturbance: Optional[DisturbanceConfig] = Field(
+        default=None,
+        description="a drift field and per-agent random walks added to every velocity "
+        "([realism.md](realism.md)); null: none",
+    )
+
+    @property
+    def agent_ids(self) -> list[int]:
+        """1..n, n the largest id in `triangles` (validation checks that none is missing)."""
+        return list(range(1, max(max(triangle) for triangle in self.triangles) + 1))
 
     @field_validator("faults", mode="before")
     @classmethod
@@ -138,7 +233,6 @@ def parse_config(data: object, source: str = "config", *,
 
     `check_law=False` skips resolving `law:` (reading a recording needs no law, and the
     law of a user's recording may not be installed where it is read)."""
-    from formation.graph import graph_errors
     from formation.laws import law_errors
 
     if not isinstance(data, dict):
@@ -149,8 +243,8 @@ def parse_config(data: object, source: str = "config", *,
         raise ConfigError(_pydantic_lines(error)) from None
     problems = graph_errors(config)
     if not problems:
-        ids = {agent for triangle in config.triangles for agent in triangle}
-        problems = fault_agent_errors(config.faults, ids) + realism_errors(config)
+        problems = fault_agent_errors(config.faults, set(config.agent_ids))
+        problems += realism_errors(config)
     if check_law:
         problems += law_errors(config.law)
     if problems:
@@ -170,7 +264,7 @@ def load_config(path: str | Path) -> FormationConfig:
     except UnicodeDecodeError:
         raise ConfigError([f"{path}: not a text file (expected UTF-8 YAML)"]) from None
     try:
-        # libyaml first (a 10,000-agent config loads ~10x faster); on a syntax error the
+        # libyaml first (much faster on large configs); on a syntax error the
         # pure-Python parser, whose messages are clearer, explains it.
         data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError:

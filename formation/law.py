@@ -1,4 +1,4 @@
-"""The layered gradient law of DESIGN section 2.
+"""The layered gradient law (docs/design.md, "The law").
 
 Each agent descends only its own potential, written with what it measures
 itself: `r_i = p_i - p_k`, `r_j = p_j - p_k` in its own (rotated) frame.
@@ -76,7 +76,7 @@ def triangle_potential(p_i, p_j, p_k, d_ij, d_jk, d_ki, area, K):
 
 
 FROM_CONFIG = object()  # sentinel: take v_max from the config (None means "no saturation")
-# From this many agents `LayeredLaw.batch` compiles its kernel (README, "Offline simulation").
+# From this many agents `LayeredLaw.batch` compiles its kernel (docs/paper.md, "The law kernel").
 COMPILED_FROM_AGENTS = 100
 
 
@@ -145,7 +145,7 @@ class LayeredLaw:
         return p
 
     def batch(self, samples: int, compiled: bool | None = None
-              ) -> "BatchLaw | CompiledBatchLaw | OwnFunctionsBatchLaw":
+              ) -> BatchLaw | CompiledBatchLaw | OwnFunctionsBatchLaw:
         """The simulator's kernel for `samples` samples: compiled (numba) for formations of
         `COMPILED_FROM_AGENTS` or more, numpy below (`compiled` overrides the choice); for
         a law outside the layered family, its own functions (`OwnFunctionsBatchLaw`)."""
@@ -166,7 +166,7 @@ class BatchLaw:
       so each kind of agent is one slice of rows and no scatter is needed;
     - all temporaries are allocated once and every step writes into them (`out=`);
     - per-agent constants are scalars when all equal (equilateral targets), else
-      full-size arrays: broadcasting a (m, 1) column along the sample axis is ~3x slower.
+      full-size arrays: broadcasting a (m, 1) column along the sample axis is slower.
     Same results as `LayeredLaw.__call__` (tests compare them).
     """
 
@@ -261,10 +261,10 @@ class CompiledBatchLaw:
       loop runs along contiguous rows;
     - rows are ordered leader, distance agent, triangle agents (`LayeredLaw.order`),
       so each kind of agent is one range of rows and no scatter is needed.
-    Same results as `LayeredLaw.__call__` (tests compare them). About 4x faster per
-    evaluation than `BatchLaw` on a 1,000-agent lattice, but the first one in a process
-    costs about 0.6 s (importing numba and loading the cached kernel), which pays only
-    on large formations.
+    Same results as `LayeredLaw.__call__` (tests compare them). Several times faster per
+    evaluation than `BatchLaw` on a large lattice, but the first one in a process pays
+    for importing numba and loading the cached kernel, which pays off only on large
+    formations.
     """
 
     def __init__(self, law: LayeredLaw, samples: int):

@@ -148,8 +148,8 @@ def _try_out(name: str, law: Law) -> None:
         ((2,), (r_i[0], r_j[0], 1.0, 1.0, 0.43)),
         ((2, 2), (r_i, r_j, np.ones(2), np.ones(2), np.full(2, 0.43))),
     ):
-        for part, call in (("distance", lambda: law.distance(args[0], args[2], 1.0)),
-                           ("triangle", lambda: law.triangle(*args, 20.0, 1.0))):
+        for part, call in (("distance", lambda a=args: law.distance(a[0], a[2], 1.0)),
+                           ("triangle", lambda a=args: law.triangle(*a, 20.0, 1.0))):
             try:
                 u = np.asarray(call(), dtype=float)
             except Exception as error:

@@ -98,7 +98,7 @@ class Unicycle:
         self,
         positions: np.ndarray,
         headings: np.ndarray,
-        l: float,
+        l: float,  # noqa: E741 (the offset's usual name)
         v_max: float = math.inf,
         w_max: float = math.inf,
     ):

@@ -28,13 +28,10 @@ from __future__ import annotations
 import math
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from formation.faults_config import NonNegative, Probability
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+from formation.strict_model import Strict
 
 
 Finite = Field(allow_inf_nan=False)
@@ -46,12 +43,12 @@ def _positive(value: float) -> float:
     return value
 
 
-class NoiseModel(_Strict):
+class NoiseModel(Strict):
     sigma: NonNegative = Field(default=0.0, description="std dev per axis, length units")
     rel: NonNegative = Field(default=0.0, description="extra std dev per unit of range")
 
 
-class BiasModel(_Strict):
+class BiasModel(Strict):
     offset: tuple[float, float] = Field(
         default=(0.0, 0.0), description="constant offset, agent frame"
     )
@@ -64,7 +61,7 @@ class BiasModel(_Strict):
     )
 
     @model_validator(mode="after")
-    def _finite_offset(self) -> "BiasModel":
+    def _finite_offset(self) -> BiasModel:
         if not all(math.isfinite(v) for v in self.offset):
             raise ValueError("offset must be two finite numbers")
         return self
@@ -78,22 +75,29 @@ class BiasModel(_Strict):
         return self.frame_deg != 0.0 or self.frame_sigma_deg > 0.0
 
 
-class OutlierModel(_Strict):
+class OutlierModel(Strict):
     p: Probability = Field(default=0.0, description="P(a measurement is an outlier)")
     size: NonNegative = Field(default=1.0, description="length of the outlier's jump")
 
 
-class SensingConfig(_Strict):
+class SensingConfig(Strict):
     seed: Optional[int] = Field(default=None, description="defaults to the config's seed")
-    noise: NoiseModel = Field(default_factory=NoiseModel)
-    bias: BiasModel = Field(default_factory=BiasModel)
+    noise: NoiseModel = Field(
+        default_factory=NoiseModel, description="gaussian noise on each measured vector"
+    )
+    bias: BiasModel = Field(
+        default_factory=BiasModel, description="constant per-link offsets and frame errors"
+    )
     quantization: NonNegative = Field(default=0.0, description="resolution, length units; 0: none")
-    outliers: OutlierModel = Field(default_factory=OutlierModel)
+    outliers: OutlierModel = Field(
+        default_factory=OutlierModel,
+        description="wild measurements the agent takes as valid data",
+    )
     range: Optional[float] = Field(default=None, description="sensor range; null: unlimited")
     sensor_hz: Optional[float] = Field(default=None, description="measurement rate; null: rate_hz")
 
     @model_validator(mode="after")
-    def _positive_fields(self) -> "SensingConfig":
+    def _positive_fields(self) -> SensingConfig:
         for name in ("range", "sensor_hz"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0.0):
@@ -101,11 +105,11 @@ class SensingConfig(_Strict):
         return self
 
 
-class PlantConfig(_Strict):
+class PlantConfig(Strict):
     """The robots' dynamics. Every model takes the agents' velocity commands."""
 
-    model: Literal["single_integrator", "first_order", "double_integrator", "unicycle"] = (
-        "single_integrator"
+    model: Literal["single_integrator", "first_order", "double_integrator", "unicycle"] = Field(
+        default="single_integrator", description="which dynamics the bridge integrates"
     )
     tau: Optional[float] = Field(default=None, description="first_order: velocity time constant, s")
     k_v: Optional[float] = Field(
@@ -116,10 +120,10 @@ class PlantConfig(_Strict):
     )
     v_max: Optional[float] = Field(default=None, description="unicycle: forward speed limit")
     w_max: Optional[float] = Field(default=None, description="unicycle: turn rate limit, rad/s")
-    l: Optional[float] = Field(default=None, description="unicycle: offset of the controlled point")
+    l: Optional[float] = Field(default=None, description="unicycle: offset of the controlled point")  # noqa: E741 (the offset's usual name)
 
     @model_validator(mode="after")
-    def _parameters_of_the_model(self) -> "PlantConfig":
+    def _parameters_of_the_model(self) -> PlantConfig:
         needed = {
             "single_integrator": (),
             "first_order": ("tau",),
@@ -149,7 +153,7 @@ class PlantConfig(_Strict):
         return self.model == "single_integrator"
 
 
-class DisturbanceConfig(_Strict):
+class DisturbanceConfig(Strict):
     seed: Optional[int] = Field(default=None, description="defaults to the config's seed")
     drift: tuple[float, float] = Field(
         default=(0.0, 0.0), description="velocity added to every agent"
@@ -159,7 +163,7 @@ class DisturbanceConfig(_Strict):
     )
 
     @model_validator(mode="after")
-    def _finite_drift(self) -> "DisturbanceConfig":
+    def _finite_drift(self) -> DisturbanceConfig:
         if not all(math.isfinite(v) for v in self.drift):
             raise ValueError("drift must be two finite numbers")
         return self

@@ -1,4 +1,4 @@
-"""Time for the processes (DESIGN section 3, "Time").
+"""Time for the processes (docs/design.md, "Time").
 
 Wall-clock mode: `FixedRateSchedule` keeps absolute deadlines `start + k * period`.
 A tick that starts late is measured (lateness, late ticks); deadlines that passed
@@ -20,7 +20,6 @@ import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Optional
-
 
 # Upper edges (us) of the lateness histogram in `ScheduleStats.histogram` (and in agent
 # statuses); the last bucket holds everything later than the last edge.

@@ -1,12 +1,12 @@
-"""Wire messages: versioned JSON, validated by pydantic (DESIGN section 3).
+"""Wire messages: versioned JSON, validated by pydantic (docs/design.md, "Contracts").
 
     sense   bridge -> agent  {v, seq, t, rel: {"<neighbour id>": [dx, dy]}}   agent's own frame
     cmd     agent -> bridge  {v, seq, t, u: [ux, uy], sense_seq}               agent's own frame
     status  agent -> any     {v, id, t, ticks, overruns, max_lateness_us, stale_ticks, malformed, ...}
     tick    bridge -> agents {v, tick, t}                                      lockstep clock
 
-Decoding goes straight from bytes through pydantic-core (`model_validate_json`,
-about 2 us for a sense); anything malformed, non-finite, out of range or of another
+Decoding goes straight from bytes through pydantic-core (`model_validate_json`);
+anything malformed, non-finite, out of range or of another
 version raises `DecodeError`, which callers count and drop: a process never dies
 of someone else's message. Encoding formats the few fields by hand (a float's
 `repr` round-trips exactly, which lockstep runs rely on for bit-identical
@@ -15,12 +15,13 @@ trajectories) and refuses non-finite or out-of-range values with `EncodeError`.
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Literal, Mapping, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 VERSION = 1
+_HEAD_TEXT = '{"v":%d,' % VERSION  # every encoded message starts with its version
+_HEAD = _HEAD_TEXT.encode()
 MAX_ABS = 1e9  # metres or metres/second: anything larger is out of range
 MAX_TIME = 1e9  # seconds
 MAX_COUNT = 2**53  # sequence numbers and counters stay exact as JSON numbers
@@ -46,7 +47,7 @@ class Wire(BaseModel):
 
 
 class Sense(Wire):
-    v: Literal[1]
+    v: Literal[VERSION]
     seq: Count
     t: Seconds = Field(description="plant time of the measurement (s)")
     rel: dict[AgentKey, Vector] = Field(description="neighbour id -> [dx, dy] in the agent's frame")
@@ -55,7 +56,7 @@ class Sense(Wire):
 
 
 class Cmd(Wire):
-    v: Literal[1]
+    v: Literal[VERSION]
     seq: Count = Field(description="the agent's tick; in lockstep, the bridge's tick it answers")
     t: Seconds = Field(description="the tick's time on the agent's clock (lockstep: plant time)")
     u: Vector = Field(description="velocity command in the agent's frame")
@@ -63,7 +64,7 @@ class Cmd(Wire):
 
 
 class Status(Wire):
-    v: Literal[1]
+    v: Literal[VERSION]
     id: AgentKey
     t: Seconds = Field(description="the agent's clock (s since it started; lockstep: plant time)")
     mode: Literal["wall", "lockstep"]
@@ -86,7 +87,7 @@ class Status(Wire):
 
 
 class Tick(Wire):
-    v: Literal[1]
+    v: Literal[VERSION]
     tick: Count
     t: Seconds
 
@@ -147,7 +148,7 @@ def encode_cmd(seq: int, t: float, ux: float, uy: float, sense_seq: int | None) 
     ux = _finite(ux, MAX_ABS, "u[0]")
     uy = _finite(uy, MAX_ABS, "u[1]")
     last = "null" if sense_seq is None else str(_count(sense_seq, "sense_seq"))
-    return b'{"v":1,"seq":%d,"t":%b,"u":[%b,%b],"sense_seq":%b}' % (
+    return _HEAD + b'"seq":%d,"t":%b,"u":[%b,%b],"sense_seq":%b}' % (
         _count(seq, "seq"), repr(_time(t)).encode(), repr(ux).encode(), repr(uy).encode(), last.encode())
 
 
@@ -157,8 +158,8 @@ def encode_sense(seq: int, t: float, rel: Mapping[int, tuple[float, float]], uns
         parts.append('"%d":[%r,%r]' % (agent, _finite(dx, MAX_ABS, f"rel[{agent}][0]"),
                                          _finite(dy, MAX_ABS, f"rel[{agent}][1]")))
     tail = ',"unseen":[%s]' % ",".join("%d" % a for a in unseen) if unseen else ""
-    return ('{"v":1,"seq":%d,"t":%r,"rel":{%s}%s}' % (_count(seq, "seq"), _time(t), ",".join(parts),
-                                                     tail)).encode()
+    return (_HEAD_TEXT + '"seq":%d,"t":%r,"rel":{%s}%s}' % (
+        _count(seq, "seq"), _time(t), ",".join(parts), tail)).encode()
 
 
 class SenseEncoder:
@@ -172,30 +173,15 @@ class SenseEncoder:
     def __init__(self, neighbours: tuple[int, ...]):
         self.neighbours = tuple(neighbours)
         pairs = ",".join(f'"{a}":[%r,%r]' for a in self.neighbours)
-        self._template = '{"v":1,"seq":%d,"t":%r,"rel":{' + pairs + "}}"
+        self._template = _HEAD_TEXT + '"seq":%d,"t":%r,"rel":{' + pairs + "}}"
 
     def encode(self, seq: int, t: float, flat) -> bytes:
         return (self._template % (seq, t, *flat)).encode()
 
 
 def encode_tick(tick: int, t: float) -> bytes:
-    return b'{"v":1,"tick":%d,"t":%b}' % (_count(tick, "tick"), repr(_time(t)).encode())
+    return _HEAD + b'"tick":%d,"t":%b}' % (_count(tick, "tick"), repr(_time(t)).encode())
 
 
 def encode_status(status: Status) -> bytes:
     return status.model_dump_json().encode()
-
-
-def vectors_in_range(values) -> bool:
-    """True if every number (a numpy array or a sequence) is finite and within +-MAX_ABS."""
-    try:
-        import numpy as np
-
-        array = np.asarray(values, dtype=float)
-        return bool(np.all(np.abs(array) <= MAX_ABS))  # NaN compares False
-    except (TypeError, ValueError):
-        return False
-
-
-def is_finite_pair(x: float, y: float) -> bool:
-    return math.isfinite(x) and math.isfinite(y)

@@ -31,7 +31,7 @@ from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFau
 TIME_EPS = 1e-9
 
 
-@dataclass(slots=True)  # not frozen: a frozen __init__ costs 1 us more, and there is one per message
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs more, and there is one per message
 class Delivery:
     """One scheduled hand-over of a message (a duplicate is a second Delivery); read-only by convention."""
 
@@ -174,11 +174,6 @@ class FaultInjector:
     def passthrough(self) -> bool:
         """No faults anywhere: every message is handed on as it is submitted."""
         return self._passthrough
-
-    def next_due(self) -> Optional[float]:
-        if self._fifo:
-            return self._fifo[0].deliver_at
-        return self._queue[0][0] if self._queue else None
 
     @property
     def pending(self) -> int:

@@ -8,10 +8,11 @@ import pytest
 from mcap.reader import make_reader
 
 import harness
-from tools.recording import read_run
 from recording_helpers import PAPER
+from tools.recording import read_run
 
 
+@pytest.mark.slow
 @pytest.mark.network
 @pytest.mark.timeout(180)
 def test_analyze_on_the_recording_of_the_networked_paper_formation_reproduces_its_json_verdict(

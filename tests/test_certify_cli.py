@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from test_certify_evidence import SHAPES, TRIANGLES, shapes_document
 from typer.testing import CliRunner
 
-from test_certify_evidence import SHAPES, TRIANGLES, shapes_document
 from tools import cmd_certify
 from tools.cli import app
 
@@ -94,6 +94,7 @@ def test_json_gives_the_same_certificate(shapes):
     assert all(set(e) == {"position", "world", "kind", "eigenvalues", "correct"} for e in tall["equilibria"])
     assert document["K_safe_max"] is None and document["K_safe_triangle"] == [int(a) for a in NAMES["far off-centre"][1:-1].split(",")]
 
+@pytest.mark.slow
 
 def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
     import matplotlib.image
@@ -111,8 +112,8 @@ def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--K", "0"], "error: --K: 0 must be a positive number"),
-        (["--K", "nan"], "error: --K: nan must be a positive number"),
+        (["--K", "0"], "error: --K: must be a positive number, got 0"),
+        (["--K", "nan"], "error: --K: must be a positive number, got nan"),
         (["--plot", "map.pdf"], "error: --plot: map.pdf must end in .png"),
         (["--plot", "no/such/dir/map.png"], "error: --plot: directory no/such/dir does not exist"),
     ],
@@ -132,6 +133,7 @@ def test_a_bad_config_is_one_line_error_with_exit_1(tmp_path):
     assert "Traceback" not in result.output
 
 
+@pytest.mark.network
 @pytest.mark.timeout(240)
 def test_the_installed_swarm_command_exits_3_with_json_on_stdout_and_warnings_on_stderr(shapes):
     import subprocess

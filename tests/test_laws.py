@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from law_plugins import install_laws
 
 from agent.law import agent_law, make_local_law
 from formation.config import load_config, parse_config, with_overrides
@@ -26,7 +27,6 @@ from formation.laws import (
 )
 from formation.metrics import edge_errors
 from formation.simulate import simulate
-from law_plugins import install_laws
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-fig1.yaml"

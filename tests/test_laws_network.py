@@ -10,13 +10,13 @@ import os
 import numpy as np
 import pytest
 import yaml
+from law_plugins import install_laws
 
 import harness
 from formation.config import load_config, with_overrides
 from formation.graph import Formation
 from formation.simulate import simulate
 from harness import CONFIGS
-from law_plugins import install_laws
 
 pytestmark = pytest.mark.network
 

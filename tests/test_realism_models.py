@@ -193,7 +193,7 @@ def test_double_integrator_with_its_limit_matches_a_fine_step_solution():
 
 
 def test_unicycle_arcs_match_a_fine_step_solution_and_the_point_follows_the_command():
-    l = 0.2
+    l = 0.2  # noqa: E741 (the offset's usual name)
     plant = Unicycle(np.array([[1.0, 2.0]]), headings=np.array([0.7]), l=l, v_max=1.5, w_max=2.0)
     plant.body[0] = plant.body_command(0.3, 0.1, 0)
     # unsaturated: the controlled point moves at the commanded world velocity at once

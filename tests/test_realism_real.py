@@ -6,11 +6,11 @@ import json
 import math
 from pathlib import Path
 
-import harness
 import numpy as np
 import pytest
 import yaml
 
+import harness
 from tools.recording import read_run
 
 ROOT = Path(__file__).resolve().parents[1]

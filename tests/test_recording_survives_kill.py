@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import harness
-from tools.recording import read_run
 from recording_helpers import PAPER
+from tools.recording import read_run
 
 # Records /state at 200 Hz in real time (plant time = wall time since start), flushing
 # through maybe_flush like the bridge, and prints each recorded time once it is recorded.
@@ -40,6 +40,8 @@ while True:
 """
 
 
+@pytest.mark.network
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_kill_9_mid_run_loses_at_most_the_last_second_and_analyze_reports_the_cut(tmp_path):
     path = tmp_path / "killed.mcap"

@@ -8,18 +8,20 @@ import sys
 
 import typer
 
+from runtime.exit_codes import EXIT_ERROR
 from tools import (
     cmd_bench,
     cmd_certify,
     cmd_config,
     cmd_deploy,
+    cmd_docs,
     cmd_host,
     cmd_offline,
     cmd_record,
     cmd_run,
     cmd_sweep,
 )
-from tools.errors import EXIT_ERROR, UserError
+from tools.errors import UserError
 
 
 class OneLineErrors(typer.core.TyperGroup):
@@ -58,7 +60,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench):
+for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench, cmd_docs):
     module.register(app)
 
 

@@ -4,7 +4,7 @@ docker-compose file for any formation)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
+from typing import Optional
 
 import typer
 
@@ -12,10 +12,10 @@ from tools.errors import fail, load_config_or_fail
 
 
 def router(
-    listen: List[str] = typer.Option(
+    listen: list[str] = typer.Option(
         [], "--listen", help="endpoint to accept sessions on, repeatable (default tcp/127.0.0.1:7447)"
     ),
-    connect: List[str] = typer.Option([], "--connect", help="another router to link to, repeatable"),
+    connect: list[str] = typer.Option([], "--connect", help="another router to link to, repeatable"),
     zenoh_config_file: Optional[Path] = typer.Option(
         None,
         "--zenoh-config",
@@ -28,12 +28,10 @@ def router(
     ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
-    import signal
-    import threading
-
     from formation.config import TransportConfig
     from formation.errors import ConfigError
     from runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
+    from runtime.signals import StopFlag, on_stop_signals
 
     try:
         transport = TransportConfig(
@@ -43,9 +41,8 @@ def router(
     except ConfigError as error:
         fail(*(f"router: {line.replace('transport.config_file: ', '', 1)}" for line in error.lines))
 
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = StopFlag()  # a handler must not take a lock (runtime/signals.py)
+    on_stop_signals(stop.set)
     try:
         session = open_session(config)
     except TransportError as error:

@@ -1,4 +1,4 @@
-"""Reading a run's MCAP recording back, robustly (README "Recordings").
+"""Reading a run's MCAP recording back, robustly (docs/recordings.md).
 
 `read_run(path)` walks the file from the start, record by record, so it needs
 neither the summary section nor the footer: a recording cut short by a crash is
@@ -215,8 +215,8 @@ class _RunReader:
         except ConfigError as error:
             self.fail(f"the `run` metadata config is invalid ({error.lines[0]})")
 
-        n = max(max(tri) for tri in config.triangles)
-        keys = [str(a) for a in range(1, n + 1)]
+        keys = [str(a) for a in config.agent_ids]
+        n = len(keys)
         positions = np.full((len(self.samples), n, 2), np.nan)
         malformed = 0
         for row, sample in enumerate(self.samples):

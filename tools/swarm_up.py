@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
+from runtime.exit_codes import EXIT_ERROR
 from runtime.signals import StopFlag, on_stop_signals
 from tools.launch import signal_group, spawn, stop_all, swarm_command
 
@@ -43,7 +44,7 @@ class UpOptions:
     hosts: int = 0  # > 0: the agents run in this many `swarm host` processes instead of one process each
 
 
-def _reader(stream, events: "queue.Queue") -> None:
+def _reader(stream, events: queue.Queue) -> None:
     for line in stream:
         line = line.strip()
         if not line:
@@ -116,7 +117,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
     bridge_args += list(options.bridge_args)
 
     progress = Progress(formation.n)
-    events: "queue.Queue[dict]" = queue.Queue()
+    events: queue.Queue[dict] = queue.Queue()
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
     bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
@@ -135,12 +136,12 @@ def up(config_path: str, config, options: UpOptions) -> int:
 
     if verdict is None:
         print(f"error: up: {error or 'the bridge ended without a verdict'}", file=sys.stderr)
-        return 1
+        return EXIT_ERROR
     verdict["interrupted"] = interrupted.is_set()
     print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
     if options.json_out:
         print(json.dumps(verdict))
-    return int(verdict.get("exit_status", 1))
+    return int(verdict.get("exit_status", EXIT_ERROR))
 
 
 def agent_commands(config_path, formation, run, endpoint, options: UpOptions, swarm) -> list[tuple[str, list[str]]]:
@@ -243,7 +244,7 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
         print(f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
               f"{'dropped':>7} {'malformed':>9}", file=file)
         for agent, row in table.items():
-            def cell(key):
+            def cell(key, row=row):
                 value = row.get(key)
                 return "-" if value is None else str(value)
             print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "

@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Optional
 
+from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
 from tools.errors import UserError
 
 CSV_COLUMNS = [
@@ -96,7 +97,7 @@ class RunOutcome:
 
     @property
     def ok(self) -> bool:
-        return self.verdict is not None and self.exit_code in (0, 3)
+        return self.verdict is not None and self.exit_code in (EXIT_OK, EXIT_NOT_CONVERGED)
 
 
 RunFn = Callable[[RunSpec], RunOutcome]
@@ -345,7 +346,7 @@ class SwarmUpRunner:
             with self._lock:
                 self._running.discard(process.pid)
         wall = time.monotonic() - start
-        if process.returncode not in (0, 3):
+        if process.returncode not in (EXIT_OK, EXIT_NOT_CONVERGED):
             last = (err.strip().splitlines() or ["(no message)"])[-1]
             return RunOutcome(exit_code=process.returncode, error=last, wall_s=wall)
         try:
@@ -390,7 +391,7 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         mine = [row for row in rows if row["K"] == K]
         delays = sorted({row["delay_ms"] for row in mine})
         drops = sorted({row["drop"] for row in mine})
-        def grid_of(key):
+        def grid_of(key, mine=mine, delays=delays, drops=drops):
             data = np.full((len(delays), len(drops)), np.nan)
             for row in mine:
                 if row[key] is not None:

@@ -106,7 +106,7 @@ def axis_heatmaps(out: Path, rows: list[dict], field: str, label: str = "") -> l
                 values.append(row[field])
         values.sort(key=lambda v: (not isinstance(v, float), v if isinstance(v, float) else str(v)))
 
-        def grid_of(key):
+        def grid_of(key, mine=mine, delays=delays, values=values):
             data = np.full((len(delays), len(values)), np.nan)
             for row in mine:
                 if row[key] is not None:

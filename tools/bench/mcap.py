@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.messages import VERSION
+
 GOAL_US = 5.0
 
 # CPU time of this process: what recording costs the bridge, whatever else the
@@ -60,15 +62,15 @@ def _workload(seconds: float, seed: int = 0):
                 rel = {str(b): (p[b - 1] - p[agent - 1] + rng.normal(0, 1e-3, 2)).tolist()
                        for b in formation.sensed_neighbours(agent)}
                 delivered = t + float(rng.uniform(1e-4, 5e-4))
-                work.append(("sense", (agent, {"v": 1, "seq": seq, "t": t, "rel": rel, "sent_at": t,
+                work.append(("sense", (agent, {"v": VERSION, "seq": seq, "t": t, "rel": rel, "sent_at": t,
                                                "delivered_at": delivered, "age": delivered - t, "fault": None}, t)))
                 u = rng.normal(0, 0.3, 2).tolist()
-                work.append(("cmd", (agent, {"v": 1, "seq": seq, "t": t, "u": u, "sense_seq": seq,
+                work.append(("cmd", (agent, {"v": VERSION, "seq": seq, "t": t, "u": u, "sense_seq": seq,
                                              "sent_at": delivered, "delivered_at": delivered + 2e-4, "age": 2e-4,
                                              "fault": None}, delivered + 2e-4)))
         if step % int(config.plant_hz) == 0:
             for agent in formation.ids:
-                work.append(("status", ({"v": 1, "id": agent, "ticks": step // per_tick, "overruns": 0,
+                work.append(("status", ({"v": VERSION, "id": agent, "ticks": step // per_tick, "overruns": 0,
                                          "max_lateness_us": float(rng.uniform(50, 900)), "stale_ticks": 0,
                                          "malformed": 0}, t)))
         p = p + dt * law(p)
@@ -206,7 +208,7 @@ def measure(quick: bool = False) -> dict:
         for kind in ("state", "sense", "cmd", "status", "scene", "sense_raw", "cmd_raw"):
             chosen = raw_work if kind.endswith("_raw") else work
             count = _record(formation, chosen, tmp / "one.mcap", kind)[2]
-            per_topic[kind] = round(1e6 * best(lambda: _record(formation, chosen, tmp / "one.mcap", kind)[0])
+            per_topic[kind] = round(1e6 * best(lambda chosen=chosen, kind=kind: _record(formation, chosen, tmp / "one.mcap", kind)[0])
                                     / count, 3)
         dumps_messages = _json_dumps(work)[1]
         dumps = best(lambda: _json_dumps(work)[0])
@@ -214,7 +216,7 @@ def measure(quick: bool = False) -> dict:
         by_compression = {}
         for name in ("", "lz4", "zstd"):
             path = tmp / f"framing-{name or 'none'}.mcap"
-            spent = best(lambda: _framing_ours(encoded, path, name, DEFAULT_CHUNK_SIZE))
+            spent = best(lambda path=path, name=name: _framing_ours(encoded, path, name, DEFAULT_CHUNK_SIZE))
             by_compression[name or "none"] = {"framing_us_per_msg": round(1e6 * spent / len(encoded), 3),
                                               "bytes_per_msg": round(path.stat().st_size / len(encoded), 1)}
         library = best(lambda: _framing_mcap_library(encoded, tmp / "library.mcap", DEFAULT_CHUNK_SIZE))
