@@ -34,9 +34,6 @@ from formation.faults_config import NonNegative, Probability
 from formation.strict_model import Strict
 
 
-Finite = Field(allow_inf_nan=False)
-
-
 def _positive(value: float) -> float:
     if not (math.isfinite(value) and value > 0.0):
         raise ValueError("must be a finite number > 0")
