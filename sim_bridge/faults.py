@@ -14,6 +14,8 @@ delays mean the same thing in wall-clock and lockstep mode.
 Each link (agent, direction) has its own random stream, seeded from (seed,
 agent, direction), so what happens on one link does not depend on how messages
 of other links interleave with it (which varies between runs in wall-clock mode).
+The streams, their order of use and each message's fate belong to
+`formation.fault_streams`, shared with the offline twin (`formation.twin`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
+from formation.fault_streams import LinkStream, fault_seed, is_trivial, link_rng
 from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFaults
 
 # Plant times are sums of float steps; a message due at 0.15000000000000002 is due at 0.15.
@@ -59,15 +62,13 @@ class LinkCounts:
 @dataclass
 class _Link:
     faults: LinkFaults
-    rng: np.random.Generator
-    bad: bool = False  # Gilbert-Elliott state
+    stream: LinkStream
     last_deliver_at: float = -np.inf
     counts: LinkCounts = field(default_factory=LinkCounts)
 
     @property
     def trivial(self) -> bool:
-        f = self.faults
-        return (f.delay is None or f.delay.is_zero) and f.loss is None and not f.duplicate
+        return is_trivial(self.faults)
 
 
 def seq_of(msg: Any) -> Optional[int]:
@@ -97,14 +98,13 @@ class FaultInjector:
     def __init__(self, faults: FaultsConfig, agents: Iterable[int], seed: int = 0):
         self.config = faults
         self.agents = list(agents)
-        self.seed = faults.seed if faults.seed is not None else seed
+        self.seed = fault_seed(faults, seed)
         self._links: dict[tuple[int, Direction], _Link] = {}
         for agent in self.agents:
-            for index, direction in enumerate(DIRECTIONS):
-                stream = np.random.SeedSequence([self.seed & 0xFFFFFFFF, agent, index])
-                self._links[(agent, direction)] = _Link(
-                    faults=faults.link(agent, direction), rng=np.random.default_rng(stream)
-                )
+            for direction in DIRECTIONS:
+                link_faults = faults.link(agent, direction)
+                stream = LinkStream(link_faults, link_rng(self.seed, agent, direction))
+                self._links[(agent, direction)] = _Link(faults=link_faults, stream=stream)
         self._queue: list[tuple[float, int, Delivery]] = []
         self._order = itertools.count()
         # No faults anywhere: everything is due the moment it is sent, so a plain FIFO
@@ -142,18 +142,13 @@ class FaultInjector:
         if link.trivial:
             return [self._schedule(link, agent, direction, msg, now, now, None)]
 
-        faults = link.faults
-        u_state, u_loss, u_dup, u_jitter, u_jitter_dup = link.rng.random(5)
-        z_jitter, z_jitter_dup = link.rng.standard_normal(2)
+        fate = link.stream.next_fate()
+        if fate.lost:
+            return self._drop(link, agent, direction, msg, now, fate.cause)
 
-        if faults.loss is not None:
-            lost, cause = self._loss(link, u_state, u_loss)
-            if lost:
-                return self._drop(link, agent, direction, msg, now, cause)
-
-        deliveries = [self._delayed(link, agent, direction, msg, now, u_jitter, z_jitter, None)]
-        if faults.duplicate and u_dup < faults.duplicate:
-            copy = self._delayed(link, agent, direction, msg, now, u_jitter_dup, z_jitter_dup, "duplicate")
+        deliveries = [self._delayed(link, agent, direction, msg, now, fate.delay_s, None)]
+        if fate.duplicate:
+            copy = self._delayed(link, agent, direction, msg, now, fate.duplicate_delay_s, "duplicate")
             link.counts.duplicated += 1
             self._note(now, "duplicate", agent, direction, msg, delay=copy.age)
             deliveries.append(copy)
@@ -196,25 +191,8 @@ class FaultInjector:
 
     # -- internals ----------------------------------------------------------
 
-    def _loss(self, link: _Link, u_state: float, u_loss: float) -> tuple[bool, str]:
-        loss = link.faults.loss
-        if loss.kind == "iid":
-            return u_loss < loss.p, "iid"
-        # Gilbert-Elliott: lose by the current state, then step the chain.
-        bad = link.bad
-        lost = u_loss < (loss.bad_loss if bad else loss.good_loss)
-        link.bad = (u_state >= loss.r) if bad else (u_state < loss.p)
-        return lost, "burst" if bad else "good_state"
-
-    def _delayed(self, link, agent, direction, msg, now, u_jitter, z_jitter, tag) -> Delivery:
+    def _delayed(self, link, agent, direction, msg, now, seconds, tag) -> Delivery:
         delay = link.faults.delay
-        seconds = 0.0
-        if delay is not None and not delay.is_zero:
-            if delay.jitter == "normal":
-                ms = delay.ms + delay.jitter_ms * z_jitter
-            else:
-                ms = delay.ms + delay.jitter_ms * (2.0 * u_jitter - 1.0)
-            seconds = max(0.0, ms) / 1000.0
         deliver_at = now + seconds
         if delay is not None and not delay.reorder:
             deliver_at = max(deliver_at, link.last_deliver_at)
