@@ -24,6 +24,9 @@ import numpy as np
 
 from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFaults
 
+# Plant times are sums of float steps; a message due at 0.15000000000000002 is due at 0.15.
+TIME_EPS = 1e-9
+
 
 def fault_seed(faults: FaultsConfig, seed: int) -> int:
     """The seed of every link's stream: `faults.seed`, else the run's seed."""

@@ -27,11 +27,8 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
-from formation.fault_streams import LinkStream, fault_seed, is_trivial, link_rng
+from formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_trivial, link_rng
 from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFaults
-
-# Plant times are sums of float steps; a message due at 0.15000000000000002 is due at 0.15.
-TIME_EPS = 1e-9
 
 
 @dataclass(slots=True)  # not frozen: a frozen __init__ costs 1 us more, and there is one per message

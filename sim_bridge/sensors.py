@@ -9,16 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from formation.frames import ROTATION_STREAM, frame_angles  # noqa: F401 (ROTATION_STREAM: re-exported)
 from formation.graph import Formation
 from runtime.messages import MAX_ABS, SenseEncoder
-
-ROTATION_STREAM = 0x5E7507  # keeps the rotations' random stream apart from others drawn from the seed
-
-
-def frame_angles(n: int, seed: int) -> np.ndarray:
-    """Each agent's frame angle (rad, world -> agent is a rotation by -angle)."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed & 0xFFFFFFFF, ROTATION_STREAM]))
-    return rng.uniform(0.0, 2.0 * np.pi, n)
 
 
 class Sensors:

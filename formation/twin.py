@@ -1,0 +1,439 @@
+"""The twin: the sampled-data system a lockstep run executes, offline, for a batch of runs.
+
+A lockstep run (`swarm up --lockstep`) is deterministic: the bridge integrates the
+plant, measures, passes every message through its fault seam and waits for every
+agent's answer, all on plant time. `run_twin` computes the same thing without
+processes or zenoh, for B runs at once (numpy over the batch axis), in the bridge's
+order of operations and with the same floating-point operations (docs/twin.md):
+
+    every plant step s, t = s / plant_hz:
+      on a control tick (tick = floor(s rate_hz / plant_hz + 1e-9) is new):
+        record the state; stop at the duration;
+        measure each agent's parents in its rotated frame; submit each sense message
+        to the fault seam; deliver what is due; each agent takes the newest delivered
+        measurement (the newest-seq rule and the staleness guard of `agent.core`),
+        applies its law (v_max saturation) or commands zero, and its command goes
+        into the fault seam; deliver what is due;
+      deliver what is due; the watchdog zeroes commands older than cmd_timeout;
+      p += dt u (zero-order hold of each agent's last delivered command).
+
+Faults draw from the bridge's own streams (`formation.fault_streams`). What is not
+modelled: process faults (kills, stalls, restarts), agents that join late, wall-clock
+timing, and any sensing or plant model other than ideal relative positions and single
+integrators; `unsupported(config)` names a config the twin cannot model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+from formation.config import FormationConfig
+from formation.fault_streams import TIME_EPS, fault_seed, is_trivial, link_rng, LinkStream
+from formation.faults_config import DIRECTIONS
+from formation.frames import frame_angles
+from formation.graph import Formation
+
+# Mirrors of the runtime's constants (formation/ imports nothing above it);
+# tests/test_twin.py checks them against agent.core and runtime.messages.
+STALE_TOLERANCE = 1e-9  # agent.core.STALE_TOLERANCE
+MAX_ABS = 1e9  # runtime.messages.MAX_ABS: a sense or cmd value beyond it is not sent
+TICK_EPS = 1e-9  # sim_bridge.bridge: tick = floor(step * rate_hz / plant_hz + 1e-9)
+LIMIT_EPS = 1e-9  # sim_bridge.bridge: a run ends at the first tick with t >= duration - 1e-9
+
+# The config fields the twin models; any other field with a non-default value is refused.
+MODELLED_FIELDS = frozenset({
+    "name", "d", "K", "kappa", "v_max", "triangles", "extra_edges", "target", "initial",
+    "rate_hz", "plant_hz", "cmd_timeout", "stale_after", "seed", "transport", "faults",
+})
+SENSE, CMD = 0, 1  # direction index, as in formation.faults_config.DIRECTIONS
+
+
+def unsupported(config: FormationConfig) -> Optional[str]:
+    """One line saying why the twin cannot model `config`, or None if it can."""
+    for name, field in type(config).model_fields.items():
+        if name in MODELLED_FIELDS:
+            continue
+        default = field.get_default(call_default_factory=True)
+        if getattr(config, name) != default:
+            return (f"the twin models ideal sensing and single-integrator robots only; "
+                    f"this config sets `{name}:`, which it does not model")
+    return None
+
+
+@dataclass
+class TwinBatch:
+    """B runs' trajectories as a lockstep run records them on `/state`."""
+
+    formations: list[Formation]
+    times: np.ndarray  # (T,) plant time of each control tick, the same for every run
+    states: np.ndarray  # (T, B, n, 2) world positions at each control tick
+    ends: np.ndarray  # (B,) number of samples of each run (a run stopped early has fewer)
+
+    def positions(self, b: int) -> np.ndarray:
+        return self.states[: self.ends[b], b]
+
+    def run_times(self, b: int) -> np.ndarray:
+        return self.times[: self.ends[b]]
+
+    def verdict(self, b: int) -> dict:
+        from formation.verdict import verdict_from_states
+
+        return verdict_from_states(self.formations[b], self.run_times(b), self.positions(b))
+
+
+class _Links:
+    """Every (run, agent) link of one direction: its faults, stream and pending messages.
+
+    Pending messages sit in `capacity` slots per link; each has a delivery time, an
+    order (submission order on the link, which breaks ties as the bridge's heap does),
+    the message's seq, its send time and its payload.
+    """
+
+    def __init__(self, configs: Sequence[FormationConfig], seeds: Sequence[int], n: int,
+                 direction: int, messages: int, width: int):
+        B = len(configs)
+        name = DIRECTIONS[direction]
+        self.direction = direction
+        self.trivial = np.ones((B, n), dtype=bool)
+        self.no_overtaking = np.zeros((B, n), dtype=bool)  # a delay model with reorder: false
+        self.fates: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+        self.lost = np.zeros((B, n, messages), dtype=bool)
+        self.delay_s = np.zeros((B, n, messages))
+        self.dup = np.zeros((B, n, messages), dtype=bool)
+        self.dup_delay_s = np.zeros((B, n, messages))
+        for b, (config, seed) in enumerate(zip(configs, seeds)):
+            faults = config.faults
+            for a in range(n):
+                link = faults.link(a + 1, name)
+                if link.delay is not None and not link.delay.reorder:
+                    self.no_overtaking[b, a] = True
+                if is_trivial(link):
+                    continue
+                self.trivial[b, a] = False
+                stream = LinkStream(link, link_rng(fault_seed(faults, seed), a + 1, name))
+                for m in range(messages):  # the m-th message that draws on this link
+                    fate = stream.next_fate()
+                    self.lost[b, a, m] = fate.lost
+                    self.delay_s[b, a, m] = fate.delay_s
+                    self.dup[b, a, m] = fate.duplicate
+                    self.dup_delay_s[b, a, m] = fate.duplicate_delay_s
+        self.drawn = np.zeros((B, n), dtype=np.int64)
+        self.last_deliver_at = np.full((B, n), -np.inf)
+        self.outages = _Outages(configs, n, name)
+        capacity = 4
+        self.used = np.zeros((B, n, capacity), dtype=bool)
+        self.due = np.zeros((B, n, capacity))
+        self.order = np.zeros((B, n, capacity), dtype=np.int64)
+        self.seq = np.zeros((B, n, capacity), dtype=np.int64)
+        self.sent = np.zeros((B, n, capacity))
+        self.payload = np.zeros((B, n, capacity, width))
+        self.next_due = math.inf
+
+    def submit(self, mask: np.ndarray, t: float, seq: int, payload: np.ndarray) -> None:
+        """Messages of the links in `mask` (B, n), sent at `t` with `seq` and payload (B, n, w)."""
+        mask = mask & ~self.outages.covers(t)  # an outage loses a message before any draw
+        on_time = mask & self.trivial
+        drawing = mask & ~self.trivial
+        at = np.full(mask.shape, t)
+        if drawing.any():
+            b, a = np.nonzero(drawing)
+            m = self.drawn[b, a]
+            self.drawn[b, a] = m + 1
+            kept = ~self.lost[b, a, m]
+            b, a, m = b[kept], a[kept], m[kept]
+            first = self._scheduled_at(b, a, t + self.delay_s[b, a, m])
+            self._push(b, a, first, 2 * seq, t, seq, payload)
+            d = self.dup[b, a, m]
+            b, a, m = b[d], a[d], m[d]
+            if b.size:
+                again = self._scheduled_at(b, a, t + self.dup_delay_s[b, a, m])
+                self._push(b, a, again, 2 * seq + 1, t, seq, payload)
+        if on_time.any():
+            b, a = np.nonzero(on_time)
+            self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], at[b, a])
+            self._push(b, a, at[b, a], 2 * seq, t, seq, payload)
+
+    def _scheduled_at(self, b, a, deliver_at):
+        hold_back = self.no_overtaking[b, a]
+        deliver_at = np.where(hold_back, np.maximum(deliver_at, self.last_deliver_at[b, a]), deliver_at)
+        self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], deliver_at)
+        return deliver_at
+
+    def _push(self, b, a, deliver_at, order, t, seq, payload) -> None:
+        if b.size == 0:
+            return
+        free = ~self.used[b, a]
+        if not free.any(axis=-1).all():
+            self._grow()
+            free = ~self.used[b, a]
+        slot = np.argmax(free, axis=-1)
+        self.used[b, a, slot] = True
+        self.due[b, a, slot] = deliver_at
+        self.order[b, a, slot] = order
+        self.seq[b, a, slot] = seq
+        self.sent[b, a, slot] = t
+        self.payload[b, a, slot] = payload[b, a]
+        self.next_due = min(self.next_due, float(np.min(deliver_at)))
+
+    def _grow(self) -> None:
+        def wider(array, fill):
+            extra = np.full(array.shape[:2] + (array.shape[2],) + array.shape[3:], fill, array.dtype)
+            return np.concatenate([array, extra], axis=2)
+
+        self.used = wider(self.used, False)
+        self.due, self.order = wider(self.due, 0.0), wider(self.order, 0)
+        self.seq, self.sent = wider(self.seq, 0), wider(self.sent, 0.0)
+        self.payload = wider(self.payload, 0.0)
+
+    def take_due(self, t: float):
+        """The messages due at `t`, one per link at a time in delivery order:
+        yields (b, a, seq, sent, payload) index arrays and values."""
+        if self.next_due > t + TIME_EPS:
+            return
+        while True:
+            due = self.used & (self.due <= t + TIME_EPS)
+            links = due.any(axis=-1)
+            if not links.any():
+                break
+            b, a = np.nonzero(links)
+            when = np.where(due[b, a], self.due[b, a], np.inf)
+            first = due[b, a] & (when == when.min(axis=-1, keepdims=True))
+            slot = np.argmin(np.where(first, self.order[b, a], np.iinfo(np.int64).max), axis=-1)
+            self.used[b, a, slot] = False
+            yield b, a, self.seq[b, a, slot], self.sent[b, a, slot], self.payload[b, a, slot]
+        pending = self.due[self.used]
+        self.next_due = float(pending.min()) if pending.size else math.inf
+
+
+class _Outages:
+    """The outages of one direction of every run, as arrays: covers(t) -> (B, n)."""
+
+    def __init__(self, configs: Sequence[FormationConfig], n: int, direction: str):
+        rows = [(b, o) for b, c in enumerate(configs) for o in c.faults.outages if o.direction == direction]
+        self.shape = (len(configs), n)
+        self.run = np.array([b for b, _ in rows], dtype=np.int64)
+        self.agent = np.array([0 if o.agent == "*" else o.agent for _, o in rows], dtype=np.int64)
+        self.start = np.array([o.start for _, o in rows], dtype=float)
+        self.end = np.array([o.end for _, o in rows], dtype=float)
+
+    def covers(self, t: float) -> np.ndarray:
+        out = np.zeros(self.shape, dtype=bool)
+        active = (self.start <= t) & (t < self.end)
+        for b, agent in zip(self.run[active].tolist(), self.agent[active].tolist()):
+            if agent == 0:
+                out[b] = True
+            else:
+                out[b, agent - 1] = True
+        return out
+
+
+def _check_batch(configs: Sequence[FormationConfig]) -> None:
+    first = configs[0]
+    for config in configs:
+        problem = unsupported(config)
+        if problem:
+            raise ValueError(problem)
+        for name in ("triangles", "rate_hz", "plant_hz"):
+            if getattr(config, name) != getattr(first, name):
+                raise ValueError(f"a twin batch shares `{name}`; run configs that differ in it apart")
+
+
+def run_twin(configs: Sequence[FormationConfig], duration: float, *, seeds: Optional[Sequence[int]] = None,
+             until_converged: bool = False, hold: float = 1.0) -> TwinBatch:
+    """Run each config as `swarm up CONFIG --lockstep --duration D` would (bridge seed
+    `seeds[b]`, default the config's seed), all at once."""
+    if not configs:
+        raise ValueError("run_twin: no configs")
+    _check_batch(configs)
+    seeds = [c.seed for c in configs] if seeds is None else list(seeds)
+    formations = [Formation(c) for c in configs]
+    return _Twin(configs, formations, seeds, duration).run(until_converged, hold)
+
+
+class _Twin:
+    def __init__(self, configs, formations, seeds, duration):
+        first, formation = configs[0], formations[0]
+        self.configs, self.formations, self.duration = configs, formations, float(duration)
+        self.rate_hz, self.plant_hz = first.rate_hz, first.plant_hz
+        self.n = n = formation.n
+        B = self.B = len(configs)
+        roles = [formation.roles[a] for a in formation.ids]
+        self.parents = [role.parents for role in roles]
+        self.dist = [k for k, role in enumerate(roles) if role.kind == "distance"]
+        self.tri = [k for k, role in enumerate(roles) if role.kind == "triangle"]
+        # per-run law constants, computed as agent.law computes them
+        per_run = [[f.roles[a] for a in f.ids] for f in formations]
+        self.dist_d2 = np.array([[r[k].distances[0] ** 2 for k in self.dist] for r in per_run])
+        self.tri_di2 = np.array([[r[k].distances[0] ** 2 for k in self.tri] for r in per_run])
+        self.tri_dj2 = np.array([[r[k].distances[1] ** 2 for k in self.tri] for r in per_run])
+        self.tri_area = np.array([[r[k].area for k in self.tri] for r in per_run])
+        self.half_k = np.array([[0.5 * c.K] for c in configs])
+        self.kappa = np.array([[c.kappa] for c in configs])
+        self.v_max = np.array([[np.inf if c.v_max is None else c.v_max] for c in configs])
+        self.saturating = any(c.v_max is not None for c in configs)
+        self.stale_after = np.array([[c.stale_after] for c in configs])
+        self.cmd_timeout = np.array([[c.cmd_timeout] for c in configs])
+        angles = np.stack([frame_angles(n, seed) for seed in seeds])
+        self.cos, self.sin = np.cos(angles), np.sin(angles)
+        self.p = np.stack([f.initial_positions()[0] for f in formations]).astype(float)
+        self.u = np.zeros((B, n, 2))
+        self.held_since = np.full((B, n), -np.inf)
+        self.held_seq = np.full((B, n), -1, dtype=np.int64)
+        # the measurement each agent holds, and the newest one delivered since its last tick
+        self.has = np.zeros((B, n), dtype=bool)
+        self.sense_seq = np.zeros((B, n), dtype=np.int64)
+        self.sense_t = np.zeros((B, n))
+        self.rel = np.zeros((B, n, 4))  # parent i (x, y), parent j (x, y), agent's frame
+        self.ring = np.zeros((B, n), dtype=bool)
+        self.ring_seq = np.zeros((B, n), dtype=np.int64)
+        self.ring_t = np.zeros((B, n))
+        self.ring_rel = np.zeros((B, n, 4))
+        ticks = math.floor(self.duration * self.rate_hz + 1) + 2
+        self.sense = _Links(configs, seeds, n, SENSE, ticks, 4)
+        self.cmd = _Links(configs, seeds, n, CMD, ticks, 2)
+        self.pairs = [(k, q, parent - 1) for k, ps in enumerate(self.parents) for q, parent in enumerate(ps)]
+
+    def run(self, until_converged: bool, hold: float) -> TwinBatch:
+        dt = 1.0 / self.plant_hz
+        times, states = [], []
+        last_tick, step = -1, 0
+        with np.errstate(all="ignore"):  # a diverging run overflows, as the bridge's does
+            while True:
+                t = step / self.plant_hz
+                tick = math.floor(step * self.rate_hz / self.plant_hz + TICK_EPS)
+                if tick > last_tick:
+                    last_tick = tick
+                    times.append(t)
+                    states.append(self.p.copy())
+                    if t >= self.duration - LIMIT_EPS:
+                        break
+                    self._control_tick(tick, t)
+                self._deliver(t)
+                silent = (t - self.held_since) > self.cmd_timeout
+                self.u[silent] = 0.0
+                self.p += dt * self.u
+                step += 1
+        times, states = np.array(times), np.stack(states)
+        ends = np.full(self.B, len(times), dtype=np.int64)
+        if until_converged:
+            ends = _converged_ends(self.formations, times, states, hold)
+        return TwinBatch(list(self.formations), times, states, ends)
+
+    # ---- one control tick -------------------------------------------------------------------
+
+    def _control_tick(self, tick: int, t: float) -> None:
+        values, sendable = self._measure()
+        self.sense.submit(sendable, t, tick, values)
+        self._deliver(t)
+        u = self._agents_act(t)
+        self.cmd.submit(np.ones((self.B, self.n), dtype=bool), t, tick, u)
+        self._deliver(t)
+
+    def _measure(self):
+        """Every agent's parents in its own frame, as `sim_bridge.sensors.Sensors.measure`."""
+        p, values = self.p, np.zeros((self.B, self.n, 4))
+        ok = np.ones((self.B, self.n), dtype=bool)
+        for k, q, parent in self.pairs:
+            dx = p[:, parent, 0] - p[:, k, 0]
+            dy = p[:, parent, 1] - p[:, k, 1]
+            c, s = self.cos[:, k], self.sin[:, k]
+            x = c * dx + s * dy
+            y = -s * dx + c * dy
+            values[:, k, 2 * q], values[:, k, 2 * q + 1] = x, y
+            ok[:, k] &= (np.abs(x) <= MAX_ABS) & (np.abs(y) <= MAX_ABS)
+        return values, ok
+
+    def _deliver(self, t: float) -> None:
+        for b, a, seq, sent, payload in self.sense.take_due(t):
+            self.ring[b, a] = True
+            self.ring_seq[b, a], self.ring_t[b, a], self.ring_rel[b, a] = seq, sent, payload
+        for b, a, seq, sent, payload in self.cmd.take_due(t):
+            newer = seq > self.held_seq[b, a]
+            timed_out = t - self.held_since[b, a] > self.cmd_timeout[b, 0]
+            take = newer | timed_out
+            b, a, seq, payload = b[take], a[take], seq[take], payload[take]
+            c, s = self.cos[b, a], self.sin[b, a]
+            ux, uy = payload[:, 0], payload[:, 1]
+            self.u[b, a, 0] = c * ux - s * uy
+            self.u[b, a, 1] = s * ux + c * uy
+            self.held_since[b, a] = t
+            self.held_seq[b, a] = seq
+
+    def _agents_act(self, t: float) -> np.ndarray:
+        """Each agent's tick (`agent.core.Agent.on_tick`): its command, own frame, (B, n, 2)."""
+        limit = self.stale_after + STALE_TOLERANCE
+        offer = self.ring
+        accept = offer & (~self.has | (self.ring_seq > self.sense_seq) | (t - self.sense_t > limit))
+        self.has |= accept
+        self.sense_seq = np.where(accept, self.ring_seq, self.sense_seq)
+        self.sense_t = np.where(accept, self.ring_t, self.sense_t)
+        self.rel = np.where(accept[..., None], self.ring_rel, self.rel)
+        self.ring = np.zeros_like(self.ring)
+        fresh = self.has & ~(t - self.sense_t > limit)
+        u = self._law(self.rel)
+        ok = fresh & (np.abs(u[..., 0]) <= MAX_ABS) & (np.abs(u[..., 1]) <= MAX_ABS)
+        return np.where(ok[..., None], u, 0.0)
+
+    def _law(self, rel: np.ndarray) -> np.ndarray:
+        """`agent.law.make_local_law` for every agent of every run, same operations."""
+        u = np.zeros((self.B, self.n, 2))
+        if self.dist:
+            k = self.dist
+            x, y = rel[:, k, 0], rel[:, k, 1]
+            e = x * x + y * y - self.dist_d2
+            u[:, k, 0] = self.kappa * e * x
+            u[:, k, 1] = self.kappa * e * y
+        if self.tri:
+            k = self.tri
+            ix, iy, jx, jy = rel[:, k, 0], rel[:, k, 1], rel[:, k, 2], rel[:, k, 3]
+            e_i = ix * ix + iy * iy - self.tri_di2
+            e_j = jx * jx + jy * jy - self.tri_dj2
+            z = self.half_k * (0.5 * (ix * jy - iy * jx) - self.tri_area)
+            wx, wy = jx - ix, jy - iy
+            ux = e_i * ix + e_j * jx + z * wy
+            uy = e_i * iy + e_j * jy - z * wx
+            u[:, k, 0] = self.kappa * ux
+            u[:, k, 1] = self.kappa * uy
+        if self.saturating:
+            u = self._saturate(u)
+        return u
+
+    def _saturate(self, u: np.ndarray) -> np.ndarray:
+        """`agent.law._saturate`: math.hypot (np.hypot differs from it in the last bit)."""
+        rough = np.hypot(u[..., 0], u[..., 1])
+        near = rough >= self.v_max * (1.0 - 1e-9)
+        if not near.any():
+            return u
+        b, a = np.nonzero(near)
+        ux, uy = u[b, a, 0], u[b, a, 1]
+        speed = np.array(list(map(math.hypot, ux.tolist(), uy.tolist())))
+        v_max = self.v_max[b, 0]
+        over = speed > v_max
+        scale = v_max[over] / speed[over]
+        b, a = b[over], a[over]
+        u[b, a, 0] = ux[over] * scale
+        u[b, a, 1] = uy[over] * scale
+        return u
+
+
+def _converged_ends(formations, times, states, hold) -> np.ndarray:
+    """Samples each run keeps with `--until-converged` (the bridge's `_limit_reached`)."""
+    from formation.metrics import is_converged
+
+    ends = np.full(states.shape[1], len(times), dtype=np.int64)
+    for b, formation in enumerate(formations):
+        converged = is_converged(formation, states[:, b])
+        since = None
+        for index, (t, ok) in enumerate(zip(times.tolist(), converged.tolist())):
+            if ok:
+                since = t if since is None else since
+                if t - since >= hold - 1e-9:
+                    ends[b] = index + 1
+                    break
+            else:
+                since = None
+    return ends
