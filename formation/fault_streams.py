@@ -22,7 +22,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFaults
+from formation.faults_config import DIRECTIONS, DelayModel, Direction, FaultsConfig, LinkFaults
 
 # Plant times are sums of float steps; a message due at 0.15000000000000002 is due at 0.15.
 TIME_EPS = 1e-9
@@ -51,6 +51,19 @@ class Fate(NamedTuple):
     duplicate_delay_s: float  # of its duplicate, drawn whether or not there is one
 
 
+class Fates(NamedTuple):
+    """The fates of a link's next messages, as arrays (the twin's form of `Fate`)."""
+
+    lost: np.ndarray
+    delay_s: np.ndarray
+    duplicate: np.ndarray
+    duplicate_delay_s: np.ndarray
+
+
+# Columns of a draw, in the order they are taken from the stream.
+U_STATE, U_LOSS, U_DUP, U_JITTER, U_JITTER_DUP, Z_JITTER, Z_JITTER_DUP = range(7)
+
+
 @dataclass
 class LinkStream:
     """One link's stream and its Gilbert-Elliott state."""
@@ -59,17 +72,42 @@ class LinkStream:
     rng: np.random.Generator
     bad: bool = False
 
+    def draw(self) -> list[float]:
+        """The next message's draw: five uniforms, then two standard normals."""
+        return self.rng.random(5).tolist() + self.rng.standard_normal(2).tolist()
+
     def next_fate(self) -> Fate:
-        rng = self.rng
-        u_state, u_loss, u_dup, u_jitter, u_jitter_dup = rng.random(5).tolist()
-        z_jitter, z_jitter_dup = rng.standard_normal(2).tolist()
+        """The next message's fate (the bridge, one message at a time)."""
+        u = self.draw()
         faults = self.faults
         lost, cause = False, None
         if faults.loss is not None:
-            lost, cause = self._loss(u_state, u_loss)
-        duplicate = bool(faults.duplicate) and u_dup < faults.duplicate
-        return Fate(lost, cause, self._delay_s(u_jitter, z_jitter), duplicate,
-                    self._delay_s(u_jitter_dup, z_jitter_dup))
+            lost, cause = self._loss(u[U_STATE], u[U_LOSS])
+        duplicate = bool(faults.duplicate) and u[U_DUP] < faults.duplicate
+        return Fate(lost, cause, _delay_s(faults.delay, u[U_JITTER], u[Z_JITTER], max),
+                    duplicate, _delay_s(faults.delay, u[U_JITTER_DUP], u[Z_JITTER_DUP], max))
+
+    def next_fates(self, count: int) -> Fates:
+        """The fates of the next `count` messages at once (the twin): the same draws in the
+        same order, the same arithmetic on arrays."""
+        draws = np.empty((count, 7))
+        uniforms, normals, random, normal = draws[:, :5], draws[:, 5:], self.rng.random, self.rng.standard_normal
+        for m in range(count):  # each message's draw as `draw` takes it, in place
+            random(out=uniforms[m])
+            normal(out=normals[m])
+        faults = self.faults
+        lost = np.zeros(count, dtype=bool)
+        if faults.loss is not None and faults.loss.kind == "iid":
+            lost = draws[:, U_LOSS] < faults.loss.p
+        elif faults.loss is not None:
+            states, losses = draws[:, U_STATE].tolist(), draws[:, U_LOSS].tolist()
+            lost = np.array([self._loss(a, b)[0] for a, b in zip(states, losses)], dtype=bool)
+        duplicate = np.zeros(count, dtype=bool)
+        if faults.duplicate:
+            duplicate = draws[:, U_DUP] < faults.duplicate
+        delay = _delay_s(faults.delay, draws[:, U_JITTER], draws[:, Z_JITTER], np.maximum)
+        again = _delay_s(faults.delay, draws[:, U_JITTER_DUP], draws[:, Z_JITTER_DUP], np.maximum)
+        return Fates(lost, np.broadcast_to(delay, count), duplicate, np.broadcast_to(again, count))
 
     def _loss(self, u_state: float, u_loss: float) -> tuple[bool, str]:
         loss = self.faults.loss
@@ -81,15 +119,16 @@ class LinkStream:
         self.bad = (u_state >= loss.r) if bad else (u_state < loss.p)
         return lost, "burst" if bad else "good_state"
 
-    def _delay_s(self, u_jitter: float, z_jitter: float) -> float:
-        delay = self.faults.delay
-        if delay is None or delay.is_zero:
-            return 0.0
-        if delay.jitter == "normal":
-            ms = delay.ms + delay.jitter_ms * z_jitter
-        else:
-            ms = delay.ms + delay.jitter_ms * (2.0 * u_jitter - 1.0)
-        return max(0.0, ms) / 1000.0
+
+def _delay_s(delay: Optional[DelayModel], u_jitter, z_jitter, clip):
+    """A message's delay in plant seconds from its draws (floats, or arrays with np.maximum)."""
+    if delay is None or delay.is_zero:
+        return 0.0
+    if delay.jitter == "normal":
+        ms = delay.ms + delay.jitter_ms * z_jitter
+    else:
+        ms = delay.ms + delay.jitter_ms * (2.0 * u_jitter - 1.0)
+    return clip(0.0, ms) / 1000.0
 
 
 def link_stream(faults: FaultsConfig, seed: int, agent: int, direction: Direction) -> LinkStream:

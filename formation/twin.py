@@ -115,12 +115,9 @@ class _Links:
                     continue
                 self.trivial[b, a] = False
                 stream = LinkStream(link, link_rng(fault_seed(faults, seed), a + 1, name))
-                for m in range(messages):  # the m-th message that draws on this link
-                    fate = stream.next_fate()
-                    self.lost[b, a, m] = fate.lost
-                    self.delay_s[b, a, m] = fate.delay_s
-                    self.dup[b, a, m] = fate.duplicate
-                    self.dup_delay_s[b, a, m] = fate.duplicate_delay_s
+                fates = stream.next_fates(messages)  # [m]: the m-th message that draws on this link
+                self.lost[b, a], self.delay_s[b, a] = fates.lost, fates.delay_s
+                self.dup[b, a], self.dup_delay_s[b, a] = fates.duplicate, fates.duplicate_delay_s
         self.drawn = np.zeros((B, n), dtype=np.int64)
         self.last_deliver_at = np.full((B, n), -np.inf)
         self.outages = _Outages(configs, n, name)
@@ -194,19 +191,21 @@ class _Links:
         yields (b, a, seq, sent, payload) index arrays and values."""
         if self.next_due > t + TIME_EPS:
             return
+        used = self.used
+        due = used & (self.due <= t + TIME_EPS)
         while True:
-            due = self.used & (self.due <= t + TIME_EPS)
             links = due.any(axis=-1)
             if not links.any():
                 break
             b, a = np.nonzero(links)
-            when = np.where(due[b, a], self.due[b, a], np.inf)
-            first = due[b, a] & (when == when.min(axis=-1, keepdims=True))
+            mine = due[b, a]
+            when = np.where(mine, self.due[b, a], np.inf)
+            first = mine & (when == when.min(axis=-1, keepdims=True))
             slot = np.argmin(np.where(first, self.order[b, a], np.iinfo(np.int64).max), axis=-1)
-            self.used[b, a, slot] = False
+            used[b, a, slot] = False
+            due[b, a, slot] = False
             yield b, a, self.seq[b, a, slot], self.sent[b, a, slot], self.payload[b, a, slot]
-        pending = self.due[self.used]
-        self.next_due = float(pending.min()) if pending.size else math.inf
+        self.next_due = float(np.where(used, self.due, np.inf).min())
 
 
 class _Outages:

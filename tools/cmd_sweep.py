@@ -47,6 +47,9 @@ def sweep(
     until_converged: bool = typer.Option(False, "--until-converged", help="stop each run once converged"),
     run_timeout: Optional[float] = typer.Option(None, "--run-timeout", help="s before a run is killed"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
+    engine: str = typer.Option("processes", "--engine",
+                               help="processes (real agents over zenoh) or twin (the offline twin, docs/twin.md)"),
+    check: int = typer.Option(0, "--check", help="with --engine twin: also run N random runs through processes"),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from tools import sweep as sweeps
@@ -81,13 +84,18 @@ def sweep(
     )
     runner = sweeps.SwarmUpRunner(timeout_s=run_timeout or 3 * duration + 60)
     job = sweeps.Sweep(out, settings, sweeps.grid(gains, delays, drops), repeats, runner)
+    _check_engine(engine, check, lockstep, base, out)
     try:
         job.prepare()
+        _mark_engine(out, engine)
     except sweeps.UserError as error:
         fail(*error.lines)
     total = len(job.specs())
     todo = len(job.pending())
     typer.echo(f"sweep: {total} runs in {len(job.cells)} cells, {total - todo} done before, {todo} to run", err=True)
+    if engine == "twin":
+        _twin_sweep(job, jobs, progress, runner, check, base, lockstep)
+        return
 
     failed = []
     try:
@@ -105,6 +113,89 @@ def sweep(
         typer.echo(str(picture))
     if failed:
         fail(f"{len(failed)} run(s) failed (see {out}/runs/*/r*.json); run again to retry them")
+
+
+ENGINES = ("processes", "twin")
+
+
+def _check_engine(engine: str, check: int, lockstep: bool, base, out: Path) -> None:
+    if engine not in ENGINES:
+        fail(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
+    if check < 0:
+        fail(f"--check: {check} must be >= 0")
+    if check and engine != "twin":
+        fail("--check compares the twin with processes; give it with --engine twin")
+    if engine == "twin":
+        from formation.twin import unsupported
+
+        if not lockstep:
+            fail("--engine twin reproduces lockstep runs; add --lockstep (docs/twin.md)")
+        problem = unsupported(base)
+        if problem:
+            fail(f"--engine twin: {problem}")
+    marker = out / "engine.txt"
+    if marker.exists() and marker.read_text().strip() != engine:
+        fail(f"{out}: holds a sweep run by --engine {marker.read_text().strip()}; use another --out")
+
+
+def _mark_engine(out: Path, engine: str) -> None:
+    marker = out / "engine.txt"
+    if engine == "twin" and not marker.exists():
+        marker.write_text(engine + "\n")
+
+
+def _twin_sweep(job, jobs, progress, runner, check, base, lockstep) -> None:
+    from tools import sweep_twin
+
+    failed = []
+    todo = len(job.pending())
+    try:
+        if progress:
+            rows = _with_bar(todo, failed, lambda advance: sweep_twin.run_sweep(job, jobs, progress=advance))
+        else:
+            rows = sweep_twin.run_sweep(job, jobs, progress=lambda spec, o: failed.append(spec) if not o.ok else None)
+    except KeyboardInterrupt:
+        fail(f"interrupted; finished runs are kept in {job.out}, run the same command again to resume")
+    _report(job, rows, base, lockstep, "twin")
+    if failed:
+        fail(f"{len(failed)} run(s) failed (see {job.out}/runs/*/r*.json); run again to retry them")
+    if check:
+        typer.echo(f"check: {min(check, len(job.cells))} run(s) through real processes in lockstep", err=True)
+        results = sweep_twin.check(job, check, runner, jobs)
+        for result in results:
+            typer.echo(f"check: {result.line}")
+        disagree = [r for r in results if not r.agree]
+        if disagree:
+            fail(f"check: {len(disagree)} of {len(results)} run(s) disagree with the twin (see {job.out}/check)")
+        typer.echo(f"check: all {len(results)} run(s) agree with the twin")
+
+
+def _report(job, rows, base, lockstep, engine) -> None:
+    from tools import sweep as sweeps
+
+    saturation = "no speed limit" if base.v_max is None else f"v_max = {base.v_max:g}"
+    mode = "twin" if engine == "twin" else ("lockstep" if lockstep else "wall clock")
+    pictures = sweeps.heatmaps(job.out, rows, label=f"{base.name} ({saturation}, {mode})")
+    typer.echo(f"{job.out / 'results.json'}\n{job.out / 'results.csv'}")
+    for picture in pictures:
+        typer.echo(str(picture))
+
+
+def _with_bar(todo, failed, work):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    columns = (TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns, transient=False) as bar:
+        task = bar.add_task("runs", total=todo, status="")
+
+        def advance(spec, outcome):
+            if not outcome.ok:
+                failed.append(spec)
+            status = f"last: {spec.cell.key} r{spec.repeat}" + (f", {len(failed)} failed" if failed else "")
+            bar.update(task, advance=1, status=status)
+
+        return work(advance)
 
 
 def _run_with_bar(job, jobs, todo, runner, failed):
