@@ -113,13 +113,24 @@ def certify(
     K: Optional[float] = typer.Option(None, "--K", help="gain to check and list equilibria at (default: the config's K)"),
     as_json: bool = typer.Option(False, "--json", help="print the certificate as JSON"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="write K_unique and K_safe over triangle shapes to FILE.png"),
+    rate_hz: Optional[float] = typer.Option(None, "--rate-hz",
+                                            help="also certify the sampled loop at this control rate (docs/twin.md)"),
+    delay_ms: Optional[float] = typer.Option(None, "--delay-ms", help="with --rate-hz: is this one-way delay inside?"),
 ) -> None:
     """Certify the gain K per triangle: K_unique, K_safe, and every equilibrium at K.
 
-    Exit 0 when K is safe for every triangle, 3 when some triangle is not, 1 on errors.
+    With --rate-hz, also the sampled loop's delay margin per triangle (and whether
+    --delay-ms is inside it). Exit 0 when K is safe for every triangle (and the delay is
+    inside), 3 when not, 1 on errors.
     """
     if K is not None and not (math.isfinite(K) and K > 0):
         fail(f"--K: {K:g} must be a positive number")
+    if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
+        fail(f"--rate-hz: {rate_hz:g} must be a positive number")
+    if delay_ms is not None and rate_hz is None:
+        fail("--delay-ms: give --rate-hz too (the delay margin belongs to a sampled loop)")
+    if delay_ms is not None and not (math.isfinite(delay_ms) and delay_ms >= 0):
+        fail(f"--delay-ms: {delay_ms:g} must be >= 0")
     if plot is not None:
         if plot.suffix.lower() != ".png":
             fail(f"--plot: {plot} must end in .png")
@@ -135,8 +146,13 @@ def certify(
         certificate = run_certify(Formation(base), K)
     except SolverError as error:
         fail(f"certify: {error}")
+    sampled = None
+    if rate_hz is not None:
+        sampled = _sampled(base, K, rate_hz, delay_ms)
     if as_json:
         document = {"config": str(config), "name": base.name, **certificate.as_dict()}
+        if sampled is not None:
+            document["sampled"] = sampled.as_dict()
         typer.echo(json.dumps(document, indent=2, allow_nan=False))
     else:
         for line in _table(certificate, str(config)):
@@ -145,14 +161,71 @@ def certify(
             for report in certificate.triangles:
                 for line in _equilibria_lines(report):
                     typer.echo(line)
+        if sampled is not None:
+            for line in sampled_lines(sampled, base.d):
+                typer.echo(line)
     for line in _warnings(certificate):
         typer.echo(line, err=True)
     if plot is not None:
         write_plot(plot, certificate)
         if not as_json:
             typer.echo(f"plot: {plot}")
-    if not certificate.ok:
+    if not certificate.ok or (sampled is not None and sampled.delay_inside is False):
         raise typer.Exit(EXIT_UNSAFE)
+
+
+START_STEP_LIMIT = 0.5  # a first step beyond half an edge per tick is far outside the linear regime
+
+
+def _sampled(base, K, rate_hz, delay_ms):
+    from formation.config import with_overrides
+    from formation.errors import ConfigError
+    from formation.graph import Formation
+    from formation.sampled import certify_sampled
+
+    try:
+        config = with_overrides(base, K=K, rate_hz=rate_hz)
+        return certify_sampled(Formation(config), rate_hz, None if delay_ms is None else delay_ms / 1e3)
+    except (ConfigError, ValueError) as error:
+        fail(f"--rate-hz: {getattr(error, 'lines', [str(error)])[0]}")
+
+
+def sampled_lines(sampled, d: float) -> list[str]:
+    """The sampled loop's margin, as `swarm certify --rate-hz` prints it."""
+    period_ms = 1e3 / sampled.rate_hz
+    lines = [f"sampled loop at {sampled.rate_hz:g} Hz (hold {period_ms:g} ms, plant {sampled.plant_hz:g} Hz), "
+             "linearised at the target with parents pinned:"]
+    for m in sampled.loops:
+        eig = ", ".join(f"{z.real + 0.0:.4g}" if abs(z.imag) < 1e-12 else f"{z.real:.4g}{z.imag:+.4g}i"
+                        for z in m.eigenvalues)
+        if m.max_delay_s is None:
+            margin = "unstable even without delay"
+        else:
+            margin = f"stable up to {m.max_delay_s * 1e3:g} ms one way"
+            if m.limited_by_staleness:
+                margin += f" (then stale_after = {sampled.stale_after:g} s freezes the agent)"
+        estimate = "" if m.continuous_estimate_s is None else \
+            f"; continuous-time estimate a*2D < pi/2: {m.continuous_estimate_s * 1e3:.3g} ms"
+        lines.append(f"  agent {m.agent}, {m.loop}: eigenvalues ({eig}); {margin}{estimate}")
+    worst = sampled.worst
+    margin = "none" if sampled.margin_s is None else f"{sampled.margin_s * 1e3:g} ms"
+    lines.append(f"sampled margin: {margin} one-way delay (agent {worst.agent}, {worst.loop})")
+    start = sampled.start
+    lines.append(f"start: from the initial box the largest step |u|*T is {start.step_over_d:.3g} d "
+                 f"(agent {start.agent}); the linearisation does not cover it")
+    if start.step_over_d > START_STEP_LIMIT:
+        if start.saturated_step_over_d is None:
+            lines.append(f"start: only v_max can make this start safe (no v_max set; v_max = "
+                         f"{START_STEP_LIMIT * d * sampled.rate_hz:g} would bound the step to {START_STEP_LIMIT:g} d)")
+        else:
+            lines.append(f"start: only v_max can make this start safe; v_max bounds the step to "
+                         f"{start.saturated_step_over_d:.3g} d")
+    lines.append("note: the continuous-time certificate above is not the sampled loop's; "
+                 "this margin is for the loop at this rate, hold and delay")
+    if sampled.delay_s is not None:
+        where = "inside" if sampled.delay_inside else "OUTSIDE"
+        lines.append(f"delay {sampled.delay_s * 1e3:g} ms: {where} the sampled margin ({margin})")
+    return lines
 
 
 def write_plot(path: Path, certificate=None, nx: int = 81, ny: int = 40) -> None:
