@@ -29,4 +29,5 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "lockstep_rtf": _lazy("tools.bench.runtime", "lockstep_rtf"),
     "max_agents": _lazy("tools.bench.max_agents", "max_agents"),
     "max_hosted_agents": _lazy("tools.bench.max_agents", "max_hosted_agents"),
+    "sweep_twin_speedup": _lazy("tools.bench.sweep_twin"),
 }
