@@ -134,8 +134,10 @@ def _check_engine(engine: str, check: int, lockstep: bool, base, out: Path) -> N
         if problem:
             fail(f"--engine twin: {problem}")
     marker = out / "engine.txt"
-    if marker.exists() and marker.read_text().strip() != engine:
-        fail(f"{out}: holds a sweep run by --engine {marker.read_text().strip()}; use another --out")
+    theirs = marker.read_text().strip() if marker.exists() else \
+        ("processes" if (out / "sweep.json").exists() else engine)
+    if theirs != engine:
+        fail(f"{out}: holds a sweep run by --engine {theirs}; use another --out")
 
 
 def _mark_engine(out: Path, engine: str) -> None:
