@@ -294,7 +294,11 @@ class _Twin:
         ticks = math.floor(self.duration * self.rate_hz + 1) + 2
         self.sense = _Links(configs, seeds, n, SENSE, ticks, 4)
         self.cmd = _Links(configs, seeds, n, CMD, ticks, 2)
-        self.pairs = [(k, q, parent - 1) for k, ps in enumerate(self.parents) for q, parent in enumerate(ps)]
+        pairs = [(k, q, parent - 1) for k, ps in enumerate(self.parents) for q, parent in enumerate(ps)]
+        self.pair_k = np.array([k for k, _, _ in pairs], dtype=np.int64)
+        self.pair_slot = np.array([2 * q for _, q, _ in pairs], dtype=np.int64)
+        self.pair_parent = np.array([parent for _, _, parent in pairs], dtype=np.int64)
+        self.pair_cos, self.pair_sin = self.cos[:, self.pair_k], self.sin[:, self.pair_k]
 
     def run(self, until_converged: bool, hold: float) -> TwinBatch:
         dt = 1.0 / self.plant_hz
@@ -334,16 +338,20 @@ class _Twin:
 
     def _measure(self):
         """Every agent's parents in its own frame, as `sim_bridge.sensors.Sensors.measure`."""
-        p, values = self.p, np.zeros((self.B, self.n, 4))
+        p, k, parent = self.p, self.pair_k, self.pair_parent
+        dx = p[:, parent, 0] - p[:, k, 0]
+        dy = p[:, parent, 1] - p[:, k, 1]
+        c, s = self.pair_cos, self.pair_sin
+        x = c * dx + s * dy
+        y = -s * dx + c * dy
+        values = np.zeros((self.B, self.n, 4))
+        values[:, k, self.pair_slot] = x
+        values[:, k, self.pair_slot + 1] = y
+        bad = ~((np.abs(x) <= MAX_ABS) & (np.abs(y) <= MAX_ABS))
         ok = np.ones((self.B, self.n), dtype=bool)
-        for k, q, parent in self.pairs:
-            dx = p[:, parent, 0] - p[:, k, 0]
-            dy = p[:, parent, 1] - p[:, k, 1]
-            c, s = self.cos[:, k], self.sin[:, k]
-            x = c * dx + s * dy
-            y = -s * dx + c * dy
-            values[:, k, 2 * q], values[:, k, 2 * q + 1] = x, y
-            ok[:, k] &= (np.abs(x) <= MAX_ABS) & (np.abs(y) <= MAX_ABS)
+        if bad.any():
+            rows, pairs = np.nonzero(bad)
+            ok[rows, k[pairs]] = False
         return values, ok
 
     def _deliver(self, t: float) -> None:
