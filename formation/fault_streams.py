@@ -40,7 +40,11 @@ def link_rng(seed: int, agent: int, direction: Direction) -> np.random.Generator
 
 def is_trivial(faults: LinkFaults) -> bool:
     """A link that does nothing to its messages (and so draws nothing)."""
-    return (faults.delay is None or faults.delay.is_zero) and faults.loss is None and not faults.duplicate
+    return (
+        (faults.delay is None or faults.delay.is_zero)
+        and faults.loss is None
+        and not faults.duplicate
+    )
 
 
 class Fate(NamedTuple):
@@ -84,14 +88,24 @@ class LinkStream:
         if faults.loss is not None:
             lost, cause = self._loss(u[U_STATE], u[U_LOSS])
         duplicate = bool(faults.duplicate) and u[U_DUP] < faults.duplicate
-        return Fate(lost, cause, _delay_s(faults.delay, u[U_JITTER], u[Z_JITTER], max),
-                    duplicate, _delay_s(faults.delay, u[U_JITTER_DUP], u[Z_JITTER_DUP], max))
+        return Fate(
+            lost,
+            cause,
+            _delay_s(faults.delay, u[U_JITTER], u[Z_JITTER], max),
+            duplicate,
+            _delay_s(faults.delay, u[U_JITTER_DUP], u[Z_JITTER_DUP], max),
+        )
 
     def next_fates(self, count: int) -> Fates:
         """The fates of the next `count` messages at once (the twin): the same draws in the
         same order, the same arithmetic on arrays."""
         draws = np.empty((count, 7))
-        uniforms, normals, random, normal = draws[:, :5], draws[:, 5:], self.rng.random, self.rng.standard_normal
+        uniforms, normals, random, normal = (
+            draws[:, :5],
+            draws[:, 5:],
+            self.rng.random,
+            self.rng.standard_normal,
+        )
         for m in range(count):  # each message's draw as `draw` takes it, in place
             random(out=uniforms[m])
             normal(out=normals[m])
@@ -133,4 +147,6 @@ def _delay_s(delay: Optional[DelayModel], u_jitter, z_jitter, clip):
 
 def link_stream(faults: FaultsConfig, seed: int, agent: int, direction: Direction) -> LinkStream:
     """The stream of link (agent, direction) of a run whose seed is `seed`."""
-    return LinkStream(faults.link(agent, direction), link_rng(fault_seed(faults, seed), agent, direction))
+    return LinkStream(
+        faults.link(agent, direction), link_rng(fault_seed(faults, seed), agent, direction)
+    )

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-ROTATION_STREAM = 0x5E7507  # keeps the rotations' random stream apart from others drawn from the seed
+ROTATION_STREAM = (
+    0x5E7507  # keeps the rotations' random stream apart from others drawn from the seed
+)
 
 
 def frame_angles(n: int, seed: int) -> np.ndarray:

@@ -59,7 +59,11 @@ def law_jacobian(formation: Formation, agent: int) -> np.ndarray:
     Jw = np.array([-w[1], w[0]])
     g_i = 0.5 * np.array([r_j[1], -r_j[0]])
     g_j = 0.5 * np.array([-r_i[1], r_i[0]])
-    du = 2.0 * np.outer(r_i, r_i) + 2.0 * np.outer(r_j, r_j) - 0.5 * config.K * np.outer(Jw, g_i + g_j)
+    du = (
+        2.0 * np.outer(r_i, r_i)
+        + 2.0 * np.outer(r_j, r_j)
+        - 0.5 * config.K * np.outer(Jw, g_i + g_j)
+    )
     return -config.kappa * du
 
 
@@ -107,11 +111,15 @@ class LoopMargin:
     continuous_estimate_s: Optional[float]  # one-way D with a (2D) < pi/2, a = the fastest rate
 
     def as_dict(self) -> dict:
-        return {"agent": self.agent, "loop": self.loop,
-                "eigenvalues": [[z.real, z.imag] for z in self.eigenvalues],
-                "max_delay_steps": self.max_delay_steps, "max_delay_ms": _ms(self.max_delay_s),
-                "limited_by_staleness": self.limited_by_staleness,
-                "continuous_estimate_ms": _ms(self.continuous_estimate_s)}
+        return {
+            "agent": self.agent,
+            "loop": self.loop,
+            "eigenvalues": [[z.real, z.imag] for z in self.eigenvalues],
+            "max_delay_steps": self.max_delay_steps,
+            "max_delay_ms": _ms(self.max_delay_s),
+            "limited_by_staleness": self.limited_by_staleness,
+            "continuous_estimate_ms": _ms(self.continuous_estimate_s),
+        }
 
 
 def _ms(seconds: Optional[float]) -> Optional[float]:
@@ -138,11 +146,18 @@ def loop_margin(formation: Formation, agent: int, rate_hz: float, plant_hz: floa
         best = steps
     eig = np.linalg.eigvals(A)
     fastest = float(np.max(-eig.real)) if np.any(eig.real < 0) else 0.0
-    loop = ("distance " if role.kind == "distance" else "triangle ") + \
-        "(" + ", ".join(str(a) for a in (*role.parents, agent)) + ")"
+    loop = (
+        ("distance " if role.kind == "distance" else "triangle ")
+        + "("
+        + ", ".join(str(a) for a in (*role.parents, agent))
+        + ")"
+    )
     return LoopMargin(
-        agent=agent, loop=loop, eigenvalues=(complex(eig[0]), complex(eig[1])),
-        max_delay_steps=best, max_delay_s=None if best is None else best / plant_hz,
+        agent=agent,
+        loop=loop,
+        eigenvalues=(complex(eig[0]), complex(eig[1])),
+        max_delay_steps=best,
+        max_delay_s=None if best is None else best / plant_hz,
         limited_by_staleness=best == limit,
         continuous_estimate_s=(math.pi / 2 / fastest / 2) if fastest > 0 else None,
     )
@@ -157,8 +172,11 @@ class StartStep:
     saturated_step_over_d: Optional[float]  # with the config's v_max
 
     def as_dict(self) -> dict:
-        return {"step_over_d": self.step_over_d, "agent": self.agent,
-                "saturated_step_over_d": self.saturated_step_over_d}
+        return {
+            "step_over_d": self.step_over_d,
+            "agent": self.agent,
+            "saturated_step_over_d": self.saturated_step_over_d,
+        }
 
 
 def start_step(formation: Formation, rate_hz: float, points: int = 5) -> StartStep:
@@ -172,7 +190,9 @@ def start_step(formation: Formation, rate_hz: float, points: int = 5) -> StartSt
         x0, y0, x1, y1 = config.initial.box
     else:
         (x0, y0), (x1, y1) = positions.min(axis=0), positions.max(axis=0)
-    grid = np.array(list(itertools.product(np.linspace(x0, x1, points), np.linspace(y0, y1, points))))
+    grid = np.array(
+        list(itertools.product(np.linspace(x0, x1, points), np.linspace(y0, y1, points)))
+    )
     worst, who = 0.0, formation.ids[0]
     for agent in formation.ids:
         role = formation.roles[agent]
@@ -182,10 +202,19 @@ def start_step(formation: Formation, rate_hz: float, points: int = 5) -> StartSt
             r = grid[:, None, :] - grid[None, :, :]
             u = distance_law(r.reshape(-1, 2), role.distances[0], config.kappa)
         else:
-            a, b, c = np.meshgrid(np.arange(len(grid)), np.arange(len(grid)), np.arange(len(grid)), indexing="ij")
+            a, b, c = np.meshgrid(
+                np.arange(len(grid)), np.arange(len(grid)), np.arange(len(grid)), indexing="ij"
+            )
             p_i, p_j, p_k = grid[a.ravel()], grid[b.ravel()], grid[c.ravel()]
-            u = triangle_law(p_i - p_k, p_j - p_k, role.distances[0], role.distances[1], role.area,
-                             config.K, config.kappa)
+            u = triangle_law(
+                p_i - p_k,
+                p_j - p_k,
+                role.distances[0],
+                role.distances[1],
+                role.area,
+                config.K,
+                config.kappa,
+            )
         speed = float(np.max(np.hypot(u[:, 0], u[:, 1])))
         if speed > worst:
             worst, who = speed, agent
@@ -219,15 +248,33 @@ class SampledCertificate:
         return steps is not None and delay_steps(self.delay_s, self.plant_hz) <= steps
 
     def as_dict(self) -> dict:
-        return {"rate_hz": self.rate_hz, "plant_hz": self.plant_hz, "stale_after": self.stale_after,
-                "margin_ms": _ms(self.margin_s), "worst_loop": self.worst.loop,
-                "delay_ms": _ms(self.delay_s), "delay_inside": self.delay_inside,
-                "loops": [m.as_dict() for m in self.loops], "start": self.start.as_dict()}
+        return {
+            "rate_hz": self.rate_hz,
+            "plant_hz": self.plant_hz,
+            "stale_after": self.stale_after,
+            "margin_ms": _ms(self.margin_s),
+            "worst_loop": self.worst.loop,
+            "delay_ms": _ms(self.delay_s),
+            "delay_inside": self.delay_inside,
+            "loops": [m.as_dict() for m in self.loops],
+            "start": self.start.as_dict(),
+        }
 
 
-def certify_sampled(formation: Formation, rate_hz: float, delay_s: Optional[float] = None) -> SampledCertificate:
+def certify_sampled(
+    formation: Formation, rate_hz: float, delay_s: Optional[float] = None
+) -> SampledCertificate:
     plant_hz = formation.config.plant_hz
-    loops = [loop_margin(formation, agent, rate_hz, plant_hz) for agent in formation.ids
-             if formation.roles[agent].kind != "leader"]
-    return SampledCertificate(rate_hz, plant_hz, formation.config.stale_after, loops,
-                              start_step(formation, rate_hz), delay_s)
+    loops = [
+        loop_margin(formation, agent, rate_hz, plant_hz)
+        for agent in formation.ids
+        if formation.roles[agent].kind != "leader"
+    ]
+    return SampledCertificate(
+        rate_hz,
+        plant_hz,
+        formation.config.stale_after,
+        loops,
+        start_step(formation, rate_hz),
+        delay_s,
+    )

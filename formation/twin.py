@@ -45,10 +45,26 @@ TICK_EPS = 1e-9  # sim_bridge.bridge: tick = floor(step * rate_hz / plant_hz + 1
 LIMIT_EPS = 1e-9  # sim_bridge.bridge: a run ends at the first tick with t >= duration - 1e-9
 
 # The config fields the twin models; any other field with a non-default value is refused.
-MODELLED_FIELDS = frozenset({
-    "name", "d", "K", "kappa", "v_max", "triangles", "extra_edges", "target", "initial",
-    "rate_hz", "plant_hz", "cmd_timeout", "stale_after", "seed", "transport", "faults",
-})
+MODELLED_FIELDS = frozenset(
+    {
+        "name",
+        "d",
+        "K",
+        "kappa",
+        "v_max",
+        "triangles",
+        "extra_edges",
+        "target",
+        "initial",
+        "rate_hz",
+        "plant_hz",
+        "cmd_timeout",
+        "stale_after",
+        "seed",
+        "transport",
+        "faults",
+    }
+)
 SENSE, CMD = 0, 1  # direction index, as in formation.faults_config.DIRECTIONS
 
 
@@ -59,8 +75,10 @@ def unsupported(config: FormationConfig) -> Optional[str]:
             continue
         default = field.get_default(call_default_factory=True)
         if getattr(config, name) != default:
-            return (f"the twin models ideal sensing and single-integrator robots only; "
-                    f"this config sets `{name}:`, which it does not model")
+            return (
+                f"the twin models ideal sensing and single-integrator robots only; "
+                f"this config sets `{name}:`, which it does not model"
+            )
     return None
 
 
@@ -93,14 +111,20 @@ class _Links:
     the message's seq, its send time and its payload.
     """
 
-    def __init__(self, configs: Sequence[FormationConfig], seeds: Sequence[int], n: int,
-                 direction: int, messages: int, width: int):
+    def __init__(
+        self,
+        configs: Sequence[FormationConfig],
+        seeds: Sequence[int],
+        n: int,
+        direction: int,
+        messages: int,
+        width: int,
+    ):
         B = len(configs)
         name = DIRECTIONS[direction]
         self.direction = direction
         self.trivial = np.ones((B, n), dtype=bool)
         self.no_overtaking = np.zeros((B, n), dtype=bool)  # a delay model with reorder: false
-        self.fates: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
         self.lost = np.zeros((B, n, messages), dtype=bool)
         self.delay_s = np.zeros((B, n, messages))
         self.dup = np.zeros((B, n, messages), dtype=bool)
@@ -156,7 +180,9 @@ class _Links:
 
     def _scheduled_at(self, b, a, deliver_at):
         hold_back = self.no_overtaking[b, a]
-        deliver_at = np.where(hold_back, np.maximum(deliver_at, self.last_deliver_at[b, a]), deliver_at)
+        deliver_at = np.where(
+            hold_back, np.maximum(deliver_at, self.last_deliver_at[b, a]), deliver_at
+        )
         self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], deliver_at)
         return deliver_at
 
@@ -178,7 +204,9 @@ class _Links:
 
     def _grow(self) -> None:
         def wider(array, fill):
-            extra = np.full(array.shape[:2] + (array.shape[2],) + array.shape[3:], fill, array.dtype)
+            extra = np.full(
+                array.shape[:2] + (array.shape[2],) + array.shape[3:], fill, array.dtype
+            )
             return np.concatenate([array, extra], axis=2)
 
         self.used = wider(self.used, False)
@@ -212,7 +240,12 @@ class _Outages:
     """The outages of one direction of every run, as arrays: covers(t) -> (B, n)."""
 
     def __init__(self, configs: Sequence[FormationConfig], n: int, direction: str):
-        rows = [(b, o) for b, c in enumerate(configs) for o in c.faults.outages if o.direction == direction]
+        rows = [
+            (b, o)
+            for b, c in enumerate(configs)
+            for o in c.faults.outages
+            if o.direction == direction
+        ]
         self.shape = (len(configs), n)
         self.run = np.array([b for b, _ in rows], dtype=np.int64)
         self.agent = np.array([0 if o.agent == "*" else o.agent for _, o in rows], dtype=np.int64)
@@ -238,11 +271,19 @@ def _check_batch(configs: Sequence[FormationConfig]) -> None:
             raise ValueError(problem)
         for name in ("triangles", "rate_hz", "plant_hz"):
             if getattr(config, name) != getattr(first, name):
-                raise ValueError(f"a twin batch shares `{name}`; run configs that differ in it apart")
+                raise ValueError(
+                    f"a twin batch shares `{name}`; run configs that differ in it apart"
+                )
 
 
-def run_twin(configs: Sequence[FormationConfig], duration: float, *, seeds: Optional[Sequence[int]] = None,
-             until_converged: bool = False, hold: float = 1.0) -> TwinBatch:
+def run_twin(
+    configs: Sequence[FormationConfig],
+    duration: float,
+    *,
+    seeds: Optional[Sequence[int]] = None,
+    until_converged: bool = False,
+    hold: float = 1.0,
+) -> TwinBatch:
     """Run each config as `swarm up CONFIG --lockstep --duration D` would (bridge seed
     `seeds[b]`, default the config's seed), all at once."""
     if not configs:
@@ -294,7 +335,9 @@ class _Twin:
         ticks = math.floor(self.duration * self.rate_hz + 1) + 2
         self.sense = _Links(configs, seeds, n, SENSE, ticks, 4)
         self.cmd = _Links(configs, seeds, n, CMD, ticks, 2)
-        pairs = [(k, q, parent - 1) for k, ps in enumerate(self.parents) for q, parent in enumerate(ps)]
+        pairs = [
+            (k, q, parent - 1) for k, ps in enumerate(self.parents) for q, parent in enumerate(ps)
+        ]
         self.pair_k = np.array([k for k, _, _ in pairs], dtype=np.int64)
         self.pair_slot = np.array([2 * q for _, q, _ in pairs], dtype=np.int64)
         self.pair_parent = np.array([parent for _, _, parent in pairs], dtype=np.int64)

@@ -145,7 +145,8 @@ class FaultInjector:
 
         deliveries = [self._delayed(link, agent, direction, msg, now, fate.delay_s, None)]
         if fate.duplicate:
-            copy = self._delayed(link, agent, direction, msg, now, fate.duplicate_delay_s, "duplicate")
+            copy = self._delayed(link, agent, direction, msg, now, fate.duplicate_delay_s,
+                                 "duplicate")
             link.counts.duplicated += 1
             self._note(now, "duplicate", agent, direction, msg, delay=copy.age)
             deliveries.append(copy)

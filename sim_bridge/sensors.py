@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formation.frames import ROTATION_STREAM, frame_angles  # noqa: F401 (ROTATION_STREAM: re-exported)
+from formation.frames import ROTATION_STREAM, frame_angles  # noqa: F401 (re-exported)
 from formation.graph import Formation
 from runtime.messages import MAX_ABS, SenseEncoder
 

@@ -36,8 +36,12 @@ def test_the_jacobian_is_the_agents_law_differentiated_at_the_target(K):
             return np.array(law({parent: tuple(target[parent - 1] - p) for parent in role.parents}))
 
         h = 1e-6
-        numeric = np.column_stack([(u(target[agent - 1] + h * e) - u(target[agent - 1] - h * e)) / (2 * h)
-                                   for e in np.eye(2)])
+        numeric = np.column_stack(
+            [
+                (u(target[agent - 1] + h * e) - u(target[agent - 1] - h * e)) / (2 * h)
+                for e in np.eye(2)
+            ]
+        )
         assert np.abs(numeric - law_jacobian(formation, agent)).max() < 1e-8
 
 
@@ -50,9 +54,15 @@ def test_without_delay_the_loop_is_forward_euler_at_the_control_period():
 
 def test_margins_of_the_triangle_at_50_hz():
     fast = certify_sampled(triangle(20.0), 50.0, delay_s=0.1)
-    assert fast.margin_s == pytest.approx(0.085) and fast.worst.agent == 3 and fast.delay_inside is False
+    assert (
+        fast.margin_s == pytest.approx(0.085)
+        and fast.worst.agent == 3
+        and fast.delay_inside is False
+    )
     slow = certify_sampled(triangle(2.0), 50.0)
-    assert slow.margin_s == pytest.approx(0.2) and slow.worst.limited_by_staleness  # stale_after = 0.2 s
+    assert (
+        slow.margin_s == pytest.approx(0.2) and slow.worst.limited_by_staleness
+    )  # stale_after = 0.2 s
     assert certify_sampled(triangle(20.0), 50.0, delay_s=0.085).delay_inside is True
 
 
@@ -66,7 +76,9 @@ def test_certify_cli_reports_the_margin_the_start_and_exits_3_outside():
     inside = harness.run_swarm("certify", TRIANGLE, "--rate-hz", "50", "--delay-ms", "60")
     assert inside.returncode == 0 and "delay 60 ms: inside" in inside.stdout
     lonely = harness.run_swarm("certify", TRIANGLE, "--delay-ms", "60")
-    assert lonely.returncode == 1 and lonely.stderr.startswith("error: --delay-ms: give --rate-hz too")
+    assert lonely.returncode == 1 and lonely.stderr.startswith(
+        "error: --delay-ms: give --rate-hz too"
+    )
 
 
 @pytest.mark.slow
@@ -80,7 +92,9 @@ def test_the_twins_fine_map_agrees_with_the_certified_margin_within_one_grid_ste
     configs, keys = [], []
     for delay in delays:
         for repeat in range(2):
-            config = with_overrides(base, seed=repeat, initial={"seed": repeat, "box": [-1.5, -1.5, 1.5, 1.5]})
+            config = with_overrides(
+                base, seed=repeat, initial={"seed": repeat, "box": [-1.5, -1.5, 1.5, 1.5]}
+            )
             faults = faults_from_flags(config.faults, delay_ms=float(delay), drop=0.0)
             configs.append(config.model_copy(update={"faults": faults}))
             keys.append(delay)

@@ -10,8 +10,10 @@ from formation.faults_config import LinkFaults
 
 LINKS = {
     "iid": {"loss": {"kind": "iid", "p": 0.3}},
-    "gilbert_elliott": {"loss": {"kind": "gilbert_elliott", "p": 0.1, "r": 0.3, "loss_good": 0.05},
-                        "duplicate": 0.2},
+    "gilbert_elliott": {
+        "loss": {"kind": "gilbert_elliott", "p": 0.1, "r": 0.3, "loss_good": 0.05},
+        "duplicate": 0.2,
+    },
     "normal_jitter": {"delay": {"ms": 40, "jitter_ms": 30}, "duplicate": 0.5},
     "uniform_jitter": {"delay": {"ms": 20, "jitter_ms": 20, "jitter": "uniform"}},
 }

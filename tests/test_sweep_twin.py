@@ -17,9 +17,28 @@ TRIANGLE = ROOT / "configs" / "triangle.yaml"
 
 
 def twin_sweep(out: Path, *extra: str, timeout: float = 240) -> "harness.Result":
-    return harness.run_swarm("sweep", TRIANGLE, "--delay-ms", "0,40", "--drop", "0,0.3", "--K", "20",
-                             "--lockstep", "--duration", "3", "--repeats", "2", "--out", out, "--engine", "twin",
-                             "--no-progress", *extra, timeout=timeout)
+    return harness.run_swarm(
+        "sweep",
+        TRIANGLE,
+        "--delay-ms",
+        "0,40",
+        "--drop",
+        "0,0.3",
+        "--K",
+        "20",
+        "--lockstep",
+        "--duration",
+        "3",
+        "--repeats",
+        "2",
+        "--out",
+        out,
+        "--engine",
+        "twin",
+        "--no-progress",
+        *extra,
+        timeout=timeout,
+    )
 
 
 def test_batches_hold_whole_cells():
@@ -32,10 +51,17 @@ def test_batches_hold_whole_cells():
 
 
 def test_compare_flags_a_different_verdict_and_a_different_edge_error():
-    spec = sweeps.Sweep(Path("/x"), sweeps.Settings(config={}, duration=1.0, lockstep=True),
-                        sweeps.grid([2.0], [0.0], [0.0]), 1, None).specs()[0]
+    spec = sweeps.Sweep(
+        Path("/x"),
+        sweeps.Settings(config={}, duration=1.0, lockstep=True),
+        sweeps.grid([2.0], [0.0], [0.0]),
+        1,
+        None,
+    ).specs()[0]
     base = {"converged": True, "convergence_time": 2.0, "final_max_edge_error": 1e-4}
-    same = sweep_twin.compare(spec, sweeps.RunOutcome(0, dict(base)), sweeps.RunOutcome(0, dict(base)))
+    same = sweep_twin.compare(
+        spec, sweeps.RunOutcome(0, dict(base)), sweeps.RunOutcome(0, dict(base))
+    )
     assert same.agree
     other = sweeps.RunOutcome(3, dict(base, converged=False))
     assert not sweep_twin.compare(spec, sweeps.RunOutcome(0, dict(base)), other).agree
@@ -47,8 +73,14 @@ def test_the_twin_engine_writes_the_sweeps_files_and_resumes(tmp_path):
     out = tmp_path / "sweep"
     first = twin_sweep(out, "--jobs", "2")
     assert first.returncode == 0, first.stderr
-    rows = {(row["delay_ms"], row["drop"]): row for row in json.loads((out / "results.json").read_text())["cells"]}
-    assert rows[(0.0, 0.0)]["success_rate"] == 1.0 and 2.0 < rows[(0.0, 0.0)]["median_convergence_time"] < 3.0
+    rows = {
+        (row["delay_ms"], row["drop"]): row
+        for row in json.loads((out / "results.json").read_text())["cells"]
+    }
+    assert (
+        rows[(0.0, 0.0)]["success_rate"] == 1.0
+        and 2.0 < rows[(0.0, 0.0)]["median_convergence_time"] < 3.0
+    )
     # as the process engine finds for repeat 0 (tests/test_sweep_real.py)
     delayed = json.loads((out / "runs" / "K20_delay40ms_drop0" / "r0.json").read_text())
     assert delayed["verdict"]["converged"] is False and delayed["exit_code"] == 3
@@ -58,15 +90,37 @@ def test_the_twin_engine_writes_the_sweeps_files_and_resumes(tmp_path):
     assert outcome["verdict"]["engine"] == "twin"
     again = twin_sweep(out)
     assert again.returncode == 0 and "8 done before, 0 to run" in again.stderr
-    processes = harness.run_swarm("sweep", TRIANGLE, "--delay-ms", "0,40", "--drop", "0,0.3", "--K", "20",
-                                  "--lockstep", "--duration", "3", "--repeats", "2", "--out", out, "--no-progress")
+    processes = harness.run_swarm(
+        "sweep",
+        TRIANGLE,
+        "--delay-ms",
+        "0,40",
+        "--drop",
+        "0,0.3",
+        "--K",
+        "20",
+        "--lockstep",
+        "--duration",
+        "3",
+        "--repeats",
+        "2",
+        "--out",
+        out,
+        "--no-progress",
+    )
     assert processes.returncode == 1 and "--engine twin" in processes.stderr
 
 
 def test_the_twin_engine_refuses_wall_clock_sweeps(tmp_path):
-    result = harness.run_swarm("sweep", TRIANGLE, "--out", tmp_path / "s", "--engine", "twin", "--no-progress")
+    result = harness.run_swarm(
+        "sweep", TRIANGLE, "--out", tmp_path / "s", "--engine", "twin", "--no-progress"
+    )
     assert result.returncode == 1
-    assert result.stderr.strip().splitlines()[-1].startswith("error: --engine twin reproduces lockstep runs")
+    assert (
+        result.stderr.strip()
+        .splitlines()[-1]
+        .startswith("error: --engine twin reproduces lockstep runs")
+    )
 
 
 @pytest.mark.network

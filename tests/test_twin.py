@@ -25,16 +25,39 @@ PAPER = ROOT / "configs" / "paper-fig1.yaml"
 
 FAULTS = {
     "none": {},
-    "delay_jitter": {"links": [{"agent": "*", "direction": "both",
-                                "delay": {"ms": 40, "jitter_ms": 15, "reorder": True}}]},
-    "iid_loss": {"links": [{"agent": "*", "direction": "both", "loss": {"kind": "iid", "p": 0.3}},
-                           {"agent": 2, "direction": "sense", "delay": {"ms": 12}}]},
-    "ge_duplicates": {"links": [{"agent": "*", "direction": "both", "duplicate": 0.3,
-                                 "delay": {"ms": 20, "jitter_ms": 8, "jitter": "uniform"},
-                                 "loss": {"kind": "gilbert_elliott", "p": 0.1, "r": 0.3}}]},
-    "outages": {"links": [{"agent": "*", "direction": "cmd", "delay": {"ms": 10}}],
-                "outages": [{"agent": 3, "kind": "deaf", "start": 0.3, "end": 0.8},
-                            {"agent": "*", "kind": "mute", "start": 0.5, "end": 1.1}]},
+    "delay_jitter": {
+        "links": [
+            {
+                "agent": "*",
+                "direction": "both",
+                "delay": {"ms": 40, "jitter_ms": 15, "reorder": True},
+            }
+        ]
+    },
+    "iid_loss": {
+        "links": [
+            {"agent": "*", "direction": "both", "loss": {"kind": "iid", "p": 0.3}},
+            {"agent": 2, "direction": "sense", "delay": {"ms": 12}},
+        ]
+    },
+    "ge_duplicates": {
+        "links": [
+            {
+                "agent": "*",
+                "direction": "both",
+                "duplicate": 0.3,
+                "delay": {"ms": 20, "jitter_ms": 8, "jitter": "uniform"},
+                "loss": {"kind": "gilbert_elliott", "p": 0.1, "r": 0.3},
+            }
+        ]
+    },
+    "outages": {
+        "links": [{"agent": "*", "direction": "cmd", "delay": {"ms": 10}}],
+        "outages": [
+            {"agent": 3, "kind": "deaf", "start": 0.3, "end": 0.8},
+            {"agent": "*", "kind": "mute", "start": 0.5, "end": 1.1},
+        ],
+    },
 }
 
 
@@ -47,9 +70,11 @@ def first_difference(times, recorded: np.ndarray, twin: np.ndarray) -> str | Non
     if same.all():
         return None
     sample, agent, _ = np.argwhere(~same)[0]
-    return (f"first difference at sample {sample} (t = {float(times[sample])!r}), agent {agent + 1}: "
-            f"recorded {recorded[sample, agent].tolist()}, twin {twin[sample, agent].tolist()} "
-            f"(max |difference| {np.nanmax(np.abs(recorded - twin)):.3g})")
+    return (
+        f"first difference at sample {sample} (t = {float(times[sample])!r}), agent {agent + 1}: "
+        f"recorded {recorded[sample, agent].tolist()}, twin {twin[sample, agent].tolist()} "
+        f"(max |difference| {np.nanmax(np.abs(recorded - twin)):.3g})"
+    )
 
 
 def test_a_difference_is_reported_at_its_first_sample_and_agent():
@@ -59,7 +84,9 @@ def test_a_difference_is_reported_at_its_first_sample_and_agent():
     assert first_difference(times, recorded, twin) is None
     twin[2, 1, 0] = 1e-15
     twin[3, 0, 0] = 1.0
-    assert first_difference(times, recorded, twin).startswith("first difference at sample 2 (t = 0.04), agent 2")
+    assert first_difference(times, recorded, twin).startswith(
+        "first difference at sample 2 (t = 0.04), agent 2"
+    )
 
 
 def test_twin_mirrors_the_runtime_constants():
@@ -75,7 +102,9 @@ def test_a_batch_gives_each_run_what_it_gives_alone():
     base = yaml.safe_load(TRIANGLE.read_text())
     configs = []
     for seed, faults in enumerate(FAULTS.values()):
-        data = dict(base, seed=seed, K=[2.0, 20.0][seed % 2], v_max=[None, 1.5][seed % 2], faults=faults)
+        data = dict(
+            base, seed=seed, K=[2.0, 20.0][seed % 2], v_max=[None, 1.5][seed % 2], faults=faults
+        )
         configs.append(parse_config(data))
     together = run_twin(configs, 1.5)
     for b, config in enumerate(configs):
@@ -106,8 +135,9 @@ def test_a_config_section_the_twin_does_not_model_is_refused_in_one_line(monkeyp
     from formation.config import FormationConfig
 
     assert unsupported(load_config(TRIANGLE)) is None
-    Extended = create_model("Extended", __base__=FormationConfig,
-                            sensing=(dict, Field(default_factory=dict)))
+    Extended = create_model(
+        "Extended", __base__=FormationConfig, sensing=(dict, Field(default_factory=dict))
+    )
     data = yaml.safe_load(TRIANGLE.read_text())
     assert unsupported(Extended.model_validate(data)) is None  # at its default: ideal sensing
     problem = unsupported(Extended.model_validate(dict(data, sensing={"noise": 0.1})))
@@ -123,8 +153,19 @@ def _lockstep_case(tmp_path, source: Path, faults: dict, seed: int, duration: fl
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(data))
     record = tmp_path / "run.mcap"
-    result = harness.run_swarm("up", path, "--lockstep", "--duration", f"{duration:g}", "--seed", str(seed),
-                               "--record", record, "--json", timeout=150)
+    result = harness.run_swarm(
+        "up",
+        path,
+        "--lockstep",
+        "--duration",
+        f"{duration:g}",
+        "--seed",
+        str(seed),
+        "--record",
+        record,
+        "--json",
+        timeout=150,
+    )
     assert result.returncode in (0, 3), result.stderr[-2000:]
     from tools.recording import read_run
 
@@ -140,8 +181,15 @@ def _lockstep_case(tmp_path, source: Path, faults: dict, seed: int, duration: fl
 @pytest.mark.parametrize("faults", list(FAULTS))
 def test_the_twin_reproduces_a_lockstep_run_of_the_triangle_bit_for_bit(tmp_path, faults, seed):
     # v_max on one seed: the saturation path is part of the contract too
-    run, twin = _lockstep_case(tmp_path, TRIANGLE, FAULTS[faults], seed, 2.0,
-                               v_max=1.5 if seed else None, K=2.0 if seed else 20.0)
+    run, twin = _lockstep_case(
+        tmp_path,
+        TRIANGLE,
+        FAULTS[faults],
+        seed,
+        2.0,
+        v_max=1.5 if seed else None,
+        K=2.0 if seed else 20.0,
+    )
     assert len(run.times) == 101
     problem = first_difference(run.times, run.positions, twin.positions(0))
     assert problem is None, problem
@@ -151,8 +199,12 @@ def test_the_twin_reproduces_a_lockstep_run_of_the_triangle_bit_for_bit(tmp_path
 @pytest.mark.slow
 @pytest.mark.timeout(200)
 @pytest.mark.parametrize("faults, seed", [(name, index + 1) for index, name in enumerate(FAULTS)])
-def test_the_twin_reproduces_a_lockstep_run_of_the_paper_formation_bit_for_bit(tmp_path, faults, seed):
-    run, twin = _lockstep_case(tmp_path, PAPER, FAULTS[faults], seed, 1.2, v_max=2.0 if seed == 3 else None)
+def test_the_twin_reproduces_a_lockstep_run_of_the_paper_formation_bit_for_bit(
+    tmp_path, faults, seed
+):
+    run, twin = _lockstep_case(
+        tmp_path, PAPER, FAULTS[faults], seed, 1.2, v_max=2.0 if seed == 3 else None
+    )
     problem = first_difference(run.times, run.positions, twin.positions(0))
     assert problem is None, problem
     assert math.isclose(run.times[-1], 1.2)

@@ -113,9 +113,11 @@ def certify(
     K: Optional[float] = typer.Option(None, "--K", help="gain to check and list equilibria at (default: the config's K)"),
     as_json: bool = typer.Option(False, "--json", help="print the certificate as JSON"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="write K_unique and K_safe over triangle shapes to FILE.png"),
-    rate_hz: Optional[float] = typer.Option(None, "--rate-hz",
-                                            help="also certify the sampled loop at this control rate (docs/twin.md)"),
-    delay_ms: Optional[float] = typer.Option(None, "--delay-ms", help="with --rate-hz: is this one-way delay inside?"),
+    rate_hz: Optional[float] = typer.Option(
+        None, "--rate-hz", help="also certify the sampled loop at this control rate (docs/twin.md)",
+    ),
+    delay_ms: Optional[float] = typer.Option(
+        None, "--delay-ms", help="with --rate-hz: is this one-way delay inside?"),
 ) -> None:
     """Certify the gain K per triangle: K_unique, K_safe, and every equilibrium at K.
 
@@ -185,7 +187,8 @@ def _sampled(base, K, rate_hz, delay_ms):
 
     try:
         config = with_overrides(base, K=K, rate_hz=rate_hz)
-        return certify_sampled(Formation(config), rate_hz, None if delay_ms is None else delay_ms / 1e3)
+        delay_s = None if delay_ms is None else delay_ms / 1e3
+        return certify_sampled(Formation(config), rate_hz, delay_s)
     except (ConfigError, ValueError) as error:
         fail(f"--rate-hz: {getattr(error, 'lines', [str(error)])[0]}")
 
@@ -193,11 +196,11 @@ def _sampled(base, K, rate_hz, delay_ms):
 def sampled_lines(sampled, d: float) -> list[str]:
     """The sampled loop's margin, as `swarm certify --rate-hz` prints it."""
     period_ms = 1e3 / sampled.rate_hz
-    lines = [f"sampled loop at {sampled.rate_hz:g} Hz (hold {period_ms:g} ms, plant {sampled.plant_hz:g} Hz), "
-             "linearised at the target with parents pinned:"]
+    lines = [f"sampled loop at {sampled.rate_hz:g} Hz (hold {period_ms:g} ms, "
+             f"plant {sampled.plant_hz:g} Hz), linearised at the target with parents pinned:"]
     for m in sampled.loops:
-        eig = ", ".join(f"{z.real + 0.0:.4g}" if abs(z.imag) < 1e-12 else f"{z.real:.4g}{z.imag:+.4g}i"
-                        for z in m.eigenvalues)
+        eig = ", ".join(f"{z.real + 0.0:.4g}" if abs(z.imag) < 1e-12
+                        else f"{z.real:.4g}{z.imag:+.4g}i" for z in m.eigenvalues)
         if m.max_delay_s is None:
             margin = "unstable even without delay"
         else:
@@ -215,8 +218,9 @@ def sampled_lines(sampled, d: float) -> list[str]:
                  f"(agent {start.agent}); the linearisation does not cover it")
     if start.step_over_d > START_STEP_LIMIT:
         if start.saturated_step_over_d is None:
+            bound = START_STEP_LIMIT * d * sampled.rate_hz
             lines.append(f"start: only v_max can make this start safe (no v_max set; v_max = "
-                         f"{START_STEP_LIMIT * d * sampled.rate_hz:g} would bound the step to {START_STEP_LIMIT:g} d)")
+                         f"{bound:g} would bound the step to {START_STEP_LIMIT:g} d)")
         else:
             lines.append(f"start: only v_max can make this start safe; v_max bounds the step to "
                          f"{start.saturated_step_over_d:.3g} d")

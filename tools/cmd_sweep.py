@@ -47,9 +47,11 @@ def sweep(
     until_converged: bool = typer.Option(False, "--until-converged", help="stop each run once converged"),
     run_timeout: Optional[float] = typer.Option(None, "--run-timeout", help="s before a run is killed"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
-    engine: str = typer.Option("processes", "--engine",
-                               help="processes (real agents over zenoh) or twin (the offline twin, docs/twin.md)"),
-    check: int = typer.Option(0, "--check", help="with --engine twin: also run N random runs through processes"),
+    engine: str = typer.Option(
+        "processes", "--engine",
+        help="processes (real agents over zenoh) or twin (the offline twin, docs/twin.md)"),
+    check: int = typer.Option(
+        0, "--check", help="with --engine twin: also run N random runs through processes"),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from tools import sweep as sweeps
@@ -153,22 +155,27 @@ def _twin_sweep(job, jobs, progress, runner, check, base, lockstep) -> None:
     todo = len(job.pending())
     try:
         if progress:
-            rows = _with_bar(todo, failed, lambda advance: sweep_twin.run_sweep(job, jobs, progress=advance))
+            rows = _with_bar(todo, failed,
+                             lambda advance: sweep_twin.run_sweep(job, jobs, progress=advance))
         else:
-            rows = sweep_twin.run_sweep(job, jobs, progress=lambda spec, o: failed.append(spec) if not o.ok else None)
+            rows = sweep_twin.run_sweep(
+                job, jobs, progress=lambda spec, o: failed.append(spec) if not o.ok else None)
     except KeyboardInterrupt:
-        fail(f"interrupted; finished runs are kept in {job.out}, run the same command again to resume")
+        fail(f"interrupted; finished runs are kept in {job.out}, "
+             "run the same command again to resume")
     _report(job, rows, base, lockstep, "twin")
     if failed:
         fail(f"{len(failed)} run(s) failed (see {job.out}/runs/*/r*.json); run again to retry them")
     if check:
-        typer.echo(f"check: {min(check, len(job.cells))} run(s) through real processes in lockstep", err=True)
+        count = min(check, len(job.cells))
+        typer.echo(f"check: {count} run(s) through real processes in lockstep", err=True)
         results = sweep_twin.check(job, check, runner, jobs)
         for result in results:
             typer.echo(f"check: {result.line}")
         disagree = [r for r in results if not r.agree]
         if disagree:
-            fail(f"check: {len(disagree)} of {len(results)} run(s) disagree with the twin (see {job.out}/check)")
+            fail(f"check: {len(disagree)} of {len(results)} run(s) disagree with the twin "
+                 f"(see {job.out}/check)")
         typer.echo(f"check: all {len(results)} run(s) agree with the twin")
 
 
@@ -184,17 +191,19 @@ def _report(job, rows, base, lockstep, engine) -> None:
 
 
 def _with_bar(todo, failed, work):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
 
-    columns = (TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
-               TimeElapsedColumn(), TimeRemainingColumn())
+    columns = (TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[status]}"), TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, transient=False) as bar:
         task = bar.add_task("runs", total=todo, status="")
 
         def advance(spec, outcome):
             if not outcome.ok:
                 failed.append(spec)
-            status = f"last: {spec.cell.key} r{spec.repeat}" + (f", {len(failed)} failed" if failed else "")
+            status = f"last: {spec.cell.key} r{spec.repeat}"
+            status += f", {len(failed)} failed" if failed else ""
             bar.update(task, advance=1, status=status)
 
         return work(advance)

@@ -33,9 +33,12 @@ def run_config(spec: RunSpec):
     config = load_config(spec.config_path)
     settings = spec.settings
     # `swarm sweep` passes each value formatted with :g; use the same numbers
-    faults = faults_from_flags(config.faults, delay_ms=float(f"{spec.cell.delay_ms:g}"),
-                               jitter_ms=float(f"{settings.jitter_ms:g}") if settings.jitter_ms else None,
-                               drop=float(f"{spec.cell.drop:g}"))
+    faults = faults_from_flags(
+        config.faults,
+        delay_ms=float(f"{spec.cell.delay_ms:g}"),
+        jitter_ms=float(f"{settings.jitter_ms:g}") if settings.jitter_ms else None,
+        drop=float(f"{spec.cell.drop:g}"),
+    )
     return config.model_copy(update={"faults": faults})
 
 
@@ -50,8 +53,16 @@ def twin_batch(specs: list[RunSpec]) -> list[RunOutcome]:
     for b, config in enumerate(configs):
         verdict = batch.verdict(b)
         stopped_by = "converged" if batch.ends[b] < len(batch.times) else "duration"
-        verdict.update({"engine": "twin", "mode": "lockstep", "seed": config.seed, "stopped_by": stopped_by,
-                        "agents": batch.formations[b].n, "exit_status": 0 if verdict["converged"] else 3})
+        verdict.update(
+            {
+                "engine": "twin",
+                "mode": "lockstep",
+                "seed": config.seed,
+                "stopped_by": stopped_by,
+                "agents": batch.formations[b].n,
+                "exit_status": 0 if verdict["converged"] else 3,
+            }
+        )
         outcomes.append(RunOutcome(exit_code=verdict["exit_status"], verdict=verdict))
     return outcomes
 
@@ -63,7 +74,9 @@ def _timed_batch(specs: list[RunSpec]) -> list[RunOutcome]:
     try:
         outcomes = twin_batch(specs)
     except Exception as error:  # a broken batch is recorded, not fatal to the sweep
-        outcomes = [RunOutcome(exit_code=1, error=f"{type(error).__name__}: {error}") for _ in specs]
+        outcomes = [
+            RunOutcome(exit_code=1, error=f"{type(error).__name__}: {error}") for _ in specs
+        ]
     share = (time.monotonic() - start) / len(specs)
     for outcome in outcomes:
         outcome.wall_s = share
@@ -81,8 +94,12 @@ def batches(specs: list[RunSpec], size: int = BATCH_RUNS) -> list[list[RunSpec]]
     return out
 
 
-def run_sweep(job: Sweep, jobs: int = 1, progress: Optional[Callable[[RunSpec, RunOutcome], None]] = None,
-              size: int = BATCH_RUNS) -> list[dict]:
+def run_sweep(
+    job: Sweep,
+    jobs: int = 1,
+    progress: Optional[Callable[[RunSpec, RunOutcome], None]] = None,
+    size: int = BATCH_RUNS,
+) -> list[dict]:
     """Every pending run of `job` through the twin; then `job.summarize()`."""
     job.prepare()
     pending = job.pending()
@@ -131,7 +148,11 @@ def check_specs(job: Sweep, n: int) -> list[RunSpec]:
         repeat = rng.randrange(job.repeats)
         spec = next(s for s in job.specs() if s.cell == cell and s.repeat == repeat)
         where = job.out / "check" / cell.key
-        picked.append(replace(spec, record_path=where / f"r{repeat}.mcap", result_path=where / f"r{repeat}.json"))
+        picked.append(
+            replace(
+                spec, record_path=where / f"r{repeat}.mcap", result_path=where / f"r{repeat}.json"
+            )
+        )
     return picked
 
 
@@ -140,32 +161,49 @@ def compare(spec: RunSpec, twin: Optional[RunOutcome], processes: RunOutcome) ->
     if twin is None or not twin.ok:
         return CheckResult(spec, twin, processes, False, f"{name}: the twin has no outcome")
     if not processes.ok:
-        return CheckResult(spec, twin, processes, False, f"{name}: the process run failed: {processes.error}")
+        return CheckResult(
+            spec, twin, processes, False, f"{name}: the process run failed: {processes.error}"
+        )
     a, b = twin.verdict, processes.verdict
     problems = []
     if a["converged"] != b["converged"]:
-        problems.append(f"twin {'converged' if a['converged'] else 'did not converge'}, "
-                        f"processes {'converged' if b['converged'] else 'did not'}")
+        problems.append(
+            f"twin {'converged' if a['converged'] else 'did not converge'}, "
+            f"processes {'converged' if b['converged'] else 'did not'}"
+        )
     if a.get("convergence_time") != b.get("convergence_time"):
-        problems.append(f"convergence time {a.get('convergence_time')} vs {b.get('convergence_time')}")
+        problems.append(
+            f"convergence time {a.get('convergence_time')} vs {b.get('convergence_time')}"
+        )
     ea, eb = a.get("final_max_edge_error"), b.get("final_max_edge_error")
     gap = math.inf if (ea is None) != (eb is None) else (0.0 if ea is None else abs(ea - eb))
     if not gap <= EDGE_ERROR_TOL:
         problems.append(f"final edge error {ea} vs {eb}")
     verdict = "converged" if a["converged"] else "not converged"
     if problems:
-        return CheckResult(spec, twin, processes, False, f"{name}: DISAGREE: " + "; ".join(problems))
-    return CheckResult(spec, twin, processes, True,
-                       f"{name}: agree ({verdict}, final edge errors differ by {gap:.3g})")
+        return CheckResult(
+            spec, twin, processes, False, f"{name}: DISAGREE: " + "; ".join(problems)
+        )
+    return CheckResult(
+        spec,
+        twin,
+        processes,
+        True,
+        f"{name}: agree ({verdict}, final edge errors differ by {gap:.3g})",
+    )
 
 
-def check(job: Sweep, n: int, runner: Callable[[RunSpec], RunOutcome], jobs: int = 1) -> list[CheckResult]:
+def check(
+    job: Sweep, n: int, runner: Callable[[RunSpec], RunOutcome], jobs: int = 1
+) -> list[CheckResult]:
     """Run `n` sampled runs through `runner` (real processes, lockstep) and compare each
     with the twin's outcome already on disk."""
     from concurrent.futures import ThreadPoolExecutor
 
     specs = check_specs(job, n)
-    twins = [load_outcome(job.out / "runs" / spec.cell.key / f"r{spec.repeat}.json") for spec in specs]
+    twins = [
+        load_outcome(job.out / "runs" / spec.cell.key / f"r{spec.repeat}.json") for spec in specs
+    ]
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         outcomes = list(pool.map(runner, specs))
     results = []

@@ -20,7 +20,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "configs" / "paper-fig1.yaml"
-GAINS, DELAYS, DROPS, REPEATS, DURATION = (2.0, 20.0), (0, 25, 50, 100, 200), (0, 0.1, 0.3, 0.5), 3, 30.0
+GAINS, DELAYS, DROPS, REPEATS, DURATION = (
+    (2.0, 20.0),
+    (0, 25, 50, 100, 200),
+    (0, 0.1, 0.3, 0.5),
+    3,
+    30.0,
+)
 PROCESS_RUNS = 4
 
 
@@ -35,7 +41,9 @@ def run(process_runs: int = PROCESS_RUNS) -> dict:
     from tools import sweep_twin
 
     base = load_config(CONFIG)
-    settings = sweeps.Settings(config=base.model_dump(mode="json"), duration=DURATION, lockstep=True)
+    settings = sweeps.Settings(
+        config=base.model_dump(mode="json"), duration=DURATION, lockstep=True
+    )
     cells = sweeps.grid(GAINS, DELAYS, DROPS)
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="bench-sweep-twin-") as tmp:
@@ -57,12 +65,18 @@ def run(process_runs: int = PROCESS_RUNS) -> dict:
     runs = len(specs)
     map_wall = sum(process_wall) / len(process_wall) * runs
     map_cpu = sum(process_cpu) / len(process_cpu) * runs
-    return {"sweep_twin_speedup": {
-        "map": f"{CONFIG.name}, {runs} runs of {DURATION:g} s (lockstep)",
-        "twin_wall_s": twin_wall, "twin_cpu_s": twin_cpu,
-        "process_runs_timed": len(picked),
-        "process_map_wall_s": map_wall, "process_map_cpu_s": map_cpu,
-        "speedup_wall": map_wall / twin_wall, "speedup_cpu": map_cpu / twin_cpu,
-        "verdicts_identical": bool(agree),
-        "load_average_before": round(load_before[0], 2), "load_average_after": round(os.getloadavg()[0], 2),
-    }}
+    return {
+        "sweep_twin_speedup": {
+            "map": f"{CONFIG.name}, {runs} runs of {DURATION:g} s (lockstep)",
+            "twin_wall_s": twin_wall,
+            "twin_cpu_s": twin_cpu,
+            "process_runs_timed": len(picked),
+            "process_map_wall_s": map_wall,
+            "process_map_cpu_s": map_cpu,
+            "speedup_wall": map_wall / twin_wall,
+            "speedup_cpu": map_cpu / twin_cpu,
+            "verdicts_identical": bool(agree),
+            "load_average_before": round(load_before[0], 2),
+            "load_average_after": round(os.getloadavg()[0], 2),
+        }
+    }
