@@ -13,7 +13,9 @@ from formation.config import FormationConfig
 
 
 def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[list[str]] = None,
-         lockstep: bool = False, connect_timeout: float = 30.0, misbehave: Optional[str] = None) -> None:
+         lockstep: bool = False, connect_timeout: float = 30.0, misbehave: Optional[str] = None,
+         identity=None) -> None:
+    """identity: a secured run's credentials file for this agent (runtime/secure.py)."""
     from agent.bus import ZenohAgentBus
     from agent.core import Agent
     from agent.loop import run_lockstep, run_wall
@@ -27,6 +29,10 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
         raise ValueError(f"--id {agent_id}: formation {config.name!r} has agents 1..{formation.n}")
     keys = Keys(run)
     zconf = zenoh_config(config.transport, "agent", connect=connect)
+    if identity is not None:
+        from runtime.secure import secured_client
+
+        zconf = secured_client(zconf, identity, list(connect or config.transport.connect))
 
     stop = StopFlag()
     restore_signals = on_stop_signals(stop.set)

@@ -16,7 +16,9 @@ from formation.config import FormationConfig
 
 def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
          listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
-         connect: Optional[list[str]] = None) -> dict:
+         connect: Optional[list[str]] = None, identity=None) -> dict:
+    """identity: a secured run's bridge credentials (runtime/secure.py): then the bridge is a
+    client of the secured router at `connect` and listens nowhere."""
     from formation.graph import Formation
     from runtime.keys import Keys
     from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
@@ -29,6 +31,11 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
     formation = Formation(config)
     keys = Keys(run)
     zconf = zenoh_config(config.transport, "bridge", listen=listen, connect=connect)
+    if identity is not None:
+        from runtime.secure import secured_client
+
+        connect = list(connect or config.transport.connect)
+        zconf = secured_client(zconf, identity, connect)
 
     holder: dict = {}
 
@@ -43,7 +50,7 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
     try:
         session = open_session(zconf)
         try:
-            endpoints = bound_endpoints(session)
+            endpoints = list(connect) if identity is not None else bound_endpoints(session)
             bus = ZenohBridgeBus(session, keys, formation.ids, lockstep=options.lockstep)
             recorder = None
             try:
@@ -55,6 +62,7 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
                         "mode": "lockstep" if options.lockstep else "wall",
                         "seed": config.seed if options.seed is None else options.seed,
                         "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                        **({"secured": True} if identity is not None else {}),
                     }, formation)
                 bridge = Bridge(formation, bus, options, recorder=recorder, report=report)
                 holder["bridge"] = bridge

@@ -26,6 +26,9 @@ def router(
     lowlatency: bool = typer.Option(
         False, "--lowlatency", help="zenoh's low-latency transport, for formations with transport.lowlatency"
     ),
+    secure: Optional[Path] = typer.Option(
+        None, "--secure", help="credentials directory (swarm secure init): authenticate every session, enforce its ACL"
+    ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
     import signal
@@ -35,11 +38,22 @@ def router(
     from formation.errors import ConfigError
     from runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
 
+    secure_dir = None
+    if secure is not None:
+        from tools.secure import router_base_or_fail
+
+        if zenoh_config_file is not None:
+            fail("router: --secure and --zenoh-config: the secured router's config is the directory's router.json5")
+        secure_dir, zenoh_config_file = router_base_or_fail(secure)
     try:
         transport = TransportConfig(
             config_file=str(zenoh_config_file) if zenoh_config_file else None, lowlatency=lowlatency
         )
         config = zenoh_config(transport, "router", listen=listen, connect=connect)
+        if secure_dir is not None:
+            from runtime.secure import secured_router
+
+            config = secured_router(config, secure_dir)
     except ConfigError as error:
         fail(*(f"router: {line.replace('transport.config_file: ', '', 1)}" for line in error.lines))
 

@@ -166,6 +166,7 @@ def bridge_command(
     jitter_ms: Annotated[Optional[float], typer.Option("--jitter-ms", help="normal jitter (std dev, ms) on the delay")] = None,
     drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help="credentials directory (swarm secure init); connect to its secured router")] = None,
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -185,6 +186,16 @@ def bridge_command(
         formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst))
     formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
+    identity = None
+    if secure is not None:
+        from tools.secure import identity_file_or_fail, load_secure
+
+        secure_dir, run_id = load_secure(secure, formation_config, run)
+        identity = identity_file_or_fail(secure_dir, "bridge")
+        if listen:
+            fail("--listen: a secured bridge listens nowhere; it connects to the secured router (--connect)")
+        if not (connect or formation_config.transport.connect):
+            fail("--connect: a secured bridge needs the secured router's endpoint")
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
         _positive(name, value)
     if not (finish_grace >= 0):
@@ -196,7 +207,7 @@ def bridge_command(
     )
     try:
         verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config), listen=listen,
-                       connect=connect, record=record, options=options)
+                       connect=connect, record=record, options=options, identity=identity)
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -220,6 +231,7 @@ def agent_command(
     lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
     misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos tests: ignore-sigterm, hang, silent")] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help="credentials directory (swarm secure init); connect to its secured router")] = None,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
@@ -232,6 +244,13 @@ def agent_command(
 
     formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
+    identity = None
+    if secure is not None:
+        from runtime.secure import agent_identity
+        from tools.secure import identity_file_or_fail, load_secure
+
+        secure_dir, run_id = load_secure(secure, formation_config, run)
+        identity = identity_file_or_fail(secure_dir, agent_identity(agent_id))
     _positive("--connect-timeout", connect_timeout)
     if misbehave is not None:
         from agent.misbehave import check
@@ -244,7 +263,7 @@ def agent_command(
 
     try:
         main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
-             connect_timeout=connect_timeout, misbehave=misbehave)
+             connect_timeout=connect_timeout, misbehave=misbehave, identity=identity)
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -268,6 +287,7 @@ def up_command(
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
     misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
     hosts: Annotated[int, typer.Option("--hosts", help="run the agents in this many `swarm host` processes (0: one process per agent)")] = 0,
+    secure: Annotated[Optional[str], typer.Option("--secure", help="credentials directory (swarm secure init): run through a secured router on loopback")] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -286,10 +306,19 @@ def up_command(
         fail(f"--hosts: must be 0 or more, got {hosts}")
     if hosts and misbehave:
         fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
+    secure_run = None
+    if secure is not None:
+        from tools.secure import load_secure
+
+        secure_run = load_secure(secure, formation_config, run)[1]
+        if hosts:
+            fail("--hosts: cannot be combined with --secure (one identity per agent, one session per identity)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
                         bridge_args=tuple(_fault_args(fault_flags)),
                         agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
+    if secure is not None:
+        options.secure, options.run = secure, secure_run
     raise typer.Exit(up(config, formation_config, options))
 
 

@@ -41,6 +41,7 @@ class UpOptions:
     bridge_args: tuple[str, ...] = ()  # more `swarm bridge` flags (the fault flags)
     agent_args: Optional[dict] = None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
     hosts: int = 0  # > 0: the agents run in this many `swarm host` processes instead of one process each
+    secure: Optional[str] = None  # a `swarm secure init` directory: everything goes through a secured router
 
 
 def _reader(stream, events: "queue.Queue") -> None:
@@ -115,6 +116,16 @@ def up(config_path: str, config, options: UpOptions) -> int:
         bridge_args += ["--seed", str(options.seed)]
     bridge_args += list(options.bridge_args)
 
+    router = None
+    if options.secure:
+        from tools.secure_up import start_router
+
+        router, endpoint_or_error = start_router(swarm, options.secure)
+        if router is None:
+            print(f"error: up: {endpoint_or_error}", file=sys.stderr)
+            return 1
+        bridge_args += ["--secure", options.secure, "--connect", endpoint_or_error]
+
     progress = Progress(formation.n)
     events: "queue.Queue[dict]" = queue.Queue()
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
@@ -131,6 +142,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
         progress.close()
         stop_all(agents, grace=AGENT_GRACE)
         stop_all([bridge], grace=BRIDGE_GRACE)
+        if router is not None:
+            stop_all([router], grace=AGENT_GRACE)
         restore_signals()
 
     if verdict is None:
@@ -147,6 +160,7 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
     """(label, command line) of each agent process: one `swarm agent` per agent, or with
     `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
     lockstep = ["--lockstep"] if options.lockstep else []
+    lockstep += ["--secure", options.secure] if options.secure else []  # each agent picks its own identity
     if options.hosts > 0:
         from agent.host import format_ids, split_ids
 

@@ -1,0 +1,88 @@
+"""`swarm secure init CONFIG --out DIR`: the identities and the access control of one run,
+and the helpers the other verbs use for `--secure DIR` (docs/security.md)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from tools.errors import fail, load_config_or_fail
+
+SECURE_HELP = ("a directory made by `swarm secure init`: authenticate with its credentials "
+               "through the secured router (docs/security.md)")
+
+secure_app = typer.Typer(help="Identities and access control for a secured run (docs/security.md).",
+                         no_args_is_help=True)
+
+
+@secure_app.command("init")
+def init_command(
+    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    out: Annotated[Path, typer.Option("--out", help="directory to write (created; mode 0700)")],
+    run: Annotated[Optional[str], typer.Option(help="run id the credentials are for (default: config name)")] = None,
+) -> None:
+    """Credentials per agent, bridge, viewer and router, and the router's zenoh config with
+    access control (default deny), generated from the formation.
+
+    Running it again over the same directory rotates every password.
+    """
+    from formation.graph import Formation
+    from runtime.keys import check_run_id, run_id_from_name
+    from runtime.secure import write_directory
+
+    formation_config = load_config_or_fail(config)
+    formation = Formation(formation_config)
+    if run is not None:
+        try:
+            check_run_id(run)
+        except ValueError as error:
+            fail(f"--run: {error}")
+    run_id = run or run_id_from_name(formation_config.name)
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out}: exists and is not a directory")
+    try:
+        names = write_directory(out, run_id, formation_config.name, list(formation.ids))
+    except OSError as error:
+        fail(f"--out {out}: cannot write ({error.strerror or error})")
+    # Only names and paths: the passwords stay in the files.
+    typer.echo(f"wrote {out}: {len(names)} identities ({', '.join(names[:3])}, ...) for run {run_id}; "
+               f"router config {out / 'router.json5'}", err=True)
+
+
+def load_secure(path: str, formation_config, run: Optional[str] = None):
+    """The secure directory checked against the formation, and the run id it fixes; or exit 1."""
+    from formation.graph import Formation
+    from runtime.secure import SecureError, load
+
+    try:
+        secure = load(path)
+        secure.check_formation(formation_config.name, Formation(formation_config).ids)
+        return secure, secure.check_run(run)
+    except SecureError as error:
+        fail(str(error))
+
+
+def identity_file_or_fail(secure, identity: str) -> Path:
+    from runtime.secure import SecureError
+
+    try:
+        return secure.identity_file(identity)
+    except SecureError as error:
+        fail(str(error))
+
+
+def router_base_or_fail(path: Path):
+    """(the secure directory, its router.json5) for `swarm router --secure`; or exit 1."""
+    from runtime.secure import SecureError, load
+
+    try:
+        secure = load(path)
+        return secure, secure.router_file()
+    except SecureError as error:
+        fail(f"router: {error}")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(secure_app, name="secure")
