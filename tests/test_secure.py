@@ -1,0 +1,314 @@
+"""Secured runs (docs/security.md): identities and the ACL from `swarm secure init`, enforced
+by a real `swarm router --secure` on loopback, against real bridge and agent processes and
+bare zenoh sessions that try what their identity may not."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import threading
+import time
+
+import pytest
+import zenoh
+
+import harness
+from harness import CONFIGS
+from runtime.keys import Keys
+from runtime.messages import decode_tick, encode_cmd
+from runtime.secure import access_control, load, secured_client
+
+TRIANGLE = CONFIGS / "triangle.yaml"
+PAPER = CONFIGS / "paper-fig1.yaml"
+
+
+def init(config, out, *args) -> harness.Result:
+    result = harness.run_swarm("secure", "init", config, "--out", out, *args, timeout=30)
+    assert result.returncode == 0, result.stderr
+    return result
+
+
+def passwords(directory) -> dict[str, str]:
+    lines = (directory / "users.txt").read_text().splitlines()
+    return dict(line.split(":", 1) for line in lines)
+
+
+# --- the directory and the ACL, without a network ------------------------------------------
+
+
+def test_init_writes_one_identity_per_agent_and_secret_files_readable_by_the_owner_only(tmp_path):
+    out = tmp_path / "secure"
+    result = init(PAPER, out)
+    names = {f"agent-{k}" for k in range(1, 11)} | {"bridge", "viewer"}
+    assert {p.stem for p in out.glob("*.json5")} == names | {"router"}
+    for path in [*out.glob("*.json5"), out / "users.txt"]:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
+    assert stat.S_IMODE(out.stat().st_mode) == 0o700
+    secrets = passwords(out)
+    assert set(secrets) == names | {"router"} and len(set(secrets.values())) == len(secrets)
+    for secret in secrets.values():
+        assert secret not in result.stdout + result.stderr
+        assert secret not in (out / "secure.json").read_text()
+    assert load(out).run == "paper-fig1"
+
+
+def test_init_again_rotates_every_password(tmp_path):
+    out = tmp_path / "secure"
+    init(TRIANGLE, out)
+    before = passwords(out)
+    init(TRIANGLE, out)
+    after = passwords(out)
+    assert before.keys() == after.keys()
+    assert all(before[name] != after[name] for name in before)
+
+
+def _allowed(acl: dict, identity: str, flow: str, message: str) -> set[str]:
+    (policy,) = [p for p in acl["policies"] if p["subjects"] == [identity]]
+    rules = [r for r in acl["rules"] if r["id"] in policy["rules"]]
+    return {key for r in rules if flow in r["flows"] and message in r["messages"] for key in r["key_exprs"]}
+
+
+def test_the_acl_is_default_deny_and_each_agent_may_put_only_its_own_keys():
+    keys = Keys("run1")
+    acl = access_control(keys, [1, 2, 3, 4])
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert all(rule["permission"] == "allow" for rule in acl["rules"])
+    for agent in (1, 2, 3, 4):
+        me = f"agent-{agent}"
+        assert _allowed(acl, me, "ingress", "put") == {keys.cmd(agent), keys.status(agent)}
+        assert _allowed(acl, me, "ingress", "declare_subscriber") == {keys.sense(agent), keys.clock}
+        assert _allowed(acl, me, "egress", "put") == {keys.sense(agent), keys.clock}
+        assert _allowed(acl, me, "ingress", "liveliness_token") == {keys.alive(agent)}
+    assert _allowed(acl, "bridge", "ingress", "put") == {"swarm/run1/agent/*/sense", keys.clock, keys.state}
+    assert _allowed(acl, "bridge", "egress", "put") == {keys.every_cmd, keys.every_status}
+    assert _allowed(acl, "viewer", "ingress", "put") == set()
+    assert _allowed(acl, "viewer", "ingress", "liveliness_token") == set()
+    assert _allowed(acl, "viewer", "egress", "put") == {keys.state, keys.every_status}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["agent", str(TRIANGLE), "--id", "1", "--connect", "tcp/127.0.0.1:1"],
+     "made for formation 'paper-fig1'"),
+    (["agent", str(PAPER), "--id", "1", "--run", "other", "--connect", "tcp/127.0.0.1:1"],
+     "are for run 'paper-fig1' only"),
+    (["host", str(PAPER), "--ids", "1-3", "--connect", "tcp/127.0.0.1:1"], "one identity per agent"),
+    (["up", str(PAPER), "--hosts", "2"], "cannot be combined with --secure"),
+    (["bridge", str(PAPER), "--listen", "tcp/127.0.0.1:0"], "a secured bridge listens nowhere"),
+])
+def test_secure_misuse_is_one_error_line_and_exit_1(tmp_path, args, message):
+    out = tmp_path / "secure"
+    init(PAPER, out)
+    result = harness.run_swarm(*args, "--secure", out, timeout=30)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr
+
+
+def test_a_directory_that_is_not_a_secure_one_is_refused(tmp_path):
+    result = harness.run_swarm("router", "--secure", tmp_path, timeout=30)
+    assert result.returncode == 1
+    assert result.stderr.strip() == (f"error: router: --secure {tmp_path}: not a secure directory "
+                                     "(secure.json missing; make one with `swarm secure init CONFIG --out DIR`)")
+
+
+# --- through a secured router -------------------------------------------------------------
+
+
+def start_secured_router(directory) -> tuple[harness.Proc, str]:
+    router = harness.swarm("router", "--secure", directory, "--listen", "tcp/127.0.0.1:0", timeout=150)
+    line = router.wait_for_line(lambda text: "listening on" in text, timeout=20)
+    router.wait_for_line(lambda text: text.strip() == "router ready", timeout=20)
+    return router, line.split("listening on ")[1].strip()
+
+
+def session_as(directory, identity: str, endpoint: str) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(secured_client(config, directory / f"{identity}.json5", [endpoint]))
+
+
+def bare_config(endpoint: str) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return config
+
+
+@pytest.mark.network
+@pytest.mark.timeout(60)
+def test_wrong_password_unknown_user_and_no_credentials_cannot_open_a_session(tmp_path):
+    out = tmp_path / "secure"
+    init(TRIANGLE, out)
+    _, endpoint = start_secured_router(out)
+    good = session_as(out, "agent-1", endpoint)  # the router does accept the right password
+    try:
+        assert good.info.routers_zid()
+    finally:
+        good.close()
+    wrong = bare_config(endpoint)
+    wrong.insert_json5("transport/auth/usrpwd/user", '"agent-1"')
+    wrong.insert_json5("transport/auth/usrpwd/password", json.dumps(passwords(out)["agent-2"]))
+    unknown = bare_config(endpoint)
+    unknown.insert_json5("transport/auth/usrpwd/user", '"agent-99"')
+    unknown.insert_json5("transport/auth/usrpwd/password", '"whatever"')
+    for config in (wrong, unknown, bare_config(endpoint)):
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(config).close()
+
+
+@pytest.mark.network
+@pytest.mark.timeout(60)
+def test_a_viewer_can_publish_nothing_while_the_roles_that_may_publish_get_through(tmp_path):
+    out = tmp_path / "secure"
+    init(TRIANGLE, out)
+    _, endpoint = start_secured_router(out)
+    keys = Keys(load(out).run)
+    received: list[tuple[str, str, str]] = []  # (who listened, key, payload)
+    sessions = {name: session_as(out, name, endpoint) for name in ("bridge", "agent-1", "viewer")}
+    spy = session_as(out, "viewer", endpoint)  # a second viewer, listening
+
+    def listen(who, session, key):
+        session.declare_subscriber(key, lambda s: received.append((who, str(s.key_expr), s.payload.to_string())))
+
+    try:
+        listen("bridge", sessions["bridge"], keys.every_cmd)
+        listen("bridge", sessions["bridge"], keys.every_status)
+        listen("agent-1", sessions["agent-1"], keys.sense(1))
+        listen("agent-1", sessions["agent-1"], keys.clock)
+        listen("spy", spy, keys.state)
+        listen("spy", spy, keys.every_status)
+        alive: list[str] = []
+        sessions["bridge"].liveliness().declare_subscriber(
+            keys.every_alive, lambda s: alive.append(str(s.key_expr)), history=True)
+        viewer = sessions["viewer"]
+        token = viewer.liveliness().declare_token(keys.alive(1))
+        forged = [keys.cmd(1), keys.status(1), keys.sense(1), keys.clock, keys.state]
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            for key in forged:
+                viewer.put(key, "viewer")
+            sessions["agent-1"].put(keys.status(1), "agent")  # controls: these may pass
+            sessions["bridge"].put(keys.state, "bridge")
+            sessions["bridge"].put(keys.sense(1), "bridge")
+            if all(sum(1 for r in received if r[0] == who and r[2] != "viewer") >= 10
+                   for who in ("bridge", "agent-1", "spy")):
+                break
+            time.sleep(0.02)
+        time.sleep(0.3)
+        token.undeclare()
+    finally:
+        spy.close()
+        for session in sessions.values():
+            session.close()
+    for who in ("bridge", "agent-1", "spy"):
+        assert sum(1 for r in received if r[0] == who) >= 10, (who, received[-5:])
+    assert [r for r in received if r[2] == "viewer"] == []
+    assert keys.alive(1) not in alive
+
+
+def bridge_events(bridge: harness.Proc) -> list[dict]:
+    return [json.loads(line) for line in bridge.stdout.splitlines() if line.startswith("{")]
+
+
+FORGED_U = (42.0, -42.0)
+
+
+class Forger:
+    """A client logged in as agent 4 that answers every lockstep tick with a well-formed command
+    on agent 3's key: the tick's seq, a huge u. Agent 4 may hear the clock; it may not speak
+    for agent 3."""
+
+    def __init__(self, directory, endpoint: str, keys: Keys):
+        self.session = session_as(directory, "agent-4", endpoint)
+        self.keys = keys
+        self.sent = 0
+        self.lock = threading.Lock()
+        self.session.declare_subscriber(keys.clock, self.on_tick)
+
+    def on_tick(self, sample) -> None:
+        tick = decode_tick(sample.payload.to_bytes())
+        payload = encode_cmd(tick.tick, tick.t, *FORGED_U, tick.tick)
+        self.session.put(self.keys.cmd(3), payload)
+        with self.lock:
+            self.sent += 1
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_a_secured_paper_formation_converges_and_agent_4_cannot_command_agent_3(tmp_path):
+    out = tmp_path / "secure"
+    init(PAPER, out)
+    secure = load(out)
+    keys = Keys(secure.run)
+    record = tmp_path / "secured.mcap"
+    router, endpoint = start_secured_router(out)
+    forger = Forger(out, endpoint, keys)
+    assert forger.session.info.routers_zid(), "agent 4's identity must be able to log in"
+    bridge = harness.swarm("bridge", PAPER, "--secure", out, "--connect", endpoint, "--lockstep",
+                           "--until-converged", "--seed", "5", "--record", record, "--jsonl",
+                           "--finish-grace", "3", timeout=180)
+    bridge.wait_for_line(lambda line: '"ready"' in line, timeout=30)
+    agents = [harness.swarm("agent", PAPER, "--id", agent, "--secure", out, "--connect", endpoint,
+                            "--lockstep", timeout=180) for agent in secure.agents]
+    bridge.wait_for_line(lambda line: '"finished"' in line, timeout=150)
+    for agent in agents:
+        agent.terminate()
+    assert bridge.wait(30) == 0, bridge.stderr
+    forger.close()
+    verdict = [e for e in bridge_events(bridge) if e["event"] == "verdict"][0]["verdict"]
+    assert verdict["converged"] and verdict["stopped_by"] == "converged"
+    assert forger.sent > 100  # the attack ran all along
+
+    ticks = round(verdict["duration"] * 50) + 1
+    for agent, row in verdict["per_agent"].items():
+        assert row["delivered"] == ticks - 1 and row["malformed"] == 0, (agent, row)
+
+    from tools.recording import read_run
+
+    run = read_run(record, agent_messages=True)
+    assert run.info["secured"] == "true"
+    assert not {k: v for k, v in run.info.items() if k not in ("config", "secured", "run", "mode", "seed",
+                                                                   "started_at", "version", "format")}
+    for agent, commands in run.cmd.items():
+        assert commands and all(tuple(c["u"]) != FORGED_U for c in commands), agent
+    secrets = list(passwords(out).values())
+    raw = record.read_bytes()
+    assert not any(secret.encode() in raw for secret in secrets)
+    assert not any(secret in bridge.stdout + bridge.stderr + router.stdout + router.stderr for secret in secrets)
+
+    # The same seed without the router, the ACL or the forger: the same trajectory, bit for bit.
+    reference = tmp_path / "reference.mcap"
+    result = harness.run_swarm("up", PAPER, "--lockstep", "--until-converged", "--seed", "5",
+                               "--record", reference, "--json", timeout=150)
+    assert result.returncode == 0, result.stderr
+    from test_runtime_network import state_bytes
+
+    secured_states, reference_states = state_bytes(record), state_bytes(reference)
+    assert len(secured_states) > 100
+    assert secured_states == reference_states
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_swarm_up_secure_runs_the_triangle_through_its_own_secured_router(tmp_path):
+    out = tmp_path / "secure"
+    init(TRIANGLE, out)
+    record = tmp_path / "run.mcap"
+    result = harness.run_swarm("up", TRIANGLE, "--secure", out, "--lockstep", "--until-converged",
+                               "--record", record, "--json", timeout=90)
+    assert result.returncode == 0, result.stderr
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert verdict["converged"] and verdict["run"] == "triangle"
+    from tools.recording import read_run
+
+    assert read_run(record).info["secured"] == "true"
+    assert not any(secret in result.stdout + result.stderr for secret in passwords(out).values())
+    assert harness.leftovers() == []
+    assert os.path.exists(record)
