@@ -59,8 +59,13 @@ def identities(agent_ids: Iterable[int]) -> list[str]:
 
 
 def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict:
-    return {"id": rule_id, "permission": "allow", "flows": flows, "messages": messages,
-            "key_exprs": key_exprs}
+    return {
+        "id": rule_id,
+        "permission": "allow",
+        "flows": flows,
+        "messages": messages,
+        "key_exprs": key_exprs,
+    }
 
 
 def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
@@ -79,61 +84,109 @@ def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
     def grant(identity: str, identity_rules: list[dict]) -> None:
         rules.extend(identity_rules)
         subjects.append({"id": identity, "usernames": [identity]})
-        policies.append({"id": identity, "rules": [r["id"] for r in identity_rules],
-                         "subjects": [identity]})
+        policies.append(
+            {"id": identity, "rules": [r["id"] for r in identity_rules], "subjects": [identity]}
+        )
 
     for agent in agent_ids:
         me = agent_identity(agent)
         own_out = [keys.cmd(agent), keys.status(agent)]
         own_in = [keys.sense(agent), keys.clock]
-        grant(me, [
-            _rule(f"{me}-put", ["ingress"], PUB, own_out),
-            _rule(f"{me}-token", ["ingress"], ["liveliness_token"], [keys.alive(agent)]),
-            _rule(f"{me}-subscribe", ["ingress"], ["declare_subscriber"], own_in),
-            _rule(f"{me}-receive", ["egress"], ["put"], own_in),
-            # Whoever subscribes to what it publishes (write-side filtering needs to know).
-            _rule(f"{me}-interest", ["egress"], ["declare_subscriber"],
-                  [*own_out, keys.every_cmd, keys.every_status]),
-        ])
+        grant(
+            me,
+            [
+                _rule(f"{me}-put", ["ingress"], PUB, own_out),
+                _rule(f"{me}-token", ["ingress"], ["liveliness_token"], [keys.alive(agent)]),
+                _rule(f"{me}-subscribe", ["ingress"], ["declare_subscriber"], own_in),
+                _rule(f"{me}-receive", ["egress"], ["put"], own_in),
+                # Whoever subscribes to what it publishes (write-side filtering needs to know).
+                _rule(
+                    f"{me}-interest",
+                    ["egress"],
+                    ["declare_subscriber"],
+                    [*own_out, keys.every_cmd, keys.every_status],
+                ),
+            ],
+        )
     bridge_out = [every_sense, keys.clock, keys.state]
     bridge_in = [keys.every_cmd, keys.every_status]
-    grant(BRIDGE_ID, [
-        _rule("bridge-put", ["ingress"], PUB, bridge_out),
-        _rule("bridge-subscribe", ["ingress"], ["declare_subscriber"], bridge_in),
-        _rule("bridge-receive", ["egress"], ["put"], bridge_in),
-        _rule("bridge-interest", ["egress"], ["declare_subscriber"], bridge_out),
-        _rule("bridge-token", ["ingress"], ["liveliness_token"], [keys.alive(BRIDGE)]),
-        _rule("bridge-watch", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"],
-              [keys.every_alive]),
-        _rule("bridge-watch-receive", ["egress"], ["liveliness_token", "reply"], [keys.every_alive]),
-    ])
+    grant(
+        BRIDGE_ID,
+        [
+            _rule("bridge-put", ["ingress"], PUB, bridge_out),
+            _rule("bridge-subscribe", ["ingress"], ["declare_subscriber"], bridge_in),
+            _rule("bridge-receive", ["egress"], ["put"], bridge_in),
+            _rule("bridge-interest", ["egress"], ["declare_subscriber"], bridge_out),
+            _rule("bridge-token", ["ingress"], ["liveliness_token"], [keys.alive(BRIDGE)]),
+            _rule(
+                "bridge-watch",
+                ["ingress"],
+                ["declare_liveliness_subscriber", "liveliness_query"],
+                [keys.every_alive],
+            ),
+            _rule(
+                "bridge-watch-receive",
+                ["egress"],
+                ["liveliness_token", "reply"],
+                [keys.every_alive],
+            ),
+        ],
+    )
     viewer_in = [keys.state, keys.every_status]
-    grant(VIEWER_ID, [
-        _rule("viewer-subscribe", ["ingress"], ["declare_subscriber"], viewer_in),
-        _rule("viewer-receive", ["egress"], ["put"], viewer_in),
-    ])
+    grant(
+        VIEWER_ID,
+        [
+            _rule("viewer-subscribe", ["ingress"], ["declare_subscriber"], viewer_in),
+            _rule("viewer-receive", ["egress"], ["put"], viewer_in),
+        ],
+    )
     everything = [f"{keys.prefix}/**"]
-    all_messages = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
-                    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+    all_messages = [
+        "put",
+        "delete",
+        "declare_subscriber",
+        "query",
+        "declare_queryable",
+        "reply",
+        "liveliness_token",
+        "declare_liveliness_subscriber",
+        "liveliness_query",
+    ]
     grant(ROUTER_ID, [_rule("router-link", ["ingress", "egress"], all_messages, everything)])
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
 
 
-def router_config(keys: Keys, agent_ids: Iterable[int], dictionary_file: str,
-                  router_password: str) -> dict:
+def router_config(
+    keys: Keys, agent_ids: Iterable[int], dictionary_file: str, router_password: str
+) -> dict:
     """The router's zenoh config: usrpwd (its dictionary, and its own identity for links to
     other routers) and the ACL. Endpoints are left to `swarm router --listen`."""
     return {
         "mode": "router",
-        "transport": {"auth": {"usrpwd": {"user": ROUTER_ID, "password": router_password,
-                                          "dictionary_file": dictionary_file}}},
+        "transport": {
+            "auth": {
+                "usrpwd": {
+                    "user": ROUTER_ID,
+                    "password": router_password,
+                    "dictionary_file": dictionary_file,
+                }
+            }
+        },
         "access_control": access_control(keys, agent_ids),
     }
 
 
 def client_config(identity: str, password: str) -> dict:
-    return {"mode": "client", "transport": {"auth": {"usrpwd": {"user": identity, "password": password}}}}
+    return {
+        "mode": "client",
+        "transport": {"auth": {"usrpwd": {"user": identity, "password": password}}},
+    }
 
 
 # --- writing a secure directory ---------------------------------------------------------
@@ -163,12 +216,19 @@ def write_directory(out: Path, run: str, formation_name: str, agent_ids: list[in
     names = identities(agent_ids)
     passwords = {name: new_password() for name in names}
     for name in (n for n in names if n != ROUTER_ID):  # the router's goes into router.json5
-        _write_secret(out / f"{name}.json5", json.dumps(client_config(name, passwords[name]), indent=2) + "\n")
+        _write_secret(
+            out / f"{name}.json5", json.dumps(client_config(name, passwords[name]), indent=2) + "\n"
+        )
     _write_secret(out / DICTIONARY, "".join(f"{name}:{passwords[name]}\n" for name in names))
     router = router_config(keys, agent_ids, str((out / DICTIONARY).resolve()), passwords[ROUTER_ID])
     _write_secret(out / ROUTER_CONFIG, json.dumps(router, indent=2) + "\n")
-    manifest = {"format": FORMAT_VERSION, "run": run, "formation": formation_name,
-                "agents": agent_ids, "identities": names}
+    manifest = {
+        "format": FORMAT_VERSION,
+        "run": run,
+        "formation": formation_name,
+        "agents": agent_ids,
+        "identities": names,
+    }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
     return names
 
@@ -186,7 +246,9 @@ class SecureDir:
     def identity_file(self, identity: str) -> Path:
         file = self.path / f"{identity}.json5"
         if not file.is_file():
-            raise SecureError(f"--secure {self.path}: no credentials for {identity} ({file.name} missing)")
+            raise SecureError(
+                f"--secure {self.path}: no credentials for {identity} ({file.name} missing)"
+            )
         return file
 
     def router_file(self) -> Path:
@@ -203,13 +265,17 @@ class SecureDir:
 
     def check_formation(self, name: str, agent_ids: Iterable[int]) -> None:
         if name != self.formation or tuple(agent_ids) != self.agents:
-            raise SecureError(f"--secure {self.path}: made for formation {self.formation!r} "
-                              f"({len(self.agents)} agents), not {name!r}; run `swarm secure init` for it")
+            raise SecureError(
+                f"--secure {self.path}: made for formation {self.formation!r} "
+                f"({len(self.agents)} agents), not {name!r}; run `swarm secure init` for it"
+            )
 
     def check_run(self, run: Optional[str]) -> str:
         """The run id: the directory's; a different --run cannot pass its ACL."""
         if run is not None and run != self.run:
-            raise SecureError(f"--run {run}: the credentials in {self.path} are for run {self.run!r} only")
+            raise SecureError(
+                f"--run {run}: the credentials in {self.path} are for run {self.run!r} only"
+            )
         return self.run
 
 
@@ -217,12 +283,18 @@ def load(path: str | Path) -> SecureDir:
     path = Path(path)
     manifest_file = path / MANIFEST
     if not manifest_file.is_file():
-        raise SecureError(f"--secure {path}: not a secure directory ({MANIFEST} missing; "
-                          "make one with `swarm secure init CONFIG --out DIR`)")
+        raise SecureError(
+            f"--secure {path}: not a secure directory ({MANIFEST} missing; "
+            "make one with `swarm secure init CONFIG --out DIR`)"
+        )
     try:
         manifest = json.loads(manifest_file.read_text())
-        return SecureDir(path=path, run=str(manifest["run"]), formation=str(manifest["formation"]),
-                         agents=tuple(int(a) for a in manifest["agents"]))
+        return SecureDir(
+            path=path,
+            run=str(manifest["run"]),
+            formation=str(manifest["formation"]),
+            agents=tuple(int(a) for a in manifest["agents"]),
+        )
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise SecureError(f"--secure {path}: {MANIFEST} is unreadable ({error})") from None
 
@@ -240,7 +312,9 @@ def secured_client(config, identity_file: Path, connect: list[str]):
     except (OSError, ValueError, KeyError, TypeError):
         raise SecureError(f"{identity_file}: unreadable credentials") from None
     if not connect:
-        raise SecureError("connect: a secured process needs the router's endpoint (--connect ENDPOINT)")
+        raise SecureError(
+            "connect: a secured process needs the router's endpoint (--connect ENDPOINT)"
+        )
     config.insert_json5("mode", '"client"')
     config.insert_json5("listen/endpoints", "[]")
     config.insert_json5("connect/endpoints", json.dumps(connect))
@@ -251,5 +325,7 @@ def secured_client(config, identity_file: Path, connect: list[str]):
 
 def secured_router(config, secure: SecureDir):
     """The router's zenoh config with the directory's dictionary, wherever it is mounted now."""
-    config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(secure.dictionary_file().resolve())))
+    config.insert_json5(
+        "transport/auth/usrpwd/dictionary_file", json.dumps(str(secure.dictionary_file().resolve()))
+    )
     return config

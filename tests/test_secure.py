@@ -66,7 +66,12 @@ def test_init_again_rotates_every_password(tmp_path):
 def _allowed(acl: dict, identity: str, flow: str, message: str) -> set[str]:
     (policy,) = [p for p in acl["policies"] if p["subjects"] == [identity]]
     rules = [r for r in acl["rules"] if r["id"] in policy["rules"]]
-    return {key for r in rules if flow in r["flows"] and message in r["messages"] for key in r["key_exprs"]}
+    return {
+        key
+        for r in rules
+        if flow in r["flows"] and message in r["messages"]
+        for key in r["key_exprs"]
+    }
 
 
 def test_the_acl_is_default_deny_and_each_agent_may_put_only_its_own_keys():
@@ -80,22 +85,38 @@ def test_the_acl_is_default_deny_and_each_agent_may_put_only_its_own_keys():
         assert _allowed(acl, me, "ingress", "declare_subscriber") == {keys.sense(agent), keys.clock}
         assert _allowed(acl, me, "egress", "put") == {keys.sense(agent), keys.clock}
         assert _allowed(acl, me, "ingress", "liveliness_token") == {keys.alive(agent)}
-    assert _allowed(acl, "bridge", "ingress", "put") == {"swarm/run1/agent/*/sense", keys.clock, keys.state}
+    assert _allowed(acl, "bridge", "ingress", "put") == {
+        "swarm/run1/agent/*/sense",
+        keys.clock,
+        keys.state,
+    }
     assert _allowed(acl, "bridge", "egress", "put") == {keys.every_cmd, keys.every_status}
     assert _allowed(acl, "viewer", "ingress", "put") == set()
     assert _allowed(acl, "viewer", "ingress", "liveliness_token") == set()
     assert _allowed(acl, "viewer", "egress", "put") == {keys.state, keys.every_status}
 
 
-@pytest.mark.parametrize("args, message", [
-    (["agent", str(TRIANGLE), "--id", "1", "--connect", "tcp/127.0.0.1:1"],
-     "made for formation 'paper-fig1'"),
-    (["agent", str(PAPER), "--id", "1", "--run", "other", "--connect", "tcp/127.0.0.1:1"],
-     "are for run 'paper-fig1' only"),
-    (["host", str(PAPER), "--ids", "1-3", "--connect", "tcp/127.0.0.1:1"], "one identity per agent"),
-    (["up", str(PAPER), "--hosts", "2"], "cannot be combined with --secure"),
-    (["bridge", str(PAPER), "--listen", "tcp/127.0.0.1:0"], "a secured bridge listens nowhere"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            ["agent", str(TRIANGLE), "--id", "1", "--connect", "tcp/127.0.0.1:1"],
+            "made for formation 'paper-fig1'",
+        ),
+        (
+            ["agent", str(PAPER), "--id", "1", "--run", "other", "--connect", "tcp/127.0.0.1:1"],
+            "are for run 'paper-fig1' only",
+        ),
+        (
+            ["host", str(PAPER), "--ids", "1-3", "--connect", "tcp/127.0.0.1:1"],
+            "one identity per agent",
+        ),
+        (["up", str(PAPER), "--hosts", "2"], "cannot be combined with --secure"),
+        (["bridge", str(PAPER), "--listen", "tcp/127.0.0.1:0"], "a secured bridge listens nowhere"),
+        (["router", "--connect", "tcp/127.0.0.1:1"], "not yet: linking secured routers"),
+        (["compose", str(PAPER), "--sites", "2"], "not yet: linking secured routers"),
+    ],
+)
 def test_secure_misuse_is_one_error_line_and_exit_1(tmp_path, args, message):
     out = tmp_path / "secure"
     init(PAPER, out)
@@ -108,15 +129,19 @@ def test_secure_misuse_is_one_error_line_and_exit_1(tmp_path, args, message):
 def test_a_directory_that_is_not_a_secure_one_is_refused(tmp_path):
     result = harness.run_swarm("router", "--secure", tmp_path, timeout=30)
     assert result.returncode == 1
-    assert result.stderr.strip() == (f"error: router: --secure {tmp_path}: not a secure directory "
-                                     "(secure.json missing; make one with `swarm secure init CONFIG --out DIR`)")
+    assert result.stderr.strip() == (
+        f"error: router: --secure {tmp_path}: not a secure directory "
+        "(secure.json missing; make one with `swarm secure init CONFIG --out DIR`)"
+    )
 
 
 # --- through a secured router -------------------------------------------------------------
 
 
 def start_secured_router(directory) -> tuple[harness.Proc, str]:
-    router = harness.swarm("router", "--secure", directory, "--listen", "tcp/127.0.0.1:0", timeout=150)
+    router = harness.swarm(
+        "router", "--secure", directory, "--listen", "tcp/127.0.0.1:0", timeout=150
+    )
     line = router.wait_for_line(lambda text: "listening on" in text, timeout=20)
     router.wait_for_line(lambda text: text.strip() == "router ready", timeout=20)
     return router, line.split("listening on ")[1].strip()
@@ -170,7 +195,9 @@ def test_a_viewer_can_publish_nothing_while_the_roles_that_may_publish_get_throu
     spy = session_as(out, "viewer", endpoint)  # a second viewer, listening
 
     def listen(who, session, key):
-        session.declare_subscriber(key, lambda s: received.append((who, str(s.key_expr), s.payload.to_string())))
+        session.declare_subscriber(
+            key, lambda s: received.append((who, str(s.key_expr), s.payload.to_string()))
+        )
 
     try:
         listen("bridge", sessions["bridge"], keys.every_cmd)
@@ -181,7 +208,8 @@ def test_a_viewer_can_publish_nothing_while_the_roles_that_may_publish_get_throu
         listen("spy", spy, keys.every_status)
         alive: list[str] = []
         sessions["bridge"].liveliness().declare_subscriber(
-            keys.every_alive, lambda s: alive.append(str(s.key_expr)), history=True)
+            keys.every_alive, lambda s: alive.append(str(s.key_expr)), history=True
+        )
         viewer = sessions["viewer"]
         token = viewer.liveliness().declare_token(keys.alive(1))
         forged = [keys.cmd(1), keys.status(1), keys.sense(1), keys.clock, keys.state]
@@ -192,8 +220,10 @@ def test_a_viewer_can_publish_nothing_while_the_roles_that_may_publish_get_throu
             sessions["agent-1"].put(keys.status(1), "agent")  # controls: these may pass
             sessions["bridge"].put(keys.state, "bridge")
             sessions["bridge"].put(keys.sense(1), "bridge")
-            if all(sum(1 for r in received if r[0] == who and r[2] != "viewer") >= 10
-                   for who in ("bridge", "agent-1", "spy")):
+            if all(
+                sum(1 for r in received if r[0] == who and r[2] != "viewer") >= 10
+                for who in ("bridge", "agent-1", "spy")
+            ):
                 break
             time.sleep(0.02)
         time.sleep(0.3)
@@ -250,12 +280,40 @@ def test_a_secured_paper_formation_converges_and_agent_4_cannot_command_agent_3(
     router, endpoint = start_secured_router(out)
     forger = Forger(out, endpoint, keys)
     assert forger.session.info.routers_zid(), "agent 4's identity must be able to log in"
-    bridge = harness.swarm("bridge", PAPER, "--secure", out, "--connect", endpoint, "--lockstep",
-                           "--until-converged", "--seed", "5", "--record", record, "--jsonl",
-                           "--finish-grace", "3", timeout=180)
+    bridge = harness.swarm(
+        "bridge",
+        PAPER,
+        "--secure",
+        out,
+        "--connect",
+        endpoint,
+        "--lockstep",
+        "--until-converged",
+        "--seed",
+        "5",
+        "--record",
+        record,
+        "--jsonl",
+        "--finish-grace",
+        "3",
+        timeout=180,
+    )
     bridge.wait_for_line(lambda line: '"ready"' in line, timeout=30)
-    agents = [harness.swarm("agent", PAPER, "--id", agent, "--secure", out, "--connect", endpoint,
-                            "--lockstep", timeout=180) for agent in secure.agents]
+    agents = [
+        harness.swarm(
+            "agent",
+            PAPER,
+            "--id",
+            agent,
+            "--secure",
+            out,
+            "--connect",
+            endpoint,
+            "--lockstep",
+            timeout=180,
+        )
+        for agent in secure.agents
+    ]
     bridge.wait_for_line(lambda line: '"finished"' in line, timeout=150)
     for agent in agents:
         agent.terminate()
@@ -273,19 +331,35 @@ def test_a_secured_paper_formation_converges_and_agent_4_cannot_command_agent_3(
 
     run = read_run(record, agent_messages=True)
     assert run.info["secured"] == "true"
-    assert not {k: v for k, v in run.info.items() if k not in ("config", "secured", "run", "mode", "seed",
-                                                                   "started_at", "version", "format")}
+    assert not {
+        k: v
+        for k, v in run.info.items()
+        if k not in ("config", "secured", "run", "mode", "seed", "started_at", "version", "format")
+    }
     for agent, commands in run.cmd.items():
         assert commands and all(tuple(c["u"]) != FORGED_U for c in commands), agent
     secrets = list(passwords(out).values())
     raw = record.read_bytes()
     assert not any(secret.encode() in raw for secret in secrets)
-    assert not any(secret in bridge.stdout + bridge.stderr + router.stdout + router.stderr for secret in secrets)
+    assert not any(
+        secret in bridge.stdout + bridge.stderr + router.stdout + router.stderr
+        for secret in secrets
+    )
 
     # The same seed without the router, the ACL or the forger: the same trajectory, bit for bit.
     reference = tmp_path / "reference.mcap"
-    result = harness.run_swarm("up", PAPER, "--lockstep", "--until-converged", "--seed", "5",
-                               "--record", reference, "--json", timeout=150)
+    result = harness.run_swarm(
+        "up",
+        PAPER,
+        "--lockstep",
+        "--until-converged",
+        "--seed",
+        "5",
+        "--record",
+        reference,
+        "--json",
+        timeout=150,
+    )
     assert result.returncode == 0, result.stderr
     from test_runtime_network import state_bytes
 
@@ -301,8 +375,18 @@ def test_swarm_up_secure_runs_the_triangle_through_its_own_secured_router(tmp_pa
     out = tmp_path / "secure"
     init(TRIANGLE, out)
     record = tmp_path / "run.mcap"
-    result = harness.run_swarm("up", TRIANGLE, "--secure", out, "--lockstep", "--until-converged",
-                               "--record", record, "--json", timeout=90)
+    result = harness.run_swarm(
+        "up",
+        TRIANGLE,
+        "--secure",
+        out,
+        "--lockstep",
+        "--until-converged",
+        "--record",
+        record,
+        "--json",
+        timeout=90,
+    )
     assert result.returncode == 0, result.stderr
     verdict = json.loads(result.stdout.strip().splitlines()[-1])
     assert verdict["converged"] and verdict["run"] == "triangle"
@@ -312,3 +396,48 @@ def test_swarm_up_secure_runs_the_triangle_through_its_own_secured_router(tmp_pa
     assert not any(secret in result.stdout + result.stderr for secret in passwords(out).values())
     assert harness.leftovers() == []
     assert os.path.exists(record)
+
+
+def test_compose_secure_gives_each_service_only_its_own_credentials(tmp_path):
+    from test_compose import generated, parse_with_real_cli
+
+    out = tmp_path / "secure"
+    init(PAPER, out)
+    compose = generated(tmp_path, str(PAPER), "--secure", str(out))
+    secrets = compose.doc["secrets"]
+    for name, secret in secrets.items():
+        assert (compose.path.parent / secret["file"]).resolve().parent == out.resolve(), name
+    assert "router-b" not in compose.services  # one site: secured routers cannot link yet
+    for name, service in compose.services.items():
+        role = service["labels"]["swarm.role"]
+        given = {s["source"] for s in service.get("secrets", [])}
+        if role == "agent":
+            assert given == {"secure-manifest", f"agent-{service['labels']['swarm.agent']}"}, name
+        elif role == "bridge":
+            assert given == {"secure-manifest", "bridge"}
+        elif role == "router":
+            assert given == {"secure-manifest", "router-config", "router-users"}
+        else:
+            assert given == set() and "--secure" not in service["command"]
+            continue
+        assert service["command"][-2:] == ["--secure", "/run/secrets"]
+        assert service["user"] == f"{os.getuid()}:0"
+        parse_with_real_cli(service["command"])
+    text = compose.path.read_text()
+    assert not any(secret in text for secret in passwords(out).values())
+
+
+def test_compose_refuses_credentials_inside_the_image_build_context(tmp_path, monkeypatch):
+    import tools.cmd_deploy
+    from test_compose import run_swarm
+
+    (tmp_path / "Dockerfile").write_text("FROM scratch\n")
+    monkeypatch.setattr(tools.cmd_deploy, "PROJECT_ROOT", tmp_path)
+    init(TRIANGLE, tmp_path / "secure")
+    output = tmp_path / "compose.yml"
+    result = run_swarm(
+        "compose", str(TRIANGLE), "--secure", str(tmp_path / "secure"), "-o", str(output)
+    )
+    assert result.exit_code == 1
+    assert "inside the image's build context" in result.output
+    assert not output.exists()

@@ -10,18 +10,23 @@ import typer
 
 from tools.errors import fail, load_config_or_fail
 
-SECURE_HELP = ("a directory made by `swarm secure init`: authenticate with its credentials "
-               "through the secured router (docs/security.md)")
+SECURE_HELP = (
+    "a directory made by `swarm secure init`: authenticate with its credentials "
+    "through the secured router (docs/security.md)"
+)
 
-secure_app = typer.Typer(help="Identities and access control for a secured run (docs/security.md).",
-                         no_args_is_help=True)
+secure_app = typer.Typer(
+    help="Identities and access control for a secured run (docs/security.md).", no_args_is_help=True
+)
 
 
 @secure_app.command("init")
 def init_command(
     config: Annotated[str, typer.Argument(help="formation config (YAML)")],
     out: Annotated[Path, typer.Option("--out", help="directory to write (created; mode 0700)")],
-    run: Annotated[Optional[str], typer.Option(help="run id the credentials are for (default: config name)")] = None,
+    run: Annotated[
+        Optional[str], typer.Option(help="run id the credentials are for (default: config name)")
+    ] = None,
 ) -> None:
     """Credentials per agent, bridge, viewer and router, and the router's zenoh config with
     access control (default deny), generated from the formation.
@@ -47,8 +52,11 @@ def init_command(
     except OSError as error:
         fail(f"--out {out}: cannot write ({error.strerror or error})")
     # Only names and paths: the passwords stay in the files.
-    typer.echo(f"wrote {out}: {len(names)} identities ({', '.join(names[:3])}, ...) for run {run_id}; "
-               f"router config {out / 'router.json5'}", err=True)
+    typer.echo(
+        f"wrote {out}: {len(names)} identities ({', '.join(names[:3])}, ...) for run {run_id}; "
+        f"router config {out / 'router.json5'}",
+        err=True,
+    )
 
 
 def load_secure(path: str, formation_config, run: Optional[str] = None):

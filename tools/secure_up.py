@@ -23,9 +23,14 @@ def _lines(stream, sink: "queue.Queue[Optional[str]]") -> None:
 
 def start_router(swarm: list[str], secure: str) -> tuple[Optional[subprocess.Popen], str]:
     """(the router process, its endpoint) or (None, why it did not start)."""
-    router = spawn([*swarm, "router", "--secure", secure, "--listen", "tcp/127.0.0.1:0"],
-                   stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                   text=True, bufsize=1)
+    router = spawn(
+        [*swarm, "router", "--secure", secure, "--listen", "tcp/127.0.0.1:0"],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        bufsize=1,
+    )
     out: "queue.Queue[Optional[str]]" = queue.Queue()
     threading.Thread(target=_lines, args=(router.stdout, out), daemon=True).start()
     errors: list[str] = []
