@@ -23,9 +23,15 @@ TRIANGLE = CONFIGS / "triangle.yaml"
 PAPER = CONFIGS / "paper-fig1.yaml"
 
 
-def init(config, out, *args) -> harness.Result:
-    result = harness.run_swarm("secure", "init", config, "--out", out, *args, timeout=30)
-    assert result.returncode == 0, result.stderr
+def init(config, out, *args):
+    """`swarm secure init` in this process (the CLI itself; spawning it costs seconds)."""
+    from typer.testing import CliRunner
+
+    from tools.cli import app
+
+    argv = ["secure", "init", str(config), "--out", str(out), *map(str, args)]
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code == 0, result.output
     return result
 
 
@@ -48,7 +54,7 @@ def test_init_writes_one_identity_per_agent_and_secret_files_readable_by_the_own
     secrets = passwords(out)
     assert set(secrets) == names | {"router"} and len(set(secrets.values())) == len(secrets)
     for secret in secrets.values():
-        assert secret not in result.stdout + result.stderr
+        assert secret not in result.output
         assert secret not in (out / "secure.json").read_text()
     assert load(out).run == "paper-fig1"
 
@@ -117,6 +123,7 @@ def test_the_acl_is_default_deny_and_each_agent_may_put_only_its_own_keys():
         (["compose", str(PAPER), "--sites", "2"], "not yet: linking secured routers"),
     ],
 )
+@pytest.mark.network
 def test_secure_misuse_is_one_error_line_and_exit_1(tmp_path, args, message):
     out = tmp_path / "secure"
     init(PAPER, out)
@@ -126,6 +133,7 @@ def test_secure_misuse_is_one_error_line_and_exit_1(tmp_path, args, message):
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr
 
 
+@pytest.mark.network
 def test_a_directory_that_is_not_a_secure_one_is_refused(tmp_path):
     result = harness.run_swarm("router", "--secure", tmp_path, timeout=30)
     assert result.returncode == 1
