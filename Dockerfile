@@ -1,18 +1,26 @@
 # One image for every service of the compose demo: router, bridge, agents.
-FROM python:3.11-slim
+# BASE_IMAGE: any Debian-like image with python3 (3.10+) and pip; the default is for users
+# (the `docker` test builds its own base, as no registry serves one there).
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
 
+# PIP_BREAK_SYSTEM_PACKAGES: a distribution's python3 (PEP 668) installs into the image too.
 ENV PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_BREAK_SYSTEM_PACKAGES=1
 
 WORKDIR /app
 COPY . /app
-RUN pip install /app \
-    && useradd --create-home --uid 1000 swarm \
+# A numeric, non-root user in group 0; /data (the recordings volume) is writable by group 0,
+# so the image also runs under another uid in group 0 (compose --secure runs services as
+# the owner of the credentials, see docs/security.md).
+RUN python3 -m pip install --no-cache-dir /app \
+    && useradd --no-log-init --create-home --uid 10001 --gid 0 swarm \
     && mkdir -p /data \
-    && chown swarm /data
+    && chown 10001:0 /data \
+    && chmod 0775 /data
 
-# Recordings go to /data (a named volume in docker-compose.yml).
-USER swarm
+USER 10001:0
 EXPOSE 7447
 CMD ["swarm", "--help"]

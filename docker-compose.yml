@@ -10,7 +10,7 @@ services:
     command: [swarm, router, --listen, 'tcp/0.0.0.0:7447']
     ports: ['127.0.0.1:7447:7447']
     healthcheck:
-      test: [CMD, python, -c, 'import socket; socket.create_connection((''127.0.0.1'', 7447), 1)']
+      test: [CMD, python3, -c, 'import socket; socket.create_connection((''127.0.0.1'', 7447), 1)']
       interval: 2s
       timeout: 2s
       retries: 15
@@ -21,7 +21,7 @@ services:
     build: .
     command: [swarm, router, --listen, 'tcp/0.0.0.0:7447', --connect, 'tcp/router:7447']
     healthcheck:
-      test: [CMD, python, -c, 'import socket; socket.create_connection((''127.0.0.1'', 7447), 1)']
+      test: [CMD, python3, -c, 'import socket; socket.create_connection((''127.0.0.1'', 7447), 1)']
       interval: 2s
       timeout: 2s
       retries: 15

@@ -65,17 +65,20 @@ def build_context_files() -> list[str]:
     return sorted(files)
 
 
-def test_the_image_is_python_3_11_slim_and_pip_installs_the_copied_project():
+def test_the_image_is_python_3_11_slim_by_default_and_pip_installs_the_copied_project():
     instructions = dockerfile_instructions()
-    assert instructions[0] == ("FROM", "python:3.11-slim")
+    assert instructions[0] == ("ARG", "BASE_IMAGE=python:3.11-slim")  # docker build --build-arg
+    assert instructions[1] == ("FROM", "${BASE_IMAGE}")
     (workdir,) = [rest for keyword, rest in instructions if keyword == "WORKDIR"]
     copies = [rest.split() for keyword, rest in instructions if keyword == "COPY"]
     assert [".", workdir] in copies
     runs = " ".join(rest for keyword, rest in instructions if keyword == "RUN")
-    assert f"pip install {workdir}" in runs
+    assert f"pip install --no-cache-dir {workdir}" in runs
     assert "mkdir -p /data" in runs  # the recordings volume's mount point, writable by the user
     (user,) = [rest for keyword, rest in instructions if keyword == "USER"]
-    assert f"chown {user} /data" in runs
+    uid, gid = user.split(":")
+    assert uid.isdigit() and int(uid) >= 10000 and gid == "0"  # numeric, outside the host's range
+    assert f"chown {user} /data" in runs and "chmod 0775 /data" in runs
 
 
 def test_dockerignore_keeps_what_pip_install_needs_and_drops_tests_and_recordings():

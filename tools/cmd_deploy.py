@@ -197,7 +197,7 @@ def agent_command(config_path: str, agent: int, connect: list[str]) -> list[str]
 
 def _healthcheck() -> dict:
     probe = f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)"
-    return {"test": ["CMD", "python", "-c", probe], "interval": "2s", "timeout": "2s", "retries": 15}
+    return {"test": ["CMD", "python3", "-c", probe], "interval": "2s", "timeout": "2s", "retries": 15}
 
 
 def compose_project_name(name: str) -> str:
