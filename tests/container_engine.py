@@ -31,7 +31,7 @@ from typing import Optional
 ROOT = Path(__file__).resolve().parents[1]
 BASE_CACHE = Path(os.environ.get("SWARM_DOCKER_BASE_CACHE", "/var/cache/swarm-docker-base"))
 SUITE = "bookworm"  # the host's and python:3.11-slim's Debian: python 3.11
-BASE_PACKAGES = ["python3", "python3-pip", "ca-certificates", "passwd"]
+BASE_PACKAGES = ["python3", "python3-pip", "ca-certificates"]
 BASE_RECIPE_VERSION = 1  # bump when build_base changes what it puts into the image
 
 
