@@ -10,12 +10,17 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_BREAK_SYSTEM_PACKAGES=1
 
+# PIP_OPTIONS: more `pip install` flags, e.g. "--no-index --no-build-isolation" for a base
+# that already holds the dependencies and the build backend (an offline build).
+ARG PIP_OPTIONS=""
+
 WORKDIR /app
 COPY . /app
 # A numeric, non-root user in group 0; /data (the recordings volume) is writable by group 0,
 # so the image also runs under another uid in group 0 (compose --secure runs services as
 # the owner of the credentials, see docs/security.md).
-RUN python3 -m pip install --no-cache-dir /app \
+# hadolint ignore=SC2086
+RUN python3 -m pip install --no-cache-dir $PIP_OPTIONS /app \
     && useradd --no-log-init --create-home --uid 10001 --gid 0 swarm \
     && mkdir -p /data \
     && chown 10001:0 /data \

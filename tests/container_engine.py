@@ -42,7 +42,9 @@ def _run(args: list[str], timeout: float, **kwargs) -> subprocess.CompletedProce
 class Engine:
     """The docker CLI pointed at a working daemon; `started` if this process started it."""
 
-    def __init__(self, env: dict, daemon: Optional[subprocess.Popen] = None, work: Optional[Path] = None):
+    def __init__(
+        self, env: dict, daemon: Optional[subprocess.Popen] = None, work: Optional[Path] = None
+    ):
         self.env = env
         self.daemon = daemon
         self.work = work
@@ -54,14 +56,19 @@ class Engine:
     def docker(self, *args: str, timeout: float = 600, check: bool = True, **kwargs):
         result = _run(["docker", *args], timeout, env=self.env, **kwargs)
         if check and result.returncode != 0:
-            raise RuntimeError(f"docker {' '.join(args[:3])} failed ({result.returncode}): "
-                               f"{(result.stderr or result.stdout)[-2000:]}")
+            raise RuntimeError(
+                f"docker {' '.join(args[:3])} failed ({result.returncode}): "
+                f"{(result.stderr or result.stdout)[-2000:]}"
+            )
         return result
 
     @staticmethod
     def _answers(env: dict) -> bool:
         try:
-            return _run(["docker", "info", "--format", "{{.ServerVersion}}"], 20, env=env).returncode == 0
+            return (
+                _run(["docker", "info", "--format", "{{.ServerVersion}}"], 20, env=env).returncode
+                == 0
+            )
         except (OSError, subprocess.TimeoutExpired):
             return False
 
@@ -75,18 +82,44 @@ class Engine:
             return cls(env), ""
         dockerd = shutil.which("dockerd")
         if dockerd is None:
-            return None, "no running docker daemon and no dockerd to start (apt-get install docker.io)"
+            return (
+                None,
+                "no running docker daemon and no dockerd to start (apt-get install docker.io)",
+            )
         if os.geteuid() != 0:
             return None, "no running docker daemon, and starting dockerd needs root"
         # A private daemon: its own socket, state and data, so it meets no other dockerd.
+        # overlay2 where the kernel allows it (vfs copies the whole image for every build
+        # step: minutes instead of seconds), else vfs.
+        errors = []
+        for driver in ("overlay2", "vfs"):
+            engine, why = cls._start(dockerd, work / driver, driver, env)
+            if engine is not None:
+                return engine, ""
+            errors.append(f"{driver}: {why}")
+        return None, "dockerd did not start (" + "; ".join(errors) + ")"
+
+    @classmethod
+    def _start(cls, dockerd: str, work: Path, driver: str, env: dict):
         work.mkdir(parents=True, exist_ok=True)
         socket = work / "docker.sock"
-        log = open(work / "dockerd.log", "w")
-        daemon = subprocess.Popen(
-            [dockerd, "--storage-driver=vfs", "--iptables=false", "--ip6tables=false", "--bridge=none",
-             f"--host=unix://{socket}", f"--data-root={work / 'data'}", f"--exec-root={work / 'exec'}",
-             f"--pidfile={work / 'dockerd.pid'}"],
-            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        with open(work / "dockerd.log", "w") as log:
+            daemon = subprocess.Popen(
+                [
+                    dockerd,
+                    f"--storage-driver={driver}",
+                    "--iptables=false",
+                    "--ip6tables=false",
+                    "--bridge=none",
+                    f"--host=unix://{socket}",
+                    f"--data-root={work / 'data'}",
+                    f"--exec-root={work / 'exec'}",
+                    f"--pidfile={work / 'dockerd.pid'}",
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         env = {**env, "DOCKER_HOST": f"unix://{socket}"}
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -96,8 +129,8 @@ class Engine:
                 return cls(env, daemon, work), ""
             time.sleep(0.5)
         _stop_daemon(daemon)
-        tail = (work / "dockerd.log").read_text()[-300:].strip().splitlines()
-        return None, f"dockerd did not start: {tail[-1] if tail else 'no output'}"
+        lines = (work / "dockerd.log").read_text()[-300:].strip().splitlines()
+        return None, lines[-1] if lines else "no output"
 
     def stop(self) -> None:
         if self.daemon is not None:
@@ -143,9 +176,13 @@ def project_dependencies() -> list[str]:
 
 
 def base_hash() -> str:
-    inputs = {"recipe": BASE_RECIPE_VERSION, "suite": SUITE, "packages": BASE_PACKAGES,
-              "dependencies": project_dependencies(),
-              "python": f"{sys.version_info[0]}.{sys.version_info[1]}"}
+    inputs = {
+        "recipe": BASE_RECIPE_VERSION,
+        "suite": SUITE,
+        "packages": BASE_PACKAGES,
+        "dependencies": project_dependencies(),
+        "python": f"{sys.version_info[0]}.{sys.version_info[1]}",
+    }
     return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -166,18 +203,38 @@ def build_base_tarball(log) -> Path:
     shutil.rmtree(rootfs, ignore_errors=True)
     try:
         steps = [
-            ["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", SUITE, str(rootfs), mirror],
+            [
+                "debootstrap",
+                "--variant=minbase",
+                f"--include={','.join(BASE_PACKAGES)}",
+                SUITE,
+                str(rootfs),
+                mirror,
+            ],
             # The dependencies, from the host's pip (its index and wheels): same Python minor.
-            [sys.executable, "-m", "pip", "install", "--quiet", "--no-warn-script-location",
-             "--target", str(rootfs / "usr/local/lib/python3.11/dist-packages"), *project_dependencies(),
-             "setuptools>=68", "wheel"],
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--no-warn-script-location",
+                "--target",
+                str(rootfs / "usr/local/lib/python3.11/dist-packages"),
+                *project_dependencies(),
+                "setuptools>=68",
+                "wheel",
+            ],
         ]
         for step in steps:
             started = time.monotonic()
             result = _run(step, 1800)
-            log(f"{step[0]} {step[1]}: {time.monotonic() - started:.0f} s (exit {result.returncode})")
+            took = time.monotonic() - started
+            log(f"{step[0]} {step[1]}: {took:.0f} s (exit {result.returncode})")
             if result.returncode != 0:
-                raise RuntimeError(f"{' '.join(step[:3])} failed: {(result.stderr or result.stdout)[-1500:]}")
+                raise RuntimeError(
+                    f"{' '.join(step[:3])} failed: {(result.stderr or result.stdout)[-1500:]}"
+                )
         for cache in ("var/cache/apt/archives", "var/lib/apt/lists"):
             for item in (rootfs / cache).glob("*"):
                 if item.is_file():
@@ -199,7 +256,7 @@ def import_base(engine: Engine, tarball: Path) -> str:
 
 
 def base_build_prerequisites() -> str:
-    """"" if a base can be built (or is cached) here, else why not."""
+    """ "" if a base can be built (or is cached) here, else why not."""
     if base_tarball().exists():
         return ""
     if shutil.which("debootstrap") is None:

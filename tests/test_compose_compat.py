@@ -22,8 +22,9 @@ def compose_v1() -> str | None:
         if not candidate or not Path(candidate).exists():
             continue
         try:
-            version = subprocess.run([candidate, "version", "--short"], capture_output=True, text=True,
-                                     timeout=60).stdout.strip()
+            version = subprocess.run(
+                [candidate, "version", "--short"], capture_output=True, text=True, timeout=60
+            ).stdout.strip()
         except (OSError, subprocess.TimeoutExpired):
             continue
         if version.startswith("1."):
@@ -43,7 +44,9 @@ def test_the_v1_form_has_no_name_no_optional_dependency_and_mounts_the_formation
         for dependency in service.get("depends_on", {}).values():
             assert "required" not in dependency
         if v2.services[name].get("configs"):
-            (mount,) = [v for v in service["volumes"] if v.endswith(":/etc/swarm/formation.yaml:ro")]
+            (mount,) = [
+                v for v in service["volumes"] if v.endswith(":/etc/swarm/formation.yaml:ro")
+            ]
             assert (v1.path.parent / mount.split(":")[0]).resolve() == Path(TRIANGLE).resolve()
         assert service["command"] == v2.services[name]["command"]
 
@@ -63,13 +66,21 @@ def test_docker_compose_1_29_accepts_the_v1_form_and_rejects_the_v2_one(tmp_path
     v2 = generated(tmp_path / "v2", TRIANGLE, *args)
 
     def check(compose: Compose) -> subprocess.CompletedProcess:
-        return subprocess.run([v1_binary, "-f", str(compose.path), "--profile", "sites", "config", "-q"],
-                              capture_output=True, text=True, timeout=60, cwd=compose.path.parent)
+        return subprocess.run(
+            [v1_binary, "-f", str(compose.path), "--profile", "sites", "config", "-q"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=compose.path.parent,
+        )
 
     accepted = check(v1)
     assert accepted.returncode == 0, accepted.stderr
     assert "will be ignored" not in accepted.stderr
     assert check(v2).returncode != 0
-    parsed = yaml.safe_load(subprocess.run([v1_binary, "-f", str(v1.path), "config"], capture_output=True,
-                                           text=True, timeout=60).stdout)
+    parsed = yaml.safe_load(
+        subprocess.run(
+            [v1_binary, "-f", str(v1.path), "config"], capture_output=True, text=True, timeout=60
+        ).stdout
+    )
     assert parsed["services"].keys() == v1.services.keys()

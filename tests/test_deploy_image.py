@@ -73,7 +73,7 @@ def test_the_image_is_python_3_11_slim_by_default_and_pip_installs_the_copied_pr
     copies = [rest.split() for keyword, rest in instructions if keyword == "COPY"]
     assert [".", workdir] in copies
     runs = " ".join(rest for keyword, rest in instructions if keyword == "RUN")
-    assert f"pip install --no-cache-dir {workdir}" in runs
+    assert f"pip install --no-cache-dir $PIP_OPTIONS {workdir}" in runs
     assert "mkdir -p /data" in runs  # the recordings volume's mount point, writable by the user
     (user,) = [rest for keyword, rest in instructions if keyword == "USER"]
     uid, gid = user.split(":")

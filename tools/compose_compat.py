@@ -26,12 +26,17 @@ def v1_document(document: dict) -> dict:
         depends_on = service.get("depends_on")
         if not depends_on:
             continue
-        kept = {name: {k: v for k, v in dependency.items() if k != "required"}
-                for name, dependency in depends_on.items() if dependency.get("required", True)}
+        kept = {
+            name: {k: v for k, v in dependency.items() if k != "required"}
+            for name, dependency in depends_on.items()
+            if dependency.get("required", True)
+        }
         service["depends_on"] = kept
     return document
 
 
 def v1_header(project: str) -> list[str]:
-    return [f"# Compose v1 form (docker-compose 1.29): give the project name with -p {project}, e.g.",
-            f"# docker-compose -p {project} up --exit-code-from bridge"]
+    return [
+        f"# Compose v1 form (docker-compose 1.29): give the project name with -p {project}, e.g.",
+        f"# docker-compose -p {project} up --exit-code-from bridge",
+    ]
