@@ -139,6 +139,7 @@ class Engine:
 
 
 def _stop_daemon(daemon: subprocess.Popen) -> None:
+    """SIGTERM to dockerd's group (it and its containerd), then wait until all of it is gone."""
     try:
         os.killpg(daemon.pid, signal.SIGTERM)
         daemon.wait(timeout=30)
@@ -147,6 +148,32 @@ def _stop_daemon(daemon: subprocess.Popen) -> None:
     except subprocess.TimeoutExpired:
         os.killpg(daemon.pid, signal.SIGKILL)
         daemon.wait(timeout=10)
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(daemon.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.2)
+    try:
+        os.killpg(daemon.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def remove_work(work: Path) -> None:
+    """The daemon's folder, after it stopped: unmount what it left mounted (a network
+    namespace file), then delete."""
+    prefix = str(work.resolve()) + "/"
+    with open("/proc/self/mounts") as mounts:
+        points = [line.split()[1] for line in mounts if line.split()[1].startswith(prefix)]
+    for point in sorted(points, key=len, reverse=True):
+        subprocess.run(["umount", "-l", point], capture_output=True, timeout=30)
+    # containerd runs in a session of its own and may still write its state while it exits.
+    deadline = time.monotonic() + 20
+    while work.exists() and time.monotonic() < deadline:
+        shutil.rmtree(work, ignore_errors=True)
+        time.sleep(0.5)
 
 
 # --- the base image -----------------------------------------------------------------------

@@ -65,9 +65,10 @@ def engine():
     try:
         yield found
     finally:
+        started = found.started
         found.stop()
-        if found.started:
-            shutil.rmtree(work, ignore_errors=True)
+        if started:
+            container_engine.remove_work(work)
 
 
 def base_or_skip(log) -> Path:
