@@ -206,14 +206,15 @@ def test_the_compose_demo_runs_in_containers_plain_and_secured_and_records_conve
         secure = tmp_path / "secure"
         result = harness.run_swarm("secure", "init", TRIANGLE, "--out", secure, timeout=60)
         assert result.returncode == 0, result.stderr
+        owner = 20002 if os.geteuid() == 0 else os.getuid()
         for path in [secure, *secure.iterdir()]:
-            os.chown(path, 20002, 0)
+            os.chown(path, owner, 0 if owner == 20002 else -1)
         step = time.monotonic()
         document, output, run = compose_run(
             engine, compose_binary, image, tmp_path / "secured", "--secure", str(secure)
         )
         log(f"secured compose run: {time.monotonic() - step:.0f} s")
-        assert document["services"]["bridge"]["user"] == "20002:0"
+        assert document["services"]["bridge"]["user"] == f"{owner}:0"
         assert run.verdict is not None and run.verdict["converged"] is True
         assert run.info["secured"] == "true"
         secrets = [
@@ -222,6 +223,5 @@ def test_the_compose_demo_runs_in_containers_plain_and_secured_and_records_conve
         assert not any(secret in output for secret in secrets)
         log(f"total: {time.monotonic() - started:.0f} s")
     finally:
-        for tag in reversed(built):
+        for tag in reversed(built):  # only what this test built, even on a shared engine
             engine.docker("rmi", "--force", tag, check=False, timeout=300)
-        engine.docker("image", "prune", "--force", check=False, timeout=300)
