@@ -19,7 +19,9 @@ COPY . /app
 # A numeric, non-root user in group 0; /data (the recordings volume) is writable by group 0,
 # so the image also runs under another uid in group 0 (compose --secure runs services as
 # the owner of the credentials, see docs/security.md).
-# hadolint ignore=SC2086
+# DL3013 (pin pip versions): it installs this project; its dependencies are pinned by range in pyproject.toml.
+# SC2086: $PIP_OPTIONS is split into flags on purpose.
+# hadolint ignore=DL3013,SC2086
 RUN python3 -m pip install --no-cache-dir $PIP_OPTIONS /app \
     && useradd --no-log-init --create-home --uid 10001 --gid 0 swarm \
     && mkdir -p /data \

@@ -5,7 +5,7 @@
 name: swarm-paper-fig1
 services:
   router:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, router, --listen, 'tcp/0.0.0.0:7447']
     ports: ['127.0.0.1:7447:7447']
@@ -17,7 +17,7 @@ services:
     labels: {swarm.role: router, swarm.site: a}
     networks: [swarm]
   router-b:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, router, --listen, 'tcp/0.0.0.0:7447', --connect, 'tcp/router:7447']
     healthcheck:
@@ -31,7 +31,7 @@ services:
     labels: {swarm.role: router, swarm.site: b}
     networks: [swarm]
   bridge:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, bridge, /etc/swarm/formation.yaml, --connect, 'tcp/router:7447', --record, /data/swarm-paper-fig1.mcap,
       --until-converged]
@@ -44,7 +44,7 @@ services:
     labels: {swarm.role: bridge, swarm.site: a}
     networks: [swarm]
   agent-1:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '1', --connect, 'tcp/router:7447']
     configs:
@@ -55,7 +55,7 @@ services:
     labels: {swarm.role: agent, swarm.site: a, swarm.agent: '1'}
     networks: [swarm]
   agent-2:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '2', --connect, 'tcp/router:7447']
     configs:
@@ -66,7 +66,7 @@ services:
     labels: {swarm.role: agent, swarm.site: a, swarm.agent: '2'}
     networks: [swarm]
   agent-3:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '3', --connect, 'tcp/router:7447']
     configs:
@@ -77,7 +77,7 @@ services:
     labels: {swarm.role: agent, swarm.site: a, swarm.agent: '3'}
     networks: [swarm]
   agent-4:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '4', --connect, 'tcp/router:7447']
     configs:
@@ -88,7 +88,7 @@ services:
     labels: {swarm.role: agent, swarm.site: a, swarm.agent: '4'}
     networks: [swarm]
   agent-5:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '5', --connect, 'tcp/router:7447']
     configs:
@@ -99,7 +99,7 @@ services:
     labels: {swarm.role: agent, swarm.site: a, swarm.agent: '5'}
     networks: [swarm]
   agent-6:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '6', --connect, 'tcp/router-b:7447', --connect, 'tcp/router:7447']
     configs:
@@ -111,7 +111,7 @@ services:
     labels: {swarm.role: agent, swarm.site: b, swarm.agent: '6'}
     networks: [swarm]
   agent-7:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '7', --connect, 'tcp/router-b:7447', --connect, 'tcp/router:7447']
     configs:
@@ -123,7 +123,7 @@ services:
     labels: {swarm.role: agent, swarm.site: b, swarm.agent: '7'}
     networks: [swarm]
   agent-8:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '8', --connect, 'tcp/router-b:7447', --connect, 'tcp/router:7447']
     configs:
@@ -135,7 +135,7 @@ services:
     labels: {swarm.role: agent, swarm.site: b, swarm.agent: '8'}
     networks: [swarm]
   agent-9:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '9', --connect, 'tcp/router-b:7447', --connect, 'tcp/router:7447']
     configs:
@@ -147,7 +147,7 @@ services:
     labels: {swarm.role: agent, swarm.site: b, swarm.agent: '9'}
     networks: [swarm]
   agent-10:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, agent, /etc/swarm/formation.yaml, --id, '10', --connect, 'tcp/router-b:7447', --connect, 'tcp/router:7447']
     configs:
@@ -159,7 +159,7 @@ services:
     labels: {swarm.role: agent, swarm.site: b, swarm.agent: '10'}
     networks: [swarm]
   analyze:
-    image: swarm-formation:latest
+    image: swarm-formation:0.1.0
     build: .
     command: [swarm, analyze, /data/swarm-paper-fig1.mcap]
     volumes: ['recordings:/data:ro']

@@ -96,7 +96,18 @@ def _print_transport_event(event) -> None:
     print(f"session {verb}: {kind} {event.transport.zid}", flush=True)
 
 
-DEFAULT_IMAGE = "swarm-formation:latest"
+def _image_tag() -> str:
+    """The project's version: a concrete tag (not `latest`), so an image is never mistaken for
+    another release's."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("swarm-formation")
+    except PackageNotFoundError:
+        return "dev"
+
+
+DEFAULT_IMAGE = f"swarm-formation:{_image_tag()}"
 
 
 def compose(
