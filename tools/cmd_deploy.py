@@ -27,7 +27,8 @@ def router(
         False, "--lowlatency", help="zenoh's low-latency transport, for formations with transport.lowlatency"
     ),
     secure: Optional[Path] = typer.Option(
-        None, "--secure", help="credentials directory (swarm secure init): authenticate every session, enforce its ACL"
+        None, "--secure",
+        help="credentials directory (swarm secure init): authenticate sessions, enforce its ACL"
     ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
@@ -43,7 +44,8 @@ def router(
         from tools.secure import router_base_or_fail
 
         if zenoh_config_file is not None:
-            fail("router: --secure and --zenoh-config: the secured router's config is the directory's router.json5")
+            fail("router: --secure and --zenoh-config: the secured router's config is "
+                 "the directory's router.json5")
         if connect:
             fail(SECURE_LINK_NOT_YET)
         secure_dir, zenoh_config_file = router_base_or_fail(secure)
@@ -216,7 +218,8 @@ def agent_command(config_path: str, agent: int, connect: list[str]) -> list[str]
 
 def _healthcheck() -> dict:
     probe = f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)"
-    return {"test": ["CMD", "python3", "-c", probe], "interval": "2s", "timeout": "2s", "retries": 15}
+    return {"test": ["CMD", "python3", "-c", probe], "interval": "2s", "timeout": "2s",
+            "retries": 15}
 
 
 def compose_project_name(name: str) -> str:

@@ -19,7 +19,8 @@ def host_command(
     run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
-    secure: Annotated[Optional[str], typer.Option("--secure", help="not supported: a host shares one session between agents")] = None,
+    secure: Annotated[Optional[str], typer.Option(
+        "--secure", help="not supported: a host shares one session between agents")] = None,
 ) -> None:
     """Many agents in one process, each with its own state, schedule, keys and liveliness.
 
@@ -27,8 +28,8 @@ def host_command(
     """
     if secure is not None:
         # The ACL gives each agent its own identity, and a session has exactly one.
-        fail("host: --secure: one identity per agent and a host shares one session among its agents; "
-             "run `swarm agent --secure DIR --id N` per agent instead")
+        fail("host: --secure: one identity per agent and a host shares one session among "
+             "its agents; run `swarm agent --secure DIR --id N` per agent instead")
     from formation.errors import ConfigError
     from runtime.keys import check_run_id, run_id_from_name
     from runtime.session import TransportError

@@ -91,6 +91,10 @@ def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
 ZENOH_CONFIG_HELP = "zenoh JSON5 config file (TLS, access control, endpoints); default: transport.config_file, else $ZENOH_CONFIG"
 
 
+SECURE_FLAG_HELP = "credentials directory (swarm secure init); connect to its secured router"
+SECURE_UP_HELP = "credentials directory (swarm secure init): through a secured router on loopback"
+
+
 def _with_zenoh_config(config, path: Optional[str]):
     """--zenoh-config stands in for the config's transport.config_file."""
     if path is None:
@@ -166,7 +170,7 @@ def bridge_command(
     jitter_ms: Annotated[Optional[float], typer.Option("--jitter-ms", help="normal jitter (std dev, ms) on the delay")] = None,
     drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
-    secure: Annotated[Optional[str], typer.Option("--secure", help="credentials directory (swarm secure init); connect to its secured router")] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -193,7 +197,8 @@ def bridge_command(
         secure_dir, run_id = load_secure(secure, formation_config, run)
         identity = identity_file_or_fail(secure_dir, "bridge")
         if listen:
-            fail("--listen: a secured bridge listens nowhere; it connects to the secured router (--connect)")
+            fail("--listen: a secured bridge listens nowhere; "
+                 "it connects to the secured router (--connect)")
         if not (connect or formation_config.transport.connect):
             fail("--connect: a secured bridge needs the secured router's endpoint")
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
@@ -231,7 +236,7 @@ def agent_command(
     lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
     misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos tests: ignore-sigterm, hang, silent")] = None,
-    secure: Annotated[Optional[str], typer.Option("--secure", help="credentials directory (swarm secure init); connect to its secured router")] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
@@ -287,7 +292,7 @@ def up_command(
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
     misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
     hosts: Annotated[int, typer.Option("--hosts", help="run the agents in this many `swarm host` processes (0: one process per agent)")] = 0,
-    secure: Annotated[Optional[str], typer.Option("--secure", help="credentials directory (swarm secure init): run through a secured router on loopback")] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_UP_HELP)] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -312,7 +317,8 @@ def up_command(
 
         secure_run = load_secure(secure, formation_config, run)[1]
         if hosts:
-            fail("--hosts: cannot be combined with --secure (one identity per agent, one session per identity)")
+            fail("--hosts: cannot be combined with --secure "
+                 "(one identity per agent, one session per identity)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
                         bridge_args=tuple(_fault_args(fault_flags)),

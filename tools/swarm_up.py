@@ -41,7 +41,7 @@ class UpOptions:
     bridge_args: tuple[str, ...] = ()  # more `swarm bridge` flags (the fault flags)
     agent_args: Optional[dict] = None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
     hosts: int = 0  # > 0: the agents run in this many `swarm host` processes instead of one process each
-    secure: Optional[str] = None  # a `swarm secure init` directory: everything goes through a secured router
+    secure: Optional[str] = None  # `swarm secure init` directory: all through a secured router
 
 
 def _reader(stream, events: "queue.Queue") -> None:
@@ -160,7 +160,8 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
     """(label, command line) of each agent process: one `swarm agent` per agent, or with
     `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
     lockstep = ["--lockstep"] if options.lockstep else []
-    lockstep += ["--secure", options.secure] if options.secure else []  # each agent picks its own identity
+    # each agent picks its own identity from the directory
+    lockstep += ["--secure", options.secure] if options.secure else []
     if options.hosts > 0:
         from agent.host import format_ids, split_ids
 
