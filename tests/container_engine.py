@@ -257,7 +257,8 @@ def build_base_tarball(log) -> Path:
             started = time.monotonic()
             result = _run(step, 1800)
             took = time.monotonic() - started
-            log(f"{step[0]} {step[1]}: {took:.0f} s (exit {result.returncode})")
+            name = "debootstrap" if step[0] == "debootstrap" else "pip install (dependencies)"
+            log(f"{name}: {took:.0f} s (exit {result.returncode})")
             if result.returncode != 0:
                 raise RuntimeError(
                     f"{' '.join(step[:3])} failed: {(result.stderr or result.stdout)[-1500:]}"
