@@ -20,6 +20,7 @@ from tools import (
     cmd_record,
     cmd_run,
     cmd_sweep,
+    secure,
 )
 from tools.errors import UserError
 
@@ -60,7 +61,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench, cmd_docs):
+for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep,
+               cmd_deploy, cmd_bench, cmd_docs, secure):
     module.register(app)
 
 

@@ -132,6 +132,10 @@ def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
 ZENOH_CONFIG_HELP = "zenoh JSON5 config file (TLS, access control, endpoints); default: transport.config_file, else $ZENOH_CONFIG"
 
 
+SECURE_FLAG_HELP = "credentials directory (swarm secure init); connect to its secured router"
+SECURE_UP_HELP = "credentials directory (swarm secure init): through a secured router on loopback"
+
+
 def _with_zenoh_config(config, path: Optional[str]):
     """--zenoh-config stands in for the config's transport.config_file."""
     if path is None:
@@ -206,6 +210,7 @@ def bridge_command(
     noise_rel: Annotated[Optional[float], typer.Option("--noise-rel", help=NOISE_REL_HELP)] = None,
     range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
     tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -226,6 +231,17 @@ def bridge_command(
     formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
     formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
+    identity = None
+    if secure is not None:
+        from tools.secure import identity_file_or_fail, load_secure
+
+        secure_dir, run_id = load_secure(secure, formation_config, run)
+        identity = identity_file_or_fail(secure_dir, "bridge")
+        if listen:
+            fail("--listen: a secured bridge listens nowhere; "
+                 "it connects to the secured router (--connect)")
+        if not (connect or formation_config.transport.connect):
+            fail("--connect: a secured bridge needs the secured router's endpoint")
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
         positive(name, value, "number of seconds")
     if not (finish_grace >= 0):
@@ -239,7 +255,7 @@ def bridge_command(
         options.tolerance = tolerance
     try:
         verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config), listen=listen,
-                       connect=connect, record=record, options=options)
+                       connect=connect, record=record, options=options, identity=identity)
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -263,6 +279,7 @@ def agent_command(
     lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
     misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos tests: ignore-sigterm, hang, silent")] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
@@ -275,6 +292,13 @@ def agent_command(
 
     formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
+    identity = None
+    if secure is not None:
+        from runtime.secure import agent_identity
+        from tools.secure import identity_file_or_fail, load_secure
+
+        secure_dir, run_id = load_secure(secure, formation_config, run)
+        identity = identity_file_or_fail(secure_dir, agent_identity(agent_id))
     positive("--connect-timeout", connect_timeout, "number of seconds")
     if misbehave is not None:
         from agent.misbehave import check
@@ -287,7 +311,7 @@ def agent_command(
 
     try:
         main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
-             connect_timeout=connect_timeout, misbehave=misbehave)
+             connect_timeout=connect_timeout, misbehave=misbehave, identity=identity)
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -315,6 +339,7 @@ def up_command(
     noise_rel: Annotated[Optional[float], typer.Option("--noise-rel", help=NOISE_REL_HELP)] = None,
     range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
     tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_UP_HELP)] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -335,11 +360,21 @@ def up_command(
         fail(f"--hosts: must be 0 or more, got {hosts}")
     if hosts and misbehave:
         fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
+    secure_run = None
+    if secure is not None:
+        from tools.secure import load_secure
+
+        secure_run = load_secure(secure, formation_config, run)[1]
+        if hosts:
+            fail("--hosts: cannot be combined with --secure "
+                 "(one identity per agent, one session per identity)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
                         bridge_args=tuple(_fault_args(fault_flags)
                                           + _sensing_args(noise, noise_rel, range_, tolerance)),
                         agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
+    if secure is not None:
+        options.secure, options.run = secure, secure_run
     raise typer.Exit(up(config, formation_config, options))
 
 
