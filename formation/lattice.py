@@ -170,6 +170,7 @@ def lattice_config(
     K: float = 20.0,
     rows: int = 2,
     name: str | None = None,
+    v_max: float | None = None,
 ) -> dict:
     """A formation config document (a plain dict, as YAML would load it)."""
     triangles, extra, _ = _place(lattice_points(n, shape, rows))
@@ -178,7 +179,7 @@ def lattice_config(
         "d": float(d),
         "K": float(K),
         "kappa": 1.0,
-        "v_max": None,
+        "v_max": None if v_max is None else float(v_max),
         "triangles": [list(t) for t in triangles],
         "extra_edges": [list(e) for e in extra],
         "initial": {"seed": 0},

@@ -153,6 +153,8 @@ class Bridge:
         if not self.stopping:
             self.started = True
             self._event("start", missing=sorted(set(self.ids) - self.alive))
+            self._last_progress = self.clock()
+            self.report(self.progress(0.0))  # the start, as the recording's first /state has it
             if self.options.lockstep:
                 self._run_lockstep()
             else:
@@ -458,12 +460,13 @@ class Bridge:
 
     def _housekeeping(self, t: float) -> None:
         now = self.clock()
+        t = self.step_index / self.config.plant_hz  # the plant has stepped: its positions are of now
         if now - self._last_state >= self.options.state_every:
             self._last_state = now
             self.bus.publish_state(self.state_json(t, self.plant.p))
         if now - self._last_progress >= self.options.progress_every:
             self._last_progress = now
-            self.report(self.progress())
+            self.report(self.progress(t))
         if self.recorder is not None:
             self.recorder.maybe_flush(now)
 
@@ -472,10 +475,11 @@ class Bridge:
         body = ",".join(f'"{a}":[{flat[2 * i]!r},{flat[2 * i + 1]!r}]' for i, a in enumerate(self.ids))
         return f'{{"t":{t!r},"positions":{{{body}}}}}'.encode()
 
-    def progress(self) -> dict:
+    def progress(self, t: Optional[float] = None) -> dict:
+        """Progress at plant time `t` (default: the current step's), of the plant's positions now."""
         errors = edge_errors(self.formation, self.plant.p)
         worst = float(errors.max()) if errors.size else 0.0
-        return {"event": "progress", "t": self.t, "max_edge_error": worst if math.isfinite(worst) else None,
+        return {"event": "progress", "t": self.t if t is None else t, "max_edge_error": worst if math.isfinite(worst) else None,
                 "alive": len(self.alive), "n": len(self.ids)}
 
     # ---- the end -------------------------------------------------------------------------------

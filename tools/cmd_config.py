@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 
 from tools.errors import fail, load_config_or_fail
+
+DEFAULT_RATE_HZ = 50.0  # the config's rate_hz default, which make-config leaves as is
 
 
 def validate(config: Path = typer.Argument(..., help="formation YAML file")) -> None:
@@ -15,10 +18,21 @@ def validate(config: Path = typer.Argument(..., help="formation YAML file")) -> 
     from formation.graph import Formation
 
     formation = Formation(formation_config)
+    warn_if_fast_start(formation)
     typer.echo(
         f"{config}: ok ({formation.n} agents, {len(formation.edges)} edges, "
         f"{len(formation.cliques)} cliques)"
     )
+
+
+def warn_if_fast_start(formation) -> None:
+    """One `warning:` line on stderr when the first control period would move an agent
+    too far for the sampled loop (formation/sampling.py)."""
+    from formation.sampling import fast_start_warning
+
+    warning = fast_start_warning(formation)
+    if warning:
+        typer.echo(f"warning: {warning}", err=True)
 
 
 def make_config(
@@ -28,6 +42,10 @@ def make_config(
     rows: int = typer.Option(2, "--rows", help="height of a strip, in rows"),
     d: float = typer.Option(1.0, "--d", help="edge length"),
     K: float = typer.Option(20.0, "--K", help="area gain"),
+    v_max: Optional[str] = typer.Option(
+        None, "--v-max", metavar="SPEED",
+        help="speed limit per agent, or 'none'; default 0.1 d x rate_hz (5 d at 50 Hz), which keeps "
+             "each control period's step to a tenth of an edge so the sampled loop converges"),
 ) -> None:
     """Print a generated formation config as YAML (a triangular lattice of any size)."""
     from formation.lattice import SHAPES, config_yaml, lattice_config
@@ -43,7 +61,24 @@ def make_config(
     for option, value in (("--d", d), ("--K", K)):
         if not (value > 0 and value != float("inf")):
             fail(f"{option}: must be a positive number, got {value:g}")
-    typer.echo(config_yaml(lattice_config(n, shape, d=d, K=K, rows=rows)), nl=False)
+    limit = _v_max(v_max, d)
+    typer.echo(config_yaml(lattice_config(n, shape, d=d, K=K, rows=rows, v_max=limit)), nl=False)
+
+
+def _v_max(text: Optional[str], d: float) -> Optional[float]:
+    from formation.sampling import suggested_v_max
+
+    if text is None:
+        return suggested_v_max(d, DEFAULT_RATE_HZ)
+    if text.strip().lower() in ("none", "null"):
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value != float("inf")):
+        fail(f"--v-max: must be a positive number or 'none', got {text!r}")
+    return value
 
 
 def register(app: typer.Typer) -> None:

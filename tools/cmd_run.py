@@ -98,6 +98,13 @@ def _with_zenoh_config(config, path: Optional[str]):
     return config.model_copy(update={"transport": config.transport.model_copy(update={"config_file": path})})
 
 
+def _warn_if_fast_start(config) -> None:
+    from formation.graph import Formation
+    from tools.cmd_config import warn_if_fast_start
+
+    warn_if_fast_start(Formation(config))
+
+
 def _positive(name: str, value: Optional[float]) -> None:
     if value is not None and not (value > 0 and value < float("inf")):
         fail(f"{name}: must be a positive number of seconds, got {value}")
@@ -185,6 +192,8 @@ def bridge_command(
         formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst))
     formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
+    if not jsonl:  # under `swarm up`, which has warned already
+        _warn_if_fast_start(formation_config)
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
         _positive(name, value)
     if not (finish_grace >= 0):
@@ -282,6 +291,7 @@ def up_command(
     fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
     formation_config = _with_fault_flags(formation_config, fault_flags)
     _duration(duration, until_converged)
+    _warn_if_fast_start(formation_config)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
     if hosts and misbehave:

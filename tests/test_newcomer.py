@@ -1,0 +1,97 @@
+"""What a new user meets first: answers that agree, and warnings before a run goes wrong."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+import harness
+from formation.config import parse_config
+from formation.graph import Formation
+from formation.lattice import lattice_config
+from formation.metrics import edge_errors
+from formation.sampling import STEP_FRACTION, fast_start, suggested_v_max
+from tools.cli import app
+from tools.recording import read_run
+
+
+def make_config(*args: str) -> tuple[int, str, str]:
+    result = CliRunner().invoke(app, ["make-config", "lattice", *args])
+    return result.exit_code, result.stdout, result.stderr
+
+
+def validate(path) -> tuple[int, str, str]:
+    result = CliRunner().invoke(app, ["validate", str(path)])
+    return result.exit_code, result.stdout, result.stderr
+
+
+def test_make_config_limits_speed_by_default_so_a_control_period_moves_a_tenth_of_an_edge():
+    code, out, _ = make_config("--n", "50", "--d", "2")
+    assert code == 0
+    document = yaml.safe_load(out)
+    assert document["v_max"] == suggested_v_max(2.0, 50.0) == 10.0
+    assert yaml.safe_load(make_config("--n", "5", "--v-max", "none")[1])["v_max"] is None
+    assert yaml.safe_load(make_config("--n", "5", "--v-max", "3")[1])["v_max"] == 3.0
+    code, _, err = make_config("--n", "5", "--v-max", "-1")
+    assert code == 1 and err.strip() == "error: --v-max: must be a positive number or 'none', got '-1'"
+
+
+def test_validate_warns_of_a_fast_start_naming_the_agent_and_a_v_max(tmp_path):
+    unlimited = tmp_path / "fast.yaml"
+    unlimited.write_text(make_config("--n", "50", "--v-max", "none")[1])
+    code, out, err = validate(unlimited)
+    assert code == 0 and out.strip().endswith("cliques)")
+    found = fast_start(Formation(parse_config(yaml.safe_load(unlimited.read_text()))))
+    assert found is not None and found.step > STEP_FRACTION
+    (line,) = err.splitlines()
+    assert line.startswith(f"warning: agent {found.agent} (and {found.others} more) starts at speed ")
+    assert "edge lengths per control period (1/50 s), over 0.1" in line
+    assert "set `v_max: 5`" in line
+
+    limited = tmp_path / "limited.yaml"
+    limited.write_text(make_config("--n", "50")[1])
+    code, out, err = validate(limited)
+    assert code == 0 and err == ""
+
+
+def test_the_speed_check_reads_the_initial_speeds_after_v_max():
+    document = lattice_config(12, "hex")
+    fast = Formation(parse_config(document))
+    assert fast_start(fast) is not None
+    document["v_max"] = suggested_v_max(1.0, 50.0)
+    assert fast_start(Formation(parse_config(document))) is None
+    document["v_max"] = 1.01 * suggested_v_max(1.0, 50.0)
+    assert fast_start(Formation(parse_config(document))) is not None
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_a_made_lattice_converges_under_swarm_up_as_written(tmp_path):
+    path = tmp_path / "lattice.yaml"
+    path.write_text(make_config("--n", "7")[1])
+    result = harness.run_swarm("up", str(path), "--lockstep", "--until-converged", "--duration", "40",
+                               timeout=180)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "warning:" not in result.stderr
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_swarm_up_warns_before_it_runs_and_its_first_progress_line_is_the_recorded_start(tmp_path):
+    record = tmp_path / "run.mcap"
+    result = harness.run_swarm("up", "configs/triangle.yaml", "--lockstep", "--duration", "1",
+                               "--record", str(record), timeout=120)
+    assert result.returncode in (0, 3), result.stderr
+    lines = result.stderr.splitlines()
+    assert lines[0].startswith("warning: agent 3 (and 1 more) starts at speed 73.2: "), lines[:3]
+    first = next(line for line in lines if line.startswith("t = "))
+    shown = re.match(r"t =\s+([\d.]+) s\s+max edge error\s+([\d.]+) %", first)
+    assert shown and float(shown.group(1)) == 0.0, first
+    run = read_run(record)
+    assert run.times[0] == 0.0
+    recorded = 100 * float(edge_errors(run.formation, run.positions[0]).max())
+    assert float(shown.group(2)) == pytest.approx(recorded, abs=0.006)
