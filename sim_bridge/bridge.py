@@ -509,7 +509,9 @@ class Bridge:
                 "stale_ticks": None if status is None else status.stale_ticks,
                 "sent": None if status is None else status.sent,
                 "delivered": ledger.cmd_delivered,
-                "dropped": ledger.cmd_dropped + ledger.cmd_discarded,
+                "dropped": ledger.cmd_dropped + ledger.cmd_discarded,  # kept: lost + superseded
+                "lost": ledger.cmd_dropped,  # by the fault seam
+                "superseded": ledger.cmd_discarded,  # a newer command was held, or its tick had passed
                 "malformed": ledger.cmd_malformed + ledger.status_malformed
                 + (0 if status is None else status.malformed),
                 "sense_sent": ledger.sense_sent,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
@@ -17,6 +18,7 @@ from formation.metrics import edge_errors
 from formation.sampling import STEP_FRACTION, fast_start, suggested_v_max
 from tools.cli import app
 from tools.recording import read_run
+from tools.wording import flips_text
 
 
 def make_config(*args: str) -> tuple[int, str, str]:
@@ -84,9 +86,15 @@ def test_a_made_lattice_converges_under_swarm_up_as_written(tmp_path):
 def test_swarm_up_warns_before_it_runs_and_its_first_progress_line_is_the_recorded_start(tmp_path):
     record = tmp_path / "run.mcap"
     result = harness.run_swarm("up", "configs/triangle.yaml", "--lockstep", "--duration", "1",
-                               "--record", str(record), timeout=120)
+                               "--record", str(record), "--json", timeout=120)
     assert result.returncode in (0, 3), result.stderr
     lines = result.stderr.splitlines()
+    # the per-agent counts say what they are; `dropped` stays as their sum (a contract)
+    verdict = json.loads(result.stdout)
+    for row in verdict["per_agent"].values():
+        assert row["dropped"] == row["lost"] + row["superseded"] and row["lost"] == 0
+    assert any(line.split()[-3:] == ["superseded", "lost", "malformed"] for line in lines)
+    assert re.search(r"; (transient )?flips \d+; ", result.stderr)
     assert lines[0].startswith("warning: agent 3 (and 1 more) starts at speed 73.2: "), lines[:3]
     first = next(line for line in lines if line.startswith("t = "))
     shown = re.match(r"t =\s+([\d.]+) s\s+max edge error\s+([\d.]+) %", first)
@@ -95,3 +103,34 @@ def test_swarm_up_warns_before_it_runs_and_its_first_progress_line_is_the_record
     assert run.times[0] == 0.0
     recorded = 100 * float(edge_errors(run.formation, run.positions[0]).max())
     assert float(shown.group(2)) == pytest.approx(recorded, abs=0.006)
+
+
+def test_flip_counts_read_as_transient_unless_a_clique_ends_flipped():
+    assert flips_text({"flips": 11, "flipped_cliques": []}) == "transient flips 11"
+    assert flips_text({"flips": 3, "flipped_cliques": [[1, 2, 3]]}) == "flips 3"
+
+
+def test_certify_says_it_certifies_the_continuous_time_flow_not_the_sampled_loop():
+    result = CliRunner().invoke(app, ["certify", "configs/triangle.yaml"])
+    assert result.exit_code == 0
+    assert result.stdout.splitlines()[-1].startswith(
+        "scope: this certifies the equilibria of the continuous-time flow p' = u")
+    assert "not the sampled loop of `swarm up`" in result.stdout
+    help_text = CliRunner().invoke(app, ["certify", "--help"]).stdout
+    assert "not the sampled loop" in " ".join(help_text.split())
+
+
+def test_the_plot_title_gives_the_final_error_in_percent_like_the_cli(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    from recording_helpers import record_synthetic_run
+    from tools.run_plot import plot_run
+
+    record_synthetic_run(tmp_path / "run.mcap", seconds=2.0)
+    run = read_run(tmp_path / "run.mcap")
+    titles = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig",
+                        lambda fig, *a, **k: titles.append(fig._suptitle.get_text()))
+    plot_run(run, tmp_path / "plot.png")
+    expected = f"final max edge error {100 * run.verdict['final_max_edge_error']:.3f} %"
+    assert expected in titles[0], titles

@@ -64,7 +64,14 @@ def _table(certificate, source: str) -> list[str]:
         lines.append(f"WARN: K = {certificate.K:g} is not safe for {len(unsafe)} of {count}: {', '.join(unsafe)}")
     else:
         lines.append(f"ok: K = {certificate.K:g} is safe for every triangle")
+    lines.append(SCOPE)
     return lines
+
+
+SCOPE = ("scope: this certifies the equilibria of the continuous-time flow p' = u (what "
+         "`swarm simulate` integrates), not the sampled loop of `swarm up`, where each command is "
+         "held for a control period and may be delayed or lost; `swarm validate` warns when the "
+         "start is too fast for that loop")
 
 
 def _equilibria_lines(report) -> list[str]:
@@ -115,6 +122,9 @@ def certify(
     plot: Optional[Path] = typer.Option(None, "--plot", help="write K_unique and K_safe over triangle shapes to FILE.png"),
 ) -> None:
     """Certify the gain K per triangle: K_unique, K_safe, and every equilibrium at K.
+
+    It certifies the continuous-time flow's equilibria, not the sampled loop that
+    `swarm up` runs (commands held per control period, delay, loss).
 
     Exit 0 when K is safe for every triangle, 3 when some triangle is not, 1 on errors.
     """

@@ -69,7 +69,9 @@ def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
         head = f"converged at t = {verdict['convergence_time']:.3f} s"
     else:
         head = "did NOT converge"
-    print(f"{head}; final max edge error {error_text}; flips {verdict['flips']}; "
+    from tools.wording import flips_text
+
+    print(f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
           f"{verdict['samples']} samples over {verdict['duration']:.3f} s")
     if verdict["flipped_cliques"]:
         print("flipped at the end: " + ", ".join(str(tuple(c)) for c in verdict["flipped_cliques"]))

@@ -96,12 +96,14 @@ def plot_run(run, output: Path) -> None:
         Line2D([], [], color="tab:orange", lw=1.5, label=f"edge off by > {EDGE_TOL:g}"),
     ], loc="best", fontsize=7, framealpha=0.85)
 
+    from tools.wording import flips_text
+
     state = (f"converged at {verdict['convergence_time']:.2f} s" if verdict["converged"]
              else "did not converge")
     error = verdict["final_max_edge_error"]
-    error_text = "n/a" if error is None else f"{error:.2e}"
+    error_text = "n/a" if error is None else f"{100 * error:.3f} %"  # as the CLI prints it
     title = (f"{run.config.name} — run {run.run_id} ({run.info.get('mode', '?')}), {formation.n} agents: "
-             f"{state}; final max edge error {error_text}; flips {verdict['flips']}")
+             f"{state}; final max edge error {error_text}; {flips_text(verdict)}")
     if run.truncated:
         title += "\nINCOMPLETE RECORDING: " + run.reason
     fig.suptitle(title, fontsize=11, color="tab:red" if run.truncated else "black")

@@ -227,17 +227,19 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     if converged and when is not None:
         head += f" at t = {when:.2f} s"
     error_text = "n/a" if error is None else f"{100 * error:.3f} %"
-    print(f"{head}; final max edge error {error_text}; flips {verdict.get('flips')}; "
+    from tools.wording import flips_text
+
+    print(f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
           f"flipped now {verdict.get('flipped_cliques')}; {verdict.get('duration', 0):.2f} s "
           f"({verdict.get('mode')}, stopped by {verdict.get('stopped_by')})", file=file)
     table = verdict.get("per_agent") or {}
     if table:
         print(f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
-              f"{'dropped':>7} {'malformed':>9}", file=file)
+              f"{'superseded':>10} {'lost':>6} {'malformed':>9}", file=file)
         for agent, row in table.items():
             def cell(key):
                 value = row.get(key)
                 return "-" if value is None else str(value)
             print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "
-                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} {cell('dropped'):>7} "
-                  f"{cell('malformed'):>9}", file=file)
+                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} {cell('superseded'):>10} "
+                  f"{cell('lost'):>6} {cell('malformed'):>9}", file=file)
