@@ -16,7 +16,8 @@ from formation.config import FormationConfig
 
 def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
          listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
-         connect: Optional[list[str]] = None) -> dict:
+         connect: Optional[list[str]] = None, live: Optional[tuple[str, int]] = None) -> dict:
+    """`live`: (host, port) to serve the run to Foxglove on (sim_bridge/live.py); port 0 picks one."""
     from formation.graph import Formation
     from runtime.keys import Keys
     from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
@@ -46,7 +47,12 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
             endpoints = bound_endpoints(session)
             bus = ZenohBridgeBus(session, keys, formation.ids, lockstep=options.lockstep)
             recorder = None
+            viewer = None
             try:
+                if live is not None:
+                    from sim_bridge.live import LiveServer
+
+                    viewer = LiveServer(formation, host=live[0], port=live[1], name=f"swarm {run}")
                 if record:
                     from sim_bridge.recorder import Recorder
 
@@ -56,12 +62,18 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
                         "seed": config.seed if options.seed is None else options.seed,
                         "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                     }, formation)
-                bridge = Bridge(formation, bus, options, recorder=recorder, report=report)
+                sink = recorder
+                if viewer is not None:
+                    from sim_bridge.live import Tee
+
+                    sink = Tee(recorder, viewer)
+                bridge = Bridge(formation, bus, options, recorder=sink, report=report)
                 holder["bridge"] = bridge
                 if holder.get("stop"):
                     bridge.stop("signal")
                 report({"event": "ready", "run": run, "endpoints": endpoints,
-                        "connect": loopback_first(endpoints), "record": record})
+                        "connect": loopback_first(endpoints), "record": record,
+                        **({"live": viewer.url} if viewer is not None else {})})
                 verdict = bridge.run()
                 if recorder is not None:
                     recorder.close(verdict)
@@ -70,6 +82,8 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
             finally:
                 if recorder is not None:
                     recorder.close()  # idempotent; without a verdict only if the run failed
+                if viewer is not None:
+                    viewer.close()
                 bus.close()
         finally:
             session.close()

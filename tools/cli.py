@@ -62,9 +62,21 @@ for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certi
     module.register(app)
 
 
+def with_live_port(argv: list[str]) -> list[str]:
+    """`--live` without a port means Foxglove's default port (click has no optional values)."""
+    out = []
+    for index, arg in enumerate(argv):
+        out.append(arg)
+        if arg == "--live":
+            following = argv[index + 1] if index + 1 < len(argv) else ""
+            if not following.lstrip("-").isdigit():
+                out.append("8765")
+    return out
+
+
 def main() -> None:
     try:
-        app()
+        app(args=with_live_port(sys.argv[1:]))
     except UserError as error:
         for line in error.lines:
             print(f"error: {line}", file=sys.stderr)

@@ -98,6 +98,15 @@ def _with_zenoh_config(config, path: Optional[str]):
     return config.model_copy(update={"transport": config.transport.model_copy(update={"config_file": path})})
 
 
+LIVE_HELP = ("serve the run to Foxglove over WebSocket on this port (alone: 8765; 0: a free one); "
+             "docs/live.md")
+
+
+def _check_live_port(port: Optional[int]) -> None:
+    if port is not None and not 0 <= port <= 65535:
+        fail(f"--live: a port is 0..65535, got {port}")
+
+
 def _warn_if_fast_start(config) -> None:
     from formation.graph import Formation
     from tools.cmd_config import warn_if_fast_start
@@ -120,7 +129,8 @@ def _duration(duration: Optional[float], until_converged: bool) -> float:
 class _Reporter:
     """Bridge events: JSON lines on stdout (for `swarm up`), or short human lines on stderr."""
 
-    def __init__(self, jsonl: bool, config_path: str):
+    def __init__(self, jsonl: bool, config_path: str, agent_flags: str = ""):
+        self.agent_flags = agent_flags  # what the suggested agent command needs more, e.g. --lockstep
         self.jsonl = jsonl
         self.config_path = config_path
         self.broken = False
@@ -139,7 +149,9 @@ class _Reporter:
         if kind == "ready":
             say(f"run {event['run']} listening on {', '.join(event['endpoints'])}")
             say(f"start the agents with: swarm agent {self.config_path} --id N --run {event['run']} "
-                f"--connect {event['connect']}")
+                f"--connect {event['connect']}{self.agent_flags}")
+            if event.get("live"):
+                say(f"live: open {event['live']} in Foxglove (Open connection)")
         elif kind == "waiting":
             say(f"waiting for agents ({event['alive']}/{event['n']} alive)")
         elif kind == "progress":
@@ -173,6 +185,8 @@ def bridge_command(
     jitter_ms: Annotated[Optional[float], typer.Option("--jitter-ms", help="normal jitter (std dev, ms) on the delay")] = None,
     drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
+    live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
+    live_host: Annotated[str, typer.Option("--live-host", help="address the live server listens on")] = "127.0.0.1",
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -203,9 +217,16 @@ def bridge_command(
         lockstep_timeout=lockstep_timeout,
         limits=Limits(duration=_duration(duration, until_converged), until_converged=until_converged),
     )
+    from sim_bridge.live import LiveError
+
+    _check_live_port(live)
     try:
-        verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config), listen=listen,
-                       connect=connect, record=record, options=options)
+        verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config, " --lockstep" if lockstep else ""),
+                       listen=listen,
+                       connect=connect, record=record, options=options,
+                       live=None if live is None else (live_host, live))
+    except LiveError as error:
+        fail(str(error))
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -277,6 +298,7 @@ def up_command(
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
     misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
     hosts: Annotated[int, typer.Option("--hosts", help="run the agents in this many `swarm host` processes (0: one process per agent)")] = 0,
+    live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -294,11 +316,13 @@ def up_command(
     _warn_if_fast_start(formation_config)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
+    _check_live_port(live)
+    live_args = () if live is None else ("--live", str(live))
     if hosts and misbehave:
         fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
-                        bridge_args=tuple(_fault_args(fault_flags)),
+                        bridge_args=(*_fault_args(fault_flags), *live_args),
                         agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
     raise typer.Exit(up(config, formation_config, options))
 

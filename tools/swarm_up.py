@@ -193,6 +193,8 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             endpoint = event.get("connect")
             if not endpoint:
                 return None, "the bridge announced no endpoint"
+            if event.get("live"):
+                progress.note(f"up: live: open {event['live']} in Foxglove (Open connection)")
             if stopping_since is None:
                 for label, args in agent_commands(config_path, formation, run, endpoint, options, swarm):
                     labels.append(label)

@@ -1,0 +1,230 @@
+"""The run served live to Foxglove over its WebSocket protocol (docs/live.md).
+
+`LiveServer` starts a `foxglove-sdk` WebSocket server (loopback by default) with the
+recording's topics and schemas: `/scene` (`foxglove.SceneUpdate`, JSON), `/state`,
+`/status`, `/events`, `/faults` and `/agent/<id>/sense`, `/agent/<id>/cmd`. It takes
+the same calls as the recorder (`Tee` hands each call to both), so the bridge needs
+to know nothing about it.
+
+A slow or absent viewer must never slow the plant. So the bridge's thread does no
+more than put a reference into a slot or a bounded queue: positions are kept as
+the latest copy only (the viewer wants the newest picture, not every one), and
+other messages go into a queue that drops the oldest when full. A publisher
+thread encodes and hands them to the SDK, whose server keeps a bounded backlog per
+client and drops what a stalled client cannot take. Nothing is encoded for a topic
+nobody subscribes to.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+import time
+from typing import Optional
+
+import numpy as np
+
+from formation.graph import Formation
+from sim_bridge import record_schemas as topics
+from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
+
+DEFAULT_PORT = 8765  # Foxglove's own default
+DEFAULT_HOST = "127.0.0.1"
+PICTURE_HZ = 10.0  # wall-clock rate of /scene and /state to the viewer
+QUEUE_LIMIT = 10_000  # other messages waiting for the publisher; the oldest go first
+BACKLOG = 256  # messages the SDK keeps per client before it drops for a stalled one
+
+
+class LiveError(RuntimeError):
+    """The live server could not start (the port is taken, no foxglove-sdk, ...)."""
+
+
+def _ns(t: float) -> int:
+    return max(0, int(round(t * 1e9)))
+
+
+class LiveServer:
+    def __init__(self, formation: Formation, *, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
+                 name: str = "swarm", picture_hz: float = PICTURE_HZ):
+        try:
+            import foxglove
+        except ImportError as error:  # pragma: no cover - a dependency of the project
+            raise LiveError(f"--live needs the foxglove-sdk package ({error})") from error
+        self.formation = formation
+        self.ids = formation.ids
+        self._encoder = SceneEncoder(formation)
+        self._period = 1.0 / picture_hz
+        self._context = foxglove.Context()
+        try:
+            self._server = foxglove.start_server(name=name, host=host, port=port, context=self._context,
+                                                 message_backlog_size=BACKLOG)
+        except Exception as error:  # the SDK raises its own error types
+            raise LiveError(f"--live: cannot serve on {host}:{port} ({error})") from error
+        self.host = host
+        self.port = int(self._server.port)
+
+        def channel(topic: str, schema: dict, name: Optional[str] = None):
+            data = json.dumps(schema).encode()
+            return foxglove.Channel(topic, message_encoding="json", context=self._context,
+                                    schema=foxglove.Schema(name=name or schema.get("title", topic),
+                                                           encoding="jsonschema", data=data))
+
+        self._scene = channel(topics.SCENE, SCENE_UPDATE_SCHEMA, SCHEMA_NAME)
+        self._state = channel(topics.STATE, topics.STATE_SCHEMA)
+        self._status = channel(topics.STATUS, topics.STATUS_SCHEMA)
+        self._events = channel(topics.EVENTS, topics.EVENT_SCHEMA)
+        self._faults = channel(topics.FAULTS, topics.FAULT_SCHEMA)
+        self._sense = {a: channel(topics.sense_topic(a), topics.SENSE_SCHEMA) for a in self.ids}
+        self._cmd = {a: channel(topics.cmd_topic(a), topics.CMD_SCHEMA) for a in self.ids}
+        self._wanted: set = set()  # channels someone subscribes to, refreshed by the publisher
+
+        self._picture: Optional[tuple[float, np.ndarray]] = None  # the newest positions
+        self._sent_picture_at = -1.0
+        self._queue: collections.deque = collections.deque(maxlen=QUEUE_LIMIT)
+        self._wake = threading.Event()
+        self._closing = threading.Event()
+        self.published = 0  # messages handed to the SDK
+        self._thread = threading.Thread(target=self._publish_loop, name="live", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    # ---- the recorder's calls, from the bridge's thread: never block, never encode ---------
+
+    def state(self, t: float, positions: np.ndarray) -> None:
+        self._picture = (t, positions)  # the bridge's own copy of this tick, never changed
+
+    def scene(self, t: float, positions: np.ndarray) -> bool:
+        return True  # drawn from the newest `state`, at the viewer's rate
+
+    def sense_raw(self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault) -> None:
+        channel = self._sense.get(agent)
+        if channel in self._wanted:
+            self._queue.append((channel, (message, sent_at, delivered_at, age, fault), t))
+
+    def cmd_raw(self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault) -> None:
+        channel = self._cmd.get(agent)
+        if channel in self._wanted:
+            self._queue.append((channel, (message, sent_at, delivered_at, age, fault), t))
+
+    def sense(self, agent: int, record: dict, t: float) -> None:
+        channel = self._sense.get(agent)
+        if channel in self._wanted:
+            self._queue.append((channel, record, t))
+
+    def cmd(self, agent: int, record: dict, t: float) -> None:
+        channel = self._cmd.get(agent)
+        if channel in self._wanted:
+            self._queue.append((channel, record, t))
+
+    def status(self, record: dict, t: float) -> None:
+        self._queue.append((self._status, record, t))
+
+    def fault(self, record: dict, t: float) -> None:
+        self._queue.append((self._faults, record, t))
+
+    def event(self, record: dict, t: float) -> None:
+        self._queue.append((self._events, record, t))
+        self._wake.set()
+
+    def maybe_flush(self, wall_now: float) -> bool:
+        return False
+
+    def close(self, verdict: dict | None = None) -> None:
+        if self._closing.is_set():
+            return
+        self._closing.set()
+        self._wake.set()
+        self._thread.join(timeout=2.0)
+        try:
+            self._server.stop()
+        except Exception:  # stopping is best effort; the process is ending
+            pass
+
+    # ---- the publisher thread -------------------------------------------------------------
+
+    def _publish_loop(self) -> None:
+        from sim_bridge.recorder import _sanitised, _with_delivery
+
+        every = [self._scene, self._state, self._status, self._events, self._faults,
+                 *self._sense.values(), *self._cmd.values()]
+        while not self._closing.is_set():
+            self._wake.wait(self._period / 2)
+            self._wake.clear()
+            self._wanted = {channel for channel in every if channel.has_sinks()}
+            self._send_picture()
+            for _ in range(len(self._queue)):
+                try:
+                    channel, body, t = self._queue.popleft()
+                except IndexError:
+                    break
+                if channel not in self._wanted:
+                    continue
+                if isinstance(body, tuple):
+                    message, sent_at, delivered_at, age, fault = body
+                    data = _with_delivery(message, sent_at, delivered_at, age, fault)
+                else:
+                    data = json.dumps(_sanitised(body), separators=(",", ":")).encode()
+                self._log(channel, data, t)
+
+    def _send_picture(self) -> None:
+        picture = self._picture
+        now = time.monotonic()
+        if picture is None or now - self._sent_picture_at < self._period:
+            return
+        t, p = picture
+        if self._picture is picture:
+            self._picture = None  # sent; the next one is the plant's next
+        self._sent_picture_at = now
+        if self._state in self._wanted:
+            flat = p.ravel().tolist()
+            body = ",".join(f'"{a}":[{_number(flat[2 * i])},{_number(flat[2 * i + 1])}]'
+                            for i, a in enumerate(self.ids))
+            self._log(self._state, f'{{"t":{t!r},"positions":{{{body}}}}}'.encode(), t)
+        if self._scene in self._wanted:
+            text = self._encoder(t, p)
+            if text is not None:
+                self._log(self._scene, text.encode(), t)
+
+    def _log(self, channel, data: bytes, t: float) -> None:
+        try:
+            channel.log(data, log_time=_ns(t))
+            self.published += 1
+        except Exception:  # a viewer's trouble is never the run's
+            pass
+
+
+def _number(value: float) -> str:
+    return repr(value) if np.isfinite(value) else "null"
+
+
+class Tee:
+    """The recorder's calls, handed to each of several sinks (a recorder, a live server).
+
+    The first sink is the recording when there is one: its answers are the ones returned.
+    """
+
+    CALLS = ("state", "scene", "sense", "cmd", "sense_raw", "cmd_raw", "status", "fault", "event",
+             "maybe_flush", "close")
+
+    def __init__(self, *sinks):
+        self.sinks = [sink for sink in sinks if sink is not None]
+        for name in self.CALLS:
+            setattr(self, name, self._fan_out([getattr(sink, name) for sink in self.sinks]))
+
+    @staticmethod
+    def _fan_out(methods):
+        if len(methods) == 1:
+            return methods[0]
+        first, *rest = methods
+
+        def call(*args, **kwargs):
+            result = first(*args, **kwargs)
+            for method in rest:
+                method(*args, **kwargs)
+            return result
+
+        return call

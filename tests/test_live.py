@@ -1,0 +1,87 @@
+"""`--live`: the run served over the Foxglove WebSocket protocol while it runs (docs/live.md).
+
+A real `websockets` client speaks the protocol to a real bridge: it negotiates the
+subprotocol, reads serverInfo and the advertised channels, subscribes, and decodes the
+`/scene` messages it receives as `foxglove.SceneUpdate` (JSON, checked against the
+advertised JSON Schema) with the agents where `/state` has them.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import numpy as np
+import pytest
+
+import harness
+from foxglove_client import FoxgloveClient
+from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA
+from tools.cli import with_live_port
+
+TRIANGLE = str(harness.CONFIGS / "triangle.yaml")
+
+
+def test_live_alone_means_foxglove_s_default_port():
+    assert with_live_port(["up", "c.yaml", "--live"]) == ["up", "c.yaml", "--live", "8765"]
+    assert with_live_port(["up", "--live", "--lockstep", "c"]) == ["up", "--live", "8765", "--lockstep", "c"]
+    assert with_live_port(["up", "c.yaml", "--live", "0"]) == ["up", "c.yaml", "--live", "0"]
+
+
+def _ready(bridge) -> dict:
+    return json.loads(bridge.wait_for_line(lambda text: '"ready"' in text, timeout=60))
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_a_foxglove_client_sees_the_scene_of_a_running_bridge_with_agents_where_state_has_them():
+    bridge = harness.swarm("bridge", TRIANGLE, "--lockstep", "--jsonl", "--duration", "5", "--live", "0",
+                           timeout=120)
+    ready = _ready(bridge)
+    assert ready["live"].startswith("ws://127.0.0.1:")
+    client = FoxgloveClient(ready["live"])
+    assert client.subprotocol == "foxglove.sdk.v1"
+    assert client.server_info["op"] == "serverInfo"
+    scene = client.channels["/scene"]
+    assert (scene["encoding"], scene["schemaName"], scene["schemaEncoding"]) == (
+        "json", "foxglove.SceneUpdate", "jsonschema")
+    assert {"/state", "/status", "/events", "/agent/1/sense", "/agent/3/cmd"} <= set(client.channels)
+    advertised_schema = json.loads(scene["schema"])
+    assert advertised_schema == SCENE_UPDATE_SCHEMA
+    client.subscribe("/scene", "/state", "/agent/3/cmd")
+
+    # the run starts only once every agent is alive: nothing is missed while subscribing
+    agents = [harness.swarm("agent", TRIANGLE, "--id", str(a), "--run", ready["run"], "--connect",
+                            ready["connect"], "--lockstep", timeout=120) for a in (1, 2, 3)]
+    scenes, states, cmds = {}, {}, 0
+    for topic, log_time, payload in client.messages(timeout=60):
+        if topic == "/scene":
+            scenes[log_time] = json.loads(payload)
+        elif topic == "/state":
+            states[log_time] = json.loads(payload)
+        elif topic == "/agent/3/cmd":
+            cmds += 1
+            assert json.loads(payload)["delivered_at"] is not None
+        if len(set(scenes) & set(states)) >= 3 and cmds:
+            break
+    client.close()
+    assert bridge.wait(60) in (0, 3)
+    for agent in agents:  # agents run until stopped
+        agent.terminate()
+        assert agent.wait(30) == 0
+
+    both = sorted(set(scenes) & set(states))
+    assert len(both) >= 3, (len(scenes), len(states))
+    assert cmds > 0
+    for log_time in both:
+        update = scenes[log_time]
+        jsonschema.validate(update, advertised_schema)
+        (entity,) = update["entities"]
+        assert entity["timestamp"]["sec"] * 10**9 + entity["timestamp"]["nsec"] == log_time
+        drawn = np.array([[s["pose"]["position"]["x"], s["pose"]["position"]["y"]] for s in entity["spheres"]])
+        state = states[log_time]
+        assert round(state["t"] * 1e9) == log_time
+        truth = np.array([state["positions"][str(a)] for a in (1, 2, 3)])
+        assert np.allclose(drawn, truth, atol=1e-4)
+    # the agents moved while the viewer watched
+    assert not np.allclose(states[both[0]]["positions"]["3"], states[both[-1]]["positions"]["3"])
