@@ -12,7 +12,9 @@ the latest copy only (the viewer wants the newest picture, not every one), and
 other messages go into a queue that drops the oldest when full. A publisher
 thread encodes and hands them to the SDK, whose server keeps a bounded backlog per
 client and drops what a stalled client cannot take. Nothing is encoded for a topic
-nobody subscribes to.
+nobody subscribes to, and of each agent's sense and cmd messages only the newest per
+wake of the publisher (every 1 / (2 PICTURE_HZ) s) is sent: a viewer is not a
+recording, and encoding every one would take the plant's CPU.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ DEFAULT_PORT = 8765  # Foxglove's own default
 DEFAULT_HOST = "127.0.0.1"
 PICTURE_HZ = 10.0  # wall-clock rate of /scene and /state to the viewer
 QUEUE_LIMIT = 10_000  # other messages waiting for the publisher; the oldest go first
+STOP_WAIT = 1.0  # s to wait for the server to stop at the end
 BACKLOG = 256  # messages the SDK keeps per client before it drops for a stalled one
 
 
@@ -139,6 +142,13 @@ class LiveServer:
         self._closing.set()
         self._wake.set()
         self._thread.join(timeout=2.0)
+        # The SDK's stop waits for every client to take its close, which a stalled client
+        # never does: stop on a helper thread and give it STOP_WAIT, then go on.
+        stopped = threading.Thread(target=self._stop_server, name="live-stop", daemon=True)
+        stopped.start()
+        stopped.join(STOP_WAIT)
+
+    def _stop_server(self) -> None:
         try:
             self._server.stop()
         except Exception:  # stopping is best effort; the process is ending
@@ -149,20 +159,27 @@ class LiveServer:
     def _publish_loop(self) -> None:
         from sim_bridge.recorder import _sanitised, _with_delivery
 
-        every = [self._scene, self._state, self._status, self._events, self._faults,
-                 *self._sense.values(), *self._cmd.values()]
+        per_agent = {*self._sense.values(), *self._cmd.values()}
+        every = [self._scene, self._state, self._status, self._events, self._faults, *per_agent]
         while not self._closing.is_set():
             self._wake.wait(self._period / 2)
             self._wake.clear()
             self._wanted = {channel for channel in every if channel.has_sinks()}
             self._send_picture()
+            newest = {}  # per-agent channel -> its newest message of this wake
+            taken = []
             for _ in range(len(self._queue)):
                 try:
-                    channel, body, t = self._queue.popleft()
+                    item = self._queue.popleft()
                 except IndexError:
                     break
-                if channel not in self._wanted:
+                if item[0] not in self._wanted:
                     continue
+                if item[0] in per_agent:
+                    newest[item[0]] = item
+                else:
+                    taken.append(item)
+            for channel, body, t in [*taken, *newest.values()]:
                 if isinstance(body, tuple):
                     message, sent_at, delivered_at, age, fault = body
                     data = _with_delivery(message, sent_at, delivered_at, age, fault)

@@ -1,0 +1,147 @@
+"""Does a stalled Foxglove viewer slow the plant? (docs/live.md, "A slow viewer")
+
+Runs `swarm bridge --lockstep --jsonl` with its agents, three ways, and prints the wall
+time from the bridge's `start` event to its `finished` event:
+
+    none     no --live
+    idle     --live, nobody connected
+    stalled  --live, a client that subscribes to every topic and then never reads
+
+    python benchmarks/live_stalled_client.py configs/paper-fig1.yaml --duration 20 --repeats 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SWARM = [sys.executable, "-c", "from tools.cli import main; main()"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _frame(sock) -> tuple[int, bytes]:
+    head = _exactly(sock, 2)
+    opcode, length = head[0] & 0x0F, head[1] & 0x7F
+    if length == 126:
+        (length,) = struct.unpack(">H", _exactly(sock, 2))
+    elif length == 127:
+        (length,) = struct.unpack(">Q", _exactly(sock, 8))
+    return opcode, _exactly(sock, length)
+
+
+def _exactly(sock, n: int) -> bytes:
+    data = b""
+    while len(data) < n:
+        chunk = sock.recv(n - len(data))
+        if not chunk:
+            raise ConnectionError("closed")
+        data += chunk
+    return data
+
+
+def _send_text(sock, text: str) -> None:
+    payload, mask = text.encode(), os.urandom(4)
+    head = bytes([0x81])
+    n = len(payload)
+    head += bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + struct.pack(">H", n) if n < 65536 \
+        else bytes([0x80 | 127]) + struct.pack(">Q", n)
+    sock.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload)))
+
+
+def stalled_client(port: int) -> socket.socket:
+    """Handshake, subscribe to every advertised channel, then never read again."""
+    sock = socket.create_connection(("127.0.0.1", port), timeout=30)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                  "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+    response = b""
+    while b"\r\n\r\n" not in response:
+        response += sock.recv(1)
+    channels = []
+    while not channels:
+        opcode, payload = _frame(sock)
+        if opcode == 1:
+            message = json.loads(payload)
+            if message.get("op") == "advertise":
+                channels = [c["id"] for c in message["channels"]]
+    subscriptions = [{"id": i + 1, "channelId": c} for i, c in enumerate(channels)]
+    _send_text(sock, json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+    return sock
+
+
+def one_run(config: str, duration: float, mode: str) -> float:
+    port = free_port()
+    args = [*SWARM, "bridge", config, "--lockstep", "--jsonl", "--duration", str(duration)]
+    if mode != "none":
+        args += ["--live", str(port)]
+    bridge = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                              cwd=ROOT, start_new_session=True)
+    agents, client, started = [], None, None
+    try:
+        for line in bridge.stdout:
+            event = json.loads(line)
+            if event["event"] == "ready":
+                if mode == "stalled":
+                    client = stalled_client(port)
+                for agent in range(1, agents_of(config) + 1):
+                    agents.append(subprocess.Popen(
+                        [*SWARM, "agent", config, "--id", str(agent), "--run", event["run"], "--connect",
+                         event["connect"], "--lockstep"], stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL, cwd=ROOT, start_new_session=True))
+            elif event["event"] == "start":
+                started = time.monotonic()
+            elif event["event"] == "finished":
+                return time.monotonic() - started
+        raise RuntimeError("the bridge ended without finishing")
+    finally:
+        for proc in agents:
+            os.killpg(proc.pid, signal.SIGTERM)
+        for proc in agents:
+            proc.wait(10)
+        bridge.wait(30)
+        if client is not None:
+            client.close()
+
+
+def agents_of(config: str) -> int:
+    sys.path.insert(0, str(ROOT))
+    from formation.config import load_config
+    from formation.graph import Formation
+
+    return Formation(load_config(config)).n
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("config")
+    parser.add_argument("--duration", type=float, default=20.0)
+    parser.add_argument("--repeats", type=int, default=3)
+    options = parser.parse_args()
+    results = {"none": [], "idle": [], "stalled": []}
+    for _ in range(options.repeats):
+        for mode in results:  # alternating, so load changes hit every mode alike
+            results[mode].append(one_run(options.config, options.duration, mode))
+            print(f"{mode:8s} {results[mode][-1]:.2f} s", flush=True)
+    for mode, times in results.items():
+        print(f"{mode:8s} median {sorted(times)[len(times) // 2]:.2f} s  all {', '.join(f'{t:.2f}' for t in times)}")
+
+
+if __name__ == "__main__":
+    main()
