@@ -9,6 +9,7 @@ advertised JSON Schema) with the agents where `/state` has them.
 from __future__ import annotations
 
 import json
+import re
 
 import jsonschema
 import numpy as np
@@ -85,3 +86,62 @@ def test_a_foxglove_client_sees_the_scene_of_a_running_bridge_with_agents_where_
         assert np.allclose(drawn, truth, atol=1e-4)
     # the agents moved while the viewer watched
     assert not np.allclose(states[both[0]]["positions"]["3"], states[both[-1]]["positions"]["3"])
+
+
+def _stalled_client(port: int):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "live_stalled_client", harness.ROOT / "benchmarks" / "live_stalled_client.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.stalled_client(port)
+
+
+def _bridge_run(live_client: bool) -> tuple[dict, float]:
+    """A lockstep triangle run by hand; with `live_client`, a client that subscribes to every
+    topic and never reads is connected before the agents start. (verdict, s from finish to exit)"""
+    import time
+
+    port = harness.free_port()
+    args = ["bridge", TRIANGLE, "--lockstep", "--jsonl", "--duration", "3"]
+    if live_client:
+        args += ["--live", str(port)]
+    bridge = harness.swarm(*args, timeout=120)
+    ready = _ready(bridge)
+    client = _stalled_client(port) if live_client else None
+    agents = [harness.swarm("agent", TRIANGLE, "--id", str(a), "--run", ready["run"], "--connect",
+                            ready["connect"], "--lockstep", timeout=120) for a in (1, 2, 3)]
+    try:
+        bridge.wait_for_line(lambda text: '"finished"' in text, timeout=90)
+        finished = time.monotonic()
+        for agent in agents:
+            agent.terminate()
+        assert bridge.wait(60) in (0, 3)
+        exit_after = time.monotonic() - finished
+    finally:
+        if client is not None:
+            client.close()
+    verdict = next(json.loads(line)["verdict"] for line in bridge.stdout.splitlines() if '"verdict"' in line)
+    return verdict, exit_after
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_a_stalled_viewer_changes_nothing_in_the_run_and_does_not_hold_the_bridge_at_the_end():
+    alone, _ = _bridge_run(live_client=False)
+    watched, exit_after = _bridge_run(live_client=True)
+    for key in ("converged", "convergence_time", "final_max_edge_error", "flips", "duration", "samples"):
+        assert watched[key] == alone[key], key
+    # the agents' final statuses (--finish-grace 0 here) and a 1 s wait for the live server at most
+    assert exit_after < 15, exit_after
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_swarm_up_live_announces_where_to_connect_and_runs_as_without():
+    result = harness.run_swarm("up", TRIANGLE, "--lockstep", "--duration", "1", "--live", "0", "--json",
+                               timeout=120)
+    assert result.returncode in (0, 3), result.stderr
+    assert re.search(r"^up: live: open ws://127\.0\.0\.1:\d+ in Foxglove", result.stderr, re.M), result.stderr
+    assert json.loads(result.stdout)["duration"] == pytest.approx(1.0)
