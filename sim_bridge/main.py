@@ -14,6 +14,20 @@ from typing import Callable, Optional
 from formation.config import FormationConfig
 
 
+class NothingRan(Exception):
+    """The run was stopped before the plant's first step."""
+
+
+def discard_recording(path) -> None:
+    """A recording of a run that never started holds no run: it goes (docs/newcomer.md)."""
+    from pathlib import Path
+
+    try:
+        Path(path).unlink()
+    except OSError:
+        pass
+
+
 def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
          listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
          connect: Optional[list[str]] = None, live: Optional[tuple[str, int]] = None) -> dict:
@@ -41,6 +55,7 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
             holder["stop"] = True
 
     restore_signals = on_stop_signals(on_signal)
+    report({"event": "starting", "run": run})
     try:
         session = open_session(zconf)
         try:
@@ -75,6 +90,12 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
                         "connect": loopback_first(endpoints), "record": record,
                         **({"live": viewer.url} if viewer is not None else {})})
                 verdict = bridge.run()
+                if not bridge.started:  # stopped while waiting for the agents
+                    if recorder is not None:
+                        recorder.close()
+                        discard_recording(record)
+                    report({"event": "nothing_ran"})
+                    raise NothingRan("interrupted before the run started: nothing ran, nothing was recorded")
                 if recorder is not None:
                     recorder.close(verdict)
                 report({"event": "verdict", "verdict": verdict})

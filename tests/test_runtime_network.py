@@ -230,16 +230,14 @@ def children(pid: int) -> list[int]:
 def test_ctrl_c_while_the_bridge_starts_ends_with_one_line_and_no_process(tmp_path, no_leftovers):
     """The bridge is interrupted during its ~0.4 s of start-up, before it handles signals:
     one clear line, exit 1, nothing behind. (A machine fast enough to finish start-up first
-    gets the ordinary interrupted verdict instead.)"""
+    is still before the plant's start: the same line; tests/test_stop_early.py has each window.)"""
     run = harness.swarm("up", TRIANGLE, "--record", tmp_path / "run.mcap", timeout=45)
     assert harness.wait_for(lambda: children(run.popen.pid), timeout=20, interval=0.005)
     run.signal_leader(signal.SIGINT)
     code = run.wait(timeout=30)
     assert "Traceback" not in run.stderr
-    if code == 1:
-        assert run.stderr.strip().splitlines()[-1] == (
-            "error: up: interrupted while the bridge was starting: nothing ran, nothing was recorded")
-        assert not (tmp_path / "run.mcap").exists()
-    else:
-        assert "stopped by signal" in run.stdout, (code, run.stderr)
+    assert code == 1, run.stderr
+    assert run.stderr.strip().splitlines()[-1] == (
+        "error: up: interrupted before the run started: nothing ran, nothing was recorded")
+    assert not (tmp_path / "run.mcap").exists()
     assert no_leftovers() == []

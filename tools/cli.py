@@ -41,8 +41,8 @@ class OneLineErrors(typer.core.TyperGroup):
             message = " ".join(error.format_message().split())
             print(f"error: {where}: {message}", file=sys.stderr)
             sys.exit(EXIT_ERROR)
-        except typer.Abort:
-            print("error: aborted", file=sys.stderr)
+        except typer.Abort:  # click's form of a Ctrl-C before a verb took over its signals
+            print("error: interrupted", file=sys.stderr)
             sys.exit(EXIT_ERROR)
         if not standalone_mode:
             return result
@@ -77,6 +77,9 @@ def with_live_port(argv: list[str]) -> list[str]:
 def main() -> None:
     try:
         app(args=with_live_port(sys.argv[1:]))
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        sys.exit(EXIT_ERROR)
     except UserError as error:
         for line in error.lines:
             print(f"error: {line}", file=sys.stderr)

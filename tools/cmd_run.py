@@ -218,6 +218,7 @@ def bridge_command(
         limits=Limits(duration=_duration(duration, until_converged), until_converged=until_converged),
     )
     from sim_bridge.live import LiveError
+    from sim_bridge.main import NothingRan
 
     _check_live_port(live)
     try:
@@ -227,6 +228,10 @@ def bridge_command(
                        live=None if live is None else (live_host, live))
     except LiveError as error:
         fail(str(error))
+    except NothingRan as error:
+        if jsonl:  # `swarm up` says it, from the nothing_ran event
+            raise typer.Exit(1)
+        fail(f"bridge: {error}")
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:

@@ -24,6 +24,7 @@ from typing import Optional
 from runtime.signals import StopFlag, on_stop_signals
 from tools.launch import signal_group, spawn, stop_all, swarm_command
 
+NOTHING_RAN = "interrupted before the run started: nothing ran, nothing was recorded"
 READY_TIMEOUT = 30.0  # s for the bridge to announce its endpoint
 BRIDGE_GRACE = 10.0  # s for the bridge to finish (final statuses, verdict, recording) once stopped
 AGENT_GRACE = 3.0  # s for an agent to exit after SIGTERM
@@ -119,6 +120,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
     events: "queue.Queue[dict]" = queue.Queue()
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
+    progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
     bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
     agents: list[subprocess.Popen] = []
     verdict: Optional[dict] = None
@@ -160,8 +162,10 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
 
 def _supervise(config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress):
     """The event loop of `up`. Returns (verdict or None, error text or None)."""
-    ready_by = time.monotonic() + READY_TIMEOUT
+    began = time.monotonic()
+    ready_by = began + READY_TIMEOUT
     endpoint = None
+    nothing_ran = False
     stopping_since: Optional[float] = None
     agents_stopped = False
     verdict = None
@@ -196,9 +200,19 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             if event.get("live"):
                 progress.note(f"up: live: open {event['live']} in Foxglove (Open connection)")
             if stopping_since is None:
+                progress.note(f"up: bridge ready; starting {len(formation.ids)} agents")
+            if stopping_since is None:
                 for label, args in agent_commands(config_path, formation, run, endpoint, options, swarm):
                     labels.append(label)
                     agents.append(spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
+        elif kind == "starting":
+            progress.note("up: bridge process running, opening its zenoh session")
+        elif kind == "start":
+            progress.note(f"up: plant started, {len(formation.ids) - len(event.get('missing') or [])}/"
+                          f"{len(formation.ids)} agents alive, {time.monotonic() - began:.2f} s after the "
+                          f"bridge was started")
+        elif kind == "nothing_ran":
+            nothing_ran = True
         elif kind == "progress":
             progress.show(progress_text(event))
         elif kind == "died" and not agents_stopped:
@@ -214,8 +228,8 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             progress.note(event.get("text", ""))
         elif kind == "eof":
             code = bridge.wait()
-            if verdict is None and endpoint is None and interrupted.is_set():
-                return None, "interrupted while the bridge was starting: nothing ran, nothing was recorded"
+            if verdict is None and (nothing_ran or endpoint is None) and interrupted.is_set():
+                return None, NOTHING_RAN
             if verdict is None:
                 return None, f"the bridge exited with status {code} before its verdict"
             return verdict, None
