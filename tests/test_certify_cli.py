@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 from test_certify_evidence import SHAPES, TRIANGLES, shapes_document
 from tools import cmd_certify
 from tools.cli import app
+from tools.figures import figure_formats
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-fig1.yaml"
@@ -113,7 +114,8 @@ def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
     [
         (["--K", "0"], "error: --K: 0 must be a positive number"),
         (["--K", "nan"], "error: --K: nan must be a positive number"),
-        (["--plot", "map.pdf"], "error: --plot: map.pdf must end in .png"),
+        (["--plot", "map.docx"], "error: --plot: map.docx: unknown figure format 'docx' (matplotlib writes: "
+                                  f"{', '.join(figure_formats())})"),
         (["--plot", "no/such/dir/map.png"], "error: --plot: directory no/such/dir does not exist"),
     ],
 )

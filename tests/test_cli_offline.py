@@ -106,8 +106,8 @@ def test_simulate_draws_formation_snapshots(tmp_path):
 def test_plot_basin_draws_agent_k_from_a_grid_of_starts(tmp_path, K, correct):
     plot = tmp_path / "basin.png"
     result = invoke("plot-basin", TRIANGLE, "--K", K, "--grid", 5, "--t-end", 20, "-o", plot)
-    assert result.exit_code == 0, result.output
     ended_right = int(result.stdout.split(" of ")[0])
+    assert result.exit_code == (0 if ended_right == 25 else 3), result.output  # as simulate
     if correct is None:
         assert 0 < ended_right < 25  # K = 0.6: some starts end at the wrong equilibrium
     else:

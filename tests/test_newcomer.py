@@ -134,3 +134,58 @@ def test_the_plot_title_gives_the_final_error_in_percent_like_the_cli(tmp_path, 
     plot_run(run, tmp_path / "plot.png")
     expected = f"final max edge error {100 * run.verdict['final_max_edge_error']:.3f} %"
     assert expected in titles[0], titles
+
+
+def test_compose_creates_the_folder_it_writes_into(tmp_path):
+    output = tmp_path / "deploy" / "nested" / "docker-compose.yml"
+    result = CliRunner().invoke(app, ["compose", "configs/triangle.yaml", "-o", str(output)])
+    assert result.exit_code == 0, result.output
+    assert yaml.safe_load(output.read_text())["services"]
+
+
+def test_every_figure_verb_writes_what_matplotlib_writes(tmp_path):
+    from recording_helpers import record_synthetic_run
+
+    record_synthetic_run(tmp_path / "run.mcap", seconds=1.0)
+    runner = CliRunner()
+    jpeg, svg, pdf = b"\xff\xd8\xff", b"<?xml", b"%PDF"
+    commands = [
+        (["plot", str(tmp_path / "run.mcap"), "-o"], ".jpg", jpeg),
+        (["plot", str(tmp_path / "run.mcap"), "-o"], ".svg", svg),
+        (["simulate", "configs/triangle.yaml", "--t-end", "2", "--plot"], ".jpg", jpeg),
+        (["plot-basin", "configs/triangle.yaml", "--grid", "2", "--t-end", "2", "-o"], ".pdf", pdf),
+        (["certify", "configs/triangle.yaml", "--plot"], ".jpeg", jpeg),
+    ]
+    for index, (args, suffix, magic) in enumerate(commands):
+        figure = tmp_path / f"figure{index}{suffix}"
+        result = runner.invoke(app, [*args, str(figure)])
+        assert result.exit_code in (0, 3), (args, result.output)
+        assert figure.read_bytes().startswith(magic), args
+
+
+def test_an_unknown_figure_format_is_one_error_line(tmp_path):
+    result = CliRunner().invoke(app, ["plot-basin", "configs/triangle.yaml", "-o", str(tmp_path / "x.doc")])
+    assert result.exit_code == 1
+    assert result.stderr.startswith(f"error: -o: {tmp_path / 'x.doc'}: unknown figure format 'doc' ")
+
+
+def test_help_reads_as_written_and_loads_no_heavy_module():
+    import subprocess
+    import sys
+
+    def swarm(*args: str) -> str:
+        return subprocess.run([*harness.SWARM, *args], capture_output=True, text=True, timeout=60,
+                              cwd=harness.ROOT).stdout
+
+    simulate = swarm("simulate", "--help")
+    assert simulate.startswith("Usage: swarm simulate [OPTIONS] CONFIG")
+    assert "each a list of [x, y] per agent" in " ".join(simulate.split())
+    assert "<bool>" not in swarm("up", "--help") and "{config}" not in swarm("up", "--help")
+    assert "offline, mcap, zenoh_rtt" in " ".join(swarm("bench", "--help").split())
+    probe = ("import sys; from tools.cli import main\n"
+             "try: main()\nexcept SystemExit: pass\n"
+             "print([m for m in ('numba', 'matplotlib', 'rich', 'zenoh') if m in sys.modules], file=sys.stderr)")
+    for args in (["--help"], ["up", "--help"], ["validate", "configs/paper-fig1.yaml"]):
+        loaded = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True,
+                                timeout=60, cwd=harness.ROOT).stderr.splitlines()[-1]
+        assert loaded == "[]", (args, loaded)

@@ -49,9 +49,22 @@ class OneLineErrors(typer.core.TyperGroup):
         sys.exit(result if isinstance(result, int) else 0)
 
 
+def _usage_name(argument) -> str:
+    """An argument on the usage line as CONFIG or [CONFIG] (typer writes {config})."""
+    name = (argument.metavar or argument.name or "").upper()
+    name = name if argument.required else f"[{name}]"
+    return name + ("..." if argument.nargs != 1 else "")
+
+
+if hasattr(typer.core.TyperArgument, "_usage_display_name"):
+    typer.core.TyperArgument._usage_display_name = _usage_name
+
 app = typer.Typer(
     name="swarm",
     cls=OneLineErrors,
+    # Plain help: rich would cost a large import on every --help, read `[x, y]` in help
+    # texts as markup and show flags as `<bool>`.
+    rich_markup_mode=None,
     help="Deployment-style testing of reflection-free formation control over zenoh.",
     no_args_is_help=True,
     add_completion=False,

@@ -119,7 +119,7 @@ def certify(
     config: Path = typer.Argument(..., help="formation YAML file"),
     K: Optional[float] = typer.Option(None, "--K", help="gain to check and list equilibria at (default: the config's K)"),
     as_json: bool = typer.Option(False, "--json", help="print the certificate as JSON"),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="write K_unique and K_safe over triangle shapes to FILE.png"),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="write K_unique and K_safe over triangle shapes to this figure (PNG, SVG, ...)"),
 ) -> None:
     """Certify the gain K per triangle: K_unique, K_safe, and every equilibrium at K.
 
@@ -131,10 +131,9 @@ def certify(
     if K is not None and not (math.isfinite(K) and K > 0):
         fail(f"--K: {K:g} must be a positive number")
     if plot is not None:
-        if plot.suffix.lower() != ".png":
-            fail(f"--plot: {plot} must end in .png")
-        if not plot.parent.resolve().is_dir():
-            fail(f"--plot: directory {plot.parent} does not exist")
+        from tools.figures import check_figure_path
+
+        check_figure_path(plot, "--plot")
     base = load_config_or_fail(config)
 
     from formation.certify import SolverError

@@ -98,6 +98,7 @@ def compose(
         typer.echo(text, nl=False)
         return
     try:
+        output.parent.mkdir(parents=True, exist_ok=True)  # as --record does
         output.write_text(text)
     except OSError as error:
         fail(f"{output}: cannot write ({error.strerror or error})")

@@ -25,7 +25,7 @@ def simulate(
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the random starts (default: the config's)"),
     t_end: float = typer.Option(20.0, "--t-end", help="simulated seconds"),
     out: Optional[Path] = typer.Option(None, "--out", help="write the results as JSON here"),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="draw formation snapshots of sample 0 (PNG)"),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="draw formation snapshots of sample 0 (PNG, JPEG, SVG, ...: by suffix)"),
 ) -> None:
     """Integrate the layered flow for a batch of starts; print a verdict.
 
@@ -40,6 +40,10 @@ def simulate(
         fail("--init: give either --init or --samples/--seed, not both")
     if samples is not None and samples < 1:
         fail(f"--samples: must be at least 1, got {samples}")
+    if plot is not None:
+        from tools.figures import check_figure_path
+
+        check_figure_path(plot, "--plot")
 
     import numpy as np
 
@@ -79,12 +83,14 @@ def simulate(
 def plot_basin(
     config: Path = typer.Argument(..., help="formation YAML file; its root triangle is used"),
     K: Optional[float] = typer.Option(None, "--K", help="area gain (default: the config's)"),
-    output: Path = typer.Option(..., "-o", "--output", help="PNG file to write"),
+    output: Path = typer.Option(..., "-o", "--output", help="the figure to write (PNG, JPEG, SVG, ...)"),
     grid: int = typer.Option(11, "--grid", help="starts per side of the square grid"),
     span: float = typer.Option(3.0, "--span", help="the grid covers [-span, span]^2"),
     t_end: float = typer.Option(30.0, "--t-end", help="simulated seconds"),
 ) -> None:
     """Agent k's trajectories from a grid of starts, with i, j pinned (Figs. 2-3).
+
+    Exit 0 when every start ends correct, 3 when some end wrong (as simulate), 1 on errors.
 
     As in the paper, agents i and j of the root triangle sit at (-1, 0) and (1, 0)
     (so d = 2 for an equilateral formation; a given target is scaled to match).
@@ -96,6 +102,9 @@ def plot_basin(
         _check_positive("--K", K)
     if not 2 <= grid <= 60:
         fail(f"--grid: must be between 2 and 60, got {grid}")
+    from tools.figures import check_figure_path
+
+    check_figure_path(output, "-o")
 
     import numpy as np
 
@@ -126,6 +135,8 @@ def plot_basin(
     paths = result.trajectory[:, :, 2].transpose(1, 0, 2)  # (starts, T, 2)
     _plot(output, plots_offline.basin, paths, correct, pinned, target, wrong, output, title)
     typer.echo(f"{int(correct.sum())} of {len(correct)} starts end correct; plot: {output}")
+    if not correct.all():  # as simulate: 3 when some start did not converge
+        raise typer.Exit(EXIT_NOT_CONVERGED)
 
 
 # --- helpers -------------------------------------------------------------------------

@@ -83,11 +83,12 @@ def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
 
 def plot(
     recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
-    output: Path = typer.Option(..., "-o", "--output", help="the PNG to write", show_default=False),
+    output: Path = typer.Option(..., "-o", "--output", help="the figure to write (PNG, JPEG, SVG, PDF, ...: by its suffix)", show_default=False),
 ) -> None:
     """Draw trajectories, edge error over time (log scale) and the final formation."""
-    if output.suffix.lower() != ".png":
-        fail(f"{output}: the plot is written as PNG; give a .png file name")
+    from tools.figures import check_figure_path
+
+    check_figure_path(output, "-o")
     run = _read(recording)
     _warn_if_truncated(run)
     from tools.run_plot import plot_run
