@@ -154,8 +154,8 @@ def test_every_figure_verb_writes_what_matplotlib_writes(tmp_path):
         (["plot", str(tmp_path / "run.mcap"), "-o"], ".svg", svg),
         (["simulate", "configs/triangle.yaml", "--t-end", "2", "--plot"], ".jpg", jpeg),
         (["plot-basin", "configs/triangle.yaml", "--grid", "2", "--t-end", "2", "-o"], ".pdf", pdf),
-        (["certify", "configs/triangle.yaml", "--plot"], ".jpeg", jpeg),
     ]
+    # (certify --plot shares the check, tests/test_certify_cli.py; its map takes a minute)
     for index, (args, suffix, magic) in enumerate(commands):
         figure = tmp_path / f"figure{index}{suffix}"
         result = runner.invoke(app, [*args, str(figure)])
