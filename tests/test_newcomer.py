@@ -189,3 +189,43 @@ def test_help_reads_as_written_and_loads_no_heavy_module():
         loaded = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True,
                                 timeout=60, cwd=harness.ROOT).stderr.splitlines()[-1]
         assert loaded == "[]", (args, loaded)
+
+
+def test_a_sweep_where_no_cell_converged_says_so_instead_of_an_empty_colour_scale(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    from test_sweep import FakeRuns, settings
+    from tools import sweep as sweeps
+
+    never = sweeps.grid([20], [100, 200], [0.5])  # FakeRuns: none of these converges
+    rows = sweeps.Sweep(tmp_path, settings(), never, repeats=1, run_fn=FakeRuns()).run()
+    assert not any(row["median_convergence_time"] for row in rows)
+    figures = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: figures.append(fig))
+    sweeps.heatmaps(tmp_path, rows)
+    (figure,) = figures
+    panels = [ax for ax in figure.axes if ax.get_title()]
+    convergence = next(ax for ax in panels if ax.get_title() == "median convergence time (s)")
+    assert "no cell converged" in [text.get_text() for text in convergence.texts]
+    assert len(figure.axes) == len(panels) + 2  # colour bars for success and error only
+
+
+def test_a_sweep_talks_on_stderr_and_lists_what_it_wrote_on_stdout(tmp_path, monkeypatch):
+    from test_sweep import FakeRuns
+    from tools import sweep as sweeps
+
+    class Runner(FakeRuns):
+        def __init__(self, timeout_s):
+            super().__init__()
+
+        def kill_all(self):
+            pass
+
+    monkeypatch.setattr(sweeps, "SwarmUpRunner", Runner)
+    out = tmp_path / "sweep"
+    result = CliRunner().invoke(app, ["sweep", "configs/triangle.yaml", "--delay-ms", "0,100", "--drop", "0",
+                                      "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert result.stdout.splitlines() == [str(out / "results.json"), str(out / "results.csv"),
+                                          str(out / "heatmap_K20.png")]
+    assert "sweep: 2 runs in 2 cells" in result.stderr and "2/2" in result.stderr

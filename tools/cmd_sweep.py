@@ -118,7 +118,10 @@ def _run_with_bar(job, jobs, todo, runner, failed):
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
-    with Progress(*columns, transient=False) as bar:
+    from rich.console import Console
+
+    # stderr, with the other talk; stdout carries only the paths of what was written
+    with Progress(*columns, transient=False, console=Console(stderr=True)) as bar:
         task = bar.add_task("runs", total=todo, status="")
 
         def advance(spec, outcome):

@@ -361,6 +361,7 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
 
     outline = [effects.withStroke(linewidth=2.5, foreground="white")]  # readable on any colour
 
+    EMPTY_PANEL = {"median convergence time (s)": "no cell converged"}
     paths = []
     for K in sorted({row["K"] for row in rows}):
         mine = [row for row in rows if row["K"] == K]
@@ -399,7 +400,11 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
                 for j in range(len(drops)):
                     text = fmt(data[i, j]) if np.isfinite(data[i, j]) else "-"
                     ax.text(j, i, text, ha="center", va="center", fontsize=9, path_effects=outline)
-            fig.colorbar(image, ax=ax)
+            if np.isfinite(data).any():
+                fig.colorbar(image, ax=ax)
+            else:  # a colour bar of nothing would read as a scale
+                ax.text(0.5, 0.5, EMPTY_PANEL.get(title, "no data"), transform=ax.transAxes, ha="center",
+                        va="center", fontsize=12, color="tab:red", path_effects=outline)
         path = out / f"heatmap_K{K:g}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
