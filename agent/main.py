@@ -7,13 +7,15 @@ return within a second.
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Callable, Optional
 
 from formation.config import FormationConfig
 
 
 def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[list[str]] = None,
-         lockstep: bool = False, connect_timeout: float = 30.0, misbehave: Optional[str] = None) -> None:
+         lockstep: bool = False, connect_timeout: float = 30.0, misbehave: Optional[str] = None,
+         on_connected: Optional[Callable[[], None]] = None) -> None:
+    """`on_connected()` is called once the session is open and the agent's keys are declared."""
     from agent.bus import ZenohAgentBus
     from agent.core import Agent
     from agent.loop import run_lockstep, run_wall
@@ -41,6 +43,8 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
         try:
             bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep)
             agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)  # ticks from its first measurement
+            if on_connected is not None:
+                on_connected()
             try:
                 loop = lambda: (run_lockstep if lockstep else run_wall)([agent], stop)  # noqa: E731
                 chaos.run(misbehave, loop, stop, bus.announce) if misbehave else loop()

@@ -229,3 +229,25 @@ def test_a_sweep_talks_on_stderr_and_lists_what_it_wrote_on_stdout(tmp_path, mon
     assert result.stdout.splitlines() == [str(out / "results.json"), str(out / "results.csv"),
                                           str(out / "heatmap_K20.png")]
     assert "sweep: 2 runs in 2 cells" in result.stderr and "2/2" in result.stderr
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_agents_started_by_hand_with_the_bridges_suggested_command_say_they_connected():
+    import shlex
+
+    bridge = harness.swarm("bridge", "configs/triangle.yaml", "--lockstep", "--duration", "1", timeout=120)
+    line = bridge.wait_for_line(lambda text: "start the agents with:" in text, timeout=60, stream="stderr")
+    suggested = shlex.split(line.split("start the agents with: ", 1)[1])
+    assert suggested[:2] == ["swarm", "agent"] and "--lockstep" in suggested
+    agents = []
+    for agent in (1, 2, 3):
+        args = [str(agent) if word == "N" else word for word in suggested[2:]]
+        agents.append(harness.swarm("agent", *args, timeout=120))
+    for agent, proc in enumerate(agents, start=1):
+        said = proc.wait_for_line(lambda text: text.startswith(f"agent {agent}: connected to "), timeout=60)
+        assert "lockstep" in said
+    assert bridge.wait(90) in (0, 3), bridge.stderr  # it ran: every agent answered its ticks
+    for proc in agents:
+        proc.terminate()
+        assert proc.wait(30) == 0

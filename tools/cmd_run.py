@@ -107,6 +107,13 @@ def _check_live_port(port: Optional[int]) -> None:
         fail(f"--live: a port is 0..65535, got {port}")
 
 
+def _say_connected(agent_id: int, run: str, connect: Optional[list[str]], lockstep: bool) -> None:
+    """On stdout, which `swarm up` discards: for agents started by hand."""
+    where = ", ".join(connect) if connect else "the config's transport"
+    mode = "lockstep: answering the bridge's ticks" if lockstep else "wall clock"
+    print(f"agent {agent_id}: connected to {where} (run {run}, {mode}); Ctrl-C stops it", flush=True)
+
+
 def _warn_if_fast_start(config) -> None:
     from formation.graph import Formation
     from tools.cmd_config import warn_if_fast_start
@@ -279,7 +286,8 @@ def agent_command(
 
     try:
         main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
-             connect_timeout=connect_timeout, misbehave=misbehave)
+             connect_timeout=connect_timeout, misbehave=misbehave,
+             on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep))
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
