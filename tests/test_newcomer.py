@@ -251,3 +251,25 @@ def test_agents_started_by_hand_with_the_bridges_suggested_command_say_they_conn
     for proc in agents:
         proc.terminate()
         assert proc.wait(30) == 0
+
+
+def test_analyze_of_a_damaged_middle_chunk_says_what_was_skipped_and_what_differs(tmp_path):
+    from recording_helpers import chunk_spans, record_synthetic_run, with_bad_chunk_crc
+
+    path = tmp_path / "run.mcap"
+    record_synthetic_run(path, seconds=4.0, chunk_size=4096)
+    assert len(chunk_spans(path)) >= 4
+    damaged = with_bad_chunk_crc(path, tmp_path / "damaged.mcap", chunk=1)
+    result = CliRunner().invoke(app, ["analyze", str(damaged)])
+    assert result.exit_code in (0, 3)
+    warning = result.stderr.strip()
+    assert re.search(r"skipped a damaged chunk at byte \d+ \(.*, its messages of plant time "
+                     r"\d+\.\d{3}-\d+\.\d{3} s\)", warning), warning
+    lines = result.stdout.splitlines()
+    assert "the recorded verdict DIFFERS from this one (the file has parts missing)" in lines
+    differs = [line.strip() for line in lines if line.startswith("  ")]
+    assert any(line.startswith("samples: recorded ") for line in differs), lines
+
+    report = json.loads(CliRunner().invoke(app, ["analyze", "--json", str(damaged)]).stdout)
+    assert report["matches_recorded_verdict"] is False
+    assert any(line.startswith("samples: ") for line in report["differences_from_recorded"])

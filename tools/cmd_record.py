@@ -34,8 +34,8 @@ def _read(path: Path):
 def _warn_if_truncated(run) -> None:
     if run.truncated:
         last = run.times[-1]
-        print(f"warning: {run.path}: incomplete recording, read up to t = {last:.3f} s: {run.reason}",
-              file=sys.stderr)
+        print(f"warning: {run.path}: incomplete recording, read up to t = {last:.3f} s "
+              f"({len(run.times)} /state samples): {run.reason}", file=sys.stderr)
 
 
 def analyze(
@@ -49,17 +49,25 @@ def analyze(
     _warn_if_truncated(run)
     verdict = verdict_from_states(run.formation, run.times, run.positions)
     recorded = run.verdict
-    matches = None if recorded is None else all(recorded.get(k) == v for k, v in verdict.items())
+    differences = [] if recorded is None else verdict_differences(recorded, verdict)
+    matches = None if recorded is None else not differences
     if as_json:
         report = {**verdict, "file": str(recording), "run": run.run_id, "truncated": run.truncated,
-                  "truncation": run.reason or None, "matches_recorded_verdict": matches}
+                  "truncation": run.reason or None, "matches_recorded_verdict": matches,
+                  "differences_from_recorded": differences}
         print(json.dumps(report))
     else:
-        _print_verdict(run, verdict, matches)
+        _print_verdict(run, verdict, matches, differences)
     raise typer.Exit(0 if verdict["converged"] else EXIT_NOT_CONVERGED)
 
 
-def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
+def verdict_differences(recorded: dict, computed: dict) -> list[str]:
+    """`key: recorded R, from the file C` for each verdict field that differs."""
+    return [f"{key}: recorded {recorded.get(key)!r}, from the file {value!r}"
+            for key, value in computed.items() if recorded.get(key) != value]
+
+
+def _print_verdict(run, verdict: dict, matches: bool | None, differences: list[str] = ()) -> None:
     config = run.config
     mode = run.info.get("mode", "?")
     print(f"{run.path}: run {run.run_id}, {config.name}, {run.formation.n} agents, {mode} mode")
@@ -78,7 +86,10 @@ def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
     if matches is None:
         print("no verdict recorded at close" + (" (the recording is incomplete)" if run.truncated else ""))
     else:
-        print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one"))
+        print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one"
+                                         + (" (the file has parts missing)" if run.truncated else "")))
+        for line in differences:
+            print(f"  {line}")
 
 
 def plot(
