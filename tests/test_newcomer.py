@@ -105,9 +105,10 @@ def test_swarm_up_warns_before_it_runs_and_its_first_progress_line_is_the_record
     assert float(shown.group(2)) == pytest.approx(recorded, abs=0.006)
 
 
-def test_flip_counts_read_as_transient_unless_a_clique_ends_flipped():
-    assert flips_text({"flips": 11, "flipped_cliques": []}) == "transient flips 11"
-    assert flips_text({"flips": 3, "flipped_cliques": [[1, 2, 3]]}) == "flips 3"
+def test_flip_counts_read_as_transient_only_on_a_converged_run():
+    assert flips_text({"flips": 11, "flipped_cliques": [], "converged": True}) == "transient flips 11"
+    assert flips_text({"flips": 3, "flipped_cliques": [[1, 2, 3]], "converged": False}) == "flips 3"
+    assert flips_text({"flips": 5, "flipped_cliques": [], "converged": False}) == "flips 5"
 
 
 def test_certify_says_it_certifies_the_continuous_time_flow_not_the_sampled_loop():
@@ -273,3 +274,20 @@ def test_analyze_of_a_damaged_middle_chunk_says_what_was_skipped_and_what_differ
     report = json.loads(CliRunner().invoke(app, ["analyze", "--json", str(damaged)]).stdout)
     assert report["matches_recorded_verdict"] is False
     assert any(line.startswith("samples: ") for line in report["differences_from_recorded"])
+
+
+def test_the_saturated_paper_config_validates_without_a_speed_warning():
+    code, out, err = validate("configs/paper-fig1-saturated.yaml")
+    assert code == 0 and err == "" and out.strip().endswith("(10 agents, 18 edges, 9 cliques)")
+    _, _, paper_err = validate("configs/paper-fig1.yaml")
+    assert paper_err.startswith("warning: agent 4 (and 7 more) starts at speed 175: 3.5 edge lengths")
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_the_fault_example_converges_on_the_saturated_paper_config():
+    result = harness.run_swarm("up", "configs/paper-fig1-saturated.yaml", "--lockstep", "--until-converged",
+                               "--delay-ms", "25", "--drop", "0.1", "--json", timeout=240)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads(result.stdout)["converged"] is True
+    assert "warning:" not in result.stderr
