@@ -8,18 +8,17 @@ from typing import Optional
 
 import typer
 
+from tools import bench as registry  # names only; each benchmark imports its module when run
 from tools.errors import fail
-
-
-from tools.bench import BENCHMARKS  # names only; each benchmark imports its module when run
 
 
 def bench(
     only: Optional[str] = typer.Option(None, "--only", metavar="NAME",
-                                       help=f"run just this benchmark: {', '.join(BENCHMARKS)}"),
+                                       help=f"run just this benchmark: {', '.join(registry.BENCHMARKS)}"),
     as_json: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
 ) -> None:
     """Run the benchmarks (see tools/bench) and print what they measured."""
+    BENCHMARKS = registry.BENCHMARKS  # looked up now: tests replace the registry
     if only is not None and only not in BENCHMARKS:
         fail(f"--only: unknown benchmark {only!r} (known: {', '.join(BENCHMARKS)})")
     names = [only] if only else list(BENCHMARKS)
