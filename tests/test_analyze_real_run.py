@@ -28,9 +28,11 @@ def test_analyze_on_the_recording_of_the_networked_paper_formation_reproduces_it
     assert analyzed.returncode == 0, analyzed.stderr
     report = json.loads(analyzed.stdout)
     recomputed = {k: v for k, v in report.items()
-                  if k not in ("file", "run", "truncated", "truncation", "matches_recorded_verdict")}
+                  if k not in ("file", "run", "truncated", "truncation", "matches_recorded_verdict",
+                               "differences_from_recorded")}
     assert recomputed == {k: verdict[k] for k in recomputed}  # exactly, floats included
     assert report["truncated"] is False and report["matches_recorded_verdict"] is True
+    assert report["differences_from_recorded"] == []
     assert report["run"] == verdict["run"]
 
     run = read_run(recording, agent_messages=True)

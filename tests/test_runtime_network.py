@@ -184,7 +184,7 @@ def test_an_agent_exits_within_a_second_of_sigterm_and_closes_its_session():
     assert took < 1.5, took  # the contract is 1 s; margin for a loaded machine
     bridge.wait_for_line(lambda line: '"died"' in line and '"liveliness"' in line, timeout=10)
     bridge.terminate()
-    assert bridge.wait(timeout=20) in (0, 3)
+    assert bridge.wait(timeout=20) == 1  # stopped while waiting for its agents: nothing ran
 
 
 def readme_first_command() -> list[str]:

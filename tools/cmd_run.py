@@ -213,8 +213,6 @@ def bridge_command(
         formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst))
     formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
-    if not jsonl:  # under `swarm up`, which has warned already
-        _warn_if_fast_start(formation_config)
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
         _positive(name, value)
     if not (finish_grace >= 0):
@@ -228,6 +226,8 @@ def bridge_command(
     from sim_bridge.main import NothingRan
 
     _check_live_port(live)
+    if not jsonl:  # under `swarm up`, which has warned already
+        _warn_if_fast_start(formation_config)
     try:
         verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config, " --lockstep" if lockstep else ""),
                        listen=listen,
@@ -326,7 +326,6 @@ def up_command(
     fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
     formation_config = _with_fault_flags(formation_config, fault_flags)
     _duration(duration, until_converged)
-    _warn_if_fast_start(formation_config)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
     _check_live_port(live)
@@ -337,6 +336,7 @@ def up_command(
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
                         bridge_args=(*_fault_args(fault_flags), *live_args),
                         agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
+    _warn_if_fast_start(formation_config)  # once every flag is known good
     raise typer.Exit(up(config, formation_config, options))
 
 
