@@ -1,10 +1,12 @@
 """Does a stalled Foxglove viewer slow the plant? (docs/live.md, "A slow viewer")
 
 Runs `swarm bridge --lockstep --jsonl` with its agents, three ways, and prints the wall
-time from the bridge's `start` event to its `finished` event:
+time from the bridge's `start` event to its `finished` event, and the CPU time of the
+whole bridge process (start-up included; less sensitive to the machine's load):
 
     none     no --live
     idle     --live, nobody connected
+    viewer   --live, a client that subscribes to every topic and reads everything
     stalled  --live, a client that subscribes to every topic and then never reads
 
     python benchmarks/live_stalled_client.py configs/paper-fig1.yaml --duration 20 --repeats 3
@@ -86,6 +88,41 @@ def stalled_client(port: int) -> socket.socket:
     return sock
 
 
+class ReadingClient:
+    """A viewer that keeps up: subscribes to every topic and reads everything, on a thread."""
+
+    def __init__(self, port: int):
+        import threading
+
+        from websockets.sync.client import connect
+
+        self._connection = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None)
+        self.ws = self._connection.__enter__()
+        channels = []
+        while not channels:
+            message = json.loads(self.ws.recv())
+            if message.get("op") == "advertise":
+                channels = [c["id"] for c in message["channels"]]
+        self.ws.send(json.dumps({"op": "subscribe",
+                                 "subscriptions": [{"id": i + 1, "channelId": c} for i, c in enumerate(channels)]}))
+        self.received = 0
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        try:
+            for _ in self.ws:
+                self.received += 1
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        try:
+            self._connection.__exit__(None, None, None)
+        except Exception:
+            pass
+
+
 def one_run(config: str, duration: float, mode: str) -> float:
     port = free_port()
     args = [*SWARM, "bridge", config, "--lockstep", "--jsonl", "--duration", str(duration)]
@@ -100,6 +137,8 @@ def one_run(config: str, duration: float, mode: str) -> float:
             if event["event"] == "ready":
                 if mode == "stalled":
                     client = stalled_client(port)
+                elif mode == "viewer":
+                    client = ReadingClient(port)
                 for agent in range(1, agents_of(config) + 1):
                     agents.append(subprocess.Popen(
                         [*SWARM, "agent", config, "--id", str(agent), "--run", event["run"], "--connect",
@@ -108,16 +147,22 @@ def one_run(config: str, duration: float, mode: str) -> float:
             elif event["event"] == "start":
                 started = time.monotonic()
             elif event["event"] == "finished":
-                return time.monotonic() - started
-        raise RuntimeError("the bridge ended without finishing")
+                wall = time.monotonic() - started
+                break
+        else:
+            raise RuntimeError("the bridge ended without finishing")
     finally:
         for proc in agents:
             os.killpg(proc.pid, signal.SIGTERM)
         for proc in agents:
             proc.wait(10)
-        bridge.wait(30)
-        if client is not None:
-            client.close()
+    for _ in bridge.stdout:  # the verdict
+        pass
+    _, _, usage = os.wait4(bridge.pid, 0)
+    bridge.returncode = 0
+    if client is not None:
+        client.close()
+    return wall, usage.ru_utime + usage.ru_stime
 
 
 def agents_of(config: str) -> int:
@@ -134,13 +179,16 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--repeats", type=int, default=3)
     options = parser.parse_args()
-    results = {"none": [], "idle": [], "stalled": []}
+    results = {"none": [], "idle": [], "viewer": [], "stalled": []}
     for _ in range(options.repeats):
         for mode in results:  # alternating, so load changes hit every mode alike
             results[mode].append(one_run(options.config, options.duration, mode))
-            print(f"{mode:8s} {results[mode][-1]:.2f} s", flush=True)
-    for mode, times in results.items():
-        print(f"{mode:8s} median {sorted(times)[len(times) // 2]:.2f} s  all {', '.join(f'{t:.2f}' for t in times)}")
+            wall, cpu = results[mode][-1]
+            print(f"{mode:8s} run {wall:.2f} s wall, bridge process {cpu:.2f} s CPU", flush=True)
+    for mode, runs in results.items():
+        walls, cpus = sorted(r[0] for r in runs), sorted(r[1] for r in runs)
+        print(f"{mode:8s} median run {walls[len(walls) // 2]:.2f} s wall (all {', '.join(f'{t:.2f}' for t in walls)}); "
+              f"bridge CPU median {cpus[len(cpus) // 2]:.2f} s (all {', '.join(f'{t:.2f}' for t in cpus)})")
 
 
 if __name__ == "__main__":
