@@ -60,8 +60,13 @@ def _send_text(sock, text: str) -> None:
     payload, mask = text.encode(), os.urandom(4)
     head = bytes([0x81])
     n = len(payload)
-    head += bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + struct.pack(">H", n) if n < 65536 \
+    head += (
+        bytes([0x80 | n])
+        if n < 126
+        else bytes([0x80 | 126]) + struct.pack(">H", n)
+        if n < 65536
         else bytes([0x80 | 127]) + struct.pack(">Q", n)
+    )
     sock.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload)))
 
 
@@ -70,9 +75,14 @@ def stalled_client(port: int) -> socket.socket:
     sock = socket.create_connection(("127.0.0.1", port), timeout=30)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     key = base64.b64encode(os.urandom(16)).decode()
-    sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                  "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+    sock.sendall(
+        (
+            f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
+            "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+            "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+        ).encode()
+    )
     response = b""
     while b"\r\n\r\n" not in response:
         response += sock.recv(1)
@@ -96,15 +106,25 @@ class ReadingClient:
 
         from websockets.sync.client import connect
 
-        self._connection = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None)
+        self._connection = connect(
+            f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None
+        )
         self.ws = self._connection.__enter__()
         channels = []
         while not channels:
             message = json.loads(self.ws.recv())
             if message.get("op") == "advertise":
                 channels = [c["id"] for c in message["channels"]]
-        self.ws.send(json.dumps({"op": "subscribe",
-                                 "subscriptions": [{"id": i + 1, "channelId": c} for i, c in enumerate(channels)]}))
+        self.ws.send(
+            json.dumps(
+                {
+                    "op": "subscribe",
+                    "subscriptions": [
+                        {"id": i + 1, "channelId": c} for i, c in enumerate(channels)
+                    ],
+                }
+            )
+        )
         self.received = 0
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
@@ -128,8 +148,14 @@ def one_run(config: str, duration: float, mode: str) -> float:
     args = [*SWARM, "bridge", config, "--lockstep", "--jsonl", "--duration", str(duration)]
     if mode != "none":
         args += ["--live", str(port)]
-    bridge = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                              cwd=ROOT, start_new_session=True)
+    bridge = subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
     agents, client, started = [], None, None
     try:
         for line in bridge.stdout:
@@ -140,10 +166,26 @@ def one_run(config: str, duration: float, mode: str) -> float:
                 elif mode == "viewer":
                     client = ReadingClient(port)
                 for agent in range(1, agents_of(config) + 1):
-                    agents.append(subprocess.Popen(
-                        [*SWARM, "agent", config, "--id", str(agent), "--run", event["run"], "--connect",
-                         event["connect"], "--lockstep"], stdout=subprocess.DEVNULL,
-                        stderr=subprocess.DEVNULL, cwd=ROOT, start_new_session=True))
+                    agents.append(
+                        subprocess.Popen(
+                            [
+                                *SWARM,
+                                "agent",
+                                config,
+                                "--id",
+                                str(agent),
+                                "--run",
+                                event["run"],
+                                "--connect",
+                                event["connect"],
+                                "--lockstep",
+                            ],
+                            stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL,
+                            cwd=ROOT,
+                            start_new_session=True,
+                        )
+                    )
             elif event["event"] == "start":
                 started = time.monotonic()
             elif event["event"] == "finished":
@@ -187,8 +229,13 @@ def main() -> None:
             print(f"{mode:8s} run {wall:.2f} s wall, bridge process {cpu:.2f} s CPU", flush=True)
     for mode, runs in results.items():
         walls, cpus = sorted(r[0] for r in runs), sorted(r[1] for r in runs)
-        print(f"{mode:8s} median run {walls[len(walls) // 2]:.2f} s wall (all {', '.join(f'{t:.2f}' for t in walls)}); "
-              f"bridge CPU median {cpus[len(cpus) // 2]:.2f} s (all {', '.join(f'{t:.2f}' for t in cpus)})")
+        def listed(values):
+            return ", ".join(f"{t:.2f}" for t in values)
+
+        print(
+            f"{mode:8s} median run {walls[len(walls) // 2]:.2f} s wall (all {listed(walls)}); "
+            f"bridge CPU median {cpus[len(cpus) // 2]:.2f} s (all {listed(cpus)})"
+        )
 
 
 if __name__ == "__main__":

@@ -47,9 +47,13 @@ def fast_start(formation: Formation, fraction: float = STEP_FRACTION) -> FastSta
     if not over.any():
         return None
     worst = int(np.argmax(np.where(np.isfinite(steps), steps, np.inf)))
-    return FastStart(agent=formation.ids[worst], speed=float(speeds[worst]), step=float(steps[worst]),
-                     others=int(over.sum()) - 1,
-                     suggested_v_max=suggested_v_max(config.d, config.rate_hz, fraction))
+    return FastStart(
+        agent=formation.ids[worst],
+        speed=float(speeds[worst]),
+        step=float(steps[worst]),
+        others=int(over.sum()) - 1,
+        suggested_v_max=suggested_v_max(config.d, config.rate_hz, fraction),
+    )
 
 
 def fast_start_warning(formation: Formation, fraction: float = STEP_FRACTION) -> str | None:
@@ -59,8 +63,10 @@ def fast_start_warning(formation: Formation, fraction: float = STEP_FRACTION) ->
         return None
     config = formation.config
     others = f" (and {found.others} more)" if found.others else ""
-    return (f"agent {found.agent}{others} starts at speed {found.speed:.3g}: "
-            f"{found.step:.3g} edge lengths per control period (1/{config.rate_hz:g} s), over "
-            f"{fraction:g}; the sampled loop (swarm up) may diverge, above all with delay or loss, "
-            f"even where `swarm simulate` converges; set `v_max: {found.suggested_v_max:g}` "
-            f"(at most {fraction:g} d per period)")
+    return (
+        f"agent {found.agent}{others} starts at speed {found.speed:.3g}: "
+        f"{found.step:.3g} edge lengths per control period (1/{config.rate_hz:g} s), over "
+        f"{fraction:g}; the sampled loop (swarm up) may diverge, above all with delay or loss, "
+        f"even where `swarm simulate` converges; set `v_max: {found.suggested_v_max:g}` "
+        f"(at most {fraction:g} d per period)"
+    )

@@ -460,7 +460,7 @@ class Bridge:
 
     def _housekeeping(self, t: float) -> None:
         now = self.clock()
-        t = self.step_index / self.config.plant_hz  # the plant has stepped: its positions are of now
+        t = self.step_index / self.config.plant_hz  # the plant has stepped: positions are of now
         if now - self._last_state >= self.options.state_every:
             self._last_state = now
             self.bus.publish_state(self.state_json(t, self.plant.p))
@@ -476,10 +476,11 @@ class Bridge:
         return f'{{"t":{t!r},"positions":{{{body}}}}}'.encode()
 
     def progress(self, t: Optional[float] = None) -> dict:
-        """Progress at plant time `t` (default: the current step's), of the plant's positions now."""
+        """Progress at plant time `t` (default: the current step's) of the positions now."""
         errors = edge_errors(self.formation, self.plant.p)
         worst = float(errors.max()) if errors.size else 0.0
-        return {"event": "progress", "t": self.t if t is None else t, "max_edge_error": worst if math.isfinite(worst) else None,
+        return {"event": "progress", "t": self.t if t is None else t,
+                "max_edge_error": worst if math.isfinite(worst) else None,
                 "alive": len(self.alive), "n": len(self.ids)}
 
     # ---- the end -------------------------------------------------------------------------------
@@ -511,7 +512,7 @@ class Bridge:
                 "delivered": ledger.cmd_delivered,
                 "dropped": ledger.cmd_dropped + ledger.cmd_discarded,  # kept: lost + superseded
                 "lost": ledger.cmd_dropped,  # by the fault seam
-                "superseded": ledger.cmd_discarded,  # a newer command was held, or its tick had passed
+                "superseded": ledger.cmd_discarded,  # a newer one was held, or its tick had passed
                 "malformed": ledger.cmd_malformed + ledger.status_malformed
                 + (0 if status is None else status.malformed),
                 "sense_sent": ledger.sense_sent,

@@ -48,8 +48,15 @@ def _ns(t: float) -> int:
 
 
 class LiveServer:
-    def __init__(self, formation: Formation, *, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
-                 name: str = "swarm", picture_hz: float = PICTURE_HZ):
+    def __init__(
+        self,
+        formation: Formation,
+        *,
+        port: int = DEFAULT_PORT,
+        host: str = DEFAULT_HOST,
+        name: str = "swarm",
+        picture_hz: float = PICTURE_HZ,
+    ):
         try:
             import foxglove
         except ImportError as error:  # pragma: no cover - a dependency of the project
@@ -60,8 +67,9 @@ class LiveServer:
         self._period = 1.0 / picture_hz
         self._context = foxglove.Context()
         try:
-            self._server = foxglove.start_server(name=name, host=host, port=port, context=self._context,
-                                                 message_backlog_size=BACKLOG)
+            self._server = foxglove.start_server(
+                name=name, host=host, port=port, context=self._context, message_backlog_size=BACKLOG
+            )
         except Exception as error:  # the SDK raises its own error types
             raise LiveError(f"--live: cannot serve on {host}:{port} ({error})") from error
         self.host = host
@@ -69,9 +77,14 @@ class LiveServer:
 
         def channel(topic: str, schema: dict, name: Optional[str] = None):
             data = json.dumps(schema).encode()
-            return foxglove.Channel(topic, message_encoding="json", context=self._context,
-                                    schema=foxglove.Schema(name=name or schema.get("title", topic),
-                                                           encoding="jsonschema", data=data))
+            return foxglove.Channel(
+                topic,
+                message_encoding="json",
+                context=self._context,
+                schema=foxglove.Schema(
+                    name=name or schema.get("title", topic), encoding="jsonschema", data=data
+                ),
+            )
 
         self._scene = channel(topics.SCENE, SCENE_UPDATE_SCHEMA, SCHEMA_NAME)
         self._state = channel(topics.STATE, topics.STATE_SCHEMA)
@@ -103,12 +116,16 @@ class LiveServer:
     def scene(self, t: float, positions: np.ndarray) -> bool:
         return True  # drawn from the newest `state`, at the viewer's rate
 
-    def sense_raw(self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault) -> None:
+    def sense_raw(
+        self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault
+    ) -> None:
         channel = self._sense.get(agent)
         if channel in self._wanted:
             self._queue.append((channel, (message, sent_at, delivered_at, age, fault), t))
 
-    def cmd_raw(self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault) -> None:
+    def cmd_raw(
+        self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault
+    ) -> None:
         channel = self._cmd.get(agent)
         if channel in self._wanted:
             self._queue.append((channel, (message, sent_at, delivered_at, age, fault), t))
@@ -198,8 +215,10 @@ class LiveServer:
         self._sent_picture_at = now
         if self._state in self._wanted:
             flat = p.ravel().tolist()
-            body = ",".join(f'"{a}":[{_number(flat[2 * i])},{_number(flat[2 * i + 1])}]'
-                            for i, a in enumerate(self.ids))
+            body = ",".join(
+                f'"{a}":[{_number(flat[2 * i])},{_number(flat[2 * i + 1])}]'
+                for i, a in enumerate(self.ids)
+            )
             self._log(self._state, f'{{"t":{t!r},"positions":{{{body}}}}}'.encode(), t)
         if self._scene in self._wanted:
             text = self._encoder(t, p)
@@ -224,8 +243,19 @@ class Tee:
     The first sink is the recording when there is one: its answers are the ones returned.
     """
 
-    CALLS = ("state", "scene", "sense", "cmd", "sense_raw", "cmd_raw", "status", "fault", "event",
-             "maybe_flush", "close")
+    CALLS = (
+        "state",
+        "scene",
+        "sense",
+        "cmd",
+        "sense_raw",
+        "cmd_raw",
+        "status",
+        "fault",
+        "event",
+        "maybe_flush",
+        "close",
+    )
 
     def __init__(self, *sinks):
         self.sinks = [sink for sink in sinks if sink is not None]

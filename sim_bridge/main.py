@@ -31,7 +31,7 @@ def discard_recording(path) -> None:
 def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
          listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
          connect: Optional[list[str]] = None, live: Optional[tuple[str, int]] = None) -> dict:
-    """`live`: (host, port) to serve the run to Foxglove on (sim_bridge/live.py); port 0 picks one."""
+    """`live`: (host, port) to serve the run to Foxglove on (sim_bridge/live.py); port 0: any."""
     from formation.graph import Formation
     from runtime.keys import Keys
     from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
@@ -95,7 +95,8 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
                         recorder.close()
                         discard_recording(record)
                     report({"event": "nothing_ran"})
-                    raise NothingRan("interrupted before the run started: nothing ran, nothing was recorded")
+                    raise NothingRan("interrupted before the run started: "
+                                     "nothing ran, nothing was recorded")
                 if recorder is not None:
                     recorder.close(verdict)
                 report({"event": "verdict", "verdict": verdict})

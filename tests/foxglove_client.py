@@ -1,9 +1,9 @@
 """A minimal Foxglove WebSocket protocol client for tests (a real `websockets` client).
 
-    client = FoxgloveClient("ws://127.0.0.1:8765")   # negotiates the subprotocol
-    client.server_info, client.channels              # serverInfo, advertised channels by topic
-    client.subscribe("/scene", "/state")
-    for topic, log_time, payload in client.messages(timeout=10): ...
+client = FoxgloveClient("ws://127.0.0.1:8765")   # negotiates the subprotocol
+client.server_info, client.channels              # serverInfo, advertised channels by topic
+client.subscribe("/scene", "/state")
+for topic, log_time, payload in client.messages(timeout=10): ...
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ MESSAGE_DATA = 0x01
 
 class FoxgloveClient:
     def __init__(self, url: str, timeout: float = 10.0):
-        self._connection = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=timeout, max_size=None)
+        self._connection = connect(
+            url, subprotocols=SUBPROTOCOLS, open_timeout=timeout, max_size=None
+        )
         self.ws = self._connection.__enter__()
         self.subprotocol = self.ws.subprotocol
         self.server_info = None

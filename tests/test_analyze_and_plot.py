@@ -182,12 +182,13 @@ def test_plot_draws_a_png_of_a_complete_and_of_a_cut_recording(tmp_path, complet
     assert cut_png.read_bytes()[:8] == PNG_MAGIC
 
 
-def test_plot_refuses_an_output_matplotlib_cannot_write_or_that_cannot_be_written(tmp_path, complete):
+def test_plot_refuses_a_format_matplotlib_cannot_write_or_a_missing_folder(tmp_path, complete):
     path = complete[0]
     assert "unknown figure format 'docx'" in one_line_error(
         runner.invoke(app, ["plot", str(path), "-o", str(tmp_path / "a.docx")]))
     blocked = tmp_path / "missing-dir" / "a.png"
-    assert "does not exist" in one_line_error(runner.invoke(app, ["plot", str(path), "-o", str(blocked)]))
+    refused = runner.invoke(app, ["plot", str(path), "-o", str(blocked)])
+    assert "does not exist" in one_line_error(refused)
 
 
 @pytest.mark.timeout(120)

@@ -114,8 +114,8 @@ def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
     [
         (["--K", "0"], "error: --K: 0 must be a positive number"),
         (["--K", "nan"], "error: --K: nan must be a positive number"),
-        (["--plot", "map.docx"], "error: --plot: map.docx: unknown figure format 'docx' (matplotlib writes: "
-                                  f"{', '.join(figure_formats())})"),
+        (["--plot", "map.docx"], "error: --plot: map.docx: unknown figure format 'docx' "
+                                  f"(matplotlib writes: {', '.join(figure_formats())})"),
         (["--plot", "no/such/dir/map.png"], "error: --plot: directory no/such/dir does not exist"),
     ],
 )

@@ -25,7 +25,13 @@ TRIANGLE = str(harness.CONFIGS / "triangle.yaml")
 
 def test_live_alone_means_foxglove_s_default_port():
     assert with_live_port(["up", "c.yaml", "--live"]) == ["up", "c.yaml", "--live", "8765"]
-    assert with_live_port(["up", "--live", "--lockstep", "c"]) == ["up", "--live", "8765", "--lockstep", "c"]
+    assert with_live_port(["up", "--live", "--lockstep", "c"]) == [
+        "up",
+        "--live",
+        "8765",
+        "--lockstep",
+        "c",
+    ]
     assert with_live_port(["up", "c.yaml", "--live", "0"]) == ["up", "c.yaml", "--live", "0"]
 
 
@@ -36,8 +42,9 @@ def _ready(bridge) -> dict:
 @pytest.mark.network
 @pytest.mark.slow
 def test_a_foxglove_client_sees_the_scene_of_a_running_bridge_with_agents_where_state_has_them():
-    bridge = harness.swarm("bridge", TRIANGLE, "--lockstep", "--jsonl", "--duration", "5", "--live", "0",
-                           timeout=120)
+    bridge = harness.swarm(
+        "bridge", TRIANGLE, "--lockstep", "--jsonl", "--duration", "5", "--live", "0", timeout=120
+    )
     ready = _ready(bridge)
     assert ready["live"].startswith("ws://127.0.0.1:")
     client = FoxgloveClient(ready["live"])
@@ -45,15 +52,33 @@ def test_a_foxglove_client_sees_the_scene_of_a_running_bridge_with_agents_where_
     assert client.server_info["op"] == "serverInfo"
     scene = client.channels["/scene"]
     assert (scene["encoding"], scene["schemaName"], scene["schemaEncoding"]) == (
-        "json", "foxglove.SceneUpdate", "jsonschema")
-    assert {"/state", "/status", "/events", "/agent/1/sense", "/agent/3/cmd"} <= set(client.channels)
+        "json",
+        "foxglove.SceneUpdate",
+        "jsonschema",
+    )
+    assert {"/state", "/status", "/events", "/agent/1/sense", "/agent/3/cmd"} <= set(
+        client.channels
+    )
     advertised_schema = json.loads(scene["schema"])
     assert advertised_schema == SCENE_UPDATE_SCHEMA
     client.subscribe("/scene", "/state", "/agent/3/cmd")
 
     # the run starts only once every agent is alive: nothing is missed while subscribing
-    agents = [harness.swarm("agent", TRIANGLE, "--id", str(a), "--run", ready["run"], "--connect",
-                            ready["connect"], "--lockstep", timeout=120) for a in (1, 2, 3)]
+    agents = [
+        harness.swarm(
+            "agent",
+            TRIANGLE,
+            "--id",
+            str(a),
+            "--run",
+            ready["run"],
+            "--connect",
+            ready["connect"],
+            "--lockstep",
+            timeout=120,
+        )
+        for a in (1, 2, 3)
+    ]
     scenes, states, cmds = {}, {}, 0
     for topic, log_time, payload in client.messages(timeout=60):
         if topic == "/scene":
@@ -79,7 +104,9 @@ def test_a_foxglove_client_sees_the_scene_of_a_running_bridge_with_agents_where_
         jsonschema.validate(update, advertised_schema)
         (entity,) = update["entities"]
         assert entity["timestamp"]["sec"] * 10**9 + entity["timestamp"]["nsec"] == log_time
-        drawn = np.array([[s["pose"]["position"]["x"], s["pose"]["position"]["y"]] for s in entity["spheres"]])
+        drawn = np.array(
+            [[s["pose"]["position"]["x"], s["pose"]["position"]["y"]] for s in entity["spheres"]]
+        )
         state = states[log_time]
         assert round(state["t"] * 1e9) == log_time
         truth = np.array([state["positions"][str(a)] for a in (1, 2, 3)])
@@ -92,7 +119,8 @@ def _stalled_client(port: int):
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
-        "live_stalled_client", harness.ROOT / "benchmarks" / "live_stalled_client.py")
+        "live_stalled_client", harness.ROOT / "benchmarks" / "live_stalled_client.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module.stalled_client(port)
@@ -110,8 +138,21 @@ def _bridge_run(live_client: bool) -> tuple[dict, float]:
     bridge = harness.swarm(*args, timeout=120)
     ready = _ready(bridge)
     client = _stalled_client(port) if live_client else None
-    agents = [harness.swarm("agent", TRIANGLE, "--id", str(a), "--run", ready["run"], "--connect",
-                            ready["connect"], "--lockstep", timeout=120) for a in (1, 2, 3)]
+    agents = [
+        harness.swarm(
+            "agent",
+            TRIANGLE,
+            "--id",
+            str(a),
+            "--run",
+            ready["run"],
+            "--connect",
+            ready["connect"],
+            "--lockstep",
+            timeout=120,
+        )
+        for a in (1, 2, 3)
+    ]
     try:
         bridge.wait_for_line(lambda text: '"finished"' in text, timeout=90)
         finished = time.monotonic()
@@ -122,7 +163,9 @@ def _bridge_run(live_client: bool) -> tuple[dict, float]:
     finally:
         if client is not None:
             client.close()
-    verdict = next(json.loads(line)["verdict"] for line in bridge.stdout.splitlines() if '"verdict"' in line)
+    verdict = next(
+        json.loads(line)["verdict"] for line in bridge.stdout.splitlines() if '"verdict"' in line
+    )
     return verdict, exit_after
 
 
@@ -131,7 +174,14 @@ def _bridge_run(live_client: bool) -> tuple[dict, float]:
 def test_a_stalled_viewer_changes_nothing_in_the_run_and_does_not_hold_the_bridge_at_the_end():
     alone, _ = _bridge_run(live_client=False)
     watched, exit_after = _bridge_run(live_client=True)
-    for key in ("converged", "convergence_time", "final_max_edge_error", "flips", "duration", "samples"):
+    for key in (
+        "converged",
+        "convergence_time",
+        "final_max_edge_error",
+        "flips",
+        "duration",
+        "samples",
+    ):
         assert watched[key] == alone[key], key
     # the agents' final statuses (--finish-grace 0 here) and a 1 s wait for the live server at most
     assert exit_after < 15, exit_after
@@ -140,8 +190,11 @@ def test_a_stalled_viewer_changes_nothing_in_the_run_and_does_not_hold_the_bridg
 @pytest.mark.network
 @pytest.mark.slow
 def test_swarm_up_live_announces_where_to_connect_and_runs_as_without():
-    result = harness.run_swarm("up", TRIANGLE, "--lockstep", "--duration", "1", "--live", "0", "--json",
-                               timeout=120)
+    result = harness.run_swarm(
+        "up", TRIANGLE, "--lockstep", "--duration", "1", "--live", "0", "--json", timeout=120
+    )
     assert result.returncode in (0, 3), result.stderr
-    assert re.search(r"^up: live: open ws://127\.0\.0\.1:\d+ in Foxglove", result.stderr, re.M), result.stderr
+    assert re.search(r"^up: live: open ws://127\.0\.0\.1:\d+ in Foxglove", result.stderr, re.M), (
+        result.stderr
+    )
     assert json.loads(result.stdout)["duration"] == pytest.approx(1.0)

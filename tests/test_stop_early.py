@@ -25,14 +25,19 @@ NOTHING_RAN = "error: up: interrupted before the run started: nothing ran, nothi
 
 @pytest.mark.network
 @pytest.mark.slow
-@pytest.mark.parametrize("line", [
-    "up: starting the bridge",
-    "up: bridge process running, opening its zenoh session",
-    "up: bridge ready; starting 3 agents",
-])
+@pytest.mark.parametrize(
+    "line",
+    [
+        "up: starting the bridge",
+        "up: bridge process running, opening its zenoh session",
+        "up: bridge ready; starting 3 agents",
+    ],
+)
 def test_a_stop_before_the_plant_starts_is_nothing_ran_in_one_line_and_exit_1(tmp_path, line):
     record = tmp_path / "runs" / "run.mcap"
-    up = harness.swarm("up", TRIANGLE, "--lockstep", "--duration", "5", "--record", str(record), timeout=120)
+    up = harness.swarm(
+        "up", TRIANGLE, "--lockstep", "--duration", "5", "--record", str(record), timeout=120
+    )
     up.wait_for_line(lambda text: text.strip() == line, timeout=60, stream="stderr")
     up.signal(signal.SIGINT)
     assert up.wait(60) == 1, up.stderr
@@ -46,7 +51,9 @@ def test_a_stop_before_the_plant_starts_is_nothing_ran_in_one_line_and_exit_1(tm
 
 @pytest.mark.network
 @pytest.mark.slow
-def test_a_bridge_stopped_while_waiting_for_its_agents_says_nothing_ran_and_keeps_no_recording(tmp_path):
+def test_a_bridge_stopped_while_waiting_for_its_agents_says_nothing_ran_and_keeps_no_recording(
+    tmp_path,
+):
     record = tmp_path / "run.mcap"
     bridge = harness.swarm("bridge", TRIANGLE, "--record", str(record), timeout=120)
     bridge.wait_for_line(lambda text: "waiting for agents" in text, timeout=60, stream="stderr")
@@ -54,5 +61,7 @@ def test_a_bridge_stopped_while_waiting_for_its_agents_says_nothing_ran_and_keep
     bridge.signal(signal.SIGINT)
     assert bridge.wait(60) == 1
     errors = [text for text in bridge.stderr.splitlines() if text.startswith("error:")]
-    assert errors == ["error: bridge: interrupted before the run started: nothing ran, nothing was recorded"]
+    assert errors == [
+        "error: bridge: interrupted before the run started: nothing ran, nothing was recorded"
+    ]
     assert not record.exists()

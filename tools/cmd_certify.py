@@ -119,7 +119,8 @@ def certify(
     config: Path = typer.Argument(..., help="formation YAML file"),
     K: Optional[float] = typer.Option(None, "--K", help="gain to check and list equilibria at (default: the config's K)"),
     as_json: bool = typer.Option(False, "--json", help="print the certificate as JSON"),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="write K_unique and K_safe over triangle shapes to this figure (PNG, SVG, ...)"),
+    plot: Optional[Path] = typer.Option(
+        None, "--plot", help="write K_unique and K_safe over triangle shapes to this figure (PNG, SVG, ...)"),
 ) -> None:
     """Certify the gain K per triangle: K_unique, K_safe, and every equilibrium at K.
 

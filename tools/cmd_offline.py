@@ -25,7 +25,8 @@ def simulate(
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the random starts (default: the config's)"),
     t_end: float = typer.Option(20.0, "--t-end", help="simulated seconds"),
     out: Optional[Path] = typer.Option(None, "--out", help="write the results as JSON here"),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="draw formation snapshots of sample 0 (PNG, JPEG, SVG, ...: by suffix)"),
+    plot: Optional[Path] = typer.Option(
+        None, "--plot", help="draw formation snapshots of sample 0 (PNG, JPEG, SVG, ...: by suffix)"),
 ) -> None:
     """Integrate the layered flow for a batch of starts; print a verdict.
 
@@ -83,7 +84,8 @@ def simulate(
 def plot_basin(
     config: Path = typer.Argument(..., help="formation YAML file; its root triangle is used"),
     K: Optional[float] = typer.Option(None, "--K", help="area gain (default: the config's)"),
-    output: Path = typer.Option(..., "-o", "--output", help="the figure to write (PNG, JPEG, SVG, ...)"),
+    output: Path = typer.Option(..., "-o", "--output",
+                                help="the figure to write (PNG, JPEG, SVG, ...)"),
     grid: int = typer.Option(11, "--grid", help="starts per side of the square grid"),
     span: float = typer.Option(3.0, "--span", help="the grid covers [-span, span]^2"),
     t_end: float = typer.Option(30.0, "--t-end", help="simulated seconds"),

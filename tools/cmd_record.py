@@ -86,15 +86,16 @@ def _print_verdict(run, verdict: dict, matches: bool | None, differences: list[s
     if matches is None:
         print("no verdict recorded at close" + (" (the recording is incomplete)" if run.truncated else ""))
     else:
-        print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one"
-                                         + (" (the file has parts missing)" if run.truncated else "")))
+        missing = " (the file has parts missing)" if run.truncated else ""
+        print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one" + missing))
         for line in differences:
             print(f"  {line}")
 
 
 def plot(
     recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
-    output: Path = typer.Option(..., "-o", "--output", help="the figure to write (PNG, JPEG, SVG, PDF, ...: by its suffix)", show_default=False),
+    output: Path = typer.Option(..., "-o", "--output", show_default=False,
+                                help="the figure to write (PNG, JPEG, SVG, PDF, ...: by its suffix)"),
 ) -> None:
     """Draw trajectories, edge error over time (log scale) and the final formation."""
     from tools.figures import check_figure_path

@@ -111,7 +111,8 @@ def _say_connected(agent_id: int, run: str, connect: Optional[list[str]], lockst
     """On stdout, which `swarm up` discards: for agents started by hand."""
     where = ", ".join(connect) if connect else "the config's transport"
     mode = "lockstep: answering the bridge's ticks" if lockstep else "wall clock"
-    print(f"agent {agent_id}: connected to {where} (run {run}, {mode}); Ctrl-C stops it", flush=True)
+    print(f"agent {agent_id}: connected to {where} (run {run}, {mode}); Ctrl-C stops it",
+          flush=True)
 
 
 def _warn_if_fast_start(config) -> None:
@@ -137,7 +138,7 @@ class _Reporter:
     """Bridge events: JSON lines on stdout (for `swarm up`), or short human lines on stderr."""
 
     def __init__(self, jsonl: bool, config_path: str, agent_flags: str = ""):
-        self.agent_flags = agent_flags  # what the suggested agent command needs more, e.g. --lockstep
+        self.agent_flags = agent_flags  # more for the suggested agent command, e.g. --lockstep
         self.jsonl = jsonl
         self.config_path = config_path
         self.broken = False
@@ -193,7 +194,8 @@ def bridge_command(
     drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
     burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
     live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
-    live_host: Annotated[str, typer.Option("--live-host", help="address the live server listens on")] = "127.0.0.1",
+    live_host: Annotated[str, typer.Option(
+        "--live-host", help="address the live server listens on")] = "127.0.0.1",
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -229,8 +231,8 @@ def bridge_command(
     if not jsonl:  # under `swarm up`, which has warned already
         _warn_if_fast_start(formation_config)
     try:
-        verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config, " --lockstep" if lockstep else ""),
-                       listen=listen,
+        reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
+        verdict = main(formation_config, run=run_id, report=reporter, listen=listen,
                        connect=connect, record=record, options=options,
                        live=None if live is None else (live_host, live))
     except LiveError as error:

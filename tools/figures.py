@@ -14,11 +14,13 @@ def figure_formats() -> list[str]:
 
 
 def check_figure_path(path: Path, option: str) -> None:
-    """One `error:` line unless matplotlib can write `path` by its suffix into an existing folder."""
+    """One `error:` line unless matplotlib writes `path`'s suffix, into an existing folder."""
     suffix = Path(path).suffix.lower().lstrip(".")
     formats = figure_formats()
     if suffix not in formats:
-        fail(f"{option}: {path}: unknown figure format {suffix or '(no suffix)'!r} "
-             f"(matplotlib writes: {', '.join(formats)})")
+        fail(
+            f"{option}: {path}: unknown figure format {suffix or '(no suffix)'!r} "
+            f"(matplotlib writes: {', '.join(formats)})"
+        )
     if not Path(path).parent.resolve().is_dir():
         fail(f"{option}: directory {Path(path).parent} does not exist")

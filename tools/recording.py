@@ -166,8 +166,10 @@ class _RunReader:
             return breakup_chunk(chunk, validate_crc=True)
         except Exception as error:  # any decompression or parse failure means a damaged chunk
             span = ""
-            begin, end = getattr(chunk, "message_start_time", None), getattr(chunk, "message_end_time", None)
-            if isinstance(begin, int) and isinstance(end, int):  # from the chunk's header, outside its data
+            # the chunk's header, outside its damaged data, has its messages' time span
+            begin = getattr(chunk, "message_start_time", None)
+            end = getattr(chunk, "message_end_time", None)
+            if isinstance(begin, int) and isinstance(end, int):
                 span = f", its messages of plant time {begin / 1e9:.3f}-{end / 1e9:.3f} s"
             self.problems.append(f"skipped a damaged chunk at byte {start} ({_short(error)}{span})")
             return None

@@ -208,9 +208,9 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
         elif kind == "starting":
             progress.note("up: bridge process running, opening its zenoh session")
         elif kind == "start":
-            progress.note(f"up: plant started, {len(formation.ids) - len(event.get('missing') or [])}/"
-                          f"{len(formation.ids)} agents alive, {time.monotonic() - began:.2f} s after the "
-                          f"bridge was started")
+            alive = len(formation.ids) - len(event.get("missing") or [])
+            progress.note(f"up: plant started, {alive}/{len(formation.ids)} agents alive, "
+                          f"{time.monotonic() - began:.2f} s after the bridge was started")
         elif kind == "nothing_ran":
             nothing_ran = True
         elif kind == "progress":
@@ -257,5 +257,5 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
                 value = row.get(key)
                 return "-" if value is None else str(value)
             print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "
-                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} {cell('superseded'):>10} "
-                  f"{cell('lost'):>6} {cell('malformed'):>9}", file=file)
+                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} "
+                  f"{cell('superseded'):>10} {cell('lost'):>6} {cell('malformed'):>9}", file=file)

@@ -403,8 +403,9 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
             if np.isfinite(data).any():
                 fig.colorbar(image, ax=ax)
             else:  # a colour bar of nothing would read as a scale
-                ax.text(0.5, 0.5, EMPTY_PANEL.get(title, "no data"), transform=ax.transAxes, ha="center",
-                        va="center", fontsize=12, color="tab:red", path_effects=outline)
+                ax.text(0.5, 0.5, EMPTY_PANEL.get(title, "no data"), transform=ax.transAxes,
+                        ha="center", va="center", fontsize=12, color="tab:red",
+                        path_effects=outline)
         path = out / f"heatmap_K{K:g}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
