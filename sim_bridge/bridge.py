@@ -162,6 +162,8 @@ class Bridge:
         if not self.stopping:
             self.started = True
             self._event("start", missing=sorted(set(self.ids) - self.alive))
+            self._last_progress = self.clock()
+            self.report(self.progress(0.0))  # the start, as the recording's first /state has it
             if self.options.lockstep:
                 self._run_lockstep()
             else:
@@ -477,12 +479,13 @@ class Bridge:
 
     def _housekeeping(self, t: float) -> None:
         now = self.clock()
+        t = self.step_index / self.config.plant_hz  # the plant has stepped: positions are of now
         if now - self._last_state >= self.options.state_every:
             self._last_state = now
             self.bus.publish_state(self.state_json(t, self.plant.p))
         if now - self._last_progress >= self.options.progress_every:
             self._last_progress = now
-            self.report(self.progress())
+            self.report(self.progress(t))
         if self.recorder is not None:
             self.recorder.maybe_flush(now)
 
@@ -491,10 +494,12 @@ class Bridge:
         body = ",".join(f'"{a}":[{flat[2 * i]!r},{flat[2 * i + 1]!r}]' for i, a in enumerate(self.ids))
         return f'{{"t":{t!r},"positions":{{{body}}}}}'.encode()
 
-    def progress(self) -> dict:
+    def progress(self, t: Optional[float] = None) -> dict:
+        """Progress at plant time `t` (default: the current step's) of the positions now."""
         errors = edge_errors(self.formation, self.plant.p)
         worst = float(errors.max()) if errors.size else 0.0
-        return {"event": "progress", "t": self.t, "max_edge_error": worst if math.isfinite(worst) else None,
+        return {"event": "progress", "t": self.t if t is None else t,
+                "max_edge_error": worst if math.isfinite(worst) else None,
                 "alive": len(self.alive), "n": len(self.ids)}
 
     # ---- the end -------------------------------------------------------------------------------
@@ -524,7 +529,9 @@ class Bridge:
                 "stale_ticks": None if status is None else status.stale_ticks,
                 "sent": None if status is None else status.sent,
                 "delivered": ledger.cmd_delivered,
-                "dropped": ledger.cmd_dropped + ledger.cmd_discarded,
+                "dropped": ledger.cmd_dropped + ledger.cmd_discarded,  # kept: lost + superseded
+                "lost": ledger.cmd_dropped,  # by the fault seam
+                "superseded": ledger.cmd_discarded,  # a newer one was held, or its tick had passed
                 "malformed": ledger.cmd_malformed + ledger.status_malformed
                 + (0 if status is None else status.malformed),
                 "sense_sent": ledger.sense_sent,

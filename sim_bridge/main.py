@@ -14,11 +14,27 @@ from typing import Callable, Optional
 from formation.config import FormationConfig
 
 
+class NothingRan(Exception):
+    """The run was stopped before the plant's first step."""
+
+
+def discard_recording(path) -> None:
+    """A recording of a run that never started holds no run: it goes (docs/newcomer.md)."""
+    from pathlib import Path
+
+    try:
+        Path(path).unlink()
+    except OSError:
+        pass
+
+
 def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
          listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
-         connect: Optional[list[str]] = None, identity=None) -> dict:
+         connect: Optional[list[str]] = None, identity=None,
+         live: Optional[tuple[str, int]] = None) -> dict:
     """identity: a secured run's bridge credentials (runtime/secure.py): then the bridge is a
-    client of the secured router at `connect` and listens nowhere."""
+    client of the secured router at `connect` and listens nowhere.
+    `live`: (host, port) to serve the run to Foxglove on (sim_bridge/live.py); port 0: any."""
     from formation.graph import Formation
     from runtime.keys import Keys
     from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
@@ -47,13 +63,19 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
             holder["stop"] = True
 
     restore_signals = on_stop_signals(on_signal)
+    report({"event": "starting", "run": run})
     try:
         session = open_session(zconf)
         try:
             endpoints = list(connect) if identity is not None else bound_endpoints(session)
             bus = ZenohBridgeBus(session, keys, formation.ids, lockstep=options.lockstep)
             recorder = None
+            viewer = None
             try:
+                if live is not None:
+                    from sim_bridge.live import LiveServer
+
+                    viewer = LiveServer(formation, host=live[0], port=live[1], name=f"swarm {run}")
                 if record:
                     from sim_bridge.recorder import Recorder
 
@@ -64,13 +86,26 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
                         "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                         **({"secured": True} if identity is not None else {}),
                     }, formation)
-                bridge = Bridge(formation, bus, options, recorder=recorder, report=report)
+                sink = recorder
+                if viewer is not None:
+                    from sim_bridge.live import Tee
+
+                    sink = Tee(recorder, viewer)
+                bridge = Bridge(formation, bus, options, recorder=sink, report=report)
                 holder["bridge"] = bridge
                 if holder.get("stop"):
                     bridge.stop("signal")
                 report({"event": "ready", "run": run, "endpoints": endpoints,
-                        "connect": loopback_first(endpoints), "record": record})
+                        "connect": loopback_first(endpoints), "record": record,
+                        **({"live": viewer.url} if viewer is not None else {})})
                 verdict = bridge.run()
+                if not bridge.started:  # stopped while waiting for the agents
+                    if recorder is not None:
+                        recorder.close()
+                        discard_recording(record)
+                    report({"event": "nothing_ran"})
+                    raise NothingRan("interrupted before the run started: "
+                                     "nothing ran, nothing was recorded")
                 if recorder is not None:
                     recorder.close(verdict)
                 report({"event": "verdict", "verdict": verdict})
@@ -78,6 +113,8 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
             finally:
                 if recorder is not None:
                     recorder.close()  # idempotent; without a verdict only if the run failed
+                if viewer is not None:
+                    viewer.close()
                 bus.close()
         finally:
             session.close()

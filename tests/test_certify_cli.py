@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from tools import cmd_certify
 from tools.cli import app
+from tools.figures import figure_formats
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-fig1.yaml"
@@ -114,7 +115,8 @@ def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
     [
         (["--K", "0"], "error: --K: must be a positive number, got 0"),
         (["--K", "nan"], "error: --K: must be a positive number, got nan"),
-        (["--plot", "map.pdf"], "error: --plot: map.pdf must end in .png"),
+        (["--plot", "map.docx"], "error: --plot: map.docx: unknown figure format 'docx' "
+                                  f"(matplotlib writes: {', '.join(figure_formats())})"),
         (["--plot", "no/such/dir/map.png"], "error: --plot: directory no/such/dir does not exist"),
     ],
 )

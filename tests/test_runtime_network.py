@@ -188,7 +188,7 @@ def test_an_agent_exits_within_a_second_of_sigterm_and_closes_its_session():
     assert took < 1.5, took  # the contract is 1 s; margin for a loaded machine
     bridge.wait_for_line(lambda line: '"died"' in line and '"liveliness"' in line, timeout=10)
     bridge.terminate()
-    assert bridge.wait(timeout=20) in (0, 3)
+    assert bridge.wait(timeout=20) == 1  # stopped while waiting for its agents: nothing ran
 
 
 def readme_first_command() -> list[str]:
@@ -235,16 +235,14 @@ def children(pid: int) -> list[int]:
 def test_ctrl_c_while_the_bridge_starts_ends_with_one_line_and_no_process(tmp_path, no_leftovers):
     """The bridge is interrupted during its ~0.4 s of start-up, before it handles signals:
     one clear line, exit 1, nothing behind. (A machine fast enough to finish start-up first
-    gets the ordinary interrupted verdict instead.)"""
+    is still before the plant's start: the same line; tests/test_stop_early.py has each window.)"""
     run = harness.swarm("up", TRIANGLE, "--record", tmp_path / "run.mcap", timeout=45)
     assert harness.wait_for(lambda: children(run.popen.pid), timeout=20, interval=0.005)
     run.signal_leader(signal.SIGINT)
     code = run.wait(timeout=30)
     assert "Traceback" not in run.stderr
-    if code == 1:
-        assert run.stderr.strip().splitlines()[-1] == (
-            "error: up: interrupted while the bridge was starting: nothing ran, nothing was recorded")
-        assert not (tmp_path / "run.mcap").exists()
-    else:
-        assert "stopped by signal" in run.stdout, (code, run.stderr)
+    assert code == 1, run.stderr
+    assert run.stderr.strip().splitlines()[-1] == (
+        "error: up: interrupted before the run started: nothing ran, nothing was recorded")
+    assert not (tmp_path / "run.mcap").exists()
     assert no_leftovers() == []

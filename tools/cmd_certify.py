@@ -63,7 +63,14 @@ def _table(certificate, source: str) -> list[str]:
         lines.append(f"WARN: K = {certificate.K:g} is not safe for {len(unsafe)} of {count}: {', '.join(unsafe)}")
     else:
         lines.append(f"ok: K = {certificate.K:g} is safe for every triangle")
+    lines.append(SCOPE)
     return lines
+
+
+SCOPE = ("scope: this certifies the equilibria of the continuous-time flow p' = u (what "
+         "`swarm simulate` integrates), not the sampled loop of `swarm up`, where each command is "
+         "held for a control period and may be delayed or lost; `swarm validate` warns when the "
+         "start is too fast for that loop")
 
 
 def _equilibria_lines(report) -> list[str]:
@@ -111,7 +118,8 @@ def certify(
     config: Path = typer.Argument(..., help="formation YAML file"),
     K: Optional[float] = typer.Option(None, "--K", help="gain to check and list equilibria at (default: the config's K)"),
     as_json: bool = typer.Option(False, "--json", help="print the certificate as JSON"),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="write K_unique and K_safe over triangle shapes to FILE.png"),
+    plot: Optional[Path] = typer.Option(
+        None, "--plot", help="write K_unique and K_safe over triangle shapes to this figure (PNG, SVG, ...)"),
     rate_hz: Optional[float] = typer.Option(
         None, "--rate-hz", help="also certify the sampled loop at this control rate (docs/twin.md)",
     ),
@@ -120,9 +128,11 @@ def certify(
 ) -> None:
     """Certify the gain K per triangle: K_unique, K_safe, and every equilibrium at K.
 
-    With --rate-hz, also the sampled loop's delay margin per triangle (and whether
-    --delay-ms is inside it). Exit 0 when K is safe for every triangle (and the delay is
-    inside), 3 when not, 1 on errors.
+    Without --rate-hz it certifies the continuous-time flow's equilibria, not the sampled
+    loop that `swarm up` runs (commands held per control period, delay, loss). With
+    --rate-hz, also the sampled loop's delay margin per triangle (and whether --delay-ms
+    is inside it). Exit 0 when K is safe for every triangle (and the delay is inside), 3
+    when not, 1 on errors.
     """
     positive("--K", K)
     positive("--rate-hz", rate_hz)
@@ -131,10 +141,9 @@ def certify(
     if delay_ms is not None and not (math.isfinite(delay_ms) and delay_ms >= 0):
         fail(f"--delay-ms: {delay_ms:g} must be >= 0")
     if plot is not None:
-        if plot.suffix.lower() != ".png":
-            fail(f"--plot: {plot} must end in .png")
-        if not plot.parent.resolve().is_dir():
-            fail(f"--plot: directory {plot.parent} does not exist")
+        from tools.figures import check_figure_path
+
+        check_figure_path(plot, "--plot")
     base = load_config_or_fail(config)
     if base.law != "hierarchical":
         fail(f"certify: certifies the gain K of the hierarchical law only; "

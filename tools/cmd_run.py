@@ -143,6 +143,30 @@ def _with_zenoh_config(config, path: Optional[str]):
     return config.model_copy(update={"transport": config.transport.model_copy(update={"config_file": path})})
 
 
+LIVE_HELP = ("serve the run to Foxglove over WebSocket on this port (alone: 8765; 0: a free one); "
+             "docs/live.md")
+
+
+def _check_live_port(port: Optional[int]) -> None:
+    if port is not None and not 0 <= port <= 65535:
+        fail(f"--live: a port is 0..65535, got {port}")
+
+
+def _say_connected(agent_id: int, run: str, connect: Optional[list[str]], lockstep: bool) -> None:
+    """On stdout, which `swarm up` discards: for agents started by hand."""
+    where = ", ".join(connect) if connect else "the config's transport"
+    mode = "lockstep: answering the bridge's ticks" if lockstep else "wall clock"
+    print(f"agent {agent_id}: connected to {where} (run {run}, {mode}); Ctrl-C stops it",
+          flush=True)
+
+
+def _warn_if_fast_start(config) -> None:
+    from formation.graph import Formation
+    from tools.cmd_config import warn_if_fast_start
+
+    warn_if_fast_start(Formation(config))
+
+
 def _duration(duration: Optional[float], until_converged: bool) -> float:
     positive("--duration", duration, "number of seconds")
     if duration is not None:
@@ -153,7 +177,8 @@ def _duration(duration: Optional[float], until_converged: bool) -> float:
 class _Reporter:
     """Bridge events: JSON lines on stdout (for `swarm up`), or short human lines on stderr."""
 
-    def __init__(self, jsonl: bool, config_path: str):
+    def __init__(self, jsonl: bool, config_path: str, agent_flags: str = ""):
+        self.agent_flags = agent_flags  # more for the suggested agent command, e.g. --lockstep
         self.jsonl = jsonl
         self.config_path = config_path
         self.broken = False
@@ -172,7 +197,9 @@ class _Reporter:
         if kind == "ready":
             say(f"run {event['run']} listening on {', '.join(event['endpoints'])}")
             say(f"start the agents with: swarm agent {self.config_path} --id N --run {event['run']} "
-                f"--connect {event['connect']}")
+                f"--connect {event['connect']}{self.agent_flags}")
+            if event.get("live"):
+                say(f"live: open {event['live']} in Foxglove (Open connection)")
         elif kind == "waiting":
             say(f"waiting for agents ({event['alive']}/{event['n']} alive)")
         elif kind == "progress":
@@ -211,6 +238,9 @@ def bridge_command(
     range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
     tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
     secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
+    live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
+    live_host: Annotated[str, typer.Option(
+        "--live-host", help="address the live server listens on")] = "127.0.0.1",
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -253,9 +283,23 @@ def bridge_command(
     )
     if _tolerance(tolerance) is not None:
         options.tolerance = tolerance
+    from sim_bridge.live import LiveError
+    from sim_bridge.main import NothingRan
+
+    _check_live_port(live)
+    if not jsonl:  # under `swarm up`, which has warned already
+        _warn_if_fast_start(formation_config)
     try:
-        verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config), listen=listen,
-                       connect=connect, record=record, options=options, identity=identity)
+        reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
+        verdict = main(formation_config, run=run_id, report=reporter, listen=listen,
+                       connect=connect, record=record, options=options, identity=identity,
+                       live=None if live is None else (live_host, live))
+    except LiveError as error:
+        fail(str(error))
+    except NothingRan as error:
+        if jsonl:  # `swarm up` says it, from the nothing_ran event
+            raise typer.Exit(1) from None
+        fail(f"bridge: {error}")
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -311,7 +355,8 @@ def agent_command(
 
     try:
         main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
-             connect_timeout=connect_timeout, misbehave=misbehave, identity=identity)
+             connect_timeout=connect_timeout, misbehave=misbehave, identity=identity,
+             on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep))
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -340,6 +385,7 @@ def up_command(
     range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
     tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
     secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_UP_HELP)] = None,
+    live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -358,6 +404,8 @@ def up_command(
     _duration(duration, until_converged)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
+    _check_live_port(live)
+    live_args = () if live is None else ("--live", str(live))
     if hosts and misbehave:
         fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
     secure_run = None
@@ -370,11 +418,12 @@ def up_command(
                  "(one identity per agent, one session per identity)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
-                        bridge_args=tuple(_fault_args(fault_flags)
-                                          + _sensing_args(noise, noise_rel, range_, tolerance)),
+                        bridge_args=(*_fault_args(fault_flags),
+                                     *_sensing_args(noise, noise_rel, range_, tolerance), *live_args),
                         agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
     if secure is not None:
         options.secure, options.run = secure, secure_run
+    _warn_if_fast_start(formation_config)  # once every flag is known good
     raise typer.Exit(up(config, formation_config, options))
 
 

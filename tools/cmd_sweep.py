@@ -249,6 +249,7 @@ def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
 
 
 def _with_bar(todo, failed, work):
+    from rich.console import Console
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -260,7 +261,8 @@ def _with_bar(todo, failed, work):
 
     columns = (TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[status]}"), TimeElapsedColumn(), TimeRemainingColumn())
-    with Progress(*columns, transient=False) as bar:
+    # stderr, with the other talk; stdout carries only the paths of what was written
+    with Progress(*columns, transient=False, console=Console(stderr=True)) as bar:
         task = bar.add_task("runs", total=todo, status="")
 
         def advance(spec, outcome):

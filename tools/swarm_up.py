@@ -25,6 +25,7 @@ from runtime.exit_codes import EXIT_ERROR
 from runtime.signals import StopFlag, on_stop_signals
 from tools.launch import signal_group, spawn, stop_all, swarm_command
 
+NOTHING_RAN = "interrupted before the run started: nothing ran, nothing was recorded"
 READY_TIMEOUT = 30.0  # s for the bridge to announce its endpoint
 BRIDGE_GRACE = 10.0  # s for the bridge to finish (final statuses, verdict, recording) once stopped
 AGENT_GRACE = 3.0  # s for an agent to exit after SIGTERM
@@ -131,6 +132,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
     events: queue.Queue[dict] = queue.Queue()
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
+    progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
     bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
     agents: list[subprocess.Popen] = []
     verdict: Optional[dict] = None
@@ -176,8 +178,10 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
 
 def _supervise(config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress):
     """The event loop of `up`. Returns (verdict or None, error text or None)."""
-    ready_by = time.monotonic() + READY_TIMEOUT
+    began = time.monotonic()
+    ready_by = began + READY_TIMEOUT
     endpoint = None
+    nothing_ran = False
     stopping_since: Optional[float] = None
     agents_stopped = False
     verdict = None
@@ -209,10 +213,22 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             endpoint = event.get("connect")
             if not endpoint:
                 return None, "the bridge announced no endpoint"
+            if event.get("live"):
+                progress.note(f"up: live: open {event['live']} in Foxglove (Open connection)")
+            if stopping_since is None:
+                progress.note(f"up: bridge ready; starting {len(formation.ids)} agents")
             if stopping_since is None:
                 for label, args in agent_commands(config_path, formation, run, endpoint, options, swarm):
                     labels.append(label)
                     agents.append(spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
+        elif kind == "starting":
+            progress.note("up: bridge process running, opening its zenoh session")
+        elif kind == "start":
+            alive = len(formation.ids) - len(event.get("missing") or [])
+            progress.note(f"up: plant started, {alive}/{len(formation.ids)} agents alive, "
+                          f"{time.monotonic() - began:.2f} s after the bridge was started")
+        elif kind == "nothing_ran":
+            nothing_ran = True
         elif kind == "progress":
             progress.show(progress_text(event))
         elif kind == "died" and not agents_stopped:
@@ -228,8 +244,8 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             progress.note(event.get("text", ""))
         elif kind == "eof":
             code = bridge.wait()
-            if verdict is None and endpoint is None and interrupted.is_set():
-                return None, "interrupted while the bridge was starting: nothing ran, nothing was recorded"
+            if verdict is None and (nothing_ran or endpoint is None) and interrupted.is_set():
+                return None, NOTHING_RAN
             if verdict is None:
                 return None, f"the bridge exited with status {code} before its verdict"
             return verdict, None
@@ -243,7 +259,9 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     if converged and when is not None:
         head += f" at t = {when:.2f} s"
     error_text = "n/a" if error is None else f"{100 * error:.3f} %"
-    print(f"{head}; final max edge error {error_text}; flips {verdict.get('flips')}; "
+    from tools.wording import flips_text
+
+    print(f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
           f"flipped now {verdict.get('flipped_cliques')}; {verdict.get('duration', 0):.2f} s "
           f"({verdict.get('mode')}, stopped by {verdict.get('stopped_by')})", file=file)
     steady = verdict.get("steady_error") or {}
@@ -257,11 +275,11 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     table = verdict.get("per_agent") or {}
     if table:
         print(f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
-              f"{'dropped':>7} {'malformed':>9}", file=file)
+              f"{'superseded':>10} {'lost':>6} {'malformed':>9}", file=file)
         for agent, row in table.items():
             def cell(key, row=row):
                 value = row.get(key)
                 return "-" if value is None else str(value)
             print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "
-                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} {cell('dropped'):>7} "
-                  f"{cell('malformed'):>9}", file=file)
+                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} "
+                  f"{cell('superseded'):>10} {cell('lost'):>6} {cell('malformed'):>9}", file=file)
