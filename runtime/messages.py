@@ -41,18 +41,27 @@ Seconds = Annotated[float, Field(ge=0.0, le=MAX_TIME)]
 AgentKey = Annotated[int, Field(strict=False, ge=1, le=1_000_000)]  # JSON object keys are strings
 
 
+AGENT_ID_PATTERN = "^[1-9][0-9]{0,6}$"  # an agent id as a JSON object key
+
+
 class Wire(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
 
 class Sense(Wire):
+    """A measurement, bridge -> agent on swarm/<run>/agent/<id>/sense (docs/protocol.md)."""
+
     v: Literal[1]
     seq: Count
     t: Seconds = Field(description="plant time of the measurement (s)")
-    rel: dict[AgentKey, Vector] = Field(description="neighbour id -> [dx, dy] in the agent's frame")
+    rel: dict[AgentKey, Vector] = Field(
+        description="neighbour id -> [dx, dy] in the agent's frame",
+        json_schema_extra={"propertyNames": {"pattern": AGENT_ID_PATTERN}})
 
 
 class Cmd(Wire):
+    """A velocity command, agent -> bridge on swarm/<run>/agent/<id>/cmd (docs/protocol.md)."""
+
     v: Literal[1]
     seq: Count = Field(description="the agent's tick; in lockstep, the bridge's tick it answers")
     t: Seconds = Field(description="the tick's time on the agent's clock (lockstep: plant time)")
@@ -61,6 +70,8 @@ class Cmd(Wire):
 
 
 class Status(Wire):
+    """An agent's loop statistics on swarm/<run>/agent/<id>/status (docs/protocol.md)."""
+
     v: Literal[1]
     id: AgentKey
     t: Seconds = Field(description="the agent's clock (s since it started; lockstep: plant time)")
@@ -82,9 +93,21 @@ class Status(Wire):
 
 
 class Tick(Wire):
+    """A lockstep tick, bridge -> agents on swarm/<run>/clock (docs/protocol.md)."""
+
     v: Literal[1]
-    tick: Count
-    t: Seconds
+    tick: Count = Field(description="the control tick; the commands that answer it carry it as seq")
+    t: Seconds = Field(description="plant time of the tick (s)")
+
+
+class State(Wire):
+    """Ground truth in the world frame, for viewers (the bridge builds the bytes itself:
+    `Bridge.state_json`); null stands for a coordinate that is not a finite number."""
+
+    t: Seconds = Field(description="plant time (s)")
+    positions: dict[AgentKey, tuple[Optional[float], Optional[float]]] = Field(
+        description="agent id -> [x, y] (m) in the world frame",
+        json_schema_extra={"propertyNames": {"pattern": AGENT_ID_PATTERN}})
 
 
 def _decoder(model: type[Wire]):

@@ -5,6 +5,8 @@ Every channel uses message encoding `json` and schema encoding `jsonschema`.
 
 from __future__ import annotations
 
+from runtime.schemas import recorded_schema
+
 STATE = "/state"
 SCENE = "/scene"
 STATUS = "/status"
@@ -24,76 +26,12 @@ def cmd_topic(agent: int) -> str:
     return f"/agent/{agent}/cmd"
 
 
-_NUMBER = {"type": "number"}
-_VECTOR = {"type": "array", "items": _NUMBER, "minItems": 2, "maxItems": 2}
-_SECONDS_OR_NULL = {"type": ["number", "null"]}
-_DELIVERY = {
-    "sent_at": {"type": "number", "description": "plant time (s) the message was sent"},
-    "delivered_at": {**_SECONDS_OR_NULL, "description": "plant time (s) it was delivered; null if dropped"},
-    "age": {**_SECONDS_OR_NULL, "description": "delivered_at - sent_at (s); null if dropped"},
-    "fault": {"type": ["string", "null"], "description": "the fault applied to this message, if any"},
-}
-
-STATE_SCHEMA = {
-    "title": "swarm.State",
-    "description": "Ground truth: every agent's position in the world frame at plant time t",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "plant time (s)"},
-        "positions": {
-            "type": "object",
-            "patternProperties": {"^[1-9][0-9]*$": {"type": "array", "items": {"type": ["number", "null"]},
-                                                     "minItems": 2, "maxItems": 2}},
-            "additionalProperties": False,
-        },
-    },
-    "required": ["t", "positions"],
-    "additionalProperties": False,
-}
-
-SENSE_SCHEMA = {
-    "title": "swarm.Sense",
-    "description": "A measurement sent to an agent (its own rotated frame), with its delivery",
-    "type": "object",
-    "properties": {
-        "v": {"type": "integer"},
-        "seq": {"type": "integer"},
-        "t": {"type": "number", "description": "plant time of the measurement (s)"},
-        "rel": {"type": "object", "additionalProperties": _VECTOR,
-                "description": "neighbour id -> [dx, dy] in the agent's frame"},
-        **_DELIVERY,
-    },
-    "required": ["t", "sent_at", "delivered_at", "age", "fault"],
-}
-
-CMD_SCHEMA = {
-    "title": "swarm.Cmd",
-    "description": "A command sent by an agent (its own rotated frame), with its delivery",
-    "type": "object",
-    "properties": {
-        "v": {"type": "integer"},
-        "seq": {"type": "integer"},
-        "t": {"type": "number"},
-        "u": _VECTOR,
-        "sense_seq": {"type": ["integer", "null"]},
-        **_DELIVERY,
-    },
-    "required": ["t", "sent_at", "delivered_at", "age", "fault"],
-}
-
-STATUS_SCHEMA = {
-    "title": "swarm.Status",
-    "description": "An agent's loop statistics, as it published them",
-    "type": "object",
-    "properties": {
-        "id": {"type": "integer"},
-        "ticks": {"type": "integer"},
-        "overruns": {"type": "integer"},
-        "max_lateness_us": {"type": "number"},
-        "stale_ticks": {"type": "integer"},
-        "malformed": {"type": "integer"},
-    },
-}
+# The recorded wire messages embed the schemas generated from the message models
+# (runtime/schemas.py); sense and cmd records carry their delivery fields as well.
+STATE_SCHEMA = recorded_schema("state")
+SENSE_SCHEMA = recorded_schema("sense")
+CMD_SCHEMA = recorded_schema("cmd")
+STATUS_SCHEMA = recorded_schema("status")
 
 FAULT_SCHEMA = {
     "title": "swarm.Fault",

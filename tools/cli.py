@@ -17,6 +17,7 @@ from tools import (
     cmd_offline,
     cmd_record,
     cmd_run,
+    cmd_schema,
     cmd_sweep,
 )
 from tools.errors import EXIT_ERROR, UserError
@@ -58,7 +59,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench):
+for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench,
+               cmd_schema):
     module.register(app)
 
 
