@@ -45,8 +45,9 @@ def test_a_recording_holds_every_topic_with_its_json_schema_the_exact_state_and_
                 "delivered_at": 0.0215, "age": 0.0005, "fault": None}, 0.0215)
     rec.cmd_raw(3, b'{"v":1,"seq":2,"t":0.04,"u":[0.0,-1.5],"sense_seq":9}', 0.05,
                 sent_at=0.045, delivered_at=0.05, age=0.005, fault="delay")
-    rec.status({"v": 1, "id": 2, "ticks": 50, "overruns": 0, "max_lateness_us": 120.0, "stale_ticks": 0,
-                "malformed": 0}, 1.0)
+    rec.status({"v": 1, "id": 2, "t": 1.0, "mode": "lockstep", "ticks": 50, "overruns": 0, "late_ticks": 0,
+                "max_lateness_us": 120.0, "stale_ticks": 0, "waiting_ticks": 0, "malformed": 0,
+                "received": 50, "sent": 50, "final": False}, 1.0)  # a whole status, as agents send
     rec.event({"t": 0.0, "kind": "start"}, 0.0)
     rec.event({"t": 0.1, "kind": "joined", "agent": 3}, 0.1)
     assert rec.scene(0.0, states[0][1]) is True
