@@ -19,10 +19,13 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 from runtime.signals import StopFlag, on_stop_signals
 from tools.launch import signal_group, spawn, stop_all, swarm_command
+
+if TYPE_CHECKING:
+    from tools.foreign_agents import ForeignAgents
 
 READY_TIMEOUT = 30.0  # s for the bridge to announce its endpoint
 BRIDGE_GRACE = 10.0  # s for the bridge to finish (final statuses, verdict, recording) once stopped
@@ -41,6 +44,7 @@ class UpOptions:
     bridge_args: tuple[str, ...] = ()  # more `swarm bridge` flags (the fault flags)
     agent_args: Optional[dict] = None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
     hosts: int = 0  # > 0: the agents run in this many `swarm host` processes instead of one process each
+    foreign: Optional["ForeignAgents"] = None  # agents of the user's own (tools/foreign_agents.py)
 
 
 def _reader(stream, events: "queue.Queue") -> None:
@@ -115,6 +119,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
         bridge_args += ["--seed", str(options.seed)]
     bridge_args += list(options.bridge_args)
 
+    if options.foreign is not None:
+        options.foreign.prepare(config, options.record)
     progress = Progress(formation.n)
     events: "queue.Queue[dict]" = queue.Queue()
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
@@ -137,6 +143,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
         print(f"error: up: {error or 'the bridge ended without a verdict'}", file=sys.stderr)
         return 1
     verdict["interrupted"] = interrupted.is_set()
+    if options.foreign is not None:
+        verdict["agent_logs"] = {str(agent): str(path) for agent, path in options.foreign.logs.items()}
     print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
     if options.json_out:
         print(json.dumps(verdict))
@@ -153,9 +161,26 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
         return [(f"host {format_ids(ids)}", [*swarm, "host", config_path, "--ids", format_ids(ids), "--run", run,
                                              "--connect", endpoint, *lockstep])
                 for ids in split_ids(list(formation.ids), options.hosts)]
-    return [(f"agent {agent_id}", [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
-                                   "--connect", endpoint, *lockstep, *(options.agent_args or {}).get(agent_id, ())])
+    foreign = options.foreign
+    return [(f"agent {agent_id}", foreign.args(agent_id, run=run, connect=endpoint, rate_hz=formation.config.rate_hz,
+                                               lockstep=options.lockstep)
+             if foreign is not None and foreign.covers(agent_id) else
+             [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
+              "--connect", endpoint, *lockstep, *(options.agent_args or {}).get(agent_id, ())])
             for agent_id in formation.ids]
+
+
+def _spawn_agent(label: str, args: list[str], options: UpOptions) -> subprocess.Popen:
+    """One agent process; a foreign one writes its stdout and stderr to its log file."""
+    foreign = options.foreign
+    agent = int(label.split()[-1]) if label.startswith("agent ") else None
+    if foreign is None or agent is None or not foreign.covers(agent):
+        return spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    output = foreign.output(agent)
+    try:
+        return spawn(args, stdin=subprocess.DEVNULL, **output)
+    finally:
+        output["stdout"].close()  # the child has its own copy
 
 
 def _supervise(config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress):
@@ -196,7 +221,7 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             if stopping_since is None:
                 for label, args in agent_commands(config_path, formation, run, endpoint, options, swarm):
                     labels.append(label)
-                    agents.append(spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
+                    agents.append(_spawn_agent(label, args, options))
         elif kind == "progress":
             progress.show(progress_text(event))
         elif kind == "died" and not agents_stopped:
@@ -241,3 +266,5 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
             print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "
                   f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} {cell('dropped'):>7} "
                   f"{cell('malformed'):>9}", file=file)
+    for agent, path in (verdict.get("agent_logs") or {}).items():
+        print(f"agent {agent} (--agent-cmd) log: {path}", file=file)

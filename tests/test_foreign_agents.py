@@ -1,0 +1,63 @@
+"""`swarm up --agent-cmd / --agent-cmd-for`: the user's executables as agents, beside ours."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+import harness
+from harness import CONFIGS, ROOT
+from tools.foreign_agents import ForeignAgents
+
+PAPER = CONFIGS / "paper-fig1.yaml"
+MINIMAL = ROOT / "examples" / "minimal_agent" / "agent.py"
+MINIMAL_CMD = (f"{sys.executable} {MINIMAL} --id {{id}} --run {{run}} --connect {{connect}} --config {{config}} "
+               "--lockstep {lockstep}")
+
+
+def test_templates_fill_every_placeholder_and_the_specific_one_wins(tmp_path):
+    from formation.config import load_config
+
+    config = load_config(PAPER)
+    foreign = ForeignAgents.parse("env A={id}", ["4,5=env B={id}:{run}:{connect}:{rate_hz}:{lockstep}:{config}"],
+                                  range(1, 11))
+    foreign.prepare(config, str(tmp_path / "r.mcap"))
+    assert foreign.args(1, run="r", connect="tcp/x:1", rate_hz=50, lockstep=False) == ["env", "A=1"]
+    assert foreign.args(5, run="r", connect="tcp/x:1", rate_hz=50, lockstep=True) == [
+        "env", f"B=5:r:tcp/x:1:50.0:true:{tmp_path / 'r.config.json'}"]
+    assert json.loads((tmp_path / "r.config.json").read_text())["triangles"][0] == [1, 2, 3]
+    assert foreign.logs[4] == tmp_path / "r.agent-4.log"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--agent-cmd", "env {nope}"], "unknown placeholder {nope}"),
+    (["--agent-cmd-for", "11=env {id}"], "'11' is not an agent id"),
+    (["--agent-cmd-for", "4"], "must be IDS=TEMPLATE"),
+    (["--agent-cmd", "no-such-program-here {id}"], "cannot find the program"),
+    (["--agent-cmd", "env {id}", "--hosts", "2"], "cannot be combined"),
+])
+def test_bad_agent_templates_give_one_error_line_and_exit_1(args, message):
+    result = harness.run_swarm("up", PAPER, *args, timeout=60)
+    assert result.returncode == 1
+    assert result.stderr.strip().startswith("error: ") and message in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_the_paper_formation_converges_with_agents_4_to_6_as_minimal_agents(tmp_path):
+    record = tmp_path / "mixed.mcap"
+    result = harness.run_swarm("up", PAPER, "--lockstep", "--until-converged", "--record", record, "--json",
+                               "--agent-cmd-for", f"4,5,6={MINIMAL_CMD}", timeout=150)
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert result.returncode == 0 and verdict["converged"], result.stderr
+    assert verdict["flipped_cliques"] == []
+    assert set(verdict["agent_logs"]) == {"4", "5", "6"}
+    for agent in ("4", "5", "6"):  # the minimal agents answered every tick of the run
+        row = verdict["per_agent"][agent]
+        assert row["alive"] and row["deaths"] == 0 and row["sent"] == verdict["per_agent"]["1"]["sent"]
+        assert (tmp_path / f"mixed.agent-{agent}.log").exists()
+    assert f"agent 4 (--agent-cmd) log: {tmp_path / 'mixed.agent-4.log'}" in result.stderr

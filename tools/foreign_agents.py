@@ -1,0 +1,115 @@
+"""Agents of the user's own (`swarm up --agent-cmd`, `--agent-cmd-for`): any executable
+that speaks docs/protocol.md, started from a command template in place of `swarm agent`.
+
+    foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for, formation.ids)   # ValueError if bad
+    foreign.prepare(config, record)          # writes the config as JSON, picks the log folder
+    foreign.args(3, run=..., connect=..., rate_hz=..., lockstep=...)         # argv, or None
+    foreign.output(3)                        # Popen stdout/stderr into agent-3's log file
+
+The template is split like a shell command line (`shlex`, no shell runs it) and each
+word is filled in with `str.format`; `{{` and `}}` stand for literal braces.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import string
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Optional
+
+PLACEHOLDERS = ("id", "run", "connect", "config", "rate_hz", "lockstep")
+
+
+def check_template(template: str, where: str) -> list[str]:
+    """The template's words; ValueError naming the problem if it is empty, unbalanced or
+    uses a placeholder other than PLACEHOLDERS."""
+    try:
+        words = shlex.split(template)
+    except ValueError as error:
+        raise ValueError(f"{where}: {error} in {template!r}") from None
+    if not words:
+        raise ValueError(f"{where}: the command template is empty")
+    for word in words:
+        try:
+            names = [name for _, name, spec, conv in string.Formatter().parse(word) if name is not None]
+        except ValueError as error:
+            raise ValueError(f"{where}: {error} in {word!r} (write {{{{ and }}}} for literal braces)") from None
+        for name in names:
+            if name not in PLACEHOLDERS:
+                known = ", ".join("{" + p + "}" for p in PLACEHOLDERS)
+                raise ValueError(f"{where}: unknown placeholder {{{name}}} in {template!r}; known: {known}")
+    program = words[0]
+    if "{" not in program and shutil.which(program) is None:
+        raise ValueError(f"{where}: cannot find the program {program!r} (not an executable file or on PATH)")
+    return words
+
+
+def parse_ids(text: str, ids: Iterable[int], where: str) -> list[int]:
+    valid = set(ids)
+    chosen = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part.isdigit() or int(part) not in valid:
+            raise ValueError(f"{where}: {part!r} is not an agent id of this formation (1..{max(valid)})")
+        chosen.append(int(part))
+    return chosen
+
+
+@dataclass
+class ForeignAgents:
+    templates: dict[int, list[str]]  # agent id -> template words
+    folder: Optional[Path] = None
+    config_path: Optional[Path] = None
+    logs: dict[int, Path] = field(default_factory=dict)
+    _stem: str = "agent"
+
+    @classmethod
+    def parse(cls, every: Optional[str], some: Iterable[str], ids: Iterable[int]) -> Optional["ForeignAgents"]:
+        """From `--agent-cmd TEMPLATE` and each `--agent-cmd-for IDS=TEMPLATE` (these win)."""
+        ids = list(ids)
+        templates: dict[int, list[str]] = {}
+        if every is not None:
+            words = check_template(every, "--agent-cmd")
+            templates = {agent: words for agent in ids}
+        for spec in some:
+            head, sep, template = spec.partition("=")
+            if not sep:
+                raise ValueError(f"--agent-cmd-for: {spec!r} must be IDS=TEMPLATE, e.g. 4,5,6='my-agent --id {{id}}'")
+            words = check_template(template, "--agent-cmd-for")
+            for agent in parse_ids(head, ids, "--agent-cmd-for"):
+                templates[agent] = words
+        return cls(templates) if templates else None
+
+    def prepare(self, config, record: Optional[str]) -> None:
+        """Write the validated config as JSON and choose where the logs go: beside the
+        recording (`<stem>.agent-<id>.log`), else in a new temporary folder."""
+        if record:
+            self.folder = Path(record).resolve().parent
+            self._stem = Path(record).stem
+        else:
+            self.folder = Path(tempfile.mkdtemp(prefix="swarm-agents-"))
+            self._stem = "run"
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.config_path = self.folder / f"{self._stem}.config.json"
+        self.config_path.write_text(json.dumps(config.model_dump(mode="json"), indent=2) + "\n")
+        self.logs = {agent: self.folder / f"{self._stem}.agent-{agent}.log" for agent in sorted(self.templates)}
+
+    def covers(self, agent: int) -> bool:
+        return agent in self.templates
+
+    def args(self, agent: int, *, run: str, connect: str, rate_hz: float, lockstep: bool) -> Optional[list[str]]:
+        if agent not in self.templates:
+            return None
+        values = {"id": agent, "run": run, "connect": connect, "config": str(self.config_path),
+                  "rate_hz": repr(float(rate_hz)), "lockstep": "true" if lockstep else "false"}
+        return [word.format(**values) for word in self.templates[agent]]
+
+    def output(self, agent: int) -> dict:
+        """Popen keywords sending the agent's stdout and stderr to its log file."""
+        handle = open(self.logs[agent], "ab")  # the child holds its own copy once started
+        return {"stdout": handle, "stderr": subprocess.STDOUT}
