@@ -117,7 +117,10 @@ class Agent:
         if self.sense is None:
             return math.inf
         if now_plant is not None:  # lockstep: both times on the bridge's virtual clock
-            return now_plant - self.sense.t
+            age = now_plant - self.sense.t
+            # A tick earlier than the held measurement comes from a new bridge, whose clock
+            # started again: the held measurement is of another run's plant.
+            return math.inf if age < -STALE_TOLERANCE else age
         return now - self.seen_at
 
     def _stale(self, now: float, now_plant: Optional[float]) -> bool:

@@ -323,3 +323,18 @@ def test_a_wall_clock_agent_with_no_measurement_yet_stops_when_asked_and_sends_n
     assert run_wall_for(agent, 0.2) < 0.5
     assert bus.announced and not agent.started and agent.malformed == 1
     assert bus.cmd_payloads == [] and agent.ticks == 0
+
+
+def test_a_lockstep_agent_takes_a_restarted_bridges_measurements_whose_clock_starts_again(paper):
+    """A new bridge counts seq and plant time from 0: the held measurement (later t, higher
+    seq) must neither be used nor keep the new ones out."""
+    agent, bus = make_agent(paper, 2, lockstep=True)
+    agent.bus.on_tick(agent.on_tick)
+    bus.deliver_sense(encode_sense(250, 5.0, {1: (2.0, 0.0)}))
+    bus.deliver_tick(encode_tick(250, 5.0))
+    assert bus.cmds[-1].sense_seq == 250
+    bus.deliver_tick(encode_tick(0, 0.0))  # the new bridge's first tick, its measurement not yet there
+    assert bus.cmds[-1].u == (0.0, 0.0) and agent.stale_ticks == 1
+    bus.deliver_sense(encode_sense(1, 0.02, {1: (0.5, 0.0)}))
+    bus.deliver_tick(encode_tick(1, 0.02))
+    assert bus.cmds[-1].sense_seq == 1 and bus.cmds[-1].u != (0.0, 0.0)
