@@ -11,6 +11,7 @@ import typer
 from tools import (
     cmd_bench,
     cmd_certify,
+    cmd_conformance,
     cmd_config,
     cmd_deploy,
     cmd_host,
@@ -60,7 +61,7 @@ app = typer.Typer(
 )
 
 for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench,
-               cmd_schema):
+               cmd_schema, cmd_conformance):
     module.register(app)
 
 

@@ -25,7 +25,7 @@ from typing import Iterable, Optional
 PLACEHOLDERS = ("id", "run", "connect", "config", "rate_hz", "lockstep")
 
 
-def check_template(template: str, where: str) -> list[str]:
+def check_template(template: str, where: str, extra: tuple[str, ...] = ()) -> list[str]:
     """The template's words; ValueError naming the problem if it is empty, unbalanced or
     uses a placeholder other than PLACEHOLDERS."""
     try:
@@ -40,8 +40,8 @@ def check_template(template: str, where: str) -> list[str]:
         except ValueError as error:
             raise ValueError(f"{where}: {error} in {word!r} (write {{{{ and }}}} for literal braces)") from None
         for name in names:
-            if name not in PLACEHOLDERS:
-                known = ", ".join("{" + p + "}" for p in PLACEHOLDERS)
+            if name not in PLACEHOLDERS + extra:
+                known = ", ".join("{" + p + "}" for p in PLACEHOLDERS + extra)
                 raise ValueError(f"{where}: unknown placeholder {{{name}}} in {template!r}; known: {known}")
     program = words[0]
     if "{" not in program and shutil.which(program) is None:

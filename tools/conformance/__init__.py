@@ -1,0 +1,1 @@
+"""`swarm conformance`: one agent under test against a scripted bridge (docs/protocol.md)."""

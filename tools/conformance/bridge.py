@@ -1,0 +1,167 @@
+"""The scripted bridge: a zenoh peer on a loopback port that plays the bridge's side of
+docs/protocol.md for one agent, under the kit's control, and records what comes back.
+
+Everything the agent sends is stamped on arrival (zenoh's receive thread, no Python
+thread in between) and queued; the kit reads it with `next_cmd` / `cmds_since`.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+from runtime.keys import Keys
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Received:
+    at: float  # time.monotonic() on arrival
+    payload: bytes
+
+
+@dataclass
+class LivelinessChange:
+    at: float
+    alive: bool
+    subscribed: bool  # did the agent's subscriptions (sense, and clock in lockstep) match then
+
+
+class ScriptedBridge:
+    def __init__(self, run: str, agent: int, endpoint: str, lockstep: bool):
+        self.keys = Keys(run)
+        self.agent = agent
+        self.endpoint = endpoint
+        self.lockstep = lockstep
+        self.cmds: "queue.SimpleQueue[Received]" = queue.SimpleQueue()
+        self.statuses: list[Received] = []
+        self.liveliness: list[LivelinessChange] = []
+        self.foreign_keys: set[str] = set()  # keys the agent wrote to that are not its own
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._session = None
+        self._entities: list = []
+
+    # ---- the session ------------------------------------------------------------------------
+
+    def open(self) -> None:
+        import zenoh
+
+        config = zenoh.Config()
+        config.insert_json5("mode", '"peer"')
+        config.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        session = zenoh.open(config)
+        keys, agent = self.keys, self.agent
+        self._sense = session.declare_publisher(keys.sense(agent), express=True)
+        self._clock = session.declare_publisher(keys.clock, express=True)
+        self._state = session.declare_publisher(keys.state, express=True)
+        callback = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
+        self._entities = [
+            self._sense, self._clock, self._state,
+            session.declare_subscriber(f"{keys.prefix}/**", callback(self._on_sample)),
+            session.liveliness().declare_subscriber(keys.alive(agent), callback(self._on_token), history=True),
+        ]
+        self._token = session.liveliness().declare_token(keys.alive("bridge"))
+        self._session = session
+
+    def close(self) -> None:
+        session, self._session = self._session, None
+        if session is None:
+            return
+        try:
+            self._token.undeclare()
+            for entity in self._entities:
+                entity.undeclare()
+        except Exception:  # noqa: BLE001 - a closing session may refuse; close it anyway
+            pass
+        session.close()
+
+    # ---- zenoh's receive thread ---------------------------------------------------------------
+
+    def _on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        item = Received(time.monotonic(), sample.payload.to_bytes())
+        if key == self.keys.cmd(self.agent):
+            self.cmds.put(item)
+        elif key == self.keys.status(self.agent):
+            with self._changed:
+                self.statuses.append(item)
+                self._changed.notify_all()
+        elif not (key == self.keys.sense(self.agent) or key in (self.keys.clock, self.keys.state)):
+            with self._lock:
+                self.foreign_keys.add(key)
+
+    def _on_token(self, sample) -> None:
+        import zenoh
+
+        alive = sample.kind == zenoh.SampleKind.PUT
+        # On the receive thread, while the token's declaration is handled: the agent's
+        # subscriptions count only if they were declared before it.
+        subscribed = bool(self._sense.matching_status.matching) and (
+            not self.lockstep or bool(self._clock.matching_status.matching))
+        with self._changed:
+            self.liveliness.append(LivelinessChange(time.monotonic(), alive, subscribed))
+            self._changed.notify_all()
+
+    # ---- the kit's side -----------------------------------------------------------------------
+
+    def wait_token(self, alive: bool, timeout: float, after: float = -1.0) -> Optional[LivelinessChange]:
+        """The first liveliness change to `alive` seen after `after` (monotonic), or None."""
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while True:
+                for change in self.liveliness:
+                    if change.alive == alive and change.at > after:
+                        return change
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._changed.wait(remaining)
+
+    def wait_status(self, predicate, timeout: float) -> Optional[Received]:
+        deadline = time.monotonic() + timeout
+        seen = 0
+        with self._changed:
+            while True:
+                for item in self.statuses[seen:]:
+                    if predicate(item):
+                        return item
+                seen = len(self.statuses)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._changed.wait(remaining)
+
+    def sense(self, payload: bytes) -> None:
+        self._sense.put(payload)
+
+    def tick(self, payload: bytes) -> None:
+        self._clock.put(payload)
+
+    def state(self, payload: bytes) -> None:
+        self._state.put(payload)
+
+    def drain_cmds(self) -> list[Received]:
+        out = []
+        while True:
+            try:
+                out.append(self.cmds.get_nowait())
+            except queue.Empty:
+                return out
+
+    def next_cmd(self, timeout: float) -> Optional[Received]:
+        try:
+            return self.cmds.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None

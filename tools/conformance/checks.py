@@ -1,0 +1,494 @@
+"""The checks of `swarm conformance`, one per rule of docs/protocol.md.
+
+The agent under test runs alone against a `ScriptedBridge`: once in lockstep (where
+the kit decides every measurement and tick and so can compare each answer with the
+reference law exactly) and once on the wall clock (timing: nothing before the first
+measurement, a tick per measurement, zero when stale). Each check collects what it
+saw; it passes only if nothing went against its rule.
+
+Every check but `law-area` uses measurements whose signed area is on target (the area
+term is zero) in a frame equal to the world's, so that one mistake in the law or the
+frame shows in the one check that names it, not in all of them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from formation.graph import Formation
+from runtime.messages import DecodeError, decode_cmd, decode_status, encode_sense, encode_tick
+from tools.conformance.bridge import ScriptedBridge, free_loopback_port
+from tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
+from tools.launch import signal_group, spawn, stop_all
+
+RULES = {
+    "handshake": "declares its liveliness token only after its subscriptions",
+    "lockstep-answer": "answers every lockstep tick with one valid Cmd (seq = tick, t = tick's t) within the timeout",
+    "waiting": "before its first measurement: lockstep answers u = 0, sense_seq null; wall clock sends nothing",
+    "law-distance": f"command = reference law, distance terms (area on target), to {REL_TOL:g} relative",
+    "law-area": f"command = reference law with an area error (the signed-area term), to {REL_TOL:g} relative",
+    "own-frame": "command is in its own frame: turning the frame by a turns the command by a",
+    "newest": "uses the newest measurement and ignores one with an older seq",
+    "stale": "commands zero once its measurement is older than stale_after, the law while it is fresh",
+    "malformed": "survives malformed, truncated and wrong-version measurements and ticks, keeps the held one",
+    "status": "publishes valid statuses with its id about once a second",
+    "wall-clock": "wall clock: commands from each new measurement soon after it arrives",
+    "restart": "survives a bridge restart: token back, answers the new bridge with its measurements",
+    "shutdown": "on SIGTERM: final status, token removed, exit status 0, all within 1 s",
+}
+MALFORMED = ("garbage", "truncated", "wrong version", "unknown field", "empty", "no neighbours", "not an object",
+             "huge")
+SHUTDOWN_LIMIT = 1.0  # s
+WALL_SETTLE = 0.5  # s the wall-clock agent gets before its first measurement
+
+
+@dataclass
+class Check:
+    name: str
+    problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    ran: bool = False
+    skipped: Optional[str] = None
+
+    def saw(self, problem: str) -> None:
+        self.ran = True
+        if len(self.problems) < 5:
+            self.problems.append(problem)
+
+    def ok(self, note: str = "") -> None:
+        self.ran = True
+        if note and note not in self.notes:
+            self.notes.append(note)
+
+    @property
+    def result(self) -> str:
+        if self.problems:
+            return "fail"
+        if not self.ran:
+            return "skip"
+        return "pass"
+
+    def detail(self) -> str:
+        if self.problems:
+            return "; ".join(self.problems)
+        if not self.ran:
+            return self.skipped or "not run"
+        return "; ".join(self.notes)
+
+
+@dataclass
+class KitOptions:
+    modes: tuple[str, ...] = ("lockstep", "wall")
+    lockstep_timeout: float = 2.0
+    start_timeout: float = 30.0
+    seed: int = 0
+    log_dir: Optional[Path] = None
+
+
+def _fmt(u) -> str:
+    return "None" if u is None else f"[{u[0]:.6g}, {u[1]:.6g}]"
+
+
+class Kit:
+    def __init__(self, config, agent: int, words: list[str], options: KitOptions):
+        self.config = config
+        self.formation = Formation(config)
+        self.agent = agent
+        self.words = words
+        self.options = options
+        self.reference = Reference(self.formation, agent)
+        self.scripted = Measurements(self.reference, options.seed)
+        self.checks = {name: Check(name) for name in RULES}
+        self.run_id = f"conformance-{os.getpid()}"
+        self.folder = Path(options.log_dir or tempfile.mkdtemp(prefix="swarm-conformance-"))
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.config_path = self.folder / "config.json"
+        import json
+
+        self.config_path.write_text(json.dumps(config.model_dump(mode="json"), indent=2) + "\n")
+        self.logs: list[Path] = []
+        self.rate = config.rate_hz
+        self.k = 0  # the lockstep tick counter
+
+    # ---- the agent process --------------------------------------------------------------------
+
+    def _start(self, endpoint: str, lockstep: bool) -> subprocess.Popen:
+        values = {"id": self.agent, "run": self.run_id, "connect": endpoint, "config": str(self.config_path),
+                  "rate_hz": repr(float(self.rate)), "lockstep": "true" if lockstep else "false",
+                  "lockstep_flag": "--lockstep" if lockstep else ""}
+        args = [word.format(**values) for word in self.words]
+        args = [word for word, template in zip(args, self.words) if not (template == "{lockstep_flag}" and not word)]
+        log = self.folder / f"agent-{self.agent}-{'lockstep' if lockstep else 'wall'}.log"
+        self.logs.append(log)
+        with open(log, "wb") as handle:
+            return spawn(args, stdin=subprocess.DEVNULL, stdout=handle, stderr=subprocess.STDOUT)
+
+    # ---- running ------------------------------------------------------------------------------
+
+    def run(self) -> list[Check]:
+        if "lockstep" in self.options.modes:
+            self._phase(lockstep=True)
+        else:
+            for name in ("lockstep-answer", "law-distance", "law-area", "own-frame", "newest", "malformed",
+                         "restart"):
+                self.checks[name].skipped = "skip: runs in lockstep (--mode wall)"
+        if "wall" in self.options.modes:
+            self._phase(lockstep=False)
+        else:
+            self.checks["wall-clock"].skipped = "skip: runs on the wall clock (--mode lockstep)"
+        if self.reference.kind == "leader":
+            for name in ("own-frame", "stale"):
+                check = self.checks[name]
+                if not check.problems:
+                    check.ran, check.notes = False, []
+                    check.skipped = "skip: the leader commands zero whatever it measures"
+        if self.reference.kind != "triangle":
+            check = self.checks["law-area"]
+            if not check.problems:
+                check.ran, check.notes = False, []
+                check.skipped = f"skip: a {self.reference.kind} agent has no area term"
+        return list(self.checks.values())
+
+    def _phase(self, lockstep: bool) -> None:
+        endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+        bridge = ScriptedBridge(self.run_id, self.agent, endpoint, lockstep)
+        self._bridges = [bridge]
+        bridge.open()
+        proc = self._start(endpoint, lockstep)
+        try:
+            joined = bridge.wait_token(True, self.options.start_timeout)
+            if joined is None:
+                code = proc.poll()
+                why = (f"it exited with status {code}" if code is not None
+                       else f"no liveliness token within {self.options.start_timeout:g} s")
+                self.checks["handshake"].saw(f"never joined: {why} (log: {self.logs[-1]})")
+                return
+            if joined.subscribed:
+                self.checks["handshake"].ok("token after sense" + (" and clock" if lockstep else "") + " subscriptions")
+            else:
+                self.checks["handshake"].saw("liveliness token seen before its subscriptions were declared")
+            if lockstep:
+                self._lockstep_checks(bridge, proc)
+                bridge = self._restart(bridge, proc)
+            else:
+                self._wall_checks(bridge, proc)
+            self._shutdown(bridge, proc, lockstep)
+        finally:
+            stop_all([proc], grace=0.5)
+            for each in self._bridges:
+                each.close()
+
+    # ---- lockstep -------------------------------------------------------------------------------
+
+    def _state(self, bridge: ScriptedBridge, rel, angle: float = 0.0) -> None:
+        """Ground truth consistent with `rel` in a frame turned by `angle` (self at (1, -0.5))."""
+        import json
+
+        x0, y0 = 1.0, -0.5
+        positions = {str(self.agent): [x0, y0]}
+        for neighbour, vector in rel.items():
+            wx, wy = rotate(vector, angle)
+            positions[str(neighbour)] = [x0 + wx, y0 + wy]
+        bridge.state(json.dumps({"t": self.k / self.rate, "positions": positions}).encode())
+
+    def _exchange(self, bridge: ScriptedBridge, senses=(), state=None, jump: int = 1):
+        """One lockstep tick: state (rel, angle) if given, the sense payloads, then the tick.
+        Returns the decoded answer, or None (the problem is noted under lockstep-answer)."""
+        self.k += jump
+        tick, t = self.k, self.k / self.rate
+        for stray in bridge.drain_cmds():
+            self._answer_problem(f"a Cmd between ticks ({stray.payload[:80]!r})")
+        if state is not None:
+            self._state(bridge, *state)
+        for payload in senses:
+            bridge.sense(payload)
+        sent = time.monotonic()
+        bridge.tick(encode_tick(tick, t))
+        deadline = sent + self.options.lockstep_timeout
+        while True:
+            item = bridge.next_cmd(deadline - time.monotonic())
+            if item is None:
+                self._answer_problem(f"no answer to tick {tick} within {self.options.lockstep_timeout:g} s")
+                return None
+            try:
+                cmd = decode_cmd(item.payload)
+            except DecodeError as error:
+                self._answer_problem(f"invalid Cmd to tick {tick}: {error}")
+                continue
+            if cmd.seq != tick:
+                self._answer_problem(f"Cmd seq {cmd.seq} while tick {tick} was open")
+                continue
+            if abs(cmd.t - t) > 1e-9:
+                self._answer_problem(f"Cmd t {cmd.t!r} for tick {tick} at t = {t!r}")
+            self._latencies.append(item.at - sent)
+            return cmd
+
+    def _answer_problem(self, text: str) -> None:
+        self.checks["lockstep-answer"].saw(text)
+
+    def _sense(self, seq: int, rel, v: int = 1) -> bytes:
+        payload = encode_sense(seq, seq / self.rate, rel)
+        return payload if v == 1 else payload.replace(b'"v":1', b'"v":%d' % v, 1)
+
+    def _malformed(self, name: str, seq: int, rel) -> bytes:
+        """A measurement that must be dropped, with a higher seq than the held one."""
+        good = self._sense(seq, rel)
+        return {"garbage": b"\x00\xffnot json", "truncated": good[: len(good) // 2],
+                "wrong version": self._sense(seq, rel, v=2), "unknown field": good[:-1] + b',"extra":1}',
+                "empty": b"", "no neighbours": encode_sense(seq, seq / self.rate, {}),
+                "not an object": b"[1,2,3]", "huge": b'{"v":1,"seq":1e400,"t":0,"rel":{}}'}[name]
+
+    def _expect_law(self, check: str, cmd, rel, seq: int, what: str) -> None:
+        if cmd is None:
+            self.checks[check].saw(f"{what}: no answer")
+            return
+        expected = self.reference.command(rel)
+        if cmd.sense_seq != seq:
+            self.checks[check].saw(f"{what}: sense_seq {cmd.sense_seq}, expected {seq}")
+        elif not close(cmd.u, expected):
+            self.checks[check].saw(f"{what}: u = {_fmt(cmd.u)}, reference {_fmt(expected)}")
+        else:
+            self.checks[check].ok()
+
+    def _fresh(self, bridge, check: str, what: str, jump: int = 1):
+        """A tick with a fresh on-target-area measurement; checks its answer against the law."""
+        rel = self.scripted.on_target_area()
+        seq = self.k + jump
+        cmd = self._exchange(bridge, [self._sense(seq, rel)], state=(rel, 0.0), jump=jump)
+        self._expect_law(check, cmd, rel, seq, what)
+        return rel, seq, cmd
+
+    def _lockstep_checks(self, bridge: ScriptedBridge, proc) -> None:
+        self._latencies: list[float] = []
+        checks = self.checks
+        # waiting: ticks before any measurement
+        for _ in range(3):
+            cmd = self._exchange(bridge)
+            if cmd is not None:
+                if cmd.u != (0.0, 0.0) or cmd.sense_seq is not None:
+                    checks["waiting"].saw(f"lockstep before any measurement: u = {_fmt(cmd.u)}, "
+                                          f"sense_seq {cmd.sense_seq}")
+                else:
+                    checks["waiting"].ok("lockstep: zero with sense_seq null")
+        # the law, with the area on target, then with an area error
+        for n in range(8):
+            self._fresh(bridge, "law-distance", f"case {n}")
+        if self.reference.kind == "triangle":
+            for n in range(8):
+                rel = self.scripted.off_target_area()
+                seq = self.k + 1
+                cmd = self._exchange(bridge, [self._sense(seq, rel)], state=(rel, 0.0))
+                self._expect_law("law-area", cmd, rel, seq, f"area case {n}")
+        # own frame: the same scene seen from a turned frame
+        for n in range(6):
+            rel, seq, straight = self._fresh(bridge, "law-distance", f"frame case {n}")
+            angle = self.scripted.rng.uniform(0.5, 2 * math.pi - 0.5)
+            turned = {nb: rotate(v, -angle) for nb, v in rel.items()}
+            seq = self.k + 1
+            cmd = self._exchange(bridge, [self._sense(seq, turned)], state=(turned, angle))
+            if cmd is None or straight is None:
+                continue
+            expected = rotate(straight.u, -angle)
+            if close(cmd.u, expected):
+                checks["own-frame"].ok(f"6 frames turned by 0.5..{2 * math.pi - 0.5:.2f} rad")
+            else:
+                checks["own-frame"].saw(f"frame turned by {angle:.3f} rad: u = {_fmt(cmd.u)}, "
+                                        f"expected {_fmt(expected)} (its unturned answer {_fmt(straight.u)} turned)")
+        # newest: two measurements before one tick; then an older seq on its own
+        self._fresh(bridge, "law-distance", "before newest")
+        older_rel, newer_rel = self.scripted.on_target_area(), self.scripted.on_target_area()
+        seq = self.k + 1
+        cmd = self._exchange(bridge, [self._sense(seq, older_rel), self._sense(seq + 1, newer_rel)],
+                             state=(newer_rel, 0.0), jump=2)
+        self._expect_law("newest", cmd, newer_rel, seq + 1, "two measurements before a tick")
+        old_rel = self.scripted.on_target_area()
+        cmd = self._exchange(bridge, [self._sense(seq, old_rel)])  # older than the held seq + 1
+        self._expect_law("newest", cmd, newer_rel, seq + 1, f"an older seq {seq} after {seq + 1}")
+        # stale: fresh, then ticks with no new measurement, in plant time
+        rel, seq, _ = self._fresh(bridge, "law-distance", "before stale")
+        stale_ticks = int(math.floor(self.config.stale_after * self.rate)) + 2
+        fresh_ticks = max(1, int(math.floor(self.config.stale_after * self.rate)) - 1)
+        cmd = self._exchange(bridge, jump=fresh_ticks)
+        self._expect_law("stale", cmd, rel, seq, f"{fresh_ticks / self.rate:.3f} s old (fresh)")
+        cmd = self._exchange(bridge, jump=stale_ticks - fresh_ticks)
+        if cmd is not None:
+            if cmd.u != (0.0, 0.0):
+                checks["stale"].saw(f"lockstep: measurement {stale_ticks / self.rate:.3f} s old "
+                                    f"(stale_after {self.config.stale_after:g} s): u = {_fmt(cmd.u)}, expected 0")
+            else:
+                checks["stale"].ok("lockstep: zero once stale")
+        # malformed measurements and ticks, each after a fresh measurement it must keep using
+        bad_rel = self.scripted.on_target_area()
+        for name in MALFORMED:
+            if not self.reference.parents and name == "no neighbours":
+                continue
+            rel, seq, _ = self._fresh(bridge, "law-distance", f"before {name}")
+            cmd = self._exchange(bridge, [self._malformed(name, seq + 10, bad_rel)])
+            if proc.poll() is not None:
+                checks["malformed"].saw(f"exited with status {proc.returncode} after a {name} measurement")
+                return
+            self._expect_law("malformed", cmd, rel, seq, f"after a {name} measurement")
+        rel, seq, _ = self._fresh(bridge, "law-distance", "before malformed ticks")
+        for payload in (b"garbage", b'{"v":2,"tick":1,"t":0.0}', b'{"v":1,"tick":"x"}'):
+            bridge.tick(payload)
+        cmd = self._exchange(bridge)
+        if proc.poll() is not None:
+            checks["malformed"].saw(f"exited with status {proc.returncode} after malformed ticks")
+            return
+        self._expect_law("malformed", cmd, rel, seq, "after malformed ticks")
+        # status: a second of ticks with fresh measurements
+        since = time.monotonic()
+        for _ in range(int(round(self.rate)) + 5):
+            self._fresh(bridge, "law-distance", "status run")
+        self._check_status(bridge, since, wait=1.5)
+        if self._latencies and not checks["lockstep-answer"].problems:
+            ordered = sorted(self._latencies)
+            checks["lockstep-answer"].ok(
+                f"{len(ordered)} ticks, answer p50 {1e3 * ordered[len(ordered) // 2]:.2f} ms, "
+                f"max {1e3 * ordered[-1]:.2f} ms")
+
+    def _check_status(self, bridge: ScriptedBridge, since: float, wait: float) -> None:
+        check = self.checks["status"]
+        found = bridge.wait_status(lambda item: item.at >= since, timeout=wait)
+        if found is None:
+            check.saw(f"no status within {wait:g} s of wall time after {int(round(self.rate)) + 5} ticks")
+            return
+        try:
+            status = decode_status(found.payload)
+        except DecodeError as error:
+            check.saw(f"invalid status: {error}")
+            return
+        if status.id != self.agent:
+            check.saw(f"status id {status.id} on agent {self.agent}'s key")
+            return
+        check.ok(f"valid, id {status.id}")
+
+    def _restart(self, bridge: ScriptedBridge, proc) -> Optional[ScriptedBridge]:
+        """Close the bridge's session, open a new one on the same endpoint; the agent must
+        come back and answer the new bridge's ticks (from 1 again) with its measurements.
+        Returns the new bridge, or None if the agent did not come back."""
+        check = self.checks["restart"]
+        endpoint = bridge.endpoint
+        bridge.close()
+        time.sleep(0.5)
+        if proc.poll() is not None:
+            check.saw(f"exited with status {proc.returncode} when the bridge went away")
+            return None
+        fresh = ScriptedBridge(self.run_id, self.agent, endpoint, lockstep=True)
+        self._bridges.append(fresh)
+        fresh.open()
+        if fresh.wait_token(True, 15.0) is None:
+            check.saw("its token did not come back within 15 s of the bridge's restart")
+            return None
+        self.k = 0  # the new bridge's clock starts again
+        seen = None
+        for attempt in range(5):  # the first measurement may beat its re-declared subscription
+            rel = self.scripted.on_target_area()
+            seq = self.k + 1
+            cmd = self._exchange(fresh, [self._sense(seq, rel)], state=(rel, 0.0))
+            if cmd is not None and cmd.sense_seq == seq and close(cmd.u, self.reference.command(rel)):
+                check.ok(f"rejoined; the law from the new bridge's tick {seq}")
+                return fresh
+            seen = f"tick {seq}: " + ("no answer" if cmd is None else f"u = {_fmt(cmd.u)}, sense_seq {cmd.sense_seq}")
+        check.saw(f"rejoined, but no answer computed from the new bridge's measurements in 5 ticks ({seen})")
+        return fresh
+
+    # ---- wall clock ------------------------------------------------------------------------------
+
+    def _wall_checks(self, bridge: ScriptedBridge, proc) -> None:
+        checks = self.checks
+        period = 1.0 / self.rate
+        time.sleep(WALL_SETTLE)
+        early = bridge.drain_cmds()
+        if early:
+            checks["waiting"].saw(f"wall clock: {len(early)} Cmd(s) before its first measurement")
+        else:
+            checks["waiting"].ok(f"wall clock: nothing in {WALL_SETTLE:g} s before the first measurement")
+        sent: dict[int, tuple[float, dict]] = {}
+        start = time.monotonic()
+        count = int(round(0.6 * self.rate))
+        for seq in range(1, count + 1):
+            rel = self.scripted.on_target_area()
+            self._state(bridge, rel)
+            sent[seq] = (time.monotonic(), rel)
+            bridge.sense(encode_sense(seq, seq * period, rel))
+            next_at = start + seq * period
+            time.sleep(max(0.0, next_at - time.monotonic()))
+        last_sent = time.monotonic()
+        # stale: no more measurements; zero commands must follow within stale_after + slack
+        stale_by = self.config.stale_after + max(3 * period, 0.2)
+        time.sleep(stale_by + 0.3)
+        cmds = []
+        for item in bridge.drain_cmds():
+            try:
+                cmds.append((item.at, decode_cmd(item.payload)))
+            except DecodeError as error:
+                checks["wall-clock"].saw(f"invalid Cmd: {error}")
+        answered = set()
+        for at, cmd in cmds:
+            if at > last_sent:
+                continue
+            if cmd.sense_seq not in sent:
+                checks["wall-clock"].saw(f"Cmd with sense_seq {cmd.sense_seq}, which was never sent")
+                continue
+            if close(cmd.u, self.reference.command(sent[cmd.sense_seq][1])):
+                answered.add(cmd.sense_seq)
+        share = len(answered) / count
+        if share < 0.5:
+            checks["wall-clock"].saw(f"commands matching the law for {len(answered)} of {count} measurements "
+                                     f"sent at {self.rate:g} Hz (at least half expected)")
+        else:
+            checks["wall-clock"].ok(f"law from {len(answered)} of {count} measurements at {self.rate:g} Hz")
+        late = [(at - last_sent, cmd) for at, cmd in cmds if at > last_sent]
+        moving_late = [(dt, cmd) for dt, cmd in late if dt > stale_by and cmd.u != (0.0, 0.0)]
+        zeros = [dt for dt, cmd in late if cmd.u == (0.0, 0.0)]
+        if self.reference.kind == "leader":
+            return
+        if moving_late:
+            dt, cmd = moving_late[0]
+            checks["stale"].saw(f"wall clock: u = {_fmt(cmd.u)} {dt:.3f} s after the last measurement "
+                                f"(stale_after {self.config.stale_after:g} s)")
+        elif not zeros:
+            checks["stale"].saw(f"wall clock: no zero command within {stale_by + 0.3:.2f} s of the last measurement")
+        else:
+            checks["stale"].ok(f"wall clock: zero {zeros[0]:.3f} s after the last measurement")
+
+    # ---- shutdown ---------------------------------------------------------------------------------
+
+    def _shutdown(self, bridge: Optional[ScriptedBridge], proc, lockstep: bool) -> None:
+        check = self.checks["shutdown"]
+        mode = "lockstep" if lockstep else "wall clock"
+        if proc.poll() is not None:
+            check.saw(f"{mode}: had exited (status {proc.returncode}) before SIGTERM")
+            return
+        sent = time.monotonic()
+        signal_group(proc, signal.SIGTERM)
+        try:
+            code = proc.wait(timeout=SHUTDOWN_LIMIT)
+        except subprocess.TimeoutExpired:
+            check.saw(f"{mode}: still running {SHUTDOWN_LIMIT:g} s after SIGTERM")
+            signal_group(proc, signal.SIGKILL)
+            return
+        took = time.monotonic() - sent
+        if code != 0:
+            check.saw(f"{mode}: exit status {code} after SIGTERM")
+        if bridge is None:
+            check.ok(f"{mode}: exited in {took:.2f} s")
+            return
+        gone = bridge.wait_token(False, 0.5, after=sent)
+        if gone is None:
+            check.saw(f"{mode}: its liveliness token was still there after it exited")
+        final = bridge.wait_status(lambda item: item.at >= sent and b'"final":true' in item.payload.replace(b" ", b""),
+                                   timeout=0.3)
+        if final is None:
+            check.saw(f"{mode}: no final status (\"final\": true) after SIGTERM")
+        if not check.problems:
+            check.ok(f"exited in {took:.2f} s")
