@@ -39,14 +39,21 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
         if session is None:
             return
         try:
+            early_token = chaos.before_bus(misbehave, session, keys, agent_id) if misbehave else None
+            extra = []
             bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep)
             agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)  # ticks from its first measurement
+            if misbehave:
+                extra = chaos.adjust(misbehave, agent, session, keys, config)
             try:
                 loop = lambda: (run_lockstep if lockstep else run_wall)([agent], stop)  # noqa: E731
                 chaos.run(misbehave, loop, stop, bus.announce) if misbehave else loop()
             finally:
                 agent.publish_status(final=True)
                 bus.close()
+                for entity in [*extra, early_token]:
+                    if entity is not None:
+                        entity.undeclare()
         finally:
             session.close()
     finally:

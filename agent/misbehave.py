@@ -6,6 +6,14 @@ After dora's misbehaving test nodes: each kind is a way a real process goes wron
 - `hang`: connects and holds its liveliness token, then never computes or answers
   again, and ignores SIGTERM and SIGINT (a deadlocked process).
 - `silent`: connects and holds its token but never publishes; exits on SIGTERM.
+
+Broken laws and protocol mistakes, each one that `swarm conformance` must name:
+
+- `world-frame`: computes from the world positions on `state` (as if its frame were the
+  world's) instead of its own measurement, and commands in the world frame.
+- `flip-area`: the signed-area term with the wrong sign (the law with -K).
+- `ignore-stale`: keeps applying its law to a stale measurement instead of commanding zero.
+- `token-first`: declares its liveliness token before its subscriptions.
 """
 
 from __future__ import annotations
@@ -15,7 +23,7 @@ import threading
 import time
 from typing import Callable
 
-KINDS = ("ignore-sigterm", "hang", "silent")
+KINDS = ("ignore-sigterm", "hang", "silent", "world-frame", "flip-area", "ignore-stale", "token-first")
 
 
 def check(kind: str) -> str:
@@ -45,3 +53,50 @@ def run(kind: str, loop: Callable[[], None], stop: threading.Event,
     elif kind == "silent":
         announce()
         stop.wait()
+    else:  # the kinds that break the law or the handshake run the normal loop
+        loop()
+
+
+def before_bus(kind: str, session, keys, agent_id: int):
+    """`token-first`: the token, declared before the bus declares its subscriptions."""
+    if kind == "token-first":
+        return session.liveliness().declare_token(keys.alive(agent_id))
+    return None
+
+
+def adjust(kind: str, agent, session, keys, config) -> list:
+    """Break the agent's law or its use of measurements the way `kind` says; returns the
+    zenoh entities it declared (to undeclare before the session closes)."""
+    if kind == "flip-area":
+        from agent.law import make_local_law
+
+        agent.law = make_local_law(agent.role, -config.K, config.kappa, config.v_max)
+    elif kind == "ignore-stale":
+        too_old = agent._too_old
+        agent._stale = lambda now, now_plant: too_old(agent._age(now, now_plant))  # still takes a restarted bridge's
+        agent._too_old = lambda age: False  # but commands from whatever it holds, however old
+    elif kind == "world-frame":
+        import json
+
+        import zenoh
+
+        positions: dict = {}
+
+        def on_state(sample) -> None:  # zenoh's receive thread: in order with sense and tick
+            try:
+                positions.update(json.loads(sample.payload.to_bytes())["positions"])
+            except (ValueError, KeyError, TypeError):
+                pass
+
+        subscriber = session.declare_subscriber(keys.state, zenoh.handlers.Callback(on_state, indirect=False))
+        law, me = agent.law, str(agent.id)
+
+        def world_law(rel):
+            if me not in positions or any(str(nb) not in positions for nb in rel):
+                return law(rel)
+            x0, y0 = positions[me]
+            return law({nb: (positions[str(nb)][0] - x0, positions[str(nb)][1] - y0) for nb in rel})
+
+        agent.law = world_law
+        return [subscriber]
+    return []

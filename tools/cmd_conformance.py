@@ -23,6 +23,8 @@ def conformance_command(
     seed: Annotated[int, typer.Option(help="seed of the scripted measurements")] = 0,
     lockstep_timeout: Annotated[float, typer.Option(help="s the agent may take to answer a tick")] = 2.0,
     start_timeout: Annotated[float, typer.Option(help="s the agent may take to declare its token")] = 30.0,
+    shutdown_limit: Annotated[float, typer.Option(
+        help="s the agent may take to exit after SIGTERM (the protocol's 1 s; more only on a loaded test machine)")] = 1.0,
     logs: Annotated[Optional[str], typer.Option(help="folder for the agent's output (default: a new temporary one)")] = None,
 ) -> None:
     """Run one agent alone against a scripted bridge over real zenoh (loopback, free port)
@@ -43,14 +45,15 @@ def conformance_command(
         fail(f"--id {agent_id}: formation {formation_config.name!r} has agents 1..{Formation(formation_config).n}")
     if mode not in MODES:
         fail(f"--mode: {mode!r}; choose from {', '.join(MODES)}")
-    for name, value in (("--lockstep-timeout", lockstep_timeout), ("--start-timeout", start_timeout)):
+    for name, value in (("--lockstep-timeout", lockstep_timeout), ("--start-timeout", start_timeout),
+                        ("--shutdown-limit", shutdown_limit)):
         if not (0 < value < float("inf")):
             fail(f"{name}: must be a positive number of seconds, got {value}")
     import shlex
 
     line = shlex.join(command)
     try:
-        words = check_template(line, "conformance", extra=("lockstep_flag",))
+        words = check_template(line, "conformance")
     except ValueError as error:
         fail(str(error))
     if mode == "both" and not any("{lockstep" in word for word in words):
@@ -60,7 +63,7 @@ def conformance_command(
 
     kit = Kit(formation_config, agent_id, words,
               KitOptions(modes=MODES[mode], lockstep_timeout=lockstep_timeout, start_timeout=start_timeout,
-                         seed=seed, log_dir=Path(logs) if logs else None))
+                         seed=seed, shutdown_limit=shutdown_limit, log_dir=Path(logs) if logs else None))
     checks = kit.run()
     passed = all(check.result != "fail" for check in checks)
     if json_out:

@@ -22,10 +22,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Optional
 
-PLACEHOLDERS = ("id", "run", "connect", "config", "rate_hz", "lockstep")
+PLACEHOLDERS = ("id", "run", "connect", "config", "rate_hz", "lockstep", "lockstep_flag")
 
 
-def check_template(template: str, where: str, extra: tuple[str, ...] = ()) -> list[str]:
+def fill(words: list[str], *, agent: int, run: str, connect: str, config: str, rate_hz: float,
+         lockstep: bool) -> list[str]:
+    """The command line: each word with its placeholders filled in. `{lockstep_flag}` is
+    `--lockstep` in lockstep runs; a word that is only `{lockstep_flag}` vanishes otherwise."""
+    values = {"id": agent, "run": run, "connect": connect, "config": config, "rate_hz": repr(float(rate_hz)),
+              "lockstep": "true" if lockstep else "false", "lockstep_flag": "--lockstep" if lockstep else ""}
+    return [word.format(**values) for word in words if lockstep or word != "{lockstep_flag}"]
+
+
+def check_template(template: str, where: str) -> list[str]:
     """The template's words; ValueError naming the problem if it is empty, unbalanced or
     uses a placeholder other than PLACEHOLDERS."""
     try:
@@ -40,8 +49,8 @@ def check_template(template: str, where: str, extra: tuple[str, ...] = ()) -> li
         except ValueError as error:
             raise ValueError(f"{where}: {error} in {word!r} (write {{{{ and }}}} for literal braces)") from None
         for name in names:
-            if name not in PLACEHOLDERS + extra:
-                known = ", ".join("{" + p + "}" for p in PLACEHOLDERS + extra)
+            if name not in PLACEHOLDERS:
+                known = ", ".join("{" + p + "}" for p in PLACEHOLDERS)
                 raise ValueError(f"{where}: unknown placeholder {{{name}}} in {template!r}; known: {known}")
     program = words[0]
     if "{" not in program and shutil.which(program) is None:
@@ -105,9 +114,8 @@ class ForeignAgents:
     def args(self, agent: int, *, run: str, connect: str, rate_hz: float, lockstep: bool) -> Optional[list[str]]:
         if agent not in self.templates:
             return None
-        values = {"id": agent, "run": run, "connect": connect, "config": str(self.config_path),
-                  "rate_hz": repr(float(rate_hz)), "lockstep": "true" if lockstep else "false"}
-        return [word.format(**values) for word in self.templates[agent]]
+        return fill(self.templates[agent], agent=agent, run=run, connect=connect, config=str(self.config_path),
+                    rate_hz=rate_hz, lockstep=lockstep)
 
     def output(self, agent: int) -> dict:
         """Popen keywords sending the agent's stdout and stderr to its log file."""

@@ -46,7 +46,6 @@ class ScriptedBridge:
         self.cmds: "queue.SimpleQueue[Received]" = queue.SimpleQueue()
         self.statuses: list[Received] = []
         self.liveliness: list[LivelinessChange] = []
-        self.foreign_keys: set[str] = set()  # keys the agent wrote to that are not its own
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._session = None
@@ -69,7 +68,10 @@ class ScriptedBridge:
         callback = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
         self._entities = [
             self._sense, self._clock, self._state,
-            session.declare_subscriber(f"{keys.prefix}/**", callback(self._on_sample)),
+            # only the agent's keys: a subscriber of ours matching sense or clock would make
+            # them look subscribed by the agent (`matching_status` counts local subscribers)
+            session.declare_subscriber(keys.cmd(agent), callback(self._on_sample)),
+            session.declare_subscriber(keys.status(agent), callback(self._on_sample)),
             session.liveliness().declare_subscriber(keys.alive(agent), callback(self._on_token), history=True),
         ]
         self._token = session.liveliness().declare_token(keys.alive("bridge"))
@@ -94,13 +96,10 @@ class ScriptedBridge:
         item = Received(time.monotonic(), sample.payload.to_bytes())
         if key == self.keys.cmd(self.agent):
             self.cmds.put(item)
-        elif key == self.keys.status(self.agent):
+        else:
             with self._changed:
                 self.statuses.append(item)
                 self._changed.notify_all()
-        elif not (key == self.keys.sense(self.agent) or key in (self.keys.clock, self.keys.state)):
-            with self._lock:
-                self.foreign_keys.add(key)
 
     def _on_token(self, sample) -> None:
         import zenoh

@@ -27,6 +27,7 @@ from formation.graph import Formation
 from runtime.messages import DecodeError, decode_cmd, decode_status, encode_sense, encode_tick
 from tools.conformance.bridge import ScriptedBridge, free_loopback_port
 from tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
+from tools.foreign_agents import fill
 from tools.launch import signal_group, spawn, stop_all
 
 RULES = {
@@ -42,11 +43,12 @@ RULES = {
     "status": "publishes valid statuses with its id about once a second",
     "wall-clock": "wall clock: commands from each new measurement soon after it arrives",
     "restart": "survives a bridge restart: token back, answers the new bridge with its measurements",
-    "shutdown": "on SIGTERM: final status, token removed, exit status 0, all within 1 s",
+    "shutdown": "on SIGTERM: final status, token removed, exit status 0, all within the limit (1 s)",
 }
 MALFORMED = ("garbage", "truncated", "wrong version", "unknown field", "empty", "no neighbours", "not an object",
              "huge")
-SHUTDOWN_LIMIT = 1.0  # s
+SHUTDOWN_LIMIT = 1.0  # s, docs/protocol.md
+
 WALL_SETTLE = 0.5  # s the wall-clock agent gets before its first measurement
 
 
@@ -90,6 +92,7 @@ class KitOptions:
     lockstep_timeout: float = 2.0
     start_timeout: float = 30.0
     seed: int = 0
+    shutdown_limit: float = SHUTDOWN_LIMIT
     log_dir: Optional[Path] = None
 
 
@@ -121,11 +124,8 @@ class Kit:
     # ---- the agent process --------------------------------------------------------------------
 
     def _start(self, endpoint: str, lockstep: bool) -> subprocess.Popen:
-        values = {"id": self.agent, "run": self.run_id, "connect": endpoint, "config": str(self.config_path),
-                  "rate_hz": repr(float(self.rate)), "lockstep": "true" if lockstep else "false",
-                  "lockstep_flag": "--lockstep" if lockstep else ""}
-        args = [word.format(**values) for word in self.words]
-        args = [word for word, template in zip(args, self.words) if not (template == "{lockstep_flag}" and not word)]
+        args = fill(self.words, agent=self.agent, run=self.run_id, connect=endpoint, config=str(self.config_path),
+                    rate_hz=self.rate, lockstep=lockstep)
         log = self.folder / f"agent-{self.agent}-{'lockstep' if lockstep else 'wall'}.log"
         self.logs.append(log)
         with open(log, "wb") as handle:
@@ -138,7 +138,7 @@ class Kit:
             self._phase(lockstep=True)
         else:
             for name in ("lockstep-answer", "law-distance", "law-area", "own-frame", "newest", "malformed",
-                         "restart"):
+                         "status", "restart"):
                 self.checks[name].skipped = "skip: runs in lockstep (--mode wall)"
         if "wall" in self.options.modes:
             self._phase(lockstep=False)
@@ -471,23 +471,27 @@ class Kit:
             return
         sent = time.monotonic()
         signal_group(proc, signal.SIGTERM)
+        limit = self.options.shutdown_limit
+        observe = limit + 2.0  # wait longer anyway, to say how late it was
         try:
-            code = proc.wait(timeout=SHUTDOWN_LIMIT)
+            code = proc.wait(timeout=observe)
         except subprocess.TimeoutExpired:
-            check.saw(f"{mode}: still running {SHUTDOWN_LIMIT:g} s after SIGTERM")
+            check.saw(f"{mode}: still running {observe:g} s after SIGTERM")
             signal_group(proc, signal.SIGKILL)
             return
         took = time.monotonic() - sent
+        if took > limit:
+            check.saw(f"{mode}: exited {took:.2f} s after SIGTERM (limit {limit:g} s)")
         if code != 0:
             check.saw(f"{mode}: exit status {code} after SIGTERM")
         if bridge is None:
             check.ok(f"{mode}: exited in {took:.2f} s")
             return
-        gone = bridge.wait_token(False, 0.5, after=sent)
+        gone = bridge.wait_token(False, 2.0, after=sent)
         if gone is None:
             check.saw(f"{mode}: its liveliness token was still there after it exited")
         final = bridge.wait_status(lambda item: item.at >= sent and b'"final":true' in item.payload.replace(b" ", b""),
-                                   timeout=0.3)
+                                   timeout=1.0)
         if final is None:
             check.saw(f"{mode}: no final status (\"final\": true) after SIGTERM")
         if not check.problems:

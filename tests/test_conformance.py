@@ -1,0 +1,96 @@
+"""`swarm conformance`: our agent and the minimal example pass every check, and each
+deliberately broken agent fails exactly the check that names its mistake."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+import harness
+from harness import CONFIGS, ROOT
+
+TRIANGLE = CONFIGS / "triangle.yaml"
+OURS = [*harness.SWARM, "agent", "{config}", "--id", "{id}", "--run", "{run}", "--connect", "{connect}",
+        "{lockstep_flag}"]
+MINIMAL = [sys.executable, str(ROOT / "examples" / "minimal_agent" / "agent.py"), "--id", "{id}", "--run", "{run}",
+           "--connect", "{connect}", "--config", "{config}", "--lockstep", "{lockstep}"]
+ROLES = {1: "leader", 2: "distance", 3: "triangle"}
+
+
+def conformance(agent: int, command: list[str], *options: str, timeout: float = 120.0):
+    # --shutdown-limit: the 1 s of the protocol is checked by test_runtime_network on our agent;
+    # here a loaded machine must not make a conformant agent fail
+    result = harness.run_swarm("conformance", TRIANGLE, "--id", agent, "--json", "--shutdown-limit", "3",
+                               *options, "--", *command,
+                               timeout=timeout)
+    assert result.stdout.strip(), result.stderr
+    return result.returncode, json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def by_result(report: dict, result: str) -> set[str]:
+    return {check["name"] for check in report["checks"] if check["result"] == result}
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("which", ["ours", "minimal"])
+@pytest.mark.parametrize("agent", [1, 2, 3])
+def test_our_agent_and_the_minimal_agent_pass_every_check(which, agent):
+    code, report = conformance(agent, OURS if which == "ours" else MINIMAL)
+    assert report["role"] == ROLES[agent]
+    assert code == 0 and report["passed"], [c for c in report["checks"] if c["result"] == "fail"]
+    skipped = by_result(report, "skip")
+    expected_skips = {1: {"law-area", "own-frame", "stale"}, 2: {"law-area"}, 3: set()}[agent]
+    assert skipped == expected_skips  # every other rule was really checked
+    assert len(report["checks"]) == 13
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("kind, mistake, mode", [
+    ("world-frame", "own-frame", "lockstep"),
+    ("flip-area", "law-area", "lockstep"),
+    ("ignore-stale", "stale", "both"),
+    ("ignore-sigterm", "shutdown", "lockstep"),
+])
+def test_a_broken_agent_fails_exactly_the_check_that_names_its_mistake(kind, mistake, mode):
+    code, report = conformance(3, [*OURS, "--misbehave", kind], "--mode", mode)
+    assert code == 1 and not report["passed"]
+    assert by_result(report, "fail") == {mistake}, report["checks"]
+    detail = next(c["detail"] for c in report["checks"] if c["name"] == mistake)
+    assert detail  # says what was seen
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_a_token_declared_before_the_subscriptions_fails_the_handshake():
+    code, report = conformance(3, [*OURS, "--misbehave", "token-first"], "--mode", "lockstep")
+    assert code == 1
+    # it also loses the first tick, which the bridge publishes as soon as it sees the token
+    assert "handshake" in by_result(report, "fail")
+
+
+def test_the_text_report_has_one_line_per_check_and_bad_input_one_error_line(tmp_path):
+    bad = harness.run_swarm("conformance", TRIANGLE, "--id", "3", "--", "env", "{nope}", timeout=60)
+    assert bad.returncode == 1 and bad.stderr.startswith("error: ") and "{nope}" in bad.stderr
+    bad = harness.run_swarm("conformance", TRIANGLE, "--id", "9", "--", "env", "{lockstep}", timeout=60)
+    assert bad.returncode == 1 and "has agents 1..3" in bad.stderr
+    bad = harness.run_swarm("conformance", TRIANGLE, "--id", "3", "--", "env", "x", timeout=60)
+    assert bad.returncode == 1 and "{lockstep}" in bad.stderr
+
+
+@pytest.mark.network
+@pytest.mark.timeout(60)
+def test_an_agent_that_never_joins_fails_with_what_was_seen():
+    result = harness.run_swarm("conformance", TRIANGLE, "--id", "3", "--mode", "lockstep", "--start-timeout", "1",
+                               "--", "env", "true", timeout=60)
+    assert result.returncode == 1
+    lines = result.stdout.strip().splitlines()
+    handshake = next(line for line in lines if "handshake" in line)
+    assert handshake.startswith("FAIL") and "never joined" in handshake
+    assert lines[-1] == "NOT conformant"
