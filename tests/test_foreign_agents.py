@@ -61,3 +61,25 @@ def test_the_paper_formation_converges_with_agents_4_to_6_as_minimal_agents(tmp_
         assert row["alive"] and row["deaths"] == 0 and row["sent"] == verdict["per_agent"]["1"]["sent"]
         assert (tmp_path / f"mixed.agent-{agent}.log").exists()
     assert f"agent 4 (--agent-cmd) log: {tmp_path / 'mixed.agent-4.log'}" in result.stderr
+
+
+def test_compose_runs_the_users_agents_from_their_image_with_the_config_as_json(tmp_path):
+    import yaml
+
+    out = tmp_path / "docker-compose.yml"
+    result = harness.run_swarm("compose", PAPER, "-o", out, "--agent-image", "me/agent:1", "--agent-cmd-for",
+                               "4,5=my-agent --id {id} --run {run} --connect {connect} --config {config}", timeout=60)
+    assert result.returncode == 0, result.stderr
+    document = yaml.safe_load(out.read_text())
+    services = document["services"]
+    for agent in (4, 5):
+        service = services[f"agent-{agent}"]
+        assert service["image"] == "me/agent:1" and "build" not in service
+        assert service["command"] == ["my-agent", "--id", str(agent), "--run", "paper-fig1", "--connect",
+                                      "tcp/router:7447", "--config", "/etc/swarm/formation.json"]
+        assert service["configs"] == [{"source": "formation-json", "target": "/etc/swarm/formation.json"}]
+    assert services["agent-6"]["command"][:2] == ["swarm", "agent"]  # ours, as before
+    mounted = json.loads(document["configs"]["formation-json"]["content"])
+    assert mounted["triangles"] == [list(t) for t in yaml.safe_load(PAPER.read_text())["triangles"]]
+    bad = harness.run_swarm("compose", PAPER, "--agent-image", "me/agent:1", timeout=60)
+    assert bad.returncode == 1 and bad.stderr.strip() == "error: --agent-image: needs --agent-cmd or --agent-cmd-for"

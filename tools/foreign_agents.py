@@ -34,9 +34,9 @@ def fill(words: list[str], *, agent: int, run: str, connect: str, config: str, r
     return [word.format(**values) for word in words if lockstep or word != "{lockstep_flag}"]
 
 
-def check_template(template: str, where: str) -> list[str]:
-    """The template's words; ValueError naming the problem if it is empty, unbalanced or
-    uses a placeholder other than PLACEHOLDERS."""
+def check_template(template: str, where: str, local: bool = True) -> list[str]:
+    """The template's words; ValueError naming the problem if it is empty, unbalanced,
+    uses a placeholder other than PLACEHOLDERS or (`local`) names no program found here."""
     try:
         words = shlex.split(template)
     except ValueError as error:
@@ -53,7 +53,7 @@ def check_template(template: str, where: str) -> list[str]:
                 known = ", ".join("{" + p + "}" for p in PLACEHOLDERS)
                 raise ValueError(f"{where}: unknown placeholder {{{name}}} in {template!r}; known: {known}")
     program = words[0]
-    if "{" not in program and shutil.which(program) is None:
+    if local and "{" not in program and shutil.which(program) is None:
         raise ValueError(f"{where}: cannot find the program {program!r} (not an executable file or on PATH)")
     return words
 
@@ -78,18 +78,20 @@ class ForeignAgents:
     _stem: str = "agent"
 
     @classmethod
-    def parse(cls, every: Optional[str], some: Iterable[str], ids: Iterable[int]) -> Optional["ForeignAgents"]:
-        """From `--agent-cmd TEMPLATE` and each `--agent-cmd-for IDS=TEMPLATE` (these win)."""
+    def parse(cls, every: Optional[str], some: Iterable[str], ids: Iterable[int],
+              local: bool = True) -> Optional["ForeignAgents"]:
+        """From `--agent-cmd TEMPLATE` and each `--agent-cmd-for IDS=TEMPLATE` (these win).
+        `local=False`: the programs run elsewhere (in an image), so none is looked for here."""
         ids = list(ids)
         templates: dict[int, list[str]] = {}
         if every is not None:
-            words = check_template(every, "--agent-cmd")
+            words = check_template(every, "--agent-cmd", local)
             templates = {agent: words for agent in ids}
         for spec in some:
             head, sep, template = spec.partition("=")
             if not sep:
                 raise ValueError(f"--agent-cmd-for: {spec!r} must be IDS=TEMPLATE, e.g. 4,5,6='my-agent --id {{id}}'")
-            words = check_template(template, "--agent-cmd-for")
+            words = check_template(template, "--agent-cmd-for", local)
             for agent in parse_ids(head, ids, "--agent-cmd-for"):
                 templates[agent] = words
         return cls(templates) if templates else None
@@ -121,3 +123,26 @@ class ForeignAgents:
         """Popen keywords sending the agent's stdout and stderr to its log file."""
         handle = open(self.logs[agent], "ab")  # the child holds its own copy once started
         return {"stdout": handle, "stderr": subprocess.STDOUT}
+
+
+COMPOSE_CONFIG_JSON = "/etc/swarm/formation.json"
+
+
+def compose_foreign_agents(document: dict, config, foreign: ForeignAgents, image: Optional[str],
+                           router: str) -> None:
+    """`swarm compose --agent-cmd ...`: the foreign agents' services run the template (in
+    `image`, if given) against the main router, with the config as JSON mounted at
+    COMPOSE_CONFIG_JSON. Compose runs on the wall clock ({lockstep} is false)."""
+    from runtime.keys import run_id_from_name
+
+    run = run_id_from_name(config.name)
+    for agent, words in sorted(foreign.templates.items()):
+        service = document["services"][f"agent-{agent}"]
+        service["command"] = fill(words, agent=agent, run=run, connect=router, config=COMPOSE_CONFIG_JSON,
+                                  rate_hz=config.rate_hz, lockstep=False)
+        if image is not None:
+            service["image"] = image
+            service.pop("build", None)
+        service["configs"] = [{"source": "formation-json", "target": COMPOSE_CONFIG_JSON}]
+        service["labels"]["swarm.agent-cmd"] = "yes"
+    document["configs"]["formation-json"] = {"content": json.dumps(config.model_dump(mode="json"))}
