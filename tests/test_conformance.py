@@ -94,3 +94,34 @@ def test_an_agent_that_never_joins_fails_with_what_was_seen():
     handshake = next(line for line in lines if "handshake" in line)
     assert handshake.startswith("FAIL") and "never joined" in handshake
     assert lines[-1] == "NOT conformant"
+
+
+CRASHING = '''
+import json, os, sys, zenoh
+a = dict(zip(sys.argv[1::2], sys.argv[2::2]))
+c = zenoh.Config(); c.insert_json5("mode", '"client"'); c.insert_json5("connect/endpoints", json.dumps([a["--connect"]]))
+s = zenoh.open(c); base = f"swarm/{a['--run']}"; me = a["--id"]
+pub = s.declare_publisher(f"{base}/agent/{me}/cmd")
+def tick(sample):
+    t = json.loads(sample.payload.to_bytes())
+    if t["tick"] >= 3: os._exit(7)
+    pub.put(json.dumps({"v": 1, "seq": t["tick"], "t": t["t"], "u": [0.0, 0.0], "sense_seq": None}))
+subs = [s.declare_subscriber(f"{base}/agent/{me}/sense", lambda x: None), s.declare_subscriber(f"{base}/clock", tick)]
+token = s.liveliness().declare_token(f"{base}/alive/{me}")
+import time; time.sleep(60)
+'''
+
+
+@pytest.mark.network
+@pytest.mark.timeout(60)
+def test_an_agent_that_dies_during_the_checks_fails_the_rest_as_not_run_and_the_kit_ends_soon(tmp_path):
+    script = tmp_path / "crashing.py"
+    script.write_text(CRASHING)
+    code, report = conformance(3, [sys.executable, str(script), "--id", "{id}", "--run", "{run}", "--connect",
+                                   "{connect}"], "--mode", "lockstep", timeout=50)
+    assert code == 1
+    checks = {c["name"]: c for c in report["checks"]}
+    assert checks["handshake"]["result"] == "pass" and checks["waiting"]["result"] == "pass"
+    assert "exited with status 7" in checks["lockstep-answer"]["detail"]
+    assert checks["shutdown"]["result"] == "fail" and checks["shutdown"]["detail"].startswith("not run")
+    assert checks["wall-clock"]["result"] == "skip"

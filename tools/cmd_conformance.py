@@ -64,7 +64,16 @@ def conformance_command(
     kit = Kit(formation_config, agent_id, words,
               KitOptions(modes=MODES[mode], lockstep_timeout=lockstep_timeout, start_timeout=start_timeout,
                          seed=seed, shutdown_limit=shutdown_limit, log_dir=Path(logs) if logs else None))
-    checks = kit.run()
+    import zenoh
+
+    try:
+        checks = kit.run()
+    except zenoh.ZError as error:
+        from runtime.session import zenoh_error_text
+
+        fail(f"conformance: the scripted bridge: {zenoh_error_text(error)}")
+    except OSError as error:
+        fail(f"conformance: cannot start the agent: {error}")
     passed = all(check.result != "fail" for check in checks)
     if json_out:
         print(json.dumps({"agent": agent_id, "role": kit.reference.kind, "passed": passed,

@@ -13,6 +13,7 @@ frame shows in the one check that names it, not in all of them.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -50,6 +51,13 @@ MALFORMED = ("garbage", "truncated", "wrong version", "unknown field", "empty", 
 SHUTDOWN_LIMIT = 1.0  # s, docs/protocol.md
 
 WALL_SETTLE = 0.5  # s the wall-clock agent gets before its first measurement
+
+
+class AgentGone(Exception):
+    """The agent exited, or stopped answering: the phase's remaining checks cannot run."""
+
+
+MAX_MISSED = 3  # unanswered ticks in a row after which the agent counts as gone
 
 
 @dataclass
@@ -114,12 +122,13 @@ class Kit:
         self.folder = Path(options.log_dir or tempfile.mkdtemp(prefix="swarm-conformance-"))
         self.folder.mkdir(parents=True, exist_ok=True)
         self.config_path = self.folder / "config.json"
-        import json
-
         self.config_path.write_text(json.dumps(config.model_dump(mode="json"), indent=2) + "\n")
         self.logs: list[Path] = []
         self.rate = config.rate_hz
         self.k = 0  # the lockstep tick counter
+        self.missed = 0  # unanswered ticks in a row
+        self.gone: list[str] = []  # why a phase stopped early
+        self._proc = None
 
     # ---- the agent process --------------------------------------------------------------------
 
@@ -155,6 +164,9 @@ class Kit:
             if not check.problems:
                 check.ran, check.notes = False, []
                 check.skipped = f"skip: a {self.reference.kind} agent has no area term"
+        for check in self.checks.values():
+            if not check.ran and check.skipped is None:
+                check.saw(f"not run: {'; '.join(self.gone) or 'no step of the kit reached it'}")
         return list(self.checks.values())
 
     def _phase(self, lockstep: bool) -> None:
@@ -162,7 +174,9 @@ class Kit:
         bridge = ScriptedBridge(self.run_id, self.agent, endpoint, lockstep)
         self._bridges = [bridge]
         bridge.open()
-        proc = self._start(endpoint, lockstep)
+        proc = self._proc = self._start(endpoint, lockstep)
+        self.missed = 0
+        mode = "lockstep" if lockstep else "wall clock"
         try:
             joined = bridge.wait_token(True, self.options.start_timeout)
             if joined is None:
@@ -170,6 +184,7 @@ class Kit:
                 why = (f"it exited with status {code}" if code is not None
                        else f"no liveliness token within {self.options.start_timeout:g} s")
                 self.checks["handshake"].saw(f"never joined: {why} (log: {self.logs[-1]})")
+                self.gone.append(f"{mode}: the agent never joined")
                 return
             if joined.subscribed:
                 self.checks["handshake"].ok("token after sense" + (" and clock" if lockstep else "") + " subscriptions")
@@ -181,6 +196,9 @@ class Kit:
             else:
                 self._wall_checks(bridge, proc)
             self._shutdown(bridge, proc, lockstep)
+        except AgentGone as error:
+            self.gone.append(f"{mode}: {error}")
+            self.checks["lockstep-answer" if lockstep else "wall-clock"].saw(str(error))
         finally:
             stop_all([proc], grace=0.5)
             for each in self._bridges:
@@ -190,8 +208,6 @@ class Kit:
 
     def _state(self, bridge: ScriptedBridge, rel, angle: float = 0.0) -> None:
         """Ground truth consistent with `rel` in a frame turned by `angle` (self at (1, -0.5))."""
-        import json
-
         x0, y0 = 1.0, -0.5
         positions = {str(self.agent): [x0, y0]}
         for neighbour, vector in rel.items():
@@ -217,6 +233,11 @@ class Kit:
             item = bridge.next_cmd(deadline - time.monotonic())
             if item is None:
                 self._answer_problem(f"no answer to tick {tick} within {self.options.lockstep_timeout:g} s")
+                self.missed += 1
+                if self._proc.poll() is not None:
+                    raise AgentGone(f"exited with status {self._proc.returncode} (log: {self.logs[-1]})")
+                if self.missed >= MAX_MISSED:
+                    raise AgentGone(f"stopped answering ({MAX_MISSED} ticks in a row)")
                 return None
             try:
                 cmd = decode_cmd(item.payload)
@@ -228,6 +249,7 @@ class Kit:
                 continue
             if abs(cmd.t - t) > 1e-9:
                 self._answer_problem(f"Cmd t {cmd.t!r} for tick {tick} at t = {t!r}")
+            self.missed = 0
             self._latencies.append(item.at - sent)
             return cmd
 
@@ -334,7 +356,7 @@ class Kit:
             cmd = self._exchange(bridge, [self._malformed(name, seq + 10, bad_rel)])
             if proc.poll() is not None:
                 checks["malformed"].saw(f"exited with status {proc.returncode} after a {name} measurement")
-                return
+                raise AgentGone(f"exited after a {name} measurement")
             self._expect_law("malformed", cmd, rel, seq, f"after a {name} measurement")
         rel, seq, _ = self._fresh(bridge, "law-distance", "before malformed ticks")
         for payload in (b"garbage", b'{"v":2,"tick":1,"t":0.0}', b'{"v":1,"tick":"x"}'):
@@ -342,7 +364,7 @@ class Kit:
         cmd = self._exchange(bridge)
         if proc.poll() is not None:
             checks["malformed"].saw(f"exited with status {proc.returncode} after malformed ticks")
-            return
+            raise AgentGone("exited after malformed ticks")
         self._expect_law("malformed", cmd, rel, seq, "after malformed ticks")
         # status: a second of ticks with fresh measurements
         since = time.monotonic()
