@@ -13,6 +13,8 @@ from typing import Callable, Optional, Protocol
 
 from runtime.keys import Keys
 
+LOCKSTEP_SLOTS = 8  # measurements a lockstep agent holds between two ticks, the newest ones
+
 
 class AgentBus(Protocol):
     def take_sense(self) -> Optional[bytes]:
@@ -46,7 +48,7 @@ class ZenohAgentBus:
     Wall clock: measurements land in a slot of one; zenoh's receive thread stamps each
     with its arrival time, overwrites an unread older one (the agent only ever reads
     the newest) and calls the `on_sense` notifier, which wakes the agent's loop.
-    Lockstep: a ring channel of one slot, read when the tick comes. Publishers
+    Lockstep: a ring channel of a few slots, drained when the tick comes. Publishers
     are express (no batching delay; `express=False` lets zenoh batch the commands of
     many agents sharing a session) and drop rather than block under congestion,
     except in lockstep mode, where a lost tick or command would stall the run and so
@@ -65,8 +67,10 @@ class ZenohAgentBus:
         self._notify: Optional[Callable[[], None]] = None
         self.sense_arrived_at: Optional[float] = None
         if lockstep:
-            # filled on zenoh's receive thread, in the order of the link (see `on_tick`)
-            self._ring = session.declare_subscriber(keys.sense(agent_id), zenoh.handlers.RingChannel(1))
+            # filled on zenoh's receive thread, in the order of the link (see `on_tick`); a few
+            # slots, so that of two measurements arriving before one tick (a delayed one
+            # overtaken), the agent still sees both and keeps the higher seq
+            self._ring = session.declare_subscriber(keys.sense(agent_id), zenoh.handlers.RingChannel(LOCKSTEP_SLOTS))
             self._sense = self._ring
         else:
             # indirect=False: run on zenoh's receive thread (it only stores and notifies)

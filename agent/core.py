@@ -48,6 +48,7 @@ MIN_SPACING = 0.25  # periods between two ticks at least, however fast measureme
 # Lockstep ages are differences of float sums of plant steps: a measurement exactly
 # `stale_after` old must not count as stale on some ticks and fresh on others.
 STALE_TOLERANCE = 1e-9  # s
+MAX_PER_TICK = 64  # lockstep: measurements taken at most per tick (the bus holds fewer)
 
 
 class Agent:
@@ -183,8 +184,10 @@ class Agent:
             self.malformed += 1
             self.last_error = str(error)
             return
-        measurement = self.bus.take_sense()
-        if measurement is not None:
+        for _ in range(MAX_PER_TICK):  # every measurement since the last tick; `offer` keeps the newest
+            measurement = self.bus.take_sense()
+            if measurement is None:
+                break
             self.offer(measurement, seen_at=tick.t, now_plant=tick.t)
         self._act(tick.tick, tick.t, self._age(tick.t, tick.t))
 

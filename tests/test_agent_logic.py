@@ -338,3 +338,25 @@ def test_a_lockstep_agent_takes_a_restarted_bridges_measurements_whose_clock_sta
     bus.deliver_sense(encode_sense(1, 0.02, {1: (0.5, 0.0)}))
     bus.deliver_tick(encode_tick(1, 0.02))
     assert bus.cmds[-1].sense_seq == 1 and bus.cmds[-1].u != (0.0, 0.0)
+
+
+def test_of_two_measurements_before_a_lockstep_tick_the_agent_keeps_the_higher_seq_in_either_order(paper):
+    class Queued(FakeAgentBus):  # the real lockstep bus holds several measurements between ticks
+        def __init__(self):
+            super().__init__()
+            self.queue = []
+
+        def deliver_sense(self, payload, at=None):
+            self.queue.append(payload)
+
+        def take_sense(self):
+            return self.queue.pop(0) if self.queue else None
+
+    bus = Queued()
+    agent = Agent(paper, 2, bus, lockstep=True, start=0.0)
+    bus.on_tick(agent.on_tick)
+    for tick, order in ((2, (1, 2)), (4, (4, 3))):
+        for seq in order:
+            bus.deliver_sense(encode_sense(seq, seq * 0.02, {1: (1.0 + seq, 0.0)}))
+        bus.deliver_tick(encode_tick(tick, tick * 0.02))
+        assert bus.cmds[-1].sense_seq == tick

@@ -324,13 +324,14 @@ class Kit:
             else:
                 checks["own-frame"].saw(f"frame turned by {angle:.3f} rad: u = {_fmt(cmd.u)}, "
                                         f"expected {_fmt(expected)} (its unturned answer {_fmt(straight.u)} turned)")
-        # newest: two measurements before one tick; then an older seq on its own
+        # newest: two measurements before one tick, in both orders; then an older seq on its own
         self._fresh(bridge, "law-distance", "before newest")
-        older_rel, newer_rel = self.scripted.on_target_area(), self.scripted.on_target_area()
-        seq = self.k + 1
-        cmd = self._exchange(bridge, [self._sense(seq, older_rel), self._sense(seq + 1, newer_rel)],
-                             state=(newer_rel, 0.0), jump=2)
-        self._expect_law("newest", cmd, newer_rel, seq + 1, "two measurements before a tick")
+        for order in ("in order", "overtaken"):
+            older_rel, newer_rel = self.scripted.on_target_area(), self.scripted.on_target_area()
+            seq = self.k + 1
+            pair = [self._sense(seq, older_rel), self._sense(seq + 1, newer_rel)]
+            cmd = self._exchange(bridge, pair if order == "in order" else pair[::-1], state=(newer_rel, 0.0), jump=2)
+            self._expect_law("newest", cmd, newer_rel, seq + 1, f"seq {seq} and {seq + 1} before a tick ({order})")
         old_rel = self.scripted.on_target_area()
         cmd = self._exchange(bridge, [self._sense(seq, old_rel)])  # older than the held seq + 1
         self._expect_law("newest", cmd, newer_rel, seq + 1, f"an older seq {seq} after {seq + 1}")
