@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -83,3 +85,20 @@ def test_compose_runs_the_users_agents_from_their_image_with_the_config_as_json(
     assert mounted["triangles"] == [list(t) for t in yaml.safe_load(PAPER.read_text())["triangles"]]
     bad = harness.run_swarm("compose", PAPER, "--agent-image", "me/agent:1", timeout=60)
     assert bad.returncode == 1 and bad.stderr.strip() == "error: --agent-image: needs --agent-cmd or --agent-cmd-for"
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_the_triangle_converges_with_every_agent_a_minimal_agent_and_no_recording():
+    result = harness.run_swarm("up", CONFIGS / "triangle.yaml", "--lockstep", "--until-converged", "--json",
+                               "--agent-cmd", MINIMAL_CMD, timeout=100)
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert result.returncode == 0 and verdict["converged"], result.stderr
+    logs = verdict["agent_logs"]
+    assert set(logs) == {"1", "2", "3"}
+    folders = {Path(path).parent for path in logs.values()}
+    assert len(folders) == 1
+    folder = folders.pop()
+    assert (folder / "run.config.json").exists() and folder.name.startswith("swarm-agents-")
+    shutil.rmtree(folder)
