@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+import tempfile
 
 import pytest
 
@@ -22,11 +23,13 @@ ROLES = {1: "leader", 2: "distance", 3: "triangle"}
 def conformance(agent: int, command: list[str], *options: str, timeout: float = 120.0):
     # --shutdown-limit: the 1 s of the protocol is checked by test_runtime_network on our agent;
     # here a loaded machine must not make a conformant agent fail
-    result = harness.run_swarm("conformance", TRIANGLE, "--id", agent, "--json", "--shutdown-limit", "3",
-                               *options, "--", *command,
-                               timeout=timeout)
-    assert result.stdout.strip(), result.stderr
-    return result.returncode, json.loads(result.stdout.strip().splitlines()[-1])
+    with tempfile.TemporaryDirectory(prefix="conformance-test-") as logs:
+        result = harness.run_swarm("conformance", TRIANGLE, "--id", agent, "--json", "--shutdown-limit", "3",
+                                   "--logs", logs, *options, "--", *command, timeout=timeout)
+        assert result.stdout.strip(), result.stderr
+        report = json.loads(result.stdout.strip().splitlines()[-1])
+        assert all(path.startswith(logs) for path in report["logs"])
+        return result.returncode, report
 
 
 def by_result(report: dict, result: str) -> set[str]:
@@ -86,9 +89,9 @@ def test_the_text_report_has_one_line_per_check_and_bad_input_one_error_line(tmp
 
 @pytest.mark.network
 @pytest.mark.timeout(60)
-def test_an_agent_that_never_joins_fails_with_what_was_seen():
+def test_an_agent_that_never_joins_fails_with_what_was_seen(tmp_path):
     result = harness.run_swarm("conformance", TRIANGLE, "--id", "3", "--mode", "lockstep", "--start-timeout", "1",
-                               "--", "env", "true", timeout=60)
+                               "--logs", tmp_path, "--", "env", "true", timeout=60)
     assert result.returncode == 1
     lines = result.stdout.strip().splitlines()
     handshake = next(line for line in lines if "handshake" in line)
