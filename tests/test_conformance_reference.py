@@ -1,0 +1,43 @@
+"""The conformance kit's reference and scripted measurements (no processes)."""
+
+from __future__ import annotations
+
+import math
+
+from agent.law import make_local_law
+from formation.config import load_config
+from formation.graph import Formation
+from harness import CONFIGS
+from tools.conformance.reference import Measurements, Reference, close, rotate
+
+
+def test_the_reference_is_the_paper_law_of_each_role_and_the_scripted_areas_are_as_stated():
+    formation = Formation(load_config(CONFIGS / "paper-fig1.yaml"))
+    config = formation.config
+    for agent in formation.ids:
+        reference = Reference(formation, agent)
+        role = formation.roles[agent]
+        ours = make_local_law(role, config.K, config.kappa, config.v_max)
+        scripted = Measurements(reference, seed=agent)
+        for _ in range(20):
+            rel = scripted.on_target_area()
+            assert set(rel) == set(role.parents)
+            assert reference.area_term(rel) < 1e-12
+            assert close(ours(rel), reference.command(rel))
+            if role.kind == "triangle":
+                off = scripted.off_target_area()
+                assert reference.area_term(off) > 0.2 * role.area
+                assert close(ours(off), reference.command(off))
+                flipped = make_local_law(role, -config.K, config.kappa, config.v_max)
+                assert not close(flipped(off), reference.command(off))  # law-area can tell the sign
+
+
+def test_the_reference_law_turns_with_the_frame():
+    formation = Formation(load_config(CONFIGS / "triangle.yaml"))
+    reference = Reference(formation, 3)
+    rel = Measurements(reference, seed=1).on_target_area()
+    angle = 2.0
+    turned = {nb: rotate(v, -angle) for nb, v in rel.items()}
+    assert close(reference.command(turned), rotate(reference.command(rel), -angle))
+    assert not close(reference.command(turned), reference.command(rel))
+    assert math.isclose(math.hypot(*reference.command(turned)), math.hypot(*reference.command(rel)))
