@@ -70,7 +70,8 @@ class ZenohAgentBus:
             # filled on zenoh's receive thread, in the order of the link (see `on_tick`); a few
             # slots, so that of two measurements arriving before one tick (a delayed one
             # overtaken), the agent still sees both and keeps the higher seq
-            self._ring = session.declare_subscriber(keys.sense(agent_id), zenoh.handlers.RingChannel(LOCKSTEP_SLOTS))
+            self._ring = session.declare_subscriber(
+                keys.sense(agent_id), zenoh.handlers.RingChannel(LOCKSTEP_SLOTS))
             self._sense = self._ring
         else:
             # indirect=False: run on zenoh's receive thread (it only stores and notifies)

@@ -184,7 +184,8 @@ class Agent:
             self.malformed += 1
             self.last_error = str(error)
             return
-        for _ in range(MAX_PER_TICK):  # every measurement since the last tick; `offer` keeps the newest
+        # every measurement since the last tick; `offer` keeps the newest
+        for _ in range(MAX_PER_TICK):
             measurement = self.bus.take_sense()
             if measurement is None:
                 break

@@ -39,7 +39,9 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
         if session is None:
             return
         try:
-            early_token = chaos.before_bus(misbehave, session, keys, agent_id) if misbehave else None
+            early_token = None
+            if misbehave:
+                early_token = chaos.before_bus(misbehave, session, keys, agent_id)
             extra = []
             bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep)
             agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)  # ticks from its first measurement

@@ -23,7 +23,8 @@ import threading
 import time
 from typing import Callable
 
-KINDS = ("ignore-sigterm", "hang", "silent", "world-frame", "flip-area", "ignore-stale", "token-first")
+KINDS = ("ignore-sigterm", "hang", "silent",
+         "world-frame", "flip-area", "ignore-stale", "token-first")
 
 
 def check(kind: str) -> str:
@@ -73,8 +74,9 @@ def adjust(kind: str, agent, session, keys, config) -> list:
         agent.law = make_local_law(agent.role, -config.K, config.kappa, config.v_max)
     elif kind == "ignore-stale":
         too_old = agent._too_old
-        agent._stale = lambda now, now_plant: too_old(agent._age(now, now_plant))  # still takes a restarted bridge's
-        agent._too_old = lambda age: False  # but commands from whatever it holds, however old
+        # it still takes a restarted bridge's measurements (an old one is stale for that) ...
+        agent._stale = lambda now, now_plant: too_old(agent._age(now, now_plant))
+        agent._too_old = lambda age: False  # ... but commands from whatever it holds, however old
     elif kind == "world-frame":
         import json
 
@@ -88,7 +90,8 @@ def adjust(kind: str, agent, session, keys, config) -> list:
             except (ValueError, KeyError, TypeError):
                 pass
 
-        subscriber = session.declare_subscriber(keys.state, zenoh.handlers.Callback(on_state, indirect=False))
+        subscriber = session.declare_subscriber(
+            keys.state, zenoh.handlers.Callback(on_state, indirect=False))
         law, me = agent.law, str(agent.id)
 
         def world_law(rel):

@@ -16,14 +16,26 @@ from pathlib import Path
 from runtime.messages import Cmd, Sense, State, Status, Tick, Wire
 
 DIALECT = "https://json-schema.org/draft/2020-12/schema"
-MODELS: dict[str, type[Wire]] = {"sense": Sense, "cmd": Cmd, "status": Status, "tick": Tick, "state": State}
+MODELS: dict[str, type[Wire]] = {
+    "sense": Sense,
+    "cmd": Cmd,
+    "status": Status,
+    "tick": Tick,
+    "state": State,
+}
 
 _SECONDS_OR_NULL = {"type": ["number", "null"]}
 DELIVERY_FIELDS = {
     "sent_at": {"type": "number", "description": "plant time (s) the message was sent"},
-    "delivered_at": {**_SECONDS_OR_NULL, "description": "plant time (s) it was delivered; null if dropped"},
+    "delivered_at": {
+        **_SECONDS_OR_NULL,
+        "description": "plant time (s) it was delivered; null if dropped",
+    },
     "age": {**_SECONDS_OR_NULL, "description": "delivered_at - sent_at (s); null if dropped"},
-    "fault": {"type": ["string", "null"], "description": "the fault applied to this message, if any"},
+    "fault": {
+        "type": ["string", "null"],
+        "description": "the fault applied to this message, if any",
+    },
 }
 RECORDED_WITH_DELIVERY = ("sense", "cmd")
 
@@ -32,8 +44,12 @@ RECORDED_WITH_DELIVERY = ("sense", "cmd")
 def _generated(name: str) -> str:
     model = MODELS[name]
     schema = model.model_json_schema()
-    document = {"$schema": DIALECT, "$id": f"swarm/protocol/v1/{name}.json",
-                **schema, "title": f"swarm.{model.__name__}"}
+    document = {
+        "$schema": DIALECT,
+        "$id": f"swarm/protocol/v1/{name}.json",
+        **schema,
+        "title": f"swarm.{model.__name__}",
+    }
     return json.dumps(document)
 
 

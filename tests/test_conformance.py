@@ -13,10 +13,32 @@ import harness
 from harness import CONFIGS, ROOT
 
 TRIANGLE = CONFIGS / "triangle.yaml"
-OURS = [*harness.SWARM, "agent", "{config}", "--id", "{id}", "--run", "{run}", "--connect", "{connect}",
-        "{lockstep_flag}"]
-MINIMAL = [sys.executable, str(ROOT / "examples" / "minimal_agent" / "agent.py"), "--id", "{id}", "--run", "{run}",
-           "--connect", "{connect}", "--config", "{config}", "--lockstep", "{lockstep}"]
+OURS = [
+    *harness.SWARM,
+    "agent",
+    "{config}",
+    "--id",
+    "{id}",
+    "--run",
+    "{run}",
+    "--connect",
+    "{connect}",
+    "{lockstep_flag}",
+]
+MINIMAL = [
+    sys.executable,
+    str(ROOT / "examples" / "minimal_agent" / "agent.py"),
+    "--id",
+    "{id}",
+    "--run",
+    "{run}",
+    "--connect",
+    "{connect}",
+    "--config",
+    "{config}",
+    "--lockstep",
+    "{lockstep}",
+]
 ROLES = {1: "leader", 2: "distance", 3: "triangle"}
 
 
@@ -24,8 +46,21 @@ def conformance(agent: int, command: list[str], *options: str, timeout: float = 
     # --shutdown-limit: the 1 s of the protocol is checked by test_runtime_network on our agent;
     # here a loaded machine must not make a conformant agent fail
     with tempfile.TemporaryDirectory(prefix="conformance-test-") as logs:
-        result = harness.run_swarm("conformance", TRIANGLE, "--id", agent, "--json", "--shutdown-limit", "3",
-                                   "--logs", logs, *options, "--", *command, timeout=timeout)
+        result = harness.run_swarm(
+            "conformance",
+            TRIANGLE,
+            "--id",
+            agent,
+            "--json",
+            "--shutdown-limit",
+            "3",
+            "--logs",
+            logs,
+            *options,
+            "--",
+            *command,
+            timeout=timeout,
+        )
         assert result.stdout.strip(), result.stderr
         report = json.loads(result.stdout.strip().splitlines()[-1])
         assert all(path.startswith(logs) for path in report["logs"])
@@ -54,12 +89,15 @@ def test_our_agent_and_the_minimal_agent_pass_every_check(which, agent):
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize("kind, mistake, mode", [
-    ("world-frame", "own-frame", "lockstep"),
-    ("flip-area", "law-area", "lockstep"),
-    ("ignore-stale", "stale", "both"),
-    ("ignore-sigterm", "shutdown", "lockstep"),
-])
+@pytest.mark.parametrize(
+    "kind, mistake, mode",
+    [
+        ("world-frame", "own-frame", "lockstep"),
+        ("flip-area", "law-area", "lockstep"),
+        ("ignore-stale", "stale", "both"),
+        ("ignore-sigterm", "shutdown", "lockstep"),
+    ],
+)
 def test_a_broken_agent_fails_exactly_the_check_that_names_its_mistake(kind, mistake, mode):
     code, report = conformance(3, [*OURS, "--misbehave", kind], "--mode", mode)
     assert code == 1 and not report["passed"]
@@ -81,7 +119,9 @@ def test_a_token_declared_before_the_subscriptions_fails_the_handshake():
 def test_the_text_report_has_one_line_per_check_and_bad_input_one_error_line(tmp_path):
     bad = harness.run_swarm("conformance", TRIANGLE, "--id", "3", "--", "env", "{nope}", timeout=60)
     assert bad.returncode == 1 and bad.stderr.startswith("error: ") and "{nope}" in bad.stderr
-    bad = harness.run_swarm("conformance", TRIANGLE, "--id", "9", "--", "env", "{lockstep}", timeout=60)
+    bad = harness.run_swarm(
+        "conformance", TRIANGLE, "--id", "9", "--", "env", "{lockstep}", timeout=60
+    )
     assert bad.returncode == 1 and "has agents 1..3" in bad.stderr
     bad = harness.run_swarm("conformance", TRIANGLE, "--id", "3", "--", "env", "x", timeout=60)
     assert bad.returncode == 1 and "{lockstep}" in bad.stderr
@@ -90,8 +130,22 @@ def test_the_text_report_has_one_line_per_check_and_bad_input_one_error_line(tmp
 @pytest.mark.network
 @pytest.mark.timeout(60)
 def test_an_agent_that_never_joins_fails_with_what_was_seen(tmp_path):
-    result = harness.run_swarm("conformance", TRIANGLE, "--id", "3", "--mode", "lockstep", "--start-timeout", "1",
-                               "--logs", tmp_path, "--", "env", "true", timeout=60)
+    result = harness.run_swarm(
+        "conformance",
+        TRIANGLE,
+        "--id",
+        "3",
+        "--mode",
+        "lockstep",
+        "--start-timeout",
+        "1",
+        "--logs",
+        tmp_path,
+        "--",
+        "env",
+        "true",
+        timeout=60,
+    )
     assert result.returncode == 1
     lines = result.stdout.strip().splitlines()
     handshake = next(line for line in lines if "handshake" in line)
@@ -99,32 +153,43 @@ def test_an_agent_that_never_joins_fails_with_what_was_seen(tmp_path):
     assert lines[-1] == "NOT conformant"
 
 
-CRASHING = '''
+CRASHING = """
 import json, os, sys, zenoh
 a = dict(zip(sys.argv[1::2], sys.argv[2::2]))
-c = zenoh.Config(); c.insert_json5("mode", '"client"'); c.insert_json5("connect/endpoints", json.dumps([a["--connect"]]))
+c = zenoh.Config(); c.insert_json5("mode", '"client"')
+c.insert_json5("connect/endpoints", json.dumps([a["--connect"]]))
 s = zenoh.open(c); base = f"swarm/{a['--run']}"; me = a["--id"]
 pub = s.declare_publisher(f"{base}/agent/{me}/cmd")
 def tick(sample):
     t = json.loads(sample.payload.to_bytes())
     if t["tick"] >= 3: os._exit(7)
     pub.put(json.dumps({"v": 1, "seq": t["tick"], "t": t["t"], "u": [0.0, 0.0], "sense_seq": None}))
-subs = [s.declare_subscriber(f"{base}/agent/{me}/sense", lambda x: None), s.declare_subscriber(f"{base}/clock", tick)]
+subs = [s.declare_subscriber(f"{base}/agent/{me}/sense", lambda x: None),
+        s.declare_subscriber(f"{base}/clock", tick)]
 token = s.liveliness().declare_token(f"{base}/alive/{me}")
 import time; time.sleep(60)
-'''
+"""
 
 
 @pytest.mark.network
 @pytest.mark.timeout(60)
-def test_an_agent_that_dies_during_the_checks_fails_the_rest_as_not_run_and_the_kit_ends_soon(tmp_path):
+def test_an_agent_that_dies_during_the_checks_fails_the_rest_as_not_run_and_the_kit_ends_soon(
+    tmp_path,
+):
     script = tmp_path / "crashing.py"
     script.write_text(CRASHING)
-    code, report = conformance(3, [sys.executable, str(script), "--id", "{id}", "--run", "{run}", "--connect",
-                                   "{connect}"], "--mode", "lockstep", timeout=50)
+    code, report = conformance(
+        3,
+        [sys.executable, str(script), "--id", "{id}", "--run", "{run}", "--connect", "{connect}"],
+        "--mode",
+        "lockstep",
+        timeout=50,
+    )
     assert code == 1
     checks = {c["name"]: c for c in report["checks"]}
     assert checks["handshake"]["result"] == "pass" and checks["waiting"]["result"] == "pass"
     assert "exited with status 7" in checks["lockstep-answer"]["detail"]
-    assert checks["shutdown"]["result"] == "fail" and checks["shutdown"]["detail"].startswith("not run")
+    assert checks["shutdown"]["result"] == "fail" and checks["shutdown"]["detail"].startswith(
+        "not run"
+    )
     assert checks["wall-clock"]["result"] == "skip"

@@ -15,31 +15,39 @@ from tools.foreign_agents import ForeignAgents
 
 PAPER = CONFIGS / "paper-fig1.yaml"
 MINIMAL = ROOT / "examples" / "minimal_agent" / "agent.py"
-MINIMAL_CMD = (f"{sys.executable} {MINIMAL} --id {{id}} --run {{run}} --connect {{connect}} --config {{config}} "
-               "--lockstep {lockstep}")
+MINIMAL_CMD = (
+    f"{sys.executable} {MINIMAL} --id {{id}} --run {{run}} --connect {{connect}} "
+    "--config {config} --lockstep {lockstep}"
+)
 
 
 def test_templates_fill_every_placeholder_and_the_specific_one_wins(tmp_path):
     from formation.config import load_config
 
     config = load_config(PAPER)
-    foreign = ForeignAgents.parse("env A={id}", ["4,5=env B={id}:{run}:{connect}:{rate_hz}:{lockstep}:{config}"],
-                                  range(1, 11))
+    foreign = ForeignAgents.parse(
+        "env A={id}", ["4,5=env B={id}:{run}:{connect}:{rate_hz}:{lockstep}:{config}"], range(1, 11)
+    )
     foreign.prepare(config, str(tmp_path / "r.mcap"))
     assert foreign.args(1, run="r", connect="tcp/x:1", rate_hz=50, lockstep=False) == ["env", "A=1"]
     assert foreign.args(5, run="r", connect="tcp/x:1", rate_hz=50, lockstep=True) == [
-        "env", f"B=5:r:tcp/x:1:50.0:true:{tmp_path / 'r.config.json'}"]
+        "env",
+        f"B=5:r:tcp/x:1:50.0:true:{tmp_path / 'r.config.json'}",
+    ]
     assert json.loads((tmp_path / "r.config.json").read_text())["triangles"][0] == [1, 2, 3]
     assert foreign.logs[4] == tmp_path / "r.agent-4.log"
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--agent-cmd", "env {nope}"], "unknown placeholder {nope}"),
-    (["--agent-cmd-for", "11=env {id}"], "'11' is not an agent id"),
-    (["--agent-cmd-for", "4"], "must be IDS=TEMPLATE"),
-    (["--agent-cmd", "no-such-program-here {id}"], "cannot find the program"),
-    (["--agent-cmd", "env {id}", "--hosts", "2"], "cannot be combined"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--agent-cmd", "env {nope}"], "unknown placeholder {nope}"),
+        (["--agent-cmd-for", "11=env {id}"], "'11' is not an agent id"),
+        (["--agent-cmd-for", "4"], "must be IDS=TEMPLATE"),
+        (["--agent-cmd", "no-such-program-here {id}"], "cannot find the program"),
+        (["--agent-cmd", "env {id}", "--hosts", "2"], "cannot be combined"),
+    ],
+)
 def test_bad_agent_templates_give_one_error_line_and_exit_1(args, message):
     result = harness.run_swarm("up", PAPER, *args, timeout=60)
     assert result.returncode == 1
@@ -52,15 +60,27 @@ def test_bad_agent_templates_give_one_error_line_and_exit_1(args, message):
 @pytest.mark.timeout(180)
 def test_the_paper_formation_converges_with_agents_4_to_6_as_minimal_agents(tmp_path):
     record = tmp_path / "mixed.mcap"
-    result = harness.run_swarm("up", PAPER, "--lockstep", "--until-converged", "--record", record, "--json",
-                               "--agent-cmd-for", f"4,5,6={MINIMAL_CMD}", timeout=150)
+    result = harness.run_swarm(
+        "up",
+        PAPER,
+        "--lockstep",
+        "--until-converged",
+        "--record",
+        record,
+        "--json",
+        "--agent-cmd-for",
+        f"4,5,6={MINIMAL_CMD}",
+        timeout=150,
+    )
     verdict = json.loads(result.stdout.strip().splitlines()[-1])
     assert result.returncode == 0 and verdict["converged"], result.stderr
     assert verdict["flipped_cliques"] == []
     assert set(verdict["agent_logs"]) == {"4", "5", "6"}
     for agent in ("4", "5", "6"):  # the minimal agents answered every tick of the run
         row = verdict["per_agent"][agent]
-        assert row["alive"] and row["deaths"] == 0 and row["sent"] == verdict["per_agent"]["1"]["sent"]
+        assert (
+            row["alive"] and row["deaths"] == 0 and row["sent"] == verdict["per_agent"]["1"]["sent"]
+        )
         assert (tmp_path / f"mixed.agent-{agent}.log").exists()
     assert f"agent 4 (--agent-cmd) log: {tmp_path / 'mixed.agent-4.log'}" in result.stderr
 
@@ -69,30 +89,61 @@ def test_compose_runs_the_users_agents_from_their_image_with_the_config_as_json(
     import yaml
 
     out = tmp_path / "docker-compose.yml"
-    result = harness.run_swarm("compose", PAPER, "-o", out, "--agent-image", "me/agent:1", "--agent-cmd-for",
-                               "4,5=my-agent --id {id} --run {run} --connect {connect} --config {config}", timeout=60)
+    result = harness.run_swarm(
+        "compose",
+        PAPER,
+        "-o",
+        out,
+        "--agent-image",
+        "me/agent:1",
+        "--agent-cmd-for",
+        "4,5=my-agent --id {id} --run {run} --connect {connect} --config {config}",
+        timeout=60,
+    )
     assert result.returncode == 0, result.stderr
     document = yaml.safe_load(out.read_text())
     services = document["services"]
     for agent in (4, 5):
         service = services[f"agent-{agent}"]
         assert service["image"] == "me/agent:1" and "build" not in service
-        assert service["command"] == ["my-agent", "--id", str(agent), "--run", "paper-fig1", "--connect",
-                                      "tcp/router:7447", "--config", "/etc/swarm/formation.json"]
-        assert service["configs"] == [{"source": "formation-json", "target": "/etc/swarm/formation.json"}]
+        assert service["command"] == [
+            "my-agent",
+            "--id",
+            str(agent),
+            "--run",
+            "paper-fig1",
+            "--connect",
+            "tcp/router:7447",
+            "--config",
+            "/etc/swarm/formation.json",
+        ]
+        assert service["configs"] == [
+            {"source": "formation-json", "target": "/etc/swarm/formation.json"}
+        ]
     assert services["agent-6"]["command"][:2] == ["swarm", "agent"]  # ours, as before
     mounted = json.loads(document["configs"]["formation-json"]["content"])
     assert mounted["triangles"] == [list(t) for t in yaml.safe_load(PAPER.read_text())["triangles"]]
     bad = harness.run_swarm("compose", PAPER, "--agent-image", "me/agent:1", timeout=60)
-    assert bad.returncode == 1 and bad.stderr.strip() == "error: --agent-image: needs --agent-cmd or --agent-cmd-for"
+    assert (
+        bad.returncode == 1
+        and bad.stderr.strip() == "error: --agent-image: needs --agent-cmd or --agent-cmd-for"
+    )
 
 
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_the_triangle_converges_with_every_agent_a_minimal_agent_and_no_recording():
-    result = harness.run_swarm("up", CONFIGS / "triangle.yaml", "--lockstep", "--until-converged", "--json",
-                               "--agent-cmd", MINIMAL_CMD, timeout=100)
+    result = harness.run_swarm(
+        "up",
+        CONFIGS / "triangle.yaml",
+        "--lockstep",
+        "--until-converged",
+        "--json",
+        "--agent-cmd",
+        MINIMAL_CMD,
+        timeout=100,
+    )
     verdict = json.loads(result.stdout.strip().splitlines()[-1])
     assert result.returncode == 0 and verdict["converged"], result.stderr
     logs = verdict["agent_logs"]

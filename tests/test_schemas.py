@@ -26,9 +26,13 @@ def test_every_schema_is_a_valid_draft_2020_12_schema_and_status_lists_every_fie
 def test_the_schemas_reject_what_the_decoders_reject():
     sense = jsonschema.Draft202012Validator(wire_schema("sense"))
     assert sense.is_valid({"v": 1, "seq": 3, "t": 0.06, "rel": {"1": [0.5, -1.0]}})
-    for bad in ({"v": 2, "seq": 3, "t": 0.06, "rel": {}}, {"v": 1, "seq": -1, "t": 0.0, "rel": {}},
-                {"v": 1, "seq": 3, "t": 0.0, "rel": {"x": [0, 0]}}, {"v": 1, "seq": 3, "t": 0.0, "rel": {}, "z": 1},
-                {"v": 1, "seq": 3, "t": 0.0, "rel": {"1": [0.0]}}):
+    for bad in (
+        {"v": 2, "seq": 3, "t": 0.06, "rel": {}},
+        {"v": 1, "seq": -1, "t": 0.0, "rel": {}},
+        {"v": 1, "seq": 3, "t": 0.0, "rel": {"x": [0, 0]}},
+        {"v": 1, "seq": 3, "t": 0.0, "rel": {}, "z": 1},
+        {"v": 1, "seq": 3, "t": 0.0, "rel": {"1": [0.0]}},
+    ):
         assert not sense.is_valid(bad), bad
 
 
@@ -50,8 +54,23 @@ def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same
     endpoint = harness.free_endpoint()
     run = "schemas-check"
     record = tmp_path / "run.mcap"
-    bridge = harness.swarm("bridge", TRIANGLE, "--run", run, "--listen", endpoint, "--lockstep", "--duration",
-                           "1.5", "--record", record, "--finish-grace", "3", "--jsonl", timeout=90)
+    bridge = harness.swarm(
+        "bridge",
+        TRIANGLE,
+        "--run",
+        run,
+        "--listen",
+        endpoint,
+        "--lockstep",
+        "--duration",
+        "1.5",
+        "--record",
+        record,
+        "--finish-grace",
+        "3",
+        "--jsonl",
+        timeout=90,
+    )
     bridge.wait_for_line(lambda line: '"ready"' in line, timeout=30)
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
@@ -67,8 +86,21 @@ def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same
     session = zenoh.open(conf)
     try:
         subscriber = session.declare_subscriber(f"swarm/{run}/**", capture)
-        agents = [harness.swarm("agent", TRIANGLE, "--id", agent, "--run", run, "--connect", endpoint,
-                                "--lockstep", timeout=90) for agent in (1, 2, 3)]
+        agents = [
+            harness.swarm(
+                "agent",
+                TRIANGLE,
+                "--id",
+                agent,
+                "--run",
+                run,
+                "--connect",
+                endpoint,
+                "--lockstep",
+                timeout=90,
+            )
+            for agent in (1, 2, 3)
+        ]
         bridge.wait_for_line(lambda line: '"finished"' in line, timeout=60)
         for agent in agents:
             agent.terminate()
@@ -79,9 +111,17 @@ def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same
     finally:
         session.close()
 
-    kind_of = {"sense": "sense", "cmd": "cmd", "status": "status", "clock": "tick", "state": "state"}
+    kind_of = {
+        "sense": "sense",
+        "cmd": "cmd",
+        "status": "status",
+        "clock": "tick",
+        "state": "state",
+    }
     counts = dict.fromkeys(kind_of.values(), 0)
-    validators = {name: jsonschema.Draft202012Validator(schema) for name, schema in wire_schemas().items()}
+    validators = {
+        name: jsonschema.Draft202012Validator(schema) for name, schema in wire_schemas().items()
+    }
     for key, payload in seen:
         kind = kind_of[key.rsplit("/", 1)[1]]
         errors = list(validators[kind].iter_errors(json.loads(payload)))
@@ -99,7 +139,9 @@ def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same
             if name not in ("sense", "cmd", "status", "state"):
                 continue
             document = embedded.setdefault(name, json.loads(schema.data))
-            jsonschema.validate(json.loads(message.data), document, cls=jsonschema.Draft202012Validator)
+            jsonschema.validate(
+                json.loads(message.data), document, cls=jsonschema.Draft202012Validator
+            )
             recorded += 1
     assert recorded > 0
     assert embedded == {name: recorded_schema(name) for name in ("sense", "cmd", "status", "state")}

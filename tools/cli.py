@@ -60,8 +60,9 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench,
-               cmd_schema, cmd_conformance):
+for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench):
+    module.register(app)
+for module in (cmd_schema, cmd_conformance):  # the agent protocol (docs/protocol.md)
     module.register(app)
 
 

@@ -83,9 +83,11 @@ def compose(
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="write here instead of stdout"),
     image: str = typer.Option(DEFAULT_IMAGE, "--image", help="image every service runs"),
     agent_cmd: Optional[str] = typer.Option(
-        None, "--agent-cmd", help="your agent's command template for every agent (docs/protocol.md)"),
+        None, "--agent-cmd",
+        help="your agent's command template for every agent (docs/protocol.md)"),
     agent_cmd_for: Optional[list[str]] = typer.Option(
-        None, "--agent-cmd-for", help="IDS=TEMPLATE: your agent for these agents only (repeatable)"),
+        None, "--agent-cmd-for",
+        help="IDS=TEMPLATE: your agent for these agents only (repeatable)"),
     agent_image: Optional[str] = typer.Option(
         None, "--agent-image", help="the image your agents (--agent-cmd) run in; default: --image"),
 ) -> None:
@@ -104,7 +106,8 @@ def compose(
         from tools.foreign_agents import ForeignAgents
 
         try:
-            foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for or [], formation.ids, local=False)
+            foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for or [], formation.ids,
+                                          local=False)
         except ValueError as error:
             fail(str(error))
     elif agent_image is not None:
@@ -278,7 +281,8 @@ def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image:
     if foreign is not None:  # the user's agents (tools/foreign_agents.py)
         from tools.foreign_agents import compose_foreign_agents
 
-        compose_foreign_agents(document, formation.config, foreign, agent_image, router_endpoint("router"))
+        compose_foreign_agents(document, formation.config, foreign, agent_image,
+                               router_endpoint("router"))
     made_by = f"swarm compose {config_path.as_posix()}"
     made_by += f" --sites {sites}" if sites != 2 else ""
     made_by += f" --image {image}" if image != DEFAULT_IMAGE else ""

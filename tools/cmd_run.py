@@ -269,10 +269,14 @@ def up_command(
     misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
     hosts: Annotated[int, typer.Option("--hosts", help="run the agents in this many `swarm host` processes (0: one process per agent)")] = 0,
     agent_cmd: Annotated[Optional[str], typer.Option(
-        "--agent-cmd", help="your agent's command template for every agent, e.g. 'my-agent --id {id} --connect {connect}' "
-        "(placeholders {id} {run} {connect} {config} {rate_hz} {lockstep}; docs/protocol.md)")] = None,
+        "--agent-cmd",
+        help="your agent's command template for every agent, e.g. 'my-agent --id {id} --connect "
+        "{connect}' (placeholders {id} {run} {connect} {config} {rate_hz} {lockstep} "
+        "{lockstep_flag}; docs/protocol.md)")] = None,
     agent_cmd_for: Annotated[Optional[list[str]], typer.Option(
-        "--agent-cmd-for", help="IDS=TEMPLATE: your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' (repeatable)")] = None,
+        "--agent-cmd-for",
+        help="IDS=TEMPLATE: your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' "
+        "(repeatable)")] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -294,13 +298,15 @@ def up_command(
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
                         bridge_args=tuple(_fault_args(fault_flags)),
-                        agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts,
-                        foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config, hosts, misbehave))
+                        agent_args=_misbehaving_agents(misbehave or [], formation_config),
+                        hosts=hosts,
+                        foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config,
+                                                hosts, misbehave))
     raise typer.Exit(up(config, formation_config, options))
 
 
 def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):
-    """--agent-cmd / --agent-cmd-for as a `ForeignAgents` (or None), or one error line and exit 1."""
+    """--agent-cmd / --agent-cmd-for as a `ForeignAgents` (or None), or one error line, exit 1."""
     if agent_cmd is None and not agent_cmd_for:
         return None
     from formation.graph import Formation

@@ -10,7 +10,9 @@ from tools.errors import fail
 
 
 def schema_command(
-    out: Annotated[str, typer.Option("--out", help="folder to write <message>.json into (created if missing)")],
+    out: Annotated[
+        str, typer.Option("--out", help="folder to write <message>.json into (created if missing)")
+    ],
 ) -> None:
     """Write the JSON Schema (draft 2020-12) of every wire message: sense, cmd, status, tick, state.
 

@@ -25,12 +25,27 @@ from typing import Iterable, Optional
 PLACEHOLDERS = ("id", "run", "connect", "config", "rate_hz", "lockstep", "lockstep_flag")
 
 
-def fill(words: list[str], *, agent: int, run: str, connect: str, config: str, rate_hz: float,
-         lockstep: bool) -> list[str]:
+def fill(
+    words: list[str],
+    *,
+    agent: int,
+    run: str,
+    connect: str,
+    config: str,
+    rate_hz: float,
+    lockstep: bool,
+) -> list[str]:
     """The command line: each word with its placeholders filled in. `{lockstep_flag}` is
     `--lockstep` in lockstep runs; a word that is only `{lockstep_flag}` vanishes otherwise."""
-    values = {"id": agent, "run": run, "connect": connect, "config": config, "rate_hz": repr(float(rate_hz)),
-              "lockstep": "true" if lockstep else "false", "lockstep_flag": "--lockstep" if lockstep else ""}
+    values = {
+        "id": agent,
+        "run": run,
+        "connect": connect,
+        "config": config,
+        "rate_hz": repr(float(rate_hz)),
+        "lockstep": "true" if lockstep else "false",
+        "lockstep_flag": "--lockstep" if lockstep else "",
+    }
     return [word.format(**values) for word in words if lockstep or word != "{lockstep_flag}"]
 
 
@@ -45,16 +60,24 @@ def check_template(template: str, where: str, local: bool = True) -> list[str]:
         raise ValueError(f"{where}: the command template is empty")
     for word in words:
         try:
-            names = [name for _, name, spec, conv in string.Formatter().parse(word) if name is not None]
+            names = [
+                name for _, name, spec, conv in string.Formatter().parse(word) if name is not None
+            ]
         except ValueError as error:
-            raise ValueError(f"{where}: {error} in {word!r} (write {{{{ and }}}} for literal braces)") from None
+            raise ValueError(
+                f"{where}: {error} in {word!r} (write {{{{ and }}}} for literal braces)"
+            ) from None
         for name in names:
             if name not in PLACEHOLDERS:
                 known = ", ".join("{" + p + "}" for p in PLACEHOLDERS)
-                raise ValueError(f"{where}: unknown placeholder {{{name}}} in {template!r}; known: {known}")
+                raise ValueError(
+                    f"{where}: unknown placeholder {{{name}}} in {template!r}; known: {known}"
+                )
     program = words[0]
     if local and "{" not in program and shutil.which(program) is None:
-        raise ValueError(f"{where}: cannot find the program {program!r} (not an executable file or on PATH)")
+        raise ValueError(
+            f"{where}: cannot find the program {program!r} (not an executable file or on PATH)"
+        )
     return words
 
 
@@ -64,7 +87,9 @@ def parse_ids(text: str, ids: Iterable[int], where: str) -> list[int]:
     for part in text.split(","):
         part = part.strip()
         if not part.isdigit() or int(part) not in valid:
-            raise ValueError(f"{where}: {part!r} is not an agent id of this formation (1..{max(valid)})")
+            raise ValueError(
+                f"{where}: {part!r} is not an agent id of this formation (1..{max(valid)})"
+            )
         chosen.append(int(part))
     return chosen
 
@@ -78,8 +103,9 @@ class ForeignAgents:
     _stem: str = "agent"
 
     @classmethod
-    def parse(cls, every: Optional[str], some: Iterable[str], ids: Iterable[int],
-              local: bool = True) -> Optional["ForeignAgents"]:
+    def parse(
+        cls, every: Optional[str], some: Iterable[str], ids: Iterable[int], local: bool = True
+    ) -> Optional["ForeignAgents"]:
         """From `--agent-cmd TEMPLATE` and each `--agent-cmd-for IDS=TEMPLATE` (these win).
         `local=False`: the programs run elsewhere (in an image), so none is looked for here."""
         ids = list(ids)
@@ -90,7 +116,10 @@ class ForeignAgents:
         for spec in some:
             head, sep, template = spec.partition("=")
             if not sep:
-                raise ValueError(f"--agent-cmd-for: {spec!r} must be IDS=TEMPLATE, e.g. 4,5,6='my-agent --id {{id}}'")
+                raise ValueError(
+                    f"--agent-cmd-for: {spec!r} must be IDS=TEMPLATE, "
+                    "e.g. 4,5,6='my-agent --id {id}'"
+                )
             words = check_template(template, "--agent-cmd-for", local)
             for agent in parse_ids(head, ids, "--agent-cmd-for"):
                 templates[agent] = words
@@ -108,16 +137,28 @@ class ForeignAgents:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.config_path = self.folder / f"{self._stem}.config.json"
         self.config_path.write_text(json.dumps(config.model_dump(mode="json"), indent=2) + "\n")
-        self.logs = {agent: self.folder / f"{self._stem}.agent-{agent}.log" for agent in sorted(self.templates)}
+        self.logs = {
+            agent: self.folder / f"{self._stem}.agent-{agent}.log"
+            for agent in sorted(self.templates)
+        }
 
     def covers(self, agent: int) -> bool:
         return agent in self.templates
 
-    def args(self, agent: int, *, run: str, connect: str, rate_hz: float, lockstep: bool) -> Optional[list[str]]:
+    def args(
+        self, agent: int, *, run: str, connect: str, rate_hz: float, lockstep: bool
+    ) -> Optional[list[str]]:
         if agent not in self.templates:
             return None
-        return fill(self.templates[agent], agent=agent, run=run, connect=connect, config=str(self.config_path),
-                    rate_hz=rate_hz, lockstep=lockstep)
+        return fill(
+            self.templates[agent],
+            agent=agent,
+            run=run,
+            connect=connect,
+            config=str(self.config_path),
+            rate_hz=rate_hz,
+            lockstep=lockstep,
+        )
 
     def output(self, agent: int) -> dict:
         """Popen keywords sending the agent's stdout and stderr to its log file."""
@@ -128,8 +169,9 @@ class ForeignAgents:
 COMPOSE_CONFIG_JSON = "/etc/swarm/formation.json"
 
 
-def compose_foreign_agents(document: dict, config, foreign: ForeignAgents, image: Optional[str],
-                           router: str) -> None:
+def compose_foreign_agents(
+    document: dict, config, foreign: ForeignAgents, image: Optional[str], router: str
+) -> None:
     """`swarm compose --agent-cmd ...`: the foreign agents' services run the template (in
     `image`, if given) against the main router, with the config as JSON mounted at
     COMPOSE_CONFIG_JSON. Compose runs on the wall clock ({lockstep} is false)."""
@@ -138,8 +180,15 @@ def compose_foreign_agents(document: dict, config, foreign: ForeignAgents, image
     run = run_id_from_name(config.name)
     for agent, words in sorted(foreign.templates.items()):
         service = document["services"][f"agent-{agent}"]
-        service["command"] = fill(words, agent=agent, run=run, connect=router, config=COMPOSE_CONFIG_JSON,
-                                  rate_hz=config.rate_hz, lockstep=False)
+        service["command"] = fill(
+            words,
+            agent=agent,
+            run=run,
+            connect=router,
+            config=COMPOSE_CONFIG_JSON,
+            rate_hz=config.rate_hz,
+            lockstep=False,
+        )
         if image is not None:
             service["image"] = image
             service.pop("build", None)

@@ -144,7 +144,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
         return 1
     verdict["interrupted"] = interrupted.is_set()
     if options.foreign is not None:
-        verdict["agent_logs"] = {str(agent): str(path) for agent, path in options.foreign.logs.items()}
+        verdict["agent_logs"] = {str(agent): str(path)
+                                 for agent, path in options.foreign.logs.items()}
     print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
     if options.json_out:
         print(json.dumps(verdict))
@@ -162,8 +163,9 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
                                              "--connect", endpoint, *lockstep])
                 for ids in split_ids(list(formation.ids), options.hosts)]
     foreign = options.foreign
-    return [(f"agent {agent_id}", foreign.args(agent_id, run=run, connect=endpoint, rate_hz=formation.config.rate_hz,
-                                               lockstep=options.lockstep)
+    return [(f"agent {agent_id}",
+             foreign.args(agent_id, run=run, connect=endpoint, rate_hz=formation.config.rate_hz,
+                          lockstep=options.lockstep)
              if foreign is not None and foreign.covers(agent_id) else
              [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
               "--connect", endpoint, *lockstep, *(options.agent_args or {}).get(agent_id, ())])

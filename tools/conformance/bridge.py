@@ -67,12 +67,16 @@ class ScriptedBridge:
         self._state = session.declare_publisher(keys.state, express=True)
         callback = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
         self._entities = [
-            self._sense, self._clock, self._state,
+            self._sense,
+            self._clock,
+            self._state,
             # only the agent's keys: a subscriber of ours matching sense or clock would make
             # them look subscribed by the agent (`matching_status` counts local subscribers)
             session.declare_subscriber(keys.cmd(agent), callback(self._on_sample)),
             session.declare_subscriber(keys.status(agent), callback(self._on_sample)),
-            session.liveliness().declare_subscriber(keys.alive(agent), callback(self._on_token), history=True),
+            session.liveliness().declare_subscriber(
+                keys.alive(agent), callback(self._on_token), history=True
+            ),
         ]
         self._token = session.liveliness().declare_token(keys.alive("bridge"))
         self._session = session
@@ -108,14 +112,17 @@ class ScriptedBridge:
         # On the receive thread, while the token's declaration is handled: the agent's
         # subscriptions count only if they were declared before it.
         subscribed = bool(self._sense.matching_status.matching) and (
-            not self.lockstep or bool(self._clock.matching_status.matching))
+            not self.lockstep or bool(self._clock.matching_status.matching)
+        )
         with self._changed:
             self.liveliness.append(LivelinessChange(time.monotonic(), alive, subscribed))
             self._changed.notify_all()
 
     # ---- the kit's side -----------------------------------------------------------------------
 
-    def wait_token(self, alive: bool, timeout: float, after: float = -1.0) -> Optional[LivelinessChange]:
+    def wait_token(
+        self, alive: bool, timeout: float, after: float = -1.0
+    ) -> Optional[LivelinessChange]:
         """The first liveliness change to `alive` seen after `after` (monotonic), or None."""
         deadline = time.monotonic() + timeout
         with self._changed:

@@ -33,21 +33,37 @@ from tools.launch import signal_group, spawn, stop_all
 
 RULES = {
     "handshake": "declares its liveliness token only after its subscriptions",
-    "lockstep-answer": "answers every lockstep tick with one valid Cmd (seq = tick, t = tick's t) within the timeout",
-    "waiting": "before its first measurement: lockstep answers u = 0, sense_seq null; wall clock sends nothing",
-    "law-distance": f"command = reference law, distance terms (area on target), to {REL_TOL:g} relative",
-    "law-area": f"command = reference law with an area error (the signed-area term), to {REL_TOL:g} relative",
+    "lockstep-answer": "answers every lockstep tick with one valid Cmd (seq = tick, t = tick's t) "
+    "within the timeout",
+    "waiting": "before its first measurement: lockstep answers u = 0, sense_seq null; "
+    "wall clock sends nothing",
+    "law-distance": f"command = reference law, distance terms (area on target), to {REL_TOL:g} "
+    "relative",
+    "law-area": "command = reference law with an area error (the signed-area term), "
+    f"to {REL_TOL:g} relative",
     "own-frame": "command is in its own frame: turning the frame by a turns the command by a",
     "newest": "uses the newest measurement and ignores one with an older seq",
-    "stale": "commands zero once its measurement is older than stale_after, the law while it is fresh",
-    "malformed": "survives malformed, truncated and wrong-version measurements and ticks, keeps the held one",
+    "stale": "commands zero once its measurement is older than stale_after, the law while it is "
+    "fresh",
+    "malformed": "survives malformed, truncated and wrong-version measurements and ticks, "
+    "keeps the held one",
     "status": "publishes valid statuses with its id about once a second",
     "wall-clock": "wall clock: commands from each new measurement soon after it arrives",
-    "restart": "survives a bridge restart: token back, answers the new bridge with its measurements",
-    "shutdown": "on SIGTERM: final status, token removed, exit status 0, all within the limit (1 s)",
+    "restart": "survives a bridge restart: token back, answers the new bridge with its "
+    "measurements",
+    "shutdown": "on SIGTERM: final status, token removed, exit status 0, all within the limit "
+    "(1 s)",
 }
-MALFORMED = ("garbage", "truncated", "wrong version", "unknown field", "empty", "no neighbours", "not an object",
-             "huge")
+MALFORMED = (
+    "garbage",
+    "truncated",
+    "wrong version",
+    "unknown field",
+    "empty",
+    "no neighbours",
+    "not an object",
+    "huge",
+)
 SHUTDOWN_LIMIT = 1.0  # s, docs/protocol.md
 
 WALL_SETTLE = 0.5  # s the wall-clock agent gets before its first measurement
@@ -133,8 +149,15 @@ class Kit:
     # ---- the agent process --------------------------------------------------------------------
 
     def _start(self, endpoint: str, lockstep: bool) -> subprocess.Popen:
-        args = fill(self.words, agent=self.agent, run=self.run_id, connect=endpoint, config=str(self.config_path),
-                    rate_hz=self.rate, lockstep=lockstep)
+        args = fill(
+            self.words,
+            agent=self.agent,
+            run=self.run_id,
+            connect=endpoint,
+            config=str(self.config_path),
+            rate_hz=self.rate,
+            lockstep=lockstep,
+        )
         log = self.folder / f"agent-{self.agent}-{'lockstep' if lockstep else 'wall'}.log"
         self.logs.append(log)
         with open(log, "wb") as handle:
@@ -146,8 +169,16 @@ class Kit:
         if "lockstep" in self.options.modes:
             self._phase(lockstep=True)
         else:
-            for name in ("lockstep-answer", "law-distance", "law-area", "own-frame", "newest", "malformed",
-                         "status", "restart"):
+            for name in (
+                "lockstep-answer",
+                "law-distance",
+                "law-area",
+                "own-frame",
+                "newest",
+                "malformed",
+                "status",
+                "restart",
+            ):
                 self.checks[name].skipped = "skip: runs in lockstep (--mode wall)"
         if "wall" in self.options.modes:
             self._phase(lockstep=False)
@@ -181,15 +212,22 @@ class Kit:
             joined = bridge.wait_token(True, self.options.start_timeout)
             if joined is None:
                 code = proc.poll()
-                why = (f"it exited with status {code}" if code is not None
-                       else f"no liveliness token within {self.options.start_timeout:g} s")
+                why = (
+                    f"it exited with status {code}"
+                    if code is not None
+                    else f"no liveliness token within {self.options.start_timeout:g} s"
+                )
                 self.checks["handshake"].saw(f"never joined: {why} (log: {self.logs[-1]})")
                 self.gone.append(f"{mode}: the agent never joined")
                 return
             if joined.subscribed:
-                self.checks["handshake"].ok("token after sense" + (" and clock" if lockstep else "") + " subscriptions")
+                self.checks["handshake"].ok(
+                    "token after sense" + (" and clock" if lockstep else "") + " subscriptions"
+                )
             else:
-                self.checks["handshake"].saw("liveliness token seen before its subscriptions were declared")
+                self.checks["handshake"].saw(
+                    "liveliness token seen before its subscriptions were declared"
+                )
             if lockstep:
                 self._lockstep_checks(bridge, proc)
                 bridge = self._restart(bridge, proc)
@@ -232,10 +270,14 @@ class Kit:
         while True:
             item = bridge.next_cmd(deadline - time.monotonic())
             if item is None:
-                self._answer_problem(f"no answer to tick {tick} within {self.options.lockstep_timeout:g} s")
+                self._answer_problem(
+                    f"no answer to tick {tick} within {self.options.lockstep_timeout:g} s"
+                )
                 self.missed += 1
                 if self._proc.poll() is not None:
-                    raise AgentGone(f"exited with status {self._proc.returncode} (log: {self.logs[-1]})")
+                    raise AgentGone(
+                        f"exited with status {self._proc.returncode} (log: {self.logs[-1]})"
+                    )
                 if self.missed >= MAX_MISSED:
                     raise AgentGone(f"stopped answering ({MAX_MISSED} ticks in a row)")
                 return None
@@ -263,10 +305,16 @@ class Kit:
     def _malformed(self, name: str, seq: int, rel) -> bytes:
         """A measurement that must be dropped, with a higher seq than the held one."""
         good = self._sense(seq, rel)
-        return {"garbage": b"\x00\xffnot json", "truncated": good[: len(good) // 2],
-                "wrong version": self._sense(seq, rel, v=2), "unknown field": good[:-1] + b',"extra":1}',
-                "empty": b"", "no neighbours": encode_sense(seq, seq / self.rate, {}),
-                "not an object": b"[1,2,3]", "huge": b'{"v":1,"seq":1e400,"t":0,"rel":{}}'}[name]
+        return {
+            "garbage": b"\x00\xffnot json",
+            "truncated": good[: len(good) // 2],
+            "wrong version": self._sense(seq, rel, v=2),
+            "unknown field": good[:-1] + b',"extra":1}',
+            "empty": b"",
+            "no neighbours": encode_sense(seq, seq / self.rate, {}),
+            "not an object": b"[1,2,3]",
+            "huge": b'{"v":1,"seq":1e400,"t":0,"rel":{}}',
+        }[name]
 
     def _expect_law(self, check: str, cmd, rel, seq: int, what: str) -> None:
         if cmd is None:
@@ -296,8 +344,10 @@ class Kit:
             cmd = self._exchange(bridge)
             if cmd is not None:
                 if cmd.u != (0.0, 0.0) or cmd.sense_seq is not None:
-                    checks["waiting"].saw(f"lockstep before any measurement: u = {_fmt(cmd.u)}, "
-                                          f"sense_seq {cmd.sense_seq}")
+                    checks["waiting"].saw(
+                        f"lockstep before any measurement: u = {_fmt(cmd.u)}, "
+                        f"sense_seq {cmd.sense_seq}"
+                    )
                 else:
                     checks["waiting"].ok("lockstep: zero with sense_seq null")
         # the law, with the area on target, then with an area error
@@ -322,16 +372,26 @@ class Kit:
             if close(cmd.u, expected):
                 checks["own-frame"].ok(f"6 frames turned by 0.5..{2 * math.pi - 0.5:.2f} rad")
             else:
-                checks["own-frame"].saw(f"frame turned by {angle:.3f} rad: u = {_fmt(cmd.u)}, "
-                                        f"expected {_fmt(expected)} (its unturned answer {_fmt(straight.u)} turned)")
+                checks["own-frame"].saw(
+                    f"frame turned by {angle:.3f} rad: u = {_fmt(cmd.u)}, "
+                    f"expected {_fmt(expected)} (its unturned answer {_fmt(straight.u)} turned)"
+                )
         # newest: two measurements before one tick, in both orders; then an older seq on its own
         self._fresh(bridge, "law-distance", "before newest")
         for order in ("in order", "overtaken"):
             older_rel, newer_rel = self.scripted.on_target_area(), self.scripted.on_target_area()
             seq = self.k + 1
             pair = [self._sense(seq, older_rel), self._sense(seq + 1, newer_rel)]
-            cmd = self._exchange(bridge, pair if order == "in order" else pair[::-1], state=(newer_rel, 0.0), jump=2)
-            self._expect_law("newest", cmd, newer_rel, seq + 1, f"seq {seq} and {seq + 1} before a tick ({order})")
+            cmd = self._exchange(
+                bridge, pair if order == "in order" else pair[::-1], state=(newer_rel, 0.0), jump=2
+            )
+            self._expect_law(
+                "newest",
+                cmd,
+                newer_rel,
+                seq + 1,
+                f"seq {seq} and {seq + 1} before a tick ({order})",
+            )
         old_rel = self.scripted.on_target_area()
         cmd = self._exchange(bridge, [self._sense(seq, old_rel)])  # older than the held seq + 1
         self._expect_law("newest", cmd, newer_rel, seq + 1, f"an older seq {seq} after {seq + 1}")
@@ -344,8 +404,10 @@ class Kit:
         cmd = self._exchange(bridge, jump=stale_ticks - fresh_ticks)
         if cmd is not None:
             if cmd.u != (0.0, 0.0):
-                checks["stale"].saw(f"lockstep: measurement {stale_ticks / self.rate:.3f} s old "
-                                    f"(stale_after {self.config.stale_after:g} s): u = {_fmt(cmd.u)}, expected 0")
+                checks["stale"].saw(
+                    f"lockstep: measurement {stale_ticks / self.rate:.3f} s old "
+                    f"(stale_after {self.config.stale_after:g} s): u = {_fmt(cmd.u)}, expected 0"
+                )
             else:
                 checks["stale"].ok("lockstep: zero once stale")
         # malformed measurements and ticks, each after a fresh measurement it must keep using
@@ -356,7 +418,9 @@ class Kit:
             rel, seq, _ = self._fresh(bridge, "law-distance", f"before {name}")
             cmd = self._exchange(bridge, [self._malformed(name, seq + 10, bad_rel)])
             if proc.poll() is not None:
-                checks["malformed"].saw(f"exited with status {proc.returncode} after a {name} measurement")
+                checks["malformed"].saw(
+                    f"exited with status {proc.returncode} after a {name} measurement"
+                )
                 raise AgentGone(f"exited after a {name} measurement")
             self._expect_law("malformed", cmd, rel, seq, f"after a {name} measurement")
         rel, seq, _ = self._fresh(bridge, "law-distance", "before malformed ticks")
@@ -376,13 +440,16 @@ class Kit:
             ordered = sorted(self._latencies)
             checks["lockstep-answer"].ok(
                 f"{len(ordered)} ticks, answer p50 {1e3 * ordered[len(ordered) // 2]:.2f} ms, "
-                f"max {1e3 * ordered[-1]:.2f} ms")
+                f"max {1e3 * ordered[-1]:.2f} ms"
+            )
 
     def _check_status(self, bridge: ScriptedBridge, since: float, wait: float) -> None:
         check = self.checks["status"]
         found = bridge.wait_status(lambda item: item.at >= since, timeout=wait)
         if found is None:
-            check.saw(f"no status within {wait:g} s of wall time after {int(round(self.rate)) + 5} ticks")
+            check.saw(
+                f"no status within {wait:g} s of wall time after {int(round(self.rate)) + 5} ticks"
+            )
             return
         try:
             status = decode_status(found.payload)
@@ -413,15 +480,24 @@ class Kit:
             return None
         self.k = 0  # the new bridge's clock starts again
         seen = None
-        for attempt in range(5):  # the first measurement may beat its re-declared subscription
+        for _ in range(5):  # the first measurement may beat its re-declared subscription
             rel = self.scripted.on_target_area()
             seq = self.k + 1
             cmd = self._exchange(fresh, [self._sense(seq, rel)], state=(rel, 0.0))
-            if cmd is not None and cmd.sense_seq == seq and close(cmd.u, self.reference.command(rel)):
+            if (
+                cmd is not None
+                and cmd.sense_seq == seq
+                and close(cmd.u, self.reference.command(rel))
+            ):
                 check.ok(f"rejoined; the law from the new bridge's tick {seq}")
                 return fresh
-            seen = f"tick {seq}: " + ("no answer" if cmd is None else f"u = {_fmt(cmd.u)}, sense_seq {cmd.sense_seq}")
-        check.saw(f"rejoined, but no answer computed from the new bridge's measurements in 5 ticks ({seen})")
+            seen = f"tick {seq}: " + (
+                "no answer" if cmd is None else f"u = {_fmt(cmd.u)}, sense_seq {cmd.sense_seq}"
+            )
+        check.saw(
+            "rejoined, but no answer computed from the new bridge's measurements in 5 ticks "
+            f"({seen})"
+        )
         return fresh
 
     # ---- wall clock ------------------------------------------------------------------------------
@@ -434,7 +510,9 @@ class Kit:
         if early:
             checks["waiting"].saw(f"wall clock: {len(early)} Cmd(s) before its first measurement")
         else:
-            checks["waiting"].ok(f"wall clock: nothing in {WALL_SETTLE:g} s before the first measurement")
+            checks["waiting"].ok(
+                f"wall clock: nothing in {WALL_SETTLE:g} s before the first measurement"
+            )
         sent: dict[int, tuple[float, dict]] = {}
         start = time.monotonic()
         count = int(round(0.6 * self.rate))
@@ -460,16 +538,22 @@ class Kit:
             if at > last_sent:
                 continue
             if cmd.sense_seq not in sent:
-                checks["wall-clock"].saw(f"Cmd with sense_seq {cmd.sense_seq}, which was never sent")
+                checks["wall-clock"].saw(
+                    f"Cmd with sense_seq {cmd.sense_seq}, which was never sent"
+                )
                 continue
             if close(cmd.u, self.reference.command(sent[cmd.sense_seq][1])):
                 answered.add(cmd.sense_seq)
         share = len(answered) / count
         if share < 0.5:
-            checks["wall-clock"].saw(f"commands matching the law for {len(answered)} of {count} measurements "
-                                     f"sent at {self.rate:g} Hz (at least half expected)")
+            checks["wall-clock"].saw(
+                f"commands matching the law for {len(answered)} of {count} measurements "
+                f"sent at {self.rate:g} Hz (at least half expected)"
+            )
         else:
-            checks["wall-clock"].ok(f"law from {len(answered)} of {count} measurements at {self.rate:g} Hz")
+            checks["wall-clock"].ok(
+                f"law from {len(answered)} of {count} measurements at {self.rate:g} Hz"
+            )
         late = [(at - last_sent, cmd) for at, cmd in cmds if at > last_sent]
         moving_late = [(dt, cmd) for dt, cmd in late if dt > stale_by and cmd.u != (0.0, 0.0)]
         zeros = [dt for dt, cmd in late if cmd.u == (0.0, 0.0)]
@@ -477,14 +561,18 @@ class Kit:
             return
         if moving_late:
             dt, cmd = moving_late[0]
-            checks["stale"].saw(f"wall clock: u = {_fmt(cmd.u)} {dt:.3f} s after the last measurement "
-                                f"(stale_after {self.config.stale_after:g} s)")
+            checks["stale"].saw(
+                f"wall clock: u = {_fmt(cmd.u)} {dt:.3f} s after the last measurement "
+                f"(stale_after {self.config.stale_after:g} s)"
+            )
         elif not zeros:
-            checks["stale"].saw(f"wall clock: no zero command within {stale_by + 0.3:.2f} s of the last measurement")
+            checks["stale"].saw(
+                f"wall clock: no zero command within {stale_by + 0.3:.2f} s of the last measurement"
+            )
         else:
             checks["stale"].ok(f"wall clock: zero {zeros[0]:.3f} s after the last measurement")
 
-    # ---- shutdown ---------------------------------------------------------------------------------
+    # ---- shutdown -----------------------------------------------------------------------------
 
     def _shutdown(self, bridge: Optional[ScriptedBridge], proc, lockstep: bool) -> None:
         check = self.checks["shutdown"]
@@ -513,9 +601,11 @@ class Kit:
         gone = bridge.wait_token(False, 2.0, after=sent)
         if gone is None:
             check.saw(f"{mode}: its liveliness token was still there after it exited")
-        final = bridge.wait_status(lambda item: item.at >= sent and b'"final":true' in item.payload.replace(b" ", b""),
-                                   timeout=1.0)
+        final = bridge.wait_status(
+            lambda item: item.at >= sent and b'"final":true' in item.payload.replace(b" ", b""),
+            timeout=1.0,
+        )
         if final is None:
-            check.saw(f"{mode}: no final status (\"final\": true) after SIGTERM")
+            check.saw(f'{mode}: no final status ("final": true) after SIGTERM')
         if not check.problems:
             check.ok(f"exited in {took:.2f} s")

@@ -51,8 +51,15 @@ class Reference:
             u = distance_law(np.array(rel[self.parents[0]]), role.distances[0], config.kappa)
         else:
             i, j = self.parents
-            u = triangle_law(np.array(rel[i]), np.array(rel[j]), role.distances[0], role.distances[1],
-                             role.area, config.K, config.kappa)
+            u = triangle_law(
+                np.array(rel[i]),
+                np.array(rel[j]),
+                role.distances[0],
+                role.distances[1],
+                role.area,
+                config.K,
+                config.kappa,
+            )
         u = saturate(u, config.v_max)
         return float(u[0]), float(u[1])
 
