@@ -57,8 +57,8 @@ def test_bad_agent_templates_give_one_error_line_and_exit_1(args, message):
 
 @pytest.mark.network
 @pytest.mark.slow
-@pytest.mark.timeout(180)
-def test_the_paper_formation_converges_with_agents_4_to_6_as_minimal_agents(tmp_path):
+@pytest.mark.timeout(300)
+def test_the_paper_formation_converges_with_agents_4_to_6_as_minimal_agents_bit_for_bit_as_ours(tmp_path):
     record = tmp_path / "mixed.mcap"
     result = harness.run_swarm(
         "up",
@@ -83,6 +83,21 @@ def test_the_paper_formation_converges_with_agents_4_to_6_as_minimal_agents(tmp_
         )
         assert (tmp_path / f"mixed.agent-{agent}.log").exists()
     assert f"agent 4 (--agent-cmd) log: {tmp_path / 'mixed.agent-4.log'}" in result.stderr
+    # the minimal agents compute what ours do, to the bit: the same run with ours only
+    # records the same ground truth
+    ours = tmp_path / "ours.mcap"
+    result = harness.run_swarm("up", PAPER, "--lockstep", "--until-converged", "--record", ours,
+                               "--json", timeout=150)
+    assert result.returncode == 0, result.stderr
+    assert state_bytes(record) == state_bytes(ours)
+
+
+def state_bytes(path) -> list[tuple[int, bytes]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as handle:
+        reader = make_reader(handle)
+        return [(m.log_time, bytes(m.data)) for _s, _c, m in reader.iter_messages(topics=["/state"])]
 
 
 def test_compose_runs_the_users_agents_from_their_image_with_the_config_as_json(tmp_path):
