@@ -58,7 +58,7 @@ def test_bad_agent_templates_give_one_error_line_and_exit_1(args, message):
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_the_paper_formation_converges_with_agents_4_to_6_as_minimal_agents_bit_for_bit_as_ours(tmp_path):
+def test_the_paper_formation_with_agents_4_to_6_as_minimal_agents_converges_as_with_ours(tmp_path):
     record = tmp_path / "mixed.mcap"
     result = harness.run_swarm(
         "up",
@@ -97,7 +97,8 @@ def state_bytes(path) -> list[tuple[int, bytes]]:
 
     with open(path, "rb") as handle:
         reader = make_reader(handle)
-        return [(m.log_time, bytes(m.data)) for _s, _c, m in reader.iter_messages(topics=["/state"])]
+        messages = reader.iter_messages(topics=["/state"])
+        return [(m.log_time, bytes(m.data)) for _s, _c, m in messages]
 
 
 def test_compose_runs_the_users_agents_from_their_image_with_the_config_as_json(tmp_path):
