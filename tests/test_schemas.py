@@ -46,13 +46,17 @@ def test_swarm_schema_writes_one_file_per_wire_message(tmp_path):
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same_schemas(tmp_path):
-    """A lockstep triangle run, with a zenoh subscriber of the test listening to everything."""
+@pytest.mark.parametrize("mode", ["lockstep", "wall"])
+def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same_schemas(
+    tmp_path, mode
+):
+    """A triangle run, with a zenoh subscriber of the test listening to everything."""
     import zenoh
     from mcap.reader import make_reader
 
     endpoint = harness.free_endpoint()
-    run = "schemas-check"
+    run = f"schemas-check-{mode}"
+    lockstep = ["--lockstep"] if mode == "lockstep" else []
     record = tmp_path / "run.mcap"
     bridge = harness.swarm(
         "bridge",
@@ -61,7 +65,7 @@ def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same
         run,
         "--listen",
         endpoint,
-        "--lockstep",
+        *lockstep,
         "--duration",
         "1.5",
         "--record",
@@ -96,7 +100,7 @@ def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same
                 run,
                 "--connect",
                 endpoint,
-                "--lockstep",
+                *lockstep,
                 timeout=90,
             )
             for agent in (1, 2, 3)
@@ -127,6 +131,8 @@ def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same
         errors = list(validators[kind].iter_errors(json.loads(payload)))
         assert not errors, f"{key}: {payload[:200]!r}: {errors[0].message}"
         counts[kind] += 1
+    if not lockstep:
+        assert counts.pop("tick") == 0  # no clock on the wall clock
     assert all(counts.values()), counts  # every kind of message was seen (and validated)
     finals = [json.loads(p) for k, p in seen if k.endswith("/status") and json.loads(p)["final"]]
     assert len(finals) == 3
