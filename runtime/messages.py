@@ -4,6 +4,9 @@
     cmd     agent -> bridge  {v, seq, t, u: [ux, uy], sense_seq}               agent's own frame
     status  agent -> any     {v, id, t, ticks, overruns, max_lateness_us, stale_ticks, malformed, ...}
     tick    bridge -> agents {v, tick, t}                                      lockstep clock
+    state   bridge -> any    {t, positions: {"<id>": [x, y]}}                  world frame (viewers)
+
+The JSON Schemas of these models (runtime/schemas.py) are what docs/protocol.md publishes.
 
 Decoding goes straight from bytes through pydantic-core (`model_validate_json`,
 about 2 us for a sense); anything malformed, non-finite, out of range or of another

@@ -219,7 +219,7 @@ def agent_command(
     run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
-    misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos tests: ignore-sigterm, hang, silent")] = None,
+    misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos and conformance tests: a kind of agent/misbehave.py")] = None,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
