@@ -162,7 +162,7 @@ class ForeignAgents:
 
     def output(self, agent: int) -> dict:
         """Popen keywords sending the agent's stdout and stderr to its log file."""
-        handle = open(self.logs[agent], "ab")  # the child holds its own copy once started
+        handle = open(self.logs[agent], "wb")  # a new run, a new log (as the recording)
         return {"stdout": handle, "stderr": subprocess.STDOUT}
 
 
