@@ -42,13 +42,14 @@ MINIMAL = [
 ROLES = {1: "leader", 2: "distance", 3: "triangle"}
 
 
-def conformance(agent: int, command: list[str], *options: str, timeout: float = 120.0):
+def conformance(agent: int, command: list[str], *options: str, timeout: float = 120.0,
+                config=TRIANGLE):
     # --shutdown-limit: the 1 s of the protocol is checked by test_runtime_network on our agent;
     # here a loaded machine must not make a conformant agent fail
     with tempfile.TemporaryDirectory(prefix="conformance-test-") as logs:
         result = harness.run_swarm(
             "conformance",
-            TRIANGLE,
+            config,
             "--id",
             agent,
             "--json",
@@ -193,3 +194,26 @@ def test_an_agent_that_dies_during_the_checks_fails_the_rest_as_not_run_and_the_
         "not run"
     )
     assert checks["wall-clock"]["result"] == "skip"
+
+
+TARGET_TRIANGLE = """
+name: target-triangle
+d: 1.0
+K: 5.0
+kappa: 0.7
+v_max: 2.0
+triangles: [[1, 2, 3]]
+target: {1: [0.0, 0.0], 2: [2.0, 0.0], 3: [0.5, 1.5]}
+"""
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_the_minimal_agent_passes_with_a_target_shape_gains_and_saturation(tmp_path):
+    config = tmp_path / "target.yaml"
+    config.write_text(TARGET_TRIANGLE)
+    code, report = conformance(3, MINIMAL, "--mode", "lockstep", config=config)
+    assert code == 0 and report["passed"], [c for c in report["checks"] if c["result"] == "fail"]
+    assert report["formation"] == "target-triangle"
+    assert by_result(report, "skip") == {"wall-clock"}

@@ -118,6 +118,7 @@ def conformance_command(
             json.dumps(
                 {
                     "agent": agent_id,
+                    "formation": formation_config.name,
                     "role": kit.reference.kind,
                     "passed": passed,
                     "logs": [str(path) for path in kit.logs],
