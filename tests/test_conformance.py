@@ -129,6 +129,7 @@ def test_the_text_report_has_one_line_per_check_and_bad_input_one_error_line(tmp
 
 
 @pytest.mark.network
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_an_agent_that_never_joins_fails_with_what_was_seen(tmp_path):
     result = harness.run_swarm(
@@ -173,6 +174,7 @@ import time; time.sleep(60)
 
 
 @pytest.mark.network
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_an_agent_that_dies_during_the_checks_fails_the_rest_as_not_run_and_the_kit_ends_soon(
     tmp_path,
