@@ -95,7 +95,7 @@ def test_our_agent_and_the_minimal_agent_pass_every_check(which, agent):
     [
         ("world-frame", "own-frame", "lockstep"),
         ("flip-area", "law-area", "lockstep"),
-        ("ignore-stale", "stale", "both"),
+        ("ignore-stale", "stale", "lockstep"),
         ("ignore-sigterm", "shutdown", "lockstep"),
     ],
 )
@@ -105,6 +105,18 @@ def test_a_broken_agent_fails_exactly_the_check_that_names_its_mistake(kind, mis
     assert by_result(report, "fail") == {mistake}, report["checks"]
     detail = next(c["detail"] for c in report["checks"] if c["name"] == mistake)
     assert detail  # says what was seen
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_on_the_wall_clock_too_an_agent_that_ignores_staleness_fails_the_stale_check():
+    """Wall-clock timing depends on the machine's load, so this asserts only the one check
+    (the lockstep case above shows it is the only one failing)."""
+    code, report = conformance(3, [*OURS, "--misbehave", "ignore-stale"], "--mode", "wall")
+    assert code == 1 and "stale" in by_result(report, "fail")
+    detail = next(c["detail"] for c in report["checks"] if c["name"] == "stale")
+    assert detail.startswith("wall clock: u = ")
 
 
 @pytest.mark.network
