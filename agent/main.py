@@ -46,8 +46,14 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
         if session is None:
             return
         try:
+            early_token = None
+            if misbehave:
+                early_token = chaos.before_bus(misbehave, session, keys, agent_id)
+            extra = []
             bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep)
             agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)  # ticks from its first measurement
+            if misbehave:
+                extra = chaos.adjust(misbehave, agent, session, keys, config)
             if on_connected is not None:
                 on_connected()
             try:
@@ -56,6 +62,9 @@ def main(config: FormationConfig, agent_id: int, *, run: str, connect: Optional[
             finally:
                 agent.publish_status(final=True)
                 bus.close()
+                for entity in [*extra, early_token]:
+                    if entity is not None:
+                        entity.undeclare()
         finally:
             session.close()
     finally:

@@ -13,12 +13,14 @@ from tools import (
     cmd_bench,
     cmd_certify,
     cmd_config,
+    cmd_conformance,
     cmd_deploy,
     cmd_docs,
     cmd_host,
     cmd_offline,
     cmd_record,
     cmd_run,
+    cmd_schema,
     cmd_sweep,
     secure,
 )
@@ -76,6 +78,8 @@ app = typer.Typer(
 
 for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep,
                cmd_deploy, cmd_bench, cmd_docs, secure):
+    module.register(app)
+for module in (cmd_schema, cmd_conformance):  # the agent protocol (docs/protocol.md)
     module.register(app)
 
 

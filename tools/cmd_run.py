@@ -322,7 +322,7 @@ def agent_command(
     run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
-    misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos tests: ignore-sigterm, hang, silent")] = None,
+    misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos and conformance tests: a kind of agent/misbehave.py")] = None,
     secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
@@ -386,6 +386,15 @@ def up_command(
     tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
     secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_UP_HELP)] = None,
     live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
+    agent_cmd: Annotated[Optional[str], typer.Option(
+        "--agent-cmd",
+        help="your agent's command template for every agent, e.g. 'my-agent --id {id} --connect "
+        "{connect}' (placeholders {id} {run} {connect} {config} {rate_hz} {lockstep} "
+        "{lockstep_flag}; docs/protocol.md)")] = None,
+    agent_cmd_for: Annotated[Optional[list[str]], typer.Option(
+        "--agent-cmd-for",
+        help="IDS=TEMPLATE: your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' "
+        "(repeatable)")] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -420,11 +429,37 @@ def up_command(
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
                         bridge_args=(*_fault_args(fault_flags),
                                      *_sensing_args(noise, noise_rel, range_, tolerance), *live_args),
-                        agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
+                        agent_args=_misbehaving_agents(misbehave or [], formation_config),
+                        hosts=hosts,
+                        foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config,
+                                                hosts, misbehave))
     if secure is not None:
+        if options.foreign is not None:
+            fail("--agent-cmd: not yet with --secure (your agents would need their identities "
+                 "wired in by hand); run either one")
         options.secure, options.run = secure, secure_run
     _warn_if_fast_start(formation_config)  # once every flag is known good
     raise typer.Exit(up(config, formation_config, options))
+
+
+def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):
+    """--agent-cmd / --agent-cmd-for as a `ForeignAgents` (or None), or one error line, exit 1."""
+    if agent_cmd is None and not agent_cmd_for:
+        return None
+    from formation.graph import Formation
+    from tools.foreign_agents import ForeignAgents
+
+    if hosts:
+        fail("--hosts: cannot be combined with --agent-cmd / --agent-cmd-for")
+    try:
+        foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for, Formation(config).ids)
+    except ValueError as error:
+        fail(str(error))
+    for spec in misbehave or []:
+        agent = spec.partition(":")[0]
+        if agent.isdigit() and foreign.covers(int(agent)):
+            fail(f"--misbehave: agent {agent} runs your command (--agent-cmd), not swarm agent")
+    return foreign
 
 
 def register(app: typer.Typer) -> None:
