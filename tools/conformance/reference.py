@@ -1,7 +1,8 @@
 """The reference law and the scripted measurements of the conformance kit.
 
-The reference is the paper's law through `formation.law` (the functions the offline
-simulator uses), for the role of the agent under test. Measurements are drawn from
+The reference is the config's law (`law:`) for the role of the agent under test: the
+paper's through `formation.law` (the functions the offline simulator uses), any other
+through its definition in `formation.laws`. Measurements are drawn from
 a seeded generator, so a failing check can be reproduced with the same `--seed`.
 """
 
@@ -43,8 +44,13 @@ class Reference:
         return self.role.kind
 
     def command(self, rel: dict[int, tuple[float, float]]) -> tuple[float, float]:
-        """The command of the paper's law for measurement `rel` (the agent's frame)."""
+        """The command of the config's law for measurement `rel` (the agent's frame)."""
         config, role = self.config, self.role
+        if config.law != "hierarchical":
+            from formation.laws import law_by_name
+
+            local = law_by_name(config.law).local(role, config.K, config.kappa, config.v_max)
+            return tuple(float(x) for x in local(rel))
         if role.kind == "leader":
             return 0.0, 0.0
         if role.kind == "distance":
