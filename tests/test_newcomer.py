@@ -205,7 +205,9 @@ def test_help_reads_as_written_and_loads_no_heavy_module():
     simulate = swarm("simulate", "--help")
     assert simulate.startswith("Usage: swarm simulate [OPTIONS] CONFIG")
     assert "each a list of [x, y] per agent" in " ".join(simulate.split())
-    assert "<bool>" not in swarm("up", "--help") and "{config}" not in swarm("up", "--help")
+    up = swarm("up", "--help")
+    assert up.startswith("Usage: swarm up [OPTIONS] CONFIG")
+    assert "<bool>" not in up and "\n  {config}" not in up
     assert "offline, mcap, zenoh_rtt" in " ".join(swarm("bench", "--help").split())
     probe = (
         "import sys; from tools.cli import main\n"

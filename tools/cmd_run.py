@@ -392,8 +392,8 @@ def up_command(
         "{connect}' (placeholders {id} {run} {connect} {config} {rate_hz} {lockstep} "
         "{lockstep_flag}; docs/protocol.md)")] = None,
     agent_cmd_for: Annotated[Optional[list[str]], typer.Option(
-        "--agent-cmd-for",
-        help="IDS=TEMPLATE: your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' "
+        "--agent-cmd-for", metavar="IDS=TEMPLATE",
+        help="your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' "
         "(repeatable)")] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
