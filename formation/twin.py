@@ -43,6 +43,7 @@ STALE_TOLERANCE = 1e-9  # agent.core.STALE_TOLERANCE
 MAX_ABS = 1e9  # runtime.messages.MAX_ABS: a sense or cmd value beyond it is not sent
 TICK_EPS = 1e-9  # sim_bridge.bridge: tick = floor(step * rate_hz / plant_hz + 1e-9)
 LIMIT_EPS = 1e-9  # sim_bridge.bridge: a run ends at the first tick with t >= duration - 1e-9
+RING_SLOTS = 8  # agent.bus.LOCKSTEP_SLOTS: the lockstep agent's ring of measurements
 
 # The config fields the twin models; any other field with a non-default value is refused.
 MODELLED_FIELDS = frozenset(
@@ -328,10 +329,12 @@ class _Twin:
         self.sense_seq = np.zeros((B, n), dtype=np.int64)
         self.sense_t = np.zeros((B, n))
         self.rel = np.zeros((B, n, 4))  # parent i (x, y), parent j (x, y), agent's frame
-        self.ring = np.zeros((B, n), dtype=bool)
-        self.ring_seq = np.zeros((B, n), dtype=np.int64)
-        self.ring_t = np.zeros((B, n))
-        self.ring_rel = np.zeros((B, n, 4))
+        # the lockstep bus's ring of the newest RING_SLOTS measurements since the last tick
+        self.ring_count = np.zeros((B, n), dtype=np.int64)
+        self.ring_start = np.zeros((B, n), dtype=np.int64)
+        self.ring_seq = np.zeros((B, n, RING_SLOTS), dtype=np.int64)
+        self.ring_t = np.zeros((B, n, RING_SLOTS))
+        self.ring_rel = np.zeros((B, n, RING_SLOTS, 4))
         ticks = math.floor(self.duration * self.rate_hz + 1) + 2
         self.sense = _Links(configs, seeds, n, SENSE, ticks, 4)
         self.cmd = _Links(configs, seeds, n, CMD, ticks, 2)
@@ -398,9 +401,14 @@ class _Twin:
         return values, ok
 
     def _deliver(self, t: float) -> None:
-        for b, a, seq, sent, payload in self.sense.take_due(t):
-            self.ring[b, a] = True
-            self.ring_seq[b, a], self.ring_t[b, a], self.ring_rel[b, a] = seq, sent, payload
+        for b, a, seq, sent, payload in self.sense.take_due(t):  # one per link at a time
+            count, start = self.ring_count[b, a], self.ring_start[b, a]
+            full = count == RING_SLOTS  # a full ring drops its oldest, as zenoh's RingChannel
+            slot = (start + count) % RING_SLOTS
+            self.ring_seq[b, a, slot], self.ring_t[b, a, slot] = seq, sent
+            self.ring_rel[b, a, slot] = payload
+            self.ring_count[b, a] = np.where(full, count, count + 1)
+            self.ring_start[b, a] = np.where(full, (start + 1) % RING_SLOTS, start)
         for b, a, seq, _sent, payload in self.cmd.take_due(t):
             newer = seq > self.held_seq[b, a]
             timed_out = t - self.held_since[b, a] > self.cmd_timeout[b, 0]
@@ -416,13 +424,21 @@ class _Twin:
     def _agents_act(self, t: float) -> np.ndarray:
         """Each agent's tick (`agent.core.Agent.on_tick`): its command, own frame, (B, n, 2)."""
         limit = self.stale_after + STALE_TOLERANCE
-        offer = self.ring
-        accept = offer & (~self.has | (self.ring_seq > self.sense_seq) | (t - self.sense_t > limit))
-        self.has |= accept
-        self.sense_seq = np.where(accept, self.ring_seq, self.sense_seq)
-        self.sense_t = np.where(accept, self.ring_t, self.sense_t)
-        self.rel = np.where(accept[..., None], self.ring_rel, self.rel)
-        self.ring = np.zeros_like(self.ring)
+        # every measurement since the last tick, oldest first (`Agent.offer`): each is taken
+        # if it is newer than the held one, or the held one has gone stale
+        for k in range(int(self.ring_count.max(initial=0))):
+            slot = ((self.ring_start + k) % RING_SLOTS)[..., None]
+            seq = np.take_along_axis(self.ring_seq, slot, axis=-1)[..., 0]
+            sent = np.take_along_axis(self.ring_t, slot, axis=-1)[..., 0]
+            rel = np.take_along_axis(self.ring_rel, slot[..., None], axis=-2)[..., 0, :]
+            offer = k < self.ring_count
+            accept = offer & (~self.has | (seq > self.sense_seq) | (t - self.sense_t > limit))
+            self.has |= accept
+            self.sense_seq = np.where(accept, seq, self.sense_seq)
+            self.sense_t = np.where(accept, sent, self.sense_t)
+            self.rel = np.where(accept[..., None], rel, self.rel)
+        self.ring_count[:] = 0
+        self.ring_start[:] = 0
         fresh = self.has & ~(t - self.sense_t > limit)
         u = self._law(self.rel)
         ok = fresh & (np.abs(u[..., 0]) <= MAX_ABS) & (np.abs(u[..., 1]) <= MAX_ABS)

@@ -113,12 +113,16 @@ class LiveServer:
     def state(self, t: float, positions: np.ndarray) -> None:
         self._picture = (t, positions)  # the bridge's own copy of this tick, never changed
 
-    def scene(self, t: float, positions: np.ndarray) -> bool:
-        return True  # drawn from the newest `state`, at the viewer's rate
+    def scene(self, t: float, positions: np.ndarray, headings=None) -> bool:
+        return True  # drawn from the newest `state`, at the viewer's rate (no headings yet)
+
+    def plant(self, t: float, record: dict) -> None:
+        """`/plant` is in the recording only; the live view does not serve it yet."""
 
     def sense_raw(
-        self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault
-    ) -> None:
+        self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault,
+        extra=None,
+    ) -> None:  # `extra` (a sensor model's true_rel) is in the recording only
         channel = self._sense.get(agent)
         if channel in self._wanted:
             self._queue.append((channel, (message, sent_at, delivered_at, age, fault), t))
@@ -246,6 +250,7 @@ class Tee:
     CALLS = (
         "state",
         "scene",
+        "plant",
         "sense",
         "cmd",
         "sense_raw",

@@ -198,3 +198,20 @@ def test_swarm_up_live_announces_where_to_connect_and_runs_as_without():
         result.stderr
     )
     assert json.loads(result.stdout)["duration"] == pytest.approx(1.0)
+
+
+def test_the_live_server_takes_every_call_the_recorder_takes():
+    """The bridge hands the same calls to both (sim_bridge/live.py's Tee); a keyword the
+    recorder grew and the live server lacks would kill the bridge of a --live run."""
+    import inspect
+
+    from sim_bridge.live import LiveServer, Tee
+    from sim_bridge.recorder import Recorder
+
+    for name in Tee.CALLS:
+        recorded = inspect.signature(getattr(Recorder, name)).parameters
+        served = inspect.signature(getattr(LiveServer, name)).parameters
+        assert set(recorded) <= set(served), (name, set(recorded) - set(served))
+    bridge_calls = {"state", "scene", "plant", "sense_raw", "cmd_raw", "status", "event",
+                    "maybe_flush", "close"}
+    assert bridge_calls <= set(Tee.CALLS)

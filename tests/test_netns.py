@@ -16,11 +16,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import harness
 from netns import Deployment, Lan, namespaces, remove_orphans, unavailable_reason, wait_for_line
 
 pytestmark = [pytest.mark.netns, pytest.mark.network, pytest.mark.slow]
 
-SWARM = shutil.which("swarm") or "swarm"
+# The `swarm` of this environment, even from a virtualenv that is not activated (the
+# namespaces' shells search PATH, which may not have it).
+_COMMAND = harness.SWARM
+SWARM = _COMMAND[0] if len(_COMMAND) == 1 else (shutil.which("swarm") or "swarm")
 ROUTER_PORT = 7447
 
 

@@ -90,12 +90,13 @@ def test_a_difference_is_reported_at_its_first_sample_and_agent():
 
 
 def test_twin_mirrors_the_runtime_constants():
-    from agent import core
+    from agent import bus, core
     from formation import twin
     from runtime import messages
 
     assert twin.STALE_TOLERANCE == core.STALE_TOLERANCE
     assert twin.MAX_ABS == messages.MAX_ABS
+    assert twin.RING_SLOTS == bus.LOCKSTEP_SLOTS <= core.MAX_PER_TICK
 
 
 def test_a_batch_gives_each_run_what_it_gives_alone():

@@ -205,10 +205,12 @@ class Sweep:
     # -- results --------------------------------------------------------
 
     def summarize(self) -> list[dict]:
-        rows = []
-        for cell in self.cells:
-            outcomes = [load_outcome(spec.result_path) for spec in self.specs() if spec.cell == cell]
-            rows.append(aggregate(cell, [o for o in outcomes if o is not None]))
+        by_cell: dict[Cell, list[RunOutcome]] = {cell: [] for cell in self.cells}
+        for spec in self.specs():  # once: rebuilding the specs per cell made this quadratic
+            outcome = load_outcome(spec.result_path)
+            if outcome is not None:
+                by_cell[spec.cell].append(outcome)
+        rows = [aggregate(cell, outcomes) for cell, outcomes in by_cell.items()]
         write_results(self.out, self.settings, self.repeats, rows)
         return rows
 
