@@ -39,9 +39,10 @@ from formation.metrics import EDGE_TOL, edge_errors, is_converged
 from formation.verdict import verdict_from_states
 from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
 from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
+from runtime.histogram import LogHistogram
 from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
 from runtime.signals import StopFlag
-from sim_bridge import realism
+from sim_bridge import realism, realtime
 from sim_bridge.bus import BridgeBus
 from sim_bridge.faults import FaultInjector
 from sim_bridge.sensors import Sensors
@@ -137,6 +138,9 @@ class Bridge:
         self.exchange_s: list[float] = []  # lockstep: wall s from publishing a tick to its last answer
         # wall mode: wall s from measuring a tick to taking a command computed from it
         self.control_latency_s: list[float] = []
+        self.control_latency = LogHistogram()  # the same, bounded (sim_bridge/realtime.py)
+        self.wall_schedule: Optional[FixedRateSchedule] = None  # the plant steps' deadlines
+        self._early_warning = realtime.EarlyWarning()
         self._measured_at: dict[int, float] = {}  # tick -> wall clock of its measurements, recent ticks
         self._stop = StopFlag()  # set from a signal handler: no locks
         self._last_progress = -math.inf
@@ -192,7 +196,7 @@ class Bridge:
             time.sleep(0.01)
 
     def _run_wall(self) -> None:
-        schedule = FixedRateSchedule(self.config.plant_hz, self.clock())
+        schedule = self.wall_schedule = FixedRateSchedule(self.config.plant_hz, self.clock())
         while not self.stopping:
             if not sleep_until(schedule.next_deadline, self.clock, self._stop.is_set):
                 return
@@ -342,6 +346,7 @@ class Bridge:
             measured = measured_at.get(packet.cmd.sense_seq)
             if measured is not None:
                 latency.append(now - measured)
+                self.control_latency.add(now - measured)
             self._submit_cmd(agent, packet, t)
 
     def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, bytes]]:
@@ -483,6 +488,9 @@ class Bridge:
         if now - self._last_progress >= self.options.progress_every:
             self._last_progress = now
             self.report(self.progress())
+            judged = self._early_warning.check(self, t)
+            if judged is not None:
+                self._event("falling_behind", realtime=judged)
         if self.recorder is not None:
             self.recorder.maybe_flush(now)
 
@@ -550,6 +558,9 @@ class Bridge:
             "foreign_messages": getattr(self.bus, "foreign", 0),  # on our keys, from ids not in the formation
             "per_agent": self.per_agent(),
             "exit_status": EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED,
+            # lockstep has no real time to keep up with (docs/realtime.md)
+            "realtime": None if self.options.lockstep
+            else realtime.assess(realtime.figures_of(self)),
         })
         if self.sensing is not None:
             verdict.update(realism.sensing_verdict(self.sensing, verdict["per_agent"]))

@@ -61,6 +61,10 @@ def analyze(
     # a recording older than a verdict field (e.g. steady_error) is compared on the fields it has
     matches = None if recorded is None else all(recorded.get(k) == v for k, v in verdict.items()
                                                  if k in recorded)
+    from sim_bridge.realtime import from_recording
+
+    realtime = from_recording(run.info.get("mode", "?"), recorded, run.status, run.events,
+                              run.config.rate_hz, run.config.plant_hz)
     measurement = None
     if run.config.sensing is not None:
         from tools.measurement_report import measurement_report
@@ -72,12 +76,14 @@ def analyze(
             fail(*error.lines)
     if as_json:
         report = {**verdict, "file": str(recording), "run": run.run_id, "truncated": run.truncated,
-                  "truncation": run.reason or None, "matches_recorded_verdict": matches}
+                  "truncation": run.reason or None, "matches_recorded_verdict": matches,
+                  "realtime": realtime}
         if measurement is not None:
             report["measurement_error"] = measurement
         print(json.dumps(report))
     else:
         _print_verdict(run, verdict, matches)
+        _print_realtime(realtime)
         if measurement is not None:
             _print_measurement(measurement)
     raise typer.Exit(EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED)
@@ -101,6 +107,14 @@ def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
         print("no verdict recorded at close" + (" (the recording is incomplete)" if run.truncated else ""))
     else:
         print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one"))
+
+
+def _print_realtime(realtime: dict | None) -> None:
+    from sim_bridge.realtime import verdict_lines
+
+    for line in verdict_lines(realtime):
+        print(line + (" (partial: from what was recorded before the run broke off)"
+                      if realtime.get("partial") and line.startswith("real time") else ""))
 
 
 def _print_measurement(report: dict) -> None:

@@ -175,6 +175,10 @@ class _Reporter:
             from tools.swarm_up import progress_text
 
             say(progress_text(event))
+        elif kind == "falling_behind":
+            from sim_bridge.realtime import warning_text
+
+            say(warning_text(event.get("realtime") or {}, event.get("t", 0.0)))
         elif kind in ("joined", "died", "start", "stop"):
             extra = {k: v for k, v in event.items() if k not in ("event", "t")}
             say(f"{kind} at t = {event.get('t', 0):.2f} s {extra if extra else ''}".rstrip())

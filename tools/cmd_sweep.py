@@ -119,6 +119,12 @@ def sweep(
     else:
         pictures = []
         typer.echo("sweep: no heatmap with more than one --set/--noise/--plant-tau axis", err=True)
+    behind = sum(row.get("fell_behind", 0) for row in rows)
+    if behind:
+        from sim_bridge.realtime import ADVICE
+
+        typer.echo(f"sweep: {behind} run(s) fell behind real time and are left out of the success "
+                   f"rates (column fell_behind); {ADVICE}", err=True)
     typer.echo(f"{out / 'results.json'}\n{out / 'results.csv'}")
     for picture in pictures:
         typer.echo(str(picture))

@@ -80,7 +80,7 @@ class Progress:
             self.console.print(text)
 
     def note(self, text: str) -> None:
-        self.console.print(text)
+        self.console.print(text, soft_wrap=True)  # one line, whole: logs and tests grep it
 
     def close(self) -> None:
         if self.live is not None:
@@ -200,6 +200,10 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
                     agents.append(spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
         elif kind == "progress":
             progress.show(progress_text(event))
+        elif kind == "falling_behind":
+            from sim_bridge.realtime import warning_text
+
+            progress.note(f"up: {warning_text(event.get('realtime') or {}, event.get('t', 0.0))}")
         elif kind == "died" and not agents_stopped:
             progress.note(f"up: agent {event.get('agent')} died ({event.get('reason')}) at t = {event.get('t', 0):.2f} s")
         elif kind == "finished":
@@ -236,6 +240,10 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
         print(f"steady error (last 25 %): median {100 * steady['median']:.3f} %, "
               f"p95 {100 * steady['p95']:.3f} % "
               f"(tolerance {100 * verdict.get('edge_tol', 0.01):g} %)", file=file)
+    from sim_bridge.realtime import verdict_lines
+
+    for line in verdict_lines(verdict.get("realtime")):
+        print(line, file=file)
     if verdict.get("out_of_range_ticks"):
         print(f"out of sensor range: {verdict['out_of_range_ticks']} agent-ticks held still "
               f"(agents {verdict.get('agents_out_of_range')})", file=file)

@@ -39,6 +39,7 @@ CSV_COLUMNS = [
     "drop",
     "runs",
     "errors",
+    "fell_behind",
     "success_rate",
     "median_convergence_time",
     "median_final_edge_error",
@@ -214,8 +215,13 @@ class Sweep:
 
 
 def aggregate(cell: Cell, outcomes: list[RunOutcome]) -> dict:
-    """One cell's row. Runs that errored count in `errors` and nowhere else."""
-    good = [o.verdict for o in outcomes if o.ok]
+    """One cell's row. Runs that errored count in `errors` and nowhere else; wall-clock runs
+    that fell behind real time (sim_bridge/realtime.py) count in `fell_behind` and nowhere
+    else: their outcome reflects the machine, not the law."""
+    from sim_bridge.realtime import fell_behind
+
+    judged = [o.verdict for o in outcomes if o.ok]
+    good = [v for v in judged if not fell_behind(v)]
     converged = [v for v in good if v.get("converged")]
     times = [v["convergence_time"] for v in converged if v.get("convergence_time") is not None]
     errors = [v["final_max_edge_error"] for v in good if _finite(v.get("final_max_edge_error"))]
@@ -227,7 +233,8 @@ def aggregate(cell: Cell, outcomes: list[RunOutcome]) -> dict:
         "delay_ms": cell.delay_ms,
         "drop": cell.drop,
         "runs": len(good),
-        "errors": len(outcomes) - len(good),
+        "errors": len(outcomes) - len(judged),
+        "fell_behind": len(judged) - len(good),
         "success_rate": len(converged) / len(good) if good else None,
         "median_convergence_time": statistics.median(times) if times else None,
         "median_final_edge_error": statistics.median(errors) if errors else None,
@@ -403,7 +410,8 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         error[error <= 0] = np.nan
 
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
-        runs = max((row["runs"] + row["errors"] for row in mine), default=0)
+        runs = max((row["runs"] + row["errors"] + row.get("fell_behind", 0) for row in mine),
+                   default=0)
         fig.suptitle(f"{label + ': ' if label else ''}K = {K:g}, {runs} run(s) per cell")
         log = matplotlib.colors.LogNorm(vmin=max(np.nanmin(error), 1e-12), vmax=max(np.nanmax(error), 1e-11)) \
             if np.isfinite(error).any() else None
