@@ -36,7 +36,7 @@ import numpy as np
 
 from formation.graph import Formation
 from formation.metrics import EDGE_TOL, edge_errors, is_converged
-from formation.verdict import verdict_from_states
+from formation.running_verdict import RunningVerdict
 from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
 from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
 from runtime.histogram import LogHistogram
@@ -128,17 +128,16 @@ class Bridge:
         self.step_index = 0  # the next plant step to work on
         self.last_tick = -1
         self.t = 0.0
-        self.times: list[float] = []
-        self.samples: list[np.ndarray] = []
+        # the verdict as the run goes: memory does not grow with the run (docs/realtime.md)
+        self.running = RunningVerdict(formation, tol=options.tolerance)
         self.converged_since: Optional[float] = None
         self.stopped_by: Optional[str] = None
         self.started = False
         self.alive_at_end: Optional[set[int]] = None
         self.bridge_overruns = 0  # control ticks the bridge itself missed (wall mode)
-        self.exchange_s: list[float] = []  # lockstep: wall s from publishing a tick to its last answer
+        self.exchange = LogHistogram()  # lockstep: wall s from publishing a tick to its last answer
         # wall mode: wall s from measuring a tick to taking a command computed from it
-        self.control_latency_s: list[float] = []
-        self.control_latency = LogHistogram()  # the same, bounded (sim_bridge/realtime.py)
+        self.control_latency = LogHistogram()
         self.wall_schedule: Optional[FixedRateSchedule] = None  # the plant steps' deadlines
         self._early_warning = realtime.EarlyWarning()
         self._measured_at: dict[int, float] = {}  # tick -> wall clock of its measurements, recent ticks
@@ -170,7 +169,7 @@ class Bridge:
                 self._run_lockstep()
             else:
                 self._run_wall()
-        if not self.times:  # stopped before the first tick: the start is the whole trajectory
+        if self.running.samples == 0:  # stopped before the first tick: the start is all there is
             self._sample(0.0)
         self.alive_at_end = set(self.alive)  # agents leaving after this are not deaths
         self._event("stop", reason=self.stopped_by or "signal")
@@ -306,7 +305,7 @@ class Bridge:
             else:
                 self.ledger[agent].cmd_discarded += 1
         if self.barrier.complete and self.barrier.expected:
-            self.exchange_s.append(self.clock() - began)
+            self.exchange.add(self.clock() - began)
         for agent in sorted(answers):  # arrival order varies between runs; this order does not
             self._submit_cmd(agent, answers[agent], t)
 
@@ -338,15 +337,14 @@ class Bridge:
             return
         if self.injector.passthrough and len(taken) > 1:
             taken = self._newest_only(taken, t)
-        now, measured_at, latency = self.clock(), self._measured_at, self.control_latency_s
+        now, measured_at, latency = self.clock(), self._measured_at, self.control_latency
         for agent, payload in taken:
             packet = self._decode_cmd(agent, payload, t)
             if packet is None:
                 continue
             measured = measured_at.get(packet.cmd.sense_seq)
             if measured is not None:
-                latency.append(now - measured)
-                self.control_latency.add(now - measured)
+                latency.add(now - measured)
             self._submit_cmd(agent, packet, t)
 
     def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, bytes]]:
@@ -472,8 +470,7 @@ class Bridge:
 
     def _sample(self, t: float) -> None:
         p = self.plant.p.copy()
-        self.times.append(t)
-        self.samples.append(p)
+        self.running.add(t, p)
         if self.recorder is not None:
             self.recorder.state(t, p)
             self.recorder.scene(t, p, headings=self.plant.headings())
@@ -545,8 +542,7 @@ class Bridge:
         return table
 
     def verdict(self) -> dict:
-        verdict = verdict_from_states(self.formation, np.array(self.times), np.stack(self.samples),
-                                      tol=self.options.tolerance)
+        verdict = self.running.result()
         verdict.update({
             "run": self.options.run,
             "mode": "lockstep" if self.options.lockstep else "wall",
@@ -564,13 +560,11 @@ class Bridge:
         })
         if self.sensing is not None:
             verdict.update(realism.sensing_verdict(self.sensing, verdict["per_agent"]))
-        if self.exchange_s:
-            micros = np.array(self.exchange_s) * 1e6
-            verdict["tick_exchange_us"] = {"p50": float(np.percentile(micros, 50)),
-                                           "p99": float(np.percentile(micros, 99)), "max": float(micros.max())}
-        if self.control_latency_s:
-            micros = np.array(self.control_latency_s) * 1e6
-            verdict["control_latency_us"] = {"p50": float(np.percentile(micros, 50)),
-                                             "p99": float(np.percentile(micros, 99)), "max": float(micros.max()),
-                                             "samples": int(micros.size)}
+        # from bounded histograms: within 1 % above the nearest rank (runtime/histogram.py)
+        if self.exchange.count:
+            summary = self.exchange.summary_us()
+            del summary["samples"]
+            verdict["tick_exchange_us"] = summary
+        if self.control_latency.count:
+            verdict["control_latency_us"] = self.control_latency.summary_us()
         return verdict

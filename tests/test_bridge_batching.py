@@ -33,7 +33,7 @@ def test_of_several_commands_in_one_batch_only_an_agents_last_reaches_the_plant(
     assert tuple(bridge.plant.u[2]) == pytest.approx((ux, uy))
     assert bridge.ledger[4].cmd_delivered == 1 and bridge.ledger[4].cmd_discarded == 0
     # the bridge timed each applied command from its measurement's tick
-    assert len(bridge.control_latency_s) == 2 and min(bridge.control_latency_s) >= 0.0
+    assert bridge.control_latency.count == 2 and bridge.control_latency.percentile(0) >= 0.0
 
 
 def test_with_faults_configured_every_command_goes_through_the_fault_seam():

@@ -1,0 +1,106 @@
+"""The verdict of a run, computed as the run goes, in memory that does not grow with it.
+
+`RunningVerdict.add(t, p)` takes one sample (plant time, positions (n, 2)), and
+`result()` gives the dict `formation.verdict.verdict_from_states` gives for all the
+samples at once, with the same numbers:
+
+- convergence: the time of the first sample of the current unbroken run of
+  converged samples (the convergence time once the run ends);
+- flips: the previous sample's flipped cliques, compared with each new one;
+- the final error and flipped cliques: those of the last sample;
+- `steady_error` (the last quarter of the samples): the tail is kept, and samples
+  that can no longer fall in it are dropped. Exact while the tail holds at most
+  `tail_capacity` samples (4 x `tail_capacity` samples in all: with the default,
+  some 22 minutes of a 50 Hz run). Beyond that the tail is thinned to every 2nd,
+  4th, ... sample, so memory stays bounded and the median and p95 are those of an
+  evenly spaced subsample of the tail (`steady_error["stride"]` says which).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from itertools import islice
+from typing import Optional
+
+import numpy as np
+
+from formation.graph import Formation
+from formation.metrics import EDGE_TOL, edge_errors, flipped
+from formation.verdict import _finite_or_none, steady_of_tail
+
+TAIL_CAPACITY = 16384  # samples of the steady-error tail kept exactly
+
+
+class RunningVerdict:
+    def __init__(self, formation: Formation, tol: float = EDGE_TOL,
+                 tail_capacity: int = TAIL_CAPACITY):
+        if tail_capacity < 2:
+            raise ValueError("RunningVerdict: tail_capacity must be at least 2")
+        self.formation = formation
+        self.tol = float(tol)
+        self.tail_capacity = tail_capacity
+        self.samples = 0
+        self.first_t: Optional[float] = None
+        self.last_t: Optional[float] = None
+        self.converged_since: Optional[float] = None  # first sample of the converged run so far
+        self.flips = 0
+        self.last_error = math.nan
+        self._wrong_side: Optional[np.ndarray] = None  # (C,) of the last sample
+        self._tail: deque[float] = deque()  # max edge errors of samples first, first + stride, ...
+        self._first = 0
+        self._stride = 1
+
+    def add(self, t: float, p: np.ndarray) -> None:
+        """One sample: plant time `t`, positions (n, 2) in the world frame."""
+        error = edge_errors(self.formation, p).max(axis=-1)
+        wrong_side = flipped(self.formation, p)
+        ok = bool(error <= self.tol) and not wrong_side.any()
+        index = self.samples
+        self.samples += 1
+        if self.first_t is None:
+            self.first_t = t
+        self.last_t = t
+        if not ok:
+            self.converged_since = None
+        elif self.converged_since is None:
+            self.converged_since = t
+        if self._wrong_side is not None:
+            self.flips += int(np.count_nonzero(wrong_side != self._wrong_side))
+        self._wrong_side = wrong_side
+        self.last_error = error
+        self._keep(index, float(error))
+
+    def _keep(self, index: int, error: float) -> None:
+        if not self._tail:
+            self._first = index
+        if (index - self._first) % self._stride == 0:
+            self._tail.append(error)
+        start = self.samples - max(1, self.samples // 4)  # the first sample of the tail
+        while self._tail and self._first < start:
+            self._tail.popleft()
+            self._first += self._stride
+        if len(self._tail) > self.tail_capacity:
+            self._tail = deque(islice(self._tail, 0, None, 2))
+            self._stride *= 2
+
+    def result(self) -> dict:
+        """The verdict so far (needs at least one sample)."""
+        if self.samples == 0:
+            raise ValueError("verdict: need at least one sample")
+        formation = self.formation
+        final_flipped = [list(formation.cliques[c]) for c in np.flatnonzero(self._wrong_side)]
+        steady = steady_of_tail(np.fromiter(self._tail, dtype=float, count=len(self._tail)))
+        if self._stride > 1:
+            steady["stride"] = self._stride
+        return {
+            "converged": self.converged_since is not None,
+            "convergence_time": self.converged_since,
+            "final_max_edge_error": _finite_or_none(self.last_error),
+            "flipped_cliques": final_flipped,
+            "flips": self.flips,
+            "duration": float(self.last_t - self.first_t),
+            "samples": self.samples,
+            "edge_tol": self.tol,
+            "steady_error": steady,
+        }
