@@ -242,8 +242,10 @@ class Bridge:
         if self._limit_reached(t, p):
             return True
         if not self.options.lockstep:
-            self._measured_at[tick] = self.clock()
-            self._measured_at.pop(tick - LATENCY_TICKS, None)
+            measured_at = self._measured_at
+            measured_at[tick] = self.clock()
+            while next(iter(measured_at)) <= tick - LATENCY_TICKS:  # also past skipped ticks
+                del measured_at[next(iter(measured_at))]
         targets = self._sense_targets()
         if self.sensing is None:
             for agent, payload in self.sensors.encode_all(tick, t, p, targets).items():

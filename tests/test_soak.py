@@ -1,10 +1,13 @@
-"""A soak: a wall-clock formation for over a minute and a half, every process's memory flat."""
+"""Memory that does not grow with the run: what the bridge keeps per tick, and a soak of real
+processes whose resident memory stays bounded."""
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import time
+import tracemalloc
 
 import pytest
 import yaml
@@ -14,9 +17,45 @@ import harness
 WARM_UP = 30.0  # wall s after every process is up: imports, zenoh buffers, first allocations
 RUN_S = 100.0  # plant s (wall mode: wall s)
 RATE_HZ = 200.0  # many control ticks, so that anything kept per tick shows
-# Kept per tick, the trajectory and latencies took some 300 bytes a tick: about 4 MB over the
-# 70 s after warm-up at 200 Hz. Allocator and zenoh noise stay well under this bound.
-GROWTH_BOUND_MB = 2.0
+# Resident memory also moves with what Python, numpy and zenoh keep in their allocators (a stall
+# that queues messages raises the high-water mark once), up to about 2 MB on a loaded machine;
+# what the bridge itself keeps per tick is checked exactly by the test below, in-process.
+GROWTH_BOUND_MB = 4.0
+
+
+def test_the_bridge_keeps_nothing_per_control_tick():
+    from formation.config import load_config, with_overrides
+    from formation.graph import Formation
+    from runtime.messages import encode_cmd
+    from sim_bridge.bridge import Bridge, BridgeOptions
+    from sim_bridge.testing import FakeBridgeBus
+
+    config = with_overrides(load_config(harness.CONFIGS / "paper-fig1.yaml"), plant_hz=100.0)
+    bus = FakeBridgeBus()
+    bridge = Bridge(Formation(config), bus, BridgeOptions())
+    bridge.alive = set(bridge.ids)
+    bridge.options.limits.duration = 1e9
+
+    def ticks(count: int) -> None:  # plant_hz = 2 x rate_hz: a command for every tick
+        for _ in range(count):
+            bridge._plant_step()
+            bus.pending = [(a, encode_cmd(bridge.last_tick, bridge.t, 0.01, 0.0, bridge.last_tick))
+                           for a in bridge.ids]
+            bridge._plant_step()
+
+    ticks(1000)
+    tracemalloc.start()
+    try:
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        ticks(5000)
+        gc.collect()
+        grown = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    # Per tick, the positions and latencies of 10 agents took some 600 bytes (3 MB here); now
+    # only the steady-error tail grows, by a float every 4 ticks, up to its capacity.
+    assert grown < 5000 * 50, f"{grown} bytes in 5000 control ticks"
 
 
 def rss_kb(pid: int):
@@ -56,6 +95,7 @@ def test_a_long_wall_clock_run_keeps_every_processs_memory_flat(tmp_path):
 
     assert harness.wait_for(lambda: len(children(up.pid)) == 4, timeout=60), up.stderr[-1000:]
     pids = children(up.pid)  # the bridge and three agents
+    labels = {pid: label(pid) for pid in pids}
     began = time.monotonic()
     series: dict[int, list[tuple[float, int]]] = {pid: [] for pid in pids}
     while up.returncode is None:
@@ -69,11 +109,31 @@ def test_a_long_wall_clock_run_keeps_every_processs_memory_flat(tmp_path):
     verdict = json.loads(up.stdout)
     assert verdict["samples"] > RUN_S * RATE_HZ / 4  # a long run, even on a loaded machine
 
+    growth, lines = {}, []
     for pid, samples in series.items():
         late = [(t, kb) for t, kb in samples if t >= WARM_UP]
-        assert late and late[-1][0] - late[0][0] > 50, f"process {pid}: too few samples"
-        growth_mb = (max(kb for _, kb in late) - late[0][1]) / 1024
-        assert growth_mb < GROWTH_BOUND_MB, (
-            f"process {pid} grew {growth_mb:.2f} MB after warm-up "
-            f"({samples[0][1] / 1024:.1f} MB at start, {late[-1][1] / 1024:.1f} MB at the end; "
-            f"realtime {verdict.get('realtime', {}).get('assessment')})")
+        assert late and late[-1][0] - late[0][0] > 50, f"{labels[pid]}: too few samples"
+        middle = late[len(late) // 2][1]
+        # the late half of the run after warm-up: anything kept per tick grows there as much as
+        # in the early half, while one-off allocations (buffers, caches) happen early
+        growth[pid] = (max(kb for _, kb in late[len(late) // 2:]) - middle) / 1024
+        lines.append(f"{labels[pid]}: {samples[0][1] / 1024:.1f} MB at start, "
+                     f"{late[0][1] / 1024:.1f} after warm-up, {middle / 1024:.1f} half-way, "
+                     f"{late[-1][1] / 1024:.1f} at the end")
+    realtime = (verdict.get("realtime") or {}).get("assessment")
+    report = "; ".join(lines) + f"; {verdict['samples']} control ticks, realtime {realtime}"
+    print(report)
+    assert all(mb < GROWTH_BOUND_MB for mb in growth.values()), report
+
+
+def label(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as handle:
+            args = handle.read().split(b"\0")
+    except OSError:
+        return str(pid)
+    for verb in (b"bridge", b"agent"):
+        if verb in args:
+            at = args.index(verb)
+            return f"{verb.decode()} {args[at + 3].decode() if verb == b'agent' else ''}".strip()
+    return str(pid)
