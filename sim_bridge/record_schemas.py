@@ -116,12 +116,14 @@ FAULT_SCHEMA = {
 
 EVENT_SCHEMA = {
     "title": "swarm.Event",
-    "description": "Run start and stop, agents joining and dying",
+    "description": "Run start and stop, agents joining and dying, falling behind real time",
     "type": "object",
     "properties": {
         "t": {"type": "number"},
-        "kind": {"type": "string", "enum": ["joined", "died", "start", "stop"]},
+        "kind": {"type": "string", "enum": ["joined", "died", "start", "stop", "falling_behind"]},
         "agent": {"type": ["integer", "null"]},
+        "realtime": {"type": "object", "description": "falling_behind: the assessment so far "
+                     "(docs/realtime.md)"},
     },
     "required": ["t", "kind"],
 }

@@ -147,6 +147,15 @@ def test_a_bridge_with_an_impossible_plant_rate_falls_behind_warns_early_and_say
     assert float(warning.split("at t = ")[1].split(" s")[0]) < 3.0  # early, not at the end
     assert "FELL BEHIND" in result.stderr and "not the law" in result.stderr
 
+    from jsonschema import validate
+
+    from sim_bridge.record_schemas import EVENT_SCHEMA
+    from tools.recording import read_run
+
+    warned = [e for e in read_run(record).events if e["kind"] == "falling_behind"]
+    assert len(warned) == 1 and warned[0]["realtime"]["assessment"] == "fell_behind"
+    validate(warned[0], EVENT_SCHEMA)
+
     analyzed = harness.run_swarm("analyze", record, "--json", timeout=60)
     assert analyzed.returncode in (0, 3), analyzed.stderr
     assert json.loads(analyzed.stdout)["realtime"] == judged
