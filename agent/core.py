@@ -49,6 +49,7 @@ MIN_SPACING = 0.25  # periods between two ticks at least, however fast measureme
 # Lockstep ages are differences of float sums of plant steps: a measurement exactly
 # `stale_after` old must not count as stale on some ticks and fresh on others.
 STALE_TOLERANCE = 1e-9  # s
+MAX_PER_TICK = 64  # lockstep: measurements taken at most per tick (the bus holds fewer)
 
 
 class Agent:
@@ -116,7 +117,10 @@ class Agent:
         if self.sense is None:
             return math.inf
         if now_plant is not None:  # lockstep: both times on the bridge's virtual clock
-            return now_plant - self.sense.t
+            age = now_plant - self.sense.t
+            # A tick earlier than the held measurement comes from a new bridge, whose clock
+            # started again: the held measurement is of another run's plant.
+            return math.inf if age < -STALE_TOLERANCE else age
         return now - self.seen_at
 
     def _stale(self, now: float, now_plant: Optional[float]) -> bool:
@@ -178,8 +182,11 @@ class Agent:
         except DecodeError:
             self.malformed += 1
             return
-        measurement = self.bus.take_sense()
-        if measurement is not None:
+        # every measurement since the last tick; `offer` keeps the newest
+        for _ in range(MAX_PER_TICK):
+            measurement = self.bus.take_sense()
+            if measurement is None:
+                break
             self.offer(measurement, seen_at=tick.t, now_plant=tick.t)
         self._act(tick.tick, tick.t, self._age(tick.t, tick.t))
 

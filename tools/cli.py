@@ -13,13 +13,16 @@ from tools import (
     cmd_bench,
     cmd_certify,
     cmd_config,
+    cmd_conformance,
     cmd_deploy,
     cmd_docs,
     cmd_host,
     cmd_offline,
     cmd_record,
     cmd_run,
+    cmd_schema,
     cmd_sweep,
+    secure,
 )
 from tools.errors import UserError
 
@@ -43,30 +46,61 @@ class OneLineErrors(typer.core.TyperGroup):
             message = " ".join(error.format_message().split())
             print(f"error: {where}: {message}", file=sys.stderr)
             sys.exit(EXIT_ERROR)
-        except typer.Abort:
-            print("error: aborted", file=sys.stderr)
+        except typer.Abort:  # click's form of a Ctrl-C before a verb took over its signals
+            print("error: interrupted", file=sys.stderr)
             sys.exit(EXIT_ERROR)
         if not standalone_mode:
             return result
         sys.exit(result if isinstance(result, int) else 0)
 
 
+def _usage_name(argument) -> str:
+    """An argument on the usage line as CONFIG or [CONFIG] (typer writes {config})."""
+    name = (argument.metavar or argument.name or "").upper()
+    name = name if argument.required else f"[{name}]"
+    return name + ("..." if argument.nargs != 1 else "")
+
+
+if hasattr(typer.core.TyperArgument, "_usage_display_name"):
+    typer.core.TyperArgument._usage_display_name = _usage_name
+
 app = typer.Typer(
     name="swarm",
     cls=OneLineErrors,
+    # Plain help: rich would cost a large import on every --help, read `[x, y]` in help
+    # texts as markup and show flags as `<bool>`.
+    rich_markup_mode=None,
     help="Deployment-style testing of reflection-free formation control over zenoh.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
 
-for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep, cmd_deploy, cmd_bench, cmd_docs):
+for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep,
+               cmd_deploy, cmd_bench, cmd_docs, secure):
     module.register(app)
+for module in (cmd_schema, cmd_conformance):  # the agent protocol (docs/protocol.md)
+    module.register(app)
+
+
+def with_live_port(argv: list[str]) -> list[str]:
+    """`--live` without a port means Foxglove's default port (click has no optional values)."""
+    out = []
+    for index, arg in enumerate(argv):
+        out.append(arg)
+        if arg == "--live":
+            following = argv[index + 1] if index + 1 < len(argv) else ""
+            if not following.lstrip("-").isdigit():
+                out.append("8765")
+    return out
 
 
 def main() -> None:
     try:
-        app()
+        app(args=with_live_port(sys.argv[1:]))
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        sys.exit(EXIT_ERROR)
     except UserError as error:
         for line in error.lines:
             print(f"error: {line}", file=sys.stderr)

@@ -26,6 +26,10 @@ def router(
     lowlatency: bool = typer.Option(
         False, "--lowlatency", help="zenoh's low-latency transport, for formations with transport.lowlatency"
     ),
+    secure: Optional[Path] = typer.Option(
+        None, "--secure",
+        help="credentials directory (swarm secure init): authenticate sessions, enforce its ACL"
+    ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
     from formation.config import TransportConfig
@@ -33,11 +37,25 @@ def router(
     from runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
     from runtime.signals import StopFlag, on_stop_signals
 
+    secure_dir = None
+    if secure is not None:
+        from tools.secure import router_base_or_fail
+
+        if zenoh_config_file is not None:
+            fail("router: --secure and --zenoh-config: the secured router's config is "
+                 "the directory's router.json5")
+        if connect:
+            fail(SECURE_LINK_NOT_YET)
+        secure_dir, zenoh_config_file = router_base_or_fail(secure)
     try:
         transport = TransportConfig(
             config_file=str(zenoh_config_file) if zenoh_config_file else None, lowlatency=lowlatency
         )
         config = zenoh_config(transport, "router", listen=listen, connect=connect)
+        if secure_dir is not None:
+            from runtime.secure import secured_router
+
+            config = secured_router(config, secure_dir)
     except ConfigError as error:
         fail(*(f"router: {line.replace('transport.config_file: ', '', 1)}" for line in error.lines))
 
@@ -63,6 +81,12 @@ def router(
     print("router stopped", flush=True)
 
 
+# With usrpwd only the router that opens a link is authenticated; the other end has no
+# username for it, so its default-deny ACL drops everything on that link (docs/security.md).
+SECURE_LINK_NOT_YET = ("not yet: linking secured routers (--connect, compose sites) needs "
+                       "both ends authenticated; run one secured router")
+
+
 def _print_transport_event(event) -> None:
     import zenoh
 
@@ -71,18 +95,54 @@ def _print_transport_event(event) -> None:
     print(f"session {verb}: {kind} {event.transport.zid}", flush=True)
 
 
-DEFAULT_IMAGE = "swarm-formation:latest"
+def _image_tag() -> str:
+    """The project's version: a concrete tag (not `latest`), so an image is never mistaken for
+    another release's."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("swarm-formation")
+    except PackageNotFoundError:
+        return "dev"
+
+
+DEFAULT_IMAGE = f"swarm-formation:{_image_tag()}"
 
 
 def compose(
     config: Path = typer.Argument(..., help="formation YAML file"),
-    sites: int = typer.Option(2, "--sites", min=1, help="sites in the `sites` profile (1 for none)"),
+    sites: Optional[int] = typer.Option(
+        None, "--sites", min=1,
+        help="sites in the `sites` profile (1 for none; default 2, 1 with --secure)"
+    ),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="write here instead of stdout"),
     image: str = typer.Option(DEFAULT_IMAGE, "--image", help="image every service runs"),
+    secure: Optional[Path] = typer.Option(
+        None, "--secure",
+        help="credentials directory (swarm secure init): each service gets its own as a secret"
+    ),
+    compat: str = typer.Option(
+        "v2", "--compat", help="v2 (Compose v2.20+), or v1: a file docker-compose 1.29 accepts"
+    ),
+    agent_cmd: Optional[str] = typer.Option(
+        None, "--agent-cmd",
+        help="your agent's command template for every agent (docs/protocol.md)"),
+    agent_cmd_for: Optional[list[str]] = typer.Option(
+        None, "--agent-cmd-for",
+        help="IDS=TEMPLATE: your agent for these agents only (repeatable)"),
+    agent_image: Optional[str] = typer.Option(
+        None, "--agent-image", help="the image your agents (--agent-cmd) run in; default: --image"),
 ) -> None:
     """Write the docker-compose file running CONFIG: routers, the bridge, one service per agent."""
     from formation.graph import Formation
+    from tools.compose_compat import COMPAT_LEVELS
 
+    if compat not in COMPAT_LEVELS:
+        fail(f"--compat: {compat!r} is not one of {', '.join(COMPAT_LEVELS)}")
+    if sites is None:
+        sites = 1 if secure is not None else 2
+    elif secure is not None and sites > 1:
+        fail(f"--sites {sites}: {SECURE_LINK_NOT_YET}")
     formation_config = load_config_or_fail(config)
     formation = Formation(formation_config)
     out_dir = (output.parent if output else Path.cwd()).resolve()
@@ -90,11 +150,35 @@ def compose(
         fail(f"--sites: {sites} sites for {formation.n} agents; at most one site per agent")
     if sites > len(SITE_LETTERS):
         fail(f"--sites: at most {len(SITE_LETTERS)} sites")
-    text = compose_text(formation, config, out_dir, sites=sites, image=image)
+    if secure is not None:
+        from tools.secure import load_secure
+        from tools.secure_compose import inside
+
+        load_secure(str(secure), formation_config)
+        if inside(secure, PROJECT_ROOT) and (PROJECT_ROOT / "Dockerfile").is_file():
+            fail(f"--secure {secure}: inside the image's build context ({PROJECT_ROOT}), so the "
+                 "credentials would be copied into the image; keep the directory elsewhere")
+    foreign = None
+    if agent_cmd is not None or agent_cmd_for:
+        from tools.foreign_agents import ForeignAgents
+
+        if secure is not None:
+            fail("--agent-cmd: not yet with --secure (your agents would need their identities "
+                 "wired in by hand); run either one")
+        try:
+            foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for or [], formation.ids,
+                                          local=False)
+        except ValueError as error:
+            fail(str(error))
+    elif agent_image is not None:
+        fail("--agent-image: needs --agent-cmd or --agent-cmd-for")
+    text = compose_text(formation, config, out_dir, sites=sites, image=image, secure=secure,
+                        compat=compat, foreign=foreign, agent_image=agent_image)
     if output is None:
         typer.echo(text, nl=False)
         return
     try:
+        output.parent.mkdir(parents=True, exist_ok=True)  # as --record does
         output.write_text(text)
     except OSError as error:
         fail(f"{output}: cannot write ({error.strerror or error})")
@@ -153,7 +237,8 @@ def agent_command(config_path: str, agent: int, connect: list[str]) -> list[str]
 
 def _healthcheck() -> dict:
     probe = f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)"
-    return {"test": ["CMD", "python", "-c", probe], "interval": "2s", "timeout": "2s", "retries": 15}
+    return {"test": ["CMD", "python3", "-c", probe], "interval": "2s", "timeout": "2s",
+            "retries": 15}
 
 
 def compose_project_name(name: str) -> str:
@@ -242,7 +327,9 @@ def compose_document(formation, config_source: str, build_context: Optional[str]
     }
 
 
-def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image: str) -> str:
+def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image: str,
+                 secure: Optional[Path] = None, compat: str = "v2",
+                 foreign=None, agent_image: Optional[str] = None) -> str:
     """The compose file as written: a header saying how it was made, then the YAML."""
     import os
 
@@ -254,9 +341,21 @@ def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image:
 
     build_context = relative(PROJECT_ROOT) if (PROJECT_ROOT / "Dockerfile").is_file() else None
     document = compose_document(formation, relative(config_path), build_context, sites, image)
+    if secure is not None:
+        from tools.secure_compose import secure_document
+
+        document = secure_document(document, secure, relative(secure))
+    if foreign is not None:  # the user's agents (tools/foreign_agents.py)
+        from tools.foreign_agents import compose_foreign_agents
+
+        compose_foreign_agents(document, formation.config, foreign, agent_image,
+                               router_endpoint("router"))
     made_by = f"swarm compose {config_path.as_posix()}"
     made_by += f" --sites {sites}" if sites != 2 else ""
     made_by += f" --image {image}" if image != DEFAULT_IMAGE else ""
+    made_by += f" --secure {secure.as_posix()}" if secure is not None else ""
+    made_by += f" --compat {compat}" if compat != "v2" else ""
+    made_by += " --agent-cmd ..." if foreign is not None else ""
     header = [
         f"# Generated by `{made_by}` for formation "
         f"{formation.config.name!r} ({formation.n} agents); regenerate rather than edit.",
@@ -266,6 +365,11 @@ def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image:
     ]
     if sites == 1:
         del header[2]
+    if compat == "v1":
+        from tools.compose_compat import v1_document, v1_header
+
+        header += v1_header(document["name"])
+        document = v1_document(document)
     class Dumper(yaml.SafeDumper):
         def ignore_aliases(self, data) -> bool:  # repeat shared blocks instead of &id001 anchors
             return True

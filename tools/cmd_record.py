@@ -33,8 +33,8 @@ def _read(path: Path, agent_messages: bool = False):
 def _warn_if_truncated(run) -> None:
     if run.truncated:
         last = run.times[-1]
-        print(f"warning: {run.path}: incomplete recording, read up to t = {last:.3f} s: {run.reason}",
-              file=sys.stderr)
+        print(f"warning: {run.path}: incomplete recording, read up to t = {last:.3f} s "
+              f"({len(run.times)} /state samples): {run.reason}", file=sys.stderr)
 
 
 def analyze(
@@ -58,9 +58,8 @@ def analyze(
     verdict = verdict_from_states(run.formation, run.times, run.positions,
                                   tol=EDGE_TOL if tolerance is None else tolerance)
     recorded = run.verdict
-    # a recording older than a verdict field (e.g. steady_error) is compared on the fields it has
-    matches = None if recorded is None else all(recorded.get(k) == v for k, v in verdict.items()
-                                                 if k in recorded)
+    differences = [] if recorded is None else verdict_differences(recorded, verdict)
+    matches = None if recorded is None else not differences
     from sim_bridge.realtime import from_recording
 
     realtime = from_recording(run.info.get("mode", "?"), recorded, run.status, run.events,
@@ -77,19 +76,26 @@ def analyze(
     if as_json:
         report = {**verdict, "file": str(recording), "run": run.run_id, "truncated": run.truncated,
                   "truncation": run.reason or None, "matches_recorded_verdict": matches,
-                  "realtime": realtime}
+                  "differences_from_recorded": differences, "realtime": realtime}
         if measurement is not None:
             report["measurement_error"] = measurement
         print(json.dumps(report))
     else:
-        _print_verdict(run, verdict, matches)
+        _print_verdict(run, verdict, matches, differences)
         _print_realtime(realtime)
         if measurement is not None:
             _print_measurement(measurement)
     raise typer.Exit(EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED)
 
 
-def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
+def verdict_differences(recorded: dict, computed: dict) -> list[str]:
+    """`key: recorded R, from the file C` for each verdict field that differs. A recording
+    older than a verdict field (e.g. steady_error) is compared on the fields it has."""
+    return [f"{key}: recorded {recorded[key]!r}, from the file {value!r}"
+            for key, value in computed.items() if key in recorded and recorded[key] != value]
+
+
+def _print_verdict(run, verdict: dict, matches: bool | None, differences: list[str] = ()) -> None:
     config = run.config
     mode = run.info.get("mode", "?")
     print(f"{run.path}: run {run.run_id}, {config.name}, {run.formation.n} agents, {mode} mode")
@@ -99,14 +105,19 @@ def _print_verdict(run, verdict: dict, matches: bool | None) -> None:
         head = f"converged at t = {verdict['convergence_time']:.3f} s"
     else:
         head = "did NOT converge"
-    print(f"{head}; final max edge error {error_text}; flips {verdict['flips']}; "
+    from tools.wording import flips_text
+
+    print(f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
           f"{verdict['samples']} samples over {verdict['duration']:.3f} s")
     if verdict["flipped_cliques"]:
         print("flipped at the end: " + ", ".join(str(tuple(c)) for c in verdict["flipped_cliques"]))
     if matches is None:
         print("no verdict recorded at close" + (" (the recording is incomplete)" if run.truncated else ""))
     else:
-        print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one"))
+        missing = " (the file has parts missing)" if run.truncated else ""
+        print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one" + missing))
+        for line in differences:
+            print(f"  {line}")
 
 
 def _print_realtime(realtime: dict | None) -> None:
@@ -133,11 +144,13 @@ def _print_measurement(report: dict) -> None:
 
 def plot(
     recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
-    output: Path = typer.Option(..., "-o", "--output", help="the PNG to write", show_default=False),
+    output: Path = typer.Option(..., "-o", "--output", show_default=False,
+                                help="the figure to write (PNG, JPEG, SVG, PDF, ...: by its suffix)"),
 ) -> None:
     """Draw trajectories, edge error over time (log scale) and the final formation."""
-    if output.suffix.lower() != ".png":
-        fail(f"{output}: the plot is written as PNG; give a .png file name")
+    from tools.figures import check_figure_path
+
+    check_figure_path(output, "-o")
     run = _read(recording)
     _warn_if_truncated(run)
     from tools.run_plot import plot_run

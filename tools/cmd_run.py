@@ -132,11 +132,39 @@ def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
 ZENOH_CONFIG_HELP = "zenoh JSON5 config file (TLS, access control, endpoints); default: transport.config_file, else $ZENOH_CONFIG"
 
 
+SECURE_FLAG_HELP = "credentials directory (swarm secure init); connect to its secured router"
+SECURE_UP_HELP = "credentials directory (swarm secure init): through a secured router on loopback"
+
+
 def _with_zenoh_config(config, path: Optional[str]):
     """--zenoh-config stands in for the config's transport.config_file."""
     if path is None:
         return config
     return config.model_copy(update={"transport": config.transport.model_copy(update={"config_file": path})})
+
+
+LIVE_HELP = ("serve the run to Foxglove over WebSocket on this port (alone: 8765; 0: a free one); "
+             "docs/live.md")
+
+
+def _check_live_port(port: Optional[int]) -> None:
+    if port is not None and not 0 <= port <= 65535:
+        fail(f"--live: a port is 0..65535, got {port}")
+
+
+def _say_connected(agent_id: int, run: str, connect: Optional[list[str]], lockstep: bool) -> None:
+    """On stdout, which `swarm up` discards: for agents started by hand."""
+    where = ", ".join(connect) if connect else "the config's transport"
+    mode = "lockstep: answering the bridge's ticks" if lockstep else "wall clock"
+    print(f"agent {agent_id}: connected to {where} (run {run}, {mode}); Ctrl-C stops it",
+          flush=True)
+
+
+def _warn_if_fast_start(config) -> None:
+    from formation.graph import Formation
+    from tools.cmd_config import warn_if_fast_start
+
+    warn_if_fast_start(Formation(config))
 
 
 def _duration(duration: Optional[float], until_converged: bool) -> float:
@@ -149,7 +177,8 @@ def _duration(duration: Optional[float], until_converged: bool) -> float:
 class _Reporter:
     """Bridge events: JSON lines on stdout (for `swarm up`), or short human lines on stderr."""
 
-    def __init__(self, jsonl: bool, config_path: str):
+    def __init__(self, jsonl: bool, config_path: str, agent_flags: str = ""):
+        self.agent_flags = agent_flags  # more for the suggested agent command, e.g. --lockstep
         self.jsonl = jsonl
         self.config_path = config_path
         self.broken = False
@@ -168,7 +197,9 @@ class _Reporter:
         if kind == "ready":
             say(f"run {event['run']} listening on {', '.join(event['endpoints'])}")
             say(f"start the agents with: swarm agent {self.config_path} --id N --run {event['run']} "
-                f"--connect {event['connect']}")
+                f"--connect {event['connect']}{self.agent_flags}")
+            if event.get("live"):
+                say(f"live: open {event['live']} in Foxglove (Open connection)")
         elif kind == "waiting":
             say(f"waiting for agents ({event['alive']}/{event['n']} alive)")
         elif kind == "progress":
@@ -210,6 +241,10 @@ def bridge_command(
     noise_rel: Annotated[Optional[float], typer.Option("--noise-rel", help=NOISE_REL_HELP)] = None,
     range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
     tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
+    live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
+    live_host: Annotated[str, typer.Option(
+        "--live-host", help="address the live server listens on")] = "127.0.0.1",
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -230,6 +265,17 @@ def bridge_command(
     formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
     formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
+    identity = None
+    if secure is not None:
+        from tools.secure import identity_file_or_fail, load_secure
+
+        secure_dir, run_id = load_secure(secure, formation_config, run)
+        identity = identity_file_or_fail(secure_dir, "bridge")
+        if listen:
+            fail("--listen: a secured bridge listens nowhere; "
+                 "it connects to the secured router (--connect)")
+        if not (connect or formation_config.transport.connect):
+            fail("--connect: a secured bridge needs the secured router's endpoint")
     for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
         positive(name, value, "number of seconds")
     if not (finish_grace >= 0):
@@ -241,9 +287,23 @@ def bridge_command(
     )
     if _tolerance(tolerance) is not None:
         options.tolerance = tolerance
+    from sim_bridge.live import LiveError
+    from sim_bridge.main import NothingRan
+
+    _check_live_port(live)
+    if not jsonl:  # under `swarm up`, which has warned already
+        _warn_if_fast_start(formation_config)
     try:
-        verdict = main(formation_config, run=run_id, report=_Reporter(jsonl, config), listen=listen,
-                       connect=connect, record=record, options=options)
+        reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
+        verdict = main(formation_config, run=run_id, report=reporter, listen=listen,
+                       connect=connect, record=record, options=options, identity=identity,
+                       live=None if live is None else (live_host, live))
+    except LiveError as error:
+        fail(str(error))
+    except NothingRan as error:
+        if jsonl:  # `swarm up` says it, from the nothing_ran event
+            raise typer.Exit(1) from None
+        fail(f"bridge: {error}")
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -266,7 +326,8 @@ def agent_command(
     run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
     connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
-    misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos tests: ignore-sigterm, hang, silent")] = None,
+    misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos and conformance tests: a kind of agent/misbehave.py")] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
@@ -279,6 +340,13 @@ def agent_command(
 
     formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = _check_run(run) if run else _default_run(formation_config)
+    identity = None
+    if secure is not None:
+        from runtime.secure import agent_identity
+        from tools.secure import identity_file_or_fail, load_secure
+
+        secure_dir, run_id = load_secure(secure, formation_config, run)
+        identity = identity_file_or_fail(secure_dir, agent_identity(agent_id))
     positive("--connect-timeout", connect_timeout, "number of seconds")
     if misbehave is not None:
         from agent.misbehave import check
@@ -291,7 +359,8 @@ def agent_command(
 
     try:
         main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
-             connect_timeout=connect_timeout, misbehave=misbehave)
+             connect_timeout=connect_timeout, misbehave=misbehave, identity=identity,
+             on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep))
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:
@@ -319,6 +388,17 @@ def up_command(
     noise_rel: Annotated[Optional[float], typer.Option("--noise-rel", help=NOISE_REL_HELP)] = None,
     range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
     tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
+    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_UP_HELP)] = None,
+    live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
+    agent_cmd: Annotated[Optional[str], typer.Option(
+        "--agent-cmd",
+        help="your agent's command template for every agent, e.g. 'my-agent --id {id} --connect "
+        "{connect}' (placeholders {id} {run} {connect} {config} {rate_hz} {lockstep} "
+        "{lockstep_flag}; docs/protocol.md)")] = None,
+    agent_cmd_for: Annotated[Optional[list[str]], typer.Option(
+        "--agent-cmd-for", metavar="IDS=TEMPLATE",
+        help="your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' "
+        "(repeatable)")] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -337,14 +417,53 @@ def up_command(
     _duration(duration, until_converged)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
+    _check_live_port(live)
+    live_args = () if live is None else ("--live", str(live))
     if hosts and misbehave:
         fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
+    secure_run = None
+    if secure is not None:
+        from tools.secure import load_secure
+
+        secure_run = load_secure(secure, formation_config, run)[1]
+        if hosts:
+            fail("--hosts: cannot be combined with --secure "
+                 "(one identity per agent, one session per identity)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
                         seed=seed, json_out=json_out, run=_check_run(run) if run else None,
-                        bridge_args=tuple(_fault_args(fault_flags)
-                                          + _sensing_args(noise, noise_rel, range_, tolerance)),
-                        agent_args=_misbehaving_agents(misbehave or [], formation_config), hosts=hosts)
+                        bridge_args=(*_fault_args(fault_flags),
+                                     *_sensing_args(noise, noise_rel, range_, tolerance), *live_args),
+                        agent_args=_misbehaving_agents(misbehave or [], formation_config),
+                        hosts=hosts,
+                        foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config,
+                                                hosts, misbehave))
+    if secure is not None:
+        if options.foreign is not None:
+            fail("--agent-cmd: not yet with --secure (your agents would need their identities "
+                 "wired in by hand); run either one")
+        options.secure, options.run = secure, secure_run
+    _warn_if_fast_start(formation_config)  # once every flag is known good
     raise typer.Exit(up(config, formation_config, options))
+
+
+def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):
+    """--agent-cmd / --agent-cmd-for as a `ForeignAgents` (or None), or one error line, exit 1."""
+    if agent_cmd is None and not agent_cmd_for:
+        return None
+    from formation.graph import Formation
+    from tools.foreign_agents import ForeignAgents
+
+    if hosts:
+        fail("--hosts: cannot be combined with --agent-cmd / --agent-cmd-for")
+    try:
+        foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for, Formation(config).ids)
+    except ValueError as error:
+        fail(str(error))
+    for spec in misbehave or []:
+        agent = spec.partition(":")[0]
+        if agent.isdigit() and foreign.covers(int(agent)):
+            fail(f"--misbehave: agent {agent} runs your command (--agent-cmd), not swarm agent")
+    return foreign
 
 
 def register(app: typer.Typer) -> None:

@@ -55,6 +55,11 @@ def sweep(
     plant_tau: Optional[str] = typer.Option(None, "--plant-tau", help="first_order taus, s"),
     tolerance: Optional[float] = typer.Option(
         None, "--tolerance", help="relative edge error that counts as converged (0.01)"),
+    engine: str = typer.Option(
+        "processes", "--engine",
+        help="processes (real agents over zenoh) or twin (the offline twin, docs/twin.md)"),
+    check: int = typer.Option(
+        0, "--check", help="with --engine twin: also run N random runs through processes"),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from tools import sweep as sweeps
@@ -91,13 +96,18 @@ def sweep(
     )
     runner = sweeps.SwarmUpRunner(timeout_s=run_timeout or 3 * duration + 60)
     job = sweeps.Sweep(out, settings, sweeps.grid(gains, delays, drops, extras), repeats, runner)
+    _check_engine(engine, check, lockstep, base, out, extras, tolerance)
     try:
         job.prepare()
+        _mark_engine(out, engine)
     except sweeps.UserError as error:
         fail(*error.lines)
     total = len(job.specs())
     todo = len(job.pending())
     typer.echo(f"sweep: {total} runs in {len(job.cells)} cells, {total - todo} done before, {todo} to run", err=True)
+    if engine == "twin":
+        _twin_sweep(job, jobs, progress, runner, check, base, axis_fields)
+        return
 
     failed = []
     try:
@@ -108,26 +118,7 @@ def sweep(
                            on_interrupt=runner.kill_all)  # fmt: skip
     except KeyboardInterrupt:
         fail(f"interrupted; finished runs are kept in {out}, run the same command again to resume")
-    saturation = "no speed limit" if base.v_max is None else f"v_max = {base.v_max:g}"
-    label = f"{base.name} ({saturation}, {'lockstep' if lockstep else 'wall clock'})"
-    if not axis_fields:
-        pictures = sweeps.heatmaps(out, rows, label=label)
-    elif len(axis_fields) == 1:
-        from tools.sweep_axes import axis_heatmaps
-
-        pictures = axis_heatmaps(out, rows, axis_fields[0], label=label)
-    else:
-        pictures = []
-        typer.echo("sweep: no heatmap with more than one --set/--noise/--plant-tau axis", err=True)
-    behind = sum(row.get("fell_behind", 0) for row in rows)
-    if behind:
-        from sim_bridge.realtime import ADVICE
-
-        typer.echo(f"sweep: {behind} run(s) fell behind real time and are left out of the success "
-                   f"rates (column fell_behind); {ADVICE}", err=True)
-    typer.echo(f"{out / 'results.json'}\n{out / 'results.csv'}")
-    for picture in pictures:
-        typer.echo(str(picture))
+    _report(job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields)
     if failed:
         fail(f"{len(failed)} run(s) failed (see {out}/runs/*/r*.json); run again to retry them")
 
@@ -157,7 +148,114 @@ def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optiona
     return extras, [field for field, _ in axes]
 
 
-def _run_with_bar(job, jobs, todo, runner, failed):
+ENGINES = ("processes", "twin")
+
+
+def _check_engine(engine: str, check: int, lockstep: bool, base, out: Path,
+                  extras=((),), tolerance: Optional[float] = None) -> None:
+    if engine not in ENGINES:
+        fail(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
+    if check < 0:
+        fail(f"--check: {check} must be >= 0")
+    if check and engine != "twin":
+        fail("--check compares the twin with processes; give it with --engine twin")
+    if engine == "twin":
+        from formation.twin import unsupported
+
+        if not lockstep:
+            fail("--engine twin reproduces lockstep runs; add --lockstep (docs/twin.md)")
+        if tolerance is not None:
+            fail("--engine twin: --tolerance is not yet supported by the twin (it judges at "
+                 "the default 0.01); use --engine processes")
+        problem = unsupported(base) or _unsupported_axis(base, extras, unsupported)
+        if problem:
+            fail(f"--engine twin: {problem}")
+    marker = out / "engine.txt"
+    theirs = marker.read_text().strip() if marker.exists() else \
+        ("processes" if (out / "sweep.json").exists() else engine)
+    if theirs != engine:
+        fail(f"{out}: holds a sweep run by --engine {theirs}; use another --out")
+
+
+def _unsupported_axis(base, extras, unsupported) -> Optional[str]:
+    """Why the twin cannot model some cell of the `--set`/`--noise`/... axes, or None."""
+    from formation.config import parse_config
+    from tools.sweep_axes import set_fields
+
+    data = base.model_dump(mode="json")
+    for extra in extras:
+        if extra:
+            problem = unsupported(parse_config(set_fields(data, extra)))
+            if problem:
+                return problem
+    return None
+
+
+def _mark_engine(out: Path, engine: str) -> None:
+    marker = out / "engine.txt"
+    if engine == "twin" and not marker.exists():
+        marker.write_text(engine + "\n")
+
+
+def _twin_sweep(job, jobs, progress, runner, check, base, axis_fields) -> None:
+    from tools import sweep_twin
+
+    failed = []
+    todo = len(job.pending())
+    try:
+        if progress:
+            rows = _with_bar(todo, failed,
+                             lambda advance: sweep_twin.run_sweep(job, jobs, progress=advance))
+        else:
+            rows = sweep_twin.run_sweep(
+                job, jobs, progress=lambda spec, o: failed.append(spec) if not o.ok else None)
+    except KeyboardInterrupt:
+        fail(f"interrupted; finished runs are kept in {job.out}, "
+             "run the same command again to resume")
+    _report(job, rows, base, "twin", axis_fields)
+    if failed:
+        fail(f"{len(failed)} run(s) failed (see {job.out}/runs/*/r*.json); run again to retry them")
+    if check:
+        count = min(check, len(job.cells))
+        typer.echo(f"check: {count} run(s) through real processes in lockstep", err=True)
+        results = sweep_twin.check(job, check, runner, jobs)
+        for result in results:
+            typer.echo(f"check: {result.line}")
+        disagree = [r for r in results if not r.agree]
+        if disagree:
+            fail(f"check: {len(disagree)} of {len(results)} run(s) disagree with the twin "
+                 f"(see {job.out}/check)")
+        typer.echo(f"check: all {len(results)} run(s) agree with the twin")
+
+
+def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
+    """The heatmaps, then the paths of everything written."""
+    from tools import sweep as sweeps
+
+    saturation = "no speed limit" if base.v_max is None else f"v_max = {base.v_max:g}"
+    label = f"{base.name} ({saturation}, {mode})"
+    if not axis_fields:
+        pictures = sweeps.heatmaps(job.out, rows, label=label)
+    elif len(axis_fields) == 1:
+        from tools.sweep_axes import axis_heatmaps
+
+        pictures = axis_heatmaps(job.out, rows, axis_fields[0], label=label)
+    else:
+        pictures = []
+        typer.echo("sweep: no heatmap with more than one --set/--noise/--plant-tau axis", err=True)
+    behind = sum(row.get("fell_behind", 0) for row in rows)
+    if behind:
+        from sim_bridge.realtime import ADVICE
+
+        typer.echo(f"sweep: {behind} run(s) fell behind real time and are left out of the success "
+                   f"rates (column fell_behind); {ADVICE}", err=True)
+    typer.echo(f"{job.out / 'results.json'}\n{job.out / 'results.csv'}")
+    for picture in pictures:
+        typer.echo(str(picture))
+
+
+def _with_bar(todo, failed, work):
+    from rich.console import Console
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -167,24 +265,25 @@ def _run_with_bar(job, jobs, todo, runner, failed):
         TimeRemainingColumn,
     )
 
-    columns = (
-        TextColumn("[bold]sweep"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[status]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, transient=False) as bar:
+    columns = (TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[status]}"), TimeElapsedColumn(), TimeRemainingColumn())
+    # stderr, with the other talk; stdout carries only the paths of what was written
+    with Progress(*columns, transient=False, console=Console(stderr=True)) as bar:
         task = bar.add_task("runs", total=todo, status="")
 
         def advance(spec, outcome):
             if not outcome.ok:
                 failed.append(spec)
-            status = f"last: {spec.cell.key} r{spec.repeat}" + (f", {len(failed)} failed" if failed else "")
+            status = f"last: {spec.cell.key} r{spec.repeat}"
+            status += f", {len(failed)} failed" if failed else ""
             bar.update(task, advance=1, status=status)
 
-        return job.run(jobs, progress=advance, on_interrupt=runner.kill_all)
+        return work(advance)
+
+
+def _run_with_bar(job, jobs, todo, runner, failed):
+    return _with_bar(todo, failed,
+                     lambda advance: job.run(jobs, progress=advance, on_interrupt=runner.kill_all))
 
 
 def register(app: typer.Typer) -> None:

@@ -165,7 +165,13 @@ class _RunReader:
         try:
             return breakup_chunk(chunk, validate_crc=True)
         except Exception as error:  # any decompression or parse failure means a damaged chunk
-            self.problems.append(f"skipped a damaged chunk at byte {start} ({_short(error)})")
+            span = ""
+            # the chunk's header, outside its damaged data, has its messages' time span
+            begin = getattr(chunk, "message_start_time", None)
+            end = getattr(chunk, "message_end_time", None)
+            if isinstance(begin, int) and isinstance(end, int):
+                span = f", its messages of plant time {begin / 1e9:.3f}-{end / 1e9:.3f} s"
+            self.problems.append(f"skipped a damaged chunk at byte {start} ({_short(error)}{span})")
             return None
 
     def _message(self, message) -> None:

@@ -19,11 +19,16 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 from runtime.exit_codes import EXIT_ERROR
 from runtime.signals import StopFlag, on_stop_signals
 from tools.launch import signal_group, spawn, stop_all, swarm_command
+
+NOTHING_RAN = "interrupted before the run started: nothing ran, nothing was recorded"
+
+if TYPE_CHECKING:
+    from tools.foreign_agents import ForeignAgents
 
 READY_TIMEOUT = 30.0  # s for the bridge to announce its endpoint
 BRIDGE_GRACE = 10.0  # s for the bridge to finish (final statuses, verdict, recording) once stopped
@@ -42,6 +47,8 @@ class UpOptions:
     bridge_args: tuple[str, ...] = ()  # more `swarm bridge` flags (the fault flags)
     agent_args: Optional[dict] = None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
     hosts: int = 0  # > 0: the agents run in this many `swarm host` processes instead of one process each
+    secure: Optional[str] = None  # `swarm secure init` directory: all through a secured router
+    foreign: Optional[ForeignAgents] = None  # agents of the user's own (tools/foreign_agents.py)
 
 
 def _reader(stream, events: queue.Queue) -> None:
@@ -116,10 +123,22 @@ def up(config_path: str, config, options: UpOptions) -> int:
         bridge_args += ["--seed", str(options.seed)]
     bridge_args += list(options.bridge_args)
 
+    router = None
+    if options.secure:
+        from tools.secure_up import start_router
+
+        router, endpoint_or_error = start_router(swarm, options.secure)
+        if router is None:
+            print(f"error: up: {endpoint_or_error}", file=sys.stderr)
+            return EXIT_ERROR
+        bridge_args += ["--secure", options.secure, "--connect", endpoint_or_error]
+    if options.foreign is not None:
+        options.foreign.prepare(config, options.record)
     progress = Progress(formation.n)
     events: queue.Queue[dict] = queue.Queue()
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
+    progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
     bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
     agents: list[subprocess.Popen] = []
     verdict: Optional[dict] = None
@@ -132,12 +151,17 @@ def up(config_path: str, config, options: UpOptions) -> int:
         progress.close()
         stop_all(agents, grace=AGENT_GRACE)
         stop_all([bridge], grace=BRIDGE_GRACE)
+        if router is not None:
+            stop_all([router], grace=AGENT_GRACE)
         restore_signals()
 
     if verdict is None:
         print(f"error: up: {error or 'the bridge ended without a verdict'}", file=sys.stderr)
         return EXIT_ERROR
     verdict["interrupted"] = interrupted.is_set()
+    if options.foreign is not None:
+        verdict["agent_logs"] = {str(agent): str(path)
+                                 for agent, path in options.foreign.logs.items()}
     print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
     if options.json_out:
         print(json.dumps(verdict))
@@ -148,21 +172,43 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
     """(label, command line) of each agent process: one `swarm agent` per agent, or with
     `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
     lockstep = ["--lockstep"] if options.lockstep else []
+    # each agent picks its own identity from the directory
+    lockstep += ["--secure", options.secure] if options.secure else []
     if options.hosts > 0:
         from agent.host import format_ids, split_ids
 
         return [(f"host {format_ids(ids)}", [*swarm, "host", config_path, "--ids", format_ids(ids), "--run", run,
                                              "--connect", endpoint, *lockstep])
                 for ids in split_ids(list(formation.ids), options.hosts)]
-    return [(f"agent {agent_id}", [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
-                                   "--connect", endpoint, *lockstep, *(options.agent_args or {}).get(agent_id, ())])
+    foreign = options.foreign
+    return [(f"agent {agent_id}",
+             foreign.args(agent_id, run=run, connect=endpoint, rate_hz=formation.config.rate_hz,
+                          lockstep=options.lockstep)
+             if foreign is not None and foreign.covers(agent_id) else
+             [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
+              "--connect", endpoint, *lockstep, *(options.agent_args or {}).get(agent_id, ())])
             for agent_id in formation.ids]
+
+
+def _spawn_agent(label: str, args: list[str], options: UpOptions) -> subprocess.Popen:
+    """One agent process; a foreign one writes its stdout and stderr to its log file."""
+    foreign = options.foreign
+    agent = int(label.split()[-1]) if label.startswith("agent ") else None
+    if foreign is None or agent is None or not foreign.covers(agent):
+        return spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    output = foreign.output(agent)
+    try:
+        return spawn(args, stdin=subprocess.DEVNULL, **output)
+    finally:
+        output["stdout"].close()  # the child has its own copy
 
 
 def _supervise(config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress):
     """The event loop of `up`. Returns (verdict or None, error text or None)."""
-    ready_by = time.monotonic() + READY_TIMEOUT
+    began = time.monotonic()
+    ready_by = began + READY_TIMEOUT
     endpoint = None
+    nothing_ran = False
     stopping_since: Optional[float] = None
     agents_stopped = False
     verdict = None
@@ -194,10 +240,22 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             endpoint = event.get("connect")
             if not endpoint:
                 return None, "the bridge announced no endpoint"
+            if event.get("live"):
+                progress.note(f"up: live: open {event['live']} in Foxglove (Open connection)")
+            if stopping_since is None:
+                progress.note(f"up: bridge ready; starting {len(formation.ids)} agents")
             if stopping_since is None:
                 for label, args in agent_commands(config_path, formation, run, endpoint, options, swarm):
                     labels.append(label)
-                    agents.append(spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
+                    agents.append(_spawn_agent(label, args, options))
+        elif kind == "starting":
+            progress.note("up: bridge process running, opening its zenoh session")
+        elif kind == "start":
+            alive = len(formation.ids) - len(event.get("missing") or [])
+            progress.note(f"up: plant started, {alive}/{len(formation.ids)} agents alive, "
+                          f"{time.monotonic() - began:.2f} s after the bridge was started")
+        elif kind == "nothing_ran":
+            nothing_ran = True
         elif kind == "progress":
             progress.show(progress_text(event))
         elif kind == "falling_behind":
@@ -217,8 +275,8 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             progress.note(event.get("text", ""))
         elif kind == "eof":
             code = bridge.wait()
-            if verdict is None and endpoint is None and interrupted.is_set():
-                return None, "interrupted while the bridge was starting: nothing ran, nothing was recorded"
+            if verdict is None and (nothing_ran or endpoint is None) and interrupted.is_set():
+                return None, NOTHING_RAN
             if verdict is None:
                 return None, f"the bridge exited with status {code} before its verdict"
             return verdict, None
@@ -232,7 +290,9 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     if converged and when is not None:
         head += f" at t = {when:.2f} s"
     error_text = "n/a" if error is None else f"{100 * error:.3f} %"
-    print(f"{head}; final max edge error {error_text}; flips {verdict.get('flips')}; "
+    from tools.wording import flips_text
+
+    print(f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
           f"flipped now {verdict.get('flipped_cliques')}; {verdict.get('duration', 0):.2f} s "
           f"({verdict.get('mode')}, stopped by {verdict.get('stopped_by')})", file=file)
     steady = verdict.get("steady_error") or {}
@@ -250,11 +310,13 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     table = verdict.get("per_agent") or {}
     if table:
         print(f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
-              f"{'dropped':>7} {'malformed':>9}", file=file)
+              f"{'superseded':>10} {'lost':>6} {'malformed':>9}", file=file)
         for agent, row in table.items():
             def cell(key, row=row):
                 value = row.get(key)
                 return "-" if value is None else str(value)
             print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "
-                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} {cell('dropped'):>7} "
-                  f"{cell('malformed'):>9}", file=file)
+                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} "
+                  f"{cell('superseded'):>10} {cell('lost'):>6} {cell('malformed'):>9}", file=file)
+    for agent, path in (verdict.get("agent_logs") or {}).items():
+        print(f"agent {agent} (--agent-cmd) log: {path}", file=file)

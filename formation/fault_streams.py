@@ -1,0 +1,152 @@
+"""The random streams of fault injection and the order in which they are used.
+
+One owner for both users: the bridge's `sim_bridge.faults.FaultInjector` (one
+message at a time) and the offline twin `formation.twin` (every message of a run).
+
+Each link (agent, direction) has its own stream, seeded from (seed, agent,
+direction), so what happens on one link does not depend on how messages of other
+links interleave with it. A message on a link that has faults (and is not lost to an
+outage, which draws nothing) takes exactly one `Draw` from its stream, whatever
+happens to it: five uniforms, then two standard normals.
+
+`LinkStream.next_fate()` turns the next draw into the message's `Fate`: lost or
+not, its delay, and whether (and with which delay) a duplicate follows. Where the
+message is then scheduled (the no-overtaking rule, `reorder: false`) depends on the
+link's earlier deliveries and stays with the caller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from formation.faults_config import DIRECTIONS, DelayModel, Direction, FaultsConfig, LinkFaults
+
+# Plant times are sums of float steps; a message due at 0.15000000000000002 is due at 0.15.
+TIME_EPS = 1e-9
+
+
+def fault_seed(faults: FaultsConfig, seed: int) -> int:
+    """The seed of every link's stream: `faults.seed`, else the run's seed."""
+    return faults.seed if faults.seed is not None else seed
+
+
+def link_rng(seed: int, agent: int, direction: Direction) -> np.random.Generator:
+    stream = np.random.SeedSequence([seed & 0xFFFFFFFF, agent, DIRECTIONS.index(direction)])
+    return np.random.default_rng(stream)
+
+
+def is_trivial(faults: LinkFaults) -> bool:
+    """A link that does nothing to its messages (and so draws nothing)."""
+    return (
+        (faults.delay is None or faults.delay.is_zero)
+        and faults.loss is None
+        and not faults.duplicate
+    )
+
+
+class Fate(NamedTuple):
+    lost: bool
+    cause: Optional[str]  # why it was lost: "iid", "burst", "good_state"
+    delay_s: float  # of the message, plant seconds (0 without a delay model)
+    duplicate: bool
+    duplicate_delay_s: float  # of its duplicate, drawn whether or not there is one
+
+
+class Fates(NamedTuple):
+    """The fates of a link's next messages, as arrays (the twin's form of `Fate`)."""
+
+    lost: np.ndarray
+    delay_s: np.ndarray
+    duplicate: np.ndarray
+    duplicate_delay_s: np.ndarray
+
+
+# Columns of a draw, in the order they are taken from the stream.
+U_STATE, U_LOSS, U_DUP, U_JITTER, U_JITTER_DUP, Z_JITTER, Z_JITTER_DUP = range(7)
+
+
+@dataclass
+class LinkStream:
+    """One link's stream and its Gilbert-Elliott state."""
+
+    faults: LinkFaults
+    rng: np.random.Generator
+    bad: bool = False
+
+    def draw(self) -> list[float]:
+        """The next message's draw: five uniforms, then two standard normals."""
+        return self.rng.random(5).tolist() + self.rng.standard_normal(2).tolist()
+
+    def next_fate(self) -> Fate:
+        """The next message's fate (the bridge, one message at a time)."""
+        u = self.draw()
+        faults = self.faults
+        lost, cause = False, None
+        if faults.loss is not None:
+            lost, cause = self._loss(u[U_STATE], u[U_LOSS])
+        duplicate = bool(faults.duplicate) and u[U_DUP] < faults.duplicate
+        return Fate(
+            lost,
+            cause,
+            _delay_s(faults.delay, u[U_JITTER], u[Z_JITTER], max),
+            duplicate,
+            _delay_s(faults.delay, u[U_JITTER_DUP], u[Z_JITTER_DUP], max),
+        )
+
+    def next_fates(self, count: int) -> Fates:
+        """The fates of the next `count` messages at once (the twin): the same draws in the
+        same order, the same arithmetic on arrays."""
+        draws = np.empty((count, 7))
+        uniforms, normals, random, normal = (
+            draws[:, :5],
+            draws[:, 5:],
+            self.rng.random,
+            self.rng.standard_normal,
+        )
+        for m in range(count):  # each message's draw as `draw` takes it, in place
+            random(out=uniforms[m])
+            normal(out=normals[m])
+        faults = self.faults
+        lost = np.zeros(count, dtype=bool)
+        if faults.loss is not None and faults.loss.kind == "iid":
+            lost = draws[:, U_LOSS] < faults.loss.p
+        elif faults.loss is not None:
+            states, losses = draws[:, U_STATE].tolist(), draws[:, U_LOSS].tolist()
+            lost = np.array([self._loss(a, b)[0] for a, b in zip(states, losses)], dtype=bool)
+        duplicate = np.zeros(count, dtype=bool)
+        if faults.duplicate:
+            duplicate = draws[:, U_DUP] < faults.duplicate
+        delay = _delay_s(faults.delay, draws[:, U_JITTER], draws[:, Z_JITTER], np.maximum)
+        again = _delay_s(faults.delay, draws[:, U_JITTER_DUP], draws[:, Z_JITTER_DUP], np.maximum)
+        return Fates(lost, np.broadcast_to(delay, count), duplicate, np.broadcast_to(again, count))
+
+    def _loss(self, u_state: float, u_loss: float) -> tuple[bool, str]:
+        loss = self.faults.loss
+        if loss.kind == "iid":
+            return u_loss < loss.p, "iid"
+        # Gilbert-Elliott: lose by the current state, then step the chain.
+        bad = self.bad
+        lost = u_loss < (loss.bad_loss if bad else loss.good_loss)
+        self.bad = (u_state >= loss.r) if bad else (u_state < loss.p)
+        return lost, "burst" if bad else "good_state"
+
+
+def _delay_s(delay: Optional[DelayModel], u_jitter, z_jitter, clip):
+    """A message's delay in plant seconds from its draws (floats, or arrays with np.maximum)."""
+    if delay is None or delay.is_zero:
+        return 0.0
+    if delay.jitter == "normal":
+        ms = delay.ms + delay.jitter_ms * z_jitter
+    else:
+        ms = delay.ms + delay.jitter_ms * (2.0 * u_jitter - 1.0)
+    return clip(0.0, ms) / 1000.0
+
+
+def link_stream(faults: FaultsConfig, seed: int, agent: int, direction: Direction) -> LinkStream:
+    """The stream of link (agent, direction) of a run whose seed is `seed`."""
+    return LinkStream(
+        faults.link(agent, direction), link_rng(fault_seed(faults, seed), agent, direction)
+    )

@@ -1,0 +1,197 @@
+"""Agents of the user's own (`swarm up --agent-cmd`, `--agent-cmd-for`): any executable
+that speaks docs/protocol.md, started from a command template in place of `swarm agent`.
+
+    foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for, formation.ids)   # ValueError if bad
+    foreign.prepare(config, record)          # writes the config as JSON, picks the log folder
+    foreign.args(3, run=..., connect=..., rate_hz=..., lockstep=...)         # argv, or None
+    foreign.output(3)                        # Popen stdout/stderr into agent-3's log file
+
+The template is split like a shell command line (`shlex`, no shell runs it) and each
+word is filled in with `str.format`; `{{` and `}}` stand for literal braces.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import string
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Optional
+
+PLACEHOLDERS = ("id", "run", "connect", "config", "rate_hz", "lockstep", "lockstep_flag")
+
+
+def fill(
+    words: list[str],
+    *,
+    agent: int,
+    run: str,
+    connect: str,
+    config: str,
+    rate_hz: float,
+    lockstep: bool,
+) -> list[str]:
+    """The command line: each word with its placeholders filled in. `{lockstep_flag}` is
+    `--lockstep` in lockstep runs; a word that is only `{lockstep_flag}` vanishes otherwise."""
+    values = {
+        "id": agent,
+        "run": run,
+        "connect": connect,
+        "config": config,
+        "rate_hz": repr(float(rate_hz)),
+        "lockstep": "true" if lockstep else "false",
+        "lockstep_flag": "--lockstep" if lockstep else "",
+    }
+    return [word.format(**values) for word in words if lockstep or word != "{lockstep_flag}"]
+
+
+def check_template(template: str, where: str, local: bool = True) -> list[str]:
+    """The template's words; ValueError naming the problem if it is empty, unbalanced,
+    uses a placeholder other than PLACEHOLDERS or (`local`) names no program found here."""
+    try:
+        words = shlex.split(template)
+    except ValueError as error:
+        raise ValueError(f"{where}: {error} in {template!r}") from None
+    if not words:
+        raise ValueError(f"{where}: the command template is empty")
+    for word in words:
+        try:
+            names = [
+                name for _, name, spec, conv in string.Formatter().parse(word) if name is not None
+            ]
+        except ValueError as error:
+            raise ValueError(
+                f"{where}: {error} in {word!r} (write {{{{ and }}}} for literal braces)"
+            ) from None
+        for name in names:
+            if name not in PLACEHOLDERS:
+                known = ", ".join("{" + p + "}" for p in PLACEHOLDERS)
+                raise ValueError(
+                    f"{where}: unknown placeholder {{{name}}} in {template!r}; known: {known}"
+                )
+    program = words[0]
+    if local and "{" not in program and shutil.which(program) is None:
+        raise ValueError(
+            f"{where}: cannot find the program {program!r} (not an executable file or on PATH)"
+        )
+    return words
+
+
+def parse_ids(text: str, ids: Iterable[int], where: str) -> list[int]:
+    valid = set(ids)
+    chosen = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part.isdigit() or int(part) not in valid:
+            raise ValueError(
+                f"{where}: {part!r} is not an agent id of this formation (1..{max(valid)})"
+            )
+        chosen.append(int(part))
+    return chosen
+
+
+@dataclass
+class ForeignAgents:
+    templates: dict[int, list[str]]  # agent id -> template words
+    folder: Optional[Path] = None
+    config_path: Optional[Path] = None
+    logs: dict[int, Path] = field(default_factory=dict)
+    _stem: str = "agent"
+
+    @classmethod
+    def parse(
+        cls, every: Optional[str], some: Iterable[str], ids: Iterable[int], local: bool = True
+    ) -> Optional[ForeignAgents]:
+        """From `--agent-cmd TEMPLATE` and each `--agent-cmd-for IDS=TEMPLATE` (these win).
+        `local=False`: the programs run elsewhere (in an image), so none is looked for here."""
+        ids = list(ids)
+        templates: dict[int, list[str]] = {}
+        if every is not None:
+            words = check_template(every, "--agent-cmd", local)
+            templates = {agent: words for agent in ids}
+        for spec in some:
+            head, sep, template = spec.partition("=")
+            if not sep:
+                raise ValueError(
+                    f"--agent-cmd-for: {spec!r} must be IDS=TEMPLATE, "
+                    "e.g. 4,5,6='my-agent --id {id}'"
+                )
+            words = check_template(template, "--agent-cmd-for", local)
+            for agent in parse_ids(head, ids, "--agent-cmd-for"):
+                templates[agent] = words
+        return cls(templates) if templates else None
+
+    def prepare(self, config, record: Optional[str]) -> None:
+        """Write the validated config as JSON and choose where the logs go: beside the
+        recording (`<stem>.agent-<id>.log`), else in a new temporary folder."""
+        if record:
+            self.folder = Path(record).resolve().parent
+            self._stem = Path(record).stem
+        else:
+            self.folder = Path(tempfile.mkdtemp(prefix="swarm-agents-"))
+            self._stem = "run"
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.config_path = self.folder / f"{self._stem}.config.json"
+        self.config_path.write_text(json.dumps(config.model_dump(mode="json"), indent=2) + "\n")
+        self.logs = {
+            agent: self.folder / f"{self._stem}.agent-{agent}.log"
+            for agent in sorted(self.templates)
+        }
+
+    def covers(self, agent: int) -> bool:
+        return agent in self.templates
+
+    def args(
+        self, agent: int, *, run: str, connect: str, rate_hz: float, lockstep: bool
+    ) -> Optional[list[str]]:
+        if agent not in self.templates:
+            return None
+        return fill(
+            self.templates[agent],
+            agent=agent,
+            run=run,
+            connect=connect,
+            config=str(self.config_path),
+            rate_hz=rate_hz,
+            lockstep=lockstep,
+        )
+
+    def output(self, agent: int) -> dict:
+        """Popen keywords sending the agent's stdout and stderr to its log file."""
+        handle = open(self.logs[agent], "wb")  # a new run, a new log (as the recording)
+        return {"stdout": handle, "stderr": subprocess.STDOUT}
+
+
+COMPOSE_CONFIG_JSON = "/etc/swarm/formation.json"
+
+
+def compose_foreign_agents(
+    document: dict, config, foreign: ForeignAgents, image: Optional[str], router: str
+) -> None:
+    """`swarm compose --agent-cmd ...`: the foreign agents' services run the template (in
+    `image`, if given) against the main router, with the config as JSON mounted at
+    COMPOSE_CONFIG_JSON. Compose runs on the wall clock ({lockstep} is false)."""
+    from runtime.keys import run_id_from_name
+
+    run = run_id_from_name(config.name)
+    for agent, words in sorted(foreign.templates.items()):
+        service = document["services"][f"agent-{agent}"]
+        service["command"] = fill(
+            words,
+            agent=agent,
+            run=run,
+            connect=router,
+            config=COMPOSE_CONFIG_JSON,
+            rate_hz=config.rate_hz,
+            lockstep=False,
+        )
+        if image is not None:
+            service["image"] = image
+            service.pop("build", None)
+        service["configs"] = [{"source": "formation-json", "target": COMPOSE_CONFIG_JSON}]
+        service["labels"]["swarm.agent-cmd"] = "yes"
+    document["configs"]["formation-json"] = {"content": json.dumps(config.model_dump(mode="json"))}
