@@ -36,12 +36,13 @@ import numpy as np
 
 from formation.graph import Formation
 from formation.metrics import EDGE_TOL, edge_errors, is_converged
-from formation.verdict import verdict_from_states
+from formation.running_verdict import RunningVerdict
 from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
 from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
+from runtime.histogram import LogHistogram
 from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
 from runtime.signals import StopFlag
-from sim_bridge import realism
+from sim_bridge import realism, realtime
 from sim_bridge.bus import BridgeBus
 from sim_bridge.faults import FaultInjector
 from sim_bridge.sensors import Sensors
@@ -127,16 +128,18 @@ class Bridge:
         self.step_index = 0  # the next plant step to work on
         self.last_tick = -1
         self.t = 0.0
-        self.times: list[float] = []
-        self.samples: list[np.ndarray] = []
+        # the verdict as the run goes: memory does not grow with the run (docs/realtime.md)
+        self.running = RunningVerdict(formation, tol=options.tolerance)
         self.converged_since: Optional[float] = None
         self.stopped_by: Optional[str] = None
         self.started = False
         self.alive_at_end: Optional[set[int]] = None
         self.bridge_overruns = 0  # control ticks the bridge itself missed (wall mode)
-        self.exchange_s: list[float] = []  # lockstep: wall s from publishing a tick to its last answer
+        self.exchange = LogHistogram()  # lockstep: wall s from publishing a tick to its last answer
         # wall mode: wall s from measuring a tick to taking a command computed from it
-        self.control_latency_s: list[float] = []
+        self.control_latency = LogHistogram()
+        self.wall_schedule: Optional[FixedRateSchedule] = None  # the plant steps' deadlines
+        self._early_warning = realtime.EarlyWarning()
         self._measured_at: dict[int, float] = {}  # tick -> wall clock of its measurements, recent ticks
         self._stop = StopFlag()  # set from a signal handler: no locks
         self._last_progress = -math.inf
@@ -168,7 +171,7 @@ class Bridge:
                 self._run_lockstep()
             else:
                 self._run_wall()
-        if not self.times:  # stopped before the first tick: the start is the whole trajectory
+        if self.running.samples == 0:  # stopped before the first tick: the start is all there is
             self._sample(0.0)
         self.alive_at_end = set(self.alive)  # agents leaving after this are not deaths
         self._event("stop", reason=self.stopped_by or "signal")
@@ -194,7 +197,7 @@ class Bridge:
             time.sleep(0.01)
 
     def _run_wall(self) -> None:
-        schedule = FixedRateSchedule(self.config.plant_hz, self.clock())
+        schedule = self.wall_schedule = FixedRateSchedule(self.config.plant_hz, self.clock())
         while not self.stopping:
             if not sleep_until(schedule.next_deadline, self.clock, self._stop.is_set):
                 return
@@ -241,8 +244,10 @@ class Bridge:
         if self._limit_reached(t, p):
             return True
         if not self.options.lockstep:
-            self._measured_at[tick] = self.clock()
-            self._measured_at.pop(tick - LATENCY_TICKS, None)
+            measured_at = self._measured_at
+            measured_at[tick] = self.clock()
+            while next(iter(measured_at)) <= tick - LATENCY_TICKS:  # also past skipped ticks
+                del measured_at[next(iter(measured_at))]
         targets = self._sense_targets()
         if self.sensing is None:
             for agent, payload in self.sensors.encode_all(tick, t, p, targets).items():
@@ -304,7 +309,7 @@ class Bridge:
             else:
                 self.ledger[agent].cmd_discarded += 1
         if self.barrier.complete and self.barrier.expected:
-            self.exchange_s.append(self.clock() - began)
+            self.exchange.add(self.clock() - began)
         for agent in sorted(answers):  # arrival order varies between runs; this order does not
             self._submit_cmd(agent, answers[agent], t)
 
@@ -336,14 +341,14 @@ class Bridge:
             return
         if self.injector.passthrough and len(taken) > 1:
             taken = self._newest_only(taken, t)
-        now, measured_at, latency = self.clock(), self._measured_at, self.control_latency_s
+        now, measured_at, latency = self.clock(), self._measured_at, self.control_latency
         for agent, payload in taken:
             packet = self._decode_cmd(agent, payload, t)
             if packet is None:
                 continue
             measured = measured_at.get(packet.cmd.sense_seq)
             if measured is not None:
-                latency.append(now - measured)
+                latency.add(now - measured)
             self._submit_cmd(agent, packet, t)
 
     def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, bytes]]:
@@ -469,8 +474,7 @@ class Bridge:
 
     def _sample(self, t: float) -> None:
         p = self.plant.p.copy()
-        self.times.append(t)
-        self.samples.append(p)
+        self.running.add(t, p)
         if self.recorder is not None:
             self.recorder.state(t, p)
             self.recorder.scene(t, p, headings=self.plant.headings())
@@ -486,6 +490,9 @@ class Bridge:
         if now - self._last_progress >= self.options.progress_every:
             self._last_progress = now
             self.report(self.progress(t))
+            judged = self._early_warning.check(self, t)
+            if judged is not None:
+                self._event("falling_behind", realtime=judged)
         if self.recorder is not None:
             self.recorder.maybe_flush(now)
 
@@ -544,8 +551,7 @@ class Bridge:
         return table
 
     def verdict(self) -> dict:
-        verdict = verdict_from_states(self.formation, np.array(self.times), np.stack(self.samples),
-                                      tol=self.options.tolerance)
+        verdict = self.running.result()
         verdict.update({
             "run": self.options.run,
             "mode": "lockstep" if self.options.lockstep else "wall",
@@ -557,16 +563,17 @@ class Bridge:
             "foreign_messages": getattr(self.bus, "foreign", 0),  # on our keys, from ids not in the formation
             "per_agent": self.per_agent(),
             "exit_status": EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED,
+            # lockstep has no real time to keep up with (docs/realtime.md)
+            "realtime": None if self.options.lockstep
+            else realtime.assess(realtime.figures_of(self)),
         })
         if self.sensing is not None:
             verdict.update(realism.sensing_verdict(self.sensing, verdict["per_agent"]))
-        if self.exchange_s:
-            micros = np.array(self.exchange_s) * 1e6
-            verdict["tick_exchange_us"] = {"p50": float(np.percentile(micros, 50)),
-                                           "p99": float(np.percentile(micros, 99)), "max": float(micros.max())}
-        if self.control_latency_s:
-            micros = np.array(self.control_latency_s) * 1e6
-            verdict["control_latency_us"] = {"p50": float(np.percentile(micros, 50)),
-                                             "p99": float(np.percentile(micros, 99)), "max": float(micros.max()),
-                                             "samples": int(micros.size)}
+        # from bounded histograms: within 1 % above the nearest rank (runtime/histogram.py)
+        if self.exchange.count:
+            summary = self.exchange.summary_us()
+            del summary["samples"]
+            verdict["tick_exchange_us"] = summary
+        if self.control_latency.count:
+            verdict["control_latency_us"] = self.control_latency.summary_us()
         return verdict

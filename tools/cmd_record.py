@@ -60,6 +60,10 @@ def analyze(
     recorded = run.verdict
     differences = [] if recorded is None else verdict_differences(recorded, verdict)
     matches = None if recorded is None else not differences
+    from sim_bridge.realtime import from_recording
+
+    realtime = from_recording(run.info.get("mode", "?"), recorded, run.status, run.events,
+                              run.config.rate_hz, run.config.plant_hz)
     measurement = None
     if run.config.sensing is not None:
         from tools.measurement_report import measurement_report
@@ -72,12 +76,13 @@ def analyze(
     if as_json:
         report = {**verdict, "file": str(recording), "run": run.run_id, "truncated": run.truncated,
                   "truncation": run.reason or None, "matches_recorded_verdict": matches,
-                  "differences_from_recorded": differences}
+                  "differences_from_recorded": differences, "realtime": realtime}
         if measurement is not None:
             report["measurement_error"] = measurement
         print(json.dumps(report))
     else:
         _print_verdict(run, verdict, matches, differences)
+        _print_realtime(realtime)
         if measurement is not None:
             _print_measurement(measurement)
     raise typer.Exit(EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED)
@@ -113,6 +118,14 @@ def _print_verdict(run, verdict: dict, matches: bool | None, differences: list[s
         print("the recorded verdict " + ("matches" if matches else "DIFFERS from this one" + missing))
         for line in differences:
             print(f"  {line}")
+
+
+def _print_realtime(realtime: dict | None) -> None:
+    from sim_bridge.realtime import verdict_lines
+
+    for line in verdict_lines(realtime):
+        print(line + (" (partial: from what was recorded before the run broke off)"
+                      if realtime.get("partial") and line.startswith("real time") else ""))
 
 
 def _print_measurement(report: dict) -> None:

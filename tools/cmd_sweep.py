@@ -243,6 +243,12 @@ def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
     else:
         pictures = []
         typer.echo("sweep: no heatmap with more than one --set/--noise/--plant-tau axis", err=True)
+    behind = sum(row.get("fell_behind", 0) for row in rows)
+    if behind:
+        from sim_bridge.realtime import ADVICE
+
+        typer.echo(f"sweep: {behind} run(s) fell behind real time and are left out of the success "
+                   f"rates (column fell_behind); {ADVICE}", err=True)
     typer.echo(f"{job.out / 'results.json'}\n{job.out / 'results.csv'}")
     for picture in pictures:
         typer.echo(str(picture))
