@@ -163,6 +163,7 @@ def test_compose_creates_the_folder_it_writes_into(tmp_path):
     assert yaml.safe_load(output.read_text())["services"]
 
 
+@pytest.mark.slow
 def test_every_figure_verb_writes_what_matplotlib_writes(tmp_path):
     from recording_helpers import record_synthetic_run
 

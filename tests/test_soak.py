@@ -23,6 +23,7 @@ RATE_HZ = 200.0  # many control ticks, so that anything kept per tick shows
 GROWTH_BOUND_MB = 4.0
 
 
+@pytest.mark.slow
 def test_the_bridge_keeps_nothing_per_control_tick():
     from formation.config import load_config, with_overrides
     from formation.graph import Formation

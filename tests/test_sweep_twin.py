@@ -69,6 +69,7 @@ def test_compare_flags_a_different_verdict_and_a_different_edge_error():
     assert "DISAGREE" in sweep_twin.compare(spec, sweeps.RunOutcome(0, dict(base)), off).line
 
 
+@pytest.mark.slow
 def test_the_twin_engine_writes_the_sweeps_files_and_resumes(tmp_path):
     out = tmp_path / "sweep"
     first = twin_sweep(out, "--jobs", "2")
