@@ -53,7 +53,8 @@ def figure(sweep: Path, config_path: Path, out: Path, rate_hz: float = 50.0) -> 
         )
         ax.axhline(margin, color="black", lw=2, label=f"sampled margin {margin:g} ms")
         ax.axhline(estimate, color="blue", ls="--", lw=1.5, label=f"a 2D < pi/2: {estimate:.0f} ms")
-        ax.set_xticks(range(len(drops)), [f"{p:g}" for p in drops])
+        every = -(-len(drops) // 7)  # at most 7 labels, so they do not overlap
+        ax.set_xticks(range(0, len(drops), every), [f"{p:g}" for p in drops[::every]])
         ax.set_xlabel("loss probability per message")
         ax.set_title(f"K = {K:g}")
         ax.legend(loc="upper right", fontsize=7)
