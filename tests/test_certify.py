@@ -170,6 +170,7 @@ def test_a_clockwise_apex_is_refused():
         PinnedTriangle.from_apex(0.0, -1.0)
 
 
+@pytest.mark.slow
 def test_thresholds_of_many_triangles_at_once_equal_those_one_at_a_time():
     from formation.certify import thresholds_many
 

@@ -44,6 +44,7 @@ def test_the_paper_config_prints_one_ok_row_per_triangle_and_exits_0():
     assert result.stderr == ""
 
 
+@pytest.mark.slow
 def test_a_gain_below_K_safe_warns_naming_each_unsafe_triangle_and_exits_3(shapes):
     result = invoke(shapes)  # K = 1: below K_safe of the equilateral and the tall triangle
     assert result.exit_code == 3, result.output
@@ -55,6 +56,7 @@ def test_a_gain_below_K_safe_warns_naming_each_unsafe_triangle_and_exits_3(shape
     assert statuses == {NAMES[n]: ("WARN" if n in ("equilateral", "tall") else "ok") for n in SHAPES}
 
 
+@pytest.mark.slow
 def test_a_window_of_safe_gains_is_reported_and_a_gain_above_it_exits_3(shapes):
     inside = invoke(shapes, "--K", 5)
     assert inside.exit_code == 0, inside.output
@@ -78,6 +80,7 @@ def test_with_K_every_equilibrium_is_listed_with_its_kind_and_eigenvalues():
     assert "0 missed by the algebraic solve" in block[5]
 
 
+@pytest.mark.slow
 def test_json_gives_the_same_certificate(shapes):
     result = invoke(shapes, "--json", "--K", 1.0)
     assert result.exit_code == 3

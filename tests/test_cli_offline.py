@@ -95,6 +95,7 @@ def test_bad_simulate_options_are_one_line_and_exit_1(args, expected):
     assert error_line(invoke("simulate", TRIANGLE, *args)) == expected
 
 
+@pytest.mark.slow
 def test_simulate_draws_formation_snapshots(tmp_path):
     plot = tmp_path / "snapshots.png"
     result = invoke("simulate", PAPER, "--samples", 2, "--t-end", 5, "--plot", plot)

@@ -53,6 +53,7 @@ def test_iid_loss_drops_the_configured_share_with_short_bursts():
     assert within(np.mean(bursts), 1 / (1 - p), 0.02 * (1 / (1 - p)) + 0.01)
 
 
+@pytest.mark.slow
 def test_gilbert_elliott_loses_p_over_p_plus_r_in_bursts_of_mean_one_over_r():
     p, r = 0.05, 0.2
     inj = injector(links=[{"loss": {"kind": "gilbert_elliott", "p": p, "r": r}}])
@@ -74,6 +75,7 @@ def test_gilbert_elliott_bursts_are_longer_than_iid_bursts_of_the_same_mean_loss
     assert np.mean(burst_runs) > 3 * np.mean(iid_runs)
 
 
+@pytest.mark.slow
 def test_gilbert_elliott_good_and_bad_state_loss_rates_are_used():
     # Always lose a little in the good state and half in the bad state.
     model = {"kind": "gilbert_elliott", "p": 0.1, "r": 0.3, "loss_good": 0.05, "loss_bad": 0.5}

@@ -101,6 +101,7 @@ def state_bytes(path) -> list[tuple[int, bytes]]:
         return [(m.log_time, bytes(m.data)) for _s, _c, m in messages]
 
 
+@pytest.mark.slow
 def test_compose_runs_the_users_agents_from_their_image_with_the_config_as_json(tmp_path):
     import yaml
 

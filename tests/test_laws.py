@@ -226,6 +226,7 @@ def test_swarm_simulate_counts_flipped_samples_under_another_law(tmp_path):
     assert report["law"] == "distance_only" and report["flipped_samples"] == 3
 
 
+@pytest.mark.slow
 def test_swarm_simulate_draws_both_laws_side_by_side(tmp_path):
     plot = tmp_path / "both.png"
     result = invoke("simulate", PAPER, "--t-end", 2, "--plot", plot,

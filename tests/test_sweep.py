@@ -145,6 +145,7 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
     assert len(job.pending()) == 12
 
 
+@pytest.mark.slow
 def test_heatmaps_are_one_png_per_K(tmp_path):
     rows = sweeps.Sweep(tmp_path, settings(), CELLS, repeats=1, run_fn=FakeRuns()).run()
     paths = sweeps.heatmaps(tmp_path, rows)

@@ -121,6 +121,7 @@ def test_faults_change_the_trajectory_and_seeds_change_the_faults():
     assert not np.array_equal(runs.positions(1), runs.positions(2))
 
 
+@pytest.mark.slow
 def test_until_converged_ends_a_run_after_a_second_converged():
     config = load_config(TRIANGLE)
     full = run_twin([config], 20.0)
