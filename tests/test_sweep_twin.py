@@ -15,30 +15,13 @@ from tools import sweep_twin
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
 
+GRID = ("--delay-ms", "0,40", "--drop", "0,0.3", "--K", "20", "--lockstep", "--duration", "3",
+        "--repeats", "2")
+
 
 def twin_sweep(out: Path, *extra: str, timeout: float = 240) -> harness.Result:
-    return harness.run_swarm(
-        "sweep",
-        TRIANGLE,
-        "--delay-ms",
-        "0,40",
-        "--drop",
-        "0,0.3",
-        "--K",
-        "20",
-        "--lockstep",
-        "--duration",
-        "3",
-        "--repeats",
-        "2",
-        "--out",
-        out,
-        "--engine",
-        "twin",
-        "--no-progress",
-        *extra,
-        timeout=timeout,
-    )
+    return harness.run_swarm("sweep", TRIANGLE, *GRID, "--out", out, "--engine", "twin",
+                             "--no-progress", *extra, timeout=timeout)
 
 
 def test_batches_hold_whole_cells():
@@ -91,24 +74,7 @@ def test_the_twin_engine_writes_the_sweeps_files_and_resumes(tmp_path):
     assert outcome["verdict"]["engine"] == "twin"
     again = twin_sweep(out)
     assert again.returncode == 0 and "8 done before, 0 to run" in again.stderr
-    processes = harness.run_swarm(
-        "sweep",
-        TRIANGLE,
-        "--delay-ms",
-        "0,40",
-        "--drop",
-        "0,0.3",
-        "--K",
-        "20",
-        "--lockstep",
-        "--duration",
-        "3",
-        "--repeats",
-        "2",
-        "--out",
-        out,
-        "--no-progress",
-    )
+    processes = harness.run_swarm("sweep", TRIANGLE, *GRID, "--out", out, "--no-progress")
     assert processes.returncode == 1 and "--engine twin" in processes.stderr
 
 
