@@ -23,6 +23,14 @@ from tools.cli import with_live_port
 TRIANGLE = str(harness.CONFIGS / "triangle.yaml")
 
 
+def _lockstep_agents(ready: dict) -> list:
+    """The triangle's three agents, answering the ticks of the bridge that said `ready`."""
+    return [
+        harness.swarm("agent", TRIANGLE, "--id", str(a), "--run", ready["run"],
+                      "--connect", ready["connect"], "--lockstep", timeout=120)
+        for a in (1, 2, 3)
+    ]
+
 def test_live_alone_means_foxglove_s_default_port():
     assert with_live_port(["up", "c.yaml", "--live"]) == ["up", "c.yaml", "--live", "8765"]
     assert with_live_port(["up", "--live", "--lockstep", "c"]) == [
@@ -64,21 +72,7 @@ def test_a_foxglove_client_sees_the_scene_of_a_running_bridge_with_agents_where_
     client.subscribe("/scene", "/state", "/agent/3/cmd")
 
     # the run starts only once every agent is alive: nothing is missed while subscribing
-    agents = [
-        harness.swarm(
-            "agent",
-            TRIANGLE,
-            "--id",
-            str(a),
-            "--run",
-            ready["run"],
-            "--connect",
-            ready["connect"],
-            "--lockstep",
-            timeout=120,
-        )
-        for a in (1, 2, 3)
-    ]
+    agents = _lockstep_agents(ready)
     scenes, states, cmds = {}, {}, 0
     for topic, log_time, payload in client.messages(timeout=60):
         if topic == "/scene":
@@ -138,21 +132,7 @@ def _bridge_run(live_client: bool) -> tuple[dict, float]:
     bridge = harness.swarm(*args, timeout=120)
     ready = _ready(bridge)
     client = _stalled_client(port) if live_client else None
-    agents = [
-        harness.swarm(
-            "agent",
-            TRIANGLE,
-            "--id",
-            str(a),
-            "--run",
-            ready["run"],
-            "--connect",
-            ready["connect"],
-            "--lockstep",
-            timeout=120,
-        )
-        for a in (1, 2, 3)
-    ]
+    agents = _lockstep_agents(ready)
     try:
         bridge.wait_for_line(lambda text: '"finished"' in text, timeout=90)
         finished = time.monotonic()

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from tools.cmd_run import ZENOH_CONFIG_HELP, _with_zenoh_config
-from tools.errors import fail, load_config_or_fail, positive
+from tools.errors import fail, load_config_or_fail, positive, run_id_or_fail
 
 
 def host_command(
@@ -31,16 +31,10 @@ def host_command(
         fail("host: --secure: one identity per agent and a host shares one session among "
              "its agents; run `swarm agent --secure DIR --id N` per agent instead")
     from formation.errors import ConfigError
-    from runtime.keys import check_run_id, run_id_from_name
     from runtime.session import TransportError
 
     formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
-    if run is not None:
-        try:
-            check_run_id(run)
-        except ValueError as error:
-            fail(f"--run: {error}")
-    run_id = run or run_id_from_name(formation_config.name)
+    run_id = run_id_or_fail(run, formation_config)
     positive("--connect-timeout", connect_timeout, "number of seconds")
     from agent.host import main, parse_ids
 

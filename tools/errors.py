@@ -40,3 +40,15 @@ def load_config_or_fail(path):
         return load_config(path)
     except ConfigError as error:
         fail(*error.lines)
+
+
+def run_id_or_fail(run, config) -> str:
+    """`--run` checked (one line on a bad id), or the run id made from the config's name."""
+    from runtime.keys import check_run_id, run_id_from_name
+
+    if run is None:
+        return run_id_from_name(config.name)
+    try:
+        return check_run_id(run)
+    except ValueError as error:
+        fail(f"--run: {error}")

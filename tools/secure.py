@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
+from tools.errors import fail, load_config_or_fail, run_id_or_fail
 
 SECURE_HELP = (
     "a directory made by `swarm secure init`: authenticate with its credentials "
@@ -34,17 +34,11 @@ def init_command(
     Running it again over the same directory rotates every password.
     """
     from formation.graph import Formation
-    from runtime.keys import check_run_id, run_id_from_name
     from runtime.secure import write_directory
 
     formation_config = load_config_or_fail(config)
     formation = Formation(formation_config)
-    if run is not None:
-        try:
-            check_run_id(run)
-        except ValueError as error:
-            fail(f"--run: {error}")
-    run_id = run or run_id_from_name(formation_config.name)
+    run_id = run_id_or_fail(run, formation_config)
     if out.exists() and not out.is_dir():
         fail(f"--out {out}: exists and is not a directory")
     try:
