@@ -1,20 +1,24 @@
-"""The formation config: one YAML file a user writes, validated by pydantic.
+"""The formation config's schema: one YAML file a user writes, validated by pydantic.
 
 Field names are a contract (docs/config.md). Every model forbids
 unknown keys so that a typo is an error, not a silently ignored setting.
 Graph-level checks (Henneberg order, adjacency, ids) live in `formation.graph`;
-`load_config` runs both and raises one `ConfigError` listing every problem.
+`parse_config` runs both and raises one `ConfigError` listing every problem. Reading the
+file and wording pydantic's errors are `formation/config_loading.py`'s. How the processes
+reach each other (`transport:`) is not the formation's: the run's schema adds it
+(`runtime/run_config.py`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Optional, TypeVar
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from formation.config_loading import read_document, validation_lines
 from formation.errors import ConfigError
-from formation.faults_config import FaultsConfig, error_line, fault_agent_errors
+from formation.faults_config import FaultsConfig, fault_agent_errors
 from formation.graph import graph_errors
 from formation.realism_config import DisturbanceConfig, PlantConfig, SensingConfig, realism_errors
 from formation.strict_model import Strict
@@ -50,33 +54,6 @@ class InitialConfig(Strict):
             if not (x1 > x0 and y1 > y0):
                 raise ValueError("box must be [x_min, y_min, x_max, y_max] with max > min")
         return self
-
-
-class TransportConfig(Strict):
-    """How processes reach each other over zenoh.
-
-    Defaults work on one machine with no set-up: the bridge listens on a free
-    loopback port chosen at start, agents connect to it in client mode, and
-    multicast scouting stays off.
-    """
-
-    mode: Literal["peer", "client"] = Field(
-        default="client", description="zenoh mode of the processes"
-    )
-    listen: list[str] = Field(
-        default_factory=list,
-        description="zenoh endpoints the bridge listens on (default: a free loopback port)",
-    )
-    connect: list[str] = Field(
-        default_factory=list, description="zenoh endpoints to connect to, such as a router"
-    )
-    config_file: Optional[str] = Field(
-        default=None, description="a zenoh JSON5 config file applied before these settings"
-    )
-    lowlatency: bool = Field(
-        default=False,
-        description="zenoh's low-latency unicast transport (no batching, no QoS lanes)",
-    )
 
 
 class FormationConfig(Strict):
@@ -159,9 +136,6 @@ class FormationConfig(Strict):
         description="seconds after which an agent treats its measurement as stale",
     )
     seed: int = Field(default=0, description="seeds frame rotations and fault injection")
-    transport: TransportConfig = Field(
-        default_factory=TransportConfig, description="how the processes reach each other"
-    )
     faults: FaultsConfig = Field(
         default_factory=FaultsConfig,
         description="fault injection on the links between bridge and agents "
@@ -201,46 +175,24 @@ class FormationConfig(Strict):
         return {} if value is None else value
 
 
-def _pydantic_lines(error: ValidationError) -> list[str]:
-    lines = []
-    for item in error.errors():
-        if item["loc"][:1] in (("faults",), ("sensing",), ("plant",), ("disturbance",)):
-            lines.append(_one_line(error_line(item)))
-            continue
-        msg = item["msg"].removeprefix("Value error, ")
-        if item["type"] == "extra_forbidden":
-            msg = "unknown key"
-        lines.append(_one_line(f"{_place(item['loc'])}: {msg}"))
-    return lines
+Config = TypeVar("Config", bound=FormationConfig)
 
 
-def _place(loc: tuple) -> str:
-    """('triangles', 3, 0) -> 'triangles[3][0]', the style of the graph checks."""
-    text = ""
-    for part in loc:
-        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
-    return text or "config"
-
-
-def _one_line(line: str) -> str:
-    """Escape control characters (a key may contain a newline) so each problem stays one line."""
-    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in line)
-
-
-def parse_config(data: object, source: str = "config", *,
-                 check_law: bool = True) -> FormationConfig:
+def parse_config(data: object, source: str = "config", *, check_law: bool = True,
+                 model: type[Config] = FormationConfig) -> Config:
     """Validate a parsed YAML/JSON document; raise ConfigError with every problem.
 
     `check_law=False` skips resolving `law:` (reading a recording needs no law, and the
-    law of a user's recording may not be installed where it is read)."""
+    law of a user's recording may not be installed where it is read). `model` is the
+    schema: `FormationConfig`, or one built on it."""
     from formation.laws import law_errors
 
     if not isinstance(data, dict):
         raise ConfigError([f"{source}: expected a mapping of config fields"])
     try:
-        config = FormationConfig.model_validate(data)
+        config = model.model_validate(data)
     except ValidationError as error:
-        raise ConfigError(_pydantic_lines(error)) from None
+        raise ConfigError(validation_lines(error)) from None
     problems = graph_errors(config)
     if not problems:
         problems = fault_agent_errors(config.faults, set(config.agent_ids))
@@ -252,34 +204,14 @@ def parse_config(data: object, source: str = "config", *,
     return config
 
 
-def load_config(path: str | Path) -> FormationConfig:
+def load_config(path: str | Path, *, model: type[Config] = FormationConfig) -> Config:
     """Read and validate a YAML config file."""
-    import yaml
-
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise ConfigError([f"{path}: cannot read ({error.strerror or error})"]) from None
-    except UnicodeDecodeError:
-        raise ConfigError([f"{path}: not a text file (expected UTF-8 YAML)"]) from None
-    try:
-        # libyaml first (much faster on large configs); on a syntax error the
-        # pure-Python parser, whose messages are clearer, explains it.
-        data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
-    except yaml.YAMLError:
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            mark = getattr(error, "problem_mark", None)
-            where = f"{path}:{mark.line + 1}" if mark else str(path)
-            problem = getattr(error, "problem", None) or "invalid YAML"
-            raise ConfigError([f"{where}: {problem}"]) from None
-    return parse_config(data, source=str(path))
+    return parse_config(read_document(path), source=str(path), model=model)
 
 
-def with_overrides(config: FormationConfig, **changes) -> FormationConfig:
-    """A copy with some fields changed, validated again (e.g. --K on the CLI)."""
+def with_overrides(config: Config, **changes) -> Config:
+    """A copy with some fields changed, validated again (e.g. --K on the CLI); of the same
+    schema as `config`."""
     data = config.model_dump()
     data.update({key: value for key, value in changes.items() if value is not None})
-    return parse_config(data)
+    return parse_config(data, model=type(config))

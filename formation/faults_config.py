@@ -40,20 +40,22 @@ Direction = Literal["sense", "cmd"]
 DIRECTIONS: tuple[Direction, ...] = ("sense", "cmd")
 
 
-def _probability(value: float) -> float:
+def probability(value: float) -> float:
+    """`value` if it is in [0, 1]; else ValueError."""
     if not (0.0 <= value <= 1.0):  # also rejects NaN
         raise ValueError("must be in [0, 1]")
     return value
 
 
-def _non_negative(value: float) -> float:
+def non_negative(value: float) -> float:
+    """`value` if it is finite and >= 0; else ValueError."""
     if not (math.isfinite(value) and value >= 0.0):
         raise ValueError("must be a finite number >= 0")
     return value
 
 
-Probability = Annotated[float, AfterValidator(_probability)]
-NonNegative = Annotated[float, AfterValidator(_non_negative)]
+Probability = Annotated[float, AfterValidator(probability)]
+NonNegative = Annotated[float, AfterValidator(non_negative)]
 
 
 def _agent_selector(value: object) -> object:
@@ -133,15 +135,6 @@ class LossModel(Strict):
             return self.good_loss
         share_bad = self.p / (self.p + self.r)
         return share_bad * self.bad_loss + (1.0 - share_bad) * self.good_loss
-
-
-# Gilbert-Elliott presets for `--burst NAME`: mean bad spell 1/r messages,
-# long-run loss p / (p + r) with loss_bad = 1 and loss_good = 0.
-GE_PRESETS: dict[str, dict] = {
-    "light": {"kind": "gilbert_elliott", "p": 0.01, "r": 0.5},  # 2 % lost, bursts of ~2
-    "moderate": {"kind": "gilbert_elliott", "p": 0.05, "r": 0.25},  # 17 % lost, bursts of ~4
-    "heavy": {"kind": "gilbert_elliott", "p": 0.1, "r": 0.1},  # 50 % lost, bursts of ~10
-}
 
 
 class LinkRule(Strict):
@@ -238,46 +231,6 @@ class LinkFaults(Strict):
     duplicate: float = 0.0
 
 
-def faults_from_flags(
-    base: FaultsConfig,
-    delay_ms: Optional[float] = None,
-    jitter_ms: Optional[float] = None,
-    drop: Optional[float] = None,
-    burst: Optional[str] = None,
-) -> FaultsConfig:
-    """`base` with the CLI's common cases appended as one rule for every link.
-
-    Appended last, the rule overrides the config's rules for what it sets.
-    Raises ValueError with a one-line message on bad values.
-    """
-    for flag, value, check in (
-        ("--delay-ms", delay_ms, _non_negative),
-        ("--jitter-ms", jitter_ms, _non_negative),
-        ("--drop", drop, _probability),
-    ):
-        if value is not None:
-            try:
-                check(float(value))
-            except ValueError as error:
-                raise ValueError(f"{flag}: {value:g} {error}") from None
-    if drop is not None and burst is not None:
-        raise ValueError("--drop and --burst both set the loss; give one of them")
-    if burst is not None and burst not in GE_PRESETS:
-        raise ValueError(f"--burst: unknown preset {burst!r}; choose from {', '.join(GE_PRESETS)}")
-    rule: dict = {"agent": "*", "direction": "both"}
-    if delay_ms is not None or jitter_ms is not None:
-        rule["delay"] = {"ms": 0.0 if delay_ms is None else delay_ms, "jitter_ms": jitter_ms or 0.0}
-    if drop is not None:
-        rule["loss"] = {"kind": "iid", "p": drop}
-    if burst is not None:
-        rule["loss"] = GE_PRESETS[burst]
-    if len(rule) == 2:
-        return base
-    data = base.model_dump()
-    data["links"] = data["links"] + [rule]
-    return FaultsConfig.model_validate(data)
-
-
 def fault_agent_errors(faults: FaultsConfig, ids: set[int]) -> list[str]:
     """Rules and outages that name an agent the formation does not have."""
     lines = []
@@ -286,30 +239,3 @@ def fault_agent_errors(faults: FaultsConfig, ids: set[int]) -> list[str]:
             if item.agent != "*" and item.agent not in ids:
                 lines.append(f"faults.{section}[{index}].agent: no agent {item.agent} in this formation")
     return lines
-
-
-def _message(item: dict) -> str:
-    if item["type"] == "extra_forbidden":
-        return "unknown key"
-    if item["type"] in ("model_type", "model_attributes_type", "dict_type"):
-        return "expected a mapping"
-    if item["type"] == "list_type":
-        return "expected a list"
-    msg = item["msg"]
-    for prefix in ("Value error, ", "Assertion failed, "):
-        if msg.startswith(prefix):
-            msg = msg[len(prefix):]
-    return msg
-
-
-def error_line(item: dict) -> str:
-    """One pydantic error under `faults` as `faults.links[0].loss.p: must be in [0, 1]`."""
-    place = ""
-    for part in item["loc"]:
-        if isinstance(part, int):
-            place += f"[{part}]"
-        elif part.startswith(("function-", "literal[", "int", "lax-or-strict")):
-            continue  # pydantic's names for union members add nothing for the user
-        else:
-            place += f".{part}" if place else part
-    return f"{place}: {_message(item)}"

@@ -185,29 +185,3 @@ def realism_errors(config) -> list[str]:
             f"before the next (stale_after = {config.stale_after:g} s); raise stale_after"
         ]
     return []
-
-
-def sensing_from_flags(
-    base: Optional[SensingConfig],
-    noise: Optional[float] = None,
-    noise_rel: Optional[float] = None,
-    range_: Optional[float] = None,
-) -> Optional[SensingConfig]:
-    """`base` with `--noise`, `--noise-rel`, `--range` applied; ValueError with one line."""
-    for flag, value in (("--noise", noise), ("--noise-rel", noise_rel)):
-        if value is not None and not (math.isfinite(value) and value >= 0.0):
-            raise ValueError(f"{flag}: {value:g} must be a finite number >= 0")
-    if range_ is not None and not (math.isfinite(range_) and range_ > 0.0):
-        raise ValueError(f"--range: {range_:g} must be a finite number > 0")
-    if noise is None and noise_rel is None and range_ is None:
-        return base
-    data = base.model_dump() if base is not None else {}
-    noise_data = dict(data.get("noise") or {})
-    if noise is not None:
-        noise_data["sigma"] = noise
-    if noise_rel is not None:
-        noise_data["rel"] = noise_rel
-    data["noise"] = noise_data
-    if range_ is not None:
-        data["range"] = range_
-    return SensingConfig.model_validate(data)

@@ -45,7 +45,9 @@ TICK_EPS = 1e-9  # sim_bridge.bridge: tick = floor(step * rate_hz / plant_hz + 1
 LIMIT_EPS = 1e-9  # sim_bridge.bridge: a run ends at the first tick with t >= duration - 1e-9
 RING_SLOTS = 8  # agent.bus.LOCKSTEP_SLOTS: the lockstep agent's ring of measurements
 
-# The config fields the twin models; any other field with a non-default value is refused.
+# The formation config fields the twin models; any other with a non-default value is
+# refused. Fields a schema built on FormationConfig adds (the run's `transport:`) say how
+# processes talk, not what the plant does, so the twin does not look at them.
 MODELLED_FIELDS = frozenset(
     {
         "name",
@@ -62,7 +64,6 @@ MODELLED_FIELDS = frozenset(
         "cmd_timeout",
         "stale_after",
         "seed",
-        "transport",
         "faults",
     }
 )
@@ -71,10 +72,11 @@ SENSE, CMD = 0, 1  # direction index, as in formation.faults_config.DIRECTIONS
 
 def unsupported(config: FormationConfig) -> Optional[str]:
     """One line saying why the twin cannot model `config`, or None if it can."""
-    for name, field in type(config).model_fields.items():
+    fields = type(config).model_fields
+    for name in FormationConfig.model_fields:
         if name in MODELLED_FIELDS:
             continue
-        default = field.get_default(call_default_factory=True)
+        default = fields[name].get_default(call_default_factory=True)
         if getattr(config, name) != default:
             return (
                 f"the twin models ideal sensing and single-integrator robots only; "

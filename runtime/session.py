@@ -29,8 +29,8 @@ from typing import Callable, Literal, Optional
 
 import zenoh
 
-from formation.config import TransportConfig
 from formation.errors import ConfigError
+from runtime.run_config import TransportConfig
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # zenoh's usual router port, loopback only

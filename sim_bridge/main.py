@@ -11,7 +11,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Callable, Optional
 
-from formation.config import FormationConfig
+from runtime.run_config import RunConfig
 
 
 class NothingRan(Exception):
@@ -28,7 +28,7 @@ def discard_recording(path) -> None:
         pass
 
 
-def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
+def main(config: RunConfig, *, run: str, report: Callable[[dict], None],
          listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
          connect: Optional[list[str]] = None, identity=None,
          live: Optional[tuple[str, int]] = None) -> dict:

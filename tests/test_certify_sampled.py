@@ -85,8 +85,8 @@ def test_certify_cli_reports_the_margin_the_start_and_exits_3_outside():
 @pytest.mark.slow
 @pytest.mark.parametrize("K", [2.0, 20.0])
 def test_the_twins_fine_map_agrees_with_the_certified_margin_within_one_grid_step(K):
-    from formation.faults_config import faults_from_flags
     from formation.twin import run_twin
+    from tools.config_flags import faults_from_flags
 
     step_ms, delays = 10, list(range(0, 260, 10))
     base = with_overrides(load_config(TRIANGLE), K=K, v_max=2.0)

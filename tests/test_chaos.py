@@ -444,8 +444,8 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
     a quarter period."""
     import zenoh
 
-    from formation.config import TransportConfig
     from runtime.keys import Keys
+    from runtime.run_config import TransportConfig
     from runtime.session import open_session, zenoh_config
 
     up = Up(tmp_path, TRIANGLE, "--duration", "5")

@@ -7,14 +7,14 @@ from pathlib import Path
 from pydantic import BaseModel
 from typer.testing import CliRunner
 
-from formation.config import FormationConfig
+from runtime.run_config import RunConfig
 from tools.cli import app
 from tools.config_doc import render
 
 CONFIG_DOC = Path(__file__).resolve().parents[1] / "docs" / "config.md"
 
 
-def models(model: type[BaseModel] = FormationConfig, path: str = ""):
+def models(model: type[BaseModel] = RunConfig, path: str = ""):
     from tools.config_doc import _models_in
 
     yield path, model

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from formation.config import TransportConfig
 from formation.errors import ConfigError
+from runtime.run_config import TransportConfig
 from runtime.session import zenoh_config, zenoh_error_text
 
 

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from formation.faults_config import GE_PRESETS, FaultsConfig, LossModel, faults_from_flags
+from formation.faults_config import FaultsConfig, LossModel
 from sim_bridge.faults import FaultInjector, message_record
+from tools.config_flags import GE_PRESETS, faults_from_flags
 
 N = 20_000
 

@@ -38,7 +38,7 @@ class Observer:
     def __init__(self, endpoint: str, run: str):
         import zenoh
 
-        from formation.config import TransportConfig
+        from runtime.run_config import TransportConfig
         from runtime.session import open_with_retry, zenoh_config
 
         self.prefix = f"swarm/{run}/"

@@ -14,9 +14,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from formation.config import parse_config
 from formation.errors import ConfigError
 from formation.faults_config import FaultsConfig
+from runtime.run_config import parse_config
 from sim_bridge.faults import FaultInjector
 from tiers import examples
 

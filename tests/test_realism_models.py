@@ -11,12 +11,9 @@ import pytest
 from formation.config import parse_config
 from formation.errors import ConfigError
 from formation.plant import Disturbance, SingleIntegrator, Unicycle, VelocityLoop
-from formation.realism_config import (
-    DisturbanceConfig,
-    SensingConfig,
-    sensing_from_flags,
-)
+from formation.realism_config import DisturbanceConfig, SensingConfig
 from formation.sensing import SensorModel, frame_errors, sample_ticks
+from tools.config_flags import sensing_from_flags
 
 BASE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}
 

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from formation.config import TransportConfig
 from formation.errors import ConfigError
+from runtime.run_config import TransportConfig
 from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
 
 

@@ -32,8 +32,8 @@ def router(
     ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
-    from formation.config import TransportConfig
     from formation.errors import ConfigError
+    from runtime.run_config import TransportConfig
     from runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
     from runtime.signals import StopFlag, on_stop_signals
 

@@ -50,7 +50,7 @@ FaultFlags = dict  # --delay-ms, --jitter-ms, --drop, --burst, as given (None wh
 
 def _with_fault_flags(config, flags: FaultFlags):
     """The config with the fault flags applied over its `faults:` section (see formation/faults_config.py)."""
-    from formation.faults_config import faults_from_flags
+    from tools.config_flags import faults_from_flags
 
     try:
         faults = faults_from_flags(config.faults, **flags)
@@ -72,9 +72,9 @@ def _fault_args(flags: FaultFlags) -> list[str]:
 def _with_sensing_flags(config, noise: Optional[float], noise_rel: Optional[float],
                         range_: Optional[float]):
     """--noise, --noise-rel, --range over the config's `sensing:` section (docs/realism.md)."""
-    from formation.config import parse_config
     from formation.errors import ConfigError
-    from formation.realism_config import sensing_from_flags
+    from runtime.run_config import parse_config
+    from tools.config_flags import sensing_from_flags
 
     try:
         sensing = sensing_from_flags(config.sensing, noise, noise_rel, range_)

@@ -179,7 +179,7 @@ def _check_engine(engine: str, check: int, lockstep: bool, base, out: Path,
 
 def _unsupported_axis(base, extras, unsupported) -> Optional[str]:
     """Why the twin cannot model some cell of the `--set`/`--noise`/... axes, or None."""
-    from formation.config import parse_config
+    from runtime.run_config import parse_config
     from tools.sweep_axes import set_fields
 
     data = base.model_dump(mode="json")

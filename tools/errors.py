@@ -33,8 +33,8 @@ def positive(option: str, value: Optional[float], what: str = "number") -> None:
 
 def load_config_or_fail(path):
     """Load and validate a formation config, or print its problems and exit 1."""
-    from formation.config import load_config
     from formation.errors import ConfigError
+    from runtime.run_config import load_config
 
     try:
         return load_config(path)

@@ -33,7 +33,7 @@ class RecordingError(UserError):
 class Run:
     path: Path
     info: dict[str, str]  # the `run` metadata record, as written
-    config: object  # formation.config.FormationConfig
+    config: object  # runtime.run_config.RunConfig
     times: np.ndarray  # (T,) plant time of each /state sample
     positions: np.ndarray  # (T, n, 2) world frame, ids 1..n
     status: list[dict] = field(default_factory=list)
@@ -203,8 +203,8 @@ class _RunReader:
             target.setdefault(int(agent), []).append(record)
 
     def _run(self) -> Run:
-        from formation.config import parse_config
         from formation.errors import ConfigError
+        from runtime.run_config import parse_config
 
         info = self.metadata.get(topics.RUN_METADATA)
         if info is None:

@@ -75,8 +75,8 @@ def set_fields(data: dict, extra: tuple) -> dict:
 
 def check_combinations(base: dict, extras: list[tuple]) -> None:
     """Every combination must give a valid config; the first problem is the error."""
-    from formation.config import parse_config
     from formation.errors import ConfigError
+    from runtime.run_config import parse_config
 
     for extra in extras:
         try:

@@ -27,8 +27,8 @@ CHECK_SEED = 0  # which cells --check picks: the same ones each time
 
 def run_config(spec: RunSpec):
     """The config of one run as `swarm up` builds it from the sweep's command line."""
-    from formation.config import load_config
-    from formation.faults_config import faults_from_flags
+    from runtime.run_config import load_config
+    from tools.config_flags import faults_from_flags
 
     config = load_config(spec.config_path)
     settings = spec.settings

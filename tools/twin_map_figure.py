@@ -18,9 +18,10 @@ def figure(sweep: Path, config_path: Path, out: Path, rate_hz: float = 50.0) -> 
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from formation.config import load_config, with_overrides
+    from formation.config import with_overrides
     from formation.graph import Formation
     from formation.sampled import certify_sampled
+    from runtime.run_config import load_config
 
     results = json.loads((sweep / "results.json").read_text())
     rows, v_max = results["cells"], results["settings"]["config"].get("v_max")

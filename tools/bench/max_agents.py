@@ -78,8 +78,8 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
 
     import zenoh
 
-    from formation.config import parse_config
     from runtime.keys import Keys
+    from runtime.run_config import parse_config
 
     config = lattice(n, rate_hz)
     formation_config = parse_config(config)

@@ -14,7 +14,7 @@ PAPER = ROOT / "configs" / "paper-fig1.yaml"
 
 
 def paper_config():
-    from formation.config import load_config
+    from runtime.run_config import load_config
 
     return load_config(PAPER)
 

@@ -54,7 +54,7 @@ def _echo(endpoint: str, transport_json: str) -> None:
     """The echo peer: republish every ping as a pong, until stdin closes or SIGTERM."""
     import zenoh
 
-    from formation.config import TransportConfig
+    from runtime.run_config import TransportConfig
     from runtime.session import open_with_retry, zenoh_config
 
     transport = TransportConfig.model_validate_json(transport_json)
@@ -103,7 +103,7 @@ class FloorPeer:
     def _start(self) -> None:
         import zenoh
 
-        from formation.config import TransportConfig
+        from runtime.run_config import TransportConfig
         from runtime.session import (
             LOOPBACK_ANY_PORT,
             bound_endpoints,

@@ -1,0 +1,63 @@
+"""Imports only go down the layers (docs/design.md#the-layers); the pure core has no zenoh.
+
+    formation  <-  runtime  <-  agent, sim_bridge  <-  tools
+
+Read from the source with `ast`, so an import inside a function, or under
+`TYPE_CHECKING`, counts as much as one at the top of a module.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PROJECT = {"formation", "runtime", "agent", "sim_bridge", "tools"}
+# What each layer may import of the project's packages (besides itself).
+ALLOWED = {
+    "formation": set(),
+    "runtime": {"formation"},
+    "agent": {"formation", "runtime"},
+    "sim_bridge": {"formation", "runtime"},
+}
+NO_ZENOH = {"formation"}
+
+
+def imported_packages(path: Path, package: str) -> set[str]:
+    """The top-level packages `path` imports (a relative import is its own package)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found |= {alias.name.split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            found.add(package if node.level else (node.module or "").split(".")[0])
+    return found
+
+
+def wrong_imports(package: str) -> list[str]:
+    forbidden = PROJECT - ALLOWED[package] - {package}
+    if package in NO_ZENOH:
+        forbidden.add("zenoh")
+    return [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in sorted((ROOT / package).rglob("*.py"))
+        for name in sorted(imported_packages(path, package) & forbidden)
+    ]
+
+
+@pytest.mark.parametrize("package", sorted(ALLOWED))
+def test_a_layer_imports_only_the_layers_below_it(package):
+    assert (ROOT / package / "__init__.py").exists()
+    assert wrong_imports(package) == []
+
+
+def test_the_check_sees_imports_inside_functions_and_type_checking_blocks(tmp_path):
+    source = tmp_path / "probe.py"
+    source.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n    from runtime.run_config import RunConfig\n"
+        "def f():\n    import zenoh.ext\n    from . import sibling\n"
+    )
+    assert imported_packages(source, "formation") == {"typing", "runtime", "zenoh", "formation"}
