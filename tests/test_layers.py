@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -25,10 +26,18 @@ ALLOWED = {
 NO_ZENOH = {"formation"}
 
 
+def statements(nodes: list) -> Iterator[ast.AST]:
+    """Every statement, nested ones too (imports are statements: no need to visit expressions)."""
+    for node in nodes:
+        yield node
+        for field in ("body", "orelse", "finalbody", "handlers", "cases"):
+            yield from statements(getattr(node, field, None) or [])
+
+
 def imported_packages(path: Path, package: str) -> set[str]:
     """The top-level packages `path` imports (a relative import is its own package)."""
     found = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+    for node in statements(ast.parse(path.read_text(encoding="utf-8"), filename=str(path)).body):
         if isinstance(node, ast.Import):
             found |= {alias.name.split(".")[0] for alias in node.names}
         elif isinstance(node, ast.ImportFrom):
@@ -58,6 +67,7 @@ def test_the_check_sees_imports_inside_functions_and_type_checking_blocks(tmp_pa
     source.write_text(
         "from typing import TYPE_CHECKING\n"
         "if TYPE_CHECKING:\n    from runtime.run_config import RunConfig\n"
-        "def f():\n    import zenoh.ext\n    from . import sibling\n"
+        "def f():\n    try:\n        import zenoh.ext\n    except ImportError:\n"
+        "        from . import sibling\n"
     )
     assert imported_packages(source, "formation") == {"typing", "runtime", "zenoh", "formation"}
