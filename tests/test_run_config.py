@@ -45,3 +45,11 @@ def test_overrides_and_round_trips_keep_the_run_schema(tmp_path):
     path = tmp_path / "run.yaml"
     path.write_text("name: t\nd: 1.0\nK: 20.0\ntriangles: [[1, 2, 3]]\ntransport: {mode: peer}\n")
     assert load_config(path).transport.mode == "peer"
+
+
+def test_the_twin_models_a_run_config_whatever_its_transport():
+    from formation.twin import unsupported
+
+    config = parse_config({**TRIANGLE, "transport": {"lowlatency": True, "mode": "peer"}})
+    assert unsupported(config) is None
+    assert "law" in unsupported(with_overrides(config, law="distance_only"))
