@@ -3,7 +3,8 @@
 BENCHMARKS maps a name (`swarm bench --only NAME`) to a function that measures and
 returns a dict of JSON-ready results; `swarm bench --json` prints all of them merged
 into one object, so each benchmark's keys must be its own (e.g.
-`offline_agent_steps_per_s`). Entries import their module only when run.
+`offline_agent_steps_per_s`). Entries import their module only when run, and
+mark each figure with the machine's load around it (`tools.bench.load`).
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ from typing import Callable
 
 def _lazy(module: str, function: str = "run") -> Callable[[], dict]:
     def run() -> dict:
-        return getattr(importlib.import_module(module), function)()
+        from tools.bench.load import measured
+
+        return measured(getattr(importlib.import_module(module), function))
 
     run.__doc__ = f"{module}.{function}"
     return run

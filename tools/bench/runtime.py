@@ -4,9 +4,11 @@
   bridge with the bridge's own bus (`ZenohBridgeBus`, lockstep mode) and times each
   measurement from its publish to the arrival of the command computed from it (the
   agent answers the tick that follows the measurement). Interleaved in blocks with
-  the zenoh ping-pong floor (`tools.bench.zenoh_floor`), same transport settings.
-  The control path carries two messages out (measurement, tick) and one back; the
-  floor one each way.
+  two floors, same transport settings: the stand-in of this same exchange
+  (`tools.bench.echo_floor`, one echo process: a measurement of the real size and a
+  tick out, a command back, answered on zenoh's receive thread), which `ratio_p50`
+  and `ratio_p99` compare with; and the zenoh ping-pong (`tools.bench.zenoh_floor`,
+  one 64-byte message each way), `ratio_p50_pingpong`.
 - `loop_lateness_us`: the paper formation at 100 Hz, 10 real agent processes and a
   real bridge in wall-clock mode. Each agent stamps every measurement as zenoh hands
   it over and counts, per tick, how long after its trigger (that arrival, or a
@@ -18,8 +20,12 @@
 - `max_agents_50hz`: see `tools.bench.max_agents`.
 - `lockstep_rtf`: the paper formation at 100 Hz in lockstep, plant seconds per wall
   second between the bridge's "start" and "finished" events; with and without
-  recording. Baseline: one floor round trip per tick, the bound no lockstep
-  runtime can pass.
+  recording. Floors, alternating with the runs without recording in `rounds`: the
+  stand-in of the same exchange with the same N (`floor_rtf`, `ratio_to_floor`), and
+  of a cheaper one, one message a tick carrying every measurement
+  (`floor_batched_rtf`), both as ticks per wall second over `rate_hz`
+  (`tools.bench.echo_floor`). Also one ping-pong round trip per tick
+  (`rtf_bound_from_floor`), a bound no lockstep runtime can pass.
 
     python -m tools.bench.runtime control_rtt|loop_lateness|lockstep_rtf
 """
@@ -33,6 +39,7 @@ import secrets
 import sys
 import threading
 import time
+from typing import Optional
 
 from runtime.clock import LATENESS_EDGES_US, histogram_percentile
 from tools.bench.procs import BenchError, Processes, status_spans
@@ -125,24 +132,34 @@ class ControlPeer:
 
 
 def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
-    """`control_rtt_us` with `ratio_p50` to the floor measured in the same run (interleaved)."""
+    """`control_rtt_us` with `ratio_p50` to the stand-in of the same exchange, and
+    `ratio_p50_pingpong` to the ping-pong, both measured in the same run (interleaved)."""
+    from tools.bench.echo_floor import EchoFloor
     from tools.bench.zenoh_floor import FloorPeer, percentiles_us
 
     config = paper_config()
     per_block = max(1, rounds // blocks)
     control_ns: list[int] = []
     floor_ns: list[int] = []
-    with Processes() as procs, FloorPeer(config.transport) as floor:
+    exchange_ns: list[int] = []
+    with (Processes() as procs, FloorPeer(config.transport) as floor,
+          EchoFloor(config, "lockstep", ids=[CONTROL_AGENT]) as exchange):
         peer = ControlPeer(procs, config)
+        exchange.round_trips(200)  # warm-up, as the other two had
         for _ in range(blocks):
             floor_ns += floor.round_trips(per_block)
+            exchange_ns += exchange.round_trips(per_block)
             control_ns += peer.round_trips(per_block)
         floor_cpu = floor.cpu_per_round_trip_us()
     control = percentiles_us(control_ns)
     base = percentiles_us(floor_ns)
-    control["ratio_p50"] = round(control["p50"] / base["p50"], 2)
-    control["ratio_p99"] = round(control["p99"] / base["p99"], 2)
+    same = percentiles_us(exchange_ns)
+    control["ratio_p50"] = round(control["p50"] / same["p50"], 2)
+    control["ratio_p99"] = round(control["p99"] / same["p99"], 2)
+    control["ratio_p50_pingpong"] = round(control["p50"] / base["p50"], 2)
+    control["ratio_p99_pingpong"] = round(control["p99"] / base["p99"], 2)
     control["floor"] = base | {"cpu_us_per_round_trip": floor_cpu}
+    control["floor_exchange"] = same
     control["lowlatency"] = config.transport.lowlatency
     control["zenoh_runtime"] = os.environ.get("ZENOH_RUNTIME")
     return {"control_rtt_us": control}
@@ -253,28 +270,75 @@ def _lockstep_run(config, seconds: float, record: bool) -> dict:
             "converged": verdict["verdict"].get("converged")}
 
 
-def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool = True) -> dict:
+def _floor_lockstep(config, pattern: str, seconds: float) -> dict:
+    from tools.bench.echo_floor import EchoFloor
+
+    with EchoFloor(config, pattern) as floor:
+        return floor.lockstep(seconds)
+
+
+def _pooled_rtf(runs: list[dict], rate_hz: float) -> float:
+    """Ticks per wall second over all `runs` of a stand-in, as plant seconds per wall second."""
+    return round(sum(r["ticks"] for r in runs) / sum(r["wall_s"] for r in runs) / rate_hz, 2)
+
+
+def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool = True,
+                 rounds: int = 3, floor_seconds: float = 4.0) -> dict:
+    """`lockstep_rtf`, alternating in `rounds` with the two stand-ins of `tools.bench.echo_floor`
+    (every round runs all three, the real run first in one round and last in the next)."""
     from formation.config import with_overrides
+    from tools.bench.load import load_record, snapshot
     from tools.bench.zenoh_floor import FloorPeer, percentiles_us
 
     base = paper_config()
     config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
-    plain = _lockstep_run(config, seconds, record=False)
+    plains, naive, batched, per_round = [], [], [], []
+    for index in range(max(1, rounds)):
+        before = snapshot()
+        measure = [lambda: plains.append(_lockstep_run(config, seconds, record=False)),
+                   lambda: naive.append(_floor_lockstep(config, "lockstep", floor_seconds)),
+                   lambda: batched.append(_floor_lockstep(config, "batched", floor_seconds))]
+        for step in measure if index % 2 == 0 else reversed(measure):
+            step()
+        per_round.append({"rtf": plains[-1]["rtf"],
+                          "floor_rtf": _pooled_rtf(naive[-1:], rate_hz),
+                          "floor_batched_rtf": _pooled_rtf(batched[-1:], rate_hz),
+                          **load_record(before, snapshot())})
     recorded = _lockstep_run(config, seconds, record=True) if recording else {"rtf": None, "wall_s": None}
     with FloorPeer(config.transport) as floor:
         floor_p50 = percentiles_us(floor.round_trips(1000))["p50"]
+    plant = sum(r["plant_s"] for r in plains) / len(plains)
+    wall = sum(r["wall_s"] for r in plains) / len(plains)
+    rtf = round(plant / wall, 2)
+    floor_rtf = _pooled_rtf(naive, rate_hz)
+    floor_batched_rtf = _pooled_rtf(batched, rate_hz)
     return {"lockstep_rtf": {
-        "rtf": plain["rtf"],
+        "rtf": rtf,
         "rtf_recording": recorded["rtf"],
-        "plant_s": plain["plant_s"],
-        "wall_s": plain["wall_s"],
+        "plant_s": round(plant, 3),
+        "wall_s": round(wall, 3),
         "wall_s_recording": recorded["wall_s"],
         "rate_hz": rate_hz,
         "agents": len(config.triangles) + 2,
         "floor_p50_us": floor_p50,
         # one round trip per tick at the floor, nothing else: the bound for any lockstep runtime
         "rtf_bound_from_floor": round(1e6 / rate_hz / floor_p50, 1),
+        # the stand-in of this very exchange (N measurements and a tick out, N commands back)
+        "floor_rtf": floor_rtf,
+        "ratio_to_floor": round(rtf / floor_rtf, 2),
+        # the stand-in of a cheaper exchange: one message a tick carrying every measurement
+        "floor_batched_rtf": floor_batched_rtf,
+        "ratio_to_batched_floor": round(rtf / floor_batched_rtf, 2),
+        "floor_echo_cpu_us_per_answer": _mean([r["echo_cpu_us_per_answer"] for r in naive]),
+        "floor_batched_echo_cpu_us_per_answer": _mean([r["echo_cpu_us_per_answer"] for r in batched]),
+        "floor_seconds": floor_seconds,
+        "rounds": per_round,
     }}
+
+
+def _mean(values) -> Optional[float]:
+    values = [v for v in values if v is not None]
+    return round(sum(values) / len(values), 1) if values else None
 
 
 # ---- command line ----------------------------------------------------------------------------

@@ -1,0 +1,477 @@
+"""Floor stand-ins of the runtime's own exchanges, in pure zenoh-python: no law, no JSON.
+
+One bridge-like peer (this process, a peer session listening on a free loopback port)
+and N echo processes (client sessions connected to it, one per agent, each in its own
+process group). Every session comes from `runtime.session.zenoh_config` with the run's
+`transport`, and every publisher has the settings of the runtime's own
+(`sim_bridge.bus.ZenohBridgeBus`, `agent.bus.ZenohAgentBus`). The messages are opaque
+bytes of the real messages' sizes (`message_sizes`), and each echo answers on zenoh's
+receive thread (a callback with `indirect=False`), with one put and nothing else.
+
+Patterns (`--pattern`):
+- `lockstep`: today's lockstep exchange. Per tick the peer puts N measurements (one
+  per agent key, batched) and one express tick; each echo keeps its measurement and
+  answers the tick with a command; the peer waits for all N.
+- `batched`: a cheaper lockstep exchange the runtime does not use (yet). Per tick one
+  express put on a shared key carries every agent's measurement; each echo takes its
+  slice and answers with a command; the peer waits for all N.
+- `wall`: the wall-clock exchange. On an absolute-deadline schedule at `rate_hz` the
+  peer puts N measurements (a deadline it missed entirely is skipped); each echo
+  answers every measurement, stamping when its handler ran.
+
+    python -m tools.bench.echo_floor lockstep|batched [--n N] [--seconds S]
+    python -m tools.bench.echo_floor wall [--n N] [--rate-hz R] [--seconds S]
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+PATTERNS = ("lockstep", "batched", "wall")
+HEAD = struct.Struct("<QId")  # tick, agent id, when the echo's handler ran (monotonic s)
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """Byte sizes of the real messages: each agent's measurement, one command, one tick."""
+
+    sense: dict[int, int]
+    cmd: int
+    tick: int
+
+
+def message_sizes(config) -> Sizes:
+    """The sizes `config`'s bridge and agents would send: measurements of the starting
+    positions (full-length floats), a command of two full-length floats."""
+    import numpy as np
+
+    from formation.graph import Formation
+    from runtime.messages import encode_cmd, encode_tick
+    from sim_bridge.sensors import Sensors
+
+    formation = Formation(config)
+    sensors = Sensors(formation, config.seed)
+    p = np.asarray(formation.initial_positions(samples=1))[0]
+    seq, t = 123_456, 1234.56
+    sense = {a: len(b) for a, b in sensors.encode_all(seq, t, p, formation.ids).items()}
+    cmd = len(encode_cmd(seq, t, 0.1234567890123456, -0.9876543210987654, seq))
+    return Sizes(sense=sense, cmd=cmd, tick=len(encode_tick(seq, t)))
+
+
+class _Keys:
+    def __init__(self, run: str):
+        self.root = f"bench/echo/{run}"
+        self.tick = f"{self.root}/tick"
+        self.all = f"{self.root}/all"  # the batched pattern's one message per tick
+        self.every_cmd = f"{self.root}/agent/*/cmd"
+        self.every_alive = f"{self.root}/alive/*"
+
+    def sense(self, agent: int) -> str:
+        return f"{self.root}/agent/{agent}/sense"
+
+    def cmd(self, agent: int) -> str:
+        return f"{self.root}/agent/{agent}/cmd"
+
+    def alive(self, agent: int) -> str:
+        return f"{self.root}/alive/{agent}"
+
+
+# ---- the echo process ------------------------------------------------------------------------
+
+def _echo(endpoint: str, run: str, agent: int, pattern: str, transport_json: str,
+          cmd_size: int, offset: int, width: int) -> None:
+    """One agent's stand-in: answer on zenoh's receive thread until stdin closes or SIGTERM."""
+    import zenoh
+
+    from formation.config import TransportConfig
+    from runtime.session import open_with_retry, zenoh_config
+
+    transport = TransportConfig.model_validate_json(transport_json)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    session = open_with_retry(zenoh_config(transport, "agent", connect=[endpoint]), timeout=30.0)
+    keys = _Keys(run)
+    lockstep = pattern != "wall"
+    congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+    cmd = session.declare_publisher(keys.cmd(agent), express=True, congestion_control=congestion,
+                                    priority=zenoh.Priority.REAL_TIME)
+    tail = struct.pack("<Id", agent, 0.0) + _filler_of(cmd_size - HEAD.size)  # the command's size
+    held = [b""]  # the measurement this agent would compute from
+
+    def on_sense(sample) -> None:
+        held[0] = sample.payload.to_bytes()
+
+    def on_tick(sample) -> None:
+        cmd.put(sample.payload.to_bytes()[:8] + tail)
+
+    def on_all(sample) -> None:
+        message = sample.payload.to_bytes()
+        held[0] = message[offset:offset + width]
+        cmd.put(message[:8] + tail)
+
+    def on_wall_sense(sample) -> None:
+        ran = time.monotonic()
+        cmd.put(sample.payload.to_bytes()[:8] + struct.pack("<Id", agent, ran) + tail[12:])
+
+    def callback(handler):
+        return zenoh.handlers.Callback(handler, indirect=False)
+
+    if pattern == "lockstep":
+        subscribers = [session.declare_subscriber(keys.sense(agent), callback(on_sense)),
+                       session.declare_subscriber(keys.tick, callback(on_tick))]
+    elif pattern == "batched":
+        subscribers = [session.declare_subscriber(keys.all, callback(on_all))]
+    else:
+        subscribers = [session.declare_subscriber(keys.sense(agent), callback(on_wall_sense))]
+    token = session.liveliness().declare_token(keys.alive(agent))  # last: the subscribers exist
+    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+    try:
+        stop.wait()
+    finally:
+        for entity in (token, *subscribers, cmd):
+            entity.undeclare()
+        session.close()
+
+
+# ---- the bridge-like peer --------------------------------------------------------------------
+
+class EchoFloor:
+    """This process as the bridge and N echo processes, ready for one pattern.
+
+        with EchoFloor(config, pattern="lockstep") as floor:
+            ticks_per_s = floor.lockstep(seconds=3.0)["ticks_per_s"]
+    """
+
+    def __init__(self, config, pattern: str, ids: Optional[list[int]] = None,
+                 start_timeout: float = 60.0):
+        if pattern not in PATTERNS:
+            raise ValueError(f"pattern must be one of {', '.join(PATTERNS)}, got {pattern!r}")
+        self.config = config
+        self.pattern = pattern
+        self.sizes = message_sizes(config)
+        self.ids = sorted(self.sizes.sense) if ids is None else sorted(ids)
+        self.start_timeout = start_timeout
+        self.run = secrets.token_hex(4)
+        self.keys = _Keys(self.run)
+        self.session = None
+        self.children: list[subprocess.Popen] = []
+        self.started = 0  # echoes whose liveliness arrived within the start timeout
+        self._tick_count = 0
+        self._entities: list = []
+
+    def __enter__(self) -> EchoFloor:
+        try:
+            self._start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+    def _start(self) -> None:
+        import queue
+
+        import zenoh
+
+        from runtime.session import (
+            LOOPBACK_ANY_PORT,
+            bound_endpoints,
+            loopback_first,
+            open_session,
+            zenoh_config,
+        )
+        from tools.launch import spawn
+
+        transport = self.config.transport
+        self.session = open_session(zenoh_config(transport, "bridge", listen=[LOOPBACK_ANY_PORT]))
+        endpoint = loopback_first(bound_endpoints(self.session))
+        if endpoint is None:
+            raise RuntimeError("echo_floor: the listening session reports no endpoint")
+        lockstep = self.pattern != "wall"
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        realtime = zenoh.Priority.REAL_TIME
+        batched = dict(express=False, congestion_control=congestion, priority=realtime)
+        block = zenoh.CongestionControl.BLOCK
+        express = dict(express=True, congestion_control=block, priority=realtime)
+        declare = self.session.declare_publisher
+        self._sense = {a: declare(self.keys.sense(a), **batched) for a in self.ids}
+        self._tick = declare(self.keys.tick, **express)
+        self._all = declare(self.keys.all, **express)
+        self._answers: queue.SimpleQueue = queue.SimpleQueue()
+        self._arrivals: list[tuple[float, bytes]] = []
+        on_cmd = self._on_wall_cmd if self.pattern == "wall" else self._answers.put
+        self._cmds = self.session.declare_subscriber(  # on zenoh's receive thread, as the bridge's
+            self.keys.every_cmd,
+            zenoh.handlers.Callback(lambda sample: on_cmd(sample.payload.to_bytes()),
+                                    indirect=False))
+        alive: set[str] = set()
+        self._alive = self.session.liveliness().declare_subscriber(
+            self.keys.every_alive, lambda sample: alive.add(str(sample.key_expr)), history=True)
+        self._entities = [self._cmds, self._alive, self._tick, self._all, *self._sense.values()]
+
+        offsets, at = {}, 8
+        for a in self.ids:
+            offsets[a] = at
+            at += self.sizes.sense[a]
+        self._all_size = at
+        transport_json = transport.model_dump_json()
+        for a in self.ids:
+            self.children.append(spawn(
+                [sys.executable, "-m", "tools.bench.echo_floor", self.pattern, "--echo", endpoint,
+                 "--run", self.run, "--id", str(a), "--transport", transport_json,
+                 "--cmd-size", str(self.sizes.cmd), "--offset", str(offsets[a]),
+                 "--width", str(self.sizes.sense[a])],
+                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL))
+        deadline = time.monotonic() + self.start_timeout
+        while len(alive) < self.n and time.monotonic() < deadline:
+            if any(child.poll() is not None for child in self.children):
+                raise RuntimeError("echo_floor: an echo process exited while starting")
+            time.sleep(0.02)
+        self.started = len(alive)
+
+    def _on_wall_cmd(self, payload: bytes) -> None:  # on zenoh's receive thread
+        self._arrivals.append((time.monotonic(), payload))
+
+    # ---- lockstep patterns -------------------------------------------------------------------
+
+    def lockstep(self, seconds: float, warmup: int = 50) -> dict:
+        """Lockstep ticks for `seconds` of wall time: ticks per second, CPU per answer."""
+        exchange = self._exchange()
+        for _ in range(warmup):
+            exchange(self._next_tick())
+        cpu0 = _children_cpu(self.children)
+        ticks, start = 0, time.monotonic()
+        while time.monotonic() - start < seconds:
+            exchange(self._next_tick())
+            ticks += 1
+        wall = time.monotonic() - start
+        cpu1 = _children_cpu(self.children)
+        return {"ticks_per_s": round(ticks / wall, 1), "ticks": ticks, "wall_s": round(wall, 3),
+                "agents": self.n, "pattern": self.pattern,
+                "echo_cpu_us_per_answer": _per(cpu1 - cpu0, ticks * self.n)}
+
+    def round_trips(self, count: int) -> list[int]:
+        """`count` lockstep exchanges, each one's wall time in nanoseconds (from the first put
+        to the last answer)."""
+        exchange = self._exchange()
+        clock = time.perf_counter_ns
+        out = []
+        for _ in range(count):
+            tick = self._next_tick()
+            start = clock()
+            exchange(tick)
+            out.append(clock() - start)
+        return out
+
+    def _exchange(self):
+        if self.pattern == "wall":
+            raise RuntimeError("echo_floor: this floor was started for the wall pattern")
+        if self.started < self.n:
+            missing = self.n - self.started
+            raise RuntimeError(f"echo_floor: {missing} of {self.n} echoes did not start")
+        return self._batched_tick if self.pattern == "batched" else self._lockstep_tick
+
+    def _next_tick(self) -> int:
+        self._tick_count += 1
+        return self._tick_count
+
+    def _lockstep_tick(self, tick: int) -> None:
+        head = struct.pack("<Q", tick)
+        for a, publisher in self._sense.items():
+            publisher.put(head + _filler_of(self.sizes.sense[a] - 8))
+        self._tick.put(head + _filler_of(self.sizes.tick - 8))
+        self._await_answers(head)
+
+    def _batched_tick(self, tick: int) -> None:
+        head = struct.pack("<Q", tick)
+        self._all.put(head + _filler_of(self._all_size - 8))
+        self._await_answers(head)
+
+    def _await_answers(self, head: bytes) -> None:
+        import queue
+
+        remaining = self.n
+        while remaining:
+            try:
+                answer = self._answers.get(timeout=2.0)
+            except queue.Empty:
+                raise RuntimeError("echo_floor: no answer within 2 s") from None
+            if answer[:8] == head:
+                remaining -= 1
+
+    # ---- the wall-clock pattern --------------------------------------------------------------
+
+    def wall(self, rate_hz: float, settle: float, window: float) -> dict:
+        """`settle + window` s at `rate_hz`; lateness and round trips of the window's deadlines."""
+        from runtime.clock import late_threshold
+
+        if self.pattern != "wall":
+            raise RuntimeError("wall: this floor was started for a lockstep pattern")
+        period = 1.0 / rate_hz
+        payloads = {a: _filler_of(size - 8) for a, size in self.sizes.sense.items()}
+        puts: dict[int, list[float]] = {}  # tick -> put time of each agent's measurement
+        skipped = 0
+        start = time.monotonic() + 0.1
+        first_counted = int(settle * rate_hz)
+        total = first_counted + int(window * rate_hz)
+        cpu0 = None
+        tick = 0
+        while tick < total:
+            deadline = start + tick * period
+            now = time.monotonic()
+            if now < deadline:
+                time.sleep(deadline - now)
+            elif now - deadline >= period:  # missed whole deadlines: skipped, as an overrun
+                missed = min(total, int((now - start) / period)) - tick
+                skipped += sum(1 for k in range(tick, tick + missed) if k >= first_counted)
+                tick += missed
+                continue
+            if tick >= first_counted and cpu0 is None:
+                cpu0 = _children_cpu(self.children)
+            head = struct.pack("<Q", tick)
+            stamps = []
+            for a, publisher in self._sense.items():
+                stamps.append(time.monotonic())
+                publisher.put(head + payloads[a])
+            puts[tick] = stamps
+            tick += 1
+        time.sleep(0.3)  # the last answers
+        cpu1 = _children_cpu(self.children)
+        arrivals = list(self._arrivals)
+        index = {a: i for i, a in enumerate(self.ids)}
+        late_after = late_threshold(rate_hz)
+        answered: set[tuple[int, int]] = set()
+        late = 0
+        round_trips_us = []
+        reporting = set()
+        for arrived, payload in arrivals:
+            tick, agent, ran = HEAD.unpack_from(payload)
+            if tick < first_counted or tick not in puts or agent not in index:
+                continue
+            if (tick, agent) in answered:
+                continue
+            answered.add((tick, agent))
+            reporting.add(agent)
+            put = puts[tick][index[agent]]
+            if ran - put > late_after:
+                late += 1
+            round_trips_us.append((arrived - put) * 1e6)
+        sent = sum(1 for k in puts if k >= first_counted) * self.n
+        deadlines = sent + skipped * self.n
+        late += (sent - len(answered)) + skipped * self.n  # unanswered and skipped never ran
+        return {"late": late, "deadlines": deadlines, "round_trips_us": round_trips_us,
+                "agents_reporting": len(reporting), "skipped_deadlines": skipped,
+                "echo_cpu_us_per_answer": _per(cpu1 - (cpu1 if cpu0 is None else cpu0),
+                                               len(answered))}
+
+    def close(self) -> None:
+        from tools.launch import stop_all
+
+        for child in self.children:
+            if child.stdin is not None:
+                try:
+                    child.stdin.close()
+                except OSError:
+                    pass
+        stop_all(self.children, grace=3.0)
+        self.children = []
+        for entity in self._entities:
+            try:
+                entity.undeclare()
+            except Exception:  # best effort: the session closes next
+                pass
+        self._entities = []
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+
+_FILLERS: dict[int, bytes] = {}
+
+
+def _filler_of(size: int) -> bytes:
+    filler = _FILLERS.get(size)
+    if filler is None:
+        filler = _FILLERS[size] = b"x" * max(0, size)
+    return filler
+
+
+def _per(cpu_s: float, count: int) -> Optional[float]:
+    return round(cpu_s / count * 1e6, 1) if count else None
+
+
+def _children_cpu(children: list[subprocess.Popen]) -> float:
+    """CPU seconds (every thread, user and system) of running children, from /proc."""
+    import os
+
+    ticks = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for child in children:
+        try:
+            with open(f"/proc/{child.pid}/stat") as handle:
+                fields = handle.read().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            continue
+        total += (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
+    return total
+
+
+# ---- command line ----------------------------------------------------------------------------
+
+def main(argv: list[str]) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m tools.bench.echo_floor")
+    parser.add_argument("pattern", nargs="?", choices=PATTERNS)
+    parser.add_argument("--n", type=int, default=None, help="agents (default: the paper's)")
+    parser.add_argument("--seconds", type=float, default=3.0)
+    parser.add_argument("--rate-hz", type=float, default=50.0)
+    parser.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    parser.add_argument("--run", help=argparse.SUPPRESS)
+    parser.add_argument("--id", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--transport", default="{}", help=argparse.SUPPRESS)
+    parser.add_argument("--cmd-size", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--offset", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--width", type=int, default=0, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.echo:
+        _echo(args.echo, args.run, args.id, args.pattern, args.transport, args.cmd_size,
+              args.offset, args.width)
+        return
+    if args.pattern is None:
+        parser.error("a pattern is required")
+    from tools.bench.settings import paper_config
+
+    if args.pattern == "wall":
+        from formation.config import parse_config
+        from tools.bench.max_agents import lattice
+
+        config = parse_config(lattice(args.n or 10, args.rate_hz))
+        with EchoFloor(config, "wall") as floor:
+            out = floor.wall(args.rate_hz, settle=1.0, window=args.seconds)
+        out["round_trips_us"] = len(out["round_trips_us"])
+    else:
+        config = paper_config()
+        ids = None if args.n is None else list(range(1, args.n + 1))
+        with EchoFloor(config, args.pattern, ids=ids) as floor:
+            out = floor.lockstep(args.seconds)
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
