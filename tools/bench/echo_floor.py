@@ -317,7 +317,14 @@ class EchoFloor:
     # ---- the wall-clock pattern --------------------------------------------------------------
 
     def wall(self, rate_hz: float, settle: float, window: float) -> dict:
-        """`settle + window` s at `rate_hz`; lateness and round trips of the window's deadlines."""
+        """`settle + window` s at `rate_hz`; what became of the window's deadlines.
+
+        An echo's tick is its handler, which zenoh's receive thread runs as the measurement
+        arrives: by the agents' own count (lateness from that arrival) it is never late, so
+        `late` counts the ticks that never ran (measurements not answered, deadlines this
+        peer skipped). `late_from_put` counts, besides, handlers that ran more than a tenth
+        of a period after the measurement's put: that delay holds the transit and the wait
+        for the receive thread, which the agents' count does not see."""
         from runtime.clock import late_threshold
 
         if self.pattern != "wall":
@@ -356,7 +363,7 @@ class EchoFloor:
         index = {a: i for i, a in enumerate(self.ids)}
         late_after = late_threshold(rate_hz)
         answered: set[tuple[int, int]] = set()
-        late = 0
+        late_from_put = 0
         round_trips_us = []
         reporting = set()
         for arrived, payload in arrivals:
@@ -369,12 +376,13 @@ class EchoFloor:
             reporting.add(agent)
             put = puts[tick][index[agent]]
             if ran - put > late_after:
-                late += 1
+                late_from_put += 1
             round_trips_us.append((arrived - put) * 1e6)
         sent = sum(1 for k in puts if k >= first_counted) * self.n
         deadlines = sent + skipped * self.n
-        late += (sent - len(answered)) + skipped * self.n  # unanswered and skipped never ran
-        return {"late": late, "deadlines": deadlines, "round_trips_us": round_trips_us,
+        never_ran = (sent - len(answered)) + skipped * self.n
+        return {"late": never_ran, "late_from_put": late_from_put + never_ran,
+                "deadlines": deadlines, "round_trips_us": round_trips_us,
                 "agents_reporting": len(reporting), "skipped_deadlines": skipped,
                 "echo_cpu_us_per_answer": _per(cpu1 - (cpu1 if cpu0 is None else cpu0),
                                                len(answered))}

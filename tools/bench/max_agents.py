@@ -19,6 +19,10 @@ N holds when late ticks are at most 1 % and the control p99 is under 20 ms. The
 search steps N up (`steps`) until a trial fails, then bisects between the last
 pass and the first failure down to `resolution`.
 
+The floor (`floor_n`, `ratio_to_floor`): the same search over raw echo processes
+(`floor_trial`, `tools.bench.echo_floor`) with the same message sizes, rate,
+durations and criteria, its trials alternating with the real ones.
+
 `max_agents_50hz` runs one `swarm agent` process per agent (the contract's key);
 `max_hosted_agents_50hz` runs the same trials with the agents in `hosts` processes
 of `swarm host`.
@@ -80,7 +84,9 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
 
     from formation.config import parse_config
     from runtime.keys import Keys
+    from tools.bench.load import load_record, snapshot
 
+    before = snapshot()
     config = lattice(n, rate_hz)
     formation_config = parse_config(config)
     ids = list(range(1, n + 1))
@@ -108,6 +114,7 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
         procs.stop(children)
         _, verdict = _wait_collecting(bridge, "verdict", 30, channel, statuses)
         cpu1 = os.times()
+    load_now = snapshot()
     spans = _status_counts(statuses, started + settle, finished)
     fraction, late, deadlines = late_fraction(spans)
     latency = verdict["verdict"].get("control_latency_us") or {}
@@ -131,6 +138,7 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
         "cpu_cores_children": round((cpu1.children_user + cpu1.children_system
                                      - cpu0.children_user - cpu0.children_system) / max(wall, 1e-9), 2),
     }
+    result.update(load_record(before, load_now))
     result["holds"] = holds(result, n)
     return result
 
@@ -195,47 +203,150 @@ def _wait_collecting(bridge, kind: str, timeout: float, channel, statuses: list)
         time.sleep(0.01)
 
 
+class Bisection:
+    """The search for the largest N that holds: step up through `steps` until a trial
+    fails, then bisect between the last pass and the first failure down to `resolution`,
+    never below `lowest` (a lattice has at least 3 agents).
+
+        while (n := search.next()) is not None:
+            search.record(n, trial(n)["holds"])
+    """
+
+    def __init__(self, steps, resolution: int, lowest: int = 3):
+        self.steps = list(steps)
+        self.resolution = resolution
+        self.lowest = lowest
+        self.best = 0
+        self.worst: Optional[int] = None
+        self._step = 0
+
+    def next(self) -> Optional[int]:
+        """The next N to try, or None when the search is done."""
+        if self.worst is None:
+            return self.steps[self._step] if self._step < len(self.steps) else None
+        middle = (self.best + self.worst) // 2
+        if self.worst - self.best <= self.resolution or middle < self.lowest:
+            return None
+        return middle
+
+    def record(self, n: int, holds: bool) -> None:
+        if self.worst is None:
+            self._step += 1
+        if holds:
+            self.best = max(self.best, n)
+        else:
+            self.worst = n if self.worst is None else min(self.worst, n)
+
+    @property
+    def searched_up_to(self) -> int:
+        return max(self.steps) if self.worst is None else self.worst
+
+
+class _Search:
+    """One Bisection, its trials and the time they took, within a budget."""
+
+    def __init__(self, run_trial, steps, resolution: int, budget_s: float):
+        self.bisection = Bisection(steps, resolution)
+        self.run_trial = run_trial
+        self.budget_s = budget_s
+        self.spent = 0.0
+        self.trials: list[dict] = []
+
+    def step(self) -> bool:
+        """Run the next trial; False when the search is done or out of time."""
+        n = self.bisection.next()
+        if n is None or self.spent > self.budget_s:
+            return False
+        began = time.monotonic()
+        result = self.run_trial(n)
+        self.spent += time.monotonic() - began
+        self.trials.append(result)
+        self.bisection.record(n, result["holds"])
+        return True
+
+    def summary(self) -> dict:
+        return {"n": self.bisection.best, "first_failing_n": self.bisection.worst,
+                "searched_up_to": self.bisection.searched_up_to, "trials": self.trials,
+                "search_s": round(self.spent, 1)}
+
+
+def _criteria() -> dict:
+    return {"late_fraction_max": LATE_LIMIT, "control_p99_us_below": LATENCY_LIMIT_US}
+
+
 def search(hosts: int = 0, steps=(25, 50, 100, 150, 200, 300), resolution: int = 10,
            budget_s: float = 1200.0, **trial_args) -> dict:
-    """The largest N that holds: step up until a failure, then bisect. Every trial is kept."""
-    began = time.monotonic()
-    trials: list[dict] = []
+    """The largest N that holds (see `Bisection`). Every trial is kept."""
+    real = _Search(lambda n: trial(n, hosts=hosts, **trial_args), steps, resolution, budget_s)
+    while real.step():
+        pass
+    summary = real.summary()
+    return {**{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
+            "rate_hz": RATE_HZ, "criteria": _criteria(), "hosts": hosts or None,
+            "trials": summary["trials"], "search_s": summary["search_s"]}
 
-    def run(n: int) -> bool:
-        result = trial(n, hosts=hosts, **trial_args)
-        trials.append(result)
-        return result["holds"]
 
-    best, worst = 0, None
-    for n in steps:
-        if time.monotonic() - began > budget_s:
+def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float = RATE_HZ) -> dict:
+    """A trial of N raw echo processes (`tools.bench.echo_floor`, the wall pattern) on the
+    same lattice's message sizes, rate and durations, judged by the same criteria.
+
+    A tick is late when it starts more than a tenth of a period after its trigger, the
+    measurement's arrival as zenoh's receive thread hands it over. The echo's tick is its
+    handler on that very thread, so the late ticks are those that never ran: measurements
+    never answered and deadlines the bridge-like peer skipped (`EchoFloor.wall`). The
+    control latency is each measurement's round trip. `late_fraction_from_put` (not a
+    criterion) also counts handlers that ran over a tenth of a period after the put.
+    """
+    from formation.config import parse_config
+    from tools.bench.echo_floor import EchoFloor
+    from tools.bench.load import load_record, snapshot
+    from tools.bench.zenoh_floor import percentiles_us
+
+    before = snapshot()
+    config = parse_config(lattice(n, rate_hz))
+    with EchoFloor(config, "wall", start_timeout=60.0 + 0.5 * n) as floor:
+        measured = floor.wall(rate_hz, settle, window) if floor.started == n else None
+    result: dict = {"n": n, "processes": n, "missing_at_start": n - floor.started}
+    if measured is None:
+        result.update(late_fraction=None, control_p99_us=None, agents_reporting=0)
+    else:
+        trips = measured["round_trips_us"]
+        latency = percentiles_us([us * 1e3 for us in trips]) if trips else {}
+        deadlines = measured["deadlines"]
+        result.update(
+            late_fraction=round(measured["late"] / deadlines, 4) if deadlines else None,
+            late_fraction_from_put=(round(measured["late_from_put"] / deadlines, 4)
+                                    if deadlines else None),
+            late_ticks=measured["late"], deadlines=deadlines,
+            agents_reporting=measured["agents_reporting"],
+            control_p50_us=latency.get("p50"), control_p99_us=latency.get("p99"),
+            control_max_us=latency.get("max"), skipped_deadlines=measured["skipped_deadlines"],
+            echo_cpu_us_per_answer=measured["echo_cpu_us_per_answer"])
+    result.update(load_record(before, snapshot()))
+    result["holds"] = holds(result, n)
+    return result
+
+
+def max_agents(steps=(25, 50, 100, 150, 200, 300), resolution: int = 10, budget_s: float = 1200.0,
+               floor: bool = True, floor_budget_s: float = 600.0, **trial_args) -> dict:
+    """`max_agents_50hz`: one `swarm agent` process per agent; with `floor`, the same search
+    over raw echo processes (`floor_trial`), its trials alternating with the real ones."""
+    real = _Search(lambda n: trial(n, **trial_args), steps, resolution, budget_s)
+    echo = _Search(lambda n: floor_trial(n, **trial_args), steps, resolution, floor_budget_s)
+    while True:
+        stepped = real.step()
+        if not (floor and echo.step()) and not stepped:
             break
-        if run(n):
-            best = n
-        else:
-            worst = n
-            break
-    while worst is not None and worst - best > resolution and time.monotonic() - began < budget_s:
-        middle = (best + worst) // 2
-        if run(middle):
-            best = middle
-        else:
-            worst = middle
-    return {
-        "n": best,
-        "first_failing_n": worst,
-        "searched_up_to": max(steps) if worst is None else worst,
-        "rate_hz": RATE_HZ,
-        "criteria": {"late_fraction_max": LATE_LIMIT, "control_p99_us_below": LATENCY_LIMIT_US},
-        "hosts": hosts or None,
-        "trials": trials,
-        "search_s": round(time.monotonic() - began, 1),
-    }
-
-
-def max_agents(steps=(25, 50, 100, 150, 200, 300), **args) -> dict:
-    """`max_agents_50hz`: one `swarm agent` process per agent."""
-    return {"max_agents_50hz": search(hosts=0, steps=steps, **args)}
+    summary = real.summary()
+    result = {**{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
+              "rate_hz": RATE_HZ, "criteria": _criteria(), "hosts": None,
+              "trials": summary["trials"], "search_s": summary["search_s"]}
+    if floor:
+        floor_n = echo.bisection.best
+        result["floor_n"] = floor_n
+        result["ratio_to_floor"] = round(summary["n"] / floor_n, 2) if floor_n else None
+        result["floor"] = echo.summary()
+    return {"max_agents_50hz": result}
 
 
 def max_hosted_agents(hosts: int = 2, steps=(100, 200, 400, 600, 800, 1000), **args) -> dict:

@@ -304,7 +304,8 @@ def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool 
                           "floor_rtf": _pooled_rtf(naive[-1:], rate_hz),
                           "floor_batched_rtf": _pooled_rtf(batched[-1:], rate_hz),
                           **load_record(before, snapshot())})
-    recorded = _lockstep_run(config, seconds, record=True) if recording else {"rtf": None, "wall_s": None}
+    recorded = (_lockstep_run(config, seconds, record=True) if recording
+                else {"rtf": None, "wall_s": None})
     with FloorPeer(config.transport) as floor:
         floor_p50 = percentiles_us(floor.round_trips(1000))["p50"]
     plant = sum(r["plant_s"] for r in plains) / len(plains)
@@ -329,8 +330,8 @@ def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool 
         # the stand-in of a cheaper exchange: one message a tick carrying every measurement
         "floor_batched_rtf": floor_batched_rtf,
         "ratio_to_batched_floor": round(rtf / floor_batched_rtf, 2),
-        "floor_echo_cpu_us_per_answer": _mean([r["echo_cpu_us_per_answer"] for r in naive]),
-        "floor_batched_echo_cpu_us_per_answer": _mean([r["echo_cpu_us_per_answer"] for r in batched]),
+        "floor_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in naive),
+        "floor_batched_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in batched),
         "floor_seconds": floor_seconds,
         "rounds": per_round,
     }}
