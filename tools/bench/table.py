@@ -5,7 +5,10 @@
 One row per contract key: what is measured, the goal, the measured value (with its
 baseline from the same run where there is one) and whether the goal is met. The
 goals are those of the performance issue; a key that is missing from the file is
-listed as not run.
+listed as not run. A row named `key.field` judges one field of the figure `key`.
+A figure taken while the machine's 1-minute load exceeded its CPUs (`"loaded": true`,
+`tools.bench.load`) carries a `⚠ load L` mark: L is the higher of the loads before and
+after it.
 """
 
 from __future__ import annotations
@@ -37,9 +40,17 @@ def _zenoh(r: dict) -> tuple[str, Optional[bool]]:
 
 def _control(r: dict) -> tuple[str, Optional[bool]]:
     floor = r["floor"]
-    text = (f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs; floor in the same run p50 "
-            f"{_us(floor['p50'])}, p99 {_us(floor['p99'])}: **ratio_p50 {_fmt(r['ratio_p50'])}**")
-    return text, r["ratio_p50"] <= 1.5
+    exchange = r.get("floor_exchange")
+    if exchange is None:  # a result from before the stand-in of the same exchange
+        text = (f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs; ping-pong in the same run p50 "
+                f"{_us(floor['p50'])}, p99 {_us(floor['p99'])}: ratio_p50 {_fmt(r['ratio_p50'])} "
+                "to the ping-pong")
+        return text, None
+    text = (f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs; stand-in of the same exchange p50 "
+            f"{_us(exchange['p50'])}, p99 {_us(exchange['p99'])}: "
+            f"**ratio_p50 {_fmt(r['ratio_p50'])}**"
+            f"; ping-pong p50 {_us(floor['p50'])} (ratio {_fmt(r.get('ratio_p50_pingpong'))})")
+    return text, r["ratio_p50"] <= 1.2
 
 
 def _lateness(r: dict) -> tuple[str, Optional[bool]]:
@@ -62,6 +73,39 @@ def _rtf(r: dict) -> tuple[str, Optional[bool]]:
     return text, r["rtf"] >= 20
 
 
+def _not_in(r: dict, field: str) -> Optional[tuple[str, Optional[bool]]]:
+    return None if r.get(field) is not None else (f"not in this result (no `{field}`)", None)
+
+
+def _rtf_floor(r: dict) -> tuple[str, Optional[bool]]:
+    missing = _not_in(r, "ratio_to_floor")
+    if missing:
+        return missing
+    text = (f"**{_fmt(r['ratio_to_floor'])}** (RTF {_fmt(r['rtf'])} against the stand-in's "
+            f"{_fmt(r['floor_rtf'])}, {r['agents']} agents, alternating; one message a tick for "
+            f"all: {_fmt(r.get('floor_batched_rtf'))})")
+    return text, r["ratio_to_floor"] >= 0.9
+
+
+def _agents_floor(r: dict) -> tuple[str, Optional[bool]]:
+    missing = _not_in(r, "floor_n")
+    if missing:
+        return missing
+    floor = r.get("floor") or {}
+    text = (f"**{_fmt(r['ratio_to_floor'])}** (N {r['n']} against {r['floor_n']} raw echo "
+            f"processes; first failing echo N {floor.get('first_failing_n')})")
+    return text, None if r["ratio_to_floor"] is None else r["ratio_to_floor"] >= 0.9
+
+
+def _load_mark(r: dict) -> str:
+    from tools.bench.load import load_max
+
+    if not (isinstance(r, dict) and r.get("loaded")):
+        return ""
+    load = load_max(r)
+    return " ⚠ load" if load is None else f" ⚠ load {load:.1f}"
+
+
 def _offline(r: dict) -> tuple[str, Optional[bool]]:
     text = (f"**{_fmt(r['lattice_1000'])}** on the 1,000-agent lattice ({_fmt(r['ratio_lattice'])}× a Python loop); "
             f"8 starts at once {_fmt(r['lattice_1000_x8'])}; 4,000-sample triangle batch "
@@ -76,12 +120,17 @@ def _mcap(r: dict) -> tuple[str, Optional[bool]]:
 
 ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] = [
     ("zenoh_rtt_us", "raw zenoh ping-pong on loopback (the floor)", "baseline", _zenoh),
-    ("control_rtt_us", "measurement publish -> its command's arrival", "ratio_p50 <= 1.5", _control),
+    ("control_rtt_us", "measurement publish -> its command's arrival", "ratio_p50 <= 1.2",
+     _control),
     ("loop_lateness_us", "agent tick lateness, 10 agents at 100 Hz", "p99 <= 1000 µs", _lateness),
     ("max_agents_50hz", "largest N of agent processes holding 50 Hz", ">= 100", _max_agents),
+    ("max_agents_50hz.ratio_to_floor", "that N over the N of raw echo processes, same criteria",
+     ">= 0.9", _agents_floor),
     ("max_hosted_agents_50hz", "the same, agents in 2 `swarm host` processes", "(no goal; >= 100 to match)",
      _max_agents),
     ("lockstep_rtf", "real-time factor, paper formation, 100 Hz lockstep", ">= 20", _rtf),
+    ("lockstep_rtf.ratio_to_floor", "that RTF over the stand-in of the same exchange", ">= 0.9",
+     _rtf_floor),
     ("offline_agent_steps_per_s", "offline simulator, agent-steps/s", ">= 2e7", _offline),
     ("mcap_us_per_msg", "recording cost per message", "<= 5 µs", _mcap),
 ]
@@ -90,10 +139,12 @@ ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] =
 def table(results: dict) -> str:
     lines = ["| key | what | goal | measured | met |", "|---|---|---|---|---|"]
     for key, what, goal, describe in ROWS:
-        if key not in results:
+        figure = key.split(".")[0]
+        if figure not in results:
             lines.append(f"| `{key}` | {what} | {goal} | not run | - |")
             continue
-        text, met = describe(results[key])
+        text, met = describe(results[figure])
+        text += _load_mark(results[figure])
         lines.append(f"| `{key}` | {what} | {goal} | {text} | {'-' if met is None else ('yes' if met else 'no')} |")
     return "\n".join(lines)
 
