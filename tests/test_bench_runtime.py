@@ -46,7 +46,11 @@ def test_control_rtt_reports_its_ratio_to_a_floor_measured_in_the_same_run():
     assert_percentiles(control)
     assert_percentiles(control["floor"])
     assert control["samples"] == control["floor"]["samples"] == 300
-    assert control["ratio_p50"] == pytest.approx(control["p50"] / control["floor"]["p50"], rel=0.01)
+    assert_percentiles(control["floor_exchange"])  # the stand-in of the same exchange
+    assert control["floor_exchange"]["samples"] == 300
+    exchange, pingpong = control["floor_exchange"]["p50"], control["floor"]["p50"]
+    assert control["ratio_p50"] == pytest.approx(control["p50"] / exchange, rel=0.01)
+    assert control["ratio_p50_pingpong"] == pytest.approx(control["p50"] / pingpong, rel=0.01)
 
 
 @pytest.mark.timeout(120)
@@ -69,13 +73,18 @@ def test_loop_lateness_sums_the_lateness_histograms_of_ten_agents_statuses():
 def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_finish():
     from tools.bench.runtime import lockstep_rtf
 
-    rtf = lockstep_rtf(seconds=1.0, recording=False)["lockstep_rtf"]
+    rtf = lockstep_rtf(seconds=1.0, recording=False, rounds=1, floor_seconds=0.5)["lockstep_rtf"]
     assert rtf["rtf_recording"] is None
-    for key in ("rtf", "wall_s", "floor_p50_us", "rtf_bound_from_floor"):
+    for key in ("rtf", "wall_s", "floor_p50_us", "rtf_bound_from_floor", "floor_rtf",
+                "ratio_to_floor", "floor_batched_rtf", "ratio_to_batched_floor"):
         assert finite(rtf[key]) and rtf[key] > 0, key
     assert rtf["plant_s"] == pytest.approx(1.0, abs=0.02)
     assert rtf["rtf"] == pytest.approx(rtf["plant_s"] / rtf["wall_s"], rel=0.01)
     assert rtf["agents"] == 10 and rtf["rate_hz"] == 100.0
+    assert rtf["ratio_to_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_rtf"], rel=0.02)
+    (one,) = rtf["rounds"]
+    assert one["floor_rtf"] == rtf["floor_rtf"] and one["load"]["cpus"] >= 1
+    assert isinstance(one["loaded"], bool)
 
 
 def test_late_fraction_counts_skipped_deadlines_as_late_ticks_that_never_ran():
@@ -107,6 +116,14 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
         assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
         assert t["holds"] == (t["late_fraction"] <= 0.01 and t["control_p99_us"] < 20_000)
     assert found["n"] == max([0] + [t["n"] for t in trials if t["holds"]])
+    floor = found["floor"]  # the same search over raw echo processes, alternating
+    assert [t["n"] for t in floor["trials"]][:1] == [4] and found["floor_n"] == floor["n"]
+    for t in floor["trials"]:
+        assert t["missing_at_start"] == 0 and t["agents_reporting"] == t["n"]
+        assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
+        assert t["holds"] == (t["late_fraction"] <= 0.01 and t["control_p99_us"] < 20_000)
+    expected = round(found["n"] / found["floor_n"], 2) if found["floor_n"] else None
+    assert found["ratio_to_floor"] == expected
 
 
 @pytest.mark.timeout(180)
@@ -118,3 +135,26 @@ def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
     assert found["hosts"] == 2 and t["processes"] == 2 and t["n"] == 12
     assert t["agents_reporting"] == 12 and t["missing_at_start"] == 0
     assert found["n"] == (12 if t["holds"] else 0)
+
+
+@pytest.mark.timeout(120)
+def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_the_wall_clock():
+    from tools.bench.echo_floor import EchoFloor, message_sizes
+    from tools.bench.max_agents import floor_trial
+    from tools.bench.settings import paper_config
+
+    config = paper_config()
+    sizes = message_sizes(config)
+    assert sizes.cmd > 40 and sizes.tick > 20 and all(size > 20 for size in sizes.sense.values())
+    for pattern in ("lockstep", "batched"):
+        with EchoFloor(config, pattern, ids=[1, 3]) as floor:
+            out = floor.lockstep(seconds=0.3, warmup=5)
+            trips = floor.round_trips(20)
+        assert out["agents"] == 2 and out["ticks"] > 0 and out["ticks_per_s"] > 0, out
+        assert len(trips) == 20 and min(trips) > 0
+    t = floor_trial(3, settle=0.3, window=0.6)
+    assert t["missing_at_start"] == 0 and t["agents_reporting"] == 3
+    assert t["deadlines"] == 3 * 30  # every deadline of the window, answered, late or skipped
+    assert 0.0 <= t["late_fraction"] <= t["late_fraction_from_put"] <= 1.0
+    assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
+    assert t["load"]["cpus"] >= 1 and isinstance(t["holds"], bool)
