@@ -33,6 +33,9 @@ def test_swarm_bench_only_zenoh_rtt_prints_the_floor_as_json():
     assert result.returncode == 0, result.stderr
     floor = json.loads(result.stdout)["zenoh_rtt_us"]
     assert_percentiles(floor)
+    assert floor["load"]["cpus"] >= 1 and len(floor["load"]["before"]) == 3
+    assert floor["loaded"] == (max(floor["load"]["before"][0], floor["load"]["after"][0])
+                               > floor["load"]["cpus"])
     assert floor["samples"] >= 1000
     cpu = floor["cpu_us_per_round_trip"]
     assert finite(cpu["listener"]) and finite(cpu["echo"])
@@ -102,7 +105,8 @@ def test_late_fraction_counts_skipped_deadlines_as_late_ticks_that_never_ran():
 def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_every_trial():
     from tools.bench.max_agents import max_agents
 
-    found = max_agents(steps=(4, 8), settle=1.0, window=2.5)["max_agents_50hz"]
+    # a floor budget of 0 s: one floor trial, enough to check the keys
+    found = max_agents(steps=(4, 8), settle=1.0, window=2.5, floor_budget_s=0.0)["max_agents_50hz"]
     assert found["n"] in (0, 4, 8)
     assert found["first_failing_n"] in (None, 4, 8)
     trials = found["trials"]
@@ -117,7 +121,7 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
         assert t["holds"] == (t["late_fraction"] <= 0.01 and t["control_p99_us"] < 20_000)
     assert found["n"] == max([0] + [t["n"] for t in trials if t["holds"]])
     floor = found["floor"]  # the same search over raw echo processes, alternating
-    assert [t["n"] for t in floor["trials"]][:1] == [4] and found["floor_n"] == floor["n"]
+    assert [t["n"] for t in floor["trials"]] == [4] and found["floor_n"] == floor["n"]
     for t in floor["trials"]:
         assert t["missing_at_start"] == 0 and t["agents_reporting"] == t["n"]
         assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
