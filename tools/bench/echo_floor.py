@@ -1,12 +1,15 @@
 """Floor stand-ins of the runtime's own exchanges, in pure zenoh-python: no law, no JSON.
 
 One bridge-like peer (this process, a peer session listening on a free loopback port)
-and N echo processes (client sessions connected to it, one per agent, each in its own
-process group). Every session comes from `runtime.session.zenoh_config` with the run's
+and N echo processes (client sessions connected to it, one per agent), started as the
+runtime starts its processes (`tools.launch.spawn`: each in its own session and process
+group, so the scheduler treats them alike). Every session comes from
+`runtime.session.zenoh_config` with the run's
 `transport`, and every publisher has the settings of the runtime's own
 (`sim_bridge.bus.ZenohBridgeBus`, `agent.bus.ZenohAgentBus`). The messages are opaque
 bytes of the real messages' sizes (`message_sizes`), and each echo answers on zenoh's
-receive thread (a callback with `indirect=False`), with one put and nothing else.
+receive thread (a callback with `indirect=False`), with one put and nothing else. The
+peer counts the answers on its receive thread too, and wakes once a tick.
 
 Patterns (`--pattern`):
 - `lockstep`: today's lockstep exchange. Per tick the peer puts N measurements (one
@@ -212,9 +215,12 @@ class EchoFloor:
         self._sense = {a: declare(self.keys.sense(a), **batched) for a in self.ids}
         self._tick = declare(self.keys.tick, **express)
         self._all = declare(self.keys.all, **express)
-        self._answers: queue.SimpleQueue = queue.SimpleQueue()
+        self._complete: queue.SimpleQueue = queue.SimpleQueue()  # one item per completed tick
+        self._lock = threading.Lock()
+        self._head = b""  # the current tick's first 8 bytes, which its answers carry
+        self._pending = 0
         self._arrivals: list[tuple[float, bytes]] = []
-        on_cmd = self._on_wall_cmd if self.pattern == "wall" else self._answers.put
+        on_cmd = self._on_wall_cmd if self.pattern == "wall" else self._on_answer
         self._cmds = self.session.declare_subscriber(  # on zenoh's receive thread, as the bridge's
             self.keys.every_cmd,
             zenoh.handlers.Callback(lambda sample: on_cmd(sample.payload.to_bytes()),
@@ -291,28 +297,41 @@ class EchoFloor:
         return self._tick_count
 
     def _lockstep_tick(self, tick: int) -> None:
-        head = struct.pack("<Q", tick)
+        head = self._arm(tick)
         for a, publisher in self._sense.items():
             publisher.put(head + _filler_of(self.sizes.sense[a] - 8))
         self._tick.put(head + _filler_of(self.sizes.tick - 8))
-        self._await_answers(head)
+        self._await_answers()
 
     def _batched_tick(self, tick: int) -> None:
-        head = struct.pack("<Q", tick)
+        head = self._arm(tick)
         self._all.put(head + _filler_of(self._all_size - 8))
-        self._await_answers(head)
+        self._await_answers()
 
-    def _await_answers(self, head: bytes) -> None:
+    def _arm(self, tick: int) -> bytes:
+        """Expect N answers to `tick` (before anything is put: they may come at once)."""
+        head = struct.pack("<Q", tick)
+        with self._lock:
+            self._head, self._pending = head, self.n
+        return head
+
+    def _on_answer(self, payload: bytes) -> None:  # on zenoh's receive thread
+        # Counted here, so that the waiting thread wakes once per tick, not once per answer.
+        with self._lock:
+            if payload[:8] != self._head or self._pending <= 0:
+                return
+            self._pending -= 1
+            if self._pending:
+                return
+        self._complete.put(True)
+
+    def _await_answers(self) -> None:
         import queue
 
-        remaining = self.n
-        while remaining:
-            try:
-                answer = self._answers.get(timeout=2.0)
-            except queue.Empty:
-                raise RuntimeError("echo_floor: no answer within 2 s") from None
-            if answer[:8] == head:
-                remaining -= 1
+        try:
+            self._complete.get(timeout=2.0)
+        except queue.Empty:
+            raise RuntimeError("echo_floor: a tick was not answered within 2 s") from None
 
     # ---- the wall-clock pattern --------------------------------------------------------------
 
