@@ -95,7 +95,7 @@ def _echo(endpoint: str, run: str, agent: int, pattern: str, transport_json: str
     """One agent's stand-in: answer on zenoh's receive thread until stdin closes or SIGTERM."""
     import zenoh
 
-    from formation.config import TransportConfig
+    from runtime.run_config import TransportConfig
     from runtime.session import open_with_retry, zenoh_config
 
     transport = TransportConfig.model_validate_json(transport_json)
@@ -485,7 +485,7 @@ def main(argv: list[str]) -> None:
     from tools.bench.settings import paper_config
 
     if args.pattern == "wall":
-        from formation.config import parse_config
+        from runtime.run_config import parse_config
         from tools.bench.max_agents import lattice
 
         config = parse_config(lattice(args.n or 10, args.rate_hz))

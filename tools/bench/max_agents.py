@@ -297,7 +297,7 @@ def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float
     control latency is each measurement's round trip. `late_fraction_from_put` (not a
     criterion) also counts handlers that ran over a tenth of a period after the put.
     """
-    from formation.config import parse_config
+    from runtime.run_config import parse_config
     from tools.bench.echo_floor import EchoFloor
     from tools.bench.load import load_record, snapshot
     from tools.bench.zenoh_floor import percentiles_us
