@@ -1,6 +1,7 @@
-"""Drivers that run `Agent`s: the wall-clock loop and the lockstep hook-up.
+"""The wall-clock loop that runs `Agent`s (lockstep agents answer the bridge's ticks
+instead: agent/driver.py).
 
-Both take a list of agents so that one process can host many; each agent keeps
+It takes a list of agents so that one process can host many; each agent keeps
 its own schedule.
 """
 
@@ -65,12 +66,3 @@ def run_wall(agents: Sequence[Agent], stop: Stop, clock: Callable[[], float] = t
             if agent.schedule.next_deadline <= now:
                 agent.tick(clock())
             queue_deadline(index)
-
-
-def run_lockstep(agents: Sequence[Agent], stop: Stop) -> None:
-    """Answer the bridge's ticks (on zenoh's thread) until `stop` is set."""
-    for agent in agents:
-        agent.bus.on_tick(agent.on_tick)
-        agent.bus.announce()  # after the tick subscription: the bridge starts ticking once it sees this
-    while not stop.wait(0.2):
-        pass

@@ -36,7 +36,7 @@ class FakeAgentBus:
 
     def deliver_tick(self, payload: bytes) -> None:
         if self._tick is None:
-            raise RuntimeError("no tick callback registered (run_lockstep or agent.bus.on_tick)")
+            raise RuntimeError("no tick callback registered (agent.bus.on_tick)")
         self._tick(payload)
 
     # the AgentBus interface

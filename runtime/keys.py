@@ -8,6 +8,16 @@ one network never mix (docs/design.md, "Contracts").
     keys.clock       -> ".../clock"                                bridge -> agents (lockstep)
     keys.state       -> ".../state"                                bridge -> any (ground truth)
     keys.alive(3)    -> ".../alive/3"   (liveliness; the bridge's token is alive/bridge)
+
+A warm pool (docs/sweeps.md) runs many runs on the same processes; its own keys live
+under `swarm/pool/<pool>/`, and each of its runs uses the `Keys` of a run id of its own:
+
+    pool = PoolKeys("p3fa2c1")
+    pool.run             -> "swarm/pool/p3fa2c1/run"          controller -> members
+    pool.end             -> ".../end"                          bridge member -> members
+    pool.reset           -> ".../reset"                        controller -> members
+    pool.done("bridge")  -> ".../done/bridge"                  member -> controller
+    pool.member("agent-3") -> ".../member/agent-3"   (liveliness: the member is listening)
 """
 
 from __future__ import annotations
@@ -86,4 +96,60 @@ class Keys:
         if len(parts) >= 2 and parts[0] in ("agent", "alive") and parts[1].isdigit():
             value = int(parts[1])
             return value if value >= 1 else None
+        return None
+
+
+POOL_PREFIX = "swarm/pool"
+
+
+@dataclass(frozen=True)
+class PoolKeys:
+    """The key expressions of one warm pool; its id follows the rule of run ids.
+
+    No pool key matches a run's keys, even for a run named `pool`: a run's keys under
+    `swarm/pool/` are `agent/<digits>/...`, `alive/<x>`, `clock` and `state`, and every
+    pool key has its pool id and then one of the words below."""
+
+    pool: str
+
+    def __post_init__(self) -> None:
+        check_run_id(self.pool)
+
+    @property
+    def prefix(self) -> str:
+        return f"{POOL_PREFIX}/{self.pool}"
+
+    @property
+    def run(self) -> str:
+        return f"{self.prefix}/run"
+
+    @property
+    def end(self) -> str:
+        return f"{self.prefix}/end"
+
+    @property
+    def reset(self) -> str:
+        return f"{self.prefix}/reset"
+
+    def done(self, member: str) -> str:
+        return f"{self.prefix}/done/{member}"
+
+    @property
+    def every_done(self) -> str:
+        return f"{self.prefix}/done/*"
+
+    def member(self, member: str) -> str:
+        return f"{self.prefix}/member/{member}"
+
+    @property
+    def every_member(self) -> str:
+        return f"{self.prefix}/member/*"
+
+    def member_of(self, key: str) -> str | None:
+        """The member name at the end of a `done/<m>` or `member/<m>` key; None otherwise."""
+        key = str(key)
+        for kind in ("done", "member"):
+            head = f"{self.prefix}/{kind}/"
+            if key.startswith(head) and "/" not in key[len(head):]:
+                return key[len(head):] or None
         return None

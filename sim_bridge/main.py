@@ -28,6 +28,16 @@ def discard_recording(path) -> None:
         pass
 
 
+def recording_metadata(run: str, options, config: FormationConfig) -> dict:
+    """What a recording's metadata says of its run (a warm pool's runs say the same)."""
+    return {
+        "run": run,
+        "mode": "lockstep" if options.lockstep else "wall",
+        "seed": config.seed if options.seed is None else options.seed,
+        "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
 def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
          listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
          connect: Optional[list[str]] = None, identity=None,
@@ -80,10 +90,7 @@ def main(config: FormationConfig, *, run: str, report: Callable[[dict], None],
                     from sim_bridge.recorder import Recorder
 
                     recorder = Recorder(record, {
-                        "run": run,
-                        "mode": "lockstep" if options.lockstep else "wall",
-                        "seed": config.seed if options.seed is None else options.seed,
-                        "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                        **recording_metadata(run, options, config),
                         **({"secured": True} if identity is not None else {}),
                     }, formation)
                 sink = recorder

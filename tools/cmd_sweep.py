@@ -60,6 +60,9 @@ def sweep(
         help="processes (real agents over zenoh) or twin (the offline twin, docs/twin.md)"),
     check: int = typer.Option(
         0, "--check", help="with --engine twin: also run N random runs through processes"),
+    pool: bool = typer.Option(
+        False, "--pool/--no-pool",
+        help="reuse warm bridge and agent processes from run to run (docs/sweeps.md)"),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from tools import sweep as sweeps
@@ -94,7 +97,9 @@ def sweep(
         until_converged=until_converged,
         tolerance=tolerance,
     )
-    runner = sweeps.SwarmUpRunner(timeout_s=run_timeout or 3 * duration + 60)
+    if pool and engine != "processes":
+        fail("--pool: warm processes are for --engine processes")
+    runner = _runner(pool, run_timeout or 3 * duration + 60)
     job = sweeps.Sweep(out, settings, sweeps.grid(gains, delays, drops, extras), repeats, runner)
     _check_engine(engine, check, lockstep, base, out, extras, tolerance)
     try:
@@ -118,9 +123,26 @@ def sweep(
                            on_interrupt=runner.kill_all)  # fmt: skip
     except KeyboardInterrupt:
         fail(f"interrupted; finished runs are kept in {out}, run the same command again to resume")
+    finally:
+        if pool:
+            runner.close()
+    if pool:
+        typer.echo(f"sweep: {runner.pools_started} pool(s) started, "
+                   f"{todo - runner.fresh_runs} run(s) on warm processes, "
+                   f"{runner.fresh_runs} fresh", err=True)
     _report(job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields)
     if failed:
         fail(f"{len(failed)} run(s) failed (see {out}/runs/*/r*.json); run again to retry them")
+
+
+def _runner(pool: bool, timeout_s: float):
+    if pool:
+        from tools.sweep_pool import PoolRunner
+
+        return PoolRunner(timeout_s)
+    from tools.sweep import SwarmUpRunner
+
+    return SwarmUpRunner(timeout_s)
 
 
 def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optional[str],
@@ -287,4 +309,7 @@ def _run_with_bar(job, jobs, todo, runner, failed):
 
 
 def register(app: typer.Typer) -> None:
+    from tools import cmd_pool
+
     app.command("sweep")(sweep)
+    cmd_pool.register(app)  # the hidden verbs of the processes `--pool` keeps warm

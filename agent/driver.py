@@ -1,0 +1,160 @@
+"""The one driver of agent processes: `swarm agent` is a host of one id, `swarm host` of many.
+
+    main(config, [3], run=..., connect=[...])          # a process: its session, its agents
+    with hosted(session, keys, formation, ids, lockstep) as agents:
+        drive(agents, lockstep, stop)                  # one run on a session already open
+
+`hosted` declares each agent's bus on the session and, on leaving, publishes every
+agent's final status and undeclares its bus. `main` adds what a process has around
+that: the signal handlers and the session. Everything is closed by `ExitStack`s, in
+the reverse order of opening, whatever fails. A warm pool (agent/pool.py) calls
+`hosted` and `drive` once per run on one session.
+
+Hosted agents share the process: one session, one loop ticking them all (each on its
+own measurements' arrivals), and in lockstep mode one subscriber on the bridge's clock
+that hands each tick to every hosted agent in turn.
+"""
+
+from __future__ import annotations
+
+from contextlib import ExitStack, contextmanager
+from typing import Callable, Iterator, Optional, Sequence
+
+from formation.config import FormationConfig
+
+
+class TickFanout:
+    """One subscriber on the bridge's clock; each tick goes to every hosted agent in turn.
+
+    The callback runs on a thread zenoh-python starts for this subscriber, after zenoh's
+    receive thread has put the tick's measurements into the agents' rings (same link,
+    same order), so each tick finds its measurement."""
+
+    def __init__(self, session, keys, agents):
+        self.agents = list(agents)
+        self._subscriber = session.declare_subscriber(keys.clock, self._deliver)
+
+    def _deliver(self, sample) -> None:
+        payload = sample.payload.to_bytes()
+        for agent in self.agents:
+            agent.on_tick(payload)
+
+    def close(self) -> None:
+        import zenoh
+
+        try:
+            self._subscriber.undeclare()
+        except zenoh.ZError:
+            pass
+
+
+def check_ids(formation, ids: Sequence[int], option: str = "--ids") -> None:
+    for agent_id in ids:
+        if agent_id not in formation.roles:
+            raise ValueError(f"{option}: formation {formation.config.name!r} has agents "
+                             f"1..{formation.n}, not {agent_id}")
+
+
+@contextmanager
+def hosted(session, keys, formation, ids: Sequence[int], lockstep: bool,
+           misbehave: Optional[str] = None) -> Iterator[list]:
+    """The agents `ids` of `formation` on `session`, under `keys`: fresh `Agent`s on fresh
+    buses. On leaving: every agent's final status, then its bus undeclared."""
+    from agent.bus import ZenohAgentBus
+    from agent.core import Agent
+
+    # wall clock: a host answers a burst of measurements at once, and zenoh batching
+    # those commands costs much less CPU than express puts (docs/performance.md);
+    # a lone agent answers one measurement at a time, at once
+    express = lockstep or len(ids) == 1
+    with ExitStack() as stack:
+        if misbehave:  # chaos tests only (agent/misbehave.py); one id
+            from agent import misbehave as chaos
+
+            stack.callback(_undeclare, chaos.before_bus(misbehave, session, keys, ids[0]))
+        agents = []
+        for agent_id in ids:
+            bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep, express=express)
+            stack.callback(bus.close)
+            # ticks from its first measurement
+            agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)
+            stack.callback(agent.publish_status, final=True)  # before its bus closes
+            agents.append(agent)
+        if misbehave:
+            for entity in chaos.adjust(misbehave, agents[0], session, keys, formation.config):
+                stack.callback(_undeclare, entity)
+        yield agents
+
+
+def _undeclare(entity) -> None:
+    if entity is not None:
+        entity.undeclare()
+
+
+def drive(session, keys, agents: list, lockstep: bool, stop,
+          misbehave: Optional[str] = None) -> None:
+    """Run `agents` until `stop` is set: each announced once it listens, then ticked on its
+    measurements (wall clock) or on the bridge's ticks (lockstep)."""
+    from agent.loop import run_wall
+
+    def loop() -> None:
+        if not lockstep:
+            run_wall(agents, stop)  # announces every agent first
+            return
+        fanout = TickFanout(session, keys, agents)
+        try:
+            for agent in agents:  # after the tick subscription: the bridge starts ticking once it sees them
+                agent.bus.announce()
+            while not stop.wait(0.2):
+                pass
+        finally:
+            fanout.close()
+
+    if misbehave:
+        from agent import misbehave as chaos
+
+        chaos.run(misbehave, loop, stop, agents[0].bus.announce)
+    else:
+        loop()
+
+
+def main(config: FormationConfig, ids: Sequence[int], *, run: str,
+         connect: Optional[list[str]] = None, lockstep: bool = False,
+         connect_timeout: float = 30.0, misbehave: Optional[str] = None, identity=None,
+         on_connected: Optional[Callable[[], None]] = None, option: str = "--ids") -> None:
+    """A process running the agents `ids` on one client session until SIGINT / SIGTERM.
+
+    identity: a secured run's credentials file (runtime/secure.py), for one id only.
+    `on_connected()` is called once the session is open and the agents' keys are declared.
+    `option` names the flag the ids came from, in errors."""
+    from formation.graph import Formation
+    from runtime.keys import Keys
+    from runtime.session import open_with_retry, zenoh_config
+    from runtime.signals import StopFlag, on_stop_signals
+
+    formation = Formation(config)
+    check_ids(formation, ids, option)
+    if (misbehave or identity is not None) and len(ids) != 1:
+        raise ValueError(f"{option}: --misbehave and --secure run one agent per process")
+    keys = Keys(run)
+    zconf = zenoh_config(config.transport, "agent", connect=connect)
+    if identity is not None:
+        from runtime.secure import secured_client
+
+        zconf = secured_client(zconf, identity, list(connect or config.transport.connect))
+
+    stop = StopFlag()
+    with ExitStack() as stack:
+        stack.callback(on_stop_signals(stop.set))
+        if misbehave:  # after the normal handlers: it changes them
+            from agent import misbehave as chaos
+
+            chaos.prepare(misbehave)
+        session = open_with_retry(zconf, connect_timeout, stop.is_set)
+        if session is None:
+            return
+        stack.callback(session.close)
+        agents = stack.enter_context(hosted(session, keys, formation, ids, lockstep, misbehave))
+        if on_connected is not None:
+            on_connected()
+        drive(session, keys, agents, lockstep, stop, misbehave)
