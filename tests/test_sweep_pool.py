@@ -1,0 +1,117 @@
+"""`swarm sweep --pool`: warm processes reused run after run give the runs of fresh processes.
+
+Real processes, real zenoh on loopback, real MCAP read back: the lockstep `/state` of every
+pool run, the second one included (state left over from the first would show there), is
+byte-identical to the same run by a fresh `swarm up --lockstep` (the sweep without
+`--pool`). And a pool survives bad messages, and a member that dies fails its run only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+import harness
+
+ROOT = Path(__file__).resolve().parents[1]
+TRIANGLE = ROOT / "configs" / "triangle.yaml"
+SAME_VERDICT = ("converged", "convergence_time", "final_max_edge_error", "flips",
+                "steady_error", "duration", "stopped_by", "seed")
+
+
+def state_bytes(path) -> list[tuple[int, bytes]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as handle:
+        return [(m.log_time, bytes(m.data))
+                for _s, _c, m in make_reader(handle).iter_messages(topics=["/state"])]
+
+
+def sweep(out: Path, *more: str) -> harness.Result:
+    # two cells, in this order: loss only, then delay and loss (the seeded random streams)
+    return harness.run_swarm("sweep", TRIANGLE, "--delay-ms", "0,30", "--drop", "0.2", "--K", "20",
+                             "--lockstep", "--duration", "1.5", "--jobs", "1", "--out", out,
+                             "--no-progress", *more, timeout=240)
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(300)
+def test_runs_of_a_warm_pool_record_the_very_states_of_fresh_runs_the_second_run_included(tmp_path):
+    pooled = sweep(tmp_path / "pool", "--pool")
+    assert pooled.returncode == 0, pooled.stderr
+    assert "1 pool(s) started, 2 run(s) on warm processes, 0 fresh" in pooled.stderr
+    assert harness.leftovers() == []  # the sweep stopped its pool
+    fresh = sweep(tmp_path / "fresh")
+    assert fresh.returncode == 0, fresh.stderr
+
+    cells = sorted(p.name for p in (tmp_path / "pool" / "runs").iterdir())
+    assert cells == ["K20_delay0ms_drop0.2", "K20_delay30ms_drop0.2"]
+    for cell in cells:
+        states = {kind: state_bytes(tmp_path / kind / "runs" / cell / "r0.mcap")
+                  for kind in ("pool", "fresh")}
+        assert len(states["pool"]) == 76  # 1.5 s at 50 Hz, and the start
+        assert states["pool"] == states["fresh"], cell
+        verdicts = {kind: json.loads((tmp_path / kind / "runs" / cell / "r0.json").read_text())
+                    for kind in ("pool", "fresh")}
+        assert {k: verdicts["pool"]["verdict"][k] for k in SAME_VERDICT} == \
+            {k: verdicts["fresh"]["verdict"][k] for k in SAME_VERDICT}
+        pool_agents = verdicts["pool"]["verdict"]["per_agent"]
+        for agent, row in verdicts["fresh"]["verdict"]["per_agent"].items():
+            for key in ("delivered", "lost", "superseded", "sense_sent", "sense_dropped", "alive"):
+                assert pool_agents[agent][key] == row[key], (cell, agent, key)
+        assert sum(row["lost"] + row["sense_dropped"] for row in pool_agents.values()) > 0
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(300)
+def test_a_pool_skips_bad_messages_and_a_member_that_dies_fails_only_its_own_run(tmp_path):
+    from formation.config import load_config
+    from tools import sweep as sweeps
+    from tools.sweep_pool import PoolRunner
+
+    settings = sweeps.Settings(config=load_config(TRIANGLE).model_dump(mode="json"),
+                               duration=1.0, lockstep=True)
+    long_run = sweeps.Settings(**{**settings.__dict__, "duration": 600.0})
+    job = sweeps.Sweep(tmp_path, settings, sweeps.grid([20], [0], [0]), 3, None)
+    job.prepare()
+    first, second, third = job.specs()
+    second = sweeps.RunSpec(**{**second.__dict__, "settings": long_run})
+    runner = PoolRunner(timeout_s=120)
+    try:
+        pool = runner._take(first, load_config(first.config_path))
+        runner._give_back(pool)
+        session, keys = pool.session, pool.keys
+        for key in (keys.run, keys.end, keys.reset):
+            for payload in (b"\xff", b"[]", b'{"v":1,"run":"no spaces allowed"}',
+                            b'{"v":1,"run":"r1","config":{"K":"high"},"duration":1}',
+                            b'{"v":2,"run":"r2"}'):
+                session.put(key, payload)
+        time.sleep(0.5)
+        outcome = runner(first)
+        assert outcome.ok, outcome.error
+        assert outcome.verdict["duration"] == 1.0
+        assert pool.healthy and all(m.popen.poll() is None for m in pool.members.values())
+
+        victim = pool.members["agent-2"].popen.pid
+        threading.Timer(1.0, os.kill, (victim, signal.SIGKILL)).start()
+        started = time.monotonic()
+        outcome = runner(second)  # 600 s of plant time: still running when the member dies
+        assert not outcome.ok and time.monotonic() - started < 60
+        assert "pool member agent-2" in outcome.error and f"pid {victim}" in outcome.error
+        assert "status -9" in outcome.error, outcome.error
+        assert all(m.popen.poll() is not None for m in pool.members.values())  # stopped
+
+        outcome = runner(third)  # on a new pool
+        assert outcome.ok, outcome.error
+        assert runner.pools_started == 2 and runner.fresh_runs == 0
+    finally:
+        runner.close()
+    assert harness.leftovers() == []
