@@ -100,20 +100,21 @@ class Keys:
 
 
 POOL_PREFIX = "swarm/pool"
+RUN_WORDS = ("agent", "alive", "clock", "state")  # what follows `swarm/<run>/`
 
 
 @dataclass(frozen=True)
 class PoolKeys:
-    """The key expressions of one warm pool; its id follows the rule of run ids.
-
-    No pool key matches a run's keys, even for a run named `pool`: a run's keys under
-    `swarm/pool/` are `agent/<digits>/...`, `alive/<x>`, `clock` and `state`, and every
-    pool key has its pool id and then one of the words below."""
+    """The key expressions of one warm pool; its id follows the rule of run ids, less the
+    words a run's keys have after `swarm/<run>/`: so no pool key, not even a wildcard one,
+    intersects a key of a run, not even of a run named `pool`."""
 
     pool: str
 
     def __post_init__(self) -> None:
         check_run_id(self.pool)
+        if self.pool in RUN_WORDS:
+            raise ValueError(f"pool id {self.pool!r} is a word of a run's keys; take another")
 
     @property
     def prefix(self) -> str:
