@@ -30,4 +30,5 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "max_agents": _lazy("tools.bench.max_agents", "max_agents"),
     "max_hosted_agents": _lazy("tools.bench.max_agents", "max_hosted_agents"),
     "sweep_twin_speedup": _lazy("tools.bench.sweep_twin"),
+    "sweep_runs_per_min": _lazy("tools.bench.sweep_pool"),
 }
