@@ -12,6 +12,7 @@ pool cannot take (another set of agent ids, another transport) runs the fresh wa
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import queue
 import secrets
@@ -106,24 +107,22 @@ class Pool:
     # ---- start and stop -------------------------------------------------------------------
 
     def start(self, timeout: float = READY_TIMEOUT) -> None:
-        from agent.pool import member_name
         from tools.launch import spawn, swarm_command
 
         swarm = swarm_command()
         deadline = time.monotonic() + timeout
-        bridge = spawn([*swarm, "pool-bridge", str(self.config_path), "--pool", self.id],
+        # a port chosen here, so that every member starts at once (the agents retry until
+        # the bridge listens); if another process takes it first, the bridge fails to
+        # start and so does this pool, with that error
+        listen = f"tcp/127.0.0.1:{_free_port()}"
+        bridge = spawn([*swarm, "pool-bridge", str(self.config_path), "--pool", self.id,
+                        "--listen", listen],
                        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                        text=True, bufsize=1)
         self.members["bridge"] = _Member("bridge", bridge)
+        self._spawn_agents(swarm, listen)
         endpoint = self._endpoint(bridge, deadline)
         self._connect(endpoint)
-        for agent in self.ids:
-            name = member_name([agent])
-            self.members[name] = _Member(name, spawn(
-                [*swarm, "pool-agent", str(self.config_path), "--pool", self.id,
-                 "--ids", str(agent), "--connect", endpoint],
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                text=True))
         while set(self.members) - self.present:
             dead = self._dead()
             if dead:
@@ -132,6 +131,18 @@ class Pool:
                 missing = ", ".join(sorted(set(self.members) - self.present))
                 raise PoolError(f"could not start: {missing} not listening after {timeout:g} s")
             time.sleep(0.02)
+
+    def _spawn_agents(self, swarm: list[str], endpoint: str) -> None:
+        from agent.pool import member_name
+        from tools.launch import spawn
+
+        for agent in self.ids:
+            name = member_name([agent])
+            self.members[name] = _Member(name, spawn(
+                [*swarm, "pool-agent", str(self.config_path), "--pool", self.id,
+                 "--ids", str(agent), "--connect", endpoint],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                text=True))
 
     def _endpoint(self, bridge: subprocess.Popen, deadline: float) -> str:
         events: queue.SimpleQueue = queue.SimpleQueue()
@@ -290,9 +301,9 @@ class PoolRunner:
         from runtime.keys import run_id_from_name
 
         try:
-            config = _load(spec)
+            request, config = request_for(spec, "pending")
             run = f"{run_id_from_name(config.name)}-{secrets.token_hex(3)}"  # as `swarm up`
-            request, config = request_for(spec, run)
+            request = dataclasses.replace(request, run=run)
         except (ConfigError, ValueError, OSError):
             return self._fresh(spec)  # the fresh path says what is wrong, as it always has
         if not _survives_json(config, request.config):
@@ -363,10 +374,12 @@ class PoolRunner:
     kill_all = close  # what `Sweep.run` calls on an interrupt
 
 
-def _load(spec: RunSpec):
-    from formation.config import load_config
+def _free_port() -> int:
+    import socket
 
-    return load_config(spec.config_path)
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
 
 
 def _survives_json(config, data: dict) -> bool:
