@@ -65,3 +65,29 @@ def test_no_pool_key_matches_a_key_of_a_run_even_a_run_named_pool():
         assert pool.member_of(pool.member("agent-3")) == "agent-3"
         assert pool.member_of(pool.done("bridge")) == "bridge"
         assert pool.member_of(pool.run) is None
+
+
+def test_a_pool_run_request_holds_what_the_fresh_command_line_gives_the_bridge(tmp_path):
+    """The fresh path writes numbers through `{:g}` on `swarm up`'s command line; the pool's
+    request must hold the same rounded values, or its runs would differ."""
+    from formation.config import load_config
+    from formation.faults_config import faults_from_flags
+    from harness import CONFIGS
+    from tools import sweep as sweeps
+    from tools.sweep_pool import request_for
+
+    base = load_config(CONFIGS / "triangle.yaml")
+    settings = sweeps.Settings(config=base.model_dump(mode="json"), duration=1.23456789,
+                               lockstep=True, jitter_ms=0.3333333, tolerance=0.02)
+    job = sweeps.Sweep(tmp_path, settings, sweeps.grid([20], [12.3456789], [0.1234567]), 1, None)
+    job.prepare()
+    (spec,) = job.specs()
+    args = sweeps.SwarmUpRunner(60).command(spec)
+    flag = lambda name: float(args[args.index(name) + 1])  # noqa: E731
+    request, config = request_for(spec, "triangle-000000")
+    expected = faults_from_flags(load_config(spec.config_path).faults, delay_ms=flag("--delay-ms"),
+                                 jitter_ms=flag("--jitter-ms"), drop=flag("--drop"))
+    assert config.faults == expected and request.config["faults"] == expected.model_dump(mode="json")
+    assert request.duration == flag("--duration") == 1.23457
+    assert request.tolerance == flag("--tolerance") and request.lockstep and request.seed is None
+    assert request.record == str(spec.record_path) and request.finish_grace == 3.0
