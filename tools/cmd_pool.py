@@ -17,10 +17,10 @@ from tools.errors import fail, load_config_or_fail, positive
 
 
 def _pool_id(pool: str) -> str:
-    from runtime.keys import check_run_id
+    from runtime.keys import PoolKeys
 
     try:
-        return check_run_id(pool)
+        return PoolKeys(pool).pool
     except ValueError as error:
         fail(f"--pool: {error}")
 
@@ -39,6 +39,7 @@ def pool_bridge_command(
         "--listen", help="zenoh endpoint to listen on; default tcp/127.0.0.1:<free port>")] = None,
 ) -> None:
     """A pool's bridge: one session, one run after another; events as JSON lines on stdout."""
+    from formation.errors import ConfigError
     from runtime.session import TransportError
     from sim_bridge.pool import serve
 
@@ -46,6 +47,8 @@ def pool_bridge_command(
     pool = _pool_id(pool)
     try:
         serve(transport, pool, _jsonl, listen=listen)
+    except ConfigError as error:
+        fail(*error.lines)
     except TransportError as error:
         fail(f"pool-bridge: {error}")
 
@@ -61,6 +64,7 @@ def pool_agent_command(
     """A pool's agents: one session, the same ids in one run after another."""
     from agent.host import parse_ids
     from agent.pool import serve
+    from formation.errors import ConfigError
     from runtime.session import TransportError
 
     base = load_config_or_fail(config)
@@ -73,6 +77,8 @@ def pool_agent_command(
     try:
         serve(base.transport, pool, agent_ids, connect=connect, connect_timeout=connect_timeout,
               report=lambda text: print(text, file=sys.stderr, flush=True))
+    except ConfigError as error:
+        fail(*error.lines)
     except TransportError as error:
         fail(f"pool-agent {ids}: {error}")
 
