@@ -5,8 +5,10 @@ real processes, run by `swarm sweep`: fresh processes for every run against the 
 Each side runs `swarm sweep configs/triangle.yaml --delay-ms 0 --drop 0 --repeats RUNS
 --lockstep --duration 5` into a new directory, `ROUNDS` times, fresh then pool. A side's
 figure is RUNS over the whole command's wall time (the pool's start-up included), per
-minute, the median over the rounds; `ratio` is pool over fresh. The load average is
-recorded before and after: on a shared machine both figures move with it.
+minute, the median over the rounds; `ratio` is pool over fresh. `ratio_per_run` compares
+the runs' own median wall times (each run's outcome), without the sweep's fixed costs.
+The load average is recorded before and after: on a shared machine both figures move
+with it.
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ def run(runs: int = RUNS, rounds: int = ROUNDS) -> dict:
     load_after = os.getloadavg()
     fresh, pool = (statistics.median(figures[side]) for side in ("fresh", "pool"))
     cores = os.cpu_count() or 1
+    fresh_run, pool_run = (statistics.median(run_walls[side]) for side in ("fresh", "pool"))
     return {
         "sweep_runs_per_min": {
             "what": f"{CONFIG.name}, lockstep, {DURATION:g} s of plant time per run, "
@@ -75,8 +78,10 @@ def run(runs: int = RUNS, rounds: int = ROUNDS) -> dict:
             "goal_ratio": GOAL_RATIO,
             "fresh_per_round": figures["fresh"],
             "pool_per_round": figures["pool"],
-            "fresh_run_wall_s_median": statistics.median(run_walls["fresh"]),
-            "pool_run_wall_s_median": statistics.median(run_walls["pool"]),
+            "fresh_run_wall_s_median": fresh_run,
+            "pool_run_wall_s_median": pool_run,
+            # one run alone, without the sweep's own start and end or the pool's start-up
+            "ratio_per_run": fresh_run / pool_run,
             "load_average_before": round(load_before[0], 2),
             "load_average_after": round(load_after[0], 2),
             "load_above_cores": max(load_before[0], load_after[0]) > cores,
