@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+import types
 
 import numpy as np
 import pytest
@@ -184,21 +185,24 @@ def test_an_agent_announces_itself_only_after_it_listens_to_the_ticks(paper):
     order = []
 
     class Recording(FakeAgentBus):
-        def on_tick(self, callback):
-            order.append("on_tick")
-            super().on_tick(callback)
-
         def announce(self):
             order.append("announce")
             super().announce()
 
-    from agent.loop import run_lockstep
+    class Session:  # what the driver declares on the process's session
+        def declare_subscriber(self, key, callback):
+            order.append(f"subscribe {key}")
+            return types.SimpleNamespace(undeclare=lambda: order.append("undeclare"))
 
-    agent = Agent(paper, 2, Recording(), lockstep=True)
+    from agent.driver import drive
+    from runtime.keys import Keys
+
+    keys = Keys("r")
+    agents = [Agent(paper, agent, Recording(), lockstep=True) for agent in (2, 3)]
     stop = threading.Event()
     stop.set()
-    run_lockstep([agent], stop)
-    assert order == ["on_tick", "announce"]
+    drive(Session(), keys, agents, True, stop)
+    assert order == [f"subscribe {keys.clock}", "announce", "announce", "undeclare"]
 
 
 def wall_agent(formation, agent_id=2):
