@@ -128,7 +128,7 @@ def sweep(
             runner.close()
     if pool:
         typer.echo(f"sweep: {runner.pools_started} pool(s) started, "
-                   f"{todo - runner.fresh_runs} run(s) on warm processes, "
+                   f"{runner.pool_runs} run(s) on warm processes, "
                    f"{runner.fresh_runs} fresh", err=True)
     _report(job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields)
     if failed:

@@ -290,6 +290,7 @@ class PoolRunner:
         self.timeout_s = timeout_s
         self.fresh = SwarmUpRunner(timeout_s)
         self.pools_started = 0
+        self.pool_runs = 0  # runs handed to a pool (whatever their outcome)
         self.fresh_runs = 0
         self._idle: list[Pool] = []
         self._busy: set[Pool] = set()
@@ -315,6 +316,8 @@ class PoolRunner:
         if pool is None:
             return self._fresh(spec)
         spec.record_path.parent.mkdir(parents=True, exist_ok=True)
+        with self._lock:
+            self.pool_runs += 1
         try:
             outcome = pool.run(request, self.timeout_s)
         except Exception as error:  # the controller's own session failed: this pool is done
