@@ -64,7 +64,8 @@ class _Member:
         self.name = name
         self.popen = popen
         self.tail: collections.deque[str] = collections.deque(maxlen=TAIL)
-        threading.Thread(target=self._drain, args=(popen.stderr,), daemon=True).start()
+        self._drainer = threading.Thread(target=self._drain, args=(popen.stderr,), daemon=True)
+        self._drainer.start()
 
     def _drain(self, stream) -> None:
         for line in stream:
@@ -75,6 +76,7 @@ class _Member:
         code = self.popen.poll()
         if code is None:
             return None
+        self._drainer.join(timeout=0.5)  # its last words, if it had any
         last = f": {self.tail[-1]}" if self.tail else ""
         return f"pool member {self.name} (pid {self.popen.pid}) exited with status {code}{last}"
 
