@@ -324,7 +324,10 @@ class PoolRunner:
             outcome = pool.run(request, self.timeout_s)
         except Exception as error:  # the controller's own session failed: this pool is done
             pool.healthy = False
-            outcome = RunOutcome(exit_code=1, error=f"pool: {type(error).__name__}: {error}")
+            why = "the sweep was stopped" if self._closed else f"{type(error).__name__}: {error}"
+            outcome = RunOutcome(exit_code=1, error=f"pool: {why}")
+        if self._closed and not outcome.ok:
+            outcome.error = "pool: the sweep was stopped during this run"
         self._give_back(pool)
         return outcome
 
