@@ -3,7 +3,8 @@
 Real processes, real zenoh on loopback, real MCAP read back: the lockstep `/state` of every
 pool run, the second one included (state left over from the first would show there), is
 byte-identical to the same run by a fresh `swarm up --lockstep` (the sweep without
-`--pool`). And a pool survives bad messages, and a member that dies fails its run only.
+`--pool`). And a pool survives bad messages, a member that dies fails its run only, and a
+pool runs wall-clock runs too.
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ def test_runs_of_a_warm_pool_record_the_very_states_of_fresh_runs_the_second_run
 @pytest.mark.slow
 @pytest.mark.network
 @pytest.mark.timeout(300)
-def test_a_pool_skips_bad_messages_and_a_member_that_dies_fails_only_its_own_run(tmp_path):
+def test_a_pool_skips_bad_messages_a_dead_member_fails_only_its_run_and_wall_runs_work(tmp_path):
     from formation.config import load_config
     from tools import sweep as sweeps
     from tools.sweep_pool import PoolRunner
@@ -84,6 +85,8 @@ def test_a_pool_skips_bad_messages_and_a_member_that_dies_fails_only_its_own_run
     job.prepare()
     first, second, third = job.specs()
     second = sweeps.RunSpec(**{**second.__dict__, "settings": long_run})
+    wall_clock = sweeps.Settings(**{**settings.__dict__, "lockstep": False})
+    third = sweeps.RunSpec(**{**third.__dict__, "settings": wall_clock})
     runner = PoolRunner(timeout_s=120)
     try:
         pool = runner._take(first, load_config(first.config_path))
@@ -109,8 +112,11 @@ def test_a_pool_skips_bad_messages_and_a_member_that_dies_fails_only_its_own_run
         assert "status -9" in outcome.error, outcome.error
         assert all(m.popen.poll() is not None for m in pool.members.values())  # stopped
 
-        outcome = runner(third)  # on a new pool
+        outcome = runner(third)  # on a new pool, in wall-clock mode this time
         assert outcome.ok, outcome.error
+        assert outcome.verdict["mode"] == "wall" and outcome.verdict["duration"] == 1.0
+        assert all(row["alive"] and row["delivered"] > 0
+                   for row in outcome.verdict["per_agent"].values())
         assert runner.pools_started == 2 and runner.fresh_runs == 0
     finally:
         runner.close()
