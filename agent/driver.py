@@ -103,7 +103,8 @@ def drive(session, keys, agents: list, lockstep: bool, stop,
             return
         fanout = TickFanout(session, keys, agents)
         try:
-            for agent in agents:  # after the tick subscription: the bridge starts ticking once it sees them
+            # after the tick subscription: the bridge starts ticking once it sees them
+            for agent in agents:
                 agent.bus.announce()
             while not stop.wait(0.2):
                 pass

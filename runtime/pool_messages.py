@@ -101,10 +101,11 @@ def decode_request(payload: bytes) -> RunRequest:
     record = data.get("record")
     if record is not None and not isinstance(record, str):
         raise PoolMessageError(f"{what}: record must be a path")
+    tolerance = numbers["tolerance"]
     return RunRequest(run=run, config=data["config"], lockstep=data.get("lockstep", False),
                       duration=float(numbers["duration"]),
                       until_converged=data.get("until_converged", False),
-                      tolerance=None if numbers["tolerance"] is None else float(numbers["tolerance"]),
+                      tolerance=None if tolerance is None else float(tolerance),
                       seed=seed, record=record, finish_grace=float(numbers["finish_grace"]))
 
 

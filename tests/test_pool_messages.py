@@ -87,7 +87,8 @@ def test_a_pool_run_request_holds_what_the_fresh_command_line_gives_the_bridge(t
     request, config = request_for(spec, "triangle-000000")
     expected = faults_from_flags(load_config(spec.config_path).faults, delay_ms=flag("--delay-ms"),
                                  jitter_ms=flag("--jitter-ms"), drop=flag("--drop"))
-    assert config.faults == expected and request.config["faults"] == expected.model_dump(mode="json")
+    assert config.faults == expected
+    assert request.config["faults"] == expected.model_dump(mode="json")
     assert request.duration == flag("--duration") == 1.23457
     assert request.tolerance == flag("--tolerance") and request.lockstep and request.seed is None
     assert request.record == str(spec.record_path) and request.finish_grace == 3.0

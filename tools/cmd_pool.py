@@ -59,7 +59,8 @@ def pool_agent_command(
     ids: Annotated[str, typer.Option("--ids", help="the agents to run here: 1-250, or 1,3")],
     connect: Annotated[Optional[list[str]], typer.Option(
         "--connect", help="the pool bridge's zenoh endpoint")] = None,
-    connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
+    connect_timeout: Annotated[float, typer.Option(
+        help="s to keep trying to reach the bridge")] = 30.0,
 ) -> None:
     """A pool's agents: one session, the same ids in one run after another."""
     from agent.host import parse_ids
