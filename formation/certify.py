@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from formation.errors import FormationError
 from formation.graph import Formation
 
 K_MIN = 1e-3
@@ -58,7 +59,7 @@ CORRECT_TOL = 1e-6
 KINDS = ("stable", "saddle", "unstable", "degenerate")
 
 
-class SolverError(RuntimeError):
+class SolverError(FormationError):
     """The numerics failed a self-check (e.g. lost the correct point); never silently ignored."""
 
 

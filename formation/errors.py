@@ -1,7 +1,13 @@
-"""Errors the pure core raises; the CLI turns them into one line each and exit 1."""
+"""The pure core's errors. `FormationError` is the base of every one of them; the CLI
+(`tools/cli.py`) turns any of them into `error: ...` lines and exit 1 (docs/design.md,
+"Errors and exit codes")."""
 
 
-class ConfigError(Exception):
+class FormationError(Exception):
+    """A problem of the pure core; `str(error)` is one line (ConfigError has `lines`)."""
+
+
+class ConfigError(FormationError):
     """A config failed validation. `lines` holds one `place: problem` line each."""
 
     def __init__(self, lines: list[str]):
@@ -9,5 +15,5 @@ class ConfigError(Exception):
         super().__init__("\n".join(self.lines))
 
 
-class SimulationError(Exception):
+class SimulationError(FormationError):
     """The offline integration could not finish (step budget spent, non-finite state)."""

@@ -32,13 +32,14 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from formation.errors import FormationError
 from formation.law import distance_law, saturate, triangle_law
 
 ENTRY_POINT_GROUP = "swarm.laws"
 DEFAULT_LAW = "hierarchical"
 
 
-class LawError(ValueError):
+class LawError(FormationError, ValueError):
     """A law name that does not resolve to a usable law; the text is one `law: ...` line."""
 
 

@@ -22,6 +22,8 @@ from typing import Annotated, Literal, Mapping, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from runtime.errors import SwarmRuntimeError
+
 VERSION = 1
 _HEAD_TEXT = '{"v":%d,' % VERSION  # every encoded message starts with its version
 _HEAD = _HEAD_TEXT.encode()
@@ -30,11 +32,11 @@ MAX_TIME = 1e9  # seconds
 MAX_COUNT = 2**53  # sequence numbers and counters stay exact as JSON numbers
 
 
-class DecodeError(ValueError):
+class DecodeError(SwarmRuntimeError, ValueError):
     """A message that cannot be used. `str(error)` is one line naming the problem."""
 
 
-class EncodeError(ValueError):
+class EncodeError(SwarmRuntimeError, ValueError):
     """A message that must not be sent (non-finite or out-of-range values)."""
 
 

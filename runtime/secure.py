@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional
 
+from runtime.errors import SwarmRuntimeError
 from runtime.keys import BRIDGE, Keys
 
 MANIFEST = "secure.json"
@@ -46,7 +47,7 @@ FORMAT_VERSION = 1
 PUB = ["put", "delete"]
 
 
-class SecureError(ValueError):
+class SecureError(SwarmRuntimeError, ValueError):
     """A secure directory is missing, incomplete or does not fit the formation; one line."""
 
 

@@ -31,13 +31,14 @@ import zenoh
 
 from formation.config import TransportConfig
 from formation.errors import ConfigError
+from runtime.errors import SwarmRuntimeError
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # zenoh's usual router port, loopback only
 Role = Literal["bridge", "agent", "viewer", "router"]
 
 
-class TransportError(RuntimeError):
+class TransportError(SwarmRuntimeError, RuntimeError):
     """A session could not be opened; `str(error)` is one line."""
 
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from formation.graph import Formation
 from sim_bridge import record_schemas as topics
+from sim_bridge.errors import BridgeError
 from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
 
 DEFAULT_PORT = 8765  # Foxglove's own default
@@ -39,7 +40,7 @@ STOP_WAIT = 1.0  # s to wait for the server to stop at the end
 BACKLOG = 256  # messages the SDK keeps per client before it drops for a stalled one
 
 
-class LiveError(RuntimeError):
+class LiveError(BridgeError):
     """The live server could not start (the port is taken, no foxglove-sdk, ...)."""
 
 

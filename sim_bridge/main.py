@@ -12,9 +12,10 @@ from datetime import datetime, timezone
 from typing import Callable, Optional
 
 from formation.config import FormationConfig
+from sim_bridge.errors import BridgeError
 
 
-class NothingRan(Exception):
+class NothingRan(BridgeError):
     """The run was stopped before the plant's first step."""
 
 

@@ -8,7 +8,10 @@ import sys
 
 import typer
 
+from formation.errors import FormationError
+from runtime.errors import SwarmRuntimeError
 from runtime.exit_codes import EXIT_ERROR
+from sim_bridge.errors import BridgeError
 from tools import (
     cmd_bench,
     cmd_certify,
@@ -24,11 +27,16 @@ from tools import (
     cmd_sweep,
     secure,
 )
-from tools.errors import UserError
+from tools.errors import ToolError, error_lines
+
+# Every layer's base (docs/design.md, "Errors and exit codes"): one of these reaching the
+# command line is a problem to report in one line each, never a traceback.
+LAYER_ERRORS = (FormationError, SwarmRuntimeError, BridgeError, ToolError)
 
 
 class OneLineErrors(typer.core.TyperGroup):
-    """Usage errors (bad option values, unknown verbs) as one `error: ...` line, exit 1."""
+    """The one place errors become `error: ...` lines on stderr and exit 1: usage errors
+    (bad option values, unknown verbs) and every layer's errors (LAYER_ERRORS)."""
 
     def main(self, *args, standalone_mode: bool = True, **kwargs):
         try:  # recent typer vendors click as typer._click
@@ -48,6 +56,10 @@ class OneLineErrors(typer.core.TyperGroup):
             sys.exit(EXIT_ERROR)
         except typer.Abort:  # click's form of a Ctrl-C before a verb took over its signals
             print("error: interrupted", file=sys.stderr)
+            sys.exit(EXIT_ERROR)
+        except LAYER_ERRORS as error:
+            for line in error_lines(error):
+                print(f"error: {line}", file=sys.stderr)
             sys.exit(EXIT_ERROR)
         if not standalone_mode:
             return result
@@ -98,10 +110,6 @@ def with_live_port(argv: list[str]) -> list[str]:
 def main() -> None:
     try:
         app(args=with_live_port(sys.argv[1:]))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # before click runs, or after it returned
         print("error: interrupted", file=sys.stderr)
-        sys.exit(EXIT_ERROR)
-    except UserError as error:
-        for line in error.lines:
-            print(f"error: {line}", file=sys.stderr)
         sys.exit(EXIT_ERROR)

@@ -15,7 +15,7 @@ from typing import Optional
 import typer
 
 from runtime.exit_codes import EXIT_UNSAFE
-from tools.errors import fail, load_config_or_fail, positive
+from tools.errors import fail, load_config_or_fail, positive, user_errors
 
 
 def _gain(value: float) -> str:
@@ -153,10 +153,8 @@ def certify(
     from formation.certify import certify as run_certify
     from formation.graph import Formation
 
-    try:
+    with user_errors(SolverError, prefix="certify"):
         certificate = run_certify(Formation(base), K)
-    except SolverError as error:
-        fail(f"certify: {error}")
     sampled = None
     if rate_hz is not None:
         sampled = _sampled(base, K, rate_hz, delay_ms)

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
+from tools.errors import fail, load_config_or_fail, user_errors
 
 MODES = {"both": ("lockstep", "wall"), "lockstep": ("lockstep",), "wall": ("wall",)}
 
@@ -78,10 +78,8 @@ def conformance_command(
     import shlex
 
     line = shlex.join(command)
-    try:
+    with user_errors(ValueError):
         words = check_template(line, "conformance")
-    except ValueError as error:
-        fail(str(error))
     if mode == "both" and not any("{lockstep" in word for word in words):
         fail(
             "conformance: the command must pass {lockstep} or {lockstep_flag} to the agent, "

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
+from tools.errors import cannot_write, fail, load_config_or_fail, user_errors
 
 
 def router(
@@ -165,11 +165,9 @@ def compose(
         if secure is not None:
             fail("--agent-cmd: not yet with --secure (your agents would need their identities "
                  "wired in by hand); run either one")
-        try:
+        with user_errors(ValueError):
             foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for or [], formation.ids,
                                           local=False)
-        except ValueError as error:
-            fail(str(error))
     elif agent_image is not None:
         fail("--agent-image: needs --agent-cmd or --agent-cmd-for")
     text = compose_text(formation, config, out_dir, sites=sites, image=image, secure=secure,
@@ -177,11 +175,9 @@ def compose(
     if output is None:
         typer.echo(text, nl=False)
         return
-    try:
+    with cannot_write(output):
         output.parent.mkdir(parents=True, exist_ok=True)  # as --record does
         output.write_text(text)
-    except OSError as error:
-        fail(f"{output}: cannot write ({error.strerror or error})")
     typer.echo(f"wrote {output} ({formation.n} agents; {sites} sites in profile `sites`)" if sites > 1
                else f"wrote {output} ({formation.n} agents)", err=True)
 

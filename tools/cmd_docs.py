@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from tools.errors import fail
+from tools.errors import cannot_write
 
 docs = typer.Typer(help="Generate the documentation that is derived from the code.",
                    no_args_is_help=True)
@@ -25,10 +25,8 @@ def config_reference(
     if out is None:
         typer.echo(text, nl=False)
         return
-    try:
+    with cannot_write(out):
         out.write_text(text, encoding="utf-8")
-    except OSError as error:
-        fail(f"{out}: cannot write ({error.strerror or error})")
     typer.echo(f"wrote {out}", err=True)
 
 

@@ -6,8 +6,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.cmd_run import ZENOH_CONFIG_HELP, _with_zenoh_config
-from tools.errors import fail, load_config_or_fail, positive, run_id_or_fail
+from tools.cmd_run import ZENOH_CONFIG_HELP, with_zenoh_config
+from tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
 
 
 def host_command(
@@ -30,27 +30,18 @@ def host_command(
         # The ACL gives each agent its own identity, and a session has exactly one.
         fail("host: --secure: one identity per agent and a host shares one session among "
              "its agents; run `swarm agent --secure DIR --id N` per agent instead")
-    from formation.errors import ConfigError
     from runtime.session import TransportError
 
-    formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
+    formation_config = with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
     positive("--connect-timeout", connect_timeout, "number of seconds")
     from agent.host import main, parse_ids
 
-    try:
+    with user_errors(ValueError):
         agent_ids = parse_ids(ids, len(formation_config.agent_ids))
-    except ValueError as error:
-        fail(str(error))
-    try:
+    with user_errors(TransportError, prefix=f"host {ids}"), user_errors(ValueError):
         main(formation_config, agent_ids, run=run_id, connect=connect, lockstep=lockstep,
              connect_timeout=connect_timeout)
-    except ConfigError as error:
-        fail(*error.lines)
-    except TransportError as error:
-        fail(f"host {ids}: {error}")
-    except ValueError as error:
-        fail(str(error))
 
 
 def register(app: typer.Typer) -> None:

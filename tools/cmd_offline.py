@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 
 from runtime.exit_codes import EXIT_NOT_CONVERGED
-from tools.errors import fail, load_config_or_fail, positive
+from tools.errors import cannot_write, fail, load_config_or_fail, positive
 
 LAW_HELP = "control law by name (default: the config's law:)"
 SNAPSHOT_TIMES = (0.0, 0.01, 0.02, 0.1, 1.0)  # the paper's Figs. 4-5 show t = 0, 0.01, 0.02, 1
@@ -69,12 +69,13 @@ def simulate(
         p0 = read_initial(init, formation.n)
     else:
         p0 = formation.initial_positions(samples or 1, seed)
-    result = _run(run, formation, p0, t_end, times=np.linspace(0.0, t_end, DEFAULT_GRID))
+    result = run(formation, p0, t_end, times=np.linspace(0.0, t_end, DEFAULT_GRID))
 
     report = results_json(formation, result, t_end, seed if init is None else None, init)
     typer.echo(verdict_text(formation, result, t_end))
     if out is not None:
-        _write(out, json.dumps(report, indent=1) + "\n")
+        with cannot_write(out):
+            out.write_text(json.dumps(report, indent=1) + "\n")
         typer.echo(f"results: {out}")
     if plot is not None:
         start = f"seed {formation.config.initial.seed if seed is None else seed}"
@@ -132,7 +133,7 @@ def plot_basin(
     p0 = np.zeros((len(starts_k), 3, 2))
     p0[:, 0], p0[:, 1], p0[:, 2] = pinned[0], pinned[1], starts_k
     times = np.concatenate([[0.0], np.geomspace(1e-4, t_end, 400)])
-    result = _run(run, triangle, p0, t_end, times=times, record=True)
+    result = run(triangle, p0, t_end, times=times, record=True)
     correct = result.converged
     wrong = None
     law = formation_config.law
@@ -167,26 +168,22 @@ def _snapshots(plot: Path, run, formation, compared, p0, t_end: float, samples: 
     # recording only the snapshot times, gives its exact trajectory without keeping
     # the whole batch's.
     shown = np.array([t for t in SNAPSHOT_TIMES if t < t_end] + [t_end])
-    again = _run(run, formation, p0, t_end, times=shown, record=True)
+    again = run(formation, p0, t_end, times=shown, record=True)
     if compared is None:
         title = f"{formation.config.name}: {_law_label(formation, False)}, sample 0 of {samples}"
         _plot(plot, plots_offline.snapshots, formation, shown, again.trajectory[:, 0], plot, title)
         return
-    other = _run(run, compared, p0, t_end, times=shown, record=True)
+    other = run(compared, p0, t_end, times=shown, record=True)
     rows = [(_law_label(f), r.trajectory[:, 0]) for f, r in ((formation, again), (compared, other))]
     title = f"{formation.config.name}: sample 0 of {start}, the same start for both laws"
     _plot(plot, plots_offline.law_rows, formation, shown, rows, plot, title)
 
 
 def _overridden(formation_config, **changes):
-    """The config with --K / --law applied, or its problems (an unknown law) as errors."""
+    """The config with --K / --law applied; its problems (an unknown law) are ConfigErrors."""
     from formation.config import with_overrides
-    from formation.errors import ConfigError
 
-    try:
-        return with_overrides(formation_config, **changes)
-    except ConfigError as error:
-        fail(*error.lines)
+    return with_overrides(formation_config, **changes)
 
 
 def _law_label(formation, name_default: bool = True) -> str:
@@ -326,27 +323,9 @@ def verdict_text(formation, result, t_end: float) -> str:
     return "\n".join(lines)
 
 
-def _run(run, formation, p0, t_end, **options):
-    from formation.errors import SimulationError
-
-    try:
-        return run(formation, p0, t_end, **options)
-    except SimulationError as error:
-        fail(str(error))
-
-
 def _plot(path: Path, draw, *args):
-    try:
+    with cannot_write(path, "the plot"):
         draw(*args)
-    except OSError as error:
-        fail(f"{path}: cannot write the plot ({error.strerror or error})")
-
-
-def _write(path: Path, text: str) -> None:
-    try:
-        path.write_text(text)
-    except OSError as error:
-        fail(f"{path}: cannot write ({error.strerror or error})")
 
 
 def register(app: typer.Typer) -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 import typer
 
 from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
-from tools.errors import fail
+from tools.errors import cannot_write, fail
 
 
 def register(app: typer.Typer) -> None:
@@ -18,12 +18,9 @@ def register(app: typer.Typer) -> None:
 
 
 def _read(path: Path, agent_messages: bool = False):
-    from tools.recording import RecordingError, read_run
+    from tools.recording import read_run
 
-    try:
-        run = read_run(path, agent_messages=agent_messages)
-    except RecordingError as error:
-        fail(*error.lines)
+    run = read_run(path, agent_messages=agent_messages)
     if len(run.times) == 0:
         fail(f"{path}: no /state samples recorded"
              + (f" ({run.reason})" if run.reason else " (the run stopped before its first plant step)"))
@@ -49,7 +46,7 @@ def analyze(
     """
     from formation.metrics import EDGE_TOL
     from formation.verdict import verdict_from_states
-    from tools.recording import RecordingError, read_run
+    from tools.recording import read_run
 
     if tolerance is not None and not (0.0 < tolerance < float("inf")):
         fail(f"--tolerance: must be a relative edge error > 0, got {tolerance}")
@@ -68,11 +65,8 @@ def analyze(
     if run.config.sensing is not None:
         from tools.measurement_report import measurement_report
 
-        try:
-            sense = read_run(recording, agent_messages=True).sense
-            measurement = measurement_report(sense, run.config.sensing)
-        except RecordingError as error:
-            fail(*error.lines)
+        sense = read_run(recording, agent_messages=True).sense
+        measurement = measurement_report(sense, run.config.sensing)
     if as_json:
         report = {**verdict, "file": str(recording), "run": run.run_id, "truncated": run.truncated,
                   "truncation": run.reason or None, "matches_recorded_verdict": matches,
@@ -155,8 +149,6 @@ def plot(
     _warn_if_truncated(run)
     from tools.run_plot import plot_run
 
-    try:
+    with cannot_write(output):
         plot_run(run, output)
-    except OSError as error:
-        fail(f"{output}: cannot write ({error.strerror or error})")
     print(f"wrote {output}")

@@ -12,37 +12,19 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail, positive
+from runtime.exit_codes import EXIT_ERROR
+from tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
 
 DEFAULT_DURATION = 10.0  # plant s, without --until-converged
 DEFAULT_CONVERGE_LIMIT = 60.0  # plant s, with --until-converged
-
-
-def _check_run(run: str) -> str:
-    from runtime.keys import check_run_id
-
-    try:
-        return check_run_id(run)
-    except ValueError as error:
-        fail(f"--run: {error}")
-
-
-def _default_run(config) -> str:
-    from runtime.keys import run_id_from_name
-
-    return run_id_from_name(config.name)
 
 
 def _with_seed(config, seed: Optional[int]):
     if seed is None:
         return config
     from formation.config import with_overrides
-    from formation.errors import ConfigError
 
-    try:
-        return with_overrides(config, seed=seed)
-    except ConfigError as error:
-        fail(*error.lines)
+    return with_overrides(config, seed=seed)
 
 
 FaultFlags = dict  # --delay-ms, --jitter-ms, --drop, --burst, as given (None when absent)
@@ -52,10 +34,8 @@ def _with_fault_flags(config, flags: FaultFlags):
     """The config with the fault flags applied over its `faults:` section (see formation/faults_config.py)."""
     from formation.faults_config import faults_from_flags
 
-    try:
+    with user_errors(ValueError):
         faults = faults_from_flags(config.faults, **flags)
-    except ValueError as error:
-        fail(str(error))
     return config if faults is config.faults else config.model_copy(update={"faults": faults})
 
 
@@ -73,19 +53,14 @@ def _with_sensing_flags(config, noise: Optional[float], noise_rel: Optional[floa
                         range_: Optional[float]):
     """--noise, --noise-rel, --range over the config's `sensing:` section (docs/realism.md)."""
     from formation.config import parse_config
-    from formation.errors import ConfigError
     from formation.realism_config import sensing_from_flags
 
-    try:
+    with user_errors(ValueError):
         sensing = sensing_from_flags(config.sensing, noise, noise_rel, range_)
-    except ValueError as error:
-        fail(str(error))
     if sensing is config.sensing:
         return config
-    try:  # validated again with the rest (sensor_hz against rate_hz, ...)
-        return parse_config({**config.model_dump(), "sensing": sensing.model_dump()})
-    except ConfigError as error:
-        fail(*error.lines)
+    # validated again with the rest (sensor_hz against rate_hz, ...)
+    return parse_config({**config.model_dump(), "sensing": sensing.model_dump()})
 
 
 def _sensing_args(noise, noise_rel, range_, tolerance) -> list[str]:
@@ -120,12 +95,10 @@ def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
     table = {}
     for spec in specs:
         agent, _, kind = spec.partition(":")
-        try:
-            if not agent.isdigit() or int(agent) not in ids:
-                raise ValueError(f"--misbehave: {spec!r} must be ID:KIND with an agent id of this formation")
+        if not agent.isdigit() or int(agent) not in ids:
+            fail(f"--misbehave: {spec!r} must be ID:KIND with an agent id of this formation")
+        with user_errors(ValueError):
             table[int(agent)] = ("--misbehave", check(kind))
-        except ValueError as error:
-            fail(str(error))
     return table
 
 
@@ -136,7 +109,7 @@ SECURE_FLAG_HELP = "credentials directory (swarm secure init); connect to its se
 SECURE_UP_HELP = "credentials directory (swarm secure init): through a secured router on loopback"
 
 
-def _with_zenoh_config(config, path: Optional[str]):
+def with_zenoh_config(config, path: Optional[str]):
     """--zenoh-config stands in for the config's transport.config_file."""
     if path is None:
         return config
@@ -253,24 +226,23 @@ def bridge_command(
     The fault flags override the config's `faults:` section for every link and direction.
     Exit status: 0 converged, 3 ran but did not converge, 1 error.
     """
-    from formation.errors import ConfigError
     from runtime.session import TransportError
     from sim_bridge.bridge import BridgeOptions, Limits
-    from sim_bridge.main import main
+    from sim_bridge.main import NothingRan, main
     from tools.swarm_up import print_verdict
 
     formation_config = _with_seed(load_config_or_fail(config), seed)
     formation_config = _with_fault_flags(
         formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst))
     formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
-    formation_config = _with_zenoh_config(formation_config, zenoh_config_file)
-    run_id = _check_run(run) if run else _default_run(formation_config)
+    formation_config = with_zenoh_config(formation_config, zenoh_config_file)
+    run_id = run_id_or_fail(run, formation_config)
     identity = None
     if secure is not None:
-        from tools.secure import identity_file_or_fail, load_secure
+        from tools.secure import load_secure
 
         secure_dir, run_id = load_secure(secure, formation_config, run)
-        identity = identity_file_or_fail(secure_dir, "bridge")
+        identity = secure_dir.identity_file("bridge")
         if listen:
             fail("--listen: a secured bridge listens nowhere; "
                  "it connects to the secured router (--connect)")
@@ -287,29 +259,19 @@ def bridge_command(
     )
     if _tolerance(tolerance) is not None:
         options.tolerance = tolerance
-    from sim_bridge.live import LiveError
-    from sim_bridge.main import NothingRan
-
     _check_live_port(live)
     if not jsonl:  # under `swarm up`, which has warned already
         _warn_if_fast_start(formation_config)
-    try:
-        reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
-        verdict = main(formation_config, run=run_id, report=reporter, listen=listen,
-                       connect=connect, record=record, options=options, identity=identity,
-                       live=None if live is None else (live_host, live))
-    except LiveError as error:
-        fail(str(error))
-    except NothingRan as error:
-        if jsonl:  # `swarm up` says it, from the nothing_ran event
-            raise typer.Exit(1) from None
-        fail(f"bridge: {error}")
-    except ConfigError as error:
-        fail(*error.lines)
-    except TransportError as error:
-        fail(f"bridge: {error}")
-    except OSError as error:
-        fail(f"bridge: {error}")
+    reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
+    with user_errors(TransportError, NothingRan, OSError, prefix="bridge"):
+        try:
+            verdict = main(formation_config, run=run_id, report=reporter, listen=listen,
+                           connect=connect, record=record, options=options, identity=identity,
+                           live=None if live is None else (live_host, live))
+        except NothingRan:
+            if jsonl:  # `swarm up` says it, from the nothing_ran event
+                raise typer.Exit(EXIT_ERROR) from None
+            raise
     if json_out:
         print(json.dumps(verdict))
     elif not jsonl:
@@ -335,38 +297,29 @@ def agent_command(
     (docs/running.md, "When a wall-clock agent ticks"); it keeps running, and reconnecting, until stopped.
     Exit status: 0 when stopped by a signal, 1 on error.
     """
-    from formation.errors import ConfigError
     from runtime.session import TransportError
 
-    formation_config = _with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
-    run_id = _check_run(run) if run else _default_run(formation_config)
+    formation_config = with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
+    run_id = run_id_or_fail(run, formation_config)
     identity = None
     if secure is not None:
         from runtime.secure import agent_identity
-        from tools.secure import identity_file_or_fail, load_secure
+        from tools.secure import load_secure
 
         secure_dir, run_id = load_secure(secure, formation_config, run)
-        identity = identity_file_or_fail(secure_dir, agent_identity(agent_id))
+        identity = secure_dir.identity_file(agent_identity(agent_id))
     positive("--connect-timeout", connect_timeout, "number of seconds")
     if misbehave is not None:
         from agent.misbehave import check
 
-        try:
+        with user_errors(ValueError):
             check(misbehave)
-        except ValueError as error:
-            fail(str(error))
     from agent.main import main
 
-    try:
+    with user_errors(TransportError, prefix=f"agent {agent_id}"), user_errors(ValueError):
         main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
              connect_timeout=connect_timeout, misbehave=misbehave, identity=identity,
              on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep))
-    except ConfigError as error:
-        fail(*error.lines)
-    except TransportError as error:
-        fail(f"agent {agent_id}: {error}")
-    except ValueError as error:
-        fail(str(error))
 
 
 def up_command(
@@ -430,7 +383,7 @@ def up_command(
             fail("--hosts: cannot be combined with --secure "
                  "(one identity per agent, one session per identity)")
     options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
-                        seed=seed, json_out=json_out, run=_check_run(run) if run else None,
+                        seed=seed, json_out=json_out, run=run_id_or_fail(run, formation_config) if run else None,
                         bridge_args=(*_fault_args(fault_flags),
                                      *_sensing_args(noise, noise_rel, range_, tolerance), *live_args),
                         agent_args=_misbehaving_agents(misbehave or [], formation_config),
@@ -455,10 +408,8 @@ def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):
 
     if hosts:
         fail("--hosts: cannot be combined with --agent-cmd / --agent-cmd-for")
-    try:
+    with user_errors(ValueError):
         foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for, Formation(config).ids)
-    except ValueError as error:
-        fail(str(error))
     for spec in misbehave or []:
         agent = spec.partition(":")[0]
         if agent.isdigit() and foreign.covers(int(agent)):

@@ -1,17 +1,24 @@
-"""How every `swarm` verb reports bad input: one line per problem on stderr, exit 1."""
+"""The tools layer's errors, and how a `swarm` verb reports bad input.
+
+`ToolError` is the base of the errors of the tools layer; `UserError` is the CLI's own:
+a problem the user can fix. `tools/cli.py` is the one place that turns these, and the
+other layers' bases, into `error: ...` lines on stderr and exit 1 (docs/design.md,
+"Errors and exit codes"). A verb calls `fail(...)` or lets a layer's error through.
+"""
 
 from __future__ import annotations
 
 import math
-import sys
-from typing import NoReturn, Optional
-
-import typer
-
-from runtime.exit_codes import EXIT_ERROR
+from contextlib import contextmanager
+from typing import Iterator, NoReturn, Optional
 
 
-class UserError(Exception):
+class ToolError(Exception):
+    """A problem of a tool (a recording that cannot be read, a benchmark that cannot
+    run); `str(error)` is one line."""
+
+
+class UserError(ToolError):
     """A problem the user can fix; printed as one line per entry, no traceback."""
 
     def __init__(self, *lines: str):
@@ -19,10 +26,37 @@ class UserError(Exception):
         super().__init__("\n".join(self.lines))
 
 
+def error_lines(error: BaseException) -> list[str]:
+    """What an error says, one entry per `error: ...` line."""
+    lines = getattr(error, "lines", None)
+    return list(lines) if lines is not None else [str(error)]
+
+
 def fail(*lines: str) -> NoReturn:
-    for line in lines:
-        print(f"error: {line}", file=sys.stderr)
-    raise typer.Exit(EXIT_ERROR)
+    raise UserError(*lines)
+
+
+@contextmanager
+def user_errors(*kinds: type[BaseException], prefix: str = "") -> Iterator[None]:
+    """Errors of `kinds` raised inside become a UserError, each line after `prefix: `.
+
+    For errors that are not a layer's own (a ValueError, an OSError), or to say who
+    failed (`agent 3: ...`); a layer's own error needs nothing to be reported."""
+    try:
+        yield
+    except kinds as error:
+        lines = error_lines(error)
+        raise UserError(*(f"{prefix}: {line}" if prefix else line for line in lines)) from error
+
+
+@contextmanager
+def cannot_write(where, what: str = "") -> Iterator[None]:
+    """An OSError raised inside, as one line: `WHERE: cannot write[ WHAT] (why)`."""
+    try:
+        yield
+    except OSError as error:
+        thing = f" {what}" if what else ""
+        raise UserError(f"{where}: cannot write{thing} ({error.strerror or error})") from error
 
 
 def positive(option: str, value: Optional[float], what: str = "number") -> None:
@@ -32,23 +66,18 @@ def positive(option: str, value: Optional[float], what: str = "number") -> None:
 
 
 def load_config_or_fail(path):
-    """Load and validate a formation config, or print its problems and exit 1."""
+    """Load and validate a formation config; its problems are reported as ConfigError."""
     from formation.config import load_config
-    from formation.errors import ConfigError
 
-    try:
-        return load_config(path)
-    except ConfigError as error:
-        fail(*error.lines)
+    return load_config(path)
 
 
 def run_id_or_fail(run, config) -> str:
-    """`--run` checked (one line on a bad id), or the run id made from the config's name."""
+    """`--run` checked (one line on a bad id), or without one (or an empty one) the run id
+    made from the config's name."""
     from runtime.keys import check_run_id, run_id_from_name
 
-    if run is None:
+    if not run:
         return run_id_from_name(config.name)
-    try:
+    with user_errors(ValueError, prefix="--run"):
         return check_run_id(run)
-    except ValueError as error:
-        fail(f"--run: {error}")

@@ -20,13 +20,20 @@ from pathlib import Path
 import numpy as np
 
 from sim_bridge import record_schemas as topics
-from tools.errors import UserError
+from tools.errors import ToolError
 
 MAGIC = b"\x89MCAP0\r\n"
 
 
-class RecordingError(UserError):
-    """The file cannot be read as a run's recording (one line)."""
+class RecordingError(ToolError):
+    """The file cannot be read as a run's recording (one line, also as `lines`).
+
+    A tools-layer error, not a CLI one: a reader is not always a verb (tests and scripts
+    read recordings too); the CLI reports it like every layer's error (tools/cli.py)."""
+
+    @property
+    def lines(self) -> list[str]:
+        return [str(self)]
 
 
 @dataclass

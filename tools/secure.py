@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail, run_id_or_fail
+from tools.errors import cannot_write, fail, load_config_or_fail, run_id_or_fail, user_errors
 
 SECURE_HELP = (
     "a directory made by `swarm secure init`: authenticate with its credentials "
@@ -41,10 +41,8 @@ def init_command(
     run_id = run_id_or_fail(run, formation_config)
     if out.exists() and not out.is_dir():
         fail(f"--out {out}: exists and is not a directory")
-    try:
+    with cannot_write(f"--out {out}"):
         names = write_directory(out, run_id, formation_config.name, list(formation.ids))
-    except OSError as error:
-        fail(f"--out {out}: cannot write ({error.strerror or error})")
     # Only names and paths: the passwords stay in the files.
     typer.echo(
         f"wrote {out}: {len(names)} identities ({', '.join(names[:3])}, ...) for run {run_id}; "
@@ -54,36 +52,23 @@ def init_command(
 
 
 def load_secure(path: str, formation_config, run: Optional[str] = None):
-    """The secure directory checked against the formation, and the run id it fixes; or exit 1."""
+    """The secure directory checked against the formation, and the run id it fixes
+    (SecureError if they do not fit)."""
     from formation.graph import Formation
-    from runtime.secure import SecureError, load
+    from runtime.secure import load
 
-    try:
-        secure = load(path)
-        secure.check_formation(formation_config.name, Formation(formation_config).ids)
-        return secure, secure.check_run(run)
-    except SecureError as error:
-        fail(str(error))
-
-
-def identity_file_or_fail(secure, identity: str) -> Path:
-    from runtime.secure import SecureError
-
-    try:
-        return secure.identity_file(identity)
-    except SecureError as error:
-        fail(str(error))
+    secure = load(path)
+    secure.check_formation(formation_config.name, Formation(formation_config).ids)
+    return secure, secure.check_run(run)
 
 
 def router_base_or_fail(path: Path):
     """(the secure directory, its router.json5) for `swarm router --secure`; or exit 1."""
     from runtime.secure import SecureError, load
 
-    try:
+    with user_errors(SecureError, prefix="router"):
         secure = load(path)
         return secure, secure.router_file()
-    except SecureError as error:
-        fail(f"router: {error}")
 
 
 def register(app: typer.Typer) -> None:

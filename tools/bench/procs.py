@@ -23,10 +23,11 @@ import time
 from pathlib import Path
 from typing import Iterable, Optional
 
+from tools.errors import ToolError
 from tools.launch import spawn, stop_all, swarm_command
 
 
-class BenchError(RuntimeError):
+class BenchError(ToolError):
     """A benchmark could not run (a process failed to start, nothing arrived)."""
 
 
