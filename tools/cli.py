@@ -13,6 +13,7 @@ from runtime.errors import SwarmRuntimeError
 from runtime.exit_codes import EXIT_ERROR
 from sim_bridge.errors import BridgeError
 from tools import (
+    cmd_analyze,
     cmd_bench,
     cmd_certify,
     cmd_config,
@@ -21,7 +22,6 @@ from tools import (
     cmd_docs,
     cmd_host,
     cmd_offline,
-    cmd_record,
     cmd_run,
     cmd_schema,
     cmd_sweep,
@@ -88,7 +88,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep,
+for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_analyze, cmd_certify, cmd_sweep,
                cmd_deploy, cmd_bench, cmd_docs, secure):
     module.register(app)
 for module in (cmd_schema, cmd_conformance):  # the agent protocol (docs/protocol.md)
