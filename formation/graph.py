@@ -113,7 +113,7 @@ def graph_errors(config: FormationConfig) -> list[str]:
     with np.errstate(all="ignore"):  # absurd but finite coordinates must not print warnings
         target = _target_positions(config, n)
         areas = signed_area(target[tri[:, 0]], target[tri[:, 1]], target[tri[:, 2]])
-        pair = _coinciding_pair(target, 1e-9 * scale)
+        pair = coinciding_pair(target, 1e-9 * scale)
     for t in np.flatnonzero(~(areas >= 1e-9 * scale * scale)):
         i, j, k = config.triangles[t]
         if abs(areas[t]) < 1e-9 * scale * scale:
@@ -160,7 +160,7 @@ def _list(values: list[int], total: int | None = None) -> str:
     return text
 
 
-def _coinciding_pair(points: np.ndarray, tol: float) -> tuple[int, int] | None:
+def coinciding_pair(points: np.ndarray, tol: float) -> tuple[int, int] | None:
     """Two points closer than `tol`, or None: a hash grid of cell `tol`, O(n).
 
     Any such pair lies in the same or in neighbouring cells, so each point is

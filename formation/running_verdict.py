@@ -27,7 +27,7 @@ import numpy as np
 
 from formation.graph import Formation
 from formation.metrics import EDGE_TOL, edge_errors, flipped
-from formation.verdict import _finite_or_none, steady_of_tail
+from formation.verdict import finite_or_none, steady_of_tail
 
 TAIL_CAPACITY = 16384  # samples of the steady-error tail kept exactly
 
@@ -96,7 +96,7 @@ class RunningVerdict:
         return {
             "converged": self.converged_since is not None,
             "convergence_time": self.converged_since,
-            "final_max_edge_error": _finite_or_none(self.last_error),
+            "final_max_edge_error": finite_or_none(self.last_error),
             "flipped_cliques": final_flipped,
             "flips": self.flips,
             "duration": float(self.last_t - self.first_t),

@@ -41,7 +41,7 @@ def verdict_from_states(formation: Formation, times, positions, tol: float = EDG
     return {
         "converged": not math.isnan(settled),
         "convergence_time": None if math.isnan(settled) else float(settled),
-        "final_max_edge_error": _finite_or_none(errors[-1]),
+        "final_max_edge_error": finite_or_none(errors[-1]),
         "flipped_cliques": final_flipped,
         "flips": int(np.count_nonzero(wrong_side[1:] != wrong_side[:-1])),
         "duration": float(times[-1] - times[0]),
@@ -64,7 +64,7 @@ def steady_of_tail(tail: np.ndarray) -> dict:
     return {"median": float(np.median(tail)), "p95": float(np.percentile(tail, 95))}
 
 
-def _finite_or_none(value) -> float | None:
+def finite_or_none(value) -> float | None:
     """JSON has no NaN: a blown-up trajectory reports null."""
     value = float(value)
     return value if math.isfinite(value) else None

@@ -179,7 +179,7 @@ class LiveServer:
     # ---- the publisher thread -------------------------------------------------------------
 
     def _publish_loop(self) -> None:
-        from sim_bridge.recorder import _sanitised, _with_delivery
+        from sim_bridge.recorder import sanitised, with_delivery
 
         per_agent = {*self._sense.values(), *self._cmd.values()}
         every = [self._scene, self._state, self._status, self._events, self._faults, *per_agent]
@@ -204,9 +204,9 @@ class LiveServer:
             for channel, body, t in [*taken, *newest.values()]:
                 if isinstance(body, tuple):
                     message, sent_at, delivered_at, age, fault = body
-                    data = _with_delivery(message, sent_at, delivered_at, age, fault)
+                    data = with_delivery(message, sent_at, delivered_at, age, fault)
                 else:
-                    data = json.dumps(_sanitised(body), separators=(",", ":")).encode()
+                    data = json.dumps(sanitised(body), separators=(",", ":")).encode()
                 self._log(channel, data, t)
 
     def _send_picture(self) -> None:

@@ -50,14 +50,14 @@ def _builtin(value):
     raise TypeError(f"cannot record a {type(value).__name__}")
 
 
-def _sanitised(value):
+def sanitised(value):
     """A JSON-safe copy: non-finite floats become null, numpy becomes Python, others str."""
     if isinstance(value, dict):
-        return {str(k): _sanitised(v) for k, v in value.items()}
+        return {str(k): sanitised(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_sanitised(v) for v in value]
+        return [sanitised(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _sanitised(value.tolist())
+        return sanitised(value.tolist())
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float):
@@ -81,7 +81,7 @@ def _number(value) -> str:
 _DELIVERED = b'%b,"sent_at":%.17g,"delivered_at":%.17g,"age":%.17g,"fault":null}'
 
 
-def _with_delivery(message: bytes, sent_at: float, delivered_at: float | None, age: float | None,
+def with_delivery(message: bytes, sent_at: float, delivered_at: float | None, age: float | None,
                    fault: str | None, extra: bytes | None = None) -> bytes:
     """`{...}` + sent_at, delivered_at, age, fault -> `{..., "sent_at": ..., ...}`.
 
@@ -112,7 +112,7 @@ def run_metadata(run_info: dict, formation: Formation) -> dict[str, str]:
     info.setdefault("seed", formation.config.seed)
     info.setdefault("version", software_version())
     info["format"] = topics.FORMAT
-    return {str(k): v if isinstance(v, str) else json.dumps(_sanitised(v)) for k, v in info.items()}
+    return {str(k): v if isinstance(v, str) else json.dumps(sanitised(v)) for k, v in info.items()}
 
 
 class Recorder:
@@ -176,7 +176,7 @@ class Recorder:
         try:
             data = _encode(record)
         except (ValueError, TypeError, RecursionError):
-            data = json.dumps(_sanitised(record), separators=(",", ":"))
+            data = json.dumps(sanitised(record), separators=(",", ":"))
             self.sanitised += 1
         self._add(channel, t, data.encode())
 
@@ -216,13 +216,13 @@ class Recorder:
         fields (and `extra`, e.g. the `true_rel` of a sensor model) are appended to it.
         """
         self._add(self._agent_channel(self._sense_channels, agent), t,
-                  _with_delivery(message, sent_at, delivered_at, age, fault, extra))
+                  with_delivery(message, sent_at, delivered_at, age, fault, extra))
 
     def cmd_raw(self, agent: int, message: bytes, t: float, *, sent_at: float,
                 delivered_at: float | None, age: float | None, fault: str | None = None) -> None:
         """Like `cmd`, from the JSON bytes as received (see `sense_raw`)."""
         self._add(self._agent_channel(self._cmd_channels, agent), t,
-                  _with_delivery(message, sent_at, delivered_at, age, fault))
+                  with_delivery(message, sent_at, delivered_at, age, fault))
 
     def status(self, record: dict, t: float) -> None:
         self._record(self._status_channel, record, t)
@@ -290,7 +290,7 @@ class Recorder:
             try:
                 if verdict is not None:
                     self._writer.add_metadata(topics.VERDICT_METADATA,
-                                              {"verdict": json.dumps(_sanitised(verdict), sort_keys=False)})
+                                              {"verdict": json.dumps(sanitised(verdict), sort_keys=False)})
             finally:
                 self._writer.finish()
 

@@ -15,11 +15,11 @@ CONFIG_DOC = Path(__file__).resolve().parents[1] / "docs" / "config.md"
 
 
 def models(model: type[BaseModel] = FormationConfig, path: str = ""):
-    from tools.config_doc import _models_in
+    from tools.config_doc import models_in
 
     yield path, model
     for name, field in model.model_fields.items():
-        for sub, suffix in _models_in(field.annotation):
+        for sub, suffix in models_in(field.annotation):
             yield from models(sub, f"{path}.{name}{suffix}" if path else name + suffix)
 
 

@@ -72,12 +72,12 @@ def test_the_coincidence_check_covers_large_formations():
 
 
 def test_close_points_are_found_across_grid_cells():
-    from formation.graph import _coinciding_pair
+    from formation.graph import coinciding_pair
 
     points = np.array([[5.0, 5.0], [0.99, 2.0], [3.0, 0.0], [1.01, 2.0]])  # 1 and 3 straddle x = 1
-    assert _coinciding_pair(points, tol=1.0) == (1, 3)
-    assert _coinciding_pair(points, tol=0.01) is None
-    assert _coinciding_pair(np.array([[0.0, 0.0], [0.8, 0.8]]), tol=1.0) is None  # neighbouring cells, too far
+    assert coinciding_pair(points, tol=1.0) == (1, 3)
+    assert coinciding_pair(points, tol=0.01) is None
+    assert coinciding_pair(np.array([[0.0, 0.0], [0.8, 0.8]]), tol=1.0) is None  # neighbouring cells, too far
 
 
 def test_the_yaml_round_trips(tmp_path):

@@ -83,7 +83,7 @@ def _model_section(model: type[BaseModel], path: str, sections: list[str]) -> No
             f"| `{key}` | {_type_text(field.annotation)}{_bounds(field)} | {_default(field)} "
             f"| {_cell(field.description or '')} |"
         )
-        nested += [(key + suffix, sub) for sub, suffix in _models_in(field.annotation)]
+        nested += [(key + suffix, sub) for sub, suffix in models_in(field.annotation)]
     sections.append("\n".join(lines) + "\n")
     for key, sub in nested:
         _model_section(sub, key, sections)
@@ -96,15 +96,15 @@ def _docstring(model: type[BaseModel]) -> str:
     return " ".join(line.strip() for line in doc.strip().splitlines() if line.strip())
 
 
-def _models_in(annotation: Any) -> list[tuple[type[BaseModel], str]]:
+def models_in(annotation: Any) -> list[tuple[type[BaseModel], str]]:
     """The models inside a field's type, each with the suffix its path gets (`[]` in a list)."""
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return [(annotation, "")]
     origin, args = typing.get_origin(annotation), typing.get_args(annotation)
     if origin is list:
-        return [(model, "[]" + suffix) for model, suffix in _models_in(args[0])]
+        return [(model, "[]" + suffix) for model, suffix in models_in(args[0])]
     if origin in (Union, types.UnionType):
-        return [found for arg in args for found in _models_in(arg)]
+        return [found for arg in args for found in models_in(arg)]
     return []
 
 
