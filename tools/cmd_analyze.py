@@ -10,6 +10,7 @@ import typer
 
 from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
 from tools.errors import cannot_write, fail
+from tools.options import JsonVerdict, Tolerance, check_tolerance
 
 
 def register(app: typer.Typer) -> None:
@@ -36,9 +37,8 @@ def _warn_if_truncated(run) -> None:
 
 def analyze(
     recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
-    as_json: bool = typer.Option(False, "--json", help="print the verdict as JSON on stdout"),
-    tolerance: float = typer.Option(
-        None, "--tolerance", help="relative edge error that counts as converged (default: 0.01)"),
+    as_json: JsonVerdict = False,
+    tolerance: Tolerance = None,
 ) -> None:
     """Recompute a run's verdict from its recording (exit 0 converged, 3 not, 1 error).
 
@@ -48,8 +48,7 @@ def analyze(
     from formation.verdict import verdict_from_states
     from tools.recording import read_run
 
-    if tolerance is not None and not (0.0 < tolerance < float("inf")):
-        fail(f"--tolerance: must be a relative edge error > 0, got {tolerance}")
+    check_tolerance(tolerance)
     run = _read(recording)
     _warn_if_truncated(run)
     verdict = verdict_from_states(run.formation, run.times, run.positions,

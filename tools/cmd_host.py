@@ -6,19 +6,26 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.cmd_run import ZENOH_CONFIG_HELP, with_zenoh_config
 from tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
+from tools.options import (
+    AgentRun,
+    AnswerTicks,
+    ConfigFile,
+    ConnectTimeout,
+    ConnectToBridge,
+    ZenohConfig,
+    with_zenoh_config,
+)
 
 
 def host_command(
-    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    config: ConfigFile,
     ids: Annotated[str, typer.Option("--ids", help="the agents to run here: 1-250, or 1-5,9,12-14")],
-    connect: Annotated[Optional[list[str]], typer.Option(
-        "--connect", help="the bridge's zenoh endpoint (repeatable); default: transport.connect")] = None,
-    zenoh_config_file: Annotated[Optional[str], typer.Option("--zenoh-config", help=ZENOH_CONFIG_HELP)] = None,
-    run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
-    lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
-    connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
+    connect: ConnectToBridge = None,
+    zenoh_config_file: ZenohConfig = None,
+    run: AgentRun = None,
+    lockstep: AnswerTicks = False,
+    connect_timeout: ConnectTimeout = 30.0,
     secure: Annotated[Optional[str], typer.Option(
         "--secure", help="not supported: a host shares one session between agents")] = None,
 ) -> None:

@@ -14,6 +14,32 @@ import typer
 
 from runtime.exit_codes import EXIT_ERROR
 from tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
+from tools.options import (
+    AgentRun,
+    AnswerTicks,
+    Burst,
+    ConfigFile,
+    ConnectTimeout,
+    ConnectToBridge,
+    DelayMs,
+    Drop,
+    Duration,
+    JitterMs,
+    JsonVerdict,
+    Live,
+    Noise,
+    NoiseRel,
+    Range,
+    Record,
+    Secure,
+    Seed,
+    Tolerance,
+    UntilConverged,
+    ZenohConfig,
+    check_live_port,
+    check_tolerance,
+    with_zenoh_config,
+)
 
 DEFAULT_DURATION = 10.0  # plant s, without --until-converged
 DEFAULT_CONVERGE_LIMIT = 60.0  # plant s, with --until-converged
@@ -73,18 +99,6 @@ def _sensing_args(noise, noise_rel, range_, tolerance) -> list[str]:
     return args
 
 
-def _tolerance(value: Optional[float]) -> Optional[float]:
-    if value is not None and not (0.0 < value < float("inf")):
-        fail(f"--tolerance: must be a relative edge error > 0, got {value}")
-    return value
-
-
-NOISE_HELP = "sensor noise: std dev per axis of every measured vector (length units)"
-NOISE_REL_HELP = "sensor noise growing with range: extra std dev per unit of distance"
-RANGE_HELP = "sensor range: neighbours farther than this are not measured"
-TOLERANCE_HELP = "relative edge error that counts as converged (default 0.01)"
-
-
 def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
     """`swarm up --misbehave 3:hang` -> {3: ("--misbehave", "hang")} (chaos tests only)."""
     if not specs:
@@ -100,29 +114,6 @@ def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
         with user_errors(ValueError):
             table[int(agent)] = ("--misbehave", check(kind))
     return table
-
-
-ZENOH_CONFIG_HELP = "zenoh JSON5 config file (TLS, access control, endpoints); default: transport.config_file, else $ZENOH_CONFIG"
-
-
-SECURE_FLAG_HELP = "credentials directory (swarm secure init); connect to its secured router"
-SECURE_UP_HELP = "credentials directory (swarm secure init): through a secured router on loopback"
-
-
-def with_zenoh_config(config, path: Optional[str]):
-    """--zenoh-config stands in for the config's transport.config_file."""
-    if path is None:
-        return config
-    return config.model_copy(update={"transport": config.transport.model_copy(update={"config_file": path})})
-
-
-LIVE_HELP = ("serve the run to Foxglove over WebSocket on this port (alone: 8765; 0: a free one); "
-             "docs/live.md")
-
-
-def _check_live_port(port: Optional[int]) -> None:
-    if port is not None and not 0 <= port <= 65535:
-        fail(f"--live: a port is 0..65535, got {port}")
 
 
 def _say_connected(agent_id: int, run: str, connect: Optional[list[str]], lockstep: bool) -> None:
@@ -189,33 +180,33 @@ class _Reporter:
 
 
 def bridge_command(
-    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    config: ConfigFile,
     listen: Annotated[Optional[list[str]], typer.Option(
         "--listen", help="zenoh endpoint to listen on (repeatable); default tcp/127.0.0.1:<free port>")] = None,
     connect: Annotated[Optional[list[str]], typer.Option(
         "--connect", help="a zenoh router to connect to (repeatable); default: transport.connect")] = None,
-    zenoh_config_file: Annotated[Optional[str], typer.Option("--zenoh-config", help=ZENOH_CONFIG_HELP)] = None,
+    zenoh_config_file: ZenohConfig = None,
     run: Annotated[Optional[str], typer.Option(help="run id; keys live under swarm/<run>/ (default: config name)")] = None,
-    duration: Annotated[Optional[float], typer.Option(help="plant seconds to run (default 10; 60 with --until-converged)")] = None,
-    until_converged: Annotated[bool, typer.Option("--until-converged", help="stop once converged for 1 s")] = False,
-    record: Annotated[Optional[str], typer.Option(help="write the run to this MCAP file")] = None,
+    duration: Duration = None,
+    until_converged: UntilConverged = False,
+    record: Record = None,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="virtual time: each tick waits for every live agent")] = False,
-    seed: Annotated[Optional[int], typer.Option(help="seed of frame rotations and faults (default: config seed)")] = None,
+    seed: Seed = None,
     jsonl: Annotated[bool, typer.Option("--jsonl", help="events as JSON lines on stdout (used by swarm up)")] = False,
-    json_out: Annotated[bool, typer.Option("--json", help="print the verdict as JSON on stdout")] = False,
+    json_out: JsonVerdict = False,
     start_timeout: Annotated[float, typer.Option(help="s to wait for all agents before starting anyway")] = 30.0,
     finish_grace: Annotated[float, typer.Option(help="s to wait for the agents' final statuses at the end")] = 0.0,
     lockstep_timeout: Annotated[float, typer.Option(help="s without an answer before a lockstep agent is dead")] = 2.0,
-    delay_ms: Annotated[Optional[float], typer.Option("--delay-ms", help="delay every message by this many ms (plant time)")] = None,
-    jitter_ms: Annotated[Optional[float], typer.Option("--jitter-ms", help="normal jitter (std dev, ms) on the delay")] = None,
-    drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
-    burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
-    noise: Annotated[Optional[float], typer.Option("--noise", help=NOISE_HELP)] = None,
-    noise_rel: Annotated[Optional[float], typer.Option("--noise-rel", help=NOISE_REL_HELP)] = None,
-    range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
-    tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
-    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
-    live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
+    delay_ms: DelayMs = None,
+    jitter_ms: JitterMs = None,
+    drop: Drop = None,
+    burst: Burst = None,
+    noise: Noise = None,
+    noise_rel: NoiseRel = None,
+    range_: Range = None,
+    tolerance: Tolerance = None,
+    secure: Secure = None,
+    live: Live = None,
     live_host: Annotated[str, typer.Option(
         "--live-host", help="address the live server listens on")] = "127.0.0.1",
 ) -> None:
@@ -257,9 +248,9 @@ def bridge_command(
         lockstep_timeout=lockstep_timeout,
         limits=Limits(duration=_duration(duration, until_converged), until_converged=until_converged),
     )
-    if _tolerance(tolerance) is not None:
+    if check_tolerance(tolerance) is not None:
         options.tolerance = tolerance
-    _check_live_port(live)
+    check_live_port(live)
     if not jsonl:  # under `swarm up`, which has warned already
         _warn_if_fast_start(formation_config)
     reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
@@ -280,16 +271,15 @@ def bridge_command(
 
 
 def agent_command(
-    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    config: ConfigFile,
     agent_id: Annotated[int, typer.Option("--id", help="this agent's id (1..n)")],
-    connect: Annotated[Optional[list[str]], typer.Option(
-        "--connect", help="the bridge's zenoh endpoint (repeatable); default: transport.connect")] = None,
-    zenoh_config_file: Annotated[Optional[str], typer.Option("--zenoh-config", help=ZENOH_CONFIG_HELP)] = None,
-    run: Annotated[Optional[str], typer.Option(help="run id (default: config name)")] = None,
-    lockstep: Annotated[bool, typer.Option("--lockstep", help="answer the bridge's ticks instead of a clock")] = False,
-    connect_timeout: Annotated[float, typer.Option(help="s to keep trying to reach the bridge")] = 30.0,
+    connect: ConnectToBridge = None,
+    zenoh_config_file: ZenohConfig = None,
+    run: AgentRun = None,
+    lockstep: AnswerTicks = False,
+    connect_timeout: ConnectTimeout = 30.0,
     misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos and conformance tests: a kind of agent/misbehave.py")] = None,
-    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_FLAG_HELP)] = None,
+    secure: Secure = None,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
@@ -323,26 +313,28 @@ def agent_command(
 
 
 def up_command(
-    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
-    duration: Annotated[Optional[float], typer.Option(help="plant seconds to run (default 10; 60 with --until-converged)")] = None,
-    until_converged: Annotated[bool, typer.Option("--until-converged", help="stop once converged for 1 s")] = False,
-    record: Annotated[Optional[str], typer.Option(help="write the run to this MCAP file")] = None,
+    config: ConfigFile,
+    duration: Duration = None,
+    until_converged: UntilConverged = False,
+    record: Record = None,
     lockstep: Annotated[bool, typer.Option("--lockstep", help="virtual time owned by the bridge; same seed, same run")] = False,
-    seed: Annotated[Optional[int], typer.Option(help="seed of frame rotations and faults (default: config seed)")] = None,
-    json_out: Annotated[bool, typer.Option("--json", help="print the verdict as JSON on stdout")] = False,
+    seed: Seed = None,
+    json_out: JsonVerdict = False,
     run: Annotated[Optional[str], typer.Option(help="run id (default: config name plus a random suffix)")] = None,
-    delay_ms: Annotated[Optional[float], typer.Option("--delay-ms", help="delay every message by this many ms (plant time)")] = None,
-    jitter_ms: Annotated[Optional[float], typer.Option("--jitter-ms", help="normal jitter (std dev, ms) on the delay")] = None,
-    drop: Annotated[Optional[float], typer.Option("--drop", help="lose every message with this probability (i.i.d.)")] = None,
-    burst: Annotated[Optional[str], typer.Option("--burst", help="bursty loss: a Gilbert-Elliott preset (light, moderate, heavy)")] = None,
+    delay_ms: DelayMs = None,
+    jitter_ms: JitterMs = None,
+    drop: Drop = None,
+    burst: Burst = None,
     misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
     hosts: Annotated[int, typer.Option("--hosts", help="run the agents in this many `swarm host` processes (0: one process per agent)")] = 0,
-    noise: Annotated[Optional[float], typer.Option("--noise", help=NOISE_HELP)] = None,
-    noise_rel: Annotated[Optional[float], typer.Option("--noise-rel", help=NOISE_REL_HELP)] = None,
-    range_: Annotated[Optional[float], typer.Option("--range", help=RANGE_HELP)] = None,
-    tolerance: Annotated[Optional[float], typer.Option("--tolerance", help=TOLERANCE_HELP)] = None,
-    secure: Annotated[Optional[str], typer.Option("--secure", help=SECURE_UP_HELP)] = None,
-    live: Annotated[Optional[int], typer.Option("--live", metavar="[PORT]", help=LIVE_HELP)] = None,
+    noise: Noise = None,
+    noise_rel: NoiseRel = None,
+    range_: Range = None,
+    tolerance: Tolerance = None,
+    secure: Annotated[Optional[str], typer.Option(
+        "--secure",
+        help="credentials directory (swarm secure init): through a secured router on loopback")] = None,
+    live: Live = None,
     agent_cmd: Annotated[Optional[str], typer.Option(
         "--agent-cmd",
         help="your agent's command template for every agent, e.g. 'my-agent --id {id} --connect "
@@ -366,11 +358,11 @@ def up_command(
     fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
     formation_config = _with_fault_flags(formation_config, fault_flags)
     formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
-    _tolerance(tolerance)
+    check_tolerance(tolerance)
     _duration(duration, until_converged)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
-    _check_live_port(live)
+    check_live_port(live)
     live_args = () if live is None else ("--live", str(live))
     if hosts and misbehave:
         fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")

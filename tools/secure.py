@@ -9,11 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from tools.errors import cannot_write, fail, load_config_or_fail, run_id_or_fail, user_errors
-
-SECURE_HELP = (
-    "a directory made by `swarm secure init`: authenticate with its credentials "
-    "through the secured router (docs/security.md)"
-)
+from tools.options import ConfigFile
 
 secure_app = typer.Typer(
     help="Identities and access control for a secured run (docs/security.md).", no_args_is_help=True
@@ -22,7 +18,7 @@ secure_app = typer.Typer(
 
 @secure_app.command("init")
 def init_command(
-    config: Annotated[str, typer.Argument(help="formation config (YAML)")],
+    config: ConfigFile,
     out: Annotated[Path, typer.Option("--out", help="directory to write (created; mode 0700)")],
     run: Annotated[
         Optional[str], typer.Option(help="run id the credentials are for (default: config name)")
