@@ -33,12 +33,10 @@ class ScheduleStats:
     overruns: int = 0  # deadlines skipped because a whole period had passed
     late_ticks: int = 0  # ticks that started more than `late_after` after their trigger
     max_lateness: float = 0.0  # s
-    total_lateness: float = 0.0  # s, for the mean
     histogram: list[int] = field(default_factory=lambda: [0] * (len(LATENESS_EDGES_US) + 1))
 
     def note(self, lateness: float, late_after: float) -> None:
         self.ticks += 1
-        self.total_lateness += lateness
         if lateness > self.max_lateness:
             self.max_lateness = lateness
         if lateness > late_after:

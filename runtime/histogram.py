@@ -19,7 +19,6 @@ class LogHistogram:
     def __init__(self, resolution: float = 0.01, lowest: float = 1e-7):
         if not (resolution > 0 and lowest > 0):
             raise ValueError("LogHistogram: resolution and lowest must be > 0")
-        self.resolution = resolution
         self.lowest = lowest
         self._log_step = math.log1p(resolution)
         self.counts: dict[int, int] = {}  # bucket -> count; bucket b holds (edge(b-1), edge(b)]

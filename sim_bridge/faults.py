@@ -49,11 +49,8 @@ class Delivery:
 
 @dataclass
 class LinkCounts:
-    submitted: int = 0
     dropped: int = 0
     delivered: int = 0  # scheduled deliveries, duplicates included
-    duplicated: int = 0
-    delayed: int = 0
 
 
 @dataclass
@@ -126,10 +123,8 @@ class FaultInjector:
         link = self._links.get((agent, direction))
         if link is None:
             raise KeyError(f"no link for agent {agent!r}, direction {direction!r}")
-        counts = link.counts
-        counts.submitted += 1
         if self._passthrough:
-            counts.delivered += 1
+            link.counts.delivered += 1
             delivery = Delivery(agent, direction, msg, now, now, None)
             self._fifo.append(delivery)
             return [delivery]
@@ -147,7 +142,6 @@ class FaultInjector:
         if fate.duplicate:
             copy = self._delayed(link, agent, direction, msg, now, fate.duplicate_delay_s,
                                  "duplicate")
-            link.counts.duplicated += 1
             self._note(now, "duplicate", agent, direction, msg, delay=copy.age)
             deliveries.append(copy)
         return deliveries
@@ -190,7 +184,6 @@ class FaultInjector:
         if delay is not None and not delay.reorder:
             deliver_at = max(deliver_at, link.last_deliver_at)
         if deliver_at > now and tag is None:
-            link.counts.delayed += 1
             self._note(now, "delay", agent, direction, msg, delay=deliver_at - now)
             tag = "delay"
         return self._schedule(link, agent, direction, msg, now, deliver_at, tag)

@@ -101,7 +101,6 @@ class LiveServer:
         self._queue: collections.deque = collections.deque(maxlen=QUEUE_LIMIT)
         self._wake = threading.Event()
         self._closing = threading.Event()
-        self.published = 0  # messages handed to the SDK
         self._thread = threading.Thread(target=self._publish_loop, name="live", daemon=True)
         self._thread.start()
 
@@ -233,7 +232,6 @@ class LiveServer:
     def _log(self, channel, data: bytes, t: float) -> None:
         try:
             channel.log(data, log_time=_ns(t))
-            self.published += 1
         except Exception:  # a viewer's trouble is never the run's
             pass
 

@@ -20,8 +20,6 @@ class Sensors:
         self.ids = formation.ids
         self.angles = frame_angles(formation.n, seed)
         c, s = np.cos(self.angles), np.sin(self.angles)
-        # world_from_agent[k] rotates a vector from agent k's frame into the world frame.
-        self.world_from_agent = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
         self.neighbours = {a: formation.sensed_neighbours(a) for a in self.ids}
         pairs = [(a - 1, b - 1) for a in self.ids for b in self.neighbours[a]]
         self._k = np.array([k for k, _ in pairs], dtype=np.int64)
@@ -40,14 +38,13 @@ class Sensors:
         """Turn the agents' frames (a frame-rotation bias; a unicycle's body as it turns)."""
         self.angles = np.asarray(angles, dtype=float)
         c, s = np.cos(self.angles), np.sin(self.angles)
-        self.world_from_agent = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
         self._cos, self._sin = c[self._k], s[self._k]
         self._c, self._s = c.tolist(), s.tolist()
 
     def measure(self, p: np.ndarray) -> np.ndarray:
         """Every (agent, neighbour) relative position in the agent's frame, flat [dx, dy, ...]."""
         d = p[self._nb] - p[self._k]
-        # agent_from_world = transpose of world_from_agent
+        # into agent k's frame: the transpose of the rotation by its frame angle
         local = np.empty_like(d)
         local[:, 0] = self._cos * d[:, 0] + self._sin * d[:, 1]
         local[:, 1] = -self._sin * d[:, 0] + self._cos * d[:, 1]
