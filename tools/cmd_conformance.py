@@ -7,6 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from runtime.exit_codes import EXIT_ERROR, EXIT_OK
 from tools.errors import fail, load_config_or_fail, user_errors
 
 MODES = {"both": ("lockstep", "wall"), "lockstep": ("lockstep",), "wall": ("wall",)}
@@ -144,7 +145,7 @@ def conformance_command(
                 + (f": {check.detail()}" if check.detail() else "")
             )
         print("conformant" if passed else "NOT conformant")
-    raise typer.Exit(0 if passed else 1)
+    raise typer.Exit(EXIT_OK if passed else EXIT_ERROR)
 
 
 def register(app: typer.Typer) -> None:

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Optional
 
 from runtime.exit_codes import EXIT_ERROR
 from runtime.signals import StopFlag, on_stop_signals
+from tools.errors import UserError
 from tools.launch import signal_group, spawn, stop_all, swarm_command
 
 NOTHING_RAN = "interrupted before the run started: nothing ran, nothing was recorded"
@@ -103,7 +104,8 @@ def progress_text(event: dict) -> str:
 
 
 def up(config_path: str, config, options: UpOptions) -> int:
-    """Run the swarm; return the exit status (0 converged, 3 not converged, 1 error)."""
+    """Run the swarm; return the exit status (0 converged, 3 not converged), or raise
+    UserError (`up: ...`) when it could not run."""
     from formation.graph import Formation
     from runtime.keys import run_id_from_name
 
@@ -129,8 +131,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
 
         router, endpoint_or_error = start_router(swarm, options.secure)
         if router is None:
-            print(f"error: up: {endpoint_or_error}", file=sys.stderr)
-            return EXIT_ERROR
+            raise UserError(f"up: {endpoint_or_error}")
         bridge_args += ["--secure", options.secure, "--connect", endpoint_or_error]
     if options.foreign is not None:
         options.foreign.prepare(config, options.record)
@@ -156,8 +157,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
         restore_signals()
 
     if verdict is None:
-        print(f"error: up: {error or 'the bridge ended without a verdict'}", file=sys.stderr)
-        return EXIT_ERROR
+        raise UserError(f"up: {error or 'the bridge ended without a verdict'}")
     verdict["interrupted"] = interrupted.is_set()
     if options.foreign is not None:
         verdict["agent_logs"] = {str(agent): str(path)
