@@ -111,3 +111,10 @@ def test_user_errors_says_who_failed_and_cannot_write_names_the_file(tmp_path):
 def test_user_errors_leaves_other_kinds_alone():
     with pytest.raises(KeyError), user_errors(ValueError):
         raise KeyError("not mine")
+
+
+def test_an_error_text_of_several_lines_gives_as_many_error_lines():
+    def body():
+        raise SolverError("triangle (1, 2, 3): lost\nthe correct point")
+
+    assert run(body)[:2] == (1, ["error: triangle (1, 2, 3): lost", "error: the correct point"])

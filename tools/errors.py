@@ -27,9 +27,11 @@ class UserError(ToolError):
 
 
 def error_lines(error: BaseException) -> list[str]:
-    """What an error says, one entry per `error: ...` line."""
+    """What an error says, one entry per `error: ...` line (never a line without it)."""
     lines = getattr(error, "lines", None)
-    return list(lines) if lines is not None else [str(error)]
+    if lines is not None:
+        return list(lines)
+    return str(error).splitlines() or [type(error).__name__]
 
 
 def fail(*lines: str) -> NoReturn:
