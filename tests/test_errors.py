@@ -118,3 +118,26 @@ def test_an_error_text_of_several_lines_gives_as_many_error_lines():
         raise SolverError("triangle (1, 2, 3): lost\nthe correct point")
 
     assert run(body)[:2] == (1, ["error: triangle (1, 2, 3): lost", "error: the correct point"])
+
+
+def test_every_exception_class_of_the_product_derives_from_a_layers_base():
+    """A new error class joins a layer (docs/design.md, "Errors and exit codes"); found by
+    reading the source, so that a module nobody imports here is checked too."""
+    import importlib
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    header = re.compile(r"^class (\w+)\(([^)]*(?:Error|Exception|Exit|NothingRan)\b[^)]*)\):", re.M)
+    found = []
+    for package in ("formation", "runtime", "agent", "sim_bridge", "tools"):
+        for path in sorted((root / package).rglob("*.py")):
+            module = ".".join(path.relative_to(root).with_suffix("").parts)
+            found += [(module, match[1]) for match in header.finditer(path.read_text())]
+    assert ("runtime.session", "TransportError") in found  # the scan sees the classes
+    strays = []
+    for module, name in found:
+        kind = getattr(importlib.import_module(module), name)
+        if issubclass(kind, BaseException) and not issubclass(kind, LAYER_ERRORS):
+            strays.append(f"{module}.{name}")
+    assert strays == []

@@ -28,6 +28,7 @@ from formation.graph import Formation
 from runtime.messages import DecodeError, decode_cmd, decode_status, encode_sense, encode_tick
 from tools.conformance.bridge import ScriptedBridge, free_loopback_port
 from tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
+from tools.errors import ToolError
 from tools.foreign_agents import fill
 from tools.launch import signal_group, spawn, stop_all
 
@@ -69,7 +70,7 @@ SHUTDOWN_LIMIT = 1.0  # s, docs/protocol.md
 WALL_SETTLE = 0.5  # s the wall-clock agent gets before its first measurement
 
 
-class AgentGone(Exception):
+class AgentGone(ToolError):
     """The agent exited, or stopped answering: the phase's remaining checks cannot run."""
 
 
