@@ -30,6 +30,7 @@ from typing import Callable, Literal, Optional
 import zenoh
 
 from formation.errors import ConfigError
+from runtime.errors import SwarmRuntimeError
 from runtime.run_config import TransportConfig
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
@@ -37,7 +38,7 @@ ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # zenoh's usual router port, loopback only
 Role = Literal["bridge", "agent", "viewer", "router"]
 
 
-class TransportError(RuntimeError):
+class TransportError(SwarmRuntimeError, RuntimeError):
     """A session could not be opened; `str(error)` is one line."""
 
 

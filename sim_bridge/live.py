@@ -29,6 +29,7 @@ import numpy as np
 
 from formation.graph import Formation
 from sim_bridge import record_schemas as topics
+from sim_bridge.errors import BridgeError
 from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
 
 DEFAULT_PORT = 8765  # Foxglove's own default
@@ -39,7 +40,7 @@ STOP_WAIT = 1.0  # s to wait for the server to stop at the end
 BACKLOG = 256  # messages the SDK keeps per client before it drops for a stalled one
 
 
-class LiveError(RuntimeError):
+class LiveError(BridgeError):
     """The live server could not start (the port is taken, no foxglove-sdk, ...)."""
 
 
@@ -100,7 +101,6 @@ class LiveServer:
         self._queue: collections.deque = collections.deque(maxlen=QUEUE_LIMIT)
         self._wake = threading.Event()
         self._closing = threading.Event()
-        self.published = 0  # messages handed to the SDK
         self._thread = threading.Thread(target=self._publish_loop, name="live", daemon=True)
         self._thread.start()
 
@@ -178,7 +178,7 @@ class LiveServer:
     # ---- the publisher thread -------------------------------------------------------------
 
     def _publish_loop(self) -> None:
-        from sim_bridge.recorder import _sanitised, _with_delivery
+        from sim_bridge.recorder import sanitised, with_delivery
 
         per_agent = {*self._sense.values(), *self._cmd.values()}
         every = [self._scene, self._state, self._status, self._events, self._faults, *per_agent]
@@ -203,9 +203,9 @@ class LiveServer:
             for channel, body, t in [*taken, *newest.values()]:
                 if isinstance(body, tuple):
                     message, sent_at, delivered_at, age, fault = body
-                    data = _with_delivery(message, sent_at, delivered_at, age, fault)
+                    data = with_delivery(message, sent_at, delivered_at, age, fault)
                 else:
-                    data = json.dumps(_sanitised(body), separators=(",", ":")).encode()
+                    data = json.dumps(sanitised(body), separators=(",", ":")).encode()
                 self._log(channel, data, t)
 
     def _send_picture(self) -> None:
@@ -232,7 +232,6 @@ class LiveServer:
     def _log(self, channel, data: bytes, t: float) -> None:
         try:
             channel.log(data, log_time=_ns(t))
-            self.published += 1
         except Exception:  # a viewer's trouble is never the run's
             pass
 

@@ -7,7 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail
+from runtime.exit_codes import EXIT_ERROR, EXIT_OK
+from tools.errors import fail, load_config_or_fail, user_errors
 
 MODES = {"both": ("lockstep", "wall"), "lockstep": ("lockstep",), "wall": ("wall",)}
 
@@ -78,10 +79,8 @@ def conformance_command(
     import shlex
 
     line = shlex.join(command)
-    try:
+    with user_errors(ValueError):
         words = check_template(line, "conformance")
-    except ValueError as error:
-        fail(str(error))
     if mode == "both" and not any("{lockstep" in word for word in words):
         fail(
             "conformance: the command must pass {lockstep} or {lockstep_flag} to the agent, "
@@ -146,7 +145,7 @@ def conformance_command(
                 + (f": {check.detail()}" if check.detail() else "")
             )
         print("conformant" if passed else "NOT conformant")
-    raise typer.Exit(0 if passed else 1)
+    raise typer.Exit(EXIT_OK if passed else EXIT_ERROR)
 
 
 def register(app: typer.Typer) -> None:

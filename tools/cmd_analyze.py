@@ -9,7 +9,8 @@ from pathlib import Path
 import typer
 
 from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
-from tools.errors import fail
+from tools.errors import cannot_write, fail
+from tools.options import JsonVerdict, Tolerance, check_tolerance
 
 
 def register(app: typer.Typer) -> None:
@@ -18,12 +19,9 @@ def register(app: typer.Typer) -> None:
 
 
 def _read(path: Path, agent_messages: bool = False):
-    from tools.recording import RecordingError, read_run
+    from tools.recording import read_run
 
-    try:
-        run = read_run(path, agent_messages=agent_messages)
-    except RecordingError as error:
-        fail(*error.lines)
+    run = read_run(path, agent_messages=agent_messages)
     if len(run.times) == 0:
         fail(f"{path}: no /state samples recorded"
              + (f" ({run.reason})" if run.reason else " (the run stopped before its first plant step)"))
@@ -39,9 +37,8 @@ def _warn_if_truncated(run) -> None:
 
 def analyze(
     recording: Path = typer.Argument(..., help="a run's .mcap file", show_default=False),
-    as_json: bool = typer.Option(False, "--json", help="print the verdict as JSON on stdout"),
-    tolerance: float = typer.Option(
-        None, "--tolerance", help="relative edge error that counts as converged (default: 0.01)"),
+    as_json: JsonVerdict = False,
+    tolerance: Tolerance = None,
 ) -> None:
     """Recompute a run's verdict from its recording (exit 0 converged, 3 not, 1 error).
 
@@ -49,10 +46,9 @@ def analyze(
     """
     from formation.metrics import EDGE_TOL
     from formation.verdict import verdict_from_states
-    from tools.recording import RecordingError, read_run
+    from tools.recording import read_run
 
-    if tolerance is not None and not (0.0 < tolerance < float("inf")):
-        fail(f"--tolerance: must be a relative edge error > 0, got {tolerance}")
+    check_tolerance(tolerance)
     run = _read(recording)
     _warn_if_truncated(run)
     verdict = verdict_from_states(run.formation, run.times, run.positions,
@@ -68,11 +64,8 @@ def analyze(
     if run.config.sensing is not None:
         from tools.measurement_report import measurement_report
 
-        try:
-            sense = read_run(recording, agent_messages=True).sense
-            measurement = measurement_report(sense, run.config.sensing)
-        except RecordingError as error:
-            fail(*error.lines)
+        sense = read_run(recording, agent_messages=True).sense
+        measurement = measurement_report(sense, run.config.sensing)
     if as_json:
         report = {**verdict, "file": str(recording), "run": run.run_id, "truncated": run.truncated,
                   "truncation": run.reason or None, "matches_recorded_verdict": matches,
@@ -155,8 +148,6 @@ def plot(
     _warn_if_truncated(run)
     from tools.run_plot import plot_run
 
-    try:
+    with cannot_write(output):
         plot_run(run, output)
-    except OSError as error:
-        fail(f"{output}: cannot write ({error.strerror or error})")
     print(f"wrote {output}")
