@@ -22,12 +22,13 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Optional
 
+from runtime.errors import SwarmRuntimeError
 from runtime.keys import check_run_id
 
 VERSION = 1
 
 
-class PoolMessageError(ValueError):
+class PoolMessageError(SwarmRuntimeError, ValueError):
     """A pool message that cannot be used; `str(error)` is one line."""
 
 

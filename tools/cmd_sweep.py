@@ -102,11 +102,8 @@ def sweep(
     runner = _runner(pool, run_timeout or 3 * duration + 60)
     job = sweeps.Sweep(out, settings, sweeps.grid(gains, delays, drops, extras), repeats, runner)
     _check_engine(engine, check, lockstep, base, out, extras, tolerance)
-    try:
-        job.prepare()
-        _mark_engine(out, engine)
-    except sweeps.UserError as error:
-        fail(*error.lines)
+    job.prepare()
+    _mark_engine(out, engine)
     total = len(job.specs())
     todo = len(job.pending())
     typer.echo(f"sweep: {total} runs in {len(job.cells)} cells, {total - todo} done before, {todo} to run", err=True)
@@ -152,21 +149,18 @@ def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optiona
     Returns (every combination, the axes' fields)."""
     from tools import sweep_axes
 
-    try:
-        axes = [sweep_axes.parse_set(spec) for spec in specs]
-        if noise is not None:
-            axes.append(("sensing.noise.sigma", parse_list(noise, "--noise")))
-        if noise_rel is not None:
-            axes.append(("sensing.noise.rel", parse_list(noise_rel, "--noise-rel")))
-        if range_ is not None:
-            axes.append(("sensing.range", parse_list(range_, "--range", low_open=True)))
-        if plant_tau is not None:
-            axes.append(("plant.tau", parse_list(plant_tau, "--plant-tau", low_open=True)))
-        extras = sweep_axes.products(axes)
-        if axes:
-            sweep_axes.check_combinations(base.model_dump(mode="json"), extras)
-    except sweep_axes.UserError as error:
-        fail(*error.lines)
+    axes = [sweep_axes.parse_set(spec) for spec in specs]
+    if noise is not None:
+        axes.append(("sensing.noise.sigma", parse_list(noise, "--noise")))
+    if noise_rel is not None:
+        axes.append(("sensing.noise.rel", parse_list(noise_rel, "--noise-rel")))
+    if range_ is not None:
+        axes.append(("sensing.range", parse_list(range_, "--range", low_open=True)))
+    if plant_tau is not None:
+        axes.append(("plant.tau", parse_list(plant_tau, "--plant-tau", low_open=True)))
+    extras = sweep_axes.products(axes)
+    if axes:
+        sweep_axes.check_combinations(base.model_dump(mode="json"), extras)
     return extras, [field for field, _ in axes]
 
 

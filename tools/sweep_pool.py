@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+from tools.errors import ToolError
 from tools.swarm_up import AGENT_GRACE  # s the bridge waits for the agents' final statuses
 from tools.sweep import RunOutcome, RunSpec, SwarmUpRunner
 
@@ -30,7 +31,7 @@ STRAGGLER_GRACE = 5.0  # s after the bridge's verdict before members still runni
 TAIL = 5  # stderr lines kept per member, for error messages
 
 
-class PoolError(RuntimeError):
+class PoolError(ToolError, RuntimeError):
     """A pool could not start or a run on it failed; `str(error)` is one line."""
 
 

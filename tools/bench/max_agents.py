@@ -156,10 +156,10 @@ class _Baseline:
     def _run(self, rate_hz: float, delay: float, seconds: float) -> None:
         import threading
 
-        from tools.bench.runtime import _sleep_loop_lateness
+        from tools.bench.runtime import sleep_loop_lateness
 
         time.sleep(delay)
-        _sleep_loop_lateness(rate_hz, seconds, self.samples, threading.Event())
+        sleep_loop_lateness(rate_hz, seconds, self.samples, threading.Event())
 
     def result(self) -> list[float]:
         self._thread.join(5.0)

@@ -167,7 +167,7 @@ def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
 
 # ---- loop_lateness_us ------------------------------------------------------------------------
 
-def _sleep_loop_lateness(rate_hz: float, seconds: float, out: list[float], stop: threading.Event) -> None:
+def sleep_loop_lateness(rate_hz: float, seconds: float, out: list[float], stop: threading.Event) -> None:
     """The baseline: a bare loop on the agents' own absolute-deadline schedule."""
     from runtime.clock import FixedRateSchedule, sleep_until
 
@@ -224,7 +224,7 @@ def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0
         time.sleep(settle)
         _drain(statuses)
         stop = threading.Event()
-        base_thread = threading.Thread(target=_sleep_loop_lateness, args=(rate_hz, seconds, baseline, stop),
+        base_thread = threading.Thread(target=sleep_loop_lateness, args=(rate_hz, seconds, baseline, stop),
                                        daemon=True)
         base_thread.start()
         time.sleep(seconds)

@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from tools.errors import ToolError
+
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "configs" / "triangle.yaml"
 DURATION = 5.0  # plant s per run
@@ -29,7 +31,7 @@ ROUNDS = 2
 GOAL_RATIO = 5.0
 
 
-class SweepBenchError(RuntimeError):
+class SweepBenchError(ToolError, RuntimeError):
     pass
 
 
