@@ -4,7 +4,7 @@
     cmd     agent -> bridge  {v, seq, t, u: [ux, uy], sense_seq}               agent's own frame
     status  agent -> any     {v, id, t, ticks, overruns, max_lateness_us, stale_ticks, malformed, ...}
     tick    bridge -> agents {v, tick, t}                                      lockstep clock
-    state   bridge -> any    {t, positions: {"<id>": [x, y]}}                  world frame (viewers)
+    state   bridge -> any    {t, positions: {"<id>": [x, y]}}                  world frame (viewers, MCAP)
 
 The JSON Schemas of these models (runtime/schemas.py) are what docs/protocol.md publishes.
 
@@ -13,11 +13,14 @@ anything malformed, non-finite, out of range or of another
 version raises `DecodeError`, which callers count and drop: a process never dies
 of someone else's message. Encoding formats the few fields by hand (a float's
 `repr` round-trips exactly, which lockstep runs rely on for bit-identical
-trajectories) and refuses non-finite or out-of-range values with `EncodeError`.
+trajectories) and refuses non-finite or out-of-range values with `EncodeError`;
+only `/state`, ground truth that may hold a blown-up plant, writes null for them.
 """
 
 from __future__ import annotations
 
+import json
+import math
 from typing import Annotated, Literal, Mapping, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -109,8 +112,8 @@ class Tick(Wire):
 
 
 class State(Wire):
-    """Ground truth in the world frame, for viewers (the bridge builds the bytes itself:
-    `Bridge.state_json`); null stands for a coordinate that is not a finite number."""
+    """Ground truth in the world frame, for viewers and the recording (encoded by
+    `StateEncoder`); null stands for a coordinate that is not a finite number."""
 
     t: Seconds = Field(description="plant time (s)")
     positions: dict[AgentKey, tuple[Optional[float], Optional[float]]] = Field(
@@ -203,6 +206,37 @@ class SenseEncoder:
 
     def encode(self, seq: int, t: float, flat) -> bytes:
         return (self._template % (seq, t, *flat)).encode()
+
+
+class StateEncoder:
+    """`/state` bytes of one formation: what the bridge publishes on `state` and records.
+
+    `encode(t, flat)` takes `flat = [x_1, y_1, x_2, y_2, ...]` in the order of `ids`.
+    Coordinates are formatted with `%.17g`, which round-trips every double exactly
+    (a lockstep recording is compared bit for bit) and formats faster than `repr`. A
+    coordinate that is not a finite number is written as null, as `State` says.
+    """
+
+    def __init__(self, ids):
+        self.ids = tuple(ids)
+        pairs = ",".join(f'"{a}":[%.17g,%.17g]' for a in self.ids)
+        self._template = '{"t":%r,"positions":{' + pairs + "}}"
+        self.with_null = 0  # records written with null for a coordinate that is not finite
+
+    def encode(self, t: float, flat: list[float]) -> bytes:
+        if len(flat) != 2 * len(self.ids):
+            raise EncodeError(f"/state: expected {len(self.ids)} positions [x, y], "
+                              f"got {len(flat)} numbers")
+        total = sum(flat)
+        if total - total == 0.0:  # every value finite (inf or NaN would make this NaN)
+            return (self._template % (float(t), *flat)).encode()
+        return self._with_null(float(t), flat)
+
+    def _with_null(self, t: float, flat: list) -> bytes:
+        self.with_null += 1
+        values = [v if math.isfinite(v) else None for v in flat]
+        positions = {str(a): values[2 * i: 2 * i + 2] for i, a in enumerate(self.ids)}
+        return json.dumps({"t": t, "positions": positions}, separators=(",", ":")).encode()
 
 
 def encode_tick(tick: int, t: float) -> bytes:

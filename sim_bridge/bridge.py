@@ -40,7 +40,15 @@ from formation.running_verdict import RunningVerdict
 from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
 from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
 from runtime.histogram import LogHistogram
-from runtime.messages import Cmd, DecodeError, Status, decode_cmd, decode_status, encode_tick
+from runtime.messages import (
+    Cmd,
+    DecodeError,
+    StateEncoder,
+    Status,
+    decode_cmd,
+    decode_status,
+    encode_tick,
+)
 from runtime.signals import StopFlag
 from sim_bridge import realism, realtime
 from sim_bridge.bus import BridgeBus
@@ -123,6 +131,7 @@ class Bridge:
         self.ledger = {a: Ledger() for a in self.ids}
         self.alive: set[int] = set()
         self.barrier = TickBarrier()
+        self.state = StateEncoder(self.ids)  # the `state` key's bytes, as recorded
 
         self.plant_dt = 1.0 / config.plant_hz
         self.step_index = 0  # the next plant step to work on
@@ -486,7 +495,7 @@ class Bridge:
         t = self.step_index / self.config.plant_hz  # the plant has stepped: positions are of now
         if now - self._last_state >= self.options.state_every:
             self._last_state = now
-            self.bus.publish_state(self.state_json(t, self.plant.p))
+            self.bus.publish_state(self.state.encode(t, self.plant.p.ravel().tolist()))
         if now - self._last_progress >= self.options.progress_every:
             self._last_progress = now
             self.report(self.progress(t))
@@ -495,11 +504,6 @@ class Bridge:
                 self._event("falling_behind", realtime=judged)
         if self.recorder is not None:
             self.recorder.maybe_flush(now)
-
-    def state_json(self, t: float, p: np.ndarray) -> bytes:
-        flat = p.ravel().tolist()
-        body = ",".join(f'"{a}":[{flat[2 * i]!r},{flat[2 * i + 1]!r}]' for i, a in enumerate(self.ids))
-        return f'{{"t":{t!r},"positions":{{{body}}}}}'.encode()
 
     def progress(self, t: Optional[float] = None) -> dict:
         """Progress at plant time `t` (default: the current step's) of the positions now."""

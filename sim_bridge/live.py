@@ -28,6 +28,7 @@ from typing import Optional
 import numpy as np
 
 from formation.graph import Formation
+from runtime.messages import StateEncoder
 from sim_bridge import record_schemas as topics
 from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
 
@@ -64,6 +65,7 @@ class LiveServer:
         self.formation = formation
         self.ids = formation.ids
         self._encoder = SceneEncoder(formation)
+        self._state_encoder = StateEncoder(formation.ids)
         self._period = 1.0 / picture_hz
         self._context = foxglove.Context()
         try:
@@ -218,12 +220,7 @@ class LiveServer:
             self._picture = None  # sent; the next one is the plant's next
         self._sent_picture_at = now
         if self._state in self._wanted:
-            flat = p.ravel().tolist()
-            body = ",".join(
-                f'"{a}":[{_number(flat[2 * i])},{_number(flat[2 * i + 1])}]'
-                for i, a in enumerate(self.ids)
-            )
-            self._log(self._state, f'{{"t":{t!r},"positions":{{{body}}}}}'.encode(), t)
+            self._log(self._state, self._state_encoder.encode(t, p.ravel().tolist()), t)
         if self._scene in self._wanted:
             text = self._encoder(t, p)
             if text is not None:
@@ -235,10 +232,6 @@ class LiveServer:
             self.published += 1
         except Exception:  # a viewer's trouble is never the run's
             pass
-
-
-def _number(value: float) -> str:
-    return repr(value) if np.isfinite(value) else "null"
 
 
 class Tee:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from formation.graph import Formation
+from runtime.messages import StateEncoder
 from sim_bridge import record_schemas as topics
 from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
 from sim_bridge.mcap_writer import ChunkedMcapWriter
@@ -124,7 +125,7 @@ class Recorder:
         self.formation = formation
         self.flush_interval = flush_interval
         self.scene_period = 1.0 / scene_hz if scene_hz > 0 else math.inf
-        self.sanitised = 0  # records written with null in place of what JSON cannot hold
+        self._sanitised = 0  # records other than /state written with null (see `sanitised`)
         self.ignored_after_close = 0
         self._lock = threading.Lock()
         self._closed = False
@@ -132,10 +133,7 @@ class Recorder:
         self._last_scene_t = -math.inf
         self._n = formation.n
         self._scene = SceneEncoder(formation)
-        # '{"t":%r,"positions":{"1":[%.17g,%.17g],...}}': %.17g round-trips every double
-        # exactly and formats faster than repr.
-        pairs = ",".join(f'"{a}":[%.17g,%.17g]' for a in formation.ids)
-        self._state_template = '{"t":%r,"positions":{' + pairs + "}}"
+        self._state = StateEncoder(formation.ids)
 
         self._writer = writer = ChunkedMcapWriter(self.path, chunk_size=chunk_size, compression=compression)
 
@@ -177,27 +175,16 @@ class Recorder:
             data = _encode(record)
         except (ValueError, TypeError, RecursionError):
             data = json.dumps(_sanitised(record), separators=(",", ":"))
-            self.sanitised += 1
+            self._sanitised += 1
         self._add(channel, t, data.encode())
 
     def state(self, t: float, positions: np.ndarray) -> None:
         """`/state` = {"t": t, "positions": {"<id>": [x, y]}}; positions (n, 2), ids 1..n."""
         flat = np.asarray(positions, dtype=float).ravel().tolist()
         if len(flat) != 2 * self._n:
-            raise ValueError(f"/state: expected positions of shape ({self._n}, 2), got {np.shape(positions)}")
-        total = sum(flat)
-        if total - total == 0.0:  # every value finite (inf or NaN would make this NaN)
-            data = self._state_template % (float(t), *flat)
-        else:
-            data = self._state_json(float(t), flat)
-        self._add(self._state_channel, t, data.encode())
-
-    def _state_json(self, t: float, flat: list[float]) -> str:
-        values = [v if math.isfinite(v) else None for v in flat]
-        if None in values:
-            self.sanitised += 1
-        positions = {str(a): values[2 * i: 2 * i + 2] for i, a in enumerate(self.formation.ids)}
-        return json.dumps({"t": t, "positions": positions}, separators=(",", ":"))
+            raise ValueError(f"/state: expected positions of shape ({self._n}, 2), "
+                             f"got {np.shape(positions)}")
+        self._add(self._state_channel, t, self._state.encode(t, flat))
 
     def sense(self, agent: int, record: dict, t: float) -> None:
         """`/agent/<id>/sense`: the sense message plus sent_at, delivered_at, age, fault."""
@@ -293,6 +280,11 @@ class Recorder:
                                               {"verdict": json.dumps(_sanitised(verdict), sort_keys=False)})
             finally:
                 self._writer.finish()
+
+    @property
+    def sanitised(self) -> int:
+        """Records written with null in place of what JSON cannot hold."""
+        return self._sanitised + self._state.with_null
 
     @property
     def closed(self) -> bool:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -13,6 +14,8 @@ from runtime.messages import (
     DecodeError,
     EncodeError,
     SenseEncoder,
+    State,
+    StateEncoder,
     Status,
     decode_cmd,
     decode_sense,
@@ -120,3 +123,32 @@ def test_encoding_a_negative_time_or_count_is_refused():
         encode_tick(-1, 0.0)
     with pytest.raises(EncodeError):
         encode_sense(0, 0.0, {2: (math.nan, 0.0)})
+
+
+def strict_json(payload: bytes):
+    """json.loads that refuses NaN and Infinity, as JSON itself does."""
+    def refuse(constant):
+        raise ValueError(f"{constant} is not JSON")
+    return json.loads(payload, parse_constant=refuse)
+
+
+@settings(max_examples=examples(200), deadline=None)
+@given(t=times, flat=st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=6,
+                              max_size=6))
+def test_state_holds_exactly_the_positions_encoded(t, flat):
+    payload = StateEncoder([1, 2, 3]).encode(t, flat)
+    record = strict_json(payload)
+    assert record["t"] == t
+    assert [x for agent in ("1", "2", "3") for x in record["positions"][agent]] == flat
+    assert State.model_validate_json(payload).positions[2] == (flat[2], flat[3])
+
+
+def test_state_writes_null_for_a_coordinate_that_is_not_finite_as_its_schema_says():
+    encoder = StateEncoder([1, 2, 5])
+    payload = encoder.encode(0.25, [0.0, math.nan, 1.5, 0.0, math.inf, -math.inf])
+    assert strict_json(payload) == {
+        "t": 0.25, "positions": {"1": [0.0, None], "2": [1.5, 0.0], "5": [None, None]}}
+    assert State.model_validate_json(payload).positions[1] == (0.0, None)
+    assert encoder.with_null == 1
+    with pytest.raises(EncodeError):
+        encoder.encode(0.0, [0.0, 0.0])

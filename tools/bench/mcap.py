@@ -120,14 +120,19 @@ def _record(formation, work, path: Path, only: str | None = None) -> tuple[float
 
 def _encoded(work) -> list[tuple[int, bytes]]:
     """Each workload message as JSON bytes with a channel number, for the framing baselines."""
+    from runtime.messages import StateEncoder
+
     channels = {"state": 1, "sense": 2, "cmd": 3, "status": 4}
     out = []
     last_scene = -1.0
+    state = None
     for kind, args in work:
         if kind == "state":
             t, p = args
-            body = {"t": t, "positions": {str(a): xy for a, xy in enumerate(p.tolist(), 1)}}
-        elif kind == "scene":
+            state = state or StateEncoder(range(1, len(p) + 1))
+            out.append((channels[kind], state.encode(t, p.ravel().tolist())))
+            continue
+        if kind == "scene":
             if args[0] - last_scene < 0.0999:
                 continue
             last_scene = args[0]
