@@ -19,6 +19,8 @@ STATUS_QUEUE = 1 << 12
 
 
 class BridgeBus(Protocol):
+    foreign: int  # messages on the run's keys from ids outside the formation, dropped
+
     def publish_sense(self, agent: int, payload: bytes) -> None: ...
     def publish_tick(self, payload: bytes) -> None: ...
     def publish_state(self, payload: bytes) -> None: ...
@@ -29,6 +31,27 @@ class BridgeBus(Protocol):
     def close(self) -> None: ...
 
 
+class Senders:
+    """Which of the formation's agents a message came from, by its key expression; the
+    others (ids outside the formation, keys without an id) are counted `foreign`."""
+
+    def __init__(self, keys: Keys, agents: Iterable[int]):
+        self.keys = keys
+        self.agents = set(agents)
+        self.foreign = 0
+        self._agent_of_key: dict[str, int] = {}  # key expression -> agent, parsed once per key
+
+    def of(self, key: str) -> Optional[int]:
+        agent = self._agent_of_key.get(key)
+        if agent is None:
+            agent = self.keys.agent_of(key)
+            if agent not in self.agents:
+                self.foreign += 1
+                return None
+            self._agent_of_key[key] = agent  # only our agents' keys: the cache stays bounded
+        return agent
+
+
 class ZenohBridgeBus:
     def __init__(self, session, keys: Keys, agents: Iterable[int], lockstep: bool):
         import zenoh
@@ -36,16 +59,15 @@ class ZenohBridgeBus:
         self._zerror = zenoh.ZError
         self.keys = keys
         self.lockstep = lockstep
-        self.foreign = 0  # messages on our keys from ids outside the formation
-        self._agents = set(agents)
-        self._agent_of_key: dict[str, int] = {}  # key expression -> agent, parsed once per key
+        self._senders = Senders(keys, agents)
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         # Measurements are not express: the bridge publishes one per agent back to back, and
         # an express put is one socket write each, many times the CPU of a batched one.
         # Nothing waits: zenoh sends a batch as soon as its link is free,
         # and the express tick of lockstep mode flushes them ahead of itself.
         batched = dict(express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME)
-        self._sense = {a: session.declare_publisher(keys.sense(a), **batched) for a in self._agents}
+        self._sense = {a: session.declare_publisher(keys.sense(a), **batched)
+                       for a in self._senders.agents}
         self._clock = session.declare_publisher(
             keys.clock, express=True, congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME)
@@ -68,16 +90,12 @@ class ZenohBridgeBus:
 
     # ---- zenoh threads --------------------------------------------------------------------
 
+    @property
+    def foreign(self) -> int:
+        return self._senders.foreign
+
     def _agent(self, sample) -> Optional[int]:
-        key = str(sample.key_expr)
-        agent = self._agent_of_key.get(key)
-        if agent is None:
-            agent = self.keys.agent_of(key)
-            if agent not in self._agents:
-                self.foreign += 1
-                return None
-            self._agent_of_key[key] = agent  # only our agents' keys: the cache stays bounded
-        return agent
+        return self._senders.of(str(sample.key_expr))
 
     def _on_cmd(self, sample) -> None:
         agent = self._agent(sample)

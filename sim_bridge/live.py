@@ -49,6 +49,8 @@ def _ns(t: float) -> int:
 
 
 class LiveServer:
+    active = True  # a viewer is shown what it is handed (sim_bridge/sink.py)
+
     def __init__(
         self,
         formation: Formation,
@@ -257,6 +259,7 @@ class Tee:
 
     def __init__(self, *sinks):
         self.sinks = [sink for sink in sinks if sink is not None]
+        self.active = any(sink.active for sink in self.sinks)
         for name in self.CALLS:
             setattr(self, name, self._fan_out([getattr(sink, name) for sink in self.sinks]))
 

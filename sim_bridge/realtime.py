@@ -119,11 +119,12 @@ def assess(f: Figures) -> dict:
     return {"assessment": assessment, "reasons": reasons, "figures": figures}
 
 
-def figures_of(bridge) -> Figures:
-    """What a wall-clock `sim_bridge.bridge.Bridge` has measured so far."""
+def figures_of(wall) -> Figures:
+    """What a wall-clock run (its `sim_bridge.drivers.WallDriver`) has measured so far."""
+    bridge = wall.bridge
     config = bridge.config
-    schedule = bridge.wall_schedule
-    latency = bridge.control_latency
+    schedule = wall.schedule
+    latency = wall.control_latency
     f = Figures(rate_hz=config.rate_hz, plant_hz=config.plant_hz,
                 control_ticks=bridge.last_tick + 1, missed_ticks=bridge.bridge_overruns,
                 plant_steps=0 if schedule is None else schedule.index,
@@ -148,11 +149,12 @@ class EarlyWarning:
         self.after = after
         self.warned = False
 
-    def check(self, bridge, t: float) -> Optional[dict]:
-        """The assessment so far if it is the first time it reads `fell_behind`, else None."""
-        if self.warned or bridge.options.lockstep or t < self.after:
+    def check(self, wall, t: float) -> Optional[dict]:
+        """The assessment so far of a wall-clock run (its `WallDriver`) if it is the first
+        time it reads `fell_behind`, else None."""
+        if self.warned or t < self.after:
             return None
-        judged = assess(figures_of(bridge))
+        judged = assess(figures_of(wall))
         if judged["assessment"] != FELL_BEHIND_:
             return None
         self.warned = True

@@ -117,6 +117,8 @@ def run_metadata(run_info: dict, formation: Formation) -> dict[str, str]:
 
 
 class Recorder:
+    active = True  # what it is handed is kept (sim_bridge/sink.py)
+
     def __init__(self, path, run_info: dict, formation: Formation, *,
                  flush_interval: float = DEFAULT_FLUSH_INTERVAL, scene_hz: float = 10.0,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = DEFAULT_COMPRESSION):

@@ -22,10 +22,10 @@ def wall_bridge(config):
 
 def test_of_several_commands_in_one_batch_only_an_agents_last_reaches_the_plant():
     bridge, bus = wall_bridge(load_config(PAPER))
-    bridge._plant_step()  # tick 0: measurements go out
+    bridge.plant_step()  # tick 0: measurements go out
     bus.pending = [(3, encode_cmd(0, 0.0, 1.0, 0.0, 0)), (4, encode_cmd(0, 0.0, 0.5, 0.0, 0)),
                    (3, encode_cmd(1, 0.02, 0.0, 2.0, 0))]
-    bridge._plant_step()
+    bridge.plant_step()
     ledger = bridge.ledger[3]
     assert (ledger.cmd_received, ledger.cmd_delivered, ledger.cmd_discarded) == (2, 1, 1)
     assert ledger.held_seq == 1
@@ -33,16 +33,17 @@ def test_of_several_commands_in_one_batch_only_an_agents_last_reaches_the_plant(
     assert tuple(bridge.plant.u[2]) == pytest.approx((ux, uy))
     assert bridge.ledger[4].cmd_delivered == 1 and bridge.ledger[4].cmd_discarded == 0
     # the bridge timed each applied command from its measurement's tick
-    assert bridge.control_latency.count == 2 and bridge.control_latency.percentile(0) >= 0.0
+    latency = bridge.driver.control_latency
+    assert latency.count == 2 and latency.percentile(0) >= 0.0
 
 
 def test_with_faults_configured_every_command_goes_through_the_fault_seam():
     config = with_overrides(load_config(PAPER), faults={"links": [{"agent": "*", "direction": "cmd", "loss": {"kind": "iid", "p": 0.0}}]})
     bridge, bus = wall_bridge(config)
     assert not bridge.injector.passthrough
-    bridge._plant_step()
+    bridge.plant_step()
     bus.pending = [(3, encode_cmd(0, 0.0, 1.0, 0.0, 0)), (3, encode_cmd(1, 0.02, 0.0, 2.0, 0))]
-    bridge._plant_step()
+    bridge.plant_step()
     ledger = bridge.ledger[3]
     assert (ledger.cmd_received, ledger.cmd_delivered, ledger.cmd_discarded) == (2, 2, 0)
 
@@ -66,10 +67,10 @@ def test_a_recording_run_still_records_every_valid_superseded_command_and_counts
     bridge = Bridge(Formation(load_config(PAPER)), bus, BridgeOptions(), recorder=recorder)
     bridge.alive = set(bridge.ids)
     bridge.options.limits.duration = 1e9
-    bridge._plant_step()
+    bridge.plant_step()
     first, second = encode_cmd(0, 0.0, 1.0, 0.0, 0), encode_cmd(1, 0.02, 0.0, 2.0, 0)
     bus.pending = [(3, b"not json"), (3, first), (3, second)]
-    bridge._plant_step()
+    bridge.plant_step()
     ledger = bridge.ledger[3]
     assert (ledger.cmd_received, ledger.cmd_malformed, ledger.cmd_discarded, ledger.cmd_delivered) == (3, 1, 1, 1)
     assert recorder.cmds == [(3, first), (3, second)]

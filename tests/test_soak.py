@@ -39,10 +39,10 @@ def test_the_bridge_keeps_nothing_per_control_tick():
 
     def ticks(count: int) -> None:  # plant_hz = 2 x rate_hz: a command for every tick
         for _ in range(count):
-            bridge._plant_step()
+            bridge.plant_step()
             bus.pending = [(a, encode_cmd(bridge.last_tick, bridge.t, 0.01, 0.0, bridge.last_tick))
                            for a in bridge.ids]
-            bridge._plant_step()
+            bridge.plant_step()
 
     ticks(1000)
     tracemalloc.start()

@@ -48,7 +48,7 @@ def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str 
             for step in range(steps_per_tick):
                 if step == 1:  # the answers to this tick arrive one plant step later
                     bus.pending = answers[bridge.last_tick]
-                bridge._plant_step()
+                bridge.plant_step()
 
     try:
         run(warmup)

@@ -1,0 +1,209 @@
+"""The bridge's two time modes, apart: what a wall-clock run and a lockstep run do
+differently around the plant step they share (`Bridge.plant_step`).
+
+- `WallDriver`: plant steps on an absolute-deadline schedule; every step takes the
+  commands that arrived since the last; it measures the control latency (the wall time
+  from measuring a control tick to taking a command computed from that measurement,
+  what `swarm bench` reads for `max_agents_50hz`) and warns when the run falls behind.
+- `LockstepDriver`: plant steps back to back; at each control tick it publishes the
+  tick and waits until every live agent has answered it, or has been silent for
+  `lockstep_timeout` wall seconds and is declared dead.
+
+A driver's hooks, in the order of a plant step: `take_commands(t)`; on a control tick
+`sense_targets()`, `measuring(tick)` before the measurements go out, `exchange(tick, t)`
+after; `forget(agent)` when an agent dies. `realtime()` and `timing()` are its part of
+the verdict.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
+from runtime.histogram import LogHistogram
+from runtime.messages import encode_tick
+from sim_bridge import realtime
+
+LATENCY_TICKS = 256  # control ticks whose measurement times are kept for `control_latency_us`
+
+
+class WallDriver:
+    mode = "wall"
+
+    def __init__(self, bridge):
+        self.bridge = bridge
+        self.schedule: Optional[FixedRateSchedule] = None  # the plant steps' deadlines
+        self.control_latency = LogHistogram()
+        self._measured_at: dict[int, float] = {}  # tick -> wall clock of its measurements
+        self._early_warning = realtime.EarlyWarning()
+
+    def run(self) -> None:
+        bridge = self.bridge
+        schedule = self.schedule = FixedRateSchedule(bridge.config.plant_hz, bridge.clock())
+        while not bridge.stopping:
+            if not sleep_until(schedule.next_deadline, bridge.clock, lambda: bridge.stopping):
+                return
+            schedule.begin_tick(bridge.clock())
+            latest = schedule.index - 1  # the newest plant step whose time has come
+            skipped = latest - bridge.step_index
+            if skipped > 0:  # a stall: the world moved on, with the commands it held
+                bridge.plant.step(bridge.plant_dt, skipped)
+                bridge.step_index = latest
+            if bridge.plant_step():
+                return
+
+    # ---- the plant step's hooks -----------------------------------------------------------
+
+    def take_commands(self, t: float) -> None:
+        bridge = self.bridge
+        taken = bridge.bus.take_cmds()
+        if not taken:
+            return
+        if bridge.injector.passthrough and len(taken) > 1:
+            taken = self._newest_only(taken, t)
+        now, measured_at, latency = bridge.clock(), self._measured_at, self.control_latency
+        for agent, payload in taken:
+            packet = bridge.decode_cmd(agent, payload)
+            if packet is None:
+                continue
+            measured = measured_at.get(packet.cmd.sense_seq)
+            if measured is not None:
+                latency.add(now - measured)
+            bridge.submit_cmd(agent, packet, t)
+
+    def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, bytes]]:
+        """Of several commands an agent sent since the last plant step, the last one.
+
+        Without faults they would all be delivered at this same plant time, each
+        replacing the one before, so only the last can reach the plant. Skipping the
+        others keeps a bridge that fell behind (a backlog of every agent's commands)
+        from spending itself on commands it would replace at once: parsing them was
+        most of its time in a starved 1,000-agent run. They still count (received,
+        discarded); a recording run parses them anyway, to record the valid ones.
+        """
+        last = {agent: index for index, (agent, _) in enumerate(taken)}
+        if len(last) == len(taken):
+            return taken
+        bridge = self.bridge
+        recorder = bridge.recorder
+        kept = []
+        for index, (agent, payload) in enumerate(taken):
+            if last[agent] == index:
+                kept.append((agent, payload))
+                continue
+            if not recorder.active:
+                bridge.ledger[agent].cmd_received += 1
+            else:
+                packet = bridge.decode_cmd(agent, payload)  # counts it received (or malformed)
+                if packet is None:
+                    continue
+                recorder.cmd_raw(agent, payload, t, sent_at=t, delivered_at=t, age=0.0,
+                                 fault=None)
+            bridge.ledger[agent].cmd_discarded += 1
+        return kept
+
+    def sense_targets(self):
+        return self.bridge.ids  # everyone: an agent not yet seen alive may still listen
+
+    def measuring(self, tick: int) -> None:
+        measured_at = self._measured_at
+        measured_at[tick] = self.bridge.clock()
+        while next(iter(measured_at)) <= tick - LATENCY_TICKS:  # also past skipped ticks
+            del measured_at[next(iter(measured_at))]
+
+    def exchange(self, tick: int, t: float) -> None:
+        pass  # the agents keep their own time
+
+    def forget(self, agent: int) -> None:
+        pass
+
+    def falling_behind(self, t: float) -> Optional[dict]:
+        """The assessment, the first time it says the run is falling behind, else None."""
+        return self._early_warning.check(self, t)
+
+    # ---- the verdict's part -----------------------------------------------------------------
+
+    def realtime(self) -> dict:
+        return realtime.assess(realtime.figures_of(self))
+
+    def timing(self) -> dict:
+        if not self.control_latency.count:
+            return {}
+        # from a bounded histogram: within 1 % above the nearest rank (runtime/histogram.py)
+        return {"control_latency_us": self.control_latency.summary_us()}
+
+
+class LockstepDriver:
+    mode = "lockstep"
+
+    def __init__(self, bridge):
+        self.bridge = bridge
+        self.barrier = TickBarrier()
+        self.exchanges = LogHistogram()  # wall s from publishing a tick to its last answer
+
+    def run(self) -> None:
+        bridge = self.bridge
+        while not bridge.stopping:
+            if bridge.plant_step():
+                return
+
+    # ---- the plant step's hooks -----------------------------------------------------------
+
+    def take_commands(self, t: float) -> None:
+        pass  # they answer the tick, in `exchange`
+
+    def sense_targets(self):
+        return sorted(self.bridge.alive)  # the live agents, whose answers the tick waits for
+
+    def measuring(self, tick: int) -> None:
+        pass
+
+    def exchange(self, tick: int, t: float) -> None:
+        """Publish the tick, take its answers, hand them on in agent order."""
+        bridge, barrier = self.bridge, self.barrier
+        began = bridge.clock()
+        barrier.open(tick, bridge.alive, began)
+        bridge.bus.publish_tick(encode_tick(tick, t))
+        answers = {}
+        while not barrier.complete and not bridge.stopping:
+            item = bridge.bus.wait_cmd(0.05)
+            bridge.take_liveliness()
+            if item is None:
+                if barrier.timed_out(bridge.clock(), bridge.options.lockstep_timeout):
+                    for agent in sorted(barrier.missing):
+                        bridge.died(agent, "no answer")
+                    break
+                continue
+            agent, payload = item
+            packet = bridge.decode_cmd(agent, payload)
+            if packet is None:
+                continue
+            if barrier.answer(agent, packet.cmd.seq):
+                answers[agent] = packet
+                if agent not in bridge.alive:  # declared dead after a timeout, but back
+                    bridge.joined(agent)
+            else:
+                bridge.ledger[agent].cmd_discarded += 1
+        if barrier.complete and barrier.expected:
+            self.exchanges.add(bridge.clock() - began)
+        for agent in sorted(answers):  # arrival order varies between runs; this order does not
+            bridge.submit_cmd(agent, answers[agent], t)
+        bridge.deliver(t)
+
+    def forget(self, agent: int) -> None:
+        self.barrier.forget(agent)
+
+    def falling_behind(self, t: float) -> None:
+        return None  # no real time to keep up with (docs/realtime.md)
+
+    # ---- the verdict's part -----------------------------------------------------------------
+
+    def realtime(self) -> None:
+        return None
+
+    def timing(self) -> dict:
+        if not self.exchanges.count:
+            return {}
+        summary = self.exchanges.summary_us()  # within 1 % above the nearest rank, as above
+        del summary["samples"]
+        return {"tick_exchange_us": summary}
