@@ -1,0 +1,226 @@
+"""The bridge's logic with a fake bus and a fake wall clock: lockstep ticks answered by real
+`Agent`s in this process, an agent's death and rejoin, malformed and foreign messages, and
+the verdict. No processes, no network (sim_bridge/testing.py)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agent.core import Agent
+from agent.testing import FakeAgentBus
+from formation.config import load_config
+from formation.graph import Formation
+from formation.twin import run_twin
+from harness import CONFIGS
+from runtime.messages import Status, decode_tick, encode_cmd, encode_status
+from sim_bridge import verdict as verdicts
+from sim_bridge.bridge import Bridge, BridgeOptions, Limits
+from sim_bridge.sink import NullRecorder
+from sim_bridge.testing import FakeBridgeBus, FakeClock
+
+TRIANGLE = CONFIGS / "triangle.yaml"
+
+
+@pytest.fixture(scope="module")
+def triangle() -> Formation:
+    return Formation(load_config(TRIANGLE))
+
+
+class States(NullRecorder):
+    """Keeps what the bridge records on `/state`, and nothing else."""
+
+    active = True
+
+    def __init__(self):
+        self.samples: list[tuple[float, np.ndarray]] = []
+
+    def state(self, t, positions):
+        self.samples.append((t, positions.copy()))
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([p for _, p in self.samples])
+
+
+class Agents:
+    """Real agents on fake buses, wired to the bridge's fake bus: each gets its measurements
+    and answers every tick the moment the bridge publishes it, unless `silent` says not."""
+
+    def __init__(self, formation: Formation, bus: FakeBridgeBus):
+        self.bus = bus
+        self.agents = {a: Agent(formation, a, FakeAgentBus(), lockstep=True, start=None)
+                       for a in formation.ids}
+        self.silent = lambda agent, tick: False
+        self.first = lambda tick: None  # an agent whose answer arrives before the others'
+        self.at_tick = {}  # tick -> what the network does first
+        bus.on_sense = lambda agent, payload: self.agents[agent].bus.deliver_sense(payload)
+        bus.on_tick = self._tick
+        for agent in self.agents:
+            bus.join(agent)
+
+    def _tick(self, payload: bytes) -> None:
+        tick = decode_tick(payload).tick
+        if tick in self.at_tick:
+            self.at_tick[tick]()
+        first = self.first(tick)
+        for agent_id in sorted(self.agents, key=lambda agent: agent != first):
+            agent = self.agents[agent_id]
+            if self.silent(agent_id, tick):
+                agent.bus.take_sense()  # its measurement is lost on the way
+                continue
+            agent.on_tick(payload)
+            for cmd in agent.bus.cmd_payloads:
+                self.bus.send_cmd(agent_id, cmd)
+            for status in agent.bus.status_payloads:
+                self.bus.send_status(agent_id, status)
+            agent.bus.cmd_payloads.clear()
+            agent.bus.status_payloads.clear()
+
+
+def lockstep(formation: Formation, duration: float, **options):
+    clock = FakeClock()
+    bus = FakeBridgeBus(formation.ids, clock)
+    events = []
+    recorder = States()
+    bridge = Bridge(formation, bus, BridgeOptions(lockstep=True, start_timeout=0.0,
+                                                  limits=Limits(duration=duration), **options),
+                    recorder=recorder, report=events.append, clock=clock)
+    return bridge, bus, Agents(formation, bus), recorder, events
+
+
+def test_a_lockstep_run_with_agents_in_this_process_is_the_twins_bit_for_bit(triangle):
+    bridge, bus, _, recorded, _ = lockstep(triangle, 0.5, state_every=0.0)
+    verdict = bridge.run()
+    twin = run_twin([triangle.config], 0.5)
+    assert len(recorded.samples) == 26
+    assert np.array_equal(recorded.positions, twin.positions(0))
+    assert bus.ticks == list(range(25))  # tick 25 ends the run before it is published
+    assert (verdict["mode"], verdict["stopped_by"], verdict["realtime"]) == (
+        "lockstep", "duration", None)
+    assert "tick_exchange_us" in verdict and "control_latency_us" not in verdict
+    for row in verdict["per_agent"].values():
+        assert (row["alive"], row["delivered"], row["sense_delivered"], row["joins"]) == (
+            True, 25, 25, 1)
+    # the wire's /state: valid JSON, the plant's positions
+    state = bus.states[-1]
+    assert state.positions[3] == tuple(bridge.plant.p[2])
+
+
+def test_an_agent_silent_past_the_timeout_is_declared_dead_zeroed_and_rejoins_when_it_answers(
+        triangle):
+    bridge, bus, agents, recorded, events = lockstep(triangle, 1.0, lockstep_timeout=0.5)
+    agents.silent = lambda agent, tick: agent == 3 and 10 <= tick < 20
+    agents.first = lambda tick: 3  # its answer comes while the tick is still open
+    verdict = bridge.run()
+    died = [e for e in events if e["event"] == "died"]
+    assert died == [{"event": "died", "t": pytest.approx(0.2), "agent": 3,
+                     "reason": "no answer"}]
+    assert [e["t"] for e in events if e["event"] == "joined" and e["agent"] == 3] == [
+        0.0, pytest.approx(0.4)]
+    # dead from tick 10 to its answer at 20: its command zeroed, it stood still
+    held = recorded.positions[10:21, 2]
+    assert (held == held[0]).all() and not (recorded.positions[21:, 2] == held[0]).all()
+    assert len(bus.senses(3)) == 50 - 10  # not measured while dead (ticks 11..20)
+    row = verdict["per_agent"]["3"]
+    assert (row["deaths"], row["joins"], row["alive"], row["delivered"]) == (1, 2, True, 40)
+    assert verdict["agents_alive"] == 3
+    # the bridge waited out the timeout on its own (fake) clock, not in real time
+    assert bridge.clock() >= 0.5
+
+
+def test_a_liveliness_death_and_return_are_counted_and_the_tick_does_not_wait_for_the_dead(
+        triangle):
+    bridge, bus, agents, _, events = lockstep(triangle, 0.6)
+    agents.at_tick = {10: lambda: bus.leave(2), 15: lambda: bus.join(2)}
+    agents.silent = lambda agent, tick: agent == 2 and 10 <= tick < 15
+    verdict = bridge.run()
+    assert [(e["agent"], e["reason"]) for e in events if e["event"] == "died"] == [
+        (2, "liveliness")]
+    assert bridge.clock() == 0.0  # no tick waited: the dead are not waited for
+    row = verdict["per_agent"]["2"]
+    assert (row["deaths"], row["joins"], row["alive"]) == (1, 2, True)
+
+
+def test_malformed_and_foreign_messages_are_counted_and_dropped_and_the_run_goes_on(triangle):
+    bridge, bus, agents, _, _ = lockstep(triangle, 0.2)
+    wrong_id = Status(v=1, id=1, t=0.0, mode="lockstep", ticks=1, overruns=0, late_ticks=0,
+                      max_lateness_us=0.0, stale_ticks=0, waiting_ticks=0, malformed=4,
+                      received=1, sent=1, final=False)
+
+    def noise():
+        bus.send_cmd(2, b"not json")
+        bus.send_cmd(2, b'{"v":1,"seq":3,"t":0.0,"u":[NaN,0],"sense_seq":3}')
+        bus.send_cmd(3, encode_cmd(2, 0.1, 1.0, 0.0, 2))  # answers a tick that has passed
+        bus.send_cmd(99, encode_cmd(5, 0.1, 1.0, 0.0, 5))  # not in the formation
+        bus.send_cmd("x", encode_cmd(5, 0.1, 1.0, 0.0, 5))  # no id at all
+        bus.send_status(2, encode_status(wrong_id))  # 2 reporting as 1
+        bus.send_status(3, b"{}")
+        bus.send_status(7, encode_status(wrong_id))
+        bus.join(12)
+
+    agents.at_tick = {5: noise}
+    verdict = bridge.run()
+    ledgers = bridge.ledger
+    assert (ledgers[2].cmd_malformed, ledgers[2].status_malformed) == (2, 1)
+    assert (ledgers[3].cmd_discarded, ledgers[3].status_malformed) == (1, 1)
+    assert verdict["foreign_messages"] == 4
+    assert verdict["per_agent"]["2"]["malformed"] == 3  # 2 commands, 1 status (none of its own)
+    assert verdict["per_agent"]["3"]["superseded"] == 1
+    assert all(row["delivered"] == 10 for row in verdict["per_agent"].values())
+    assert verdict["stopped_by"] == "duration"
+
+
+def test_in_wall_mode_a_malformed_command_is_counted_and_a_valid_one_is_held(triangle):
+    bus = FakeBridgeBus(triangle.ids)
+    bridge = Bridge(triangle, bus, BridgeOptions(limits=Limits(duration=1e9)))
+    bridge.plant_step()
+    bus.send_cmd(2, b"\xff\xfe")
+    bus.send_cmd(3, encode_cmd(0, 0.0, 0.5, 0.0, 0))
+    bridge.plant_step()
+    assert bridge.ledger[2].cmd_malformed == 1 and bridge.ledger[2].cmd_delivered == 0
+    assert bridge.ledger[3].cmd_delivered == 1
+    assert np.hypot(*bridge.plant.u[2]) == pytest.approx(0.5)
+
+
+def test_the_verdict_says_converged_with_exit_0_and_counts_each_agents_messages(triangle):
+    bridge, _, _, _, _ = lockstep(triangle, 30.0)
+    bridge.options.limits.until_converged = True
+    verdict = bridge.run()
+    assert (verdict["converged"], verdict["exit_status"], verdict["stopped_by"]) == (
+        True, 0, "converged")
+    assert verdict["agents"] == verdict["agents_alive"] == 3
+    assert verdict["per_agent"]["1"]["sent"] is not None  # from the agents' statuses
+    json.dumps(verdict, allow_nan=False)
+
+
+def test_a_run_that_ends_before_converging_exits_3(triangle):
+    verdict = lockstep(triangle, 0.1)[0].run()
+    assert (verdict["converged"], verdict["exit_status"]) == (False, 3)
+
+
+def test_the_per_agent_table_adds_up_the_ledger_and_the_agents_own_status():
+    ledger = verdicts.Ledger(cmd_delivered=7, cmd_dropped=2, cmd_discarded=3, cmd_malformed=1,
+                             status_malformed=1, sense_sent=10, sense_delivered=9,
+                             sense_dropped=1, joins=2, deaths=1)
+    ledger.status = Status(v=1, id=1, t=1.0, mode="wall", ticks=12, overruns=1, late_ticks=2,
+                           max_lateness_us=80.0, stale_ticks=3, waiting_ticks=0, malformed=5,
+                           received=9, sent=12, final=True)
+    table = verdicts.per_agent({1: ledger, 2: verdicts.Ledger()}, alive={1}, watchdog_zeroed=[4, 0])
+    assert table["1"] == {"alive": True, "overruns": 1, "late_ticks": 2, "max_lateness_us": 80.0,
+                          "stale_ticks": 3, "sent": 12, "delivered": 7, "dropped": 5, "lost": 2,
+                          "superseded": 3, "malformed": 7, "sense_sent": 10,
+                          "sense_delivered": 9, "sense_dropped": 1, "watchdog": 4, "joins": 2,
+                          "deaths": 1}
+    assert table["2"]["alive"] is False and table["2"]["sent"] is None
+
+
+def test_the_bridge_publishes_null_for_a_position_that_is_not_finite(triangle):
+    bus = FakeBridgeBus(triangle.ids)
+    bridge = Bridge(triangle, bus, BridgeOptions(limits=Limits(duration=1e9)))
+    bridge.plant.p[1, 0] = np.inf
+    bridge.plant_step()
+    record = json.loads(bus.state_payloads[-1], parse_constant=lambda c: pytest.fail(c))
+    assert record["positions"]["2"][0] is None
