@@ -127,9 +127,9 @@ class SensingStage:
     def __init__(self, config, formation, seed: int, sensors, rate_hz: float):
         self.config = config
         self.sensors = sensors
-        self.model = SensorModel(config, links=len(sensors._k), seed=seed)
+        self.model = SensorModel(config, links=sensors.links, seed=seed)
         self.is_sample = sample_ticks(config.sensor_hz, rate_hz)
-        self.rows = {a: (lo // 2, hi // 2) for a, (lo, hi) in sensors._slices.items()}
+        self.rows = sensors.rows
         self.blind_now: set[int] = set()  # agents whose latest measurement lacks a neighbour
         self.out_of_range = {a: 0 for a in formation.ids}  # control ticks blind, per agent
         self.samples = 0

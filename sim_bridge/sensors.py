@@ -34,6 +34,9 @@ class Sensors:
             width = 2 * len(self.neighbours[a])
             self._slices[a] = (start, start + width)
             start += width
+        self.links = len(pairs)  # (agent, neighbour) pairs measured: rows of `measure`
+        # agent -> (first, end) rows of `measure(p).reshape(-1, 2)`: its neighbours in order
+        self.rows = {a: (lo // 2, hi // 2) for a, (lo, hi) in self._slices.items()}
         self.encoders = {a: SenseEncoder(self.neighbours[a]) for a in self.ids}
 
     def set_angles(self, angles: np.ndarray) -> None:

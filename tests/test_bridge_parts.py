@@ -71,3 +71,13 @@ def test_the_watchdog_zeroes_a_silent_agent_once_and_lets_it_resume():
     assert plant.u[0] == pytest.approx((0.0, 0.0)) and plant.u[1] == pytest.approx((1.0, 0.0))
     plant.hold(0, 0.5, 0.0, t=0.8)
     assert plant.u[0] == pytest.approx((0.5, 0.0)) and list(plant.watchdog_zeroed) == [1, 0]
+
+
+def test_each_agents_rows_of_the_measurement_are_its_neighbours_in_order(paper):
+    sensors = Sensors(paper, seed=2)
+    p = paper.initial_positions()[0]
+    rows = sensors.measure(p).reshape(-1, 2)
+    assert sensors.links == len(rows) == sum(len(sensors.neighbours[a]) for a in paper.ids)
+    for agent in paper.ids:
+        first, end = sensors.rows[agent]
+        assert rows[first:end].tolist() == [list(v) for v in sensors.rel(p, agent).values()]
