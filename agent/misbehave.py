@@ -86,8 +86,11 @@ def adjust(kind: str, agent, session, keys, config) -> list:
 
         def on_state(sample) -> None:  # zenoh's receive thread: in order with sense and tick
             try:
-                positions.update(json.loads(sample.payload.to_bytes())["positions"])
-            except (ValueError, KeyError, TypeError):
+                received = json.loads(sample.payload.to_bytes())["positions"]
+                # null: a coordinate that is not a finite number (runtime.messages.State)
+                positions.update({agent: xy for agent, xy in received.items()
+                                  if None not in xy})
+            except (ValueError, KeyError, TypeError, AttributeError):
                 pass
 
         subscriber = session.declare_subscriber(
