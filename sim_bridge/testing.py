@@ -40,9 +40,11 @@ class FakeClock:
 
 class FakeBridgeBus:
     def __init__(self, agents: Optional[Iterable[int]] = None,
-                 clock: Optional[FakeClock] = None, run: str = "fake") -> None:
-        """`agents`: the formation's ids (None: anyone is one of them)."""
+                 clock: Optional[FakeClock] = None, run: str = "fake", keep: bool = True) -> None:
+        """`agents`: the formation's ids (None: anyone is one of them). `keep`: keep what
+        the bridge publishes, for assertions; False for long runs (a soak, a benchmark)."""
         self.keys = Keys(run)
+        self.keep = keep
         self._senders = None if agents is None else Senders(self.keys, agents)
         self.clock = clock
         self.pending: list[tuple[int, bytes]] = []  # commands waiting to be taken
@@ -90,17 +92,20 @@ class FakeBridgeBus:
     # ---- the BridgeBus interface ---------------------------------------------------------
 
     def publish_sense(self, agent: int, payload: bytes) -> None:
-        self.sense_payloads.append((agent, payload))
+        if self.keep:
+            self.sense_payloads.append((agent, payload))
         if self.on_sense is not None:
             self.on_sense(agent, payload)
 
     def publish_tick(self, payload: bytes) -> None:
-        self.tick_payloads.append(payload)
+        if self.keep:
+            self.tick_payloads.append(payload)
         if self.on_tick is not None:
             self.on_tick(payload)
 
     def publish_state(self, payload: bytes) -> None:
-        self.state_payloads.append(payload)
+        if self.keep:
+            self.state_payloads.append(payload)
 
     def take_cmds(self) -> list[tuple[int, bytes]]:
         out, self.pending = self.pending, []

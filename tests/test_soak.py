@@ -32,7 +32,7 @@ def test_the_bridge_keeps_nothing_per_control_tick():
     from sim_bridge.testing import FakeBridgeBus
 
     config = with_overrides(load_config(harness.CONFIGS / "paper-fig1.yaml"), plant_hz=100.0)
-    bus = FakeBridgeBus()
+    bus = FakeBridgeBus(keep=False)
     bridge = Bridge(Formation(config), bus, BridgeOptions())
     bridge.alive = set(bridge.ids)
     bridge.options.limits.duration = 1e9

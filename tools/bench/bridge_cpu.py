@@ -33,7 +33,7 @@ def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str 
         from sim_bridge.recorder import Recorder
 
         recorder = Recorder(record, {"run": "bridge-cpu", "mode": "wall", "seed": 0, "started_at": "-"}, formation)
-    bus = FakeBridgeBus()
+    bus = FakeBridgeBus(keep=False)
     bridge = Bridge(formation, bus, BridgeOptions(), recorder=recorder)
     bridge.alive = set(formation.ids)
     bridge.options.limits.duration = 1e9
