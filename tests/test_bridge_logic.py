@@ -224,3 +224,17 @@ def test_the_bridge_publishes_null_for_a_position_that_is_not_finite(triangle):
     bridge.plant_step()
     record = json.loads(bus.state_payloads[-1], parse_constant=lambda c: pytest.fail(c))
     assert record["positions"]["2"][0] is None
+
+
+def test_the_null_recorder_takes_every_call_the_recorder_takes_and_keeps_nothing():
+    import inspect
+
+    from sim_bridge.live import Tee
+    from sim_bridge.recorder import Recorder
+
+    for name in Tee.CALLS:
+        ours, theirs = getattr(NullRecorder, name), getattr(Recorder, name)
+        assert list(inspect.signature(ours).parameters)[:3] == list(
+            inspect.signature(theirs).parameters)[:3], name
+    assert (NullRecorder.active, Recorder.active) == (False, True)
+    assert Tee(None, NullRecorder()).active is False
