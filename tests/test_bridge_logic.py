@@ -188,6 +188,7 @@ def test_in_wall_mode_a_malformed_command_is_counted_and_a_valid_one_is_held(tri
 def test_the_verdict_says_converged_with_exit_0_and_counts_each_agents_messages(triangle):
     bridge, _, _, _, _ = lockstep(triangle, 30.0)
     bridge.options.limits.until_converged = True
+    bridge.options.limits.hold = 0.2
     verdict = bridge.run()
     assert (verdict["converged"], verdict["exit_status"], verdict["stopped_by"]) == (
         True, 0, "converged")
