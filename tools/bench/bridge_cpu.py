@@ -33,7 +33,7 @@ def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str 
         from sim_bridge.recorder import Recorder
 
         recorder = Recorder(record, {"run": "bridge-cpu", "mode": "wall", "seed": 0, "started_at": "-"}, formation)
-    bus = FakeBridgeBus()
+    bus = FakeBridgeBus(keep=False)
     bridge = Bridge(formation, bus, BridgeOptions(), recorder=recorder)
     bridge.alive = set(formation.ids)
     bridge.options.limits.duration = 1e9
@@ -48,7 +48,7 @@ def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str 
             for step in range(steps_per_tick):
                 if step == 1:  # the answers to this tick arrive one plant step later
                     bus.pending = answers[bridge.last_tick]
-                bridge._plant_step()
+                bridge.plant_step()
 
     try:
         run(warmup)
