@@ -91,8 +91,8 @@ class ControlPeer:
         # a realistic measurement: the agent and its parents at their target places
         target = formation.target
         flat = sensors.measure(target)
-        lo, hi = sensors._slices[agent]
-        self.values = flat[lo:hi].tolist()
+        lo, hi = sensors.rows[agent]
+        self.values = flat[2 * lo:2 * hi].tolist()
         path = procs.write_config(config, "control.yaml")
         procs.command(["agent", path, "--id", str(agent), "--run", self.run, "--connect", endpoint, "--lockstep"])
         deadline = time.monotonic() + 30.0
