@@ -6,7 +6,8 @@ Defaults (no set-up, one machine):
 - agents are zenoh clients that connect to the bridge's endpoint, so every agent
   has exactly one link (no peer mesh);
 - a `swarm router` is a zenoh router listening on `tcp/127.0.0.1:7447`;
-- multicast scouting is off.
+- multicast scouting is off;
+- opening a link (connect and handshake) gives up after 1 s and is retried.
 
 Listening anywhere else must be asked for (`--listen` or `transport.listen`). A
 zenoh JSON5 file (`transport.config_file`, else the `ZENOH_CONFIG` environment
@@ -34,6 +35,10 @@ from formation.errors import ConfigError
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # zenoh's usual router port, loopback only
+# zenoh's own is 10 s. A session's close waits for a connect attempt in flight to time out
+# (eclipse-zenoh/zenoh#2675), so against an endpoint that accepts but never answers, an agent
+# reconnecting to a vanished bridge would need that long to stop on SIGTERM.
+OPEN_TIMEOUT_MS = 1000
 Role = Literal["bridge", "agent", "viewer", "router"]
 
 
@@ -124,6 +129,8 @@ def zenoh_config(
 
     if not from_file or _unset(config, "scouting/multicast/enabled"):
         _insert(config, "scouting/multicast/enabled", False, "scouting")
+    if not from_file or _unset(config, "transport/unicast/open_timeout"):
+        _insert(config, "transport/unicast/open_timeout", OPEN_TIMEOUT_MS, "open_timeout")
     if transport.lowlatency and (not from_file or _unset(config, "transport/unicast/lowlatency")):
         # No batching and no tx thread: the publishing thread writes the socket itself.
         _insert(config, "transport/unicast/lowlatency", True, "transport.lowlatency")
@@ -145,8 +152,9 @@ def open_with_retry(config: zenoh.Config, timeout: float,
 
     A stop request is noticed within 20 ms, even during an attempt: each runs on a
     helper thread, because against an endpoint that accepts the connection but never
-    answers (a bridge shutting down), `zenoh.open` waits out zenoh's open timeout of
-    about 10 s. Returns None if stopped, raises TransportError when the time is up.
+    answers (a bridge shutting down), `zenoh.open` waits out the open timeout
+    (`OPEN_TIMEOUT_MS`, or a zenoh file's). Returns None if stopped, raises
+    TransportError when the time is up.
     """
     deadline = time.monotonic() + timeout
     while True:

@@ -7,6 +7,7 @@
     ready = bridge.wait_for_line(lambda line: '"ready"' in line, timeout=20)
     agent = harness.swarm("agent", "configs/triangle.yaml", "--id", "1", "--connect", endpoint)
     agent.terminate(); agent.wait(5)                      # SIGTERM to its process group
+    assert agent.stop(grace=5) == 0    # the same; if it hangs: py-spy dump, kill, AssertionError
     result = harness.run_swarm("up", "configs/triangle.yaml", "--lockstep", "--json", timeout=60)
     result.returncode, result.stdout, result.stderr
 
@@ -22,6 +23,7 @@ nothing was left behind.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -122,6 +124,20 @@ class Proc:
     def kill(self) -> None:
         self.signal(signal.SIGKILL)
 
+    def stop(self, grace: float) -> int:
+        """SIGTERM to the group, then the exit status. A process still running after `grace` s
+        is caught in the act: what every process of its group is doing (`hang_report`) goes
+        to the test's output and into the AssertionError raised, after the group is killed."""
+        self.terminate()
+        try:
+            return self.wait(grace)
+        except subprocess.TimeoutExpired:
+            report = hang_report(self.pgid)
+            print(report, flush=True)
+            self.kill()
+            raise AssertionError(f"{self.args[:4]} ignored SIGTERM for {grace:g} s; "
+                                 f"stderr: {self.stderr[-1500:]}\n{report}") from None
+
     def wait(self, timeout: float) -> int:
         """The exit status; raises subprocess.TimeoutExpired if still running after `timeout`."""
         code = self.popen.wait(timeout=timeout)
@@ -183,6 +199,48 @@ def thread_states(pid: int) -> str:
         except OSError:
             continue
     return " ".join(parts)
+
+
+def group_members(pgid: int) -> list[int]:
+    """Pids of the live processes of process group `pgid`."""
+    members = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as stat:
+                state, _ppid, group = stat.read().rsplit(")", 1)[1].split()[:3]
+        except (OSError, ValueError):
+            continue
+        if int(group) == pgid and state != "Z":
+            members.append(int(entry))
+    return sorted(members)
+
+
+def py_spy_dump(pid: int, timeout: float = 20.0) -> str:
+    """Every thread's Python and native stack of `pid` (`py-spy dump --native`), or why not."""
+    exe = shutil.which("py-spy")
+    if exe is None:
+        return "(py-spy is not installed)"
+    try:
+        out = subprocess.run([exe, "dump", "--native", "--pid", str(pid)], capture_output=True,
+                             text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return f"(py-spy dump took more than {timeout:g} s)"
+    return (out.stdout + out.stderr).strip()
+
+
+def hang_report(pgid: int) -> str:
+    """For each process of group `pgid`: its command line, thread states and py-spy dump."""
+    parts = []
+    for pid in group_members(pgid):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as handle:
+                argv = handle.read().decode(errors="replace").replace("\0", " ").strip()
+        except OSError:
+            continue
+        parts.append(f"--- pid {pid}: {argv}\nthreads: {thread_states(pid)}\n{py_spy_dump(pid)}")
+    return "\n".join(parts) or f"(no live process left in group {pgid})"
 
 
 def spawn(args: list[str], *, timeout: float = 120.0, env: Optional[dict] = None, cwd=None,

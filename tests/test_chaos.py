@@ -241,30 +241,36 @@ def test_an_agent_killed_with_sigkill_is_reported_dead_while_the_others_keep_the
     assert {m.name for m in _metadata(up.record)} >= {"run", "verdict"}
 
 
-@pytest.mark.timeout(60)
+# Agents 1 and 2 start on their edge and agent 3 two lengths above its place, at most V_MAX
+# fast: the formation cannot converge before agent 3 has moved for about 2 s of plant time,
+# so a kill that comes late on a loaded machine (by less than that) still comes before.
+REJOIN_START = {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, 2.0 + 3 ** 0.5 / 2]}
+V_MAX = 1.0
+
+
+@pytest.mark.timeout(120)
 def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_converges_again(tmp_path):
-    """Setup: the triangle in wall-clock mode under `swarm up`, 6 s.
-    Fault: agent 3 gets SIGKILL about 1 s in; a new `swarm agent --id 3` is started by hand
-    on the same run and endpoint about 1 s later.
+    """Setup: the triangle in wall-clock mode under `swarm up --until-converged` (at most 30 s
+    of plant time), agent 3 starting two lengths from its place at v_max = 1.
+    Fault: agent 3 gets SIGKILL as soon as the plant starts; once `swarm up` reports it dead,
+    a new `swarm agent --id 3` is started by hand on the same run and endpoint.
     Expected: /events shows agent 3 joined, died, joined again; the verdict has it alive with
-    two joins and one death, and the formation converges (exit 0).
-    Invariant: the restarted agent's commands are taken although its seq starts from 0."""
-    up = Up(tmp_path, TRIANGLE, "--duration", "6")
+    two joins and one death, and the formation converges (exit 0) after the rejoin.
+    Invariant: the restarted agent's commands are taken although its seq starts from 0 (the
+    formation converges only once it has moved agent 3); it exits 0 on SIGTERM after the run.
+    Every step waits for the run's own report, so a slow restart makes the run longer, not
+    the test fail."""
+    config = write_config(tmp_path, v_max=V_MAX, initial={"positions": REJOIN_START})
+    up = Up(tmp_path, config, "--until-converged", "--duration", "30", timeout=100)
     victim = up.find("agent", 3)
     endpoint = up.endpoint()
-    up.wait_started()
-    time.sleep(1.0)
+    up.proc.wait_for_line(lambda line: line.startswith("up: plant started"), 60, stream="stderr")
     os.kill(victim, signal.SIGKILL)
-    time.sleep(1.0)
-    again = harness.swarm("agent", TRIANGLE, "--id", "3", "--run", up.run, "--connect", endpoint, timeout=50.0)
-    code = up.wait(40)
-    again.terminate()
-    try:
-        exited = again.wait(10)
-    except subprocess.TimeoutExpired:  # what it was stuck on, for the next one who meets this
-        raise AssertionError(f"the restarted agent ignored SIGTERM for 10 s; threads: "
-                             f"{harness.thread_states(again.pid)}; stderr: {again.stderr[-1500:]}") from None
-    assert exited == 0  # the restarted agent exits cleanly on SIGTERM
+    up.proc.wait_for_line(lambda line: "up: agent 3 died" in line, 30, stream="stderr")
+    again = harness.swarm("agent", config, "--id", "3", "--run", up.run, "--connect", endpoint,
+                          timeout=100)
+    code = up.wait(90)
+    assert again.stop(grace=10) == 0  # the restarted agent exits cleanly on SIGTERM
 
     kinds = [e["kind"] for e in events(up.record, "joined", 3) + events(up.record, "died", 3)]
     assert sorted(kinds) == ["died", "joined", "joined"]
@@ -273,7 +279,7 @@ def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_con
     verdict = up.verdict
     row = verdict["per_agent"]["3"]
     assert (row["alive"], row["joins"], row["deaths"]) == (True, 2, 1)
-    assert code == 0 and verdict["converged"], verdict
+    assert code == 0 and verdict["converged"] and verdict["stopped_by"] == "converged", verdict
     assert verdict["convergence_time"] > rejoin["t"]
 
 

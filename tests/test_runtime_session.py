@@ -50,6 +50,17 @@ def test_a_zenoh_file_is_the_base_and_its_own_settings_are_kept(tmp_path):
     assert get(config, "scouting/multicast/enabled") is True
 
 
+def test_opening_a_link_gives_up_after_a_second_unless_a_zenoh_file_says_otherwise(tmp_path):
+    key = "transport/unicast/open_timeout"
+    for role, connect in (("bridge", None), ("agent", ["tcp/127.0.0.1:7500"]), ("router", None)):
+        assert get(zenoh_config(TransportConfig(), role, connect=connect), key) == 1000
+    path = tmp_path / "zenoh.json5"
+    path.write_text("{ transport: { unicast: { open_timeout: 5000 } } }")
+    config = zenoh_config(TransportConfig(config_file=str(path)), "agent",
+                          connect=["tcp/127.0.0.1:7500"])
+    assert get(config, key) == 5000
+
+
 def test_a_missing_or_broken_zenoh_file_is_one_config_error(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         zenoh_config(TransportConfig(config_file=str(tmp_path / "nope.json5")), "bridge")
@@ -86,15 +97,16 @@ def test_a_bridge_session_reports_the_port_it_got_and_a_client_reaches_it():
 
 
 class SilentListener:
-    """A loopback TCP listener that accepts connections and never answers: a zenoh
-    client's handshake with it waits out zenoh's open timeout (about 10 s)."""
+    """A loopback TCP listener (on `port`, else a free one) that accepts connections and
+    never answers: a zenoh client's handshake with it waits out the open timeout."""
 
-    def __init__(self):
+    def __init__(self, port: int = 0):
         import socket
         import threading
 
         self._server = socket.socket()
-        self._server.bind(("127.0.0.1", 0))
+        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._server.bind(("127.0.0.1", port))
         self._server.listen(16)
         self.endpoint = f"tcp/127.0.0.1:{self._server.getsockname()[1]}"
         self.accepted = []
@@ -155,3 +167,49 @@ def test_an_agent_still_connecting_to_a_silent_endpoint_exits_promptly_on_sigter
     assert agent.returncode is None  # it is waiting on the handshake
     agent.terminate()
     assert agent.wait(3) == 0, agent.stderr[-1500:]
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.parametrize("command", [["agent", "--id", "3"], ["host", "--ids", "1-3"]])
+def test_an_agent_reconnecting_to_an_endpoint_that_never_answers_exits_promptly_on_sigterm(command):
+    """Setup: an agent connected to a stand-in bridge (a zenoh peer in this process).
+    Fault: the bridge goes away and its port is taken by a listener that accepts and never
+    answers (a bridge shutting down, another process on the port), so the agent's reconnect
+    attempt hangs in zenoh's handshake; then SIGTERM.
+    Expected: the agent exits 0 within 3 s. zenoh's close waits for the attempt in flight, so
+    with zenoh's own 10 s open timeout it took 10 s, every thread waiting on a futex."""
+    import time
+
+    import harness
+    from runtime.keys import Keys
+
+    port = harness.free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    bridge = open_session(zenoh_config(TransportConfig(), "bridge", listen=[endpoint]))
+    try:
+        agent = harness.swarm(command[0], harness.CONFIGS / "triangle.yaml", *command[1:],
+                              "--run", "gone", "--connect", endpoint, timeout=60)
+        token = Keys("gone").alive(3)
+
+        def joined() -> bool:
+            return any(r.ok is not None for r in bridge.liveliness().get(token, timeout=1.0))
+
+        assert harness.wait_for(joined, timeout=30, interval=0.2), agent.stderr[-1500:]
+    finally:
+        bridge.close()
+    listener = None
+    deadline = time.monotonic() + 5
+    while listener is None:  # the closed session releases its port a moment later
+        try:
+            listener = SilentListener(port)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+    try:
+        assert harness.wait_for(lambda: listener.accepted, timeout=20), "no reconnect attempt"
+        assert agent.returncode is None  # its reconnect attempt waits on the handshake
+        assert agent.stop(grace=3) == 0, agent.stderr[-1500:]
+    finally:
+        listener.close()
