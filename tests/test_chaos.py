@@ -187,11 +187,24 @@ def write_config(tmp_path: Path, **changes) -> Path:
     return path
 
 
-def assert_rate_kept(path: Path, agent: int, since: float, until: float) -> None:
-    """The bridge received agent `agent`'s commands at about RATE_HZ in plant times [since, until]."""
-    times = [log for topic, log, _p, _d in read_messages(path, f"/agent/{agent}/cmd") if since <= log <= until]
-    rate = len(times) / (until - since)
-    assert 0.8 * RATE_HZ <= rate <= 1.2 * RATE_HZ, f"agent {agent}: {rate:.1f} commands/s in [{since:.2f}, {until:.2f}]"
+def commands_in(path: Path, agent: int, since: float, until: float) -> int:
+    """How many of agent `agent`'s commands the bridge received in plant times [since, until]."""
+    cmds = read_messages(path, f"/agent/{agent}/cmd")
+    return sum(since <= log <= until for _t, log, _p, _d in cmds)
+
+
+def command_rate(path: Path, agent: int, since: float, until: float) -> float:
+    return commands_in(path, agent, since, until) / (until - since)
+
+
+def assert_rate_kept(path: Path, agent: int, since: float, until: float,
+                     usual: float = RATE_HZ) -> None:
+    """The bridge received agent `agent`'s commands at about RATE_HZ in plant times [since, until]
+    (no slower than 0.8 `usual`: a test may pass the run's own rate elsewhere, which a loaded
+    machine lowers for reasons of its own)."""
+    rate = command_rate(path, agent, since, until)
+    assert 0.8 * min(usual, RATE_HZ) <= rate <= 1.2 * RATE_HZ, \
+        f"agent {agent}: {rate:.1f} commands/s in [{since:.2f}, {until:.2f}], usually {usual:.1f}"
 
 
 def tick_lateness(path: Path, agent: int, inside: tuple[float, float]) -> tuple[list[int], list[int]]:
@@ -445,7 +458,8 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
     unknown id is counted as foreign, the agents count the bad measurements they saw, and the
     run ends normally with the formation converged.
     Invariant: no process dies, every agent's commands keep arriving at rate_hz while the
-    junk flows, with no more overruns than a loaded machine explains, and each agent's tick
+    junk flows (at least 0.8 of its rate in the rest of the run), with no more overruns
+    than a loaded machine explains, and each agent's tick
     lateness (p90) while the junk flows stays within twice its usual p90 in the same run plus
     a quarter period."""
     import zenoh
@@ -501,7 +515,11 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
         assert row["malformed"] == sent[(agent, "cmd")] + sent[(agent, "status")] + seen_by_agent
         assert final[agent]["overruns"] <= 0.05 * final[agent]["ticks"]
         t0, t1 = plant_time_at(up.record, junk_from), plant_time_at(up.record, junk_until)
-        assert_rate_kept(up.record, agent, since=t0, until=t1)
+        # its rate in the rest of the run, before and after the junk
+        end = verdict["duration"]
+        rest = commands_in(up.record, agent, 0.0, t0) + commands_in(up.record, agent, t1, end)
+        usual = rest / (t0 + end - t1) if t0 + end - t1 >= 1.0 else RATE_HZ
+        assert_rate_kept(up.record, agent, since=t0, until=t1, usual=usual)
         during, usual = tick_lateness(up.record, agent, (t0, t1))
         assert sum(during) >= RATE_HZ / 2 and sum(usual) >= RATE_HZ, (sum(during), sum(usual))
         # The usual spread is this run's own, outside the junk window (a loaded machine moves both).

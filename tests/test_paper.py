@@ -124,7 +124,8 @@ def test_with_K_0_6_a_substantial_share_of_random_starts_ends_at_the_wrong_equil
 def test_the_fig_1_formation_converges_from_random_starts_with_K_20():
     formation = Formation(load_config(ROOT / "configs" / "paper-fig1.yaml"))
     assert formation.config.K == 20
-    result = simulate(formation, formation.initial_positions(200, seed=5), 30.0)
+    # 15 s: these 200 starts converge within 11.4 s (docs/paper.md), so every one has settled.
+    result = simulate(formation, formation.initial_positions(200, seed=5), 15.0)
     final = result.final_positions
     areas = clique_areas(formation, final)
     errors = edge_errors(formation, final)

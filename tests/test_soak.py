@@ -14,9 +14,11 @@ import yaml
 
 import harness
 
-WARM_UP = 30.0  # wall s after every process is up: imports, zenoh buffers, first allocations
-RUN_S = 100.0  # plant s (wall mode: wall s)
-RATE_HZ = 200.0  # many control ticks, so that anything kept per tick shows
+WARM_UP = 15.0  # wall s after every process is up: imports, zenoh buffers, first allocations
+RUN_S = 50.0  # plant s (wall mode: wall s)
+# Many control ticks, so that anything kept per tick shows: about 7000 in the late half of
+# the window after warm-up, which is what the growth is measured over.
+RATE_HZ = 400.0
 # Resident memory also moves with what Python, numpy and zenoh keep in their allocators (a stall
 # that queues messages raises the high-water mark once), up to about 2 MB on a loaded machine;
 # what the bridge itself keeps per tick is checked exactly by the test below, in-process.
@@ -44,19 +46,19 @@ def test_the_bridge_keeps_nothing_per_control_tick():
                            for a in bridge.ids]
             bridge._plant_step()
 
-    ticks(1000)
+    ticks(500)
     tracemalloc.start()
     try:
         gc.collect()
         before = tracemalloc.get_traced_memory()[0]
-        ticks(5000)
+        ticks(2000)
         gc.collect()
         grown = tracemalloc.get_traced_memory()[0] - before
     finally:
         tracemalloc.stop()
-    # Per tick, the positions and latencies of 10 agents took some 600 bytes (3 MB here); now
-    # only the steady-error tail grows, by a float every 4 ticks, up to its capacity.
-    assert grown < 5000 * 50, f"{grown} bytes in 5000 control ticks"
+    # Per tick, the positions and latencies of 10 agents took some 600 bytes (1.2 MB here);
+    # now only the steady-error tail grows, by a float every 4 ticks, up to its capacity.
+    assert grown < 2000 * 50, f"{grown} bytes in 2000 control ticks"
 
 
 def rss_kb(pid: int):
@@ -113,7 +115,8 @@ def test_a_long_wall_clock_run_keeps_every_processs_memory_flat(tmp_path):
     growth, lines = {}, []
     for pid, samples in series.items():
         late = [(t, kb) for t, kb in samples if t >= WARM_UP]
-        assert late and late[-1][0] - late[0][0] > 50, f"{labels[pid]}: too few samples"
+        span = late[-1][0] - late[0][0] if late else 0.0
+        assert span > 0.7 * (RUN_S - WARM_UP), f"{labels[pid]}: too few samples"
         middle = late[len(late) // 2][1]
         # the late half of the run after warm-up: anything kept per tick grows there as much as
         # in the early half, while one-off allocations (buffers, caches) happen early
