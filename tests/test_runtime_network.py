@@ -105,12 +105,56 @@ def test_agents_see_only_turned_frames_yet_the_formation_converges(lockstep_pape
 
 
 @pytest.mark.timeout(120)
-def test_analyze_on_the_recording_gives_the_verdict_of_the_run(lockstep_paper):
-    _, verdict, _, path = lockstep_paper[0]
-    result = harness.run_swarm("analyze", path, "--json", timeout=60)
-    assert result.returncode == 0, result.stderr
-    analysed = json.loads(result.stdout)
-    assert {k: analysed[k] for k in SAME_VERDICT} == {k: verdict[k] for k in SAME_VERDICT}
+def test_analyze_on_the_recording_reproduces_the_whole_verdict_and_each_message_its_schema(
+        lockstep_paper, tmp_path):
+    import jsonschema
+    from mcap.reader import make_reader
+
+    from tools.recording import read_run
+
+    _, verdict, _, recording = lockstep_paper[0]
+    analyzed = harness.run_swarm("analyze", "--json", recording, timeout=60)
+    assert analyzed.returncode == 0, analyzed.stderr
+    report = json.loads(analyzed.stdout)
+    recomputed = {k: v for k, v in report.items()
+                  if k not in ("file", "run", "truncated", "truncation", "matches_recorded_verdict",
+                               "differences_from_recorded")}
+    assert recomputed == {k: verdict[k] for k in recomputed}  # exactly, floats included
+    assert report["truncated"] is False and report["matches_recorded_verdict"] is True
+    assert report["differences_from_recorded"] == []
+    assert report["run"] == verdict["run"]
+
+    run = read_run(recording, agent_messages=True)
+    # the whole verdict, per-agent counts included; `interrupted` is added by `swarm up`
+    # itself after the bridge has closed the recording
+    assert run.verdict == {k: v for k, v in verdict.items() if k != "interrupted"}
+    assert run.info["mode"] == "lockstep" and run.config.name == "paper-fig1"
+    assert run.positions.shape == (verdict["samples"], 10, 2)
+    assert np.all(np.diff(run.times) > 0)
+    assert run.message_counts["/scene"] > 0 and "/faults" not in run.message_counts  # no faults
+    for agent, counts in verdict["per_agent"].items():  # every message the bridge handled is recorded
+        assert len(run.cmd[int(agent)]) == counts["delivered"] + counts["dropped"] > 0
+        assert len(run.sense[int(agent)]) == counts["sense_delivered"] + counts["sense_dropped"] > 0
+    joined = {e["agent"] for e in run.events if e["kind"] == "joined"}
+    assert joined == set(range(1, 11))
+
+    # what the bridge records matches the JSON Schema each channel declares (first 40 per topic)
+    with open(recording, "rb") as handle:
+        reader = make_reader(handle)
+        summary = reader.get_summary()
+        schemas = {c.id: json.loads(summary.schemas[c.schema_id].data)
+                   for c in summary.channels.values()}
+        checked: dict[str, int] = {}
+        for _, channel, message in reader.iter_messages():
+            if checked.get(channel.topic, 0) < 40:
+                jsonschema.validate(json.loads(message.data), schemas[channel.id])
+                checked[channel.topic] = checked.get(channel.topic, 0) + 1
+    topics = {"/state", "/scene", "/status", "/events", "/agent/10/sense", "/agent/10/cmd"}
+    assert topics <= set(checked)
+
+    plotted = harness.run_swarm("plot", recording, "-o", tmp_path / "paper.png", timeout=60)
+    assert plotted.returncode == 0, plotted.stderr
+    assert (tmp_path / "paper.png").read_bytes()[:4] == b"\x89PNG"
 
 
 @pytest.mark.slow
