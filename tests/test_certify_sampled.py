@@ -88,8 +88,12 @@ def test_the_twins_fine_map_agrees_with_the_certified_margin_within_one_grid_ste
     from formation.faults_config import faults_from_flags
     from formation.twin import run_twin
 
-    step_ms, delays = 10, list(range(0, 260, 10))
     base = with_overrides(load_config(TRIANGLE), K=K, v_max=2.0)
+    certified = certify_sampled(Formation(base), base.rate_hz).margin_s * 1e3
+    # the map on a 10 ms grid from 0 to 40 ms past the certified margin: far enough to see
+    # where it ends, whichever side of the margin that is
+    step_ms = 10
+    delays = list(range(0, int(certified) + 50, step_ms))
     configs, keys = [], []
     for delay in delays:
         for repeat in range(2):
@@ -104,6 +108,5 @@ def test_the_twins_fine_map_agrees_with_the_certified_margin_within_one_grid_ste
     for b, delay in enumerate(keys):
         converged[delay] &= batch.verdict(b)["converged"]
     mapped = max(d for d in delays if all(converged[e] for e in delays if e <= d))
-    certified = certify_sampled(Formation(base), base.rate_hz).margin_s * 1e3
     assert abs(mapped - certified) <= step_ms, (mapped, certified, converged)
-    assert not converged[delays[-1]] and math.isfinite(certified)
+    assert mapped < delays[-1] and math.isfinite(certified)  # the map's end is inside its range
