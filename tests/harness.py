@@ -132,7 +132,7 @@ class Proc:
         try:
             return self.wait(grace)
         except subprocess.TimeoutExpired:
-            report = hang_report(self.pgid)
+            report = hang_report(group_members(self.pgid))
             print(report, flush=True)
             self.kill()
             raise AssertionError(f"{self.args[:4]} ignored SIGTERM for {grace:g} s; "
@@ -230,17 +230,17 @@ def py_spy_dump(pid: int, timeout: float = 20.0) -> str:
     return (out.stdout + out.stderr).strip()
 
 
-def hang_report(pgid: int) -> str:
-    """For each process of group `pgid`: its command line, thread states and py-spy dump."""
+def hang_report(pids: list[int]) -> str:
+    """For each of `pids`: its command line, thread states and py-spy dump."""
     parts = []
-    for pid in group_members(pgid):
+    for pid in pids:
         try:
             with open(f"/proc/{pid}/cmdline", "rb") as handle:
                 argv = handle.read().decode(errors="replace").replace("\0", " ").strip()
         except OSError:
             continue
         parts.append(f"--- pid {pid}: {argv}\nthreads: {thread_states(pid)}\n{py_spy_dump(pid)}")
-    return "\n".join(parts) or f"(no live process left in group {pgid})"
+    return "\n".join(parts) or "(none of them is alive any more)"
 
 
 def spawn(args: list[str], *, timeout: float = 120.0, env: Optional[dict] = None, cwd=None,

@@ -106,8 +106,9 @@ class Up:
     def wait(self, timeout: float) -> int:
         try:
             return self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"swarm up still running after {timeout} s") from None
+        except subprocess.TimeoutExpired:  # what it and its children are stuck on
+            report = harness.hang_report([self.proc.pid, *_children(self.proc.pid)])
+            raise AssertionError(f"swarm up still running after {timeout} s\n{report}") from None
 
     @property
     def verdict(self) -> dict:
