@@ -15,10 +15,10 @@ import yaml
 import harness
 
 WARM_UP = 15.0  # wall s after every process is up: imports, zenoh buffers, first allocations
-RUN_S = 50.0  # plant s (wall mode: wall s)
-# Many control ticks, so that anything kept per tick shows: about 7000 in the late half of
+RUN_S = 60.0  # plant s (wall mode: wall s)
+# Many control ticks, so that anything kept per tick shows: about 6700 in the late half of
 # the window after warm-up, which is what the growth is measured over.
-RATE_HZ = 400.0
+RATE_HZ = 300.0
 # Resident memory also moves with what Python, numpy and zenoh keep in their allocators (a stall
 # that queues messages raises the high-water mark once), up to about 2 MB on a loaded machine;
 # what the bridge itself keeps per tick is checked exactly by the test below, in-process.
@@ -117,13 +117,17 @@ def test_a_long_wall_clock_run_keeps_every_processs_memory_flat(tmp_path):
         late = [(t, kb) for t, kb in samples if t >= WARM_UP]
         span = late[-1][0] - late[0][0] if late else 0.0
         assert span > 0.7 * (RUN_S - WARM_UP), f"{labels[pid]}: too few samples"
-        middle = late[len(late) // 2][1]
+        half = len(late) // 2
         # the late half of the run after warm-up: anything kept per tick grows there as much as
-        # in the early half, while one-off allocations (buffers, caches) happen early
-        growth[pid] = (max(kb for _, kb in late[len(late) // 2:]) - middle) / 1024
+        # in the early half, while one-off allocations (buffers, caches) happen early. Medians
+        # of five samples (5 s), so that a peak a stall makes and then gives back is not growth
+        middle = sorted(kb for _, kb in late[half - 2:half + 3])[2]
+        settled = sorted(kb for _, kb in late[-5:])[2]
+        growth[pid] = (settled - middle) / 1024
         lines.append(f"{labels[pid]}: {samples[0][1] / 1024:.1f} MB at start, "
                      f"{late[0][1] / 1024:.1f} after warm-up, {middle / 1024:.1f} half-way, "
-                     f"{late[-1][1] / 1024:.1f} at the end")
+                     f"{settled / 1024:.1f} at the end, peak "
+                     f"{max(kb for _, kb in late[half:]) / 1024:.1f} in the late half")
     realtime = (verdict.get("realtime") or {}).get("assessment")
     report = "; ".join(lines) + f"; {verdict['samples']} control ticks, realtime {realtime}"
     print(report)
