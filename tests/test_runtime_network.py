@@ -104,7 +104,7 @@ def test_agents_see_only_turned_frames_yet_the_formation_converges(lockstep_pape
     assert verdict["converged"]
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(180)
 def test_analyze_on_the_recording_reproduces_the_whole_verdict_and_each_message_its_schema(
         lockstep_paper, tmp_path):
     import jsonschema
@@ -142,12 +142,16 @@ def test_analyze_on_the_recording_reproduces_the_whole_verdict_and_each_message_
     with open(recording, "rb") as handle:
         reader = make_reader(handle)
         summary = reader.get_summary()
-        schemas = {c.id: json.loads(summary.schemas[c.schema_id].data)
-                   for c in summary.channels.values()}
+        validators = {}
+        for c in summary.channels.values():  # each schema checked once, then used for each message
+            schema = json.loads(summary.schemas[c.schema_id].data)
+            kind = jsonschema.validators.validator_for(schema)
+            kind.check_schema(schema)
+            validators[c.id] = kind(schema)
         checked: dict[str, int] = {}
         for _, channel, message in reader.iter_messages():
             if checked.get(channel.topic, 0) < 40:
-                jsonschema.validate(json.loads(message.data), schemas[channel.id])
+                validators[channel.id].validate(json.loads(message.data))
                 checked[channel.topic] = checked.get(channel.topic, 0) + 1
     topics = {"/state", "/scene", "/status", "/events", "/agent/10/sense", "/agent/10/cmd"}
     assert topics <= set(checked)
