@@ -137,17 +137,18 @@ def test_every_message_of_a_real_run_validates_and_the_recording_embeds_the_same
     finals = [json.loads(p) for k, p in seen if k.endswith("/status") and json.loads(p)["final"]]
     assert len(finals) == 3
 
-    embedded = {}
+    embedded, validators = {}, {}
     recorded = 0
     with open(record, "rb") as handle:
         for schema, channel, message in make_reader(handle).iter_messages():
             name = channel.topic.rsplit("/", 1)[1]
             if name not in ("sense", "cmd", "status", "state"):
                 continue
-            document = embedded.setdefault(name, json.loads(schema.data))
-            jsonschema.validate(
-                json.loads(message.data), document, cls=jsonschema.Draft202012Validator
-            )
+            if name not in embedded:  # each schema checked once, then used for each message
+                embedded[name] = json.loads(schema.data)
+                jsonschema.Draft202012Validator.check_schema(embedded[name])
+                validators[name] = jsonschema.Draft202012Validator(embedded[name])
+            validators[name].validate(json.loads(message.data))
             recorded += 1
     assert recorded > 0
     assert embedded == {name: recorded_schema(name) for name in ("sense", "cmd", "status", "state")}
