@@ -132,7 +132,8 @@ def test_analyze_on_the_recording_reproduces_the_whole_verdict_and_each_message_
     assert run.positions.shape == (verdict["samples"], 10, 2)
     assert np.all(np.diff(run.times) > 0)
     assert run.message_counts["/scene"] > 0 and "/faults" not in run.message_counts  # no faults
-    for agent, counts in verdict["per_agent"].items():  # every message the bridge handled is recorded
+    # every message the bridge handled is recorded
+    for agent, counts in verdict["per_agent"].items():
         assert len(run.cmd[int(agent)]) == counts["delivered"] + counts["dropped"] > 0
         assert len(run.sense[int(agent)]) == counts["sense_delivered"] + counts["sense_dropped"] > 0
     joined = {e["agent"] for e in run.events if e["kind"] == "joined"}
