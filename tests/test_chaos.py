@@ -106,8 +106,9 @@ class Up:
     def wait(self, timeout: float) -> int:
         try:
             return self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"swarm up still running after {timeout} s") from None
+        except subprocess.TimeoutExpired:  # what it and its children are stuck on
+            report = harness.hang_report([self.proc.pid, *_children(self.proc.pid)])
+            raise AssertionError(f"swarm up still running after {timeout} s\n{report}") from None
 
     @property
     def verdict(self) -> dict:
@@ -187,11 +188,24 @@ def write_config(tmp_path: Path, **changes) -> Path:
     return path
 
 
-def assert_rate_kept(path: Path, agent: int, since: float, until: float) -> None:
-    """The bridge received agent `agent`'s commands at about RATE_HZ in plant times [since, until]."""
-    times = [log for topic, log, _p, _d in read_messages(path, f"/agent/{agent}/cmd") if since <= log <= until]
-    rate = len(times) / (until - since)
-    assert 0.8 * RATE_HZ <= rate <= 1.2 * RATE_HZ, f"agent {agent}: {rate:.1f} commands/s in [{since:.2f}, {until:.2f}]"
+def commands_in(path: Path, agent: int, since: float, until: float) -> int:
+    """How many of agent `agent`'s commands the bridge received in plant times [since, until]."""
+    cmds = read_messages(path, f"/agent/{agent}/cmd")
+    return sum(since <= log <= until for _t, log, _p, _d in cmds)
+
+
+def command_rate(path: Path, agent: int, since: float, until: float) -> float:
+    return commands_in(path, agent, since, until) / (until - since)
+
+
+def assert_rate_kept(path: Path, agent: int, since: float, until: float,
+                     usual: float = RATE_HZ) -> None:
+    """The bridge received agent `agent`'s commands at about RATE_HZ in plant times [since, until]
+    (no slower than 0.8 `usual`: a test may pass the run's own rate elsewhere, which a loaded
+    machine lowers for reasons of its own)."""
+    rate = command_rate(path, agent, since, until)
+    assert 0.8 * min(usual, RATE_HZ) <= rate <= 1.2 * RATE_HZ, \
+        f"agent {agent}: {rate:.1f} commands/s in [{since:.2f}, {until:.2f}], usually {usual:.1f}"
 
 
 def tick_lateness(path: Path, agent: int, inside: tuple[float, float]) -> tuple[list[int], list[int]]:
@@ -241,30 +255,36 @@ def test_an_agent_killed_with_sigkill_is_reported_dead_while_the_others_keep_the
     assert {m.name for m in _metadata(up.record)} >= {"run", "verdict"}
 
 
-@pytest.mark.timeout(60)
+# Agents 1 and 2 start on their edge and agent 3 two lengths above its place, at most V_MAX
+# fast: the formation cannot converge before agent 3 has moved for about 2 s of plant time,
+# so a kill that comes late on a loaded machine (by less than that) still comes before.
+REJOIN_START = {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, 2.0 + 3 ** 0.5 / 2]}
+V_MAX = 1.0
+
+
+@pytest.mark.timeout(120)
 def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_converges_again(tmp_path):
-    """Setup: the triangle in wall-clock mode under `swarm up`, 6 s.
-    Fault: agent 3 gets SIGKILL about 1 s in; a new `swarm agent --id 3` is started by hand
-    on the same run and endpoint about 1 s later.
+    """Setup: the triangle in wall-clock mode under `swarm up --until-converged` (at most 30 s
+    of plant time), agent 3 starting two lengths from its place at v_max = 1.
+    Fault: agent 3 gets SIGKILL as soon as the plant starts; once `swarm up` reports it dead,
+    a new `swarm agent --id 3` is started by hand on the same run and endpoint.
     Expected: /events shows agent 3 joined, died, joined again; the verdict has it alive with
-    two joins and one death, and the formation converges (exit 0).
-    Invariant: the restarted agent's commands are taken although its seq starts from 0."""
-    up = Up(tmp_path, TRIANGLE, "--duration", "6")
+    two joins and one death, and the formation converges (exit 0) after the rejoin.
+    Invariant: the restarted agent's commands are taken although its seq starts from 0 (the
+    formation converges only once it has moved agent 3); it exits 0 on SIGTERM after the run.
+    Every step waits for the run's own report, so a slow restart makes the run longer, not
+    the test fail."""
+    config = write_config(tmp_path, v_max=V_MAX, initial={"positions": REJOIN_START})
+    up = Up(tmp_path, config, "--until-converged", "--duration", "30", timeout=100)
     victim = up.find("agent", 3)
     endpoint = up.endpoint()
-    up.wait_started()
-    time.sleep(1.0)
+    up.proc.wait_for_line(lambda line: line.startswith("up: plant started"), 60, stream="stderr")
     os.kill(victim, signal.SIGKILL)
-    time.sleep(1.0)
-    again = harness.swarm("agent", TRIANGLE, "--id", "3", "--run", up.run, "--connect", endpoint, timeout=50.0)
-    code = up.wait(40)
-    again.terminate()
-    try:
-        exited = again.wait(10)
-    except subprocess.TimeoutExpired:  # what it was stuck on, for the next one who meets this
-        raise AssertionError(f"the restarted agent ignored SIGTERM for 10 s; threads: "
-                             f"{harness.thread_states(again.pid)}; stderr: {again.stderr[-1500:]}") from None
-    assert exited == 0  # the restarted agent exits cleanly on SIGTERM
+    up.proc.wait_for_line(lambda line: "up: agent 3 died" in line, 30, stream="stderr")
+    again = harness.swarm("agent", config, "--id", "3", "--run", up.run, "--connect", endpoint,
+                          timeout=100)
+    code = up.wait(90)
+    assert again.stop(grace=10) == 0  # the restarted agent exits cleanly on SIGTERM
 
     kinds = [e["kind"] for e in events(up.record, "joined", 3) + events(up.record, "died", 3)]
     assert sorted(kinds) == ["died", "joined", "joined"]
@@ -273,7 +293,7 @@ def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_con
     verdict = up.verdict
     row = verdict["per_agent"]["3"]
     assert (row["alive"], row["joins"], row["deaths"]) == (True, 2, 1)
-    assert code == 0 and verdict["converged"], verdict
+    assert code == 0 and verdict["converged"] and verdict["stopped_by"] == "converged", verdict
     assert verdict["convergence_time"] > rejoin["t"]
 
 
@@ -439,7 +459,8 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
     unknown id is counted as foreign, the agents count the bad measurements they saw, and the
     run ends normally with the formation converged.
     Invariant: no process dies, every agent's commands keep arriving at rate_hz while the
-    junk flows, with no more overruns than a loaded machine explains, and each agent's tick
+    junk flows (at least 0.8 of its rate in the rest of the run), with no more overruns
+    than a loaded machine explains, and each agent's tick
     lateness (p90) while the junk flows stays within twice its usual p90 in the same run plus
     a quarter period."""
     import zenoh
@@ -495,7 +516,11 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
         assert row["malformed"] == sent[(agent, "cmd")] + sent[(agent, "status")] + seen_by_agent
         assert final[agent]["overruns"] <= 0.05 * final[agent]["ticks"]
         t0, t1 = plant_time_at(up.record, junk_from), plant_time_at(up.record, junk_until)
-        assert_rate_kept(up.record, agent, since=t0, until=t1)
+        # its rate in the rest of the run, before and after the junk
+        end = verdict["duration"]
+        rest = commands_in(up.record, agent, 0.0, t0) + commands_in(up.record, agent, t1, end)
+        usual = rest / (t0 + end - t1) if t0 + end - t1 >= 1.0 else RATE_HZ
+        assert_rate_kept(up.record, agent, since=t0, until=t1, usual=usual)
         during, usual = tick_lateness(up.record, agent, (t0, t1))
         assert sum(during) >= RATE_HZ / 2 and sum(usual) >= RATE_HZ, (sum(during), sum(usual))
         # The usual spread is this run's own, outside the junk window (a loaded machine moves both).
