@@ -23,13 +23,12 @@ import collections
 import json
 import threading
 import time
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 
-from formation.graph import Formation
-from sim_bridge import record_schemas as topics
-from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
+if TYPE_CHECKING:
+    from formation.graph import Formation
 
 DEFAULT_PORT = 8765  # Foxglove's own default
 DEFAULT_HOST = "127.0.0.1"
@@ -61,6 +60,10 @@ class LiveServer:
             import foxglove
         except ImportError as error:  # pragma: no cover - a dependency of the project
             raise LiveError(f"--live needs the foxglove-sdk package ({error})") from error
+        # here, not at the top: every bridge imports this module for LiveError
+        from sim_bridge import record_schemas as topics
+        from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
+
         self.formation = formation
         self.ids = formation.ids
         self._encoder = SceneEncoder(formation)

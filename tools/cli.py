@@ -1,30 +1,41 @@
 """The `swarm` command line. Each group of verbs lives in its own module and
-registers itself here; heavy imports stay inside the commands so that spawning
-a `swarm agent` process stays cheap."""
+registers itself here. A process imports only the module of its own verb, and heavy
+imports stay inside the commands, so that spawning a `swarm agent` process stays cheap
+(docs/performance.md, "Start-up")."""
 
 from __future__ import annotations
 
+import importlib
 import sys
+from typing import Optional
 
 import typer
 
 from runtime.exit_codes import EXIT_ERROR
-from tools import (
-    cmd_bench,
-    cmd_certify,
-    cmd_config,
-    cmd_conformance,
-    cmd_deploy,
-    cmd_docs,
-    cmd_host,
-    cmd_offline,
-    cmd_record,
-    cmd_run,
-    cmd_schema,
-    cmd_sweep,
-    secure,
-)
 from tools.errors import UserError
+
+# verb -> the module that registers it, in the order `swarm --help` lists them
+VERBS = {
+    "validate": "tools.cmd_config",
+    "make-config": "tools.cmd_config",
+    "simulate": "tools.cmd_offline",
+    "plot-basin": "tools.cmd_offline",
+    "bridge": "tools.cmd_run",
+    "agent": "tools.cmd_run",
+    "up": "tools.cmd_run",
+    "host": "tools.cmd_host",
+    "analyze": "tools.cmd_record",
+    "plot": "tools.cmd_record",
+    "certify": "tools.cmd_certify",
+    "sweep": "tools.cmd_sweep",
+    "router": "tools.cmd_deploy",
+    "compose": "tools.cmd_deploy",
+    "bench": "tools.cmd_bench",
+    "schema": "tools.cmd_schema",  # the agent protocol (docs/protocol.md)
+    "conformance": "tools.cmd_conformance",
+    "docs": "tools.cmd_docs",
+    "secure": "tools.secure",
+}
 
 
 class OneLineErrors(typer.core.TyperGroup):
@@ -64,23 +75,35 @@ def _usage_name(argument) -> str:
 if hasattr(typer.core.TyperArgument, "_usage_display_name"):
     typer.core.TyperArgument._usage_display_name = _usage_name
 
-app = typer.Typer(
-    name="swarm",
-    cls=OneLineErrors,
-    # Plain help: rich would cost a large import on every --help, read `[x, y]` in help
-    # texts as markup and show flags as `<bool>`.
-    rich_markup_mode=None,
-    help="Deployment-style testing of reflection-free formation control over zenoh.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+def _root() -> None:
+    """Deployment-style testing of reflection-free formation control over zenoh."""
 
-for module in (cmd_config, cmd_offline, cmd_run, cmd_host, cmd_record, cmd_certify, cmd_sweep,
-               cmd_deploy, cmd_bench, cmd_docs, secure):
-    module.register(app)
-for module in (cmd_schema, cmd_conformance):  # the agent protocol (docs/protocol.md)
-    module.register(app)
+
+def build_app(verb: Optional[str] = None) -> typer.Typer:
+    """The `swarm` app with every verb; for a known `verb`, only the verbs of its module."""
+    app = typer.Typer(
+        name="swarm",
+        cls=OneLineErrors,
+        # Plain help: rich would cost a large import on every --help, read `[x, y]` in help
+        # texts as markup and show flags as `<bool>`.
+        rich_markup_mode=None,
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+    )
+    # a callback keeps the app a group even with one verb (`swarm host ...` names its verb)
+    app.callback()(_root)
+    modules = [VERBS[verb]] if verb in VERBS else list(dict.fromkeys(VERBS.values()))
+    for module in modules:
+        importlib.import_module(module).register(app)
+    return app
+
+
+def __getattr__(name: str):
+    if name == "app":  # every verb, built on first use (tests drive it with CliRunner)
+        app = globals()["app"] = build_app()
+        return app
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def with_live_port(argv: list[str]) -> list[str]:
@@ -96,8 +119,10 @@ def with_live_port(argv: list[str]) -> list[str]:
 
 
 def main() -> None:
+    args = with_live_port(sys.argv[1:])
+    verb = args[0] if args and not args[0].startswith("-") else None
     try:
-        app(args=with_live_port(sys.argv[1:]))
+        build_app(verb)(args=args)
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         sys.exit(EXIT_ERROR)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import queue
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -64,35 +65,46 @@ def _reader(stream, events: queue.Queue) -> None:
 
 
 class Progress:
-    """One live line on stderr while the run goes (plain lines when stderr is not a terminal)."""
+    """One live line on stderr while the run goes (plain lines when stderr is not a terminal).
 
-    def __init__(self, n: int):
-        from rich.console import Console
+    Written by hand: a console library would cost `swarm up` a large import before it can
+    start the bridge, on the path of every run's start-up."""
 
-        self.console = Console(stderr=True, highlight=False)
+    CLEAR = "\r\x1b[2K"  # to the start of the line, and erase it
+
+    def __init__(self, n: int, stream=None):
+        self.stream = stream or sys.stderr
         self.n = n
-        self.live = None
+        self.live = self.stream.isatty()
+        self._showing = ""  # the live line now on the terminal
         self._last_plain = 0.0
-        if self.console.is_terminal:
-            from rich.live import Live
-
-            self.live = Live(console=self.console, refresh_per_second=8, transient=True)
-            self.live.start()
 
     def show(self, text: str) -> None:
-        if self.live is not None:
-            self.live.update(text)
+        if self.live:
+            text = text[:shutil.get_terminal_size().columns - 1]  # a wrapped line cannot be erased
+            self.stream.write(self.CLEAR + text)
+            self.stream.flush()
+            self._showing = text
         elif time.monotonic() - self._last_plain >= 1.0:
             self._last_plain = time.monotonic()
-            self.console.print(text)
+            print(text, file=self.stream, flush=True)
 
     def note(self, text: str) -> None:
-        self.console.print(text, soft_wrap=True)  # one line, whole: logs and tests grep it
+        """One whole line (logs and tests grep it), above the live line."""
+        showing = self._showing
+        self._erase()
+        print(text, file=self.stream, flush=True)
+        if showing:
+            self.show(showing)
 
     def close(self) -> None:
-        if self.live is not None:
-            self.live.stop()
-            self.live = None
+        self._erase()
+
+    def _erase(self) -> None:
+        if self._showing:
+            self.stream.write(self.CLEAR)
+            self.stream.flush()
+            self._showing = ""
 
 
 def progress_text(event: dict) -> str:
