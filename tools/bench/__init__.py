@@ -30,4 +30,6 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "max_agents": _lazy("tools.bench.max_agents", "max_agents"),
     "max_hosted_agents": _lazy("tools.bench.max_agents", "max_hosted_agents"),
     "sweep_twin_speedup": _lazy("tools.bench.sweep_twin"),
+    "startup": _lazy("tools.bench.startup"),
+    "bridge_rss_growth": _lazy("tools.bench.bridge_rss"),
 }

@@ -21,3 +21,10 @@ def paper_config():
 
 def bench_transport():
     return paper_config().transport
+
+
+# `bridge_rss_growth_mb_per_hour` (tools/bench/bridge_rss.py): wall s of warm-up after the
+# plant starts, then of the window whose resident memory is sampled and fitted;
+# `python -m tools.bench.bridge_rss --warmup S --window S` overrides them.
+RSS_WARMUP_S = 30.0
+RSS_WINDOW_S = 120.0
