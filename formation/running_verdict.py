@@ -14,13 +14,13 @@ samples at once, with the same numbers:
   some 22 minutes of a 50 Hz run). Beyond that the tail is thinned to every 2nd,
   4th, ... sample, so memory stays bounded and the median and p95 are those of an
   evenly spaced subsample of the tail (`steady_error["stride"]` says which).
+  The tail lives in a ring of float64 allocated, and written, once: as a list of Python
+  floats it took 32 bytes a sample and grew the process for those 22 minutes.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
-from itertools import islice
 from typing import Optional
 
 import numpy as np
@@ -47,7 +47,11 @@ class RunningVerdict:
         self.flips = 0
         self.last_error = math.nan
         self._wrong_side: Optional[np.ndarray] = None  # (C,) of the last sample
-        self._tail: deque[float] = deque()  # max edge errors of samples first, first + stride, ...
+        # max edge errors of samples first, first + stride, ...: `_count` of them in the ring
+        # from `_head` on (filled now, so that the pages are resident from the start)
+        self._ring = np.full(tail_capacity + 1, np.nan)
+        self._head = 0
+        self._count = 0
         self._first = 0
         self._stride = 1
 
@@ -72,17 +76,26 @@ class RunningVerdict:
         self._keep(index, float(error))
 
     def _keep(self, index: int, error: float) -> None:
-        if not self._tail:
+        ring = self._ring
+        if not self._count:
             self._first = index
         if (index - self._first) % self._stride == 0:
-            self._tail.append(error)
+            ring[(self._head + self._count) % ring.size] = error
+            self._count += 1
         start = self.samples - max(1, self.samples // 4)  # the first sample of the tail
-        while self._tail and self._first < start:
-            self._tail.popleft()
+        while self._count and self._first < start:
+            self._head = (self._head + 1) % ring.size
+            self._count -= 1
             self._first += self._stride
-        if len(self._tail) > self.tail_capacity:
-            self._tail = deque(islice(self._tail, 0, None, 2))
+        if self._count > self.tail_capacity:
+            kept = self._tail()[::2]
+            ring[:kept.size] = kept
+            self._head, self._count = 0, kept.size
             self._stride *= 2
+
+    def _tail(self) -> np.ndarray:
+        """The tail's errors in order (a copy)."""
+        return np.take(self._ring, np.arange(self._head, self._head + self._count), mode="wrap")
 
     def result(self) -> dict:
         """The verdict so far (needs at least one sample)."""
@@ -90,7 +103,7 @@ class RunningVerdict:
             raise ValueError("verdict: need at least one sample")
         formation = self.formation
         final_flipped = [list(formation.cliques[c]) for c in np.flatnonzero(self._wrong_side)]
-        steady = steady_of_tail(np.fromiter(self._tail, dtype=float, count=len(self._tail)))
+        steady = steady_of_tail(self._tail())
         if self._stride > 1:
             steady["stride"] = self._stride
         return {
