@@ -70,6 +70,29 @@ def test_a_tail_longer_than_its_capacity_is_thinned_and_says_so():
         verdict_from_states(formation, times[:250], positions[:250])
 
 
+def test_a_sample_leaves_nothing_behind_in_memory():
+    import gc
+    import tracemalloc
+
+    formation = Formation(load_config(TRIANGLE))
+    running = RunningVerdict(formation)
+    p = formation.initial_positions()[0]
+    for index in range(100):
+        running.add(index * 0.02, p)
+    tracemalloc.start()
+    try:
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        for index in range(100, 1100):
+            running.add(index * 0.02, p)
+        gc.collect()
+        grown = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    # the tail of 275 samples is in the ring allocated at the start (as Python floats: 8 kB)
+    assert grown < 1000, f"{grown} bytes for 1000 samples"
+
+
 @pytest.mark.slow
 @pytest.mark.network
 @pytest.mark.timeout(120)
