@@ -9,7 +9,8 @@ Two runs through real processes (tools/bench/procs.py):
 After the plant starts and a warm-up (imports, zenoh buffers, first allocations), the
 bridge's VmRSS is read from /proc every `SAMPLE_EVERY` s over the window, and a least
 squares line is fitted through all the samples. Reported: the slope in MB per hour with
-its standard error (a slope within a few standard errors of 0 is no measurable growth),
+its standard error (a slope within a few standard errors of 0 is no measurable growth), the
+same per hour of plant time (lockstep runs faster or slower than real time),
 the samples, the resident memory at the window's start, end and maximum, the plant time
 covered, and the load average before and after. Durations: tools/bench/settings.py.
 
@@ -24,6 +25,7 @@ import math
 import os
 import signal
 import time
+from pathlib import Path
 from typing import Optional
 
 from tools.bench.settings import PAPER, ROOT, RSS_WARMUP_S, RSS_WINDOW_S
@@ -67,12 +69,14 @@ def fit_slope(samples: list[tuple[float, float]]) -> tuple[float, float]:
     return slope, math.sqrt(residual / (n - 2) / stt)
 
 
-def measure(case: str, warmup: float = RSS_WARMUP_S, window: float = RSS_WINDOW_S) -> dict:
+def measure(case: str, warmup: float = RSS_WARMUP_S, window: float = RSS_WINDOW_S,
+            spec: Optional[dict] = None) -> dict:
+    """One run: `case` names one of CASES, or `spec` gives its config, mode and hosts."""
     from agent.host import format_ids, split_ids
     from formation.config import load_config
     from tools.bench.procs import Processes
 
-    spec = CASES[case]
+    spec = spec or CASES[case]
     config = load_config(spec["config"])
     lockstep = ["--lockstep"] if spec["lockstep"] else []
     # long enough never to end by itself: the window ends the run
@@ -111,22 +115,26 @@ def measure(case: str, warmup: float = RSS_WARMUP_S, window: float = RSS_WINDOW_
     verdict = verdict.get("verdict") or {}
     slope, error = fit_slope(samples)
     growth = slope * 3600
+    window_s = samples[-1][0] - samples[0][0]
+    plant_s = plant_t[-1] - plant_t[0] if len(plant_t) > 1 else None
     return {
         "mb_per_hour": round(growth, 2),
         "stderr_mb_per_hour": round(error * 3600, 2),
         "met": growth < GOAL_MB_PER_HOUR,
-        "config": str(spec["config"].relative_to(ROOT)),
+        "config": str(Path(spec["config"]).resolve().relative_to(ROOT)),
         "mode": "lockstep" if spec["lockstep"] else "wall",
         "agents": len(ids),
         "hosts": spec["hosts"],
         "warmup_s": warmup,
-        "window_s": round(samples[-1][0] - samples[0][0], 1),
+        "window_s": round(window_s, 1),
         "samples": len(samples),
         "rss_mb_at_start": None if started_mb is None else round(started_mb, 1),
         "rss_mb_window_start": round(samples[0][1], 1),
         "rss_mb_window_end": round(samples[-1][1], 1),
         "rss_mb_max": round(max(mb for _, mb in samples), 1),
-        "plant_s_in_window": round(plant_t[-1] - plant_t[0], 2) if len(plant_t) > 1 else None,
+        "plant_s_in_window": None if plant_s is None else round(plant_s, 2),
+        # lockstep runs faster (or slower) than real time: the growth per hour of plant time
+        "mb_per_plant_hour": round(growth * window_s / plant_s, 2) if plant_s else None,
         "control_ticks": verdict.get("samples"),
         "bridge_overruns": verdict.get("bridge_overruns"),
         "realtime": (verdict.get("realtime") or {}).get("assessment"),

@@ -92,10 +92,10 @@ def timed(args: list[str]) -> tuple[float, float]:
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def _paper_config_with(**transport) -> dict:
+def _paper_config_with(config: Path = PAPER, **transport) -> dict:
     import yaml
 
-    data = yaml.safe_load(PAPER.read_text())
+    data = yaml.safe_load(Path(config).read_text())
     data["transport"] = {**(data.get("transport") or {}), **transport}
     return data
 
@@ -138,13 +138,13 @@ class FirstState:
             self.session.close()
 
 
-def up_to_first_step(directory: Path, index: int) -> dict:
-    """One `swarm up` of the paper formation: wall s to the first /state, and in all."""
+def up_to_first_step(directory: Path, index: int, config: Path = PAPER) -> dict:
+    """One `swarm up` (of the paper formation): wall s to the first /state, and in all."""
     from tools.launch import spawn, stop_all
 
     endpoint = _free_endpoint()
     run = f"bench-startup-{os.getpid()}-{index}"
-    path = _write(directory, _paper_config_with(connect=[endpoint]), f"up-{index}.yaml")
+    path = _write(directory, _paper_config_with(config, connect=[endpoint]), f"up-{index}.yaml")
     watcher = FirstState(endpoint, run)
     up = None
     try:
