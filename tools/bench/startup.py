@@ -7,6 +7,9 @@
   `swarm up` makes the bridge connect to it (`transport.connect`; the agents still connect
   to the bridge). The first sample's arrival is the first step; its plant time `t` says
   that no earlier sample was missed (`first_state_t` = 1 / plant_hz).
+  `up_cpu_s` is the CPU time of every process of that run (`swarm up` waits for its
+  children), which the load of a shared machine changes much less than wall time: on
+  C cores no start-up can take less than `up_cpu_s / C` of wall time.
 - `help_s`: wall time of `swarm --help`.
 - the floor, measured alternately in the same run: `python -c "import zenoh"` (every
   process of a run pays at least this) and `python -c pass`.
@@ -42,7 +45,7 @@ from tools.bench.settings import PAPER, ROOT
 
 REPEATS = 3
 HELP_RUNS = 3  # `swarm --help` and the floors, per round
-UP_DURATION = 2.0  # plant s of each timed run: only its start is measured
+UP_DURATION = 0.1  # plant s of each timed run: it ends soon after its start
 FIRST_STATE_TIMEOUT = 120.0  # wall s
 GOALS = {"up_s": 1.5, "help_s": 0.3}
 
@@ -148,6 +151,7 @@ def up_to_first_step(directory: Path, index: int, config: Path = PAPER) -> dict:
     watcher = FirstState(endpoint, run)
     up = None
     try:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         began = time.monotonic()
         up = spawn([*_swarm(), "up", path, "--run", run, "--duration", repr(UP_DURATION)],
                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
@@ -157,9 +161,12 @@ def up_to_first_step(directory: Path, index: int, config: Path = PAPER) -> dict:
         first = watcher.at - began
         status = up.wait(timeout=FIRST_STATE_TIMEOUT)
         total = time.monotonic() - began
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if status not in (0, 3):
             raise RuntimeError(f"`swarm up` exited with status {status}")
-        return {"up_s": first, "first_state_t": watcher.t, "up_total_s": total}
+        # every process of the run (up waits for its children): what the start-up costs
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return {"up_s": first, "first_state_t": watcher.t, "up_total_s": total, "up_cpu_s": cpu}
     finally:
         if up is not None:
             stop_all([up])
@@ -238,7 +245,7 @@ def startup(repeats: int = REPEATS) -> dict:
     load_before = _load()
     cores = os.cpu_count() or 1
     rounds: dict[str, list[float]] = {key: [] for key in (
-        "up_s", "up_total_s", "help_s", "help_cpu_s", "import_zenoh_s", "python_s")}
+        "up_s", "up_total_s", "up_cpu_s", "help_s", "help_cpu_s", "import_zenoh_s", "python_s")}
     first_state_t = []
     with tempfile.TemporaryDirectory(prefix="swarm-bench-startup-") as name:
         directory = Path(name)
@@ -252,6 +259,7 @@ def startup(repeats: int = REPEATS) -> dict:
             run = up_to_first_step(directory, index)
             rounds["up_s"].append(run["up_s"])
             rounds["up_total_s"].append(run["up_total_s"])
+            rounds["up_cpu_s"].append(run["up_cpu_s"])
             first_state_t.append(run["first_state_t"])
         imports = process_imports(directory)
         imports["up"] = up_imports(directory)
@@ -263,6 +271,9 @@ def startup(repeats: int = REPEATS) -> dict:
         "up_s_all": [round(value, 3) for value in rounds["up_s"]],
         "help_s_all": [round(value, 3) for value in rounds["help_s"]],
         "first_state_t": first_state_t,
+        # in units of the floor, which the load moves about as much as the figures
+        "ratio_to_floor": {key: round(result[key] / result["import_zenoh_s"], 2)
+                           for key in ("up_s", "help_s")},
         "goals": GOALS,
         "met": {key: result[key] <= goal for key, goal in GOALS.items()},
         "imports": imports,
