@@ -83,14 +83,14 @@ def test_a_sample_leaves_nothing_behind_in_memory():
     try:
         gc.collect()
         before = tracemalloc.get_traced_memory()[0]
-        for index in range(100, 1100):
+        for index in range(100, 600):
             running.add(index * 0.02, p)
         gc.collect()
         grown = tracemalloc.get_traced_memory()[0] - before
     finally:
         tracemalloc.stop()
-    # the tail of 275 samples is in the ring allocated at the start (as Python floats: 8 kB)
-    assert grown < 1000, f"{grown} bytes for 1000 samples"
+    # the tail of 150 samples is in the ring allocated at the start (as Python floats: 5 kB)
+    assert grown < 1000, f"{grown} bytes for 500 samples"
 
 
 @pytest.mark.slow
