@@ -303,7 +303,4 @@ def _run_with_bar(job, jobs, todo, runner, failed):
 
 
 def register(app: typer.Typer) -> None:
-    from tools import cmd_pool
-
     app.command("sweep")(sweep)
-    cmd_pool.register(app)  # the hidden verbs of the processes `--pool` keeps warm
