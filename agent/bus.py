@@ -11,7 +11,7 @@ import threading
 import time
 from typing import Callable, Optional, Protocol
 
-from runtime.keys import Keys
+from swarm.runtime.keys import Keys
 
 LOCKSTEP_SLOTS = 8  # measurements a lockstep agent holds between two ticks, the newest ones
 

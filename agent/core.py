@@ -28,11 +28,11 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-from agent.bus import AgentBus
-from agent.law import agent_law
-from formation.graph import Formation
-from runtime.clock import FixedRateSchedule
-from runtime.messages import (
+from swarm.agent.bus import AgentBus
+from swarm.agent.law import agent_law
+from swarm.formation.graph import Formation
+from swarm.runtime.clock import FixedRateSchedule
+from swarm.runtime.messages import (
     VERSION,
     DecodeError,
     EncodeError,

@@ -20,7 +20,7 @@ from __future__ import annotations
 from contextlib import ExitStack, contextmanager
 from typing import Callable, Iterator, Optional, Sequence
 
-from runtime.run_config import RunConfig
+from swarm.runtime.run_config import RunConfig
 
 
 class TickFanout:
@@ -60,8 +60,8 @@ def hosted(session, keys, formation, ids: Sequence[int], lockstep: bool,
            misbehave: Optional[str] = None) -> Iterator[list]:
     """The agents `ids` of `formation` on `session`, under `keys`: fresh `Agent`s on fresh
     buses. On leaving: every agent's final status, then its bus undeclared."""
-    from agent.bus import ZenohAgentBus
-    from agent.core import Agent
+    from swarm.agent.bus import ZenohAgentBus
+    from swarm.agent.core import Agent
 
     # wall clock: a host answers a burst of measurements at once, and zenoh batching
     # those commands costs much less CPU than express puts (docs/performance.md);
@@ -69,7 +69,7 @@ def hosted(session, keys, formation, ids: Sequence[int], lockstep: bool,
     express = lockstep or len(ids) == 1
     with ExitStack() as stack:
         if misbehave:  # chaos tests only (agent/misbehave.py); one id
-            from agent import misbehave as chaos
+            from swarm.agent import misbehave as chaos
 
             stack.callback(_undeclare, chaos.before_bus(misbehave, session, keys, ids[0]))
         agents = []
@@ -95,7 +95,7 @@ def drive(session, keys, agents: list, lockstep: bool, stop,
           misbehave: Optional[str] = None) -> None:
     """Run `agents` until `stop` is set: each announced once it listens, then ticked on its
     measurements (wall clock) or on the bridge's ticks (lockstep)."""
-    from agent.loop import run_wall
+    from swarm.agent.loop import run_wall
 
     def loop() -> None:
         if not lockstep:
@@ -112,7 +112,7 @@ def drive(session, keys, agents: list, lockstep: bool, stop,
             fanout.close()
 
     if misbehave:
-        from agent import misbehave as chaos
+        from swarm.agent import misbehave as chaos
 
         chaos.run(misbehave, loop, stop, agents[0].bus.announce)
     else:
@@ -128,10 +128,10 @@ def main(config: RunConfig, ids: Sequence[int], *, run: str,
     identity: a secured run's credentials file (runtime/secure.py), for one id only.
     `on_connected()` is called once the session is open and the agents' keys are declared.
     `option` names the flag the ids came from, in errors."""
-    from formation.graph import Formation
-    from runtime.keys import Keys
-    from runtime.session import open_with_retry, zenoh_config
-    from runtime.signals import StopFlag, on_stop_signals
+    from swarm.formation.graph import Formation
+    from swarm.runtime.keys import Keys
+    from swarm.runtime.session import open_with_retry, zenoh_config
+    from swarm.runtime.signals import StopFlag, on_stop_signals
 
     formation = Formation(config)
     check_ids(formation, ids, option)
@@ -140,7 +140,7 @@ def main(config: RunConfig, ids: Sequence[int], *, run: str,
     keys = Keys(run)
     zconf = zenoh_config(config.transport, "agent", connect=connect)
     if identity is not None:
-        from runtime.secure import secured_client
+        from swarm.runtime.secure import secured_client
 
         zconf = secured_client(zconf, identity, list(connect or config.transport.connect))
 
@@ -148,7 +148,7 @@ def main(config: RunConfig, ids: Sequence[int], *, run: str,
     with ExitStack() as stack:
         stack.callback(on_stop_signals(stop.set))
         if misbehave:  # after the normal handlers: it changes them
-            from agent import misbehave as chaos
+            from swarm.agent import misbehave as chaos
 
             chaos.prepare(misbehave)
         session = open_with_retry(zconf, connect_timeout, stop.is_set)

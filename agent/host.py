@@ -12,7 +12,7 @@ from __future__ import annotations
 import re
 from typing import Optional
 
-from runtime.run_config import RunConfig
+from swarm.runtime.run_config import RunConfig
 
 
 def parse_ids(spec: str, n: int) -> list[int]:
@@ -65,7 +65,7 @@ def split_ids(ids: list[int], hosts: int) -> list[list[int]]:
 
 def main(config: RunConfig, ids: list[int], *, run: str, connect: Optional[list[str]] = None,
          lockstep: bool = False, connect_timeout: float = 30.0) -> None:
-    from agent import driver
+    from swarm.agent import driver
 
     driver.main(config, ids, run=run, connect=connect, lockstep=lockstep,
                 connect_timeout=connect_timeout)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Callable, Optional
 
-from formation.graph import Role
+from swarm.formation.graph import Role
 
 Rel = dict  # neighbour id -> (dx, dy) in the agent's frame
 LocalLaw = Callable[[Rel], tuple[float, float]]
@@ -64,7 +64,7 @@ def _saturate(ux: float, uy: float, v_max: Optional[float]) -> tuple[float, floa
 def agent_law(config, role: Role) -> LocalLaw:
     """The law the config names (`law:`, formation/laws.py) for the agent with `role`: the
     plain-float code above for a law of the layered family, else the law's own functions."""
-    from formation.laws import law_by_name
+    from swarm.formation.laws import law_by_name
 
     law = law_by_name(config.law)
     if law.layered_K is not None:

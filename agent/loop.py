@@ -13,7 +13,7 @@ import queue
 import time
 from typing import Callable, Protocol, Sequence
 
-from agent.core import Agent
+from swarm.agent.core import Agent
 
 STOP_CHECK = 0.2  # s between checks of the stop flag, at most
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Callable, Optional
 
-from runtime.run_config import RunConfig
+from swarm.runtime.run_config import RunConfig
 
 
 def main(config: RunConfig, agent_id: int, *, run: str, connect: Optional[list[str]] = None,
@@ -16,8 +16,8 @@ def main(config: RunConfig, agent_id: int, *, run: str, connect: Optional[list[s
          identity=None, on_connected: Optional[Callable[[], None]] = None) -> None:
     """identity: a secured run's credentials file for this agent (runtime/secure.py).
     `on_connected()` is called once the session is open and the agent's keys are declared."""
-    from agent import driver
-    from formation.graph import Formation
+    from swarm.agent import driver
+    from swarm.formation.graph import Formation
 
     formation = Formation(config)
     if agent_id not in formation.roles:

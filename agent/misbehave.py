@@ -69,7 +69,7 @@ def adjust(kind: str, agent, session, keys, config) -> list:
     """Break the agent's law or its use of measurements the way `kind` says; returns the
     zenoh entities it declared (to undeclare before the session closes)."""
     if kind == "flip-area":
-        from agent.law import make_local_law
+        from swarm.agent.law import make_local_law
 
         agent.law = make_local_law(agent.role, -config.K, config.kappa, config.v_max)
     elif kind == "ignore-stale":

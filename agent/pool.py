@@ -16,14 +16,14 @@ from collections import deque
 from contextlib import ExitStack
 from typing import Optional, Sequence
 
-from runtime.pool_messages import Done, PoolMessageError, RunRequest
-from runtime.signals import StopFlag
+from swarm.runtime.pool_messages import Done, PoolMessageError, RunRequest
+from swarm.runtime.signals import StopFlag
 
 REMEMBERED_ENDS = 64  # run ids ended before their request was taken
 
 
 def member_name(ids: Sequence[int]) -> str:
-    from agent.host import format_ids
+    from swarm.agent.host import format_ids
 
     return "agent-" + format_ids(list(ids))
 
@@ -60,7 +60,7 @@ class _Member:
         self.bad_messages = 0
 
     def on_end(self, sample) -> None:  # an end or a reset; on a zenoh thread, never raises
-        from runtime.pool_messages import decode_run_id
+        from swarm.runtime.pool_messages import decode_run_id
 
         try:
             run = decode_run_id(sample.payload.to_bytes(), str(sample.key_expr).rsplit("/", 1)[-1])
@@ -81,7 +81,7 @@ class _Member:
             current[1].set()
 
     def serve(self, session, done_publisher) -> None:
-        from runtime.pool_messages import decode_request, encode_done
+        from swarm.runtime.pool_messages import decode_request, encode_done
 
         while not self.stop.is_set():
             try:
@@ -97,17 +97,17 @@ class _Member:
             try:
                 error = self.run_one(session, request)
             except Exception as failure:  # one run's failure is not the pool's
-                from formation.errors import ConfigError
+                from swarm.formation.errors import ConfigError
 
                 error = "; ".join(failure.lines) if isinstance(failure, ConfigError) else \
                     f"{type(failure).__name__}: {failure}"
             done_publisher.put(encode_done(Done(request.run, self.name, error=error)))
 
     def run_one(self, session, request: RunRequest) -> Optional[str]:
-        from agent.driver import check_ids, drive, hosted
-        from formation.graph import Formation
-        from runtime.keys import Keys
-        from runtime.run_config import parse_config
+        from swarm.agent.driver import check_ids, drive, hosted
+        from swarm.formation.graph import Formation
+        from swarm.runtime.keys import Keys
+        from swarm.runtime.run_config import parse_config
 
         formation = Formation(parse_config(request.config, f"run {request.run}"))
         check_ids(formation, self.ids, "pool member")
@@ -129,9 +129,9 @@ def serve(transport, pool: str, ids: Sequence[int], *, connect: Optional[list[st
           connect_timeout: float = 30.0, report=lambda text: None) -> int:
     """The agent member `ids` of pool `pool` until SIGINT / SIGTERM; returns the bad
     messages seen. `report(text)`: a line for the member's log."""
-    from runtime.keys import PoolKeys
-    from runtime.session import open_with_retry, zenoh_config
-    from runtime.signals import on_stop_signals
+    from swarm.runtime.keys import PoolKeys
+    from swarm.runtime.session import open_with_retry, zenoh_config
+    from swarm.runtime.signals import on_stop_signals
 
     keys = PoolKeys(pool)
     zconf = zenoh_config(transport, "agent", connect=connect)

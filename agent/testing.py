@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Callable, Optional
 
-from runtime.messages import Cmd, Status, decode_cmd, decode_status
+from swarm.runtime.messages import Cmd, Status, decode_cmd, decode_status
 
 
 class FakeAgentBus:

@@ -209,8 +209,8 @@ def one_run(config: str, duration: float, mode: str) -> float:
 
 def agents_of(config: str) -> int:
     sys.path.insert(0, str(ROOT))
-    from formation.config import load_config
-    from formation.graph import Formation
+    from swarm.formation.config import load_config
+    from swarm.formation.graph import Formation
 
     return Formation(load_config(config)).n
 

@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from formation.errors import FormationError
-from formation.graph import Formation
+from swarm.formation.errors import FormationError
+from swarm.formation.graph import Formation
 
 K_MIN = 1e-3
 K_MAX = 1e4

@@ -16,12 +16,17 @@ from typing import Annotated, Optional, TypeVar
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from formation.config_loading import read_document, validation_lines
-from formation.errors import ConfigError
-from formation.faults_config import FaultsConfig, fault_agent_errors
-from formation.graph import graph_errors
-from formation.realism_config import DisturbanceConfig, PlantConfig, SensingConfig, realism_errors
-from formation.strict_model import Strict
+from swarm.formation.config_loading import read_document, validation_lines
+from swarm.formation.errors import ConfigError
+from swarm.formation.faults_config import FaultsConfig, fault_agent_errors
+from swarm.formation.graph import graph_errors
+from swarm.formation.realism_config import (
+    DisturbanceConfig,
+    PlantConfig,
+    SensingConfig,
+    realism_errors,
+)
+from swarm.formation.strict_model import Strict
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
@@ -185,7 +190,7 @@ def parse_config(data: object, source: str = "config", *, check_law: bool = True
     `check_law=False` skips resolving `law:` (reading a recording needs no law, and the
     law of a user's recording may not be installed where it is read). `model` is the
     schema: `FormationConfig`, or one built on it."""
-    from formation.laws import law_errors
+    from swarm.formation.laws import law_errors
 
     if not isinstance(data, dict):
         raise ConfigError([f"{source}: expected a mapping of config fields"])

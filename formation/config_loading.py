@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from formation.errors import ConfigError
+from swarm.formation.errors import ConfigError
 
 # Sections of nested models, some with unions (an agent id or "*"): their errors are
 # worded by `_section_line`, which drops pydantic's union member names from the place

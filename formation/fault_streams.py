@@ -22,7 +22,13 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from formation.faults_config import DIRECTIONS, DelayModel, Direction, FaultsConfig, LinkFaults
+from swarm.formation.faults_config import (
+    DIRECTIONS,
+    DelayModel,
+    Direction,
+    FaultsConfig,
+    LinkFaults,
+)
 
 # Plant times are sums of float steps; a message due at 0.15000000000000002 is due at 0.15.
 TIME_EPS = 1e-9

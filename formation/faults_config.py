@@ -34,7 +34,7 @@ from typing import Annotated, Literal, Optional, Union
 
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
-from formation.strict_model import Strict
+from swarm.formation.strict_model import Strict
 
 Direction = Literal["sense", "cmd"]
 DIRECTIONS: tuple[Direction, ...] = ("sense", "cmd")

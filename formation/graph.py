@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 if TYPE_CHECKING:  # only for annotations: formation.config imports this module to validate
-    from formation.config import FormationConfig
+    from swarm.formation.config import FormationConfig
 
 RoleKind = Literal["leader", "distance", "triangle"]
 
@@ -199,7 +199,7 @@ class Formation:
     def __init__(self, config: FormationConfig):
         problems = graph_errors(config)
         if problems:
-            from formation.errors import ConfigError
+            from swarm.formation.errors import ConfigError
 
             raise ConfigError(problems)
         self.config = config

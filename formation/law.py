@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formation.graph import Formation
+from swarm.formation.graph import Formation
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -89,7 +89,7 @@ class LayeredLaw:
 
     def __init__(self, formation: Formation, K: float | None = None, kappa: float | None = None,
                  v_max: float | None | object = FROM_CONFIG, law=None):
-        from formation.laws import law_by_name  # formation.laws builds on this module
+        from swarm.formation.laws import law_by_name  # formation.laws builds on this module
 
         config = formation.config
         self.n = formation.n
@@ -268,7 +268,7 @@ class CompiledBatchLaw:
     """
 
     def __init__(self, law: LayeredLaw, samples: int):
-        from formation.kernel import velocities  # numba: loaded only where the simulator runs
+        from swarm.formation.kernel import velocities  # numba: loaded only where the simulator runs
 
         self._velocities = velocities
         self.n, self.samples = law.n, samples

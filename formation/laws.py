@@ -32,8 +32,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from formation.errors import FormationError
-from formation.law import distance_law, saturate, triangle_law
+from swarm.formation.errors import FormationError
+from swarm.formation.law import distance_law, saturate, triangle_law
 
 ENTRY_POINT_GROUP = "swarm.laws"
 DEFAULT_LAW = "hierarchical"

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation.graph import Formation, signed_area
+from swarm.formation.graph import Formation, signed_area
 
 EDGE_TOL = 0.01
 

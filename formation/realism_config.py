@@ -30,8 +30,8 @@ from typing import Literal, Optional
 
 from pydantic import Field, model_validator
 
-from formation.faults_config import NonNegative, Probability
-from formation.strict_model import Strict
+from swarm.formation.faults_config import NonNegative, Probability
+from swarm.formation.strict_model import Strict
 
 
 def _positive(value: float) -> float:

@@ -25,9 +25,9 @@ from typing import Optional
 
 import numpy as np
 
-from formation.graph import Formation
-from formation.metrics import EDGE_TOL, edge_errors, flipped
-from formation.verdict import finite_or_none, steady_of_tail
+from swarm.formation.graph import Formation
+from swarm.formation.metrics import EDGE_TOL, edge_errors, flipped
+from swarm.formation.verdict import finite_or_none, steady_of_tail
 
 TAIL_CAPACITY = 16384  # samples of the steady-error tail kept exactly
 

@@ -32,7 +32,7 @@ from typing import Optional
 
 import numpy as np
 
-from formation.graph import Formation
+from swarm.formation.graph import Formation
 
 TIME_EPS = 1e-9  # formation.fault_streams.TIME_EPS: a delivery due within it is due
 
@@ -182,7 +182,7 @@ class StartStep:
 def start_step(formation: Formation, rate_hz: float, points: int = 5) -> StartStep:
     """Largest |u| T / d with the agent and its parents anywhere in the initial box
     (each on a `points` x `points` grid of the box, corners included)."""
-    from formation.law import distance_law, triangle_law
+    from swarm.formation.law import distance_law, triangle_law
 
     config = formation.config
     positions = formation.initial_positions(1)[0]

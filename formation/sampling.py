@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation.graph import Formation
+from swarm.formation.graph import Formation
 
 STEP_FRACTION = 0.1  # of d: the most an agent should move in one control period
 
@@ -37,7 +37,7 @@ def suggested_v_max(d: float, rate_hz: float, fraction: float = STEP_FRACTION) -
 
 def fast_start(formation: Formation, fraction: float = STEP_FRACTION) -> FastStart | None:
     """The agent whose first control period covers the most, if it exceeds `fraction` of d."""
-    from formation.law import LayeredLaw
+    from swarm.formation.law import LayeredLaw
 
     config = formation.config
     positions = formation.initial_positions()[0]

@@ -40,10 +40,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation.errors import SimulationError
-from formation.graph import Formation
-from formation.law import FROM_CONFIG, LayeredLaw
-from formation.metrics import EDGE_TOL, edge_errors, flipped, is_converged
+from swarm.formation.errors import SimulationError
+from swarm.formation.graph import Formation
+from swarm.formation.law import FROM_CONFIG, LayeredLaw
+from swarm.formation.metrics import EDGE_TOL, edge_errors, flipped, is_converged
 
 # Dormand & Prince (1980) coefficients.
 _C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])

@@ -31,11 +31,11 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from formation.config import FormationConfig
-from formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_trivial, link_rng
-from formation.faults_config import DIRECTIONS
-from formation.frames import frame_angles
-from formation.graph import Formation
+from swarm.formation.config import FormationConfig
+from swarm.formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_trivial, link_rng
+from swarm.formation.faults_config import DIRECTIONS
+from swarm.formation.frames import frame_angles
+from swarm.formation.graph import Formation
 
 # Mirrors of the runtime's constants (formation/ imports nothing above it);
 # tests/test_twin.py checks them against agent.core and runtime.messages.
@@ -101,7 +101,7 @@ class TwinBatch:
         return self.times[: self.ends[b]]
 
     def verdict(self, b: int) -> dict:
-        from formation.verdict import verdict_from_states
+        from swarm.formation.verdict import verdict_from_states
 
         return verdict_from_states(self.formations[b], self.run_times(b), self.positions(b))
 
@@ -490,7 +490,7 @@ class _Twin:
 
 def _converged_ends(formations, times, states, hold) -> np.ndarray:
     """Samples each run keeps with `--until-converged` (the bridge's `_limit_reached`)."""
-    from formation.metrics import is_converged
+    from swarm.formation.metrics import is_converged
 
     ends = np.full(states.shape[1], len(times), dtype=np.int64)
     for b, formation in enumerate(formations):

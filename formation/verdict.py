@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from formation.graph import Formation
-from formation.metrics import EDGE_TOL, convergence_time, edge_errors, flipped
+from swarm.formation.graph import Formation
+from swarm.formation.metrics import EDGE_TOL, convergence_time, edge_errors, flipped
 
 
 def verdict_from_states(formation: Formation, times, positions, tol: float = EDGE_TOL) -> dict:

@@ -25,7 +25,7 @@ from typing import Annotated, Literal, Mapping, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from runtime.errors import SwarmRuntimeError
+from swarm.runtime.errors import SwarmRuntimeError
 
 VERSION = 1
 _HEAD_TEXT = '{"v":%d,' % VERSION  # every encoded message starts with its version

@@ -22,8 +22,8 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Optional
 
-from runtime.errors import SwarmRuntimeError
-from runtime.keys import check_run_id
+from swarm.runtime.errors import SwarmRuntimeError
+from swarm.runtime.keys import check_run_id
 
 VERSION = 1
 

@@ -16,9 +16,9 @@ from typing import Literal, Optional
 
 from pydantic import Field
 
-from formation import config as formation_config
-from formation.config import FormationConfig
-from formation.strict_model import Strict
+from swarm.formation import config as formation_config
+from swarm.formation.config import FormationConfig
+from swarm.formation.strict_model import Strict
 
 
 class TransportConfig(Strict):

@@ -13,7 +13,7 @@ import json
 from functools import cache
 from pathlib import Path
 
-from runtime.messages import Cmd, Sense, State, Status, Tick, Wire
+from swarm.runtime.messages import Cmd, Sense, State, Status, Tick, Wire
 
 DIALECT = "https://json-schema.org/draft/2020-12/schema"
 MODELS: dict[str, type[Wire]] = {

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional
 
-from runtime.errors import SwarmRuntimeError
-from runtime.keys import BRIDGE, Keys
+from swarm.runtime.errors import SwarmRuntimeError
+from swarm.runtime.keys import BRIDGE, Keys
 
 MANIFEST = "secure.json"
 ROUTER_CONFIG = "router.json5"

@@ -30,9 +30,9 @@ from typing import Callable, Literal, Optional
 
 import zenoh
 
-from formation.errors import ConfigError
-from runtime.errors import SwarmRuntimeError
-from runtime.run_config import TransportConfig
+from swarm.formation.errors import ConfigError
+from swarm.runtime.errors import SwarmRuntimeError
+from swarm.runtime.run_config import TransportConfig
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # zenoh's usual router port, loopback only

@@ -35,18 +35,18 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from formation.graph import Formation
-from formation.metrics import EDGE_TOL, edge_errors, is_converged
-from formation.running_verdict import RunningVerdict
-from runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
-from runtime.signals import StopFlag
-from sim_bridge import realism, verdict
-from sim_bridge.bus import BridgeBus
-from sim_bridge.drivers import LockstepDriver, WallDriver
-from sim_bridge.faults import FaultInjector
-from sim_bridge.sensors import Sensors
-from sim_bridge.sink import NullRecorder
-from sim_bridge.verdict import Ledger
+from swarm.formation.graph import Formation
+from swarm.formation.metrics import EDGE_TOL, edge_errors, is_converged
+from swarm.formation.running_verdict import RunningVerdict
+from swarm.runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
+from swarm.runtime.signals import StopFlag
+from swarm.sim_bridge import realism, verdict
+from swarm.sim_bridge.bus import BridgeBus
+from swarm.sim_bridge.drivers import LockstepDriver, WallDriver
+from swarm.sim_bridge.faults import FaultInjector
+from swarm.sim_bridge.sensors import Sensors
+from swarm.sim_bridge.sink import NullRecorder
+from swarm.sim_bridge.verdict import Ledger
 
 Report = Callable[[dict], None]
 

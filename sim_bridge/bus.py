@@ -12,7 +12,7 @@ from __future__ import annotations
 import queue
 from typing import Iterable, Optional, Protocol
 
-from runtime.keys import BRIDGE, Keys
+from swarm.runtime.keys import BRIDGE, Keys
 
 CMD_QUEUE = 1 << 16
 STATUS_QUEUE = 1 << 12

@@ -19,10 +19,10 @@ from __future__ import annotations
 
 from typing import Optional
 
-from runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
-from runtime.histogram import LogHistogram
-from runtime.messages import encode_tick
-from sim_bridge import realtime
+from swarm.runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
+from swarm.runtime.histogram import LogHistogram
+from swarm.runtime.messages import encode_tick
+from swarm.sim_bridge import realtime
 
 LATENCY_TICKS = 256  # control ticks whose measurement times are kept for `control_latency_us`
 

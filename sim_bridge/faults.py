@@ -27,8 +27,8 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
-from formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_trivial, link_rng
-from formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFaults
+from swarm.formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_trivial, link_rng
+from swarm.formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFaults
 
 
 @dataclass(slots=True)  # not frozen: a frozen __init__ costs more, and there is one per message

@@ -14,8 +14,8 @@ import json
 
 import numpy as np
 
-from formation.graph import Formation
-from formation.metrics import EDGE_TOL, clique_areas, edge_errors
+from swarm.formation.graph import Formation
+from swarm.formation.metrics import EDGE_TOL, clique_areas, edge_errors
 
 SCHEMA_NAME = "foxglove.SceneUpdate"
 

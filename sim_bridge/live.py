@@ -27,11 +27,11 @@ from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 
-from runtime.messages import StateEncoder
-from sim_bridge.errors import BridgeError
+from swarm.runtime.messages import StateEncoder
+from swarm.sim_bridge.errors import BridgeError
 
 if TYPE_CHECKING:
-    from formation.graph import Formation
+    from swarm.formation.graph import Formation
 
 DEFAULT_PORT = 8765  # Foxglove's own default
 DEFAULT_HOST = "127.0.0.1"
@@ -66,8 +66,8 @@ class LiveServer:
         except ImportError as error:  # pragma: no cover - a dependency of the project
             raise LiveError(f"--live needs the foxglove-sdk package ({error})") from error
         # here, not at the top: every bridge imports this module for LiveError
-        from sim_bridge import record_schemas as topics
-        from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
+        from swarm.sim_bridge import record_schemas as topics
+        from swarm.sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
 
         self.formation = formation
         self.ids = formation.ids
@@ -186,7 +186,7 @@ class LiveServer:
     # ---- the publisher thread -------------------------------------------------------------
 
     def _publish_loop(self) -> None:
-        from sim_bridge.recorder import sanitised, with_delivery
+        from swarm.sim_bridge.recorder import sanitised, with_delivery
 
         per_agent = {*self._sense.values(), *self._cmd.values()}
         every = [self._scene, self._state, self._status, self._events, self._faults, *per_agent]

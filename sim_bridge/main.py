@@ -11,8 +11,8 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Callable, Optional
 
-from runtime.run_config import RunConfig
-from sim_bridge.errors import BridgeError
+from swarm.runtime.run_config import RunConfig
+from swarm.sim_bridge.errors import BridgeError
 
 
 class NothingRan(BridgeError):
@@ -46,12 +46,12 @@ def main(config: RunConfig, *, run: str, report: Callable[[dict], None],
     """identity: a secured run's bridge credentials (runtime/secure.py): then the bridge is a
     client of the secured router at `connect` and listens nowhere.
     `live`: (host, port) to serve the run to Foxglove on (sim_bridge/live.py); port 0: any."""
-    from formation.graph import Formation
-    from runtime.keys import Keys
-    from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
-    from runtime.signals import on_stop_signals
-    from sim_bridge.bridge import Bridge, BridgeOptions
-    from sim_bridge.bus import ZenohBridgeBus
+    from swarm.formation.graph import Formation
+    from swarm.runtime.keys import Keys
+    from swarm.runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
+    from swarm.runtime.signals import on_stop_signals
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+    from swarm.sim_bridge.bus import ZenohBridgeBus
 
     options = options or BridgeOptions()
     options.run = run
@@ -59,7 +59,7 @@ def main(config: RunConfig, *, run: str, report: Callable[[dict], None],
     keys = Keys(run)
     zconf = zenoh_config(config.transport, "bridge", listen=listen, connect=connect)
     if identity is not None:
-        from runtime.secure import secured_client
+        from swarm.runtime.secure import secured_client
 
         connect = list(connect or config.transport.connect)
         zconf = secured_client(zconf, identity, connect)
@@ -84,11 +84,11 @@ def main(config: RunConfig, *, run: str, report: Callable[[dict], None],
             viewer = None
             try:
                 if live is not None:
-                    from sim_bridge.live import LiveServer
+                    from swarm.sim_bridge.live import LiveServer
 
                     viewer = LiveServer(formation, host=live[0], port=live[1], name=f"swarm {run}")
                 if record:
-                    from sim_bridge.recorder import Recorder
+                    from swarm.sim_bridge.recorder import Recorder
 
                     recorder = Recorder(record, {
                         **recording_metadata(run, options, config),
@@ -96,7 +96,7 @@ def main(config: RunConfig, *, run: str, report: Callable[[dict], None],
                     }, formation)
                 sink = recorder
                 if viewer is not None:
-                    from sim_bridge.live import Tee
+                    from swarm.sim_bridge.live import Tee
 
                     sink = Tee(recorder, viewer)
                 bridge = Bridge(formation, bus, options, recorder=sink, report=report)

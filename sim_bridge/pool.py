@@ -17,7 +17,7 @@ from collections import deque
 from contextlib import ExitStack
 from typing import Callable, Optional
 
-from runtime.pool_messages import Done, PoolMessageError, RunRequest
+from swarm.runtime.pool_messages import Done, PoolMessageError, RunRequest
 
 MEMBER = "bridge"
 REMEMBERED_RESETS = 64  # run ids reset before their request was taken
@@ -35,7 +35,7 @@ class _Member:
         self.bad_messages = 0
 
     def on_reset(self, sample) -> None:  # on a zenoh thread; never raises
-        from runtime.pool_messages import decode_run_id
+        from swarm.runtime.pool_messages import decode_run_id
 
         try:
             run = decode_run_id(sample.payload.to_bytes(), "reset")
@@ -56,7 +56,7 @@ class _Member:
             bridge.stop("signal")
 
     def serve(self, end_publisher, done_publisher) -> None:
-        from runtime.pool_messages import decode_request, encode_done
+        from swarm.runtime.pool_messages import decode_request, encode_done
 
         while not self.stop.is_set():
             try:
@@ -79,20 +79,20 @@ class _Member:
         try:
             return Done(request.run, MEMBER, verdict=self._run(request, end_publisher))
         except Exception as error:  # one run's failure is not the pool's
-            from formation.errors import ConfigError
+            from swarm.formation.errors import ConfigError
 
             text = "; ".join(error.lines) if isinstance(error, ConfigError) else \
                 f"{type(error).__name__}: {error}"
             return Done(request.run, MEMBER, error=text)
 
     def _run(self, request: RunRequest, end_publisher) -> dict:
-        from formation.graph import Formation
-        from runtime.keys import Keys
-        from runtime.pool_messages import encode_run_id
-        from runtime.run_config import parse_config
-        from sim_bridge.bridge import Bridge, BridgeOptions, Limits
-        from sim_bridge.bus import ZenohBridgeBus
-        from sim_bridge.main import discard_recording, recording_metadata
+        from swarm.formation.graph import Formation
+        from swarm.runtime.keys import Keys
+        from swarm.runtime.pool_messages import encode_run_id
+        from swarm.runtime.run_config import parse_config
+        from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Limits
+        from swarm.sim_bridge.bus import ZenohBridgeBus
+        from swarm.sim_bridge.main import discard_recording, recording_metadata
 
         config = parse_config(request.config, f"run {request.run}")
         formation = Formation(config)
@@ -113,7 +113,7 @@ class _Member:
             stack.callback(bus.close)
             recorder = None
             if request.record:
-                from sim_bridge.recorder import Recorder
+                from swarm.sim_bridge.recorder import Recorder
 
                 recorder = Recorder(request.record,
                                     recording_metadata(request.run, options, config), formation)
@@ -140,9 +140,9 @@ def serve(transport, pool: str, report: Callable[[dict], None],
     """The bridge member of pool `pool` until SIGINT / SIGTERM; returns the bad messages seen.
 
     `transport`: the pool's `TransportConfig` (every run of the pool shares the session)."""
-    from runtime.keys import PoolKeys
-    from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
-    from runtime.signals import StopFlag, on_stop_signals
+    from swarm.runtime.keys import PoolKeys
+    from swarm.runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
+    from swarm.runtime.signals import StopFlag, on_stop_signals
 
     keys = PoolKeys(pool)
     zconf = zenoh_config(transport, "bridge", listen=listen)

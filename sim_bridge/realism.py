@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from formation.plant import Disturbance, Unicycle, make_model
-from formation.sensing import SensorModel, frame_errors, sample_ticks
-from runtime.messages import MAX_ABS, encode_sense
-from sim_bridge.plant import Plant
+from swarm.formation.plant import Disturbance, Unicycle, make_model
+from swarm.formation.sensing import SensorModel, frame_errors, sample_ticks
+from swarm.runtime.messages import MAX_ABS, encode_sense
+from swarm.sim_bridge.plant import Plant
 
 
 def needs_plant_topic(config) -> bool:

@@ -26,7 +26,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Optional
 
-from runtime.clock import late_threshold
+from swarm.runtime.clock import late_threshold
 
 KEPT_UP, MARGINAL_, FELL_BEHIND_ = "kept_up", "marginal", "fell_behind"
 WARN_AFTER = 1.0  # plant s before the early warning may fire (a few control ticks to judge)

@@ -5,7 +5,7 @@ Every channel uses message encoding `json` and schema encoding `jsonschema`.
 
 from __future__ import annotations
 
-from runtime.schemas import recorded_schema
+from swarm.runtime.schemas import recorded_schema
 
 _VECTOR = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
 

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from formation.graph import Formation
-from runtime.messages import StateEncoder
-from sim_bridge import record_schemas as topics
-from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
-from sim_bridge.mcap_writer import ChunkedMcapWriter
+from swarm.formation.graph import Formation
+from swarm.runtime.messages import StateEncoder
+from swarm.sim_bridge import record_schemas as topics
+from swarm.sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SCHEMA_NAME, SceneEncoder
+from swarm.sim_bridge.mcap_writer import ChunkedMcapWriter
 
 DEFAULT_FLUSH_INTERVAL = 0.5  # s; kill -9 loses at most this much plus one bridge step
 DEFAULT_CHUNK_SIZE = 64 * 1024
@@ -153,7 +153,7 @@ class Recorder:
         self._status_channel = channel(topics.STATUS, schema(topics.STATUS_SCHEMA))
         self._fault_channel = channel(topics.FAULTS, schema(topics.FAULT_SCHEMA))
         self._event_channel = channel(topics.EVENTS, schema(topics.EVENT_SCHEMA))
-        from sim_bridge.realism import needs_plant_topic
+        from swarm.sim_bridge.realism import needs_plant_topic
 
         self._plant_channel = None
         if needs_plant_topic(formation.config):

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from formation.frames import ROTATION_STREAM, frame_angles  # noqa: F401 (re-exported)
-from formation.graph import Formation
-from runtime.messages import MAX_ABS, SenseEncoder
+from swarm.formation.frames import ROTATION_STREAM, frame_angles  # noqa: F401 (re-exported)
+from swarm.formation.graph import Formation
+from swarm.runtime.messages import MAX_ABS, SenseEncoder
 
 
 class Sensors:

@@ -20,9 +20,9 @@ from __future__ import annotations
 
 from typing import Callable, Iterable, Optional
 
-from runtime.keys import Keys
-from runtime.messages import Sense, State, decode_sense, decode_tick
-from sim_bridge.bus import Senders
+from swarm.runtime.keys import Keys
+from swarm.runtime.messages import Sense, State, decode_sense, decode_tick
+from swarm.sim_bridge.bus import Senders
 
 
 class FakeClock:

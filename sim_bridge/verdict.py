@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable, Mapping, Optional
 
-from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
-from runtime.messages import Status
-from sim_bridge import realism
+from swarm.runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
+from swarm.runtime.messages import Status
+from swarm.sim_bridge import realism
 
 
 @dataclass

@@ -8,8 +8,8 @@ from pathlib import Path
 
 LAW_MODULE = '''
 import numpy as np
-from formation.law import distance_law, triangle_law
-from formation.laws import Law
+from swarm.formation.law import distance_law, triangle_law
+from swarm.formation.laws import Law
 
 def _distance(r_i, d, kappa):
     return 0.5 * distance_law(r_i, d, kappa)

@@ -249,7 +249,7 @@ class Deployment:
         self.logs: dict[str, Path] = {}
 
     def argv(self, name: str) -> list[str]:
-        from tools.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR
+        from swarm.tools.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR
 
         argv = []
         for arg in self.services[name]["command"]:

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from formation.config import load_config
-from formation.graph import Formation
-from formation.law import LayeredLaw
-from formation.verdict import verdict_from_states
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.formation.law import LayeredLaw
+from swarm.formation.verdict import verdict_from_states
 
 ROOT = Path(__file__).resolve().parent.parent
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
@@ -22,7 +22,7 @@ def record_synthetic_run(path: Path, config=TRIANGLE, seconds: float = 4.0, *, c
 
     Returns (times, positions, verdict) of the recorded /state samples.
     """
-    from sim_bridge.recorder import Recorder
+    from swarm.sim_bridge.recorder import Recorder
 
     if isinstance(config, (str, Path)):
         config = load_config(config)

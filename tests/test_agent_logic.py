@@ -10,16 +10,16 @@ import types
 import numpy as np
 import pytest
 
-from agent.core import Agent
-from agent.law import make_local_law
-from agent.loop import run_wall
-from agent.testing import FakeAgentBus
-from formation.config import load_config
-from formation.graph import Formation
-from formation.law import distance_law, triangle_law
 from harness import CONFIGS
-from runtime.clock import LATENESS_EDGES_US
-from runtime.messages import encode_sense, encode_tick
+from swarm.agent.core import Agent
+from swarm.agent.law import make_local_law
+from swarm.agent.loop import run_wall
+from swarm.agent.testing import FakeAgentBus
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.formation.law import distance_law, triangle_law
+from swarm.runtime.clock import LATENESS_EDGES_US
+from swarm.runtime.messages import encode_sense, encode_tick
 
 
 @pytest.fixture(scope="module")
@@ -194,8 +194,8 @@ def test_an_agent_announces_itself_only_after_it_listens_to_the_ticks(paper):
             order.append(f"subscribe {key}")
             return types.SimpleNamespace(undeclare=lambda: order.append("undeclare"))
 
-    from agent.driver import drive
-    from runtime.keys import Keys
+    from swarm.agent.driver import drive
+    from swarm.runtime.keys import Keys
 
     keys = Keys("r")
     agents = [Agent(paper, agent, Recording(), lockstep=True) for agent in (2, 3)]

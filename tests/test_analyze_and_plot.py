@@ -19,9 +19,9 @@ from recording_helpers import (
     record_synthetic_run,
     with_bad_chunk_crc,
 )
+from swarm.tools.cli import app
+from swarm.tools.recording import RecordingError, read_run
 from tiers import examples
-from tools.cli import app
-from tools.recording import RecordingError, read_run
 
 runner = CliRunner()
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -123,6 +123,7 @@ def test_a_byte_flipped_inside_compressed_chunk_data_is_caught(tmp_path, complet
     assert run.truncated and "damaged chunk" in run.reason
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, content, expected", [
     ("empty.mcap", b"", "empty file"),
     ("garbage.mcap", b"\x00\x01 this is not a recording at all " * 40, "not an MCAP file"),

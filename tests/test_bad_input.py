@@ -8,7 +8,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from tools.cli import app
+from swarm.tools.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = yaml.safe_load((ROOT / "configs" / "triangle.yaml").read_text())
@@ -32,6 +32,7 @@ def write(tmp_path: Path, document, name: str = "bad.yaml") -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "document, expected",
     [

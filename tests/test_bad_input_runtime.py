@@ -8,11 +8,12 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from tools.cli import app
+from swarm.tools.cli import app
 
 TRIANGLE = str(Path(__file__).resolve().parents[1] / "configs" / "triangle.yaml")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("verb", ["up", "bridge"])
 @pytest.mark.parametrize(
     "flags, line",

@@ -43,7 +43,7 @@ def test_swarm_bench_only_zenoh_rtt_prints_the_floor_as_json():
 
 @pytest.mark.timeout(120)
 def test_control_rtt_reports_its_ratio_to_a_floor_measured_in_the_same_run():
-    from tools.bench.runtime import control_rtt
+    from swarm.tools.bench.runtime import control_rtt
 
     control = control_rtt(rounds=300, blocks=2)["control_rtt_us"]
     assert_percentiles(control)
@@ -58,7 +58,7 @@ def test_control_rtt_reports_its_ratio_to_a_floor_measured_in_the_same_run():
 
 @pytest.mark.timeout(120)
 def test_loop_lateness_sums_the_lateness_histograms_of_ten_agents_statuses():
-    from tools.bench.runtime import loop_lateness
+    from swarm.tools.bench.runtime import loop_lateness
 
     lateness = loop_lateness(agents=10, rate_hz=100.0, seconds=3.0, settle=0.5)["loop_lateness_us"]
     assert_percentiles(lateness)
@@ -74,7 +74,7 @@ def test_loop_lateness_sums_the_lateness_histograms_of_ten_agents_statuses():
 
 @pytest.mark.timeout(180)
 def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_finish():
-    from tools.bench.runtime import lockstep_rtf
+    from swarm.tools.bench.runtime import lockstep_rtf
 
     rtf = lockstep_rtf(seconds=1.0, recording=False, rounds=1, floor_seconds=0.5)["lockstep_rtf"]
     assert rtf["rtf_recording"] is None
@@ -91,7 +91,7 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
 
 
 def test_late_fraction_counts_skipped_deadlines_as_late_ticks_that_never_ran():
-    from tools.bench.max_agents import late_fraction
+    from swarm.tools.bench.max_agents import late_fraction
 
     # (ticks, late_ticks, overruns) at the first and the last status of each agent
     spans = {1: ((50, 0, 0), (250, 2, 0)), 2: ((50, 1, 0), (248, 1, 2))}
@@ -103,7 +103,7 @@ def test_late_fraction_counts_skipped_deadlines_as_late_ticks_that_never_ran():
 
 @pytest.mark.timeout(240)
 def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_every_trial():
-    from tools.bench.max_agents import max_agents
+    from swarm.tools.bench.max_agents import max_agents
 
     # a floor budget of 0 s: one floor trial, enough to check the keys
     found = max_agents(steps=(4, 8), settle=1.0, window=2.5, floor_budget_s=0.0)["max_agents_50hz"]
@@ -132,7 +132,7 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
 
 @pytest.mark.timeout(180)
 def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
-    from tools.bench.max_agents import max_hosted_agents
+    from swarm.tools.bench.max_agents import max_hosted_agents
 
     found = max_hosted_agents(hosts=2, steps=(12,), settle=1.0, window=2.5)["max_hosted_agents_50hz"]
     (t,) = found["trials"]
@@ -143,9 +143,9 @@ def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
 
 @pytest.mark.timeout(120)
 def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_the_wall_clock():
-    from tools.bench.echo_floor import EchoFloor, message_sizes
-    from tools.bench.max_agents import floor_trial
-    from tools.bench.settings import paper_config
+    from swarm.tools.bench.echo_floor import EchoFloor, message_sizes
+    from swarm.tools.bench.max_agents import floor_trial
+    from swarm.tools.bench.settings import paper_config
 
     config = paper_config()
     sizes = message_sizes(config)

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 import harness
-from tools.bench.bridge_rss import fit_slope, measure
-from tools.bench.importtime import parse, summary
+from swarm.tools.bench.bridge_rss import fit_slope, measure
+from swarm.tools.bench.importtime import parse, summary
 
 
 def test_the_slope_is_a_least_squares_fit_with_its_standard_error():
@@ -38,7 +38,7 @@ def test_importtime_lines_give_the_modules_and_the_total():
 @pytest.mark.network
 @pytest.mark.timeout(180)
 def test_swarm_up_is_timed_to_the_plants_first_state(tmp_path):
-    from tools.bench.startup import up_to_first_step
+    from swarm.tools.bench.startup import up_to_first_step
 
     run = up_to_first_step(tmp_path, 0, config=harness.CONFIGS / "triangle.yaml")
     assert run["first_state_t"] == pytest.approx(1 / 200.0)  # the first plant step's sample

@@ -1,8 +1,8 @@
-"""`python -m tools.bench.table`: a bench result as the Markdown table of benchmarks/README.md."""
+"""`python -m swarm.tools.bench.table`: a bench result as the Markdown table of benchmarks/README.md."""
 
 from __future__ import annotations
 
-from tools.bench.table import ROWS, table
+from swarm.tools.bench.table import ROWS, table
 
 
 def test_every_contract_key_gets_a_row_and_a_missing_one_says_not_run():
@@ -27,7 +27,7 @@ def by_key(text: str) -> dict[str, str]:
 
 
 def test_a_figure_is_loaded_when_the_1_minute_load_before_or_after_exceeds_the_cpus():
-    from tools.bench.load import load_record
+    from swarm.tools.bench.load import load_record
 
     assert load_record([1.9, 5.0, 5.0], [2.0, 5.0, 5.0], cpus=2)["loaded"] is False  # 5-min ignored
     assert load_record([2.1, 0.1, 0.1], [1.0, 0.1, 0.1], cpus=2)["loaded"] is True
@@ -37,7 +37,7 @@ def test_a_figure_is_loaded_when_the_1_minute_load_before_or_after_exceeds_the_c
 
 
 def test_every_figure_of_a_benchmark_gets_the_load_around_it_and_its_own_record_wins():
-    from tools.bench.load import mark
+    from swarm.tools.bench.load import mark
 
     own = {"load": {"before": [0.1, 0, 0], "after": [0.2, 0, 0], "cpus": 2}, "loaded": False}
     results = mark({"a_us": {"p50": 1.0}, "b": dict(own), "scalar": 3}, [3.0, 0, 0], [1.0, 0, 0],
@@ -82,7 +82,7 @@ def test_control_ratio_is_judged_against_the_same_exchange_and_an_old_result_is_
 
 
 def test_the_search_steps_up_then_bisects_and_never_goes_below_a_lattice():
-    from tools.bench.max_agents import Bisection
+    from swarm.tools.bench.max_agents import Bisection
 
     search, limit, tried = Bisection((25, 50, 100), resolution=10), 37, []
     while (n := search.next()) is not None:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from formation.config import load_config, with_overrides
-from formation.graph import Formation
-from runtime.messages import encode_cmd
-from sim_bridge.bridge import Bridge, BridgeOptions
-from sim_bridge.testing import FakeBridgeBus
-from tools.bench.settings import PAPER
+from swarm.formation.config import load_config, with_overrides
+from swarm.formation.graph import Formation
+from swarm.runtime.messages import encode_cmd
+from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+from swarm.sim_bridge.testing import FakeBridgeBus
+from swarm.tools.bench.settings import PAPER
 
 
 def wall_bridge(config):

@@ -9,17 +9,17 @@ import json
 import numpy as np
 import pytest
 
-from agent.core import Agent
-from agent.testing import FakeAgentBus
-from formation.config import load_config
-from formation.graph import Formation
-from formation.twin import run_twin
 from harness import CONFIGS
-from runtime.messages import Status, decode_tick, encode_cmd, encode_status
-from sim_bridge import verdict as verdicts
-from sim_bridge.bridge import Bridge, BridgeOptions, Limits
-from sim_bridge.sink import NullRecorder
-from sim_bridge.testing import FakeBridgeBus, FakeClock
+from swarm.agent.core import Agent
+from swarm.agent.testing import FakeAgentBus
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.formation.twin import run_twin
+from swarm.runtime.messages import Status, decode_tick, encode_cmd, encode_status
+from swarm.sim_bridge import verdict as verdicts
+from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Limits
+from swarm.sim_bridge.sink import NullRecorder
+from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
 
 TRIANGLE = CONFIGS / "triangle.yaml"
 
@@ -230,8 +230,8 @@ def test_the_bridge_publishes_null_for_a_position_that_is_not_finite(triangle):
 def test_the_null_recorder_takes_every_call_the_recorder_takes_and_keeps_nothing():
     import inspect
 
-    from sim_bridge.live import Tee
-    from sim_bridge.recorder import Recorder
+    from swarm.sim_bridge.live import Tee
+    from swarm.sim_bridge.recorder import Recorder
 
     for name in Tee.CALLS:
         ours, theirs = getattr(NullRecorder, name), getattr(Recorder, name)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formation.config import load_config
-from formation.graph import Formation
 from harness import CONFIGS
-from runtime.messages import decode_sense
-from sim_bridge.plant import Plant
-from sim_bridge.sensors import Sensors, frame_angles
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.runtime.messages import decode_sense
+from swarm.sim_bridge.plant import Plant
+from swarm.sim_bridge.sensors import Sensors, frame_angles
 
 
 @pytest.fixture(scope="module")

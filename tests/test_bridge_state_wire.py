@@ -17,10 +17,10 @@ TRIANGLE = CONFIGS / "triangle.yaml"
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_a_bridge_publishes_state_as_the_schema_says_and_in_the_recordings_bytes(tmp_path):
-    from runtime.keys import Keys
-    from runtime.messages import State, StateEncoder
-    from runtime.run_config import TransportConfig
-    from runtime.session import open_session, zenoh_config
+    from swarm.runtime.keys import Keys
+    from swarm.runtime.messages import State, StateEncoder
+    from swarm.runtime.run_config import TransportConfig
+    from swarm.runtime.session import open_session, zenoh_config
 
     endpoint = harness.free_endpoint()
     keys = Keys("state-wire")

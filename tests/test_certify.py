@@ -1,4 +1,4 @@
-"""formation.certify: every equilibrium of a pinned triangle, and the thresholds over K."""
+"""swarm.formation.certify: every equilibrium of a pinned triangle, and the thresholds over K."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation.certify import (
+from swarm.formation.certify import (
     PinnedTriangle,
     bound_radius,
     certify,
@@ -18,9 +18,9 @@ from formation.certify import (
     threshold_map,
     thresholds,
 )
-from formation.config import load_config
-from formation.graph import Formation
-from formation.law import triangle_law
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.formation.law import triangle_law
 
 ROOT = Path(__file__).resolve().parents[1]
 SQRT3 = math.sqrt(3)
@@ -32,6 +32,7 @@ def equilateral(d: float) -> PinnedTriangle:
     return PinnedTriangle.from_apex(0.0, SQRT3, half_base=a)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("d", [1.0, 2.0, 7.5])
 def test_equilateral_thresholds_are_the_papers_three_halves_and_two_root_three_minus_two(d):
     th = thresholds(equilateral(d))
@@ -86,6 +87,7 @@ def test_equilibria_and_their_kinds_match_the_proof_of_theorem_2(d, K):
             assert match.eigenvalues == pytest.approx(tuple(eig_b), abs=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("h", [0.5, 1.0, 1.5, SQRT3, 2.5, 5.0])
 def test_isosceles_thresholds_follow_the_closed_forms_derived_in_docs_certify(h):
     th = thresholds(PinnedTriangle.from_apex(0.0, h))
@@ -172,7 +174,7 @@ def test_a_clockwise_apex_is_refused():
 
 @pytest.mark.slow
 def test_thresholds_of_many_triangles_at_once_equal_those_one_at_a_time():
-    from formation.certify import thresholds_many
+    from swarm.formation.certify import thresholds_many
 
     triangles = [PinnedTriangle.from_apex(x, y) for x, y in ((0.0, SQRT3), (3.5, 1.0), (1.8, 0.6), (0.3, 0.01))]
     assert thresholds_many(triangles) == [thresholds(t) for t in triangles]

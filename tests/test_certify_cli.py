@@ -13,9 +13,9 @@ import yaml
 from test_certify_evidence import SHAPES, TRIANGLES, shapes_document
 from typer.testing import CliRunner
 
-from tools import cmd_certify
-from tools.cli import app
-from tools.figures import figure_formats
+from swarm.tools import cmd_certify
+from swarm.tools.cli import app
+from swarm.tools.figures import figure_formats
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-fig1.yaml"

@@ -29,11 +29,11 @@ import math
 import numpy as np
 import pytest
 
-from formation.certify import PinnedTriangle, equilibria, pinned_triangles, thresholds
-from formation.config import parse_config
-from formation.graph import Formation
-from formation.law import triangle_law, triangle_potential
-from formation.simulate import simulate
+from swarm.formation.certify import PinnedTriangle, equilibria, pinned_triangles, thresholds
+from swarm.formation.config import parse_config
+from swarm.formation.graph import Formation
+from swarm.formation.law import triangle_law, triangle_potential
+from swarm.formation.simulate import simulate
 
 # Target apex of each triangle in its pinned frame, in units of half its base:
 # parents at (-1, 0) and (1, 0).

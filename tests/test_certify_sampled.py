@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import harness
-from formation.config import load_config, with_overrides
-from formation.graph import Formation
-from formation.sampled import certify_sampled, law_jacobian, spectral_radius
+from swarm.formation.config import load_config, with_overrides
+from swarm.formation.graph import Formation
+from swarm.formation.sampled import certify_sampled, law_jacobian, spectral_radius
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
@@ -24,7 +24,7 @@ def triangle(K: float, **changes) -> Formation:
 
 @pytest.mark.parametrize("K", [2.0, 20.0])
 def test_the_jacobian_is_the_agents_law_differentiated_at_the_target(K):
-    from agent.law import make_local_law
+    from swarm.agent.law import make_local_law
 
     formation = triangle(K)
     for agent in (2, 3):
@@ -85,8 +85,8 @@ def test_certify_cli_reports_the_margin_the_start_and_exits_3_outside():
 @pytest.mark.slow
 @pytest.mark.parametrize("K", [2.0, 20.0])
 def test_the_twins_fine_map_agrees_with_the_certified_margin_within_one_grid_step(K):
-    from formation.twin import run_twin
-    from tools.config_flags import faults_from_flags
+    from swarm.formation.twin import run_twin
+    from swarm.tools.config_flags import faults_from_flags
 
     base = with_overrides(load_config(TRIANGLE), K=K, v_max=2.0)
     certified = certify_sampled(Formation(base), base.rate_hz).margin_s * 1e3

@@ -25,7 +25,7 @@ import pytest
 import yaml
 
 import harness
-from runtime.clock import histogram_percentile
+from swarm.runtime.clock import histogram_percentile
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
@@ -465,9 +465,9 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
     a quarter period."""
     import zenoh
 
-    from runtime.keys import Keys
-    from runtime.run_config import TransportConfig
-    from runtime.session import open_session, zenoh_config
+    from swarm.runtime.keys import Keys
+    from swarm.runtime.run_config import TransportConfig
+    from swarm.runtime.session import open_session, zenoh_config
 
     up = Up(tmp_path, TRIANGLE, "--duration", "5")
     endpoint = up.endpoint()

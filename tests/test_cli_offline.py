@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from formation.config import load_config
-from tools.cli import app
+from swarm.formation.config import load_config
+from swarm.tools.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-fig1.yaml"
@@ -103,6 +103,7 @@ def test_simulate_draws_formation_snapshots(tmp_path):
     assert plot.read_bytes().startswith(PNG_MAGIC) and plot.stat().st_size > 20_000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("K, correct", [(0.6, None), (20, 25)])
 def test_plot_basin_draws_agent_k_from_a_grid_of_starts(tmp_path, K, correct):
     plot = tmp_path / "basin.png"
@@ -142,7 +143,7 @@ def test_bad_make_config_options_are_one_line_and_exit_1(args, expected):
 
 
 def test_bench_runs_the_registry_and_prints_json(monkeypatch):
-    from tools import bench
+    from swarm.tools import bench
 
     calls = []
     monkeypatch.setattr(bench, "BENCHMARKS", {
@@ -158,8 +159,8 @@ def test_bench_runs_the_registry_and_prints_json(monkeypatch):
 
 
 def test_the_offline_benchmark_measures_both_loops_and_checks_they_agree():
-    from tools.bench import BENCHMARKS
-    from tools.bench.offline import measure
+    from swarm.tools.bench import BENCHMARKS
+    from swarm.tools.bench.offline import measure
 
     assert "offline" in BENCHMARKS
     numbers = measure(seconds=0.02, lattice_n=50, lattice_batch=2, triangle_samples=40)

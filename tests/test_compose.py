@@ -16,8 +16,8 @@ import yaml
 from typer.main import get_command
 from typer.testing import CliRunner
 
-from tools.cli import app
-from tools.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR, ROUTER_PORT
+from swarm.tools.cli import app
+from swarm.tools.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR, ROUTER_PORT
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "docker-compose.yml"
@@ -104,6 +104,7 @@ def test_the_committed_compose_file_is_exactly_what_swarm_compose_writes_for_the
     assert result.stdout == COMMITTED.read_text(), "regenerate: swarm compose configs/paper-fig1.yaml > docker-compose.yml"
 
 
+@pytest.mark.slow
 def test_every_service_command_is_a_valid_swarm_invocation(compose, tmp_path):
     verbs = set()
     for service in compose.services.values():
@@ -147,8 +148,8 @@ def test_images_volumes_networks_and_configs_are_declared_and_consistent(compose
 
 
 def test_every_agent_has_one_service_that_reaches_the_bridge_through_a_router(compose):
-    from formation.config import load_config
-    from formation.graph import Formation
+    from swarm.formation.config import load_config
+    from swarm.formation.graph import Formation
 
     formation = Formation(load_config(compose.config_source()))
     routers = compose.role("router")

@@ -7,15 +7,15 @@ from pathlib import Path
 from pydantic import BaseModel
 from typer.testing import CliRunner
 
-from runtime.run_config import RunConfig
-from tools.cli import app
-from tools.config_doc import render
+from swarm.runtime.run_config import RunConfig
+from swarm.tools.cli import app
+from swarm.tools.config_doc import render
 
 CONFIG_DOC = Path(__file__).resolve().parents[1] / "docs" / "config.md"
 
 
 def models(model: type[BaseModel] = RunConfig, path: str = ""):
-    from tools.config_doc import models_in
+    from swarm.tools.config_doc import models_in
 
     yield path, model
     for name, field in model.model_fields.items():

@@ -12,9 +12,9 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from formation.config import load_config, parse_config, with_overrides
-from formation.errors import ConfigError
-from tools.cli import app
+from swarm.formation.config import load_config, parse_config, with_overrides
+from swarm.formation.errors import ConfigError
+from swarm.tools.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}
@@ -111,6 +111,7 @@ CASES = {
 }  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("document, expected", CASES.values(), ids=CASES.keys())
 def test_validate_reports_each_violation_as_one_line_and_exits_1(tmp_path, document, expected):
     code, lines, stdout = validate(tmp_path, document)
@@ -135,7 +136,7 @@ def test_the_shipped_configs_validate(name):
 
 
 def test_the_paper_config_has_the_papers_graph():
-    from formation.graph import Formation
+    from swarm.formation.graph import Formation
 
     formation = Formation(load_config(ROOT / "configs" / "paper-fig1.yaml"))
     assert formation.n == 10 and len(formation.edges) == 18

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 
-from agent.law import make_local_law
-from formation.config import load_config
-from formation.graph import Formation
 from harness import CONFIGS
-from tools.conformance.reference import Measurements, Reference, close, rotate
+from swarm.agent.law import make_local_law
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.tools.conformance.reference import Measurements, Reference, close, rotate
 
 
 def test_the_reference_is_the_paper_law_of_each_role_and_the_scripted_areas_are_as_stated():
@@ -44,7 +44,7 @@ def test_the_reference_law_turns_with_the_frame():
 
 
 def test_the_reference_follows_the_configs_law():
-    from formation.laws import law_by_name
+    from swarm.formation.laws import law_by_name
 
     paper = Reference(Formation(load_config(CONFIGS / "paper-fig1.yaml")), 4)
     baseline = Reference(

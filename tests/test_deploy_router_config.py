@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from formation.errors import ConfigError
-from runtime.run_config import TransportConfig
-from runtime.session import zenoh_config, zenoh_error_text
+from swarm.formation.errors import ConfigError
+from swarm.runtime.run_config import TransportConfig
+from swarm.runtime.session import zenoh_config, zenoh_error_text
 
 
 def router_config(listen=None, connect=None, config_file=None):

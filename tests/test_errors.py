@@ -7,20 +7,20 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from formation.certify import SolverError
-from formation.errors import ConfigError, FormationError, SimulationError
-from formation.laws import LawError
-from runtime.errors import SwarmRuntimeError
-from runtime.messages import DecodeError, EncodeError
-from runtime.secure import SecureError
-from runtime.session import TransportError
-from sim_bridge.errors import BridgeError
-from sim_bridge.live import LiveError
-from sim_bridge.main import NothingRan
-from tools.bench.procs import BenchError
-from tools.cli import LAYER_ERRORS, OneLineErrors
-from tools.errors import ToolError, UserError, cannot_write, fail, user_errors
-from tools.recording import RecordingError
+from swarm.formation.certify import SolverError
+from swarm.formation.errors import ConfigError, FormationError, SimulationError
+from swarm.formation.laws import LawError
+from swarm.runtime.errors import SwarmRuntimeError
+from swarm.runtime.messages import DecodeError, EncodeError
+from swarm.runtime.secure import SecureError
+from swarm.runtime.session import TransportError
+from swarm.sim_bridge.errors import BridgeError
+from swarm.sim_bridge.live import LiveError
+from swarm.sim_bridge.main import NothingRan
+from swarm.tools.bench.procs import BenchError
+from swarm.tools.cli import LAYER_ERRORS, OneLineErrors
+from swarm.tools.errors import ToolError, UserError, cannot_write, fail, user_errors
+from swarm.tools.recording import RecordingError
 
 
 def run(body) -> tuple[int, list[str], BaseException | None]:
@@ -132,9 +132,9 @@ def test_every_exception_class_of_the_product_derives_from_a_layers_base():
     found = []
     for package in ("formation", "runtime", "agent", "sim_bridge", "tools"):
         for path in sorted((root / package).rglob("*.py")):
-            module = ".".join(path.relative_to(root).with_suffix("").parts)
+            module = ".".join(("swarm", *path.relative_to(root).with_suffix("").parts))
             found += [(module, match[1]) for match in header.finditer(path.read_text())]
-    assert ("runtime.session", "TransportError") in found  # the scan sees the classes
+    assert ("swarm.runtime.session", "TransportError") in found  # the scan sees the classes
     strays = []
     for module, name in found:
         kind = getattr(importlib.import_module(module), name)

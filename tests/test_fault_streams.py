@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formation.fault_streams import LinkStream, link_rng
-from formation.faults_config import LinkFaults
+from swarm.formation.fault_streams import LinkStream, link_rng
+from swarm.formation.faults_config import LinkFaults
 
 LINKS = {
     "iid": {"loss": {"kind": "iid", "p": 0.3}},

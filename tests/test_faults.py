@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from formation.faults_config import FaultsConfig, LossModel
-from sim_bridge.faults import FaultInjector, message_record
-from tools.config_flags import GE_PRESETS, faults_from_flags
+from swarm.formation.faults_config import FaultsConfig, LossModel
+from swarm.sim_bridge.faults import FaultInjector, message_record
+from swarm.tools.config_flags import GE_PRESETS, faults_from_flags
 
 N = 20_000
 
@@ -67,6 +67,7 @@ def test_gilbert_elliott_loses_p_over_p_plus_r_in_bursts_of_mean_one_over_r():
     assert abs(np.mean(np.array(bursts) == 1) - r) < 0.04
 
 
+@pytest.mark.slow
 def test_gilbert_elliott_bursts_are_longer_than_iid_bursts_of_the_same_mean_loss():
     ge = LossModel.model_validate(GE_PRESETS["heavy"])
     burst = injector(links=[{"loss": GE_PRESETS["heavy"]}])

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import yaml
 
-import formation.faults_config as faults_config
-from formation.config import parse_config
-from formation.errors import ConfigError
+import swarm.formation.faults_config as faults_config
+from swarm.formation.config import parse_config
+from swarm.formation.errors import ConfigError
 
 TRIANGLE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}
 

@@ -11,7 +11,7 @@ import pytest
 
 import harness
 from harness import CONFIGS, ROOT
-from tools.foreign_agents import ForeignAgents
+from swarm.tools.foreign_agents import ForeignAgents
 
 PAPER = CONFIGS / "paper-fig1.yaml"
 MINIMAL = ROOT / "examples" / "minimal_agent" / "agent.py"
@@ -22,7 +22,7 @@ MINIMAL_CMD = (
 
 
 def test_templates_fill_every_placeholder_and_the_specific_one_wins(tmp_path):
-    from formation.config import load_config
+    from swarm.formation.config import load_config
 
     config = load_config(PAPER)
     foreign = ForeignAgents.parse(
@@ -38,6 +38,7 @@ def test_templates_fill_every_placeholder_and_the_specific_one_wins(tmp_path):
     assert foreign.logs[4] == tmp_path / "r.agent-4.log"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, message",
     [

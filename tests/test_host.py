@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 import harness
-from agent.host import format_ids, parse_ids, split_ids
 from harness import CONFIGS
+from swarm.agent.host import format_ids, parse_ids, split_ids
 
 
 def test_parse_ids_reads_ranges_single_ids_and_lists_in_order():
@@ -49,9 +49,9 @@ def test_swarm_host_with_bad_ids_prints_one_error_line_and_exits_1(ids):
 
 
 def test_swarm_up_with_hosts_starts_that_many_host_processes_sharing_the_ids_out_in_order():
-    from formation.config import load_config
-    from formation.graph import Formation
-    from tools.swarm_up import UpOptions, agent_commands
+    from swarm.formation.config import load_config
+    from swarm.formation.graph import Formation
+    from swarm.tools.swarm_up import UpOptions, agent_commands
 
     formation = Formation(load_config(CONFIGS / "paper-fig1.yaml"))
     commands = agent_commands("c.yaml", formation, "r", "tcp/127.0.0.1:7447",

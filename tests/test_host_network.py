@@ -38,8 +38,8 @@ class Observer:
     def __init__(self, endpoint: str, run: str):
         import zenoh
 
-        from runtime.run_config import TransportConfig
-        from runtime.session import open_with_retry, zenoh_config
+        from swarm.runtime.run_config import TransportConfig
+        from swarm.runtime.session import open_with_retry, zenoh_config
 
         self.prefix = f"swarm/{run}/"
         self.keys: set[str] = set()

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formation.config import load_config, parse_config
-from formation.errors import ConfigError
-from formation.graph import Formation, signed_area
-from formation.lattice import config_yaml, lattice_config, lattice_positions
-from formation.simulate import simulate
+from swarm.formation.config import load_config, parse_config
+from swarm.formation.errors import ConfigError
+from swarm.formation.graph import Formation, signed_area
+from swarm.formation.lattice import config_yaml, lattice_config, lattice_positions
+from swarm.formation.simulate import simulate
 
 
 def aligned(points: np.ndarray) -> np.ndarray:
@@ -72,7 +72,7 @@ def test_the_coincidence_check_covers_large_formations():
 
 
 def test_close_points_are_found_across_grid_cells():
-    from formation.graph import coinciding_pair
+    from swarm.formation.graph import coinciding_pair
 
     points = np.array([[5.0, 5.0], [0.99, 2.0], [3.0, 0.0], [1.01, 2.0]])  # 1 and 3 straddle x = 1
     assert coinciding_pair(points, tol=1.0) == (1, 3)

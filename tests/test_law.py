@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation.config import load_config, parse_config
-from formation.graph import Formation
-from formation.law import (
+from swarm.formation.config import load_config, parse_config
+from swarm.formation.graph import Formation
+from swarm.formation.law import (
     LayeredLaw,
     distance_law,
     distance_potential,
@@ -119,6 +119,7 @@ NON_EQUILATERAL = {
 }  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("samples", [1, 37])
 @pytest.mark.parametrize("v_max", [None, 0.5])
@@ -137,8 +138,8 @@ def test_the_batch_kernel_equals_the_reference_law(document, v_max, samples, com
 
 
 def test_large_formations_get_the_compiled_kernel_and_small_ones_numpy():
-    from formation.lattice import lattice_config
-    from formation.law import COMPILED_FROM_AGENTS, BatchLaw, CompiledBatchLaw
+    from swarm.formation.lattice import lattice_config
+    from swarm.formation.law import COMPILED_FROM_AGENTS, BatchLaw, CompiledBatchLaw
 
     small = LayeredLaw(Formation(load_config(ROOT / "configs" / "paper-fig1.yaml")))
     large = LayeredLaw(Formation(parse_config(lattice_config(COMPILED_FROM_AGENTS, "hex"))))

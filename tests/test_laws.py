@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from law_plugins import install_laws
 
-from agent.law import agent_law, make_local_law
-from formation.config import load_config, parse_config, with_overrides
-from formation.errors import ConfigError
-from formation.graph import Formation
-from formation.law import LayeredLaw, distance_law, triangle_law
-from formation.laws import (
+from swarm.agent.law import agent_law, make_local_law
+from swarm.formation.config import load_config, parse_config, with_overrides
+from swarm.formation.errors import ConfigError
+from swarm.formation.graph import Formation
+from swarm.formation.law import LayeredLaw, distance_law, triangle_law
+from swarm.formation.laws import (
     DISTANCE_ONLY,
     HIERARCHICAL,
     Law,
@@ -25,8 +25,8 @@ from formation.laws import (
     known_laws,
     law_by_name,
 )
-from formation.metrics import edge_errors
-from formation.simulate import simulate
+from swarm.formation.metrics import edge_errors
+from swarm.formation.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-fig1.yaml"
@@ -103,6 +103,7 @@ def test_the_default_agent_law_is_the_plain_float_code_unchanged():
     assert agent_law(config, role)(rel) == make_local_law(role, config.K, config.kappa, None)(rel)
 
 
+@pytest.mark.slow
 def test_from_random_starts_distance_only_flips_and_the_paper_law_never_does():
     """docs/laws.md: the share of starts that end flipped, on a few of them."""
     starts = paper().initial_positions(12, 1)
@@ -174,6 +175,7 @@ def test_a_recording_of_a_law_not_installed_here_still_reads():
     assert json.loads(config.model_dump_json())["law"] == "someone_elses"
 
 
+@pytest.mark.slow
 def test_the_example_law_of_the_docs_loads_from_its_entry_point_and_forms_the_paper_shape(
         tmp_path, monkeypatch):
     text = (ROOT / "docs" / "laws.md").read_text()
@@ -210,7 +212,7 @@ def test_the_shipped_distance_only_config_is_the_paper_formation_with_that_law()
 def invoke(*args):
     from typer.testing import CliRunner
 
-    from tools.cli import app
+    from swarm.tools.cli import app
 
     return CliRunner().invoke(app, [str(a) for a in args])
 

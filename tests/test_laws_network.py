@@ -13,10 +13,10 @@ import yaml
 from law_plugins import install_laws
 
 import harness
-from formation.config import load_config, with_overrides
-from formation.graph import Formation
-from formation.simulate import simulate
 from harness import CONFIGS
+from swarm.formation.config import load_config, with_overrides
+from swarm.formation.graph import Formation
+from swarm.formation.simulate import simulate
 
 pytestmark = pytest.mark.network
 

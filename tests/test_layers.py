@@ -34,14 +34,20 @@ def statements(nodes: list) -> Iterator[ast.AST]:
             yield from statements(getattr(node, field, None) or [])
 
 
+def package_of(module: str) -> str:
+    """`swarm.runtime.keys` -> `runtime` (the project installs under `swarm`); `zenoh.ext` -> `zenoh`."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "swarm" and len(parts) > 1 else parts[0]
+
+
 def imported_packages(path: Path, package: str) -> set[str]:
-    """The top-level packages `path` imports (a relative import is its own package)."""
+    """The packages `path` imports (a relative import is its own package)."""
     found = set()
     for node in statements(ast.parse(path.read_text(encoding="utf-8"), filename=str(path)).body):
         if isinstance(node, ast.Import):
-            found |= {alias.name.split(".")[0] for alias in node.names}
+            found |= {package_of(alias.name) for alias in node.names}
         elif isinstance(node, ast.ImportFrom):
-            found.add(package if node.level else (node.module or "").split(".")[0])
+            found.add(package if node.level else package_of(node.module or ""))
     return found
 
 
@@ -66,7 +72,7 @@ def test_the_check_sees_imports_inside_functions_and_type_checking_blocks(tmp_pa
     source = tmp_path / "probe.py"
     source.write_text(
         "from typing import TYPE_CHECKING\n"
-        "if TYPE_CHECKING:\n    from runtime.run_config import RunConfig\n"
+        "if TYPE_CHECKING:\n    from swarm.runtime.run_config import RunConfig\n"
         "def f():\n    try:\n        import zenoh.ext\n    except ImportError:\n"
         "        from . import sibling\n"
     )

@@ -17,8 +17,8 @@ import pytest
 from foxglove_client import FoxgloveClient
 
 import harness
-from sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA
-from tools.cli import with_live_port
+from swarm.sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA
+from swarm.tools.cli import with_live_port
 
 TRIANGLE = str(harness.CONFIGS / "triangle.yaml")
 
@@ -185,8 +185,8 @@ def test_the_live_server_takes_every_call_the_recorder_takes():
     recorder grew and the live server lacks would kill the bridge of a --live run."""
     import inspect
 
-    from sim_bridge.live import LiveServer, Tee
-    from sim_bridge.recorder import Recorder
+    from swarm.sim_bridge.live import LiveServer, Tee
+    from swarm.sim_bridge.recorder import Recorder
 
     for name in Tee.CALLS:
         recorded = inspect.signature(getattr(Recorder, name)).parameters

@@ -140,7 +140,7 @@ DEPLOYED_V_MAX = 2.0
 def deployed_paper_config(tmp_path: Path) -> Path:
     import yaml
 
-    from formation.config import load_config, with_overrides
+    from swarm.formation.config import load_config, with_overrides
 
     config = with_overrides(load_config(PAPER), v_max=DEPLOYED_V_MAX)
     path = tmp_path / "paper-fig1-vmax.yaml"
@@ -149,9 +149,9 @@ def deployed_paper_config(tmp_path: Path) -> Path:
 
 
 def deploy(lan, tmp_path, sites: int = 1) -> Deployment:
-    from formation.config import load_config
-    from formation.graph import Formation
-    from tools.cmd_deploy import compose_document
+    from swarm.formation.config import load_config
+    from swarm.formation.graph import Formation
+    from swarm.tools.cmd_deploy import compose_document
 
     config_path = deployed_paper_config(tmp_path)
     formation = Formation(load_config(config_path))
@@ -174,7 +174,7 @@ def start_all(deployment: Deployment) -> float:
 
 def finish(deployment: Deployment, timeout: float = 90) -> tuple[int, object]:
     """Wait for the bridge to end the run by itself; return its exit code and the recording."""
-    from tools.recording import read_run
+    from swarm.tools.recording import read_run
 
     bridge = deployment.processes["bridge"]
     try:

@@ -10,14 +10,14 @@ import yaml
 from typer.testing import CliRunner
 
 import harness
-from formation.config import parse_config
-from formation.graph import Formation
-from formation.lattice import lattice_config
-from formation.metrics import edge_errors
-from formation.sampling import STEP_FRACTION, fast_start, suggested_v_max
-from tools.cli import app
-from tools.recording import read_run
-from tools.wording import flips_text
+from swarm.formation.config import parse_config
+from swarm.formation.graph import Formation
+from swarm.formation.lattice import lattice_config
+from swarm.formation.metrics import edge_errors
+from swarm.formation.sampling import STEP_FRACTION, fast_start, suggested_v_max
+from swarm.tools.cli import app
+from swarm.tools.recording import read_run
+from swarm.tools.wording import flips_text
 
 
 def make_config(*args: str) -> tuple[int, str, str]:
@@ -137,11 +137,12 @@ def test_certify_says_it_certifies_the_continuous_time_flow_not_the_sampled_loop
     assert "not the sampled loop" in " ".join(help_text.split())
 
 
+@pytest.mark.slow
 def test_the_plot_title_gives_the_final_error_in_percent_like_the_cli(tmp_path, monkeypatch):
     import matplotlib.figure
 
     from recording_helpers import record_synthetic_run
-    from tools.run_plot import plot_run
+    from swarm.tools.run_plot import plot_run
 
     record_synthetic_run(tmp_path / "run.mcap", seconds=2.0)
     run = read_run(tmp_path / "run.mcap")
@@ -234,7 +235,7 @@ def test_a_sweep_where_no_cell_converged_says_so_instead_of_an_empty_colour_scal
     import matplotlib.figure
     from test_sweep import FakeRuns, settings
 
-    from tools import sweep as sweeps
+    from swarm.tools import sweep as sweeps
 
     never = sweeps.grid([20], [100, 200], [0.5])  # FakeRuns: none of these converges
     rows = sweeps.Sweep(tmp_path, settings(), never, repeats=1, run_fn=FakeRuns()).run()
@@ -251,10 +252,11 @@ def test_a_sweep_where_no_cell_converged_says_so_instead_of_an_empty_colour_scal
     assert len(figure.axes) == len(panels) + 2  # colour bars for success and error only
 
 
+@pytest.mark.slow
 def test_a_sweep_talks_on_stderr_and_lists_what_it_wrote_on_stdout(tmp_path, monkeypatch):
     from test_sweep import FakeRuns
 
-    from tools import sweep as sweeps
+    from swarm.tools import sweep as sweeps
 
     class Runner(FakeRuns):
         def __init__(self, timeout_s):

@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation.config import load_config, parse_config
-from formation.graph import Formation
-from formation.law import LayeredLaw
-from formation.metrics import clique_areas, edge_errors
-from formation.simulate import simulate
+from swarm.formation.config import load_config, parse_config
+from swarm.formation.graph import Formation
+from swarm.formation.law import LayeredLaw
+from swarm.formation.metrics import clique_areas, edge_errors
+from swarm.formation.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 A = 1.0  # a = d / 2
@@ -89,6 +89,7 @@ def test_agent_k_leaves_the_wrong_equilibrium_for_K_1_50():
     assert result.converged[0] and result.flipped_triangles[0] == []
 
 
+@pytest.mark.slow
 def test_random_starts_with_K_20_all_end_correct():
     rng = np.random.default_rng(2)
     p_k = rng.uniform(-10, 10, size=(2000, 2))  # up to 5 d from the target

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from runtime.keys import Keys, PoolKeys
-from runtime.pool_messages import (
+from swarm.runtime.keys import Keys, PoolKeys
+from swarm.runtime.pool_messages import (
     Done,
     PoolMessageError,
     RunRequest,
@@ -70,11 +70,11 @@ def test_no_pool_key_matches_a_key_of_a_run_even_a_run_named_pool():
 def test_a_pool_run_request_holds_what_the_fresh_command_line_gives_the_bridge(tmp_path):
     """The fresh path writes numbers through `{:g}` on `swarm up`'s command line; the pool's
     request must hold the same rounded values, or its runs would differ."""
-    from formation.config import load_config
     from harness import CONFIGS
-    from tools import sweep as sweeps
-    from tools.config_flags import faults_from_flags
-    from tools.sweep_pool import request_for
+    from swarm.formation.config import load_config
+    from swarm.tools import sweep as sweeps
+    from swarm.tools.config_flags import faults_from_flags
+    from swarm.tools.sweep_pool import request_for
 
     base = load_config(CONFIGS / "triangle.yaml")
     settings = sweeps.Settings(config=base.model_dump(mode="json"), duration=1.23456789,

@@ -14,10 +14,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from formation.errors import ConfigError
-from formation.faults_config import FaultsConfig
-from runtime.run_config import parse_config
-from sim_bridge.faults import FaultInjector
+from swarm.formation.errors import ConfigError
+from swarm.formation.faults_config import FaultsConfig
+from swarm.runtime.run_config import parse_config
+from swarm.sim_bridge.faults import FaultInjector
 from tiers import examples
 
 TRIANGLE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}

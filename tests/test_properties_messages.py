@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from runtime import messages as m
+from swarm.runtime import messages as m
 from tiers import examples
 
 DECODERS = [m.decode_sense, m.decode_cmd, m.decode_status, m.decode_tick]
@@ -85,6 +85,7 @@ TEMPLATES = {
 }
 
 
+@pytest.mark.slow
 @FAST
 @given(data=st.data())
 @pytest.mark.parametrize("decoder", list(TEMPLATES), ids=lambda d: d.__name__)

@@ -10,13 +10,13 @@ import pytest
 import yaml
 
 import harness
-from formation.config import load_config
-from formation.graph import Formation
-from runtime.histogram import LogHistogram
-from sim_bridge import realtime
-from sim_bridge.bridge import Bridge, BridgeOptions
-from sim_bridge.testing import FakeBridgeBus
-from tools import sweep as sweeps
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.runtime.histogram import LogHistogram
+from swarm.sim_bridge import realtime
+from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+from swarm.sim_bridge.testing import FakeBridgeBus
+from swarm.tools import sweep as sweeps
 
 TRIANGLE = harness.CONFIGS / "triangle.yaml"
 
@@ -149,8 +149,8 @@ def test_a_bridge_with_an_impossible_plant_rate_falls_behind_warns_early_and_say
 
     from jsonschema import validate
 
-    from sim_bridge.record_schemas import EVENT_SCHEMA
-    from tools.recording import read_run
+    from swarm.sim_bridge.record_schemas import EVENT_SCHEMA
+    from swarm.tools.recording import read_run
 
     warned = [e for e in read_run(record).events if e["kind"] == "falling_behind"]
     assert len(warned) == 1 and warned[0]["realtime"]["assessment"] == "fell_behind"

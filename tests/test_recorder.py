@@ -1,4 +1,4 @@
-"""sim_bridge.recorder: what a recording holds, read back with mcap's own readers."""
+"""swarm.sim_bridge.recorder: what a recording holds, read back with mcap's own readers."""
 
 import json
 import math
@@ -9,11 +9,11 @@ import pytest
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from formation.config import load_config
-from formation.graph import Formation
 from recording_helpers import PAPER, TRIANGLE
-from sim_bridge.recorder import Recorder
-from tools.recording import read_run
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.sim_bridge.recorder import Recorder
+from swarm.tools.recording import read_run
 
 FORMATION = Formation(load_config(TRIANGLE))
 
@@ -30,6 +30,7 @@ def sense_record(t, seq=1):
             "age": 0.001, "fault": None}
 
 
+@pytest.mark.slow
 def test_a_recording_holds_every_topic_with_its_json_schema_the_exact_state_and_its_metadata(tmp_path):
     path = tmp_path / "run.mcap"
     rng = np.random.default_rng(3)

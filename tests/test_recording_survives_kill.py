@@ -9,16 +9,16 @@ import pytest
 
 import harness
 from recording_helpers import PAPER
-from tools.recording import read_run
+from swarm.tools.recording import read_run
 
 # Records /state at 200 Hz in real time (plant time = wall time since start), flushing
 # through maybe_flush like the bridge, and prints each recorded time once it is recorded.
 WRITER = r"""
 import sys, time
 import numpy as np
-from formation.config import load_config
-from formation.graph import Formation
-from sim_bridge.recorder import Recorder
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.sim_bridge.recorder import Recorder
 
 formation = Formation(load_config(sys.argv[1]))
 rec = Recorder(sys.argv[2], {"run": "killed", "mode": "wall"}, formation, flush_interval=float(sys.argv[3]))

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from formation import config as formation_config
-from formation.config import FormationConfig, with_overrides
-from formation.errors import ConfigError
-from runtime.run_config import RunConfig, TransportConfig, load_config, parse_config
+from swarm.formation import config as formation_config
+from swarm.formation.config import FormationConfig, with_overrides
+from swarm.formation.errors import ConfigError
+from swarm.runtime.run_config import RunConfig, TransportConfig, load_config, parse_config
 
 TRIANGLE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}
 
@@ -48,7 +48,7 @@ def test_overrides_and_round_trips_keep_the_run_schema(tmp_path):
 
 
 def test_the_twin_models_a_run_config_whatever_its_transport():
-    from formation.twin import unsupported
+    from swarm.formation.twin import unsupported
 
     config = parse_config({**TRIANGLE, "transport": {"lowlatency": True, "mode": "peer"}})
     assert unsupported(config) is None

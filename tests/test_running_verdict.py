@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 import harness
-from formation.config import load_config
-from formation.graph import Formation
-from formation.running_verdict import RunningVerdict
-from formation.verdict import verdict_from_states
 from recording_helpers import PAPER, TRIANGLE, record_synthetic_run
-from tools.recording import read_run
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.formation.running_verdict import RunningVerdict
+from swarm.formation.verdict import verdict_from_states
+from swarm.tools.recording import read_run
 
 
 def streamed(formation, times, positions, **options) -> dict:
@@ -23,6 +23,7 @@ def streamed(formation, times, positions, **options) -> dict:
     return running.result()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config, K, seconds", [
     (TRIANGLE, None, 3.0),  # converges
     (PAPER, None, 6.0),

@@ -6,14 +6,14 @@ import math
 
 import pytest
 
-from runtime.clock import (
+from swarm.runtime.clock import (
     LATENESS_EDGES_US,
     FixedRateSchedule,
     TickBarrier,
     histogram_percentile,
     tick_time,
 )
-from runtime.keys import Keys, check_run_id, run_id_from_name
+from swarm.runtime.keys import Keys, check_run_id, run_id_from_name
 
 
 def test_a_schedule_on_time_keeps_absolute_deadlines_without_drift():
@@ -119,7 +119,7 @@ def test_a_stop_flag_set_by_signals_ends_a_wait_and_restores_the_handlers():
     import signal
     import threading
 
-    from runtime.signals import StopFlag, on_stop_signals
+    from swarm.runtime.signals import StopFlag, on_stop_signals
 
     flag = StopFlag()
     before = signal.getsignal(signal.SIGTERM)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from runtime.messages import (
+from swarm.runtime.messages import (
     MAX_ABS,
     DecodeError,
     EncodeError,

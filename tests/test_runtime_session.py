@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from formation.errors import ConfigError
-from runtime.run_config import TransportConfig
-from runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
+from swarm.formation.errors import ConfigError
+from swarm.runtime.run_config import TransportConfig
+from swarm.runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
 
 
 def get(config, key):
@@ -135,7 +135,7 @@ def silent_listener():
 def test_a_stop_request_ends_an_open_that_waits_on_an_endpoint_that_never_answers(silent_listener):
     import time
 
-    from runtime.session import open_with_retry
+    from swarm.runtime.session import open_with_retry
 
     started = time.monotonic()
     config = zenoh_config(TransportConfig(), "agent", connect=[silent_listener.endpoint])
@@ -147,7 +147,7 @@ def test_a_stop_request_ends_an_open_that_waits_on_an_endpoint_that_never_answer
 def test_an_endpoint_nobody_listens_on_is_a_transport_error_once_the_time_is_up():
     import socket
 
-    from runtime.session import TransportError, open_with_retry
+    from swarm.runtime.session import TransportError, open_with_retry
 
     with socket.socket() as probe:  # a free port, closed again: nothing listens there
         probe.bind(("127.0.0.1", 0))
@@ -182,7 +182,7 @@ def test_an_agent_reconnecting_to_an_endpoint_that_never_answers_exits_promptly_
     import time
 
     import harness
-    from runtime.keys import Keys
+    from swarm.runtime.keys import Keys
 
     port = harness.free_port()
     endpoint = f"tcp/127.0.0.1:{port}"

@@ -11,7 +11,7 @@ import pytest
 
 import harness
 from harness import CONFIGS
-from runtime.schemas import MODELS, recorded_schema, wire_schema, wire_schemas
+from swarm.runtime.schemas import MODELS, recorded_schema, wire_schema, wire_schemas
 
 TRIANGLE = CONFIGS / "triangle.yaml"
 

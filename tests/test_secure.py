@@ -15,9 +15,9 @@ import zenoh
 
 import harness
 from harness import CONFIGS
-from runtime.keys import Keys
-from runtime.messages import decode_tick, encode_cmd
-from runtime.secure import access_control, load, secured_client
+from swarm.runtime.keys import Keys
+from swarm.runtime.messages import decode_tick, encode_cmd
+from swarm.runtime.secure import access_control, load, secured_client
 
 TRIANGLE = CONFIGS / "triangle.yaml"
 PAPER = CONFIGS / "paper-fig1.yaml"
@@ -27,7 +27,7 @@ def init(config, out, *args):
     """`swarm secure init` in this process (the CLI itself; spawning it costs seconds)."""
     from typer.testing import CliRunner
 
-    from tools.cli import app
+    from swarm.tools.cli import app
 
     argv = ["secure", "init", str(config), "--out", str(out), *map(str, args)]
     result = CliRunner().invoke(app, argv)
@@ -335,7 +335,7 @@ def test_a_secured_paper_formation_converges_and_agent_4_cannot_command_agent_3(
     for agent, row in verdict["per_agent"].items():
         assert row["delivered"] == ticks - 1 and row["malformed"] == 0, (agent, row)
 
-    from tools.recording import read_run
+    from swarm.tools.recording import read_run
 
     run = read_run(record, agent_messages=True)
     assert run.info["secured"] == "true"
@@ -398,7 +398,7 @@ def test_swarm_up_secure_runs_the_triangle_through_its_own_secured_router(tmp_pa
     assert result.returncode == 0, result.stderr
     verdict = json.loads(result.stdout.strip().splitlines()[-1])
     assert verdict["converged"] and verdict["run"] == "triangle"
-    from tools.recording import read_run
+    from swarm.tools.recording import read_run
 
     assert read_run(record).info["secured"] == "true"
     assert not any(secret in result.stdout + result.stderr for secret in passwords(out).values())
@@ -406,6 +406,7 @@ def test_swarm_up_secure_runs_the_triangle_through_its_own_secured_router(tmp_pa
     assert os.path.exists(record)
 
 
+@pytest.mark.slow
 def test_compose_secure_gives_each_service_only_its_own_credentials(tmp_path):
     from test_compose import generated, parse_with_real_cli
 
@@ -438,10 +439,10 @@ def test_compose_secure_gives_each_service_only_its_own_credentials(tmp_path):
 def test_compose_refuses_credentials_inside_the_image_build_context(tmp_path, monkeypatch):
     from test_compose import run_swarm
 
-    import tools.cmd_deploy
+    from swarm.tools import cmd_deploy
 
     (tmp_path / "Dockerfile").write_text("FROM scratch\n")
-    monkeypatch.setattr(tools.cmd_deploy, "PROJECT_ROOT", tmp_path)
+    monkeypatch.setattr(cmd_deploy, "PROJECT_ROOT", tmp_path)
     init(TRIANGLE, tmp_path / "secure")
     output = tmp_path / "compose.yml"
     result = run_swarm(

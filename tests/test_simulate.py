@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation.config import load_config, parse_config
-from formation.errors import SimulationError
-from formation.graph import Formation
-from formation.metrics import convergence_time, is_converged
-from formation.simulate import simulate
+from swarm.formation.config import load_config, parse_config
+from swarm.formation.errors import SimulationError
+from swarm.formation.graph import Formation
+from swarm.formation.metrics import convergence_time, is_converged
+from swarm.formation.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = Formation(parse_config({"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}))
@@ -118,22 +118,30 @@ def test_the_compiled_kernel_runs_where_numba_cannot_write_its_cache(tmp_path):
     import yaml
 
     import harness
-    from formation.lattice import lattice_config
-    from formation.law import COMPILED_FROM_AGENTS
+    from swarm.formation.lattice import lattice_config
+    from swarm.formation.law import COMPILED_FROM_AGENTS
 
     config = tmp_path / "lattice.yaml"
     config.write_text(yaml.safe_dump(lattice_config(COMPILED_FROM_AGENTS + 20, "hex")))
     site = tmp_path / "site"
-    shutil.copytree(ROOT / "formation", site / "formation", ignore=shutil.ignore_patterns("__pycache__"))
-    (site / "formation" / "__pycache__").write_text("")  # a file: no cache directory beside the source
+    # site/swarm/formation comes before the installed swarm.formation (a namespace portion)
+    copy = site / "swarm" / "formation"
+    shutil.copytree(ROOT / "formation", copy, ignore=shutil.ignore_patterns("__pycache__"))
+    (copy / "__pycache__").write_text("")  # a file: no cache directory beside the source
     not_a_directory = tmp_path / "file"
     not_a_directory.write_text("")
     env = {**os.environ, "PYTHONPATH": str(site), "HOME": str(not_a_directory),
            "NUMBA_CACHE_DIR": str(not_a_directory / "numba")}
 
+    import subprocess
+    import sys
+
+    where = subprocess.run([sys.executable, "-c", "import swarm.formation.kernel as k; print(k.__file__)"],
+                           env=env, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert where.stdout.strip() == str(copy / "kernel.py"), where.stderr  # the copy is the one run
     uncached = harness.run_swarm("simulate", config, "--t-end", "1", env=env, timeout=120)
     usual = harness.run_swarm("simulate", config, "--t-end", "1", timeout=120)
-    assert "Traceback" not in uncached.stderr, uncached.stderr[-2000:]
-    assert (uncached.returncode, uncached.stdout) == (usual.returncode, usual.stdout)
+    assert "Traceback" not in uncached.stderr and uncached.returncode != 1, uncached.stderr[-2000:]
+    assert (uncached.returncode, uncached.stdout) == (usual.returncode, usual.stdout), usual.stderr
     assert "lattice-hex-120" in usual.stdout and usual.returncode in (0, 3)
-    assert (site / "formation" / "__pycache__").is_file()
+    assert (copy / "__pycache__").is_file()

@@ -27,11 +27,11 @@ GROWTH_BOUND_MB = 4.0
 
 @pytest.mark.slow
 def test_the_bridge_keeps_nothing_per_control_tick():
-    from formation.config import load_config, with_overrides
-    from formation.graph import Formation
-    from runtime.messages import encode_cmd
-    from sim_bridge.bridge import Bridge, BridgeOptions
-    from sim_bridge.testing import FakeBridgeBus
+    from swarm.formation.config import load_config, with_overrides
+    from swarm.formation.graph import Formation
+    from swarm.runtime.messages import encode_cmd
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+    from swarm.sim_bridge.testing import FakeBridgeBus
 
     config = with_overrides(load_config(harness.CONFIGS / "paper-fig1.yaml"), plant_hz=100.0)
     bus = FakeBridgeBus(keep=False)

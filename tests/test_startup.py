@@ -11,22 +11,22 @@ import sys
 import pytest
 
 import harness
-from tools.bench.importtime import HEAVY, heavy_loaded, parse
+from swarm.tools.bench.importtime import HEAVY, heavy_loaded, parse
 
 # what each process's verb imports when it runs (the imports inside its command functions)
 ENTRY_MODULES = {
-    "agent": ["agent.main", "agent.bus", "agent.core", "agent.loop", "runtime.session",
-              "runtime.signals", "formation.laws"],
-    "host": ["agent.host", "agent.bus", "agent.core", "agent.loop", "runtime.session",
-             "runtime.signals", "formation.laws"],
-    "bridge": ["sim_bridge.main", "sim_bridge.bridge", "sim_bridge.bus", "sim_bridge.live",
-               "tools.swarm_up", "runtime.session", "runtime.signals"],
+    "agent": ["swarm.agent.main", "swarm.agent.bus", "swarm.agent.core", "swarm.agent.loop", "swarm.runtime.session",
+              "swarm.runtime.signals", "swarm.formation.laws"],
+    "host": ["swarm.agent.host", "swarm.agent.bus", "swarm.agent.core", "swarm.agent.loop", "swarm.runtime.session",
+             "swarm.runtime.signals", "swarm.formation.laws"],
+    "bridge": ["swarm.sim_bridge.main", "swarm.sim_bridge.bridge", "swarm.sim_bridge.bus", "swarm.sim_bridge.live",
+               "swarm.tools.swarm_up", "swarm.runtime.session", "swarm.runtime.signals"],
 }
 
 SCRIPT = """
 import json, sys
 import typer.main
-from tools.cli import build_app
+from swarm.tools.cli import build_app
 for verb, modules in json.loads(sys.argv[1]).items():
     typer.main.get_command(build_app(verb))
     for module in modules:
@@ -38,7 +38,7 @@ print(json.dumps(sorted(sys.modules)))
 def test_each_verb_builds_only_its_own_module_and_every_verb_is_listed():
     import typer.main
 
-    from tools.cli import VERBS, build_app
+    from swarm.tools.cli import VERBS, build_app
 
     every = typer.main.get_command(build_app())
     assert list(every.commands) == list(VERBS)
@@ -53,12 +53,12 @@ def test_the_entry_modules_of_agent_host_and_bridge_load_nothing_heavy():
                          capture_output=True, text=True, timeout=60, cwd=harness.ROOT)
     assert out.returncode == 0, out.stderr
     loaded = json.loads(out.stdout)
-    assert "agent.loop" in loaded and "sim_bridge.bridge" in loaded  # the check saw them
+    assert "swarm.agent.loop" in loaded and "swarm.sim_bridge.bridge" in loaded  # the check saw them
     heavy = sorted({name.split(".")[0] for name in loaded} & set(HEAVY))
     assert heavy == [], f"loaded by the entry modules: {heavy}"
     # the other verbs' modules: offline, certify, deploy, sweep, bench and their imports
-    others = [name for name in ("tools.cmd_offline", "tools.cmd_certify", "tools.cmd_deploy",
-                                "tools.cmd_sweep", "tools.cmd_bench", "tools.cmd_record")
+    others = [name for name in ("swarm.tools.cmd_offline", "swarm.tools.cmd_certify", "swarm.tools.cmd_deploy",
+                                "swarm.tools.cmd_sweep", "swarm.tools.cmd_bench", "swarm.tools.cmd_record")
               if name in loaded]
     assert others == []
 
@@ -74,8 +74,8 @@ def test_a_real_run_loads_nothing_heavy_in_any_process(hosts):
     imports = parse(result.stderr.splitlines())
     names = {item.name for item in imports}
     # up, the bridge and the agent processes (or the host) all wrote their imports
-    assert {"tools.swarm_up", "sim_bridge.bridge", "agent.loop"} <= names
-    assert ("agent.host" in names) == (hosts == 1)
+    assert {"swarm.tools.swarm_up", "swarm.sim_bridge.bridge", "swarm.agent.loop"} <= names
+    assert ("swarm.agent.host" in names) == (hosts == 1)
     assert heavy_loaded(imports) == []
 
 
@@ -94,7 +94,7 @@ class _Terminal:
 
 
 def test_up_progress_keeps_one_live_line_and_prints_notes_whole():
-    from tools.swarm_up import Progress
+    from swarm.tools.swarm_up import Progress
 
     terminal = _Terminal()
     progress = Progress(3, stream=terminal)

@@ -14,8 +14,8 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from tools import sweep as sweeps
-from tools.cli import app
+from swarm.tools import sweep as sweeps
+from swarm.tools.cli import app
 
 TRIANGLE_YAML = str(Path(__file__).resolve().parents[1] / "configs" / "triangle.yaml")
 BASE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]], "seed": 5, "initial": {"seed": 2}}
@@ -87,7 +87,7 @@ def test_each_repeat_gets_its_own_config_with_the_cells_K_and_shifted_seeds(tmp_
     job.prepare()
     config = yaml.safe_load((tmp_path / "configs" / "K2_r1.yaml").read_text())
     assert config["K"] == 2.0 and config["seed"] == 6 and config["initial"]["seed"] == 3
-    from formation.config import parse_config
+    from swarm.formation.config import parse_config
 
     parse_config(config)  # still a valid config
 
@@ -168,6 +168,7 @@ def test_the_swarm_up_command_carries_the_cells_faults_and_the_sweeps_settings(t
 # -- the CLI's argument checks -----------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "extra, message",
     [

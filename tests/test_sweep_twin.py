@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 import harness
-from tools import sweep as sweeps
-from tools import sweep_twin
+from swarm.tools import sweep as sweeps
+from swarm.tools import sweep_twin
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
@@ -78,6 +78,7 @@ def test_the_twin_engine_writes_the_sweeps_files_and_resumes(tmp_path):
     assert processes.returncode == 1 and "--engine twin" in processes.stderr
 
 
+@pytest.mark.slow
 def test_the_twin_engine_refuses_wall_clock_sweeps(tmp_path):
     result = harness.run_swarm(
         "sweep", TRIANGLE, "--out", tmp_path / "s", "--engine", "twin", "--no-progress"

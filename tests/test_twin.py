@@ -16,8 +16,8 @@ import pytest
 import yaml
 
 import harness
-from formation.config import load_config, parse_config
-from formation.twin import run_twin, unsupported
+from swarm.formation.config import load_config, parse_config
+from swarm.formation.twin import run_twin, unsupported
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
@@ -90,15 +90,16 @@ def test_a_difference_is_reported_at_its_first_sample_and_agent():
 
 
 def test_twin_mirrors_the_runtime_constants():
-    from agent import bus, core
-    from formation import twin
-    from runtime import messages
+    from swarm.agent import bus, core
+    from swarm.formation import twin
+    from swarm.runtime import messages
 
     assert twin.STALE_TOLERANCE == core.STALE_TOLERANCE
     assert twin.MAX_ABS == messages.MAX_ABS
     assert twin.RING_SLOTS == bus.LOCKSTEP_SLOTS <= core.MAX_PER_TICK
 
 
+@pytest.mark.slow
 def test_a_batch_gives_each_run_what_it_gives_alone():
     base = yaml.safe_load(TRIANGLE.read_text())
     configs = []
@@ -134,7 +135,7 @@ def test_until_converged_ends_a_run_after_a_second_converged():
 def test_a_config_section_the_twin_does_not_model_is_refused_in_one_line(monkeypatch):
     from pydantic import Field, create_model
 
-    from formation.config import FormationConfig
+    from swarm.formation.config import FormationConfig
 
     assert unsupported(load_config(TRIANGLE)) is None
     Extended = create_model(
@@ -169,7 +170,7 @@ def _lockstep_case(tmp_path, source: Path, faults: dict, seed: int, duration: fl
         timeout=150,
     )
     assert result.returncode in (0, 3), result.stderr[-2000:]
-    from tools.recording import read_run
+    from swarm.tools.recording import read_run
 
     run = read_run(record)
     twin = run_twin([run.config], duration, seeds=[seed])

@@ -1,12 +1,12 @@
-"""formation.verdict on synthetic trajectories of the 3-agent triangle (d = 1)."""
+"""swarm.formation.verdict on synthetic trajectories of the 3-agent triangle (d = 1)."""
 
 import numpy as np
 import pytest
 
-from formation.config import load_config
-from formation.graph import Formation
-from formation.verdict import verdict_from_states
 from recording_helpers import TRIANGLE
+from swarm.formation.config import load_config
+from swarm.formation.graph import Formation
+from swarm.formation.verdict import verdict_from_states
 
 FORMATION = Formation(load_config(TRIANGLE))
 TARGET = FORMATION.target  # counter-clockwise 1, 2, 3

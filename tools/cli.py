@@ -11,11 +11,11 @@ from typing import Optional
 
 import typer
 
-from formation.errors import FormationError
-from runtime.errors import SwarmRuntimeError
-from runtime.exit_codes import EXIT_ERROR
-from sim_bridge.errors import BridgeError
-from tools.errors import ToolError, error_lines
+from swarm.formation.errors import FormationError
+from swarm.runtime.errors import SwarmRuntimeError
+from swarm.runtime.exit_codes import EXIT_ERROR
+from swarm.sim_bridge.errors import BridgeError
+from swarm.tools.errors import ToolError, error_lines
 
 # Every layer's base (docs/design.md, "Errors and exit codes"): one of these reaching the
 # command line is a problem to report in one line each, never a traceback.
@@ -23,27 +23,27 @@ LAYER_ERRORS = (FormationError, SwarmRuntimeError, BridgeError, ToolError)
 
 # verb -> the module that registers it, in the order `swarm --help` lists them
 VERBS = {
-    "validate": "tools.cmd_config",
-    "make-config": "tools.cmd_config",
-    "simulate": "tools.cmd_offline",
-    "plot-basin": "tools.cmd_offline",
-    "bridge": "tools.cmd_run",
-    "agent": "tools.cmd_run",
-    "up": "tools.cmd_run",
-    "host": "tools.cmd_host",
-    "analyze": "tools.cmd_analyze",
-    "plot": "tools.cmd_analyze",
-    "certify": "tools.cmd_certify",
-    "sweep": "tools.cmd_sweep",
-    "pool-bridge": "tools.cmd_pool",  # hidden: the processes `swarm sweep --pool` keeps warm
-    "pool-agent": "tools.cmd_pool",
-    "router": "tools.cmd_deploy",
-    "compose": "tools.cmd_deploy",
-    "bench": "tools.cmd_bench",
-    "schema": "tools.cmd_schema",  # the agent protocol (docs/protocol.md)
-    "conformance": "tools.cmd_conformance",
-    "docs": "tools.cmd_docs",
-    "secure": "tools.secure",
+    "validate": "swarm.tools.cmd_config",
+    "make-config": "swarm.tools.cmd_config",
+    "simulate": "swarm.tools.cmd_offline",
+    "plot-basin": "swarm.tools.cmd_offline",
+    "bridge": "swarm.tools.cmd_run",
+    "agent": "swarm.tools.cmd_run",
+    "up": "swarm.tools.cmd_run",
+    "host": "swarm.tools.cmd_host",
+    "analyze": "swarm.tools.cmd_analyze",
+    "plot": "swarm.tools.cmd_analyze",
+    "certify": "swarm.tools.cmd_certify",
+    "sweep": "swarm.tools.cmd_sweep",
+    "pool-bridge": "swarm.tools.cmd_pool",  # hidden: the processes `swarm sweep --pool` keeps warm
+    "pool-agent": "swarm.tools.cmd_pool",
+    "router": "swarm.tools.cmd_deploy",
+    "compose": "swarm.tools.cmd_deploy",
+    "bench": "swarm.tools.cmd_bench",
+    "schema": "swarm.tools.cmd_schema",  # the agent protocol (docs/protocol.md)
+    "conformance": "swarm.tools.cmd_conformance",
+    "docs": "swarm.tools.cmd_docs",
+    "secure": "swarm.tools.secure",
 }
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import typer
 
-from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
-from tools.errors import cannot_write, fail
-from tools.options import JsonVerdict, Tolerance, check_tolerance
+from swarm.runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
+from swarm.tools.errors import cannot_write, fail
+from swarm.tools.options import JsonVerdict, Tolerance, check_tolerance
 
 
 def register(app: typer.Typer) -> None:
@@ -19,7 +19,7 @@ def register(app: typer.Typer) -> None:
 
 
 def _read(path: Path, agent_messages: bool = False):
-    from tools.recording import read_run
+    from swarm.tools.recording import read_run
 
     run = read_run(path, agent_messages=agent_messages)
     if len(run.times) == 0:
@@ -44,9 +44,9 @@ def analyze(
 
     With a `sensing:` model it also reports the measurement error actually applied.
     """
-    from formation.metrics import EDGE_TOL
-    from formation.verdict import verdict_from_states
-    from tools.recording import read_run
+    from swarm.formation.metrics import EDGE_TOL
+    from swarm.formation.verdict import verdict_from_states
+    from swarm.tools.recording import read_run
 
     check_tolerance(tolerance)
     run = _read(recording)
@@ -56,13 +56,13 @@ def analyze(
     recorded = run.verdict
     differences = [] if recorded is None else verdict_differences(recorded, verdict)
     matches = None if recorded is None else not differences
-    from sim_bridge.realtime import from_recording
+    from swarm.sim_bridge.realtime import from_recording
 
     realtime = from_recording(run.info.get("mode", "?"), recorded, run.status, run.events,
                               run.config.rate_hz, run.config.plant_hz)
     measurement = None
     if run.config.sensing is not None:
-        from tools.measurement_report import measurement_report
+        from swarm.tools.measurement_report import measurement_report
 
         sense = read_run(recording, agent_messages=True).sense
         measurement = measurement_report(sense, run.config.sensing)
@@ -98,7 +98,7 @@ def _print_verdict(run, verdict: dict, matches: bool | None, differences: list[s
         head = f"converged at t = {verdict['convergence_time']:.3f} s"
     else:
         head = "did NOT converge"
-    from tools.wording import flips_text
+    from swarm.tools.wording import flips_text
 
     print(f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
           f"{verdict['samples']} samples over {verdict['duration']:.3f} s")
@@ -114,7 +114,7 @@ def _print_verdict(run, verdict: dict, matches: bool | None, differences: list[s
 
 
 def _print_realtime(realtime: dict | None) -> None:
-    from sim_bridge.realtime import verdict_lines
+    from swarm.sim_bridge.realtime import verdict_lines
 
     for line in verdict_lines(realtime):
         print(line + (" (partial: from what was recorded before the run broke off)"
@@ -141,12 +141,12 @@ def plot(
                                 help="the figure to write (PNG, JPEG, SVG, PDF, ...: by its suffix)"),
 ) -> None:
     """Draw trajectories, edge error over time (log scale) and the final formation."""
-    from tools.figures import check_figure_path
+    from swarm.tools.figures import check_figure_path
 
     check_figure_path(output, "-o")
     run = _read(recording)
     _warn_if_truncated(run)
-    from tools.run_plot import plot_run
+    from swarm.tools.run_plot import plot_run
 
     with cannot_write(output):
         plot_run(run, output)

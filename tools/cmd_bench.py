@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from tools import bench as registry  # names only; each benchmark imports its module when run
-from tools.errors import fail
+from swarm.tools import bench as registry  # names only; each benchmark imports its module when run
+from swarm.tools.errors import fail
 
 
 def bench(

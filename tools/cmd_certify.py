@@ -14,8 +14,8 @@ from typing import Optional
 
 import typer
 
-from runtime.exit_codes import EXIT_UNSAFE
-from tools.errors import fail, load_config_or_fail, positive, user_errors
+from swarm.runtime.exit_codes import EXIT_UNSAFE
+from swarm.tools.errors import fail, load_config_or_fail, positive, user_errors
 
 
 def _gain(value: float) -> str:
@@ -141,7 +141,7 @@ def certify(
     if delay_ms is not None and not (math.isfinite(delay_ms) and delay_ms >= 0):
         fail(f"--delay-ms: {delay_ms:g} must be >= 0")
     if plot is not None:
-        from tools.figures import check_figure_path
+        from swarm.tools.figures import check_figure_path
 
         check_figure_path(plot, "--plot")
     base = load_config_or_fail(config)
@@ -149,9 +149,9 @@ def certify(
         fail(f"certify: certifies the gain K of the hierarchical law only; "
              f"{config} has law {base.law!r}")
 
-    from formation.certify import SolverError
-    from formation.certify import certify as run_certify
-    from formation.graph import Formation
+    from swarm.formation.certify import SolverError
+    from swarm.formation.certify import certify as run_certify
+    from swarm.formation.graph import Formation
 
     with user_errors(SolverError, prefix="certify"):
         certificate = run_certify(Formation(base), K)
@@ -187,10 +187,10 @@ START_STEP_LIMIT = 0.5  # a first step beyond half an edge per tick is far outsi
 
 
 def _sampled(base, K, rate_hz, delay_ms):
-    from formation.config import with_overrides
-    from formation.errors import ConfigError
-    from formation.graph import Formation
-    from formation.sampled import certify_sampled
+    from swarm.formation.config import with_overrides
+    from swarm.formation.errors import ConfigError
+    from swarm.formation.graph import Formation
+    from swarm.formation.sampled import certify_sampled
 
     try:
         config = with_overrides(base, K=K, rate_hz=rate_hz)
@@ -248,7 +248,7 @@ def write_plot(path: Path, certificate=None, nx: int = 81, ny: int = 40) -> None
     import numpy as np
     from matplotlib.colors import LogNorm
 
-    from formation.certify import threshold_map
+    from swarm.formation.certify import threshold_map
 
     xs = np.linspace(-4.0, 4.0, nx)
     ys = np.linspace(0.05, 4.0, ny)

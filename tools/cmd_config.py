@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail, positive
+from swarm.tools.errors import fail, load_config_or_fail, positive
 
 DEFAULT_RATE_HZ = 50.0  # the config's rate_hz default, which make-config leaves as is
 
@@ -15,7 +15,7 @@ DEFAULT_RATE_HZ = 50.0  # the config's rate_hz default, which make-config leaves
 def validate(config: Path = typer.Argument(..., help="formation YAML file")) -> None:
     """Check a formation config; print every problem as `place: problem`."""
     formation_config = load_config_or_fail(config)
-    from formation.graph import Formation
+    from swarm.formation.graph import Formation
 
     formation = Formation(formation_config)
     warn_if_fast_start(formation)
@@ -28,7 +28,7 @@ def validate(config: Path = typer.Argument(..., help="formation YAML file")) -> 
 def warn_if_fast_start(formation) -> None:
     """One `warning:` line on stderr when the first control period would move an agent
     too far for the sampled loop (formation/sampling.py)."""
-    from formation.sampling import fast_start_warning
+    from swarm.formation.sampling import fast_start_warning
 
     warning = fast_start_warning(formation)
     if warning:
@@ -49,7 +49,7 @@ def make_config(
              "loop converges"),
 ) -> None:
     """Print a generated formation config as YAML (a triangular lattice of any size)."""
-    from formation.lattice import SHAPES, config_yaml, lattice_config
+    from swarm.formation.lattice import SHAPES, config_yaml, lattice_config
 
     if kind != "lattice":
         fail(f"make-config: unknown kind {kind!r} (known: lattice)")
@@ -66,7 +66,7 @@ def make_config(
 
 
 def _v_max(text: Optional[str], d: float) -> Optional[float]:
-    from formation.sampling import suggested_v_max
+    from swarm.formation.sampling import suggested_v_max
 
     if text is None:
         return suggested_v_max(d, DEFAULT_RATE_HZ)

@@ -7,8 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from runtime.exit_codes import EXIT_ERROR, EXIT_OK
-from tools.errors import fail, load_config_or_fail, user_errors
+from swarm.runtime.exit_codes import EXIT_ERROR, EXIT_OK
+from swarm.tools.errors import fail, load_config_or_fail, user_errors
 
 MODES = {"both": ("lockstep", "wall"), "lockstep": ("lockstep",), "wall": ("wall",)}
 
@@ -59,9 +59,9 @@ def conformance_command(
 
     Exit status: 0 every check passed (or was skipped), 1 otherwise.
     """
-    from formation.graph import Formation
-    from tools.conformance.checks import RULES, Kit, KitOptions
-    from tools.foreign_agents import check_template
+    from swarm.formation.graph import Formation
+    from swarm.tools.conformance.checks import RULES, Kit, KitOptions
+    from swarm.tools.foreign_agents import check_template
 
     formation_config = load_config_or_fail(config)
     formation = Formation(formation_config)
@@ -106,7 +106,7 @@ def conformance_command(
     try:
         checks = kit.run()
     except zenoh.ZError as error:
-        from runtime.session import zenoh_error_text
+        from swarm.runtime.session import zenoh_error_text
 
         fail(f"conformance: the scripted bridge: {zenoh_error_text(error)}")
     except OSError as error:

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from tools.errors import cannot_write, fail, load_config_or_fail, user_errors
+from swarm.tools.errors import cannot_write, fail, load_config_or_fail, user_errors
 
 
 def router(
@@ -32,14 +32,14 @@ def router(
     ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
-    from formation.errors import ConfigError
-    from runtime.run_config import TransportConfig
-    from runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
-    from runtime.signals import StopFlag, on_stop_signals
+    from swarm.formation.errors import ConfigError
+    from swarm.runtime.run_config import TransportConfig
+    from swarm.runtime.session import TransportError, bound_endpoints, open_session, zenoh_config
+    from swarm.runtime.signals import StopFlag, on_stop_signals
 
     secure_dir = None
     if secure is not None:
-        from tools.secure import router_base_or_fail
+        from swarm.tools.secure import router_base_or_fail
 
         if zenoh_config_file is not None:
             fail("router: --secure and --zenoh-config: the secured router's config is "
@@ -53,7 +53,7 @@ def router(
         )
         config = zenoh_config(transport, "router", listen=listen, connect=connect)
         if secure_dir is not None:
-            from runtime.secure import secured_router
+            from swarm.runtime.secure import secured_router
 
             config = secured_router(config, secure_dir)
     except ConfigError as error:
@@ -134,8 +134,8 @@ def compose(
         None, "--agent-image", help="the image your agents (--agent-cmd) run in; default: --image"),
 ) -> None:
     """Write the docker-compose file running CONFIG: routers, the bridge, one service per agent."""
-    from formation.graph import Formation
-    from tools.compose_compat import COMPAT_LEVELS
+    from swarm.formation.graph import Formation
+    from swarm.tools.compose_compat import COMPAT_LEVELS
 
     if compat not in COMPAT_LEVELS:
         fail(f"--compat: {compat!r} is not one of {', '.join(COMPAT_LEVELS)}")
@@ -151,8 +151,8 @@ def compose(
     if sites > len(SITE_LETTERS):
         fail(f"--sites: at most {len(SITE_LETTERS)} sites")
     if secure is not None:
-        from tools.secure import load_secure
-        from tools.secure_compose import inside
+        from swarm.tools.secure import load_secure
+        from swarm.tools.secure_compose import inside
 
         load_secure(str(secure), formation_config)
         if inside(secure, PROJECT_ROOT) and (PROJECT_ROOT / "Dockerfile").is_file():
@@ -160,7 +160,7 @@ def compose(
                  "credentials would be copied into the image; keep the directory elsewhere")
     foreign = None
     if agent_cmd is not None or agent_cmd_for:
-        from tools.foreign_agents import ForeignAgents
+        from swarm.tools.foreign_agents import ForeignAgents
 
         if secure is not None:
             fail("--agent-cmd: not yet with --secure (your agents would need their identities "
@@ -338,11 +338,11 @@ def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image:
     build_context = relative(PROJECT_ROOT) if (PROJECT_ROOT / "Dockerfile").is_file() else None
     document = compose_document(formation, relative(config_path), build_context, sites, image)
     if secure is not None:
-        from tools.secure_compose import secure_document
+        from swarm.tools.secure_compose import secure_document
 
         document = secure_document(document, secure, relative(secure))
     if foreign is not None:  # the user's agents (tools/foreign_agents.py)
-        from tools.foreign_agents import compose_foreign_agents
+        from swarm.tools.foreign_agents import compose_foreign_agents
 
         compose_foreign_agents(document, formation.config, foreign, agent_image,
                                router_endpoint("router"))
@@ -362,7 +362,7 @@ def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image:
     if sites == 1:
         del header[2]
     if compat == "v1":
-        from tools.compose_compat import v1_document, v1_header
+        from swarm.tools.compose_compat import v1_document, v1_header
 
         header += v1_header(document["name"])
         document = v1_document(document)

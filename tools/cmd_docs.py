@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from tools.errors import cannot_write
+from swarm.tools.errors import cannot_write
 
 docs = typer.Typer(help="Generate the documentation that is derived from the code.",
                    no_args_is_help=True)
@@ -19,7 +19,7 @@ def config_reference(
                                        "instead of printing"),
 ) -> None:
     """The config reference (docs/config.md), from the models' field descriptions."""
-    from tools.config_doc import render
+    from swarm.tools.config_doc import render
 
     text = render()
     if out is None:

@@ -6,8 +6,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
-from tools.options import (
+from swarm.tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
+from swarm.tools.options import (
     AgentRun,
     AnswerTicks,
     ConfigFile,
@@ -37,12 +37,12 @@ def host_command(
         # The ACL gives each agent its own identity, and a session has exactly one.
         fail("host: --secure: one identity per agent and a host shares one session among "
              "its agents; run `swarm agent --secure DIR --id N` per agent instead")
-    from runtime.session import TransportError
+    from swarm.runtime.session import TransportError
 
     formation_config = with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
     positive("--connect-timeout", connect_timeout, "number of seconds")
-    from agent.host import main, parse_ids
+    from swarm.agent.host import main, parse_ids
 
     with user_errors(ValueError):
         agent_ids = parse_ids(ids, len(formation_config.agent_ids))

@@ -9,8 +9,8 @@ from typing import Optional
 
 import typer
 
-from runtime.exit_codes import EXIT_NOT_CONVERGED
-from tools.errors import cannot_write, fail, load_config_or_fail, positive
+from swarm.runtime.exit_codes import EXIT_NOT_CONVERGED
+from swarm.tools.errors import cannot_write, fail, load_config_or_fail, positive
 
 LAW_HELP = "control law by name (default: the config's law:)"
 SNAPSHOT_TIMES = (0.0, 0.01, 0.02, 0.1, 1.0)  # the paper's Figs. 4-5 show t = 0, 0.01, 0.02, 1
@@ -49,15 +49,15 @@ def simulate(
     if plot_compare is not None and plot is None:
         fail("--plot-compare: needs --plot")
     if plot is not None:
-        from tools.figures import check_figure_path
+        from swarm.tools.figures import check_figure_path
 
         check_figure_path(plot, "--plot")
 
     import numpy as np
 
-    from formation.graph import Formation
-    from formation.simulate import DEFAULT_GRID
-    from formation.simulate import simulate as run
+    from swarm.formation.graph import Formation
+    from swarm.formation.simulate import DEFAULT_GRID
+    from swarm.formation.simulate import simulate as run
 
     if K is not None or law is not None:
         formation_config = _overridden(formation_config, K=K, law=law)
@@ -113,15 +113,15 @@ def plot_basin(
         fail(f"--grid: must be between 2 and 60, got {grid}")
     if law is not None:
         formation_config = _overridden(formation_config, law=law)
-    from tools.figures import check_figure_path
+    from swarm.tools.figures import check_figure_path
 
     check_figure_path(output, "-o")
 
     import numpy as np
 
-    from formation.graph import Formation
-    from formation.simulate import simulate as run
-    from tools import plots_offline
+    from swarm.formation.graph import Formation
+    from swarm.formation.simulate import simulate as run
+    from swarm.tools import plots_offline
 
     K = formation_config.K if K is None else K
     pinned, target = pinned_root(Formation(formation_config))
@@ -162,7 +162,7 @@ def _snapshots(plot: Path, run, formation, compared, p0, t_end: float, samples: 
     """Snapshots of sample 0 (`p0`, shape (1, n, 2)); with `compared`, one row per law."""
     import numpy as np
 
-    from tools import plots_offline
+    from swarm.tools import plots_offline
 
     # Samples do not interact (each has its own steps), so re-running sample 0 alone,
     # recording only the snapshot times, gives its exact trajectory without keeping
@@ -181,7 +181,7 @@ def _snapshots(plot: Path, run, formation, compared, p0, t_end: float, samples: 
 
 def _overridden(formation_config, **changes):
     """The config with --K / --law applied; its problems (an unknown law) are ConfigErrors."""
-    from formation.config import with_overrides
+    from swarm.formation.config import with_overrides
 
     return with_overrides(formation_config, **changes)
 
@@ -189,7 +189,7 @@ def _overridden(formation_config, **changes):
 def _law_label(formation, name_default: bool = True) -> str:
     """`law NAME, K = ...`: the law's name (unless the default and not asked for), and K
     unless the law ignores it."""
-    from formation.laws import DEFAULT_LAW
+    from swarm.formation.laws import DEFAULT_LAW
 
     config = formation.config
     parts = [f"law {config.law}"] if name_default or config.law != DEFAULT_LAW else []
@@ -211,8 +211,8 @@ def pinned_root(formation):
 
 
 def pinned_triangle(formation_config, K: float, target_k):
-    from formation.config import parse_config
-    from formation.graph import Formation
+    from swarm.formation.config import parse_config
+    from swarm.formation.graph import Formation
 
     document = {
         "name": f"{formation_config.name}-root",
@@ -261,7 +261,7 @@ def read_initial(path: Path, n: int):
 
 
 def results_json(formation, result, t_end: float, seed, init) -> dict:
-    from formation.metrics import EDGE_TOL
+    from swarm.formation.metrics import EDGE_TOL
 
     def number(value):
         return None if math.isnan(value) else float(value)

@@ -13,11 +13,11 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail, positive
+from swarm.tools.errors import fail, load_config_or_fail, positive
 
 
 def _pool_id(pool: str) -> str:
-    from runtime.keys import PoolKeys
+    from swarm.runtime.keys import PoolKeys
 
     try:
         return PoolKeys(pool).pool
@@ -39,9 +39,9 @@ def pool_bridge_command(
         "--listen", help="zenoh endpoint to listen on; default tcp/127.0.0.1:<free port>")] = None,
 ) -> None:
     """A pool's bridge: one session, one run after another; events as JSON lines on stdout."""
-    from formation.errors import ConfigError
-    from runtime.session import TransportError
-    from sim_bridge.pool import serve
+    from swarm.formation.errors import ConfigError
+    from swarm.runtime.session import TransportError
+    from swarm.sim_bridge.pool import serve
 
     transport = load_config_or_fail(config).transport
     pool = _pool_id(pool)
@@ -63,10 +63,10 @@ def pool_agent_command(
         help="s to keep trying to reach the bridge")] = 30.0,
 ) -> None:
     """A pool's agents: one session, the same ids in one run after another."""
-    from agent.host import parse_ids
-    from agent.pool import serve
-    from formation.errors import ConfigError
-    from runtime.session import TransportError
+    from swarm.agent.host import parse_ids
+    from swarm.agent.pool import serve
+    from swarm.formation.errors import ConfigError
+    from swarm.runtime.session import TransportError
 
     base = load_config_or_fail(config)
     pool = _pool_id(pool)

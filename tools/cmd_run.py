@@ -12,9 +12,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from runtime.exit_codes import EXIT_ERROR
-from tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
-from tools.options import (
+from swarm.runtime.exit_codes import EXIT_ERROR
+from swarm.tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
+from swarm.tools.options import (
     AgentRun,
     AnswerTicks,
     Burst,
@@ -48,7 +48,7 @@ DEFAULT_CONVERGE_LIMIT = 60.0  # plant s, with --until-converged
 def _with_seed(config, seed: Optional[int]):
     if seed is None:
         return config
-    from formation.config import with_overrides
+    from swarm.formation.config import with_overrides
 
     return with_overrides(config, seed=seed)
 
@@ -58,7 +58,7 @@ FaultFlags = dict  # --delay-ms, --jitter-ms, --drop, --burst, as given (None wh
 
 def _with_fault_flags(config, flags: FaultFlags):
     """The config with the fault flags applied over its `faults:` section (see formation/faults_config.py)."""
-    from tools.config_flags import faults_from_flags
+    from swarm.tools.config_flags import faults_from_flags
 
     with user_errors(ValueError):
         faults = faults_from_flags(config.faults, **flags)
@@ -78,8 +78,8 @@ def _fault_args(flags: FaultFlags) -> list[str]:
 def _with_sensing_flags(config, noise: Optional[float], noise_rel: Optional[float],
                         range_: Optional[float]):
     """--noise, --noise-rel, --range over the config's `sensing:` section (docs/realism.md)."""
-    from runtime.run_config import parse_config
-    from tools.config_flags import sensing_from_flags
+    from swarm.runtime.run_config import parse_config
+    from swarm.tools.config_flags import sensing_from_flags
 
     with user_errors(ValueError):
         sensing = sensing_from_flags(config.sensing, noise, noise_rel, range_)
@@ -103,7 +103,7 @@ def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
     """`swarm up --misbehave 3:hang` -> {3: ("--misbehave", "hang")} (chaos tests only)."""
     if not specs:
         return {}
-    from agent.misbehave import check
+    from swarm.agent.misbehave import check
 
     ids = set(config.agent_ids)
     table = {}
@@ -125,8 +125,8 @@ def _say_connected(agent_id: int, run: str, connect: Optional[list[str]], lockst
 
 
 def _warn_if_fast_start(config) -> None:
-    from formation.graph import Formation
-    from tools.cmd_config import warn_if_fast_start
+    from swarm.formation.graph import Formation
+    from swarm.tools.cmd_config import warn_if_fast_start
 
     warn_if_fast_start(Formation(config))
 
@@ -167,11 +167,11 @@ class _Reporter:
         elif kind == "waiting":
             say(f"waiting for agents ({event['alive']}/{event['n']} alive)")
         elif kind == "progress":
-            from tools.swarm_up import progress_text
+            from swarm.tools.swarm_up import progress_text
 
             say(progress_text(event))
         elif kind == "falling_behind":
-            from sim_bridge.realtime import warning_text
+            from swarm.sim_bridge.realtime import warning_text
 
             say(warning_text(event.get("realtime") or {}, event.get("t", 0.0)))
         elif kind in ("joined", "died", "start", "stop"):
@@ -217,10 +217,10 @@ def bridge_command(
     The fault flags override the config's `faults:` section for every link and direction.
     Exit status: 0 converged, 3 ran but did not converge, 1 error.
     """
-    from runtime.session import TransportError
-    from sim_bridge.bridge import BridgeOptions, Limits
-    from sim_bridge.main import NothingRan, main
-    from tools.swarm_up import print_verdict
+    from swarm.runtime.session import TransportError
+    from swarm.sim_bridge.bridge import BridgeOptions, Limits
+    from swarm.sim_bridge.main import NothingRan, main
+    from swarm.tools.swarm_up import print_verdict
 
     formation_config = _with_seed(load_config_or_fail(config), seed)
     formation_config = _with_fault_flags(
@@ -230,7 +230,7 @@ def bridge_command(
     run_id = run_id_or_fail(run, formation_config)
     identity = None
     if secure is not None:
-        from tools.secure import load_secure
+        from swarm.tools.secure import load_secure
 
         secure_dir, run_id = load_secure(secure, formation_config, run)
         identity = secure_dir.identity_file("bridge")
@@ -287,24 +287,24 @@ def agent_command(
     (docs/running.md, "When a wall-clock agent ticks"); it keeps running, and reconnecting, until stopped.
     Exit status: 0 when stopped by a signal, 1 on error.
     """
-    from runtime.session import TransportError
+    from swarm.runtime.session import TransportError
 
     formation_config = with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
     identity = None
     if secure is not None:
-        from runtime.secure import agent_identity
-        from tools.secure import load_secure
+        from swarm.runtime.secure import agent_identity
+        from swarm.tools.secure import load_secure
 
         secure_dir, run_id = load_secure(secure, formation_config, run)
         identity = secure_dir.identity_file(agent_identity(agent_id))
     positive("--connect-timeout", connect_timeout, "number of seconds")
     if misbehave is not None:
-        from agent.misbehave import check
+        from swarm.agent.misbehave import check
 
         with user_errors(ValueError):
             check(misbehave)
-    from agent.main import main
+    from swarm.agent.main import main
 
     with user_errors(TransportError, prefix=f"agent {agent_id}"), user_errors(ValueError):
         main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
@@ -352,7 +352,7 @@ def up_command(
     The fault flags override the config's `faults:` section for every link and direction.
     Exit status: 0 converged, 3 ran but did not converge, 1 error.
     """
-    from tools.swarm_up import UpOptions, up
+    from swarm.tools.swarm_up import UpOptions, up
 
     formation_config = _with_seed(load_config_or_fail(config), seed)
     fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
@@ -368,7 +368,7 @@ def up_command(
         fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
     secure_run = None
     if secure is not None:
-        from tools.secure import load_secure
+        from swarm.tools.secure import load_secure
 
         secure_run = load_secure(secure, formation_config, run)[1]
         if hosts:
@@ -395,8 +395,8 @@ def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):
     """--agent-cmd / --agent-cmd-for as a `ForeignAgents` (or None), or one error line, exit 1."""
     if agent_cmd is None and not agent_cmd_for:
         return None
-    from formation.graph import Formation
-    from tools.foreign_agents import ForeignAgents
+    from swarm.formation.graph import Formation
+    from swarm.tools.foreign_agents import ForeignAgents
 
     if hosts:
         fail("--hosts: cannot be combined with --agent-cmd / --agent-cmd-for")

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from tools.errors import fail
+from swarm.tools.errors import fail
 
 
 def schema_command(
@@ -19,7 +19,7 @@ def schema_command(
     They are generated from the message models the runtime validates with; the MCAP
     recordings embed the same ones. Exit status: 0 written, 1 error.
     """
-    from runtime.schemas import write_schemas
+    from swarm.runtime.schemas import write_schemas
 
     try:
         paths = write_schemas(out)

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from tools.errors import fail, load_config_or_fail, positive
+from swarm.tools.errors import fail, load_config_or_fail, positive
 
 
 def parse_list(text: str, option: str, low: float = 0.0, high: float = math.inf, low_open: bool = False) -> list[float]:
@@ -65,12 +65,12 @@ def sweep(
         help="reuse warm bridge and agent processes from run to run (docs/sweeps.md)"),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
-    from tools import sweep as sweeps
+    from swarm.tools import sweep as sweeps
 
     base = load_config_or_fail(config)
     if v_max is not None:
         positive("--v-max", v_max)
-        from formation.config import with_overrides
+        from swarm.formation.config import with_overrides
 
         base = with_overrides(base, v_max=v_max)
     delays = parse_list(delay_ms, "--delay-ms")
@@ -134,10 +134,10 @@ def sweep(
 
 def _runner(pool: bool, timeout_s: float):
     if pool:
-        from tools.sweep_pool import PoolRunner
+        from swarm.tools.sweep_pool import PoolRunner
 
         return PoolRunner(timeout_s)
-    from tools.sweep import SwarmUpRunner
+    from swarm.tools.sweep import SwarmUpRunner
 
     return SwarmUpRunner(timeout_s)
 
@@ -147,7 +147,7 @@ def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optiona
     """The `--set`, `--noise`, `--noise-rel`, `--range`, `--plant-tau` axes.
 
     Returns (every combination, the axes' fields)."""
-    from tools import sweep_axes
+    from swarm.tools import sweep_axes
 
     axes = [sweep_axes.parse_set(spec) for spec in specs]
     if noise is not None:
@@ -176,7 +176,7 @@ def _check_engine(engine: str, check: int, lockstep: bool, base, out: Path,
     if check and engine != "twin":
         fail("--check compares the twin with processes; give it with --engine twin")
     if engine == "twin":
-        from formation.twin import unsupported
+        from swarm.formation.twin import unsupported
 
         if not lockstep:
             fail("--engine twin reproduces lockstep runs; add --lockstep (docs/twin.md)")
@@ -195,8 +195,8 @@ def _check_engine(engine: str, check: int, lockstep: bool, base, out: Path,
 
 def _unsupported_axis(base, extras, unsupported) -> Optional[str]:
     """Why the twin cannot model some cell of the `--set`/`--noise`/... axes, or None."""
-    from runtime.run_config import parse_config
-    from tools.sweep_axes import set_fields
+    from swarm.runtime.run_config import parse_config
+    from swarm.tools.sweep_axes import set_fields
 
     data = base.model_dump(mode="json")
     for extra in extras:
@@ -214,7 +214,7 @@ def _mark_engine(out: Path, engine: str) -> None:
 
 
 def _twin_sweep(job, jobs, progress, runner, check, base, axis_fields) -> None:
-    from tools import sweep_twin
+    from swarm.tools import sweep_twin
 
     failed = []
     todo = len(job.pending())
@@ -246,14 +246,14 @@ def _twin_sweep(job, jobs, progress, runner, check, base, axis_fields) -> None:
 
 def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
     """The heatmaps, then the paths of everything written."""
-    from tools import sweep as sweeps
+    from swarm.tools import sweep as sweeps
 
     saturation = "no speed limit" if base.v_max is None else f"v_max = {base.v_max:g}"
     label = f"{base.name} ({saturation}, {mode})"
     if not axis_fields:
         pictures = sweeps.heatmaps(job.out, rows, label=label)
     elif len(axis_fields) == 1:
-        from tools.sweep_axes import axis_heatmaps
+        from swarm.tools.sweep_axes import axis_heatmaps
 
         pictures = axis_heatmaps(job.out, rows, axis_fields[0], label=label)
     else:
@@ -261,7 +261,7 @@ def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
         typer.echo("sweep: no heatmap with more than one --set/--noise/--plant-tau axis", err=True)
     behind = sum(row.get("fell_behind", 0) for row in rows)
     if behind:
-        from sim_bridge.realtime import ADVICE
+        from swarm.sim_bridge.realtime import ADVICE
 
         typer.echo(f"sweep: {behind} run(s) fell behind real time and are left out of the success "
                    f"rates (column fell_behind); {ADVICE}", err=True)

@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-from formation.faults_config import FaultsConfig, non_negative, probability
-from formation.realism_config import SensingConfig
+from swarm.formation.faults_config import FaultsConfig, non_negative, probability
+from swarm.formation.realism_config import SensingConfig
 
 # Gilbert-Elliott presets for `--burst NAME`: mean bad spell 1/r messages,
 # long-run loss p / (p + r) with loss_bad = 1 and loss_good = 0.

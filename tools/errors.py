@@ -69,7 +69,7 @@ def positive(option: str, value: Optional[float], what: str = "number") -> None:
 
 def load_config_or_fail(path):
     """Load and validate a formation config; its problems are reported as ConfigError."""
-    from runtime.run_config import load_config
+    from swarm.runtime.run_config import load_config
 
     return load_config(path)
 
@@ -77,7 +77,7 @@ def load_config_or_fail(path):
 def run_id_or_fail(run, config) -> str:
     """`--run` checked (one line on a bad id), or without one (or an empty one) the run id
     made from the config's name."""
-    from runtime.keys import check_run_id, run_id_from_name
+    from swarm.runtime.keys import check_run_id, run_id_from_name
 
     if not run:
         return run_id_from_name(config.name)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tools.errors import fail
+from swarm.tools.errors import fail
 
 
 def figure_formats() -> list[str]:

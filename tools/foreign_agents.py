@@ -175,7 +175,7 @@ def compose_foreign_agents(
     """`swarm compose --agent-cmd ...`: the foreign agents' services run the template (in
     `image`, if given) against the main router, with the config as JSON mounted at
     COMPOSE_CONFIG_JSON. Compose runs on the wall clock ({lockstep} is false)."""
-    from runtime.keys import run_id_from_name
+    from swarm.runtime.keys import run_id_from_name
 
     run = run_id_from_name(config.name)
     for agent, words in sorted(foreign.templates.items()):

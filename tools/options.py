@@ -11,7 +11,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import fail
+from swarm.tools.errors import fail
 
 # --- the formation and the run -----------------------------------------------------------
 

@@ -25,7 +25,7 @@ def draw_formation(ax, formation, p: np.ndarray, title: str = "", labels: bool =
     edges dashed, agents numbered. Collections, so 10,000 agents draw quickly."""
     from matplotlib.collections import LineCollection, PolyCollection
 
-    from formation.metrics import clique_areas
+    from swarm.formation.metrics import clique_areas
 
     areas = clique_areas(formation, p)
     colours = np.where(areas > 0, RIGHT, FLIPPED)
@@ -117,7 +117,7 @@ def basin(
 def law_rows(formation, times: np.ndarray, rows: list, path: Path, suptitle: str) -> None:
     """Snapshots of one start under several laws: `rows` is [(label, states (T, n, 2))],
     one row per law, one column per time of `times` (the paper's Figs. 4-5, side by side)."""
-    from formation.metrics import flipped
+    from swarm.formation.metrics import flipped
 
     plt = _pyplot()
     cols = len(times)

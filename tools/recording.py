@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_bridge import record_schemas as topics
-from tools.errors import ToolError
+from swarm.sim_bridge import record_schemas as topics
+from swarm.tools.errors import ToolError
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -56,7 +56,7 @@ class Run:
 
     @cached_property
     def formation(self):
-        from formation.graph import Formation
+        from swarm.formation.graph import Formation
 
         return Formation(self.config)
 
@@ -210,8 +210,8 @@ class _RunReader:
             target.setdefault(int(agent), []).append(record)
 
     def _run(self) -> Run:
-        from formation.errors import ConfigError
-        from runtime.run_config import parse_config
+        from swarm.formation.errors import ConfigError
+        from swarm.runtime.run_config import parse_config
 
         info = self.metadata.get(topics.RUN_METADATA)
         if info is None:

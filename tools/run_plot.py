@@ -17,8 +17,8 @@ def plot_run(run, output: Path) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon
 
-    from formation.metrics import EDGE_TOL, clique_areas, edge_errors
-    from formation.verdict import verdict_from_states
+    from swarm.formation.metrics import EDGE_TOL, clique_areas, edge_errors
+    from swarm.formation.verdict import verdict_from_states
 
     formation = run.formation
     times, positions = run.times, run.positions
@@ -96,7 +96,7 @@ def plot_run(run, output: Path) -> None:
         Line2D([], [], color="tab:orange", lw=1.5, label=f"edge off by > {EDGE_TOL:g}"),
     ], loc="best", fontsize=7, framealpha=0.85)
 
-    from tools.wording import flips_text
+    from swarm.tools.wording import flips_text
 
     state = (f"converged at {verdict['convergence_time']:.2f} s" if verdict["converged"]
              else "did not converge")

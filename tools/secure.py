@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from tools.errors import cannot_write, fail, load_config_or_fail, run_id_or_fail, user_errors
-from tools.options import ConfigFile
+from swarm.tools.errors import cannot_write, fail, load_config_or_fail, run_id_or_fail, user_errors
+from swarm.tools.options import ConfigFile
 
 secure_app = typer.Typer(
     help="Identities and access control for a secured run (docs/security.md).", no_args_is_help=True
@@ -29,8 +29,8 @@ def init_command(
 
     Running it again over the same directory rotates every password.
     """
-    from formation.graph import Formation
-    from runtime.secure import write_directory
+    from swarm.formation.graph import Formation
+    from swarm.runtime.secure import write_directory
 
     formation_config = load_config_or_fail(config)
     formation = Formation(formation_config)
@@ -50,8 +50,8 @@ def init_command(
 def load_secure(path: str, formation_config, run: Optional[str] = None):
     """The secure directory checked against the formation, and the run id it fixes
     (SecureError if they do not fit)."""
-    from formation.graph import Formation
-    from runtime.secure import load
+    from swarm.formation.graph import Formation
+    from swarm.runtime.secure import load
 
     secure = load(path)
     secure.check_formation(formation_config.name, Formation(formation_config).ids)
@@ -60,7 +60,7 @@ def load_secure(path: str, formation_config, run: Optional[str] = None):
 
 def router_base_or_fail(path: Path):
     """(the secure directory, its router.json5) for `swarm router --secure`; or exit 1."""
-    from runtime.secure import SecureError, load
+    from swarm.runtime.secure import SecureError, load
 
     with user_errors(SecureError, prefix="router"):
         secure = load(path)

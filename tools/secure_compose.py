@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from runtime.secure import BRIDGE_ID, DICTIONARY, MANIFEST, ROUTER_CONFIG, agent_identity
+from swarm.runtime.secure import BRIDGE_ID, DICTIONARY, MANIFEST, ROUTER_CONFIG, agent_identity
 
 SECRETS_DIR = "/run/secrets"
 

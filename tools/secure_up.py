@@ -9,7 +9,7 @@ import subprocess
 import threading
 from typing import Optional
 
-from tools.launch import spawn, stop_all
+from swarm.tools.launch import spawn, stop_all
 
 ROUTER_READY_TIMEOUT = 20.0  # s
 

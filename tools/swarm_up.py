@@ -22,15 +22,15 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Optional
 
-from runtime.exit_codes import EXIT_ERROR
-from runtime.signals import StopFlag, on_stop_signals
-from tools.errors import UserError
-from tools.launch import signal_group, spawn, stop_all, swarm_command
+from swarm.runtime.exit_codes import EXIT_ERROR
+from swarm.runtime.signals import StopFlag, on_stop_signals
+from swarm.tools.errors import UserError
+from swarm.tools.launch import signal_group, spawn, stop_all, swarm_command
 
 NOTHING_RAN = "interrupted before the run started: nothing ran, nothing was recorded"
 
 if TYPE_CHECKING:
-    from tools.foreign_agents import ForeignAgents
+    from swarm.tools.foreign_agents import ForeignAgents
 
 READY_TIMEOUT = 30.0  # s for the bridge to announce its endpoint
 BRIDGE_GRACE = 10.0  # s for the bridge to finish (final statuses, verdict, recording) once stopped
@@ -118,8 +118,8 @@ def progress_text(event: dict) -> str:
 def up(config_path: str, config, options: UpOptions) -> int:
     """Run the swarm; return the exit status (0 converged, 3 not converged), or raise
     UserError (`up: ...`) when it could not run."""
-    from formation.graph import Formation
-    from runtime.keys import run_id_from_name
+    from swarm.formation.graph import Formation
+    from swarm.runtime.keys import run_id_from_name
 
     formation = Formation(config)
     run = options.run or f"{run_id_from_name(config.name)}-{secrets.token_hex(3)}"
@@ -139,7 +139,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
 
     router = None
     if options.secure:
-        from tools.secure_up import start_router
+        from swarm.tools.secure_up import start_router
 
         router, endpoint_or_error = start_router(swarm, options.secure)
         if router is None:
@@ -187,7 +187,7 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
     # each agent picks its own identity from the directory
     lockstep += ["--secure", options.secure] if options.secure else []
     if options.hosts > 0:
-        from agent.host import format_ids, split_ids
+        from swarm.agent.host import format_ids, split_ids
 
         return [(f"host {format_ids(ids)}", [*swarm, "host", config_path, "--ids", format_ids(ids), "--run", run,
                                              "--connect", endpoint, *lockstep])
@@ -271,7 +271,7 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
         elif kind == "progress":
             progress.show(progress_text(event))
         elif kind == "falling_behind":
-            from sim_bridge.realtime import warning_text
+            from swarm.sim_bridge.realtime import warning_text
 
             progress.note(f"up: {warning_text(event.get('realtime') or {}, event.get('t', 0.0))}")
         elif kind == "died" and not agents_stopped:
@@ -302,7 +302,7 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     if converged and when is not None:
         head += f" at t = {when:.2f} s"
     error_text = "n/a" if error is None else f"{100 * error:.3f} %"
-    from tools.wording import flips_text
+    from swarm.tools.wording import flips_text
 
     print(f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
           f"flipped now {verdict.get('flipped_cliques')}; {verdict.get('duration', 0):.2f} s "
@@ -312,7 +312,7 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
         print(f"steady error (last 25 %): median {100 * steady['median']:.3f} %, "
               f"p95 {100 * steady['p95']:.3f} % "
               f"(tolerance {100 * verdict.get('edge_tol', 0.01):g} %)", file=file)
-    from sim_bridge.realtime import verdict_lines
+    from swarm.sim_bridge.realtime import verdict_lines
 
     for line in verdict_lines(verdict.get("realtime")):
         print(line, file=file)

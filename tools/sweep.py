@@ -30,8 +30,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Optional
 
-from runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
-from tools.errors import UserError
+from swarm.runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
+from swarm.tools.errors import UserError
 
 CSV_COLUMNS = [
     "K",
@@ -220,7 +220,7 @@ def aggregate(cell: Cell, outcomes: list[RunOutcome]) -> dict:
     """One cell's row. Runs that errored count in `errors` and nowhere else; wall-clock runs
     that fell behind real time (sim_bridge/realtime.py) count in `fell_behind` and nowhere
     else: their outcome reflects the machine, not the law."""
-    from sim_bridge.realtime import fell_behind
+    from swarm.sim_bridge.realtime import fell_behind
 
     judged = [o.verdict for o in outcomes if o.ok]
     good = [v for v in judged if not fell_behind(v)]
@@ -294,7 +294,7 @@ def write_run_config(spec: RunSpec) -> None:
     initial["seed"] = int(initial.get("seed", 0)) + spec.repeat
     data["initial"] = initial
     if spec.cell.extra:
-        from tools.sweep_axes import set_fields
+        from swarm.tools.sweep_axes import set_fields
 
         data = set_fields(data, spec.cell.extra)
     spec.config_path.parent.mkdir(parents=True, exist_ok=True)

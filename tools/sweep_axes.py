@@ -15,7 +15,7 @@ import itertools
 import json
 from pathlib import Path
 
-from tools.errors import UserError
+from swarm.tools.errors import UserError
 
 
 def parse_set(spec: str) -> tuple[str, list]:
@@ -75,8 +75,8 @@ def set_fields(data: dict, extra: tuple) -> dict:
 
 def check_combinations(base: dict, extras: list[tuple]) -> None:
     """Every combination must give a valid config; the first problem is the error."""
-    from formation.errors import ConfigError
-    from runtime.run_config import parse_config
+    from swarm.formation.errors import ConfigError
+    from swarm.runtime.run_config import parse_config
 
     for extra in extras:
         try:

@@ -22,9 +22,9 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from tools.errors import ToolError
-from tools.swarm_up import AGENT_GRACE  # s the bridge waits for the agents' final statuses
-from tools.sweep import RunOutcome, RunSpec, SwarmUpRunner
+from swarm.tools.errors import ToolError
+from swarm.tools.swarm_up import AGENT_GRACE  # s the bridge waits for the agents' final statuses
+from swarm.tools.sweep import RunOutcome, RunSpec, SwarmUpRunner
 
 READY_TIMEOUT = 60.0  # s for a new pool's members to listen
 STRAGGLER_GRACE = 5.0  # s after the bridge's verdict before members still running are reset
@@ -38,9 +38,9 @@ class PoolError(ToolError, RuntimeError):
 def request_for(spec: RunSpec, run: str):
     """The run request of `spec`: the config and options the bridge of the fresh path
     (`SwarmUpRunner`'s `swarm up` command line, then `swarm up`'s bridge) would hold."""
-    from runtime.pool_messages import RunRequest
-    from runtime.run_config import load_config
-    from tools.config_flags import faults_from_flags
+    from swarm.runtime.pool_messages import RunRequest
+    from swarm.runtime.run_config import load_config
+    from swarm.tools.config_flags import faults_from_flags
 
     s = spec.settings
     config = load_config(spec.config_path)
@@ -86,8 +86,8 @@ class Pool:
     """One warm pool: its processes, and a client session on its bridge."""
 
     def __init__(self, config_path: Path, config):
-        from formation.graph import Formation
-        from runtime.keys import PoolKeys
+        from swarm.formation.graph import Formation
+        from swarm.runtime.keys import PoolKeys
 
         self.id = f"pool-{secrets.token_hex(4)}"
         self.keys = PoolKeys(self.id)
@@ -103,14 +103,14 @@ class Pool:
         self._entities: list = []
 
     def fits(self, config) -> bool:
-        from formation.graph import Formation
+        from swarm.formation.graph import Formation
 
         return tuple(Formation(config).ids) == self.ids and config.transport == self.transport
 
     # ---- start and stop -------------------------------------------------------------------
 
     def start(self, timeout: float = READY_TIMEOUT) -> None:
-        from tools.launch import spawn, swarm_command
+        from swarm.tools.launch import spawn, swarm_command
 
         swarm = swarm_command()
         deadline = time.monotonic() + timeout
@@ -136,8 +136,8 @@ class Pool:
             time.sleep(0.02)
 
     def _spawn_agents(self, swarm: list[str], endpoint: str) -> None:
-        from agent.pool import member_name
-        from tools.launch import spawn
+        from swarm.agent.pool import member_name
+        from swarm.tools.launch import spawn
 
         for agent in self.ids:
             name = member_name([agent])
@@ -173,8 +173,8 @@ class Pool:
     def _connect(self, endpoint: str) -> None:
         import zenoh
 
-        from runtime.pool_messages import PoolMessageError, decode_done
-        from runtime.session import open_session, zenoh_config
+        from swarm.runtime.pool_messages import PoolMessageError, decode_done
+        from swarm.runtime.session import open_session, zenoh_config
 
         self.session = open_session(zenoh_config(self.transport, "agent", connect=[endpoint]))
 
@@ -203,7 +203,7 @@ class Pool:
         ]
 
     def close(self) -> None:
-        from tools.launch import stop_all
+        from swarm.tools.launch import stop_all
 
         self.healthy = False
         for entity in self._entities:
@@ -231,7 +231,7 @@ class Pool:
 
     def run(self, request, timeout_s: float) -> RunOutcome:
         """One run on the pool; the pool is marked unhealthy if it cannot take another."""
-        from runtime.pool_messages import encode_request, encode_run_id
+        from swarm.runtime.pool_messages import encode_request, encode_run_id
 
         start = time.monotonic()
         self.runs += 1
@@ -301,8 +301,8 @@ class PoolRunner:
         self._closed = False
 
     def __call__(self, spec: RunSpec) -> RunOutcome:
-        from formation.errors import ConfigError
-        from runtime.keys import run_id_from_name
+        from swarm.formation.errors import ConfigError
+        from swarm.runtime.keys import run_id_from_name
 
         try:
             request, config = request_for(spec, "pending")
@@ -393,7 +393,7 @@ def _free_port() -> int:
 
 def _survives_json(config, data: dict) -> bool:
     """Whether the members, parsing `data`, hold the very config of the fresh path."""
-    from runtime.run_config import parse_config
+    from swarm.runtime.run_config import parse_config
 
     try:
         return parse_config(json.loads(json.dumps(data))) == config

@@ -18,7 +18,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from typing import Callable, Optional
 
-from tools.sweep import RunOutcome, RunSpec, Sweep, load_outcome, save_outcome
+from swarm.tools.sweep import RunOutcome, RunSpec, Sweep, load_outcome, save_outcome
 
 BATCH_RUNS = 256  # runs per twin batch at most: numpy's per-call cost is shared by the batch
 EDGE_ERROR_TOL = 1e-12  # |twin - processes| of the final relative edge error for "agree"
@@ -27,8 +27,8 @@ CHECK_SEED = 0  # which cells --check picks: the same ones each time
 
 def run_config(spec: RunSpec):
     """The config of one run as `swarm up` builds it from the sweep's command line."""
-    from runtime.run_config import load_config
-    from tools.config_flags import faults_from_flags
+    from swarm.runtime.run_config import load_config
+    from swarm.tools.config_flags import faults_from_flags
 
     config = load_config(spec.config_path)
     settings = spec.settings
@@ -44,7 +44,7 @@ def run_config(spec: RunSpec):
 
 def twin_batch(specs: list[RunSpec]) -> list[RunOutcome]:
     """The outcome of each run of `specs` (one settings), computed as one twin batch."""
-    from formation.twin import run_twin
+    from swarm.formation.twin import run_twin
 
     settings = specs[0].settings
     configs = [run_config(spec) for spec in specs]

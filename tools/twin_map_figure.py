@@ -1,7 +1,7 @@
 """The figure of docs/twin.md: a sweep's success rate over delay x loss, one panel per K,
 with the sampled loop's certified delay margin and the continuous-time estimate.
 
-    python -m tools.twin_map_figure SWEEP_DIR CONFIG OUT.png [--rate-hz 50]
+    python -m swarm.tools.twin_map_figure SWEEP_DIR CONFIG OUT.png [--rate-hz 50]
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ def figure(sweep: Path, config_path: Path, out: Path, rate_hz: float = 50.0) -> 
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from formation.config import with_overrides
-    from formation.graph import Formation
-    from formation.sampled import certify_sampled
-    from runtime.run_config import load_config
+    from swarm.formation.config import with_overrides
+    from swarm.formation.graph import Formation
+    from swarm.formation.sampled import certify_sampled
+    from swarm.runtime.run_config import load_config
 
     results = json.loads((sweep / "results.json").read_text())
     rows, v_max = results["cells"], results["settings"]["config"].get("v_max")

@@ -15,7 +15,7 @@ from typing import Callable
 
 def _lazy(module: str, function: str = "run") -> Callable[[], dict]:
     def run() -> dict:
-        from tools.bench.load import measured
+        from swarm.tools.bench.load import measured
 
         return measured(getattr(importlib.import_module(module), function))
 
@@ -24,16 +24,16 @@ def _lazy(module: str, function: str = "run") -> Callable[[], dict]:
 
 
 BENCHMARKS: dict[str, Callable[[], dict]] = {
-    "offline": _lazy("tools.bench.offline"),
-    "mcap": _lazy("tools.bench.mcap"),
-    "zenoh_rtt": _lazy("tools.bench.zenoh_floor"),
-    "control_rtt": _lazy("tools.bench.runtime", "control_rtt"),
-    "loop_lateness": _lazy("tools.bench.runtime", "loop_lateness"),
-    "lockstep_rtf": _lazy("tools.bench.runtime", "lockstep_rtf"),
-    "max_agents": _lazy("tools.bench.max_agents", "max_agents"),
-    "max_hosted_agents": _lazy("tools.bench.max_agents", "max_hosted_agents"),
-    "sweep_twin_speedup": _lazy("tools.bench.sweep_twin"),
-    "sweep_runs_per_min": _lazy("tools.bench.sweep_pool"),
-    "startup": _lazy("tools.bench.startup"),
-    "bridge_rss_growth": _lazy("tools.bench.bridge_rss"),
+    "offline": _lazy("swarm.tools.bench.offline"),
+    "mcap": _lazy("swarm.tools.bench.mcap"),
+    "zenoh_rtt": _lazy("swarm.tools.bench.zenoh_floor"),
+    "control_rtt": _lazy("swarm.tools.bench.runtime", "control_rtt"),
+    "loop_lateness": _lazy("swarm.tools.bench.runtime", "loop_lateness"),
+    "lockstep_rtf": _lazy("swarm.tools.bench.runtime", "lockstep_rtf"),
+    "max_agents": _lazy("swarm.tools.bench.max_agents", "max_agents"),
+    "max_hosted_agents": _lazy("swarm.tools.bench.max_agents", "max_hosted_agents"),
+    "sweep_twin_speedup": _lazy("swarm.tools.bench.sweep_twin"),
+    "sweep_runs_per_min": _lazy("swarm.tools.bench.sweep_pool"),
+    "startup": _lazy("swarm.tools.bench.startup"),
+    "bridge_rss_growth": _lazy("swarm.tools.bench.bridge_rss"),
 }

@@ -7,7 +7,7 @@ bridge has fallen behind). Process CPU time over `--ticks` control ticks; the
 commands are encoded beforehand, so only the bridge's work is timed. zenoh's own
 costs (publishing, taking samples off the bus) are not in this figure.
 
-    python -m tools.bench.bridge_cpu [--n 1000] [--backlog 1] [--record FILE.mcap] [--profile]
+    python -m swarm.tools.bench.bridge_cpu [--n 1000] [--backlog 1] [--record FILE.mcap] [--profile]
 """
 
 from __future__ import annotations
@@ -19,18 +19,18 @@ import time
 def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str | None = None,
                   rate_hz: float = 20.0) -> float:
     """Bridge CPU (us) per agent and control tick."""
-    from formation.config import parse_config
-    from formation.graph import Formation
-    from runtime.messages import encode_cmd
-    from sim_bridge.bridge import Bridge, BridgeOptions
-    from sim_bridge.testing import FakeBridgeBus
-    from tools.bench.max_agents import lattice
+    from swarm.formation.config import parse_config
+    from swarm.formation.graph import Formation
+    from swarm.runtime.messages import encode_cmd
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+    from swarm.sim_bridge.testing import FakeBridgeBus
+    from swarm.tools.bench.max_agents import lattice
 
     config = parse_config(lattice(n, rate_hz))
     formation = Formation(config)
     recorder = None
     if record:
-        from sim_bridge.recorder import Recorder
+        from swarm.sim_bridge.recorder import Recorder
 
         recorder = Recorder(record, {"run": "bridge-cpu", "mode": "wall", "seed": 0, "started_at": "-"}, formation)
     bus = FakeBridgeBus(keep=False)

@@ -14,7 +14,7 @@ same per hour of plant time (lockstep runs faster or slower than real time),
 the samples, the resident memory at the window's start, end and maximum, the plant time
 covered, and the load average before and after. Durations: tools/bench/settings.py.
 
-    python -m tools.bench.bridge_rss [--case paper|lattice] [--warmup S] [--window S]
+    python -m swarm.tools.bench.bridge_rss [--case paper|lattice] [--warmup S] [--window S]
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from tools.bench.settings import PAPER, ROOT, RSS_WARMUP_S, RSS_WINDOW_S
+from swarm.tools.bench.settings import PAPER, ROOT, RSS_WARMUP_S, RSS_WINDOW_S
 
 SAMPLE_EVERY = 0.5  # wall s
 START_TIMEOUT = 600.0  # wall s for every agent to join (1,000 agents on a loaded machine)
@@ -72,9 +72,9 @@ def fit_slope(samples: list[tuple[float, float]]) -> tuple[float, float]:
 def measure(case: str, warmup: float = RSS_WARMUP_S, window: float = RSS_WINDOW_S,
             spec: Optional[dict] = None) -> dict:
     """One run: `case` names one of CASES, or `spec` gives its config, mode and hosts."""
-    from agent.host import format_ids, split_ids
-    from runtime.run_config import load_config
-    from tools.bench.procs import Processes
+    from swarm.agent.host import format_ids, split_ids
+    from swarm.runtime.run_config import load_config
+    from swarm.tools.bench.procs import Processes
 
     spec = spec or CASES[case]
     config = load_config(spec["config"])

@@ -22,8 +22,8 @@ Patterns (`--pattern`):
   peer puts N measurements (a deadline it missed entirely is skipped); each echo
   answers every measurement, stamping when its handler ran.
 
-    python -m tools.bench.echo_floor lockstep|batched [--n N] [--seconds S]
-    python -m tools.bench.echo_floor wall [--n N] [--rate-hz R] [--seconds S]
+    python -m swarm.tools.bench.echo_floor lockstep|batched [--n N] [--seconds S]
+    python -m swarm.tools.bench.echo_floor wall [--n N] [--rate-hz R] [--seconds S]
 """
 
 from __future__ import annotations
@@ -57,9 +57,9 @@ def message_sizes(config) -> Sizes:
     positions (full-length floats), a command of two full-length floats."""
     import numpy as np
 
-    from formation.graph import Formation
-    from runtime.messages import encode_cmd, encode_tick
-    from sim_bridge.sensors import Sensors
+    from swarm.formation.graph import Formation
+    from swarm.runtime.messages import encode_cmd, encode_tick
+    from swarm.sim_bridge.sensors import Sensors
 
     formation = Formation(config)
     sensors = Sensors(formation, config.seed)
@@ -95,8 +95,8 @@ def _echo(endpoint: str, run: str, agent: int, pattern: str, transport_json: str
     """One agent's stand-in: answer on zenoh's receive thread until stdin closes or SIGTERM."""
     import zenoh
 
-    from runtime.run_config import TransportConfig
-    from runtime.session import open_with_retry, zenoh_config
+    from swarm.runtime.run_config import TransportConfig
+    from swarm.runtime.session import open_with_retry, zenoh_config
 
     transport = TransportConfig.model_validate_json(transport_json)
     stop = threading.Event()
@@ -191,14 +191,14 @@ class EchoFloor:
 
         import zenoh
 
-        from runtime.session import (
+        from swarm.runtime.session import (
             LOOPBACK_ANY_PORT,
             bound_endpoints,
             loopback_first,
             open_session,
             zenoh_config,
         )
-        from tools.launch import spawn
+        from swarm.tools.launch import spawn
 
         transport = self.config.transport
         self.session = open_session(zenoh_config(transport, "bridge", listen=[LOOPBACK_ANY_PORT]))
@@ -238,7 +238,7 @@ class EchoFloor:
         transport_json = transport.model_dump_json()
         for a in self.ids:
             self.children.append(spawn(
-                [sys.executable, "-m", "tools.bench.echo_floor", self.pattern, "--echo", endpoint,
+                [sys.executable, "-m", "swarm.tools.bench.echo_floor", self.pattern, "--echo", endpoint,
                  "--run", self.run, "--id", str(a), "--transport", transport_json,
                  "--cmd-size", str(self.sizes.cmd), "--offset", str(offsets[a]),
                  "--width", str(self.sizes.sense[a])],
@@ -344,7 +344,7 @@ class EchoFloor:
         peer skipped). `late_from_put` counts, besides, handlers that ran more than a tenth
         of a period after the measurement's put: that delay holds the transit and the wait
         for the receive thread, which the agents' count does not see."""
-        from runtime.clock import late_threshold
+        from swarm.runtime.clock import late_threshold
 
         if self.pattern != "wall":
             raise RuntimeError("wall: this floor was started for a lockstep pattern")
@@ -407,7 +407,7 @@ class EchoFloor:
                                                len(answered))}
 
     def close(self) -> None:
-        from tools.launch import stop_all
+        from swarm.tools.launch import stop_all
 
         for child in self.children:
             if child.stdin is not None:
@@ -463,7 +463,7 @@ def _children_cpu(children: list[subprocess.Popen]) -> float:
 def main(argv: list[str]) -> None:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m tools.bench.echo_floor")
+    parser = argparse.ArgumentParser(prog="python -m swarm.tools.bench.echo_floor")
     parser.add_argument("pattern", nargs="?", choices=PATTERNS)
     parser.add_argument("--n", type=int, default=None, help="agents (default: the paper's)")
     parser.add_argument("--seconds", type=float, default=3.0)
@@ -482,11 +482,11 @@ def main(argv: list[str]) -> None:
         return
     if args.pattern is None:
         parser.error("a pattern is required")
-    from tools.bench.settings import paper_config
+    from swarm.tools.bench.settings import paper_config
 
     if args.pattern == "wall":
-        from runtime.run_config import parse_config
-        from tools.bench.max_agents import lattice
+        from swarm.runtime.run_config import parse_config
+        from swarm.tools.bench.max_agents import lattice
 
         config = parse_config(lattice(args.n or 10, args.rate_hz))
         with EchoFloor(config, "wall") as floor:

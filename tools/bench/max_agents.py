@@ -27,7 +27,7 @@ durations and criteria, its trials alternating with the real ones.
 `max_hosted_agents_50hz` runs the same trials with the agents in `hosts` processes
 of `swarm host`.
 
-    python -m tools.bench.max_agents [--hosts H] [--n N ...]
+    python -m swarm.tools.bench.max_agents [--hosts H] [--n N ...]
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ import sys
 import time
 from typing import Optional
 
-from tools.bench.procs import BenchError, Processes, status_spans
+from swarm.tools.bench.procs import BenchError, Processes, status_spans
 
 RATE_HZ = 50.0
 LATE_LIMIT = 0.01  # fraction of ticks
@@ -49,7 +49,7 @@ def lattice(n: int, rate_hz: float = RATE_HZ) -> dict:
     """The hex lattice of `n` agents, starting a little off its shape (seeded)."""
     import numpy as np
 
-    from formation.lattice import lattice_config, lattice_positions
+    from swarm.formation.lattice import lattice_config, lattice_positions
 
     config = lattice_config(n, "hex")
     rng = np.random.default_rng(n)
@@ -82,9 +82,9 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
 
     import zenoh
 
-    from runtime.keys import Keys
-    from runtime.run_config import parse_config
-    from tools.bench.load import load_record, snapshot
+    from swarm.runtime.keys import Keys
+    from swarm.runtime.run_config import parse_config
+    from swarm.tools.bench.load import load_record, snapshot
 
     before = snapshot()
     config = lattice(n, rate_hz)
@@ -100,7 +100,7 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
         channel = observer.declare_subscriber(Keys(bridge.run).every_status, zenoh.handlers.FifoChannel(1 << 16))
         cpu0 = os.times()
         if hosts:
-            from agent.host import format_ids, split_ids
+            from swarm.agent.host import format_ids, split_ids
 
             children = [procs.command(["host", path, "--ids", format_ids(group), "--run", bridge.run,
                                        "--connect", bridge.endpoint])
@@ -156,7 +156,7 @@ class _Baseline:
     def _run(self, rate_hz: float, delay: float, seconds: float) -> None:
         import threading
 
-        from tools.bench.runtime import sleep_loop_lateness
+        from swarm.tools.bench.runtime import sleep_loop_lateness
 
         time.sleep(delay)
         sleep_loop_lateness(rate_hz, seconds, self.samples, threading.Event())
@@ -170,7 +170,7 @@ def _late_share(lateness_us: list[float], rate_hz: float) -> Optional[float]:
     """Share of ticks later than the schedule's threshold (a tenth of a period)."""
     if not lateness_us:
         return None
-    from runtime.clock import late_threshold
+    from swarm.runtime.clock import late_threshold
 
     threshold_us = late_threshold(rate_hz) * 1e6
     return round(sum(1 for x in lateness_us if x > threshold_us) / len(lateness_us), 4)
@@ -297,10 +297,10 @@ def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float
     control latency is each measurement's round trip. `late_fraction_from_put` (not a
     criterion) also counts handlers that ran over a tenth of a period after the put.
     """
-    from runtime.run_config import parse_config
-    from tools.bench.echo_floor import EchoFloor
-    from tools.bench.load import load_record, snapshot
-    from tools.bench.zenoh_floor import percentiles_us
+    from swarm.runtime.run_config import parse_config
+    from swarm.tools.bench.echo_floor import EchoFloor
+    from swarm.tools.bench.load import load_record, snapshot
+    from swarm.tools.bench.zenoh_floor import percentiles_us
 
     before = snapshot()
     config = parse_config(lattice(n, rate_hz))

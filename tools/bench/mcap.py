@@ -15,7 +15,7 @@ run, on the same records:
 - `mcap_writer_us_per_msg`: the `mcap` package's own `Writer` storing the same
   bytes (framing only), against ours (`framing_us_per_msg`).
 
-    swarm bench --only mcap        (or: python -m tools.bench.mcap [--quick])
+    swarm bench --only mcap        (or: python -m swarm.tools.bench.mcap [--quick])
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.messages import VERSION
+from swarm.runtime.messages import VERSION
 
 GOAL_US = 5.0
 
@@ -39,9 +39,9 @@ _clock = time.process_time
 
 def _workload(seconds: float, seed: int = 0):
     """[(kind, args)] in recording order, for `seconds` of plant time."""
-    from formation.config import load_config
-    from formation.graph import Formation
-    from formation.law import LayeredLaw
+    from swarm.formation.config import load_config
+    from swarm.formation.graph import Formation
+    from swarm.formation.law import LayeredLaw
 
     root = Path(__file__).resolve().parents[2]
     config = load_config(root / "configs" / "paper-fig1.yaml")
@@ -99,7 +99,7 @@ def _record(formation, work, path: Path, only: str | None = None) -> tuple[float
 
     Returns (seconds recording messages, the same plus closing the file, messages).
     """
-    from sim_bridge.recorder import Recorder
+    from swarm.sim_bridge.recorder import Recorder
 
     rec = Recorder(path, {"run": "bench", "mode": "lockstep"}, formation)
     calls = {"state": rec.state, "scene": rec.scene, "sense": rec.sense, "cmd": rec.cmd, "status": rec.status,
@@ -120,7 +120,7 @@ def _record(formation, work, path: Path, only: str | None = None) -> tuple[float
 
 def _encoded(work) -> list[tuple[int, bytes]]:
     """Each workload message as JSON bytes with a channel number, for the framing baselines."""
-    from runtime.messages import StateEncoder
+    from swarm.runtime.messages import StateEncoder
 
     channels = {"state": 1, "sense": 2, "cmd": 3, "status": 4}
     out = []
@@ -146,7 +146,7 @@ def _encoded(work) -> list[tuple[int, bytes]]:
 
 
 def _framing_ours(encoded, path: Path, compression: str, chunk_size: int) -> float:
-    from sim_bridge.mcap_writer import ChunkedMcapWriter
+    from swarm.sim_bridge.mcap_writer import ChunkedMcapWriter
 
     start = _clock()
     writer = ChunkedMcapWriter(path, chunk_size=chunk_size, compression=compression)
@@ -192,7 +192,7 @@ def run(quick: bool = False) -> dict:
 
 
 def measure(quick: bool = False) -> dict:
-    from sim_bridge.recorder import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION
+    from swarm.sim_bridge.recorder import DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION
 
     seconds = 2.0 if quick else 10.0
     repeats = 1 if quick else 7  # each figure is the fastest of its repeats: noise only adds time

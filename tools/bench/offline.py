@@ -37,9 +37,9 @@ def measure(
     lattice_batch: int = LATTICE_BATCH,
     triangle_samples: int = TRIANGLE_SAMPLES,
 ) -> dict:
-    from formation.config import parse_config
-    from formation.graph import Formation
-    from formation.lattice import lattice_config
+    from swarm.formation.config import parse_config
+    from swarm.formation.graph import Formation
+    from swarm.formation.lattice import lattice_config
 
     lattice = Formation(parse_config(lattice_config(lattice_n, "hex")))
     triangle = Formation(parse_config({"name": "triangle", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}))
@@ -105,7 +105,7 @@ def rk4_stepper(kernel, shape):
 
 
 def _rk4_rate(formation, p0: np.ndarray, seconds: float) -> float:
-    from formation.law import LayeredLaw
+    from swarm.formation.law import LayeredLaw
 
     law = LayeredLaw(formation)
     x = law.to_rows(p0)
@@ -135,7 +135,7 @@ def _best(window) -> float:
 
 
 def _simulate_rate(formation, p0: np.ndarray, t_end: float) -> float:
-    from formation.simulate import simulate
+    from swarm.formation.simulate import simulate
 
     _ = formation.cliques  # built once per formation; not part of the integration
     start = time.perf_counter()
@@ -212,7 +212,7 @@ def _naive_rate(formation, p0: np.ndarray, seconds: float) -> float:
 
 
 def _disagreement(formation, p0: np.ndarray) -> float:
-    from formation.law import LayeredLaw
+    from swarm.formation.law import LayeredLaw
 
     batch = p0[None] if p0.ndim == 2 else p0
     law = LayeredLaw(formation)

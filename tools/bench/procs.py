@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 from typing import Iterable, Optional
 
-from tools.errors import ToolError
-from tools.launch import spawn, stop_all, swarm_command
+from swarm.tools.errors import ToolError
+from swarm.tools.launch import spawn, stop_all, swarm_command
 
 
 class BenchError(ToolError):
@@ -34,7 +34,7 @@ class BenchError(ToolError):
 def status_spans(payloads: Iterable[bytes]) -> dict:
     """Per agent id: (its first, its last) decoded status among `payloads`, in order;
     malformed ones are skipped. Statuses are cumulative, so last minus first is the span."""
-    from runtime.messages import DecodeError, decode_status
+    from swarm.runtime.messages import DecodeError, decode_status
 
     first: dict = {}
     last: dict = {}
@@ -166,7 +166,7 @@ class Processes:
 
     def observer(self, config, bridge: BridgeProcess):
         """A zenoh client session connected to the bridge, set up like an agent's."""
-        from runtime.session import open_with_retry, zenoh_config
+        from swarm.runtime.session import open_with_retry, zenoh_config
 
         session = open_with_retry(zenoh_config(config.transport, "viewer", connect=[bridge.endpoint]),
                                   timeout=10.0)

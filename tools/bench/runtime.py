@@ -27,7 +27,7 @@
   (`tools.bench.echo_floor`). Also one ping-pong round trip per tick
   (`rtf_bound_from_floor`), a bound no lockstep runtime can pass.
 
-    python -m tools.bench.runtime control_rtt|loop_lateness|lockstep_rtf
+    python -m swarm.tools.bench.runtime control_rtt|loop_lateness|lockstep_rtf
 """
 
 from __future__ import annotations
@@ -41,9 +41,9 @@ import threading
 import time
 from typing import Optional
 
-from runtime.clock import LATENESS_EDGES_US, histogram_percentile
-from tools.bench.procs import BenchError, Processes, status_spans
-from tools.bench.settings import paper_config
+from swarm.runtime.clock import LATENESS_EDGES_US, histogram_percentile
+from swarm.tools.bench.procs import BenchError, Processes, status_spans
+from swarm.tools.bench.settings import paper_config
 
 CONTROL_AGENT = 3  # a triangle agent: its law needs two neighbours, the common case
 
@@ -66,18 +66,18 @@ class ControlPeer:
     """This process as the bridge (real bridge bus, lockstep) and one real lockstep agent."""
 
     def __init__(self, procs: Processes, config, agent: int = CONTROL_AGENT):
-        from formation.graph import Formation
-        from runtime.keys import Keys
-        from runtime.messages import SenseEncoder
-        from runtime.session import (
+        from swarm.formation.graph import Formation
+        from swarm.runtime.keys import Keys
+        from swarm.runtime.messages import SenseEncoder
+        from swarm.runtime.session import (
             LOOPBACK_ANY_PORT,
             bound_endpoints,
             loopback_first,
             open_session,
             zenoh_config,
         )
-        from sim_bridge.bus import ZenohBridgeBus
-        from sim_bridge.sensors import Sensors
+        from swarm.sim_bridge.bus import ZenohBridgeBus
+        from swarm.sim_bridge.sensors import Sensors
 
         formation = Formation(config)
         self.agent = agent
@@ -104,7 +104,7 @@ class ControlPeer:
         self.round_trips(200)  # warm-up
 
     def round_trips(self, n: int) -> list[int]:
-        from runtime.messages import decode_cmd, encode_tick
+        from swarm.runtime.messages import decode_cmd, encode_tick
 
         bus, clock = self.bus, time.perf_counter_ns
         out = []
@@ -134,8 +134,8 @@ class ControlPeer:
 def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
     """`control_rtt_us` with `ratio_p50` to the stand-in of the same exchange, and
     `ratio_p50_pingpong` to the ping-pong, both measured in the same run (interleaved)."""
-    from tools.bench.echo_floor import EchoFloor
-    from tools.bench.zenoh_floor import FloorPeer, percentiles_us
+    from swarm.tools.bench.echo_floor import EchoFloor
+    from swarm.tools.bench.zenoh_floor import FloorPeer, percentiles_us
 
     config = paper_config()
     per_block = max(1, rounds // blocks)
@@ -169,7 +169,7 @@ def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
 
 def sleep_loop_lateness(rate_hz: float, seconds: float, out: list[float], stop: threading.Event) -> None:
     """The baseline: a bare loop on the agents' own absolute-deadline schedule."""
-    from runtime.clock import FixedRateSchedule, sleep_until
+    from swarm.runtime.clock import FixedRateSchedule, sleep_until
 
     schedule = FixedRateSchedule(rate_hz, time.monotonic())
     end = time.monotonic() + seconds
@@ -206,8 +206,8 @@ def _drain(subscriber) -> list:
 def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0, settle: float = 1.5) -> dict:
     import zenoh
 
-    from formation.config import with_overrides
-    from runtime.keys import Keys
+    from swarm.formation.config import with_overrides
+    from swarm.runtime.keys import Keys
 
     base = paper_config()
     config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
@@ -271,7 +271,7 @@ def _lockstep_run(config, seconds: float, record: bool) -> dict:
 
 
 def _floor_lockstep(config, pattern: str, seconds: float) -> dict:
-    from tools.bench.echo_floor import EchoFloor
+    from swarm.tools.bench.echo_floor import EchoFloor
 
     with EchoFloor(config, pattern) as floor:
         return floor.lockstep(seconds)
@@ -286,9 +286,9 @@ def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool 
                  rounds: int = 3, floor_seconds: float = 4.0) -> dict:
     """`lockstep_rtf`, alternating in `rounds` with the two stand-ins of `tools.bench.echo_floor`
     (every round runs all three, the real run first in one round and last in the next)."""
-    from formation.config import with_overrides
-    from tools.bench.load import load_record, snapshot
-    from tools.bench.zenoh_floor import FloorPeer, percentiles_us
+    from swarm.formation.config import with_overrides
+    from swarm.tools.bench.load import load_record, snapshot
+    from swarm.tools.bench.zenoh_floor import FloorPeer, percentiles_us
 
     base = paper_config()
     config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))

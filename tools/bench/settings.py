@@ -14,7 +14,7 @@ PAPER = ROOT / "configs" / "paper-fig1.yaml"
 
 
 def paper_config():
-    from runtime.run_config import load_config
+    from swarm.runtime.run_config import load_config
 
     return load_config(PAPER)
 
@@ -25,6 +25,6 @@ def bench_transport():
 
 # `bridge_rss_growth_mb_per_hour` (tools/bench/bridge_rss.py): wall s of warm-up after the
 # plant starts, then of the window whose resident memory is sampled and fitted;
-# `python -m tools.bench.bridge_rss --warmup S --window S` overrides them.
+# `python -m swarm.tools.bench.bridge_rss --warmup S --window S` overrides them.
 RSS_WARMUP_S = 30.0
 RSS_WINDOW_S = 120.0

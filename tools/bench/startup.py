@@ -22,7 +22,7 @@ Every figure is a median of `REPEATS` alternating rounds, with the load average 
 after. Python's bytecode cache matters here: with `PYTHONDONTWRITEBYTECODE` set and no
 cache, every process compiles the project's modules again (`bytecode_cached` says which).
 
-    python -m tools.bench.startup [--repeats 3]
+    python -m swarm.tools.bench.startup [--repeats 3]
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from tools.bench.settings import PAPER, ROOT
+from swarm.tools.bench.settings import PAPER, ROOT
 
 REPEATS = 3
 HELP_RUNS = 3  # `swarm --help` and the floors, per round
@@ -61,7 +61,7 @@ def _free_endpoint() -> str:
 
 
 def _swarm() -> list[str]:
-    from tools.launch import swarm_command
+    from swarm.tools.launch import swarm_command
 
     return swarm_command()
 
@@ -115,9 +115,9 @@ class FirstState:
     """A zenoh peer listening on `endpoint`, noting when the first `/state` of `run` arrives."""
 
     def __init__(self, endpoint: str, run: str):
-        from runtime.keys import Keys
-        from runtime.run_config import TransportConfig
-        from runtime.session import open_session, zenoh_config
+        from swarm.runtime.keys import Keys
+        from swarm.runtime.run_config import TransportConfig
+        from swarm.runtime.session import open_session, zenoh_config
 
         self.arrived = threading.Event()
         self.at: Optional[float] = None
@@ -143,7 +143,7 @@ class FirstState:
 
 def up_to_first_step(directory: Path, index: int, config: Path = PAPER) -> dict:
     """One `swarm up` (of the paper formation): wall s to the first /state, and in all."""
-    from tools.launch import spawn, stop_all
+    from swarm.tools.launch import spawn, stop_all
 
     endpoint = _free_endpoint()
     run = f"bench-startup-{os.getpid()}-{index}"
@@ -178,7 +178,7 @@ def _import_log(directory: Path, name: str):
 
 
 def _read_imports(directory: Path, name: str) -> dict:
-    from tools.bench.importtime import heavy_loaded, parse, summary
+    from swarm.tools.bench.importtime import heavy_loaded, parse, summary
 
     imports = parse((directory / f"{name}.importtime").read_text().splitlines())
     return {**summary(imports), "heavy": heavy_loaded(imports)}
@@ -186,9 +186,9 @@ def _read_imports(directory: Path, name: str) -> dict:
 
 def process_imports(directory: Path) -> dict:
     """Import time of each kind of process, started one at a time on the paper formation."""
-    from runtime.run_config import load_config
-    from tools.bench.procs import BridgeProcess
-    from tools.launch import spawn, stop_all
+    from swarm.runtime.run_config import load_config
+    from swarm.tools.bench.procs import BridgeProcess
+    from swarm.tools.launch import spawn, stop_all
 
     config = load_config(PAPER)
     ids = list(config.agent_ids)

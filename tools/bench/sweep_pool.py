@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tools.errors import ToolError
+from swarm.tools.errors import ToolError
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "configs" / "triangle.yaml"
@@ -37,7 +37,7 @@ class SweepBenchError(ToolError, RuntimeError):
 
 def _sweep(out: Path, runs: int, pool: bool) -> tuple[float, list[float]]:
     """(wall s of the whole `swarm sweep`, each run's own wall s)."""
-    from tools.launch import swarm_command
+    from swarm.tools.launch import swarm_command
 
     args = [*swarm_command(), "sweep", str(CONFIG), "--delay-ms", "0", "--drop", "0",
             "--repeats", str(runs), "--lockstep", "--duration", f"{DURATION:g}",

@@ -36,9 +36,9 @@ def _children_cpu() -> float:
 
 
 def run(process_runs: int = PROCESS_RUNS) -> dict:
-    from formation.config import load_config
-    from tools import sweep as sweeps
-    from tools import sweep_twin
+    from swarm.formation.config import load_config
+    from swarm.tools import sweep as sweeps
+    from swarm.tools import sweep_twin
 
     base = load_config(CONFIG)
     settings = sweeps.Settings(

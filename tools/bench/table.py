@@ -1,6 +1,6 @@
 """The figures of a `swarm bench --json` result as a Markdown table, against the goals.
 
-    python -m tools.bench.table benchmarks/results-2026-12-15.json
+    python -m swarm.tools.bench.table benchmarks/results-2026-12-15.json
 
 One row per contract key: what is measured, the goal, the measured value (with its
 baseline from the same run where there is one) and whether the goal is met. The
@@ -98,7 +98,7 @@ def _agents_floor(r: dict) -> tuple[str, Optional[bool]]:
 
 
 def _load_mark(r: dict) -> str:
-    from tools.bench.load import load_max
+    from swarm.tools.bench.load import load_max
 
     if not (isinstance(r, dict) and r.get("loaded")):
         return ""

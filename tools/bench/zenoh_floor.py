@@ -14,7 +14,7 @@ Python per round trip, so no runtime can beat this on the same machine.
 Reported: p50 / p99 / max round trip in microseconds, and the CPU both processes
 spent per round trip (all their threads, zenoh's included).
 
-    python -m tools.bench.zenoh_floor [--rounds N] [--lowlatency]
+    python -m swarm.tools.bench.zenoh_floor [--rounds N] [--lowlatency]
 """
 
 from __future__ import annotations
@@ -54,8 +54,8 @@ def _echo(endpoint: str, transport_json: str) -> None:
     """The echo peer: republish every ping as a pong, until stdin closes or SIGTERM."""
     import zenoh
 
-    from runtime.run_config import TransportConfig
-    from runtime.session import open_with_retry, zenoh_config
+    from swarm.runtime.run_config import TransportConfig
+    from swarm.runtime.session import open_with_retry, zenoh_config
 
     transport = TransportConfig.model_validate_json(transport_json)
     stop = threading.Event()
@@ -103,8 +103,8 @@ class FloorPeer:
     def _start(self) -> None:
         import zenoh
 
-        from runtime.run_config import TransportConfig
-        from runtime.session import (
+        from swarm.runtime.run_config import TransportConfig
+        from swarm.runtime.session import (
             LOOPBACK_ANY_PORT,
             bound_endpoints,
             loopback_first,
@@ -122,7 +122,7 @@ class FloorPeer:
         self._pong = self.session.declare_subscriber(PONG, zenoh.handlers.FifoChannel(16))
         self._wake = self.session.declare_publisher(PONG)  # the watchdog unblocks `recv` through our session
         self.echo = subprocess.Popen(
-            [sys.executable, "-m", "tools.bench.zenoh_floor", "--echo", endpoint,
+            [sys.executable, "-m", "swarm.tools.bench.zenoh_floor", "--echo", endpoint,
              "--transport", self.transport.model_dump_json()],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True,
             env=self.env if self.env is not None else os.environ.copy())
@@ -219,7 +219,7 @@ def measure(transport=None, rounds: int = ROUNDS, env: Optional[dict] = None) ->
 
 
 def run() -> dict:
-    from tools.bench.settings import bench_transport
+    from swarm.tools.bench.settings import bench_transport
 
     return {"zenoh_rtt_us": measure(bench_transport())}
 
@@ -227,7 +227,7 @@ def run() -> dict:
 def main(argv: list[str]) -> None:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m tools.bench.zenoh_floor")
+    parser = argparse.ArgumentParser(prog="python -m swarm.tools.bench.zenoh_floor")
     parser.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
     parser.add_argument("--transport", default="{}", help=argparse.SUPPRESS)
     parser.add_argument("--rounds", type=int, default=ROUNDS)
@@ -236,7 +236,7 @@ def main(argv: list[str]) -> None:
     if args.echo:
         _echo(args.echo, args.transport)
         return
-    from tools.bench.settings import bench_transport
+    from swarm.tools.bench.settings import bench_transport
 
     transport = bench_transport()
     if args.lowlatency:

@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
-from runtime.keys import Keys
+from swarm.runtime.keys import Keys
 
 
 def free_loopback_port() -> int:

@@ -24,13 +24,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-from formation.graph import Formation
-from runtime.messages import DecodeError, decode_cmd, decode_status, encode_sense, encode_tick
-from tools.conformance.bridge import ScriptedBridge, free_loopback_port
-from tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
-from tools.errors import ToolError
-from tools.foreign_agents import fill
-from tools.launch import signal_group, spawn, stop_all
+from swarm.formation.graph import Formation
+from swarm.runtime.messages import DecodeError, decode_cmd, decode_status, encode_sense, encode_tick
+from swarm.tools.conformance.bridge import ScriptedBridge, free_loopback_port
+from swarm.tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
+from swarm.tools.errors import ToolError
+from swarm.tools.foreign_agents import fill
+from swarm.tools.launch import signal_group, spawn, stop_all
 
 RULES = {
     "handshake": "declares its liveliness token only after its subscriptions",

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation.graph import Formation
-from formation.law import distance_law, saturate, triangle_law
+from swarm.formation.graph import Formation
+from swarm.formation.law import distance_law, saturate, triangle_law
 
 REL_TOL = 1e-6  # |u - u_ref| <= REL_TOL * max(1, |u_ref|), in m/s
 
@@ -47,7 +47,7 @@ class Reference:
         """The command of the config's law for measurement `rel` (the agent's frame)."""
         config, role = self.config, self.role
         if config.law != "hierarchical":
-            from formation.laws import law_by_name
+            from swarm.formation.laws import law_by_name
 
             local = law_by_name(config.law).local(role, config.K, config.kappa, config.v_max)
             return tuple(float(x) for x in local(rel))
