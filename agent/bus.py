@@ -55,7 +55,9 @@ class ZenohAgentBus:
     they block.
     """
 
-    def __init__(self, session, keys: Keys, agent_id: int, lockstep: bool = False, express: bool = True):
+    def __init__(
+        self, session, keys: Keys, agent_id: int, lockstep: bool = False, express: bool = True
+    ):
         import zenoh
 
         self._session = session
@@ -70,18 +72,25 @@ class ZenohAgentBus:
             # slots, so that of two measurements arriving before one tick (a delayed one
             # overtaken), the agent still sees both and keeps the higher seq
             self._ring = session.declare_subscriber(
-                keys.sense(agent_id), zenoh.handlers.RingChannel(LOCKSTEP_SLOTS))
+                keys.sense(agent_id), zenoh.handlers.RingChannel(LOCKSTEP_SLOTS)
+            )
             self._sense = self._ring
         else:
             # indirect=False: run on zenoh's receive thread (it only stores and notifies)
             # rather than on a Python thread zenoh-python would start for each subscriber.
             self._ring = None
             self._sense = session.declare_subscriber(
-                keys.sense(agent_id), zenoh.handlers.Callback(self._arrived, indirect=False))
+                keys.sense(agent_id), zenoh.handlers.Callback(self._arrived, indirect=False)
+            )
         self._cmd = session.declare_publisher(
-            keys.cmd(agent_id), express=express, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME)
+            keys.cmd(agent_id),
+            express=express,
+            congestion_control=congestion,
+            priority=zenoh.Priority.REAL_TIME,
+        )
         self._status = session.declare_publisher(
-            keys.status(agent_id), express=True, congestion_control=zenoh.CongestionControl.DROP)
+            keys.status(agent_id), express=True, congestion_control=zenoh.CongestionControl.DROP
+        )
         self._keys = keys
         self._tick_subscriber = None
         self._token = None

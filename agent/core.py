@@ -53,11 +53,20 @@ MAX_PER_TICK = 64  # lockstep: measurements taken at most per tick (the bus hold
 
 
 class Agent:
-    def __init__(self, formation: Formation, agent_id: int, bus: AgentBus, *,
-                 lockstep: bool = False, start: Optional[float] = 0.0):
+    def __init__(
+        self,
+        formation: Formation,
+        agent_id: int,
+        bus: AgentBus,
+        *,
+        lockstep: bool = False,
+        start: Optional[float] = 0.0,
+    ):
         if agent_id not in formation.roles:
-            raise ValueError(f"agent {agent_id} is not in formation {formation.config.name!r} "
-                             f"(ids run 1..{formation.n})")
+            raise ValueError(
+                f"agent {agent_id} is not in formation {formation.config.name!r} "
+                f"(ids run 1..{formation.n})"
+            )
         config = formation.config
         self.id = agent_id
         self.role = formation.roles[agent_id]
@@ -150,7 +159,9 @@ class Agent:
         if now < self.earliest:
             self.schedule.rephase(self.earliest)  # a deadline tick then uses it
             return True
-        if now >= self.schedule.next_deadline:  # stalled past a deadline: late, and skipped ones count
+        if (
+            now >= self.schedule.next_deadline
+        ):  # stalled past a deadline: late, and skipped ones count
             self.schedule.begin_tick(now)
         else:
             self.schedule.note_tick(now - max(arrived_at, self.earliest))
@@ -219,12 +230,23 @@ class Agent:
     def status(self, final: bool = False) -> Status:
         stats = self.schedule.stats
         return Status(
-            v=VERSION, id=self.id, t=self.last_t, mode="lockstep" if self.lockstep else "wall",
-            ticks=self.ticks, overruns=stats.overruns, late_ticks=stats.late_ticks,
-            max_lateness_us=stats.max_lateness * 1e6, stale_ticks=self.stale_ticks,
-            waiting_ticks=self.waiting_ticks, malformed=self.malformed, received=self.received,
-            sent=self.sent, final=final, measured_ticks=self.measured_ticks,
-            lateness_hist=tuple(stats.histogram), blind_ticks=self.blind_ticks,
+            v=VERSION,
+            id=self.id,
+            t=self.last_t,
+            mode="lockstep" if self.lockstep else "wall",
+            ticks=self.ticks,
+            overruns=stats.overruns,
+            late_ticks=stats.late_ticks,
+            max_lateness_us=stats.max_lateness * 1e6,
+            stale_ticks=self.stale_ticks,
+            waiting_ticks=self.waiting_ticks,
+            malformed=self.malformed,
+            received=self.received,
+            sent=self.sent,
+            final=final,
+            measured_ticks=self.measured_ticks,
+            lateness_hist=tuple(stats.histogram),
+            blind_ticks=self.blind_ticks,
         )
 
     def publish_status(self, final: bool = False) -> None:

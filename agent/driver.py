@@ -51,13 +51,16 @@ class TickFanout:
 def check_ids(formation, ids: Sequence[int], option: str = "--ids") -> None:
     for agent_id in ids:
         if agent_id not in formation.roles:
-            raise ValueError(f"{option}: formation {formation.config.name!r} has agents "
-                             f"1..{formation.n}, not {agent_id}")
+            raise ValueError(
+                f"{option}: formation {formation.config.name!r} has agents "
+                f"1..{formation.n}, not {agent_id}"
+            )
 
 
 @contextmanager
-def hosted(session, keys, formation, ids: Sequence[int], lockstep: bool,
-           misbehave: Optional[str] = None) -> Iterator[list]:
+def hosted(
+    session, keys, formation, ids: Sequence[int], lockstep: bool, misbehave: Optional[str] = None
+) -> Iterator[list]:
     """The agents `ids` of `formation` on `session`, under `keys`: fresh `Agent`s on fresh
     buses. On leaving: every agent's final status, then its bus undeclared."""
     from swarm.agent.bus import ZenohAgentBus
@@ -91,8 +94,9 @@ def _undeclare(entity) -> None:
         entity.undeclare()
 
 
-def drive(session, keys, agents: list, lockstep: bool, stop,
-          misbehave: Optional[str] = None) -> None:
+def drive(
+    session, keys, agents: list, lockstep: bool, stop, misbehave: Optional[str] = None
+) -> None:
     """Run `agents` until `stop` is set: each announced once it listens, then ticked on its
     measurements (wall clock) or on the bridge's ticks (lockstep)."""
     from swarm.agent.loop import run_wall
@@ -119,10 +123,19 @@ def drive(session, keys, agents: list, lockstep: bool, stop,
         loop()
 
 
-def main(config: RunConfig, ids: Sequence[int], *, run: str,
-         connect: Optional[list[str]] = None, lockstep: bool = False,
-         connect_timeout: float = 30.0, misbehave: Optional[str] = None, identity=None,
-         on_connected: Optional[Callable[[], None]] = None, option: str = "--ids") -> None:
+def main(
+    config: RunConfig,
+    ids: Sequence[int],
+    *,
+    run: str,
+    connect: Optional[list[str]] = None,
+    lockstep: bool = False,
+    connect_timeout: float = 30.0,
+    misbehave: Optional[str] = None,
+    identity=None,
+    on_connected: Optional[Callable[[], None]] = None,
+    option: str = "--ids",
+) -> None:
     """A process running the agents `ids` on one client session until SIGINT / SIGTERM.
 
     identity: a secured run's credentials file (runtime/secure.py), for one id only.

@@ -63,9 +63,17 @@ def split_ids(ids: list[int], hosts: int) -> list[list[int]]:
     return out
 
 
-def main(config: RunConfig, ids: list[int], *, run: str, connect: Optional[list[str]] = None,
-         lockstep: bool = False, connect_timeout: float = 30.0) -> None:
+def main(
+    config: RunConfig,
+    ids: list[int],
+    *,
+    run: str,
+    connect: Optional[list[str]] = None,
+    lockstep: bool = False,
+    connect_timeout: float = 30.0,
+) -> None:
     from swarm.agent import driver
 
-    driver.main(config, ids, run=run, connect=connect, lockstep=lockstep,
-                connect_timeout=connect_timeout)
+    driver.main(
+        config, ids, run=run, connect=connect, lockstep=lockstep, connect_timeout=connect_timeout
+    )

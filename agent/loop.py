@@ -23,7 +23,9 @@ class Stop(Protocol):  # runtime.signals.StopFlag, or a threading.Event
     def wait(self, timeout: float) -> bool: ...
 
 
-def run_wall(agents: Sequence[Agent], stop: Stop, clock: Callable[[], float] = time.monotonic) -> None:
+def run_wall(
+    agents: Sequence[Agent], stop: Stop, clock: Callable[[], float] = time.monotonic
+) -> None:
     """Announce every agent, then tick each on its measurements' arrivals (`Agent.sensed`)
     and at its deadlines (`Agent.tick`) until `stop` is set (checked at least every 0.2 s).
 

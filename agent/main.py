@@ -11,9 +11,18 @@ from typing import Callable, Optional
 from swarm.runtime.run_config import RunConfig
 
 
-def main(config: RunConfig, agent_id: int, *, run: str, connect: Optional[list[str]] = None,
-         lockstep: bool = False, connect_timeout: float = 30.0, misbehave: Optional[str] = None,
-         identity=None, on_connected: Optional[Callable[[], None]] = None) -> None:
+def main(
+    config: RunConfig,
+    agent_id: int,
+    *,
+    run: str,
+    connect: Optional[list[str]] = None,
+    lockstep: bool = False,
+    connect_timeout: float = 30.0,
+    misbehave: Optional[str] = None,
+    identity=None,
+    on_connected: Optional[Callable[[], None]] = None,
+) -> None:
     """identity: a secured run's credentials file for this agent (runtime/secure.py).
     `on_connected()` is called once the session is open and the agent's keys are declared."""
     from swarm.agent import driver
@@ -22,6 +31,15 @@ def main(config: RunConfig, agent_id: int, *, run: str, connect: Optional[list[s
     formation = Formation(config)
     if agent_id not in formation.roles:
         raise ValueError(f"--id {agent_id}: formation {config.name!r} has agents 1..{formation.n}")
-    driver.main(config, [agent_id], run=run, connect=connect, lockstep=lockstep,
-                connect_timeout=connect_timeout, misbehave=misbehave, identity=identity,
-                on_connected=on_connected, option="--id")
+    driver.main(
+        config,
+        [agent_id],
+        run=run,
+        connect=connect,
+        lockstep=lockstep,
+        connect_timeout=connect_timeout,
+        misbehave=misbehave,
+        identity=identity,
+        on_connected=on_connected,
+        option="--id",
+    )

@@ -23,8 +23,15 @@ import threading
 import time
 from typing import Callable
 
-KINDS = ("ignore-sigterm", "hang", "silent",
-         "world-frame", "flip-area", "ignore-stale", "token-first")
+KINDS = (
+    "ignore-sigterm",
+    "hang",
+    "silent",
+    "world-frame",
+    "flip-area",
+    "ignore-stale",
+    "token-first",
+)
 
 
 def check(kind: str) -> str:
@@ -41,8 +48,12 @@ def prepare(kind: str) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def run(kind: str, loop: Callable[[], None], stop: threading.Event,
-        announce: Callable[[], None] = lambda: None) -> None:
+def run(
+    kind: str,
+    loop: Callable[[], None],
+    stop: threading.Event,
+    announce: Callable[[], None] = lambda: None,
+) -> None:
     """Run the agent's loop the way `kind` misbehaves. `announce` declares the liveliness
     token (the normal loops do it themselves, once they listen)."""
     if kind == "ignore-sigterm":
@@ -88,13 +99,13 @@ def adjust(kind: str, agent, session, keys, config) -> list:
             try:
                 received = json.loads(sample.payload.to_bytes())["positions"]
                 # null: a coordinate that is not a finite number (runtime.messages.State)
-                positions.update({agent: xy for agent, xy in received.items()
-                                  if None not in xy})
+                positions.update({agent: xy for agent, xy in received.items() if None not in xy})
             except (ValueError, KeyError, TypeError, AttributeError):
                 pass
 
         subscriber = session.declare_subscriber(
-            keys.state, zenoh.handlers.Callback(on_state, indirect=False))
+            keys.state, zenoh.handlers.Callback(on_state, indirect=False)
+        )
         law, me = agent.law, str(agent.id)
 
         def world_law(rel):

@@ -99,8 +99,11 @@ class _Member:
             except Exception as failure:  # one run's failure is not the pool's
                 from swarm.formation.errors import ConfigError
 
-                error = "; ".join(failure.lines) if isinstance(failure, ConfigError) else \
-                    f"{type(failure).__name__}: {failure}"
+                error = (
+                    "; ".join(failure.lines)
+                    if isinstance(failure, ConfigError)
+                    else f"{type(failure).__name__}: {failure}"
+                )
             done_publisher.put(encode_done(Done(request.run, self.name, error=error)))
 
     def run_one(self, session, request: RunRequest) -> Optional[str]:
@@ -125,8 +128,15 @@ class _Member:
             self.current = None
 
 
-def serve(transport, pool: str, ids: Sequence[int], *, connect: Optional[list[str]] = None,
-          connect_timeout: float = 30.0, report=lambda text: None) -> int:
+def serve(
+    transport,
+    pool: str,
+    ids: Sequence[int],
+    *,
+    connect: Optional[list[str]] = None,
+    connect_timeout: float = 30.0,
+    report=lambda text: None,
+) -> int:
     """The agent member `ids` of pool `pool` until SIGINT / SIGTERM; returns the bad
     messages seen. `report(text)`: a line for the member's log."""
     from swarm.runtime.keys import PoolKeys

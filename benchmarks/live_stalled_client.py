@@ -229,6 +229,7 @@ def main() -> None:
             print(f"{mode:8s} run {wall:.2f} s wall, bridge process {cpu:.2f} s CPU", flush=True)
     for mode, runs in results.items():
         walls, cpus = sorted(r[0] for r in runs), sorted(r[1] for r in runs)
+
         def listed(values):
             return ", ".join(f"{t:.2f}" for t in values)
 

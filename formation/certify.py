@@ -79,8 +79,9 @@ class PinnedTriangle:
     axis: tuple[float, float] = (1.0, 0.0)  # world unit vector from p_i to p_j
 
     @classmethod
-    def from_apex(cls, x: float, y: float, half_base: float = 1.0,
-                  triangle: tuple[int, int, int] = (1, 2, 3)) -> PinnedTriangle:
+    def from_apex(
+        cls, x: float, y: float, half_base: float = 1.0, triangle: tuple[int, int, int] = (1, 2, 3)
+    ) -> PinnedTriangle:
         """The triangle with p_i = (-a, 0), p_j = (a, 0) and target apex a (x, y), y > 0.
 
         (x, y) is in units of a = half_base, like the axes of `threshold_map`.
@@ -88,7 +89,9 @@ class PinnedTriangle:
         if not y > 0:
             raise ValueError("the apex must lie above the base (positive signed area)")
         a = half_base
-        return cls(triangle, a, a * float(np.hypot(x + 1, y)), a * float(np.hypot(x - 1, y)), a * a * y)
+        return cls(
+            triangle, a, a * float(np.hypot(x + 1, y)), a * float(np.hypot(x - 1, y)), a * a * y
+        )
 
     @property
     def shape(self) -> tuple[float, float, float]:
@@ -125,10 +128,17 @@ def pinned_triangles(formation: Formation) -> list[PinnedTriangle]:
             length = formation.config.d
         axis = base / np.linalg.norm(base)
         origin = (p_i + p_j) / 2.0
-        found.append(PinnedTriangle(
-            (i, j, k), length / 2.0, role.distances[0], role.distances[1], role.area,
-            (float(origin[0]), float(origin[1])), (float(axis[0]), float(axis[1])),
-        ))
+        found.append(
+            PinnedTriangle(
+                (i, j, k),
+                length / 2.0,
+                role.distances[0],
+                role.distances[1],
+                role.area,
+                (float(origin[0]), float(origin[1])),
+                (float(axis[0]), float(axis[1])),
+            )
+        )
     return found
 
 
@@ -150,14 +160,17 @@ def _quintic(A, B, C, D) -> np.ndarray:
     b = (A - C) / 2.0
     c = B + 1j * D
     cc = np.conj(c)
-    return np.stack([
-        4 * b + 0j,
-        -4 * cc,
-        4 * b * b + 0j,
-        -4 * b * cc - 2 * a * c,
-        b**3 - a * a * b + 2 * c * c,
-        a * b * c - b * b * cc,
-    ], axis=-1)
+    return np.stack(
+        [
+            4 * b + 0j,
+            -4 * cc,
+            4 * b * b + 0j,
+            -4 * b * cc - 2 * a * c,
+            b**3 - a * a * b + 2 * c * c,
+            a * b * c - b * b * cc,
+        ],
+        axis=-1,
+    )
 
 
 def _roots(coefficients: np.ndarray) -> np.ndarray:
@@ -214,8 +227,12 @@ def _residual_ok(x, y, A, B, C, D):
     size_f = 2 * rho**3 + np.abs(A) * rho + np.abs(B)
     size_g = 2 * rho**3 + np.abs(C) * rho + np.abs(D)
     with np.errstate(invalid="ignore"):
-        return (np.isfinite(x) & np.isfinite(y)
-                & (np.abs(f) <= RESIDUAL_TOL * size_f) & (np.abs(g) <= RESIDUAL_TOL * size_g))
+        return (
+            np.isfinite(x)
+            & np.isfinite(y)
+            & (np.abs(f) <= RESIDUAL_TOL * size_f)
+            & (np.abs(g) <= RESIDUAL_TOL * size_g)
+        )
 
 
 def _dedupe(x, y, valid):
@@ -303,8 +320,11 @@ class Equilibrium:
 
     def as_dict(self) -> dict:
         return {
-            "position": list(self.position), "world": list(self.world), "kind": self.kind,
-            "eigenvalues": list(self.eigenvalues), "correct": self.correct,
+            "position": list(self.position),
+            "world": list(self.world),
+            "kind": self.kind,
+            "eigenvalues": list(self.eigenvalues),
+            "correct": self.correct,
         }
 
 
@@ -318,13 +338,19 @@ def equilibria(triangle: PinnedTriangle, K: float) -> list[Equilibrium]:
         x, y = (v if abs(v) > 1e-13 else 0.0 for v in (batch.x[0, slot], batch.y[0, slot]))
         position = (float(a * x), float(a * y))
         world = triangle.to_world(position)
-        found.append(Equilibrium(
-            position, (float(world[0]), float(world[1])), KINDS[batch.kind[0, slot]],
-            (float(a * a * batch.low[0, slot]), float(a * a * batch.high[0, slot])),
-            bool(batch.correct[0, slot]),
-        ))
+        found.append(
+            Equilibrium(
+                position,
+                (float(world[0]), float(world[1])),
+                KINDS[batch.kind[0, slot]],
+                (float(a * a * batch.low[0, slot]), float(a * a * batch.high[0, slot])),
+                bool(batch.correct[0, slot]),
+            )
+        )
     if not any(e.correct for e in found):
-        raise SolverError(f"triangle {triangle.triangle}: the solver lost the correct point at K = {K}")
+        raise SolverError(
+            f"triangle {triangle.triangle}: the solver lost the correct point at K = {K}"
+        )
     return sorted(found, key=lambda e: (not e.correct, KINDS.index(e.kind), e.position))
 
 
@@ -342,12 +368,16 @@ def bound_radius(triangle: PinnedTriangle, K: float) -> float:
     m = min(A, C - K)
     quartic = np.roots([2.0, 0.0, m, -abs(B), -K * ystar * ystar / 4.0])
     cubic = np.roots([2.0, 0.0, m, -abs(B) - D])
-    largest = [max(r.real for r in roots if abs(r.imag) < 1e-9 * (1 + abs(r))) for roots in (quartic, cubic)]
+    largest = [
+        max(r.real for r in roots if abs(r.imag) < 1e-9 * (1 + abs(r)))
+        for roots in (quartic, cubic)
+    ]
     return triangle.half_base * float(min(largest)) * (1 + 1e-9)
 
 
-def cross_check(triangle: PinnedTriangle, K: float, rings: int = 24, spokes: int = 48,
-                iterations: int = 60) -> dict:
+def cross_check(
+    triangle: PinnedTriangle, K: float, rings: int = 24, spokes: int = 48, iterations: int = 60
+) -> dict:
     """Dense-start Newton inside the proven radius, compared with the algebraic solution.
 
     Returns the radius, the number of starts, the equilibria each method found and
@@ -368,11 +398,17 @@ def cross_check(triangle: PinnedTriangle, K: float, rings: int = 24, spokes: int
     dense = np.stack([x[keep], y[keep]], axis=1)
     algebraic = np.array([e.position for e in equilibria(triangle, K)]) / a
     outside = int((np.hypot(algebraic[:, 0], algebraic[:, 1]) > R).sum())
-    gaps = np.hypot(dense[:, None, 0] - algebraic[None, :, 0], dense[:, None, 1] - algebraic[None, :, 1])
+    gaps = np.hypot(
+        dense[:, None, 0] - algebraic[None, :, 0], dense[:, None, 1] - algebraic[None, :, 1]
+    )
     missed = int((gaps.min(axis=1) > 1e-6 * np.maximum(1.0, R)).sum()) if dense.size else 0
     return {
-        "radius": float(R * a), "starts": int(x0.size), "dense_found": int(dense.shape[0]),
-        "algebraic_found": int(algebraic.shape[0]), "missed": missed, "outside_radius": outside,
+        "radius": float(R * a),
+        "starts": int(x0.size),
+        "dense_found": int(dense.shape[0]),
+        "algebraic_found": int(algebraic.shape[0]),
+        "missed": missed,
+        "outside_radius": outside,
     }
 
 
@@ -411,7 +447,9 @@ class Thresholds:
     @property
     def single_crossing(self) -> dict:
         return {
-            "unique": bool(len(self.unique_intervals) == 1 and np.isinf(self.unique_intervals[0][1])),
+            "unique": bool(
+                len(self.unique_intervals) == 1 and np.isinf(self.unique_intervals[0][1])
+            ),
             "safe": bool(len(self.safe_intervals) == 1 and np.isinf(self.safe_intervals[0][1])),
         }
 
@@ -450,7 +488,9 @@ def _intervals(grid, holds, crossings, top_inf):
 
 
 def _log_grid(bottom: float, top: float, per_decade: int) -> np.ndarray:
-    return np.logspace(np.log10(bottom), np.log10(top), int(np.ceil(np.log10(top / bottom) * per_decade)) + 1)
+    return np.logspace(
+        np.log10(bottom), np.log10(top), int(np.ceil(np.log10(top / bottom) * per_decade)) + 1
+    )
 
 
 def _scan(shapes: np.ndarray, grid: np.ndarray, names) -> dict[str, np.ndarray]:
@@ -459,29 +499,41 @@ def _scan(shapes: np.ndarray, grid: np.ndarray, names) -> dict[str, np.ndarray]:
     out["safe"] = np.zeros_like(out["unique"])
     chunk = max(1, 50_000 // grid.size)
     for start in range(0, len(shapes), chunk):
-        part = shapes[start:start + chunk]
+        part = shapes[start : start + chunk]
         batch = _solve(part[:, 0, None], part[:, 1, None], part[:, 2, None], grid[None, :])
         found = batch.correct.any(axis=1).reshape(len(part), grid.size)
         if not found.all():
             lost = start + int(np.flatnonzero(~found.all(axis=1))[0])
             raise SolverError(f"triangle {names[lost]}: the solver lost the correct point")
-        out["unique"][start:start + chunk] = batch.unique.reshape(len(part), grid.size)
-        out["safe"][start:start + chunk] = batch.safe.reshape(len(part), grid.size)
+        out["unique"][start : start + chunk] = batch.unique.reshape(len(part), grid.size)
+        out["safe"][start : start + chunk] = batch.safe.reshape(len(part), grid.size)
     return out
 
 
 def _agrees(props: dict, limit, index: int = -1) -> bool:
-    return limit is not None and props["unique"][index] == limit[0] and props["safe"][index] == limit[1]
+    return (
+        limit is not None
+        and props["unique"][index] == limit[0]
+        and props["safe"][index] == limit[1]
+    )
 
 
-def thresholds(triangle: PinnedTriangle, K_min: float = K_MIN, K_max: float = K_MAX,
-               per_decade: int = PER_DECADE) -> Thresholds:
+def thresholds(
+    triangle: PinnedTriangle,
+    K_min: float = K_MIN,
+    K_max: float = K_MAX,
+    per_decade: int = PER_DECADE,
+) -> Thresholds:
     """K_unique and K_safe of one triangle, with every interval where each property holds."""
     return thresholds_many([triangle], K_min, K_max, per_decade)[0]
 
 
-def thresholds_many(triangles: list[PinnedTriangle], K_min: float = K_MIN, K_max: float = K_MAX,
-                    per_decade: int = PER_DECADE) -> list[Thresholds]:
+def thresholds_many(
+    triangles: list[PinnedTriangle],
+    K_min: float = K_MIN,
+    K_max: float = K_MAX,
+    per_decade: int = PER_DECADE,
+) -> list[Thresholds]:
     """`thresholds` for many triangles at once (one batched scan and bisection)."""
     shapes = np.array([t.shape for t in triangles], dtype=float).reshape(-1, 3)
     names = [t.triangle for t in triangles]
@@ -502,12 +554,17 @@ def thresholds_many(triangles: list[PinnedTriangle], K_min: float = K_MIN, K_max
             else:
                 break
             mine_grid = _log_grid(bottom, top, per_decade)
-            mine = {which: holds[0] for which, holds in _scan(shapes[m:m + 1], mine_grid, names[m:m + 1]).items()}
+            mine = {
+                which: holds[0]
+                for which, holds in _scan(shapes[m : m + 1], mine_grid, names[m : m + 1]).items()
+            }
         grids.append(mine_grid)
         props.append(mine)
         agrees.append(agree)
 
-    crossings = [{which: np.full(len(g) - 1, np.nan) for which in ("unique", "safe")} for g in grids]
+    crossings = [
+        {which: np.full(len(g) - 1, np.nan) for which in ("unique", "safe")} for g in grids
+    ]
     for which in ("unique", "safe"):
         owner, cell = [], []
         for m, mine in enumerate(props):
@@ -529,13 +586,21 @@ def thresholds_many(triangles: list[PinnedTriangle], K_min: float = K_MIN, K_max
         found = {}
         for which in ("unique", "safe"):
             holds = props[m][which]
-            intervals = _intervals(grids[m], holds, crossings[m][which], bool(holds[-1]) and agrees[m])
+            intervals = _intervals(
+                grids[m], holds, crossings[m][which], bool(holds[-1]) and agrees[m]
+            )
             threshold = intervals[-1][0] if intervals and np.isinf(intervals[-1][1]) else np.inf
             found[which] = (threshold, intervals)
-        results.append(Thresholds(
-            found["unique"][0], found["safe"][0], found["unique"][1], found["safe"][1],
-            (float(grids[m][0]), float(grids[m][-1])), bool(agrees[m]),
-        ))
+        results.append(
+            Thresholds(
+                found["unique"][0],
+                found["safe"][0],
+                found["unique"][1],
+                found["safe"][1],
+                (float(grids[m][0]), float(grids[m][-1])),
+                bool(agrees[m]),
+            )
+        )
     return results
 
 
@@ -556,7 +621,9 @@ class TriangleReport:
 
     @property
     def safe_at_K(self) -> bool:
-        return not any((not e.correct) and e.kind in ("stable", "degenerate") for e in self.equilibria)
+        return not any(
+            (not e.correct) and e.kind in ("stable", "degenerate") for e in self.equilibria
+        )
 
     @property
     def wrong_stable(self) -> list[Equilibrium]:
@@ -633,17 +700,28 @@ def certify(formation: Formation, K: float | None = None) -> Certificate:
         sized = key + (round(triangle.half_base, 12),)
         if sized not in checks:
             checks[sized] = cross_check(triangle, K)
-        certificate.triangles.append(TriangleReport(
-            triangle, by_shape[key], K, equilibria(triangle, K), checks[sized],
-        ))
+        certificate.triangles.append(
+            TriangleReport(
+                triangle,
+                by_shape[key],
+                K,
+                equilibria(triangle, K),
+                checks[sized],
+            )
+        )
     return certificate
 
 
 # --------------------------------------------------------------------------- shape maps
 
 
-def threshold_map(apex_x: np.ndarray, apex_y: np.ndarray, K_min: float = K_MIN, K_max: float = K_MAX,
-                  per_decade: int = 10) -> tuple[np.ndarray, np.ndarray]:
+def threshold_map(
+    apex_x: np.ndarray,
+    apex_y: np.ndarray,
+    K_min: float = K_MIN,
+    K_max: float = K_MAX,
+    per_decade: int = 10,
+) -> tuple[np.ndarray, np.ndarray]:
     """K_unique and K_safe for apexes (x, y) over a base from (-1, 0) to (1, 0).
 
     Only the top crossing is computed (the infimum of the gains above which the property
@@ -655,7 +733,9 @@ def threshold_map(apex_x: np.ndarray, apex_y: np.ndarray, K_min: float = K_MIN, 
     s = 2 * x * x + 2 * y * y + 2.0
     delta = 4.0 * x
     grid = _log_grid(K_min, K_max, per_decade)
-    scanned = _scan(np.stack([s, delta, y], axis=1), grid, [f"apex ({a:g}, {b:g})" for a, b in zip(x, y)])
+    scanned = _scan(
+        np.stack([s, delta, y], axis=1), grid, [f"apex ({a:g}, {b:g})" for a, b in zip(x, y)]
+    )
     unique, safe = scanned["unique"], scanned["safe"]
     limits = [_limit_property(*v) for v in zip(s, delta, y)]
     out = []
@@ -672,8 +752,12 @@ def threshold_map(apex_x: np.ndarray, apex_y: np.ndarray, K_min: float = K_MIN, 
         todo = np.flatnonzero(~never & ~unresolved & ~always)
         if todo.size:
             result[todo] = _bisect(
-                (s[todo], delta[todo], y[todo]), grid[last_fail[todo]], grid[last_fail[todo] + 1],
-                np.ones(todo.size, dtype=bool), ("unique", "safe")[col], steps=26,
+                (s[todo], delta[todo], y[todo]),
+                grid[last_fail[todo]],
+                grid[last_fail[todo] + 1],
+                np.ones(todo.size, dtype=bool),
+                ("unique", "safe")[col],
+                steps=26,
             )
         out.append(result.reshape(X.shape))
     return out[0], out[1]

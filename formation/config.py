@@ -183,8 +183,13 @@ class FormationConfig(Strict):
 Config = TypeVar("Config", bound=FormationConfig)
 
 
-def parse_config(data: object, source: str = "config", *, check_law: bool = True,
-                 model: type[Config] = FormationConfig) -> Config:
+def parse_config(
+    data: object,
+    source: str = "config",
+    *,
+    check_law: bool = True,
+    model: type[Config] = FormationConfig,
+) -> Config:
     """Validate a parsed YAML/JSON document; raise ConfigError with every problem.
 
     `check_law=False` skips resolving `law:` (reading a recording needs no law, and the

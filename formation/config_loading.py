@@ -95,5 +95,5 @@ def _section_message(item: dict) -> str:
     msg = item["msg"]
     for prefix in ("Value error, ", "Assertion failed, "):
         if msg.startswith(prefix):
-            msg = msg[len(prefix):]
+            msg = msg[len(prefix) :]
     return msg

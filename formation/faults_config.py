@@ -105,14 +105,22 @@ class LossModel(Strict):
     )
     p: Probability = Field(description="iid: loss probability; gilbert_elliott: P(good -> bad)")
     r: Optional[Probability] = Field(default=None, description="gilbert_elliott: P(bad -> good)")
-    loss_good: Optional[Probability] = Field(default=None, description="gilbert_elliott: loss in the good state (0)")
-    loss_bad: Optional[Probability] = Field(default=None, description="gilbert_elliott: loss in the bad state (1)")
+    loss_good: Optional[Probability] = Field(
+        default=None, description="gilbert_elliott: loss in the good state (0)"
+    )
+    loss_bad: Optional[Probability] = Field(
+        default=None, description="gilbert_elliott: loss in the bad state (1)"
+    )
 
     @model_validator(mode="after")
     def _fields_match_kind(self) -> LossModel:
-        ge_fields = [name for name in ("r", "loss_good", "loss_bad") if getattr(self, name) is not None]
+        ge_fields = [
+            name for name in ("r", "loss_good", "loss_bad") if getattr(self, name) is not None
+        ]
         if self.kind == "iid" and ge_fields:
-            raise ValueError(f"{ge_fields[0]} is a gilbert_elliott parameter; set kind: gilbert_elliott")
+            raise ValueError(
+                f"{ge_fields[0]} is a gilbert_elliott parameter; set kind: gilbert_elliott"
+            )
         if self.kind == "gilbert_elliott" and self.r is None:
             raise ValueError("gilbert_elliott needs r, the P(bad -> good) per message")
         if self.kind == "gilbert_elliott" and self.r == 0.0 and self.p > 0.0:
@@ -146,7 +154,9 @@ class LinkRule(Strict):
     )
     delay: Optional[DelayModel] = Field(default=None, description="per-message delay")
     loss: Optional[LossModel] = Field(default=None, description="message loss")
-    duplicate: Optional[Probability] = Field(default=None, description="P(a message is delivered twice)")
+    duplicate: Optional[Probability] = Field(
+        default=None, description="P(a message is delivered twice)"
+    )
 
     @field_validator("agent", mode="before")
     @classmethod
@@ -237,5 +247,7 @@ def fault_agent_errors(faults: FaultsConfig, ids: set[int]) -> list[str]:
     for section, items in (("links", faults.links), ("outages", faults.outages)):
         for index, item in enumerate(items):
             if item.agent != "*" and item.agent not in ids:
-                lines.append(f"faults.{section}[{index}].agent: no agent {item.agent} in this formation")
+                lines.append(
+                    f"faults.{section}[{index}].agent: no agent {item.agent} in this formation"
+                )
     return lines

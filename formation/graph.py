@@ -82,7 +82,9 @@ def graph_errors(config: FormationConfig) -> list[str]:
             unknown = a if a not in placed else b
             errors.append(f"{where}: agent {unknown} is not in any triangle")
         elif frozenset((a, b)) in extra:
-            errors.append(f"{where}: ({a}, {b}) is listed twice (first in {extra[frozenset((a, b))]})")
+            errors.append(
+                f"{where}: ({a}, {b}) is listed twice (first in {extra[frozenset((a, b))]})"
+            )
         elif frozenset((a, b)) in edges:
             errors.append(f"{where}: ({a}, {b}) is already an edge of the triangles")
         else:
@@ -97,7 +99,10 @@ def graph_errors(config: FormationConfig) -> list[str]:
             f"triangles: agent ids must run 1..{n} with none missing; missing {_list(absent, n - len(placed))}"
         )
 
-    for field, mapping in (("target", config.target), ("initial.positions", config.initial.positions)):
+    for field, mapping in (
+        ("target", config.target),
+        ("initial.positions", config.initial.positions),
+    ):
         if mapping is None:
             continue
         unknown = sorted(a for a in mapping if a not in placed)
@@ -117,7 +122,9 @@ def graph_errors(config: FormationConfig) -> list[str]:
     for t in np.flatnonzero(~(areas >= 1e-9 * scale * scale)):
         i, j, k = config.triangles[t]
         if abs(areas[t]) < 1e-9 * scale * scale:
-            errors.append(f"triangles[{t}]: target triangle ({i}, {j}, {k}) is degenerate (zero area)")
+            errors.append(
+                f"triangles[{t}]: target triangle ({i}, {j}, {k}) is degenerate (zero area)"
+            )
         else:
             errors.append(
                 f"triangles[{t}]: target triangle ({i}, {j}, {k}) is clockwise; "
@@ -222,7 +229,9 @@ class Formation:
         )
         self.equilateral = config.target is None
         if self.equilateral:  # exact values, free of the construction's rounding
-            self.edge_lengths = np.where(np.isclose(self.edge_lengths, config.d), config.d, self.edge_lengths)
+            self.edge_lengths = np.where(
+                np.isclose(self.edge_lengths, config.d), config.d, self.edge_lengths
+            )
         self.roles = self._roles()
 
     def _roles(self) -> dict[int, Role]:
@@ -239,8 +248,10 @@ class Formation:
             j0: Role(j0, "distance", (i0,), (dist(j0, i0),), 0.0, 2),
         }
         for i, j, k in self.triangles:
-            area = exact_area if self.equilateral else float(
-                signed_area(self.target[i - 1], self.target[j - 1], self.target[k - 1])
+            area = (
+                exact_area
+                if self.equilateral
+                else float(signed_area(self.target[i - 1], self.target[j - 1], self.target[k - 1]))
             )
             layer = 1 + max(roles[i].layer, roles[j].layer)
             roles[k] = Role(k, "triangle", (i, j), (dist(k, i), dist(k, j)), area, layer)
@@ -267,7 +278,9 @@ class Formation:
         if not found:
             return []
         idx = np.array(found, dtype=np.int64) - 1
-        clockwise = signed_area(self.target[idx[:, 0]], self.target[idx[:, 1]], self.target[idx[:, 2]]) < 0
+        clockwise = (
+            signed_area(self.target[idx[:, 0]], self.target[idx[:, 1]], self.target[idx[:, 2]]) < 0
+        )
         return [(a, c, b) if cw else (a, b, c) for (a, b, c), cw in zip(found, clockwise.tolist())]
 
     @cached_property

@@ -27,7 +27,9 @@ def _compiled(function):
         return numba.njit(nogil=True)(function)
 
 
-def _velocities(x, parent_i, parent_j, d2_i, d2_j, k_area, half_k, dist_parent, dist_d2, kappa, v_max, out):
+def _velocities(
+    x, parent_i, parent_j, d2_i, d2_j, k_area, half_k, dist_parent, dist_d2, kappa, v_max, out
+):
     """Write the layered law's velocities for state `x` into `out` (both (2, n, B)).
 
     Triangle agent a sits in row a + 2 with parents in rows parent_i[a], parent_j[a]:

@@ -143,7 +143,9 @@ def _place(points):
         edges.update((frozenset((i, p)), frozenset((j, p))))
         offer_neighbours(p)
     if len(ids) != len(points):
-        raise ValueError(f"only {len(ids)} of {len(points)} lattice points are reachable by triangles")
+        raise ValueError(
+            f"only {len(ids)} of {len(points)} lattice points are reachable by triangles"
+        )
     placed = sorted(ids, key=ids.get)
     extra = sorted(
         (ids[p], ids[s])
@@ -178,7 +180,9 @@ def lattice_config(
     }
 
 
-def lattice_positions(n: int, shape: Shape = "hex", *, d: float = 1.0, rows: int = 2) -> list[tuple[float, float]]:
+def lattice_positions(
+    n: int, shape: Shape = "hex", *, d: float = 1.0, rows: int = 2
+) -> list[tuple[float, float]]:
     """Where `lattice_config`'s agents sit, in id order (the config's target up to a rigid motion)."""
     _, _, placed = _place(lattice_points(n, shape, rows))
     return [position(p, d) for p in placed]

@@ -50,7 +50,11 @@ def triangle_law(
     e_i = np.sum(r_i * r_i, axis=-1) - np.square(d_ki)
     e_j = np.sum(r_j * r_j, axis=-1) - np.square(d_kj)
     z_err = 0.5 * cross(r_i, r_j) - area
-    u = e_i[..., None] * r_i + e_j[..., None] * r_j - (0.5 * np.asarray(K) * z_err)[..., None] * perp(r_j - r_i)
+    u = (
+        e_i[..., None] * r_i
+        + e_j[..., None] * r_j
+        - (0.5 * np.asarray(K) * z_err)[..., None] * perp(r_j - r_i)
+    )
     return kappa * u
 
 
@@ -70,7 +74,11 @@ def distance_potential(p_i, p_j, d):
 def triangle_potential(p_i, p_j, p_k, d_ij, d_jk, d_ki, area, K):
     """V_(i,j,k) of the paper, eq. (5)."""
     p_i, p_j, p_k = (np.asarray(p) for p in (p_i, p_j, p_k))
-    v = distance_potential(p_i, p_j, d_ij) + distance_potential(p_j, p_k, d_jk) + distance_potential(p_k, p_i, d_ki)
+    v = (
+        distance_potential(p_i, p_j, d_ij)
+        + distance_potential(p_j, p_k, d_jk)
+        + distance_potential(p_k, p_i, d_ki)
+    )
     z = 0.5 * cross(p_j - p_i, p_k - p_i)
     return v + 0.5 * K * (z - area) ** 2
 
@@ -87,8 +95,14 @@ class LayeredLaw:
     layers: each agent steers by its parents only.
     """
 
-    def __init__(self, formation: Formation, K: float | None = None, kappa: float | None = None,
-                 v_max: float | None | object = FROM_CONFIG, law=None):
+    def __init__(
+        self,
+        formation: Formation,
+        K: float | None = None,
+        kappa: float | None = None,
+        v_max: float | None | object = FROM_CONFIG,
+        law=None,
+    ):
         from swarm.formation.laws import law_by_name  # formation.laws builds on this module
 
         config = formation.config
@@ -118,8 +132,13 @@ class LayeredLaw:
         u = np.zeros_like(p)
         p_k = p[..., self.tri_k, :]
         u[..., self.tri_k, :] = self.law.triangle(
-            p[..., self.tri_i, :] - p_k, p[..., self.tri_j, :] - p_k,
-            self.tri_dki, self.tri_dkj, self.tri_area, self.K, self.kappa,
+            p[..., self.tri_i, :] - p_k,
+            p[..., self.tri_j, :] - p_k,
+            self.tri_dki,
+            self.tri_dkj,
+            self.tri_area,
+            self.K,
+            self.kappa,
         )
         u[..., self.dist_k, :] = self.law.distance(
             p[..., self.dist_i, :] - p[..., self.dist_k, :], self.dist_d, self.kappa
@@ -144,8 +163,9 @@ class LayeredLaw:
         p[:, self.order, :] = np.transpose(x, (2, 1, 0))
         return p
 
-    def batch(self, samples: int, compiled: bool | None = None
-              ) -> BatchLaw | CompiledBatchLaw | OwnFunctionsBatchLaw:
+    def batch(
+        self, samples: int, compiled: bool | None = None
+    ) -> BatchLaw | CompiledBatchLaw | OwnFunctionsBatchLaw:
         """The simulator's kernel for `samples` samples: compiled (numba) for formations of
         `COMPILED_FROM_AGENTS` or more, numpy below (`compiled` overrides the choice); for
         a law outside the layered family, its own functions (`OwnFunctionsBatchLaw`)."""
@@ -287,5 +307,17 @@ class CompiledBatchLaw:
 
     def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write the velocities for state `x` (2, n, B) into `out` (same shape)."""
-        return self._velocities(x, self.parent_i, self.parent_j, self.d2_i, self.d2_j, self.k_area,
-                                self.half_k, self.dist_parent, self.dist_d2, self.kappa, self.v_max, out)
+        return self._velocities(
+            x,
+            self.parent_i,
+            self.parent_j,
+            self.d2_i,
+            self.d2_j,
+            self.k_area,
+            self.half_k,
+            self.dist_parent,
+            self.dist_d2,
+            self.kappa,
+            self.v_max,
+            out,
+        )

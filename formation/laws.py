@@ -70,8 +70,9 @@ class Law:
         area = role.area
 
         def triangle(rel) -> tuple[float, float]:
-            u = self.triangle(np.asarray(rel[i], float), np.asarray(rel[j], float),
-                              d_ki, d_kj, area, K, kappa)
+            u = self.triangle(
+                np.asarray(rel[i], float), np.asarray(rel[j], float), d_ki, d_kj, area, K, kappa
+            )
             return _pair(saturate(u, v_max))
 
         return triangle
@@ -122,11 +123,15 @@ def law_by_name(name: str) -> Law:
     try:
         law = point.load()
     except Exception as error:  # the user's module: any failure is theirs to see
-        raise LawError(f"law: cannot load {name!r} from {point.value}: "
-                       f"{type(error).__name__}: {_one_line(error)}") from None
+        raise LawError(
+            f"law: cannot load {name!r} from {point.value}: "
+            f"{type(error).__name__}: {_one_line(error)}"
+        ) from None
     if not isinstance(law, Law):
-        raise LawError(f"law: entry point {name!r} ({point.value}) is a {type(law).__name__}, "
-                       "not a formation.laws.Law")
+        raise LawError(
+            f"law: entry point {name!r} ({point.value}) is a {type(law).__name__}, "
+            "not a formation.laws.Law"
+        )
     _try_out(name, law)
     return law
 
@@ -149,16 +154,22 @@ def _try_out(name: str, law: Law) -> None:
         ((2,), (r_i[0], r_j[0], 1.0, 1.0, 0.43)),
         ((2, 2), (r_i, r_j, np.ones(2), np.ones(2), np.full(2, 0.43))),
     ):
-        for part, call in (("distance", lambda a=args: law.distance(a[0], a[2], 1.0)),
-                           ("triangle", lambda a=args: law.triangle(*a, 20.0, 1.0))):
+        for part, call in (
+            ("distance", lambda a=args: law.distance(a[0], a[2], 1.0)),
+            ("triangle", lambda a=args: law.triangle(*a, 20.0, 1.0)),
+        ):
             try:
                 u = np.asarray(call(), dtype=float)
             except Exception as error:
-                raise LawError(f"law: {name!r}: its {part} function fails on inputs of shape "
-                               f"{shape}: {type(error).__name__}: {_one_line(error)}") from None
+                raise LawError(
+                    f"law: {name!r}: its {part} function fails on inputs of shape "
+                    f"{shape}: {type(error).__name__}: {_one_line(error)}"
+                ) from None
             if u.shape != shape:
-                raise LawError(f"law: {name!r}: its {part} function returns shape {u.shape} "
-                               f"for inputs of shape {shape} (expected the same shape)")
+                raise LawError(
+                    f"law: {name!r}: its {part} function returns shape {u.shape} "
+                    f"for inputs of shape {shape} (expected the same shape)"
+                )
 
 
 def _one_line(error: Exception) -> str:

@@ -33,8 +33,9 @@ TAIL_CAPACITY = 16384  # samples of the steady-error tail kept exactly
 
 
 class RunningVerdict:
-    def __init__(self, formation: Formation, tol: float = EDGE_TOL,
-                 tail_capacity: int = TAIL_CAPACITY):
+    def __init__(
+        self, formation: Formation, tol: float = EDGE_TOL, tail_capacity: int = TAIL_CAPACITY
+    ):
         if tail_capacity < 2:
             raise ValueError("RunningVerdict: tail_capacity must be at least 2")
         self.formation = formation
@@ -89,7 +90,7 @@ class RunningVerdict:
             self._first += self._stride
         if self._count > self.tail_capacity:
             kept = self._tail()[::2]
-            ring[:kept.size] = kept
+            ring[: kept.size] = kept
             self._head, self._count = 0, kept.size
             self._stride *= 2
 

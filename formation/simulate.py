@@ -81,7 +81,9 @@ class SimulationResult:
     times: np.ndarray  # (T,) the grid on which convergence was checked
     final_positions: np.ndarray  # (B, n, 2) at t_end
     converged: np.ndarray  # (B,) bool: converged at t_end
-    convergence_time: np.ndarray  # (B,) first grid time after which it stays converged; NaN if never
+    convergence_time: (
+        np.ndarray
+    )  # (B,) first grid time after which it stays converged; NaN if never
     flipped_triangles: list[list[tuple[int, int, int]]]  # per sample, cliques flipped at t_end
     max_edge_error: np.ndarray  # (B,) largest relative edge error at t_end
     steps: np.ndarray  # (B,) accepted steps
@@ -124,7 +126,9 @@ def simulate(
     if p0.ndim == 2:
         p0 = p0[None]
     if p0.ndim != 3 or p0.shape[1:] != (formation.n, 2) or p0.shape[0] == 0:
-        raise ValueError(f"initial positions must have shape (B >= 1, {formation.n}, 2), got {p0.shape}")
+        raise ValueError(
+            f"initial positions must have shape (B >= 1, {formation.n}, 2), got {p0.shape}"
+        )
     if not np.all(np.isfinite(p0)):
         raise ValueError("initial positions must be finite")
     if not (np.isfinite(t_end) and t_end > 0):
@@ -142,7 +146,12 @@ def _grid(times, t_end: float) -> np.ndarray:
     if times is None:
         return np.linspace(0.0, t_end, DEFAULT_GRID)
     grid = np.asarray(times, dtype=float)
-    if grid.ndim != 1 or len(grid) < 2 or grid[0] != 0.0 or not np.isclose(grid[-1], t_end, rtol=1e-12, atol=0):
+    if (
+        grid.ndim != 1
+        or len(grid) < 2
+        or grid[0] != 0.0
+        or not np.isclose(grid[-1], t_end, rtol=1e-12, atol=0)
+    ):
         raise ValueError("times must be a 1-d grid from 0 to t_end")
     if np.any(np.diff(grid) <= 0):
         raise ValueError("times must be strictly increasing")
@@ -213,7 +222,9 @@ class _Run:
         self.f(x + h0 * f0, f1)
         d2 = self._norm((f1 - f0) / scale) / h0
         big = np.maximum(d1, d2)
-        h1 = np.where(big <= 1e-15, np.maximum(1e-6, h0 * 1e-3), (0.01 / np.maximum(big, 1e-300)) ** 0.2)
+        h1 = np.where(
+            big <= 1e-15, np.maximum(1e-6, h0 * 1e-3), (0.01 / np.maximum(big, 1e-300)) ** 0.2
+        )
         return np.minimum(100 * h0, h1)
 
     def _stage_input(self, s: int, h: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -276,7 +287,9 @@ class _Run:
         self.rejected[self.live] += ~accepted
         if np.any(~accepted & (h <= 1e-14 * np.maximum(1.0, self.t))):
             bad = self.live[~accepted & (h <= 1e-14 * np.maximum(1.0, self.t))][0]
-            raise SimulationError(f"simulate: step size underflow for sample {bad} (non-finite state?)")
+            raise SimulationError(
+                f"simulate: step size underflow for sample {bad} (non-finite state?)"
+            )
 
         # PI step-size control (Hairer's DOPRI5), per sample.
         safe_error = np.maximum(error, 1e-10)
@@ -327,7 +340,9 @@ class _Run:
         keep = ~done
         self.live = self.live[keep]
         x, k0 = self.x[..., keep], self.k[0][..., keep]
-        self.t, self.h, self.fac_old, self.next_grid = (a[keep] for a in (self.t, self.h, self.fac_old, self.next_grid))
+        self.t, self.h, self.fac_old, self.next_grid = (
+            a[keep] for a in (self.t, self.h, self.fac_old, self.next_grid)
+        )
         self._allocate(len(self.live))
         self.x = np.ascontiguousarray(x)
         self.k[0] = k0
@@ -337,7 +352,9 @@ class _Run:
     def result(self) -> SimulationResult:
         final = self.final
         last = len(self.grid) - 1
-        settled = np.where(self.last_fail >= last, np.nan, self.grid[np.minimum(self.last_fail + 1, last)])
+        settled = np.where(
+            self.last_fail >= last, np.nan, self.grid[np.minimum(self.last_fail + 1, last)]
+        )
         flips = flipped(self.formation, final)
         cliques = self.formation.cliques
         return SimulationResult(

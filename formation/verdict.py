@@ -54,7 +54,7 @@ def verdict_from_states(formation: Formation, times, positions, tol: float = EDG
 def steady_error(max_errors) -> dict:
     """Median and p95 of the max edge error (T,) over the last quarter of the samples."""
     errors = np.asarray(max_errors, dtype=float)
-    return steady_of_tail(errors[len(errors) - max(1, len(errors) // 4):])
+    return steady_of_tail(errors[len(errors) - max(1, len(errors) // 4) :])
 
 
 def steady_of_tail(tail: np.ndarray) -> dict:

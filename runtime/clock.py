@@ -23,8 +23,35 @@ from typing import Callable, Iterable, Optional
 
 # Upper edges (us) of the lateness histogram in `ScheduleStats.histogram` (and in agent
 # statuses); the last bucket holds everything later than the last edge.
-LATENESS_EDGES_US = (25, 50, 75, 100, 150, 200, 250, 300, 400, 500, 600, 700, 800, 900, 1000, 1250, 1500,
-                     1750, 2000, 2500, 3000, 4000, 5000, 7500, 10000, 20000, 50000)
+LATENESS_EDGES_US = (
+    25,
+    50,
+    75,
+    100,
+    150,
+    200,
+    250,
+    300,
+    400,
+    500,
+    600,
+    700,
+    800,
+    900,
+    1000,
+    1250,
+    1500,
+    1750,
+    2000,
+    2500,
+    3000,
+    4000,
+    5000,
+    7500,
+    10000,
+    20000,
+    50000,
+)
 
 
 @dataclass
@@ -105,8 +132,12 @@ class FixedRateSchedule:
         self.index = 0
 
 
-def sleep_until(deadline: float, clock: Callable[[], float] = time.monotonic,
-                should_stop: Callable[[], bool] = lambda: False, slice_s: float = 0.2) -> bool:
+def sleep_until(
+    deadline: float,
+    clock: Callable[[], float] = time.monotonic,
+    should_stop: Callable[[], bool] = lambda: False,
+    slice_s: float = 0.2,
+) -> bool:
     """Sleep until `clock() >= deadline`, waking every `slice_s` to check `should_stop`.
 
     Returns False if it stopped early.
@@ -121,6 +152,7 @@ def sleep_until(deadline: float, clock: Callable[[], float] = time.monotonic,
 
 
 # ---- lockstep -------------------------------------------------------------------------------
+
 
 def tick_time(tick: int, rate_hz: float) -> float:
     """Plant time of lockstep tick `tick`: computed from the index, so it never drifts."""

@@ -61,5 +61,9 @@ class LogHistogram:
 
     def summary_us(self) -> dict:
         """p50, p99 and max in microseconds, and the count (the verdict's latency fields)."""
-        return {"p50": self.percentile(50) * 1e6, "p99": self.percentile(99) * 1e6,
-                "max": self.max * 1e6, "samples": self.count}
+        return {
+            "p50": self.percentile(50) * 1e6,
+            "p99": self.percentile(99) * 1e6,
+            "max": self.max * 1e6,
+            "samples": self.count,
+        }

@@ -92,7 +92,7 @@ class Keys:
         key = str(key)
         if not key.startswith(self.prefix + "/"):
             return None
-        parts = key[len(self.prefix) + 1:].split("/")
+        parts = key[len(self.prefix) + 1 :].split("/")
         if len(parts) >= 2 and parts[0] in ("agent", "alive") and parts[1].isdigit():
             value = int(parts[1])
             return value if value >= 1 else None
@@ -151,6 +151,6 @@ class PoolKeys:
         key = str(key)
         for kind in ("done", "member"):
             head = f"{self.prefix}/{kind}/"
-            if key.startswith(head) and "/" not in key[len(head):]:
-                return key[len(head):] or None
+            if key.startswith(head) and "/" not in key[len(head) :]:
+                return key[len(head) :] or None
         return None

@@ -65,9 +65,11 @@ class Sense(Wire):
     t: Seconds = Field(description="plant time of the measurement (s)")
     rel: dict[AgentKey, Vector] = Field(
         description="neighbour id -> [dx, dy] in the agent's frame",
-        json_schema_extra={"propertyNames": {"pattern": AGENT_ID_PATTERN}})
+        json_schema_extra={"propertyNames": {"pattern": AGENT_ID_PATTERN}},
+    )
     unseen: tuple[AgentKey, ...] = Field(
-        (), max_length=1024, description="neighbours out of sensor range at this measurement")
+        (), max_length=1024, description="neighbours out of sensor range at this measurement"
+    )
 
 
 class Cmd(Wire):
@@ -97,12 +99,17 @@ class Status(Wire):
     received: Count = Field(description="measurements accepted")
     sent: Count = Field(description="commands published")
     final: bool = Field(description="the last status before the agent exits")
-    measured_ticks: Count = Field(0, description="wall mode: ticks started by a new measurement's arrival")
+    measured_ticks: Count = Field(
+        0, description="wall mode: ticks started by a new measurement's arrival"
+    )
     lateness_hist: tuple[Count, ...] = Field(
-        (), max_length=64,
-        description="ticks per lateness bucket since the start (edges: runtime.clock.LATENESS_EDGES_US)")
+        (),
+        max_length=64,
+        description="ticks per lateness bucket since the start (edges: runtime.clock.LATENESS_EDGES_US)",
+    )
     blind_ticks: Count = Field(
-        0, description="ticks that held still: a parent was out of sensor range")
+        0, description="ticks that held still: a parent was out of sensor range"
+    )
 
 
 class Tick(Wire):
@@ -120,7 +127,8 @@ class State(Wire):
     t: Seconds = Field(description="plant time (s)")
     positions: dict[AgentKey, tuple[Optional[float], Optional[float]]] = Field(
         description="agent id -> [x, y] (m) in the world frame",
-        json_schema_extra={"propertyNames": {"pattern": AGENT_ID_PATTERN}})
+        json_schema_extra={"propertyNames": {"pattern": AGENT_ID_PATTERN}},
+    )
 
 
 def _decoder(model: type[Wire]):
@@ -155,6 +163,7 @@ decode_tick = _decoder(Tick)
 
 # ---- encoding -------------------------------------------------------------------------------
 
+
 def _finite(value: float, limit: float, what: str) -> float:
     value = float(value)
     if not (-limit <= value <= limit):  # also false for NaN
@@ -180,17 +189,30 @@ def encode_cmd(seq: int, t: float, ux: float, uy: float, sense_seq: int | None) 
     uy = _finite(uy, MAX_ABS, "u[1]")
     last = "null" if sense_seq is None else str(_count(sense_seq, "sense_seq"))
     return _HEAD + b'"seq":%d,"t":%b,"u":[%b,%b],"sense_seq":%b}' % (
-        _count(seq, "seq"), repr(_time(t)).encode(), repr(ux).encode(), repr(uy).encode(), last.encode())
+        _count(seq, "seq"),
+        repr(_time(t)).encode(),
+        repr(ux).encode(),
+        repr(uy).encode(),
+        last.encode(),
+    )
 
 
 def encode_sense(seq: int, t: float, rel: Mapping[int, tuple[float, float]], unseen=()) -> bytes:
     parts = []
     for agent, (dx, dy) in rel.items():
-        parts.append('"%d":[%r,%r]' % (agent, _finite(dx, MAX_ABS, f"rel[{agent}][0]"),
-                                         _finite(dy, MAX_ABS, f"rel[{agent}][1]")))
+        parts.append(
+            '"%d":[%r,%r]'
+            % (
+                agent,
+                _finite(dx, MAX_ABS, f"rel[{agent}][0]"),
+                _finite(dy, MAX_ABS, f"rel[{agent}][1]"),
+            )
+        )
     tail = ',"unseen":[%s]' % ",".join("%d" % a for a in unseen) if unseen else ""
-    return (_HEAD_TEXT + '"seq":%d,"t":%r,"rel":{%s}%s}' % (
-        _count(seq, "seq"), _time(t), ",".join(parts), tail)).encode()
+    return (
+        _HEAD_TEXT
+        + '"seq":%d,"t":%r,"rel":{%s}%s}' % (_count(seq, "seq"), _time(t), ",".join(parts), tail)
+    ).encode()
 
 
 class SenseEncoder:
@@ -227,8 +249,9 @@ class StateEncoder:
 
     def encode(self, t: float, flat: list[float]) -> bytes:
         if len(flat) != 2 * len(self.ids):
-            raise EncodeError(f"/state: expected {len(self.ids)} positions [x, y], "
-                              f"got {len(flat)} numbers")
+            raise EncodeError(
+                f"/state: expected {len(self.ids)} positions [x, y], got {len(flat)} numbers"
+            )
         total = sum(flat)
         if total - total == 0.0:  # every value finite (inf or NaN would make this NaN)
             return (self._template % (float(t), *flat)).encode()
@@ -237,7 +260,7 @@ class StateEncoder:
     def _with_null(self, t: float, flat: list) -> bytes:
         self.with_null += 1
         values = [v if math.isfinite(v) else None for v in flat]
-        positions = {str(a): values[2 * i: 2 * i + 2] for i, a in enumerate(self.ids)}
+        positions = {str(a): values[2 * i : 2 * i + 2] for i, a in enumerate(self.ids)}
         return json.dumps({"t": t, "positions": positions}, separators=(",", ":")).encode()
 
 

@@ -88,13 +88,21 @@ def decode_request(payload: bytes) -> RunRequest:
     for name in ("lockstep", "until_converged"):
         if not isinstance(data.get(name, False), bool):
             raise PoolMessageError(f"{what}: {name} must be true or false")
-    numbers = {"duration": data.get("duration"), "finish_grace": data.get("finish_grace", 0.0),
-               "tolerance": data.get("tolerance")}
+    numbers = {
+        "duration": data.get("duration"),
+        "finish_grace": data.get("finish_grace", 0.0),
+        "tolerance": data.get("tolerance"),
+    }
     for name, value in numbers.items():
         if value is None and name == "tolerance":
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value) or value < 0 or (name != "finish_grace" and value == 0):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value < 0
+            or (name != "finish_grace" and value == 0)
+        ):
             raise PoolMessageError(f"{what}: {name} must be a positive number")
     seed = data.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
@@ -103,11 +111,17 @@ def decode_request(payload: bytes) -> RunRequest:
     if record is not None and not isinstance(record, str):
         raise PoolMessageError(f"{what}: record must be a path")
     tolerance = numbers["tolerance"]
-    return RunRequest(run=run, config=data["config"], lockstep=data.get("lockstep", False),
-                      duration=float(numbers["duration"]),
-                      until_converged=data.get("until_converged", False),
-                      tolerance=None if tolerance is None else float(tolerance),
-                      seed=seed, record=record, finish_grace=float(numbers["finish_grace"]))
+    return RunRequest(
+        run=run,
+        config=data["config"],
+        lockstep=data.get("lockstep", False),
+        duration=float(numbers["duration"]),
+        until_converged=data.get("until_converged", False),
+        tolerance=None if tolerance is None else float(tolerance),
+        seed=seed,
+        record=record,
+        finish_grace=float(numbers["finish_grace"]),
+    )
 
 
 def encode_run_id(run: Optional[str]) -> bytes:

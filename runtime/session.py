@@ -104,7 +104,12 @@ def zenoh_config(
         if listen:
             _insert(config, "listen/endpoints", listen, "listen")
         elif not from_file or _unset(config, "listen/endpoints"):
-            _insert(config, "listen/endpoints", [ROUTER_LISTEN if role == "router" else LOOPBACK_ANY_PORT], "listen")
+            _insert(
+                config,
+                "listen/endpoints",
+                [ROUTER_LISTEN if role == "router" else LOOPBACK_ANY_PORT],
+                "listen",
+            )
         if connect:
             _insert(config, "connect/endpoints", connect, "connect")
         # The admin space tells us which port `:0` became (read-only by default).
@@ -115,18 +120,23 @@ def zenoh_config(
             _insert(config, "connect/endpoints", connect, "connect")
         elif not from_file or _unset(config, "connect/endpoints"):
             who = "an agent" if role == "agent" else "a viewer"
-            raise ConfigError([
-                f"connect: {who} needs the bridge's endpoint: pass --connect ENDPOINT "
-                "(the bridge prints it when it starts) or set transport.connect"
-            ])
+            raise ConfigError(
+                [
+                    f"connect: {who} needs the bridge's endpoint: pass --connect ENDPOINT "
+                    "(the bridge prints it when it starts) or set transport.connect"
+                ]
+            )
         if mode == "peer" and (not from_file or _unset(config, "listen/endpoints")):
             # zenoh peers listen on every interface by default; ours listen nowhere unless asked.
             _insert(config, "listen/endpoints", listen, "listen")
         # Once connected, come back quickly after the bridge restarts.
         if not from_file or _unset(config, "connect/retry"):
-            _insert(config, "connect/retry",
-                    {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
-                    "connect/retry")
+            _insert(
+                config,
+                "connect/retry",
+                {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
+                "connect/retry",
+            )
 
     if not from_file or _unset(config, "scouting/multicast/enabled"):
         _insert(config, "scouting/multicast/enabled", False, "scouting")
@@ -146,9 +156,12 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
         raise TransportError(zenoh_error_text(error)) from None
 
 
-def open_with_retry(config: zenoh.Config, timeout: float,
-                    should_stop: Callable[[], bool] = lambda: False,
-                    retry_every: float = 0.1) -> Optional[zenoh.Session]:
+def open_with_retry(
+    config: zenoh.Config,
+    timeout: float,
+    should_stop: Callable[[], bool] = lambda: False,
+    retry_every: float = 0.1,
+) -> Optional[zenoh.Session]:
     """Open a client session, retrying until `timeout` s (the bridge may start later).
 
     A stop request is noticed within 20 ms, even during an attempt: each runs on a
@@ -173,7 +186,9 @@ def open_with_retry(config: zenoh.Config, timeout: float,
         if not isinstance(attempt.error, zenoh.ZError):
             raise attempt.error
         if time.monotonic() >= deadline:
-            raise TransportError(f"{zenoh_error_text(attempt.error)} (gave up after {timeout:g} s)") from None
+            raise TransportError(
+                f"{zenoh_error_text(attempt.error)} (gave up after {timeout:g} s)"
+            ) from None
         end = time.monotonic() + retry_every
         while time.monotonic() < end:
             if should_stop():

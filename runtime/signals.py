@@ -40,8 +40,9 @@ class StopFlag:
         return self._set
 
 
-def on_stop_signals(action: Callable[[], None],
-                    signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> Callable[[], None]:
+def on_stop_signals(
+    action: Callable[[], None], signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)
+) -> Callable[[], None]:
     """Call `action()` (which must take no lock) on each of `signals`; returns `restore()`."""
     previous = {sig: signal.signal(sig, lambda *_: action()) for sig in signals}
 

@@ -83,9 +83,15 @@ class BridgeOptions:
 
 
 class Bridge:
-    def __init__(self, formation: Formation, bus: BridgeBus, options: BridgeOptions,
-                 recorder=None, report: Report = lambda event: None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        formation: Formation,
+        bus: BridgeBus,
+        options: BridgeOptions,
+        recorder=None,
+        report: Report = lambda event: None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         """`recorder`: a `sim_bridge.recorder.Recorder`, a `sim_bridge.live.Tee`, or None
         (nothing is recorded). `clock`: the wall clock (seconds)."""
         config = formation.config
@@ -100,8 +106,9 @@ class Bridge:
         self.ids = formation.ids
         self.sensors = Sensors(formation, self.seed)
         # the ideal world's Plant and no sensor model unless the config asks (docs/realism.md)
-        self.plant, self.sensing = realism.build(config, formation, self.seed, self.sensors,
-                                                 1.0 / config.plant_hz)
+        self.plant, self.sensing = realism.build(
+            config, formation, self.seed, self.sensors, 1.0 / config.plant_hz
+        )
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
         self.ledger = {a: Ledger() for a in self.ids}
         self.alive: set[int] = set()
@@ -228,14 +235,16 @@ class Bridge:
 
     # ---- messages ------------------------------------------------------------------------------
 
-    def _submit_sense(self, agent: int, seq: int, payload: bytes, t: float,
-                      note: Optional[bytes] = None) -> None:
+    def _submit_sense(
+        self, agent: int, seq: int, payload: bytes, t: float, note: Optional[bytes] = None
+    ) -> None:
         ledger = self.ledger[agent]
         ledger.sense_sent += 1
         if not self.injector.submit(agent, "sense", Packet(seq, payload, note=note), t):
             ledger.sense_dropped += 1
-            self.recorder.sense_raw(agent, payload, t, sent_at=t, delivered_at=None, age=None,
-                                    fault="drop", extra=note)
+            self.recorder.sense_raw(
+                agent, payload, t, sent_at=t, delivered_at=None, age=None, fault="drop", extra=note
+            )
 
     def decode_cmd(self, agent: int, payload: bytes) -> Optional[Packet]:
         """An agent's command, counted received (and malformed: None)."""
@@ -252,8 +261,9 @@ class Bridge:
         """Into the fault seam, at plant time `t`."""
         if not self.injector.submit(agent, "cmd", packet, t):
             self.ledger[agent].cmd_dropped += 1
-            self.recorder.cmd_raw(agent, packet.payload, t, sent_at=t, delivered_at=None,
-                                  age=None, fault="drop")
+            self.recorder.cmd_raw(
+                agent, packet.payload, t, sent_at=t, delivered_at=None, age=None, fault="drop"
+            )
 
     def deliver(self, t: float) -> None:
         """Hand on what the fault seam says is due at plant time `t`."""
@@ -264,9 +274,16 @@ class Bridge:
             if delivery.direction == "sense":
                 self.bus.publish_sense(agent, packet.payload)
                 ledger.sense_delivered += 1
-                recorder.sense_raw(agent, packet.payload, t, sent_at=delivery.sent_at,
-                                   delivered_at=t, age=t - delivery.sent_at, fault=delivery.tag,
-                                   extra=packet.note)
+                recorder.sense_raw(
+                    agent,
+                    packet.payload,
+                    t,
+                    sent_at=delivery.sent_at,
+                    delivered_at=t,
+                    age=t - delivery.sent_at,
+                    fault=delivery.tag,
+                    extra=packet.note,
+                )
                 continue
             cmd = packet.cmd
             newer = cmd.seq > ledger.held_seq
@@ -278,8 +295,15 @@ class Bridge:
                 ledger.cmd_delivered += 1
             else:
                 ledger.cmd_discarded += 1
-            recorder.cmd_raw(agent, packet.payload, t, sent_at=delivery.sent_at, delivered_at=t,
-                             age=t - delivery.sent_at, fault=delivery.tag)
+            recorder.cmd_raw(
+                agent,
+                packet.payload,
+                t,
+                sent_at=delivery.sent_at,
+                delivered_at=t,
+                age=t - delivery.sent_at,
+                fault=delivery.tag,
+            )
         for record in self.injector.take_faults():
             recorder.fault(record, record["t"])
 
@@ -358,9 +382,13 @@ class Bridge:
         """Progress at plant time `t` (default: the current step's) of the positions now."""
         errors = edge_errors(self.formation, self.plant.p)
         worst = float(errors.max()) if errors.size else 0.0
-        return {"event": "progress", "t": self.t if t is None else t,
-                "max_edge_error": worst if math.isfinite(worst) else None,
-                "alive": len(self.alive), "n": len(self.ids)}
+        return {
+            "event": "progress",
+            "t": self.t if t is None else t,
+            "max_edge_error": worst if math.isfinite(worst) else None,
+            "alive": len(self.alive),
+            "n": len(self.ids),
+        }
 
     # ---- the end -------------------------------------------------------------------------------
 
@@ -370,8 +398,9 @@ class Bridge:
             self._take_statuses()
             self.take_liveliness()
             self.bus.take_cmds()
-            waiting = [a for a in self.alive
-                       if not (self.ledger[a].status and self.ledger[a].status.final)]
+            waiting = [
+                a for a in self.alive if not (self.ledger[a].status and self.ledger[a].status.final)
+            ]
             if not waiting:
                 return
             time.sleep(0.02)

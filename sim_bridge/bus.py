@@ -65,27 +65,41 @@ class ZenohBridgeBus:
         # an express put is one socket write each, many times the CPU of a batched one.
         # Nothing waits: zenoh sends a batch as soon as its link is free,
         # and the express tick of lockstep mode flushes them ahead of itself.
-        batched = dict(express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME)
-        self._sense = {a: session.declare_publisher(keys.sense(a), **batched)
-                       for a in self._senders.agents}
+        batched = dict(
+            express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME
+        )
+        self._sense = {
+            a: session.declare_publisher(keys.sense(a), **batched) for a in self._senders.agents
+        }
         self._clock = session.declare_publisher(
-            keys.clock, express=True, congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.REAL_TIME)
-        self._state = session.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP)
+            keys.clock,
+            express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.REAL_TIME,
+        )
+        self._state = session.declare_publisher(
+            keys.state, congestion_control=zenoh.CongestionControl.DROP
+        )
 
         self._cmd_queue: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
         if lockstep:
             # on zenoh's receive thread (indirect=False): the answers reach the waiting bridge
             # without a hop through a Python thread of zenoh-python's
             self._cmds = session.declare_subscriber(
-                keys.every_cmd, zenoh.handlers.Callback(self._on_cmd, indirect=False))
+                keys.every_cmd, zenoh.handlers.Callback(self._on_cmd, indirect=False)
+            )
         else:
-            self._cmds = session.declare_subscriber(keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE))
-        self._statuses = session.declare_subscriber(keys.every_status, zenoh.handlers.FifoChannel(STATUS_QUEUE))
+            self._cmds = session.declare_subscriber(
+                keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE)
+            )
+        self._statuses = session.declare_subscriber(
+            keys.every_status, zenoh.handlers.FifoChannel(STATUS_QUEUE)
+        )
         self._live_queue: queue.SimpleQueue[tuple[int, bool]] = queue.SimpleQueue()
         self._put = zenoh.SampleKind.PUT
         self._liveliness = session.liveliness().declare_subscriber(
-            keys.every_alive, self._on_liveliness, history=True)
+            keys.every_alive, self._on_liveliness, history=True
+        )
         self._token = session.liveliness().declare_token(keys.alive(BRIDGE))
 
     # ---- zenoh threads --------------------------------------------------------------------
@@ -170,8 +184,15 @@ class ZenohBridgeBus:
                 return out
 
     def close(self) -> None:
-        entities = [self._token, self._liveliness, self._cmds, self._statuses, self._clock, self._state,
-                    *self._sense.values()]
+        entities = [
+            self._token,
+            self._liveliness,
+            self._cmds,
+            self._statuses,
+            self._clock,
+            self._state,
+            *self._sense.values(),
+        ]
         for entity in entities:
             try:
                 entity.undeclare()

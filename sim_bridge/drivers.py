@@ -97,8 +97,7 @@ class WallDriver:
                 packet = bridge.decode_cmd(agent, payload)  # counts it received (or malformed)
                 if packet is None:
                     continue
-                recorder.cmd_raw(agent, payload, t, sent_at=t, delivered_at=t, age=0.0,
-                                 fault=None)
+                recorder.cmd_raw(agent, payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None)
             bridge.ledger[agent].cmd_discarded += 1
         return kept
 

@@ -73,7 +73,9 @@ def seq_of(msg: Any) -> Optional[int]:
     return getattr(msg, "seq", None)
 
 
-def message_record(msg: Any, sent_at: float, delivered_at: Optional[float], fault: Optional[str]) -> dict:
+def message_record(
+    msg: Any, sent_at: float, delivered_at: Optional[float], fault: Optional[str]
+) -> dict:
     """The recorded form of a sense/cmd message: the message plus its fate and age."""
     if isinstance(msg, dict):
         record = dict(msg)
@@ -103,7 +105,9 @@ class FaultInjector:
         self._order = itertools.count()
         # No faults anywhere: everything is due the moment it is sent, so a plain FIFO
         # replaces the heap and no message needs a fate drawn (the common, large-swarm case).
-        self._passthrough = not faults.outages and all(link.trivial for link in self._links.values())
+        self._passthrough = not faults.outages and all(
+            link.trivial for link in self._links.values()
+        )
         self._fifo: list[Delivery] = []
         self._faults: list[dict] = []
         # Outage phases already announced: 0 none, 1 start, 2 end.
@@ -140,8 +144,9 @@ class FaultInjector:
 
         deliveries = [self._delayed(link, agent, direction, msg, now, fate.delay_s, None)]
         if fate.duplicate:
-            copy = self._delayed(link, agent, direction, msg, now, fate.duplicate_delay_s,
-                                 "duplicate")
+            copy = self._delayed(
+                link, agent, direction, msg, now, fate.duplicate_delay_s, "duplicate"
+            )
             self._note(now, "duplicate", agent, direction, msg, delay=copy.age)
             deliveries.append(copy)
         return deliveries

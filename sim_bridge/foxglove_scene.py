@@ -40,8 +40,10 @@ def _json(value) -> str:
 # building and encoding nested dicts. Coordinates are written to 0.1 mm.
 _POINT = '{"x":%.4f,"y":%.4f,"z":%s}'
 _IDENTITY = '{"position":{"x":0,"y":0,"z":0},"orientation":{"x":0,"y":0,"z":0,"w":1}}'
-_LINES = ('{"type":%d,"pose":%s,"thickness":3,"scale_invariant":true,"points":[%%s],"color":%%s,'
-          '"colors":[],"indices":[]}' % (LINE_LIST, _IDENTITY))
+_LINES = (
+    '{"type":%d,"pose":%s,"thickness":3,"scale_invariant":true,"points":[%%s],"color":%%s,'
+    '"colors":[],"indices":[]}' % (LINE_LIST, _IDENTITY)
+)
 _TRIANGLES = '{"pose":%s,"points":[%%s],"color":%%s,"colors":[],"indices":[]}' % _IDENTITY
 
 
@@ -60,19 +62,35 @@ class SceneEncoder:
         box = _json({"x": size, "y": size, "z": size})
         # each sphere and label is its agent's point between fixed text
         self._spheres = [
-            ('{"pose":{"position":', ',"orientation":{"x":0,"y":0,"z":0,"w":1}},"size":' + box + ',"color":'
-             + _json(LEADER if a == leader else AGENT) + "}")
+            (
+                '{"pose":{"position":',
+                ',"orientation":{"x":0,"y":0,"z":0,"w":1}},"size":'
+                + box
+                + ',"color":'
+                + _json(LEADER if a == leader else AGENT)
+                + "}",
+            )
             for a in formation.ids
         ]
         self._texts = [
-            ('{"pose":{"position":', ',"orientation":{"x":0,"y":0,"z":0,"w":1}},"billboard":true,"font_size":14,'
-             '"scale_invariant":true,"color":' + _json(TEXT) + ',"text":"%d"}' % a)
+            (
+                '{"pose":{"position":',
+                ',"orientation":{"x":0,"y":0,"z":0,"w":1}},"billboard":true,"font_size":14,'
+                '"scale_invariant":true,"color":' + _json(TEXT) + ',"text":"%d"}' % a,
+            )
             for a in formation.ids
         ]
         self._edge_ends = [(a - 1, b - 1) for a, b in formation.edges]
         self._corners = [tuple(a - 1 for a in clique) for clique in formation.cliques]
-        self._colours = {name: _json(colour) for name, colour in
-                         (("ok", EDGE_OK), ("off", EDGE_OFF), ("right", RIGHT_SIDE), ("flipped", FLIPPED))}
+        self._colours = {
+            name: _json(colour)
+            for name, colour in (
+                ("ok", EDGE_OK),
+                ("off", EDGE_OFF),
+                ("right", RIGHT_SIDE),
+                ("flipped", FLIPPED),
+            )
+        }
 
     def __call__(self, t: float, positions: np.ndarray, headings=None) -> str | None:
         """The JSON text, or None if a position is not finite (nothing sensible to draw).
@@ -90,27 +108,42 @@ class SceneEncoder:
         below = [_POINT % (x, y, "-0.01") for x, y in xy]
         lift = self._label_offset
         labelled = [_POINT % (x, y + lift, "0.05") for x, y in xy]
-        spheres = ",".join([head + point + tail for (head, tail), point in zip(self._spheres, on_ground)])
-        texts = ",".join([head + point + tail for (head, tail), point in zip(self._texts, labelled)])
+        spheres = ",".join(
+            [head + point + tail for (head, tail), point in zip(self._spheres, on_ground)]
+        )
+        texts = ",".join(
+            [head + point + tail for (head, tail), point in zip(self._texts, labelled)]
+        )
 
         within = (edge_errors(self.formation, p) <= self.tol).tolist()
         lines = []
         for name, wanted in (("ok", True), ("off", False)):
-            points = [on_ground[end] for ends, ok in zip(self._edge_ends, within) if ok == wanted for end in ends]
+            points = [
+                on_ground[end]
+                for ends, ok in zip(self._edge_ends, within)
+                if ok == wanted
+                for end in ends
+            ]
             if points:
                 lines.append(_LINES % (",".join(points), self._colours[name]))
         if headings is not None:
             length = 3.0 * self._label_offset
             tips = p + length * np.stack([np.cos(headings), np.sin(headings)], -1)
-            points = [point + "," + _POINT % (x, y, "0")
-                      for point, (x, y) in zip(on_ground, tips.tolist())]
+            points = [
+                point + "," + _POINT % (x, y, "0")
+                for point, (x, y) in zip(on_ground, tips.tolist())
+            ]
             lines.append(_LINES % (",".join(points), _json(HEADING)))
 
         right_side = (clique_areas(self.formation, p) > 0).tolist()
         triangles = []
         for name, wanted in (("right", True), ("flipped", False)):
-            points = [below[corner] for corners, ok in zip(self._corners, right_side) if ok == wanted
-                      for corner in corners]
+            points = [
+                below[corner]
+                for corners, ok in zip(self._corners, right_side)
+                if ok == wanted
+                for corner in corners
+            ]
             if points:
                 triangles.append(_TRIANGLES % (",".join(points), self._colours[name]))
 
@@ -118,16 +151,27 @@ class SceneEncoder:
             '{"deletions":[],"entities":[{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"world","id":"formation",'
             '"lifetime":{"sec":0,"nsec":0},"frame_locked":false,"metadata":[],"arrows":[],"cubes":[],'
             '"spheres":[%s],"cylinders":[],"lines":[%s],"triangles":[%s],"texts":[%s],"models":[]}]}'
-            % (nanoseconds // 1_000_000_000, nanoseconds % 1_000_000_000, spheres, ",".join(lines),
-               ",".join(triangles), texts)
+            % (
+                nanoseconds // 1_000_000_000,
+                nanoseconds % 1_000_000_000,
+                spheres,
+                ",".join(lines),
+                ",".join(triangles),
+                texts,
+            )
         )
 
 
 # ---- JSON Schema (the subset of foxglove.SceneUpdate used above) -------------------------------
 
+
 def _object(title: str, properties: dict, required: list[str] | None = None) -> dict:
-    return {"title": title, "type": "object", "properties": properties,
-            "required": list(properties) if required is None else required}
+    return {
+        "title": title,
+        "type": "object",
+        "properties": properties,
+        "required": list(properties) if required is None else required,
+    }
 
 
 def _numbers(*names: str) -> dict:
@@ -136,8 +180,11 @@ def _numbers(*names: str) -> dict:
 
 def _time(title: str, signed: bool = False) -> dict:
     sec = {"type": "integer"} if signed else {"type": "integer", "minimum": 0}
-    return {"type": "object", "title": title,
-            "properties": {"sec": sec, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+    return {
+        "type": "object",
+        "title": title,
+        "properties": {"sec": sec, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+    }
 
 
 def _color() -> dict:
@@ -153,8 +200,13 @@ def _point3() -> dict:
 
 
 def _pose_schema() -> dict:
-    return _object("foxglove.Pose", {"position": _vector3(),
-                                     "orientation": _object("foxglove.Quaternion", _numbers("x", "y", "z", "w"))})
+    return _object(
+        "foxglove.Pose",
+        {
+            "position": _vector3(),
+            "orientation": _object("foxglove.Quaternion", _numbers("x", "y", "z", "w")),
+        },
+    )
 
 
 def _array(items: dict) -> dict:
@@ -166,38 +218,85 @@ def _indices() -> dict:
 
 
 def _scene_update_schema() -> dict:
-    sphere = _object("foxglove.SpherePrimitive", {"pose": _pose_schema(), "size": _vector3(), "color": _color()})
-    line = _object("foxglove.LinePrimitive", {
-        "type": {"title": "foxglove.LineType", "oneOf": [
-            {"title": "LINE_STRIP", "const": 0}, {"title": "LINE_LOOP", "const": 1}, {"title": "LINE_LIST", "const": 2}]},
-        "pose": _pose_schema(), "thickness": {"type": "number", "minimum": 0},
-        "scale_invariant": {"type": "boolean"}, "points": _array(_point3()), "color": _color(),
-        "colors": _array(_color()), "indices": _indices(),
-    })
-    triangles = _object("foxglove.TriangleListPrimitive", {
-        "pose": _pose_schema(), "points": _array(_point3()), "color": _color(), "colors": _array(_color()),
-        "indices": _indices(),
-    })
-    text = _object("foxglove.TextPrimitive", {
-        "pose": _pose_schema(), "billboard": {"type": "boolean"}, "font_size": {"type": "number"},
-        "scale_invariant": {"type": "boolean"}, "color": _color(), "text": {"type": "string"},
-    })
-    key_value = _object("foxglove.KeyValuePair", {"key": {"type": "string"}, "value": {"type": "string"}})
+    sphere = _object(
+        "foxglove.SpherePrimitive", {"pose": _pose_schema(), "size": _vector3(), "color": _color()}
+    )
+    line = _object(
+        "foxglove.LinePrimitive",
+        {
+            "type": {
+                "title": "foxglove.LineType",
+                "oneOf": [
+                    {"title": "LINE_STRIP", "const": 0},
+                    {"title": "LINE_LOOP", "const": 1},
+                    {"title": "LINE_LIST", "const": 2},
+                ],
+            },
+            "pose": _pose_schema(),
+            "thickness": {"type": "number", "minimum": 0},
+            "scale_invariant": {"type": "boolean"},
+            "points": _array(_point3()),
+            "color": _color(),
+            "colors": _array(_color()),
+            "indices": _indices(),
+        },
+    )
+    triangles = _object(
+        "foxglove.TriangleListPrimitive",
+        {
+            "pose": _pose_schema(),
+            "points": _array(_point3()),
+            "color": _color(),
+            "colors": _array(_color()),
+            "indices": _indices(),
+        },
+    )
+    text = _object(
+        "foxglove.TextPrimitive",
+        {
+            "pose": _pose_schema(),
+            "billboard": {"type": "boolean"},
+            "font_size": {"type": "number"},
+            "scale_invariant": {"type": "boolean"},
+            "color": _color(),
+            "text": {"type": "string"},
+        },
+    )
+    key_value = _object(
+        "foxglove.KeyValuePair", {"key": {"type": "string"}, "value": {"type": "string"}}
+    )
     # Primitive kinds this recorder never emits stay as always-empty arrays.
     unused = {"type": "array", "maxItems": 0}
-    entity = _object("foxglove.SceneEntity", {
-        "timestamp": _time("time"), "frame_id": {"type": "string"}, "id": {"type": "string"},
-        "lifetime": _time("duration", signed=True), "frame_locked": {"type": "boolean"},
-        "metadata": _array(key_value), "arrows": unused, "cubes": unused, "spheres": _array(sphere),
-        "cylinders": unused, "lines": _array(line), "triangles": _array(triangles), "texts": _array(text),
-        "models": unused,
-    })
-    deletion = _object("foxglove.SceneEntityDeletion", {
-        "timestamp": _time("time"),
-        "type": {"title": "foxglove.SceneEntityDeletionType",
-                 "oneOf": [{"title": "MATCHING_ID", "const": 0}, {"title": "ALL", "const": 1}]},
-        "id": {"type": "string"},
-    })
+    entity = _object(
+        "foxglove.SceneEntity",
+        {
+            "timestamp": _time("time"),
+            "frame_id": {"type": "string"},
+            "id": {"type": "string"},
+            "lifetime": _time("duration", signed=True),
+            "frame_locked": {"type": "boolean"},
+            "metadata": _array(key_value),
+            "arrows": unused,
+            "cubes": unused,
+            "spheres": _array(sphere),
+            "cylinders": unused,
+            "lines": _array(line),
+            "triangles": _array(triangles),
+            "texts": _array(text),
+            "models": unused,
+        },
+    )
+    deletion = _object(
+        "foxglove.SceneEntityDeletion",
+        {
+            "timestamp": _time("time"),
+            "type": {
+                "title": "foxglove.SceneEntityDeletionType",
+                "oneOf": [{"title": "MATCHING_ID", "const": 0}, {"title": "ALL", "const": 1}],
+            },
+            "id": {"type": "string"},
+        },
+    )
     schema = _object(SCHEMA_NAME, {"deletions": _array(deletion), "entities": _array(entity)})
     schema["description"] = "An update to the entities displayed in a 3D scene"
     return schema

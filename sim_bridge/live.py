@@ -128,7 +128,15 @@ class LiveServer:
         """`/plant` is in the recording only; the live view does not serve it yet."""
 
     def sense_raw(
-        self, agent: int, message: bytes, t: float, *, sent_at, delivered_at, age, fault,
+        self,
+        agent: int,
+        message: bytes,
+        t: float,
+        *,
+        sent_at,
+        delivered_at,
+        age,
+        fault,
         extra=None,
     ) -> None:  # `extra` (a sensor model's true_rel) is in the recording only
         channel = self._sense.get(agent)

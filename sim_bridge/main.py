@@ -39,10 +39,18 @@ def recording_metadata(run: str, options, config: RunConfig) -> dict:
     }
 
 
-def main(config: RunConfig, *, run: str, report: Callable[[dict], None],
-         listen: Optional[list[str]] = None, record: Optional[str] = None, options=None,
-         connect: Optional[list[str]] = None, identity=None,
-         live: Optional[tuple[str, int]] = None) -> dict:
+def main(
+    config: RunConfig,
+    *,
+    run: str,
+    report: Callable[[dict], None],
+    listen: Optional[list[str]] = None,
+    record: Optional[str] = None,
+    options=None,
+    connect: Optional[list[str]] = None,
+    identity=None,
+    live: Optional[tuple[str, int]] = None,
+) -> dict:
     """identity: a secured run's bridge credentials (runtime/secure.py): then the bridge is a
     client of the secured router at `connect` and listens nowhere.
     `live`: (host, port) to serve the run to Foxglove on (sim_bridge/live.py); port 0: any."""
@@ -90,10 +98,14 @@ def main(config: RunConfig, *, run: str, report: Callable[[dict], None],
                 if record:
                     from swarm.sim_bridge.recorder import Recorder
 
-                    recorder = Recorder(record, {
-                        **recording_metadata(run, options, config),
-                        **({"secured": True} if identity is not None else {}),
-                    }, formation)
+                    recorder = Recorder(
+                        record,
+                        {
+                            **recording_metadata(run, options, config),
+                            **({"secured": True} if identity is not None else {}),
+                        },
+                        formation,
+                    )
                 sink = recorder
                 if viewer is not None:
                     from swarm.sim_bridge.live import Tee
@@ -103,17 +115,25 @@ def main(config: RunConfig, *, run: str, report: Callable[[dict], None],
                 holder["bridge"] = bridge
                 if holder.get("stop"):
                     bridge.stop("signal")
-                report({"event": "ready", "run": run, "endpoints": endpoints,
-                        "connect": loopback_first(endpoints), "record": record,
-                        **({"live": viewer.url} if viewer is not None else {})})
+                report(
+                    {
+                        "event": "ready",
+                        "run": run,
+                        "endpoints": endpoints,
+                        "connect": loopback_first(endpoints),
+                        "record": record,
+                        **({"live": viewer.url} if viewer is not None else {}),
+                    }
+                )
                 verdict = bridge.run()
                 if not bridge.started:  # stopped while waiting for the agents
                     if recorder is not None:
                         recorder.close()
                         discard_recording(record)
                     report({"event": "nothing_ran"})
-                    raise NothingRan("interrupted before the run started: "
-                                     "nothing ran, nothing was recorded")
+                    raise NothingRan(
+                        "interrupted before the run started: nothing ran, nothing was recorded"
+                    )
                 if recorder is not None:
                     recorder.close(verdict)
                 report({"event": "verdict", "verdict": verdict})

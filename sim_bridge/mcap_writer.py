@@ -70,8 +70,15 @@ class ChunkedMcapWriter:
     """Writes an MCAP file: header, schemas/channels/metadata as they come,
     messages in chunks of about `chunk_size` bytes, and the summary at `finish`."""
 
-    def __init__(self, path, *, chunk_size: int = 64 * 1024, compression: str = "zstd",
-                 profile: str = "", library: str = "swarm sim_bridge"):
+    def __init__(
+        self,
+        path,
+        *,
+        chunk_size: int = 64 * 1024,
+        compression: str = "zstd",
+        profile: str = "",
+        library: str = "swarm sim_bridge",
+    ):
         self._compress = _compressor(compression)
         self._compression = compression
         self._chunk_size = chunk_size
@@ -104,10 +111,20 @@ class ChunkedMcapWriter:
         self._write(_serialise(schema))
         return schema.id
 
-    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
-                         metadata: dict[str, str] | None = None) -> int:
-        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
-                          schema_id=schema_id, metadata=dict(metadata or {}))
+    def register_channel(
+        self,
+        topic: str,
+        message_encoding: str,
+        schema_id: int,
+        metadata: dict[str, str] | None = None,
+    ) -> int:
+        channel = Channel(
+            id=len(self._channels) + 1,
+            topic=topic,
+            message_encoding=message_encoding,
+            schema_id=schema_id,
+            metadata=dict(metadata or {}),
+        )
         self._channels.append(channel)
         self._index[channel.id] = []
         self._message_counts[channel.id] = 0
@@ -117,7 +134,9 @@ class ChunkedMcapWriter:
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self.flush()
         record = _serialise(Metadata(name=name, metadata=data))
-        self._metadata_indexes.append(MetadataIndex(offset=self._offset, length=len(record), name=name))
+        self._metadata_indexes.append(
+            MetadataIndex(offset=self._offset, length=len(record), name=name)
+        )
         self._write(record)
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
@@ -125,8 +144,9 @@ class ChunkedMcapWriter:
         index = self._index[channel_id]
         index.append(log_time)
         index.append(len(chunk))
-        chunk += _MESSAGE_HEADER.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, 0,
-                                      log_time, publish_time)
+        chunk += _MESSAGE_HEADER.pack(
+            Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, 0, log_time, publish_time
+        )
         chunk += data
         if len(chunk) >= self._chunk_size:
             self._finish_chunk()
@@ -154,20 +174,28 @@ class ChunkedMcapWriter:
                 entries = [value for pair in pairs for value in pair]
             start = ordered[0] if start is None else min(start, ordered[0])
             end = ordered[-1] if end is None else max(end, ordered[-1])
-            indexes.append((channel, _MESSAGE_INDEX_HEADER.pack(
-                Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(entries), channel, 8 * len(entries))
-                + struct.pack(f"<{len(entries)}Q", *entries)))
+            indexes.append(
+                (
+                    channel,
+                    _MESSAGE_INDEX_HEADER.pack(
+                        Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(entries), channel, 8 * len(entries)
+                    )
+                    + struct.pack(f"<{len(entries)}Q", *entries),
+                )
+            )
             self._message_counts[channel] += len(entries) // 2
             self._index[channel] = []
         compressed = self._compress(data)
-        chunk = _serialise(Chunk(
-            compression=self._compression,
-            data=compressed,
-            message_start_time=start,
-            message_end_time=end,
-            uncompressed_crc=zlib.crc32(data),
-            uncompressed_size=len(data),
-        ))
+        chunk = _serialise(
+            Chunk(
+                compression=self._compression,
+                data=compressed,
+                message_start_time=start,
+                message_end_time=end,
+                uncompressed_crc=zlib.crc32(data),
+                uncompressed_size=len(data),
+            )
+        )
         chunk_offset = self._offset
         index_offsets: dict[int, int] = {}
         offset = chunk_offset + len(chunk)
@@ -175,17 +203,19 @@ class ChunkedMcapWriter:
             index_offsets[channel] = offset
             offset += len(index)
         index_bytes = b"".join(index for _, index in indexes)
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=start,
-            message_end_time=end,
-            chunk_start_offset=chunk_offset,
-            chunk_length=len(chunk),
-            message_index_offsets=index_offsets,
-            message_index_length=len(index_bytes),
-            compression=self._compression,
-            compressed_size=len(compressed),
-            uncompressed_size=len(data),
-        ))
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=start,
+                message_end_time=end,
+                chunk_start_offset=chunk_offset,
+                chunk_length=len(chunk),
+                message_index_offsets=index_offsets,
+                message_index_length=len(index_bytes),
+                compression=self._compression,
+                compressed_size=len(compressed),
+                uncompressed_size=len(data),
+            )
+        )
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)
         self._write(chunk + index_bytes)
@@ -210,15 +240,27 @@ class ChunkedMcapWriter:
             offsets = []
             for opcode, group in groups:
                 if group:
-                    offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
-                                                 group_length=len(group)))
+                    offsets.append(
+                        SummaryOffset(
+                            group_opcode=opcode,
+                            group_start=summary_start + len(summary),
+                            group_length=len(group),
+                        )
+                    )
                     summary += group
             summary_offset_start = summary_start + len(summary)
             summary += _serialise(*offsets)
-            footer_prefix = struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start)
+            footer_prefix = struct.pack(
+                "<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start
+            )
             summary_crc = zlib.crc32(footer_prefix, zlib.crc32(summary))
-            footer = _serialise(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-                                       summary_crc=summary_crc))
+            footer = _serialise(
+                Footer(
+                    summary_start=summary_start,
+                    summary_offset_start=summary_offset_start,
+                    summary_crc=summary_crc,
+                )
+            )
             self._write(bytes(summary) + footer + MAGIC)
         finally:
             self._file.close()

@@ -81,8 +81,11 @@ class _Member:
         except Exception as error:  # one run's failure is not the pool's
             from swarm.formation.errors import ConfigError
 
-            text = "; ".join(error.lines) if isinstance(error, ConfigError) else \
-                f"{type(error).__name__}: {error}"
+            text = (
+                "; ".join(error.lines)
+                if isinstance(error, ConfigError)
+                else f"{type(error).__name__}: {error}"
+            )
             return Done(request.run, MEMBER, error=text)
 
     def _run(self, request: RunRequest, end_publisher) -> dict:
@@ -97,9 +100,12 @@ class _Member:
         config = parse_config(request.config, f"run {request.run}")
         formation = Formation(config)
         options = BridgeOptions(
-            lockstep=request.lockstep, seed=request.seed, finish_grace=request.finish_grace,
+            lockstep=request.lockstep,
+            seed=request.seed,
+            finish_grace=request.finish_grace,
             limits=Limits(duration=request.duration, until_converged=request.until_converged),
-            run=request.run)
+            run=request.run,
+        )
         if request.tolerance is not None:
             options.tolerance = request.tolerance
 
@@ -108,15 +114,17 @@ class _Member:
                 end_publisher.put(encode_run_id(request.run))
 
         with ExitStack() as stack:
-            bus = ZenohBridgeBus(self.session, Keys(request.run), formation.ids,
-                                 lockstep=request.lockstep)
+            bus = ZenohBridgeBus(
+                self.session, Keys(request.run), formation.ids, lockstep=request.lockstep
+            )
             stack.callback(bus.close)
             recorder = None
             if request.record:
                 from swarm.sim_bridge.recorder import Recorder
 
-                recorder = Recorder(request.record,
-                                    recording_metadata(request.run, options, config), formation)
+                recorder = Recorder(
+                    request.record, recording_metadata(request.run, options, config), formation
+                )
                 stack.callback(recorder.close)  # idempotent; without a verdict if the run failed
             bridge = Bridge(formation, bus, options, recorder=recorder, report=report)
             self.bridge = bridge
@@ -128,15 +136,17 @@ class _Member:
                 if recorder is not None:
                     recorder.close()
                     discard_recording(request.record)
-                raise RuntimeError(f"stopped ({bridge.stopped_by}) before the plant started; "
-                                   "nothing was recorded")
+                raise RuntimeError(
+                    f"stopped ({bridge.stopped_by}) before the plant started; nothing was recorded"
+                )
             if recorder is not None:
                 recorder.close(verdict)
             return verdict
 
 
-def serve(transport, pool: str, report: Callable[[dict], None],
-          listen: Optional[list[str]] = None) -> int:
+def serve(
+    transport, pool: str, report: Callable[[dict], None], listen: Optional[list[str]] = None
+) -> int:
     """The bridge member of pool `pool` until SIGINT / SIGTERM; returns the bad messages seen.
 
     `transport`: the pool's `TransportConfig` (every run of the pool shares the session)."""
@@ -164,7 +174,13 @@ def serve(transport, pool: str, report: Callable[[dict], None],
         # last: the token says this member listens
         stack.callback(session.liveliness().declare_token(keys.member(MEMBER)).undeclare)
         endpoints = bound_endpoints(session)
-        report({"event": "ready", "pool": pool, "endpoints": endpoints,
-                "connect": loopback_first(endpoints)})
+        report(
+            {
+                "event": "ready",
+                "pool": pool,
+                "endpoints": endpoints,
+                "connect": loopback_first(endpoints),
+            }
+        )
         member.serve(end_publisher, done_publisher)
         return member.bad_messages

@@ -30,8 +30,10 @@ from swarm.runtime.clock import late_threshold
 
 KEPT_UP, MARGINAL_, FELL_BEHIND_ = "kept_up", "marginal", "fell_behind"
 WARN_AFTER = 1.0  # plant s before the early warning may fire (a few control ticks to judge)
-ADVICE = ("the result reflects the machine, not the law: run it with --lockstep, or spread "
-          "the agents over more processes or machines (--hosts N)")
+ADVICE = (
+    "the result reflects the machine, not the law: run it with --lockstep, or spread "
+    "the agents over more processes or machines (--hosts N)"
+)
 
 
 @dataclass(frozen=True)
@@ -50,10 +52,22 @@ class Thresholds:
 # A skipped plant step is integrated in bulk with the commands held, so the plant stays
 # right; only taking commands waits, which the latency already measures. A bridge late
 # for most of its steps, though, is saturated.
-MARGINAL = Thresholds(missed_ticks=0.05, skipped_steps=0.25, latency_periods=1.0, latency_q=99,
-                      agent_overruns=0.05, agent_late=0.5)
-FELL_BEHIND = Thresholds(missed_ticks=0.10, skipped_steps=0.50, latency_periods=1.0, latency_q=50,
-                         agent_overruns=0.10, agent_late=math.inf)
+MARGINAL = Thresholds(
+    missed_ticks=0.05,
+    skipped_steps=0.25,
+    latency_periods=1.0,
+    latency_q=99,
+    agent_overruns=0.05,
+    agent_late=0.5,
+)
+FELL_BEHIND = Thresholds(
+    missed_ticks=0.10,
+    skipped_steps=0.50,
+    latency_periods=1.0,
+    latency_q=50,
+    agent_overruns=0.10,
+    agent_late=math.inf,
+)
 
 
 @dataclass
@@ -85,25 +99,34 @@ def _breaches(f: Figures, limits: Thresholds) -> list[str]:
     reasons = []
     missed = _fraction(f.missed_ticks, f.control_ticks)
     if missed > limits.missed_ticks:
-        reasons.append(f"the bridge missed {f.missed_ticks} of {f.control_ticks} control ticks "
-                       f"({100 * missed:.1f} %)")
+        reasons.append(
+            f"the bridge missed {f.missed_ticks} of {f.control_ticks} control ticks "
+            f"({100 * missed:.1f} %)"
+        )
     skipped = _fraction(f.skipped_steps, f.plant_steps)
     if skipped > limits.skipped_steps:
-        reasons.append(f"the bridge reached {f.skipped_steps} of {f.plant_steps} plant steps late "
-                       f"({100 * skipped:.1f} %, plant_hz {f.plant_hz:g})")
+        reasons.append(
+            f"the bridge reached {f.skipped_steps} of {f.plant_steps} plant steps late "
+            f"({100 * skipped:.1f} %, plant_hz {f.plant_hz:g})"
+        )
     latency = f.latency_p50_s if limits.latency_q == 50 else f.latency_p99_s
     if latency is not None and latency > limits.latency_periods * f.period_s:
-        reasons.append(f"control latency p{limits.latency_q:g} {1e3 * latency:.1f} ms against a "
-                       f"control period of {1e3 * f.period_s:.1f} ms")
+        reasons.append(
+            f"control latency p{limits.latency_q:g} {1e3 * latency:.1f} ms against a "
+            f"control period of {1e3 * f.period_s:.1f} ms"
+        )
     due = f.agent_ticks + f.agent_overruns
     overruns = _fraction(f.agent_overruns, due)
     if overruns > limits.agent_overruns:
-        reasons.append(f"the agents skipped {f.agent_overruns} of {due} deadlines "
-                       f"({100 * overruns:.1f} %)")
+        reasons.append(
+            f"the agents skipped {f.agent_overruns} of {due} deadlines ({100 * overruns:.1f} %)"
+        )
     late = _fraction(f.agent_late_ticks, f.agent_ticks)
     if late > limits.agent_late:
-        reasons.append(f"{100 * late:.0f} % of the agents' ticks started more than "
-                       f"{1e3 * late_threshold(f.rate_hz):.1f} ms late")
+        reasons.append(
+            f"{100 * late:.0f} % of the agents' ticks started more than "
+            f"{1e3 * late_threshold(f.rate_hz):.1f} ms late"
+        )
     return reasons
 
 
@@ -125,12 +148,17 @@ def figures_of(wall) -> Figures:
     config = bridge.config
     schedule = wall.schedule
     latency = wall.control_latency
-    f = Figures(rate_hz=config.rate_hz, plant_hz=config.plant_hz,
-                control_ticks=bridge.last_tick + 1, missed_ticks=bridge.bridge_overruns,
-                plant_steps=0 if schedule is None else schedule.index,
-                skipped_steps=0 if schedule is None else schedule.stats.overruns,
-                latency_p50_s=latency.percentile(50), latency_p99_s=latency.percentile(99),
-                latency_samples=latency.count)
+    f = Figures(
+        rate_hz=config.rate_hz,
+        plant_hz=config.plant_hz,
+        control_ticks=bridge.last_tick + 1,
+        missed_ticks=bridge.bridge_overruns,
+        plant_steps=0 if schedule is None else schedule.index,
+        skipped_steps=0 if schedule is None else schedule.stats.overruns,
+        latency_p50_s=latency.percentile(50),
+        latency_p99_s=latency.percentile(99),
+        latency_samples=latency.count,
+    )
     for ledger in bridge.ledger.values():
         status = ledger.status
         if status is None or status.mode != "wall":
@@ -163,8 +191,10 @@ class EarlyWarning:
 
 def warning_text(judged: dict, t: float) -> str:
     """The early warning, one line."""
-    return (f"warning: at t = {t:.2f} s this machine is falling behind real time "
-            f"({'; '.join(map(str, judged.get('reasons') or []))}); {ADVICE}")
+    return (
+        f"warning: at t = {t:.2f} s this machine is falling behind real time "
+        f"({'; '.join(map(str, judged.get('reasons') or []))}); {ADVICE}"
+    )
 
 
 def verdict_lines(realtime: Optional[dict]) -> list[str]:
@@ -186,8 +216,14 @@ def fell_behind(verdict: Optional[dict]) -> bool:
     return isinstance(realtime, dict) and realtime.get("assessment") == FELL_BEHIND_
 
 
-def from_recording(mode: str, recorded_verdict: Optional[dict], statuses: list[dict],
-                   events: list[dict], rate_hz: float, plant_hz: float) -> Optional[dict]:
+def from_recording(
+    mode: str,
+    recorded_verdict: Optional[dict],
+    statuses: list[dict],
+    events: list[dict],
+    rate_hz: float,
+    plant_hz: float,
+) -> Optional[dict]:
     """The `realtime` field of a recorded run, for `swarm analyze`: the recorded verdict's;
     without one (a run cut short), the bridge's early warning if it gave one, else an
     assessment from the agents' last recorded statuses alone (`"partial": true`)."""

@@ -58,8 +58,10 @@ EVENT_SCHEMA = {
         "t": {"type": "number"},
         "kind": {"type": "string", "enum": ["joined", "died", "start", "stop", "falling_behind"]},
         "agent": {"type": ["integer", "null"]},
-        "realtime": {"type": "object", "description": "falling_behind: the assessment so far "
-                     "(docs/realtime.md)"},
+        "realtime": {
+            "type": "object",
+            "description": "falling_behind: the assessment so far (docs/realtime.md)",
+        },
     },
     "required": ["t", "kind"],
 }
@@ -70,21 +72,31 @@ PLANT_SCHEMA = {
     "type": "object",
     "properties": {
         "t": {"type": "number", "description": "plant time (s)"},
-        "model": {"type": "string",
-                  "enum": ["single_integrator", "first_order", "double_integrator", "unicycle"]},
+        "model": {
+            "type": "string",
+            "enum": ["single_integrator", "first_order", "double_integrator", "unicycle"],
+        },
         "agents": {
             "type": "object",
-            "patternProperties": {"^[1-9][0-9]*$": {
-                "type": "object",
-                "properties": {
-                    "disturbance": {**_VECTOR, "description": "velocity added by the disturbance"},
-                    "velocity": {**_VECTOR, "description": "lag models: the velocity"},
-                    "heading": {"type": "number", "description": "unicycle: heading (rad, world)"},
-                    "v": {"type": "number", "description": "unicycle: forward speed held"},
-                    "w": {"type": "number", "description": "unicycle: turn rate held (rad/s)"},
-                },
-                "required": ["disturbance"],
-            }},
+            "patternProperties": {
+                "^[1-9][0-9]*$": {
+                    "type": "object",
+                    "properties": {
+                        "disturbance": {
+                            **_VECTOR,
+                            "description": "velocity added by the disturbance",
+                        },
+                        "velocity": {**_VECTOR, "description": "lag models: the velocity"},
+                        "heading": {
+                            "type": "number",
+                            "description": "unicycle: heading (rad, world)",
+                        },
+                        "v": {"type": "number", "description": "unicycle: forward speed held"},
+                        "w": {"type": "number", "description": "unicycle: turn rate held (rad/s)"},
+                    },
+                    "required": ["disturbance"],
+                }
+            },
             "additionalProperties": False,
         },
     },

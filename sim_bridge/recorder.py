@@ -82,8 +82,14 @@ def _number(value) -> str:
 _DELIVERED = b'%b,"sent_at":%.17g,"delivered_at":%.17g,"age":%.17g,"fault":null}'
 
 
-def with_delivery(message: bytes, sent_at: float, delivered_at: float | None, age: float | None,
-                   fault: str | None, extra: bytes | None = None) -> bytes:
+def with_delivery(
+    message: bytes,
+    sent_at: float,
+    delivered_at: float | None,
+    age: float | None,
+    fault: str | None,
+    extra: bytes | None = None,
+) -> bytes:
     """`{...}` + sent_at, delivered_at, age, fault -> `{..., "sent_at": ..., ...}`.
 
     `extra`, a JSON fragment `"key":value`, goes in before the delivery fields.
@@ -101,8 +107,10 @@ def with_delivery(message: bytes, sent_at: float, delivered_at: float | None, ag
     if body[:1] != b"{" or body[-1:] != b"}":
         raise ValueError("recorder: a raw message must be one JSON object")
     comma = "," if body[1:-1].strip() else ""
-    tail = (f'{comma}"sent_at":{_number(sent_at)},"delivered_at":{_number(delivered_at)},'
-            f'"age":{_number(age)},"fault":{_encode(fault)}}}')
+    tail = (
+        f'{comma}"sent_at":{_number(sent_at)},"delivered_at":{_number(delivered_at)},'
+        f'"age":{_number(age)},"fault":{_encode(fault)}}}'
+    )
     return body[:-1] + tail.encode()
 
 
@@ -119,9 +127,17 @@ def run_metadata(run_info: dict, formation: Formation) -> dict[str, str]:
 class Recorder:
     active = True  # what it is handed is kept (sim_bridge/sink.py)
 
-    def __init__(self, path, run_info: dict, formation: Formation, *,
-                 flush_interval: float = DEFAULT_FLUSH_INTERVAL, scene_hz: float = 10.0,
-                 chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = DEFAULT_COMPRESSION):
+    def __init__(
+        self,
+        path,
+        run_info: dict,
+        formation: Formation,
+        *,
+        flush_interval: float = DEFAULT_FLUSH_INTERVAL,
+        scene_hz: float = 10.0,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        compression: str = DEFAULT_COMPRESSION,
+    ):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.formation = formation
@@ -137,19 +153,27 @@ class Recorder:
         self._scene = SceneEncoder(formation)
         self._state = StateEncoder(formation.ids)
 
-        self._writer = writer = ChunkedMcapWriter(self.path, chunk_size=chunk_size, compression=compression)
+        self._writer = writer = ChunkedMcapWriter(
+            self.path, chunk_size=chunk_size, compression=compression
+        )
 
         def channel(topic: str, schema_id: int) -> int:
             return writer.register_channel(topic, "json", schema_id)
 
         def schema(document: dict) -> int:
-            return writer.register_schema(document["title"], "jsonschema", json.dumps(document).encode())
+            return writer.register_schema(
+                document["title"], "jsonschema", json.dumps(document).encode()
+            )
 
         sense_schema, cmd_schema = schema(topics.SENSE_SCHEMA), schema(topics.CMD_SCHEMA)
         self._state_channel = channel(topics.STATE, schema(topics.STATE_SCHEMA))
         self._scene_channel = writer.register_channel(
-            topics.SCENE, "json",
-            writer.register_schema(SCHEMA_NAME, "jsonschema", json.dumps(SCENE_UPDATE_SCHEMA).encode()))
+            topics.SCENE,
+            "json",
+            writer.register_schema(
+                SCHEMA_NAME, "jsonschema", json.dumps(SCENE_UPDATE_SCHEMA).encode()
+            ),
+        )
         self._status_channel = channel(topics.STATUS, schema(topics.STATUS_SCHEMA))
         self._fault_channel = channel(topics.FAULTS, schema(topics.FAULT_SCHEMA))
         self._event_channel = channel(topics.EVENTS, schema(topics.EVENT_SCHEMA))
@@ -158,7 +182,9 @@ class Recorder:
         self._plant_channel = None
         if needs_plant_topic(formation.config):
             self._plant_channel = channel(topics.PLANT, schema(topics.PLANT_SCHEMA))
-        self._sense_channels = {a: channel(topics.sense_topic(a), sense_schema) for a in formation.ids}
+        self._sense_channels = {
+            a: channel(topics.sense_topic(a), sense_schema) for a in formation.ids
+        }
         self._cmd_channels = {a: channel(topics.cmd_topic(a), cmd_schema) for a in formation.ids}
         writer.add_metadata(topics.RUN_METADATA, run_metadata(run_info, formation))
 
@@ -184,8 +210,9 @@ class Recorder:
         """`/state` = {"t": t, "positions": {"<id>": [x, y]}}; positions (n, 2), ids 1..n."""
         flat = np.asarray(positions, dtype=float).ravel().tolist()
         if len(flat) != 2 * self._n:
-            raise ValueError(f"/state: expected positions of shape ({self._n}, 2), "
-                             f"got {np.shape(positions)}")
+            raise ValueError(
+                f"/state: expected positions of shape ({self._n}, 2), got {np.shape(positions)}"
+            )
         self._add(self._state_channel, t, self._state.encode(t, flat))
 
     def sense(self, agent: int, record: dict, t: float) -> None:
@@ -196,22 +223,46 @@ class Recorder:
         """`/agent/<id>/cmd`: the cmd message plus sent_at, delivered_at, age, fault."""
         self._record(self._agent_channel(self._cmd_channels, agent), record, t)
 
-    def sense_raw(self, agent: int, message: bytes, t: float, *, sent_at: float,
-                  delivered_at: float | None, age: float | None, fault: str | None = None,
-                  extra: bytes | None = None) -> None:
+    def sense_raw(
+        self,
+        agent: int,
+        message: bytes,
+        t: float,
+        *,
+        sent_at: float,
+        delivered_at: float | None,
+        age: float | None,
+        fault: str | None = None,
+        extra: bytes | None = None,
+    ) -> None:
         """Like `sense`, from the JSON bytes as sent; cheaper (nothing is encoded twice).
 
         `message` must be one JSON object (the validated wire message); the delivery
         fields (and `extra`, e.g. the `true_rel` of a sensor model) are appended to it.
         """
-        self._add(self._agent_channel(self._sense_channels, agent), t,
-                  with_delivery(message, sent_at, delivered_at, age, fault, extra))
+        self._add(
+            self._agent_channel(self._sense_channels, agent),
+            t,
+            with_delivery(message, sent_at, delivered_at, age, fault, extra),
+        )
 
-    def cmd_raw(self, agent: int, message: bytes, t: float, *, sent_at: float,
-                delivered_at: float | None, age: float | None, fault: str | None = None) -> None:
+    def cmd_raw(
+        self,
+        agent: int,
+        message: bytes,
+        t: float,
+        *,
+        sent_at: float,
+        delivered_at: float | None,
+        age: float | None,
+        fault: str | None = None,
+    ) -> None:
         """Like `cmd`, from the JSON bytes as received (see `sense_raw`)."""
-        self._add(self._agent_channel(self._cmd_channels, agent), t,
-                  with_delivery(message, sent_at, delivered_at, age, fault))
+        self._add(
+            self._agent_channel(self._cmd_channels, agent),
+            t,
+            with_delivery(message, sent_at, delivered_at, age, fault),
+        )
 
     def status(self, record: dict, t: float) -> None:
         self._record(self._status_channel, record, t)
@@ -278,8 +329,10 @@ class Recorder:
             self._closed = True
             try:
                 if verdict is not None:
-                    self._writer.add_metadata(topics.VERDICT_METADATA,
-                                              {"verdict": json.dumps(sanitised(verdict), sort_keys=False)})
+                    self._writer.add_metadata(
+                        topics.VERDICT_METADATA,
+                        {"verdict": json.dumps(sanitised(verdict), sort_keys=False)},
+                    )
             finally:
                 self._writer.finish()
 

@@ -58,7 +58,9 @@ class Sensors:
         flat = self.measure(p)
         lo, hi = self._slices[agent]
         values = flat[lo:hi].tolist()
-        return {nb: (values[2 * i], values[2 * i + 1]) for i, nb in enumerate(self.neighbours[agent])}
+        return {
+            nb: (values[2 * i], values[2 * i + 1]) for i, nb in enumerate(self.neighbours[agent])
+        }
 
     def encode_all(self, seq: int, t: float, p: np.ndarray, agents) -> dict[int, bytes]:
         """The sense message of each of `agents`; an agent whose numbers are not finite or

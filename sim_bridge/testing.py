@@ -39,8 +39,13 @@ class FakeClock:
 
 
 class FakeBridgeBus:
-    def __init__(self, agents: Optional[Iterable[int]] = None,
-                 clock: Optional[FakeClock] = None, run: str = "fake", keep: bool = True) -> None:
+    def __init__(
+        self,
+        agents: Optional[Iterable[int]] = None,
+        clock: Optional[FakeClock] = None,
+        run: str = "fake",
+        keep: bool = True,
+    ) -> None:
         """`agents`: the formation's ids (None: anyone is one of them). `keep`: keep what
         the bridge publishes, for assertions; False for long runs (a soak, a benchmark)."""
         self.keys = Keys(run)

@@ -51,7 +51,8 @@ def per_agent(ledgers: Mapping[int, Ledger], alive: Iterable[int], watchdog_zero
             "dropped": ledger.cmd_dropped + ledger.cmd_discarded,  # kept: lost + superseded
             "lost": ledger.cmd_dropped,  # by the fault seam
             "superseded": ledger.cmd_discarded,  # a newer one was held, or its tick had passed
-            "malformed": ledger.cmd_malformed + ledger.status_malformed
+            "malformed": ledger.cmd_malformed
+            + ledger.status_malformed
             + (0 if status is None else status.malformed),
             "sense_sent": ledger.sense_sent,
             "sense_delivered": ledger.sense_delivered,
@@ -67,19 +68,21 @@ def assemble(bridge) -> dict:
     """The verdict of `bridge` (a `sim_bridge.bridge.Bridge`) as it stands."""
     verdict = bridge.running.result()
     alive = bridge.alive if bridge.alive_at_end is None else bridge.alive_at_end
-    verdict.update({
-        "run": bridge.options.run,
-        "mode": bridge.driver.mode,
-        "seed": bridge.seed,
-        "stopped_by": bridge.stopped_by,
-        "agents": len(bridge.ids),
-        "agents_alive": len(alive),
-        "bridge_overruns": bridge.bridge_overruns,
-        "foreign_messages": bridge.bus.foreign,  # on our keys, from ids not in the formation
-        "per_agent": per_agent(bridge.ledger, alive, bridge.plant.watchdog_zeroed),
-        "exit_status": EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED,
-        "realtime": bridge.driver.realtime(),  # None in lockstep: no real time to keep up with
-    })
+    verdict.update(
+        {
+            "run": bridge.options.run,
+            "mode": bridge.driver.mode,
+            "seed": bridge.seed,
+            "stopped_by": bridge.stopped_by,
+            "agents": len(bridge.ids),
+            "agents_alive": len(alive),
+            "bridge_overruns": bridge.bridge_overruns,
+            "foreign_messages": bridge.bus.foreign,  # on our keys, from ids not in the formation
+            "per_agent": per_agent(bridge.ledger, alive, bridge.plant.watchdog_zeroed),
+            "exit_status": EXIT_OK if verdict["converged"] else EXIT_NOT_CONVERGED,
+            "realtime": bridge.driver.realtime(),  # None in lockstep: no real time to keep up with
+        }
+    )
     if bridge.sensing is not None:
         verdict.update(realism.sensing_verdict(bridge.sensing, verdict["per_agent"]))
     verdict.update(bridge.driver.timing())

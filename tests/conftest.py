@@ -23,7 +23,9 @@ def _kill_leftover_processes():
 @pytest.fixture
 def no_leftovers():
     """Use in a test that must leave no process behind: call it at the end of the test body."""
+
     def check(timeout: float = 10.0) -> list[int]:
         harness.wait_for(lambda: not harness.leftovers(), timeout)
         return harness.leftovers()
+
     return check

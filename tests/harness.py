@@ -60,15 +60,25 @@ def free_endpoint() -> str:
 class Proc:
     """A spawned process: its own process group, a hard timeout, captured output."""
 
-    def __init__(self, args: list[str], timeout: float, env: Optional[dict], cwd, capture: bool, text_input):
+    def __init__(
+        self, args: list[str], timeout: float, env: Optional[dict], cwd, capture: bool, text_input
+    ):
         full_env = dict(os.environ if env is None else env)
         full_env[TAG_ENV] = TAG
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         pipe = subprocess.PIPE if capture else subprocess.DEVNULL
         self.args = args
         self.popen = subprocess.Popen(
-            args, stdout=pipe, stderr=pipe, stdin=subprocess.PIPE if text_input is not None else subprocess.DEVNULL,
-            env=full_env, cwd=cwd or ROOT, text=True, bufsize=1, start_new_session=True)
+            args,
+            stdout=pipe,
+            stderr=pipe,
+            stdin=subprocess.PIPE if text_input is not None else subprocess.DEVNULL,
+            env=full_env,
+            cwd=cwd or ROOT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+        )
         self.pid = self.popen.pid
         self.pgid = self.pid
         self.started = time.monotonic()
@@ -77,7 +87,10 @@ class Proc:
         self._changed = threading.Condition()
         self._readers = []
         if capture:
-            for stream, sink in ((self.popen.stdout, self._stdout), (self.popen.stderr, self._stderr)):
+            for stream, sink in (
+                (self.popen.stdout, self._stdout),
+                (self.popen.stderr, self._stderr),
+            ):
                 reader = threading.Thread(target=self._read, args=(stream, sink), daemon=True)
                 reader.start()
                 self._readers.append(reader)
@@ -135,8 +148,10 @@ class Proc:
             report = hang_report(group_members(self.pgid))
             print(report, flush=True)
             self.kill()
-            raise AssertionError(f"{self.args[:4]} ignored SIGTERM for {grace:g} s; "
-                                 f"stderr: {self.stderr[-1500:]}\n{report}") from None
+            raise AssertionError(
+                f"{self.args[:4]} ignored SIGTERM for {grace:g} s; "
+                f"stderr: {self.stderr[-1500:]}\n{report}"
+            ) from None
 
     def wait(self, timeout: float) -> int:
         """The exit status; raises subprocess.TimeoutExpired if still running after `timeout`."""
@@ -162,7 +177,9 @@ class Proc:
         with self._changed:
             return "".join(self._stderr)
 
-    def wait_for_line(self, match: Callable[[str], bool], timeout: float, stream: str = "stdout") -> str:
+    def wait_for_line(
+        self, match: Callable[[str], bool], timeout: float, stream: str = "stdout"
+    ) -> str:
         """The first line of `stream` for which `match(line)` holds; TimeoutError otherwise."""
         sink = self._stdout if stream == "stdout" else self._stderr
         deadline = time.monotonic() + timeout
@@ -175,11 +192,15 @@ class Proc:
                 seen = len(sink)
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    raise TimeoutError(f"no matching line on {stream} of {self.args[:4]} within {timeout} s; "
-                                       f"stderr: {''.join(self._stderr)[-800:]}")
+                    raise TimeoutError(
+                        f"no matching line on {stream} of {self.args[:4]} within {timeout} s; "
+                        f"stderr: {''.join(self._stderr)[-800:]}"
+                    )
                 if self.popen.poll() is not None and all(not r.is_alive() for r in self._readers):
-                    raise TimeoutError(f"{self.args[:4]} exited ({self.popen.returncode}) without a matching "
-                                       f"line; stderr: {''.join(self._stderr)[-800:]}")
+                    raise TimeoutError(
+                        f"{self.args[:4]} exited ({self.popen.returncode}) without a matching "
+                        f"line; stderr: {''.join(self._stderr)[-800:]}"
+                    )
                 self._changed.wait(min(remaining, 0.1))
 
 
@@ -193,7 +214,11 @@ def thread_states(pid: int) -> str:
     for tid in tids:
         base = f"/proc/{pid}/task/{tid}"
         try:
-            with open(f"{base}/comm") as comm, open(f"{base}/stat") as stat, open(f"{base}/wchan") as wchan:
+            with (
+                open(f"{base}/comm") as comm,
+                open(f"{base}/stat") as stat,
+                open(f"{base}/wchan") as wchan,
+            ):
                 state = stat.read().rsplit(")", 1)[1].split()[0]
                 parts.append(f"{comm.read().strip()}:{state}:{wchan.read().strip() or '-'}")
         except OSError:
@@ -223,8 +248,12 @@ def py_spy_dump(pid: int, timeout: float = 20.0) -> str:
     if exe is None:
         return "(py-spy is not installed)"
     try:
-        out = subprocess.run([exe, "dump", "--native", "--pid", str(pid)], capture_output=True,
-                             text=True, timeout=timeout)
+        out = subprocess.run(
+            [exe, "dump", "--native", "--pid", str(pid)],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
     except subprocess.TimeoutExpired:
         return f"(py-spy dump took more than {timeout:g} s)"
     return (out.stdout + out.stderr).strip()
@@ -243,8 +272,15 @@ def hang_report(pids: list[int]) -> str:
     return "\n".join(parts) or "(none of them is alive any more)"
 
 
-def spawn(args: list[str], *, timeout: float = 120.0, env: Optional[dict] = None, cwd=None,
-          capture: bool = True, text_input: Optional[str] = None) -> Proc:
+def spawn(
+    args: list[str],
+    *,
+    timeout: float = 120.0,
+    env: Optional[dict] = None,
+    cwd=None,
+    capture: bool = True,
+    text_input: Optional[str] = None,
+) -> Proc:
     """Start `args` in its own process group, killed (group) after `timeout` s at the latest."""
     proc = Proc(list(map(str, args)), timeout, env, cwd, capture, text_input)
     with _lock:
@@ -287,6 +323,7 @@ def wait_for_file(path, timeout: float, min_size: int = 1) -> bool:
 
 
 # ---- leftovers --------------------------------------------------------------------------------
+
 
 def leftovers() -> list[int]:
     """Pids of live processes carrying this test session's tag (zombies excluded)."""

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-LAW_MODULE = '''
+LAW_MODULE = """
 import numpy as np
 from swarm.formation.law import distance_law, triangle_law
 from swarm.formation.laws import Law
@@ -31,7 +31,7 @@ wrong_shape = Law(distance=distance_law, triangle=lambda r_i, r_j, *rest: r_i[..
 mirrored = Law(distance=distance_law,
                triangle=lambda r_i, r_j, d_ki, d_kj, area, K, kappa:
                triangle_law(r_i, r_j, d_ki, d_kj, -area, K, kappa))
-'''
+"""
 
 
 def install_laws(root: Path, **points: str) -> Path:

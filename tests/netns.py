@@ -137,7 +137,20 @@ class Lan:
             raise ValueError("at most 250 hosts on one switch")
         namespace = self._add_namespace(name)
         port = f"p{index}"
-        _ip("-n", self.hub, "link", "add", port, "type", "veth", "peer", "name", "eth0", "netns", namespace)
+        _ip(
+            "-n",
+            self.hub,
+            "link",
+            "add",
+            port,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            "eth0",
+            "netns",
+            namespace,
+        )
         _ip("-n", self.hub, "link", "set", port, "master", "br0")
         _ip("-n", self.hub, "link", "set", port, "up")
         address = f"{SUBNET}.{index}"
@@ -154,7 +167,9 @@ class Lan:
     def plug(self, host: Host) -> None:
         _ip("-n", self.hub, "link", "set", host.port, "up")
 
-    def spawn(self, host: Host, args: list[str], log: Path, env: dict | None = None) -> subprocess.Popen:
+    def spawn(
+        self, host: Host, args: list[str], log: Path, env: dict | None = None
+    ) -> subprocess.Popen:
         """Run a command inside the host, in its own process group, output to `log`."""
         out = open(log, "wb")
         try:
@@ -212,7 +227,9 @@ def _signal_group(process: subprocess.Popen, signum: int) -> None:
         pass
 
 
-def wait_for_line(path: Path, pattern: str, timeout: float, process: subprocess.Popen | None = None) -> re.Match:
+def wait_for_line(
+    path: Path, pattern: str, timeout: float, process: subprocess.Popen | None = None
+) -> re.Match:
     """Wait until a line of the log at `path` matches `pattern`; fail with the log if not."""
     regex = re.compile(pattern)
     deadline = time.monotonic() + timeout
@@ -223,9 +240,13 @@ def wait_for_line(path: Path, pattern: str, timeout: float, process: subprocess.
             if match:
                 return match
         if process is not None and process.poll() is not None:
-            raise AssertionError(f"process exited ({process.returncode}) before /{pattern}/:\n{text[-3000:]}")
+            raise AssertionError(
+                f"process exited ({process.returncode}) before /{pattern}/:\n{text[-3000:]}"
+            )
         if time.monotonic() > deadline:
-            raise AssertionError(f"no line matching /{pattern}/ within {timeout} s in {path}:\n{text[-3000:]}")
+            raise AssertionError(
+                f"no line matching /{pattern}/ within {timeout} s in {path}:\n{text[-3000:]}"
+            )
         time.sleep(0.1)
 
 
@@ -234,14 +255,22 @@ class Deployment:
     the containers run. Only names change: a service name in an endpoint becomes that
     host's address, the mounted formation file is the local one, /data is a local folder."""
 
-    def __init__(self, lan: Lan, compose: dict, config_path: Path, data_dir: Path, swarm: str,
-                 profiles: tuple[str, ...] = ()):
+    def __init__(
+        self,
+        lan: Lan,
+        compose: dict,
+        config_path: Path,
+        data_dir: Path,
+        swarm: str,
+        profiles: tuple[str, ...] = (),
+    ):
         self.lan = lan
         self.config_path = Path(config_path)
         self.data_dir = Path(data_dir)
         self.swarm = swarm
         self.services = {
-            name: spec for name, spec in compose["services"].items()
+            name: spec
+            for name, spec in compose["services"].items()
             if set(spec.get("profiles", [])) <= set(profiles)
         }
         self.hosts = {name: lan.add_host(name) for name in self.services}
@@ -256,7 +285,7 @@ class Deployment:
             if arg == CONFIG_TARGET:
                 arg = str(self.config_path)
             elif arg.startswith(RECORDINGS_DIR + "/"):
-                arg = str(self.data_dir / arg[len(RECORDINGS_DIR) + 1:])
+                arg = str(self.data_dir / arg[len(RECORDINGS_DIR) + 1 :])
             else:
                 match = re.fullmatch(r"tcp/([a-z0-9-]+):(\d+)", arg)
                 if match and match.group(1) in self.hosts:
@@ -271,4 +300,8 @@ class Deployment:
         return process
 
     def names(self, role: str) -> list[str]:
-        return [name for name, spec in self.services.items() if spec.get("labels", {}).get("swarm.role") == role]
+        return [
+            name
+            for name, spec in self.services.items()
+            if spec.get("labels", {}).get("swarm.role") == role
+        ]

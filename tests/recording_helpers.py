@@ -16,8 +16,16 @@ TRIANGLE = ROOT / "configs" / "triangle.yaml"
 PAPER = ROOT / "configs" / "paper-fig1.yaml"
 
 
-def record_synthetic_run(path: Path, config=TRIANGLE, seconds: float = 4.0, *, close: bool = True,
-                         plant_hz: float | None = None, K: float | None = None, **recorder_options):
+def record_synthetic_run(
+    path: Path,
+    config=TRIANGLE,
+    seconds: float = 4.0,
+    *,
+    close: bool = True,
+    plant_hz: float | None = None,
+    K: float | None = None,
+    **recorder_options,
+):
     """Integrate the layered law (Euler, world frame) and record it as the bridge would.
 
     Returns (times, positions, verdict) of the recorded /state samples.
@@ -44,10 +52,35 @@ def record_synthetic_run(path: Path, config=TRIANGLE, seconds: float = 4.0, *, c
             for agent in formation.ids:
                 parents = formation.sensed_neighbours(agent)
                 rel = {str(b): (p[b - 1] - p[agent - 1]).tolist() for b in parents}
-                rec.sense(agent, {"v": 1, "seq": step, "t": t, "rel": rel, "sent_at": t, "delivered_at": t,
-                                  "age": 0.0, "fault": None}, t)
-                rec.cmd(agent, {"v": 1, "seq": step, "t": t, "u": [0.0, 0.0], "sense_seq": step, "sent_at": t,
-                                "delivered_at": t, "age": 0.0, "fault": None}, t)
+                rec.sense(
+                    agent,
+                    {
+                        "v": 1,
+                        "seq": step,
+                        "t": t,
+                        "rel": rel,
+                        "sent_at": t,
+                        "delivered_at": t,
+                        "age": 0.0,
+                        "fault": None,
+                    },
+                    t,
+                )
+                rec.cmd(
+                    agent,
+                    {
+                        "v": 1,
+                        "seq": step,
+                        "t": t,
+                        "u": [0.0, 0.0],
+                        "sense_seq": step,
+                        "sent_at": t,
+                        "delivered_at": t,
+                        "age": 0.0,
+                        "fault": None,
+                    },
+                    t,
+                )
         p = p + dt * law(p)
     times, positions = np.array(times), np.array(positions)
     verdict = verdict_from_states(formation, times, positions)
@@ -86,7 +119,7 @@ def with_bad_chunk_crc(src: Path, dst: Path, chunk: int = 0) -> Path:
     offset, _ = chunk_spans(src)[chunk]
     data = bytearray(src.read_bytes())
     crc_at = offset + 1 + 8 + 8 + 8 + 8  # opcode, length, start time, end time, uncompressed size
-    value = int.from_bytes(data[crc_at:crc_at + 4], "little")
-    data[crc_at:crc_at + 4] = ((value + 1) % 2**32).to_bytes(4, "little")
+    value = int.from_bytes(data[crc_at : crc_at + 4], "little")
+    data[crc_at : crc_at + 4] = ((value + 1) % 2**32).to_bytes(4, "little")
     dst.write_bytes(bytes(data))
     return dst

@@ -44,8 +44,14 @@ def test_a_triangle_agent_applies_the_layered_law_to_what_it_measures(paper):
     bus.deliver_sense(encode_sense(0, 0.0, rel))
     cmd = tick_at(agent, 0.0)
     role = paper.roles[6]
-    expected = triangle_law(np.array(rel[3]), np.array(rel[5]), *role.distances, role.area, paper.config.K,
-                            paper.config.kappa)
+    expected = triangle_law(
+        np.array(rel[3]),
+        np.array(rel[5]),
+        *role.distances,
+        role.area,
+        paper.config.K,
+        paper.config.kappa,
+    )
     assert cmd.u == pytest.approx(tuple(expected), rel=1e-12)
     assert cmd.sense_seq == 0 and agent.received == 1
 
@@ -63,7 +69,9 @@ def test_the_local_law_turns_with_the_frame_so_no_agent_needs_world_coordinates(
             u_turned = np.array(law({nb: tuple(turn.T @ v) for nb, v in world.items()}))
             assert turn @ u_turned == pytest.approx(u_world, abs=1e-9)
             if role.kind == "distance":
-                assert u_world == pytest.approx(distance_law(world[role.parents[0]], role.distances[0]), rel=1e-12)
+                assert u_world == pytest.approx(
+                    distance_law(world[role.parents[0]], role.distances[0]), rel=1e-12
+                )
 
 
 def test_the_leader_commands_zero(paper):
@@ -102,10 +110,15 @@ def test_before_its_first_measurement_an_agent_commands_zero_and_counts_waiting_
     assert (agent.waiting_ticks, agent.stale_ticks) == (3, 0)
 
 
-@pytest.mark.parametrize("payload", [
-    b"garbage", b'{"v":1,"seq":1,"t":0.0,"rel":{"1":[NaN,0]}}', b'{"v":9,"seq":1,"t":0.0,"rel":{"1":[1,0]}}',
-    b'{"v":1,"seq":1,"t":0.0,"rel":{"7":[1,0]}}',  # lacks the neighbour agent 2 needs
-])
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"garbage",
+        b'{"v":1,"seq":1,"t":0.0,"rel":{"1":[NaN,0]}}',
+        b'{"v":9,"seq":1,"t":0.0,"rel":{"1":[1,0]}}',
+        b'{"v":1,"seq":1,"t":0.0,"rel":{"7":[1,0]}}',  # lacks the neighbour agent 2 needs
+    ],
+)
 def test_a_malformed_measurement_is_dropped_and_counted_and_the_held_one_kept(paper, payload):
     agent, bus = make_agent(paper, 2)
     bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0)}))
@@ -146,7 +159,9 @@ def test_an_agent_publishes_its_statistics_about_once_a_second_and_a_final_one(p
     agent, bus = make_agent(paper, 2)
     bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0)}))
     for k in range(120):  # 2.4 s at 50 Hz
-        agent.tick(k * 0.02 + (0.05 if k == 60 else 0.0))  # one tick 50 ms late: 2 deadlines skipped
+        agent.tick(
+            k * 0.02 + (0.05 if k == 60 else 0.0)
+        )  # one tick 50 ms late: 2 deadlines skipped
     statuses = bus.statuses
     assert len(statuses) == 2  # after 50 and 100 ticks
     agent.publish_status(final=True)
@@ -168,7 +183,9 @@ def test_run_wall_ticks_on_time_without_bursts_and_stops_when_asked(paper):
     agent, bus = make_agent(paper, 1)
     agent.schedule.start = time.monotonic()
     assert run_wall_for(agent, 0.3) < 0.6
-    ticks = agent.schedule.stats.ticks + agent.schedule.stats.overruns  # every deadline, run or skipped
+    ticks = (
+        agent.schedule.stats.ticks + agent.schedule.stats.overruns
+    )  # every deadline, run or skipped
     assert 12 <= ticks <= 18  # 0.3 s at 50 Hz
     seqs = [c.seq for c in bus.cmds]
     assert seqs == sorted(set(seqs))  # never twice the same deadline
@@ -258,12 +275,16 @@ def test_measurements_faster_than_a_quarter_period_wait_for_the_earliest_next_ti
     assert [c.sense_seq for c in bus.cmds] == [0, 1] and agent.measured_ticks == 1
 
 
-def test_without_measurements_a_wall_clock_agent_ticks_zero_at_its_rate_once_it_holds_a_stale_one(paper):
+def test_without_measurements_a_wall_clock_agent_ticks_zero_at_its_rate_once_it_holds_a_stale_one(
+    paper,
+):
     agent, bus = wall_agent(paper)
     bus.deliver_sense(sense(0), at=5.0)
     agent.sensed(5.0)
     assert bus.cmds[0].u != (0.0, 0.0)
-    for k in range(5):  # deadlines from stale_after + half a period after the arrival, a period apart
+    for k in range(
+        5
+    ):  # deadlines from stale_after + half a period after the arrival, a period apart
         deadline = agent.schedule.next_deadline
         assert deadline == pytest.approx(5.0 + 0.21 + k * 0.02)
         agent.tick(deadline)
@@ -274,7 +295,9 @@ def test_without_measurements_a_wall_clock_agent_ticks_zero_at_its_rate_once_it_
     assert agent.sensed(5.3101) and bus.cmds[-1].u != (0.0, 0.0) and bus.cmds[-1].sense_seq == 20
 
 
-def test_a_wall_clock_agent_stalled_past_its_deadline_counts_the_skipped_ones_whatever_wakes_it(paper):
+def test_a_wall_clock_agent_stalled_past_its_deadline_counts_the_skipped_ones_whatever_wakes_it(
+    paper,
+):
     """A stopped process resumes with a measurement and a passed deadline both waiting;
     either may be served first, and the stall must count the same."""
     counts = []
@@ -337,14 +360,18 @@ def test_a_lockstep_agent_takes_a_restarted_bridges_measurements_whose_clock_sta
     bus.deliver_sense(encode_sense(250, 5.0, {1: (2.0, 0.0)}))
     bus.deliver_tick(encode_tick(250, 5.0))
     assert bus.cmds[-1].sense_seq == 250
-    bus.deliver_tick(encode_tick(0, 0.0))  # the new bridge's first tick, its measurement not yet there
+    bus.deliver_tick(
+        encode_tick(0, 0.0)
+    )  # the new bridge's first tick, its measurement not yet there
     assert bus.cmds[-1].u == (0.0, 0.0) and agent.stale_ticks == 1
     bus.deliver_sense(encode_sense(1, 0.02, {1: (0.5, 0.0)}))
     bus.deliver_tick(encode_tick(1, 0.02))
     assert bus.cmds[-1].sense_seq == 1 and bus.cmds[-1].u != (0.0, 0.0)
 
 
-def test_of_two_measurements_before_a_lockstep_tick_the_agent_keeps_the_higher_seq_in_either_order(paper):
+def test_of_two_measurements_before_a_lockstep_tick_the_agent_keeps_the_higher_seq_in_either_order(
+    paper,
+):
     class Queued(FakeAgentBus):  # the real lockstep bus holds several measurements between ticks
         def __init__(self):
             super().__init__()

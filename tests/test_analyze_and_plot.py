@@ -64,7 +64,9 @@ def test_analyze_recomputes_exactly_the_verdict_of_the_recorded_samples(complete
     assert run.verdict == verdict
 
 
-def test_analyze_says_converged_in_words_and_exits_3_when_the_run_did_not_converge(tmp_path, complete):
+def test_analyze_says_converged_in_words_and_exits_3_when_the_run_did_not_converge(
+    tmp_path, complete
+):
     result = analyze(complete[0])
     assert result.exit_code == 0
     assert "converged at t = " in result.stdout and "recorded verdict matches" in result.stdout
@@ -77,7 +79,9 @@ def test_analyze_says_converged_in_words_and_exits_3_when_the_run_did_not_conver
     assert "did NOT converge" in result.stdout
 
 
-def test_a_recording_cut_mid_chunk_is_read_up_to_its_last_whole_chunk_and_analyze_says_so(tmp_path, complete):
+def test_a_recording_cut_mid_chunk_is_read_up_to_its_last_whole_chunk_and_analyze_says_so(
+    tmp_path, complete
+):
     path, times, positions, _ = complete
     spans = chunk_spans(path)
     offset, length = spans[len(spans) // 2]
@@ -124,17 +128,22 @@ def test_a_byte_flipped_inside_compressed_chunk_data_is_caught(tmp_path, complet
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, content, expected", [
-    ("empty.mcap", b"", "empty file"),
-    ("garbage.mcap", b"\x00\x01 this is not a recording at all " * 40, "not an MCAP file"),
-    ("text.mcap", b"name: paper-fig1\nd: 1.0\n", "not an MCAP file"),
-    ("magic.mcap", b"\x89MCA", "inside the MCAP magic"),
-])
+@pytest.mark.parametrize(
+    "name, content, expected",
+    [
+        ("empty.mcap", b"", "empty file"),
+        ("garbage.mcap", b"\x00\x01 this is not a recording at all " * 40, "not an MCAP file"),
+        ("text.mcap", b"name: paper-fig1\nd: 1.0\n", "not an MCAP file"),
+        ("magic.mcap", b"\x89MCA", "inside the MCAP magic"),
+    ],
+)
 def test_empty_garbage_and_foreign_files_give_one_line_errors(tmp_path, name, content, expected):
     path = tmp_path / name
     path.write_bytes(content)
     assert expected in one_line_error(analyze(path))
-    assert expected in one_line_error(runner.invoke(app, ["plot", str(path), "-o", str(tmp_path / "x.png")]))
+    assert expected in one_line_error(
+        runner.invoke(app, ["plot", str(path), "-o", str(tmp_path / "x.png")])
+    )
     with pytest.raises(RecordingError):
         read_run(path)
 
@@ -148,7 +157,9 @@ def test_a_missing_file_a_directory_and_an_mcap_of_someone_else_give_one_line_er
     with open(foreign, "wb") as handle:
         writer = Writer(handle)
         writer.start()
-        channel = writer.register_channel("/chatter", "json", writer.register_schema("s", "jsonschema", b"{}"))
+        channel = writer.register_channel(
+            "/chatter", "json", writer.register_schema("s", "jsonschema", b"{}")
+        )
         writer.add_message(channel, 1, b'{"hello": 1}', 1)
         writer.finish()
     assert "not a swarm recording" in one_line_error(analyze(foreign))
@@ -157,14 +168,23 @@ def test_a_missing_file_a_directory_and_an_mcap_of_someone_else_give_one_line_er
 def test_a_recording_cut_before_its_first_state_gives_a_one_line_error(tmp_path, complete):
     path = complete[0]
     first_chunk, _ = chunk_spans(path)[0]
-    assert "no /state samples" in one_line_error(analyze(cut(path, tmp_path / "head.mcap", first_chunk + 30)))
-    assert "before the file breaks off" in one_line_error(analyze(cut(path, tmp_path / "h2.mcap", 40)))
+    assert "no /state samples" in one_line_error(
+        analyze(cut(path, tmp_path / "head.mcap", first_chunk + 30))
+    )
+    assert "before the file breaks off" in one_line_error(
+        analyze(cut(path, tmp_path / "h2.mcap", 40))
+    )
 
 
-@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=examples(40),
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(fraction=st.floats(min_value=0.0, max_value=1.0))
 def test_a_recording_cut_anywhere_reads_as_a_clean_prefix_or_fails_with_a_recording_error(
-        tmp_path, complete, fraction):
+    tmp_path, complete, fraction
+):
     path, times, positions, _ = complete
     size = path.stat().st_size
     damaged = cut(path, tmp_path / "any.mcap", int(fraction * size))
@@ -176,8 +196,8 @@ def test_a_recording_cut_anywhere_reads_as_a_clean_prefix_or_fails_with_a_record
     assert run.truncated == (damaged.stat().st_size < size)
     assert np.array_equal(run.positions, positions[: len(run.times)])
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_plot_draws_a_png_of_a_complete_and_of_a_cut_recording(tmp_path, complete):
     path = complete[0]
     out = tmp_path / "run.png"
@@ -187,7 +207,9 @@ def test_plot_draws_a_png_of_a_complete_and_of_a_cut_recording(tmp_path, complet
 
     offset, length = chunk_spans(path)[3]
     cut_png = tmp_path / "cut.png"
-    result = runner.invoke(app, ["plot", str(cut(path, tmp_path / "c.mcap", offset + 5)), "-o", str(cut_png)])
+    result = runner.invoke(
+        app, ["plot", str(cut(path, tmp_path / "c.mcap", offset + 5)), "-o", str(cut_png)]
+    )
     assert result.exit_code == 0, result.output
     assert "incomplete recording" in result.stderr
     assert cut_png.read_bytes()[:8] == PNG_MAGIC
@@ -196,7 +218,8 @@ def test_plot_draws_a_png_of_a_complete_and_of_a_cut_recording(tmp_path, complet
 def test_plot_refuses_a_format_matplotlib_cannot_write_or_a_missing_folder(tmp_path, complete):
     path = complete[0]
     assert "unknown figure format 'docx'" in one_line_error(
-        runner.invoke(app, ["plot", str(path), "-o", str(tmp_path / "a.docx")]))
+        runner.invoke(app, ["plot", str(path), "-o", str(tmp_path / "a.docx")])
+    )
     blocked = tmp_path / "missing-dir" / "a.png"
     refused = runner.invoke(app, ["plot", str(path), "-o", str(blocked)])
     assert "does not exist" in one_line_error(refused)
@@ -205,7 +228,9 @@ def test_plot_refuses_a_format_matplotlib_cannot_write_or_a_missing_folder(tmp_p
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_the_real_swarm_command_exits_1_with_one_line_and_no_traceback_on_damaged_files(tmp_path, complete):
+def test_the_real_swarm_command_exits_1_with_one_line_and_no_traceback_on_damaged_files(
+    tmp_path, complete
+):
     path = complete[0]
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(os.urandom(4096))
@@ -214,7 +239,10 @@ def test_the_real_swarm_command_exits_1_with_one_line_and_no_traceback_on_damage
         (["analyze", str(garbage)], 1),
         (["plot", str(garbage), "-o", str(tmp_path / "g.png")], 1),
         (["analyze", str(cut(path, tmp_path / "h.mcap", 100))], 1),
-        (["analyze", "--json", str(cut(path, tmp_path / "c.mcap", offset + 7))], 3),  # 0.06 s: not yet
+        (
+            ["analyze", "--json", str(cut(path, tmp_path / "c.mcap", offset + 7))],
+            3,
+        ),  # 0.06 s: not yet
     ]
     for args, code in cases:
         done = harness.run_swarm(*args, timeout=60)
@@ -227,10 +255,15 @@ def test_the_real_swarm_command_exits_1_with_one_line_and_no_traceback_on_damage
             assert done.stderr.startswith("warning: ")
 
 
-@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=examples(60),
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(where=st.floats(min_value=0.0, max_value=1.0), value=st.integers(min_value=1, max_value=255))
 def test_a_recording_with_any_one_byte_damaged_reads_or_fails_with_a_recording_error(
-        tmp_path, complete, where, value):
+    tmp_path, complete, where, value
+):
     path = complete[0]
     data = bytearray(path.read_bytes())
     data[int(where * (len(data) - 1))] ^= value

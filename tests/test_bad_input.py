@@ -39,19 +39,40 @@ def write(tmp_path: Path, document, name: str = "bad.yaml") -> Path:
         ("name: [unclosed\n", ["bad.yaml:2: expected ',' or ']', but got '<stream end>'"]),
         ("- just\n- a list\n", ["bad.yaml: expected a mapping of config fields"]),
         ({**TRIANGLE, "Kappa": 2}, ["Kappa: unknown key"]),
-        ({**TRIANGLE, "faults": {"links": [{"loss": {"p": 2}}]}}, ["faults.links[0].loss.p: must be in [0, 1]"]),
         (
-            {**TRIANGLE, "faults": {"links": [{"agent": 4}], "outages": [{"agent": 2, "kind": "deaf", "start": 3, "end": 1}]}},
+            {**TRIANGLE, "faults": {"links": [{"loss": {"p": 2}}]}},
+            ["faults.links[0].loss.p: must be in [0, 1]"],
+        ),
+        (
+            {
+                **TRIANGLE,
+                "faults": {
+                    "links": [{"agent": 4}],
+                    "outages": [{"agent": 2, "kind": "deaf", "start": 3, "end": 1}],
+                },
+            },
             ["faults.outages[0]: end must be after start"],
         ),
-        ({**TRIANGLE, "faults": {"links": [{"agent": 4}]}}, ["faults.links[0].agent: no agent 4 in this formation"]),
-        ({**TRIANGLE, "faults": {"outages": [{"agent": 1, "kind": "deaf", "start": 0, "end": 1, "why": 1}]}},
-         ["faults.outages[0].why: unknown key"]),
+        (
+            {**TRIANGLE, "faults": {"links": [{"agent": 4}]}},
+            ["faults.links[0].agent: no agent 4 in this formation"],
+        ),
+        (
+            {
+                **TRIANGLE,
+                "faults": {
+                    "outages": [{"agent": 1, "kind": "deaf", "start": 0, "end": 1, "why": 1}]
+                },
+            },
+            ["faults.outages[0].why: unknown key"],
+        ),
     ],
 )
 def test_a_bad_config_is_reported_one_line_per_problem(tmp_path, document, expected):
     lines = error_lines(invoke("validate", write(tmp_path, document)))
-    assert [line.removeprefix("error: ").replace(str(tmp_path) + "/", "") for line in lines] == expected
+    assert [
+        line.removeprefix("error: ").replace(str(tmp_path) + "/", "") for line in lines
+    ] == expected
 
 
 def test_a_missing_config_file_is_one_line(tmp_path):
@@ -64,8 +85,14 @@ def test_a_missing_config_file_is_one_line(tmp_path):
     [
         (["frobnicate"], "error: swarm: No such command 'frobnicate'."),
         (["validate"], "error: swarm validate: Missing argument 'config'."),
-        (["validate", "configs/triangle.yaml", "--strict"], "error: swarm validate: No such option: --strict"),
-        (["sweep", "configs/triangle.yaml", "--out", "x", "--jobs", "two"], "error: swarm sweep: Invalid value for '--jobs'"),
+        (
+            ["validate", "configs/triangle.yaml", "--strict"],
+            "error: swarm validate: No such option: --strict",
+        ),
+        (
+            ["sweep", "configs/triangle.yaml", "--out", "x", "--jobs", "two"],
+            "error: swarm sweep: Invalid value for '--jobs'",
+        ),
     ],
 )
 def test_a_usage_error_is_one_line_and_exit_1(args, expected):
@@ -87,7 +114,9 @@ def damaged_recordings(tmp_path: Path) -> dict[str, Path]:
         "not mcap": b"hello, I am a text file\n",
         "magic only": data[:8],
         "cut in the middle": data[: len(data) // 2],
-        "garbage in the middle": data[: 2 * len(data) // 3] + bytes(range(256)) * 8 + data[2 * len(data) // 3 + 2048 :],
+        "garbage in the middle": data[: 2 * len(data) // 3]
+        + bytes(range(256)) * 8
+        + data[2 * len(data) // 3 + 2048 :],
     }
     paths = {}
     for name, content in cases.items():
@@ -103,10 +132,18 @@ def test_a_damaged_recording_gives_a_clear_message_and_never_a_traceback(tmp_pat
         args = [verb, path] + (["-o", tmp_path / "out.png"] if verb == "plot" else [])
         result = invoke(*args)
         assert "Traceback" not in result.output, (name, result.output)
-        assert result.exception is None or isinstance(result.exception, SystemExit), (name, result.exception)
+        assert result.exception is None or isinstance(result.exception, SystemExit), (
+            name,
+            result.exception,
+        )
         if result.exit_code == 1:  # unreadable: exactly one error line naming the file
-            lines = [line for line in result.output.strip().splitlines() if line.startswith("error: ")]
+            lines = [
+                line for line in result.output.strip().splitlines() if line.startswith("error: ")
+            ]
             assert len(lines) == 1 and str(path) in lines[0], (name, result.output)
         else:  # readable up to the damage: it says the recording is incomplete
             assert result.exit_code in (0, 3), (name, result.output)
-            assert "incomplete" in result.output or "truncated" in result.output, (name, result.output)
+            assert "incomplete" in result.output or "truncated" in result.output, (
+                name,
+                result.output,
+            )

@@ -23,8 +23,14 @@ TRIANGLE = str(Path(__file__).resolve().parents[1] / "configs" / "triangle.yaml"
         (["--delay-ms", "-5"], "error: --delay-ms: -5 must be a finite number >= 0"),
         (["--delay-ms", "inf"], "error: --delay-ms: inf must be a finite number >= 0"),
         (["--jitter-ms", "nan"], "error: --jitter-ms: nan must be a finite number >= 0"),
-        (["--burst", "storm"], "error: --burst: unknown preset 'storm'; choose from light, moderate, heavy"),
-        (["--drop", "0.1", "--burst", "light"], "error: --drop and --burst both set the loss; give one of them"),
+        (
+            ["--burst", "storm"],
+            "error: --burst: unknown preset 'storm'; choose from light, moderate, heavy",
+        ),
+        (
+            ["--drop", "0.1", "--burst", "light"],
+            "error: --drop and --burst both set the loss; give one of them",
+        ),
         (["--delay-ms", "soon"], "error: swarm {verb}: Invalid value for '--delay-ms'"),
     ],
 )
@@ -38,9 +44,15 @@ def test_a_bad_fault_flag_is_one_line_and_exit_1(verb, flags, line):
 @pytest.mark.parametrize(
     "args, line",
     [
-        (["up", TRIANGLE, "--misbehave", "4:hang"], "error: --misbehave: '4:hang' must be ID:KIND with an agent id"),
+        (
+            ["up", TRIANGLE, "--misbehave", "4:hang"],
+            "error: --misbehave: '4:hang' must be ID:KIND with an agent id",
+        ),
         (["up", TRIANGLE, "--misbehave", "3:dance"], "error: --misbehave: unknown kind 'dance'"),
-        (["agent", TRIANGLE, "--id", "1", "--misbehave", "x"], "error: --misbehave: unknown kind 'x'"),
+        (
+            ["agent", TRIANGLE, "--id", "1", "--misbehave", "x"],
+            "error: --misbehave: unknown kind 'x'",
+        ),
     ],
 )
 def test_a_bad_misbehave_option_is_one_line_and_exit_1(args, line):

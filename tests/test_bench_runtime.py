@@ -34,8 +34,9 @@ def test_swarm_bench_only_zenoh_rtt_prints_the_floor_as_json():
     floor = json.loads(result.stdout)["zenoh_rtt_us"]
     assert_percentiles(floor)
     assert floor["load"]["cpus"] >= 1 and len(floor["load"]["before"]) == 3
-    assert floor["loaded"] == (max(floor["load"]["before"][0], floor["load"]["after"][0])
-                               > floor["load"]["cpus"])
+    assert floor["loaded"] == (
+        max(floor["load"]["before"][0], floor["load"]["after"][0]) > floor["load"]["cpus"]
+    )
     assert floor["samples"] >= 1000
     cpu = floor["cpu_us_per_round_trip"]
     assert finite(cpu["listener"]) and finite(cpu["echo"])
@@ -66,9 +67,15 @@ def test_loop_lateness_sums_the_lateness_histograms_of_ten_agents_statuses():
     assert lateness["agents"] == 10
     # statuses come about once a second, so the window holds up to 3 s of each agent's ticks
     # (on a loaded machine, as little as the 1 s between two of its statuses)
-    assert 0.15 * lateness["expected_ticks"] <= lateness["samples"] <= 1.1 * lateness["expected_ticks"]
-    assert lateness["histogram_edges_us"][0] <= lateness["p50"] <= lateness["p99"] <= lateness["max"]
-    assert lateness["measured_fraction"] > 0.9  # the bridge measures at the agents' rate: ticks follow it
+    assert (
+        0.15 * lateness["expected_ticks"] <= lateness["samples"] <= 1.1 * lateness["expected_ticks"]
+    )
+    assert (
+        lateness["histogram_edges_us"][0] <= lateness["p50"] <= lateness["p99"] <= lateness["max"]
+    )
+    assert (
+        lateness["measured_fraction"] > 0.9
+    )  # the bridge measures at the agents' rate: ticks follow it
     assert 0.0 <= lateness["late_fraction"] <= 1.0
 
 
@@ -78,8 +85,16 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
 
     rtf = lockstep_rtf(seconds=1.0, recording=False, rounds=1, floor_seconds=0.5)["lockstep_rtf"]
     assert rtf["rtf_recording"] is None
-    for key in ("rtf", "wall_s", "floor_p50_us", "rtf_bound_from_floor", "floor_rtf",
-                "ratio_to_floor", "floor_batched_rtf", "ratio_to_batched_floor"):
+    for key in (
+        "rtf",
+        "wall_s",
+        "floor_p50_us",
+        "rtf_bound_from_floor",
+        "floor_rtf",
+        "ratio_to_floor",
+        "floor_batched_rtf",
+        "ratio_to_batched_floor",
+    ):
         assert finite(rtf[key]) and rtf[key] > 0, key
     assert rtf["plant_s"] == pytest.approx(1.0, abs=0.02)
     assert rtf["rtf"] == pytest.approx(rtf["plant_s"] / rtf["wall_s"], rel=0.01)
@@ -134,7 +149,9 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
 def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
     from swarm.tools.bench.max_agents import max_hosted_agents
 
-    found = max_hosted_agents(hosts=2, steps=(12,), settle=1.0, window=2.5)["max_hosted_agents_50hz"]
+    found = max_hosted_agents(hosts=2, steps=(12,), settle=1.0, window=2.5)[
+        "max_hosted_agents_50hz"
+    ]
     (t,) = found["trials"]
     assert found["hosts"] == 2 and t["processes"] == 2 and t["n"] == 12
     assert t["agents_reporting"] == 12 and t["missing_at_start"] == 0

@@ -30,8 +30,11 @@ def test_importtime_lines_give_the_modules_and_the_total():
     ]
     imports = parse(lines)
     assert [(i.name, i.depth) for i in imports] == [("zenoh._ext", 1), ("zenoh", 0), ("numba", 0)]
-    assert summary(imports) == {"import_ms": 1.4, "modules": 3,
-                                "top_ms": {"numba": 1.0, "zenoh": 0.4}}
+    assert summary(imports) == {
+        "import_ms": 1.4,
+        "modules": 3,
+        "top_ms": {"numba": 1.0, "zenoh": 0.4},
+    }
 
 
 @pytest.mark.slow

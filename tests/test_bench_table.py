@@ -16,8 +16,10 @@ def test_every_contract_key_gets_a_row_and_a_missing_one_says_not_run():
 def test_a_goal_is_met_or_not_by_the_measured_value():
     lockstep = {"rtf": 25.0, "rtf_recording": 19.0, "rtf_bound_from_floor": 150.0}
     mcap = {"value": 6.1, "workload": "w", "baseline": {"json_dumps_us_per_msg": 6.5}}
-    rows = {row.split("|")[1].strip(" `"): row for row in table({"lockstep_rtf": lockstep,
-                                                                 "mcap_us_per_msg": mcap}).splitlines()[2:]}
+    rows = {
+        row.split("|")[1].strip(" `"): row
+        for row in table({"lockstep_rtf": lockstep, "mcap_us_per_msg": mcap}).splitlines()[2:]
+    }
     assert rows["lockstep_rtf"].rstrip(" |").endswith("yes")
     assert rows["mcap_us_per_msg"].rstrip(" |").endswith("no")
 
@@ -40,40 +42,69 @@ def test_every_figure_of_a_benchmark_gets_the_load_around_it_and_its_own_record_
     from swarm.tools.bench.load import mark
 
     own = {"load": {"before": [0.1, 0, 0], "after": [0.2, 0, 0], "cpus": 2}, "loaded": False}
-    results = mark({"a_us": {"p50": 1.0}, "b": dict(own), "scalar": 3}, [3.0, 0, 0], [1.0, 0, 0],
-                   cpus=2)
+    results = mark(
+        {"a_us": {"p50": 1.0}, "b": dict(own), "scalar": 3}, [3.0, 0, 0], [1.0, 0, 0], cpus=2
+    )
     assert results["a_us"]["loaded"] is True and results["a_us"]["load"]["before"] == [3.0, 0, 0]
     assert results["b"] == own
     assert results["scalar"] == 3
 
 
 def test_a_loaded_figure_is_flagged_in_the_table_with_its_higher_load():
-    loaded = {"p50": 60.0, "p99": 300.0, "loaded": True,
-              "load": {"before": [1.5, 1, 1], "after": [3.14, 1, 1], "cpus": 2}}
-    calm = {"p50": 60.0, "p99": 300.0, "loaded": False,
-            "load": {"before": [0.5, 1, 1], "after": [0.4, 1, 1], "cpus": 2}}
+    loaded = {
+        "p50": 60.0,
+        "p99": 300.0,
+        "loaded": True,
+        "load": {"before": [1.5, 1, 1], "after": [3.14, 1, 1], "cpus": 2},
+    }
+    calm = {
+        "p50": 60.0,
+        "p99": 300.0,
+        "loaded": False,
+        "load": {"before": [0.5, 1, 1], "after": [0.4, 1, 1], "cpus": 2},
+    }
     assert "⚠ load 3.1" in table({"zenoh_rtt_us": loaded}).splitlines()[2]
     assert "⚠" not in table({"zenoh_rtt_us": calm}).splitlines()[2]
     assert "⚠" not in table({"zenoh_rtt_us": {"p50": 60.0, "p99": 300.0}}).splitlines()[2]
 
 
 def test_ratios_to_the_floors_get_their_own_rows_and_older_results_say_they_lack_them():
-    lockstep = {"rtf": 2.0, "rtf_recording": 1.9, "rtf_bound_from_floor": 40.0, "agents": 10,
-                "floor_rtf": 4.0, "ratio_to_floor": 0.5, "floor_batched_rtf": 5.0}
-    agents = {"n": 12, "first_failing_n": 18, "trials": [], "floor_n": 10, "ratio_to_floor": 1.2,
-              "floor": {"first_failing_n": 15}}
+    lockstep = {
+        "rtf": 2.0,
+        "rtf_recording": 1.9,
+        "rtf_bound_from_floor": 40.0,
+        "agents": 10,
+        "floor_rtf": 4.0,
+        "ratio_to_floor": 0.5,
+        "floor_batched_rtf": 5.0,
+    }
+    agents = {
+        "n": 12,
+        "first_failing_n": 18,
+        "trials": [],
+        "floor_n": 10,
+        "ratio_to_floor": 1.2,
+        "floor": {"first_failing_n": 15},
+    }
     rows = by_key(table({"lockstep_rtf": lockstep, "max_agents_50hz": agents}))
     assert "**0.5**" in rows["lockstep_rtf.ratio_to_floor"]
     assert rows["lockstep_rtf.ratio_to_floor"].rstrip(" |").endswith("no")
     assert rows["max_agents_50hz.ratio_to_floor"].rstrip(" |").endswith("yes")
-    old = by_key(table({"lockstep_rtf": {"rtf": 2.0, "rtf_recording": None,
-                                         "rtf_bound_from_floor": 40.0}}))
+    old = by_key(
+        table({"lockstep_rtf": {"rtf": 2.0, "rtf_recording": None, "rtf_bound_from_floor": 40.0}})
+    )
     assert "not in this result" in old["lockstep_rtf.ratio_to_floor"]
 
 
 def test_control_ratio_is_judged_against_the_same_exchange_and_an_old_result_is_not_judged():
-    control = {"p50": 300.0, "p99": 600.0, "ratio_p50": 1.1, "ratio_p50_pingpong": 1.5,
-               "floor": {"p50": 200.0, "p99": 400.0}, "floor_exchange": {"p50": 273.0, "p99": 500.0}}
+    control = {
+        "p50": 300.0,
+        "p99": 600.0,
+        "ratio_p50": 1.1,
+        "ratio_p50_pingpong": 1.5,
+        "floor": {"p50": 200.0, "p99": 400.0},
+        "floor_exchange": {"p50": 273.0, "p99": 500.0},
+    }
     row = by_key(table({"control_rtt_us": control}))["control_rtt_us"]
     assert "stand-in of the same exchange p50 273" in row and row.rstrip(" |").endswith("yes")
     del control["floor_exchange"]

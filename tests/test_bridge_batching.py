@@ -23,8 +23,11 @@ def wall_bridge(config):
 def test_of_several_commands_in_one_batch_only_an_agents_last_reaches_the_plant():
     bridge, bus = wall_bridge(load_config(PAPER))
     bridge.plant_step()  # tick 0: measurements go out
-    bus.pending = [(3, encode_cmd(0, 0.0, 1.0, 0.0, 0)), (4, encode_cmd(0, 0.0, 0.5, 0.0, 0)),
-                   (3, encode_cmd(1, 0.02, 0.0, 2.0, 0))]
+    bus.pending = [
+        (3, encode_cmd(0, 0.0, 1.0, 0.0, 0)),
+        (4, encode_cmd(0, 0.0, 0.5, 0.0, 0)),
+        (3, encode_cmd(1, 0.02, 0.0, 2.0, 0)),
+    ]
     bridge.plant_step()
     ledger = bridge.ledger[3]
     assert (ledger.cmd_received, ledger.cmd_delivered, ledger.cmd_discarded) == (2, 1, 1)
@@ -38,7 +41,10 @@ def test_of_several_commands_in_one_batch_only_an_agents_last_reaches_the_plant(
 
 
 def test_with_faults_configured_every_command_goes_through_the_fault_seam():
-    config = with_overrides(load_config(PAPER), faults={"links": [{"agent": "*", "direction": "cmd", "loss": {"kind": "iid", "p": 0.0}}]})
+    config = with_overrides(
+        load_config(PAPER),
+        faults={"links": [{"agent": "*", "direction": "cmd", "loss": {"kind": "iid", "p": 0.0}}]},
+    )
     bridge, bus = wall_bridge(config)
     assert not bridge.injector.passthrough
     bridge.plant_step()
@@ -72,5 +78,10 @@ def test_a_recording_run_still_records_every_valid_superseded_command_and_counts
     bus.pending = [(3, b"not json"), (3, first), (3, second)]
     bridge.plant_step()
     ledger = bridge.ledger[3]
-    assert (ledger.cmd_received, ledger.cmd_malformed, ledger.cmd_discarded, ledger.cmd_delivered) == (3, 1, 1, 1)
+    assert (
+        ledger.cmd_received,
+        ledger.cmd_malformed,
+        ledger.cmd_discarded,
+        ledger.cmd_delivered,
+    ) == (3, 1, 1, 1)
     assert recorder.cmds == [(3, first), (3, second)]

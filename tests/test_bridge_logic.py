@@ -51,8 +51,9 @@ class Agents:
 
     def __init__(self, formation: Formation, bus: FakeBridgeBus):
         self.bus = bus
-        self.agents = {a: Agent(formation, a, FakeAgentBus(), lockstep=True, start=None)
-                       for a in formation.ids}
+        self.agents = {
+            a: Agent(formation, a, FakeAgentBus(), lockstep=True, start=None) for a in formation.ids
+        }
         self.silent = lambda agent, tick: False
         self.first = lambda tick: None  # an agent whose answer arrives before the others'
         self.at_tick = {}  # tick -> what the network does first
@@ -85,9 +86,16 @@ def lockstep(formation: Formation, duration: float, **options):
     bus = FakeBridgeBus(formation.ids, clock)
     events = []
     recorder = States()
-    bridge = Bridge(formation, bus, BridgeOptions(lockstep=True, start_timeout=0.0,
-                                                  limits=Limits(duration=duration), **options),
-                    recorder=recorder, report=events.append, clock=clock)
+    bridge = Bridge(
+        formation,
+        bus,
+        BridgeOptions(
+            lockstep=True, start_timeout=0.0, limits=Limits(duration=duration), **options
+        ),
+        recorder=recorder,
+        report=events.append,
+        clock=clock,
+    )
     return bridge, bus, Agents(formation, bus), recorder, events
 
 
@@ -99,27 +107,36 @@ def test_a_lockstep_run_with_agents_in_this_process_is_the_twins_bit_for_bit(tri
     assert np.array_equal(recorded.positions, twin.positions(0))
     assert bus.ticks == list(range(25))  # tick 25 ends the run before it is published
     assert (verdict["mode"], verdict["stopped_by"], verdict["realtime"]) == (
-        "lockstep", "duration", None)
+        "lockstep",
+        "duration",
+        None,
+    )
     assert "tick_exchange_us" in verdict and "control_latency_us" not in verdict
     for row in verdict["per_agent"].values():
         assert (row["alive"], row["delivered"], row["sense_delivered"], row["joins"]) == (
-            True, 25, 25, 1)
+            True,
+            25,
+            25,
+            1,
+        )
     # the wire's /state: valid JSON, the plant's positions
     state = bus.states[-1]
     assert state.positions[3] == tuple(bridge.plant.p[2])
 
 
 def test_an_agent_silent_past_the_timeout_is_declared_dead_zeroed_and_rejoins_when_it_answers(
-        triangle):
+    triangle,
+):
     bridge, bus, agents, recorded, events = lockstep(triangle, 1.0, lockstep_timeout=0.5)
     agents.silent = lambda agent, tick: agent == 3 and 10 <= tick < 20
     agents.first = lambda tick: 3  # its answer comes while the tick is still open
     verdict = bridge.run()
     died = [e for e in events if e["event"] == "died"]
-    assert died == [{"event": "died", "t": pytest.approx(0.2), "agent": 3,
-                     "reason": "no answer"}]
+    assert died == [{"event": "died", "t": pytest.approx(0.2), "agent": 3, "reason": "no answer"}]
     assert [e["t"] for e in events if e["event"] == "joined" and e["agent"] == 3] == [
-        0.0, pytest.approx(0.4)]
+        0.0,
+        pytest.approx(0.4),
+    ]
     # dead from tick 10 to its answer at 20: its command zeroed, it stood still
     held = recorded.positions[10:21, 2]
     assert (held == held[0]).all() and not (recorded.positions[21:, 2] == held[0]).all()
@@ -132,13 +149,15 @@ def test_an_agent_silent_past_the_timeout_is_declared_dead_zeroed_and_rejoins_wh
 
 
 def test_a_liveliness_death_and_return_are_counted_and_the_tick_does_not_wait_for_the_dead(
-        triangle):
+    triangle,
+):
     bridge, bus, agents, _, events = lockstep(triangle, 0.6)
     agents.at_tick = {10: lambda: bus.leave(2), 15: lambda: bus.join(2)}
     agents.silent = lambda agent, tick: agent == 2 and 10 <= tick < 15
     verdict = bridge.run()
     assert [(e["agent"], e["reason"]) for e in events if e["event"] == "died"] == [
-        (2, "liveliness")]
+        (2, "liveliness")
+    ]
     assert bridge.clock() == 0.0  # no tick waited: the dead are not waited for
     row = verdict["per_agent"]["2"]
     assert (row["deaths"], row["joins"], row["alive"]) == (1, 2, True)
@@ -146,9 +165,22 @@ def test_a_liveliness_death_and_return_are_counted_and_the_tick_does_not_wait_fo
 
 def test_malformed_and_foreign_messages_are_counted_and_dropped_and_the_run_goes_on(triangle):
     bridge, bus, agents, _, _ = lockstep(triangle, 0.2)
-    wrong_id = Status(v=1, id=1, t=0.0, mode="lockstep", ticks=1, overruns=0, late_ticks=0,
-                      max_lateness_us=0.0, stale_ticks=0, waiting_ticks=0, malformed=4,
-                      received=1, sent=1, final=False)
+    wrong_id = Status(
+        v=1,
+        id=1,
+        t=0.0,
+        mode="lockstep",
+        ticks=1,
+        overruns=0,
+        late_ticks=0,
+        max_lateness_us=0.0,
+        stale_ticks=0,
+        waiting_ticks=0,
+        malformed=4,
+        received=1,
+        sent=1,
+        final=False,
+    )
 
     def noise():
         bus.send_cmd(2, b"not json")
@@ -191,7 +223,10 @@ def test_the_verdict_says_converged_with_exit_0_and_counts_each_agents_messages(
     bridge.options.limits.hold = 0.2
     verdict = bridge.run()
     assert (verdict["converged"], verdict["exit_status"], verdict["stopped_by"]) == (
-        True, 0, "converged")
+        True,
+        0,
+        "converged",
+    )
     assert verdict["agents"] == verdict["agents_alive"] == 3
     assert verdict["per_agent"]["1"]["sent"] is not None  # from the agents' statuses
     json.dumps(verdict, allow_nan=False)
@@ -203,18 +238,54 @@ def test_a_run_that_ends_before_converging_exits_3(triangle):
 
 
 def test_the_per_agent_table_adds_up_the_ledger_and_the_agents_own_status():
-    ledger = verdicts.Ledger(cmd_delivered=7, cmd_dropped=2, cmd_discarded=3, cmd_malformed=1,
-                             status_malformed=1, sense_sent=10, sense_delivered=9,
-                             sense_dropped=1, joins=2, deaths=1)
-    ledger.status = Status(v=1, id=1, t=1.0, mode="wall", ticks=12, overruns=1, late_ticks=2,
-                           max_lateness_us=80.0, stale_ticks=3, waiting_ticks=0, malformed=5,
-                           received=9, sent=12, final=True)
+    ledger = verdicts.Ledger(
+        cmd_delivered=7,
+        cmd_dropped=2,
+        cmd_discarded=3,
+        cmd_malformed=1,
+        status_malformed=1,
+        sense_sent=10,
+        sense_delivered=9,
+        sense_dropped=1,
+        joins=2,
+        deaths=1,
+    )
+    ledger.status = Status(
+        v=1,
+        id=1,
+        t=1.0,
+        mode="wall",
+        ticks=12,
+        overruns=1,
+        late_ticks=2,
+        max_lateness_us=80.0,
+        stale_ticks=3,
+        waiting_ticks=0,
+        malformed=5,
+        received=9,
+        sent=12,
+        final=True,
+    )
     table = verdicts.per_agent({1: ledger, 2: verdicts.Ledger()}, alive={1}, watchdog_zeroed=[4, 0])
-    assert table["1"] == {"alive": True, "overruns": 1, "late_ticks": 2, "max_lateness_us": 80.0,
-                          "stale_ticks": 3, "sent": 12, "delivered": 7, "dropped": 5, "lost": 2,
-                          "superseded": 3, "malformed": 7, "sense_sent": 10,
-                          "sense_delivered": 9, "sense_dropped": 1, "watchdog": 4, "joins": 2,
-                          "deaths": 1}
+    assert table["1"] == {
+        "alive": True,
+        "overruns": 1,
+        "late_ticks": 2,
+        "max_lateness_us": 80.0,
+        "stale_ticks": 3,
+        "sent": 12,
+        "delivered": 7,
+        "dropped": 5,
+        "lost": 2,
+        "superseded": 3,
+        "malformed": 7,
+        "sense_sent": 10,
+        "sense_delivered": 9,
+        "sense_dropped": 1,
+        "watchdog": 4,
+        "joins": 2,
+        "deaths": 1,
+    }
     assert table["2"]["alive"] is False and table["2"]["sent"] is None
 
 
@@ -235,7 +306,9 @@ def test_the_null_recorder_takes_every_call_the_recorder_takes_and_keeps_nothing
 
     for name in Tee.CALLS:
         ours, theirs = getattr(NullRecorder, name), getattr(Recorder, name)
-        assert list(inspect.signature(ours).parameters)[:3] == list(
-            inspect.signature(theirs).parameters)[:3], name
+        assert (
+            list(inspect.signature(ours).parameters)[:3]
+            == list(inspect.signature(theirs).parameters)[:3]
+        ), name
     assert (NullRecorder.active, Recorder.active) == (False, True)
     assert Tee(None, NullRecorder()).active is False

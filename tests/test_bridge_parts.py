@@ -29,7 +29,9 @@ def test_every_agent_measures_its_parents_in_its_own_turned_frame(paper):
             assert np.hypot(dx, dy) == pytest.approx(np.linalg.norm(world), rel=1e-12)  # a rotation
             assert not np.allclose((dx, dy), world, atol=1e-3)  # but not the world vector
             back = sensors.to_world(agent, dx, dy)
-            assert back == pytest.approx(tuple(world), abs=1e-12)  # commands are turned back the same way
+            assert back == pytest.approx(
+                tuple(world), abs=1e-12
+            )  # commands are turned back the same way
 
 
 def test_frame_rotations_are_fixed_by_the_seed_and_differ_between_seeds():

@@ -31,8 +31,21 @@ def test_a_bridge_publishes_state_as_the_schema_says_and_in_the_recordings_bytes
         record = tmp_path / "run.mcap"
         # no agents: the plant stands still, so every position on the wire is the recorded one
         result = harness.run_swarm(
-            "bridge", TRIANGLE, "--run", keys.run, "--connect", endpoint, "--duration", "1",
-            "--start-timeout", "0.5", "--record", record, "--json", timeout=90)
+            "bridge",
+            TRIANGLE,
+            "--run",
+            keys.run,
+            "--connect",
+            endpoint,
+            "--duration",
+            "1",
+            "--start-timeout",
+            "0.5",
+            "--record",
+            record,
+            "--json",
+            timeout=90,
+        )
         assert result.returncode == 3, result.stderr[-2000:]
     finally:
         session.close()

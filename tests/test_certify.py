@@ -52,13 +52,19 @@ def test_the_paper_fig1_formation_is_certified_at_its_K_20():
         assert report.thresholds.K_safe == pytest.approx(K_SAFE_EQUILATERAL, abs=1e-6)
         (only,) = report.equilibria
         assert only.correct and only.kind == "stable"
-        assert only.world == pytest.approx(tuple(formation.target[report.triangle.triangle[2] - 1]), abs=1e-9)
+        assert only.world == pytest.approx(
+            tuple(formation.target[report.triangle.triangle[2] - 1]), abs=1e-9
+        )
 
 
 def hessian_paper(x, y, a, K):
     """The paper's Hessian (eq. Hessian in the proof of Theorem 2)."""
-    return np.array([[6 * x * x + 2 * y * y - 2 * a * a, 4 * x * y],
-                     [4 * x * y, 6 * y * y + 2 * x * x - 6 * a * a + K * a * a]])
+    return np.array(
+        [
+            [6 * x * x + 2 * y * y - 2 * a * a, 4 * x * y],
+            [4 * x * y, 6 * y * y + 2 * x * x - 6 * a * a + K * a * a],
+        ]
+    )
 
 
 @pytest.mark.parametrize("d", [1.0, 2.0])
@@ -70,7 +76,9 @@ def test_equilibria_and_their_kinds_match_the_proof_of_theorem_2(d, K):
     if K < 1.5:
         root = math.sqrt(0.75 - K / 2)
         h = 0.5 - K / 2 + math.sqrt(9 / 4 - 3 * K / 2)
-        expected.append(((0.0, (-root - SQRT3 / 2) * a), "stable" if K < K_SAFE_EQUILATERAL else "saddle"))  # p_b
+        expected.append(
+            ((0.0, (-root - SQRT3 / 2) * a), "stable" if K < K_SAFE_EQUILATERAL else "saddle")
+        )  # p_b
         expected.append(((0.0, (root - SQRT3 / 2) * a), "unstable"))  # p_c
         eig_b = sorted([2 * a * a * h, 2 * a * a * (3 * h + K / 2)])
     if K < K_SAFE_EQUILATERAL:  # p_d on the circle x^2 + y^2 = a^2
@@ -119,9 +127,14 @@ def field_residual(t: PinnedTriangle, position, K) -> float:
 def random_shapes(count: int, seed: int):
     rng = np.random.default_rng(seed)
     for _ in range(count):
-        yield (PinnedTriangle.from_apex(rng.uniform(-4.5, 4.5), 10 ** rng.uniform(-1.3, 0.7),
-                                        half_base=10 ** rng.uniform(-0.5, 0.5)),
-               10 ** rng.uniform(-2.5, 2.5))
+        yield (
+            PinnedTriangle.from_apex(
+                rng.uniform(-4.5, 4.5),
+                10 ** rng.uniform(-1.3, 0.7),
+                half_base=10 ** rng.uniform(-0.5, 0.5),
+            ),
+            10 ** rng.uniform(-2.5, 2.5),
+        )
 
 
 def test_every_equilibrium_is_a_zero_of_the_real_law_inside_the_proven_radius():
@@ -149,8 +162,8 @@ def test_equilibria_are_mapped_back_to_the_config_frame():
         correct = next(e for e in equilibria(t, 0.7) if e.correct)
         assert correct.world == pytest.approx(tuple(formation.target[t.triangle[2] - 1]), abs=1e-9)
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_the_shape_map_agrees_with_the_per_triangle_thresholds():
     xs = np.array([-3.5, -1.0, 0.0, 1.8])
     ys = np.array([0.6, SQRT3, 3.0])
@@ -176,5 +189,8 @@ def test_a_clockwise_apex_is_refused():
 def test_thresholds_of_many_triangles_at_once_equal_those_one_at_a_time():
     from swarm.formation.certify import thresholds_many
 
-    triangles = [PinnedTriangle.from_apex(x, y) for x, y in ((0.0, SQRT3), (3.5, 1.0), (1.8, 0.6), (0.3, 0.01))]
+    triangles = [
+        PinnedTriangle.from_apex(x, y)
+        for x, y in ((0.0, SQRT3), (3.5, 1.0), (1.8, 0.6), (0.3, 0.01))
+    ]
     assert thresholds_many(triangles) == [thresholds(t) for t in triangles]

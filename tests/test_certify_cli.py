@@ -50,17 +50,29 @@ def test_a_gain_below_K_safe_warns_naming_each_unsafe_triangle_and_exits_3(shape
     assert result.exit_code == 3, result.output
     warnings = result.stderr.strip().splitlines()
     assert len(warnings) == 2
-    assert warnings[0].startswith(f"warning: triangle {NAMES['equilateral']}: K = 1 is not safe (K_safe = 1.464102)")
+    assert warnings[0].startswith(
+        f"warning: triangle {NAMES['equilateral']}: K = 1 is not safe (K_safe = 1.464102)"
+    )
     assert warnings[1].startswith(f"warning: triangle {NAMES['tall']}: K = 1 is not safe")
-    statuses = {line.split(")")[0] + ")": line.split()[-1] for line in result.stdout.splitlines() if line.startswith("(")}
-    assert statuses == {NAMES[n]: ("WARN" if n in ("equilateral", "tall") else "ok") for n in SHAPES}
+    statuses = {
+        line.split(")")[0] + ")": line.split()[-1]
+        for line in result.stdout.splitlines()
+        if line.startswith("(")
+    }
+    assert statuses == {
+        NAMES[n]: ("WARN" if n in ("equilateral", "tall") else "ok") for n in SHAPES
+    }
 
 
 @pytest.mark.slow
 def test_a_window_of_safe_gains_is_reported_and_a_gain_above_it_exits_3(shapes):
     inside = invoke(shapes, "--K", 5)
     assert inside.exit_code == 0, inside.output
-    note = [line for line in inside.stdout.splitlines() if line.startswith(f"note: triangle {NAMES['far off-centre']}")]
+    note = [
+        line
+        for line in inside.stdout.splitlines()
+        if line.startswith(f"note: triangle {NAMES['far off-centre']}")
+    ]
     assert any("only stable equilibrium for K in [0.0363" in line for line in note), inside.stdout
 
     above = invoke(shapes, "--K", 30)
@@ -73,10 +85,14 @@ def test_a_window_of_safe_gains_is_reported_and_a_gain_above_it_exits_3(shapes):
 def test_with_K_every_equilibrium_is_listed_with_its_kind_and_eigenvalues():
     result = invoke(PAPER, "--K", 1.0)
     assert result.exit_code == 3
-    block = result.stdout.split("triangle (1, 2, 3), agent 3, K = 1: 5 equilibria")[1].splitlines()[1:7]
+    block = result.stdout.split("triangle (1, 2, 3), agent 3, K = 1: 5 equilibria")[1].splitlines()[
+        1:7
+    ]
     kinds = [line.split()[2] for line in block[:5]]
     assert sorted(kinds) == ["saddle", "saddle", "stable", "stable", "unstable"]
-    assert block[0].split()[:3] == ["(+0.000000,", "+0.866025)", "stable"] and block[0].endswith("correct")
+    assert block[0].split()[:3] == ["(+0.000000,", "+0.866025)", "stable"] and block[0].endswith(
+        "correct"
+    )
     assert "0 missed by the algebraic solve" in block[5]
 
 
@@ -89,22 +105,34 @@ def test_json_gives_the_same_certificate(shapes):
     by_name = dict(zip(SHAPES, document["triangles"]))
     assert by_name["equilateral"]["K_safe"] == pytest.approx(2 * math.sqrt(3) - 2, abs=1e-6)
     assert by_name["equilateral"]["status"] == "warn"
-    assert by_name["obtuse"]["status"] == "ok" and by_name["obtuse"]["single_crossing"] == {"unique": True, "safe": True}
+    assert by_name["obtuse"]["status"] == "ok" and by_name["obtuse"]["single_crossing"] == {
+        "unique": True,
+        "safe": True,
+    }
     window = by_name["far off-centre"]
     assert window["K_safe"] is None and window["single_crossing"]["safe"] is False
-    assert len(window["safe_intervals"]) == 1 and window["safe_intervals"][0][1] == pytest.approx(22.7459, abs=1e-3)
+    assert len(window["safe_intervals"]) == 1 and window["safe_intervals"][0][1] == pytest.approx(
+        22.7459, abs=1e-3
+    )
     tall = by_name["tall"]
     assert [e["kind"] for e in tall["equilibria"]].count("stable") == 2
-    assert all(set(e) == {"position", "world", "kind", "eigenvalues", "correct"} for e in tall["equilibria"])
-    assert document["K_safe_max"] is None and document["K_safe_triangle"] == [int(a) for a in NAMES["far off-centre"][1:-1].split(",")]
+    assert all(
+        set(e) == {"position", "world", "kind", "eigenvalues", "correct"}
+        for e in tall["equilibria"]
+    )
+    assert document["K_safe_max"] is None and document["K_safe_triangle"] == [
+        int(a) for a in NAMES["far off-centre"][1:-1].split(",")
+    ]
+
 
 @pytest.mark.slow
-
 def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
     import matplotlib.image
 
     real = cmd_certify.write_plot
-    monkeypatch.setattr(cmd_certify, "write_plot", lambda path, certificate: real(path, certificate, nx=17, ny=8))
+    monkeypatch.setattr(
+        cmd_certify, "write_plot", lambda path, certificate: real(path, certificate, nx=17, ny=8)
+    )
     out = tmp_path / "map.png"
     result = invoke(PAPER, "--plot", out)
     assert result.exit_code == 0, result.output
@@ -118,8 +146,11 @@ def test_plot_writes_a_readable_png(tmp_path, monkeypatch):
     [
         (["--K", "0"], "error: --K: must be a positive number, got 0"),
         (["--K", "nan"], "error: --K: must be a positive number, got nan"),
-        (["--plot", "map.docx"], "error: --plot: map.docx: unknown figure format 'docx' "
-                                  f"(matplotlib writes: {', '.join(figure_formats())})"),
+        (
+            ["--plot", "map.docx"],
+            "error: --plot: map.docx: unknown figure format 'docx' "
+            f"(matplotlib writes: {', '.join(figure_formats())})",
+        ),
         (["--plot", "no/such/dir/map.png"], "error: --plot: directory no/such/dir does not exist"),
     ],
 )
@@ -145,8 +176,18 @@ def test_the_installed_swarm_command_exits_3_with_json_on_stdout_and_warnings_on
     import sys
 
     process = subprocess.Popen(
-        [sys.executable, "-c", "from tools.cli import main; main()", "certify", str(shapes), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        [
+            sys.executable,
+            "-c",
+            "from tools.cli import main; main()",
+            "certify",
+            str(shapes),
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
     )
     try:
         stdout, stderr = process.communicate(timeout=180)

@@ -59,7 +59,10 @@ def apex_over(p_i, p_j, x: float, y: float) -> np.ndarray:
 
 def shapes_document(K: float = 1.0) -> dict:
     """A formation config (as parsed YAML) whose triangles have the SHAPES, in order."""
-    target = {1: np.array([0.3, -0.2]), 2: np.array([0.3, -0.2]) + 1.7 * np.array([np.cos(0.6), np.sin(0.6)])}
+    target = {
+        1: np.array([0.3, -0.2]),
+        2: np.array([0.3, -0.2]) + 1.7 * np.array([np.cos(0.6), np.sin(0.6)]),
+    }
     for (i, j, k), (x, y) in zip(TRIANGLES, SHAPES.values()):
         target[k] = apex_over(target[i], target[j], x, y)
     return {
@@ -86,16 +89,22 @@ class Outcome:
         self.stable = [e for e in found if e.kind == "stable"]
         self.correct = next(n for n, e in enumerate(self.stable) if e.correct)
         self.minima = np.array([e.world for e in self.stable])
-        self.barrier = min((self.potential(np.array(e.world)) for e in found if e.kind != "stable"), default=np.inf)
+        self.barrier = min(
+            (self.potential(np.array(e.world)) for e in found if e.kind != "stable"), default=np.inf
+        )
 
     def potential(self, p):
         t = self.triangle
-        return triangle_potential(self.p_i, self.p_j, p, 2 * t.half_base, t.d_kj, t.d_ki, t.area, self.K)
+        return triangle_potential(
+            self.p_i, self.p_j, p, 2 * t.half_base, t.d_kj, t.d_ki, t.area, self.K
+        )
 
     def label(self, p: np.ndarray) -> np.ndarray:
         """Settled: within 0.02 a of a stable point and below every saddle and maximum."""
         gaps = np.linalg.norm(p[:, None, :] - self.minima[None], axis=-1)
-        done = (gaps.min(axis=1) < 0.02 * self.triangle.half_base) & (self.potential(p) < self.barrier)
+        done = (gaps.min(axis=1) < 0.02 * self.triangle.half_base) & (
+            self.potential(p) < self.barrier
+        )
         return np.where(done, gaps.argmin(axis=1), -1)
 
 
@@ -106,7 +115,9 @@ def grid_starts(triangle: PinnedTriangle, side: int) -> np.ndarray:
     return np.array([triangle.to_world((x, y)) for x in ticks for y in ticks])
 
 
-def settle_rescaled(outcome: Outcome, starts: np.ndarray, dt: float = 2.0, max_steps: int = 20000) -> np.ndarray:
+def settle_rescaled(
+    outcome: Outcome, starts: np.ndarray, dt: float = 2.0, max_steps: int = 20000
+) -> np.ndarray:
     """Agent k's flow by RK4 in rescaled time, each start until it settles."""
     t, K = outcome.triangle, outcome.K
     a = t.half_base
@@ -141,14 +152,18 @@ def settle_rescaled(outcome: Outcome, starts: np.ndarray, dt: float = 2.0, max_s
     return settled
 
 
-def settle_offline(formation: Formation, outcome: Outcome, starts: np.ndarray, t_end: float) -> np.ndarray:
+def settle_offline(
+    formation: Formation, outcome: Outcome, starts: np.ndarray, t_end: float
+) -> np.ndarray:
     """The offline simulator on the whole formation: every agent starts at its target
     except agent k, so the agents above k stay put (their law is zero there) and k moves
     with its parents pinned. Agents below k follow it, but never act on it."""
     k = outcome.triangle.triangle[2]
     initial = np.repeat(formation.target[None], len(starts), axis=0)
     initial[:, k - 1] = starts
-    result = simulate(formation, initial, t_end, K=outcome.K, v_max=None, times=np.array([0.0, t_end]))
+    result = simulate(
+        formation, initial, t_end, K=outcome.K, v_max=None, times=np.array([0.0, t_end])
+    )
     return outcome.label(result.final_positions[:, k - 1])
 
 
@@ -170,7 +185,9 @@ def test_the_shapes_config_realises_the_intended_apexes(pinned):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["obtuse", "flat", "off-centre", "tall"])
-def test_agent_k_converges_from_every_start_above_K_safe_and_can_stick_below_it(formation, pinned, name):
+def test_agent_k_converges_from_every_start_above_K_safe_and_can_stick_below_it(
+    formation, pinned, name
+):
     triangle = pinned[name]
     th = thresholds(triangle)
     assert th.single_crossing["safe"] and math.isfinite(th.K_safe)
@@ -187,8 +204,8 @@ def test_agent_k_converges_from_every_start_above_K_safe_and_can_stick_below_it(
     assert len(below.stable) == 2
     assert (settled != below.correct).any(), "no start reached the certified wrong stable point"
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_a_far_off_centre_triangle_is_safe_only_inside_a_window_of_gains(formation, pinned):
     triangle = pinned["far off-centre"]
     th = thresholds(triangle)
@@ -197,25 +214,41 @@ def test_a_far_off_centre_triangle_is_safe_only_inside_a_window_of_gains(formati
     assert 0.03 < low < 0.04 and 20 < high < 25
 
     starts = grid_starts(triangle, 20)
-    for K, every_start_correct in ((1.05 * low, True), (0.95 * high, True), (1.05 * high, False), (30.0, False)):
+    for K, every_start_correct in (
+        (1.05 * low, True),
+        (0.95 * high, True),
+        (1.05 * high, False),
+        (30.0, False),
+    ):
         outcome = Outcome(formation, triangle, K)
         settled = settle_rescaled(outcome, starts)
         assert (settled >= 0).all(), f"K = {K}: {(settled < 0).sum()} starts never settled"
         assert (settled == outcome.correct).all() == every_start_correct, K
     settled = settle_rescaled(Outcome(formation, triangle, 0.95 * low), grid_starts(triangle, 12))
-    assert (settled >= 0).all() and (settled != Outcome(formation, triangle, 0.95 * low).correct).any()
+    assert (settled >= 0).all() and (
+        settled != Outcome(formation, triangle, 0.95 * low).correct
+    ).any()
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "name, factor, t_end",
-    [("obtuse", 1.05, 200.0), ("obtuse", 0.95, 200.0), ("tall", 1.05, 200.0),
-     ("far off-centre", 0.95, 50.0), ("far off-centre", 1.05, 50.0)],
+    [
+        ("obtuse", 1.05, 200.0),
+        ("obtuse", 0.95, 200.0),
+        ("tall", 1.05, 200.0),
+        ("far off-centre", 0.95, 50.0),
+        ("far off-centre", 1.05, 50.0),
+    ],
 )
-def test_the_offline_simulator_ends_every_start_where_the_certificate_says(formation, pinned, name, factor, t_end):
+def test_the_offline_simulator_ends_every_start_where_the_certificate_says(
+    formation, pinned, name, factor, t_end
+):
     triangle = pinned[name]
     th = thresholds(triangle)
-    edge = th.K_safe if math.isfinite(th.K_safe) else th.safe_intervals[-1][1]  # window: its upper end
+    edge = (
+        th.K_safe if math.isfinite(th.K_safe) else th.safe_intervals[-1][1]
+    )  # window: its upper end
     K = factor * edge
     safe_side = (factor > 1) == math.isfinite(th.K_safe)
     outcome = Outcome(formation, triangle, K)

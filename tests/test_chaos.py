@@ -74,8 +74,17 @@ class Up:
         self.run = f"chaos-{uuid.uuid4().hex[:8]}"
         self.record = tmp_path / "run.mcap"
         self.config = config
-        self.proc = harness.swarm("up", config, "--run", self.run, "--record", self.record, "--json", *args,
-                                  timeout=timeout)
+        self.proc = harness.swarm(
+            "up",
+            config,
+            "--run",
+            self.run,
+            "--record",
+            self.record,
+            "--json",
+            *args,
+            timeout=timeout,
+        )
 
     def find(self, role: str, agent: Optional[int] = None, timeout: float = 30.0) -> int:
         """The pid of our bridge or of agent N, once it exists."""
@@ -98,7 +107,9 @@ class Up:
         """Until the run has started (its recording holds a start event)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if self.record.exists() and any(e["kind"] == "start" for e in read_topic(self.record, "/events")):
+            if self.record.exists() and any(
+                e["kind"] == "start" for e in read_topic(self.record, "/events")
+            ):
                 return
             time.sleep(0.1)
         raise AssertionError("the run did not start")
@@ -145,9 +156,17 @@ def read_messages(path: Path, topic_prefix: str):
             for record in StreamReader(handle, emit_chunks=False).records:
                 if isinstance(record, Channel):
                     topics[record.id] = record.topic
-                elif isinstance(record, Message) and topics.get(record.channel_id, "").startswith(topic_prefix):
-                    out.append((topics[record.channel_id], record.log_time / 1e9, record.publish_time / 1e9,
-                                json.loads(record.data)))
+                elif isinstance(record, Message) and topics.get(record.channel_id, "").startswith(
+                    topic_prefix
+                ):
+                    out.append(
+                        (
+                            topics[record.channel_id],
+                            record.log_time / 1e9,
+                            record.publish_time / 1e9,
+                            json.loads(record.data),
+                        )
+                    )
         except Exception:  # the end of what was written so far
             pass
     return out
@@ -166,7 +185,9 @@ def plant_time_at(path: Path, wall: float) -> float:
 
 
 def statuses(path: Path, agent: int) -> list[tuple[float, dict]]:
-    return [(log, data) for _t, log, _p, data in read_messages(path, "/status") if data["id"] == agent]
+    return [
+        (log, data) for _t, log, _p, data in read_messages(path, "/status") if data["id"] == agent
+    ]
 
 
 def events(path: Path, kind: str, agent: Optional[int] = None) -> list[dict]:
@@ -198,23 +219,29 @@ def command_rate(path: Path, agent: int, since: float, until: float) -> float:
     return commands_in(path, agent, since, until) / (until - since)
 
 
-def assert_rate_kept(path: Path, agent: int, since: float, until: float,
-                     usual: float = RATE_HZ) -> None:
+def assert_rate_kept(
+    path: Path, agent: int, since: float, until: float, usual: float = RATE_HZ
+) -> None:
     """The bridge received agent `agent`'s commands at about RATE_HZ in plant times [since, until]
     (no slower than 0.8 `usual`: a test may pass the run's own rate elsewhere, which a loaded
     machine lowers for reasons of its own)."""
     rate = command_rate(path, agent, since, until)
-    assert 0.8 * min(usual, RATE_HZ) <= rate <= 1.2 * RATE_HZ, \
+    assert 0.8 * min(usual, RATE_HZ) <= rate <= 1.2 * RATE_HZ, (
         f"agent {agent}: {rate:.1f} commands/s in [{since:.2f}, {until:.2f}], usually {usual:.1f}"
+    )
 
 
-def tick_lateness(path: Path, agent: int, inside: tuple[float, float]) -> tuple[list[int], list[int]]:
+def tick_lateness(
+    path: Path, agent: int, inside: tuple[float, float]
+) -> tuple[list[int], list[int]]:
     """Agent `agent`'s ticks per lateness bucket (`runtime.clock.LATENESS_EDGES_US`) inside
     a window of plant time and outside it, from the cumulative histograms of its recorded
     statuses (about one a second, so the window runs from the status at or before its start
     to the one at or before its end). Each tick's lateness is how long after its trigger, the arrival of its
     measurement or a deadline, it started. Ticks before the first status are left out."""
-    statuses = [(log, s) for _topic, log, _p, s in read_messages(path, "/status") if s["id"] == agent]
+    statuses = [
+        (log, s) for _topic, log, _p, s in read_messages(path, "/status") if s["id"] == agent
+    ]
     first, last = statuses[0][1], statuses[-1][1]
     start = [s for log, s in statuses if log <= inside[0]][-1:] or [first]
     end = [s for log, s in statuses if log <= inside[1]][-1:] or [first]
@@ -258,12 +285,14 @@ def test_an_agent_killed_with_sigkill_is_reported_dead_while_the_others_keep_the
 # Agents 1 and 2 start on their edge and agent 3 two lengths above its place, at most V_MAX
 # fast: the formation cannot converge before agent 3 has moved for about 2 s of plant time,
 # so a kill that comes late on a loaded machine (by less than that) still comes before.
-REJOIN_START = {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, 2.0 + 3 ** 0.5 / 2]}
+REJOIN_START = {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, 2.0 + 3**0.5 / 2]}
 V_MAX = 1.0
 
 
 @pytest.mark.timeout(120)
-def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_converges_again(tmp_path):
+def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_converges_again(
+    tmp_path,
+):
     """Setup: the triangle in wall-clock mode under `swarm up --until-converged` (at most 30 s
     of plant time), agent 3 starting two lengths from its place at v_max = 1.
     Fault: agent 3 gets SIGKILL as soon as the plant starts; once `swarm up` reports it dead,
@@ -281,8 +310,9 @@ def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_con
     up.proc.wait_for_line(lambda line: line.startswith("up: plant started"), 60, stream="stderr")
     os.kill(victim, signal.SIGKILL)
     up.proc.wait_for_line(lambda line: "up: agent 3 died" in line, 30, stream="stderr")
-    again = harness.swarm("agent", config, "--id", "3", "--run", up.run, "--connect", endpoint,
-                          timeout=100)
+    again = harness.swarm(
+        "agent", config, "--id", "3", "--run", up.run, "--connect", endpoint, timeout=100
+    )
     code = up.wait(90)
     assert again.stop(grace=10) == 0  # the restarted agent exits cleanly on SIGTERM
 
@@ -298,7 +328,9 @@ def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_con
 
 
 @pytest.mark.timeout(60)
-def test_an_agent_stopped_past_stale_after_is_held_by_the_watchdog_and_recovers_after_sigcont(tmp_path):
+def test_an_agent_stopped_past_stale_after_is_held_by_the_watchdog_and_recovers_after_sigcont(
+    tmp_path,
+):
     """Setup: the triangle in wall-clock mode under `swarm up`, 6 s.
     Fault: agent 3 gets SIGSTOP about 0.5 s in for 1.2 s (past stale_after = 0.2 s and
     cmd_timeout = 0.5 s), then SIGCONT.
@@ -320,7 +352,11 @@ def test_an_agent_stopped_past_stale_after_is_held_by_the_watchdog_and_recovers_
 
     t_stop, t_cont = plant_time_at(up.record, stopped_at), plant_time_at(up.record, resumed_at)
     assert t_cont - t_stop > 1.0
-    held = [s["positions"]["3"] for s in read_topic(up.record, "/state") if t_stop + 0.6 <= s["t"] <= t_cont - 0.1]
+    held = [
+        s["positions"]["3"]
+        for s in read_topic(up.record, "/state")
+        if t_stop + 0.6 <= s["t"] <= t_cont - 0.1
+    ]
     assert len(held) >= 10 and all(p == held[0] for p in held), "agent 3 moved while it was stopped"
     assert events(up.record, "died") == []
     for agent in (1, 2):
@@ -367,7 +403,9 @@ def test_a_bridge_killed_with_sigkill_leaves_a_recording_that_analyze_reads_up_t
 
 
 @pytest.mark.timeout(60)
-def test_an_agent_that_ignores_sigterm_is_killed_after_the_grace_period_and_the_recording_is_complete(tmp_path):
+def test_an_agent_that_ignores_sigterm_is_killed_after_the_grace_period_and_the_recording_is_complete(
+    tmp_path,
+):
     """Setup: the triangle in wall-clock mode under `swarm up`, 2 s; agent 3 runs with the
     hidden `--misbehave ignore-sigterm`.
     Fault: at the end `swarm up` sends SIGTERM, which agent 3 ignores.
@@ -427,9 +465,13 @@ def junk_payloads(kind: str, agent: int) -> list[bytes]:
     valid = {
         "sense": '{"v":%s,"seq":7,"t":0.5,"rel":{"1":[%s,0.0],"2":[0.5,0.5]}}',
         "cmd": '{"v":%s,"seq":7,"t":0.5,"u":[%s,0.0],"sense_seq":6}',
-        "status": ('{"v":%s,"id":' + str(agent) + ',"t":0.5,"mode":"wall","ticks":%s,"overruns":0,"late_ticks":0,'
-                   '"max_lateness_us":0.0,"stale_ticks":0,"waiting_ticks":0,"malformed":0,"received":0,'
-                   '"sent":0,"final":false}'),
+        "status": (
+            '{"v":%s,"id":'
+            + str(agent)
+            + ',"t":0.5,"mode":"wall","ticks":%s,"overruns":0,"late_ticks":0,'
+            '"max_lateness_us":0.0,"stale_ticks":0,"waiting_ticks":0,"malformed":0,"received":0,'
+            '"sent":0,"final":false}'
+        ),
         "tick": '{"v":%s,"tick":7,"t":%s}',
     }[kind]
     payloads = [
@@ -444,7 +486,9 @@ def junk_payloads(kind: str, agent: int) -> list[bytes]:
         (valid % ("2", "0.1")).encode(),  # wrong schema version
     ]
     if kind == "status":  # well formed, but claims to be another agent
-        payloads.append((valid.replace(f'"id":{agent}', f'"id":{agent % 3 + 1}') % ("1", "5")).encode())
+        payloads.append(
+            (valid.replace(f'"id":{agent}', f'"id":{agent % 3 + 1}') % ("1", "5")).encode()
+        )
     return payloads
 
 
@@ -481,10 +525,18 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
         foreign += 2 * len(tokens)  # each seen twice by the bridge: declared, then undeclared
         block = dict(congestion_control=zenoh.CongestionControl.BLOCK)
         targets = [(keys.sense(a), "sense", a) for a in (1, 2, 3)]
-        targets += [(getattr(keys, kind)(a), kind, a) for a in (1, 2, 3) for kind in ("cmd", "status")]
-        targets += [(getattr(keys, kind)(a), kind, a) for a in (99, 0) for kind in ("sense", "cmd", "status")]
+        targets += [
+            (getattr(keys, kind)(a), kind, a) for a in (1, 2, 3) for kind in ("cmd", "status")
+        ]
+        targets += [
+            (getattr(keys, kind)(a), kind, a)
+            for a in (99, 0)
+            for kind in ("sense", "cmd", "status")
+        ]
         targets += [(keys.clock, "tick", 1), (keys.state, "tick", 1)]
-        publishers = [(session.declare_publisher(key, **block), kind, a) for key, kind, a in targets]
+        publishers = [
+            (session.declare_publisher(key, **block), kind, a) for key, kind, a in targets
+        ]
         junk_from = time.time()
         for _round in range(20):
             for publisher, kind, agent in publishers:
@@ -493,7 +545,9 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
                     if kind in ("cmd", "status") and agent in (1, 2, 3):
                         sent[(agent, kind)] += 1
                     elif kind in ("sense", "cmd", "status") and agent in (99, 0):
-                        foreign += 1 if kind != "sense" else 0  # the bridge does not listen to sense
+                        foreign += (
+                            1 if kind != "sense" else 0
+                        )  # the bridge does not listen to sense
             time.sleep(0.1)
         junk_until = time.time()
         for token in tokens:
@@ -525,7 +579,9 @@ def test_malformed_payloads_on_every_key_are_dropped_and_counted_and_nobody_dies
         assert sum(during) >= RATE_HZ / 2 and sum(usual) >= RATE_HZ, (sum(during), sum(usual))
         # The usual spread is this run's own, outside the junk window (a loaded machine moves both).
         during_p90, usual_p90 = histogram_percentile(during, 90), histogram_percentile(usual, 90)
-        print(f"agent {agent}: tick lateness p90 <= {during_p90:.0f} us with junk, <= {usual_p90:.0f} us without")
+        print(
+            f"agent {agent}: tick lateness p90 <= {during_p90:.0f} us with junk, <= {usual_p90:.0f} us without"
+        )
         assert during_p90 <= 2 * usual_p90 + 0.25e6 / RATE_HZ, (agent, during_p90, usual_p90)
     assert verdict["foreign_messages"] == foreign
     assert verdict["bridge_overruns"] <= 0.05 * 5 * RATE_HZ

@@ -33,12 +33,16 @@ def test_simulate_prints_a_verdict_and_writes_the_results_json(tmp_path):
     out = tmp_path / "run.json"
     result = invoke("simulate", PAPER, "--samples", 4, "--seed", 3, "--t-end", 25, "--out", out)
     assert result.exit_code == 0, result.output
-    assert result.stdout.splitlines()[0].startswith("paper-fig1: 4 of 4 samples converged by t = 25 s")
+    assert result.stdout.splitlines()[0].startswith(
+        "paper-fig1: 4 of 4 samples converged by t = 25 s"
+    )
     assert "verdict: converged" in result.stdout
     report = json.loads(out.read_text())
     assert np.array(report["final_positions"]).shape == (4, 10, 2)
     assert report["converged"] == [True] * 4
-    assert len(report["convergence_time"]) == 4 and all(0 < t <= 25 for t in report["convergence_time"])
+    assert len(report["convergence_time"]) == 4 and all(
+        0 < t <= 25 for t in report["convergence_time"]
+    )
     assert report["flipped_triangles"] == [[], [], [], []]
     assert report["ids"] == list(range(1, 11)) and report["K"] == 20 and report["seed"] == 3
 
@@ -78,17 +82,25 @@ def test_simulate_from_an_init_file_exits_3_when_a_sample_ends_wrong(tmp_path):
 def test_a_bad_init_file_is_one_line_and_exit_1(tmp_path, content, expected):
     init = tmp_path / "init.json"
     init.write_text(content)
-    assert error_line(invoke("simulate", TRIANGLE, "--init", init)) == "error: " + expected.format(path=init)
+    assert error_line(invoke("simulate", TRIANGLE, "--init", init)) == "error: " + expected.format(
+        path=init
+    )
 
 
 @pytest.mark.parametrize(
     "args, expected",
     [
-        (["--init", "x.json", "--samples", "3"], "error: --init: give either --init or --samples/--seed, not both"),
+        (
+            ["--init", "x.json", "--samples", "3"],
+            "error: --init: give either --init or --samples/--seed, not both",
+        ),
         (["--samples", "0"], "error: --samples: must be at least 1, got 0"),
         (["--t-end", "-1"], "error: --t-end: must be a positive number, got -1"),
         (["--K", "0"], "error: --K: must be a positive number, got 0"),
-        (["--init", "missing.json"], "error: missing.json: cannot read (No such file or directory)"),
+        (
+            ["--init", "missing.json"],
+            "error: missing.json: cannot read (No such file or directory)",
+        ),
     ],
 )
 def test_bad_simulate_options_are_one_line_and_exit_1(args, expected):
@@ -133,8 +145,14 @@ def test_make_config_prints_a_lattice_that_validates(tmp_path):
     [
         (["grid", "--n", "5"], "error: make-config: unknown kind 'grid' (known: lattice)"),
         (["lattice", "--n", "2"], "error: --n: a lattice formation needs at least 3 agents, got 2"),
-        (["lattice", "--n", "9", "--shape", "ring"], "error: --shape: unknown shape 'ring' (known: hex, strip)"),
-        (["lattice", "--n", "9", "--shape", "strip", "--rows", "1"], "error: --rows: a strip needs at least 2 rows, got 1"),
+        (
+            ["lattice", "--n", "9", "--shape", "ring"],
+            "error: --shape: unknown shape 'ring' (known: hex, strip)",
+        ),
+        (
+            ["lattice", "--n", "9", "--shape", "strip", "--rows", "1"],
+            "error: --rows: a strip needs at least 2 rows, got 1",
+        ),
         (["lattice", "--n", "9", "--d", "0"], "error: --d: must be a positive number, got 0"),
     ],
 )
@@ -151,11 +169,17 @@ def test_bench_runs_the_registry_and_prints_json(monkeypatch):
         "second": lambda: calls.append("second") or {"second_rate": {"x": 2}},
     })  # fmt: skip
     result = invoke("bench", "--json")
-    assert result.exit_code == 0 and json.loads(result.stdout) == {"first_rate": 1.5, "second_rate": {"x": 2}}
+    assert result.exit_code == 0 and json.loads(result.stdout) == {
+        "first_rate": 1.5,
+        "second_rate": {"x": 2},
+    }
     calls.clear()
     result = invoke("bench", "--only", "second")
     assert result.exit_code == 0 and calls == ["second"] and "second_rate:" in result.stdout
-    assert error_line(invoke("bench", "--only", "third")) == "error: --only: unknown benchmark 'third' (known: first, second)"
+    assert (
+        error_line(invoke("bench", "--only", "third"))
+        == "error: --only: unknown benchmark 'third' (known: first, second)"
+    )
 
 
 def test_the_offline_benchmark_measures_both_loops_and_checks_they_agree():
@@ -165,6 +189,15 @@ def test_the_offline_benchmark_measures_both_loops_and_checks_they_agree():
     assert "offline" in BENCHMARKS
     numbers = measure(seconds=0.02, lattice_n=50, lattice_batch=2, triangle_samples=40)
     assert numbers["naive_matches_vectorised"] is True
-    for key in ("lattice_50", "lattice_50_x2", "triangle_batch_40", "naive_lattice_50", "naive_triangle_batch"):
+    for key in (
+        "lattice_50",
+        "lattice_50_x2",
+        "triangle_batch_40",
+        "naive_lattice_50",
+        "naive_triangle_batch",
+    ):
         assert numbers[key] > 0
-    assert numbers["ratio_triangle_batch"] == numbers["triangle_batch_40"] / numbers["naive_triangle_batch"]
+    assert (
+        numbers["ratio_triangle_batch"]
+        == numbers["triangle_batch_40"] / numbers["naive_triangle_batch"]
+    )

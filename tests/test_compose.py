@@ -60,7 +60,11 @@ class Compose:
         self.services: dict = self.doc["services"]
 
     def role(self, role: str) -> dict:
-        return {name: s for name, s in self.services.items() if s.get("labels", {}).get("swarm.role") == role}
+        return {
+            name: s
+            for name, s in self.services.items()
+            if s.get("labels", {}).get("swarm.role") == role
+        }
 
     def config_source(self) -> Path:
         return (self.path.parent / self.doc["configs"]["formation"]["file"]).resolve()
@@ -101,7 +105,9 @@ def flag_values(command: list[str], flag: str) -> list[str]:
 def test_the_committed_compose_file_is_exactly_what_swarm_compose_writes_for_the_paper_formation():
     result = run_swarm("compose", "configs/paper-fig1.yaml")
     assert result.exit_code == 0, result.output
-    assert result.stdout == COMMITTED.read_text(), "regenerate: swarm compose configs/paper-fig1.yaml > docker-compose.yml"
+    assert result.stdout == COMMITTED.read_text(), (
+        "regenerate: swarm compose configs/paper-fig1.yaml > docker-compose.yml"
+    )
 
 
 @pytest.mark.slow
@@ -142,7 +148,10 @@ def test_images_volumes_networks_and_configs_are_declared_and_consistent(compose
             assert target in compose.services, (name, target)
             if condition.get("required", True):
                 # a service always started never needs one that only a profile starts
-                assert not compose.services[target].get("profiles") or service.get("profiles"), (name, target)
+                assert not compose.services[target].get("profiles") or service.get("profiles"), (
+                    name,
+                    target,
+                )
     assert compose.config_source().is_file()
     assert compose.config_source().suffix in {".yaml", ".yml"}
 
@@ -185,7 +194,10 @@ def test_the_sites_profile_links_each_site_router_to_the_main_one_and_splits_the
         first = ENDPOINT.match(flag_values(service["command"], "--connect")[0]).group(1)
         assert routers[first]["labels"]["swarm.site"] == site, name
         if first != "router":
-            assert service["depends_on"][first] == {"condition": "service_healthy", "required": False}
+            assert service["depends_on"][first] == {
+                "condition": "service_healthy",
+                "required": False,
+            }
     assert sorted(by_site) == sorted(s["labels"]["swarm.site"] for s in routers.values())
     sizes = [len(names) for names in by_site.values()]
     assert max(sizes) - min(sizes) <= 1
@@ -213,7 +225,9 @@ def test_compose_with_one_site_has_no_sites_profile(tmp_path):
 def test_compose_rejects_more_sites_than_agents_in_one_line(tmp_path):
     result = run_swarm("compose", "configs/triangle.yaml", "--sites", "4")
     assert result.exit_code == 1
-    assert result.output.strip().splitlines() == ["error: --sites: 4 sites for 3 agents; at most one site per agent"]
+    assert result.output.strip().splitlines() == [
+        "error: --sites: 4 sites for 3 agents; at most one site per agent"
+    ]
 
 
 def test_compose_on_a_broken_config_prints_its_problems_and_writes_nothing(tmp_path):
@@ -231,13 +245,17 @@ def test_two_formations_get_distinct_project_names_and_recordings(tmp_path):
     paper = generated(tmp_path / "a", str(ROOT / "configs/paper-fig1.yaml"))
     triangle = generated(tmp_path / "b", str(ROOT / "configs/triangle.yaml"))
     assert paper.doc["name"] == "swarm-paper-fig1" and triangle.doc["name"] == "swarm-triangle"
-    records = {flag_values(c.services["bridge"]["command"], "--record")[0] for c in (paper, triangle)}
+    records = {
+        flag_values(c.services["bridge"]["command"], "--record")[0] for c in (paper, triangle)
+    }
     assert len(records) == 2
 
 
 def test_routers_get_the_low_latency_transport_when_the_formation_asks_for_it(tmp_path):
     config = tmp_path / "fast.yaml"
-    config.write_text((ROOT / "configs/triangle.yaml").read_text() + "transport:\n  lowlatency: true\n")
+    config.write_text(
+        (ROOT / "configs/triangle.yaml").read_text() + "transport:\n  lowlatency: true\n"
+    )
     fast = generated(tmp_path, str(config), "--sites", "2")
     for name, router in fast.role("router").items():
         assert router["command"][-1] == "--lowlatency", name

@@ -150,7 +150,9 @@ def test_the_paper_config_has_the_papers_graph():
                                (5, 8, 9), (5, 6, 9), (6, 9, 10)]
     }  # fmt: skip
     assert all(formation.clique_areas > 0)
-    assert sorted(r.agent for r in formation.roles.values() if r.kind == "triangle") == list(range(3, 11))
+    assert sorted(r.agent for r in formation.roles.values() if r.kind == "triangle") == list(
+        range(3, 11)
+    )
 
 
 def test_with_overrides_validates_the_new_value():

@@ -42,8 +42,9 @@ MINIMAL = [
 ROLES = {1: "leader", 2: "distance", 3: "triangle"}
 
 
-def conformance(agent: int, command: list[str], *options: str, timeout: float = 120.0,
-                config=TRIANGLE):
+def conformance(
+    agent: int, command: list[str], *options: str, timeout: float = 120.0, config=TRIANGLE
+):
     # --shutdown-limit: the 1 s of the protocol is checked by test_runtime_network on our agent;
     # here a loaded machine must not make a conformant agent fail
     with tempfile.TemporaryDirectory(prefix="conformance-test-") as logs:

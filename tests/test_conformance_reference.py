@@ -47,12 +47,12 @@ def test_the_reference_follows_the_configs_law():
     from swarm.formation.laws import law_by_name
 
     paper = Reference(Formation(load_config(CONFIGS / "paper-fig1.yaml")), 4)
-    baseline = Reference(
-        Formation(load_config(CONFIGS / "paper-fig1-distance-only.yaml")), 4)
+    baseline = Reference(Formation(load_config(CONFIGS / "paper-fig1-distance-only.yaml")), 4)
     rel = {paper.parents[0]: (0.7, 0.0), paper.parents[1]: (0.2, 0.6)}
     config = baseline.config
-    expected = law_by_name("distance_only").local(baseline.role, config.K, config.kappa,
-                                                  config.v_max)(rel)
+    expected = law_by_name("distance_only").local(
+        baseline.role, config.K, config.kappa, config.v_max
+    )(rel)
     assert baseline.command(rel) == tuple(float(x) for x in expected)
     assert paper.area_term(rel) > 0.1  # off its area, so the two laws must differ here
     assert baseline.command(rel) != paper.command(rel)

@@ -50,7 +50,9 @@ def ignored(relative: str, patterns: list[str]) -> bool:
         for candidate in candidates:
             if fnmatch.fnmatchcase(candidate, pattern):
                 return True
-            if pattern.startswith("**/") and fnmatch.fnmatchcase(candidate.split("/")[-1], pattern[3:]):
+            if pattern.startswith("**/") and fnmatch.fnmatchcase(
+                candidate.split("/")[-1], pattern[3:]
+            ):
                 return True
     return False
 
@@ -83,9 +85,20 @@ def test_the_image_is_python_3_11_slim_by_default_and_pip_installs_the_copied_pr
 
 def test_dockerignore_keeps_what_pip_install_needs_and_drops_tests_and_recordings():
     patterns = ignore_patterns()
-    for needed in ["pyproject.toml", "README.md", "configs/paper-fig1.yaml", *(f"{p}/x.py" for p in PACKAGES)]:
+    for needed in [
+        "pyproject.toml",
+        "README.md",
+        "configs/paper-fig1.yaml",
+        *(f"{p}/x.py" for p in PACKAGES),
+    ]:
         assert not ignored(needed, patterns), needed
-    for dropped in [".git/config", "tests/test_x.py", "runs/a/b.mcap", "tools/__pycache__/cli.cpython-311.pyc", "x.mcap"]:
+    for dropped in [
+        ".git/config",
+        "tests/test_x.py",
+        "runs/a/b.mcap",
+        "tools/__pycache__/cli.cpython-311.pyc",
+        "x.mcap",
+    ]:
         assert ignored(dropped, patterns), dropped
 
 
@@ -104,10 +117,14 @@ def test_the_build_context_installs_every_module_and_the_swarm_command(tmp_path)
     # with the build backend pyproject.toml asks for (fetched from the package index).
     result = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(context)],
-        capture_output=True, text=True, timeout=170,
+        capture_output=True,
+        text=True,
+        timeout=170,
     )
     if result.returncode != 0 and re.search(NO_INDEX, result.stderr):
-        pytest.skip(f"the build backend cannot be fetched from the package index: {result.stderr.strip()[-200:]}")
+        pytest.skip(
+            f"the build backend cannot be fetched from the package index: {result.stderr.strip()[-200:]}"
+        )
     assert result.returncode == 0, result.stderr[-3000:]
     (wheel,) = wheels.glob("*.whl")
     with zipfile.ZipFile(wheel) as archive:

@@ -23,9 +23,15 @@ pytestmark = pytest.mark.network
 
 def start_router(*args: str, env: dict | None = None) -> tuple[harness.Proc, str]:
     """A router on a free loopback port (port 0, resolved by the router itself)."""
-    if "--listen" not in args and "--zenoh-config" not in args and not (env or {}).get("ZENOH_CONFIG"):
+    if (
+        "--listen" not in args
+        and "--zenoh-config" not in args
+        and not (env or {}).get("ZENOH_CONFIG")
+    ):
         args = ("--listen", "tcp/127.0.0.1:0", *args)
-    router = harness.swarm("router", *args, timeout=120, env=None if env is None else {**os.environ, **env})
+    router = harness.swarm(
+        "router", *args, timeout=120, env=None if env is None else {**os.environ, **env}
+    )
     line = router.wait_for_line(lambda text: "listening on" in text, timeout=20)
     router.wait_for_line(lambda text: text.strip() == "router ready", timeout=20)
     return router, line.split("listening on ")[1].strip()
@@ -96,9 +102,13 @@ def test_the_router_closes_its_session_and_exits_zero_on_a_signal(signum):
 
 
 @pytest.mark.timeout(60)
-def test_the_router_takes_its_endpoints_from_a_zenoh_config_file_given_by_flag_or_environment(tmp_path):
+def test_the_router_takes_its_endpoints_from_a_zenoh_config_file_given_by_flag_or_environment(
+    tmp_path,
+):
     file = tmp_path / "router.json5"
-    file.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:0"] }, transport: { link: { tx: { lease: 3000 } } } }')
+    file.write_text(
+        '{ listen: { endpoints: ["tcp/127.0.0.1:0"] }, transport: { link: { tx: { lease: 3000 } } } }'
+    )
     _, from_flag = start_router("--zenoh-config", str(file))
     _, from_env = start_router(env={"ZENOH_CONFIG": str(file)})
     for endpoint in (from_flag, from_env):
@@ -123,9 +133,13 @@ def test_a_lowlatency_router_carries_samples_between_lowlatency_clients():
     received: list[str] = []
     try:
         assert subscriber_session.info.routers_zid() and publisher_session.info.routers_zid()
-        subscriber_session.declare_subscriber("deploy/fast", lambda sample: received.append(sample.payload.to_string()))
+        subscriber_session.declare_subscriber(
+            "deploy/fast", lambda sample: received.append(sample.payload.to_string())
+        )
         publisher = publisher_session.declare_publisher("deploy/fast")
-        harness.wait_for(lambda: publisher.put("probe") or bool(received), timeout=10, interval=0.05)
+        harness.wait_for(
+            lambda: publisher.put("probe") or bool(received), timeout=10, interval=0.05
+        )
     finally:
         subscriber_session.close()
         publisher_session.close()
@@ -183,12 +197,50 @@ def make_certificates(directory: Path) -> Path:
     certs.mkdir()
     (certs / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
     for args in (
-        ["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem",
-         "-days", "2", "-subj", "/CN=swarm-test-ca"],
-        ["req", "-newkey", "rsa:2048", "-nodes", "-keyout", "router.key", "-out", "router.csr",
-         "-subj", "/CN=localhost"],
-        ["x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-         "-out", "router.pem", "-days", "2", "-extfile", "san.cnf"],
+        [
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-keyout",
+            "ca.key",
+            "-out",
+            "ca.pem",
+            "-days",
+            "2",
+            "-subj",
+            "/CN=swarm-test-ca",
+        ],
+        [
+            "req",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-keyout",
+            "router.key",
+            "-out",
+            "router.csr",
+            "-subj",
+            "/CN=localhost",
+        ],
+        [
+            "x509",
+            "-req",
+            "-in",
+            "router.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            "router.pem",
+            "-days",
+            "2",
+            "-extfile",
+            "san.cnf",
+        ],
     ):
         subprocess.run(["openssl", *args], cwd=certs, check=True, capture_output=True, timeout=60)
     return certs
@@ -204,7 +256,9 @@ def client_from_file(path: Path, endpoint: str) -> zenoh.Session:
 
 @pytest.mark.slow
 @pytest.mark.timeout(90)
-def test_the_documented_tls_router_and_client_files_work_and_a_client_without_the_ca_is_refused(tmp_path):
+def test_the_documented_tls_router_and_client_files_work_and_a_client_without_the_ca_is_refused(
+    tmp_path,
+):
     certs = make_certificates(tmp_path)
     router_file, client_file = tmp_path / "router-tls.json5", tmp_path / "client-tls.json5"
     router_file.write_text(doc_json5("router-tls.json5").replace('"certs/', f'"{certs}/'))

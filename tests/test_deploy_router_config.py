@@ -13,7 +13,9 @@ from swarm.runtime.session import zenoh_config, zenoh_error_text
 
 
 def router_config(listen=None, connect=None, config_file=None):
-    return zenoh_config(TransportConfig(config_file=config_file), "router", listen=listen, connect=connect)
+    return zenoh_config(
+        TransportConfig(config_file=config_file), "router", listen=listen, connect=connect
+    )
 
 
 def value(config, key):
@@ -60,7 +62,7 @@ def test_a_users_file_keeps_its_endpoints_and_scouting_unless_flags_override_the
 
 def test_a_file_that_sets_nothing_about_endpoints_still_gets_the_loopback_default(tmp_path):
     file = tmp_path / "lease.json5"
-    file.write_text('{ transport: { link: { tx: { lease: 4000 } } } }')
+    file.write_text("{ transport: { link: { tx: { lease: 4000 } } } }")
     config = router_config(config_file=str(file))
     assert value(config, "listen/endpoints") == ["tcp/127.0.0.1:7447"]
     assert value(config, "scouting/multicast/enabled") is False
@@ -79,7 +81,9 @@ def test_a_flag_file_wins_over_the_environment_variable(tmp_path, monkeypatch):
     env_file.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:7603"] } }')
     flag_file.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:7604"] } }')
     monkeypatch.setenv("ZENOH_CONFIG", str(env_file))
-    assert value(router_config(config_file=str(flag_file)), "listen/endpoints") == ["tcp/127.0.0.1:7604"]
+    assert value(router_config(config_file=str(flag_file)), "listen/endpoints") == [
+        "tcp/127.0.0.1:7604"
+    ]
 
 
 @pytest.mark.parametrize(
@@ -87,7 +91,7 @@ def test_a_flag_file_wins_over_the_environment_variable(tmp_path, monkeypatch):
     [
         ("{ listen: ", "expected"),
         ('{ mode: "rooter" }', "unknown variant `rooter`"),
-        ('{ no_such_key: 1 }', "unknown field `no_such_key`"),
+        ("{ no_such_key: 1 }", "unknown field `no_such_key`"),
     ],
 )
 def test_a_broken_zenoh_file_is_one_clear_line_naming_the_file(tmp_path, text, expected):
@@ -112,6 +116,8 @@ def test_zenoh_error_text_drops_the_rust_source_location_and_newlines():
 
 
 def test_zenoh_error_text_keeps_only_the_message_of_a_json5_error():
-    error = RuntimeError('Json5Err(Message { msg: "unknown variant `rooter`", location: Some(Location '
-                         '{ line: 1, column: 1 }) }) at /root/.cargo/x/config.rs:86.')
+    error = RuntimeError(
+        'Json5Err(Message { msg: "unknown variant `rooter`", location: Some(Location '
+        "{ line: 1, column: 1 }) }) at /root/.cargo/x/config.rs:86."
+    )
     assert zenoh_error_text(error) == "unknown variant `rooter`"

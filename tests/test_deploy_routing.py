@@ -27,8 +27,16 @@ def sessions(router: harness.Proc, kind: str) -> int:
 
 
 def run_bridge(*args: str, env: dict | None = None) -> harness.Proc:
-    return harness.swarm("bridge", *args, "--until-converged", "--duration", "30", "--json",
-                         timeout=90, env=None if env is None else {**os.environ, **env})
+    return harness.swarm(
+        "bridge",
+        *args,
+        "--until-converged",
+        "--duration",
+        "30",
+        "--json",
+        timeout=90,
+        env=None if env is None else {**os.environ, **env},
+    )
 
 
 def verdict_of(bridge: harness.Proc) -> dict:
@@ -37,12 +45,24 @@ def verdict_of(bridge: harness.Proc) -> dict:
     return json.loads(bridge.stdout.strip().splitlines()[-1])
 
 
-def agents(*connects: list[str], extra: tuple[str, ...] = (), env: dict | None = None) -> list[harness.Proc]:
+def agents(
+    *connects: list[str], extra: tuple[str, ...] = (), env: dict | None = None
+) -> list[harness.Proc]:
     started = []
     for agent, connect in enumerate(connects, start=1):
         flags = [arg for endpoint in connect for arg in ("--connect", endpoint)]
-        started.append(harness.swarm("agent", TRIANGLE, "--id", agent, *flags, *extra, timeout=90,
-                                     env=None if env is None else {**os.environ, **env}))
+        started.append(
+            harness.swarm(
+                "agent",
+                TRIANGLE,
+                "--id",
+                agent,
+                *flags,
+                *extra,
+                timeout=90,
+                env=None if env is None else {**os.environ, **env},
+            )
+        )
     return started
 
 
@@ -83,18 +103,24 @@ def test_agents_at_a_second_site_reach_the_bridge_through_two_linked_routers():
 
 
 @pytest.mark.timeout(120)
-def test_every_process_takes_its_endpoints_from_a_zenoh_file_by_flag_environment_or_config(tmp_path):
+def test_every_process_takes_its_endpoints_from_a_zenoh_file_by_flag_environment_or_config(
+    tmp_path,
+):
     router, endpoint = start_router()
     zenoh_file = tmp_path / "site.json5"
-    zenoh_file.write_text(f'{{ connect: {{ endpoints: ["{endpoint}"] }} }}  // JSON5, as users write it')
+    zenoh_file.write_text(
+        f'{{ connect: {{ endpoints: ["{endpoint}"] }} }}  // JSON5, as users write it'
+    )
 
     # transport.config_file in the formation config: agent 1, with no endpoint flag at all.
     in_config = tmp_path / "triangle-with-file.yaml"
     in_config.write_text(TRIANGLE.read_text() + f"transport:\n  config_file: {zenoh_file}\n")
     bridge = run_bridge(TRIANGLE, env={"ZENOH_CONFIG": str(zenoh_file)})  # the environment variable
     first = harness.swarm("agent", in_config, "--id", 1, timeout=90)
-    rest = [harness.swarm("agent", TRIANGLE, "--id", agent, "--zenoh-config", zenoh_file, timeout=90)
-            for agent in (2, 3)]  # the flag
+    rest = [
+        harness.swarm("agent", TRIANGLE, "--id", agent, "--zenoh-config", zenoh_file, timeout=90)
+        for agent in (2, 3)
+    ]  # the flag
     verdict = verdict_of(bridge)
     assert verdict["converged"] and verdict["agents_alive"] == 3
     assert sessions(router, "client") == 3 and sessions(router, "peer") == 1, router.stdout

@@ -39,14 +39,24 @@ def run(body) -> tuple[int, list[str], BaseException | None]:
     return result.exit_code, result.output.splitlines(), result.exception
 
 
-@pytest.mark.parametrize("kind, base", [
-    (ConfigError, FormationError), (SimulationError, FormationError),
-    (SolverError, FormationError), (LawError, FormationError),
-    (DecodeError, SwarmRuntimeError), (EncodeError, SwarmRuntimeError),
-    (SecureError, SwarmRuntimeError), (TransportError, SwarmRuntimeError),
-    (LiveError, BridgeError), (NothingRan, BridgeError),
-    (UserError, ToolError), (RecordingError, ToolError), (BenchError, ToolError),
-])
+@pytest.mark.parametrize(
+    "kind, base",
+    [
+        (ConfigError, FormationError),
+        (SimulationError, FormationError),
+        (SolverError, FormationError),
+        (LawError, FormationError),
+        (DecodeError, SwarmRuntimeError),
+        (EncodeError, SwarmRuntimeError),
+        (SecureError, SwarmRuntimeError),
+        (TransportError, SwarmRuntimeError),
+        (LiveError, BridgeError),
+        (NothingRan, BridgeError),
+        (UserError, ToolError),
+        (RecordingError, ToolError),
+        (BenchError, ToolError),
+    ],
+)
 def test_every_error_class_derives_from_its_layers_base(kind, base):
     assert issubclass(kind, base) and base in LAYER_ERRORS
 
@@ -61,13 +71,16 @@ def test_the_old_builtin_bases_still_catch_them():
     assert issubclass(LawError, ValueError) and issubclass(TransportError, RuntimeError)
 
 
-@pytest.mark.parametrize("error, lines", [
-    (ConfigError(["d: must be > 0", "K: must be > 0"]), ["d: must be > 0", "K: must be > 0"]),
-    (TransportError("cannot open a session"), ["cannot open a session"]),
-    (LiveError("--live: cannot serve on 127.0.0.1:1"), ["--live: cannot serve on 127.0.0.1:1"]),
-    (RecordingError("x.mcap: empty file"), ["x.mcap: empty file"]),
-    (UserError("--a: bad", "--b: bad"), ["--a: bad", "--b: bad"]),
-])
+@pytest.mark.parametrize(
+    "error, lines",
+    [
+        (ConfigError(["d: must be > 0", "K: must be > 0"]), ["d: must be > 0", "K: must be > 0"]),
+        (TransportError("cannot open a session"), ["cannot open a session"]),
+        (LiveError("--live: cannot serve on 127.0.0.1:1"), ["--live: cannot serve on 127.0.0.1:1"]),
+        (RecordingError("x.mcap: empty file"), ["x.mcap: empty file"]),
+        (UserError("--a: bad", "--b: bad"), ["--a: bad", "--b: bad"]),
+    ],
+)
 def test_a_layers_error_reaching_the_cli_is_one_error_line_per_line_and_exit_1(error, lines):
     def body():
         raise error

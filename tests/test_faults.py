@@ -18,7 +18,9 @@ def injector(bridge_seed: int = 0, agents=(1, 2, 3), **faults) -> FaultInjector:
     return FaultInjector(FaultsConfig.model_validate(faults), agents=agents, seed=bridge_seed)
 
 
-def send_many(inj: FaultInjector, n: int = N, agent: int = 1, direction: str = "sense", dt: float = 0.02):
+def send_many(
+    inj: FaultInjector, n: int = N, agent: int = 1, direction: str = "sense", dt: float = 0.02
+):
     """Submit n messages at a fixed rate; return the per-message deliveries."""
     return [inj.submit(agent, direction, {"seq": s}, s * dt) for s in range(n)]
 
@@ -92,7 +94,14 @@ def test_drops_are_recorded_with_their_cause_and_sequence_number():
     inj = injector(links=[{"loss": {"kind": "iid", "p": 1.0}}])
     assert inj.submit(2, "cmd", {"seq": 41}, 1.5) == []
     (record,) = inj.take_faults()
-    assert record == {"t": 1.5, "kind": "drop", "agent": 2, "direction": "cmd", "seq": 41, "cause": "iid"}
+    assert record == {
+        "t": 1.5,
+        "kind": "drop",
+        "agent": 2,
+        "direction": "cmd",
+        "seq": 41,
+        "cause": "iid",
+    }
     assert inj.take_faults() == []
     assert inj.counts(2, "cmd").dropped == 1 and inj.counts(2, "cmd").delivered == 0
 
@@ -112,33 +121,35 @@ def test_a_fixed_delay_delays_every_message_by_exactly_that_much():
     assert inj.due(0.0499) == []
     assert [d.msg["seq"] for d in inj.due(0.05)] == [0]
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_normal_jitter_has_the_configured_mean_and_spread():
     inj = injector(links=[{"delay": {"ms": 100, "jitter_ms": 10, "reorder": True}}])
     a = ages(send_many(inj)) * 1000
     assert within(a.mean(), 100, 10 / math.sqrt(N))
     assert abs(a.std() - 10) < 0.3
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_normal_jitter_is_clipped_at_zero_and_never_delivers_before_sending():
     inj = injector(links=[{"delay": {"ms": 5, "jitter_ms": 20, "reorder": True}}])
     a = ages(send_many(inj))
     assert a.min() == 0.0
     assert np.mean(a == 0.0) > 0.3  # P(N(5, 20) < 0) is about 0.4
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_uniform_jitter_stays_in_its_band_with_the_right_spread():
-    inj = injector(links=[{"delay": {"ms": 40, "jitter_ms": 20, "jitter": "uniform", "reorder": True}}])
+    inj = injector(
+        links=[{"delay": {"ms": 40, "jitter_ms": 20, "jitter": "uniform", "reorder": True}}]
+    )
     a = ages(send_many(inj)) * 1000
     assert a.min() >= 20 - 1e-9 and a.max() <= 60 + 1e-9
     assert within(a.mean(), 40, 20 / math.sqrt(3 * N))
     assert abs(a.std() - 20 / math.sqrt(3)) < 0.3
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_late_messages_keep_their_order_unless_reordering_is_allowed():
     jitter = {"ms": 60, "jitter_ms": 30}
     in_order = injector(links=[{"delay": {**jitter, "reorder": False}}])
@@ -174,8 +185,8 @@ def test_a_link_without_faults_delivers_at_once_and_records_nothing():
 
 # -- duplication -------------------------------------------------------------
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_duplication_delivers_the_configured_share_twice():
     q = 0.2
     inj = injector(links=[{"duplicate": q, "delay": {"ms": 10, "jitter_ms": 5}}])
@@ -242,16 +253,20 @@ def fate_log(inj: FaultInjector, agents=(1, 2), n: int = 500) -> list:
     log = []
     for s in range(n):
         for agent in agents:
-            log.append([(d.deliver_at, d.tag) for d in inj.submit(agent, "cmd", {"seq": s}, s * 0.01)])
+            log.append(
+                [(d.deliver_at, d.tag) for d in inj.submit(agent, "cmd", {"seq": s}, s * 0.01)]
+            )
     return log
 
 
 FAULTY = {
-    "links": [{"delay": {"ms": 30, "jitter_ms": 10}, "loss": GE_PRESETS["moderate"], "duplicate": 0.1}]
+    "links": [
+        {"delay": {"ms": 30, "jitter_ms": 10}, "loss": GE_PRESETS["moderate"], "duplicate": 0.1}
+    ]
 }
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_the_same_seed_gives_the_same_faults_and_another_seed_does_not():
     assert fate_log(injector(4, **FAULTY)) == fate_log(injector(4, **FAULTY))
     assert fate_log(injector(4, **FAULTY)) != fate_log(injector(5, **FAULTY))
@@ -269,14 +284,20 @@ def test_one_links_faults_do_not_depend_on_traffic_on_other_links():
 
 
 def test_a_message_record_carries_its_send_time_delivery_time_and_age():
-    record = message_record({"v": 1, "seq": 5, "t": 1.0}, sent_at=1.0, delivered_at=1.25, fault="delay")
-    assert record["age"] == pytest.approx(0.25) and record["fault"] == "delay" and record["seq"] == 5
+    record = message_record(
+        {"v": 1, "seq": 5, "t": 1.0}, sent_at=1.0, delivered_at=1.25, fault="delay"
+    )
+    assert (
+        record["age"] == pytest.approx(0.25) and record["fault"] == "delay" and record["seq"] == 5
+    )
     lost = message_record({"v": 1, "seq": 6}, sent_at=1.0, delivered_at=None, fault="drop")
     assert lost["delivered_at"] is None and lost["age"] is None
 
 
 def test_cli_flags_add_one_rule_for_every_link_that_overrides_the_config():
-    base = FaultsConfig.model_validate({"links": [{"agent": 2, "loss": {"p": 0.9}, "duplicate": 0.3}]})
+    base = FaultsConfig.model_validate(
+        {"links": [{"agent": 2, "loss": {"p": 0.9}, "duplicate": 0.3}]}
+    )
     faults = faults_from_flags(base, delay_ms=25, jitter_ms=5, drop=0.1)
     link = faults.link(2, "sense")
     assert link.loss.p == 0.1 and link.delay.ms == 25 and link.delay.jitter_ms == 5

@@ -57,19 +57,40 @@ def test_a_faults_section_survives_a_json_round_trip_unchanged():
     "faults, line",
     [
         ({"links": [{"loss": {"p": 1.5}}]}, "faults.links[0].loss.p: must be in [0, 1]"),
-        ({"links": [{}, {"loss": {"p": float("nan")}}]}, "faults.links[1].loss.p: must be in [0, 1]"),
+        (
+            {"links": [{}, {"loss": {"p": float("nan")}}]},
+            "faults.links[1].loss.p: must be in [0, 1]",
+        ),
         ({"links": [{"duplicate": -0.1}]}, "faults.links[0].duplicate: must be in [0, 1]"),
-        ({"links": [{"delay": {"ms": -5}}]}, "faults.links[0].delay.ms: must be a finite number >= 0"),
-        ({"links": [{"delay": {"ms": float("inf")}}]}, "faults.links[0].delay.ms: must be a finite number >= 0"),
+        (
+            {"links": [{"delay": {"ms": -5}}]},
+            "faults.links[0].delay.ms: must be a finite number >= 0",
+        ),
+        (
+            {"links": [{"delay": {"ms": float("inf")}}]},
+            "faults.links[0].delay.ms: must be a finite number >= 0",
+        ),
         (
             {"links": [{"delay": {"ms": 5, "jitter_ms": 10, "jitter": "uniform"}}]},
             "faults.links[0].delay: uniform jitter_ms must not exceed ms (the delay would go negative)",
         ),
-        ({"links": [{"delay": {"ms": 5, "jiter_ms": 1}}]}, "faults.links[0].delay.jiter_ms: unknown key"),
-        ({"links": [{"agent": 0}]}, "faults.links[0].agent: must be an agent id (1, 2, ...) or '*'"),
-        ({"links": [{"agent": "all"}]}, "faults.links[0].agent: must be an agent id (1, 2, ...) or '*'"),
+        (
+            {"links": [{"delay": {"ms": 5, "jiter_ms": 1}}]},
+            "faults.links[0].delay.jiter_ms: unknown key",
+        ),
+        (
+            {"links": [{"agent": 0}]},
+            "faults.links[0].agent: must be an agent id (1, 2, ...) or '*'",
+        ),
+        (
+            {"links": [{"agent": "all"}]},
+            "faults.links[0].agent: must be an agent id (1, 2, ...) or '*'",
+        ),
         ({"links": [{"agent": 9}]}, "faults.links[0].agent: no agent 9 in this formation"),
-        ({"links": [{"direction": "up"}]}, "faults.links[0].direction: Input should be 'sense', 'cmd' or 'both'"),
+        (
+            {"links": [{"direction": "up"}]},
+            "faults.links[0].direction: Input should be 'sense', 'cmd' or 'both'",
+        ),
         (
             {"links": [{"loss": {"kind": "gilbert_elliott", "p": 0.1}}]},
             "faults.links[0].loss: gilbert_elliott needs r, the P(bad -> good) per message",
@@ -82,9 +103,18 @@ def test_a_faults_section_survives_a_json_round_trip_unchanged():
             {"links": [{"loss": {"kind": "gilbert_elliott", "p": 0.1, "r": 0}}]},
             "faults.links[0].loss: r = 0 makes the bad state permanent; use an outage instead",
         ),
-        ({"outages": [{"agent": 2, "kind": "deaf", "start": 2, "end": 1}]}, "faults.outages[0]: end must be after start"),
-        ({"outages": [{"agent": 4, "kind": "deaf", "start": 0, "end": 1}]}, "faults.outages[0].agent: no agent 4 in this formation"),
-        ({"outages": [{"agent": 2, "start": 0, "end": 1}]}, "faults.outages[0].kind: Field required"),
+        (
+            {"outages": [{"agent": 2, "kind": "deaf", "start": 2, "end": 1}]},
+            "faults.outages[0]: end must be after start",
+        ),
+        (
+            {"outages": [{"agent": 4, "kind": "deaf", "start": 0, "end": 1}]},
+            "faults.outages[0].agent: no agent 4 in this formation",
+        ),
+        (
+            {"outages": [{"agent": 2, "start": 0, "end": 1}]},
+            "faults.outages[0].kind: Field required",
+        ),
         ({"drop": 0.1}, "faults.drop: unknown key"),
         ([0.1], "faults: expected a mapping"),
         ({"links": {"agent": 1}}, "faults.links: expected a list"),

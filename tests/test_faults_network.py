@@ -38,8 +38,18 @@ def topics(path: Path) -> dict[str, list[dict]]:
 @pytest.mark.timeout(180)
 def test_delay_and_loss_flags_show_up_in_every_message_and_in_the_faults_topic(tmp_path):
     record = tmp_path / "run.mcap"
-    code, verdict, err = swarm_up(TRIANGLE, "--lockstep", "--duration", "2", "--record", record,
-                                  "--delay-ms", "20", "--drop", "0.3")
+    code, verdict, err = swarm_up(
+        TRIANGLE,
+        "--lockstep",
+        "--duration",
+        "2",
+        "--record",
+        record,
+        "--delay-ms",
+        "20",
+        "--drop",
+        "0.3",
+    )
     assert code in (0, 3), err
     recorded = topics(record)
     faults = recorded["/faults"]
@@ -48,7 +58,11 @@ def test_delay_and_loss_flags_show_up_in_every_message_and_in_the_faults_topic(t
         lost = [s for s in senses if s["delivered_at"] is None]
         delivered = [s for s in senses if s["delivered_at"] is not None]
         # Every loss is recorded once on the message and once in /faults, and counted.
-        drops = [f for f in faults if f["kind"] == "drop" and f["agent"] == agent and f["direction"] == "sense"]
+        drops = [
+            f
+            for f in faults
+            if f["kind"] == "drop" and f["agent"] == agent and f["direction"] == "sense"
+        ]
         assert len(lost) == len(drops) == verdict["per_agent"][str(agent)]["sense_dropped"]
         assert {s["fault"] for s in lost} == {"drop"} and all(s["age"] is None for s in lost)
         assert 0.15 < len(lost) / len(senses) < 0.45  # 0.3 of ~100, with room
@@ -56,12 +70,18 @@ def test_delay_and_loss_flags_show_up_in_every_message_and_in_the_faults_topic(t
         ages = [s["age"] for s in delivered]
         assert min(ages) >= 0.02 - 1e-9 and max(ages) <= 0.025 + 1e-9
         assert {s["fault"] for s in delivered} == {"delay"}
-        cmd_drops = [f for f in faults if f["kind"] == "drop" and f["agent"] == agent and f["direction"] == "cmd"]
+        cmd_drops = [
+            f
+            for f in faults
+            if f["kind"] == "drop" and f["agent"] == agent and f["direction"] == "cmd"
+        ]
         assert 0.15 < len(cmd_drops) / verdict["per_agent"][str(agent)]["sent"] < 0.45
 
 
 @pytest.mark.timeout(180)
-def test_a_scheduled_deaf_outage_silences_one_agent_in_its_window_and_it_counts_stale_ticks(tmp_path):
+def test_a_scheduled_deaf_outage_silences_one_agent_in_its_window_and_it_counts_stale_ticks(
+    tmp_path,
+):
     config = yaml.safe_load(TRIANGLE.read_text())
     config["faults"] = {"outages": [{"agent": 3, "kind": "deaf", "start": 0.4, "end": 1.0}]}
     path = tmp_path / "deaf.yaml"
@@ -83,8 +103,19 @@ def test_a_scheduled_deaf_outage_silences_one_agent_in_its_window_and_it_counts_
 
 @pytest.mark.timeout(240)
 def test_two_lockstep_runs_with_one_seed_and_random_faults_are_identical(tmp_path):
-    flags = ["--lockstep", "--duration", "1.5", "--delay-ms", "15", "--jitter-ms", "10", "--burst", "moderate",
-             "--seed", "11"]
+    flags = [
+        "--lockstep",
+        "--duration",
+        "1.5",
+        "--delay-ms",
+        "15",
+        "--jitter-ms",
+        "10",
+        "--burst",
+        "moderate",
+        "--seed",
+        "11",
+    ]
     runs = []
     for name in ("a", "b"):
         record = tmp_path / f"{name}.mcap"

@@ -87,8 +87,9 @@ def test_the_paper_formation_with_agents_4_to_6_as_minimal_agents_converges_as_w
     # the minimal agents compute what ours do, to the bit: the same run with ours only
     # records the same ground truth
     ours = tmp_path / "ours.mcap"
-    result = harness.run_swarm("up", PAPER, "--lockstep", "--until-converged", "--record", ours,
-                               "--json", timeout=150)
+    result = harness.run_swarm(
+        "up", PAPER, "--lockstep", "--until-converged", "--record", ours, "--json", timeout=150
+    )
     assert result.returncode == 0, result.stderr
     assert state_bytes(record) == state_bytes(ours)
 

@@ -16,10 +16,18 @@ def test_parse_ids_reads_ranges_single_ids_and_lists_in_order():
     assert parse_ids("2-4,3-6", 10) == [2, 3, 4, 5, 6]
 
 
-@pytest.mark.parametrize("spec, problem", [
-    ("0-3", "outside"), ("1-11", "outside"), ("5-2", "backwards"), ("a-b", "not an id"), ("", "not an id"),
-    ("1-", "not an id"), ("-3", "not an id"),
-])
+@pytest.mark.parametrize(
+    "spec, problem",
+    [
+        ("0-3", "outside"),
+        ("1-11", "outside"),
+        ("5-2", "backwards"),
+        ("a-b", "not an id"),
+        ("", "not an id"),
+        ("1-", "not an id"),
+        ("-3", "not an id"),
+    ],
+)
 def test_parse_ids_names_the_problem_of_a_bad_spec(spec, problem):
     with pytest.raises(ValueError, match=problem):
         parse_ids(spec, 10)
@@ -41,8 +49,15 @@ def test_split_ids_gives_contiguous_nearly_equal_groups_covering_every_id_once()
 @pytest.mark.network
 @pytest.mark.parametrize("ids", ["0-3", "4", "3-1", "x"])
 def test_swarm_host_with_bad_ids_prints_one_error_line_and_exits_1(ids):
-    result = harness.run_swarm("host", CONFIGS / "triangle.yaml", "--ids", ids, "--connect",
-                               harness.free_endpoint(), timeout=30)
+    result = harness.run_swarm(
+        "host",
+        CONFIGS / "triangle.yaml",
+        "--ids",
+        ids,
+        "--connect",
+        harness.free_endpoint(),
+        timeout=30,
+    )
     assert result.returncode == 1
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "--ids" in lines[0], result.stderr
@@ -54,19 +69,32 @@ def test_swarm_up_with_hosts_starts_that_many_host_processes_sharing_the_ids_out
     from swarm.tools.swarm_up import UpOptions, agent_commands
 
     formation = Formation(load_config(CONFIGS / "paper-fig1.yaml"))
-    commands = agent_commands("c.yaml", formation, "r", "tcp/127.0.0.1:7447",
-                              UpOptions(lockstep=True, hosts=3), ["swarm"])
+    commands = agent_commands(
+        "c.yaml", formation, "r", "tcp/127.0.0.1:7447", UpOptions(lockstep=True, hosts=3), ["swarm"]
+    )
     assert [label for label, _ in commands] == ["host 1-4", "host 5-7", "host 8-10"]
-    assert commands[0][1] == ["swarm", "host", "c.yaml", "--ids", "1-4", "--run", "r",
-                              "--connect", "tcp/127.0.0.1:7447", "--lockstep"]
+    assert commands[0][1] == [
+        "swarm",
+        "host",
+        "c.yaml",
+        "--ids",
+        "1-4",
+        "--run",
+        "r",
+        "--connect",
+        "tcp/127.0.0.1:7447",
+        "--lockstep",
+    ]
     alone = agent_commands("c.yaml", formation, "r", "e", UpOptions(), ["swarm"])
     assert [label for label, _ in alone] == [f"agent {a}" for a in range(1, 11)]
     assert alone[2][1] == ["swarm", "agent", "c.yaml", "--id", "3", "--run", "r", "--connect", "e"]
 
 
 @pytest.mark.network
-@pytest.mark.parametrize("args, problem", [(["--hosts", "-1"], "--hosts"),
-                                           (["--hosts", "2", "--misbehave", "2:hang"], "--hosts")])
+@pytest.mark.parametrize(
+    "args, problem",
+    [(["--hosts", "-1"], "--hosts"), (["--hosts", "2", "--misbehave", "2:hang"], "--hosts")],
+)
 def test_swarm_up_refuses_a_bad_hosts_option_with_one_line(args, problem):
     result = harness.run_swarm("up", CONFIGS / "triangle.yaml", *args, timeout=30)
     assert result.returncode == 1

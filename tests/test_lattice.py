@@ -53,8 +53,8 @@ def test_a_strip_is_a_band_of_the_asked_height():
     assert heights.tolist() == [0, 1, 2, 3]
     assert parse_config(lattice_config(40, "strip", rows=4))
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_ten_thousand_agent_lattices_generate_and_validate():
     for shape in ("hex", "strip"):
         formation = Formation(parse_config(lattice_config(10_000, shape)))
@@ -77,7 +77,9 @@ def test_close_points_are_found_across_grid_cells():
     points = np.array([[5.0, 5.0], [0.99, 2.0], [3.0, 0.0], [1.01, 2.0]])  # 1 and 3 straddle x = 1
     assert coinciding_pair(points, tol=1.0) == (1, 3)
     assert coinciding_pair(points, tol=0.01) is None
-    assert coinciding_pair(np.array([[0.0, 0.0], [0.8, 0.8]]), tol=1.0) is None  # neighbouring cells, too far
+    assert (
+        coinciding_pair(np.array([[0.0, 0.0], [0.8, 0.8]]), tol=1.0) is None
+    )  # neighbouring cells, too far
 
 
 def test_the_yaml_round_trips(tmp_path):
@@ -101,7 +103,11 @@ def test_a_small_lattice_converges_from_random_starts(shape):
 
 @pytest.mark.parametrize(
     "n, shape, rows, message",
-    [(2, "hex", 2, "at least 3 agents"), (10, "star", 2, "unknown lattice shape"), (10, "strip", 1, "at least 2 rows")],
+    [
+        (2, "hex", 2, "at least 3 agents"),
+        (10, "star", 2, "unknown lattice shape"),
+        (10, "strip", 1, "at least 2 rows"),
+    ],
 )
 def test_impossible_lattices_are_refused(n, shape, rows, message):
     with pytest.raises(ValueError, match=message):

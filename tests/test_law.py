@@ -63,7 +63,9 @@ def test_the_triangle_law_matches_the_papers_closed_form():
     a, K = 0.7, 1.3
     x, y = rng.normal(size=(2, 50))
     p_k = np.stack([x, y], axis=-1)
-    u = triangle_law(np.array([-a, 0]) - p_k, np.array([a, 0]) - p_k, 2 * a, 2 * a, np.sqrt(3) * a * a, K)
+    u = triangle_law(
+        np.array([-a, 0]) - p_k, np.array([a, 0]) - p_k, 2 * a, 2 * a, np.sqrt(3) * a * a, K
+    )
     expected = np.stack([
         -2 * x * (x**2 + y**2 - a**2),
         -2 * y * (x**2 + y**2 - 3 * a**2) + K * a**2 * (np.sqrt(3) * a - y),
@@ -77,7 +79,9 @@ def test_the_local_frame_law_is_rotation_equivariant(trial):
     r_i, r_j = rng.normal(scale=2, size=(2, 2))
     R = rotation(rng.uniform(0, 2 * np.pi))
     args = (rng.uniform(0.5, 2), rng.uniform(0.5, 2), rng.uniform(0.1, 1), rng.uniform(0.5, 30))
-    assert np.allclose(triangle_law(R @ r_i, R @ r_j, *args), R @ triangle_law(r_i, r_j, *args), atol=1e-10)
+    assert np.allclose(
+        triangle_law(R @ r_i, R @ r_j, *args), R @ triangle_law(r_i, r_j, *args), atol=1e-10
+    )
     assert np.allclose(distance_law(R @ r_i, 1.3), R @ distance_law(r_i, 1.3), atol=1e-10)
 
 
@@ -125,7 +129,11 @@ NON_EQUILATERAL = {
 @pytest.mark.parametrize("v_max", [None, 0.5])
 @pytest.mark.parametrize("document", ["paper", "kite"])
 def test_the_batch_kernel_equals_the_reference_law(document, v_max, samples, compiled):
-    config = load_config(ROOT / "configs" / "paper-fig1.yaml") if document == "paper" else parse_config(NON_EQUILATERAL)
+    config = (
+        load_config(ROOT / "configs" / "paper-fig1.yaml")
+        if document == "paper"
+        else parse_config(NON_EQUILATERAL)
+    )
     formation = Formation(config)
     law = LayeredLaw(formation, v_max=v_max)
     p = rng.normal(scale=3, size=(samples, formation.n, 2))

@@ -131,8 +131,13 @@ def test_an_unknown_law_is_one_config_error_naming_the_known_ones():
 
 @pytest.fixture
 def user_laws(tmp_path, monkeypatch):
-    root = install_laws(tmp_path, slow="tmp_laws:slow", number="tmp_laws:not_a_law",
-                        flat="tmp_laws:wrong_shape", missing="tmp_laws_gone:law")
+    root = install_laws(
+        tmp_path,
+        slow="tmp_laws:slow",
+        number="tmp_laws:not_a_law",
+        flat="tmp_laws:wrong_shape",
+        missing="tmp_laws_gone:law",
+    )
     monkeypatch.syspath_prepend(str(root))
     yield root
     sys.modules.pop("tmp_laws", None)
@@ -155,11 +160,17 @@ def test_a_users_law_loads_by_name_and_runs_in_the_simulator_and_the_agents(user
         assert np.allclose(mine, 0.5 * np.array(paper_law))
 
 
-@pytest.mark.parametrize("name, problem", [
-    ("number", "law: entry point 'number' (tmp_laws:not_a_law) is a int, not a formation.laws.Law"),
-    ("flat", "law: 'flat': its triangle function returns shape () for inputs of shape (2,)"),
-    ("missing", "law: cannot load 'missing' from tmp_laws_gone:law: ModuleNotFoundError"),
-])
+@pytest.mark.parametrize(
+    "name, problem",
+    [
+        (
+            "number",
+            "law: entry point 'number' (tmp_laws:not_a_law) is a int, not a formation.laws.Law",
+        ),
+        ("flat", "law: 'flat': its triangle function returns shape () for inputs of shape (2,)"),
+        ("missing", "law: cannot load 'missing' from tmp_laws_gone:law: ModuleNotFoundError"),
+    ],
+)
 def test_a_broken_users_law_is_one_clear_config_error(user_laws, name, problem):
     with pytest.raises(ConfigError) as raised:
         parse_config({**TRIANGLE, "law": name})
@@ -177,7 +188,8 @@ def test_a_recording_of_a_law_not_installed_here_still_reads():
 
 @pytest.mark.slow
 def test_the_example_law_of_the_docs_loads_from_its_entry_point_and_forms_the_paper_shape(
-        tmp_path, monkeypatch):
+    tmp_path, monkeypatch
+):
     text = (ROOT / "docs" / "laws.md").read_text()
     code = text.split("```python\n", 1)[1].split("```", 1)[0]
     entry = text.split('[project.entry-points."swarm.laws"]\n', 1)[1].splitlines()[0]
@@ -219,8 +231,9 @@ def invoke(*args):
 
 def test_swarm_simulate_counts_flipped_samples_under_another_law(tmp_path):
     out = tmp_path / "run.json"
-    result = invoke("simulate", PAPER, "--samples", 3, "--seed", 1, "--law", "distance_only",
-                    "--out", out)
+    result = invoke(
+        "simulate", PAPER, "--samples", 3, "--seed", 1, "--law", "distance_only", "--out", out
+    )
     assert result.exit_code == 3, result.output
     assert "(law distance_only; converged" in result.stdout.splitlines()[0]
     assert "  3 of 3 samples end with flipped triangles" in result.stdout
@@ -231,22 +244,35 @@ def test_swarm_simulate_counts_flipped_samples_under_another_law(tmp_path):
 @pytest.mark.slow
 def test_swarm_simulate_draws_both_laws_side_by_side(tmp_path):
     plot = tmp_path / "both.png"
-    result = invoke("simulate", PAPER, "--t-end", 2, "--plot", plot,
-                    "--plot-compare", "distance_only")
+    result = invoke(
+        "simulate", PAPER, "--t-end", 2, "--plot", plot, "--plot-compare", "distance_only"
+    )
     assert result.exit_code == 3, result.output  # 2 s is too short for the paper's law
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("args, line", [
-    (("simulate", PAPER, "--law", "fancy"),
-     "error: law: unknown law 'fancy' (known: hierarchical, distance_only)"),
-    (("simulate", PAPER, "--plot-compare", "distance_only"), "error: --plot-compare: needs --plot"),
-    (("plot-basin", PAPER, "-o", "x.png", "--law", "fancy"),
-     "error: law: unknown law 'fancy' (known: hierarchical, distance_only)"),
-    (("certify", ROOT / "configs" / "paper-fig1-distance-only.yaml"),
-     "error: certify: certifies the gain K of the hierarchical law only; "
-     f"{ROOT / 'configs' / 'paper-fig1-distance-only.yaml'} has law 'distance_only'"),
-])
+@pytest.mark.parametrize(
+    "args, line",
+    [
+        (
+            ("simulate", PAPER, "--law", "fancy"),
+            "error: law: unknown law 'fancy' (known: hierarchical, distance_only)",
+        ),
+        (
+            ("simulate", PAPER, "--plot-compare", "distance_only"),
+            "error: --plot-compare: needs --plot",
+        ),
+        (
+            ("plot-basin", PAPER, "-o", "x.png", "--law", "fancy"),
+            "error: law: unknown law 'fancy' (known: hierarchical, distance_only)",
+        ),
+        (
+            ("certify", ROOT / "configs" / "paper-fig1-distance-only.yaml"),
+            "error: certify: certifies the gain K of the hierarchical law only; "
+            f"{ROOT / 'configs' / 'paper-fig1-distance-only.yaml'} has law 'distance_only'",
+        ),
+    ],
+)
 def test_bad_law_arguments_are_one_line_and_exit_1(args, line):
     result = invoke(*args)
     assert result.exit_code == 1, result.output

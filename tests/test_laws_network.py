@@ -84,4 +84,5 @@ def test_an_unknown_law_stops_swarm_up_with_one_line_before_anything_starts(tmp_
     result = harness.run_swarm("up", config, "--lockstep", timeout=60)
     assert result.returncode == 1
     assert result.stderr.strip().splitlines() == [
-        "error: law: unknown law 'fancy' (known: hierarchical, distance_only)"]
+        "error: law: unknown law 'fancy' (known: hierarchical, distance_only)"
+    ]

@@ -26,10 +26,21 @@ TRIANGLE = str(harness.CONFIGS / "triangle.yaml")
 def _lockstep_agents(ready: dict) -> list:
     """The triangle's three agents, answering the ticks of the bridge that said `ready`."""
     return [
-        harness.swarm("agent", TRIANGLE, "--id", str(a), "--run", ready["run"],
-                      "--connect", ready["connect"], "--lockstep", timeout=120)
+        harness.swarm(
+            "agent",
+            TRIANGLE,
+            "--id",
+            str(a),
+            "--run",
+            ready["run"],
+            "--connect",
+            ready["connect"],
+            "--lockstep",
+            timeout=120,
+        )
         for a in (1, 2, 3)
     ]
+
 
 def test_live_alone_means_foxglove_s_default_port():
     assert with_live_port(["up", "c.yaml", "--live"]) == ["up", "c.yaml", "--live", "8765"]
@@ -192,6 +203,15 @@ def test_the_live_server_takes_every_call_the_recorder_takes():
         recorded = inspect.signature(getattr(Recorder, name)).parameters
         served = inspect.signature(getattr(LiveServer, name)).parameters
         assert set(recorded) <= set(served), (name, set(recorded) - set(served))
-    bridge_calls = {"state", "scene", "plant", "sense_raw", "cmd_raw", "status", "event",
-                    "maybe_flush", "close"}
+    bridge_calls = {
+        "state",
+        "scene",
+        "plant",
+        "sense_raw",
+        "cmd_raw",
+        "status",
+        "event",
+        "maybe_flush",
+        "close",
+    }
     assert bridge_calls <= set(Tee.CALLS)

@@ -73,18 +73,26 @@ def test_a_publisher_reaches_a_subscriber_on_another_host_through_swarm_router(l
     bob = lan.add_host("bob")
 
     router_log = tmp_path / "router.log"
-    router_process = lan.spawn(router, [SWARM, "router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}"], router_log)
+    router_process = lan.spawn(
+        router, [SWARM, "router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}"], router_log
+    )
     wait_for_line(router_log, "router ready", 20, router_process)
 
     sub_log, pub_log = tmp_path / "sub.log", tmp_path / "pub.log"
-    subscriber = lan.spawn(bob, zenoh_client_script("sub", router.endpoint(ROUTER_PORT), 6.0), sub_log)
+    subscriber = lan.spawn(
+        bob, zenoh_client_script("sub", router.endpoint(ROUTER_PORT), 6.0), sub_log
+    )
     wait_for_line(sub_log, "connected", 20, subscriber)
-    publisher = lan.spawn(alice, zenoh_client_script("pub", router.endpoint(ROUTER_PORT), 3.0), pub_log)
+    publisher = lan.spawn(
+        alice, zenoh_client_script("pub", router.endpoint(ROUTER_PORT), 3.0), pub_log
+    )
     wait_for_line(sub_log, r"^got \d+", 20, subscriber)
 
     assert publisher.wait(20) == 0, pub_log.read_text()
     assert subscriber.wait(20) == 0, sub_log.read_text()
-    received = [int(line.split()[1]) for line in sub_log.read_text().splitlines() if line.startswith("got ")]
+    received = [
+        int(line.split()[1]) for line in sub_log.read_text().splitlines() if line.startswith("got ")
+    ]
     assert len(received) >= 20, received
     assert received == sorted(received)
     # The router saw both clients arrive from their own hosts.
@@ -156,7 +164,9 @@ def deploy(lan, tmp_path, sites: int = 1) -> Deployment:
     config_path = deployed_paper_config(tmp_path)
     formation = Formation(load_config(config_path))
     compose = compose_document(formation, str(config_path), None, sites=sites, image="unused")
-    return Deployment(lan, compose, config_path, tmp_path, SWARM, profiles=("sites",) if sites > 1 else ())
+    return Deployment(
+        lan, compose, config_path, tmp_path, SWARM, profiles=("sites",) if sites > 1 else ()
+    )
 
 
 def start_all(deployment: Deployment) -> float:
@@ -180,16 +190,24 @@ def finish(deployment: Deployment, timeout: float = 90) -> tuple[int, object]:
     try:
         code = bridge.wait(timeout)
     except subprocess.TimeoutExpired:
-        raise AssertionError(f"bridge still running after {timeout} s:\n{deployment.logs['bridge'].read_text()[-3000:]}") from None
+        raise AssertionError(
+            f"bridge still running after {timeout} s:\n{deployment.logs['bridge'].read_text()[-3000:]}"
+        ) from None
     (record,) = [arg for arg in deployment.argv("bridge") if arg.endswith(".mcap")]
     return code, read_run(record, agent_messages=True)
 
 
 def delivered_times(run, agent: int) -> np.ndarray:
-    return np.array(sorted(m["delivered_at"] for m in run.cmd.get(agent, []) if m.get("delivered_at") is not None))
+    return np.array(
+        sorted(
+            m["delivered_at"] for m in run.cmd.get(agent, []) if m.get("delivered_at") is not None
+        )
+    )
 
 
-def longest_gap(times: np.ndarray, start: float = 0.0, end: float = float("inf")) -> tuple[float, float]:
+def longest_gap(
+    times: np.ndarray, start: float = 0.0, end: float = float("inf")
+) -> tuple[float, float]:
     """(from, to) of the longest silence between deliveries inside [start, end]."""
     inside = times[(times >= start) & (times <= end)]
     if len(inside) < 2:
@@ -241,7 +259,9 @@ def distance_errors(run, agent: int, others: list[int], t: float) -> list[float]
 
 
 @pytest.mark.timeout(150)
-def test_an_agent_cut_off_goes_stale_its_dependants_hold_and_all_converge_once_it_returns(lan, tmp_path):
+def test_an_agent_cut_off_goes_stale_its_dependants_hold_and_all_converge_once_it_returns(
+    lan, tmp_path
+):
     deployment = deploy(lan, tmp_path)
     start_all(deployment)
     time.sleep(CUT_AT)
@@ -269,11 +289,15 @@ def test_an_agent_cut_off_goes_stale_its_dependants_hold_and_all_converge_once_i
     assert len(track) > 10 and np.ptp(track, axis=0).max() < 1e-9
 
     # The agent itself saw its measurements go stale and counted it.
-    stale = {agent: max((s["stale_ticks"] for s in run.status if s["id"] == agent), default=0)
-             for agent in run.formation.ids}
+    stale = {
+        agent: max((s["stale_ticks"] for s in run.status if s["id"] == agent), default=0)
+        for agent in run.formation.ids
+    }
     expected = (gap_to - gap_from - run.config.stale_after) * run.config.rate_hz
     assert stale[CUT_AGENT] >= 0.5 * expected, stale
-    assert all(stale[agent] < 0.2 * stale[CUT_AGENT] for agent in stale if agent != CUT_AGENT), stale
+    assert all(stale[agent] < 0.2 * stale[CUT_AGENT] for agent in stale if agent != CUT_AGENT), (
+        stale
+    )
 
     # Its dependants (their commands kept coming, above) closed up on where it stood: their
     # distance errors to it shrank while it was held, instead of waiting or running off.
@@ -288,7 +312,9 @@ ROUTER_DOWN_AT, ROUTER_DOWN_FOR = 1.5, 1.5  # s after the plant starts
 
 
 @pytest.mark.timeout(150)
-def test_after_a_router_restart_every_session_reconnects_without_restarting_any_agent(lan, tmp_path):
+def test_after_a_router_restart_every_session_reconnects_without_restarting_any_agent(
+    lan, tmp_path
+):
     deployment = deploy(lan, tmp_path)
     start_all(deployment)
     agents = {name: deployment.processes[name] for name in deployment.names("agent")}
@@ -304,7 +330,9 @@ def test_after_a_router_restart_every_session_reconnects_without_restarting_any_
 
     # The same agent processes ran throughout; none exited or was started again.
     assert all(process.poll() is None for process in agents.values())
-    assert deployment.processes["router"] is router and first_router_log != deployment.logs["router"]
+    assert (
+        deployment.processes["router"] is router and first_router_log != deployment.logs["router"]
+    )
     # Every session came back to the new router: the bridge (a peer) and all ten agents.
     log = deployment.logs["router"].read_text()
     assert log.count("session opened: client") == 10 and "session opened: peer" in log, log

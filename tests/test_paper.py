@@ -62,7 +62,9 @@ def test_theorem_1_the_origin_is_an_unstable_equilibrium_of_the_distance_agent()
     p0[1, 1] = p0[1, 0] + (1e-6, 0)  # a hair away: it leaves
     result = simulate(formation, p0, 20.0)
     assert np.array_equal(result.final_positions[0, 1], p0[0, 1])
-    assert np.linalg.norm(result.final_positions[1, 1] - result.final_positions[1, 0]) == pytest.approx(2 * A)
+    assert np.linalg.norm(
+        result.final_positions[1, 1] - result.final_positions[1, 0]
+    ) == pytest.approx(2 * A)
 
 
 # --- Theorem 2 --------------------------------------------------------------------
@@ -120,8 +122,8 @@ def test_with_K_0_6_a_substantial_share_of_random_starts_ends_at_the_wrong_equil
 
 # --- Section IV: the 10-agent formation of Fig. 1 ------------------------------------
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_the_fig_1_formation_converges_from_random_starts_with_K_20():
     formation = Formation(load_config(ROOT / "configs" / "paper-fig1.yaml"))
     assert formation.config.K == 20

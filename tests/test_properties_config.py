@@ -28,8 +28,12 @@ junk = st.recursive(
     | st.integers(-(2**70), 2**70)
     | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=8)
-    | st.sampled_from(["*", "sense", "cmd", "both", "iid", "gilbert_elliott", "deaf", "mute", "uniform"]),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+    | st.sampled_from(
+        ["*", "sense", "cmd", "both", "iid", "gilbert_elliott", "deaf", "mute", "uniform"]
+    ),
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4)
+    ),
     max_leaves=12,
 )
 
@@ -38,7 +42,10 @@ FAULT_KEYS = ["agent", "direction", "delay", "loss", "duplicate", "ms", "jitter_
 
 near_faults = st.recursive(
     junk,
-    lambda inner: st.dictionaries(st.sampled_from(FAULT_KEYS), inner, max_size=5) | st.lists(inner, max_size=3),
+    lambda inner: (
+        st.dictionaries(st.sampled_from(FAULT_KEYS), inner, max_size=5)
+        | st.lists(inner, max_size=3)
+    ),
     max_leaves=16,
 )
 
@@ -125,7 +132,9 @@ def schedule(faults: FaultsConfig, seed: int) -> list:
 
 @settings(max_examples=examples(100), deadline=None)
 @given(faults=valid_faults, seed=st.integers(0, 2**32 - 1))
-def test_the_injector_never_delivers_early_keeps_fifo_when_asked_and_repeats_from_its_seed(faults, seed):
+def test_the_injector_never_delivers_early_keeps_fifo_when_asked_and_repeats_from_its_seed(
+    faults, seed
+):
     model = FaultsConfig.model_validate(faults)
     log, released = schedule(model, seed)
     assert (log, [d.deliver_at for d in released]) == (

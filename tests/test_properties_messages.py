@@ -18,7 +18,9 @@ from swarm.runtime import messages as m
 from tiers import examples
 
 DECODERS = [m.decode_sense, m.decode_cmd, m.decode_status, m.decode_tick]
-FAST = settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(
+    max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
 
 json_value = st.recursive(
     st.none()
@@ -26,7 +28,9 @@ json_value = st.recursive(
     | st.integers(-(2**80), 2**80)
     | st.floats(allow_nan=False, allow_infinity=False)
     | st.text(max_size=6),
-    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=3),
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=3)
+    ),
     max_leaves=10,
 )
 finite = st.floats(-m.MAX_ABS, m.MAX_ABS, allow_nan=False)
@@ -107,7 +111,7 @@ def test_documents_with_any_field_changed_decode_or_raise(decoder, data):
         b'{"v":1,"seq":-1,"t":0.1,"rel":{}}',
         b'{"v":1,"seq":1,"t":0.1,"rel":{"2":[0.0]}}',
         b'{"v":1,"seq":1,"t":0.1,"rel":{"2":[0.0,0.0]},"x":1}',
-        b'[' * 100_000,
+        b"[" * 100_000,
         b"\xff\xfe\x00",
     ],
 )
@@ -117,7 +121,11 @@ def test_known_bad_senses_are_refused(payload):
 
 
 @FAST
-@given(seq=counts, t=times, rel=st.dictionaries(st.integers(1, 1000), st.tuples(finite, finite), max_size=4))
+@given(
+    seq=counts,
+    t=times,
+    rel=st.dictionaries(st.integers(1, 1000), st.tuples(finite, finite), max_size=4),
+)
 def test_an_encoded_sense_decodes_to_exactly_the_same_numbers(seq, t, rel):
     decoded = m.decode_sense(m.encode_sense(seq, t, rel))
     assert (decoded.seq, decoded.t) == (seq, t)
@@ -128,7 +136,12 @@ def test_an_encoded_sense_decodes_to_exactly_the_same_numbers(seq, t, rel):
 @given(seq=counts, t=times, ux=finite, uy=finite, sense_seq=st.none() | counts)
 def test_an_encoded_cmd_decodes_to_exactly_the_same_numbers(seq, t, ux, uy, sense_seq):
     decoded = m.decode_cmd(m.encode_cmd(seq, t, ux, uy, sense_seq))
-    assert (decoded.seq, decoded.t, tuple(decoded.u), decoded.sense_seq) == (seq, t, (ux, uy), sense_seq)
+    assert (decoded.seq, decoded.t, tuple(decoded.u), decoded.sense_seq) == (
+        seq,
+        t,
+        (ux, uy),
+        sense_seq,
+    )
 
 
 @FAST

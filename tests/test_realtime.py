@@ -22,9 +22,17 @@ TRIANGLE = harness.CONFIGS / "triangle.yaml"
 
 
 def figures(**changes) -> realtime.Figures:
-    base = dict(rate_hz=20.0, plant_hz=200.0, control_ticks=1000, plant_steps=10_000,
-                latency_p50_s=0.002, latency_p99_s=0.008, latency_samples=3000,
-                agents_reporting=3, agent_ticks=3000)
+    base = dict(
+        rate_hz=20.0,
+        plant_hz=200.0,
+        control_ticks=1000,
+        plant_steps=10_000,
+        latency_p50_s=0.002,
+        latency_p99_s=0.008,
+        latency_samples=3000,
+        agents_reporting=3,
+        agent_ticks=3000,
+    )
     return realtime.Figures(**{**base, **changes})
 
 
@@ -34,13 +42,16 @@ def test_a_run_within_every_limit_kept_up():
     assert judged["figures"]["control_period_s"] == pytest.approx(0.05)
 
 
-@pytest.mark.parametrize("change, words", [
-    (dict(missed_ticks=60), "missed 60 of 1000 control ticks"),
-    (dict(skipped_steps=3000), "3000 of 10000 plant steps late"),
-    (dict(latency_p99_s=0.06), "control latency p99 60.0 ms"),
-    (dict(agent_overruns=200), "skipped 200 of 3200 deadlines"),
-    (dict(agent_late_ticks=2000), "67 % of the agents' ticks started"),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (dict(missed_ticks=60), "missed 60 of 1000 control ticks"),
+        (dict(skipped_steps=3000), "3000 of 10000 plant steps late"),
+        (dict(latency_p99_s=0.06), "control latency p99 60.0 ms"),
+        (dict(agent_overruns=200), "skipped 200 of 3200 deadlines"),
+        (dict(agent_late_ticks=2000), "67 % of the agents' ticks started"),
+    ],
+)
 def test_one_figure_past_its_marginal_limit_makes_the_run_marginal(change, words):
     judged = realtime.assess(figures(**change))
     assert judged["assessment"] == "marginal"
@@ -49,8 +60,9 @@ def test_one_figure_past_its_marginal_limit_makes_the_run_marginal(change, words
 
 def test_the_issues_lattice_run_on_a_slow_machine_fell_behind():
     # 1,767 bridge overruns, control latency p50 353 ms / p99 2.07 s on a 50 ms period
-    judged = realtime.assess(figures(control_ticks=2600, missed_ticks=1767, latency_p50_s=0.353,
-                                     latency_p99_s=2.07))
+    judged = realtime.assess(
+        figures(control_ticks=2600, missed_ticks=1767, latency_p50_s=0.353, latency_p99_s=2.07)
+    )
     assert judged["assessment"] == "fell_behind"
     assert len(judged["reasons"]) == 2 and "353.0 ms" in judged["reasons"][1]
     lines = realtime.verdict_lines(judged)
@@ -67,21 +79,35 @@ def test_a_lockstep_verdict_has_no_realtime_assessment_and_a_wall_one_has():
 
 
 def test_a_sweep_counts_runs_that_fell_behind_apart_from_the_laws_failures():
-    behind = {"converged": False, "final_max_edge_error": 9e8, "flips": 4,
-              "realtime": realtime.assess(figures(missed_ticks=500))}
-    ok = {"converged": True, "convergence_time": 2.0, "final_max_edge_error": 1e-4, "flips": 0,
-          "realtime": realtime.assess(figures())}
+    behind = {
+        "converged": False,
+        "final_max_edge_error": 9e8,
+        "flips": 4,
+        "realtime": realtime.assess(figures(missed_ticks=500)),
+    }
+    ok = {
+        "converged": True,
+        "convergence_time": 2.0,
+        "final_max_edge_error": 1e-4,
+        "flips": 0,
+        "realtime": realtime.assess(figures()),
+    }
     lockstep = {"converged": False, "final_max_edge_error": 0.5, "flips": 1, "realtime": None}
-    outcomes = [sweeps.RunOutcome(3, behind), sweeps.RunOutcome(0, ok),
-                sweeps.RunOutcome(3, lockstep)]
+    outcomes = [
+        sweeps.RunOutcome(3, behind),
+        sweeps.RunOutcome(0, ok),
+        sweeps.RunOutcome(3, lockstep),
+    ]
     row = sweeps.aggregate(sweeps.Cell(20, 0, 0), outcomes)
     assert (row["runs"], row["errors"], row["fell_behind"]) == (2, 0, 1)
     assert row["success_rate"] == 0.5 and row["mean_flips"] == 0.5
 
 
 def test_analyze_of_a_run_cut_short_judges_from_what_was_recorded():
-    statuses = [{"id": 1, "mode": "wall", "ticks": 10, "overruns": 0, "late_ticks": 0},
-                {"id": 1, "mode": "wall", "ticks": 100, "overruns": 40, "late_ticks": 0}]
+    statuses = [
+        {"id": 1, "mode": "wall", "ticks": 10, "overruns": 0, "late_ticks": 0},
+        {"id": 1, "mode": "wall", "ticks": 100, "overruns": 40, "late_ticks": 0},
+    ]
     judged = realtime.from_recording("wall", None, statuses, [], 20.0, 200.0)
     assert judged["assessment"] == "fell_behind" and judged["partial"]
     warned = {"kind": "falling_behind", "realtime": realtime.assess(figures(missed_ticks=500))}
@@ -105,6 +131,7 @@ def test_a_log_histogram_percentile_is_within_its_resolution_above_the_nearest_r
 
 
 # ---- through real processes ------------------------------------------------------------------
+
 
 def short_config(tmp_path, name: str, **fields) -> str:
     config = yaml.safe_load(TRIANGLE.read_text())
@@ -137,8 +164,9 @@ def test_a_bridge_with_an_impossible_plant_rate_falls_behind_warns_early_and_say
     # 100,000 plant steps a second is more than a Python bridge can take on any machine
     config = short_config(tmp_path, "impossible", K=2.0, rate_hz=10, plant_hz=100_000)
     record = tmp_path / "behind.mcap"
-    result = harness.run_swarm("up", config, "--duration", "4", "--json", "--record", record,
-                               timeout=90)
+    result = harness.run_swarm(
+        "up", config, "--duration", "4", "--json", "--record", record, timeout=90
+    )
     assert result.returncode in (0, 3), result.stderr
     judged = json.loads(result.stdout)["realtime"]
     assert judged["assessment"] == "fell_behind", judged

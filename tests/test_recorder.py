@@ -21,34 +21,96 @@ FORMATION = Formation(load_config(TRIANGLE))
 def messages(path, topic=None):
     with open(path, "rb") as handle:
         reader = make_reader(handle)
-        return [(channel.topic, message, json.loads(message.data))
-                for _, channel, message in reader.iter_messages(topics=None if topic is None else [topic])]
+        return [
+            (channel.topic, message, json.loads(message.data))
+            for _, channel, message in reader.iter_messages(
+                topics=None if topic is None else [topic]
+            )
+        ]
 
 
 def sense_record(t, seq=1):
-    return {"v": 1, "seq": seq, "t": t, "rel": {"1": [0.5, -0.25]}, "sent_at": t, "delivered_at": t + 0.001,
-            "age": 0.001, "fault": None}
+    return {
+        "v": 1,
+        "seq": seq,
+        "t": t,
+        "rel": {"1": [0.5, -0.25]},
+        "sent_at": t,
+        "delivered_at": t + 0.001,
+        "age": 0.001,
+        "fault": None,
+    }
 
 
 @pytest.mark.slow
-def test_a_recording_holds_every_topic_with_its_json_schema_the_exact_state_and_its_metadata(tmp_path):
+def test_a_recording_holds_every_topic_with_its_json_schema_the_exact_state_and_its_metadata(
+    tmp_path,
+):
     path = tmp_path / "run.mcap"
     rng = np.random.default_rng(3)
     states = [(0.005 * k, rng.normal(size=(3, 2))) for k in range(50)]
-    verdict = {"converged": True, "convergence_time": 0.1, "flips": 0, "per_agent": {"1": {"sent": 3}}}
+    verdict = {
+        "converged": True,
+        "convergence_time": 0.1,
+        "flips": 0,
+        "per_agent": {"1": {"sent": 3}},
+    }
     rec = Recorder(path, {"run": "r1", "mode": "lockstep", "seed": 7}, FORMATION)
     for t, p in states:
         rec.state(t, p)
     rec.sense(2, sense_record(0.02), 0.02)
-    rec.sense_raw(3, b'{"v":1,"seq":9,"t":0.04,"rel":{"1":[1.0,2.0],"2":[3.0,4.0]}}', 0.04,
-                  sent_at=0.04, delivered_at=None, age=None, fault="drop")
-    rec.cmd(2, {"v": 1, "seq": 1, "t": 0.02, "u": [0.1, 0.2], "sense_seq": 1, "sent_at": 0.021,
-                "delivered_at": 0.0215, "age": 0.0005, "fault": None}, 0.0215)
-    rec.cmd_raw(3, b'{"v":1,"seq":2,"t":0.04,"u":[0.0,-1.5],"sense_seq":9}', 0.05,
-                sent_at=0.045, delivered_at=0.05, age=0.005, fault="delay")
-    rec.status({"v": 1, "id": 2, "t": 1.0, "mode": "lockstep", "ticks": 50, "overruns": 0, "late_ticks": 0,
-                "max_lateness_us": 120.0, "stale_ticks": 0, "waiting_ticks": 0, "malformed": 0,
-                "received": 50, "sent": 50, "final": False}, 1.0)  # a whole status, as agents send
+    rec.sense_raw(
+        3,
+        b'{"v":1,"seq":9,"t":0.04,"rel":{"1":[1.0,2.0],"2":[3.0,4.0]}}',
+        0.04,
+        sent_at=0.04,
+        delivered_at=None,
+        age=None,
+        fault="drop",
+    )
+    rec.cmd(
+        2,
+        {
+            "v": 1,
+            "seq": 1,
+            "t": 0.02,
+            "u": [0.1, 0.2],
+            "sense_seq": 1,
+            "sent_at": 0.021,
+            "delivered_at": 0.0215,
+            "age": 0.0005,
+            "fault": None,
+        },
+        0.0215,
+    )
+    rec.cmd_raw(
+        3,
+        b'{"v":1,"seq":2,"t":0.04,"u":[0.0,-1.5],"sense_seq":9}',
+        0.05,
+        sent_at=0.045,
+        delivered_at=0.05,
+        age=0.005,
+        fault="delay",
+    )
+    rec.status(
+        {
+            "v": 1,
+            "id": 2,
+            "t": 1.0,
+            "mode": "lockstep",
+            "ticks": 50,
+            "overruns": 0,
+            "late_ticks": 0,
+            "max_lateness_us": 120.0,
+            "stale_ticks": 0,
+            "waiting_ticks": 0,
+            "malformed": 0,
+            "received": 50,
+            "sent": 50,
+            "final": False,
+        },
+        1.0,
+    )  # a whole status, as agents send
     rec.event({"t": 0.0, "kind": "start"}, 0.0)
     rec.event({"t": 0.1, "kind": "joined", "agent": 3}, 0.1)
     assert rec.scene(0.0, states[0][1]) is True
@@ -59,19 +121,33 @@ def test_a_recording_holds_every_topic_with_its_json_schema_the_exact_state_and_
         summary = reader.get_summary()
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     topics = {channel.topic for channel in summary.channels.values()}
-    assert topics == {"/state", "/scene", "/status", "/faults", "/events",
-                      "/agent/1/sense", "/agent/2/sense", "/agent/3/sense",
-                      "/agent/1/cmd", "/agent/2/cmd", "/agent/3/cmd"}
+    assert topics == {
+        "/state",
+        "/scene",
+        "/status",
+        "/faults",
+        "/events",
+        "/agent/1/sense",
+        "/agent/2/sense",
+        "/agent/3/sense",
+        "/agent/1/cmd",
+        "/agent/2/cmd",
+        "/agent/3/cmd",
+    }
     assert {c.message_encoding for c in summary.channels.values()} == {"json"}
     assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
     scene_channel = next(c for c in summary.channels.values() if c.topic == "/scene")
     assert summary.schemas[scene_channel.schema_id].name == "foxglove.SceneUpdate"
-    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    counts = {
+        summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()
+    }
     assert counts["/state"] == 50 and counts["/faults"] == 0 and counts["/events"] == 2
     assert summary.statistics.message_count == 50 + 2 + 2 + 1 + 2 + 1
 
     # every message is valid against the JSON Schema of its channel
-    schemas = {c.topic: json.loads(summary.schemas[c.schema_id].data) for c in summary.channels.values()}
+    schemas = {
+        c.topic: json.loads(summary.schemas[c.schema_id].data) for c in summary.channels.values()
+    }
     for topic, _, body in messages(path):
         jsonschema.validate(body, schemas[topic])
 
@@ -84,9 +160,17 @@ def test_a_recording_holds_every_topic_with_its_json_schema_the_exact_state_and_
         assert message.log_time == round(t * 1e9)
         assert message.publish_time > 1.6e18  # wall clock, ns since 1970
 
-    (_, _, raw_sense), = messages(path, "/agent/3/sense")
-    assert raw_sense == {"v": 1, "seq": 9, "t": 0.04, "rel": {"1": [1.0, 2.0], "2": [3.0, 4.0]}, "sent_at": 0.04,
-                         "delivered_at": None, "age": None, "fault": "drop"}
+    ((_, _, raw_sense),) = messages(path, "/agent/3/sense")
+    assert raw_sense == {
+        "v": 1,
+        "seq": 9,
+        "t": 0.04,
+        "rel": {"1": [1.0, 2.0], "2": [3.0, 4.0]},
+        "sent_at": 0.04,
+        "delivered_at": None,
+        "age": None,
+        "fault": "drop",
+    }
 
     run = metadata["run"]
     assert run["run"] == "r1" and run["mode"] == "lockstep" and run["seed"] == "7"
@@ -106,8 +190,8 @@ def test_the_scene_draws_every_agent_edge_and_clique_and_colours_flipped_cliques
     for path, p in ((right, formation.target), (wrong, formation.target * np.array([-1.0, 1.0]))):
         with Recorder(path, {"run": "s"}, formation) as rec:
             rec.scene(1.5, p)
-    (_, _, good), = messages(right, "/scene")
-    (_, _, bad), = messages(wrong, "/scene")
+    ((_, _, good),) = messages(right, "/scene")
+    ((_, _, bad),) = messages(wrong, "/scene")
     entity = good["entities"][0]
     assert entity["frame_id"] == "world" and entity["timestamp"] == {"sec": 1, "nsec": 500_000_000}
     assert len(entity["spheres"]) == formation.n == len(entity["texts"])
@@ -137,11 +221,11 @@ def test_non_finite_values_are_recorded_as_null_and_the_file_stays_valid_json(tm
         rec.status({"id": 1, "max_lateness_us": math.inf, "ticks": np.int64(4)}, 0.0)
         rec.sense_raw(1, b"{}", 0.0, sent_at=0.0, delivered_at=math.nan, age=None)
         assert rec.sanitised == 2
-    (_, _, state), = messages(path, "/state")
+    ((_, _, state),) = messages(path, "/state")
     assert state["positions"] == {"1": [0.0, None], "2": [1.0, 0.0], "3": [None, 0.5]}
-    (_, _, status), = messages(path, "/status")
+    ((_, _, status),) = messages(path, "/status")
     assert status == {"id": 1, "max_lateness_us": None, "ticks": 4}
-    (_, _, sense), = messages(path, "/agent/1/sense")
+    ((_, _, sense),) = messages(path, "/agent/1/sense")
     assert sense["delivered_at"] is None
     run = read_run(path)
     assert np.isnan(run.positions[0, 0, 1]) and run.positions[0, 1, 0] == 1.0
@@ -195,8 +279,12 @@ def test_messages_recorded_out_of_time_order_are_indexed_in_time_order(tmp_path)
             rec.fault({"t": t, "kind": "delay", "agent": 1, "direction": "cmd"}, t)
     with open(path, "rb") as handle:
         reader = make_reader(handle)
-        in_time_order = [json.loads(m.data)["t"] for _, _, m in reader.iter_messages(log_time_order=True)]
-        as_written = [json.loads(m.data)["t"] for _, _, m in reader.iter_messages(log_time_order=False)]
+        in_time_order = [
+            json.loads(m.data)["t"] for _, _, m in reader.iter_messages(log_time_order=True)
+        ]
+        as_written = [
+            json.loads(m.data)["t"] for _, _, m in reader.iter_messages(log_time_order=False)
+        ]
     assert in_time_order == [0.1, 0.2, 0.3]
     assert as_written == [0.3, 0.1, 0.2]
     with open(path, "rb") as handle:

@@ -24,13 +24,17 @@ def streamed(formation, times, positions, **options) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("config, K, seconds", [
-    (TRIANGLE, None, 3.0),  # converges
-    (PAPER, None, 6.0),
-    (PAPER, 400.0, 2.0),  # too stiff for the step: blows up, with flips and non-finite errors
-])
-def test_on_recorded_runs_the_running_verdict_is_exactly_the_batch_one(tmp_path, config, K,
-                                                                       seconds):
+@pytest.mark.parametrize(
+    "config, K, seconds",
+    [
+        (TRIANGLE, None, 3.0),  # converges
+        (PAPER, None, 6.0),
+        (PAPER, 400.0, 2.0),  # too stiff for the step: blows up, with flips and non-finite errors
+    ],
+)
+def test_on_recorded_runs_the_running_verdict_is_exactly_the_batch_one(
+    tmp_path, config, K, seconds
+):
     path = tmp_path / "run.mcap"
     record_synthetic_run(path, config, seconds, K=K)
     run = read_run(path)
@@ -44,13 +48,15 @@ def test_flips_convergence_and_a_nan_sample_are_tracked_like_the_batch():
     target = formation.initial_positions()[0]
     for trial in range(20):
         length = int(rng.integers(1, 60))
-        positions = target + rng.normal(scale=rng.choice([1e-4, 0.3, 2.0]),
-                                        size=(length, formation.n, 2))
+        positions = target + rng.normal(
+            scale=rng.choice([1e-4, 0.3, 2.0]), size=(length, formation.n, 2)
+        )
         if trial % 5 == 0:
             positions[rng.integers(length)] = np.nan
         times = np.cumsum(rng.uniform(0.01, 0.05, size=length))
-        assert streamed(formation, times, positions) == verdict_from_states(formation, times,
-                                                                            positions)
+        assert streamed(formation, times, positions) == verdict_from_states(
+            formation, times, positions
+        )
 
 
 def test_a_tail_longer_than_its_capacity_is_thinned_and_says_so():
@@ -67,8 +73,9 @@ def test_a_tail_longer_than_its_capacity_is_thinned_and_says_so():
     # an evenly spaced subsample of the tail: close to the exact figures, not equal
     assert steady["median"] == pytest.approx(exact["steady_error"]["median"], rel=0.2)
     # 250 samples: a tail of 62 fits in 64, so exact
-    assert streamed(formation, times[:250], positions[:250], tail_capacity=64) == \
-        verdict_from_states(formation, times[:250], positions[:250])
+    assert streamed(
+        formation, times[:250], positions[:250], tail_capacity=64
+    ) == verdict_from_states(formation, times[:250], positions[:250])
 
 
 def test_a_sample_leaves_nothing_behind_in_memory():
@@ -99,8 +106,18 @@ def test_a_sample_leaves_nothing_behind_in_memory():
 @pytest.mark.timeout(120)
 def test_a_real_noisy_wall_clock_run_records_the_verdict_analyze_recomputes(tmp_path):
     recording = tmp_path / "noisy.mcap"
-    up = harness.run_swarm("up", TRIANGLE, "--duration", "3", "--noise", "0.01", "--record",
-                           recording, "--json", timeout=90)
+    up = harness.run_swarm(
+        "up",
+        TRIANGLE,
+        "--duration",
+        "3",
+        "--noise",
+        "0.01",
+        "--record",
+        recording,
+        "--json",
+        timeout=90,
+    )
     assert up.returncode in (0, 3), up.stderr[-2000:]
     verdict = json.loads(up.stdout)
     run = read_run(recording)

@@ -95,7 +95,10 @@ def test_keys_live_under_the_run_prefix_and_name_their_agent():
     assert keys.cmd(3) == "swarm/paper-1/agent/3/cmd"
     assert keys.status(3) == "swarm/paper-1/agent/3/status"
     assert keys.clock == "swarm/paper-1/clock" and keys.state == "swarm/paper-1/state"
-    assert keys.alive(3) == "swarm/paper-1/alive/3" and keys.alive("bridge") == "swarm/paper-1/alive/bridge"
+    assert (
+        keys.alive(3) == "swarm/paper-1/alive/3"
+        and keys.alive("bridge") == "swarm/paper-1/alive/bridge"
+    )
     assert keys.agent_of("swarm/paper-1/agent/12/cmd") == 12
     assert keys.agent_of("swarm/paper-1/alive/4") == 4
     assert keys.agent_of("swarm/other/agent/12/cmd") is None
@@ -126,7 +129,9 @@ def test_a_stop_flag_set_by_signals_ends_a_wait_and_restores_the_handlers():
     restore = on_stop_signals(flag.set, [signal.SIGTERM])
     try:
         assert not flag.wait(0.05)
-        threading.Timer(0.1, lambda: [os.kill(os.getpid(), signal.SIGTERM) for _ in range(50)]).start()
+        threading.Timer(
+            0.1, lambda: [os.kill(os.getpid(), signal.SIGTERM) for _ in range(50)]
+        ).start()
         assert flag.wait(5.0)
     finally:
         restore()

@@ -41,7 +41,11 @@ def test_a_cmd_decodes_to_exactly_the_numbers_encoded(seq, t, ux, uy, sense_seq)
 
 
 @settings(max_examples=examples(200), deadline=None)
-@given(seq=counts, t=times, rel=st.dictionaries(st.integers(1, 10_000), st.tuples(finite, finite), max_size=4))
+@given(
+    seq=counts,
+    t=times,
+    rel=st.dictionaries(st.integers(1, 10_000), st.tuples(finite, finite), max_size=4),
+)
 def test_a_sense_decodes_to_exactly_the_numbers_encoded_by_both_encoders(seq, t, rel):
     assert decode_sense(encode_sense(seq, t, rel)).rel == rel
     encoder = SenseEncoder(tuple(rel))
@@ -52,39 +56,56 @@ def test_a_sense_decodes_to_exactly_the_numbers_encoded_by_both_encoders(seq, t,
 
 def test_a_tick_and_a_status_round_trip():
     assert decode_tick(encode_tick(7, 0.14)).model_dump() == {"v": 1, "tick": 7, "t": 0.14}
-    status = Status(v=1, id=3, t=2.0, mode="wall", ticks=100, overruns=1, late_ticks=2, max_lateness_us=812.5,
-                    stale_ticks=4, waiting_ticks=5, malformed=6, received=90, sent=100, final=True)
+    status = Status(
+        v=1,
+        id=3,
+        t=2.0,
+        mode="wall",
+        ticks=100,
+        overruns=1,
+        late_ticks=2,
+        max_lateness_us=812.5,
+        stale_ticks=4,
+        waiting_ticks=5,
+        malformed=6,
+        received=90,
+        sent=100,
+        final=True,
+    )
     assert decode_status(encode_status(status)) == status
 
 
 GOOD_SENSE = b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[0.1,-0.2]}}'
 
 
-@pytest.mark.parametrize("payload, problem", [
-    (b"", "json"),
-    (b"\xff\xfe\x00", "json"),
-    (b"not json", "json"),
-    (b"[1, 2]", "object"),
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[0.1,-0.2]}', "json"),  # truncated
-    (b'{"v":2,"seq":3,"t":0.5,"rel":{}}', "v"),  # another version
-    (b'{"seq":3,"t":0.5,"rel":{}}', "v"),  # no version
-    (b'{"v":1,"seq":3,"t":NaN,"rel":{}}', "t"),
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[Infinity,0]}}', "rel"),
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[1e400,0]}}', "rel"),  # overflows to inf
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[2e9,0]}}', "rel"),  # out of range
-    (b'{"v":1,"seq":-1,"t":0.5,"rel":{}}', "seq"),
-    (b'{"v":1,"seq":true,"t":0.5,"rel":{}}', "seq"),
-    (b'{"v":1,"seq":"3","t":0.5,"rel":{}}', "seq"),
-    (b'{"v":1,"seq":3.5,"t":0.5,"rel":{}}', "seq"),
-    (b'{"v":1,"seq":3,"t":-1,"rel":{}}', "t"),
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{"0":[1,2]}}', "rel"),  # ids start at 1
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{"x":[1,2]}}', "rel"),
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[1,2,3]}}', "rel"),
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":"near"}}', "rel"),
-    (b'{"v":1,"seq":3,"t":0.5,"rel":{},"extra":1}', "extra"),
-    (b'{"v":1,"seq":3,"t":0.5}', "rel"),
-    (b"[" * 10_000 + b"]" * 10_000, "json"),  # deep nesting
-])
+@pytest.mark.parametrize(
+    "payload, problem",
+    [
+        (b"", "json"),
+        (b"\xff\xfe\x00", "json"),
+        (b"not json", "json"),
+        (b"[1, 2]", "object"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[0.1,-0.2]}', "json"),  # truncated
+        (b'{"v":2,"seq":3,"t":0.5,"rel":{}}', "v"),  # another version
+        (b'{"seq":3,"t":0.5,"rel":{}}', "v"),  # no version
+        (b'{"v":1,"seq":3,"t":NaN,"rel":{}}', "t"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[Infinity,0]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[1e400,0]}}', "rel"),  # overflows to inf
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[2e9,0]}}', "rel"),  # out of range
+        (b'{"v":1,"seq":-1,"t":0.5,"rel":{}}', "seq"),
+        (b'{"v":1,"seq":true,"t":0.5,"rel":{}}', "seq"),
+        (b'{"v":1,"seq":"3","t":0.5,"rel":{}}', "seq"),
+        (b'{"v":1,"seq":3.5,"t":0.5,"rel":{}}', "seq"),
+        (b'{"v":1,"seq":3,"t":-1,"rel":{}}', "t"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"0":[1,2]}}', "rel"),  # ids start at 1
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"x":[1,2]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[1,2,3]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":"near"}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{},"extra":1}', "extra"),
+        (b'{"v":1,"seq":3,"t":0.5}', "rel"),
+        (b"[" * 10_000 + b"]" * 10_000, "json"),  # deep nesting
+    ],
+)
 def test_a_malformed_sense_raises_one_line_decode_error(payload, problem):
     with pytest.raises(DecodeError) as error:
         decode_sense(payload)
@@ -97,14 +118,17 @@ def test_the_good_sense_of_the_malformed_table_is_accepted():
     assert decode_sense(GOOD_SENSE).rel == {2: (0.1, -0.2)}
 
 
-@pytest.mark.parametrize("payload", [
-    b'{"v":1,"seq":1,"t":0.1,"u":[NaN,0],"sense_seq":0}',
-    b'{"v":1,"seq":1,"t":0.1,"u":[0],"sense_seq":0}',
-    b'{"v":1,"seq":1,"t":0.1,"u":[0,0]}',
-    b'{"v":1,"seq":1,"t":0.1,"u":[0,-Infinity],"sense_seq":0}',
-    b'{"v":1,"seq":1,"t":0.1,"u":[0,0],"sense_seq":-3}',
-    b'{"v":0,"seq":1,"t":0.1,"u":[0,0],"sense_seq":0}',
-])
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b'{"v":1,"seq":1,"t":0.1,"u":[NaN,0],"sense_seq":0}',
+        b'{"v":1,"seq":1,"t":0.1,"u":[0],"sense_seq":0}',
+        b'{"v":1,"seq":1,"t":0.1,"u":[0,0]}',
+        b'{"v":1,"seq":1,"t":0.1,"u":[0,-Infinity],"sense_seq":0}',
+        b'{"v":1,"seq":1,"t":0.1,"u":[0,0],"sense_seq":-3}',
+        b'{"v":0,"seq":1,"t":0.1,"u":[0,0],"sense_seq":0}',
+    ],
+)
 def test_a_malformed_cmd_raises_decode_error(payload):
     with pytest.raises(DecodeError):
         decode_cmd(payload)
@@ -127,14 +151,17 @@ def test_encoding_a_negative_time_or_count_is_refused():
 
 def strict_json(payload: bytes):
     """json.loads that refuses NaN and Infinity, as JSON itself does."""
+
     def refuse(constant):
         raise ValueError(f"{constant} is not JSON")
+
     return json.loads(payload, parse_constant=refuse)
 
 
 @settings(max_examples=examples(200), deadline=None)
-@given(t=times, flat=st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=6,
-                              max_size=6))
+@given(
+    t=times, flat=st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=6, max_size=6)
+)
 def test_state_holds_exactly_the_positions_encoded(t, flat):
     payload = StateEncoder([1, 2, 3]).encode(t, flat)
     record = strict_json(payload)
@@ -147,7 +174,9 @@ def test_state_writes_null_for_a_coordinate_that_is_not_finite_as_its_schema_say
     encoder = StateEncoder([1, 2, 5])
     payload = encoder.encode(0.25, [0.0, math.nan, 1.5, 0.0, math.inf, -math.inf])
     assert strict_json(payload) == {
-        "t": 0.25, "positions": {"1": [0.0, None], "2": [1.5, 0.0], "5": [None, None]}}
+        "t": 0.25,
+        "positions": {"1": [0.0, None], "2": [1.5, 0.0], "5": [None, None]},
+    }
     assert State.model_validate_json(payload).positions[1] == (0.0, None)
     assert encoder.with_null == 1
     with pytest.raises(EncodeError):

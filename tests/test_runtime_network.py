@@ -17,7 +17,14 @@ pytestmark = pytest.mark.network
 
 TRIANGLE = CONFIGS / "triangle.yaml"
 PAPER = CONFIGS / "paper-fig1.yaml"
-SAME_VERDICT = ("converged", "convergence_time", "final_max_edge_error", "flipped_cliques", "flips", "duration")
+SAME_VERDICT = (
+    "converged",
+    "convergence_time",
+    "final_max_edge_error",
+    "flipped_cliques",
+    "flips",
+    "duration",
+)
 
 
 def up(*args, timeout: float = 90.0):
@@ -41,7 +48,10 @@ def state_bytes(path) -> list[tuple[int, bytes]]:
     from mcap.reader import make_reader
 
     with open(path, "rb") as handle:
-        return [(m.log_time, bytes(m.data)) for _s, c, m in make_reader(handle).iter_messages(topics=["/state"])]
+        return [
+            (m.log_time, bytes(m.data))
+            for _s, c, m in make_reader(handle).iter_messages(topics=["/state"])
+        ]
 
 
 @pytest.fixture(scope="module")
@@ -51,21 +61,31 @@ def lockstep_paper(tmp_path_factory):
     runs = []
     for name in ("a", "b"):
         path = folder / f"{name}.mcap"
-        code, verdict, stderr = up(PAPER, "--lockstep", "--until-converged", "--seed", "5", "--record", path)
+        code, verdict, stderr = up(
+            PAPER, "--lockstep", "--until-converged", "--seed", "5", "--record", path
+        )
         runs.append((code, verdict, stderr, path))
     return runs
 
 
 @pytest.mark.timeout(120)
-def test_the_paper_formation_converges_in_lockstep_with_every_agent_answering_every_tick(lockstep_paper):
+def test_the_paper_formation_converges_in_lockstep_with_every_agent_answering_every_tick(
+    lockstep_paper,
+):
     code, verdict, stderr, _ = lockstep_paper[0]
     assert code == 0, stderr
-    assert verdict["converged"] and verdict["mode"] == "lockstep" and verdict["stopped_by"] == "converged"
+    assert (
+        verdict["converged"]
+        and verdict["mode"] == "lockstep"
+        and verdict["stopped_by"] == "converged"
+    )
     assert verdict["final_max_edge_error"] <= 0.01 and verdict["flipped_cliques"] == []
     ticks = round(verdict["duration"] * 50) + 1
     for agent, row in verdict["per_agent"].items():
         assert row["alive"] and row["deaths"] == 0, agent
-        assert row["delivered"] == row["sense_delivered"] == ticks - 1, agent  # none at the final tick
+        assert row["delivered"] == row["sense_delivered"] == ticks - 1, (
+            agent
+        )  # none at the final tick
         assert row["dropped"] == row["malformed"] == row["stale_ticks"] == 0, agent
 
 
@@ -82,7 +102,10 @@ def test_two_lockstep_runs_with_one_seed_record_bit_identical_states(lockstep_pa
 @pytest.mark.timeout(120)
 def test_agents_see_only_turned_frames_yet_the_formation_converges(lockstep_paper):
     _, verdict, _, path = lockstep_paper[0]
-    states = {t: np.array([msg["positions"][str(a)] for a in range(1, 11)]) for _, t, msg in messages(path, "/state")}
+    states = {
+        t: np.array([msg["positions"][str(a)] for a in range(1, 11)])
+        for _, t, msg in messages(path, "/state")
+    }
     checked = 0
     angles = {}
     for topic, t, sense in messages(path, "/agent/"):
@@ -99,14 +122,17 @@ def test_agents_see_only_turned_frames_yet_the_formation_converges(lockstep_pape
     assert checked > 1000
     for agent, seen in angles.items():
         assert len(seen) == 1, agent  # one fixed rotation per agent ...
-        assert min(abs(a) for a in seen) > 1e-3 and min(abs(a - 2 * np.pi) for a in seen) > 1e-3  # ... not identity
+        assert (
+            min(abs(a) for a in seen) > 1e-3 and min(abs(a - 2 * np.pi) for a in seen) > 1e-3
+        )  # ... not identity
     assert len({next(iter(s)) for s in angles.values()}) == len(angles)  # and each agent its own
     assert verdict["converged"]
 
 
 @pytest.mark.timeout(180)
 def test_analyze_on_the_recording_reproduces_the_whole_verdict_and_each_message_its_schema(
-        lockstep_paper, tmp_path):
+    lockstep_paper, tmp_path
+):
     import jsonschema
     from mcap.reader import make_reader
 
@@ -116,9 +142,19 @@ def test_analyze_on_the_recording_reproduces_the_whole_verdict_and_each_message_
     analyzed = harness.run_swarm("analyze", "--json", recording, timeout=60)
     assert analyzed.returncode == 0, analyzed.stderr
     report = json.loads(analyzed.stdout)
-    recomputed = {k: v for k, v in report.items()
-                  if k not in ("file", "run", "truncated", "truncation", "matches_recorded_verdict",
-                               "differences_from_recorded")}
+    recomputed = {
+        k: v
+        for k, v in report.items()
+        if k
+        not in (
+            "file",
+            "run",
+            "truncated",
+            "truncation",
+            "matches_recorded_verdict",
+            "differences_from_recorded",
+        )
+    }
     assert recomputed == {k: verdict[k] for k in recomputed}  # exactly, floats included
     assert report["truncated"] is False and report["matches_recorded_verdict"] is True
     assert report["differences_from_recorded"] == []
@@ -191,7 +227,9 @@ def test_the_formation_converges_in_wall_clock_mode(which, tmp_path):
     config = TRIANGLE if which == "triangle" else saturated_paper(tmp_path)
     code, verdict, stderr = up(config, "--until-converged", "--duration", "30")
     assert code == 0, stderr
-    assert verdict["converged"] and verdict["mode"] == "wall" and verdict["stopped_by"] == "converged"
+    assert (
+        verdict["converged"] and verdict["mode"] == "wall" and verdict["stopped_by"] == "converged"
+    )
     for agent, row in verdict["per_agent"].items():
         assert row["alive"] and row["sent"] > 0 and row["delivered"] > 0, agent
         assert row["malformed"] == 0, agent
@@ -204,7 +242,9 @@ def test_sigterm_to_swarm_up_leaves_a_complete_recording_and_no_process(tmp_path
 
     path = tmp_path / "cut.mcap"
     run = harness.swarm("up", TRIANGLE, "--duration", "60", "--record", path, timeout=90)
-    run.wait_for_line(lambda line: "t =" in line and "agents alive 3/3" in line, timeout=40, stream="stderr")
+    run.wait_for_line(
+        lambda line: "t =" in line and "agents alive 3/3" in line, timeout=40, stream="stderr"
+    )
     time.sleep(1.0)
     run.signal_leader(signal.SIGTERM)  # as `kill <pid>` would
     code = run.wait(timeout=30)
@@ -224,10 +264,21 @@ def test_sigterm_to_swarm_up_leaves_a_complete_recording_and_no_process(tmp_path
 @pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_an_agent_exits_within_a_second_of_sigterm_and_closes_its_session():
-    bridge = harness.swarm("bridge", TRIANGLE, "--jsonl", "--run", "exit-test", "--duration", "30", timeout=60)
+    bridge = harness.swarm(
+        "bridge", TRIANGLE, "--jsonl", "--run", "exit-test", "--duration", "30", timeout=60
+    )
     ready = json.loads(bridge.wait_for_line(lambda line: '"ready"' in line, timeout=20))
-    agent = harness.swarm("agent", TRIANGLE, "--id", "2", "--run", "exit-test", "--connect", ready["connect"],
-                          timeout=60)
+    agent = harness.swarm(
+        "agent",
+        TRIANGLE,
+        "--id",
+        "2",
+        "--run",
+        "exit-test",
+        "--connect",
+        ready["connect"],
+        timeout=60,
+    )
     bridge.wait_for_line(lambda line: '"joined"' in line, timeout=20)
     began = time.monotonic()
     for _ in range(20):  # a burst, as impatient supervisors send (a handler must take no lock)
@@ -253,12 +304,16 @@ def readme_first_command() -> list[str]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(150)
-def test_the_readme_first_command_runs_the_networked_paper_formation_and_leaves_its_recording(tmp_path, no_leftovers):
+def test_the_readme_first_command_runs_the_networked_paper_formation_and_leaves_its_recording(
+    tmp_path, no_leftovers
+):
     """As a user would run it from a fresh checkout: the unsaturated paper law in lockstep,
     and a `runs/` folder that does not exist yet. Lockstep makes the verdict the machine's
     load cannot change, so it must converge."""
     command = readme_first_command()
-    assert command[:3] == ["swarm", "up", "configs/paper-fig1.yaml"] and "--lockstep" in command, command
+    assert command[:3] == ["swarm", "up", "configs/paper-fig1.yaml"] and "--lockstep" in command, (
+        command
+    )
     (tmp_path / "configs").symlink_to(CONFIGS)
     record = tmp_path / command[command.index("--record") + 1]
     assert not record.parent.exists()
@@ -292,6 +347,7 @@ def test_ctrl_c_while_the_bridge_starts_ends_with_one_line_and_no_process(tmp_pa
     assert "Traceback" not in run.stderr
     assert code == 1, run.stderr
     assert run.stderr.strip().splitlines()[-1] == (
-        "error: up: interrupted before the run started: nothing ran, nothing was recorded")
+        "error: up: interrupted before the run started: nothing ran, nothing was recorded"
+    )
     assert not (tmp_path / "run.mcap").exists()
     assert no_leftovers() == []

@@ -44,7 +44,9 @@ def test_listening_elsewhere_happens_only_when_asked():
 
 def test_a_zenoh_file_is_the_base_and_its_own_settings_are_kept(tmp_path):
     path = tmp_path / "zenoh.json5"
-    path.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:7700"] }, scouting: { multicast: { enabled: true } } }')
+    path.write_text(
+        '{ listen: { endpoints: ["tcp/127.0.0.1:7700"] }, scouting: { multicast: { enabled: true } } }'
+    )
     config = zenoh_config(TransportConfig(config_file=str(path)), "bridge")
     assert get(config, "listen/endpoints") == ["tcp/127.0.0.1:7700"]
     assert get(config, "scouting/multicast/enabled") is True
@@ -56,8 +58,9 @@ def test_opening_a_link_gives_up_after_a_second_unless_a_zenoh_file_says_otherwi
         assert get(zenoh_config(TransportConfig(), role, connect=connect), key) == 1000
     path = tmp_path / "zenoh.json5"
     path.write_text("{ transport: { unicast: { open_timeout: 5000 } } }")
-    config = zenoh_config(TransportConfig(config_file=str(path)), "agent",
-                          connect=["tcp/127.0.0.1:7500"])
+    config = zenoh_config(
+        TransportConfig(config_file=str(path)), "agent", connect=["tcp/127.0.0.1:7500"]
+    )
     assert get(config, key) == 5000
 
 
@@ -81,7 +84,9 @@ def test_a_bridge_session_reports_the_port_it_got_and_a_client_reaches_it():
         assert endpoint.startswith("tcp/127.0.0.1:") and not endpoint.endswith(":0")
         client = open_session(zenoh_config(TransportConfig(), "agent", connect=[endpoint]))
         try:
-            inbox = bridge.declare_subscriber("swarm/test/agent/1/cmd", zenoh.handlers.FifoChannel(8))
+            inbox = bridge.declare_subscriber(
+                "swarm/test/agent/1/cmd", zenoh.handlers.FifoChannel(8)
+            )
             time.sleep(0.2)
             client.put("swarm/test/agent/1/cmd", b"hello")
             deadline = time.monotonic() + 5
@@ -139,7 +144,9 @@ def test_a_stop_request_ends_an_open_that_waits_on_an_endpoint_that_never_answer
 
     started = time.monotonic()
     config = zenoh_config(TransportConfig(), "agent", connect=[silent_listener.endpoint])
-    session = open_with_retry(config, timeout=30, should_stop=lambda: time.monotonic() - started > 0.5)
+    session = open_with_retry(
+        config, timeout=30, should_stop=lambda: time.monotonic() - started > 0.5
+    )
     assert session is None
     assert time.monotonic() - started < 2.0  # not zenoh's 10 s open timeout
 
@@ -153,16 +160,28 @@ def test_an_endpoint_nobody_listens_on_is_a_transport_error_once_the_time_is_up(
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     with pytest.raises(TransportError, match=r"gave up after 0\.5 s"):
-        open_with_retry(zenoh_config(TransportConfig(), "agent", connect=[f"tcp/127.0.0.1:{port}"]), timeout=0.5)
+        open_with_retry(
+            zenoh_config(TransportConfig(), "agent", connect=[f"tcp/127.0.0.1:{port}"]), timeout=0.5
+        )
 
 
 @pytest.mark.network
 @pytest.mark.parametrize("command", [["agent", "--id", "3"], ["host", "--ids", "1-3"]])
-def test_an_agent_still_connecting_to_a_silent_endpoint_exits_promptly_on_sigterm(silent_listener, command):
+def test_an_agent_still_connecting_to_a_silent_endpoint_exits_promptly_on_sigterm(
+    silent_listener, command
+):
     import harness
 
-    agent = harness.swarm(command[0], harness.CONFIGS / "triangle.yaml", *command[1:], "--run", "silent",
-                          "--connect", silent_listener.endpoint, timeout=60)
+    agent = harness.swarm(
+        command[0],
+        harness.CONFIGS / "triangle.yaml",
+        *command[1:],
+        "--run",
+        "silent",
+        "--connect",
+        silent_listener.endpoint,
+        timeout=60,
+    )
     harness.wait_for(lambda: len(silent_listener.accepted) > 0, timeout=20)
     assert agent.returncode is None  # it is waiting on the handshake
     agent.terminate()
@@ -188,8 +207,16 @@ def test_an_agent_reconnecting_to_an_endpoint_that_never_answers_exits_promptly_
     endpoint = f"tcp/127.0.0.1:{port}"
     bridge = open_session(zenoh_config(TransportConfig(), "bridge", listen=[endpoint]))
     try:
-        agent = harness.swarm(command[0], harness.CONFIGS / "triangle.yaml", *command[1:],
-                              "--run", "gone", "--connect", endpoint, timeout=60)
+        agent = harness.swarm(
+            command[0],
+            harness.CONFIGS / "triangle.yaml",
+            *command[1:],
+            "--run",
+            "gone",
+            "--connect",
+            endpoint,
+            timeout=60,
+        )
         token = Keys("gone").alive(3)
 
         def joined() -> bool:

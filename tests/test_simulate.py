@@ -29,8 +29,8 @@ def test_the_distance_agent_follows_the_closed_form_solution_from_far_away(x0):
     assert np.abs(x - exact).max() < 1e-6 * x0
     assert np.all(result.trajectory[:, 0, 1, 1] == 0.0)
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_starts_5_d_away_match_a_tight_tolerance_reference():
     rng = np.random.default_rng(7)
     p0 = PAPER.initial_positions(20, seed=7)
@@ -75,14 +75,18 @@ def test_an_unconverged_sample_reports_its_flipped_triangle():
     assert result.flipped_triangles == [[(1, 2, 3)], []]
     assert np.isnan(result.convergence_time).all()
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_speed_saturation_bounds_every_velocity_and_still_converges():
-    formation = Formation(parse_config({"name": "t", "d": 1.0, "K": 20.0, "v_max": 0.5, "triangles": [[1, 2, 3]]}))
+    formation = Formation(
+        parse_config({"name": "t", "d": 1.0, "K": 20.0, "v_max": 0.5, "triangles": [[1, 2, 3]]})
+    )
     p0 = formation.initial_positions(20, seed=3) * 5
     times = np.linspace(0, 40, 201)
     result = simulate(formation, p0, 40.0, times=times, record=True)
-    speed = np.linalg.norm(np.diff(result.trajectory, axis=0), axis=-1) / np.diff(times)[:, None, None]
+    speed = (
+        np.linalg.norm(np.diff(result.trajectory, axis=0), axis=-1) / np.diff(times)[:, None, None]
+    )
     assert speed.max() <= 0.5 * (1 + 1e-6)
     assert result.converged.all()
 
@@ -130,14 +134,24 @@ def test_the_compiled_kernel_runs_where_numba_cannot_write_its_cache(tmp_path):
     (copy / "__pycache__").write_text("")  # a file: no cache directory beside the source
     not_a_directory = tmp_path / "file"
     not_a_directory.write_text("")
-    env = {**os.environ, "PYTHONPATH": str(site), "HOME": str(not_a_directory),
-           "NUMBA_CACHE_DIR": str(not_a_directory / "numba")}
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(site),
+        "HOME": str(not_a_directory),
+        "NUMBA_CACHE_DIR": str(not_a_directory / "numba"),
+    }
 
     import subprocess
     import sys
 
-    where = subprocess.run([sys.executable, "-c", "import swarm.formation.kernel as k; print(k.__file__)"],
-                           env=env, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    where = subprocess.run(
+        [sys.executable, "-c", "import swarm.formation.kernel as k; print(k.__file__)"],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert where.stdout.strip() == str(copy / "kernel.py"), where.stderr  # the copy is the one run
     uncached = harness.run_swarm("simulate", config, "--t-end", "1", env=env, timeout=120)
     usual = harness.run_swarm("simulate", config, "--t-end", "1", timeout=120)

@@ -42,8 +42,10 @@ def test_the_bridge_keeps_nothing_per_control_tick():
     def ticks(count: int) -> None:  # plant_hz = 2 x rate_hz: a command for every tick
         for _ in range(count):
             bridge.plant_step()
-            bus.pending = [(a, encode_cmd(bridge.last_tick, bridge.t, 0.01, 0.0, bridge.last_tick))
-                           for a in bridge.ids]
+            bus.pending = [
+                (a, encode_cmd(bridge.last_tick, bridge.t, 0.01, 0.0, bridge.last_tick))
+                for a in bridge.ids
+            ]
             bridge.plant_step()
 
     ticks(500)
@@ -121,13 +123,15 @@ def test_a_long_wall_clock_run_keeps_every_processs_memory_flat(tmp_path):
         # the late half of the run after warm-up: anything kept per tick grows there as much as
         # in the early half, while one-off allocations (buffers, caches) happen early. Medians
         # of five samples (5 s), so that a peak a stall makes and then gives back is not growth
-        middle = sorted(kb for _, kb in late[half - 2:half + 3])[2]
+        middle = sorted(kb for _, kb in late[half - 2 : half + 3])[2]
         settled = sorted(kb for _, kb in late[-5:])[2]
         growth[pid] = (settled - middle) / 1024
-        lines.append(f"{labels[pid]}: {samples[0][1] / 1024:.1f} MB at start, "
-                     f"{late[0][1] / 1024:.1f} after warm-up, {middle / 1024:.1f} half-way, "
-                     f"{settled / 1024:.1f} at the end, peak "
-                     f"{max(kb for _, kb in late[half:]) / 1024:.1f} in the late half")
+        lines.append(
+            f"{labels[pid]}: {samples[0][1] / 1024:.1f} MB at start, "
+            f"{late[0][1] / 1024:.1f} after warm-up, {middle / 1024:.1f} half-way, "
+            f"{settled / 1024:.1f} at the end, peak "
+            f"{max(kb for _, kb in late[half:]) / 1024:.1f} in the late half"
+        )
     realtime = (verdict.get("realtime") or {}).get("assessment")
     report = "; ".join(lines) + f"; {verdict['samples']} control ticks, realtime {realtime}"
     print(report)

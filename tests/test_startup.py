@@ -15,12 +15,33 @@ from swarm.tools.bench.importtime import HEAVY, heavy_loaded, parse
 
 # what each process's verb imports when it runs (the imports inside its command functions)
 ENTRY_MODULES = {
-    "agent": ["swarm.agent.main", "swarm.agent.bus", "swarm.agent.core", "swarm.agent.loop", "swarm.runtime.session",
-              "swarm.runtime.signals", "swarm.formation.laws"],
-    "host": ["swarm.agent.host", "swarm.agent.bus", "swarm.agent.core", "swarm.agent.loop", "swarm.runtime.session",
-             "swarm.runtime.signals", "swarm.formation.laws"],
-    "bridge": ["swarm.sim_bridge.main", "swarm.sim_bridge.bridge", "swarm.sim_bridge.bus", "swarm.sim_bridge.live",
-               "swarm.tools.swarm_up", "swarm.runtime.session", "swarm.runtime.signals"],
+    "agent": [
+        "swarm.agent.main",
+        "swarm.agent.bus",
+        "swarm.agent.core",
+        "swarm.agent.loop",
+        "swarm.runtime.session",
+        "swarm.runtime.signals",
+        "swarm.formation.laws",
+    ],
+    "host": [
+        "swarm.agent.host",
+        "swarm.agent.bus",
+        "swarm.agent.core",
+        "swarm.agent.loop",
+        "swarm.runtime.session",
+        "swarm.runtime.signals",
+        "swarm.formation.laws",
+    ],
+    "bridge": [
+        "swarm.sim_bridge.main",
+        "swarm.sim_bridge.bridge",
+        "swarm.sim_bridge.bus",
+        "swarm.sim_bridge.live",
+        "swarm.tools.swarm_up",
+        "swarm.runtime.session",
+        "swarm.runtime.signals",
+    ],
 }
 
 SCRIPT = """
@@ -49,17 +70,33 @@ def test_each_verb_builds_only_its_own_module_and_every_verb_is_listed():
 
 @pytest.mark.slow
 def test_the_entry_modules_of_agent_host_and_bridge_load_nothing_heavy():
-    out = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(ENTRY_MODULES)],
-                         capture_output=True, text=True, timeout=60, cwd=harness.ROOT)
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT, json.dumps(ENTRY_MODULES)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=harness.ROOT,
+    )
     assert out.returncode == 0, out.stderr
     loaded = json.loads(out.stdout)
-    assert "swarm.agent.loop" in loaded and "swarm.sim_bridge.bridge" in loaded  # the check saw them
+    assert (
+        "swarm.agent.loop" in loaded and "swarm.sim_bridge.bridge" in loaded
+    )  # the check saw them
     heavy = sorted({name.split(".")[0] for name in loaded} & set(HEAVY))
     assert heavy == [], f"loaded by the entry modules: {heavy}"
     # the other verbs' modules: offline, certify, deploy, sweep, bench and their imports
-    others = [name for name in ("swarm.tools.cmd_offline", "swarm.tools.cmd_certify", "swarm.tools.cmd_deploy",
-                                "swarm.tools.cmd_sweep", "swarm.tools.cmd_bench", "swarm.tools.cmd_record")
-              if name in loaded]
+    others = [
+        name
+        for name in (
+            "swarm.tools.cmd_offline",
+            "swarm.tools.cmd_certify",
+            "swarm.tools.cmd_deploy",
+            "swarm.tools.cmd_sweep",
+            "swarm.tools.cmd_bench",
+            "swarm.tools.cmd_record",
+        )
+        if name in loaded
+    ]
     assert others == []
 
 
@@ -68,8 +105,17 @@ def test_the_entry_modules_of_agent_host_and_bridge_load_nothing_heavy():
 @pytest.mark.parametrize("hosts", [0, 1])
 def test_a_real_run_loads_nothing_heavy_in_any_process(hosts):
     env = dict(os.environ, PYTHONPROFILEIMPORTTIME="1")  # inherited by the bridge and agents
-    result = harness.run_swarm("up", harness.CONFIGS / "triangle.yaml", "--lockstep",
-                               "--duration", "0.5", "--hosts", str(hosts), env=env, timeout=90)
+    result = harness.run_swarm(
+        "up",
+        harness.CONFIGS / "triangle.yaml",
+        "--lockstep",
+        "--duration",
+        "0.5",
+        "--hosts",
+        str(hosts),
+        env=env,
+        timeout=90,
+    )
     assert result.returncode in (0, 3), result.stderr[-2000:]
     imports = parse(result.stderr.splitlines())
     names = {item.name for item in imports}
@@ -103,5 +149,7 @@ def test_up_progress_keeps_one_live_line_and_prints_notes_whole():
     progress.show("t = 2.00 s")
     progress.close()
     clear = Progress.CLEAR
-    assert terminal.written == (f"{clear}t = 1.00 s{clear}up: agent 2 died (no answer)\n"
-                                f"{clear}t = 1.00 s{clear}t = 2.00 s{clear}")
+    assert terminal.written == (
+        f"{clear}t = 1.00 s{clear}up: agent 2 died (no answer)\n"
+        f"{clear}t = 1.00 s{clear}t = 2.00 s{clear}"
+    )

@@ -18,7 +18,14 @@ from swarm.tools import sweep as sweeps
 from swarm.tools.cli import app
 
 TRIANGLE_YAML = str(Path(__file__).resolve().parents[1] / "configs" / "triangle.yaml")
-BASE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]], "seed": 5, "initial": {"seed": 2}}
+BASE = {
+    "name": "t",
+    "d": 1.0,
+    "K": 20.0,
+    "triangles": [[1, 2, 3]],
+    "seed": 5,
+    "initial": {"seed": 2},
+}
 
 
 def settings(**changes) -> sweeps.Settings:
@@ -117,7 +124,9 @@ def test_an_interrupted_sweep_resumes_and_runs_each_remaining_run_exactly_once(t
 
 def test_failed_runs_count_as_errors_and_run_again_on_resume(tmp_path):
     broken = (CELLS[0].key, 1)
-    rows = sweeps.Sweep(tmp_path, settings(), CELLS, repeats=2, run_fn=FakeRuns(fail_on=[broken])).run()
+    rows = sweeps.Sweep(
+        tmp_path, settings(), CELLS, repeats=2, run_fn=FakeRuns(fail_on=[broken])
+    ).run()
     assert rows[0]["errors"] == 1 and rows[0]["runs"] == 1
     retry = FakeRuns()
     rows = sweeps.Sweep(tmp_path, settings(), CELLS, repeats=2, run_fn=retry).run()
@@ -137,7 +146,9 @@ def test_a_run_function_that_raises_is_recorded_as_an_error_not_a_crash(tmp_path
 def test_resuming_with_other_settings_is_refused(tmp_path):
     sweeps.Sweep(tmp_path, settings(), CELLS, repeats=1, run_fn=FakeRuns()).prepare()
     with pytest.raises(sweeps.UserError, match=r"other settings \(duration\)"):
-        sweeps.Sweep(tmp_path, settings(duration=9.0), CELLS, repeats=1, run_fn=FakeRuns()).prepare()
+        sweeps.Sweep(
+            tmp_path, settings(duration=9.0), CELLS, repeats=1, run_fn=FakeRuns()
+        ).prepare()
     # More cells or repeats with the same settings extend the sweep.
     more = sweeps.grid([2, 20], [0, 100, 200], [0, 0.5])
     job = sweeps.Sweep(tmp_path, settings(), more, repeats=1, run_fn=FakeRuns())
@@ -160,7 +171,14 @@ def test_the_swarm_up_command_carries_the_cells_faults_and_the_sweeps_settings(t
     args = sweeps.SwarmUpRunner(timeout_s=10).command(spec)
     joined = " ".join(args)
     assert "up " + str(spec.config_path) in joined
-    for expected in ("--delay-ms 50", "--drop 0.1", "--jitter-ms 5", "--duration 4", "--lockstep", "--json"):
+    for expected in (
+        "--delay-ms 50",
+        "--drop 0.1",
+        "--jitter-ms 5",
+        "--duration 4",
+        "--lockstep",
+        "--json",
+    ):
         assert expected in joined
     assert args[args.index("--record") + 1] == str(spec.record_path)
 

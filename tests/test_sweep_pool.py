@@ -22,23 +22,50 @@ import harness
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
-SAME_VERDICT = ("converged", "convergence_time", "final_max_edge_error", "flips",
-                "steady_error", "duration", "stopped_by", "seed")
+SAME_VERDICT = (
+    "converged",
+    "convergence_time",
+    "final_max_edge_error",
+    "flips",
+    "steady_error",
+    "duration",
+    "stopped_by",
+    "seed",
+)
 
 
 def state_bytes(path) -> list[tuple[int, bytes]]:
     from mcap.reader import make_reader
 
     with open(path, "rb") as handle:
-        return [(m.log_time, bytes(m.data))
-                for _s, _c, m in make_reader(handle).iter_messages(topics=["/state"])]
+        return [
+            (m.log_time, bytes(m.data))
+            for _s, _c, m in make_reader(handle).iter_messages(topics=["/state"])
+        ]
 
 
 def sweep(out: Path, *more: str) -> harness.Result:
     # two cells, in this order: loss only, then delay and loss (the seeded random streams)
-    return harness.run_swarm("sweep", TRIANGLE, "--delay-ms", "0,30", "--drop", "0.2", "--K", "20",
-                             "--lockstep", "--duration", "1.5", "--jobs", "1", "--out", out,
-                             "--no-progress", *more, timeout=240)
+    return harness.run_swarm(
+        "sweep",
+        TRIANGLE,
+        "--delay-ms",
+        "0,30",
+        "--drop",
+        "0.2",
+        "--K",
+        "20",
+        "--lockstep",
+        "--duration",
+        "1.5",
+        "--jobs",
+        "1",
+        "--out",
+        out,
+        "--no-progress",
+        *more,
+        timeout=240,
+    )
 
 
 @pytest.mark.slow
@@ -55,14 +82,19 @@ def test_runs_of_a_warm_pool_record_the_very_states_of_fresh_runs_the_second_run
     cells = sorted(p.name for p in (tmp_path / "pool" / "runs").iterdir())
     assert cells == ["K20_delay0ms_drop0.2", "K20_delay30ms_drop0.2"]
     for cell in cells:
-        states = {kind: state_bytes(tmp_path / kind / "runs" / cell / "r0.mcap")
-                  for kind in ("pool", "fresh")}
+        states = {
+            kind: state_bytes(tmp_path / kind / "runs" / cell / "r0.mcap")
+            for kind in ("pool", "fresh")
+        }
         assert len(states["pool"]) == 76  # 1.5 s at 50 Hz, and the start
         assert states["pool"] == states["fresh"], cell
-        verdicts = {kind: json.loads((tmp_path / kind / "runs" / cell / "r0.json").read_text())
-                    for kind in ("pool", "fresh")}
-        assert {k: verdicts["pool"]["verdict"][k] for k in SAME_VERDICT} == \
-            {k: verdicts["fresh"]["verdict"][k] for k in SAME_VERDICT}
+        verdicts = {
+            kind: json.loads((tmp_path / kind / "runs" / cell / "r0.json").read_text())
+            for kind in ("pool", "fresh")
+        }
+        assert {k: verdicts["pool"]["verdict"][k] for k in SAME_VERDICT} == {
+            k: verdicts["fresh"]["verdict"][k] for k in SAME_VERDICT
+        }
         pool_agents = verdicts["pool"]["verdict"]["per_agent"]
         for agent, row in verdicts["fresh"]["verdict"]["per_agent"].items():
             for key in ("delivered", "lost", "superseded", "sense_sent", "sense_dropped", "alive"):
@@ -78,8 +110,9 @@ def test_a_pool_skips_bad_messages_a_dead_member_fails_only_its_run_and_wall_run
     from swarm.tools import sweep as sweeps
     from swarm.tools.sweep_pool import PoolRunner
 
-    settings = sweeps.Settings(config=load_config(TRIANGLE).model_dump(mode="json"),
-                               duration=1.0, lockstep=True)
+    settings = sweeps.Settings(
+        config=load_config(TRIANGLE).model_dump(mode="json"), duration=1.0, lockstep=True
+    )
     long_run = sweeps.Settings(**{**settings.__dict__, "duration": 600.0})
     job = sweeps.Sweep(tmp_path, settings, sweeps.grid([20], [0], [0]), 3, None)
     job.prepare()
@@ -93,9 +126,13 @@ def test_a_pool_skips_bad_messages_a_dead_member_fails_only_its_run_and_wall_run
         runner._give_back(pool)
         session, keys = pool.session, pool.keys
         for key in (keys.run, keys.end, keys.reset):
-            for payload in (b"\xff", b"[]", b'{"v":1,"run":"no spaces allowed"}',
-                            b'{"v":1,"run":"r1","config":{"K":"high"},"duration":1}',
-                            b'{"v":2,"run":"r2"}'):
+            for payload in (
+                b"\xff",
+                b"[]",
+                b'{"v":1,"run":"no spaces allowed"}',
+                b'{"v":1,"run":"r1","config":{"K":"high"},"duration":1}',
+                b'{"v":2,"run":"r2"}',
+            ):
                 session.put(key, payload)
         time.sleep(0.5)
         outcome = runner(first)
@@ -115,8 +152,9 @@ def test_a_pool_skips_bad_messages_a_dead_member_fails_only_its_run_and_wall_run
         outcome = runner(third)  # on a new pool, in wall-clock mode this time
         assert outcome.ok, outcome.error
         assert outcome.verdict["mode"] == "wall" and outcome.verdict["duration"] == 1.0
-        assert all(row["alive"] and row["delivered"] > 0
-                   for row in outcome.verdict["per_agent"].values())
+        assert all(
+            row["alive"] and row["delivered"] > 0 for row in outcome.verdict["per_agent"].values()
+        )
         assert runner.pools_started == 2 and runner.fresh_runs == 0
     finally:
         runner.close()

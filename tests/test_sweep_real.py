@@ -13,15 +13,33 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def sweep(out: Path) -> harness.Result:
-    return harness.run_swarm("sweep", ROOT / "configs" / "triangle.yaml", "--delay-ms", "0,40", "--drop", "0",
-                             "--K", "20", "--lockstep", "--duration", "3", "--jobs", "2", "--out", out,
-                             "--no-progress", timeout=240)
+    return harness.run_swarm(
+        "sweep",
+        ROOT / "configs" / "triangle.yaml",
+        "--delay-ms",
+        "0,40",
+        "--drop",
+        "0",
+        "--K",
+        "20",
+        "--lockstep",
+        "--duration",
+        "3",
+        "--jobs",
+        "2",
+        "--out",
+        out,
+        "--no-progress",
+        timeout=240,
+    )
 
 
 @pytest.mark.slow
 @pytest.mark.network
 @pytest.mark.timeout(300)
-def test_a_real_sweep_maps_the_triangle_keeps_each_recording_and_resumes_without_rerunning(tmp_path):
+def test_a_real_sweep_maps_the_triangle_keeps_each_recording_and_resumes_without_rerunning(
+    tmp_path,
+):
     out = tmp_path / "sweep"
     first = sweep(out)
     assert first.returncode == 0, first.stderr

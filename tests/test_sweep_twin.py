@@ -15,13 +15,34 @@ from swarm.tools import sweep_twin
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"
 
-GRID = ("--delay-ms", "0,40", "--drop", "0,0.3", "--K", "20", "--lockstep", "--duration", "3",
-        "--repeats", "2")
+GRID = (
+    "--delay-ms",
+    "0,40",
+    "--drop",
+    "0,0.3",
+    "--K",
+    "20",
+    "--lockstep",
+    "--duration",
+    "3",
+    "--repeats",
+    "2",
+)
 
 
 def twin_sweep(out: Path, *extra: str, timeout: float = 240) -> harness.Result:
-    return harness.run_swarm("sweep", TRIANGLE, *GRID, "--out", out, "--engine", "twin",
-                             "--no-progress", *extra, timeout=timeout)
+    return harness.run_swarm(
+        "sweep",
+        TRIANGLE,
+        *GRID,
+        "--out",
+        out,
+        "--engine",
+        "twin",
+        "--no-progress",
+        *extra,
+        timeout=timeout,
+    )
 
 
 def test_batches_hold_whole_cells():

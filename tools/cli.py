@@ -89,6 +89,7 @@ def _usage_name(argument) -> str:
 if hasattr(typer.core.TyperArgument, "_usage_display_name"):
     typer.core.TyperArgument._usage_display_name = _usage_name
 
+
 def _root() -> None:
     """Deployment-style testing of reflection-free formation control over zenoh."""
 

@@ -14,8 +14,11 @@ from swarm.tools.errors import fail
 
 def bench(
     only: Optional[str] = typer.Option(
-        None, "--only", metavar="NAME",
-        help=f"run just this benchmark: {', '.join(registry.BENCHMARKS)}"),
+        None,
+        "--only",
+        metavar="NAME",
+        help=f"run just this benchmark: {', '.join(registry.BENCHMARKS)}",
+    ),
     as_json: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
 ) -> None:
     """Run the benchmarks (see tools/bench) and print what they measured."""

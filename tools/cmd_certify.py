@@ -34,25 +34,39 @@ def _table(certificate, source: str) -> list[str]:
     rows = [("triangle", "agent", "K_unique", "K_safe", "K", "status")]
     for report in certificate.triangles:
         th = report.thresholds
-        rows.append((
-            _name(report.triangle.triangle), str(report.triangle.triangle[2]), _gain(th.K_unique),
-            _gain(th.K_safe), f"{report.K:g}", "ok" if report.safe_at_K else "WARN",
-        ))
+        rows.append(
+            (
+                _name(report.triangle.triangle),
+                str(report.triangle.triangle[2]),
+                _gain(th.K_unique),
+                _gain(th.K_safe),
+                f"{report.K:g}",
+                "ok" if report.safe_at_K else "WARN",
+            )
+        )
     widths = [max(len(row[c]) for row in rows) for c in range(len(rows[0]))]
     count = len(certificate.triangles)
-    lines = [f"certify {source}: {count} triangle{'s' if count != 1 else ''}, K = {certificate.K:g}"]
+    lines = [
+        f"certify {source}: {count} triangle{'s' if count != 1 else ''}, K = {certificate.K:g}"
+    ]
     lines += ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     for report in certificate.triangles:
         th, name = report.thresholds, _name(report.triangle.triangle)
         crossing = th.single_crossing
         if not crossing["unique"]:
             spans = ", ".join(_interval(*iv) for iv in th.unique_intervals) or "no K"
-            lines.append(f"note: triangle {name}: the correct point is the only equilibrium for K in {spans}")
+            lines.append(
+                f"note: triangle {name}: the correct point is the only equilibrium for K in {spans}"
+            )
         if not crossing["safe"]:
             spans = ", ".join(_interval(*iv) for iv in th.safe_intervals) or "no K"
-            lines.append(f"note: triangle {name}: the correct point is the only stable equilibrium for K in {spans}")
+            lines.append(
+                f"note: triangle {name}: the correct point is the only stable equilibrium for K in {spans}"
+            )
         if not th.limit_resolved:
-            lines.append(f"note: triangle {name}: above K = {th.K_range[1]:g} the result is not resolved")
+            lines.append(
+                f"note: triangle {name}: above K = {th.K_range[1]:g} the result is not resolved"
+            )
     worst_u, worst_s = certificate.worst("K_unique"), certificate.worst("K_safe")
     lines.append(
         f"formation: K_unique = {_gain(worst_u.thresholds.K_unique)} (triangle {_name(worst_u.triangle.triangle)}), "
@@ -60,17 +74,21 @@ def _table(certificate, source: str) -> list[str]:
     )
     unsafe = [_name(r.triangle.triangle) for r in certificate.triangles if not r.safe_at_K]
     if unsafe:
-        lines.append(f"WARN: K = {certificate.K:g} is not safe for {len(unsafe)} of {count}: {', '.join(unsafe)}")
+        lines.append(
+            f"WARN: K = {certificate.K:g} is not safe for {len(unsafe)} of {count}: {', '.join(unsafe)}"
+        )
     else:
         lines.append(f"ok: K = {certificate.K:g} is safe for every triangle")
     lines.append(SCOPE)
     return lines
 
 
-SCOPE = ("scope: this certifies the equilibria of the continuous-time flow p' = u (what "
-         "`swarm simulate` integrates), not the sampled loop of `swarm up`, where each command is "
-         "held for a control period and may be delayed or lost; `swarm validate` warns when the "
-         "start is too fast for that loop")
+SCOPE = (
+    "scope: this certifies the equilibria of the continuous-time flow p' = u (what "
+    "`swarm simulate` integrates), not the sampled loop of `swarm up`, where each command is "
+    "held for a control period and may be delayed or lost; `swarm validate` warns when the "
+    "start is too fast for that loop"
+)
 
 
 def _equilibria_lines(report) -> list[str]:
@@ -85,7 +103,9 @@ def _equilibria_lines(report) -> list[str]:
         x, y = e.position
         low, high = e.eigenvalues
         tag = "  correct" if e.correct else ""
-        lines.append(f"  ({x:+.6f}, {y:+.6f})  {e.kind:<10s} eigenvalues ({low:+.6g}, {high:+.6g}){tag}")
+        lines.append(
+            f"  ({x:+.6f}, {y:+.6f})  {e.kind:<10s} eigenvalues ({low:+.6g}, {high:+.6g}){tag}"
+        )
     check = report.cross_check
     lines.append(
         f"  checked: no equilibrium beyond r = {check['radius']:.4g}; dense Newton from {check['starts']} starts "
@@ -100,11 +120,15 @@ def _warnings(certificate) -> list[str]:
         if report.safe_at_K:
             continue
         t, th = report.triangle, report.thresholds
-        wrong = ", ".join(f"({e.position[0]:+.4f}, {e.position[1]:+.4f})" for e in report.wrong_stable)
+        wrong = ", ".join(
+            f"({e.position[0]:+.4f}, {e.position[1]:+.4f})" for e in report.wrong_stable
+        )
         if math.isinf(th.K_safe):
             why = "no gain above some K is safe for this shape"
             if th.safe_intervals:
-                why += "; safe only for K in " + ", ".join(_interval(*iv) for iv in th.safe_intervals)
+                why += "; safe only for K in " + ", ".join(
+                    _interval(*iv) for iv in th.safe_intervals
+                )
         else:
             why = f"K_safe = {th.K_safe:.6f}"
         lines.append(
@@ -116,15 +140,23 @@ def _warnings(certificate) -> list[str]:
 
 def certify(
     config: Path = typer.Argument(..., help="formation YAML file"),
-    K: Optional[float] = typer.Option(None, "--K", help="gain to check and list equilibria at (default: the config's K)"),
+    K: Optional[float] = typer.Option(
+        None, "--K", help="gain to check and list equilibria at (default: the config's K)"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print the certificate as JSON"),
     plot: Optional[Path] = typer.Option(
-        None, "--plot", help="write K_unique and K_safe over triangle shapes to this figure (PNG, SVG, ...)"),
+        None,
+        "--plot",
+        help="write K_unique and K_safe over triangle shapes to this figure (PNG, SVG, ...)",
+    ),
     rate_hz: Optional[float] = typer.Option(
-        None, "--rate-hz", help="also certify the sampled loop at this control rate (docs/twin.md)",
+        None,
+        "--rate-hz",
+        help="also certify the sampled loop at this control rate (docs/twin.md)",
     ),
     delay_ms: Optional[float] = typer.Option(
-        None, "--delay-ms", help="with --rate-hz: is this one-way delay inside?"),
+        None, "--delay-ms", help="with --rate-hz: is this one-way delay inside?"
+    ),
 ) -> None:
     """Certify the gain K per triangle: K_unique, K_safe, and every equilibrium at K.
 
@@ -146,8 +178,10 @@ def certify(
         check_figure_path(plot, "--plot")
     base = load_config_or_fail(config)
     if base.law != "hierarchical":
-        fail(f"certify: certifies the gain K of the hierarchical law only; "
-             f"{config} has law {base.law!r}")
+        fail(
+            f"certify: certifies the gain K of the hierarchical law only; "
+            f"{config} has law {base.law!r}"
+        )
 
     from swarm.formation.certify import SolverError
     from swarm.formation.certify import certify as run_certify
@@ -203,36 +237,51 @@ def _sampled(base, K, rate_hz, delay_ms):
 def sampled_lines(sampled, d: float) -> list[str]:
     """The sampled loop's margin, as `swarm certify --rate-hz` prints it."""
     period_ms = 1e3 / sampled.rate_hz
-    lines = [f"sampled loop at {sampled.rate_hz:g} Hz (hold {period_ms:g} ms, "
-             f"plant {sampled.plant_hz:g} Hz), linearised at the target with parents pinned:"]
+    lines = [
+        f"sampled loop at {sampled.rate_hz:g} Hz (hold {period_ms:g} ms, "
+        f"plant {sampled.plant_hz:g} Hz), linearised at the target with parents pinned:"
+    ]
     for m in sampled.loops:
-        eig = ", ".join(f"{z.real + 0.0:.4g}" if abs(z.imag) < 1e-12
-                        else f"{z.real:.4g}{z.imag:+.4g}i" for z in m.eigenvalues)
+        eig = ", ".join(
+            f"{z.real + 0.0:.4g}" if abs(z.imag) < 1e-12 else f"{z.real:.4g}{z.imag:+.4g}i"
+            for z in m.eigenvalues
+        )
         if m.max_delay_s is None:
             margin = "unstable even without delay"
         else:
             margin = f"stable up to {m.max_delay_s * 1e3:g} ms one way"
             if m.limited_by_staleness:
                 margin += f" (then stale_after = {sampled.stale_after:g} s freezes the agent)"
-        estimate = "" if m.continuous_estimate_s is None else \
-            f"; continuous-time estimate a*2D < pi/2: {m.continuous_estimate_s * 1e3:.3g} ms"
+        estimate = (
+            ""
+            if m.continuous_estimate_s is None
+            else f"; continuous-time estimate a*2D < pi/2: {m.continuous_estimate_s * 1e3:.3g} ms"
+        )
         lines.append(f"  agent {m.agent}, {m.loop}: eigenvalues ({eig}); {margin}{estimate}")
     worst = sampled.worst
     margin = "none" if sampled.margin_s is None else f"{sampled.margin_s * 1e3:g} ms"
     lines.append(f"sampled margin: {margin} one-way delay (agent {worst.agent}, {worst.loop})")
     start = sampled.start
-    lines.append(f"start: from the initial box the largest step |u|*T is {start.step_over_d:.3g} d "
-                 f"(agent {start.agent}); the linearisation does not cover it")
+    lines.append(
+        f"start: from the initial box the largest step |u|*T is {start.step_over_d:.3g} d "
+        f"(agent {start.agent}); the linearisation does not cover it"
+    )
     if start.step_over_d > START_STEP_LIMIT:
         if start.saturated_step_over_d is None:
             bound = START_STEP_LIMIT * d * sampled.rate_hz
-            lines.append(f"start: only v_max can make this start safe (no v_max set; v_max = "
-                         f"{bound:g} would bound the step to {START_STEP_LIMIT:g} d)")
+            lines.append(
+                f"start: only v_max can make this start safe (no v_max set; v_max = "
+                f"{bound:g} would bound the step to {START_STEP_LIMIT:g} d)"
+            )
         else:
-            lines.append(f"start: only v_max can make this start safe; v_max bounds the step to "
-                         f"{start.saturated_step_over_d:.3g} d")
-    lines.append("note: the continuous-time certificate above is not the sampled loop's; "
-                 "this margin is for the loop at this rate, hold and delay")
+            lines.append(
+                f"start: only v_max can make this start safe; v_max bounds the step to "
+                f"{start.saturated_step_over_d:.3g} d"
+            )
+    lines.append(
+        "note: the continuous-time certificate above is not the sampled loop's; "
+        "this margin is for the loop at this rate, hold and delay"
+    )
     if sampled.delay_s is not None:
         where = "inside" if sampled.delay_inside else "OUTSIDE"
         lines.append(f"delay {sampled.delay_s * 1e3:g} ms: {where} the sampled margin ({margin})")
@@ -262,7 +311,11 @@ def write_plot(path: Path, certificate=None, nx: int = 81, ny: int = 40) -> None
     box = dict(boxstyle="round,pad=0.25", fc="white", ec="none", alpha=0.85)
     axes[0].annotate(
         "jump: above this arc a saddle and a maximum\n(harmless) survive to larger K; K_safe has no jump",
-        (-2.0, 1.68), (-2.7, 3.25), fontsize=8, bbox=box, zorder=5,
+        (-2.0, 1.68),
+        (-2.7, 3.25),
+        fontsize=8,
+        bbox=box,
+        zorder=5,
         arrowprops=dict(arrowstyle="->", color="black", lw=0.8),
     )
     for ax, values, title in zip(axes, maps, titles):
@@ -272,22 +325,45 @@ def write_plot(path: Path, certificate=None, nx: int = 81, ny: int = 40) -> None
         ax.set_facecolor("0.85")
         ax.add_patch(plt.Rectangle((-4.5, 0), 9, 5, fill=False, hatch="//", edgecolor="0.65", lw=0))
         mesh = ax.pcolormesh(xs, ys, shown, norm=norm, cmap="viridis", shading="nearest")
-        levels = [v for v in (0.01, 0.1, 0.5, 1.0, 1.5, 2.0, 5.0, 10.0) if finite.min() < v < finite.max()]
+        levels = [
+            v for v in (0.01, 0.1, 0.5, 1.0, 1.5, 2.0, 5.0, 10.0) if finite.min() < v < finite.max()
+        ]
         contours = ax.contour(xs, ys, shown, levels=levels, colors="white", linewidths=0.8)
         ax.clabel(contours, fmt="%g", fontsize=8)
         bar = fig.colorbar(mesh, ax=ax, shrink=0.95, pad=0.01)
         bar.set_label("gain K (log scale)")
         for sign in (-1, 1):
             ax.axvline(sign * edge, color="black", ls="--", lw=1)
-            ax.text(sign * (edge + 4) / 2, 2.0, "never:\nevery large K\nkeeps a wrong\nstable point",
-                    fontsize=8, ha="center", va="center", bbox=box)
+            ax.text(
+                sign * (edge + 4) / 2,
+                2.0,
+                "never:\nevery large K\nkeeps a wrong\nstable point",
+                fontsize=8,
+                ha="center",
+                va="center",
+                bbox=box,
+            )
         ax.text(edge, 3.9, " |x| = 2\u221a2", fontsize=8, va="top")
         ax.plot([-1, 1], [0.02, 0.02], color="red", lw=3, solid_capstyle="butt", clip_on=False)
         ax.plot([-1, 1], [0.02, 0.02], "o", color="red", ms=7, clip_on=False)
-        ax.text(0, 0.42, "pinned parents i (-1, 0) and j (1, 0)", color="darkred", ha="center", fontsize=8, bbox=box)
+        ax.text(
+            0,
+            0.42,
+            "pinned parents i (-1, 0) and j (1, 0)",
+            color="darkred",
+            ha="center",
+            fontsize=8,
+            bbox=box,
+        )
         ax.plot([0], [math.sqrt(3)], marker="*", color="orange", ms=15, mec="black")
-        ax.annotate("equilateral (the paper)", (0, math.sqrt(3)), (0.35, 2.25), fontsize=8, bbox=box,
-                    arrowprops=dict(arrowstyle="-", color="black", lw=0.6))
+        ax.annotate(
+            "equilateral (the paper)",
+            (0, math.sqrt(3)),
+            (0.35, 2.25),
+            fontsize=8,
+            bbox=box,
+            arrowprops=dict(arrowstyle="-", color="black", lw=0.6),
+        )
         if certificate is not None:
             for report in certificate.triangles:
                 apex = report.triangle.apex / report.triangle.half_base
@@ -300,7 +376,9 @@ def write_plot(path: Path, certificate=None, nx: int = 81, ny: int = 40) -> None
         ax.set_ylabel("apex y (units of half the base)")
         ax.set_title(title, fontsize=11)
     suffix = "; white circles: this config's triangles" if certificate is not None else ""
-    fig.suptitle("Certified gains per triangle shape (agent k, parents pinned)" + suffix, fontsize=12)
+    fig.suptitle(
+        "Certified gains per triangle shape (agent k, parents pinned)" + suffix, fontsize=12
+    )
     fig.savefig(path, dpi=100)
     plt.close(fig)
 

@@ -43,10 +43,13 @@ def make_config(
     d: float = typer.Option(1.0, "--d", help="edge length"),
     K: float = typer.Option(20.0, "--K", help="area gain"),
     v_max: Optional[str] = typer.Option(
-        None, "--v-max", metavar="SPEED",
+        None,
+        "--v-max",
+        metavar="SPEED",
         help="speed limit per agent, or 'none'; default 0.1 d x rate_hz (5 d at 50 Hz), "
-             "which keeps each control period's step to a tenth of an edge so the sampled "
-             "loop converges"),
+        "which keeps each control period's step to a tenth of an edge so the sampled "
+        "loop converges",
+    ),
 ) -> None:
     """Print a generated formation config as YAML (a triangular lattice of any size)."""
     from swarm.formation.lattice import SHAPES, config_yaml, lattice_config

@@ -13,9 +13,13 @@ from swarm.tools.errors import cannot_write, fail, load_config_or_fail, user_err
 
 def router(
     listen: list[str] = typer.Option(
-        [], "--listen", help="endpoint to accept sessions on, repeatable (default tcp/127.0.0.1:7447)"
+        [],
+        "--listen",
+        help="endpoint to accept sessions on, repeatable (default tcp/127.0.0.1:7447)",
     ),
-    connect: list[str] = typer.Option([], "--connect", help="another router to link to, repeatable"),
+    connect: list[str] = typer.Option(
+        [], "--connect", help="another router to link to, repeatable"
+    ),
     zenoh_config_file: Optional[Path] = typer.Option(
         None,
         "--zenoh-config",
@@ -24,11 +28,14 @@ def router(
         help="zenoh JSON5 config file (TLS, access control, endpoints); also $ZENOH_CONFIG",
     ),
     lowlatency: bool = typer.Option(
-        False, "--lowlatency", help="zenoh's low-latency transport, for formations with transport.lowlatency"
+        False,
+        "--lowlatency",
+        help="zenoh's low-latency transport, for formations with transport.lowlatency",
     ),
     secure: Optional[Path] = typer.Option(
-        None, "--secure",
-        help="credentials directory (swarm secure init): authenticate sessions, enforce its ACL"
+        None,
+        "--secure",
+        help="credentials directory (swarm secure init): authenticate sessions, enforce its ACL",
     ),
 ) -> None:
     """Run a zenoh router until SIGINT or SIGTERM; prints the endpoints it listens on."""
@@ -42,8 +49,10 @@ def router(
         from swarm.tools.secure import router_base_or_fail
 
         if zenoh_config_file is not None:
-            fail("router: --secure and --zenoh-config: the secured router's config is "
-                 "the directory's router.json5")
+            fail(
+                "router: --secure and --zenoh-config: the secured router's config is "
+                "the directory's router.json5"
+            )
         if connect:
             fail(SECURE_LINK_NOT_YET)
         secure_dir, zenoh_config_file = router_base_or_fail(secure)
@@ -67,7 +76,9 @@ def router(
         where = " ".join([*(f"listen {e}" for e in listen), *(f"connect {e}" for e in connect)])
         fail(f"router: cannot start{' (' + where + ')' if where else ''}: {error}")
     try:
-        listener = session.info.declare_transport_events_listener(_print_transport_event, history=True)
+        listener = session.info.declare_transport_events_listener(
+            _print_transport_event, history=True
+        )
         for locator in bound_endpoints(session):
             print(f"router {session.zid()}: listening on {locator}", flush=True)
         for endpoint in connect:
@@ -83,8 +94,10 @@ def router(
 
 # With usrpwd only the router that opens a link is authenticated; the other end has no
 # username for it, so its default-deny ACL drops everything on that link (docs/security.md).
-SECURE_LINK_NOT_YET = ("not yet: linking secured routers (--connect, compose sites) needs "
-                       "both ends authenticated; run one secured router")
+SECURE_LINK_NOT_YET = (
+    "not yet: linking secured routers (--connect, compose sites) needs "
+    "both ends authenticated; run one secured router"
+)
 
 
 def _print_transport_event(event) -> None:
@@ -112,26 +125,32 @@ DEFAULT_IMAGE = f"swarm-formation:{_image_tag()}"
 def compose(
     config: Path = typer.Argument(..., help="formation YAML file"),
     sites: Optional[int] = typer.Option(
-        None, "--sites", min=1,
-        help="sites in the `sites` profile (1 for none; default 2, 1 with --secure)"
+        None,
+        "--sites",
+        min=1,
+        help="sites in the `sites` profile (1 for none; default 2, 1 with --secure)",
     ),
-    output: Optional[Path] = typer.Option(None, "-o", "--output", help="write here instead of stdout"),
+    output: Optional[Path] = typer.Option(
+        None, "-o", "--output", help="write here instead of stdout"
+    ),
     image: str = typer.Option(DEFAULT_IMAGE, "--image", help="image every service runs"),
     secure: Optional[Path] = typer.Option(
-        None, "--secure",
-        help="credentials directory (swarm secure init): each service gets its own as a secret"
+        None,
+        "--secure",
+        help="credentials directory (swarm secure init): each service gets its own as a secret",
     ),
     compat: str = typer.Option(
         "v2", "--compat", help="v2 (Compose v2.20+), or v1: a file docker-compose 1.29 accepts"
     ),
     agent_cmd: Optional[str] = typer.Option(
-        None, "--agent-cmd",
-        help="your agent's command template for every agent (docs/protocol.md)"),
+        None, "--agent-cmd", help="your agent's command template for every agent (docs/protocol.md)"
+    ),
     agent_cmd_for: Optional[list[str]] = typer.Option(
-        None, "--agent-cmd-for",
-        help="IDS=TEMPLATE: your agent for these agents only (repeatable)"),
+        None, "--agent-cmd-for", help="IDS=TEMPLATE: your agent for these agents only (repeatable)"
+    ),
     agent_image: Optional[str] = typer.Option(
-        None, "--agent-image", help="the image your agents (--agent-cmd) run in; default: --image"),
+        None, "--agent-image", help="the image your agents (--agent-cmd) run in; default: --image"
+    ),
 ) -> None:
     """Write the docker-compose file running CONFIG: routers, the bridge, one service per agent."""
     from swarm.formation.graph import Formation
@@ -156,30 +175,48 @@ def compose(
 
         load_secure(str(secure), formation_config)
         if inside(secure, PROJECT_ROOT) and (PROJECT_ROOT / "Dockerfile").is_file():
-            fail(f"--secure {secure}: inside the image's build context ({PROJECT_ROOT}), so the "
-                 "credentials would be copied into the image; keep the directory elsewhere")
+            fail(
+                f"--secure {secure}: inside the image's build context ({PROJECT_ROOT}), so the "
+                "credentials would be copied into the image; keep the directory elsewhere"
+            )
     foreign = None
     if agent_cmd is not None or agent_cmd_for:
         from swarm.tools.foreign_agents import ForeignAgents
 
         if secure is not None:
-            fail("--agent-cmd: not yet with --secure (your agents would need their identities "
-                 "wired in by hand); run either one")
+            fail(
+                "--agent-cmd: not yet with --secure (your agents would need their identities "
+                "wired in by hand); run either one"
+            )
         with user_errors(ValueError):
-            foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for or [], formation.ids,
-                                          local=False)
+            foreign = ForeignAgents.parse(
+                agent_cmd, agent_cmd_for or [], formation.ids, local=False
+            )
     elif agent_image is not None:
         fail("--agent-image: needs --agent-cmd or --agent-cmd-for")
-    text = compose_text(formation, config, out_dir, sites=sites, image=image, secure=secure,
-                        compat=compat, foreign=foreign, agent_image=agent_image)
+    text = compose_text(
+        formation,
+        config,
+        out_dir,
+        sites=sites,
+        image=image,
+        secure=secure,
+        compat=compat,
+        foreign=foreign,
+        agent_image=agent_image,
+    )
     if output is None:
         typer.echo(text, nl=False)
         return
     with cannot_write(output):
         output.parent.mkdir(parents=True, exist_ok=True)  # as --record does
         output.write_text(text)
-    typer.echo(f"wrote {output} ({formation.n} agents; {sites} sites in profile `sites`)" if sites > 1
-               else f"wrote {output} ({formation.n} agents)", err=True)
+    typer.echo(
+        f"wrote {output} ({formation.n} agents; {sites} sites in profile `sites`)"
+        if sites > 1
+        else f"wrote {output} ({formation.n} agents)",
+        err=True,
+    )
 
 
 # --- the compose file -------------------------------------------------------------
@@ -233,8 +270,12 @@ def agent_command(config_path: str, agent: int, connect: list[str]) -> list[str]
 
 def _healthcheck() -> dict:
     probe = f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)"
-    return {"test": ["CMD", "python3", "-c", probe], "interval": "2s", "timeout": "2s",
-            "retries": 15}
+    return {
+        "test": ["CMD", "python3", "-c", probe],
+        "interval": "2s",
+        "timeout": "2s",
+        "retries": 15,
+    }
 
 
 def compose_project_name(name: str) -> str:
@@ -248,7 +289,9 @@ def recording_path(name: str) -> str:
     return f"{RECORDINGS_DIR}/{compose_project_name(name)}.mcap"
 
 
-def compose_document(formation, config_source: str, build_context: Optional[str], sites: int, image: str) -> dict:
+def compose_document(
+    formation, config_source: str, build_context: Optional[str], sites: int, image: str
+) -> dict:
     """The compose file as a dict. config_source: the formation file, relative to the compose file."""
     name = formation.config.name
     record = recording_path(name)
@@ -303,7 +346,11 @@ def compose_document(formation, config_source: str, build_context: Optional[str]
             "configs": mount,
             "depends_on": depends_on,
             "restart": "on-failure",
-            "labels": {"swarm.role": "agent", "swarm.site": SITE_LETTERS[site], "swarm.agent": str(agent)},
+            "labels": {
+                "swarm.role": "agent",
+                "swarm.site": SITE_LETTERS[site],
+                "swarm.agent": str(agent),
+            },
             "networks": ["swarm"],
         }
     services["analyze"] = {
@@ -323,9 +370,17 @@ def compose_document(formation, config_source: str, build_context: Optional[str]
     }
 
 
-def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image: str,
-                 secure: Optional[Path] = None, compat: str = "v2",
-                 foreign=None, agent_image: Optional[str] = None) -> str:
+def compose_text(
+    formation,
+    config_path: Path,
+    out_dir: Path,
+    sites: int,
+    image: str,
+    secure: Optional[Path] = None,
+    compat: str = "v2",
+    foreign=None,
+    agent_image: Optional[str] = None,
+) -> str:
     """The compose file as written: a header saying how it was made, then the YAML."""
     import os
 
@@ -344,8 +399,9 @@ def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image:
     if foreign is not None:  # the user's agents (tools/foreign_agents.py)
         from swarm.tools.foreign_agents import compose_foreign_agents
 
-        compose_foreign_agents(document, formation.config, foreign, agent_image,
-                               router_endpoint("router"))
+        compose_foreign_agents(
+            document, formation.config, foreign, agent_image, router_endpoint("router")
+        )
     made_by = f"swarm compose {config_path.as_posix()}"
     made_by += f" --sites {sites}" if sites != 2 else ""
     made_by += f" --image {image}" if image != DEFAULT_IMAGE else ""
@@ -366,11 +422,16 @@ def compose_text(formation, config_path: Path, out_dir: Path, sites: int, image:
 
         header += v1_header(document["name"])
         document = v1_document(document)
+
     class Dumper(yaml.SafeDumper):
         def ignore_aliases(self, data) -> bool:  # repeat shared blocks instead of &id001 anchors
             return True
 
-    return "\n".join(header) + "\n" + yaml.dump(document, Dumper=Dumper, sort_keys=False, default_flow_style=None, width=120)
+    return (
+        "\n".join(header)
+        + "\n"
+        + yaml.dump(document, Dumper=Dumper, sort_keys=False, default_flow_style=None, width=120)
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -9,14 +9,16 @@ import typer
 
 from swarm.tools.errors import cannot_write
 
-docs = typer.Typer(help="Generate the documentation that is derived from the code.",
-                   no_args_is_help=True)
+docs = typer.Typer(
+    help="Generate the documentation that is derived from the code.", no_args_is_help=True
+)
 
 
 @docs.command("config")
 def config_reference(
-    out: Optional[Path] = typer.Option(None, "-o", "--out", help="write here (docs/config.md) "
-                                       "instead of printing"),
+    out: Optional[Path] = typer.Option(
+        None, "-o", "--out", help="write here (docs/config.md) instead of printing"
+    ),
 ) -> None:
     """The config reference (docs/config.md), from the models' field descriptions."""
     from swarm.tools.config_doc import render
@@ -31,5 +33,9 @@ def config_reference(
 
 
 def register(app: typer.Typer) -> None:
-    app.add_typer(docs, name="docs", help="Generate the documentation derived from the code "
-                  "(`swarm docs config -o docs/config.md`).")
+    app.add_typer(
+        docs,
+        name="docs",
+        help="Generate the documentation derived from the code "
+        "(`swarm docs config -o docs/config.md`).",
+    )

@@ -22,12 +22,17 @@ def simulate(
     init: Optional[Path] = typer.Option(
         None, "--init", help="JSON list of samples, each a list of [x, y] per agent in id order"
     ),
-    samples: Optional[int] = typer.Option(None, "--samples", help="random starts from the config's initial box"),
-    seed: Optional[int] = typer.Option(None, "--seed", help="seed of the random starts (default: the config's)"),
+    samples: Optional[int] = typer.Option(
+        None, "--samples", help="random starts from the config's initial box"
+    ),
+    seed: Optional[int] = typer.Option(
+        None, "--seed", help="seed of the random starts (default: the config's)"
+    ),
     t_end: float = typer.Option(20.0, "--t-end", help="simulated seconds"),
     out: Optional[Path] = typer.Option(None, "--out", help="write the results as JSON here"),
     plot: Optional[Path] = typer.Option(
-        None, "--plot", help="draw formation snapshots of sample 0 (PNG, JPEG, SVG, ...: by suffix)"),
+        None, "--plot", help="draw formation snapshots of sample 0 (PNG, JPEG, SVG, ...: by suffix)"
+    ),
     law: Optional[str] = typer.Option(None, "--law", help=LAW_HELP),
     plot_compare: Optional[str] = typer.Option(
         None, "--plot-compare", help="with --plot: also draw sample 0 under this law, side by side"
@@ -90,8 +95,9 @@ def simulate(
 def plot_basin(
     config: Path = typer.Argument(..., help="formation YAML file; its root triangle is used"),
     K: Optional[float] = typer.Option(None, "--K", help="area gain (default: the config's)"),
-    output: Path = typer.Option(..., "-o", "--output",
-                                help="the figure to write (PNG, JPEG, SVG, ...)"),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="the figure to write (PNG, JPEG, SVG, ...)"
+    ),
     grid: int = typer.Option(11, "--grid", help="starts per side of the square grid"),
     span: float = typer.Option(3.0, "--span", help="the grid covers [-span, span]^2"),
     t_end: float = typer.Option(30.0, "--t-end", help="simulated seconds"),
@@ -224,7 +230,11 @@ def pinned_triangle(formation_config, K: float, target_k):
         "triangles": [[1, 2, 3]],
     }
     if not _is_equilateral(target_k):
-        document["target"] = {1: [-1.0, 0.0], 2: [1.0, 0.0], 3: [float(target_k[0]), float(target_k[1])]}
+        document["target"] = {
+            1: [-1.0, 0.0],
+            2: [1.0, 0.0],
+            3: [float(target_k[0]), float(target_k[1])],
+        }
     return Formation(parse_config(document))
 
 
@@ -244,7 +254,9 @@ def read_initial(path: Path, n: int):
         fail(f"{path}: not a text file (expected JSON)")
     except json.JSONDecodeError as error:
         fail(f"{path}:{error.lineno}: not valid JSON ({error.msg})")
-    shape_help = f"expected a list of samples, each a list of {n} [x, y] (one per agent, in id order)"
+    shape_help = (
+        f"expected a list of samples, each a list of {n} [x, y] (one per agent, in id order)"
+    )
     if not isinstance(data, list) or not data:
         fail(f"{path}: {shape_help}")
     for s, sample in enumerate(data):
@@ -252,11 +264,18 @@ def read_initial(path: Path, n: int):
             got = f"{len(sample)} entries" if isinstance(sample, list) else type(sample).__name__
             fail(f"{path}: sample {s} has {got}; {shape_help}")
         for a, point in enumerate(sample, start=1):
-            ok = isinstance(point, list) and len(point) == 2 and all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in point
+            ok = (
+                isinstance(point, list)
+                and len(point) == 2
+                and all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in point
+                )
             )
             if not ok:
-                fail(f"{path}: sample {s}, agent {a}: expected [x, y] with two finite numbers, got {json.dumps(point)}")
+                fail(
+                    f"{path}: sample {s}, agent {a}: expected [x, y] with two finite numbers, got {json.dumps(point)}"
+                )
     return np.array(data, dtype=float)
 
 
@@ -319,7 +338,11 @@ def verdict_text(formation, result, t_end: float) -> str:
         lines.append(f"  sample {b}: not converged: {'; '.join(why)}")
     if len(failed) > 10:
         lines.append(f"  ... and {len(failed) - 10} more")
-    lines.append("verdict: converged" if count == total else f"verdict: NOT converged ({total - count} of {total})")
+    lines.append(
+        "verdict: converged"
+        if count == total
+        else f"verdict: NOT converged ({total - count} of {total})"
+    )
     return "\n".join(lines)
 
 

@@ -35,8 +35,12 @@ def _jsonl(event: dict) -> None:
 def pool_bridge_command(
     config: Annotated[str, typer.Argument(help="formation config (YAML): its transport")],
     pool: Annotated[str, typer.Option("--pool", help="the pool's id")],
-    listen: Annotated[Optional[list[str]], typer.Option(
-        "--listen", help="zenoh endpoint to listen on; default tcp/127.0.0.1:<free port>")] = None,
+    listen: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--listen", help="zenoh endpoint to listen on; default tcp/127.0.0.1:<free port>"
+        ),
+    ] = None,
 ) -> None:
     """A pool's bridge: one session, one run after another; events as JSON lines on stdout."""
     from swarm.formation.errors import ConfigError
@@ -57,10 +61,12 @@ def pool_agent_command(
     config: Annotated[str, typer.Argument(help="formation config (YAML): its transport")],
     pool: Annotated[str, typer.Option("--pool", help="the pool's id")],
     ids: Annotated[str, typer.Option("--ids", help="the agents to run here: 1-250, or 1,3")],
-    connect: Annotated[Optional[list[str]], typer.Option(
-        "--connect", help="the pool bridge's zenoh endpoint")] = None,
-    connect_timeout: Annotated[float, typer.Option(
-        help="s to keep trying to reach the bridge")] = 30.0,
+    connect: Annotated[
+        Optional[list[str]], typer.Option("--connect", help="the pool bridge's zenoh endpoint")
+    ] = None,
+    connect_timeout: Annotated[
+        float, typer.Option(help="s to keep trying to reach the bridge")
+    ] = 30.0,
 ) -> None:
     """A pool's agents: one session, the same ids in one run after another."""
     from swarm.agent.host import parse_ids
@@ -76,8 +82,14 @@ def pool_agent_command(
     except ValueError as error:
         fail(str(error))
     try:
-        serve(base.transport, pool, agent_ids, connect=connect, connect_timeout=connect_timeout,
-              report=lambda text: print(text, file=sys.stderr, flush=True))
+        serve(
+            base.transport,
+            pool,
+            agent_ids,
+            connect=connect,
+            connect_timeout=connect_timeout,
+            report=lambda text: print(text, file=sys.stderr, flush=True),
+        )
     except ConfigError as error:
         fail(*error.lines)
     except TransportError as error:

@@ -67,7 +67,12 @@ def _with_fault_flags(config, flags: FaultFlags):
 
 def _fault_args(flags: FaultFlags) -> list[str]:
     """The fault flags again, for the bridge that `swarm up` starts."""
-    names = {"delay_ms": "--delay-ms", "jitter_ms": "--jitter-ms", "drop": "--drop", "burst": "--burst"}
+    names = {
+        "delay_ms": "--delay-ms",
+        "jitter_ms": "--jitter-ms",
+        "drop": "--drop",
+        "burst": "--burst",
+    }
     args = []
     for key, value in flags.items():
         if value is not None:
@@ -75,8 +80,9 @@ def _fault_args(flags: FaultFlags) -> list[str]:
     return args
 
 
-def _with_sensing_flags(config, noise: Optional[float], noise_rel: Optional[float],
-                        range_: Optional[float]):
+def _with_sensing_flags(
+    config, noise: Optional[float], noise_rel: Optional[float], range_: Optional[float]
+):
     """--noise, --noise-rel, --range over the config's `sensing:` section (docs/realism.md)."""
     from swarm.runtime.run_config import parse_config
     from swarm.tools.config_flags import sensing_from_flags
@@ -92,8 +98,12 @@ def _with_sensing_flags(config, noise: Optional[float], noise_rel: Optional[floa
 def _sensing_args(noise, noise_rel, range_, tolerance) -> list[str]:
     """The sensing flags and --tolerance again, for the bridge that `swarm up` starts."""
     args = []
-    for flag, value in (("--noise", noise), ("--noise-rel", noise_rel), ("--range", range_),
-                        ("--tolerance", tolerance)):
+    for flag, value in (
+        ("--noise", noise),
+        ("--noise-rel", noise_rel),
+        ("--range", range_),
+        ("--tolerance", tolerance),
+    ):
         if value is not None:
             args += [flag, repr(float(value))]
     return args
@@ -120,8 +130,9 @@ def _say_connected(agent_id: int, run: str, connect: Optional[list[str]], lockst
     """On stdout, which `swarm up` discards: for agents started by hand."""
     where = ", ".join(connect) if connect else "the config's transport"
     mode = "lockstep: answering the bridge's ticks" if lockstep else "wall clock"
-    print(f"agent {agent_id}: connected to {where} (run {run}, {mode}); Ctrl-C stops it",
-          flush=True)
+    print(
+        f"agent {agent_id}: connected to {where} (run {run}, {mode}); Ctrl-C stops it", flush=True
+    )
 
 
 def _warn_if_fast_start(config) -> None:
@@ -160,8 +171,10 @@ class _Reporter:
         say = lambda text: print(f"bridge: {text}", file=sys.stderr, flush=True)  # noqa: E731
         if kind == "ready":
             say(f"run {event['run']} listening on {', '.join(event['endpoints'])}")
-            say(f"start the agents with: swarm agent {self.config_path} --id N --run {event['run']} "
-                f"--connect {event['connect']}{self.agent_flags}")
+            say(
+                f"start the agents with: swarm agent {self.config_path} --id N --run {event['run']} "
+                f"--connect {event['connect']}{self.agent_flags}"
+            )
             if event.get("live"):
                 say(f"live: open {event['live']} in Foxglove (Open connection)")
         elif kind == "waiting":
@@ -181,22 +194,45 @@ class _Reporter:
 
 def bridge_command(
     config: ConfigFile,
-    listen: Annotated[Optional[list[str]], typer.Option(
-        "--listen", help="zenoh endpoint to listen on (repeatable); default tcp/127.0.0.1:<free port>")] = None,
-    connect: Annotated[Optional[list[str]], typer.Option(
-        "--connect", help="a zenoh router to connect to (repeatable); default: transport.connect")] = None,
+    listen: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--listen",
+            help="zenoh endpoint to listen on (repeatable); default tcp/127.0.0.1:<free port>",
+        ),
+    ] = None,
+    connect: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--connect",
+            help="a zenoh router to connect to (repeatable); default: transport.connect",
+        ),
+    ] = None,
     zenoh_config_file: ZenohConfig = None,
-    run: Annotated[Optional[str], typer.Option(help="run id; keys live under swarm/<run>/ (default: config name)")] = None,
+    run: Annotated[
+        Optional[str],
+        typer.Option(help="run id; keys live under swarm/<run>/ (default: config name)"),
+    ] = None,
     duration: Duration = None,
     until_converged: UntilConverged = False,
     record: Record = None,
-    lockstep: Annotated[bool, typer.Option("--lockstep", help="virtual time: each tick waits for every live agent")] = False,
+    lockstep: Annotated[
+        bool, typer.Option("--lockstep", help="virtual time: each tick waits for every live agent")
+    ] = False,
     seed: Seed = None,
-    jsonl: Annotated[bool, typer.Option("--jsonl", help="events as JSON lines on stdout (used by swarm up)")] = False,
+    jsonl: Annotated[
+        bool, typer.Option("--jsonl", help="events as JSON lines on stdout (used by swarm up)")
+    ] = False,
     json_out: JsonVerdict = False,
-    start_timeout: Annotated[float, typer.Option(help="s to wait for all agents before starting anyway")] = 30.0,
-    finish_grace: Annotated[float, typer.Option(help="s to wait for the agents' final statuses at the end")] = 0.0,
-    lockstep_timeout: Annotated[float, typer.Option(help="s without an answer before a lockstep agent is dead")] = 2.0,
+    start_timeout: Annotated[
+        float, typer.Option(help="s to wait for all agents before starting anyway")
+    ] = 30.0,
+    finish_grace: Annotated[
+        float, typer.Option(help="s to wait for the agents' final statuses at the end")
+    ] = 0.0,
+    lockstep_timeout: Annotated[
+        float, typer.Option(help="s without an answer before a lockstep agent is dead")
+    ] = 2.0,
     delay_ms: DelayMs = None,
     jitter_ms: JitterMs = None,
     drop: Drop = None,
@@ -207,8 +243,9 @@ def bridge_command(
     tolerance: Tolerance = None,
     secure: Secure = None,
     live: Live = None,
-    live_host: Annotated[str, typer.Option(
-        "--live-host", help="address the live server listens on")] = "127.0.0.1",
+    live_host: Annotated[
+        str, typer.Option("--live-host", help="address the live server listens on")
+    ] = "127.0.0.1",
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -224,7 +261,8 @@ def bridge_command(
 
     formation_config = _with_seed(load_config_or_fail(config), seed)
     formation_config = _with_fault_flags(
-        formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst))
+        formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
+    )
     formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
     formation_config = with_zenoh_config(formation_config, zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
@@ -235,18 +273,27 @@ def bridge_command(
         secure_dir, run_id = load_secure(secure, formation_config, run)
         identity = secure_dir.identity_file("bridge")
         if listen:
-            fail("--listen: a secured bridge listens nowhere; "
-                 "it connects to the secured router (--connect)")
+            fail(
+                "--listen: a secured bridge listens nowhere; "
+                "it connects to the secured router (--connect)"
+            )
         if not (connect or formation_config.transport.connect):
             fail("--connect: a secured bridge needs the secured router's endpoint")
-    for name, value in (("--start-timeout", start_timeout), ("--lockstep-timeout", lockstep_timeout)):
+    for name, value in (
+        ("--start-timeout", start_timeout),
+        ("--lockstep-timeout", lockstep_timeout),
+    ):
         positive(name, value, "number of seconds")
     if not (finish_grace >= 0):
         fail(f"--finish-grace: must be >= 0, got {finish_grace}")
     options = BridgeOptions(
-        lockstep=lockstep, start_timeout=start_timeout, finish_grace=finish_grace,
+        lockstep=lockstep,
+        start_timeout=start_timeout,
+        finish_grace=finish_grace,
         lockstep_timeout=lockstep_timeout,
-        limits=Limits(duration=_duration(duration, until_converged), until_converged=until_converged),
+        limits=Limits(
+            duration=_duration(duration, until_converged), until_converged=until_converged
+        ),
     )
     if check_tolerance(tolerance) is not None:
         options.tolerance = tolerance
@@ -256,9 +303,17 @@ def bridge_command(
     reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
     with user_errors(TransportError, NothingRan, OSError, prefix="bridge"):
         try:
-            verdict = main(formation_config, run=run_id, report=reporter, listen=listen,
-                           connect=connect, record=record, options=options, identity=identity,
-                           live=None if live is None else (live_host, live))
+            verdict = main(
+                formation_config,
+                run=run_id,
+                report=reporter,
+                listen=listen,
+                connect=connect,
+                record=record,
+                options=options,
+                identity=identity,
+                live=None if live is None else (live_host, live),
+            )
         except NothingRan:
             if jsonl:  # `swarm up` says it, from the nothing_ran event
                 raise typer.Exit(EXIT_ERROR) from None
@@ -278,7 +333,10 @@ def agent_command(
     run: AgentRun = None,
     lockstep: AnswerTicks = False,
     connect_timeout: ConnectTimeout = 30.0,
-    misbehave: Annotated[Optional[str], typer.Option(hidden=True, help="chaos and conformance tests: a kind of agent/misbehave.py")] = None,
+    misbehave: Annotated[
+        Optional[str],
+        typer.Option(hidden=True, help="chaos and conformance tests: a kind of agent/misbehave.py"),
+    ] = None,
     secure: Secure = None,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
@@ -307,9 +365,17 @@ def agent_command(
     from swarm.agent.main import main
 
     with user_errors(TransportError, prefix=f"agent {agent_id}"), user_errors(ValueError):
-        main(formation_config, agent_id, run=run_id, connect=connect, lockstep=lockstep,
-             connect_timeout=connect_timeout, misbehave=misbehave, identity=identity,
-             on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep))
+        main(
+            formation_config,
+            agent_id,
+            run=run_id,
+            connect=connect,
+            lockstep=lockstep,
+            connect_timeout=connect_timeout,
+            misbehave=misbehave,
+            identity=identity,
+            on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep),
+        )
 
 
 def up_command(
@@ -317,33 +383,59 @@ def up_command(
     duration: Duration = None,
     until_converged: UntilConverged = False,
     record: Record = None,
-    lockstep: Annotated[bool, typer.Option("--lockstep", help="virtual time owned by the bridge; same seed, same run")] = False,
+    lockstep: Annotated[
+        bool,
+        typer.Option("--lockstep", help="virtual time owned by the bridge; same seed, same run"),
+    ] = False,
     seed: Seed = None,
     json_out: JsonVerdict = False,
-    run: Annotated[Optional[str], typer.Option(help="run id (default: config name plus a random suffix)")] = None,
+    run: Annotated[
+        Optional[str], typer.Option(help="run id (default: config name plus a random suffix)")
+    ] = None,
     delay_ms: DelayMs = None,
     jitter_ms: JitterMs = None,
     drop: Drop = None,
     burst: Burst = None,
-    misbehave: Annotated[Optional[list[str]], typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm")] = None,
-    hosts: Annotated[int, typer.Option("--hosts", help="run the agents in this many `swarm host` processes (0: one process per agent)")] = 0,
+    misbehave: Annotated[
+        Optional[list[str]],
+        typer.Option(hidden=True, help="chaos tests: ID:KIND, e.g. 3:ignore-sigterm"),
+    ] = None,
+    hosts: Annotated[
+        int,
+        typer.Option(
+            "--hosts",
+            help="run the agents in this many `swarm host` processes (0: one process per agent)",
+        ),
+    ] = 0,
     noise: Noise = None,
     noise_rel: NoiseRel = None,
     range_: Range = None,
     tolerance: Tolerance = None,
-    secure: Annotated[Optional[str], typer.Option(
-        "--secure",
-        help="credentials directory (swarm secure init): through a secured router on loopback")] = None,
+    secure: Annotated[
+        Optional[str],
+        typer.Option(
+            "--secure",
+            help="credentials directory (swarm secure init): through a secured router on loopback",
+        ),
+    ] = None,
     live: Live = None,
-    agent_cmd: Annotated[Optional[str], typer.Option(
-        "--agent-cmd",
-        help="your agent's command template for every agent, e.g. 'my-agent --id {id} --connect "
-        "{connect}' (placeholders {id} {run} {connect} {config} {rate_hz} {lockstep} "
-        "{lockstep_flag}; docs/protocol.md)")] = None,
-    agent_cmd_for: Annotated[Optional[list[str]], typer.Option(
-        "--agent-cmd-for", metavar="IDS=TEMPLATE",
-        help="your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' "
-        "(repeatable)")] = None,
+    agent_cmd: Annotated[
+        Optional[str],
+        typer.Option(
+            "--agent-cmd",
+            help="your agent's command template for every agent, e.g. 'my-agent --id {id} --connect "
+            "{connect}' (placeholders {id} {run} {connect} {config} {rate_hz} {lockstep} "
+            "{lockstep_flag}; docs/protocol.md)",
+        ),
+    ] = None,
+    agent_cmd_for: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--agent-cmd-for",
+            metavar="IDS=TEMPLATE",
+            help="your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' (repeatable)",
+        ),
+    ] = None,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 
@@ -365,27 +457,42 @@ def up_command(
     check_live_port(live)
     live_args = () if live is None else ("--live", str(live))
     if hosts and misbehave:
-        fail("--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)")
+        fail(
+            "--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)"
+        )
     secure_run = None
     if secure is not None:
         from swarm.tools.secure import load_secure
 
         secure_run = load_secure(secure, formation_config, run)[1]
         if hosts:
-            fail("--hosts: cannot be combined with --secure "
-                 "(one identity per agent, one session per identity)")
-    options = UpOptions(duration=duration, until_converged=until_converged, record=record, lockstep=lockstep,
-                        seed=seed, json_out=json_out, run=run_id_or_fail(run, formation_config) if run else None,
-                        bridge_args=(*_fault_args(fault_flags),
-                                     *_sensing_args(noise, noise_rel, range_, tolerance), *live_args),
-                        agent_args=_misbehaving_agents(misbehave or [], formation_config),
-                        hosts=hosts,
-                        foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config,
-                                                hosts, misbehave))
+            fail(
+                "--hosts: cannot be combined with --secure "
+                "(one identity per agent, one session per identity)"
+            )
+    options = UpOptions(
+        duration=duration,
+        until_converged=until_converged,
+        record=record,
+        lockstep=lockstep,
+        seed=seed,
+        json_out=json_out,
+        run=run_id_or_fail(run, formation_config) if run else None,
+        bridge_args=(
+            *_fault_args(fault_flags),
+            *_sensing_args(noise, noise_rel, range_, tolerance),
+            *live_args,
+        ),
+        agent_args=_misbehaving_agents(misbehave or [], formation_config),
+        hosts=hosts,
+        foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config, hosts, misbehave),
+    )
     if secure is not None:
         if options.foreign is not None:
-            fail("--agent-cmd: not yet with --secure (your agents would need their identities "
-                 "wired in by hand); run either one")
+            fail(
+                "--agent-cmd: not yet with --secure (your agents would need their identities "
+                "wired in by hand); run either one"
+            )
         options.secure, options.run = secure, secure_run
     _warn_if_fast_start(formation_config)  # once every flag is known good
     raise typer.Exit(up(config, formation_config, options))

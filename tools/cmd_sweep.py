@@ -11,7 +11,9 @@ import typer
 from swarm.tools.errors import fail, load_config_or_fail, positive
 
 
-def parse_list(text: str, option: str, low: float = 0.0, high: float = math.inf, low_open: bool = False) -> list[float]:
+def parse_list(
+    text: str, option: str, low: float = 0.0, high: float = math.inf, low_open: bool = False
+) -> list[float]:
     """`0,25,50` -> [0.0, 25.0, 50.0], or one error line naming the option."""
     values = []
     for part in text.split(","):
@@ -34,35 +36,54 @@ def parse_list(text: str, option: str, low: float = 0.0, high: float = math.inf,
 
 def sweep(
     config: Path = typer.Argument(..., help="formation YAML file"),
-    delay_ms: str = typer.Option("0,25,50,100,200", "--delay-ms", help="one-way delays per message, ms"),
-    drop: str = typer.Option("0,0.1,0.3,0.5", "--drop", help="i.i.d. loss probabilities per message"),
-    K: Optional[str] = typer.Option(None, "--K", help="signed-area gains (default: the config's K)"),
+    delay_ms: str = typer.Option(
+        "0,25,50,100,200", "--delay-ms", help="one-way delays per message, ms"
+    ),
+    drop: str = typer.Option(
+        "0,0.1,0.3,0.5", "--drop", help="i.i.d. loss probabilities per message"
+    ),
+    K: Optional[str] = typer.Option(
+        None, "--K", help="signed-area gains (default: the config's K)"
+    ),
     repeats: int = typer.Option(1, "--repeats", help="runs per cell (seeds and starts differ)"),
     lockstep: bool = typer.Option(False, "--lockstep", help="virtual time: fast and deterministic"),
     duration: float = typer.Option(10.0, "--duration", help="plant seconds per run"),
     jobs: int = typer.Option(1, "--jobs", help="runs in parallel"),
     out: Path = typer.Option(..., "--out", help="sweep directory (resumed if it exists)"),
     jitter_ms: float = typer.Option(0.0, "--jitter-ms", help="normal jitter on every delay, ms"),
-    v_max: Optional[float] = typer.Option(None, "--v-max", help="speed saturation for every run (default: the config's)"),
-    until_converged: bool = typer.Option(False, "--until-converged", help="stop each run once converged"),
-    run_timeout: Optional[float] = typer.Option(None, "--run-timeout", help="s before a run is killed"),
+    v_max: Optional[float] = typer.Option(
+        None, "--v-max", help="speed saturation for every run (default: the config's)"
+    ),
+    until_converged: bool = typer.Option(
+        False, "--until-converged", help="stop each run once converged"
+    ),
+    run_timeout: Optional[float] = typer.Option(
+        None, "--run-timeout", help="s before a run is killed"
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar"),
     set_axes: Optional[list[str]] = typer.Option(
-        None, "--set", help="FIELD=v1,v2: sweep any config field too (repeatable)"),
+        None, "--set", help="FIELD=v1,v2: sweep any config field too (repeatable)"
+    ),
     noise: Optional[str] = typer.Option(None, "--noise", help="sensor noise std devs"),
     noise_rel: Optional[str] = typer.Option(None, "--noise-rel", help="range-proportional noise"),
     range_: Optional[str] = typer.Option(None, "--range", help="sensor ranges"),
     plant_tau: Optional[str] = typer.Option(None, "--plant-tau", help="first_order taus, s"),
     tolerance: Optional[float] = typer.Option(
-        None, "--tolerance", help="relative edge error that counts as converged (0.01)"),
+        None, "--tolerance", help="relative edge error that counts as converged (0.01)"
+    ),
     engine: str = typer.Option(
-        "processes", "--engine",
-        help="processes (real agents over zenoh) or twin (the offline twin, docs/twin.md)"),
+        "processes",
+        "--engine",
+        help="processes (real agents over zenoh) or twin (the offline twin, docs/twin.md)",
+    ),
     check: int = typer.Option(
-        0, "--check", help="with --engine twin: also run N random runs through processes"),
+        0, "--check", help="with --engine twin: also run N random runs through processes"
+    ),
     pool: bool = typer.Option(
-        False, "--pool/--no-pool",
-        help="reuse warm bridge and agent processes from run to run (docs/sweeps.md)"),
+        False,
+        "--pool/--no-pool",
+        help="reuse warm bridge and agent processes from run to run (docs/sweeps.md)",
+    ),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from swarm.tools import sweep as sweeps
@@ -106,7 +127,10 @@ def sweep(
     _mark_engine(out, engine)
     total = len(job.specs())
     todo = len(job.pending())
-    typer.echo(f"sweep: {total} runs in {len(job.cells)} cells, {total - todo} done before, {todo} to run", err=True)
+    typer.echo(
+        f"sweep: {total} runs in {len(job.cells)} cells, {total - todo} done before, {todo} to run",
+        err=True,
+    )
     if engine == "twin":
         _twin_sweep(job, jobs, progress, runner, check, base, axis_fields)
         return
@@ -124,9 +148,12 @@ def sweep(
         if pool:
             runner.close()
     if pool:
-        typer.echo(f"sweep: {runner.pools_started} pool(s) started, "
-                   f"{runner.pool_runs} run(s) on warm processes, "
-                   f"{runner.fresh_runs} fresh", err=True)
+        typer.echo(
+            f"sweep: {runner.pools_started} pool(s) started, "
+            f"{runner.pool_runs} run(s) on warm processes, "
+            f"{runner.fresh_runs} fresh",
+            err=True,
+        )
     _report(job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields)
     if failed:
         fail(f"{len(failed)} run(s) failed (see {out}/runs/*/r*.json); run again to retry them")
@@ -142,8 +169,14 @@ def _runner(pool: bool, timeout_s: float):
     return SwarmUpRunner(timeout_s)
 
 
-def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optional[str],
-                noise_rel: Optional[str] = None, range_: Optional[str] = None):
+def _extra_axes(
+    base,
+    specs: list[str],
+    noise: Optional[str],
+    plant_tau: Optional[str],
+    noise_rel: Optional[str] = None,
+    range_: Optional[str] = None,
+):
     """The `--set`, `--noise`, `--noise-rel`, `--range`, `--plant-tau` axes.
 
     Returns (every combination, the axes' fields)."""
@@ -167,8 +200,15 @@ def _extra_axes(base, specs: list[str], noise: Optional[str], plant_tau: Optiona
 ENGINES = ("processes", "twin")
 
 
-def _check_engine(engine: str, check: int, lockstep: bool, base, out: Path,
-                  extras=((),), tolerance: Optional[float] = None) -> None:
+def _check_engine(
+    engine: str,
+    check: int,
+    lockstep: bool,
+    base,
+    out: Path,
+    extras=((),),
+    tolerance: Optional[float] = None,
+) -> None:
     if engine not in ENGINES:
         fail(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
     if check < 0:
@@ -181,14 +221,19 @@ def _check_engine(engine: str, check: int, lockstep: bool, base, out: Path,
         if not lockstep:
             fail("--engine twin reproduces lockstep runs; add --lockstep (docs/twin.md)")
         if tolerance is not None:
-            fail("--engine twin: --tolerance is not yet supported by the twin (it judges at "
-                 "the default 0.01); use --engine processes")
+            fail(
+                "--engine twin: --tolerance is not yet supported by the twin (it judges at "
+                "the default 0.01); use --engine processes"
+            )
         problem = unsupported(base) or _unsupported_axis(base, extras, unsupported)
         if problem:
             fail(f"--engine twin: {problem}")
     marker = out / "engine.txt"
-    theirs = marker.read_text().strip() if marker.exists() else \
-        ("processes" if (out / "sweep.json").exists() else engine)
+    theirs = (
+        marker.read_text().strip()
+        if marker.exists()
+        else ("processes" if (out / "sweep.json").exists() else engine)
+    )
     if theirs != engine:
         fail(f"{out}: holds a sweep run by --engine {theirs}; use another --out")
 
@@ -220,14 +265,18 @@ def _twin_sweep(job, jobs, progress, runner, check, base, axis_fields) -> None:
     todo = len(job.pending())
     try:
         if progress:
-            rows = _with_bar(todo, failed,
-                             lambda advance: sweep_twin.run_sweep(job, jobs, progress=advance))
+            rows = _with_bar(
+                todo, failed, lambda advance: sweep_twin.run_sweep(job, jobs, progress=advance)
+            )
         else:
             rows = sweep_twin.run_sweep(
-                job, jobs, progress=lambda spec, o: failed.append(spec) if not o.ok else None)
+                job, jobs, progress=lambda spec, o: failed.append(spec) if not o.ok else None
+            )
     except KeyboardInterrupt:
-        fail(f"interrupted; finished runs are kept in {job.out}, "
-             "run the same command again to resume")
+        fail(
+            f"interrupted; finished runs are kept in {job.out}, "
+            "run the same command again to resume"
+        )
     _report(job, rows, base, "twin", axis_fields)
     if failed:
         fail(f"{len(failed)} run(s) failed (see {job.out}/runs/*/r*.json); run again to retry them")
@@ -239,8 +288,10 @@ def _twin_sweep(job, jobs, progress, runner, check, base, axis_fields) -> None:
             typer.echo(f"check: {result.line}")
         disagree = [r for r in results if not r.agree]
         if disagree:
-            fail(f"check: {len(disagree)} of {len(results)} run(s) disagree with the twin "
-                 f"(see {job.out}/check)")
+            fail(
+                f"check: {len(disagree)} of {len(results)} run(s) disagree with the twin "
+                f"(see {job.out}/check)"
+            )
         typer.echo(f"check: all {len(results)} run(s) agree with the twin")
 
 
@@ -263,8 +314,11 @@ def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
     if behind:
         from swarm.sim_bridge.realtime import ADVICE
 
-        typer.echo(f"sweep: {behind} run(s) fell behind real time and are left out of the success "
-                   f"rates (column fell_behind); {ADVICE}", err=True)
+        typer.echo(
+            f"sweep: {behind} run(s) fell behind real time and are left out of the success "
+            f"rates (column fell_behind); {ADVICE}",
+            err=True,
+        )
     typer.echo(f"{job.out / 'results.json'}\n{job.out / 'results.csv'}")
     for picture in pictures:
         typer.echo(str(picture))
@@ -281,8 +335,14 @@ def _with_bar(todo, failed, work):
         TimeRemainingColumn,
     )
 
-    columns = (TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[status]}"), TimeElapsedColumn(), TimeRemainingColumn())
+    columns = (
+        TextColumn("[bold]sweep"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
     # stderr, with the other talk; stdout carries only the paths of what was written
     with Progress(*columns, transient=False, console=Console(stderr=True)) as bar:
         task = bar.add_task("runs", total=todo, status="")
@@ -298,8 +358,9 @@ def _with_bar(todo, failed, work):
 
 
 def _run_with_bar(job, jobs, todo, runner, failed):
-    return _with_bar(todo, failed,
-                     lambda advance: job.run(jobs, progress=advance, on_interrupt=runner.kill_all))
+    return _with_bar(
+        todo, failed, lambda advance: job.run(jobs, progress=advance, on_interrupt=runner.kill_all)
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -118,7 +118,7 @@ def _type_text(annotation: Any) -> str:
     if origin is typing.Annotated:
         return _type_text(args[0])
     if origin is Literal:
-        return " or ".join(f'`{value}`' for value in args)
+        return " or ".join(f"`{value}`" for value in args)
     if origin in (Union, types.UnionType):
         return " or ".join(_type_text(arg) for arg in args)
     if origin is list:
@@ -131,8 +131,12 @@ def _type_text(annotation: Any) -> str:
 
 
 def _bounds(field: FieldInfo) -> str:
-    marks = [(annotated_types.Gt, ">", "gt"), (annotated_types.Ge, "≥", "ge"),
-             (annotated_types.Lt, "<", "lt"), (annotated_types.Le, "≤", "le")]
+    marks = [
+        (annotated_types.Gt, ">", "gt"),
+        (annotated_types.Ge, "≥", "ge"),
+        (annotated_types.Lt, "<", "lt"),
+        (annotated_types.Le, "≤", "le"),
+    ]
     found = [
         f"{sign} {getattr(item, name):g}"
         for item in field.metadata

@@ -26,7 +26,11 @@ def swarm_command() -> list[str]:
     found = shutil.which("swarm")
     if found:
         return [found]
-    return [sys.executable, "-c", "import sys; from tools.cli import main; sys.argv[0] = 'swarm'; main()"]
+    return [
+        sys.executable,
+        "-c",
+        "import sys; from tools.cli import main; sys.argv[0] = 'swarm'; main()",
+    ]
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -61,7 +65,9 @@ def group_alive(pgid: int) -> bool:
         return True
 
 
-def stop_all(procs: Iterable[subprocess.Popen], grace: float = 3.0, already_signalled: bool = False) -> None:
+def stop_all(
+    procs: Iterable[subprocess.Popen], grace: float = 3.0, already_signalled: bool = False
+) -> None:
     """SIGTERM every group, wait up to `grace` s for all, then SIGKILL whatever is left."""
     procs = list(procs)
     if not already_signalled:

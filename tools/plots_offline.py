@@ -29,9 +29,13 @@ def draw_formation(ax, formation, p: np.ndarray, title: str = "", labels: bool =
 
     areas = clique_areas(formation, p)
     colours = np.where(areas > 0, RIGHT, FLIPPED)
-    ax.add_collection(PolyCollection(p[formation.clique_index], facecolors=colours, alpha=0.25, linewidths=0))
+    ax.add_collection(
+        PolyCollection(p[formation.clique_index], facecolors=colours, alpha=0.25, linewidths=0)
+    )
     control = np.array(formation.control_edges) - 1
-    ax.add_collection(LineCollection(p[control], colors="0.25", linewidths=1.0 if labels else 0.4, zorder=2))
+    ax.add_collection(
+        LineCollection(p[control], colors="0.25", linewidths=1.0 if labels else 0.4, zorder=2)
+    )
     if formation.extra_edges:
         extra = np.array(formation.extra_edges) - 1
         ax.add_collection(LineCollection(p[extra], colors="0.45", linewidths=1.0 if labels else 0.4,
@@ -133,4 +137,3 @@ def law_rows(formation, times: np.ndarray, rows: list, path: Path, suptitle: str
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
-

@@ -79,7 +79,11 @@ class _RunReader:
         self.metadata: dict[str, dict[str, str]] = {}
         self.times: list[float] = []
         self.samples: list[dict] = []
-        self.lists: dict[str, list[dict]] = {topics.STATUS: [], topics.FAULTS: [], topics.EVENTS: []}
+        self.lists: dict[str, list[dict]] = {
+            topics.STATUS: [],
+            topics.FAULTS: [],
+            topics.EVENTS: [],
+        }
         self.sense: dict[int, list[dict]] = {}
         self.cmd: dict[int, list[dict]] = {}
         self.counts: dict[str, int] = {}
@@ -126,22 +130,39 @@ class _RunReader:
             except StopIteration:
                 break
             except CRCValidationError:
-                self.problems.append("the data section's CRC does not match its bytes (the file was altered)")
+                self.problems.append(
+                    "the data section's CRC does not match its bytes (the file was altered)"
+                )
                 break
-            except (McapError, struct.error, ValueError, UnicodeDecodeError, OverflowError, MemoryError) as error:
+            except (
+                McapError,
+                struct.error,
+                ValueError,
+                UnicodeDecodeError,
+                OverflowError,
+                MemoryError,
+            ) as error:
                 at_end = isinstance(error, EndOfFile) or handle.tell() >= size
                 if footer:
-                    self.problems.append("the trailing magic after the footer is "
-                                         + ("cut off" if at_end else f"damaged ({_short(error)})"))
+                    self.problems.append(
+                        "the trailing magic after the footer is "
+                        + ("cut off" if at_end else f"damaged ({_short(error)})")
+                    )
                 elif at_end and start >= size:
-                    self.problems.append(f"no footer: the recorder did not close (crash or kill); "
-                                         f"read {chunks} complete chunks")
+                    self.problems.append(
+                        f"no footer: the recorder did not close (crash or kill); "
+                        f"read {chunks} complete chunks"
+                    )
                 elif at_end:
-                    self.problems.append(f"cut off inside the record at byte {start} of {size} "
-                                         f"(no footer; read {chunks} complete chunks)")
+                    self.problems.append(
+                        f"cut off inside the record at byte {start} of {size} "
+                        f"(no footer; read {chunks} complete chunks)"
+                    )
                 else:
-                    self.problems.append(f"unreadable record at byte {start} of {size} ({_short(error)}); "
-                                         f"read {chunks} chunks before it")
+                    self.problems.append(
+                        f"unreadable record at byte {start} of {size} ({_short(error)}); "
+                        f"read {chunks} chunks before it"
+                    )
                 break
             if isinstance(record, Chunk):
                 inner = self._chunk_records(record, start)
@@ -219,8 +240,9 @@ class _RunReader:
                 self.fail(f"no `run` metadata before the file breaks off ({self.problems[0]})")
             self.fail("not a swarm recording (it has no `run` metadata record)")
         try:
-            config = parse_config(json.loads(info["config"]), source="run metadata config",
-                                  check_law=False)
+            config = parse_config(
+                json.loads(info["config"]), source="run metadata config", check_law=False
+            )
         except KeyError:
             self.fail("the `run` metadata has no config")
         except ValueError as error:
@@ -248,12 +270,25 @@ class _RunReader:
             except (KeyError, ValueError):
                 self.problems.append("the recorded verdict is unreadable")
         if self.undecodable:
-            self.problems.append(f"{self.undecodable} messages could not be decoded and were skipped")
+            self.problems.append(
+                f"{self.undecodable} messages could not be decoded and were skipped"
+            )
         return Run(
-            path=self.path, info=info, config=config, times=times, positions=positions,
-            status=self.lists[topics.STATUS], faults=self.lists[topics.FAULTS], events=self.lists[topics.EVENTS],
-            sense=self.sense, cmd=self.cmd, message_counts=dict(self.counts), verdict=verdict,
-            truncated=bool(self.problems), reason="; ".join(self.problems), undecodable=self.undecodable,
+            path=self.path,
+            info=info,
+            config=config,
+            times=times,
+            positions=positions,
+            status=self.lists[topics.STATUS],
+            faults=self.lists[topics.FAULTS],
+            events=self.lists[topics.EVENTS],
+            sense=self.sense,
+            cmd=self.cmd,
+            message_counts=dict(self.counts),
+            verdict=verdict,
+            truncated=bool(self.problems),
+            reason="; ".join(self.problems),
+            undecodable=self.undecodable,
         )
 
 

@@ -47,8 +47,12 @@ class UpOptions:
     json_out: bool = False
     run: Optional[str] = None
     bridge_args: tuple[str, ...] = ()  # more `swarm bridge` flags (the fault flags)
-    agent_args: Optional[dict] = None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
-    hosts: int = 0  # > 0: the agents run in this many `swarm host` processes instead of one process each
+    agent_args: Optional[dict] = (
+        None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
+    )
+    hosts: int = (
+        0  # > 0: the agents run in this many `swarm host` processes instead of one process each
+    )
     secure: Optional[str] = None  # `swarm secure init` directory: all through a secured router
     foreign: Optional[ForeignAgents] = None  # agents of the user's own (tools/foreign_agents.py)
 
@@ -82,7 +86,7 @@ class Progress:
 
     def show(self, text: str) -> None:
         if self.live:
-            text = text[:shutil.get_terminal_size().columns - 1]  # a wrapped line cannot be erased
+            text = text[: shutil.get_terminal_size().columns - 1]  # a wrapped line cannot be erased
             self.stream.write(self.CLEAR + text)
             self.stream.flush()
             self._showing = text
@@ -111,8 +115,10 @@ class Progress:
 def progress_text(event: dict) -> str:
     error = event.get("max_edge_error")
     error_text = "-" if error is None else f"{100 * error:.2f} %"
-    return (f"t = {event.get('t', 0.0):7.2f} s   max edge error {error_text:>9}   "
-            f"agents alive {event.get('alive', 0)}/{event.get('n', 0)}")
+    return (
+        f"t = {event.get('t', 0.0):7.2f} s   max edge error {error_text:>9}   "
+        f"agents alive {event.get('alive', 0)}/{event.get('n', 0)}"
+    )
 
 
 def up(config_path: str, config, options: UpOptions) -> int:
@@ -124,7 +130,16 @@ def up(config_path: str, config, options: UpOptions) -> int:
     formation = Formation(config)
     run = options.run or f"{run_id_from_name(config.name)}-{secrets.token_hex(3)}"
     swarm = swarm_command()
-    bridge_args = [*swarm, "bridge", config_path, "--run", run, "--jsonl", "--finish-grace", str(AGENT_GRACE)]
+    bridge_args = [
+        *swarm,
+        "bridge",
+        config_path,
+        "--run",
+        run,
+        "--jsonl",
+        "--finish-grace",
+        str(AGENT_GRACE),
+    ]
     if options.lockstep:
         bridge_args.append("--lockstep")
     if options.until_converged:
@@ -152,14 +167,26 @@ def up(config_path: str, config, options: UpOptions) -> int:
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
     progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
-    bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
+    bridge = spawn(
+        bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1
+    )
     agents: list[subprocess.Popen] = []
     verdict: Optional[dict] = None
     error: Optional[str] = None
     threading.Thread(target=_reader, args=(bridge.stdout, events), daemon=True).start()
     try:
-        verdict, error = _supervise(config_path, formation, run, options, swarm, bridge, agents, events,
-                                    interrupted, progress)
+        verdict, error = _supervise(
+            config_path,
+            formation,
+            run,
+            options,
+            swarm,
+            bridge,
+            agents,
+            events,
+            interrupted,
+            progress,
+        )
     finally:
         progress.close()
         stop_all(agents, grace=AGENT_GRACE)
@@ -172,15 +199,18 @@ def up(config_path: str, config, options: UpOptions) -> int:
         raise UserError(f"up: {error or 'the bridge ended without a verdict'}")
     verdict["interrupted"] = interrupted.is_set()
     if options.foreign is not None:
-        verdict["agent_logs"] = {str(agent): str(path)
-                                 for agent, path in options.foreign.logs.items()}
+        verdict["agent_logs"] = {
+            str(agent): str(path) for agent, path in options.foreign.logs.items()
+        }
     print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
     if options.json_out:
         print(json.dumps(verdict))
     return int(verdict.get("exit_status", EXIT_ERROR))
 
 
-def agent_commands(config_path, formation, run, endpoint, options: UpOptions, swarm) -> list[tuple[str, list[str]]]:
+def agent_commands(
+    config_path, formation, run, endpoint, options: UpOptions, swarm
+) -> list[tuple[str, list[str]]]:
     """(label, command line) of each agent process: one `swarm agent` per agent, or with
     `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
     lockstep = ["--lockstep"] if options.lockstep else []
@@ -189,17 +219,52 @@ def agent_commands(config_path, formation, run, endpoint, options: UpOptions, sw
     if options.hosts > 0:
         from swarm.agent.host import format_ids, split_ids
 
-        return [(f"host {format_ids(ids)}", [*swarm, "host", config_path, "--ids", format_ids(ids), "--run", run,
-                                             "--connect", endpoint, *lockstep])
-                for ids in split_ids(list(formation.ids), options.hosts)]
+        return [
+            (
+                f"host {format_ids(ids)}",
+                [
+                    *swarm,
+                    "host",
+                    config_path,
+                    "--ids",
+                    format_ids(ids),
+                    "--run",
+                    run,
+                    "--connect",
+                    endpoint,
+                    *lockstep,
+                ],
+            )
+            for ids in split_ids(list(formation.ids), options.hosts)
+        ]
     foreign = options.foreign
-    return [(f"agent {agent_id}",
-             foreign.args(agent_id, run=run, connect=endpoint, rate_hz=formation.config.rate_hz,
-                          lockstep=options.lockstep)
-             if foreign is not None and foreign.covers(agent_id) else
-             [*swarm, "agent", config_path, "--id", str(agent_id), "--run", run,
-              "--connect", endpoint, *lockstep, *(options.agent_args or {}).get(agent_id, ())])
-            for agent_id in formation.ids]
+    return [
+        (
+            f"agent {agent_id}",
+            foreign.args(
+                agent_id,
+                run=run,
+                connect=endpoint,
+                rate_hz=formation.config.rate_hz,
+                lockstep=options.lockstep,
+            )
+            if foreign is not None and foreign.covers(agent_id)
+            else [
+                *swarm,
+                "agent",
+                config_path,
+                "--id",
+                str(agent_id),
+                "--run",
+                run,
+                "--connect",
+                endpoint,
+                *lockstep,
+                *(options.agent_args or {}).get(agent_id, ()),
+            ],
+        )
+        for agent_id in formation.ids
+    ]
 
 
 def _spawn_agent(label: str, args: list[str], options: UpOptions) -> subprocess.Popen:
@@ -215,7 +280,9 @@ def _spawn_agent(label: str, args: list[str], options: UpOptions) -> subprocess.
         output["stdout"].close()  # the child has its own copy
 
 
-def _supervise(config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress):
+def _supervise(
+    config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress
+):
     """The event loop of `up`. Returns (verdict or None, error text or None)."""
     began = time.monotonic()
     ready_by = began + READY_TIMEOUT
@@ -257,15 +324,19 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
             if stopping_since is None:
                 progress.note(f"up: bridge ready; starting {len(formation.ids)} agents")
             if stopping_since is None:
-                for label, args in agent_commands(config_path, formation, run, endpoint, options, swarm):
+                for label, args in agent_commands(
+                    config_path, formation, run, endpoint, options, swarm
+                ):
                     labels.append(label)
                     agents.append(_spawn_agent(label, args, options))
         elif kind == "starting":
             progress.note("up: bridge process running, opening its zenoh session")
         elif kind == "start":
             alive = len(formation.ids) - len(event.get("missing") or [])
-            progress.note(f"up: plant started, {alive}/{len(formation.ids)} agents alive, "
-                          f"{time.monotonic() - began:.2f} s after the bridge was started")
+            progress.note(
+                f"up: plant started, {alive}/{len(formation.ids)} agents alive, "
+                f"{time.monotonic() - began:.2f} s after the bridge was started"
+            )
         elif kind == "nothing_ran":
             nothing_ran = True
         elif kind == "progress":
@@ -275,7 +346,9 @@ def _supervise(config_path, formation, run, options, swarm, bridge, agents, even
 
             progress.note(f"up: {warning_text(event.get('realtime') or {}, event.get('t', 0.0))}")
         elif kind == "died" and not agents_stopped:
-            progress.note(f"up: agent {event.get('agent')} died ({event.get('reason')}) at t = {event.get('t', 0):.2f} s")
+            progress.note(
+                f"up: agent {event.get('agent')} died ({event.get('reason')}) at t = {event.get('t', 0):.2f} s"
+            )
         elif kind == "finished":
             if not agents_stopped:
                 for proc in agents:
@@ -304,31 +377,48 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     error_text = "n/a" if error is None else f"{100 * error:.3f} %"
     from swarm.tools.wording import flips_text
 
-    print(f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
-          f"flipped now {verdict.get('flipped_cliques')}; {verdict.get('duration', 0):.2f} s "
-          f"({verdict.get('mode')}, stopped by {verdict.get('stopped_by')})", file=file)
+    print(
+        f"{head}; final max edge error {error_text}; {flips_text(verdict)}; "
+        f"flipped now {verdict.get('flipped_cliques')}; {verdict.get('duration', 0):.2f} s "
+        f"({verdict.get('mode')}, stopped by {verdict.get('stopped_by')})",
+        file=file,
+    )
     steady = verdict.get("steady_error") or {}
     if steady.get("median") is not None:
-        print(f"steady error (last 25 %): median {100 * steady['median']:.3f} %, "
-              f"p95 {100 * steady['p95']:.3f} % "
-              f"(tolerance {100 * verdict.get('edge_tol', 0.01):g} %)", file=file)
+        print(
+            f"steady error (last 25 %): median {100 * steady['median']:.3f} %, "
+            f"p95 {100 * steady['p95']:.3f} % "
+            f"(tolerance {100 * verdict.get('edge_tol', 0.01):g} %)",
+            file=file,
+        )
     from swarm.sim_bridge.realtime import verdict_lines
 
     for line in verdict_lines(verdict.get("realtime")):
         print(line, file=file)
     if verdict.get("out_of_range_ticks"):
-        print(f"out of sensor range: {verdict['out_of_range_ticks']} agent-ticks held still "
-              f"(agents {verdict.get('agents_out_of_range')})", file=file)
+        print(
+            f"out of sensor range: {verdict['out_of_range_ticks']} agent-ticks held still "
+            f"(agents {verdict.get('agents_out_of_range')})",
+            file=file,
+        )
     table = verdict.get("per_agent") or {}
     if table:
-        print(f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
-              f"{'superseded':>10} {'lost':>6} {'malformed':>9}", file=file)
+        print(
+            f"{'agent':>5} {'alive':>5} {'overruns':>8} {'stale':>6} {'sent':>7} {'delivered':>9} "
+            f"{'superseded':>10} {'lost':>6} {'malformed':>9}",
+            file=file,
+        )
         for agent, row in table.items():
+
             def cell(key, row=row):
                 value = row.get(key)
                 return "-" if value is None else str(value)
-            print(f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "
-                  f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} "
-                  f"{cell('superseded'):>10} {cell('lost'):>6} {cell('malformed'):>9}", file=file)
+
+            print(
+                f"{agent:>5} {('yes' if row.get('alive') else 'no'):>5} {cell('overruns'):>8} "
+                f"{cell('stale_ticks'):>6} {cell('sent'):>7} {cell('delivered'):>9} "
+                f"{cell('superseded'):>10} {cell('lost'):>6} {cell('malformed'):>9}",
+                file=file,
+            )
     for agent, path in (verdict.get("agent_logs") or {}).items():
         print(f"agent {agent} (--agent-cmd) log: {path}", file=file)

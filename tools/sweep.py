@@ -61,8 +61,10 @@ class Cell:
 
 
 def _extra_key(extra: tuple) -> str:
-    return "".join(f"_{field}{value:g}" if isinstance(value, float) else f"_{field}{value}"
-                   for field, value in extra)
+    return "".join(
+        f"_{field}{value:g}" if isinstance(value, float) else f"_{field}{value}"
+        for field, value in extra
+    )
 
 
 @dataclass(frozen=True)
@@ -104,15 +106,26 @@ class RunOutcome:
 RunFn = Callable[[RunSpec], RunOutcome]
 
 
-def grid(Ks: Iterable[float], delays_ms: Iterable[float], drops: Iterable[float],
-         extras: Iterable[tuple] = ((),)) -> list[Cell]:
+def grid(
+    Ks: Iterable[float],
+    delays_ms: Iterable[float],
+    drops: Iterable[float],
+    extras: Iterable[tuple] = ((),),
+) -> list[Cell]:
     extras = list(extras)
-    return [Cell(float(K), float(d), float(p), e)
-            for K in Ks for d in delays_ms for p in drops for e in extras]
+    return [
+        Cell(float(K), float(d), float(p), e)
+        for K in Ks
+        for d in delays_ms
+        for p in drops
+        for e in extras
+    ]
 
 
 class Sweep:
-    def __init__(self, out: Path, settings: Settings, cells: list[Cell], repeats: int, run_fn: RunFn):
+    def __init__(
+        self, out: Path, settings: Settings, cells: list[Cell], repeats: int, run_fn: RunFn
+    ):
         self.out = Path(out)
         self.settings = settings
         self.cells = cells
@@ -126,7 +139,8 @@ class Sweep:
             RunSpec(
                 cell=cell,
                 repeat=rep,
-                config_path=self.out / "configs"
+                config_path=self.out
+                / "configs"
                 / f"K{cell.K:g}{_extra_key(cell.extra)}_r{rep}.yaml",
                 record_path=self.out / "runs" / cell.key / f"r{rep}.mcap",
                 result_path=self.out / "runs" / cell.key / f"r{rep}.json",
@@ -138,7 +152,11 @@ class Sweep:
 
     def pending(self) -> list[RunSpec]:
         """Runs without a usable outcome: never run, interrupted, or failed with an error."""
-        return [spec for spec in self.specs() if not (load_outcome(spec.result_path) or RunOutcome(1)).ok]
+        return [
+            spec
+            for spec in self.specs()
+            if not (load_outcome(spec.result_path) or RunOutcome(1)).ok
+        ]
 
     def prepare(self) -> None:
         """Create DIR, or check that an existing sweep there has the same settings."""
@@ -228,8 +246,11 @@ def aggregate(cell: Cell, outcomes: list[RunOutcome]) -> dict:
     times = [v["convergence_time"] for v in converged if v.get("convergence_time") is not None]
     errors = [v["final_max_edge_error"] for v in good if _finite(v.get("final_max_edge_error"))]
     flips = [v.get("flips", 0) for v in good]
-    steady = [v["steady_error"]["median"] for v in good
-              if _finite((v.get("steady_error") or {}).get("median"))]
+    steady = [
+        v["steady_error"]["median"]
+        for v in good
+        if _finite((v.get("steady_error") or {}).get("median"))
+    ]
     return {
         "K": cell.K,
         "delay_ms": cell.delay_ms,
@@ -259,8 +280,9 @@ def write_results(out: Path, settings: Settings, repeats: int, rows: list[dict])
         writer = csv.DictWriter(handle, fieldnames=columns + CSV_COLUMNS)
         writer.writeheader()
         for row in rows:
-            writer.writerow({key: "" if row[key] is None else row[key]
-                             for key in columns + CSV_COLUMNS})
+            writer.writerow(
+                {key: "" if row[key] is None else row[key] for key in columns + CSV_COLUMNS}
+            )
     tmp.replace(out / "results.csv")
 
 
@@ -361,7 +383,9 @@ class SwarmUpRunner:
         try:
             verdict = json.loads(out)
         except ValueError:
-            return RunOutcome(exit_code=1, error="swarm up --json printed no JSON verdict", wall_s=wall)
+            return RunOutcome(
+                exit_code=1, error="swarm up --json printed no JSON verdict", wall_s=wall
+            )
         return RunOutcome(exit_code=process.returncode, verdict=verdict, wall_s=wall)
 
     def kill_all(self) -> None:
@@ -401,6 +425,7 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         mine = [row for row in rows if row["K"] == K]
         delays = sorted({row["delay_ms"] for row in mine})
         drops = sorted({row["drop"] for row in mine})
+
         def grid_of(key, mine=mine, delays=delays, drops=drops):
             data = np.full((len(delays), len(drops)), np.nan)
             for row in mine:
@@ -413,19 +438,40 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         error[error <= 0] = np.nan
 
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
-        runs = max((row["runs"] + row["errors"] + row.get("fell_behind", 0) for row in mine),
-                   default=0)
+        runs = max(
+            (row["runs"] + row["errors"] + row.get("fell_behind", 0) for row in mine), default=0
+        )
         fig.suptitle(f"{label + ': ' if label else ''}K = {K:g}, {runs} run(s) per cell")
-        log = matplotlib.colors.LogNorm(vmin=max(np.nanmin(error), 1e-12), vmax=max(np.nanmax(error), 1e-11)) \
-            if np.isfinite(error).any() else None
+        log = (
+            matplotlib.colors.LogNorm(
+                vmin=max(np.nanmin(error), 1e-12), vmax=max(np.nanmax(error), 1e-11)
+            )
+            if np.isfinite(error).any()
+            else None
+        )
         panels = (
-            (axes[0], success, "success rate", "RdYlGn", dict(vmin=0.0, vmax=1.0), lambda v: f"{v:.0%}"),
+            (
+                axes[0],
+                success,
+                "success rate",
+                "RdYlGn",
+                dict(vmin=0.0, vmax=1.0),
+                lambda v: f"{v:.0%}",
+            ),
             (axes[1], conv, "median convergence time (s)", "viridis_r", {}, lambda v: f"{v:.3g}"),
-            (axes[2], error, "median final max edge error (relative)", "magma_r", dict(norm=log),
-             lambda v: f"{v:.0e}"),
+            (
+                axes[2],
+                error,
+                "median final max edge error (relative)",
+                "magma_r",
+                dict(norm=log),
+                lambda v: f"{v:.0e}",
+            ),
         )
         for ax, data, title, cmap, scale, fmt in panels:
-            image = ax.imshow(np.ma.masked_invalid(data), cmap=cmap, origin="lower", aspect="auto", **scale)
+            image = ax.imshow(
+                np.ma.masked_invalid(data), cmap=cmap, origin="lower", aspect="auto", **scale
+            )
             ax.set_xticks(range(len(drops)), [f"{p:g}" for p in drops])
             ax.set_yticks(range(len(delays)), [f"{d:g}" for d in delays])
             ax.set_xlabel("loss probability per message")
@@ -438,9 +484,17 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
             if np.isfinite(data).any():
                 fig.colorbar(image, ax=ax)
             else:  # a colour bar of nothing would read as a scale
-                ax.text(0.5, 0.5, EMPTY_PANEL.get(title, "no data"), transform=ax.transAxes,
-                        ha="center", va="center", fontsize=12, color="tab:red",
-                        path_effects=outline)
+                ax.text(
+                    0.5,
+                    0.5,
+                    EMPTY_PANEL.get(title, "no data"),
+                    transform=ax.transAxes,
+                    ha="center",
+                    va="center",
+                    fontsize=12,
+                    color="tab:red",
+                    path_effects=outline,
+                )
         path = out / f"heatmap_K{K:g}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)

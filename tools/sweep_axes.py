@@ -137,8 +137,9 @@ def axis_heatmaps(out: Path, rows: list[dict], field: str, label: str = "") -> l
             ),
         )
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
-        runs = max((row["runs"] + row["errors"] + row.get("fell_behind", 0) for row in mine),
-                   default=0)
+        runs = max(
+            (row["runs"] + row["errors"] + row.get("fell_behind", 0) for row in mine), default=0
+        )
         fig.suptitle(
             f"{label + ': ' if label else ''}K = {K:g}, drop = {drop:g}, {runs} run(s) per cell"
         )

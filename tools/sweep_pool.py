@@ -46,15 +46,24 @@ def request_for(spec: RunSpec, run: str):
     config = load_config(spec.config_path)
     # the fresh path passes these through `--flag {value:g}` and then repr(float(...))
     faults = faults_from_flags(
-        config.faults, delay_ms=float(f"{spec.cell.delay_ms:g}"),
+        config.faults,
+        delay_ms=float(f"{spec.cell.delay_ms:g}"),
         jitter_ms=float(f"{s.jitter_ms:g}") if s.jitter_ms else None,
-        drop=float(f"{spec.cell.drop:g}"))
+        drop=float(f"{spec.cell.drop:g}"),
+    )
     if faults is not config.faults:
         config = config.model_copy(update={"faults": faults})
     request = RunRequest(
-        run=run, config=config.model_dump(mode="json"), lockstep=s.lockstep,
-        duration=float(f"{s.duration:g}"), until_converged=s.until_converged,
-        tolerance=s.tolerance, seed=None, record=str(spec.record_path), finish_grace=AGENT_GRACE)
+        run=run,
+        config=config.model_dump(mode="json"),
+        lockstep=s.lockstep,
+        duration=float(f"{s.duration:g}"),
+        until_converged=s.until_converged,
+        tolerance=s.tolerance,
+        seed=None,
+        record=str(spec.record_path),
+        finish_grace=AGENT_GRACE,
+    )
     return request, config
 
 
@@ -118,10 +127,14 @@ class Pool:
         # the bridge listens); if another process takes it first, the bridge fails to
         # start and so does this pool, with that error
         listen = f"tcp/127.0.0.1:{_free_port()}"
-        bridge = spawn([*swarm, "pool-bridge", str(self.config_path), "--pool", self.id,
-                        "--listen", listen],
-                       stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                       text=True, bufsize=1)
+        bridge = spawn(
+            [*swarm, "pool-bridge", str(self.config_path), "--pool", self.id, "--listen", listen],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
         self.members["bridge"] = _Member("bridge", bridge)
         self._spawn_agents(swarm, listen)
         endpoint = self._endpoint(bridge, deadline)
@@ -141,11 +154,26 @@ class Pool:
 
         for agent in self.ids:
             name = member_name([agent])
-            self.members[name] = _Member(name, spawn(
-                [*swarm, "pool-agent", str(self.config_path), "--pool", self.id,
-                 "--ids", str(agent), "--connect", endpoint],
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                text=True))
+            self.members[name] = _Member(
+                name,
+                spawn(
+                    [
+                        *swarm,
+                        "pool-agent",
+                        str(self.config_path),
+                        "--pool",
+                        self.id,
+                        "--ids",
+                        str(agent),
+                        "--connect",
+                        endpoint,
+                    ],
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                ),
+            )
 
     def _endpoint(self, bridge: subprocess.Popen, deadline: float) -> str:
         events: queue.SimpleQueue = queue.SimpleQueue()
@@ -196,10 +224,12 @@ class Pool:
         self._run = self.session.declare_publisher(self.keys.run)
         self._reset = self.session.declare_publisher(self.keys.reset)
         self._entities = [
-            self._run, self._reset,
+            self._run,
+            self._reset,
             self.session.declare_subscriber(self.keys.every_done, on_done),
-            self.session.liveliness().declare_subscriber(self.keys.every_member, on_member,
-                                                         history=True),
+            self.session.liveliness().declare_subscriber(
+                self.keys.every_member, on_member, history=True
+            ),
         ]
 
     def close(self) -> None:
@@ -258,8 +288,11 @@ class Pool:
                 if dead or now - start > timeout_s:
                     self._reset.put(encode_run_id(request.run))
                     self.healthy = False
-                    why = f"{dead} during run {request.run}" if dead \
+                    why = (
+                        f"{dead} during run {request.run}"
+                        if dead
                         else f"timed out after {timeout_s:g} s"
+                    )
                     return RunOutcome(exit_code=1, error=f"pool: {why}", wall_s=now - start)
                 late = bridge_done_at is not None and now - bridge_done_at > STRAGGLER_GRACE
                 if late and not reset_sent:
@@ -278,11 +311,13 @@ class Pool:
                 verdict, bridge_done_at = done.verdict, time.monotonic()
         wall = time.monotonic() - start
         if errors or verdict is None:
-            return RunOutcome(exit_code=1, wall_s=wall,
-                              error="pool: " + ("; ".join(errors) or "no verdict"))
+            return RunOutcome(
+                exit_code=1, wall_s=wall, error="pool: " + ("; ".join(errors) or "no verdict")
+            )
         verdict["interrupted"] = False  # as `swarm up` says of a run it was not asked to stop
-        return RunOutcome(exit_code=int(verdict.get("exit_status", 1)), verdict=verdict,
-                          wall_s=wall)
+        return RunOutcome(
+            exit_code=int(verdict.get("exit_status", 1)), verdict=verdict, wall_s=wall
+        )
 
 
 class PoolRunner:

@@ -16,8 +16,13 @@ import argparse
 import time
 
 
-def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str | None = None,
-                  rate_hz: float = 20.0) -> float:
+def bridge_cpu_us(
+    n: int = 1000,
+    backlog: int = 1,
+    ticks: int = 30,
+    record: str | None = None,
+    rate_hz: float = 20.0,
+) -> float:
     """Bridge CPU (us) per agent and control tick."""
     from swarm.formation.config import parse_config
     from swarm.formation.graph import Formation
@@ -32,16 +37,23 @@ def bridge_cpu_us(n: int = 1000, backlog: int = 1, ticks: int = 30, record: str 
     if record:
         from swarm.sim_bridge.recorder import Recorder
 
-        recorder = Recorder(record, {"run": "bridge-cpu", "mode": "wall", "seed": 0, "started_at": "-"}, formation)
+        recorder = Recorder(
+            record, {"run": "bridge-cpu", "mode": "wall", "seed": 0, "started_at": "-"}, formation
+        )
     bus = FakeBridgeBus(keep=False)
     bridge = Bridge(formation, bus, BridgeOptions(), recorder=recorder)
     bridge.alive = set(formation.ids)
     bridge.options.limits.duration = 1e9
     steps_per_tick = round(config.plant_hz / config.rate_hz)
     warmup = 5
-    answers = [[(agent, encode_cmd(tick + backlog - b, tick / rate_hz, 0.01, -0.02, tick + backlog - b))
-                for b in range(backlog, 0, -1) for agent in formation.ids]
-               for tick in range(warmup + ticks + 1)]
+    answers = [
+        [
+            (agent, encode_cmd(tick + backlog - b, tick / rate_hz, 0.01, -0.02, tick + backlog - b))
+            for b in range(backlog, 0, -1)
+            for agent in formation.ids
+        ]
+        for tick in range(warmup + ticks + 1)
+    ]
 
     def run(count: int) -> None:
         for _ in range(count):
@@ -66,7 +78,9 @@ if __name__ == "__main__":
     parser.add_argument("--backlog", type=int, default=1)
     parser.add_argument("--ticks", type=int, default=30)
     parser.add_argument("--record", help="also record to this MCAP file")
-    parser.add_argument("--profile", action="store_true", help="cProfile the run, top 20 by own time")
+    parser.add_argument(
+        "--profile", action="store_true", help="cProfile the run, top 20 by own time"
+    )
     args = parser.parse_args()
     if args.profile:
         import cProfile
@@ -77,4 +91,6 @@ if __name__ == "__main__":
         pstats.Stats(profile).sort_stats("tottime").print_stats(20)
     else:
         us = bridge_cpu_us(args.n, args.backlog, args.ticks, args.record)
-        print(f"n={args.n} backlog={args.backlog}: bridge CPU {us:.1f} us per agent and control tick")
+        print(
+            f"n={args.n} backlog={args.backlog}: bridge CPU {us:.1f} us per agent and control tick"
+        )

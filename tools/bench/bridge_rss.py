@@ -36,8 +36,11 @@ LOCKSTEP_TIMEOUT = 30.0  # wall s without an answer before the bridge declares a
 GOAL_MB_PER_HOUR = 1.0
 CASES = {
     "paper": {"config": PAPER, "lockstep": False, "hosts": 0},
-    "lattice_1000_hosts_4": {"config": ROOT / "configs" / "lattice-1000.yaml",
-                             "lockstep": True, "hosts": 4},
+    "lattice_1000_hosts_4": {
+        "config": ROOT / "configs" / "lattice-1000.yaml",
+        "lockstep": True,
+        "hosts": 4,
+    },
 }
 
 
@@ -69,8 +72,12 @@ def fit_slope(samples: list[tuple[float, float]]) -> tuple[float, float]:
     return slope, math.sqrt(residual / (n - 2) / stt)
 
 
-def measure(case: str, warmup: float = RSS_WARMUP_S, window: float = RSS_WINDOW_S,
-            spec: Optional[dict] = None) -> dict:
+def measure(
+    case: str,
+    warmup: float = RSS_WARMUP_S,
+    window: float = RSS_WINDOW_S,
+    spec: Optional[dict] = None,
+) -> dict:
     """One run: `case` names one of CASES, or `spec` gives its config, mode and hosts."""
     from swarm.agent.host import format_ids, split_ids
     from swarm.runtime.run_config import load_config
@@ -84,14 +91,32 @@ def measure(case: str, warmup: float = RSS_WARMUP_S, window: float = RSS_WINDOW_
     load_before = round(os.getloadavg()[0], 2)
     with Processes() as procs:
         path = procs.write_config(config)
-        bridge = procs.bridge(path, "--duration", repr(duration), "--start-timeout",
-                              repr(START_TIMEOUT), "--lockstep-timeout", repr(LOCKSTEP_TIMEOUT),
-                              *lockstep)
+        bridge = procs.bridge(
+            path,
+            "--duration",
+            repr(duration),
+            "--start-timeout",
+            repr(START_TIMEOUT),
+            "--lockstep-timeout",
+            repr(LOCKSTEP_TIMEOUT),
+            *lockstep,
+        )
         ids = list(config.agent_ids)
         if spec["hosts"]:
             for group in split_ids(ids, spec["hosts"]):
-                procs.command(["host", path, "--ids", format_ids(group), "--run", bridge.run,
-                               "--connect", bridge.endpoint, *lockstep])
+                procs.command(
+                    [
+                        "host",
+                        path,
+                        "--ids",
+                        format_ids(group),
+                        "--run",
+                        bridge.run,
+                        "--connect",
+                        bridge.endpoint,
+                        *lockstep,
+                    ]
+                )
         else:
             procs.agents(path, ids, bridge, *lockstep)
         bridge.wait_event("start", START_TIMEOUT + 60)
@@ -144,8 +169,9 @@ def measure(case: str, warmup: float = RSS_WARMUP_S, window: float = RSS_WINDOW_
     }
 
 
-def bridge_rss_growth(cases=tuple(CASES), warmup: float = RSS_WARMUP_S,
-                      window: float = RSS_WINDOW_S) -> dict:
+def bridge_rss_growth(
+    cases=tuple(CASES), warmup: float = RSS_WARMUP_S, window: float = RSS_WINDOW_S
+) -> dict:
     results = {case: measure(case, warmup, window) for case in cases}
     for row in results.values():
         row["loaded"] = max(row["load_average_before"], row["load_average_after"]) > row["cores"]
@@ -158,10 +184,16 @@ def run() -> dict:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--case", choices=[*CASES, "lattice"], action="append",
-                        help="one of the runs (default: both)")
+    parser.add_argument(
+        "--case",
+        choices=[*CASES, "lattice"],
+        action="append",
+        help="one of the runs (default: both)",
+    )
     parser.add_argument("--warmup", type=float, default=RSS_WARMUP_S)
     parser.add_argument("--window", type=float, default=RSS_WINDOW_S)
     args = parser.parse_args()
-    chosen = [("lattice_1000_hosts_4" if case == "lattice" else case) for case in args.case or CASES]
+    chosen = [
+        ("lattice_1000_hosts_4" if case == "lattice" else case) for case in args.case or CASES
+    ]
     print(json.dumps(bridge_rss_growth(chosen, args.warmup, args.window), indent=2))

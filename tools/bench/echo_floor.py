@@ -90,8 +90,17 @@ class _Keys:
 
 # ---- the echo process ------------------------------------------------------------------------
 
-def _echo(endpoint: str, run: str, agent: int, pattern: str, transport_json: str,
-          cmd_size: int, offset: int, width: int) -> None:
+
+def _echo(
+    endpoint: str,
+    run: str,
+    agent: int,
+    pattern: str,
+    transport_json: str,
+    cmd_size: int,
+    offset: int,
+    width: int,
+) -> None:
     """One agent's stand-in: answer on zenoh's receive thread until stdin closes or SIGTERM."""
     import zenoh
 
@@ -105,8 +114,12 @@ def _echo(endpoint: str, run: str, agent: int, pattern: str, transport_json: str
     keys = _Keys(run)
     lockstep = pattern != "wall"
     congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
-    cmd = session.declare_publisher(keys.cmd(agent), express=True, congestion_control=congestion,
-                                    priority=zenoh.Priority.REAL_TIME)
+    cmd = session.declare_publisher(
+        keys.cmd(agent),
+        express=True,
+        congestion_control=congestion,
+        priority=zenoh.Priority.REAL_TIME,
+    )
     tail = struct.pack("<Id", agent, 0.0) + _filler_of(cmd_size - HEAD.size)  # the command's size
     held = [b""]  # the measurement this agent would compute from
 
@@ -118,7 +131,7 @@ def _echo(endpoint: str, run: str, agent: int, pattern: str, transport_json: str
 
     def on_all(sample) -> None:
         message = sample.payload.to_bytes()
-        held[0] = message[offset:offset + width]
+        held[0] = message[offset : offset + width]
         cmd.put(message[:8] + tail)
 
     def on_wall_sense(sample) -> None:
@@ -129,8 +142,10 @@ def _echo(endpoint: str, run: str, agent: int, pattern: str, transport_json: str
         return zenoh.handlers.Callback(handler, indirect=False)
 
     if pattern == "lockstep":
-        subscribers = [session.declare_subscriber(keys.sense(agent), callback(on_sense)),
-                       session.declare_subscriber(keys.tick, callback(on_tick))]
+        subscribers = [
+            session.declare_subscriber(keys.sense(agent), callback(on_sense)),
+            session.declare_subscriber(keys.tick, callback(on_tick)),
+        ]
     elif pattern == "batched":
         subscribers = [session.declare_subscriber(keys.all, callback(on_all))]
     else:
@@ -147,15 +162,17 @@ def _echo(endpoint: str, run: str, agent: int, pattern: str, transport_json: str
 
 # ---- the bridge-like peer --------------------------------------------------------------------
 
+
 class EchoFloor:
     """This process as the bridge and N echo processes, ready for one pattern.
 
-        with EchoFloor(config, pattern="lockstep") as floor:
-            ticks_per_s = floor.lockstep(seconds=3.0)["ticks_per_s"]
+    with EchoFloor(config, pattern="lockstep") as floor:
+        ticks_per_s = floor.lockstep(seconds=3.0)["ticks_per_s"]
     """
 
-    def __init__(self, config, pattern: str, ids: Optional[list[int]] = None,
-                 start_timeout: float = 60.0):
+    def __init__(
+        self, config, pattern: str, ids: Optional[list[int]] = None, start_timeout: float = 60.0
+    ):
         if pattern not in PATTERNS:
             raise ValueError(f"pattern must be one of {', '.join(PATTERNS)}, got {pattern!r}")
         self.config = config
@@ -223,11 +240,14 @@ class EchoFloor:
         on_cmd = self._on_wall_cmd if self.pattern == "wall" else self._on_answer
         self._cmds = self.session.declare_subscriber(  # on zenoh's receive thread, as the bridge's
             self.keys.every_cmd,
-            zenoh.handlers.Callback(lambda sample: on_cmd(sample.payload.to_bytes()),
-                                    indirect=False))
+            zenoh.handlers.Callback(
+                lambda sample: on_cmd(sample.payload.to_bytes()), indirect=False
+            ),
+        )
         alive: set[str] = set()
         self._alive = self.session.liveliness().declare_subscriber(
-            self.keys.every_alive, lambda sample: alive.add(str(sample.key_expr)), history=True)
+            self.keys.every_alive, lambda sample: alive.add(str(sample.key_expr)), history=True
+        )
         self._entities = [self._cmds, self._alive, self._tick, self._all, *self._sense.values()]
 
         offsets, at = {}, 8
@@ -237,12 +257,32 @@ class EchoFloor:
         self._all_size = at
         transport_json = transport.model_dump_json()
         for a in self.ids:
-            self.children.append(spawn(
-                [sys.executable, "-m", "swarm.tools.bench.echo_floor", self.pattern, "--echo", endpoint,
-                 "--run", self.run, "--id", str(a), "--transport", transport_json,
-                 "--cmd-size", str(self.sizes.cmd), "--offset", str(offsets[a]),
-                 "--width", str(self.sizes.sense[a])],
-                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL))
+            self.children.append(
+                spawn(
+                    [
+                        sys.executable,
+                        "-m",
+                        "swarm.tools.bench.echo_floor",
+                        self.pattern,
+                        "--echo",
+                        endpoint,
+                        "--run",
+                        self.run,
+                        "--id",
+                        str(a),
+                        "--transport",
+                        transport_json,
+                        "--cmd-size",
+                        str(self.sizes.cmd),
+                        "--offset",
+                        str(offsets[a]),
+                        "--width",
+                        str(self.sizes.sense[a]),
+                    ],
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.DEVNULL,
+                )
+            )
         deadline = time.monotonic() + self.start_timeout
         while len(alive) < self.n and time.monotonic() < deadline:
             if any(child.poll() is not None for child in self.children):
@@ -267,9 +307,14 @@ class EchoFloor:
             ticks += 1
         wall = time.monotonic() - start
         cpu1 = _children_cpu(self.children)
-        return {"ticks_per_s": round(ticks / wall, 1), "ticks": ticks, "wall_s": round(wall, 3),
-                "agents": self.n, "pattern": self.pattern,
-                "echo_cpu_us_per_answer": _per(cpu1 - cpu0, ticks * self.n)}
+        return {
+            "ticks_per_s": round(ticks / wall, 1),
+            "ticks": ticks,
+            "wall_s": round(wall, 3),
+            "agents": self.n,
+            "pattern": self.pattern,
+            "echo_cpu_us_per_answer": _per(cpu1 - cpu0, ticks * self.n),
+        }
 
     def round_trips(self, count: int) -> list[int]:
         """`count` lockstep exchanges, each one's wall time in nanoseconds (from the first put
@@ -400,11 +445,15 @@ class EchoFloor:
         sent = sum(1 for k in puts if k >= first_counted) * self.n
         deadlines = sent + skipped * self.n
         never_ran = (sent - len(answered)) + skipped * self.n
-        return {"late": never_ran, "late_from_put": late_from_put + never_ran,
-                "deadlines": deadlines, "round_trips_us": round_trips_us,
-                "agents_reporting": len(reporting), "skipped_deadlines": skipped,
-                "echo_cpu_us_per_answer": _per(cpu1 - (cpu1 if cpu0 is None else cpu0),
-                                               len(answered))}
+        return {
+            "late": never_ran,
+            "late_from_put": late_from_put + never_ran,
+            "deadlines": deadlines,
+            "round_trips_us": round_trips_us,
+            "agents_reporting": len(reporting),
+            "skipped_deadlines": skipped,
+            "echo_cpu_us_per_answer": _per(cpu1 - (cpu1 if cpu0 is None else cpu0), len(answered)),
+        }
 
     def close(self) -> None:
         from swarm.tools.launch import stop_all
@@ -460,6 +509,7 @@ def _children_cpu(children: list[subprocess.Popen]) -> float:
 
 # ---- command line ----------------------------------------------------------------------------
 
+
 def main(argv: list[str]) -> None:
     import argparse
 
@@ -477,8 +527,16 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--width", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.echo:
-        _echo(args.echo, args.run, args.id, args.pattern, args.transport, args.cmd_size,
-              args.offset, args.width)
+        _echo(
+            args.echo,
+            args.run,
+            args.id,
+            args.pattern,
+            args.transport,
+            args.cmd_size,
+            args.offset,
+            args.width,
+        )
         return
     if args.pattern is None:
         parser.error("a pattern is required")

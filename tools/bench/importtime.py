@@ -17,8 +17,21 @@ _LINE = re.compile(r"import time:\s+(\d+) \|\s+(\d+) \|( *)(\S+)")
 
 # What no agent, host or bridge process needs: the offline kernel's compiler, plotting, the
 # rich console, Foxglove, recording (without --record), schema validation, test tools.
-HEAVY = ("numba", "llvmlite", "matplotlib", "PIL", "rich", "pygments", "scipy", "pandas",
-         "foxglove", "mcap", "jsonschema", "hypothesis", "websockets")
+HEAVY = (
+    "numba",
+    "llvmlite",
+    "matplotlib",
+    "PIL",
+    "rich",
+    "pygments",
+    "scipy",
+    "pandas",
+    "foxglove",
+    "mcap",
+    "jsonschema",
+    "hypothesis",
+    "websockets",
+)
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,15 @@ def snapshot() -> list[float]:
 def load_record(before: list[float], after: list[float], cpus: Optional[int] = None) -> dict:
     """The `load` object of one figure and its `loaded` flag."""
     cpus = cpus or os.cpu_count() or 1
-    return {"load": {"before": before, "after": after, "cpus": cpus},
-            "loaded": max(before[0], after[0]) > cpus}
+    return {
+        "load": {"before": before, "after": after, "cpus": cpus},
+        "loaded": max(before[0], after[0]) > cpus,
+    }
 
 
-def mark(results: dict, before: list[float], after: list[float], cpus: Optional[int] = None) -> dict:
+def mark(
+    results: dict, before: list[float], after: list[float], cpus: Optional[int] = None
+) -> dict:
     """`results` with the load record in each of its figures (keys already there win)."""
     record = load_record(before, after, cpus)
     for value in results.values():

@@ -54,15 +54,22 @@ def lattice(n: int, rate_hz: float = RATE_HZ) -> dict:
     config = lattice_config(n, "hex")
     rng = np.random.default_rng(n)
     places = np.array(lattice_positions(n, "hex")) + rng.normal(0.0, JITTER, (n, 2))
-    config["initial"] = {"positions": {i + 1: [float(x), float(y)] for i, (x, y) in enumerate(places)}}
+    config["initial"] = {
+        "positions": {i + 1: [float(x), float(y)] for i, (x, y) in enumerate(places)}
+    }
     config["rate_hz"] = rate_hz
     return config
 
 
-def _status_counts(samples: list[tuple[float, bytes]], since: float, until: float) -> dict[int, tuple]:
+def _status_counts(
+    samples: list[tuple[float, bytes]], since: float, until: float
+) -> dict[int, tuple]:
     """Per agent: (ticks, late_ticks, overruns) of its first and last status in [since, until]."""
     spans = status_spans(payload for arrived, payload in samples if since <= arrived <= until)
-    return {agent: tuple((s.ticks, s.late_ticks, s.overruns) for s in span) for agent, span in spans.items()}
+    return {
+        agent: tuple((s.ticks, s.late_ticks, s.overruns) for s in span)
+        for agent, span in spans.items()
+    }
 
 
 def late_fraction(spans: dict[int, tuple]) -> tuple[Optional[float], int, int]:
@@ -75,8 +82,9 @@ def late_fraction(spans: dict[int, tuple]) -> tuple[Optional[float], int, int]:
     return (late / deadlines if deadlines else None), late, deadlines
 
 
-def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
-          rate_hz: float = RATE_HZ) -> dict:
+def trial(
+    n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0, rate_hz: float = RATE_HZ
+) -> dict:
     """Run N agents for `settle + window` s; what they and the bridge measured."""
     import os
 
@@ -94,17 +102,38 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
     statuses: list[tuple[float, bytes]] = []
     with Processes() as procs:
         path = procs.write_config(config, f"lattice-{n}.yaml")
-        bridge = procs.bridge(path, "--duration", repr(settle + window), "--start-timeout", repr(start_timeout),
-                              "--finish-grace", "3")
+        bridge = procs.bridge(
+            path,
+            "--duration",
+            repr(settle + window),
+            "--start-timeout",
+            repr(start_timeout),
+            "--finish-grace",
+            "3",
+        )
         observer = procs.observer(formation_config, bridge)
-        channel = observer.declare_subscriber(Keys(bridge.run).every_status, zenoh.handlers.FifoChannel(1 << 16))
+        channel = observer.declare_subscriber(
+            Keys(bridge.run).every_status, zenoh.handlers.FifoChannel(1 << 16)
+        )
         cpu0 = os.times()
         if hosts:
             from swarm.agent.host import format_ids, split_ids
 
-            children = [procs.command(["host", path, "--ids", format_ids(group), "--run", bridge.run,
-                                       "--connect", bridge.endpoint])
-                        for group in split_ids(ids, hosts)]
+            children = [
+                procs.command(
+                    [
+                        "host",
+                        path,
+                        "--ids",
+                        format_ids(group),
+                        "--run",
+                        bridge.run,
+                        "--connect",
+                        bridge.endpoint,
+                    ]
+                )
+                for group in split_ids(ids, hosts)
+            ]
         else:
             children = list(procs.agents(path, ids, bridge).values())
         started, event = bridge.wait_event("start", timeout=start_timeout + 30)
@@ -135,8 +164,11 @@ def trial(n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0,
         "baseline_late_fraction": _late_share(baseline.result(), rate_hz),
         "wall_s": round(wall, 2),
         # children's CPU (user + sys) from their start to their exit, over the run's wall time
-        "cpu_cores_children": round((cpu1.children_user + cpu1.children_system
-                                     - cpu0.children_user - cpu0.children_system) / max(wall, 1e-9), 2),
+        "cpu_cores_children": round(
+            (cpu1.children_user + cpu1.children_system - cpu0.children_user - cpu0.children_system)
+            / max(wall, 1e-9),
+            2,
+        ),
     }
     result.update(load_record(before, load_now))
     result["holds"] = holds(result, n)
@@ -150,7 +182,9 @@ class _Baseline:
         import threading
 
         self.samples: list[float] = []
-        self._thread = threading.Thread(target=self._run, args=(rate_hz, delay, seconds), daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, args=(rate_hz, delay, seconds), daemon=True
+        )
         self._thread.start()
 
     def _run(self, rate_hz: float, delay: float, seconds: float) -> None:
@@ -177,16 +211,23 @@ def _late_share(lateness_us: list[float], rate_hz: float) -> Optional[float]:
 
 
 def holds(result: dict, n: int) -> bool:
-    return (result["late_fraction"] is not None and result["late_fraction"] <= LATE_LIMIT
-            and result["control_p99_us"] is not None and result["control_p99_us"] < LATENCY_LIMIT_US
-            and result["agents_reporting"] == n and result["missing_at_start"] == 0)
+    return (
+        result["late_fraction"] is not None
+        and result["late_fraction"] <= LATE_LIMIT
+        and result["control_p99_us"] is not None
+        and result["control_p99_us"] < LATENCY_LIMIT_US
+        and result["agents_reporting"] == n
+        and result["missing_at_start"] == 0
+    )
 
 
 def _round(value) -> Optional[float]:
     return None if value is None else round(float(value), 1)
 
 
-def _wait_collecting(bridge, kind: str, timeout: float, channel, statuses: list) -> tuple[float, dict]:
+def _wait_collecting(
+    bridge, kind: str, timeout: float, channel, statuses: list
+) -> tuple[float, dict]:
     """Wait for the bridge's `kind` event, meanwhile stamping every status that arrives."""
     deadline = time.monotonic() + timeout
     while True:
@@ -197,7 +238,9 @@ def _wait_collecting(bridge, kind: str, timeout: float, channel, statuses: list)
             if event.get("event") == kind:
                 return stamped
             if event.get("event") == "eof":
-                raise BenchError(f"the bridge exited (status {bridge.popen.wait()}) before a {kind!r} event")
+                raise BenchError(
+                    f"the bridge exited (status {bridge.popen.wait()}) before a {kind!r} event"
+                )
         if time.monotonic() > deadline:
             raise BenchError(f"the bridge sent no {kind!r} event within {timeout:g} s")
         time.sleep(0.01)
@@ -265,25 +308,39 @@ class _Search:
         return True
 
     def summary(self) -> dict:
-        return {"n": self.bisection.best, "first_failing_n": self.bisection.worst,
-                "searched_up_to": self.bisection.searched_up_to, "trials": self.trials,
-                "search_s": round(self.spent, 1)}
+        return {
+            "n": self.bisection.best,
+            "first_failing_n": self.bisection.worst,
+            "searched_up_to": self.bisection.searched_up_to,
+            "trials": self.trials,
+            "search_s": round(self.spent, 1),
+        }
 
 
 def _criteria() -> dict:
     return {"late_fraction_max": LATE_LIMIT, "control_p99_us_below": LATENCY_LIMIT_US}
 
 
-def search(hosts: int = 0, steps=(25, 50, 100, 150, 200, 300), resolution: int = 10,
-           budget_s: float = 1200.0, **trial_args) -> dict:
+def search(
+    hosts: int = 0,
+    steps=(25, 50, 100, 150, 200, 300),
+    resolution: int = 10,
+    budget_s: float = 1200.0,
+    **trial_args,
+) -> dict:
     """The largest N that holds (see `Bisection`). Every trial is kept."""
     real = _Search(lambda n: trial(n, hosts=hosts, **trial_args), steps, resolution, budget_s)
     while real.step():
         pass
     summary = real.summary()
-    return {**{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
-            "rate_hz": RATE_HZ, "criteria": _criteria(), "hosts": hosts or None,
-            "trials": summary["trials"], "search_s": summary["search_s"]}
+    return {
+        **{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
+        "rate_hz": RATE_HZ,
+        "criteria": _criteria(),
+        "hosts": hosts or None,
+        "trials": summary["trials"],
+        "search_s": summary["search_s"],
+    }
 
 
 def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float = RATE_HZ) -> dict:
@@ -315,20 +372,31 @@ def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float
         deadlines = measured["deadlines"]
         result.update(
             late_fraction=round(measured["late"] / deadlines, 4) if deadlines else None,
-            late_fraction_from_put=(round(measured["late_from_put"] / deadlines, 4)
-                                    if deadlines else None),
-            late_ticks=measured["late"], deadlines=deadlines,
+            late_fraction_from_put=(
+                round(measured["late_from_put"] / deadlines, 4) if deadlines else None
+            ),
+            late_ticks=measured["late"],
+            deadlines=deadlines,
             agents_reporting=measured["agents_reporting"],
-            control_p50_us=latency.get("p50"), control_p99_us=latency.get("p99"),
-            control_max_us=latency.get("max"), skipped_deadlines=measured["skipped_deadlines"],
-            echo_cpu_us_per_answer=measured["echo_cpu_us_per_answer"])
+            control_p50_us=latency.get("p50"),
+            control_p99_us=latency.get("p99"),
+            control_max_us=latency.get("max"),
+            skipped_deadlines=measured["skipped_deadlines"],
+            echo_cpu_us_per_answer=measured["echo_cpu_us_per_answer"],
+        )
     result.update(load_record(before, snapshot()))
     result["holds"] = holds(result, n)
     return result
 
 
-def max_agents(steps=(25, 50, 100, 150, 200, 300), resolution: int = 10, budget_s: float = 1200.0,
-               floor: bool = True, floor_budget_s: float = 600.0, **trial_args) -> dict:
+def max_agents(
+    steps=(25, 50, 100, 150, 200, 300),
+    resolution: int = 10,
+    budget_s: float = 1200.0,
+    floor: bool = True,
+    floor_budget_s: float = 600.0,
+    **trial_args,
+) -> dict:
     """`max_agents_50hz`: one `swarm agent` process per agent; with `floor`, the same search
     over raw echo processes (`floor_trial`), its trials alternating with the real ones."""
     real = _Search(lambda n: trial(n, **trial_args), steps, resolution, budget_s)
@@ -338,9 +406,14 @@ def max_agents(steps=(25, 50, 100, 150, 200, 300), resolution: int = 10, budget_
         if not (floor and echo.step()) and not stepped:
             break
     summary = real.summary()
-    result = {**{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
-              "rate_hz": RATE_HZ, "criteria": _criteria(), "hosts": None,
-              "trials": summary["trials"], "search_s": summary["search_s"]}
+    result = {
+        **{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
+        "rate_hz": RATE_HZ,
+        "criteria": _criteria(),
+        "hosts": None,
+        "trials": summary["trials"],
+        "search_s": summary["search_s"],
+    }
     if floor:
         floor_n = echo.bisection.best
         result["floor_n"] = floor_n

@@ -59,20 +59,70 @@ def _workload(seconds: float, seed: int = 0):
             work.append(("scene", (t, p.copy())))
             seq = step // per_tick
             for agent in formation.ids:
-                rel = {str(b): (p[b - 1] - p[agent - 1] + rng.normal(0, 1e-3, 2)).tolist()
-                       for b in formation.sensed_neighbours(agent)}
+                rel = {
+                    str(b): (p[b - 1] - p[agent - 1] + rng.normal(0, 1e-3, 2)).tolist()
+                    for b in formation.sensed_neighbours(agent)
+                }
                 delivered = t + float(rng.uniform(1e-4, 5e-4))
-                work.append(("sense", (agent, {"v": VERSION, "seq": seq, "t": t, "rel": rel, "sent_at": t,
-                                               "delivered_at": delivered, "age": delivered - t, "fault": None}, t)))
+                work.append(
+                    (
+                        "sense",
+                        (
+                            agent,
+                            {
+                                "v": VERSION,
+                                "seq": seq,
+                                "t": t,
+                                "rel": rel,
+                                "sent_at": t,
+                                "delivered_at": delivered,
+                                "age": delivered - t,
+                                "fault": None,
+                            },
+                            t,
+                        ),
+                    )
+                )
                 u = rng.normal(0, 0.3, 2).tolist()
-                work.append(("cmd", (agent, {"v": VERSION, "seq": seq, "t": t, "u": u, "sense_seq": seq,
-                                             "sent_at": delivered, "delivered_at": delivered + 2e-4, "age": 2e-4,
-                                             "fault": None}, delivered + 2e-4)))
+                work.append(
+                    (
+                        "cmd",
+                        (
+                            agent,
+                            {
+                                "v": VERSION,
+                                "seq": seq,
+                                "t": t,
+                                "u": u,
+                                "sense_seq": seq,
+                                "sent_at": delivered,
+                                "delivered_at": delivered + 2e-4,
+                                "age": 2e-4,
+                                "fault": None,
+                            },
+                            delivered + 2e-4,
+                        ),
+                    )
+                )
         if step % int(config.plant_hz) == 0:
             for agent in formation.ids:
-                work.append(("status", ({"v": VERSION, "id": agent, "ticks": step // per_tick, "overruns": 0,
-                                         "max_lateness_us": float(rng.uniform(50, 900)), "stale_ticks": 0,
-                                         "malformed": 0}, t)))
+                work.append(
+                    (
+                        "status",
+                        (
+                            {
+                                "v": VERSION,
+                                "id": agent,
+                                "ticks": step // per_tick,
+                                "overruns": 0,
+                                "max_lateness_us": float(rng.uniform(50, 900)),
+                                "stale_ticks": 0,
+                                "malformed": 0,
+                            },
+                            t,
+                        ),
+                    )
+                )
         p = p + dt * law(p)
     return formation, work
 
@@ -88,7 +138,13 @@ def _as_raw(work):
             agent, record, t = args
             wire = {k: v for k, v in record.items() if k not in _DELIVERY_KEYS}
             delivery = {k: record[k] for k in _DELIVERY_KEYS}
-            out.append((kind + "_raw", (agent, json.dumps(wire, separators=(",", ":")).encode(), t), delivery))
+            out.append(
+                (
+                    kind + "_raw",
+                    (agent, json.dumps(wire, separators=(",", ":")).encode(), t),
+                    delivery,
+                )
+            )
         else:
             out.append((kind, args))
     return out
@@ -102,11 +158,21 @@ def _record(formation, work, path: Path, only: str | None = None) -> tuple[float
     from swarm.sim_bridge.recorder import Recorder
 
     rec = Recorder(path, {"run": "bench", "mode": "lockstep"}, formation)
-    calls = {"state": rec.state, "scene": rec.scene, "sense": rec.sense, "cmd": rec.cmd, "status": rec.status,
-             "sense_raw": rec.sense_raw, "cmd_raw": rec.cmd_raw}
+    calls = {
+        "state": rec.state,
+        "scene": rec.scene,
+        "sense": rec.sense,
+        "cmd": rec.cmd,
+        "status": rec.status,
+        "sense_raw": rec.sense_raw,
+        "cmd_raw": rec.cmd_raw,
+    }
     # (call, args, keywords): the raw kinds take their delivery fields as keywords, as in the bridge
-    chosen = [(calls[item[0]], item[0] == "state", item[1], item[2] if len(item) > 2 else {})
-              for item in work if only in (None, item[0])]
+    chosen = [
+        (calls[item[0]], item[0] == "state", item[1], item[2] if len(item) > 2 else {})
+        for item in work
+        if only in (None, item[0])
+    ]
     monotonic = time.monotonic
     start = _clock()  # registering channels at start is not per message
     for call, flush_after, args, keywords in chosen:
@@ -176,8 +242,11 @@ def _framing_mcap_library(encoded, path: Path, chunk_size: int) -> float:
 
 
 def _json_dumps(work) -> tuple[float, int]:
-    bodies = [args[1] if kind in ("sense", "cmd") else args[0] for kind, args in work
-              if kind in ("sense", "cmd", "status")]
+    bodies = [
+        args[1] if kind in ("sense", "cmd") else args[0]
+        for kind, args in work
+        if kind in ("sense", "cmd", "status")
+    ]
     states = [args for kind, args in work if kind == "state"]
     start = _clock()
     for t, p in states:
@@ -213,18 +282,32 @@ def measure(quick: bool = False) -> dict:
         for kind in ("state", "sense", "cmd", "status", "scene", "sense_raw", "cmd_raw"):
             chosen = raw_work if kind.endswith("_raw") else work
             count = _record(formation, chosen, tmp / "one.mcap", kind)[2]
-            per_topic[kind] = round(1e6 * best(lambda chosen=chosen, kind=kind: _record(formation, chosen, tmp / "one.mcap", kind)[0])
-                                    / count, 3)
+            per_topic[kind] = round(
+                1e6
+                * best(
+                    lambda chosen=chosen, kind=kind: _record(
+                        formation, chosen, tmp / "one.mcap", kind
+                    )[0]
+                )
+                / count,
+                3,
+            )
         dumps_messages = _json_dumps(work)[1]
         dumps = best(lambda: _json_dumps(work)[0])
         encoded = _encoded(work)
         by_compression = {}
         for name in ("", "lz4", "zstd"):
             path = tmp / f"framing-{name or 'none'}.mcap"
-            spent = best(lambda path=path, name=name: _framing_ours(encoded, path, name, DEFAULT_CHUNK_SIZE))
-            by_compression[name or "none"] = {"framing_us_per_msg": round(1e6 * spent / len(encoded), 3),
-                                              "bytes_per_msg": round(path.stat().st_size / len(encoded), 1)}
-        library = best(lambda: _framing_mcap_library(encoded, tmp / "library.mcap", DEFAULT_CHUNK_SIZE))
+            spent = best(
+                lambda path=path, name=name: _framing_ours(encoded, path, name, DEFAULT_CHUNK_SIZE)
+            )
+            by_compression[name or "none"] = {
+                "framing_us_per_msg": round(1e6 * spent / len(encoded), 3),
+                "bytes_per_msg": round(path.stat().st_size / len(encoded), 1),
+            }
+        library = best(
+            lambda: _framing_mcap_library(encoded, tmp / "library.mcap", DEFAULT_CHUNK_SIZE)
+        )
 
     mean = 1e6 * raw_total / messages  # the bridge records sense/cmd from their wire bytes
     return {
@@ -243,7 +326,9 @@ def measure(quick: bool = False) -> dict:
         "vs_json_dumps": round(mean / (1e6 * dumps / dumps_messages), 3),
         "baseline": {
             "json_dumps_us_per_msg": round(1e6 * dumps / dumps_messages, 3),
-            "framing_us_per_msg": by_compression[DEFAULT_COMPRESSION or "none"]["framing_us_per_msg"],
+            "framing_us_per_msg": by_compression[DEFAULT_COMPRESSION or "none"][
+                "framing_us_per_msg"
+            ],
             "mcap_writer_us_per_msg": round(1e6 * library / len(encoded), 3),
             "by_compression": by_compression,
         },

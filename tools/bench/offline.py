@@ -42,7 +42,9 @@ def measure(
     from swarm.formation.lattice import lattice_config
 
     lattice = Formation(parse_config(lattice_config(lattice_n, "hex")))
-    triangle = Formation(parse_config({"name": "triangle", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}))
+    triangle = Formation(
+        parse_config({"name": "triangle", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]})
+    )
     lattice_starts = _near_target(lattice, lattice_batch, seed=1)
     triangle_starts = triangle.initial_positions(triangle_samples, seed=2)
 
@@ -50,8 +52,12 @@ def measure(
     lattice_many = _rk4_rate(lattice, lattice_starts, seconds)
     triangles = _rk4_rate(triangle, triangle_starts, seconds)
     naive_lattice = _naive_rate(lattice, lattice_starts[0], seconds)
-    naive_triangles = _naive_rate(triangle, triangle_starts[: max(1, triangle_samples // 40)], seconds)
-    agree = max(_disagreement(lattice, lattice_starts[0]), _disagreement(triangle, triangle_starts[:50]))
+    naive_triangles = _naive_rate(
+        triangle, triangle_starts[: max(1, triangle_samples // 40)], seconds
+    )
+    agree = max(
+        _disagreement(lattice, lattice_starts[0]), _disagreement(triangle, triangle_starts[:50])
+    )
 
     return {
         "method": "fixed-step RK4 on the simulator's law kernel (LayeredLaw.batch: compiled from 100 agents, numpy below), one core",
@@ -66,14 +72,18 @@ def measure(
         "naive_matches_vectorised": bool(agree < 1e-9),
         "max_difference_after_5_steps": agree,
         f"simulate_dopri5_lattice_{lattice_n}": _simulate_rate(lattice, lattice_starts[:1], 20.0),
-        f"simulate_dopri5_triangle_batch_{triangle_samples}": _simulate_rate(triangle, triangle_starts, 10.0),
+        f"simulate_dopri5_triangle_batch_{triangle_samples}": _simulate_rate(
+            triangle, triangle_starts, 10.0
+        ),
         "target": 2e7,
     }
 
 
 def _near_target(formation, samples: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return formation.target + rng.normal(scale=0.2 * formation.config.d, size=(samples, formation.n, 2))
+    return formation.target + rng.normal(
+        scale=0.2 * formation.config.d, size=(samples, formation.n, 2)
+    )
 
 
 # --- vectorised -------------------------------------------------------------------
@@ -187,7 +197,10 @@ def naive_rk4_step(positions, roles, K: float, h: float):
     k3 = naive_velocity(moved(positions, k2, 0.5 * h), roles, K)
     k4 = naive_velocity(moved(positions, k3, h), roles, K)
     return [
-        (x + h / 6 * (a[0] + 2 * b[0] + 2 * c[0] + d[0]), y + h / 6 * (a[1] + 2 * b[1] + 2 * c[1] + d[1]))
+        (
+            x + h / 6 * (a[0] + 2 * b[0] + 2 * c[0] + d[0]),
+            y + h / 6 * (a[1] + 2 * b[1] + 2 * c[1] + d[1]),
+        )
         for (x, y), a, b, c, d in zip(positions, k1, k2, k3, k4)
     ]
 

@@ -98,7 +98,9 @@ class BridgeProcess:
             if event.get("event") == kind:
                 return stamped
             if event.get("event") == "eof":
-                raise BenchError(f"the bridge exited (status {self.popen.wait()}) before a {kind!r} event")
+                raise BenchError(
+                    f"the bridge exited (status {self.popen.wait()}) before a {kind!r} event"
+                )
 
 
 class Processes:
@@ -129,8 +131,13 @@ class Processes:
         return str(path)
 
     def bridge(self, config_path: str, *args: str, ready_timeout: float = 30.0) -> BridgeProcess:
-        popen = spawn([*self.swarm, "bridge", config_path, "--jsonl", *args],
-                      stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1)
+        popen = spawn(
+            [*self.swarm, "bridge", config_path, "--jsonl", *args],
+            stdout=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+        )
         self.children.append(popen)
         bridge = BridgeProcess(popen)
         self.bridges.append(bridge)
@@ -141,14 +148,28 @@ class Processes:
             raise BenchError("the bridge announced no endpoint")
         return bridge
 
-    def agents(self, config_path: str, ids: Iterable[int], bridge: BridgeProcess,
-               *args: str) -> dict[int, subprocess.Popen]:
+    def agents(
+        self, config_path: str, ids: Iterable[int], bridge: BridgeProcess, *args: str
+    ) -> dict[int, subprocess.Popen]:
         """One `swarm agent` process per id, connected to `bridge`."""
         started = {}
         for agent in ids:
-            popen = spawn([*self.swarm, "agent", config_path, "--id", str(agent), "--run", bridge.run,
-                           "--connect", bridge.endpoint, *args],
-                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+            popen = spawn(
+                [
+                    *self.swarm,
+                    "agent",
+                    config_path,
+                    "--id",
+                    str(agent),
+                    "--run",
+                    bridge.run,
+                    "--connect",
+                    bridge.endpoint,
+                    *args,
+                ],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+            )
             self.children.append(popen)
             started[agent] = popen
         return started
@@ -168,8 +189,9 @@ class Processes:
         """A zenoh client session connected to the bridge, set up like an agent's."""
         from swarm.runtime.session import open_with_retry, zenoh_config
 
-        session = open_with_retry(zenoh_config(config.transport, "viewer", connect=[bridge.endpoint]),
-                                  timeout=10.0)
+        session = open_with_retry(
+            zenoh_config(config.transport, "viewer", connect=[bridge.endpoint]), timeout=10.0
+        )
         self.sessions.append(session)
         return session
 

@@ -62,6 +62,7 @@ def _percentiles(values_us, keys=(50, 99)) -> dict:
 
 # ---- control_rtt_us -------------------------------------------------------------------------
 
+
 class ControlPeer:
     """This process as the bridge (real bridge bus, lockstep) and one real lockstep agent."""
 
@@ -82,7 +83,9 @@ class ControlPeer:
         formation = Formation(config)
         self.agent = agent
         self.run = f"bench-control-{secrets.token_hex(3)}"
-        self.session = open_session(zenoh_config(config.transport, "bridge", listen=[LOOPBACK_ANY_PORT]))
+        self.session = open_session(
+            zenoh_config(config.transport, "bridge", listen=[LOOPBACK_ANY_PORT])
+        )
         procs.sessions.append(self.session)
         endpoint = loopback_first(bound_endpoints(self.session))
         self.bus = ZenohBridgeBus(self.session, Keys(self.run), [agent], lockstep=True)
@@ -92,9 +95,21 @@ class ControlPeer:
         target = formation.target
         flat = sensors.measure(target)
         lo, hi = sensors.rows[agent]
-        self.values = flat[2 * lo:2 * hi].tolist()
+        self.values = flat[2 * lo : 2 * hi].tolist()
         path = procs.write_config(config, "control.yaml")
-        procs.command(["agent", path, "--id", str(agent), "--run", self.run, "--connect", endpoint, "--lockstep"])
+        procs.command(
+            [
+                "agent",
+                path,
+                "--id",
+                str(agent),
+                "--run",
+                self.run,
+                "--connect",
+                endpoint,
+                "--lockstep",
+            ]
+        )
         deadline = time.monotonic() + 30.0
         while (agent, True) not in self.bus.take_liveliness():
             if time.monotonic() > deadline:
@@ -126,7 +141,9 @@ class ControlPeer:
                 if cmd.seq == tick:
                     break
             if cmd.sense_seq != tick:
-                raise BenchError(f"control_rtt: the command of tick {tick} used measurement {cmd.sense_seq}")
+                raise BenchError(
+                    f"control_rtt: the command of tick {tick} used measurement {cmd.sense_seq}"
+                )
             out.append(end - start)
         return out
 
@@ -142,8 +159,11 @@ def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
     control_ns: list[int] = []
     floor_ns: list[int] = []
     exchange_ns: list[int] = []
-    with (Processes() as procs, FloorPeer(config.transport) as floor,
-          EchoFloor(config, "lockstep", ids=[CONTROL_AGENT]) as exchange):
+    with (
+        Processes() as procs,
+        FloorPeer(config.transport) as floor,
+        EchoFloor(config, "lockstep", ids=[CONTROL_AGENT]) as exchange,
+    ):
         peer = ControlPeer(procs, config)
         exchange.round_trips(200)  # warm-up, as the other two had
         for _ in range(blocks):
@@ -167,7 +187,10 @@ def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
 
 # ---- loop_lateness_us ------------------------------------------------------------------------
 
-def sleep_loop_lateness(rate_hz: float, seconds: float, out: list[float], stop: threading.Event) -> None:
+
+def sleep_loop_lateness(
+    rate_hz: float, seconds: float, out: list[float], stop: threading.Event
+) -> None:
     """The baseline: a bare loop on the agents' own absolute-deadline schedule."""
     from swarm.runtime.clock import FixedRateSchedule, sleep_until
 
@@ -203,7 +226,9 @@ def _drain(subscriber) -> list:
         out.append(sample)
 
 
-def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0, settle: float = 1.5) -> dict:
+def loop_lateness(
+    agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0, settle: float = 1.5
+) -> dict:
     import zenoh
 
     from swarm.formation.config import with_overrides
@@ -215,23 +240,29 @@ def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0
     baseline: list[float] = []
     with Processes() as procs:
         path = procs.write_config(config)
-        bridge = procs.bridge(path, "--duration", repr(seconds + settle + 60), "--start-timeout", "60")
+        bridge = procs.bridge(
+            path, "--duration", repr(seconds + settle + 60), "--start-timeout", "60"
+        )
         observer = procs.observer(config, bridge)
         keys = Keys(bridge.run)
-        statuses = observer.declare_subscriber(keys.every_status, zenoh.handlers.FifoChannel(1 << 14))
+        statuses = observer.declare_subscriber(
+            keys.every_status, zenoh.handlers.FifoChannel(1 << 14)
+        )
         procs.agents(path, ids, bridge)
         bridge.wait_event("start", timeout=60)
         time.sleep(settle)
         _drain(statuses)
         stop = threading.Event()
-        base_thread = threading.Thread(target=sleep_loop_lateness, args=(rate_hz, seconds, baseline, stop),
-                                       daemon=True)
+        base_thread = threading.Thread(
+            target=sleep_loop_lateness, args=(rate_hz, seconds, baseline, stop), daemon=True
+        )
         base_thread.start()
         time.sleep(seconds)
         stop.set()
         base_thread.join(2.0)
         window = [s.payload.to_bytes() for s in _drain(statuses)]
     counts, ticks, late, measured = _window_histogram(window)
+
     def edge(q: float):  # None: past the last bucket edge (see `histogram`)
         value = histogram_percentile(counts, q)
         return value if value is not None and math.isfinite(value) else None
@@ -239,7 +270,9 @@ def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0
     result = {"p50": edge(50), "p99": edge(99), "max": edge(100)}
     result["samples"] = sum(counts)
     result["late_fraction"] = round(late / ticks, 4) if ticks else None
-    result["measured_fraction"] = round(measured / ticks, 4) if ticks else None  # ticks started by an arrival
+    result["measured_fraction"] = (
+        round(measured / ticks, 4) if ticks else None
+    )  # ticks started by an arrival
     result["histogram_edges_us"] = list(LATENESS_EDGES_US)
     result["histogram"] = counts
     result["agents"] = len(ids)
@@ -253,10 +286,19 @@ def loop_lateness(agents: int = 10, rate_hz: float = 100.0, seconds: float = 6.0
 
 # ---- lockstep_rtf ----------------------------------------------------------------------------
 
+
 def _lockstep_run(config, seconds: float, record: bool) -> dict:
     with Processes() as procs:
         path = procs.write_config(config)
-        args = ["--lockstep", "--duration", repr(seconds), "--start-timeout", "60", "--finish-grace", "2"]
+        args = [
+            "--lockstep",
+            "--duration",
+            repr(seconds),
+            "--start-timeout",
+            "60",
+            "--finish-grace",
+            "2",
+        ]
         if record:
             args += ["--record", str(procs.directory / "run.mcap")]
         bridge = procs.bridge(path, *args)
@@ -266,8 +308,12 @@ def _lockstep_run(config, seconds: float, record: bool) -> dict:
         _, verdict = bridge.wait_event("verdict", timeout=30)
     wall = finished - started
     plant = float(event.get("t") or seconds)
-    return {"rtf": round(plant / wall, 2), "plant_s": round(plant, 3), "wall_s": round(wall, 3),
-            "converged": verdict["verdict"].get("converged")}
+    return {
+        "rtf": round(plant / wall, 2),
+        "plant_s": round(plant, 3),
+        "wall_s": round(wall, 3),
+        "converged": verdict["verdict"].get("converged"),
+    }
 
 
 def _floor_lockstep(config, pattern: str, seconds: float) -> dict:
@@ -282,8 +328,13 @@ def _pooled_rtf(runs: list[dict], rate_hz: float) -> float:
     return round(sum(r["ticks"] for r in runs) / sum(r["wall_s"] for r in runs) / rate_hz, 2)
 
 
-def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool = True,
-                 rounds: int = 3, floor_seconds: float = 4.0) -> dict:
+def lockstep_rtf(
+    seconds: float = 20.0,
+    rate_hz: float = 100.0,
+    recording: bool = True,
+    rounds: int = 3,
+    floor_seconds: float = 4.0,
+) -> dict:
     """`lockstep_rtf`, alternating in `rounds` with the two stand-ins of `tools.bench.echo_floor`
     (every round runs all three, the real run first in one round and last in the next)."""
     from swarm.formation.config import with_overrides
@@ -295,17 +346,24 @@ def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool 
     plains, naive, batched, per_round = [], [], [], []
     for index in range(max(1, rounds)):
         before = snapshot()
-        measure = [lambda: plains.append(_lockstep_run(config, seconds, record=False)),
-                   lambda: naive.append(_floor_lockstep(config, "lockstep", floor_seconds)),
-                   lambda: batched.append(_floor_lockstep(config, "batched", floor_seconds))]
+        measure = [
+            lambda: plains.append(_lockstep_run(config, seconds, record=False)),
+            lambda: naive.append(_floor_lockstep(config, "lockstep", floor_seconds)),
+            lambda: batched.append(_floor_lockstep(config, "batched", floor_seconds)),
+        ]
         for step in measure if index % 2 == 0 else reversed(measure):
             step()
-        per_round.append({"rtf": plains[-1]["rtf"],
-                          "floor_rtf": _pooled_rtf(naive[-1:], rate_hz),
-                          "floor_batched_rtf": _pooled_rtf(batched[-1:], rate_hz),
-                          **load_record(before, snapshot())})
-    recorded = (_lockstep_run(config, seconds, record=True) if recording
-                else {"rtf": None, "wall_s": None})
+        per_round.append(
+            {
+                "rtf": plains[-1]["rtf"],
+                "floor_rtf": _pooled_rtf(naive[-1:], rate_hz),
+                "floor_batched_rtf": _pooled_rtf(batched[-1:], rate_hz),
+                **load_record(before, snapshot()),
+            }
+        )
+    recorded = (
+        _lockstep_run(config, seconds, record=True) if recording else {"rtf": None, "wall_s": None}
+    )
     with FloorPeer(config.transport) as floor:
         floor_p50 = percentiles_us(floor.round_trips(1000))["p50"]
     plant = sum(r["plant_s"] for r in plains) / len(plains)
@@ -313,28 +371,32 @@ def lockstep_rtf(seconds: float = 20.0, rate_hz: float = 100.0, recording: bool 
     rtf = round(plant / wall, 2)
     floor_rtf = _pooled_rtf(naive, rate_hz)
     floor_batched_rtf = _pooled_rtf(batched, rate_hz)
-    return {"lockstep_rtf": {
-        "rtf": rtf,
-        "rtf_recording": recorded["rtf"],
-        "plant_s": round(plant, 3),
-        "wall_s": round(wall, 3),
-        "wall_s_recording": recorded["wall_s"],
-        "rate_hz": rate_hz,
-        "agents": len(config.triangles) + 2,
-        "floor_p50_us": floor_p50,
-        # one round trip per tick at the floor, nothing else: the bound for any lockstep runtime
-        "rtf_bound_from_floor": round(1e6 / rate_hz / floor_p50, 1),
-        # the stand-in of this very exchange (N measurements and a tick out, N commands back)
-        "floor_rtf": floor_rtf,
-        "ratio_to_floor": round(rtf / floor_rtf, 2),
-        # the stand-in of a cheaper exchange: one message a tick carrying every measurement
-        "floor_batched_rtf": floor_batched_rtf,
-        "ratio_to_batched_floor": round(rtf / floor_batched_rtf, 2),
-        "floor_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in naive),
-        "floor_batched_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in batched),
-        "floor_seconds": floor_seconds,
-        "rounds": per_round,
-    }}
+    return {
+        "lockstep_rtf": {
+            "rtf": rtf,
+            "rtf_recording": recorded["rtf"],
+            "plant_s": round(plant, 3),
+            "wall_s": round(wall, 3),
+            "wall_s_recording": recorded["wall_s"],
+            "rate_hz": rate_hz,
+            "agents": len(config.triangles) + 2,
+            "floor_p50_us": floor_p50,
+            # one round trip per tick at the floor, nothing else: the bound for any lockstep runtime
+            "rtf_bound_from_floor": round(1e6 / rate_hz / floor_p50, 1),
+            # the stand-in of this very exchange (N measurements and a tick out, N commands back)
+            "floor_rtf": floor_rtf,
+            "ratio_to_floor": round(rtf / floor_rtf, 2),
+            # the stand-in of a cheaper exchange: one message a tick carrying every measurement
+            "floor_batched_rtf": floor_batched_rtf,
+            "ratio_to_batched_floor": round(rtf / floor_batched_rtf, 2),
+            "floor_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in naive),
+            "floor_batched_echo_cpu_us_per_answer": _mean(
+                r["echo_cpu_us_per_answer"] for r in batched
+            ),
+            "floor_seconds": floor_seconds,
+            "rounds": per_round,
+        }
+    }
 
 
 def _mean(values) -> Optional[float]:

@@ -88,8 +88,9 @@ def timed(args: list[str]) -> tuple[float, float]:
     """(wall s, CPU s) of a command run to completion; CalledProcessError if it fails."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     began = time.perf_counter()
-    subprocess.run(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True,
-                   cwd=ROOT, timeout=60)
+    subprocess.run(
+        args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, cwd=ROOT, timeout=60
+    )
     wall = time.perf_counter() - began
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -153,9 +154,13 @@ def up_to_first_step(directory: Path, index: int, config: Path = PAPER) -> dict:
     try:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         began = time.monotonic()
-        up = spawn([*_swarm(), "up", path, "--run", run, "--duration", repr(UP_DURATION)],
-                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL, cwd=ROOT)
+        up = spawn(
+            [*_swarm(), "up", path, "--run", run, "--duration", repr(UP_DURATION)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            cwd=ROOT,
+        )
         if not watcher.arrived.wait(FIRST_STATE_TIMEOUT):
             raise RuntimeError(f"no /state within {FIRST_STATE_TIMEOUT:g} s of `swarm up`")
         first = watcher.at - began
@@ -198,21 +203,49 @@ def process_imports(directory: Path) -> dict:
     children = []
     try:
         with _import_log(directory, "bridge") as log:
-            popen = spawn([*_swarm(), "bridge", path, "--run", run, "--jsonl", "--duration", "0.5",
-                           "--start-timeout", "600"],
-                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=log,
-                          text=True, bufsize=1, env=env, cwd=ROOT)
+            popen = spawn(
+                [
+                    *_swarm(),
+                    "bridge",
+                    path,
+                    "--run",
+                    run,
+                    "--jsonl",
+                    "--duration",
+                    "0.5",
+                    "--start-timeout",
+                    "600",
+                ],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=log,
+                text=True,
+                bufsize=1,
+                env=env,
+                cwd=ROOT,
+            )
         children.append(popen)
         bridge = BridgeProcess(popen)
         _, ready = bridge.wait_event("ready", 60)
         connect = ["--run", run, "--connect", ready["connect"]]
         for agent in ids:
             name = f"agent-{agent}" if agent != ids[-1] else "host"
-            verb = (["agent", path, "--id", str(agent)] if agent != ids[-1]
-                    else ["host", path, "--ids", str(agent)])
+            verb = (
+                ["agent", path, "--id", str(agent)]
+                if agent != ids[-1]
+                else ["host", path, "--ids", str(agent)]
+            )
             with _import_log(directory, name) as log:
-                children.append(spawn([*_swarm(), *verb, *connect], stdin=subprocess.DEVNULL,
-                                      stdout=subprocess.DEVNULL, stderr=log, env=env, cwd=ROOT))
+                children.append(
+                    spawn(
+                        [*_swarm(), *verb, *connect],
+                        stdin=subprocess.DEVNULL,
+                        stdout=subprocess.DEVNULL,
+                        stderr=log,
+                        env=env,
+                        cwd=ROOT,
+                    )
+                )
             bridge.wait_event("joined", 60)  # the next one starts on an idle machine
         bridge.wait_event("start", 60)
     finally:
@@ -230,10 +263,20 @@ def process_imports(directory: Path) -> dict:
 def up_imports(directory: Path) -> dict:
     """Import time of the `swarm up` process itself (its children run without the flag)."""
     with _import_log(directory, "up") as log:
-        subprocess.run([*_python_swarm("-X", "importtime"), "up", _write(
-            directory, _paper_config_with(), "up-imports.yaml"), "--duration", "0.5"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log, cwd=ROOT,
-            timeout=180)
+        subprocess.run(
+            [
+                *_python_swarm("-X", "importtime"),
+                "up",
+                _write(directory, _paper_config_with(), "up-imports.yaml"),
+                "--duration",
+                "0.5",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+            cwd=ROOT,
+            timeout=180,
+        )
     return _read_imports(directory, "up")
 
 
@@ -244,8 +287,18 @@ def _median(values: list[float]) -> float:
 def startup(repeats: int = REPEATS) -> dict:
     load_before = _load()
     cores = os.cpu_count() or 1
-    rounds: dict[str, list[float]] = {key: [] for key in (
-        "up_s", "up_total_s", "up_cpu_s", "help_s", "help_cpu_s", "import_zenoh_s", "python_s")}
+    rounds: dict[str, list[float]] = {
+        key: []
+        for key in (
+            "up_s",
+            "up_total_s",
+            "up_cpu_s",
+            "help_s",
+            "help_cpu_s",
+            "import_zenoh_s",
+            "python_s",
+        )
+    }
     first_state_t = []
     with tempfile.TemporaryDirectory(prefix="swarm-bench-startup-") as name:
         directory = Path(name)
@@ -265,25 +318,28 @@ def startup(repeats: int = REPEATS) -> dict:
         imports["up"] = up_imports(directory)
     load_after = _load()
     result = {key: _median(values) for key, values in rounds.items()}
-    result.update({
-        "config": str(PAPER.relative_to(ROOT)),
-        "mode": "wall",
-        "up_s_all": [round(value, 3) for value in rounds["up_s"]],
-        "help_s_all": [round(value, 3) for value in rounds["help_s"]],
-        "first_state_t": first_state_t,
-        # in units of the floor, which the load moves about as much as the figures
-        "ratio_to_floor": {key: round(result[key] / result["import_zenoh_s"], 2)
-                           for key in ("up_s", "help_s")},
-        "goals": GOALS,
-        "met": {key: result[key] <= goal for key, goal in GOALS.items()},
-        "imports": imports,
-        "bytecode_cached": bytecode_cached(),
-        "dont_write_bytecode": bool(os.environ.get("PYTHONDONTWRITEBYTECODE")),
-        "load_average_before": load_before,
-        "load_average_after": load_after,
-        "loaded": max(load_before, load_after) > cores,
-        "cores": cores,
-    })
+    result.update(
+        {
+            "config": str(PAPER.relative_to(ROOT)),
+            "mode": "wall",
+            "up_s_all": [round(value, 3) for value in rounds["up_s"]],
+            "help_s_all": [round(value, 3) for value in rounds["help_s"]],
+            "first_state_t": first_state_t,
+            # in units of the floor, which the load moves about as much as the figures
+            "ratio_to_floor": {
+                key: round(result[key] / result["import_zenoh_s"], 2) for key in ("up_s", "help_s")
+            },
+            "goals": GOALS,
+            "met": {key: result[key] <= goal for key, goal in GOALS.items()},
+            "imports": imports,
+            "bytecode_cached": bytecode_cached(),
+            "dont_write_bytecode": bool(os.environ.get("PYTHONDONTWRITEBYTECODE")),
+            "load_average_before": load_before,
+            "load_average_after": load_after,
+            "loaded": max(load_before, load_after) > cores,
+            "cores": cores,
+        }
+    )
     return {"startup_s": result}
 
 

@@ -39,17 +39,34 @@ def _sweep(out: Path, runs: int, pool: bool) -> tuple[float, list[float]]:
     """(wall s of the whole `swarm sweep`, each run's own wall s)."""
     from swarm.tools.launch import swarm_command
 
-    args = [*swarm_command(), "sweep", str(CONFIG), "--delay-ms", "0", "--drop", "0",
-            "--repeats", str(runs), "--lockstep", "--duration", f"{DURATION:g}",
-            "--out", str(out), "--no-progress", "--pool" if pool else "--no-pool"]
+    args = [
+        *swarm_command(),
+        "sweep",
+        str(CONFIG),
+        "--delay-ms",
+        "0",
+        "--drop",
+        "0",
+        "--repeats",
+        str(runs),
+        "--lockstep",
+        "--duration",
+        f"{DURATION:g}",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--pool" if pool else "--no-pool",
+    ]
     began = time.monotonic()
-    result = subprocess.run(args, capture_output=True, text=True, timeout=120 + 60 * runs,
-                            stdin=subprocess.DEVNULL)
+    result = subprocess.run(
+        args, capture_output=True, text=True, timeout=120 + 60 * runs, stdin=subprocess.DEVNULL
+    )
     wall = time.monotonic() - began
     if result.returncode != 0:
         last = (result.stderr.strip().splitlines() or ["(no message)"])[-1]
-        raise SweepBenchError(f"swarm sweep{' --pool' if pool else ''} exited with status "
-                              f"{result.returncode}: {last}")
+        raise SweepBenchError(
+            f"swarm sweep{' --pool' if pool else ''} exited with status {result.returncode}: {last}"
+        )
     outcomes = [json.loads(path.read_text()) for path in sorted(out.glob("runs/*/r*.json"))]
     if len(outcomes) != runs or any(o["verdict"] is None for o in outcomes):
         raise SweepBenchError(f"{out}: expected {runs} runs with verdicts")
@@ -73,7 +90,7 @@ def run(runs: int = RUNS, rounds: int = ROUNDS) -> dict:
     return {
         "sweep_runs_per_min": {
             "what": f"{CONFIG.name}, lockstep, {DURATION:g} s of plant time per run, "
-                    f"{runs} runs per `swarm sweep`, {rounds} round(s) alternating",
+            f"{runs} runs per `swarm sweep`, {rounds} round(s) alternating",
             "fresh": fresh,
             "pool": pool,
             "ratio": pool / fresh,

@@ -42,34 +42,44 @@ def _control(r: dict) -> tuple[str, Optional[bool]]:
     floor = r["floor"]
     exchange = r.get("floor_exchange")
     if exchange is None:  # a result from before the stand-in of the same exchange
-        text = (f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs; ping-pong in the same run p50 "
-                f"{_us(floor['p50'])}, p99 {_us(floor['p99'])}: ratio_p50 {_fmt(r['ratio_p50'])} "
-                "to the ping-pong")
+        text = (
+            f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs; ping-pong in the same run p50 "
+            f"{_us(floor['p50'])}, p99 {_us(floor['p99'])}: ratio_p50 {_fmt(r['ratio_p50'])} "
+            "to the ping-pong"
+        )
         return text, None
-    text = (f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs; stand-in of the same exchange p50 "
-            f"{_us(exchange['p50'])}, p99 {_us(exchange['p99'])}: "
-            f"**ratio_p50 {_fmt(r['ratio_p50'])}**"
-            f"; ping-pong p50 {_us(floor['p50'])} (ratio {_fmt(r.get('ratio_p50_pingpong'))})")
+    text = (
+        f"p50 {_us(r['p50'])} µs, p99 {_us(r['p99'])} µs; stand-in of the same exchange p50 "
+        f"{_us(exchange['p50'])}, p99 {_us(exchange['p99'])}: "
+        f"**ratio_p50 {_fmt(r['ratio_p50'])}**"
+        f"; ping-pong p50 {_us(floor['p50'])} (ratio {_fmt(r.get('ratio_p50_pingpong'))})"
+    )
     return text, r["ratio_p50"] <= 1.2
 
 
 def _lateness(r: dict) -> tuple[str, Optional[bool]]:
     base = r["baseline_sleep_loop"]
-    text = (f"**p99 {_us(r['p99'])} µs**, p50 {_us(r['p50'])}, max {_us(r['max'])}; bare sleep loop "
-            f"p99 {_us(base['p99'])}, max {_us(base['max'])}; {_pct(r['late_fraction'])} of ticks late")
+    text = (
+        f"**p99 {_us(r['p99'])} µs**, p50 {_us(r['p50'])}, max {_us(r['max'])}; bare sleep loop "
+        f"p99 {_us(base['p99'])}, max {_us(base['max'])}; {_pct(r['late_fraction'])} of ticks late"
+    )
     return text, r["p99"] <= 1000
 
 
 def _max_agents(r: dict) -> tuple[str, Optional[bool]]:
     trials = ", ".join(
         f"N {t['n']}: late {_pct(t['late_fraction'])} (bare loop {_pct(t.get('baseline_late_fraction'))}),"
-        f" control p99 {_fmt(t['control_p99_us'] / 1000)} ms" for t in r["trials"])
+        f" control p99 {_fmt(t['control_p99_us'] / 1000)} ms"
+        for t in r["trials"]
+    )
     return f"**{r['n']}** (first failing N {r['first_failing_n']}; {trials})", r["n"] >= 100
 
 
 def _rtf(r: dict) -> tuple[str, Optional[bool]]:
-    text = (f"**{_fmt(r['rtf'])}** ({_fmt(r['rtf_recording'])} recording); "
-            f"bound from one floor round trip per tick {_fmt(r['rtf_bound_from_floor'])}")
+    text = (
+        f"**{_fmt(r['rtf'])}** ({_fmt(r['rtf_recording'])} recording); "
+        f"bound from one floor round trip per tick {_fmt(r['rtf_bound_from_floor'])}"
+    )
     return text, r["rtf"] >= 20
 
 
@@ -81,9 +91,11 @@ def _rtf_floor(r: dict) -> tuple[str, Optional[bool]]:
     missing = _not_in(r, "ratio_to_floor")
     if missing:
         return missing
-    text = (f"**{_fmt(r['ratio_to_floor'])}** (RTF {_fmt(r['rtf'])} against the stand-in's "
-            f"{_fmt(r['floor_rtf'])}, {r['agents']} agents, alternating; one message a tick for "
-            f"all: {_fmt(r.get('floor_batched_rtf'))})")
+    text = (
+        f"**{_fmt(r['ratio_to_floor'])}** (RTF {_fmt(r['rtf'])} against the stand-in's "
+        f"{_fmt(r['floor_rtf'])}, {r['agents']} agents, alternating; one message a tick for "
+        f"all: {_fmt(r.get('floor_batched_rtf'))})"
+    )
     return text, r["ratio_to_floor"] >= 0.9
 
 
@@ -92,8 +104,10 @@ def _agents_floor(r: dict) -> tuple[str, Optional[bool]]:
     if missing:
         return missing
     floor = r.get("floor") or {}
-    text = (f"**{_fmt(r['ratio_to_floor'])}** (N {r['n']} against {r['floor_n']} raw echo "
-            f"processes; first failing echo N {floor.get('first_failing_n')})")
+    text = (
+        f"**{_fmt(r['ratio_to_floor'])}** (N {r['n']} against {r['floor_n']} raw echo "
+        f"processes; first failing echo N {floor.get('first_failing_n')})"
+    )
     return text, None if r["ratio_to_floor"] is None else r["ratio_to_floor"] >= 0.9
 
 
@@ -107,30 +121,50 @@ def _load_mark(r: dict) -> str:
 
 
 def _offline(r: dict) -> tuple[str, Optional[bool]]:
-    text = (f"**{_fmt(r['lattice_1000'])}** on the 1,000-agent lattice ({_fmt(r['ratio_lattice'])}× a Python loop); "
-            f"8 starts at once {_fmt(r['lattice_1000_x8'])}; 4,000-sample triangle batch "
-            f"{_fmt(r['triangle_batch_4000'])}")
+    text = (
+        f"**{_fmt(r['lattice_1000'])}** on the 1,000-agent lattice ({_fmt(r['ratio_lattice'])}× a Python loop); "
+        f"8 starts at once {_fmt(r['lattice_1000_x8'])}; 4,000-sample triangle batch "
+        f"{_fmt(r['triangle_batch_4000'])}"
+    )
     return text, r["lattice_1000"] >= 2e7
 
 
 def _mcap(r: dict) -> tuple[str, Optional[bool]]:
-    return (f"**{_fmt(r['value'])} µs/msg** ({r['workload']}; json.dumps alone "
-            f"{_fmt(r['baseline']['json_dumps_us_per_msg'])})"), r["value"] <= 5
+    return (
+        f"**{_fmt(r['value'])} µs/msg** ({r['workload']}; json.dumps alone "
+        f"{_fmt(r['baseline']['json_dumps_us_per_msg'])})"
+    ), r["value"] <= 5
 
 
 ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] = [
     ("zenoh_rtt_us", "raw zenoh ping-pong on loopback (the floor)", "baseline", _zenoh),
-    ("control_rtt_us", "measurement publish -> its command's arrival", "ratio_p50 <= 1.2",
-     _control),
+    (
+        "control_rtt_us",
+        "measurement publish -> its command's arrival",
+        "ratio_p50 <= 1.2",
+        _control,
+    ),
     ("loop_lateness_us", "agent tick lateness, 10 agents at 100 Hz", "p99 <= 1000 µs", _lateness),
     ("max_agents_50hz", "largest N of agent processes holding 50 Hz", ">= 100", _max_agents),
-    ("max_agents_50hz.ratio_to_floor", "that N over the N of raw echo processes, same criteria",
-     ">= 0.9", _agents_floor),
-    ("max_hosted_agents_50hz", "the same, agents in 2 `swarm host` processes", "(no goal; >= 100 to match)",
-     _max_agents),
+    (
+        "max_agents_50hz.ratio_to_floor",
+        "that N over the N of raw echo processes, same criteria",
+        ">= 0.9",
+        _agents_floor,
+    ),
+    (
+        "max_hosted_agents_50hz",
+        "the same, agents in 2 `swarm host` processes",
+        "(no goal; >= 100 to match)",
+        _max_agents,
+    ),
     ("lockstep_rtf", "real-time factor, paper formation, 100 Hz lockstep", ">= 20", _rtf),
-    ("lockstep_rtf.ratio_to_floor", "that RTF over the stand-in of the same exchange", ">= 0.9",
-     _rtf_floor),
+    (
+        "lockstep_rtf.ratio_to_floor",
+        "that RTF over the stand-in of the same exchange",
+        ">= 0.9",
+        _rtf_floor,
+    ),
     ("offline_agent_steps_per_s", "offline simulator, agent-steps/s", ">= 2e7", _offline),
     ("mcap_us_per_msg", "recording cost per message", "<= 5 µs", _mcap),
 ]
@@ -145,7 +179,9 @@ def table(results: dict) -> str:
             continue
         text, met = describe(results[figure])
         text += _load_mark(results[figure])
-        lines.append(f"| `{key}` | {what} | {goal} | {text} | {'-' if met is None else ('yes' if met else 'no')} |")
+        lines.append(
+            f"| `{key}` | {what} | {goal} | {text} | {'-' if met is None else ('yes' if met else 'no')} |"
+        )
     return "\n".join(lines)
 
 

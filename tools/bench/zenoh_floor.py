@@ -62,7 +62,9 @@ def _echo(endpoint: str, transport_json: str) -> None:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     session = open_with_retry(zenoh_config(transport, "agent", connect=[endpoint]), timeout=10.0)
     try:
-        pong = session.declare_publisher(PONG, express=True, congestion_control=zenoh.CongestionControl.DROP)
+        pong = session.declare_publisher(
+            PONG, express=True, congestion_control=zenoh.CongestionControl.DROP
+        )
         ping = session.declare_subscriber(PING, lambda sample: pong.put(sample.payload))
         cpu_start = time.process_time()
         print("ready", flush=True)
@@ -77,8 +79,8 @@ def _echo(endpoint: str, transport_json: str) -> None:
 class FloorPeer:
     """A listening session here and an echo subprocess connected to it, ready for round trips.
 
-        with FloorPeer(transport) as floor:
-            samples_ns = floor.round_trips(1000)
+    with FloorPeer(transport) as floor:
+        samples_ns = floor.round_trips(1000)
     """
 
     def __init__(self, transport=None, env: Optional[dict] = None):
@@ -113,19 +115,35 @@ class FloorPeer:
         )
 
         self.transport = self.transport or TransportConfig()
-        self.session = open_session(zenoh_config(self.transport, "bridge", listen=[LOOPBACK_ANY_PORT]))
+        self.session = open_session(
+            zenoh_config(self.transport, "bridge", listen=[LOOPBACK_ANY_PORT])
+        )
         endpoint = loopback_first(bound_endpoints(self.session))
         if endpoint is None:
             raise RuntimeError("zenoh_floor: the listening session reports no endpoint")
-        self._ping = self.session.declare_publisher(PING, express=True,
-                                                    congestion_control=zenoh.CongestionControl.DROP)
+        self._ping = self.session.declare_publisher(
+            PING, express=True, congestion_control=zenoh.CongestionControl.DROP
+        )
         self._pong = self.session.declare_subscriber(PONG, zenoh.handlers.FifoChannel(16))
-        self._wake = self.session.declare_publisher(PONG)  # the watchdog unblocks `recv` through our session
+        self._wake = self.session.declare_publisher(
+            PONG
+        )  # the watchdog unblocks `recv` through our session
         self.echo = subprocess.Popen(
-            [sys.executable, "-m", "swarm.tools.bench.zenoh_floor", "--echo", endpoint,
-             "--transport", self.transport.model_dump_json()],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True,
-            env=self.env if self.env is not None else os.environ.copy())
+            [
+                sys.executable,
+                "-m",
+                "swarm.tools.bench.zenoh_floor",
+                "--echo",
+                endpoint,
+                "--transport",
+                self.transport.model_dump_json(),
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+            env=self.env if self.env is not None else os.environ.copy(),
+        )
         if self.echo.stdout.readline().strip() != "ready":
             raise RuntimeError("zenoh_floor: the echo peer did not start")
         self._busy_since: Optional[float] = None
@@ -146,7 +164,9 @@ class FloorPeer:
     def _watchdog(self) -> None:
         while not self._done.wait(0.1):
             busy = self._busy_since
-            if busy is not None and (self.echo.poll() is not None or time.monotonic() - busy > ROUND_TIMEOUT):
+            if busy is not None and (
+                self.echo.poll() is not None or time.monotonic() - busy > ROUND_TIMEOUT
+            ):
                 self._wake.put(TIMEOUT_MARK)
 
     def round_trips(self, n: int, count: bool = True) -> list[int]:
@@ -163,8 +183,10 @@ class FloorPeer:
                 sample = pong.recv()
                 end = clock()
                 if sample.payload.to_bytes() == TIMEOUT_MARK:
-                    raise RuntimeError(f"zenoh_floor: no pong within {ROUND_TIMEOUT:g} s "
-                                       f"(echo peer exit code {self.echo.poll()})")
+                    raise RuntimeError(
+                        f"zenoh_floor: no pong within {ROUND_TIMEOUT:g} s "
+                        f"(echo peer exit code {self.echo.poll()})"
+                    )
                 out.append(end - start)
                 self._busy_since = time.monotonic()
         finally:
@@ -181,9 +203,11 @@ class FloorPeer:
         echo_cpu = json.loads(self.echo.stdout.readline())["cpu_s"]
         self.echo.wait(timeout=10)
         rounds = max(1, self.rounds)
-        return {"listener": round(self.cpu_here / rounds * 1e6, 1),
-                # the echo's CPU covers the warm-up round trips too
-                "echo": round(echo_cpu / (self.rounds + WARMUP) * 1e6, 1)}
+        return {
+            "listener": round(self.cpu_here / rounds * 1e6, 1),
+            # the echo's CPU covers the warm-up round trips too
+            "echo": round(echo_cpu / (self.rounds + WARMUP) * 1e6, 1),
+        }
 
     def close(self) -> None:
         self._done_set()
@@ -231,7 +255,9 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
     parser.add_argument("--transport", default="{}", help=argparse.SUPPRESS)
     parser.add_argument("--rounds", type=int, default=ROUNDS)
-    parser.add_argument("--lowlatency", action="store_true", help="override the config's transport.lowlatency")
+    parser.add_argument(
+        "--lowlatency", action="store_true", help="override the config's transport.lowlatency"
+    )
     args = parser.parse_args(argv)
     if args.echo:
         _echo(args.echo, args.transport)
