@@ -148,7 +148,8 @@ DEPLOYED_V_MAX = 2.0
 def deployed_paper_config(tmp_path: Path) -> Path:
     import yaml
 
-    from swarm.formation.config import load_config, with_overrides
+    from swarm.formation.config import with_overrides
+    from swarm.runtime.run_config import load_config
 
     config = with_overrides(load_config(PAPER), v_max=DEPLOYED_V_MAX)
     path = tmp_path / "paper-fig1-vmax.yaml"
@@ -157,8 +158,8 @@ def deployed_paper_config(tmp_path: Path) -> Path:
 
 
 def deploy(lan, tmp_path, sites: int = 1) -> Deployment:
-    from swarm.formation.config import load_config
     from swarm.formation.graph import Formation
+    from swarm.runtime.run_config import load_config
     from swarm.tools.cmd_deploy import compose_document
 
     config_path = deployed_paper_config(tmp_path)
