@@ -179,7 +179,7 @@ def test_the_installed_swarm_command_exits_3_with_json_on_stdout_and_warnings_on
         [
             sys.executable,
             "-c",
-            "from tools.cli import main; main()",
+            "from swarm.tools.cli import main; main()",
             "certify",
             str(shapes),
             "--json",

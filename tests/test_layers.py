@@ -77,3 +77,20 @@ def test_the_check_sees_imports_inside_functions_and_type_checking_blocks(tmp_pa
         "        from . import sibling\n"
     )
     assert imported_packages(source, "formation") == {"typing", "runtime", "zenoh", "formation"}
+
+
+def test_no_code_imports_the_folders_by_their_bare_names():
+    """The folders install as `swarm.<folder>` (docs/design.md, "The package's names"): a bare
+    `from tools...`, even inside a `python -c` string, works only where the checkout is the
+    working directory."""
+    import re
+
+    bare = re.compile(r"\b(?:from|import) (?:formation|runtime|agent|sim_bridge|tools)[. ]\w")
+    found = [
+        f"{path.relative_to(ROOT)}:{number}"
+        for folder in (*sorted(PROJECT), "tests", "benchmarks", "examples")
+        for path in sorted((ROOT / folder).rglob("*.py"))
+        for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+        if bare.search(line) and "bare" not in line
+    ]
+    assert found == []

@@ -213,7 +213,7 @@ def test_help_reads_as_written_and_loads_no_heavy_module():
     assert "<bool>" not in up and "\n  {config}" not in up
     assert "offline, mcap, zenoh_rtt" in " ".join(swarm("bench", "--help").split())
     probe = (
-        "import sys; from tools.cli import main\n"
+        "import sys; from swarm.tools.cli import main\n"
         "try: main()\nexcept SystemExit: pass\n"
         "heavy = ('numba', 'matplotlib', 'rich', 'zenoh')\n"
         "print([m for m in heavy if m in sys.modules], file=sys.stderr)"

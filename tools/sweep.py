@@ -337,7 +337,7 @@ class SwarmUpRunner:
     def command(self, spec: RunSpec) -> list[str]:
         s = spec.settings
         args = [
-            sys.executable, "-c", "from tools.cli import main; main()",
+            sys.executable, "-c", "from swarm.tools.cli import main; main()",
             "up", str(spec.config_path),
             "--duration", f"{s.duration:g}",
             "--json",
