@@ -81,30 +81,18 @@ class _Member:
             current[1].set()
 
     def serve(self, session, done_publisher) -> None:
-        from swarm.runtime.pool_messages import decode_request, encode_done
+        from swarm.runtime.pool_messages import encode_done, failure_text, requests
 
-        while not self.stop.is_set():
-            try:
-                payload = self.inbox.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            try:
-                request = decode_request(payload)
-            except PoolMessageError as error:
-                self.bad_messages += 1
-                self.report(f"{self.name}: skipped a bad message: {error}")
-                continue
+        for request in requests(self.inbox, self.stop, self._skip):
             try:
                 error = self.run_one(session, request)
             except Exception as failure:  # one run's failure is not the pool's
-                from swarm.formation.errors import ConfigError
-
-                error = (
-                    "; ".join(failure.lines)
-                    if isinstance(failure, ConfigError)
-                    else f"{type(failure).__name__}: {failure}"
-                )
+                error = failure_text(failure)
             done_publisher.put(encode_done(Done(request.run, self.name, error=error)))
+
+    def _skip(self, error: PoolMessageError) -> None:
+        self.bad_messages += 1
+        self.report(f"{self.name}: skipped a bad message: {error}")
 
     def run_one(self, session, request: RunRequest) -> Optional[str]:
         from swarm.agent.driver import check_ids, drive, hosted

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import json
 import math
+import queue
 from dataclasses import asdict, dataclass
-from typing import Optional
+from typing import Callable, Iterator, Optional
 
 from swarm.runtime.errors import SwarmRuntimeError
 from swarm.runtime.keys import check_run_id
@@ -149,3 +150,26 @@ def decode_done(payload: bytes) -> Done:
     if error is not None and not isinstance(error, str):
         raise PoolMessageError("done: error must be text")
     return Done(run=run, member=member, verdict=verdict, error=error)
+
+
+def requests(inbox, stop, on_bad: Callable[[PoolMessageError], None]) -> Iterator[RunRequest]:
+    """The run requests arriving in `inbox` (a queue of payloads) until `stop` is set; a bad
+    one is handed to `on_bad` and skipped, so a stranger's message never ends a member."""
+    while not stop.is_set():
+        try:
+            payload = inbox.get(timeout=0.2)
+        except queue.Empty:
+            continue
+        try:
+            yield decode_request(payload)
+        except PoolMessageError as error:
+            on_bad(error)
+
+
+def failure_text(error: Exception) -> str:
+    """One line for a run that failed on a pool member (a config's problems joined by `;`)."""
+    from swarm.formation.errors import ConfigError
+
+    if isinstance(error, ConfigError):
+        return "; ".join(error.lines)
+    return f"{type(error).__name__}: {error}"

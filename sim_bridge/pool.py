@@ -56,22 +56,16 @@ class _Member:
             bridge.stop("signal")
 
     def serve(self, end_publisher, done_publisher) -> None:
-        from swarm.runtime.pool_messages import decode_request, encode_done
+        from swarm.runtime.pool_messages import encode_done, requests
 
-        while not self.stop.is_set():
-            try:
-                payload = self.inbox.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            try:
-                request = decode_request(payload)
-            except PoolMessageError as error:
-                self.bad_messages += 1
-                self.report({"event": "bad_message", "error": str(error)})
-                continue
+        for request in requests(self.inbox, self.stop, self._skip):
             done = self.run_one(request, end_publisher)
             self.report({"event": "done", "run": request.run, "error": done.error})
             done_publisher.put(encode_done(done))
+
+    def _skip(self, error: PoolMessageError) -> None:
+        self.bad_messages += 1
+        self.report({"event": "bad_message", "error": str(error)})
 
     def run_one(self, request: RunRequest, end_publisher) -> Done:
         if request.run in self.reset_runs:
@@ -79,14 +73,9 @@ class _Member:
         try:
             return Done(request.run, MEMBER, verdict=self._run(request, end_publisher))
         except Exception as error:  # one run's failure is not the pool's
-            from swarm.formation.errors import ConfigError
+            from swarm.runtime.pool_messages import failure_text
 
-            text = (
-                "; ".join(error.lines)
-                if isinstance(error, ConfigError)
-                else f"{type(error).__name__}: {error}"
-            )
-            return Done(request.run, MEMBER, error=text)
+            return Done(request.run, MEMBER, error=failure_text(error))
 
     def _run(self, request: RunRequest, end_publisher) -> dict:
         from swarm.formation.graph import Formation
