@@ -45,8 +45,9 @@ ROLES = {1: "leader", 2: "distance", 3: "triangle"}
 def conformance(
     agent: int, command: list[str], *options: str, timeout: float = 120.0, config=TRIANGLE
 ):
-    # --shutdown-limit: the 1 s of the protocol is checked by test_runtime_network on our agent;
-    # here a loaded machine must not make a conformant agent fail
+    # --shutdown-limit: the 1 s of the protocol is checked by test_runtime_network on our agent.
+    # --lockstep-timeout: a broken law answers as fast as a good one. Here a stall of a loaded
+    # machine must neither make a conformant agent fail nor a broken one fail a second check.
     with tempfile.TemporaryDirectory(prefix="conformance-test-") as logs:
         result = harness.run_swarm(
             "conformance",
@@ -56,6 +57,8 @@ def conformance(
             "--json",
             "--shutdown-limit",
             "3",
+            "--lockstep-timeout",
+            "10",
             "--logs",
             logs,
             *options,

@@ -74,6 +74,7 @@ class AgentGone(ToolError):
     """The agent exited, or stopped answering: the phase's remaining checks cannot run."""
 
 
+EXIT_POLL_S = 0.1  # how often a wait for an answer looks whether the agent has exited
 MAX_MISSED = 3  # unanswered ticks in a row after which the agent counts as gone
 
 
@@ -269,7 +270,7 @@ class Kit:
         bridge.tick(encode_tick(tick, t))
         deadline = sent + self.options.lockstep_timeout
         while True:
-            item = bridge.next_cmd(deadline - time.monotonic())
+            item = self._next_cmd_while_alive(bridge, deadline)
             if item is None:
                 self._answer_problem(
                     f"no answer to tick {tick} within {self.options.lockstep_timeout:g} s"
@@ -295,6 +296,15 @@ class Kit:
             self.missed = 0
             self._latencies.append(item.at - sent)
             return cmd
+
+    def _next_cmd_while_alive(self, bridge: ScriptedBridge, deadline: float):
+        """The next Cmd before `deadline`, or None; an agent that exits is noticed at once,
+        not only when the deadline passes."""
+        while True:
+            left = deadline - time.monotonic()
+            item = bridge.next_cmd(min(left, EXIT_POLL_S))
+            if item is not None or left <= EXIT_POLL_S or self._proc.poll() is not None:
+                return item
 
     def _answer_problem(self, text: str) -> None:
         self.checks["lockstep-answer"].saw(text)
