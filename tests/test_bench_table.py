@@ -130,3 +130,29 @@ def test_the_search_steps_up_then_bisects_and_never_goes_below_a_lattice():
         assert whole.next() == n
         whole.record(n, True)
     assert whole.next() is None and whole.best == 6 and whole.worst is None
+
+
+def test_start_up_pool_and_memory_rows_are_judged_against_their_goals():
+    startup = {"up_s": 1.2, "up_cpu_s": 3.0, "help_s": 0.4, "python_s": 0.2}
+    startup["met"] = {"up_s": True, "help_s": False}
+    sweep = {"ratio": 5.5, "pool": 55.0, "fresh": 10.0, "ratio_per_run": 7.0, "what": "w"}
+    case = {"mb_per_hour": 0.4, "stderr_mb_per_hour": 0.1, "mode": "wall"}
+    case.update(window_s=600.0, rss_mb_window_end=70.0)
+    rss = {"paper": case, "lattice": dict(case, mb_per_hour=1.5), "goal": 1.0}
+    rows = by_key(
+        table(
+            {
+                "startup_s": startup,
+                "sweep_runs_per_min": sweep,
+                "bridge_rss_growth_mb_per_hour": rss,
+            }
+        )
+    )
+    assert "**up 1.2 s**" in rows["startup_s"] and rows["startup_s"].rstrip(" |").endswith("no")
+    assert rows["sweep_runs_per_min"].rstrip(" |").endswith("yes")
+    memory = rows["bridge_rss_growth_mb_per_hour"]
+    assert "paper: **0.4 ± 0.1 MB/h**" in memory and "lattice: **1.5" in memory
+    assert memory.rstrip(" |").endswith("no")
+    rss["lattice"]["mb_per_hour"] = 0.9
+    rows = by_key(table({"bridge_rss_growth_mb_per_hour": rss}))
+    assert rows["bridge_rss_growth_mb_per_hour"].rstrip(" |").endswith("yes")

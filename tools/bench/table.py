@@ -136,6 +136,34 @@ def _mcap(r: dict) -> tuple[str, Optional[bool]]:
     ), r["value"] <= 5
 
 
+def _startup(r: dict) -> tuple[str, Optional[bool]]:
+    text = (
+        f"**up {_fmt(r['up_s'])} s** (CPU of every process {_fmt(r.get('up_cpu_s'))} s), "
+        f"**--help {_fmt(r['help_s'])} s**; `python -c pass` {_fmt(r.get('python_s'))} s"
+    )
+    met = r.get("met") or {}
+    return text, None if not met else all(met.values())
+
+
+def _sweep_pool(r: dict) -> tuple[str, Optional[bool]]:
+    text = (
+        f"**{_fmt(r['ratio'])}×** (pool {_fmt(r['pool'])} against fresh {_fmt(r['fresh'])} runs "
+        f"a minute; per run {_fmt(r.get('ratio_per_run'))}×; {r['what']})"
+    )
+    return text, r["ratio"] >= r.get("goal_ratio", 5.0)
+
+
+def _bridge_rss(r: dict) -> tuple[str, Optional[bool]]:
+    cases = [(name, c) for name, c in r.items() if isinstance(c, dict) and "mb_per_hour" in c]
+    text = "; ".join(
+        f"{name}: **{_fmt(c['mb_per_hour'])} ± {_fmt(c.get('stderr_mb_per_hour'))} MB/h** "
+        f"({c['mode']}, {_fmt(c['window_s'])} s window, {_fmt(c['rss_mb_window_end'])} MB)"
+        for name, c in cases
+    )
+    goal = r.get("goal", 1.0)
+    return text, bool(cases) and all(c["mb_per_hour"] < goal for _, c in cases)
+
+
 ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] = [
     ("zenoh_rtt_us", "raw zenoh ping-pong on loopback (the floor)", "baseline", _zenoh),
     (
@@ -167,6 +195,24 @@ ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] =
     ),
     ("offline_agent_steps_per_s", "offline simulator, agent-steps/s", ">= 2e7", _offline),
     ("mcap_us_per_msg", "recording cost per message", "<= 5 µs", _mcap),
+    (
+        "startup_s",
+        "`swarm up` of the paper formation to the plant's first step; `swarm --help`",
+        "<= 1.5 s; <= 0.3 s",
+        _startup,
+    ),
+    (
+        "sweep_runs_per_min",
+        "`swarm sweep --pool` runs a minute against fresh processes, same sweep",
+        ">= 5×",
+        _sweep_pool,
+    ),
+    (
+        "bridge_rss_growth_mb_per_hour",
+        "the bridge's resident memory growth after warm-up",
+        "< 1 MB/h",
+        _bridge_rss,
+    ),
 ]
 
 
