@@ -183,6 +183,10 @@ class LockstepDriver:
                     bridge.joined(agent)
             else:
                 bridge.ledger[agent].cmd_discarded += 1
+                if agent not in bridge.alive and packet.cmd.seq < tick:
+                    # an answer to a tick that closed without it: it lives again, and the
+                    # next tick measures it and waits for it
+                    bridge.joined(agent)
         if barrier.complete and barrier.expected:
             self.exchanges.add(bridge.clock() - began)
         for agent in sorted(answers):  # arrival order varies between runs; this order does not

@@ -148,6 +148,23 @@ def test_an_agent_silent_past_the_timeout_is_declared_dead_zeroed_and_rejoins_wh
     assert bridge.clock() >= 0.5
 
 
+def test_a_dead_agent_whose_answers_come_after_the_tick_closed_rejoins_at_the_next_tick(
+    triangle,
+):
+    bridge, bus, agents, recorded, events = lockstep(triangle, 1.0, lockstep_timeout=0.5)
+    agents.silent = lambda agent, tick: agent == 3 and 10 <= tick < 20
+    # agent 3 answers last: once it is dead, the tick it answers has closed without it
+    verdict = bridge.run()
+    assert [e["t"] for e in events if e["event"] == "joined" and e["agent"] == 3] == [
+        0.0,
+        pytest.approx(0.42),  # its answer to tick 20 arrives while tick 21 is open
+    ]
+    row = verdict["per_agent"]["3"]
+    assert (row["deaths"], row["joins"], row["alive"]) == (1, 2, True)
+    assert not (recorded.positions[23:, 2] == recorded.positions[21, 2]).all()  # it moves again
+    assert verdict["agents_alive"] == 3
+
+
 def test_a_liveliness_death_and_return_are_counted_and_the_tick_does_not_wait_for_the_dead(
     triangle,
 ):
