@@ -123,6 +123,8 @@ def test_a_real_run_loads_nothing_heavy_in_any_process(hosts):
     assert {"swarm.tools.swarm_up", "swarm.sim_bridge.bridge", "swarm.agent.loop"} <= names
     assert ("swarm.agent.host" in names) == (hosts == 1)
     assert heavy_loaded(imports) == []
+    # each of them read its flags without typer (tools/lean_cli.py)
+    assert sorted(name for name in names if name.split(".")[0] == "typer") == []
 
 
 class _Terminal:

@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from swarm.tools.errors import fail, load_config_or_fail, positive
+from swarm.tools.run_verbs import warn_if_fast_start
 
 DEFAULT_RATE_HZ = 50.0  # the config's rate_hz default, which make-config leaves as is
 
@@ -23,16 +24,6 @@ def validate(config: Path = typer.Argument(..., help="formation YAML file")) -> 
         f"{config}: ok ({formation.n} agents, {len(formation.edges)} edges, "
         f"{len(formation.cliques)} cliques)"
     )
-
-
-def warn_if_fast_start(formation) -> None:
-    """One `warning:` line on stderr when the first control period would move an agent
-    too far for the sampled loop (formation/sampling.py)."""
-    from swarm.formation.sampling import fast_start_warning
-
-    warning = fast_start_warning(formation)
-    if warning:
-        typer.echo(f"warning: {warning}", err=True)
 
 
 def make_config(

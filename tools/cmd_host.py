@@ -1,4 +1,6 @@
-"""`swarm host CONFIG --ids 1-250`: many agents in one process (agent/host.py)."""
+"""`swarm host CONFIG --ids 1-250`: many agents in one process (agent/host.py).
+
+Its flags and help, for typer; what it does is tools/run_verbs.py."""
 
 from __future__ import annotations
 
@@ -6,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from swarm.tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
+from swarm.tools import run_verbs
 from swarm.tools.options import (
     AgentRun,
     AnswerTicks,
@@ -14,7 +16,6 @@ from swarm.tools.options import (
     ConnectTimeout,
     ConnectToBridge,
     ZenohConfig,
-    with_zenoh_config,
 )
 
 
@@ -37,30 +38,7 @@ def host_command(
 
     Interchangeable with one `swarm agent` process per id; exits cleanly on SIGINT/SIGTERM.
     """
-    if secure is not None:
-        # The ACL gives each agent its own identity, and a session has exactly one.
-        fail(
-            "host: --secure: one identity per agent and a host shares one session among "
-            "its agents; run `swarm agent --secure DIR --id N` per agent instead"
-        )
-    from swarm.runtime.session import TransportError
-
-    formation_config = with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
-    run_id = run_id_or_fail(run, formation_config)
-    positive("--connect-timeout", connect_timeout, "number of seconds")
-    from swarm.agent.host import main, parse_ids
-
-    with user_errors(ValueError):
-        agent_ids = parse_ids(ids, len(formation_config.agent_ids))
-    with user_errors(TransportError, prefix=f"host {ids}"), user_errors(ValueError):
-        main(
-            formation_config,
-            agent_ids,
-            run=run_id,
-            connect=connect,
-            lockstep=lockstep,
-            connect_timeout=connect_timeout,
-        )
+    raise typer.Exit(run_verbs.host(**locals()))
 
 
 def register(app: typer.Typer) -> None:

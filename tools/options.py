@@ -2,7 +2,8 @@
 
 A verb declares `lockstep: AnswerTicks = False` instead of spelling the flag and its help
 again, so a flag means the same, and reads the same in `--help`, wherever it appears.
-Validators of these values live here too. Options only one verb has stay in its module.
+Their validators live in tools/option_values.py (without typer, for the processes that
+read their flags without it: tools/lean_cli.py). Options only one verb has stay in its module.
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from swarm.tools.errors import fail
+from swarm.tools.option_values import check_live_port, check_tolerance, with_zenoh_config
+
+__all__ = ["check_live_port", "check_tolerance", "with_zenoh_config"]  # used by the verbs
 
 # --- the formation and the run -----------------------------------------------------------
 
@@ -114,23 +117,3 @@ Tolerance = Annotated[
     Optional[float],
     typer.Option("--tolerance", help="relative edge error that counts as converged (default 0.01)"),
 ]
-
-
-def check_tolerance(value: Optional[float]) -> Optional[float]:
-    """--tolerance as given (None: the default), or one error line."""
-    if value is not None and not (0.0 < value < float("inf")):
-        fail(f"--tolerance: must be a relative edge error > 0, got {value}")
-    return value
-
-
-def check_live_port(port: Optional[int]) -> None:
-    if port is not None and not 0 <= port <= 65535:
-        fail(f"--live: a port is 0..65535, got {port}")
-
-
-def with_zenoh_config(config, path: Optional[str]):
-    """--zenoh-config stands in for the config's transport.config_file."""
-    if path is None:
-        return config
-    transport = config.transport.model_copy(update={"config_file": path})
-    return config.model_copy(update={"transport": transport})
