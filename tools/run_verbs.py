@@ -377,8 +377,11 @@ def up(
     agent_cmd,
     agent_cmd_for,
 ) -> int:
+    from swarm.tools import agent_fork
     from swarm.tools.swarm_up import UpOptions, up
 
+    if agent_fork.wanted():  # before the config's modules load numpy
+        agent_fork.import_numpy_single_threaded()
     formation_config = _with_seed(load_config_or_fail(config), seed)
     fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
     formation_config = _with_fault_flags(formation_config, fault_flags)

@@ -11,19 +11,22 @@ left behind in any case (see tools/launch.py).
 from __future__ import annotations
 
 import json
+import os
 import queue
 import secrets
+import select
 import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Optional
 
 from swarm.runtime.exit_codes import EXIT_ERROR
 from swarm.runtime.signals import StopFlag, on_stop_signals
+from swarm.tools import agent_fork
 from swarm.tools.errors import UserError
 from swarm.tools.launch import signal_group, spawn, stop_all, swarm_command
 
@@ -55,18 +58,47 @@ class UpOptions:
     )
     secure: Optional[str] = None  # `swarm secure init` directory: all through a secured router
     foreign: Optional[ForeignAgents] = None  # agents of the user's own (tools/foreign_agents.py)
+    fork_agents: bool = False  # set by up(): fork our own agents where possible
 
 
-def _reader(stream, events: queue.Queue) -> None:
-    for line in stream:
-        line = line.strip()
+class BridgeEvents:
+    """The bridge's JSON lines as events, read as they come, on this thread: `swarm up`
+    keeps a single thread so that it can fork its agents (tools/agent_fork.py)."""
+
+    def __init__(self, stream):
+        self.fd = stream.fileno()
+        self.buffer = b""
+        self.ready: deque[dict] = deque()
+        self.ended = False
+
+    def get(self, timeout: float) -> dict:
+        """The next event; queue.Empty if none came within `timeout` s."""
+        deadline = time.monotonic() + timeout
+        while not self.ready:
+            if self.ended:
+                raise queue.Empty
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not select.select([self.fd], [], [], remaining)[0]:
+                raise queue.Empty
+            chunk = os.read(self.fd, 65536)
+            if not chunk:
+                self._add(self.buffer)
+                self.ready.append({"event": "eof"})
+                self.ended = True
+                continue
+            *lines, self.buffer = (self.buffer + chunk).split(b"\n")
+            for line in lines:
+                self._add(line)
+        return self.ready.popleft()
+
+    def _add(self, raw: bytes) -> None:
+        line = raw.decode(errors="replace").strip()
         if not line:
-            continue
+            return
         try:
-            events.put(json.loads(line))
+            self.ready.append(json.loads(line))
         except ValueError:
-            events.put({"event": "text", "text": line})
-    events.put({"event": "eof"})
+            self.ready.append({"event": "text", "text": line})
 
 
 class Progress:
@@ -163,17 +195,16 @@ def up(config_path: str, config, options: UpOptions) -> int:
     if options.foreign is not None:
         options.foreign.prepare(config, options.record)
     progress = Progress(formation.n)
-    events: queue.Queue[dict] = queue.Queue()
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
     progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
-    bridge = spawn(
-        bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, bufsize=1
-    )
-    agents: list[subprocess.Popen] = []
+    bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    events = BridgeEvents(bridge.stdout)
+    agents: list = []  # subprocess.Popen, or agent_fork.ForkedAgent (the same calls)
     verdict: Optional[dict] = None
     error: Optional[str] = None
-    threading.Thread(target=_reader, args=(bridge.stdout, events), daemon=True).start()
+    # while the bridge starts: import what the agents run, to fork them (tools/agent_fork.py)
+    options.fork_agents = agent_fork.wanted() and agent_fork.warm()
     try:
         verdict, error = _supervise(
             config_path,
@@ -267,11 +298,15 @@ def agent_commands(
     ]
 
 
-def _spawn_agent(label: str, args: list[str], options: UpOptions) -> subprocess.Popen:
-    """One agent process; a foreign one writes its stdout and stderr to its log file."""
+def _spawn_agent(label: str, args: list[str], options: UpOptions, swarm: list[str]):
+    """One agent process, forked where it can be (tools/agent_fork.py), else spawned; a
+    foreign one writes its stdout and stderr to its log file."""
     foreign = options.foreign
     agent = int(label.split()[-1]) if label.startswith("agent ") else None
     if foreign is None or agent is None or not foreign.covers(agent):
+        verb_at = len(swarm)
+        if options.fork_agents and args[:verb_at] == swarm and agent_fork.usable(args, verb_at):
+            return agent_fork.fork_agent(args, verb_at)
         return spawn(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
     output = foreign.output(agent)
     try:
@@ -328,7 +363,7 @@ def _supervise(
                     config_path, formation, run, endpoint, options, swarm
                 ):
                     labels.append(label)
-                    agents.append(_spawn_agent(label, args, options))
+                    agents.append(_spawn_agent(label, args, options, swarm))
         elif kind == "starting":
             progress.note("up: bridge process running, opening its zenoh session")
         elif kind == "start":
