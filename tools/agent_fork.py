@@ -20,7 +20,6 @@ the agent is spawned as always.
 
 from __future__ import annotations
 
-import importlib
 import os
 import signal
 import subprocess
@@ -30,14 +29,14 @@ from typing import Optional
 
 ENV = "SWARM_AGENT_START"  # "spawn": every agent by fork + exec, as before
 
-# What an agent or host process imports to run (tests/test_startup.py, ENTRY_MODULES).
+# What an agent process imports to run (tests/test_startup.py, ENTRY_MODULES); a host
+# process the same and swarm.agent.host.
 WARM_MODULES = (
     "ctypes",  # the child's prctl
     "traceback",
     "swarm.tools.lean_cli",
     "swarm.tools.run_verbs",
     "swarm.agent.main",
-    "swarm.agent.host",
     "swarm.agent.driver",
     "swarm.agent.bus",
     "swarm.agent.core",
@@ -82,11 +81,12 @@ def import_numpy_single_threaded() -> None:
                 os.environ[name] = value
 
 
-def warm() -> bool:
-    """Import what an agent runs; False (then agents are spawned) if that fails."""
+def warm(hosts: bool = False) -> bool:
+    """Import what an agent (or with `hosts`, a host) runs; False (then they are spawned)
+    if that fails."""
     try:
-        for module in WARM_MODULES:
-            importlib.import_module(module)
+        for module in (*WARM_MODULES, *(("swarm.agent.host",) if hosts else ())):
+            __import__(module)  # as an import statement does: -X importtime shows it
     except Exception:
         return False
     return True

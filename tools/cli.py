@@ -73,10 +73,23 @@ def with_live_port(argv: list[str]) -> list[str]:
     return out
 
 
+def _kept_help_fits() -> bool:
+    """Whether typer would print `swarm --help` as tools/help_text.py keeps it: click
+    formats help at most 80 columns wide, narrower on a narrower terminal."""
+    import shutil
+
+    return shutil.get_terminal_size().columns >= 80
+
+
 def main() -> None:
     args = with_live_port(sys.argv[1:])
     verb = args[0] if args and not args[0].startswith("-") else None
     try:
+        if args == ["--help"] and _kept_help_fits():
+            from swarm.tools.help_text import TOP_HELP
+
+            sys.stdout.write(TOP_HELP)
+            return
         if verb in LEAN_VERBS:
             from swarm.tools.lean_cli import run_lean
 

@@ -204,7 +204,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
     verdict: Optional[dict] = None
     error: Optional[str] = None
     # while the bridge starts: import what the agents run, to fork them (tools/agent_fork.py)
-    options.fork_agents = agent_fork.wanted() and agent_fork.warm()
+    options.fork_agents = agent_fork.wanted() and agent_fork.warm(hosts=options.hosts > 0)
     try:
         verdict, error = _supervise(
             config_path,
