@@ -61,6 +61,18 @@ def _agents_of(up: harness.Proc, n: int, timeout: float = 60.0) -> dict[int, tup
     return agents
 
 
+def _descriptors(pid: int, from_fd: int = 3) -> set[str]:
+    """What a process's descriptors from `from_fd` on refer to (pipe:[inode], socket:[...])."""
+    found = set()
+    for name in os.listdir(f"/proc/{pid}/fd"):
+        if int(name) >= from_fd:
+            try:
+                found.add(os.readlink(f"/proc/{pid}/fd/{name}"))
+            except OSError:
+                pass
+    return found
+
+
 def _states(path) -> list[tuple[int, bytes]]:
     from mcap.reader import make_reader
 
@@ -83,7 +95,10 @@ def _up(tmp_path: Path, name: str, env=None) -> tuple[harness.Proc, Path, str]:
 def test_forked_agents_are_processes_of_their_own_and_run_as_spawned_ones_to_the_bit(tmp_path):
     up, forked_record, run = _up(tmp_path, "forked")
     agents = _agents_of(up, 10)
+    ups = _descriptors(up.pid)  # the bridge's stdout among them
+    assert any(target.startswith("pipe:") for target in ups)
     for agent, (pid, name, group, session, argv) in agents.items():
+        assert _descriptors(pid) & ups == set()  # it inherited none of them
         assert name == f"swarm agent {agent}"  # forked: a spawned one is named `swarm`
         assert group == session == pid  # its own session, as a spawned agent
         assert run in argv

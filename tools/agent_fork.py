@@ -20,6 +20,7 @@ the agent is spawned as always.
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import subprocess
@@ -193,6 +194,9 @@ def fork_agent(args: list[str], verb_at: int) -> ForkedAgent:
 def _child(args, verb_at, shown, parent, ready_write, blocked) -> None:
     status = 1
     try:
+        # `swarm up`'s objects are never collected here: a file object of its, closed
+        # below, must not close a descriptor this process reuses
+        gc.freeze()
         os.setsid()
         _prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
         if os.getppid() != parent:  # `swarm up` died before the line above
@@ -203,7 +207,7 @@ def _child(args, verb_at, shown, parent, ready_write, blocked) -> None:
         os.dup2(null, 0)
         os.dup2(null, 1)
         os.write(ready_write, b"1")
-        os.closerange(3, max(os.sysconf("SC_OPEN_MAX"), 3))  # ready_write and null too
+        _close_descriptors()  # ready_write and null too
         if shown is not None:
             _retitle(shown, f"{args[verb_at]} {args[verb_at + 3]}")
         sys.argv = ["swarm", *args[verb_at:]]
@@ -232,6 +236,21 @@ def _run(verb: str, rest: list[str], args: list[str]) -> int:
     if status is None:  # not a line this path reads: run the command itself
         os.execvp(args[0], args)
     return status
+
+
+def _close_descriptors() -> None:
+    """Close every descriptor but stdin, stdout and stderr, as a spawned child has."""
+    try:
+        descriptors = [int(name) for name in os.listdir("/proc/self/fd")]
+    except OSError:
+        os.closerange(3, 1 << 16)
+        return
+    for fd in descriptors:
+        if fd > 2:
+            try:
+                os.close(fd)
+            except OSError:  # the listing's own, closed already
+                pass
 
 
 def _prctl(option: int, value) -> None:
