@@ -190,3 +190,10 @@ def test_no_fork_when_asked_not_to_or_without_fork(monkeypatch):
     assert not agent_fork.wanted()
     monkeypatch.delenv(agent_fork.ENV)
     assert agent_fork.wanted() == (hasattr(os, "fork") and sys.platform.startswith("linux"))
+
+
+def test_an_unknown_way_to_start_agents_is_one_error_line():
+    env = dict(os.environ, **{agent_fork.ENV: "vfork"})
+    result = harness.run_swarm("up", TRIANGLE, "--duration", "0.1", env=env, timeout=60)
+    assert result.returncode == 1
+    assert result.stderr.strip() == "error: SWARM_AGENT_START: 'vfork' is neither fork nor spawn"

@@ -28,7 +28,7 @@ import sys
 import time
 from typing import Optional
 
-ENV = "SWARM_AGENT_START"  # "spawn": every agent by fork + exec, as before
+ENV = "SWARM_AGENT_START"  # "fork" (the default) or "spawn": every agent by fork + exec
 
 # What an agent process imports to run (tests/test_startup.py, ENTRY_MODULES); a host
 # process the same and swarm.agent.host.
@@ -57,11 +57,12 @@ _PR_SET_PDEATHSIG = 1
 
 def wanted() -> bool:
     """Whether this platform and the environment allow forking agents at all."""
-    return (
-        os.environ.get(ENV, "fork") != "spawn"
-        and hasattr(os, "fork")
-        and sys.platform.startswith("linux")
-    )
+    choice = os.environ.get(ENV) or "fork"
+    if choice not in ("fork", "spawn"):
+        from swarm.tools.errors import fail
+
+        fail(f"{ENV}: {choice!r} is neither fork nor spawn")
+    return choice == "fork" and hasattr(os, "fork") and sys.platform.startswith("linux")
 
 
 def import_numpy_single_threaded() -> None:

@@ -210,7 +210,6 @@ def bridge(
     from swarm.runtime.session import TransportError
     from swarm.sim_bridge.bridge import BridgeOptions, Limits
     from swarm.sim_bridge.main import NothingRan, main
-    from swarm.tools.swarm_up import print_verdict
 
     formation_config = _with_seed(load_config_or_fail(config), seed)
     formation_config = _with_fault_flags(
@@ -273,7 +272,9 @@ def bridge(
             raise
     if json_out:
         print(json.dumps(verdict))
-    elif not jsonl:
+    elif not jsonl:  # (under `swarm up`, which prints it, the bridge does not import it)
+        from swarm.tools.swarm_up import print_verdict
+
         print_verdict(verdict)
     return int(verdict["exit_status"])
 
