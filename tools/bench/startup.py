@@ -21,6 +21,7 @@
 Every figure is a median of `REPEATS` alternating rounds, with the load average before and
 after. Python's bytecode cache matters here: with `PYTHONDONTWRITEBYTECODE` set and no
 cache, every process compiles the project's modules again (`bytecode_cached` says which).
+`agent_start` says whether `swarm up` forked its agents or spawned them (SWARM_AGENT_START).
 
     python -m swarm.tools.bench.startup [--repeats 3]
 """
@@ -82,6 +83,12 @@ def bytecode_cached() -> bool:
     source = ROOT / "tools" / "cli.py"
     cache = Path(importlib.util.cache_from_source(str(source)))
     return cache.exists() and cache.stat().st_mtime >= source.stat().st_mtime
+
+
+def _forks_agents() -> bool:
+    from swarm.tools.agent_fork import wanted
+
+    return wanted()
 
 
 def timed(args: list[str]) -> tuple[float, float]:
@@ -333,6 +340,8 @@ def startup(repeats: int = REPEATS) -> dict:
             "met": {key: result[key] <= goal for key, goal in GOALS.items()},
             "imports": imports,
             "bytecode_cached": bytecode_cached(),
+            # how `swarm up` started the agents (tools/agent_fork.py, SWARM_AGENT_START)
+            "agent_start": "fork" if _forks_agents() else "spawn",
             "dont_write_bytecode": bool(os.environ.get("PYTHONDONTWRITEBYTECODE")),
             "load_average_before": load_before,
             "load_average_after": load_after,
