@@ -195,6 +195,11 @@ def up(config_path: str, config, options: UpOptions) -> int:
     if options.foreign is not None:
         options.foreign.prepare(config, options.record)
     progress = Progress(formation.n)
+    foreign = options.foreign
+    # fork our own agents (tools/agent_fork.py) unless told not to, or none is ours
+    forking = agent_fork.wanted() and not (
+        foreign is not None and all(foreign.covers(agent) for agent in formation.ids)
+    )
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
     progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
@@ -203,8 +208,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
     agents: list = []  # subprocess.Popen, or agent_fork.ForkedAgent (the same calls)
     verdict: Optional[dict] = None
     error: Optional[str] = None
-    # while the bridge starts: import what the agents run, to fork them (tools/agent_fork.py)
-    options.fork_agents = agent_fork.wanted() and agent_fork.warm(hosts=options.hosts > 0)
+    # while the bridge starts: import what the agents run, to fork them
+    options.fork_agents = forking and agent_fork.warm(hosts=options.hosts > 0)
     try:
         verdict, error = _supervise(
             config_path,
