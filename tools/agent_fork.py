@@ -202,6 +202,11 @@ def _child(args, verb_at, shown, parent, ready_write, blocked) -> None:
         _prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
         if os.getppid() != parent:  # `swarm up` died before the line above
             os._exit(1)
+        # A signal that came while this process was still in `swarm up`'s group was
+        # meant for that group: ignoring it drops it (a spawned child, in that window,
+        # is not Python yet either). Signals to this process arrive only from now on.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         null = os.open(os.devnull, os.O_RDWR)
