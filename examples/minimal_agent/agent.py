@@ -108,7 +108,8 @@ for key, value in (("mode", "client"), ("connect/endpoints", [args.connect]), ("
     conf.insert_json5(key, json.dumps(value))
 session, base = zenoh.open(conf), f"swarm/{args.run}"
 subs = [session.declare_subscriber(f"{base}/agent/{me}/sense", zenoh.handlers.Callback(on_sense, indirect=False))]
-cmd_pub = session.declare_publisher(f"{base}/agent/{me}/cmd", express=True)
+congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP  # lockstep: never lose an answer
+cmd_pub = session.declare_publisher(f"{base}/agent/{me}/cmd", express=True, congestion_control=congestion)
 status_pub = session.declare_publisher(f"{base}/agent/{me}/status")
 if lockstep: subs.append(session.declare_subscriber(f"{base}/clock", on_tick))
 token = session.liveliness().declare_token(f"{base}/alive/{me}")  # last: the subscribers are in place

@@ -62,9 +62,12 @@ class ScriptedBridge:
         config.insert_json5("scouting/multicast/enabled", "false")
         session = zenoh.open(config)
         keys, agent = self.keys, self.agent
-        self._sense = session.declare_publisher(keys.sense(agent), express=True)
-        self._clock = session.declare_publisher(keys.clock, express=True)
-        self._state = session.declare_publisher(keys.state, express=True)
+        # every check counts on each scripted message arriving: zenoh's default (drop when
+        # its queue is full) would lose one on a loaded machine and fail a conformant agent
+        block = dict(express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._sense = session.declare_publisher(keys.sense(agent), **block)
+        self._clock = session.declare_publisher(keys.clock, **block)
+        self._state = session.declare_publisher(keys.state, **block)
         callback = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
         self._entities = [
             self._sense,
