@@ -2,14 +2,17 @@
 
 Incoming commands and statuses land in zenoh FIFO channels that the bridge loop
 drains once per plant step (no Python runs on zenoh's threads per message). In
-lockstep mode commands go through a callback into a queue instead, so the
-bridge can block on "the next answer" with a timeout. Liveliness changes (rare)
-always come through a callback.
+lockstep mode commands go through a callback into a list instead, and the bridge
+blocks until as many have arrived as the tick still waits for (`wait_cmds`): it
+wakes once per tick, not once per answer. Liveliness changes (rare) always come
+through a callback.
 """
 
 from __future__ import annotations
 
+import math
 import queue
+import threading
 from typing import Iterable, Optional, Protocol
 
 from swarm.runtime.keys import BRIDGE, Keys
@@ -25,7 +28,9 @@ class BridgeBus(Protocol):
     def publish_tick(self, payload: bytes) -> None: ...
     def publish_state(self, payload: bytes) -> None: ...
     def take_cmds(self) -> list[tuple[int, bytes]]: ...
-    def wait_cmd(self, timeout: float) -> Optional[tuple[int, bytes]]: ...
+    def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
+        """Lockstep: the first `count` commands waiting, as soon as that many have arrived,
+        else after `timeout` s whatever did (perhaps none); the others stay waiting."""
     def take_statuses(self) -> list[tuple[int, bytes]]: ...
     def take_liveliness(self) -> list[tuple[int, bool]]: ...
     def close(self) -> None: ...
@@ -81,7 +86,11 @@ class ZenohBridgeBus:
             keys.state, congestion_control=zenoh.CongestionControl.DROP
         )
 
-        self._cmd_queue: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
+        # lockstep: commands in arrival order, and how many the bridge waits for
+        self._arrived: list[tuple[int, bytes]] = []
+        self._arrived_lock = threading.Lock()
+        self._wanted = math.inf
+        self._wake: queue.SimpleQueue[bool] = queue.SimpleQueue()
         if lockstep:
             # on zenoh's receive thread (indirect=False): the answers reach the waiting bridge
             # without a hop through a Python thread of zenoh-python's
@@ -113,8 +122,14 @@ class ZenohBridgeBus:
 
     def _on_cmd(self, sample) -> None:
         agent = self._agent(sample)
-        if agent is not None:
-            self._cmd_queue.put((agent, sample.payload.to_bytes()))
+        if agent is None:
+            return
+        with self._arrived_lock:
+            self._arrived.append((agent, sample.payload.to_bytes()))
+            if len(self._arrived) < self._wanted:
+                return
+            self._wanted = math.inf  # one wake-up per wait
+        self._wake.put(True)
 
     def _on_liveliness(self, sample) -> None:
         key = str(sample.key_expr)
@@ -157,20 +172,30 @@ class ZenohBridgeBus:
     def take_cmds(self) -> list[tuple[int, bytes]]:
         if not self.lockstep:
             return self._drain(self._cmds)
-        out = []
-        while True:
+        with self._arrived_lock:
+            out, self._arrived = self._arrived, []
+        return out
+
+    def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
+        if not self.lockstep:
+            raise RuntimeError("wait_cmds is for lockstep mode")
+        with self._arrived_lock:
+            waiting = len(self._arrived) < count
+            if waiting:
+                self._wanted = count
+        if waiting:
             try:
-                out.append(self._cmd_queue.get_nowait())
+                self._wake.get(timeout=timeout)
+            except queue.Empty:
+                pass
+        with self._arrived_lock:
+            self._wanted = math.inf
+            out, self._arrived = self._arrived[:count], self._arrived[count:]
+        while True:  # a wake-up that came as the wait timed out is not for the next wait
+            try:
+                self._wake.get_nowait()
             except queue.Empty:
                 return out
-
-    def wait_cmd(self, timeout: float) -> Optional[tuple[int, bytes]]:
-        if not self.lockstep:
-            raise RuntimeError("wait_cmd is for lockstep mode")
-        try:
-            return self._cmd_queue.get(timeout=timeout)
-        except queue.Empty:
-            return None
 
     def take_statuses(self) -> list[tuple[int, bytes]]:
         return self._drain(self._statuses)

@@ -165,28 +165,30 @@ class LockstepDriver:
         bridge.bus.publish_tick(encode_tick(tick, t))
         answers = {}
         while not barrier.complete and not bridge.stopping:
-            item = bridge.bus.wait_cmd(0.05)
+            # no more commands than answers still owed: the tick can complete only with
+            # the last one taken, and later ones wait for the next tick, as if one by one
+            items = bridge.bus.wait_cmds(len(barrier.missing), 0.05)
             bridge.take_liveliness()
-            if item is None:
+            if not items:
                 if barrier.timed_out(bridge.clock(), bridge.options.lockstep_timeout):
                     for agent in sorted(barrier.missing):
                         bridge.died(agent, "no answer")
                     break
                 continue
-            agent, payload = item
-            packet = bridge.decode_cmd(agent, payload)
-            if packet is None:
-                continue
-            if barrier.answer(agent, packet.cmd.seq):
-                answers[agent] = packet
-                if agent not in bridge.alive:  # declared dead after a timeout, but back
-                    bridge.joined(agent)
-            else:
-                bridge.ledger[agent].cmd_discarded += 1
-                if agent not in bridge.alive and packet.cmd.seq < tick:
-                    # an answer to a tick that closed without it: it lives again, and the
-                    # next tick measures it and waits for it
-                    bridge.joined(agent)
+            for agent, payload in items:
+                packet = bridge.decode_cmd(agent, payload)
+                if packet is None:
+                    continue
+                if barrier.answer(agent, packet.cmd.seq):
+                    answers[agent] = packet
+                    if agent not in bridge.alive:  # declared dead after a timeout, but back
+                        bridge.joined(agent)
+                else:
+                    bridge.ledger[agent].cmd_discarded += 1
+                    if agent not in bridge.alive and packet.cmd.seq < tick:
+                        # an answer to a tick that closed without it: it lives again, and the
+                        # next tick measures it and waits for it
+                        bridge.joined(agent)
         if barrier.complete and barrier.expected:
             self.exchanges.add(bridge.clock() - began)
         for agent in sorted(answers):  # arrival order varies between runs; this order does not

@@ -11,8 +11,8 @@ the agent; docs/design.md, "Testing seams").
 
 Messages reach the bridge the way `ZenohBridgeBus` hands them on: by the sender's key,
 so one from an id outside the formation is counted `foreign` and dropped
-(`sim_bridge.bus.Senders`, shared with the real bus). `wait_cmd` hands out the next
-command, or, with none waiting, lets `timeout` pass on the fake clock: a lockstep
+(`sim_bridge.bus.Senders`, shared with the real bus). `wait_cmds` hands out the next
+commands, or, with none waiting, lets `timeout` pass on the fake clock: a lockstep
 bridge on a `FakeClock` declares a silent agent dead without any real waiting.
 """
 
@@ -116,12 +116,13 @@ class FakeBridgeBus:
         out, self.pending = self.pending, []
         return out
 
-    def wait_cmd(self, timeout: float) -> Optional[tuple[int, bytes]]:
+    def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
         if self.pending:
-            return self.pending.pop(0)
+            out, self.pending = self.pending[:count], self.pending[count:]
+            return out
         if self.clock is not None:
             self.clock.advance(timeout)
-        return None
+        return []
 
     def take_statuses(self) -> list[tuple[int, bytes]]:
         out, self.statuses_waiting = self.statuses_waiting, []

@@ -133,11 +133,11 @@ class ControlPeer:
             bus.publish_sense(self.agent, sense)
             bus.publish_tick(tick_payload)
             while True:
-                item = bus.wait_cmd(2.0)
+                items = bus.wait_cmds(1, 2.0)
                 end = clock()
-                if item is None:
+                if not items:
                     raise BenchError(f"control_rtt: no command for tick {tick} within 2 s")
-                cmd = decode_cmd(item[1])
+                cmd = decode_cmd(items[0][1])
                 if cmd.seq == tick:
                     break
             if cmd.sense_seq != tick:
