@@ -141,18 +141,14 @@ class ZenohAgentBus:
         if self._tick_subscriber is not None:
             raise RuntimeError("on_tick: a tick callback is already registered")
 
-        import zenoh
-
         def deliver(sample) -> None:
             callback(sample.payload.to_bytes())
 
-        # indirect=False: the callback runs on zenoh's receive thread, which has already put
-        # the tick's measurement into the ring (same link, same order), so the tick finds
-        # its measurement (tests/test_runtime_network.py compares two lockstep recordings
-        # byte for byte); and no Python thread of zenoh-python's has to wake for each tick.
-        self._tick_subscriber = self._session.declare_subscriber(
-            self._keys.clock, zenoh.handlers.Callback(deliver, indirect=False)
-        )
+        # The callback runs on a thread zenoh-python starts for this subscriber, after
+        # zenoh's receive thread has put the tick's measurement into the ring (same link,
+        # same order), so the tick finds its measurement (tests/test_runtime_network.py
+        # compares two lockstep recordings byte for byte).
+        self._tick_subscriber = self._session.declare_subscriber(self._keys.clock, deliver)
 
     def close(self) -> None:
         for entity in (self._token, self._tick_subscriber, self._sense, self._cmd, self._status):

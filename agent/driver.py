@@ -26,18 +26,13 @@ from swarm.runtime.run_config import RunConfig
 class TickFanout:
     """One subscriber on the bridge's clock; each tick goes to every hosted agent in turn.
 
-    The callback runs on zenoh's receive thread (indirect=False), which has already put
-    the tick's measurements into the agents' rings (same link, same order), so each tick
-    finds its measurement; answering there spares each tick the wake-up of a Python
-    thread of zenoh-python's, as the echo stand-ins of `tools/bench/echo_floor.py` do."""
+    The callback runs on a thread zenoh-python starts for this subscriber, after zenoh's
+    receive thread has put the tick's measurements into the agents' rings (same link,
+    same order), so each tick finds its measurement."""
 
     def __init__(self, session, keys, agents):
-        import zenoh
-
         self.agents = list(agents)
-        self._subscriber = session.declare_subscriber(
-            keys.clock, zenoh.handlers.Callback(self._deliver, indirect=False)
-        )
+        self._subscriber = session.declare_subscriber(keys.clock, self._deliver)
 
     def _deliver(self, sample) -> None:
         payload = sample.payload.to_bytes()
