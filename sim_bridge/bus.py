@@ -92,11 +92,10 @@ class ZenohBridgeBus:
         self._wanted = math.inf
         self._wake: queue.SimpleQueue[bool] = queue.SimpleQueue()
         if lockstep:
-            # on zenoh's receive thread (indirect=False): the answers reach the waiting bridge
-            # without a hop through a Python thread of zenoh-python's
-            self._cmds = session.declare_subscriber(
-                keys.every_cmd, zenoh.handlers.Callback(self._on_cmd, indirect=False)
-            )
+            # On the thread zenoh-python starts for this subscriber: Python code on zenoh's
+            # receive thread (indirect=False) would pay for taking the GIL from a thread
+            # Python does not know, once per command, which costs more CPU than the hop.
+            self._cmds = session.declare_subscriber(keys.every_cmd, self._on_cmd)
         else:
             self._cmds = session.declare_subscriber(
                 keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE)
