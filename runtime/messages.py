@@ -132,7 +132,9 @@ class State(Wire):
 
 
 def _decoder(model: type[Wire]):
-    validate = model.model_validate_json
+    # What `model.model_validate_json` calls, without its Python wrapper around it: the
+    # same validation, one Python call fewer on every message's path.
+    validate = model.__pydantic_validator__.validate_json
     name = model.__name__.lower()
 
     def decode(payload: bytes | bytearray | memoryview | str):
@@ -184,17 +186,14 @@ def _time(value: float, what: str = "t") -> float:
     return value
 
 
+_CMD = _HEAD_TEXT + '"seq":%d,"t":%r,"u":[%r,%r],"sense_seq":%s}'
+
+
 def encode_cmd(seq: int, t: float, ux: float, uy: float, sense_seq: int | None) -> bytes:
     ux = _finite(ux, MAX_ABS, "u[0]")
     uy = _finite(uy, MAX_ABS, "u[1]")
-    last = "null" if sense_seq is None else str(_count(sense_seq, "sense_seq"))
-    return _HEAD + b'"seq":%d,"t":%b,"u":[%b,%b],"sense_seq":%b}' % (
-        _count(seq, "seq"),
-        repr(_time(t)).encode(),
-        repr(ux).encode(),
-        repr(uy).encode(),
-        last.encode(),
-    )
+    last = "null" if sense_seq is None else _count(sense_seq, "sense_seq")
+    return (_CMD % (_count(seq, "seq"), _time(t), ux, uy, last)).encode()
 
 
 def encode_sense(seq: int, t: float, rel: Mapping[int, tuple[float, float]], unseen=()) -> bytes:

@@ -268,13 +268,38 @@ class Bridge:
     def deliver(self, t: float) -> None:
         """Hand on what the fault seam says is due at plant time `t`."""
         recorder = self.recorder
+        recording = recorder.active  # else its calls do nothing: spare them, per message
         for delivery in self.injector.due(t):
             agent, packet = delivery.agent, delivery.msg
             ledger = self.ledger[agent]
             if delivery.direction == "sense":
                 self.bus.publish_sense(agent, packet.payload)
                 ledger.sense_delivered += 1
-                recorder.sense_raw(
+                if recording:
+                    recorder.sense_raw(
+                        agent,
+                        packet.payload,
+                        t,
+                        sent_at=delivery.sent_at,
+                        delivered_at=t,
+                        age=t - delivery.sent_at,
+                        fault=delivery.tag,
+                        extra=packet.note,
+                    )
+                continue
+            cmd = packet.cmd
+            if (  # newer, or the held one timed out: an agent that restarted counts from 0 again
+                cmd.seq > ledger.held_seq
+                or t - self.plant.held_since[agent - 1] > self.config.cmd_timeout
+            ):
+                ux, uy = self.sensors.to_world(agent, cmd.u[0], cmd.u[1])
+                self.plant.hold(agent - 1, ux, uy, t)
+                ledger.held_seq = cmd.seq
+                ledger.cmd_delivered += 1
+            else:
+                ledger.cmd_discarded += 1
+            if recording:
+                recorder.cmd_raw(
                     agent,
                     packet.payload,
                     t,
@@ -282,28 +307,7 @@ class Bridge:
                     delivered_at=t,
                     age=t - delivery.sent_at,
                     fault=delivery.tag,
-                    extra=packet.note,
                 )
-                continue
-            cmd = packet.cmd
-            newer = cmd.seq > ledger.held_seq
-            timed_out = t - self.plant.held_since[agent - 1] > self.config.cmd_timeout
-            if newer or timed_out:  # an agent that restarted counts from 0 again
-                ux, uy = self.sensors.to_world(agent, cmd.u[0], cmd.u[1])
-                self.plant.hold(agent - 1, ux, uy, t)
-                ledger.held_seq = cmd.seq
-                ledger.cmd_delivered += 1
-            else:
-                ledger.cmd_discarded += 1
-            recorder.cmd_raw(
-                agent,
-                packet.payload,
-                t,
-                sent_at=delivery.sent_at,
-                delivered_at=t,
-                age=t - delivery.sent_at,
-                fault=delivery.tag,
-            )
         for record in self.injector.take_faults():
             recorder.fault(record, record["t"])
 

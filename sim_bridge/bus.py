@@ -31,6 +31,7 @@ class BridgeBus(Protocol):
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
         """Lockstep: the first `count` commands waiting, as soon as that many have arrived,
         else after `timeout` s whatever did (perhaps none); the others stay waiting."""
+
     def take_statuses(self) -> list[tuple[int, bytes]]: ...
     def take_liveliness(self) -> list[tuple[int, bool]]: ...
     def close(self) -> None: ...
@@ -200,6 +201,8 @@ class ZenohBridgeBus:
         return self._drain(self._statuses)
 
     def take_liveliness(self) -> list[tuple[int, bool]]:
+        if self._live_queue.empty():  # the usual case, a few times every plant step
+            return []
         out = []
         while True:
             try:

@@ -18,6 +18,8 @@ class Plant:
         self.held_since = np.full(n, -np.inf)  # plant time of each agent's latest command
         self.watchdog_zeroed = np.zeros(n, dtype=np.int64)  # times the watchdog stepped in
         self._silent = np.zeros(n, dtype=bool)
+        self._any_silent = False  # whether `_silent` holds a True
+        self._fresh_since = -np.inf  # never later than any `held_since` (see `watchdog`)
 
     @property
     def n(self) -> int:
@@ -28,6 +30,7 @@ class Plant:
         self.u[index, 1] = uy
         self.held_since[index] = t
         self._silent[index] = False
+        self._fresh_since = min(self._fresh_since, t)
 
     def zero(self, index: int) -> None:
         self.u[index] = 0.0
@@ -35,10 +38,19 @@ class Plant:
     def watchdog(self, t: float, cmd_timeout: float) -> np.ndarray:
         """Zero the command of every agent whose latest one is older than `cmd_timeout`;
         return the indices zeroed just now (each silence counts once)."""
+        # While no agent is silent and every command is fresh, there is nothing to do: a
+        # comparison of floats instead of the array operations below, at every plant step.
+        if not self._any_silent:
+            if t - self._fresh_since <= cmd_timeout:
+                return np.empty(0, dtype=np.intp)
+            self._fresh_since = float(self.held_since.min())
+            if t - self._fresh_since <= cmd_timeout:
+                return np.empty(0, dtype=np.intp)
         silent = (t - self.held_since) > cmd_timeout
         newly = silent & ~self._silent & np.isfinite(self.held_since)
         self._silent = silent
-        if silent.any():
+        self._any_silent = bool(silent.any())
+        if self._any_silent:
             self.u[silent] = 0.0
         self.watchdog_zeroed += newly
         return np.flatnonzero(newly)
