@@ -47,6 +47,7 @@ class RunningVerdict:
         self.converged_since: Optional[float] = None  # first sample of the converged run so far
         self.flips = 0
         self.last_error = math.nan
+        self.last_converged = False  # the latest sample's (`metrics.is_converged`)
         self._wrong_side: Optional[np.ndarray] = None  # (C,) of the last sample
         # max edge errors of samples first, first + stride, ...: `_count` of them in the ring
         # from `_head` on (filled now, so that the pages are resident from the start)
@@ -60,7 +61,7 @@ class RunningVerdict:
         """One sample: plant time `t`, positions (n, 2) in the world frame."""
         error = edge_errors(self.formation, p).max(axis=-1)
         wrong_side = flipped(self.formation, p)
-        ok = bool(error <= self.tol) and not wrong_side.any()
+        ok = self.last_converged = bool(error <= self.tol) and not wrong_side.any()
         index = self.samples
         self.samples += 1
         if self.first_t is None:

@@ -33,10 +33,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-import numpy as np
-
 from swarm.formation.graph import Formation
-from swarm.formation.metrics import EDGE_TOL, edge_errors, is_converged
+from swarm.formation.metrics import EDGE_TOL, edge_errors
 from swarm.formation.running_verdict import RunningVerdict
 from swarm.runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
 from swarm.runtime.signals import StopFlag
@@ -203,7 +201,7 @@ class Bridge:
         """Record, measure, exchange (lockstep). True if the run ends at this tick."""
         p = self.plant.p
         self._sample(t)
-        if self._limit_reached(t, p):
+        if self._limit_reached(t):
             return True
         self.driver.measuring(tick)
         targets = self.driver.sense_targets()
@@ -217,10 +215,11 @@ class Bridge:
         self.driver.exchange(tick, t)
         return False
 
-    def _limit_reached(self, t: float, p: np.ndarray) -> bool:
+    def _limit_reached(self, t: float) -> bool:
         limits = self.options.limits
         if limits.until_converged:
-            if bool(is_converged(self.formation, p, self.options.tolerance)):
+            # the sample `_sample` just gave the running verdict: these positions, this tolerance
+            if self.running.last_converged:
                 if self.converged_since is None:
                     self.converged_since = t
                 if t - self.converged_since >= limits.hold - 1e-9:
