@@ -75,6 +75,41 @@ def test_the_watchdog_zeroes_a_silent_agent_once_and_lets_it_resume():
     assert plant.u[0] == pytest.approx((0.5, 0.0)) and list(plant.watchdog_zeroed) == [1, 0]
 
 
+def test_the_watchdogs_shortcut_while_every_command_is_fresh_changes_nothing():
+    """`Plant.watchdog` returns at once while no agent is silent and no command is older
+    than `cmd_timeout`; against the whole computation on random holds, zeros and times."""
+
+    def reference(plant, t, cmd_timeout):  # what watchdog computed before the shortcut
+        silent = (t - plant.held_since) > cmd_timeout
+        newly = silent & ~plant._silent & np.isfinite(plant.held_since)
+        plant._silent = silent
+        if silent.any():
+            plant.u[silent] = 0.0
+        plant.watchdog_zeroed += newly
+        return np.flatnonzero(newly)
+
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        n = int(rng.integers(1, 6))
+        fast, full = Plant(np.zeros((n, 2))), Plant(np.zeros((n, 2)))
+        cmd_timeout = float(rng.choice([0.0, 0.01, 0.05, 0.25, np.inf]))
+        t = 0.0
+        for _ in range(200):
+            t += float(rng.choice([0.0, 0.005, 0.005, 0.05, 0.3]))
+            for _ in range(int(rng.choice([0, 0, 1, 2, n]))):
+                index, ux, uy = int(rng.integers(n)), *rng.normal(size=2)
+                held_at = t - float(rng.choice([0.0, 0.0, 0.01]))
+                fast.hold(index, ux, uy, held_at)
+                full.hold(index, ux, uy, held_at)
+            if rng.random() < 0.02:
+                index = int(rng.integers(n))
+                fast.zero(index)
+                full.zero(index)
+            assert list(fast.watchdog(t, cmd_timeout)) == list(reference(full, t, cmd_timeout))
+            assert (fast.u == full.u).all() and (fast._silent == full._silent).all()
+            assert (fast.watchdog_zeroed == full.watchdog_zeroed).all()
+
+
 def test_each_agents_rows_of_the_measurement_are_its_neighbours_in_order(paper):
     sensors = Sensors(paper, seed=2)
     p = paper.initial_positions()[0]

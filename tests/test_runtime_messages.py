@@ -40,6 +40,16 @@ def test_a_cmd_decodes_to_exactly_the_numbers_encoded(seq, t, ux, uy, sense_seq)
     assert (cmd.seq, cmd.t, cmd.u, cmd.sense_seq) == (seq, t, (ux, uy), sense_seq)
 
 
+def test_a_cmd_is_encoded_in_the_bytes_of_the_protocol_with_each_float_as_its_repr():
+    assert encode_cmd(7, 0.07, 0.1, -2.5e-05, None) == (
+        b'{"v":1,"seq":7,"t":0.07,"u":[0.1,-2.5e-05],"sense_seq":null}'
+    )
+    assert encode_cmd(2**53, 1e9, -1e9, 1 / 3, 0) == (
+        b'{"v":1,"seq":9007199254740992,"t":1000000000.0,'
+        b'"u":[-1000000000.0,0.3333333333333333],"sense_seq":0}'
+    )
+
+
 @settings(max_examples=examples(200), deadline=None)
 @given(
     seq=counts,
