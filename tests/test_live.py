@@ -61,8 +61,10 @@ def _ready(bridge) -> dict:
 @pytest.mark.network
 @pytest.mark.slow
 def test_a_foxglove_client_sees_the_scene_of_a_running_bridge_with_agents_where_state_has_them():
+    # pictures go out at a wall-clock rate and lockstep runs as fast as the machine allows, so
+    # the run is long in plant time and ends when the viewer has seen enough
     bridge = harness.swarm(
-        "bridge", TRIANGLE, "--lockstep", "--jsonl", "--duration", "5", "--live", "0", timeout=120
+        "bridge", TRIANGLE, "--lockstep", "--jsonl", "--duration", "600", "--live", "0", timeout=120
     )
     ready = _ready(bridge)
     assert ready["live"].startswith("ws://127.0.0.1:")
@@ -96,6 +98,7 @@ def test_a_foxglove_client_sees_the_scene_of_a_running_bridge_with_agents_where_
         if len(set(scenes) & set(states)) >= 3 and cmds:
             break
     client.close()
+    bridge.terminate()
     assert bridge.wait(60) in (0, 3)
     for agent in agents:  # agents run until stopped
         agent.terminate()
