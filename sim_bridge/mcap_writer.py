@@ -12,12 +12,21 @@ moment they are registered, and each chunk is written (with its message
 indexes) by one unbuffered `write` as soon as it is full or `flush()` is called.
 So after a kill -9 the file holds every chunk finished before it, and nothing
 after the last finished chunk is needed to read them.
+
+Memory that does not grow with the recording: the summary needs one chunk index per chunk
+(with an offset per channel in it), and a run writes chunks for as long as it goes, at least
+one per flush. So each chunk index is serialised as its chunk is written and kept in an
+anonymous temporary file beside the recording (gone with the process, even after a kill -9),
+and copied into the summary at `finish`. Everything else kept until then is one entry per
+schema, channel or metadata record.
 """
 
 from __future__ import annotations
 
 import struct
+import tempfile
 import zlib
+from pathlib import Path
 from typing import Callable
 
 from mcap.data_stream import RecordBuilder
@@ -43,6 +52,7 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 # opcode, record length, channel id, byte length of the (log time, offset) array
 _MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")
+_COPY_BLOCK = 1 << 16  # bytes of the spilled chunk indexes copied into the summary at a time
 
 
 def _compressor(name: str) -> Callable[[bytes], bytes]:
@@ -82,12 +92,16 @@ class ChunkedMcapWriter:
         self._compress = _compressor(compression)
         self._compression = compression
         self._chunk_size = chunk_size
+        # the summary's chunk index records, serialised, until `finish` (see the module's docs)
+        self._chunk_index_file = tempfile.TemporaryFile(
+            dir=Path(path).resolve().parent, prefix=".chunk-indexes-"
+        )
         self._file = open(path, "wb", buffering=0)
+        self._chunk_count = 0
         self._offset = 0
         self._data_crc = 0
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._message_counts: dict[int, int] = {}
         self._start_time: int | None = None
@@ -203,19 +217,22 @@ class ChunkedMcapWriter:
             index_offsets[channel] = offset
             offset += len(index)
         index_bytes = b"".join(index for _, index in indexes)
-        self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=start,
-                message_end_time=end,
-                chunk_start_offset=chunk_offset,
-                chunk_length=len(chunk),
-                message_index_offsets=index_offsets,
-                message_index_length=len(index_bytes),
-                compression=self._compression,
-                compressed_size=len(compressed),
-                uncompressed_size=len(data),
+        self._chunk_index_file.write(
+            _serialise(
+                ChunkIndex(
+                    message_start_time=start,
+                    message_end_time=end,
+                    chunk_start_offset=chunk_offset,
+                    chunk_length=len(chunk),
+                    message_index_offsets=index_offsets,
+                    message_index_length=len(index_bytes),
+                    compression=self._compression,
+                    compressed_size=len(compressed),
+                    uncompressed_size=len(data),
+                )
             )
         )
+        self._chunk_count += 1
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)
         self._write(chunk + index_bytes)
@@ -229,31 +246,37 @@ class ChunkedMcapWriter:
             self.flush()
             self._write(_serialise(DataEnd(data_section_crc=self._data_crc)))
             summary_start = self._offset
-            groups: list[tuple[int, bytes]] = [
-                (Opcode.SCHEMA, _serialise(*self._schemas)),
-                (Opcode.CHANNEL, _serialise(*self._channels)),
-                (Opcode.STATISTICS, _serialise(self._statistics())),
-                (Opcode.CHUNK_INDEX, _serialise(*self._chunk_indexes)),
-                (Opcode.METADATA_INDEX, _serialise(*self._metadata_indexes)),
-            ]
-            summary = bytearray()
+            summary_crc = 0
             offsets = []
-            for opcode, group in groups:
-                if group:
+            # the groups in the order of the spec's summary section; the chunk indexes come
+            # from their spill file a block at a time
+            groups = [
+                (Opcode.SCHEMA, [_serialise(*self._schemas)]),
+                (Opcode.CHANNEL, [_serialise(*self._channels)]),
+                (Opcode.STATISTICS, [_serialise(self._statistics())]),
+                (Opcode.CHUNK_INDEX, self._spilled_chunk_indexes()),
+                (Opcode.METADATA_INDEX, [_serialise(*self._metadata_indexes)]),
+            ]
+            for opcode, blocks in groups:
+                group_start = self._offset
+                for block in blocks:
+                    if block:
+                        summary_crc = zlib.crc32(block, summary_crc)
+                        self._write(block)
+                if self._offset > group_start:
                     offsets.append(
                         SummaryOffset(
                             group_opcode=opcode,
-                            group_start=summary_start + len(summary),
-                            group_length=len(group),
+                            group_start=group_start,
+                            group_length=self._offset - group_start,
                         )
                     )
-                    summary += group
-            summary_offset_start = summary_start + len(summary)
-            summary += _serialise(*offsets)
+            summary_offset_start = self._offset
+            summary_offsets = _serialise(*offsets)
             footer_prefix = struct.pack(
                 "<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start
             )
-            summary_crc = zlib.crc32(footer_prefix, zlib.crc32(summary))
+            summary_crc = zlib.crc32(footer_prefix, zlib.crc32(summary_offsets, summary_crc))
             footer = _serialise(
                 Footer(
                     summary_start=summary_start,
@@ -261,9 +284,17 @@ class ChunkedMcapWriter:
                     summary_crc=summary_crc,
                 )
             )
-            self._write(bytes(summary) + footer + MAGIC)
+            self._write(summary_offsets + footer + MAGIC)
         finally:
+            self._chunk_index_file.close()
             self._file.close()
+
+    def _spilled_chunk_indexes(self):
+        spill = self._chunk_index_file
+        spill.flush()
+        spill.seek(0)
+        while block := spill.read(_COPY_BLOCK):
+            yield block
 
     def _statistics(self) -> Statistics:
         return Statistics(
@@ -272,7 +303,7 @@ class ChunkedMcapWriter:
             channel_count=len(self._channels),
             attachment_count=0,
             metadata_count=len(self._metadata_indexes),
-            chunk_count=len(self._chunk_indexes),
+            chunk_count=self._chunk_count,
             message_start_time=self._start_time or 0,
             message_end_time=self._end_time,
             channel_message_counts=dict(self._message_counts),

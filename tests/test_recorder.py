@@ -310,3 +310,48 @@ def test_a_chunk_spans_the_earliest_and_latest_message_of_all_its_channels(tmp_p
     (chunk,) = summary.chunk_indexes
     assert (chunk.message_start_time, chunk.message_end_time) == (50_000_000, 400_000_000)
     assert summary.statistics.message_count == 5
+
+
+def test_the_recorder_keeps_nothing_per_chunk_and_the_summary_still_indexes_every_chunk(tmp_path):
+    """A run writes a chunk at least every flush for as long as it goes; the summary's chunk
+    indexes (an offset per channel each) used to stay in memory until the end (some 1.5 kB a
+    chunk for the paper's formation, without bound). Now they wait in a temporary file."""
+    import gc
+    import tracemalloc
+
+    formation = Formation(load_config(PAPER))
+    path = tmp_path / "long.mcap"
+    rec = Recorder(path, {"run": "long"}, formation, compression="")
+
+    def chunks(first: int, count: int) -> None:
+        for index in range(first, first + count):
+            t = index * 0.02
+            rec.state(t, formation.target)
+            for agent in formation.ids:
+                rec.sense(agent, sense_record(t, index), t)
+            rec.flush()
+
+    chunks(0, 100)
+    tracemalloc.start()
+    try:
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        chunks(100, 1000)
+        gc.collect()
+        grown = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    rec.close({"converged": True})
+    assert grown < 4000, f"{grown} bytes kept for 1000 chunks"
+
+    with open(path, "rb") as handle:
+        reader = make_reader(handle, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes) == 1100
+        assert summary.statistics.message_count == 1100 * (1 + formation.n)
+        # the reader finds every message through the chunk indexes of the summary
+        seqs = [
+            json.loads(m.data)["seq"] for _, _, m in reader.iter_messages(topics=["/agent/4/sense"])
+        ]
+    assert seqs == list(range(1100))
+    assert [entry.name for entry in tmp_path.iterdir()] == ["long.mcap"]  # nothing left beside it
