@@ -1,7 +1,9 @@
 """Benchmark `bridge_rss_growth_mb_per_hour`: how fast the bridge's resident memory grows.
 
-Two runs through real processes (tools/bench/procs.py):
+Three runs through real processes (tools/bench/procs.py):
 - `paper`: configs/paper-fig1.yaml in wall-clock mode, one `swarm agent` process per agent;
+- `paper_recording`: the same, recording the run to MCAP (`--record`), as `swarm up --record`
+  and sweeps do: what the recorder keeps shows here and only here;
 - `lattice_1000_hosts_4`: configs/lattice-1000.yaml in lockstep (wall-clock at 1,000 agents
   falls behind on small machines, and a run that falls behind queues messages, which is
   not growth of the bridge), the agents in 4 `swarm host` processes.
@@ -14,7 +16,8 @@ same per hour of plant time (lockstep runs faster or slower than real time),
 the samples, the resident memory at the window's start, end and maximum, the plant time
 covered, and the load average before and after. Durations: tools/bench/settings.py.
 
-    python -m swarm.tools.bench.bridge_rss [--case paper|lattice] [--warmup S] [--window S]
+    python -m swarm.tools.bench.bridge_rss [--case paper|paper_recording|lattice] [--warmup S]
+        [--window S]
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ LOCKSTEP_TIMEOUT = 30.0  # wall s without an answer before the bridge declares a
 GOAL_MB_PER_HOUR = 1.0
 CASES = {
     "paper": {"config": PAPER, "lockstep": False, "hosts": 0},
+    "paper_recording": {"config": PAPER, "lockstep": False, "hosts": 0, "record": True},
     "lattice_1000_hosts_4": {
         "config": ROOT / "configs" / "lattice-1000.yaml",
         "lockstep": True,
@@ -91,8 +95,10 @@ def measure(
     load_before = round(os.getloadavg()[0], 2)
     with Processes() as procs:
         path = procs.write_config(config)
+        record = ["--record", str(procs.directory / "run.mcap")] if spec.get("record") else []
         bridge = procs.bridge(
             path,
+            *record,
             "--duration",
             repr(duration),
             "--start-timeout",
@@ -148,6 +154,7 @@ def measure(
         "met": growth < GOAL_MB_PER_HOUR,
         "config": str(Path(spec["config"]).resolve().relative_to(ROOT)),
         "mode": "lockstep" if spec["lockstep"] else "wall",
+        "recording": bool(spec.get("record")),
         "agents": len(ids),
         "hosts": spec["hosts"],
         "warmup_s": warmup,
