@@ -160,9 +160,12 @@ def test_a_normal_wall_clock_run_kept_up(tmp_path):
 @pytest.mark.slow
 @pytest.mark.network
 @pytest.mark.timeout(150)
-def test_a_bridge_with_an_impossible_plant_rate_falls_behind_warns_early_and_says_why(tmp_path):
-    # 100,000 plant steps a second is more than a Python bridge can take on any machine
-    config = short_config(tmp_path, "impossible", K=2.0, rate_hz=10, plant_hz=100_000)
+def test_a_bridge_with_impossible_rates_falls_behind_warns_early_and_says_why(tmp_path):
+    # 10,000 control ticks and 100,000 plant steps a second: together they breach several
+    # fell-behind limits at once (missed ticks, late plant steps, latency over a 0.1 ms
+    # period), so a faster machine cannot make the run merely marginal, as it could with
+    # a fast plant alone
+    config = short_config(tmp_path, "impossible", K=2.0, rate_hz=10_000, plant_hz=100_000)
     record = tmp_path / "behind.mcap"
     result = harness.run_swarm(
         "up", config, "--duration", "4", "--json", "--record", record, timeout=90
