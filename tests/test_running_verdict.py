@@ -29,7 +29,8 @@ def streamed(formation, times, positions, **options) -> dict:
     [
         (TRIANGLE, None, 3.0),  # converges
         (PAPER, None, 6.0),
-        (PAPER, 400.0, 2.0),  # too stiff for the step: blows up, with flips and non-finite errors
+        # too stiff for the step: blows up, with flips and non-finite errors (numpy warns)
+        pytest.param(PAPER, 400.0, 2.0, marks=pytest.mark.filterwarnings("ignore::RuntimeWarning")),
     ],
 )
 def test_on_recorded_runs_the_running_verdict_is_exactly_the_batch_one(
