@@ -10,8 +10,9 @@ from __future__ import annotations
 import heapq
 import math
 import queue
+import threading
 import time
-from typing import Callable, Protocol, Sequence
+from typing import Callable, Optional, Protocol, Sequence
 
 from swarm.agent.core import Agent
 
@@ -29,42 +30,75 @@ def run_wall(
     """Announce every agent, then tick each on its measurements' arrivals (`Agent.sensed`)
     and at its deadlines (`Agent.tick`) until `stop` is set (checked at least every 0.2 s).
 
-    One thread serves all the agents: the buses' notifiers put an agent's index on a
-    queue, which this thread waits on until the earliest deadline, so a burst of
-    arrivals (a host's agents) is served in one wake-up.
+    An arrival ticks its agent right on the thread that delivers it (the bus's notifier:
+    zenoh's receive thread for `ZenohAgentBus`), as an echo would answer: handing the
+    measurement over to another thread first would cost two thread wake-ups a tick and
+    start the tick only once the scheduler runs that thread, behind every other process
+    woken by the same burst of measurements. This thread serves the deadlines, which come
+    only while no measurements do. A lock per agent keeps the two from ticking it at once,
+    and once this returns no arrival ticks any more (the final status comes after).
     """
-    arrivals: queue.SimpleQueue[int] = queue.SimpleQueue()
-    for index, agent in enumerate(agents):
-        agent.bus.on_sense(lambda index=index: arrivals.put(index))
-        agent.bus.announce()
+    wakeups: queue.SimpleQueue[Optional[int]] = queue.SimpleQueue()
+    locks = [threading.Lock() for _ in agents]
+    stopped = [False]
+    failure: list[BaseException] = []
     # Each agent has one live heap entry, at `queued[index]`, never later than its deadline.
     # An arrival moves a deadline later almost every tick; the entry then stays and is
     # re-queued when it comes up, so the heap sees about one push per `stale_after`, not
     # one per tick. Only a deadline moved earlier gets a new entry (the old one is skipped).
-    queued = [agent.schedule.next_deadline for agent in agents]
+    queued = [math.inf] * len(agents)
+
+    def arrived(index: int) -> None:  # on the bus's thread
+        agent = agents[index]
+        try:
+            with locks[index]:
+                if stopped[0]:
+                    return
+                moved = agent.sensed(clock())
+                earlier = moved and agent.schedule.next_deadline < queued[index]
+        except Exception as error:  # a bug, not a message: the loop re-raises it
+            failure.append(error)
+            wakeups.put(None)
+            return
+        if earlier:
+            wakeups.put(index)  # the loop queues the new deadline
+
+    for index, agent in enumerate(agents):
+        queued[index] = agent.schedule.next_deadline
+        agent.bus.on_sense(lambda index=index: arrived(index))
+        agent.bus.announce()
     deadlines = [(deadline, index) for index, deadline in enumerate(queued) if deadline < math.inf]
     heapq.heapify(deadlines)
 
     def queue_deadline(index: int) -> None:
-        deadline = queued[index] = agents[index].schedule.next_deadline
+        with locks[index]:
+            deadline = queued[index] = agents[index].schedule.next_deadline
         if deadline < math.inf:
             heapq.heappush(deadlines, (deadline, index))
 
-    while not stop.is_set():
-        wait = STOP_CHECK if not deadlines else min(STOP_CHECK, deadlines[0][0] - clock())
-        try:
-            index = arrivals.get(timeout=wait) if wait > 0 else arrivals.get_nowait()
-        except queue.Empty:
-            index = None
-        if index is not None and agents[index].sensed(clock()):
-            if agents[index].schedule.next_deadline < queued[index]:
+    try:
+        while not stop.is_set():
+            wait = STOP_CHECK if not deadlines else min(STOP_CHECK, deadlines[0][0] - clock())
+            try:
+                index = wakeups.get(timeout=wait) if wait > 0 else wakeups.get_nowait()
+            except queue.Empty:
+                index = None
+            if failure:
+                raise failure[0]
+            if index is not None:
                 queue_deadline(index)
-        now = clock()
-        while deadlines and deadlines[0][0] <= now:
-            deadline, index = heapq.heappop(deadlines)
-            if deadline != queued[index]:
-                continue  # superseded by an earlier one
-            agent = agents[index]
-            if agent.schedule.next_deadline <= now:
-                agent.tick(clock())
-            queue_deadline(index)
+            now = clock()
+            while deadlines and deadlines[0][0] <= now:
+                deadline, index = heapq.heappop(deadlines)
+                if deadline != queued[index]:
+                    continue  # superseded by an earlier one
+                agent = agents[index]
+                with locks[index]:
+                    if agent.schedule.next_deadline <= now:
+                        agent.tick(clock())
+                queue_deadline(index)
+    finally:
+        stopped[0] = True
+        for lock in locks:  # an arrival's tick under way ends first
+            with lock:
+                pass
