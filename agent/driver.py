@@ -143,7 +143,7 @@ def main(
     `option` names the flag the ids came from, in errors."""
     from swarm.formation.graph import Formation
     from swarm.runtime.keys import Keys
-    from swarm.runtime.session import open_with_retry, zenoh_config
+    from swarm.runtime.session import open_with_retry, use_one_network_thread, zenoh_config
     from swarm.runtime.signals import StopFlag, on_stop_signals
 
     formation = Formation(config)
@@ -164,6 +164,9 @@ def main(
             from swarm.agent import misbehave as chaos
 
             chaos.prepare(misbehave)
+        if not lockstep and len(ids) == 1:
+            # its one agent ticks on zenoh's receive thread and its puts drop, never block
+            use_one_network_thread()
         session = open_with_retry(zconf, connect_timeout, stop.is_set)
         if session is None:
             return

@@ -41,6 +41,13 @@ ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # zenoh's usual router port, loopback only
 # reconnecting to a vanished bridge would need that long to stop on SIGTERM.
 OPEN_TIMEOUT_MS = 1000
 Role = Literal["bridge", "agent", "viewer", "router"]
+# zenoh's threads for a process whose only work is answering, on zenoh's receive thread,
+# the messages of one link (a lone wall-clock agent, agent/loop.py): one receive worker,
+# and the send and application tasks on that same thread. Every answer otherwise wakes
+# a second receive worker and the send thread, which costs more CPU than the answer.
+# A blocking put from the receive thread could then wait for a send task that can only
+# run on that thread, so only processes whose puts there drop rather than block use it.
+ONE_THREAD_RUNTIME = "(rx: (worker_threads: 1), tx: (handover: rx), app: (handover: rx))"
 
 
 class TransportError(SwarmRuntimeError, RuntimeError):
@@ -147,6 +154,13 @@ def zenoh_config(
         _insert(config, "transport/unicast/lowlatency", True, "transport.lowlatency")
         _insert(config, "transport/unicast/qos/enabled", False, "transport.lowlatency")
     return config
+
+
+def use_one_network_thread() -> None:
+    """Run this process's zenoh on one network thread (`ONE_THREAD_RUNTIME`), unless
+    `ZENOH_RUNTIME` says otherwise. zenoh reads it once, when this process opens its
+    first session; after that this changes nothing."""
+    os.environ.setdefault("ZENOH_RUNTIME", ONE_THREAD_RUNTIME)
 
 
 def open_session(config: zenoh.Config) -> zenoh.Session:
