@@ -343,6 +343,56 @@ def test_run_wall_ticks_on_measurements_from_another_thread_and_stops_when_asked
     assert bus.announced
 
 
+def test_run_wall_ticks_a_measurement_on_the_thread_that_delivers_it_and_not_once_it_returns(
+    paper,
+):
+    """An echo answers on zenoh's receive thread; so does the agent: no hand-over to the
+    loop's thread (two wake-ups a tick, and a tick that waits for the scheduler)."""
+    agent, bus = wall_agent(paper)
+    publishers = []
+    publish = bus.publish_cmd
+    bus.publish_cmd = lambda payload: (publishers.append(threading.get_ident()), publish(payload))
+    stop = threading.Event()
+    delivered = threading.Event()
+    loop = threading.Thread(target=run_wall, args=([agent], stop))
+    loop.start()
+    while not bus.announced:
+        time.sleep(0.001)
+
+    def receive(seq):
+        bus.deliver_sense(sense(seq), at=time.monotonic())
+        delivered.set()
+
+    receiver = threading.Thread(target=receive, args=(0,))
+    receiver.start()
+    receiver.join()
+    assert delivered.wait(1.0) and len(bus.cmds) == 1  # ticked before deliver_sense returned
+    assert publishers == [receiver.ident]
+    stop.set()
+    loop.join(2.0)
+    assert not loop.is_alive()
+    bus.deliver_sense(sense(1), at=time.monotonic())  # after run_wall: the final status is next
+    assert len(bus.cmds) == 1 and agent.ticks == 1
+
+
+def test_run_wall_raises_what_broke_a_tick_on_the_delivering_thread(paper):
+    """A bug in a tick must end the process as it did on the loop's own thread, not vanish
+    into zenoh's callback."""
+    agent, bus = wall_agent(paper)
+
+    def broken(rel):
+        raise ZeroDivisionError("a law with a bug")
+
+    agent.law = broken
+    stop = threading.Event()
+    threading.Timer(0.05, lambda: bus.deliver_sense(sense(0), at=time.monotonic())).start()
+    threading.Timer(2.0, stop.set).start()  # the test's own limit
+    began = time.monotonic()
+    with pytest.raises(ZeroDivisionError, match="a law with a bug"):
+        run_wall([agent], stop)
+    assert time.monotonic() - began < 1.0
+
+
 def test_a_wall_clock_agent_with_no_measurement_yet_stops_when_asked_and_sends_nothing(paper):
     bus = FakeAgentBus()
     agent = Agent(paper, 2, bus, start=None)

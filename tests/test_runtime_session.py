@@ -240,3 +240,54 @@ def test_an_agent_reconnecting_to_an_endpoint_that_never_answers_exits_promptly_
         assert agent.stop(grace=3) == 0, agent.stderr[-1500:]
     finally:
         listener.close()
+
+
+def test_one_network_thread_is_the_default_only_where_nobody_chose(monkeypatch):
+    from swarm.runtime.session import ONE_THREAD_RUNTIME, use_one_network_thread
+
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    use_one_network_thread()
+    import os
+
+    assert os.environ["ZENOH_RUNTIME"] == ONE_THREAD_RUNTIME
+    monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 2))")
+    use_one_network_thread()
+    assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 2))"
+
+
+def test_zenoh_takes_the_one_thread_runtime_and_runs_its_tasks_on_the_receive_thread():
+    """In a process of its own (zenoh reads ZENOH_RUNTIME once): the session opens, a
+    message goes out, and the send and application tasks have no threads of their own."""
+    import subprocess
+    import sys
+
+    script = (
+        "import os, time, zenoh\n"
+        "from swarm.runtime.run_config import TransportConfig\n"
+        "from swarm.runtime.session import open_session, use_one_network_thread, zenoh_config\n"
+        "use_one_network_thread()\n"
+        "session = open_session(zenoh_config(TransportConfig(), 'bridge'))\n"
+        "got = []\n"
+        "sub = session.declare_subscriber('t/x', zenoh.handlers.Callback("
+        "lambda s: got.append(s.payload.to_bytes()), indirect=False))\n"
+        "session.declare_publisher('t/x').put(b'hi')\n"
+        "deadline = time.monotonic() + 5\n"
+        "while not got and time.monotonic() < deadline: time.sleep(0.01)\n"
+        "names = [open(f'/proc/self/task/{t}/comm').read().strip()"
+        " for t in os.listdir('/proc/self/task')]\n"
+        "print(got, sorted(n.split('-')[0] for n in names if '-' in n))\n"
+        "session.close()\n"
+    )
+    env = {k: v for k, v in __import__("os").environ.items() if k != "ZENOH_RUNTIME"}
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+        start_new_session=True,
+    )
+    assert done.returncode == 0, done.stderr
+    got, threads = done.stdout.split("] ", 1)
+    assert got == "[b'hi'"
+    assert "'tx'" not in threads and "'app'" not in threads
