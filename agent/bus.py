@@ -47,7 +47,8 @@ class ZenohAgentBus:
 
     Wall clock: measurements land in a slot of one; zenoh's receive thread stamps each
     with its arrival time, overwrites an unread older one (the agent only ever reads
-    the newest) and calls the `on_sense` notifier, which wakes the agent's loop.
+    the newest) and calls the `on_sense` notifier, which ticks the agent on that same
+    thread (agent/loop.py).
     Lockstep: a ring channel of a few slots, drained when the tick comes. Publishers
     are express (no batching delay; `express=False` lets zenoh batch the commands of
     many agents sharing a session) and drop rather than block under congestion,
@@ -76,8 +77,8 @@ class ZenohAgentBus:
             )
             self._sense = self._ring
         else:
-            # indirect=False: run on zenoh's receive thread (it only stores and notifies)
-            # rather than on a Python thread zenoh-python would start for each subscriber.
+            # indirect=False: run on zenoh's receive thread (it stores, and the notifier
+            # ticks) rather than on a Python thread zenoh-python would start for it.
             self._ring = None
             self._sense = session.declare_subscriber(
                 keys.sense(agent_id), zenoh.handlers.Callback(self._arrived, indirect=False)
