@@ -25,19 +25,29 @@ class Stop(Protocol):  # runtime.signals.StopFlag, or a threading.Event
 
 
 def run_wall(
-    agents: Sequence[Agent], stop: Stop, clock: Callable[[], float] = time.monotonic
+    agents: Sequence[Agent],
+    stop: Stop,
+    clock: Callable[[], float] = time.monotonic,
+    on_delivery: Optional[bool] = None,
 ) -> None:
     """Announce every agent, then tick each on its measurements' arrivals (`Agent.sensed`)
     and at its deadlines (`Agent.tick`) until `stop` is set (checked at least every 0.2 s).
 
-    An arrival ticks its agent right on the thread that delivers it (the bus's notifier:
-    zenoh's receive thread for `ZenohAgentBus`), as an echo would answer: handing the
-    measurement over to another thread first would cost two thread wake-ups a tick and
-    start the tick only once the scheduler runs that thread, behind every other process
-    woken by the same burst of measurements. This thread serves the deadlines, which come
-    only while no measurements do. A lock per agent keeps the two from ticking it at once,
-    and once this returns no arrival ticks any more (the final status comes after).
+    `on_delivery` (the default for a lone agent): an arrival ticks its agent right on the
+    thread that delivers it (the bus's notifier: zenoh's receive thread for
+    `ZenohAgentBus`), as an echo would answer. Handing the measurement over to another
+    thread would cost two thread wake-ups a tick and start the tick only once the
+    scheduler runs that thread, behind every other process woken by the same burst of
+    measurements. This thread then serves only the deadlines. A lock per agent keeps the
+    two from ticking it at once, and once this returns no arrival ticks any more (the
+    final status comes after).
+
+    Otherwise (a host's agents) the notifiers put an agent's index on a queue, which this
+    thread waits on until the earliest deadline, so the receive thread only stores and a
+    burst of arrivals is served in one wake-up, while zenoh goes on receiving.
     """
+    if on_delivery is None:
+        on_delivery = len(agents) == 1
     wakeups: queue.SimpleQueue[Optional[int]] = queue.SimpleQueue()
     locks = [threading.Lock() for _ in agents]
     stopped = [False]
@@ -49,6 +59,9 @@ def run_wall(
     queued = [math.inf] * len(agents)
 
     def arrived(index: int) -> None:  # on the bus's thread
+        if not on_delivery:
+            wakeups.put(index)
+            return
         agent = agents[index]
         try:
             with locks[index]:
@@ -76,6 +89,12 @@ def run_wall(
         if deadline < math.inf:
             heapq.heappush(deadlines, (deadline, index))
 
+    def sensed(index: int) -> bool:
+        """Tick on a handed-over arrival; whether the deadline moved earlier."""
+        agent = agents[index]
+        with locks[index]:
+            return agent.sensed(clock()) and agent.schedule.next_deadline < queued[index]
+
     try:
         while not stop.is_set():
             wait = STOP_CHECK if not deadlines else min(STOP_CHECK, deadlines[0][0] - clock())
@@ -85,7 +104,7 @@ def run_wall(
                 index = None
             if failure:
                 raise failure[0]
-            if index is not None:
+            if index is not None and (on_delivery or sensed(index)):
                 queue_deadline(index)
             now = clock()
             while deadlines and deadlines[0][0] <= now:

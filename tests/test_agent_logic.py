@@ -375,6 +375,32 @@ def test_run_wall_ticks_a_measurement_on_the_thread_that_delivers_it_and_not_onc
     assert len(bus.cmds) == 1 and agent.ticks == 1
 
 
+def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper):
+    """Several agents (a host): zenoh's receive thread only stores, so it goes on receiving
+    the siblings' measurements while the loop ticks."""
+    pair = [wall_agent(paper, agent_id) for agent_id in (2, 3)]
+    publishers = []
+    for _, bus in pair:
+        publish = bus.publish_cmd
+        bus.publish_cmd = lambda payload, publish=publish: (
+            publishers.append(threading.get_ident()),
+            publish(payload),
+        )
+    stop = threading.Event()
+    loop = threading.Thread(target=run_wall, args=([agent for agent, _ in pair], stop))
+    loop.start()
+    while not all(bus.announced for _, bus in pair):
+        time.sleep(0.001)
+    for _, bus in pair:
+        bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0), 2: (1.0, 1.0)}), at=time.monotonic())
+    deadline = time.monotonic() + 2.0
+    while len(publishers) < 2 and time.monotonic() < deadline:
+        time.sleep(0.001)
+    stop.set()
+    loop.join(2.0)
+    assert publishers == [loop.ident, loop.ident]
+
+
 def test_run_wall_raises_what_broke_a_tick_on_the_delivering_thread(paper):
     """A bug in a tick must end the process as it did on the loop's own thread, not vanish
     into zenoh's callback."""
