@@ -14,7 +14,7 @@ import typer.main
 from typer.testing import CliRunner
 
 import harness
-from swarm.tools import cmd_host, cmd_run, lean_cli, run_verbs
+from swarm.tools import cmd_host, cmd_pool, cmd_run, lean_cli, pool_verbs, run_verbs
 from swarm.tools.cli import LEAN_VERBS, build_app
 
 FUNCTIONS = {
@@ -22,6 +22,14 @@ FUNCTIONS = {
     "bridge": cmd_run.bridge_command,
     "up": cmd_run.up_command,
     "host": cmd_host.host_command,
+    "pool-bridge": cmd_pool.pool_bridge_command,
+    "pool-agent": cmd_pool.pool_agent_command,
+}
+# where lean_cli hands each verb's values (tools/run_verbs.py, tools/pool_verbs.py)
+TARGETS = {
+    **{verb: (run_verbs, verb) for verb in ("agent", "bridge", "up", "host")},
+    "pool-bridge": (pool_verbs, "pool_bridge"),
+    "pool-agent": (pool_verbs, "pool_agent"),
 }
 CONFIG = str(harness.CONFIGS / "triangle.yaml")
 
@@ -82,6 +90,14 @@ LINES = {
         [CONFIG, "--misbehave", "3:hang", "--misbehave", "2:junk", "--drop", "0.2"],
         [CONFIG, "--agent-cmd", "my-agent --id {id}", "--agent-cmd-for", "1,2=a {id}"],
     ],
+    "pool-bridge": [
+        [CONFIG, "--pool", "pool-1a2b3c4d"],
+        [CONFIG, "--pool=p", "--listen", "tcp/127.0.0.1:7447", "--listen", "udp/x"],
+    ],
+    "pool-agent": [
+        [CONFIG, "--pool", "p", "--ids", "1", "--connect", "tcp/127.0.0.1:7447"],
+        ["--ids=1-3", CONFIG, "--pool", "p", "--connect-timeout", "2.5"],
+    ],
 }
 
 
@@ -95,7 +111,7 @@ def test_lean_and_typer_hand_the_verb_the_same_values(verb, line, monkeypatch):
         given.update(keywords)
         return 0
 
-    monkeypatch.setattr(run_verbs, verb, record)
+    monkeypatch.setattr(*TARGETS[verb], record)
     result = CliRunner().invoke(build_app(verb), [verb, *line])
     assert result.exit_code == 0, result.output
     assert lean_cli.parse(verb, line) == given
@@ -120,6 +136,8 @@ def test_lean_and_typer_hand_the_verb_the_same_values(verb, line, monkeypatch):
         ("bridge", [CONFIG, "--duration", "nan"]),
         ("bridge", [CONFIG, "--seed", " 3"]),
         ("up", [CONFIG, "--hosts", "-1"]),
+        ("pool-agent", [CONFIG, "--ids", "1"]),  # --pool missing
+        ("pool-bridge", [CONFIG, "--pool", "p", "--lockstep"]),
     ],
 )
 def test_lines_not_plainly_well_formed_are_left_to_typer(verb, line):

@@ -16,6 +16,10 @@ only then: numpy is imported with its BLAS threads turned off (`import_numpy_sin
 and `usable()` counts the threads at each fork. Anywhere it cannot be used (not Linux,
 other threads, a command line without room for the agent's, SWARM_AGENT_START=spawn),
 the agent is spawned as always.
+
+`swarm sweep --pool` starts its pools' members the same way (tools/sweep_pool.py,
+`POOL_MODULES`): the sweep imports what a member runs, runs included, and forks each
+member with its stdout and stderr on pipes of the sweep's.
 """
 
 from __future__ import annotations
@@ -47,6 +51,24 @@ WARM_MODULES = (
     "swarm.runtime.keys",
     "swarm.formation.laws",
 )
+
+# What a warm pool's members import to serve and to run (tools/sweep_pool.py): a forked
+# member starts its first run as warm as its later ones.
+POOL_MODULES = (
+    *WARM_MODULES,
+    "swarm.tools.pool_verbs",
+    "swarm.runtime.pool_messages",
+    "swarm.agent.pool",
+    "swarm.agent.host",
+    "swarm.sim_bridge.pool",
+    "swarm.sim_bridge.main",
+    "swarm.sim_bridge.bridge",
+    "swarm.sim_bridge.bus",
+    "swarm.sim_bridge.recorder",
+)
+
+# the verbs a forked child can run (tools/lean_cli.py reads their lines)
+FORKABLE_VERBS = ("agent", "host", "pool-bridge", "pool-agent")
 
 # BLAS and OpenMP pools start threads when numpy loads; a forked child would lack them.
 _THREAD_POOLS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -83,11 +105,11 @@ def import_numpy_single_threaded() -> None:
                 os.environ[name] = value
 
 
-def warm(hosts: bool = False) -> bool:
-    """Import what an agent (or with `hosts`, a host) runs; False (then they are spawned)
-    if that fails."""
+def warm(hosts: bool = False, modules: tuple[str, ...] = WARM_MODULES) -> bool:
+    """Import what an agent (or with `hosts`, a host; or `modules`) runs; False (then
+    they are spawned) if that fails."""
     try:
-        for module in (*WARM_MODULES, *(("swarm.agent.host",) if hosts else ())):
+        for module in (*modules, *(("swarm.agent.host",) if hosts else ())):
             __import__(module)  # as an import statement does: -X importtime shows it
     except Exception:
         return False
@@ -129,10 +151,8 @@ def title(args: list[str], verb_at: int) -> Optional[bytes]:
 
 
 def usable(args: list[str], verb_at: int) -> bool:
-    """Whether this agent can be forked now (else it is spawned)."""
-    return (
-        args[verb_at] in ("agent", "host") and _threads() == 1 and title(args, verb_at) is not None
-    )
+    """Whether this agent (or pool member) can be forked now (else it is spawned)."""
+    return args[verb_at] in FORKABLE_VERBS and _threads() == 1 and title(args, verb_at) is not None
 
 
 class ForkedAgent:
@@ -162,10 +182,22 @@ class ForkedAgent:
         return self.returncode
 
 
-def fork_agent(args: list[str], verb_at: int) -> ForkedAgent:
+def fork_agent(
+    args: list[str],
+    verb_at: int,
+    stdout: Optional[int] = None,
+    stderr: Optional[int] = None,
+    name: Optional[str] = None,
+) -> ForkedAgent:
     """Fork a child that runs `args` (a `swarm` command line whose verb is args[verb_at],
-    one of tools/lean_cli.py's) and return once it stands in its own session."""
+    one of tools/lean_cli.py's) and return once it stands in its own session.
+
+    `stdout`, `stderr`: descriptors the child writes its output to (default: /dev/null,
+    and this process's stderr); `name`: what `ps` and `top` call it, after `swarm `
+    (default: the verb and its fourth word, `agent 3`)."""
     shown = title(args, verb_at)
+    name = name or f"{args[verb_at]} {args[verb_at + 3]}"
+    outputs = (stdout, stderr)
     parent = os.getpid()
     ready_read, ready_write = os.pipe()
     sys.stdout.flush()
@@ -177,7 +209,7 @@ def fork_agent(args: list[str], verb_at: int) -> ForkedAgent:
         pid = os.fork()
         if pid == 0:  # the child: never returns
             os.close(ready_read)
-            _child(args, verb_at, shown, parent, ready_write, blocked)
+            _child(args, verb_at, shown, name, outputs, parent, ready_write, blocked)
     finally:
         if pid != 0:
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
@@ -192,7 +224,7 @@ def fork_agent(args: list[str], verb_at: int) -> ForkedAgent:
     return ForkedAgent(pid, args)
 
 
-def _child(args, verb_at, shown, parent, ready_write, blocked) -> None:
+def _child(args, verb_at, shown, name, outputs, parent, ready_write, blocked) -> None:
     status = 1
     try:
         # `swarm up`'s objects are never collected here: a file object of its, closed
@@ -211,11 +243,14 @@ def _child(args, verb_at, shown, parent, ready_write, blocked) -> None:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         null = os.open(os.devnull, os.O_RDWR)
         os.dup2(null, 0)
-        os.dup2(null, 1)
+        stdout, stderr = outputs
+        os.dup2(null if stdout is None else stdout, 1)
+        if stderr is not None:
+            os.dup2(stderr, 2)
         os.write(ready_write, b"1")
-        _close_descriptors()  # ready_write and null too
+        _close_descriptors()  # ready_write, null and the given outputs too
         if shown is not None:
-            _retitle(shown, f"{args[verb_at]} {args[verb_at + 3]}")
+            _retitle(shown, name)
         sys.argv = ["swarm", *args[verb_at:]]
         signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         status = _run(args[verb_at], args[verb_at + 1 :], args)

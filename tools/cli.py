@@ -44,8 +44,9 @@ VERBS = {
     "secure": "swarm.tools.secure",
 }
 
-# the verbs of the processes `swarm up` starts (and `swarm up` itself): tools/lean_cli.py
-LEAN_VERBS = ("bridge", "agent", "host", "up")
+# the verbs of the processes `swarm up` and `swarm sweep --pool` start (and `swarm up`
+# itself): tools/lean_cli.py
+LEAN_VERBS = ("bridge", "agent", "host", "up", "pool-bridge", "pool-agent")
 
 
 def __getattr__(name: str):

@@ -2,34 +2,17 @@
 
 Hidden verbs: `swarm pool-bridge CONFIG --pool ID` and
 `swarm pool-agent CONFIG --pool ID --ids 1 --connect ENDPOINT`. CONFIG gives only the
-transport (the session outlives the runs); each run brings its own config.
+transport (the session outlives the runs); each run brings its own config. What they do
+is tools/pool_verbs.py; a well-formed line is read without typer (tools/lean_cli.py).
 """
 
 from __future__ import annotations
 
-import json
-import sys
 from typing import Annotated, Optional
 
 import typer
 
-from swarm.tools.errors import fail, load_config_or_fail, positive
-
-
-def _pool_id(pool: str) -> str:
-    from swarm.runtime.keys import PoolKeys
-
-    try:
-        return PoolKeys(pool).pool
-    except ValueError as error:
-        fail(f"--pool: {error}")
-
-
-def _jsonl(event: dict) -> None:
-    try:
-        print(json.dumps(event), flush=True)
-    except (BrokenPipeError, OSError):
-        pass  # nobody reads any more; the pool goes on until stopped
+from swarm.tools import pool_verbs
 
 
 def pool_bridge_command(
@@ -43,18 +26,7 @@ def pool_bridge_command(
     ] = None,
 ) -> None:
     """A pool's bridge: one session, one run after another; events as JSON lines on stdout."""
-    from swarm.formation.errors import ConfigError
-    from swarm.runtime.session import TransportError
-    from swarm.sim_bridge.pool import serve
-
-    transport = load_config_or_fail(config).transport
-    pool = _pool_id(pool)
-    try:
-        serve(transport, pool, _jsonl, listen=listen)
-    except ConfigError as error:
-        fail(*error.lines)
-    except TransportError as error:
-        fail(f"pool-bridge: {error}")
+    raise typer.Exit(pool_verbs.pool_bridge(**locals()))
 
 
 def pool_agent_command(
@@ -69,31 +41,7 @@ def pool_agent_command(
     ] = 30.0,
 ) -> None:
     """A pool's agents: one session, the same ids in one run after another."""
-    from swarm.agent.host import parse_ids
-    from swarm.agent.pool import serve
-    from swarm.formation.errors import ConfigError
-    from swarm.runtime.session import TransportError
-
-    base = load_config_or_fail(config)
-    pool = _pool_id(pool)
-    positive("--connect-timeout", connect_timeout, "number of seconds")
-    try:
-        agent_ids = parse_ids(ids, len(base.agent_ids))
-    except ValueError as error:
-        fail(str(error))
-    try:
-        serve(
-            base.transport,
-            pool,
-            agent_ids,
-            connect=connect,
-            connect_timeout=connect_timeout,
-            report=lambda text: print(text, file=sys.stderr, flush=True),
-        )
-    except ConfigError as error:
-        fail(*error.lines)
-    except TransportError as error:
-        fail(f"pool-agent {ids}: {error}")
+    raise typer.Exit(pool_verbs.pool_agent(**locals()))
 
 
 def register(app: typer.Typer) -> None:

@@ -88,6 +88,11 @@ def sweep(
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from swarm.tools import sweep as sweeps
 
+    if pool:
+        from swarm.tools import agent_fork
+
+        if agent_fork.wanted():  # before the config's modules load numpy: to fork members
+            agent_fork.import_numpy_single_threaded()
     base = load_config_or_fail(config)
     if v_max is not None:
         positive("--v-max", v_max)
@@ -137,6 +142,8 @@ def sweep(
 
     failed = []
     try:
+        if pool and todo:  # before any thread starts: its members can be forked from here
+            runner.prestart(job.pending()[0], min(jobs, todo))
         if progress:
             rows = _run_with_bar(job, jobs, todo, runner, failed)
         else:

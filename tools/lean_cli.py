@@ -1,9 +1,11 @@
-"""The command lines of `swarm bridge`, `agent`, `host` and `up`, read without typer.
+"""The command lines of `swarm bridge`, `agent`, `host`, `up`, `pool-bridge` and
+`pool-agent`, read without typer.
 
-`swarm up` starts a bridge and one process per agent; typer would cost each of them its
-import and a pydantic adapter per flag, on the path from `swarm up` to the plant's first
-step, only to read a handful of flags that `swarm up` itself wrote. A well-formed line is
-read here from a table of each verb's flags and handed to tools/run_verbs.py; anything
+`swarm up` starts a bridge and one process per agent, `swarm sweep --pool` a pool's
+members; typer would cost each of them its import and a pydantic adapter per flag, on the
+path to the plant's first step, only to read a handful of flags that `swarm up` or
+`swarm sweep` itself wrote. A well-formed line is read here from a table of each verb's
+flags and handed to tools/run_verbs.py (tools/pool_verbs.py for a pool's); anything
 else (--help, an unknown, misspelt or repeated flag, a value that is not plainly a number,
 a missing argument) returns None, and typer reads the line as always, with its messages.
 tests/test_lean_cli.py checks the table against the typer commands (names, kinds,
@@ -105,6 +107,25 @@ SPECS: dict[str, tuple[tuple[str, ...], dict[str, Flag]]] = {
             ("--agent-cmd-for", "agent_cmd_for", "strs"),
         ),
     ),
+    "pool-bridge": (
+        ("config",),
+        _flags(("--pool", "pool", "str", None, True), ("--listen", "listen", "strs")),
+    ),
+    "pool-agent": (
+        ("config",),
+        _flags(
+            ("--pool", "pool", "str", None, True),
+            ("--ids", "ids", "str", None, True),
+            ("--connect", "connect", "strs"),
+            ("--connect-timeout", "connect_timeout", "float", 30.0),
+        ),
+    ),
+}
+
+# verb -> (module, function) where it is not run_verbs.<verb>
+FUNCTIONS = {
+    "pool-bridge": ("swarm.tools.pool_verbs", "pool_bridge"),
+    "pool-agent": ("swarm.tools.pool_verbs", "pool_agent"),
 }
 
 # Only plain numbers: anything fancier ("1_0", " 5", "nan", "0x10") is typer's to judge.
@@ -175,12 +196,14 @@ def run_lean(verb: str, args: list[str]) -> Optional[int]:
     keywords = parse(verb, args)
     if keywords is None:
         return None
-    from swarm.tools import run_verbs
+    import importlib
+
     from swarm.tools.cli import LAYER_ERRORS
     from swarm.tools.errors import error_lines
 
+    module, function = FUNCTIONS.get(verb, ("swarm.tools.run_verbs", verb))
     try:
-        return getattr(run_verbs, verb)(**keywords)
+        return getattr(importlib.import_module(module), function)(**keywords)
     except LAYER_ERRORS as error:
         for line in error_lines(error):
             print(f"error: {line}", file=sys.stderr)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import os
 import queue
 import secrets
 import subprocess
@@ -68,27 +69,77 @@ def request_for(spec: RunSpec, run: str):
 
 
 class _Member:
-    """One process of a pool, its stderr tail drained on a thread."""
+    """One process of a pool (a subprocess.Popen, or a forked agent_fork.ForkedAgent: the
+    same calls), its stderr tail drained on a thread once `drain()` is called."""
 
-    def __init__(self, name: str, popen: subprocess.Popen):
+    def __init__(self, name: str, popen, stderr):
         self.name = name
         self.popen = popen
         self.tail: collections.deque[str] = collections.deque(maxlen=TAIL)
-        self._drainer = threading.Thread(target=self._drain, args=(popen.stderr,), daemon=True)
-        self._drainer.start()
+        self._stderr = stderr
+        self._drainer: Optional[threading.Thread] = None
+
+    def drain(self) -> None:
+        if self._drainer is None and self._stderr is not None:
+            self._drainer = threading.Thread(target=self._drain, args=(self._stderr,), daemon=True)
+            self._drainer.start()
 
     def _drain(self, stream) -> None:
-        for line in stream:
-            if line.strip():
-                self.tail.append(line.strip())
+        with stream:
+            for line in stream:
+                if line.strip():
+                    self.tail.append(line.strip())
+
+    def forget_output(self) -> None:
+        """Close its stderr if it was never drained (a pool that never got going)."""
+        if self._drainer is None and self._stderr is not None:
+            self._stderr.close()
+            self._stderr = None
 
     def death(self) -> Optional[str]:
         code = self.popen.poll()
         if code is None:
             return None
-        self._drainer.join(timeout=0.5)  # its last words, if it had any
+        if self._drainer is not None:
+            self._drainer.join(timeout=0.5)  # its last words, if it had any
         last = f": {self.tail[-1]}" if self.tail else ""
         return f"pool member {self.name} (pid {self.popen.pid}) exited with status {code}{last}"
+
+
+def _start_member(args: list[str], verb_at: int, fork: bool, name: str, stdout: bool = False):
+    """(process, its stdout as text or None, its stderr as text): `args` forked from this
+    process where `fork` and agent_fork allows it now, else spawned."""
+    from swarm.tools import agent_fork
+    from swarm.tools.launch import spawn
+
+    if not (fork and agent_fork.usable(args, verb_at)):
+        popen = spawn(
+            args,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE if stdout else subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            bufsize=1 if stdout else -1,
+        )
+        return popen, popen.stdout, popen.stderr
+    pipes = [os.pipe() for _ in range(2 if stdout else 1)]  # (read, write): stderr, stdout
+    try:
+        child = agent_fork.fork_agent(
+            args,
+            verb_at,
+            stdout=pipes[1][1] if stdout else None,
+            stderr=pipes[0][1],
+            name=name,
+        )
+    except BaseException:
+        for read, write in pipes:
+            os.close(read)
+            os.close(write)
+        raise
+    for _, write in pipes:
+        os.close(write)  # the child's copies are its own
+    streams = [open(read, encoding=None) for read, _ in pipes]
+    return child, streams[1] if stdout else None, streams[0]
 
 
 class Pool:
@@ -110,6 +161,7 @@ class Pool:
         self.healthy = True
         self.runs = 0
         self._entities: list = []
+        self._bridge_out = None
 
     def fits(self, config) -> bool:
         from swarm.formation.graph import Formation
@@ -119,25 +171,51 @@ class Pool:
     # ---- start and stop -------------------------------------------------------------------
 
     def start(self, timeout: float = READY_TIMEOUT) -> None:
-        from swarm.tools.launch import spawn, swarm_command
+        self.launch()
+        self.wait_ready(timeout)
+
+    def launch(self, fork: bool = False) -> None:
+        """Start the pool's processes, each forked from this process where `fork` and
+        tools/agent_fork.py allow it (then this process must have imported
+        `agent_fork.POOL_MODULES`), else spawned. Starts no thread, so that the members of
+        several pools can be forked one after another."""
+        from swarm.agent.pool import member_name
+        from swarm.tools.launch import swarm_command
 
         swarm = swarm_command()
-        deadline = time.monotonic() + timeout
         # a port chosen here, so that every member starts at once (the agents retry until
         # the bridge listens); if another process takes it first, the bridge fails to
         # start and so does this pool, with that error
         listen = f"tcp/127.0.0.1:{_free_port()}"
-        bridge = spawn(
+        bridge, self._bridge_out, stderr = _start_member(
             [*swarm, "pool-bridge", str(self.config_path), "--pool", self.id, "--listen", listen],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            bufsize=1,
+            len(swarm),
+            fork,
+            "p-bridge",
+            stdout=True,
         )
-        self.members["bridge"] = _Member("bridge", bridge)
-        self._spawn_agents(swarm, listen)
-        endpoint = self._endpoint(bridge, deadline)
+        self.members["bridge"] = _Member("bridge", bridge, stderr)
+        for agent in self.ids:
+            name = member_name([agent])
+            args = [
+                *swarm,
+                "pool-agent",
+                str(self.config_path),
+                "--pool",
+                self.id,
+                "--ids",
+                str(agent),
+                "--connect",
+                listen,
+            ]
+            process, _, stderr = _start_member(args, len(swarm), fork, f"p-agent {agent}")
+            self.members[name] = _Member(name, process, stderr)
+
+    def wait_ready(self, timeout: float = READY_TIMEOUT) -> None:
+        """Once launched: connect to the bridge and wait until every member listens."""
+        deadline = time.monotonic() + timeout
+        self.drain()
+        endpoint = self._endpoint(self.members["bridge"], deadline)
         self._connect(endpoint)
         while set(self.members) - self.present:
             dead = self._dead()
@@ -148,49 +226,29 @@ class Pool:
                 raise PoolError(f"could not start: {missing} not listening after {timeout:g} s")
             time.sleep(0.02)
 
-    def _spawn_agents(self, swarm: list[str], endpoint: str) -> None:
-        from swarm.agent.pool import member_name
-        from swarm.tools.launch import spawn
+    def drain(self) -> None:
+        """Read the members' stderr from now on (threads)."""
+        for member in self.members.values():
+            member.drain()
 
-        for agent in self.ids:
-            name = member_name([agent])
-            self.members[name] = _Member(
-                name,
-                spawn(
-                    [
-                        *swarm,
-                        "pool-agent",
-                        str(self.config_path),
-                        "--pool",
-                        self.id,
-                        "--ids",
-                        str(agent),
-                        "--connect",
-                        endpoint,
-                    ],
-                    stdin=subprocess.DEVNULL,
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.PIPE,
-                    text=True,
-                ),
-            )
-
-    def _endpoint(self, bridge: subprocess.Popen, deadline: float) -> str:
+    def _endpoint(self, bridge: _Member, deadline: float) -> str:
         events: queue.SimpleQueue = queue.SimpleQueue()
+        stream, self._bridge_out = self._bridge_out, None
 
         def read() -> None:
-            for line in bridge.stdout:  # drained to the end: a full pipe would block the bridge
-                try:
-                    events.put(json.loads(line))
-                except ValueError:
-                    pass
+            with stream:
+                for line in stream:  # drained to the end: a full pipe would block the bridge
+                    try:
+                        events.put(json.loads(line))
+                    except ValueError:
+                        pass
 
         threading.Thread(target=read, daemon=True).start()
         while time.monotonic() < deadline:
             try:
                 event = events.get(timeout=0.1)
             except queue.Empty:
-                dead = self.members["bridge"].death()
+                dead = bridge.death()
                 if dead:
                     raise PoolError(f"could not start: {dead}") from None
                 continue
@@ -246,6 +304,11 @@ class Pool:
             self.session.close()
             self.session = None
         stop_all([member.popen for member in self.members.values()], grace=AGENT_GRACE)
+        for member in self.members.values():
+            member.forget_output()
+        if self._bridge_out is not None:  # never read
+            self._bridge_out.close()
+            self._bridge_out = None
 
     def _dead(self) -> Optional[str]:
         for member in self.members.values():
@@ -335,6 +398,51 @@ class PoolRunner:
         self._lock = threading.Lock()
         self._closed = False
 
+    def prestart(self, spec: RunSpec, count: int = 1) -> None:
+        """Start `count` pools for runs like `spec` now, from the thread that forks: call it
+        before this process starts any thread (the sweep's workers, a progress bar), and
+        the members are forked from this process, their imports done once, here
+        (tools/agent_fork.py, SWARM_AGENT_START), else spawned. A pool that fails to start
+        here is dropped; the run that needs one then starts its own, and says why if that
+        fails too. Nothing starts for a run that no pool would take."""
+        from swarm.formation.errors import ConfigError
+        from swarm.tools import agent_fork
+
+        try:
+            request, config = request_for(spec, "pending")
+        except (ConfigError, ValueError, OSError):
+            return
+        if not _survives_json(config, request.config):
+            return
+        fork = agent_fork.wanted() and agent_fork.warm(modules=agent_fork.POOL_MODULES)
+        pools = []  # busy while they start: close() stops them, on an interrupt too
+        try:
+            for _ in range(count):
+                pool = Pool(spec.config_path, config)
+                pools.append(pool)
+                with self._lock:
+                    self._busy.add(pool)
+                    self.pools_started += 1
+                pool.launch(fork)
+            for pool in pools:
+                pool.drain()
+        except Exception:  # e.g. out of processes: the runs try again
+            for pool in pools:
+                self._drop(pool)
+            return
+        for pool in pools:
+            try:
+                pool.wait_ready()
+            except Exception:
+                self._drop(pool)
+                continue
+            self._give_back(pool)
+
+    def _drop(self, pool: Pool) -> None:
+        pool.close()
+        with self._lock:
+            self._busy.discard(pool)
+
     def __call__(self, spec: RunSpec) -> RunOutcome:
         from swarm.formation.errors import ConfigError
         from swarm.runtime.keys import run_id_from_name
@@ -391,9 +499,7 @@ class PoolRunner:
         try:
             pool.start()
         except Exception as error:
-            pool.close()
-            with self._lock:
-                self._busy.discard(pool)
+            self._drop(pool)
             raise PoolError(str(error)) from None
         return pool
 
