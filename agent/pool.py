@@ -16,7 +16,7 @@ from collections import deque
 from contextlib import ExitStack
 from typing import Optional, Sequence
 
-from swarm.runtime.pool_messages import Done, PoolMessageError, RunRequest
+from swarm.runtime.pool_messages import WAKE, Done, PoolMessageError, RunRequest
 from swarm.runtime.signals import StopFlag
 
 REMEMBERED_ENDS = 64  # run ids ended before their request was taken
@@ -54,7 +54,7 @@ class _Member:
         self.name = member_name(ids)
         self.report = report
         self.stop = StopFlag()
-        self.inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[Optional[bytes]] = queue.SimpleQueue()
         self.current: Optional[tuple[str, StopFlag]] = None  # the run in progress
         self.ended: deque[str] = deque(maxlen=REMEMBERED_ENDS)
         self.bad_messages = 0
@@ -76,6 +76,7 @@ class _Member:
 
     def stop_now(self) -> None:  # from a signal handler: no locks
         self.stop.set()
+        self.inbox.put(WAKE)  # SimpleQueue.put is reentrant: safe here
         current = self.current
         if current is not None:
             current[1].set()

@@ -152,13 +152,19 @@ def decode_done(payload: bytes) -> Done:
     return Done(run=run, member=member, verdict=verdict, error=error)
 
 
+WAKE = None  # put in an inbox by whoever sets its `stop` (a signal handler may: no lock)
+
+
 def requests(inbox, stop, on_bad: Callable[[PoolMessageError], None]) -> Iterator[RunRequest]:
-    """The run requests arriving in `inbox` (a queue of payloads) until `stop` is set; a bad
-    one is handed to `on_bad` and skipped, so a stranger's message never ends a member."""
+    """The run requests arriving in `inbox` (a queue.SimpleQueue of payloads) until `stop`
+    is set; a bad one is handed to `on_bad` and skipped, so a stranger's message never
+    ends a member. Put `WAKE` in the inbox after setting `stop` to end at once."""
     while not stop.is_set():
         try:
             payload = inbox.get(timeout=0.2)
         except queue.Empty:
+            continue
+        if payload is WAKE or stop.is_set():
             continue
         try:
             yield decode_request(payload)

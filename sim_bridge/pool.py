@@ -17,7 +17,7 @@ from collections import deque
 from contextlib import ExitStack
 from typing import Callable, Optional
 
-from swarm.runtime.pool_messages import Done, PoolMessageError, RunRequest
+from swarm.runtime.pool_messages import WAKE, Done, PoolMessageError, RunRequest
 
 MEMBER = "bridge"
 REMEMBERED_RESETS = 64  # run ids reset before their request was taken
@@ -29,7 +29,7 @@ class _Member:
         self.keys = keys
         self.report = report
         self.stop = stop
-        self.inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[Optional[bytes]] = queue.SimpleQueue()
         self.bridge = None  # the run in progress
         self.reset_runs: deque[str] = deque(maxlen=REMEMBERED_RESETS)
         self.bad_messages = 0
@@ -51,6 +51,7 @@ class _Member:
 
     def stop_now(self) -> None:  # from a signal handler: no locks
         self.stop.set()
+        self.inbox.put(WAKE)  # SimpleQueue.put is reentrant: safe here
         bridge = self.bridge
         if bridge is not None:
             bridge.stop("signal")

@@ -144,6 +144,8 @@ def sweep(
     try:
         if pool and todo:  # before any thread starts: its members can be forked from here
             runner.prestart(job.pending()[0], min(jobs, todo))
+        if todo and len(axis_fields) <= 1:  # heatmaps to draw once the runs are done
+            sweeps.preload_plotting()
         if progress:
             rows = _run_with_bar(job, jobs, todo, runner, failed)
         else:

@@ -405,16 +405,40 @@ def _kill_group(pid: int, sig: int = signal.SIGKILL) -> None:
 # -- heatmaps ---------------------------------------------------------------
 
 
+def preload_plotting() -> threading.Thread:
+    """Import what `heatmaps` draws with, on a thread of its own: a sweep of processes
+    waits on its runs, so matplotlib's import is done by the time the heatmaps are due.
+    Threads only: never call this before a process forks (tools/agent_fork.py)."""
+
+    def load() -> None:
+        try:
+            _plotting()
+        except Exception:  # `heatmaps` imports it again and reports what is wrong
+            pass
+
+    thread = threading.Thread(target=load, name="preload-plotting", daemon=True)
+    thread.start()
+    return thread
+
+
+def _plotting():
+    """matplotlib (off-screen) and pyplot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.patheffects  # noqa: F401  (heatmaps' outlines)
+    import matplotlib.pyplot as plt
+
+    return matplotlib, plt
+
+
 def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
     """One PNG per K: success rate and median convergence time over delay x drop.
 
     `label` (e.g. the config's name and saturation) goes into each title.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
+    matplotlib, plt = _plotting()
     import matplotlib.patheffects as effects
-    import matplotlib.pyplot as plt
     import numpy as np
 
     outline = [effects.withStroke(linewidth=2.5, foreground="white")]  # readable on any colour
