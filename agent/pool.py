@@ -28,11 +28,27 @@ def member_name(ids: Sequence[int]) -> str:
     return "agent-" + format_ids(list(ids))
 
 
-class EitherStop:
-    """Set when either flag is: the run's end, or the process's."""
+class RunStop(StopFlag):
+    """A run's stop flag whose waiter (`EitherStop.wait`) wakes as soon as it is set: the
+    run's end comes on a zenoh thread, a signal in a handler, and `SimpleQueue.put` is
+    reentrant, so `set` still takes no lock."""
 
-    def __init__(self, *flags):
-        self.flags = flags
+    def __init__(self) -> None:
+        super().__init__()
+        self.bell: queue.SimpleQueue[None] = queue.SimpleQueue()
+
+    def set(self) -> None:
+        super().set()
+        self.bell.put(None)
+
+
+class EitherStop:
+    """Set when either flag is: the run's end, or the process's. `wait` wakes at once when
+    `run` (a RunStop) is set, within `poll` s when another flag is."""
+
+    def __init__(self, run: RunStop, *flags):
+        self.run = run
+        self.flags = (run, *flags)
 
     def is_set(self) -> bool:
         return any(flag.is_set() for flag in self.flags)
@@ -42,9 +58,15 @@ class EitherStop:
 
         deadline = None if timeout is None else time.monotonic() + timeout
         while not self.is_set():
-            if deadline is not None and time.monotonic() >= deadline:
-                return False
-            time.sleep(poll)
+            step = poll
+            if deadline is not None:
+                step = min(poll, deadline - time.monotonic())
+                if step <= 0:
+                    return False
+            try:
+                self.run.bell.get(timeout=step)
+            except queue.Empty:
+                pass
         return True
 
 
@@ -55,7 +77,7 @@ class _Member:
         self.report = report
         self.stop = StopFlag()
         self.inbox: queue.SimpleQueue[Optional[bytes]] = queue.SimpleQueue()
-        self.current: Optional[tuple[str, StopFlag]] = None  # the run in progress
+        self.current: Optional[tuple[str, RunStop]] = None  # the run in progress
         self.ended: deque[str] = deque(maxlen=REMEMBERED_ENDS)
         self.bad_messages = 0
 
@@ -103,7 +125,7 @@ class _Member:
 
         formation = Formation(parse_config(request.config, f"run {request.run}"))
         check_ids(formation, self.ids, "pool member")
-        run_stop = StopFlag()
+        run_stop = RunStop()
         self.current = (request.run, run_stop)
         try:
             if request.run in self.ended:  # its plant stopped before this member began
