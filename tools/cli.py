@@ -99,7 +99,45 @@ def main() -> None:
                 sys.exit(status)
         from swarm.tools.cli_app import build_app
 
-        build_app(verb)(args=args)
+        try:
+            build_app(verb)(args=args)
+        except SystemExit as stop:
+            if verb in QUICK_EXIT_VERBS:
+                _exit_now(stop.code)
+            raise
     except KeyboardInterrupt:  # before click runs, or after it returned
         print("error: interrupted", file=sys.stderr)
         sys.exit(EXIT_ERROR)
+
+
+# Verbs whose process, once done, ends without tearing its modules down: a sweep holds
+# matplotlib, numpy and zenoh, whose teardown is a noticeable part of a short sweep.
+QUICK_EXIT_VERBS = ("sweep",)
+
+
+def _exit_now(code) -> None:
+    """End the process with `code` (a SystemExit's) as Python would, the exit functions
+    (atexit, weakref.finalize) run and the output flushed, but without its teardown of
+    every module. Returns (the caller then exits normally) while another thread that
+    exit would wait for still runs."""
+    import atexit
+    import os
+    import threading
+
+    here = threading.current_thread()
+    if any(thread is not here and not thread.daemon for thread in threading.enumerate()):
+        return
+    if code is None:
+        status = 0
+    elif isinstance(code, int):
+        status = code
+    else:
+        print(code, file=sys.stderr)
+        status = 1
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more to say there
+            pass
+    os._exit(status)
