@@ -150,6 +150,9 @@ def test_start_up_pool_and_memory_rows_are_judged_against_their_goals():
     )
     assert "**up 1.2 s**" in rows["startup_s"] and rows["startup_s"].rstrip(" |").endswith("no")
     assert rows["sweep_runs_per_min"].rstrip(" |").endswith("yes")
+    sweep["long"] = {"runs": 24, "fresh": 40.0, "pool": 240.0, "ratio": 6.0}
+    longer = by_key(table({"sweep_runs_per_min": sweep}))["sweep_runs_per_min"]
+    assert "24 runs per sweep: 6×" in longer and "(pool 240 against fresh 40)" in longer
     memory = rows["bridge_rss_growth_mb_per_hour"]
     assert "paper: **0.4 ± 0.1 MB/h**" in memory and "lattice: **1.5" in memory
     assert memory.rstrip(" |").endswith("no")

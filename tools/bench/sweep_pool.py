@@ -9,6 +9,12 @@ minute, the median over the rounds; `ratio` is pool over fresh. `ratio_per_run` 
 the runs' own median wall times (each run's outcome), without the sweep's fixed costs.
 The load average is recorded before and after: on a shared machine both figures move
 with it.
+
+A sweep of RUNS runs is short enough that a pool's one-off start and the sweep's own
+start and end (heatmaps included) weigh on its figure; `long` repeats the comparison
+once with LONG_RUNS runs per sweep (fresh, then pool), closer to a real sweep, where
+start-up is paid once against many runs. It is reported beside the figures above, which
+keep their meaning.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ CONFIG = ROOT / "configs" / "triangle.yaml"
 DURATION = 5.0  # plant s per run
 RUNS = 8  # runs per sweep
 ROUNDS = 2
+LONG_RUNS = 24  # runs per sweep of the `long` comparison (0: none)
 GOAL_RATIO = 5.0
 
 
@@ -73,16 +80,21 @@ def _sweep(out: Path, runs: int, pool: bool) -> tuple[float, list[float]]:
     return wall, [o["wall_s"] for o in outcomes]
 
 
-def run(runs: int = RUNS, rounds: int = ROUNDS) -> dict:
+def run(runs: int = RUNS, rounds: int = ROUNDS, long_runs: int = LONG_RUNS) -> dict:
     load_before = os.getloadavg()
     figures: dict[str, list[float]] = {"fresh": [], "pool": []}
     run_walls: dict[str, list[float]] = {"fresh": [], "pool": []}
+    long: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="bench-sweep-pool-") as tmp:
         for index in range(rounds):
             for side in ("fresh", "pool"):
                 wall, walls = _sweep(Path(tmp) / f"{side}-{index}", runs, side == "pool")
                 figures[side].append(runs / wall * 60.0)
                 run_walls[side].extend(walls)
+        if long_runs:
+            for side in ("fresh", "pool"):
+                wall, _ = _sweep(Path(tmp) / f"{side}-long", long_runs, side == "pool")
+                long[side] = long_runs / wall * 60.0
     load_after = os.getloadavg()
     fresh, pool = (statistics.median(figures[side]) for side in ("fresh", "pool"))
     cores = os.cpu_count() or 1
@@ -101,6 +113,18 @@ def run(runs: int = RUNS, rounds: int = ROUNDS) -> dict:
             "pool_run_wall_s_median": pool_run,
             # one run alone, without the sweep's own start and end or the pool's start-up
             "ratio_per_run": fresh_run / pool_run,
+            **(
+                {
+                    "long": {
+                        "runs": long_runs,
+                        "fresh": long["fresh"],
+                        "pool": long["pool"],
+                        "ratio": long["pool"] / long["fresh"],
+                    }
+                }
+                if long
+                else {}
+            ),
             "load_average_before": round(load_before[0], 2),
             "load_average_after": round(load_after[0], 2),
             "load_above_cores": max(load_before[0], load_after[0]) > cores,

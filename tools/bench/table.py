@@ -150,6 +150,12 @@ def _sweep_pool(r: dict) -> tuple[str, Optional[bool]]:
         f"**{_fmt(r['ratio'])}×** (pool {_fmt(r['pool'])} against fresh {_fmt(r['fresh'])} runs "
         f"a minute; per run {_fmt(r.get('ratio_per_run'))}×; {r['what']})"
     )
+    long = r.get("long")
+    if long:
+        text += (
+            f"; {long['runs']} runs per sweep: {_fmt(long['ratio'])}× "
+            f"(pool {_fmt(long['pool'])} against fresh {_fmt(long['fresh'])})"
+        )
     return text, r["ratio"] >= r.get("goal_ratio", 5.0)
 
 
