@@ -159,3 +159,62 @@ def test_a_pool_skips_bad_messages_a_dead_member_fails_only_its_run_and_wall_run
     finally:
         runner.close()
     assert harness.leftovers() == []
+
+
+def _pool_members_of(pid: int) -> dict[str, tuple[int, str, int, list[str]]]:
+    """member -> (pid, process name, session, command line) of `pid`'s pool processes."""
+    found = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+            argv = Path(f"/proc/{entry}/cmdline").read_bytes().decode().rstrip("\0").split("\0")
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if int(fields[1]) != pid:
+            continue
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        if "pool-bridge" in argv:
+            found["bridge"] = (int(entry), name, int(fields[3]), argv)
+        elif "pool-agent" in argv:
+            found[argv[argv.index("--ids") + 1]] = (int(entry), name, int(fields[3]), argv)
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("start", ["fork", "spawn"])
+def test_a_sweep_forks_its_first_pools_members_unless_told_to_spawn_them(tmp_path, start):
+    env = {**os.environ, "SWARM_AGENT_START": start}
+    args = ("sweep", TRIANGLE, "--delay-ms", "0", "--drop", "0", "--lockstep", "--pool")
+    sweep = harness.swarm(
+        *args, "--duration", "100000", "--out", tmp_path, "--no-progress", timeout=150, env=env
+    )
+    try:
+        members: dict = {}
+
+        def all_four() -> bool:
+            members.update(_pool_members_of(sweep.pid))
+            return len(members) == 4
+
+        assert harness.wait_for(all_four, 60), f"{members}\n{sweep.stderr}"
+        assert sorted(members) == ["1", "2", "3", "bridge"]
+        for member, (pid, name, session, argv) in members.items():
+            assert session == pid, member  # a session (process group) of its own
+            if start == "spawn":
+                assert name == "swarm", (member, name)
+            elif member == "bridge":
+                assert name == "swarm p-bridge"
+            else:
+                assert name == f"swarm p-agent {member}"
+                assert argv[-4:-2] == ["--ids", member] and argv[-2] == "--connect"
+        time.sleep(1.0)  # the run is under way
+        os.kill(sweep.pid, signal.SIGINT)
+        assert sweep.wait(timeout=60) == 1
+        assert "interrupted" in sweep.stderr
+    finally:
+        sweep.kill()
+    assert harness.wait_for(lambda: harness.leftovers() == [], 10), harness.leftovers()
