@@ -65,7 +65,13 @@ POOL_MODULES = (
     "swarm.sim_bridge.bridge",
     "swarm.sim_bridge.bus",
     "swarm.sim_bridge.recorder",
+    # what the bridge loads lazily in its first run: its random streams, the recording's
+    # metadata (importlib.metadata), numpy.ma
+    "numpy.random",
+    "numpy.ma",
+    "email.parser",
 )
+POOL_OPTIONAL_MODULES = ("zstandard",)  # the recording's compressor, where installed
 
 # the verbs a forked child can run (tools/lean_cli.py reads their lines)
 FORKABLE_VERBS = ("agent", "host", "pool-bridge", "pool-agent")
@@ -105,14 +111,21 @@ def import_numpy_single_threaded() -> None:
                 os.environ[name] = value
 
 
-def warm(hosts: bool = False, modules: tuple[str, ...] = WARM_MODULES) -> bool:
-    """Import what an agent (or with `hosts`, a host; or `modules`) runs; False (then
-    they are spawned) if that fails."""
+def warm(
+    hosts: bool = False, modules: tuple[str, ...] = WARM_MODULES, optional: tuple[str, ...] = ()
+) -> bool:
+    """Import what an agent (or with `hosts`, a host; or `modules`, and those of
+    `optional` that are installed) runs; False (then they are spawned) if that fails."""
     try:
         for module in (*modules, *(("swarm.agent.host",) if hosts else ())):
             __import__(module)  # as an import statement does: -X importtime shows it
     except Exception:
         return False
+    for module in optional:
+        try:
+            __import__(module)
+        except ImportError:
+            pass
     return True
 
 

@@ -414,7 +414,9 @@ class PoolRunner:
             return
         if not _survives_json(config, request.config):
             return
-        fork = agent_fork.wanted() and agent_fork.warm(modules=agent_fork.POOL_MODULES)
+        fork = agent_fork.wanted() and agent_fork.warm(
+            modules=agent_fork.POOL_MODULES, optional=agent_fork.POOL_OPTIONAL_MODULES
+        )
         pools = []  # busy while they start: close() stops them, on an interrupt too
         try:
             for _ in range(count):
