@@ -231,6 +231,29 @@ class SenseEncoder:
         return (self._template % (seq, t, *flat)).encode()
 
 
+class SenseBatchEncoder:
+    """The sense messages of several agents for one tick, the same bytes as each agent's
+    `SenseEncoder` gives, formatted in one go (the lockstep bridge's hot path): the shared
+    head (`seq`, `t`) once, every agent's numbers in one formatting call.
+
+    `encode(seq, t, flat)` takes every agent's `[dx_1, dy_1, ...]` one after the other, in
+    the order of `neighbours` (agent -> its neighbours), already known to be finite and
+    within range, and returns one message per agent in that order.
+    """
+
+    _SPLIT = b"\n"  # never in a formatted number, so it cuts the formatted body apart
+
+    def __init__(self, neighbours: Mapping[int, tuple[int, ...]]):
+        self.agents = tuple(neighbours)
+        self._head = (_HEAD_TEXT + '"seq":%d,"t":%r,"rel":{').encode()
+        bodies = (",".join(f'"{a}":[%r,%r]' for a in neighbours[agent]) for agent in self.agents)
+        self._body = self._SPLIT.join((body + "}}").encode() for body in bodies)
+
+    def encode(self, seq: int, t: float, flat) -> list[bytes]:
+        head = self._head % (seq, t)
+        return [head + part for part in (self._body % tuple(flat)).split(self._SPLIT)]
+
+
 class StateEncoder:
     """`/state` bytes of one formation: what the bridge publishes on `state` and records.
 

@@ -206,11 +206,19 @@ class Bridge:
         self.driver.measuring(tick)
         targets = self.driver.sense_targets()
         if self.sensing is None:
-            for agent, payload in self.sensors.encode_all(tick, t, p, targets).items():
-                self._submit_sense(agent, tick, payload, t)
+            encoded = self.sensors.encode_all(tick, t, p, targets)
+            if self._direct():
+                self._hand_on_senses(encoded, t)
+            else:
+                for agent, payload in encoded.items():
+                    self._submit_sense(agent, tick, payload, t)
         else:
-            for agent, (payload, note) in self.sensing.encode_all(tick, t, p, targets).items():
-                self._submit_sense(agent, tick, payload, t, note)
+            encoded = self.sensing.encode_all(tick, t, p, targets)
+            if self._direct():
+                self._hand_on_senses(encoded, t, notes=True)
+            else:
+                for agent, (payload, note) in encoded.items():
+                    self._submit_sense(agent, tick, payload, t, note)
         self.deliver(t)
         self.driver.exchange(tick, t)
         return False
@@ -233,6 +241,49 @@ class Bridge:
         return False
 
     # ---- messages ------------------------------------------------------------------------------
+
+    def _direct(self) -> bool:
+        """Whether messages may skip the fault seam: no faults configured (it would hand each
+        on at once, unchanged) and nothing waiting in it, so nothing is handed on out of order."""
+        return self.injector.passthrough and not self.injector.pending
+
+    def _hand_on_senses(self, encoded: dict, t: float, notes: bool = False) -> None:
+        """Publish measurements sent at `t` as the fault seam would without faults: each at
+        once, in order, counted sent and delivered. `notes`: the values are (payload, note)."""
+        bus, recorder, ledgers = self.bus, self.recorder, self.ledger
+        recording = recorder.active
+        for agent, payload in encoded.items():
+            note = None
+            if notes:
+                payload, note = payload
+            ledger = ledgers[agent]
+            ledger.sense_sent += 1
+            bus.publish_sense(agent, payload)
+            ledger.sense_delivered += 1
+            if recording:
+                recorder.sense_raw(
+                    agent, payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None, extra=note
+                )
+        self.injector.handed_on("sense", encoded)
+
+    def hand_on_cmds(self, packets: dict, t: float) -> None:
+        """Commands sent at `t` (agent -> its packet), in agent order, into the fault seam and
+        on to the plant as far as it lets them now."""
+        if not self._direct():
+            for agent in sorted(packets):
+                self.submit_cmd(agent, packets[agent], t)
+            self.deliver(t)
+            return
+        recorder = self.recorder
+        recording = recorder.active
+        for agent in sorted(packets):
+            packet = packets[agent]
+            self._hold(agent, packet.cmd, t)
+            if recording:
+                recorder.cmd_raw(
+                    agent, packet.payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None
+                )
+        self.injector.handed_on("cmd", packets)
 
     def _submit_sense(
         self, agent: int, seq: int, payload: bytes, t: float, note: Optional[bytes] = None
@@ -266,6 +317,8 @@ class Bridge:
 
     def deliver(self, t: float) -> None:
         """Hand on what the fault seam says is due at plant time `t`."""
+        if self._direct():
+            return  # nothing waits in it, and without faults it has no records either
         recorder = self.recorder
         recording = recorder.active  # else its calls do nothing: spare them, per message
         for delivery in self.injector.due(t):
@@ -286,17 +339,7 @@ class Bridge:
                         extra=packet.note,
                     )
                 continue
-            cmd = packet.cmd
-            if (  # newer, or the held one timed out: an agent that restarted counts from 0 again
-                cmd.seq > ledger.held_seq
-                or t - self.plant.held_since[agent - 1] > self.config.cmd_timeout
-            ):
-                ux, uy = self.sensors.to_world(agent, cmd.u[0], cmd.u[1])
-                self.plant.hold(agent - 1, ux, uy, t)
-                ledger.held_seq = cmd.seq
-                ledger.cmd_delivered += 1
-            else:
-                ledger.cmd_discarded += 1
+            self._hold(agent, packet.cmd, t)
             if recording:
                 recorder.cmd_raw(
                     agent,
@@ -309,6 +352,20 @@ class Bridge:
                 )
         for record in self.injector.take_faults():
             recorder.fault(record, record["t"])
+
+    def _hold(self, agent: int, cmd: Cmd, t: float) -> None:
+        """A command delivered at `t`: held by the plant, unless it is older than the held one."""
+        ledger = self.ledger[agent]
+        if (  # newer, or the held one timed out: an agent that restarted counts from 0 again
+            cmd.seq > ledger.held_seq
+            or t - self.plant.held_since[agent - 1] > self.config.cmd_timeout
+        ):
+            ux, uy = self.sensors.to_world(agent, cmd.u[0], cmd.u[1])
+            self.plant.hold(agent - 1, ux, uy, t)
+            ledger.held_seq = cmd.seq
+            ledger.cmd_delivered += 1
+        else:
+            ledger.cmd_discarded += 1
 
     def _take_statuses(self) -> None:
         for agent, payload in self.bus.take_statuses():

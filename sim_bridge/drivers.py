@@ -191,9 +191,7 @@ class LockstepDriver:
                         bridge.joined(agent)
         if barrier.complete and barrier.expected:
             self.exchanges.add(bridge.clock() - began)
-        for agent in sorted(answers):  # arrival order varies between runs; this order does not
-            bridge.submit_cmd(agent, answers[agent], t)
-        bridge.deliver(t)
+        bridge.hand_on_cmds(answers, t)  # in agent order: arrival order varies between runs
 
     def forget(self, agent: int) -> None:
         self.barrier.forget(agent)

@@ -167,6 +167,15 @@ class FaultInjector:
         """No faults anywhere: every message is handed on as it is submitted."""
         return self._passthrough
 
+    def handed_on(self, direction: Direction, agents: Iterable[int]) -> None:
+        """Count one message per agent of `agents` that the caller handed on itself, without
+        `submit` and `due`, as `passthrough` allows (what `submit` would have counted)."""
+        if not self._passthrough:
+            raise RuntimeError("handed_on: only without faults; else every message is submitted")
+        links = self._links
+        for agent in agents:
+            links[(agent, direction)].counts.delivered += 1
+
     @property
     def pending(self) -> int:
         return len(self._queue) + len(self._fifo)

@@ -11,7 +11,7 @@ import numpy as np
 
 from swarm.formation.frames import ROTATION_STREAM, frame_angles  # noqa: F401 (re-exported)
 from swarm.formation.graph import Formation
-from swarm.runtime.messages import MAX_ABS, SenseEncoder
+from swarm.runtime.messages import MAX_ABS, SenseBatchEncoder, SenseEncoder
 
 
 class Sensors:
@@ -36,6 +36,8 @@ class Sensors:
         # agent -> (first, end) rows of `measure(p).reshape(-1, 2)`: its neighbours in order
         self.rows = {a: (lo // 2, hi // 2) for a, (lo, hi) in self._slices.items()}
         self.encoders = {a: SenseEncoder(self.neighbours[a]) for a in self.ids}
+        self._everyone = tuple(self.ids)
+        self._batch = SenseBatchEncoder(self.neighbours)  # everyone's, in `ids` order
 
     def set_angles(self, angles: np.ndarray) -> None:
         """Turn the agents' frames (a frame-rotation bias; a unicycle's body as it turns)."""
@@ -66,10 +68,13 @@ class Sensors:
         """The sense message of each of `agents`; an agent whose numbers are not finite or
         out of range (a blown-up plant) gets none."""
         flat = self.measure(p)
-        ok_pairs = np.abs(flat) <= MAX_ABS
         values = flat.tolist()
-        out = {}
+        # the usual tick, everyone measured and every number in range (NaN is not): one batch
+        if tuple(agents) == self._everyone and np.abs(flat).max(initial=0.0) <= MAX_ABS:
+            return dict(zip(self._everyone, self._batch.encode(seq, t, values)))
+        ok_pairs = np.abs(flat) <= MAX_ABS
         all_ok = bool(ok_pairs.all())
+        out = {}
         for a in agents:
             lo, hi = self._slices[a]
             if all_ok or ok_pairs[lo:hi].all():

@@ -13,6 +13,7 @@ from swarm.runtime.messages import (
     MAX_ABS,
     DecodeError,
     EncodeError,
+    SenseBatchEncoder,
     SenseEncoder,
     State,
     StateEncoder,
@@ -62,6 +63,24 @@ def test_a_sense_decodes_to_exactly_the_numbers_encoded_by_both_encoders(seq, t,
     flat = [value for pair in rel.values() for value in pair]
     sense = decode_sense(encoder.encode(seq, t, flat))
     assert (sense.seq, sense.t, sense.rel) == (seq, t, rel)
+
+
+@settings(max_examples=examples(200), deadline=None)
+@given(
+    seq=counts,
+    t=times,
+    rels=st.lists(
+        st.dictionaries(st.integers(1, 10_000), st.tuples(finite, finite), max_size=4),
+        min_size=1,
+        max_size=5,
+    ),
+)
+def test_a_batch_of_senses_has_the_bytes_of_each_agents_own_encoder(seq, t, rels):
+    neighbours = {agent: tuple(rel) for agent, rel in enumerate(rels, start=1)}
+    flats = [[value for pair in rel.values() for value in pair] for rel in rels]
+    batch = SenseBatchEncoder(neighbours).encode(seq, t, [v for flat in flats for v in flat])
+    singles = [SenseEncoder(neighbours[a]).encode(seq, t, flats[a - 1]) for a in neighbours]
+    assert batch == singles
 
 
 def test_a_tick_and_a_status_round_trip():
