@@ -56,11 +56,11 @@ class RunningVerdict:
         self._count = 0
         self._first = 0
         self._stride = 1
+        self._sample_metrics = _SampleMetrics(formation)
 
     def add(self, t: float, p: np.ndarray) -> None:
         """One sample: plant time `t`, positions (n, 2) in the world frame."""
-        error = edge_errors(self.formation, p).max(axis=-1)
-        wrong_side = flipped(self.formation, p)
+        error, wrong_side = self._sample_metrics(p)
         ok = self.last_converged = bool(error <= self.tol) and not wrong_side.any()
         index = self.samples
         self.samples += 1
@@ -119,3 +119,50 @@ class RunningVerdict:
             "edge_tol": self.tol,
             "steady_error": steady,
         }
+
+
+class _SampleMetrics:
+    """`edge_errors(formation, p).max()` and `flipped(formation, p)` of one sample (n, 2), to
+    the bit, in fewer numpy calls (it runs at every sample of a run): one gather of every
+    coordinate the edges and cliques use and one subtraction for all their differences,
+    then each later step of those functions on whole rows, in the same order of operations
+    (a 2-vector's norm is `sqrt(dx*dx + dy*dy)`, as numpy's reduction over two terms is)."""
+
+    def __init__(self, formation: Formation):
+        self.formation = formation
+        edges, cliques = formation.edge_index, formation.clique_index
+        self._lengths = formation.edge_lengths
+        self._e = len(edges)
+
+        def x(column):
+            return 2 * column
+
+        def y(column):
+            return 2 * column + 1
+
+        a, b = edges[:, 0], edges[:, 1]
+        i, j, k = cliques[:, 0], cliques[:, 1], cliques[:, 2]
+        # rows of the flat p, minuends then subtrahends: p_a - p_b of every edge, then
+        # p_j - p_i and p_k - p_i of every clique (`graph.signed_area`'s a and b)
+        minuends = [x(a), y(a), x(j), y(j), x(k), y(k)]
+        subtrahends = [x(b), y(b), x(i), y(i), x(i), y(i)]
+        self._take = np.concatenate(minuends + subtrahends).astype(np.intp)
+        self._half = self._take.size // 2
+
+    def __call__(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not (isinstance(p, np.ndarray) and p.shape == (self.formation.n, 2) and self._e):
+            return edge_errors(self.formation, p).max(axis=-1), flipped(self.formation, p)
+        e = self._e
+        q = p.ravel().take(self._take)
+        d = q[: self._half] - q[self._half :]
+        edge = d[: 2 * e].reshape(2, e)  # dx, dy
+        edge = edge * edge
+        length = np.sqrt(edge[0] + edge[1])
+        length -= self._lengths
+        np.abs(length, out=length)
+        length /= self._lengths
+        ax, ay, bx, by = d[2 * e :].reshape(4, -1)
+        area = ax * by
+        area -= ay * bx
+        area *= 0.5
+        return length.max(), area <= 0.0

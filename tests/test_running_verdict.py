@@ -124,3 +124,29 @@ def test_a_real_noisy_wall_clock_run_records_the_verdict_analyze_recomputes(tmp_
     batch = verdict_from_states(run.formation, run.times, run.positions)
     assert {k: verdict[k] for k in batch} == batch
     assert verdict["samples"] > 100 and verdict["steady_error"]["median"] is not None
+
+
+@pytest.mark.parametrize("config", [TRIANGLE, PAPER])
+def test_one_samples_metrics_are_those_of_the_metrics_module_to_the_bit(config):
+    from swarm.formation.metrics import edge_errors, flipped
+    from swarm.formation.running_verdict import _SampleMetrics
+
+    formation = Formation(load_config(config))
+    metrics = _SampleMetrics(formation)
+    rng = np.random.default_rng(7)
+    with np.errstate(all="ignore"):  # overflowing samples warn, in both
+        for index in range(3000):
+            scale = 10.0 ** rng.uniform(-300, 300) if index % 3 == 0 else rng.uniform(0.1, 10)
+            p = rng.normal(size=(formation.n, 2)) * scale
+            if index % 7 == 0:
+                p[rng.integers(formation.n), rng.integers(2)] = rng.choice(
+                    [np.inf, -np.inf, np.nan]
+                )
+            if index % 11 == 0:
+                p[:] = p[0]  # every edge of length 0, every area 0
+            if index % 13 == 0:
+                p = np.asfortranarray(p)
+            error, wrong_side = metrics(p)
+            expected = edge_errors(formation, p).max(axis=-1)
+            assert np.float64(error).tobytes() == np.float64(expected).tobytes()
+            assert np.array_equal(wrong_side, flipped(formation, p))
