@@ -108,6 +108,7 @@ class Bridge:
             config, formation, self.seed, self.sensors, 1.0 / config.plant_hz
         )
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
+        self._passthrough = self.injector.passthrough  # fixed by the config
         self.ledger = {a: Ledger() for a in self.ids}
         self.alive: set[int] = set()
         self.state_encoder = StateEncoder(self.ids)  # `state` bytes, as recorded
@@ -245,7 +246,7 @@ class Bridge:
     def _direct(self) -> bool:
         """Whether messages may skip the fault seam: no faults configured (it would hand each
         on at once, unchanged) and nothing waiting in it, so nothing is handed on out of order."""
-        return self.injector.passthrough and not self.injector.pending
+        return self._passthrough and not self.injector.pending
 
     def _hand_on_senses(self, encoded: dict, t: float, notes: bool = False) -> None:
         """Publish measurements sent at `t` as the fault seam would without faults: each at

@@ -109,6 +109,10 @@ class FaultInjector:
             link.trivial for link in self._links.values()
         )
         self._fifo: list[Delivery] = []
+        self._counts_of = {  # direction -> agent -> its link's counts, for `handed_on`
+            direction: {agent: self._links[(agent, direction)].counts for agent in self.agents}
+            for direction in DIRECTIONS
+        }
         self._faults: list[dict] = []
         # Outage phases already announced: 0 none, 1 start, 2 end.
         self._outage_phase = [0] * len(faults.outages)
@@ -172,9 +176,9 @@ class FaultInjector:
         `submit` and `due`, as `passthrough` allows (what `submit` would have counted)."""
         if not self._passthrough:
             raise RuntimeError("handed_on: only without faults; else every message is submitted")
-        links = self._links
+        counts = self._counts_of[direction]
         for agent in agents:
-            links[(agent, direction)].counts.delivered += 1
+            counts[agent].delivered += 1
 
     @property
     def pending(self) -> int:

@@ -24,8 +24,12 @@ class Sensors:
         pairs = [(a - 1, b - 1) for a in self.ids for b in self.neighbours[a]]
         self._k = np.array([k for k, _ in pairs], dtype=np.int64)
         self._nb = np.array([b for _, b in pairs], dtype=np.int64)
-        self._cos, self._sin = c[self._k], s[self._k]
         self._c, self._s = c.tolist(), s.tolist()  # plain floats for one command at a time
+        self._set_rotations(c, s)
+        # `measure` gathers, from the flat positions, x_nb twice then y_nb twice (minuends),
+        # then x_k twice and y_k twice (subtrahends): one subtraction gives dx, dx, dy, dy
+        x_nb, y_nb, x_k, y_k = 2 * self._nb, 2 * self._nb + 1, 2 * self._k, 2 * self._k + 1
+        self._take = np.concatenate([x_nb, x_nb, y_nb, y_nb, x_k, x_k, y_k, y_k]).astype(np.intp)
         # slices of the flat measurement vector belonging to each agent
         self._slices, start = {}, 0
         for a in self.ids:
@@ -43,17 +47,24 @@ class Sensors:
         """Turn the agents' frames (a frame-rotation bias; a unicycle's body as it turns)."""
         self.angles = np.asarray(angles, dtype=float)
         c, s = np.cos(self.angles), np.sin(self.angles)
-        self._cos, self._sin = c[self._k], s[self._k]
         self._c, self._s = c.tolist(), s.tolist()
+        self._set_rotations(c, s)
+
+    def _set_rotations(self, c: np.ndarray, s: np.ndarray) -> None:
+        cos, sin = c[self._k], s[self._k]
+        # into agent k's frame, the transpose of the rotation by its frame angle:
+        # x' = cos dx + sin dy, y' = (-sin) dx + cos dy, both rows at once in `measure`
+        self._of_dx = np.stack([cos, -sin])
+        self._of_dy = np.stack([sin, cos])
 
     def measure(self, p: np.ndarray) -> np.ndarray:
         """Every (agent, neighbour) relative position in the agent's frame, flat [dx, dy, ...]."""
-        d = p[self._nb] - p[self._k]
-        # into agent k's frame: the transpose of the rotation by its frame angle
-        local = np.empty_like(d)
-        local[:, 0] = self._cos * d[:, 0] + self._sin * d[:, 1]
-        local[:, 1] = -self._sin * d[:, 0] + self._cos * d[:, 1]
-        return local.ravel()
+        q = np.ascontiguousarray(p, dtype=float).ravel().take(self._take)
+        half = q.size // 2
+        d = (q[:half] - q[half:]).reshape(4, -1)  # p_nb - p_k: dx, dx, dy, dy
+        local = self._of_dx * d[0:2]
+        local += self._of_dy * d[2:4]
+        return local.T.ravel()
 
     def rel(self, p: np.ndarray, agent: int) -> dict[int, tuple[float, float]]:
         """One agent's measurement as a dict (for tests and viewers)."""

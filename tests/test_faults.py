@@ -320,3 +320,17 @@ def test_bad_fault_flags_raise_one_clear_line(flags, message):
     with pytest.raises(ValueError) as error:
         faults_from_flags(FaultsConfig(), **flags)
     assert str(error.value) == message
+
+
+def test_messages_handed_on_past_a_faultless_seam_are_counted_as_submitted_ones_are():
+    inj = injector()
+    assert inj.passthrough
+    inj.submit(1, "sense", b"m", 0.0)
+    inj.due(0.0)
+    inj.handed_on("sense", [1, 2])
+    inj.handed_on("cmd", [3])
+    assert inj.counts(1, "sense").delivered == 2 and inj.counts(2, "sense").delivered == 1
+    assert inj.counts(3, "cmd").delivered == 1 and inj.counts(3, "sense").delivered == 0
+    assert inj.pending == 0
+    with pytest.raises(RuntimeError):
+        injector(links=[{"loss": {"kind": "iid", "p": 0.5}}]).handed_on("sense", [1])
