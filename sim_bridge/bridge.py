@@ -33,6 +33,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
+import numpy as np
+
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, edge_errors
 from swarm.formation.running_verdict import RunningVerdict
@@ -128,6 +130,7 @@ class Bridge:
         self._stop = StopFlag()  # set from a signal handler: no locks
         self._last_progress = -math.inf
         self._last_state = -math.inf
+        self._unsampled: Optional[tuple[float, np.ndarray]] = None  # see `_sample`
 
     # ---- control from outside --------------------------------------------------------------
 
@@ -152,6 +155,7 @@ class Bridge:
             self._last_progress = self.clock()
             self.report(self.progress(0.0))  # the start, as the recording's first /state has it
             self.driver.run()
+        self.sample_verdict()
         if self.running.samples == 0:  # stopped before the first tick: the start is all there is
             self._sample(0.0)
         self.alive_at_end = set(self.alive)  # agents leaving after this are not deaths
@@ -201,8 +205,11 @@ class Bridge:
     def _control_tick(self, tick: int, t: float) -> bool:
         """Record, measure, exchange (lockstep). True if the run ends at this tick."""
         p = self.plant.p
-        self._sample(t)
+        # in lockstep the verdict may take its sample once the tick is out (`sample_verdict`),
+        # off the path from the last answer to the next tick; not when it decides the stop
+        self._sample(t, verdict_later=self.options.lockstep and not self._stops_converged)
         if self._limit_reached(t):
+            self.sample_verdict()
             return True
         self.driver.measuring(tick)
         targets = self.driver.sense_targets()
@@ -223,6 +230,10 @@ class Bridge:
         self.deliver(t)
         self.driver.exchange(tick, t)
         return False
+
+    @property
+    def _stops_converged(self) -> bool:
+        return self.options.limits.until_converged
 
     def _limit_reached(self, t: float) -> bool:
         limits = self.options.limits
@@ -417,13 +428,25 @@ class Bridge:
 
     # ---- recording and progress --------------------------------------------------------------
 
-    def _sample(self, t: float) -> None:
+    def _sample(self, t: float, verdict_later: bool = False) -> None:
+        """Sample the positions now for the recording and the verdict (with `verdict_later`,
+        for the verdict at the next `sample_verdict`, which every control tick calls)."""
         p = self.plant.p.copy()
-        self.running.add(t, p)
+        if verdict_later:
+            self._unsampled = (t, p)
+        else:
+            self.running.add(t, p)
         self.recorder.state(t, p)
         self.recorder.scene(t, p, headings=self.plant.headings())
         if isinstance(self.plant, realism.DynamicPlant):
             self.recorder.plant(t, self.plant.record(t, self.ids))
+
+    def sample_verdict(self) -> None:
+        """Hand the verdict the sample `_sample` kept for later, if any."""
+        if self._unsampled is not None:
+            t, p = self._unsampled
+            self._unsampled = None
+            self.running.add(t, p)
 
     def _housekeeping(self) -> None:
         now = self.clock()
@@ -467,4 +490,5 @@ class Bridge:
             time.sleep(0.02)
 
     def verdict(self) -> dict:
+        self.sample_verdict()
         return verdict.assemble(self)

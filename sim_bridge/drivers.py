@@ -163,6 +163,7 @@ class LockstepDriver:
         began = bridge.clock()
         barrier.open(tick, bridge.alive, began)
         bridge.bus.publish_tick(encode_tick(tick, t))
+        bridge.sample_verdict()  # while the agents compute
         answers = {}
         while not barrier.complete and not bridge.stopping:
             # no more commands than answers still owed: the tick can complete only with
