@@ -249,6 +249,23 @@ def test_the_verdict_says_converged_with_exit_0_and_counts_each_agents_messages(
     json.dumps(verdict, allow_nan=False)
 
 
+@pytest.mark.parametrize("until_converged", [False, True])
+def test_a_lockstep_verdict_is_that_of_every_recorded_sample(triangle, until_converged):
+    # a duration run's verdict takes each sample once the tick is out; an --until-converged
+    # run's at once, since it decides the stop: the same samples either way
+    from swarm.formation.verdict import verdict_from_states
+
+    bridge, _, _, recorded, _ = lockstep(triangle, 8.0)
+    bridge.options.limits.until_converged = until_converged
+    verdict = bridge.run()
+    times = np.array([t for t, _ in recorded.samples])
+    expected = verdict_from_states(triangle, times, recorded.positions)
+    assert verdict["samples"] == len(recorded.samples) == expected["samples"]
+    for key in ("converged", "convergence_time", "final_max_edge_error", "flips", "duration"):
+        assert verdict[key] == expected[key], key
+    assert verdict["stopped_by"] == ("converged" if until_converged else "duration")
+
+
 def test_a_run_that_ends_before_converging_exits_3(triangle):
     verdict = lockstep(triangle, 0.1)[0].run()
     assert (verdict["converged"], verdict["exit_status"]) == (False, 3)
