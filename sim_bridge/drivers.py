@@ -165,10 +165,15 @@ class LockstepDriver:
         bridge.bus.publish_tick(encode_tick(tick, t))
         bridge.sample_verdict()  # while the agents compute
         answers = {}
+        last_apart = True
         while not barrier.complete and not bridge.stopping:
             # no more commands than answers still owed: the tick can complete only with
-            # the last one taken, and later ones wait for the next tick, as if one by one
-            items = bridge.bus.wait_cmds(len(barrier.missing), 0.05)
+            # the last one taken, and later ones wait for the next tick, as if one by one.
+            # The first wait leaves the last answer out, so that the others are decoded while
+            # it is computed rather than after it came.
+            owed = len(barrier.missing)
+            items = bridge.bus.wait_cmds(owed - 1 if last_apart and owed > 1 else owed, 0.05)
+            last_apart = False
             bridge.take_liveliness()
             if not items:
                 if barrier.timed_out(bridge.clock(), bridge.options.lockstep_timeout):
