@@ -12,8 +12,9 @@ Every plant step (plant time `t = step / plant_hz`, `Bridge.plant_step`):
 
 Every sense and cmd message passes through one object, `sim_bridge.faults.FaultInjector`
 (`submit` / `due`, deliver-at times in plant time), so delays, losses and
-duplicates mean the same in both time modes. With no faults configured it hands
-everything on at once.
+duplicates mean the same in both time modes. With no faults configured it would hand
+everything on at once, unchanged: then the bridge does so itself (`_direct`), and the
+seam only counts (`handed_on`).
 
 A config's `sensing:`, `plant:` and `disturbance:` sections (docs/realism.md) swap in a
 sensor model and robot dynamics from `sim_bridge.realism`; without them the plant is
