@@ -12,8 +12,9 @@ Every plant step (plant time `t = step / plant_hz`, `Bridge.plant_step`):
 
 Every sense and cmd message passes through one object, `sim_bridge.faults.FaultInjector`
 (`submit` / `due`, deliver-at times in plant time), so delays, losses and
-duplicates mean the same in both time modes. With no faults configured it hands
-everything on at once.
+duplicates mean the same in both time modes. With no faults configured it would hand
+everything on at once, unchanged: then the bridge does so itself (`_direct`), and the
+seam only counts (`handed_on`).
 
 A config's `sensing:`, `plant:` and `disturbance:` sections (docs/realism.md) swap in a
 sensor model and robot dynamics from `sim_bridge.realism`; without them the plant is
@@ -32,6 +33,8 @@ import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
+
+import numpy as np
 
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, edge_errors
@@ -108,6 +111,7 @@ class Bridge:
             config, formation, self.seed, self.sensors, 1.0 / config.plant_hz
         )
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
+        self._passthrough = self.injector.passthrough  # fixed by the config
         self.ledger = {a: Ledger() for a in self.ids}
         self.alive: set[int] = set()
         self.state_encoder = StateEncoder(self.ids)  # `state` bytes, as recorded
@@ -127,6 +131,7 @@ class Bridge:
         self._stop = StopFlag()  # set from a signal handler: no locks
         self._last_progress = -math.inf
         self._last_state = -math.inf
+        self._unsampled: Optional[tuple[float, np.ndarray]] = None  # see `_sample`
 
     # ---- control from outside --------------------------------------------------------------
 
@@ -151,6 +156,7 @@ class Bridge:
             self._last_progress = self.clock()
             self.report(self.progress(0.0))  # the start, as the recording's first /state has it
             self.driver.run()
+        self.sample_verdict()
         if self.running.samples == 0:  # stopped before the first tick: the start is all there is
             self._sample(0.0)
         self.alive_at_end = set(self.alive)  # agents leaving after this are not deaths
@@ -200,20 +206,35 @@ class Bridge:
     def _control_tick(self, tick: int, t: float) -> bool:
         """Record, measure, exchange (lockstep). True if the run ends at this tick."""
         p = self.plant.p
-        self._sample(t)
+        # in lockstep the verdict may take its sample once the tick is out (`sample_verdict`),
+        # off the path from the last answer to the next tick; not when it decides the stop
+        self._sample(t, verdict_later=self.options.lockstep and not self._stops_converged)
         if self._limit_reached(t):
+            self.sample_verdict()
             return True
         self.driver.measuring(tick)
         targets = self.driver.sense_targets()
         if self.sensing is None:
-            for agent, payload in self.sensors.encode_all(tick, t, p, targets).items():
-                self._submit_sense(agent, tick, payload, t)
+            encoded = self.sensors.encode_all(tick, t, p, targets)
+            if self._direct():
+                self._hand_on_senses(encoded, t)
+            else:
+                for agent, payload in encoded.items():
+                    self._submit_sense(agent, tick, payload, t)
         else:
-            for agent, (payload, note) in self.sensing.encode_all(tick, t, p, targets).items():
-                self._submit_sense(agent, tick, payload, t, note)
+            encoded = self.sensing.encode_all(tick, t, p, targets)
+            if self._direct():
+                self._hand_on_senses(encoded, t, notes=True)
+            else:
+                for agent, (payload, note) in encoded.items():
+                    self._submit_sense(agent, tick, payload, t, note)
         self.deliver(t)
         self.driver.exchange(tick, t)
         return False
+
+    @property
+    def _stops_converged(self) -> bool:
+        return self.options.limits.until_converged
 
     def _limit_reached(self, t: float) -> bool:
         limits = self.options.limits
@@ -233,6 +254,49 @@ class Bridge:
         return False
 
     # ---- messages ------------------------------------------------------------------------------
+
+    def _direct(self) -> bool:
+        """Whether messages may skip the fault seam: no faults configured (it would hand each
+        on at once, unchanged) and nothing waiting in it, so nothing is handed on out of order."""
+        return self._passthrough and not self.injector.pending
+
+    def _hand_on_senses(self, encoded: dict, t: float, notes: bool = False) -> None:
+        """Publish measurements sent at `t` as the fault seam would without faults: each at
+        once, in order, counted sent and delivered. `notes`: the values are (payload, note)."""
+        bus, recorder, ledgers = self.bus, self.recorder, self.ledger
+        recording = recorder.active
+        for agent, payload in encoded.items():
+            note = None
+            if notes:
+                payload, note = payload
+            ledger = ledgers[agent]
+            ledger.sense_sent += 1
+            bus.publish_sense(agent, payload)
+            ledger.sense_delivered += 1
+            if recording:
+                recorder.sense_raw(
+                    agent, payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None, extra=note
+                )
+        self.injector.handed_on("sense", encoded)
+
+    def hand_on_cmds(self, packets: dict, t: float) -> None:
+        """Commands sent at `t` (agent -> its packet), in agent order, into the fault seam and
+        on to the plant as far as it lets them now."""
+        if not self._direct():
+            for agent in sorted(packets):
+                self.submit_cmd(agent, packets[agent], t)
+            self.deliver(t)
+            return
+        recorder = self.recorder
+        recording = recorder.active
+        for agent in sorted(packets):
+            packet = packets[agent]
+            self._hold(agent, packet.cmd, t)
+            if recording:
+                recorder.cmd_raw(
+                    agent, packet.payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None
+                )
+        self.injector.handed_on("cmd", packets)
 
     def _submit_sense(
         self, agent: int, seq: int, payload: bytes, t: float, note: Optional[bytes] = None
@@ -266,6 +330,8 @@ class Bridge:
 
     def deliver(self, t: float) -> None:
         """Hand on what the fault seam says is due at plant time `t`."""
+        if self._direct():
+            return  # nothing waits in it, and without faults it has no records either
         recorder = self.recorder
         recording = recorder.active  # else its calls do nothing: spare them, per message
         for delivery in self.injector.due(t):
@@ -286,17 +352,7 @@ class Bridge:
                         extra=packet.note,
                     )
                 continue
-            cmd = packet.cmd
-            if (  # newer, or the held one timed out: an agent that restarted counts from 0 again
-                cmd.seq > ledger.held_seq
-                or t - self.plant.held_since[agent - 1] > self.config.cmd_timeout
-            ):
-                ux, uy = self.sensors.to_world(agent, cmd.u[0], cmd.u[1])
-                self.plant.hold(agent - 1, ux, uy, t)
-                ledger.held_seq = cmd.seq
-                ledger.cmd_delivered += 1
-            else:
-                ledger.cmd_discarded += 1
+            self._hold(agent, packet.cmd, t)
             if recording:
                 recorder.cmd_raw(
                     agent,
@@ -309,6 +365,20 @@ class Bridge:
                 )
         for record in self.injector.take_faults():
             recorder.fault(record, record["t"])
+
+    def _hold(self, agent: int, cmd: Cmd, t: float) -> None:
+        """A command delivered at `t`: held by the plant, unless it is older than the held one."""
+        ledger = self.ledger[agent]
+        if (  # newer, or the held one timed out: an agent that restarted counts from 0 again
+            cmd.seq > ledger.held_seq
+            or t - self.plant.held_since[agent - 1] > self.config.cmd_timeout
+        ):
+            ux, uy = self.sensors.to_world(agent, cmd.u[0], cmd.u[1])
+            self.plant.hold(agent - 1, ux, uy, t)
+            ledger.held_seq = cmd.seq
+            ledger.cmd_delivered += 1
+        else:
+            ledger.cmd_discarded += 1
 
     def _take_statuses(self) -> None:
         for agent, payload in self.bus.take_statuses():
@@ -359,13 +429,25 @@ class Bridge:
 
     # ---- recording and progress --------------------------------------------------------------
 
-    def _sample(self, t: float) -> None:
+    def _sample(self, t: float, verdict_later: bool = False) -> None:
+        """Sample the positions now for the recording and the verdict (with `verdict_later`,
+        for the verdict at the next `sample_verdict`, which every control tick calls)."""
         p = self.plant.p.copy()
-        self.running.add(t, p)
+        if verdict_later:
+            self._unsampled = (t, p)
+        else:
+            self.running.add(t, p)
         self.recorder.state(t, p)
         self.recorder.scene(t, p, headings=self.plant.headings())
         if isinstance(self.plant, realism.DynamicPlant):
             self.recorder.plant(t, self.plant.record(t, self.ids))
+
+    def sample_verdict(self) -> None:
+        """Hand the verdict the sample `_sample` kept for later, if any."""
+        if self._unsampled is not None:
+            t, p = self._unsampled
+            self._unsampled = None
+            self.running.add(t, p)
 
     def _housekeeping(self) -> None:
         now = self.clock()
@@ -409,4 +491,5 @@ class Bridge:
             time.sleep(0.02)
 
     def verdict(self) -> dict:
+        self.sample_verdict()
         return verdict.assemble(self)
