@@ -304,6 +304,10 @@ def test_a_secured_paper_formation_converges_and_agent_4_cannot_command_agent_3(
         "--jsonl",
         "--finish-grace",
         "3",
+        # a stall of a loaded machine must not count as an agent's death, which would change
+        # the run (and every exchange here goes through a TLS router)
+        "--lockstep-timeout",
+        "10",
         timeout=180,
     )
     bridge.wait_for_line(lambda line: '"ready"' in line, timeout=30)
@@ -325,10 +329,12 @@ def test_a_secured_paper_formation_converges_and_agent_4_cannot_command_agent_3(
     bridge.wait_for_line(lambda line: '"finished"' in line, timeout=150)
     for agent in agents:
         agent.terminate()
-    assert bridge.wait(30) == 0, bridge.stderr
+    code = bridge.wait(30)
     forger.close()
     verdict = [e for e in bridge_events(bridge) if e["event"] == "verdict"][0]["verdict"]
-    assert verdict["converged"] and verdict["stopped_by"] == "converged"
+    summary = {k: verdict.get(k) for k in ("converged", "stopped_by", "duration", "agents_alive")}
+    assert code == 0, (summary, bridge.stderr)
+    assert verdict["converged"] and verdict["stopped_by"] == "converged", summary
     assert forger.sent > 100  # the attack ran all along
 
     ticks = round(verdict["duration"] * 50) + 1
