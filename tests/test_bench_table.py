@@ -159,3 +159,14 @@ def test_start_up_pool_and_memory_rows_are_judged_against_their_goals():
     rss["lattice"]["mb_per_hour"] = 0.9
     rows = by_key(table({"bridge_rss_growth_mb_per_hour": rss}))
     assert rows["bridge_rss_growth_mb_per_hour"].rstrip(" |").endswith("yes")
+
+
+def test_the_echo_floor_s_latency_is_counted_to_the_next_plant_step_as_the_bridge_counts_it():
+    from swarm.tools.bench.max_agents import plant_steps_latency
+
+    # 200 Hz plant: a 5 ms step. Answers 0.3, 4.9, 5.0 and 5.1 ms after the tick's measuring
+    # are taken 1, 1, 1 and 2 steps later; the percentiles are the bridge's histogram's
+    got = plant_steps_latency([300.0, 4900.0, 5000.0, 5100.0], plant_hz=200.0)
+    assert 5000.0 <= got["p50"] <= 5050.0 and got["max"] == 10000.0
+    assert 10000.0 <= got["p99"] <= 10000.0 * 1.01
+    assert plant_steps_latency([], 200.0) == {}

@@ -429,6 +429,7 @@ class EchoFloor:
         answered: set[tuple[int, int]] = set()
         late_from_put = 0
         round_trips_us = []
+        since_measured_us = []  # from the tick's first put, as the bridge times its measuring
         reporting = set()
         for arrived, payload in arrivals:
             tick, agent, ran = HEAD.unpack_from(payload)
@@ -442,6 +443,7 @@ class EchoFloor:
             if ran - put > late_after:
                 late_from_put += 1
             round_trips_us.append((arrived - put) * 1e6)
+            since_measured_us.append((arrived - puts[tick][0]) * 1e6)
         sent = sum(1 for k in puts if k >= first_counted) * self.n
         deadlines = sent + skipped * self.n
         never_ran = (sent - len(answered)) + skipped * self.n
@@ -450,6 +452,7 @@ class EchoFloor:
             "late_from_put": late_from_put + never_ran,
             "deadlines": deadlines,
             "round_trips_us": round_trips_us,
+            "since_measured_us": since_measured_us,
             "agents_reporting": len(reporting),
             "skipped_deadlines": skipped,
             "echo_cpu_us_per_answer": _per(cpu1 - (cpu1 if cpu0 is None else cpu0), len(answered)),
@@ -550,6 +553,7 @@ def main(argv: list[str]) -> None:
         with EchoFloor(config, "wall") as floor:
             out = floor.wall(args.rate_hz, settle=1.0, window=args.seconds)
         out["round_trips_us"] = len(out["round_trips_us"])
+        out["since_measured_us"] = len(out["since_measured_us"])
     else:
         config = paper_config()
         ids = None if args.n is None else list(range(1, args.n + 1))

@@ -33,6 +33,7 @@ of `swarm host`.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from typing import Optional
@@ -350,9 +351,17 @@ def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float
     A tick is late when it starts more than a tenth of a period after its trigger, the
     measurement's arrival as zenoh's receive thread hands it over. The echo's tick is its
     handler on that very thread, so the late ticks are those that never ran: measurements
-    never answered and deadlines the bridge-like peer skipped (`EchoFloor.wall`). The
-    control latency is each measurement's round trip. `late_fraction_from_put` (not a
-    criterion) also counts handlers that ran over a tenth of a period after the put.
+    never answered and deadlines the bridge-like peer skipped (`EchoFloor.wall`).
+    `late_fraction_from_put` (not a criterion) also counts handlers that ran over a tenth
+    of a period after the put.
+
+    The control latency is timed as the bridge times it. The bridge takes commands at its
+    plant steps (`plant_hz`), and counts from when it measured the tick to the plant step
+    that takes the command, in a `LogHistogram`. So each answer here counts from its
+    tick's first put to the next plant step of an ideal bridge (never late) whose steps
+    start with that put (`plant_steps_latency`). The raw round trips are kept beside
+    (`round_trip_p50_us`, `round_trip_p99_us`): a peer taking each answer as it arrives
+    would see those.
     """
     from swarm.runtime.run_config import parse_config
     from swarm.tools.bench.echo_floor import EchoFloor
@@ -368,7 +377,8 @@ def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float
         result.update(late_fraction=None, control_p99_us=None, agents_reporting=0)
     else:
         trips = measured["round_trips_us"]
-        latency = percentiles_us([us * 1e3 for us in trips]) if trips else {}
+        raw = percentiles_us([us * 1e3 for us in trips]) if trips else {}
+        latency = plant_steps_latency(measured["since_measured_us"], config.plant_hz)
         deadlines = measured["deadlines"]
         result.update(
             late_fraction=round(measured["late"] / deadlines, 4) if deadlines else None,
@@ -381,12 +391,29 @@ def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float
             control_p50_us=latency.get("p50"),
             control_p99_us=latency.get("p99"),
             control_max_us=latency.get("max"),
+            round_trip_p50_us=raw.get("p50"),
+            round_trip_p99_us=raw.get("p99"),
             skipped_deadlines=measured["skipped_deadlines"],
             echo_cpu_us_per_answer=measured["echo_cpu_us_per_answer"],
         )
     result.update(load_record(before, snapshot()))
     result["holds"] = holds(result, n)
     return result
+
+
+def plant_steps_latency(since_measured_us: list[float], plant_hz: float) -> dict:
+    """p50, p99 and max (µs) of answers that came `since_measured_us` after their tick was
+    measured, each taken at the next plant step of a bridge stepping at `plant_hz` from
+    that moment, as `sim_bridge.drivers.WallDriver` counts its control latency."""
+    from swarm.runtime.histogram import LogHistogram
+
+    if not since_measured_us:
+        return {}
+    step_us = 1e6 / plant_hz
+    histogram = LogHistogram()
+    for us in since_measured_us:
+        histogram.add(max(1, math.ceil(us / step_us - 1e-9)) * step_us * 1e-6)
+    return {k: round(v, 1) for k, v in histogram.summary_us().items() if k != "samples"}
 
 
 def max_agents(
