@@ -20,6 +20,27 @@ def _kill_leftover_processes():
     harness.kill_leftovers()
 
 
+# Variables that change how every process a later test spawns runs: a test that sets one
+# in this process without restoring it fails, rather than changing the tests after it.
+PROCESS_WIDE = ("ZENOH_RUNTIME", "SWARM_AGENT_START", "RUST_LOG")
+
+
+@pytest.fixture(autouse=True)
+def _environment_left_as_found():
+    import os
+
+    before = {name: os.environ.get(name) for name in PROCESS_WIDE}
+    yield
+    after = {name: os.environ.get(name) for name in PROCESS_WIDE}
+    for name, value in before.items():  # restore first, so the next test starts clean
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+    changed = {name: after[name] for name in PROCESS_WIDE if after[name] != before[name]}
+    assert not changed, f"the test left the environment changed: {changed}"
+
+
 @pytest.fixture
 def no_leftovers():
     """Use in a test that must leave no process behind: call it at the end of the test body."""

@@ -243,11 +243,15 @@ def test_an_agent_reconnecting_to_an_endpoint_that_never_answers_exits_promptly_
 
 
 def test_one_network_thread_is_the_default_only_where_nobody_chose(monkeypatch):
+    import os
+
     from swarm.runtime.session import ONE_THREAD_RUNTIME, use_one_network_thread
 
-    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    # set, then deleted, through monkeypatch: it restores the variable as it was (unset)
+    # afterwards. Left set, every process later tests spawn would run zenoh on one thread.
+    monkeypatch.setenv("ZENOH_RUNTIME", "")
+    monkeypatch.delenv("ZENOH_RUNTIME")
     use_one_network_thread()
-    import os
 
     assert os.environ["ZENOH_RUNTIME"] == ONE_THREAD_RUNTIME
     monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 2))")
