@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SWARM = [sys.executable, "-c", "from swarm.tools.cli import main; main()"]
+SWARM = [sys.executable, "-c", "from swarm.tools.cli.main import main; main()"]
 
 
 def free_port() -> int:

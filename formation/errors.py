@@ -1,5 +1,5 @@
 """The pure core's errors. `FormationError` is the base of every one of them; the CLI
-(`tools/cli.py`) turns any of them into `error: ...` lines and exit 1 (docs/design.md,
+(`tools/cli/main.py`) turns any of them into `error: ...` lines and exit 1 (docs/design.md,
 "Errors and exit codes")."""
 
 

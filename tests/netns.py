@@ -278,7 +278,7 @@ class Deployment:
         self.logs: dict[str, Path] = {}
 
     def argv(self, name: str) -> list[str]:
-        from swarm.tools.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR
+        from swarm.tools.cli.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR
 
         argv = []
         for arg in self.services[name]["command"]:

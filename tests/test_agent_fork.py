@@ -1,4 +1,4 @@
-"""`swarm up` forks its agents from itself instead of spawning them (tools/agent_fork.py):
+"""`swarm up` forks its agents from itself instead of spawning them (tools/launch/agent_fork.py):
 each is still a process of its own (pid, session, command line, exit status), the run is
 the same to the bit, and nothing is left behind."""
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 import harness
-from swarm.tools import agent_fork
+from swarm.tools.launch import agent_fork
 
 PAPER = harness.CONFIGS / "paper-fig1.yaml"
 TRIANGLE = str(harness.CONFIGS / "triangle.yaml")
@@ -122,11 +122,11 @@ def test_forked_agents_are_processes_of_their_own_and_run_as_spawned_ones_to_the
     assert harness.wait_for(lambda: harness.leftovers() == [], 10), harness.leftovers()
 
 
-# A forked agent from a process of one thread, managed as `swarm up` does (tools/launch.py).
+# A forked agent from a process of one thread, managed as `swarm up` does (tools/processes.py).
 MANAGED = """
 import json, os, signal, subprocess, sys
-from swarm.tools import agent_fork
-from swarm.tools.launch import stop_all
+from swarm.tools.launch import agent_fork
+from swarm.tools.processes import stop_all
 agent_fork.import_numpy_single_threaded()
 assert agent_fork.warm()
 config = sys.argv[1]

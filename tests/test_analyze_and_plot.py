@@ -19,8 +19,8 @@ from recording_helpers import (
     record_synthetic_run,
     with_bad_chunk_crc,
 )
-from swarm.tools.cli import app
-from swarm.tools.recording import RecordingError, read_run
+from swarm.tools.cli.main import app
+from swarm.tools.recording.reader import RecordingError, read_run
 from tiers import examples
 
 runner = CliRunner()

@@ -8,7 +8,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from swarm.tools.cli import app
+from swarm.tools.cli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = yaml.safe_load((ROOT / "configs" / "triangle.yaml").read_text())

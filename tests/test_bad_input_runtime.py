@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from swarm.tools.cli import app
+from swarm.tools.cli.main import app
 
 TRIANGLE = str(Path(__file__).resolve().parents[1] / "configs" / "triangle.yaml")
 

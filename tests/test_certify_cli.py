@@ -13,9 +13,9 @@ import yaml
 from test_certify_evidence import SHAPES, TRIANGLES, shapes_document
 from typer.testing import CliRunner
 
-from swarm.tools import cmd_certify
-from swarm.tools.cli import app
-from swarm.tools.figures import figure_formats
+from swarm.tools.cli import cmd_certify
+from swarm.tools.cli.main import app
+from swarm.tools.plots.formats import figure_formats
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-fig1.yaml"
@@ -179,7 +179,7 @@ def test_the_installed_swarm_command_exits_3_with_json_on_stdout_and_warnings_on
         [
             sys.executable,
             "-c",
-            "from swarm.tools.cli import main; main()",
+            "from swarm.tools.cli.main import main; main()",
             "certify",
             str(shapes),
             "--json",

@@ -86,7 +86,7 @@ def test_certify_cli_reports_the_margin_the_start_and_exits_3_outside():
 @pytest.mark.parametrize("K", [2.0, 20.0])
 def test_the_twins_fine_map_agrees_with_the_certified_margin_within_one_grid_step(K):
     from swarm.formation.twin import run_twin
-    from swarm.tools.config_flags import faults_from_flags
+    from swarm.tools.flags.overlay import faults_from_flags
 
     base = with_overrides(load_config(TRIANGLE), K=K, v_max=2.0)
     certified = certify_sampled(Formation(base), base.rate_hz).margin_s * 1e3

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from swarm.formation.config import load_config
-from swarm.tools.cli import app
+from swarm.tools.cli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-fig1.yaml"

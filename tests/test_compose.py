@@ -16,8 +16,8 @@ import yaml
 from typer.main import get_command
 from typer.testing import CliRunner
 
-from swarm.tools.cli import app
-from swarm.tools.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR, ROUTER_PORT
+from swarm.tools.cli.cmd_deploy import CONFIG_TARGET, RECORDINGS_DIR, ROUTER_PORT
+from swarm.tools.cli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "docker-compose.yml"

@@ -8,14 +8,14 @@ from pydantic import BaseModel
 from typer.testing import CliRunner
 
 from swarm.runtime.run_config import RunConfig
-from swarm.tools.cli import app
-from swarm.tools.config_doc import render
+from swarm.tools.cli.config_doc import render
+from swarm.tools.cli.main import app
 
 CONFIG_DOC = Path(__file__).resolve().parents[1] / "docs" / "config.md"
 
 
 def models(model: type[BaseModel] = RunConfig, path: str = ""):
-    from swarm.tools.config_doc import models_in
+    from swarm.tools.cli.config_doc import models_in
 
     yield path, model
     for name, field in model.model_fields.items():

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from swarm.formation.config import load_config, parse_config, with_overrides
 from swarm.formation.errors import ConfigError
-from swarm.tools.cli import app
+from swarm.tools.cli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}

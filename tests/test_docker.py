@@ -91,7 +91,7 @@ def base_or_skip(log) -> Path:
 def compose_run(engine, compose_binary: str, image: str, folder: Path, *args: str):
     """`swarm compose` for the triangle, up until the bridge's verdict, down; the recording
     read back from the volume. Returns (the compose document, the recorded Run)."""
-    from swarm.tools.recording import read_run
+    from swarm.tools.recording.reader import read_run
 
     folder.mkdir(parents=True, exist_ok=True)
     project = f"swarm-test-{uuid.uuid4().hex[:8]}"

@@ -1,4 +1,4 @@
-"""Errors: one base per layer, and one place (tools/cli.py) that reports them as
+"""Errors: one base per layer, and one place (tools/cli/main.py) that reports them as
 `error: ...` lines and exit 1 (docs/design.md, "Errors and exit codes")."""
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from swarm.sim_bridge.errors import BridgeError
 from swarm.sim_bridge.live import LiveError
 from swarm.sim_bridge.main import NothingRan
 from swarm.tools.bench.procs import BenchError
-from swarm.tools.cli import LAYER_ERRORS, OneLineErrors
-from swarm.tools.errors import ToolError, UserError, cannot_write, fail, user_errors
-from swarm.tools.recording import RecordingError
+from swarm.tools.cli.app import OneLineErrors
+from swarm.tools.errors import LAYER_ERRORS, ToolError, UserError, cannot_write, fail, user_errors
+from swarm.tools.recording.reader import RecordingError
 
 
 def run(body) -> tuple[int, list[str], BaseException | None]:

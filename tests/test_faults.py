@@ -9,7 +9,7 @@ import pytest
 
 from swarm.formation.faults_config import FaultsConfig, LossModel
 from swarm.sim_bridge.faults import FaultInjector, message_record
-from swarm.tools.config_flags import GE_PRESETS, faults_from_flags
+from swarm.tools.flags.overlay import GE_PRESETS, faults_from_flags
 
 N = 20_000
 

@@ -11,7 +11,7 @@ import pytest
 
 import harness
 from harness import CONFIGS, ROOT
-from swarm.tools.foreign_agents import ForeignAgents
+from swarm.tools.launch.foreign_agents import ForeignAgents
 
 PAPER = CONFIGS / "paper-fig1.yaml"
 MINIMAL = ROOT / "examples" / "minimal_agent" / "agent.py"

@@ -1,4 +1,4 @@
-"""`swarm --help` is printed from tools/help_text.py, without typer, and is what typer
+"""`swarm --help` is printed from tools/cli/help_text.py, without typer, and is what typer
 prints."""
 
 from __future__ import annotations
@@ -9,12 +9,12 @@ import subprocess
 import sys
 
 import harness
-from swarm.tools import help_text
+from swarm.tools.cli import help_text
 
 HELP_IMPORTS = """
 import atexit, json, sys
 atexit.register(lambda: print(json.dumps(sorted(sys.modules)), file=sys.stderr))
-from swarm.tools.cli import main
+from swarm.tools.cli.main import main
 sys.argv = ["swarm", "--help"]
 main()
 """
@@ -34,7 +34,7 @@ def _swarm_help(columns: str, script: str = HELP_IMPORTS) -> subprocess.Complete
 
 def test_the_kept_help_is_what_typer_prints():
     assert help_text.TOP_HELP == help_text.render(), (
-        "swarm --help changed: run `python -m swarm.tools.help_text` to keep it again"
+        "swarm --help changed: run `python -m swarm.tools.cli.help_text` to keep it again"
     )
 
 
@@ -43,7 +43,7 @@ def test_swarm_help_prints_it_without_importing_typer_or_the_verbs():
     assert out.returncode == 0, out.stderr
     assert out.stdout == help_text.TOP_HELP
     loaded = json.loads(out.stderr.strip().splitlines()[-1])
-    assert "swarm.tools.cli" in loaded
+    assert "swarm.tools.cli.main" in loaded
     assert [name for name in loaded if name.split(".")[0] == "typer"] == []
     assert [name for name in loaded if name.startswith("swarm.tools.cmd_")] == []
 

@@ -66,7 +66,7 @@ def test_swarm_host_with_bad_ids_prints_one_error_line_and_exits_1(ids):
 def test_swarm_up_with_hosts_starts_that_many_host_processes_sharing_the_ids_out_in_order():
     from swarm.formation.config import load_config
     from swarm.formation.graph import Formation
-    from swarm.tools.swarm_up import UpOptions, agent_commands
+    from swarm.tools.launch.up import UpOptions, agent_commands
 
     formation = Formation(load_config(CONFIGS / "paper-fig1.yaml"))
     commands = agent_commands(

@@ -224,7 +224,7 @@ def test_the_shipped_distance_only_config_is_the_paper_formation_with_that_law()
 def invoke(*args):
     from typer.testing import CliRunner
 
-    from swarm.tools.cli import app
+    from swarm.tools.cli.main import app
 
     return CliRunner().invoke(app, [str(a) for a in args])
 

@@ -2,6 +2,11 @@
 
     formation  <-  runtime  <-  agent, sim_bridge  <-  tools
 
+and inside tools, its subpackages and shared modules go down their own layers:
+
+    errors, wording  <-  processes, flags  <-  recording, plots, deploy  <-  launch
+        <-  sweep, conformance, bench  <-  cli
+
 Read from the source with `ast`, so an import inside a function, or under
 `TYPE_CHECKING`, counts as much as one at the top of a module.
 """
@@ -24,6 +29,22 @@ ALLOWED = {
     "sim_bridge": {"formation", "runtime"},
 }
 NO_ZENOH = {"formation"}
+
+# What each part of tools/ (a subpackage, or a shared module at its top) may import of the
+# others; `cli`, the typer faces, is the top and may import any of them.
+TOOLS_ALLOWED = {
+    "errors": set(),
+    "wording": set(),
+    "processes": {"errors"},
+    "flags": {"errors"},
+    "recording": {"errors", "wording"},
+    "plots": {"errors", "wording", "recording"},
+    "deploy": {"errors", "processes", "flags"},
+    "launch": {"errors", "wording", "processes", "flags", "deploy", "recording"},
+    "sweep": {"errors", "wording", "processes", "flags", "deploy", "recording", "launch", "plots"},
+    "conformance": {"errors", "wording", "processes", "flags", "launch"},
+    "bench": {"errors", "wording", "processes", "flags", "recording", "launch", "sweep"},
+}
 
 
 def statements(nodes: list) -> Iterator[ast.AST]:
@@ -94,3 +115,40 @@ def test_no_code_imports_the_folders_by_their_bare_names():
         if bare.search(line) and "bare" not in line
     ]
     assert found == []
+
+
+def tools_part(path: Path) -> str:
+    """tools/launch/up.py -> `launch`; tools/errors.py -> `errors`."""
+    relative = path.relative_to(ROOT / "tools")
+    return relative.parts[0] if len(relative.parts) > 1 else relative.stem
+
+
+def tools_parts_imported(path: Path) -> set[str]:
+    """The parts of tools/ that `path` imports (`swarm.tools.launch.up` -> `launch`)."""
+    found = set()
+    for node in statements(ast.parse(path.read_text(encoding="utf-8"), filename=str(path)).body):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module == "swarm.tools":
+            names = [f"swarm.tools.{alias.name}" for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module]
+        found |= {name.split(".")[2] for name in names if name.startswith("swarm.tools.")}
+    return found
+
+
+def test_every_part_of_tools_has_its_place_in_the_layers():
+    parts = {tools_part(path) for path in (ROOT / "tools").rglob("*.py")} - {"__init__"}
+    assert parts - {"cli"} == set(TOOLS_ALLOWED)
+
+
+@pytest.mark.parametrize("part", sorted(TOOLS_ALLOWED))
+def test_a_part_of_tools_imports_only_the_parts_below_it(part):
+    wrong = [
+        f"{path.relative_to(ROOT)} imports tools' {name}"
+        for path in sorted((ROOT / "tools").rglob("*.py"))
+        if tools_part(path) == part
+        for name in sorted(tools_parts_imported(path) - TOOLS_ALLOWED[part] - {part})
+    ]
+    assert wrong == []

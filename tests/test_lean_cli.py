@@ -1,4 +1,4 @@
-"""The processes of a run read their flags without typer (tools/lean_cli.py), and read them
+"""The processes of a run read their flags without typer (tools/launch/lean_entry.py), and read them
 as typer does: the same flags, kinds and defaults, the same values from the same line, and
 typer keeps every line that is not plainly well formed (help, errors, odd values)."""
 
@@ -14,8 +14,10 @@ import typer.main
 from typer.testing import CliRunner
 
 import harness
-from swarm.tools import cmd_host, cmd_pool, cmd_run, lean_cli, pool_verbs, run_verbs
-from swarm.tools.cli import LEAN_VERBS, build_app
+from swarm.tools.cli import cmd_host, cmd_pool, cmd_run
+from swarm.tools.cli.main import LEAN_VERBS, build_app
+from swarm.tools.launch import lean_entry as lean_cli
+from swarm.tools.launch import pool_verbs, run_verbs
 
 FUNCTIONS = {
     "agent": cmd_run.agent_command,
@@ -25,7 +27,7 @@ FUNCTIONS = {
     "pool-bridge": cmd_pool.pool_bridge_command,
     "pool-agent": cmd_pool.pool_agent_command,
 }
-# where lean_cli hands each verb's values (tools/run_verbs.py, tools/pool_verbs.py)
+# where lean_cli hands each verb's values (tools/launch/run_verbs.py, tools/launch/pool_verbs.py)
 TARGETS = {
     **{verb: (run_verbs, verb) for verb in ("agent", "bridge", "up", "host")},
     "pool-bridge": (pool_verbs, "pool_bridge"),
@@ -148,7 +150,7 @@ def test_lines_not_plainly_well_formed_are_left_to_typer(verb, line):
 AGENT_IMPORTS = """
 import atexit, json, sys
 atexit.register(lambda: print(json.dumps(sorted(sys.modules)), file=sys.stderr))
-from swarm.tools.cli import main
+from swarm.tools.cli.main import main
 sys.argv = ["swarm", "agent", sys.argv[1], "--id", "1", "--run", "lean-imports",
             "--connect", "tcp/127.0.0.1:9", "--connect-timeout", "0.2"]
 main()

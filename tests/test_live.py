@@ -18,7 +18,7 @@ from foxglove_client import FoxgloveClient
 
 import harness
 from swarm.sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA
-from swarm.tools.cli import with_live_port
+from swarm.tools.cli.main import with_live_port
 
 TRIANGLE = str(harness.CONFIGS / "triangle.yaml")
 

@@ -160,7 +160,7 @@ def deployed_paper_config(tmp_path: Path) -> Path:
 def deploy(lan, tmp_path, sites: int = 1) -> Deployment:
     from swarm.formation.graph import Formation
     from swarm.runtime.run_config import load_config
-    from swarm.tools.cmd_deploy import compose_document
+    from swarm.tools.cli.cmd_deploy import compose_document
 
     config_path = deployed_paper_config(tmp_path)
     formation = Formation(load_config(config_path))
@@ -185,7 +185,7 @@ def start_all(deployment: Deployment) -> float:
 
 def finish(deployment: Deployment, timeout: float = 90) -> tuple[int, object]:
     """Wait for the bridge to end the run by itself; return its exit code and the recording."""
-    from swarm.tools.recording import read_run
+    from swarm.tools.recording.reader import read_run
 
     bridge = deployment.processes["bridge"]
     try:

@@ -15,8 +15,8 @@ from swarm.formation.graph import Formation
 from swarm.formation.lattice import lattice_config
 from swarm.formation.metrics import edge_errors
 from swarm.formation.sampling import STEP_FRACTION, fast_start, suggested_v_max
-from swarm.tools.cli import app
-from swarm.tools.recording import read_run
+from swarm.tools.cli.main import app
+from swarm.tools.recording.reader import read_run
 from swarm.tools.wording import flips_text
 
 
@@ -142,7 +142,7 @@ def test_the_plot_title_gives_the_final_error_in_percent_like_the_cli(tmp_path, 
     import matplotlib.figure
 
     from recording_helpers import record_synthetic_run
-    from swarm.tools.run_plot import plot_run
+    from swarm.tools.plots.run import plot_run
 
     record_synthetic_run(tmp_path / "run.mcap", seconds=2.0)
     run = read_run(tmp_path / "run.mcap")
@@ -213,7 +213,7 @@ def test_help_reads_as_written_and_loads_no_heavy_module():
     assert "<bool>" not in up and "\n  {config}" not in up
     assert "offline, mcap, zenoh_rtt" in " ".join(swarm("bench", "--help").split())
     probe = (
-        "import sys; from swarm.tools.cli import main\n"
+        "import sys; from swarm.tools.cli.main import main\n"
         "try: main()\nexcept SystemExit: pass\n"
         "heavy = ('numba', 'matplotlib', 'rich', 'zenoh')\n"
         "print([m for m in heavy if m in sys.modules], file=sys.stderr)"
@@ -235,7 +235,7 @@ def test_a_sweep_where_no_cell_converged_says_so_instead_of_an_empty_colour_scal
     import matplotlib.figure
     from test_sweep import FakeRuns, settings
 
-    from swarm.tools import sweep as sweeps
+    from swarm.tools.sweep import grid as sweeps
 
     never = sweeps.grid([20], [100, 200], [0.5])  # FakeRuns: none of these converges
     rows = sweeps.Sweep(tmp_path, settings(), never, repeats=1, run_fn=FakeRuns()).run()
@@ -256,7 +256,7 @@ def test_a_sweep_where_no_cell_converged_says_so_instead_of_an_empty_colour_scal
 def test_a_sweep_talks_on_stderr_and_lists_what_it_wrote_on_stdout(tmp_path, monkeypatch):
     from test_sweep import FakeRuns
 
-    from swarm.tools import sweep as sweeps
+    from swarm.tools.sweep import grid as sweeps
 
     class Runner(FakeRuns):
         def __init__(self, timeout_s):

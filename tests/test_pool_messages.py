@@ -97,9 +97,9 @@ def test_a_pool_run_request_holds_what_the_fresh_command_line_gives_the_bridge(t
     request must hold the same rounded values, or its runs would differ."""
     from harness import CONFIGS
     from swarm.formation.config import load_config
-    from swarm.tools import sweep as sweeps
-    from swarm.tools.config_flags import faults_from_flags
-    from swarm.tools.sweep_pool import request_for
+    from swarm.tools.flags.overlay import faults_from_flags
+    from swarm.tools.sweep import grid as sweeps
+    from swarm.tools.sweep.warm_pool import request_for
 
     base = load_config(CONFIGS / "triangle.yaml")
     settings = sweeps.Settings(

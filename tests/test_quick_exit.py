@@ -1,4 +1,4 @@
-"""`swarm sweep`'s process ends without tearing its modules down (tools/cli.py,
+"""`swarm sweep`'s process ends without tearing its modules down (tools/cli/main.py,
 `_exit_now`): with its status, its output flushed and its exit functions run, and only
 when no other thread would have kept it alive."""
 
@@ -11,7 +11,7 @@ import pytest
 
 ENDS = """
 import atexit, sys, threading, time
-from swarm.tools.cli import _exit_now
+from swarm.tools.cli.main import _exit_now
 atexit.register(lambda: print("exit functions ran", flush=True))
 sys.stdout.write("written, not flushed; ")
 if sys.argv[1] == "thread":

@@ -13,7 +13,7 @@ from swarm.formation.errors import ConfigError
 from swarm.formation.plant import Disturbance, SingleIntegrator, Unicycle, VelocityLoop
 from swarm.formation.realism_config import DisturbanceConfig, SensingConfig
 from swarm.formation.sensing import SensorModel, frame_errors, sample_ticks
-from swarm.tools.config_flags import sensing_from_flags
+from swarm.tools.flags.overlay import sensing_from_flags
 
 BASE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}
 

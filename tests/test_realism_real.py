@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 import harness
-from swarm.tools.recording import read_run
+from swarm.tools.recording.reader import read_run
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"

@@ -16,7 +16,7 @@ from swarm.runtime.histogram import LogHistogram
 from swarm.sim_bridge import realtime
 from swarm.sim_bridge.bridge import Bridge, BridgeOptions
 from swarm.sim_bridge.testing import FakeBridgeBus
-from swarm.tools import sweep as sweeps
+from swarm.tools.sweep import grid as sweeps
 
 TRIANGLE = harness.CONFIGS / "triangle.yaml"
 
@@ -181,7 +181,7 @@ def test_a_bridge_with_impossible_rates_falls_behind_warns_early_and_says_why(tm
     from jsonschema import validate
 
     from swarm.sim_bridge.record_schemas import EVENT_SCHEMA
-    from swarm.tools.recording import read_run
+    from swarm.tools.recording.reader import read_run
 
     warned = [e for e in read_run(record).events if e["kind"] == "falling_behind"]
     assert len(warned) == 1 and warned[0]["realtime"]["assessment"] == "fell_behind"

@@ -13,7 +13,7 @@ from recording_helpers import PAPER, TRIANGLE
 from swarm.formation.config import load_config
 from swarm.formation.graph import Formation
 from swarm.sim_bridge.recorder import Recorder
-from swarm.tools.recording import read_run
+from swarm.tools.recording.reader import read_run
 
 FORMATION = Formation(load_config(TRIANGLE))
 

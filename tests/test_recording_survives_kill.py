@@ -9,7 +9,7 @@ import pytest
 
 import harness
 from recording_helpers import PAPER
-from swarm.tools.recording import read_run
+from swarm.tools.recording.reader import read_run
 
 # Records /state at 200 Hz in real time (plant time = wall time since start), flushing
 # through maybe_flush like the bridge, and prints each recorded time once it is recorded.

@@ -13,7 +13,7 @@ from swarm.formation.config import load_config
 from swarm.formation.graph import Formation
 from swarm.formation.running_verdict import RunningVerdict
 from swarm.formation.verdict import verdict_from_states
-from swarm.tools.recording import read_run
+from swarm.tools.recording.reader import read_run
 
 
 def streamed(formation, times, positions, **options) -> dict:

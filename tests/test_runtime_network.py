@@ -136,7 +136,7 @@ def test_analyze_on_the_recording_reproduces_the_whole_verdict_and_each_message_
     import jsonschema
     from mcap.reader import make_reader
 
-    from swarm.tools.recording import read_run
+    from swarm.tools.recording.reader import read_run
 
     _, verdict, _, recording = lockstep_paper[0]
     analyzed = harness.run_swarm("analyze", "--json", recording, timeout=60)

@@ -27,7 +27,7 @@ def init(config, out, *args):
     """`swarm secure init` in this process (the CLI itself; spawning it costs seconds)."""
     from typer.testing import CliRunner
 
-    from swarm.tools.cli import app
+    from swarm.tools.cli.main import app
 
     argv = ["secure", "init", str(config), "--out", str(out), *map(str, args)]
     result = CliRunner().invoke(app, argv)
@@ -341,7 +341,7 @@ def test_a_secured_paper_formation_converges_and_agent_4_cannot_command_agent_3(
     for agent, row in verdict["per_agent"].items():
         assert row["delivered"] == ticks - 1 and row["malformed"] == 0, (agent, row)
 
-    from swarm.tools.recording import read_run
+    from swarm.tools.recording.reader import read_run
 
     run = read_run(record, agent_messages=True)
     assert run.info["secured"] == "true"
@@ -404,7 +404,7 @@ def test_swarm_up_secure_runs_the_triangle_through_its_own_secured_router(tmp_pa
     assert result.returncode == 0, result.stderr
     verdict = json.loads(result.stdout.strip().splitlines()[-1])
     assert verdict["converged"] and verdict["run"] == "triangle"
-    from swarm.tools.recording import read_run
+    from swarm.tools.recording.reader import read_run
 
     assert read_run(record).info["secured"] == "true"
     assert not any(secret in result.stdout + result.stderr for secret in passwords(out).values())
@@ -445,7 +445,7 @@ def test_compose_secure_gives_each_service_only_its_own_credentials(tmp_path):
 def test_compose_refuses_credentials_inside_the_image_build_context(tmp_path, monkeypatch):
     from test_compose import run_swarm
 
-    from swarm.tools import cmd_deploy
+    from swarm.tools.cli import cmd_deploy
 
     (tmp_path / "Dockerfile").write_text("FROM scratch\n")
     monkeypatch.setattr(cmd_deploy, "PROJECT_ROOT", tmp_path)

@@ -38,7 +38,7 @@ ENTRY_MODULES = {
         "swarm.sim_bridge.bridge",
         "swarm.sim_bridge.bus",
         "swarm.sim_bridge.live",
-        "swarm.tools.swarm_up",
+        "swarm.tools.launch.up",
         "swarm.runtime.session",
         "swarm.runtime.signals",
     ],
@@ -47,7 +47,7 @@ ENTRY_MODULES = {
 SCRIPT = """
 import json, sys
 import typer.main
-from swarm.tools.cli import build_app
+from swarm.tools.cli.main import build_app
 for verb, modules in json.loads(sys.argv[1]).items():
     typer.main.get_command(build_app(verb))
     for module in modules:
@@ -59,7 +59,7 @@ print(json.dumps(sorted(sys.modules)))
 def test_each_verb_builds_only_its_own_module_and_every_verb_is_listed():
     import typer.main
 
-    from swarm.tools.cli import VERBS, build_app
+    from swarm.tools.cli.main import VERBS, build_app
 
     every = typer.main.get_command(build_app())
     assert list(every.commands) == list(VERBS)
@@ -88,11 +88,11 @@ def test_the_entry_modules_of_agent_host_and_bridge_load_nothing_heavy():
     others = [
         name
         for name in (
-            "swarm.tools.cmd_offline",
-            "swarm.tools.cmd_certify",
-            "swarm.tools.cmd_deploy",
-            "swarm.tools.cmd_sweep",
-            "swarm.tools.cmd_bench",
+            "swarm.tools.cli.cmd_offline",
+            "swarm.tools.cli.cmd_certify",
+            "swarm.tools.cli.cmd_deploy",
+            "swarm.tools.cli.cmd_sweep",
+            "swarm.tools.cli.cmd_bench",
             "swarm.tools.cmd_record",
         )
         if name in loaded
@@ -120,10 +120,10 @@ def test_a_real_run_loads_nothing_heavy_in_any_process(hosts):
     imports = parse(result.stderr.splitlines())
     names = {item.name for item in imports}
     # up, the bridge and the agent processes (or the host) all wrote their imports
-    assert {"swarm.tools.swarm_up", "swarm.sim_bridge.bridge", "swarm.agent.loop"} <= names
+    assert {"swarm.tools.launch.up", "swarm.sim_bridge.bridge", "swarm.agent.loop"} <= names
     assert ("swarm.agent.host" in names) == (hosts == 1)
     assert heavy_loaded(imports) == []
-    # each of them read its flags without typer (tools/lean_cli.py)
+    # each of them read its flags without typer (tools/launch/lean_entry.py)
     assert sorted(name for name in names if name.split(".")[0] == "typer") == []
 
 
@@ -142,7 +142,7 @@ class _Terminal:
 
 
 def test_up_progress_keeps_one_live_line_and_prints_notes_whole():
-    from swarm.tools.swarm_up import Progress
+    from swarm.tools.launch.up import Progress
 
     terminal = _Terminal()
     progress = Progress(3, stream=terminal)

@@ -14,8 +14,8 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from swarm.tools import sweep as sweeps
-from swarm.tools.cli import app
+from swarm.tools.cli.main import app
+from swarm.tools.sweep import grid as sweeps
 
 TRIANGLE_YAML = str(Path(__file__).resolve().parents[1] / "configs" / "triangle.yaml")
 BASE = {

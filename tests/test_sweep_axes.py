@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from swarm.tools.errors import UserError
-from swarm.tools.sweep import Cell, grid
-from swarm.tools.sweep_axes import check_combinations, parse_set, products, set_fields
+from swarm.tools.sweep.axes import check_combinations, parse_set, products, set_fields
+from swarm.tools.sweep.grid import Cell, grid
 
 BASE = {"name": "t", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3]]}
 

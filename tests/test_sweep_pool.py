@@ -107,8 +107,8 @@ def test_runs_of_a_warm_pool_record_the_very_states_of_fresh_runs_the_second_run
 @pytest.mark.timeout(300)
 def test_a_pool_skips_bad_messages_a_dead_member_fails_only_its_run_and_wall_runs_work(tmp_path):
     from swarm.runtime.run_config import load_config
-    from swarm.tools import sweep as sweeps
-    from swarm.tools.sweep_pool import PoolRunner
+    from swarm.tools.sweep import grid as sweeps
+    from swarm.tools.sweep.warm_pool import PoolRunner
 
     settings = sweeps.Settings(
         config=load_config(TRIANGLE).model_dump(mode="json"), duration=1.0, lockstep=True

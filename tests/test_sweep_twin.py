@@ -1,4 +1,4 @@
-"""`swarm sweep --engine twin` (tools/sweep_twin.py): same files as the process engine,
+"""`swarm sweep --engine twin` (tools/sweep/twin_engine.py): same files as the process engine,
 batches never split a cell, and `--check` against real lockstep processes."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 import harness
-from swarm.tools import sweep as sweeps
-from swarm.tools import sweep_twin
+from swarm.tools.sweep import grid as sweeps
+from swarm.tools.sweep import twin_engine as sweep_twin
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = ROOT / "configs" / "triangle.yaml"

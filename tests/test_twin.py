@@ -170,7 +170,7 @@ def _lockstep_case(tmp_path, source: Path, faults: dict, seed: int, duration: fl
         timeout=150,
     )
     assert result.returncode in (0, 3), result.stderr[-2000:]
-    from swarm.tools.recording import read_run
+    from swarm.tools.recording.reader import read_run
 
     run = read_run(record)
     twin = run_twin([run.config], duration, seeds=[seed])

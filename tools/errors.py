@@ -1,7 +1,7 @@
 """The tools layer's errors, and how a `swarm` verb reports bad input.
 
 `ToolError` is the base of the errors of the tools layer; `UserError` is the CLI's own:
-a problem the user can fix. `tools/cli.py` is the one place that turns these, and the
+a problem the user can fix. `tools/cli/main.py` is the one place that turns these, and the
 other layers' bases, into `error: ...` lines on stderr and exit 1 (docs/design.md,
 "Errors and exit codes"). A verb calls `fail(...)` or lets a layer's error through.
 """
@@ -16,6 +16,19 @@ from typing import Iterator, NoReturn, Optional
 class ToolError(Exception):
     """A problem of a tool (a recording that cannot be read, a benchmark that cannot
     run); `str(error)` is one line."""
+
+
+# Every layer's base (docs/design.md, "Errors and exit codes"): one of these reaching the
+# command line is a problem to report in one line each, never a traceback.
+def _layer_errors() -> tuple:
+    from swarm.formation.errors import FormationError
+    from swarm.runtime.errors import SwarmRuntimeError
+    from swarm.sim_bridge.errors import BridgeError
+
+    return (FormationError, SwarmRuntimeError, BridgeError, ToolError)
+
+
+LAYER_ERRORS = _layer_errors()
 
 
 class UserError(ToolError):

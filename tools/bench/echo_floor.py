@@ -215,7 +215,7 @@ class EchoFloor:
             open_session,
             zenoh_config,
         )
-        from swarm.tools.launch import spawn
+        from swarm.tools.processes import spawn
 
         transport = self.config.transport
         self.session = open_session(zenoh_config(transport, "bridge", listen=[LOOPBACK_ANY_PORT]))
@@ -459,7 +459,7 @@ class EchoFloor:
         }
 
     def close(self) -> None:
-        from swarm.tools.launch import stop_all
+        from swarm.tools.processes import stop_all
 
         for child in self.children:
             if child.stdin is not None:

@@ -8,7 +8,7 @@
         session = procs.observer(config, bridge)             # a client session on the bridge
 
 Every child runs in its own process group and dies with this process
-(tools/launch.py); leaving the `with` block stops them all (SIGTERM, then SIGKILL)
+(tools/processes.py); leaving the `with` block stops them all (SIGTERM, then SIGKILL)
 and closes the observer session.
 """
 
@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Iterable, Optional
 
 from swarm.tools.errors import ToolError
-from swarm.tools.launch import spawn, stop_all, swarm_command
+from swarm.tools.processes import spawn, stop_all, swarm_command
 
 
 class BenchError(ToolError):

@@ -62,7 +62,7 @@ def _free_endpoint() -> str:
 
 
 def _swarm() -> list[str]:
-    from swarm.tools.launch import swarm_command
+    from swarm.tools.processes import swarm_command
 
     return swarm_command()
 
@@ -86,7 +86,7 @@ def bytecode_cached() -> bool:
 
 
 def _forks_agents() -> bool:
-    from swarm.tools.agent_fork import wanted
+    from swarm.tools.launch.agent_fork import wanted
 
     return wanted()
 
@@ -151,7 +151,7 @@ class FirstState:
 
 def up_to_first_step(directory: Path, index: int, config: Path = PAPER) -> dict:
     """One `swarm up` (of the paper formation): wall s to the first /state, and in all."""
-    from swarm.tools.launch import spawn, stop_all
+    from swarm.tools.processes import spawn, stop_all
 
     endpoint = _free_endpoint()
     run = f"bench-startup-{os.getpid()}-{index}"
@@ -200,7 +200,7 @@ def process_imports(directory: Path) -> dict:
     """Import time of each kind of process, started one at a time on the paper formation."""
     from swarm.runtime.run_config import load_config
     from swarm.tools.bench.procs import BridgeProcess
-    from swarm.tools.launch import spawn, stop_all
+    from swarm.tools.processes import spawn, stop_all
 
     config = load_config(PAPER)
     ids = list(config.agent_ids)
@@ -340,7 +340,7 @@ def startup(repeats: int = REPEATS) -> dict:
             "met": {key: result[key] <= goal for key, goal in GOALS.items()},
             "imports": imports,
             "bytecode_cached": bytecode_cached(),
-            # how `swarm up` started the agents (tools/agent_fork.py, SWARM_AGENT_START)
+            # how `swarm up` started the agents (tools/launch/agent_fork.py, SWARM_AGENT_START)
             "agent_start": "fork" if _forks_agents() else "spawn",
             "dont_write_bytecode": bool(os.environ.get("PYTHONDONTWRITEBYTECODE")),
             "load_average_before": load_before,

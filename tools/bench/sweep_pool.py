@@ -44,7 +44,7 @@ class SweepBenchError(ToolError, RuntimeError):
 
 def _sweep(out: Path, runs: int, pool: bool) -> tuple[float, list[float]]:
     """(wall s of the whole `swarm sweep`, each run's own wall s)."""
-    from swarm.tools.launch import swarm_command
+    from swarm.tools.processes import swarm_command
 
     args = [
         *swarm_command(),

@@ -37,8 +37,8 @@ def _children_cpu() -> float:
 
 def run(process_runs: int = PROCESS_RUNS) -> dict:
     from swarm.formation.config import load_config
-    from swarm.tools import sweep as sweeps
-    from swarm.tools import sweep_twin
+    from swarm.tools.sweep import grid as sweeps
+    from swarm.tools.sweep import twin_engine as sweep_twin
 
     base = load_config(CONFIG)
     settings = sweeps.Settings(

@@ -29,8 +29,8 @@ from swarm.runtime.messages import DecodeError, decode_cmd, decode_status, encod
 from swarm.tools.conformance.bridge import ScriptedBridge, free_loopback_port
 from swarm.tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
 from swarm.tools.errors import ToolError
-from swarm.tools.foreign_agents import fill
-from swarm.tools.launch import signal_group, spawn, stop_all
+from swarm.tools.launch.foreign_agents import fill
+from swarm.tools.processes import signal_group, spawn, stop_all
 
 RULES = {
     "handshake": "declares its liveliness token only after its subscriptions",

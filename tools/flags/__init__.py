@@ -1,0 +1,1 @@
+"""The flags of the `swarm` verbs, without typer: their values checked, and laid over a config."""
