@@ -7,27 +7,17 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import typing
 
 import pytest
 import typer.main
 from typer.testing import CliRunner
 
 import harness
-from swarm.tools.cli import cmd_host, cmd_pool, cmd_run
 from swarm.tools.cli.main import LEAN_VERBS, build_app
-from swarm.tools.launch import lean_entry as lean_cli
+from swarm.tools.flags import table
 from swarm.tools.launch import pool_verbs, run_verbs
 
-FUNCTIONS = {
-    "agent": cmd_run.agent_command,
-    "bridge": cmd_run.bridge_command,
-    "up": cmd_run.up_command,
-    "host": cmd_host.host_command,
-    "pool-bridge": cmd_pool.pool_bridge_command,
-    "pool-agent": cmd_pool.pool_agent_command,
-}
-# where lean_cli hands each verb's values (tools/launch/run_verbs.py, tools/launch/pool_verbs.py)
+# where the lean entry hands each verb's values (tools/launch/run_verbs.py, tools/launch/pool_verbs.py)
 TARGETS = {
     **{verb: (run_verbs, verb) for verb in ("agent", "bridge", "up", "host")},
     "pool-bridge": (pool_verbs, "pool_bridge"),
@@ -36,39 +26,54 @@ TARGETS = {
 CONFIG = str(harness.CONFIGS / "triangle.yaml")
 
 
-def _kind(annotation) -> str:
-    """int, float, str, flag or strs, from a typer function's annotation."""
-    args = [a for a in typing.get_args(annotation) if a is not type(None)]
-    base = args[0] if typing.get_origin(annotation) is typing.Union else annotation
-    if typing.get_origin(base) is list:
-        assert typing.get_args(base) == (str,)
-        return "strs"
-    return {int: "int", float: "float", str: "str", bool: "flag"}[base]
-
-
 @pytest.mark.parametrize("verb", LEAN_VERBS)
-def test_the_table_has_every_flag_of_the_typer_command_with_its_kind_and_default(verb):
+def test_the_typer_command_reads_the_flags_of_the_table_and_no_others(verb):
+    """The typer commands are built from the table (tools/cli/faces.py): this checks the
+    building, not a copy kept in sync by hand."""
     command = typer.main.get_command(build_app(verb)).commands[verb]
-    hints = typing.get_type_hints(FUNCTIONS[verb])
-    positional, flags = lean_cli.SPECS[verb]
-    seen = set()
-    arguments = []
-    for param in command.params:
-        if param.param_type_name == "argument":
-            arguments.append(param.name)
-            continue
+    spec = table.VERBS[verb]
+    options = [param for param in command.params if param.param_type_name == "option"]
+    arguments = [param.name for param in command.params if param.param_type_name == "argument"]
+    assert arguments == [name for name, _ in spec.arguments]
+    assert {opt for param in options for opt in param.opts} == {f.name for f in spec.flags}
+    for param in options:
         assert param.secondary_opts == [], param.name  # no --no-x forms to read
-        for opt in param.opts:
-            flag = flags[opt]
-            seen.add(opt)
-            assert flag.param == param.name, opt
-            assert flag.kind == _kind(hints[param.name]), opt
-            assert flag.kind == "flag" if param.is_flag else flag.kind != "flag", opt
-            assert (flag.kind == "strs") == param.multiple, opt
-            assert flag.required == param.required, opt
-            assert flag.default == param.default, opt
-    assert tuple(arguments) == positional
-    assert seen == set(flags)
+        flag = spec.flag(param.name)
+        assert param.is_flag == (flag.kind == "flag"), flag.name
+        assert param.multiple == (flag.kind == "strs"), flag.name
+        assert (param.required, param.default, param.hidden) == (
+            flag.required,
+            flag.default,
+            flag.hidden,
+        ), flag.name
+
+
+def test_the_argv_writer_writes_what_both_parsers_read_back(monkeypatch):
+    values = dict(
+        run="r-1",
+        lockstep=True,
+        duration=0.25,
+        seed=7,
+        delay_ms=25.0,
+        drop=0.1,
+        misbehave=["3:hang", "2:junk"],
+        hosts=2,
+        record="x.mcap",
+    )
+    line = table.argv("up", CONFIG, **values)
+    assert line[:2] == ["up", CONFIG] and "--hosts" in line and "--json" not in line
+    read = table.parse("up", line[1:])
+    assert {key: read[key] for key in values} == values
+    given = {}
+    monkeypatch.setattr(run_verbs, "up", lambda **keywords: given.update(keywords) or 0)
+    result = CliRunner().invoke(build_app("up"), line)
+    assert result.exit_code == 0, result.output
+    assert given == read
+
+
+def test_the_argv_writer_refuses_a_flag_the_verb_does_not_have():
+    with pytest.raises(KeyError):
+        table.argv("agent", CONFIG, agent_id=1, duration=3.0)
 
 
 LINES = {
@@ -116,7 +121,7 @@ def test_lean_and_typer_hand_the_verb_the_same_values(verb, line, monkeypatch):
     monkeypatch.setattr(*TARGETS[verb], record)
     result = CliRunner().invoke(build_app(verb), [verb, *line])
     assert result.exit_code == 0, result.output
-    assert lean_cli.parse(verb, line) == given
+    assert table.parse(verb, line) == given
 
 
 @pytest.mark.parametrize(
@@ -143,7 +148,7 @@ def test_lean_and_typer_hand_the_verb_the_same_values(verb, line, monkeypatch):
     ],
 )
 def test_lines_not_plainly_well_formed_are_left_to_typer(verb, line):
-    assert lean_cli.parse(verb, line) is None
+    assert table.parse(verb, line) is None
 
 
 # An agent process, run as `swarm up` starts it, up to its session: what it imported.
