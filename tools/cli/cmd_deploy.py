@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from swarm.tools.errors import cannot_write, fail, load_config_or_fail, user_errors
+from swarm.tools.flags.table import argv
 
 
 def router(
@@ -253,19 +254,14 @@ def router_command(connect: list[str], lowlatency: bool = False) -> list[str]:
 
 
 def bridge_command(config_path: str, connect: list[str], record: str) -> list[str]:
-    command = ["swarm", "bridge", config_path]
-    for endpoint in connect:
-        command += ["--connect", endpoint]
     # Runs until the formation has converged (then 1 s more), so `docker compose up
     # --exit-code-from bridge` exits with the verdict: 0 converged, 3 not within 60 s.
-    return command + ["--record", record, "--until-converged"]
+    flags = argv("bridge", config_path, connect=connect, record=record, until_converged=True)
+    return ["swarm", *flags]
 
 
 def agent_command(config_path: str, agent: int, connect: list[str]) -> list[str]:
-    command = ["swarm", "agent", config_path, "--id", str(agent)]
-    for endpoint in connect:
-        command += ["--connect", endpoint]
-    return command
+    return ["swarm", *argv("agent", config_path, agent_id=agent, connect=connect)]
 
 
 def _healthcheck() -> dict:

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 from swarm.tools.cli.faces import argument, option
 from swarm.tools.flags import table
-from swarm.tools.flags.values import check_live_port, check_tolerance, with_zenoh_config
+from swarm.tools.flags.values import check_live_port, check_tolerance
 
-__all__ = ["check_live_port", "check_tolerance", "with_zenoh_config"]  # used by the verbs
+__all__ = ["check_live_port", "check_tolerance"]  # used by the verbs
 
 # --- the formation and the run -----------------------------------------------------------
 

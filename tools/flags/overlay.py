@@ -89,3 +89,39 @@ def sensing_from_flags(
     if range_ is not None:
         data["range"] = range_
     return SensingConfig.model_validate(data)
+
+
+def overlay(
+    config,
+    *,
+    seed: Optional[int] = None,
+    delay_ms: Optional[float] = None,
+    jitter_ms: Optional[float] = None,
+    drop: Optional[float] = None,
+    burst: Optional[str] = None,
+    noise: Optional[float] = None,
+    noise_rel: Optional[float] = None,
+    range_: Optional[float] = None,
+    zenoh_config_file: Optional[str] = None,
+):
+    """The run's config with every flag that changes it laid over it, in one pass: `--seed`,
+    the fault flags over `faults:`, the sensing flags over `sensing:`, `--zenoh-config` over
+    `transport.config_file`; validated once, as a whole (sensor_hz against rate_hz, ...), so
+    that a verb hands the layers below one finished config. The config itself when no flag
+    changes it. Raises ValueError with a one-line message that names the flag."""
+    from swarm.runtime.run_config import parse_config
+
+    changes: dict = {}
+    if seed is not None:
+        changes["seed"] = seed
+    faults = faults_from_flags(config.faults, delay_ms, jitter_ms, drop, burst)
+    if faults is not config.faults:
+        changes["faults"] = faults.model_dump()
+    sensing = sensing_from_flags(config.sensing, noise, noise_rel, range_)
+    if sensing is not config.sensing:
+        changes["sensing"] = sensing.model_dump()
+    if zenoh_config_file is not None:
+        changes["transport"] = {**config.transport.model_dump(), "config_file": zenoh_config_file}
+    if not changes:
+        return config
+    return parse_config({**config.model_dump(), **changes})

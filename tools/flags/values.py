@@ -19,11 +19,3 @@ def check_tolerance(value: Optional[float]) -> Optional[float]:
 def check_live_port(port: Optional[int]) -> None:
     if port is not None and not 0 <= port <= 65535:
         fail(f"--live: a port is 0..65535, got {port}")
-
-
-def with_zenoh_config(config, path: Optional[str]):
-    """--zenoh-config stands in for the config's transport.config_file."""
-    if path is None:
-        return config
-    transport = config.transport.model_copy(update={"config_file": path})
-    return config.model_copy(update={"transport": transport})

@@ -16,74 +16,19 @@ from typing import Optional
 
 from swarm.runtime.exit_codes import EXIT_ERROR
 from swarm.tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
-from swarm.tools.flags.values import check_live_port, check_tolerance, with_zenoh_config
+from swarm.tools.flags.values import check_live_port, check_tolerance
 
 DEFAULT_DURATION = 10.0  # plant s, without --until-converged
 DEFAULT_CONVERGE_LIMIT = 60.0  # plant s, with --until-converged
 
 
-def _with_seed(config, seed: Optional[int]):
-    if seed is None:
-        return config
-    from swarm.formation.config import with_overrides
-
-    return with_overrides(config, seed=seed)
-
-
-FaultFlags = dict  # --delay-ms, --jitter-ms, --drop, --burst, as given (None when absent)
-
-
-def _with_fault_flags(config, flags: FaultFlags):
-    """The config with the fault flags applied over its `faults:` section (see formation/faults_config.py)."""
-    from swarm.tools.flags.overlay import faults_from_flags
+def _finished_config(path: str, **flags):
+    """The config at `path` with every flag that changes it laid over it in one pass
+    (tools/flags/overlay.py), or one error line, exit 1."""
+    from swarm.tools.flags.overlay import overlay
 
     with user_errors(ValueError):
-        faults = faults_from_flags(config.faults, **flags)
-    return config if faults is config.faults else config.model_copy(update={"faults": faults})
-
-
-def _fault_args(flags: FaultFlags) -> list[str]:
-    """The fault flags again, for the bridge that `swarm up` starts."""
-    names = {
-        "delay_ms": "--delay-ms",
-        "jitter_ms": "--jitter-ms",
-        "drop": "--drop",
-        "burst": "--burst",
-    }
-    args = []
-    for key, value in flags.items():
-        if value is not None:
-            args += [names[key], value if isinstance(value, str) else repr(float(value))]
-    return args
-
-
-def _with_sensing_flags(
-    config, noise: Optional[float], noise_rel: Optional[float], range_: Optional[float]
-):
-    """--noise, --noise-rel, --range over the config's `sensing:` section (docs/realism.md)."""
-    from swarm.runtime.run_config import parse_config
-    from swarm.tools.flags.overlay import sensing_from_flags
-
-    with user_errors(ValueError):
-        sensing = sensing_from_flags(config.sensing, noise, noise_rel, range_)
-    if sensing is config.sensing:
-        return config
-    # validated again with the rest (sensor_hz against rate_hz, ...)
-    return parse_config({**config.model_dump(), "sensing": sensing.model_dump()})
-
-
-def _sensing_args(noise, noise_rel, range_, tolerance) -> list[str]:
-    """The sensing flags and --tolerance again, for the bridge that `swarm up` starts."""
-    args = []
-    for flag, value in (
-        ("--noise", noise),
-        ("--noise-rel", noise_rel),
-        ("--range", range_),
-        ("--tolerance", tolerance),
-    ):
-        if value is not None:
-            args += [flag, repr(float(value))]
-    return args
+        return overlay(load_config_or_fail(path), **flags)
 
 
 def _misbehaving_agents(specs: list[str], config) -> dict[int, tuple[str, ...]]:
@@ -211,12 +156,18 @@ def bridge(
     from swarm.sim_bridge.bridge import BridgeOptions, Limits
     from swarm.sim_bridge.main import NothingRan, main
 
-    formation_config = _with_seed(load_config_or_fail(config), seed)
-    formation_config = _with_fault_flags(
-        formation_config, dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
+    formation_config = _finished_config(
+        config,
+        seed=seed,
+        delay_ms=delay_ms,
+        jitter_ms=jitter_ms,
+        drop=drop,
+        burst=burst,
+        noise=noise,
+        noise_rel=noise_rel,
+        range_=range_,
+        zenoh_config_file=zenoh_config_file,
     )
-    formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
-    formation_config = with_zenoh_config(formation_config, zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
     identity = None
     if secure is not None:
@@ -293,7 +244,7 @@ def agent(
 ) -> int:
     from swarm.runtime.session import TransportError
 
-    formation_config = with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
+    formation_config = _finished_config(config, zenoh_config_file=zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
     identity = None
     if secure is not None:
@@ -334,7 +285,7 @@ def host(*, config, ids, connect, zenoh_config_file, run, lockstep, connect_time
         )
     from swarm.runtime.session import TransportError
 
-    formation_config = with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
+    formation_config = _finished_config(config, zenoh_config_file=zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
     positive("--connect-timeout", connect_timeout, "number of seconds")
     from swarm.agent.host import main, parse_ids
@@ -383,16 +334,21 @@ def up(
 
     if agent_fork.wanted():  # before the config's modules load numpy
         agent_fork.import_numpy_single_threaded()
-    formation_config = _with_seed(load_config_or_fail(config), seed)
-    fault_flags = dict(delay_ms=delay_ms, jitter_ms=jitter_ms, drop=drop, burst=burst)
-    formation_config = _with_fault_flags(formation_config, fault_flags)
-    formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
+    fault_and_sensing = dict(
+        delay_ms=delay_ms,
+        jitter_ms=jitter_ms,
+        drop=drop,
+        burst=burst,
+        noise=noise,
+        noise_rel=noise_rel,
+        range_=range_,
+    )
+    formation_config = _finished_config(config, seed=seed, **fault_and_sensing)
     check_tolerance(tolerance)
     _duration(duration, until_converged)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
     check_live_port(live)
-    live_args = () if live is None else ("--live", str(live))
     if hosts and misbehave:
         fail(
             "--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)"
@@ -415,11 +371,8 @@ def up(
         seed=seed,
         json_out=json_out,
         run=run_id_or_fail(run, formation_config) if run else None,
-        bridge_args=(
-            *_fault_args(fault_flags),
-            *_sensing_args(noise, noise_rel, range_, tolerance),
-            *live_args,
-        ),
+        # the bridge lays the same flags over the same file (tools/flags/table.py writes them)
+        bridge_flags=dict(**fault_and_sensing, tolerance=tolerance, live=live),
         agent_args=_misbehaving_agents(misbehave or [], formation_config),
         hosts=hosts,
         foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config, hosts, misbehave),

@@ -21,12 +21,13 @@ import subprocess
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Optional
 
 from swarm.runtime.exit_codes import EXIT_ERROR
 from swarm.runtime.signals import StopFlag, on_stop_signals
 from swarm.tools.errors import UserError
+from swarm.tools.flags.table import argv
 from swarm.tools.launch import agent_fork
 from swarm.tools.processes import signal_group, spawn, stop_all, swarm_command
 
@@ -49,7 +50,8 @@ class UpOptions:
     seed: Optional[int] = None
     json_out: bool = False
     run: Optional[str] = None
-    bridge_args: tuple[str, ...] = ()  # more `swarm bridge` flags (the fault flags)
+    # more `swarm bridge` flags, by keyword (the fault and sensing flags, --tolerance, --live)
+    bridge_flags: dict = field(default_factory=dict)
     agent_args: Optional[dict] = (
         None  # agent id -> more `swarm agent` flags (chaos tests' --misbehave)
     )
@@ -164,28 +166,17 @@ def up(config_path: str, config, options: UpOptions) -> int:
     formation = Formation(config)
     run = options.run or f"{run_id_from_name(config.name)}-{secrets.token_hex(3)}"
     swarm = swarm_command()
-    bridge_args = [
-        *swarm,
-        "bridge",
-        config_path,
-        "--run",
-        run,
-        "--jsonl",
-        "--finish-grace",
-        str(AGENT_GRACE),
-    ]
-    if options.lockstep:
-        bridge_args.append("--lockstep")
-    if options.until_converged:
-        bridge_args.append("--until-converged")
-    if options.duration is not None:
-        bridge_args += ["--duration", repr(float(options.duration))]
-    if options.record:
-        bridge_args += ["--record", options.record]
-    if options.seed is not None:
-        bridge_args += ["--seed", str(options.seed)]
-    bridge_args += list(options.bridge_args)
-
+    bridge_flags = dict(
+        run=run,
+        jsonl=True,
+        finish_grace=AGENT_GRACE,
+        lockstep=options.lockstep,
+        until_converged=options.until_converged,
+        duration=options.duration,
+        record=options.record,
+        seed=options.seed,
+        **options.bridge_flags,
+    )
     router = None
     if options.secure:
         from swarm.tools.deploy.secure_router import start_router
@@ -193,7 +184,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
         router, endpoint_or_error = start_router(swarm, options.secure)
         if router is None:
             raise UserError(f"up: {endpoint_or_error}")
-        bridge_args += ["--secure", options.secure, "--connect", endpoint_or_error]
+        bridge_flags.update(secure=options.secure, connect=[endpoint_or_error])
+    bridge_args = [*swarm, *argv("bridge", config_path, **bridge_flags)]
     if options.foreign is not None:
         options.foreign.prepare(config, options.record)
     progress = Progress(formation.n)
@@ -251,27 +243,15 @@ def agent_commands(
 ) -> list[tuple[str, list[str]]]:
     """(label, command line) of each agent process: one `swarm agent` per agent, or with
     `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
-    lockstep = ["--lockstep"] if options.lockstep else []
     # each agent picks its own identity from the directory
-    lockstep += ["--secure", options.secure] if options.secure else []
+    common = dict(run=run, connect=[endpoint], lockstep=options.lockstep, secure=options.secure)
     if options.hosts > 0:
         from swarm.agent.host import format_ids, split_ids
 
         return [
             (
                 f"host {format_ids(ids)}",
-                [
-                    *swarm,
-                    "host",
-                    config_path,
-                    "--ids",
-                    format_ids(ids),
-                    "--run",
-                    run,
-                    "--connect",
-                    endpoint,
-                    *lockstep,
-                ],
+                [*swarm, *argv("host", config_path, ids=format_ids(ids), **common)],
             )
             for ids in split_ids(list(formation.ids), options.hosts)
         ]
@@ -289,15 +269,7 @@ def agent_commands(
             if foreign is not None and foreign.covers(agent_id)
             else [
                 *swarm,
-                "agent",
-                config_path,
-                "--id",
-                str(agent_id),
-                "--run",
-                run,
-                "--connect",
-                endpoint,
-                *lockstep,
+                *argv("agent", config_path, agent_id=agent_id, **common),
                 *(options.agent_args or {}).get(agent_id, ()),
             ],
         )

@@ -32,6 +32,7 @@ from typing import Callable, Iterable, Optional
 
 from swarm.runtime.exit_codes import EXIT_NOT_CONVERGED, EXIT_OK
 from swarm.tools.errors import UserError
+from swarm.tools.flags.table import argv
 
 CSV_COLUMNS = [
     "K",
@@ -336,24 +337,26 @@ class SwarmUpRunner:
 
     def command(self, spec: RunSpec) -> list[str]:
         s = spec.settings
-        args = [
-            sys.executable, "-c", "from swarm.tools.cli.main import main; main()",
-            "up", str(spec.config_path),
-            "--duration", f"{s.duration:g}",
-            "--json",
-            "--record", str(spec.record_path),
-            "--delay-ms", f"{spec.cell.delay_ms:g}",
-            "--drop", f"{spec.cell.drop:g}",
-        ]  # fmt: skip
-        if s.jitter_ms:
-            args += ["--jitter-ms", f"{s.jitter_ms:g}"]
-        if s.lockstep:
-            args.append("--lockstep")
-        if s.until_converged:
-            args.append("--until-converged")
-        if s.tolerance is not None:
-            args += ["--tolerance", repr(s.tolerance)]
-        return args
+
+        def g(value: float) -> float:
+            """6 significant digits (%g), as a sweep's lines have always carried, and as a
+            pool's requests read them (warm_pool.request_for), so both runs are alike."""
+            return float(f"{value:g}")
+
+        flags = argv(
+            "up",
+            str(spec.config_path),
+            duration=g(s.duration),
+            json_out=True,
+            record=str(spec.record_path),
+            delay_ms=g(spec.cell.delay_ms),
+            drop=g(spec.cell.drop),
+            jitter_ms=g(s.jitter_ms) if s.jitter_ms else None,
+            lockstep=s.lockstep,
+            until_converged=s.until_converged,
+            tolerance=s.tolerance,
+        )
+        return [sys.executable, "-c", "from swarm.tools.cli.main import main; main()", *flags]
 
     def __call__(self, spec: RunSpec) -> RunOutcome:
         spec.record_path.parent.mkdir(parents=True, exist_ok=True)

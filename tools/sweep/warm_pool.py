@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Optional
 
 from swarm.tools.errors import ToolError
+from swarm.tools.flags.table import argv
 from swarm.tools.launch.up import AGENT_GRACE  # s the bridge waits for the agents' final statuses
 from swarm.tools.sweep.grid import RunOutcome, RunSpec, SwarmUpRunner
 
@@ -188,7 +189,7 @@ class Pool:
         # start and so does this pool, with that error
         listen = f"tcp/127.0.0.1:{_free_port()}"
         bridge, self._bridge_out, stderr = _start_member(
-            [*swarm, "pool-bridge", str(self.config_path), "--pool", self.id, "--listen", listen],
+            [*swarm, *argv("pool-bridge", str(self.config_path), pool=self.id, listen=[listen])],
             len(swarm),
             fork,
             "p-bridge",
@@ -199,14 +200,13 @@ class Pool:
             name = member_name([agent])
             args = [
                 *swarm,
-                "pool-agent",
-                str(self.config_path),
-                "--pool",
-                self.id,
-                "--ids",
-                str(agent),
-                "--connect",
-                listen,
+                *argv(
+                    "pool-agent",
+                    str(self.config_path),
+                    pool=self.id,
+                    ids=str(agent),
+                    connect=[listen],
+                ),
             ]
             process, _, stderr = _start_member(args, len(swarm), fork, f"p-agent {agent}")
             self.members[name] = _Member(name, process, stderr)
