@@ -152,3 +152,19 @@ def test_a_part_of_tools_imports_only_the_parts_below_it(part):
         for name in sorted(tools_parts_imported(path) - TOOLS_ALLOWED[part] - {part})
     ]
     assert wrong == []
+
+
+def test_every_package_of_the_tree_is_installed():
+    """A subpackage missing from pyproject's list is left out of a wheel and an image
+    (the editable install of a checkout hides that)."""
+    import tomllib
+
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {
+        "swarm." + ".".join(init.parent.relative_to(ROOT).parts)
+        for folder in PROJECT
+        for init in (ROOT / folder).rglob("__init__.py")
+    }
+    assert found - listed == set()
