@@ -157,7 +157,7 @@ def test_a_part_of_tools_imports_only_the_parts_below_it(part):
 def test_every_package_of_the_tree_is_installed():
     """A subpackage missing from pyproject's list is left out of a wheel and an image
     (the editable install of a checkout hides that)."""
-    import tomllib
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
 
     listed = set(
         tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
