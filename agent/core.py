@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-from swarm.agent.bus import AgentBus
+from swarm.agent.agent_bus import AgentBus
 from swarm.agent.law import agent_law
 from swarm.formation.graph import Formation
 from swarm.runtime.clock import FixedRateSchedule

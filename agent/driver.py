@@ -7,7 +7,7 @@
 `hosted` declares each agent's bus on the session and, on leaving, publishes every
 agent's final status and undeclares its bus. `main` adds what a process has around
 that: the signal handlers and the session. Everything is closed by `ExitStack`s, in
-the reverse order of opening, whatever fails. A warm pool (agent/pool.py) calls
+the reverse order of opening, whatever fails. A warm pool (agent/pool_agent.py) calls
 `hosted` and `drive` once per run on one session.
 
 Hosted agents share the process: one session, one loop ticking them all (each on its
@@ -63,7 +63,7 @@ def hosted(
 ) -> Iterator[list]:
     """The agents `ids` of `formation` on `session`, under `keys`: fresh `Agent`s on fresh
     buses. On leaving: every agent's final status, then its bus undeclared."""
-    from swarm.agent.bus import ZenohAgentBus
+    from swarm.agent.agent_bus import ZenohAgentBus
     from swarm.agent.core import Agent
 
     # wall clock: a host answers a burst of measurements at once, and zenoh batching

@@ -43,7 +43,7 @@ STALE_TOLERANCE = 1e-9  # agent.core.STALE_TOLERANCE
 MAX_ABS = 1e9  # runtime.messages.MAX_ABS: a sense or cmd value beyond it is not sent
 TICK_EPS = 1e-9  # sim_bridge.bridge: tick = floor(step * rate_hz / plant_hz + 1e-9)
 LIMIT_EPS = 1e-9  # sim_bridge.bridge: a run ends at the first tick with t >= duration - 1e-9
-RING_SLOTS = 8  # agent.bus.LOCKSTEP_SLOTS: the lockstep agent's ring of measurements
+RING_SLOTS = 8  # agent.agent_bus.LOCKSTEP_SLOTS: the lockstep agent's ring of measurements
 
 # The formation config fields the twin models; any other with a non-default value is
 # refused. Fields a schema built on FormationConfig adds (the run's `transport:`) say how

@@ -23,7 +23,7 @@ the ideal `Plant` and measurements are exact, as before those sections existed.
 What differs between the time modes lives in `sim_bridge.drivers`: wall-clock mode
 keeps plant steps on an absolute-deadline schedule, lockstep mode runs them back to
 back, as fast as the agents answer. The per-agent counts and the verdict live in
-`sim_bridge.verdict`; what is recorded goes to a recorder, a live viewer, or
+`sim_bridge.ledger`; what is recorded goes to a recorder, a live viewer, or
 `sim_bridge.sink.NullRecorder`.
 """
 
@@ -41,13 +41,13 @@ from swarm.formation.metrics import EDGE_TOL, edge_errors
 from swarm.formation.running_verdict import RunningVerdict
 from swarm.runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
 from swarm.runtime.signals import StopFlag
-from swarm.sim_bridge import realism, verdict
-from swarm.sim_bridge.bus import BridgeBus
+from swarm.sim_bridge import realism
+from swarm.sim_bridge.bridge_bus import BridgeBus
 from swarm.sim_bridge.drivers import LockstepDriver, WallDriver
 from swarm.sim_bridge.faults import FaultInjector
+from swarm.sim_bridge.ledger import Ledger, assemble
 from swarm.sim_bridge.sensors import Sensors
 from swarm.sim_bridge.sink import NullRecorder
-from swarm.sim_bridge.verdict import Ledger
 
 Report = Callable[[dict], None]
 
@@ -492,4 +492,4 @@ class Bridge:
 
     def verdict(self) -> dict:
         self.sample_verdict()
-        return verdict.assemble(self)
+        return assemble(self)

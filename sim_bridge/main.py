@@ -59,7 +59,7 @@ def main(
     from swarm.runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
     from swarm.runtime.signals import on_stop_signals
     from swarm.sim_bridge.bridge import Bridge, BridgeOptions
-    from swarm.sim_bridge.bus import ZenohBridgeBus
+    from swarm.sim_bridge.bridge_bus import ZenohBridgeBus
 
     options = options or BridgeOptions()
     options.run = run

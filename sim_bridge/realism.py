@@ -3,14 +3,14 @@
 `build(config, formation, seed, sensors, dt)` returns the plant and the sensing
 stage for a run. With no `sensing:`, `plant:` or `disturbance:` section these are
 the ideal world's `Plant` and `None`, and the bridge runs exactly as it did before
-(docs/realism.md). The pure models live in `formation.sensing` and `formation.plant`.
+(docs/realism.md). The pure models live in `formation.sensing` and `formation.dynamics`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from swarm.formation.plant import Disturbance, Unicycle, make_model
+from swarm.formation.dynamics import Disturbance, Unicycle, make_model
 from swarm.formation.sensing import SensorModel, frame_errors, sample_ticks
 from swarm.runtime.messages import MAX_ABS, encode_sense
 from swarm.sim_bridge.plant import Plant
@@ -49,7 +49,7 @@ def _seed(section, seed: int) -> int:
 
 
 class DynamicPlant(Plant):
-    """The bridge's plant (hold, watchdog, zero) driving a model of `formation.plant`.
+    """The bridge's plant (hold, watchdog, zero) driving a model of `formation.dynamics`.
 
     A unicycle holds the body command `(v, w)` computed when its command arrives,
     and turns its agent's frame (in `sensors`) with its heading after every step.

@@ -11,7 +11,7 @@ the agent; docs/design.md, "Testing seams").
 
 Messages reach the bridge the way `ZenohBridgeBus` hands them on: by the sender's key,
 so one from an id outside the formation is counted `foreign` and dropped
-(`sim_bridge.bus.Senders`, shared with the real bus). `wait_cmds` hands out the next
+(`sim_bridge.bridge_bus.Senders`, shared with the real bus). `wait_cmds` hands out the next
 commands, or, with none waiting, lets `timeout` pass on the fake clock: a lockstep
 bridge on a `FakeClock` declares a silent agent dead without any real waiting.
 """
@@ -22,7 +22,7 @@ from typing import Callable, Iterable, Optional
 
 from swarm.runtime.keys import Keys
 from swarm.runtime.messages import Sense, State, decode_sense, decode_tick
-from swarm.sim_bridge.bus import Senders
+from swarm.sim_bridge.bridge_bus import Senders
 
 
 class FakeClock:

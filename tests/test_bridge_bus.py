@@ -1,4 +1,4 @@
-"""The bridge's zenoh bus in lockstep (`sim_bridge.bus.ZenohBridgeBus.wait_cmds`): the bridge
+"""The bridge's zenoh bus in lockstep (`sim_bridge.bridge_bus.ZenohBridgeBus.wait_cmds`): the bridge
 waits for as many commands as the tick still owes, in one wake-up, and takes no more."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from swarm.runtime.session import open_session, zenoh_config
 def bus_and_agents():
     import zenoh
 
-    from swarm.sim_bridge.bus import ZenohBridgeBus
+    from swarm.sim_bridge.bridge_bus import ZenohBridgeBus
 
     endpoint = harness.free_endpoint()
     keys = Keys("wait-cmds")

@@ -16,7 +16,7 @@ from swarm.formation.config import load_config
 from swarm.formation.graph import Formation
 from swarm.formation.twin import run_twin
 from swarm.runtime.messages import Status, decode_tick, encode_cmd, encode_status
-from swarm.sim_bridge import verdict as verdicts
+from swarm.sim_bridge import ledger as ledgers
 from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Limits
 from swarm.sim_bridge.sink import NullRecorder
 from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
@@ -272,7 +272,7 @@ def test_a_run_that_ends_before_converging_exits_3(triangle):
 
 
 def test_the_per_agent_table_adds_up_the_ledger_and_the_agents_own_status():
-    ledger = verdicts.Ledger(
+    ledger = ledgers.Ledger(
         cmd_delivered=7,
         cmd_dropped=2,
         cmd_discarded=3,
@@ -300,7 +300,7 @@ def test_the_per_agent_table_adds_up_the_ledger_and_the_agents_own_status():
         sent=12,
         final=True,
     )
-    table = verdicts.per_agent({1: ledger, 2: verdicts.Ledger()}, alive={1}, watchdog_zeroed=[4, 0])
+    table = ledgers.per_agent({1: ledger, 2: ledgers.Ledger()}, alive={1}, watchdog_zeroed=[4, 0])
     assert table["1"] == {
         "alive": True,
         "overruns": 1,

@@ -1,6 +1,6 @@
 """A pool member stops at once when told to: a signal ends its wait for run requests, and
 the end of a run (or a signal) ends an agent member's wait in that run (runtime/pool_messages.py
-`requests` and `WAKE`, agent/pool.py `RunStop` and `EitherStop`)."""
+`requests` and `WAKE`, agent/pool_agent.py `RunStop` and `EitherStop`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import signal
 import threading
 import time
 
-from swarm.agent.pool import EitherStop, RunStop
+from swarm.agent.pool_agent import EitherStop, RunStop
 from swarm.runtime.pool_messages import WAKE, RunRequest, encode_request, requests
 from swarm.runtime.signals import StopFlag, on_stop_signals
 

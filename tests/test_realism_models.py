@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from swarm.formation.config import parse_config
+from swarm.formation.dynamics import Disturbance, SingleIntegrator, Unicycle, VelocityLoop
 from swarm.formation.errors import ConfigError
-from swarm.formation.plant import Disturbance, SingleIntegrator, Unicycle, VelocityLoop
 from swarm.formation.realism_config import DisturbanceConfig, SensingConfig
 from swarm.formation.sensing import SensorModel, frame_errors, sample_ticks
 from swarm.tools.flags.overlay import sensing_from_flags

@@ -17,7 +17,7 @@ from swarm.tools.bench.importtime import HEAVY, heavy_loaded, parse
 ENTRY_MODULES = {
     "agent": [
         "swarm.agent.main",
-        "swarm.agent.bus",
+        "swarm.agent.agent_bus",
         "swarm.agent.core",
         "swarm.agent.loop",
         "swarm.runtime.session",
@@ -26,7 +26,7 @@ ENTRY_MODULES = {
     ],
     "host": [
         "swarm.agent.host",
-        "swarm.agent.bus",
+        "swarm.agent.agent_bus",
         "swarm.agent.core",
         "swarm.agent.loop",
         "swarm.runtime.session",
@@ -36,7 +36,7 @@ ENTRY_MODULES = {
     "bridge": [
         "swarm.sim_bridge.main",
         "swarm.sim_bridge.bridge",
-        "swarm.sim_bridge.bus",
+        "swarm.sim_bridge.bridge_bus",
         "swarm.sim_bridge.live",
         "swarm.tools.launch.up",
         "swarm.runtime.session",

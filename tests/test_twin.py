@@ -90,13 +90,13 @@ def test_a_difference_is_reported_at_its_first_sample_and_agent():
 
 
 def test_twin_mirrors_the_runtime_constants():
-    from swarm.agent import bus, core
+    from swarm.agent import agent_bus, core
     from swarm.formation import twin
     from swarm.runtime import messages
 
     assert twin.STALE_TOLERANCE == core.STALE_TOLERANCE
     assert twin.MAX_ABS == messages.MAX_ABS
-    assert twin.RING_SLOTS == bus.LOCKSTEP_SLOTS <= core.MAX_PER_TICK
+    assert twin.RING_SLOTS == agent_bus.LOCKSTEP_SLOTS <= core.MAX_PER_TICK
 
 
 @pytest.mark.slow

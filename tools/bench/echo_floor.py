@@ -6,7 +6,7 @@ runtime starts its processes (`tools.launch.spawn`: each in its own session and 
 group, so the scheduler treats them alike). Every session comes from
 `runtime.session.zenoh_config` with the run's
 `transport`, and every publisher has the settings of the runtime's own
-(`sim_bridge.bus.ZenohBridgeBus`, `agent.bus.ZenohAgentBus`). The messages are opaque
+(`sim_bridge.bridge_bus.ZenohBridgeBus`, `agent.agent_bus.ZenohAgentBus`). The messages are opaque
 bytes of the real messages' sizes (`message_sizes`), and each echo answers on zenoh's
 receive thread (a callback with `indirect=False`), with one put and nothing else. The
 peer counts the answers on its receive thread too, and wakes once a tick.

@@ -77,7 +77,7 @@ class ControlPeer:
             open_session,
             zenoh_config,
         )
-        from swarm.sim_bridge.bus import ZenohBridgeBus
+        from swarm.sim_bridge.bridge_bus import ZenohBridgeBus
         from swarm.sim_bridge.sensors import Sensors
 
         formation = Formation(config)

@@ -26,8 +26,8 @@ from typing import Optional
 
 from swarm.formation.graph import Formation
 from swarm.runtime.messages import DecodeError, decode_cmd, decode_status, encode_sense, encode_tick
-from swarm.tools.conformance.bridge import ScriptedBridge, free_loopback_port
 from swarm.tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
+from swarm.tools.conformance.scripted_bridge import ScriptedBridge, free_loopback_port
 from swarm.tools.errors import ToolError
 from swarm.tools.launch.foreign_agents import fill
 from swarm.tools.processes import signal_group, spawn, stop_all

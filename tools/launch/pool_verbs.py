@@ -35,7 +35,7 @@ def _jsonl(event: dict) -> None:
 def pool_bridge(*, config: str, pool: str, listen: Optional[list[str]]) -> int:
     from swarm.formation.errors import ConfigError
     from swarm.runtime.session import TransportError
-    from swarm.sim_bridge.pool import serve
+    from swarm.sim_bridge.pool_bridge import serve
 
     transport = load_config_or_fail(config).transport
     pool = _pool_id(pool)
@@ -52,7 +52,7 @@ def pool_agent(
     *, config: str, pool: str, ids: str, connect: Optional[list[str]], connect_timeout: float
 ) -> int:
     from swarm.agent.host import parse_ids
-    from swarm.agent.pool import serve
+    from swarm.agent.pool_agent import serve
     from swarm.formation.errors import ConfigError
     from swarm.runtime.session import TransportError
 

@@ -180,7 +180,7 @@ class Pool:
         tools/launch/agent_fork.py allow it (then this process must have imported
         `agent_fork.POOL_MODULES`), else spawned. Starts no thread, so that the members of
         several pools can be forked one after another."""
-        from swarm.agent.pool import member_name
+        from swarm.agent.pool_agent import member_name
         from swarm.tools.processes import swarm_command
 
         swarm = swarm_command()

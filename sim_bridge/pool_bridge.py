@@ -84,7 +84,7 @@ class _Member:
         from swarm.runtime.pool_messages import encode_run_id
         from swarm.runtime.run_config import parse_config
         from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Limits
-        from swarm.sim_bridge.bus import ZenohBridgeBus
+        from swarm.sim_bridge.bridge_bus import ZenohBridgeBus
         from swarm.sim_bridge.main import discard_recording, recording_metadata
 
         config = parse_config(request.config, f"run {request.run}")
