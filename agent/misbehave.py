@@ -89,30 +89,30 @@ def adjust(kind: str, agent, session, keys, config) -> list:
         agent._stale = lambda now, now_plant: too_old(agent._age(now, now_plant))
         agent._too_old = lambda age: False  # ... but commands from whatever it holds, however old
     elif kind == "world-frame":
-        import json
-
         import zenoh
+
+        from swarm.runtime.messages import DecodeError, decode_state
 
         positions: dict = {}
 
         def on_state(sample) -> None:  # zenoh's receive thread: in order with sense and tick
             try:
-                received = json.loads(sample.payload.to_bytes())["positions"]
-                # null: a coordinate that is not a finite number (runtime.messages.State)
-                positions.update({agent: xy for agent, xy in received.items() if None not in xy})
-            except (ValueError, KeyError, TypeError, AttributeError):
-                pass
+                received = decode_state(sample.payload.to_bytes()).positions
+            except DecodeError:
+                return
+            # None: a coordinate that is not a finite number (runtime.messages.State)
+            positions.update({agent: xy for agent, xy in received.items() if None not in xy})
 
         subscriber = session.declare_subscriber(
             keys.state, zenoh.handlers.Callback(on_state, indirect=False)
         )
-        law, me = agent.law, str(agent.id)
+        law, me = agent.law, agent.id
 
         def world_law(rel):
-            if me not in positions or any(str(nb) not in positions for nb in rel):
+            if me not in positions or any(nb not in positions for nb in rel):
                 return law(rel)
             x0, y0 = positions[me]
-            return law({nb: (positions[str(nb)][0] - x0, positions[str(nb)][1] - y0) for nb in rel})
+            return law({nb: (positions[nb][0] - x0, positions[nb][1] - y0) for nb in rel})
 
         agent.law = world_law
         return [subscriber]

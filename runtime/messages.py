@@ -6,6 +6,11 @@
     tick    bridge -> agents {v, tick, t}                                      lockstep clock
     state   bridge -> any    {t, positions: {"<id>": [x, y]}}                  world frame (viewers, MCAP)
 
+`/state` has one encoder and one decoder, side by side (`StateEncoder`, `decode_state`):
+the bridge, the recorder and the live viewer write it with the one, and whatever reads it
+(the recording's reader, the conformance checks, the benchmarks, a misbehaving agent)
+reads it with the other.
+
 The JSON Schemas of these models (runtime/schemas.py) are what docs/protocol.md publishes.
 
 Decoding goes straight from bytes through pydantic-core (`model_validate_json`);
@@ -279,11 +284,26 @@ class StateEncoder:
             return (self._template % (float(t), *flat)).encode()
         return self._with_null(float(t), flat)
 
+    def encode_state(self, state: State) -> bytes:
+        """The bytes of a decoded `State` (`decode_state`): the same bytes it was decoded
+        from, when those came from an encoder of the same ids. A None coordinate is NaN."""
+        flat = [
+            math.nan if value is None else value
+            for agent in self.ids
+            for value in state.positions[agent]
+        ]
+        return self.encode(state.t, flat)
+
     def _with_null(self, t: float, flat: list) -> bytes:
         self.with_null += 1
         values = [v if math.isfinite(v) else None for v in flat]
         positions = {str(a): values[2 * i : 2 * i + 2] for i, a in enumerate(self.ids)}
         return json.dumps({"t": t, "positions": positions}, separators=(",", ":")).encode()
+
+
+# What reads `/state` back: a `State`, a null coordinate as None (`StateEncoder.encode_state`
+# turns it back into the same bytes).
+decode_state = _decoder(State)
 
 
 def encode_tick(tick: int, t: float) -> bytes:

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from swarm.runtime import messages as m
 from tiers import examples
 
-DECODERS = [m.decode_sense, m.decode_cmd, m.decode_status, m.decode_tick]
+DECODERS = [m.decode_sense, m.decode_cmd, m.decode_status, m.decode_tick, m.decode_state]
 FAST = settings(
     max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )

@@ -20,6 +20,7 @@ from swarm.runtime.messages import (
     Status,
     decode_cmd,
     decode_sense,
+    decode_state,
     decode_status,
     decode_tick,
     encode_cmd,
@@ -197,6 +198,50 @@ def test_state_holds_exactly_the_positions_encoded(t, flat):
     assert record["t"] == t
     assert [x for agent in ("1", "2", "3") for x in record["positions"][agent]] == flat
     assert State.model_validate_json(payload).positions[2] == (flat[2], flat[3])
+
+
+def _not_minus_zero(value: float) -> bool:
+    return not (value == 0.0 and math.copysign(1.0, value) < 0)
+
+
+@settings(max_examples=examples(200), deadline=None)
+@given(t=times, flat=st.lists(st.floats().filter(_not_minus_zero), min_size=6, max_size=6))
+def test_state_round_trips_through_its_decoder_to_the_same_bytes(t, flat):
+    """`decode_state` reads back what `StateEncoder` wrote, null as None, and the decoded
+    record encodes to the very same bytes (the recording's reader and the bridge agree)."""
+    encoder = StateEncoder([1, 2, 5])
+    payload = encoder.encode(t, flat)
+    state = decode_state(payload)
+    assert state.t == t
+    expected = [v if math.isfinite(v) else None for v in flat]
+    assert [v for agent in (1, 2, 5) for v in state.positions[agent]] == expected
+    assert encoder.encode_state(state) == payload
+
+
+def test_state_reads_minus_zero_back_as_zero_the_one_value_whose_bytes_do_not_round_trip():
+    encoder = StateEncoder([1])
+    payload = encoder.encode(0.5, [-0.0, 1.0])
+    assert payload == b'{"t":0.5,"positions":{"1":[-0,1]}}'  # %.17g writes -0 as an integer
+    state = decode_state(payload)
+    assert state.positions[1] == (0.0, 1.0)
+    assert encoder.encode_state(state) == b'{"t":0.5,"positions":{"1":[0,1]}}'
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b'{"t":0.5,"positions":{"1":[0.0]}}',
+        b'{"t":0.5,"positions":{"0":[0.0,0.0]}}',
+        b'{"t":-1.0,"positions":{}}',
+        b'{"positions":{"1":[0.0,0.0]}}',
+        b'{"t":0.5,"positions":{"1":["x",0.0]}}',
+        b'{"t":0.5,"positions":{"1":[0.0,0.0]},"extra":1}',
+        b"not json",
+    ],
+)
+def test_a_malformed_state_is_a_decode_error(payload):
+    with pytest.raises(DecodeError):
+        decode_state(payload)
 
 
 def test_state_writes_null_for_a_coordinate_that_is_not_finite_as_its_schema_says():

@@ -136,9 +136,11 @@ class FirstState:
     def _on_sample(self, sample) -> None:
         if self.at is None:
             self.at = time.monotonic()
+            from swarm.runtime.messages import DecodeError, decode_state
+
             try:
-                self.t = float(json.loads(sample.payload.to_bytes())["t"])
-            except (ValueError, KeyError, TypeError):
+                self.t = decode_state(sample.payload.to_bytes()).t
+            except DecodeError:
                 self.t = None
             self.arrived.set()
 

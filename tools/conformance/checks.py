@@ -25,7 +25,14 @@ from pathlib import Path
 from typing import Optional
 
 from swarm.formation.graph import Formation
-from swarm.runtime.messages import DecodeError, decode_cmd, decode_status, encode_sense, encode_tick
+from swarm.runtime.messages import (
+    DecodeError,
+    StateEncoder,
+    decode_cmd,
+    decode_status,
+    encode_sense,
+    encode_tick,
+)
 from swarm.tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
 from swarm.tools.conformance.scripted_bridge import ScriptedBridge, free_loopback_port
 from swarm.tools.errors import ToolError
@@ -249,11 +256,13 @@ class Kit:
     def _state(self, bridge: ScriptedBridge, rel, angle: float = 0.0) -> None:
         """Ground truth consistent with `rel` in a frame turned by `angle` (self at (1, -0.5))."""
         x0, y0 = 1.0, -0.5
-        positions = {str(self.agent): [x0, y0]}
-        for neighbour, vector in rel.items():
+        flat = [x0, y0]
+        for vector in rel.values():
             wx, wy = rotate(vector, angle)
-            positions[str(neighbour)] = [x0 + wx, y0 + wy]
-        bridge.state(json.dumps({"t": self.k / self.rate, "positions": positions}).encode())
+            flat += [x0 + wx, y0 + wy]
+        # the bytes a real bridge would publish (runtime.messages.StateEncoder)
+        encoder = StateEncoder((self.agent, *rel))
+        bridge.state(encoder.encode(self.k / self.rate, flat))
 
     def _exchange(self, bridge: ScriptedBridge, senses=(), state=None, jump: int = 1):
         """One lockstep tick: state (rel, angle) if given, the sense payloads, then the tick.

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.runtime.messages import DecodeError, decode_state
 from swarm.sim_bridge import record_schemas as topics
 from swarm.tools.errors import ToolError
 
@@ -78,7 +79,7 @@ class _RunReader:
         self.channels: dict[int, str] = {}  # channel id -> topic
         self.metadata: dict[str, dict[str, str]] = {}
         self.times: list[float] = []
-        self.samples: list[dict] = []
+        self.samples: list[dict] = []  # each /state's positions: agent id -> (x, y), None if not finite
         self.lists: dict[str, list[dict]] = {
             topics.STATUS: [],
             topics.FAULTS: [],
@@ -212,18 +213,21 @@ class _RunReader:
             return
         if topic in (topics.SCENE,):
             return
+        if topic == topics.STATE:  # the wire's own decoder (runtime.messages, beside its encoder)
+            try:
+                state = decode_state(message.data)
+            except DecodeError:
+                self.undecodable += 1
+                return
+            self.times.append(state.t)
+            self.samples.append(state.positions)
+            return
         try:
             record = json.loads(message.data)
         except (ValueError, UnicodeDecodeError):
             self.undecodable += 1
             return
-        if topic == topics.STATE:
-            if not (isinstance(record, dict) and isinstance(record.get("positions"), dict)):
-                self.undecodable += 1
-                return
-            self.times.append(record.get("t", message.log_time / 1e9))
-            self.samples.append(record["positions"])
-        elif topic in self.lists:
+        if topic in self.lists:
             self.lists[topic].append(record)
         elif topic.startswith("/agent/"):
             _, _, agent, kind = topic.split("/")
@@ -250,18 +254,18 @@ class _RunReader:
         except ConfigError as error:
             self.fail(f"the `run` metadata config is invalid ({error.lines[0]})")
 
-        keys = [str(a) for a in config.agent_ids]
+        keys = list(config.agent_ids)
         n = len(keys)
         positions = np.full((len(self.samples), n, 2), np.nan)
         malformed = 0
         for row, sample in enumerate(self.samples):
             try:
-                positions[row] = [[_number(v) for v in sample[k]] for k in keys]
-            except (KeyError, TypeError, ValueError):
+                positions[row] = [[math.nan if v is None else v for v in sample[k]] for k in keys]
+            except KeyError:
                 malformed += 1
         if malformed:
             self.problems.append(f"{malformed} /state samples lack some agent's position")
-        times = np.array([_number(t) for t in self.times], dtype=float)
+        times = np.array(self.times, dtype=float)
 
         verdict = None
         if topics.VERDICT_METADATA in self.metadata:
@@ -290,15 +294,6 @@ class _RunReader:
             reason="; ".join(self.problems),
             undecodable=self.undecodable,
         )
-
-
-def _number(value) -> float:
-    """A recorded coordinate: JSON null (a non-finite value) reads back as NaN."""
-    if value is None:
-        return math.nan
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"not a number: {value!r}")
-    return float(value)
 
 
 def _short(error: Exception) -> str:
