@@ -79,7 +79,7 @@ class _RunReader:
         self.channels: dict[int, str] = {}  # channel id -> topic
         self.metadata: dict[str, dict[str, str]] = {}
         self.times: list[float] = []
-        self.samples: list[dict] = []  # each /state's positions: agent id -> (x, y), None if not finite
+        self.samples: list[dict] = []  # each /state's agent id -> (x, y), None if not finite
         self.lists: dict[str, list[dict]] = {
             topics.STATUS: [],
             topics.FAULTS: [],
