@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+from swarm.runtime import bridge_events
+
 ROOT = Path(__file__).resolve().parents[1]
 SWARM = [sys.executable, "-c", "from swarm.tools.cli.main import main; main()"]
 
@@ -159,8 +161,8 @@ def one_run(config: str, duration: float, mode: str) -> float:
     agents, client, started = [], None, None
     try:
         for line in bridge.stdout:
-            event = json.loads(line)
-            if event["event"] == "ready":
+            event = bridge_events.read_line(line)
+            if isinstance(event, bridge_events.Ready):
                 if mode == "stalled":
                     client = stalled_client(port)
                 elif mode == "viewer":
@@ -175,9 +177,9 @@ def one_run(config: str, duration: float, mode: str) -> float:
                                 "--id",
                                 str(agent),
                                 "--run",
-                                event["run"],
+                                event.run,
                                 "--connect",
-                                event["connect"],
+                                event.connect,
                                 "--lockstep",
                             ],
                             stdout=subprocess.DEVNULL,
@@ -186,9 +188,9 @@ def one_run(config: str, duration: float, mode: str) -> float:
                             start_new_session=True,
                         )
                     )
-            elif event["event"] == "start":
+            elif isinstance(event, bridge_events.Start):
                 started = time.monotonic()
-            elif event["event"] == "finished":
+            elif isinstance(event, bridge_events.Finished):
                 wall = time.monotonic() - started
                 break
         else:

@@ -39,6 +39,7 @@ import numpy as np
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, edge_errors
 from swarm.formation.running_verdict import RunningVerdict
+from swarm.runtime import bridge_events
 from swarm.runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
 from swarm.runtime.signals import StopFlag
 from swarm.sim_bridge import realism
@@ -49,7 +50,7 @@ from swarm.sim_bridge.ledger import Ledger, assemble
 from swarm.sim_bridge.sensors import Sensors
 from swarm.sim_bridge.sink import NullRecorder
 
-Report = Callable[[dict], None]
+Report = Callable[[bridge_events.Event], None]  # runtime/bridge_events.py
 
 
 @dataclass
@@ -152,7 +153,7 @@ class Bridge:
         self._wait_for_agents()
         if not self.stopping:
             self.started = True
-            self._event("start", missing=sorted(set(self.ids) - self.alive))
+            self._event(bridge_events.Start(self.t, missing=sorted(set(self.ids) - self.alive)))
             self._last_progress = self.clock()
             self.report(self.progress(0.0))  # the start, as the recording's first /state has it
             self.driver.run()
@@ -160,8 +161,8 @@ class Bridge:
         if self.running.samples == 0:  # stopped before the first tick: the start is all there is
             self._sample(0.0)
         self.alive_at_end = set(self.alive)  # agents leaving after this are not deaths
-        self._event("stop", reason=self.stopped_by or "signal")
-        self.report({"event": "finished", "t": self.t, "stopped_by": self.stopped_by})
+        self._event(bridge_events.Stop(self.t, reason=self.stopped_by or "signal"))
+        self.report(bridge_events.Finished(self.t, stopped_by=self.stopped_by))
         self._await_final_statuses()
         return self.verdict()
 
@@ -179,7 +180,7 @@ class Bridge:
                 return
             if now - last_report >= 1.0:
                 last_report = now
-                self.report({"event": "waiting", "alive": len(self.alive), "n": len(self.ids)})
+                self.report(bridge_events.Waiting(alive=len(self.alive), n=len(self.ids)))
             time.sleep(0.01)
 
     def plant_step(self) -> bool:
@@ -410,7 +411,7 @@ class Bridge:
         ledger = self.ledger[agent]
         ledger.joins += 1
         ledger.held_seq = -1  # a restarted agent counts its ticks from 0 again
-        self._event("joined", agent=agent)
+        self._event(bridge_events.Joined(self.t, agent=agent))
 
     def died(self, agent: int, reason: str) -> None:
         if agent not in self.alive:
@@ -420,12 +421,14 @@ class Bridge:
         self.plant.zero(agent - 1)
         if self.alive_at_end is None:  # leaving after the stop is no death
             self.ledger[agent].deaths += 1
-            self._event("died", agent=agent, reason=reason)
+            self._event(bridge_events.Died(self.t, agent=agent, reason=reason))
 
-    def _event(self, kind: str, **fields) -> None:
-        record = {"t": self.t, "kind": kind, **fields}
-        self.recorder.event(record, self.t)
-        self.report({"event": kind, **{k: v for k, v in record.items() if k != "kind"}})
+    def _event(self, event: bridge_events.Event) -> None:
+        """An event of the run: recorded on /events as {"t", "kind", ...}, and reported."""
+        fields = event.to_dict()
+        del fields["event"]
+        self.recorder.event({"t": fields.pop("t"), "kind": event.name, **fields}, self.t)
+        self.report(event)
 
     # ---- recording and progress --------------------------------------------------------------
 
@@ -460,20 +463,19 @@ class Bridge:
             self.report(self.progress(t))
             judged = self.driver.falling_behind(t)
             if judged is not None:
-                self._event("falling_behind", realtime=judged)
+                self._event(bridge_events.FallingBehind(self.t, realtime=judged))
         self.recorder.maybe_flush(now)
 
-    def progress(self, t: Optional[float] = None) -> dict:
+    def progress(self, t: Optional[float] = None) -> bridge_events.Progress:
         """Progress at plant time `t` (default: the current step's) of the positions now."""
         errors = edge_errors(self.formation, self.plant.p)
         worst = float(errors.max()) if errors.size else 0.0
-        return {
-            "event": "progress",
-            "t": self.t if t is None else t,
-            "max_edge_error": worst if math.isfinite(worst) else None,
-            "alive": len(self.alive),
-            "n": len(self.ids),
-        }
+        return bridge_events.Progress(
+            t=self.t if t is None else t,
+            max_edge_error=worst if math.isfinite(worst) else None,
+            alive=len(self.alive),
+            n=len(self.ids),
+        )
 
     # ---- the end -------------------------------------------------------------------------------
 

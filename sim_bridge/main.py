@@ -11,6 +11,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Callable, Optional
 
+from swarm.runtime import bridge_events
 from swarm.runtime.run_config import RunConfig
 from swarm.sim_bridge.errors import BridgeError
 
@@ -43,7 +44,7 @@ def main(
     config: RunConfig,
     *,
     run: str,
-    report: Callable[[dict], None],
+    report: Callable[[bridge_events.Event], None],
     listen: Optional[list[str]] = None,
     record: Optional[str] = None,
     options=None,
@@ -82,7 +83,7 @@ def main(
             holder["stop"] = True
 
     restore_signals = on_stop_signals(on_signal)
-    report({"event": "starting", "run": run})
+    report(bridge_events.Starting(run=run))
     try:
         session = open_session(zconf)
         try:
@@ -116,27 +117,26 @@ def main(
                 if holder.get("stop"):
                     bridge.stop("signal")
                 report(
-                    {
-                        "event": "ready",
-                        "run": run,
-                        "endpoints": endpoints,
-                        "connect": loopback_first(endpoints),
-                        "record": record,
-                        **({"live": viewer.url} if viewer is not None else {}),
-                    }
+                    bridge_events.Ready(
+                        run=run,
+                        endpoints=endpoints,
+                        connect=loopback_first(endpoints),
+                        record=record,
+                        live=viewer.url if viewer is not None else bridge_events.ABSENT,
+                    )
                 )
                 verdict = bridge.run()
                 if not bridge.started:  # stopped while waiting for the agents
                     if recorder is not None:
                         recorder.close()
                         discard_recording(record)
-                    report({"event": "nothing_ran"})
+                    report(bridge_events.NothingRan())
                     raise NothingRan(
                         "interrupted before the run started: nothing ran, nothing was recorded"
                     )
                 if recorder is not None:
                     recorder.close(verdict)
-                report({"event": "verdict", "verdict": verdict})
+                report(bridge_events.Verdict(verdict))
                 return verdict
             finally:
                 if recorder is not None:

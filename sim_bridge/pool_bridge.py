@@ -17,6 +17,7 @@ from collections import deque
 from contextlib import ExitStack
 from typing import Callable, Optional
 
+from swarm.runtime import bridge_events
 from swarm.runtime.pool_messages import WAKE, Done, PoolMessageError, RunRequest
 
 MEMBER = "bridge"
@@ -24,7 +25,7 @@ REMEMBERED_RESETS = 64  # run ids reset before their request was taken
 
 
 class _Member:
-    def __init__(self, session, keys, report: Callable[[dict], None], stop):
+    def __init__(self, session, keys, report: Callable[[bridge_events.Event], None], stop):
         self.session = session
         self.keys = keys
         self.report = report
@@ -41,7 +42,7 @@ class _Member:
             run = decode_run_id(sample.payload.to_bytes(), "reset")
         except PoolMessageError as error:
             self.bad_messages += 1
-            self.report({"event": "bad_message", "error": str(error)})
+            self.report(bridge_events.BadMessage(str(error)))
             return
         bridge = self.bridge
         if bridge is not None and run in (None, bridge.options.run):
@@ -61,12 +62,12 @@ class _Member:
 
         for request in requests(self.inbox, self.stop, self._skip):
             done = self.run_one(request, end_publisher)
-            self.report({"event": "done", "run": request.run, "error": done.error})
+            self.report(bridge_events.Done(request.run, error=done.error))
             done_publisher.put(encode_done(done))
 
     def _skip(self, error: PoolMessageError) -> None:
         self.bad_messages += 1
-        self.report({"event": "bad_message", "error": str(error)})
+        self.report(bridge_events.BadMessage(str(error)))
 
     def run_one(self, request: RunRequest, end_publisher) -> Done:
         if request.run in self.reset_runs:
@@ -99,8 +100,8 @@ class _Member:
         if request.tolerance is not None:
             options.tolerance = request.tolerance
 
-        def report(event: dict) -> None:
-            if event.get("event") == "finished":  # the agents may leave now
+        def report(event: bridge_events.Event) -> None:
+            if isinstance(event, bridge_events.Finished):  # the agents may leave now
                 end_publisher.put(encode_run_id(request.run))
 
         with ExitStack() as stack:
@@ -135,7 +136,10 @@ class _Member:
 
 
 def serve(
-    transport, pool: str, report: Callable[[dict], None], listen: Optional[list[str]] = None
+    transport,
+    pool: str,
+    report: Callable[[bridge_events.Event], None],
+    listen: Optional[list[str]] = None,
 ) -> int:
     """The bridge member of pool `pool` until SIGINT / SIGTERM; returns the bad messages seen.
 
@@ -149,7 +153,7 @@ def serve(
     with ExitStack() as stack:
         member = _Member(None, keys, report, StopFlag())
         stack.callback(on_stop_signals(member.stop_now))
-        report({"event": "starting", "pool": pool})
+        report(bridge_events.Starting(pool=pool))
         session = member.session = open_session(zconf)
         stack.callback(session.close)
         for entity in (
@@ -165,12 +169,7 @@ def serve(
         stack.callback(session.liveliness().declare_token(keys.member(MEMBER)).undeclare)
         endpoints = bound_endpoints(session)
         report(
-            {
-                "event": "ready",
-                "pool": pool,
-                "endpoints": endpoints,
-                "connect": loopback_first(endpoints),
-            }
+            bridge_events.Ready(pool=pool, endpoints=endpoints, connect=loopback_first(endpoints))
         )
         member.serve(end_publisher, done_publisher)
         return member.bad_messages

@@ -30,12 +30,16 @@ def triangle() -> Formation:
 
 
 class States(NullRecorder):
-    """Keeps what the bridge records on `/state`, and nothing else."""
+    """Keeps what the bridge records on `/state` and `/events`, and nothing else."""
 
     active = True
 
     def __init__(self):
         self.samples: list[tuple[float, np.ndarray]] = []
+        self.events: list[dict] = []
+
+    def event(self, record, t):
+        self.events.append(record)
 
     def state(self, t, positions):
         self.samples.append((t, positions.copy()))
@@ -93,7 +97,7 @@ def lockstep(formation: Formation, duration: float, **options):
             lockstep=True, start_timeout=0.0, limits=Limits(duration=duration), **options
         ),
         recorder=recorder,
-        report=events.append,
+        report=lambda event: events.append(event.to_dict()),  # as on the line
         clock=clock,
     )
     return bridge, bus, Agents(formation, bus), recorder, events
@@ -133,6 +137,16 @@ def test_an_agent_silent_past_the_timeout_is_declared_dead_zeroed_and_rejoins_wh
     verdict = bridge.run()
     died = [e for e in events if e["event"] == "died"]
     assert died == [{"event": "died", "t": pytest.approx(0.2), "agent": 3, "reason": "no answer"}]
+    # the same event as recorded on /events: its kind after its time
+    assert [list(e) for e in recorded.events if e["kind"] == "died"] == [
+        ["t", "kind", "agent", "reason"]
+    ]
+    assert [e["kind"] for e in recorded.events] == ["joined"] * 3 + [
+        "start",
+        "died",
+        "joined",
+        "stop",
+    ]
     assert [e["t"] for e in events if e["event"] == "joined" and e["agent"] == 3] == [
         0.0,
         pytest.approx(0.4),

@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+from swarm.runtime import bridge_events
 from swarm.tools.bench.settings import PAPER, ROOT, RSS_WARMUP_S, RSS_WINDOW_S
 
 SAMPLE_EVERY = 0.5  # wall s
@@ -125,7 +126,7 @@ def measure(
                 )
         else:
             procs.agents(path, ids, bridge, *lockstep)
-        bridge.wait_event("start", START_TIMEOUT + 60)
+        bridge.wait_event(bridge_events.Start, START_TIMEOUT + 60)
         pid = bridge.popen.pid
         began = time.monotonic()
         started_mb = rss_mb(pid)
@@ -138,12 +139,12 @@ def measure(
             if now >= warmup:
                 samples.append((now, mb))
             for _, event in bridge.drain_events():
-                if event.get("event") == "progress" and now >= warmup:
-                    plant_t.append(float(event.get("t", 0.0)))
+                if isinstance(event, bridge_events.Progress) and now >= warmup:
+                    plant_t.append(float(event.t))
             time.sleep(SAMPLE_EVERY)
         os.killpg(pid, signal.SIGTERM)  # the verdict says whether the run kept up
-        _, verdict = bridge.wait_event("verdict", 60)
-    verdict = verdict.get("verdict") or {}
+        _, verdict = bridge.wait_event(bridge_events.Verdict, 60)
+    verdict = verdict.verdict or {}
     slope, error = fit_slope(samples)
     growth = slope * 3600
     window_s = samples[-1][0] - samples[0][0]

@@ -38,6 +38,7 @@ import sys
 import time
 from typing import Optional
 
+from swarm.runtime import bridge_events
 from swarm.tools.bench.procs import BenchError, Processes, status_spans
 
 RATE_HZ = 50.0
@@ -137,17 +138,19 @@ def trial(
             ]
         else:
             children = list(procs.agents(path, ids, bridge).values())
-        started, event = bridge.wait_event("start", timeout=start_timeout + 30)
-        missing = event.get("missing") or []
+        started, event = bridge.wait_event(bridge_events.Start, timeout=start_timeout + 30)
+        missing = event.missing or []
         baseline = _Baseline(rate_hz, delay=settle, seconds=window)
-        finished, _ = _wait_collecting(bridge, "finished", settle + window + 60, channel, statuses)
+        finished, _ = _wait_collecting(
+            bridge, bridge_events.Finished, settle + window + 60, channel, statuses
+        )
         procs.stop(children)
-        _, verdict = _wait_collecting(bridge, "verdict", 30, channel, statuses)
+        _, verdict = _wait_collecting(bridge, bridge_events.Verdict, 30, channel, statuses)
         cpu1 = os.times()
     load_now = snapshot()
     spans = _status_counts(statuses, started + settle, finished)
     fraction, late, deadlines = late_fraction(spans)
-    latency = verdict["verdict"].get("control_latency_us") or {}
+    latency = verdict.verdict.get("control_latency_us") or {}
     wall = finished - started
     result = {
         "n": n,
@@ -160,7 +163,7 @@ def trial(
         "control_p50_us": _round(latency.get("p50")),
         "control_p99_us": _round(latency.get("p99")),
         "control_max_us": _round(latency.get("max")),
-        "bridge_overruns": verdict["verdict"].get("bridge_overruns"),
+        "bridge_overruns": verdict.verdict.get("bridge_overruns"),
         # a bare Python loop on the same 50 Hz schedule in this process, during the window
         "baseline_late_fraction": _late_share(baseline.result(), rate_hz),
         "wall_s": round(wall, 2),
@@ -227,8 +230,8 @@ def _round(value) -> Optional[float]:
 
 
 def _wait_collecting(
-    bridge, kind: str, timeout: float, channel, statuses: list
-) -> tuple[float, dict]:
+    bridge, kind: type[bridge_events.Event], timeout: float, channel, statuses: list
+) -> tuple[float, bridge_events.Event]:
     """Wait for the bridge's `kind` event, meanwhile stamping every status that arrives."""
     deadline = time.monotonic() + timeout
     while True:
@@ -236,14 +239,14 @@ def _wait_collecting(
             statuses.append((time.monotonic(), sample.payload.to_bytes()))
         for stamped in bridge.drain_events():
             event = stamped[1]
-            if event.get("event") == kind:
+            if isinstance(event, kind):
                 return stamped
-            if event.get("event") == "eof":
+            if isinstance(event, bridge_events.Ended):
                 raise BenchError(
-                    f"the bridge exited (status {bridge.popen.wait()}) before a {kind!r} event"
+                    f"the bridge exited (status {bridge.popen.wait()}) before a {kind.name!r} event"
                 )
         if time.monotonic() > deadline:
-            raise BenchError(f"the bridge sent no {kind!r} event within {timeout:g} s")
+            raise BenchError(f"the bridge sent no {kind.name!r} event within {timeout:g} s")
         time.sleep(0.01)
 
 

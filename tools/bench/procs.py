@@ -4,7 +4,7 @@
         path = procs.write_config(config)                    # a FormationConfig -> temp YAML
         bridge = procs.bridge(path, "--duration", "30")      # waits for its "ready" event
         procs.agents(path, range(1, 11), bridge)             # `swarm agent` processes
-        bridge.wait_event("start", timeout=30)
+        bridge.wait_event(bridge_events.Start, timeout=30)
         session = procs.observer(config, bridge)             # a client session on the bridge
 
 Every child runs in its own process group and dies with this process
@@ -14,17 +14,19 @@ and closes the observer session.
 
 from __future__ import annotations
 
-import json
 import queue
 import subprocess
 import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Iterable, Optional
+from typing import Iterable, Optional, TypeVar
 
+from swarm.runtime import bridge_events
 from swarm.tools.errors import ToolError
 from swarm.tools.processes import spawn, stop_all, swarm_command
+
+E = TypeVar("E", bound=bridge_events.Event)
 
 
 class BenchError(ToolError):
@@ -53,25 +55,20 @@ class BridgeProcess:
 
     def __init__(self, popen: subprocess.Popen):
         self.popen = popen
-        self.events: queue.Queue[tuple[float, dict]] = queue.Queue()
-        self.seen: list[tuple[float, dict]] = []
+        self.events: queue.Queue[tuple[float, bridge_events.Event]] = queue.Queue()
+        self.seen: list[tuple[float, bridge_events.Event]] = []
         self.endpoint: Optional[str] = None
         self.run: Optional[str] = None
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         for line in self.popen.stdout:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                event = json.loads(line)
-            except ValueError:
-                event = {"event": "text", "text": line}
-            self.events.put((time.monotonic(), event))
-        self.events.put((time.monotonic(), {"event": "eof"}))
+            event = bridge_events.read_line(line)  # runtime/bridge_events.py; None if blank
+            if event is not None:
+                self.events.put((time.monotonic(), event))
+        self.events.put((time.monotonic(), bridge_events.Ended()))
 
-    def drain_events(self) -> list[tuple[float, dict]]:
+    def drain_events(self) -> list[tuple[float, bridge_events.Event]]:
         """Every event that arrived since the last look, without waiting."""
         out = []
         while True:
@@ -82,24 +79,25 @@ class BridgeProcess:
             self.seen.append(stamped)
             out.append(stamped)
 
-    def wait_event(self, kind: str, timeout: float) -> tuple[float, dict]:
-        """(arrival time, event) of the next event of `kind`; BenchError on timeout or exit."""
+    def wait_event(self, kind: type[E], timeout: float) -> tuple[float, E]:
+        """(arrival time, event) of the next event of type `kind` (runtime.bridge_events);
+        BenchError on timeout or exit."""
         deadline = time.monotonic() + timeout
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise BenchError(f"the bridge sent no {kind!r} event within {timeout:g} s")
+                raise BenchError(f"the bridge sent no {kind.name!r} event within {timeout:g} s")
             try:
                 stamped = self.events.get(timeout=remaining)
             except queue.Empty:
                 continue
             self.seen.append(stamped)
             event = stamped[1]
-            if event.get("event") == kind:
+            if isinstance(event, kind):
                 return stamped
-            if event.get("event") == "eof":
+            if isinstance(event, bridge_events.Ended):
                 raise BenchError(
-                    f"the bridge exited (status {self.popen.wait()}) before a {kind!r} event"
+                    f"the bridge exited (status {self.popen.wait()}) before a {kind.name!r} event"
                 )
 
 
@@ -141,9 +139,9 @@ class Processes:
         self.children.append(popen)
         bridge = BridgeProcess(popen)
         self.bridges.append(bridge)
-        _, ready = bridge.wait_event("ready", ready_timeout)
-        bridge.endpoint = ready.get("connect")
-        bridge.run = ready.get("run")
+        _, ready = bridge.wait_event(bridge_events.Ready, ready_timeout)
+        bridge.endpoint = ready.connect
+        bridge.run = ready.run or None
         if not bridge.endpoint:
             raise BenchError("the bridge announced no endpoint")
         return bridge

@@ -41,6 +41,7 @@ import threading
 import time
 from typing import Optional
 
+from swarm.runtime import bridge_events
 from swarm.runtime.clock import LATENESS_EDGES_US, histogram_percentile
 from swarm.tools.bench.procs import BenchError, Processes, status_spans
 from swarm.tools.bench.settings import paper_config
@@ -249,7 +250,7 @@ def loop_lateness(
             keys.every_status, zenoh.handlers.FifoChannel(1 << 14)
         )
         procs.agents(path, ids, bridge)
-        bridge.wait_event("start", timeout=60)
+        bridge.wait_event(bridge_events.Start, timeout=60)
         time.sleep(settle)
         _drain(statuses)
         stop = threading.Event()
@@ -303,16 +304,16 @@ def _lockstep_run(config, seconds: float, record: bool) -> dict:
             args += ["--record", str(procs.directory / "run.mcap")]
         bridge = procs.bridge(path, *args)
         procs.agents(path, range(1, len(config.triangles) + 3), bridge, "--lockstep")
-        started, _ = bridge.wait_event("start", timeout=90)
-        finished, event = bridge.wait_event("finished", timeout=seconds * 50 + 60)
-        _, verdict = bridge.wait_event("verdict", timeout=30)
+        started, _ = bridge.wait_event(bridge_events.Start, timeout=90)
+        finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
+        _, verdict = bridge.wait_event(bridge_events.Verdict, timeout=30)
     wall = finished - started
-    plant = float(event.get("t") or seconds)
+    plant = float(event.t or seconds)
     return {
         "rtf": round(plant / wall, 2),
         "plant_s": round(plant, 3),
         "wall_s": round(wall, 3),
-        "converged": verdict["verdict"].get("converged"),
+        "converged": verdict.verdict.get("converged"),
     }
 
 

@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+from swarm.runtime import bridge_events
 from swarm.tools.bench.settings import PAPER, ROOT
 
 REPEATS = 3
@@ -235,8 +236,8 @@ def process_imports(directory: Path) -> dict:
             )
         children.append(popen)
         bridge = BridgeProcess(popen)
-        _, ready = bridge.wait_event("ready", 60)
-        connect = ["--run", run, "--connect", ready["connect"]]
+        _, ready = bridge.wait_event(bridge_events.Ready, 60)
+        connect = ["--run", run, "--connect", ready.connect]
         for agent in ids:
             name = f"agent-{agent}" if agent != ids[-1] else "host"
             verb = (
@@ -255,8 +256,8 @@ def process_imports(directory: Path) -> dict:
                         cwd=ROOT,
                     )
                 )
-            bridge.wait_event("joined", 60)  # the next one starts on an idle machine
-        bridge.wait_event("start", 60)
+            bridge.wait_event(bridge_events.Joined, 60)  # the next one starts on an idle machine
+        bridge.wait_event(bridge_events.Start, 60)
     finally:
         stop_all(children)
     agents = [_read_imports(directory, f"agent-{agent}") for agent in ids[:-1]]

@@ -9,10 +9,10 @@ tools/launch/agent_fork.py). Each takes every flag as a keyword and returns the 
 
 from __future__ import annotations
 
-import json
 import sys
 from typing import Optional
 
+from swarm.runtime import bridge_events
 from swarm.tools.errors import fail, load_config_or_fail, positive
 
 
@@ -25,9 +25,9 @@ def _pool_id(pool: str) -> str:
         fail(f"--pool: {error}")
 
 
-def _jsonl(event: dict) -> None:
+def _jsonl(event: bridge_events.Event) -> None:
     try:
-        print(json.dumps(event), flush=True)
+        print(event.encode(), flush=True)
     except (BrokenPipeError, OSError):
         pass  # nobody reads any more; the pool goes on until stopped
 

@@ -14,6 +14,7 @@ import json
 import sys
 from typing import Optional
 
+from swarm.runtime import bridge_events
 from swarm.runtime.exit_codes import EXIT_ERROR
 from swarm.tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
 from swarm.tools.flags.values import check_live_port, check_tolerance
@@ -81,46 +82,65 @@ def _duration(duration: Optional[float], until_converged: bool) -> float:
 
 
 class _Reporter:
-    """Bridge events: JSON lines on stdout (for `swarm up`), or short human lines on stderr."""
+    """Bridge events (runtime/bridge_events.py): JSON lines on stdout (for `swarm up`), or
+    short human lines on stderr, each kind by its handler."""
 
     def __init__(self, jsonl: bool, config_path: str, agent_flags: str = ""):
         self.agent_flags = agent_flags  # more for the suggested agent command, e.g. --lockstep
         self.jsonl = jsonl
         self.config_path = config_path
         self.broken = False
+        self.human = bridge_events.Handlers(
+            {
+                bridge_events.Ready: self._ready,
+                bridge_events.Waiting: self._waiting,
+                bridge_events.Progress: self._progress,
+                bridge_events.FallingBehind: self._falling_behind,
+                bridge_events.Joined: self._happened,
+                bridge_events.Died: self._happened,
+                bridge_events.Start: self._happened,
+                bridge_events.Stop: self._happened,
+            }
+        )
 
-    def __call__(self, event: dict) -> None:
-        if self.jsonl:
-            if self.broken:
-                return
+    def __call__(self, event: bridge_events.Event) -> None:
+        if not self.jsonl:
+            self.human.dispatch(event)
+        elif not self.broken:
             try:
-                print(json.dumps(event), flush=True)
+                print(event.encode(), flush=True)
             except (BrokenPipeError, OSError):
                 self.broken = True  # nobody listens any more; the run and its recording go on
-            return
-        kind = event.get("event")
-        say = lambda text: print(f"bridge: {text}", file=sys.stderr, flush=True)  # noqa: E731
-        if kind == "ready":
-            say(f"run {event['run']} listening on {', '.join(event['endpoints'])}")
-            say(
-                f"start the agents with: swarm agent {self.config_path} --id N --run {event['run']} "
-                f"--connect {event['connect']}{self.agent_flags}"
-            )
-            if event.get("live"):
-                say(f"live: open {event['live']} in Foxglove (Open connection)")
-        elif kind == "waiting":
-            say(f"waiting for agents ({event['alive']}/{event['n']} alive)")
-        elif kind == "progress":
-            from swarm.tools.launch.up import progress_text
 
-            say(progress_text(event))
-        elif kind == "falling_behind":
-            from swarm.sim_bridge.realtime import warning_text
+    @staticmethod
+    def _say(text: str) -> None:
+        print(f"bridge: {text}", file=sys.stderr, flush=True)
 
-            say(warning_text(event.get("realtime") or {}, event.get("t", 0.0)))
-        elif kind in ("joined", "died", "start", "stop"):
-            extra = {k: v for k, v in event.items() if k not in ("event", "t")}
-            say(f"{kind} at t = {event.get('t', 0):.2f} s {extra if extra else ''}".rstrip())
+    def _ready(self, event: bridge_events.Ready) -> None:
+        self._say(f"run {event.run} listening on {', '.join(event.endpoints)}")
+        self._say(
+            f"start the agents with: swarm agent {self.config_path} --id N --run {event.run} "
+            f"--connect {event.connect}{self.agent_flags}"
+        )
+        if event.live:
+            self._say(f"live: open {event.live} in Foxglove (Open connection)")
+
+    def _waiting(self, event: bridge_events.Waiting) -> None:
+        self._say(f"waiting for agents ({event.alive}/{event.n} alive)")
+
+    def _progress(self, event: bridge_events.Progress) -> None:
+        from swarm.tools.launch.up import progress_text
+
+        self._say(progress_text(event))
+
+    def _falling_behind(self, event: bridge_events.FallingBehind) -> None:
+        from swarm.sim_bridge.realtime import warning_text
+
+        self._say(warning_text(event.realtime or {}, event.t))
+
+    def _happened(self, event) -> None:  # joined, died, start, stop
+        extra = {k: v for k, v in event.to_dict().items() if k not in ("event", "t")}
+        self._say(f"{event.name} at t = {event.t:.2f} s {extra if extra else ''}".rstrip())
 
 
 def bridge(

@@ -24,6 +24,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Optional
 
+from swarm.runtime import bridge_events
+from swarm.runtime.bridge_events import Handlers
 from swarm.runtime.exit_codes import EXIT_ERROR
 from swarm.runtime.signals import StopFlag, on_stop_signals
 from swarm.tools.errors import UserError
@@ -66,16 +68,17 @@ class UpOptions:
 
 
 class BridgeEvents:
-    """The bridge's JSON lines as events, read as they come, on this thread: `swarm up`
+    """The bridge's JSON lines as typed events (runtime/bridge_events.py), read as they come,
+    on this thread: `swarm up`
     keeps a single thread so that it can fork its agents (tools/launch/agent_fork.py)."""
 
     def __init__(self, stream):
         self.fd = stream.fileno()
         self.buffer = b""
-        self.ready: deque[dict] = deque()
+        self.ready: deque[bridge_events.Event] = deque()
         self.ended = False
 
-    def get(self, timeout: float) -> dict:
+    def get(self, timeout: float) -> bridge_events.Event:
         """The next event; queue.Empty if none came within `timeout` s."""
         deadline = time.monotonic() + timeout
         while not self.ready:
@@ -87,7 +90,7 @@ class BridgeEvents:
             chunk = os.read(self.fd, 65536)
             if not chunk:
                 self._add(self.buffer)
-                self.ready.append({"event": "eof"})
+                self.ready.append(bridge_events.Ended())
                 self.ended = True
                 continue
             *lines, self.buffer = (self.buffer + chunk).split(b"\n")
@@ -96,13 +99,9 @@ class BridgeEvents:
         return self.ready.popleft()
 
     def _add(self, raw: bytes) -> None:
-        line = raw.decode(errors="replace").strip()
-        if not line:
-            return
-        try:
-            self.ready.append(json.loads(line))
-        except ValueError:
-            self.ready.append({"event": "text", "text": line})
+        event = bridge_events.read_line(raw)  # None for a blank line; Text for a non-event
+        if event is not None:
+            self.ready.append(event)
 
 
 class Progress:
@@ -148,12 +147,12 @@ class Progress:
             self._showing = ""
 
 
-def progress_text(event: dict) -> str:
-    error = event.get("max_edge_error")
+def progress_text(event: bridge_events.Progress) -> str:
+    error = event.max_edge_error
     error_text = "-" if error is None else f"{100 * error:.2f} %"
     return (
-        f"t = {event.get('t', 0.0):7.2f} s   max edge error {error_text:>9}   "
-        f"agents alive {event.get('alive', 0)}/{event.get('n', 0)}"
+        f"t = {event.t:7.2f} s   max edge error {error_text:>9}   "
+        f"agents alive {event.alive}/{event.n}"
     )
 
 
@@ -298,87 +297,167 @@ def _supervise(
     config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress
 ):
     """The event loop of `up`. Returns (verdict or None, error text or None)."""
-    began = time.monotonic()
-    ready_by = began + READY_TIMEOUT
-    endpoint = None
-    nothing_ran = False
-    stopping_since: Optional[float] = None
-    agents_stopped = False
-    verdict = None
-    exited_reported: set[int] = set()
-    labels: list[str] = []  # what each of `agents` runs, for messages
-    while True:
-        if interrupted.is_set() and stopping_since is None:
-            stopping_since = time.monotonic()
-            progress.note("up: stopping (signal) ...")
-            signal_group(bridge, signal.SIGTERM)
-            for proc in agents:
-                signal_group(proc, signal.SIGTERM)
-            agents_stopped = True
-        if stopping_since is not None and time.monotonic() - stopping_since > BRIDGE_GRACE:
-            return verdict, "the bridge did not finish in time"
-        if endpoint is None and time.monotonic() > ready_by:
-            return None, f"the bridge did not get ready within {READY_TIMEOUT:g} s"
-        try:
-            event = events.get(timeout=0.1)
-        except queue.Empty:
-            for index, proc in enumerate(agents):
-                code = proc.poll()
-                if code is not None and index not in exited_reported and not agents_stopped:
-                    exited_reported.add(index)
-                    progress.note(f"up: {labels[index]} exited with status {code}")
-            continue
-        kind = event.get("event")
-        if kind == "ready":
-            endpoint = event.get("connect")
-            if not endpoint:
-                return None, "the bridge announced no endpoint"
-            if event.get("live"):
-                progress.note(f"up: live: open {event['live']} in Foxglove (Open connection)")
-            if stopping_since is None:
-                progress.note(f"up: bridge ready; starting {len(formation.ids)} agents")
-            if stopping_since is None:
-                for label, args in agent_commands(
-                    config_path, formation, run, endpoint, options, swarm
-                ):
-                    labels.append(label)
-                    agents.append(_spawn_agent(label, args, options, swarm))
-        elif kind == "starting":
-            progress.note("up: bridge process running, opening its zenoh session")
-        elif kind == "start":
-            alive = len(formation.ids) - len(event.get("missing") or [])
-            progress.note(
-                f"up: plant started, {alive}/{len(formation.ids)} agents alive, "
-                f"{time.monotonic() - began:.2f} s after the bridge was started"
-            )
-        elif kind == "nothing_ran":
-            nothing_ran = True
-        elif kind == "progress":
-            progress.show(progress_text(event))
-        elif kind == "falling_behind":
-            from swarm.sim_bridge.realtime import warning_text
+    return _Supervisor(
+        config_path, formation, run, options, swarm, bridge, agents, events, interrupted, progress
+    ).supervise()
 
-            progress.note(f"up: {warning_text(event.get('realtime') or {}, event.get('t', 0.0))}")
-        elif kind == "died" and not agents_stopped:
-            progress.note(
-                f"up: agent {event.get('agent')} died ({event.get('reason')}) at t = {event.get('t', 0):.2f} s"
+
+class _Supervisor:
+    """The event loop of `up`: each of the bridge's events goes to the handler of its type
+    (runtime/bridge_events.py), as ROS 2 launch hands its typed events to their handlers.
+    A handler returns None to go on, or the outcome (verdict or None, error text or None)."""
+
+    def __init__(
+        self,
+        config_path,
+        formation,
+        run,
+        options,
+        swarm,
+        bridge,
+        agents,
+        events,
+        interrupted,
+        progress,
+    ):
+        self.config_path, self.formation, self.run, self.options = (
+            config_path,
+            formation,
+            run,
+            options,
+        )
+        self.swarm, self.bridge, self.agents, self.events = swarm, bridge, agents, events
+        self.interrupted, self.progress = interrupted, progress
+        self.began = time.monotonic()
+        self.endpoint: Optional[str] = None
+        self.nothing_ran = False
+        self.stopping_since: Optional[float] = None
+        self.agents_stopped = False
+        self.verdict: Optional[dict] = None
+        self.exited_reported: set[int] = set()
+        self.labels: list[str] = []  # what each of `agents` runs, for messages
+        self.handlers = Handlers(
+            {
+                bridge_events.Starting: self.on_starting,
+                bridge_events.Ready: self.on_ready,
+                bridge_events.Start: self.on_start,
+                bridge_events.NothingRan: self.on_nothing_ran,
+                bridge_events.Progress: self.on_progress,
+                bridge_events.FallingBehind: self.on_falling_behind,
+                bridge_events.Died: self.on_died,
+                bridge_events.Finished: self.on_finished,
+                bridge_events.Verdict: self.on_verdict,
+                bridge_events.Text: self.on_text,
+                bridge_events.Ended: self.on_ended,
+            }
+        )
+
+    def supervise(self) -> tuple[Optional[dict], Optional[str]]:
+        while True:
+            outcome = self._on_time()
+            if outcome is not None:
+                return outcome
+            try:
+                event = self.events.get(timeout=0.1)
+            except queue.Empty:
+                self._note_exited_agents()
+                continue
+            outcome = self.handlers.dispatch(event)
+            if outcome is not None:
+                return outcome
+
+    def _on_time(self):
+        """Stop on a signal; give up when the bridge takes too long to get ready or to end."""
+        if self.interrupted.is_set() and self.stopping_since is None:
+            self.stopping_since = time.monotonic()
+            self.progress.note("up: stopping (signal) ...")
+            signal_group(self.bridge, signal.SIGTERM)
+            self._stop_agents()
+        if (
+            self.stopping_since is not None
+            and time.monotonic() - self.stopping_since > BRIDGE_GRACE
+        ):
+            return self.verdict, "the bridge did not finish in time"
+        if self.endpoint is None and time.monotonic() > self.began + READY_TIMEOUT:
+            return None, f"the bridge did not get ready within {READY_TIMEOUT:g} s"
+        return None
+
+    def _stop_agents(self) -> None:
+        for proc in self.agents:
+            signal_group(proc, signal.SIGTERM)
+        self.agents_stopped = True
+
+    def _note_exited_agents(self) -> None:
+        if self.agents_stopped:
+            return
+        for index, proc in enumerate(self.agents):
+            code = proc.poll()
+            if code is not None and index not in self.exited_reported:
+                self.exited_reported.add(index)
+                self.progress.note(f"up: {self.labels[index]} exited with status {code}")
+
+    # ---- the handlers, one per event type ------------------------------------------------------
+
+    def on_starting(self, event: bridge_events.Starting) -> None:
+        self.progress.note("up: bridge process running, opening its zenoh session")
+
+    def on_ready(self, event: bridge_events.Ready):
+        self.endpoint = event.connect
+        if not self.endpoint:
+            return None, "the bridge announced no endpoint"
+        if event.live:
+            self.progress.note(f"up: live: open {event.live} in Foxglove (Open connection)")
+        if self.stopping_since is not None:
+            return None
+        self.progress.note(f"up: bridge ready; starting {len(self.formation.ids)} agents")
+        for label, args in agent_commands(
+            self.config_path, self.formation, self.run, self.endpoint, self.options, self.swarm
+        ):
+            self.labels.append(label)
+            self.agents.append(_spawn_agent(label, args, self.options, self.swarm))
+        return None
+
+    def on_start(self, event: bridge_events.Start) -> None:
+        n = len(self.formation.ids)
+        self.progress.note(
+            f"up: plant started, {n - len(event.missing or [])}/{n} agents alive, "
+            f"{time.monotonic() - self.began:.2f} s after the bridge was started"
+        )
+
+    def on_nothing_ran(self, event: bridge_events.NothingRan) -> None:
+        self.nothing_ran = True
+
+    def on_progress(self, event: bridge_events.Progress) -> None:
+        self.progress.show(progress_text(event))
+
+    def on_falling_behind(self, event: bridge_events.FallingBehind) -> None:
+        from swarm.sim_bridge.realtime import warning_text
+
+        self.progress.note(f"up: {warning_text(event.realtime or {}, event.t)}")
+
+    def on_died(self, event: bridge_events.Died) -> None:
+        if not self.agents_stopped:
+            self.progress.note(
+                f"up: agent {event.agent} died ({event.reason}) at t = {event.t:.2f} s"
             )
-        elif kind == "finished":
-            if not agents_stopped:
-                for proc in agents:
-                    signal_group(proc, signal.SIGTERM)
-                agents_stopped = True
-        elif kind == "verdict":
-            verdict = event.get("verdict")
-        elif kind == "text":
-            progress.note(event.get("text", ""))
-        elif kind == "eof":
-            code = bridge.wait()
-            if verdict is None and (nothing_ran or endpoint is None) and interrupted.is_set():
+
+    def on_finished(self, event: bridge_events.Finished) -> None:
+        if not self.agents_stopped:
+            self._stop_agents()
+
+    def on_verdict(self, event: bridge_events.Verdict) -> None:
+        self.verdict = event.verdict
+
+    def on_text(self, event: bridge_events.Text) -> None:
+        self.progress.note(event.text)
+
+    def on_ended(self, event: bridge_events.Ended):
+        code = self.bridge.wait()
+        if self.verdict is None:
+            if (self.nothing_ran or self.endpoint is None) and self.interrupted.is_set():
                 return None, NOTHING_RAN
-            if verdict is None:
-                return None, f"the bridge exited with status {code} before its verdict"
-            return verdict, None
+            return None, f"the bridge exited with status {code} before its verdict"
+        return self.verdict, None
 
 
 def print_verdict(verdict: dict, file=sys.stdout) -> None:

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+from swarm.runtime import bridge_events
 from swarm.tools.errors import ToolError
 from swarm.tools.flags.table import argv
 from swarm.tools.launch.up import AGENT_GRACE  # s the bridge waits for the agents' final statuses
@@ -238,10 +239,7 @@ class Pool:
         def read() -> None:
             with stream:
                 for line in stream:  # drained to the end: a full pipe would block the bridge
-                    try:
-                        events.put(json.loads(line))
-                    except ValueError:
-                        pass
+                    events.put(bridge_events.read_line(line))  # runtime/bridge_events.py
 
         threading.Thread(target=read, daemon=True).start()
         while time.monotonic() < deadline:
@@ -252,8 +250,8 @@ class Pool:
                 if dead:
                     raise PoolError(f"could not start: {dead}") from None
                 continue
-            if isinstance(event, dict) and event.get("event") == "ready" and event.get("connect"):
-                return event["connect"]
+            if isinstance(event, bridge_events.Ready) and event.connect:
+                return event.connect
         raise PoolError("could not start: the pool's bridge announced no endpoint in time")
 
     def _connect(self, endpoint: str) -> None:
