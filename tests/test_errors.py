@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import pytest
 import typer
 from typer.testing import CliRunner
@@ -133,24 +136,88 @@ def test_an_error_text_of_several_lines_gives_as_many_error_lines():
     assert run(body)[:2] == (1, ["error: triangle (1, 2, 3): lost", "error: the correct point"])
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def error_classes() -> list[tuple[str, str]]:
+    """(module, class) of every exception class of the product, read from the source: a
+    class whose base is a builtin exception, or another class found so."""
+    import ast
+    import builtins
+
+    classes = []
+    for package in ("formation", "runtime", "agent", "sim_bridge", "tools"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            module = ".".join(("swarm", *path.relative_to(ROOT).with_suffix("").parts))
+            for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+                if isinstance(node, ast.ClassDef):
+                    bases = {
+                        b.id if isinstance(b, ast.Name) else getattr(b, "attr", "")
+                        for b in node.bases
+                    }
+                    classes.append((module, node.name, bases))
+    known = {
+        name
+        for name in dir(builtins)
+        if isinstance(getattr(builtins, name), type)
+        and issubclass(getattr(builtins, name), BaseException)
+    }
+    found: dict[tuple[str, str], None] = {}
+    grew = True
+    while grew:
+        grew = False
+        for module, name, bases in classes:
+            if (module, name) not in found and bases & known:
+                found[(module, name)] = None
+                known.add(name)
+                grew = True
+    return list(found)
+
+
 def test_every_exception_class_of_the_product_derives_from_a_layers_base():
     """A new error class joins a layer (docs/design.md, "Errors and exit codes"); found by
     reading the source, so that a module nobody imports here is checked too."""
     import importlib
-    import re
-    from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
-    header = re.compile(r"^class (\w+)\(([^)]*(?:Error|Exception|Exit|NothingRan)\b[^)]*)\):", re.M)
-    found = []
-    for package in ("formation", "runtime", "agent", "sim_bridge", "tools"):
-        for path in sorted((root / package).rglob("*.py")):
-            module = ".".join(("swarm", *path.relative_to(root).with_suffix("").parts))
-            found += [(module, match[1]) for match in header.finditer(path.read_text())]
+    found = error_classes()
     assert ("swarm.runtime.session", "TransportError") in found  # the scan sees the classes
+    assert ("swarm.tools.sweep.warm_pool", "PoolError") in found
     strays = []
     for module, name in found:
         kind = getattr(importlib.import_module(module), name)
         if issubclass(kind, BaseException) and not issubclass(kind, LAYER_ERRORS):
             strays.append(f"{module}.{name}")
     assert strays == []
+
+
+def test_the_design_lists_every_error_class_in_its_table_of_errors():
+    design = (ROOT / "docs" / "design.md").read_text()
+    section = design.split("## Errors and exit codes", 1)[1].split("\n## ", 1)[0]
+    table = "\n".join(line for line in section.splitlines() if line.startswith("|"))
+    missing = sorted(
+        {name for _, name in error_classes()} - set(re.findall(r"`(?:\w+\.)*(\w+)`", table))
+    )
+    assert missing == []
+
+
+def test_one_reporter_turns_layer_errors_into_lines():
+    """Only tools/errors.py catches LAYER_ERRORS to report them (one_line_errors); the
+    typer path and the lean path both go through it."""
+    catching = sorted(
+        str(path.relative_to(ROOT))
+        for path in (ROOT / "tools").rglob("*.py")
+        if "except LAYER_ERRORS" in path.read_text()
+    )
+    assert catching == ["tools/errors.py"]
+
+
+def test_the_lean_path_reports_a_layers_error_as_typer_does(tmp_path, capsys):
+    from swarm.tools.launch.lean_entry import run_lean
+
+    missing = tmp_path / "none.yaml"
+    args = [str(missing), "--id", "1", "--run", "r", "--connect", "tcp/127.0.0.1:9"]
+    with pytest.raises(SystemExit) as stop:
+        run_lean("agent", args)
+    assert stop.value.code == 1
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and str(missing) in err[0]

@@ -1,14 +1,17 @@
 """The tools layer's errors, and how a `swarm` verb reports bad input.
 
 `ToolError` is the base of the errors of the tools layer; `UserError` is the CLI's own:
-a problem the user can fix. `tools/cli/main.py` is the one place that turns these, and the
-other layers' bases, into `error: ...` lines on stderr and exit 1 (docs/design.md,
-"Errors and exit codes"). A verb calls `fail(...)` or lets a layer's error through.
+a problem the user can fix. `one_line_errors` below is the one place that turns these, and
+the other layers' bases, into `error: ...` lines on stderr and exit 1 (docs/design.md,
+"Errors and exit codes"); both ways into a verb go through it, typer's
+(`OneLineErrors.main`, tools/cli/app.py) and the lean one (`run_lean`,
+tools/launch/lean_entry.py). A verb calls `fail(...)` or lets a layer's error through.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from contextlib import contextmanager
 from typing import Iterator, NoReturn, Optional
 
@@ -45,6 +48,21 @@ def error_lines(error: BaseException) -> list[str]:
     if lines is not None:
         return list(lines)
     return str(error).splitlines() or [type(error).__name__]
+
+
+@contextmanager
+def one_line_errors() -> Iterator[None]:
+    """The one reporter: a layer's error (LAYER_ERRORS) raised inside becomes one
+    `error: ...` line on stderr per line it holds, and SystemExit(EXIT_ERROR). Any other
+    exception is a bug and goes on with its traceback."""
+    try:
+        yield
+    except LAYER_ERRORS as error:
+        from swarm.runtime.exit_codes import EXIT_ERROR
+
+        for line in error_lines(error):
+            print(f"error: {line}", file=sys.stderr)
+        raise SystemExit(EXIT_ERROR) from None
 
 
 def fail(*lines: str) -> NoReturn:

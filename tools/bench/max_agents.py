@@ -470,4 +470,6 @@ if __name__ == "__main__":
     else:
         out = max_hosted_agents(args.hosts) if args.hosts else max_agents()
         print(json.dumps(out, indent=2))
-    sys.exit(0)
+    from swarm.runtime.exit_codes import EXIT_OK
+
+    sys.exit(EXIT_OK)

@@ -39,7 +39,7 @@ GOAL_RATIO = 5.0
 
 
 class SweepBenchError(ToolError, RuntimeError):
-    pass
+    """The sweep benchmark could not run, or its sweep gave no verdicts (one line)."""
 
 
 def _sweep(out: Path, runs: int, pool: bool) -> tuple[float, list[float]]:

@@ -12,14 +12,15 @@ from typing import Optional
 
 import typer
 
-from swarm.runtime.exit_codes import EXIT_ERROR
+from swarm.runtime.exit_codes import EXIT_ERROR, EXIT_OK
 from swarm.tools.cli.main import VERBS
-from swarm.tools.errors import LAYER_ERRORS, error_lines
+from swarm.tools.errors import one_line_errors
 
 
 class OneLineErrors(typer.core.TyperGroup):
-    """The one place errors become `error: ...` lines on stderr and exit 1: usage errors
-    (bad option values, unknown verbs) and every layer's errors (LAYER_ERRORS)."""
+    """Errors as `error: ...` lines on stderr and exit 1: usage errors (bad option values,
+    unknown verbs) here, every layer's errors through the one reporter
+    (tools.errors.one_line_errors, which the lean path uses too)."""
 
     def main(self, *args, standalone_mode: bool = True, **kwargs):
         try:  # recent typer vendors click as typer._click
@@ -28,7 +29,8 @@ class OneLineErrors(typer.core.TyperGroup):
             from click import exceptions
 
         try:
-            result = super().main(*args, standalone_mode=False, **kwargs)
+            with one_line_errors():
+                result = super().main(*args, standalone_mode=False, **kwargs)
         except exceptions.NoArgsIsHelpError as error:
             error.show()  # `swarm` alone prints its help
             sys.exit(EXIT_ERROR)
@@ -40,13 +42,9 @@ class OneLineErrors(typer.core.TyperGroup):
         except typer.Abort:  # click's form of a Ctrl-C before a verb took over its signals
             print("error: interrupted", file=sys.stderr)
             sys.exit(EXIT_ERROR)
-        except LAYER_ERRORS as error:
-            for line in error_lines(error):
-                print(f"error: {line}", file=sys.stderr)
-            sys.exit(EXIT_ERROR)
         if not standalone_mode:
             return result
-        sys.exit(result if isinstance(result, int) else 0)
+        sys.exit(result if isinstance(result, int) else EXIT_OK)
 
 
 def _usage_name(argument) -> str:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from swarm.runtime.exit_codes import EXIT_ERROR
+from swarm.runtime.exit_codes import EXIT_ERROR, EXIT_OK
 
 # verb -> the module that registers it, in the order `swarm --help` lists them
 VERBS = {
@@ -120,12 +120,12 @@ def _exit_now(code) -> None:
     if any(thread is not here and not thread.daemon for thread in threading.enumerate()):
         return
     if code is None:
-        status = 0
+        status = EXIT_OK
     elif isinstance(code, int):
         status = code
     else:
         print(code, file=sys.stderr)
-        status = 1
+        status = EXIT_ERROR
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:

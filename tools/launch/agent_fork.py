@@ -32,6 +32,8 @@ import sys
 import time
 from typing import Optional
 
+from swarm.runtime.exit_codes import EXIT_ERROR
+
 ENV = "SWARM_AGENT_START"  # "fork" (the default) or "spawn": every agent by fork + exec
 
 # What an agent process imports to run (tests/test_startup.py, ENTRY_MODULES); a host
@@ -238,7 +240,7 @@ def fork_agent(
 
 
 def _child(args, verb_at, shown, name, outputs, parent, ready_write, blocked) -> None:
-    status = 1
+    status = EXIT_ERROR
     try:
         # `swarm up`'s objects are never collected here: a file object of its, closed
         # below, must not close a descriptor this process reuses
@@ -246,7 +248,7 @@ def _child(args, verb_at, shown, name, outputs, parent, ready_write, blocked) ->
         os.setsid()
         _prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
         if os.getppid() != parent:  # `swarm up` died before the line above
-            os._exit(1)
+            os._exit(EXIT_ERROR)
         # A signal that came while this process was still in `swarm up`'s group was
         # meant for that group: ignoring it drops it (a spawned child, in that window,
         # is not Python yet either). Signals to this process arrive only from now on.
@@ -268,7 +270,7 @@ def _child(args, verb_at, shown, name, outputs, parent, ready_write, blocked) ->
         signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         status = _run(args[verb_at], args[verb_at + 1 :], args)
     except SystemExit as stop:
-        status = stop.code if isinstance(stop.code, int) else 1
+        status = stop.code if isinstance(stop.code, int) else EXIT_ERROR
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
     except BaseException:

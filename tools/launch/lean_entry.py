@@ -14,10 +14,8 @@ tests/test_lean_cli.py checks that both read the same lines alike.
 
 from __future__ import annotations
 
-import sys
 from typing import Optional
 
-from swarm.runtime.exit_codes import EXIT_ERROR
 from swarm.tools.flags.table import parse
 
 # verb -> (module, function) where it is not run_verbs.<verb>
@@ -29,19 +27,16 @@ FUNCTIONS = {
 
 def run_lean(verb: str, args: list[str]) -> Optional[int]:
     """Run `swarm <verb> <args>` without typer and return its exit status, or None when
-    typer should read the line. Errors are reported as tools/cli/app.py does: one
-    `error: ...` line each, exit 1."""
+    typer should read the line. A layer's error goes to the one reporter
+    (tools.errors.one_line_errors, as under typer): one `error: ...` line each, and
+    SystemExit(1)."""
     keywords = parse(verb, args)  # the flag table's reading (tools/flags/table.py)
     if keywords is None:
         return None
     import importlib
 
-    from swarm.tools.errors import LAYER_ERRORS, error_lines
+    from swarm.tools.errors import one_line_errors
 
     module, function = FUNCTIONS.get(verb, ("swarm.tools.launch.run_verbs", verb))
-    try:
+    with one_line_errors():
         return getattr(importlib.import_module(module), function)(**keywords)
-    except LAYER_ERRORS as error:
-        for line in error_lines(error):
-            print(f"error: {line}", file=sys.stderr)
-        return EXIT_ERROR

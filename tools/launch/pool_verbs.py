@@ -13,6 +13,7 @@ import sys
 from typing import Optional
 
 from swarm.runtime import bridge_events
+from swarm.runtime.exit_codes import EXIT_OK
 from swarm.tools.errors import fail, load_config_or_fail, positive
 
 
@@ -45,7 +46,7 @@ def pool_bridge(*, config: str, pool: str, listen: Optional[list[str]]) -> int:
         fail(*error.lines)
     except TransportError as error:
         fail(f"pool-bridge: {error}")
-    return 0
+    return EXIT_OK
 
 
 def pool_agent(
@@ -76,4 +77,4 @@ def pool_agent(
         fail(*error.lines)
     except TransportError as error:
         fail(f"pool-agent {ids}: {error}")
-    return 0
+    return EXIT_OK

@@ -15,7 +15,7 @@ import sys
 from typing import Optional
 
 from swarm.runtime import bridge_events
-from swarm.runtime.exit_codes import EXIT_ERROR
+from swarm.runtime.exit_codes import EXIT_ERROR, EXIT_OK
 from swarm.tools.errors import fail, load_config_or_fail, positive, run_id_or_fail, user_errors
 from swarm.tools.flags.values import check_live_port, check_tolerance
 
@@ -293,7 +293,7 @@ def agent(
             identity=identity,
             on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep),
         )
-    return 0
+    return EXIT_OK
 
 
 def host(*, config, ids, connect, zenoh_config_file, run, lockstep, connect_timeout, secure) -> int:
@@ -321,7 +321,7 @@ def host(*, config, ids, connect, zenoh_config_file, run, lockstep, connect_time
             lockstep=lockstep,
             connect_timeout=connect_timeout,
         )
-    return 0
+    return EXIT_OK
 
 
 def up(
