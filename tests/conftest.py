@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import pytest
 from hypothesis import settings
+from spawn_guard import pytest_runtest_makereport, pytest_runtest_protocol  # noqa: F401
 
 import harness
 from tiers import CI, CI_EXAMPLES, examples
+
+pytest_plugins = ["pytester"]  # tests/test_tiers.py runs a small suite of its own
 
 settings.register_profile("ci", max_examples=CI_EXAMPLES, deadline=None)
 settings.register_profile("local", max_examples=examples(CI_EXAMPLES), deadline=None)

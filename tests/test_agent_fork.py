@@ -154,6 +154,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_a_forked_agent_has_its_exit_status_and_stops_or_is_killed_by_its_group():
     out = subprocess.run(
@@ -192,6 +193,7 @@ def test_no_fork_when_asked_not_to_or_without_fork(monkeypatch):
     assert agent_fork.wanted() == (hasattr(os, "fork") and sys.platform.startswith("linux"))
 
 
+@pytest.mark.network
 def test_an_unknown_way_to_start_agents_is_one_error_line():
     env = dict(os.environ, **{agent_fork.ENV: "vfork"})
     result = harness.run_swarm("up", TRIANGLE, "--duration", "0.1", env=env, timeout=60)

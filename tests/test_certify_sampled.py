@@ -66,6 +66,7 @@ def test_margins_of_the_triangle_at_50_hz():
     assert certify_sampled(triangle(20.0), 50.0, delay_s=0.085).delay_inside is True
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_certify_cli_reports_the_margin_the_start_and_exits_3_outside():
     outside = harness.run_swarm("certify", TRIANGLE, "--rate-hz", "50", "--delay-ms", "100")

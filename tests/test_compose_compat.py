@@ -56,6 +56,7 @@ def test_an_unknown_compat_level_is_one_error_line():
     assert result.output.strip() == "error: --compat: 'v3' is not one of v2, v1"
 
 
+@pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.parametrize("args", [[], ["--sites", "3"]])
 def test_docker_compose_1_29_accepts_the_v1_form_and_rejects_the_v2_one(tmp_path, args):

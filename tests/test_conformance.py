@@ -133,6 +133,7 @@ def test_a_token_declared_before_the_subscriptions_fails_the_handshake():
     assert "handshake" in by_result(report, "fail")
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_the_text_report_has_one_line_per_check_and_bad_input_one_error_line(tmp_path):
     bad = harness.run_swarm("conformance", TRIANGLE, "--id", "3", "--", "env", "{nope}", timeout=60)

@@ -38,6 +38,7 @@ def test_templates_fill_every_placeholder_and_the_specific_one_wins(tmp_path):
     assert foreign.logs[4] == tmp_path / "r.agent-4.log"
 
 
+@pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "args, message",
@@ -103,6 +104,7 @@ def state_bytes(path) -> list[tuple[int, bytes]]:
         return [(m.log_time, bytes(m.data)) for _s, _c, m in messages]
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_compose_runs_the_users_agents_from_their_image_with_the_config_as_json(tmp_path):
     import yaml

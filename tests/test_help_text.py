@@ -8,6 +8,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 import harness
 from swarm.tools.cli import help_text
 
@@ -32,12 +34,14 @@ def _swarm_help(columns: str, script: str = HELP_IMPORTS) -> subprocess.Complete
     )
 
 
+@pytest.mark.network
 def test_the_kept_help_is_what_typer_prints():
     assert help_text.TOP_HELP == help_text.render(), (
         "swarm --help changed: run `python -m swarm.tools.cli.help_text` to keep it again"
     )
 
 
+@pytest.mark.network
 def test_swarm_help_prints_it_without_importing_typer_or_the_verbs():
     out = _swarm_help("120")
     assert out.returncode == 0, out.stderr
@@ -48,6 +52,7 @@ def test_swarm_help_prints_it_without_importing_typer_or_the_verbs():
     assert [name for name in loaded if name.startswith("swarm.tools.cmd_")] == []
 
 
+@pytest.mark.network
 def test_on_a_narrow_terminal_typer_prints_its_narrower_help():
     out = _swarm_help("60")
     assert out.returncode == 0, out.stderr

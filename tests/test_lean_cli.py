@@ -163,6 +163,7 @@ main()
 NOT_IN_AGENTS = ("typer", "click", "rich", "numba", "llvmlite", "matplotlib", "mcap", "foxglove")
 
 
+@pytest.mark.network
 def test_an_agent_process_imports_neither_typer_nor_anything_heavy():
     out = subprocess.run(
         [sys.executable, "-c", AGENT_IMPORTS, CONFIG],

@@ -195,6 +195,7 @@ def test_an_unknown_figure_format_is_one_error_line(tmp_path):
     )
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_help_reads_as_written_and_loads_no_heavy_module():
     import subprocess

@@ -22,6 +22,7 @@ sys.exit(int(sys.argv[2]))
 """
 
 
+@pytest.mark.network
 @pytest.mark.parametrize("status", [0, 3])
 def test_the_process_ends_with_its_status_its_output_and_its_exit_functions(status):
     done = subprocess.run(
@@ -35,6 +36,7 @@ def test_the_process_ends_with_its_status_its_output_and_its_exit_functions(stat
     assert done.stdout == "written, not flushed; exit functions ran\n"
 
 
+@pytest.mark.network
 def test_a_thread_still_running_is_waited_for_as_by_a_normal_exit():
     done = subprocess.run(
         [sys.executable, "-c", ENDS, "thread", "2"],

@@ -259,6 +259,7 @@ def test_one_network_thread_is_the_default_only_where_nobody_chose(monkeypatch):
     assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 2))"
 
 
+@pytest.mark.network
 def test_zenoh_takes_the_one_thread_runtime_and_runs_its_tasks_on_the_receive_thread():
     """In a process of its own (zenoh reads ZENOH_RUNTIME once): the session opens, a
     message goes out, and the send and application tasks have no threads of their own."""

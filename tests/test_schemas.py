@@ -36,6 +36,7 @@ def test_the_schemas_reject_what_the_decoders_reject():
         assert not sense.is_valid(bad), bad
 
 
+@pytest.mark.network
 def test_swarm_schema_writes_one_file_per_wire_message(tmp_path):
     result = harness.run_swarm("schema", "--out", tmp_path / "s", timeout=60)
     assert result.returncode == 0, result.stderr

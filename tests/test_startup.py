@@ -68,6 +68,7 @@ def test_each_verb_builds_only_its_own_module_and_every_verb_is_listed():
         assert set(own) == {v for v, m in VERBS.items() if m == module}, verb
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_the_entry_modules_of_agent_host_and_bridge_load_nothing_heavy():
     out = subprocess.run(

@@ -73,6 +73,7 @@ def test_compare_flags_a_different_verdict_and_a_different_edge_error():
     assert "DISAGREE" in sweep_twin.compare(spec, sweeps.RunOutcome(0, dict(base)), off).line
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_the_twin_engine_writes_the_sweeps_files_and_resumes(tmp_path):
     out = tmp_path / "sweep"
@@ -99,6 +100,7 @@ def test_the_twin_engine_writes_the_sweeps_files_and_resumes(tmp_path):
     assert processes.returncode == 1 and "--engine twin" in processes.stderr
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_the_twin_engine_refuses_wall_clock_sweeps(tmp_path):
     result = harness.run_swarm(
