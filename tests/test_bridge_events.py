@@ -283,3 +283,36 @@ def test_up_ends_with_one_error_when_the_bridge_gives_no_verdict(
     (verdict, text), _, signalled = supervise(events, monkeypatch, interrupted=interrupted)
     assert verdict is None and text.startswith(error)
     assert len(signalled) == (1 if interrupted else 0)  # a signal stops the bridge's group
+
+
+def test_swarm_bridge_prints_the_events_as_lines_or_in_words(capsys):
+    from swarm.tools.launch.run_verbs import _Reporter
+
+    events = [
+        ev.Ready(run="tri", endpoints=["tcp/127.0.0.1:7"], connect="tcp/127.0.0.1:7", record=None),
+        ev.Waiting(alive=1, n=3),
+        ev.Joined(0.0, agent=2),
+        ev.Start(0.0, missing=[]),
+        ev.Progress(t=0.5, max_edge_error=None, alive=3, n=3),
+        ev.Died(0.2, agent=3, reason="no answer"),
+        ev.Stop(3.12, reason="converged"),
+        ev.Finished(3.12, stopped_by="converged"),  # said by the verdict, not in words
+    ]
+    jsonl = _Reporter(jsonl=True, config_path="c.yaml")
+    for event in events:
+        jsonl(event)
+    assert capsys.readouterr().out.splitlines() == [event.encode() for event in events]
+    words = _Reporter(jsonl=False, config_path="c.yaml", agent_flags=" --lockstep")
+    for event in events:
+        words(event)
+    assert capsys.readouterr().err.splitlines() == [
+        "bridge: run tri listening on tcp/127.0.0.1:7",
+        "bridge: start the agents with: swarm agent c.yaml --id N --run tri "
+        "--connect tcp/127.0.0.1:7 --lockstep",
+        "bridge: waiting for agents (1/3 alive)",
+        "bridge: joined at t = 0.00 s {'agent': 2}",
+        "bridge: start at t = 0.00 s {'missing': []}",
+        "bridge: t =    0.50 s   max edge error         -   agents alive 3/3",
+        "bridge: died at t = 0.20 s {'agent': 3, 'reason': 'no answer'}",
+        "bridge: stop at t = 3.12 s {'reason': 'converged'}",
+    ]
