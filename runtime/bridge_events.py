@@ -12,8 +12,12 @@ is not the same as null (`Ready.record` of a run that records nothing).
 
 A reader also meets what is not an event: a line that is not JSON, or not an event,
 decodes as `Text` (shown as it came), an event of a kind this version does not know as
-`Unknown` (ignored), and the end of the stream is `Ended`. Readers dispatch on the type, through `Handlers`, the way ROS 2 launch hands
-its typed events (`ProcessExited`, ...) to the handlers registered for them.
+`Unknown` (ignored), and the end of the stream is `Ended`. Readers dispatch on the type,
+through `Handlers`, the way ROS 2 launch hands its typed events (`ProcessExited`, ...) to
+the handlers registered for them.
+
+A new kind: a class here (registered by `@event`), a case in tests/test_bridge_events.py,
+a row in docs/running.md's table and its name in docs/design.md's contracts (tested).
 """
 
 from __future__ import annotations

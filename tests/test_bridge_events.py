@@ -316,3 +316,10 @@ def test_swarm_bridge_prints_the_events_as_lines_or_in_words(capsys):
         "bridge: died at t = 0.20 s {'agent': 3, 'reason': 'no answer'}",
         "bridge: stop at t = 3.12 s {'reason': 'converged'}",
     ]
+
+
+def test_every_event_has_a_row_in_the_running_docs():
+    running = (ROOT / "docs" / "running.md").read_text()
+    section = running.split("### The bridge's events", 1)[1].split("\n## ", 1)[0]
+    rows = [line.split("|")[1] for line in section.splitlines() if line.startswith("| `")]
+    assert set(KINDS) <= {name for row in rows for name in re.findall(r"`(\w+)`", row)}
