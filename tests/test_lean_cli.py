@@ -164,6 +164,7 @@ NOT_IN_AGENTS = ("typer", "click", "rich", "numba", "llvmlite", "matplotlib", "m
 
 
 @pytest.mark.network
+@pytest.mark.slow  # 1.05 s measured: a process start
 def test_an_agent_process_imports_neither_typer_nor_anything_heavy():
     out = subprocess.run(
         [sys.executable, "-c", AGENT_IMPORTS, CONFIG],
