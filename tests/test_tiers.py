@@ -47,7 +47,10 @@ def test_marked_network_is_not_refused():
 def test_a_test_not_marked_network_cannot_start_a_process(pytester):
     pytester.makeconftest(INNER_CONFTEST)
     pytester.makepyfile(test_inner=INNER_TESTS)
-    result = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-o", "addopts=")
+    # -p no:benchmark: pytest-benchmark, where installed, runs `git` as its session starts
+    result = pytester.runpytest_inprocess(
+        "-p", "no:cacheprovider", "-p", "no:benchmark", "-o", "addopts="
+    )
     result.assert_outcomes(passed=2, failed=3)
     output = result.stdout.str()
     for name, how in [
