@@ -37,7 +37,23 @@ def recording_metadata(run: str, options, config: RunConfig) -> dict:
         "mode": "lockstep" if options.lockstep else "wall",
         "seed": config.seed if options.seed is None else options.seed,
         "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        **_network(),
     }
+
+
+def _network() -> dict:
+    """`network`: the transport and kernel impairments `swarm up --transport/--hosts-netns`
+    ran this bridge under, handed down in $SWARM_RUN_NETWORK (JSON; docs/network.md)."""
+    import json
+    import os
+
+    text = os.environ.get("SWARM_RUN_NETWORK")
+    if not text:
+        return {}
+    try:
+        return {"network": json.loads(text)}
+    except ValueError:
+        return {"network": {"unreadable": text[:200]}}
 
 
 def main(

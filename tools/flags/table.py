@@ -287,6 +287,31 @@ VERBS: dict[str, Verb] = {
                 help="your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' (repeatable)",
                 metavar="IDS=TEMPLATE",
             ),
+            Flag(
+                "--hosts-netns",
+                "hosts_netns",
+                "int",
+                help=(
+                    "root: the bridge and N groups of agents on hosts made of network "
+                    "namespaces (docs/network.md)"
+                ),
+            ),
+            Flag(
+                "--impair",
+                "impair",
+                "str",
+                help=(
+                    "with --hosts-netns: kernel impairments on every link, each way, e.g. "
+                    "'delay=30ms jitter=5ms loss=10% rate=1mbit reorder=5%'"
+                ),
+            ),
+            Flag(
+                "--transport",
+                "transport",
+                "str",
+                "tcp",
+                "zenoh transport: tcp, or udp (best effort)",
+            ),
         ),
     ),
     "pool-bridge": Verb(

@@ -348,9 +348,16 @@ def up(
     live,
     agent_cmd,
     agent_cmd_for,
+    hosts_netns,
+    impair,
+    transport,
 ) -> int:
     from swarm.tools.launch import agent_fork
     from swarm.tools.launch.up import UpOptions, up
+
+    netns = _netns_hosts(hosts_netns, impair, transport, seed, lockstep, hosts, secure)
+    if netns is not None:
+        hosts = netns.groups
 
     if agent_fork.wanted():  # before the config's modules load numpy
         agent_fork.import_numpy_single_threaded()
@@ -404,8 +411,56 @@ def up(
                 "wired in by hand); run either one"
             )
         options.secure, options.run = secure, secure_run
+    options.netns, options.transport = netns, transport
+    if netns is not None and (agent_cmd is not None or agent_cmd_for):
+        fail("--hosts-netns: not yet with --agent-cmd / --agent-cmd-for")
     _warn_if_fast_start(formation_config)  # once every flag is known good
     return up(config, formation_config, options)
+
+
+def _netns_hosts(hosts_netns, impair, transport, seed, lockstep, hosts, secure):
+    """--hosts-netns, --impair, --transport as a `NetnsHosts` (or None), checked before
+    anything starts: one error line, exit 1 (docs/network.md)."""
+    from swarm.tools.launch.netns_hosts import TRANSPORTS
+
+    if transport not in TRANSPORTS:
+        fail(f"--transport: {transport!r}: one of {', '.join(TRANSPORTS)}")
+    if transport == "quic":
+        fail(
+            "--transport quic: not yet (the installed zenoh has QUIC, but it needs TLS "
+            "certificates, which swarm up does not make yet); use tcp or udp"
+        )
+    if hosts_netns is None:
+        if impair is not None:
+            fail("--impair: needs --hosts-netns N (the impairments are on the namespace links)")
+        return None
+    if hosts_netns < 1:
+        fail(f"--hosts-netns: must be 1 or more, got {hosts_netns}")
+    if hosts:
+        fail("--hosts-netns: replaces --hosts (the agents run in N `swarm host` processes)")
+    if secure is not None:
+        fail("--hosts-netns: not yet with --secure")
+    if lockstep and impair is not None:
+        fail(
+            "--impair: not with --lockstep (a real link's delay is wall-clock time; "
+            "lockstep's plant time would hide it)"
+        )
+    from swarm.tools.launch.impair_spec import Impairment, parse
+    from swarm.tools.launch.netns_hosts import NetnsHosts
+
+    impairment, backend = Impairment(), "ours"
+    if impair is not None:
+        text = impair
+        terms = text.split()
+        if "backend=netem" in terms:
+            backend, text = "netem", " ".join(t for t in terms if t != "backend=netem")
+        with user_errors(ValueError, prefix="--impair"):
+            impairment = parse(text)
+    netns = NetnsHosts(
+        groups=hosts_netns, impairment=impairment, transport=transport, backend=backend, seed=seed
+    )
+    netns.check()
+    return netns
 
 
 def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):

@@ -37,6 +37,7 @@ NOTHING_RAN = "interrupted before the run started: nothing ran, nothing was reco
 
 if TYPE_CHECKING:
     from swarm.tools.launch.foreign_agents import ForeignAgents
+    from swarm.tools.launch.netns_hosts import NetnsHosts
 
 READY_TIMEOUT = 30.0  # s for the bridge to announce its endpoint
 BRIDGE_GRACE = 10.0  # s for the bridge to finish (final statuses, verdict, recording) once stopped
@@ -65,6 +66,10 @@ class UpOptions:
         None  # agents of the user's own (tools/launch/foreign_agents.py)
     )
     fork_agents: bool = False  # set by up(): fork our own agents where possible
+    # --hosts-netns: the bridge and `hosts` groups of agents on namespace hosts, maybe
+    # impaired (tools/launch/netns_hosts.py); --transport: tcp, udp (docs/network.md)
+    netns: Optional[NetnsHosts] = None
+    transport: str = "tcp"
 
 
 class BridgeEvents:
@@ -176,6 +181,11 @@ def up(config_path: str, config, options: UpOptions) -> int:
         seed=options.seed,
         **options.bridge_flags,
     )
+    netns = options.netns
+    if netns is not None:
+        bridge_flags["listen"] = [netns.listen_endpoint()]
+    elif options.transport != "tcp":
+        bridge_flags["listen"] = [f"{options.transport}/127.0.0.1:0"]
     router = None
     if options.secure:
         from swarm.tools.deploy.secure_router import start_router
@@ -190,13 +200,42 @@ def up(config_path: str, config, options: UpOptions) -> int:
     progress = Progress(formation.n)
     foreign = options.foreign
     # fork our own agents (tools/launch/agent_fork.py) unless told not to, or none is ours
-    forking = agent_fork.wanted() and not (
-        foreign is not None and all(foreign.covers(agent) for agent in formation.ids)
+    forking = (
+        agent_fork.wanted()
+        and netns is None  # a fork stays in this namespace
+        and not (foreign is not None and all(foreign.covers(agent) for agent in formation.ids))
     )
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)
+    bridge_env = None
+    if netns is not None or options.transport != "tcp":
+        network = (
+            netns.describe()
+            if netns is not None
+            else {"hosts": "loopback", "transport": options.transport, "impair": "none"}
+        )
+        # the recording's `network` metadata (sim_bridge/main.py, docs/network.md)
+        bridge_env = {**os.environ, "SWARM_RUN_NETWORK": json.dumps(network)}
+    if netns is not None:
+        progress.note(
+            f"up: netns: building {netns.groups + 1} hosts ({netns.describe()['impair']})"
+        )
+        try:
+            netns.build()
+        except BaseException:
+            restore_signals()
+            raise
+        bridge_args = netns.wrap(netns.bridge, bridge_args)
     progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
-    bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    try:
+        bridge = spawn(
+            bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, env=bridge_env
+        )
+    except BaseException:
+        if netns is not None:
+            netns.close()
+        restore_signals()
+        raise
     events = BridgeEvents(bridge.stdout)
     agents: list = []  # subprocess.Popen, or agent_fork.ForkedAgent (the same calls)
     verdict: Optional[dict] = None
@@ -222,11 +261,21 @@ def up(config_path: str, config, options: UpOptions) -> int:
         stop_all([bridge], grace=BRIDGE_GRACE)
         if router is not None:
             stop_all([router], grace=AGENT_GRACE)
-        restore_signals()
+        try:
+            if netns is not None:
+                netns.close()
+        finally:
+            restore_signals()
 
     if verdict is None:
         raise UserError(f"up: {error or 'the bridge ended without a verdict'}")
     verdict["interrupted"] = interrupted.is_set()
+    if netns is not None:
+        verdict["network"] = {**netns.describe(), **netns.stats}
+        from swarm.tools.launch.netns_hosts import stats_lines
+
+        for line in stats_lines(netns):
+            progress.note(f"up: netns: {line}")
     if options.foreign is not None:
         verdict["agent_logs"] = {
             str(agent): str(path) for agent, path in options.foreign.logs.items()
@@ -247,12 +296,18 @@ def agent_commands(
     if options.hosts > 0:
         from swarm.agent.host import format_ids, split_ids
 
+        netns = options.netns
         return [
             (
                 f"host {format_ids(ids)}",
-                [*swarm, *argv("host", config_path, ids=format_ids(ids), **common)],
+                [*swarm, *argv("host", config_path, ids=format_ids(ids), **common)]
+                if netns is None
+                else netns.wrap(
+                    netns.agent_hosts[index],
+                    [*swarm, *argv("host", config_path, ids=format_ids(ids), **common)],
+                ),
             )
-            for ids in split_ids(list(formation.ids), options.hosts)
+            for index, ids in enumerate(split_ids(list(formation.ids), options.hosts))
         ]
     foreign = options.foreign
     return [
@@ -418,6 +473,8 @@ class _Supervisor:
         return None
 
     def on_start(self, event: bridge_events.Start) -> None:
+        if self.options.netns is not None:
+            self.options.netns.start_loss()  # loss from the plant's start (netns_hosts.py)
         n = len(self.formation.ids)
         self.progress.note(
             f"up: plant started, {n - len(event.missing or [])}/{n} agents alive, "

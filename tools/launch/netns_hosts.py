@@ -1,0 +1,346 @@
+"""`swarm up --hosts-netns N`: the bridge and N groups of agents on hosts made of network
+namespaces, joined by veth links to one switch, optionally impaired (docs/network.md).
+
+    hosts = NetnsHosts(groups=2, impairment=parse("delay=30ms loss=10%"), transport="udp")
+    hosts.build()                              # namespaces, links, delay lines, tbf
+    argv = hosts.wrap(hosts.bridge, [...])     # `ip netns exec <ns> ...`
+    hosts.start_loss()                         # at the plant's start
+    hosts.close()                              # everything made here goes, however the run ended
+
+Layout, as tests/netns.py builds its hosts: a hub namespace holds the switch `br0`; the
+bridge's host (`<prefix>-b`, 10.78.0.1) and each agent host (`<prefix>-h1` ...,
+10.78.0.2 ...) has one veth whose far end is plugged into `br0`. Each host impairs its own
+way out (tools/launch/impair_kernel.py), so each direction between two hosts is impaired
+once. Every rule, qdisc, veth and process lives in a namespace made here: deleting the
+namespaces (after killing what runs in them, by pid) removes it all, and the machine's
+own namespace is never touched.
+
+Names carry a prefix unique to this run (`swu<pid>x<hex>`); namespaces of a run that was
+killed -9 (its pid gone) are removed, with whatever still runs in them, by the next run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from swarm.tools.errors import UserError
+from swarm.tools.launch import impair_kernel
+from swarm.tools.launch.impair_spec import Impairment
+from swarm.tools.processes import spawn
+
+SUBNET = "10.78.0"
+BRIDGE_PORT = 7447
+NAME_PATTERN = re.compile(r"^swu(\d+)x[0-9a-f]+-")
+TRANSPORTS = ("tcp", "udp", "quic")
+DELAY_LINE_READY = 10.0  # s for a delay line to bind its queue
+QUEUE = 1  # one queue per namespace: queue numbers are per namespace
+
+
+def _run(args: list[str], stdin: str | None = None) -> subprocess.CompletedProcess:
+    result = subprocess.run(args, capture_output=True, text=True, input=stdin, timeout=20)
+    if result.returncode != 0:
+        raise UserError(
+            f"up: netns: `{' '.join(args)}` failed: {result.stderr.strip() or result.returncode}"
+        )
+    return result
+
+
+def namespaces() -> list[str]:
+    result = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=20)
+    return [line.split()[0] for line in result.stdout.splitlines() if line.strip()]
+
+
+def pids_in(namespace: str) -> list[int]:
+    result = subprocess.run(
+        ["ip", "netns", "pids", namespace], capture_output=True, text=True, timeout=20
+    )
+    return [int(word) for word in result.stdout.split() if word.isdigit()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_namespace(namespace: str) -> None:
+    """Kill what still runs inside it (by pid), then delete it, and so its links and rules."""
+    for pid in pids_in(namespace):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    subprocess.run(["ip", "netns", "del", namespace], capture_output=True, timeout=20)
+
+
+def remove_orphans() -> list[str]:
+    """Namespaces of earlier runs whose `swarm up` is gone (killed -9): removed."""
+    removed = []
+    for name in namespaces():
+        match = NAME_PATTERN.match(name)
+        if match and not _alive(int(match.group(1))):
+            remove_namespace(name)
+            removed.append(name)
+    return removed
+
+
+@dataclass(frozen=True)
+class Host:
+    name: str
+    namespace: str
+    address: str
+
+
+@dataclass
+class NetnsHosts:
+    groups: int
+    impairment: Optional[Impairment] = None
+    transport: str = "tcp"
+    backend: str = "ours"  # or "netem"
+    seed: Optional[int] = None
+    prefix: str = field(default_factory=lambda: f"swu{os.getpid()}x{secrets.token_hex(3)}")
+    made: list[str] = field(default_factory=list)
+    hosts: list[Host] = field(default_factory=list)  # the bridge's first, then h1 ...
+    delay_lines: dict = field(default_factory=dict)  # namespace -> Popen
+    stats: dict = field(default_factory=dict)  # what close() read back
+    loss_on: bool = False
+
+    @property
+    def bridge(self) -> Host:
+        return self.hosts[0]
+
+    @property
+    def agent_hosts(self) -> list[Host]:
+        return self.hosts[1:]
+
+    def check(self) -> None:
+        """One UserError line for anything this machine cannot do; before anything starts."""
+        if self.transport not in TRANSPORTS:
+            raise UserError(f"--transport: {self.transport!r}: one of {', '.join(TRANSPORTS)}")
+        problems = impair_kernel.missing_capabilities(self.impairment, self.backend)
+        if problems:
+            raise UserError(f"--hosts-netns: {'; '.join(problems)}")
+
+    def listen_endpoint(self) -> str:
+        return f"{self.transport}/{SUBNET}.1:{BRIDGE_PORT}"  # the bridge host, once built
+
+    def wrap(self, host: Host, argv: list[str]) -> list[str]:
+        return ["ip", "netns", "exec", host.namespace, *argv]
+
+    # ---- building -------------------------------------------------------------------------
+
+    def build(self) -> None:
+        """Namespaces, switch, links, then the impairments that run from the start (delay,
+        rate); on any failure what was made is removed and UserError says what failed."""
+        remove_orphans()
+        self.stats_dir = Path(tempfile.mkdtemp(prefix=f"{self.prefix}-"))
+        try:
+            hub = self._namespace("hub")
+            _run(["ip", "-n", hub, "link", "add", "br0", "type", "bridge"])
+            _run(["ip", "-n", hub, "link", "set", "br0", "up"])
+            for index in range(self.groups + 1):
+                name = "b" if index == 0 else f"h{index}"
+                self.hosts.append(self._plug(hub, name, index + 1))
+            if self.impairment is not None and not self.impairment.empty:
+                for host in self.hosts:
+                    self._impair(host)
+        except BaseException:
+            self.close()
+            raise
+
+    def _namespace(self, name: str) -> str:
+        namespace = f"{self.prefix}-{name}"
+        _run(["ip", "netns", "add", namespace])
+        self.made.append(namespace)
+        _run(["ip", "-n", namespace, "link", "set", "lo", "up"])
+        return namespace
+
+    def _plug(self, hub: str, name: str, index: int) -> Host:
+        namespace = self._namespace(name)
+        port = f"p{index}"
+        _run(["ip", "-n", hub, "link", "add", port, "type", "veth", "peer", "name", "eth0",
+              "netns", namespace])  # fmt: skip
+        _run(["ip", "-n", hub, "link", "set", port, "master", "br0"])
+        _run(["ip", "-n", hub, "link", "set", port, "up"])
+        address = f"{SUBNET}.{index}"
+        _run(["ip", "-n", namespace, "addr", "add", f"{address}/24", "dev", "eth0"])
+        _run(["ip", "-n", namespace, "link", "set", "eth0", "up"])
+        return Host(name, namespace, address)
+
+    def _impair(self, host: Host) -> None:
+        impairment = self.impairment
+        if self.backend == "netem":
+            _run(["tc", "-n", host.namespace, *impair_kernel.netem_args(impairment, "eth0")])
+            return
+        if impairment.rate_bit:
+            _run(["tc", "-n", host.namespace, *impair_kernel.tbf_args(impairment.rate_bit, "eth0")])
+        if impairment.needs_delay_line:
+            self._start_delay_line(host)
+            iptables = impair_kernel.iptables_command()
+            _run(["ip", "netns", "exec", host.namespace, iptables,
+                  *impair_kernel.nfqueue_rule("eth0", QUEUE)])  # fmt: skip
+
+    def _start_delay_line(self, host: Host) -> None:
+        impairment = self.impairment
+        seed = None if self.seed is None else self.seed * 1000 + len(self.delay_lines)
+        argv = [
+            sys.executable, "-m", "swarm.tools.launch.delay_line", "--queue", str(QUEUE),
+            "--delay-ms", repr(impairment.delay_ms), "--jitter-ms", repr(impairment.jitter_ms),
+            "--reorder", repr(impairment.reorder), "--label", host.namespace,
+            "--stats", str(self.stats_dir / f"{host.name}.json"),
+        ] + ([] if seed is None else ["--seed", str(seed)])  # fmt: skip
+        process = spawn(
+            self.wrap(host, argv),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.delay_lines[host.namespace] = process
+        import select
+
+        ready = select.select([process.stdout], [], [], DELAY_LINE_READY)[0]
+        line = process.stdout.readline() if ready else ""
+        if "delay line ready" not in line:
+            process.kill()
+            error = process.stderr.read().strip().splitlines()
+            raise UserError(
+                f"up: netns: the delay line in {host.name} did not start: "
+                f"{error[-1] if error else 'no answer within %g s' % DELAY_LINE_READY}"
+            )
+
+    def start_loss(self) -> None:
+        """Loss from now on (the plant's start): zenoh's set-up messages (session, subscribers,
+        liveliness), which UDP would not repeat, have gone through by then."""
+        impairment = self.impairment
+        if impairment is None or not impairment.loss or self.backend == "netem" or self.loss_on:
+            return
+        for host in self.hosts:
+            _run(["ip", "netns", "exec", host.namespace, "nft", "-f", "-"],
+                 stdin=impair_kernel.loss_ruleset(impairment, "eth0"))  # fmt: skip
+        self.loss_on = True
+
+    # ---- what happened, and cleaning up -----------------------------------------------------
+
+    def describe(self) -> dict:
+        """For the recording's `network` metadata and the verdict (asked, not yet measured)."""
+        impairment = self.impairment or Impairment()
+        return {
+            "hosts": "netns",
+            "host_groups": self.groups,
+            "transport": self.transport,
+            "impair": impairment.text(),
+            "impairment": impairment.as_dict(),
+            "backend": "none"
+            if impairment.empty
+            else ("netem" if self.backend == "netem" else "nftables+nfqueue+tbf"),
+            "loss_from": "plant start",
+        }
+
+    def _read_counters(self) -> None:
+        drops = {}
+        for host in self.hosts:
+            if not self.loss_on:
+                break
+            listing = subprocess.run(
+                ["ip", "netns", "exec", host.namespace, "nft", "list", "table", "inet",
+                 impair_kernel.TABLE],
+                capture_output=True, text=True, timeout=20,
+            )  # fmt: skip
+            drops[host.name] = impair_kernel.loss_packets_dropped(listing.stdout)
+        if drops:
+            self.stats["loss_drops"] = drops
+
+    def close(self) -> None:
+        """Stop the delay lines (held packets go at once), then kill whatever still runs in
+        our namespaces, by pid, and delete them. Safe to call twice."""
+        try:
+            self._read_counters()
+        except (OSError, subprocess.SubprocessError):
+            pass
+        lines = {}
+        for process in self.delay_lines.values():
+            if process.poll() is None:
+                try:
+                    os.killpg(process.pid, signal.SIGTERM)
+                except (ProcessLookupError, PermissionError):
+                    pass
+        for namespace, process in self.delay_lines.items():
+            try:
+                process.wait(5)
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(process.pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
+                process.wait(5)
+            name = namespace[len(self.prefix) + 1 :]
+            stats_file = getattr(self, "stats_dir", Path("/nonexistent")) / f"{name}.json"
+            try:
+                lines[name] = json.loads(stats_file.read_text())
+            except (OSError, ValueError):
+                lines[name] = None
+            for stream in (process.stdout, process.stderr):
+                if stream is not None:
+                    stream.close()
+        if lines:
+            self.stats["delay_lines"] = lines
+        self.delay_lines = {}
+        for namespace in reversed(self.made):
+            remove_namespace(namespace)
+        self.made = []
+        if getattr(self, "stats_dir", None) is not None:
+            for path in self.stats_dir.glob("*"):
+                path.unlink(missing_ok=True)
+            try:
+                self.stats_dir.rmdir()
+            except OSError:
+                pass
+            self.stats_dir = None
+        deadline = time.monotonic() + 5
+        while True:
+            left = [name for name in namespaces() if name.startswith(self.prefix)]
+            if not left or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+        if left:
+            raise UserError(f"up: netns: namespaces left behind: {', '.join(left)}")
+
+
+def stats_lines(hosts: NetnsHosts) -> list[str]:
+    """What the kernel side did, one line per host, for the end of `swarm up`."""
+    lines = []
+    drops = hosts.stats.get("loss_drops") or {}
+    for name, line in (hosts.stats.get("delay_lines") or {}).items():
+        if line is None:
+            lines.append(f"{name}: the delay line left no statistics")
+            continue
+        held = line.get("held_ms") or {}
+        kernel = line.get("kernel") or {}
+        lost = kernel.get("queue_dropped", 0) + kernel.get("user_dropped", 0)
+        lines.append(
+            f"{name}: delay line held {line['accepted']}/{line['received']} packets, "
+            f"p50 {held.get('p50', 0):.1f} ms, max {held.get('max', 0):.1f} ms, "
+            f"{lost} lost in the queue, cpu {line['cpu_s']:.2f} s"
+        )
+    if drops:
+        lines.append(
+            "loss: nftables dropped "
+            + ", ".join(f"{count} arriving at {name}" for name, count in drops.items())
+        )
+    return lines
