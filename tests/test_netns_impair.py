@@ -1,0 +1,272 @@
+"""Kernel impairments between namespace hosts, for real (`pytest -m netns`; root).
+
+The delay line against what it was asked (added delay, jitter, nothing lost), an impaired
+paper formation over UDP whose recording shows the loss and the delay asked for, and
+`swarm up --hosts-netns` leaving nothing behind when interrupted or killed. Real delay
+cannot be lockstep: runs are short and wall-clock, and every tolerance is stated here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+import harness
+from netns import unavailable_reason
+
+pytestmark = [pytest.mark.netns, pytest.mark.network, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _needs_the_kernel_side():
+    from swarm.tools.launch.impair_kernel import missing_capabilities
+    from swarm.tools.launch.impair_spec import parse
+
+    reason = unavailable_reason() or "; ".join(
+        missing_capabilities(parse("delay=1ms loss=1% rate=1mbit"))
+    )
+    if reason:
+        pytest.skip(reason)
+
+
+ECHO = textwrap.dedent(
+    """
+    import json, socket, struct, sys, time
+    if sys.argv[1] == "server":
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("0.0.0.0", 9999))
+        print("serving", flush=True)
+        while True:
+            data, peer = s.recvfrom(2048); s.sendto(data, peer)
+    host, n, gap = sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.settimeout(0.005)
+    sent, rtts, end = {}, [], None
+    for i in range(n):
+        sent[i] = time.monotonic(); s.sendto(struct.pack("!I", i), (host, 9999))
+        wake = time.monotonic() + gap
+        while time.monotonic() < wake or (i == n - 1 and len(rtts) < n and time.monotonic() < wake + 2):
+            try:
+                data = s.recv(2048)
+            except socket.timeout:
+                continue
+            rtts.append((time.monotonic() - sent[struct.unpack("!I", data)[0]]) * 1e3)
+    print(json.dumps(rtts))
+    """
+)
+
+
+def _echo_rtts(hosts, count: int, gap: float) -> list[float]:
+    server = subprocess.Popen(
+        hosts.wrap(hosts.agent_hosts[0], [sys.executable, "-c", ECHO, "server"]),
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        assert server.stdout.readline().strip() == "serving"
+        client = subprocess.run(
+            hosts.wrap(
+                hosts.bridge,
+                [
+                    sys.executable,
+                    "-c",
+                    ECHO,
+                    "client",
+                    hosts.agent_hosts[0].address,
+                    str(count),
+                    str(gap),
+                ],
+            ),  # fmt: skip
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert client.returncode == 0, client.stderr
+        return json.loads(client.stdout)
+    finally:
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait(5)
+
+
+DELAY_MS, JITTER_MS = 30.0, 5.0
+
+
+@pytest.mark.timeout(90)
+def test_the_delay_line_adds_the_delay_and_jitter_asked_for_and_loses_nothing():
+    import numpy as np
+
+    from swarm.tools.launch.impair_spec import parse
+    from swarm.tools.launch.netns_hosts import NetnsHosts
+
+    hosts = NetnsHosts(groups=1, impairment=parse(f"delay={DELAY_MS}ms jitter={JITTER_MS}ms"))
+    hosts.check()
+    hosts.build()
+    try:
+        rtts = np.array(_echo_rtts(hosts, count=300, gap=0.02))  # 50 packets/s each way
+    finally:
+        hosts.close()
+    lines = hosts.stats["delay_lines"]
+    # Nothing lost: every echo came back, and each delay line let go all it was given.
+    assert len(rtts) == 300
+    for name, line in lines.items():
+        assert line["received"] == line["accepted"] >= 300, (name, line)
+        assert line["verdict_errors"] == 0
+        assert line["kernel"]["queue_dropped"] == 0 and line["kernel"]["user_dropped"] == 0
+        held = line["held_ms"]
+        # Its holds: the asked delay, late by at most 3 ms at the median (the machine's
+        # scheduling), with the asked jitter's spread (normal, std 5 ms: within 30 %).
+        assert DELAY_MS - 1.0 <= held["p50"] <= DELAY_MS + 3.0, (name, held)
+        assert line["held_ms_std"] == pytest.approx(JITTER_MS, rel=0.3), (name, line)
+    # The round trip crosses two delay lines: 2 x 30 ms, plus the echo's own few ms.
+    assert 2 * DELAY_MS - 2.0 <= np.median(rtts) <= 2 * DELAY_MS + 8.0, np.median(rtts)
+    assert np.std(rtts) == pytest.approx(np.sqrt(2) * JITTER_MS, rel=0.35)
+
+
+def _deployed_config(tmp_path: Path) -> Path:
+    import yaml
+
+    from swarm.formation.config import with_overrides
+    from swarm.runtime.run_config import load_config
+
+    config = with_overrides(load_config(ROOT / "configs" / "paper-fig1.yaml"), v_max=2.0)
+    path = tmp_path / "paper-vmax2.yaml"
+    path.write_text(yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
+    return path
+
+
+LOSS, DELAY = 0.10, 20.0  # each way
+
+
+@pytest.mark.timeout(120)
+def test_an_impaired_paper_formation_over_udp_shows_the_loss_and_delay_asked_for(tmp_path):
+    from swarm.tools.recording.link_report import link_report
+    from swarm.tools.recording.reader import read_run
+
+    record = tmp_path / "run.mcap"
+    result = subprocess.run(
+        [*harness.SWARM, "up", str(_deployed_config(tmp_path)), "--hosts-netns", "2",
+         "--transport", "udp", "--impair", f"delay={DELAY:g}ms loss={100 * LOSS:g}%",
+         "--duration", "6", "--record", str(record), "--json", "--seed", "5"],
+        capture_output=True, text=True, timeout=100, start_new_session=True,
+    )  # fmt: skip
+    assert result.returncode in (0, 3), result.stderr[-3000:]
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert verdict["network"]["transport"] == "udp"
+    assert verdict["network"]["backend"] == "nftables+nfqueue+tbf"
+    report = link_report(read_run(record, agent_messages=True))
+    # The recording names what it ran under.
+    assert report["network"]["transport"] == "udp"
+    assert report["network"]["impairment"]["loss"] == LOSS
+    assert report["seam_dropped"] == 0  # the seam did nothing: the kernel did it all
+    # Loss: each way delivers 1 - LOSS of the messages. About 2,500 messages each way:
+    # binomial sd 0.6 %, so +-3 % is 5 sd; the in-flight ones at the end are far fewer.
+    assert report["cmd_counted"]["sent"] > 1500
+    assert report["cmd_delivered"] == pytest.approx(1 - LOSS, abs=0.03), report
+    assert report["sense_counted"]["sent"] > 1000
+    assert report["sense_delivered"] == pytest.approx(1 - LOSS, abs=0.03), report
+    # Delay: a measurement and its command cross two impaired directions, so the round
+    # trip is at least 2 x DELAY; on top come the agent's compute, the bridge's plant step
+    # (5 ms) and the machine: the median within 15 ms above it.
+    rtt_ms = 1e3 * report["rtt"]["p50"]
+    assert 2 * DELAY <= rtt_ms <= 2 * DELAY + 15.0, report["rtt"]
+    # and the delay lines held every packet for about DELAY, losing none
+    for name, line in verdict["network"]["delay_lines"].items():
+        assert line["received"] == line["accepted"], (name, line)
+        assert line["kernel"]["queue_dropped"] == 0, (name, line)
+        assert DELAY - 1.0 <= line["held_ms"]["p50"] <= DELAY + 3.0, (name, line)
+
+
+def _ours(prefix: str, run: str) -> list[str]:
+    """Processes still alive whose command line names this run or its namespaces."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if (prefix in cmdline or f"--run {run}" in cmdline) and "pytest" not in cmdline:
+            found.append(f"{entry.name}: {cmdline[:200]}")
+    return found
+
+
+def _start_impaired_run(tmp_path: Path, run: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [*harness.SWARM, "up", str(_deployed_config(tmp_path)), "--hosts-netns", "2",
+         "--impair", "delay=10ms jitter=2ms loss=5% rate=2mbit", "--duration", "60",
+         "--run", run],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+
+
+def _wait_for_plant(process: subprocess.Popen) -> str:
+    seen = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        line = process.stderr.readline()
+        seen.append(line)
+        if "up: plant started" in line:
+            return "".join(seen)
+        if not line and process.poll() is not None:
+            break
+    raise AssertionError("".join(seen)[-3000:])
+
+
+def _namespaces(prefix: str) -> list[str]:
+    from swarm.tools.launch.netns_hosts import namespaces
+
+    return [name for name in namespaces() if name.startswith(prefix)]
+
+
+@pytest.mark.timeout(120)
+def test_an_interrupted_run_leaves_no_namespace_rule_queue_or_process(tmp_path):
+    run = f"netns-int-{os.getpid()}"
+    process = _start_impaired_run(tmp_path, run)
+    prefix = f"swu{process.pid}x"
+    try:
+        _wait_for_plant(process)
+        made = _namespaces(prefix)
+        assert len(made) == 4, made  # hub, the bridge's host, two agent hosts
+        assert _ours(prefix, run)  # the delay lines and the run's processes, found by name
+        time.sleep(1.0)
+        os.killpg(process.pid, signal.SIGINT)
+        process.wait(60)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(10)
+    # The rules, qdiscs, veths and queues all lived in those namespaces: with them, gone.
+    assert _namespaces(prefix) == []
+    assert _ours(prefix, run) == []
+
+
+@pytest.mark.timeout(120)
+def test_after_a_kill_9_the_processes_die_and_the_next_run_removes_the_namespaces(tmp_path):
+    from swarm.tools.launch.netns_hosts import remove_orphans
+
+    run = f"netns-kill-{os.getpid()}"
+    process = _start_impaired_run(tmp_path, run)
+    prefix = f"swu{process.pid}x"
+    try:
+        _wait_for_plant(process)
+        os.kill(process.pid, signal.SIGKILL)  # swarm up alone: its children see it die
+        process.wait(10)
+        deadline = time.monotonic() + 15
+        while _ours(prefix, run) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert _ours(prefix, run) == []
+        assert len(_namespaces(prefix)) == 4  # what a killed run cannot remove itself
+    finally:
+        removed = remove_orphans()  # what the next run does first
+    assert len([name for name in removed if name.startswith(prefix)]) == 4
+    assert _namespaces(prefix) == []
