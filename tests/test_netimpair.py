@@ -149,3 +149,16 @@ def test_without_root_it_says_so_in_one_line(monkeypatch):
     assert up_error("--hosts-netns", "2", "--impair", "loss=5%") == (
         "error: --hosts-netns: needs root (network namespaces and netfilter rules); run it as root"
     )
+
+
+def test_compose_impair_is_not_yet_in_one_line():
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from swarm.tools.cli.main import app
+
+    config = str(Path(__file__).resolve().parents[1] / TRIANGLE)
+    result = CliRunner().invoke(app, ["compose", config, "--impair", "loss=5%"])
+    assert result.exit_code == 1
+    assert result.output.strip().startswith("error: --impair: not yet for compose")

@@ -152,10 +152,19 @@ def compose(
     agent_image: Optional[str] = typer.Option(
         None, "--agent-image", help="the image your agents (--agent-cmd) run in; default: --image"
     ),
+    impair: Optional[str] = typer.Option(
+        None, "--impair", help="kernel impairments on the containers' links: not yet"
+    ),
 ) -> None:
     """Write the docker-compose file running CONFIG: routers, the bridge, one service per agent."""
     from swarm.formation.graph import Formation
     from swarm.tools.deploy.compose_compat import COMPAT_LEVELS
+
+    if impair is not None:
+        fail(
+            "--impair: not yet for compose; `swarm up CONFIG --hosts-netns N --impair ...` "
+            "impairs namespace hosts (docs/network.md)"
+        )
 
     if compat not in COMPAT_LEVELS:
         fail(f"--compat: {compat!r} is not one of {', '.join(COMPAT_LEVELS)}")

@@ -10,13 +10,17 @@ not written anywhere, so it is measured from what both ends say (docs/network.md
   the measurements the bridge sent it. An agent whose final status was lost is left out
   (`no_final`); a measurement still in flight at the end counts as lost.
 - cmd delivered (agent -> bridge): an agent numbers its commands `seq` 0, 1, 2, ...; the
-  share of the numbers between the first and the last received that arrived.
+  share of the numbers between the first and the last received that the plant got (past
+  the network and then the seam).
 - round trip (`rtt`): for each measurement answered, the plant time from the bridge sending
-  it to the first command computed from it (`sense_seq`) reaching the bridge. It holds
-  both directions' delays, the agent's compute and up to one plant step; a delay `D`
-  added each way adds `2 D`. In wall-clock mode plant time runs with the wall clock.
-- seam_dropped: what the fault seam itself dropped, to tell the two apart.
+  it (into the seam) to the first command computed from it (`sense_seq`) reaching the
+  plant (out of the seam). It holds both directions' delays, the agent's compute and up
+  to one plant step; a delay `D` added each way adds `2 D`. In wall-clock mode plant time
+  runs with the wall clock.
+- seam_dropped: what the fault seam itself dropped (counted in the ratios too), to tell
+  the seam's part from the network's.
 
+So a seam run and a kernel run of the same nominal delay and loss are measured alike.
 Percentiles are over every agent's messages together. Ratios count messages, not
 packets: zenoh may carry several messages in one packet.
 """
@@ -51,22 +55,22 @@ def link_report(run) -> dict:
     for agent in run.formation.ids:
         sent_at: dict = {}
         for record in run.sense.get(agent, []):
-            if record.get("fault") == "drop":
-                seam_dropped += 1
-            else:
-                sent_at.setdefault(record.get("seq"), record.get("sent_at"))
+            seam_dropped += record.get("fault") == "drop"
+            sent_at.setdefault(record.get("seq"), record.get("sent_at"))
         cmds = run.cmd.get(agent, [])
-        seqs = sorted({c["seq"] for c in cmds if isinstance(c.get("seq"), int)})
+        seqs = {c["seq"] for c in cmds if isinstance(c.get("seq"), int)}
         if seqs:
-            cmd_expected += seqs[-1] - seqs[0] + 1
-            cmd_arrived += len(seqs)
+            cmd_expected += max(seqs) - min(seqs) + 1
+            cmd_arrived += len({c["seq"] for c in cmds if c.get("delivered_at") is not None})
+        seam_dropped += sum(c.get("fault") == "drop" for c in cmds)
         answered = set()
-        for record in sorted(cmds, key=lambda c: c.get("sent_at") or 0.0):
+        delivered = [c for c in cmds if c.get("delivered_at") is not None]
+        for record in sorted(delivered, key=lambda c: c["delivered_at"]):
             seq = record.get("sense_seq")
             if seq is None or seq in answered or sent_at.get(seq) is None:
                 continue
             answered.add(seq)
-            rtts.append(record["sent_at"] - sent_at[seq])
+            rtts.append(record["delivered_at"] - sent_at[seq])
         status = final_status.get(agent)
         if status is None:
             no_final.append(agent)
