@@ -43,6 +43,8 @@ SENDER = textwrap.dedent(
     import socket, struct, sys, time
     host, rate, seconds = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # packets held in the queue count against the sender's buffer: room for the delay's worth
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 32 << 20)
     pad = bytes(100)
     start = time.monotonic(); sent = 0; total = int(rate * seconds)
     while sent < total:
@@ -53,7 +55,7 @@ SENDER = textwrap.dedent(
             except (BlockingIOError, OSError):
                 time.sleep(0.0005)
         time.sleep(0.0005)
-    print(sent)
+    print(sent, time.monotonic() - start)
     """
 )
 
@@ -97,7 +99,8 @@ def one_rate(rate: float, delay_ms: float, seconds: float) -> dict:
     line = hosts.stats["delay_lines"]["b"]
     return {
         "rate_pps": rate,
-        "sent": int(sender.stdout.strip() or 0),
+        "sent": int(sender.stdout.split()[0]),
+        "achieved_pps": int(sender.stdout.split()[0]) / float(sender.stdout.split()[1]),
         "received": int(len(latencies)),
         "latency_ms": {
             "p50": float(np.percentile(latencies, 50) * 1e3),
@@ -109,7 +112,10 @@ def one_rate(rate: float, delay_ms: float, seconds: float) -> dict:
             "received": line["received"],
             "accepted": line["accepted"],
             "max_held": line["max_held"],
-            "cpu_per_s": line["cpu_s"] / seconds,
+            "cpu_per_s": line["cpu_s"] / float(sender.stdout.split()[1]),
+            "cpu_us_per_packet": 1e6 * line["cpu_s"] / max(1, line["received"]),
+            "late_p50_us": line["lateness_us"].get("p50"),
+            "late_p99_us": line["lateness_us"].get("p99"),
             "kernel_dropped": line["kernel"].get("queue_dropped", 0)
             + line["kernel"].get("user_dropped", 0),
         },
