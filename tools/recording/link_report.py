@@ -6,9 +6,12 @@ The fault seam writes each message's fate into its record; a real network's effe
 not written anywhere, so it is measured from what both ends say (docs/network.md):
 
 - sense delivered (bridge -> agent): an agent's final `/status` (sent as it stops, after
-  the bridge's last measurement) carries `received`, the measurements it accepted, against
-  the measurements the bridge sent it. An agent whose final status was lost is left out
-  (`no_final`); a measurement still in flight at the end counts as lost.
+  the bridge's last measurement) carries `received`, the measurements its law took,
+  against the measurements the bridge sent it. The agent holds only the newest
+  measurement (agent/bus.py), so one overwritten by a newer one before the agent took it
+  counts as not delivered, as it is for the law: on TCP, the burst that follows a
+  retransmission. An agent whose final status was lost is left out (`no_final`); a
+  measurement still in flight at the end counts as lost.
 - cmd delivered (agent -> bridge): an agent numbers its commands `seq` 0, 1, 2, ...; the
   share of the numbers between the first and the last received that the plant got (past
   the network and then the seam).
