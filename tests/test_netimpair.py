@@ -162,3 +162,27 @@ def test_compose_impair_is_not_yet_in_one_line():
     result = CliRunner().invoke(app, ["compose", config, "--impair", "loss=5%"])
     assert result.exit_code == 1
     assert result.output.strip().startswith("error: --impair: not yet for compose")
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_a_loopback_run_over_udp_names_its_transport_in_the_recording(tmp_path):
+    import subprocess
+    from pathlib import Path
+
+    import harness
+    from swarm.tools.recording.link_report import link_report
+    from swarm.tools.recording.reader import read_run
+
+    record = tmp_path / "udp.mcap"
+    config = str(Path(__file__).resolve().parents[1] / TRIANGLE)
+    result = subprocess.run(
+        [*harness.SWARM, "up", config, "--transport", "udp", "--duration", "1",
+         "--record", str(record)],
+        capture_output=True, text=True, timeout=50, start_new_session=True,
+    )  # fmt: skip
+    assert result.returncode in (0, 3), result.stderr[-2000:]
+    report = link_report(read_run(record, agent_messages=True))
+    assert report["network"] == {"hosts": "loopback", "transport": "udp", "impair": "none"}
+    assert report["cmd_counted"]["arrived"] > 100  # 3 agents at 50 Hz for 1 s, over UDP
