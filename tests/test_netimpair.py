@@ -132,7 +132,7 @@ def up_error(*args: str) -> str:
         (["--hosts-netns", "1", "--impair", "delay=30"], "error: --impair: delay=30: a time"),
         (["--hosts-netns", "0"], "error: --hosts-netns: must be 1 or more, got 0"),
         (["--transport", "sctp"], "error: --transport: 'sctp': one of tcp, udp, quic"),
-        (["--transport", "quic"], "error: --transport quic: not yet"),
+        (["--transport", "quic", "--agent-cmd", "true {id}"], "error: --transport quic: not yet"),
         (["--hosts-netns", "2", "--hosts", "2"], "error: --hosts-netns: replaces --hosts"),
         (
             ["--hosts-netns", "1", "--lockstep", "--impair", "delay=5ms"],
@@ -167,7 +167,8 @@ def test_compose_impair_is_not_yet_in_one_line():
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(60)
-def test_a_loopback_run_over_udp_names_its_transport_in_the_recording(tmp_path):
+@pytest.mark.parametrize("transport", ["udp", "quic"])
+def test_a_loopback_run_over_udp_or_quic_names_its_transport_in_the_recording(tmp_path, transport):
     import subprocess
     from pathlib import Path
 
@@ -178,11 +179,11 @@ def test_a_loopback_run_over_udp_names_its_transport_in_the_recording(tmp_path):
     record = tmp_path / "udp.mcap"
     config = str(Path(__file__).resolve().parents[1] / TRIANGLE)
     result = subprocess.run(
-        [*harness.SWARM, "up", config, "--transport", "udp", "--duration", "1",
+        [*harness.SWARM, "up", config, "--transport", transport, "--duration", "1",
          "--record", str(record)],
         capture_output=True, text=True, timeout=50, start_new_session=True,
     )  # fmt: skip
     assert result.returncode in (0, 3), result.stderr[-2000:]
     report = link_report(read_run(record, agent_messages=True))
-    assert report["network"] == {"hosts": "loopback", "transport": "udp", "impair": "none"}
-    assert report["cmd_counted"]["arrived"] > 100  # 3 agents at 50 Hz for 1 s, over UDP
+    assert report["network"] == {"hosts": "loopback", "transport": transport, "impair": "none"}
+    assert report["cmd_counted"]["arrived"] > 100  # 3 agents at 50 Hz for 1 s

@@ -310,7 +310,7 @@ VERBS: dict[str, Verb] = {
                 "transport",
                 "str",
                 "tcp",
-                "zenoh transport: tcp, or udp (best effort)",
+                "zenoh transport: tcp, udp (best effort) or quic (TLS, certificates made per run)",
             ),
         ),
     ),

@@ -414,6 +414,8 @@ def up(
     options.netns, options.transport = netns, transport
     if netns is not None and (agent_cmd is not None or agent_cmd_for):
         fail("--hosts-netns: not yet with --agent-cmd / --agent-cmd-for")
+    if transport == "quic" and (agent_cmd is not None or agent_cmd_for):
+        fail("--transport quic: not yet with --agent-cmd / --agent-cmd-for (no TLS config)")
     _warn_if_fast_start(formation_config)  # once every flag is known good
     return up(config, formation_config, options)
 
@@ -425,11 +427,8 @@ def _netns_hosts(hosts_netns, impair, transport, seed, lockstep, hosts, secure):
 
     if transport not in TRANSPORTS:
         fail(f"--transport: {transport!r}: one of {', '.join(TRANSPORTS)}")
-    if transport == "quic":
-        fail(
-            "--transport quic: not yet (the installed zenoh has QUIC, but it needs TLS "
-            "certificates, which swarm up does not make yet); use tcp or udp"
-        )
+    if transport == "quic" and secure is not None:
+        fail("--transport quic: not yet with --secure (its router is TCP)")
     if hosts_netns is None:
         if impair is not None:
             fail("--impair: needs --hosts-netns N (the impairments are on the namespace links)")

@@ -70,6 +70,7 @@ class UpOptions:
     # impaired (tools/launch/netns_hosts.py); --transport: tcp, udp (docs/network.md)
     netns: Optional[NetnsHosts] = None
     transport: str = "tcp"
+    client_zenoh_config: Optional[str] = None  # set by up() for quic: the CA to check with
 
 
 class BridgeEvents:
@@ -186,6 +187,24 @@ def up(config_path: str, config, options: UpOptions) -> int:
         bridge_flags["listen"] = [netns.listen_endpoint()]
     elif options.transport != "tcp":
         bridge_flags["listen"] = [f"{options.transport}/127.0.0.1:0"]
+    quic_folder = None
+    if options.transport == "quic":  # TLS: a throw-away CA and certificate for this run
+        import tempfile
+        from pathlib import Path
+
+        from swarm.tools.launch.netns_hosts import SUBNET
+        from swarm.tools.launch.quic_certs import quic_configs
+
+        quic_folder = Path(tempfile.mkdtemp(prefix="swarm-quic-"))
+        try:
+            bridge_file, client_file = quic_configs(
+                quic_folder, f"{SUBNET}.1" if netns is not None else "127.0.0.1"
+            )
+        except BaseException:
+            shutil.rmtree(quic_folder, ignore_errors=True)
+            raise
+        bridge_flags["zenoh_config_file"] = str(bridge_file)
+        options.client_zenoh_config = str(client_file)
     router = None
     if options.secure:
         from swarm.tools.deploy.secure_router import start_router
@@ -224,6 +243,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
             netns.build()
         except BaseException:
             restore_signals()
+            if quic_folder is not None:
+                shutil.rmtree(quic_folder, ignore_errors=True)
             raise
         bridge_args = netns.wrap(netns.bridge, bridge_args)
     progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
@@ -235,6 +256,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
         if netns is not None:
             netns.close()
         restore_signals()
+        if quic_folder is not None:
+            shutil.rmtree(quic_folder, ignore_errors=True)
         raise
     events = BridgeEvents(bridge.stdout)
     agents: list = []  # subprocess.Popen, or agent_fork.ForkedAgent (the same calls)
@@ -266,6 +289,8 @@ def up(config_path: str, config, options: UpOptions) -> int:
                 netns.close()
         finally:
             restore_signals()
+            if quic_folder is not None:
+                shutil.rmtree(quic_folder, ignore_errors=True)
 
     if verdict is None:
         raise UserError(f"up: {error or 'the bridge ended without a verdict'}")
@@ -293,6 +318,8 @@ def agent_commands(
     `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
     # each agent picks its own identity from the directory
     common = dict(run=run, connect=[endpoint], lockstep=options.lockstep, secure=options.secure)
+    if options.client_zenoh_config is not None:
+        common["zenoh_config_file"] = options.client_zenoh_config
     if options.hosts > 0:
         from swarm.agent.host import format_ids, split_ids
 
