@@ -84,6 +84,18 @@ def sweep(
         "--pool/--no-pool",
         help="reuse warm bridge and agent processes from run to run (docs/sweeps.md)",
     ),
+    cluster: Optional[str] = typer.Option(
+        None,
+        "--cluster",
+        help="run the cells on a Dask cluster: tcp://HOST:PORT of its scheduler, or local:N "
+        "worker processes here (docs/sweeps.md#on-a-cluster)",
+    ),
+    cluster_share: Optional[Path] = typer.Option(
+        None,
+        "--cluster-share",
+        help="with --cluster: workers write the recordings under this directory (the same "
+        "path on every host) instead of sending them back",
+    ),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from swarm.tools.sweep import grid as sweeps
@@ -125,9 +137,30 @@ def sweep(
     )
     if pool and engine != "processes":
         fail("--pool: warm processes are for --engine processes")
+    where = None
+    if cluster is not None or cluster_share is not None:
+        from swarm.tools.cli import sweep_cluster
+
+        where = sweep_cluster.check_options(cluster, cluster_share, jobs)
     runner = _runner(pool, run_timeout or 3 * duration + 60)
     job = sweeps.Sweep(out, settings, sweeps.grid(gains, delays, drops, extras), repeats, runner)
     _check_engine(engine, check, lockstep, base, out, extras, tolerance)
+    if where is not None:  # connects first: an unreachable scheduler fails before anything
+        mode = "twin" if engine == "twin" else ("lockstep" if lockstep else "wall clock")
+        sweep_cluster.sweep(
+            job,
+            where,
+            share=cluster_share,
+            engine=engine,
+            pool=pool,
+            timeout_s=run_timeout or 3 * duration + 60,
+            progress=progress,
+            check=check,
+            base=base,
+            axis_fields=axis_fields,
+            mode=mode,
+        )
+        return
     job.prepare()
     _mark_engine(out, engine)
     total = len(job.specs())

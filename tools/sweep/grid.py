@@ -358,16 +358,17 @@ class SwarmUpRunner:
         )
         return [sys.executable, "-c", "from swarm.tools.cli.main import main; main()", *flags]
 
+    def start(self, args: list[str]) -> subprocess.Popen:
+        """The `swarm up` process, in its own process group (a cluster's worker also ties
+        it to its own life: tools/sweep/cluster.py)."""
+        return subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        )
+
     def __call__(self, spec: RunSpec) -> RunOutcome:
         spec.record_path.parent.mkdir(parents=True, exist_ok=True)
         start = time.monotonic()
-        process = subprocess.Popen(
-            self.command(spec),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            start_new_session=True,
-        )
+        process = self.start(self.command(spec))
         with self._lock:
             self._running.add(process.pid)
         try:

@@ -1,0 +1,268 @@
+"""`swarm sweep --cluster`: the grid's runs on a real Dask scheduler and real workers.
+
+A `dask scheduler` and two `dask worker` processes on loopback (free ports, their own
+process groups, killed by pid at teardown) take a small lockstep grid; every cell's
+`/state` (times and bytes) and verdict are those of the same grid swept locally, and so
+are results.json's cells and results.csv. A worker killed mid-run (SIGKILL) has its run
+rerun on the other worker, and the sweep says so; Ctrl-C stops the workers' runs and
+leaves nothing behind. An unreachable scheduler is one line before anything starts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+
+import harness
+
+pytest.importorskip("distributed")
+
+ROOT = Path(__file__).resolve().parents[1]
+TRIANGLE = ROOT / "configs" / "triangle.yaml"
+DASK = str(Path(sys.executable).with_name("dask"))
+SAME_VERDICT = (
+    "converged",
+    "convergence_time",
+    "final_max_edge_error",
+    "flips",
+    "steady_error",
+    "duration",
+    "stopped_by",
+    "seed",
+    "exit_status",
+)
+
+
+# -- no processes ----------------------------------------------------------------------
+
+
+def test_cluster_addresses_parse_or_fail_in_one_line():
+    from swarm.tools.errors import UserError
+    from swarm.tools.sweep.cluster import Where, default_local_workers, parse_where
+
+    assert parse_where("local:3") == Where(local_workers=3)
+    assert parse_where("local") == Where(local_workers=default_local_workers())
+    assert parse_where("tcp://10.0.0.5:8786") == Where(address="tcp://10.0.0.5:8786")
+    assert parse_where("sched.lan:8786") == Where(address="tcp://sched.lan:8786")
+    for bad in ("local:0", "local:x", "tcp://host", "host:port", ":8786", "tcp://h:70000"):
+        with pytest.raises(UserError) as error:
+            parse_where(bad)
+        assert len(str(error.value).splitlines()) == 1 and "--cluster" in str(error.value)
+
+
+# -- a real scheduler and workers -------------------------------------------------------
+
+
+class DaskCluster:
+    def __init__(self, scratch: Path, workers: int = 2, host: str = "127.0.0.1"):
+        self.scratch = scratch
+        port = harness.free_port()
+        self.address = f"tcp://{host}:{port}"
+        self.scheduler = harness.spawn(
+            [DASK, "scheduler", "--host", host, "--port", str(port), "--dashboard-address",
+             f"{host}:{harness.free_port()}", "--no-show"],
+            timeout=280,
+        )  # fmt: skip
+        self.scheduler.wait_for_line(lambda line: "Scheduler at" in line, 60, stream="stderr")
+        self.workers = [self.add_worker(host) for _ in range(workers)]
+
+    def add_worker(self, host: str):
+        worker = harness.spawn(
+            [DASK, "worker", self.address, "--nthreads", "1", "--no-nanny", "--host", host,
+             "--no-dashboard", "--local-directory", str(self.scratch)],
+            timeout=280,
+        )  # fmt: skip
+        worker.wait_for_line(lambda line: "Registered to" in line, 60, stream="stderr")
+        return worker
+
+    def sweep_dirs(self) -> list[Path]:
+        """What the sweeps' runs left in the workers' own directories."""
+        return list(self.scratch.rglob("swarm-sweep-*"))
+
+    def close(self) -> None:
+        for proc in [*self.workers, self.scheduler]:
+            proc.kill()  # by pid (its process group)
+            try:
+                proc.wait(10)
+            except Exception:
+                pass
+
+
+@pytest.fixture
+def dask_cluster(tmp_path_factory):
+    cluster = DaskCluster(tmp_path_factory.mktemp("workers"))
+    try:
+        yield cluster
+    finally:
+        cluster.close()
+
+
+def state_bytes(path) -> list[tuple[int, bytes]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as handle:
+        return [
+            (m.log_time, bytes(m.data))
+            for _s, _c, m in make_reader(handle).iter_messages(topics=["/state"])
+        ]
+
+
+def sweep(out: Path, *more: str, timeout: float = 200) -> harness.Result:
+    return harness.run_swarm(
+        "sweep", TRIANGLE, "--delay-ms", "0,30", "--drop", "0,0.2", "--K", "20", "--lockstep",
+        "--duration", "1.5", "--out", out, "--no-progress", *more, timeout=timeout,
+    )  # fmt: skip
+
+
+def _children(pids: set[int], needle: str) -> list[int]:
+    """Processes whose parent is one of `pids` and whose command line holds `needle`."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+            argv = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if int(fields[1]) in pids and needle.encode() in argv and fields[0] != "Z":
+            found.append(int(entry))
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(300)
+def test_a_lockstep_grid_on_a_cluster_gives_the_cells_of_a_local_sweep_byte_for_byte(
+    tmp_path, dask_cluster
+):
+    remote = sweep(tmp_path / "cluster", "--cluster", dask_cluster.address)
+    assert remote.returncode == 0, remote.stderr
+    assert f"cluster: {dask_cluster.address}" in remote.stderr
+    assert "2 worker(s), 2 thread(s)" in remote.stderr
+    assert "cluster: 4 run(s) on 2 worker(s)" in remote.stderr
+    local = sweep(tmp_path / "local")
+    assert local.returncode == 0, local.stderr
+
+    cells = sorted(p.name for p in (tmp_path / "local" / "runs").iterdir())
+    assert len(cells) == 4
+    assert cells == sorted(p.name for p in (tmp_path / "cluster" / "runs").iterdir())
+    for cell in cells:
+        states = {
+            kind: state_bytes(tmp_path / kind / "runs" / cell / "r0.mcap")
+            for kind in ("cluster", "local")
+        }
+        assert len(states["local"]) == 76  # 1.5 s at 50 Hz, and the start
+        assert states["cluster"] == states["local"], cell
+        verdicts = {
+            kind: json.loads((tmp_path / kind / "runs" / cell / "r0.json").read_text())["verdict"]
+            for kind in ("cluster", "local")
+        }
+        assert {k: verdicts["cluster"][k] for k in SAME_VERDICT} == {
+            k: verdicts["local"][k] for k in SAME_VERDICT
+        }
+        for agent, row in verdicts["local"]["per_agent"].items():
+            for key in ("delivered", "lost", "superseded", "sense_sent", "sense_dropped"):
+                assert verdicts["cluster"]["per_agent"][agent][key] == row[key], (cell, key)
+    results = {
+        kind: json.loads((tmp_path / kind / "results.json").read_text())
+        for kind in ("cluster", "local")
+    }
+    assert results["cluster"]["cells"] == results["local"]["cells"]
+    assert (tmp_path / "cluster" / "results.csv").read_bytes() == (
+        tmp_path / "local" / "results.csv"
+    ).read_bytes()
+    report = json.loads((tmp_path / "cluster" / "cluster.json").read_text())
+    assert [entry["runs"] for entry in report] == [4] and report[0]["reruns"] == []
+    assert len(report[0]["workers"]) == 2
+    # the workers ran the runs in directories of their own, and removed them at the end
+    assert _children({w.pid for w in dask_cluster.workers}, "up") == []
+    assert harness.wait_for(lambda: not dask_cluster.sweep_dirs(), 10)
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(300)
+def test_a_worker_killed_mid_run_has_its_run_rerun_on_another_and_the_sweep_says_so(
+    tmp_path, dask_cluster
+):
+    out = tmp_path / "sweep"
+    proc = harness.swarm(
+        "sweep", TRIANGLE, "--delay-ms", "0", "--drop", "0", "--lockstep", "--duration", "20",
+        "--out", out, "--no-progress", "--cluster", dask_cluster.address, timeout=250,
+    )  # fmt: skip
+    workers = {w.pid: w for w in dask_cluster.workers}
+    running: list[int] = []
+    assert harness.wait_for(lambda: running.extend(_children(set(workers), "up")) or running, 90)
+    victim_up = running[0]
+    victim = next(pid for pid in workers if victim_up in _children({pid}, "up"))
+    os.kill(victim, signal.SIGKILL)  # the worker, mid-run; its `swarm up` dies with it
+    code = proc.wait(240)
+    assert code == 0, proc.stderr
+    assert "1 rerun after a worker was lost: K20_delay0ms_drop0 r0" in proc.stderr
+    report = json.loads((out / "cluster.json").read_text())[0]
+    assert len(report["reruns"]) == 1
+    rerun = report["reruns"][0]
+    assert rerun["run"] == "K20_delay0ms_drop0 r0" and len(rerun["lost"]) == 1
+    assert rerun["finished_on"] not in rerun["lost"]
+    outcome = json.loads((out / "runs" / "K20_delay0ms_drop0" / "r0.json").read_text())
+    assert outcome["verdict"]["duration"] == 20.0 and outcome["verdict"]["converged"]
+    assert len(state_bytes(out / "runs" / "K20_delay0ms_drop0" / "r0.mcap")) == 1001
+    # the killed worker's run went with it (PR_SET_PDEATHSIG), agents included
+    assert harness.wait_for(lambda: not _alive(victim_up), 20)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(300)
+def test_ctrl_c_stops_the_runs_on_the_workers_and_leaves_nothing_behind(tmp_path, dask_cluster):
+    out = tmp_path / "sweep"
+    proc = harness.swarm(
+        "sweep", TRIANGLE, "--delay-ms", "0,10,20", "--drop", "0", "--lockstep", "--duration",
+        "100000", "--out", out, "--no-progress", "--cluster", dask_cluster.address, timeout=200,
+    )  # fmt: skip
+    workers = {w.pid for w in dask_cluster.workers}
+    assert harness.wait_for(lambda: len(_children(workers, "up")) == 2, 90)
+    running = _children(workers, "up")
+    proc.signal_leader(signal.SIGINT)
+    code = proc.wait(60)
+    assert code == 1
+    assert "interrupted; the cluster's runs were stopped" in proc.stderr
+    assert harness.wait_for(lambda: not any(_alive(pid) for pid in running), 20)
+    assert _children(workers, "up") == []
+    # nothing of the sweep's runs is left on the workers: no process, no directory
+    tagged = set(harness.leftovers()) - workers - {dask_cluster.scheduler.pid}
+    assert harness.wait_for(
+        lambda: not (set(harness.leftovers()) - workers - {dask_cluster.scheduler.pid}), 20
+    ), tagged
+    assert dask_cluster.sweep_dirs() == []
+    assert all(w.returncode is None for w in dask_cluster.workers)  # the workers live on
+
+
+@pytest.mark.network
+def test_an_unreachable_scheduler_is_one_line_before_anything_starts(tmp_path):
+    port = harness.free_port()
+    result = harness.run_swarm(
+        "sweep", TRIANGLE, "--lockstep", "--out", tmp_path / "never",
+        "--cluster", f"tcp://127.0.0.1:{port}", timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        f"error: --cluster: no Dask scheduler answers at tcp://127.0.0.1:{port} "
+        "(Connection refused)"
+    ]
+    assert not (tmp_path / "never").exists()
