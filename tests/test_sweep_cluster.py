@@ -147,43 +147,69 @@ def test_a_lockstep_grid_on_a_cluster_gives_the_cells_of_a_local_sweep_byte_for_
     assert f"cluster: {dask_cluster.address}" in remote.stderr
     assert "2 worker(s), 2 thread(s)" in remote.stderr
     assert "cluster: 4 run(s) on 2 worker(s)" in remote.stderr
+    pooled = sweep(tmp_path / "pool", "--cluster", dask_cluster.address, "--pool")
+    assert pooled.returncode == 0, pooled.stderr
+    assert "run(s) on warm processes, 0 fresh" in pooled.stderr
     local = sweep(tmp_path / "local")
     assert local.returncode == 0, local.stderr
 
+    kinds = ("cluster", "pool")
     cells = sorted(p.name for p in (tmp_path / "local" / "runs").iterdir())
     assert len(cells) == 4
-    assert cells == sorted(p.name for p in (tmp_path / "cluster" / "runs").iterdir())
+    for kind in kinds:
+        assert cells == sorted(p.name for p in (tmp_path / kind / "runs").iterdir())
     for cell in cells:
-        states = {
-            kind: state_bytes(tmp_path / kind / "runs" / cell / "r0.mcap")
-            for kind in ("cluster", "local")
-        }
-        assert len(states["local"]) == 76  # 1.5 s at 50 Hz, and the start
-        assert states["cluster"] == states["local"], cell
-        verdicts = {
-            kind: json.loads((tmp_path / kind / "runs" / cell / "r0.json").read_text())["verdict"]
-            for kind in ("cluster", "local")
-        }
-        assert {k: verdicts["cluster"][k] for k in SAME_VERDICT} == {
-            k: verdicts["local"][k] for k in SAME_VERDICT
-        }
-        for agent, row in verdicts["local"]["per_agent"].items():
-            for key in ("delivered", "lost", "superseded", "sense_sent", "sense_dropped"):
-                assert verdicts["cluster"]["per_agent"][agent][key] == row[key], (cell, key)
-    results = {
-        kind: json.loads((tmp_path / kind / "results.json").read_text())
-        for kind in ("cluster", "local")
-    }
-    assert results["cluster"]["cells"] == results["local"]["cells"]
-    assert (tmp_path / "cluster" / "results.csv").read_bytes() == (
-        tmp_path / "local" / "results.csv"
-    ).read_bytes()
-    report = json.loads((tmp_path / "cluster" / "cluster.json").read_text())
-    assert [entry["runs"] for entry in report] == [4] and report[0]["reruns"] == []
-    assert len(report[0]["workers"]) == 2
+        local_states = state_bytes(tmp_path / "local" / "runs" / cell / "r0.mcap")
+        assert len(local_states) == 76  # 1.5 s at 50 Hz, and the start
+        here = json.loads((tmp_path / "local" / "runs" / cell / "r0.json").read_text())["verdict"]
+        for kind in kinds:
+            assert state_bytes(tmp_path / kind / "runs" / cell / "r0.mcap") == local_states, (
+                kind,
+                cell,
+            )
+            path = tmp_path / kind / "runs" / cell / "r0.json"
+            there = json.loads(path.read_text())["verdict"]
+            assert {k: there[k] for k in SAME_VERDICT} == {k: here[k] for k in SAME_VERDICT}
+            for agent, row in here["per_agent"].items():
+                for key in ("delivered", "lost", "superseded", "sense_sent", "sense_dropped"):
+                    assert there["per_agent"][agent][key] == row[key], (kind, cell, key)
+    local_results = json.loads((tmp_path / "local" / "results.json").read_text())
+    for kind in kinds:
+        results = json.loads((tmp_path / kind / "results.json").read_text())
+        assert results["cells"] == local_results["cells"]
+        assert (tmp_path / kind / "results.csv").read_bytes() == (
+            tmp_path / "local" / "results.csv"
+        ).read_bytes()
+        report = json.loads((tmp_path / kind / "cluster.json").read_text())
+        assert [entry["runs"] for entry in report] == [4] and report[0]["reruns"] == []
+        assert len(report[0]["workers"]) == 2 and sum(report[0]["tasks"].values()) == 4
     # the workers ran the runs in directories of their own, and removed them at the end
     assert _children({w.pid for w in dask_cluster.workers}, "up") == []
     assert harness.wait_for(lambda: not dask_cluster.sweep_dirs(), 10)
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(300)
+def test_a_twin_sweep_spreads_its_batches_over_the_workers_and_checks_on_them(
+    tmp_path, dask_cluster
+):
+    args = ("--delay-ms", "0,40", "--drop", "0,0.2", "--K", "10,20", "--engine", "twin")
+    remote = sweep(tmp_path / "cluster", *args, "--check", "2", "--cluster", dask_cluster.address)
+    assert remote.returncode == 0, remote.stderr
+    assert "check: all 2 run(s) agree with the twin" in remote.stdout
+    local = sweep(tmp_path / "local", *args)
+    assert local.returncode == 0, local.stderr
+    results = {
+        kind: json.loads((tmp_path / kind / "results.json").read_text())["cells"]
+        for kind in ("cluster", "local")
+    }
+    assert results["cluster"] == results["local"] and len(results["local"]) == 8
+    twin, check = json.loads((tmp_path / "cluster" / "cluster.json").read_text())
+    assert twin["runs"] == 8 and sum(twin["tasks"].values()) == 2  # two batches of 4 runs
+    assert check["runs"] == 2
+    # the sampled runs' recordings came back to the client
+    assert len(list((tmp_path / "cluster" / "check").rglob("r0.mcap"))) == 2
 
 
 @pytest.mark.slow
@@ -266,3 +292,123 @@ def test_an_unreachable_scheduler_is_one_line_before_anything_starts(tmp_path):
         "(Connection refused)"
     ]
     assert not (tmp_path / "never").exists()
+
+
+# -- the client's bookkeeping, on an in-process cluster (threads, no processes) -----------
+
+
+@pytest.fixture
+def in_process(tmp_path):
+    from distributed import Client, LocalCluster
+
+    from swarm.runtime.run_config import load_config
+    from swarm.tools.sweep import grid
+    from swarm.tools.sweep.cluster import Cluster, Where
+
+    local = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
+    cluster = Cluster(Where(address=local.scheduler_address))
+    cluster.client = Client(local)
+    settings = grid.Settings(
+        config=load_config(TRIANGLE).model_dump(mode="json"), duration=1.0, lockstep=False
+    )
+    job = grid.Sweep(tmp_path, settings, grid.grid([20], [0, 10], [0]), 1, None)
+    try:
+        yield cluster, job
+    finally:
+        cluster.client.close()
+        local.close()
+
+
+def _verdict(assessment: str) -> dict:
+    return {
+        "converged": True,
+        "convergence_time": 2.0,
+        "final_max_edge_error": 1e-3,
+        "flips": 0,
+        "realtime": {"assessment": assessment},
+    }
+
+
+# The stand-ins for the worker's run_cell live at module level: a task's function reaches
+# the (in-process) worker by reference, so these share the test's state.
+ATTEMPTS: list[str] = []
+SWEEPS: list = []
+
+
+def _falls_behind(task):
+    """The first cell falls behind twice, the second once."""
+    import time as clock
+
+    from swarm.tools.sweep.cluster_worker import CellResult
+    from swarm.tools.sweep.grid import RunOutcome
+
+    name = task.spec.cell.key
+    ATTEMPTS.append(name)
+    behind = name.startswith("K20_delay0ms") or ATTEMPTS.count(name) == 1
+    now = clock.time()
+    outcome = RunOutcome(0, _verdict("fell_behind" if behind else "kept_up"))
+    return CellResult(outcome, b"mcap", "w", "h", now, now)
+
+
+def _started_elsewhere_first(task):
+    """As if a worker "lost" had started the second cell before it died."""
+    import time as clock
+
+    from distributed import get_worker
+
+    from swarm.tools.sweep.cluster_worker import CellResult
+    from swarm.tools.sweep.grid import RunOutcome
+
+    if task.spec.cell.key.startswith("K20_delay10ms"):
+        SWEEPS[0]._on_start((0.0, {"key": get_worker().get_current_task(), "worker": "lost"}))
+    now = clock.time()
+    return CellResult(RunOutcome(0, _verdict("kept_up")), None, "alive", "h", now, now)
+
+
+def test_a_run_that_fell_behind_is_run_once_more_and_its_second_outcome_kept(
+    in_process, monkeypatch
+):
+    from swarm.tools.sweep import cluster as clusters
+    from swarm.tools.sweep.grid import load_outcome
+
+    cluster, job = in_process
+    ATTEMPTS.clear()
+    monkeypatch.setattr(clusters, "run_cell", _falls_behind)
+    monkeypatch.setattr(clusters, "end_sweep", _no_pools)
+    seen = []
+    sweep = clusters.ClusterSweep(cluster, job)
+    rows = sweep.run(lambda tally, spec, outcome: seen.append((tally.retried, tally.done)))
+    assert sorted(ATTEMPTS) == sorted(["K20_delay0ms_drop0"] * 2 + ["K20_delay10ms_drop0"] * 2)
+    assert sorted(sweep.report.retried) == ["K20_delay0ms_drop0 r0", "K20_delay10ms_drop0 r0"]
+    assert seen[-1] == (2, 2)
+    by_delay = {row["delay_ms"]: row for row in rows}
+    assert by_delay[0.0]["fell_behind"] == 1 and by_delay[0.0]["runs"] == 0  # marked
+    assert by_delay[10.0]["fell_behind"] == 0 and by_delay[10.0]["runs"] == 1  # the retry kept
+    for spec in job.specs():
+        assert load_outcome(spec.result_path).ok
+        assert spec.record_path.read_bytes() == b"mcap"  # the recording came back
+
+
+def _no_pools(sweep_id):
+    return {}
+
+
+def test_a_run_that_started_on_another_worker_first_is_reported_as_rerun(in_process, monkeypatch):
+    from swarm.tools.sweep import cluster as clusters
+
+    cluster, job = in_process
+    sweep = clusters.ClusterSweep(cluster, job)
+    SWEEPS[:] = [sweep]
+    monkeypatch.setattr(clusters, "run_cell", _started_elsewhere_first)
+    monkeypatch.setattr(clusters, "end_sweep", _no_pools)
+    tallies = []
+    sweep.run(lambda tally, spec, outcome: tallies.append(tally.rerun))
+    SWEEPS.clear()
+    assert [(r.run, r.lost, r.finished_on) for r in sweep.report.reruns] == [
+        ("K20_delay10ms_drop0 r0", ["lost"], "alive")
+    ]
+    assert tallies[-1] == 1
+    report = json.loads((job.out / "cluster.json").read_text())
+    assert report[0]["reruns"] == [
+        {"run": "K20_delay10ms_drop0 r0", "lost": ["lost"], "finished_on": "alive"}
+    ]

@@ -34,6 +34,7 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "max_hosted_agents": _lazy("swarm.tools.bench.max_agents", "max_hosted_agents"),
     "sweep_twin_speedup": _lazy("swarm.tools.bench.sweep_twin"),
     "sweep_runs_per_min": _lazy("swarm.tools.bench.sweep_pool"),
+    "sweep_cluster_runs_per_min": _lazy("swarm.tools.bench.sweep_cluster"),
     "startup": _lazy("swarm.tools.bench.startup"),
     "bridge_rss_growth": _lazy("swarm.tools.bench.bridge_rss"),
 }

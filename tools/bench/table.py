@@ -159,6 +159,16 @@ def _sweep_pool(r: dict) -> tuple[str, Optional[bool]]:
     return text, r["ratio"] >= r.get("goal_ratio", 5.0)
 
 
+def _sweep_cluster(r: dict) -> tuple[str, Optional[bool]]:
+    overhead = r.get("overhead_ms") or {}
+    text = (
+        f"local `--pool` {_fmt(r['local_pool_jobs1'])} (`--jobs 2` {_fmt(r['local_pool_jobs2'])}); "
+        f"**cluster of 1 worker {_fmt(r['cluster_1_worker'])}, of 2 {_fmt(r['cluster_2_workers'])}** "
+        f"runs a minute; overhead {_fmt(overhead.get('median'))} ms per run ({r['what']})"
+    )
+    return text, None
+
+
 def _bridge_rss(r: dict) -> tuple[str, Optional[bool]]:
     cases = [(name, c) for name, c in r.items() if isinstance(c, dict) and "mb_per_hour" in c]
     text = "; ".join(
@@ -212,6 +222,12 @@ ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] =
         "`swarm sweep --pool` runs a minute against fresh processes, same sweep",
         ">= 5×",
         _sweep_pool,
+    ),
+    (
+        "sweep_cluster_runs_per_min",
+        "`swarm sweep --pool --cluster local:N` runs a minute, N = 1, 2, against local `--pool`",
+        "(no goal; the gain stops at the cores)",
+        _sweep_cluster,
     ),
     (
         "bridge_rss_growth_mb_per_hour",

@@ -137,6 +137,13 @@ def _summary(report) -> None:
     if report.reruns:
         names = ", ".join(f"{r.run} (lost {', '.join(r.lost)})" for r in report.reruns)
         parts.append(f"{len(report.reruns)} rerun after a worker was lost: {names}")
+    if report.pools:
+        pools = report.pools
+        parts.append(
+            f"{pools.get('pools_started', 0)} pool(s) started, "
+            f"{pools.get('pool_runs', 0)} run(s) on warm processes, "
+            f"{pools.get('fresh_runs', 0)} fresh"
+        )
     if report.retried:
         parts.append(f"{len(report.retried)} retried after falling behind real time")
     typer.echo("; ".join(parts), err=True)

@@ -221,6 +221,8 @@ class Report:
     reruns: list[Rerun] = field(default_factory=list)
     retried: list[str] = field(default_factory=list)  # fell behind, run again
     overhead_ms: list[float] = field(default_factory=list)  # per run: client's wall - worker's
+    pools: dict[str, int] = field(default_factory=dict)  # with --pool: the workers' pools, summed
+    tasks: dict[str, int] = field(default_factory=dict)  # worker -> tasks it finished
 
     def as_json(self) -> dict:
         data = asdict(self)
@@ -288,6 +290,10 @@ class ClusterSweep:
         with self._lock:
             return sorted(self._starts.get(key, set()) - {finished_on})
 
+    def _count(self, worker: str) -> None:
+        with self._lock:
+            self.report.tasks[worker] = self.report.tasks.get(worker, 0) + 1
+
     # -- tasks ------------------------------------------------------------
 
     def _key(self, what: str) -> str:
@@ -327,6 +333,7 @@ class ClusterSweep:
             tmp = spec.record_path.with_name(spec.record_path.name + ".tmp")
             tmp.write_bytes(result.recording)
             tmp.replace(spec.record_path)
+        self._count(result.worker)
         lost = self._lost(future.key, result.worker)
         if lost:
             self.report.reruns.append(Rerun(_name(spec), lost, result.worker))
@@ -423,6 +430,8 @@ class ClusterSweep:
                 except Exception as error:
                     why = f"cluster: {_one_line(error)}"
                     outcomes, worker = [RunOutcome(exit_code=1, error=why) for _ in chunk], ""
+                if worker:
+                    self._count(worker)
                 if worker and self._lost(future.key, worker):
                     self.report.reruns.append(
                         Rerun(f"twin batch of {len(chunk)}", self._lost(future.key, worker), worker)
@@ -459,7 +468,9 @@ class ClusterSweep:
     def finish(self) -> None:
         """Close this sweep's pools on every worker; write DIR/cluster.json."""
         try:
-            self.client.run(end_sweep, self.id)
+            for counts in self.client.run(end_sweep, self.id).values():
+                for name, value in (counts or {}).items():
+                    self.report.pools[name] = self.report.pools.get(name, 0) + value
         except Exception:
             pass
         try:

@@ -253,18 +253,26 @@ async def stop_sweep(sweep: str) -> int:
     return running
 
 
-def end_sweep(sweep: str) -> None:
-    """The sweep is over: close its pools here and remove its directory."""
+def end_sweep(sweep: str) -> dict:
+    """The sweep is over: close its pools here and remove its directory. Returns what the
+    pools did here (as `swarm sweep --pool` reports it), or {} without a pool."""
     with _LOCK:
         state = _SWEEPS.pop(sweep, None)
         _ENDED.add(sweep)
     if state is None:
-        return
+        return {}
     with state.lock:
         pools, state.pool_runner = state.pool_runner, None
+    counts = {}
     if pools is not None:
         pools.close()
+        counts = {
+            "pools_started": pools.pools_started,
+            "pool_runs": pools.pool_runs,
+            "fresh_runs": pools.fresh_runs,
+        }
     state.remove()
+    return counts
 
 
 def probe() -> dict:
