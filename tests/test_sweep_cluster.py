@@ -147,7 +147,10 @@ def test_a_lockstep_grid_on_a_cluster_gives_the_cells_of_a_local_sweep_byte_for_
     assert f"cluster: {dask_cluster.address}" in remote.stderr
     assert "2 worker(s), 2 thread(s)" in remote.stderr
     assert "cluster: 4 run(s) on 2 worker(s)" in remote.stderr
-    pooled = sweep(tmp_path / "pool", "--cluster", dask_cluster.address, "--pool")
+    share = tmp_path / "share"  # as a mount every worker sees: the recordings go there
+    pooled = sweep(
+        tmp_path / "pool", "--cluster", dask_cluster.address, "--pool", "--cluster-share", share
+    )
     assert pooled.returncode == 0, pooled.stderr
     assert "run(s) on warm processes, 0 fresh" in pooled.stderr
     local = sweep(tmp_path / "local")
@@ -162,11 +165,10 @@ def test_a_lockstep_grid_on_a_cluster_gives_the_cells_of_a_local_sweep_byte_for_
         local_states = state_bytes(tmp_path / "local" / "runs" / cell / "r0.mcap")
         assert len(local_states) == 76  # 1.5 s at 50 Hz, and the start
         here = json.loads((tmp_path / "local" / "runs" / cell / "r0.json").read_text())["verdict"]
+        assert not (tmp_path / "pool" / "runs" / cell / "r0.mcap").exists()
         for kind in kinds:
-            assert state_bytes(tmp_path / kind / "runs" / cell / "r0.mcap") == local_states, (
-                kind,
-                cell,
-            )
+            where = share if kind == "pool" else tmp_path / kind
+            assert state_bytes(where / "runs" / cell / "r0.mcap") == local_states, (kind, cell)
             path = tmp_path / kind / "runs" / cell / "r0.json"
             there = json.loads(path.read_text())["verdict"]
             assert {k: there[k] for k in SAME_VERDICT} == {k: here[k] for k in SAME_VERDICT}
@@ -412,3 +414,60 @@ def test_a_run_that_started_on_another_worker_first_is_reported_as_rerun(in_proc
     assert report[0]["reruns"] == [
         {"run": "K20_delay10ms_drop0 r0", "lost": ["lost"], "finished_on": "alive"}
     ]
+
+
+# -- other hosts: the scheduler, two workers and the client in namespaces of their own ----
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(300)
+def test_cells_run_on_workers_of_other_hosts_and_match_a_local_sweep(tmp_path):
+    from netns import Lan, remove_orphans, unavailable_reason, wait_for_line
+
+    reason = unavailable_reason()
+    if reason:
+        pytest.skip(reason)
+    remove_orphans()
+    swarm = harness.SWARM[0] if len(harness.SWARM) == 1 else "swarm"
+    with Lan("cluster") as lan:
+        scheduler, *workers = (lan.add_host(name) for name in ("sched", "w1", "w2"))
+        client = lan.add_host("client")
+        address = f"tcp://{scheduler.address}:8786"
+        log = tmp_path / "scheduler.log"
+        process = lan.spawn(
+            scheduler,
+            [DASK, "scheduler", "--host", scheduler.address, "--port", "8786",
+             "--no-dashboard", "--no-show"],
+            log,
+        )  # fmt: skip
+        wait_for_line(log, "Scheduler at", 60, process)
+        for index, host in enumerate(workers):
+            log = tmp_path / f"worker{index}.log"
+            process = lan.spawn(
+                host,
+                [DASK, "worker", address, "--nthreads", "1", "--no-nanny", "--host",
+                 host.address, "--no-dashboard", "--local-directory", str(tmp_path / host.name)],
+                log,
+            )  # fmt: skip
+            wait_for_line(log, "Registered to", 60, process)
+        log = tmp_path / "sweep.log"
+        args = ("--delay-ms", "0,30", "--drop", "0,0.2", "--K", "20", "--lockstep")
+        process = lan.spawn(
+            client,
+            [swarm, "sweep", str(TRIANGLE), *args, "--duration", "1.5", "--out",
+             str(tmp_path / "cluster"), "--no-progress", "--cluster", address],
+            log,
+        )  # fmt: skip
+        assert process.wait(200) == 0, log.read_text()[-3000:]
+    report = json.loads((tmp_path / "cluster" / "cluster.json").read_text())[0]
+    hosts = {w.split("://")[1].rsplit(":", 1)[0] for w in report["workers"]}
+    assert hosts == {host.address for host in workers}  # the runs went to the other hosts
+    assert set(report["tasks"]) <= set(report["workers"]) and sum(report["tasks"].values()) == 4
+    local = sweep(tmp_path / "local")
+    assert local.returncode == 0, local.stderr
+    for cell in sorted(p.name for p in (tmp_path / "local" / "runs").iterdir()):
+        assert state_bytes(tmp_path / "cluster" / "runs" / cell / "r0.mcap") == state_bytes(
+            tmp_path / "local" / "runs" / cell / "r0.mcap"
+        ), cell
