@@ -47,9 +47,10 @@ from swarm.tools.sweep.grid import RunOutcome, RunSpec, Sweep, save_outcome
 LOCAL = "local"
 CONNECT_TIMEOUT = 10.0  # s to reach a scheduler before `--cluster` gives up
 LOCAL_START_TIMEOUT = 120.0  # s for a local cluster's workers to come up
-# Runs one host takes at once by default (`--cluster local`): the wall-clock triangle
-# stays `kept_up` at this many concurrent runs per 2 cores (docs/sweeps.md, measured).
-RUNS_PER_CORE = 1.0
+# Runs one host takes at once by default (`--cluster local`), per core: on 2 cores the
+# wall-clock paper formation (11 processes a run) stayed `kept_up` with 4 runs at once
+# and turned marginal at 6; the triangle kept up with 6, marginal at 8 (docs/sweeps.md).
+RUNS_PER_CORE = 2.0
 
 
 class ClusterError(ToolError, RuntimeError):
