@@ -29,8 +29,9 @@ from swarm.tools.errors import ToolError
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "configs" / "triangle.yaml"
 DURATION = 5.0  # plant s per run
-GRID = ("--delay-ms", "0,10,20,30", "--drop", "0,0.1", "--repeats", "2")
-RUNS = 16
+GRID = ("--delay-ms", "0,10,20,30", "--drop", "0,0.1")
+RUNS = 16  # 8 cells, 2 repeats
+LONG_RUNS = 48  # `long`: 6 repeats, local `--jobs 2` against 2 workers (0: none)
 OVERHEAD_RUNS = 12
 SIDES = {
     "local_pool_jobs1": ("--jobs", "1"),
@@ -44,11 +45,12 @@ class ClusterBenchError(ToolError, RuntimeError):
     pass
 
 
-def _sweep(out: Path, more: tuple[str, ...]) -> float:
+def _sweep(out: Path, more: tuple[str, ...], runs: int = RUNS) -> tuple[float, float]:
+    """(wall s of the whole `swarm sweep`, the median of the runs' own wall s)."""
     from swarm.tools.processes import swarm_command
 
     args = [
-        *swarm_command(), "sweep", str(CONFIG), *GRID, "--lockstep",
+        *swarm_command(), "sweep", str(CONFIG), *GRID, "--repeats", str(runs // 8), "--lockstep",
         "--duration", f"{DURATION:g}", "--out", str(out), "--no-progress", "--pool", *more,
     ]  # fmt: skip
     began = time.monotonic()
@@ -60,9 +62,9 @@ def _sweep(out: Path, more: tuple[str, ...]) -> float:
         last = (result.stderr.strip().splitlines() or ["(no message)"])[-1]
         raise ClusterBenchError(f"swarm sweep {' '.join(more)}: status {result.returncode}: {last}")
     outcomes = [json.loads(path.read_text()) for path in out.glob("runs/*/r*.json")]
-    if len(outcomes) != RUNS or any(o["verdict"] is None for o in outcomes):
-        raise ClusterBenchError(f"{out}: expected {RUNS} runs with verdicts")
-    return wall
+    if len(outcomes) != runs or any(o["verdict"] is None for o in outcomes):
+        raise ClusterBenchError(f"{out}: expected {runs} runs with verdicts")
+    return wall, statistics.median(o["wall_s"] for o in outcomes)
 
 
 def overhead_ms(runs: int = OVERHEAD_RUNS) -> dict:
@@ -98,12 +100,17 @@ def overhead_ms(runs: int = OVERHEAD_RUNS) -> dict:
     }
 
 
-def run() -> dict:
+def run(long_runs: int = LONG_RUNS) -> dict:
     load_before = os.getloadavg()
-    figures = {}
+    figures, run_walls, long = {}, {}, {}
     with tempfile.TemporaryDirectory(prefix="bench-sweep-cluster-") as tmp:
         for name, more in SIDES.items():
-            figures[name] = RUNS / _sweep(Path(tmp) / name, more) * 60.0
+            wall, run_walls[name] = _sweep(Path(tmp) / name, more)
+            figures[name] = RUNS / wall * 60.0
+        if long_runs:
+            for name in ("local_pool_jobs2", "cluster_2_workers"):
+                wall, _ = _sweep(Path(tmp) / f"{name}-long", SIDES[name], long_runs)
+                long[name] = long_runs / wall * 60.0
     overhead = overhead_ms()
     load_after = os.getloadavg()
     base = figures["local_pool_jobs1"]
@@ -114,6 +121,8 @@ def run() -> dict:
             **figures,
             "ratio_1_worker": figures["cluster_1_worker"] / base,
             "ratio_2_workers": figures["cluster_2_workers"] / base,
+            "run_wall_s_median": run_walls,
+            **({"long": {"runs": long_runs, **long}} if long else {}),
             "overhead_ms": overhead,
             "cores": os.cpu_count(),
             "load_average_before": round(load_before[0], 2),
