@@ -471,3 +471,33 @@ def test_cells_run_on_workers_of_other_hosts_and_match_a_local_sweep(tmp_path):
         assert state_bytes(tmp_path / "cluster" / "runs" / cell / "r0.mcap") == state_bytes(
             tmp_path / "local" / "runs" / cell / "r0.mcap"
         ), cell
+
+
+def _sweep_error(tmp_path, *args) -> str:
+    from typer.testing import CliRunner
+
+    from swarm.tools.cli.main import app
+
+    out = tmp_path / "never"
+    result = CliRunner().invoke(
+        app, ["sweep", str(TRIANGLE), "--lockstep", "--out", str(out), *map(str, args)]
+    )
+    assert result.exit_code == 1, result.output
+    assert "Traceback" not in result.output and not out.exists()
+    (line,) = result.stderr.splitlines()
+    return line
+
+
+def test_bad_cluster_flags_are_one_line_each_before_anything_starts(tmp_path):
+    assert _sweep_error(tmp_path, "--cluster", "local:0") == (
+        "error: --cluster: 'local:0': give local:N with N >= 1 worker processes"
+    )
+    assert _sweep_error(tmp_path, "--cluster", "local:2", "--jobs", "2") == (
+        "error: --jobs: with --cluster the workers' threads decide how many runs go at once"
+    )
+    assert _sweep_error(tmp_path, "--cluster", "local:1", "--cluster-share", "rel/dir") == (
+        "error: --cluster-share: rel/dir: give an absolute path, the same on every worker"
+    )
+    assert _sweep_error(tmp_path, "--cluster-share", tmp_path) == (
+        "error: --cluster-share: the recordings' shared directory is for --cluster"
+    )

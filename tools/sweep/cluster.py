@@ -27,6 +27,7 @@ import os
 import secrets
 import threading
 import time
+from asyncio import CancelledError
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
@@ -117,17 +118,23 @@ class Cluster:
         if self.where.local_workers:
             from distributed import LocalCluster
 
-            self._local = LocalCluster(
-                n_workers=self.where.local_workers,
-                threads_per_worker=1,  # one run per process: no threads share a zenoh session
-                processes=True,
-                host="127.0.0.1",
-                scheduler_port=0,
-                dashboard_address="127.0.0.1:0",
-                silence_logs=logging.ERROR,
-            )
-            self.client = Client(self._local, timeout=CONNECT_TIMEOUT)
-            self.client.wait_for_workers(self.where.local_workers, timeout=LOCAL_START_TIMEOUT)
+            try:
+                self._local = LocalCluster(
+                    n_workers=self.where.local_workers,
+                    threads_per_worker=1,  # one run per process: no threads share a session
+                    processes=True,
+                    host="127.0.0.1",
+                    scheduler_port=0,
+                    dashboard_address="127.0.0.1:0",
+                    silence_logs=logging.ERROR,
+                )
+                self.client = Client(self._local, timeout=CONNECT_TIMEOUT)
+                self.client.wait_for_workers(self.where.local_workers, timeout=LOCAL_START_TIMEOUT)
+            except Exception as error:
+                self.close()
+                raise UserError(
+                    f"--cluster {self.where}: the local cluster did not start ({_one_line(error)})"
+                ) from None
         else:
             _reachable(self.where.address)
             try:
@@ -326,7 +333,8 @@ class ClusterSweep:
         """The run's outcome, its recording written where a local sweep writes it."""
         try:
             result: CellResult = future.result()
-        except Exception as error:  # e.g. KilledWorker: the workers it ran on kept dying
+        except (Exception, CancelledError) as error:  # KilledWorker: its workers kept dying;
+            # cancelled: the scheduler went away (an asyncio CancelledError is no Exception)
             return RunOutcome(exit_code=1, error=f"cluster: {_one_line(error)}"), None
         outcome = result.outcome
         if result.recording is not None:
@@ -428,7 +436,7 @@ class ClusterSweep:
                 chunk = chunks[future.key]
                 try:
                     outcomes, worker = future.result()
-                except Exception as error:
+                except (Exception, CancelledError) as error:
                     why = f"cluster: {_one_line(error)}"
                     outcomes, worker = [RunOutcome(exit_code=1, error=why) for _ in chunk], ""
                 if worker:
