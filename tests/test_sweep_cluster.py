@@ -296,7 +296,7 @@ def test_an_unreachable_scheduler_is_one_line_before_anything_starts(tmp_path):
     assert not (tmp_path / "never").exists()
 
 
-# -- the client's bookkeeping, on an in-process cluster (threads, no processes) -----------
+# -- the client's bookkeeping, on an in-process cluster (the runs are stand-ins) ---------
 
 
 @pytest.fixture
@@ -367,6 +367,7 @@ def _started_elsewhere_first(task):
     return CellResult(RunOutcome(0, _verdict("kept_up")), None, "alive", "h", now, now)
 
 
+@pytest.mark.network  # Dask's worker starts a subprocess, even in-process
 def test_a_run_that_fell_behind_is_run_once_more_and_its_second_outcome_kept(
     in_process, monkeypatch
 ):
@@ -395,6 +396,7 @@ def _no_pools(sweep_id):
     return {}
 
 
+@pytest.mark.network  # Dask's worker starts a subprocess, even in-process
 def test_a_run_that_started_on_another_worker_first_is_reported_as_rerun(in_process, monkeypatch):
     from swarm.tools.sweep import cluster as clusters
 

@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from swarm.tools.errors import ToolError, UserError
+from swarm.tools.errors import UserError
 from swarm.tools.sweep.cluster_worker import (
     CellResult,
     CellTask,
@@ -52,10 +52,6 @@ LOCAL_START_TIMEOUT = 120.0  # s for a local cluster's workers to come up
 # wall-clock paper formation (11 processes a run) stayed `kept_up` with 4 runs at once
 # and turned marginal at 6; the triangle kept up with 6, marginal at 8 (docs/sweeps.md).
 RUNS_PER_CORE = 2.0
-
-
-class ClusterError(ToolError, RuntimeError):
-    pass
 
 
 def missing() -> Optional[str]:
