@@ -1,11 +1,14 @@
 """A formation agent written from docs/protocol.md alone: zenoh, json and the standard library.
 
     python agent.py --id 4 --run RUN --connect tcp/127.0.0.1:PORT --config run.config.json --lockstep true
+    (--zenoh-config {zenoh_config}: the session config of the run, with this agent's identity
+    in a --secure run)
 """
 import argparse
 import json
 import math
 import signal
+import sys
 import threading
 import time
 
@@ -15,10 +18,14 @@ p = argparse.ArgumentParser()
 for flag in ("--id", "--run", "--connect", "--config"):
     p.add_argument(flag, required=True)
 p.add_argument("--lockstep", default="false")
+p.add_argument("--zenoh-config", default=None)
 args = p.parse_args()
 me, lockstep, cfg = int(args.id), args.lockstep == "true", json.load(open(args.config))
 K, kappa, v_max, stale_after = cfg["K"], cfg.get("kappa", 1.0), cfg.get("v_max"), cfg.get("stale_after", 0.2)
 period = 1.0 / cfg.get("rate_hz", 50.0)
+LAW = cfg.get("law", "hierarchical")
+if LAW not in ("hierarchical", "distance_only"):  # never run a law it does not implement
+    sys.exit(f"error: law {LAW!r}: this agent implements hierarchical and distance_only")
 
 # ---- role and law (docs/protocol.md, "The law") ----
 tris, target = cfg["triangles"], cfg.get("target")
@@ -40,7 +47,8 @@ def law(rel):
     ux, uy = e_i * ix, e_i * iy
     if len(parents) == 2:
         jx, jy = rel[str(parents[1])]
-        e_j, z = jx * jx + jy * jy - lengths[1] ** 2, K / 2 * (0.5 * (ix * jy - iy * jx) - area)
+        z = K / 2 * (0.5 * (ix * jy - iy * jx) - area) if LAW == "hierarchical" else 0.0
+        e_j = jx * jx + jy * jy - lengths[1] ** 2
         ux, uy = ux + e_j * jx + z * (jy - iy), uy + e_j * jy - z * (jx - ix)  # - z J (r_j - r_i)
     ux, uy, speed = kappa * ux, kappa * uy, kappa * math.hypot(ux, uy)
     scale = v_max / speed if v_max is not None and speed > v_max else 1.0
@@ -51,12 +59,16 @@ stats = dict(ticks=0, overruns=0, late_ticks=0, max_lateness_us=0.0, stale_ticks
              malformed=0, received=0, sent=0)
 held, held_at, pending, last_t, stop = None, 0.0, [], 0.0, False
 lock, wake = threading.Lock(), threading.Event()
+def no_constant(name):  # Python's json reads NaN and Infinity by default; the protocol has none
+    raise ValueError(name)
+def count(x): return type(x) is int and 0 <= x <= 2**53  # not True, not 1.0, not beyond 2^53
+def number(x, low=-1e9): return type(x) in (int, float) and low <= x <= 1e9
 def parse_sense(payload):  # the message, or None if it must be dropped ("The version rule")
     try:
-        m = json.loads(payload)
-        ok = (set(m) == {"v", "seq", "t", "rel"} and m["v"] == 1 and type(m["seq"]) is int and m["seq"] >= 0
-              and math.isfinite(m["t"]) and m["t"] >= 0 and all(str(a) in m["rel"] for a in parents)
-              and all(len(v) == 2 and all(math.isfinite(x) for x in v) for v in m["rel"].values()))
+        m = json.loads(payload, parse_constant=no_constant)
+        ok = (set(m) == {"v", "seq", "t", "rel"} and m["v"] == 1 and count(m["seq"]) and number(m["t"], 0.0)
+              and all(str(a) in m["rel"] for a in parents)
+              and all(len(v) == 2 and all(number(x) for x in v) for v in m["rel"].values()))
         return m if ok else None
     except (ValueError, TypeError, AttributeError, KeyError):
         return None
@@ -76,7 +88,9 @@ def act(seq, t, a):
     if held is None: stats["waiting_ticks"] += 1; u = (0.0, 0.0)
     elif a > stale_after + 1e-9: stats["stale_ticks"] += 1; u = (0.0, 0.0)
     else: u = law(held["rel"])
-    cmd_pub.put(json.dumps({"v": 1, "seq": seq, "t": t, "u": list(u), "sense_seq": held and held["seq"]}))
+    cmd = {"v": 1, "seq": seq, "t": t, "u": list(u), "sense_seq": held and held["seq"]}
+    try: cmd_pub.put(json.dumps(cmd, allow_nan=False))  # never NaN on the wire
+    except ValueError: cmd_pub.put(json.dumps({**cmd, "u": [0.0, 0.0]}))
     stats["sent"] += 1
     if stats["ticks"] % max(1, round(1 / period)) == 0: status(False)
 def status(final):
@@ -90,8 +104,8 @@ def take():
     return got
 def on_tick(sample):
     try:
-        tick = json.loads(sample.payload.to_bytes())
-        assert set(tick) == {"v", "tick", "t"} and tick["v"] == 1 and type(tick["tick"]) is int
+        tick = json.loads(sample.payload.to_bytes(), parse_constant=no_constant)
+        assert set(tick) == {"v", "tick", "t"} and tick["v"] == 1 and count(tick["tick"]) and number(tick["t"], 0.0)
         tick_t = float(tick["t"])
     except (ValueError, TypeError, AssertionError):
         stats["malformed"] += 1; return
@@ -102,7 +116,7 @@ def on_signal(*_):
     stop = True
 signal.signal(signal.SIGTERM, on_signal); signal.signal(signal.SIGINT, on_signal)
 
-conf = zenoh.Config()
+conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
 for key, value in (("mode", "client"), ("connect/endpoints", [args.connect]), ("scouting/multicast/enabled", False),
                    ("connect/retry", {"period_init_ms": 100, "period_max_ms": 1000})):
     conf.insert_json5(key, json.dumps(value))
@@ -113,18 +127,21 @@ cmd_pub = session.declare_publisher(f"{base}/agent/{me}/cmd", express=True, cong
 status_pub = session.declare_publisher(f"{base}/agent/{me}/status")
 if lockstep: subs.append(session.declare_subscriber(f"{base}/clock", on_tick))
 token = session.liveliness().declare_token(f"{base}/alive/{me}")  # last: the subscribers are in place
-start, next_zero = None, math.inf
-while not stop:  # wall clock: tick on each new measurement; zero at rate_hz once it is stale
-    wake.wait(0.1 if lockstep else period); wake.clear()
+start, news, last_act, next_zero = None, False, -math.inf, math.inf
+while not stop:  # wall clock: tick on each new measurement (a quarter period apart at least); zero at rate_hz once stale
+    due = last_act + period / 4 if news else next_zero
+    wake.wait(0.1 if lockstep else min(period, max(0.0, due - time.monotonic()))); wake.clear()
     if lockstep: continue
-    before, got = held, take()
-    for payload, arrived in got: offer(parse_sense(payload), arrived)
+    before = held
+    for payload, arrived in take(): offer(parse_sense(payload), arrived)
     now = time.monotonic()
     start = now if start is None and held is not None else start
-    if held is not before:
-        act(stats["ticks"], now - start, age(now)); next_zero = held_at + stale_after + period / 2
-    elif now >= next_zero:
-        act(stats["ticks"], now - start, age(now)); next_zero = now + period
+    news = news or held is not before
+    if news and now >= last_act + period / 4:
+        act(stats["ticks"], now - start, age(now)); news, last_act = False, now
+        next_zero = held_at + stale_after + period / 2
+    elif not news and now >= next_zero:
+        act(stats["ticks"], now - start, age(now)); last_act, next_zero = now, now + period
 status(True)
 token.undeclare()
 for entity in subs + [cmd_pub, status_pub]: entity.undeclare()

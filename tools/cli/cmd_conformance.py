@@ -21,7 +21,8 @@ def conformance_command(
         list[str],
         typer.Argument(
             help="after --: the agent's command line, with placeholders {id} {run} {connect} "
-            "{config} {rate_hz} {lockstep} ({lockstep_flag}: --lockstep or nothing)"
+            "{config} {rate_hz} {lockstep} {zenoh_config} ({lockstep_flag}: --lockstep or "
+            "nothing)"
         ),
     ],
     agent_id: Annotated[
@@ -49,6 +50,13 @@ def conformance_command(
         Optional[str],
         typer.Option(help="folder for the agent's output (default: a new temporary one)"),
     ] = None,
+    laws: Annotated[
+        Optional[str],
+        typer.Option(
+            help="the laws the agent implements, comma-separated (default: the config's law); "
+            "for a config of another law every check is skipped, saying why"
+        ),
+    ] = None,
 ) -> None:
     """Run one agent alone against a scripted bridge over real zenoh (loopback, free port)
     and check each rule of docs/protocol.md: one line per check (pass, fail with what was
@@ -60,7 +68,7 @@ def conformance_command(
     Exit status: 0 every check passed (or was skipped), 1 otherwise.
     """
     from swarm.formation.graph import Formation
-    from swarm.tools.conformance.checks import RULES, Kit, KitOptions
+    from swarm.tools.conformance.checks import Kit, KitOptions
     from swarm.tools.launch.foreign_agents import check_template
 
     formation_config = load_config_or_fail(config)
@@ -86,6 +94,17 @@ def conformance_command(
             "conformance: the command must pass {lockstep} or {lockstep_flag} to the agent, "
             "or choose one --mode (lockstep or wall)"
         )
+    declared = None
+    if laws is not None:
+        from swarm.formation.laws import known_laws
+
+        declared = tuple(name.strip() for name in laws.split(",") if name.strip())
+        unknown = [name for name in declared if name not in known_laws()]
+        if not declared or unknown:
+            fail(
+                f"--laws: {', '.join(unknown) or repr(laws)}: not a known law "
+                f"(known: {', '.join(known_laws())})"
+            )
     from pathlib import Path
 
     kit = Kit(
@@ -99,6 +118,7 @@ def conformance_command(
             seed=seed,
             shutdown_limit=shutdown_limit,
             log_dir=Path(logs) if logs else None,
+            laws=declared,
         ),
     )
     import zenoh
@@ -125,7 +145,7 @@ def conformance_command(
                     "checks": [
                         {
                             "name": c.name,
-                            "rule": RULES[c.name],
+                            "rule": c.rule,
                             "result": c.result,
                             "detail": c.detail(),
                         }
@@ -141,7 +161,7 @@ def conformance_command(
         )
         for check in checks:
             print(
-                f"{check.result.upper():4}  {check.name:<15} {RULES[check.name]}"
+                f"{check.result.upper():4}  {check.name:<15} {check.rule}"
                 + (f": {check.detail()}" if check.detail() else "")
             )
         print("conformant" if passed else "NOT conformant")

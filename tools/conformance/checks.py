@@ -3,8 +3,9 @@
 The agent under test runs alone against a `ScriptedBridge`: once in lockstep (where
 the kit decides every measurement and tick and so can compare each answer with the
 reference law exactly) and once on the wall clock (timing: nothing before the first
-measurement, a tick per measurement, zero when stale). Each check collects what it
-saw; it passes only if nothing went against its rule.
+measurement, a tick per measurement but at most one per quarter period, its own clock
+in `t`, zero when stale, the newest measurement, a bridge restart). Each check collects
+what it saw; it passes only if nothing went against its rule.
 
 Every check but `law-area` uses measurements whose signed area is on target (the area
 term is zero) in a frame equal to the world's, so that one mistake in the law or the
@@ -26,6 +27,8 @@ from typing import Optional
 
 from swarm.formation.graph import Formation
 from swarm.runtime.messages import (
+    MAX_ABS,
+    MAX_COUNT,
     DecodeError,
     StateEncoder,
     decode_cmd,
@@ -43,6 +46,7 @@ RULES = {
     "handshake": "declares its liveliness token only after its subscriptions",
     "lockstep-answer": "answers every lockstep tick with one valid Cmd (seq = tick, t = tick's t) "
     "within the timeout",
+    "congestion": "lockstep: publishes every answer with congestion control block (never dropped)",
     "waiting": "before its first measurement: lockstep answers u = 0, sense_seq null; "
     "wall clock sends nothing",
     "law-distance": f"command = reference law, distance terms (area on target), to {REL_TOL:g} "
@@ -50,18 +54,35 @@ RULES = {
     "law-area": "command = reference law with an area error (the signed-area term), "
     f"to {REL_TOL:g} relative",
     "own-frame": "command is in its own frame: turning the frame by a turns the command by a",
-    "newest": "uses the newest measurement and ignores one with an older seq",
+    "newest": "uses the newest measurement and ignores one with an older seq (both time modes)",
     "stale": "commands zero once its measurement is older than stale_after, the law while it is "
     "fresh",
     "malformed": "survives malformed, truncated and wrong-version measurements and ticks, "
     "keeps the held one",
+    "out-of-range": "drops measurements with NaN/Infinity, numbers beyond +-1e9, counts beyond "
+    "2^53 or true for an integer, keeps the held one",
     "status": "publishes valid statuses with its id about once a second",
     "wall-clock": "wall clock: commands from each new measurement soon after it arrives",
+    "wall-stamps": "wall clock: Cmd seq counts its commands from 0, t is s since its first "
+    "measurement on its own clock",
+    "throttle": "wall clock: at most one tick per quarter period; the newest of a burst is used "
+    "by the next tick",
     "restart": "survives a bridge restart: token back, answers the new bridge with its "
-    "measurements",
+    "measurements (both time modes)",
     "shutdown": "on SIGTERM: final status, token removed, exit status 0, all within the limit "
     "(1 s)",
 }
+LOCKSTEP_ONLY = (
+    "lockstep-answer",
+    "congestion",
+    "law-distance",
+    "law-area",
+    "own-frame",
+    "malformed",
+    "out-of-range",
+    "status",
+)
+WALL_ONLY = ("wall-clock", "wall-stamps", "throttle")
 MALFORMED = (
     "garbage",
     "truncated",
@@ -70,11 +91,29 @@ MALFORMED = (
     "empty",
     "no neighbours",
     "not an object",
-    "huge",
+)
+# (what, which field it spoils): each keeps the agent's neighbours, so only the number is wrong
+OUT_OF_RANGE = (
+    ("a coordinate beyond 1e9", "rel"),
+    ("NaN in rel", "rel"),
+    ("Infinity in rel", "rel"),
+    ("Infinity as t", "t"),
+    ("a negative t", "t"),
+    ("seq beyond 2^53", "seq"),
+    ("1e400 as seq", "seq"),
+    # true is 1 as a number, lower than the held seq: it could pass only once that is stale
+    ("true as seq", "seq, held stale"),
 )
 SHUTDOWN_LIMIT = 1.0  # s, docs/protocol.md
 
 WALL_SETTLE = 0.5  # s the wall-clock agent gets before its first measurement
+# Wall clock: the scripted bridge has been running a while when the agent joins, so a
+# measurement's plant time is far from the agent's own clock (which `t` must be).
+WALL_T0 = 100.0  # s of plant time at the first wall-clock measurement
+WALL_SEQ0 = 100  # its seq: lower seqs are free for the newest check's stale probe
+FIRST_T_LIMIT = 0.5  # s: the first wall Cmd's t (s since its first measurement) at most
+CLOCK_SLACK = 0.3  # s (+10 %) between its t and the kit's clock over the phase
+BURSTS, BURST_SIZE = 3, 6  # the throttle check: bursts of measurements a twentieth period apart
 
 
 class AgentGone(ToolError):
@@ -88,6 +127,7 @@ MAX_MISSED = 3  # unanswered ticks in a row after which the agent counts as gone
 @dataclass
 class Check:
     name: str
+    rule: str = ""
     problems: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     ran: bool = False
@@ -102,6 +142,12 @@ class Check:
         self.ran = True
         if note and note not in self.notes:
             self.notes.append(note)
+
+    def skip(self, why: str) -> None:
+        """Not applicable after all: forget what passed (a problem seen still fails)."""
+        if not self.problems:
+            self.ran, self.notes = False, []
+            self.skipped = why
 
     @property
     def result(self) -> str:
@@ -127,6 +173,19 @@ class KitOptions:
     seed: int = 0
     shutdown_limit: float = SHUTDOWN_LIMIT
     log_dir: Optional[Path] = None
+    laws: Optional[tuple[str, ...]] = None  # the laws the agent implements (None: the config's)
+
+
+def law_area_rule(law: str) -> str:
+    """`law-area`'s rule for the config's law: only the paper's law has a signed-area term."""
+    if law == "hierarchical":
+        return RULES["law-area"]
+    if law == "distance_only":
+        return (
+            "command = reference law (distance_only: no area term) for measurements with an "
+            f"area error, to {REL_TOL:g} relative"
+        )
+    return f"command = the config's law ({law}) for measurements with an area error, to {REL_TOL:g} relative"
 
 
 def _fmt(u) -> str:
@@ -142,18 +201,24 @@ class Kit:
         self.options = options
         self.reference = Reference(self.formation, agent)
         self.scripted = Measurements(self.reference, options.seed)
-        self.checks = {name: Check(name) for name in RULES}
+        self.checks = {name: Check(name, rule) for name, rule in RULES.items()}
+        self.checks["law-area"].rule = law_area_rule(config.law)
         self.run_id = f"conformance-{os.getpid()}"
         self.folder = Path(options.log_dir or tempfile.mkdtemp(prefix="swarm-conformance-"))
         self.folder.mkdir(parents=True, exist_ok=True)
         self.config_path = self.folder / "config.json"
         self.config_path.write_text(json.dumps(config.model_dump(mode="json"), indent=2) + "\n")
+        # {zenoh_config}: the session config a run hands each agent; no credentials here
+        self.zenoh_config_path = self.folder / "zenoh.json5"
+        self.zenoh_config_path.write_text(json.dumps({"mode": "client"}) + "\n")
         self.logs: list[Path] = []
         self.rate = config.rate_hz
         self.k = 0  # the lockstep tick counter
         self.missed = 0  # unanswered ticks in a row
         self.gone: list[str] = []  # why a phase stopped early
+        self.invalid: Optional[str] = None  # the last answer that was no valid Cmd (blamed)
         self._proc = None
+        self._bridges: list[ScriptedBridge] = []
 
     # ---- the agent process --------------------------------------------------------------------
 
@@ -166,6 +231,7 @@ class Kit:
             config=str(self.config_path),
             rate_hz=self.rate,
             lockstep=lockstep,
+            zenoh_config=str(self.zenoh_config_path),
         )
         log = self.folder / f"agent-{self.agent}-{'lockstep' if lockstep else 'wall'}.log"
         self.logs.append(log)
@@ -175,35 +241,33 @@ class Kit:
     # ---- running ------------------------------------------------------------------------------
 
     def run(self) -> list[Check]:
+        law, laws = self.config.law, self.options.laws
+        if laws is not None and law not in laws:
+            # an agent must refuse a config whose law it does not implement (docs/protocol.md)
+            why = (
+                f"skip: the config's law is {law}; the agent implements "
+                f"{', '.join(laws)} (--laws): check it with a config of one of those"
+            )
+            for check in self.checks.values():
+                check.skip(why)
+            return list(self.checks.values())
         if "lockstep" in self.options.modes:
             self._phase(lockstep=True)
         else:
-            for name in (
-                "lockstep-answer",
-                "law-distance",
-                "law-area",
-                "own-frame",
-                "newest",
-                "malformed",
-                "status",
-                "restart",
-            ):
-                self.checks[name].skipped = "skip: runs in lockstep (--mode wall)"
+            for name in LOCKSTEP_ONLY:
+                self.checks[name].skipped = "skip: checked in lockstep only; this run: --mode wall"
         if "wall" in self.options.modes:
             self._phase(lockstep=False)
         else:
-            self.checks["wall-clock"].skipped = "skip: runs on the wall clock (--mode lockstep)"
+            for name in WALL_ONLY:
+                self.checks[
+                    name
+                ].skipped = "skip: checked on the wall clock only; this run: --mode lockstep"
         if self.reference.kind == "leader":
             for name in ("own-frame", "stale"):
-                check = self.checks[name]
-                if not check.problems:
-                    check.ran, check.notes = False, []
-                    check.skipped = "skip: the leader commands zero whatever it measures"
+                self.checks[name].skip("skip: the leader commands zero whatever it measures")
         if self.reference.kind != "triangle":
-            check = self.checks["law-area"]
-            if not check.problems:
-                check.ran, check.notes = False, []
-                check.skipped = f"skip: a {self.reference.kind} agent has no area term"
+            self.checks["law-area"].skip(f"skip: a {self.reference.kind} agent has no area term")
         for check in self.checks.values():
             if not check.ran and check.skipped is None:
                 check.saw(f"not run: {'; '.join(self.gone) or 'no step of the kit reached it'}")
@@ -242,6 +306,7 @@ class Kit:
                 bridge = self._restart(bridge, proc)
             else:
                 self._wall_checks(bridge, proc)
+                bridge = self._wall_restart(bridge, proc)
             self._shutdown(bridge, proc, lockstep)
         except AgentGone as error:
             self.gone.append(f"{mode}: {error}")
@@ -264,9 +329,16 @@ class Kit:
         encoder = StateEncoder((self.agent, *rel))
         bridge.state(encoder.encode(self.k / self.rate, flat))
 
-    def _exchange(self, bridge: ScriptedBridge, senses=(), state=None, jump: int = 1):
+    def _exchange(
+        self, bridge: ScriptedBridge, senses=(), state=None, jump: int = 1, blamed: bool = False
+    ):
         """One lockstep tick: state (rel, angle) if given, the sense payloads, then the tick.
-        Returns the decoded answer, or None (the problem is noted under lockstep-answer)."""
+        Returns the decoded answer, or None (the problem is noted under lockstep-answer).
+
+        `blamed`: the tick follows a measurement the agent must drop; an answer that is no
+        valid Cmd is then its acting on that measurement (a NaN or huge command), which
+        the caller names (from `self.invalid`), not a fault of the answer itself."""
+        self.invalid = None
         self.k += jump
         tick, t = self.k, self.k / self.rate
         for stray in bridge.drain_cmds():
@@ -295,6 +367,10 @@ class Kit:
             try:
                 cmd = decode_cmd(item.payload)
             except DecodeError as error:
+                if blamed:
+                    self.invalid = f"{error} in {item.payload[:100]!r}"
+                    self.missed = 0
+                    return None
                 self._answer_problem(f"invalid Cmd to tick {tick}: {error}")
                 continue
             if cmd.seq != tick:
@@ -302,6 +378,11 @@ class Kit:
                 continue
             if abs(cmd.t - t) > 1e-9:
                 self._answer_problem(f"Cmd t {cmd.t!r} for tick {tick} at t = {t!r}")
+            if not item.blocks:
+                self.checks["congestion"].saw(
+                    f"the answer to tick {tick} was published with congestion control drop "
+                    "(zenoh's default): a full queue would lose it and hold the tick"
+                )
             self.missed = 0
             self._latencies.append(item.at - sent)
             return cmd
@@ -333,8 +414,31 @@ class Kit:
             "empty": b"",
             "no neighbours": encode_sense(seq, seq / self.rate, {}),
             "not an object": b"[1,2,3]",
-            "huge": b'{"v":1,"seq":1e400,"t":0,"rel":{}}',
         }[name]
+
+    def _out_of_range(self, name: str, seq: int, t: float, rel) -> bytes:
+        """A measurement with the agent's neighbours and one number out of range (written
+        as Python's json writes NaN and Infinity), with a higher seq than the held one."""
+        fields = {"v": 1, "seq": seq, "t": t, "rel": {str(k): list(v) for k, v in rel.items()}}
+        first = next(iter(fields["rel"].values()), None)
+        if name == "a coordinate beyond 1e9":
+            first[0] = 2 * MAX_ABS
+        elif name == "NaN in rel":
+            first[1] = math.nan
+        elif name == "Infinity in rel":
+            first[0] = math.inf
+        elif name == "Infinity as t":
+            fields["t"] = math.inf
+        elif name == "a negative t":
+            fields["t"] = -1.0
+        elif name == "seq beyond 2^53":
+            fields["seq"] = MAX_COUNT + 2
+        elif name == "true as seq":
+            fields["seq"] = True
+        text = json.dumps(fields, separators=(",", ":"))
+        if name == "1e400 as seq":
+            text = text.replace(f'"seq":{seq},', '"seq":1e400,', 1)
+        return text.encode()
 
     def _expect_law(self, check: str, cmd, rel, seq: int, what: str) -> None:
         if cmd is None:
@@ -451,6 +555,7 @@ class Kit:
             checks["malformed"].saw(f"exited with status {proc.returncode} after malformed ticks")
             raise AgentGone("exited after malformed ticks")
         self._expect_law("malformed", cmd, rel, seq, "after malformed ticks")
+        self._out_of_range_checks(bridge, proc, bad_rel)
         # status: a second of ticks with fresh measurements
         since = time.monotonic()
         for _ in range(int(round(self.rate)) + 5):
@@ -462,6 +567,39 @@ class Kit:
                 f"{len(ordered)} ticks, answer p50 {1e3 * ordered[len(ordered) // 2]:.2f} ms, "
                 f"max {1e3 * ordered[-1]:.2f} ms"
             )
+        if self._latencies:
+            checks["congestion"].ok(f"{len(self._latencies)} answers, all with block")
+
+    def _out_of_range_checks(self, bridge: ScriptedBridge, proc, bad_rel) -> None:
+        check = self.checks["out-of-range"]
+        stale_jump = int(math.floor(self.config.stale_after * self.rate)) + 2
+        for name, spoils in OUT_OF_RANGE:
+            if spoils == "rel" and not self.reference.parents:
+                continue  # the leader's measurements have no number to spoil in rel
+            rel, seq, _ = self._fresh(bridge, "law-distance", f"before {name}")
+            payload = self._out_of_range(name, seq + 10, seq / self.rate, bad_rel)
+            held_stale = spoils == "seq, held stale"
+            jump = stale_jump if held_stale else 1
+            cmd = self._exchange(bridge, [payload], jump=jump, blamed=True)
+            if proc.poll() is not None:
+                check.saw(f"exited with status {proc.returncode} after a measurement with {name}")
+                raise AgentGone(f"exited after a measurement with {name}")
+            what = f"after a measurement with {name}"
+            if cmd is None and self.invalid is not None:
+                check.saw(f"{what}: it acted on it and answered with no valid Cmd ({self.invalid})")
+            elif held_stale:  # the held one is stale now: only which one it holds counts
+                if cmd is not None and cmd.sense_seq != seq:
+                    check.saw(f"{what}: sense_seq {cmd.sense_seq}, expected {seq}")
+            else:
+                self._expect_law("out-of-range", cmd, rel, seq, what)
+            # An agent that took it may hold it (seq 2^53 + 2 would stop it taking any later
+            # one): let it go stale, after which a lower seq is taken again (the protocol's
+            # rule), so one mistake fails this check only.
+            self._exchange(bridge, jump=stale_jump, blamed=True)
+            if self.invalid is not None:
+                check.saw(f"{what}: still held it {stale_jump} ticks later ({self.invalid})")
+        if not check.problems:
+            check.ok(f"each of {len(OUT_OF_RANGE)} kinds dropped, the held measurement kept")
 
     def _check_status(self, bridge: ScriptedBridge, since: float, wait: float) -> None:
         check = self.checks["status"]
@@ -522,6 +660,10 @@ class Kit:
 
     # ---- wall clock ------------------------------------------------------------------------------
 
+    def _wall_send(self, bridge: ScriptedBridge, seq: int, rel) -> None:
+        self._state(bridge, rel)
+        bridge.sense(encode_sense(seq, WALL_T0 + (seq - WALL_SEQ0) / self.rate, rel))
+
     def _wall_checks(self, bridge: ScriptedBridge, proc) -> None:
         checks = self.checks
         period = 1.0 / self.rate
@@ -533,16 +675,39 @@ class Kit:
             checks["waiting"].ok(
                 f"wall clock: nothing in {WALL_SETTLE:g} s before the first measurement"
             )
-        sent: dict[int, tuple[float, dict]] = {}
+        sent: dict[int, dict] = {}  # seq -> rel, of every measurement it may use
+        # the stream: 0.6 s of measurements at rate_hz
         start = time.monotonic()
         count = int(round(0.6 * self.rate))
-        for seq in range(1, count + 1):
-            rel = self.scripted.on_target_area()
-            self._state(bridge, rel)
-            sent[seq] = (time.monotonic(), rel)
-            bridge.sense(encode_sense(seq, seq * period, rel))
-            next_at = start + seq * period
-            time.sleep(max(0.0, next_at - time.monotonic()))
+        stream = range(WALL_SEQ0 + 1, WALL_SEQ0 + count + 1)
+        for n, seq in enumerate(stream, 1):
+            sent[seq] = self.scripted.on_target_area()
+            self._wall_send(bridge, seq, sent[seq])
+            time.sleep(max(0.0, start + n * period - time.monotonic()))
+        # newest: a lower seq while the held one is fresh, then a pair overtaken on the way
+        gap = min(2 * period, self.config.stale_after / 4)
+        top = stream[-1] + 1
+        sent[top] = self.scripted.on_target_area()
+        self._wall_send(bridge, top, sent[top])
+        time.sleep(gap)
+        lower = WALL_SEQ0 // 2  # never sent otherwise: any command from it used it
+        self._wall_send(bridge, lower, self.scripted.on_target_area())
+        time.sleep(gap)
+        newer, overtaken = top + 2, top + 1
+        sent[newer] = self.scripted.on_target_area()
+        self._wall_send(bridge, newer, sent[newer])
+        self._wall_send(bridge, overtaken, self.scripted.on_target_area())
+        time.sleep(gap)
+        # throttle: bursts of measurements a twentieth of a period apart
+        seq, burst_ends = newer, []
+        for _ in range(BURSTS):
+            for _ in range(BURST_SIZE):
+                seq += 1
+                sent[seq] = self.scripted.on_target_area()
+                self._wall_send(bridge, seq, sent[seq])
+                time.sleep(period / 20)
+            burst_ends.append(seq)
+            time.sleep(3 * period)
         last_sent = time.monotonic()
         # stale: no more measurements; zero commands must follow within stale_after + slack
         stale_by = self.config.stale_after + max(3 * period, 0.2)
@@ -553,44 +718,166 @@ class Kit:
                 cmds.append((item.at, decode_cmd(item.payload)))
             except DecodeError as error:
                 checks["wall-clock"].saw(f"invalid Cmd: {error}")
+        self._wall_law(cmds, sent, stream, last_sent, (lower, overtaken))
+        self._wall_newest(cmds, top, lower, newer, overtaken)
+        self._wall_stamps(cmds)
+        self._wall_throttle(cmds, burst_ends[-1], period)
+        self._wall_stale(cmds, last_sent, stale_by)
+        self._wall_held = seq  # the highest seq the agent was sent
+
+    def _wall_law(self, cmds, sent, stream, last_sent, probes) -> None:
+        # probes: the seqs sent for `newest` that a conformant agent ignores
+        check = self.checks["wall-clock"]
         answered = set()
         for at, cmd in cmds:
             if at > last_sent:
                 continue
-            if cmd.sense_seq not in sent:
-                checks["wall-clock"].saw(
-                    f"Cmd with sense_seq {cmd.sense_seq}, which was never sent"
-                )
+            if cmd.sense_seq not in sent and cmd.sense_seq not in probes:
+                check.saw(f"Cmd with sense_seq {cmd.sense_seq}, which was never sent")
                 continue
-            if close(cmd.u, self.reference.command(sent[cmd.sense_seq][1])):
+            if cmd.sense_seq in sent and close(cmd.u, self.reference.command(sent[cmd.sense_seq])):
                 answered.add(cmd.sense_seq)
-        share = len(answered) / count
-        if share < 0.5:
-            checks["wall-clock"].saw(
-                f"commands matching the law for {len(answered)} of {count} measurements "
+        count = len(stream)
+        matched = len(answered & set(stream))
+        if matched < 0.5 * count:
+            check.saw(
+                f"commands matching the law for {matched} of {count} measurements "
                 f"sent at {self.rate:g} Hz (at least half expected)"
             )
         else:
-            checks["wall-clock"].ok(
-                f"law from {len(answered)} of {count} measurements at {self.rate:g} Hz"
+            check.ok(f"law from {matched} of {count} measurements at {self.rate:g} Hz")
+
+    def _wall_newest(self, cmds, top: int, lower: int, newer: int, overtaken: int) -> None:
+        check = self.checks["newest"]
+        used = {cmd.sense_seq for _, cmd in cmds}
+        if lower in used:
+            check.saw(
+                f"wall clock: a command computed from seq {lower}, sent after seq {top} while "
+                "that was fresh (an older seq must be ignored)"
             )
+        if overtaken in used:
+            check.saw(
+                f"wall clock: a command computed from seq {overtaken}, which arrived just after "
+                f"seq {newer} (the measurement that arrived last is not the newest)"
+            )
+        if newer not in used:
+            check.saw(f"wall clock: no command computed from seq {newer}, the newest then")
+        if not check.problems:
+            check.ok("wall clock: an older seq and an overtaken one ignored")
+
+    def _wall_stamps(self, cmds) -> None:
+        """seq: the agent's tick count from 0, rising; t: its own clock since its first
+        measurement (the plant time of the measurements starts at WALL_T0 on purpose)."""
+        check = self.checks["wall-stamps"]
+        if not cmds:
+            check.saw("wall clock: no command at all")
+            return
+        first_at, first = cmds[0]
+        if first.seq != 0:
+            check.saw(f"wall clock: the first Cmd has seq {first.seq}; it counts commands from 0")
+        if not 0.0 <= first.t <= FIRST_T_LIMIT:
+            check.saw(
+                f"wall clock: the first Cmd has t = {first.t:.6g}; t is s since its first "
+                f"measurement (its plant time was {WALL_T0:g} s: not that clock)"
+            )
+        for (_, before), (_, after) in zip(cmds, cmds[1:]):
+            if after.seq <= before.seq:
+                check.saw(f"wall clock: Cmd seq {after.seq} after {before.seq}: it must rise")
+                break
+            if after.t < before.t:
+                check.saw(f"wall clock: Cmd t {after.t:.6g} after {before.t:.6g}: it ran back")
+                break
+        last_at, last = cmds[-1]
+        ours, theirs = last_at - first_at, last.t - first.t
+        if abs(theirs - ours) > CLOCK_SLACK + 0.1 * ours:
+            check.saw(
+                f"wall clock: its t advanced {theirs:.3f} s while {ours:.3f} s passed between "
+                "its first and last commands"
+            )
+        if not check.problems:
+            check.ok(f"wall clock: {len(cmds)} commands, seq 0..{last.seq}, t on its own clock")
+
+    def _wall_throttle(self, cmds, final_burst_end: int, period: float) -> None:
+        check = self.checks["throttle"]
+        quarter = period / 4
+        for (_, before), (_, after) in zip(cmds, cmds[1:]):
+            # a clock that runs back is wall-stamps' to name
+            if 0.0 <= after.t - before.t < quarter - 1e-6:
+                check.saw(
+                    f"wall clock: commands seq {before.seq} and {after.seq} "
+                    f"{1e3 * (after.t - before.t):.2f} ms apart on its clock (t); at most one "
+                    f"tick per quarter period ({1e3 * quarter:.1f} ms)"
+                )
+                break
+        if final_burst_end not in {cmd.sense_seq for _, cmd in cmds}:
+            check.saw(
+                f"wall clock: no command computed from seq {final_burst_end}, the last of a "
+                "burst (a measurement coming faster is used by the next tick)"
+            )
+        if not check.problems:
+            check.ok(f"wall clock: ticks {1e3 * quarter:.1f} ms apart at least; bursts used")
+
+    def _wall_stale(self, cmds, last_sent: float, stale_by: float) -> None:
+        if self.reference.kind == "leader":
+            return
+        check = self.checks["stale"]
         late = [(at - last_sent, cmd) for at, cmd in cmds if at > last_sent]
         moving_late = [(dt, cmd) for dt, cmd in late if dt > stale_by and cmd.u != (0.0, 0.0)]
         zeros = [dt for dt, cmd in late if cmd.u == (0.0, 0.0)]
-        if self.reference.kind == "leader":
-            return
         if moving_late:
             dt, cmd = moving_late[0]
-            checks["stale"].saw(
+            check.saw(
                 f"wall clock: u = {_fmt(cmd.u)} {dt:.3f} s after the last measurement "
                 f"(stale_after {self.config.stale_after:g} s)"
             )
         elif not zeros:
-            checks["stale"].saw(
+            check.saw(
                 f"wall clock: no zero command within {stale_by + 0.3:.2f} s of the last measurement"
             )
         else:
-            checks["stale"].ok(f"wall clock: zero {zeros[0]:.3f} s after the last measurement")
+            check.ok(f"wall clock: zero {zeros[0]:.3f} s after the last measurement")
+
+    def _wall_restart(self, bridge: ScriptedBridge, proc) -> Optional[ScriptedBridge]:
+        """The wall clock's bridge restart: a new bridge counts from seq 1 again, far below
+        the held measurement's, which has gone stale by then; the agent must take them."""
+        check = self.checks["restart"]
+        endpoint = bridge.endpoint
+        bridge.close()
+        time.sleep(0.5)
+        if proc.poll() is not None:
+            check.saw(f"wall clock: exited with status {proc.returncode} when the bridge went away")
+            return None
+        fresh = ScriptedBridge(self.run_id, self.agent, endpoint, lockstep=False)
+        self._bridges.append(fresh)
+        fresh.open()
+        if fresh.wait_token(True, 15.0) is None:
+            check.saw("wall clock: its token did not come back within 15 s of the bridge's restart")
+            return None
+        period = 1.0 / self.rate
+        sent: dict[int, dict] = {}
+        start = time.monotonic()
+        for seq in range(1, 11):  # the first may beat its re-declared subscription
+            sent[seq] = self.scripted.on_target_area()
+            self._state(fresh, sent[seq])
+            fresh.sense(encode_sense(seq, seq * period, sent[seq]))
+            time.sleep(max(0.0, start + seq * period - time.monotonic()))
+        deadline = time.monotonic() + 1.0
+        while True:
+            item = fresh.next_cmd(deadline - time.monotonic())
+            if item is None:
+                break
+            try:
+                cmd = decode_cmd(item.payload)
+            except DecodeError:
+                continue  # wall-clock names invalid commands
+            if cmd.sense_seq in sent and close(cmd.u, self.reference.command(sent[cmd.sense_seq])):
+                check.ok(f"wall clock: rejoined; the law from the new bridge's seq {cmd.sense_seq}")
+                return fresh
+        check.saw(
+            "wall clock: rejoined, but no command computed from the new bridge's measurements "
+            f"(seq 1..10, after {self._wall_held} from the old one, stale by then) within 1 s"
+        )
+        return fresh
 
     # ---- shutdown -----------------------------------------------------------------------------
 

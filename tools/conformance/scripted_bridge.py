@@ -28,6 +28,7 @@ def free_loopback_port() -> int:
 class Received:
     at: float  # time.monotonic() on arrival
     payload: bytes
+    blocks: bool = True  # published with congestion control block (the sample says so)
 
 
 @dataclass
@@ -61,6 +62,7 @@ class ScriptedBridge:
         config.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
         config.insert_json5("scouting/multicast/enabled", "false")
         session = zenoh.open(config)
+        self._block = zenoh.CongestionControl.BLOCK
         keys, agent = self.keys, self.agent
         # every check counts on each scripted message arriving: zenoh's default (drop when
         # its queue is full) would lose one on a loaded machine and fail a conformant agent
@@ -100,7 +102,9 @@ class ScriptedBridge:
 
     def _on_sample(self, sample) -> None:
         key = str(sample.key_expr)
-        item = Received(time.monotonic(), sample.payload.to_bytes())
+        # the publisher's congestion control travels with the sample (zenoh's QoS header)
+        blocks = sample.congestion_control == self._block
+        item = Received(time.monotonic(), sample.payload.to_bytes(), blocks)
         if key == self.keys.cmd(self.agent):
             self.cmds.put(item)
         else:

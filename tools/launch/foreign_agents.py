@@ -22,7 +22,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Optional
 
-PLACEHOLDERS = ("id", "run", "connect", "config", "rate_hz", "lockstep", "lockstep_flag")
+PLACEHOLDERS = (
+    "id",
+    "run",
+    "connect",
+    "config",
+    "rate_hz",
+    "lockstep",
+    "lockstep_flag",
+    "zenoh_config",
+)
 
 
 def fill(
@@ -34,9 +43,11 @@ def fill(
     config: str,
     rate_hz: float,
     lockstep: bool,
+    zenoh_config: str = "",
 ) -> list[str]:
     """The command line: each word with its placeholders filled in. `{lockstep_flag}` is
-    `--lockstep` in lockstep runs; a word that is only `{lockstep_flag}` vanishes otherwise."""
+    `--lockstep` in lockstep runs; a word that is only `{lockstep_flag}` vanishes otherwise.
+    `{zenoh_config}`: the agent's session config file (its identity in a secured run)."""
     values = {
         "id": agent,
         "run": run,
@@ -45,6 +56,7 @@ def fill(
         "rate_hz": repr(float(rate_hz)),
         "lockstep": "true" if lockstep else "false",
         "lockstep_flag": "--lockstep" if lockstep else "",
+        "zenoh_config": zenoh_config,
     }
     return [word.format(**values) for word in words if lockstep or word != "{lockstep_flag}"]
 

@@ -1,0 +1,122 @@
+"""Broken agents for the conformance kit's tests: each is examples/minimal_agent/agent.py
+with one mistake, made by replacing text in its source (each old text must occur exactly
+once, so a change to the agent that moves the mistake's place fails loudly).
+
+    python tests/broken_agents.py KIND --id {id} --run {run} ...   # the agent's own flags
+
+MISTAKES maps each kind to the one check of `swarm conformance` it must fail, the time
+mode it shows in, and the replacements (tests/test_conformance.py runs every kind).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+AGENT = Path(__file__).resolve().parents[1] / "examples" / "minimal_agent" / "agent.py"
+
+KEEP_NEWEST = (
+    'if held is not None and m["seq"] <= held["seq"] and age(now, plant_now) <= stale_after: return'
+)
+NUMBER = "def number(x, low=-1e9): return type(x) in (int, float) and low <= x <= 1e9"
+COUNT = "def count(x): return type(x) is int and 0 <= x <= 2**53"
+
+# kind: (the check it fails, its time mode, [(old, new), ...])
+MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
+    # wall clock: takes whichever measurement arrived last (lockstep is right)
+    "wall-last-arrived": (
+        "newest",
+        "wall",
+        [(KEEP_NEWEST, KEEP_NEWEST.replace("if held", "if plant_now is not None and held"))],
+    ),
+    # wall clock: never takes a lower seq, so a restarted bridge's measurements are ignored
+    "wall-never-lower": (
+        "restart",
+        "wall",
+        [
+            (
+                KEEP_NEWEST,
+                KEEP_NEWEST.replace(
+                    "age(now, plant_now) <= stale_after",
+                    "(plant_now is None or age(now, plant_now) <= stale_after)",
+                ),
+            )
+        ],
+    ),
+    # reads NaN and Infinity as Python's json does, and checks no range
+    "no-range-check": (
+        "out-of-range",
+        "lockstep",
+        [
+            ("json.loads(payload, parse_constant=no_constant)", "json.loads(payload)"),
+            (NUMBER, "def number(x, low=-1e9): return type(x) in (int, float)"),
+        ],
+    ),
+    # seq as any non-negative int: 2^53 + 2 passes
+    "big-seq": (
+        "out-of-range",
+        "lockstep",
+        [(COUNT, "def count(x): return type(x) is int and 0 <= x")],
+    ),
+    # isinstance(True, int) is true in Python: `true` passes as a seq
+    "bool-seq": (
+        "out-of-range",
+        "lockstep",
+        [(COUNT, "def count(x): return isinstance(x, int) and 0 <= x <= 2**53")],
+    ),
+    # wall clock: stamps a command with its measurement's plant time, not its own clock
+    "wall-plant-t": (
+        "wall-stamps",
+        "wall",
+        [
+            (
+                'act(stats["ticks"], now - start, age(now)); news, last_act',
+                'act(stats["ticks"], held["t"], age(now)); news, last_act',
+            )
+        ],
+    ),
+    # wall clock: a tick for every measurement, however fast they come
+    "no-throttle": (
+        "throttle",
+        "wall",
+        [
+            ("if news and now >= last_act + period / 4:", "if news:"),
+            ("got = pending[:]; pending.clear()", "got = pending[:1]; del pending[:1]"),
+            ("wake.clear()\n", "wake.clear() if not pending else None\n"),
+        ],
+    ),
+    # lockstep: answers with zenoh's default congestion control (drop when the queue is full)
+    "lockstep-drop": (
+        "congestion",
+        "lockstep",
+        [
+            (
+                "congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP",
+                "congestion = zenoh.CongestionControl.DROP",
+            )
+        ],
+    ),
+}
+
+
+def source(kind: str) -> str:
+    """The minimal agent's source with `kind`'s mistake; ValueError if it does not apply."""
+    if kind not in MISTAKES:
+        raise ValueError(f"unknown kind {kind!r}; choose from {', '.join(MISTAKES)}")
+    text = AGENT.read_text()
+    for old, new in MISTAKES[kind][2]:
+        if text.count(old) != 1:
+            raise ValueError(f"{kind}: {old!r} occurs {text.count(old)} times in {AGENT}")
+        text = text.replace(old, new)
+    return text
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        sys.exit(f"usage: {sys.argv[0]} KIND AGENT-FLAGS...; kinds: {', '.join(MISTAKES)}")
+    try:
+        code = compile(source(sys.argv[1]), str(AGENT), "exec")
+    except ValueError as error:
+        sys.exit(f"error: {error}")
+    sys.argv = [str(AGENT), *sys.argv[2:]]
+    exec(code, {"__name__": "__main__", "__file__": str(AGENT)})
