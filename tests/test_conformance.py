@@ -7,6 +7,7 @@ import json
 import sys
 import tempfile
 
+import broken_agents
 import pytest
 
 import harness
@@ -38,8 +39,11 @@ MINIMAL = [
     "{config}",
     "--lockstep",
     "{lockstep}",
+    "--zenoh-config",
+    "{zenoh_config}",
 ]
 ROLES = {1: "leader", 2: "distance", 3: "triangle"}
+CHECKS = 17
 
 
 def conformance(
@@ -88,7 +92,34 @@ def test_our_agent_and_the_minimal_agent_pass_every_check(which, agent):
     skipped = by_result(report, "skip")
     expected_skips = {1: {"law-area", "own-frame", "stale"}, 2: {"law-area"}, 3: set()}[agent]
     assert skipped == expected_skips  # every other rule was really checked
-    assert len(report["checks"]) == 13
+    assert len(report["checks"]) == CHECKS
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("kind", sorted(broken_agents.MISTAKES))
+def test_each_broken_minimal_agent_fails_exactly_the_check_that_names_its_mistake(kind):
+    """tests/broken_agents.py: the minimal agent with one mistake, in the time mode where
+    the mistake shows (the other mode is the unbroken agent's, covered above)."""
+    mistake, mode, _ = broken_agents.MISTAKES[kind]
+    command = [sys.executable, str(ROOT / "tests" / "broken_agents.py"), kind, *MINIMAL[2:]]
+    code, report = conformance(3, command, "--mode", mode)
+    assert code == 1 and not report["passed"]
+    assert by_result(report, "fail") == {mistake}, report["checks"]
+    detail = next(c["detail"] for c in report["checks"] if c["name"] == mistake)
+    assert detail and not detail.startswith("not run"), detail
+
+
+def test_every_broken_agent_is_the_minimal_agent_with_its_replacements_applied():
+    original = broken_agents.AGENT.read_text()
+    for kind, (_, mode, replacements) in broken_agents.MISTAKES.items():
+        text = broken_agents.source(kind)
+        assert text != original and mode in ("lockstep", "wall"), kind
+        compile(text, kind, "exec")
+        assert all(new in text for _, new in replacements), kind
+    with pytest.raises(ValueError, match="unknown kind"):
+        broken_agents.source("nope")
 
 
 @pytest.mark.network
@@ -236,4 +267,38 @@ def test_the_minimal_agent_passes_with_a_target_shape_gains_and_saturation(tmp_p
     code, report = conformance(3, MINIMAL, "--mode", "lockstep", config=config)
     assert code == 0 and report["passed"], [c for c in report["checks"] if c["result"] == "fail"]
     assert report["formation"] == "target-triangle"
-    assert by_result(report, "skip") == {"wall-clock"}
+    assert by_result(report, "skip") == {"wall-clock", "wall-stamps", "throttle"}
+    skip = next(c["detail"] for c in report["checks"] if c["name"] == "throttle")
+    assert skip == "skip: checked on the wall clock only; this run: --mode lockstep"
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_the_minimal_agent_passes_a_distance_only_config_and_law_area_says_no_area_term():
+    code, report = conformance(
+        3, MINIMAL, "--mode", "lockstep", config=CONFIGS / "paper-fig1-distance-only.yaml"
+    )
+    assert code == 0 and report["passed"], [c for c in report["checks"] if c["result"] == "fail"]
+    law_area = next(c for c in report["checks"] if c["name"] == "law-area")
+    assert law_area["result"] == "pass" and "distance_only: no area term" in law_area["rule"]
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_an_agent_that_implements_other_laws_is_skipped_with_the_reason():
+    """--laws: the agent declares what it implements; nothing runs for another law."""
+    code, report = conformance(
+        3,
+        MINIMAL,
+        "--laws",
+        "hierarchical",
+        config=CONFIGS / "paper-fig1-distance-only.yaml",
+    )
+    assert code == 0 and report["passed"] and report["logs"] == []
+    assert {c["result"] for c in report["checks"]} == {"skip"}
+    assert all("law is distance_only" in c["detail"] for c in report["checks"])
+    bad = harness.run_swarm(
+        "conformance", TRIANGLE, "--id", "3", "--laws", "mine", "--", "env", "x", timeout=60
+    )
+    assert bad.returncode == 1 and bad.stderr.startswith("error: --laws: mine: not a known law")

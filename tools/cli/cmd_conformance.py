@@ -84,16 +84,6 @@ def conformance_command(
     ):
         if not (0 < value < float("inf")):
             fail(f"{name}: must be a positive number of seconds, got {value}")
-    import shlex
-
-    line = shlex.join(command)
-    with user_errors(ValueError):
-        words = check_template(line, "conformance")
-    if mode == "both" and not any("{lockstep" in word for word in words):
-        fail(
-            "conformance: the command must pass {lockstep} or {lockstep_flag} to the agent, "
-            "or choose one --mode (lockstep or wall)"
-        )
     declared = None
     if laws is not None:
         from swarm.formation.laws import known_laws
@@ -105,6 +95,16 @@ def conformance_command(
                 f"--laws: {', '.join(unknown) or repr(laws)}: not a known law "
                 f"(known: {', '.join(known_laws())})"
             )
+    import shlex
+
+    line = shlex.join(command)
+    with user_errors(ValueError):
+        words = check_template(line, "conformance")
+    if mode == "both" and not any("{lockstep" in word for word in words):
+        fail(
+            "conformance: the command must pass {lockstep} or {lockstep_flag} to the agent, "
+            "or choose one --mode (lockstep or wall)"
+        )
     from pathlib import Path
 
     kit = Kit(
