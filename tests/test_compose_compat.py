@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -13,6 +14,7 @@ from test_compose import Compose, generated, run_swarm
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = str(ROOT / "configs/triangle.yaml")
+FOREIGN = "3=my-agent --id {id} --connect {connect} --config {config} --zenoh-config {zenoh_config}"
 
 
 def compose_v1() -> str | None:
@@ -58,7 +60,9 @@ def test_an_unknown_compat_level_is_one_error_line():
 
 @pytest.mark.network
 @pytest.mark.slow
-@pytest.mark.parametrize("args", [[], ["--sites", "3"]])
+@pytest.mark.parametrize(
+    "args", [[], ["--sites", "3"], ["--sites", "1", "--agent-cmd-for", FOREIGN]]
+)
 def test_docker_compose_1_29_accepts_the_v1_form_and_rejects_the_v2_one(tmp_path, args):
     v1_binary = compose_v1()
     if v1_binary is None:
@@ -85,3 +89,19 @@ def test_docker_compose_1_29_accepts_the_v1_form_and_rejects_the_v2_one(tmp_path
         ).stdout
     )
     assert parsed["services"].keys() == v1.services.keys()
+
+
+def test_the_v1_form_with_foreign_agents_writes_their_configs_beside_it_or_refuses(tmp_path):
+    v1 = generated(tmp_path, TRIANGLE, "--compat", "v1", "--agent-cmd-for", FOREIGN)
+    assert "configs" not in v1.doc
+    folder = v1.path.parent
+    mounts = v1.services["agent-3"]["volumes"]
+    assert mounts == [
+        "./compose.formation-json.json:/etc/swarm/formation.json:ro",
+        "./compose.zenoh-client.json:/etc/swarm/zenoh.json5:ro",
+    ]
+    assert json.loads((folder / "compose.formation-json.json").read_text())["name"] == "triangle"
+    assert json.loads((folder / "compose.zenoh-client.json").read_text()) == {"mode": "client"}
+    refused = run_swarm("compose", TRIANGLE, "--compat", "v1", "--agent-cmd-for", FOREIGN)
+    assert refused.exit_code == 1 and len(refused.output.strip().splitlines()) == 1
+    assert refused.output.startswith("error: --compat v1 with --agent-cmd: give -o FILE")

@@ -139,9 +139,11 @@ def test_compose_runs_the_users_agents_from_their_image_with_the_config_as_json(
             "/etc/swarm/formation.json",
         ]
         assert service["configs"] == [
-            {"source": "formation-json", "target": "/etc/swarm/formation.json"}
+            {"source": "formation-json", "target": "/etc/swarm/formation.json"},
+            {"source": "zenoh-client", "target": "/etc/swarm/zenoh.json5"},
         ]
     assert services["agent-6"]["command"][:2] == ["swarm", "agent"]  # ours, as before
+    assert json.loads(document["configs"]["zenoh-client"]["content"]) == {"mode": "client"}
     mounted = json.loads(document["configs"]["formation-json"]["content"])
     assert mounted["triangles"] == [list(t) for t in yaml.safe_load(PAPER.read_text())["triangles"]]
     bad = harness.run_swarm("compose", PAPER, "--agent-image", "me/agent:1", timeout=60)
@@ -174,3 +176,105 @@ def test_the_triangle_converges_with_every_agent_a_minimal_agent_and_no_recordin
     folder = folders.pop()
     assert (folder / "run.config.json").exists() and folder.name.startswith("swarm-agents-")
     shutil.rmtree(folder)
+
+
+def test_zenoh_config_is_a_plain_client_config_or_in_a_secured_run_the_agents_identity(tmp_path):
+    from swarm.formation.config import load_config
+    from swarm.runtime.secure import write_directory
+
+    config = load_config(CONFIGS / "triangle.yaml")
+    foreign = ForeignAgents.parse("env Z={zenoh_config}", [], range(1, 4))
+    foreign.prepare(config, str(tmp_path / "plain" / "r.mcap"))
+    (word,) = foreign.args(2, run="r", connect="tcp/x:1", rate_hz=50, lockstep=False)[1:]
+    plain = Path(word.removeprefix("Z="))
+    assert plain == tmp_path / "plain" / "r.zenoh.json5"
+    assert json.loads(plain.read_text()) == {"mode": "client"}
+    secure = tmp_path / "secure"
+    write_directory(secure, "triangle", "triangle", [1, 2, 3])
+    foreign.prepare(config, str(tmp_path / "secured" / "r.mcap"), str(secure))
+    (word,) = foreign.args(2, run="triangle", connect="tcp/x:1", rate_hz=50, lockstep=False)[1:]
+    assert word == f"Z={(secure / 'agent-2.json5').resolve()}"
+    assert not (tmp_path / "secured" / "r.zenoh.json5").exists()  # no copy of a secret
+
+
+@pytest.mark.slow
+def test_compose_secure_gives_a_foreign_agent_its_identity_as_zenoh_config(tmp_path):
+    import yaml
+
+    secure = tmp_path / "secure"
+    made = harness.run_swarm("secure", "init", CONFIGS / "triangle.yaml", "--out", secure)
+    assert made.returncode == 0, made.stderr
+    out = tmp_path / "compose.yml"
+    result = harness.run_swarm(
+        "compose",
+        CONFIGS / "triangle.yaml",
+        "-o",
+        out,
+        "--secure",
+        secure,
+        "--agent-cmd-for",
+        "3=my-agent --id {id} --connect {connect} --zenoh-config {zenoh_config}",
+        timeout=60,
+    )
+    assert result.returncode == 0, result.stderr
+    services = yaml.safe_load(out.read_text())["services"]
+    mine = services["agent-3"]
+    assert mine["command"] == [
+        "my-agent",
+        "--id",
+        "3",
+        "--connect",
+        "tcp/router:7447",
+        "--zenoh-config",
+        "/run/secrets/agent-3.json5",
+    ]  # the template as written: no --secure added to the user's command
+    assert {"source": "agent-3", "target": "agent-3.json5"} in mine["secrets"]
+    assert mine["user"] == services["agent-2"]["user"]  # the credentials' owner, as ours
+    assert services["agent-2"]["command"][-2:] == ["--secure", "/run/secrets"]
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_a_secured_run_with_minimal_agents_converges_through_the_routers_acl(tmp_path):
+    """A foreign agent joins a --secure run with its identity ({zenoh_config}); the ACL
+    still holds it to its own keys (docs/security.md), so converging needs every key right."""
+    secure = tmp_path / "secure"
+    made = harness.run_swarm("secure", "init", CONFIGS / "triangle.yaml", "--out", secure)
+    assert made.returncode == 0, made.stderr
+    record = tmp_path / "secured.mcap"
+    result = harness.run_swarm(
+        "up",
+        CONFIGS / "triangle.yaml",
+        "--secure",
+        secure,
+        "--lockstep",
+        "--until-converged",
+        "--json",
+        "--record",
+        record,
+        "--agent-cmd-for",
+        f"2,3={MINIMAL_CMD} --zenoh-config {{zenoh_config}}",
+        timeout=120,
+    )
+    assert result.returncode == 0, (result.stdout[-2000:], result.stderr[-2000:])
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert verdict["converged"] and set(verdict["agent_logs"]) == {"2", "3"}
+    secrets = [line.split(":", 1)[1] for line in (secure / "users.txt").read_text().splitlines()]
+    for log in verdict["agent_logs"].values():
+        assert not any(secret in Path(log).read_text() for secret in secrets)
+    without = harness.run_swarm(
+        "up",
+        CONFIGS / "triangle.yaml",
+        "--secure",
+        secure,
+        "--lockstep",
+        "--duration",
+        "1",
+        "--json",
+        "--agent-cmd-for",
+        f"3={MINIMAL_CMD}",  # no identity: the router refuses its session
+        timeout=120,
+    )
+    verdict = json.loads(without.stdout.strip().splitlines()[-1])
+    assert without.returncode == 3 and not verdict["converged"]

@@ -184,10 +184,10 @@ def compose(
     if agent_cmd is not None or agent_cmd_for:
         from swarm.tools.launch.foreign_agents import ForeignAgents
 
-        if secure is not None:
+        if compat == "v1" and output is None:
             fail(
-                "--agent-cmd: not yet with --secure (your agents would need their identities "
-                "wired in by hand); run either one"
+                "--compat v1 with --agent-cmd: give -o FILE; the agents' JSON config is "
+                "written beside it (Compose v1 has no inline configs)"
             )
         with user_errors(ValueError):
             foreign = ForeignAgents.parse(
@@ -195,6 +195,7 @@ def compose(
             )
     elif agent_image is not None:
         fail("--agent-image: needs --agent-cmd or --agent-cmd-for")
+    beside: dict[str, str] = {}  # files the compose file needs next to it (--compat v1)
     text = compose_text(
         formation,
         config,
@@ -205,6 +206,8 @@ def compose(
         compat=compat,
         foreign=foreign,
         agent_image=agent_image,
+        beside=beside,
+        inline_stem=output.stem if output else "compose",
     )
     if output is None:
         typer.echo(text, nl=False)
@@ -212,6 +215,9 @@ def compose(
     with cannot_write(output):
         output.parent.mkdir(parents=True, exist_ok=True)  # as --record does
         output.write_text(text)
+    for name, content in beside.items():
+        with cannot_write(output.parent / name):
+            (output.parent / name).write_text(content + "\n")
     typer.echo(
         f"wrote {output} ({formation.n} agents; {sites} sites in profile `sites`)"
         if sites > 1
@@ -376,6 +382,8 @@ def compose_text(
     compat: str = "v2",
     foreign=None,
     agent_image: Optional[str] = None,
+    beside: Optional[dict] = None,
+    inline_stem: str = "compose",
 ) -> str:
     """The compose file as written: a header saying how it was made, then the YAML."""
     import os
@@ -396,7 +404,12 @@ def compose_text(
         from swarm.tools.launch.foreign_agents import compose_foreign_agents
 
         compose_foreign_agents(
-            document, formation.config, foreign, agent_image, router_endpoint("router")
+            document,
+            formation.config,
+            foreign,
+            agent_image,
+            router_endpoint("router"),
+            secure=secure is not None,
         )
     made_by = f"swarm compose {config_path.as_posix()}"
     made_by += f" --sites {sites}" if sites != 2 else ""
@@ -417,7 +430,9 @@ def compose_text(
         from swarm.tools.deploy.compose_compat import v1_document, v1_header
 
         header += v1_header(document["name"])
-        document = v1_document(document)
+        document, inline = v1_document(document, inline_stem)
+        if beside is not None:
+            beside.update(inline)
 
     class Dumper(yaml.SafeDumper):
         def ignore_aliases(self, data) -> bool:  # repeat shared blocks instead of &id001 anchors

@@ -3,7 +3,9 @@
 Compose v1 (the Python docker-compose, last 1.29) predates two things the v2 file uses:
 - the top-level `name` (the project name): v1 takes it from `-p NAME` (or the folder);
 - file `configs` outside swarm mode (v1 ignores them): the formation file becomes a
-  read-only bind mount at the same place;
+  read-only bind mount at the same place; an inline config (`content:`, the foreign
+  agents' JSON config and session config) becomes a file written beside the compose file
+  and mounted the same way;
 - `depends_on: {service: {required: false}}` (Compose v2.20+): v1 has no optional
   dependency, so a site agent depends on the main router only. It still tries its own site
   router first and falls back to the main one, so with the `sites` profile an agent that
@@ -15,10 +17,18 @@ from __future__ import annotations
 COMPAT_LEVELS = ("v2", "v1")
 
 
-def v1_document(document: dict) -> dict:
+def v1_document(document: dict, inline_stem: str = "compose") -> tuple[dict, dict[str, str]]:
+    """The v1 form of `document`, and the files it needs written beside it (name -> text):
+    one per inline config, named `<inline_stem>.<config>.json`."""
     document = dict(document)
     document.pop("name", None)
-    files = {name: config["file"] for name, config in document.pop("configs", {}).items()}
+    files, inline = {}, {}
+    for name, config in document.pop("configs", {}).items():
+        if "content" in config:
+            inline[f"{inline_stem}.{name}.json"] = config["content"]
+            files[name] = f"./{inline_stem}.{name}.json"
+        else:
+            files[name] = config["file"]
     for service in document["services"].values():
         mounts = [f"{files[c['source']]}:{c['target']}:ro" for c in service.pop("configs", [])]
         if mounts:
@@ -32,7 +42,7 @@ def v1_document(document: dict) -> dict:
             if dependency.get("required", True)
         }
         service["depends_on"] = kept
-    return document
+    return document, inline
 
 
 def v1_header(project: str) -> list[str]:

@@ -2,12 +2,17 @@
 that speaks docs/protocol.md, started from a command template in place of `swarm agent`.
 
     foreign = ForeignAgents.parse(agent_cmd, agent_cmd_for, formation.ids)   # ValueError if bad
-    foreign.prepare(config, record)          # writes the config as JSON, picks the log folder
+    foreign.prepare(config, record, secure)  # writes the config as JSON, picks the log folder
     foreign.args(3, run=..., connect=..., rate_hz=..., lockstep=...)         # argv, or None
     foreign.output(3)                        # Popen stdout/stderr into agent-3's log file
 
 The template is split like a shell command line (`shlex`, no shell runs it) and each
 word is filled in with `str.format`; `{{` and `}}` stand for literal braces.
+
+`{zenoh_config}` is the agent's zenoh session config (JSON5): `{"mode": "client"}` in a
+plain run; in a `--secure` run its own identity file of the secure directory (client
+mode, its user and password), which is what lets a foreign agent pass the router's ACL.
+The agent adds the endpoint (`{connect}`) and the rest (docs/protocol.md, "Transport").
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Optional
 
+PLAIN_SESSION = {"mode": "client"}  # `{zenoh_config}` of a run without --secure
 PLACEHOLDERS = (
     "id",
     "run",
@@ -112,6 +118,7 @@ class ForeignAgents:
     folder: Optional[Path] = None
     config_path: Optional[Path] = None
     logs: dict[int, Path] = field(default_factory=dict)
+    zenoh_configs: dict[int, Path] = field(default_factory=dict)
     _stem: str = "agent"
 
     @classmethod
@@ -137,9 +144,10 @@ class ForeignAgents:
                 templates[agent] = words
         return cls(templates) if templates else None
 
-    def prepare(self, config, record: Optional[str]) -> None:
+    def prepare(self, config, record: Optional[str], secure: Optional[str] = None) -> None:
         """Write the validated config as JSON and choose where the logs go: beside the
-        recording (`<stem>.agent-<id>.log`), else in a new temporary folder."""
+        recording (`<stem>.agent-<id>.log`), else in a new temporary folder. `secure`:
+        the run's secure directory, whose identity files become the agents' `{zenoh_config}`."""
         if record:
             self.folder = Path(record).resolve().parent
             self._stem = Path(record).stem
@@ -153,6 +161,18 @@ class ForeignAgents:
             agent: self.folder / f"{self._stem}.agent-{agent}.log"
             for agent in sorted(self.templates)
         }
+        if secure is not None:
+            from swarm.runtime.secure import agent_identity, load
+
+            directory = load(secure)
+            self.zenoh_configs = {
+                agent: directory.identity_file(agent_identity(agent)).resolve()
+                for agent in self.templates
+            }
+        else:
+            plain = self.folder / f"{self._stem}.zenoh.json5"
+            plain.write_text(json.dumps(PLAIN_SESSION) + "\n")
+            self.zenoh_configs = dict.fromkeys(self.templates, plain)
 
     def covers(self, agent: int) -> bool:
         return agent in self.templates
@@ -170,6 +190,7 @@ class ForeignAgents:
             config=str(self.config_path),
             rate_hz=rate_hz,
             lockstep=lockstep,
+            zenoh_config=str(self.zenoh_configs.get(agent, "")),
         )
 
     def output(self, agent: int) -> dict:
@@ -179,19 +200,32 @@ class ForeignAgents:
 
 
 COMPOSE_CONFIG_JSON = "/etc/swarm/formation.json"
+COMPOSE_ZENOH_CONFIG = "/etc/swarm/zenoh.json5"  # {zenoh_config} of a compose file without --secure
+COMPOSE_SECRETS = "/run/secrets"  # where compose mounts a service's secrets
 
 
 def compose_foreign_agents(
-    document: dict, config, foreign: ForeignAgents, image: Optional[str], router: str
+    document: dict,
+    config,
+    foreign: ForeignAgents,
+    image: Optional[str],
+    router: str,
+    secure: bool = False,
 ) -> None:
     """`swarm compose --agent-cmd ...`: the foreign agents' services run the template (in
     `image`, if given) against the main router, with the config as JSON mounted at
-    COMPOSE_CONFIG_JSON. Compose runs on the wall clock ({lockstep} is false)."""
+    COMPOSE_CONFIG_JSON. Compose runs on the wall clock ({lockstep} is false).
+    `{zenoh_config}`: with `secure`, the agent's identity among its secrets (which
+    `secure_document` gave it); else a plain client config mounted at COMPOSE_ZENOH_CONFIG."""
     from swarm.runtime.keys import run_id_from_name
+    from swarm.runtime.secure import agent_identity
 
     run = run_id_from_name(config.name)
     for agent, words in sorted(foreign.templates.items()):
         service = document["services"][f"agent-{agent}"]
+        zenoh_config = (
+            f"{COMPOSE_SECRETS}/{agent_identity(agent)}.json5" if secure else COMPOSE_ZENOH_CONFIG
+        )
         service["command"] = fill(
             words,
             agent=agent,
@@ -200,10 +234,15 @@ def compose_foreign_agents(
             config=COMPOSE_CONFIG_JSON,
             rate_hz=config.rate_hz,
             lockstep=False,
+            zenoh_config=zenoh_config,
         )
         if image is not None:
             service["image"] = image
             service.pop("build", None)
         service["configs"] = [{"source": "formation-json", "target": COMPOSE_CONFIG_JSON}]
+        if not secure:
+            service["configs"].append({"source": "zenoh-client", "target": COMPOSE_ZENOH_CONFIG})
         service["labels"]["swarm.agent-cmd"] = "yes"
     document["configs"]["formation-json"] = {"content": json.dumps(config.model_dump(mode="json"))}
+    if not secure:
+        document["configs"]["zenoh-client"] = {"content": json.dumps(PLAIN_SESSION)}

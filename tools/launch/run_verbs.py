@@ -398,11 +398,7 @@ def up(
         foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config, hosts, misbehave),
     )
     if secure is not None:
-        if options.foreign is not None:
-            fail(
-                "--agent-cmd: not yet with --secure (your agents would need their identities "
-                "wired in by hand); run either one"
-            )
+        # a foreign agent gets its identity as {zenoh_config} (tools/launch/foreign_agents.py)
         options.secure, options.run = secure, secure_run
     _warn_if_fast_start(formation_config)  # once every flag is known good
     return up(config, formation_config, options)

@@ -186,7 +186,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
         bridge_flags.update(secure=options.secure, connect=[endpoint_or_error])
     bridge_args = [*swarm, *argv("bridge", config_path, **bridge_flags)]
     if options.foreign is not None:
-        options.foreign.prepare(config, options.record)
+        options.foreign.prepare(config, options.record, options.secure)
     progress = Progress(formation.n)
     foreign = options.foreign
     # fork our own agents (tools/launch/agent_fork.py) unless told not to, or none is ours
