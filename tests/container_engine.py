@@ -293,3 +293,23 @@ def base_build_prerequisites() -> str:
     if os.geteuid() != 0:
         return "building the base needs root (debootstrap) and none is cached"
     return ""
+
+
+if __name__ == "__main__":
+    # `python tests/container_engine.py build-base`: .ci/run builds the docker test's base
+    # before the tests when it is not cached (a cold build takes minutes).
+    if sys.argv[1:] != ["build-base"]:
+        sys.exit("usage: python tests/container_engine.py build-base")
+    why = base_build_prerequisites()
+    if why:
+        print(f"docker test base: not built: {why}", flush=True)
+        sys.exit(0)
+    if base_tarball().exists():
+        print(f"docker test base: cached ({base_tarball()})", flush=True)
+        sys.exit(0)
+    started = time.monotonic()
+    try:
+        built = build_base_tarball(lambda text: print(f"docker test base: {text}", flush=True))
+    except (RuntimeError, OSError, subprocess.TimeoutExpired) as error:
+        sys.exit(f"docker test base: the build failed: {error}")
+    print(f"docker test base: built {built} in {time.monotonic() - started:.0f} s", flush=True)

@@ -1,9 +1,13 @@
 """The compose demo run for real, where a container engine runs: a base image built locally
 (tests/container_engine.py), the project image on it, the file `swarm compose` writes brought
-up until the bridge's verdict, and the recording read back from the volume.
+up until the bridge's verdict, and the recording read back from the volume. In both runs,
+plain and secured, agent 3 is a foreign agent: the minimal agent of examples/ started from
+its command template (`--agent-cmd-for`), in the secured run with its identity as
+`{zenoh_config}`.
 
-Skips, with the reason, where no engine can run, no Compose v2 is installed, or (in CI) the
-base image is not cached yet and building it would not fit CI's time.
+Skips, with the reason, where no engine can run, no Compose v2 is installed, or the base
+image can be neither found nor built here (no debootstrap, not root). `.ci/run` builds the
+base before the tests when it is not cached, so CI runs this test every time.
 """
 
 from __future__ import annotations
@@ -75,17 +79,14 @@ def base_or_skip(log) -> Path:
     why = container_engine.base_build_prerequisites()
     if why:
         pytest.skip(why)
-    tarball = container_engine.base_tarball()
-    if (
-        os.environ.get("CI")
-        and not tarball.exists()
-        and not os.environ.get("SWARM_DOCKER_BUILD_BASE")
-    ):
-        pytest.skip(
-            f"the base image is not cached ({tarball}); building it takes minutes, more than "
-            "CI can spare: run this test once outside CI (or set SWARM_DOCKER_BUILD_BASE=1)"
-        )
-    return container_engine.build_base_tarball(log)
+    return container_engine.build_base_tarball(log)  # at once if cached (.ci/run builds it)
+
+
+# Agent 3 of the triangle: the minimal agent, in the image (examples/ is not in .dockerignore).
+FOREIGN = (
+    "3=python3 /app/examples/minimal_agent/agent.py --id {id} --run {run} --connect {connect} "
+    "--config {config} --lockstep {lockstep} --zenoh-config {zenoh_config}"
+)
 
 
 def compose_run(engine, compose_binary: str, image: str, folder: Path, *args: str):
@@ -191,12 +192,22 @@ def test_the_compose_demo_runs_in_containers_plain_and_secured_and_records_conve
 
         step = time.monotonic()
         document, _, run = compose_run(
-            engine, compose_binary, image, tmp_path / "plain", "--sites", "1"
+            engine,
+            compose_binary,
+            image,
+            tmp_path / "plain",
+            "--sites",
+            "1",
+            "--agent-cmd-for",
+            FOREIGN,
         )
         log(f"plain compose run: {time.monotonic() - step:.0f} s")
         assert run.verdict is not None and not run.truncated, run.reason
         assert run.verdict["converged"] is True and run.info["mode"] == "wall"
         assert "secured" not in run.info
+        foreign = document["services"]["agent-3"]
+        assert foreign["command"][:2] == ["python3", "/app/examples/minimal_agent/agent.py"]
+        assert foreign["command"][-1] == "/etc/swarm/zenoh.json5"
         assert all(
             "user" not in service for service in document["services"].values()
         )  # image's 10001
@@ -211,10 +222,19 @@ def test_the_compose_demo_runs_in_containers_plain_and_secured_and_records_conve
             os.chown(path, owner, 0 if owner == 20002 else -1)
         step = time.monotonic()
         document, output, run = compose_run(
-            engine, compose_binary, image, tmp_path / "secured", "--secure", str(secure)
+            engine,
+            compose_binary,
+            image,
+            tmp_path / "secured",
+            "--secure",
+            str(secure),
+            "--agent-cmd-for",
+            FOREIGN,
         )
         log(f"secured compose run: {time.monotonic() - step:.0f} s")
         assert document["services"]["bridge"]["user"] == f"{owner}:0"
+        # converged: agent 3 moved, so the router let the foreign agent in with its identity
+        assert document["services"]["agent-3"]["command"][-1] == "/run/secrets/agent-3.json5"
         assert run.verdict is not None and run.verdict["converged"] is True
         assert run.info["secured"] == "true"
         secrets = [
