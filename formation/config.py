@@ -202,7 +202,7 @@ def parse_config(
     try:
         config = model.model_validate(data)
     except ValidationError as error:
-        raise ConfigError(validation_lines(error)) from None
+        raise ConfigError(validation_lines(error, model)) from None
     problems = graph_errors(config)
     if not problems:
         problems = fault_agent_errors(config.faults, set(config.agent_ids))

@@ -8,6 +8,7 @@ the run's, `runtime/run_config.py`) shares it.
 
 from __future__ import annotations
 
+import typing
 from pathlib import Path
 
 from pydantic import ValidationError
@@ -45,18 +46,45 @@ def read_document(path: str | Path) -> object:
             raise ConfigError([f"{where}: {problem}"]) from None
 
 
-def validation_lines(error: ValidationError) -> list[str]:
-    """Every problem of a config's ValidationError as one `place: problem` line."""
+def validation_lines(error: ValidationError, model=None) -> list[str]:
+    """Every problem of a config's ValidationError as one `place: problem` line. `model`
+    (the schema validated against) lets a misspelt key get a "did you mean"."""
     lines = []
     for item in error.errors():
+        hint = _did_you_mean(model, item["loc"]) if item["type"] == "extra_forbidden" else ""
         if item["loc"][:1] and item["loc"][0] in SECTIONED:
-            lines.append(_one_line(_section_line(item)))
+            lines.append(_one_line(_section_line(item) + hint))
             continue
         msg = item["msg"].removeprefix("Value error, ")
         if item["type"] == "extra_forbidden":
             msg = "unknown key"
-        lines.append(_one_line(f"{_place(item['loc'])}: {msg}"))
+        lines.append(_one_line(f"{_place(item['loc'])}: {msg}{hint}"))
     return lines
+
+
+def _did_you_mean(model, loc: tuple) -> str:
+    """`; did you mean 'triangles'?` for an unknown key close to a field of the model that
+    holds it (found by walking `loc` through the models' fields), else ""."""
+    import difflib
+
+    from pydantic import BaseModel
+
+    def models_in(annotation) -> list:
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            return [annotation]
+        return [m for arg in typing.get_args(annotation) for m in models_in(arg)]
+
+    if model is None or not loc or not isinstance(loc[-1], str):
+        return ""
+    current = [model]
+    for part in loc[:-1]:
+        fields = [m.model_fields[part] for m in current if part in m.model_fields]
+        inner = [m for f in fields for m in models_in(f.annotation)]
+        if inner:
+            current = inner  # else a list index, a mapping key or a union member's name
+    names = sorted({name for m in current for name in m.model_fields})
+    close = difflib.get_close_matches(loc[-1], names, n=1, cutoff=0.75)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def _place(loc: tuple) -> str:

@@ -92,11 +92,14 @@ def graph_errors(config: FormationConfig) -> list[str]:
 
     if not placed:
         return errors
-    n = max(placed)
-    if n != len(placed):
-        absent = _missing_ids(placed, n)
+    # Ids named in some triangle that could not be placed (a triangle joining agents not yet
+    # placed) are not missing: that triangle's own line says what is wrong with it.
+    named = {a for triangle in config.triangles for a in triangle if a >= 1}
+    n = max(named)
+    if n != len(named):
+        absent = _missing_ids(named, n)
         errors.append(
-            f"triangles: agent ids must run 1..{n} with none missing; missing {_list(absent, n - len(placed))}"
+            f"triangles: agent ids must run 1..{n} with none missing; missing {_list(absent, n - len(named))}"
         )
 
     for field, mapping in (
@@ -105,11 +108,11 @@ def graph_errors(config: FormationConfig) -> list[str]:
     ):
         if mapping is None:
             continue
-        unknown = sorted(a for a in mapping if a not in placed)
+        unknown = sorted(a for a in mapping if a not in named)
         if unknown:
             errors.append(f"{field}: unknown agent {_list(unknown)}")
-        if len(mapping) - len(unknown) < len(placed):
-            errors.append(f"{field}: missing agent {_list(_missing_ids(mapping, n, among=placed))}")
+        if len(mapping) - len(unknown) < len(named):
+            errors.append(f"{field}: missing agent {_list(_missing_ids(mapping, n, among=named))}")
 
     if errors:
         return errors

@@ -89,7 +89,16 @@ CASES = {
     "K = 0": ({**BASE, "K": 0}, ["K: Input should be greater than 0"]),
     "K < 0": ({**BASE, "K": -20}, ["K: Input should be greater than 0"]),
     "an unknown key": ({**BASE, "colour": "red"}, ["colour: unknown key"]),
-    "an unknown nested key": ({**BASE, "initial": {"sed": 3}}, ["initial.sed: unknown key"]),
+    "an unknown nested key": ({**BASE, "initial": {"sed": 3}}, ["initial.sed: unknown key; did you mean 'seed'?"]),
+    "a misspelt key": ({**BASE, "trianlges": [[1, 2, 3]]}, ["trianlges: unknown key; did you mean 'triangles'?"]),
+    "a misspelt key in a section": (
+        {**BASE, "faults": {"links": [{"agent": 1, "dely": {"ms": 5}}]}},
+        ["faults.links[0].dely: unknown key; did you mean 'delay'?"],
+    ),
+    "a triangle of agents not yet placed": (
+        {**BASE, "triangles": [[1, 2, 3], [4, 5, 6]]},
+        ["triangles[1]: agent 6 joins agent 4 and agent 5, which are not yet placed"],
+    ),
     "a triangle with two agents": ({**BASE, "triangles": [[1, 2]]}, ["triangles[0][2]: Field required"]),
     "no triangles": ({**BASE, "triangles": []}, ["triangles: List should have at least 1 item after validation, not 0"]),
     "an extra edge to nobody": ({**BASE, "extra_edges": [[1, 4]]}, ["extra_edges[0]: agent 4 is not in any triangle"]),

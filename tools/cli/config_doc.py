@@ -54,6 +54,7 @@ error: extra_edges[0]: (2, 1) is already an edge of the triangles
 error: d: Input should be greater than 0
 error: K: Input should be greater than 0
 error: colour: unknown key
+error: trianlges: unknown key; did you mean 'triangles'?
 ```
 
 Validation is linear in the number of agents (coincident agents are found with a hash

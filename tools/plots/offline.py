@@ -64,9 +64,28 @@ def snapshots(formation, times: np.ndarray, states: np.ndarray, path: Path, supt
     for ax in list(axes.flat)[count:]:
         ax.axis("off")
     fig.suptitle(suptitle, fontsize=11)
-    fig.tight_layout()
+    fig.legend(handles=_snapshot_legend(formation), loc="lower center", ncol=4, fontsize=8,
+               frameon=False)  # fmt: skip
+    fig.tight_layout(rect=(0, 0.05, 1, 1))  # room for the legend below the grid
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _snapshot_legend(formation) -> list:
+    """What the snapshots' colours and line styles mean (as drawn by `draw_formation`)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [
+        Patch(color=RIGHT, alpha=0.25, label="clique counter-clockwise (as desired)"),
+        Patch(color=FLIPPED, alpha=0.25, label="clique flipped"),
+        Line2D([], [], color="0.25", label="controlled edge"),
+    ]
+    if formation.extra_edges:
+        handles.append(
+            Line2D([], [], color="0.45", ls="--", label="extra edge (measured, not controlled)")
+        )
+    return handles
 
 
 def basin(
