@@ -95,17 +95,25 @@ def _undeclare(entity) -> None:
 
 
 def drive(
-    session, keys, agents: list, lockstep: bool, stop, misbehave: Optional[str] = None
+    session,
+    keys,
+    agents: list,
+    lockstep: bool,
+    stop,
+    misbehave: Optional[str] = None,
+    groups: Optional[list] = None,
 ) -> None:
     """Run `agents` until `stop` is set: each announced once it listens, then ticked on its
-    measurements (wall clock) or on the bridge's ticks (lockstep)."""
+    measurements (wall clock) or on the bridge's ticks (lockstep). `groups`: [(session,
+    its agents)] when the agents are on sessions of their own (a secured host), each
+    session then with its own clock subscriber, on the link its measurements come by."""
     from swarm.agent.loop import run_wall
 
     def loop() -> None:
         if not lockstep:
             run_wall(agents, stop)  # announces every agent first
             return
-        fanout = TickFanout(session, keys, agents)
+        fanouts = [TickFanout(s, keys, members) for s, members in groups or [(session, agents)]]
         try:
             # after the tick subscription: the bridge starts ticking once it sees them
             for agent in agents:
@@ -113,7 +121,8 @@ def drive(
             while not stop.wait(0.2):
                 pass
         finally:
-            fanout.close()
+            for fanout in fanouts:
+                fanout.close()
 
     if misbehave:
         from swarm.agent import misbehave as chaos
@@ -135,10 +144,13 @@ def main(
     identity=None,
     on_connected: Optional[Callable[[], None]] = None,
     option: str = "--ids",
+    identities: Optional[dict] = None,
 ) -> None:
     """A process running the agents `ids` on one client session until SIGINT / SIGTERM.
 
     identity: a secured run's credentials file (runtime/secure.py), for one id only.
+    identities: {id: its credentials file}: a secured host, each agent on a session of its
+    own (one identity per session, which the router's ACL holds to that agent's keys).
     `on_connected()` is called once the session is open and the agents' keys are declared.
     `option` names the flag the ids came from, in errors."""
     from swarm.formation.graph import Formation
@@ -167,6 +179,12 @@ def main(
         if not lockstep and len(ids) == 1:
             # its one agent ticks on zenoh's receive thread and its puts drop, never block
             use_one_network_thread()
+        if identities is not None:
+            _drive_secured_host(
+                stack, config, formation, ids, keys, connect, identities, lockstep, stop,
+                connect_timeout, on_connected,
+            )  # fmt: skip
+            return
         session = open_with_retry(zconf, connect_timeout, stop.is_set)
         if session is None:
             return
@@ -175,3 +193,30 @@ def main(
         if on_connected is not None:
             on_connected()
         drive(session, keys, agents, lockstep, stop, misbehave)
+
+
+def _drive_secured_host(
+    stack, config, formation, ids, keys, connect, identities, lockstep, stop, timeout, on_connected
+) -> None:
+    """`swarm host --secure`: one session per agent, each opened with that agent's identity."""
+    from swarm.runtime.secure import secured_client
+    from swarm.runtime.session import open_with_retry, zenoh_config
+
+    endpoints = list(connect or config.transport.connect)
+    groups, agents = [], []
+    for agent_id in ids:
+        zconf = secured_client(
+            zenoh_config(config.transport, "agent", connect=connect),
+            identities[agent_id],
+            endpoints,
+        )
+        session = open_with_retry(zconf, timeout, stop.is_set)
+        if session is None:
+            return
+        stack.callback(session.close)
+        members = stack.enter_context(hosted(session, keys, formation, [agent_id], lockstep))
+        groups.append((session, members))
+        agents += members
+    if on_connected is not None:
+        on_connected()
+    drive(groups[0][0], keys, agents, lockstep, stop, groups=groups)

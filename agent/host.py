@@ -1,4 +1,5 @@
-"""The `swarm host` process: many agents in one process, one zenoh session.
+"""The `swarm host` process: many agents in one process, one zenoh session (one per agent
+in a `--secure` run, where each session carries one agent's identity).
 
 Each hosted agent is the same `Agent` that `swarm agent` runs, on its own
 `ZenohAgentBus`: its own measurement subscriber, command and status publishers,
@@ -71,9 +72,18 @@ def main(
     connect: Optional[list[str]] = None,
     lockstep: bool = False,
     connect_timeout: float = 30.0,
+    identities: Optional[dict] = None,
 ) -> None:
+    """identities: {id: credentials file} of a secured run; each agent then has a session
+    of its own (agent/driver.py)."""
     from swarm.agent import driver
 
     driver.main(
-        config, ids, run=run, connect=connect, lockstep=lockstep, connect_timeout=connect_timeout
+        config,
+        ids,
+        run=run,
+        connect=connect,
+        lockstep=lockstep,
+        connect_timeout=connect_timeout,
+        identities=identities,
     )

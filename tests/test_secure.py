@@ -113,11 +113,7 @@ def test_the_acl_is_default_deny_and_each_agent_may_put_only_its_own_keys():
             ["agent", str(PAPER), "--id", "1", "--run", "other", "--connect", "tcp/127.0.0.1:1"],
             "are for run 'paper-fig1' only",
         ),
-        (
-            ["host", str(PAPER), "--ids", "1-3", "--connect", "tcp/127.0.0.1:1"],
-            "one identity per agent",
-        ),
-        (["up", str(PAPER), "--hosts", "2"], "cannot be combined with --secure"),
+        (["host", str(TRIANGLE), "--ids", "1-3"], "made for formation 'paper-fig1'"),
         (["bridge", str(PAPER), "--listen", "tcp/127.0.0.1:0"], "a secured bridge listens nowhere"),
         (["router", "--connect", "tcp/127.0.0.1:1"], "not yet: linking secured routers"),
         (["compose", str(PAPER), "--sites", "2"], "not yet: linking secured routers"),
@@ -457,3 +453,30 @@ def test_compose_refuses_credentials_inside_the_image_build_context(tmp_path, mo
     assert result.exit_code == 1
     assert "inside the image's build context" in result.output
     assert not output.exists()
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_secured_host_runs_each_agent_on_a_session_of_its_own_identity(tmp_path):
+    """`swarm up --hosts 1 --secure`: one `swarm host --secure` process for the three
+    agents; the router's ACL holds each session to one agent's keys, so the run converges
+    only if every agent has its own."""
+    out = tmp_path / "secure"
+    init(TRIANGLE, out)
+    result = harness.run_swarm(
+        "up",
+        TRIANGLE,
+        "--secure",
+        out,
+        "--hosts",
+        "1",
+        "--lockstep",
+        "--until-converged",
+        "--json",
+        timeout=90,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert verdict["converged"] and verdict["run"] == "triangle"
+    assert harness.leftovers() == []

@@ -237,7 +237,10 @@ VERBS: dict[str, Verb] = {
                 required=True,
             ),
             *AGENT_SIDE,
-            SECURE.but(help="not supported: a host shares one session between agents"),
+            SECURE.but(
+                help="credentials directory (swarm secure init): each agent on a session of "
+                "its own, with its own identity"
+            ),
         ),
     ),
     "up": Verb(

@@ -297,12 +297,6 @@ def agent(
 
 
 def host(*, config, ids, connect, zenoh_config_file, run, lockstep, connect_timeout, secure) -> int:
-    if secure is not None:
-        # The ACL gives each agent its own identity, and a session has exactly one.
-        fail(
-            "host: --secure: one identity per agent and a host shares one session among "
-            "its agents; run `swarm agent --secure DIR --id N` per agent instead"
-        )
     from swarm.runtime.session import TransportError
 
     formation_config = _finished_config(config, zenoh_config_file=zenoh_config_file)
@@ -312,6 +306,15 @@ def host(*, config, ids, connect, zenoh_config_file, run, lockstep, connect_time
 
     with user_errors(ValueError):
         agent_ids = parse_ids(ids, len(formation_config.agent_ids))
+    identities = None
+    if secure is not None:
+        # The ACL gives each agent its own identity, and a session has exactly one: a
+        # secured host opens one session per agent (agent/driver.py).
+        from swarm.runtime.secure import agent_identity
+        from swarm.tools.deploy.credentials import load_secure
+
+        secure_dir, run_id = load_secure(secure, formation_config, run)
+        identities = {a: secure_dir.identity_file(agent_identity(a)) for a in agent_ids}
     with user_errors(TransportError, prefix=f"host {ids}"), user_errors(ValueError):
         main(
             formation_config,
@@ -320,6 +323,7 @@ def host(*, config, ids, connect, zenoh_config_file, run, lockstep, connect_time
             connect=connect,
             lockstep=lockstep,
             connect_timeout=connect_timeout,
+            identities=identities,
         )
     return EXIT_OK
 
@@ -378,11 +382,6 @@ def up(
         from swarm.tools.deploy.credentials import load_secure
 
         secure_run = load_secure(secure, formation_config, run)[1]
-        if hosts:
-            fail(
-                "--hosts: cannot be combined with --secure "
-                "(one identity per agent, one session per identity)"
-            )
     options = UpOptions(
         duration=duration,
         until_converged=until_converged,
