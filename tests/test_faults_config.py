@@ -76,7 +76,7 @@ def test_a_faults_section_survives_a_json_round_trip_unchanged():
         ),
         (
             {"links": [{"delay": {"ms": 5, "jiter_ms": 1}}]},
-            "faults.links[0].delay.jiter_ms: unknown key",
+            "faults.links[0].delay.jiter_ms: unknown key; did you mean 'jitter_ms'?",
         ),
         (
             {"links": [{"agent": 0}]},

@@ -38,7 +38,7 @@ def _errors(**sections) -> list[str]:
         ({"sensing": {"sensor_hz": 100}}, "sensing.sensor_hz: 100 must not exceed rate_hz (50)"),
         ({"sensing": {"outliers": {"p": 1.5}}}, "sensing.outliers.p: must be in [0, 1]"),
         ({"sensing": {"range": 0}}, "sensing: range must be a finite number > 0"),
-        ({"sensing": {"nosie": {}}}, "sensing.nosie: unknown key"),
+        ({"sensing": {"nosie": {}}}, "sensing.nosie: unknown key; did you mean 'noise'?"),
         ({"plant": {"model": "unicycle"}}, "plant: unicycle needs l"),
         ({"plant": {"model": "first_order", "tau": -1}}, "plant: tau must be a finite number > 0"),
         (
