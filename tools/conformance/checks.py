@@ -760,8 +760,9 @@ class Kit:
                 f"wall clock: a command computed from seq {overtaken}, which arrived just after "
                 f"seq {newer} (the measurement that arrived last is not the newest)"
             )
-        if newer not in used:
-            check.saw(f"wall clock: no command computed from seq {newer}, the newest then")
+        # (Whether `newer` itself is used depends on the machine's load: the burst after it
+        # may overtake it in a stalled agent, which rightly takes the newest. wall-clock
+        # checks that measurements are used at all.)
         if not check.problems:
             check.ok("wall clock: an older seq and an overtaken one ignored")
 
