@@ -164,7 +164,8 @@ def conformance_command(
                 f"{check.result.upper():4}  {check.name:<15} {check.rule}"
                 + (f": {check.detail()}" if check.detail() else "")
             )
-        print("conformant" if passed else "NOT conformant")
+        nothing = all(check.result == "skip" for check in checks)
+        print("nothing checked" if nothing else "conformant" if passed else "NOT conformant")
     raise typer.Exit(EXIT_OK if passed else EXIT_ERROR)
 
 
