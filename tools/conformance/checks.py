@@ -219,6 +219,7 @@ class Kit:
         self.invalid: Optional[str] = None  # the last answer that was no valid Cmd (blamed)
         self._proc = None
         self._bridges: list[ScriptedBridge] = []
+        self._wall_held = 0  # the highest seq the wall-clock phase sent
 
     # ---- the agent process --------------------------------------------------------------------
 
