@@ -197,6 +197,7 @@ def test_zenoh_config_is_a_plain_client_config_or_in_a_secured_run_the_agents_id
     assert not (tmp_path / "secured" / "r.zenoh.json5").exists()  # no copy of a secret
 
 
+@pytest.mark.network
 @pytest.mark.slow
 def test_compose_secure_gives_a_foreign_agent_its_identity_as_zenoh_config(tmp_path):
     import yaml
