@@ -26,19 +26,40 @@ import numpy as np
 DISTURBANCE_STREAM = 0xD157
 
 
+def clip_speed(u: np.ndarray, index: int, ux: float, uy: float, v_max: float) -> bool:
+    """Write (ux, uy) into row `index` of `u`, scaled down to speed `v_max` (its direction
+    kept, as an actuator's limit would); True if it was clipped."""
+    speed = math.hypot(ux, uy)
+    if speed > v_max:
+        scale = v_max / speed
+        ux, uy = ux * scale, uy * scale
+        u[index, 0], u[index, 1] = ux, uy
+        return True
+    u[index, 0], u[index, 1] = ux, uy
+    return False
+
+
 class SingleIntegrator:
     name = "single_integrator"
 
-    def __init__(self, positions: np.ndarray):
+    def __init__(self, positions: np.ndarray, v_max: float = math.inf):
         self.p = np.array(positions, dtype=float, copy=True)
+        self.v_max = float(v_max)
+        self.held = np.zeros_like(self.p)
 
     def position(self) -> np.ndarray:
         return self.p
+
+    def command(self, index: int, ux: float, uy: float) -> bool:
+        return clip_speed(self.held, index, ux, uy, self.v_max)
 
     def step(self, u: np.ndarray, dt: float, w: np.ndarray | None = None) -> None:
         self.p += dt * (u if w is None else u + w)
 
     def extra(self) -> dict:
+        return {}
+
+    def recorded(self) -> dict:
         return {}
 
 
@@ -51,17 +72,24 @@ class VelocityLoop:
         k: float,
         a_max: float = math.inf,
         name: str = "double_integrator",
+        v_max: float = math.inf,
     ):
         self.name = name
         self.p = np.array(positions, dtype=float, copy=True)
         self.v = np.zeros_like(self.p)
         self.k = float(k)
         self.a_max = float(a_max)
+        self.v_max = float(v_max)  # on the command: v tracks it, so |v| stays below too
+        self.held = np.zeros_like(self.p)
 
     def position(self) -> np.ndarray:
         return self.p
 
-    def step(self, u: np.ndarray, dt: float, w: np.ndarray | None = None) -> None:
+    def command(self, index: int, ux: float, uy: float) -> bool:
+        return clip_speed(self.held, index, ux, uy, self.v_max)
+
+    def step(self, u: np.ndarray, dt: float, w: np.ndarray | None = None):
+        """One step; the agents whose acceleration limit bound in it (None: no limit)."""
         k, a_max = self.k, self.a_max
         p, v = self.p, self.v
         # phase 1: the limit binds, constant acceleration a_max towards u
@@ -84,8 +112,12 @@ class VelocityLoop:
         v[:] = u + gap * decay
         if w is not None:
             p += dt * w
+        return t_sat > 0.0 if math.isfinite(a_max) else None
 
     def extra(self) -> dict:
+        return {"velocity": self.v}
+
+    def recorded(self) -> dict:
         return {"velocity": self.v}
 
 
@@ -108,6 +140,7 @@ class Unicycle:
         self.w_max = float(w_max)
         self.c = np.array(positions, dtype=float, copy=True) - self.l * self._heading_vectors()
         self.body = np.zeros_like(self.c)  # held (v, w) per agent
+        self.held = self.body  # the command it steps with (formation/plant_models.py)
 
     def _heading_vectors(self) -> np.ndarray:
         return np.stack([np.cos(self.theta), np.sin(self.theta)], -1)
@@ -122,6 +155,15 @@ class Unicycle:
         v = min(max(forward, -self.v_max), self.v_max)
         w = min(max(lateral / self.l, -self.w_max), self.w_max)
         return v, w
+
+    def command(self, index: int, ux: float, uy: float) -> bool:
+        v, w = self.body_command(ux, uy, index)
+        self.body[index] = v, w
+        c, s = math.cos(self.theta[index]), math.sin(self.theta[index])
+        return v != c * ux + s * uy or w != (-s * ux + c * uy) / self.l
+
+    def headings(self) -> np.ndarray:
+        return self.theta
 
     def step(self, body: np.ndarray, dt: float, w_dist: np.ndarray | None = None) -> None:
         v, w = body[:, 0], body[:, 1]
@@ -144,24 +186,16 @@ class Unicycle:
     def extra(self) -> dict:
         return {"heading": self.theta, "body": self.body}
 
+    def recorded(self) -> dict:
+        return {"heading": self.theta, "v": self.body[:, 0], "w": self.body[:, 1]}
+
 
 def make_model(plant, positions: np.ndarray, headings: np.ndarray):
-    """The model of a `plant:` section, starting at `positions` (headings: unicycle only)."""
-    if plant.model == "single_integrator":
-        return SingleIntegrator(positions)
-    if plant.model == "first_order":
-        return VelocityLoop(positions, k=1.0 / plant.tau, name="first_order")
-    if plant.model == "double_integrator":
-        return VelocityLoop(
-            positions, k=plant.k_v, a_max=math.inf if plant.a_max is None else plant.a_max
-        )
-    return Unicycle(
-        positions,
-        headings,
-        l=plant.l,
-        v_max=math.inf if plant.v_max is None else plant.v_max,
-        w_max=math.inf if plant.w_max is None else plant.w_max,
-    )
+    """The model of a `plant:` section, starting at `positions` (headings: for models that
+    turn frames), built by its entry in `formation.plant_models`."""
+    from swarm.formation.plant_models import plant_by_name
+
+    return plant_by_name(plant.model).build(plant.parameters(), positions, headings)
 
 
 class Disturbance:

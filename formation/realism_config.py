@@ -14,7 +14,8 @@
       sensor_hz: 25                # at most rate_hz; between samples agents reuse the last one
     plant:
       model: single_integrator     # first_order (tau), double_integrator (k_v, a_max),
-                                   # unicycle (v_max, w_max, l)
+                                   # unicycle (w_max, l), or a `swarm.plants` model
+      v_max: 2.0                   # every model: actuator speed limit (clipped, counted)
     disturbance:
       drift: [0.05, 0.0]           # velocity added to every agent (wind, current)
       random_walk: 0.02            # per-agent velocity random walk, std dev growth per sqrt(s)
@@ -26,9 +27,9 @@ With none of them, a run is exactly what it was before they existed (docs/realis
 from __future__ import annotations
 
 import math
-from typing import Literal, Optional
+from typing import Optional
 
-from pydantic import Field, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from swarm.formation.faults_config import NonNegative, Probability
 from swarm.formation.strict_model import Strict
@@ -105,8 +106,15 @@ class SensingConfig(Strict):
 class PlantConfig(Strict):
     """The robots' dynamics. Every model takes the agents' velocity commands."""
 
-    model: Literal["single_integrator", "first_order", "double_integrator", "unicycle"] = Field(
-        default="single_integrator", description="which dynamics the bridge integrates"
+    # The models and their parameters are `formation.plant_models`' registry: a model added
+    # through the `swarm.plants` entry point brings its own parameters, accepted here as
+    # extra keys and checked by the model's entry.
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    model: str = Field(
+        default="single_integrator",
+        description="which dynamics the bridge integrates: single_integrator, first_order, "
+        "double_integrator, unicycle, or a model of the `swarm.plants` entry point group",
     )
     tau: Optional[float] = Field(default=None, description="first_order: velocity time constant, s")
     k_v: Optional[float] = Field(
@@ -115,39 +123,44 @@ class PlantConfig(Strict):
     a_max: Optional[float] = Field(
         default=None, description="double_integrator: acceleration limit"
     )
-    v_max: Optional[float] = Field(default=None, description="unicycle: forward speed limit")
+    v_max: Optional[float] = Field(
+        default=None,
+        description="every model: the actuator's speed limit (unicycle: forward speed), "
+        "separate from the law's `v_max`; commands beyond it are clipped and counted",
+    )
     w_max: Optional[float] = Field(default=None, description="unicycle: turn rate limit, rad/s")
     l: Optional[float] = Field(default=None, description="unicycle: offset of the controlled point")  # noqa: E741 (the offset's usual name)
 
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, name: str) -> str:
+        from swarm.formation.plant_models import plant_by_name
+
+        plant_by_name(name)  # raises a one-line ValueError naming the known models
+        return name
+
     @model_validator(mode="after")
     def _parameters_of_the_model(self) -> PlantConfig:
-        needed = {
-            "single_integrator": (),
-            "first_order": ("tau",),
-            "double_integrator": ("k_v",),
-            "unicycle": ("l",),
-        }[self.model]
-        allowed = {
-            "single_integrator": (),
-            "first_order": ("tau",),
-            "double_integrator": ("k_v", "a_max"),
-            "unicycle": ("v_max", "w_max", "l"),
-        }[self.model]
-        for name in ("tau", "k_v", "a_max", "v_max", "w_max", "l"):
-            value = getattr(self, name)
-            if value is None:
-                if name in needed:
-                    raise ValueError(f"{self.model} needs {name}")
-                continue
-            if name not in allowed:
-                raise ValueError(f"{name} is not a parameter of {self.model}")
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be a finite number > 0")
+        from swarm.formation.plant_models import plant_by_name
+
+        problems = plant_by_name(self.model).parameter_errors(self.parameters())
+        if problems:
+            raise ValueError(problems[0])
         return self
+
+    def parameters(self) -> dict:
+        """The model's parameters that are set: name -> value."""
+        values = {name: getattr(self, name) for name in _TYPED_PARAMETERS}
+        values.update(self.model_extra or {})
+        return {name: value for name, value in values.items() if value is not None}
 
     @property
     def is_default(self) -> bool:
-        return self.model == "single_integrator"
+        """The ideal world's plant: single integrators with no limit."""
+        return self.model == "single_integrator" and not self.parameters()
+
+
+_TYPED_PARAMETERS = ("tau", "k_v", "a_max", "v_max", "w_max", "l")
 
 
 class DisturbanceConfig(Strict):

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.formation.plant import Disturbance, Unicycle, make_model
+from swarm.formation.plant import Disturbance
+from swarm.formation.plant_models import plant_by_name
 from swarm.formation.sensing import SensorModel, frame_errors, sample_ticks
 from swarm.runtime.messages import MAX_ABS, encode_sense
 from swarm.sim_bridge.plant import Plant
@@ -49,16 +50,18 @@ def _seed(section, seed: int) -> int:
 
 
 class DynamicPlant(Plant):
-    """The bridge's plant (hold, watchdog, zero) driving a model of `formation.plant`.
+    """The bridge's plant (hold, watchdog, zero) driving a model of `formation.plant_models`.
 
-    A unicycle holds the body command `(v, w)` computed when its command arrives,
-    and turns its agent's frame (in `sensors`) with its heading after every step.
+    The model takes each command as it arrives (clipped to its actuator limits, or turned
+    into a body command); a model that turns frames (a unicycle) turns its agent's frame
+    (in `sensors`) with its heading after every step. `clipped_steps` counts, per agent,
+    the plant steps in which a limit bound: a command clipped, or an acceleration limit.
     """
 
     def __init__(self, config, positions, seed: int, sensors, frame_error, dt: float):
         super().__init__(positions)
-        self.model = make_model(config.plant, positions, sensors.angles)
-        self.unicycle = isinstance(self.model, Unicycle)
+        self.spec = plant_by_name(config.plant.model)
+        self.model = self.spec.build(config.plant.parameters(), positions, sensors.angles)
         disturbance = config.disturbance
         self.disturbance = None
         if disturbance is not None and not disturbance.empty:
@@ -66,59 +69,66 @@ class DynamicPlant(Plant):
         self.w = np.zeros((self.n, 2))
         self.sensors = sensors
         self.frame_error = np.zeros(self.n) if frame_error is None else frame_error
+        self.clipped = np.zeros(self.n, dtype=bool)  # the held command was clipped
+        self.clipped_steps = np.zeros(self.n, dtype=np.int64)
         self.p = self.model.position().copy()
         self._turn_frames()
 
     def _turn_frames(self) -> None:
-        if self.unicycle:
-            self.sensors.set_angles(self.model.theta + self.frame_error)
+        if self.spec.turns_frames:
+            self.sensors.set_angles(self.model.headings() + self.frame_error)
         elif self.frame_error.any():
             self.sensors.set_angles(self.sensors.angles + self.frame_error)
             self.frame_error = np.zeros(self.n)  # a fixed frame turns once
 
     def hold(self, index: int, ux: float, uy: float, t: float) -> None:
         super().hold(index, ux, uy, t)
-        if self.unicycle:
-            self.model.body[index] = self.model.body_command(ux, uy, index)
+        self.clipped[index] = self.model.command(index, ux, uy)
 
     def zero(self, index: int) -> None:
         super().zero(index)
-        if self.unicycle:
-            self.model.body[index] = 0.0
+        self.model.held[index] = 0.0
+        self.clipped[index] = False
 
     def watchdog(self, t: float, cmd_timeout: float) -> np.ndarray:
         zeroed = super().watchdog(t, cmd_timeout)
-        if self.unicycle and self._silent.any():
-            self.model.body[self._silent] = 0.0
+        if self._any_silent:
+            self.model.held[self._silent] = 0.0
+            self.clipped[self._silent] = False
         return zeroed
 
     def step(self, dt: float, steps: int = 1) -> None:
-        command = self.model.body if self.unicycle else self.u
+        model = self.model
         for _ in range(steps):
             w = None
             if self.disturbance is not None:
                 w = self.w = self.disturbance.step()
-            self.model.step(command, dt, w)
-        self.p[:] = self.model.position()
-        if self.unicycle:
+            bound = model.step(model.held, dt, w)
+            self.clipped_steps += self.clipped if bound is None else self.clipped | bound
+        self.p[:] = model.position()
+        if self.spec.turns_frames:
             self._turn_frames()
 
     def headings(self):
-        return self.model.theta if self.unicycle else None
+        return self.model.headings() if self.spec.turns_frames else None
 
     def record(self, t: float, ids) -> dict:
-        """The `/plant` record: the model's extra state and the disturbance, per agent."""
-        extra = self.model.extra()
+        """The `/plant` record: the model's recorded state and the disturbance, per agent."""
+        recorded = self.model.recorded()
         agents = {}
         for i, agent in enumerate(ids):
             row = {"disturbance": self.w[i].tolist()}
-            if "heading" in extra:
-                row["heading"] = float(extra["heading"][i])
-                row["v"], row["w"] = (float(x) for x in extra["body"][i])
-            if "velocity" in extra:
-                row["velocity"] = extra["velocity"][i].tolist()
+            for name, values in recorded.items():
+                value = values[i]
+                row[name] = float(value) if np.ndim(value) == 0 else value.tolist()
             agents[str(agent)] = row
         return {"t": t, "model": self.model.name, "agents": agents}
+
+    def verdict_fields(self, per_agent: dict) -> dict:
+        """The verdict's actuator fields; adds `clipped_steps` to each agent's row."""
+        for i, steps in enumerate(self.clipped_steps.tolist()):
+            per_agent[str(i + 1)]["clipped_steps"] = steps
+        return {"clipped_steps": int(self.clipped_steps.sum())}
 
 
 class SensingStage:

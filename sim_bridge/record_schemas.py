@@ -66,39 +66,37 @@ EVENT_SCHEMA = {
     "required": ["t", "kind"],
 }
 
-PLANT_SCHEMA = {
-    "title": "swarm.Plant",
-    "description": "The robots' state beyond /state's positions, at plant time t (docs/realism.md)",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "plant time (s)"},
-        "model": {
-            "type": "string",
-            "enum": ["single_integrator", "first_order", "double_integrator", "unicycle"],
-        },
-        "agents": {
-            "type": "object",
-            "patternProperties": {
-                "^[1-9][0-9]*$": {
-                    "type": "object",
-                    "properties": {
-                        "disturbance": {
-                            **_VECTOR,
-                            "description": "velocity added by the disturbance",
+
+def plant_schema() -> dict:
+    """`/plant`'s schema: its `model` names and per-agent fields come from the plant models'
+    registry (formation/plant_models.py), so a model added there is in it."""
+    from swarm.formation.plant_models import known_plants, recorded_fields
+
+    return {
+        "title": "swarm.Plant",
+        "description": "The robots' state beyond /state's positions, at plant time t "
+        "(docs/realism.md)",
+        "type": "object",
+        "properties": {
+            "t": {"type": "number", "description": "plant time (s)"},
+            "model": {"type": "string", "enum": known_plants()},
+            "agents": {
+                "type": "object",
+                "patternProperties": {
+                    "^[1-9][0-9]*$": {
+                        "type": "object",
+                        "properties": {
+                            "disturbance": {
+                                **_VECTOR,
+                                "description": "velocity added by the disturbance",
+                            },
+                            **recorded_fields(),
                         },
-                        "velocity": {**_VECTOR, "description": "lag models: the velocity"},
-                        "heading": {
-                            "type": "number",
-                            "description": "unicycle: heading (rad, world)",
-                        },
-                        "v": {"type": "number", "description": "unicycle: forward speed held"},
-                        "w": {"type": "number", "description": "unicycle: turn rate held (rad/s)"},
-                    },
-                    "required": ["disturbance"],
-                }
+                        "required": ["disturbance"],
+                    }
+                },
+                "additionalProperties": False,
             },
-            "additionalProperties": False,
         },
-    },
-    "required": ["t", "model", "agents"],
-}
+        "required": ["t", "model", "agents"],
+    }

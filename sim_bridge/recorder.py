@@ -181,7 +181,7 @@ class Recorder:
 
         self._plant_channel = None
         if needs_plant_topic(formation.config):
-            self._plant_channel = channel(topics.PLANT, schema(topics.PLANT_SCHEMA))
+            self._plant_channel = channel(topics.PLANT, schema(topics.plant_schema()))
         self._sense_channels = {
             a: channel(topics.sense_topic(a), sense_schema) for a in formation.ids
         }

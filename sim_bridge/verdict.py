@@ -85,5 +85,7 @@ def assemble(bridge) -> dict:
     )
     if bridge.sensing is not None:
         verdict.update(realism.sensing_verdict(bridge.sensing, verdict["per_agent"]))
+    if isinstance(bridge.plant, realism.DynamicPlant):  # actuator limits: clipped steps
+        verdict.update(bridge.plant.verdict_fields(verdict["per_agent"]))
     verdict.update(bridge.driver.timing())
     return verdict

@@ -414,6 +414,8 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     when = verdict.get("convergence_time")
     error = verdict.get("final_max_edge_error")
     head = "converged" if converged else "NOT converged"
+    if verdict.get("reason"):  # bodies collided (formation/bodies.py)
+        head += f" ({verdict['reason']})"
     if converged and when is not None:
         head += f" at t = {when:.2f} s"
     error_text = "n/a" if error is None else f"{100 * error:.3f} %"
@@ -443,6 +445,10 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
             f"(agents {verdict.get('agents_out_of_range')})",
             file=file,
         )
+    from swarm.tools.recording.mission_lines import mission_lines
+
+    for line in mission_lines(verdict):
+        print(line, file=file)
     table = verdict.get("per_agent") or {}
     if table:
         print(

@@ -1,0 +1,97 @@
+"""Missions and bodies in real runs: `swarm up` over zenoh on loopback, read back from MCAP."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+import yaml
+from test_chaos import Up, read_topic
+
+import harness
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+TRIANGLE = {
+    "name": "triangle",
+    "d": 1.0,
+    "K": 20.0,
+    "triangles": [[1, 2, 3]],
+    "initial": {"positions": {1: [0.0, 0.0], 2: [1.2, 0.1], 3: [0.4, 1.0]}},
+}
+
+
+def _config(tmp_path, **changes):
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump({**TRIANGLE, **changes}))
+    return path
+
+
+def test_an_outsiders_command_of_1e9_m_s_is_clipped_to_the_plants_speed_limit(tmp_path):
+    """Setup: the triangle in wall-clock mode, `plant: {v_max: 1}`. Fault: after the start an
+    outsider puts `u = [1e9, 0]` (seq 1e9, newer than any agent's) on agent 2's cmd key.
+    Expected: the plant holds it (recorded on /agent/2/cmd), clips it, and counts clipped
+    steps for agent 2; no agent moves faster than 1 m/s between two /state samples, and
+    the run ends with a bounded edge error (issue 24 saw 7e8 times d without a limit)."""
+    from swarm.runtime.keys import Keys
+    from swarm.runtime.messages import encode_cmd
+    from swarm.runtime.run_config import TransportConfig
+    from swarm.runtime.session import open_session, zenoh_config
+
+    up = Up(tmp_path, _config(tmp_path, plant={"v_max": 1.0}), "--duration", "4")
+    endpoint = up.endpoint()
+    up.wait_started()
+    session = open_session(zenoh_config(TransportConfig(), "agent", connect=[endpoint]))
+    try:
+        publisher = session.declare_publisher(Keys(up.run).cmd(2))
+        for i in range(5):
+            publisher.put(encode_cmd(10**9 + i, 0.0, 1e9, 0.0, None))
+            time.sleep(0.05)
+        publisher.undeclare()
+    finally:
+        session.close()
+    assert up.wait(40) in (0, 3), up.stderr
+    verdict = up.verdict
+    huge = [m for m in read_topic(up.record, "/agent/2/cmd") if m["u"][0] == 1e9]
+    assert huge and any(m.get("delivered_at") is not None for m in huge)
+    assert verdict["per_agent"]["2"]["clipped_steps"] >= 1
+    states = read_topic(up.record, "/state")
+    times = np.array([s["t"] for s in states])
+    positions = np.array([[s["positions"][str(a)] for a in (1, 2, 3)] for s in states])
+    speeds = np.linalg.norm(np.diff(positions, axis=0), axis=-1) / np.diff(times)[:, None]
+    assert speeds.max() <= 1.0 + 1e-6
+    assert verdict["final_max_edge_error"] < 2.0
+
+
+def _lockstep(tmp_path, config, *args, timeout=90):
+    record = tmp_path / "run.mcap"
+    result = harness.run_swarm(
+        "up", config, "--lockstep", "--json", "--record", record, *args, timeout=timeout
+    )
+    return result, record
+
+
+def test_a_lockstep_run_whose_agents_pass_through_each_other_exits_3_collided(tmp_path):
+    """Agent 3 starts on the far side of the edge (1, 2), so the paper's law drags it across
+    towards its counter-clockwise place, past agent 1 and 2's bodies of radius 0.3.
+    Expected: the verdict's bodies block names the collision, exit 3 with reason collided,
+    and `swarm analyze` recomputes the same block from the recording."""
+    config = _config(
+        tmp_path,
+        initial={"positions": {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.45, -0.2]}},
+        body={"radius": 0.3, "margin": 0.1},
+    )
+    result, record = _lockstep(tmp_path, config, "--duration", "4")
+    assert result.returncode == 3, result.stderr
+    verdict = json.loads(result.stdout)
+    bodies = verdict["bodies"]
+    assert verdict["converged"] is False and verdict["reason"] == "collided"
+    assert bodies["collisions"]["count"] >= 1 and bodies["collisions"]["first_t"] is not None
+    assert bodies["min_separation"]["gap"] < 0
+    assert bodies["time_within_margin"] > 0
+    analyzed = harness.run_swarm("analyze", record, "--json", timeout=60)
+    assert analyzed.returncode == 3
+    report = json.loads(analyzed.stdout)
+    assert report["bodies"] == bodies and report["matches_recorded_verdict"] is True
