@@ -16,10 +16,12 @@ from typing import Annotated, Optional, TypeVar
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from swarm.formation.bodies_config import BodyConfig, ObstacleConfig, body_errors
 from swarm.formation.config_loading import read_document, validation_lines
 from swarm.formation.errors import ConfigError
 from swarm.formation.faults_config import FaultsConfig, fault_agent_errors
 from swarm.formation.graph import graph_errors
+from swarm.formation.mission_sections import not_yet_errors
 from swarm.formation.realism_config import (
     DisturbanceConfig,
     PlantConfig,
@@ -164,6 +166,19 @@ class FormationConfig(Strict):
         "([realism.md](realism.md)); null: none",
     )
 
+    # Bodies and obstacles ([missions.md](missions.md#bodies)); absent: agents are points.
+    body: Optional[BodyConfig] = Field(
+        default=None,
+        description="every agent a disc: `radius`, per-agent `radii`, a safety `margin`; the "
+        "verdict gains separations and collisions ([missions.md](missions.md#bodies)); "
+        "null: points",
+    )
+    obstacles: list[ObstacleConfig] = Field(
+        default_factory=list,
+        description="static obstacles, each `disc: {centre, radius}` or `polygon: [[x, y], "
+        "...]`; counted in the verdict as the bodies are",
+    )
+
     @property
     def agent_ids(self) -> list[int]:
         """1..n, n the largest id in `triangles` (validation checks that none is missing)."""
@@ -199,6 +214,9 @@ def parse_config(
 
     if not isinstance(data, dict):
         raise ConfigError([f"{source}: expected a mapping of config fields"])
+    pending = not_yet_errors(data)
+    if pending:
+        raise ConfigError(pending)
     try:
         config = model.model_validate(data)
     except ValidationError as error:
@@ -207,6 +225,10 @@ def parse_config(
     if not problems:
         problems = fault_agent_errors(config.faults, set(config.agent_ids))
         problems += realism_errors(config)
+        if config.body is not None:
+            from swarm.formation.graph import Formation
+
+            problems += body_errors(config, Formation(config))
     if check_law:
         problems += law_errors(config.law)
     if problems:

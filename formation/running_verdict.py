@@ -25,6 +25,7 @@ from typing import Optional
 
 import numpy as np
 
+from swarm.formation import bodies
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, edge_errors, flipped
 from swarm.formation.verdict import finite_or_none, steady_of_tail
@@ -57,6 +58,7 @@ class RunningVerdict:
         self._first = 0
         self._stride = 1
         self._sample_metrics = _SampleMetrics(formation)
+        self._bodies = bodies.monitor_for(formation)  # None: agents are points
 
     def add(self, t: float, p: np.ndarray) -> None:
         """One sample: plant time `t`, positions (n, 2) in the world frame."""
@@ -76,6 +78,8 @@ class RunningVerdict:
         self._wrong_side = wrong_side
         self.last_error = error
         self._keep(index, float(error))
+        if self._bodies is not None:
+            self._bodies.add(t, p)
 
     def _keep(self, index: int, error: float) -> None:
         ring = self._ring
@@ -108,7 +112,7 @@ class RunningVerdict:
         steady = steady_of_tail(self._tail())
         if self._stride > 1:
             steady["stride"] = self._stride
-        return {
+        verdict = {
             "converged": self.converged_since is not None,
             "convergence_time": self.converged_since,
             "final_max_edge_error": finite_or_none(self.last_error),
@@ -119,6 +123,7 @@ class RunningVerdict:
             "edge_tol": self.tol,
             "steady_error": steady,
         }
+        return bodies.apply(verdict, self._bodies)
 
 
 class _SampleMetrics:

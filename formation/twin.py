@@ -65,6 +65,8 @@ MODELLED_FIELDS = frozenset(
         "stale_after",
         "seed",
         "faults",
+        "body",  # bodies and obstacles touch only the verdict (formation/bodies.py)
+        "obstacles",
     }
 )
 SENSE, CMD = 0, 1  # direction index, as in formation.faults_config.DIRECTIONS

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from swarm.formation import bodies
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, convergence_time, edge_errors, flipped
 
@@ -38,7 +39,7 @@ def verdict_from_states(formation: Formation, times, positions, tol: float = EDG
     ok = (errors <= tol) & ~wrong_side.any(axis=-1)
     settled = convergence_time(times, ok)
     final_flipped = [list(formation.cliques[c]) for c in np.flatnonzero(wrong_side[-1])]
-    return {
+    verdict = {
         "converged": not math.isnan(settled),
         "convergence_time": None if math.isnan(settled) else float(settled),
         "final_max_edge_error": finite_or_none(errors[-1]),
@@ -49,6 +50,11 @@ def verdict_from_states(formation: Formation, times, positions, tol: float = EDG
         "edge_tol": float(tol),
         "steady_error": steady_error(errors),
     }
+    monitor = bodies.monitor_for(formation)
+    if monitor is not None:
+        for t, p in zip(times.tolist(), positions):
+            monitor.add(t, p)
+    return bodies.apply(verdict, monitor)
 
 
 def steady_error(max_errors) -> dict:

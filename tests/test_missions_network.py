@@ -80,7 +80,7 @@ def test_a_lockstep_run_whose_agents_pass_through_each_other_exits_3_collided(tm
     and `swarm analyze` recomputes the same block from the recording."""
     config = _config(
         tmp_path,
-        initial={"positions": {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.45, -0.2]}},
+        initial={"positions": {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, -0.9]}},
         body={"radius": 0.3, "margin": 0.1},
     )
     result, record = _lockstep(tmp_path, config, "--duration", "4")

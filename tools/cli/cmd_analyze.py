@@ -123,7 +123,7 @@ def _print_verdict(run, verdict: dict, matches: bool | None, differences: list[s
     if verdict["converged"]:
         head = f"converged at t = {verdict['convergence_time']:.3f} s"
     else:
-        head = "did NOT converge"
+        head = "did NOT converge" + (f" ({verdict['reason']})" if verdict.get("reason") else "")
     from swarm.tools.wording import flips_text
 
     print(
@@ -132,6 +132,10 @@ def _print_verdict(run, verdict: dict, matches: bool | None, differences: list[s
     )
     if verdict["flipped_cliques"]:
         print("flipped at the end: " + ", ".join(str(tuple(c)) for c in verdict["flipped_cliques"]))
+    from swarm.tools.recording.mission_lines import mission_lines
+
+    for line in mission_lines(verdict):
+        print(line)
     if matches is None:
         print(
             "no verdict recorded at close"
