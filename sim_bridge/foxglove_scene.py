@@ -16,6 +16,7 @@ import numpy as np
 
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, clique_areas, edge_errors
+from swarm.sim_bridge.scene_bodies import COLLISION, OBSTACLE, layer_for
 
 SCHEMA_NAME = "foxglove.SceneUpdate"
 
@@ -60,18 +61,29 @@ class SceneEncoder:
         self._label_offset = size
         leader = next(a for a, role in formation.roles.items() if role.kind == "leader")
         box = _json({"x": size, "y": size, "z": size})
+        # bodies at their size, red while they overlap (sim_bridge/scene_bodies.py); or None
+        self._bodies = layer_for(formation)
+        sizes = [
+            box if self._bodies is None else self._bodies.sphere_size(index, size)
+            for index in range(formation.n)
+        ]
         # each sphere and label is its agent's point between fixed text
         self._spheres = [
             (
                 '{"pose":{"position":',
                 ',"orientation":{"x":0,"y":0,"z":0,"w":1}},"size":'
-                + box
+                + sizes[index]
                 + ',"color":'
                 + _json(LEADER if a == leader else AGENT)
                 + "}",
             )
-            for a in formation.ids
+            for index, a in enumerate(formation.ids)
         ]
+        if self._bodies is not None:
+            self._hit_spheres = [
+                (head, tail.rsplit(',"color":', 1)[0] + ',"color":' + _json(COLLISION) + "}")
+                for head, tail in self._spheres
+            ]
         self._texts = [
             (
                 '{"pose":{"position":',
@@ -108,11 +120,21 @@ class SceneEncoder:
         below = [_POINT % (x, y, "-0.01") for x, y in xy]
         lift = self._label_offset
         labelled = [_POINT % (x, y + lift, "0.05") for x, y in xy]
+        templates, extra_texts = self._spheres, []
+        if self._bodies is not None:
+            hit, pairs = self._bodies.overlaps(p)
+            templates = [
+                self._hit_spheres[i] if i in hit else template
+                for i, template in enumerate(self._spheres)
+            ]
+            extra_texts = self._bodies.collision_texts(p, pairs, _json(TEXT))
         spheres = ",".join(
-            [head + point + tail for (head, tail), point in zip(self._spheres, on_ground)]
+            [head + point + tail for (head, tail), point in zip(templates, on_ground)]
+            + ([] if self._bodies is None else self._bodies.obstacle_spheres())
         )
         texts = ",".join(
             [head + point + tail for (head, tail), point in zip(self._texts, labelled)]
+            + extra_texts
         )
 
         within = (edge_errors(self.formation, p) <= self.tol).tolist()
@@ -126,6 +148,9 @@ class SceneEncoder:
             ]
             if points:
                 lines.append(_LINES % (",".join(points), self._colours[name]))
+        if self._bodies is not None:
+            for outline in self._bodies.obstacle_points():
+                lines.append(_LINES % (",".join(outline), _json(OBSTACLE)))
         if headings is not None:
             length = 3.0 * self._label_offset
             tips = p + length * np.stack([np.cos(headings), np.sin(headings)], -1)

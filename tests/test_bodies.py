@@ -144,3 +144,37 @@ def test_a_radius_that_fits_every_edge_but_not_the_shape_names_the_pair():
     assert parse_config({**BASE, **sections, "body": {"radius": 0.49}})
     (line,) = _errors(**sections, body={"radius": 0.71})
     assert line.startswith("body.radius: 0.71 is more than half the ")
+
+
+def test_the_scene_draws_bodies_at_their_size_and_marks_what_overlaps():
+    import json
+
+    import jsonschema
+
+    from swarm.sim_bridge.foxglove_scene import SCENE_UPDATE_SCHEMA, SceneEncoder
+    from swarm.sim_bridge.scene_bodies import COLLISION, OBSTACLE
+
+    obstacles = [
+        {"disc": {"centre": [3.0, 3.0], "radius": 0.5}},
+        {"polygon": [[5.0, 0.0], [6.0, 0.0], [6.0, 1.0]]},
+    ]
+    formation = _formation(body={"radius": 0.2, "radii": {3: 0.1}}, obstacles=obstacles)
+    encode = SceneEncoder(formation)
+    apart = json.loads(encode(0.0, TARGET))
+    jsonschema.validate(apart, SCENE_UPDATE_SCHEMA)
+    spheres = apart["entities"][0]["spheres"]
+    assert [s["size"]["x"] for s in spheres] == [0.4, 0.4, 0.2, 1.0]  # 3 agents, the disc
+    assert spheres[3]["color"] == OBSTACLE
+    assert COLLISION not in [s["color"] for s in spheres]
+    touching = json.loads(encode(0.5, np.array([[0.0, 0.0], [0.3, 0.0], [5.8, 0.2]])))
+    entity = touching["entities"][0]
+    assert [s["color"] == COLLISION for s in entity["spheres"]] == [True, True, True, False]
+    assert [t["text"] for t in entity["texts"]][-1] == "collision 1-2"
+    assert any(line["color"] == OBSTACLE for line in entity["lines"])  # the polygon
+
+
+def test_without_bodies_the_scene_is_what_it_was():
+    from swarm.sim_bridge.foxglove_scene import SceneEncoder
+
+    plain = SceneEncoder(_formation())(0.0, TARGET)
+    assert '"size":{"x":0.12,"y":0.12,"z":0.12}' in plain and "collision" not in plain
