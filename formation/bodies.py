@@ -388,3 +388,64 @@ def _inside(q: np.ndarray, vertices: np.ndarray) -> np.ndarray:
             x_cross = xa + (y - ya) * (xb - xa) / (yb - ya)
         inside ^= straddles & (x < x_cross)
     return inside
+
+
+def batch_collisions(formation, times: np.ndarray, trajectory: np.ndarray) -> dict:
+    """The offline simulator's count: for a trajectory (T, B, n, 2) on the grid `times`,
+    whether each of the B runs passed through a collision of two bodies (on the straight
+    motion between grid times, as `BodyMonitor`), its first time, and each run's smallest
+    gap. Obstacles go through one `BodyMonitor` per run."""
+    config = formation.config
+    steps, runs = trajectory.shape[:2]
+    monitor = BodyMonitor(formation, config.body, config.obstacles)
+    collided = np.zeros(runs, dtype=bool)
+    first = np.full(runs, math.nan)
+    min_gap = np.full(runs, math.inf)
+    if config.body is not None and len(monitor.a):
+        a, b, reach = monitor.a, monitor.b, np.tile(monitor.reach, runs)
+        rel = trajectory[:, :, a] - trajectory[:, :, b]  # (T, B, P, 2)
+        pairs = len(a)
+        for step in range(steps):
+            r0 = rel[max(step - 1, 0)].reshape(-1, 2)
+            dr = rel[step].reshape(-1, 2) - r0
+            _, distance = closest_approach(r0, dr)
+            gap = (distance - reach).reshape(runs, pairs)
+            min_gap = np.minimum(min_gap, gap.min(axis=1))
+            hit = (gap < 0.0).any(axis=1) & ~collided
+            if hit.any():
+                t0 = times[max(step - 1, 0)]
+                entry = t0 + entry_fraction(r0, dr, reach).reshape(runs, pairs) * (times[step] - t0)
+                entry = np.where(gap < 0.0, entry, math.inf).min(axis=1)
+                first = np.where(hit, entry, first)
+                collided |= hit
+    if config.obstacles:
+        for run in range(runs):
+            single = BodyMonitor(formation, config.body, config.obstacles)
+            for t, p in zip(times.tolist(), trajectory[:, run]):
+                single.add(t, p)
+            if single.obstacle_contacts.count:
+                collided[run] = True
+                first[run] = np.fmin(first[run], single.obstacle_contacts.first_t)
+    return {"collided": collided, "first_t": first, "min_gap": min_gap}
+
+
+def separated_starts(formation, samples: int, seed, tries: tuple = (4, 16, 64, 256)):
+    """`samples` starts from the config's `initial:` in which no two bodies overlap and no
+    body touches an obstacle: the first such of one seeded stream of draws (a longer
+    stream if too few are found), so the same seed gives the same starts. None if even the
+    longest stream has too few."""
+    config = formation.config
+    if config.initial.positions is not None:
+        return formation.initial_positions(samples, seed)
+    for factor in tries:
+        draws = formation.initial_positions(samples * factor + 16, seed)
+        keep = [b for b in range(len(draws)) if _clear(formation, draws[b])]
+        if len(keep) >= samples:
+            return draws[keep[:samples]]
+    return None
+
+
+def _clear(formation, p: np.ndarray) -> bool:
+    monitor = BodyMonitor(formation, formation.config.body, formation.config.obstacles)
+    monitor.add(0.0, p)
+    return not monitor.collided

@@ -85,9 +85,7 @@ class BodyLayer:
         outlines = []
         for vertices in self.polygons:
             ends = zip(vertices.tolist(), np.roll(vertices, -1, axis=0).tolist())
-            outlines.append(
-                [_POINT % (x, y, "0") for start, end in ends for x, y in (start, end)]
-            )
+            outlines.append([_POINT % (x, y, "0") for start, end in ends for x, y in (start, end)])
         return outlines
 
     def collision_texts(self, p: np.ndarray, pairs, text_colour: str) -> list[str]:

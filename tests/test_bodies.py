@@ -178,3 +178,25 @@ def test_without_bodies_the_scene_is_what_it_was():
 
     plain = SceneEncoder(_formation())(0.0, TARGET)
     assert '"size":{"x":0.12,"y":0.12,"z":0.12}' in plain and "collision" not in plain
+
+
+def test_offline_starts_with_bodies_never_overlap_and_the_count_finds_the_crossings():
+    from swarm.formation.bodies import BodyMonitor, separated_starts
+    from swarm.formation.simulate import simulate
+    from swarm.tools.recording.mission_lines import offline_collisions
+
+    formation = _formation(body={"radius": 0.2}, initial={"box": [-1, -1, 2, 2]})
+    starts = separated_starts(formation, 6, seed=3)
+    assert (starts == separated_starts(formation, 6, seed=3)).all()
+    for p in starts:
+        monitor = BodyMonitor(formation, formation.config.body, [])
+        monitor.add(0.0, p)
+        assert monitor.result()["min_separation"]["gap"] >= 0.0
+    found = offline_collisions(simulate, formation, starts, 2.0)
+    assert found.report["collided_samples"] == sum(found.report["collided"])
+    # each sample's count agrees with the verdict of its own trajectory on the same grid
+    times = np.linspace(0.0, 2.0, 201)
+    result = simulate(formation, starts, 2.0, times=times, record=True)
+    for b in range(len(starts)):
+        verdict = verdict_from_states(formation, times, result.trajectory[:, b])
+        assert found.report["collided"][b] == (verdict["bodies"]["collisions"]["count"] > 0)

@@ -70,14 +70,19 @@ def simulate(
     compared = None
     if plot_compare is not None:
         compared = Formation(_overridden(formation_config, law=plot_compare))
+    from swarm.tools.recording.mission_lines import offline_collisions, offline_starts
+
     if init is not None:
         p0 = read_initial(init, formation.n)
     else:
-        p0 = formation.initial_positions(samples or 1, seed)
+        p0 = offline_starts(formation, samples or 1, seed)  # bodies: none overlapping
     result = run(formation, p0, t_end, times=np.linspace(0.0, t_end, DEFAULT_GRID))
 
     report = results_json(formation, result, t_end, seed if init is None else None, init)
-    typer.echo(verdict_text(formation, result, t_end))
+    collisions = offline_collisions(run, formation, p0, t_end)
+    if collisions is not None:
+        report["collisions"] = collisions.report
+    typer.echo(verdict_text(formation, result, t_end, collisions))
     if out is not None:
         with cannot_write(out):
             out.write_text(json.dumps(report, indent=1) + "\n")
@@ -88,7 +93,7 @@ def simulate(
             start = init.name
         _snapshots(plot, run, formation, compared, p0[:1], t_end, result.samples, start)
         typer.echo(f"plot: {plot}")
-    if not result.converged.all():
+    if not result.converged.all() or (collisions is not None and collisions.any):
         raise typer.Exit(EXIT_NOT_CONVERGED)
 
 
@@ -308,7 +313,7 @@ def results_json(formation, result, t_end: float, seed, init) -> dict:
     }
 
 
-def verdict_text(formation, result, t_end: float) -> str:
+def verdict_text(formation, result, t_end: float, collisions=None) -> str:
     import numpy as np
 
     count, total = int(result.converged.sum()), result.samples
@@ -338,11 +343,16 @@ def verdict_text(formation, result, t_end: float) -> str:
         lines.append(f"  sample {b}: not converged: {'; '.join(why)}")
     if len(failed) > 10:
         lines.append(f"  ... and {len(failed) - 10} more")
-    lines.append(
-        "verdict: converged"
-        if count == total
-        else f"verdict: NOT converged ({total - count} of {total})"
-    )
+    if collisions is not None:
+        lines.append(collisions.line)
+    if collisions is not None and collisions.any:
+        lines.append(f"verdict: NOT converged (collided: {collisions.count} of {total})")
+    else:
+        lines.append(
+            "verdict: converged"
+            if count == total
+            else f"verdict: NOT converged ({total - count} of {total})"
+        )
     return "\n".join(lines)
 
 

@@ -3,6 +3,10 @@
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 
 def mission_lines(verdict: dict) -> list[str]:
     lines = []
@@ -37,3 +41,70 @@ def _body_lines(bodies: dict) -> list[str]:
                 f"t = {hits['first_t']:.3f} s; pairs {pairs}"
             )
     return lines
+
+
+OFFLINE_STEP = 0.01  # s between the grid times the offline collision count looks at
+CHUNK = 100  # starts integrated at once for it (the trajectories are kept)
+
+
+class OfflineCollisions:
+    def __init__(self, found: dict, radius):
+        collided = found["collided"]
+        self.any = bool(collided.any())
+        self.count = int(collided.sum())
+        first = found["first_t"][collided]
+        self.report = {
+            "step": OFFLINE_STEP,
+            "collided": [bool(c) for c in collided],
+            "first_t": [None if math.isnan(t) else float(t) for t in found["first_t"]],
+            "min_gap": [float(g) for g in found["min_gap"]],
+            "collided_samples": int(collided.sum()),
+        }
+        total = len(collided)
+        line = (
+            f"  {int(collided.sum())} of {total} samples pass through a collision "
+            f"(bodies of radius {radius})"
+        )
+        if self.any:
+            line += f"; the first at median t = {np.median(first):.3g} s"
+        self.line = line
+
+
+def offline_collisions(simulate, formation, p0, t_end: float):
+    """`swarm simulate`'s collision count for a config with `body:` or `obstacles:` (None
+    without): every start integrated again, its trajectory kept on a grid of OFFLINE_STEP,
+    and checked by `formation.bodies.batch_collisions`."""
+    config = formation.config
+    if config.body is None and not config.obstacles:
+        return None
+    from swarm.formation.bodies import batch_collisions
+
+    times = np.linspace(0.0, t_end, int(math.ceil(t_end / OFFLINE_STEP)) + 1)
+    parts = []
+    for start in range(0, len(p0), CHUNK):
+        result = simulate(formation, p0[start : start + CHUNK], t_end, times=times, record=True)
+        parts.append(batch_collisions(formation, times, result.trajectory))
+    found = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+    body = config.body
+    radius = (
+        "none" if body is None else f"{body.radius:g}" + (" and per agent" if body.radii else "")
+    )
+    return OfflineCollisions(found, radius)
+
+
+def offline_starts(formation, samples: int, seed):
+    """`swarm simulate`'s random starts; with bodies or obstacles, only starts in which no two
+    bodies overlap and none touches an obstacle (robots cannot start inside each other)."""
+    config = formation.config
+    if config.body is None and not config.obstacles:
+        return formation.initial_positions(samples, seed)
+    from swarm.formation.bodies import separated_starts
+    from swarm.tools.errors import fail
+
+    starts = separated_starts(formation, samples, seed)
+    if starts is None:
+        fail(
+            f"--samples: cannot draw {samples} starts in the initial box in which no two "
+            "bodies overlap; make the box larger or the bodies smaller"
+        )
+    return starts
