@@ -21,6 +21,7 @@ from swarm.formation.config_loading import read_document, validation_lines
 from swarm.formation.errors import ConfigError
 from swarm.formation.faults_config import FaultsConfig, fault_agent_errors
 from swarm.formation.graph import graph_errors
+from swarm.formation.leader import LeaderConfig, leader_errors
 from swarm.formation.mission_sections import not_yet_errors
 from swarm.formation.realism_config import (
     DisturbanceConfig,
@@ -173,6 +174,12 @@ class FormationConfig(Strict):
         "verdict gains separations and collisions ([missions.md](missions.md#bodies)); "
         "null: points",
     )
+    leader: Optional[LeaderConfig] = Field(
+        default=None,
+        description="a trajectory for the root agent: `waypoints` (`to`, `speed`), a constant "
+        "`velocity` or a `circle`, from plant time `start` ([missions.md](missions.md#a-leader-"
+        "that-moves)); null: the leader stays",
+    )
     obstacles: list[ObstacleConfig] = Field(
         default_factory=list,
         description="static obstacles, each `disc: {centre, radius}` or `polygon: [[x, y], "
@@ -225,10 +232,11 @@ def parse_config(
     if not problems:
         problems = fault_agent_errors(config.faults, set(config.agent_ids))
         problems += realism_errors(config)
-        if config.body is not None:
+        if config.body is not None or config.leader is not None:
             from swarm.formation.graph import Formation
 
-            problems += body_errors(config, Formation(config))
+            formation = Formation(config)
+            problems += body_errors(config, formation) + leader_errors(config, formation)
     if check_law:
         problems += law_errors(config.law)
     if problems:

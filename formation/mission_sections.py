@@ -7,7 +7,6 @@ like a typo, and never a run that silently ignores it.
 from __future__ import annotations
 
 NOT_YET = {
-    "leader": "a moving leader (waypoints, constant velocity, circle) is not built yet",
     "scenario": "timed events (fault windows, kills, gusts, sensor failures) are not built yet",
 }
 

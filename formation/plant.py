@@ -53,6 +53,9 @@ class SingleIntegrator:
     def command(self, index: int, ux: float, uy: float) -> bool:
         return clip_speed(self.held, index, ux, uy, self.v_max)
 
+    def place(self, index: int, x: float, y: float) -> None:
+        self.p[index] = x, y
+
     def step(self, u: np.ndarray, dt: float, w: np.ndarray | None = None) -> None:
         self.p += dt * (u if w is None else u + w)
 

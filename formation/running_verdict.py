@@ -25,7 +25,7 @@ from typing import Optional
 
 import numpy as np
 
-from swarm.formation import bodies
+from swarm.formation import bodies, leader
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, edge_errors, flipped
 from swarm.formation.verdict import finite_or_none, steady_of_tail
@@ -59,6 +59,7 @@ class RunningVerdict:
         self._stride = 1
         self._sample_metrics = _SampleMetrics(formation)
         self._bodies = bodies.monitor_for(formation)  # None: agents are points
+        self._phases = leader.phases_for(formation)  # None: the leader stays
 
     def add(self, t: float, p: np.ndarray) -> None:
         """One sample: plant time `t`, positions (n, 2) in the world frame."""
@@ -80,6 +81,8 @@ class RunningVerdict:
         self._keep(index, float(error))
         if self._bodies is not None:
             self._bodies.add(t, p)
+        if self._phases is not None:
+            self._phases.add(t, p, error, ok)
 
     def _keep(self, index: int, error: float) -> None:
         ring = self._ring
@@ -123,6 +126,8 @@ class RunningVerdict:
             "edge_tol": self.tol,
             "steady_error": steady,
         }
+        if self._phases is not None:
+            verdict["leader"] = self._phases.result()
         return bodies.apply(verdict, self._bodies)
 
 

@@ -36,6 +36,7 @@ from swarm.formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_t
 from swarm.formation.faults_config import DIRECTIONS
 from swarm.formation.frames import frame_angles
 from swarm.formation.graph import Formation
+from swarm.formation.leader import drive_for
 
 # Mirrors of the runtime's constants (formation/ imports nothing above it);
 # tests/test_twin.py checks them against agent.core and runtime.messages.
@@ -67,6 +68,7 @@ MODELLED_FIELDS = frozenset(
         "faults",
         "body",  # bodies and obstacles touch only the verdict (formation/bodies.py)
         "obstacles",
+        "leader",  # the root on its trajectory, as the bridge drives it (formation/leader.py)
     }
 )
 SENSE, CMD = 0, 1  # direction index, as in formation.faults_config.DIRECTIONS
@@ -349,6 +351,7 @@ class _Twin:
         self.pair_slot = np.array([2 * q for _, q, _ in pairs], dtype=np.int64)
         self.pair_parent = np.array([parent for _, _, parent in pairs], dtype=np.int64)
         self.pair_cos, self.pair_sin = self.cos[:, self.pair_k], self.sin[:, self.pair_k]
+        self.leaders = [(b, d) for b, d in enumerate(map(drive_for, formations)) if d is not None]
 
     def run(self, until_converged: bool, hold: float) -> TwinBatch:
         dt = 1.0 / self.plant_hz
@@ -369,6 +372,8 @@ class _Twin:
                 silent = (t - self.held_since) > self.cmd_timeout
                 self.u[silent] = 0.0
                 self.p += dt * self.u
+                for b, drive in self.leaders:  # the bridge's `Bridge.plant_step`, same times
+                    self.p[b, drive.index] = drive.trajectory.position((step + 1) / self.plant_hz)
                 step += 1
         times, states = np.array(times), np.stack(states)
         ends = np.full(self.B, len(times), dtype=np.int64)

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from swarm.formation import bodies
+from swarm.formation import bodies, leader
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, convergence_time, edge_errors, flipped
 
@@ -54,6 +54,11 @@ def verdict_from_states(formation: Formation, times, positions, tol: float = EDG
     if monitor is not None:
         for t, p in zip(times.tolist(), positions):
             monitor.add(t, p)
+    phases = leader.phases_for(formation)
+    if phases is not None:
+        for t, p, error, good in zip(times.tolist(), positions, errors.tolist(), ok.tolist()):
+            phases.add(t, p, error, good)
+        verdict["leader"] = phases.result()
     return bodies.apply(verdict, monitor)
 
 

@@ -37,6 +37,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from swarm.formation.graph import Formation
+from swarm.formation.leader import drive_for
 from swarm.formation.metrics import EDGE_TOL, edge_errors
 from swarm.formation.running_verdict import RunningVerdict
 from swarm.runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
@@ -110,6 +111,7 @@ class Bridge:
         self.plant, self.sensing = realism.build(
             config, formation, self.seed, self.sensors, 1.0 / config.plant_hz
         )
+        self.leader = drive_for(formation)  # a leader on a trajectory (formation/leader.py)
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
         self._passthrough = self.injector.passthrough  # fixed by the config
         self.ledger = {a: Ledger() for a in self.ids}
@@ -199,6 +201,8 @@ class Bridge:
         self.deliver(t)
         self.plant.watchdog(t, self.config.cmd_timeout)
         self.plant.step(self.plant_dt)
+        if self.leader is not None:
+            self.leader.drive(self.plant, (step + 1) / self.config.plant_hz)
         self.step_index = step + 1
         self._housekeeping()
         return False

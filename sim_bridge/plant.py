@@ -35,6 +35,11 @@ class Plant:
     def zero(self, index: int) -> None:
         self.u[index] = 0.0
 
+    def place(self, index: int, x: float, y: float) -> None:
+        """Put agent `index` at (x, y): a leader driven along its trajectory."""
+        self.p[index, 0] = x
+        self.p[index, 1] = y
+
     def watchdog(self, t: float, cmd_timeout: float) -> np.ndarray:
         """Zero the command of every agent whose latest one is older than `cmd_timeout`;
         return the indices zeroed just now (each silence counts once)."""

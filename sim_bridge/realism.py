@@ -90,6 +90,10 @@ class DynamicPlant(Plant):
         self.model.held[index] = 0.0
         self.clipped[index] = False
 
+    def place(self, index: int, x: float, y: float) -> None:
+        self.model.place(index, x, y)  # models that can be driven (formation/leader.py)
+        super().place(index, x, y)
+
     def watchdog(self, t: float, cmd_timeout: float) -> np.ndarray:
         zeroed = super().watchdog(t, cmd_timeout)
         if self._any_silent:

@@ -128,8 +128,8 @@ def test_obstacles_discs_and_polygons_are_counted_like_bodies():
         ),
         ({"obstacles": [{"disc": None}]}, "obstacles[0]: give either disc or polygon"),
         (
-            {"leader": {"circle": {}}},
-            "leader: not yet: a moving leader (waypoints, constant velocity, circle) is not built yet",
+            {"scenario": []},
+            "scenario: not yet: timed events (fault windows, kills, gusts, sensor failures) are not built yet",
         ),
     ],
 )

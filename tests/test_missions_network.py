@@ -95,3 +95,33 @@ def test_a_lockstep_run_whose_agents_pass_through_each_other_exits_3_collided(tm
     assert analyzed.returncode == 3
     report = json.loads(analyzed.stdout)
     assert report["bodies"] == bodies and report["matches_recorded_verdict"] is True
+
+
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize(
+    "leader, faults",
+    [
+        (
+            {
+                "start": 0.3,
+                "waypoints": [{"to": [0.5, 0.2], "speed": 0.4}, {"to": [0.5, 1.0], "speed": 0.6}],
+            },
+            "delay_jitter",
+        ),
+        ({"circle": {"centre": [0.0, 1.0], "speed": 0.5}}, "none"),
+        ({"velocity": [0.3, -0.1], "duration": 1.0, "start": 0.5}, "iid_loss"),
+    ],
+)
+def test_a_lockstep_run_with_a_moving_leader_equals_the_twin_bit_for_bit(tmp_path, leader, faults):
+    """The root agent on each kind of trajectory (under link faults for two of them): the
+    recorded /state equals the twin's, bit for bit, and the recorded verdict's leader phases
+    are the twin's."""
+    from test_twin import FAULTS, _lockstep_case, first_difference
+    from test_twin import TRIANGLE as SHIPPED
+
+    run, twin = _lockstep_case(tmp_path, SHIPPED, FAULTS[faults], 3, 2.0, leader=leader)
+    problem = first_difference(run.times, run.positions, twin.positions(0))
+    assert problem is None, problem
+    start = run.positions[0, 0]
+    assert np.hypot(*(run.positions[-1, 0] - start)) > 0.3  # the leader did move
+    assert run.verdict["leader"] == twin.verdict(0)["leader"]

@@ -44,6 +44,11 @@ def simulate(
     right way round), 3 if some did not, 1 on bad input.
     """
     formation_config = load_config_or_fail(config)
+    if formation_config.leader is not None:
+        fail(
+            "leader: not yet in swarm simulate (the offline flow has a fixed leader); "
+            "the twin models it: swarm sweep CONFIG --lockstep --engine twin"
+        )
     positive("--t-end", t_end)
     if K is not None:
         positive("--K", K)

@@ -19,7 +19,29 @@ def mission_lines(verdict: dict) -> list[str]:
     bodies = verdict.get("bodies")
     if bodies:
         lines += _body_lines(bodies)
+    if verdict.get("leader"):
+        lines.append(_leader_line(verdict["leader"]))
     return lines
+
+
+def _leader_line(phases: dict) -> str:
+    moving = phases["moving"]
+    stop = phases["stop"]
+    line = f"leader: moves from t = {phases['start']:g} s" + (
+        " on" if stop is None else f" to {stop:.3g} s"
+    )
+    if moving["shape_error"] is not None:
+        error, lag = moving["shape_error"], moving["lag"]
+        line += (
+            f"; while moving: shape error mean {100 * error['mean']:.3g} %, max "
+            f"{100 * error['max']:.3g} %, lag mean {lag['mean']:.3g}"
+        )
+    if stop is not None:
+        settled = phases["settling_time"]
+        line += "; after the stop: " + (
+            "not settled" if settled is None else f"settled in {settled:.3g} s"
+        )
+    return line
 
 
 def _body_lines(bodies: dict) -> list[str]:

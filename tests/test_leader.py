@@ -1,0 +1,112 @@
+"""A leader that moves (formation/leader.py): its trajectory, its checks, the verdict's phases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from swarm.formation.config import parse_config
+from swarm.formation.errors import ConfigError
+from swarm.formation.graph import Formation
+from swarm.formation.leader import Trajectory
+from swarm.formation.twin import run_twin
+
+BASE = {
+    "name": "t",
+    "d": 1.0,
+    "K": 20.0,
+    "triangles": [[1, 2, 3]],
+    "initial": {"positions": {1: [1.0, 0.0], 2: [2.0, 0.0], 3: [1.5, 0.8]}},
+}
+
+
+def _config(**sections):
+    return parse_config({**BASE, **sections})
+
+
+def _errors(**sections) -> list[str]:
+    with pytest.raises(ConfigError) as caught:
+        _config(**sections)
+    return caught.value.lines
+
+
+def test_waypoints_are_straight_legs_at_their_speeds_and_the_leader_stops_at_the_last():
+    config = _config(
+        leader={
+            "start": 1.0,
+            "waypoints": [{"to": [4, 0], "speed": 1.5}, {"to": [4, 2], "speed": 0.5}],
+        }
+    )
+    path = Trajectory(config.leader, (1.0, 0.0))
+    assert path.position(0.5) == (1.0, 0.0)
+    assert path.position(2.0) == pytest.approx((2.5, 0.0))
+    assert path.position(3.0) == pytest.approx((4.0, 0.0))
+    assert path.position(5.0) == pytest.approx((4.0, 1.0))
+    assert path.end == pytest.approx(7.0) and path.position(100.0) == (4.0, 2.0)
+    assert path.moving(6.9) and not path.moving(7.0)
+
+
+def test_a_circle_keeps_its_radius_and_speed_and_a_velocity_runs_for_its_duration():
+    circle = Trajectory(_config(leader={"circle": {"centre": [0, 0], "speed": 0.5}}).leader, (1, 0))
+    for t in (0.3, 2.0, 7.1):
+        assert math.hypot(*circle.position(t)) == pytest.approx(1.0)
+    assert circle.position(math.pi) == pytest.approx((0.0, 1.0))  # a quarter turn at 0.5
+    velocity = _config(leader={"velocity": [0.2, -0.1], "duration": 2.0}).leader
+    path = Trajectory(velocity, (1.0, 0.0))
+    assert path.position(1.0) == pytest.approx((1.2, -0.1))
+    assert path.position(9.0) == pytest.approx((1.4, -0.2))
+
+
+@pytest.mark.parametrize(
+    "sections, line",
+    [
+        (
+            {
+                "plant": {"v_max": 1.0},
+                "leader": {
+                    "waypoints": [{"to": [3, 0], "speed": 0.5}, {"to": [3, 3], "speed": 2.0}]
+                },
+            },
+            "leader.waypoints[1].speed: 2 is above the plant's speed limit plant.v_max = 1",
+        ),
+        (
+            {"leader": {"velocity": [1, 0], "circle": {"centre": [0, 0], "speed": 1}}},
+            "leader: give one of waypoints, velocity or circle",
+        ),
+        (
+            {"leader": {"circle": {"centre": [1, 0], "speed": 1}}},
+            "leader.circle.centre: is the leader's start; a circle needs a radius",
+        ),
+        (
+            {"leader": {"waypoints": [{"to": [3, 0], "speed": -1}]}},
+            "leader.waypoints[0].speed: Input should be greater than 0",
+        ),
+        (
+            {"plant": {"model": "unicycle", "l": 0.2}, "leader": {"velocity": [0.1, 0]}},
+            "leader: not yet: a moving leader with plant.model unicycle",
+        ),
+    ],
+)
+def test_bad_leaders_are_one_line(sections, line):
+    assert _errors(**sections) == [line]
+
+
+def test_the_verdict_splits_a_run_into_moving_and_stopped():
+    config = _config(leader={"start": 0.5, "waypoints": [{"to": [1.6, 0.0], "speed": 0.3}]})
+    batch = run_twin([config], 8.0)
+    verdict = batch.verdict(0)
+    phases = verdict["leader"]
+    assert phases["start"] == 0.5 and phases["stop"] == pytest.approx(2.5)
+    moving = phases["moving"]
+    times = batch.run_times(0)
+    assert moving["samples"] == np.count_nonzero((times >= 0.5) & (times < phases["stop"]))
+    assert moving["samples"] in (100, 101)  # 2 s at 50 Hz
+    assert 0.0 < moving["shape_error"]["mean"] <= moving["shape_error"]["max"]
+    # the formation settles after the stop: converged from stop + settling_time on
+    assert verdict["converged"]
+    assert phases["settling_time"] == pytest.approx(verdict["convergence_time"] - 2.5)
+    positions = batch.positions(0)
+    assert positions[-1, 0] == pytest.approx([1.6, 0.0])
+    assert np.allclose(positions[0], Formation(config).initial_positions()[0])
