@@ -22,13 +22,13 @@ from swarm.formation.errors import ConfigError
 from swarm.formation.faults_config import FaultsConfig, fault_agent_errors
 from swarm.formation.graph import graph_errors
 from swarm.formation.leader import LeaderConfig, leader_errors
-from swarm.formation.mission_sections import not_yet_errors
 from swarm.formation.realism_config import (
     DisturbanceConfig,
     PlantConfig,
     SensingConfig,
     realism_errors,
 )
+from swarm.formation.scenario import ScenarioEvent, scenario_errors
 from swarm.formation.strict_model import Strict
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -180,6 +180,11 @@ class FormationConfig(Strict):
         "`velocity` or a `circle`, from plant time `start` ([missions.md](missions.md#a-leader-"
         "that-moves)); null: the leader stays",
     )
+    scenario: list[ScenarioEvent] = Field(
+        default_factory=list,
+        description="timed events in plant time, each `{kind, at, duration, ...}`; built: "
+        "`gust` (`velocity`, `agents`) ([missions.md](missions.md#scenario))",
+    )
     obstacles: list[ObstacleConfig] = Field(
         default_factory=list,
         description="static obstacles, each `disc: {centre, radius}` or `polygon: [[x, y], "
@@ -221,9 +226,6 @@ def parse_config(
 
     if not isinstance(data, dict):
         raise ConfigError([f"{source}: expected a mapping of config fields"])
-    pending = not_yet_errors(data)
-    if pending:
-        raise ConfigError(pending)
     try:
         config = model.model_validate(data)
     except ValidationError as error:
@@ -231,7 +233,7 @@ def parse_config(
     problems = graph_errors(config)
     if not problems:
         problems = fault_agent_errors(config.faults, set(config.agent_ids))
-        problems += realism_errors(config)
+        problems += realism_errors(config) + scenario_errors(config)
         if config.body is not None or config.leader is not None:
             from swarm.formation.graph import Formation
 

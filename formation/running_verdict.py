@@ -25,7 +25,7 @@ from typing import Optional
 
 import numpy as np
 
-from swarm.formation import bodies, leader
+from swarm.formation import bodies, leader, scenario
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, edge_errors, flipped
 from swarm.formation.verdict import finite_or_none, steady_of_tail
@@ -60,6 +60,7 @@ class RunningVerdict:
         self._sample_metrics = _SampleMetrics(formation)
         self._bodies = bodies.monitor_for(formation)  # None: agents are points
         self._phases = leader.phases_for(formation)  # None: the leader stays
+        self._aftermath = scenario.aftermath_for(formation)  # None: no scenario
 
     def add(self, t: float, p: np.ndarray) -> None:
         """One sample: plant time `t`, positions (n, 2) in the world frame."""
@@ -83,6 +84,8 @@ class RunningVerdict:
             self._bodies.add(t, p)
         if self._phases is not None:
             self._phases.add(t, p, error, ok)
+        if self._aftermath is not None:
+            self._aftermath.add(t, error, ok)
 
     def _keep(self, index: int, error: float) -> None:
         ring = self._ring
@@ -128,6 +131,8 @@ class RunningVerdict:
         }
         if self._phases is not None:
             verdict["leader"] = self._phases.result()
+        if self._aftermath is not None:
+            verdict["events"] = self._aftermath.result()
         return bodies.apply(verdict, self._bodies)
 
 

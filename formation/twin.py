@@ -37,6 +37,7 @@ from swarm.formation.faults_config import DIRECTIONS
 from swarm.formation.frames import frame_angles
 from swarm.formation.graph import Formation
 from swarm.formation.leader import drive_for
+from swarm.formation.scenario import gusts_for
 
 # Mirrors of the runtime's constants (formation/ imports nothing above it);
 # tests/test_twin.py checks them against agent.core and runtime.messages.
@@ -68,6 +69,7 @@ MODELLED_FIELDS = frozenset(
         "faults",
         "body",  # bodies and obstacles touch only the verdict (formation/bodies.py)
         "obstacles",
+        "scenario",  # gusts push positions after a step, as the bridge does
         "leader",  # the root on its trajectory, as the bridge drives it (formation/leader.py)
     }
 )
@@ -352,6 +354,7 @@ class _Twin:
         self.pair_parent = np.array([parent for _, _, parent in pairs], dtype=np.int64)
         self.pair_cos, self.pair_sin = self.cos[:, self.pair_k], self.sin[:, self.pair_k]
         self.leaders = [(b, d) for b, d in enumerate(map(drive_for, formations)) if d is not None]
+        self.gusts = [(b, g) for b, g in enumerate(map(gusts_for, formations)) if g is not None]
 
     def run(self, until_converged: bool, hold: float) -> TwinBatch:
         dt = 1.0 / self.plant_hz
@@ -371,7 +374,14 @@ class _Twin:
                 self._deliver(t)
                 silent = (t - self.held_since) > self.cmd_timeout
                 self.u[silent] = 0.0
+                for _, gusts in self.gusts:
+                    gusts.changes(t)
                 self.p += dt * self.u
+                for (
+                    b,
+                    gusts,
+                ) in self.gusts:  # `Bridge.plant_step`: after the step, before the leader
+                    gusts.push(self.p[b], dt)
                 for b, drive in self.leaders:  # the bridge's `Bridge.plant_step`, same times
                     self.p[b, drive.index] = drive.trajectory.position((step + 1) / self.plant_hz)
                 step += 1

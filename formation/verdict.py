@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from swarm.formation import bodies, leader
+from swarm.formation import bodies, leader, scenario
 from swarm.formation.graph import Formation
 from swarm.formation.metrics import EDGE_TOL, convergence_time, edge_errors, flipped
 
@@ -59,6 +59,11 @@ def verdict_from_states(formation: Formation, times, positions, tol: float = EDG
         for t, p, error, good in zip(times.tolist(), positions, errors.tolist(), ok.tolist()):
             phases.add(t, p, error, good)
         verdict["leader"] = phases.result()
+    aftermath = scenario.aftermath_for(formation)
+    if aftermath is not None:
+        for t, error, good in zip(times.tolist(), errors.tolist(), ok.tolist()):
+            aftermath.add(t, error, good)
+        verdict["events"] = aftermath.result()
     return bodies.apply(verdict, monitor)
 
 

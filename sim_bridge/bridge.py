@@ -40,6 +40,7 @@ from swarm.formation.graph import Formation
 from swarm.formation.leader import drive_for
 from swarm.formation.metrics import EDGE_TOL, edge_errors
 from swarm.formation.running_verdict import RunningVerdict
+from swarm.formation.scenario import gusts_for
 from swarm.runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
 from swarm.runtime.signals import StopFlag
 from swarm.sim_bridge import realism, verdict
@@ -112,6 +113,7 @@ class Bridge:
             config, formation, self.seed, self.sensors, 1.0 / config.plant_hz
         )
         self.leader = drive_for(formation)  # a leader on a trajectory (formation/leader.py)
+        self.gusts = gusts_for(formation)  # the scenario's gusts (formation/scenario.py)
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
         self._passthrough = self.injector.passthrough  # fixed by the config
         self.ledger = {a: Ledger() for a in self.ids}
@@ -200,7 +202,12 @@ class Bridge:
                 return True
         self.deliver(t)
         self.plant.watchdog(t, self.config.cmd_timeout)
+        if self.gusts is not None:
+            for index, on in self.gusts.changes(t):
+                self._event("gust_start" if on else "gust_end", event=index)
         self.plant.step(self.plant_dt)
+        if self.gusts is not None:
+            self.gusts.push(self.plant, self.plant_dt)
         if self.leader is not None:
             self.leader.drive(self.plant, (step + 1) / self.config.plant_hz)
         self.step_index = step + 1

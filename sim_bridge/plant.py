@@ -35,6 +35,11 @@ class Plant:
     def zero(self, index: int) -> None:
         self.u[index] = 0.0
 
+    def displace(self, rows, dx: float, dy: float) -> None:
+        """Move agents `rows` by (dx, dy): a scenario's gust (formation/scenario.py)."""
+        self.p[rows, 0] += dx
+        self.p[rows, 1] += dy
+
     def place(self, index: int, x: float, y: float) -> None:
         """Put agent `index` at (x, y): a leader driven along its trajectory."""
         self.p[index, 0] = x

@@ -94,6 +94,11 @@ class DynamicPlant(Plant):
         self.model.place(index, x, y)  # models that can be driven (formation/leader.py)
         super().place(index, x, y)
 
+    def displace(self, rows, dx: float, dy: float) -> None:
+        super().displace(rows, dx, dy)
+        for index in np.atleast_1d(rows).tolist():
+            self.model.place(index, *self.p[index].tolist())
+
     def watchdog(self, t: float, cmd_timeout: float) -> np.ndarray:
         zeroed = super().watchdog(t, cmd_timeout)
         if self._any_silent:

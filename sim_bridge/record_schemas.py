@@ -56,8 +56,20 @@ EVENT_SCHEMA = {
     "type": "object",
     "properties": {
         "t": {"type": "number"},
-        "kind": {"type": "string", "enum": ["joined", "died", "start", "stop", "falling_behind"]},
+        "kind": {
+            "type": "string",
+            "enum": [
+                "joined",
+                "died",
+                "start",
+                "stop",
+                "falling_behind",
+                "gust_start",
+                "gust_end",
+            ],
+        },
         "agent": {"type": ["integer", "null"]},
+        "event": {"type": "integer", "description": "gust_*: its index in the scenario"},
         "realtime": {
             "type": "object",
             "description": "falling_behind: the assessment so far (docs/realtime.md)",

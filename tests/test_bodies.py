@@ -127,10 +127,6 @@ def test_obstacles_discs_and_polygons_are_counted_like_bodies():
             "obstacles[0]: polygon needs at least 3 vertices",
         ),
         ({"obstacles": [{"disc": None}]}, "obstacles[0]: give either disc or polygon"),
-        (
-            {"scenario": []},
-            "scenario: not yet: timed events (fault windows, kills, gusts, sensor failures) are not built yet",
-        ),
     ],
 )
 def test_bad_bodies_are_one_line_naming_what_is_wrong(sections, line):

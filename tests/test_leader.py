@@ -110,3 +110,53 @@ def test_the_verdict_splits_a_run_into_moving_and_stopped():
     positions = batch.positions(0)
     assert positions[-1, 0] == pytest.approx([1.6, 0.0])
     assert np.allclose(positions[0], Formation(config).initial_positions()[0])
+
+
+@pytest.mark.parametrize(
+    "scenario, line",
+    [
+        (
+            [{"kind": "kill", "at": 1, "duration": 1}],
+            "scenario[0].kind: not yet: kill events are not built (only gust is)",
+        ),
+        (
+            [{"kind": "boom", "at": 1, "duration": 1}],
+            "scenario[0].kind: unknown event kind 'boom' (built: gust)",
+        ),
+        (
+            [{"kind": "gust", "at": 1, "duration": 1, "agents": [9]}],
+            "scenario[0].agents: agent 9 is not in the formation",
+        ),
+        (
+            [
+                {"kind": "gust", "at": 1, "duration": 2, "agents": [2]},
+                {"kind": "gust", "at": 2, "duration": 1},
+            ],
+            "scenario[1]: its window [2, 3) overlaps scenario[0]'s [1, 3) on agent 2",
+        ),
+        (
+            [{"kind": "gust", "at": -1, "duration": 1}],
+            "scenario[0].at: Input should be greater than or equal to 0",
+        ),
+    ],
+)
+def test_bad_scenarios_are_one_line(scenario, line):
+    assert _errors(scenario=scenario) == [line]
+
+
+def test_a_gust_pushes_the_formation_and_the_verdict_says_how_it_recovered():
+    config = _config(
+        scenario=[
+            {"kind": "gust", "at": 1.0, "duration": 0.5, "velocity": [0.5, 0.0], "agents": [3]}
+        ],
+        initial={"positions": {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, math.sqrt(3) / 2]}},
+    )
+    batch = run_twin([config], 6.0)
+    (event,) = batch.verdict(0)["events"]
+    assert event["at"] == 1.0 and event["end"] == 1.5
+    assert event["peak_error"] > 0.05  # pushed 0.25 d sideways against its neighbours
+    assert event["time_to_recover"] is not None and 0 < event["time_to_recover"] < 4.5
+    quiet = run_twin([_config(initial=config.initial.model_dump())], 6.0).positions(0)
+    pushed = batch.positions(0)
+    index = int(np.searchsorted(batch.run_times(0), 1.0))
+    assert (pushed[: index + 1] == quiet[: index + 1]).all() and not (pushed == quiet).all()

@@ -125,3 +125,32 @@ def test_a_lockstep_run_with_a_moving_leader_equals_the_twin_bit_for_bit(tmp_pat
     start = run.positions[0, 0]
     assert np.hypot(*(run.positions[-1, 0] - start)) > 0.3  # the leader did move
     assert run.verdict["leader"] == twin.verdict(0)["leader"]
+
+
+@pytest.mark.timeout(200)
+def test_a_lockstep_run_with_gusts_equals_the_twin_and_records_each_event(tmp_path):
+    """Two gusts (one on agent 3, one on every agent, the second under a moving leader and
+    link delays): /state equals the twin's bit for bit, /events holds each gust's start and
+    end at its plant times, and the verdict's events are the twin's."""
+    from test_twin import FAULTS, _lockstep_case, first_difference
+    from test_twin import TRIANGLE as SHIPPED
+
+    scenario = [
+        {"kind": "gust", "at": 0.4, "duration": 0.3, "velocity": [0.6, 0.0], "agents": [3]},
+        {"kind": "gust", "at": 1.2, "duration": 0.25, "velocity": [0.0, -0.5]},
+    ]
+    leader = {"velocity": [0.1, 0.0], "start": 1.0}
+    run, twin = _lockstep_case(
+        tmp_path, SHIPPED, FAULTS["delay_jitter"], 2, 2.0, scenario=scenario, leader=leader
+    )
+    problem = first_difference(run.times, run.positions, twin.positions(0))
+    assert problem is None, problem
+    events = [e for e in read_topic(tmp_path / "run.mcap", "/events") if "gust" in e["kind"]]
+    assert [(e["kind"], e["event"], e["t"]) for e in events] == [
+        ("gust_start", 0, 0.4),
+        ("gust_end", 0, 0.7),
+        ("gust_start", 1, 1.2),
+        ("gust_end", 1, 1.45),
+    ]
+    assert run.verdict["events"] == twin.verdict(0)["events"]
+    assert run.verdict["events"][0]["peak_error"] > 0.05

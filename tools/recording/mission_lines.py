@@ -21,6 +21,17 @@ def mission_lines(verdict: dict) -> list[str]:
         lines += _body_lines(bodies)
     if verdict.get("leader"):
         lines.append(_leader_line(verdict["leader"]))
+    for k, event in enumerate(verdict.get("events") or []):
+        recover = event["time_to_recover"]
+        lines.append(
+            f"event {k} ({event['kind']}, t = {event['at']:g}-{event['end']:g} s): peak error "
+            f"{100 * event['peak_error']:.3g} %, "
+            + (
+                "not recovered before the next event or the end"
+                if recover is None
+                else f"recovered {recover:.3g} s after it ended"
+            )
+        )
     return lines
 
 
