@@ -16,16 +16,19 @@ from typing import Annotated, Optional, TypeVar
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from swarm.formation.bodies_config import BodyConfig, ObstacleConfig, body_errors
 from swarm.formation.config_loading import read_document, validation_lines
 from swarm.formation.errors import ConfigError
 from swarm.formation.faults_config import FaultsConfig, fault_agent_errors
 from swarm.formation.graph import graph_errors
+from swarm.formation.leader import LeaderConfig, leader_errors
 from swarm.formation.realism_config import (
     DisturbanceConfig,
     PlantConfig,
     SensingConfig,
     realism_errors,
 )
+from swarm.formation.scenario import ScenarioEvent, scenario_errors
 from swarm.formation.strict_model import Strict
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -164,6 +167,30 @@ class FormationConfig(Strict):
         "([realism.md](realism.md)); null: none",
     )
 
+    # Bodies and obstacles ([missions.md](missions.md#bodies)); absent: agents are points.
+    body: Optional[BodyConfig] = Field(
+        default=None,
+        description="every agent a disc: `radius`, per-agent `radii`, a safety `margin`; the "
+        "verdict gains separations and collisions ([missions.md](missions.md#bodies)); "
+        "null: points",
+    )
+    leader: Optional[LeaderConfig] = Field(
+        default=None,
+        description="a trajectory for the root agent: `waypoints` (`to`, `speed`), a constant "
+        "`velocity` or a `circle`, from plant time `start` ([missions.md](missions.md#a-leader-"
+        "that-moves)); null: the leader stays",
+    )
+    scenario: list[ScenarioEvent] = Field(
+        default_factory=list,
+        description="timed events in plant time, each `{kind, at, duration, ...}`; built: "
+        "`gust` (`velocity`, `agents`) ([missions.md](missions.md#scenario))",
+    )
+    obstacles: list[ObstacleConfig] = Field(
+        default_factory=list,
+        description="static obstacles, each `disc: {centre, radius}` or `polygon: [[x, y], "
+        "...]`; counted in the verdict as the bodies are",
+    )
+
     @property
     def agent_ids(self) -> list[int]:
         """1..n, n the largest id in `triangles` (validation checks that none is missing)."""
@@ -206,7 +233,12 @@ def parse_config(
     problems = graph_errors(config)
     if not problems:
         problems = fault_agent_errors(config.faults, set(config.agent_ids))
-        problems += realism_errors(config)
+        problems += realism_errors(config) + scenario_errors(config)
+        if config.body is not None or config.leader is not None:
+            from swarm.formation.graph import Formation
+
+            formation = Formation(config)
+            problems += body_errors(config, formation) + leader_errors(config, formation)
     if check_law:
         problems += law_errors(config.law)
     if problems:
