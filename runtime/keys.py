@@ -27,6 +27,19 @@ from dataclasses import dataclass
 
 RUN_ID = re.compile(r"[A-Za-z0-9_.-]{1,100}")
 BRIDGE = "bridge"
+MAX_AGENT_ID = 1_000_000  # as in runtime/messages.py (`AgentKey`)
+# An agent id as written in a key: ASCII digits, no leading zero, at most 7 of them. One
+# spelling per id, so `agent/03` or `agent/\u0663` (another script's 3) is nobody, and a
+# 5,001-digit chunk never reaches int() (which refuses past 4,300 digits).
+AGENT_ID = re.compile(r"[1-9][0-9]{0,6}", re.ASCII)
+
+
+def parse_agent_id(text: str) -> int | None:
+    """The agent id `text` spells canonically, or None."""
+    if len(text) > 7 or not AGENT_ID.fullmatch(text):
+        return None
+    value = int(text)
+    return value if value <= MAX_AGENT_ID else None
 
 
 def check_run_id(run: str) -> str:
@@ -88,14 +101,14 @@ class Keys:
         return f"{self.prefix}/alive/*"
 
     def agent_of(self, key: str) -> int | None:
-        """The agent id in `.../agent/<id>/...` or `.../alive/<id>`; None if there is none."""
+        """The agent id in `.../agent/<id>/...` or `.../alive/<id>`, written canonically
+        (`parse_agent_id`); None if there is none."""
         key = str(key)
         if not key.startswith(self.prefix + "/"):
             return None
-        parts = key[len(self.prefix) + 1 :].split("/")
-        if len(parts) >= 2 and parts[0] in ("agent", "alive") and parts[1].isdigit():
-            value = int(parts[1])
-            return value if value >= 1 else None
+        parts = key[len(self.prefix) + 1 :].split("/", 2)
+        if len(parts) >= 2 and parts[0] in ("agent", "alive"):
+            return parse_agent_id(parts[1])
         return None
 
 

@@ -104,6 +104,32 @@ def test_keys_live_under_the_run_prefix_and_name_their_agent():
     assert keys.agent_of("swarm/other/agent/12/cmd") is None
     assert keys.agent_of("swarm/paper-1/alive/bridge") is None
     assert keys.agent_of("swarm/paper-1/agent/0/cmd") is None
+    assert keys.agent_of("swarm/paper-1/agent/1000000/cmd") == 1_000_000
+
+
+@pytest.mark.parametrize(
+    "chunk",
+    [
+        "03",
+        "003",
+        "\u0663",
+        "\uff13",
+        "+3",
+        " 3",
+        "3 ",
+        "-1",
+        "1e0",
+        "0x3",
+        "1000001",
+        "9" * 5001,
+        "*",
+    ],
+)
+def test_an_agent_id_spelled_otherwise_than_canonically_is_nobody(chunk):
+    """ASCII digits, no leading zero, at most 1,000,000: one spelling per id (issue 26)."""
+    keys = Keys("paper-1")
+    assert keys.agent_of(f"swarm/paper-1/agent/{chunk}/cmd") is None
+    assert keys.agent_of(f"swarm/paper-1/alive/{chunk}") is None
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "a*", "run$1", "x" * 101, "with space"])
