@@ -12,6 +12,7 @@ import time
 from typing import Callable, Optional, Protocol
 
 from swarm.runtime.keys import Keys
+from swarm.runtime.messages import received
 
 LOCKSTEP_SLOTS = 8  # measurements a lockstep agent holds between two ticks, the newest ones
 
@@ -103,7 +104,7 @@ class ZenohAgentBus:
         self._token = self._session.liveliness().declare_token(self._keys.alive(self.agent_id))
 
     def _arrived(self, sample) -> None:  # on zenoh's thread
-        item = (sample.payload.to_bytes(), time.monotonic())
+        item = (received(sample.payload), time.monotonic())
         with self._slot_lock:
             self._slot = item
         notify = self._notify
@@ -118,7 +119,7 @@ class ZenohAgentBus:
     def take_sense(self) -> Optional[bytes]:
         if self._ring is not None:
             sample = self._ring.try_recv()
-            return None if sample is None else sample.payload.to_bytes()
+            return None if sample is None else received(sample.payload)
         with self._slot_lock:
             item, self._slot = self._slot, None
         if item is None:
@@ -143,7 +144,7 @@ class ZenohAgentBus:
             raise RuntimeError("on_tick: a tick callback is already registered")
 
         def deliver(sample) -> None:
-            callback(sample.payload.to_bytes())
+            callback(received(sample.payload))
 
         # The callback runs on a thread zenoh-python starts for this subscriber, after
         # zenoh's receive thread has put the tick's measurement into the ring (same link,

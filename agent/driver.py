@@ -20,6 +20,7 @@ from __future__ import annotations
 from contextlib import ExitStack, contextmanager
 from typing import Callable, Iterator, Optional, Sequence
 
+from swarm.runtime.messages import received
 from swarm.runtime.run_config import RunConfig
 
 
@@ -35,7 +36,7 @@ class TickFanout:
         self._subscriber = session.declare_subscriber(keys.clock, self._deliver)
 
     def _deliver(self, sample) -> None:
-        payload = sample.payload.to_bytes()
+        payload = received(sample.payload)
         for agent in self.agents:
             agent.on_tick(payload)
 

@@ -33,6 +33,13 @@ _HEAD = _HEAD_TEXT.encode()
 MAX_ABS = 1e9  # metres or metres/second: anything larger is out of range
 MAX_TIME = 1e9  # seconds
 MAX_COUNT = 2**53  # sequence numbers and counters stay exact as JSON numbers
+# The longest sense, cmd, status or tick message a receiver takes (docs/protocol.md); the
+# longest one a run sends is a few kB (a status with its lateness histogram, a measurement
+# with 1,024 unseen neighbours). A longer one is refused as malformed before it is parsed,
+# so it costs a length check, not a parse, and its body is never recorded.
+MAX_MESSAGE_BYTES = 65_536
+# What a receiver hands on in place of a longer payload, rather than copy it out of zenoh.
+OVERSIZED = bytes(MAX_MESSAGE_BYTES + 1)
 
 
 class DecodeError(SwarmRuntimeError, ValueError):
@@ -138,6 +145,8 @@ def _decoder(model: type[Wire]):
     name = model.__name__.lower()
 
     def decode(payload: bytes | bytearray | memoryview | str):
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise DecodeError(f"{name}: longer than {MAX_MESSAGE_BYTES} bytes")
         try:
             return validate(payload)
         except ValidationError as error:
@@ -148,6 +157,12 @@ def _decoder(model: type[Wire]):
     decode.__name__ = f"decode_{name}"
     decode.__doc__ = f"bytes -> {model.__name__}, or DecodeError."
     return decode
+
+
+def received(payload) -> bytes:
+    """A zenoh payload's bytes, or `OVERSIZED` for one longer than `MAX_MESSAGE_BYTES`
+    (not copied: the decoders refuse it by its length)."""
+    return payload.to_bytes() if len(payload) <= MAX_MESSAGE_BYTES else OVERSIZED
 
 
 def _first_problem(error: ValidationError) -> str:
@@ -187,6 +202,21 @@ def _time(value: float, what: str = "t") -> float:
 
 
 _CMD = _HEAD_TEXT + '"seq":%d,"t":%r,"u":[%r,%r],"sense_seq":%s}'
+
+
+_SEQ_HEAD = (_HEAD_TEXT + '"seq":').encode()
+
+
+def seq_hint(payload: bytes) -> Optional[int]:
+    """The seq of a command written as `encode_cmd` writes it (first after the version),
+    read without parsing the message; None if it is not written so. A hint only: the
+    message may still be malformed."""
+    if not payload.startswith(_SEQ_HEAD):
+        return None
+    start = len(_SEQ_HEAD)
+    end = payload.find(b",", start, start + 17)  # 2^53 has 16 digits
+    digits = payload[start:end]
+    return int(digits) if end > start and digits.isdigit() else None
 
 
 def encode_cmd(seq: int, t: float, ux: float, uy: float, sense_seq: int | None) -> bytes:

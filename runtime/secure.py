@@ -43,6 +43,15 @@ ROUTER_ID = "router"
 SECRET_MODE = 0o600
 FORMAT_VERSION = 1
 
+# The router's own limits (docs/security.md, "What an outsider can still do"). zenoh's
+# defaults let 100 idle TCP connections that never start a handshake lock every new
+# session out for 10 s at a time; handshakes of honest processes take milliseconds.
+ACCEPT_PENDING = 512  # handshakes in progress at once (zenoh: 100); each holds a socket
+ACCEPT_TIMEOUT_MS = 2000  # to finish one (zenoh: 10 s), then the connection is closed
+# No message through the router is longer: the receivers refuse (and count) anything over
+# runtime.messages.MAX_MESSAGE_BYTES; this stops the far larger ones before they cost anyone.
+ROUTER_MAX_MESSAGE_BYTES = 1 << 20
+
 # Every message kind zenoh's ACL knows; a rule names the ones it allows.
 PUB = ["put", "delete"]
 
@@ -177,7 +186,9 @@ def router_config(
                     "password": router_password,
                     "dictionary_file": dictionary_file,
                 }
-            }
+            },
+            "unicast": {"accept_pending": ACCEPT_PENDING, "accept_timeout": ACCEPT_TIMEOUT_MS},
+            "link": {"rx": {"max_message_size": ROUTER_MAX_MESSAGE_BYTES}},
         },
         "access_control": access_control(keys, agent_ids),
     }

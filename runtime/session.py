@@ -33,6 +33,7 @@ import zenoh
 from swarm.formation.errors import ConfigError
 from swarm.runtime.errors import SwarmRuntimeError
 from swarm.runtime.run_config import TransportConfig
+from swarm.runtime.secure import ACCEPT_PENDING, ACCEPT_TIMEOUT_MS
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # zenoh's usual router port, loopback only
@@ -119,6 +120,14 @@ def zenoh_config(
             )
         if connect:
             _insert(config, "connect/endpoints", connect, "connect")
+        # Whoever listens sets how many handshakes may wait and for how long (zenoh's
+        # defaults let 100 idle connections lock every newcomer out; runtime/secure.py).
+        for key, value in (
+            ("transport/unicast/accept_pending", ACCEPT_PENDING),
+            ("transport/unicast/accept_timeout", ACCEPT_TIMEOUT_MS),
+        ):
+            if not from_file or _unset(config, key):
+                _insert(config, key, value, key)
         # The admin space tells us which port `:0` became (read-only by default).
         if not from_file or _unset(config, "adminspace/enabled"):
             _insert(config, "adminspace/enabled", True, "adminspace")

@@ -16,6 +16,7 @@ import threading
 from typing import Iterable, Optional, Protocol
 
 from swarm.runtime.keys import BRIDGE, Keys
+from swarm.runtime.messages import received
 
 CMD_QUEUE = 1 << 16
 STATUS_QUEUE = 1 << 12
@@ -125,7 +126,7 @@ class ZenohBridgeBus:
         if agent is None:
             return
         with self._arrived_lock:
-            self._arrived.append((agent, sample.payload.to_bytes()))
+            self._arrived.append((agent, received(sample.payload)))
             if len(self._arrived) < self._wanted:
                 return
             self._wanted = math.inf  # one wake-up per wait
@@ -167,7 +168,7 @@ class ZenohBridgeBus:
                 return out
             agent = self._agent(sample)
             if agent is not None:
-                out.append((agent, sample.payload.to_bytes()))
+                out.append((agent, received(sample.payload)))
 
     def take_cmds(self) -> list[tuple[int, bytes]]:
         if not self.lockstep:

@@ -17,12 +17,15 @@ the verdict.
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 from swarm.runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
 from swarm.runtime.histogram import LogHistogram
-from swarm.runtime.messages import encode_tick
+from swarm.runtime.messages import encode_tick, seq_hint
 from swarm.sim_bridge import realtime
+
+if TYPE_CHECKING:
+    from swarm.sim_bridge.bridge import Packet
 
 LATENCY_TICKS = 256  # control ticks whose measurement times are kept for `control_latency_us`
 
@@ -60,10 +63,11 @@ class WallDriver:
         if not taken:
             return
         if bridge.injector.passthrough and len(taken) > 1:
-            taken = self._newest_only(taken, t)
+            packets = self._newest_only(taken, t)
+        else:
+            packets = [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
         now, measured_at, latency = bridge.clock(), self._measured_at, self.control_latency
-        for agent, payload in taken:
-            packet = bridge.decode_cmd(agent, payload)
+        for agent, packet in packets:
             if packet is None:
                 continue
             measured = measured_at.get(packet.cmd.sense_seq)
@@ -71,25 +75,51 @@ class WallDriver:
                 latency.add(now - measured)
             bridge.submit_cmd(agent, packet, t)
 
-    def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, bytes]]:
-        """Of several commands an agent sent since the last plant step, the last one.
+    def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, Packet]]:
+        """Of several commands an agent sent since the last plant step, the one with the
+        highest seq (the last of equals), decoded: (agent, its packet or None).
 
-        Without faults they would all be delivered at this same plant time, each
-        replacing the one before, so only the last can reach the plant. Skipping the
-        others keeps a bridge that fell behind (a backlog of every agent's commands)
-        from spending itself on commands it would replace at once: parsing them was
-        most of its time in a starved 1,000-agent run. They still count (received,
+        Without faults they would all be delivered at this same plant time, and only
+        the newest can be held (`Bridge._hold`). Skipping the others keeps a bridge that
+        fell behind (a backlog of every agent's commands) from spending itself on
+        commands it would replace at once: parsing them was most of its time in a
+        starved 1,000-agent run. So the seq is read from where our agents' encoder
+        writes it (`seq_hint`), and only a command not in that form is parsed to learn
+        it. The highest, not the last: a flood of older commands on an agent's key (a
+        replay) must not displace its own. The others still count (received,
         discarded); a recording run parses them anyway, to record the valid ones.
         """
         last = {agent: index for index, (agent, _) in enumerate(taken)}
-        if len(last) == len(taken):
-            return taken
         bridge = self.bridge
+        if len(last) == len(taken):
+            return [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
+        decoded: dict[int, Optional[Packet]] = {}
+        best: dict[int, tuple[int, int]] = {}  # agent -> (seq, index) of its newest
+        for index, (agent, payload) in enumerate(taken):
+            seq = seq_hint(payload)
+            if seq is None:
+                packet = decoded[index] = bridge.decode_cmd(agent, payload)
+                if packet is None:
+                    continue
+                seq = packet.seq
+            if agent not in best or seq >= best[agent][0]:
+                best[agent] = (seq, index)
+        chosen = {index for _seq, index in best.values()}
         recorder = bridge.recorder
         kept = []
         for index, (agent, payload) in enumerate(taken):
-            if last[agent] == index:
-                kept.append((agent, payload))
+            if index in chosen:
+                packet = decoded[index] if index in decoded else bridge.decode_cmd(agent, payload)
+                kept.append((agent, packet))
+                continue
+            if index in decoded:  # parsed already: counted received (and malformed, if it was)
+                if decoded[index] is None:
+                    continue
+                if recorder.active:
+                    recorder.cmd_raw(
+                        agent, payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None
+                    )
+                bridge.ledger[agent].cmd_discarded += 1
                 continue
             if not recorder.active:
                 bridge.ledger[agent].cmd_received += 1

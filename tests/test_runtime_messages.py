@@ -210,3 +210,21 @@ def test_state_writes_null_for_a_coordinate_that_is_not_finite_as_its_schema_say
     assert encoder.with_null == 1
     with pytest.raises(EncodeError):
         encoder.encode(0.0, [0.0, 0.0])
+
+
+def test_a_message_longer_than_the_limit_is_refused_before_it_is_parsed():
+    from swarm.runtime.messages import MAX_MESSAGE_BYTES, OVERSIZED, decode_cmd, encode_cmd
+
+    valid = encode_cmd(3, 0.5, 0.1, 0.2, 2)
+    assert decode_cmd(valid + b" " * (MAX_MESSAGE_BYTES - len(valid))).seq == 3  # at the limit
+    for payload in (valid + b" " * (MAX_MESSAGE_BYTES - len(valid) + 1), OVERSIZED):
+        with pytest.raises(DecodeError, match="longer than 65536 bytes"):
+            decode_cmd(payload)
+
+
+def test_seq_hint_reads_the_seq_where_encode_cmd_writes_it_and_nothing_else():
+    from swarm.runtime.messages import encode_cmd, seq_hint
+
+    assert seq_hint(encode_cmd(2**53, 0.5, 0.1, 0.2, None)) == 2**53
+    for other in (b'{"seq":3,"v":1}', b'{"v":1,"seq":-3,', b'{"v":1,"seq":' + b"9" * 5000, b""):
+        assert seq_hint(other) is None
