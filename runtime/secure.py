@@ -204,15 +204,39 @@ def client_config(identity: str, password: str) -> dict:
 # --- writing a secure directory ---------------------------------------------------------
 
 
-def _write_secret(path: Path, text: str) -> None:
-    """Create the file with mode 0600 from the start (never world-readable, even briefly)."""
-    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
-    fd = os.open(path, flags, SECRET_MODE)
+def _write_new(path: Path, text: str, mode: int = SECRET_MODE) -> None:
+    """Create the file, which must not exist yet (O_EXCL; a symlink there is not followed),
+    with its mode from the start (a secret is never world-readable, even briefly)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW
+    fd = os.open(path, flags, mode)
     try:
-        os.fchmod(fd, SECRET_MODE)
-        os.write(fd, text.encode())
+        os.fchmod(fd, mode)
+        data = text.encode()
+        while data:
+            data = data[os.write(fd, data) :]
     finally:
         os.close(fd)
+
+
+def check_out_directory(out: Path) -> None:
+    """An existing `--out` must be a directory of ours that nobody else can write: else
+    another user could have planted a file or a link there for us to write through."""
+    try:
+        info = os.stat(out)
+    except FileNotFoundError:
+        return
+    except OSError as error:
+        raise SecureError(f"--out {out}: cannot read ({error.strerror or error})") from None
+    import stat
+
+    if not stat.S_ISDIR(info.st_mode):
+        raise SecureError(f"--out {out}: exists and is not a directory")
+    if info.st_uid != os.geteuid():
+        raise SecureError(f"--out {out}: owned by another user (uid {info.st_uid}); not writing")
+    if info.st_mode & 0o022:
+        raise SecureError(
+            f"--out {out}: others can write it (mode {stat.S_IMODE(info.st_mode):o}); not writing"
+        )
 
 
 def new_password() -> str:
@@ -222,18 +246,23 @@ def new_password() -> str:
 def write_directory(out: Path, run: str, formation_name: str, agent_ids: list[int]) -> list[str]:
     """Write every file of a secure directory for the run; returns the identities written.
     New passwords every time: running it again over a directory rotates every credential."""
+    import tempfile
+
     keys = Keys(run)
-    out.mkdir(parents=True, exist_ok=True)
+    check_out_directory(out)
+    out.mkdir(mode=0o700, parents=True, exist_ok=True)
+    check_out_directory(out)  # as made (or found by now)
     os.chmod(out, 0o700)
     names = identities(agent_ids)
     passwords = {name: new_password() for name in names}
-    for name in (n for n in names if n != ROUTER_ID):  # the router's goes into router.json5
-        _write_secret(
-            out / f"{name}.json5", json.dumps(client_config(name, passwords[name]), indent=2) + "\n"
-        )
-    _write_secret(out / DICTIONARY, "".join(f"{name}:{passwords[name]}\n" for name in names))
+    files = {
+        f"{name}.json5": json.dumps(client_config(name, passwords[name]), indent=2) + "\n"
+        for name in names
+        if name != ROUTER_ID  # the router's goes into router.json5
+    }
+    files[DICTIONARY] = "".join(f"{name}:{passwords[name]}\n" for name in names)
     router = router_config(keys, agent_ids, str((out / DICTIONARY).resolve()), passwords[ROUTER_ID])
-    _write_secret(out / ROUTER_CONFIG, json.dumps(router, indent=2) + "\n")
+    files[ROUTER_CONFIG] = json.dumps(router, indent=2) + "\n"
     manifest = {
         "format": FORMAT_VERSION,
         "run": run,
@@ -241,7 +270,19 @@ def write_directory(out: Path, run: str, formation_name: str, agent_ids: list[in
         "agents": agent_ids,
         "identities": names,
     }
-    (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    # Every file is made new in a fresh private directory, then renamed into place: a rename
+    # replaces whatever entry was there (a symlink itself, never its target).
+    fresh = Path(tempfile.mkdtemp(prefix=".new-", dir=out))
+    try:
+        for name, text in files.items():
+            _write_new(fresh / name, text)
+        _write_new(fresh / MANIFEST, json.dumps(manifest, indent=2) + "\n", 0o644)
+        for name in [*files, MANIFEST]:
+            os.replace(fresh / name, out / name)
+    finally:
+        for left in fresh.iterdir():
+            left.unlink()
+        fresh.rmdir()
     return names
 
 
