@@ -30,6 +30,9 @@ from swarm.formation.strict_model import Strict
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
+# The law's terms grow as d^3 and the wire carries no coordinate past 1e9 m
+# (runtime/messages.py): an edge longer than this is not a formation anyone can run.
+MAX_D = 1e6
 
 
 class InitialConfig(Strict):
@@ -69,8 +72,9 @@ class FormationConfig(Strict):
     )
     d: float = Field(
         gt=0,
+        le=MAX_D,
         allow_inf_nan=False,
-        description="desired edge length. With no `target`, every triangle is equilateral "
+        description="desired edge length, at most 1e6. With no `target`, every triangle is equilateral "
         "with side `d`; with a `target`, `d` only sets the scale of tolerances and of the "
         "default initial box",
     )

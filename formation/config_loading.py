@@ -18,6 +18,35 @@ from swarm.formation.errors import ConfigError
 # worded by `_section_line`, which drops pydantic's union member names from the place
 # and says "expected a mapping" or "expected a list" for a wrong type.
 SECTIONED = ("faults", "sensing", "plant", "disturbance")
+# The largest config file read: a 10,000-agent lattice is 0.4 MB, and reading YAML costs
+# about 3 s per MB, so this bounds the wait for a file that is not a sensible config.
+MAX_CONFIG_BYTES = 8 << 20
+
+
+def _no_duplicates(base, path: Path):
+    """`base` (a PyYAML loader), refusing a mapping that gives a key twice: YAML says keys
+    are unique, and PyYAML would silently keep the later value."""
+
+    class Loader(base):
+        def construct_mapping(self, node, deep=False):
+            seen: dict = {}
+            for key_node, _value in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # `<<:`, merged by the base
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    if key in seen:
+                        first = seen[key]
+                        again = f"(first on line {first})" if first != line else "(twice)"
+                        problem = f"{path}:{line}: duplicate key {key!r} {again}"
+                        raise ConfigError([_one_line(problem)])
+                    seen[key] = line
+                except TypeError:  # an unhashable key: the base class says what is wrong
+                    continue
+            return super().construct_mapping(node, deep)
+
+    return Loader
 
 
 def read_document(path: str | Path) -> object:
@@ -26,6 +55,10 @@ def read_document(path: str | Path) -> object:
 
     path = Path(path)
     try:
+        if path.is_file() and path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(
+                [f"{path}: larger than {MAX_CONFIG_BYTES >> 20} MiB; not a config this reads"]
+            )
         text = path.read_text()
     except OSError as error:
         raise ConfigError([f"{path}: cannot read ({error.strerror or error})"]) from None
@@ -34,15 +67,21 @@ def read_document(path: str | Path) -> object:
     try:
         # libyaml first (much faster on large configs); on a syntax error the
         # pure-Python parser, whose messages are clearer, explains it.
-        return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        return yaml.load(
+            text, Loader=_no_duplicates(getattr(yaml, "CSafeLoader", yaml.SafeLoader), path)
+        )
     except yaml.YAMLError:
         try:
-            return yaml.safe_load(text)
+            return yaml.load(text, Loader=_no_duplicates(yaml.SafeLoader, path))
         except yaml.YAMLError as error:
             mark = getattr(error, "problem_mark", None)
             where = f"{path}:{mark.line + 1}" if mark else str(path)
             problem = getattr(error, "problem", None) or "invalid YAML"
             raise ConfigError([f"{where}: {problem}"]) from None
+        except RecursionError:
+            raise ConfigError([f"{path}: nested too deeply"]) from None
+    except RecursionError:
+        raise ConfigError([f"{path}: nested too deeply"]) from None
 
 
 def validation_lines(error: ValidationError) -> list[str]:

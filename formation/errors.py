@@ -7,11 +7,22 @@ class FormationError(Exception):
     """A problem of the pure core; `str(error)` is one line (ConfigError has `lines`)."""
 
 
+MAX_PROBLEMS = 100  # problems a ConfigError holds; past them, one line says how many more
+
+
 class ConfigError(FormationError):
-    """A config failed validation. `lines` holds one `place: problem` line each."""
+    """A config failed validation. `lines` holds one `place: problem` line each, at most
+    `MAX_PROBLEMS` and a last one counting the rest."""
 
     def __init__(self, lines: list[str]):
-        self.lines = list(lines)
+        lines = list(lines)
+        if len(lines) > MAX_PROBLEMS:
+            more = len(lines) - MAX_PROBLEMS
+            lines = [
+                *lines[:MAX_PROBLEMS],
+                f"... and {more} more problems (the first {MAX_PROBLEMS} shown)",
+            ]
+        self.lines = lines
         super().__init__("\n".join(self.lines))
 
 

@@ -1,0 +1,73 @@
+"""Configs that gave a traceback, or ran for minutes, instead of one line (issue 26)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from swarm.tools.cli.main import app
+
+GOOD = "name: tri\nd: 1.0\nK: 20\ntriangles: [[1, 2, 3]]\n"
+
+
+def one_line_errors(*args) -> list[str]:
+    result = CliRunner().invoke(app, [str(a) for a in args])
+    assert result.exit_code == 1, result.output
+    assert isinstance(result.exception, SystemExit), repr(result.exception)  # not a crash
+    lines = result.output.strip().splitlines()
+    assert lines and all(line.startswith("error: ") for line in lines), lines
+    return lines
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "verb",
+    [["validate"], ["simulate", "--samples", "2"], ["up", "--lockstep"], ["secure", "init"]],
+    ids=lambda verb: verb[0],
+)
+def test_a_huge_edge_length_is_one_line_in_every_verb(tmp_path, verb):
+    config = write(tmp_path, GOOD.replace("d: 1.0", "d: 1.0e155"))  # d**2 overflowed
+    args = [*verb, config]
+    if verb[0] == "secure":
+        args = ["secure", "init", config, "--out", tmp_path / "out"]
+    assert one_line_errors(*args) == ["error: d: Input should be less than or equal to 1000000"]
+
+
+def test_yaml_nested_a_thousand_levels_deep_is_one_line(tmp_path):
+    config = write(tmp_path, GOOD + "x: " + "[" * 1000 + "]" * 1000 + "\n")
+    assert one_line_errors("validate", config) == [f"error: {config}: nested too deeply"]
+
+
+def test_a_key_given_twice_is_refused_with_its_line(tmp_path):
+    config = write(tmp_path, GOOD + "K: 3\n")
+    assert one_line_errors("validate", config) == [
+        f"error: {config}:5: duplicate key 'K' (first on line 3)"
+    ]
+    nested = write(tmp_path, GOOD + "target:\n  1: [0, 0]\n  2: [1, 0]\n  1: [0, 1]\n")
+    assert one_line_errors("validate", nested) == [
+        f"error: {nested}:8: duplicate key 1 (first on line 6)"
+    ]
+
+
+def test_problems_past_the_hundredth_are_counted_not_listed(tmp_path):
+    config = write(tmp_path, GOOD.replace("[[1, 2, 3]]", "[[1, 2, 3]" + ", [1, 2, 3]" * 150 + "]"))
+    lines = one_line_errors("validate", config)
+    assert len(lines) == 101
+    assert lines[0] == "error: triangles[1]: agent 3 is added twice (first in triangles[0])"
+    assert lines[-1] == "error: ... and 50 more problems (the first 100 shown)"
+
+
+def test_a_config_file_past_the_size_bound_is_refused_unread(tmp_path):
+    from swarm.formation.config_loading import MAX_CONFIG_BYTES
+
+    config = write(tmp_path, GOOD + "#" * MAX_CONFIG_BYTES + "\n")
+    assert one_line_errors("validate", config) == [
+        f"error: {config}: larger than 8 MiB; not a config this reads"
+    ]
