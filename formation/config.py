@@ -28,11 +28,13 @@ from swarm.formation.realism_config import (
 )
 from swarm.formation.strict_model import Strict
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Point = tuple[Finite, Finite]
 # The law's terms grow as d^3 and the wire carries no coordinate past 1e9 m
-# (runtime/messages.py): an edge longer than this is not a formation anyone can run.
+# (runtime/messages.py): an edge longer than MAX_D, or a place farther out than
+# MAX_COORDINATE, is not a formation anyone can run (and overflowed into tracebacks).
 MAX_D = 1e6
+MAX_COORDINATE = 1e9
+Finite = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+Point = tuple[Finite, Finite]
 
 
 class InitialConfig(Strict):
@@ -130,7 +132,11 @@ class FormationConfig(Strict):
         default=50.0, gt=0, le=10_000, description="agent control rate (networked runtime)"
     )
     plant_hz: float = Field(
-        default=200.0, gt=0, le=100_000, description="the bridge's integration rate"
+        default=200.0,
+        ge=1,
+        le=100_000,
+        description="the bridge's integration rate, at least 1 Hz (a run ends on the first "
+        "plant step at or after its duration)",
     )
     cmd_timeout: float = Field(
         default=0.5,

@@ -51,10 +51,11 @@ def check_run_id(run: str) -> str:
     return run
 
 
-def run_id_from_name(name: str) -> str:
-    """A valid run id made from a config name ("paper fig/1" -> "paper-fig-1")."""
-    cleaned = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-")[:100]
-    return cleaned or "run"
+def run_id_from_name(name: str, suffix: str = "") -> str:
+    """A valid run id made from a config name ("paper fig/1" -> "paper-fig-1"), ending in
+    `suffix` (letters, digits, '_', '-', '.'), shortened to fit the 100 characters."""
+    cleaned = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-")[: 100 - len(suffix)]
+    return check_run_id((cleaned or "run") + suffix)
 
 
 @dataclass(frozen=True)

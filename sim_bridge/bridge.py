@@ -196,6 +196,12 @@ class Bridge:
             self.last_tick = tick
             if self._control_tick(tick, t):
                 return True
+        elif t >= self.options.limits.duration - 1e-9:
+            # between control ticks (a rate_hz slower than 1 / duration): the run still
+            # ends on time, with the positions of now sampled as a tick would have them
+            self._sample(t)
+            self.stop("duration")
+            return True
         self.deliver(t)
         self.plant.watchdog(t, self.config.cmd_timeout)
         self.plant.step(self.plant_dt)

@@ -125,7 +125,12 @@ def main(
                         **({"live": viewer.url} if viewer is not None else {}),
                     }
                 )
-                verdict = bridge.run()
+                import numpy as np
+
+                # A plant that blows up is the verdict's to report (null positions, NOT
+                # converged), not numpy's: no RuntimeWarning per overflow on stderr.
+                with np.errstate(over="ignore", invalid="ignore"):
+                    verdict = bridge.run()
                 if not bridge.started:  # stopped while waiting for the agents
                     if recorder is not None:
                         recorder.close()

@@ -47,6 +47,19 @@ def error_lines(error: BaseException) -> list[str]:
     return str(error).splitlines() or [type(error).__name__]
 
 
+def drop_stdout() -> None:
+    """Whoever read our stdout has gone (`swarm up ... | head -1`): send the rest of it
+    nowhere, so that neither the next print nor the flush at exit raises BrokenPipeError."""
+    import os
+    import sys
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    finally:
+        os.close(devnull)
+
+
 def fail(*lines: str) -> NoReturn:
     raise UserError(*lines)
 

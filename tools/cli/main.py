@@ -100,6 +100,12 @@ def main() -> None:
     except KeyboardInterrupt:  # before click runs, or after it returned
         print("error: interrupted", file=sys.stderr)
         sys.exit(EXIT_ERROR)
+    except BrokenPipeError:  # the reader of our stdout went away (`| head -1`)
+        from swarm.tools.errors import drop_stdout
+
+        drop_stdout()
+        print("error: stdout closed before the output ended", file=sys.stderr)
+        sys.exit(EXIT_ERROR)
 
 
 # Verbs whose process, once done, ends without tearing its modules down: a sweep holds

@@ -12,13 +12,22 @@ Compose v1 (the Python docker-compose, last 1.29) predates two things the v2 fil
 
 from __future__ import annotations
 
+from swarm.tools.errors import fail
+
 COMPAT_LEVELS = ("v2", "v1")
 
 
 def v1_document(document: dict) -> dict:
     document = dict(document)
     document.pop("name", None)
-    files = {name: config["file"] for name, config in document.pop("configs", {}).items()}
+    configs = document.pop("configs", {})
+    inline = sorted(name for name, config in configs.items() if "file" not in config)
+    if inline:  # `--agent-cmd`'s formation JSON is an inline config (`content:`, Compose 2.23+)
+        fail(
+            f"--compat v1: not yet with --agent-cmd / --agent-cmd-for (config {inline[0]!r} is "
+            "inline, which Compose v1 cannot mount); use --compat v2"
+        )
+    files = {name: config["file"] for name, config in configs.items()}
     for service in document["services"].values():
         mounts = [f"{files[c['source']]}:{c['target']}:ro" for c in service.pop("configs", [])]
         if mounts:

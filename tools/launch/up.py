@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Optional
 
 from swarm.runtime.exit_codes import EXIT_ERROR
 from swarm.runtime.signals import StopFlag, on_stop_signals
-from swarm.tools.errors import UserError
+from swarm.tools.errors import UserError, drop_stdout
 from swarm.tools.launch import agent_fork
 from swarm.tools.processes import signal_group, spawn, stop_all, swarm_command
 
@@ -162,7 +162,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
     from swarm.runtime.keys import run_id_from_name
 
     formation = Formation(config)
-    run = options.run or f"{run_id_from_name(config.name)}-{secrets.token_hex(3)}"
+    run = options.run or run_id_from_name(config.name, suffix=f"-{secrets.token_hex(3)}")
     swarm = swarm_command()
     bridge_args = [
         *swarm,
@@ -240,9 +240,13 @@ def up(config_path: str, config, options: UpOptions) -> int:
         verdict["agent_logs"] = {
             str(agent): str(path) for agent, path in options.foreign.logs.items()
         }
-    print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
-    if options.json_out:
-        print(json.dumps(verdict))
+    try:
+        print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
+        if options.json_out:
+            print(json.dumps(verdict))
+        sys.stdout.flush()
+    except BrokenPipeError:  # `swarm up ... | head -1`: the run's outcome is still its status
+        drop_stdout()
     return int(verdict.get("exit_status", EXIT_ERROR))
 
 

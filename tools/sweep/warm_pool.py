@@ -451,7 +451,7 @@ class PoolRunner:
 
         try:
             request, config = request_for(spec, "pending")
-            run = f"{run_id_from_name(config.name)}-{secrets.token_hex(3)}"  # as `swarm up`
+            run = run_id_from_name(config.name, suffix=f"-{secrets.token_hex(3)}")  # as `swarm up`
             request = dataclasses.replace(request, run=run)
         except (ConfigError, ValueError, OSError):
             return self._fresh(spec)  # the fresh path says what is wrong, as it always has
