@@ -71,3 +71,35 @@ def test_a_config_file_past_the_size_bound_is_refused_unread(tmp_path):
     assert one_line_errors("validate", config) == [
         f"error: {config}: larger than 8 MiB; not a config this reads"
     ]
+
+
+TRIANGLE = Path(__file__).resolve().parents[1] / "configs" / "triangle.yaml"
+
+
+def test_more_hosts_than_agents_is_refused(tmp_path):
+    assert one_line_errors("up", TRIANGLE, "--hosts", "7") == [
+        "error: --hosts: 7 hosts for 3 agents; at most one host per agent"
+    ]
+
+
+def test_a_record_path_that_cannot_be_written_is_refused_before_anything_starts(tmp_path):
+    (tmp_path / "file").write_text("")
+    assert one_line_errors("up", TRIANGLE, "--record", tmp_path) == [
+        f"error: --record {tmp_path}: is a directory; give a file name"
+    ]
+    inside_a_file = tmp_path / "file" / "runs" / "run.mcap"
+    assert one_line_errors("up", TRIANGLE, "--record", inside_a_file) == [
+        f"error: --record {inside_a_file}: {tmp_path / 'file'} is not a directory"
+    ]
+
+
+@pytest.mark.parametrize("flag", ["--agent-cmd", "--agent-cmd-for"])
+def test_compose_v1_with_your_own_agents_says_not_yet_in_one_line(tmp_path, flag):
+    template = "python3 agent.py --id {id}" if flag == "--agent-cmd" else "3=python3 agent.py"
+    out = tmp_path / "compose.yaml"
+    lines = one_line_errors("compose", TRIANGLE, "--compat", "v1", flag, template, "-o", out)
+    assert lines == [
+        "error: --compat v1: not yet with --agent-cmd / --agent-cmd-for (config "
+        "'formation-json' is inline, which Compose v1 cannot mount); use --compat v2"
+    ]
+    assert not out.exists()

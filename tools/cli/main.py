@@ -98,6 +98,11 @@ def main() -> None:
                 _exit_now(stop.code)
             raise
     except KeyboardInterrupt:  # before click runs, or after it returned
+        import signal
+
+        # A second Ctrl-C now would escape this handler, and Python would die of the
+        # signal (exit 130): the first one is being handled.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("error: interrupted", file=sys.stderr)
         sys.exit(EXIT_ERROR)
     except BrokenPipeError:  # the reader of our stdout went away (`| head -1`)

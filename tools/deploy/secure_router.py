@@ -7,7 +7,8 @@ from __future__ import annotations
 import queue
 import subprocess
 import threading
-from typing import Optional
+import time
+from typing import Callable, Optional
 
 from swarm.tools.processes import spawn, stop_all
 
@@ -21,8 +22,11 @@ def _lines(stream, sink: queue.Queue[Optional[str]]) -> None:
     sink.put(None)
 
 
-def start_router(swarm: list[str], secure: str) -> tuple[Optional[subprocess.Popen], str]:
-    """(the router process, its endpoint) or (None, why it did not start)."""
+def start_router(
+    swarm: list[str], secure: str, should_stop: Callable[[], bool] = lambda: False
+) -> tuple[Optional[subprocess.Popen], str]:
+    """(the router process, its endpoint) or (None, why it did not start); gives up, with
+    (None, "interrupted"), as soon as `should_stop()` says so."""
     router = spawn(
         [*swarm, "router", "--secure", secure, "--listen", "tcp/127.0.0.1:0"],
         stdin=subprocess.DEVNULL,
@@ -37,9 +41,18 @@ def start_router(swarm: list[str], secure: str) -> tuple[Optional[subprocess.Pop
     error_reader = threading.Thread(target=lambda: errors.extend(router.stderr), daemon=True)
     error_reader.start()
     endpoint = None
+    deadline = time.monotonic() + ROUTER_READY_TIMEOUT
     try:
         while True:
-            line = out.get(timeout=ROUTER_READY_TIMEOUT)
+            if should_stop():
+                stop_all([router], grace=2.0)
+                return None, "interrupted"
+            if time.monotonic() > deadline:
+                raise queue.Empty
+            try:
+                line = out.get(timeout=0.05)
+            except queue.Empty:
+                continue
             if line is None:
                 break
             if "listening on " in line and endpoint is None:

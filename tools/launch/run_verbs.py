@@ -391,6 +391,11 @@ def up(
     _duration(duration, until_converged)
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
+    agents = len(formation_config.agent_ids)
+    if hosts > agents:
+        fail(f"--hosts: {hosts} hosts for {agents} agents; at most one host per agent")
+    if record:
+        check_record_path(record)
     check_live_port(live)
     live_args = () if live is None else ("--live", str(live))
     if hosts and misbehave:
@@ -433,6 +438,24 @@ def up(
         options.secure, options.run = secure, secure_run
     _warn_if_fast_start(formation_config)  # once every flag is known good
     return up(config, formation_config, options)
+
+
+def check_record_path(record) -> None:
+    """A recording that cannot be written, said before anything starts (the bridge would
+    find out only once it had started, and word it as its own failure)."""
+    import os
+    from pathlib import Path
+
+    path = Path(record)
+    if path.is_dir():
+        fail(f"--record {record}: is a directory; give a file name")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                fail(f"--record {record}: {parent} is not a directory")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                fail(f"--record {record}: cannot write in {parent}")
+            return
 
 
 def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):

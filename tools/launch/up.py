@@ -186,13 +186,19 @@ def up(config_path: str, config, options: UpOptions) -> int:
         bridge_args += ["--seed", str(options.seed)]
     bridge_args += list(options.bridge_args)
 
+    interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
+    restore_signals = on_stop_signals(interrupted.set)  # from here on, a signal is a stop
     router = None
     if options.secure:
         from swarm.tools.deploy.secure_router import start_router
 
-        router, endpoint_or_error = start_router(swarm, options.secure)
+        try:
+            router, endpoint_or_error = start_router(swarm, options.secure, interrupted.is_set)
+        finally:
+            if router is None:
+                restore_signals()
         if router is None:
-            raise UserError(f"up: {endpoint_or_error}")
+            raise UserError(f"up: {NOTHING_RAN if interrupted.is_set() else endpoint_or_error}")
         bridge_args += ["--secure", options.secure, "--connect", endpoint_or_error]
     if options.foreign is not None:
         options.foreign.prepare(config, options.record)
@@ -202,8 +208,6 @@ def up(config_path: str, config, options: UpOptions) -> int:
     forking = agent_fork.wanted() and not (
         foreign is not None and all(foreign.covers(agent) for agent in formation.ids)
     )
-    interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
-    restore_signals = on_stop_signals(interrupted.set)
     progress.note("up: starting the bridge")  # each phase has its line (tests signal on them)
     bridge = spawn(bridge_args, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL)
     events = BridgeEvents(bridge.stdout)
@@ -339,6 +343,7 @@ def _supervise(
     verdict = None
     exited_reported: set[int] = set()
     labels: list[str] = []  # what each of `agents` runs, for messages
+    started = False  # the plant has started
     while True:
         if interrupted.is_set() and stopping_since is None:
             stopping_since = time.monotonic()
@@ -359,6 +364,8 @@ def _supervise(
                 if code is not None and index not in exited_reported and not agents_stopped:
                     exited_reported.add(index)
                     progress.note(f"up: {labels[index]} exited with status {code}")
+                    if not started:  # no run to blame on the law: say who, and end now
+                        return None, _died_before_start(labels[index], code, options)
             continue
         kind = event.get("event")
         if kind == "ready":
@@ -378,6 +385,7 @@ def _supervise(
         elif kind == "starting":
             progress.note("up: bridge process running, opening its zenoh session")
         elif kind == "start":
+            started = True
             alive = len(formation.ids) - len(event.get("missing") or [])
             progress.note(
                 f"up: plant started, {alive}/{len(formation.ids)} agents alive, "
@@ -413,6 +421,22 @@ def _supervise(
             return verdict, None
 
 
+def _died_before_start(label: str, code: int, options: UpOptions) -> str:
+    """Why the run ends before its start: one of its agent processes exited."""
+    text = f"{label} exited with status {code} before the run started"
+    logs = {} if options.foreign is None else options.foreign.logs
+    agent = int(label.split()[-1]) if label.startswith("agent ") else None
+    if agent in logs:
+        return f"{text}; its log: {logs[agent]}"
+    return f"{text} (its output is above)"
+
+
+def _before(verdict: dict) -> bool:
+    """Whether the last quarter of the run began before it converged."""
+    when, duration = verdict.get("convergence_time"), verdict.get("duration") or 0.0
+    return when is not None and when > 0.75 * duration
+
+
 def print_verdict(verdict: dict, file=sys.stdout) -> None:
     converged = verdict.get("converged")
     when = verdict.get("convergence_time")
@@ -431,9 +455,13 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     )
     steady = verdict.get("steady_error") or {}
     if steady.get("median") is not None:
+        # The window is the run's last quarter, whatever happened in it: under
+        # --until-converged most of it comes before convergence, so it says so.
+        duration = verdict.get("duration") or 0.0
         print(
-            f"steady error (last 25 %): median {100 * steady['median']:.3f} %, "
-            f"p95 {100 * steady['p95']:.3f} % "
+            f"max edge error over the last 25 % of the run (t = {0.75 * duration:.2f} to "
+            f"{duration:.2f} s{', partly before convergence' if _before(verdict) else ''}): "
+            f"median {100 * steady['median']:.3f} %, p95 {100 * steady['p95']:.3f} % "
             f"(tolerance {100 * verdict.get('edge_tol', 0.01):g} %)",
             file=file,
         )
