@@ -62,6 +62,8 @@ def test_a_name_of_100_characters_runs_as_validate_says(tmp_path):
     result = harness.run_swarm("up", path, "--lockstep", "--duration", "1", "--json", timeout=50)
     assert result.returncode in (0, 3), result.stderr
     assert len(json.loads(result.stdout)["run"]) == 100
+    # the line beside the verdict says which window its error is of
+    assert "max edge error over the last 25 % of the run (t = 0.75 to 1.00 s" in result.stderr
 
 
 @pytest.mark.timeout(90)

@@ -97,3 +97,41 @@ def test_an_agent_still_joins_a_secured_router_while_200_idle_connections_are_he
     print(f"joined in {joined_in:.2f} s; {siege.reopened} idle connections reopened")
     assert keys.alive(1) in seen
     assert siege.reopened >= IDLE  # the router did close idle ones, and they came back
+
+
+@pytest.mark.timeout(60)
+def test_the_secured_router_drops_a_message_over_its_size_cap(tmp_path):
+    """runtime/secure.py: `transport/link/rx/max_message_size` in router.json5. Agent 1 puts
+    a 2 MiB command on its own key, then a small one; the bridge gets the small one only,
+    and agent 1's session is still up."""
+    import zenoh
+
+    from swarm.runtime.secure import ROUTER_MAX_MESSAGE_BYTES
+
+    out = tmp_path / "secure"
+    init(TRIANGLE, out)
+    _, endpoint = start_secured_router(out)
+    keys = Keys(load(out).run)
+    bridge = session_as(out, "bridge", endpoint)
+    agent = session_as(out, "agent-1", endpoint)
+    try:
+        got = []
+        sub = bridge.declare_subscriber(keys.every_cmd, lambda s: got.append(len(s.payload)))
+        time.sleep(0.5)  # the subscription reaches the router
+        block = dict(congestion_control=zenoh.CongestionControl.BLOCK)
+        publisher = agent.declare_publisher(keys.cmd(1), **block)
+        publisher.put(b" " * (2 * ROUTER_MAX_MESSAGE_BYTES))
+        publisher.put(b"small")
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.3)
+        publisher.put(b"after")
+        deadline = time.monotonic() + 5
+        while len(got) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sub.undeclare()
+    finally:
+        agent.close()
+        bridge.close()
+    assert got == [5, 5], got
