@@ -83,7 +83,7 @@ def test_a_duration_ends_the_run_on_time_whatever_the_rate(tmp_path, rate_hz, lo
 
 @pytest.mark.timeout(60)
 def test_a_run_whose_plant_blows_up_prints_no_numpy_warning(tmp_path):
-    path = config(tmp_path, disturbance={"drift": [1e308, 1e308]})  # inf after a step or two
+    path = config(tmp_path, disturbance={"random_walk": 1e300})  # relative positions overflow
     result = harness.run_swarm("up", path, "--lockstep", "--duration", "1", timeout=50)
     assert result.returncode == 3, result.stderr
     assert "RuntimeWarning" not in result.stderr, result.stderr
@@ -113,12 +113,32 @@ def test_the_verdict_to_a_closed_pipe_is_no_traceback_and_the_runs_status(tmp_pa
     assert "Traceback" not in stderr and errors(stderr) == [], stderr
 
 
+def _loaded(pid: int, library: str) -> bool:
+    try:
+        return library in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize(
-    "line", ["up: starting the bridge", "up: bridge process running, opening its zenoh session"]
-)
-def test_two_sigints_while_the_bridge_starts_are_nothing_ran_and_exit_1(tmp_path, line):
-    """Before: exit 130 (Python dying of the second SIGINT)."""
+@pytest.mark.parametrize("verb", ["up", "bridge"])
+def test_two_sigints_while_the_process_starts_exit_1_not_130(tmp_path, verb):
+    """Before: a second SIGINT while the first was being reported killed Python (exit 130).
+    The moment: once the process loads pydantic's core (reading the config, inside the
+    CLI's error handling), two SIGINTs 20 ms apart."""
+    proc = harness.swarm(verb, TRIANGLE, "--lockstep", "--duration", "5", timeout=80)
+    assert harness.wait_for(lambda: _loaded(proc.pid, "pydantic_core"), timeout=30, interval=0.002)
+    proc.signal_leader(signal.SIGINT)
+    time.sleep(0.02)
+    proc.signal_leader(signal.SIGINT)
+    assert proc.wait(60) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert len(errors(proc.stderr)) == 1, proc.stderr
+
+
+@pytest.mark.timeout(90)
+def test_two_sigints_once_the_bridge_runs_are_nothing_ran_and_exit_1(tmp_path):
+    line = "up: bridge process running, opening its zenoh session"
     up = harness.swarm("up", TRIANGLE, "--lockstep", "--duration", "5", timeout=80)
     up.wait_for_line(lambda text: text.strip() == line, timeout=60, stream="stderr")
     up.signal_leader(signal.SIGINT)
