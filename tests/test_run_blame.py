@@ -123,9 +123,10 @@ def _loaded(pid: int, library: str) -> bool:
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize("verb", ["up", "bridge"])
 def test_two_sigints_while_the_process_starts_exit_1_not_130(tmp_path, verb):
-    """Before: a second SIGINT while the first was being reported killed Python (exit 130).
-    The moment: once the process loads pydantic's core (reading the config, inside the
-    CLI's error handling), two SIGINTs 20 ms apart."""
+    """A second SIGINT while the first is being reported must not kill Python (exit 130,
+    seen 0.3-0.8 s after the start with two SIGINTs 20 ms apart). The moment here: once
+    the process loads pydantic's core (reading the config, inside the CLI's error
+    handling); it guards the fix but did not hit the 130 window on main when tried."""
     proc = harness.swarm(verb, TRIANGLE, "--lockstep", "--duration", "5", timeout=80)
     assert harness.wait_for(lambda: _loaded(proc.pid, "pydantic_core"), timeout=30, interval=0.002)
     proc.signal_leader(signal.SIGINT)
