@@ -65,6 +65,18 @@ def one_line_errors() -> Iterator[None]:
         raise SystemExit(EXIT_ERROR) from None
 
 
+def drop_stdout() -> None:
+    """Whoever read our stdout has gone (`swarm up ... | head -1`): send the rest of it
+    nowhere, so that neither the next print nor the flush at exit raises BrokenPipeError."""
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    finally:
+        os.close(devnull)
+
+
 def fail(*lines: str) -> NoReturn:
     raise UserError(*lines)
 

@@ -28,7 +28,7 @@ from swarm.runtime import bridge_events
 from swarm.runtime.bridge_events import Handlers
 from swarm.runtime.exit_codes import EXIT_ERROR
 from swarm.runtime.signals import StopFlag, on_stop_signals
-from swarm.tools.errors import UserError
+from swarm.tools.errors import UserError, drop_stdout
 from swarm.tools.flags.table import argv
 from swarm.tools.launch import agent_fork
 from swarm.tools.processes import signal_group, spawn, stop_all, swarm_command
@@ -169,7 +169,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
     from swarm.runtime.keys import run_id_from_name
 
     formation = Formation(config)
-    run = options.run or f"{run_id_from_name(config.name)}-{secrets.token_hex(3)}"
+    run = options.run or run_id_from_name(config.name, suffix=f"-{secrets.token_hex(3)}")
     swarm = swarm_command()
     bridge_flags = dict(
         run=run,
@@ -205,13 +205,21 @@ def up(config_path: str, config, options: UpOptions) -> int:
             raise
         bridge_flags["zenoh_config_file"] = str(bridge_file)
         options.client_zenoh_config = str(client_file)
+    interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
+    restore_signals = on_stop_signals(interrupted.set)  # from here on, a signal is a stop
     router = None
     if options.secure:
         from swarm.tools.deploy.secure_router import start_router
 
-        router, endpoint_or_error = start_router(swarm, options.secure)
+        try:
+            router, endpoint_or_error = start_router(swarm, options.secure, interrupted.is_set)
+        finally:
+            if router is None:
+                restore_signals()
+                if quic_folder is not None:
+                    shutil.rmtree(quic_folder, ignore_errors=True)
         if router is None:
-            raise UserError(f"up: {endpoint_or_error}")
+            raise UserError(f"up: {NOTHING_RAN if interrupted.is_set() else endpoint_or_error}")
         bridge_flags.update(secure=options.secure, connect=[endpoint_or_error])
     bridge_args = [*swarm, *argv("bridge", config_path, **bridge_flags)]
     if options.foreign is not None:
@@ -224,8 +232,6 @@ def up(config_path: str, config, options: UpOptions) -> int:
         and netns is None  # a fork stays in this namespace
         and not (foreign is not None and all(foreign.covers(agent) for agent in formation.ids))
     )
-    interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
-    restore_signals = on_stop_signals(interrupted.set)
     bridge_env = None
     if netns is not None or options.transport != "tcp":
         network = (
@@ -305,9 +311,13 @@ def up(config_path: str, config, options: UpOptions) -> int:
         verdict["agent_logs"] = {
             str(agent): str(path) for agent, path in options.foreign.logs.items()
         }
-    print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
-    if options.json_out:
-        print(json.dumps(verdict))
+    try:
+        print_verdict(verdict, file=sys.stderr if options.json_out else sys.stdout)
+        if options.json_out:
+            print(json.dumps(verdict))
+        sys.stdout.flush()
+    except BrokenPipeError:  # `swarm up ... | head -1`: the run's outcome is still its status
+        drop_stdout()
     return int(verdict.get("exit_status", EXIT_ERROR))
 
 
@@ -418,6 +428,7 @@ class _Supervisor:
         self.verdict: Optional[dict] = None
         self.exited_reported: set[int] = set()
         self.labels: list[str] = []  # what each of `agents` runs, for messages
+        self.started = False  # the plant has started
         self.handlers = Handlers(
             {
                 bridge_events.Starting: self.on_starting,
@@ -442,7 +453,9 @@ class _Supervisor:
             try:
                 event = self.events.get(timeout=0.1)
             except queue.Empty:
-                self._note_exited_agents()
+                outcome = self._note_exited_agents()
+                if outcome is not None:
+                    return outcome
                 continue
             outcome = self.handlers.dispatch(event)
             if outcome is not None:
@@ -469,14 +482,19 @@ class _Supervisor:
             signal_group(proc, signal.SIGTERM)
         self.agents_stopped = True
 
-    def _note_exited_agents(self) -> None:
+    def _note_exited_agents(self):
+        """Say which agents exited; one that exits before the plant started ends the run
+        at once, naming it (there is no run to blame on the law)."""
         if self.agents_stopped:
-            return
+            return None
         for index, proc in enumerate(self.agents):
             code = proc.poll()
             if code is not None and index not in self.exited_reported:
                 self.exited_reported.add(index)
                 self.progress.note(f"up: {self.labels[index]} exited with status {code}")
+                if not self.started:
+                    return None, _died_before_start(self.labels[index], code, self.options)
+        return None
 
     # ---- the handlers, one per event type ------------------------------------------------------
 
@@ -500,6 +518,7 @@ class _Supervisor:
         return None
 
     def on_start(self, event: bridge_events.Start) -> None:
+        self.started = True
         if self.options.netns is not None:
             self.options.netns.start_loss()  # loss from the plant's start (netns_hosts.py)
         n = len(self.formation.ids)
@@ -544,6 +563,22 @@ class _Supervisor:
         return self.verdict, None
 
 
+def _died_before_start(label: str, code: int, options: UpOptions) -> str:
+    """Why the run ends before its start: one of its agent processes exited."""
+    text = f"{label} exited with status {code} before the run started"
+    logs = {} if options.foreign is None else options.foreign.logs
+    agent = int(label.split()[-1]) if label.startswith("agent ") else None
+    if agent in logs:
+        return f"{text}; its log: {logs[agent]}"
+    return f"{text} (its output is above)"
+
+
+def _before(verdict: dict) -> bool:
+    """Whether the last quarter of the run began before it converged."""
+    when, duration = verdict.get("convergence_time"), verdict.get("duration") or 0.0
+    return when is not None and when > 0.75 * duration
+
+
 def print_verdict(verdict: dict, file=sys.stdout) -> None:
     converged = verdict.get("converged")
     when = verdict.get("convergence_time")
@@ -564,9 +599,13 @@ def print_verdict(verdict: dict, file=sys.stdout) -> None:
     )
     steady = verdict.get("steady_error") or {}
     if steady.get("median") is not None:
+        # The window is the run's last quarter, whatever happened in it: under
+        # --until-converged most of it comes before convergence, so it says so.
+        duration = verdict.get("duration") or 0.0
         print(
-            f"steady error (last 25 %): median {100 * steady['median']:.3f} %, "
-            f"p95 {100 * steady['p95']:.3f} % "
+            f"max edge error over the last 25 % of the run (t = {0.75 * duration:.2f} to "
+            f"{duration:.2f} s{', partly before convergence' if _before(verdict) else ''}): "
+            f"median {100 * steady['median']:.3f} %, p95 {100 * steady['p95']:.3f} % "
             f"(tolerance {100 * verdict.get('edge_tol', 0.01):g} %)",
             file=file,
         )
