@@ -57,9 +57,18 @@ class ZenohAgentBus:
     """
 
     def __init__(
-        self, session, keys: Keys, agent_id: int, lockstep: bool = False, express: bool = True
+        self,
+        session,
+        keys: Keys,
+        agent_id: int,
+        lockstep: bool = False,
+        express: bool = True,
+        sense_key=None,
     ):
+        """`sense_key(agent_id)`: the key its measurements come on (peer mode: `keys.loc`)."""
         import zenoh
+
+        sense_at = (keys.sense if sense_key is None else sense_key)(agent_id)
 
         self._session = session
         self.agent_id = agent_id
@@ -73,7 +82,7 @@ class ZenohAgentBus:
             # slots, so that of two measurements arriving before one tick (a delayed one
             # overtaken), the agent still sees both and keeps the higher seq
             self._ring = session.declare_subscriber(
-                keys.sense(agent_id), zenoh.handlers.RingChannel(LOCKSTEP_SLOTS)
+                sense_at, zenoh.handlers.RingChannel(LOCKSTEP_SLOTS)
             )
             self._sense = self._ring
         else:
@@ -81,7 +90,7 @@ class ZenohAgentBus:
             # ticks) rather than on a Python thread zenoh-python would start for it.
             self._ring = None
             self._sense = session.declare_subscriber(
-                keys.sense(agent_id), zenoh.handlers.Callback(self._arrived, indirect=False)
+                sense_at, zenoh.handlers.Callback(self._arrived, indirect=False)
             )
         self._cmd = session.declare_publisher(
             keys.cmd(agent_id),

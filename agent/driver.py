@@ -76,11 +76,15 @@ def hosted(
 
             stack.callback(_undeclare, chaos.before_bus(misbehave, session, keys, ids[0]))
         agents = []
+        bus_type, agent_type = ZenohAgentBus, Agent
+        if formation.config.exchange == "peer":  # agents that talk to each other
+            from swarm.agent.peer import PeerAgent as agent_type
+            from swarm.agent.peer import PeerAgentBus as bus_type
         for agent_id in ids:
-            bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep, express=express)
+            bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express)
             stack.callback(bus.close)
             # ticks from its first measurement
-            agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)
+            agent = agent_type(formation, agent_id, bus, lockstep=lockstep, start=None)
             stack.callback(agent.publish_status, final=True)  # before its bus closes
             agents.append(agent)
         if misbehave:

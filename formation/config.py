@@ -18,6 +18,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from swarm.formation.config_loading import read_document, validation_lines
 from swarm.formation.errors import ConfigError
+from swarm.formation.exchange_config import Exchange, LocalisationConfig, exchange_errors
 from swarm.formation.faults_config import FaultsConfig, fault_agent_errors
 from swarm.formation.graph import graph_errors
 from swarm.formation.realism_config import (
@@ -164,6 +165,19 @@ class FormationConfig(Strict):
         "([realism.md](realism.md)); null: none",
     )
 
+    # Agents that talk to each other ([exchange.md](exchange.md)); sensed: as before.
+    exchange: Exchange = Field(
+        default="sensed",
+        description="`sensed`: the bridge measures each agent's relative positions; `peer`: "
+        "it gives each agent only its own localisation, and the agents broadcast their "
+        "estimates to their children ([exchange.md](exchange.md))",
+    )
+    localisation: Optional[LocalisationConfig] = Field(
+        default=None,
+        description="peer mode: the errors of each agent's own fix (GNSS-like noise, a "
+        "wandering bias, a heading error) ([exchange.md](exchange.md)); null: exact",
+    )
+
     @property
     def agent_ids(self) -> list[int]:
         """1..n, n the largest id in `triangles` (validation checks that none is missing)."""
@@ -207,6 +221,7 @@ def parse_config(
     if not problems:
         problems = fault_agent_errors(config.faults, set(config.agent_ids))
         problems += realism_errors(config)
+        problems += exchange_errors(config)
     if check_law:
         problems += law_errors(config.law)
     if problems:

@@ -44,6 +44,15 @@ def link_rng(seed: int, agent: int, direction: Direction) -> np.random.Generator
     return np.random.default_rng(stream)
 
 
+PEER_STREAM = 0x9EE2  # keeps the peer links' streams apart from the bridge links'
+
+
+def peer_link_rng(seed: int, sender: int, receiver: int) -> np.random.Generator:
+    """The stream of the peer link sender -> receiver (peer mode, docs/exchange.md)."""
+    stream = np.random.SeedSequence([seed & 0xFFFFFFFF, sender, receiver, PEER_STREAM])
+    return np.random.default_rng(stream)
+
+
 def is_trivial(faults: LinkFaults) -> bool:
     """A link that does nothing to its messages (and so draws nothing)."""
     return (

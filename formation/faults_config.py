@@ -146,11 +146,18 @@ class LossModel(Strict):
 
 
 class LinkRule(Strict):
-    """Faults on the links that match `agent` and `direction`."""
+    """Faults on the links that match `agent` and `direction` (and `sender`, for `peer`)."""
 
-    agent: Union[int, Literal["*"]] = Field(default="*", description="an agent id, or `*` for all")
-    direction: Literal["sense", "cmd", "both"] = Field(
-        default="both", description="`sense` (bridge → agent), `cmd` (agent → bridge) or both"
+    agent: Union[int, Literal["*"]] = Field(
+        default="*", description="an agent id, or `*` for all (for `peer`: the receiver)"
+    )
+    direction: Literal["sense", "cmd", "both", "peer"] = Field(
+        default="both",
+        description="`sense` (bridge → agent; in peer mode its localisation), `cmd` (agent → "
+        "bridge), both, or `peer` (the link from `sender` to `agent`, peer mode)",
+    )
+    sender: Union[int, Literal["*"]] = Field(
+        default="*", description="`peer` rules: the sending agent's id, or `*` for all"
     )
     delay: Optional[DelayModel] = Field(default=None, description="per-message delay")
     loss: Optional[LossModel] = Field(default=None, description="message loss")
@@ -158,13 +165,26 @@ class LinkRule(Strict):
         default=None, description="P(a message is delivered twice)"
     )
 
-    @field_validator("agent", mode="before")
+    @field_validator("agent", "sender", mode="before")
     @classmethod
     def _agent_id_or_star(cls, value: object) -> object:
         return _agent_selector(value)
 
+    @model_validator(mode="after")
+    def _sender_is_peer(self) -> LinkRule:
+        if self.sender != "*" and self.direction != "peer":
+            raise ValueError("sender names the sending end of a peer link; set direction: peer")
+        return self
+
     def matches(self, agent: int, direction: Direction) -> bool:
         return (self.agent == "*" or self.agent == agent) and self.direction in ("both", direction)
+
+    def matches_peer(self, sender: int, receiver: int) -> bool:
+        return (
+            self.direction == "peer"
+            and (self.agent == "*" or self.agent == receiver)
+            and (self.sender == "*" or self.sender == sender)
+        )
 
 
 class Outage(Strict):
@@ -234,6 +254,17 @@ class FaultsConfig(Strict):
             duplicate = rule.duplicate if rule.duplicate is not None else duplicate
         return LinkFaults(delay=delay, loss=loss, duplicate=duplicate)
 
+    def peer_link(self, sender: int, receiver: int) -> LinkFaults:
+        """The faults of the peer link sender -> receiver: the `direction: peer` rules."""
+        delay, loss, duplicate = None, None, 0.0
+        for rule in self.links:
+            if not rule.matches_peer(sender, receiver):
+                continue
+            delay = rule.delay if rule.delay is not None else delay
+            loss = rule.loss if rule.loss is not None else loss
+            duplicate = rule.duplicate if rule.duplicate is not None else duplicate
+        return LinkFaults(delay=delay, loss=loss, duplicate=duplicate)
+
 
 class LinkFaults(Strict):
     delay: Optional[DelayModel] = None
@@ -249,5 +280,10 @@ def fault_agent_errors(faults: FaultsConfig, ids: set[int]) -> list[str]:
             if item.agent != "*" and item.agent not in ids:
                 lines.append(
                     f"faults.{section}[{index}].agent: no agent {item.agent} in this formation"
+                )
+            sender = getattr(item, "sender", "*")
+            if sender != "*" and sender not in ids:
+                lines.append(
+                    f"faults.{section}[{index}].sender: no agent {sender} in this formation"
                 )
     return lines

@@ -72,6 +72,10 @@ SENSE, CMD = 0, 1  # direction index, as in formation.faults_config.DIRECTIONS
 
 def unsupported(config: FormationConfig) -> Optional[str]:
     """One line saying why the twin cannot model `config`, or None if it can."""
+    if config.exchange == "peer":  # its own twin (formation/exchange_twin.py)
+        from swarm.formation.exchange_twin import unsupported_peer
+
+        return unsupported_peer(config)
     fields = type(config).model_fields
     for name in FormationConfig.model_fields:
         if name in MODELLED_FIELDS:
@@ -291,6 +295,14 @@ def run_twin(
     `seeds[b]`, default the config's seed), all at once."""
     if not configs:
         raise ValueError("run_twin: no configs")
+    if any(c.exchange == "peer" for c in configs):
+        from swarm.formation.exchange_twin import run_peer_twin
+
+        if not all(c.exchange == "peer" for c in configs):
+            raise ValueError("a twin batch shares `exchange`; run configs that differ in it apart")
+        return run_peer_twin(
+            configs, duration, seeds=seeds, until_converged=until_converged, hold=hold
+        )
     _check_batch(configs)
     seeds = [c.seed for c in configs] if seeds is None else list(seeds)
     formations = [Formation(c) for c in configs]

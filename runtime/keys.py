@@ -5,6 +5,9 @@ one network never mix (docs/design.md, "Contracts").
     keys.sense(3)    -> "swarm/paper-fig1-3fa2c1/agent/3/sense"   bridge -> agent
     keys.cmd(3)      -> ".../agent/3/cmd"                          agent -> bridge
     keys.status(3)   -> ".../agent/3/status"                       agent -> any, ~1 Hz
+    keys.loc(3)      -> ".../agent/3/loc"                          peer mode: bridge -> agent
+    keys.peer(3)     -> ".../agent/3/peer"                         peer mode: agent -> channel
+    keys.heard(3)    -> ".../agent/3/heard"                        peer mode: channel -> agent
     keys.clock       -> ".../clock"                                bridge -> agents (lockstep)
     keys.state       -> ".../state"                                bridge -> any (ground truth)
     keys.alive(3)    -> ".../alive/3"   (liveliness; the bridge's token is alive/bridge)
@@ -63,6 +66,22 @@ class Keys:
 
     def status(self, agent: int) -> str:
         return f"{self.prefix}/agent/{agent}/status"
+
+    def loc(self, agent: int) -> str:
+        """Peer mode: the agent's own localisation, bridge -> agent."""
+        return f"{self.prefix}/agent/{agent}/loc"
+
+    def peer(self, agent: int) -> str:
+        """Peer mode: the agent's broadcast of itself, agent -> its children (the channel)."""
+        return f"{self.prefix}/agent/{agent}/peer"
+
+    def heard(self, agent: int) -> str:
+        """Peer mode, simulated channel: the broadcasts delivered to this agent."""
+        return f"{self.prefix}/agent/{agent}/heard"
+
+    @property
+    def every_peer(self) -> str:
+        return f"{self.prefix}/agent/*/peer"
 
     @property
     def clock(self) -> str:

@@ -14,6 +14,7 @@ from functools import cache
 from pathlib import Path
 
 from swarm.runtime.messages import Cmd, Sense, State, Status, Tick, Wire
+from swarm.runtime.peer_messages import Loc, Peer
 
 DIALECT = "https://json-schema.org/draft/2020-12/schema"
 MODELS: dict[str, type[Wire]] = {
@@ -22,6 +23,8 @@ MODELS: dict[str, type[Wire]] = {
     "status": Status,
     "tick": Tick,
     "state": State,
+    "loc": Loc,  # peer mode (docs/exchange.md)
+    "peer": Peer,
 }
 
 _SECONDS_OR_NULL = {"type": ["number", "null"]}
@@ -37,7 +40,7 @@ DELIVERY_FIELDS = {
         "description": "the fault applied to this message, if any",
     },
 }
-RECORDED_WITH_DELIVERY = ("sense", "cmd")
+RECORDED_WITH_DELIVERY = ("sense", "cmd", "loc", "peer")
 _VECTOR = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
 RECORDED_ONLY = {  # optional fields the recorder adds, never on the wire
     "sense": {
@@ -45,6 +48,17 @@ RECORDED_ONLY = {  # optional fields the recorder adds, never on the wire
             "type": "object",
             "additionalProperties": _VECTOR,
             "description": "with a `sensing:` model: the true vectors, in the agent's frame",
+        },
+    },
+    "loc": {
+        "true_p": {**_VECTOR, "description": "the agent's true position, world frame"},
+        "true_heading": {"type": "number", "description": "its frame's true heading (rad)"},
+    },
+    "peer": {
+        "to": {"type": "integer", "description": "the receiver of this copy"},
+        "distance": {
+            "type": ["number", "null"],
+            "description": "true distance sender-receiver when it was sent",
         },
     },
 }

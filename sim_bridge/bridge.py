@@ -110,6 +110,11 @@ class Bridge:
         self.plant, self.sensing = realism.build(
             config, formation, self.seed, self.sensors, 1.0 / config.plant_hz
         )
+        self.peer = None  # peer mode's stage (sim_bridge/peer_channel.py): the sensor's place
+        if config.exchange == "peer":
+            from swarm.sim_bridge.peer_channel import PeerStage
+
+            self.peer = self.sensing = PeerStage(self)
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
         self._passthrough = self.injector.passthrough  # fixed by the config
         self.ledger = {a: Ledger() for a in self.ids}
@@ -187,6 +192,8 @@ class Bridge:
         step = self.step_index
         t = self.t = step / self.config.plant_hz
         self.driver.take_commands(t)
+        if self.peer is not None and not self.options.lockstep:
+            self.peer.take_broadcasts(t)  # lockstep: once the tick's answers are in
         self._take_statuses()
         self.take_liveliness()
         tick = math.floor(step * self.config.rate_hz / self.config.plant_hz + 1e-9)
@@ -230,6 +237,8 @@ class Bridge:
                     self._submit_sense(agent, tick, payload, t, note)
         self.deliver(t)
         self.driver.exchange(tick, t)
+        if self.peer is not None and self.options.lockstep:
+            self.peer.take_broadcasts(t)  # each came just before its agent's answer
         return False
 
     @property
@@ -330,6 +339,8 @@ class Bridge:
 
     def deliver(self, t: float) -> None:
         """Hand on what the fault seam says is due at plant time `t`."""
+        if self.peer is not None:
+            self.peer.deliver(t)
         if self._direct():
             return  # nothing waits in it, and without faults it has no records either
         recorder = self.recorder

@@ -75,7 +75,8 @@ class ZenohBridgeBus:
             express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME
         )
         self._sense = {
-            a: session.declare_publisher(keys.sense(a), **batched) for a in self._senders.agents
+            a: session.declare_publisher(self._sense_key(keys, a), **batched)
+            for a in self._senders.agents
         }
         self._clock = session.declare_publisher(
             keys.clock,
@@ -110,6 +111,10 @@ class ZenohBridgeBus:
             keys.every_alive, self._on_liveliness, history=True
         )
         self._token = session.liveliness().declare_token(keys.alive(BRIDGE))
+
+    @staticmethod
+    def _sense_key(keys: Keys, agent: int) -> str:
+        return keys.sense(agent)  # peer mode: the localisation's (sim_bridge/peer_channel.py)
 
     # ---- zenoh threads --------------------------------------------------------------------
 

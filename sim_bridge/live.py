@@ -160,6 +160,19 @@ class LiveServer:
         if channel in self._wanted:
             self._queue.append((channel, record, t))
 
+    def peer_raw(
+        self,
+        message: bytes,
+        t: float,
+        *,
+        receiver: int,
+        sent_at: float,
+        delivered_at: Optional[float],
+        fault: Optional[str] = None,
+        distance: Optional[float] = None,
+    ) -> None:
+        pass  # peer links are not drawn live yet (docs/exchange.md)
+
     def status(self, record: dict, t: float) -> None:
         self._queue.append((self._status, record, t))
 
@@ -261,6 +274,7 @@ class Tee:
         "cmd",
         "sense_raw",
         "cmd_raw",
+        "peer_raw",
         "status",
         "fault",
         "event",

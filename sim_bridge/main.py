@@ -87,7 +87,10 @@ def main(
         session = open_session(zconf)
         try:
             endpoints = list(connect) if identity is not None else bound_endpoints(session)
-            bus = ZenohBridgeBus(session, keys, formation.ids, lockstep=options.lockstep)
+            bus_type = ZenohBridgeBus
+            if config.exchange == "peer":
+                from swarm.sim_bridge.peer_channel import ZenohPeerBridgeBus as bus_type
+            bus = bus_type(session, keys, formation.ids, lockstep=options.lockstep)
             recorder = None
             viewer = None
             try:

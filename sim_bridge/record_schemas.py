@@ -14,6 +14,7 @@ SCENE = "/scene"
 STATUS = "/status"
 FAULTS = "/faults"
 EVENTS = "/events"
+PEER = "/peer"  # peer mode: every copy of every broadcast, with its delivery
 PLANT = "/plant"  # only with a `plant:` model other than single_integrator, or a disturbance
 
 RUN_METADATA = "run"
@@ -29,12 +30,19 @@ def cmd_topic(agent: int) -> str:
     return f"/agent/{agent}/cmd"
 
 
+def loc_topic(agent: int) -> str:
+    """Peer mode: the agent's own localisation, in place of its sense topic."""
+    return f"/agent/{agent}/loc"
+
+
 # The recorded wire messages embed the schemas generated from the message models
 # (runtime/schemas.py); sense and cmd records carry their delivery fields as well.
 STATE_SCHEMA = recorded_schema("state")
 SENSE_SCHEMA = recorded_schema("sense")
 CMD_SCHEMA = recorded_schema("cmd")
 STATUS_SCHEMA = recorded_schema("status")
+LOC_SCHEMA = recorded_schema("loc")
+PEER_SCHEMA = recorded_schema("peer")
 
 FAULT_SCHEMA = {
     "title": "swarm.Fault",
@@ -44,7 +52,8 @@ FAULT_SCHEMA = {
         "t": {"type": "number"},
         "kind": {"type": "string"},
         "agent": {"type": ["integer", "null"]},
-        "direction": {"type": ["string", "null"], "description": "sense or cmd"},
+        "direction": {"type": ["string", "null"], "description": "sense, cmd or peer"},
+        "from": {"type": "integer", "description": "peer faults: the sending agent"},
         "seq": {"type": ["integer", "null"]},
     },
     "required": ["t", "kind"],

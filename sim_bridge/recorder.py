@@ -182,9 +182,16 @@ class Recorder:
         self._plant_channel = None
         if needs_plant_topic(formation.config):
             self._plant_channel = channel(topics.PLANT, schema(topics.PLANT_SCHEMA))
-        self._sense_channels = {
-            a: channel(topics.sense_topic(a), sense_schema) for a in formation.ids
-        }
+        if formation.config.exchange == "peer":  # the localisation in the sensor's place
+            loc_schema = schema(topics.LOC_SCHEMA)
+            self._sense_channels = {
+                a: channel(topics.loc_topic(a), loc_schema) for a in formation.ids
+            }
+            self._peer_channel = channel(topics.PEER, schema(topics.PEER_SCHEMA))
+        else:
+            self._sense_channels = {
+                a: channel(topics.sense_topic(a), sense_schema) for a in formation.ids
+            }
         self._cmd_channels = {a: channel(topics.cmd_topic(a), cmd_schema) for a in formation.ids}
         writer.add_metadata(topics.RUN_METADATA, run_metadata(run_info, formation))
 
@@ -262,6 +269,27 @@ class Recorder:
             self._agent_channel(self._cmd_channels, agent),
             t,
             with_delivery(message, sent_at, delivered_at, age, fault),
+        )
+
+    def peer_raw(
+        self,
+        message: bytes,
+        t: float,
+        *,
+        receiver: int,
+        sent_at: float,
+        delivered_at: float | None,
+        fault: str | None = None,
+        distance: float | None = None,
+    ) -> None:
+        """`/peer`: one copy of a broadcast on the link to `receiver`, with its delivery
+        (peer mode); `distance`: the link's true length when it was sent."""
+        age = None if delivered_at is None else delivered_at - sent_at
+        extra = b'"to":%d,"distance":%s' % (receiver, _number(distance).encode())
+        self._add(
+            self._peer_channel,
+            t,
+            with_delivery(message, sent_at, delivered_at, age, fault, extra),
         )
 
     def status(self, record: dict, t: float) -> None:

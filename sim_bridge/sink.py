@@ -34,6 +34,9 @@ class NullRecorder:
     def cmd_raw(self, agent, message, t, **delivery) -> None:
         pass
 
+    def peer_raw(self, message, t, **delivery) -> None:
+        pass
+
     def status(self, record, t) -> None:
         pass
 

@@ -83,7 +83,9 @@ def assemble(bridge) -> dict:
             "realtime": bridge.driver.realtime(),  # None in lockstep: no real time to keep up with
         }
     )
-    if bridge.sensing is not None:
+    if bridge.peer is not None:  # peer mode: every link's delivery (docs/exchange.md)
+        verdict["peer"] = bridge.peer.summary()
+    elif bridge.sensing is not None:
         verdict.update(realism.sensing_verdict(bridge.sensing, verdict["per_agent"]))
     verdict.update(bridge.driver.timing())
     return verdict

@@ -89,7 +89,7 @@ def test_a_faults_section_survives_a_json_round_trip_unchanged():
         ({"links": [{"agent": 9}]}, "faults.links[0].agent: no agent 9 in this formation"),
         (
             {"links": [{"direction": "up"}]},
-            "faults.links[0].direction: Input should be 'sense', 'cmd' or 'both'",
+            "faults.links[0].direction: Input should be 'sense', 'cmd', 'both' or 'peer'",
         ),
         (
             {"links": [{"loss": {"kind": "gilbert_elliott", "p": 0.1}}]},

@@ -1,0 +1,146 @@
+"""An agent in peer mode (`exchange: peer`, docs/exchange.md): it hears its own
+localisation from the bridge, broadcasts its estimate, and builds its parents' relative
+positions from their broadcasts in its own estimated frame.
+
+`PeerAgent` is an `agent.core.Agent` whose measurement is its own fix (`loc`, held by
+the same newest-seq and staleness rules as a sense message) and whose law reads a
+`formation.exchange.NeighbourTable` of its parents' broadcasts, each neighbour judged
+stale on its own. Every tick, once it has a fix, it broadcasts `{id, seq, t, p}` (seq its
+tick, t its fix's plant time) before it commands. It commands zero while its fix or any
+parent's broadcast is stale or missing (counted in `stale_ticks`). Broadcasts from agents
+that are not its parents, malformed ones and older seqs are dropped and counted.
+
+`PeerAgentBus` is the zenoh bus with the peer keys: `loc` in place of `sense`, its
+broadcast on `peer`, what the channel delivers to it on `heard` (a ring of
+`HEARD_SLOTS`, drained every tick).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+from swarm.agent.bus import ZenohAgentBus
+from swarm.agent.core import Agent
+from swarm.formation.exchange import Heard, NeighbourTable, relative_in_frame
+from swarm.runtime.messages import DecodeError, EncodeError, encode_cmd
+from swarm.runtime.peer_messages import decode_loc, decode_peer, encode_peer
+
+HEARD_SLOTS = 64  # broadcasts an agent holds between two ticks, the newest ones
+
+
+class PeerAgent(Agent):
+    def __init__(self, formation, agent_id: int, bus, **kwargs):
+        super().__init__(formation, agent_id, bus, **kwargs)
+        self.table = NeighbourTable(self.parents, self.stale_after)
+        self.broadcasts = 0
+
+    def offer(self, payload: bytes, seen_at: float, now_plant: Optional[float] = None) -> bool:
+        """Consider one localisation payload (the rule of `Agent.offer`)."""
+        try:
+            fix = decode_loc(payload)
+        except DecodeError:
+            self.malformed += 1
+            return False
+        held = self.sense
+        if held is not None and fix.seq <= held.seq and not self._stale(seen_at, now_plant):
+            self.ignored_old += 1
+            return False
+        self.sense = fix
+        self.seen_at = seen_at
+        self.received += 1
+        return True
+
+    def _hear(self, now: float) -> None:
+        take = self.bus.take_heard
+        for _ in range(HEARD_SLOTS):
+            payload = take()
+            if payload is None:
+                return
+            try:
+                message = decode_peer(payload)
+            except DecodeError:
+                self.malformed += 1
+                continue
+            heard = Heard(message.seq, message.t, message.p[0], message.p[1])
+            self.table.offer(message.id, heard, now)
+
+    def _act(self, seq: int, t: float, age: float) -> None:
+        fix = self.sense
+        # the plant time now: the tick's own in lockstep; else the fix's time plus its age
+        now = t if self.lockstep else (math.inf if fix is None else fix.t + age)
+        self._hear(now)
+        self.ticks += 1
+        self.last_t = t
+        ux = uy = 0.0
+        if fix is None:
+            self.waiting_ticks += 1
+        else:
+            x, y = fix.p
+            self._broadcast(seq, fix.t, x, y)
+            parents = None if self._too_old(age) else self.table.fresh(now)
+            if parents is None:
+                self.stale_ticks += 1
+            else:
+                rel = {
+                    parent: relative_in_frame(x, y, fix.heading, heard.x, heard.y)
+                    for parent, heard in zip(self.parents, parents)
+                }
+                ux, uy = self.law(rel)
+        sense_seq = None if fix is None else fix.seq
+        try:
+            message = encode_cmd(seq, t, ux, uy, sense_seq)
+        except EncodeError:  # a blown-up estimate: command zero rather than garbage
+            message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
+        self.bus.publish_cmd(message)
+        self.sent += 1
+        if self.ticks % self.status_every == 0:
+            self.publish_status()
+
+    def _broadcast(self, seq: int, t: float, x: float, y: float) -> None:
+        try:
+            payload = encode_peer(self.id, seq, t, x, y)
+        except EncodeError:
+            return
+        self.bus.publish_peer(payload)
+        self.broadcasts += 1
+
+
+class PeerAgentBus(ZenohAgentBus):
+    def __init__(self, session, keys, agent_id: int, lockstep: bool = False, express: bool = True):
+        import zenoh
+
+        super().__init__(
+            session, keys, agent_id, lockstep=lockstep, express=express, sense_key=keys.loc
+        )
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        # the same express, priority and congestion as the command, published just before
+        # it: the bridge has an agent's broadcast once it has the command that follows
+        self._peer = session.declare_publisher(
+            keys.peer(agent_id),
+            express=express,
+            congestion_control=congestion,
+            priority=zenoh.Priority.REAL_TIME,
+        )
+        # filled on zenoh's receive thread, before the tick that follows on the same link
+        self._heard = session.declare_subscriber(
+            keys.heard(agent_id), zenoh.handlers.RingChannel(HEARD_SLOTS)
+        )
+
+    def publish_peer(self, payload: bytes) -> None:
+        try:
+            self._peer.put(payload)
+        except self._zerror:
+            pass  # a lost broadcast; receivers judge each neighbour's staleness
+
+    def take_heard(self) -> Optional[bytes]:
+        sample = self._heard.try_recv()
+        return None if sample is None else sample.payload.to_bytes()
+
+    def close(self) -> None:
+        for entity in (self._heard, self._peer):
+            try:
+                entity.undeclare()
+            except self._zerror:
+                pass
+        super().close()

@@ -1,0 +1,291 @@
+"""Peer exchange, the pure part: localisation errors, the agent's geometry, the channel.
+
+In peer mode (`exchange: peer`, docs/exchange.md) the bridge gives each agent only its own
+localisation (world position and heading); every agent broadcasts its estimate, and each
+child turns its parents' broadcasts into the relative positions its law needs, in its own
+frame as its heading estimate gives it. One owner for every user:
+
+- `Localiser`: each agent's fix with the errors of `localisation:`, one seeded stream;
+- `relative_in_frame`: a parent's position relative to the agent, in its estimated frame,
+  with the same floating-point operations as the bridge's sensor (`sim_bridge.sensors`);
+- `NeighbourTable`: what a receiver keeps of each parent's broadcasts (newest seq, its own
+  staleness per neighbour), the rule of `agent.peer` and the twin alike;
+- `PeerChannel`: the simulated channel between agents, every directed link (sender ->
+  receiver) with the fault models of `faults:` (`direction: peer` rules) drawing from its
+  own stream (`formation.fault_streams.peer_link_rng`), in plant time.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from swarm.formation.fault_streams import TIME_EPS, LinkStream, is_trivial, peer_link_rng
+
+LOCALISATION_STREAM = 0x10CA15  # keeps the localisation errors' stream apart from others
+STALE_TOLERANCE = 1e-9  # agent.core.STALE_TOLERANCE (tests/test_exchange.py checks it)
+
+
+def peer_links(formation) -> list[tuple[int, int]]:
+    """Every directed link a run uses: (parent, child), in (sender, receiver) order."""
+    return sorted((parent, a) for a in formation.ids for parent in formation.roles[a].parents)
+
+
+def children_of(formation) -> dict[int, tuple[int, ...]]:
+    out: dict[int, list[int]] = {a: [] for a in formation.ids}
+    for sender, receiver in peer_links(formation):
+        out[sender].append(receiver)
+    return {a: tuple(kids) for a, kids in out.items()}
+
+
+# ---- localisation ----------------------------------------------------------------------------
+
+
+class Localiser:
+    """Each agent's fix at a control tick: true position and frame angle plus the errors.
+
+    Errors (docs/exchange.md): white position noise per fix; a per-agent bias that wanders
+    as a first-order Gauss-Markov process (b <- a b + sigma sqrt(1 - a^2) w, a =
+    exp(-dt / tau), started from its stationary law), the usual model of a GNSS receiver's
+    slowly varying error; a bias every agent shares, drawn once; a constant heading error
+    of +-heading_bias_deg per agent (sign drawn once) and white heading noise. Every fix
+    draws the same numbers whatever is enabled, so one error's stream never depends on
+    another's setting.
+    """
+
+    def __init__(self, config, n: int, seed: int, dt: float):
+        self.config = config
+        self.n = n
+        self.exact = config is None or config.exact
+        if self.exact:
+            return
+        own = seed if config.seed is None else config.seed
+        self.rng = np.random.default_rng(
+            np.random.SeedSequence([own & 0xFFFFFFFF, LOCALISATION_STREAM])
+        )
+        rng = self.rng
+        self.bias = config.bias_sigma * rng.standard_normal((n, 2))
+        self.common = config.common_bias_sigma * rng.standard_normal(2)
+        signs = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+        self.heading_bias = np.deg2rad(config.heading_bias_deg) * signs
+        self.a = math.exp(-dt / config.bias_tau)
+        self.walk = config.bias_sigma * math.sqrt(1.0 - self.a * self.a)
+
+    def fix(self, p: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (n, 2), headings (n,)) as the agents' localisation reports them."""
+        if self.exact:
+            return p, angles
+        config, rng = self.config, self.rng
+        white = rng.standard_normal((self.n, 2))
+        heading_white = rng.standard_normal(self.n)
+        step = rng.standard_normal((self.n, 2))
+        self.bias = self.a * self.bias + self.walk * step
+        position = p + self.common + self.bias + config.noise * white
+        heading = angles + self.heading_bias + np.deg2rad(config.heading_noise_deg) * heading_white
+        return position, heading
+
+
+# ---- the receiver's geometry -----------------------------------------------------------------
+
+
+def relative_in_frame(
+    x: float, y: float, heading: float, px: float, py: float
+) -> tuple[float, float]:
+    """Parent at (px, py) relative to an agent at (x, y), in the agent's frame at `heading`
+    (world -> agent is a rotation by -heading): the operations of `Sensors.measure`."""
+    dx, dy = px - x, py - y
+    c, s = math.cos(heading), math.sin(heading)
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+@dataclass(slots=True)
+class Heard:
+    seq: int
+    t: float  # localisation time of the estimate
+    x: float
+    y: float
+
+
+@dataclass
+class NeighbourTable:
+    """What a receiver holds of each parent: the broadcast with the newest seq, unless the
+    held one went stale (then any, as a sender that restarted counts from 0 again)."""
+
+    parents: tuple[int, ...]
+    stale_after: float
+    held: dict[int, Heard] = field(default_factory=dict)
+    accepted: int = 0
+    ignored_old: int = 0
+    ignored_foreign: int = 0  # from agents that are not this agent's parents
+
+    def offer(self, sender: int, heard: Heard, now: float) -> bool:
+        if sender not in self.parents:
+            self.ignored_foreign += 1
+            return False
+        old = self.held.get(sender)
+        if old is not None and heard.seq <= old.seq and not self.stale(old, now):
+            self.ignored_old += 1
+            return False
+        self.held[sender] = heard
+        self.accepted += 1
+        return True
+
+    def stale(self, heard: Optional[Heard], now: float) -> bool:
+        if heard is None:
+            return True
+        age = now - heard.t
+        return age < -STALE_TOLERANCE or age > self.stale_after + STALE_TOLERANCE
+
+    def fresh(self, now: float) -> Optional[list[Heard]]:
+        """Every parent's held broadcast, in `parents` order, if each is fresh; else None."""
+        out = []
+        for parent in self.parents:
+            heard = self.held.get(parent)
+            if self.stale(heard, now):
+                return None
+            out.append(heard)
+        return out
+
+
+# ---- the channel between agents ----------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class PeerDelivery:
+    sender: int
+    receiver: int
+    msg: Any
+    seq: int
+    sent_at: float
+    deliver_at: float
+    tag: Optional[str]  # None on time, "delay", "duplicate"
+
+
+@dataclass
+class LinkStats:
+    sent: int = 0
+    delivered: int = 0  # deliveries scheduled and handed on, duplicates included
+    dropped: int = 0
+    age_sum: float = 0.0
+    distance: Optional[float] = None  # at the last send, true positions
+
+    def summary(self) -> dict:
+        return {
+            "sent": self.sent,
+            "delivered": self.delivered,
+            "dropped": self.dropped,
+            "delivery_ratio": None if not self.sent else self.delivered / self.sent,
+            "mean_age": None if not self.delivered else self.age_sum / self.delivered,
+            "distance": self.distance,
+        }
+
+
+class PeerChannel:
+    """The simulated radio between agents: per directed link, the fault models of the
+    config's `direction: peer` rules, each link on its own stream, delivery in plant time.
+
+    The same rules as `sim_bridge.faults.FaultInjector` (one draw per message on a link
+    with faults; `reorder: false` keeps a link's order; a duplicate has its own delay);
+    faults are recorded as `{"t", "kind", "agent": receiver, "from": sender,
+    "direction": "peer", "seq", ...}`.
+    """
+
+    def __init__(self, config, formation, seed: int):
+        faults = config.faults
+        fseed = faults.seed if faults.seed is not None else seed
+        self.links = peer_links(formation)
+        self.children = children_of(formation)
+        self._faults = {link: faults.peer_link(*link) for link in self.links}
+        self._streams = {
+            link: LinkStream(lf, peer_link_rng(fseed, *link))
+            for link, lf in self._faults.items()
+            if not is_trivial(lf)
+        }
+        self._last = {link: -math.inf for link in self.links}
+        self.stats = {link: LinkStats() for link in self.links}
+        self._queue: list[tuple[float, int, PeerDelivery]] = []
+        self._order = itertools.count()
+        self.records: list[dict] = []
+        self.dropped: list[tuple[int, int, Any, float]] = []  # sender, receiver, msg, sent at
+
+    def submit(self, sender: int, msg: Any, seq: int, now: float, positions=None) -> None:
+        """A broadcast of `sender` sent at `now`, onto each of its links to its children."""
+        for receiver in self.children.get(sender, ()):
+            link = (sender, receiver)
+            stats = self.stats[link]
+            stats.sent += 1
+            if positions is not None:
+                dx = positions[receiver - 1][0] - positions[sender - 1][0]
+                dy = positions[receiver - 1][1] - positions[sender - 1][1]
+                stats.distance = math.hypot(dx, dy)
+            stream = self._streams.get(link)
+            if stream is None:
+                self._schedule(link, msg, seq, now, now, None)
+                continue
+            fate = stream.next_fate()
+            if fate.lost:
+                stats.dropped += 1
+                self._note(now, "drop", link, seq, cause=fate.cause)
+                self.dropped.append((sender, receiver, msg, now))
+                continue
+            self._delayed(link, msg, seq, now, fate.delay_s, None)
+            if fate.duplicate:
+                copy = self._delayed(link, msg, seq, now, fate.duplicate_delay_s, "duplicate")
+                self._note(now, "duplicate", link, seq, delay=copy.deliver_at - now)
+
+    def _delayed(self, link, msg, seq, now, seconds, tag) -> PeerDelivery:
+        delay = self._faults[link].delay
+        deliver_at = now + seconds
+        if delay is not None and not delay.reorder:
+            deliver_at = max(deliver_at, self._last[link])
+        if deliver_at > now and tag is None:
+            self._note(now, "delay", link, seq, delay=deliver_at - now)
+            tag = "delay"
+        return self._schedule(link, msg, seq, now, deliver_at, tag)
+
+    def _schedule(self, link, msg, seq, now, deliver_at, tag) -> PeerDelivery:
+        self._last[link] = max(self._last[link], deliver_at)
+        delivery = PeerDelivery(link[0], link[1], msg, seq, now, deliver_at, tag)
+        heapq.heappush(self._queue, (deliver_at, next(self._order), delivery))
+        return delivery
+
+    def _note(self, t, kind, link, seq, **extra) -> None:
+        record = {
+            "t": t,
+            "kind": kind,
+            "agent": link[1],
+            "from": link[0],
+            "direction": "peer",
+            "seq": seq,
+        }
+        record.update(extra)
+        self.records.append(record)
+
+    def due(self, now: float) -> list[PeerDelivery]:
+        """Every delivery whose time has come, in delivery order (ties: submission order)."""
+        ready = []
+        queue = self._queue
+        while queue and queue[0][0] <= now + TIME_EPS:
+            delivery = heapq.heappop(queue)[2]
+            stats = self.stats[(delivery.sender, delivery.receiver)]
+            stats.delivered += 1
+            stats.age_sum += now - delivery.sent_at
+            ready.append(delivery)
+        return ready
+
+    def take_faults(self) -> list[dict]:
+        records, self.records = self.records, []
+        return records
+
+    def take_dropped(self) -> list[tuple[int, int, Any, float]]:
+        dropped, self.dropped = self.dropped, []
+        return dropped
+
+    def summary(self) -> dict:
+        """Per link "sender->receiver": sent, delivered, dropped, ratio, mean age, distance."""
+        return {f"{s}->{r}": self.stats[(s, r)].summary() for s, r in self.links}
