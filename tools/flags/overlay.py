@@ -31,10 +31,13 @@ def faults_from_flags(
     jitter_ms: Optional[float] = None,
     drop: Optional[float] = None,
     burst: Optional[str] = None,
+    peer: bool = False,
 ) -> FaultsConfig:
     """`base` with the CLI's common cases appended as one rule for every link.
 
-    Appended last, the rule overrides the config's rules for what it sets.
+    Appended last, the rule overrides the config's rules for what it sets. With `peer`
+    (a run in peer mode, docs/exchange.md) the rule is for every agent-to-agent link
+    instead, and the localisation and command links keep the config's own rules.
     Raises ValueError with a one-line message on bad values.
     """
     for flag, value, check in (
@@ -51,7 +54,7 @@ def faults_from_flags(
         raise ValueError("--drop and --burst both set the loss; give one of them")
     if burst is not None and burst not in GE_PRESETS:
         raise ValueError(f"--burst: unknown preset {burst!r}; choose from {', '.join(GE_PRESETS)}")
-    rule: dict = {"agent": "*", "direction": "both"}
+    rule: dict = {"agent": "*", "direction": "peer" if peer else "both"}
     if delay_ms is not None or jitter_ms is not None:
         rule["delay"] = {"ms": 0.0 if delay_ms is None else delay_ms, "jitter_ms": jitter_ms or 0.0}
     if drop is not None:

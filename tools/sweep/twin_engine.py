@@ -38,6 +38,7 @@ def run_config(spec: RunSpec):
         delay_ms=float(f"{spec.cell.delay_ms:g}"),
         jitter_ms=float(f"{settings.jitter_ms:g}") if settings.jitter_ms else None,
         drop=float(f"{spec.cell.drop:g}"),
+        peer=config.exchange == "peer",  # the flags' faults go on the agent-to-agent links
     )
     return config.model_copy(update={"faults": faults})
 

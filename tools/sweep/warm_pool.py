@@ -52,6 +52,7 @@ def request_for(spec: RunSpec, run: str):
         delay_ms=float(f"{spec.cell.delay_ms:g}"),
         jitter_ms=float(f"{s.jitter_ms:g}") if s.jitter_ms else None,
         drop=float(f"{spec.cell.drop:g}"),
+        peer=config.exchange == "peer",  # the flags' faults go on the agent-to-agent links
     )
     if faults is not config.faults:
         config = config.model_copy(update={"faults": faults})

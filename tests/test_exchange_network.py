@@ -1,0 +1,135 @@
+"""Peer mode (`exchange: peer`, docs/exchange.md) through real processes over zenoh: lockstep
+peer runs equal the peer twin (formation/exchange_twin.py) bit for bit, under faults on the
+agent-to-agent links and localisation errors, and the recording keeps every broadcast."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+import harness
+from swarm.formation.twin import run_twin
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "configs" / "paper-fig1.yaml"
+FOUR = {"name": "four-peer", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3], [3, 2, 4]]}
+
+PEER_FAULTS = {
+    "none": {},
+    "delay_jitter": {
+        "links": [{"direction": "peer", "delay": {"ms": 30, "jitter_ms": 15, "reorder": True}}]
+    },
+    "iid_loss": {
+        "links": [
+            {"direction": "peer", "loss": {"kind": "iid", "p": 0.3}},
+            {"direction": "peer", "sender": 2, "agent": 4, "delay": {"ms": 25}},
+        ]
+    },
+    "ge_duplicates": {
+        "links": [
+            {
+                "direction": "peer",
+                "duplicate": 0.3,
+                "delay": {"ms": 20, "jitter_ms": 8, "jitter": "uniform"},
+                "loss": {"kind": "gilbert_elliott", "p": 0.1, "r": 0.3},
+            }
+        ]
+    },
+}
+
+
+def _run(tmp_path, data: dict, seed: int, duration: float, *flags):
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(data))
+    record = tmp_path / "run.mcap"
+    result = harness.run_swarm(
+        "up",
+        path,
+        "--lockstep",
+        "--duration",
+        f"{duration:g}",
+        "--seed",
+        str(seed),
+        "--record",
+        record,
+        "--json",
+        *flags,
+        timeout=150,
+    )
+    assert result.returncode in (0, 3), result.stderr[-2000:]
+    from swarm.tools.recording.reader import read_run
+
+    return json.loads(result.stdout), read_run(record), record
+
+
+def _first_difference(run, twin):
+    from test_twin import first_difference
+
+    return first_difference(run.times, run.positions, twin.positions(0))
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("faults", list(PEER_FAULTS))
+def test_a_lockstep_peer_run_equals_the_peer_twin_bit_for_bit(tmp_path, faults):
+    data = dict(FOUR, exchange="peer", faults=PEER_FAULTS[faults])
+    if faults == "delay_jitter":  # with every localisation error as well
+        data["localisation"] = {
+            "noise": 0.01,
+            "bias_sigma": 0.05,
+            "bias_tau": 2.0,
+            "common_bias_sigma": 0.5,
+            "heading_bias_deg": 5.0,
+            "heading_noise_deg": 1.0,
+        }
+    verdict, run, _ = _run(tmp_path, data, 3, 2.0)
+    assert run.config.exchange == "peer"
+    twin = run_twin([run.config], 2.0, seeds=[3])
+    assert len(run.times) == 101
+    problem = _first_difference(run, twin)
+    assert problem is None, problem
+    links = verdict["peer"]["links"]
+    assert set(links) == {"1->2", "1->3", "2->3", "2->4", "3->4"}
+    if faults == "none":
+        assert all(link["delivery_ratio"] == 1.0 for link in links.values())
+    if faults == "iid_loss":
+        assert all(link["dropped"] > 0 for link in links.values())
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+def test_the_paper_formation_under_exchange_peer_and_fault_flags_equals_its_twin(
+    tmp_path,
+):
+    data = yaml.safe_load(PAPER.read_text())
+    verdict, run, record = _run(
+        tmp_path, data, 1, 1.2, "--exchange", "peer", "--delay-ms", "20", "--drop", "0.1"
+    )
+    # the flags went on the agent-to-agent links, not on the localisation or command links
+    assert run.config.faults.links[-1].direction == "peer"
+    twin = run_twin([run.config], 1.2, seeds=[1])
+    problem = _first_difference(run, twin)
+    assert problem is None, problem
+    # the bridge's own links are clean
+    assert all(
+        row["lost"] == 0 and row["sense_dropped"] == 0 for row in verdict["per_agent"].values()
+    )
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    with open(record, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/peer":
+                copy = json.loads(message.data)
+                assert {"id", "to", "seq", "sent_at", "delivered_at", "age", "fault"} <= set(copy)
+            if channel.topic == "/faults":
+                fault = json.loads(message.data)
+                assert fault["direction"] == "peer" and "from" in fault
+    assert counts["/peer"] > 0 and counts["/agent/3/loc"] > 0
+    assert "/agent/3/sense" not in counts
