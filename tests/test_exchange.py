@@ -1,0 +1,226 @@
+"""Peer mode's pure parts and its agent (docs/exchange.md), without processes: the config's
+one-line errors, the receiver's rules (parents only, newest seq, each neighbour's own
+staleness), the geometry against the bridge's sensor, the localisation errors (what
+cancels in a difference) and the channel's seeded faults."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from swarm.agent.peer import PeerAgent
+from swarm.agent.testing import FakeAgentBus
+from swarm.formation.config import parse_config
+from swarm.formation.errors import ConfigError
+from swarm.formation.exchange import (
+    STALE_TOLERANCE,
+    Heard,
+    Localiser,
+    NeighbourTable,
+    PeerChannel,
+    peer_links,
+    relative_in_frame,
+)
+from swarm.formation.exchange_config import LocalisationConfig
+from swarm.formation.graph import Formation
+from swarm.runtime.messages import encode_tick
+from swarm.runtime.peer_messages import decode_peer, encode_loc, encode_peer
+
+FOUR = {"name": "four", "d": 1.0, "K": 20.0, "triangles": [[1, 2, 3], [3, 2, 4]]}
+
+
+def _config(**changes):
+    return parse_config({**FOUR, "exchange": "peer", **changes})
+
+
+class FakePeerBus(FakeAgentBus):
+    def __init__(self):
+        super().__init__()
+        self.heard: list[bytes] = []
+        self.broadcasts: list[bytes] = []
+
+    def take_heard(self):
+        return self.heard.pop(0) if self.heard else None
+
+    def publish_peer(self, payload: bytes) -> None:
+        self.broadcasts.append(payload)
+
+
+@pytest.mark.parametrize(
+    "changes, line",
+    [
+        ({"exchange": "radio"}, "exchange: Input should be 'sensed' or 'peer'"),
+        (
+            {"exchange": "sensed", "localisation": {"noise": 0.1}},
+            "localisation: only peer mode localises agents; set exchange: peer",
+        ),
+        (
+            {"sensing": {"noise": {"sigma": 0.1}}},
+            "sensing: models the relative-position sensor, which peer mode does not have",
+        ),
+        (
+            {"faults": {"links": [{"direction": "peer", "sender": 9, "delay": {"ms": 5}}]}},
+            "faults.links[0].sender: no agent 9 in this formation",
+        ),
+        (
+            {"faults": {"links": [{"direction": "peer", "agent": 7, "delay": {"ms": 5}}]}},
+            "faults.links[0].agent: no agent 7 in this formation",
+        ),
+        (
+            {"faults": {"links": [{"direction": "cmd", "sender": 2}]}},
+            "sender names the sending end of a peer link; set direction: peer",
+        ),
+        (
+            {"exchange": "sensed", "faults": {"links": [{"direction": "peer", "loss": {"p": 1}}]}},
+            "faults.links: a direction: peer rule needs exchange: peer",
+        ),
+        ({"localisation": {"noise": -1.0}}, "localisation.noise"),
+        ({"localisation": {"bias_tau": 0.0}}, "localisation.bias_tau"),
+        ({"localisation": {"heading_bias_deg": float("nan")}}, "localisation.heading_bias_deg"),
+    ],
+)
+def test_bad_peer_input_is_one_line_each(changes, line):
+    with pytest.raises(ConfigError) as raised:
+        _config(**changes)
+    lines = raised.value.lines
+    assert len(lines) == 1 and line in lines[0], lines
+
+
+def test_a_sensed_config_is_unchanged_by_peer_mode_existing():
+    config = parse_config(dict(FOUR))
+    assert config.exchange == "sensed" and config.localisation is None
+    assert config.faults.link(3, "sense").delay is None
+
+
+def test_the_receiver_holds_the_newest_broadcast_of_each_parent_and_ignores_the_rest():
+    table = NeighbourTable(parents=(2, 3), stale_after=0.2)
+    assert STALE_TOLERANCE == 1e-9
+    assert table.offer(2, Heard(5, 1.0, 0.0, 0.0), now=1.02)
+    assert not table.offer(2, Heard(4, 1.0, 9.0, 9.0), now=1.02)  # an older seq
+    assert not table.offer(1, Heard(9, 1.0, 9.0, 9.0), now=1.02)  # not a parent
+    assert (table.ignored_old, table.ignored_foreign) == (1, 1)
+    assert table.fresh(1.02) is None  # parent 3 never heard: no command
+    assert table.offer(3, Heard(6, 1.01, 1.0, 0.0), now=1.02)
+    assert [h.seq for h in table.fresh(1.2)] == [5, 6]
+    # each neighbour's age on its own: parent 2 goes stale first, parent 3 is still fresh
+    assert table.stale(table.held[2], 1.2 + 1e-6) and not table.stale(table.held[3], 1.2 + 1e-6)
+    assert table.fresh(1.2 + 1e-6) is None
+    # once the held one is stale, an older seq is taken again (a sender that restarted)
+    assert table.offer(2, Heard(0, 1.3, 2.0, 0.0), now=1.31)
+
+
+def test_the_agent_builds_relative_positions_in_its_own_estimated_frame():
+    formation = Formation(_config())
+    bus = FakePeerBus()
+    agent = PeerAgent(formation, 4, bus, lockstep=True)
+    bus.on_tick(agent.on_tick)
+    heading = 0.7
+    bus.deliver_sense(encode_loc(10, 0.2, 1.0, 1.0, heading))
+    bus.heard += [
+        encode_peer(2, 9, 0.18, 2.0, 1.0),
+        encode_peer(3, 9, 0.18, 1.5, 2.0),
+        encode_peer(1, 9, 0.18, 9.0, 9.0),  # agent 1 is not a parent of 4: ignored
+    ]
+    bus.deliver_tick(encode_tick(10, 0.2))
+    (broadcast,) = [decode_peer(p) for p in bus.broadcasts]
+    assert (broadcast.id, broadcast.seq, broadcast.t, broadcast.p) == (4, 10, 0.2, (1.0, 1.0))
+    rel = {
+        2: relative_in_frame(1.0, 1.0, heading, 2.0, 1.0),
+        3: relative_in_frame(1.0, 1.0, heading, 1.5, 2.0),
+    }
+    assert bus.cmds[-1].u == agent.law(rel) and bus.cmds[-1].u != (0.0, 0.0)
+    assert agent.table.ignored_foreign == 1
+    # parent 3 falls silent: its broadcast goes stale on its own and the agent holds still
+    bus.deliver_sense(encode_loc(25, 0.5, 1.0, 1.0, heading))
+    bus.heard.append(encode_peer(2, 24, 0.48, 2.0, 1.0))
+    bus.deliver_tick(encode_tick(25, 0.5))
+    assert bus.cmds[-1].u == (0.0, 0.0) and agent.stale_ticks == 1
+
+
+def test_the_receivers_geometry_is_the_bridge_sensors():
+    from swarm.sim_bridge.sensors import Sensors
+
+    config = parse_config(dict(FOUR))
+    formation = Formation(config)
+    sensors = Sensors(formation, seed=4)
+    p = np.random.default_rng(1).normal(size=(4, 2))
+    for agent in formation.ids:
+        for parent, (dx, dy) in sensors.rel(p, agent).items():
+            x, y = relative_in_frame(*p[agent - 1], sensors.angles[agent - 1], *p[parent - 1])
+            assert math.isclose(x, dx, abs_tol=1e-15) and math.isclose(y, dy, abs_tol=1e-15)
+
+
+def test_a_common_bias_cancels_in_a_difference_and_a_per_agent_bias_does_not():
+    p = np.zeros((4, 2))
+    angles = np.zeros(4)
+    common = Localiser(LocalisationConfig(common_bias_sigma=3.0), 4, seed=1, dt=0.02)
+    fix, _ = common.fix(p, angles)
+    assert np.abs(fix).max() > 0.1  # every agent is off by metres...
+    assert np.abs(fix - fix[0]).max() < 1e-12  # ...by the same: differences are exact
+    own = Localiser(LocalisationConfig(bias_sigma=3.0, bias_tau=60.0), 4, seed=1, dt=0.02)
+    fix, _ = own.fix(p, angles)
+    assert np.abs(fix - fix[0]).max() > 0.1
+    heading = Localiser(LocalisationConfig(heading_bias_deg=15.0), 4, seed=1, dt=0.02)
+    _, h = heading.fix(p, angles)
+    assert np.allclose(np.abs(np.rad2deg(h)), 15.0)
+
+
+def test_the_localisation_errors_are_seeded():
+    config = LocalisationConfig(noise=0.1, bias_sigma=0.2, heading_noise_deg=2.0)
+    p = np.ones((3, 2))
+    a = [Localiser(config, 3, seed=7, dt=0.02).fix(p, np.zeros(3)) for _ in range(2)]
+    b = Localiser(config, 3, seed=8, dt=0.02).fix(p, np.zeros(3))
+    assert np.array_equal(a[0][0], a[1][0]) and not np.array_equal(a[0][0], b[0])
+
+
+def test_each_peer_link_has_its_own_seeded_stream_and_records_both_ids():
+    data = {"links": [{"direction": "peer", "loss": {"kind": "iid", "p": 0.5}}]}
+    config = _config(faults=data)
+    formation = Formation(config)
+    assert peer_links(formation) == [(1, 2), (1, 3), (2, 3), (2, 4), (3, 4)]
+
+    def fates(seed):
+        channel = PeerChannel(config, formation, seed)
+        for tick in range(40):
+            for sender in formation.ids:
+                channel.submit(sender, b"m", tick, tick * 0.02)
+        channel.due(10.0)
+        return channel
+
+    one, again, other = fates(3), fates(3), fates(4)
+    assert one.summary() == again.summary() and one.summary() != other.summary()
+    drops = one.take_faults()
+    assert drops and all(r["direction"] == "peer" and "from" in r for r in drops)
+    assert all((r["from"], r["agent"]) in peer_links(formation) for r in drops)
+    ratio = one.summary()["2->4"]["delivery_ratio"]
+    assert 0.2 < ratio < 0.8
+
+
+def test_the_peer_twin_refuses_what_it_does_not_model_in_one_line():
+    from swarm.formation.twin import unsupported
+
+    config = _config(faults={"links": [{"direction": "sense", "delay": {"ms": 5}}]})
+    problem = unsupported(config)
+    assert problem and "peer links only" in problem and "\n" not in problem
+    assert unsupported(_config()) is None
+
+
+def test_a_heading_bias_changes_a_peer_run():
+    from swarm.formation.twin import run_twin
+
+    clean = run_twin([_config()], 6.0)
+    biased = run_twin([_config(localisation={"heading_bias_deg": 15.0})], 6.0)
+    assert not np.array_equal(clean.states, biased.states)
+    assert clean.verdict(0)["converged"]
+
+
+def test_the_schema_verb_writes_the_peer_messages(tmp_path):
+    from swarm.runtime.schemas import write_schemas
+
+    names = {path.stem for path in write_schemas(tmp_path)}
+    assert {"loc", "peer"} <= names
+    schema = yaml.safe_load((tmp_path / "peer.json").read_text())
+    assert set(schema["required"]) == {"v", "id", "seq", "t", "p"}
