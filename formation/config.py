@@ -18,7 +18,12 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from swarm.formation.config_loading import read_document, validation_lines
 from swarm.formation.errors import ConfigError
-from swarm.formation.exchange_config import Exchange, LocalisationConfig, exchange_errors
+from swarm.formation.exchange_config import (
+    ChannelConfig,
+    Exchange,
+    LocalisationConfig,
+    exchange_errors,
+)
 from swarm.formation.faults_config import FaultsConfig, fault_agent_errors
 from swarm.formation.graph import graph_errors
 from swarm.formation.realism_config import (
@@ -176,6 +181,11 @@ class FormationConfig(Strict):
         default=None,
         description="peer mode: the errors of each agent's own fix (GNSS-like noise, a "
         "wandering bias, a heading error) ([exchange.md](exchange.md)); null: exact",
+    )
+    channel: Optional[ChannelConfig] = Field(
+        default=None,
+        description="peer mode: the radio between agents, path loss with distance, a transmit "
+        "budget, contention ([exchange.md](exchange.md)); null: none",
     )
 
     @property

@@ -25,8 +25,15 @@ from typing import Any, Optional
 
 import numpy as np
 
-from swarm.formation.fault_streams import TIME_EPS, LinkStream, is_trivial, peer_link_rng
+from swarm.formation.fault_streams import (
+    TIME_EPS,
+    LinkStream,
+    is_trivial,
+    peer_link_rng,
+    radio_rng,
+)
 
+BUDGET_BURST = 2.0  # broadcasts an agent may send back to back within its transmit budget
 LOCALISATION_STREAM = 0x10CA15  # keeps the localisation errors' stream apart from others
 STALE_TOLERANCE = 1e-9  # agent.core.STALE_TOLERANCE (tests/test_exchange.py checks it)
 
@@ -210,33 +217,99 @@ class PeerChannel:
         self.stats = {link: LinkStats() for link in self.links}
         self._queue: list[tuple[float, int, PeerDelivery]] = []
         self._order = itertools.count()
+        self.radio = getattr(config, "channel", None)
+        rseed = seed if self.radio is None or self.radio.seed is None else self.radio.seed
+        self._radio_streams = (
+            {} if self.radio is None else {link: radio_rng(rseed, *link) for link in self.links}
+        )
+        self._tokens: dict[int, tuple[float, float]] = {}
         self.records: list[dict] = []
         self.dropped: list[tuple[int, int, Any, float]] = []  # sender, receiver, msg, sent at
 
     def submit(self, sender: int, msg: Any, seq: int, now: float, positions=None) -> None:
-        """A broadcast of `sender` sent at `now`, onto each of its links to its children."""
-        for receiver in self.children.get(sender, ()):
-            link = (sender, receiver)
-            stats = self.stats[link]
-            stats.sent += 1
-            if positions is not None:
-                dx = positions[receiver - 1][0] - positions[sender - 1][0]
-                dy = positions[receiver - 1][1] - positions[sender - 1][1]
-                stats.distance = math.hypot(dx, dy)
-            stream = self._streams.get(link)
-            if stream is None:
-                self._schedule(link, msg, seq, now, now, None)
-                continue
-            fate = stream.next_fate()
-            if fate.lost:
-                stats.dropped += 1
-                self._note(now, "drop", link, seq, cause=fate.cause)
-                self.dropped.append((sender, receiver, msg, now))
-                continue
-            self._delayed(link, msg, seq, now, fate.delay_s, None)
-            if fate.duplicate:
-                copy = self._delayed(link, msg, seq, now, fate.duplicate_delay_s, "duplicate")
-                self._note(now, "duplicate", link, seq, delay=copy.deliver_at - now)
+        """One broadcast of `sender` sent at `now` (a slot of its own)."""
+        self.submit_slot(now, [(sender, msg, seq)], positions)
+
+    def submit_slot(self, now: float, broadcasts: list, positions=None) -> None:
+        """The broadcasts `(sender, msg, seq)` sent together at `now` (one control tick's,
+        in sender order), onto each sender's links to its children. `positions`: the true
+        positions, (n, 2) as lists, for distances (and the radio, which needs them)."""
+        radio = self.radio
+        heard = None
+        if radio is not None and radio.slots is not None and positions is not None:
+            heard = self._heard_counts([b[0] for b in broadcasts], positions)
+        for sender, msg, seq in broadcasts:
+            within_budget = self._spend(sender, now)
+            for receiver in self.children.get(sender, ()):
+                link = (sender, receiver)
+                stats = self.stats[link]
+                stats.sent += 1
+                distance = None
+                if positions is not None:
+                    dx = positions[receiver - 1][0] - positions[sender - 1][0]
+                    dy = positions[receiver - 1][1] - positions[sender - 1][1]
+                    distance = stats.distance = math.hypot(dx, dy)
+                cause = None
+                if radio is not None:
+                    u_range, u_contention = self._radio_streams[link].random(2).tolist()
+                    if not within_budget:
+                        cause = "budget"
+                    elif distance is not None and u_range >= radio.delivery(distance):
+                        cause = "range"
+                    elif heard is not None and u_contention >= radio.survives_contention(
+                        heard[receiver]
+                    ):
+                        cause = "contention"
+                if cause is not None:
+                    self._lose(link, msg, seq, now, cause)
+                    continue
+                stream = self._streams.get(link)
+                if stream is None:
+                    self._schedule(link, msg, seq, now, now, None)
+                    continue
+                fate = stream.next_fate()
+                if fate.lost:
+                    self._lose(link, msg, seq, now, fate.cause)
+                    continue
+                self._delayed(link, msg, seq, now, fate.delay_s, None)
+                if fate.duplicate:
+                    copy = self._delayed(link, msg, seq, now, fate.duplicate_delay_s, "duplicate")
+                    self._note(now, "duplicate", link, seq, delay=copy.deliver_at - now)
+
+    def _lose(self, link, msg, seq, now, cause) -> None:
+        self.stats[link].dropped += 1
+        self._note(now, "drop", link, seq, cause=cause)
+        self.dropped.append((link[0], link[1], msg, now))
+
+    def _spend(self, sender: int, now: float) -> bool:
+        """Whether `sender`'s transmit budget allows a broadcast at `now` (a token bucket
+        of `BUDGET_BURST` broadcasts, refilled at `budget_hz`)."""
+        radio = self.radio
+        if radio is None or radio.budget_hz is None:
+            return True
+        tokens, last = self._tokens.get(sender, (BUDGET_BURST, now))
+        tokens = min(BUDGET_BURST, tokens + (now - last) * radio.budget_hz)
+        if tokens >= 1.0 - 1e-9:
+            self._tokens[sender] = (tokens - 1.0, now)
+            return True
+        self._tokens[sender] = (tokens, now)
+        return False
+
+    def _heard_counts(self, senders: list[int], positions) -> dict[int, int]:
+        """Per receiver of a link: how many of this slot's senders it hears (all of them, or
+        those within `range`), itself excluded."""
+        receivers = sorted({r for s in senders for r in self.children.get(s, ())})
+        if not receivers:
+            return {}
+        p = np.asarray(positions, dtype=float)
+        src = p[np.asarray(senders) - 1]
+        dst = p[np.asarray(receivers) - 1]
+        d = np.hypot(dst[:, None, 0] - src[None, :, 0], dst[:, None, 1] - src[None, :, 1])
+        hears = np.ones(d.shape, dtype=bool)
+        if self.radio.range is not None:
+            hears = d <= self.radio.range
+        hears &= np.asarray(receivers)[:, None] != np.asarray(senders)[None, :]
+        return dict(zip(receivers, hears.sum(axis=1).tolist()))
 
     def _delayed(self, link, msg, seq, now, seconds, tag) -> PeerDelivery:
         delay = self._faults[link].delay

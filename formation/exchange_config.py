@@ -78,6 +78,59 @@ class LocalisationConfig(Strict):
         )
 
 
+class ChannelConfig(Strict):
+    """What the shared radio between agents does to their broadcasts (peer mode).
+
+    Delivery falls with distance as the log-normal shadowing model has it (Rappaport,
+    *Wireless Communications*, 2nd ed., sec. 4.9): the received power's margin over the
+    receiver's threshold at distance d is `10 n log10(range / d)` dB plus a normal
+    shadowing term of `shadowing_db`, so P(delivered | d) = Q(10 n log10(d / range) /
+    shadowing_db): one half at `range`, falling faster with a larger exponent `n` or a
+    smaller shadowing (a hard cut at `range` with shadowing 0). Contention is slotted
+    ALOHA (Roberts, 1975): the m senders a receiver hears in one control tick each pick
+    one of `slots` sub-slots, and a message survives with (1 - 1/slots)^(m - 1).
+    """
+
+    seed: Optional[int] = Field(
+        default=None, description="the radio's randomness; defaults to the config's seed"
+    )
+    range: Optional[Positive] = Field(
+        default=None,
+        description="distance at which half the broadcasts arrive (length units); null: no "
+        "path loss",
+    )
+    exponent: Positive = Field(
+        default=2.0, description="path-loss exponent n (2 in free space, 2.7-4 in clutter)"
+    )
+    shadowing_db: NonNegative = Field(
+        default=4.0, description="std dev of the log-normal shadowing, dB (0: a hard cut)"
+    )
+    budget_hz: Optional[Positive] = Field(
+        default=None,
+        description="each agent's transmit budget, broadcasts per second (at least rate_hz); "
+        "a broadcast over it is not sent; null: none",
+    )
+    slots: Optional[Annotated[int, Field(ge=1, le=1_000_000)]] = Field(
+        default=None,
+        description="contention: sub-slots per control tick that the senders a receiver "
+        "hears (within `range`, if set) share; null: no contention",
+    )
+
+    def delivery(self, distance: float) -> float:
+        """P(a broadcast reaches a receiver at `distance`) by path loss alone."""
+        if self.range is None or distance <= 0.0:
+            return 1.0
+        if self.shadowing_db == 0.0:
+            return 1.0 if distance <= self.range else 0.0
+        margin = 10.0 * self.exponent * math.log10(distance / self.range) / self.shadowing_db
+        return 0.5 * math.erfc(margin / math.sqrt(2.0))
+
+    def survives_contention(self, heard: int) -> float:
+        if self.slots is None or heard <= 1:
+            return 1.0
+        return (1.0 - 1.0 / self.slots) ** (heard - 1)
+
+
 def exchange_errors(config) -> list[str]:
     """Checks across sections for peer mode (one `place: problem` line each)."""
     lines = []
@@ -87,7 +140,15 @@ def exchange_errors(config) -> list[str]:
             lines.append("localisation: only peer mode localises agents; set exchange: peer")
         if any(rule.direction == "peer" for rule in config.faults.links):
             lines.append("faults.links: a direction: peer rule needs exchange: peer")
+        if config.channel is not None:
+            lines.append("channel: the radio is between agents, in peer mode; set exchange: peer")
         return lines
+    channel = config.channel
+    if channel is not None and channel.budget_hz is not None and channel.budget_hz < config.rate_hz:
+        lines.append(
+            f"channel.budget_hz: {channel.budget_hz:g} is below rate_hz ({config.rate_hz:g}): "
+            "an agent could not broadcast every tick"
+        )
     if config.sensing is not None:
         lines.append(
             "sensing: models the relative-position sensor, which peer mode does not have; "

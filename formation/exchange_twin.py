@@ -45,6 +45,7 @@ from swarm.formation.graph import Formation
 MAX_ABS = 1e9  # runtime.messages.MAX_ABS
 TICK_EPS = 1e-9
 LIMIT_EPS = 1e-9
+HEARD_SLOTS = 64  # agent.peer.HEARD_SLOTS
 
 
 def unsupported_peer(config) -> Optional[str]:
@@ -198,14 +199,13 @@ class _PeerRun:
                 self.u[a - 1, 1] = s * ux + c * uy
                 self.held_since[a - 1] = t
                 self.held_seq[a - 1] = tick
-        truth = self.p.tolist()
-        for a, heard in broadcasts:
-            self.channel.submit(a, (a, Heard(tick, heard[0], heard[1], heard[2])), tick, t, truth)
+        slot = [(a, (a, Heard(tick, *heard)), tick) for a, heard in broadcasts]
+        self.channel.submit_slot(t, slot, self.p.tolist())
         self._deliver(t)
 
     def _act(self, a: int, t: float):
         table = self.tables[a]
-        for sender, heard in self.inbox[a]:
+        for sender, heard in self.inbox[a][-HEARD_SLOTS:]:  # the agent's ring keeps the newest
             table.offer(sender, heard, t)
         self.inbox[a] = []
         fix = self.fix[a]

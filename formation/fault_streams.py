@@ -53,6 +53,16 @@ def peer_link_rng(seed: int, sender: int, receiver: int) -> np.random.Generator:
     return np.random.default_rng(stream)
 
 
+RADIO_STREAM = 0x4AD10  # the radio's draws (`channel:`), apart from the link faults'
+
+
+def radio_rng(seed: int, sender: int, receiver: int) -> np.random.Generator:
+    """The radio's stream of the peer link sender -> receiver: two uniforms per message
+    (path loss, contention), drawn whatever the message's fate."""
+    stream = np.random.SeedSequence([seed & 0xFFFFFFFF, sender, receiver, RADIO_STREAM])
+    return np.random.default_rng(stream)
+
+
 def is_trivial(faults: LinkFaults) -> bool:
     """A link that does nothing to its messages (and so draws nothing)."""
     return (

@@ -79,9 +79,8 @@ class PeerStage:
             decoded.append((agent, message.seq, order, payload))
         decoded.sort()  # sender order, then seq: arrival order varies between runs
         truth = self.bridge.plant.p.tolist()
-        for agent, seq, _, payload in decoded:
-            self.broadcasts += 1
-            self.channel.submit(agent, payload, seq, t, truth)
+        self.broadcasts += len(decoded)
+        self.channel.submit_slot(t, [(a, payload, seq) for a, seq, _, payload in decoded], truth)
         self.deliver(t)
 
     def deliver(self, t: float) -> None:

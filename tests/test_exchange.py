@@ -78,6 +78,14 @@ class FakePeerBus(FakeAgentBus):
             "faults.links: a direction: peer rule needs exchange: peer",
         ),
         ({"localisation": {"noise": -1.0}}, "localisation.noise"),
+        (
+            {"exchange": "sensed", "channel": {"range": 3.0}},
+            "channel: the radio is between agents, in peer mode; set exchange: peer",
+        ),
+        ({"channel": {"budget_hz": 20.0}}, "channel.budget_hz: 20 is below rate_hz (50)"),
+        ({"channel": {"range": -1.0}}, "channel.range"),
+        ({"channel": {"shadowing_db": float("inf")}}, "channel.shadowing_db"),
+        ({"channel": {"slots": 0}}, "channel.slots"),
         ({"localisation": {"bias_tau": 0.0}}, "localisation.bias_tau"),
         ({"localisation": {"heading_bias_deg": float("nan")}}, "localisation.heading_bias_deg"),
     ],
@@ -224,3 +232,44 @@ def test_the_schema_verb_writes_the_peer_messages(tmp_path):
     assert {"loc", "peer"} <= names
     schema = yaml.safe_load((tmp_path / "peer.json").read_text())
     assert set(schema["required"]) == {"v", "id", "seq", "t", "p"}
+
+
+def test_the_mirrored_constants_match_the_runtime():
+    from swarm.agent import core, peer
+    from swarm.formation import exchange_twin
+
+    assert STALE_TOLERANCE == core.STALE_TOLERANCE
+    assert exchange_twin.HEARD_SLOTS == peer.HEARD_SLOTS
+
+
+def test_the_radio_delivery_curve_and_contention():
+    from swarm.formation.exchange_config import ChannelConfig
+
+    radio = ChannelConfig(range=10.0, exponent=2.0, shadowing_db=4.0, slots=4)
+    assert radio.delivery(10.0) == pytest.approx(0.5)
+    assert radio.delivery(5.0) > 0.9 and radio.delivery(20.0) < 0.1
+    assert radio.delivery(0.0) == 1.0
+    steeper = ChannelConfig(range=10.0, exponent=4.0, shadowing_db=4.0)
+    assert steeper.delivery(14.0) < radio.delivery(14.0)
+    hard = ChannelConfig(range=10.0, shadowing_db=0.0)
+    assert (hard.delivery(9.99), hard.delivery(10.01)) == (1.0, 0.0)
+    assert radio.survives_contention(1) == 1.0
+    assert radio.survives_contention(3) == pytest.approx(0.75**2)
+
+
+def test_the_radio_drops_by_range_contention_and_budget_with_their_causes():
+    config = _config(channel={"range": 1.0, "shadowing_db": 0.0, "slots": 2, "budget_hz": 50.0})
+    formation = Formation(config)
+    channel = PeerChannel(config, formation, 1)
+    far = [[0.0, 0.0], [0.5, 0.0], [5.0, 0.0], [0.5, 0.5]]  # agent 3 out of every range
+    for tick in range(20):
+        slot = [(a, b"m", tick) for a in formation.ids]
+        channel.submit_slot(tick * 0.02, slot, far)
+    causes = {r["cause"] for r in channel.take_faults() if r["kind"] == "drop"}
+    assert {"range", "contention"} <= causes
+    links = channel.summary()
+    assert links["1->3"]["delivery_ratio"] == 0.0 and links["1->3"]["distance"] == 5.0
+    # a sender broadcasting faster than its budget loses the excess
+    for k in range(10):
+        channel.submit_slot(1.0 + k * 0.001, [(1, b"m", 100 + k)], far)
+    assert "budget" in {r["cause"] for r in channel.take_faults() if r["kind"] == "drop"}

@@ -71,6 +71,27 @@ def _first_difference(run, twin):
     return first_difference(run.times, run.positions, twin.positions(0))
 
 
+CHANNELS = {  # the radio between agents (`channel:`), with its own draws
+    "range": {"range": 1.02, "exponent": 3.0, "shadowing_db": 2.0},
+    "contention": {"slots": 3, "budget_hz": 50.0, "range": 5.0, "shadowing_db": 0.0},
+}
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("channel", list(CHANNELS))
+def test_a_lockstep_peer_run_with_the_radio_equals_the_peer_twin_bit_for_bit(tmp_path, channel):
+    data = dict(FOUR, exchange="peer", channel=CHANNELS[channel])
+    verdict, run, _ = _run(tmp_path, data, 2, 2.0)
+    twin = run_twin([run.config], 2.0, seeds=[2])
+    problem = _first_difference(run, twin)
+    assert problem is None, problem
+    links = verdict["peer"]["links"]
+    assert any(0.0 < link["delivery_ratio"] < 1.0 for link in links.values()), links
+    assert all(link["distance"] is not None for link in links.values())
+
+
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(200)
