@@ -19,6 +19,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from swarm.formation.config_loading import read_document, validation_lines
 from swarm.formation.errors import ConfigError
 from swarm.formation.exchange_config import (
+    Carriage,
     ChannelConfig,
     Exchange,
     LocalisationConfig,
@@ -176,6 +177,12 @@ class FormationConfig(Strict):
         description="`sensed`: the bridge measures each agent's relative positions; `peer`: "
         "it gives each agent only its own localisation, and the agents broadcast their "
         "estimates to their children ([exchange.md](exchange.md))",
+    )
+    peer_carriage: Carriage = Field(
+        default="simulated",
+        description="peer mode: how broadcasts travel. `simulated`: through the bridge's "
+        "channel (faults, radio; deterministic in lockstep); `direct`: agent to agent over "
+        "zenoh (not yet)",
     )
     localisation: Optional[LocalisationConfig] = Field(
         default=None,

@@ -25,6 +25,7 @@ from swarm.formation.faults_config import NonNegative
 from swarm.formation.strict_model import Strict
 
 Exchange = Literal["sensed", "peer"]
+Carriage = Literal["simulated", "direct"]
 
 
 def _positive(value: float) -> float:
@@ -142,7 +143,14 @@ def exchange_errors(config) -> list[str]:
             lines.append("faults.links: a direction: peer rule needs exchange: peer")
         if config.channel is not None:
             lines.append("channel: the radio is between agents, in peer mode; set exchange: peer")
+        if config.peer_carriage != "simulated":
+            lines.append("peer_carriage: only peer mode carries broadcasts; set exchange: peer")
         return lines
+    if config.peer_carriage == "direct":
+        lines.append(
+            "peer_carriage: direct (broadcasts from agent to agent through zenoh, nothing of "
+            "ours between) is not yet; use simulated"
+        )
     channel = config.channel
     if channel is not None and channel.budget_hz is not None and channel.budget_hz < config.rate_hz:
         lines.append(

@@ -154,3 +154,31 @@ def test_the_paper_formation_under_exchange_peer_and_fault_flags_equals_its_twin
                 assert fault["direction"] == "peer" and "from" in fault
     assert counts["/peer"] > 0 and counts["/agent/3/loc"] > 0
     assert "/agent/3/sense" not in counts
+
+
+@pytest.mark.network
+@pytest.mark.parametrize(
+    "args, line",
+    [
+        (["up", "{config}", "--exchange", "mesh"], "error: --exchange: must be sensed or peer"),
+        (
+            ["sweep", "{config}", "--exchange", "peer", "--pool", "--out", "{out}"],
+            "error: --pool: not yet in peer mode",
+        ),
+        (["conformance", "{peer}", "--id", "2", "--", "true"], "error: conformance: peer mode"),
+        (
+            ["up", "{config}", "--exchange", "peer", "--noise", "0.1"],
+            "error: sensing: models the relative-position sensor",
+        ),
+    ],
+)
+def test_bad_peer_flags_are_one_line(tmp_path, args, line):
+    config = tmp_path / "four.yaml"
+    config.write_text(yaml.safe_dump(FOUR))
+    peer = tmp_path / "peer.yaml"
+    peer.write_text(yaml.safe_dump(dict(FOUR, exchange="peer")))
+    argv = [a.format(config=config, peer=peer, out=tmp_path / "out") for a in args]
+    result = harness.run_swarm(*argv, timeout=60)
+    assert result.returncode == 1, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(line), result.stderr

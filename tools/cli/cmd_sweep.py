@@ -84,6 +84,12 @@ def sweep(
         "--pool/--no-pool",
         help="reuse warm bridge and agent processes from run to run (docs/sweeps.md)",
     ),
+    exchange: Optional[str] = typer.Option(
+        None,
+        "--exchange",
+        help="sensed or peer: override the config's exchange: (docs/exchange.md); in peer "
+        "mode the delays and drops go on the agent-to-agent links",
+    ),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from swarm.tools.sweep import grid as sweeps
@@ -94,6 +100,14 @@ def sweep(
         if agent_fork.wanted():  # before the config's modules load numpy: to fork members
             agent_fork.import_numpy_single_threaded()
     base = load_config_or_fail(config)
+    if exchange is not None:
+        if exchange not in ("sensed", "peer"):
+            fail(f"--exchange: must be sensed or peer, got {exchange!r}")
+        from swarm.formation.config import with_overrides
+
+        base = with_overrides(base, exchange=exchange)
+    if pool and base.exchange == "peer":
+        fail("--pool: not yet in peer mode (warm pools run sensed runs); use --no-pool")
     if v_max is not None:
         positive("--v-max", v_max)
         from swarm.formation.config import with_overrides
