@@ -148,7 +148,7 @@ def exchange_errors(config) -> list[str]:
         return lines
     if config.peer_carriage == "direct":
         lines.append(
-            "peer_carriage: direct (broadcasts from agent to agent through zenoh, nothing of "
+            "peer_carriage: direct (broadcasts sent agent to agent through zenoh, nothing of "
             "ours between) is not yet; use simulated"
         )
     channel = config.channel

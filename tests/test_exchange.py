@@ -86,7 +86,7 @@ class FakePeerBus(FakeAgentBus):
         ({"channel": {"range": -1.0}}, "channel.range"),
         ({"channel": {"shadowing_db": float("inf")}}, "channel.shadowing_db"),
         ({"channel": {"slots": 0}}, "channel.slots"),
-        ({"peer_carriage": "direct"}, "peer_carriage: direct (broadcasts from agent to agent"),
+        ({"peer_carriage": "direct"}, "peer_carriage: direct (broadcasts sent agent to agent"),
         ({"peer_carriage": "carrier-pigeon"}, "peer_carriage: Input should be"),
         ({"localisation": {"bias_tau": 0.0}}, "localisation.bias_tau"),
         ({"localisation": {"heading_bias_deg": float("nan")}}, "localisation.heading_bias_deg"),
