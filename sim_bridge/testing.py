@@ -60,6 +60,10 @@ class FakeBridgeBus:
         self.state_payloads: list[bytes] = []
         self.on_sense: Optional[Callable[[int, bytes], None]] = None  # called as it is published
         self.on_tick: Optional[Callable[[bytes], None]] = None
+        # peer mode (sim_bridge/peer_channel.py): broadcasts in, copies out on `heard`
+        self.broadcasts_waiting: list[tuple[int, bytes]] = []
+        self.heard_payloads: list[tuple[int, bytes]] = []
+        self.on_heard: Optional[Callable[[int, bytes], None]] = None
         self.closed = False
 
     # ---- what the network would do -------------------------------------------------------
@@ -69,6 +73,12 @@ class FakeBridgeBus:
         sender = self._sender(self.keys.cmd(agent), agent)
         if sender is not None:
             self.pending.append((sender, payload))
+
+    def send_broadcast(self, agent, payload: bytes) -> None:
+        """Peer mode: a broadcast arrives from `agent` on its `peer` key."""
+        sender = self._sender(self.keys.peer(agent), agent)
+        if sender is not None:
+            self.broadcasts_waiting.append((sender, payload))
 
     def send_status(self, agent, payload: bytes) -> None:
         sender = self._sender(self.keys.status(agent), agent)
@@ -111,6 +121,16 @@ class FakeBridgeBus:
     def publish_state(self, payload: bytes) -> None:
         if self.keep:
             self.state_payloads.append(payload)
+
+    def publish_heard(self, agent: int, payload: bytes) -> None:
+        if self.keep:
+            self.heard_payloads.append((agent, payload))
+        if self.on_heard is not None:
+            self.on_heard(agent, payload)
+
+    def take_broadcasts(self) -> list[tuple[int, bytes]]:
+        out, self.broadcasts_waiting = self.broadcasts_waiting, []
+        return out
 
     def take_cmds(self) -> list[tuple[int, bytes]]:
         out, self.pending = self.pending, []

@@ -275,3 +275,78 @@ def test_the_radio_drops_by_range_contention_and_budget_with_their_causes():
     for k in range(10):
         channel.submit_slot(1.0 + k * 0.001, [(1, b"m", 100 + k)], far)
     assert "budget" in {r["cause"] for r in channel.take_faults() if r["kind"] == "drop"}
+
+
+def _peer_lockstep(config, duration: float):
+    """A real `Bridge` in peer mode with real `PeerAgent`s on fake buses, in this process."""
+    from swarm.runtime.messages import decode_tick
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Limits
+    from swarm.sim_bridge.sink import NullRecorder
+    from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
+
+    class States(NullRecorder):
+        active = True
+
+        def __init__(self):
+            self.samples = []
+
+        def state(self, t, positions):
+            self.samples.append(positions.copy())
+
+    formation = Formation(config)
+    clock = FakeClock()
+    bus = FakeBridgeBus(formation.ids, clock)
+    recorder = States()
+    options = BridgeOptions(lockstep=True, start_timeout=0.0, limits=Limits(duration=duration))
+    bridge = Bridge(formation, bus, options, recorder=recorder, clock=clock)
+    agents = {a: PeerAgent(formation, a, FakePeerBus(), lockstep=True) for a in formation.ids}
+    bus.on_sense = lambda a, payload: agents[a].bus.deliver_sense(payload)
+    bus.on_heard = lambda a, payload: agents[a].bus.heard.append(payload)
+
+    def tick(payload):
+        decode_tick(payload)
+        for a, agent in agents.items():
+            agent.on_tick(payload)
+            for broadcast in agent.bus.broadcasts:  # published before the command
+                bus.send_broadcast(a, broadcast)
+            for cmd in agent.bus.cmd_payloads:
+                bus.send_cmd(a, cmd)
+            agent.bus.broadcasts.clear()
+            agent.bus.cmd_payloads.clear()
+            agent.bus.status_payloads.clear()
+
+    bus.on_tick = tick
+    for a in formation.ids:
+        bus.join(a)
+    verdict = bridge.run()
+    return verdict, np.array(recorder.samples)
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        {
+            "faults": {
+                "links": [
+                    {"direction": "peer", "delay": {"ms": 30, "jitter_ms": 10, "reorder": True}},
+                    {"direction": "peer", "sender": 2, "loss": {"kind": "iid", "p": 0.3}},
+                    {"direction": "peer", "duplicate": 0.2},
+                ]
+            },
+            "localisation": {"noise": 0.01, "bias_sigma": 0.02, "heading_bias_deg": 10.0},
+        },
+        {"channel": {"range": 1.02, "exponent": 3.0, "slots": 3, "budget_hz": 50.0}},
+    ],
+    ids=["clean", "faults-and-errors", "radio"],
+)
+def test_a_peer_bridge_with_agents_in_this_process_is_the_peer_twins_bit_for_bit(changes):
+    from swarm.formation.twin import run_twin
+
+    config = _config(**changes)
+    verdict, recorded = _peer_lockstep(config, 1.0)
+    twin = run_twin([config], 1.0)
+    assert recorded.shape == twin.positions(0).shape == (51, 4, 2)
+    assert np.array_equal(recorded, twin.positions(0))
+    assert set(verdict["peer"]["links"]) == {"1->2", "1->3", "2->3", "2->4", "3->4"}
+    assert verdict["peer"]["broadcasts"] == 4 * 50 and verdict["peer"]["malformed"] == 0
