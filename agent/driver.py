@@ -81,7 +81,10 @@ def hosted(
             from swarm.agent.peer import PeerAgent as agent_type
             from swarm.agent.peer import PeerAgentBus as bus_type
         for agent_id in ids:
-            bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express)
+            more = {}
+            if formation.config.exchange == "peer" and formation.config.peer_carriage == "direct":
+                more["direct_from"] = formation.roles[agent_id].parents
+            bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express, **more)
             stack.callback(bus.close)
             # ticks from its first measurement
             agent = agent_type(formation, agent_id, bus, lockstep=lockstep, start=None)

@@ -34,6 +34,9 @@ class PeerAgent(Agent):
         super().__init__(formation, agent_id, bus, **kwargs)
         self.table = NeighbourTable(self.parents, self.stale_after)
         self.broadcasts = 0
+        # lockstep: a broadcast answers its sender's tick, so it is for the ticks after it;
+        # one that came early (straight from a faster sender, peer_carriage: direct) waits
+        self.later: list = []
 
     def offer(self, payload: bytes, seen_at: float, now_plant: Optional[float] = None) -> bool:
         """Consider one localisation payload (the rule of `Agent.offer`)."""
@@ -51,25 +54,32 @@ class PeerAgent(Agent):
         self.received += 1
         return True
 
-    def _hear(self, now: float) -> None:
+    def _hear(self, now: float, tick: Optional[int]) -> None:
+        """Offer the broadcasts heard since the last tick; in lockstep (`tick` given) only
+        those sent at an earlier tick, the others wait for theirs."""
+        pending, self.later = self.later, []
         take = self.bus.take_heard
         for _ in range(HEARD_SLOTS):
             payload = take()
             if payload is None:
-                return
+                break
             try:
                 message = decode_peer(payload)
             except DecodeError:
                 self.malformed += 1
                 continue
-            heard = Heard(message.seq, message.t, message.p[0], message.p[1])
-            self.table.offer(message.id, heard, now)
+            pending.append((message.id, Heard(message.seq, message.t, message.p[0], message.p[1])))
+        for sender, heard in pending:
+            if tick is not None and heard.seq >= tick:
+                self.later.append((sender, heard))
+            else:
+                self.table.offer(sender, heard, now)
 
     def _act(self, seq: int, t: float, age: float) -> None:
         fix = self.sense
         # the plant time now: the tick's own in lockstep; else the fix's time plus its age
         now = t if self.lockstep else (math.inf if fix is None else fix.t + age)
-        self._hear(now)
+        self._hear(now, seq if self.lockstep else None)
         self.ticks += 1
         self.last_t = t
         ux = uy = 0.0
@@ -107,7 +117,17 @@ class PeerAgent(Agent):
 
 
 class PeerAgentBus(ZenohAgentBus):
-    def __init__(self, session, keys, agent_id: int, lockstep: bool = False, express: bool = True):
+    def __init__(
+        self,
+        session,
+        keys,
+        agent_id: int,
+        lockstep: bool = False,
+        express: bool = True,
+        direct_from: Optional[tuple[int, ...]] = None,
+    ):
+        """`direct_from`: peer_carriage: direct, the parents whose own `peer` keys it
+        subscribes to (nothing between); None: the simulated channel's `heard`."""
         import zenoh
 
         super().__init__(
@@ -123,9 +143,11 @@ class PeerAgentBus(ZenohAgentBus):
             priority=zenoh.Priority.REAL_TIME,
         )
         # filled on zenoh's receive thread, before the tick that follows on the same link
-        self._heard = session.declare_subscriber(
-            keys.heard(agent_id), zenoh.handlers.RingChannel(HEARD_SLOTS)
-        )
+        sources = [keys.heard(agent_id)] if direct_from is None else map(keys.peer, direct_from)
+        self._rings = [
+            session.declare_subscriber(key, zenoh.handlers.RingChannel(HEARD_SLOTS))
+            for key in sources
+        ]
 
     def publish_peer(self, payload: bytes) -> None:
         try:
@@ -134,11 +156,14 @@ class PeerAgentBus(ZenohAgentBus):
             pass  # a lost broadcast; receivers judge each neighbour's staleness
 
     def take_heard(self) -> Optional[bytes]:
-        sample = self._heard.try_recv()
-        return None if sample is None else sample.payload.to_bytes()
+        for ring in self._rings:  # each sender's order is kept; across senders none is needed
+            sample = ring.try_recv()
+            if sample is not None:
+                return sample.payload.to_bytes()
+        return None
 
     def close(self) -> None:
-        for entity in (self._heard, self._peer):
+        for entity in (*self._rings, self._peer):
             try:
                 entity.undeclare()
             except self._zerror:

@@ -181,8 +181,8 @@ class FormationConfig(Strict):
     peer_carriage: Carriage = Field(
         default="simulated",
         description="peer mode: how broadcasts travel. `simulated`: through the bridge's "
-        "channel (faults, radio; deterministic in lockstep); `direct`: agent to agent over "
-        "zenoh (not yet)",
+        "channel (faults, radio; deterministic in lockstep); `direct`: each agent subscribes "
+        "to its parents' own broadcasts over zenoh, faults only from the real network",
     )
     localisation: Optional[LocalisationConfig] = Field(
         default=None,

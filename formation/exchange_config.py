@@ -146,11 +146,17 @@ def exchange_errors(config) -> list[str]:
         if config.peer_carriage != "simulated":
             lines.append("peer_carriage: only peer mode carries broadcasts; set exchange: peer")
         return lines
-    if config.peer_carriage == "direct":
-        lines.append(
-            "peer_carriage: direct (broadcasts sent agent to agent through zenoh, nothing of "
-            "ours between) is not yet; use simulated"
-        )
+    if config.peer_carriage == "direct":  # nothing of ours between the agents
+        if config.channel is not None:
+            lines.append(
+                "channel: the radio model sits in the simulated channel; with peer_carriage: "
+                "direct the real network is the channel"
+            )
+        if any(rule.direction == "peer" for rule in config.faults.links):
+            lines.append(
+                "faults.links: direction: peer rules act in the simulated channel; with "
+                "peer_carriage: direct faults come from the real network"
+            )
     channel = config.channel
     if channel is not None and channel.budget_hz is not None and channel.budget_hz < config.rate_hz:
         lines.append(

@@ -87,10 +87,14 @@ def main(
         session = open_session(zconf)
         try:
             endpoints = list(connect) if identity is not None else bound_endpoints(session)
-            bus_type = ZenohBridgeBus
+            bus = None
             if config.exchange == "peer":
-                from swarm.sim_bridge.peer_channel import ZenohPeerBridgeBus as bus_type
-            bus = bus_type(session, keys, formation.ids, lockstep=options.lockstep)
+                from swarm.sim_bridge.peer_channel import ZenohPeerBridgeBus
+
+                direct = config.peer_carriage == "direct"
+                bus = ZenohPeerBridgeBus(session, keys, formation.ids, options.lockstep, direct)
+            if bus is None:
+                bus = ZenohBridgeBus(session, keys, formation.ids, lockstep=options.lockstep)
             recorder = None
             viewer = None
             try:

@@ -37,6 +37,9 @@ class PeerStage:
         self.channel = PeerChannel(config, formation, bridge.seed)
         self.malformed = 0  # broadcasts dropped as malformed or spoofed
         self.broadcasts = 0
+        # peer_carriage: direct: the agents hear each other through zenoh; the bridge only
+        # counts the broadcasts it sees go by
+        self.direct = config.peer_carriage == "direct"
 
     # ---- localisation (the sensor's place) -----------------------------------------------
 
@@ -80,6 +83,8 @@ class PeerStage:
         decoded.sort()  # sender order, then seq: arrival order varies between runs
         truth = self.bridge.plant.p.tolist()
         self.broadcasts += len(decoded)
+        if self.direct:
+            return
         self.channel.submit_slot(t, [(a, payload, seq) for a, seq, _, payload in decoded], truth)
         self.deliver(t)
 
@@ -114,7 +119,14 @@ class PeerStage:
             recorder.fault(record, record["t"])
 
     def summary(self) -> dict:
+        if self.direct:  # what happened on the links is the network's, not ours to count
+            return {
+                "carriage": "direct",
+                "broadcasts": self.broadcasts,
+                "malformed": self.malformed,
+            }
         return {
+            "carriage": "simulated",
             "broadcasts": self.broadcasts,
             "malformed": self.malformed,
             "links": self.channel.summary(),
@@ -125,17 +137,16 @@ class ZenohPeerBridgeBus(ZenohBridgeBus):
     """The bridge's bus in peer mode: the localisation on `loc` in place of `sense`, the
     agents' broadcasts in (a FIFO filled on zenoh's receive thread) and `heard` out."""
 
-    def __init__(self, session, keys, agents, lockstep: bool):
+    def __init__(self, session, keys, agents, lockstep: bool, direct: bool = False):
         import zenoh
 
         super().__init__(session, keys, agents, lockstep)
+        agents = () if direct else self._senders.agents  # direct: nothing to hand on
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         batched = dict(
             express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME
         )
-        self._heard = {
-            a: session.declare_publisher(keys.heard(a), **batched) for a in self._senders.agents
-        }
+        self._heard = {a: session.declare_publisher(keys.heard(a), **batched) for a in agents}
         self._broadcasts = session.declare_subscriber(
             keys.every_peer, zenoh.handlers.FifoChannel(BROADCAST_QUEUE)
         )

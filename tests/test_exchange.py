@@ -86,7 +86,21 @@ class FakePeerBus(FakeAgentBus):
         ({"channel": {"range": -1.0}}, "channel.range"),
         ({"channel": {"shadowing_db": float("inf")}}, "channel.shadowing_db"),
         ({"channel": {"slots": 0}}, "channel.slots"),
-        ({"peer_carriage": "direct"}, "peer_carriage: direct (broadcasts sent agent to agent"),
+        (
+            {"peer_carriage": "direct", "channel": {"range": 2.0}},
+            "channel: the radio model sits in the simulated channel",
+        ),
+        (
+            {
+                "peer_carriage": "direct",
+                "faults": {"links": [{"direction": "peer", "duplicate": 1}]},
+            },
+            "faults.links: direction: peer rules act in the simulated channel",
+        ),
+        (
+            {"exchange": "sensed", "peer_carriage": "direct"},
+            "peer_carriage: only peer mode carries broadcasts; set exchange: peer",
+        ),
         ({"peer_carriage": "carrier-pigeon"}, "peer_carriage: Input should be"),
         ({"localisation": {"bias_tau": 0.0}}, "localisation.bias_tau"),
         ({"localisation": {"heading_bias_deg": float("nan")}}, "localisation.heading_bias_deg"),
@@ -350,3 +364,19 @@ def test_a_peer_bridge_with_agents_in_this_process_is_the_peer_twins_bit_for_bit
     assert np.array_equal(recorded, twin.positions(0))
     assert set(verdict["peer"]["links"]) == {"1->2", "1->3", "2->3", "2->4", "3->4"}
     assert verdict["peer"]["broadcasts"] == 4 * 50 and verdict["peer"]["malformed"] == 0
+
+
+def test_a_lockstep_agent_keeps_a_broadcast_of_this_tick_for_the_next():
+    """With nothing between the agents (peer_carriage: direct) a faster parent's broadcast
+    of tick k can arrive before its child's tick k: it is for tick k + 1, as in the channel."""
+    formation = Formation(_config())
+    bus = FakePeerBus()
+    agent = PeerAgent(formation, 2, bus, lockstep=True)
+    bus.on_tick(agent.on_tick)
+    bus.deliver_sense(encode_loc(7, 0.14, 2.0, 0.0, 0.0))
+    bus.heard.append(encode_peer(1, 7, 0.14, 0.0, 0.0))  # parent 1's broadcast of tick 7
+    bus.deliver_tick(encode_tick(7, 0.14))
+    assert bus.cmds[-1].u == (0.0, 0.0) and 1 not in agent.table.held
+    bus.deliver_sense(encode_loc(8, 0.16, 2.0, 0.0, 0.0))
+    bus.deliver_tick(encode_tick(8, 0.16))
+    assert agent.table.held[1].seq == 7 and bus.cmds[-1].u != (0.0, 0.0)

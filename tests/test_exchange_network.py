@@ -71,6 +71,39 @@ def _first_difference(run, twin):
     return first_difference(run.times, run.positions, twin.positions(0))
 
 
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+def test_a_lockstep_run_with_direct_carriage_equals_the_peer_twin_bit_for_bit(tmp_path):
+    """peer_carriage: direct: the agents subscribe to their parents' own `peer` keys; the
+    bridge carries nothing between them, and a broadcast waits for the tick after its own."""
+    data = dict(FOUR, exchange="peer", peer_carriage="direct")
+    verdict, run, record = _run(tmp_path, data, 4, 2.0)
+    twin = run_twin([run.config], 2.0, seeds=[4])
+    problem = _first_difference(run, twin)
+    assert problem is None, problem
+    assert verdict["peer"]["carriage"] == "direct" and "links" not in verdict["peer"]
+    assert verdict["peer"]["broadcasts"] == 4 * 100  # every agent, every tick, seen going by
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("carriage", ["simulated", "direct"])
+def test_the_minimal_example_agent_speaks_peer_mode_from_the_protocol_alone(tmp_path, carriage):
+    agent = ROOT / "examples" / "minimal_agent" / "agent.py"
+    command = (
+        f"python3 {agent} --id {{id}} --run {{run}} --connect {{connect}} --config {{config}} "
+        "--lockstep {lockstep}"
+    )
+    data = dict(FOUR, exchange="peer", peer_carriage=carriage)
+    verdict, run, _ = _run(tmp_path, data, 1, 2.0, "--agent-cmd-for", f"3,4={command}")
+    twin = run_twin([run.config], 2.0, seeds=[1])
+    problem = _first_difference(run, twin)
+    assert problem is None, problem
+    assert verdict["peer"]["broadcasts"] == 4 * 100
+
+
 CHANNELS = {  # the radio between agents (`channel:`), with its own draws
     "range": {"range": 1.02, "exponent": 3.0, "shadowing_db": 2.0},
     "contention": {"slots": 3, "budget_hz": 50.0, "range": 5.0, "shadowing_db": 0.0},

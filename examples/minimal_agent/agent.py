@@ -19,6 +19,8 @@ args = p.parse_args()
 me, lockstep, cfg = int(args.id), args.lockstep == "true", json.load(open(args.config))
 K, kappa, v_max, stale_after = cfg["K"], cfg.get("kappa", 1.0), cfg.get("v_max"), cfg.get("stale_after", 0.2)
 period = 1.0 / cfg.get("rate_hz", 50.0)
+peer = cfg.get("exchange") == "peer"  # docs/protocol.md, "Peer mode": own fix in, broadcasts between agents
+direct = peer and cfg.get("peer_carriage") == "direct"
 
 # ---- role and law (docs/protocol.md, "The law") ----
 tris, target = cfg["triangles"], cfg.get("target")
@@ -52,6 +54,7 @@ stats = dict(ticks=0, overruns=0, late_ticks=0, max_lateness_us=0.0, stale_ticks
 held, held_at, pending, last_t, stop = None, 0.0, [], 0.0, False
 lock, wake = threading.Lock(), threading.Event()
 def parse_sense(payload):  # the message, or None if it must be dropped ("The version rule")
+    if peer: return parse_loc(payload)
     try:
         m = json.loads(payload)
         ok = (set(m) == {"v", "seq", "t", "rel"} and m["v"] == 1 and type(m["seq"]) is int and m["seq"] >= 0
@@ -60,6 +63,41 @@ def parse_sense(payload):  # the message, or None if it must be dropped ("The ve
         return m if ok else None
     except (ValueError, TypeError, AttributeError, KeyError):
         return None
+def finite(*xs): return all(type(x) in (int, float) and math.isfinite(x) for x in xs)
+def parse_loc(payload):  # peer mode's Loc: {v, seq, t, p, heading}
+    try:
+        m = json.loads(payload)
+        ok = (set(m) == {"v", "seq", "t", "p", "heading"} and m["v"] == 1 and type(m["seq"]) is int
+              and m["seq"] >= 0 and finite(m["t"], *m["p"], m["heading"]) and len(m["p"]) == 2 and m["t"] >= 0)
+        return m if ok else None
+    except (ValueError, TypeError, AttributeError, KeyError):
+        return None
+heard, later, early = {}, [], []  # parent id -> newest broadcast; lockstep: broadcasts for later ticks
+def hear(payloads, now, tick=None):  # newest seq per parent, each neighbour's staleness on its own
+    global later
+    todo, later = later, []
+    for payload in payloads:
+        try:
+            m = json.loads(payload)
+            assert set(m) == {"v", "id", "seq", "t", "p"} and m["v"] == 1 and finite(m["t"], *m["p"])
+        except (ValueError, TypeError, AttributeError, AssertionError):
+            stats["malformed"] += 1; continue
+        todo.append(m)
+    for m in todo:
+        if tick is not None and m["seq"] >= tick: later.append(m); continue  # answers its own tick
+        if m["id"] not in parents: continue
+        old = heard.get(m["id"])
+        if old is None or m["seq"] > old["seq"] or not fresh(old, now): heard[m["id"]] = m
+def fresh(m, now): return m is not None and -1e-9 <= now - m["t"] <= stale_after + 1e-9
+def peer_rel(now):  # parents relative to me, in my frame as my heading estimate gives it
+    x, y = held["p"]; c, s = math.cos(held["heading"]), math.sin(held["heading"])
+    rel = {}
+    for a in parents:
+        m = heard.get(a)
+        if not fresh(m, now): return None
+        dx, dy = m["p"][0] - x, m["p"][1] - y
+        rel[str(a)] = (c * dx + s * dy, -s * dx + c * dy)
+    return rel
 def age(now, plant_now=None):
     if held is None: return math.inf
     if plant_now is None: return now - held_at
@@ -73,9 +111,17 @@ def offer(m, now, plant_now=None):  # keep the newest; a lower seq only once the
 def act(seq, t, a):
     global last_t
     stats["ticks"] += 1; last_t = t
+    rel = None
+    if peer:
+        with lock: got = early[:]; early.clear()
+        hear(got, t if lockstep else (held["t"] + a if held else math.inf), seq if lockstep else None)
+        if held is not None:  # broadcast myself before the command
+            peer_pub.put(json.dumps({"v": 1, "id": me, "seq": seq, "t": held["t"], "p": held["p"]}))
+            rel = peer_rel(t if lockstep else held["t"] + a)
+    elif held is not None: rel = held["rel"]
     if held is None: stats["waiting_ticks"] += 1; u = (0.0, 0.0)
-    elif a > stale_after + 1e-9: stats["stale_ticks"] += 1; u = (0.0, 0.0)
-    else: u = law(held["rel"])
+    elif a > stale_after + 1e-9 or rel is None: stats["stale_ticks"] += 1; u = (0.0, 0.0)
+    else: u = law(rel)
     cmd_pub.put(json.dumps({"v": 1, "seq": seq, "t": t, "u": list(u), "sense_seq": held and held["seq"]}))
     stats["sent"] += 1
     if stats["ticks"] % max(1, round(1 / period)) == 0: status(False)
@@ -107,9 +153,15 @@ for key, value in (("mode", "client"), ("connect/endpoints", [args.connect]), ("
                    ("connect/retry", {"period_init_ms": 100, "period_max_ms": 1000})):
     conf.insert_json5(key, json.dumps(value))
 session, base = zenoh.open(conf), f"swarm/{args.run}"
-subs = [session.declare_subscriber(f"{base}/agent/{me}/sense", zenoh.handlers.Callback(on_sense, indirect=False))]
+subs = [session.declare_subscriber(f"{base}/agent/{me}/{'loc' if peer else 'sense'}",
+                                   zenoh.handlers.Callback(on_sense, indirect=False))]
+def on_heard(sample):  # on zenoh's receive thread, so before the tick that follows it
+    with lock: early.append(sample.payload.to_bytes())
+for key in ([f"{base}/agent/{a}/peer" for a in parents] if direct else [f"{base}/agent/{me}/heard"]) if peer else []:
+    subs.append(session.declare_subscriber(key, zenoh.handlers.Callback(on_heard, indirect=False)))
 congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP  # lockstep: never lose an answer
 cmd_pub = session.declare_publisher(f"{base}/agent/{me}/cmd", express=True, congestion_control=congestion)
+peer_pub = session.declare_publisher(f"{base}/agent/{me}/peer", express=True, congestion_control=congestion) if peer else None
 status_pub = session.declare_publisher(f"{base}/agent/{me}/status")
 if lockstep: subs.append(session.declare_subscriber(f"{base}/clock", on_tick))
 token = session.liveliness().declare_token(f"{base}/alive/{me}")  # last: the subscribers are in place
@@ -127,5 +179,5 @@ while not stop:  # wall clock: tick on each new measurement; zero at rate_hz onc
         act(stats["ticks"], now - start, age(now)); next_zero = now + period
 status(True)
 token.undeclare()
-for entity in subs + [cmd_pub, status_pub]: entity.undeclare()
+for entity in subs + [cmd_pub, status_pub] + ([peer_pub] if peer else []): entity.undeclare()
 session.close()
