@@ -106,8 +106,10 @@ def overlay(
     noise_rel: Optional[float] = None,
     range_: Optional[float] = None,
     zenoh_config_file: Optional[str] = None,
+    exchange: Optional[str] = None,
 ):
     """The run's config with every flag that changes it laid over it, in one pass: `--seed`,
+    `--exchange`,
     the fault flags over `faults:`, the sensing flags over `sensing:`, `--zenoh-config` over
     `transport.config_file`; validated once, as a whole (sensor_hz against rate_hz, ...), so
     that a verb hands the layers below one finished config. The config itself when no flag
@@ -117,7 +119,13 @@ def overlay(
     changes: dict = {}
     if seed is not None:
         changes["seed"] = seed
-    faults = faults_from_flags(config.faults, delay_ms, jitter_ms, drop, burst)
+    if exchange is not None and exchange != config.exchange:
+        if exchange not in ("sensed", "peer"):
+            raise ValueError(f"--exchange: must be sensed or peer, got {exchange!r}")
+        changes["exchange"] = exchange
+    # in peer mode the fault flags go on the agent-to-agent links (docs/exchange.md)
+    peer = (exchange or config.exchange) == "peer"
+    faults = faults_from_flags(config.faults, delay_ms, jitter_ms, drop, burst, peer=peer)
     if faults is not config.faults:
         changes["faults"] = faults.model_dump()
     sensing = sensing_from_flags(config.sensing, noise, noise_rel, range_)

@@ -154,6 +154,14 @@ TOLERANCE = Flag(
 )
 SENSING = (NOISE, NOISE_REL, RANGE, TOLERANCE)
 
+EXCHANGE = Flag(
+    "--exchange",
+    "exchange",
+    "str",
+    help="sensed (the bridge measures relative positions) or peer (the agents broadcast their "
+    "own localisation to their children); overrides the config's exchange: (docs/exchange.md)",
+)
+
 AGENT_SIDE = (
     CONNECT,
     ZENOH_CONFIG,
@@ -215,6 +223,7 @@ VERBS: dict[str, Verb] = {
             Flag(
                 "--live-host", "live_host", "str", "127.0.0.1", "address the live server listens on"
             ),
+            EXCHANGE,
         ),
     ),
     "agent": Verb(
@@ -224,6 +233,7 @@ VERBS: dict[str, Verb] = {
             *AGENT_SIDE,
             MISBEHAVE,
             SECURE,
+            EXCHANGE,
         ),
     ),
     "host": Verb(
@@ -238,6 +248,7 @@ VERBS: dict[str, Verb] = {
             ),
             *AGENT_SIDE,
             SECURE.but(help="not supported: a host shares one session between agents"),
+            EXCHANGE,
         ),
     ),
     "up": Verb(
@@ -287,6 +298,7 @@ VERBS: dict[str, Verb] = {
                 help="your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' (repeatable)",
                 metavar="IDS=TEMPLATE",
             ),
+            EXCHANGE,
         ),
     ),
     "pool-bridge": Verb(

@@ -151,6 +151,7 @@ def bridge(
     secure,
     live,
     live_host,
+    exchange,
 ) -> int:
     from swarm.runtime.session import TransportError
     from swarm.sim_bridge.bridge import BridgeOptions, Limits
@@ -167,6 +168,7 @@ def bridge(
         noise_rel=noise_rel,
         range_=range_,
         zenoh_config_file=zenoh_config_file,
+        exchange=exchange,
     )
     run_id = run_id_or_fail(run, formation_config)
     identity = None
@@ -241,10 +243,13 @@ def agent(
     connect_timeout,
     misbehave,
     secure,
+    exchange,
 ) -> int:
     from swarm.runtime.session import TransportError
 
-    formation_config = _finished_config(config, zenoh_config_file=zenoh_config_file)
+    formation_config = _finished_config(
+        config, zenoh_config_file=zenoh_config_file, exchange=exchange
+    )
     run_id = run_id_or_fail(run, formation_config)
     identity = None
     if secure is not None:
@@ -276,7 +281,9 @@ def agent(
     return 0
 
 
-def host(*, config, ids, connect, zenoh_config_file, run, lockstep, connect_timeout, secure) -> int:
+def host(
+    *, config, ids, connect, zenoh_config_file, run, lockstep, connect_timeout, secure, exchange
+) -> int:
     if secure is not None:
         # The ACL gives each agent its own identity, and a session has exactly one.
         fail(
@@ -285,7 +292,9 @@ def host(*, config, ids, connect, zenoh_config_file, run, lockstep, connect_time
         )
     from swarm.runtime.session import TransportError
 
-    formation_config = _finished_config(config, zenoh_config_file=zenoh_config_file)
+    formation_config = _finished_config(
+        config, zenoh_config_file=zenoh_config_file, exchange=exchange
+    )
     run_id = run_id_or_fail(run, formation_config)
     positive("--connect-timeout", connect_timeout, "number of seconds")
     from swarm.agent.host import main, parse_ids
@@ -328,6 +337,7 @@ def up(
     live,
     agent_cmd,
     agent_cmd_for,
+    exchange,
 ) -> int:
     from swarm.tools.launch import agent_fork
     from swarm.tools.launch.up import UpOptions, up
@@ -343,7 +353,7 @@ def up(
         noise_rel=noise_rel,
         range_=range_,
     )
-    formation_config = _finished_config(config, seed=seed, **fault_and_sensing)
+    formation_config = _finished_config(config, seed=seed, exchange=exchange, **fault_and_sensing)
     check_tolerance(tolerance)
     _duration(duration, until_converged)
     if hosts < 0:
@@ -372,7 +382,7 @@ def up(
         json_out=json_out,
         run=run_id_or_fail(run, formation_config) if run else None,
         # the bridge lays the same flags over the same file (tools/flags/table.py writes them)
-        bridge_flags=dict(**fault_and_sensing, tolerance=tolerance, live=live),
+        bridge_flags=dict(**fault_and_sensing, tolerance=tolerance, live=live, exchange=exchange),
         agent_args=_misbehaving_agents(misbehave or [], formation_config),
         hosts=hosts,
         foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config, hosts, misbehave),
@@ -384,6 +394,13 @@ def up(
                 "wired in by hand); run either one"
             )
         options.secure, options.run = secure, secure_run
+    if exchange is not None:
+        if options.foreign is not None:
+            fail(
+                "--exchange: not yet with --agent-cmd (your agents read the config file); "
+                "set exchange: in the config instead"
+            )
+        options.exchange = exchange  # every agent and host reads the config as the bridge does
     _warn_if_fast_start(formation_config)  # once every flag is known good
     return up(config, formation_config, options)
 

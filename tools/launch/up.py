@@ -63,6 +63,7 @@ class UpOptions:
         None  # agents of the user's own (tools/launch/foreign_agents.py)
     )
     fork_agents: bool = False  # set by up(): fork our own agents where possible
+    exchange: Optional[str] = None  # --exchange for every agent and host (docs/exchange.md)
 
 
 class BridgeEvents:
@@ -244,7 +245,13 @@ def agent_commands(
     """(label, command line) of each agent process: one `swarm agent` per agent, or with
     `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
     # each agent picks its own identity from the directory
-    common = dict(run=run, connect=[endpoint], lockstep=options.lockstep, secure=options.secure)
+    common = dict(
+        run=run,
+        connect=[endpoint],
+        lockstep=options.lockstep,
+        secure=options.secure,
+        exchange=options.exchange,
+    )
     if options.hosts > 0:
         from swarm.agent.host import format_ids, split_ids
 
