@@ -380,3 +380,20 @@ def test_a_lockstep_agent_keeps_a_broadcast_of_this_tick_for_the_next():
     bus.deliver_sense(encode_loc(8, 0.16, 2.0, 0.0, 0.0))
     bus.deliver_tick(encode_tick(8, 0.16))
     assert agent.table.held[1].seq == 7 and bus.cmds[-1].u != (0.0, 0.0)
+
+
+def test_the_fault_flags_go_on_the_peer_links_in_peer_mode():
+    from swarm.runtime.run_config import parse_config as parse_run_config
+    from swarm.tools.flags.overlay import overlay
+
+    sensed = parse_run_config(dict(FOUR))
+    peer = overlay(sensed, exchange="peer", delay_ms=20.0, drop=0.1)
+    assert peer.exchange == "peer"
+    (rule,) = peer.faults.links
+    assert rule.direction == "peer" and rule.delay.ms == 20.0 and rule.loss.p == 0.1
+    assert peer.faults.link(3, "sense").delay is None  # the localisation link stays clean
+    assert peer.faults.peer_link(2, 3).delay.ms == 20.0
+    (rule,) = overlay(sensed, delay_ms=20.0).faults.links
+    assert rule.direction == "both"  # sensed: as before
+    with pytest.raises(ValueError, match="--exchange: must be sensed or peer"):
+        overlay(sensed, exchange="mesh")
