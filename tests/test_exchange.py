@@ -397,3 +397,22 @@ def test_the_fault_flags_go_on_the_peer_links_in_peer_mode():
     assert rule.direction == "both"  # sensed: as before
     with pytest.raises(ValueError, match="--exchange: must be sensed or peer"):
         overlay(sensed, exchange="mesh")
+
+
+def test_the_bridge_drops_a_broadcast_that_speaks_for_another_agent_or_is_malformed():
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+    from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
+
+    formation = Formation(_config())
+    clock = FakeClock()
+    bus = FakeBridgeBus(formation.ids, clock)
+    bridge = Bridge(formation, bus, BridgeOptions(lockstep=True), clock=clock)
+    bus.send_broadcast(2, encode_peer(3, 0, 0.0, 1.0, 1.0))  # agent 2 speaking for agent 3
+    bus.send_broadcast(2, b'{"v":1,"id":2}')
+    bus.send_broadcast(99, encode_peer(99, 0, 0.0, 1.0, 1.0))  # not in the formation: foreign
+    bus.send_broadcast(2, encode_peer(2, 0, 0.0, 1.0, 1.0))
+    bridge.peer.take_broadcasts(0.0)
+    assert bridge.peer.malformed == 2 and bridge.peer.broadcasts == 1 and bus.foreign == 1
+    # agent 2's one broadcast went to each of its children, 3 and 4, unchanged
+    assert sorted(a for a, _ in bus.heard_payloads) == [3, 4]
+    assert {p for _, p in bus.heard_payloads} == {encode_peer(2, 0, 0.0, 1.0, 1.0)}
