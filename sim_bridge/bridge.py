@@ -449,7 +449,10 @@ class Bridge:
         else:
             self.running.add(t, p)
         self.recorder.state(t, p)
-        self.recorder.scene(t, p, headings=self.plant.headings())
+        if self.peer is None:
+            self.recorder.scene(t, p, headings=self.plant.headings())
+        else:  # the peer links too, computed only when a scene is drawn
+            self.recorder.scene(t, p, headings=self.plant.headings(), links=self.peer.scene_links)
         if isinstance(self.plant, realism.DynamicPlant):
             self.recorder.plant(t, self.plant.record(t, self.ids))
 

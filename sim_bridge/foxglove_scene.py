@@ -29,6 +29,12 @@ RIGHT_SIDE = {"r": 0.2, "g": 0.45, "b": 0.95, "a": 0.35}
 FLIPPED = {"r": 0.95, "g": 0.15, "b": 0.15, "a": 0.55}
 TEXT = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
 HEADING = {"r": 1.0, "g": 0.45, "b": 0.0, "a": 1.0}
+# peer mode: each agent-to-agent link by its delivery ratio since the last scene
+PEER_LINKS = (
+    (0.9, {"r": 0.1, "g": 0.85, "b": 0.95, "a": 0.8}),  # >= 90 % delivered: cyan
+    (0.5, {"r": 1.0, "g": 0.8, "b": 0.1, "a": 0.8}),  # >= 50 %: amber
+    (-1.0, {"r": 0.9, "g": 0.1, "b": 0.6, "a": 0.8}),  # less, or nothing sent: magenta
+)
 
 
 def _json(value) -> str:
@@ -92,11 +98,13 @@ class SceneEncoder:
             )
         }
 
-    def __call__(self, t: float, positions: np.ndarray, headings=None) -> str | None:
+    def __call__(self, t: float, positions: np.ndarray, headings=None, links=None) -> str | None:
         """The JSON text, or None if a position is not finite (nothing sensible to draw).
 
         With `headings` (rad, one per agent: unicycles) each agent also gets an orange
-        line along its heading.
+        line along its heading. With `links` (peer mode: a callable giving each
+        agent-to-agent link as (sender, receiver, delivery ratio or None)) each link is a
+        line a little above the edges, coloured by its delivery ratio (`PEER_LINKS`).
         """
         p = np.asarray(positions, dtype=float)
         if not np.isfinite(p).all():
@@ -134,6 +142,8 @@ class SceneEncoder:
                 for point, (x, y) in zip(on_ground, tips.tolist())
             ]
             lines.append(_LINES % (",".join(points), _json(HEADING)))
+        if links is not None:
+            lines += self._peer_lines(xy, links())
 
         right_side = (clique_areas(self.formation, p) > 0).tolist()
         triangles = []
@@ -160,6 +170,21 @@ class SceneEncoder:
                 texts,
             )
         )
+
+    @staticmethod
+    def _peer_lines(xy, links) -> list[str]:
+        groups: list[list[str]] = [[] for _ in PEER_LINKS]
+        for sender, receiver, ratio in links:
+            value = -1.0 if ratio is None else ratio
+            group = next(i for i, (floor, _) in enumerate(PEER_LINKS) if value >= floor)
+            for agent in (sender, receiver):
+                x, y = xy[agent - 1]
+                groups[group].append(_POINT % (x, y, "0.02"))
+        return [
+            _LINES % (",".join(points), _json(colour))
+            for points, (_, colour) in zip(groups, PEER_LINKS)
+            if points
+        ]
 
 
 # ---- JSON Schema (the subset of foxglove.SceneUpdate used above) -------------------------------

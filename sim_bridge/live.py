@@ -121,8 +121,10 @@ class LiveServer:
     def state(self, t: float, positions: np.ndarray) -> None:
         self._picture = (t, positions)  # the bridge's own copy of this tick, never changed
 
-    def scene(self, t: float, positions: np.ndarray, headings=None) -> bool:
-        return True  # drawn from the newest `state`, at the viewer's rate (no headings yet)
+    def scene(self, t: float, positions: np.ndarray, headings=None, links=None) -> bool:
+        return (
+            True  # drawn from the newest `state`, at the viewer's rate (no headings or links yet)
+        )
 
     def plant(self, t: float, record: dict) -> None:
         """`/plant` is in the recording only; the live view does not serve it yet."""

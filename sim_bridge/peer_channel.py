@@ -18,6 +18,8 @@ The channel itself (`formation.exchange.PeerChannel`) is pure and shared with th
 
 from __future__ import annotations
 
+from typing import Optional
+
 from swarm.formation.exchange import Localiser, PeerChannel
 from swarm.runtime.messages import MAX_ABS, DecodeError
 from swarm.runtime.peer_messages import decode_peer, encode_loc
@@ -40,6 +42,7 @@ class PeerStage:
         # peer_carriage: direct: the agents hear each other through zenoh; the bridge only
         # counts the broadcasts it sees go by
         self.direct = config.peer_carriage == "direct"
+        self._scene_counts: dict = {}  # link -> (sent, delivered) at the last scene
 
     # ---- localisation (the sensor's place) -----------------------------------------------
 
@@ -117,6 +120,20 @@ class PeerStage:
                 )
         for record in self.channel.take_faults():
             recorder.fault(record, record["t"])
+
+    def scene_links(self) -> list[tuple[int, int, Optional[float]]]:
+        """Each link with its delivery ratio since the last call (None: nothing sent), for
+        the Foxglove scene; with direct carriage the bridge knows none."""
+        if self.direct:
+            return []
+        out = []
+        last = self._scene_counts
+        for link, stats in self.channel.stats.items():
+            sent0, delivered0 = last.get(link, (0, 0))
+            sent, delivered = stats.sent - sent0, stats.delivered - delivered0
+            last[link] = (stats.sent, stats.delivered)
+            out.append((link[0], link[1], min(1.0, delivered / sent) if sent else None))
+        return out
 
     def summary(self) -> dict:
         if self.direct:  # what happened on the links is the network's, not ours to count

@@ -306,14 +306,16 @@ class Recorder:
         if self._plant_channel is not None:
             self._record(self._plant_channel, record, t)
 
-    def scene(self, t: float, positions: np.ndarray, headings=None) -> bool:
+    def scene(self, t: float, positions: np.ndarray, headings=None, links=None) -> bool:
         """Record a `foxglove.SceneUpdate` at most `scene_hz` times per plant second.
 
         Returns whether this call recorded one (never for non-finite positions).
         """
         if t - self._last_scene_t < self.scene_period * 0.999:
             return False
-        if headings is None:
+        if links is not None:  # peer mode (foxglove_scene.SceneEncoder)
+            text = self._scene(t, positions, headings, links)
+        elif headings is None:
             text = self._scene(t, positions)
         else:
             text = self._scene(t, positions, headings)

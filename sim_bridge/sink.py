@@ -16,7 +16,7 @@ class NullRecorder:
     def state(self, t, positions) -> None:
         pass
 
-    def scene(self, t, positions, headings=None) -> bool:
+    def scene(self, t, positions, headings=None, links=None) -> bool:
         return False
 
     def plant(self, t, record) -> None:

@@ -416,3 +416,34 @@ def test_the_bridge_drops_a_broadcast_that_speaks_for_another_agent_or_is_malfor
     # agent 2's one broadcast went to each of its children, 3 and 4, unchanged
     assert sorted(a for a, _ in bus.heard_payloads) == [3, 4]
     assert {p for _, p in bus.heard_payloads} == {encode_peer(2, 0, 0.0, 1.0, 1.0)}
+
+
+def test_the_scene_draws_each_peer_link_coloured_by_its_delivery_ratio():
+    import json as json_
+
+    from swarm.sim_bridge.foxglove_scene import PEER_LINKS, SceneEncoder
+
+    formation = Formation(_config())
+    p = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8], [1.5, 0.8]])
+    plain = json_.loads(SceneEncoder(formation)(0.0, p))
+    links = [(1, 2, 1.0), (1, 3, 0.95), (2, 3, 0.6), (2, 4, 0.1), (3, 4, None)]
+    scene = json_.loads(SceneEncoder(formation)(0.0, p, links=lambda: links))
+    extra = scene["entities"][0]["lines"][len(plain["entities"][0]["lines"]) :]
+    assert [line["color"] for line in extra] == [colour for _, colour in PEER_LINKS]
+    assert [len(line["points"]) for line in extra] == [4, 2, 4]  # 2, 1 and 2 links
+
+
+def test_the_peer_stage_gives_the_scene_each_links_recent_delivery_ratio():
+    config = _config(faults={"links": [{"direction": "peer", "sender": 2, "loss": {"p": 1.0}}]})
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+    from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
+
+    formation = Formation(config)
+    bus = FakeBridgeBus(formation.ids, FakeClock())
+    bridge = Bridge(formation, bus, BridgeOptions(lockstep=True))
+    for a in formation.ids:
+        bus.send_broadcast(a, encode_peer(a, 0, 0.0, 0.0, 0.0))
+    bridge.peer.take_broadcasts(0.0)
+    ratios = {(s, r): ratio for s, r, ratio in bridge.peer.scene_links()}
+    assert ratios[(1, 2)] == 1.0 and ratios[(2, 3)] == 0.0 and ratios[(2, 4)] == 0.0
+    assert all(ratio is None for _, _, ratio in bridge.peer.scene_links())  # nothing new sent
