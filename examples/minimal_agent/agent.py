@@ -161,7 +161,8 @@ for key in ([f"{base}/agent/{a}/peer" for a in parents] if direct else [f"{base}
     subs.append(session.declare_subscriber(key, zenoh.handlers.Callback(on_heard, indirect=False)))
 congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP  # lockstep: never lose an answer
 cmd_pub = session.declare_publisher(f"{base}/agent/{me}/cmd", express=True, congestion_control=congestion)
-peer_pub = session.declare_publisher(f"{base}/agent/{me}/peer", express=True, congestion_control=congestion) if peer else None
+peer_pub = session.declare_publisher(  # the tick's priority: with nothing between, a child gets it first
+    f"{base}/agent/{me}/peer", express=True, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME) if peer else None
 status_pub = session.declare_publisher(f"{base}/agent/{me}/status")
 if lockstep: subs.append(session.declare_subscriber(f"{base}/clock", on_tick))
 token = session.liveliness().declare_token(f"{base}/alive/{me}")  # last: the subscribers are in place
