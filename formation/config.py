@@ -19,6 +19,13 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from swarm.formation.bodies_config import BodyConfig, ObstacleConfig, body_errors
 from swarm.formation.config_loading import read_document, validation_lines
 from swarm.formation.errors import ConfigError
+from swarm.formation.exchange_config import (
+    Carriage,
+    ChannelConfig,
+    Exchange,
+    LocalisationConfig,
+    exchange_errors,
+)
 from swarm.formation.faults_config import FaultsConfig, fault_agent_errors
 from swarm.formation.graph import graph_errors
 from swarm.formation.leader import LeaderConfig, leader_errors
@@ -200,6 +207,29 @@ class FormationConfig(Strict):
         description="static obstacles, each `disc: {centre, radius}` or `polygon: [[x, y], "
         "...]`; counted in the verdict as the bodies are",
     )
+    # Agents that talk to each other ([exchange.md](exchange.md)); sensed: as before.
+    exchange: Exchange = Field(
+        default="sensed",
+        description="`sensed`: the bridge measures each agent's relative positions; `peer`: "
+        "it gives each agent only its own localisation, and the agents broadcast their "
+        "estimates to their children ([exchange.md](exchange.md))",
+    )
+    peer_carriage: Carriage = Field(
+        default="simulated",
+        description="peer mode: how broadcasts travel. `simulated`: through the bridge's "
+        "channel (faults, radio; deterministic in lockstep); `direct`: each agent subscribes "
+        "to its parents' own broadcasts over zenoh, faults only from the real network",
+    )
+    localisation: Optional[LocalisationConfig] = Field(
+        default=None,
+        description="peer mode: the errors of each agent's own fix (GNSS-like noise, a "
+        "wandering bias, a heading error) ([exchange.md](exchange.md)); null: exact",
+    )
+    channel: Optional[ChannelConfig] = Field(
+        default=None,
+        description="peer mode: the radio between agents, path loss with distance, a transmit "
+        "budget, contention ([exchange.md](exchange.md)); null: none",
+    )
 
     @property
     def agent_ids(self) -> list[int]:
@@ -249,6 +279,7 @@ def parse_config(
 
             formation = Formation(config)
             problems += body_errors(config, formation) + leader_errors(config, formation)
+        problems += exchange_errors(config)
     if check_law:
         problems += law_errors(config.law)
     if problems:

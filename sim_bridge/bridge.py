@@ -115,6 +115,11 @@ class Bridge:
         )
         self.leader = drive_for(formation)  # a leader on a trajectory (formation/leader.py)
         self.gusts = gusts_for(formation)  # the scenario's gusts (formation/scenario.py)
+        self.peer = None  # peer mode's stage (sim_bridge/peer_channel.py): the sensor's place
+        if config.exchange == "peer":
+            from swarm.sim_bridge.peer_channel import PeerStage
+
+            self.peer = self.sensing = PeerStage(self)
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
         self._passthrough = self.injector.passthrough  # fixed by the config
         self.ledger = {a: Ledger() for a in self.ids}
@@ -192,6 +197,8 @@ class Bridge:
         step = self.step_index
         t = self.t = step / self.config.plant_hz
         self.driver.take_commands(t)
+        if self.peer is not None and not self.options.lockstep:
+            self.peer.take_broadcasts(t)  # lockstep: once the tick's answers are in
         self._take_statuses()
         self.take_liveliness()
         tick = math.floor(step * self.config.rate_hz / self.config.plant_hz + 1e-9)
@@ -248,6 +255,8 @@ class Bridge:
                     self._submit_sense(agent, tick, payload, t, note)
         self.deliver(t)
         self.driver.exchange(tick, t)
+        if self.peer is not None and self.options.lockstep:
+            self.peer.take_broadcasts(t)  # each came just before its agent's answer
         return False
 
     @property
@@ -348,6 +357,8 @@ class Bridge:
 
     def deliver(self, t: float) -> None:
         """Hand on what the fault seam says is due at plant time `t`."""
+        if self.peer is not None:
+            self.peer.deliver(t)
         if self._direct():
             return  # nothing waits in it, and without faults it has no records either
         recorder = self.recorder
@@ -458,7 +469,10 @@ class Bridge:
         else:
             self.running.add(t, p)
         self.recorder.state(t, p)
-        self.recorder.scene(t, p, headings=self.plant.headings())
+        if self.peer is None:
+            self.recorder.scene(t, p, headings=self.plant.headings())
+        else:  # the peer links too, computed only when a scene is drawn
+            self.recorder.scene(t, p, headings=self.plant.headings(), links=self.peer.scene_links)
         if isinstance(self.plant, realism.DynamicPlant):
             self.recorder.plant(t, self.plant.record(t, self.ids))
 

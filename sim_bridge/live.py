@@ -121,8 +121,10 @@ class LiveServer:
     def state(self, t: float, positions: np.ndarray) -> None:
         self._picture = (t, positions)  # the bridge's own copy of this tick, never changed
 
-    def scene(self, t: float, positions: np.ndarray, headings=None) -> bool:
-        return True  # drawn from the newest `state`, at the viewer's rate (no headings yet)
+    def scene(self, t: float, positions: np.ndarray, headings=None, links=None) -> bool:
+        return (
+            True  # drawn from the newest `state`, at the viewer's rate (no headings or links yet)
+        )
 
     def plant(self, t: float, record: dict) -> None:
         """`/plant` is in the recording only; the live view does not serve it yet."""
@@ -159,6 +161,19 @@ class LiveServer:
         channel = self._cmd.get(agent)
         if channel in self._wanted:
             self._queue.append((channel, record, t))
+
+    def peer_raw(
+        self,
+        message: bytes,
+        t: float,
+        *,
+        receiver: int,
+        sent_at: float,
+        delivered_at: Optional[float],
+        fault: Optional[str] = None,
+        distance: Optional[float] = None,
+    ) -> None:
+        pass  # peer links are not drawn live yet (docs/exchange.md)
 
     def status(self, record: dict, t: float) -> None:
         self._queue.append((self._status, record, t))
@@ -261,6 +276,7 @@ class Tee:
         "cmd",
         "sense_raw",
         "cmd_raw",
+        "peer_raw",
         "status",
         "fault",
         "event",

@@ -16,7 +16,7 @@ class NullRecorder:
     def state(self, t, positions) -> None:
         pass
 
-    def scene(self, t, positions, headings=None) -> bool:
+    def scene(self, t, positions, headings=None, links=None) -> bool:
         return False
 
     def plant(self, t, record) -> None:
@@ -32,6 +32,9 @@ class NullRecorder:
         pass
 
     def cmd_raw(self, agent, message, t, **delivery) -> None:
+        pass
+
+    def peer_raw(self, message, t, **delivery) -> None:
         pass
 
     def status(self, record, t) -> None:

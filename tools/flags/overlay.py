@@ -31,10 +31,13 @@ def faults_from_flags(
     jitter_ms: Optional[float] = None,
     drop: Optional[float] = None,
     burst: Optional[str] = None,
+    peer: bool = False,
 ) -> FaultsConfig:
     """`base` with the CLI's common cases appended as one rule for every link.
 
-    Appended last, the rule overrides the config's rules for what it sets.
+    Appended last, the rule overrides the config's rules for what it sets. With `peer`
+    (a run in peer mode, docs/exchange.md) the rule is for every agent-to-agent link
+    instead, and the localisation and command links keep the config's own rules.
     Raises ValueError with a one-line message on bad values.
     """
     for flag, value, check in (
@@ -51,7 +54,7 @@ def faults_from_flags(
         raise ValueError("--drop and --burst both set the loss; give one of them")
     if burst is not None and burst not in GE_PRESETS:
         raise ValueError(f"--burst: unknown preset {burst!r}; choose from {', '.join(GE_PRESETS)}")
-    rule: dict = {"agent": "*", "direction": "both"}
+    rule: dict = {"agent": "*", "direction": "peer" if peer else "both"}
     if delay_ms is not None or jitter_ms is not None:
         rule["delay"] = {"ms": 0.0 if delay_ms is None else delay_ms, "jitter_ms": jitter_ms or 0.0}
     if drop is not None:
@@ -103,8 +106,10 @@ def overlay(
     noise_rel: Optional[float] = None,
     range_: Optional[float] = None,
     zenoh_config_file: Optional[str] = None,
+    exchange: Optional[str] = None,
 ):
     """The run's config with every flag that changes it laid over it, in one pass: `--seed`,
+    `--exchange`,
     the fault flags over `faults:`, the sensing flags over `sensing:`, `--zenoh-config` over
     `transport.config_file`; validated once, as a whole (sensor_hz against rate_hz, ...), so
     that a verb hands the layers below one finished config. The config itself when no flag
@@ -114,7 +119,13 @@ def overlay(
     changes: dict = {}
     if seed is not None:
         changes["seed"] = seed
-    faults = faults_from_flags(config.faults, delay_ms, jitter_ms, drop, burst)
+    if exchange is not None and exchange != config.exchange:
+        if exchange not in ("sensed", "peer"):
+            raise ValueError(f"--exchange: must be sensed or peer, got {exchange!r}")
+        changes["exchange"] = exchange
+    # in peer mode the fault flags go on the agent-to-agent links (docs/exchange.md)
+    peer = (exchange or config.exchange) == "peer"
+    faults = faults_from_flags(config.faults, delay_ms, jitter_ms, drop, burst, peer=peer)
     if faults is not config.faults:
         changes["faults"] = faults.model_dump()
     sensing = sensing_from_flags(config.sensing, noise, noise_rel, range_)

@@ -154,6 +154,14 @@ TOLERANCE = Flag(
 )
 SENSING = (NOISE, NOISE_REL, RANGE, TOLERANCE)
 
+EXCHANGE = Flag(
+    "--exchange",
+    "exchange",
+    "str",
+    help="sensed (the bridge measures relative positions) or peer (the agents broadcast their "
+    "own localisation to their children); overrides the config's exchange: (docs/exchange.md)",
+)
+
 AGENT_SIDE = (
     CONNECT,
     ZENOH_CONFIG,
@@ -215,6 +223,7 @@ VERBS: dict[str, Verb] = {
             Flag(
                 "--live-host", "live_host", "str", "127.0.0.1", "address the live server listens on"
             ),
+            EXCHANGE,
         ),
     ),
     "agent": Verb(
@@ -224,6 +233,7 @@ VERBS: dict[str, Verb] = {
             *AGENT_SIDE,
             MISBEHAVE,
             SECURE,
+            EXCHANGE,
         ),
     ),
     "host": Verb(
@@ -241,6 +251,7 @@ VERBS: dict[str, Verb] = {
                 help="credentials directory (swarm secure init): each agent on a session of "
                 "its own, with its own identity"
             ),
+            EXCHANGE,
         ),
     ),
     "up": Verb(
@@ -315,6 +326,7 @@ VERBS: dict[str, Verb] = {
                 "tcp",
                 "zenoh transport: tcp, udp (best effort) or quic (TLS, certificates made per run)",
             ),
+            EXCHANGE,
         ),
     ),
     "pool-bridge": Verb(

@@ -71,6 +71,7 @@ class UpOptions:
     netns: Optional[NetnsHosts] = None
     transport: str = "tcp"
     client_zenoh_config: Optional[str] = None  # set by up() for quic: the CA to check with
+    exchange: Optional[str] = None  # --exchange for every agent and host (docs/exchange.md)
 
 
 class BridgeEvents:
@@ -327,7 +328,13 @@ def agent_commands(
     """(label, command line) of each agent process: one `swarm agent` per agent, or with
     `options.hosts` that many `swarm host` processes sharing the agents out in id order."""
     # each agent picks its own identity from the directory
-    common = dict(run=run, connect=[endpoint], lockstep=options.lockstep, secure=options.secure)
+    common = dict(
+        run=run,
+        connect=[endpoint],
+        lockstep=options.lockstep,
+        secure=options.secure,
+        exchange=options.exchange,
+    )
     if options.client_zenoh_config is not None:
         common["zenoh_config_file"] = options.client_zenoh_config
     if options.hosts > 0:
