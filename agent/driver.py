@@ -59,10 +59,17 @@ def check_ids(formation, ids: Sequence[int], option: str = "--ids") -> None:
 
 @contextmanager
 def hosted(
-    session, keys, formation, ids: Sequence[int], lockstep: bool, misbehave: Optional[str] = None
+    session,
+    keys,
+    formation,
+    ids: Sequence[int],
+    lockstep: bool,
+    misbehave: Optional[str] = None,
+    ros2=None,
 ) -> Iterator[list]:
     """The agents `ids` of `formation` on `session`, under `keys`: fresh `Agent`s on fresh
-    buses. On leaving: every agent's final status, then its bus undeclared."""
+    buses. On leaving: every agent's final status, then its bus undeclared.
+    `ros2`: the run's `Ros2Names`, to speak the ROS 2 face (agent/ros2_bus.py)."""
     from swarm.agent.bus import ZenohAgentBus
     from swarm.agent.core import Agent
 
@@ -76,8 +83,21 @@ def hosted(
 
             stack.callback(_undeclare, chaos.before_bus(misbehave, session, keys, ids[0]))
         agents = []
+        counter = None
+        if ros2 is not None:
+            import itertools
+
+            from swarm.agent.ros2_bus import Ros2AgentBus
+
+            counter = itertools.count()  # entity ids of the session, as rmw_zenoh's context
         for agent_id in ids:
-            bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep, express=express)
+            if ros2 is not None:
+                bus = Ros2AgentBus(
+                    session, keys, ros2, agent_id, lockstep, express=express, counter=counter
+                )
+                bus.rate_hz = formation.config.rate_hz  # /clock's time -> the tick number
+            else:
+                bus = ZenohAgentBus(session, keys, agent_id, lockstep=lockstep, express=express)
             stack.callback(bus.close)
             # ticks from its first measurement
             agent = Agent(formation, agent_id, bus, lockstep=lockstep, start=None)
@@ -95,7 +115,7 @@ def _undeclare(entity) -> None:
 
 
 def drive(
-    session, keys, agents: list, lockstep: bool, stop, misbehave: Optional[str] = None
+    session, keys, agents: list, lockstep: bool, stop, misbehave: Optional[str] = None, ros2=None
 ) -> None:
     """Run `agents` until `stop` is set: each announced once it listens, then ticked on its
     measurements (wall clock) or on the bridge's ticks (lockstep)."""
@@ -105,7 +125,12 @@ def drive(
         if not lockstep:
             run_wall(agents, stop)  # announces every agent first
             return
-        fanout = TickFanout(session, keys, agents)
+        if ros2 is not None:
+            from swarm.agent.ros2_bus import Ros2TickFanout
+
+            fanout = Ros2TickFanout(session, ros2, agents, agents[0].bus.rate_hz)
+        else:
+            fanout = TickFanout(session, keys, agents)
         try:
             # after the tick subscription: the bridge starts ticking once it sees them
             for agent in agents:
@@ -135,12 +160,13 @@ def main(
     identity=None,
     on_connected: Optional[Callable[[], None]] = None,
     option: str = "--ids",
+    ros2: bool = False,
 ) -> None:
     """A process running the agents `ids` on one client session until SIGINT / SIGTERM.
 
     identity: a secured run's credentials file (runtime/secure.py), for one id only.
     `on_connected()` is called once the session is open and the agents' keys are declared.
-    `option` names the flag the ids came from, in errors."""
+    `option` names the flag the ids came from, in errors. `ros2`: speak the ROS 2 face."""
     from swarm.formation.graph import Formation
     from swarm.runtime.keys import Keys
     from swarm.runtime.session import open_with_retry, use_one_network_thread, zenoh_config
@@ -151,6 +177,14 @@ def main(
     if (misbehave or identity is not None) and len(ids) != 1:
         raise ValueError(f"{option}: --misbehave and --secure run one agent per process")
     keys = Keys(run)
+    names = None
+    if ros2:
+        from swarm.runtime.ros2_face import Ros2Names, domain_from_env
+
+        if misbehave:
+            raise ValueError("--misbehave: not yet with --ros2")
+        names = Ros2Names(run, domain_from_env())
+        names.namespace  # noqa: B018 -- a run id that is no ROS name fails here, not later
     zconf = zenoh_config(config.transport, "agent", connect=connect)
     if identity is not None:
         from swarm.runtime.secure import secured_client
@@ -171,7 +205,9 @@ def main(
         if session is None:
             return
         stack.callback(session.close)
-        agents = stack.enter_context(hosted(session, keys, formation, ids, lockstep, misbehave))
+        agents = stack.enter_context(
+            hosted(session, keys, formation, ids, lockstep, misbehave, ros2=names)
+        )
         if on_connected is not None:
             on_connected()
-        drive(session, keys, agents, lockstep, stop, misbehave)
+        drive(session, keys, agents, lockstep, stop, misbehave, ros2=names)

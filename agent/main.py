@@ -22,9 +22,11 @@ def main(
     misbehave: Optional[str] = None,
     identity=None,
     on_connected: Optional[Callable[[], None]] = None,
+    ros2: bool = False,
 ) -> None:
     """identity: a secured run's credentials file for this agent (runtime/secure.py).
-    `on_connected()` is called once the session is open and the agent's keys are declared."""
+    `on_connected()` is called once the session is open and the agent's keys are declared.
+    `ros2`: speak the ROS 2 face (agent/ros2_bus.py, docs/ros2.md)."""
     from swarm.agent import driver
     from swarm.formation.graph import Formation
 
@@ -42,4 +44,5 @@ def main(
         identity=identity,
         on_connected=on_connected,
         option="--id",
+        ros2=ros2,
     )

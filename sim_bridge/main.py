@@ -50,10 +50,12 @@ def main(
     connect: Optional[list[str]] = None,
     identity=None,
     live: Optional[tuple[str, int]] = None,
+    ros2: bool = False,
 ) -> dict:
     """identity: a secured run's bridge credentials (runtime/secure.py): then the bridge is a
     client of the secured router at `connect` and listens nowhere.
-    `live`: (host, port) to serve the run to Foxglove on (sim_bridge/live.py); port 0: any."""
+    `live`: (host, port) to serve the run to Foxglove on (sim_bridge/live.py); port 0: any.
+    `ros2`: speak the ROS 2 face (sim_bridge/ros2_bus.py, docs/ros2.md)."""
     from swarm.formation.graph import Formation
     from swarm.runtime.keys import Keys
     from swarm.runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
@@ -87,7 +89,20 @@ def main(
         session = open_session(zconf)
         try:
             endpoints = list(connect) if identity is not None else bound_endpoints(session)
-            bus = ZenohBridgeBus(session, keys, formation.ids, lockstep=options.lockstep)
+            if ros2:
+                from swarm.runtime.ros2_face import Ros2Names, domain_from_env
+                from swarm.sim_bridge.ros2_bus import Ros2BridgeBus
+
+                bus = Ros2BridgeBus(
+                    session,
+                    keys,
+                    Ros2Names(run, domain_from_env()),
+                    formation.ids,
+                    lockstep=options.lockstep,
+                    problem=lambda line: report({"event": "ros2_problem", "text": line}),
+                )
+            else:
+                bus = ZenohBridgeBus(session, keys, formation.ids, lockstep=options.lockstep)
             recorder = None
             viewer = None
             try:
@@ -106,6 +121,8 @@ def main(
                         },
                         formation,
                     )
+                if ros2:
+                    bus.record_to(recorder)
                 sink = recorder
                 if viewer is not None:
                     from swarm.sim_bridge.live import Tee

@@ -144,6 +144,7 @@ class Recorder:
         self.flush_interval = flush_interval
         self.scene_period = 1.0 / scene_hz if scene_hz > 0 else math.inf
         self._sanitised = 0  # records other than /state written with null (see `sanitised`)
+        self._ros2_schemas: dict[str, int] = {}  # ROS 2 type -> its ros2msg schema
         self.ignored_after_close = 0
         self._lock = threading.Lock()
         self._closed = False
@@ -263,6 +264,21 @@ class Recorder:
             t,
             with_delivery(message, sent_at, delivered_at, age, fault),
         )
+
+    def ros2_channel(self, topic: str, rtype) -> int:
+        """A channel of CDR messages of a ROS 2 type (`runtime.ros2_types.RosType`), with its
+        `ros2msg` schema, as rosbag2 writes them (the ROS 2 face, docs/ros2.md)."""
+        with self._lock:
+            schemas = self._ros2_schemas
+            schema = schemas.get(rtype.name)
+            if schema is None:
+                schema = schemas[rtype.name] = self._writer.register_schema(
+                    rtype.name, "ros2msg", rtype.schema_text().encode()
+                )
+            return self._writer.register_channel(topic, "cdr", schema)
+
+    def ros2_message(self, channel: int, t: float, data: bytes) -> None:
+        self._add(channel, t, data)
 
     def status(self, record: dict, t: float) -> None:
         self._record(self._status_channel, record, t)

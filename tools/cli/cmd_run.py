@@ -28,6 +28,7 @@ from swarm.tools.cli.options import (
     NoiseRel,
     Range,
     Record,
+    Ros2,
     Secure,
     Seed,
     Tolerance,
@@ -91,6 +92,7 @@ def bridge_command(
     live_host: Annotated[
         str, typer.Option("--live-host", help="address the live server listens on")
     ] = "127.0.0.1",
+    ros2: Ros2 = False,
 ) -> None:
     """The plant: integrates p' = u, simulates every agent's sensor in its own frame, records.
 
@@ -115,6 +117,7 @@ def agent_command(
         typer.Option(hidden=True, help="chaos and conformance tests: a kind of agent/misbehave.py"),
     ] = None,
     secure: Secure = None,
+    ros2: Ros2 = False,
 ) -> None:
     """One agent: its role's law at rate_hz in its own frame; exits cleanly on SIGINT/SIGTERM.
 
@@ -172,7 +175,7 @@ def up_command(
             "--agent-cmd",
             help="your agent's command template for every agent, e.g. 'my-agent --id {id} --connect "
             "{connect}' (placeholders {id} {run} {connect} {config} {rate_hz} {lockstep} "
-            "{lockstep_flag}; docs/protocol.md)",
+            "{lockstep_flag} {ros_namespace}; docs/protocol.md)",
         ),
     ] = None,
     agent_cmd_for: Annotated[
@@ -183,6 +186,7 @@ def up_command(
             help="your agent for these agents only, e.g. 4,5,6='my-agent --id {id}' (repeatable)",
         ),
     ] = None,
+    ros2: Ros2 = False,
 ) -> None:
     """The bridge plus one `swarm agent` process per agent; verdict at the end.
 

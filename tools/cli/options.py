@@ -77,6 +77,14 @@ Secure = Annotated[
     ),
 ]
 
+Ros2 = Annotated[
+    bool,
+    typer.Option(
+        "--ros2",
+        help="speak the ROS 2 face: rmw_zenoh's keys, CDR, attachments, tokens (docs/ros2.md)",
+    ),
+]
+
 # --- the fault flags (over the config's `faults:` section, formation/faults_config.py) ------
 
 DelayMs = Annotated[

@@ -22,7 +22,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Optional
 
-PLACEHOLDERS = ("id", "run", "connect", "config", "rate_hz", "lockstep", "lockstep_flag")
+PLACEHOLDERS = (
+    "id",
+    "run",
+    "connect",
+    "config",
+    "rate_hz",
+    "lockstep",
+    "lockstep_flag",
+    "ros_namespace",
+)
+
+
+def ros_namespace(run: str, agent: int) -> str:
+    """The ROS namespace of an agent's node in a `--ros2` run (docs/ros2.md)."""
+    from swarm.runtime.ros2_face import Ros2Names
+
+    return Ros2Names(run).agent_namespace(agent)
 
 
 def fill(
@@ -45,6 +61,7 @@ def fill(
         "rate_hz": repr(float(rate_hz)),
         "lockstep": "true" if lockstep else "false",
         "lockstep_flag": "--lockstep" if lockstep else "",
+        "ros_namespace": ros_namespace(run, agent),
     }
     return [word.format(**values) for word in words if lockstep or word != "{lockstep_flag}"]
 

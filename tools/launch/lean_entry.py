@@ -71,6 +71,7 @@ SPECS: dict[str, tuple[tuple[str, ...], dict[str, Flag]]] = {
             *_AGENT_SIDE,
             ("--misbehave", "misbehave", "str"),
             ("--secure", "secure", "str"),
+            ("--ros2", "ros2", "flag", False),
         ),
     ),
     "host": (
@@ -92,6 +93,7 @@ SPECS: dict[str, tuple[tuple[str, ...], dict[str, Flag]]] = {
             *_FAULTS,
             *_SENSING,
             ("--live-host", "live_host", "str", "127.0.0.1"),
+            ("--ros2", "ros2", "flag", False),
         ),
     ),
     "up": (
@@ -105,6 +107,7 @@ SPECS: dict[str, tuple[tuple[str, ...], dict[str, Flag]]] = {
             *_SENSING,
             ("--agent-cmd", "agent_cmd", "str"),
             ("--agent-cmd-for", "agent_cmd_for", "strs"),
+            ("--ros2", "ros2", "flag", False),
         ),
     ),
     "pool-bridge": (

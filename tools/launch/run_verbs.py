@@ -173,6 +173,8 @@ class _Reporter:
             from swarm.sim_bridge.realtime import warning_text
 
             say(warning_text(event.get("realtime") or {}, event.get("t", 0.0)))
+        elif kind == "ros2_problem":
+            say(f"ros2: {event.get('text', '')}")
         elif kind in ("joined", "died", "start", "stop"):
             extra = {k: v for k, v in event.items() if k not in ("event", "t")}
             say(f"{kind} at t = {event.get('t', 0):.2f} s {extra if extra else ''}".rstrip())
@@ -206,6 +208,7 @@ def bridge(
     secure,
     live,
     live_host,
+    ros2=False,
 ) -> int:
     from swarm.runtime.session import TransportError
     from swarm.sim_bridge.bridge import BridgeOptions, Limits
@@ -250,9 +253,12 @@ def bridge(
     if check_tolerance(tolerance) is not None:
         options.tolerance = tolerance
     check_live_port(live)
+    if ros2 and secure is not None:
+        fail(_ROS2_SECURE)
     if not jsonl:  # under `swarm up`, which has warned already
         _warn_if_fast_start(formation_config)
-    reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
+    agent_flags = (" --lockstep" if lockstep else "") + (" --ros2" if ros2 else "")
+    reporter = _Reporter(jsonl, config, agent_flags)
     with user_errors(TransportError, NothingRan, OSError, prefix="bridge"):
         try:
             verdict = main(
@@ -265,6 +271,7 @@ def bridge(
                 options=options,
                 identity=identity,
                 live=None if live is None else (live_host, live),
+                ros2=ros2,
             )
         except NothingRan:
             if jsonl:  # `swarm up` says it, from the nothing_ran event
@@ -290,11 +297,14 @@ def agent(
     connect_timeout,
     misbehave,
     secure,
+    ros2=False,
 ) -> int:
     from swarm.runtime.session import TransportError
 
     formation_config = with_zenoh_config(load_config_or_fail(config), zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
+    if ros2 and secure is not None:
+        fail(_ROS2_SECURE)
     identity = None
     if secure is not None:
         from swarm.runtime.secure import agent_identity
@@ -321,6 +331,7 @@ def agent(
             misbehave=misbehave,
             identity=identity,
             on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep),
+            ros2=ros2,
         )
     return 0
 
@@ -377,6 +388,7 @@ def up(
     live,
     agent_cmd,
     agent_cmd_for,
+    ros2=False,
 ) -> int:
     from swarm.tools.launch import agent_fork
     from swarm.tools.launch.up import UpOptions, up
@@ -397,6 +409,12 @@ def up(
         fail(
             "--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)"
         )
+    if ros2 and secure is not None:
+        fail(_ROS2_SECURE)
+    if ros2 and hosts:
+        fail("--hosts: not yet with --ros2 (one process per agent)")
+    if ros2 and misbehave:
+        fail("--misbehave: not yet with --ros2")
     secure_run = None
     if secure is not None:
         from swarm.tools.deploy.credentials import load_secure
@@ -419,7 +437,9 @@ def up(
             *_fault_args(fault_flags),
             *_sensing_args(noise, noise_rel, range_, tolerance),
             *live_args,
+            *(("--ros2",) if ros2 else ()),
         ),
+        ros2=ros2,
         agent_args=_misbehaving_agents(misbehave or [], formation_config),
         hosts=hosts,
         foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config, hosts, misbehave),
@@ -433,6 +453,9 @@ def up(
         options.secure, options.run = secure, secure_run
     _warn_if_fast_start(formation_config)  # once every flag is known good
     return up(config, formation_config, options)
+
+
+_ROS2_SECURE = "--secure: not yet with --ros2 (the ACL covers the JSON keys only)"
 
 
 def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):

@@ -61,6 +61,7 @@ class UpOptions:
         None  # agents of the user's own (tools/launch/foreign_agents.py)
     )
     fork_agents: bool = False  # set by up(): fork our own agents where possible
+    ros2: bool = False  # the ROS 2 face (docs/ros2.md): our agents get --ros2 too
 
 
 class BridgeEvents:
@@ -254,6 +255,7 @@ def agent_commands(
     lockstep = ["--lockstep"] if options.lockstep else []
     # each agent picks its own identity from the directory
     lockstep += ["--secure", options.secure] if options.secure else []
+    lockstep += ["--ros2"] if options.ros2 else []
     if options.hosts > 0:
         from swarm.agent.host import format_ids, split_ids
 
@@ -400,6 +402,8 @@ def _supervise(
             verdict = event.get("verdict")
         elif kind == "text":
             progress.note(event.get("text", ""))
+        elif kind == "ros2_problem":
+            progress.note(f"up: ros2: {event.get('text', '')}")
         elif kind == "eof":
             code = bridge.wait()
             if verdict is None and (nothing_ran or endpoint is None) and interrupted.is_set():

@@ -1,0 +1,173 @@
+"""One agent's bus on the ROS 2 face (`--ros2`, docs/ros2.md): the `AgentBus` of
+agent/bus.py, speaking what an rmw_zenoh node speaks.
+
+The agent is a ROS 2 node `/<ns>/agent_<id>/swarm_agent`: it subscribes to
+`neighbors` (swarm_interfaces/msg/Neighbors) and, in lockstep, `/clock`
+(rosgraph_msgs/msg/Clock), and publishes `cmd_vel` (geometry_msgs/msg/Twist, body frame),
+each with its liveliness token. The agent itself (agent/core.py) is unchanged: this bus
+hands it each measurement as the JSON `Sense` it knows, and takes its JSON `Cmd`, so the
+law, the staleness rules and the statistics are the JSON agent's, line for line. A
+payload that is not CDR of a Neighbors reaches the agent as an empty message, which it
+counts malformed and drops. Statuses stay on the JSON key (`swarm/<run>/agent/<id>/status`),
+an extension a ROS node need not speak.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from typing import Callable, Optional
+
+from swarm.agent.bus import LOCKSTEP_SLOTS
+from swarm.runtime import cdr
+from swarm.runtime.keys import Keys
+from swarm.runtime.messages import DecodeError, encode_sense, encode_tick
+from swarm.runtime.ros2_face import Ros2Names, Ros2Node
+from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, TWIST
+
+NODE_NAME = "swarm_agent"
+
+
+def sense_of(payload: bytes) -> bytes:
+    """A Neighbors payload as the JSON Sense of the same measurement; b"" (which the agent
+    counts malformed) if it is not one."""
+    try:
+        m = cdr.decode_neighbors(payload)
+        return encode_sense(m.seq, m.t, m.rel, m.unseen)
+    except (DecodeError, ValueError):
+        return b""
+
+
+def tick_of(payload: bytes, rate_hz: float) -> bytes:
+    """A Clock payload as the JSON Tick of the control tick it is (`round(t * rate_hz)`:
+    the bridge publishes /clock at every control tick k, at t = k / rate_hz); b"" if it is
+    not a Clock."""
+    try:
+        sec, nanosec = cdr.decode_clock(payload)
+    except DecodeError:
+        return b""
+    t = cdr.seconds_of(sec, nanosec)
+    return encode_tick(round(t * rate_hz), t)
+
+
+class Ros2AgentBus:
+    def __init__(
+        self,
+        session,
+        keys: Keys,
+        names: Ros2Names,
+        agent_id: int,
+        lockstep: bool = False,
+        express: bool = True,
+        counter=None,
+    ):
+        import zenoh
+
+        self._session = session
+        self.agent_id = agent_id
+        self.lockstep = lockstep
+        self.names = names
+        self.node = Ros2Node(
+            session, names, names.agent_namespace(agent_id), NODE_NAME, counter=counter
+        )
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        self._slot: Optional[tuple[bytes, float]] = None
+        self._slot_lock = threading.Lock()
+        self._notify: Optional[Callable[[], None]] = None
+        self.sense_arrived_at: Optional[float] = None
+        key = names.neighbors_key(agent_id)
+        if lockstep:
+            self._ring = session.declare_subscriber(key, zenoh.handlers.RingChannel(LOCKSTEP_SLOTS))
+            self._sense = self._ring
+        else:
+            self._ring = None
+            self._sense = session.declare_subscriber(
+                key, zenoh.handlers.Callback(self._arrived, indirect=False)
+            )
+        self._cmd = self.node.publisher(
+            names.cmd_vel(agent_id),
+            TWIST,
+            express=express,
+            congestion_control=congestion,
+            priority=zenoh.Priority.REAL_TIME,
+        )
+        self._status = session.declare_publisher(
+            keys.status(agent_id), express=True, congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._zerror = zenoh.ZError
+
+    def announce(self) -> None:
+        """The subscriptions' tokens, /clock's first: the bridge takes the agent as ready
+        when its `neighbors` subscription appears (docs/ros2.md, "Discovery")."""
+        if self.lockstep:
+            self.node.subscription_token(self.names.clock, CLOCK)
+        self.node.subscription_token(self.names.neighbors(self.agent_id), NEIGHBORS)
+
+    def _arrived(self, sample) -> None:  # on zenoh's thread
+        item = (sample.payload.to_bytes(), time.monotonic())
+        with self._slot_lock:
+            self._slot = item
+        notify = self._notify
+        if notify is not None:
+            notify()
+
+    def on_sense(self, notify: Callable[[], None]) -> None:
+        self._notify = notify
+        if self._slot is not None:
+            notify()
+
+    def take_sense(self) -> Optional[bytes]:
+        if self._ring is not None:
+            sample = self._ring.try_recv()
+            return None if sample is None else sense_of(sample.payload.to_bytes())
+        with self._slot_lock:
+            item, self._slot = self._slot, None
+        if item is None:
+            return None
+        payload, self.sense_arrived_at = item
+        return sense_of(payload)
+
+    def publish_cmd(self, payload: bytes) -> None:
+        ux, uy = json.loads(payload)["u"]  # our own agent's Cmd, known good
+        self._cmd.put(cdr.encode_twist(ux, uy))
+
+    def publish_status(self, payload: bytes) -> None:
+        try:
+            self._status.put(payload)
+        except self._zerror:
+            pass  # a put that fails is a lost message; the receiver already copes with loss
+
+    def on_tick(self, callback: Callable[[bytes], None]) -> None:
+        raise RuntimeError("on_tick: the agents of a process take /clock through Ros2TickFanout")
+
+    def close(self) -> None:
+        self.node.close()  # the tokens first: the bridge stops waiting for this agent
+        for entity in (self._sense, self._cmd, self._status):
+            try:
+                entity.undeclare()
+            except self._zerror:
+                pass
+
+
+class Ros2TickFanout:
+    """One zenoh subscriber on /clock for the agents of a process; each tick goes to every
+    agent in turn, as the JSON Tick of that control tick (agent/driver.py's TickFanout)."""
+
+    def __init__(self, session, names: Ros2Names, agents, rate_hz: float):
+        self.agents = list(agents)
+        self.rate_hz = rate_hz
+        self._subscriber = session.declare_subscriber(names.clock_key, self._deliver)
+
+    def _deliver(self, sample) -> None:
+        payload = tick_of(sample.payload.to_bytes(), self.rate_hz)
+        for agent in self.agents:
+            agent.on_tick(payload)
+
+    def close(self) -> None:
+        import zenoh
+
+        try:
+            self._subscriber.undeclare()
+        except zenoh.ZError:
+            pass

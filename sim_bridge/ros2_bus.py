@@ -1,0 +1,355 @@
+"""The bridge's bus on the ROS 2 face (`--ros2`, docs/ros2.md): the `BridgeBus` of
+sim_bridge/bus.py, speaking what rmw_zenoh speaks.
+
+The bridge is a ROS 2 node `/<ns>/swarm_bridge`. It publishes each agent's `neighbors`
+(swarm_interfaces/msg/Neighbors, the agent's body frame), `/clock` (rosgraph_msgs/msg/Clock,
+lockstep) and `/<ns>/state` (geometry_msgs/msg/PoseArray, `map` frame), and subscribes to
+every agent's `cmd_vel` (geometry_msgs/msg/Twist, body frame). The bridge itself
+(sim_bridge/bridge.py) is unchanged: it hands this bus the JSON it always makes, and
+takes JSON `Cmd`s, so faults, the watchdog, the recording and the verdict are the JSON
+run's. A Twist carries no tick: in lockstep the first Twist an agent publishes after
+/clock of tick k is its answer to tick k (docs/ros2.md, "Lockstep").
+
+Liveliness: an agent is alive while a subscription to its `neighbors` topic of our type
+and hash is in the ROS graph (its rmw_zenoh token). What does not fit is reported once
+per agent and kind, as one line, and the run goes on: a sample of another type on
+`cmd_vel`, a payload that is not CDR of a Twist (both also counted malformed in the
+verdict), and an entity of another type or type hash on an agent's topics, which
+rmw_zenoh reports as an incompatible type.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+from typing import Callable, Iterable, Optional
+
+from swarm.runtime import cdr, ros2_wire
+from swarm.runtime.keys import Keys
+from swarm.runtime.messages import DecodeError, encode_cmd
+from swarm.runtime.ros2_face import Ros2Names, Ros2Node
+from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, POSE_ARRAY, TWIST, type_of_dds_name
+from swarm.sim_bridge.bus import STATUS_QUEUE, Senders
+
+NODE_NAME = "swarm_bridge"
+NOT_A_CMD = b"{}"  # what the bridge is handed for a sample it cannot use: counted malformed
+
+
+class Ros2BridgeBus:
+    def __init__(
+        self,
+        session,
+        keys: Keys,
+        names: Ros2Names,
+        agents: Iterable[int],
+        lockstep: bool,
+        problem: Optional[Callable[[str], None]] = None,
+    ):
+        import zenoh
+
+        self._zerror = zenoh.ZError
+        self.names = names
+        self.lockstep = lockstep
+        self._senders = Senders(keys, agents)  # for the statuses, on their JSON keys
+        self.agents = sorted(self._senders.agents)
+        self.problem = problem or (lambda line: None)
+        self.problems: dict[str, int] = {}  # kind -> count
+        self._told: set[tuple] = set()
+        # lines found on zenoh's threads, said on the bridge's (`take_liveliness`), so that
+        # they never interleave with its own report lines
+        self._lines: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self.node = Ros2Node(session, names, names.namespace, NODE_NAME)
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        batched = dict(
+            express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME
+        )
+        self._encoders = {a: cdr.NeighborsEncoder(a) for a in self.agents}
+        self._sense = {
+            a: self.node.publisher(names.neighbors(a), NEIGHBORS, **batched) for a in self.agents
+        }
+        self._clock = self.node.publisher(
+            names.clock,
+            CLOCK,
+            express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.REAL_TIME,
+        )
+        self._state = self.node.publisher(
+            names.state, POSE_ARRAY, congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._poses = cdr.PoseArrayEncoder(self.agents)
+        # per agent: the newest measurement published (seq, t), and (wall) a command counter
+        self._last_sense: dict[int, tuple[int, float]] = {}
+        self._cmd_count = dict.fromkeys(self.agents, 0)
+        self._open: tuple[int, float] = (0, 0.0)  # lockstep: the tick a Twist answers
+        self._open_lock = threading.Lock()
+        self.recorder = None
+        self._channels: dict[str, int] = {}
+
+        self._arrived: list[tuple[int, bytes]] = []
+        self._arrived_lock = threading.Lock()
+        self._wanted = math.inf
+        self._wake: queue.SimpleQueue[bool] = queue.SimpleQueue()
+        self._fifo: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
+        self._cmds = session.declare_subscriber(names.every_cmd_vel, self._on_cmd)
+        for agent in self.agents:
+            self.node.subscription_token(names.cmd_vel(agent), TWIST)
+        self._statuses = session.declare_subscriber(
+            keys.every_status, zenoh.handlers.FifoChannel(STATUS_QUEUE)
+        )
+        self._live_queue: queue.SimpleQueue[tuple[int, bool]] = queue.SimpleQueue()
+        self._ready_tokens: dict[int, set[str]] = {a: set() for a in self.agents}
+        self._put = zenoh.SampleKind.PUT
+        self._liveliness = session.liveliness().declare_subscriber(
+            ros2_wire.liveliness_all(names.domain), self._on_token, history=True
+        )
+
+    # ---- reporting -------------------------------------------------------------------------
+
+    def _tell(self, kind: str, agent: Optional[int], detail: tuple, line: str) -> None:
+        self.problems[kind] = self.problems.get(kind, 0) + 1
+        if (kind, agent, detail) in self._told:
+            return
+        self._told.add((kind, agent, detail))
+        self._lines.put(line)
+
+    # ---- recording -------------------------------------------------------------------------
+
+    def record_to(self, recorder) -> None:
+        """Record every CDR message this bus publishes or takes, on its ROS topic with its
+        `ros2msg` schema, as rosbag2's MCAP files do."""
+        if recorder is None:
+            return
+        self.recorder = recorder
+        topics = [(self.names.clock, CLOCK), (self.names.state, POSE_ARRAY)]
+        for agent in self.agents:
+            topics += [(self.names.neighbors(agent), NEIGHBORS), (self.names.cmd_vel(agent), TWIST)]
+        for topic, rtype in topics:
+            self._channels[topic] = recorder.ros2_channel(topic, rtype)
+
+    def _record(self, topic: str, t: float, payload: bytes) -> None:
+        if self.recorder is not None:
+            self.recorder.ros2_message(self._channels[topic], t, payload)
+
+    # ---- zenoh threads ---------------------------------------------------------------------
+
+    def _on_cmd(self, sample) -> None:
+        key = ros2_wire.parse_topic_key(str(sample.key_expr), self.names.namespace.count("/") + 2)
+        if key is None:
+            return
+        agent = self.names.agent_of_topic(key.topic, "cmd_vel")
+        if agent is None or agent not in self._cmd_count:
+            self._senders.foreign += 1
+            return
+        payload = sample.payload.to_bytes()
+        message = self._command(agent, key, payload)
+        with self._arrived_lock:
+            if not self.lockstep:
+                self._fifo.put((agent, message))
+                return
+            self._arrived.append((agent, message))
+            if len(self._arrived) < self._wanted:
+                return
+            self._wanted = math.inf
+        self._wake.put(True)
+
+    def _command(self, agent: int, key, payload: bytes) -> bytes:
+        """The JSON Cmd a Twist on an agent's cmd_vel stands for; NOT_A_CMD if it is none."""
+        topic = self.names.cmd_vel(agent)
+        if key.dds_type != TWIST.dds_name:
+            self._tell(
+                "wrong_type",
+                agent,
+                (key.dds_type,),
+                f"agent {agent}: a {type_of_dds_name(key.dds_type)} on {topic}, which takes "
+                f"{TWIST.name}: dropped, counted malformed",
+            )
+            return NOT_A_CMD
+        if key.type_hash != TWIST.hash:
+            self._tell(
+                "incompatible_type",
+                agent,
+                (key.type_hash,),
+                f"agent {agent}: incompatible type on topic '{topic}': {TWIST.name} with type "
+                f"hash {key.type_hash}, the bridge takes {TWIST.hash}; no messages will be "
+                "received from it (dropped, counted malformed)",
+            )
+            return NOT_A_CMD
+        try:
+            ux, uy = cdr.decode_twist(payload)[:2]
+        except DecodeError as error:
+            self._tell(
+                "undecodable",
+                agent,
+                (),
+                f"agent {agent}: a payload on {topic} that is not CDR of a {TWIST.name} "
+                f"({error}): dropped, counted malformed",
+            )
+            return NOT_A_CMD
+        sense_seq, sense_t = self._last_sense.get(agent, (None, 0.0))
+        if self.lockstep:
+            with self._open_lock:
+                seq, t = self._open
+        else:
+            seq, t = self._cmd_count[agent], sense_t
+            self._cmd_count[agent] = seq + 1
+        self._record(topic, t, payload)
+        try:
+            return encode_cmd(seq, t, ux, uy, sense_seq)
+        except ValueError:  # a non-finite or out-of-range command
+            return NOT_A_CMD
+
+    def _on_token(self, sample) -> None:
+        entity = ros2_wire.parse_token(str(sample.key_expr))
+        if entity is None or entity.kind not in (ros2_wire.PUBLISHER, ros2_wire.SUBSCRIPTION):
+            return
+        if entity.kind == ros2_wire.SUBSCRIPTION:
+            agent, leaf, rtype = (
+                self.names.agent_of_topic(entity.topic, "neighbors"),
+                "neighbors",
+                NEIGHBORS,
+            )
+            if entity.topic == self.names.clock:
+                agent, rtype = None, CLOCK
+        else:
+            agent, leaf, rtype = (
+                self.names.agent_of_topic(entity.topic, "cmd_vel"),
+                "cmd_vel",
+                TWIST,
+            )
+        if rtype is not CLOCK and agent not in self._ready_tokens:
+            return
+        if (entity.dds_type, entity.type_hash) != (rtype.dds_name, rtype.hash):
+            if sample.kind == self._put:
+                role = (
+                    "subscription requests"
+                    if entity.kind == ros2_wire.SUBSCRIPTION
+                    else "publisher offers"
+                )
+                who = f"agent {agent}: " if agent is not None else ""
+                self._tell(
+                    "incompatible_type",
+                    agent,
+                    (entity.topic, entity.dds_type, entity.type_hash),
+                    f"{who}incompatible type on topic '{entity.topic}': a {role} "
+                    f"{type_of_dds_name(entity.dds_type)} ({entity.type_hash}), the bridge's "
+                    f"is {rtype.name} ({rtype.hash}); no messages will be "
+                    f"{'sent to' if entity.kind == ros2_wire.SUBSCRIPTION else 'received from'} it",
+                )
+            return
+        if entity.kind != ros2_wire.SUBSCRIPTION or leaf != "neighbors" or agent is None:
+            return
+        tokens = self._ready_tokens[agent]
+        was_alive = bool(tokens)
+        key = str(sample.key_expr)
+        if sample.kind == self._put:
+            tokens.add(key)
+        else:
+            tokens.discard(key)
+        if bool(tokens) != was_alive:
+            self._live_queue.put((agent, bool(tokens)))
+
+    # ---- bridge loop -----------------------------------------------------------------------
+
+    @property
+    def foreign(self) -> int:
+        return self._senders.foreign
+
+    def publish_sense(self, agent: int, payload: bytes) -> None:
+        sense = json.loads(payload)  # the bridge's own Sense, known good
+        seq, t = sense["seq"], sense["t"]
+        rel = {int(k): v for k, v in sense["rel"].items()}
+        data = self._encoders[agent].encode(seq, t, rel, sense.get("unseen", ()))
+        self._last_sense[agent] = (seq, t)
+        self._sense[agent].put(data)
+        self._record(self.names.neighbors(agent), t, data)
+
+    def publish_tick(self, payload: bytes) -> None:
+        tick = json.loads(payload)
+        with self._open_lock:
+            self._open = (tick["tick"], tick["t"])  # before the put: answers may come at once
+        data = cdr.encode_clock(tick["t"])
+        self._clock.put(data)
+        self._record(self.names.clock, tick["t"], data)
+
+    def publish_state(self, payload: bytes) -> None:
+        state = json.loads(payload)
+        positions = state["positions"]
+        flat = []
+        for agent in self.agents:
+            flat += positions.get(str(agent), (None, None))
+        data = self._poses.encode(state["t"], flat)
+        self._state.put(data)
+        self._record(self.names.state, state["t"], data)
+
+    def take_cmds(self) -> list[tuple[int, bytes]]:
+        if not self.lockstep:
+            out = []
+            while True:
+                try:
+                    out.append(self._fifo.get_nowait())
+                except queue.Empty:
+                    return out
+        with self._arrived_lock:
+            out, self._arrived = self._arrived, []
+        return out
+
+    def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
+        if not self.lockstep:
+            raise RuntimeError("wait_cmds is for lockstep mode")
+        with self._arrived_lock:
+            waiting = len(self._arrived) < count
+            if waiting:
+                self._wanted = count
+        if waiting:
+            try:
+                self._wake.get(timeout=timeout)
+            except queue.Empty:
+                pass
+        with self._arrived_lock:
+            self._wanted = math.inf
+            out, self._arrived = self._arrived[:count], self._arrived[count:]
+        while True:
+            try:
+                self._wake.get_nowait()
+            except queue.Empty:
+                return out
+
+    def take_statuses(self) -> list[tuple[int, bytes]]:
+        out = []
+        while True:
+            sample = self._statuses.try_recv()
+            if sample is None:
+                return out
+            agent = self._senders.of(str(sample.key_expr))
+            if agent is not None:
+                out.append((agent, sample.payload.to_bytes()))
+
+    def take_liveliness(self) -> list[tuple[int, bool]]:
+        while not self._lines.empty():  # rare: a problem line to say
+            self.problem(self._lines.get_nowait())
+        if self._live_queue.empty():
+            return []
+        out = []
+        while True:
+            try:
+                out.append(self._live_queue.get_nowait())
+            except queue.Empty:
+                return out
+
+    def close(self) -> None:
+        self.node.close()
+        for entity in (
+            self._liveliness,
+            self._cmds,
+            self._statuses,
+            self._clock,
+            self._state,
+            *self._sense.values(),
+        ):
+            try:
+                entity.undeclare()
+            except self._zerror:
+                pass
