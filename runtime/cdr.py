@@ -65,6 +65,8 @@ def encode_twist(ux: float, uy: float, wz: float = 0.0) -> bytes:
 
 def decode_twist(payload) -> tuple[float, float, float, float, float, float]:
     """(linear x, y, z, angular x, y, z), or DecodeError."""
+    if payload[:2] == b"\x00\x01" and len(payload) >= 52:  # everyone's: little endian
+        return _TWIST.unpack_from(payload, 4)
     fmt = _TWIST if _endian(payload) == "<" else _TWIST_BE
     if len(payload) < 4 + fmt.size:
         raise DecodeError(f"twist: {len(payload)} bytes, needs {4 + fmt.size}")
@@ -216,8 +218,75 @@ class _Reader:
             raise DecodeError(f"{self.what}: a string that is not UTF-8") from None
 
 
+_HEAD3 = struct.Struct("<iII")  # stamp sec, nanosec, then frame_id's length
+_SEQ_N = struct.Struct("<QI")
+_U32 = struct.Struct("<I")
+_COUNTED: dict[str, struct.Struct] = {}
+
+
+def _counted(code: str, n: int) -> struct.Struct:
+    fmt = _COUNTED.get(code + str(n))
+    if fmt is None:
+        fmt = struct.Struct(f"<{n}{code}")
+        if n <= 64:  # the shapes a formation has; a stranger's count is not kept
+            _COUNTED[code + str(n)] = fmt
+    return fmt
+
+
 def decode_neighbors(payload) -> Neighbors:
-    """bytes -> Neighbors, or DecodeError (also for a non-finite or out-of-range rel)."""
+    """bytes -> Neighbors, or DecodeError (also for a non-finite or out-of-range rel).
+
+    Little-endian payloads (everyone's) take a path of precompiled structs: the general
+    reader below costs three times as much, on the bridge's and every agent's hot path."""
+    if payload[:2] != HEADER_LE[:2] or len(payload) < 16:
+        return _decode_neighbors(payload)
+    size = len(payload)
+    try:
+        sec, nanosec, slen = _HEAD3.unpack_from(payload, 4)
+        at = 16 + slen  # offsets from the payload's start; alignment counts from byte 4
+        if slen == 0 or at > size or payload[at - 1] != 0:
+            raise DecodeError("neighbors: a string without its terminating NUL")
+        frame_id = payload[16 : at - 1].decode()
+        at += (4 - at) % 8
+        seq, n = _SEQ_N.unpack_from(payload, at)
+        at += 12
+        if 4 * n > size - at:
+            raise DecodeError(f"neighbors: a count of {n} runs past the payload's end")
+        ids = _counted("I", n).unpack_from(payload, at)
+        at += 4 * n
+        (m,) = _U32.unpack_from(payload, at)
+        at += 4
+        if m != n:
+            raise DecodeError(f"neighbors: {n} ids but {m} positions")
+        coords = ()
+        if m:
+            at += (4 - at) % 8
+            if 24 * m > size - at:
+                raise DecodeError(f"neighbors: a count of {m} runs past the payload's end")
+            coords = _counted("d", 3 * m).unpack_from(payload, at)
+            at += 24 * m
+        (k,) = _U32.unpack_from(payload, at)
+        at += 4
+        if 4 * k > size - at:
+            raise DecodeError(f"neighbors: a count of {k} runs past the payload's end")
+        unseen = _counted("I", k).unpack_from(payload, at) if k else ()
+    except struct.error:
+        raise DecodeError(f"neighbors: truncated ({size} bytes)") from None
+    except UnicodeDecodeError:
+        raise DecodeError("neighbors: a string that is not UTF-8") from None
+    if sec < 0 or nanosec >= NS:
+        raise DecodeError(f"neighbors: stamp {sec} s {nanosec} ns is not a plant time")
+    rel = {}
+    for i, agent in enumerate(ids):
+        dx, dy = coords[3 * i], coords[3 * i + 1]
+        if not (-MAX_ABS <= dx <= MAX_ABS and -MAX_ABS <= dy <= MAX_ABS):
+            raise DecodeError(f"neighbors: rel of {agent} is not finite within +-{MAX_ABS:g}")
+        rel[agent] = (dx, dy)
+    return Neighbors((sec, nanosec, frame_id, seq, rel, unseen))
+
+
+def _decode_neighbors(payload) -> Neighbors:
+    """The general reader: either byte order, one field at a time."""
     r = _Reader(payload, "neighbors")
     sec, nanosec = r.take("iI", 4)
     if sec < 0 or nanosec >= NS:

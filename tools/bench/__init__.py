@@ -36,4 +36,5 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "sweep_runs_per_min": _lazy("swarm.tools.bench.sweep_pool"),
     "startup": _lazy("swarm.tools.bench.startup"),
     "bridge_rss_growth": _lazy("swarm.tools.bench.bridge_rss"),
+    "ros2_codec": _lazy("swarm.tools.bench.ros2_codec"),
 }

@@ -1,0 +1,142 @@
+"""A formation agent written with zenoh-ros2-sdk only: a ROS 2 node without ROS 2.
+
+It imports nothing of `swarm`: it speaks the ROS 2 face of docs/ros2.md through
+zenoh-ros2-sdk (PyPI), a pure-Python ROS 2 client over zenoh meant to interoperate with
+rmw_zenoh nodes. Its message definitions come from ./messages (the SDK would otherwise
+try to download them).
+
+    swarm up configs/paper-fig1.yaml --ros2 --lockstep --until-converged --record run.mcap \
+        --agent-cmd-for 4,5,6='python examples/ros2_sdk_agent/agent.py --id {id} \
+        --namespace {ros_namespace} --connect {connect} --config {config} --lockstep {lockstep}'
+
+The node: namespace /<ns>/agent_<id>; subscribes to `neighbors` (swarm_interfaces/msg/
+Neighbors, its body frame) and, in lockstep, `/clock`; publishes `cmd_vel`
+(geometry_msgs/msg/Twist, body frame: linear.x forward, linear.y left). In lockstep it
+answers each /clock with one Twist, computed from the measurement stamped with that
+time (the SDK runs each subscription's callback on a thread of its own, so the tick may
+come first: it waits a little for its measurement).
+"""
+
+import argparse
+import json
+import math
+import signal
+import threading
+import time
+from pathlib import Path
+
+from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber, get_message_class, get_registry
+
+HERE = Path(__file__).resolve().parent
+p = argparse.ArgumentParser()
+for flag in ("--id", "--namespace", "--connect", "--config"):
+    p.add_argument(flag, required=True)
+p.add_argument("--lockstep", default="false")
+args = p.parse_args()
+me, lockstep, cfg = int(args.id), args.lockstep == "true", json.load(open(args.config))
+host, port = args.connect.removeprefix("tcp/").rsplit(":", 1)
+host = host.strip("[]")
+get_registry(str(HERE / "messages"))  # before anything asks the registry for a type
+
+# ---- role and law (docs/protocol.md, "The law"), in the order of swarm's own agent ----
+K, kappa, v_max, stale_after = cfg["K"], cfg["kappa"], cfg["v_max"], cfg["stale_after"]
+tris, target = cfg["triangles"], cfg.get("target")
+
+
+def length(a, b):
+    return math.dist(target[str(a)], target[str(b)]) if target else cfg["d"]
+
+
+parents, lengths, area = (), (), 0.0
+if me == tris[0][1]:
+    parents, lengths = (tris[0][0],), (length(me, tris[0][0]),)
+for i, j, k in tris:
+    if k == me:
+        parents, lengths = (i, j), (length(k, i), length(k, j))
+        area = math.sqrt(3) / 4 * cfg["d"] ** 2
+        if target:
+            (ix, iy), (jx, jy), (kx, ky) = (target[str(a)] for a in (i, j, k))
+            area = 0.5 * ((jx - ix) * (ky - iy) - (jy - iy) * (kx - ix))
+
+
+def law(rel):
+    if not parents:
+        return 0.0, 0.0
+    ix, iy = rel[parents[0]]
+    if len(parents) == 1:
+        e = ix * ix + iy * iy - lengths[0] ** 2
+        ux, uy = kappa * e * ix, kappa * e * iy
+    else:
+        jx, jy = rel[parents[1]]
+        e_i = ix * ix + iy * iy - lengths[0] ** 2
+        e_j = jx * jx + jy * jy - lengths[1] ** 2
+        z = 0.5 * K * (0.5 * (ix * jy - iy * jx) - area)
+        wx, wy = jx - ix, jy - iy
+        ux = kappa * (e_i * ix + e_j * jx + z * wy)
+        uy = kappa * (e_i * iy + e_j * jy - z * wx)
+    if v_max is not None:
+        speed = math.hypot(ux, uy)
+        if speed > v_max:
+            ux, uy = ux * (v_max / speed), uy * (v_max / speed)
+    return ux, uy
+
+
+# ---- the node ----
+held, held_at = None, 0.0  # the newest measurement: (t, seq, rel), and when it came (wall)
+lock = threading.Condition()
+stop = threading.Event()
+
+
+def stamp(time_msg):
+    return time_msg.sec + time_msg.nanosec / 1e9
+
+
+def on_neighbors(msg):
+    global held, held_at
+    try:
+        rel = {int(a): (float(p.x), float(p.y)) for a, p in zip(msg.ids, msg.rel)}
+        m = (stamp(msg.header.stamp), int(msg.seq), rel)
+    except (TypeError, ValueError):
+        return
+    with lock:
+        # the newest one; a lower seq only once the held one is stale (a new bridge)
+        if held is None or m[1] > held[1] or m[0] < held[0]:
+            held, held_at = m, time.monotonic()
+        lock.notify_all()
+    if not lockstep:
+        answer(m[0])
+
+
+def answer(now_t):
+    with lock:
+        m = held
+    fresh = m is not None and abs(now_t - m[0]) <= stale_after + 1e-9
+    ux, uy = law(m[2]) if fresh and all(a in m[2] for a in parents) else (0.0, 0.0)
+    cmd.publish(linear=Vector3(x=ux, y=uy, z=0.0), angular=Vector3(x=0.0, y=0.0, z=0.0))
+
+
+def on_clock(msg):
+    t = stamp(msg.clock)
+    with lock:  # the tick's measurement may still be on its way (another callback thread)
+        lock.wait_for(lambda: held is not None and held[0] >= t - 1e-9, timeout=0.2)
+    answer(t)
+
+
+ns = args.namespace.rstrip("/")  # the SDK takes fully qualified topic names
+common = dict(router_ip=host, router_port=int(port), namespace=ns, node_name="sdk_agent")
+subs = []
+if lockstep:
+    subs.append(ROS2Subscriber("/clock", "rosgraph_msgs/msg/Clock", on_clock, **common))
+cmd = ROS2Publisher(f"{ns}/cmd_vel", "geometry_msgs/msg/Twist", **common)
+Vector3 = get_message_class("geometry_msgs/msg/Vector3")
+# last: the bridge takes the agent as ready once this subscription is in the graph
+subs.append(ROS2Subscriber(f"{ns}/neighbors", "swarm_interfaces/msg/Neighbors", on_neighbors, **common))
+
+signal.signal(signal.SIGTERM, lambda *_: stop.set())
+signal.signal(signal.SIGINT, lambda *_: stop.set())
+while not stop.wait(0.1):
+    if not lockstep and held is not None and time.monotonic() - held_at > stale_after:
+        answer(math.inf)  # stale: command zero until measurements return
+for sub in subs:
+    sub.close()
+cmd.close()

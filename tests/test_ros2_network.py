@@ -1,0 +1,177 @@
+"""The ROS 2 face over real processes and real zenoh (docs/ros2.md): a `--ros2` lockstep run
+is the JSON run to the bit, zenoh-ros2-sdk finds our topics with their types, an agent
+written with zenoh-ros2-sdk takes agents 4-6 of the paper formation, and what gets the
+face wrong is reported line by line while the run goes on."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from test_foreign_agents import state_bytes
+
+import harness
+
+pytest.importorskip("rosbags")
+pytestmark = pytest.mark.network
+
+ROOT = Path(__file__).resolve().parents[1]
+TRIANGLE = str(ROOT / "configs/triangle.yaml")
+PAPER = str(ROOT / "configs/paper-fig1.yaml")
+SDK_AGENT = (
+    f"{sys.executable} {ROOT / 'examples/ros2_sdk_agent/agent.py'} --id {{id}} "
+    "--namespace {ros_namespace} --connect {connect} --config {config} --lockstep {lockstep}"
+)
+
+
+def messages(path, topic_prefix: str = "") -> dict:
+    from mcap.reader import make_reader
+
+    out: dict = {}
+    with open(path, "rb") as handle:
+        for schema, channel, message in make_reader(handle).iter_messages():
+            if channel.topic.startswith(topic_prefix):
+                out.setdefault(channel.topic, []).append((schema, channel, bytes(message.data)))
+    return out
+
+
+def run_up(*args, timeout=150):
+    return harness.run_swarm("up", *args, "--json", timeout=timeout)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_ros2_lockstep_run_records_the_json_runs_state_and_its_cdr(tmp_path):
+    from rosbags.typesys import Stores, get_typestore
+
+    ros, ours = tmp_path / "ros2.mcap", tmp_path / "json.mcap"
+    common = (TRIANGLE, "--lockstep", "--until-converged", "--duration", "20", "--run", "tri-x")
+    result = run_up(*common, "--record", ros, "--ros2")
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout.strip().splitlines()[-1])["converged"]
+    assert run_up(*common, "--record", ours).returncode == 0
+    assert state_bytes(ros) == state_bytes(ours)
+
+    recorded = messages(ros, "/")
+    store = get_typestore(Stores.EMPTY)
+    expected = {
+        "/clock": "rosgraph_msgs/msg/Clock",
+        "/tri_x/state": "geometry_msgs/msg/PoseArray",
+        "/tri_x/agent_3/neighbors": "swarm_interfaces/msg/Neighbors",
+        "/tri_x/agent_3/cmd_vel": "geometry_msgs/msg/Twist",
+    }
+    for topic, type_name in expected.items():
+        schema, channel, data = recorded[topic][-1]
+        assert (schema.name, schema.encoding, channel.message_encoding) == (
+            type_name,
+            "ros2msg",
+            "cdr",
+        )
+        # the schema alone is enough to read the message (as ros2 bag and Foxglove do)
+        from rosbags.typesys import get_types_from_msg
+
+        text = schema.data.decode()
+        chunks = text.split("=" * 80 + "\n")
+        store.register(get_types_from_msg(chunks[0], type_name))
+        for chunk in chunks[1:]:
+            head, body = chunk.split("\n", 1)
+            package, base = head.removeprefix("MSG: ").split("/")
+            store.register(get_types_from_msg(body, f"{package}/msg/{base}"))
+        store.deserialize_cdr(data, type_name)
+    last = store.deserialize_cdr(
+        recorded["/tri_x/agent_3/neighbors"][-1][2], expected["/tri_x/agent_3/neighbors"]
+    )
+    assert sorted(int(i) for i in last.ids) == [1, 2] and last.header.frame_id == "agent_3"
+    # one Twist answered each tick the agent was measured at
+    assert len(recorded["/tri_x/agent_3/cmd_vel"]) == len(recorded["/clock"])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_an_agent_written_with_zenoh_ros2_sdk_takes_agents_4_to_6(tmp_path):
+    pytest.importorskip("zenoh_ros2_sdk")
+    record, ours = tmp_path / "sdk.mcap", tmp_path / "ours.mcap"
+    common = (PAPER, "--lockstep", "--until-converged")
+    result = run_up(*common, "--record", record, "--ros2", "--agent-cmd-for", f"4,5,6={SDK_AGENT}")
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert result.returncode == 0 and verdict["converged"], result.stderr
+    for agent in ("4", "5", "6"):  # it answered every tick, as ours did
+        row = verdict["per_agent"][agent]
+        assert row["alive"] and row["deaths"] == 0 and row["malformed"] == 0
+    assert run_up(*common, "--record", ours).returncode == 0
+    assert state_bytes(record) == state_bytes(ours)
+
+
+DISCOVER = """
+import json, sys
+from zenoh_ros2_sdk import get_topic_names_and_types
+print(json.dumps(get_topic_names_and_types(router_port=int(sys.argv[1]), timeout=2.0)))
+"""
+
+
+@pytest.mark.timeout(120)
+def test_zenoh_ros2_sdks_discovery_lists_our_topics_with_their_types(tmp_path):
+    pytest.importorskip("zenoh_ros2_sdk")
+    port = harness.free_port()
+    bridge = harness.swarm(
+        "bridge",
+        TRIANGLE,
+        "--ros2",
+        "--lockstep",
+        "--run",
+        "disc",
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--start-timeout",
+        "60",
+    )
+    try:
+        assert bridge.wait_for_line(
+            lambda line: "listening on" in line, timeout=60, stream="stderr"
+        ), bridge.stderr
+        out = harness.spawn([sys.executable, "-c", DISCOVER, str(port)], cwd=tmp_path)
+        assert out.wait(60) == 0, out.stderr
+        topics = dict(json.loads(out.stdout.strip().splitlines()[-1]))
+    finally:
+        bridge.stop(5)
+    assert topics["/clock"] == ["rosgraph_msgs/msg/Clock"]
+    assert topics["/disc/state"] == ["geometry_msgs/msg/PoseArray"]
+    for agent in (1, 2, 3):
+        assert topics[f"/disc/agent_{agent}/neighbors"] == ["swarm_interfaces/msg/Neighbors"]
+        assert topics[f"/disc/agent_{agent}/cmd_vel"] == ["geometry_msgs/msg/Twist"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_what_gets_the_face_wrong_is_one_line_each_and_the_run_goes_on(tmp_path):
+    rogue = (
+        f"{sys.executable} {ROOT / 'tests/ros2_rogue.py'} {{connect}} {{run}} {{id}} -- "
+        f"{' '.join(harness.SWARM)} agent {{config}} --id {{id}} --run {{run}} "
+        "--connect {connect} --lockstep --ros2"
+    )
+    result = run_up(
+        TRIANGLE,
+        "--lockstep",
+        "--until-converged",
+        "--duration",
+        "20",
+        "--ros2",
+        "--run",
+        "rogue",
+        "--agent-cmd-for",
+        f"3={rogue}",
+    )
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert result.returncode == 0 and verdict["converged"], result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("up: ros2: ")]
+    wrong_type = [line for line in lines if "geometry_msgs/msg/Vector3 on" in line]
+    undecodable = [line for line in lines if "not CDR of a geometry_msgs/msg/Twist" in line]
+    incompatible = [line for line in lines if "incompatible type on topic" in line]
+    assert len(wrong_type) == len(undecodable) == len(incompatible) == 1, lines
+    assert "RIHS01_" + "ab" * 32 in incompatible[0]
+    # the rogue's puts came before the run (which starts afresh); the agent it became
+    # answered every tick
+    row = verdict["per_agent"]["3"]
+    assert row["alive"] and row["deaths"] == 0
