@@ -49,6 +49,13 @@ def conformance_command(
         Optional[str],
         typer.Option(help="folder for the agent's output (default: a new temporary one)"),
     ] = None,
+    ros2: Annotated[
+        bool,
+        typer.Option(
+            "--ros2",
+            help="check an agent of the ROS 2 face (docs/ros2.md); placeholder {ros_namespace}",
+        ),
+    ] = False,
 ) -> None:
     """Run one agent alone against a scripted bridge over real zenoh (loopback, free port)
     and check each rule of docs/protocol.md: one line per check (pass, fail with what was
@@ -98,6 +105,7 @@ def conformance_command(
             start_timeout=start_timeout,
             seed=seed,
             shutdown_limit=shutdown_limit,
+            ros2=ros2,
             log_dir=Path(logs) if logs else None,
         ),
     )

@@ -120,6 +120,7 @@ class KitOptions:
     seed: int = 0
     shutdown_limit: float = SHUTDOWN_LIMIT
     log_dir: Optional[Path] = None
+    ros2: bool = False  # the ROS 2 face (tools/conformance/ros2_bridge.py, docs/ros2.md)
 
 
 def _fmt(u) -> str:
@@ -204,7 +205,7 @@ class Kit:
 
     def _phase(self, lockstep: bool) -> None:
         endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-        bridge = ScriptedBridge(self.run_id, self.agent, endpoint, lockstep)
+        bridge = self._bridge(endpoint, lockstep)
         self._bridges = [bridge]
         bridge.open()
         proc = self._proc = self._start(endpoint, lockstep)
@@ -243,6 +244,13 @@ class Kit:
             stop_all([proc], grace=0.5)
             for each in self._bridges:
                 each.close()
+
+    def _bridge(self, endpoint: str, lockstep: bool):
+        if self.options.ros2:
+            from swarm.tools.conformance.ros2_bridge import Ros2ScriptedBridge
+
+            return Ros2ScriptedBridge(self.run_id, self.agent, endpoint, lockstep)
+        return ScriptedBridge(self.run_id, self.agent, endpoint, lockstep)
 
     # ---- lockstep -------------------------------------------------------------------------------
 
@@ -332,12 +340,18 @@ class Kit:
             self.checks[check].saw(f"{what}: no answer")
             return
         expected = self.reference.command(rel)
-        if cmd.sense_seq != seq:
+        if not self._used(cmd, seq):
             self.checks[check].saw(f"{what}: sense_seq {cmd.sense_seq}, expected {seq}")
         elif not close(cmd.u, expected):
             self.checks[check].saw(f"{what}: u = {_fmt(cmd.u)}, reference {_fmt(expected)}")
         else:
             self.checks[check].ok()
+
+    def _used(self, cmd, seq: int) -> bool:
+        """Whether `cmd` says it was computed from measurement `seq`. A Twist (the ROS 2
+        face) says nothing of it: there the command itself, against the law of each
+        measurement, is the only witness (the scripted measurements differ every time)."""
+        return self.options.ros2 or cmd.sense_seq == seq
 
     def _fresh(self, bridge, check: str, what: str, jump: int = 1):
         """A tick with a fresh on-target-area measurement; checks its answer against the law."""
@@ -457,6 +471,9 @@ class Kit:
     def _check_status(self, bridge: ScriptedBridge, since: float, wait: float) -> None:
         check = self.checks["status"]
         found = bridge.wait_status(lambda item: item.at >= since, timeout=wait)
+        if found is None and self.options.ros2 and not bridge.statuses:
+            check.skipped = "skip: the ROS 2 face has no status topic (none was published)"
+            return
         if found is None:
             check.saw(
                 f"no status within {wait:g} s of wall time after {int(round(self.rate)) + 5} ticks"
@@ -483,7 +500,7 @@ class Kit:
         if proc.poll() is not None:
             check.saw(f"exited with status {proc.returncode} when the bridge went away")
             return None
-        fresh = ScriptedBridge(self.run_id, self.agent, endpoint, lockstep=True)
+        fresh = self._bridge(endpoint, lockstep=True)
         self._bridges.append(fresh)
         fresh.open()
         if fresh.wait_token(True, 15.0) is None:
@@ -497,7 +514,7 @@ class Kit:
             cmd = self._exchange(fresh, [self._sense(seq, rel)], state=(rel, 0.0))
             if (
                 cmd is not None
-                and cmd.sense_seq == seq
+                and self._used(cmd, seq)
                 and close(cmd.u, self.reference.command(rel))
             ):
                 check.ok(f"rejoined; the law from the new bridge's tick {seq}")
@@ -616,7 +633,7 @@ class Kit:
             lambda item: item.at >= sent and b'"final":true' in item.payload.replace(b" ", b""),
             timeout=1.0,
         )
-        if final is None:
+        if final is None and not (self.options.ros2 and not bridge.statuses):
             check.saw(f'{mode}: no final status ("final": true) after SIGTERM')
         if not check.problems:
             check.ok(f"exited in {took:.2f} s")

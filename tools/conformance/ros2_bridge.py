@@ -1,0 +1,204 @@
+"""The scripted bridge on the ROS 2 face (`swarm conformance --ros2`, docs/ros2.md).
+
+The same kit's side as `ScriptedBridge` (tools/conformance/bridge.py), speaking what the
+`--ros2` bridge speaks: the kit hands it JSON (a Sense, a Tick, a State) and it puts the
+CDR of the same message on the agent's ROS topics, with rmw_zenoh's attachment; it hands
+the kit each Twist on the agent's `cmd_vel` as the JSON Cmd the `--ros2` bridge would make
+of it (in lockstep: the open tick's seq and t). A JSON message the kit means as
+malformed (anything `decode_sense` or `decode_tick` refuses) becomes a payload that is
+not CDR of its type, which the agent must survive the same way. The agent counts as
+present while its `neighbors` subscription token is in the ROS graph.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+from typing import Optional
+
+from swarm.runtime import cdr, ros2_wire
+from swarm.runtime.keys import Keys
+from swarm.runtime.messages import DecodeError, decode_sense, decode_tick, encode_cmd
+from swarm.runtime.ros2_face import Ros2Names, Ros2Node, domain_from_env
+from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, POSE_ARRAY
+from swarm.tools.conformance.bridge import LivelinessChange, Received
+
+NOT_CDR = b"\x00\x01\x00\x00\xff"  # the header, then too little of anything
+
+
+class Ros2ScriptedBridge:
+    def __init__(self, run: str, agent: int, endpoint: str, lockstep: bool):
+        self.keys = Keys(run)
+        self.names = Ros2Names(run, domain_from_env())
+        self.agent = agent
+        self.endpoint = endpoint
+        self.lockstep = lockstep
+        self.cmds: queue.SimpleQueue[Received] = queue.SimpleQueue()
+        self.statuses: list[Received] = []
+        self.liveliness: list[LivelinessChange] = []
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._session = None
+        self._entities: list = []
+        self._open = (0, 0.0)
+        self._last_sense: tuple[Optional[int], float] = (None, 0.0)
+        self._count = 0
+        self._tokens: set[str] = set()
+        self._encoder = cdr.NeighborsEncoder(agent)
+
+    def open(self) -> None:
+        import zenoh
+
+        config = zenoh.Config()
+        config.insert_json5("mode", '"peer"')
+        config.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        session = zenoh.open(config)
+        names, agent = self.names, self.agent
+        self.node = Ros2Node(session, names, names.namespace, "swarm_conformance")
+        block = dict(express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._sense = self.node.publisher(names.neighbors(agent), NEIGHBORS, **block)
+        self._clock = self.node.publisher(names.clock, CLOCK, **block)
+        self._state = self.node.publisher(names.state, POSE_ARRAY, **block)
+        self._poses = cdr.PoseArrayEncoder([agent])
+        callback = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
+        self._entities = [
+            session.declare_subscriber(names.cmd_key(agent), callback(self._on_cmd)),
+            session.declare_subscriber(self.keys.status(agent), callback(self._on_status)),
+            session.liveliness().declare_subscriber(
+                ros2_wire.liveliness_all(names.domain), callback(self._on_token), history=True
+            ),
+        ]
+        self._session = session
+
+    def close(self) -> None:
+        session, self._session = self._session, None
+        if session is None:
+            return
+        try:
+            self.node.close()
+            for entity in self._entities:
+                entity.undeclare()
+        except Exception:  # noqa: BLE001 - a closing session may refuse; close it anyway
+            pass
+        session.close()
+
+    # ---- zenoh's receive thread ---------------------------------------------------------------
+
+    def _on_cmd(self, sample) -> None:
+        at = time.monotonic()
+        try:
+            ux, uy = cdr.decode_twist(sample.payload.to_bytes())[:2]
+        except DecodeError as error:
+            self.cmds.put(Received(at, f"not a Twist: {error}".encode()))
+            return
+        sense_seq, sense_t = self._last_sense
+        if self.lockstep:
+            seq, t = self._open
+        else:
+            seq, t = self._count, sense_t
+            self._count += 1
+        try:
+            self.cmds.put(Received(at, encode_cmd(seq, t, ux, uy, sense_seq)))
+        except ValueError as error:  # non-finite or out of range
+            self.cmds.put(Received(at, f"a Twist out of range: {error}".encode()))
+
+    def _on_status(self, sample) -> None:
+        item = Received(time.monotonic(), sample.payload.to_bytes())
+        with self._changed:
+            self.statuses.append(item)
+            self._changed.notify_all()
+
+    def _on_token(self, sample) -> None:
+        import zenoh
+
+        entity = ros2_wire.parse_token(str(sample.key_expr))
+        if (
+            entity is None
+            or entity.kind != ros2_wire.SUBSCRIPTION
+            or entity.topic != self.names.neighbors(self.agent)
+        ):
+            return
+        key = str(sample.key_expr)
+        was = bool(self._tokens)
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._tokens.add(key)
+        else:
+            self._tokens.discard(key)
+        if bool(self._tokens) == was:
+            return
+        subscribed = bool(self._sense._pub.matching_status.matching) and (
+            not self.lockstep or bool(self._clock._pub.matching_status.matching)
+        )
+        with self._changed:
+            self.liveliness.append(
+                LivelinessChange(time.monotonic(), bool(self._tokens), subscribed)
+            )
+            self._changed.notify_all()
+
+    # ---- the kit's side (ScriptedBridge's calls) ---------------------------------------------
+
+    def wait_token(self, alive: bool, timeout: float, after: float = -1.0):
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while True:
+                for change in self.liveliness:
+                    if change.alive == alive and change.at > after:
+                        return change
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._changed.wait(remaining)
+
+    def wait_status(self, predicate, timeout: float) -> Optional[Received]:
+        deadline = time.monotonic() + timeout
+        seen = 0
+        with self._changed:
+            while True:
+                for item in self.statuses[seen:]:
+                    if predicate(item):
+                        return item
+                seen = len(self.statuses)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._changed.wait(remaining)
+
+    def sense(self, payload: bytes) -> None:
+        try:
+            sense = decode_sense(payload)
+        except DecodeError:
+            self._sense.put(NOT_CDR)
+            return
+        self._last_sense = (sense.seq, sense.t)
+        self._sense.put(self._encoder.encode(sense.seq, sense.t, sense.rel, sense.unseen))
+
+    def tick(self, payload: bytes) -> None:
+        try:
+            tick = decode_tick(payload)
+        except DecodeError:
+            self._clock.put(NOT_CDR)
+            return
+        self._open = (tick.tick, tick.t)
+        self._clock.put(cdr.encode_clock(tick.t))
+
+    def state(self, payload: bytes) -> None:
+        state = json.loads(payload)
+        xy = state["positions"].get(str(self.agent), (0.0, 0.0))
+        self._state.put(self._poses.encode(state["t"], list(xy)))
+
+    def drain_cmds(self) -> list[Received]:
+        out = []
+        while True:
+            try:
+                out.append(self.cmds.get_nowait())
+            except queue.Empty:
+                return out
+
+    def next_cmd(self, timeout: float) -> Optional[Received]:
+        try:
+            return self.cmds.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None
