@@ -16,6 +16,7 @@ them per context, and publishers that put each sample with rmw_zenoh's attachmen
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 import re
@@ -53,7 +54,7 @@ class Ros2Names:
     run: str
     domain: int = 0
 
-    @property
+    @functools.cached_property  # every topic name starts with it: made once
     def namespace(self) -> str:
         return "/" + ros_name_of_run(self.run)
 

@@ -66,6 +66,8 @@ class Ros2BridgeBus:
             express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME
         )
         self._encoders = {a: cdr.NeighborsEncoder(a) for a in self.agents}
+        self._sense_topics = {a: names.neighbors(a) for a in self.agents}
+        self._cmd_keys: dict[str, tuple] = {}  # key expression -> (agent, parsed key), once
         self._sense = {
             a: self.node.publisher(names.neighbors(a), NEIGHBORS, **batched) for a in self.agents
         }
@@ -130,19 +132,27 @@ class Ros2BridgeBus:
             self._channels[topic] = recorder.ros2_channel(topic, rtype)
 
     def _record(self, topic: str, t: float, payload: bytes) -> None:
-        if self.recorder is not None:
-            self.recorder.ros2_message(self._channels[topic], t, payload)
+        self.recorder.ros2_message(self._channels[topic], t, payload)
 
     # ---- zenoh threads ---------------------------------------------------------------------
 
+    def _sender(self, key_expr: str):
+        """(agent, parsed key) of a cmd_vel key, or None for a stranger's; cached per key."""
+        known = self._cmd_keys.get(key_expr)
+        if known is None:
+            key = ros2_wire.parse_topic_key(key_expr, self.names.namespace.count("/") + 2)
+            agent = None if key is None else self.names.agent_of_topic(key.topic, "cmd_vel")
+            if agent is None or agent not in self._cmd_count:
+                return None
+            known = self._cmd_keys[key_expr] = (agent, key)  # our agents' keys: bounded
+        return known
+
     def _on_cmd(self, sample) -> None:
-        key = ros2_wire.parse_topic_key(str(sample.key_expr), self.names.namespace.count("/") + 2)
-        if key is None:
-            return
-        agent = self.names.agent_of_topic(key.topic, "cmd_vel")
-        if agent is None or agent not in self._cmd_count:
+        known = self._sender(str(sample.key_expr))
+        if known is None:
             self._senders.foreign += 1
             return
+        agent, key = known
         payload = sample.payload.to_bytes()
         message = self._command(agent, key, payload)
         with self._arrived_lock:
@@ -195,7 +205,8 @@ class Ros2BridgeBus:
         else:
             seq, t = self._cmd_count[agent], sense_t
             self._cmd_count[agent] = seq + 1
-        self._record(topic, t, payload)
+        if self.recorder is not None:
+            self._record(topic, t, payload)
         try:
             return encode_cmd(seq, t, ux, uy, sense_seq)
         except ValueError:  # a non-finite or out-of-range command
@@ -264,7 +275,8 @@ class Ros2BridgeBus:
         data = self._encoders[agent].encode(seq, t, rel, sense.get("unseen", ()))
         self._last_sense[agent] = (seq, t)
         self._sense[agent].put(data)
-        self._record(self.names.neighbors(agent), t, data)
+        if self.recorder is not None:
+            self._record(self._sense_topics[agent], t, data)
 
     def publish_tick(self, payload: bytes) -> None:
         tick = json.loads(payload)
@@ -272,7 +284,8 @@ class Ros2BridgeBus:
             self._open = (tick["tick"], tick["t"])  # before the put: answers may come at once
         data = cdr.encode_clock(tick["t"])
         self._clock.put(data)
-        self._record(self.names.clock, tick["t"], data)
+        if self.recorder is not None:
+            self._record(self.names.clock, tick["t"], data)
 
     def publish_state(self, payload: bytes) -> None:
         state = json.loads(payload)
@@ -282,7 +295,8 @@ class Ros2BridgeBus:
             flat += positions.get(str(agent), (None, None))
         data = self._poses.encode(state["t"], flat)
         self._state.put(data)
-        self._record(self.names.state, state["t"], data)
+        if self.recorder is not None:
+            self._record(self.names.state, state["t"], data)
 
     def take_cmds(self) -> list[tuple[int, bytes]]:
         if not self.lockstep:

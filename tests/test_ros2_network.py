@@ -175,3 +175,35 @@ def test_what_gets_the_face_wrong_is_one_line_each_and_the_run_goes_on(tmp_path)
     # answered every tick
     row = verdict["per_agent"]["3"]
     assert row["alive"] and row["deaths"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_conformance_checks_our_ros2_agent_by_the_same_rules(tmp_path):
+    result = harness.run_swarm(
+        "conformance",
+        TRIANGLE,
+        "--id",
+        "3",
+        "--ros2",
+        "--json",
+        "--logs",
+        tmp_path,
+        "--",
+        *harness.SWARM,
+        "agent",
+        "{config}",
+        "--id",
+        "{id}",
+        "--run",
+        "{run}",
+        "--connect",
+        "{connect}",
+        "{lockstep_flag}",
+        "--ros2",
+        timeout=240,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads(result.stdout)
+    results = {c["name"]: c["result"] for c in report["checks"]}
+    assert report["passed"] and set(results.values()) == {"pass"}, report["checks"]

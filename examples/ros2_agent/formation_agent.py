@@ -69,6 +69,7 @@ class FormationAgent(Node):
                 self.parents, self.lengths = (i, j), (d, d)
                 self.area = math.sqrt(3) / 4 * d**2
         self.held = None  # (t, seq, rel)
+        self.last_tick = None  # lockstep: the newest /clock time
         self.pending = None  # lockstep: the /clock time still to answer
         self.pub = self.create_publisher(Twist, "cmd_vel", 10)
         if self.lockstep:
@@ -106,7 +107,15 @@ class FormationAgent(Node):
 
     def on_neighbors(self, msg):
         m = (stamp(msg.header.stamp), msg.seq, {int(a): (p.x, p.y) for a, p in zip(msg.ids, msg.rel)})
-        if self.held is None or m[1] > self.held[1] or m[0] < self.held[0]:
+        if any(p not in m[2] and p not in msg.unseen for p in self.parents):
+            return  # lacks a neighbour the law needs: dropped, the held one stays
+        held, last = self.held, self.last_tick
+        # the newest; a lower seq only once the held one is stale (or a new bridge's clock
+        # went back before it)
+        behind = held is None or (
+            last is not None and (last - held[0] > self.stale_after or last < held[0] - 1e-9)
+        )
+        if held is None or m[1] > held[1] or behind:
             self.held = m
         if not self.lockstep:
             self.answer(m[0])
@@ -116,6 +125,7 @@ class FormationAgent(Node):
 
     def on_clock(self, msg):
         t = stamp(msg.clock)
+        self.last_tick = t
         if self.held is not None and self.held[0] >= t - 1e-9:
             self.answer(t)
         else:

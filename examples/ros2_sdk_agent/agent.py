@@ -83,6 +83,7 @@ def law(rel):
 
 # ---- the node ----
 held, held_at = None, 0.0  # the newest measurement: (t, seq, rel), and when it came (wall)
+last_tick = None  # lockstep: the newest /clock time
 lock = threading.Condition()
 stop = threading.Event()
 
@@ -98,9 +99,15 @@ def on_neighbors(msg):
         m = (stamp(msg.header.stamp), int(msg.seq), rel)
     except (TypeError, ValueError):
         return
+    if not all(a in rel or a in msg.unseen for a in parents):
+        return  # lacks a neighbour the law needs: dropped, the held one stays
     with lock:
-        # the newest one; a lower seq only once the held one is stale (a new bridge)
-        if held is None or m[1] > held[1] or m[0] < held[0]:
+        # the newest one; a lower seq only once the held one is stale (or a new bridge's
+        # clock went back before it)
+        behind = last_tick is not None and (
+            last_tick - held[0] > stale_after or last_tick < held[0] - 1e-9
+        ) if held is not None else True
+        if held is None or m[1] > held[1] or behind:
             held, held_at = m, time.monotonic()
         lock.notify_all()
     if not lockstep:
@@ -116,8 +123,10 @@ def answer(now_t):
 
 
 def on_clock(msg):
+    global last_tick
     t = stamp(msg.clock)
-    with lock:  # the tick's measurement may still be on its way (another callback thread)
+    with lock:
+        last_tick = t  # the tick's measurement may still be on its way (another callback thread)
         lock.wait_for(lambda: held is not None and held[0] >= t - 1e-9, timeout=0.2)
     answer(t)
 
