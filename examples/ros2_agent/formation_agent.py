@@ -110,12 +110,9 @@ class FormationAgent(Node):
         if any(p not in m[2] and p not in msg.unseen for p in self.parents):
             return  # lacks a neighbour the law needs: dropped, the held one stays
         held, last = self.held, self.last_tick
-        # the newest; a lower seq only once the held one is stale (or a new bridge's clock
-        # went back before it)
-        behind = held is None or (
-            last is not None and (last - held[0] > self.stale_after or last < held[0] - 1e-9)
-        )
-        if held is None or m[1] > held[1] or behind:
+        # the newest; a lower seq only once the held one is stale
+        stale = held is not None and last is not None and last - held[0] > self.stale_after
+        if held is None or m[1] > held[1] or stale:
             self.held = m
         if not self.lockstep:
             self.answer(m[0])
@@ -126,6 +123,8 @@ class FormationAgent(Node):
     def on_clock(self, msg):
         t = stamp(msg.clock)
         self.last_tick = t
+        if self.held is not None and t < self.held[0] - 1e-9:
+            self.held = None  # a clock before the held measurement: a new bridge's
         if self.held is not None and self.held[0] >= t - 1e-9:
             self.answer(t)
         else:

@@ -102,12 +102,9 @@ def on_neighbors(msg):
     if not all(a in rel or a in msg.unseen for a in parents):
         return  # lacks a neighbour the law needs: dropped, the held one stays
     with lock:
-        # the newest one; a lower seq only once the held one is stale (or a new bridge's
-        # clock went back before it)
-        behind = last_tick is not None and (
-            last_tick - held[0] > stale_after or last_tick < held[0] - 1e-9
-        ) if held is not None else True
-        if held is None or m[1] > held[1] or behind:
+        # the newest one; a lower seq only once the held one is stale
+        stale = held is not None and last_tick is not None and last_tick - held[0] > stale_after
+        if held is None or m[1] > held[1] or stale:
             held, held_at = m, time.monotonic()
         lock.notify_all()
     if not lockstep:
@@ -123,10 +120,13 @@ def answer(now_t):
 
 
 def on_clock(msg):
-    global last_tick
+    global held, last_tick
     t = stamp(msg.clock)
     with lock:
-        last_tick = t  # the tick's measurement may still be on its way (another callback thread)
+        last_tick = t
+        if held is not None and t < held[0] - 1e-9:
+            held = None  # a clock before the held measurement: a new bridge's
+        # the tick's measurement may still be on its way (another callback thread)
         lock.wait_for(lambda: held is not None and held[0] >= t - 1e-9, timeout=0.2)
     answer(t)
 
