@@ -313,3 +313,25 @@ def test_ros_name_tokens():
     for bad in ("paper-fig1", "1abc", "a__b", "a_", ""):
         with pytest.raises(ValueError, match="ROS 2 name"):
             ros2_wire.check_ros_token(bad, "run")
+
+
+# ---- what --ros2 does not do yet: one line, exit 1 ---------------------------------------
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (("compose", "configs/triangle.yaml", "--ros2"), "error: --ros2: not yet for compose"),
+        (("up", "configs/triangle.yaml", "--ros2", "--hosts", "2"), "error: --hosts: not yet"),
+        (("up", "configs/triangle.yaml", "--ros2", "--secure", "x"), "error: --secure: not yet"),
+        (("bridge", "configs/triangle.yaml", "--ros2", "--secure", "x"), "error: --secure: not"),
+    ],
+)
+def test_what_ros2_does_not_do_yet_is_one_line(args, expected):
+    from typer.testing import CliRunner
+
+    from swarm.tools.cli.main import app
+
+    result = CliRunner().invoke(app, [str(ROOT / a) if a.endswith(".yaml") else a for a in args])
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert result.output.strip().splitlines()[0].startswith(expected), result.output

@@ -151,10 +151,14 @@ def compose(
     agent_image: Optional[str] = typer.Option(
         None, "--agent-image", help="the image your agents (--agent-cmd) run in; default: --image"
     ),
+    ros2: bool = typer.Option(False, "--ros2", help="the ROS 2 face (docs/ros2.md): not yet"),
 ) -> None:
     """Write the docker-compose file running CONFIG: routers, the bridge, one service per agent."""
     from swarm.formation.graph import Formation
     from swarm.tools.deploy.compose_compat import COMPAT_LEVELS
+
+    if ros2:
+        fail("--ros2: not yet for compose (run swarm up --ros2, or bridge/agent --ros2 by hand)")
 
     if compat not in COMPAT_LEVELS:
         fail(f"--compat: {compat!r} is not one of {', '.join(COMPAT_LEVELS)}")

@@ -221,6 +221,8 @@ def bridge(
     formation_config = _with_sensing_flags(formation_config, noise, noise_rel, range_)
     formation_config = with_zenoh_config(formation_config, zenoh_config_file)
     run_id = run_id_or_fail(run, formation_config)
+    if ros2 and secure is not None:
+        fail(_ROS2_SECURE)
     identity = None
     if secure is not None:
         from swarm.tools.deploy.credentials import load_secure
@@ -253,8 +255,6 @@ def bridge(
     if check_tolerance(tolerance) is not None:
         options.tolerance = tolerance
     check_live_port(live)
-    if ros2 and secure is not None:
-        fail(_ROS2_SECURE)
     if not jsonl:  # under `swarm up`, which has warned already
         _warn_if_fast_start(formation_config)
     agent_flags = (" --lockstep" if lockstep else "") + (" --ros2" if ros2 else "")
