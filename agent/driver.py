@@ -60,10 +60,17 @@ def check_ids(formation, ids: Sequence[int], option: str = "--ids") -> None:
 
 @contextmanager
 def hosted(
-    session, keys, formation, ids: Sequence[int], lockstep: bool, misbehave: Optional[str] = None
+    session,
+    keys,
+    formation,
+    ids: Sequence[int],
+    lockstep: bool,
+    misbehave: Optional[str] = None,
+    ros2=None,
 ) -> Iterator[list]:
     """The agents `ids` of `formation` on `session`, under `keys`: fresh `Agent`s on fresh
-    buses. On leaving: every agent's final status, then its bus undeclared."""
+    buses. On leaving: every agent's final status, then its bus undeclared.
+    `ros2`: the run's `Ros2Names`, to speak the ROS 2 face (agent/ros2_bus.py)."""
     from swarm.agent.agent_bus import ZenohAgentBus
     from swarm.agent.core import Agent
 
@@ -81,11 +88,27 @@ def hosted(
         if formation.config.exchange == "peer":  # agents that talk to each other
             from swarm.agent.peer import PeerAgent as agent_type
             from swarm.agent.peer import PeerAgentBus as bus_type
+        counter = None
+        if ros2 is not None:
+            import itertools
+
+            from swarm.agent.ros2_bus import Ros2AgentBus
+
+            counter = itertools.count()  # entity ids of the session, as rmw_zenoh's context
         for agent_id in ids:
-            more = {}
-            if formation.config.exchange == "peer" and formation.config.peer_carriage == "direct":
-                more["direct_from"] = formation.roles[agent_id].parents
-            bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express, **more)
+            if ros2 is not None:
+                bus = Ros2AgentBus(
+                    session, keys, ros2, agent_id, lockstep, express=express, counter=counter
+                )
+                bus.rate_hz = formation.config.rate_hz  # /clock's time -> the tick number
+            else:
+                more = {}
+                if (
+                    formation.config.exchange == "peer"
+                    and formation.config.peer_carriage == "direct"
+                ):
+                    more["direct_from"] = formation.roles[agent_id].parents
+                bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express, **more)
             stack.callback(bus.close)
             # ticks from its first measurement
             agent = agent_type(formation, agent_id, bus, lockstep=lockstep, start=None)
@@ -110,6 +133,7 @@ def drive(
     stop,
     misbehave: Optional[str] = None,
     groups: Optional[list] = None,
+    ros2=None,
 ) -> None:
     """Run `agents` until `stop` is set: each announced once it listens, then ticked on its
     measurements (wall clock) or on the bridge's ticks (lockstep). `groups`: [(session,
@@ -121,7 +145,12 @@ def drive(
         if not lockstep:
             run_wall(agents, stop)  # announces every agent first
             return
-        fanouts = [TickFanout(s, keys, members) for s, members in groups or [(session, agents)]]
+        if ros2 is not None:
+            from swarm.agent.ros2_bus import Ros2TickFanout
+
+            fanouts = [Ros2TickFanout(session, ros2, agents, agents[0].bus.rate_hz)]
+        else:
+            fanouts = [TickFanout(s, keys, members) for s, members in groups or [(session, agents)]]
         try:
             # after the tick subscription: the bridge starts ticking once it sees them
             for agent in agents:
@@ -153,6 +182,7 @@ def main(
     on_connected: Optional[Callable[[], None]] = None,
     option: str = "--ids",
     identities: Optional[dict] = None,
+    ros2: bool = False,
 ) -> None:
     """A process running the agents `ids` on one client session until SIGINT / SIGTERM.
 
@@ -160,7 +190,7 @@ def main(
     identities: {id: its credentials file}: a secured host, each agent on a session of its
     own (one identity per session, which the router's ACL holds to that agent's keys).
     `on_connected()` is called once the session is open and the agents' keys are declared.
-    `option` names the flag the ids came from, in errors."""
+    `option` names the flag the ids came from, in errors. `ros2`: speak the ROS 2 face."""
     from swarm.formation.graph import Formation
     from swarm.runtime.keys import Keys
     from swarm.runtime.session import open_with_retry, use_one_network_thread, zenoh_config
@@ -171,6 +201,14 @@ def main(
     if (misbehave or identity is not None) and len(ids) != 1:
         raise ValueError(f"{option}: --misbehave and --secure run one agent per process")
     keys = Keys(run)
+    names = None
+    if ros2:
+        from swarm.runtime.ros2_face import Ros2Names, domain_from_env
+
+        if misbehave:
+            raise ValueError("--misbehave: not yet with --ros2")
+        names = Ros2Names(run, domain_from_env())
+        names.namespace  # noqa: B018 -- a run id that is no ROS name fails here, not later
     zconf = zenoh_config(config.transport, "agent", connect=connect)
     if identity is not None:
         from swarm.runtime.secure import secured_client
@@ -197,10 +235,12 @@ def main(
         if session is None:
             return
         stack.callback(session.close)
-        agents = stack.enter_context(hosted(session, keys, formation, ids, lockstep, misbehave))
+        agents = stack.enter_context(
+            hosted(session, keys, formation, ids, lockstep, misbehave, ros2=names)
+        )
         if on_connected is not None:
             on_connected()
-        drive(session, keys, agents, lockstep, stop, misbehave)
+        drive(session, keys, agents, lockstep, stop, misbehave, ros2=names)
 
 
 def _drive_secured_host(

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-from swarm.agent.bus import ZenohAgentBus
+from swarm.agent.agent_bus import ZenohAgentBus
 from swarm.agent.core import Agent
 from swarm.formation.exchange import Heard, NeighbourTable, relative_in_frame
 from swarm.runtime.messages import DecodeError, EncodeError, encode_cmd

@@ -21,7 +21,7 @@ The model (all agents at once, numpy) has:
 - `recorded() -> {field: (n,) or (n, 2) array}`, in the order of `recorded`;
 - `headings() -> (n,)` rad, if it turns frames.
 
-Built in: `formation.plant`'s models. Users add models through the entry point group
+Built in: `formation.dynamics`' models. Users add models through the entry point group
 `swarm.plants`, each naming a `PlantModel` (docs/realism.md shows one).
 """
 

@@ -198,6 +198,15 @@ class NothingRan(Event):
     """Stopped before the first plant step: no verdict follows, nothing was recorded."""
 
 
+@event("ros2_problem")
+@dataclass(frozen=True)
+class Ros2Problem(Event):
+    """A `--ros2` run met a message it could not take (wrong type, bad CDR, another type
+    hash): one line, and the run goes on (docs/ros2.md)."""
+
+    text: str
+
+
 @event("bad_message")
 @dataclass(frozen=True)
 class BadMessage(Event):

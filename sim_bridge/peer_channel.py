@@ -23,7 +23,7 @@ from typing import Optional
 from swarm.formation.exchange import Localiser, PeerChannel
 from swarm.runtime.messages import MAX_ABS, DecodeError
 from swarm.runtime.peer_messages import decode_peer, encode_loc
-from swarm.sim_bridge.bus import ZenohBridgeBus
+from swarm.sim_bridge.bridge_bus import ZenohBridgeBus
 
 BROADCAST_QUEUE = 1 << 16
 

@@ -72,6 +72,10 @@ AS_BEFORE = [
     ),
     (ev.Verdict(VERDICT), {"event": "verdict", "verdict": VERDICT}),
     (ev.NothingRan(), {"event": "nothing_ran"}),
+    (
+        ev.Ros2Problem("agent 4: a Twist of another type hash"),
+        {"event": "ros2_problem", "text": "agent 4: a Twist of another type hash"},
+    ),
     (ev.BadMessage("run: not JSON"), {"event": "bad_message", "error": "run: not JSON"}),
     (ev.Done("r-3", error=None), {"event": "done", "run": "r-3", "error": None}),
 ]

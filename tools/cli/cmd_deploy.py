@@ -155,6 +155,7 @@ def compose(
     impair: Optional[str] = typer.Option(
         None, "--impair", help="kernel impairments on the containers' links: not yet"
     ),
+    ros2: bool = typer.Option(False, "--ros2", help="the ROS 2 face (docs/ros2.md): not yet"),
 ) -> None:
     """Write the docker-compose file running CONFIG: routers, the bridge, one service per agent."""
     from swarm.formation.graph import Formation
@@ -165,6 +166,8 @@ def compose(
             "--impair: not yet for compose; `swarm up CONFIG --hosts-netns N --impair ...` "
             "impairs namespace hosts (docs/network.md)"
         )
+    if ros2:
+        fail("--ros2: not yet for compose (run swarm up --ros2, or bridge/agent --ros2 by hand)")
 
     if compat not in COMPAT_LEVELS:
         fail(f"--compat: {compat!r} is not one of {', '.join(COMPAT_LEVELS)}")

@@ -36,6 +36,8 @@ AnswerTicks = option(table.LOCKSTEP)
 ConnectTimeout = option(table.CONNECT_TIMEOUT)
 Secure = option(table.SECURE)
 
+Ros2 = option(table.ROS2)
+
 # --- the fault flags (over the config's `faults:` section, formation/faults_config.py) ------
 
 DelayMs = option(table.DELAY_MS)

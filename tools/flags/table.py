@@ -162,6 +162,14 @@ EXCHANGE = Flag(
     "own localisation to their children); overrides the config's exchange: (docs/exchange.md)",
 )
 
+ROS2 = Flag(
+    "--ros2",
+    "ros2",
+    "flag",
+    False,
+    "speak the ROS 2 face: rmw_zenoh's keys, CDR, attachments, tokens (docs/ros2.md)",
+)
+
 AGENT_SIDE = (
     CONNECT,
     ZENOH_CONFIG,
@@ -224,6 +232,7 @@ VERBS: dict[str, Verb] = {
                 "--live-host", "live_host", "str", "127.0.0.1", "address the live server listens on"
             ),
             EXCHANGE,
+            ROS2,
         ),
     ),
     "agent": Verb(
@@ -234,6 +243,7 @@ VERBS: dict[str, Verb] = {
             MISBEHAVE,
             SECURE,
             EXCHANGE,
+            ROS2,
         ),
     ),
     "host": Verb(
@@ -291,7 +301,7 @@ VERBS: dict[str, Verb] = {
                 help=(
                     "your agent's command template for every agent, e.g. 'my-agent --id {id} --connect "
                     "{connect}' (placeholders {id} {run} {connect} {config} {rate_hz} {lockstep} "
-                    "{lockstep_flag}; docs/protocol.md)"
+                    "{lockstep_flag} {zenoh_config} {ros_namespace}; docs/protocol.md)"
                 ),
             ),
             Flag(
@@ -327,6 +337,7 @@ VERBS: dict[str, Verb] = {
                 "zenoh transport: tcp, udp (best effort) or quic (TLS, certificates made per run)",
             ),
             EXCHANGE,
+            ROS2,
         ),
     ),
     "pool-bridge": Verb(

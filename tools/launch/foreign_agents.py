@@ -37,7 +37,15 @@ PLACEHOLDERS = (
     "lockstep",
     "lockstep_flag",
     "zenoh_config",
+    "ros_namespace",
 )
+
+
+def ros_namespace(run: str, agent: int) -> str:
+    """The ROS namespace of an agent's node in a `--ros2` run (docs/ros2.md)."""
+    from swarm.runtime.ros2_face import Ros2Names
+
+    return Ros2Names(run).agent_namespace(agent)
 
 
 def fill(
@@ -63,6 +71,7 @@ def fill(
         "lockstep": "true" if lockstep else "false",
         "lockstep_flag": "--lockstep" if lockstep else "",
         "zenoh_config": zenoh_config,
+        "ros_namespace": ros_namespace(run, agent),
     }
     return [word.format(**values) for word in words if lockstep or word != "{lockstep_flag}"]
 

@@ -100,6 +100,7 @@ class _Reporter:
                 bridge_events.Died: self._happened,
                 bridge_events.Start: self._happened,
                 bridge_events.Stop: self._happened,
+                bridge_events.Ros2Problem: self._ros2_problem,
             }
         )
 
@@ -142,6 +143,9 @@ class _Reporter:
         extra = {k: v for k, v in event.to_dict().items() if k not in ("event", "t")}
         self._say(f"{event.name} at t = {event.t:.2f} s {extra if extra else ''}".rstrip())
 
+    def _ros2_problem(self, event: bridge_events.Ros2Problem) -> None:
+        self._say(f"ros2: {event.text}")
+
 
 def bridge(
     *,
@@ -172,6 +176,7 @@ def bridge(
     live,
     live_host,
     exchange,
+    ros2=False,
 ) -> int:
     from swarm.runtime.session import TransportError
     from swarm.sim_bridge.bridge import BridgeOptions, Limits
@@ -191,6 +196,10 @@ def bridge(
         exchange=exchange,
     )
     run_id = run_id_or_fail(run, formation_config)
+    if ros2 and secure is not None:
+        fail(_ROS2_SECURE)
+    if ros2 and formation_config.exchange == "peer":
+        fail(_ROS2_PEER)
     identity = None
     if secure is not None:
         from swarm.tools.deploy.credentials import load_secure
@@ -225,7 +234,8 @@ def bridge(
     check_live_port(live)
     if not jsonl:  # under `swarm up`, which has warned already
         _warn_if_fast_start(formation_config)
-    reporter = _Reporter(jsonl, config, " --lockstep" if lockstep else "")
+    agent_flags = (" --lockstep" if lockstep else "") + (" --ros2" if ros2 else "")
+    reporter = _Reporter(jsonl, config, agent_flags)
     with user_errors(TransportError, NothingRan, OSError, prefix="bridge"):
         try:
             verdict = main(
@@ -238,6 +248,7 @@ def bridge(
                 options=options,
                 identity=identity,
                 live=None if live is None else (live_host, live),
+                ros2=ros2,
             )
         except NothingRan:
             if jsonl:  # `swarm up` says it, from the nothing_ran event
@@ -264,6 +275,7 @@ def agent(
     misbehave,
     secure,
     exchange,
+    ros2=False,
 ) -> int:
     from swarm.runtime.session import TransportError
 
@@ -271,6 +283,10 @@ def agent(
         config, zenoh_config_file=zenoh_config_file, exchange=exchange
     )
     run_id = run_id_or_fail(run, formation_config)
+    if ros2 and secure is not None:
+        fail(_ROS2_SECURE)
+    if ros2 and formation_config.exchange == "peer":
+        fail(_ROS2_PEER)
     identity = None
     if secure is not None:
         from swarm.runtime.secure import agent_identity
@@ -297,6 +313,7 @@ def agent(
             misbehave=misbehave,
             identity=identity,
             on_connected=lambda: _say_connected(agent_id, run_id, connect, lockstep),
+            ros2=ros2,
         )
     return EXIT_OK
 
@@ -365,6 +382,7 @@ def up(
     impair,
     transport,
     exchange,
+    ros2=False,
 ) -> int:
     from swarm.tools.launch import agent_fork
     from swarm.tools.launch.up import UpOptions, up
@@ -399,6 +417,14 @@ def up(
         fail(
             "--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)"
         )
+    if ros2 and secure is not None:
+        fail(_ROS2_SECURE)
+    if ros2 and formation_config.exchange == "peer":
+        fail(_ROS2_PEER)
+    if ros2 and hosts:
+        fail("--hosts: not yet with --ros2 (one process per agent)")
+    if ros2 and misbehave:
+        fail("--misbehave: not yet with --ros2")
     secure_run = None
     if secure is not None:
         from swarm.tools.deploy.credentials import load_secure
@@ -413,7 +439,10 @@ def up(
         json_out=json_out,
         run=run_id_or_fail(run, formation_config) if run else None,
         # the bridge lays the same flags over the same file (tools/flags/table.py writes them)
-        bridge_flags=dict(**fault_and_sensing, tolerance=tolerance, live=live, exchange=exchange),
+        bridge_flags=dict(
+            **fault_and_sensing, tolerance=tolerance, live=live, exchange=exchange, ros2=ros2
+        ),
+        ros2=ros2,
         agent_args=_misbehaving_agents(misbehave or [], formation_config),
         hosts=hosts,
         foreign=_foreign_agents(agent_cmd, agent_cmd_for or [], formation_config, hosts, misbehave),
@@ -495,6 +524,10 @@ def check_record_path(record) -> None:
             if not os.access(parent, os.W_OK | os.X_OK):
                 fail(f"--record {record}: cannot write in {parent}")
             return
+
+
+_ROS2_SECURE = "--secure: not yet with --ros2 (the ACL covers the JSON keys only)"
+_ROS2_PEER = "--ros2: not yet with exchange: peer (the ROS 2 face carries measured neighbours only)"
 
 
 def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):

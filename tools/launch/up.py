@@ -72,6 +72,7 @@ class UpOptions:
     transport: str = "tcp"
     client_zenoh_config: Optional[str] = None  # set by up() for quic: the CA to check with
     exchange: Optional[str] = None  # --exchange for every agent and host (docs/exchange.md)
+    ros2: bool = False  # the ROS 2 face (docs/ros2.md): our agents get --ros2 too
 
 
 class BridgeEvents:
@@ -367,7 +368,7 @@ def agent_commands(
             if foreign is not None and foreign.covers(agent_id)
             else [
                 *swarm,
-                *argv("agent", config_path, agent_id=agent_id, **common),
+                *argv("agent", config_path, agent_id=agent_id, ros2=options.ros2, **common),
                 *(options.agent_args or {}).get(agent_id, ()),
             ],
         )
@@ -448,6 +449,7 @@ class _Supervisor:
                 bridge_events.Finished: self.on_finished,
                 bridge_events.Verdict: self.on_verdict,
                 bridge_events.Text: self.on_text,
+                bridge_events.Ros2Problem: self.on_ros2_problem,
                 bridge_events.Ended: self.on_ended,
             }
         )
@@ -550,6 +552,9 @@ class _Supervisor:
             self.progress.note(
                 f"up: agent {event.agent} died ({event.reason}) at t = {event.t:.2f} s"
             )
+
+    def on_ros2_problem(self, event: bridge_events.Ros2Problem) -> None:
+        self.progress.note(f"up: ros2: {event.text}")
 
     def on_finished(self, event: bridge_events.Finished) -> None:
         if not self.agents_stopped:
