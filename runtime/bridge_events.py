@@ -198,6 +198,24 @@ class NothingRan(Event):
     """Stopped before the first plant step: no verdict follows, nothing was recorded."""
 
 
+@event("gust_start")
+@dataclass(frozen=True)
+class GustStart(Event):
+    """A scenario's gust starts (formation/scenario.py); `index`: its place in `scenario:`."""
+
+    t: float
+    index: int
+
+
+@event("gust_end")
+@dataclass(frozen=True)
+class GustEnd(Event):
+    """A scenario's gust ends; `index`: its place in `scenario:`."""
+
+    t: float
+    index: int
+
+
 @event("ros2_problem")
 @dataclass(frozen=True)
 class Ros2Problem(Event):

@@ -218,7 +218,8 @@ class Bridge:
         self.plant.watchdog(t, self.config.cmd_timeout)
         if self.gusts is not None:
             for index, on in self.gusts.changes(t):
-                self._event("gust_start" if on else "gust_end", event=index)
+                kind = bridge_events.GustStart if on else bridge_events.GustEnd
+                self._event(kind(self.t, index=index))
         self.plant.step(self.plant_dt)
         if self.gusts is not None:
             self.gusts.push(self.plant, self.plant_dt)

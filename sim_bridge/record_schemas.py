@@ -78,7 +78,7 @@ EVENT_SCHEMA = {
             ],
         },
         "agent": {"type": ["integer", "null"]},
-        "event": {"type": "integer", "description": "gust_*: its index in the scenario"},
+        "index": {"type": "integer", "description": "gust_*: its index in the scenario"},
         "realtime": {
             "type": "object",
             "description": "falling_behind: the assessment so far (docs/realtime.md)",

@@ -38,7 +38,7 @@ def write(tmp_path: Path, document, name: str = "bad.yaml") -> Path:
     [
         ("name: [unclosed\n", ["bad.yaml:2: expected ',' or ']', but got '<stream end>'"]),
         ("- just\n- a list\n", ["bad.yaml: expected a mapping of config fields"]),
-        ({**TRIANGLE, "Kappa": 2}, ["Kappa: unknown key"]),
+        ({**TRIANGLE, "Kappa": 2}, ["Kappa: unknown key; did you mean 'kappa'?"]),
         (
             {**TRIANGLE, "faults": {"links": [{"loss": {"p": 2}}]}},
             ["faults.links[0].loss.p: must be in [0, 1]"],

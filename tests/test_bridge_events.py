@@ -72,6 +72,8 @@ AS_BEFORE = [
     ),
     (ev.Verdict(VERDICT), {"event": "verdict", "verdict": VERDICT}),
     (ev.NothingRan(), {"event": "nothing_ran"}),
+    (ev.GustStart(0.4, index=0), {"event": "gust_start", "t": 0.4, "index": 0}),
+    (ev.GustEnd(0.7, index=0), {"event": "gust_end", "t": 0.7, "index": 0}),
     (
         ev.Ros2Problem("agent 4: a Twist of another type hash"),
         {"event": "ros2_problem", "text": "agent 4: a Twist of another type hash"},

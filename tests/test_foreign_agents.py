@@ -277,5 +277,8 @@ def test_a_secured_run_with_minimal_agents_converges_through_the_routers_acl(tmp
         f"3={MINIMAL_CMD}",  # no identity: the router refuses its session
         timeout=120,
     )
-    verdict = json.loads(without.stdout.strip().splitlines()[-1])
-    assert without.returncode == 3 and not verdict["converged"]
+    # refused, the agent exits before the run starts: the run ends at once, naming it and
+    # its log, rather than blaming the law (issue 26)
+    assert without.returncode == 1, (without.stdout[-2000:], without.stderr[-2000:])
+    last = without.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: up: agent 3 exited with status") and "its log:" in last

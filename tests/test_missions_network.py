@@ -146,7 +146,7 @@ def test_a_lockstep_run_with_gusts_equals_the_twin_and_records_each_event(tmp_pa
     problem = first_difference(run.times, run.positions, twin.positions(0))
     assert problem is None, problem
     events = [e for e in read_topic(tmp_path / "run.mcap", "/events") if "gust" in e["kind"]]
-    assert [(e["kind"], e["event"], e["t"]) for e in events] == [
+    assert [(e["kind"], e["index"], e["t"]) for e in events] == [
         ("gust_start", 0, 0.4),
         ("gust_end", 0, 0.7),
         ("gust_start", 1, 1.2),

@@ -308,7 +308,10 @@ class Kit:
                 bridge = self._restart(bridge, proc)
             else:
                 self._wall_checks(bridge, proc)
-                bridge = self._wall_restart(bridge, proc)
+                if self.options.ros2:
+                    self._not_on_ros2_face("restart")
+                else:
+                    bridge = self._wall_restart(bridge, proc)
             self._shutdown(bridge, proc, lockstep)
         except AgentGone as error:
             self.gone.append(f"{mode}: {error}")
@@ -678,6 +681,19 @@ class Kit:
 
     # ---- wall clock ------------------------------------------------------------------------------
 
+    def _not_on_ros2_face(self, *names: str) -> None:
+        """The wall-clock parts of these checks are not yet on the ROS 2 face: they read a
+        Cmd's seq, t and sense_seq, which a Twist does not carry (docs/ros2.md). A check
+        that passed in lockstep keeps its pass and says so; one that runs only on the wall
+        clock is skipped, saying why."""
+        why = "wall clock: not yet on the ROS 2 face (a Twist carries no seq, t or sense_seq)"
+        for name in names:
+            check = self.checks[name]
+            if check.ran:
+                check.ok(why)
+            else:
+                check.skipped = f"skip: {why}"
+
     def _wall_send(self, bridge: ScriptedBridge, seq: int, rel) -> None:
         self._state(bridge, rel)
         bridge.sense(encode_sense(seq, WALL_T0 + (seq - WALL_SEQ0) / self.rate, rel))
@@ -737,9 +753,12 @@ class Kit:
             except DecodeError as error:
                 checks["wall-clock"].saw(f"invalid Cmd: {error}")
         self._wall_law(cmds, sent, stream, last_sent, (lower, overtaken))
-        self._wall_newest(cmds, top, lower, newer, overtaken)
-        self._wall_stamps(cmds)
-        self._wall_throttle(cmds, burst_ends[-1], period)
+        if self.options.ros2:  # the kit reads these from a Cmd; a Twist carries none of them
+            self._not_on_ros2_face("newest", "wall-stamps", "throttle")
+        else:
+            self._wall_newest(cmds, top, lower, newer, overtaken)
+            self._wall_stamps(cmds)
+            self._wall_throttle(cmds, burst_ends[-1], period)
         self._wall_stale(cmds, last_sent, stale_by)
         self._wall_held = seq  # the highest seq the agent was sent
 
