@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -380,7 +381,11 @@ def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
         typer.echo(str(picture))
 
 
-def _with_bar(todo, failed, work):
+@contextmanager
+def sweep_bar(todo: int):
+    """One progress bar over a sweep's runs, on stderr with the other talk (stdout carries
+    only the paths of what was written); yields `update(status, **bar_update)`. The local
+    sweep and the cluster's (tools/cli/sweep_cluster.py) share it."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -399,16 +404,20 @@ def _with_bar(todo, failed, work):
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
-    # stderr, with the other talk; stdout carries only the paths of what was written
     with Progress(*columns, transient=False, console=Console(stderr=True)) as bar:
         task = bar.add_task("runs", total=todo, status="")
+        yield lambda status, **update: bar.update(task, status=status, **update)
+
+
+def _with_bar(todo, failed, work):
+    with sweep_bar(todo) as update:
 
         def advance(spec, outcome):
             if not outcome.ok:
                 failed.append(spec)
             status = f"last: {spec.cell.key} r{spec.repeat}"
             status += f", {len(failed)} failed" if failed else ""
-            bar.update(task, advance=1, status=status)
+            update(status, advance=1)
 
         return work(advance)
 

@@ -150,31 +150,14 @@ def _summary(report) -> None:
 
 
 def _with_bar(todo: int, failed: list, work):
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from swarm.tools.cli.cmd_sweep import sweep_bar
 
-    columns = (
-        TextColumn("[bold]sweep"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[status]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, transient=False, console=Console(stderr=True)) as bar:
-        task = bar.add_task("runs", total=todo, status="")
+    with sweep_bar(todo) as update:
 
         def advance(tally, spec, outcome):
             if outcome is not None and not outcome.ok:
                 failed.append(spec)
             status = f"{tally.failed} failed, {tally.retried} retried, {tally.rerun} rerun"
-            bar.update(task, completed=tally.done, status=status)
+            update(status, completed=tally.done)
 
         return work(advance)

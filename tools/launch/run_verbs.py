@@ -196,10 +196,7 @@ def bridge(
         exchange=exchange,
     )
     run_id = run_id_or_fail(run, formation_config)
-    if ros2 and secure is not None:
-        fail(_ROS2_SECURE)
-    if ros2 and formation_config.exchange == "peer":
-        fail(_ROS2_PEER)
+    _check_ros2(ros2, secure, formation_config)
     identity = None
     if secure is not None:
         from swarm.tools.deploy.credentials import load_secure
@@ -283,10 +280,7 @@ def agent(
         config, zenoh_config_file=zenoh_config_file, exchange=exchange
     )
     run_id = run_id_or_fail(run, formation_config)
-    if ros2 and secure is not None:
-        fail(_ROS2_SECURE)
-    if ros2 and formation_config.exchange == "peer":
-        fail(_ROS2_PEER)
+    _check_ros2(ros2, secure, formation_config)
     identity = None
     if secure is not None:
         from swarm.runtime.secure import agent_identity
@@ -417,10 +411,7 @@ def up(
         fail(
             "--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)"
         )
-    if ros2 and secure is not None:
-        fail(_ROS2_SECURE)
-    if ros2 and formation_config.exchange == "peer":
-        fail(_ROS2_PEER)
+    _check_ros2(ros2, secure, formation_config)
     if ros2 and hosts:
         fail("--hosts: not yet with --ros2 (one process per agent)")
     if ros2 and misbehave:
@@ -526,8 +517,14 @@ def check_record_path(record) -> None:
             return
 
 
-_ROS2_SECURE = "--secure: not yet with --ros2 (the ACL covers the JSON keys only)"
-_ROS2_PEER = "--ros2: not yet with exchange: peer (the ROS 2 face carries measured neighbours only)"
+def _check_ros2(ros2: bool, secure, formation_config) -> None:
+    """What --ros2 does not do yet, one line each (docs/ros2.md)."""
+    if ros2 and secure is not None:
+        fail("--secure: not yet with --ros2 (the ACL covers the JSON keys only)")
+    if ros2 and formation_config.exchange == "peer":
+        fail(
+            "--ros2: not yet with exchange: peer (the ROS 2 face carries measured neighbours only)"
+        )
 
 
 def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):
