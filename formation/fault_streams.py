@@ -29,6 +29,7 @@ from swarm.formation.faults_config import (
     FaultsConfig,
     LinkFaults,
 )
+from swarm.formation.stream_draws import rows
 
 # Plant times are sums of float steps; a message due at 0.15000000000000002 is due at 0.15.
 TIME_EPS = 1e-9
@@ -124,16 +125,12 @@ class LinkStream:
     def next_fates(self, count: int) -> Fates:
         """The fates of the next `count` messages at once (the twin): the same draws in the
         same order, the same arithmetic on arrays."""
-        draws = np.empty((count, 7))
-        uniforms, normals, random, normal = (
-            draws[:, :5],
-            draws[:, 5:],
-            self.rng.random,
-            self.rng.standard_normal,
-        )
-        for m in range(count):  # each message's draw as `draw` takes it, in place
-            random(out=uniforms[m])
-            normal(out=normals[m])
+        draws = rows(self.rng, count, 5, 2)  # the raw words at once, read as numpy reads them
+        if draws is None:  # not numpy's PCG64: each message's draw as `draw` takes it
+            draws = np.empty((count, 7))
+            for m in range(count):
+                self.rng.random(out=draws[m, :5])
+                self.rng.standard_normal(out=draws[m, 5:])
         faults = self.faults
         lost = np.zeros(count, dtype=bool)
         if faults.loss is not None and faults.loss.kind == "iid":
