@@ -119,9 +119,11 @@ class TwinBatch:
 class _Links:
     """Every (run, agent) link of one direction: its faults, stream and pending messages.
 
-    Pending messages sit in `capacity` slots per link; each has a delivery time, an
-    order (submission order on the link, which breaks ties as the bridge's heap does),
-    the message's seq, its send time and its payload.
+    A pending message has a delivery time, an order (submission order on the link, which
+    breaks ties as the bridge's heap does), the message's seq, its send time and its
+    payload. It waits in a calendar under the plant step at which it falls due (the
+    first step whose time reaches its delivery time), so a step touches only the
+    messages due in it, not every pending one.
     """
 
     def __init__(
@@ -131,11 +133,11 @@ class _Links:
         n: int,
         direction: int,
         messages: int,
-        width: int,
+        plant_hz: float,
     ):
         B = len(configs)
         name = DIRECTIONS[direction]
-        self.direction = direction
+        self.direction, self.n, self.plant_hz = direction, n, plant_hz
         self.trivial = np.ones((B, n), dtype=bool)
         self.no_overtaking = np.zeros((B, n), dtype=bool)  # a delay model with reorder: false
         self.lost = np.zeros((B, n, messages), dtype=bool)
@@ -158,21 +160,15 @@ class _Links:
         self.drawn = np.zeros((B, n), dtype=np.int64)
         self.last_deliver_at = np.full((B, n), -np.inf)
         self.outages = _Outages(configs, n, name)
-        capacity = 4
-        self.used = np.zeros((B, n, capacity), dtype=bool)
-        self.due = np.zeros((B, n, capacity))
-        self.order = np.zeros((B, n, capacity), dtype=np.int64)
-        self.seq = np.zeros((B, n, capacity), dtype=np.int64)
-        self.sent = np.zeros((B, n, capacity))
-        self.payload = np.zeros((B, n, capacity, width))
-        self.next_due = math.inf
+        # step -> messages falling due then: (b, a, deliver_at, order, seq, sent, payload)
+        self.calendar: dict[int, list[tuple]] = {}
 
     def submit(self, mask: np.ndarray, t: float, seq: int, payload: np.ndarray) -> None:
         """Messages of the links in `mask` (B, n), sent at `t` with `seq` and payload (B, n, w)."""
         mask = mask & ~self.outages.covers(t)  # an outage loses a message before any draw
         on_time = mask & self.trivial
         drawing = mask & ~self.trivial
-        at = np.full(mask.shape, t)
+        now = round(t * self.plant_hz)  # t is step / plant_hz
         if drawing.any():
             b, a = np.nonzero(drawing)
             m = self.drawn[b, a]
@@ -180,16 +176,16 @@ class _Links:
             kept = ~self.lost[b, a, m]
             b, a, m = b[kept], a[kept], m[kept]
             first = self._scheduled_at(b, a, t + self.delay_s[b, a, m])
-            self._push(b, a, first, 2 * seq, t, seq, payload)
+            self._push(now, b, a, first, 2 * seq, t, seq, payload)
             d = self.dup[b, a, m]
             b, a, m = b[d], a[d], m[d]
             if b.size:
                 again = self._scheduled_at(b, a, t + self.dup_delay_s[b, a, m])
-                self._push(b, a, again, 2 * seq + 1, t, seq, payload)
+                self._push(now, b, a, again, 2 * seq + 1, t, seq, payload)
         if on_time.any():
             b, a = np.nonzero(on_time)
-            self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], at[b, a])
-            self._push(b, a, at[b, a], 2 * seq, t, seq, payload)
+            self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], t)
+            self._push(now, b, a, np.full(b.size, t), 2 * seq, t, seq, payload)
 
     def _scheduled_at(self, b, a, deliver_at):
         hold_back = self.no_overtaking[b, a]
@@ -199,54 +195,55 @@ class _Links:
         self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], deliver_at)
         return deliver_at
 
-    def _push(self, b, a, deliver_at, order, t, seq, payload) -> None:
+    def _due_step(self, now: int, deliver_at: np.ndarray) -> np.ndarray:
+        """The first step s >= now whose time s / plant_hz reaches deliver_at, within
+        TIME_EPS: where `take_due` would first find the message due."""
+        hz = self.plant_hz
+        step = np.ceil((deliver_at - TIME_EPS) * hz) - 1.0  # one below, by rounding
+        for _ in range(3):
+            step = np.where(deliver_at <= step / hz + TIME_EPS, step, step + 1.0)
+        return np.maximum(step, now).astype(np.int64)
+
+    def _push(self, now, b, a, deliver_at, order, t, seq, payload) -> None:
         if b.size == 0:
             return
-        free = ~self.used[b, a]
-        if not free.any(axis=-1).all():
-            self._grow()
-            free = ~self.used[b, a]
-        slot = np.argmax(free, axis=-1)
-        self.used[b, a, slot] = True
-        self.due[b, a, slot] = deliver_at
-        self.order[b, a, slot] = order
-        self.seq[b, a, slot] = seq
-        self.sent[b, a, slot] = t
-        self.payload[b, a, slot] = payload[b, a]
-        self.next_due = min(self.next_due, float(np.min(deliver_at)))
-
-    def _grow(self) -> None:
-        def wider(array, fill):
-            extra = np.full(
-                array.shape[:2] + (array.shape[2],) + array.shape[3:], fill, array.dtype
-            )
-            return np.concatenate([array, extra], axis=2)
-
-        self.used = wider(self.used, False)
-        self.due, self.order = wider(self.due, 0.0), wider(self.order, 0)
-        self.seq, self.sent = wider(self.seq, 0), wider(self.sent, 0.0)
-        self.payload = wider(self.payload, 0.0)
+        steps = self._due_step(now, deliver_at)
+        values = payload[b, a]
+        first, last = int(steps.min()), int(steps.max())
+        groups = [(first, slice(None))] if first == last else None
+        if groups is None:
+            groups = [(int(s), steps == s) for s in np.unique(steps).tolist()]
+        for step, rows in groups:
+            part = (b[rows], a[rows], deliver_at[rows], order, seq, t, values[rows])
+            self.calendar.setdefault(step, []).append(part)
 
     def take_due(self, t: float):
         """The messages due at `t`, one per link at a time in delivery order:
         yields (b, a, seq, sent, payload) index arrays and values."""
-        if self.next_due > t + TIME_EPS:
+        parts = self.calendar.pop(round(t * self.plant_hz), None)
+        if not parts:
             return
-        used = self.used
-        due = used & (self.due <= t + TIME_EPS)
-        while True:
-            links = due.any(axis=-1)
-            if not links.any():
-                break
-            b, a = np.nonzero(links)
-            mine = due[b, a]
-            when = np.where(mine, self.due[b, a], np.inf)
-            first = mine & (when == when.min(axis=-1, keepdims=True))
-            slot = np.argmin(np.where(first, self.order[b, a], np.iinfo(np.int64).max), axis=-1)
-            used[b, a, slot] = False
-            due[b, a, slot] = False
-            yield b, a, self.seq[b, a, slot], self.sent[b, a, slot], self.payload[b, a, slot]
-        self.next_due = float(np.where(used, self.due, np.inf).min())
+        if len(parts) == 1:
+            b, a, due, order, seq, sent, payload = parts[0]
+            order = np.full(b.size, order)
+            seq, sent = np.full(b.size, seq), np.full(b.size, sent)
+        else:
+            b, a, due, payload = (np.concatenate([p[i] for p in parts]) for i in (0, 1, 2, 6))
+            order, seq, sent = (
+                np.concatenate([np.full(p[0].size, p[i]) for p in parts]) for i in (3, 4, 5)
+            )
+        link = b * self.n + a
+        by = np.lexsort((order, due, link))  # per link, by delivery time, then order
+        link = link[by]
+        if link.size < 2 or (link[1:] != link[:-1]).all():  # one message per link
+            yield b[by], a[by], seq[by], sent[by], payload[by]
+            return
+        start = np.r_[True, link[1:] != link[:-1]]
+        index = np.arange(link.size)
+        rank = index - np.maximum.accumulate(np.where(start, index, 0))
+        for r in range(int(rank.max()) + 1):
+            pick = by[rank == r]
+            yield b[pick], a[pick], seq[pick], sent[pick], payload[pick]
 
 
 class _Outages:
@@ -356,8 +353,8 @@ class _Twin:
         self.ring_t = np.zeros((B, n, RING_SLOTS))
         self.ring_rel = np.zeros((B, n, RING_SLOTS, 4))
         ticks = math.floor(self.duration * self.rate_hz + 1) + 2
-        self.sense = _Links(configs, seeds, n, SENSE, ticks, 4)
-        self.cmd = _Links(configs, seeds, n, CMD, ticks, 2)
+        self.sense = _Links(configs, seeds, n, SENSE, ticks, self.plant_hz)
+        self.cmd = _Links(configs, seeds, n, CMD, ticks, self.plant_hz)
         pairs = [
             (k, q, parent - 1) for k, ps in enumerate(self.parents) for q, parent in enumerate(ps)
         ]
