@@ -27,10 +27,27 @@ def _compiled(function):
         return numba.njit(nogil=True)(function)
 
 
-def _velocities(
-    x, parent_i, parent_j, d2_i, d2_j, k_area, half_k, dist_parent, dist_d2, kappa, v_max, out
-):
+@numba.njit(inline="always")
+def _triangle(rix, riy, rjx, rjy, di, dj, target, half_k, kappa):
+    """One triangle agent's velocity from its parents' offsets r_i, r_j."""
+    ei = rix * rix + riy * riy - di
+    ej = rjx * rjx + rjy * rjy - dj
+    c = 0.5 * half_k * (rix * rjy - riy * rjx) - target
+    # -c J w with w = r_j - r_i and J w = (-w_y, w_x)
+    return (
+        kappa * (ei * rix + ej * rjx + c * (rjy - riy)),
+        kappa * (ei * riy + ej * rjy - c * (rjx - rix)),
+    )
+
+
+def _velocities(x, parents, constants, scalars, dist_parent, out):
     """Write the layered law's velocities for state `x` into `out` (both (2, n, B)).
+
+    The formation's numbers come packed in few arguments, since numba checks the type
+    of every argument at each call (on one formation its cost is a share of the call):
+    parents = (parent_i, parent_j), constants = (d2_i, d2_j, k_area) per triangle agent,
+    scalars = (half_k, dist_d2, kappa, v_max). Returns nothing: boxing a returned array
+    costs more again.
 
     Triangle agent a sits in row a + 2 with parents in rows parent_i[a], parent_j[a]:
     u = kappa [e_i r_i + e_j r_j - c J (r_j - r_i)], e_p = |r_p|^2 - d2_p[a],
@@ -38,6 +55,15 @@ def _velocities(
     u = kappa (|r|^2 - dist_d2) r; row 0 the leader, u = 0. Then each speed is capped
     at v_max (inf: no cap).
     """
+    parent_i = parents[0]
+    parent_j = parents[1]
+    d2_i = constants[0]
+    d2_j = constants[1]
+    k_area = constants[2]
+    half_k = scalars[0]
+    dist_d2 = scalars[1]
+    kappa = scalars[2]
+    v_max = scalars[3]
     px = x[0]
     py = x[1]
     ux = out[0]
@@ -51,26 +77,46 @@ def _velocities(
         err = kappa * (rx * rx + ry * ry - dist_d2)
         ux[1, b] = err * rx
         uy[1, b] = err * ry
-    for a in range(parent_i.shape[0]):
-        k = a + 2
-        i = parent_i[a]
-        j = parent_j[a]
-        di = d2_i[a]
-        dj = d2_j[a]
-        target = k_area[a]
-        for b in range(samples):
-            xk = px[k, b]
-            yk = py[k, b]
-            rix = px[i, b] - xk
-            riy = py[i, b] - yk
-            rjx = px[j, b] - xk
-            rjy = py[j, b] - yk
-            ei = rix * rix + riy * riy - di
-            ej = rjx * rjx + rjy * rjy - dj
-            c = 0.5 * half_k * (rix * rjy - riy * rjx) - target
-            # -c J w with w = r_j - r_i and J w = (-w_y, w_x)
-            ux[k, b] = kappa * (ei * rix + ej * rjx + c * (rjy - riy))
-            uy[k, b] = kappa * (ei * riy + ej * rjy - c * (rjx - rix))
+    if samples == 1:  # one formation: no inner loop of one pass per agent (about 1.5x faster)
+        px1 = px[:, 0]
+        py1 = py[:, 0]
+        ux1 = ux[:, 0]
+        uy1 = uy[:, 0]
+        for a in range(parent_i.shape[0]):
+            k = a + 2
+            i = parent_i[a]
+            j = parent_j[a]
+            ux1[k], uy1[k] = _triangle(
+                px1[i] - px1[k],
+                py1[i] - py1[k],
+                px1[j] - px1[k],
+                py1[j] - py1[k],
+                d2_i[a],
+                d2_j[a],
+                k_area[a],
+                half_k,
+                kappa,
+            )
+    else:
+        for a in range(parent_i.shape[0]):
+            k = a + 2
+            i = parent_i[a]
+            j = parent_j[a]
+            di = d2_i[a]
+            dj = d2_j[a]
+            target = k_area[a]
+            for b in range(samples):
+                ux[k, b], uy[k, b] = _triangle(
+                    px[i, b] - px[k, b],
+                    py[i, b] - py[k, b],
+                    px[j, b] - px[k, b],
+                    py[j, b] - py[k, b],
+                    di,
+                    dj,
+                    target,
+                    half_k,
+                    kappa,
+                )
     if v_max < np.inf:
         for k in range(x.shape[1]):
             for b in range(samples):
@@ -79,7 +125,6 @@ def _velocities(
                     scale = v_max / speed
                     ux[k, b] *= scale
                     uy[k, b] *= scale
-    return out
 
 
 velocities = _compiled(_velocities)

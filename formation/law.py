@@ -304,20 +304,12 @@ class CompiledBatchLaw:
         self.k_area = np.ascontiguousarray(self.half_k * law.tri_area, dtype=float)
         self.kappa = float(law.kappa)
         self.v_max = np.inf if law.v_max is None else float(law.v_max)
+        # packed for the kernel (formation/kernel.py says why)
+        self._parents = np.ascontiguousarray(np.stack([self.parent_i, self.parent_j]), np.int64)
+        self._constants = np.ascontiguousarray(np.stack([self.d2_i, self.d2_j, self.k_area]))
+        self._scalars = np.array([self.half_k, self.dist_d2, self.kappa, self.v_max])
 
     def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write the velocities for state `x` (2, n, B) into `out` (same shape)."""
-        return self._velocities(
-            x,
-            self.parent_i,
-            self.parent_j,
-            self.d2_i,
-            self.d2_j,
-            self.k_area,
-            self.half_k,
-            self.dist_parent,
-            self.dist_d2,
-            self.kappa,
-            self.v_max,
-            out,
-        )
+        self._velocities(x, self._parents, self._constants, self._scalars, self.dist_parent, out)
+        return out
