@@ -15,13 +15,17 @@ def test_every_contract_key_gets_a_row_and_a_missing_one_says_not_run():
 
 def test_a_goal_is_met_or_not_by_the_measured_value():
     lockstep = {"rtf": 25.0, "rtf_recording": 19.0, "rtf_bound_from_floor": 150.0}
-    mcap = {"value": 6.1, "workload": "w", "baseline": {"json_dumps_us_per_msg": 6.5}}
+    mcap = {"value": 6.1, "workload": "w", "baseline": {"json_dumps_us_per_msg": 5.5}}
     rows = {
         row.split("|")[1].strip(" `"): row
         for row in table({"lockstep_rtf": lockstep, "mcap_us_per_msg": mcap}).splitlines()[2:]
     }
     assert rows["lockstep_rtf"].rstrip(" |").endswith("yes")
-    assert rows["mcap_us_per_msg"].rstrip(" |").endswith("no")
+    assert rows["mcap_us_per_msg"].rstrip(" |").endswith("no")  # 1.11× json.dumps
+    # the goal is the ratio to json.dumps in the same run, whatever the absolute figure
+    mcap.update(value=7.9, vs_json_dumps=0.83, baseline={"json_dumps_us_per_msg": 9.5})
+    row = by_key(table({"mcap_us_per_msg": mcap}))["mcap_us_per_msg"]
+    assert row.rstrip(" |").endswith("yes") and "0.83× json.dumps" in row and "7.9 µs" in row
 
 
 def by_key(text: str) -> dict[str, str]:

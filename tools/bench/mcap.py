@@ -30,7 +30,11 @@ import numpy as np
 
 from swarm.runtime.messages import VERSION
 
-GOAL_US = 5.0
+# The goal is the ratio to `json.dumps` of the same records, measured in the same run: the
+# absolute figure moves with the machine (5 µs held on the developers' machine and missed on
+# the 2-core one of issue 30 while the ratio held on both), the ratio much less.
+GOAL_VS_JSON_DUMPS = 1.0
+GOAL_US = 5.0  # the developers' machine's figure, reported beside the ratio
 
 # CPU time of this process: what recording costs the bridge, whatever else the
 # (shared) machine is doing; wall time under load says more about the neighbours.
@@ -310,11 +314,15 @@ def measure(quick: bool = False) -> dict:
         )
 
     mean = 1e6 * raw_total / messages  # the bridge records sense/cmd from their wire bytes
+    ratio = mean / (1e6 * dumps / dumps_messages)
     return {
         "value": round(mean, 3),
         "unit": "us/msg",
-        "goal": GOAL_US,
-        "meets_goal": mean <= GOAL_US,
+        "goal": GOAL_VS_JSON_DUMPS,
+        "goal_of": "vs_json_dumps",
+        "meets_goal": ratio <= GOAL_VS_JSON_DUMPS,
+        "goal_us": GOAL_US,
+        "meets_goal_us": mean <= GOAL_US,
         "workload": f"paper-fig1, {seconds:g} s of plant time at its config rates, {messages} messages",
         "per_topic_us_per_msg": per_topic,
         "with_dict_sense_cmd_us_per_msg": round(1e6 * total / messages, 3),
@@ -323,7 +331,7 @@ def measure(quick: bool = False) -> dict:
         "compression": DEFAULT_COMPRESSION,
         "chunk_size": DEFAULT_CHUNK_SIZE,
         "clock": "process CPU time, best of %d" % repeats,
-        "vs_json_dumps": round(mean / (1e6 * dumps / dumps_messages), 3),
+        "vs_json_dumps": round(ratio, 3),
         "baseline": {
             "json_dumps_us_per_msg": round(1e6 * dumps / dumps_messages, 3),
             "framing_us_per_msg": by_compression[DEFAULT_COMPRESSION or "none"][

@@ -130,10 +130,14 @@ def _offline(r: dict) -> tuple[str, Optional[bool]]:
 
 
 def _mcap(r: dict) -> tuple[str, Optional[bool]]:
+    """Met by the ratio to `json.dumps` in the same run (tools/bench/mcap.py says why)."""
+    ratio = r.get("vs_json_dumps")
+    if ratio is None:  # a file from before the ratio was reported
+        ratio = r["value"] / r["baseline"]["json_dumps_us_per_msg"]
     return (
-        f"**{_fmt(r['value'])} µs/msg** ({r['workload']}; json.dumps alone "
-        f"{_fmt(r['baseline']['json_dumps_us_per_msg'])})"
-    ), r["value"] <= 5
+        f"**{_fmt(ratio)}× json.dumps**, **{_fmt(r['value'])} µs/msg** ({r['workload']}; "
+        f"json.dumps alone {_fmt(r['baseline']['json_dumps_us_per_msg'])} µs)"
+    ), ratio <= 1.0
 
 
 def _startup(r: dict) -> tuple[str, Optional[bool]]:
@@ -210,7 +214,12 @@ ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] =
         _rtf_floor,
     ),
     ("offline_agent_steps_per_s", "offline simulator, agent-steps/s", ">= 2e7", _offline),
-    ("mcap_us_per_msg", "recording cost per message", "<= 5 µs", _mcap),
+    (
+        "mcap_us_per_msg",
+        "recording cost per message, over `json.dumps` of the same records",
+        "<= 1.0× (5 µs on the developers' machine)",
+        _mcap,
+    ),
     (
         "startup_s",
         "`swarm up` of the paper formation to the plant's first step; `swarm --help`",
