@@ -127,4 +127,56 @@ def _velocities(x, parents, constants, scalars, dist_parent, out):
                     uy[k, b] *= scale
 
 
+def _velocities_one(x, parents, constants, scalars, dist_parent, out):
+    """`_velocities` for one formation (B = 1) whose `x` and `out` are C-contiguous: each
+    coordinate is then a plain row (a reshape), which numba indexes faster than the
+    strided view `x[0, :, 0]` (about 1 µs of 6.5 on the 1,000-agent lattice)."""
+    n = x.shape[1]
+    rows = x.reshape((2, n))
+    velocity = out.reshape((2, n))
+    px = rows[0]
+    py = rows[1]
+    ux = velocity[0]
+    uy = velocity[1]
+    parent_i = parents[0]
+    parent_j = parents[1]
+    d2_i = constants[0]
+    d2_j = constants[1]
+    k_area = constants[2]
+    half_k = scalars[0]
+    dist_d2 = scalars[1]
+    kappa = scalars[2]
+    v_max = scalars[3]
+    ux[0] = 0.0
+    uy[0] = 0.0
+    rx = px[dist_parent] - px[1]
+    ry = py[dist_parent] - py[1]
+    err = kappa * (rx * rx + ry * ry - dist_d2)
+    ux[1] = err * rx
+    uy[1] = err * ry
+    for a in range(parent_i.shape[0]):
+        k = a + 2
+        i = parent_i[a]
+        j = parent_j[a]
+        ux[k], uy[k] = _triangle(
+            px[i] - px[k],
+            py[i] - py[k],
+            px[j] - px[k],
+            py[j] - py[k],
+            d2_i[a],
+            d2_j[a],
+            k_area[a],
+            half_k,
+            kappa,
+        )
+    if v_max < np.inf:
+        for k in range(n):
+            speed = np.hypot(ux[k], uy[k])
+            if speed > v_max:
+                scale = v_max / speed
+                ux[k] *= scale
+                uy[k] *= scale
+
+
 velocities = _compiled(_velocities)
+velocities_one = _compiled(_velocities_one)

@@ -288,9 +288,12 @@ class CompiledBatchLaw:
     """
 
     def __init__(self, law: LayeredLaw, samples: int):
-        from swarm.formation.kernel import velocities  # numba: loaded only where the simulator runs
+        from swarm.formation.kernel import (  # numba: loaded only where the simulator runs
+            velocities,
+            velocities_one,
+        )
 
-        self._velocities = velocities
+        self._velocities, self._velocities_one = velocities, velocities_one
         self.n, self.samples = law.n, samples
         row = np.empty(law.n, dtype=np.int64)
         row[law.order] = np.arange(law.n)
@@ -311,5 +314,8 @@ class CompiledBatchLaw:
 
     def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write the velocities for state `x` (2, n, B) into `out` (same shape)."""
-        self._velocities(x, self._parents, self._constants, self._scalars, self.dist_parent, out)
+        kernel = self._velocities
+        if x.shape[2] == 1 and x.flags.c_contiguous and out.flags.c_contiguous:
+            kernel = self._velocities_one  # one formation in plain rows (formation/kernel.py)
+        kernel(x, self._parents, self._constants, self._scalars, self.dist_parent, out)
         return out
