@@ -104,6 +104,15 @@ def zenoh_config(
     from_file = path is not None
 
     mode = {"bridge": "peer", "router": "router"}.get(role, transport.mode)
+    if (
+        role not in ("bridge", "router")
+        and from_file
+        and "mode" not in transport.model_fields_set
+        and not _unset(config, "mode")
+    ):
+        # the file's mode, as every other setting the config leaves at its default: a
+        # `swarm up --hosts-netns` host of peer carriage is a peer of the others (netns_hosts.py)
+        mode = json.loads(config.get_json("mode"))
     _insert(config, "mode", mode, "transport.mode")
 
     listen = list(listen or transport.listen)

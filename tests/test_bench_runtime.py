@@ -170,11 +170,13 @@ def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_th
     config = paper_config()
     sizes = message_sizes(config)
     assert sizes.cmd > 40 and sizes.tick > 20 and all(size > 20 for size in sizes.sense.values())
-    for pattern in ("lockstep", "batched"):
-        with EchoFloor(config, pattern, ids=[1, 3]) as floor:
+    assert all(sizes.loc[a] > sizes.peer[a] > 20 for a in sizes.loc)  # peer mode's messages
+    assert sizes.parents[3] == (1, 2)
+    for pattern in ("lockstep", "batched", "peer", "peer_direct"):
+        with EchoFloor(config, pattern, ids=[1, 2, 3]) as floor:
             out = floor.lockstep(seconds=0.3, warmup=5)
             trips = floor.round_trips(20)
-        assert out["agents"] == 2 and out["ticks"] > 0 and out["ticks_per_s"] > 0, out
+        assert out["agents"] == 3 and out["ticks"] > 0 and out["ticks_per_s"] > 0, out
         assert len(trips) == 20 and min(trips) > 0
     t = floor_trial(3, settle=0.3, window=0.6)
     assert t["missing_at_start"] == 0 and t["agents_reporting"] == 3

@@ -270,3 +270,39 @@ def test_after_a_kill_9_the_processes_die_and_the_next_run_removes_the_namespace
         removed = remove_orphans()  # what the next run does first
     assert len([name for name in removed if name.startswith(prefix)]) == 4
     assert _namespaces(prefix) == []
+
+
+@pytest.mark.timeout(120)
+def test_direct_peer_carriage_crosses_the_impaired_links_host_to_host_and_converges(tmp_path):
+    """exchange: peer, peer_carriage: direct on two agent hosts: each host's session is a
+    zenoh peer of the other, so the broadcasts between them go host to host through the
+    kernel's impairments, nothing of ours in between (docs/network.md, peer exchange)."""
+    import yaml
+
+    from swarm.runtime.run_config import load_config
+
+    data = load_config(ROOT / "configs" / "paper-fig1-saturated.yaml").model_dump(mode="json")
+    data.pop("transport")  # left to the hosts' zenoh files: peers of each other
+    data.update(exchange="peer", peer_carriage="direct")
+    config = tmp_path / "peer-direct.yaml"
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    result = subprocess.run(
+        [*harness.SWARM, "up", str(config), "--hosts-netns", "2", "--transport", "udp",
+         "--impair", "delay=20ms jitter=5ms loss=5%", "--until-converged", "--duration", "20",
+         "--json", "--seed", "3"],
+        capture_output=True, text=True, timeout=100, start_new_session=True,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    verdict = json.loads(result.stdout.strip().splitlines()[-1])
+    assert verdict["converged"] is True
+    assert verdict["peer"]["carriage"] == "direct" and verdict["peer"]["malformed"] == 0
+    network = verdict["network"]
+    # The kernel's view while the run went: each agent host holds a link with the bridge's
+    # host and one with the other agent host (10.78.0.2 <-> .3), not only the star.
+    assert network["sessions"]["h1"] == ["10.78.0.1", "10.78.0.3"], network["sessions"]
+    assert network["sessions"]["h2"] == ["10.78.0.1", "10.78.0.2"], network["sessions"]
+    # and the impairment acted on it: every host's delay line held and let go every packet,
+    # and nftables dropped some arriving at each agent host
+    for name, line in network["delay_lines"].items():
+        assert line["received"] == line["accepted"] > 0, (name, line)
+    assert all(network["loss_drops"][host] > 0 for host in ("h1", "h2")), network

@@ -296,3 +296,28 @@ def test_zenoh_takes_the_one_thread_runtime_and_runs_its_tasks_on_the_receive_th
     got, threads = done.stdout.split("] ", 1)
     assert got == "[b'hi'"
     assert "'tx'" not in threads and "'app'" not in threads
+
+
+def test_a_zenoh_files_mode_stands_unless_the_config_sets_transport_mode(tmp_path):
+    """The netns hosts of direct peer carriage are zenoh peers by their file (netns_hosts.py);
+    a config that says `transport.mode` still has the last word."""
+    path = tmp_path / "peer.json5"
+    path.write_text('{"mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:7601"]}}')
+    connect = ["tcp/127.0.0.1:7500"]
+    from_file = zenoh_config(TransportConfig(config_file=str(path)), "agent", connect=connect)
+    assert get(from_file, "mode") == "peer"
+    assert get(from_file, "listen/endpoints") == ["tcp/127.0.0.1:7601"]
+    said = TransportConfig(config_file=str(path), mode="client")
+    assert get(zenoh_config(said, "agent", connect=connect), "mode") == "client"
+
+
+def test_zenoh_config_on_the_command_line_leaves_the_configs_unset_transport_fields_unset(tmp_path):
+    from pathlib import Path
+
+    from swarm.runtime.run_config import load_config
+    from swarm.tools.flags.overlay import overlay
+
+    config = load_config(Path(__file__).resolve().parents[1] / "configs" / "triangle.yaml")
+    laid = overlay(config, zenoh_config_file=str(tmp_path / "z.json5"))
+    assert laid.transport.config_file == str(tmp_path / "z.json5")
+    assert "mode" not in laid.transport.model_fields_set

@@ -30,6 +30,7 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "control_rtt": _lazy("swarm.tools.bench.runtime", "control_rtt"),
     "loop_lateness": _lazy("swarm.tools.bench.runtime", "loop_lateness"),
     "lockstep_rtf": _lazy("swarm.tools.bench.runtime", "lockstep_rtf"),
+    "lockstep_peer_rtf": _lazy("swarm.tools.bench.runtime", "lockstep_peer_rtf"),
     "max_agents": _lazy("swarm.tools.bench.max_agents", "max_agents"),
     "max_hosted_agents": _lazy("swarm.tools.bench.max_agents", "max_hosted_agents"),
     "sweep_twin_speedup": _lazy("swarm.tools.bench.sweep_twin"),

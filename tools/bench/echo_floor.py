@@ -18,6 +18,13 @@ Patterns (`--pattern`):
 - `batched`: a cheaper lockstep exchange the runtime does not use (yet). Per tick one
   express put on a shared key carries every agent's measurement; each echo takes its
   slice and answers with a command; the peer waits for all N.
+- `peer`: the lockstep exchange of peer mode with the simulated channel
+  (docs/exchange.md). Per tick the peer puts N localisations and the tick; each echo
+  keeps its localisation and answers the tick with its broadcast, then a command; once
+  all N commands are in, the peer hands each broadcast on to the sender's children (one
+  `heard` put per link), which the echoes keep.
+- `peer_direct`: the same with direct carriage: each echo subscribes to its parents' own
+  broadcast keys, and the peer only takes the broadcasts in.
 - `wall`: the wall-clock exchange. On an absolute-deadline schedule at `rate_hz` the
   peer puts N measurements (a deadline it missed entirely is skipped); each echo
   answers every measurement, stamping when its handler ran.
@@ -39,7 +46,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
-PATTERNS = ("lockstep", "batched", "wall")
+PATTERNS = ("lockstep", "batched", "wall", "peer", "peer_direct")
 HEAD = struct.Struct("<QId")  # tick, agent id, when the echo's handler ran (monotonic s)
 
 
@@ -50,6 +57,9 @@ class Sizes:
     sense: dict[int, int]
     cmd: int
     tick: int
+    loc: dict[int, int]  # peer mode: each agent's localisation, and its broadcast
+    peer: dict[int, int]
+    parents: dict[int, tuple[int, ...]]
 
 
 def message_sizes(config) -> Sizes:
@@ -59,6 +69,7 @@ def message_sizes(config) -> Sizes:
 
     from swarm.formation.graph import Formation
     from swarm.runtime.messages import encode_cmd, encode_tick
+    from swarm.runtime.peer_messages import encode_loc, encode_peer
     from swarm.sim_bridge.sensors import Sensors
 
     formation = Formation(config)
@@ -67,7 +78,11 @@ def message_sizes(config) -> Sizes:
     seq, t = 123_456, 1234.56
     sense = {a: len(b) for a, b in sensors.encode_all(seq, t, p, formation.ids).items()}
     cmd = len(encode_cmd(seq, t, 0.1234567890123456, -0.9876543210987654, seq))
-    return Sizes(sense=sense, cmd=cmd, tick=len(encode_tick(seq, t)))
+    heading = -2.718281828459045
+    loc = {a: len(encode_loc(seq, t, *p[a - 1].tolist(), heading)) for a in formation.ids}
+    peer = {a: len(encode_peer(a, seq, t, *p[a - 1].tolist())) for a in formation.ids}
+    parents = {a: formation.roles[a].parents for a in formation.ids}
+    return Sizes(sense, cmd, len(encode_tick(seq, t)), loc, peer, parents)
 
 
 class _Keys:
@@ -77,9 +92,16 @@ class _Keys:
         self.all = f"{self.root}/all"  # the batched pattern's one message per tick
         self.every_cmd = f"{self.root}/agent/*/cmd"
         self.every_alive = f"{self.root}/alive/*"
+        self.every_peer = f"{self.root}/agent/*/peer"
 
     def sense(self, agent: int) -> str:
         return f"{self.root}/agent/{agent}/sense"
+
+    def peer(self, agent: int) -> str:
+        return f"{self.root}/agent/{agent}/peer"
+
+    def heard(self, agent: int) -> str:
+        return f"{self.root}/agent/{agent}/heard"
 
     def cmd(self, agent: int) -> str:
         return f"{self.root}/agent/{agent}/cmd"
@@ -100,6 +122,8 @@ def _echo(
     cmd_size: int,
     offset: int,
     width: int,
+    peer_size: int = 0,
+    parents: tuple[int, ...] = (),
 ) -> None:
     """One agent's stand-in: answer on zenoh's receive thread until stdin closes or SIGTERM."""
     import zenoh
@@ -141,7 +165,35 @@ def _echo(
     def callback(handler):
         return zenoh.handlers.Callback(handler, indirect=False)
 
-    if pattern == "lockstep":
+    if pattern in ("peer", "peer_direct"):
+        # the broadcast: as the agent's (agent/peer.py), published just before the command
+        broadcast = session.declare_publisher(
+            keys.peer(agent),
+            express=True,
+            congestion_control=congestion,
+            priority=zenoh.Priority.REAL_TIME,
+        )
+        mine = struct.pack("<I", agent) + _filler_of(peer_size - 12)
+        heard: list = []  # what it hears of its parents, kept (the agent's NeighbourTable)
+
+        def on_peer_tick(sample) -> None:
+            head = sample.payload.to_bytes()[:8]
+            broadcast.put(head + mine)
+            cmd.put(head + tail)
+
+        def on_heard(sample) -> None:
+            heard.append(sample.payload.to_bytes())
+            if len(heard) > 64:
+                del heard[:32]
+
+        sources = [keys.heard(agent)] if pattern == "peer" else [keys.peer(a) for a in parents]
+        subscribers = [
+            session.declare_subscriber(keys.sense(agent), callback(on_sense)),
+            *(session.declare_subscriber(key, callback(on_heard)) for key in sources),
+            session.declare_subscriber(keys.tick, callback(on_peer_tick)),
+        ]
+        subscribers.append(broadcast)
+    elif pattern == "lockstep":
         subscribers = [
             session.declare_subscriber(keys.sense(agent), callback(on_sense)),
             session.declare_subscriber(keys.tick, callback(on_tick)),
@@ -249,6 +301,24 @@ class EchoFloor:
             self.keys.every_alive, lambda sample: alive.add(str(sample.key_expr)), history=True
         )
         self._entities = [self._cmds, self._alive, self._tick, self._all, *self._sense.values()]
+        self._peer_pattern = self.pattern in ("peer", "peer_direct")
+        if self._peer_pattern:
+            # the localisation goes out as the measurement does (the same batched puts), in
+            # its own size; broadcasts come in on zenoh's receive thread, and with the
+            # simulated channel each goes on to the sender's children as the bridge's do
+            self._broadcasts: list[bytes] = []
+            self._peer_in = self.session.declare_subscriber(
+                self.keys.every_peer,
+                zenoh.handlers.Callback(
+                    lambda sample: self._broadcasts.append(sample.payload.to_bytes()),
+                    indirect=False,
+                ),
+            )
+            parents = self.sizes.parents
+            self._children = {s: [a for a in self.ids if s in parents[a]] for s in self.ids}
+            relay = self.pattern == "peer"
+            self._heard = {a: declare(self.keys.heard(a), **batched) for a in self.ids if relay}
+            self._entities += [self._peer_in, *self._heard.values()]
 
         offsets, at = {}, 8
         for a in self.ids:
@@ -278,6 +348,10 @@ class EchoFloor:
                         str(offsets[a]),
                         "--width",
                         str(self.sizes.sense[a]),
+                        "--peer-size",
+                        str(self.sizes.peer[a]),
+                        "--parents",
+                        ",".join(map(str, self.sizes.parents[a])),
                     ],
                     stdin=subprocess.PIPE,
                     stdout=subprocess.DEVNULL,
@@ -335,6 +409,8 @@ class EchoFloor:
         if self.started < self.n:
             missing = self.n - self.started
             raise RuntimeError(f"echo_floor: {missing} of {self.n} echoes did not start")
+        if self._peer_pattern:
+            return self._peer_tick
         return self._batched_tick if self.pattern == "batched" else self._lockstep_tick
 
     def _next_tick(self) -> int:
@@ -347,6 +423,21 @@ class EchoFloor:
             publisher.put(head + _filler_of(self.sizes.sense[a] - 8))
         self._tick.put(head + _filler_of(self.sizes.tick - 8))
         self._await_answers()
+
+    def _peer_tick(self, tick: int) -> None:
+        head = self._arm(tick)
+        for a, publisher in self._sense.items():
+            publisher.put(head + _filler_of(self.sizes.loc[a] - 8))
+        self._tick.put(head + _filler_of(self.sizes.tick - 8))
+        self._await_answers()
+        # every broadcast of the tick came before its sender's command (one link, in order)
+        taken, self._broadcasts = self._broadcasts, []
+        heard = self._heard
+        if heard:
+            children = self._children
+            for payload in taken:
+                for child in children.get(struct.unpack_from("<I", payload, 8)[0], ()):
+                    heard[child].put(payload)
 
     def _batched_tick(self, tick: int) -> None:
         head = self._arm(tick)
@@ -528,6 +619,8 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--cmd-size", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--offset", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--width", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--peer-size", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--parents", default="", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.echo:
         _echo(
@@ -539,6 +632,8 @@ def main(argv: list[str]) -> None:
             args.cmd_size,
             args.offset,
             args.width,
+            args.peer_size,
+            tuple(int(a) for a in args.parents.split(",") if a),
         )
         return
     if args.pattern is None:

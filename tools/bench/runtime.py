@@ -27,7 +27,12 @@
   (`tools.bench.echo_floor`). Also one ping-pong round trip per tick
   (`rtf_bound_from_floor`), a bound no lockstep runtime can pass.
 
-    python -m swarm.tools.bench.runtime control_rtt|loop_lateness|lockstep_rtf
+- `lockstep_peer_rtf`: the paper formation at 100 Hz in lockstep peer mode, ticks per wall
+  second, against the stand-in of the same exchange (`tools.bench.echo_floor` patterns
+  `peer`, `peer_direct`), alternating in rounds, for the simulated channel and for direct
+  carriage (docs/exchange.md "Speed").
+
+    python -m swarm.tools.bench.runtime control_rtt|loop_lateness|lockstep_rtf|lockstep_peer_rtf
 """
 
 from __future__ import annotations
@@ -400,6 +405,112 @@ def lockstep_rtf(
     }
 
 
+# ---- lockstep_peer_rtf -----------------------------------------------------------------------
+
+
+def _peer_run(config, seconds: float) -> dict:
+    """One lockstep peer run of `config` (the bridge and one `swarm agent` per agent, their
+    command lines written by `tools.flags.table.argv`): ticks per wall second between the
+    bridge's "start" and "finished" events."""
+    from swarm.tools.flags.table import argv
+
+    with Processes() as procs:
+        path = procs.write_config(config)
+        bridge_line = argv(
+            "bridge", path, lockstep=True, duration=seconds, start_timeout=60.0, finish_grace=2.0
+        )
+        bridge = procs.bridge(path, *bridge_line[2:])  # procs writes `bridge PATH --jsonl`
+        for agent in range(1, len(config.triangles) + 3):
+            procs.command(
+                argv(
+                    "agent",
+                    path,
+                    agent_id=agent,
+                    run=bridge.run,
+                    connect=[bridge.endpoint],
+                    lockstep=True,
+                )
+            )
+        started, _ = bridge.wait_event(bridge_events.Start, timeout=90)
+        finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
+        _, verdict = bridge.wait_event(bridge_events.Verdict, timeout=30)
+    wall = finished - started
+    plant = float(event.t or seconds)
+    peer = verdict.verdict.get("peer") or {}
+    return {
+        "ticks_per_s": round(plant * config.rate_hz / wall, 1),
+        "ticks": int(round(plant * config.rate_hz)),
+        "wall_s": round(wall, 3),
+        "broadcasts": peer.get("broadcasts"),
+        "converged": verdict.verdict.get("converged"),
+    }
+
+
+def _pooled(runs: list[dict]) -> float:
+    return round(sum(r["ticks"] for r in runs) / sum(r["wall_s"] for r in runs), 1)
+
+
+def lockstep_peer_rtf(
+    seconds: float = 10.0, rate_hz: float = 100.0, rounds: int = 3, floor_seconds: float = 4.0
+) -> dict:
+    """`lockstep_peer_rtf`: the paper formation in lockstep peer mode (docs/exchange.md), in
+    ticks per wall second, against the pure-zenoh stand-in of the same exchange
+    (`tools.bench.echo_floor` patterns `peer` and `peer_direct`: the localisation out, the
+    agents' broadcasts, the commands back, and with the simulated channel the broadcasts
+    handed on to the children), alternating in `rounds` (the real run first in one round,
+    last in the next); for each carriage, the simulated channel (the default, the figure
+    judged) and direct."""
+    from swarm.formation.config import with_overrides
+    from swarm.runtime.run_config import parse_config
+    from swarm.tools.bench.load import load_record, snapshot
+
+    base = paper_config()
+    paper = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
+    out: dict = {}
+    for carriage, pattern in (("simulated", "peer"), ("direct", "peer_direct")):
+        config = parse_config({**paper.model_dump(), "exchange": "peer", "peer_carriage": carriage})
+        runs, floors, per_round = [], [], []
+        for index in range(max(1, rounds)):
+            before = snapshot()
+            steps = ["run", "floor"] if index % 2 == 0 else ["floor", "run"]
+            for step in steps:
+                if step == "run":
+                    runs.append(_peer_run(config, seconds))
+                else:
+                    floors.append(_floor_lockstep(config, pattern, floor_seconds))
+            per_round.append(
+                {
+                    "ticks_per_s": runs[-1]["ticks_per_s"],
+                    "floor_ticks_per_s": floors[-1]["ticks_per_s"],
+                    **load_record(before, snapshot()),
+                }
+            )
+        ticks, floor = _pooled(runs), _pooled(floors)
+        out[carriage] = {
+            "ticks_per_s": ticks,
+            "floor_ticks_per_s": floor,
+            "ratio_to_floor": round(ticks / floor, 2),
+            "rtf": round(ticks / rate_hz, 2),
+            "broadcasts_per_run": [r["broadcasts"] for r in runs],
+            "floor_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in floors),
+            "rounds": per_round,
+        }
+    main = out["simulated"]
+    return {
+        "lockstep_peer_rtf": {
+            "ticks_per_s": main["ticks_per_s"],
+            "floor_ticks_per_s": main["floor_ticks_per_s"],
+            "ratio_to_floor": main["ratio_to_floor"],
+            "goal_ratio": 0.8,
+            "rate_hz": rate_hz,
+            "agents": len(paper.triangles) + 2,
+            "plant_s": seconds,
+            "floor_seconds": floor_seconds,
+            **out,
+        }
+    }
+
+
 def _mean(values) -> Optional[float]:
     values = [v for v in values if v is not None]
     return round(sum(values) / len(values), 1) if values else None
@@ -407,7 +518,12 @@ def _mean(values) -> Optional[float]:
 
 # ---- command line ----------------------------------------------------------------------------
 
-BENCHES = {"control_rtt": control_rtt, "loop_lateness": loop_lateness, "lockstep_rtf": lockstep_rtf}
+BENCHES = {
+    "control_rtt": control_rtt,
+    "loop_lateness": loop_lateness,
+    "lockstep_rtf": lockstep_rtf,
+    "lockstep_peer_rtf": lockstep_peer_rtf,
+}
 
 
 def main(argv: list[str]) -> None:

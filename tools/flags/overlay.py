@@ -132,7 +132,10 @@ def overlay(
     if sensing is not config.sensing:
         changes["sensing"] = sensing.model_dump()
     if zenoh_config_file is not None:
-        changes["transport"] = {**config.transport.model_dump(), "config_file": zenoh_config_file}
+        # what the config set, only: a setting it left at its default stays the file's to
+        # give (runtime/session.py: the zenoh file's `mode`, for one)
+        transport = config.transport.model_dump(exclude_unset=True)
+        changes["transport"] = {**transport, "config_file": zenoh_config_file}
     if not changes:
         return config
     return parse_config({**config.model_dump(), **changes})

@@ -41,6 +41,7 @@ from swarm.tools.processes import spawn
 
 SUBNET = "10.78.0"
 BRIDGE_PORT = 7447
+MESH_PORT = 7448  # each agent host's own zenoh listener, with direct peer carriage
 NAME_PATTERN = re.compile(r"^swu(\d+)x[0-9a-f]+-")
 TRANSPORTS = ("tcp", "udp", "quic")
 DELAY_LINE_READY = 10.0  # s for a delay line to bind its queue
@@ -141,6 +142,50 @@ class NetnsHosts:
 
     def wrap(self, host: Host, argv: list[str]) -> list[str]:
         return ["ip", "netns", "exec", host.namespace, *argv]
+
+    # ---- direct peer carriage: the agent hosts as zenoh peers of each other ---------------
+
+    def mesh_endpoint(self, host: Host) -> str:
+        return f"{self.transport}/{host.address}:{MESH_PORT}"
+
+    def mesh_files(self) -> list[str]:
+        """One zenoh JSON5 base per agent host (`--zenoh-config`) making its session a zenoh
+        peer that listens on its own address; each host also connects to the hosts before
+        it (`mesh_connect`), so a broadcast goes from host to host across one impaired
+        link, not through the bridge (docs/network.md, peer exchange). Written into the
+        run's stats folder, which close() removes."""
+        files = []
+        for host in self.agent_hosts:
+            path = self.stats_dir / f"{host.name}-mesh.json5"
+            path.write_text(
+                json.dumps({"mode": "peer", "listen": {"endpoints": [self.mesh_endpoint(host)]}})
+            )
+            files.append(str(path))
+        return files
+
+    def mesh_connect(self, index: int) -> list[str]:
+        """The other agent hosts' listeners that agent host `index` (0-based) connects to:
+        those before it, so each pair is one link (zenoh retries until the other listens)."""
+        return [self.mesh_endpoint(host) for host in self.agent_hosts[:index]]
+
+    def sessions(self) -> dict[str, list[str]]:
+        """Each host's zenoh links as the kernel sees them now: the addresses of the other
+        hosts it holds a TCP connection or a connected UDP socket with (`ss`), by host name."""
+        out = {}
+        for host in self.hosts:
+            listing = subprocess.run(
+                ["ip", "netns", "exec", host.namespace, "ss", "-Htun", "state", "established"],
+                capture_output=True, text=True, timeout=20,
+            )  # fmt: skip
+            peers = set()
+            for line in listing.stdout.splitlines():
+                words = line.split()
+                if len(words) >= 2:  # ... local:port peer:port (the last two columns)
+                    address = words[-1].rsplit(":", 1)[0]
+                    if address.startswith(SUBNET + ".") and address != host.address:
+                        peers.add(address)
+            out[host.name] = sorted(peers, key=lambda a: int(a.rsplit(".", 1)[1]))
+        return out
 
     # ---- building -------------------------------------------------------------------------
 

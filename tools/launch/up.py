@@ -323,6 +323,13 @@ def up(config_path: str, config, options: UpOptions) -> int:
     return int(verdict.get("exit_status", EXIT_ERROR))
 
 
+def direct_peer(config, options: UpOptions) -> bool:
+    """Whether the agents carry their broadcasts themselves (exchange: peer, peer_carriage:
+    direct; docs/exchange.md)."""
+    exchange = options.exchange or config.exchange
+    return exchange == "peer" and config.peer_carriage == "direct"
+
+
 def agent_commands(
     config_path, formation, run, endpoint, options: UpOptions, swarm
 ) -> list[tuple[str, list[str]]]:
@@ -342,6 +349,12 @@ def agent_commands(
         from swarm.agent.host import format_ids, split_ids
 
         netns = options.netns
+        # direct peer carriage across namespace hosts: each host a zenoh peer of the others
+        mesh = (
+            netns.mesh_files()
+            if netns is not None and direct_peer(formation.config, options)
+            else None
+        )
         return [
             (
                 f"host {format_ids(ids)}",
@@ -349,7 +362,25 @@ def agent_commands(
                 if netns is None
                 else netns.wrap(
                     netns.agent_hosts[index],
-                    [*swarm, *argv("host", config_path, ids=format_ids(ids), **common)],
+                    [
+                        *swarm,
+                        *argv(
+                            "host",
+                            config_path,
+                            ids=format_ids(ids),
+                            **{
+                                **common,
+                                **(
+                                    {}
+                                    if mesh is None
+                                    else {
+                                        "zenoh_config_file": mesh[index],
+                                        "connect": [endpoint, *netns.mesh_connect(index)],
+                                    }
+                                ),
+                            },
+                        ),
+                    ],
                 ),
             )
             for index, ids in enumerate(split_ids(list(formation.ids), options.hosts))
@@ -487,6 +518,12 @@ class _Supervisor:
         return None
 
     def _stop_agents(self) -> None:
+        netns = self.options.netns
+        if netns is not None and self.started and not self.agents_stopped:
+            try:  # which hosts hold links with which, while every session is still up
+                netns.stats["sessions"] = netns.sessions()
+            except (OSError, subprocess.SubprocessError):
+                pass
         for proc in self.agents:
             signal_group(proc, signal.SIGTERM)
         self.agents_stopped = True
