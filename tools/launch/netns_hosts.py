@@ -170,7 +170,9 @@ class NetnsHosts:
 
     def sessions(self) -> dict[str, list[str]]:
         """Each host's zenoh links as the kernel sees them now: the addresses of the other
-        hosts it holds a TCP connection or a connected UDP socket with (`ss`), by host name."""
+        hosts it shares a TCP connection or a connected UDP socket with (`ss`), by host name.
+        Seen from either end: a UDP listener's socket is not connected, so a UDP link shows
+        only at the end that connected, and is counted for both."""
         out = {}
         for host in self.hosts:
             listing = subprocess.run(
@@ -184,8 +186,16 @@ class NetnsHosts:
                     address = words[-1].rsplit(":", 1)[0]
                     if address.startswith(SUBNET + ".") and address != host.address:
                         peers.add(address)
-            out[host.name] = sorted(peers, key=lambda a: int(a.rsplit(".", 1)[1]))
-        return out
+            out[host.name] = peers
+        by_address = {host.address: host.name for host in self.hosts}
+        for host in self.hosts:
+            for address in list(out[host.name]):
+                if address in by_address:
+                    out[by_address[address]].add(host.address)
+        return {
+            name: sorted(peers, key=lambda a: int(a.rsplit(".", 1)[1]))
+            for name, peers in out.items()
+        }
 
     # ---- building -------------------------------------------------------------------------
 
