@@ -170,3 +170,16 @@ def test_the_echo_floor_s_latency_is_counted_to_the_next_plant_step_as_the_bridg
     assert 5000.0 <= got["p50"] <= 5050.0 and got["max"] == 10000.0
     assert 10000.0 <= got["p99"] <= 10000.0 * 1.01
     assert plant_steps_latency([], 200.0) == {}
+
+
+def test_the_peer_rtf_row_judges_the_simulated_channel_against_its_stand_in():
+    peer = {
+        "ticks_per_s": 202.0,
+        "floor_ticks_per_s": 277.0,
+        "ratio_to_floor": 0.73,
+        "goal_ratio": 0.8,
+        "direct": {"ticks_per_s": 217.0, "floor_ticks_per_s": 254.0, "ratio_to_floor": 0.86},
+    }
+    row = by_key(table({"lockstep_peer_rtf": peer}))["lockstep_peer_rtf"]
+    assert "**0.73**" in row and "direct carriage 0.86" in row
+    assert row.rstrip(" |").endswith("no")

@@ -120,6 +120,17 @@ def _load_mark(r: dict) -> str:
     return " ⚠ load" if load is None else f" ⚠ load {load:.1f}"
 
 
+def _peer_rtf(r: dict) -> tuple[str, Optional[bool]]:
+    direct = r.get("direct") or {}
+    text = (
+        f"**{_fmt(r['ratio_to_floor'])}** ({_fmt(r['ticks_per_s'])} ticks/s against the "
+        f"stand-in's {_fmt(r['floor_ticks_per_s'])}, simulated channel); direct carriage "
+        f"{_fmt(direct.get('ratio_to_floor'))} ({_fmt(direct.get('ticks_per_s'))} against "
+        f"{_fmt(direct.get('floor_ticks_per_s'))})"
+    )
+    return text, r["ratio_to_floor"] >= r.get("goal_ratio", 0.8)
+
+
 def _offline(r: dict) -> tuple[str, Optional[bool]]:
     text = (
         f"**{_fmt(r['lattice_1000'])}** on the 1,000-agent lattice ({_fmt(r['ratio_lattice'])}× a Python loop); "
@@ -208,6 +219,12 @@ ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] =
         "that RTF over the stand-in of the same exchange",
         ">= 0.9",
         _rtf_floor,
+    ),
+    (
+        "lockstep_peer_rtf",
+        "lockstep peer mode, paper formation at 100 Hz, over the stand-in of the same exchange",
+        ">= 0.8",
+        _peer_rtf,
     ),
     ("offline_agent_steps_per_s", "offline simulator, agent-steps/s", ">= 2e7", _offline),
     ("mcap_us_per_msg", "recording cost per message", "<= 5 µs", _mcap),
