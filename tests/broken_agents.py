@@ -99,12 +99,63 @@ MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
 }
 
 
+# Peer mode's mistakes (docs/protocol.md#peer-mode), each failing one peer check of the kit
+# on a peer config (lockstep, agent 3 of a triangle: two parents).
+BROADCAST = (
+    'peer_pub.put(json.dumps({"v": 1, "id": me, "seq": seq, "t": held["t"], "p": held["p"]}))'
+)
+PEER_MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
+    # broadcasts itself every other tick only: half its rate
+    "peer-half-rate": ("peer-publish", "lockstep", [(BROADCAST, "seq % 2 or " + BROADCAST)]),
+    # takes its parents' positions relative to its own in the world's frame, not its own
+    "peer-world-frame": (
+        "peer-frame",
+        "lockstep",
+        [("rel[str(a)] = (c * dx + s * dy, -s * dx + c * dy)", "rel[str(a)] = (dx, dy)")],
+    ),
+    # judges every parent by its first parent's age, not each on its own
+    "peer-first-parent-age": (
+        "peer-stale",
+        "lockstep",
+        [
+            (
+                "if not fresh(m, now): return None",
+                "if m is None or not fresh(heard.get(parents[0]), now): return None",
+            )
+        ],
+    ),
+    # takes any broadcast it hears for its first parent's (the one-parent shortcut)
+    "peer-any-sender": (
+        "peer-parents",
+        "lockstep",
+        [
+            (
+                'if m["id"] not in parents: continue',
+                'if m["id"] not in parents: m = {**m, "id": parents[0]}',
+            )
+        ],
+    ),
+    # keeps the broadcast that arrived last, whatever its seq
+    "peer-last-arrived": (
+        "peer-newest",
+        "lockstep",
+        [
+            (
+                'm["seq"] > old["seq"] or not fresh(old, now)',
+                'm["seq"] != old["seq"] or not fresh(old, now)',
+            )
+        ],
+    ),
+}
+
+
 def source(kind: str) -> str:
     """The minimal agent's source with `kind`'s mistake; ValueError if it does not apply."""
-    if kind not in MISTAKES:
-        raise ValueError(f"unknown kind {kind!r}; choose from {', '.join(MISTAKES)}")
+    every = {**MISTAKES, **PEER_MISTAKES}
+    if kind not in every:
+        raise ValueError(f"unknown kind {kind!r}; choose from {', '.join(every)}")
     text = AGENT.read_text()
-    for old, new in MISTAKES[kind][2]:
+    for old, new in every[kind][2]:
         if text.count(old) != 1:
             raise ValueError(f"{kind}: {old!r} occurs {text.count(old)} times in {AGENT}")
         text = text.replace(old, new)
@@ -113,7 +164,8 @@ def source(kind: str) -> str:
 
 if __name__ == "__main__":
     if len(sys.argv) < 2:
-        sys.exit(f"usage: {sys.argv[0]} KIND AGENT-FLAGS...; kinds: {', '.join(MISTAKES)}")
+        kinds = ", ".join([*MISTAKES, *PEER_MISTAKES])
+        sys.exit(f"usage: {sys.argv[0]} KIND AGENT-FLAGS...; kinds: {kinds}")
     try:
         code = compile(source(sys.argv[1]), str(AGENT), "exec")
     except ValueError as error:

@@ -113,7 +113,8 @@ def test_each_broken_minimal_agent_fails_exactly_the_check_that_names_its_mistak
 
 def test_every_broken_agent_is_the_minimal_agent_with_its_replacements_applied():
     original = broken_agents.AGENT.read_text()
-    for kind, (_, mode, replacements) in broken_agents.MISTAKES.items():
+    every = {**broken_agents.MISTAKES, **broken_agents.PEER_MISTAKES}
+    for kind, (_, mode, replacements) in every.items():
         text = broken_agents.source(kind)
         assert text != original and mode in ("lockstep", "wall"), kind
         compile(text, kind, "exec")
@@ -302,3 +303,53 @@ def test_an_agent_that_implements_other_laws_is_skipped_with_the_reason():
         "conformance", TRIANGLE, "--id", "3", "--laws", "mine", "--", "env", "x", timeout=60
     )
     assert bad.returncode == 1 and bad.stderr.startswith("error: --laws: mine: not a known law")
+
+
+PEER_TRIANGLE = "name: triangle-peer\nd: 1.0\nK: 20.0\ntriangles: [[1, 2, 3]]\nexchange: peer\n"
+PEER_CHECKS = {"peer-publish", "peer-frame", "peer-stale", "peer-parents", "peer-newest"}
+# the sensed rules a peer run skips, each saying why (docs/protocol.md#checking-peer-mode)
+PEER_SKIPS = {"own-frame", "newest", "stale", "malformed", "out-of-range", "restart"} | {
+    "wall-clock",
+    "wall-stamps",
+    "throttle",
+}
+
+
+def peer_config(tmp_path, carriage: str = "simulated"):
+    path = tmp_path / f"triangle-{carriage}.yaml"
+    path.write_text(PEER_TRIANGLE + f"peer_carriage: {carriage}\n")
+    return path
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    "which, agent, carriage",
+    [("minimal", 3, "simulated"), ("ours", 3, "direct")],
+)
+def test_in_peer_mode_our_agent_and_the_minimal_agent_pass_every_peer_check(
+    tmp_path, which, agent, carriage
+):
+    command = OURS if which == "ours" else MINIMAL
+    code, report = conformance(agent, command, config=peer_config(tmp_path, carriage))
+    assert code == 0 and report["passed"], [c for c in report["checks"] if c["result"] == "fail"]
+    results = {c["name"]: c["result"] for c in report["checks"]}
+    assert len(results) == CHECKS + len(PEER_CHECKS)
+    assert by_result(report, "skip") == PEER_SKIPS
+    assert by_result(report, "pass") >= {"handshake", "lockstep-answer", "status", "shutdown"}
+    assert "peer-publish" in by_result(report, "pass")
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("kind", sorted(broken_agents.PEER_MISTAKES))
+def test_each_broken_peer_agent_fails_exactly_the_peer_check_that_names_its_mistake(tmp_path, kind):
+    mistake, mode, _ = broken_agents.PEER_MISTAKES[kind]
+    command = [sys.executable, str(ROOT / "tests" / "broken_agents.py"), kind, *MINIMAL[2:]]
+    code, report = conformance(3, command, "--mode", mode, config=peer_config(tmp_path))
+    assert code == 1 and not report["passed"]
+    assert by_result(report, "fail") == {mistake}, report["checks"]
+    detail = next(c["detail"] for c in report["checks"] if c["name"] == mistake)
+    assert detail and not detail.startswith("not run"), detail

@@ -198,7 +198,10 @@ def test_the_paper_formation_under_exchange_peer_and_fault_flags_equals_its_twin
             ["sweep", "{config}", "--exchange", "peer", "--pool", "--out", "{out}"],
             "error: --pool: not yet in peer mode",
         ),
-        (["conformance", "{peer}", "--id", "2", "--", "true"], "error: conformance: peer mode"),
+        (
+            ["conformance", "{peer}", "--id", "2", "--ros2", "--", "true"],
+            "error: conformance: --ros2 with exchange: peer: not yet",
+        ),
         (
             ["up", "{config}", "--exchange", "peer", "--noise", "0.1"],
             "error: sensing: models the relative-position sensor",

@@ -36,8 +36,9 @@ from swarm.runtime.messages import (
     encode_sense,
     encode_tick,
 )
+from swarm.tools.conformance.peer_checks import NOT_IN_PEER, PEER_RULES, PeerScenes
 from swarm.tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
-from swarm.tools.conformance.scripted_bridge import ScriptedBridge, free_loopback_port
+from swarm.tools.conformance.scripted_bridge import PeerSetup, ScriptedBridge, free_loopback_port
 from swarm.tools.errors import ToolError
 from swarm.tools.launch.foreign_agents import fill
 from swarm.tools.processes import signal_group, spawn, stop_all
@@ -202,8 +203,21 @@ class Kit:
         self.options = options
         self.reference = Reference(self.formation, agent)
         self.scripted = Measurements(self.reference, options.seed)
-        self.checks = {name: Check(name, rule) for name, rule in RULES.items()}
+        # peer mode (docs/protocol.md#peer-mode): its own checks besides the common ones
+        self.peer = config.exchange == "peer"
+        rules = {**RULES, **PEER_RULES} if self.peer else RULES
+        self.checks = {name: Check(name, rule) for name, rule in rules.items()}
         self.checks["law-area"].rule = law_area_rule(config.law)
+        parents = self.reference.parents
+        others = tuple(a for a in self.formation.ids if a != agent)
+        # the kit speaks for every other agent, an id outside the formation, and (simulated
+        # channel only: with nothing between, that is the agent's own key) the agent itself
+        direct = config.peer_carriage == "direct"
+        self.peer_setup = PeerSetup(
+            direct,
+            parents,
+            (*others, max(self.formation.ids) + 1, *(() if direct else (agent,))),
+        )
         self.run_id = f"conformance-{os.getpid()}"
         self.folder = Path(options.log_dir or tempfile.mkdtemp(prefix="swarm-conformance-"))
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -253,6 +267,25 @@ class Kit:
             for check in self.checks.values():
                 check.skip(why)
             return list(self.checks.values())
+        if self.peer:
+            for name, why in NOT_IN_PEER.items():
+                self.checks[name].skipped = why
+            if "lockstep" not in self.options.modes:
+                for check in self.checks.values():
+                    check.skipped = check.skipped or "skip: peer mode is checked in lockstep only"
+                return list(self.checks.values())
+            self._phase(lockstep=True)
+            if not self.reference.parents:
+                for name in ("peer-frame", "peer-stale", "peer-parents", "peer-newest"):
+                    self.checks[name].skip("skip: the leader has no parents")
+            if self.reference.kind != "triangle":
+                self.checks["law-area"].skip(
+                    f"skip: a {self.reference.kind} agent has no area term"
+                )
+            for check in self.checks.values():
+                if not check.ran and check.skipped is None:
+                    check.saw(f"not run: {'; '.join(self.gone) or 'no step of the kit reached it'}")
+            return list(self.checks.values())
         if "lockstep" in self.options.modes:
             self._phase(lockstep=True)
         else:
@@ -297,13 +330,23 @@ class Kit:
                 return
             if joined.subscribed:
                 self.checks["handshake"].ok(
-                    "token after sense" + (" and clock" if lockstep else "") + " subscriptions"
+                    (
+                        "token after loc, heard or parents' peer"
+                        if self.peer
+                        else "token after sense"
+                    )
+                    + (" and clock" if lockstep else "")
+                    + " subscriptions"
                 )
             else:
                 self.checks["handshake"].saw(
                     "liveliness token seen before its subscriptions were declared"
                 )
-            if lockstep:
+            if lockstep and self.peer:
+                self._latencies = []
+                PeerScenes(self, bridge).run()
+                self._answer_notes()
+            elif lockstep:
                 self._lockstep_checks(bridge, proc)
                 bridge = self._restart(bridge, proc)
             else:
@@ -326,7 +369,8 @@ class Kit:
             from swarm.tools.conformance.ros2_bridge import Ros2ScriptedBridge
 
             return Ros2ScriptedBridge(self.run_id, self.agent, endpoint, lockstep)
-        return ScriptedBridge(self.run_id, self.agent, endpoint, lockstep)
+        peer = self.peer_setup if self.peer else None
+        return ScriptedBridge(self.run_id, self.agent, endpoint, lockstep, peer)
 
     # ---- lockstep -------------------------------------------------------------------------------
 
@@ -342,9 +386,16 @@ class Kit:
         bridge.state(encoder.encode(self.k / self.rate, flat))
 
     def _exchange(
-        self, bridge: ScriptedBridge, senses=(), state=None, jump: int = 1, blamed: bool = False
+        self,
+        bridge: ScriptedBridge,
+        senses=(),
+        state=None,
+        jump: int = 1,
+        blamed: bool = False,
+        heard=(),
     ):
-        """One lockstep tick: state (rel, angle) if given, the sense payloads, then the tick.
+        """One lockstep tick: state (rel, angle) if given, the sense payloads (peer mode:
+        the fix), the broadcasts `heard` as (sender, payload), then the tick.
         Returns the decoded answer, or None (the problem is noted under lockstep-answer).
 
         `blamed`: the tick follows a measurement the agent must drop; an answer that is no
@@ -359,6 +410,8 @@ class Kit:
             self._state(bridge, *state)
         for payload in senses:
             bridge.sense(payload)
+        for sender, payload in heard:
+            bridge.heard(sender, payload)
         sent = time.monotonic()
         bridge.tick(encode_tick(tick, t))
         deadline = sent + self.options.lockstep_timeout
@@ -579,6 +632,10 @@ class Kit:
         for _ in range(int(round(self.rate)) + 5):
             self._fresh(bridge, "law-distance", "status run")
         self._check_status(bridge, since, wait=1.5)
+        self._answer_notes()
+
+    def _answer_notes(self) -> None:
+        checks = self.checks
         if self._latencies and not checks["lockstep-answer"].problems:
             ordered = sorted(self._latencies)
             checks["lockstep-answer"].ok(

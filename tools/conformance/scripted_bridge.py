@@ -38,12 +38,27 @@ class LivelinessChange:
     subscribed: bool  # did the agent's subscriptions (sense, and clock in lockstep) match then
 
 
+@dataclass(frozen=True)
+class PeerSetup:
+    """Peer mode (docs/protocol.md#peer-mode): the kit's localisation goes on `loc`, and
+    the broadcasts it scripts come on the agent's `heard` (the simulated channel) or, with
+    `direct`, on each sender's own `peer` key (`senders`: every id the kit may speak for)."""
+
+    direct: bool
+    parents: tuple[int, ...]
+    senders: tuple[int, ...]
+
+
 class ScriptedBridge:
-    def __init__(self, run: str, agent: int, endpoint: str, lockstep: bool):
+    def __init__(
+        self, run: str, agent: int, endpoint: str, lockstep: bool, peer: Optional[PeerSetup] = None
+    ):
         self.keys = Keys(run)
         self.agent = agent
         self.endpoint = endpoint
         self.lockstep = lockstep
+        self.peer = peer
+        self.broadcasts: queue.SimpleQueue[Received] = queue.SimpleQueue()  # its `peer` key
         self.cmds: queue.SimpleQueue[Received] = queue.SimpleQueue()
         self.statuses: list[Received] = []
         self.liveliness: list[LivelinessChange] = []
@@ -67,11 +82,27 @@ class ScriptedBridge:
         # every check counts on each scripted message arriving: zenoh's default (drop when
         # its queue is full) would lose one on a loaded machine and fail a conformant agent
         block = dict(express=True, congestion_control=zenoh.CongestionControl.BLOCK)
-        self._sense = session.declare_publisher(keys.sense(agent), **block)
+        peer = self.peer
+        own = keys.sense(agent) if peer is None else keys.loc(agent)
+        self._sense = session.declare_publisher(own, **block)
         self._clock = session.declare_publisher(keys.clock, **block)
         self._state = session.declare_publisher(keys.state, **block)
         callback = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
-        self._entities = [
+        # sender -> the publisher its scripted broadcasts go out on (one `heard` for all
+        # in the simulated channel; each sender's own key with nothing between)
+        self._heard: dict[int, object] = {}
+        if peer is not None:
+            if peer.direct:
+                for sender in peer.senders:
+                    self._heard[sender] = session.declare_publisher(keys.peer(sender), **block)
+            else:
+                heard = session.declare_publisher(keys.heard(agent), **block)
+                self._heard = {sender: heard for sender in peer.senders}
+            self._entities.append(
+                session.declare_subscriber(keys.peer(agent), callback(self._on_broadcast))
+            )
+        self._entities += [
+            *{id(p): p for p in self._heard.values()}.values(),
             self._sense,
             self._clock,
             self._state,
@@ -112,18 +143,30 @@ class ScriptedBridge:
                 self.statuses.append(item)
                 self._changed.notify_all()
 
+    def _on_broadcast(self, sample) -> None:
+        self.broadcasts.put(Received(time.monotonic(), sample.payload.to_bytes()))
+
     def _on_token(self, sample) -> None:
         import zenoh
 
         alive = sample.kind == zenoh.SampleKind.PUT
         # On the receive thread, while the token's declaration is handled: the agent's
         # subscriptions count only if they were declared before it.
-        subscribed = bool(self._sense.matching_status.matching) and (
-            not self.lockstep or bool(self._clock.matching_status.matching)
+        subscribed = (
+            bool(self._sense.matching_status.matching)
+            and (not self.lockstep or bool(self._clock.matching_status.matching))
+            and all(self._heard[p].matching_status.matching for p in self._hears_from())
         )
         with self._changed:
             self.liveliness.append(LivelinessChange(time.monotonic(), alive, subscribed))
             self._changed.notify_all()
+
+    def _hears_from(self) -> tuple[int, ...]:
+        """The senders whose broadcasts the agent must have subscribed to before its token."""
+        if self.peer is None:
+            return ()
+        # (one `heard` carries every parent's: its matching says it for all)
+        return self.peer.parents if self.peer.direct else self.peer.parents[:1]
 
     # ---- the kit's side -----------------------------------------------------------------------
 
@@ -158,6 +201,18 @@ class ScriptedBridge:
 
     def sense(self, payload: bytes) -> None:
         self._sense.put(payload)
+
+    def heard(self, sender: int, payload: bytes) -> None:
+        """Peer mode: a broadcast of `sender`, as the channel (or the sender) delivers it."""
+        self._heard[sender].put(payload)
+
+    def drain_broadcasts(self) -> list[Received]:
+        out = []
+        while True:
+            try:
+                out.append(self.broadcasts.get_nowait())
+            except queue.Empty:
+                return out
 
     def tick(self, payload: bytes) -> None:
         self._clock.put(payload)
