@@ -223,6 +223,10 @@ class PeerChannel:
             {} if self.radio is None else {link: radio_rng(rseed, *link) for link in self.links}
         )
         self._tokens: dict[int, tuple[float, float]] = {}
+        # `kind: link` outages: each cuts the peer links it names in [start, end); drawn
+        # from no stream, so what a cut loses leaves every link's draws where they were
+        self._cuts = [o for o in faults.outages if o.kind == "link"]
+        self._cut_phase = [0] * len(self._cuts)  # announced on /faults: 0 none, 1 start, 2 end
         self.records: list[dict] = []
         self.dropped: list[tuple[int, int, Any, float]] = []  # sender, receiver, msg, sent at
 
@@ -252,6 +256,9 @@ class PeerChannel:
                 cause = None
                 if radio is not None:
                     u_range, u_contention = self._radio_streams[link].random(2).tolist()
+                if self._cuts and any(o.cuts(sender, receiver, now) for o in self._cuts):
+                    cause = "outage"  # after the radio's draws, before the faults' (none)
+                elif radio is not None:
                     if not within_budget:
                         cause = "budget"
                     elif distance is not None and u_range >= radio.delivery(distance):
@@ -339,8 +346,28 @@ class PeerChannel:
         record.update(extra)
         self.records.append(record)
 
+    def _announce_cuts(self, now: float) -> None:
+        """The start and end of each `kind: link` outage on /faults, once, per link it cuts."""
+        for index, outage in enumerate(self._cuts):
+            phase = self._cut_phase[index]
+            if phase == 2:
+                continue
+            links = [
+                (s, r)
+                for s, r in self.links
+                if (outage.sender == "*" or outage.sender == s)
+                and (outage.agent == "*" or outage.agent == r)
+            ]
+            for name, at, before in (("start", outage.start, 0), ("end", outage.end, 1)):
+                if phase == before and now + TIME_EPS >= at:
+                    for link in links:
+                        self._note(at, "outage", link, None, outage="link", phase=name)
+                    phase = self._cut_phase[index] = before + 1
+
     def due(self, now: float) -> list[PeerDelivery]:
         """Every delivery whose time has come, in delivery order (ties: submission order)."""
+        if self._cuts:
+            self._announce_cuts(now)
         ready = []
         queue = self._queue
         while queue and queue[0][0] <= now + TIME_EPS:

@@ -141,6 +141,8 @@ def exchange_errors(config) -> list[str]:
             lines.append("localisation: only peer mode localises agents; set exchange: peer")
         if any(rule.direction == "peer" for rule in config.faults.links):
             lines.append("faults.links: a direction: peer rule needs exchange: peer")
+        if any(outage.kind == "link" for outage in config.faults.outages):
+            lines.append("faults.outages: a kind: link outage cuts a peer link; set exchange: peer")
         if config.channel is not None:
             lines.append("channel: the radio is between agents, in peer mode; set exchange: peer")
         if config.peer_carriage != "simulated":
@@ -155,6 +157,11 @@ def exchange_errors(config) -> list[str]:
         if any(rule.direction == "peer" for rule in config.faults.links):
             lines.append(
                 "faults.links: direction: peer rules act in the simulated channel; with "
+                "peer_carriage: direct faults come from the real network"
+            )
+        if any(outage.kind == "link" for outage in config.faults.outages):
+            lines.append(
+                "faults.outages: kind: link outages act in the simulated channel; with "
                 "peer_carriage: direct faults come from the real network"
             )
     channel = config.channel

@@ -6,25 +6,33 @@ order and with their floating-point operations, one run at a time (docs/exchange
     every plant step s, t = s / plant_hz:
       on a control tick (new tick = floor(s rate_hz / plant_hz + 1e-9)):
         record the state; stop at the duration;
-        each agent's fix (`Localiser`) goes to it; the channel delivers what is due;
-        each agent takes its fix and the broadcasts heard since its last tick
+        each agent's fix (`Localiser`) goes into the fault seam on its `sense` link;
+        the channel and the seam deliver what is due;
+        each agent takes the newest of the fixes delivered since its last tick and the
+        broadcasts heard since then
         (`NeighbourTable`: newest seq, staleness per neighbour), broadcasts its own
         estimate (seq = the tick, t = its fix's time), and commands its law on its
         parents' positions relative to its own, in its estimated frame (zero while its
         fix or a parent's broadcast is stale or missing);
-        the bridge holds the commands (rotated by the true frames) and puts each
-        broadcast on the links to the sender's children; deliver what is due;
+        its command goes into the seam on its `cmd` link; deliver what is due (the
+        bridge holds a delivered command, rotated by the true frame, if its seq is newer
+        or the held one timed out); each broadcast goes on the links to the sender's
+        children (`kind: link` outages cut them); deliver what is due;
       deliver what is due; the watchdog zeroes commands older than cmd_timeout;
       p += dt u.
 
 A broadcast answers the tick it was sent at, so a child uses it at the next tick at the
-earliest: one control period old plus its link's delay. What is not modelled:
-faults on the localisation and command links (peer links only), sensing and plant models,
+earliest: one control period old plus its link's delay. The seam on the localisation
+and command links is `sim_bridge.faults.FaultInjector`'s, one message at a time with the
+bridge's streams (`formation.fault_streams`): outages first (they draw nothing), then one
+fate per message on a link with faults. What is not modelled: sensing and plant models,
 disturbances, laws other than the layered ones; `unsupported_peer(config)` says so.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import math
 from typing import Optional, Sequence
 
@@ -37,7 +45,7 @@ from swarm.formation.exchange import (
     PeerChannel,
     relative_in_frame,
 )
-from swarm.formation.fault_streams import is_trivial
+from swarm.formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_trivial, link_rng
 from swarm.formation.faults_config import DIRECTIONS
 from swarm.formation.frames import frame_angles
 from swarm.formation.graph import Formation
@@ -46,6 +54,8 @@ MAX_ABS = 1e9  # runtime.messages.MAX_ABS
 TICK_EPS = 1e-9
 LIMIT_EPS = 1e-9
 HEARD_SLOTS = 64  # agent.peer.HEARD_SLOTS
+LOC_SLOTS = 8  # agent.agent_bus.LOCKSTEP_SLOTS: the fixes an agent holds between two ticks
+STALE_TOLERANCE = 1e-9  # agent.core.STALE_TOLERANCE
 
 
 def unsupported_peer(config) -> Optional[str]:
@@ -60,17 +70,58 @@ def unsupported_peer(config) -> Optional[str]:
         return "the peer twin models single-integrator robots only; this config sets plant:"
     if config.disturbance is not None and not config.disturbance.empty:
         return "the peer twin does not model disturbance:"
-    faults = config.faults
-    if faults.outages:
-        return "the peer twin models faults on the peer links only, not outages"
-    for agent in config.agent_ids:
-        for direction in DIRECTIONS:
-            if not is_trivial(faults.link(agent, direction)):
-                return (
-                    "the peer twin models faults on the peer links only, not on the "
-                    f"localisation and command links ({direction} of agent {agent})"
-                )
     return None
+
+
+class _Seam:
+    """The bridge's fault seam on the localisation (`sense`) and command links, as
+    `sim_bridge.faults.FaultInjector` runs it: per (agent, direction) its faults and
+    stream; an outage loses a message before any draw; a trivial link delivers at once."""
+
+    def __init__(self, faults, ids, seed: int):
+        fseed = fault_seed(faults, seed)
+        self.links = {}
+        for agent in ids:
+            for direction in DIRECTIONS:
+                lf = faults.link(agent, direction)
+                stream = (
+                    None if is_trivial(lf) else LinkStream(lf, link_rng(fseed, agent, direction))
+                )
+                self.links[(agent, direction)] = [lf, stream, -math.inf]  # + last deliver_at
+        self.outages = [o for o in faults.outages if o.kind != "link"]
+        self.queue: list = []
+        self.order = itertools.count()
+
+    def submit(self, agent: int, direction: str, msg, now: float) -> None:
+        if self.outages and any(o.covers(agent, direction, now) for o in self.outages):
+            return
+        link = self.links[(agent, direction)]
+        stream = link[1]
+        if stream is None:
+            self._schedule(link, agent, direction, msg, now)
+            return
+        fate = stream.next_fate()
+        if fate.lost:
+            return
+        self._delayed(link, agent, direction, msg, now, fate.delay_s)
+        if fate.duplicate:
+            self._delayed(link, agent, direction, msg, now, fate.duplicate_delay_s)
+
+    def _delayed(self, link, agent, direction, msg, now, seconds) -> None:
+        delay = link[0].delay
+        deliver_at = now + seconds
+        if delay is not None and not delay.reorder:
+            deliver_at = max(deliver_at, link[2])
+        self._schedule(link, agent, direction, msg, deliver_at)
+
+    def _schedule(self, link, agent, direction, msg, deliver_at) -> None:
+        link[2] = max(link[2], deliver_at)
+        heapq.heappush(self.queue, (deliver_at, next(self.order), agent, direction, msg))
+
+    def due(self, now: float):
+        queue = self.queue
+        while queue and queue[0][0] <= now + TIME_EPS:
+            yield heapq.heappop(queue)[2:]
 
 
 def _layered_law(role, K: float, kappa: float, v_max: Optional[float]):
@@ -149,6 +200,8 @@ class _PeerRun:
         }
         self.fix: dict[int, Optional[tuple]] = {a: None for a in self.ids}  # seq, t, x, y, h
         self.inbox: dict[int, list] = {a: [] for a in self.ids}
+        self.fixes: dict[int, list] = {a: [] for a in self.ids}  # delivered since its tick
+        self.seam = _Seam(config.faults, self.ids, seed)
 
     def run(self):
         config = self.config
@@ -176,32 +229,59 @@ class _PeerRun:
     def _deliver(self, t: float) -> None:
         for delivery in self.channel.due(t):
             self.inbox[delivery.receiver].append(delivery.msg)
+        for agent, direction, msg in self.seam.due(t):
+            if direction == "sense":
+                self.fixes[agent].append(msg)
+            else:
+                self._hold(agent, msg, t)
+
+    def _hold(self, a: int, cmd: tuple, t: float) -> None:
+        """`sim_bridge.bridge._hold`: a newer seq, or the held one timed out."""
+        seq, ux, uy = cmd
+        i = a - 1
+        if seq > self.held_seq[i] or t - self.held_since[i] > self.config.cmd_timeout:
+            c, s = self.cos[i], self.sin[i]
+            self.u[i, 0] = c * ux - s * uy
+            self.u[i, 1] = s * ux + c * uy
+            self.held_since[i] = t
+            self.held_seq[i] = seq
 
     def _control_tick(self, tick: int, t: float) -> None:
         positions, headings = self.localiser.fix(self.p, self.angles)
         flat, heads = positions.tolist(), headings.tolist()
+        seam = self.seam
         for index, a in enumerate(self.ids):
             x, y = flat[index]
             h = heads[index]
             if _finite(x, y, h):
-                self.fix[a] = (tick, t, x, y, h)
+                seam.submit(a, "sense", (tick, t, x, y, h), t)
         self._deliver(t)
         commands, broadcasts = {}, []
         for a in self.ids:
+            self._take_fixes(a, t)
             commands[a], broadcast = self._act(a, t)
             if broadcast is not None:
                 broadcasts.append((a, broadcast))
         for a in self.ids:
             ux, uy = commands[a]
-            if tick > self.held_seq[a - 1]:
-                c, s = self.cos[a - 1], self.sin[a - 1]
-                self.u[a - 1, 0] = c * ux - s * uy
-                self.u[a - 1, 1] = s * ux + c * uy
-                self.held_since[a - 1] = t
-                self.held_seq[a - 1] = tick
+            seam.submit(a, "cmd", (tick, ux, uy), t)
+        self._deliver(t)
         slot = [(a, (a, Heard(tick, *heard)), tick) for a, heard in broadcasts]
         self.channel.submit_slot(t, slot, self.p.tolist())
         self._deliver(t)
+
+    def _take_fixes(self, a: int, t: float) -> None:
+        """`agent.peer.PeerAgent.offer` over the fixes delivered since its last tick (its
+        ring keeps the newest): a higher seq, or any once the held one is stale."""
+        for fix in self.fixes[a][-LOC_SLOTS:]:
+            held = self.fix[a]
+            if held is not None and fix[0] <= held[0]:
+                age = t - held[1]
+                stale = age < -STALE_TOLERANCE or age > self.config.stale_after + STALE_TOLERANCE
+                if not stale:
+                    continue
+            self.fix[a] = fix
+        self.fixes[a] = []
 
     def _act(self, a: int, t: float):
         table = self.tables[a]

@@ -188,16 +188,24 @@ class LinkRule(Strict):
 
 
 class Outage(Strict):
-    """Agent `agent` is deaf (its sense is lost) or mute (its cmd is lost) in [start, end)."""
+    """Agent `agent` is deaf (its sense is lost) or mute (its cmd is lost) in [start, end);
+    or, `kind: link` (peer mode), the peer link from `sender` to `agent` is cut."""
 
-    agent: Union[int, Literal["*"]] = Field(description="an agent id, or `*` for all")
-    kind: Literal["deaf", "mute"] = Field(
-        description="`deaf`: its sense is lost; `mute`: its cmd is lost"
+    agent: Union[int, Literal["*"]] = Field(
+        description="an agent id, or `*` for all (`kind: link`: the receiving end)"
+    )
+    kind: Literal["deaf", "mute", "link"] = Field(
+        description="`deaf`: its sense is lost; `mute`: its cmd is lost; `link` (peer mode): "
+        "every broadcast on the peer link from `sender` to `agent` is lost"
+    )
+    sender: Union[int, Literal["*"]] = Field(
+        default="*",
+        description="`kind: link` only: the sending end of the cut peer link, an id or `*`",
     )
     start: NonNegative = Field(description="start, plant time in s")
     end: NonNegative = Field(description="end (excluded), plant time in s")
 
-    @field_validator("agent", mode="before")
+    @field_validator("agent", "sender", mode="before")
     @classmethod
     def _agent_id_or_star(cls, value: object) -> object:
         return _agent_selector(value)
@@ -206,11 +214,22 @@ class Outage(Strict):
     def _ordered(self) -> Outage:
         if self.end <= self.start:
             raise ValueError("end must be after start")
+        if self.sender != "*" and self.kind != "link":
+            raise ValueError("sender names the sending end of a cut peer link; set kind: link")
         return self
 
     @property
-    def direction(self) -> Direction:
-        return "sense" if self.kind == "deaf" else "cmd"
+    def direction(self) -> str:
+        return {"deaf": "sense", "mute": "cmd", "link": "peer"}[self.kind]
+
+    def cuts(self, sender: int, receiver: int, t: float) -> bool:
+        """Whether this outage cuts the peer link sender -> receiver at plant time `t`."""
+        return (
+            self.kind == "link"
+            and (self.agent == "*" or self.agent == receiver)
+            and (self.sender == "*" or self.sender == sender)
+            and self.start <= t < self.end
+        )
 
     def covers(self, agent: int, direction: Direction, t: float) -> bool:
         return (

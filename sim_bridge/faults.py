@@ -105,7 +105,9 @@ class FaultInjector:
         self._order = itertools.count()
         # No faults anywhere: everything is due the moment it is sent, so a plain FIFO
         # replaces the heap and no message needs a fate drawn (the common, large-swarm case).
-        self._passthrough = not faults.outages and all(
+        # (a `kind: link` outage cuts a peer link: formation.exchange.PeerChannel's, not ours)
+        self._outages = [o for o in faults.outages if o.kind != "link"]
+        self._passthrough = not self._outages and all(
             link.trivial for link in self._links.values()
         )
         self._fifo: list[Delivery] = []
@@ -115,7 +117,7 @@ class FaultInjector:
         }
         self._faults: list[dict] = []
         # Outage phases already announced: 0 none, 1 start, 2 end.
-        self._outage_phase = [0] * len(faults.outages)
+        self._outage_phase = [0] * len(self._outages)
         self._seq: Optional[int] = None  # of the message being submitted
 
     # -- the message path ---------------------------------------------------
@@ -137,7 +139,7 @@ class FaultInjector:
             self._fifo.append(delivery)
             return [delivery]
         self._seq = seq if seq is not None else seq_of(msg)
-        if any(outage.covers(agent, direction, now) for outage in self.config.outages):
+        if any(outage.covers(agent, direction, now) for outage in self._outages):
             return self._drop(link, agent, direction, msg, now, "outage")
         if link.trivial:
             return [self._schedule(link, agent, direction, msg, now, now, None)]
@@ -224,7 +226,7 @@ class FaultInjector:
         self._faults.append(record)
 
     def _announce_outages(self, now: float) -> None:
-        for index, outage in enumerate(self.config.outages):
+        for index, outage in enumerate(self._outages):
             phase = self._outage_phase[index]
             if phase == 2:
                 continue

@@ -104,6 +104,45 @@ class FakePeerBus(FakeAgentBus):
         ({"peer_carriage": "carrier-pigeon"}, "peer_carriage: Input should be"),
         ({"localisation": {"bias_tau": 0.0}}, "localisation.bias_tau"),
         ({"localisation": {"heading_bias_deg": float("nan")}}, "localisation.heading_bias_deg"),
+        # outages on peer links (kind: link)
+        (
+            {
+                "faults": {
+                    "outages": [{"kind": "deaf", "sender": 2, "agent": 3, "start": 0, "end": 1}]
+                }
+            },
+            "sender names the sending end of a cut peer link; set kind: link",
+        ),
+        (
+            {
+                "faults": {
+                    "outages": [{"kind": "link", "sender": 9, "agent": 3, "start": 0, "end": 1}]
+                }
+            },
+            "faults.outages[0].sender: no agent 9 in this formation",
+        ),
+        (
+            {"faults": {"outages": [{"kind": "link", "agent": 3, "start": 2, "end": 1}]}},
+            "end must be after start",
+        ),
+        (
+            {"faults": {"outages": [{"kind": "link", "agent": 3, "start": -1, "end": 1}]}},
+            "faults.outages[0].start: must be a finite number >= 0",
+        ),
+        (
+            {
+                "exchange": "sensed",
+                "faults": {"outages": [{"kind": "link", "agent": 3, "start": 0, "end": 1}]},
+            },
+            "faults.outages: a kind: link outage cuts a peer link; set exchange: peer",
+        ),
+        (
+            {
+                "peer_carriage": "direct",
+                "faults": {"outages": [{"kind": "link", "agent": 3, "start": 0, "end": 1}]},
+            },
+            "faults.outages: kind: link outages act in the simulated channel",
+        ),
     ],
 )
 def test_bad_peer_input_is_one_line_each(changes, line):
@@ -226,10 +265,16 @@ def test_each_peer_link_has_its_own_seeded_stream_and_records_both_ids():
 def test_the_peer_twin_refuses_what_it_does_not_model_in_one_line():
     from swarm.formation.twin import unsupported
 
-    config = _config(faults={"links": [{"direction": "sense", "delay": {"ms": 5}}]})
+    config = _config(plant={"model": "first_order", "tau": 0.1})
     problem = unsupported(config)
-    assert problem and "peer links only" in problem and "\n" not in problem
+    assert problem and "single-integrator" in problem and "\n" not in problem
     assert unsupported(_config()) is None
+    # faults on the localisation and command links, and outages, it models
+    faults = {
+        "links": [{"direction": "sense", "delay": {"ms": 5}}],
+        "outages": [{"agent": 2, "kind": "mute", "start": 0.5, "end": 1.0}],
+    }
+    assert unsupported(_config(faults=faults)) is None
 
 
 def test_a_heading_bias_changes_a_peer_run():
@@ -447,3 +492,32 @@ def test_the_peer_stage_gives_the_scene_each_links_recent_delivery_ratio():
     ratios = {(s, r): ratio for s, r, ratio in bridge.peer.scene_links()}
     assert ratios[(1, 2)] == 1.0 and ratios[(2, 3)] == 0.0 and ratios[(2, 4)] == 0.0
     assert all(ratio is None for _, _, ratio in bridge.peer.scene_links())  # nothing new sent
+
+
+def test_the_peer_twin_models_the_loc_and_cmd_links_and_cut_peer_links():
+    """Each changes the run, and a cut peer link loses exactly its copies while it lasts
+    (tests/test_exchange_network.py checks the twin against real runs bit for bit)."""
+    from swarm.formation.exchange import PeerChannel
+    from swarm.formation.graph import Formation
+    from swarm.formation.twin import run_twin
+
+    clean = run_twin([_config()], 2.0).states
+    for faults in (
+        {"links": [{"direction": "sense", "loss": {"kind": "iid", "p": 0.3}}]},
+        {"links": [{"direction": "cmd", "delay": {"ms": 30}}]},
+        {"outages": [{"agent": 3, "kind": "deaf", "start": 0.2, "end": 0.6}]},
+        {"outages": [{"kind": "link", "sender": 1, "agent": 3, "start": 0.2, "end": 0.6}]},
+    ):
+        assert not np.array_equal(run_twin([_config(faults=faults)], 2.0).states, clean), faults
+    config = _config(faults={"outages": [{"kind": "link", "agent": 4, "start": 0.1, "end": 0.3}]})
+    channel = PeerChannel(config, Formation(config), 0)
+    for tick in range(20):
+        channel.submit_slot(tick / 50, [(a, b"x", tick) for a in (1, 2, 3, 4)])
+        channel.due(tick / 50)
+    stats = channel.summary()
+    assert stats["2->4"]["dropped"] == stats["3->4"]["dropped"] == 10  # ticks 5..14
+    assert stats["1->3"]["dropped"] == 0
+    records = channel.take_faults()
+    starts = {(r["from"], r["agent"]) for r in records if r.get("phase") == "start"}
+    assert starts == {(2, 4), (3, 4)}
+    assert {r["cause"] for r in records if r["kind"] == "drop"} == {"outage"}

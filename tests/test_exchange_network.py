@@ -38,6 +38,24 @@ PEER_FAULTS = {
             }
         ]
     },
+    # the localisation and command links' own faults and outages, and cut peer links
+    "loc_cmd_outages": {
+        "links": [
+            {
+                "direction": "sense",
+                "delay": {"ms": 30, "jitter_ms": 20, "reorder": True},
+                "loss": {"kind": "iid", "p": 0.2},
+            },
+            {"agent": 3, "direction": "cmd", "delay": {"ms": 15}, "duplicate": 0.3},
+            {"direction": "peer", "delay": {"ms": 10}},
+        ],
+        "outages": [
+            {"agent": 2, "kind": "deaf", "start": 0.4, "end": 0.7},
+            {"agent": 4, "kind": "mute", "start": 0.8, "end": 1.0},
+            {"kind": "link", "sender": 2, "agent": 4, "start": 0.3, "end": 1.2},
+            {"kind": "link", "agent": 3, "start": 1.5, "end": 1.7},
+        ],
+    },
 }
 
 
@@ -140,7 +158,7 @@ def test_a_lockstep_peer_run_equals_the_peer_twin_bit_for_bit(tmp_path, faults):
             "heading_bias_deg": 5.0,
             "heading_noise_deg": 1.0,
         }
-    verdict, run, _ = _run(tmp_path, data, 3, 2.0)
+    verdict, run, record = _run(tmp_path, data, 3, 2.0)
     assert run.config.exchange == "peer"
     twin = run_twin([run.config], 2.0, seeds=[3])
     assert len(run.times) == 101
@@ -152,6 +170,30 @@ def test_a_lockstep_peer_run_equals_the_peer_twin_bit_for_bit(tmp_path, faults):
         assert all(link["delivery_ratio"] == 1.0 for link in links.values())
     if faults == "iid_loss":
         assert all(link["dropped"] > 0 for link in links.values())
+    if faults == "loc_cmd_outages":
+        _check_outage_records(record, links)
+
+
+def _check_outage_records(record, links) -> None:
+    """The cut peer links on /faults with both ids (start, end, and each copy lost), and
+    the localisation and command links' own faults beside them."""
+    from mcap.reader import make_reader
+
+    outages, cut, own = set(), set(), set()
+    with open(record, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=["/faults"]):
+            fault = json.loads(message.data)
+            if fault["kind"] == "outage" and fault["direction"] == "peer":
+                outages.add((fault["from"], fault["agent"], fault["phase"], fault["t"]))
+            elif fault.get("cause") == "outage" and fault["direction"] == "peer":
+                cut.add((fault["from"], fault["agent"]))
+            else:
+                own.add((fault["direction"], fault["kind"]))
+    assert {(2, 4, "start", 0.3), (2, 4, "end", 1.2), (1, 3, "end", 1.7)} <= outages
+    assert cut == {(2, 4), (1, 3), (2, 3)}
+    assert {("sense", "drop"), ("sense", "delay"), ("cmd", "duplicate")} <= own
+    assert ("sense", "outage") in own and ("cmd", "outage") in own
+    assert links["2->4"]["dropped"] >= 40  # 0.9 s of ticks at 50 Hz, all cut
 
 
 @pytest.mark.network
