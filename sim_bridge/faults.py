@@ -107,9 +107,7 @@ class FaultInjector:
         # replaces the heap and no message needs a fate drawn (the common, large-swarm case).
         # (a `kind: link` outage cuts a peer link: formation.exchange.PeerChannel's, not ours)
         self._outages = [o for o in faults.outages if o.kind != "link"]
-        self._passthrough = not self._outages and all(
-            link.trivial for link in self._links.values()
-        )
+        self._passthrough = not self._outages and all(link.trivial for link in self._links.values())
         self._fifo: list[Delivery] = []
         self._counts_of = {  # direction -> agent -> its link's counts, for `handed_on`
             direction: {agent: self._links[(agent, direction)].counts for agent in self.agents}
