@@ -105,9 +105,17 @@ class _Member:
                 end_publisher.put(encode_run_id(request.run))
 
         with ExitStack() as stack:
-            bus = ZenohBridgeBus(
-                self.session, Keys(request.run), formation.ids, lockstep=request.lockstep
-            )
+            if config.exchange == "peer":  # the run's own bus, as `swarm bridge` picks it
+                from swarm.sim_bridge.peer_channel import ZenohPeerBridgeBus
+
+                direct = config.peer_carriage == "direct"
+                bus = ZenohPeerBridgeBus(
+                    self.session, Keys(request.run), formation.ids, request.lockstep, direct
+                )
+            else:
+                bus = ZenohBridgeBus(
+                    self.session, Keys(request.run), formation.ids, lockstep=request.lockstep
+                )
             stack.callback(bus.close)
             recorder = None
             if request.record:

@@ -7,6 +7,7 @@ consistently. The committed docker-compose.yml is exactly `swarm compose`'s outp
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from pathlib import Path
@@ -261,3 +262,53 @@ def test_routers_get_the_low_latency_transport_when_the_formation_asks_for_it(tm
         assert router["command"][-1] == "--lowlatency", name
         parse_with_real_cli(fast.host_argv(router, tmp_path))
     assert not any("--lowlatency" in s["command"] for s in Compose(COMMITTED).services.values())
+
+
+FOUR_PEER = "name: four\nd: 1.0\nK: 20.0\ntriangles: [[1, 2, 3], [3, 2, 4]]\n"
+
+
+def test_compose_exchange_peer_passes_peer_mode_to_the_bridge_and_every_agent(tmp_path):
+    """The mounted file is the user's own: the services say --exchange peer, and a foreign
+    agent's JSON config carries exchange: peer; the carriage is the config's."""
+    config = tmp_path / "four.yaml"
+    config.write_text(FOUR_PEER)
+    template = "python3 agent.py --id {id} --run {run} --connect {connect} --config {config}"
+    compose = generated(
+        tmp_path, str(config), "--exchange", "peer", "--agent-cmd-for", f"4={template}"
+    )
+    ours = [*compose.role("bridge").values(), *compose.role("agent").values()]
+    ours = [s for s in ours if s["command"][0] == "swarm"]
+    assert len(ours) == 4  # the bridge and agents 1-3
+    for service in ours:
+        assert flag_values(service["command"], "--exchange") == ["peer"]
+        path, params = parse_with_real_cli(compose.host_argv(service, tmp_path))
+        assert params["exchange"] == "peer", path
+    foreign = json.loads(compose.doc["configs"]["formation-json"]["content"])
+    assert foreign["exchange"] == "peer" and foreign["peer_carriage"] == "simulated"
+    assert "--exchange peer" in compose.path.read_text().splitlines()[0]
+    # a config that says peer mode and direct carriage itself needs no flag
+    config.write_text(FOUR_PEER + "exchange: peer\npeer_carriage: direct\n")
+    direct = generated(tmp_path, str(config), "--agent-cmd-for", f"4={template}")
+    assert all("--exchange" not in s["command"] for s in direct.services.values())
+    foreign = json.loads(direct.doc["configs"]["formation-json"]["content"])
+    assert foreign["exchange"] == "peer" and foreign["peer_carriage"] == "direct"
+
+
+@pytest.mark.parametrize(
+    "extra, line",
+    [
+        ("", "error: --exchange: must be sensed or peer, got 'mesh'"),
+        (
+            "exchange: peer\nchannel: {range: 3.0}\n",
+            "error: --exchange sensed: channel: the radio is between agents",
+        ),
+    ],
+)
+def test_compose_exchange_bad_input_is_one_line(tmp_path, extra, line):
+    config = tmp_path / "four.yaml"
+    config.write_text(FOUR_PEER + extra)
+    value = "mesh" if not extra else "sensed"
+    result = run_swarm("compose", str(config), "--exchange", value, "-o", str(tmp_path / "c.yml"))
+    assert result.exit_code == 1 and not (tmp_path / "c.yml").exists()
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(line), result.output

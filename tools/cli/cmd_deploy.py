@@ -156,6 +156,12 @@ def compose(
         None, "--impair", help="kernel impairments on the containers' links: not yet"
     ),
     ros2: bool = typer.Option(False, "--ros2", help="the ROS 2 face (docs/ros2.md): not yet"),
+    exchange: Optional[str] = typer.Option(
+        None,
+        "--exchange",
+        help="sensed or peer: override the config's exchange: in every service "
+        "(docs/exchange.md); the carriage is the config's peer_carriage",
+    ),
 ) -> None:
     """Write the docker-compose file running CONFIG: routers, the bridge, one service per agent."""
     from swarm.formation.graph import Formation
@@ -176,6 +182,16 @@ def compose(
     elif secure is not None and sites > 1:
         fail(f"--sites {sites}: {SECURE_LINK_NOT_YET}")
     formation_config = load_config_or_fail(config)
+    if exchange is not None:
+        if exchange not in ("sensed", "peer"):
+            fail(f"--exchange: must be sensed or peer, got {exchange!r}")
+        from swarm.formation.config import with_overrides
+        from swarm.formation.errors import ConfigError
+
+        try:  # the services pass --exchange on; a foreign agent's JSON config carries it
+            formation_config = with_overrides(formation_config, exchange=exchange)
+        except ConfigError as error:
+            fail(f"--exchange {exchange}: {error.lines[0]}")
     formation = Formation(formation_config)
     out_dir = (output.parent if output else Path.cwd()).resolve()
     if sites > formation.n:
@@ -220,6 +236,7 @@ def compose(
         agent_image=agent_image,
         beside=beside,
         inline_stem=output.stem if output else "compose",
+        exchange=exchange,
     )
     if output is None:
         typer.echo(text, nl=False)
@@ -271,15 +288,27 @@ def router_command(connect: list[str], lowlatency: bool = False) -> list[str]:
     return command + ["--lowlatency"] if lowlatency else command
 
 
-def bridge_command(config_path: str, connect: list[str], record: str) -> list[str]:
+def bridge_command(
+    config_path: str, connect: list[str], record: str, exchange: Optional[str] = None
+) -> list[str]:
     # Runs until the formation has converged (then 1 s more), so `docker compose up
     # --exit-code-from bridge` exits with the verdict: 0 converged, 3 not within 60 s.
-    flags = argv("bridge", config_path, connect=connect, record=record, until_converged=True)
+    flags = argv(
+        "bridge",
+        config_path,
+        connect=connect,
+        record=record,
+        until_converged=True,
+        exchange=exchange,
+    )
     return ["swarm", *flags]
 
 
-def agent_command(config_path: str, agent: int, connect: list[str]) -> list[str]:
-    return ["swarm", *argv("agent", config_path, agent_id=agent, connect=connect)]
+def agent_command(
+    config_path: str, agent: int, connect: list[str], exchange: Optional[str] = None
+) -> list[str]:
+    line = argv("agent", config_path, agent_id=agent, connect=connect, exchange=exchange)
+    return ["swarm", *line]
 
 
 def _healthcheck() -> dict:
@@ -304,9 +333,16 @@ def recording_path(name: str) -> str:
 
 
 def compose_document(
-    formation, config_source: str, build_context: Optional[str], sites: int, image: str
+    formation,
+    config_source: str,
+    build_context: Optional[str],
+    sites: int,
+    image: str,
+    exchange: Optional[str] = None,
 ) -> dict:
-    """The compose file as a dict. config_source: the formation file, relative to the compose file."""
+    """The compose file as a dict. config_source: the formation file, relative to the compose
+    file. `exchange`: --exchange, passed on to the bridge and every agent (the mounted file
+    is the user's own, unchanged)."""
     name = formation.config.name
     record = recording_path(name)
     lowlatency = formation.config.transport.lowlatency
@@ -338,7 +374,7 @@ def compose_document(
         }
     services["bridge"] = {
         **base,
-        "command": bridge_command(CONFIG_TARGET, [router_endpoint("router")], record),
+        "command": bridge_command(CONFIG_TARGET, [router_endpoint("router")], record, exchange),
         "configs": mount,
         "volumes": [f"recordings:{RECORDINGS_DIR}"],
         "depends_on": healthy_router,
@@ -356,7 +392,7 @@ def compose_document(
             depends_on[site_router(site)] = {"condition": "service_healthy", "required": False}
         services[f"agent-{agent}"] = {
             **base,
-            "command": agent_command(CONFIG_TARGET, agent, connect),
+            "command": agent_command(CONFIG_TARGET, agent, connect, exchange),
             "configs": mount,
             "depends_on": depends_on,
             "restart": "on-failure",
@@ -396,6 +432,7 @@ def compose_text(
     agent_image: Optional[str] = None,
     beside: Optional[dict] = None,
     inline_stem: str = "compose",
+    exchange: Optional[str] = None,
 ) -> str:
     """The compose file as written: a header saying how it was made, then the YAML."""
     import os
@@ -407,7 +444,9 @@ def compose_text(
         return rel if rel.startswith((".", "/")) else f"./{rel}"
 
     build_context = relative(PROJECT_ROOT) if (PROJECT_ROOT / "Dockerfile").is_file() else None
-    document = compose_document(formation, relative(config_path), build_context, sites, image)
+    document = compose_document(
+        formation, relative(config_path), build_context, sites, image, exchange
+    )
     if secure is not None:
         from swarm.tools.deploy.secure_compose import secure_document
 
@@ -429,6 +468,7 @@ def compose_text(
     made_by += f" --secure {secure.as_posix()}" if secure is not None else ""
     made_by += f" --compat {compat}" if compat != "v2" else ""
     made_by += " --agent-cmd ..." if foreign is not None else ""
+    made_by += f" --exchange {exchange}" if exchange is not None else ""
     header = [
         f"# Generated by `{made_by}` for formation "
         f"{formation.config.name!r} ({formation.n} agents); regenerate rather than edit.",

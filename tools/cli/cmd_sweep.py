@@ -119,8 +119,6 @@ def sweep(
         from swarm.formation.config import with_overrides
 
         base = with_overrides(base, exchange=exchange)
-    if pool and base.exchange == "peer":
-        fail("--pool: not yet in peer mode (warm pools run sensed runs); use --no-pool")
     if v_max is not None:
         positive("--v-max", v_max)
         from swarm.formation.config import with_overrides
