@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import json
+import math
 import threading
 import time
 from typing import TYPE_CHECKING, Optional
@@ -47,6 +48,20 @@ class LiveError(BridgeError):
 
 def _ns(t: float) -> int:
     return max(0, int(round(t * 1e9)))
+
+
+def link_ratios(drawn: dict, totals) -> list[tuple[int, int, Optional[float]]]:
+    """Each link's delivery ratio since `drawn` (updated to `totals`): None if it sent
+    nothing since, as the recording's scene has it (`sim_bridge.peer_channel.SceneLinks`)."""
+    out = []
+    for sender, receiver, sent, delivered in totals:
+        sent0, delivered0 = drawn.get((sender, receiver), (0, 0))
+        drawn[(sender, receiver)] = (sent, delivered)
+        count = sent - sent0
+        out.append(
+            (sender, receiver, min(1.0, (delivered - delivered0) / count) if count else None)
+        )
+    return out
 
 
 class LiveServer:
@@ -105,6 +120,9 @@ class LiveServer:
         self._wanted: set = set()  # channels someone subscribes to, refreshed by the publisher
 
         self._picture: Optional[tuple[float, np.ndarray]] = None  # the newest positions
+        self._links: Optional[list] = None  # peer links' (s, r, sent, delivered), the newest
+        self._links_at = -math.inf
+        self._links_drawn: dict = {}  # link -> (sent, delivered) when last drawn
         self._sent_picture_at = -1.0
         self._queue: collections.deque = collections.deque(maxlen=QUEUE_LIMIT)
         self._wake = threading.Event()
@@ -122,9 +140,14 @@ class LiveServer:
         self._picture = (t, positions)  # the bridge's own copy of this tick, never changed
 
     def scene(self, t: float, positions: np.ndarray, headings=None, links=None) -> bool:
-        return (
-            True  # drawn from the newest `state`, at the viewer's rate (no headings or links yet)
-        )
+        # drawn from the newest `state`, at the viewer's rate (no headings yet). Peer mode:
+        # the links' running totals, taken here on the bridge's thread at the viewer's rate
+        # at most (`links` itself, which counts since its last call, is the recording's)
+        totals = getattr(links, "totals", None)
+        if totals is not None and time.monotonic() - self._links_at >= self._period:
+            self._links_at = time.monotonic()
+            self._links = totals()
+        return True
 
     def plant(self, t: float, record: dict) -> None:
         """`/plant` is in the recording only; the live view does not serve it yet."""
@@ -173,7 +196,7 @@ class LiveServer:
         fault: Optional[str] = None,
         distance: Optional[float] = None,
     ) -> None:
-        pass  # peer links are not drawn live yet (docs/exchange.md)
+        pass  # the copies are in the recording; the live /scene draws the links (`scene`)
 
     def status(self, record: dict, t: float) -> None:
         self._queue.append((self._status, record, t))
@@ -251,7 +274,12 @@ class LiveServer:
         if self._state in self._wanted:
             self._log(self._state, self._state_encoder.encode(t, p.ravel().tolist()), t)
         if self._scene in self._wanted:
-            text = self._encoder(t, p)
+            links = self._links
+            if links is None:
+                text = self._encoder(t, p)
+            else:  # each peer link coloured by its delivery ratio since it was last drawn
+                ratios = link_ratios(self._links_drawn, links)
+                text = self._encoder(t, p, links=lambda: ratios)
             if text is not None:
                 self._log(self._scene, text.encode(), t)
 

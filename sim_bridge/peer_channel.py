@@ -43,6 +43,7 @@ class PeerStage:
         # counts the broadcasts it sees go by
         self.direct = config.peer_carriage == "direct"
         self._scene_counts: dict = {}  # link -> (sent, delivered) at the last scene
+        self.scene_links = SceneLinks(self)  # the sinks' `links` (recorder and live view)
 
     # ---- localisation (the sensor's place) -----------------------------------------------
 
@@ -121,20 +122,6 @@ class PeerStage:
         for record in self.channel.take_faults():
             recorder.fault(record, record["t"])
 
-    def scene_links(self) -> list[tuple[int, int, Optional[float]]]:
-        """Each link with its delivery ratio since the last call (None: nothing sent), for
-        the Foxglove scene; with direct carriage the bridge knows none."""
-        if self.direct:
-            return []
-        out = []
-        last = self._scene_counts
-        for link, stats in self.channel.stats.items():
-            sent0, delivered0 = last.get(link, (0, 0))
-            sent, delivered = stats.sent - sent0, stats.delivered - delivered0
-            last[link] = (stats.sent, stats.delivered)
-            out.append((link[0], link[1], min(1.0, delivered / sent) if sent else None))
-        return out
-
     def summary(self) -> dict:
         if self.direct:  # what happened on the links is the network's, not ours to count
             return {
@@ -148,6 +135,36 @@ class PeerStage:
             "malformed": self.malformed,
             "links": self.channel.summary(),
         }
+
+
+class SceneLinks:
+    """What the sinks draw of the peer links. Called (the recording's `/scene`): each link
+    with its delivery ratio since the last call (None: nothing sent). `totals()` (the live
+    view, which keeps its own last snapshot, so a viewer changes nothing in the recording):
+    each link's (sender, receiver, sent, delivered) so far. With direct carriage the bridge
+    knows no link."""
+
+    def __init__(self, stage: PeerStage):
+        self.stage = stage
+
+    def __call__(self) -> list[tuple[int, int, Optional[float]]]:
+        stage = self.stage
+        if stage.direct:
+            return []
+        out = []
+        last = stage._scene_counts
+        for link, stats in stage.channel.stats.items():
+            sent0, delivered0 = last.get(link, (0, 0))
+            sent, delivered = stats.sent - sent0, stats.delivered - delivered0
+            last[link] = (stats.sent, stats.delivered)
+            out.append((link[0], link[1], min(1.0, delivered / sent) if sent else None))
+        return out
+
+    def totals(self) -> list[tuple[int, int, int, int]]:
+        stage = self.stage
+        if stage.direct:
+            return []
+        return [(s, r, st.sent, st.delivered) for (s, r), st in stage.channel.stats.items()]
 
 
 class ZenohPeerBridgeBus(ZenohBridgeBus):

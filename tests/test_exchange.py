@@ -492,6 +492,56 @@ def test_the_peer_stage_gives_the_scene_each_links_recent_delivery_ratio():
     ratios = {(s, r): ratio for s, r, ratio in bridge.peer.scene_links()}
     assert ratios[(1, 2)] == 1.0 and ratios[(2, 3)] == 0.0 and ratios[(2, 4)] == 0.0
     assert all(ratio is None for _, _, ratio in bridge.peer.scene_links())  # nothing new sent
+    # the live view keeps its own snapshot of the totals: the recording's ratios stay its own
+    from swarm.sim_bridge.live import link_ratios
+
+    totals = {(s, r): (sent, got) for s, r, sent, got in bridge.peer.scene_links.totals()}
+    assert totals[(1, 2)] == (1, 1) and totals[(2, 3)] == (1, 0)
+    drawn: dict = {}
+    live = {(s, r): x for s, r, x in link_ratios(drawn, bridge.peer.scene_links.totals())}
+    assert live == {**ratios}
+    assert all(x is None for _, _, x in link_ratios(drawn, bridge.peer.scene_links.totals()))
+
+
+def test_the_live_view_draws_the_peer_links_of_a_bridge_scene_call(monkeypatch):
+    """LiveServer.scene takes the links' totals on the bridge's thread; its publisher draws
+    them coloured by delivery ratio (in process, the server on a free loopback port)."""
+    import json as json_
+
+    from swarm.sim_bridge.foxglove_scene import PEER_LINKS
+    from swarm.sim_bridge.live import LiveServer
+
+    class Links:
+        def __init__(self):
+            self.calls, self.rows = 0, [(1, 2, 10, 10), (2, 4, 10, 3)]
+
+        def __call__(self):  # the recording's: the live view must not call it
+            self.calls += 1
+            return []
+
+        def totals(self):
+            return list(self.rows)
+
+    formation = Formation(_config())
+    server = LiveServer(formation, port=0, picture_hz=1e6)
+    try:
+        logged = []
+        monkeypatch.setattr(server, "_log", lambda channel, data, t: logged.append((channel, data)))
+        server._closing.set()  # the publisher thread stops: the test drives it
+        server._thread.join(2.0)
+        links = Links()
+        p = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8], [1.5, 0.8]])
+        server.state(0.5, p)
+        server.scene(0.5, p, links=links)
+        server._wanted = {server._scene}
+        server._send_picture()
+    finally:
+        server._stop_server()
+    assert links.calls == 0
+    (scene,) = [json_.loads(data) for channel, data in logged if channel is server._scene]
+    colours = [line["color"] for line in scene["entities"][0]["lines"]]
+    assert PEER_LINKS[0][1] in colours and PEER_LINKS[2][1] in colours  # 100 % and 30 %
+    assert PEER_LINKS[1][1] not in colours
 
 
 def test_the_peer_twin_models_the_loc_and_cmd_links_and_cut_peer_links():
