@@ -237,10 +237,6 @@ def test_the_paper_formation_under_exchange_peer_and_fault_flags_equals_its_twin
     [
         (["up", "{config}", "--exchange", "mesh"], "error: --exchange: must be sensed or peer"),
         (
-            ["sweep", "{config}", "--exchange", "peer", "--pool", "--out", "{out}"],
-            "error: --pool: not yet in peer mode",
-        ),
-        (
             ["conformance", "{peer}", "--id", "2", "--ros2", "--", "true"],
             "error: conformance: --ros2 with exchange: peer: not yet",
         ),

@@ -218,3 +218,54 @@ def test_a_sweep_forks_its_first_pools_members_unless_told_to_spawn_them(tmp_pat
     finally:
         sweep.kill()
     assert harness.wait_for(lambda: harness.leftovers() == [], 10), harness.leftovers()
+
+
+FOUR_PEER = "name: four-peer\nd: 1.0\nK: 20.0\ntriangles: [[1, 2, 3], [3, 2, 4]]\n"
+
+
+@pytest.mark.slow
+@pytest.mark.network
+@pytest.mark.timeout(300)
+def test_a_warm_pool_runs_peer_mode_as_fresh_processes_do(tmp_path):
+    """`--exchange peer --pool`: the delays and drops on the agent-to-agent links; every
+    pool run, the second included, records the /state of the peer twin bit for bit, which
+    fresh lockstep peer runs equal (tests/test_exchange_network.py), and the sweep's cells
+    are the twin engine's."""
+    from test_twin import first_difference
+
+    from swarm.formation.twin import run_twin
+    from swarm.tools.recording.reader import read_run
+
+    config = tmp_path / "four.yaml"
+    config.write_text(FOUR_PEER)
+    grid = ["--delay-ms", "0,30", "--drop", "0.2", "--K", "20", "--lockstep", "--duration", "1.5"]
+    common = [*grid, "--jobs", "1", "--no-progress", "--exchange", "peer"]
+    pooled = harness.run_swarm(
+        "sweep", config, *common, "--out", tmp_path / "pool", "--pool", timeout=240
+    )
+    assert pooled.returncode == 0, pooled.stderr
+    assert "1 pool(s) started, 2 run(s) on warm processes, 0 fresh" in pooled.stderr
+    assert harness.leftovers() == []
+    twin = harness.run_swarm(
+        "sweep", config, *common, "--out", tmp_path / "twin", "--engine", "twin", timeout=120
+    )
+    assert twin.returncode == 0, twin.stderr
+    for cell in ("K20_delay0ms_drop0.2", "K20_delay30ms_drop0.2"):
+        folder = tmp_path / "pool" / "runs" / cell
+        outcome = json.loads((folder / "r0.json").read_text())
+        run = read_run(folder / "r0.mcap")
+        assert run.config.exchange == "peer" and run.config.faults.links[-1].direction == "peer"
+        assert len(run.times) == 76
+        expected = run_twin([run.config], 1.5, seeds=[outcome["verdict"]["seed"]])
+        problem = first_difference(run.times, run.positions, expected.positions(0))
+        assert problem is None, (cell, problem)
+        links = outcome["verdict"]["peer"]["links"]
+        assert sum(link["dropped"] for link in links.values()) > 0  # drop 0.2 on peer links
+    cells = {
+        kind: {
+            (row["delay_ms"], row["drop"]): (row["success_rate"], row["median_convergence_time"])
+            for row in json.loads((tmp_path / kind / "results.json").read_text())["cells"]
+        }
+        for kind in ("pool", "twin")
+    }
+    assert cells["pool"] == cells["twin"]
