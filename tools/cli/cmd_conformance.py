@@ -67,7 +67,9 @@ def conformance_command(
 ) -> None:
     """Run one agent alone against a scripted bridge over real zenoh (loopback, free port)
     and check each rule of docs/protocol.md: one line per check (pass, fail with what was
-    seen, or skip when the rule does not apply to this role or mode).
+    seen, or skip when the rule does not apply to this role or mode). On a config with
+    exchange: peer the kit plays the agent's parents too and checks peer mode's rules, in
+    lockstep (docs/protocol.md#checking-peer-mode).
 
     Example: swarm conformance configs/triangle.yaml --id 3 -- python my_agent.py --id {id}
     --run {run} --connect {connect} --config {config} --lockstep {lockstep}
