@@ -104,6 +104,45 @@ class FakePeerBus(FakeAgentBus):
         ({"peer_carriage": "carrier-pigeon"}, "peer_carriage: Input should be"),
         ({"localisation": {"bias_tau": 0.0}}, "localisation.bias_tau"),
         ({"localisation": {"heading_bias_deg": float("nan")}}, "localisation.heading_bias_deg"),
+        # outages on peer links (kind: link)
+        (
+            {
+                "faults": {
+                    "outages": [{"kind": "deaf", "sender": 2, "agent": 3, "start": 0, "end": 1}]
+                }
+            },
+            "sender names the sending end of a cut peer link; set kind: link",
+        ),
+        (
+            {
+                "faults": {
+                    "outages": [{"kind": "link", "sender": 9, "agent": 3, "start": 0, "end": 1}]
+                }
+            },
+            "faults.outages[0].sender: no agent 9 in this formation",
+        ),
+        (
+            {"faults": {"outages": [{"kind": "link", "agent": 3, "start": 2, "end": 1}]}},
+            "end must be after start",
+        ),
+        (
+            {"faults": {"outages": [{"kind": "link", "agent": 3, "start": -1, "end": 1}]}},
+            "faults.outages[0].start: must be a finite number >= 0",
+        ),
+        (
+            {
+                "exchange": "sensed",
+                "faults": {"outages": [{"kind": "link", "agent": 3, "start": 0, "end": 1}]},
+            },
+            "faults.outages: a kind: link outage cuts a peer link; set exchange: peer",
+        ),
+        (
+            {
+                "peer_carriage": "direct",
+                "faults": {"outages": [{"kind": "link", "agent": 3, "start": 0, "end": 1}]},
+            },
+            "faults.outages: kind: link outages act in the simulated channel",
+        ),
     ],
 )
 def test_bad_peer_input_is_one_line_each(changes, line):
@@ -226,10 +265,16 @@ def test_each_peer_link_has_its_own_seeded_stream_and_records_both_ids():
 def test_the_peer_twin_refuses_what_it_does_not_model_in_one_line():
     from swarm.formation.twin import unsupported
 
-    config = _config(faults={"links": [{"direction": "sense", "delay": {"ms": 5}}]})
+    config = _config(plant={"model": "first_order", "tau": 0.1})
     problem = unsupported(config)
-    assert problem and "peer links only" in problem and "\n" not in problem
+    assert problem and "single-integrator" in problem and "\n" not in problem
     assert unsupported(_config()) is None
+    # faults on the localisation and command links, and outages, it models
+    faults = {
+        "links": [{"direction": "sense", "delay": {"ms": 5}}],
+        "outages": [{"agent": 2, "kind": "mute", "start": 0.5, "end": 1.0}],
+    }
+    assert unsupported(_config(faults=faults)) is None
 
 
 def test_a_heading_bias_changes_a_peer_run():
@@ -447,3 +492,82 @@ def test_the_peer_stage_gives_the_scene_each_links_recent_delivery_ratio():
     ratios = {(s, r): ratio for s, r, ratio in bridge.peer.scene_links()}
     assert ratios[(1, 2)] == 1.0 and ratios[(2, 3)] == 0.0 and ratios[(2, 4)] == 0.0
     assert all(ratio is None for _, _, ratio in bridge.peer.scene_links())  # nothing new sent
+    # the live view keeps its own snapshot of the totals: the recording's ratios stay its own
+    from swarm.sim_bridge.live import link_ratios
+
+    totals = {(s, r): (sent, got) for s, r, sent, got in bridge.peer.scene_links.totals()}
+    assert totals[(1, 2)] == (1, 1) and totals[(2, 3)] == (1, 0)
+    drawn: dict = {}
+    live = {(s, r): x for s, r, x in link_ratios(drawn, bridge.peer.scene_links.totals())}
+    assert live == {**ratios}
+    assert all(x is None for _, _, x in link_ratios(drawn, bridge.peer.scene_links.totals()))
+
+
+def test_the_live_view_draws_the_peer_links_of_a_bridge_scene_call(monkeypatch):
+    """LiveServer.scene takes the links' totals on the bridge's thread; its publisher draws
+    them coloured by delivery ratio (in process, the server on a free loopback port)."""
+    import json as json_
+
+    from swarm.sim_bridge.foxglove_scene import PEER_LINKS
+    from swarm.sim_bridge.live import LiveServer
+
+    class Links:
+        def __init__(self):
+            self.calls, self.rows = 0, [(1, 2, 10, 10), (2, 4, 10, 3)]
+
+        def __call__(self):  # the recording's: the live view must not call it
+            self.calls += 1
+            return []
+
+        def totals(self):
+            return list(self.rows)
+
+    formation = Formation(_config())
+    server = LiveServer(formation, port=0, picture_hz=1e6)
+    try:
+        logged = []
+        monkeypatch.setattr(server, "_log", lambda channel, data, t: logged.append((channel, data)))
+        server._closing.set()  # the publisher thread stops: the test drives it
+        server._thread.join(2.0)
+        links = Links()
+        p = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8], [1.5, 0.8]])
+        server.state(0.5, p)
+        server.scene(0.5, p, links=links)
+        server._wanted = {server._scene}
+        server._send_picture()
+    finally:
+        server._stop_server()
+    assert links.calls == 0
+    (scene,) = [json_.loads(data) for channel, data in logged if channel is server._scene]
+    colours = [line["color"] for line in scene["entities"][0]["lines"]]
+    assert PEER_LINKS[0][1] in colours and PEER_LINKS[2][1] in colours  # 100 % and 30 %
+    assert PEER_LINKS[1][1] not in colours
+
+
+def test_the_peer_twin_models_the_loc_and_cmd_links_and_cut_peer_links():
+    """Each changes the run, and a cut peer link loses exactly its copies while it lasts
+    (tests/test_exchange_network.py checks the twin against real runs bit for bit)."""
+    from swarm.formation.exchange import PeerChannel
+    from swarm.formation.graph import Formation
+    from swarm.formation.twin import run_twin
+
+    clean = run_twin([_config()], 2.0).states
+    for faults in (
+        {"links": [{"direction": "sense", "loss": {"kind": "iid", "p": 0.3}}]},
+        {"links": [{"direction": "cmd", "delay": {"ms": 30}}]},
+        {"outages": [{"agent": 3, "kind": "deaf", "start": 0.2, "end": 0.6}]},
+        {"outages": [{"kind": "link", "sender": 1, "agent": 3, "start": 0.2, "end": 0.6}]},
+    ):
+        assert not np.array_equal(run_twin([_config(faults=faults)], 2.0).states, clean), faults
+    config = _config(faults={"outages": [{"kind": "link", "agent": 4, "start": 0.1, "end": 0.3}]})
+    channel = PeerChannel(config, Formation(config), 0)
+    for tick in range(20):
+        channel.submit_slot(tick / 50, [(a, b"x", tick) for a in (1, 2, 3, 4)])
+        channel.due(tick / 50)
+    stats = channel.summary()
+    assert stats["2->4"]["dropped"] == stats["3->4"]["dropped"] == 10  # ticks 5..14
+    assert stats["1->3"]["dropped"] == 0
+    records = channel.take_faults()
+    starts = {(r["from"], r["agent"]) for r in records if r.get("phase") == "start"}
+    assert starts == {(2, 4), (3, 4)}
+    assert {r["cause"] for r in records if r["kind"] == "drop"} == {"outage"}

@@ -67,7 +67,9 @@ def conformance_command(
 ) -> None:
     """Run one agent alone against a scripted bridge over real zenoh (loopback, free port)
     and check each rule of docs/protocol.md: one line per check (pass, fail with what was
-    seen, or skip when the rule does not apply to this role or mode).
+    seen, or skip when the rule does not apply to this role or mode). On a config with
+    exchange: peer the kit plays the agent's parents too and checks peer mode's rules, in
+    lockstep (docs/protocol.md#checking-peer-mode).
 
     Example: swarm conformance configs/triangle.yaml --id 3 -- python my_agent.py --id {id}
     --run {run} --connect {connect} --config {config} --lockstep {lockstep}
@@ -79,11 +81,8 @@ def conformance_command(
     from swarm.tools.launch.foreign_agents import check_template
 
     formation_config = load_config_or_fail(config)
-    if formation_config.exchange == "peer":
-        fail(
-            "conformance: peer mode's rules are not yet checked by the kit "
-            "(docs/exchange.md); run it on a sensed config"
-        )
+    if formation_config.exchange == "peer" and ros2:
+        fail("conformance: --ros2 with exchange: peer: not yet (peer mode has no ROS 2 face)")
     formation = Formation(formation_config)
     if agent_id not in formation.roles:
         fail(f"--id {agent_id}: formation {formation_config.name!r} has agents 1..{formation.n}")
