@@ -199,8 +199,9 @@ class FormationConfig(Strict):
     )
     scenario: list[ScenarioEvent] = Field(
         default_factory=list,
-        description="timed events in plant time, each `{kind, at, duration, ...}`; built: "
-        "`gust` (`velocity`, `agents`) ([missions.md](missions.md#scenario))",
+        description="timed events in plant time, each `{kind, at, duration, ...}`: `gust`, "
+        "`fault` (a `link` rule), `sensor` (an `agent`'s `parents` blind), `waypoint`, and the "
+        "process events `kill`, `stop`, `restart`, `add` ([missions.md](missions.md#scenario))",
     )
     obstacles: list[ObstacleConfig] = Field(
         default_factory=list,
@@ -274,7 +275,7 @@ def parse_config(
     if not problems:
         problems = fault_agent_errors(config.faults, set(config.agent_ids))
         problems += realism_errors(config) + scenario_errors(config)
-        if config.body is not None or config.leader is not None:
+        if config.body is not None or config.leader is not None or config.scenario:
             from swarm.formation.graph import Formation
 
             formation = Formation(config)

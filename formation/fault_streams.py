@@ -44,6 +44,32 @@ def link_rng(seed: int, agent: int, direction: Direction) -> np.random.Generator
     return np.random.default_rng(stream)
 
 
+WINDOW_STREAM = 0x3E7E  # a scenario's fault window: its own stream per link, apart
+
+
+def window_rng(seed: int, agent: int, direction: Direction, index: int) -> np.random.Generator:
+    """The stream of link (agent, direction) while scenario event `index`'s fault window is
+    on: the link's own stream pauses, so moving the window moves no other draw."""
+    stream = np.random.SeedSequence(
+        [seed & 0xFFFFFFFF, agent, DIRECTIONS.index(direction), WINDOW_STREAM, index]
+    )
+    return np.random.default_rng(stream)
+
+
+def window_faults(faults: FaultsConfig, rule, agent: int, direction: Direction) -> LinkFaults:
+    """A link's faults while a fault window's rule is on: the rule after the config's own."""
+    return faults.model_copy(update={"links": [*faults.links, rule]}).link(agent, direction)
+
+
+def fault_windows(config) -> list:
+    """(index, rule, start, end) of each `fault` event in the config's scenario."""
+    return [
+        (k, e.link, e.at, e.end)
+        for k, e in enumerate(getattr(config, "scenario", None) or [])
+        if e.kind == "fault"
+    ]
+
+
 PEER_STREAM = 0x9EE2  # keeps the peer links' streams apart from the bridge links'
 
 

@@ -73,20 +73,26 @@ def leader_errors(config, formation) -> list[str]:
     """Checks against the rest of the config: speeds above the plant's limit, a model that
     cannot be driven, a circle centred on the leader."""
     leader = config.leader
-    if leader is None:
+    changes = [(k, e) for k, e in enumerate(config.scenario or []) if e.kind == "waypoint"]
+    if leader is None and not changes:
         return []
     limit = config.plant.v_max
-    speeds = [("leader.circle.speed", leader.circle.speed)] if leader.circle else []
-    if leader.velocity is not None:
-        speeds.append(("leader.velocity", math.hypot(*leader.velocity)))
-    for k, waypoint in enumerate(leader.waypoints or []):
-        speeds.append((f"leader.waypoints[{k}].speed", waypoint.speed))
+    speeds = []
+    if leader is not None:
+        speeds = [("leader.circle.speed", leader.circle.speed)] if leader.circle else []
+        if leader.velocity is not None:
+            speeds.append(("leader.velocity", math.hypot(*leader.velocity)))
+        for k, waypoint in enumerate(leader.waypoints or []):
+            speeds.append((f"leader.waypoints[{k}].speed", waypoint.speed))
+    for j, change in changes:
+        for k, waypoint in enumerate(change.waypoints):
+            speeds.append((f"scenario[{j}].waypoints[{k}].speed", waypoint.speed))
     for place, speed in speeds:
         if limit is not None and speed > limit:
             return [f"{place}: {speed:g} is above the plant's speed limit plant.v_max = {limit:g}"]
     if config.plant.model != "single_integrator":
         return [f"leader: not yet: a moving leader with plant.model {config.plant.model}"]
-    if leader.circle is not None:
+    if leader is not None and leader.circle is not None:
         start = formation.initial_positions()[0][formation.ids.index(root_of(formation))]
         if math.hypot(start[0] - leader.circle.centre[0], start[1] - leader.circle.centre[1]) == 0:
             return ["leader.circle.centre: is the leader's start; a circle needs a radius"]
@@ -150,21 +156,65 @@ class Trajectory:
         return self.legs[-1][3]
 
 
+class Chain:
+    """The leader's trajectory with the scenario's waypoint changes: at each change's time it
+    leaves the trajectory it is on for the change's legs, from where it is then. Without
+    `leader:` it stays until the first change. The same interface as `Trajectory`."""
+
+    def __init__(self, leader: Optional[LeaderConfig], origin, changes):
+        still = LeaderConfig(velocity=(0.0, 0.0), duration=None) if leader is None else leader
+        first = Trajectory(still, origin)
+        if leader is None:
+            first.end = first.start  # it never moves before the first change
+        self.pieces = [(-math.inf, first)]
+        for change in sorted(changes, key=lambda e: e.at):
+            here = self.pieces[-1][1].position(change.at)
+            legs = LeaderConfig(start=change.at, waypoints=change.waypoints)
+            self.pieces.append((change.at, Trajectory(legs, here)))
+        moving = [t for _, t in self.pieces if t.end > t.start]
+        self.start = moving[0].start if moving else first.start
+        self.end = self.pieces[-1][1].end if moving else first.start
+
+    def _at(self, t: float) -> Trajectory:
+        for begin, piece in reversed(self.pieces):
+            if t >= begin:
+                return piece
+        return self.pieces[0][1]
+
+    def moving(self, t: float) -> bool:
+        return self._at(t).moving(t)
+
+    def position(self, t: float) -> tuple[float, float]:
+        return self._at(t).position(t)
+
+
+def _changes(config) -> list:
+    return [e for e in getattr(config, "scenario", None) or [] if e.kind == "waypoint"]
+
+
 class LeaderDrive:
     """Places the root agent on its trajectory after each plant step (bridge and twin)."""
 
     def __init__(self, formation):
         self.index = formation.ids.index(root_of(formation))
         origin = formation.initial_positions()[0][self.index]
-        self.trajectory = Trajectory(formation.config.leader, origin)
+        config = formation.config
+        changes = _changes(config)
+        self.trajectory = (
+            Chain(config.leader, origin, changes) if changes else Trajectory(config.leader, origin)
+        )
 
     def drive(self, plant, t: float) -> None:
         """`plant`: the bridge's, whose `place(index, x, y)` sets an agent's position."""
         plant.place(self.index, *self.trajectory.position(t))
 
 
+def _leads(config) -> bool:
+    return getattr(config, "leader", None) is not None or bool(_changes(config))
+
+
 def drive_for(formation) -> Optional[LeaderDrive]:
-    return None if getattr(formation.config, "leader", None) is None else LeaderDrive(formation)
+    return LeaderDrive(formation) if _leads(formation.config) else None
 
 
 class LeaderPhases:
@@ -225,4 +275,4 @@ class LeaderPhases:
 
 
 def phases_for(formation) -> Optional[LeaderPhases]:
-    return None if getattr(formation.config, "leader", None) is None else LeaderPhases(formation)
+    return LeaderPhases(formation) if _leads(formation.config) else None

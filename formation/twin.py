@@ -32,12 +32,21 @@ from typing import Optional, Sequence
 import numpy as np
 
 from swarm.formation.config import FormationConfig
-from swarm.formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_trivial, link_rng
+from swarm.formation.fault_streams import (
+    TIME_EPS,
+    LinkStream,
+    fault_seed,
+    fault_windows,
+    is_trivial,
+    link_rng,
+    window_faults,
+    window_rng,
+)
 from swarm.formation.faults_config import DIRECTIONS
 from swarm.formation.frames import frame_angles
 from swarm.formation.graph import Formation
 from swarm.formation.leader import drive_for
-from swarm.formation.scenario import gusts_for
+from swarm.formation.scenario import PROCESS, timeline_for
 
 # Mirrors of the runtime's constants (formation/ imports nothing above it);
 # tests/test_twin.py checks them against agent.core and runtime.messages.
@@ -69,11 +78,12 @@ MODELLED_FIELDS = frozenset(
         "faults",
         "body",  # bodies and obstacles touch only the verdict (formation/bodies.py)
         "obstacles",
-        "scenario",  # gusts push positions after a step, as the bridge does
+        "scenario",  # gusts, fault windows, sensor failures, waypoint changes; not processes
         "leader",  # the root on its trajectory, as the bridge drives it (formation/leader.py)
     }
 )
 SENSE, CMD = 0, 1  # direction index, as in formation.faults_config.DIRECTIONS
+SENSE_WIDTH, BLIND = 5, 4  # a sense payload: 4 numbers and whether a parent is unseen
 
 
 def unsupported(config: FormationConfig) -> Optional[str]:
@@ -82,6 +92,12 @@ def unsupported(config: FormationConfig) -> Optional[str]:
         from swarm.formation.exchange_twin import unsupported_peer
 
         return unsupported_peer(config)
+    for k, event in enumerate(config.scenario or []):
+        if event.kind in PROCESS:
+            return (
+                f"scenario[{k}]: {event.kind} events are not modelled by the twin (they act on "
+                "real processes: run it with swarm up)"
+            )
     fields = type(config).model_fields
     for name in FormationConfig.model_fields:
         if name in MODELLED_FIELDS:
@@ -156,6 +172,13 @@ class _Links:
                 self.lost[b, a], self.delay_s[b, a] = fates.lost, fates.delay_s
                 self.dup[b, a], self.dup_delay_s[b, a] = fates.duplicate, fates.duplicate_delay_s
         self.drawn = np.zeros((B, n), dtype=np.int64)
+        # the scenario's fault windows: each its own faults and streams on the links it matches
+        self.windows = [
+            _Window(B, b, config, fault_seed(config.faults, seed), n, name, window, messages)
+            for b, (config, seed) in enumerate(zip(configs, seeds))
+            for window in fault_windows(config)
+            if any(window[1].matches(a + 1, name) for a in range(n))
+        ]
         self.last_deliver_at = np.full((B, n), -np.inf)
         self.outages = _Outages(configs, n, name)
         capacity = 4
@@ -170,29 +193,41 @@ class _Links:
     def submit(self, mask: np.ndarray, t: float, seq: int, payload: np.ndarray) -> None:
         """Messages of the links in `mask` (B, n), sent at `t` with `seq` and payload (B, n, w)."""
         mask = mask & ~self.outages.covers(t)  # an outage loses a message before any draw
-        on_time = mask & self.trivial
-        drawing = mask & ~self.trivial
+        for window in self.windows:  # a window open now takes its links' messages
+            if window.start <= t < window.end:
+                taken = mask & window.links
+                if taken.any():
+                    mask = mask & ~taken
+                    self._submit(window, taken, t, seq, payload)
+        self._submit(self, mask, t, seq, payload)
+
+    def _submit(self, source, mask, t, seq, payload) -> None:
+        """`mask`'s messages, with the faults and fates of `source` (the links' own, or a
+        fault window's)."""
+        on_time = mask & source.trivial
+        drawing = mask & ~source.trivial
         at = np.full(mask.shape, t)
         if drawing.any():
             b, a = np.nonzero(drawing)
-            m = self.drawn[b, a]
-            self.drawn[b, a] = m + 1
-            kept = ~self.lost[b, a, m]
+            m = source.drawn[b, a]
+            source.drawn[b, a] = m + 1
+            kept = ~source.lost[b, a, m]
             b, a, m = b[kept], a[kept], m[kept]
-            first = self._scheduled_at(b, a, t + self.delay_s[b, a, m])
+            hold_back = source.no_overtaking
+            first = self._scheduled_at(b, a, t + source.delay_s[b, a, m], hold_back)
             self._push(b, a, first, 2 * seq, t, seq, payload)
-            d = self.dup[b, a, m]
+            d = source.dup[b, a, m]
             b, a, m = b[d], a[d], m[d]
             if b.size:
-                again = self._scheduled_at(b, a, t + self.dup_delay_s[b, a, m])
+                again = self._scheduled_at(b, a, t + source.dup_delay_s[b, a, m], hold_back)
                 self._push(b, a, again, 2 * seq + 1, t, seq, payload)
         if on_time.any():
             b, a = np.nonzero(on_time)
             self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], at[b, a])
             self._push(b, a, at[b, a], 2 * seq, t, seq, payload)
 
-    def _scheduled_at(self, b, a, deliver_at):
-        hold_back = self.no_overtaking[b, a]
+    def _scheduled_at(self, b, a, deliver_at, no_overtaking):
+        hold_back = no_overtaking[b, a]
         deliver_at = np.where(
             hold_back, np.maximum(deliver_at, self.last_deliver_at[b, a]), deliver_at
         )
@@ -247,6 +282,35 @@ class _Links:
             due[b, a, slot] = False
             yield b, a, self.seq[b, a, slot], self.sent[b, a, slot], self.payload[b, a, slot]
         self.next_due = float(np.where(used, self.due, np.inf).min())
+
+
+class _Window:
+    """One fault window of run `b` on one direction: the links it matches, and their faults
+    and fates while it is open, as `_Links` has them (full (B, n) arrays, row b used)."""
+
+    def __init__(self, B, b, config, seed, n, name, window, messages):
+        index, rule, self.start, self.end = window
+        self.links = np.zeros((B, n), dtype=bool)
+        self.trivial = np.ones((B, n), dtype=bool)
+        self.no_overtaking = np.zeros((B, n), dtype=bool)
+        self.lost = np.zeros((B, n, messages), dtype=bool)
+        self.delay_s = np.zeros((B, n, messages))
+        self.dup = np.zeros((B, n, messages), dtype=bool)
+        self.dup_delay_s = np.zeros((B, n, messages))
+        self.drawn = np.zeros((B, n), dtype=np.int64)
+        for a in range(n):
+            if not rule.matches(a + 1, name):
+                continue
+            self.links[b, a] = True
+            link = window_faults(config.faults, rule, a + 1, name)
+            if link.delay is not None and not link.delay.reorder:
+                self.no_overtaking[b, a] = True
+            if is_trivial(link):
+                continue
+            self.trivial[b, a] = False
+            fates = LinkStream(link, window_rng(seed, a + 1, name, index)).next_fates(messages)
+            self.lost[b, a], self.delay_s[b, a] = fates.lost, fates.delay_s
+            self.dup[b, a], self.dup_delay_s[b, a] = fates.duplicate, fates.duplicate_delay_s
 
 
 class _Outages:
@@ -348,15 +412,16 @@ class _Twin:
         self.has = np.zeros((B, n), dtype=bool)
         self.sense_seq = np.zeros((B, n), dtype=np.int64)
         self.sense_t = np.zeros((B, n))
-        self.rel = np.zeros((B, n, 4))  # parent i (x, y), parent j (x, y), agent's frame
+        # parent i (x, y), parent j (x, y), in the agent's frame; 1 if a parent is unseen
+        self.rel = np.zeros((B, n, SENSE_WIDTH))
         # the lockstep bus's ring of the newest RING_SLOTS measurements since the last tick
         self.ring_count = np.zeros((B, n), dtype=np.int64)
         self.ring_start = np.zeros((B, n), dtype=np.int64)
         self.ring_seq = np.zeros((B, n, RING_SLOTS), dtype=np.int64)
         self.ring_t = np.zeros((B, n, RING_SLOTS))
-        self.ring_rel = np.zeros((B, n, RING_SLOTS, 4))
+        self.ring_rel = np.zeros((B, n, RING_SLOTS, SENSE_WIDTH))
         ticks = math.floor(self.duration * self.rate_hz + 1) + 2
-        self.sense = _Links(configs, seeds, n, SENSE, ticks, 4)
+        self.sense = _Links(configs, seeds, n, SENSE, ticks, SENSE_WIDTH)
         self.cmd = _Links(configs, seeds, n, CMD, ticks, 2)
         pairs = [
             (k, q, parent - 1) for k, ps in enumerate(self.parents) for q, parent in enumerate(ps)
@@ -366,7 +431,9 @@ class _Twin:
         self.pair_parent = np.array([parent for _, _, parent in pairs], dtype=np.int64)
         self.pair_cos, self.pair_sin = self.cos[:, self.pair_k], self.sin[:, self.pair_k]
         self.leaders = [(b, d) for b, d in enumerate(map(drive_for, formations)) if d is not None]
-        self.gusts = [(b, g) for b, g in enumerate(map(gusts_for, formations)) if g is not None]
+        self.timelines = [
+            (b, line) for b, line in enumerate(map(timeline_for, formations)) if line is not None
+        ]
 
     def run(self, until_converged: bool, hold: float) -> TwinBatch:
         dt = 1.0 / self.plant_hz
@@ -375,6 +442,8 @@ class _Twin:
         with np.errstate(all="ignore"):  # a diverging run overflows, as the bridge's does
             while True:
                 t = step / self.plant_hz
+                for _, line in self.timelines:  # `Bridge.plant_step`: at the step's start
+                    line.changes(t)
                 tick = math.floor(step * self.rate_hz / self.plant_hz + TICK_EPS)
                 if tick > last_tick:
                     last_tick = tick
@@ -386,14 +455,12 @@ class _Twin:
                 self._deliver(t)
                 silent = (t - self.held_since) > self.cmd_timeout
                 self.u[silent] = 0.0
-                for _, gusts in self.gusts:
-                    gusts.changes(t)
                 self.p += dt * self.u
                 for (
                     b,
-                    gusts,
-                ) in self.gusts:  # `Bridge.plant_step`: after the step, before the leader
-                    gusts.push(self.p[b], dt)
+                    line,
+                ) in self.timelines:  # `Bridge.plant_step`: after the step, before the leader
+                    line.push(self.p[b], dt)
                 for b, drive in self.leaders:  # the bridge's `Bridge.plant_step`, same times
                     self.p[b, drive.index] = drive.trajectory.position((step + 1) / self.plant_hz)
                 step += 1
@@ -421,9 +488,12 @@ class _Twin:
         c, s = self.pair_cos, self.pair_sin
         x = c * dx + s * dy
         y = -s * dx + c * dy
-        values = np.zeros((self.B, self.n, 4))
+        values = np.zeros((self.B, self.n, SENSE_WIDTH))
         values[:, k, self.pair_slot] = x
         values[:, k, self.pair_slot + 1] = y
+        for b, line in self.timelines:  # a failed sensor: the parents listed unseen
+            for agent in line.blind:
+                values[b, agent - 1, BLIND] = 1.0
         bad = ~((np.abs(x) <= MAX_ABS) & (np.abs(y) <= MAX_ABS))
         ok = np.ones((self.B, self.n), dtype=bool)
         if bad.any():
@@ -470,7 +540,8 @@ class _Twin:
             self.rel = np.where(accept[..., None], rel, self.rel)
         self.ring_count[:] = 0
         self.ring_start[:] = 0
-        fresh = self.has & ~(t - self.sense_t > limit)
+        # a parent unseen holds the agent still (`Agent._act`), as a stale measurement does
+        fresh = self.has & ~(t - self.sense_t > limit) & ~(self.rel[..., BLIND] > 0)
         u = self._law(self.rel)
         ok = fresh & (np.abs(u[..., 0]) <= MAX_ABS) & (np.abs(u[..., 1]) <= MAX_ABS)
         return np.where(ok[..., None], u, 0.0)

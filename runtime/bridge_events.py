@@ -216,6 +216,94 @@ class GustEnd(Event):
     index: int
 
 
+@event("fault_start")
+@dataclass(frozen=True)
+class FaultStart(Event):
+    """A scenario's fault window opens: its link rule is on; `index`: its place in `scenario:`."""
+
+    t: float
+    index: int
+
+
+@event("fault_end")
+@dataclass(frozen=True)
+class FaultEnd(Event):
+    t: float
+    index: int
+
+
+@event("blind_start")
+@dataclass(frozen=True)
+class BlindStart(Event):
+    """A scenario's sensor failure: agent `agent`'s links to `parents` go blind."""
+
+    t: float
+    index: int
+    agent: int
+    parents: list
+
+
+@event("blind_end")
+@dataclass(frozen=True)
+class BlindEnd(Event):
+    t: float
+    index: int
+    agent: int
+
+
+@event("waypoint")
+@dataclass(frozen=True)
+class WaypointChange(Event):
+    """A scenario's waypoint change: the leader leaves for its new legs."""
+
+    t: float
+    index: int
+
+
+# Process events: the bridge says when (plant time), `swarm up`'s supervisor acts on the
+# real process (tools/launch/up.py); in lockstep the bridge waits for the effect.
+
+
+@event("agent_kill")
+@dataclass(frozen=True)
+class AgentKill(Event):
+    """SIGKILL agent `agent`'s process (a kill, or a restart's start)."""
+
+    t: float
+    index: int
+    agent: int
+
+
+@event("agent_stop")
+@dataclass(frozen=True)
+class AgentStop(Event):
+    """SIGSTOP agent `agent`'s process."""
+
+    t: float
+    index: int
+    agent: int
+
+
+@event("agent_continue")
+@dataclass(frozen=True)
+class AgentContinue(Event):
+    """SIGCONT agent `agent`'s process (a stop's end)."""
+
+    t: float
+    index: int
+    agent: int
+
+
+@event("agent_start")
+@dataclass(frozen=True)
+class AgentStart(Event):
+    """Start a new process for agent `agent` (a restart's end, or an add)."""
+
+    t: float
+    index: int
+    agent: int
+
+
 @event("ros2_problem")
 @dataclass(frozen=True)
 class Ros2Problem(Event):

@@ -36,11 +36,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from swarm.formation.fault_streams import fault_windows
 from swarm.formation.graph import Formation
 from swarm.formation.leader import drive_for
 from swarm.formation.metrics import EDGE_TOL, edge_errors
 from swarm.formation.running_verdict import RunningVerdict
-from swarm.formation.scenario import gusts_for
+from swarm.formation.scenario import timeline_for
 from swarm.runtime import bridge_events
 from swarm.runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
 from swarm.runtime.signals import StopFlag
@@ -114,16 +115,23 @@ class Bridge:
             config, formation, self.seed, self.sensors, 1.0 / config.plant_hz
         )
         self.leader = drive_for(formation)  # a leader on a trajectory (formation/leader.py)
-        self.gusts = gusts_for(formation)  # the scenario's gusts (formation/scenario.py)
+        self.timeline = timeline_for(formation)  # the scenario (formation/scenario.py)
         self.peer = None  # peer mode's stage (sim_bridge/peer_channel.py): the sensor's place
         if config.exchange == "peer":
             from swarm.sim_bridge.peer_channel import PeerStage
 
             self.peer = self.sensing = PeerStage(self)
-        self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
+        self.injector = FaultInjector(
+            config.faults, self.ids, seed=self.seed, windows=fault_windows(config)
+        )
         self._passthrough = self.injector.passthrough  # fixed by the config
         self.ledger = {a: Ledger() for a in self.ids}
         self.alive: set[int] = set()
+        self.scenario = None  # its events as they happen (sim_bridge/scenario_events.py)
+        if self.timeline is not None:
+            from swarm.sim_bridge.scenario_events import ScenarioEvents
+
+            self.scenario = ScenarioEvents(self)
         self.state_encoder = StateEncoder(self.ids)  # `state` bytes, as recorded
         self.driver = LockstepDriver(self) if options.lockstep else WallDriver(self)
 
@@ -162,7 +170,8 @@ class Bridge:
         self._wait_for_agents()
         if not self.stopping:
             self.started = True
-            self._event(bridge_events.Start(self.t, missing=sorted(set(self.ids) - self.alive)))
+            missing = set(self.ids) - self.alive - self._absent
+            self._event(bridge_events.Start(self.t, missing=sorted(missing)))
             self._last_progress = self.clock()
             self.report(self.progress(0.0))  # the start, as the recording's first /state has it
             self.driver.run()
@@ -182,7 +191,7 @@ class Bridge:
             self.take_liveliness()
             self._take_statuses()
             self.bus.take_cmds()  # commands before the start are not for this plant
-            if len(self.alive) == len(self.ids):
+            if len(self.alive) == len(self.ids) - len(self._absent):
                 return
             now = self.clock()
             if now >= deadline:
@@ -201,6 +210,8 @@ class Bridge:
             self.peer.take_broadcasts(t)  # lockstep: once the tick's answers are in
         self._take_statuses()
         self.take_liveliness()
+        if self.scenario is not None:
+            self.scenario.step(t)
         tick = math.floor(step * self.config.rate_hz / self.config.plant_hz + 1e-9)
         if tick > self.last_tick:
             if tick > self.last_tick + 1 and self.last_tick >= 0:
@@ -216,13 +227,9 @@ class Bridge:
             return True
         self.deliver(t)
         self.plant.watchdog(t, self.config.cmd_timeout)
-        if self.gusts is not None:
-            for index, on in self.gusts.changes(t):
-                kind = bridge_events.GustStart if on else bridge_events.GustEnd
-                self._event(kind(self.t, index=index))
         self.plant.step(self.plant_dt)
-        if self.gusts is not None:
-            self.gusts.push(self.plant, self.plant_dt)
+        if self.timeline is not None:
+            self.timeline.push(self.plant, self.plant_dt)
         if self.leader is not None:
             self.leader.drive(self.plant, (step + 1) / self.config.plant_hz)
         self.step_index = step + 1
@@ -242,6 +249,8 @@ class Bridge:
         targets = self.driver.sense_targets()
         if self.sensing is None:
             encoded = self.sensors.encode_all(tick, t, p, targets)
+            if self.timeline is not None and self.timeline.blind:
+                encoded = self._blind(encoded, tick, t, p)
             if self._direct():
                 self._hand_on_senses(encoded, t)
             else:
@@ -280,6 +289,22 @@ class Bridge:
             self.stop("duration")
             return True
         return False
+
+    def _blind(self, encoded: dict, tick: int, t: float, p) -> dict:
+        """A failed sensor's measurement: its blind links' parents listed unseen."""
+        from swarm.runtime.messages import encode_sense
+
+        for agent, unseen in self.timeline.blind.items():
+            if agent in encoded:
+                rel = self.sensors.rel(p, agent)
+                seen = {nb: value for nb, value in rel.items() if nb not in unseen}
+                encoded[agent] = encode_sense(tick, t, seen, unseen)
+        return encoded
+
+    @property
+    def _absent(self) -> set[int]:
+        """Agents the scenario has not started, or has killed."""
+        return set() if self.scenario is None else self.scenario.out
 
     # ---- messages ------------------------------------------------------------------------------
 
@@ -428,13 +453,15 @@ class Bridge:
 
     def take_liveliness(self) -> None:
         for agent, alive in self.bus.take_liveliness():
+            if self.scenario is not None:
+                (self.scenario.gone.discard if alive else self.scenario.gone.add)(agent)
             if alive:
                 self.joined(agent)
             else:
                 self.died(agent, "liveliness")
 
     def joined(self, agent: int) -> None:
-        if agent in self.alive:
+        if agent in self.alive or agent in self._absent:  # a killed one comes back by restart
             return
         self.alive.add(agent)
         ledger = self.ledger[agent]

@@ -182,7 +182,11 @@ class LockstepDriver:
         pass  # they answer the tick, in `exchange`
 
     def sense_targets(self):
-        return sorted(self.bridge.alive)  # the live agents, whose answers the tick waits for
+        return sorted(self._awaited())  # the live agents, whose answers the tick waits for
+
+    def _awaited(self) -> set[int]:
+        bridge = self.bridge
+        return bridge.alive if bridge.scenario is None else bridge.scenario.awaited(bridge.alive)
 
     def measuring(self, tick: int) -> None:
         pass
@@ -191,7 +195,7 @@ class LockstepDriver:
         """Publish the tick, take its answers, hand them on in agent order."""
         bridge, barrier = self.bridge, self.barrier
         began = bridge.clock()
-        barrier.open(tick, bridge.alive, began)
+        barrier.open(tick, self._awaited(), began)
         bridge.bus.publish_tick(encode_tick(tick, t))
         bridge.sample_verdict()  # while the agents compute
         answers = {}
@@ -211,9 +215,13 @@ class LockstepDriver:
                         bridge.died(agent, "no answer")
                     break
                 continue
+            scenario = bridge.scenario
             for agent, payload in items:
                 packet = bridge.decode_cmd(agent, payload)
                 if packet is None:
+                    continue
+                if scenario is not None and scenario.silenced(agent):
+                    bridge.ledger[agent].cmd_discarded += 1  # stopped or killed by its word
                     continue
                 if barrier.answer(agent, packet.cmd.seq):
                     answers[agent] = packet

@@ -27,7 +27,15 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
-from swarm.formation.fault_streams import TIME_EPS, LinkStream, fault_seed, is_trivial, link_rng
+from swarm.formation.fault_streams import (
+    TIME_EPS,
+    LinkStream,
+    fault_seed,
+    is_trivial,
+    link_rng,
+    window_faults,
+    window_rng,
+)
 from swarm.formation.faults_config import DIRECTIONS, Direction, FaultsConfig, LinkFaults
 
 
@@ -91,7 +99,12 @@ def message_record(
 
 
 class FaultInjector:
-    def __init__(self, faults: FaultsConfig, agents: Iterable[int], seed: int = 0):
+    def __init__(
+        self, faults: FaultsConfig, agents: Iterable[int], seed: int = 0, windows: Iterable = ()
+    ):
+        """`windows`: a scenario's fault windows, (index, rule, start, end) each
+        (formation/fault_streams.py `fault_windows`): in [start, end) the rule is on, for the
+        links it matches, each on a stream of its own."""
         self.config = faults
         self.agents = list(agents)
         self.seed = fault_seed(faults, seed)
@@ -101,12 +114,27 @@ class FaultInjector:
                 link_faults = faults.link(agent, direction)
                 stream = LinkStream(link_faults, link_rng(self.seed, agent, direction))
                 self._links[(agent, direction)] = _Link(faults=link_faults, stream=stream)
+        # link -> [(start, end, its _Link in the window)]; a window shares the link's counts
+        # and its last delivery time (a link is one pipe, whatever its faults are)
+        self._windows: dict[tuple[int, Direction], list] = {}
+        for index, rule, start, end in windows:
+            for agent in self.agents:
+                for direction in DIRECTIONS:
+                    if not rule.matches(agent, direction):
+                        continue
+                    base = self._links[(agent, direction)]
+                    link_faults = window_faults(faults, rule, agent, direction)
+                    stream = LinkStream(link_faults, window_rng(self.seed, agent, direction, index))
+                    window = _Link(faults=link_faults, stream=stream, counts=base.counts)
+                    self._windows.setdefault((agent, direction), []).append((start, end, window))
         self._queue: list[tuple[float, int, Delivery]] = []
         self._order = itertools.count()
         # No faults anywhere: everything is due the moment it is sent, so a plain FIFO
         # replaces the heap and no message needs a fate drawn (the common, large-swarm case).
-        self._passthrough = not faults.outages and all(
-            link.trivial for link in self._links.values()
+        self._passthrough = (
+            not faults.outages
+            and not self._windows
+            and all(link.trivial for link in self._links.values())
         )
         self._fifo: list[Delivery] = []
         self._counts_of = {  # direction -> agent -> its link's counts, for `handed_on`
@@ -139,6 +167,18 @@ class FaultInjector:
         self._seq = seq if seq is not None else seq_of(msg)
         if any(outage.covers(agent, direction, now) for outage in self.config.outages):
             return self._drop(link, agent, direction, msg, now, "outage")
+        windows = self._windows.get((agent, direction))
+        if windows:
+            for start, end, window in windows:
+                if start <= now < end:
+                    window.last_deliver_at = link.last_deliver_at
+                    try:
+                        return self._fate(window, agent, direction, msg, now)
+                    finally:
+                        link.last_deliver_at = window.last_deliver_at
+        return self._fate(link, agent, direction, msg, now)
+
+    def _fate(self, link: _Link, agent, direction, msg, now) -> list[Delivery]:
         if link.trivial:
             return [self._schedule(link, agent, direction, msg, now, now, None)]
 

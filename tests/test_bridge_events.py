@@ -74,6 +74,33 @@ AS_BEFORE = [
     (ev.NothingRan(), {"event": "nothing_ran"}),
     (ev.GustStart(0.4, index=0), {"event": "gust_start", "t": 0.4, "index": 0}),
     (ev.GustEnd(0.7, index=0), {"event": "gust_end", "t": 0.7, "index": 0}),
+    (ev.FaultStart(1.0, index=1), {"event": "fault_start", "t": 1.0, "index": 1}),
+    (ev.FaultEnd(1.5, index=1), {"event": "fault_end", "t": 1.5, "index": 1}),
+    (
+        ev.BlindStart(2.0, index=2, agent=3, parents=[1]),
+        {"event": "blind_start", "t": 2.0, "index": 2, "agent": 3, "parents": [1]},
+    ),
+    (
+        ev.BlindEnd(2.5, index=2, agent=3),
+        {"event": "blind_end", "t": 2.5, "index": 2, "agent": 3},
+    ),
+    (ev.WaypointChange(3.0, index=3), {"event": "waypoint", "t": 3.0, "index": 3}),
+    (
+        ev.AgentKill(4.0, index=4, agent=2),
+        {"event": "agent_kill", "t": 4.0, "index": 4, "agent": 2},
+    ),
+    (
+        ev.AgentStop(5.0, index=5, agent=2),
+        {"event": "agent_stop", "t": 5.0, "index": 5, "agent": 2},
+    ),
+    (
+        ev.AgentContinue(5.5, index=5, agent=2),
+        {"event": "agent_continue", "t": 5.5, "index": 5, "agent": 2},
+    ),
+    (
+        ev.AgentStart(6.0, index=4, agent=2),
+        {"event": "agent_start", "t": 6.0, "index": 4, "agent": 2},
+    ),
     (
         ev.Ros2Problem("agent 4: a Twist of another type hash"),
         {"event": "ros2_problem", "text": "agent 4: a Twist of another type hash"},

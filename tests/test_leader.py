@@ -116,12 +116,72 @@ def test_the_verdict_splits_a_run_into_moving_and_stopped():
     "scenario, line",
     [
         (
-            [{"kind": "kill", "at": 1, "duration": 1}],
-            "scenario[0].kind: not yet: kill events are not built (only gust is)",
+            [{"kind": "kill", "at": 1, "duration": 1, "agent": 2}],
+            "scenario[0]: a kill event is an instant: give no duration",
         ),
         (
-            [{"kind": "boom", "at": 1, "duration": 1}],
-            "scenario[0].kind: unknown event kind 'boom' (built: gust)",
+            [{"kind": "sensor", "at": 1, "duration": 1}],
+            "scenario[0]: a sensor event needs an agent",
+        ),
+        (
+            [{"kind": "kill", "at": 1, "agent": 7}],
+            "scenario[0].agent: agent 7 is not in the formation",
+        ),
+        (
+            [{"kind": "fault", "at": 1, "duration": 1, "link": {"agent": 8, "loss": {"p": 0.5}}}],
+            "scenario[0].link.agent: agent 8 is not in the formation",
+        ),
+        (
+            [{"kind": "sensor", "at": 1, "duration": 1, "agent": 2, "parents": [3]}],
+            "scenario[0].parents: agent 2 has no link to agent 3 (it senses 1)",
+        ),
+        (
+            [
+                {
+                    "kind": "fault",
+                    "at": 1,
+                    "duration": 2,
+                    "link": {"agent": 2, "direction": "sense"},
+                },
+                {"kind": "fault", "at": 2, "duration": 1, "link": {"loss": {"p": 0.5}}},
+            ],
+            "scenario[1]: its window [2, 3) overlaps scenario[0]'s [1, 3) on the link agent 2 sense",
+        ),
+        (
+            [
+                {"kind": "sensor", "at": 1, "duration": 2, "agent": 3},
+                {"kind": "sensor", "at": 2.5, "duration": 1, "agent": 3, "parents": [1]},
+            ],
+            "scenario[1]: its window [2.5, 3.5) overlaps scenario[0]'s [1, 3) on agent 3",
+        ),
+        (
+            [
+                {"kind": "kill", "at": 1, "agent": 3},
+                {"kind": "stop", "at": 2, "duration": 1, "agent": 3},
+            ],
+            "scenario[1]: agent 3 was killed by scenario[0]; it cannot stop at t = 2",
+        ),
+        (
+            [
+                {"kind": "restart", "at": 1, "duration": 2, "agent": 3},
+                {"kind": "stop", "at": 2, "duration": 1, "agent": 3},
+            ],
+            "scenario[1]: agent 3's stop at t = 2 falls in its earlier window, which ends at t = 3",
+        ),
+        (
+            [
+                {"kind": "stop", "at": 1, "duration": 1, "agent": 3},
+                {"kind": "add", "at": 3, "agent": 3},
+            ],
+            "scenario[1]: agent 3 is added at t = 3, after another of its events; an add comes "
+            "first and once",
+        ),
+        (
+            [
+                {"kind": "waypoint", "at": 1, "waypoints": [{"to": [3, 0], "speed": 0.5}]},
+                {"kind": "waypoint", "at": 1, "waypoints": [{"to": [3, 1], "speed": 0.5}]},
+            ],
+            "scenario[1]: a second waypoint change at t = 1 (scenario[0])",
         ),
         (
             [{"kind": "gust", "at": 1, "duration": 1, "agents": [9]}],

@@ -141,6 +141,8 @@ def sweep(
     if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
         fail(f"--tolerance: {tolerance:g} must be > 0")
     extras, axis_fields = _extra_axes(base, set_axes or [], noise, plant_tau, noise_rel, range_)
+    if base.scenario:
+        _check_scenarios(base, extras, duration, pool)
 
     settings = sweeps.Settings(
         config=base.model_dump(mode="json"),
@@ -214,6 +216,22 @@ def sweep(
     _report(job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields)
     if failed:
         fail(f"{len(failed)} run(s) failed (see {out}/runs/*/r*.json); run again to retry them")
+
+
+def _check_scenarios(base, extras: list, duration: float, pool: bool) -> None:
+    """Each cell's scenario within the runs' duration; process events need `swarm up`'s
+    supervisor, which a warm pool does not have."""
+    from swarm.formation.scenario import duration_errors, process_events
+    from swarm.runtime.run_config import parse_config
+    from swarm.tools.sweep.axes import set_fields
+
+    if pool and process_events(base):
+        fail("--pool: not yet with the scenario's process events (use --no-pool)")
+    data = base.model_dump(mode="json")
+    for extra in extras or [()]:
+        for line in duration_errors(parse_config(set_fields(data, extra)), duration):
+            where = ", ".join(f"{field}={value}" for field, value in extra)
+            fail(f"{line}{f' (with {where})' if where else ''}")
 
 
 def _runner(pool: bool, timeout_s: float):

@@ -217,6 +217,7 @@ def bridge(
         positive(name, value, "number of seconds")
     if not (finish_grace >= 0):
         fail(f"--finish-grace: must be >= 0, got {finish_grace}")
+    _check_scenario(formation_config, _duration(duration, until_converged))
     options = BridgeOptions(
         lockstep=lockstep,
         start_timeout=start_timeout,
@@ -398,7 +399,9 @@ def up(
     )
     formation_config = _finished_config(config, seed=seed, exchange=exchange, **fault_and_sensing)
     check_tolerance(tolerance)
-    _duration(duration, until_converged)
+    _check_scenario(formation_config, _duration(duration, until_converged))
+    if hosts and _has_process_events(formation_config):
+        fail("--hosts: not yet with the scenario's process events (one process per agent)")
     if hosts < 0:
         fail(f"--hosts: must be 0 or more, got {hosts}")
     agents = len(formation_config.agent_ids)
@@ -455,6 +458,20 @@ def up(
         options.exchange = exchange  # every agent and host reads the config as the bridge does
     _warn_if_fast_start(formation_config)  # once every flag is known good
     return up(config, formation_config, options)
+
+
+def _check_scenario(config, duration: float) -> None:
+    """An event the run would never reach: one line, exit 1."""
+    from swarm.formation.scenario import duration_errors
+
+    for line in duration_errors(config, duration):
+        fail(line)
+
+
+def _has_process_events(config) -> bool:
+    from swarm.formation.scenario import process_events
+
+    return bool(process_events(config))
 
 
 def _netns_hosts(hosts_netns, impair, transport, seed, lockstep, hosts, secure):

@@ -437,6 +437,10 @@ class _Supervisor:
         self.exited_reported: set[int] = set()
         self.labels: list[str] = []  # what each of `agents` runs, for messages
         self.started = False  # the plant has started
+        self.index_of: dict[int, int] = {}  # agent id -> its process's place in `agents`
+        from swarm.formation.scenario import added_agents
+
+        self.later = added_agents(getattr(formation, "config", None))  # started by the scenario, not at once
         self.handlers = Handlers(
             {
                 bridge_events.Starting: self.on_starting,
@@ -450,6 +454,14 @@ class _Supervisor:
                 bridge_events.Verdict: self.on_verdict,
                 bridge_events.Text: self.on_text,
                 bridge_events.Ros2Problem: self.on_ros2_problem,
+                bridge_events.AgentKill: self.on_agent_kill,
+                bridge_events.AgentStop: self.on_agent_stop,
+                bridge_events.AgentContinue: self.on_agent_continue,
+                bridge_events.AgentStart: self.on_agent_start,
+                bridge_events.GustStart: self.on_scenario_event,
+                bridge_events.FaultStart: self.on_scenario_event,
+                bridge_events.BlindStart: self.on_scenario_event,
+                bridge_events.WaypointChange: self.on_scenario_event,
                 bridge_events.Ended: self.on_ended,
             }
         )
@@ -489,6 +501,7 @@ class _Supervisor:
     def _stop_agents(self) -> None:
         for proc in self.agents:
             signal_group(proc, signal.SIGTERM)
+            signal_group(proc, signal.SIGCONT)  # a scenario's stopped agent must hear it
         self.agents_stopped = True
 
     def _note_exited_agents(self):
@@ -519,12 +532,26 @@ class _Supervisor:
         if self.stopping_since is not None:
             return None
         self.progress.note(f"up: bridge ready; starting {len(self.formation.ids)} agents")
-        for label, args in agent_commands(
-            self.config_path, self.formation, self.run, self.endpoint, self.options, self.swarm
-        ):
-            self.labels.append(label)
-            self.agents.append(_spawn_agent(label, args, self.options, self.swarm))
+        for agent, (label, args) in zip(self._ids(), self._commands()):
+            if agent in self.later:
+                continue
+            self._launch(agent, label, args)
         return None
+
+    def _ids(self) -> list:
+        """The agent of each of `agent_commands`' lines (None for a `swarm host`'s)."""
+        return [None] * self.options.hosts if self.options.hosts > 0 else list(self.formation.ids)
+
+    def _commands(self):
+        return agent_commands(
+            self.config_path, self.formation, self.run, self.endpoint, self.options, self.swarm
+        )
+
+    def _launch(self, agent, label: str, args: list) -> None:
+        if agent is not None:
+            self.index_of[agent] = len(self.agents)
+        self.labels.append(label)
+        self.agents.append(_spawn_agent(label, args, self.options, self.swarm))
 
     def on_start(self, event: bridge_events.Start) -> None:
         self.started = True
@@ -552,6 +579,59 @@ class _Supervisor:
             self.progress.note(
                 f"up: agent {event.agent} died ({event.reason}) at t = {event.t:.2f} s"
             )
+
+    # ---- the scenario's process events: the bridge says when, this acts on the process ----
+
+    def _process(self, agent: int):
+        index = self.index_of.get(agent)
+        return None if index is None else self.agents[index]
+
+    def on_agent_kill(self, event: bridge_events.AgentKill) -> None:
+        proc = self._process(event.agent)
+        if proc is not None and proc.poll() is None:
+            signal_group(proc, signal.SIGKILL)
+            try:
+                proc.wait(timeout=AGENT_GRACE)
+            except subprocess.TimeoutExpired:
+                pass
+        self.exited_reported.add(self.index_of.get(event.agent, -1))
+        code = None if proc is None else proc.poll()
+        self.progress.note(
+            f"up: scenario[{event.index}]: SIGKILL agent {event.agent} at t = {event.t:.2f} s"
+            + ("" if code is None else f" (its process exited with status {code})")
+        )
+
+    def on_agent_stop(self, event: bridge_events.AgentStop) -> None:
+        proc = self._process(event.agent)
+        if proc is not None:
+            signal_group(proc, signal.SIGSTOP)
+        self.progress.note(
+            f"up: scenario[{event.index}]: SIGSTOP agent {event.agent} at t = {event.t:.2f} s"
+        )
+
+    def on_agent_continue(self, event: bridge_events.AgentContinue) -> None:
+        proc = self._process(event.agent)
+        if proc is not None:
+            signal_group(proc, signal.SIGCONT)
+        self.progress.note(
+            f"up: scenario[{event.index}]: SIGCONT agent {event.agent} at t = {event.t:.2f} s"
+        )
+
+    def on_agent_start(self, event: bridge_events.AgentStart) -> None:
+        if self.agents_stopped or self.endpoint is None:
+            return
+        old = self.index_of.get(event.agent)
+        commands = dict(zip(self._ids(), self._commands()))
+        label, args = commands[event.agent]
+        self._launch(event.agent, label, args)
+        if old is not None:
+            self.exited_reported.add(old)  # the old process was killed: no news
+        self.progress.note(
+            f"up: scenario[{event.index}]: a new process for agent {event.agent} at t = {event.t:.2f} s"
+        )
+
+    def on_scenario_event(self, event) -> None:
+        self.progress.note(f"up: scenario[{event.index}]: {event.name} at t = {event.t:.2f} s")
 
     def on_ros2_problem(self, event: bridge_events.Ros2Problem) -> None:
         self.progress.note(f"up: ros2: {event.text}")

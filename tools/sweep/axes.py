@@ -1,7 +1,8 @@
 """More axes for `swarm sweep`: `--set FIELD=v1,v2` over any config field, `--noise`, `--plant-tau`.
 
 A field is a dotted path into the config (`sensing.noise.sigma`, `v_max`,
-`plant.k_v`); each value is read as YAML (`0.1`, `null`, `true`, `unicycle`).
+`plant.k_v`; a number is an index into a list: `scenario.0.at`, `scenario.1.duration`);
+each value is read as YAML (`0.1`, `null`, `true`, `unicycle`).
 Several axes make their product. `--noise S` is `--set sensing.noise.sigma=S`
 (`--noise-rel`, `--range` likewise); `--plant-tau T` is `--set plant.tau=T` and makes
 the plant `first_order` unless the config names another model. With exactly one such
@@ -28,8 +29,13 @@ def parse_set(spec: str) -> tuple[str, list]:
         raise UserError(
             f"--set: {spec!r} must be FIELD=v1,v2,... (e.g. sensing.noise.sigma=0,0.01)"
         )
-    if not all(part.isidentifier() for part in field.split(".")):
-        raise UserError(f"--set: {field!r} is not a dotted config field (e.g. plant.tau)")
+    parts = field.split(".")
+    if not parts[0].isidentifier() or not all(
+        part.isidentifier() or _index(part) is not None for part in parts
+    ):
+        raise UserError(
+            f"--set: {field!r} is not a dotted config field (e.g. plant.tau, scenario.0.at)"
+        )
     parsed = []
     for text in values.split(","):
         try:
@@ -56,18 +62,40 @@ def products(axes: list[tuple[str, list]]) -> list[tuple]:
     ]
 
 
+def _index(part: str):
+    """A path part that is a list index (`0`, `12`), as an int; else None."""
+    return int(part) if part.isdigit() and part.isascii() else None
+
+
 def set_fields(data: dict, extra: tuple) -> dict:
-    """A copy of the config dict with each (dotted field, value) of `extra` set."""
+    """A copy of the config dict with each (dotted field, value) of `extra` set. A part that
+    is a number indexes a list the config has (`scenario.0.at`: the first event's time)."""
     data = json.loads(json.dumps(data))
     for field, value in extra:
         parts = field.split(".")
         node = data
-        for part in parts[:-1]:
+        for depth, part in enumerate(parts):
+            last = depth == len(parts) - 1
+            index = _index(part)
+            if index is not None:
+                if not isinstance(node, list) or index >= len(node):
+                    where = ".".join(parts[:depth]) or "the config"
+                    have = len(node) if isinstance(node, list) else "no"
+                    raise UserError(f"--set: {field}: {where} has {have} entries (no [{index}])")
+                if last:
+                    node[index] = value
+                else:
+                    node = node[index]
+                continue
+            if not isinstance(node, dict):
+                raise UserError(f"--set: {field}: {'.'.join(parts[:depth])} is not a mapping")
+            if last:
+                node[part] = value
+                break
             child = node.get(part)
-            if not isinstance(child, dict):
+            if not isinstance(child, (dict, list)):
                 child = node[part] = {}
             node = child
-        node[parts[-1]] = value
         if field == "plant.tau" and node.get("model") in (None, "single_integrator"):
             node["model"] = "first_order"
     return data
