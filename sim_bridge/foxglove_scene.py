@@ -110,13 +110,17 @@ class SceneEncoder:
             )
         }
 
-    def __call__(self, t: float, positions: np.ndarray, headings=None, links=None) -> str | None:
+    def __call__(
+        self, t: float, positions: np.ndarray, headings=None, links=None, marks=None
+    ) -> str | None:
         """The JSON text, or None if a position is not finite (nothing sensible to draw).
 
         With `headings` (rad, one per agent: unicycles) each agent also gets an orange
         line along its heading. With `links` (peer mode: a callable giving each
         agent-to-agent link as (sender, receiver, delivery ratio or None)) each link is a
         line a little above the edges, coloured by its delivery ratio (`PEER_LINKS`).
+        With `marks` (the live view's `sim_bridge.scene_events.EventMarks`) the scenario's
+        events are written beside the agents they touch.
         """
         p = np.asarray(positions, dtype=float)
         if not np.isfinite(p).all():
@@ -136,6 +140,8 @@ class SceneEncoder:
                 for i, template in enumerate(self._spheres)
             ]
             extra_texts = self._bodies.collision_texts(p, pairs, _json(TEXT))
+        if marks is not None:
+            extra_texts = extra_texts + marks.texts(p)
         spheres = ",".join(
             [head + point + tail for (head, tail), point in zip(templates, on_ground)]
             + ([] if self._bodies is None else self._bodies.obstacle_spheres())

@@ -72,6 +72,11 @@ class LiveServer:
         self.formation = formation
         self.ids = formation.ids
         self._encoder = SceneEncoder(formation)
+        self._marks = None  # a scenario's events beside their agents (sim_bridge/scene_events.py)
+        if getattr(formation.config, "scenario", None):
+            from swarm.sim_bridge.scene_events import EventMarks
+
+            self._marks = EventMarks(formation)
         self._state_encoder = StateEncoder(formation.ids)
         self._period = 1.0 / picture_hz
         self._context = foxglove.Context()
@@ -183,6 +188,8 @@ class LiveServer:
 
     def event(self, record: dict, t: float) -> None:
         self._queue.append((self._events, record, t))
+        if self._marks is not None:
+            self._marks.note(record)  # the scenario's events, written in /scene
         self._wake.set()
 
     def maybe_flush(self, wall_now: float) -> bool:
@@ -251,7 +258,7 @@ class LiveServer:
         if self._state in self._wanted:
             self._log(self._state, self._state_encoder.encode(t, p.ravel().tolist()), t)
         if self._scene in self._wanted:
-            text = self._encoder(t, p)
+            text = self._encoder(t, p, marks=self._marks)
             if text is not None:
                 self._log(self._scene, text.encode(), t)
 

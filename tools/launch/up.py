@@ -440,7 +440,9 @@ class _Supervisor:
         self.index_of: dict[int, int] = {}  # agent id -> its process's place in `agents`
         from swarm.formation.scenario import added_agents
 
-        self.later = added_agents(getattr(formation, "config", None))  # started by the scenario, not at once
+        self.later = added_agents(
+            getattr(formation, "config", None)
+        )  # started by the scenario, not at once
         self.handlers = Handlers(
             {
                 bridge_events.Starting: self.on_starting,
