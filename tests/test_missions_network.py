@@ -159,8 +159,8 @@ def test_a_lockstep_run_with_gusts_equals_the_twin_and_records_each_event(tmp_pa
     assert [(e["kind"], e["index"], e["t"]) for e in events] == [
         ("fault_start", 2, 0.2),
         ("gust_start", 0, 0.4),
-        ("fault_end", 2, 0.7),
         ("gust_end", 0, 0.7),
+        ("fault_end", 2, 0.7),
         ("blind_start", 3, 0.8),
         ("blind_end", 3, 1.1),
         ("gust_start", 1, 1.2),

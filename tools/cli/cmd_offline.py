@@ -49,6 +49,11 @@ def simulate(
             "leader: not yet in swarm simulate (the offline flow has a fixed leader); "
             "the twin models it: swarm sweep CONFIG --lockstep --engine twin"
         )
+    if formation_config.scenario:
+        fail(
+            "scenario: not yet in swarm simulate (the offline flow has no timeline); the twin "
+            "models gusts, faults, sensors and waypoints: swarm sweep CONFIG --lockstep --engine twin"
+        )
     positive("--t-end", t_end)
     if K is not None:
         positive("--K", K)
