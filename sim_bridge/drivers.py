@@ -67,8 +67,12 @@ class WallDriver:
         else:
             packets = [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
         now, measured_at, latency = bridge.clock(), self._measured_at, self.control_latency
+        scenario = bridge.scenario
         for agent, packet in packets:
             if packet is None:
+                continue
+            if scenario is not None and scenario.silenced(agent):
+                bridge.ledger[agent].cmd_discarded += 1  # sent before its SIGKILL or SIGSTOP
                 continue
             measured = measured_at.get(packet.cmd.sense_seq)
             if measured is not None:

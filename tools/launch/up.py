@@ -560,8 +560,9 @@ class _Supervisor:
         if self.options.netns is not None:
             self.options.netns.start_loss()  # loss from the plant's start (netns_hosts.py)
         n = len(self.formation.ids)
+        alive = n - len(event.missing or []) - len(self.later)  # the scenario adds some later
         self.progress.note(
-            f"up: plant started, {n - len(event.missing or [])}/{n} agents alive, "
+            f"up: plant started, {alive}/{n} agents alive, "
             f"{time.monotonic() - self.began:.2f} s after the bridge was started"
         )
 
