@@ -119,3 +119,57 @@ def test_the_live_scene_writes_each_event_beside_its_agent():
     assert texts() == ["stopped", "t = 1.00 s: scenario[0] agent_stop"]
     marks.note({"t": 2.0, "kind": "agent_continue", "index": 0, "agent": 2})
     assert texts() == ["t = 2.00 s: scenario[0] agent_continue"]
+
+
+@pytest.mark.parametrize(
+    "scenario, args, expected",
+    [
+        (
+            [{"kind": "kill", "at": 12, "agent": 2}],
+            ["up", "--lockstep", "--duration", "10"],
+            "error: scenario[0].at: 12 is not before the run's end (--duration 10): the event "
+            "would never happen",
+        ),
+        (
+            [{"kind": "kill", "at": 1, "agent": 2}],
+            ["up", "--hosts", "1"],
+            "error: --hosts: not yet with the scenario's process events (one process per agent)",
+        ),
+        (
+            [{"kind": "gust", "at": 1, "duration": 1}],
+            ["simulate"],
+            "error: scenario: not yet in swarm simulate",
+        ),
+        (
+            [{"kind": "gust", "at": 1, "duration": 1}],
+            [
+                "sweep",
+                "--lockstep",
+                "--engine",
+                "twin",
+                "--duration",
+                "2",
+                "--set",
+                "scenario.0.at=1,3",
+            ],
+            "error: scenario[0].at: 3 is not before the run's end (--duration 2): the event would "
+            "never happen (with scenario.0.at=3.0)",
+        ),
+    ],
+)
+def test_bad_scenario_input_at_the_command_line_is_one_line(tmp_path, scenario, args, expected):
+    """Refused before any process starts (swarm up checks its flags first)."""
+    import yaml
+    from typer.testing import CliRunner
+
+    from swarm.tools.cli.main import app
+
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump({**BASE, "scenario": scenario}))
+    verb, *rest = args
+    extra = ["--out", str(tmp_path / "sweep")] if verb == "sweep" else []
+    result = CliRunner().invoke(app, [verb, str(path), *rest, *extra])
+    assert result.exit_code == 1, result.output
+    assert "Traceback" not in result.output
+    (line,) = result.output.strip().splitlines()
+    assert line.startswith(expected), line
