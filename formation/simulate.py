@@ -160,6 +160,45 @@ def _grid(times, t_end: float) -> np.ndarray:
     return grid
 
 
+class _LeaderMotion:
+    """The root's velocity on a `leader:` trajectory, for every sample at its own time: a
+    constant velocity, or a circle through each sample's own start (formation/leader.py)."""
+
+    def __init__(self, leader, start_points: np.ndarray):
+        self.start = float(leader.start)
+        self.end = np.inf if leader.duration is None else self.start + leader.duration
+        self.v = None if leader.velocity is None else np.array(leader.velocity, dtype=float)
+        if leader.circle is not None:
+            centre = np.array(leader.circle.centre, dtype=float)
+            offset = start_points - centre
+            radius = np.hypot(offset[:, 0], offset[:, 1])
+            if (radius == 0).any():
+                raise ValueError("leader.circle.centre: a sample's leader starts on it")
+            self.speed = float(leader.circle.speed)
+            self.omega = self.speed / radius
+            self.angle0 = np.arctan2(offset[:, 1], offset[:, 0])
+
+    @classmethod
+    def of(cls, formation, p0: np.ndarray):
+        leader = getattr(formation.config, "leader", None)
+        if leader is None:
+            return None
+        if leader.waypoints is not None:
+            raise ValueError(
+                "leader.waypoints: not yet in swarm simulate (velocity and circle are)"
+            )
+        root = next(a for a, role in formation.roles.items() if role.kind == "leader")
+        return cls(leader, p0[:, formation.ids.index(root)])
+
+    def velocity(self, t: np.ndarray, samples: np.ndarray) -> np.ndarray:
+        """(2, live) velocity of the root of each live sample at its time `t`."""
+        moving = (t >= self.start) & (t < self.end)
+        if self.v is not None:
+            return self.v[:, None] * moving
+        angle = self.angle0[samples] + self.omega[samples] * (np.minimum(t, self.end) - self.start)
+        return self.speed * np.stack([-np.sin(angle), np.cos(angle)]) * moving
+
+
 class _Run:
     """The state of one batch integration. Working arrays hold only the samples
     still running (`live` maps their columns to sample indices); finished ones are
@@ -183,9 +222,13 @@ class _Run:
 
         self.live = np.arange(B)
         self.x = law.to_rows(p0)  # (2, n, B)
+        # a moving leader (formation/leader.py): its row 0 follows the trajectory's velocity
+        self.leader = _LeaderMotion.of(formation, p0)
+        if self.leader is not None:
+            self.land_on_grid = True  # its velocity jumps at the start and the stop
         self._allocate(B)
-        self.f(self.x, self.k[0])
         self.t = np.zeros(B)
+        self._rhs(self.x, self.k[0], self.t)
         self.next_grid = np.ones(B, dtype=np.int64)  # grid[0] = 0 is checked right here
         self._observe(np.zeros(B, dtype=np.int64), np.arange(B), p0)
         self.h = np.minimum(self._initial_step(), self.t_end)
@@ -219,13 +262,19 @@ class _Run:
         d0, d1 = self._norm(x / scale), self._norm(f0 / scale)
         h0 = np.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / np.maximum(d1, 1e-300))
         f1 = np.empty_like(x)
-        self.f(x + h0 * f0, f1)
+        self._rhs(x + h0 * f0, f1, self.t + h0)
         d2 = self._norm((f1 - f0) / scale) / h0
         big = np.maximum(d1, d2)
         h1 = np.where(
             big <= 1e-15, np.maximum(1e-6, h0 * 1e-3), (0.01 / np.maximum(big, 1e-300)) ** 0.2
         )
         return np.minimum(100 * h0, h1)
+
+    def _rhs(self, x: np.ndarray, out: np.ndarray, t: np.ndarray) -> None:
+        """out = p'(x) at each live sample's time t: the law, and the leader's motion."""
+        self.f(x, out)
+        if self.leader is not None:
+            out[:, 0, :] = self.leader.velocity(t, self.live)
 
     def _stage_input(self, s: int, h: np.ndarray, out: np.ndarray) -> np.ndarray:
         """out = x + h * sum_j A[s][j] k_j."""
@@ -263,9 +312,9 @@ class _Run:
         h = np.where(last, remaining, self.h)
         k, y = self.k, self.y
         for s in range(1, 6):
-            self.f(self._stage_input(s, h, y), k[s])
+            self._rhs(self._stage_input(s, h, y), k[s], self.t + _C[s] * h)
         x_new = self._stage_input(6, h, self.x_new)
-        self.f(x_new, k[6])
+        self._rhs(x_new, k[6], self.t + h)
 
         np.multiply(k[0], _E[0], out=self.acc)
         for j in range(2, 7):

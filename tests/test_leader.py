@@ -220,3 +220,28 @@ def test_a_gust_pushes_the_formation_and_the_verdict_says_how_it_recovered():
     pushed = batch.positions(0)
     index = int(np.searchsorted(batch.run_times(0), 1.0))
     assert (pushed[: index + 1] == quiet[: index + 1]).all() and not (pushed == quiet).all()
+
+
+@pytest.mark.parametrize(
+    "leader",
+    [
+        {"velocity": [0.2, 0.1], "start": 0.5, "duration": 2.0},
+        {"circle": {"centre": [1.0, 1.0], "speed": 0.3}, "duration": 3.0},
+    ],
+)
+def test_simulate_moves_the_leader_and_the_formation_follows_as_in_the_twin(leader):
+    """The continuous flow with the root on its trajectory ends where the sampled twin does
+    (to the sampling's difference), converged after the stop."""
+    from swarm.formation.simulate import simulate
+
+    config = _config(
+        leader=leader,
+        initial={"positions": {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, math.sqrt(3) / 2]}},
+    )
+    formation = Formation(config)
+    flow = simulate(formation, formation.initial_positions(), 8.0)
+    twin = run_twin([config], 8.0).positions(0)[-1]
+    assert flow.converged[0]
+    assert np.abs(flow.final_positions[0] - twin).max() < 2e-3
+    assert np.abs(flow.final_positions[0, 0] - twin[0]).max() < 1e-5  # the leader, on its path
+    assert np.hypot(*(twin[0] - [0.0, 0.0])) > 0.3  # it did move
