@@ -440,9 +440,8 @@ class _Supervisor:
         self.index_of: dict[int, int] = {}  # agent id -> its process's place in `agents`
         from swarm.formation.scenario import added_agents
 
-        self.later = added_agents(
-            getattr(formation, "config", None)
-        )  # started by the scenario, not at once
+        # agents the scenario adds: started when the bridge says so, not at once
+        self.later = added_agents(getattr(formation, "config", None))
         self.handlers = Handlers(
             {
                 bridge_events.Starting: self.on_starting,
