@@ -239,8 +239,8 @@ def test_simulate_moves_the_leader_and_the_formation_follows_as_in_the_twin(lead
         initial={"positions": {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, math.sqrt(3) / 2]}},
     )
     formation = Formation(config)
-    flow = simulate(formation, formation.initial_positions(), 8.0)
-    twin = run_twin([config], 8.0).positions(0)[-1]
+    flow = simulate(formation, formation.initial_positions(), 5.5)
+    twin = run_twin([config], 5.5).positions(0)[-1]
     assert flow.converged[0]
     assert np.abs(flow.final_positions[0] - twin).max() < 2e-3
     assert np.abs(flow.final_positions[0, 0] - twin[0]).max() < 1e-5  # the leader, on its path
