@@ -67,8 +67,12 @@ class WallDriver:
         else:
             packets = [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
         now, measured_at, latency = bridge.clock(), self._measured_at, self.control_latency
+        scenario = bridge.scenario
         for agent, packet in packets:
             if packet is None:
+                continue
+            if scenario is not None and scenario.silenced(agent):
+                bridge.ledger[agent].cmd_discarded += 1  # sent before its SIGKILL or SIGSTOP
                 continue
             measured = measured_at.get(packet.cmd.sense_seq)
             if measured is not None:
@@ -182,7 +186,11 @@ class LockstepDriver:
         pass  # they answer the tick, in `exchange`
 
     def sense_targets(self):
-        return sorted(self.bridge.alive)  # the live agents, whose answers the tick waits for
+        return sorted(self._awaited())  # the live agents, whose answers the tick waits for
+
+    def _awaited(self) -> set[int]:
+        bridge = self.bridge
+        return bridge.alive if bridge.scenario is None else bridge.scenario.awaited(bridge.alive)
 
     def measuring(self, tick: int) -> None:
         pass
@@ -191,7 +199,7 @@ class LockstepDriver:
         """Publish the tick, take its answers, hand them on in agent order."""
         bridge, barrier = self.bridge, self.barrier
         began = bridge.clock()
-        barrier.open(tick, bridge.alive, began)
+        barrier.open(tick, self._awaited(), began)
         bridge.bus.publish_tick(encode_tick(tick, t))
         bridge.sample_verdict()  # while the agents compute
         answers = {}
@@ -211,9 +219,13 @@ class LockstepDriver:
                         bridge.died(agent, "no answer")
                     break
                 continue
+            scenario = bridge.scenario
             for agent, payload in items:
                 packet = bridge.decode_cmd(agent, payload)
                 if packet is None:
+                    continue
+                if scenario is not None and scenario.silenced(agent):
+                    bridge.ledger[agent].cmd_discarded += 1  # stopped or killed by its word
                     continue
                 if barrier.answer(agent, packet.cmd.seq):
                     answers[agent] = packet

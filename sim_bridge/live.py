@@ -87,6 +87,11 @@ class LiveServer:
         self.formation = formation
         self.ids = formation.ids
         self._encoder = SceneEncoder(formation)
+        self._marks = None  # a scenario's events beside their agents (sim_bridge/scene_events.py)
+        if getattr(formation.config, "scenario", None):
+            from swarm.sim_bridge.scene_events import EventMarks
+
+            self._marks = EventMarks(formation)
         self._state_encoder = StateEncoder(formation.ids)
         self._period = 1.0 / picture_hz
         self._context = foxglove.Context()
@@ -206,6 +211,8 @@ class LiveServer:
 
     def event(self, record: dict, t: float) -> None:
         self._queue.append((self._events, record, t))
+        if self._marks is not None:
+            self._marks.note(record)  # the scenario's events, written in /scene
         self._wake.set()
 
     def maybe_flush(self, wall_now: float) -> bool:
@@ -276,10 +283,10 @@ class LiveServer:
         if self._scene in self._wanted:
             links = self._links
             if links is None:
-                text = self._encoder(t, p)
+                text = self._encoder(t, p, marks=self._marks)
             else:  # each peer link coloured by its delivery ratio since it was last drawn
                 ratios = link_ratios(self._links_drawn, links)
-                text = self._encoder(t, p, links=lambda: ratios)
+                text = self._encoder(t, p, links=lambda: ratios, marks=self._marks)
             if text is not None:
                 self._log(self._scene, text.encode(), t)
 

@@ -116,12 +116,72 @@ def test_the_verdict_splits_a_run_into_moving_and_stopped():
     "scenario, line",
     [
         (
-            [{"kind": "kill", "at": 1, "duration": 1}],
-            "scenario[0].kind: not yet: kill events are not built (only gust is)",
+            [{"kind": "kill", "at": 1, "duration": 1, "agent": 2}],
+            "scenario[0]: a kill event is an instant: give no duration",
         ),
         (
-            [{"kind": "boom", "at": 1, "duration": 1}],
-            "scenario[0].kind: unknown event kind 'boom' (built: gust)",
+            [{"kind": "sensor", "at": 1, "duration": 1}],
+            "scenario[0]: a sensor event needs an agent",
+        ),
+        (
+            [{"kind": "kill", "at": 1, "agent": 7}],
+            "scenario[0].agent: agent 7 is not in the formation",
+        ),
+        (
+            [{"kind": "fault", "at": 1, "duration": 1, "link": {"agent": 8, "loss": {"p": 0.5}}}],
+            "scenario[0].link.agent: agent 8 is not in the formation",
+        ),
+        (
+            [{"kind": "sensor", "at": 1, "duration": 1, "agent": 2, "parents": [3]}],
+            "scenario[0].parents: agent 2 has no link to agent 3 (it senses 1)",
+        ),
+        (
+            [
+                {
+                    "kind": "fault",
+                    "at": 1,
+                    "duration": 2,
+                    "link": {"agent": 2, "direction": "sense"},
+                },
+                {"kind": "fault", "at": 2, "duration": 1, "link": {"loss": {"p": 0.5}}},
+            ],
+            "scenario[1]: its window [2, 3) overlaps scenario[0]'s [1, 3) on the link agent 2 sense",
+        ),
+        (
+            [
+                {"kind": "sensor", "at": 1, "duration": 2, "agent": 3},
+                {"kind": "sensor", "at": 2.5, "duration": 1, "agent": 3, "parents": [1]},
+            ],
+            "scenario[1]: its window [2.5, 3.5) overlaps scenario[0]'s [1, 3) on agent 3",
+        ),
+        (
+            [
+                {"kind": "kill", "at": 1, "agent": 3},
+                {"kind": "stop", "at": 2, "duration": 1, "agent": 3},
+            ],
+            "scenario[1]: agent 3 was killed by scenario[0]; it cannot stop at t = 2",
+        ),
+        (
+            [
+                {"kind": "restart", "at": 1, "duration": 2, "agent": 3},
+                {"kind": "stop", "at": 2, "duration": 1, "agent": 3},
+            ],
+            "scenario[1]: agent 3's stop at t = 2 falls in its earlier window, which ends at t = 3",
+        ),
+        (
+            [
+                {"kind": "stop", "at": 1, "duration": 1, "agent": 3},
+                {"kind": "add", "at": 3, "agent": 3},
+            ],
+            "scenario[1]: agent 3 is added at t = 3, after another of its events; an add comes "
+            "first and once",
+        ),
+        (
+            [
+                {"kind": "waypoint", "at": 1, "waypoints": [{"to": [3, 0], "speed": 0.5}]},
+                {"kind": "waypoint", "at": 1, "waypoints": [{"to": [3, 1], "speed": 0.5}]},
+            ],
+            "scenario[1]: a second waypoint change at t = 1 (scenario[0])",
         ),
         (
             [{"kind": "gust", "at": 1, "duration": 1, "agents": [9]}],
@@ -160,3 +220,28 @@ def test_a_gust_pushes_the_formation_and_the_verdict_says_how_it_recovered():
     pushed = batch.positions(0)
     index = int(np.searchsorted(batch.run_times(0), 1.0))
     assert (pushed[: index + 1] == quiet[: index + 1]).all() and not (pushed == quiet).all()
+
+
+@pytest.mark.parametrize(
+    "leader",
+    [
+        {"velocity": [0.2, 0.1], "start": 0.5, "duration": 2.0},
+        {"circle": {"centre": [1.0, 1.0], "speed": 0.3}, "duration": 3.0},
+    ],
+)
+def test_simulate_moves_the_leader_and_the_formation_follows_as_in_the_twin(leader):
+    """The continuous flow with the root on its trajectory ends where the sampled twin does
+    (to the sampling's difference), converged after the stop."""
+    from swarm.formation.simulate import simulate
+
+    config = _config(
+        leader=leader,
+        initial={"positions": {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, math.sqrt(3) / 2]}},
+    )
+    formation = Formation(config)
+    flow = simulate(formation, formation.initial_positions(), 5.5)
+    twin = run_twin([config], 5.5).positions(0)[-1]
+    assert flow.converged[0]
+    assert np.abs(flow.final_positions[0] - twin).max() < 2e-3
+    assert np.abs(flow.final_positions[0, 0] - twin[0]).max() < 1e-5  # the leader, on its path
+    assert np.hypot(*(twin[0] - [0.0, 0.0])) > 0.3  # it did move
