@@ -19,7 +19,8 @@ LOCKSTEP_SLOTS = 8  # measurements a lockstep agent holds between two ticks, the
 
 class AgentBus(Protocol):
     def take_sense(self) -> Optional[bytes]:
-        """The newest measurement payload that arrived since the last call, or None."""
+        """The newest measurement payload that arrived since the last call, or None. A bus
+        of another encoding (the ROS 2 face's) may hand a decoded `Sense` instead."""
 
     @property
     def sense_arrived_at(self) -> Optional[float]:
@@ -29,12 +30,14 @@ class AgentBus(Protocol):
         """Call `notify()` (from any thread) whenever a measurement arrives (and now, if
         one is waiting)."""
 
-    def publish_cmd(self, payload: bytes) -> None: ...
+    def publish_cmd(self, payload: bytes, u: Optional[tuple[float, float]] = None) -> None:
+        """`payload`: the JSON Cmd; `u`: its command (ux, uy), for a bus that encodes it itself."""
 
     def publish_status(self, payload: bytes) -> None: ...
 
     def on_tick(self, callback: Callable[[bytes], None]) -> None:
-        """Call `callback(payload)` for every lockstep tick of the bridge."""
+        """Call `callback(payload)` for every lockstep tick of the bridge (a decoded `Tick`,
+        from a bus of another encoding)."""
 
     def announce(self) -> None:
         """Declare the agent present (liveliness), once everything it listens to is declared."""
@@ -136,7 +139,7 @@ class ZenohAgentBus:
         payload, self.sense_arrived_at = item
         return payload
 
-    def publish_cmd(self, payload: bytes) -> None:
+    def publish_cmd(self, payload: bytes, u=None) -> None:
         try:
             self._cmd.put(payload)
         except self._zerror:

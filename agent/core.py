@@ -38,6 +38,7 @@ from swarm.runtime.messages import (
     EncodeError,
     Sense,
     Status,
+    Tick,
     decode_sense,
     decode_tick,
     encode_cmd,
@@ -104,11 +105,14 @@ class Agent:
         needs) are dropped and counted. An older `seq` is ignored unless the held
         measurement has gone stale (the bridge restarted and counts from 0 again).
         """
-        try:
-            sense = decode_sense(payload)
-        except DecodeError:
-            self.malformed += 1
-            return False
+        if type(payload) is Sense:  # decoded already, by a bus of another encoding (ROS 2)
+            sense = payload
+        else:
+            try:
+                sense = decode_sense(payload)
+            except DecodeError:
+                self.malformed += 1
+                return False
         for parent in self.parents:
             if parent not in sense.rel and parent not in sense.unseen:
                 self.malformed += 1
@@ -188,11 +192,14 @@ class Agent:
 
     def on_tick(self, payload: bytes) -> None:
         """One lockstep tick: answer it with a command computed from the newest measurement."""
-        try:
-            tick = decode_tick(payload)
-        except DecodeError:
-            self.malformed += 1
-            return
+        if type(payload) is Tick:  # decoded already, by a bus of another encoding (ROS 2)
+            tick = payload
+        else:
+            try:
+                tick = decode_tick(payload)
+            except DecodeError:
+                self.malformed += 1
+                return
         # every measurement since the last tick; `offer` keeps the newest
         for _ in range(MAX_PER_TICK):
             measurement = self.bus.take_sense()
@@ -219,8 +226,9 @@ class Agent:
         try:
             message = encode_cmd(seq, t, ux, uy, None if sense is None else sense.seq)
         except EncodeError:  # a blown-up measurement: command zero rather than garbage
+            ux = uy = 0.0
             message = encode_cmd(seq, t, 0.0, 0.0, None if sense is None else sense.seq)
-        self.bus.publish_cmd(message)
+        self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
         if self.ticks % self.status_every == 0:
             self.publish_status()

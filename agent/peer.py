@@ -101,8 +101,9 @@ class PeerAgent(Agent):
         try:
             message = encode_cmd(seq, t, ux, uy, sense_seq)
         except EncodeError:  # a blown-up estimate: command zero rather than garbage
+            ux = uy = 0.0
             message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
-        self.bus.publish_cmd(message)
+        self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
         if self.ticks % self.status_every == 0:
             self.publish_status()

@@ -4,17 +4,19 @@ agent/agent_bus.py, speaking what an rmw_zenoh node speaks.
 The agent is a ROS 2 node `/<ns>/agent_<id>/swarm_agent`: it subscribes to
 `neighbors` (swarm_interfaces/msg/Neighbors) and, in lockstep, `/clock`
 (rosgraph_msgs/msg/Clock), and publishes `cmd_vel` (geometry_msgs/msg/Twist, body frame),
-each with its liveliness token. The agent itself (agent/core.py) is unchanged: this bus
-hands it each measurement as the JSON `Sense` it knows, and takes its JSON `Cmd`, so the
-law, the staleness rules and the statistics are the JSON agent's, line for line. A
-payload that is not CDR of a Neighbors reaches the agent as an empty message, which it
-counts malformed and drops. Statuses stay on the JSON key (`swarm/<run>/agent/<id>/status`),
+each with its liveliness token. The agent itself (agent/core.py) is the JSON agent: this
+bus hands it each measurement as the `Sense` it knows (decoded from the CDR, checked
+against the same limits the JSON decoder checks, not turned into JSON and parsed again)
+and each /clock as a `Tick`, and it publishes the command numbers the agent hands beside
+its JSON `Cmd`, so the law, the staleness rules and the statistics are the JSON agent's,
+line for line. A payload that is not CDR of a Neighbors, or holds what no JSON Sense may
+(an id 0, a seq past 2^53), reaches the agent as an empty message, which it counts
+malformed and drops. Statuses stay on the JSON key (`swarm/<run>/agent/<id>/status`),
 an extension a ROS node need not speak.
 """
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from typing import Callable, Optional
@@ -22,33 +24,56 @@ from typing import Callable, Optional
 from swarm.agent.agent_bus import LOCKSTEP_SLOTS
 from swarm.runtime import cdr
 from swarm.runtime.keys import Keys
-from swarm.runtime.messages import DecodeError, encode_sense, encode_tick
+from swarm.runtime.messages import (
+    MAX_COUNT,
+    MAX_TIME,
+    VERSION,
+    DecodeError,
+    Sense,
+    Tick,
+)
 from swarm.runtime.ros2_face import Ros2Names, Ros2Node
 from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, TWIST
 
 NODE_NAME = "swarm_agent"
 
 
-def sense_of(payload: bytes) -> bytes:
-    """A Neighbors payload as the JSON Sense of the same measurement; b"" (which the agent
-    counts malformed) if it is not one."""
+MAX_ID = 1_000_000  # an agent id, as the JSON Sense's keys allow (runtime/messages.py)
+MAX_UNSEEN = 1024
+
+
+def sense_of(payload: bytes):
+    """A Neighbors payload as the `Sense` of the same measurement; b"" (which the agent
+    counts malformed) if it is not one, or holds what a JSON Sense may not."""
     try:
-        m = cdr.decode_neighbors(payload)
-        return encode_sense(m.seq, m.t, m.rel, m.unseen)
-    except (DecodeError, ValueError):
+        m = cdr.decode_neighbors(payload)  # also checks every rel finite and in range
+    except DecodeError:
         return b""
+    rel, unseen = m.rel, m.unseen
+    if (
+        m.seq > MAX_COUNT
+        or m.t > MAX_TIME
+        or len(unseen) > MAX_UNSEEN
+        or any(not 1 <= a <= MAX_ID for a in rel)
+        or any(not 1 <= a <= MAX_ID for a in unseen)
+    ):
+        return b""
+    # the values `decode_sense` would give for the JSON of them, without the JSON
+    return Sense.model_construct(v=VERSION, seq=m.seq, t=m.t, rel=rel, unseen=unseen)
 
 
-def tick_of(payload: bytes, rate_hz: float) -> bytes:
-    """A Clock payload as the JSON Tick of the control tick it is (`round(t * rate_hz)`:
-    the bridge publishes /clock at every control tick k, at t = k / rate_hz); b"" if it is
+def tick_of(payload: bytes, rate_hz: float):
+    """A Clock payload as the `Tick` of the control tick it is (`round(t * rate_hz)`: the
+    bridge publishes /clock at every control tick k, at t = k / rate_hz); b"" if it is
     not a Clock."""
     try:
         sec, nanosec = cdr.decode_clock(payload)
     except DecodeError:
         return b""
     t = cdr.seconds_of(sec, nanosec)
-    return encode_tick(round(t * rate_hz), t)
+    if t > MAX_TIME:
+        return b""
+    return Tick.model_construct(v=VERSION, tick=round(t * rate_hz), t=t)
 
 
 class Ros2AgentBus:
@@ -128,8 +153,8 @@ class Ros2AgentBus:
         payload, self.sense_arrived_at = item
         return sense_of(payload)
 
-    def publish_cmd(self, payload: bytes) -> None:
-        ux, uy = json.loads(payload)["u"]  # our own agent's Cmd, known good
+    def publish_cmd(self, payload: bytes, u=None) -> None:
+        ux, uy = u  # the numbers of our own agent's Cmd, known good
         self._cmd.put(cdr.encode_twist(ux, uy))
 
     def publish_status(self, payload: bytes) -> None:

@@ -52,7 +52,7 @@ class FakeAgentBus:
         if self._newest is not None:
             notify()
 
-    def publish_cmd(self, payload: bytes) -> None:
+    def publish_cmd(self, payload: bytes, u=None) -> None:
         self.cmd_payloads.append(payload)
 
     def publish_status(self, payload: bytes) -> None:

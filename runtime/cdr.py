@@ -149,6 +149,19 @@ class NeighborsEncoder:
             *unseen,
         )
 
+    def encode_flat(self, seq: int, t: float, ids: Sequence[int], flat: Sequence[float]) -> bytes:
+        """The same bytes as `encode(seq, t, dict(zip(ids, pairs of flat)))`, all seen,
+        from the bridge's numbers as they are (`flat = [dx_1, dy_1, dx_2, ...]`): the
+        bridge's hot path, without a mapping made for each message."""
+        sec, nanosec = time_of(t)
+        n = len(ids)
+        points = [0.0] * (3 * n)
+        points[0::3] = flat[0::2]
+        points[1::3] = flat[1::2]
+        return HEADER_LE + self._format(n, 0).pack(
+            sec, nanosec, len(self.frame_id) + 1, self.frame_id, seq, n, *ids, n, *points, 0
+        )
+
 
 def encode_neighbors(agent: int, seq: int, t: float, rel, unseen: Sequence[int] = ()) -> bytes:
     """One measurement (the general path; the bridge keeps one encoder per agent)."""

@@ -70,6 +70,7 @@ class Packet:
     payload: bytes
     cmd: Optional[Cmd] = None
     note: Optional[bytes] = None  # recorded beside a sense message (its `true_rel`)
+    numbers: Optional[tuple] = None  # a sense message's numbers, for a bus that takes them
 
 
 @dataclass
@@ -120,6 +121,8 @@ class Bridge:
             from swarm.sim_bridge.peer_channel import PeerStage
 
             self.peer = self.sensing = PeerStage(self)
+        # a bus with an encoding of its own (the ROS 2 face's CDR) is handed the numbers too
+        self._numbers = bool(getattr(bus, "takes_numbers", False))
         self.injector = FaultInjector(config.faults, self.ids, seed=self.seed)
         self._passthrough = self.injector.passthrough  # fixed by the config
         self.ledger = {a: Ledger() for a in self.ids}
@@ -242,11 +245,12 @@ class Bridge:
         targets = self.driver.sense_targets()
         if self.sensing is None:
             encoded = self.sensors.encode_all(tick, t, p, targets)
+            numbers = self.sensors.numbers_of(tick, t, encoded) if self._numbers else {}
             if self._direct():
-                self._hand_on_senses(encoded, t)
+                self._hand_on_senses(encoded, t, numbers=numbers)
             else:
                 for agent, payload in encoded.items():
-                    self._submit_sense(agent, tick, payload, t)
+                    self._submit_sense(agent, tick, payload, t, numbers=numbers.get(agent))
         else:
             encoded = self.sensing.encode_all(tick, t, p, targets)
             if self._direct():
@@ -288,18 +292,22 @@ class Bridge:
         on at once, unchanged) and nothing waiting in it, so nothing is handed on out of order."""
         return self._passthrough and not self.injector.pending
 
-    def _hand_on_senses(self, encoded: dict, t: float, notes: bool = False) -> None:
+    def _hand_on_senses(
+        self, encoded: dict, t: float, notes: bool = False, numbers: Optional[dict] = None
+    ) -> None:
         """Publish measurements sent at `t` as the fault seam would without faults: each at
-        once, in order, counted sent and delivered. `notes`: the values are (payload, note)."""
+        once, in order, counted sent and delivered. `notes`: the values are (payload, note).
+        `numbers`: agent -> the numbers of its measurement, for a bus that takes them."""
         bus, recorder, ledgers = self.bus, self.recorder, self.ledger
         recording = recorder.active
+        numbers = numbers or {}
         for agent, payload in encoded.items():
             note = None
             if notes:
                 payload, note = payload
             ledger = ledgers[agent]
             ledger.sense_sent += 1
-            bus.publish_sense(agent, payload)
+            bus.publish_sense(agent, payload, numbers.get(agent))
             ledger.sense_delivered += 1
             if recording:
                 recorder.sense_raw(
@@ -327,11 +335,18 @@ class Bridge:
         self.injector.handed_on("cmd", packets)
 
     def _submit_sense(
-        self, agent: int, seq: int, payload: bytes, t: float, note: Optional[bytes] = None
+        self,
+        agent: int,
+        seq: int,
+        payload: bytes,
+        t: float,
+        note: Optional[bytes] = None,
+        numbers: Optional[tuple] = None,
     ) -> None:
         ledger = self.ledger[agent]
         ledger.sense_sent += 1
-        if not self.injector.submit(agent, "sense", Packet(seq, payload, note=note), t):
+        packet = Packet(seq, payload, note=note, numbers=numbers)
+        if not self.injector.submit(agent, "sense", packet, t):
             ledger.sense_dropped += 1
             self.recorder.sense_raw(
                 agent, payload, t, sent_at=t, delivered_at=None, age=None, fault="drop", extra=note
@@ -368,7 +383,7 @@ class Bridge:
             agent, packet = delivery.agent, delivery.msg
             ledger = self.ledger[agent]
             if delivery.direction == "sense":
-                self.bus.publish_sense(agent, packet.payload)
+                self.bus.publish_sense(agent, packet.payload, packet.numbers)
                 ledger.sense_delivered += 1
                 if recording:
                     recorder.sense_raw(
@@ -489,7 +504,9 @@ class Bridge:
         t = self.step_index / self.config.plant_hz  # the plant has stepped: positions are of now
         if now - self._last_state >= self.options.state_every:
             self._last_state = now
-            self.bus.publish_state(self.state_encoder.encode(t, self.plant.p.ravel().tolist()))
+            flat = self.plant.p.ravel().tolist()
+            numbers = (t, flat) if self._numbers else None
+            self.bus.publish_state(self.state_encoder.encode(t, flat), numbers)
         if now - self._last_progress >= self.options.progress_every:
             self._last_progress = now
             self.report(self.progress(t))

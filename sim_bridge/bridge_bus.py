@@ -24,10 +24,21 @@ STATUS_QUEUE = 1 << 12
 
 class BridgeBus(Protocol):
     foreign: int  # messages on the run's keys from ids outside the formation, dropped
+    # Whether the bus encodes messages of its own from the bridge's numbers (the ROS 2
+    # face's CDR): then the bridge hands them beside the JSON it makes (`numbers`), and a
+    # bus that does not want them is spared the building of them.
+    takes_numbers: bool
 
-    def publish_sense(self, agent: int, payload: bytes) -> None: ...
-    def publish_tick(self, payload: bytes) -> None: ...
-    def publish_state(self, payload: bytes) -> None: ...
+    def publish_sense(self, agent: int, payload: bytes, numbers: Optional[tuple] = None) -> None:
+        """`numbers`: None, or (seq, t, ids, flat) of the same measurement: its neighbours
+        in order and their [dx_1, dy_1, dx_2, ...], as the JSON `payload` has them."""
+
+    def publish_tick(self, payload: bytes, numbers: Optional[tuple] = None) -> None:
+        """`numbers`: None, or (tick, t) of the same tick."""
+
+    def publish_state(self, payload: bytes, numbers: Optional[tuple] = None) -> None:
+        """`numbers`: None, or (t, flat) of the same `/state`: [x_1, y_1, ...] in id order."""
+
     def take_cmds(self) -> list[tuple[int, bytes]]: ...
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
         """Lockstep: the first `count` commands waiting, as soon as that many have arrived,
@@ -59,7 +70,75 @@ class Senders:
         return agent
 
 
+class Arrivals:
+    """Lockstep commands in arrival order, filled on a zenoh thread (`add`), taken by the
+    bridge loop (`take`, `wait`): the loop wakes once per wait, when as many have arrived
+    as it waits for, not once per command."""
+
+    def __init__(self):
+        self._items: list = []
+        self._lock = threading.Lock()
+        self._wanted = math.inf
+        self._wake: queue.SimpleQueue[bool] = queue.SimpleQueue()
+
+    def add(self, item) -> None:
+        with self._lock:
+            self._items.append(item)
+            if len(self._items) < self._wanted:
+                return
+            self._wanted = math.inf  # one wake-up per wait
+        self._wake.put(True)
+
+    def take(self) -> list:
+        with self._lock:
+            out, self._items = self._items, []
+        return out
+
+    def wait(self, count: int, timeout: float) -> list:
+        """The first `count` waiting, as soon as that many have arrived, else after
+        `timeout` s whatever did (perhaps none); the others stay waiting."""
+        with self._lock:
+            waiting = len(self._items) < count
+            if waiting:
+                self._wanted = count
+        if waiting:
+            try:
+                self._wake.get(timeout=timeout)
+            except queue.Empty:
+                pass
+        with self._lock:
+            self._wanted = math.inf
+            out, self._items = self._items[:count], self._items[count:]
+        while True:  # a wake-up that came as the wait timed out is not for the next wait
+            try:
+                self._wake.get_nowait()
+            except queue.Empty:
+                return out
+
+
+def drain(items: queue.SimpleQueue) -> list:
+    """Everything waiting in `items`, without blocking."""
+    if items.empty():  # the usual case, a few times every plant step
+        return []
+    out = []
+    while True:
+        try:
+            out.append(items.get_nowait())
+        except queue.Empty:
+            return out
+
+
+def undeclare_all(entities, zerror) -> None:
+    for entity in entities:
+        try:
+            entity.undeclare()
+        except zerror:
+            pass
+
+
 class ZenohBridgeBus:
+    takes_numbers = False
+
     def __init__(self, session, keys: Keys, agents: Iterable[int], lockstep: bool):
         import zenoh
 
@@ -89,11 +168,7 @@ class ZenohBridgeBus:
             keys.state, congestion_control=zenoh.CongestionControl.DROP
         )
 
-        # lockstep: commands in arrival order, and how many the bridge waits for
-        self._arrived: list[tuple[int, bytes]] = []
-        self._arrived_lock = threading.Lock()
-        self._wanted = math.inf
-        self._wake: queue.SimpleQueue[bool] = queue.SimpleQueue()
+        self._arrivals = Arrivals()  # lockstep: commands in arrival order
         if lockstep:
             # On the thread zenoh-python starts for this subscriber: Python code on zenoh's
             # receive thread (indirect=False) would pay for taking the GIL from a thread
@@ -128,14 +203,8 @@ class ZenohBridgeBus:
 
     def _on_cmd(self, sample) -> None:
         agent = self._agent(sample)
-        if agent is None:
-            return
-        with self._arrived_lock:
-            self._arrived.append((agent, received(sample.payload)))
-            if len(self._arrived) < self._wanted:
-                return
-            self._wanted = math.inf  # one wake-up per wait
-        self._wake.put(True)
+        if agent is not None:
+            self._arrivals.add((agent, received(sample.payload)))
 
     def _on_liveliness(self, sample) -> None:
         key = str(sample.key_expr)
@@ -147,19 +216,19 @@ class ZenohBridgeBus:
 
     # ---- bridge loop ----------------------------------------------------------------------
 
-    def publish_sense(self, agent: int, payload: bytes) -> None:
+    def publish_sense(self, agent: int, payload: bytes, numbers=None) -> None:
         try:
             self._sense[agent].put(payload)
         except self._zerror:
             pass  # a put that fails is a lost message; the receiver already copes with loss
 
-    def publish_tick(self, payload: bytes) -> None:
+    def publish_tick(self, payload: bytes, numbers=None) -> None:
         try:
             self._clock.put(payload)
         except self._zerror:
             pass  # a put that fails is a lost message; the receiver already copes with loss
 
-    def publish_state(self, payload: bytes) -> None:
+    def publish_state(self, payload: bytes, numbers=None) -> None:
         try:
             self._state.put(payload)
         except self._zerror:
@@ -178,43 +247,18 @@ class ZenohBridgeBus:
     def take_cmds(self) -> list[tuple[int, bytes]]:
         if not self.lockstep:
             return self._drain(self._cmds)
-        with self._arrived_lock:
-            out, self._arrived = self._arrived, []
-        return out
+        return self._arrivals.take()
 
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
         if not self.lockstep:
             raise RuntimeError("wait_cmds is for lockstep mode")
-        with self._arrived_lock:
-            waiting = len(self._arrived) < count
-            if waiting:
-                self._wanted = count
-        if waiting:
-            try:
-                self._wake.get(timeout=timeout)
-            except queue.Empty:
-                pass
-        with self._arrived_lock:
-            self._wanted = math.inf
-            out, self._arrived = self._arrived[:count], self._arrived[count:]
-        while True:  # a wake-up that came as the wait timed out is not for the next wait
-            try:
-                self._wake.get_nowait()
-            except queue.Empty:
-                return out
+        return self._arrivals.wait(count, timeout)
 
     def take_statuses(self) -> list[tuple[int, bytes]]:
         return self._drain(self._statuses)
 
     def take_liveliness(self) -> list[tuple[int, bool]]:
-        if self._live_queue.empty():  # the usual case, a few times every plant step
-            return []
-        out = []
-        while True:
-            try:
-                out.append(self._live_queue.get_nowait())
-            except queue.Empty:
-                return out
+        return drain(self._live_queue)
 
     def close(self) -> None:
         entities = [
@@ -226,8 +270,4 @@ class ZenohBridgeBus:
             self._state,
             *self._sense.values(),
         ]
-        for entity in entities:
-            try:
-                entity.undeclare()
-            except self._zerror:
-                pass
+        undeclare_all(entities, self._zerror)

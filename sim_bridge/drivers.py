@@ -192,7 +192,7 @@ class LockstepDriver:
         bridge, barrier = self.bridge, self.barrier
         began = bridge.clock()
         barrier.open(tick, bridge.alive, began)
-        bridge.bus.publish_tick(encode_tick(tick, t))
+        bridge.bus.publish_tick(encode_tick(tick, t), (tick, t))
         bridge.sample_verdict()  # while the agents compute
         answers = {}
         last_apart = True

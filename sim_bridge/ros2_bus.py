@@ -5,9 +5,11 @@ The bridge is a ROS 2 node `/<ns>/swarm_bridge`. It publishes each agent's `neig
 (swarm_interfaces/msg/Neighbors, the agent's body frame), `/clock` (rosgraph_msgs/msg/Clock,
 lockstep) and `/<ns>/state` (geometry_msgs/msg/PoseArray, `map` frame), and subscribes to
 every agent's `cmd_vel` (geometry_msgs/msg/Twist, body frame). The bridge itself
-(sim_bridge/bridge.py) is unchanged: it hands this bus the JSON it always makes, and
-takes JSON `Cmd`s, so faults, the watchdog, the recording and the verdict are the JSON
-run's. A Twist carries no tick: in lockstep the first Twist an agent publishes after
+(sim_bridge/bridge.py) is the JSON run's: it hands this bus the JSON it always makes and,
+beside it, the numbers of the same message (`takes_numbers`), which this bus encodes as
+CDR without parsing the JSON; it takes JSON `Cmd`s, so faults, the watchdog, the
+recording and the verdict are the JSON run's. Only a message that comes without numbers
+(a sensor model's) is transcoded from its JSON. A Twist carries no tick: in lockstep the first Twist an agent publishes after
 /clock of tick k is its answer to tick k (docs/ros2.md, "Lockstep").
 
 Liveliness: an agent is alive while a subscription to its `neighbors` topic of our type
@@ -21,7 +23,6 @@ rmw_zenoh reports as an incompatible type.
 from __future__ import annotations
 
 import json
-import math
 import queue
 import threading
 from typing import Callable, Iterable, Optional
@@ -31,13 +32,15 @@ from swarm.runtime.keys import Keys
 from swarm.runtime.messages import DecodeError, encode_cmd
 from swarm.runtime.ros2_face import Ros2Names, Ros2Node
 from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, POSE_ARRAY, TWIST, type_of_dds_name
-from swarm.sim_bridge.bridge_bus import STATUS_QUEUE, Senders
+from swarm.sim_bridge.bridge_bus import STATUS_QUEUE, Arrivals, Senders, drain, undeclare_all
 
 NODE_NAME = "swarm_bridge"
 NOT_A_CMD = b"{}"  # what the bridge is handed for a sample it cannot use: counted malformed
 
 
 class Ros2BridgeBus:
+    takes_numbers = True
+
     def __init__(
         self,
         session,
@@ -90,10 +93,7 @@ class Ros2BridgeBus:
         self.recorder = None
         self._channels: dict[str, int] = {}
 
-        self._arrived: list[tuple[int, bytes]] = []
-        self._arrived_lock = threading.Lock()
-        self._wanted = math.inf
-        self._wake: queue.SimpleQueue[bool] = queue.SimpleQueue()
+        self._arrivals = Arrivals()  # lockstep
         self._fifo: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
         self._cmds = session.declare_subscriber(names.every_cmd_vel, self._on_cmd)
         for agent in self.agents:
@@ -155,15 +155,10 @@ class Ros2BridgeBus:
         agent, key = known
         payload = sample.payload.to_bytes()
         message = self._command(agent, key, payload)
-        with self._arrived_lock:
-            if not self.lockstep:
-                self._fifo.put((agent, message))
-                return
-            self._arrived.append((agent, message))
-            if len(self._arrived) < self._wanted:
-                return
-            self._wanted = math.inf
-        self._wake.put(True)
+        if self.lockstep:
+            self._arrivals.add((agent, message))
+        else:
+            self._fifo.put((agent, message))
 
     def _command(self, agent: int, key, payload: bytes) -> bytes:
         """The JSON Cmd a Twist on an agent's cmd_vel stands for; NOT_A_CMD if it is none."""
@@ -268,68 +263,55 @@ class Ros2BridgeBus:
     def foreign(self) -> int:
         return self._senders.foreign
 
-    def publish_sense(self, agent: int, payload: bytes) -> None:
-        sense = json.loads(payload)  # the bridge's own Sense, known good
-        seq, t = sense["seq"], sense["t"]
-        rel = {int(k): v for k, v in sense["rel"].items()}
-        data = self._encoders[agent].encode(seq, t, rel, sense.get("unseen", ()))
+    def publish_sense(self, agent: int, payload: bytes, numbers=None) -> None:
+        if numbers is None:  # a sensor model's measurement: from its JSON, known good
+            sense = json.loads(payload)
+            seq, t = sense["seq"], sense["t"]
+            rel = {int(k): v for k, v in sense["rel"].items()}
+            data = self._encoders[agent].encode(seq, t, rel, sense.get("unseen", ()))
+        else:
+            seq, t, ids, flat = numbers
+            data = self._encoders[agent].encode_flat(seq, t, ids, flat)
         self._last_sense[agent] = (seq, t)
         self._sense[agent].put(data)
         if self.recorder is not None:
             self._record(self._sense_topics[agent], t, data)
 
-    def publish_tick(self, payload: bytes) -> None:
-        tick = json.loads(payload)
+    def publish_tick(self, payload: bytes, numbers=None) -> None:
+        if numbers is None:
+            tick = json.loads(payload)
+            numbers = tick["tick"], tick["t"]
         with self._open_lock:
-            self._open = (tick["tick"], tick["t"])  # before the put: answers may come at once
-        data = cdr.encode_clock(tick["t"])
+            self._open = numbers  # before the put: answers may come at once
+        t = numbers[1]
+        data = cdr.encode_clock(t)
         self._clock.put(data)
         if self.recorder is not None:
-            self._record(self.names.clock, tick["t"], data)
+            self._record(self.names.clock, t, data)
 
-    def publish_state(self, payload: bytes) -> None:
-        state = json.loads(payload)
-        positions = state["positions"]
-        flat = []
-        for agent in self.agents:
-            flat += positions.get(str(agent), (None, None))
-        data = self._poses.encode(state["t"], flat)
+    def publish_state(self, payload: bytes, numbers=None) -> None:
+        if numbers is None:
+            state = json.loads(payload)
+            positions = state["positions"]
+            t, flat = state["t"], []
+            for agent in self.agents:
+                flat += positions.get(str(agent), (None, None))
+        else:
+            t, flat = numbers
+        data = self._poses.encode(t, flat)
         self._state.put(data)
         if self.recorder is not None:
-            self._record(self.names.state, state["t"], data)
+            self._record(self.names.state, t, data)
 
     def take_cmds(self) -> list[tuple[int, bytes]]:
         if not self.lockstep:
-            out = []
-            while True:
-                try:
-                    out.append(self._fifo.get_nowait())
-                except queue.Empty:
-                    return out
-        with self._arrived_lock:
-            out, self._arrived = self._arrived, []
-        return out
+            return drain(self._fifo)
+        return self._arrivals.take()
 
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
         if not self.lockstep:
             raise RuntimeError("wait_cmds is for lockstep mode")
-        with self._arrived_lock:
-            waiting = len(self._arrived) < count
-            if waiting:
-                self._wanted = count
-        if waiting:
-            try:
-                self._wake.get(timeout=timeout)
-            except queue.Empty:
-                pass
-        with self._arrived_lock:
-            self._wanted = math.inf
-            out, self._arrived = self._arrived[:count], self._arrived[count:]
-        while True:
-            try:
-                self._wake.get_nowait()
-            except queue.Empty:
-                return out
+        return self._arrivals.wait(count, timeout)
 
     def take_statuses(self) -> list[tuple[int, bytes]]:
         out = []
@@ -342,28 +324,11 @@ class Ros2BridgeBus:
                 out.append((agent, sample.payload.to_bytes()))
 
     def take_liveliness(self) -> list[tuple[int, bool]]:
-        while not self._lines.empty():  # rare: a problem line to say
-            self.problem(self._lines.get_nowait())
-        if self._live_queue.empty():
-            return []
-        out = []
-        while True:
-            try:
-                out.append(self._live_queue.get_nowait())
-            except queue.Empty:
-                return out
+        for line in drain(self._lines):  # rare: a problem line to say
+            self.problem(line)
+        return drain(self._live_queue)
 
     def close(self) -> None:
         self.node.close()
-        for entity in (
-            self._liveliness,
-            self._cmds,
-            self._statuses,
-            self._clock,
-            self._state,
-            *self._sense.values(),
-        ):
-            try:
-                entity.undeclare()
-            except self._zerror:
-                pass
+        entities = [self._liveliness, self._cmds, self._statuses, self._clock, self._state]
+        undeclare_all([*entities, *self._sense.values()], self._zerror)

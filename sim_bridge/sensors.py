@@ -42,6 +42,7 @@ class Sensors:
         self.encoders = {a: SenseEncoder(self.neighbours[a]) for a in self.ids}
         self._everyone = tuple(self.ids)
         self._batch = SenseBatchEncoder(self.neighbours)  # everyone's, in `ids` order
+        self._values: list[float] = []  # the last `encode_all`'s measurement (`numbers_of`)
 
     def set_angles(self, angles: np.ndarray) -> None:
         """Turn the agents' frames (a frame-rotation bias; a unicycle's body as it turns)."""
@@ -79,7 +80,7 @@ class Sensors:
         """The sense message of each of `agents`; an agent whose numbers are not finite or
         out of range (a blown-up plant) gets none."""
         flat = self.measure(p)
-        values = flat.tolist()
+        values = self._values = flat.tolist()
         # the usual tick, everyone measured and every number in range (NaN is not): one batch
         if tuple(agents) == self._everyone and np.abs(flat).max(initial=0.0) <= MAX_ABS:
             return dict(zip(self._everyone, self._batch.encode(seq, t, values)))
@@ -90,6 +91,17 @@ class Sensors:
             lo, hi = self._slices[a]
             if all_ok or ok_pairs[lo:hi].all():
                 out[a] = self.encoders[a].encode(seq, t, values[lo:hi])
+        return out
+
+    def numbers_of(self, seq: int, t: float, agents) -> dict[int, tuple]:
+        """The numbers of the measurements the last `encode_all` encoded for `agents` (its
+        keys): agent -> (seq, t, neighbours, [dx_1, dy_1, ...]), for a bus that encodes
+        them itself (`BridgeBus.takes_numbers`)."""
+        values, slices, neighbours = self._values, self._slices, self.neighbours
+        out = {}
+        for a in agents:
+            lo, hi = slices[a]
+            out[a] = (seq, t, neighbours[a], values[lo:hi])
         return out
 
     def to_world(self, agent: int, ux: float, uy: float) -> tuple[float, float]:

@@ -39,6 +39,8 @@ class FakeClock:
 
 
 class FakeBridgeBus:
+    takes_numbers = False
+
     def __init__(
         self,
         agents: Optional[Iterable[int]] = None,
@@ -106,19 +108,19 @@ class FakeBridgeBus:
 
     # ---- the BridgeBus interface ---------------------------------------------------------
 
-    def publish_sense(self, agent: int, payload: bytes) -> None:
+    def publish_sense(self, agent: int, payload: bytes, numbers=None) -> None:
         if self.keep:
             self.sense_payloads.append((agent, payload))
         if self.on_sense is not None:
             self.on_sense(agent, payload)
 
-    def publish_tick(self, payload: bytes) -> None:
+    def publish_tick(self, payload: bytes, numbers=None) -> None:
         if self.keep:
             self.tick_payloads.append(payload)
         if self.on_tick is not None:
             self.on_tick(payload)
 
-    def publish_state(self, payload: bytes) -> None:
+    def publish_state(self, payload: bytes, numbers=None) -> None:
         if self.keep:
             self.state_payloads.append(payload)
 

@@ -351,7 +351,10 @@ def test_run_wall_ticks_a_measurement_on_the_thread_that_delivers_it_and_not_onc
     agent, bus = wall_agent(paper)
     publishers = []
     publish = bus.publish_cmd
-    bus.publish_cmd = lambda payload: (publishers.append(threading.get_ident()), publish(payload))
+    bus.publish_cmd = lambda payload, u=None: (
+        publishers.append(threading.get_ident()),
+        publish(payload, u),
+    )
     stop = threading.Event()
     delivered = threading.Event()
     loop = threading.Thread(target=run_wall, args=([agent], stop))
@@ -382,9 +385,9 @@ def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper):
     publishers = []
     for _, bus in pair:
         publish = bus.publish_cmd
-        bus.publish_cmd = lambda payload, publish=publish: (
+        bus.publish_cmd = lambda payload, u=None, publish=publish: (
             publishers.append(threading.get_ident()),
-            publish(payload),
+            publish(payload, u),
         )
     stop = threading.Event()
     loop = threading.Thread(target=run_wall, args=([agent for agent, _ in pair], stop))

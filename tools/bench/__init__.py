@@ -38,4 +38,5 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "startup": _lazy("swarm.tools.bench.startup"),
     "bridge_rss_growth": _lazy("swarm.tools.bench.bridge_rss"),
     "ros2_codec": _lazy("swarm.tools.bench.ros2_codec"),
+    "ros2_lockstep": _lazy("swarm.tools.bench.ros2_lockstep"),
 }

@@ -288,7 +288,10 @@ def loop_lateness(
 # ---- lockstep_rtf ----------------------------------------------------------------------------
 
 
-def _lockstep_run(config, seconds: float, record: bool) -> dict:
+def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> dict:
+    """One lockstep run of `config`: a bridge and one agent process per agent (as `swarm up`
+    starts them), over the JSON protocol or, with `ros2`, the ROS 2 face (docs/ros2.md)."""
+    face = ("--ros2",) if ros2 else ()
     with Processes() as procs:
         path = procs.write_config(config)
         args = [
@@ -302,8 +305,8 @@ def _lockstep_run(config, seconds: float, record: bool) -> dict:
         ]
         if record:
             args += ["--record", str(procs.directory / "run.mcap")]
-        bridge = procs.bridge(path, *args)
-        procs.agents(path, range(1, len(config.triangles) + 3), bridge, "--lockstep")
+        bridge = procs.bridge(path, *args, *face)
+        procs.agents(path, range(1, len(config.triangles) + 3), bridge, "--lockstep", *face)
         started, _ = bridge.wait_event(bridge_events.Start, timeout=90)
         finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
         _, verdict = bridge.wait_event(bridge_events.Verdict, timeout=30)
