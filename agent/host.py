@@ -73,9 +73,11 @@ def main(
     lockstep: bool = False,
     connect_timeout: float = 30.0,
     identities: Optional[dict] = None,
+    ros2: bool = False,
 ) -> None:
     """identities: {id: credentials file} of a secured run; each agent then has a session
-    of its own (agent/driver.py)."""
+    of its own (agent/driver.py). `ros2`: the ROS 2 face, every agent a node of its own on
+    the one session (agent/ros2_bus.py)."""
     from swarm.agent import driver
 
     driver.main(
@@ -86,4 +88,5 @@ def main(
         lockstep=lockstep,
         connect_timeout=connect_timeout,
         identities=identities,
+        ros2=ros2,
     )

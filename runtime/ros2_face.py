@@ -180,6 +180,9 @@ class Ros2Node:
     def tokens(self) -> list[str]:
         return [entity.token() for entity in self._entities]
 
+    def undeclare(self) -> None:  # as a zenoh entity is undeclared
+        self.close()
+
     def close(self) -> None:
         import zenoh
 

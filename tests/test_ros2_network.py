@@ -48,7 +48,9 @@ def test_a_ros2_lockstep_run_records_the_json_runs_state_and_its_cdr(tmp_path):
 
     ros, ours = tmp_path / "ros2.mcap", tmp_path / "json.mcap"
     common = (TRIANGLE, "--lockstep", "--until-converged", "--duration", "20", "--run", "tri-x")
-    result = run_up(*common, "--record", ros, "--ros2")
+    # agents 1 and 2-3 in two `swarm host --ros2` processes: three nodes, two sessions (the
+    # SDK's test below runs ours one process each)
+    result = run_up(*common, "--record", ros, "--ros2", "--hosts", "2")
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout.strip().splitlines()[-1])["converged"]
     assert run_up(*common, "--record", ours).returncode == 0

@@ -331,7 +331,14 @@ def test_ros_name_tokens():
     "args, expected",
     [
         (("compose", "configs/triangle.yaml", "--ros2"), "error: --ros2: not yet for compose"),
-        (("up", "configs/triangle.yaml", "--ros2", "--hosts", "2"), "error: --hosts: not yet"),
+        (
+            ("up", "configs/triangle.yaml", "--ros2", "--misbehave", "3:ignore-sigterm"),
+            "error: --misbehave: not yet",
+        ),
+        (
+            ("host", "configs/triangle.yaml", "--ids", "1-3", "--ros2", "--secure", "x"),
+            "error: --secure: not yet",
+        ),
         (("up", "configs/triangle.yaml", "--ros2", "--secure", "x"), "error: --secure: not yet"),
         (
             ("up", "configs/triangle.yaml", "--ros2", "--exchange", "peer"),

@@ -1,7 +1,7 @@
 """The scripted bridge on the ROS 2 face (`swarm conformance --ros2`, docs/ros2.md).
 
-The same kit's side as `ScriptedBridge` (tools/conformance/scripted_bridge.py), speaking what the
-`--ros2` bridge speaks: the kit hands it JSON (a Sense, a Tick, a State) and it puts the
+`ScriptedBridge`'s core (tools/conformance/scripted_bridge.py: the session, what came back,
+the waits) with the other encoding: it speaks what the `--ros2` bridge speaks: the kit hands it JSON (a Sense, a Tick, a State) and it puts the
 CDR of the same message on the agent's ROS topics, with rmw_zenoh's attachment; it hands
 the kit each Twist on the agent's `cmd_vel` as the JSON Cmd the `--ros2` bridge would make
 of it (in lockstep: the open tick's seq and t). A JSON message the kit means as
@@ -13,49 +13,29 @@ present while its `neighbors` subscription token is in the ROS graph.
 from __future__ import annotations
 
 import json
-import queue
-import threading
 import time
 from typing import Optional
 
 from swarm.runtime import cdr, ros2_wire
-from swarm.runtime.keys import Keys
 from swarm.runtime.messages import DecodeError, decode_sense, decode_tick, encode_cmd
 from swarm.runtime.ros2_face import Ros2Names, Ros2Node, domain_from_env
 from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, POSE_ARRAY
-from swarm.tools.conformance.scripted_bridge import LivelinessChange, Received
+from swarm.tools.conformance.scripted_bridge import Received, ScriptedBridge
 
 NOT_CDR = b"\x00\x01\x00\x00\xff"  # the header, then too little of anything
 
 
-class Ros2ScriptedBridge:
+class Ros2ScriptedBridge(ScriptedBridge):
     def __init__(self, run: str, agent: int, endpoint: str, lockstep: bool):
-        self.keys = Keys(run)
+        super().__init__(run, agent, endpoint, lockstep)
         self.names = Ros2Names(run, domain_from_env())
-        self.agent = agent
-        self.endpoint = endpoint
-        self.lockstep = lockstep
-        self.cmds: queue.SimpleQueue[Received] = queue.SimpleQueue()
-        self.statuses: list[Received] = []
-        self.liveliness: list[LivelinessChange] = []
-        self._lock = threading.Lock()
-        self._changed = threading.Condition(self._lock)
-        self._session = None
-        self._entities: list = []
         self._open = (0, 0.0)
         self._last_sense: tuple[Optional[int], float] = (None, 0.0)
         self._count = 0
         self._tokens: set[str] = set()
         self._encoder = cdr.NeighborsEncoder(agent)
 
-    def open(self) -> None:
-        import zenoh
-
-        config = zenoh.Config()
-        config.insert_json5("mode", '"peer"')
-        config.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
-        config.insert_json5("scouting/multicast/enabled", "false")
-        session = zenoh.open(config)
+    def _declare(self, session, zenoh) -> None:
         names, agent = self.names, self.agent
         self.node = Ros2Node(session, names, names.namespace, "swarm_conformance")
         block = dict(express=True, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -65,25 +45,13 @@ class Ros2ScriptedBridge:
         self._poses = cdr.PoseArrayEncoder([agent])
         callback = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
         self._entities = [
+            self.node,  # its tokens first: the agent sees us go
             session.declare_subscriber(names.cmd_key(agent), callback(self._on_cmd)),
             session.declare_subscriber(self.keys.status(agent), callback(self._on_status)),
             session.liveliness().declare_subscriber(
                 ros2_wire.liveliness_all(names.domain), callback(self._on_token), history=True
             ),
         ]
-        self._session = session
-
-    def close(self) -> None:
-        session, self._session = self._session, None
-        if session is None:
-            return
-        try:
-            self.node.close()
-            for entity in self._entities:
-                entity.undeclare()
-        except Exception:  # noqa: BLE001 - a closing session may refuse; close it anyway
-            pass
-        session.close()
 
     # ---- zenoh's receive thread ---------------------------------------------------------------
 
@@ -127,44 +95,10 @@ class Ros2ScriptedBridge:
             self._tokens.add(key)
         else:
             self._tokens.discard(key)
-        if bool(self._tokens) == was:
-            return
-        subscribed = bool(self._sense._pub.matching_status.matching) and (
-            not self.lockstep or bool(self._clock._pub.matching_status.matching)
-        )
-        with self._changed:
-            self.liveliness.append(
-                LivelinessChange(time.monotonic(), bool(self._tokens), subscribed)
-            )
-            self._changed.notify_all()
+        if bool(self._tokens) != was:
+            self._liveliness_changed(bool(self._tokens), self._sense._pub, self._clock._pub)
 
-    # ---- the kit's side (ScriptedBridge's calls) ---------------------------------------------
-
-    def wait_token(self, alive: bool, timeout: float, after: float = -1.0):
-        deadline = time.monotonic() + timeout
-        with self._changed:
-            while True:
-                for change in self.liveliness:
-                    if change.alive == alive and change.at > after:
-                        return change
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._changed.wait(remaining)
-
-    def wait_status(self, predicate, timeout: float) -> Optional[Received]:
-        deadline = time.monotonic() + timeout
-        seen = 0
-        with self._changed:
-            while True:
-                for item in self.statuses[seen:]:
-                    if predicate(item):
-                        return item
-                seen = len(self.statuses)
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._changed.wait(remaining)
+    # ---- the kit's side (ScriptedBridge's calls), in CDR ----------------------------------------
 
     def sense(self, payload: bytes) -> None:
         try:
@@ -188,17 +122,3 @@ class Ros2ScriptedBridge:
         state = json.loads(payload)
         xy = state["positions"].get(str(self.agent), (0.0, 0.0))
         self._state.put(self._poses.encode(state["t"], list(xy)))
-
-    def drain_cmds(self) -> list[Received]:
-        out = []
-        while True:
-            try:
-                out.append(self.cmds.get_nowait())
-            except queue.Empty:
-                return out
-
-    def next_cmd(self, timeout: float) -> Optional[Received]:
-        try:
-            return self.cmds.get(timeout=max(0.0, timeout))
-        except queue.Empty:
-            return None

@@ -1,5 +1,7 @@
 """The scripted bridge: a zenoh peer on a loopback port that plays the bridge's side of
 docs/protocol.md for one agent, under the kit's control, and records what comes back.
+`ScriptedBridge` is the core (the session, what came back and the waits on it) with the
+JSON encoding; tools/conformance/ros2_bridge.py is the same core with the ROS 2 face's.
 
 Everything the agent sends is stamped on arrival (zenoh's receive thread, no Python
 thread in between) and queued; the kit reads it with `next_cmd` / `cmds_since`.
@@ -62,6 +64,11 @@ class ScriptedBridge:
         config.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
         config.insert_json5("scouting/multicast/enabled", "false")
         session = zenoh.open(config)
+        self._declare(session, zenoh)
+        self._session = session
+
+    def _declare(self, session, zenoh) -> None:
+        """This encoding's publishers, subscribers and token (the JSON protocol's here)."""
         self._block = zenoh.CongestionControl.BLOCK
         keys, agent = self.keys, self.agent
         # every check counts on each scripted message arriving: zenoh's default (drop when
@@ -83,16 +90,14 @@ class ScriptedBridge:
                 keys.alive(agent), callback(self._on_token), history=True
             ),
         ]
-        self._token = session.liveliness().declare_token(keys.alive("bridge"))
-        self._session = session
+        self._entities.insert(0, session.liveliness().declare_token(keys.alive("bridge")))
 
     def close(self) -> None:
         session, self._session = self._session, None
         if session is None:
             return
         try:
-            self._token.undeclare()
-            for entity in self._entities:
+            for entity in self._entities:  # a token or node first: the agent sees us go
                 entity.undeclare()
         except Exception:  # noqa: BLE001 - a closing session may refuse; close it anyway
             pass
@@ -115,11 +120,13 @@ class ScriptedBridge:
     def _on_token(self, sample) -> None:
         import zenoh
 
-        alive = sample.kind == zenoh.SampleKind.PUT
+        self._liveliness_changed(sample.kind == zenoh.SampleKind.PUT, self._sense, self._clock)
+
+    def _liveliness_changed(self, alive: bool, sense_publisher, clock_publisher) -> None:
         # On the receive thread, while the token's declaration is handled: the agent's
         # subscriptions count only if they were declared before it.
-        subscribed = bool(self._sense.matching_status.matching) and (
-            not self.lockstep or bool(self._clock.matching_status.matching)
+        subscribed = bool(sense_publisher.matching_status.matching) and (
+            not self.lockstep or bool(clock_publisher.matching_status.matching)
         )
         with self._changed:
             self.liveliness.append(LivelinessChange(time.monotonic(), alive, subscribed))

@@ -257,6 +257,7 @@ VERBS: dict[str, Verb] = {
                 required=True,
             ),
             *AGENT_SIDE,
+            ROS2,
             SECURE.but(
                 help="credentials directory (swarm secure init): each agent on a session of "
                 "its own, with its own identity"

@@ -313,7 +313,17 @@ def agent(
 
 
 def host(
-    *, config, ids, connect, zenoh_config_file, run, lockstep, connect_timeout, secure, exchange
+    *,
+    config,
+    ids,
+    connect,
+    zenoh_config_file,
+    run,
+    lockstep,
+    connect_timeout,
+    secure,
+    exchange,
+    ros2=False,
 ) -> int:
     from swarm.runtime.session import TransportError
 
@@ -321,6 +331,7 @@ def host(
         config, zenoh_config_file=zenoh_config_file, exchange=exchange
     )
     run_id = run_id_or_fail(run, formation_config)
+    _check_ros2(ros2, secure, formation_config)
     positive("--connect-timeout", connect_timeout, "number of seconds")
     from swarm.agent.host import main, parse_ids
 
@@ -344,6 +355,7 @@ def host(
             lockstep=lockstep,
             connect_timeout=connect_timeout,
             identities=identities,
+            ros2=ros2,
         )
     return EXIT_OK
 
@@ -412,8 +424,6 @@ def up(
             "--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)"
         )
     _check_ros2(ros2, secure, formation_config)
-    if ros2 and hosts:
-        fail("--hosts: not yet with --ros2 (one process per agent)")
     if ros2 and misbehave:
         fail("--misbehave: not yet with --ros2")
     secure_run = None

@@ -341,15 +341,17 @@ def agent_commands(
     if options.hosts > 0:
         from swarm.agent.host import format_ids, split_ids
 
+        ros2 = options.ros2  # every hosted agent a node of its own (agent/ros2_bus.py)
+
         netns = options.netns
         return [
             (
                 f"host {format_ids(ids)}",
-                [*swarm, *argv("host", config_path, ids=format_ids(ids), **common)]
+                [*swarm, *argv("host", config_path, ids=format_ids(ids), ros2=ros2, **common)]
                 if netns is None
                 else netns.wrap(
                     netns.agent_hosts[index],
-                    [*swarm, *argv("host", config_path, ids=format_ids(ids), **common)],
+                    [*swarm, *argv("host", config_path, ids=format_ids(ids), ros2=ros2, **common)],
                 ),
             )
             for index, ids in enumerate(split_ids(list(formation.ids), options.hosts))
