@@ -355,3 +355,25 @@ def test_what_ros2_does_not_do_yet_is_one_line(args, expected):
     result = CliRunner().invoke(app, [str(ROOT / a) if a.endswith(".yaml") else a for a in args])
     assert result.exit_code == 1 and "Traceback" not in result.output
     assert result.output.strip().splitlines()[0].startswith(expected), result.output
+
+
+def test_the_bus_seams_numbers_give_the_same_messages_as_the_json_path():
+    """The bridge's numbers make the bytes the JSON would have made; the agent's bus hands
+    the Sense and Tick the JSON decoders would have given, and refuses what they refuse."""
+    from swarm.agent.ros2_bus import sense_of, tick_of
+    from swarm.runtime import cdr
+    from swarm.runtime.messages import decode_sense, decode_tick, encode_sense, encode_tick
+
+    encoder = cdr.NeighborsEncoder(3)
+    rel = {1: (0.7071067811865476, -0.123456789), 2: (-1.25, 1e-300)}
+    flat = [v for pair in rel.values() for v in pair]
+    assert encoder.encode_flat(7, 0.14, (1, 2), flat) == encoder.encode(7, 0.14, rel)
+    assert encoder.encode_flat(0, 0.0, (), []) == encoder.encode(0, 0.0, {})
+    payload = encoder.encode(7, 0.14, rel, (5,))
+    m = cdr.decode_neighbors(payload)
+    assert sense_of(payload) == decode_sense(encode_sense(m.seq, m.t, m.rel, m.unseen))
+    assert sense_of(cdr.NeighborsEncoder(3).encode(1, 0.1, {0: (1.0, 1.0)})) == b""  # id 0
+    assert sense_of(b"\x00\x01\x00\x00\xff") == b""
+    clock = cdr.encode_clock(0.26)
+    assert tick_of(clock, 50.0) == decode_tick(encode_tick(13, 0.26))
+    assert tick_of(b"\x00\x01", 50.0) == b""
