@@ -348,6 +348,8 @@ def agent_commands(
     if options.hosts > 0:
         from swarm.agent.host import format_ids, split_ids
 
+        ros2 = options.ros2  # every hosted agent a node of its own (agent/ros2_bus.py)
+
         netns = options.netns
         # direct peer carriage across namespace hosts: each host a zenoh peer of the others
         mesh = (
@@ -358,7 +360,7 @@ def agent_commands(
         return [
             (
                 f"host {format_ids(ids)}",
-                [*swarm, *argv("host", config_path, ids=format_ids(ids), **common)]
+                [*swarm, *argv("host", config_path, ids=format_ids(ids), ros2=ros2, **common)]
                 if netns is None
                 else netns.wrap(
                     netns.agent_hosts[index],
@@ -368,6 +370,7 @@ def agent_commands(
                             "host",
                             config_path,
                             ids=format_ids(ids),
+                            ros2=ros2,
                             **{
                                 **common,
                                 **(
