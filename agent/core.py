@@ -68,6 +68,7 @@ class Agent:
                 f"(ids run 1..{formation.n})"
             )
         config = formation.config
+        self.config = config
         self.id = agent_id
         self.role = formation.roles[agent_id]
         self.parents = self.role.parents
@@ -140,11 +141,15 @@ class Agent:
 
     # ---- ticks ------------------------------------------------------------------------------
 
-    def sensed(self, now: float) -> bool:
+    def sensed(self, now: float, batch=None) -> bool:
         """Wall clock: the bus signalled a measurement. If it is new, tick now (or at
         `earliest`, if the last tick was too recent) and put the next deadline where it
         goes stale (`stale_after`, at least a period, plus `DEADLINE_SLACK` periods after
         its arrival). Returns whether the deadline moved.
+
+        `batch` (an `agent.batch.LawBatch`): a host's pass; the tick's law and command
+        are left to it (`LawBatch.flush`), computed with the other agents of the pass.
+        The tick's lateness runs from this agent's own arrival to `now`, the pass's start.
         """
         payload = self.bus.take_sense()
         if payload is None:
@@ -166,25 +171,25 @@ class Agent:
         else:
             self.schedule.note_tick(now - max(arrived_at, self.earliest))
         self.measured_ticks += 1
-        self._wall_act(now)
+        self._wall_act(now, batch)
         self.schedule.rephase(arrived_at + max(self.stale_after, period) + DEADLINE_SLACK * period)
         return True
 
-    def tick(self, now: float) -> None:
+    def tick(self, now: float, batch=None) -> None:
         """A wall-clock tick at a deadline: `now` >= `schedule.next_deadline`, same clock."""
         self.schedule.begin_tick(now)
         payload = self.bus.take_sense()
         if payload is not None:
             self.offer(payload, seen_at=self._arrival(now))
-        self._wall_act(now)
+        self._wall_act(now, batch)
 
     def _arrival(self, now: float) -> float:
         arrived_at = self.bus.sense_arrived_at
         return now if arrived_at is None else min(arrived_at, now)
 
-    def _wall_act(self, now: float) -> None:
+    def _wall_act(self, now: float, batch=None) -> None:
         self.earliest = now + MIN_SPACING * self.schedule.period
-        self._act(self.ticks, max(0.0, now - self.origin), self._age(now, None))
+        self._act(self.ticks, max(0.0, now - self.origin), self._age(now, None), batch)
 
     def on_tick(self, payload: bytes) -> None:
         """One lockstep tick: answer it with a command computed from the newest measurement."""
@@ -193,33 +198,50 @@ class Agent:
         except DecodeError:
             self.malformed += 1
             return
+        self.answer_tick(tick)
+
+    def answer_tick(self, tick, batch=None) -> None:
+        """One decoded lockstep tick (`batch`: a host's pass, as in `sensed`)."""
         # every measurement since the last tick; `offer` keeps the newest
         for _ in range(MAX_PER_TICK):
             measurement = self.bus.take_sense()
             if measurement is None:
                 break
             self.offer(measurement, seen_at=tick.t, now_plant=tick.t)
-        self._act(tick.tick, tick.t, self._age(tick.t, tick.t))
+        self._act(tick.tick, tick.t, self._age(tick.t, tick.t), batch)
 
-    def _act(self, seq: int, t: float, age: float) -> None:
+    def _act(self, seq: int, t: float, age: float, batch=None) -> None:
+        lawful = self._count_tick(t, age)
+        if batch is not None:
+            batch.add(self, seq, t, lawful)  # computed and sent with the pass's others
+            return
+        ux, uy = self.law(self.sense.rel) if lawful else (0.0, 0.0)
+        self.send(seq, t, ux, uy, self.sense)
+
+    def _count_tick(self, t: float, age: float) -> bool:
+        """Count one tick; whether its law applies (else it commands zero)."""
         self.ticks += 1
         self.last_t = t
         sense = self.sense
         if sense is None:
             self.waiting_ticks += 1
-            ux = uy = 0.0
-        elif self._too_old(age):
+            return False
+        if self._too_old(age):
             self.stale_ticks += 1
-            ux = uy = 0.0
-        elif sense.unseen and any(parent in sense.unseen for parent in self.parents):
+            return False
+        if sense.unseen and any(parent in sense.unseen for parent in self.parents):
             self.blind_ticks += 1  # without a parent the law has nothing to act on: hold still
-            ux = uy = 0.0
-        else:
-            ux, uy = self.law(sense.rel)
+            return False
+        return True
+
+    def send(self, seq: int, t: float, ux: float, uy: float, sense: Optional[Sense]) -> None:
+        """Publish the command of tick `seq`, computed from `sense`; count it, and about
+        once a second publish the statistics."""
+        sense_seq = None if sense is None else sense.seq
         try:
-            message = encode_cmd(seq, t, ux, uy, None if sense is None else sense.seq)
+            message = encode_cmd(seq, t, ux, uy, sense_seq)
         except EncodeError:  # a blown-up measurement: command zero rather than garbage
-            message = encode_cmd(seq, t, 0.0, 0.0, None if sense is None else sense.seq)
+            message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
         self.bus.publish_cmd(message)
         self.sent += 1
         if self.ticks % self.status_every == 0:

@@ -12,7 +12,7 @@ the reverse order of opening, whatever fails. A warm pool (agent/pool_agent.py) 
 
 Hosted agents share the process: one session, one loop ticking them all (each on its
 own measurements' arrivals), and in lockstep mode one subscriber on the bridge's clock
-that hands each tick to every hosted agent in turn.
+that hands each tick to every hosted agent, in one pass (agent/batch.py).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from __future__ import annotations
 from contextlib import ExitStack, contextmanager
 from typing import Callable, Iterator, Optional, Sequence
 
-from swarm.runtime.messages import received
+from swarm.runtime.messages import DecodeError, decode_tick, received
 from swarm.runtime.run_config import RunConfig
 
 
@@ -32,13 +32,32 @@ class TickFanout:
     same order), so each tick finds its measurement."""
 
     def __init__(self, session, keys, agents):
+        from swarm.agent.batch import LawBatch, batchable
+
         self.agents = list(agents)
+        # plain agents answer in one pass: every law at once, then every command
+        self._batch = LawBatch(self.agents) if batchable(self.agents) else None
         self._subscriber = session.declare_subscriber(keys.clock, self._deliver)
 
     def _deliver(self, sample) -> None:
-        payload = received(sample.payload)
+        self.deliver(received(sample.payload))
+
+    def deliver(self, payload: bytes) -> None:
+        """Hand one tick's payload to every agent (in one pass, where they allow it)."""
+        batch = self._batch
+        if batch is None:
+            for agent in self.agents:
+                agent.on_tick(payload)
+            return
+        try:
+            tick = decode_tick(payload)
+        except DecodeError:
+            for agent in self.agents:
+                agent.malformed += 1
+            return
         for agent in self.agents:
-            agent.on_tick(payload)
+            agent.answer_tick(tick, batch)
+        batch.flush()
 
     def close(self) -> None:
         import zenoh

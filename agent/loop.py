@@ -44,10 +44,17 @@ def run_wall(
 
     Otherwise (a host's agents) the notifiers put an agent's index on a queue, which this
     thread waits on until the earliest deadline, so the receive thread only stores and a
-    burst of arrivals is served in one wake-up, while zenoh goes on receiving.
+    burst of arrivals is served in one wake-up, while zenoh goes on receiving. Each
+    wake-up takes every arrival queued by then as one pass (`agent/batch.py`): each
+    agent's own tick, then all their laws at once and their commands one after another.
+    Every tick of a pass starts at the pass's start, so an agent's lateness is counted
+    from its own measurement's arrival to that start, not behind its siblings' ticks.
     """
+    from swarm.agent.batch import LawBatch, batchable
+
     if on_delivery is None:
         on_delivery = len(agents) == 1
+    batch = LawBatch(agents) if not on_delivery and batchable(agents) else None
     wakeups: queue.SimpleQueue[Optional[int]] = queue.SimpleQueue()
     locks = [threading.Lock() for _ in agents]
     stopped = [False]
@@ -95,6 +102,45 @@ def run_wall(
         with locks[index]:
             return agent.sensed(clock()) and agent.schedule.next_deadline < queued[index]
 
+    def sensed_pass(first: int) -> None:
+        """One pass over `first` and every other arrival queued by now."""
+        burst = {first: None}
+        while True:
+            try:
+                more = wakeups.get_nowait()
+            except queue.Empty:
+                break
+            if more is not None:
+                burst[more] = None
+        now = clock()
+        moved = []
+        for index in burst:
+            agent = agents[index]
+            with locks[index]:
+                if agent.sensed(now, batch) and agent.schedule.next_deadline < queued[index]:
+                    moved.append(index)
+        batch.flush()
+        for index in moved:
+            queue_deadline(index)
+
+    def deadline_pass() -> None:
+        """One pass over every agent whose deadline has come."""
+        now = clock()
+        due = []
+        while deadlines and deadlines[0][0] <= now:
+            deadline, index = heapq.heappop(deadlines)
+            if deadline != queued[index]:
+                continue  # superseded by an earlier one
+            agent = agents[index]
+            with locks[index]:
+                if agent.schedule.next_deadline <= now:
+                    agent.tick(now, batch)
+            due.append(index)
+        if due:
+            batch.flush()
+            for index in due:
+                queue_deadline(index)
+
     try:
         while not stop.is_set():
             wait = STOP_CHECK if not deadlines else min(STOP_CHECK, deadlines[0][0] - clock())
@@ -104,6 +150,11 @@ def run_wall(
                 index = None
             if failure:
                 raise failure[0]
+            if batch is not None:
+                if index is not None:
+                    sensed_pass(index)
+                deadline_pass()
+                continue
             if index is not None and (on_delivery or sensed(index)):
                 queue_deadline(index)
             now = clock()

@@ -75,7 +75,8 @@ class PeerAgent(Agent):
             else:
                 self.table.offer(sender, heard, now)
 
-    def _act(self, seq: int, t: float, age: float) -> None:
+    def _act(self, seq: int, t: float, age: float, batch=None) -> None:
+        # never in a host's batch (`agent.batch.batchable`): its law needs its broadcasts
         fix = self.sense
         # the plant time now: the tick's own in lockstep; else the fix's time plus its age
         now = t if self.lockstep else (math.inf if fix is None else fix.t + age)

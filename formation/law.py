@@ -321,3 +321,61 @@ class CompiledBatchLaw:
             self.v_max,
             out,
         )
+
+
+class MeasuredBatchLaw:
+    """The layered law of many agents at once, each from its own measurement.
+
+    `BatchLaw` runs from world positions; a host of agents has none, only each agent's
+    `r_i`, `r_j` in its own frame. This evaluates `roles`' laws over those, as flat
+    arrays (one entry per agent that acts this pass), in one numpy pass. It repeats
+    `agent/law.py`'s plain-float formulas operation for operation, in the same order:
+    every numpy ufunc used here rounds each element as the scalar operation does, so a
+    hosted agent's command equals a lone agent's bit for bit (tests/test_host_batch.py).
+    The speed limit keeps its scalar `math.hypot` for the few commands near `v_max`
+    (numpy's `hypot` may differ from it in the last bit).
+    """
+
+    def __init__(self, roles, K: float, kappa: float, v_max: float | None):
+        # per role slot: 0 leader, 1 distance, 2 triangle; squared distances; target area
+        self.kind = np.array([{"leader": 0, "distance": 1}.get(r.kind, 2) for r in roles])
+        self.d2_i = np.array([r.distances[0] ** 2 if r.distances else 0.0 for r in roles])
+        self.d2_j = np.array([r.distances[1] ** 2 if len(r.distances) > 1 else 0.0 for r in roles])
+        self.area = np.array([r.area for r in roles], dtype=float)
+        self.half_k = 0.5 * K
+        self.kappa = float(kappa)
+        self.v_max = v_max
+
+    def __call__(self, slots, ix, iy, jx, jy) -> tuple[list[float], list[float]]:
+        """Commands (ux, uy lists) of the agents in role slots `slots`, from their parents'
+        relative positions (`jx`, `jy`: anything, 0.0, for a distance agent or leader)."""
+        slots = np.asarray(slots, dtype=np.int64)
+        ix, iy, jx, jy = (np.asarray(v, dtype=float) for v in (ix, iy, jx, jy))
+        kind = self.kind[slots]
+        e_i = ix * ix + iy * iy - self.d2_i[slots]
+        e_j = jx * jx + jy * jy - self.d2_j[slots]
+        z = self.half_k * (0.5 * (ix * jy - iy * jx) - self.area[slots])
+        wx, wy = jx - ix, jy - iy
+        ux = self.kappa * (e_i * ix + e_j * jx + z * wy)
+        uy = self.kappa * (e_i * iy + e_j * jy - z * wx)
+        distance = kind == 1
+        if distance.any():  # u = kappa e r_i, as (kappa e) r_i
+            k_e = self.kappa * e_i[distance]
+            ux[distance] = k_e * ix[distance]
+            uy[distance] = k_e * iy[distance]
+        leader = kind == 0
+        ux[leader] = 0.0
+        uy[leader] = 0.0
+        xs, ys = ux.tolist(), uy.tolist()
+        if self.v_max is not None:
+            import math
+
+            v_max = self.v_max
+            with np.errstate(invalid="ignore", over="ignore"):
+                near = np.flatnonzero(~(np.hypot(ux, uy) <= v_max * (1 - 1e-9)))
+            for at in near.tolist():  # the scalar rule of agent/law.py, `_saturate`
+                speed = math.hypot(xs[at], ys[at])
+                if speed > v_max:
+                    scale = v_max / speed
+                    xs[at], ys[at] = xs[at] * scale, ys[at] * scale
+        return xs, ys

@@ -152,13 +152,20 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
 def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
     from swarm.tools.bench.max_agents import max_hosted_agents
 
-    found = max_hosted_agents(hosts=2, steps=(12,), settle=1.0, window=2.5)[
+    found = max_hosted_agents(hosts=2, steps=(12,), settle=1.0, window=2.5, floor_budget_s=0.0)[
         "max_hosted_agents_50hz"
     ]
     (t,) = found["trials"]
     assert found["hosts"] == 2 and t["processes"] == 2 and t["n"] == 12
     assert t["agents_reporting"] == 12 and t["missing_at_start"] == 0
     assert found["n"] == (12 if t["holds"] else 0)
+    # its floor: the same trial over 2 pure-zenoh host stand-ins on the same keys
+    (f,) = found["floor"]["trials"]
+    assert (f["n"], f["processes"], f["missing_at_start"], f["agents_reporting"]) == (12, 2, 0, 12)
+    assert f["deadlines"] >= 12 * 2.5 * 50 * 0.9 and 0 < f["control_p50_us"] <= f["control_p99_us"]
+    assert found["floor_n"] == (12 if f["holds"] else 0)
+    expected = round(found["n"] / found["floor_n"], 2) if found["floor_n"] else None
+    assert found["ratio_to_floor"] == expected
 
 
 @pytest.mark.timeout(120)

@@ -100,8 +100,10 @@ def _echo(
     cmd_size: int,
     offset: int,
     width: int,
+    hosted: Optional[list[int]] = None,
 ) -> None:
-    """One agent's stand-in: answer on zenoh's receive thread until stdin closes or SIGTERM."""
+    """One agent's stand-in: answer on zenoh's receive thread until stdin closes or SIGTERM.
+    `hosted` (the wall pattern): the ids of a host's stand-in instead, see `_host_echo`."""
     import zenoh
 
     from swarm.runtime.run_config import TransportConfig
@@ -141,6 +143,9 @@ def _echo(
     def callback(handler):
         return zenoh.handlers.Callback(handler, indirect=False)
 
+    if hosted:
+        _host_echo(session, keys, hosted, cmd_size, stop)
+        return
     if pattern == "lockstep":
         subscribers = [
             session.declare_subscriber(keys.sense(agent), callback(on_sense)),
@@ -160,6 +165,46 @@ def _echo(
         session.close()
 
 
+def _host_echo(session, keys, ids: list[int], cmd_size: int, stop: threading.Event) -> None:
+    """A `swarm host`'s stand-in (the wall pattern): the agents `ids` on one session, on the
+    same keys as the host's (a subscriber and a command publisher per agent). Each
+    measurement is answered on zenoh's receive thread as it lands, with one put and
+    nothing else; the publishers are not express, as a host's are not, so zenoh batches
+    the answers to one burst of measurements as it batches a host's commands."""
+    import zenoh
+
+    tails = {a: _filler_of(cmd_size - HEAD.size) for a in ids}
+    pack = struct.Struct("<Id").pack
+    clock = time.monotonic
+    entities = []
+    for agent in ids:
+        cmd = session.declare_publisher(
+            keys.cmd(agent),
+            express=False,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME,
+        )
+        entities.append(cmd)
+
+        def on_sense(sample, agent=agent, put=cmd.put, tail=tails[agent]) -> None:
+            ran = clock()
+            put(sample.payload.to_bytes()[:8] + pack(agent, ran) + tail)
+
+        entities.append(
+            session.declare_subscriber(
+                keys.sense(agent), zenoh.handlers.Callback(on_sense, indirect=False)
+            )
+        )
+    tokens = [session.liveliness().declare_token(keys.alive(a)) for a in ids]  # last
+    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+    try:
+        stop.wait()
+    finally:
+        for entity in (*tokens, *entities):
+            entity.undeclare()
+        session.close()
+
+
 # ---- the bridge-like peer --------------------------------------------------------------------
 
 
@@ -171,10 +216,20 @@ class EchoFloor:
     """
 
     def __init__(
-        self, config, pattern: str, ids: Optional[list[int]] = None, start_timeout: float = 60.0
+        self,
+        config,
+        pattern: str,
+        ids: Optional[list[int]] = None,
+        start_timeout: float = 60.0,
+        hosts: int = 0,
     ):
+        """`hosts` (the wall pattern only): the agents in that many host stand-ins
+        (`_host_echo`) instead of one echo process each."""
         if pattern not in PATTERNS:
             raise ValueError(f"pattern must be one of {', '.join(PATTERNS)}, got {pattern!r}")
+        if hosts and pattern != "wall":
+            raise ValueError("echo_floor: hosts stand in for the wall pattern only")
+        self.hosts = hosts
         self.config = config
         self.pattern = pattern
         self.sizes = message_sizes(config)
@@ -256,33 +311,21 @@ class EchoFloor:
             at += self.sizes.sense[a]
         self._all_size = at
         transport_json = transport.model_dump_json()
-        for a in self.ids:
-            self.children.append(
-                spawn(
-                    [
-                        sys.executable,
-                        "-m",
-                        "swarm.tools.bench.echo_floor",
-                        self.pattern,
-                        "--echo",
-                        endpoint,
-                        "--run",
-                        self.run,
-                        "--id",
-                        str(a),
-                        "--transport",
-                        transport_json,
-                        "--cmd-size",
-                        str(self.sizes.cmd),
-                        "--offset",
-                        str(offsets[a]),
-                        "--width",
-                        str(self.sizes.sense[a]),
-                    ],
-                    stdin=subprocess.PIPE,
-                    stdout=subprocess.DEVNULL,
-                )
-            )
+        common = [sys.executable, "-m", "swarm.tools.bench.echo_floor", self.pattern]
+        common += ["--echo", endpoint, "--run", self.run, "--transport", transport_json]
+        common += ["--cmd-size", str(self.sizes.cmd)]
+        if self.hosts:
+            from swarm.agent.host import format_ids, split_ids
+
+            lines = [[*common, "--ids", format_ids(g)] for g in split_ids(self.ids, self.hosts)]
+        else:
+            lines = [
+                [*common, "--id", str(a), "--offset", str(offsets[a])]
+                + ["--width", str(self.sizes.sense[a])]
+                for a in self.ids
+            ]
+        for line in lines:
+            self.children.append(spawn(line, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL))
         deadline = time.monotonic() + self.start_timeout
         while len(alive) < self.n and time.monotonic() < deadline:
             if any(child.poll() is not None for child in self.children):
@@ -528,8 +571,15 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--cmd-size", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--offset", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--width", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--ids", help=argparse.SUPPRESS)  # a host stand-in's agents
+    parser.add_argument("--hosts", type=int, default=0, help="wall: the agents in H hosts")
     args = parser.parse_args(argv)
     if args.echo:
+        hosted = None
+        if args.ids:
+            from swarm.agent.host import parse_ids
+
+            hosted = parse_ids(args.ids, 1_000_000)
         _echo(
             args.echo,
             args.run,
@@ -539,6 +589,7 @@ def main(argv: list[str]) -> None:
             args.cmd_size,
             args.offset,
             args.width,
+            hosted,
         )
         return
     if args.pattern is None:
@@ -550,7 +601,7 @@ def main(argv: list[str]) -> None:
         from swarm.tools.bench.max_agents import lattice
 
         config = parse_config(lattice(args.n or 10, args.rate_hz))
-        with EchoFloor(config, "wall") as floor:
+        with EchoFloor(config, "wall", hosts=args.hosts) as floor:
             out = floor.wall(args.rate_hz, settle=1.0, window=args.seconds)
         out["round_trips_us"] = len(out["round_trips_us"])
         out["since_measured_us"] = len(out["since_measured_us"])

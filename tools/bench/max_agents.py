@@ -25,9 +25,9 @@ durations and criteria, its trials alternating with the real ones.
 
 `max_agents_50hz` runs one `swarm agent` process per agent (the contract's key);
 `max_hosted_agents_50hz` runs the same trials with the agents in `hosts` processes
-of `swarm host`.
+of `swarm host`, against a floor of as many host stand-ins (`floor_trial(n, hosts)`).
 
-    python -m swarm.tools.bench.max_agents [--hosts H] [--n N ...]
+    python -m swarm.tools.bench.max_agents [--hosts H] [--n N ... [--floor]]
 """
 
 from __future__ import annotations
@@ -120,19 +120,17 @@ def trial(
         cpu0 = os.times()
         if hosts:
             from swarm.agent.host import format_ids, split_ids
+            from swarm.tools.flags.table import argv
 
             children = [
                 procs.command(
-                    [
+                    argv(
                         "host",
                         path,
-                        "--ids",
-                        format_ids(group),
-                        "--run",
-                        bridge.run,
-                        "--connect",
-                        bridge.endpoint,
-                    ]
+                        ids=format_ids(group),
+                        run=bridge.run,
+                        connect=[bridge.endpoint],
+                    )
                 )
                 for group in split_ids(ids, hosts)
             ]
@@ -325,31 +323,14 @@ def _criteria() -> dict:
     return {"late_fraction_max": LATE_LIMIT, "control_p99_us_below": LATENCY_LIMIT_US}
 
 
-def search(
-    hosts: int = 0,
-    steps=(25, 50, 100, 150, 200, 300),
-    resolution: int = 10,
-    budget_s: float = 1200.0,
-    **trial_args,
+def floor_trial(
+    n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0, rate_hz: float = RATE_HZ
 ) -> dict:
-    """The largest N that holds (see `Bisection`). Every trial is kept."""
-    real = _Search(lambda n: trial(n, hosts=hosts, **trial_args), steps, resolution, budget_s)
-    while real.step():
-        pass
-    summary = real.summary()
-    return {
-        **{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
-        "rate_hz": RATE_HZ,
-        "criteria": _criteria(),
-        "hosts": hosts or None,
-        "trials": summary["trials"],
-        "search_s": summary["search_s"],
-    }
-
-
-def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float = RATE_HZ) -> dict:
     """A trial of N raw echo processes (`tools.bench.echo_floor`, the wall pattern) on the
     same lattice's message sizes, rate and durations, judged by the same criteria.
+    `hosts`: the N agents' stand-ins in that many host stand-ins instead (the floor of
+    `max_hosted_agents_50hz`): each a pure-zenoh process answering its agents'
+    measurements on their own keys, as they land, in zenoh's batches.
 
     A tick is late when it starts more than a tenth of a period after its trigger, the
     measurement's arrival as zenoh's receive thread hands it over. The echo's tick is its
@@ -373,9 +354,9 @@ def floor_trial(n: int, settle: float = 2.0, window: float = 4.0, rate_hz: float
 
     before = snapshot()
     config = parse_config(lattice(n, rate_hz))
-    with EchoFloor(config, "wall", start_timeout=60.0 + 0.5 * n) as floor:
+    with EchoFloor(config, "wall", start_timeout=60.0 + 0.5 * n, hosts=hosts) as floor:
         measured = floor.wall(rate_hz, settle, window) if floor.started == n else None
-    result: dict = {"n": n, "processes": n, "missing_at_start": n - floor.started}
+    result: dict = {"n": n, "processes": hosts or n, "missing_at_start": n - floor.started}
     if measured is None:
         result.update(late_fraction=None, control_p99_us=None, agents_reporting=0)
     else:
@@ -429,8 +410,19 @@ def max_agents(
 ) -> dict:
     """`max_agents_50hz`: one `swarm agent` process per agent; with `floor`, the same search
     over raw echo processes (`floor_trial`), its trials alternating with the real ones."""
-    real = _Search(lambda n: trial(n, **trial_args), steps, resolution, budget_s)
-    echo = _Search(lambda n: floor_trial(n, **trial_args), steps, resolution, floor_budget_s)
+    return {
+        "max_agents_50hz": _paired(
+            0, steps, resolution, budget_s, floor, floor_budget_s, trial_args
+        )
+    }
+
+
+def _paired(hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_args) -> dict:
+    """The real search and, with `floor`, the floor's, their trials alternating."""
+    real = _Search(lambda n: trial(n, hosts=hosts, **trial_args), steps, resolution, budget_s)
+    echo = _Search(
+        lambda n: floor_trial(n, hosts=hosts, **trial_args), steps, resolution, floor_budget_s
+    )
     while True:
         stepped = real.step()
         if not (floor and echo.step()) and not stepped:
@@ -440,7 +432,7 @@ def max_agents(
         **{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
         "rate_hz": RATE_HZ,
         "criteria": _criteria(),
-        "hosts": None,
+        "hosts": hosts or None,
         "trials": summary["trials"],
         "search_s": summary["search_s"],
     }
@@ -449,12 +441,22 @@ def max_agents(
         result["floor_n"] = floor_n
         result["ratio_to_floor"] = round(summary["n"] / floor_n, 2) if floor_n else None
         result["floor"] = echo.summary()
-    return {"max_agents_50hz": result}
+    return result
 
 
-def max_hosted_agents(hosts: int = 2, steps=(100, 200, 400, 600, 800, 1000), **args) -> dict:
-    """`max_hosted_agents_50hz`: the agents in `hosts` `swarm host` processes."""
-    return {"max_hosted_agents_50hz": search(hosts=hosts, steps=steps, resolution=50, **args)}
+def max_hosted_agents(
+    hosts: int = 2,
+    steps=(100, 200, 400, 600, 800, 1000),
+    resolution: int = 50,
+    budget_s: float = 1200.0,
+    floor: bool = True,
+    floor_budget_s: float = 600.0,
+    **trial_args,
+) -> dict:
+    """`max_hosted_agents_50hz`: the agents in `hosts` `swarm host` processes; with
+    `floor`, the same search over as many host stand-ins (`floor_trial(n, hosts)`)."""
+    result = _paired(hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_args)
+    return {"max_hosted_agents_50hz": result}
 
 
 if __name__ == "__main__":
@@ -463,10 +465,13 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hosts", type=int, default=0)
     parser.add_argument("--n", type=int, nargs="*", help="run just these trials")
+    parser.add_argument("--floor", action="store_true", help="with --n: the floor's trials too")
     args = parser.parse_args()
     if args.n:
         for n in args.n:
             print(json.dumps(trial(n, hosts=args.hosts)), flush=True)
+            if args.floor:
+                print(json.dumps(floor_trial(n, hosts=args.hosts)), flush=True)
     else:
         out = max_hosted_agents(args.hosts) if args.hosts else max_agents()
         print(json.dumps(out, indent=2))

@@ -104,9 +104,11 @@ def _agents_floor(r: dict) -> tuple[str, Optional[bool]]:
     if missing:
         return missing
     floor = r.get("floor") or {}
+    hosts = r.get("hosts")
+    what = f"agents in {hosts} pure-zenoh host stand-ins" if hosts else "raw echo processes"
     text = (
-        f"**{_fmt(r['ratio_to_floor'])}** (N {r['n']} against {r['floor_n']} raw echo "
-        f"processes; first failing echo N {floor.get('first_failing_n')})"
+        f"**{_fmt(r['ratio_to_floor'])}** (N {r['n']} against {r['floor_n']} {what}; "
+        f"first failing echo N {floor.get('first_failing_n')})"
     )
     return text, None if r["ratio_to_floor"] is None else r["ratio_to_floor"] >= 0.9
 
@@ -201,6 +203,12 @@ ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] =
         "the same, agents in 2 `swarm host` processes",
         "(no goal; >= 100 to match)",
         _max_agents,
+    ),
+    (
+        "max_hosted_agents_50hz.ratio_to_floor",
+        "that N over the N of pure-zenoh host stand-ins on the same keys, same criteria",
+        ">= 0.9",
+        _agents_floor,
     ),
     ("lockstep_rtf", "real-time factor, paper formation, 100 Hz lockstep", ">= 20", _rtf),
     (

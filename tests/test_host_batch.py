@@ -1,0 +1,163 @@
+"""A host's pass (agent/batch.py): every due agent's law in one vectorised pass, each agent
+keeping its own state, schedule and statistics, and commands equal to a lone agent's, bit
+for bit. No processes, no network: real `Agent`s on fake buses, a real lockstep `Bridge`
+on its fake bus."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from harness import CONFIGS
+from swarm.agent.batch import LawBatch, batchable
+from swarm.agent.core import Agent
+from swarm.agent.driver import TickFanout
+from swarm.agent.law import agent_law
+from swarm.agent.testing import FakeAgentBus
+from swarm.formation.graph import Formation
+from swarm.runtime.keys import Keys
+from swarm.runtime.messages import decode_tick, encode_sense
+from swarm.runtime.run_config import load_config, parse_config
+from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Limits
+from swarm.sim_bridge.sink import NullRecorder
+from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
+
+
+class _Session:  # what TickFanout declares on a session, and nothing else
+    def declare_subscriber(self, key, callback):
+        return self
+
+    def undeclare(self):
+        pass
+
+
+def _lattice(v_max=None, law="hierarchical"):
+    from swarm.tools.bench.max_agents import lattice
+
+    config = lattice(30)
+    config.update(v_max=v_max, law=law)
+    return Formation(parse_config(config))
+
+
+@pytest.mark.parametrize("v_max", [None, 0.3])
+@pytest.mark.parametrize("law", ["hierarchical", "distance_only"])
+def test_the_pass_computes_each_agents_own_law_to_the_bit(v_max, law):
+    formation = _lattice(v_max, law)
+    agents = [Agent(formation, a, FakeAgentBus(), start=None) for a in formation.ids]
+    batch = LawBatch(agents)
+    rng = random.Random(7)
+    for round_ in range(40):
+        scale = (
+            10.0 ** rng.uniform(-3, 3) if round_ else 1e9
+        )  # round 0: the largest a message holds
+        senses = {}
+        for agent in agents:
+            rel = {
+                p: (rng.uniform(-scale, scale), rng.uniform(-scale, scale)) for p in agent.parents
+            }
+            agent.sense = senses[agent.id] = _sense(rel)
+            batch.add(agent, round_, 0.02 * round_, True)
+        commands = batch._commands(batch.pending)
+        batch.pending = []
+        for agent, got in zip(agents, commands):
+            want = agent_law(formation.config, agent.role)(senses[agent.id].rel)
+            assert [_bits(x) for x in got] == [_bits(x) for x in want], agent.id
+
+
+def _sense(rel):
+    from swarm.runtime.messages import decode_sense
+
+    return decode_sense(
+        encode_sense(1, 0.0, {p: (float(x), float(y)) for p, (x, y) in rel.items()})
+    )
+
+
+def _bits(x: float):
+    return "nan" if math.isnan(x) else float(x).hex()
+
+
+def _lockstep(formation, hosted: bool):
+    """A lockstep run of a real bridge, its agents answering each tick in this process
+    (`hosted`: through one TickFanout's pass); every command payload, and the states."""
+    clock = FakeClock()
+    bus = FakeBridgeBus(formation.ids, clock)
+    agents = {
+        a: Agent(formation, a, FakeAgentBus(), lockstep=True, start=None) for a in formation.ids
+    }
+    fanout = TickFanout(_Session(), Keys("run"), list(agents.values())) if hosted else None
+    sent = []
+
+    def on_tick(payload):
+        if fanout is not None:
+            fanout.deliver(payload)
+        else:
+            for agent in agents.values():
+                agent.on_tick(payload)
+        for agent_id, agent in agents.items():
+            for cmd in agent.bus.cmd_payloads:
+                sent.append((agent_id, cmd))
+                bus.send_cmd(agent_id, cmd)
+            agent.bus.cmd_payloads.clear()
+        assert decode_tick(payload)
+
+    bus.on_sense = lambda agent, payload: agents[agent].bus.deliver_sense(payload)
+    bus.on_tick = on_tick
+    for agent in agents:
+        bus.join(agent)
+    options = BridgeOptions(lockstep=True, start_timeout=0.0, limits=Limits(duration=1.0))
+    bridge = Bridge(formation, bus, options, recorder=NullRecorder(), clock=clock)
+    bridge.run()
+    return sent, bridge.plant.p.copy(), [a.status() for a in agents.values()]
+
+
+@pytest.mark.parametrize("name", ["paper-fig1.yaml", "paper-fig1-saturated.yaml"])
+def test_hosted_agents_in_one_pass_command_what_lone_agents_command_bit_for_bit(name):
+    formation = Formation(load_config(CONFIGS / name))
+    lone, lone_p, lone_status = _lockstep(formation, hosted=False)
+    hosted, hosted_p, hosted_status = _lockstep(formation, hosted=True)
+    assert len(lone) == 50 * formation.n
+    assert hosted == lone  # every command's bytes, in the same order
+    assert np.array_equal(hosted_p, lone_p)
+    assert hosted_status == lone_status
+
+
+def test_a_wall_clock_pass_keeps_each_agents_schedule_staleness_and_lateness():
+    formation = _lattice()
+    lone = [Agent(formation, a, FakeAgentBus(), start=None) for a in formation.ids]
+    hosted = [Agent(formation, a, FakeAgentBus(), start=None) for a in formation.ids]
+    assert batchable(hosted) and not batchable(hosted[:1])
+    batch = LawBatch(hosted)
+    rng = random.Random(3)
+    for k in range(60):
+        now = 0.02 * k
+        for lone_agent, hosted_agent in zip(lone, hosted):
+            if k > 20 and lone_agent.id % 5 == 0:  # these go stale: deadline ticks, zero
+                continue
+            rel = {p: (rng.uniform(-2, 2), rng.uniform(-2, 2)) for p in lone_agent.parents}
+            payload = encode_sense(k, now, rel)
+            arrived = now - rng.uniform(0, 0.004)  # each its own arrival
+            lone_agent.bus.deliver_sense(payload, at=arrived)
+            hosted_agent.bus.deliver_sense(payload, at=arrived)
+        start = now + 0.001  # the pass's start: every lone agent ticks at it too
+        sent = [len(a.bus.cmd_payloads) for a in hosted]
+        for lone_agent, hosted_agent in zip(lone, hosted):
+            lone_agent.sensed(start)
+            hosted_agent.sensed(start, batch)
+            for agent in (lone_agent, hosted_agent):
+                if agent.schedule.next_deadline <= start:
+                    agent.tick(start, batch if agent is hosted_agent else None)
+        assert batch.pending and sent == [len(a.bus.cmd_payloads) for a in hosted]
+        batch.flush()
+    for lone_agent, hosted_agent in zip(lone, hosted):
+        assert hosted_agent.bus.cmd_payloads == lone_agent.bus.cmd_payloads
+        assert hosted_agent.bus.status_payloads == lone_agent.bus.status_payloads
+        assert hosted_agent.status() == lone_agent.status()
+    stale = next(a for a in hosted if a.id % 5 == 0)
+    assert stale.stale_ticks > 0 and stale.schedule.stats.overruns == 0
+    # lateness from each agent's own arrival to the pass's start (at most 5 ms here);
+    # the stale ones' deadline ticks come only at the passes, up to a period late
+    fresh = [a for a in hosted if a.id % 5]
+    assert max(a.schedule.stats.max_lateness for a in fresh) <= 0.005 + 1e-9
