@@ -159,11 +159,14 @@ def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
     assert found["hosts"] == 2 and t["processes"] == 2 and t["n"] == 12
     assert t["agents_reporting"] == 12 and t["missing_at_start"] == 0
     assert found["n"] == (12 if t["holds"] else 0)
+    # where the time goes: the bridge's and the hosts' CPU per agent tick, zenoh's puts
+    assert t["bridge_cpu_us_per_agent_tick"] > 0 and t["agents_cpu_us_per_agent_tick"] > 0
+    assert 12 * 50 <= t["zenoh_puts_per_s"] <= 2 * 12 * 50 * 1.2  # measurements + commands
     # its floor: the same trial over 2 pure-zenoh host stand-ins on the same keys
     (f,) = found["floor"]["trials"]
     assert (f["n"], f["processes"], f["missing_at_start"], f["agents_reporting"]) == (12, 2, 0, 12)
     assert f["deadlines"] >= 12 * 2.5 * 50 * 0.9 and 0 < f["control_p50_us"] <= f["control_p99_us"]
-    assert found["floor_n"] == (12 if f["holds"] else 0)
+    assert found["floor_n"] == (12 if f["holds"] else 0) and f["peer_cpu_us_per_agent_tick"] > 0
     expected = round(found["n"] / found["floor_n"], 2) if found["floor_n"] else None
     assert found["ratio_to_floor"] == expected
 

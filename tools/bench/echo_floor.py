@@ -457,6 +457,7 @@ class EchoFloor:
                 continue
             if tick >= first_counted and cpu0 is None:
                 cpu0 = _children_cpu(self.children)
+                peer0 = time.process_time()  # this process: the bridge's stand-in
             head = struct.pack("<Q", tick)
             stamps = []
             for a, publisher in self._sense.items():
@@ -466,6 +467,7 @@ class EchoFloor:
             tick += 1
         time.sleep(0.3)  # the last answers
         cpu1 = _children_cpu(self.children)
+        peer_cpu = 0.0 if cpu0 is None else time.process_time() - peer0
         arrivals = list(self._arrivals)
         index = {a: i for i, a in enumerate(self.ids)}
         late_after = late_threshold(rate_hz)
@@ -499,6 +501,8 @@ class EchoFloor:
             "agents_reporting": len(reporting),
             "skipped_deadlines": skipped,
             "echo_cpu_us_per_answer": _per(cpu1 - (cpu1 if cpu0 is None else cpu0), len(answered)),
+            # the bridge's stand-in: puts the measurements, takes the answers (per agent tick)
+            "peer_cpu_us_per_agent_tick": _per(peer_cpu, sent),
         }
 
     def close(self) -> None:

@@ -137,11 +137,13 @@ def trial(
         else:
             children = list(procs.agents(path, ids, bridge).values())
         started, event = bridge.wait_event(bridge_events.Start, timeout=start_timeout + 30)
+        cpu_at_start = _cpu_split(bridge.popen, children)
         missing = event.missing or []
         baseline = _Baseline(rate_hz, delay=settle, seconds=window)
         finished, _ = _wait_collecting(
             bridge, bridge_events.Finished, settle + window + 60, channel, statuses
         )
+        cpu_at_end = _cpu_split(bridge.popen, children)
         procs.stop(children)
         _, verdict = _wait_collecting(bridge, bridge_events.Verdict, 30, channel, statuses)
         cpu1 = os.times()
@@ -172,9 +174,37 @@ def trial(
             2,
         ),
     }
+    result.update(where_the_time_goes(verdict.verdict, cpu_at_start, cpu_at_end, wall, n, rate_hz))
     result.update(load_record(before, load_now))
     result["holds"] = holds(result, n)
     return result
+
+
+def _cpu_split(bridge, children) -> tuple[float, float]:
+    """CPU seconds so far of the bridge and of the agents' processes, from /proc."""
+    from swarm.tools.bench.echo_floor import _children_cpu
+
+    return _children_cpu([bridge]), _children_cpu(children)
+
+
+def where_the_time_goes(verdict: dict, cpu0, cpu1, wall: float, n: int, rate_hz: float) -> dict:
+    """The bridge's and the agents' CPU per agent and control tick, from the run's start
+    to its finish, and the zenoh puts a second of the run's measurements and commands
+    (the bridge's count of each; statuses, ~1 Hz per agent, left out)."""
+    ticks = wall * rate_hz * n  # agent control ticks of the run
+    rows = (verdict.get("per_agent") or {}).values()
+    puts = sum(row.get("sense_sent") or 0 for row in rows) + sum(
+        row.get("sent") or 0 for row in rows
+    )
+    return {
+        "bridge_cpu_us_per_agent_tick": _round((cpu1[0] - cpu0[0]) / ticks * 1e6)
+        if ticks
+        else None,
+        "agents_cpu_us_per_agent_tick": _round((cpu1[1] - cpu0[1]) / ticks * 1e6)
+        if ticks
+        else None,
+        "zenoh_puts_per_s": _round(puts / wall) if wall > 0 else None,
+    }
 
 
 class _Baseline:
@@ -379,6 +409,7 @@ def floor_trial(
             round_trip_p99_us=raw.get("p99"),
             skipped_deadlines=measured["skipped_deadlines"],
             echo_cpu_us_per_answer=measured["echo_cpu_us_per_answer"],
+            peer_cpu_us_per_agent_tick=measured["peer_cpu_us_per_agent_tick"],
         )
     result.update(load_record(before, snapshot()))
     result["holds"] = holds(result, n)
