@@ -114,6 +114,9 @@ def _echo(
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     session = open_with_retry(zenoh_config(transport, "agent", connect=[endpoint]), timeout=30.0)
     keys = _Keys(run)
+    if hosted:
+        _host_echo(session, keys, hosted, cmd_size, stop)
+        return
     lockstep = pattern != "wall"
     congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
     cmd = session.declare_publisher(
@@ -143,9 +146,6 @@ def _echo(
     def callback(handler):
         return zenoh.handlers.Callback(handler, indirect=False)
 
-    if hosted:
-        _host_echo(session, keys, hosted, cmd_size, stop)
-        return
     if pattern == "lockstep":
         subscribers = [
             session.declare_subscriber(keys.sense(agent), callback(on_sense)),

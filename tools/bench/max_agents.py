@@ -477,8 +477,8 @@ def _paired(hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_arg
 
 def max_hosted_agents(
     hosts: int = 2,
-    steps=(100, 200, 400, 600, 800, 1000),
-    resolution: int = 50,
+    steps=(25, 50, 100, 200, 400, 600, 800, 1000),
+    resolution: int = 10,
     budget_s: float = 1200.0,
     floor: bool = True,
     floor_budget_s: float = 600.0,
