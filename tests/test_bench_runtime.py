@@ -152,9 +152,9 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
 def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
     from swarm.tools.bench.max_agents import max_hosted_agents
 
-    found = max_hosted_agents(hosts=2, steps=(12,), settle=1.0, window=2.5, floor_budget_s=0.0)[
-        "max_hosted_agents_50hz"
-    ]
+    found = max_hosted_agents(
+        hosts=2, steps=(12,), resolution=100, settle=1.0, window=2.5, floor_budget_s=0.0
+    )["max_hosted_agents_50hz"]
     (t,) = found["trials"]
     assert found["hosts"] == 2 and t["processes"] == 2 and t["n"] == 12
     assert t["agents_reporting"] == 12 and t["missing_at_start"] == 0
