@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 RUN_ID = re.compile(r"[A-Za-z0-9_.-]{1,100}")
 BRIDGE = "bridge"
-MAX_AGENT_ID = 1_000_000  # as in runtime/messages.py (`AgentKey`)
+MAX_AGENT_ID = 1_000_000  # as in runtime/messages.py (`AgentId`, `AgentKey`)
 # An agent id as written in a key: ASCII digits, no leading zero, at most 7 of them. One
 # spelling per id, so `agent/03` or `agent/\u0663` (another script's 3) is nobody, and a
 # 5,001-digit chunk never reaches int() (which refuses past 4,300 digits).

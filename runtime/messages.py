@@ -28,9 +28,10 @@ import json
 import math
 from typing import Annotated, Literal, Mapping, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError
 
 from swarm.runtime.errors import SwarmRuntimeError
+from swarm.runtime.keys import MAX_AGENT_ID, parse_agent_id
 
 VERSION = 1
 _HEAD_TEXT = '{"v":%d,' % VERSION  # every encoded message starts with its version
@@ -59,7 +60,21 @@ Coordinate = Annotated[float, Field(ge=-MAX_ABS, le=MAX_ABS)]
 Vector = tuple[Coordinate, Coordinate]
 Count = Annotated[int, Field(ge=0, le=MAX_COUNT)]
 Seconds = Annotated[float, Field(ge=0.0, le=MAX_TIME)]
-AgentKey = Annotated[int, Field(strict=False, ge=1, le=1_000_000)]  # JSON object keys are strings
+# An agent id as a JSON number (`id`, `unseen`): an integer, never "3" or 3.0.
+AgentId = Annotated[int, Field(strict=True, ge=1, le=MAX_AGENT_ID)]
+
+
+def _agent_key(text: object) -> int:
+    # An agent id as a JSON object key (`rel`, `positions`) is a string: one spelling per
+    # id, as in a key expression (`runtime/keys.parse_agent_id`), so "03", "+3", " 3",
+    # "3.0" and "3_0" are malformed rather than credited to an agent.
+    agent = parse_agent_id(text) if isinstance(text, str) else None
+    if agent is None:
+        raise ValueError("not an agent id (ASCII digits, no leading zero, at most 1000000)")
+    return agent
+
+
+AgentKey = Annotated[int, PlainValidator(_agent_key, json_schema_input_type=str)]
 
 
 AGENT_ID_PATTERN = "^[1-9][0-9]{0,6}$"  # an agent id as a JSON object key
@@ -79,7 +94,7 @@ class Sense(Wire):
         description="neighbour id -> [dx, dy] in the agent's frame",
         json_schema_extra={"propertyNames": {"pattern": AGENT_ID_PATTERN}},
     )
-    unseen: tuple[AgentKey, ...] = Field(
+    unseen: tuple[AgentId, ...] = Field(
         (), max_length=1024, description="neighbours out of sensor range at this measurement"
     )
 
@@ -98,7 +113,7 @@ class Status(Wire):
     """An agent's loop statistics on swarm/<run>/agent/<id>/status (docs/protocol.md)."""
 
     v: Literal[VERSION]
-    id: AgentKey
+    id: AgentId
     t: Seconds = Field(description="the agent's clock (s since it started; lockstep: plant time)")
     mode: Literal["wall", "lockstep"]
     ticks: Count

@@ -23,7 +23,7 @@ from swarm.runtime.messages import (
     _HEAD_TEXT,
     MAX_ABS,
     VERSION,
-    AgentKey,
+    AgentId,
     Count,
     Seconds,
     Vector,
@@ -54,7 +54,7 @@ class Peer(Wire):
     delivers it to each of the sender's children on swarm/<run>/agent/<child>/heard."""
 
     v: Literal[VERSION]
-    id: AgentKey = Field(description="the sender")
+    id: AgentId = Field(description="the sender")
     seq: Count = Field(description="the sender's tick (lockstep: the bridge's tick)")
     t: Seconds = Field(description="plant time of the localisation the estimate comes from")
     p: Vector = Field(description="the sender's estimated position, world frame")

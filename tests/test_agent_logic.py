@@ -117,6 +117,15 @@ def test_before_its_first_measurement_an_agent_commands_zero_and_counts_waiting_
         b'{"v":1,"seq":1,"t":0.0,"rel":{"1":[NaN,0]}}',
         b'{"v":9,"seq":1,"t":0.0,"rel":{"1":[1,0]}}',
         b'{"v":1,"seq":1,"t":0.0,"rel":{"7":[1,0]}}',  # lacks the neighbour agent 2 needs
+        # agent 1 spelt otherwise than canonically (issue 26): nobody, not agent 1
+        b'{"v":1,"seq":5,"t":0.0,"rel":{"01":[1,0]}}',
+        b'{"v":1,"seq":5,"t":0.0,"rel":{"+1":[1,0]}}',
+        b'{"v":1,"seq":5,"t":0.0,"rel":{" 1":[1,0]}}',
+        b'{"v":1,"seq":5,"t":0.0,"rel":{"1.0":[1,0]}}',
+        '{"v":1,"seq":5,"t":0.0,"rel":{"\u0661":[1,0]}}'.encode(),  # ARABIC-INDIC DIGIT ONE
+        b'{"v":1,"seq":5,"t":0.0,"rel":{"1":[1,0],"0_2":[1,0]}}',
+        b'{"v":1,"seq":5,"t":0.0,"rel":{},"unseen":["1"]}',
+        b'{"v":1,"seq":5,"t":0.0,"rel":{},"unseen":[1.0]}',
     ],
 )
 def test_a_malformed_measurement_is_dropped_and_counted_and_the_held_one_kept(paper, payload):

@@ -103,6 +103,15 @@ def test_a_tick_and_a_status_round_trip():
         final=True,
     )
     assert decode_status(encode_status(status)) == status
+    # an agent id is one JSON integer, written one way, in a status and in /state too
+    good = encode_status(status)
+    for spelt in (b'"id":"3"', b'"id":3.0', b'"id":"03"'):
+        with pytest.raises(DecodeError):
+            decode_status(good.replace(b'"id":3', spelt))
+    assert decode_state(b'{"t":0.5,"positions":{"3":[1.0,2.0]}}').positions == {3: (1.0, 2.0)}
+    for key in (b"03", b"+3", b"3.0", "\u0663".encode()):
+        with pytest.raises(DecodeError):
+            decode_state(b'{"t":0.5,"positions":{"' + key + b'":[1.0,2.0]}}')
 
 
 GOOD_SENSE = b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[0.1,-0.2]}}'
@@ -129,6 +138,17 @@ GOOD_SENSE = b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[0.1,-0.2]}}'
         (b'{"v":1,"seq":3,"t":-1,"rel":{}}', "t"),
         (b'{"v":1,"seq":3,"t":0.5,"rel":{"0":[1,2]}}', "rel"),  # ids start at 1
         (b'{"v":1,"seq":3,"t":0.5,"rel":{"x":[1,2]}}', "rel"),
+        # one spelling per neighbour id, as in a key (runtime/keys.parse_agent_id)
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"02":[1,2]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"+2":[1,2]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2 ":[1,2]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2.0":[1,2]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"2_0":[1,2]}}', "rel"),
+        ('{"v":1,"seq":3,"t":0.5,"rel":{"\uff12":[1,2]}}'.encode(), "rel"),  # FULLWIDTH 2
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"1000001":[1,2]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{"' + b"9" * 5001 + b'":[1,2]}}', "rel"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{},"unseen":["2"]}', "unseen"),
+        (b'{"v":1,"seq":3,"t":0.5,"rel":{},"unseen":[2.0]}', "unseen"),
         (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":[1,2,3]}}', "rel"),
         (b'{"v":1,"seq":3,"t":0.5,"rel":{"2":"near"}}', "rel"),
         (b'{"v":1,"seq":3,"t":0.5,"rel":{},"extra":1}', "extra"),
