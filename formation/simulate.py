@@ -162,12 +162,16 @@ def _grid(times, t_end: float) -> np.ndarray:
 
 class _LeaderMotion:
     """The root's velocity on a `leader:` trajectory, for every sample at its own time: a
-    constant velocity, or a circle through each sample's own start (formation/leader.py)."""
+    constant velocity, a circle through each sample's own start, or straight legs from each
+    sample's own start (formation/leader.py)."""
 
     def __init__(self, leader, start_points: np.ndarray):
         self.start = float(leader.start)
         self.end = np.inf if leader.duration is None else self.start + leader.duration
         self.v = None if leader.velocity is None else np.array(leader.velocity, dtype=float)
+        self.legs = None
+        if leader.waypoints is not None:
+            self._legs(leader, start_points)
         if leader.circle is not None:
             centre = np.array(leader.circle.centre, dtype=float)
             offset = start_points - centre
@@ -183,15 +187,30 @@ class _LeaderMotion:
         leader = getattr(formation.config, "leader", None)
         if leader is None:
             return None
-        if leader.waypoints is not None:
-            raise ValueError(
-                "leader.waypoints: not yet in swarm simulate (velocity and circle are)"
-            )
         root = next(a for a, role in formation.roles.items() if role.kind == "leader")
         return cls(leader, p0[:, formation.ids.index(root)])
 
+    def _legs(self, leader, start_points: np.ndarray) -> None:
+        """Each sample's legs as the bridge's `Trajectory` times them (its first leg starts
+        at the sample's own start): on leg k, from `begin` to `end`, the root moves at
+        (there - here) / (end - begin), so that its position is the trajectory's."""
+        from swarm.formation.leader import Trajectory
+
+        legs = [Trajectory(leader, start).legs for start in start_points]
+        self.begin = np.array([[leg[0] for leg in own] for own in legs])  # (B, legs)
+        self.stop = np.array([[leg[1] for leg in own] for own in legs])
+        span = self.stop - self.begin
+        steps = np.array([[np.subtract(leg[3], leg[2]) for leg in own] for own in legs])
+        self.legs = np.divide(  # (B, legs, 2); a leg of length 0 takes no time and has none
+            steps, span[..., None], out=np.zeros_like(steps), where=span[..., None] > 0
+        )
+        self.end = self.stop[:, -1]
+
     def velocity(self, t: np.ndarray, samples: np.ndarray) -> np.ndarray:
         """(2, live) velocity of the root of each live sample at its time `t`."""
+        if self.legs is not None:
+            on = (self.begin[samples] <= t[:, None]) & (t[:, None] < self.stop[samples])
+            return np.einsum("bl,blc->cb", on, self.legs[samples])
         moving = (t >= self.start) & (t < self.end)
         if self.v is not None:
             return self.v[:, None] * moving

@@ -245,3 +245,38 @@ def test_simulate_moves_the_leader_and_the_formation_follows_as_in_the_twin(lead
     assert np.abs(flow.final_positions[0] - twin).max() < 2e-3
     assert np.abs(flow.final_positions[0, 0] - twin[0]).max() < 1e-5  # the leader, on its path
     assert np.hypot(*(twin[0] - [0.0, 0.0])) > 0.3  # it did move
+
+
+def test_simulate_drives_the_leader_along_its_waypoints_at_their_speeds_and_the_formation_follows():
+    """Each sample's root follows the legs from its own start as the bridge's `Trajectory`
+    places it (a leg of length 0 takes no time), at each leg's speed; the formation follows,
+    and the flow ends where the sampled twin does."""
+    from swarm.formation.simulate import simulate
+
+    legs = [{"to": [1.0, 0.0], "speed": 0.5}, {"to": [1.0, 0.0], "speed": 1.0}]
+    legs.append({"to": [1.0, 0.8], "speed": 0.2})
+    config = _config(
+        leader={"start": 0.5, "waypoints": legs},
+        initial={"positions": {1: [0.0, 0.0], 2: [1.0, 0.0], 3: [0.5, math.sqrt(3) / 2]}},
+    )
+    formation = Formation(config)
+    root = formation.ids.index(1)
+    p0 = np.repeat(formation.initial_positions(), 2, axis=0)
+    p0[1] += [-0.5, 0.0]  # the second sample's leader starts 0.5 farther from the first stop
+    times = np.linspace(0.0, 10.0, 201)
+    flow = simulate(formation, p0, 10.0, times=times, record=True)
+    for b, first_leg in ((0, 2.0), (1, 3.0)):  # 1.0 and 1.5 length at speed 0.5
+        trajectory = Trajectory(config.leader, p0[b, root])
+        assert trajectory.end == pytest.approx(0.5 + first_leg + 4.0)  # 0.8 at 0.2
+        expected = np.array([trajectory.position(t) for t in times])
+        assert np.abs(flow.trajectory[:, b, root] - expected).max() < 1e-5
+        walked = np.hypot(*np.diff(flow.trajectory[:, b, root], axis=0).T) / np.diff(times)
+        on_leg = (times[1:] > 0.5) & (times[1:] < 0.5 + first_leg)
+        assert walked[on_leg] == pytest.approx(0.5, abs=1e-4)
+        assert walked[times[1:] > trajectory.end + 0.05] == pytest.approx(0.0, abs=1e-6)
+        followers = flow.trajectory[-1, b, [k for k in range(3) if k != root]]
+        assert np.hypot(*(followers.mean(axis=0) - p0[b, root])) > 1.0  # they came along
+    assert flow.converged.all()  # at rest behind the leader after its stop at t = 6.5, 7.0
+    twin = run_twin([config], 10.0).positions(0)[-1]
+    assert np.abs(flow.final_positions[0] - twin).max() < 2e-3
+    assert np.abs(flow.final_positions[0, root] - [1.0, 0.8]).max() < 1e-5

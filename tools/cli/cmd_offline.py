@@ -44,11 +44,6 @@ def simulate(
     right way round), 3 if some did not, 1 on bad input.
     """
     formation_config = load_config_or_fail(config)
-    if formation_config.leader is not None and formation_config.leader.waypoints is not None:
-        fail(
-            "leader.waypoints: not yet in swarm simulate (velocity and circle are); "
-            "the twin models it: swarm sweep CONFIG --lockstep --engine twin"
-        )
     if formation_config.scenario:
         fail(
             "scenario: not yet in swarm simulate (the offline flow has no timeline); the twin "
