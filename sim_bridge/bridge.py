@@ -475,7 +475,7 @@ class Bridge:
     def take_liveliness(self) -> None:
         for agent, alive in self.bus.take_liveliness():
             if self.scenario is not None:
-                (self.scenario.gone.discard if alive else self.scenario.gone.add)(agent)
+                self.scenario.token(agent, alive)
             if alive:
                 self.joined(agent)
             else:

@@ -15,6 +15,12 @@ a new process. The bridge does not trust the timing of the deed; it acts on its 
 
 So in lockstep the timeline is the same at every run: a kill waits for the old process's
 token to go (the new one of a restart cannot be taken for it), a start for the new one's.
+
+In wall-clock mode nothing waits, but a restart's start is held back (up to KILL_WAIT wall
+s, step by step) until the bridge has seen the old process's token go. zenoh counts the
+tokens of one key as one (a subscriber hears the first appear and the last go), so a new
+token declared while the old one still stands would be heard neither coming nor, when the
+old one goes, the old one going: the new process would run unseen, counted dead.
 """
 
 from __future__ import annotations
@@ -35,9 +41,15 @@ class ScenarioEvents:
         self.out: set[int] = added_agents(bridge.config)  # not running by the scenario's word
         self.paused: set[int] = set()  # SIGSTOPped: no tick waits for them
         self.gone: set[int] = set()  # agents whose token went since their kill
+        self.lingering: set[int] = set()  # killed while alive; their token not yet seen to go
+        self.held: dict[int, tuple[int, float]] = {}  # wall mode: agent -> (event, deadline)
 
     def step(self, t: float) -> None:
         """The events that start or end at the plant step beginning at `t`."""
+        for agent, (index, deadline) in list(self.held.items()):
+            if agent not in self.lingering or self.bridge.clock() >= deadline:
+                del self.held[agent]
+                self._start(index, agent, t, hold=False)  # past KILL_WAIT: all the same
         for index, on in self.timeline.changes(t):
             event = self.timeline.events[index]
             kind, agent = event.kind, event.agent
@@ -73,13 +85,19 @@ class ScenarioEvents:
         self.out.add(agent)
         self.paused.discard(agent)
         self.gone.discard(agent)
+        if agent in bridge.alive:
+            self.lingering.add(agent)
         self._record(ev.AgentKill(t, index=index, agent=agent))
         bridge.died(agent, "killed")
         if bridge.options.lockstep:
             self._wait(lambda: agent in self.gone, KILL_WAIT)
 
-    def _start(self, index: int, agent: int, t: float) -> None:
+    def _start(self, index: int, agent: int, t: float, hold: bool = True) -> None:
         bridge = self.bridge
+        if hold and not bridge.options.lockstep and agent in self.lingering:
+            self.held[agent] = (index, bridge.clock() + KILL_WAIT)  # started by `step`
+            return
+        self.lingering.discard(agent)
         self.out.discard(agent)
         self._record(ev.AgentStart(t, index=index, agent=agent))
         if bridge.options.lockstep:
@@ -92,6 +110,14 @@ class ScenarioEvents:
             bridge.take_liveliness()
             bridge._take_statuses()
             time.sleep(0.005)
+
+    def token(self, agent: int, alive: bool) -> None:
+        """The agent's liveliness token appeared (`alive`) or went."""
+        if alive:
+            self.gone.discard(agent)
+        else:
+            self.gone.add(agent)
+            self.lingering.discard(agent)
 
     def silenced(self, agent: int) -> bool:
         """Whether what the agent says now does not count: stopped, or killed."""

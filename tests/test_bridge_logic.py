@@ -360,3 +360,53 @@ def test_the_null_recorder_takes_every_call_the_recorder_takes_and_keeps_nothing
         ), name
     assert (NullRecorder.active, Recorder.active) == (False, True)
     assert Tee(None, NullRecorder()).active is False
+
+
+def _restarting(triangle):
+    """Wall mode, agent 2 restarted from t = 0.1 to 0.2: the steps before 0.3 s, the old
+    process's token still standing."""
+    from swarm.formation.config import parse_config
+    from swarm.runtime import bridge_events as ev
+
+    raw = triangle.config.model_dump(exclude_none=True)
+    raw["scenario"] = [{"kind": "restart", "at": 0.1, "duration": 0.1, "agent": 2}]
+    formation = Formation(parse_config(raw))
+    clock, events = FakeClock(), []
+    bus = FakeBridgeBus(formation.ids, clock)
+    bridge = Bridge(
+        formation,
+        bus,
+        BridgeOptions(limits=Limits(duration=1e9)),
+        report=events.append,
+        clock=clock,
+    )
+    for agent in formation.ids:
+        bus.join(agent)
+    started = lambda: [e for e in events if isinstance(e, ev.AgentStart)]  # noqa: E731
+    steps = round(0.3 * formation.config.plant_hz)
+    for _ in range(steps):
+        bridge.plant_step()
+        clock.advance(1 / formation.config.plant_hz)
+    return bridge, bus, clock, started
+
+
+def test_in_wall_mode_a_restart_starts_the_new_process_only_once_the_old_token_went(triangle):
+    """zenoh hears one token per key: a replacement's token declared while the old one still
+    stands would never be heard (counted dead all run). So the bridge holds the start back
+    until it has seen the old token go, then the new one joins."""
+    from swarm.sim_bridge.scenario_events import KILL_WAIT
+
+    bridge, bus, clock, started = _restarting(triangle)
+    assert started() == [] and 2 not in bridge.alive  # past 0.2 s, the old token stands
+    bus.leave(2)  # the old process's token goes, late
+    bridge.plant_step()
+    (start,) = started()
+    assert start.agent == 2 and start.t == pytest.approx(0.3)
+    bus.join(2)  # the replacement's token
+    bridge.plant_step()
+    assert 2 in bridge.alive and bridge.ledger[2].joins == 2
+
+    bridge, bus, clock, started = _restarting(triangle)
+    clock.advance(KILL_WAIT)  # an old token that never goes holds the start back no longer
+    bridge.plant_step()
+    assert [e.agent for e in started()] == [2]
