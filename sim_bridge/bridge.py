@@ -43,10 +43,17 @@ from swarm.formation.metrics import EDGE_TOL, edge_errors
 from swarm.formation.running_verdict import RunningVerdict
 from swarm.formation.scenario import timeline_for
 from swarm.runtime import bridge_events
-from swarm.runtime.messages import Cmd, DecodeError, StateEncoder, decode_cmd, decode_status
+from swarm.runtime.messages import (
+    Cmd,
+    DecodeError,
+    StateEncoder,
+    decode_cmd,
+    decode_status,
+    encode_cmd,
+)
 from swarm.runtime.signals import StopFlag
 from swarm.sim_bridge import realism
-from swarm.sim_bridge.bridge_bus import BridgeBus
+from swarm.sim_bridge.bridge_bus import BridgeBus, Command
 from swarm.sim_bridge.drivers import LockstepDriver, WallDriver
 from swarm.sim_bridge.faults import FaultInjector
 from swarm.sim_bridge.ledger import Ledger, assemble
@@ -69,7 +76,7 @@ class Packet:
 
     seq: int
     payload: bytes
-    cmd: Optional[Cmd] = None
+    cmd: Optional[Cmd | Command] = None  # the same fields either way
     note: Optional[bytes] = None  # recorded beside a sense message (its `true_rel`)
     numbers: Optional[tuple] = None  # a sense message's numbers, for a bus that takes them
 
@@ -383,10 +390,16 @@ class Bridge:
                 agent, payload, t, sent_at=t, delivered_at=None, age=None, fault="drop", extra=note
             )
 
-    def decode_cmd(self, agent: int, payload: bytes) -> Optional[Packet]:
-        """An agent's command, counted received (and malformed: None)."""
+    def decode_cmd(self, agent: int, payload) -> Optional[Packet]:
+        """An agent's command (its JSON, or a bus's `Command`), counted received (and
+        malformed: None)."""
         ledger = self.ledger[agent]
         ledger.cmd_received += 1
+        if type(payload) is Command:  # decoded by the bus: its JSON is written to record it
+            cmd = payload
+            if not self.recorder.active:
+                return Packet(cmd.seq, b"", cmd)
+            return Packet(cmd.seq, encode_cmd(cmd.seq, cmd.t, *cmd.u, cmd.sense_seq), cmd)
         try:
             cmd = decode_cmd(payload)
         except DecodeError:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
-from typing import Iterable, Optional, Protocol
+from typing import Iterable, NamedTuple, Optional, Protocol
 
 from swarm.runtime.keys import BRIDGE, Keys
 from swarm.runtime.messages import received
@@ -39,7 +39,10 @@ class BridgeBus(Protocol):
     def publish_state(self, payload: bytes, numbers: Optional[tuple] = None) -> None:
         """`numbers`: None, or (t, flat) of the same `/state`: [x_1, y_1, ...] in id order."""
 
-    def take_cmds(self) -> list[tuple[int, bytes]]: ...
+    def take_cmds(self) -> list[tuple[int, bytes]]:
+        """(agent, its command): the JSON as received, or, from a bus that `takes_numbers`,
+        a `Command` it decoded itself (`Bridge.decode_cmd` takes both)."""
+
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
         """Lockstep: the first `count` commands waiting, as soon as that many have arrived,
         else after `timeout` s whatever did (perhaps none); the others stay waiting."""
@@ -47,6 +50,17 @@ class BridgeBus(Protocol):
     def take_statuses(self) -> list[tuple[int, bytes]]: ...
     def take_liveliness(self) -> list[tuple[int, bool]]: ...
     def close(self) -> None: ...
+
+
+class Command(NamedTuple):
+    """A command a bus decoded from its own wire (the ROS 2 face's Twist): the numbers of
+    the JSON `Cmd` it stands for, already checked as that Cmd's decoder checks them, so the
+    bridge neither writes its JSON nor parses it again (it writes it only to record it)."""
+
+    seq: int
+    t: float
+    u: tuple[float, float]
+    sense_seq: Optional[int]
 
 
 class Senders:

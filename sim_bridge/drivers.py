@@ -23,6 +23,7 @@ from swarm.runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
 from swarm.runtime.histogram import LogHistogram
 from swarm.runtime.messages import encode_tick, seq_hint
 from swarm.sim_bridge import realtime
+from swarm.sim_bridge.bridge_bus import Command
 
 if TYPE_CHECKING:
     from swarm.sim_bridge.bridge import Packet
@@ -88,9 +89,9 @@ class WallDriver:
         fell behind (a backlog of every agent's commands) from spending itself on
         commands it would replace at once: parsing them was most of its time in a
         starved 1,000-agent run. So the seq is read from where our agents' encoder
-        writes it (`seq_hint`), and only a command not in that form is parsed to learn
-        it. The highest, not the last: a flood of older commands on an agent's key (a
-        replay) must not displace its own. The others still count (received,
+        writes it (`seq_hint`), or from the `Command` a ROS bus decoded, and only a
+        command in neither form is parsed to learn it. The highest, not the last: a flood
+        of older commands on an agent's key (a replay) must not displace its own. The others still count (received,
         discarded); a recording run parses them anyway, to record the valid ones.
         """
         last = {agent: index for index, (agent, _) in enumerate(taken)}
@@ -100,7 +101,7 @@ class WallDriver:
         decoded: dict[int, Optional[Packet]] = {}
         best: dict[int, tuple[int, int]] = {}  # agent -> (seq, index) of its newest
         for index, (agent, payload) in enumerate(taken):
-            seq = seq_hint(payload)
+            seq = payload.seq if type(payload) is Command else seq_hint(payload)
             if seq is None:
                 packet = decoded[index] = bridge.decode_cmd(agent, payload)
                 if packet is None:

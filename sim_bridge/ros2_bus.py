@@ -7,8 +7,10 @@ lockstep) and `/<ns>/state` (geometry_msgs/msg/PoseArray, `map` frame), and subs
 every agent's `cmd_vel` (geometry_msgs/msg/Twist, body frame). The bridge itself
 (sim_bridge/bridge.py) is the JSON run's: it hands this bus the JSON it always makes and,
 beside it, the numbers of the same message (`takes_numbers`), which this bus encodes as
-CDR without parsing the JSON; it takes JSON `Cmd`s, so faults, the watchdog, the
-recording and the verdict are the JSON run's. Only a message that comes without numbers
+CDR without parsing the JSON; the other way it hands the bridge each Twist as the
+`Command` (sim_bridge/bridge_bus.py) of the JSON `Cmd` it stands for, checked as that Cmd's
+decoder checks it, so faults, the watchdog, the recording and the verdict are the JSON
+run's and no JSON is written to be parsed again. Only a message that comes without numbers
 (a sensor model's) is transcoded from its JSON. A Twist carries no tick: in lockstep the first Twist an agent publishes after
 /clock of tick k is its answer to tick k (docs/ros2.md, "Lockstep").
 
@@ -29,13 +31,29 @@ from typing import Callable, Iterable, Optional
 
 from swarm.runtime import cdr, ros2_wire
 from swarm.runtime.keys import Keys
-from swarm.runtime.messages import DecodeError, encode_cmd
+from swarm.runtime.messages import MAX_ABS, DecodeError
 from swarm.runtime.ros2_face import Ros2Names, Ros2Node
 from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, POSE_ARRAY, TWIST, type_of_dds_name
-from swarm.sim_bridge.bridge_bus import STATUS_QUEUE, Arrivals, Senders, drain, undeclare_all
+from swarm.sim_bridge.bridge_bus import (
+    STATUS_QUEUE,
+    Arrivals,
+    Command,
+    Senders,
+    drain,
+    undeclare_all,
+)
 
 NODE_NAME = "swarm_bridge"
 NOT_A_CMD = b"{}"  # what the bridge is handed for a sample it cannot use: counted malformed
+
+
+def command_of(seq: int, t: float, ux: float, uy: float, sense_seq):
+    """The `Command` of a Twist's (ux, uy) answering (seq, t), the bridge's own numbers;
+    NOT_A_CMD where the JSON Cmd of the same numbers would not decode (a non-finite or
+    out-of-range u, which `encode_cmd` refuses too)."""
+    if -MAX_ABS <= ux <= MAX_ABS and -MAX_ABS <= uy <= MAX_ABS:  # also false for NaN
+        return Command(seq, t, (ux, uy), sense_seq)
+    return NOT_A_CMD
 
 
 class Ros2BridgeBus:
@@ -160,8 +178,8 @@ class Ros2BridgeBus:
         else:
             self._fifo.put((agent, message))
 
-    def _command(self, agent: int, key, payload: bytes) -> bytes:
-        """The JSON Cmd a Twist on an agent's cmd_vel stands for; NOT_A_CMD if it is none."""
+    def _command(self, agent: int, key, payload: bytes):
+        """The `Command` a Twist on an agent's cmd_vel stands for; NOT_A_CMD if it is none."""
         topic = self.names.cmd_vel(agent)
         if key.dds_type != TWIST.dds_name:
             self._tell(
@@ -202,10 +220,7 @@ class Ros2BridgeBus:
             self._cmd_count[agent] = seq + 1
         if self.recorder is not None:
             self._record(topic, t, payload)
-        try:
-            return encode_cmd(seq, t, ux, uy, sense_seq)
-        except ValueError:  # a non-finite or out-of-range command
-            return NOT_A_CMD
+        return command_of(seq, t, ux, uy, sense_seq)
 
     def _on_token(self, sample) -> None:
         entity = ros2_wire.parse_token(str(sample.key_expr))

@@ -360,3 +360,37 @@ def test_the_null_recorder_takes_every_call_the_recorder_takes_and_keeps_nothing
         ), name
     assert (NullRecorder.active, Recorder.active) == (False, True)
     assert Tee(None, NullRecorder()).active is False
+
+
+def test_commands_a_bus_decoded_itself_run_as_their_json_does(triangle):
+    """A bus that hands `Command`s (the ROS 2 face's Twists, sim_bridge/ros2_bus.py) rather
+    than JSON gives the same run, bit for bit, records the same JSON and counts what would
+    not decode as malformed."""
+    from swarm.runtime.messages import decode_cmd
+    from swarm.sim_bridge.ros2_bus import NOT_A_CMD, command_of
+
+    runs = []
+    for decoded in (False, True):
+        bridge, bus, _, recorded, _ = lockstep(triangle, 0.3, state_every=0.0)
+        payloads = []
+        if decoded:
+            send = bus.send_cmd
+
+            def send_decoded(agent, payload, send=send):
+                cmd = decode_cmd(payload)
+                send(agent, command_of(cmd.seq, cmd.t, *cmd.u, cmd.sense_seq))
+                if agent == 2 and cmd.seq == 5:  # and a Twist whose JSON would not decode
+                    send(agent, command_of(cmd.seq, cmd.t, float("nan"), 0.0, cmd.sense_seq))
+
+            bus.send_cmd = send_decoded
+        recorded.cmd_raw = lambda agent, payload, t, out=payloads, **_: out.append(
+            (agent, payload, t)
+        )
+        verdict = bridge.run()
+        runs.append((recorded.positions, payloads, verdict["per_agent"]))
+    (json_positions, json_cmds, json_rows), (positions, cmds, rows) = runs
+    assert command_of(1, 0.02, 1e10, 0.0, None) == NOT_A_CMD
+    assert cmds == json_cmds and len(cmds) == 45
+    assert np.array_equal(positions, json_positions)
+    assert (rows["2"].pop("malformed"), json_rows["2"].pop("malformed")) == (1, 0)
+    assert rows == json_rows  # the same answers held, the same counts otherwise
