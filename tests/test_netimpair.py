@@ -151,7 +151,9 @@ def test_without_root_it_says_so_in_one_line(monkeypatch):
     )
 
 
-def test_compose_impair_is_not_yet_in_one_line():
+def test_compose_impair_checks_the_string_writes_the_file_and_names_the_step_that_applies_it(
+    tmp_path,
+):
     from pathlib import Path
 
     from typer.testing import CliRunner
@@ -159,9 +161,16 @@ def test_compose_impair_is_not_yet_in_one_line():
     from swarm.tools.cli.main import app
 
     config = str(Path(__file__).resolve().parents[1] / TRIANGLE)
-    result = CliRunner().invoke(app, ["compose", config, "--impair", "loss=5%"])
-    assert result.exit_code == 1
-    assert result.output.strip().startswith("error: --impair: not yet for compose")
+    out = tmp_path / "compose.yml"
+    result = CliRunner().invoke(app, ["compose", config, "-o", str(out), "--impair", "loss=5%"])
+    assert result.exit_code == 0 and out.exists()
+    assert (
+        "swarm compose-impair -p swarm-triangle --until swarm-triangle-bridge-1 "
+        "--impair 'loss=5%'" in result.output
+    )
+    bad = CliRunner().invoke(app, ["compose", config, "-o", str(out), "--impair", "loss=5"])
+    assert bad.exit_code == 1
+    assert bad.output.strip() == "error: --impair: loss=5: must be at least 0 and below 100 %"
 
 
 @pytest.mark.network

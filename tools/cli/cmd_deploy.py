@@ -153,7 +153,10 @@ def compose(
         None, "--agent-image", help="the image your agents (--agent-cmd) run in; default: --image"
     ),
     impair: Optional[str] = typer.Option(
-        None, "--impair", help="kernel impairments on the containers' links: not yet"
+        None,
+        "--impair",
+        help="kernel impairments on the containers' links: checked here, applied once the "
+        "project is up by `swarm compose-impair` (docs/containers.md)",
     ),
     ros2: bool = typer.Option(False, "--ros2", help="the ROS 2 face (docs/ros2.md): not yet"),
     exchange: Optional[str] = typer.Option(
@@ -168,10 +171,10 @@ def compose(
     from swarm.tools.deploy.compose_compat import COMPAT_LEVELS
 
     if impair is not None:
-        fail(
-            "--impair: not yet for compose; `swarm up CONFIG --hosts-netns N --impair ...` "
-            "impairs namespace hosts (docs/network.md)"
-        )
+        from swarm.tools.launch.impair_spec import parse
+
+        with user_errors(ValueError, prefix="--impair"):
+            impair = parse(impair).text()
     if ros2:
         fail("--ros2: not yet for compose (run swarm up --ros2, or bridge/agent --ros2 by hand)")
 
@@ -253,6 +256,15 @@ def compose(
         else f"wrote {output} ({formation.n} agents)",
         err=True,
     )
+    if impair is not None:
+        # The image has no netfilter tools and runs unprivileged, so the file is the same
+        # and the host applies the impairment to the running containers (docs/containers.md).
+        project = compose_project_name(formation.config.name)
+        typer.echo(
+            f"--impair: after `docker compose -f {output} up -d`, run as root: "
+            f"swarm compose-impair -p {project} --until {project}-bridge-1 --impair '{impair}'",
+            err=True,
+        )
 
 
 # --- the compose file -------------------------------------------------------------

@@ -29,6 +29,7 @@ VERBS = {
     "pool-agent": "swarm.tools.cli.cmd_pool",
     "router": "swarm.tools.cli.cmd_deploy",
     "compose": "swarm.tools.cli.cmd_deploy",
+    "compose-impair": "swarm.tools.cli.cmd_compose_impair",
     "bench": "swarm.tools.cli.cmd_bench",
     "schema": "swarm.tools.cli.cmd_schema",  # the agent protocol (docs/protocol.md)
     "conformance": "swarm.tools.cli.cmd_conformance",
