@@ -241,7 +241,12 @@ class ContainerImpairment:
         if self.drops:
             lines.append(
                 "loss: nftables dropped "
-                + ", ".join(f"{count} arriving at {name}" for name, count in self.drops.items())
+                + ", ".join(
+                    f"{count} arriving at {name}"
+                    if count is not None
+                    else f"? at {name} (exited: its namespace went with it)"
+                    for name, count in self.drops.items()
+                )
             )
         for name, line in self.stats.items():
             if line is None:
