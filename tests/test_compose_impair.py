@@ -104,3 +104,18 @@ def test_an_empty_project_a_bad_string_and_no_target_are_one_line(monkeypatch, t
         run("--impair", "delay=5ms"),
         "error: compose-impair: name the containers, or a project with --project",
     )
+
+
+def test_the_closing_report_says_what_each_line_held_and_what_nftables_dropped():
+    impaired = object.__new__(container_impair.ContainerImpairment)  # nothing applied
+    impaired.drops = {"p-agent-1-1": 5, "p-bridge-1": None}
+    impaired.stats = {
+        "p-agent-1-1": {"accepted": 9, "received": 9, "held_ms": {"p50": 10.2, "max": 12.9}},
+        "p-bridge-1": None,
+    }
+    assert impaired.stats_lines() == [
+        "loss: nftables dropped 5 arriving at p-agent-1-1, "
+        "? at p-bridge-1 (exited: its namespace went with it)",
+        "p-agent-1-1: delay line held 9/9 packets, p50 10.2 ms, max 12.9 ms",
+        "p-bridge-1: the delay line left no statistics",
+    ]
