@@ -64,13 +64,26 @@ Seconds = Annotated[float, Field(ge=0.0, le=MAX_TIME)]
 AgentId = Annotated[int, Field(strict=True, ge=1, le=MAX_AGENT_ID)]
 
 
+# Keys already parsed: every measurement repeats the same few, and a dict lookup costs a
+# fraction of `parse_agent_id` on the agent's path. Only valid keys are kept, at most
+# `_KNOWN_KEYS_MAX` of them, so no sender can grow it without bound.
+_KNOWN_KEYS: dict[str, int] = {}
+_KNOWN_KEYS_MAX = 4096
+
+
 def _agent_key(text: object) -> int:
     # An agent id as a JSON object key (`rel`, `positions`) is a string: one spelling per
     # id, as in a key expression (`runtime/keys.parse_agent_id`), so "03", "+3", " 3",
     # "3.0" and "3_0" are malformed rather than credited to an agent.
+    if type(text) is str:
+        agent = _KNOWN_KEYS.get(text)
+        if agent is not None:
+            return agent
     agent = parse_agent_id(text) if isinstance(text, str) else None
     if agent is None:
         raise ValueError("not an agent id (ASCII digits, no leading zero, at most 1000000)")
+    if type(text) is str and len(_KNOWN_KEYS) < _KNOWN_KEYS_MAX:
+        _KNOWN_KEYS[text] = agent
     return agent
 
 
