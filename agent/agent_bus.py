@@ -158,15 +158,11 @@ class ZenohAgentBus:
         def deliver(sample) -> None:
             callback(received(sample.payload))
 
-        # The callback runs on zenoh's receive thread (`indirect=False`, no thread wake-up
-        # per tick), right after that thread has put the tick's measurement into the ring
-        # (same link, same order), so the tick finds its measurement
-        # (tests/test_runtime_network.py compares two lockstep recordings byte for byte).
-        import zenoh
-
-        self._tick_subscriber = self._session.declare_subscriber(
-            self._keys.clock, zenoh.handlers.Callback(deliver, indirect=False)
-        )
+        # The callback runs on a thread zenoh-python starts for this subscriber, after
+        # zenoh's receive thread has put the tick's measurement into the ring (same link,
+        # same order), so the tick finds its measurement (tests/test_runtime_network.py
+        # compares two lockstep recordings byte for byte).
+        self._tick_subscriber = self._session.declare_subscriber(self._keys.clock, deliver)
 
     def close(self) -> None:
         for entity in (self._token, self._tick_subscriber, self._sense, self._cmd, self._status):

@@ -27,13 +27,9 @@ from swarm.runtime.run_config import RunConfig
 class TickFanout:
     """One subscriber on the bridge's clock; each tick goes to every hosted agent in turn.
 
-    The callback runs on zenoh's receive thread (`indirect=False`), as the echo floor's
-    answers do (tools/bench/echo_floor.py): the thread that has just put the tick's
-    measurements into the agents' rings (same link, same order), so each tick finds its
-    measurement. Handing the tick to a thread zenoh-python starts for the subscriber, as
-    before, cost a thread wake-up per tick, the larger part of the agent's CPU per tick
-    beyond its floor's (benchmarks/README.md). Its blocking puts wait for zenoh's send
-    threads, which a lockstep process keeps (no `use_one_network_thread`)."""
+    The callback runs on a thread zenoh-python starts for this subscriber, after zenoh's
+    receive thread has put the tick's measurements into the agents' rings (same link,
+    same order), so each tick finds its measurement."""
 
     def __init__(self, session, keys, agents):
         from swarm.agent.batch import LawBatch, batchable
@@ -41,11 +37,7 @@ class TickFanout:
         self.agents = list(agents)
         # plain agents answer in one pass: every law at once, then every command
         self._batch = LawBatch(self.agents) if batchable(self.agents) else None
-        import zenoh
-
-        self._subscriber = session.declare_subscriber(
-            keys.clock, zenoh.handlers.Callback(self._deliver, indirect=False)
-        )
+        self._subscriber = session.declare_subscriber(keys.clock, self._deliver)
 
     def _deliver(self, sample) -> None:
         self.deliver(received(sample.payload))
