@@ -405,11 +405,12 @@ def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper):
         time.sleep(0.001)
     for _, bus in pair:
         bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0), 2: (1.0, 1.0)}), at=time.monotonic())
-    deadline = time.monotonic() + 2.0
+    # a bound, not a speed: what is checked is the thread the commands left from
+    deadline = time.monotonic() + 20.0
     while len(publishers) < 2 and time.monotonic() < deadline:
         time.sleep(0.001)
     stop.set()
-    loop.join(2.0)
+    loop.join(20.0)
     assert publishers == [loop.ident, loop.ident]
 
 
