@@ -21,11 +21,9 @@ nobody reads; `docker compose down` removes the rest with the namespaces.
 
 from __future__ import annotations
 
-import json
 import os
 import select
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -33,6 +31,7 @@ from pathlib import Path
 
 from swarm.tools.errors import UserError
 from swarm.tools.launch import impair_kernel
+from swarm.tools.launch.delay_line import stop_delay_lines
 from swarm.tools.launch.impair_spec import Impairment
 from swarm.tools.processes import spawn
 
@@ -200,27 +199,8 @@ class ContainerImpairment:
             for argv in remove_commands(self.impairment, self.pids[name], self.iptables):
                 subprocess.run(argv, capture_output=True, timeout=20)
         self.applied = []
-        for process in self.delay_lines.values():
-            if process.poll() is None:
-                try:
-                    os.killpg(process.pid, signal.SIGTERM)
-                except (ProcessLookupError, PermissionError):
-                    pass
-        for name, process in self.delay_lines.items():
-            try:
-                process.wait(5)
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(process.pid, signal.SIGKILL)
-                except (ProcessLookupError, PermissionError):
-                    pass
-                process.wait(5)
-            for stream in (process.stdout, process.stderr):
-                stream.close()
-            try:
-                self.stats[name] = json.loads((self.stats_dir / f"{name}.json").read_text())
-            except (OSError, ValueError):
-                self.stats[name] = None
+        files = {name: self.stats_dir / f"{name}.json" for name in self.delay_lines}
+        self.stats.update(stop_delay_lines(self.delay_lines, files))
         self.delay_lines = {}
         for path in self.stats_dir.glob("*"):
             path.unlink(missing_ok=True)

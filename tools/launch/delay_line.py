@@ -39,6 +39,25 @@ SOCKET_BYTES = 16 * 1024 * 1024  # netlink receive buffer; a full one makes the 
 IDLE_WAKE = 0.5  # s between wake-ups with nothing held (a stop request wakes it at once)
 
 
+def stop_delay_lines(lines: dict, stats_files: dict) -> dict:
+    """Stop the delay-line processes `lines` (name -> Popen, each its own group): SIGTERM
+    (each lets its held packets go at once), SIGKILL after 5 s; then read the statistics
+    each wrote to `stats_files[name]` (None where it wrote none). Safe on exited ones."""
+    from swarm.tools.processes import stop_all
+
+    stop_all(lines.values(), grace=5.0)
+    stats = {}
+    for name, process in lines.items():
+        for stream in (process.stdout, process.stderr):
+            if stream is not None:
+                stream.close()
+        try:
+            stats[name] = json.loads(stats_files[name].read_text())
+        except (OSError, ValueError):
+            stats[name] = None
+    return stats
+
+
 def kernel_counters(queue: int) -> dict:
     """This namespace's /proc/net/netfilter/nfnetlink_queue row for `queue` (kernel drops)."""
     try:

@@ -36,6 +36,7 @@ from typing import Optional
 
 from swarm.tools.errors import UserError
 from swarm.tools.launch import impair_kernel
+from swarm.tools.launch.delay_line import stop_delay_lines
 from swarm.tools.launch.impair_spec import Impairment
 from swarm.tools.processes import spawn
 
@@ -328,31 +329,15 @@ class NetnsHosts:
             self._read_counters()
         except (OSError, subprocess.SubprocessError):
             pass
-        lines = {}
-        for process in self.delay_lines.values():
-            if process.poll() is None:
-                try:
-                    os.killpg(process.pid, signal.SIGTERM)
-                except (ProcessLookupError, PermissionError):
-                    pass
-        for namespace, process in self.delay_lines.items():
-            try:
-                process.wait(5)
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(process.pid, signal.SIGKILL)
-                except (ProcessLookupError, PermissionError):
-                    pass
-                process.wait(5)
-            name = namespace[len(self.prefix) + 1 :]
-            stats_file = getattr(self, "stats_dir", Path("/nonexistent")) / f"{name}.json"
-            try:
-                lines[name] = json.loads(stats_file.read_text())
-            except (OSError, ValueError):
-                lines[name] = None
-            for stream in (process.stdout, process.stderr):
-                if stream is not None:
-                    stream.close()
+        stats_dir = getattr(self, "stats_dir", Path("/nonexistent"))
+        files = {
+            namespace: stats_dir / f"{namespace[len(self.prefix) + 1 :]}.json"
+            for namespace in self.delay_lines
+        }
+        lines = {
+            namespace[len(self.prefix) + 1 :]: stats
+            for namespace, stats in stop_delay_lines(self.delay_lines, files).items()
+        }
         if lines:
             self.stats["delay_lines"] = lines
         self.delay_lines = {}
