@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 import pytest
 from hypothesis import settings
 from spawn_guard import pytest_runtest_makereport, pytest_runtest_protocol  # noqa: F401
@@ -14,6 +16,13 @@ pytest_plugins = ["pytester"]  # tests/test_tiers.py runs a small suite of its o
 settings.register_profile("ci", max_examples=CI_EXAMPLES, deadline=None)
 settings.register_profile("local", max_examples=examples(CI_EXAMPLES), deadline=None)
 settings.load_profile("ci" if CI else "local")
+
+# A suite started in the background of a script (`cmd &`, as a CI runner may) inherits
+# SIGINT ignored, and so would every process it starts: the tests that press Ctrl-C on
+# `swarm up`, `bridge` or `sweep` would then wait for nothing. Python's own handler here
+# becomes the default again in each child at exec, as in a shell's foreground.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(autouse=True)
