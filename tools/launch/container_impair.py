@@ -202,12 +202,7 @@ class ContainerImpairment:
         files = {name: self.stats_dir / f"{name}.json" for name in self.delay_lines}
         self.stats.update(stop_delay_lines(self.delay_lines, files))
         self.delay_lines = {}
-        for path in self.stats_dir.glob("*"):
-            path.unlink(missing_ok=True)
-        try:
-            self.stats_dir.rmdir()
-        except OSError:
-            pass
+        shutil.rmtree(self.stats_dir, ignore_errors=True)
 
     def _dropped(self, pid: int) -> int | None:
         listing = subprocess.run(

@@ -25,6 +25,7 @@ import json
 import os
 import re
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -345,12 +346,7 @@ class NetnsHosts:
             remove_namespace(namespace)
         self.made = []
         if getattr(self, "stats_dir", None) is not None:
-            for path in self.stats_dir.glob("*"):
-                path.unlink(missing_ok=True)
-            try:
-                self.stats_dir.rmdir()
-            except OSError:
-                pass
+            shutil.rmtree(self.stats_dir, ignore_errors=True)
             self.stats_dir = None
         deadline = time.monotonic() + 5
         while True:
