@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import importlib
 import sys
-from typing import Optional
+from contextlib import contextmanager
+from typing import Iterator, Optional
 
 import typer
 
 from swarm.runtime.exit_codes import EXIT_ERROR, EXIT_OK
-from swarm.tools.cli.main import VERBS
+from swarm.tools.cli.main import VERBS, interrupted
 from swarm.tools.errors import one_line_errors
 
 
@@ -39,12 +40,30 @@ class OneLineErrors(typer.core.TyperGroup):
             message = " ".join(error.format_message().split())
             print(f"error: {where}: {message}", file=sys.stderr)
             sys.exit(EXIT_ERROR)
-        except typer.Abort:  # click's form of a Ctrl-C before a verb took over its signals
-            print("error: interrupted", file=sys.stderr)
-            sys.exit(EXIT_ERROR)
+        except typer.Abort:  # a Ctrl-C before a verb took over its signals (below)
+            interrupted()
         if not standalone_mode:
             return result
         sys.exit(result if isinstance(result, int) else EXIT_OK)
+
+    # typer turns a KeyboardInterrupt into a silent exit 130 (typer.Exit), which a verb's
+    # own status could not be told from: a Ctrl-C is made an Abort before typer sees it,
+    # both while the command line is read and while the verb runs.
+    def make_context(self, *args, **kwargs):
+        with _interrupt_as_abort():
+            return super().make_context(*args, **kwargs)
+
+    def invoke(self, ctx):
+        with _interrupt_as_abort():
+            return super().invoke(ctx)
+
+
+@contextmanager
+def _interrupt_as_abort() -> Iterator[None]:
+    try:
+        yield
+    except KeyboardInterrupt as interrupt:
+        raise typer.Abort() from interrupt
 
 
 def _usage_name(argument) -> str:

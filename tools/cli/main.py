@@ -99,19 +99,25 @@ def main() -> None:
                 _exit_now(stop.code)
             raise
     except KeyboardInterrupt:  # before click runs, or after it returned
-        import signal
-
-        # A second Ctrl-C now would escape this handler, and Python would die of the
-        # signal (exit 130): the first one is being handled.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        print("error: interrupted", file=sys.stderr)
-        sys.exit(EXIT_ERROR)
+        interrupted()
     except BrokenPipeError:  # the reader of our stdout went away (`| head -1`)
         from swarm.tools.errors import drop_stdout
 
         drop_stdout()
         print("error: stdout closed before the output ended", file=sys.stderr)
         sys.exit(EXIT_ERROR)
+
+
+def interrupted() -> None:
+    """A Ctrl-C before a verb took over its signals: one line, exit 1 (docs/running.md,
+    "Stopping")."""
+    import signal
+
+    # A second Ctrl-C now would escape this handler, and Python would die of the
+    # signal (exit 130): the first one is being handled.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    print("error: interrupted", file=sys.stderr)
+    sys.exit(EXIT_ERROR)
 
 
 # Verbs whose process, once done, ends without tearing its modules down: a sweep holds
