@@ -130,7 +130,7 @@ def test_the_build_context_installs_every_module_and_the_swarm_command(tmp_path)
     with zipfile.ZipFile(wheel) as archive:
         names = set(archive.namelist())
         (entry_points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
-        assert "swarm = swarm.tools.cli.main:main" in archive.read(entry_points).decode()
+        assert "swarm = swarm.tools.cli.entry:main" in archive.read(entry_points).decode()
     # each folder installs as swarm/<folder>/ (the namespace of pyproject.toml)
     sources = {f"swarm/{f}" for f in files if f.endswith(".py") and f.split("/")[0] in PACKAGES}
     missing = sorted(sources - names)

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import os
 
-import harness
 import pytest
+
+import harness
 
 pytestmark = pytest.mark.network
 

@@ -29,7 +29,7 @@ def swarm_command() -> list[str]:
     return [
         sys.executable,
         "-c",
-        "import sys; from swarm.tools.cli.main import main; sys.argv[0] = 'swarm'; main()",
+        "import sys; from swarm.tools.cli.entry import main; sys.argv[0] = 'swarm'; main()",
     ]
 
 

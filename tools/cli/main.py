@@ -3,7 +3,8 @@ registers itself in the typer app (tools/cli/app.py). A process imports only the
 its own verb, and heavy imports stay inside the commands, so that spawning a `swarm agent`
 process stays cheap (docs/performance.md, "Start-up"). The processes `swarm up` starts skip
 typer altogether when their command line is well formed (tools/launch/lean_entry.py), and
-`swarm --help` prints the help typer would (tools/cli/help_text.py)."""
+`swarm --help` prints the help typer would (tools/cli/help_text.py). The console script
+reaches `main` through tools/cli/entry.py, which covers a Ctrl-C while this module loads."""
 
 from __future__ import annotations
 
