@@ -311,9 +311,14 @@ def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> d
         if record:
             args += ["--record", str(procs.directory / "run.mcap")]
         bridge = procs.bridge(path, *args, *face)
-        procs.agents(path, range(1, len(config.triangles) + 3), bridge, "--lockstep", *face)
+        agents = procs.agents(
+            path, range(1, len(config.triangles) + 3), bridge, "--lockstep", *face
+        )
         started, _ = bridge.wait_event(bridge_events.Start, timeout=90)
         finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
+        # Stopped as `swarm up` stops them: their final statuses come at once, and the
+        # bridge's verdict does not wait out the whole --finish-grace for agents still running.
+        procs.stop(agents.values())
         _, verdict = bridge.wait_event(bridge_events.Verdict, timeout=30)
     wall = finished - started
     plant = float(event.t or seconds)
