@@ -167,7 +167,10 @@ def drive(
         if ros2 is not None:
             from swarm.agent.ros2_bus import Ros2TickFanout
 
-            fanouts = [Ros2TickFanout(session, ros2, agents, agents[0].bus.rate_hz)]
+            fanouts = [
+                Ros2TickFanout(s, ros2, members, members[0].bus.rate_hz)
+                for s, members in groups or [(session, agents)]
+            ]
         else:
             fanouts = [TickFanout(s, keys, members) for s, members in groups or [(session, agents)]]
         try:
@@ -247,7 +250,7 @@ def main(
         if identities is not None:
             _drive_secured_host(
                 stack, config, formation, ids, keys, connect, identities, lockstep, stop,
-                connect_timeout, on_connected,
+                connect_timeout, on_connected, names,
             )  # fmt: skip
             return
         session = open_with_retry(zconf, connect_timeout, stop.is_set)
@@ -263,9 +266,11 @@ def main(
 
 
 def _drive_secured_host(
-    stack, config, formation, ids, keys, connect, identities, lockstep, stop, timeout, on_connected
-) -> None:
-    """`swarm host --secure`: one session per agent, each opened with that agent's identity."""
+    stack, config, formation, ids, keys, connect, identities, lockstep, stop, timeout, on_connected,
+    ros2=None,
+) -> None:  # fmt: skip
+    """`swarm host --secure`: one session per agent, each opened with that agent's identity
+    (with `ros2`, each agent's node then on a session, a context, of its own)."""
     from swarm.runtime.secure import secured_client
     from swarm.runtime.session import open_with_retry, zenoh_config
 
@@ -281,9 +286,11 @@ def _drive_secured_host(
         if session is None:
             return
         stack.callback(session.close)
-        members = stack.enter_context(hosted(session, keys, formation, [agent_id], lockstep))
+        members = stack.enter_context(
+            hosted(session, keys, formation, [agent_id], lockstep, ros2=ros2)
+        )
         groups.append((session, members))
         agents += members
     if on_connected is not None:
         on_connected()
-    drive(groups[0][0], keys, agents, lockstep, stop, groups=groups)
+    drive(groups[0][0], keys, agents, lockstep, stop, groups=groups, ros2=ros2)

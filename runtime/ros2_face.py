@@ -68,6 +68,7 @@ class Ros2Names:
         return f"{self.agent_namespace(agent)}/neighbors"
 
     clock = "/clock"
+    bridge_node = "swarm_bridge"  # the bridge's node, `/<ns>/swarm_bridge`
 
     @property
     def state(self) -> str:

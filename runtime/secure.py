@@ -31,8 +31,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional
 
+from swarm.runtime import ros2_acl
 from swarm.runtime.errors import SwarmRuntimeError
 from swarm.runtime.keys import BRIDGE, Keys
+from swarm.runtime.ros2_face import Ros2Names
 
 MANIFEST = "secure.json"
 ROUTER_CONFIG = "router.json5"
@@ -54,6 +56,8 @@ ROUTER_MAX_MESSAGE_BYTES = 1 << 20
 
 # Every message kind zenoh's ACL knows; a rule names the ones it allows.
 PUB = ["put", "delete"]
+WATCH = ["declare_liveliness_subscriber", "liveliness_query"]  # ingress: watching tokens
+WATCHED = ["liveliness_token", "reply"]  # egress: the tokens (and a query's replies) it gets
 
 
 class SecureError(SwarmRuntimeError, ValueError):
@@ -86,6 +90,7 @@ def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
     sample passes only when its sender may send it and its receiver may receive it.
     """
     agent_ids = list(agent_ids)
+    ros2 = Ros2Names(keys.run)  # the same run on the ROS 2 face (runtime/ros2_acl.py)
     every_sense = f"{keys.prefix}/agent/*/sense"
     rules: list[dict] = []
     subjects: list[dict] = []
@@ -116,6 +121,7 @@ def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
                     ["declare_subscriber"],
                     [*own_out, keys.every_cmd, keys.every_status],
                 ),
+                *_ros2_agent_rules(me, ros2, agent),
             ],
         )
     bridge_out = [every_sense, keys.clock, keys.state]
@@ -140,6 +146,7 @@ def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
                 ["liveliness_token", "reply"],
                 [keys.every_alive],
             ),
+            *_ros2_bridge_rules(ros2),
         ],
     )
     viewer_in = [keys.state, keys.every_status]
@@ -148,9 +155,10 @@ def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
         [
             _rule("viewer-subscribe", ["ingress"], ["declare_subscriber"], viewer_in),
             _rule("viewer-receive", ["egress"], ["put"], viewer_in),
+            *_ros2_viewer_rules(ros2),
         ],
     )
-    everything = [f"{keys.prefix}/**"]
+    everything = [f"{keys.prefix}/**", *ros2_acl.everything(ros2)]
     all_messages = [
         "put",
         "delete",
@@ -170,6 +178,59 @@ def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
         "subjects": subjects,
         "policies": policies,
     }
+
+
+def _ros2_agent_rules(me: str, ros2: Ros2Names, agent: int) -> list[dict]:
+    """Agent k on the ROS 2 face (`--ros2`): its own topics and tokens, and the graph."""
+    own_out, own_in = ros2_acl.agent_puts(ros2, agent), ros2_acl.agent_subscribes(ros2, agent)
+    graph = [ros2_acl.graph(ros2)]
+    return [
+        _rule(f"{me}-ros2-put", ["ingress"], PUB, own_out),
+        _rule(
+            f"{me}-ros2-tokens",
+            ["ingress"],
+            ["liveliness_token"],
+            ros2_acl.agent_tokens(ros2, agent),
+        ),
+        _rule(f"{me}-ros2-subscribe", ["ingress"], ["declare_subscriber"], own_in),
+        _rule(f"{me}-ros2-receive", ["egress"], ["put"], own_in),
+        _rule(
+            f"{me}-ros2-interest",
+            ["egress"],
+            ["declare_subscriber"],
+            [*own_out, *ros2_acl.bridge_subscribes(ros2)],
+        ),
+        _rule(f"{me}-ros2-watch", ["ingress"], WATCH, graph),
+        _rule(f"{me}-ros2-watch-receive", ["egress"], WATCHED, graph),
+    ]
+
+
+def _ros2_bridge_rules(ros2: Ros2Names) -> list[dict]:
+    """The bridge on the ROS 2 face: every agent's neighbors, /clock, state; every cmd_vel."""
+    out, into = ros2_acl.bridge_puts(ros2), ros2_acl.bridge_subscribes(ros2)
+    graph = [ros2_acl.graph(ros2)]
+    return [
+        _rule("bridge-ros2-put", ["ingress"], PUB, out),
+        _rule("bridge-ros2-subscribe", ["ingress"], ["declare_subscriber"], into),
+        _rule("bridge-ros2-receive", ["egress"], ["put"], into),
+        _rule("bridge-ros2-interest", ["egress"], ["declare_subscriber"], out),
+        _rule(
+            "bridge-ros2-tokens", ["ingress"], ["liveliness_token"], ros2_acl.bridge_tokens(ros2)
+        ),
+        _rule("bridge-ros2-watch", ["ingress"], WATCH, graph),
+        _rule("bridge-ros2-watch-receive", ["egress"], WATCHED, graph),
+    ]
+
+
+def _ros2_viewer_rules(ros2: Ros2Names) -> list[dict]:
+    """A viewer on the ROS 2 face: the state's PoseArray, and the graph (to find it)."""
+    into, graph = ros2_acl.viewer_subscribes(ros2), [ros2_acl.graph(ros2)]
+    return [
+        _rule("viewer-ros2-subscribe", ["ingress"], ["declare_subscriber"], into),
+        _rule("viewer-ros2-receive", ["egress"], ["put"], into),
+        _rule("viewer-ros2-watch", ["ingress"], WATCH, graph),
+        _rule("viewer-ros2-watch-receive", ["egress"], WATCHED, graph),
+    ]
 
 
 def router_config(

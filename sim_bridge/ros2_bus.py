@@ -43,7 +43,6 @@ from swarm.sim_bridge.bridge_bus import (
     undeclare_all,
 )
 
-NODE_NAME = "swarm_bridge"
 NOT_A_CMD = b"{}"  # what the bridge is handed for a sample it cannot use: counted malformed
 
 
@@ -81,7 +80,7 @@ class Ros2BridgeBus:
         # lines found on zenoh's threads, said on the bridge's (`take_liveliness`), so that
         # they never interleave with its own report lines
         self._lines: queue.SimpleQueue[str] = queue.SimpleQueue()
-        self.node = Ros2Node(session, names, names.namespace, NODE_NAME)
+        self.node = Ros2Node(session, names, names.namespace, names.bridge_node)
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         batched = dict(
             express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME

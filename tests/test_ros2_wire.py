@@ -336,15 +336,9 @@ def test_ros_name_tokens():
             "error: --misbehave: not yet",
         ),
         (
-            ("host", "configs/triangle.yaml", "--ids", "1-3", "--ros2", "--secure", "x"),
-            "error: --secure: not yet",
-        ),
-        (("up", "configs/triangle.yaml", "--ros2", "--secure", "x"), "error: --secure: not yet"),
-        (
             ("up", "configs/triangle.yaml", "--ros2", "--exchange", "peer"),
             "error: --ros2: not yet with exchange: peer",
         ),
-        (("bridge", "configs/triangle.yaml", "--ros2", "--secure", "x"), "error: --secure: not"),
     ],
 )
 def test_what_ros2_does_not_do_yet_is_one_line(args, expected):

@@ -71,7 +71,8 @@ def test_init_again_rotates_every_password(tmp_path):
 
 def _allowed(acl: dict, identity: str, flow: str, message: str) -> set[str]:
     (policy,) = [p for p in acl["policies"] if p["subjects"] == [identity]]
-    rules = [r for r in acl["rules"] if r["id"] in policy["rules"]]
+    # the JSON keys' rules (the ROS 2 face's are tests/test_ros2_secure.py's)
+    rules = [r for r in acl["rules"] if r["id"] in policy["rules"] and "-ros2-" not in r["id"]]
     return {
         key
         for r in rules
