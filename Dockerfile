@@ -13,6 +13,9 @@ ENV PYTHONUNBUFFERED=1 \
 # PIP_OPTIONS: more `pip install` flags, e.g. "--no-index --no-build-isolation" for a base
 # that already holds the dependencies and the build backend (an offline build).
 ARG PIP_OPTIONS=""
+# EXTRAS: the project's extras, e.g. "[ros2]" (what `swarm compose --ros2` builds with, for
+# the ROS 2 face's xxhash); empty: the core install. (No file in / matches it as a glob.)
+ARG EXTRAS=""
 
 WORKDIR /app
 COPY . /app
@@ -22,7 +25,7 @@ COPY . /app
 # DL3013 (pin pip versions): it installs this project; its dependencies are pinned by range in pyproject.toml.
 # SC2086: $PIP_OPTIONS is split into flags on purpose.
 # hadolint ignore=DL3013,SC2086
-RUN python3 -m pip install --no-cache-dir $PIP_OPTIONS /app \
+RUN python3 -m pip install --no-cache-dir $PIP_OPTIONS /app$EXTRAS \
     && useradd --no-log-init --create-home --uid 10001 --gid 0 swarm \
     && mkdir -p /data \
     && chown 10001:0 /data \

@@ -312,3 +312,72 @@ def test_compose_exchange_bad_input_is_one_line(tmp_path, extra, line):
     assert result.exit_code == 1 and not (tmp_path / "c.yml").exists()
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(line), result.output
+
+
+def test_compose_ros2_runs_every_service_on_the_ros2_face_from_an_image_with_the_extra(tmp_path):
+    """`swarm compose --ros2`: the bridge and our agents get --ros2 (checked by the real
+    CLI), the image is built with the `ros2` extra under a tag of its own, and a foreign
+    agent (a ROS 2 node's image) gets the environment that points rmw_zenoh at the router;
+    with --secure, its identity file as its session config."""
+    from swarm.tools.cli.cmd_deploy import DEFAULT_IMAGE
+    from swarm.tools.launch.foreign_agents import COMPOSE_ZENOH_CONFIG
+
+    template = "ros2 run my_pkg agent --ros-args -r __ns:={ros_namespace}"
+    compose = generated(
+        tmp_path,
+        str(ROOT / "configs/triangle.yaml"),
+        "--ros2",
+        "--agent-cmd-for",
+        f"3={template}",
+        "--agent-image",
+        "my-ros-node:jazzy",
+    )
+    ours = [*compose.role("bridge").values(), *compose.role("agent").values()]
+    ours = [s for s in ours if s["command"][0] == "swarm"]
+    assert len(ours) == 3  # the bridge, agents 1 and 2
+    for service in ours:
+        path, params = parse_with_real_cli(compose.host_argv(service, tmp_path))
+        assert params["ros2"] is True, path
+        assert service["image"] == f"{DEFAULT_IMAGE}-ros2"
+        assert service["build"]["args"] == {"EXTRAS": "[ros2]"}
+    assert (tmp_path / "elsewhere" / service["build"]["context"] / "Dockerfile").is_file()
+    node = compose.services["agent-3"]
+    assert node["image"] == "my-ros-node:jazzy" and "build" not in node
+    assert node["command"][-1] == "__ns:=/triangle/agent_3"
+    assert node["environment"] == {
+        "RMW_IMPLEMENTATION": "rmw_zenoh_cpp",
+        "ZENOH_SESSION_CONFIG_URI": COMPOSE_ZENOH_CONFIG,
+        "ZENOH_CONFIG_OVERRIDE": 'connect/endpoints=["tcp/router:7447"];'
+        "scouting/multicast/enabled=false",
+    }
+    assert {c["target"] for c in node["configs"]} >= {COMPOSE_ZENOH_CONFIG}
+    assert compose.path.read_text().splitlines()[0].count(" --ros2") == 1
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    assert 'ARG EXTRAS=""' in dockerfile and "/app$EXTRAS" in dockerfile
+
+    secure = tmp_path / "secure"
+    assert (
+        run_swarm(
+            "secure", "init", str(ROOT / "configs/triangle.yaml"), "--out", str(secure)
+        ).exit_code
+        == 0
+    )
+    secured = generated(
+        tmp_path, str(ROOT / "configs/triangle.yaml"), "--ros2", "--secure", str(secure),
+        "--agent-cmd-for", f"3={template}",
+    )  # fmt: skip
+    bridge = secured.services["bridge"]["command"]
+    assert "--ros2" in bridge and flag_values(bridge, "--secure") == ["/run/secrets"]
+    env = secured.services["agent-3"]["environment"]
+    assert env["ZENOH_SESSION_CONFIG_URI"] == "/run/secrets/agent-3.json5"
+
+
+def test_compose_ros2_with_peer_mode_is_one_line_not_yet(tmp_path):
+    config = tmp_path / "four.yaml"
+    config.write_text(FOUR_PEER)
+    result = run_swarm(
+        "compose", str(config), "--ros2", "--exchange", "peer", "-o", str(tmp_path / "c.yml")
+    )
+    assert result.exit_code == 1 and not (tmp_path / "c.yml").exists()
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --ros2: not yet with exchange: peer")

@@ -330,7 +330,6 @@ def test_ros_name_tokens():
 @pytest.mark.parametrize(
     "args, expected",
     [
-        (("compose", "configs/triangle.yaml", "--ros2"), "error: --ros2: not yet for compose"),
         (
             ("up", "configs/triangle.yaml", "--ros2", "--misbehave", "3:ignore-sigterm"),
             "error: --misbehave: not yet",

@@ -121,6 +121,10 @@ def _image_tag() -> str:
 
 
 DEFAULT_IMAGE = f"swarm-formation:{_image_tag()}"
+# `--ros2`: the same Dockerfile with the `ros2` extra (xxhash, for rmw_zenoh's GIDs), under
+# a tag of its own, so that an image built without it is never taken for it
+ROS2_IMAGE = f"{DEFAULT_IMAGE}-ros2"
+ROS2_EXTRAS = "[ros2]"
 
 
 def compose(
@@ -158,7 +162,12 @@ def compose(
         help="kernel impairments on the containers' links: checked here, applied once the "
         "project is up by `swarm compose-impair` (docs/containers.md)",
     ),
-    ros2: bool = typer.Option(False, "--ros2", help="the ROS 2 face (docs/ros2.md): not yet"),
+    ros2: bool = typer.Option(
+        False,
+        "--ros2",
+        help="the ROS 2 face (docs/ros2.md) in every service; its image is built with the "
+        "ros2 extra, tagged -ros2",
+    ),
     exchange: Optional[str] = typer.Option(
         None,
         "--exchange",
@@ -175,9 +184,6 @@ def compose(
 
         with user_errors(ValueError, prefix="--impair"):
             impair = parse(impair).text()
-    if ros2:
-        fail("--ros2: not yet for compose (run swarm up --ros2, or bridge/agent --ros2 by hand)")
-
     if compat not in COMPAT_LEVELS:
         fail(f"--compat: {compat!r} is not one of {', '.join(COMPAT_LEVELS)}")
     if sites is None:
@@ -195,6 +201,12 @@ def compose(
             formation_config = with_overrides(formation_config, exchange=exchange)
         except ConfigError as error:
             fail(f"--exchange {exchange}: {error.lines[0]}")
+    if ros2:
+        from swarm.tools.launch.run_verbs import check_ros2
+
+        check_ros2(ros2, formation_config)
+        if image == DEFAULT_IMAGE:
+            image = ROS2_IMAGE
     formation = Formation(formation_config)
     out_dir = (output.parent if output else Path.cwd()).resolve()
     if sites > formation.n:
@@ -240,6 +252,7 @@ def compose(
         beside=beside,
         inline_stem=output.stem if output else "compose",
         exchange=exchange,
+        ros2=ros2,
     )
     if output is None:
         typer.echo(text, nl=False)
@@ -301,7 +314,11 @@ def router_command(connect: list[str], lowlatency: bool = False) -> list[str]:
 
 
 def bridge_command(
-    config_path: str, connect: list[str], record: str, exchange: Optional[str] = None
+    config_path: str,
+    connect: list[str],
+    record: str,
+    exchange: Optional[str] = None,
+    ros2: bool = False,
 ) -> list[str]:
     # Runs until the formation has converged (then 1 s more), so `docker compose up
     # --exit-code-from bridge` exits with the verdict: 0 converged, 3 not within 60 s.
@@ -312,14 +329,19 @@ def bridge_command(
         record=record,
         until_converged=True,
         exchange=exchange,
+        ros2=ros2,
     )
     return ["swarm", *flags]
 
 
 def agent_command(
-    config_path: str, agent: int, connect: list[str], exchange: Optional[str] = None
+    config_path: str,
+    agent: int,
+    connect: list[str],
+    exchange: Optional[str] = None,
+    ros2: bool = False,
 ) -> list[str]:
-    line = argv("agent", config_path, agent_id=agent, connect=connect, exchange=exchange)
+    line = argv("agent", config_path, agent_id=agent, connect=connect, exchange=exchange, ros2=ros2)
     return ["swarm", *line]
 
 
@@ -351,16 +373,20 @@ def compose_document(
     sites: int,
     image: str,
     exchange: Optional[str] = None,
+    ros2: bool = False,
 ) -> dict:
     """The compose file as a dict. config_source: the formation file, relative to the compose
     file. `exchange`: --exchange, passed on to the bridge and every agent (the mounted file
-    is the user's own, unchanged)."""
+    is the user's own, unchanged). `ros2`: the bridge and every agent speak the ROS 2 face
+    (docs/ros2.md), from an image built with the `ros2` extra."""
     name = formation.config.name
     record = recording_path(name)
     lowlatency = formation.config.transport.lowlatency
     base = {"image": image}
     if build_context is not None:
-        base["build"] = build_context
+        base["build"] = (
+            {"context": build_context, "args": {"EXTRAS": ROS2_EXTRAS}} if ros2 else build_context
+        )
     mount = [{"source": "formation", "target": CONFIG_TARGET}]
     healthy_router = {"router": {"condition": "service_healthy"}}
 
@@ -386,7 +412,9 @@ def compose_document(
         }
     services["bridge"] = {
         **base,
-        "command": bridge_command(CONFIG_TARGET, [router_endpoint("router")], record, exchange),
+        "command": bridge_command(
+            CONFIG_TARGET, [router_endpoint("router")], record, exchange, ros2
+        ),
         "configs": mount,
         "volumes": [f"recordings:{RECORDINGS_DIR}"],
         "depends_on": healthy_router,
@@ -404,7 +432,7 @@ def compose_document(
             depends_on[site_router(site)] = {"condition": "service_healthy", "required": False}
         services[f"agent-{agent}"] = {
             **base,
-            "command": agent_command(CONFIG_TARGET, agent, connect, exchange),
+            "command": agent_command(CONFIG_TARGET, agent, connect, exchange, ros2),
             "configs": mount,
             "depends_on": depends_on,
             "restart": "on-failure",
@@ -445,6 +473,7 @@ def compose_text(
     beside: Optional[dict] = None,
     inline_stem: str = "compose",
     exchange: Optional[str] = None,
+    ros2: bool = False,
 ) -> str:
     """The compose file as written: a header saying how it was made, then the YAML."""
     import os
@@ -457,7 +486,7 @@ def compose_text(
 
     build_context = relative(PROJECT_ROOT) if (PROJECT_ROOT / "Dockerfile").is_file() else None
     document = compose_document(
-        formation, relative(config_path), build_context, sites, image, exchange
+        formation, relative(config_path), build_context, sites, image, exchange, ros2
     )
     if secure is not None:
         from swarm.tools.deploy.secure_compose import secure_document
@@ -473,14 +502,16 @@ def compose_text(
             agent_image,
             router_endpoint("router"),
             secure=secure is not None,
+            ros2=ros2,
         )
     made_by = f"swarm compose {config_path.as_posix()}"
     made_by += f" --sites {sites}" if sites != 2 else ""
-    made_by += f" --image {image}" if image != DEFAULT_IMAGE else ""
+    made_by += f" --image {image}" if image != (ROS2_IMAGE if ros2 else DEFAULT_IMAGE) else ""
     made_by += f" --secure {secure.as_posix()}" if secure is not None else ""
     made_by += f" --compat {compat}" if compat != "v2" else ""
     made_by += " --agent-cmd ..." if foreign is not None else ""
     made_by += f" --exchange {exchange}" if exchange is not None else ""
+    made_by += " --ros2" if ros2 else ""
     header = [
         f"# Generated by `{made_by}` for formation "
         f"{formation.config.name!r} ({formation.n} agents); regenerate rather than edit.",

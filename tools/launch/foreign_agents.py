@@ -208,6 +208,19 @@ class ForeignAgents:
         return {"stdout": handle, "stderr": subprocess.STDOUT}
 
 
+def ros2_environment(router: str, zenoh_config: str) -> dict[str, str]:
+    """What points an rmw_zenoh_cpp node at `router` (docs/ros2.md, "Pointing a node at the
+    run"): its session config (`{zenoh_config}`: client mode, and in a secured run its
+    user and password) and the router's endpoint on top of it."""
+    return {
+        "RMW_IMPLEMENTATION": "rmw_zenoh_cpp",
+        "ZENOH_SESSION_CONFIG_URI": zenoh_config,
+        "ZENOH_CONFIG_OVERRIDE": (
+            f'connect/endpoints=["{router}"];scouting/multicast/enabled=false'
+        ),
+    }
+
+
 COMPOSE_CONFIG_JSON = "/etc/swarm/formation.json"
 COMPOSE_ZENOH_CONFIG = "/etc/swarm/zenoh.json5"  # {zenoh_config} of a compose file without --secure
 COMPOSE_SECRETS = "/run/secrets"  # where compose mounts a service's secrets
@@ -220,12 +233,15 @@ def compose_foreign_agents(
     image: Optional[str],
     router: str,
     secure: bool = False,
+    ros2: bool = False,
 ) -> None:
     """`swarm compose --agent-cmd ...`: the foreign agents' services run the template (in
     `image`, if given) against the main router, with the config as JSON mounted at
     COMPOSE_CONFIG_JSON. Compose runs on the wall clock ({lockstep} is false).
     `{zenoh_config}`: with `secure`, the agent's identity among its secrets (which
-    `secure_document` gave it); else a plain client config mounted at COMPOSE_ZENOH_CONFIG."""
+    `secure_document` gave it); else a plain client config mounted at COMPOSE_ZENOH_CONFIG.
+    `ros2`: each also gets the environment that points an rmw_zenoh node at the router
+    (`ros2_environment`), so a ROS 2 node's image runs as is."""
     from swarm.runtime.keys import run_id_from_name
     from swarm.runtime.secure import agent_identity
 
@@ -252,6 +268,8 @@ def compose_foreign_agents(
         if not secure:
             service["configs"].append({"source": "zenoh-client", "target": COMPOSE_ZENOH_CONFIG})
         service["labels"]["swarm.agent-cmd"] = "yes"
+        if ros2:
+            service["environment"] = ros2_environment(router, zenoh_config)
     document["configs"]["formation-json"] = {"content": json.dumps(config.model_dump(mode="json"))}
     if not secure:
         document["configs"]["zenoh-client"] = {"content": json.dumps(PLAIN_SESSION)}
