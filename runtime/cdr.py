@@ -1,4 +1,4 @@
-"""CDR, by hand, for the four message types of the ROS 2 face (docs/ros2.md).
+"""CDR, by hand, for the message types of the ROS 2 face (docs/ros2.md).
 
 ROS 2 payloads are OMG CDR (XCDR1, what Fast-CDR writes for rmw_zenoh): a 4-byte
 encapsulation header (`00 01 00 00`: little endian), then each field at an offset
@@ -373,3 +373,56 @@ def decode_pose_array(payload) -> tuple[float, str, list[tuple[float, float]]]:
         frame_id,
         [(values[7 * i], values[7 * i + 1]) for i in range(n)],
     )
+
+
+# ---- peer mode: swarm_interfaces/msg/PeerState and Localisation --------------------------------
+# Both are a Header in the `map` frame, then fixed fields: one struct each (offsets from the
+# body's start: the frame_id "map" ends at 16, so the uint64 after it needs no padding, and
+# PeerState's uint32 id is padded to 24).
+
+_PEER_STATE = struct.Struct("<iII4sI4xQ3d")
+_LOCALISATION = struct.Struct("<iII4sQ3dd")
+_MAP = _FRAME_MAP + b"\x00"
+
+
+def encode_peer_state(agent: int, seq: int, t: float, x: float, y: float) -> bytes:
+    sec, nanosec = time_of(t)
+    return HEADER_LE + _PEER_STATE.pack(sec, nanosec, 4, _MAP, agent, seq, x, y, 0.0)
+
+
+def encode_localisation(seq: int, t: float, x: float, y: float, heading: float) -> bytes:
+    sec, nanosec = time_of(t)
+    return HEADER_LE + _LOCALISATION.pack(sec, nanosec, 4, _MAP, seq, x, y, 0.0, heading)
+
+
+def _stamp_and_frame(r: _Reader, what: str) -> tuple[float, str]:
+    sec, nanosec = r.take("iI", 4)
+    if sec < 0 or nanosec >= NS:
+        raise DecodeError(f"{what}: stamp {sec} s {nanosec} ns is not a plant time")
+    return seconds_of(sec, nanosec), r.string()
+
+
+def _finite_in_range(what: str, *values: float) -> None:
+    if not all(-MAX_ABS <= v <= MAX_ABS for v in values):  # also false for NaN
+        raise DecodeError(f"{what}: a number that is not finite within +-{MAX_ABS:g}")
+
+
+def decode_peer_state(payload) -> tuple[int, int, float, float, float]:
+    """(id, seq, t, x, y) of a PeerState (either byte order, any frame_id), or DecodeError."""
+    r = _Reader(payload, "peer_state")
+    t, _frame = _stamp_and_frame(r, "peer_state")
+    (agent,) = r.take("I", 4)
+    (seq,) = r.take("Q", 8)
+    x, y, _z = r.take("3d", 8)
+    _finite_in_range("peer_state", x, y)
+    return agent, seq, t, x, y
+
+
+def decode_localisation(payload) -> tuple[int, float, float, float, float]:
+    """(seq, t, x, y, heading) of a Localisation, or DecodeError."""
+    r = _Reader(payload, "localisation")
+    t, _frame = _stamp_and_frame(r, "localisation")
+    (seq,) = r.take("Q", 8)
+    x, y, _z, heading = r.take("4d", 8)
+    _finite_in_range("localisation", x, y, heading)
+    return seq, t, x, y, heading

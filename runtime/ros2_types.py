@@ -30,6 +30,29 @@ geometry_msgs/Point[] rel  # p_neighbour - p_self in the body frame (z = 0)
 uint32[] unseen            # neighbours out of sensor range at this measurement
 """
 
+# Peer mode's two (docs/ros2.md, "Peer mode"): no standard message carries a sender's id
+# with its estimate, nor a fix with its tick and an exact heading (a PoseStamped's
+# quaternion would not give the heading back bit for bit).
+PEER_STATE_MSG = """\
+# One agent's broadcast of itself in peer mode (exchange: peer), in the world frame.
+# Published by the agent on /<ns>/agent_<id>/peer at every tick it has a fix; the
+# bridge's channel hands it, unchanged, to each child of the sender on
+# /<ns>/agent_<child>/heard (or, peer_carriage: direct, the children subscribe to it).
+std_msgs/Header header        # stamp: plant time of the fix it carries; frame_id: map
+uint32 id                     # the sender
+uint64 seq                    # the sender's tick (lockstep: the bridge's tick)
+geometry_msgs/Point position  # the sender's estimated position, world frame (z = 0)
+"""
+LOCALISATION_MSG = """\
+# An agent's own localisation in peer mode (exchange: peer): its estimated position and
+# the heading of its own frame, errors included, in the world frame. Published by the
+# bridge on /<ns>/agent_<id>/loc at every control tick, in place of neighbors.
+std_msgs/Header header        # stamp: plant time of the fix; frame_id: map
+uint64 seq                    # the bridge's control tick of the fix
+geometry_msgs/Point position  # the agent's estimated position, world frame (z = 0)
+float64 heading               # the estimated orientation of its own frame (rad; world -> own frame: a rotation by -heading)
+"""
+
 _TIME = "int32 sec\nuint32 nanosec\n"
 _HEADER = "builtin_interfaces/Time stamp\nstring frame_id\n"
 _POINT = "float64 x\nfloat64 y\nfloat64 z\n"
@@ -99,7 +122,27 @@ NEIGHBORS = RosType(
     ),
 )
 
-TYPES = {t.name: t for t in (TWIST, CLOCK, POSE_ARRAY, NEIGHBORS)}
+_STAMPED_POINT = (
+    ("std_msgs/Header", _HEADER),
+    ("builtin_interfaces/Time", _TIME),
+    ("geometry_msgs/Point", _POINT),
+)
+PEER_STATE = RosType(
+    "swarm_interfaces/msg/PeerState",
+    "RIHS01_213579db0e497b5ea29ab627791663ac82f404a0deaf02602928ae0b5bdd6ca2",
+    PEER_STATE_MSG,
+    _STAMPED_POINT,
+)
+LOCALISATION = RosType(
+    "swarm_interfaces/msg/Localisation",
+    "RIHS01_84e0a3490e0e93ed21cde0a7f048c4a688057458adb5b87d281afdc9ec7d9b32",
+    LOCALISATION_MSG,
+    _STAMPED_POINT,
+)
+
+TYPES = {t.name: t for t in (TWIST, CLOCK, POSE_ARRAY, NEIGHBORS, PEER_STATE, LOCALISATION)}
+# the package's own, with their .msg files in examples/ros2_interfaces/swarm_interfaces/msg/
+OWN_TYPES = (NEIGHBORS, PEER_STATE, LOCALISATION)
 
 
 def type_of_dds_name(dds_name: str) -> str:

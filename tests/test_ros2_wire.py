@@ -37,8 +37,8 @@ MS_EXAMPLE = (
 @pytest.fixture(scope="module", params=["ROS2_JAZZY", "ROS2_KILTED"])
 def store(request):
     s = rosbags_typesys.get_typestore(getattr(rosbags_typesys.Stores, request.param))
-    n = ros2_types.NEIGHBORS
-    s.register(rosbags_typesys.get_types_from_msg(n.msg, n.name))
+    for n in ros2_types.OWN_TYPES:
+        s.register(rosbags_typesys.get_types_from_msg(n.msg, n.name))
     return s
 
 
@@ -50,7 +50,8 @@ def test_type_hashes_are_what_rosbags_computes(store, rtype):
     assert store.hash_rihs01(rtype.name) == rtype.hash
 
 
-def test_neighbors_hash_agrees_with_an_independent_implementation():
+@pytest.mark.parametrize("n", ros2_types.OWN_TYPES, ids=lambda t: t.name)
+def test_our_packages_hashes_agree_with_an_independent_implementation(n):
     if sdk_utils is None:
         pytest.skip("zenoh-ros2-sdk is not installed")
     deps = {
@@ -58,13 +59,16 @@ def test_neighbors_hash_agrees_with_an_independent_implementation():
         "builtin_interfaces/msg/Time": ros2_types._TIME,
         "geometry_msgs/msg/Point": ros2_types._POINT,
     }
-    n = ros2_types.NEIGHBORS
     assert sdk_utils.get_type_hash(n.name, msg_definition=n.msg, dependencies=deps) == n.hash
 
 
-def test_the_shipped_interface_package_holds_the_same_definition():
-    shipped = ROOT / "examples/ros2_interfaces/swarm_interfaces/msg/Neighbors.msg"
-    assert shipped.read_text() == ros2_types.NEIGHBORS_MSG
+def test_the_shipped_interface_package_holds_the_same_definitions():
+    package = ROOT / "examples/ros2_interfaces/swarm_interfaces"
+    cmake = (package / "CMakeLists.txt").read_text()
+    for rtype in ros2_types.OWN_TYPES:
+        base = rtype.name.split("/")[-1]
+        assert (package / f"msg/{base}.msg").read_text() == rtype.msg
+        assert f'"msg/{base}.msg"' in cmake
 
 
 def test_dds_names():
@@ -117,6 +121,61 @@ def test_neighbors_bytes_are_rosbags_bytes(store, agent, seq, t, rel, unseen):
         tuple(unseen),
         f"agent_{agent}",
     )
+
+
+@pytest.mark.parametrize(
+    "agent,seq,t,x,y",
+    [(3, 51, 1.02, 0.5, -2.0), (1_000_000, 2**53, 0.0, -1e9, 1e9), (7, 0, 3.5, 0.0, 0.0)],
+)
+def test_peer_state_bytes_are_rosbags_bytes(store, agent, seq, t, x, y):
+    name = ros2_types.PEER_STATE.name
+    ours = cdr.encode_peer_state(agent, seq, t, x, y)
+    msg = store.deserialize_cdr(ours, name)
+    assert (msg.id, msg.seq, msg.header.frame_id) == (agent, seq, "map")
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == cdr.time_of(t)
+    assert (msg.position.x, msg.position.y, msg.position.z) == (x, y, 0.0)
+    theirs = bytes(store.serialize_cdr(msg, name))
+    assert theirs == ours
+    assert cdr.decode_peer_state(theirs) == (agent, seq, cdr.seconds_of(*cdr.time_of(t)), x, y)
+    # big endian, and another frame_id, read too (a stranger's node may write either)
+    msg.header.frame_id = "world"
+    assert cdr.decode_peer_state(bytes(store.serialize_cdr(msg, name, little_endian=False)))[
+        :2
+    ] == (
+        agent,
+        seq,
+    )
+
+
+@pytest.mark.parametrize(
+    "seq,t,x,y,heading", [(51, 1.02, 0.5, -2.0, 0.3), (0, 0.0, 0.0, 0.0, -3.1)]
+)
+def test_localisation_bytes_are_rosbags_bytes(store, seq, t, x, y, heading):
+    name = ros2_types.LOCALISATION.name
+    ours = cdr.encode_localisation(seq, t, x, y, heading)
+    msg = store.deserialize_cdr(ours, name)
+    assert (msg.seq, msg.heading, msg.header.frame_id) == (seq, heading, "map")
+    assert (msg.position.x, msg.position.y, msg.position.z) == (x, y, 0.0)
+    theirs = bytes(store.serialize_cdr(msg, name))
+    assert theirs == ours
+    assert cdr.decode_localisation(theirs) == (seq, cdr.seconds_of(*cdr.time_of(t)), x, y, heading)
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"",
+        b"\x00\x01\x00\x00" + bytes(20),  # truncated
+        cdr.encode_peer_state(3, 1, 0.5, math.nan, 0.0),
+        cdr.encode_peer_state(3, 1, 0.5, 2e9, 0.0),
+        cdr.encode_twist(1.0, 2.0),  # another type's bytes
+    ],
+)
+def test_undecodable_peer_states_are_decode_errors(payload):
+    with pytest.raises(DecodeError):
+        cdr.decode_peer_state(payload)
+    with pytest.raises(DecodeError):
+        cdr.decode_localisation(payload.replace(b"map", b"ma\xff"))
 
 
 def test_twist_clock_pose_array_both_ways(store):

@@ -8,6 +8,8 @@ find_package(geometry_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Neighbors.msg"
+  "msg/PeerState.msg"
+  "msg/Localisation.msg"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

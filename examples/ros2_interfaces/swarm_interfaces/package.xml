@@ -3,7 +3,7 @@
 <package format="3">
   <name>swarm_interfaces</name>
   <version>0.1.0</version>
-  <description>The measurement message of swarm's ROS 2 face: an agent's neighbours, with their ids, in its body frame.</description>
+  <description>The messages of swarm's ROS 2 face: an agent's neighbours, with their ids, in its body frame; and peer mode's broadcast (PeerState) and localisation (Localisation), in the world frame.</description>
   <maintainer email="dev@swarm.local">swarm-dev</maintainer>
   <license>MIT</license>
 
