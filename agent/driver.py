@@ -111,22 +111,27 @@ def hosted(
         if ros2 is not None:
             import itertools
 
-            from swarm.agent.ros2_bus import Ros2AgentBus
+            from swarm.agent.ros2_bus import Ros2AgentBus as bus_type
 
+            if formation.config.exchange == "peer":  # agent/ros2_peer_bus.py
+                from swarm.agent.ros2_peer_bus import Ros2PeerAgentBus as bus_type
             counter = itertools.count()  # entity ids of the session, as rmw_zenoh's context
+        direct = formation.config.exchange == "peer" and formation.config.peer_carriage == "direct"
         for agent_id in ids:
+            more = {"direct_from": formation.roles[agent_id].parents} if direct else {}
             if ros2 is not None:
-                bus = Ros2AgentBus(
-                    session, keys, ros2, agent_id, lockstep, express=express, counter=counter
+                bus = bus_type(
+                    session,
+                    keys,
+                    ros2,
+                    agent_id,
+                    lockstep,
+                    express=express,
+                    counter=counter,
+                    **more,
                 )
                 bus.rate_hz = formation.config.rate_hz  # /clock's time -> the tick number
             else:
-                more = {}
-                if (
-                    formation.config.exchange == "peer"
-                    and formation.config.peer_carriage == "direct"
-                ):
-                    more["direct_from"] = formation.roles[agent_id].parents
                 bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express, **more)
             stack.callback(bus.close)
             # ticks from its first measurement

@@ -77,6 +77,9 @@ def tick_of(payload: bytes, rate_hz: float):
 
 
 class Ros2AgentBus:
+    # what the agent is measured on (its own topic) and its type; peer mode's bus: `loc`
+    SENSE_LEAF, SENSE_TYPE = "neighbors", NEIGHBORS
+
     def __init__(
         self,
         session,
@@ -101,7 +104,8 @@ class Ros2AgentBus:
         self._slot_lock = threading.Lock()
         self._notify: Optional[Callable[[], None]] = None
         self.sense_arrived_at: Optional[float] = None
-        key = names.neighbors_key(agent_id)
+        self._sense_topic = f"{names.agent_namespace(agent_id)}/{self.SENSE_LEAF}"
+        key = names.key(self._sense_topic, self.SENSE_TYPE)
         if lockstep:
             self._ring = session.declare_subscriber(key, zenoh.handlers.RingChannel(LOCKSTEP_SLOTS))
             self._sense = self._ring
@@ -127,7 +131,13 @@ class Ros2AgentBus:
         when its `neighbors` subscription appears (docs/ros2.md, "Discovery")."""
         if self.lockstep:
             self.node.subscription_token(self.names.clock, CLOCK)
-        self.node.subscription_token(self.names.neighbors(self.agent_id), NEIGHBORS)
+        self._announce_more()
+        self.node.subscription_token(self._sense_topic, self.SENSE_TYPE)
+
+    def _announce_more(self) -> None:
+        """The tokens of a bus of another mode's other subscriptions, before its sense's."""
+
+    _sense_of = staticmethod(sense_of)  # the payload as the agent takes it
 
     def _arrived(self, sample) -> None:  # on zenoh's thread
         item = (sample.payload.to_bytes(), time.monotonic())
@@ -145,13 +155,13 @@ class Ros2AgentBus:
     def take_sense(self) -> Optional[bytes]:
         if self._ring is not None:
             sample = self._ring.try_recv()
-            return None if sample is None else sense_of(sample.payload.to_bytes())
+            return None if sample is None else self._sense_of(sample.payload.to_bytes())
         with self._slot_lock:
             item, self._slot = self._slot, None
         if item is None:
             return None
         payload, self.sense_arrived_at = item
-        return sense_of(payload)
+        return self._sense_of(payload)
 
     def publish_cmd(self, payload: bytes, u=None) -> None:
         ux, uy = u  # the numbers of our own agent's Cmd, known good

@@ -9,6 +9,12 @@ zenoh session declared the way rmw_zenoh_cpp declares them.
     names.clock                -> "/clock"                                 Clock, lockstep only
     names.state                -> "/paper_fig1_3fa2c1/state"               PoseArray, map frame
 
+and in peer mode (`exchange: peer`), in place of `neighbors`:
+
+    names.loc(3)               -> ".../agent_3/loc"     Localisation, bridge -> agent
+    names.peer(3)              -> ".../agent_3/peer"    PeerState, agent -> channel (or children)
+    names.heard(3)             -> ".../agent_3/heard"   PeerState, channel -> agent
+
 `Ros2Node` is one node: its liveliness token, then one per publisher and subscription
 (runtime/ros2_wire.py builds them), entity ids counted per session as rmw_zenoh counts
 them per context, and publishers that put each sample with rmw_zenoh's attachment.
@@ -25,7 +31,15 @@ from dataclasses import dataclass
 from typing import Optional
 
 from swarm.runtime import ros2_wire
-from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, POSE_ARRAY, TWIST, RosType
+from swarm.runtime.ros2_types import (
+    CLOCK,
+    LOCALISATION,
+    NEIGHBORS,
+    PEER_STATE,
+    POSE_ARRAY,
+    TWIST,
+    RosType,
+)
 
 DOMAIN_ENV = "ROS_DOMAIN_ID"
 
@@ -67,6 +81,15 @@ class Ros2Names:
     def neighbors(self, agent: int) -> str:
         return f"{self.agent_namespace(agent)}/neighbors"
 
+    def loc(self, agent: int) -> str:
+        return f"{self.agent_namespace(agent)}/loc"
+
+    def peer(self, agent: int) -> str:
+        return f"{self.agent_namespace(agent)}/peer"
+
+    def heard(self, agent: int) -> str:
+        return f"{self.agent_namespace(agent)}/heard"
+
     clock = "/clock"
     bridge_node = "swarm_bridge"  # the bridge's node, `/<ns>/swarm_bridge`
 
@@ -82,6 +105,20 @@ class Ros2Names:
 
     def neighbors_key(self, agent: int) -> str:
         return self.key(self.neighbors(agent), NEIGHBORS)
+
+    def loc_key(self, agent: int) -> str:
+        return self.key(self.loc(agent), LOCALISATION)
+
+    def peer_key(self, agent: int) -> str:
+        return self.key(self.peer(agent), PEER_STATE)
+
+    def heard_key(self, agent: int) -> str:
+        return self.key(self.heard(agent), PEER_STATE)
+
+    @property
+    def every_peer(self) -> str:
+        """Every agent's broadcast, of any type and hash (as `every_cmd_vel`)."""
+        return f"{self.domain}/{self.namespace.strip('/')}/*/peer/*/*"
 
     @property
     def clock_key(self) -> str:

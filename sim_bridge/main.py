@@ -111,6 +111,11 @@ def main(
                 from swarm.runtime.ros2_face import Ros2Names, domain_from_env
                 from swarm.sim_bridge.ros2_bus import Ros2BridgeBus
 
+                more = {}
+                if config.exchange == "peer":  # the peer topics (sim_bridge/ros2_peer_bus.py)
+                    from swarm.sim_bridge.ros2_peer_bus import Ros2PeerBridgeBus as Ros2BridgeBus
+
+                    more["direct"] = config.peer_carriage == "direct"
                 bus = Ros2BridgeBus(
                     session,
                     keys,
@@ -118,6 +123,7 @@ def main(
                     formation.ids,
                     lockstep=options.lockstep,
                     problem=lambda line: report(bridge_events.Ros2Problem(text=line)),
+                    **more,
                 )
             elif config.exchange == "peer":
                 from swarm.sim_bridge.peer_channel import ZenohPeerBridgeBus

@@ -57,6 +57,9 @@ def command_of(seq: int, t: float, ux: float, uy: float, sense_seq):
 
 class Ros2BridgeBus:
     takes_numbers = True
+    # the topic (under each agent's namespace) and type of what the bridge measures for it,
+    # whose subscription makes the agent present; peer mode's bus measures `loc` instead
+    SENSE_LEAF, SENSE_TYPE = "neighbors", NEIGHBORS
 
     def __init__(
         self,
@@ -86,10 +89,14 @@ class Ros2BridgeBus:
             express=False, congestion_control=congestion, priority=zenoh.Priority.REAL_TIME
         )
         self._encoders = {a: cdr.NeighborsEncoder(a) for a in self.agents}
-        self._sense_topics = {a: names.neighbors(a) for a in self.agents}
+        self._sense_topics = {
+            a: f"{names.agent_namespace(a)}/{self.SENSE_LEAF}" for a in self.agents
+        }
         self._cmd_keys: dict[str, tuple] = {}  # key expression -> (agent, parsed key), once
+        self._batched = batched
         self._sense = {
-            a: self.node.publisher(names.neighbors(a), NEIGHBORS, **batched) for a in self.agents
+            a: self.node.publisher(self._sense_topics[a], self.SENSE_TYPE, **batched)
+            for a in self.agents
         }
         self._clock = self.node.publisher(
             names.clock,
@@ -144,9 +151,16 @@ class Ros2BridgeBus:
         self.recorder = recorder
         topics = [(self.names.clock, CLOCK), (self.names.state, POSE_ARRAY)]
         for agent in self.agents:
-            topics += [(self.names.neighbors(agent), NEIGHBORS), (self.names.cmd_vel(agent), TWIST)]
-        for topic, rtype in topics:
+            topics += [
+                (self._sense_topics[agent], self.SENSE_TYPE),
+                (self.names.cmd_vel(agent), TWIST),
+            ]
+        for topic, rtype in [*topics, *self._more_topics()]:
             self._channels[topic] = recorder.ros2_channel(topic, rtype)
+
+    def _more_topics(self) -> list[tuple[str, object]]:
+        """(topic, type) of what else a bus of another mode records."""
+        return []
 
     def _record(self, topic: str, t: float, payload: bytes) -> None:
         self.recorder.ros2_message(self._channels[topic], t, payload)
@@ -227,9 +241,9 @@ class Ros2BridgeBus:
             return
         if entity.kind == ros2_wire.SUBSCRIPTION:
             agent, leaf, rtype = (
-                self.names.agent_of_topic(entity.topic, "neighbors"),
-                "neighbors",
-                NEIGHBORS,
+                self.names.agent_of_topic(entity.topic, self.SENSE_LEAF),
+                self.SENSE_LEAF,
+                self.SENSE_TYPE,
             )
             if entity.topic == self.names.clock:
                 agent, rtype = None, CLOCK
@@ -259,7 +273,7 @@ class Ros2BridgeBus:
                     f"{'sent to' if entity.kind == ros2_wire.SUBSCRIPTION else 'received from'} it",
                 )
             return
-        if entity.kind != ros2_wire.SUBSCRIPTION or leaf != "neighbors" or agent is None:
+        if entity.kind != ros2_wire.SUBSCRIPTION or leaf != self.SENSE_LEAF or agent is None:
             return
         tokens = self._ready_tokens[agent]
         was_alive = bool(tokens)

@@ -372,12 +372,28 @@ def test_compose_ros2_runs_every_service_on_the_ros2_face_from_an_image_with_the
     assert env["ZENOH_SESSION_CONFIG_URI"] == "/run/secrets/agent-3.json5"
 
 
-def test_compose_ros2_with_peer_mode_is_one_line_not_yet(tmp_path):
+def test_compose_ros2_runs_peer_mode_too_but_not_yet_secured(tmp_path):
     config = tmp_path / "four.yaml"
     config.write_text(FOUR_PEER)
+    compose = generated(tmp_path, str(config), "--ros2", "--exchange", "peer")
+    for service in [*compose.role("bridge").values(), *compose.role("agent").values()]:
+        _path, params = parse_with_real_cli(compose.host_argv(service, tmp_path))
+        assert params["ros2"] is True and params["exchange"] == "peer"
+    secure = tmp_path / "secure"
+    assert run_swarm("secure", "init", str(config), "--out", str(secure)).exit_code == 0
+    out = tmp_path / "c.yml"
     result = run_swarm(
-        "compose", str(config), "--ros2", "--exchange", "peer", "-o", str(tmp_path / "c.yml")
+        "compose",
+        str(config),
+        "--ros2",
+        "--exchange",
+        "peer",
+        "--secure",
+        str(secure),
+        "-o",
+        str(out),
     )
-    assert result.exit_code == 1 and not (tmp_path / "c.yml").exists()
+    assert result.exit_code == 1 and not out.exists()
     lines = result.output.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: --ros2: not yet with exchange: peer")
+    assert len(lines) == 1, result.output
+    assert lines[0].startswith("error: --secure: not yet with --ros2 and exchange: peer")

@@ -212,3 +212,45 @@ def test_conformance_checks_our_ros2_agent_by_the_same_rules(tmp_path):
     skipped = {name for name, result in results.items() if result == "skip"}
     assert skipped <= {"wall-stamps", "throttle"}, report["checks"]
     assert report["passed"] and set(results.values()) <= {"pass", "skip"}, report["checks"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+def test_a_lockstep_ros2_peer_run_equals_the_peer_twin_and_records_its_cdr(tmp_path):
+    """Peer mode on the face (`--ros2 --exchange peer`): fixes on `loc`, broadcasts on
+    `peer`, the channel's deliveries (here with loss and a delay) on `heard`, all CDR of
+    our package's types; the run equals the peer twin bit for bit, and what is recorded on
+    `heard` is what the channel delivered, decoded by rosbags."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from test_exchange_network import FOUR, PEER_FAULTS, _first_difference, _run
+
+    from swarm.formation.twin import run_twin
+    from swarm.runtime import ros2_types
+
+    data = dict(FOUR, exchange="peer", faults=PEER_FAULTS["iid_loss"])
+    verdict, run, record = _run(tmp_path, data, 1, 2.0, "--ros2")
+    problem = _first_difference(run, run_twin([run.config], 2.0, seeds=[1]))
+    assert problem is None, problem
+    assert verdict["peer"]["malformed"] == 0 and verdict["peer"]["broadcasts"] == 4 * 100
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for rtype in ros2_types.OWN_TYPES:
+        store.register(get_types_from_msg(rtype.msg, rtype.name))
+    # the run id is the config's name and a suffix of swarm up's: /four_peer_<suffix>/...
+    recorded = {
+        topic.split("/", 2)[2]: found
+        for topic, found in messages(record, "/four_peer").items()
+        if topic.count("/") == 3
+    }
+    loc = [store.deserialize_cdr(d, s.name) for s, _c, d in recorded["agent_4/loc"]]
+    assert [m.seq for m in loc] == list(range(100))
+    heard = [store.deserialize_cdr(d, s.name) for s, _c, d in recorded["agent_4/heard"]]
+    peer_records = [json.loads(d) for _s, _c, d in messages(record, "/peer")["/peer"]]
+    delivered = [
+        (p["id"], p["seq"], tuple(p["p"]))
+        for p in peer_records
+        if p["to"] == 4 and p["delivered_at"] is not None
+    ]
+    assert 0 < len(heard) < 2 * 100  # parents 2 and 3, less what the loss took
+    assert [(m.id, m.seq, (m.position.x, m.position.y)) for m in heard] == delivered
+    assert len(recorded["agent_2/peer"]) == 100

@@ -394,8 +394,8 @@ def test_ros_name_tokens():
             "error: --misbehave: not yet",
         ),
         (
-            ("up", "configs/triangle.yaml", "--ros2", "--exchange", "peer"),
-            "error: --ros2: not yet with exchange: peer",
+            ("up", "configs/triangle.yaml", "--ros2", "--exchange", "peer", "--secure", "x"),
+            "error: --secure: not yet with --ros2 and exchange: peer",
         ),
     ],
 )

@@ -204,7 +204,7 @@ def compose(
     if ros2:
         from swarm.tools.launch.run_verbs import check_ros2
 
-        check_ros2(ros2, formation_config)
+        check_ros2(ros2, formation_config, secure)
         if image == DEFAULT_IMAGE:
             image = ROS2_IMAGE
     formation = Formation(formation_config)

@@ -196,7 +196,7 @@ def bridge(
         exchange=exchange,
     )
     run_id = run_id_or_fail(run, formation_config)
-    check_ros2(ros2, formation_config)
+    check_ros2(ros2, formation_config, secure)
     identity = None
     if secure is not None:
         from swarm.tools.deploy.credentials import load_secure
@@ -281,7 +281,7 @@ def agent(
         config, zenoh_config_file=zenoh_config_file, exchange=exchange
     )
     run_id = run_id_or_fail(run, formation_config)
-    check_ros2(ros2, formation_config)
+    check_ros2(ros2, formation_config, secure)
     identity = None
     if secure is not None:
         from swarm.runtime.secure import agent_identity
@@ -332,7 +332,7 @@ def host(
         config, zenoh_config_file=zenoh_config_file, exchange=exchange
     )
     run_id = run_id_or_fail(run, formation_config)
-    check_ros2(ros2, formation_config)
+    check_ros2(ros2, formation_config, secure)
     positive("--connect-timeout", connect_timeout, "number of seconds")
     from swarm.agent.host import main, parse_ids
 
@@ -426,7 +426,7 @@ def up(
         fail(
             "--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)"
         )
-    check_ros2(ros2, formation_config)
+    check_ros2(ros2, formation_config, secure)
     if ros2 and misbehave:
         fail("--misbehave: not yet with --ros2")
     secure_run = None
@@ -548,12 +548,13 @@ def check_record_path(record) -> None:
             return
 
 
-def check_ros2(ros2: bool, formation_config) -> None:
+def check_ros2(ros2: bool, formation_config, secure=None) -> None:
     """What --ros2 does not do yet, one line each (docs/ros2.md). (--secure works with it:
-    the router's ACL covers the ROS 2 face too, runtime/ros2_acl.py.)"""
-    if ros2 and formation_config.exchange == "peer":
+    the router's ACL covers the ROS 2 face too, runtime/ros2_acl.py; and peer mode.)"""
+    if ros2 and secure is not None and formation_config.exchange == "peer":
         fail(
-            "--ros2: not yet with exchange: peer (the ROS 2 face carries measured neighbours only)"
+            "--secure: not yet with --ros2 and exchange: peer (the ACL has no rules for "
+            "the loc, peer and heard topics)"
         )
 
 
