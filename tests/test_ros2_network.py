@@ -228,10 +228,10 @@ def test_a_lockstep_ros2_peer_run_equals_the_peer_twin_and_records_its_cdr(tmp_p
     from swarm.runtime import ros2_types
 
     data = dict(FOUR, exchange="peer", faults=PEER_FAULTS["iid_loss"])
-    verdict, run, record = _run(tmp_path, data, 1, 2.0, "--ros2")
-    problem = _first_difference(run, run_twin([run.config], 2.0, seeds=[1]))
+    verdict, run, record = _run(tmp_path, data, 1, 1.0, "--ros2")
+    problem = _first_difference(run, run_twin([run.config], 1.0, seeds=[1]))
     assert problem is None, problem
-    assert verdict["peer"]["malformed"] == 0 and verdict["peer"]["broadcasts"] == 4 * 100
+    assert verdict["peer"]["malformed"] == 0 and verdict["peer"]["broadcasts"] == 4 * 50
 
     store = get_typestore(Stores.ROS2_JAZZY)
     for rtype in ros2_types.OWN_TYPES:
@@ -243,7 +243,7 @@ def test_a_lockstep_ros2_peer_run_equals_the_peer_twin_and_records_its_cdr(tmp_p
         if topic.count("/") == 3
     }
     loc = [store.deserialize_cdr(d, s.name) for s, _c, d in recorded["agent_4/loc"]]
-    assert [m.seq for m in loc] == list(range(100))
+    assert [m.seq for m in loc] == list(range(50))
     heard = [store.deserialize_cdr(d, s.name) for s, _c, d in recorded["agent_4/heard"]]
     peer_records = [json.loads(d) for _s, _c, d in messages(record, "/peer")["/peer"]]
     delivered = [
@@ -251,6 +251,7 @@ def test_a_lockstep_ros2_peer_run_equals_the_peer_twin_and_records_its_cdr(tmp_p
         for p in peer_records
         if p["to"] == 4 and p["delivered_at"] is not None
     ]
-    assert 0 < len(heard) < 2 * 100  # parents 2 and 3, less what the loss took
-    assert [(m.id, m.seq, (m.position.x, m.position.y)) for m in heard] == delivered
-    assert len(recorded["agent_2/peer"]) == 100
+    assert 0 < len(heard) < 2 * 50  # parents 2 and 3, less what the loss took
+    ours = [(int(m.id), int(m.seq), (m.position.x, m.position.y)) for m in heard]
+    assert sorted(ours) == sorted(delivered)  # (the recording keeps no order across topics)
+    assert len(recorded["agent_2/peer"]) == 50

@@ -82,7 +82,7 @@ def conformance_command(
 
     formation_config = load_config_or_fail(config)
     if formation_config.exchange == "peer" and ros2:
-        fail("conformance: --ros2 with exchange: peer: not yet (peer mode has no ROS 2 face)")
+        fail("conformance: --ros2 with exchange: peer: not yet (the kit's peer checks speak JSON)")
     formation = Formation(formation_config)
     if agent_id not in formation.roles:
         fail(f"--id {agent_id}: formation {formation_config.name!r} has agents 1..{formation.n}")
