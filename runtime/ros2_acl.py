@@ -16,8 +16,8 @@ hold it to its own keys:
 - a topic's type and hash are free on agent k's own topics (`*/*`): a node of another
   type on its own topic is then reported by the bridge as in an unsecured run, not
   silently dropped by the router;
-- every identity but the viewer's may watch the domain's graph (`@ros2_lv/<domain>/**`):
-  an rmw_zenoh node reads it when its context starts, and it names topics, no data.
+- every identity may watch the graph (`@ros2_lv/<domain>/**`): an rmw_zenoh node reads it
+  when its context starts (a viewer's `ros2 topic echo` too), and it names topics, no data.
 
 Pure functions of the run id: no zenoh.
 """
