@@ -111,22 +111,27 @@ def hosted(
         if ros2 is not None:
             import itertools
 
-            from swarm.agent.ros2_bus import Ros2AgentBus
+            from swarm.agent.ros2_bus import Ros2AgentBus as bus_type
 
+            if formation.config.exchange == "peer":  # agent/ros2_peer_bus.py
+                from swarm.agent.ros2_peer_bus import Ros2PeerAgentBus as bus_type
             counter = itertools.count()  # entity ids of the session, as rmw_zenoh's context
+        direct = formation.config.exchange == "peer" and formation.config.peer_carriage == "direct"
         for agent_id in ids:
+            more = {"direct_from": formation.roles[agent_id].parents} if direct else {}
             if ros2 is not None:
-                bus = Ros2AgentBus(
-                    session, keys, ros2, agent_id, lockstep, express=express, counter=counter
+                bus = bus_type(
+                    session,
+                    keys,
+                    ros2,
+                    agent_id,
+                    lockstep,
+                    express=express,
+                    counter=counter,
+                    **more,
                 )
                 bus.rate_hz = formation.config.rate_hz  # /clock's time -> the tick number
             else:
-                more = {}
-                if (
-                    formation.config.exchange == "peer"
-                    and formation.config.peer_carriage == "direct"
-                ):
-                    more["direct_from"] = formation.roles[agent_id].parents
                 bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express, **more)
             stack.callback(bus.close)
             # ticks from its first measurement
@@ -167,7 +172,10 @@ def drive(
         if ros2 is not None:
             from swarm.agent.ros2_bus import Ros2TickFanout
 
-            fanouts = [Ros2TickFanout(session, ros2, agents, agents[0].bus.rate_hz)]
+            fanouts = [
+                Ros2TickFanout(s, ros2, members, members[0].bus.rate_hz)
+                for s, members in groups or [(session, agents)]
+            ]
         else:
             fanouts = [TickFanout(s, keys, members) for s, members in groups or [(session, agents)]]
         try:
@@ -247,7 +255,7 @@ def main(
         if identities is not None:
             _drive_secured_host(
                 stack, config, formation, ids, keys, connect, identities, lockstep, stop,
-                connect_timeout, on_connected,
+                connect_timeout, on_connected, names,
             )  # fmt: skip
             return
         session = open_with_retry(zconf, connect_timeout, stop.is_set)
@@ -263,9 +271,11 @@ def main(
 
 
 def _drive_secured_host(
-    stack, config, formation, ids, keys, connect, identities, lockstep, stop, timeout, on_connected
-) -> None:
-    """`swarm host --secure`: one session per agent, each opened with that agent's identity."""
+    stack, config, formation, ids, keys, connect, identities, lockstep, stop, timeout, on_connected,
+    ros2=None,
+) -> None:  # fmt: skip
+    """`swarm host --secure`: one session per agent, each opened with that agent's identity
+    (with `ros2`, each agent's node then on a session, a context, of its own)."""
     from swarm.runtime.secure import secured_client
     from swarm.runtime.session import open_with_retry, zenoh_config
 
@@ -281,9 +291,11 @@ def _drive_secured_host(
         if session is None:
             return
         stack.callback(session.close)
-        members = stack.enter_context(hosted(session, keys, formation, [agent_id], lockstep))
+        members = stack.enter_context(
+            hosted(session, keys, formation, [agent_id], lockstep, ros2=ros2)
+        )
         groups.append((session, members))
         agents += members
     if on_connected is not None:
         on_connected()
-    drive(groups[0][0], keys, agents, lockstep, stop, groups=groups)
+    drive(groups[0][0], keys, agents, lockstep, stop, groups=groups, ros2=ros2)
