@@ -3,7 +3,9 @@
 up until the bridge's verdict, and the recording read back from the volume. In both runs,
 plain and secured, agent 3 is a foreign agent: the minimal agent of examples/ started from
 its command template (`--agent-cmd-for`), in the secured run with its identity as
-`{zenoh_config}`.
+`{zenoh_config}`. The plain run is peer mode with direct carriage (`--exchange peer`,
+docs/exchange.md): each agent hears its parents' broadcasts from their containers through
+the router, nothing of ours between; the secured run is sensed mode.
 
 Skips, with the reason, where no engine can run, no Compose v2 is installed, or the base
 image can be neither found nor built here (no debootstrap, not root). `.ci/run` builds the
@@ -89,9 +91,12 @@ FOREIGN = (
 )
 
 
-def compose_run(engine, compose_binary: str, image: str, folder: Path, *args: str):
+def compose_run(
+    engine, compose_binary: str, image: str, folder: Path, *args: str, config: Path = TRIANGLE
+):
     """`swarm compose` for the triangle, up until the bridge's verdict, down; the recording
-    read back from the volume. Returns (the compose document, the recorded Run)."""
+    read back from the volume. Returns (the compose document, the bridge's output, the
+    recorded Run)."""
     from swarm.tools.recording.reader import read_run
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -99,7 +104,7 @@ def compose_run(engine, compose_binary: str, image: str, folder: Path, *args: st
     compose_file = folder / "compose.yml"
     compose = [compose_binary, "-f", str(compose_file), "-p", project]
     result = harness.run_swarm(
-        "compose", TRIANGLE, "--image", image, "-o", compose_file, *args, timeout=60
+        "compose", config, "--image", image, "-o", compose_file, *args, timeout=60
     )
     assert result.returncode == 0, result.stderr
     document = yaml.safe_load(compose_file.read_text())
@@ -190,6 +195,11 @@ def test_the_compose_demo_runs_in_containers_plain_and_secured_and_records_conve
         built.append(image)
         log(f"build image: {time.monotonic() - step:.0f} s")
 
+        # Peer mode, direct carriage: the agents' broadcasts go container to container
+        # through the router. The formation file mounted is the one given (the carriage is
+        # the file's); --exchange peer goes on every command line.
+        peer_config = tmp_path / "triangle-peer-direct.yaml"
+        peer_config.write_text(TRIANGLE.read_text() + "exchange: peer\npeer_carriage: direct\n")
         step = time.monotonic()
         document, _, run = compose_run(
             engine,
@@ -200,14 +210,37 @@ def test_the_compose_demo_runs_in_containers_plain_and_secured_and_records_conve
             "1",
             "--agent-cmd-for",
             FOREIGN,
+            "--exchange",
+            "peer",
+            config=peer_config,
         )
-        log(f"plain compose run: {time.monotonic() - step:.0f} s")
+        log(
+            f"plain compose run (peer, direct): {time.monotonic() - step:.0f} s, converged at "
+            f"{(run.verdict or {}).get('convergence_time')} s"
+        )
         assert run.verdict is not None and not run.truncated, run.reason
         assert run.verdict["converged"] is True and run.info["mode"] == "wall"
         assert "secured" not in run.info
         foreign = document["services"]["agent-3"]
         assert foreign["command"][:2] == ["python3", "/app/examples/minimal_agent/agent.py"]
         assert foreign["command"][-1] == "/etc/swarm/zenoh.json5"
+        for name in ("bridge", "agent-1", "agent-2"):
+            assert document["services"][name]["command"][-2:] == ["--exchange", "peer"]
+        # The bridge saw the broadcasts go by from the agents' containers, none malformed (the
+        # minimal agent speaks peer mode too), about one per command: an agent broadcasts on
+        # each tick it has its own fix, so nearly every tick had one.
+        peer = run.verdict["peer"]
+        assert peer["carriage"] == "direct" and peer["malformed"] == 0, peer
+        per_agent = run.verdict["per_agent"]
+        sent = sum(per_agent[a]["sent"] for a in ("1", "2", "3"))
+        assert peer["broadcasts"] >= 0.9 * sent > 0, (peer, sent)
+        # Agents 2 and 3 have their parents in other containers, and peer mode gives an agent
+        # only its own position: a tick with a fix but no fresh broadcast of every parent
+        # counts as stale. Nearly every tick was not: the broadcasts crossed, agent-1's (and
+        # agent-2's) container to theirs.
+        for agent in ("2", "3"):
+            row = per_agent[agent]
+            assert row["stale_ticks"] < row["sent"] / 10, (agent, row)
         assert all(
             "user" not in service for service in document["services"].values()
         )  # image's 10001

@@ -44,6 +44,7 @@ from swarm.tools.processes import spawn
 SUBNET = "10.78.0"
 BRIDGE_PORT = 7447
 MESH_PORT = 7448  # each agent host's own zenoh listener, with direct peer carriage
+LINKS_TABLE = "swarm_links"  # QUIC: the hosts each host hears (sessions())
 NAME_PATTERN = re.compile(r"^swu(\d+)x[0-9a-f]+-")
 TRANSPORTS = ("tcp", "udp", "quic")
 DELAY_LINE_READY = 10.0  # s for a delay line to bind its queue
@@ -150,18 +151,24 @@ class NetnsHosts:
     def mesh_endpoint(self, host: Host) -> str:
         return f"{self.transport}/{host.address}:{MESH_PORT}"
 
-    def mesh_files(self) -> list[str]:
+    def mesh_files(self, quic_folder: Optional[str] = None) -> list[str]:
         """One zenoh JSON5 base per agent host (`--zenoh-config`) making its session a zenoh
         peer that listens on its own address; each host also connects to the hosts before
         it (`mesh_connect`), so a broadcast goes from host to host across one impaired
         link, not through the bridge (docs/network.md, peer exchange). Written into the
-        run's stats folder, which close() removes."""
+        run's stats folder, which close() removes. With QUIC (`quic_folder`: the run's CA,
+        tools/launch/quic_certs.py) a host listens with TLS, so each gets a certificate
+        for its own address and the CA that checks the bridge's and the other hosts'."""
         files = []
         for host in self.agent_hosts:
             path = self.stats_dir / f"{host.name}-mesh.json5"
-            path.write_text(
-                json.dumps({"mode": "peer", "listen": {"endpoints": [self.mesh_endpoint(host)]}})
-            )
+            mesh = {"mode": "peer", "listen": {"endpoints": [self.mesh_endpoint(host)]}}
+            if quic_folder is not None:
+                from swarm.tools.launch.quic_certs import peer_tls
+
+                tls = peer_tls(Path(quic_folder), host.name, host.address)
+                mesh["transport"] = {"link": {"tls": tls}}
+            path.write_text(json.dumps(mesh))
             files.append(str(path))
         return files
 
@@ -174,7 +181,11 @@ class NetnsHosts:
         """Each host's zenoh links as the kernel sees them now: the addresses of the other
         hosts it shares a TCP connection or a connected UDP socket with (`ss`), by host name.
         Seen from either end: a UDP listener's socket is not connected, so a UDP link shows
-        only at the end that connected, and is counted for both."""
+        only at the end that connected, and is counted for both. QUIC's sockets are never
+        connected (one socket sends to every peer), so with QUIC the links are the hosts a
+        host has had packets from, to or from a zenoh listener's port (`_watch_links`)."""
+        if self.transport == "quic":
+            return self._quic_links()
         out = {}
         for host in self.hosts:
             listing = subprocess.run(
@@ -199,6 +210,39 @@ class NetnsHosts:
             for name, peers in out.items()
         }
 
+    def _quic_links(self) -> dict[str, list[str]]:
+        out = {}
+        for host in self.hosts:
+            listing = subprocess.run(
+                ["ip", "netns", "exec", host.namespace, "nft", "-j", "list", "set", "inet",
+                 LINKS_TABLE, "heard"],
+                capture_output=True, text=True, timeout=20,
+            )  # fmt: skip
+            heard = set()
+            if listing.returncode == 0:
+                for item in json.loads(listing.stdout).get("nftables", []):
+                    heard.update(a for a in item.get("set", {}).get("elem", []) if type(a) is str)
+            out[host.name] = sorted(
+                (a for a in heard if a.startswith(SUBNET + ".") and a != host.address),
+                key=lambda a: int(a.rsplit(".", 1)[1]),
+            )
+        return out
+
+    def _watch_links(self, host: Host) -> None:
+        """QUIC: an nftables set of the hosts this one gets packets from, to or from a zenoh
+        listener's port (so not scouting's multicast or its replies), read by sessions()."""
+        ruleset = (
+            f"table inet {LINKS_TABLE} {{\n"
+            "  set heard { type ipv4_addr; flags dynamic; }\n"
+            "  chain seen {\n"
+            "    type filter hook input priority 0; policy accept;\n"
+            f"    th sport {{ {BRIDGE_PORT}, {MESH_PORT} }} add @heard {{ ip saddr }}\n"
+            f"    th dport {{ {BRIDGE_PORT}, {MESH_PORT} }} add @heard {{ ip saddr }}\n"
+            "  }\n"
+            "}\n"
+        )
+        _run(["ip", "netns", "exec", host.namespace, "nft", "-f", "-"], stdin=ruleset)
+
     # ---- building -------------------------------------------------------------------------
 
     def build(self) -> None:
@@ -213,6 +257,9 @@ class NetnsHosts:
             for index in range(self.groups + 1):
                 name = "b" if index == 0 else f"h{index}"
                 self.hosts.append(self._plug(hub, name, index + 1))
+            if self.transport == "quic" and shutil.which("nft") is not None:
+                for host in self.hosts:
+                    self._watch_links(host)
             if self.impairment is not None and not self.impairment.empty:
                 for host in self.hosts:
                     self._impair(host)

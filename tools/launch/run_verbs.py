@@ -457,10 +457,6 @@ def up(
     options.netns, options.transport = netns, transport
     if netns is not None and (agent_cmd is not None or agent_cmd_for):
         fail("--hosts-netns: not yet with --agent-cmd / --agent-cmd-for")
-    direct = (exchange or formation_config.exchange) == "peer"
-    if netns is not None and transport == "quic" and direct:
-        if formation_config.peer_carriage == "direct":  # each host would listen with TLS
-            fail("--transport quic: not yet with direct peer carriage across --hosts-netns")
     if transport == "quic" and (agent_cmd is not None or agent_cmd_for):
         fail("--transport quic: not yet with --agent-cmd / --agent-cmd-for (no TLS config)")
     if exchange is not None:

@@ -71,6 +71,7 @@ class UpOptions:
     netns: Optional[NetnsHosts] = None
     transport: str = "tcp"
     client_zenoh_config: Optional[str] = None  # set by up() for quic: the CA to check with
+    quic_folder: Optional[str] = None  # set by up() for quic: the run's CA, for the mesh's hosts
     exchange: Optional[str] = None  # --exchange for every agent and host (docs/exchange.md)
     ros2: bool = False  # the ROS 2 face (docs/ros2.md): our agents get --ros2 too
 
@@ -207,6 +208,7 @@ def up(config_path: str, config, options: UpOptions) -> int:
             raise
         bridge_flags["zenoh_config_file"] = str(bridge_file)
         options.client_zenoh_config = str(client_file)
+        options.quic_folder = str(quic_folder)
     interrupted = StopFlag()  # set from a signal handler: no locks (runtime/signals.py)
     restore_signals = on_stop_signals(interrupted.set)  # from here on, a signal is a stop
     router = None
@@ -353,7 +355,7 @@ def agent_commands(
         netns = options.netns
         # direct peer carriage across namespace hosts: each host a zenoh peer of the others
         mesh = (
-            netns.mesh_files()
+            netns.mesh_files(options.quic_folder)
             if netns is not None and direct_peer(formation.config, options)
             else None
         )
