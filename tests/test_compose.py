@@ -264,6 +264,7 @@ def test_routers_get_the_low_latency_transport_when_the_formation_asks_for_it(tm
     assert not any("--lowlatency" in s["command"] for s in Compose(COMMITTED).services.values())
 
 
+TRIANGLE = ROOT / "configs" / "triangle.yaml"
 FOUR_PEER = "name: four\nd: 1.0\nK: 20.0\ntriangles: [[1, 2, 3], [3, 2, 4]]\n"
 
 
@@ -312,3 +313,24 @@ def test_compose_exchange_bad_input_is_one_line(tmp_path, extra, line):
     assert result.exit_code == 1 and not (tmp_path / "c.yml").exists()
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(line), result.output
+
+
+def test_secured_peer_mode_is_refused_in_one_line_by_compose_and_every_run_verb(tmp_path):
+    """The secured router's access rules grant sensed mode's keys only, so a secured peer
+    run would start and never move: refused, one line, before anything starts."""
+    secure = tmp_path / "secure"
+    assert run_swarm("secure", "init", str(TRIANGLE), "--out", str(secure)).exit_code == 0
+    for verb in (
+        ["compose", str(TRIANGLE), "-o", str(tmp_path / "c.yml")],
+        ["up", str(TRIANGLE), "--lockstep"],
+        ["bridge", str(TRIANGLE)],
+        ["agent", str(TRIANGLE), "--id", "1"],
+    ):
+        result = run_swarm(*verb, "--exchange", "peer", "--secure", str(secure))
+        assert result.exit_code == 1, (verb, result.output)
+        lines = result.output.strip().splitlines()
+        assert lines == [
+            "error: --secure: not yet with exchange: peer (the secured router's access rules "
+            "have no loc, peer or heard keys)"
+        ], (verb, result.output)
+    assert not (tmp_path / "c.yml").exists()
