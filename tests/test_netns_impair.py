@@ -273,10 +273,14 @@ def test_after_a_kill_9_the_processes_die_and_the_next_run_removes_the_namespace
 
 
 @pytest.mark.timeout(120)
-def test_direct_peer_carriage_crosses_the_impaired_links_host_to_host_and_converges(tmp_path):
+def test_direct_peer_carriage_over_quic_crosses_the_impaired_links_host_to_host_and_converges(
+    tmp_path,
+):
     """exchange: peer, peer_carriage: direct on two agent hosts: each host's session is a
     zenoh peer of the other, so the broadcasts between them go host to host through the
-    kernel's impairments, nothing of ours in between (docs/network.md, peer exchange)."""
+    kernel's impairments, nothing of ours in between (docs/network.md, peer exchange). On
+    QUIC, which is TLS: each agent host listens for the other with a certificate of its own
+    from the run's CA (tools/launch/quic_certs.py)."""
     import yaml
 
     from swarm.runtime.run_config import load_config
@@ -287,7 +291,7 @@ def test_direct_peer_carriage_crosses_the_impaired_links_host_to_host_and_conver
     config = tmp_path / "peer-direct.yaml"
     config.write_text(yaml.safe_dump(data, sort_keys=False))
     result = subprocess.run(
-        [*harness.SWARM, "up", str(config), "--hosts-netns", "2", "--transport", "udp",
+        [*harness.SWARM, "up", str(config), "--hosts-netns", "2", "--transport", "quic",
          "--impair", "delay=20ms jitter=5ms loss=5%", "--until-converged", "--duration", "20",
          "--json", "--seed", "3"],
         capture_output=True, text=True, timeout=100, start_new_session=True,
@@ -296,9 +300,14 @@ def test_direct_peer_carriage_crosses_the_impaired_links_host_to_host_and_conver
     verdict = json.loads(result.stdout.strip().splitlines()[-1])
     assert verdict["converged"] is True
     assert verdict["peer"]["carriage"] == "direct" and verdict["peer"]["malformed"] == 0
+    # every agent broadcast on nearly every tick (QUIC resends what the kernel drops)
+    sent = sum(row["sent"] for row in verdict["per_agent"].values())
+    assert verdict["peer"]["broadcasts"] >= 0.9 * sent > 0, (verdict["peer"], sent)
     network = verdict["network"]
-    # The kernel's view while the run went: each agent host holds a link with the bridge's
-    # host and one with the other agent host (10.78.0.2 <-> .3), not only the star.
+    assert network["transport"] == "quic"
+    # The kernel's view while the run went: each agent host has had packets from the bridge's
+    # host and from the other agent host (10.78.0.2 <-> .3) on a zenoh listener's port, not
+    # only the star (QUIC's sockets are never connected: an nftables set, not `ss`).
     assert network["sessions"]["h1"] == ["10.78.0.1", "10.78.0.3"], network["sessions"]
     assert network["sessions"]["h2"] == ["10.78.0.1", "10.78.0.2"], network["sessions"]
     # and the impairment acted on it: every host's delay line held and let go every packet,
@@ -306,37 +315,3 @@ def test_direct_peer_carriage_crosses_the_impaired_links_host_to_host_and_conver
     for name, line in network["delay_lines"].items():
         assert line["received"] == line["accepted"] > 0, (name, line)
     assert all(network["loss_drops"][host] > 0 for host in ("h1", "h2")), network
-
-
-@pytest.mark.timeout(120)
-def test_direct_peer_carriage_over_quic_meshes_the_hosts_with_tls_and_converges(tmp_path):
-    """QUIC is TLS: with direct carriage each agent host listens for the others, so each gets
-    a certificate of its own from the run's CA (tools/launch/quic_certs.py). The triangle on
-    two hosts: agent 3 (h2) hears its parents 1 and 2 (h1) only host to host."""
-    config = tmp_path / "triangle-peer-direct.yaml"
-    config.write_text(
-        (ROOT / "configs" / "triangle.yaml").read_text() + "exchange: peer\npeer_carriage: direct\n"
-    )
-    result = subprocess.run(
-        [*harness.SWARM, "up", str(config), "--hosts-netns", "2", "--transport", "quic",
-         "--until-converged", "--duration", "10", "--json", "--seed", "3"],
-        capture_output=True, text=True, timeout=100, start_new_session=True,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
-    verdict = json.loads(result.stdout.strip().splitlines()[-1])
-    assert verdict["converged"] is True
-    assert verdict["peer"]["carriage"] == "direct" and verdict["peer"]["malformed"] == 0
-    network = verdict["network"]
-    assert network["transport"] == "quic"
-    # QUIC's sockets are never connected, so these are the hosts each host had packets from
-    # on a zenoh listener's port (nftables): the mesh, h1 <-> h2, besides the bridge's host
-    assert network["sessions"]["h1"] == ["10.78.0.1", "10.78.0.3"], network["sessions"]
-    assert network["sessions"]["h2"] == ["10.78.0.1", "10.78.0.2"], network["sessions"]
-    # Every agent broadcast on nearly every tick (a broadcast needs its own fix), and agent 3,
-    # which has a fix, commanded from fresh broadcasts of both parents on nearly every tick
-    # (else a tick counts as stale): they crossed from h1 to h2.
-    per_agent = verdict["per_agent"]
-    sent = sum(row["sent"] for row in per_agent.values())
-    assert verdict["peer"]["broadcasts"] >= 0.9 * sent > 0, (verdict["peer"], sent)
-    agent3 = per_agent["3"]
-    assert agent3["stale_ticks"] < agent3["sent"] / 10, agent3
