@@ -273,10 +273,14 @@ def test_after_a_kill_9_the_processes_die_and_the_next_run_removes_the_namespace
 
 
 @pytest.mark.timeout(120)
-def test_direct_peer_carriage_crosses_the_impaired_links_host_to_host_and_converges(tmp_path):
+def test_direct_peer_carriage_over_quic_crosses_the_impaired_links_host_to_host_and_converges(
+    tmp_path,
+):
     """exchange: peer, peer_carriage: direct on two agent hosts: each host's session is a
     zenoh peer of the other, so the broadcasts between them go host to host through the
-    kernel's impairments, nothing of ours in between (docs/network.md, peer exchange)."""
+    kernel's impairments, nothing of ours in between (docs/network.md, peer exchange). On
+    QUIC, which is TLS: each agent host listens for the other with a certificate of its own
+    from the run's CA (tools/launch/quic_certs.py)."""
     import yaml
 
     from swarm.runtime.run_config import load_config
@@ -287,7 +291,7 @@ def test_direct_peer_carriage_crosses_the_impaired_links_host_to_host_and_conver
     config = tmp_path / "peer-direct.yaml"
     config.write_text(yaml.safe_dump(data, sort_keys=False))
     result = subprocess.run(
-        [*harness.SWARM, "up", str(config), "--hosts-netns", "2", "--transport", "udp",
+        [*harness.SWARM, "up", str(config), "--hosts-netns", "2", "--transport", "quic",
          "--impair", "delay=20ms jitter=5ms loss=5%", "--until-converged", "--duration", "20",
          "--json", "--seed", "3"],
         capture_output=True, text=True, timeout=100, start_new_session=True,
@@ -296,9 +300,14 @@ def test_direct_peer_carriage_crosses_the_impaired_links_host_to_host_and_conver
     verdict = json.loads(result.stdout.strip().splitlines()[-1])
     assert verdict["converged"] is True
     assert verdict["peer"]["carriage"] == "direct" and verdict["peer"]["malformed"] == 0
+    # every agent broadcast on nearly every tick (QUIC resends what the kernel drops)
+    sent = sum(row["sent"] for row in verdict["per_agent"].values())
+    assert verdict["peer"]["broadcasts"] >= 0.9 * sent > 0, (verdict["peer"], sent)
     network = verdict["network"]
-    # The kernel's view while the run went: each agent host holds a link with the bridge's
-    # host and one with the other agent host (10.78.0.2 <-> .3), not only the star.
+    assert network["transport"] == "quic"
+    # The kernel's view while the run went: each agent host has had packets from the bridge's
+    # host and from the other agent host (10.78.0.2 <-> .3) on a zenoh listener's port, not
+    # only the star (QUIC's sockets are never connected: an nftables set, not `ss`).
     assert network["sessions"]["h1"] == ["10.78.0.1", "10.78.0.3"], network["sessions"]
     assert network["sessions"]["h2"] == ["10.78.0.1", "10.78.0.2"], network["sessions"]
     # and the impairment acted on it: every host's delay line held and let go every packet,
