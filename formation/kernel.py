@@ -180,3 +180,42 @@ def _velocities_one(x, parents, constants, scalars, dist_parent, out):
 
 velocities = _compiled(_velocities)
 velocities_one = _compiled(_velocities_one)
+
+
+def _rk4_one(x, parents, constants, scalars, dist_parent, h, work):
+    """One classic RK4 step of length `h` on one formation (B = 1, `x` C-contiguous,
+    updated in place), its four law evaluations and stage sums in one call: on the
+    1,000-agent lattice the 4 calls and 12 whole-array numpy operations of a Python RK4
+    cost about a third of the step in call overhead. `work` is a C-contiguous (5, 2, n, 1)
+    scratch array. Each sum is taken in the order of `tools/bench/offline.rk4_stepper`'s
+    numpy operations (numba contracts nothing into fused multiply-adds by default), so the
+    steps are equal bit for bit (tests/test_law.py)."""
+    size = x.size
+    flat = x.reshape(size)
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    y = work[4]
+    f1 = k1.reshape(size)
+    f2 = k2.reshape(size)
+    f3 = k3.reshape(size)
+    f4 = k4.reshape(size)
+    fy = y.reshape(size)
+    half = 0.5 * h
+    velocities_one(x, parents, constants, scalars, dist_parent, k1)
+    for i in range(size):
+        fy[i] = f1[i] * half + flat[i]
+    velocities_one(y, parents, constants, scalars, dist_parent, k2)
+    for i in range(size):
+        fy[i] = f2[i] * half + flat[i]
+    velocities_one(y, parents, constants, scalars, dist_parent, k3)
+    for i in range(size):
+        fy[i] = f3[i] * h + flat[i]
+    velocities_one(y, parents, constants, scalars, dist_parent, k4)
+    sixth = h / 6
+    for i in range(size):
+        flat[i] = flat[i] + (((f2[i] + f3[i]) * 2.0 + f1[i]) + f4[i]) * sixth
+
+
+rk4_one = _compiled(_rk4_one)

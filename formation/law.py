@@ -289,11 +289,12 @@ class CompiledBatchLaw:
 
     def __init__(self, law: LayeredLaw, samples: int):
         from swarm.formation.kernel import (  # numba: loaded only where the simulator runs
+            rk4_one,
             velocities,
             velocities_one,
         )
 
-        self._velocities, self._velocities_one = velocities, velocities_one
+        self._velocities, self._velocities_one, self._rk4_one = velocities, velocities_one, rk4_one
         self.n, self.samples = law.n, samples
         row = np.empty(law.n, dtype=np.int64)
         row[law.order] = np.arange(law.n)
@@ -319,6 +320,23 @@ class CompiledBatchLaw:
             kernel = self._velocities_one  # one formation in plain rows (formation/kernel.py)
         kernel(x, self._parents, self._constants, self._scalars, self.dist_parent, out)
         return out
+
+    def rk4_step(self, shape):
+        """A classic RK4 step `step(x, h)` (x updated in place) for one formation in plain
+        rows, the whole step in one compiled call (`formation.kernel.rk4_one`), or None
+        where the shape is not one C-contiguous formation."""
+        if shape != (2, self.n, 1):
+            return None
+        work = np.empty((5, *shape))
+        fused, args = self._rk4_one, (self._parents, self._constants, self._scalars)
+        dist_parent = self.dist_parent
+
+        def step(x: np.ndarray, h: float) -> None:
+            if not x.flags.c_contiguous:
+                raise ValueError("rk4_step: x must be C-contiguous")
+            fused(x, *args, dist_parent, h, work)
+
+        return step
 
 
 class MeasuredBatchLaw:

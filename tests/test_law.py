@@ -154,3 +154,26 @@ def test_large_formations_get_the_compiled_kernel_and_small_ones_numpy():
     assert type(small.batch(4000)) is BatchLaw
     assert type(large.batch(1)) is CompiledBatchLaw
     assert type(large.batch(1, compiled=False)) is BatchLaw
+
+
+@pytest.mark.parametrize("v_max", [None, 0.05])
+def test_the_fused_rk4_step_equals_numpy_stages_around_the_kernel_bit_for_bit(v_max):
+    from swarm.formation.lattice import lattice_config
+    from swarm.formation.law import COMPILED_FROM_AGENTS
+    from swarm.tools.bench.offline import numpy_rk4_stepper, rk4_stepper
+
+    formation = Formation(parse_config(lattice_config(COMPILED_FROM_AGENTS, "hex")))
+    law = LayeredLaw(formation, v_max=v_max)
+    kernel = law.batch(1)
+    p = formation.target + rng.normal(scale=0.3, size=(1, formation.n, 2))
+    fused_x, numpy_x = law.to_rows(p), law.to_rows(p)
+    fused = kernel.rk4_step(fused_x.shape)
+    assert (
+        fused is not None and rk4_stepper(kernel, fused_x.shape).__qualname__ == fused.__qualname__
+    )
+    stages = numpy_rk4_stepper(kernel, numpy_x.shape)
+    for _ in range(20):
+        fused(fused_x, 1e-2)
+        stages(numpy_x, 1e-2)
+    assert np.array_equal(fused_x, numpy_x) and not np.array_equal(fused_x, law.to_rows(p))
+    assert kernel.rk4_step((2, formation.n, 3)) is None  # a batch keeps the numpy stages

@@ -3,8 +3,9 @@ step, against a straightforward per-agent Python loop on the same work, in the s
 
 - "rk4" rows: fixed-step classic RK4 (4 law evaluations per step) driving the
   simulator's own law kernel (`LayeredLaw.batch`: compiled by numba for the
-  1,000-agent lattice, numpy for the triangle; the RK4 stage sums are numpy), on one
-  core (no BLAS, no threads).
+  1,000-agent lattice, numpy for the triangle), on one core (no BLAS, no threads). On
+  one compiled formation the whole step is one compiled call (`rk4_one`); elsewhere
+  the RK4 stage sums are numpy.
 - "naive" rows: the same RK4 step, written as a plain Python loop over agents with
   float arithmetic, on the same formation and starts (fewer steps: it is slow).
 - "simulate" rows: the real adaptive Dormand-Prince integration end to end (6 law
@@ -90,7 +91,16 @@ def _near_target(formation, samples: int, seed: int) -> np.ndarray:
 
 
 def rk4_stepper(kernel, shape):
-    """Classic RK4 over a BatchLaw, all buffers allocated once."""
+    """Classic RK4 over a BatchLaw, all buffers allocated once: the compiled kernel's
+    own one-call step where it has one (one formation, `CompiledBatchLaw.rk4_step`, equal
+    to the numpy stages below bit for bit), else numpy stages around 4 kernel calls."""
+    fused = getattr(kernel, "rk4_step", None)
+    step = fused(shape) if fused is not None else None
+    return step if step is not None else numpy_rk4_stepper(kernel, shape)
+
+
+def numpy_rk4_stepper(kernel, shape):
+    """Classic RK4 as numpy stage sums around 4 calls of `kernel`."""
     k1, k2, k3, k4, y = (np.empty(shape) for _ in range(5))
 
     def step(x: np.ndarray, h: float) -> None:
