@@ -436,6 +436,31 @@ def _plotting():
     return matplotlib, plt
 
 
+# Where the heatmap's three panels and their colour bars sit, in inches of its 15 x 4.4:
+# fixed, not matplotlib's constrained layout, which measured every label of the figure
+# twice over and took half of the drawing's time (about 0.5 s of a short sweep's end).
+# The margins hold the widest labels a map has: delays of 5 digits on the left, a log
+# colour bar's 1.025x10^-4 on the right.
+_WIDTH, _HEIGHT = 15.0, 4.4
+_PANEL, _LEFT, _AXES, _GAP, _BAR = 4.95, 0.78, 2.9, 0.12, 0.18
+_BOTTOM, _TOP = 0.55, 0.66
+
+
+def _heatmap_figure(plt):
+    """(figure, its three panels' axes, each panel's colour-bar axes) at fixed places."""
+    fig = plt.figure(figsize=(_WIDTH, _HEIGHT))
+    height = (_HEIGHT - _BOTTOM - _TOP) / _HEIGHT
+    axes, bars = [], {}
+    for index in range(3):
+        left = index * _PANEL + _LEFT
+        ax = fig.add_axes((left / _WIDTH, _BOTTOM / _HEIGHT, _AXES / _WIDTH, height))
+        bars[ax] = fig.add_axes(
+            ((left + _AXES + _GAP) / _WIDTH, _BOTTOM / _HEIGHT, _BAR / _WIDTH, height)
+        )
+        axes.append(ax)
+    return fig, axes, bars
+
+
 def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
     """One PNG per K: success rate and median convergence time over delay x drop.
 
@@ -465,7 +490,7 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         error = grid_of("median_final_edge_error")
         error[error <= 0] = np.nan
 
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
+        fig, axes, bars = _heatmap_figure(plt)
         runs = max(
             (row["runs"] + row["errors"] + row.get("fell_behind", 0) for row in mine), default=0
         )
@@ -510,8 +535,9 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
                     text = fmt(data[i, j]) if np.isfinite(data[i, j]) else "-"
                     ax.text(j, i, text, ha="center", va="center", fontsize=9, path_effects=outline)
             if np.isfinite(data).any():
-                fig.colorbar(image, ax=ax)
+                fig.colorbar(image, cax=bars[ax])
             else:  # a colour bar of nothing would read as a scale
+                bars[ax].remove()
                 ax.text(
                     0.5,
                     0.5,
@@ -524,7 +550,8 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
                     path_effects=outline,
                 )
         path = out / f"heatmap_K{K:g}.png"
-        fig.savefig(path, dpi=110)
+        # zlib level 1, not 6: a fifth of the drawing's time for a file about a third larger
+        fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
         plt.close(fig)
         paths.append(path)
     return paths
