@@ -10,6 +10,7 @@ from __future__ import annotations
 import heapq
 import math
 import queue
+import sys
 import threading
 import time
 from typing import Callable, Optional, Protocol, Sequence
@@ -17,6 +18,12 @@ from typing import Callable, Optional, Protocol, Sequence
 from swarm.agent.core import Agent
 
 STOP_CHECK = 0.2  # s between checks of the stop flag, at most
+# A host's two Python threads, zenoh's receive thread (storing arrivals) and this loop
+# (its puts release the GIL), hand the GIL back and forth all through a burst. A thread
+# that asks for it back behind one that keeps taking it waits Python's switch interval,
+# 5 ms by default: a quarter of a 50 Hz period, for one command's put. 0.2 ms bounds
+# that wait (max_hosted_agents_50hz, benchmarks/README.md), for the host's lifetime.
+HANDOVER_SWITCH_S = 2e-4
 
 
 class Stop(Protocol):  # runtime.signals.StopFlag, or a threading.Event
@@ -141,6 +148,9 @@ def run_wall(
             for index in due:
                 queue_deadline(index)
 
+    switch = sys.getswitchinterval()
+    if not on_delivery:
+        sys.setswitchinterval(HANDOVER_SWITCH_S)
     try:
         while not stop.is_set():
             wait = STOP_CHECK if not deadlines else min(STOP_CHECK, deadlines[0][0] - clock())
@@ -168,6 +178,7 @@ def run_wall(
                         agent.tick(clock())
                 queue_deadline(index)
     finally:
+        sys.setswitchinterval(switch)
         stopped[0] = True
         for lock in locks:  # an arrival's tick under way ends first
             with lock:

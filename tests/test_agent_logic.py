@@ -3,6 +3,7 @@ dropped and counted, lockstep answers, statuses, and its law in its own frame.""
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 import types
@@ -13,7 +14,7 @@ import pytest
 from harness import CONFIGS
 from swarm.agent.core import Agent
 from swarm.agent.law import make_local_law
-from swarm.agent.loop import run_wall
+from swarm.agent.loop import HANDOVER_SWITCH_S, run_wall
 from swarm.agent.testing import FakeAgentBus
 from swarm.formation.config import load_config
 from swarm.formation.graph import Formation
@@ -391,13 +392,15 @@ def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper):
     """Several agents (a host): zenoh's receive thread only stores, so it goes on receiving
     the siblings' measurements while the loop ticks."""
     pair = [wall_agent(paper, agent_id) for agent_id in (2, 3)]
-    publishers = []
+    publishers, switches = [], []
     for _, bus in pair:
         publish = bus.publish_cmd
         bus.publish_cmd = lambda payload, u=None, publish=publish: (
             publishers.append(threading.get_ident()),
+            switches.append(sys.getswitchinterval()),
             publish(payload, u),
         )
+    before = sys.getswitchinterval()
     stop = threading.Event()
     loop = threading.Thread(target=run_wall, args=([agent for agent, _ in pair], stop))
     loop.start()
@@ -412,6 +415,9 @@ def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper):
     stop.set()
     loop.join(20.0)
     assert publishers == [loop.ident, loop.ident]
+    # the GIL's hand-overs between the two threads are bounded (agent/loop.py), then undone
+    assert switches == [pytest.approx(HANDOVER_SWITCH_S)] * 2  # Python keeps it in µs
+    assert sys.getswitchinterval() == before
 
 
 def test_run_wall_raises_what_broke_a_tick_on_the_delivering_thread(paper):
