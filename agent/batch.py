@@ -14,9 +14,10 @@ the commands one after the other, which zenoh batches on the wire.
     for agent in due: agent.sensed(now, batch)
     batch.flush()
 
-Only plain `Agent`s of the layered laws are computed vectorised; any other law runs
-its own per-agent function in the same pass (`batchable` says which agents may join
-a pass at all: a peer-mode agent acts on its own broadcasts and is not one).
+Only plain `Agent`s of the layered laws are computed vectorised, and only in passes of
+at least `VECTORISED_FROM` agents; any other law, and a smaller pass, runs each agent's
+own per-agent function in the same pass (`batchable` says which agents may join a pass
+at all: a peer-mode agent acts on its own broadcasts and is not one).
 """
 
 from __future__ import annotations
@@ -24,6 +25,14 @@ from __future__ import annotations
 from typing import Optional
 
 from swarm.agent.core import Agent
+
+# Passes of fewer agents than this run each agent's own plain-float law. The numpy pass
+# costs about 80 µs of fixed work (some 20 ufuncs on small arrays and their conversions)
+# and the plain law about 1 µs an agent, so numpy wins only from a few hundred agents a
+# pass (CPU time per pass on lattice(500), 2026-12-23: 8 agents 84 against 10 µs, 100
+# agents 113-166 against 75-123 µs, 500 agents 390-620 against 390-730 µs), while a
+# host at 50 Hz sees bursts of tens. Both give the same bits (tests/test_host_batch.py).
+VECTORISED_FROM = 256
 
 
 def batchable(agents) -> bool:
@@ -53,6 +62,7 @@ class LawBatch:
                     config.v_max,
                 )
         self.pending: list[tuple[Agent, int, float, Optional[object], bool]] = []
+        self.vectorised_from = VECTORISED_FROM
 
     def add(self, agent: Agent, seq: int, t: float, lawful: bool) -> None:
         """Agent `agent` owes the command of tick `seq` at `t`: its law's on its held
@@ -72,7 +82,7 @@ class LawBatch:
     def _commands(self, pending) -> list[tuple[float, float]]:
         out = [(0.0, 0.0)] * len(pending)
         law = self._vectorised
-        if law is None:  # a law of its own: its per-agent function, in this same pass
+        if law is None or len(pending) < self.vectorised_from:  # each agent's own function
             for at, (agent, _, _, sense, lawful) in enumerate(pending):
                 if lawful:
                     out[at] = agent.law(sense.rel)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from harness import CONFIGS
-from swarm.agent.batch import LawBatch, batchable
+from swarm.agent.batch import VECTORISED_FROM, LawBatch, batchable
 from swarm.agent.core import Agent
 from swarm.agent.driver import TickFanout
 from swarm.agent.law import agent_law
@@ -50,6 +50,8 @@ def test_the_pass_computes_each_agents_own_law_to_the_bit(v_max, law):
     batch = LawBatch(agents)
     rng = random.Random(7)
     for round_ in range(40):
+        # even rounds: numpy's pass over all 30; odd ones: 30 are below VECTORISED_FROM
+        batch.vectorised_from = VECTORISED_FROM if round_ % 2 else 1
         scale = (
             10.0 ** rng.uniform(-3, 3) if round_ else 1e9
         )  # round 0: the largest a message holds
