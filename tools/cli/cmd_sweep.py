@@ -199,11 +199,25 @@ def sweep(
         else:
             rows = job.run(jobs, progress=lambda spec, o: failed.append(spec) if not o.ok else None,
                            on_interrupt=runner.kill_all)  # fmt: skip
-    except KeyboardInterrupt:
-        fail(f"interrupted; finished runs are kept in {out}, run the same command again to resume")
+    except BaseException as error:
+        try:
+            if isinstance(error, KeyboardInterrupt):
+                fail(
+                    f"interrupted; finished runs are kept in {out}, run the same command "
+                    "again to resume"
+                )
+            raise
+        finally:
+            if pool:
+                runner.close()
+    # The pool's processes stop (mostly waiting on them) while this thread draws the
+    # heatmaps: a short sweep's end is then the longer of the two, not their sum.
+    closing = _closing(runner) if pool else None
+    try:
+        pictures = _draw(job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields)
     finally:
-        if pool:
-            runner.close()
+        if closing is not None:
+            closing.join()
     if pool:
         typer.echo(
             f"sweep: {runner.pools_started} pool(s) started, "
@@ -211,7 +225,7 @@ def sweep(
             f"{runner.fresh_runs} fresh",
             err=True,
         )
-    _report(job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields)
+    _list(job, rows, pictures)
     if failed:
         fail(f"{len(failed)} run(s) failed (see {out}/runs/*/r*.json); run again to retry them")
 
@@ -368,8 +382,22 @@ def _twin_sweep(job, jobs, progress, runner, check, base, axis_fields) -> None:
         typer.echo(f"check: all {len(results)} run(s) agree with the twin")
 
 
+def _closing(runner):
+    """`runner.close()` on a thread of its own, started; join it before the process ends."""
+    import threading
+
+    thread = threading.Thread(target=runner.close, name="pool-close")
+    thread.start()
+    return thread
+
+
 def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
     """The heatmaps, then the paths of everything written."""
+    _list(job, rows, _draw(job, rows, base, mode, axis_fields))
+
+
+def _draw(job, rows, base, mode: str, axis_fields: list[str]) -> list:
+    """The heatmaps (their paths)."""
     from swarm.tools.sweep import grid as sweeps
 
     saturation = "no speed limit" if base.v_max is None else f"v_max = {base.v_max:g}"
@@ -383,6 +411,11 @@ def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
     else:
         pictures = []
         typer.echo("sweep: no heatmap with more than one --set/--noise/--plant-tau axis", err=True)
+    return pictures
+
+
+def _list(job, rows, pictures) -> None:
+    """What fell behind real time, then the paths of everything written."""
     behind = sum(row.get("fell_behind", 0) for row in rows)
     if behind:
         from swarm.sim_bridge.realtime import ADVICE
