@@ -156,6 +156,7 @@ def test_large_formations_get_the_compiled_kernel_and_small_ones_numpy():
     assert type(large.batch(1, compiled=False)) is BatchLaw
 
 
+@pytest.mark.slow  # numba's import and its kernels' load (compiled on a first run)
 @pytest.mark.parametrize("v_max", [None, 0.05])
 def test_the_fused_rk4_step_equals_numpy_stages_around_the_kernel_bit_for_bit(v_max):
     from swarm.formation.lattice import lattice_config
