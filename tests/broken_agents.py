@@ -6,6 +6,8 @@ once, so a change to the agent that moves the mistake's place fails loudly).
 
 MISTAKES maps each kind to the one check of `swarm conformance` it must fail, the time
 mode it shows in, and the replacements (tests/test_conformance.py runs every kind).
+ROS2_MISTAKES are made the same way in examples/ros2_sdk_agent/agent.py, a node written
+with zenoh-ros2-sdk, for `swarm conformance --ros2` (tests/test_ros2_network.py).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import sys
 from pathlib import Path
 
 AGENT = Path(__file__).resolve().parents[1] / "examples" / "minimal_agent" / "agent.py"
+SDK_AGENT = AGENT.parents[1] / "ros2_sdk_agent" / "agent.py"
 
 KEEP_NEWEST = (
     'if held is not None and m["seq"] <= held["seq"] and age(now, plant_now) <= stale_after: return'
@@ -149,26 +152,48 @@ PEER_MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
 }
 
 
+# The ROS 2 face's mistakes, in the zenoh-ros2-sdk agent (checked with --ros2)
+ROS2_MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
+    # wall clock: a Twist for every measurement on its arrival, however fast they come
+    "ros2-no-throttle": (
+        "throttle",
+        "wall",
+        [
+            (
+                "        lock.notify_all()\n    news.set()\n",
+                "        lock.notify_all()\n    answer()\n",
+            )
+        ],
+    ),
+}
+
+
+def agent_of(kind: str) -> Path:
+    return SDK_AGENT if kind in ROS2_MISTAKES else AGENT
+
+
 def source(kind: str) -> str:
-    """The minimal agent's source with `kind`'s mistake; ValueError if it does not apply."""
-    every = {**MISTAKES, **PEER_MISTAKES}
+    """The agent's source with `kind`'s mistake; ValueError if it does not apply."""
+    every = {**MISTAKES, **PEER_MISTAKES, **ROS2_MISTAKES}
     if kind not in every:
         raise ValueError(f"unknown kind {kind!r}; choose from {', '.join(every)}")
-    text = AGENT.read_text()
+    agent = agent_of(kind)
+    text = agent.read_text()
     for old, new in every[kind][2]:
         if text.count(old) != 1:
-            raise ValueError(f"{kind}: {old!r} occurs {text.count(old)} times in {AGENT}")
+            raise ValueError(f"{kind}: {old!r} occurs {text.count(old)} times in {agent}")
         text = text.replace(old, new)
     return text
 
 
 if __name__ == "__main__":
     if len(sys.argv) < 2:
-        kinds = ", ".join([*MISTAKES, *PEER_MISTAKES])
+        kinds = ", ".join([*MISTAKES, *PEER_MISTAKES, *ROS2_MISTAKES])
         sys.exit(f"usage: {sys.argv[0]} KIND AGENT-FLAGS...; kinds: {kinds}")
     try:
-        code = compile(source(sys.argv[1]), str(AGENT), "exec")
+        agent = agent_of(sys.argv[1])
+        code = compile(source(sys.argv[1]), str(agent), "exec")
     except ValueError as error:
         sys.exit(f"error: {error}")
-    sys.argv = [str(AGENT), *sys.argv[2:]]
-    exec(code, {"__name__": "__main__", "__file__": str(AGENT)})
+    sys.argv = [str(agent), *sys.argv[2:]]
+    exec(code, {"__name__": "__main__", "__file__": str(agent)})

@@ -112,10 +112,11 @@ def test_each_broken_minimal_agent_fails_exactly_the_check_that_names_its_mistak
 
 
 def test_every_broken_agent_is_the_minimal_agent_with_its_replacements_applied():
-    original = broken_agents.AGENT.read_text()
     every = {**broken_agents.MISTAKES, **broken_agents.PEER_MISTAKES}
+    every.update(broken_agents.ROS2_MISTAKES)  # the zenoh-ros2-sdk agent's
     for kind, (_, mode, replacements) in every.items():
         text = broken_agents.source(kind)
+        original = broken_agents.agent_of(kind).read_text()
         assert text != original and mode in ("lockstep", "wall"), kind
         compile(text, kind, "exec")
         assert all(new in text for _, new in replacements), kind

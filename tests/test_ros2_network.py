@@ -208,7 +208,43 @@ def test_conformance_checks_our_ros2_agent_by_the_same_rules(tmp_path):
     assert result.returncode == 0, result.stdout + result.stderr
     report = json.loads(result.stdout)
     results = {c["name"]: c["result"] for c in report["checks"]}
-    # the wall-clock-only checks that read a Cmd's seq and t are not yet on the ROS 2 face
-    skipped = {name for name, result in results.items() if result == "skip"}
-    assert skipped <= {"wall-stamps", "throttle"}, report["checks"]
-    assert report["passed"] and set(results.values()) <= {"pass", "skip"}, report["checks"]
+    # every rule, the wall clock's too (read from the attachments: tools/conformance/ros2_wall.py)
+    assert report["passed"] and set(results.values()) == {"pass"}, report["checks"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_conformance_on_the_wall_clock_reads_a_twists_attachment(tmp_path):
+    """The zenoh-ros2-sdk agent with one mistake (tests/broken_agents.py: a Twist for every
+    measurement, however fast): it fails `throttle`, judged by its attachments' source
+    timestamps, and passes the other wall-clock rules read from them."""
+    pytest.importorskip("zenoh_ros2_sdk")
+    import broken_agents
+
+    kind = "ros2-no-throttle"
+    result = harness.run_swarm(
+        "conformance",
+        TRIANGLE,
+        "--id",
+        "3",
+        "--ros2",
+        "--mode",
+        "wall",
+        "--json",
+        "--logs",
+        tmp_path,
+        "--",
+        sys.executable,
+        ROOT / "tests/broken_agents.py",
+        kind,
+        *SDK_AGENT.split()[2:],
+        timeout=120,
+    )
+    assert result.returncode == 1, result.stdout + result.stderr
+    checks = {c["name"]: c for c in json.loads(result.stdout)["checks"]}
+    mistake = broken_agents.ROS2_MISTAKES[kind][0]
+    assert checks[mistake]["result"] == "fail", checks
+    assert "three Twists" in checks[mistake]["detail"], checks[mistake]
+    for name in ("newest", "wall-stamps", "restart", "wall-clock", "stale", "waiting", "shutdown"):
+        assert checks[name]["result"] == "pass", checks[name]
+    # (handshake fails: zenoh-ros2-sdk declares a subscription's token first, docs/ros2.md)

@@ -14,7 +14,9 @@ Neighbors, its body frame) and, in lockstep, `/clock`; publishes `cmd_vel`
 (geometry_msgs/msg/Twist, body frame: linear.x forward, linear.y left). In lockstep it
 answers each /clock with one Twist, computed from the measurement stamped with that
 time (the SDK runs each subscription's callback on a thread of its own, so the tick may
-come first: it waits a little for its measurement).
+come first: it waits a little for its measurement). On the wall clock it ticks on each
+new measurement, at most once per quarter period (a burst's newest is used by the next
+tick), and commands zero once its measurement is older than stale_after.
 """
 
 import argparse
@@ -40,6 +42,7 @@ get_registry(str(HERE / "messages"))  # before anything asks the registry for a 
 
 # ---- role and law (docs/protocol.md, "The law"), in the order of swarm's own agent ----
 K, kappa, v_max, stale_after = cfg["K"], cfg["kappa"], cfg["v_max"], cfg["stale_after"]
+period = 1.0 / cfg["rate_hz"]
 tris, target = cfg["triangles"], cfg.get("target")
 
 
@@ -86,6 +89,16 @@ held, held_at = None, 0.0  # the newest measurement: (t, seq, rel), and when it 
 last_tick = None  # lockstep: the newest /clock time
 lock = threading.Condition()
 stop = threading.Event()
+news = threading.Event()  # wall clock: a measurement came since the last tick
+
+
+def held_stale():
+    """The held measurement is too old: by the bridge's clock in lockstep, ours on the wall."""
+    if held is None:
+        return False
+    if lockstep:
+        return last_tick is not None and last_tick - held[0] > stale_after
+    return time.monotonic() - held_at > stale_after
 
 
 def stamp(time_msg):
@@ -103,18 +116,20 @@ def on_neighbors(msg):
         return  # lacks a neighbour the law needs: dropped, the held one stays
     with lock:
         # the newest one; a lower seq only once the held one is stale
-        stale = held is not None and last_tick is not None and last_tick - held[0] > stale_after
-        if held is None or m[1] > held[1] or stale:
+        if held is None or m[1] > held[1] or held_stale():
             held, held_at = m, time.monotonic()
         lock.notify_all()
-    if not lockstep:
-        answer(m[0])
+    news.set()
 
 
-def answer(now_t):
+def answer(now_t=None):
+    """One Twist from the held measurement: fresh by plant time `now_t` (lockstep), or by
+    its age on our clock (wall clock)."""
     with lock:
         m = held
-    fresh = m is not None and abs(now_t - m[0]) <= stale_after + 1e-9
+        fresh = m is not None and (
+            abs(now_t - m[0]) <= stale_after + 1e-9 if lockstep else not held_stale()
+        )
     ux, uy = law(m[2]) if fresh and all(a in m[2] for a in parents) else (0.0, 0.0)
     cmd.publish(linear=Vector3(x=ux, y=uy, z=0.0), angular=Vector3(x=0.0, y=0.0, z=0.0))
 
@@ -143,9 +158,18 @@ subs.append(ROS2Subscriber(f"{ns}/neighbors", "swarm_interfaces/msg/Neighbors", 
 
 signal.signal(signal.SIGTERM, lambda *_: stop.set())
 signal.signal(signal.SIGINT, lambda *_: stop.set())
-while not stop.wait(0.1):
-    if not lockstep and held is not None and time.monotonic() - held_at > stale_after:
-        answer(math.inf)  # stale: command zero until measurements return
+last_act = -math.inf
+while not stop.is_set():
+    if lockstep:
+        stop.wait(0.1)
+    elif news.wait(0.05):
+        # at most one tick per quarter period: a burst's newest is used by the next one
+        time.sleep(max(0.0, last_act + period / 4 - time.monotonic()))
+        news.clear()
+        last_act = time.monotonic()
+        answer()
+    elif held_stale():
+        answer()  # stale: command zero until measurements return
 for sub in subs:
     sub.close()
 cmd.close()

@@ -36,8 +36,10 @@ from swarm.runtime.messages import (
     encode_sense,
     encode_tick,
 )
+from swarm.tools.conformance import ros2_wall
 from swarm.tools.conformance.peer_checks import NOT_IN_PEER, PEER_RULES, PeerScenes
 from swarm.tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
+from swarm.tools.conformance.ros2_wall import WallCmd
 from swarm.tools.conformance.scripted_bridge import PeerSetup, ScriptedBridge, free_loopback_port
 from swarm.tools.errors import ToolError
 from swarm.tools.launch.foreign_agents import fill
@@ -114,6 +116,9 @@ WALL_T0 = 100.0  # s of plant time at the first wall-clock measurement
 WALL_SEQ0 = 100  # its seq: lower seqs are free for the newest check's stale probe
 FIRST_T_LIMIT = 0.5  # s: the first wall Cmd's t (s since its first measurement) at most
 CLOCK_SLACK = 0.3  # s (+10 %) between its t and the kit's clock over the phase
+# the ROS 2 face: a source timestamp may read the system clock a little before the kit's
+# reading it sent the first measurement after (float rounding of ns, as zenoh-ros2-sdk's)
+STAMP_SLACK = 0.001  # s
 BURSTS, BURST_SIZE = 3, 6  # the throttle check: bursts of measurements a twentieth period apart
 
 
@@ -301,6 +306,11 @@ class Kit:
         if self.reference.kind == "leader":
             for name in ("own-frame", "stale"):
                 self.checks[name].skip("skip: the leader commands zero whatever it measures")
+            if self.options.ros2:
+                self.checks["newest"].skip(
+                    "skip: on the ROS 2 face a command names its measurement only by the law's "
+                    "answer to it, and the leader commands zero whatever it measures"
+                )
         if self.reference.kind != "triangle":
             self.checks["law-area"].skip(f"skip: a {self.reference.kind} agent has no area term")
         for check in self.checks.values():
@@ -351,10 +361,7 @@ class Kit:
                 bridge = self._restart(bridge, proc)
             else:
                 self._wall_checks(bridge, proc)
-                if self.options.ros2:
-                    self._not_on_ros2_face("restart")
-                else:
-                    bridge = self._wall_restart(bridge, proc)
+                bridge = self._wall_restart(bridge, proc)
             self._shutdown(bridge, proc, lockstep)
         except AgentGone as error:
             self.gone.append(f"{mode}: {error}")
@@ -368,7 +375,9 @@ class Kit:
         if self.options.ros2:
             from swarm.tools.conformance.ros2_bridge import Ros2ScriptedBridge
 
-            return Ros2ScriptedBridge(self.run_id, self.agent, endpoint, lockstep)
+            return Ros2ScriptedBridge(
+                self.run_id, self.agent, endpoint, lockstep, self.formation.ids
+            )
         peer = self.peer_setup if self.peer else None
         return ScriptedBridge(self.run_id, self.agent, endpoint, lockstep, peer)
 
@@ -738,26 +747,36 @@ class Kit:
 
     # ---- wall clock ------------------------------------------------------------------------------
 
-    def _not_on_ros2_face(self, *names: str) -> None:
-        """The wall-clock parts of these checks are not yet on the ROS 2 face: they read a
-        Cmd's seq, t and sense_seq, which a Twist does not carry (docs/ros2.md). A check
-        that passed in lockstep keeps its pass and says so; one that runs only on the wall
-        clock is skipped, saying why."""
-        why = "wall clock: not yet on the ROS 2 face (a Twist carries no seq, t or sense_seq)"
-        for name in names:
-            check = self.checks[name]
-            if check.ran:
-                check.ok(why)
-            else:
-                check.skipped = f"skip: {why}"
-
-    def _wall_send(self, bridge: ScriptedBridge, seq: int, rel) -> None:
+    def _wall_send(self, bridge: ScriptedBridge, seq: int, rel, t=None) -> None:
         self._state(bridge, rel)
-        bridge.sense(encode_sense(seq, WALL_T0 + (seq - WALL_SEQ0) / self.rate, rel))
+        self._sent_log.add(time.monotonic(), time.time_ns(), seq, rel)
+        t = WALL_T0 + (seq - WALL_SEQ0) / self.rate if t is None else t
+        bridge.sense(encode_sense(seq, t, rel))
+
+    def _wall_cmds(self, items, check: Check) -> list:
+        """What came back as (arrival, WallCmd); what is no command is named under `check`.
+        The ROS 2 face reads each Twist's attachment (tools/conformance/ros2_wall.py)."""
+        cmds = []
+        for item in items:
+            if item.twist is not None:
+                cmd = ros2_wall.read(item.twist, item.at, self._sent_log)
+                if cmd is None:
+                    check.saw(f"wall clock: {ros2_wall.NO_ATTACHMENT}")
+                    continue
+            else:
+                try:
+                    json_cmd = decode_cmd(item.payload)
+                except DecodeError as error:
+                    check.saw(f"invalid Cmd: {error}")
+                    continue
+                cmd = WallCmd(json_cmd.seq, json_cmd.t, json_cmd.u, json_cmd.sense_seq)
+            cmds.append((item.at, cmd))
+        return cmds
 
     def _wall_checks(self, bridge: ScriptedBridge, proc) -> None:
         checks = self.checks
         period = 1.0 / self.rate
+        self._sent_log = ros2_wall.SentLog(self.reference)
         time.sleep(WALL_SETTLE)
         early = bridge.drain_cmds()
         if early:
@@ -782,7 +801,7 @@ class Kit:
         self._wall_send(bridge, top, sent[top])
         time.sleep(gap)
         lower = WALL_SEQ0 // 2  # never sent otherwise: any command from it used it
-        self._wall_send(bridge, lower, self.scripted.on_target_area())
+        self._wall_send(bridge, lower, self.scripted.on_target_area())  # (a probe)
         time.sleep(gap)
         newer, overtaken = top + 2, top + 1
         sent[newer] = self.scripted.on_target_area()
@@ -803,19 +822,11 @@ class Kit:
         # stale: no more measurements; zero commands must follow within stale_after + slack
         stale_by = self.config.stale_after + max(3 * period, 0.2)
         time.sleep(stale_by + 0.3)
-        cmds = []
-        for item in bridge.drain_cmds():
-            try:
-                cmds.append((item.at, decode_cmd(item.payload)))
-            except DecodeError as error:
-                checks["wall-clock"].saw(f"invalid Cmd: {error}")
+        cmds = self._wall_cmds(bridge.drain_cmds(), checks["wall-clock"])
         self._wall_law(cmds, sent, stream, last_sent, (lower, overtaken))
-        if self.options.ros2:  # the kit reads these from a Cmd; a Twist carries none of them
-            self._not_on_ros2_face("newest", "wall-stamps", "throttle")
-        else:
-            self._wall_newest(cmds, top, lower, newer, overtaken)
-            self._wall_stamps(cmds)
-            self._wall_throttle(cmds, burst_ends[-1], period)
+        self._wall_newest(cmds, top, lower, newer, overtaken)
+        self._wall_stamps(cmds)
+        self._wall_throttle(cmds, burst_ends[-1], period)
         self._wall_stale(cmds, last_sent, stale_by)
         self._wall_held = seq  # the highest seq the agent was sent
 
@@ -826,6 +837,8 @@ class Kit:
         for at, cmd in cmds:
             if at > last_sent:
                 continue
+            if cmd.sense_seq is None and self.options.ros2:
+                continue  # the law of no measurement sent gives it: not counted (ros2_wall.py)
             if cmd.sense_seq not in sent and cmd.sense_seq not in probes:
                 check.saw(f"Cmd with sense_seq {cmd.sense_seq}, which was never sent")
                 continue
@@ -843,6 +856,8 @@ class Kit:
 
     def _wall_newest(self, cmds, top: int, lower: int, newer: int, overtaken: int) -> None:
         check = self.checks["newest"]
+        if self.options.ros2 and self.reference.kind == "leader":
+            return  # skipped (run): its zero commands would name any measurement
         used = {cmd.sense_seq for _, cmd in cmds}
         if lower in used:
             check.saw(
@@ -862,19 +877,27 @@ class Kit:
 
     def _wall_stamps(self, cmds) -> None:
         """seq: the agent's tick count from 0, rising; t: its own clock since its first
-        measurement (the plant time of the measurements starts at WALL_T0 on purpose)."""
+        measurement (the plant time of the measurements starts at WALL_T0 on purpose).
+        The ROS 2 face (ros2_wall.py): the attachment's sequence number from 0 or 1, its
+        source timestamp since the kit sent the first measurement, one GID throughout."""
         check = self.checks["wall-stamps"]
         if not cmds:
             check.saw("wall clock: no command at all")
             return
         first_at, first = cmds[0]
-        if first.seq != 0:
-            check.saw(f"wall clock: the first Cmd has seq {first.seq}; it counts commands from 0")
-        if not 0.0 <= first.t <= FIRST_T_LIMIT:
-            check.saw(
-                f"wall clock: the first Cmd has t = {first.t:.6g}; t is s since its first "
-                f"measurement (its plant time was {WALL_T0:g} s: not that clock)"
-            )
+        ros2 = self.options.ros2
+        if ros2:  # the attachment's rules (ros2_wall.py)
+            self._ros2_stamps(check, cmds)
+        else:
+            if first.seq != 0:
+                check.saw(
+                    f"wall clock: the first Cmd has seq {first.seq}; it counts commands from 0"
+                )
+            if not 0.0 <= first.t <= FIRST_T_LIMIT:
+                check.saw(
+                    f"wall clock: the first Cmd has t = {first.t:.6g}; t is s since its first "
+                    f"measurement (its plant time was {WALL_T0:g} s: not that clock)"
+                )
         for (_, before), (_, after) in zip(cmds, cmds[1:]):
             if after.seq <= before.seq:
                 check.saw(f"wall clock: Cmd seq {after.seq} after {before.seq}: it must rise")
@@ -890,18 +913,54 @@ class Kit:
                 "its first and last commands"
             )
         if not check.problems:
-            check.ok(f"wall clock: {len(cmds)} commands, seq 0..{last.seq}, t on its own clock")
+            check.ok(
+                f"wall clock: {len(cmds)} commands, seq {first.seq}..{last.seq}, t on its own clock"
+                + (" (the attachments' sequence numbers and source timestamps)" if ros2 else "")
+            )
+
+    def _ros2_stamps(self, check: Check, cmds) -> None:
+        """The attachment's own rules: a publisher's sequence number from 1 (rmw_zenoh;
+        zenoh-ros2-sdk's from 0), its system clock at publication, its one GID."""
+        first = cmds[0][1]
+        if first.seq not in (0, 1):
+            check.saw(
+                f"wall clock: the first Twist's attachment has sequence number {first.seq}; "
+                "a publisher counts its messages from 1 (rmw_zenoh; 0 is taken too)"
+            )
+        # after the first measurement went, before the Twist came back (one clock: the
+        # kit's and the agent's machine is the same)
+        wrong = [c for _, c in cmds if not -STAMP_SLACK <= c.t <= c.arrived + STAMP_SLACK]
+        if wrong:
+            check.saw(
+                f"wall clock: a Twist's source timestamp is {wrong[0].t:.6g} s from when the "
+                f"first measurement was sent, and it arrived at {wrong[0].arrived:.6g} s: it is "
+                "the publisher's system clock at publication (ns since the UNIX epoch; the "
+                f"measurements' plant time was {WALL_T0:g} s)"
+            )
+        if len({cmd.gid for _, cmd in cmds}) > 1:
+            check.saw("wall clock: the Twists' attachments carry more than one GID (one publisher)")
 
     def _wall_throttle(self, cmds, final_burst_end: int, period: float) -> None:
         check = self.checks["throttle"]
         quarter = period / 4
-        for (_, before), (_, after) in zip(cmds, cmds[1:]):
+        ros2 = self.options.ros2
+        # A Cmd's t is when its tick began: two less than a quarter period apart are a tick
+        # too many. A Twist's source timestamp is when it was published, after the law,
+        # up to a quarter period late: it takes three within a quarter period to show one.
+        span = 2 if ros2 else 1
+        for (_, before), (_, after) in zip(cmds, cmds[span:]):
             # a clock that runs back is wall-stamps' to name
             if 0.0 <= after.t - before.t < quarter - 1e-6:
+                apart = f"{1e3 * (after.t - before.t):.2f} ms apart"
+                seen = (
+                    f"three Twists, seq {before.seq}..{after.seq}, {apart} by their source "
+                    "timestamps"
+                    if ros2
+                    else f"commands seq {before.seq} and {after.seq} {apart} on its clock (t)"
+                )
                 check.saw(
-                    f"wall clock: commands seq {before.seq} and {after.seq} "
-                    f"{1e3 * (after.t - before.t):.2f} ms apart on its clock (t); at most one "
-                    f"tick per quarter period ({1e3 * quarter:.1f} ms)"
+                    f"wall clock: {seen}; at most one tick per quarter period "
+                    f"({1e3 * quarter:.1f} ms)"
                 )
                 break
         if final_burst_end not in {cmd.sense_seq for _, cmd in cmds}:
@@ -910,7 +969,12 @@ class Kit:
                 "burst (a measurement coming faster is used by the next tick)"
             )
         if not check.problems:
-            check.ok(f"wall clock: ticks {1e3 * quarter:.1f} ms apart at least; bursts used")
+            check.ok(
+                f"wall clock: no three Twists within {1e3 * quarter:.1f} ms by their source "
+                "timestamps; bursts used"
+                if ros2
+                else f"wall clock: ticks {1e3 * quarter:.1f} ms apart at least; bursts used"
+            )
 
     def _wall_stale(self, cmds, last_sent: float, stale_by: float) -> None:
         if self.reference.kind == "leader":
@@ -942,7 +1006,7 @@ class Kit:
         if proc.poll() is not None:
             check.saw(f"wall clock: exited with status {proc.returncode} when the bridge went away")
             return None
-        fresh = ScriptedBridge(self.run_id, self.agent, endpoint, lockstep=False)
+        fresh = self._bridge(endpoint, lockstep=False)
         self._bridges.append(fresh)
         fresh.open()
         if fresh.wait_token(True, 15.0) is None:
@@ -950,24 +1014,26 @@ class Kit:
             return None
         period = 1.0 / self.rate
         sent: dict[int, dict] = {}
+        self._sent_log = ros2_wall.SentLog(self.reference)
         start = time.monotonic()
         for seq in range(1, 11):  # the first may beat its re-declared subscription
             sent[seq] = self.scripted.on_target_area()
-            self._state(fresh, sent[seq])
-            fresh.sense(encode_sense(seq, seq * period, sent[seq]))
+            self._wall_send(fresh, seq, sent[seq], t=seq * period)
             time.sleep(max(0.0, start + seq * period - time.monotonic()))
         deadline = time.monotonic() + 1.0
+        unnamed = Check("")  # wall-clock names invalid commands
         while True:
             item = fresh.next_cmd(deadline - time.monotonic())
             if item is None:
                 break
-            try:
-                cmd = decode_cmd(item.payload)
-            except DecodeError:
-                continue  # wall-clock names invalid commands
-            if cmd.sense_seq in sent and close(cmd.u, self.reference.command(sent[cmd.sense_seq])):
-                check.ok(f"wall clock: rejoined; the law from the new bridge's seq {cmd.sense_seq}")
-                return fresh
+            for _, cmd in self._wall_cmds([item], unnamed):
+                if cmd.sense_seq in sent and close(
+                    cmd.u, self.reference.command(sent[cmd.sense_seq])
+                ):
+                    check.ok(
+                        f"wall clock: rejoined; the law from the new bridge's seq {cmd.sense_seq}"
+                    )
+                    return fresh
         check.saw(
             "wall clock: rejoined, but no command computed from the new bridge's measurements "
             f"(seq 1..10, after {self._wall_held} from the old one, stale by then) within 1 s"

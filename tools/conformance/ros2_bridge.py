@@ -3,8 +3,9 @@
 `ScriptedBridge`'s core (tools/conformance/scripted_bridge.py: the session, what came back,
 the waits) with the other encoding: it speaks what the `--ros2` bridge speaks: the kit hands it JSON (a Sense, a Tick, a State) and it puts the
 CDR of the same message on the agent's ROS topics, with rmw_zenoh's attachment; it hands
-the kit each Twist on the agent's `cmd_vel` as the JSON Cmd the `--ros2` bridge would make
-of it (in lockstep: the open tick's seq and t). A JSON message the kit means as
+the kit each Twist on the agent's `cmd_vel`: in lockstep as the JSON Cmd the `--ros2` bridge
+would make of it (the open tick's seq and t), on the wall clock as its numbers and its
+rmw_zenoh attachment (tools/conformance/ros2_wall.py reads them). A JSON message the kit means as
 malformed (anything `decode_sense` or `decode_tick` refuses) becomes a payload that is
 not CDR of its type, which the agent must survive the same way. The agent counts as
 present while its `neighbors` subscription token is in the ROS graph.
@@ -20,18 +21,20 @@ from swarm.runtime import cdr, ros2_wire
 from swarm.runtime.messages import DecodeError, decode_sense, decode_tick, encode_cmd
 from swarm.runtime.ros2_face import Ros2Names, Ros2Node, domain_from_env
 from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, POSE_ARRAY
+from swarm.tools.conformance.ros2_wall import TwistSample
 from swarm.tools.conformance.scripted_bridge import Received, ScriptedBridge
 
 NOT_CDR = b"\x00\x01\x00\x00\xff"  # the header, then too little of anything
 
 
 class Ros2ScriptedBridge(ScriptedBridge):
-    def __init__(self, run: str, agent: int, endpoint: str, lockstep: bool):
+    def __init__(self, run: str, agent: int, endpoint: str, lockstep: bool, ids=None):
         super().__init__(run, agent, endpoint, lockstep)
+        # /state: one pose per agent of the formation in id order, as the bridge's
+        self.ids = sorted(ids or [agent])
         self.names = Ros2Names(run, domain_from_env())
         self._open = (0, 0.0)
-        self._last_sense: tuple[Optional[int], float] = (None, 0.0)
-        self._count = 0
+        self._last_sense: Optional[int] = None
         self._tokens: set[str] = set()
         self._encoder = cdr.NeighborsEncoder(agent)
 
@@ -42,7 +45,7 @@ class Ros2ScriptedBridge(ScriptedBridge):
         self._sense = self.node.publisher(names.neighbors(agent), NEIGHBORS, **block)
         self._clock = self.node.publisher(names.clock, CLOCK, **block)
         self._state = self.node.publisher(names.state, POSE_ARRAY, **block)
-        self._poses = cdr.PoseArrayEncoder([agent])
+        self._poses = cdr.PoseArrayEncoder(self.ids)
         callback = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
         self._entities = [
             self.node,  # its tokens first: the agent sees us go
@@ -56,20 +59,21 @@ class Ros2ScriptedBridge(ScriptedBridge):
     # ---- zenoh's receive thread ---------------------------------------------------------------
 
     def _on_cmd(self, sample) -> None:
-        at = time.monotonic()
+        at, wall_ns = time.monotonic(), time.time_ns()
         try:
             ux, uy = cdr.decode_twist(sample.payload.to_bytes())[:2]
         except DecodeError as error:
             self.cmds.put(Received(at, f"not a Twist: {error}".encode()))
             return
-        sense_seq, sense_t = self._last_sense
-        if self.lockstep:
-            seq, t = self._open
-        else:
-            seq, t = self._count, sense_t
-            self._count += 1
+        if not self.lockstep:  # the kit reads its attachment (tools/conformance/ros2_wall.py)
+            attachment = ros2_wire.decode_attachment(
+                None if sample.attachment is None else sample.attachment.to_bytes()
+            )
+            self.cmds.put(Received(at, b"", twist=TwistSample(ux, uy, attachment, wall_ns)))
+            return
+        seq, t = self._open
         try:
-            self.cmds.put(Received(at, encode_cmd(seq, t, ux, uy, sense_seq)))
+            self.cmds.put(Received(at, encode_cmd(seq, t, ux, uy, self._last_sense)))
         except ValueError as error:  # non-finite or out of range
             self.cmds.put(Received(at, f"a Twist out of range: {error}".encode()))
 
@@ -106,7 +110,7 @@ class Ros2ScriptedBridge(ScriptedBridge):
         except DecodeError:
             self._sense.put(NOT_CDR)
             return
-        self._last_sense = (sense.seq, sense.t)
+        self._last_sense = sense.seq
         self._sense.put(self._encoder.encode(sense.seq, sense.t, sense.rel, sense.unseen))
 
     def tick(self, payload: bytes) -> None:
@@ -120,5 +124,7 @@ class Ros2ScriptedBridge(ScriptedBridge):
 
     def state(self, payload: bytes) -> None:
         state = json.loads(payload)
-        xy = state["positions"].get(str(self.agent), (0.0, 0.0))
-        self._state.put(self._poses.encode(state["t"], list(xy)))
+        flat: list = []
+        for agent in self.ids:  # NaN for an agent the kit does not place
+            flat += state["positions"].get(str(agent), (None, None))
+        self._state.put(self._poses.encode(state["t"], flat))

@@ -31,6 +31,7 @@ class Received:
     at: float  # time.monotonic() on arrival
     payload: bytes
     blocks: bool = True  # published with congestion control block (the sample says so)
+    twist: Optional[object] = None  # the ROS 2 face, wall clock: a ros2_wall.TwistSample
 
 
 @dataclass
