@@ -101,7 +101,9 @@ def hosted(
         if misbehave:  # chaos tests only (agent/misbehave.py); one id
             from swarm.agent import misbehave as chaos
 
-            stack.callback(_undeclare, chaos.before_bus(misbehave, session, keys, ids[0]))
+            stack.callback(
+                _undeclare, chaos.before_bus(misbehave, session, keys, ids[0], ros2=ros2)
+            )
         agents = []
         bus_type, agent_type = ZenohAgentBus, Agent
         if formation.config.exchange == "peer":  # agents that talk to each other
@@ -117,8 +119,9 @@ def hosted(
         for agent_id in ids:
             if ros2 is not None:
                 bus = Ros2AgentBus(
-                    session, keys, ros2, agent_id, lockstep, express=express, counter=counter
-                )
+                    session, keys, ros2, agent_id, lockstep, express=express, counter=counter,
+                    tokens_first=bool(misbehave) and chaos.tokens_first(misbehave),
+                )  # fmt: skip
                 bus.rate_hz = formation.config.rate_hz  # /clock's time -> the tick number
             else:
                 more = {}
@@ -134,7 +137,10 @@ def hosted(
             stack.callback(agent.publish_status, final=True)  # before its bus closes
             agents.append(agent)
         if misbehave:
-            for entity in chaos.adjust(misbehave, agents[0], session, keys, formation.config):
+            adjusted = chaos.adjust(
+                misbehave, agents[0], session, keys, formation.config, ros2=ros2
+            )
+            for entity in adjusted:
                 stack.callback(_undeclare, entity)
         yield agents
 
@@ -224,8 +230,6 @@ def main(
     if ros2:
         from swarm.runtime.ros2_face import Ros2Names, domain_from_env
 
-        if misbehave:
-            raise ValueError("--misbehave: not yet with --ros2")
         names = Ros2Names(run, domain_from_env())
         names.namespace  # noqa: B018 -- a run id that is no ROS name fails here, not later
     zconf = zenoh_config(config.transport, "agent", connect=connect)

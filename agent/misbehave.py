@@ -14,6 +14,11 @@ Broken laws and protocol mistakes, each one that `swarm conformance` must name:
 - `flip-area`: the signed-area term with the wrong sign (the law with -K).
 - `ignore-stale`: keeps applying its law to a stale measurement instead of commanding zero.
 - `token-first`: declares its liveliness token before its subscriptions.
+
+On the ROS 2 face (`--ros2`, docs/ros2.md) every kind works the same way: `world-frame`
+reads the world positions from `/<ns>/state` (a PoseArray, one pose per agent in id
+order), and `token-first` declares its subscriptions' liveliness tokens (its presence in
+the ROS graph) before their zenoh subscribers (agent/ros2_bus.py).
 """
 
 from __future__ import annotations
@@ -69,16 +74,61 @@ def run(
         loop()
 
 
-def before_bus(kind: str, session, keys, agent_id: int):
-    """`token-first`: the token, declared before the bus declares its subscriptions."""
-    if kind == "token-first":
+def before_bus(kind: str, session, keys, agent_id: int, ros2=None):
+    """`token-first`: the token, declared before the bus declares its subscriptions (on
+    the ROS 2 face the bus declares its tokens first itself: `tokens_first`)."""
+    if kind == "token-first" and ros2 is None:
         return session.liveliness().declare_token(keys.alive(agent_id))
     return None
 
 
-def adjust(kind: str, agent, session, keys, config) -> list:
+def tokens_first(kind: str) -> bool:
+    """Whether a ROS 2 bus declares its subscriptions' tokens before their subscribers."""
+    return kind == "token-first"
+
+
+def _state_subscriber(session, keys, ros2, on_positions):
+    """World positions as {agent: (x, y)} from `state`: the JSON State, or on the ROS 2 face
+    the PoseArray with one pose per agent in the order of `ros2_ids`."""
+    import zenoh
+
+    if ros2 is None:
+        from swarm.runtime.messages import DecodeError, decode_state
+
+        def on_state(sample) -> None:
+            try:
+                received = decode_state(sample.payload.to_bytes()).positions
+            except DecodeError:
+                return
+            # None: a coordinate that is not a finite number (runtime.messages.State)
+            on_positions({agent: xy for agent, xy in received.items() if None not in xy})
+
+        key = keys.state
+    else:
+        import math
+
+        from swarm.runtime import cdr
+        from swarm.runtime.messages import DecodeError
+
+        names, ids = ros2
+
+        def on_state(sample) -> None:
+            try:
+                poses = cdr.decode_pose_array(sample.payload.to_bytes())[2]
+            except DecodeError:
+                return
+            finite = lambda xy: all(map(math.isfinite, xy))  # noqa: E731 -- NaN: not placed
+            on_positions({a: xy for a, xy in zip(ids, poses) if finite(xy)})
+
+        key = names.state_key
+    # zenoh's receive thread: in order with sense and tick
+    return session.declare_subscriber(key, zenoh.handlers.Callback(on_state, indirect=False))
+
+
+def adjust(kind: str, agent, session, keys, config, ros2=None) -> list:
     """Break the agent's law or its use of measurements the way `kind` says; returns the
-    zenoh entities it declared (to undeclare before the session closes)."""
+    zenoh entities it declared (to undeclare before the session closes). `ros2`: the
+    run's `Ros2Names` on the ROS 2 face."""
     if kind == "flip-area":
         from swarm.agent.law import make_local_law
 
@@ -89,23 +139,10 @@ def adjust(kind: str, agent, session, keys, config) -> list:
         agent._stale = lambda now, now_plant: too_old(agent._age(now, now_plant))
         agent._too_old = lambda age: False  # ... but commands from whatever it holds, however old
     elif kind == "world-frame":
-        import zenoh
-
-        from swarm.runtime.messages import DecodeError, decode_state
-
         positions: dict = {}
-
-        def on_state(sample) -> None:  # zenoh's receive thread: in order with sense and tick
-            try:
-                received = decode_state(sample.payload.to_bytes()).positions
-            except DecodeError:
-                return
-            # None: a coordinate that is not a finite number (runtime.messages.State)
-            positions.update({agent: xy for agent, xy in received.items() if None not in xy})
-
-        subscriber = session.declare_subscriber(
-            keys.state, zenoh.handlers.Callback(on_state, indirect=False)
-        )
+        # the PoseArray's order: the /state record's, sorted ids (runtime/cdr.py)
+        face = None if ros2 is None else (ros2, sorted(config.agent_ids))
+        subscriber = _state_subscriber(session, keys, face, positions.update)
         law, me = agent.law, agent.id
 
         def world_law(rel):

@@ -86,7 +86,10 @@ class Ros2AgentBus:
         lockstep: bool = False,
         express: bool = True,
         counter=None,
+        tokens_first: bool = False,
     ):
+        """`tokens_first`: declare the subscriptions' tokens before their subscribers
+        (`--misbehave token-first`, agent/misbehave.py: the handshake done wrong)."""
         import zenoh
 
         self._session = session
@@ -96,6 +99,9 @@ class Ros2AgentBus:
         self.node = Ros2Node(
             session, names, names.agent_namespace(agent_id), NODE_NAME, counter=counter
         )
+        self._announced = False
+        if tokens_first:
+            self.announce()
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         self._slot: Optional[tuple[bytes, float]] = None
         self._slot_lock = threading.Lock()
@@ -125,6 +131,9 @@ class Ros2AgentBus:
     def announce(self) -> None:
         """The subscriptions' tokens, /clock's first: the bridge takes the agent as ready
         when its `neighbors` subscription appears (docs/ros2.md, "Discovery")."""
+        if self._announced:
+            return
+        self._announced = True
         if self.lockstep:
             self.node.subscription_token(self.names.clock, CLOCK)
         self.node.subscription_token(self.names.neighbors(self.agent_id), NEIGHBORS)

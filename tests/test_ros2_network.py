@@ -248,3 +248,44 @@ def test_conformance_on_the_wall_clock_reads_a_twists_attachment(tmp_path):
     for name in ("newest", "wall-stamps", "restart", "wall-clock", "stale", "waiting", "shutdown"):
         assert checks[name]["result"] == "pass", checks[name]
     # (handshake fails: zenoh-ros2-sdk declares a subscription's token first, docs/ros2.md)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_a_misbehaving_agent_on_the_ros2_face_fails_the_check_that_names_its_mistake(tmp_path):
+    """`swarm agent --ros2 --misbehave world-frame` (agent/misbehave.py) reads the world
+    positions from the PoseArray on /<ns>/state: the kit names only its frame."""
+    result = harness.run_swarm(
+        "conformance",
+        TRIANGLE,
+        "--id",
+        "3",
+        "--ros2",
+        "--mode",
+        "lockstep",
+        "--json",
+        "--lockstep-timeout",
+        "10",
+        "--shutdown-limit",
+        "3",
+        "--logs",
+        tmp_path,
+        "--",
+        *harness.SWARM,
+        "agent",
+        "{config}",
+        "--id",
+        "{id}",
+        "--run",
+        "{run}",
+        "--connect",
+        "{connect}",
+        "{lockstep_flag}",
+        "--ros2",
+        "--misbehave",
+        "world-frame",
+        timeout=120,
+    )
+    assert result.returncode == 1, result.stdout + result.stderr
+    checks = json.loads(result.stdout)["checks"]
+    assert {c["name"] for c in checks if c["result"] == "fail"} == {"own-frame"}, checks

@@ -332,10 +332,6 @@ def test_ros_name_tokens():
     [
         (("compose", "configs/triangle.yaml", "--ros2"), "error: --ros2: not yet for compose"),
         (
-            ("up", "configs/triangle.yaml", "--ros2", "--misbehave", "3:ignore-sigterm"),
-            "error: --misbehave: not yet",
-        ),
-        (
             ("host", "configs/triangle.yaml", "--ids", "1-3", "--ros2", "--secure", "x"),
             "error: --secure: not yet",
         ),

@@ -427,8 +427,6 @@ def up(
             "--hosts: cannot be combined with --misbehave (misbehaving agents run one process each)"
         )
     _check_ros2(ros2, secure, formation_config)
-    if ros2 and misbehave:
-        fail("--misbehave: not yet with --ros2")
     secure_run = None
     if secure is not None:
         from swarm.tools.deploy.credentials import load_secure
