@@ -15,12 +15,15 @@ Topics (relative, so the namespace /<ns>/agent_<id> places them): `neighbors`
 (swarm_interfaces/msg/Neighbors, body frame, REP 103) in, `cmd_vel`
 (geometry_msgs/msg/Twist, body frame) out, and `/clock` in lockstep: each /clock is
 answered with exactly one Twist, computed from the measurement stamped with that time.
+On the wall clock (`-p lockstep:=false`) it ticks on a new measurement at most once per
+quarter period, and commands zero once its measurement is older than stale_after.
 """
 
 import json
 import math
 import os
 import sys
+import time
 
 
 def _point_rmw_at(argv):
@@ -72,10 +75,15 @@ class FormationAgent(Node):
         self.last_tick = None  # lockstep: the newest /clock time
         self.pending = None  # lockstep: the /clock time still to answer
         self.pub = self.create_publisher(Twist, "cmd_vel", 10)
+        self.period = 1.0 / cfg["rate_hz"]
+        self.news, self.held_at, self.last_act = False, 0.0, -math.inf  # wall clock
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if not self.lockstep:  # ticks: at most one per quarter period (checked in on_wall_tick)
+            self.create_timer(self.period / 8, self.on_wall_tick, clock=steady)
         if self.lockstep:
             self.create_subscription(ClockMsg, "/clock", self.on_clock, 10)
             # a measurement lost to a fault must not hold the tick: answer after 50 ms anyway
-            self.create_timer(0.05, self.on_wall_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(0.05, self.on_wall_timer, clock=steady)
         self.create_subscription(Neighbors, "neighbors", self.on_neighbors, 10)  # last: ready
 
     def law(self, rel):
@@ -111,11 +119,14 @@ class FormationAgent(Node):
             return  # lacks a neighbour the law needs: dropped, the held one stays
         held, last = self.held, self.last_tick
         # the newest; a lower seq only once the held one is stale
-        stale = held is not None and last is not None and last - held[0] > self.stale_after
+        if self.lockstep:
+            stale = held is not None and last is not None and last - held[0] > self.stale_after
+        else:  # by its age on our clock
+            stale = held is not None and time.monotonic() - self.held_at > self.stale_after
         if held is None or m[1] > held[1] or stale:
-            self.held = m
+            self.held, self.held_at = m, time.monotonic()
         if not self.lockstep:
-            self.answer(m[0])
+            self.news = True  # the next tick uses the newest
         elif self.pending is not None and m[0] >= self.pending - 1e-9:
             t, self.pending = self.pending, None
             self.answer(t)
@@ -134,6 +145,22 @@ class FormationAgent(Node):
         if self.pending is not None:
             t, self.pending = self.pending, None
             self.answer(t)
+
+    def on_wall_tick(self):
+        """Wall clock: a tick on news, a quarter period after the last at the soonest;
+        zero once the held measurement is older than stale_after."""
+        now = time.monotonic()
+        stale = self.held is not None and now - self.held_at > self.stale_after
+        if self.news and now >= self.last_act + self.period / 4:
+            self.news, self.last_act = False, now
+        elif not (stale and now >= self.last_act + 0.1):  # stale: zero every 0.1 s
+            return
+        else:
+            self.last_act = now
+        ux, uy = (0.0, 0.0) if stale else self.law(self.held[2])
+        msg = Twist()
+        msg.linear.x, msg.linear.y = ux, uy
+        self.pub.publish(msg)
 
 
 def main():
