@@ -88,8 +88,8 @@ def tokens_first(kind: str) -> bool:
 
 
 def _state_subscriber(session, keys, ros2, on_positions):
-    """World positions as {agent: (x, y)} from `state`: the JSON State, or on the ROS 2 face
-    the PoseArray with one pose per agent in the order of `ros2_ids`."""
+    """World positions as {agent: (x, y)} from `state`: the JSON State, or, with `ros2` =
+    (its Ros2Names, the ids in pose order), the ROS 2 face's PoseArray."""
     import zenoh
 
     if ros2 is None:
@@ -117,8 +117,8 @@ def _state_subscriber(session, keys, ros2, on_positions):
                 poses = cdr.decode_pose_array(sample.payload.to_bytes())[2]
             except DecodeError:
                 return
-            finite = lambda xy: all(map(math.isfinite, xy))  # noqa: E731 -- NaN: not placed
-            on_positions({a: xy for a, xy in zip(ids, poses) if finite(xy)})
+            # NaN: an agent the bridge does not place (runtime/cdr.py)
+            on_positions({a: (x, y) for a, (x, y) in zip(ids, poses) if math.isfinite(x + y)})
 
         key = names.state_key
     # zenoh's receive thread: in order with sense and tick

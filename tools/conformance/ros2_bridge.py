@@ -1,14 +1,15 @@
 """The scripted bridge on the ROS 2 face (`swarm conformance --ros2`, docs/ros2.md).
 
 `ScriptedBridge`'s core (tools/conformance/scripted_bridge.py: the session, what came back,
-the waits) with the other encoding: it speaks what the `--ros2` bridge speaks: the kit hands it JSON (a Sense, a Tick, a State) and it puts the
-CDR of the same message on the agent's ROS topics, with rmw_zenoh's attachment; it hands
-the kit each Twist on the agent's `cmd_vel`: in lockstep as the JSON Cmd the `--ros2` bridge
-would make of it (the open tick's seq and t), on the wall clock as its numbers and its
-rmw_zenoh attachment (tools/conformance/ros2_wall.py reads them). A JSON message the kit means as
-malformed (anything `decode_sense` or `decode_tick` refuses) becomes a payload that is
-not CDR of its type, which the agent must survive the same way. The agent counts as
-present while its `neighbors` subscription token is in the ROS graph.
+the waits) with the other encoding: it speaks what the `--ros2` bridge speaks: the kit
+hands it JSON (a Sense, a Tick, a State) and it puts the CDR of the same message on the
+agent's ROS topics, with rmw_zenoh's attachment; it hands the kit each Twist on the
+agent's `cmd_vel`: in lockstep as the JSON Cmd the `--ros2` bridge would make of it (the
+open tick's seq and t), on the wall clock as its numbers and its rmw_zenoh attachment
+(tools/conformance/ros2_wall.py reads them). A JSON message the kit means as malformed
+(anything `decode_sense` or `decode_tick` refuses) becomes a payload that is not CDR of
+its type, which the agent must survive the same way. The agent counts as present while
+its `neighbors` subscription token is in the ROS graph.
 """
 
 from __future__ import annotations
