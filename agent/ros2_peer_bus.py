@@ -55,14 +55,16 @@ class Ros2PeerAgentBus(Ros2AgentBus):
         express: bool = True,
         counter=None,
         direct_from: Optional[tuple[int, ...]] = None,
+        tokens_first: bool = False,
     ):
         """`direct_from`: peer_carriage: direct, the parents whose `peer` topics it
         subscribes to; None: the bridge's channel, on its own `heard`."""
         import zenoh
 
         super().__init__(
-            session, keys, names, agent_id, lockstep=lockstep, express=express, counter=counter
-        )
+            session, keys, names, agent_id, lockstep=lockstep, express=express, counter=counter,
+            tokens_first=tokens_first,
+        )  # fmt: skip
         congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         # as the command, and published just before it (agent/peer.py's PeerAgentBus)
         self._peer = self.node.publisher(

@@ -208,10 +208,8 @@ def test_conformance_checks_our_ros2_agent_by_the_same_rules(tmp_path):
     assert result.returncode == 0, result.stdout + result.stderr
     report = json.loads(result.stdout)
     results = {c["name"]: c["result"] for c in report["checks"]}
-    # the wall-clock-only checks that read a Cmd's seq and t are not yet on the ROS 2 face
-    skipped = {name for name, result in results.items() if result == "skip"}
-    assert skipped <= {"wall-stamps", "throttle"}, report["checks"]
-    assert report["passed"] and set(results.values()) <= {"pass", "skip"}, report["checks"]
+    # every rule, the wall clock's too (read from the attachments: tools/conformance/ros2_wall.py)
+    assert report["passed"] and set(results.values()) == {"pass"}, report["checks"]
 
 
 @pytest.mark.slow
@@ -255,3 +253,82 @@ def test_a_lockstep_ros2_peer_run_equals_the_peer_twin_and_records_its_cdr(tmp_p
     ours = [(int(m.id), int(m.seq), (m.position.x, m.position.y)) for m in heard]
     assert sorted(ours) == sorted(delivered)  # (the recording keeps no order across topics)
     assert len(recorded["agent_2/peer"]) == 50
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_conformance_on_the_wall_clock_reads_a_twists_attachment(tmp_path):
+    """The zenoh-ros2-sdk agent with one mistake (tests/broken_agents.py: a Twist for every
+    measurement, however fast): it fails `throttle`, judged by its attachments' source
+    timestamps, and passes the other wall-clock rules read from them."""
+    pytest.importorskip("zenoh_ros2_sdk")
+    import broken_agents
+
+    kind = "ros2-no-throttle"
+    result = harness.run_swarm(
+        "conformance",
+        TRIANGLE,
+        "--id",
+        "3",
+        "--ros2",
+        "--mode",
+        "wall",
+        "--json",
+        "--logs",
+        tmp_path,
+        "--",
+        sys.executable,
+        ROOT / "tests/broken_agents.py",
+        kind,
+        *SDK_AGENT.split()[2:],
+        timeout=120,
+    )
+    assert result.returncode == 1, result.stdout + result.stderr
+    checks = {c["name"]: c for c in json.loads(result.stdout)["checks"]}
+    mistake = broken_agents.ROS2_MISTAKES[kind][0]
+    assert checks[mistake]["result"] == "fail", checks
+    assert "three Twists" in checks[mistake]["detail"], checks[mistake]
+    for name in ("newest", "wall-stamps", "restart", "wall-clock", "stale", "waiting", "shutdown"):
+        assert checks[name]["result"] == "pass", checks[name]
+    # (handshake fails: zenoh-ros2-sdk declares a subscription's token first, docs/ros2.md)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_a_misbehaving_agent_on_the_ros2_face_fails_the_check_that_names_its_mistake(tmp_path):
+    """`swarm agent --ros2 --misbehave world-frame` (agent/misbehave.py) reads the world
+    positions from the PoseArray on /<ns>/state: the kit names only its frame."""
+    result = harness.run_swarm(
+        "conformance",
+        TRIANGLE,
+        "--id",
+        "3",
+        "--ros2",
+        "--mode",
+        "lockstep",
+        "--json",
+        "--lockstep-timeout",
+        "10",
+        "--shutdown-limit",
+        "3",
+        "--logs",
+        tmp_path,
+        "--",
+        *harness.SWARM,
+        "agent",
+        "{config}",
+        "--id",
+        "{id}",
+        "--run",
+        "{run}",
+        "--connect",
+        "{connect}",
+        "{lockstep_flag}",
+        "--ros2",
+        "--misbehave",
+        "world-frame",
+        timeout=120,
+    )
+    assert result.returncode == 1, result.stdout + result.stderr
+    checks = json.loads(result.stdout)["checks"]
+    assert {c["name"] for c in checks if c["result"] == "fail"} == {"own-frame"}, checks

@@ -390,10 +390,6 @@ def test_ros_name_tokens():
     "args, expected",
     [
         (
-            ("up", "configs/triangle.yaml", "--ros2", "--misbehave", "3:ignore-sigterm"),
-            "error: --misbehave: not yet",
-        ),
-        (
             ("up", "configs/triangle.yaml", "--ros2", "--exchange", "peer", "--secure", "x"),
             "error: --secure: not yet with --ros2 and exchange: peer",
         ),
