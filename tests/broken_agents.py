@@ -20,6 +20,7 @@ KEEP_NEWEST = (
 )
 NUMBER = "def number(x, low=-1e9): return type(x) in (int, float) and low <= x <= 1e9"
 COUNT = "def count(x): return type(x) is int and 0 <= x <= 2**53"
+SENSE_PARSE = 'm = json.loads(payload, parse_constant=no_constant)\n        ok = (set(m) == {"v", "seq", "t", "rel"}'
 
 # kind: (the check it fails, its time mode, [(old, new), ...])
 MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
@@ -48,7 +49,7 @@ MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
         "out-of-range",
         "lockstep",
         [
-            ("json.loads(payload, parse_constant=no_constant)", "json.loads(payload)"),
+            (SENSE_PARSE, SENSE_PARSE.replace(", parse_constant=no_constant", "")),
             (NUMBER, "def number(x, low=-1e9): return type(x) in (int, float)"),
         ],
     ),
@@ -99,11 +100,15 @@ MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
 }
 
 
-# Peer mode's mistakes (docs/protocol.md#peer-mode), each failing one peer check of the kit
-# on a peer config (lockstep, agent 3 of a triangle: two parents).
+# Peer mode's mistakes (docs/protocol.md#peer-mode), each failing one check of the kit on a
+# peer config (agent 3 of a triangle: two parents).
 BROADCAST = (
     'peer_pub.put(json.dumps({"v": 1, "id": me, "seq": seq, "t": held["t"], "p": held["p"]}))'
 )
+KEEP_HIGHEST = 'm["seq"] > old["seq"] or not fresh(old, now)'
+PEER_HEAD = 'set(m) == {"v", "id", "seq", "t", "p"} and m["v"] == 1 and type(m["id"]) is int'
+USE_FRESH = "if not fresh(m, now): return None"
+# (mode "both": the mistake shows in both time modes, and the kit runs both)
 PEER_MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
     # broadcasts itself every other tick only: half its rate
     "peer-half-rate": ("peer-publish", "lockstep", [(BROADCAST, "seq % 2 or " + BROADCAST)]),
@@ -119,7 +124,7 @@ PEER_MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
         "lockstep",
         [
             (
-                "if not fresh(m, now): return None",
+                USE_FRESH,
                 "if m is None or not fresh(heard.get(parents[0]), now): return None",
             )
         ],
@@ -139,12 +144,39 @@ PEER_MISTAKES: dict[str, tuple[str, str, list[tuple[str, str]]]] = {
     "peer-last-arrived": (
         "peer-newest",
         "lockstep",
-        [
-            (
-                'm["seq"] > old["seq"] or not fresh(old, now)',
-                'm["seq"] != old["seq"] or not fresh(old, now)',
-            )
-        ],
+        [(KEEP_HIGHEST, 'm["seq"] != old["seq"] or not fresh(old, now)')],
+    ),
+    # takes a broadcast of another version of the protocol
+    "peer-any-version": (
+        "malformed",
+        "lockstep",
+        [(PEER_HEAD, PEER_HEAD.replace(' and m["v"] == 1', ""))],
+    ),
+    # takes any JSON number as an id: 1.0 passes as parent 1 (1.0 == 1 in Python)
+    "peer-float-id": (
+        "out-of-range",
+        "lockstep",
+        [(PEER_HEAD, PEER_HEAD.replace('type(m["id"]) is int', 'number(m["id"])'))],
+    ),
+    # never takes a lower seq from a parent, so a restarted parent (or bridge) is ignored
+    "peer-never-lower": ("restart", "both", [(KEEP_HIGHEST, 'm["seq"] > old["seq"]')]),
+    # wall clock: broadcasts its fix's seq, not its tick's (the same number in lockstep)
+    "peer-wall-fix-seq": (
+        "peer-publish",
+        "wall",
+        [(BROADCAST, BROADCAST.replace('"seq": seq', '"seq": held["seq"]'))],
+    ),
+    # wall clock: never judges a parent's broadcast stale (in lockstep it does)
+    "peer-wall-no-stale": (
+        "peer-stale",
+        "wall",
+        [(USE_FRESH, "if m is None or (lockstep and not fresh(m, now)): return None")],
+    ),
+    # wall clock: keeps the broadcast that arrived last (in lockstep the highest seq)
+    "peer-wall-last-arrived": (
+        "peer-newest",
+        "wall",
+        [(KEEP_HIGHEST, KEEP_HIGHEST.replace(" or not fresh", " or not lockstep or not fresh"))],
     ),
 }
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import sys
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 
 import broken_agents
 import pytest
@@ -116,7 +117,7 @@ def test_every_broken_agent_is_the_minimal_agent_with_its_replacements_applied()
     every = {**broken_agents.MISTAKES, **broken_agents.PEER_MISTAKES}
     for kind, (_, mode, replacements) in every.items():
         text = broken_agents.source(kind)
-        assert text != original and mode in ("lockstep", "wall"), kind
+        assert text != original and mode in ("lockstep", "wall", "both"), kind
         compile(text, kind, "exec")
         assert all(new in text for _, new in replacements), kind
     with pytest.raises(ValueError, match="unknown kind"):
@@ -308,11 +309,7 @@ def test_an_agent_that_implements_other_laws_is_skipped_with_the_reason():
 PEER_TRIANGLE = "name: triangle-peer\nd: 1.0\nK: 20.0\ntriangles: [[1, 2, 3]]\nexchange: peer\n"
 PEER_CHECKS = {"peer-publish", "peer-frame", "peer-stale", "peer-parents", "peer-newest"}
 # the sensed rules a peer run skips, each saying why (docs/protocol.md#checking-peer-mode)
-PEER_SKIPS = {"own-frame", "newest", "stale", "malformed", "out-of-range", "restart"} | {
-    "wall-clock",
-    "wall-stamps",
-    "throttle",
-}
+PEER_SKIPS = {"own-frame", "newest", "stale"}
 
 
 def peer_config(tmp_path, carriage: str = "simulated"):
@@ -321,35 +318,61 @@ def peer_config(tmp_path, carriage: str = "simulated"):
     return path
 
 
+def side_by_side(runs: dict, workers: int) -> dict:
+    """Several kits at once (each mostly waits: on its agent, on the wall clock's pace),
+    `runs` name -> conformance()'s arguments; returns name -> (code, report)."""
+    with ThreadPoolExecutor(workers) as pool:
+        futures = {name: pool.submit(conformance, *args, **kw) for name, (args, kw) in runs.items()}
+        return {name: future.result() for name, future in futures.items()}
+
+
 @pytest.mark.network
 @pytest.mark.slow
-@pytest.mark.timeout(120)
-@pytest.mark.parametrize(
-    "which, agent, carriage",
-    [("minimal", 3, "simulated"), ("ours", 3, "direct")],
-)
-def test_in_peer_mode_our_agent_and_the_minimal_agent_pass_every_peer_check(
-    tmp_path, which, agent, carriage
+@pytest.mark.timeout(150)
+def test_in_peer_mode_our_agent_and_the_minimal_agent_pass_every_check_in_both_time_modes(
+    tmp_path,
 ):
-    command = OURS if which == "ours" else MINIMAL
-    code, report = conformance(agent, command, config=peer_config(tmp_path, carriage))
-    assert code == 0 and report["passed"], [c for c in report["checks"] if c["result"] == "fail"]
-    results = {c["name"]: c["result"] for c in report["checks"]}
-    assert len(results) == CHECKS + len(PEER_CHECKS)
-    assert by_result(report, "skip") == PEER_SKIPS
-    assert by_result(report, "pass") >= {"handshake", "lockstep-answer", "status", "shutdown"}
-    assert "peer-publish" in by_result(report, "pass")
+    runs = {
+        "minimal, simulated": ((3, MINIMAL), {"config": peer_config(tmp_path, "simulated")}),
+        "ours, direct": ((3, OURS), {"config": peer_config(tmp_path, "direct")}),
+    }
+    for name, (code, report) in side_by_side(runs, workers=2).items():
+        failed = [c for c in report["checks"] if c["result"] == "fail"]
+        assert code == 0 and report["passed"], (name, failed)
+        results = {c["name"]: c["result"] for c in report["checks"]}
+        assert len(results) == CHECKS + len(PEER_CHECKS)
+        assert by_result(report, "skip") == PEER_SKIPS, name
+        detail = {c["name"]: c["detail"] for c in report["checks"]}
+        # each check of both modes ran in both (its wall-clock part names itself)
+        for check in ("waiting", "peer-publish", "peer-stale", "peer-newest", "restart"):
+            assert "wall clock" in detail[check] and not detail[check].startswith("wall"), (
+                name,
+                check,
+                detail[check],
+            )
+        for check in ("peer-frame", "peer-parents"):
+            assert "lockstep only: " in detail[check], (name, detail[check])
+        assert "parent 2 back from seq 0" in detail["restart"], detail["restart"]
+        assert "kinds dropped" in detail["out-of-range"], detail["out-of-range"]
 
 
 @pytest.mark.network
 @pytest.mark.slow
-@pytest.mark.timeout(120)
-@pytest.mark.parametrize("kind", sorted(broken_agents.PEER_MISTAKES))
-def test_each_broken_peer_agent_fails_exactly_the_peer_check_that_names_its_mistake(tmp_path, kind):
-    mistake, mode, _ = broken_agents.PEER_MISTAKES[kind]
-    command = [sys.executable, str(ROOT / "tests" / "broken_agents.py"), kind, *MINIMAL[2:]]
-    code, report = conformance(3, command, "--mode", mode, config=peer_config(tmp_path))
-    assert code == 1 and not report["passed"]
-    assert by_result(report, "fail") == {mistake}, report["checks"]
-    detail = next(c["detail"] for c in report["checks"] if c["name"] == mistake)
-    assert detail and not detail.startswith("not run"), detail
+@pytest.mark.timeout(200)
+def test_each_broken_peer_agent_fails_exactly_the_check_that_names_its_mistake(tmp_path):
+    """tests/broken_agents.py's PEER_MISTAKES, several kits at once, each in the time mode
+    where its mistake shows ("both": the mistake shows in each, and both run)."""
+    config = peer_config(tmp_path)
+    runs = {}
+    for kind, (_, mode, _) in broken_agents.PEER_MISTAKES.items():
+        command = [sys.executable, str(ROOT / "tests" / "broken_agents.py"), kind, *MINIMAL[2:]]
+        modes = () if mode == "both" else ("--mode", mode)
+        runs[kind] = ((3, command, *modes), {"config": config})
+    for kind, (code, report) in side_by_side(runs, workers=4).items():
+        mistake, mode, _ = broken_agents.PEER_MISTAKES[kind]
+        assert code == 1 and not report["passed"], kind
+        assert by_result(report, "fail") == {mistake}, (kind, report["checks"])
+        detail = next(c["detail"] for c in report["checks"] if c["name"] == mistake)
+        assert detail and not detail.startswith("not run"), (kind, detail)
+        if mode == "both":  # failed in lockstep first, then on the wall clock
+            assert not detail.startswith("wall clock") and "wall clock" in detail, (kind, detail)

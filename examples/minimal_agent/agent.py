@@ -75,12 +75,19 @@ def parse_sense(payload):  # the message, or None if it must be dropped ("The ve
         return m if ok else None
     except (ValueError, TypeError, AttributeError, KeyError):
         return None
-def finite(*xs): return all(type(x) in (int, float) and math.isfinite(x) for x in xs)
-def parse_loc(payload):  # peer mode's Loc: {v, seq, t, p, heading}
+def parse_loc(payload):  # peer mode's Loc: {v, seq, t, p, heading}, the numbers as Sense's
     try:
-        m = json.loads(payload)
-        ok = (set(m) == {"v", "seq", "t", "p", "heading"} and m["v"] == 1 and type(m["seq"]) is int
-              and m["seq"] >= 0 and finite(m["t"], *m["p"], m["heading"]) and len(m["p"]) == 2 and m["t"] >= 0)
+        m = json.loads(payload, parse_constant=no_constant)
+        ok = (set(m) == {"v", "seq", "t", "p", "heading"} and m["v"] == 1 and count(m["seq"]) and number(m["t"], 0.0)
+              and len(m["p"]) == 2 and all(number(x) for x in (*m["p"], m["heading"])))
+        return m if ok else None
+    except (ValueError, TypeError, AttributeError, KeyError):
+        return None
+def parse_peer(payload):  # a broadcast, or None; an id is a JSON integer: never true, 3.0 or "3"
+    try:
+        m = json.loads(payload, parse_constant=no_constant)
+        ok = (set(m) == {"v", "id", "seq", "t", "p"} and m["v"] == 1 and type(m["id"]) is int and count(m["seq"])
+              and number(m["t"], 0.0) and len(m["p"]) == 2 and all(number(x) for x in m["p"]))
         return m if ok else None
     except (ValueError, TypeError, AttributeError, KeyError):
         return None
@@ -89,11 +96,8 @@ def hear(payloads, now, tick=None):  # newest seq per parent, each neighbour's s
     global later
     todo, later = later, []
     for payload in payloads:
-        try:
-            m = json.loads(payload)
-            assert set(m) == {"v", "id", "seq", "t", "p"} and m["v"] == 1 and finite(m["t"], *m["p"])
-        except (ValueError, TypeError, AttributeError, AssertionError):
-            stats["malformed"] += 1; continue
+        m = parse_peer(payload)
+        if m is None: stats["malformed"] += 1; continue
         todo.append(m)
     for m in todo:
         if tick is not None and m["seq"] >= tick: later.append(m); continue  # answers its own tick

@@ -36,7 +36,8 @@ from swarm.runtime.messages import (
     encode_sense,
     encode_tick,
 )
-from swarm.tools.conformance.peer_checks import NOT_IN_PEER, PEER_RULES, PeerScenes
+from swarm.tools.conformance.peer_checks import NOT_IN_PEER, PEER_FORM, PEER_RULES, PeerScenes
+from swarm.tools.conformance.peer_wall import PEER_LOCKSTEP_ONLY, PeerWall
 from swarm.tools.conformance.reference import REL_TOL, Measurements, Reference, close, rotate
 from swarm.tools.conformance.scripted_bridge import PeerSetup, ScriptedBridge, free_loopback_port
 from swarm.tools.errors import ToolError
@@ -270,35 +271,32 @@ class Kit:
         if self.peer:
             for name, why in NOT_IN_PEER.items():
                 self.checks[name].skipped = why
-            if "lockstep" not in self.options.modes:
-                for check in self.checks.values():
-                    check.skipped = check.skipped or "skip: peer mode is checked in lockstep only"
-                return list(self.checks.values())
-            self._phase(lockstep=True)
-            if not self.reference.parents:
-                for name in ("peer-frame", "peer-stale", "peer-parents", "peer-newest"):
-                    self.checks[name].skip("skip: the leader has no parents")
-            if self.reference.kind != "triangle":
-                self.checks["law-area"].skip(
-                    f"skip: a {self.reference.kind} agent has no area term"
-                )
-            for check in self.checks.values():
-                if not check.ran and check.skipped is None:
-                    check.saw(f"not run: {'; '.join(self.gone) or 'no step of the kit reached it'}")
-            return list(self.checks.values())
+            for name, rule in PEER_FORM.items():
+                self.checks[name].rule = rule
         if "lockstep" in self.options.modes:
             self._phase(lockstep=True)
         else:
             for name in LOCKSTEP_ONLY:
-                self.checks[name].skipped = "skip: checked in lockstep only; this run: --mode wall"
+                check = self.checks[name]
+                check.skipped = (
+                    check.skipped or "skip: checked in lockstep only; this run: --mode wall"
+                )
+            for name, why in PEER_LOCKSTEP_ONLY.items() if self.peer else ():
+                self.checks[name].skipped = f"skip: {why}"
         if "wall" in self.options.modes:
             self._phase(lockstep=False)
+            for name, why in PEER_LOCKSTEP_ONLY.items() if self.peer else ():
+                if self.checks[name].ran:
+                    self.checks[name].ok(why)
         else:
             for name in WALL_ONLY:
                 self.checks[
                     name
                 ].skipped = "skip: checked on the wall clock only; this run: --mode lockstep"
-        if self.reference.kind == "leader":
+        if self.peer and not self.reference.parents:
+            for name in ("peer-frame", "peer-stale", "peer-parents", "peer-newest"):
+                self.checks[name].skip("skip: the leader has no parents")
+        elif self.reference.kind == "leader":
             for name in ("own-frame", "stale"):
                 self.checks[name].skip("skip: the leader commands zero whatever it measures")
         if self.reference.kind != "triangle":
@@ -344,8 +342,12 @@ class Kit:
                 )
             if lockstep and self.peer:
                 self._latencies = []
-                PeerScenes(self, bridge).run()
+                scenes = PeerScenes(self, bridge)
+                scenes.run()
                 self._answer_notes()
+                bridge = scenes.restart()
+            elif self.peer:
+                bridge = PeerWall(self, bridge).run()
             elif lockstep:
                 self._lockstep_checks(bridge, proc)
                 bridge = self._restart(bridge, proc)

@@ -1,4 +1,5 @@
-"""The kit's peer-mode checks (docs/protocol.md#peer-mode), run in lockstep.
+"""The kit's peer-mode checks (docs/protocol.md#peer-mode) in lockstep (the wall
+clock's are in peer_wall.py, malformed, out-of-range and restart in peer_robust.py).
 
 In peer mode the kit scripts a scene instead of a measurement: the agent's own fix on
 `loc` (its position `P0` and heading `h`) and each parent's broadcast, at
@@ -15,35 +16,41 @@ fresh, newest broadcasts of the parents only, so one mistake fails one check.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
 from swarm.runtime.messages import DecodeError
 from swarm.runtime.peer_messages import decode_peer, encode_loc, encode_peer
+from swarm.tools.conformance.peer_robust import PeerRobust
 from swarm.tools.conformance.reference import close, rotate
 
 PEER_RULES = {
     "peer-publish": "peer mode: publishes itself every tick once it holds a fix (its rate): "
-    "one broadcast, seq = tick, id = its own, t and p = its fix's",
+    "one broadcast, seq = its tick, id = its own, t and p = its fix's (both time modes)",
     "peer-frame": "peer mode: builds its parents' relative positions from their broadcasts in "
     "its own estimated frame: R(-heading) (p_parent - p_self)",
     "peer-stale": "peer mode: judges each parent's broadcast (and its own fix) stale on its "
-    "own: zero while any is older than stale_after, the law while all are fresh",
+    "own: zero while any is older than stale_after, the law while all are fresh (both time "
+    "modes)",
     "peer-parents": "peer mode: ignores broadcasts of agents that are not its parents",
     "peer-newest": "peer mode: keeps each parent's broadcast with the highest seq; an older "
-    "one is ignored",
+    "one is ignored (both time modes)",
 }
-# the sensed checks peer mode does not run (yet), and why
+# the sensed rules whose peer-mode form is another (docs/protocol.md#checking-peer-mode)
+PEER_FORM = {
+    "malformed": "peer mode: survives malformed fixes, parents' broadcasts and ticks, keeps the "
+    "held fix and broadcasts",
+    "out-of-range": "peer mode: drops fixes and broadcasts with a number out of range or an id "
+    'that is no JSON integer (1.0, "1", true), lives through ids no agent has, keeps the held ones',
+    "restart": "peer mode: takes a restarted parent's seq from 0 once its held broadcast is "
+    "stale, and survives a bridge restart (both time modes)",
+}
+# the sensed checks peer mode does not run, and why
 NOT_IN_PEER = {
     "own-frame": "skip: sensed mode's; in peer mode peer-frame checks the frame",
     "newest": "skip: sensed mode's; in peer mode peer-newest checks the parents' broadcasts",
     "stale": "skip: sensed mode's; in peer mode peer-stale checks each neighbour and the fix",
-    "malformed": "skip: not yet checked in peer mode",
-    "out-of-range": "skip: not yet checked in peer mode",
-    "restart": "skip: not yet checked in peer mode",
-    "wall-clock": "skip: peer mode is checked in lockstep only (not yet on the wall clock)",
-    "wall-stamps": "skip: peer mode is checked in lockstep only (not yet on the wall clock)",
-    "throttle": "skip: peer mode is checked in lockstep only (not yet on the wall clock)",
 }
 BROADCAST_WAIT = 0.5  # s of wall time the kit waits for the last broadcasts at the end
 
@@ -59,18 +66,36 @@ class PeerScenes:
         self.fix = None  # (seq, t, (x, y)) of the newest fix sent
         self.fixed_at = None  # the first tick at which the agent held a fix
         self.expected: dict[int, tuple] = {}  # tick -> the fix its broadcast must carry
+        # ticks after a bad fix (peer_robust.py): an agent that took it broadcasts that, and
+        # the check that names the mistake is malformed or out-of-range, not this one
+        self.excused: set[int] = set()
         self.held_seq = {p: -1 for p in self.parents}  # the highest seq sent per parent
 
     # ---- one tick -------------------------------------------------------------------------------
 
-    def tick(self, rel=None, heading=0.0, jump=1, fix=True, ages=None, order=None):
+    def tick(
+        self,
+        rel=None,
+        heading=0.0,
+        jump=1,
+        fix=True,
+        ages=None,
+        order=None,
+        first=(),
+        seqs=None,
+        blamed=False,
+    ):
         """One lockstep tick. `rel` (agent frame): the parents' broadcasts put them there
         as seen from a new fix (`fix`) at heading `heading`; `ages` (parent -> ticks) makes
-        a broadcast that old; `order`: more (sender, payload) broadcasts, sent after."""
+        a broadcast that old, `seqs` (parent -> seq) gives it another seq than `k - 1`,
+        and a parent missing from `rel` sends nothing; `order`: more (sender, payload)
+        broadcasts, sent after; `first`: (key, payload) sent before the others, a key
+        "loc" for a fix, else a sender's; `blamed`: as `Kit._exchange`'s."""
         kit = self.kit
         k = kit.k + jump
         t = k / kit.rate
-        senses, heard = [], []
+        senses = [payload for key, payload in first if key == "loc"]
+        heard = [(key, payload) for key, payload in first if key != "loc"]
         if fix:
             x0, y0 = self.scale * self.rng.uniform(-4, 4), self.scale * self.rng.uniform(-4, 4)
             self.fix = (k, t, (x0, y0))
@@ -78,8 +103,10 @@ class PeerScenes:
         x0, y0 = self.fix[2] if self.fix else (0.0, 0.0)
         if rel is not None:
             for parent in self.parents:
+                if parent not in rel:
+                    continue
                 age = (ages or {}).get(parent, 1)
-                seq = k - 1
+                seq = (seqs or {}).get(parent, k - 1)
                 wx, wy = rotate(rel[parent], heading)
                 sent_t = max(0.0, (k - age) / kit.rate)
                 heard.append((parent, encode_peer(parent, seq, sent_t, x0 + wx, y0 + wy)))
@@ -89,8 +116,10 @@ class PeerScenes:
         if self.fix is not None:
             self.fixed_at = k if self.fixed_at is None else self.fixed_at
             self.expected[k] = self.fix
-        cmd = kit._exchange(self.bridge, senses, jump=jump, heard=heard, state=self._state(rel))
-        return cmd
+        state = self._state(rel) if rel is None or len(rel) == len(self.parents) else None
+        return kit._exchange(
+            self.bridge, senses, jump=jump, heard=heard, state=state, blamed=blamed
+        )
 
     def _state(self, rel):
         """Ground truth consistent with the scene (heading aside), for agents that look."""
@@ -143,6 +172,8 @@ class PeerScenes:
             self._newest()
             self._foreign()
             self._stale()
+        self.robust = PeerRobust(self)
+        self.robust.run()
         since = time.monotonic()
         for _ in range(int(round(kit.rate)) + 5):  # status: a second of ticks
             rel = scripted.on_target_area()
@@ -263,6 +294,11 @@ class PeerScenes:
                 "zero for each parent stale on its own and for a stale fix; the law when fresh"
             )
 
+    def restart(self):
+        """The bridge's restart, after the broadcasts of this bridge are judged; returns
+        the new bridge (or None)."""
+        return self.robust.bridge_restart()
+
     def _publish(self) -> None:
         check, kit = self.kit.checks["peer-publish"], self.kit
         time.sleep(BROADCAST_WAIT)  # the last tick's broadcast may follow its answer
@@ -271,19 +307,23 @@ class PeerScenes:
             try:
                 message = decode_peer(item.payload)
             except DecodeError as error:
-                check.saw(f"an invalid broadcast: {error}")
+                if _loose_seq(item.payload) not in self.excused:
+                    check.saw(f"an invalid broadcast: {error}")
                 continue
-            seen.setdefault(message.seq, []).append(message)
+            if message.seq not in self.excused:
+                seen.setdefault(message.seq, []).append(message)
         before = sorted(s for s in seen if self.fixed_at is None or s < self.fixed_at)
         if before:
             check.saw(f"broadcasts for ticks {before[:5]} before it held any fix")
-        missing = [k for k in sorted(self.expected) if k not in seen]
+        missing = [k for k in sorted(self.expected) if k not in seen and k not in self.excused]
         if missing:
             check.saw(
                 f"no broadcast for {len(missing)} of {len(self.expected)} ticks with a fix "
                 f"(ticks {missing[:5]}...)"
             )
         for k, (_, fix_t, (x, y)) in sorted(self.expected.items()):
+            if k in self.excused:
+                continue
             messages = seen.get(k, [])
             if len(messages) > 1:
                 check.saw(f"{len(messages)} broadcasts for tick {k}")
@@ -302,3 +342,11 @@ class PeerScenes:
                 break
         if not check.problems:
             check.ok(f"one broadcast for each of {len(self.expected)} ticks with a fix")
+
+
+def _loose_seq(payload: bytes):
+    """The `seq` of a broadcast that does not decode, if it has one."""
+    try:
+        return json.loads(payload).get("seq")
+    except (ValueError, AttributeError):
+        return None
