@@ -326,53 +326,59 @@ def side_by_side(runs: dict, workers: int) -> dict:
         return {name: future.result() for name, future in futures.items()}
 
 
-@pytest.mark.network
-@pytest.mark.slow
-@pytest.mark.timeout(150)
-def test_in_peer_mode_our_agent_and_the_minimal_agent_pass_every_check_in_both_time_modes(
-    tmp_path,
-):
-    runs = {
-        "minimal, simulated": ((3, MINIMAL), {"config": peer_config(tmp_path, "simulated")}),
-        "ours, direct": ((3, OURS), {"config": peer_config(tmp_path, "direct")}),
-    }
-    for name, (code, report) in side_by_side(runs, workers=2).items():
-        failed = [c for c in report["checks"] if c["result"] == "fail"]
-        assert code == 0 and report["passed"], (name, failed)
-        results = {c["name"]: c["result"] for c in report["checks"]}
-        assert len(results) == CHECKS + len(PEER_CHECKS)
-        assert by_result(report, "skip") == PEER_SKIPS, name
-        detail = {c["name"]: c["detail"] for c in report["checks"]}
-        # each check of both modes ran in both (its wall-clock part names itself)
-        for check in ("waiting", "peer-publish", "peer-stale", "peer-newest", "restart"):
-            assert "wall clock" in detail[check] and not detail[check].startswith("wall"), (
-                name,
-                check,
-                detail[check],
-            )
-        for check in ("peer-frame", "peer-parents"):
-            assert "lockstep only: " in detail[check], (name, detail[check])
-        assert "parent 2 back from seq 0" in detail["restart"], detail["restart"]
-        assert "kinds dropped" in detail["out-of-range"], detail["out-of-range"]
+def check_conformant(name: str, code: int, report: dict) -> None:
+    failed = [c for c in report["checks"] if c["result"] == "fail"]
+    assert code == 0 and report["passed"], (name, failed)
+    results = {c["name"]: c["result"] for c in report["checks"]}
+    assert len(results) == CHECKS + len(PEER_CHECKS)
+    assert by_result(report, "skip") == PEER_SKIPS, name
+    detail = {c["name"]: c["detail"] for c in report["checks"]}
+    # each check of both modes ran in both (its wall-clock part names itself)
+    for check in ("waiting", "peer-publish", "peer-stale", "peer-newest", "restart"):
+        assert "wall clock" in detail[check] and not detail[check].startswith("wall"), (
+            name,
+            check,
+            detail[check],
+        )
+    for check in ("peer-frame", "peer-parents"):
+        assert "lockstep only: " in detail[check], (name, detail[check])
+    assert "parent 2 back from seq 0" in detail["restart"], detail["restart"]
+    assert "kinds dropped" in detail["out-of-range"], detail["out-of-range"]
+
+
+def check_broken(kind: str, code: int, report: dict) -> None:
+    mistake, mode, _ = broken_agents.PEER_MISTAKES[kind]
+    assert code == 1 and not report["passed"], kind
+    assert by_result(report, "fail") == {mistake}, (kind, report["checks"])
+    detail = next(c["detail"] for c in report["checks"] if c["name"] == mistake)
+    assert detail and not detail.startswith("not run"), (kind, detail)
+    if mode == "both":  # failed in lockstep first, then on the wall clock
+        assert not detail.startswith("wall clock") and "wall clock" in detail, (kind, detail)
 
 
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(200)
-def test_each_broken_peer_agent_fails_exactly_the_check_that_names_its_mistake(tmp_path):
-    """tests/broken_agents.py's PEER_MISTAKES, several kits at once, each in the time mode
-    where its mistake shows ("both": the mistake shows in each, and both run)."""
-    config = peer_config(tmp_path)
-    runs = {}
-    for kind, (_, mode, _) in broken_agents.PEER_MISTAKES.items():
+def test_in_peer_mode_our_agent_and_the_minimal_agent_pass_and_each_broken_one_fails_its_check(
+    tmp_path,
+):
+    """Our agent (direct carriage) and the minimal agent (simulated channel) pass every
+    check in both time modes; each of tests/broken_agents.py's PEER_MISTAKES fails exactly
+    the check that names it, in the time mode where it shows ("both": in each, and both
+    run). The kits run several at once, the longest first, so that the pool ends together."""
+    runs = {
+        "minimal, simulated": ((3, MINIMAL), {"config": peer_config(tmp_path, "simulated")}),
+        "ours, direct": ((3, OURS), {"config": peer_config(tmp_path, "direct")}),
+    }
+    order = {"both": 0, "wall": 1, "lockstep": 2}
+    mistakes = broken_agents.PEER_MISTAKES
+    for kind in sorted(mistakes, key=lambda k: order[mistakes[k][1]]):
+        mode = mistakes[kind][1]
         command = [sys.executable, str(ROOT / "tests" / "broken_agents.py"), kind, *MINIMAL[2:]]
         modes = () if mode == "both" else ("--mode", mode)
-        runs[kind] = ((3, command, *modes), {"config": config})
-    for kind, (code, report) in side_by_side(runs, workers=4).items():
-        mistake, mode, _ = broken_agents.PEER_MISTAKES[kind]
-        assert code == 1 and not report["passed"], kind
-        assert by_result(report, "fail") == {mistake}, (kind, report["checks"])
-        detail = next(c["detail"] for c in report["checks"] if c["name"] == mistake)
-        assert detail and not detail.startswith("not run"), (kind, detail)
-        if mode == "both":  # failed in lockstep first, then on the wall clock
-            assert not detail.startswith("wall clock") and "wall clock" in detail, (kind, detail)
+        runs[kind] = ((3, command, *modes), {"config": peer_config(tmp_path)})
+    for name, (code, report) in side_by_side(runs, workers=5).items():
+        if name in mistakes:
+            check_broken(name, code, report)
+        else:
+            check_conformant(name, code, report)
