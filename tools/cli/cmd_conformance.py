@@ -69,7 +69,7 @@ def conformance_command(
     and check each rule of docs/protocol.md: one line per check (pass, fail with what was
     seen, or skip when the rule does not apply to this role or mode). On a config with
     exchange: peer the kit plays the agent's parents too and checks peer mode's rules, in
-    lockstep (docs/protocol.md#checking-peer-mode).
+    both time modes (docs/protocol.md#checking-peer-mode).
 
     Example: swarm conformance configs/triangle.yaml --id 3 -- python my_agent.py --id {id}
     --run {run} --connect {connect} --config {config} --lockstep {lockstep}

@@ -113,7 +113,7 @@ class PeerWall:
         stream = self._paced(STREAM)
         probes = self._newest() if self.parents else []
         burst_end = self._bursts()
-        silent_from = restart_from = None
+        silent_from = restarted_at = restart_from = None
         stale_by = kit.config.stale_after + max(3 * self.period, 0.2)
         if self.parents:
             quiet = self.parents[0]
@@ -128,8 +128,6 @@ class PeerWall:
         # at once: a broadcast goes out before its command, so these cover every command
         cmds, said = self._cmds(), self.bridge.drain_broadcasts()
         self._law(cmds, stream, last_sent)
-        if kit.options.ros2:  # not reached: peer mode has no ROS 2 face yet
-            return self.bridge
         kit._wall_stamps(cmds)
         kit._wall_throttle(cmds, burst_end, self.period)
         self._publish(cmds, said)
