@@ -216,6 +216,10 @@ class PeerChannel:
         self._last = {link: -math.inf for link in self.links}
         self.stats = {link: LinkStats() for link in self.links}
         self._queue: list[tuple[float, int, PeerDelivery]] = []
+        # deliveries due at once, in submission order, sent while the queue was empty: each
+        # is due no later than anything queued after it, so `due` hands them on first, in
+        # the order the heap would (a link without faults costs no heap push and pop)
+        self._now: list[PeerDelivery] = []
         self._order = itertools.count()
         self.radio = getattr(config, "channel", None)
         rseed = seed if self.radio is None or self.radio.seed is None else self.radio.seed
@@ -331,7 +335,10 @@ class PeerChannel:
     def _schedule(self, link, msg, seq, now, deliver_at, tag) -> PeerDelivery:
         self._last[link] = max(self._last[link], deliver_at)
         delivery = PeerDelivery(link[0], link[1], msg, seq, now, deliver_at, tag)
-        heapq.heappush(self._queue, (deliver_at, next(self._order), delivery))
+        if deliver_at == now and not self._queue:
+            self._now.append(delivery)
+        else:
+            heapq.heappush(self._queue, (deliver_at, next(self._order), delivery))
         return delivery
 
     def _note(self, t, kind, link, seq, **extra) -> None:
@@ -369,6 +376,19 @@ class PeerChannel:
         if self._cuts:
             self._announce_cuts(now)
         ready = []
+        immediate = self._now
+        if immediate:
+            due = len(immediate)
+            while due and immediate[due - 1].deliver_at > now + TIME_EPS:
+                due -= 1
+            ready, self._now = immediate[:due], immediate[due:]
+            stats = self.stats
+            for delivery in ready:
+                link = stats[(delivery.sender, delivery.receiver)]
+                link.delivered += 1
+                link.age_sum += now - delivery.sent_at
+            if self._now:
+                return ready  # what is queued falls due after these
         queue = self._queue
         while queue and queue[0][0] <= now + TIME_EPS:
             delivery = heapq.heappop(queue)[2]

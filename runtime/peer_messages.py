@@ -63,7 +63,7 @@ class Peer(Wire):
 decode_loc = _decoder(Loc)
 decode_peer = _decoder(Peer)
 
-_LOC = _HEAD_TEXT + '"seq":%d,"t":%r,"p":[%r,%r],"heading":%r}'
+LOC_FORMAT = _LOC = _HEAD_TEXT + '"seq":%d,"t":%r,"p":[%r,%r],"heading":%r}'
 _PEER = _HEAD_TEXT + '"id":%d,"seq":%d,"t":%r,"p":[%r,%r]}'
 
 

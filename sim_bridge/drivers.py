@@ -220,6 +220,8 @@ class LockstepDriver:
                         bridge.died(agent, "no answer")
                     break
                 continue
+            if bridge.peer is not None:
+                bridge.peer.prefetch()  # the broadcasts that came before these answers
             scenario = bridge.scenario
             for agent, payload in items:
                 packet = bridge.decode_cmd(agent, payload)

@@ -22,7 +22,7 @@ from typing import Optional
 
 from swarm.formation.exchange import Localiser, PeerChannel
 from swarm.runtime.messages import MAX_ABS, DecodeError
-from swarm.runtime.peer_messages import decode_peer, encode_loc
+from swarm.runtime.peer_messages import LOC_FORMAT, decode_peer, encode_loc
 from swarm.sim_bridge.bridge_bus import ZenohBridgeBus
 
 BROADCAST_QUEUE = 1 << 16
@@ -39,6 +39,7 @@ class PeerStage:
         self.channel = PeerChannel(config, formation, bridge.seed)
         self.malformed = 0  # broadcasts dropped as malformed or spoofed
         self.broadcasts = 0
+        self._decoded: list[tuple] = []  # (sender, seq, arrival, payload) not yet handed on
         # peer_carriage: direct: the agents hear each other through zenoh; the bridge only
         # counts the broadcasts it sees go by
         self.direct = config.peer_carriage == "direct"
@@ -48,12 +49,18 @@ class PeerStage:
     # ---- localisation (the sensor's place) -----------------------------------------------
 
     def encode_all(self, seq: int, t: float, p, agents) -> dict[int, tuple[bytes, bytes]]:
-        """Each of `agents`' fix as (loc message, its true values for the record); an agent
-        whose numbers are not finite or in range gets none."""
+        """Each of `agents`' fix as (loc message, its true values for the record, None when
+        the run records nothing); an agent whose numbers are not finite or in range gets
+        none. The bytes are `encode_loc`'s: its checks of seq and t once, and of each
+        agent's numbers here, then its format (this runs for every agent at every tick)."""
         angles = self.sensors.angles
         positions, headings = self.localiser.fix(p, angles)
         flat, heads = positions.tolist(), headings.tolist()
-        true_p, true_h = p.tolist(), angles.tolist()
+        recording = self.bridge.recorder.active
+        if recording:
+            true_p, true_h = p.tolist(), angles.tolist()
+        encode_loc(seq, t, 0.0, 0.0, 0.0)  # raises as it would for every agent
+        head = (seq, float(t))
         out = {}
         for a in agents:
             i = a - 1
@@ -63,18 +70,27 @@ class PeerStage:
                 -MAX_ABS <= x <= MAX_ABS and -MAX_ABS <= y <= MAX_ABS and -MAX_ABS <= h <= MAX_ABS
             ):
                 continue
-            note = b'"true_p":[%r,%r],"true_heading":%r' % (true_p[i][0], true_p[i][1], true_h[i])
-            out[a] = (encode_loc(seq, t, x, y, h), note)
+            note = None
+            if recording:
+                note = b'"true_p":[%r,%r],"true_heading":%r' % (
+                    true_p[i][0],
+                    true_p[i][1],
+                    true_h[i],
+                )
+            out[a] = ((LOC_FORMAT % (*head, x, y, h)).encode(), note)
         return out
 
     # ---- the channel -----------------------------------------------------------------------
 
-    def take_broadcasts(self, t: float) -> None:
+    def prefetch(self) -> None:
+        """Decode the broadcasts that came so far, kept in arrival order for the next
+        `take_broadcasts` (lockstep: while the tick's last answers are awaited, so that
+        decoding them is off the path from the last answer to the next tick)."""
         taken = self.bridge.bus.take_broadcasts()
         if not taken:
             return
-        decoded = []
-        for order, (agent, payload) in enumerate(taken):
+        decoded = self._decoded
+        for agent, payload in taken:
             try:
                 message = decode_peer(payload)
             except DecodeError:
@@ -83,12 +99,18 @@ class PeerStage:
             if message.id != agent:  # speaking for another agent
                 self.malformed += 1
                 continue
-            decoded.append((agent, message.seq, order, payload))
+            decoded.append((agent, message.seq, len(decoded), payload))
+
+    def take_broadcasts(self, t: float) -> None:
+        self.prefetch()
+        decoded, self._decoded = self._decoded, []
+        if not decoded:
+            return
         decoded.sort()  # sender order, then seq: arrival order varies between runs
-        truth = self.bridge.plant.p.tolist()
         self.broadcasts += len(decoded)
         if self.direct:
             return
+        truth = self.bridge.plant.p.tolist()
         self.channel.submit_slot(t, [(a, payload, seq) for a, seq, _, payload in decoded], truth)
         self.deliver(t)
 
