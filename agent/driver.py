@@ -241,8 +241,11 @@ def main(
             from swarm.agent import misbehave as chaos
 
             chaos.prepare(misbehave)
-        if not lockstep and len(ids) == 1:
-            # its one agent ticks on zenoh's receive thread and its puts drop, never block
+        if len(ids) == 1:
+            # wall clock: its one agent ticks on zenoh's receive thread and its puts drop,
+            # never block. Lockstep: the receive thread only fills rings, and the tick runs
+            # on zenoh-python's own thread, whose blocking puts wait for a send task the
+            # receive thread is free to run
             use_one_network_thread()
         if identities is not None:
             _drive_secured_host(

@@ -262,6 +262,28 @@ def test_each_peer_link_has_its_own_seeded_stream_and_records_both_ids():
     assert 0.2 < ratio < 0.8
 
 
+def test_the_channel_hands_on_in_delivery_order_whether_a_link_is_queued_or_not():
+    # links without faults skip the heap while nothing is queued (PeerChannel._now); the
+    # order must stay the heap's: by delivery time, ties in submission order
+    data = {"links": [{"direction": "peer", "sender": 2, "delay": {"ms": 30}}]}
+    config = _config(faults=data)
+    channel = PeerChannel(config, Formation(config), 3)
+    submitted, out = [], []
+    for tick in range(12):
+        now = tick * 0.02
+        slot = [(sender, (tick, sender), tick) for sender in (1, 2, 3)]
+        channel.submit_slot(now, slot)
+        for sender, msg, _ in slot:
+            delay = 0.03 if sender == 2 else 0.0
+            submitted += [(now + delay, msg, r) for r in channel.children.get(sender, ())]
+        if tick % 3 != 1:  # some slots wait for a later hand-on
+            out += [(d.deliver_at, d.msg, d.receiver) for d in channel.due(now)]
+    out += [(d.deliver_at, d.msg, d.receiver) for d in channel.due(10.0)]
+    expected = sorted(submitted, key=lambda item: item[0])  # stable: submission order on ties
+    assert [(m, r) for _, m, r in out] == [(m, r) for _, m, r in expected]
+    assert all(math.isclose(a, b) for (a, _, _), (b, _, _) in zip(out, expected))
+
+
 def test_the_peer_twin_refuses_what_it_does_not_model_in_one_line():
     from swarm.formation.twin import unsupported
 
