@@ -131,11 +131,16 @@ def _echo(
     import zenoh
 
     from swarm.runtime.run_config import TransportConfig
-    from swarm.runtime.session import open_with_retry, zenoh_config
+    from swarm.runtime.session import open_with_retry, use_one_network_thread, zenoh_config
 
     transport = TransportConfig.model_validate_json(transport_json)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if pattern != "wall" and not hosted:
+        # zenoh's threads as a lone lockstep agent's (agent/driver.py): one network thread.
+        # Its answers are blocking puts on that thread, which wait only if the send queue
+        # is full; with one or two messages a tick in flight it never is
+        use_one_network_thread()
     session = open_with_retry(zenoh_config(transport, "agent", connect=[endpoint]), timeout=30.0)
     keys = _Keys(run)
     if hosted:
