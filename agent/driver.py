@@ -24,12 +24,27 @@ from swarm.runtime.messages import DecodeError, decode_tick, received
 from swarm.runtime.run_config import RunConfig
 
 
+def tick_handler(deliver, agents):
+    """How a process takes the bridge's ticks. One agent: on zenoh's receive thread
+    (`indirect=False`), which with the one network thread of a lone agent's process
+    (`runtime.session.use_one_network_thread`) wakes no other thread per tick; its
+    blocking puts there wait only if the send queue is full, and with one or two
+    messages a tick in flight it never is. Several: on the thread zenoh-python starts
+    for the subscriber, so that the receive thread goes on filling the other agents'
+    rings while they compute (benchmarks/README.md, "Lockstep speed")."""
+    if len(agents) != 1:
+        return deliver
+    import zenoh
+
+    return zenoh.handlers.Callback(deliver, indirect=False)
+
+
 class TickFanout:
     """One subscriber on the bridge's clock; each tick goes to every hosted agent in turn.
 
-    The callback runs on a thread zenoh-python starts for this subscriber, after zenoh's
-    receive thread has put the tick's measurements into the agents' rings (same link,
-    same order), so each tick finds its measurement."""
+    The callback runs after zenoh's receive thread has put the tick's measurements into
+    the agents' rings (same link, same order; `tick_handler` says on which thread), so
+    each tick finds its measurement."""
 
     def __init__(self, session, keys, agents):
         from swarm.agent.batch import LawBatch, batchable
@@ -37,7 +52,9 @@ class TickFanout:
         self.agents = list(agents)
         # plain agents answer in one pass: every law at once, then every command
         self._batch = LawBatch(self.agents) if batchable(self.agents) else None
-        self._subscriber = session.declare_subscriber(keys.clock, self._deliver)
+        self._subscriber = session.declare_subscriber(
+            keys.clock, tick_handler(self._deliver, agents)
+        )
 
     def _deliver(self, sample) -> None:
         self.deliver(received(sample.payload))

@@ -182,7 +182,11 @@ class Ros2TickFanout:
     def __init__(self, session, names: Ros2Names, agents, rate_hz: float):
         self.agents = list(agents)
         self.rate_hz = rate_hz
-        self._subscriber = session.declare_subscriber(names.clock_key, self._deliver)
+        from swarm.agent.driver import tick_handler
+
+        self._subscriber = session.declare_subscriber(
+            names.clock_key, tick_handler(self._deliver, self.agents)
+        )
 
     def _deliver(self, sample) -> None:
         payload = tick_of(sample.payload.to_bytes(), self.rate_hz)
