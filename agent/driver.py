@@ -24,15 +24,15 @@ from swarm.runtime.messages import DecodeError, decode_tick, received
 from swarm.runtime.run_config import RunConfig
 
 
-def tick_handler(deliver, agents):
-    """How a process takes the bridge's ticks. One agent: on zenoh's receive thread
-    (`indirect=False`), which with the one network thread of a lone agent's process
-    (`runtime.session.use_one_network_thread`) wakes no other thread per tick; its
-    blocking puts there wait only if the send queue is full, and with one or two
-    messages a tick in flight it never is. Several: on the thread zenoh-python starts
-    for the subscriber, so that the receive thread goes on filling the other agents'
-    rings while they compute (benchmarks/README.md, "Lockstep speed")."""
-    if len(agents) != 1:
+def tick_handler(deliver, receive_thread: bool):
+    """How a process takes the bridge's ticks. `receive_thread` (a lone agent's process,
+    `main`): on zenoh's receive thread (`indirect=False`), which with that process's one
+    network thread (`runtime.session.use_one_network_thread`) wakes no other thread per
+    tick; its blocking puts there wait only if the send queue is full, and with one or
+    two messages a tick in flight it never is. Else (hosts, the pool): on the thread
+    zenoh-python starts for the subscriber, so that the receive thread goes on filling
+    the other agents' rings while they compute (benchmarks/README.md, "Lockstep speed")."""
+    if not receive_thread:
         return deliver
     import zenoh
 
@@ -46,14 +46,14 @@ class TickFanout:
     the agents' rings (same link, same order; `tick_handler` says on which thread), so
     each tick finds its measurement."""
 
-    def __init__(self, session, keys, agents):
+    def __init__(self, session, keys, agents, receive_thread: bool = False):
         from swarm.agent.batch import LawBatch, batchable
 
         self.agents = list(agents)
         # plain agents answer in one pass: every law at once, then every command
         self._batch = LawBatch(self.agents) if batchable(self.agents) else None
         self._subscriber = session.declare_subscriber(
-            keys.clock, tick_handler(self._deliver, agents)
+            keys.clock, tick_handler(self._deliver, receive_thread)
         )
 
     def _deliver(self, sample) -> None:
@@ -170,11 +170,13 @@ def drive(
     misbehave: Optional[str] = None,
     groups: Optional[list] = None,
     ros2=None,
+    receive_thread: bool = False,
 ) -> None:
     """Run `agents` until `stop` is set: each announced once it listens, then ticked on its
     measurements (wall clock) or on the bridge's ticks (lockstep). `groups`: [(session,
     its agents)] when the agents are on sessions of their own (a secured host), each
-    session then with its own clock subscriber, on the link its measurements come by."""
+    session then with its own clock subscriber, on the link its measurements come by.
+    `receive_thread`: lockstep ticks on zenoh's receive thread (`tick_handler`)."""
     from swarm.agent.loop import run_wall
 
     def loop() -> None:
@@ -184,9 +186,13 @@ def drive(
         if ros2 is not None:
             from swarm.agent.ros2_bus import Ros2TickFanout
 
-            fanouts = [Ros2TickFanout(session, ros2, agents, agents[0].bus.rate_hz)]
+            rate_hz = agents[0].bus.rate_hz
+            fanouts = [Ros2TickFanout(session, ros2, agents, rate_hz, receive_thread)]
         else:
-            fanouts = [TickFanout(s, keys, members) for s, members in groups or [(session, agents)]]
+            fanouts = [
+                TickFanout(s, keys, members, receive_thread)
+                for s, members in groups or [(session, agents)]
+            ]
         try:
             # after the tick subscription: the bridge starts ticking once it sees them
             for agent in agents:
@@ -260,9 +266,9 @@ def main(
             chaos.prepare(misbehave)
         if len(ids) == 1:
             # wall clock: its one agent ticks on zenoh's receive thread and its puts drop,
-            # never block. Lockstep: the receive thread only fills rings, and the tick runs
-            # on zenoh-python's own thread, whose blocking puts wait for a send task the
-            # receive thread is free to run
+            # never block. Lockstep: it ticks there too (`tick_handler`), and its blocking
+            # puts wait only on a full send queue, which one or two messages a tick in
+            # flight never fill
             use_one_network_thread()
         if identities is not None:
             _drive_secured_host(
@@ -279,7 +285,13 @@ def main(
         )
         if on_connected is not None:
             on_connected()
-        drive(session, keys, agents, lockstep, stop, misbehave, ros2=names)
+        # a lone agent's process runs zenoh on one network thread (above), and ticks on it;
+        # not a misbehaving one, which may stall in its tick (the thread also keeps the
+        # session alive)
+        drive(
+            session, keys, agents, lockstep, stop, misbehave, ros2=names,
+            receive_thread=len(ids) == 1 and not misbehave,
+        )  # fmt: skip
 
 
 def _drive_secured_host(

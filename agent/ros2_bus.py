@@ -179,13 +179,15 @@ class Ros2TickFanout:
     """One zenoh subscriber on /clock for the agents of a process; each tick goes to every
     agent in turn, as the JSON Tick of that control tick (agent/driver.py's TickFanout)."""
 
-    def __init__(self, session, names: Ros2Names, agents, rate_hz: float):
+    def __init__(
+        self, session, names: Ros2Names, agents, rate_hz: float, receive_thread: bool = False
+    ):
         self.agents = list(agents)
         self.rate_hz = rate_hz
         from swarm.agent.driver import tick_handler
 
         self._subscriber = session.declare_subscriber(
-            names.clock_key, tick_handler(self._deliver, self.agents)
+            names.clock_key, tick_handler(self._deliver, receive_thread)
         )
 
     def _deliver(self, sample) -> None:
