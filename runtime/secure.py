@@ -15,9 +15,13 @@ secured process is a zenoh client of a secured router and none of them listens.
 
 The ACL is generated from the formation here and nowhere else:
 - agent k puts `agent/k/cmd` and `agent/k/status`, declares the liveliness token
-  `alive/k`, and subscribes to `agent/k/sense` and `clock`;
-- the bridge puts every `sense`, `clock` and `state`, subscribes to every `cmd` and
-  `status`, declares `alive/bridge` and watches `alive/*`;
+  `alive/k`, and subscribes to `agent/k/sense` and `clock`; in peer mode
+  (docs/exchange.md) it also puts its own `agent/k/peer` and subscribes to its own `loc`
+  and `heard` (the simulated channel) and to its parents' `peer` (direct carriage), and
+  to no other agent's;
+- the bridge puts every `sense`, `clock` and `state` (peer mode: every `loc` and
+  `heard`), subscribes to every `cmd` and `status` (peer mode: every `peer`), declares
+  `alive/bridge` and watches `alive/*`;
 - a viewer subscribes to `state` and every `status`, and puts nothing;
 - a router (the link of a site router to the main one) carries the run's keys.
 """
@@ -29,7 +33,7 @@ import os
 import secrets
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Optional
+from typing import Iterable, Mapping, Optional
 
 from swarm.runtime import ros2_acl
 from swarm.runtime.errors import SwarmRuntimeError
@@ -82,14 +86,20 @@ def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[s
     }
 
 
-def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
+def access_control(
+    keys: Keys, agent_ids: Iterable[int], parents: Optional[Mapping[int, Iterable[int]]] = None
+) -> dict:
     """zenoh's `access_control` section for the run: default deny, one policy per identity.
 
     A put is checked where it enters the router (ingress, from the publisher) and where it
     leaves (egress, to each subscriber); a declaration likewise. Both ends are listed, so a
     sample passes only when its sender may send it and its receiver may receive it.
+    `parents`: each agent's parents in the formation, whose broadcasts it may hear directly
+    (peer mode, direct carriage); none without it. The peer rules are always written: the
+    exchange is a run flag (`--exchange peer`), not fixed when the directory is made.
     """
     agent_ids = list(agent_ids)
+    parents = {} if parents is None else {a: list(p) for a, p in parents.items()}
     ros2 = Ros2Names(keys.run)  # the same run on the ROS 2 face (runtime/ros2_acl.py)
     every_sense = f"{keys.prefix}/agent/*/sense"
     rules: list[dict] = []
@@ -105,8 +115,10 @@ def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
 
     for agent in agent_ids:
         me = agent_identity(agent)
-        own_out = [keys.cmd(agent), keys.status(agent)]
-        own_in = [keys.sense(agent), keys.clock]
+        own_out = [keys.cmd(agent), keys.status(agent), keys.peer(agent)]
+        # peer mode: its own fix and what the channel hands it, or its parents' broadcasts
+        heard = [keys.loc(agent), keys.heard(agent), *map(keys.peer, parents.get(agent, ()))]
+        own_in = [keys.sense(agent), keys.clock, *heard]
         grant(
             me,
             [
@@ -119,13 +131,14 @@ def access_control(keys: Keys, agent_ids: Iterable[int]) -> dict:
                     f"{me}-interest",
                     ["egress"],
                     ["declare_subscriber"],
-                    [*own_out, keys.every_cmd, keys.every_status],
+                    [*own_out, keys.every_cmd, keys.every_status, keys.every_peer],
                 ),
                 *_ros2_agent_rules(me, ros2, agent),
             ],
         )
-    bridge_out = [every_sense, keys.clock, keys.state]
-    bridge_in = [keys.every_cmd, keys.every_status]
+    every_loc, every_heard = f"{keys.prefix}/agent/*/loc", f"{keys.prefix}/agent/*/heard"
+    bridge_out = [every_sense, keys.clock, keys.state, every_loc, every_heard]
+    bridge_in = [keys.every_cmd, keys.every_status, keys.every_peer]
     grant(
         BRIDGE_ID,
         [
@@ -234,7 +247,11 @@ def _ros2_viewer_rules(ros2: Ros2Names) -> list[dict]:
 
 
 def router_config(
-    keys: Keys, agent_ids: Iterable[int], dictionary_file: str, router_password: str
+    keys: Keys,
+    agent_ids: Iterable[int],
+    dictionary_file: str,
+    router_password: str,
+    parents: Optional[Mapping[int, Iterable[int]]] = None,
 ) -> dict:
     """The router's zenoh config: usrpwd (its dictionary, and its own identity for links to
     other routers) and the ACL. Endpoints are left to `swarm router --listen`."""
@@ -251,7 +268,7 @@ def router_config(
             "unicast": {"accept_pending": ACCEPT_PENDING, "accept_timeout": ACCEPT_TIMEOUT_MS},
             "link": {"rx": {"max_message_size": ROUTER_MAX_MESSAGE_BYTES}},
         },
-        "access_control": access_control(keys, agent_ids),
+        "access_control": access_control(keys, agent_ids, parents),
     }
 
 
@@ -304,9 +321,16 @@ def new_password() -> str:
     return secrets.token_urlsafe(24)  # 192 bits; no ':' (the dictionary's separator)
 
 
-def write_directory(out: Path, run: str, formation_name: str, agent_ids: list[int]) -> list[str]:
+def write_directory(
+    out: Path,
+    run: str,
+    formation_name: str,
+    agent_ids: list[int],
+    parents: Optional[Mapping[int, Iterable[int]]] = None,
+) -> list[str]:
     """Write every file of a secure directory for the run; returns the identities written.
-    New passwords every time: running it again over a directory rotates every credential."""
+    New passwords every time: running it again over a directory rotates every credential.
+    `parents`: each agent's parents (for peer mode's direct carriage; `access_control`)."""
     import tempfile
 
     keys = Keys(run)
@@ -322,7 +346,8 @@ def write_directory(out: Path, run: str, formation_name: str, agent_ids: list[in
         if name != ROUTER_ID  # the router's goes into router.json5
     }
     files[DICTIONARY] = "".join(f"{name}:{passwords[name]}\n" for name in names)
-    router = router_config(keys, agent_ids, str((out / DICTIONARY).resolve()), passwords[ROUTER_ID])
+    dictionary = str((out / DICTIONARY).resolve())
+    router = router_config(keys, agent_ids, dictionary, passwords[ROUTER_ID], parents)
     files[ROUTER_CONFIG] = json.dumps(router, indent=2) + "\n"
     manifest = {
         "format": FORMAT_VERSION,

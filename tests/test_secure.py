@@ -83,21 +83,40 @@ def _allowed(acl: dict, identity: str, flow: str, message: str) -> set[str]:
 
 def test_the_acl_is_default_deny_and_each_agent_may_put_only_its_own_keys():
     keys = Keys("run1")
-    acl = access_control(keys, [1, 2, 3, 4])
+    parents = {1: (), 2: (1,), 3: (1, 2), 4: (2, 3)}
+    acl = access_control(keys, [1, 2, 3, 4], parents)
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert all(rule["permission"] == "allow" for rule in acl["rules"])
     for agent in (1, 2, 3, 4):
         me = f"agent-{agent}"
-        assert _allowed(acl, me, "ingress", "put") == {keys.cmd(agent), keys.status(agent)}
-        assert _allowed(acl, me, "ingress", "declare_subscriber") == {keys.sense(agent), keys.clock}
-        assert _allowed(acl, me, "egress", "put") == {keys.sense(agent), keys.clock}
+        own_out = {keys.cmd(agent), keys.status(agent), keys.peer(agent)}
+        assert _allowed(acl, me, "ingress", "put") == own_out
+        # peer mode: its own fix and channel, and its parents' broadcasts (direct carriage)
+        own_in = {keys.sense(agent), keys.clock, keys.loc(agent), keys.heard(agent)}
+        own_in |= {keys.peer(parent) for parent in parents[agent]}
+        assert _allowed(acl, me, "ingress", "declare_subscriber") == own_in
+        assert _allowed(acl, me, "egress", "put") == own_in
         assert _allowed(acl, me, "ingress", "liveliness_token") == {keys.alive(agent)}
     assert _allowed(acl, "bridge", "ingress", "put") == {
         "swarm/run1/agent/*/sense",
+        "swarm/run1/agent/*/loc",
+        "swarm/run1/agent/*/heard",
         keys.clock,
         keys.state,
     }
-    assert _allowed(acl, "bridge", "egress", "put") == {keys.every_cmd, keys.every_status}
+    assert _allowed(acl, "bridge", "egress", "put") == {
+        keys.every_cmd,
+        keys.every_status,
+        keys.every_peer,
+    }
+    # without the graph an agent hears no other agent's broadcast
+    bare = access_control(keys, [1, 2, 3, 4])
+    assert _allowed(bare, "agent-3", "egress", "put") == {
+        keys.sense(3),
+        keys.clock,
+        keys.loc(3),
+        keys.heard(3),
+    }
     assert _allowed(acl, "viewer", "ingress", "put") == set()
     assert _allowed(acl, "viewer", "ingress", "liveliness_token") == set()
     assert _allowed(acl, "viewer", "egress", "put") == {keys.state, keys.every_status}
@@ -480,4 +499,82 @@ def test_a_secured_host_runs_each_agent_on_a_session_of_its_own_identity(tmp_pat
     assert result.returncode == 0, result.stderr[-2000:]
     verdict = json.loads(result.stdout.strip().splitlines()[-1])
     assert verdict["converged"] and verdict["run"] == "triangle"
+    assert harness.leftovers() == []
+
+
+class PeerSpy:
+    """A client logged in as agent 3 (a child of 1 and 2) that, every lockstep tick, puts a
+    malformed broadcast on agent 1's `peer` key, and listens to its parent 1's broadcasts
+    (its own to hear) and to agent 2's localisation (not its own)."""
+
+    def __init__(self, directory, endpoint: str, keys: Keys):
+        self.session = session_as(directory, "agent-3", endpoint)
+        self.keys = keys
+        self.sent = 0
+        self.heard = {"parent_peer": 0, "other_loc": 0}
+        self.lock = threading.Lock()
+        self.session.declare_subscriber(keys.clock, self.on_tick)
+        self.session.declare_subscriber(keys.peer(1), lambda _: self.count("parent_peer"))
+        self.session.declare_subscriber(keys.loc(2), lambda _: self.count("other_loc"))
+
+    def count(self, what: str) -> None:
+        with self.lock:
+            self.heard[what] += 1
+
+    def on_tick(self, sample) -> None:
+        self.session.put(self.keys.peer(1), b"{forged by agent 3")
+        with self.lock:
+            self.sent += 1
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.mark.network
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_a_secured_direct_peer_triangle_converges_and_agent_3_cannot_speak_for_agent_1(tmp_path):
+    """Peer mode, direct carriage, through the secured router: each agent puts its own
+    `peer` and hears its parents'; a client logged in as agent 3 that puts on agent 1's
+    `peer` reaches nobody (the bridge, which hears every `peer`, counts no malformed one),
+    and it hears its parent's broadcasts but not agent 2's `loc`."""
+    import yaml
+
+    config = tmp_path / "triangle-peer.yaml"
+    data = yaml.safe_load(TRIANGLE.read_text())
+    config.write_text(yaml.safe_dump(dict(data, exchange="peer", peer_carriage="direct")))
+    out = tmp_path / "secure"
+    init(config, out)
+    keys = Keys(load(out).run)
+    router, endpoint = start_secured_router(out)
+    spy = PeerSpy(out, endpoint, keys)
+    common = ["--secure", out, "--connect", endpoint, "--lockstep"]
+    bridge = harness.swarm(
+        "bridge",
+        config,
+        *common,
+        "--until-converged",
+        "--jsonl",
+        "--finish-grace",
+        "3",
+        "--lockstep-timeout",
+        "10",
+        timeout=120,
+    )
+    bridge.wait_for_line(lambda line: '"ready"' in line, timeout=30)
+    agents = [harness.swarm("agent", config, "--id", a, *common, timeout=120) for a in (1, 2, 3)]
+    bridge.wait_for_line(lambda line: '"finished"' in line, timeout=90)
+    for agent in agents:
+        agent.terminate()
+    code = bridge.wait(30)
+    spy.close()
+    router.terminate()
+    verdict = [e for e in bridge_events(bridge) if e["event"] == "verdict"][0]["verdict"]
+    assert code == 0, bridge.stderr[-2000:]
+    assert verdict["converged"] and verdict["stopped_by"] == "converged", verdict
+    peer = verdict["peer"]
+    assert peer["carriage"] == "direct" and peer["broadcasts"] > 0, peer
+    assert spy.sent > 20  # the forgery ran all along ...
+    assert peer["malformed"] == 0, peer  # ... and no forged broadcast got through
+    assert spy.heard["parent_peer"] > 0 and spy.heard["other_loc"] == 0, spy.heard
     assert harness.leftovers() == []

@@ -39,7 +39,8 @@ def init_command(
     if out.exists() and not out.is_dir():
         fail(f"--out {out}: exists and is not a directory")
     with cannot_write(f"--out {out}"):
-        names = write_directory(out, run_id, formation_config.name, list(formation.ids))
+        parents = {a: formation.sensed_neighbours(a) for a in formation.ids}
+        names = write_directory(out, run_id, formation_config.name, list(formation.ids), parents)
     # Only names and paths: the passwords stay in the files.
     typer.echo(
         f"wrote {out}: {len(names)} identities ({', '.join(names[:3])}, ...) for run {run_id}; "
