@@ -564,11 +564,11 @@ def test_a_secured_direct_peer_triangle_converges_and_agent_3_cannot_speak_for_a
     bridge.wait_for_line(lambda line: '"ready"' in line, timeout=30)
     agents = [harness.swarm("agent", config, "--id", a, *common, timeout=120) for a in (1, 2, 3)]
     bridge.wait_for_line(lambda line: '"finished"' in line, timeout=90)
-    for agent in agents:
-        agent.terminate()
     code = bridge.wait(30)
+    for agent in agents:
+        agent.stop(10)
     spy.close()
-    router.terminate()
+    router.stop(10)
     verdict = [e for e in bridge_events(bridge) if e["event"] == "verdict"][0]["verdict"]
     assert code == 0, bridge.stderr[-2000:]
     assert verdict["converged"] and verdict["stopped_by"] == "converged", verdict
