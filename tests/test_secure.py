@@ -555,8 +555,6 @@ def test_a_secured_direct_peer_triangle_converges_and_agent_3_cannot_speak_for_a
         *common,
         "--until-converged",
         "--jsonl",
-        "--finish-grace",
-        "3",
         "--lockstep-timeout",
         "10",
         timeout=120,
