@@ -400,22 +400,33 @@ def test_compose_ros2_runs_peer_mode_too_but_not_yet_secured(tmp_path):
     assert lines[0].startswith("error: --secure: not yet with --ros2 and exchange: peer")
 
 
-def test_secured_peer_mode_is_refused_in_one_line_by_compose_and_every_run_verb(tmp_path):
-    """The secured router's access rules grant sensed mode's keys only, so a secured peer
-    run would start and never move: refused, one line, before anything starts."""
+def test_secured_peer_mode_is_written_and_an_older_secure_directory_is_refused_in_one_line(
+    tmp_path,
+):
+    """A directory of today's `secure init` has peer mode's access rules, so a secured peer
+    compose file is written; one made before them (its router grants no `loc`) would start
+    a run that never moves: refused, one line, by compose and every run verb, before
+    anything starts."""
     secure = tmp_path / "secure"
     assert run_swarm("secure", "init", str(TRIANGLE), "--out", str(secure)).exit_code == 0
+    out = tmp_path / "c.yml"
+    result = run_swarm(
+        "compose", str(TRIANGLE), "-o", str(out), "--exchange", "peer", "--secure", str(secure)
+    )
+    assert result.exit_code == 0 and out.is_file(), result.output
+    out.unlink()
+    router = secure / "router.json5"
+    router.write_text(router.read_text().replace("/agent/*/loc", "/agent/*/sense"))
     for verb in (
-        ["compose", str(TRIANGLE), "-o", str(tmp_path / "c.yml")],
+        ["compose", str(TRIANGLE), "-o", str(out)],
         ["up", str(TRIANGLE), "--lockstep"],
         ["bridge", str(TRIANGLE)],
         ["agent", str(TRIANGLE), "--id", "1"],
     ):
         result = run_swarm(*verb, "--exchange", "peer", "--secure", str(secure))
         assert result.exit_code == 1, (verb, result.output)
-        lines = result.output.strip().splitlines()
-        assert lines == [
-            "error: --secure: not yet with exchange: peer (the secured router's access rules "
-            "have no loc, peer or heard keys)"
+        assert result.output.strip().splitlines() == [
+            f"error: --secure {secure}: made before peer mode's access rules (no loc, peer "
+            "or heard keys): make it again with `swarm secure init CONFIG --out DIR`"
         ], (verb, result.output)
-    assert not (tmp_path / "c.yml").exists()
+    assert not out.exists()

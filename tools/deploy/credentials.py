@@ -17,12 +17,15 @@ def load_secure(path: str, formation_config, run: Optional[str] = None):
 
     secure = load(path)
     secure.check_formation(formation_config.name, Formation(formation_config).ids)
-    if formation_config.exchange == "peer":
-        # runtime/secure.py's access rules grant sensed mode's keys only: a peer run would
-        # start, its localisation and broadcasts denied, and never move
+    if (
+        formation_config.exchange == "peer"
+        and "/agent/*/loc" not in secure.router_file().read_text()
+    ):
+        # a directory made before the ACL had peer mode's rules (runtime/secure.py): its
+        # router would deny every localisation and broadcast, and the run never move
         raise SecureError(
-            "--secure: not yet with exchange: peer (the secured router's access rules "
-            "have no loc, peer or heard keys)"
+            f"--secure {path}: made before peer mode's access rules (no loc, peer or heard "
+            "keys): make it again with `swarm secure init CONFIG --out DIR`"
         )
     return secure, secure.check_run(run)
 
