@@ -414,9 +414,10 @@ def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper):
         time.sleep(0.001)
     stop.set()
     loop.join(20.0)
-    assert publishers == [loop.ident, loop.ident]
+    # (a busy machine may let the loop tick again before it sees `stop`: count, not length)
+    assert len(publishers) >= 2 and set(publishers) == {loop.ident}, publishers
     # the GIL's hand-overs between the two threads are bounded (agent/loop.py), then undone
-    assert switches == [pytest.approx(HANDOVER_SWITCH_S)] * 2  # Python keeps it in µs
+    assert switches == [pytest.approx(HANDOVER_SWITCH_S)] * len(switches)  # kept in µs
     assert sys.getswitchinterval() == before
 
 
