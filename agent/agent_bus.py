@@ -81,6 +81,7 @@ class ZenohAgentBus:
         self._slot_lock = threading.Lock()
         self._notify: Optional[Callable[[], None]] = None
         self.sense_arrived_at: Optional[float] = None
+        self.overwritten = 0  # wall clock: unread measurements replaced by a newer one
         if lockstep:
             # filled on zenoh's receive thread, in the order of the link (see `on_tick`); a few
             # slots, so that of two measurements arriving before one tick (a delayed one
@@ -118,6 +119,9 @@ class ZenohAgentBus:
     def _arrived(self, sample) -> None:  # on zenoh's thread
         item = (received(sample.payload), time.monotonic())
         with self._slot_lock:
+            # counted, so that a recording can tell a measurement the network lost from one
+            # that arrived while the agent was still busy (a loaded machine)
+            self.overwritten += self._slot is not None
             self._slot = item
         notify = self._notify
         if notify is not None:

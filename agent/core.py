@@ -277,6 +277,7 @@ class Agent:
             measured_ticks=self.measured_ticks,
             lateness_hist=tuple(stats.histogram),
             blind_ticks=self.blind_ticks,
+            overwritten=getattr(self.bus, "overwritten", 0),
         )
 
     def publish_status(self, final: bool = False) -> None:

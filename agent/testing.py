@@ -20,6 +20,7 @@ class FakeAgentBus:
         self._newest: Optional[tuple[bytes, Optional[float]]] = None
         self._notify: Optional[Callable[[], None]] = None
         self.sense_arrived_at: Optional[float] = None
+        self.overwritten = 0
         self.cmd_payloads: list[bytes] = []
         self.status_payloads: list[bytes] = []
         self._tick: Optional[Callable[[bytes], None]] = None
@@ -29,7 +30,8 @@ class FakeAgentBus:
     # what the network would do
     def deliver_sense(self, payload: bytes, at: Optional[float] = None) -> None:
         """A measurement arrives (at `at`; None: whenever the agent takes it); like the
-        real bus's slot of one, it replaces an unread one, and the notifier is called."""
+        real bus's slot of one, it replaces an unread one (counted), and the notifier is called."""
+        self.overwritten += self._newest is not None
         self._newest = (payload, at)
         if self._notify is not None:
             self._notify()

@@ -150,6 +150,11 @@ class Status(Wire):
     blind_ticks: Count = Field(
         0, description="ticks that held still: a parent was out of sensor range"
     )
+    overwritten: Count = Field(
+        0,
+        description="wall mode: measurements that arrived but were replaced by a newer one "
+        "before the agent took them",
+    )
 
 
 class Tick(Wire):

@@ -180,6 +180,16 @@ def test_an_agent_publishes_its_statistics_about_once_a_second_and_a_final_one(p
     assert final.late_ticks == 1 and final.max_lateness_us == pytest.approx(50_000)
 
 
+def test_a_measurement_replaced_unread_is_counted_overwritten_in_the_status(paper):
+    agent, bus = make_agent(paper, 2)
+    bus.deliver_sense(encode_sense(0, 0.0, {1: (2.0, 0.0)}))
+    bus.deliver_sense(encode_sense(1, 0.02, {1: (2.0, 0.0)}))  # before the agent took seq 0
+    agent.tick(0.0)
+    agent.publish_status(final=True)
+    final = bus.statuses[-1]
+    assert final.received == 1 and final.overwritten == 1  # arrived: 2, taken: the newer
+
+
 def run_wall_for(agent: Agent, seconds: float) -> float:
     """Run `agent` on the real clock until a timer stops it after `seconds`; the wall s it took."""
     stop = threading.Event()

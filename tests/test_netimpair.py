@@ -76,8 +76,30 @@ def test_the_kernel_commands():
     assert impair_kernel.nfqueue_rule("eth0", 1) == [
         "-w", "-A", "OUTPUT", "-o", "eth0", "-j", "NFQUEUE", "--queue-num", "1",
     ]  # fmt: skip
-    listing = "table inet swarm_impair { chain lose { ... counter packets 17 bytes 2040 drop } }"
+    # a first rule counts everything arriving, so the drops can be set against it
+    assert 'iifname "eth0" counter\n' in ruleset
+    assert ruleset.index('"eth0" counter\n') < ruleset.index("counter drop")
+    listing = (
+        "table inet swarm_impair {\n\tchain lose {\n"
+        '\t\tiifname "eth0" counter packets 170 bytes 20400\n'
+        '\t\tiifname "eth0" numgen random mod 10000 < 1250 counter packets 17 bytes 2040 drop\n'
+        "\t}\n}\n"
+    )
     assert impair_kernel.loss_packets_dropped(listing) == 17
+    assert impair_kernel.loss_packets_seen(listing) == 170
+
+
+def test_udp_receive_buffer_drops_are_read_from_proc_net_snmp():
+    from swarm.tools.launch.netns_hosts import udp_counter
+
+    snmp = (
+        "Udp: InDatagrams NoPorts InErrors OutDatagrams RcvbufErrors SndbufErrors\n"
+        "Udp: 2458 0 3 2700 3 0\n"
+        "UdpLite: InDatagrams NoPorts InErrors OutDatagrams RcvbufErrors SndbufErrors\n"
+        "UdpLite: 0 0 0 0 0 0\n"
+    )
+    assert udp_counter(snmp, "RcvbufErrors") == 3
+    assert udp_counter("", "RcvbufErrors") is None
 
 
 def test_the_delay_line_holds_each_packet_for_its_delay_and_never_lets_one_overtake():

@@ -144,6 +144,7 @@ def _deployed_config(tmp_path: Path) -> Path:
 
 
 LOSS, DELAY = 0.10, 20.0  # each way
+PLANT_HZ = 200  # configs/paper-fig1.yaml's plant_hz: the round trip waits up to one step
 
 
 @pytest.mark.timeout(120)
@@ -163,23 +164,53 @@ def test_an_impaired_paper_formation_over_udp_shows_the_loss_and_delay_asked_for
     assert verdict["network"]["transport"] == "udp"
     assert verdict["network"]["backend"] == "nftables+nfqueue+tbf"
     report = link_report(read_run(record, agent_messages=True))
+    network = verdict["network"]
     # The recording names what it ran under.
     assert report["network"]["transport"] == "udp"
     assert report["network"]["impairment"]["loss"] == LOSS
     assert report["seam_dropped"] == 0  # the seam did nothing: the kernel did it all
-    # Loss: each way delivers 1 - LOSS of the messages. About 2,500 messages each way:
-    # binomial sd 0.6 %, so +-3 % is 5 sd; the in-flight ones at the end are far fewer.
+    # Loss, from the kernel's own counters: each host's rule dropped about LOSS of what it
+    # saw arrive (within 5 binomial sd of that host's count), whatever the load.
+    seen, dropped = network["loss_seen"], network["loss_drops"]
+    assert set(seen) == set(dropped) == {"b", "h1", "h2"}, network
+    for host, n in seen.items():
+        assert n > 300, (host, seen)
+        assert abs(dropped[host] / n - LOSS) <= 5 * (LOSS * (1 - LOSS) / n) ** 0.5, (host, network)
+    # Every datagram the rule let through reached its socket, or was counted lost at a full
+    # receive buffer (a receiver too slow on a busy machine): so what each side lost is
+    # what the kernel counted at its hosts. Loss shares of messages and of packets differ
+    # a little (a packet may carry several measurements; keepalives are packets too): 3 %.
+    buffers = network["udp_rcvbuf_errors"]
+
+    def kernel_lost(hosts):
+        return sum(dropped[h] + buffers[h] for h in hosts) / sum(seen[h] for h in hosts)
+
     assert report["cmd_counted"]["sent"] > 1500
-    assert report["cmd_delivered"] == pytest.approx(1 - LOSS, abs=0.03), report
+    assert report["cmd_delivered"] <= 1 - LOSS + 0.03, report
+    assert report["cmd_delivered"] == pytest.approx(1 - kernel_lost(["b"]), abs=0.03), report
+    # Measurements: what arrived at the agents (their bus counts those replaced unread by a
+    # newer one while the agent was busy, `overwritten`) is what the agent hosts let in.
     assert report["sense_counted"]["sent"] > 1000
-    assert report["sense_delivered"] == pytest.approx(1 - LOSS, abs=0.03), report
-    # Delay: a measurement and its command cross two impaired directions, so the round
-    # trip is at least 2 x DELAY; on top come the agent's compute, the bridge's plant step
-    # (5 ms) and the machine: the median within 15 ms above it.
+    assert report["sense_delivered"] <= report["sense_arrived"] <= 1 - LOSS + 0.03, report
+    assert report["sense_arrived"] == pytest.approx(1 - kernel_lost(["h1", "h2"]), abs=0.03), (
+        report,
+        network,
+    )
+    # Delay: a measurement and its command cross two impaired directions, each held by its
+    # delay line for what that line measured (about DELAY); on top come one plant step
+    # (the command waits for the next), the agent's compute and the wake-ups of the agent
+    # and the bridge on this machine. A wake-up is bounded by what the delay lines saw of
+    # their own (`lateness_us` p99, this run's scheduling); compute by 5 ms. On a quiet
+    # machine that is under 2 x DELAY + 15 ms, which stays the bound there.
+    lines = network["delay_lines"]
+    held = {name: line["held_ms"]["p50"] for name, line in lines.items()}
+    wake_ms = max(line["lateness_us"]["p99"] for line in lines.values()) / 1e3
+    step_ms = 1e3 / PLANT_HZ
+    measured = held["b"] + max(held["h1"], held["h2"]) + step_ms + 5.0 + 2 * wake_ms
     rtt_ms = 1e3 * report["rtt"]["p50"]
-    assert 2 * DELAY <= rtt_ms <= 2 * DELAY + 15.0, report["rtt"]
+    assert 2 * DELAY <= rtt_ms <= max(2 * DELAY + 15.0, measured), (report["rtt"], held, wake_ms)
     # and the delay lines held every packet for about DELAY, losing none
-    for name, line in verdict["network"]["delay_lines"].items():
+    for name, line in lines.items():
         assert line["received"] == line["accepted"], (name, line)
         assert line["kernel"]["queue_dropped"] == 0, (name, line)
         assert DELAY - 1.0 <= line["held_ms"]["p50"] <= DELAY + 3.0, (name, line)

@@ -93,12 +93,15 @@ def loss_ruleset(impairment: Impairment, device: str) -> str:
     """The nftables ruleset dropping `loss` of what arrives on `device` (for `nft -f -`).
 
     On the way in, not out: a packet dropped on the output hook fails the sender's
-    `sendto` with EPERM, so the sender would know; a real link loses packets silently."""
+    `sendto` with EPERM, so the sender would know; a real link loses packets silently.
+    The first rule only counts what arrives, so that the drops can be set against what the
+    rule saw (`loss_packets_seen`), whatever the machine's load did to the traffic."""
     threshold = int(round(impairment.loss * 10000))
     return (
         f"table inet {TABLE} {{\n"
         f"  chain lose {{\n"
         f"    type filter hook prerouting priority -10; policy accept;\n"
+        f'    iifname "{device}" counter\n'
         f'    iifname "{device}" numgen random mod 10000 < {threshold} counter drop\n'
         f"  }}\n"
         f"}}\n"
@@ -145,4 +148,12 @@ def loss_packets_dropped(nft_listing: str) -> int | None:
     import re
 
     match = re.search(r"counter packets (\d+) bytes \d+ drop", nft_listing)
+    return int(match.group(1)) if match else None
+
+
+def loss_packets_seen(nft_listing: str) -> int | None:
+    """The counting rule's packets: everything that arrived, dropped or not (None if none)."""
+    import re
+
+    match = re.search(r'iifname "[^"]+" counter packets (\d+) bytes \d+\s*$', nft_listing, re.M)
     return int(match.group(1)) if match else None

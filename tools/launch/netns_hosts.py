@@ -357,18 +357,29 @@ class NetnsHosts:
         }
 
     def _read_counters(self) -> None:
-        drops = {}
+        drops, seen, rcvbuf = {}, {}, {}
         for host in self.hosts:
+            # UDP datagrams the host's kernel dropped for a full socket receive buffer (a
+            # receiver too slow, e.g. on a busy machine): lost, but not by the impairment
+            snmp = subprocess.run(
+                ["ip", "netns", "exec", host.namespace, "cat", "/proc/net/snmp"],
+                capture_output=True, text=True, timeout=20,
+            )  # fmt: skip
+            rcvbuf[host.name] = udp_counter(snmp.stdout, "RcvbufErrors")
             if not self.loss_on:
-                break
+                continue
             listing = subprocess.run(
                 ["ip", "netns", "exec", host.namespace, "nft", "list", "table", "inet",
                  impair_kernel.TABLE],
                 capture_output=True, text=True, timeout=20,
             )  # fmt: skip
             drops[host.name] = impair_kernel.loss_packets_dropped(listing.stdout)
+            seen[host.name] = impair_kernel.loss_packets_seen(listing.stdout)
         if drops:
             self.stats["loss_drops"] = drops
+            self.stats["loss_seen"] = seen
+        if rcvbuf:
+            self.stats["udp_rcvbuf_errors"] = rcvbuf
 
     def close(self) -> None:
         """Stop the delay lines (held packets go at once), then kill whatever still runs in
@@ -403,6 +414,14 @@ class NetnsHosts:
             time.sleep(0.1)
         if left:
             raise UserError(f"up: netns: namespaces left behind: {', '.join(left)}")
+
+
+def udp_counter(snmp: str, name: str) -> int | None:
+    """One field of /proc/net/snmp's `Udp:` rows (a header row, then a row of values)."""
+    rows = [line.split()[1:] for line in snmp.splitlines() if line.startswith("Udp:")]
+    if len(rows) < 2 or name not in rows[0] or len(rows[1]) != len(rows[0]):
+        return None
+    return int(rows[1][rows[0].index(name)])
 
 
 def stats_lines(hosts: NetnsHosts) -> list[str]:

@@ -10,8 +10,11 @@ not written anywhere, so it is measured from what both ends say (docs/network.md
   against the measurements the bridge sent it. The agent holds only the newest
   measurement (agent/agent_bus.py), so one overwritten by a newer one before the agent took it
   counts as not delivered, as it is for the law: on TCP, the burst that follows a
-  retransmission. An agent whose final status was lost is left out (`no_final`); a
-  measurement still in flight at the end counts as lost.
+  retransmission, or a busy machine. An agent whose final status was lost is left out
+  (`no_final`); a measurement still in flight at the end counts as lost.
+- sense arrived: the same, with the measurements the agent's bus replaced unread
+  (`overwritten` in its status) counted as delivered: what the network delivered,
+  whatever the agent's speed.
 - cmd delivered (agent -> bridge): an agent numbers its commands `seq` 0, 1, 2, ...; the
   share of the numbers between the first and the last received that the plant got (past
   the network and then the seam).
@@ -52,7 +55,7 @@ def _percentiles(values) -> dict:
 def link_report(run) -> dict:
     """Delivered ratios each way and the round-trip age distribution (seconds)."""
     final_status = {r.get("id"): r for r in run.status if r.get("final")}
-    sense_sent = sense_received = cmd_expected = cmd_arrived = seam_dropped = 0
+    sense_sent = sense_received = sense_overwritten = cmd_expected = cmd_arrived = seam_dropped = 0
     no_final: list[int] = []
     rtts: list[float] = []
     for agent in run.formation.ids:
@@ -80,9 +83,16 @@ def link_report(run) -> dict:
         else:
             sense_sent += len(sent_at)
             sense_received += int(status.get("received", 0))
+            sense_overwritten += int(status.get("overwritten", 0))
     return {
         "sense_delivered": sense_received / sense_sent if sense_sent else None,
-        "sense_counted": {"sent": sense_sent, "received": sense_received, "no_final": no_final},
+        "sense_arrived": (sense_received + sense_overwritten) / sense_sent if sense_sent else None,
+        "sense_counted": {
+            "sent": sense_sent,
+            "received": sense_received,
+            "overwritten": sense_overwritten,
+            "no_final": no_final,
+        },
         "cmd_delivered": cmd_arrived / cmd_expected if cmd_expected else None,
         "cmd_counted": {"sent": cmd_expected, "arrived": cmd_arrived},
         "rtt": _percentiles(rtts),
