@@ -708,22 +708,36 @@ class Kit:
             return
         check.ok(f"valid, id {status.id}")
 
+    def replace_bridge(
+        self, bridge: ScriptedBridge, lockstep: bool, clock: str = ""
+    ) -> Optional[ScriptedBridge]:
+        """The restart check's first half, for every mode and exchange: close the bridge's
+        session, open a new one on the same endpoint, and wait for the agent's token to come
+        back. The new bridge, or None (said under `restart`) if the agent exited or did not
+        come back. `clock`: the findings' prefix ("wall clock: ")."""
+        check = self.checks["restart"]
+        endpoint = bridge.endpoint
+        bridge.close()
+        time.sleep(0.5)
+        proc = self._proc
+        if proc.poll() is not None:
+            check.saw(f"{clock}exited with status {proc.returncode} when the bridge went away")
+            return None
+        fresh = self._bridge(endpoint, lockstep=lockstep)
+        self._bridges.append(fresh)
+        fresh.open()
+        if fresh.wait_token(True, 15.0) is None:
+            check.saw(f"{clock}its token did not come back within 15 s of the bridge's restart")
+            return None
+        return fresh
+
     def _restart(self, bridge: ScriptedBridge, proc) -> Optional[ScriptedBridge]:
         """Close the bridge's session, open a new one on the same endpoint; the agent must
         come back and answer the new bridge's ticks (from 1 again) with its measurements.
         Returns the new bridge, or None if the agent did not come back."""
         check = self.checks["restart"]
-        endpoint = bridge.endpoint
-        bridge.close()
-        time.sleep(0.5)
-        if proc.poll() is not None:
-            check.saw(f"exited with status {proc.returncode} when the bridge went away")
-            return None
-        fresh = self._bridge(endpoint, lockstep=True)
-        self._bridges.append(fresh)
-        fresh.open()
-        if fresh.wait_token(True, 15.0) is None:
-            check.saw("its token did not come back within 15 s of the bridge's restart")
+        fresh = self.replace_bridge(bridge, lockstep=True)
+        if fresh is None:
             return None
         self.k = 0  # the new bridge's clock starts again
         seen = None
@@ -1002,17 +1016,8 @@ class Kit:
         """The wall clock's bridge restart: a new bridge counts from seq 1 again, far below
         the held measurement's, which has gone stale by then; the agent must take them."""
         check = self.checks["restart"]
-        endpoint = bridge.endpoint
-        bridge.close()
-        time.sleep(0.5)
-        if proc.poll() is not None:
-            check.saw(f"wall clock: exited with status {proc.returncode} when the bridge went away")
-            return None
-        fresh = self._bridge(endpoint, lockstep=False)
-        self._bridges.append(fresh)
-        fresh.open()
-        if fresh.wait_token(True, 15.0) is None:
-            check.saw("wall clock: its token did not come back within 15 s of the bridge's restart")
+        fresh = self.replace_bridge(bridge, lockstep=False, clock="wall clock: ")
+        if fresh is None:
             return None
         period = 1.0 / self.rate
         sent: dict[int, dict] = {}

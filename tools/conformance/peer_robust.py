@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 
 from swarm.runtime.messages import MAX_ABS, MAX_COUNT
 from swarm.runtime.peer_messages import encode_loc, encode_peer
@@ -289,18 +288,8 @@ class PeerRobust:
         None if the agent did not come back."""
         scenes, kit = self.scenes, self.kit
         check = kit.checks["restart"]
-        endpoint = scenes.bridge.endpoint
-        scenes.bridge.close()
-        time.sleep(0.5)
-        proc = kit._proc
-        if proc.poll() is not None:
-            check.saw(f"exited with status {proc.returncode} when the bridge went away")
-            return None
-        fresh = kit._bridge(endpoint, lockstep=True)
-        kit._bridges.append(fresh)
-        fresh.open()
-        if fresh.wait_token(True, 15.0) is None:
-            check.saw("its token did not come back within 15 s of the bridge's restart")
+        fresh = kit.replace_bridge(scenes.bridge, lockstep=True)
+        if fresh is None:
             return None
         scenes.bridge = fresh
         kit.k = 0

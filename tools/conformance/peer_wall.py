@@ -30,7 +30,6 @@ import time
 from swarm.runtime.messages import DecodeError, decode_cmd
 from swarm.runtime.peer_messages import decode_peer, encode_loc, encode_peer
 from swarm.tools.conformance.reference import close
-from swarm.tools.conformance.scripted_bridge import ScriptedBridge
 
 WALL_T0 = 100.0  # s of plant time at the phase's start (not the agent's clock, on purpose)
 WALL_SEQ0 = 100  # the first fix's seq; lower ones are free for the stale probe
@@ -313,18 +312,8 @@ class PeerWall:
         """A new bridge: its fixes count from seq 1 and its plant time from 0 again, far
         below the held ones (stale by then); the agent must take them."""
         kit, check = self.kit, self.kit.checks["restart"]
-        endpoint = self.bridge.endpoint
-        self.bridge.close()
-        time.sleep(0.5)
-        proc = kit._proc
-        if proc.poll() is not None:
-            check.saw(f"wall clock: exited with status {proc.returncode} when the bridge went away")
-            return None
-        fresh = ScriptedBridge(kit.run_id, kit.agent, endpoint, False, kit.peer_setup)
-        kit._bridges.append(fresh)
-        fresh.open()
-        if fresh.wait_token(True, 15.0) is None:
-            check.saw("wall clock: its token did not come back within 15 s of the bridge's restart")
+        fresh = kit.replace_bridge(self.bridge, lockstep=False, clock="wall clock: ")
+        if fresh is None:
             return None
         self.bridge, self.origin, self.last_t = fresh, time.monotonic() + WALL_T0, 0.0
         self.fix_seq, self.peer_seq = 0, {p: -1 for p in self.parents}
