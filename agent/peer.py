@@ -114,7 +114,7 @@ class PeerAgent(Agent):
             payload = encode_peer(self.id, seq, t, x, y)
         except EncodeError:
             return
-        self.bus.publish_peer(payload)
+        self.bus.publish_peer(payload, (seq, t, x, y))  # the numbers: the ROS 2 face's CDR
         self.broadcasts += 1
 
 
@@ -151,7 +151,7 @@ class PeerAgentBus(ZenohAgentBus):
             for key in sources
         ]
 
-    def publish_peer(self, payload: bytes) -> None:
+    def publish_peer(self, payload: bytes, numbers=None) -> None:
         try:
             self._peer.put(payload)
         except self._zerror:

@@ -9,12 +9,12 @@ broadcasts: from the bridge's channel on its own `/<ns>/agent_<id>/heard`, or wi
 `peer_carriage: direct` straight from each parent's `peer` topic. This bus hands the agent
 each fix and each broadcast as the JSON message of the same numbers (checked as the JSON
 encoders check them; a payload that is not CDR of its type reaches the agent as an empty
-message, which it counts malformed), and puts the agent's JSON broadcast out as CDR.
+message, which it counts malformed), and puts the agent's broadcast out as CDR of its
+numbers (no JSON parsed).
 """
 
 from __future__ import annotations
 
-import json
 from typing import Optional
 
 from swarm.agent.peer import HEARD_SLOTS
@@ -88,10 +88,9 @@ class Ros2PeerAgentBus(Ros2AgentBus):
         for topic in self._heard_topics:  # before `loc`'s, by which the bridge starts
             self.node.subscription_token(topic, PEER_STATE)
 
-    def publish_peer(self, payload: bytes) -> None:
-        peer = json.loads(payload)  # our own agent's, known good (agent/peer.py)
-        x, y = peer["p"]
-        self._peer.put(cdr.encode_peer_state(peer["id"], peer["seq"], peer["t"], x, y))
+    def publish_peer(self, payload: bytes, numbers) -> None:
+        seq, t, x, y = numbers  # of our own agent's broadcast, known good (agent/peer.py)
+        self._peer.put(cdr.encode_peer_state(self.agent_id, seq, t, x, y))
 
     def take_heard(self) -> Optional[bytes]:
         for ring in self._rings:  # each sender's order is kept; across senders none is needed

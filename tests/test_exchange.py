@@ -45,7 +45,7 @@ class FakePeerBus(FakeAgentBus):
     def take_heard(self):
         return self.heard.pop(0) if self.heard else None
 
-    def publish_peer(self, payload: bytes) -> None:
+    def publish_peer(self, payload: bytes, numbers=None) -> None:
         self.broadcasts.append(payload)
 
 

@@ -189,6 +189,7 @@ def sweep(
         return
 
     failed = []
+    ran = False  # once the runs are done, the pool closes beside the drawing, below
     try:
         if pool and todo:  # before any thread starts: its members can be forked from here
             runner.prestart(job.pending()[0], min(jobs, todo))
@@ -199,17 +200,12 @@ def sweep(
         else:
             rows = job.run(jobs, progress=lambda spec, o: failed.append(spec) if not o.ok else None,
                            on_interrupt=runner.kill_all)  # fmt: skip
-    except BaseException as error:
-        try:
-            if isinstance(error, KeyboardInterrupt):
-                fail(
-                    f"interrupted; finished runs are kept in {out}, run the same command "
-                    "again to resume"
-                )
-            raise
-        finally:
-            if pool:
-                runner.close()
+        ran = True
+    except KeyboardInterrupt:
+        fail(f"interrupted; finished runs are kept in {out}, run the same command again to resume")
+    finally:
+        if pool and not ran:
+            runner.close()
     # The pool's processes stop (mostly waiting on them) while this thread draws the
     # heatmaps: a short sweep's end is then the longer of the two, not their sum.
     closing = _closing(runner) if pool else None
