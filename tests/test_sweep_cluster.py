@@ -119,6 +119,16 @@ def sweep(out: Path, *more: str, timeout: float = 200) -> harness.Result:
     )  # fmt: skip
 
 
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory) -> Path:
+    """The grid of `sweep()` swept locally, once: the reference both cluster tests compare
+    their cells with (a lockstep sweep repeats itself to the byte, so one is enough)."""
+    out = tmp_path_factory.mktemp("local") / "local"
+    result = sweep(out)
+    assert result.returncode == 0, result.stderr
+    return out
+
+
 def _children(pids: set[int], needle: str) -> list[int]:
     """Processes whose parent is one of `pids` and whose command line holds `needle`."""
     found = []
@@ -140,7 +150,7 @@ def _children(pids: set[int], needle: str) -> list[int]:
 @pytest.mark.network
 @pytest.mark.timeout(300)
 def test_a_lockstep_grid_on_a_cluster_gives_the_cells_of_a_local_sweep_byte_for_byte(
-    tmp_path, dask_cluster
+    tmp_path, dask_cluster, local_sweep
 ):
     remote = sweep(tmp_path / "cluster", "--cluster", dask_cluster.address)
     assert remote.returncode == 0, remote.stderr
@@ -153,18 +163,16 @@ def test_a_lockstep_grid_on_a_cluster_gives_the_cells_of_a_local_sweep_byte_for_
     )
     assert pooled.returncode == 0, pooled.stderr
     assert "run(s) on warm processes, 0 fresh" in pooled.stderr
-    local = sweep(tmp_path / "local")
-    assert local.returncode == 0, local.stderr
 
     kinds = ("cluster", "pool")
-    cells = sorted(p.name for p in (tmp_path / "local" / "runs").iterdir())
+    cells = sorted(p.name for p in (local_sweep / "runs").iterdir())
     assert len(cells) == 4
     for kind in kinds:
         assert cells == sorted(p.name for p in (tmp_path / kind / "runs").iterdir())
     for cell in cells:
-        local_states = state_bytes(tmp_path / "local" / "runs" / cell / "r0.mcap")
+        local_states = state_bytes(local_sweep / "runs" / cell / "r0.mcap")
         assert len(local_states) == 76  # 1.5 s at 50 Hz, and the start
-        here = json.loads((tmp_path / "local" / "runs" / cell / "r0.json").read_text())["verdict"]
+        here = json.loads((local_sweep / "runs" / cell / "r0.json").read_text())["verdict"]
         assert not (tmp_path / "pool" / "runs" / cell / "r0.mcap").exists()
         for kind in kinds:
             where = share if kind == "pool" else tmp_path / kind
@@ -175,12 +183,12 @@ def test_a_lockstep_grid_on_a_cluster_gives_the_cells_of_a_local_sweep_byte_for_
             for agent, row in here["per_agent"].items():
                 for key in ("delivered", "lost", "superseded", "sense_sent", "sense_dropped"):
                     assert there["per_agent"][agent][key] == row[key], (kind, cell, key)
-    local_results = json.loads((tmp_path / "local" / "results.json").read_text())
+    local_results = json.loads((local_sweep / "results.json").read_text())
     for kind in kinds:
         results = json.loads((tmp_path / kind / "results.json").read_text())
         assert results["cells"] == local_results["cells"]
         assert (tmp_path / kind / "results.csv").read_bytes() == (
-            tmp_path / "local" / "results.csv"
+            local_sweep / "results.csv"
         ).read_bytes()
         report = json.loads((tmp_path / kind / "cluster.json").read_text())
         assert [entry["runs"] for entry in report] == [4] and report[0]["reruns"] == []
@@ -425,7 +433,7 @@ def test_a_run_that_started_on_another_worker_first_is_reported_as_rerun(in_proc
 @pytest.mark.slow
 @pytest.mark.network
 @pytest.mark.timeout(300)
-def test_cells_run_on_workers_of_other_hosts_and_match_a_local_sweep(tmp_path):
+def test_cells_run_on_workers_of_other_hosts_and_match_a_local_sweep(tmp_path, local_sweep):
     from netns import Lan, remove_orphans, unavailable_reason, wait_for_line
 
     reason = unavailable_reason()
@@ -467,11 +475,9 @@ def test_cells_run_on_workers_of_other_hosts_and_match_a_local_sweep(tmp_path):
     hosts = {w.split("://")[1].rsplit(":", 1)[0] for w in report["workers"]}
     assert hosts == {host.address for host in workers}  # the runs went to the other hosts
     assert set(report["tasks"]) <= set(report["workers"]) and sum(report["tasks"].values()) == 4
-    local = sweep(tmp_path / "local")
-    assert local.returncode == 0, local.stderr
-    for cell in sorted(p.name for p in (tmp_path / "local" / "runs").iterdir()):
+    for cell in sorted(p.name for p in (local_sweep / "runs").iterdir()):
         assert state_bytes(tmp_path / "cluster" / "runs" / cell / "r0.mcap") == state_bytes(
-            tmp_path / "local" / "runs" / cell / "r0.mcap"
+            local_sweep / "runs" / cell / "r0.mcap"
         ), cell
 
 
