@@ -58,11 +58,15 @@ def run_wall(
     from its own measurement's arrival to that start, not behind its siblings' ticks.
     """
     from swarm.agent.batch import LawBatch, batchable
+    from swarm.runtime.wake_queue import WakeQueue
 
     if on_delivery is None:
         on_delivery = len(agents) == 1
     batch = LawBatch(agents) if not on_delivery and batchable(agents) else None
-    wakeups: queue.SimpleQueue[Optional[int]] = queue.SimpleQueue()
+    # not a queue.SimpleQueue: its timed get can outlive its timeout for good once a
+    # signal handler ran in it, and this loop would never see the stop its SIGTERM set
+    # (runtime/wake_queue.py)
+    wakeups: WakeQueue[Optional[int]] = WakeQueue()
     locks = [threading.Lock() for _ in agents]
     stopped = [False]
     failure: list[BaseException] = []

@@ -211,6 +211,50 @@ def test_run_wall_ticks_on_time_without_bursts_and_stops_when_asked(paper):
     assert seqs == sorted(set(seqs))  # never twice the same deadline
 
 
+def test_run_wall_stops_on_sigterm_whose_handler_outlasts_the_wait_it_lands_in(paper):
+    """The hang of issue 22 (docs/running.md, "Stopping"): SIGTERM lands in the loop's
+    timed wait, and its handler (the real one: it sets the stop flag) returns only after
+    that wait's end, as under load, where the woken thread first waits for the GIL. With
+    queue.SimpleQueue the wait then went on until something was put: the loop never saw
+    its flag. Here the handler takes 0.3 s, the wait is at most 0.2 s (STOP_CHECK)."""
+    import signal
+
+    from swarm.runtime.messages import encode_sense
+    from swarm.runtime.signals import StopFlag, on_stop_signals
+
+    bus = FakeAgentBus()
+    agent = Agent(paper, 6, bus, start=None)  # no deadline: the loop waits STOP_CHECK at a time
+    stop = StopFlag()
+
+    def slow_stop() -> None:
+        stop.set()
+        until = time.monotonic() + 0.3
+        while time.monotonic() < until:
+            pass
+
+    main = threading.get_ident()
+    rescued = threading.Event()
+
+    def signal_then_rescue() -> None:
+        time.sleep(0.05)
+        signal.pthread_kill(main, signal.SIGTERM)
+        if not rescued.wait(2.5):  # a measurement wakes a wait that ignored its timeout
+            bus.deliver_sense(encode_sense(0, 0.0, {3: (0.4, 0.9), 5: (-0.7, 0.3)}))
+
+    restore = on_stop_signals(slow_stop, [signal.SIGTERM])
+    helper = threading.Thread(target=signal_then_rescue)
+    try:
+        began = time.monotonic()
+        helper.start()
+        run_wall([agent], stop)
+        took = time.monotonic() - began
+    finally:
+        rescued.set()
+        helper.join()
+        restore()
+    assert stop.is_set() and took < 1.0, f"run_wall returned {took:.2f} s after it began"
+
+
 def test_an_id_outside_the_formation_is_refused(paper):
     with pytest.raises(ValueError, match="not in formation"):
         Agent(paper, 11, FakeAgentBus())
