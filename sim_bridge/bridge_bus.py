@@ -17,6 +17,7 @@ from typing import Iterable, NamedTuple, Optional, Protocol
 
 from swarm.runtime.keys import BRIDGE, Keys
 from swarm.runtime.messages import received
+from swarm.runtime.wake_queue import WakeQueue
 
 CMD_QUEUE = 1 << 16
 STATUS_QUEUE = 1 << 12
@@ -93,7 +94,9 @@ class Arrivals:
         self._items: list = []
         self._lock = threading.Lock()
         self._wanted = math.inf
-        self._wake: queue.SimpleQueue[bool] = queue.SimpleQueue()
+        # not a queue.SimpleQueue, whose timed get can outlive its timeout once a signal
+        # handler ran in it (runtime/wake_queue.py)
+        self._wake: WakeQueue[bool] = WakeQueue()
 
     def add(self, item) -> None:
         with self._lock:
