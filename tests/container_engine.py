@@ -7,8 +7,9 @@ the base image locally (no registry serves base images here).
     engine.stop()                             # only if it started the daemon
 
 The base is a minimal Debian (debootstrap, the host's own Debian mirror) with python3 and
-pip, plus the project's dependencies installed from the host's pip (its configured index
-and wheel cache), since the image build cannot reach a registry of its own. The rootfs
+pip, plus the project's dependencies and those of the extras the test image is built with
+(`BASE_EXTRAS`) installed from the host's pip (its configured index and wheel cache),
+since the image build cannot reach a registry of its own. The rootfs
 tarball is cached in `BASE_CACHE/<hash>.tar`, the hash taken over everything that goes
 into it, so only the first run pays for debootstrap.
 """
@@ -33,7 +34,10 @@ ROOT = Path(__file__).resolve().parents[1]
 BASE_CACHE = Path(os.environ.get("SWARM_DOCKER_BASE_CACHE", "/var/cache/swarm-docker-base"))
 SUITE = "bookworm"  # the host's and python:3.11-slim's Debian: python 3.11
 BASE_PACKAGES = ["python3", "python3-pip", "ca-certificates"]
-BASE_RECIPE_VERSION = 1  # bump when build_base changes what it puts into the image
+# The extras the docker test's image is built with (`EXTRAS=[ros2]`, so that one image runs
+# both faces): their dependencies go into the base too, as the offline build fetches nothing.
+BASE_EXTRAS = ["ros2"]
+BASE_RECIPE_VERSION = 2  # bump when build_base changes what it puts into the image
 
 
 def _run(args: list[str], timeout: float, **kwargs) -> subprocess.CompletedProcess:
@@ -203,12 +207,20 @@ def project_dependencies() -> list[str]:
         return list(tomllib.load(handle)["project"]["dependencies"])
 
 
+def extra_dependencies() -> list[str]:
+    """The requirements of BASE_EXTRAS (the `ros2` extra: xxhash), from pyproject.toml."""
+    with open(ROOT / "pyproject.toml", "rb") as handle:
+        extras = tomllib.load(handle)["project"]["optional-dependencies"]
+    return [requirement for extra in BASE_EXTRAS for requirement in extras[extra]]
+
+
 def base_hash() -> str:
     inputs = {
         "recipe": BASE_RECIPE_VERSION,
         "suite": SUITE,
         "packages": BASE_PACKAGES,
         "dependencies": project_dependencies(),
+        "extras": extra_dependencies(),  # a base cached without them is built again
         "python": f"{sys.version_info[0]}.{sys.version_info[1]}",
     }
     return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:16]
@@ -250,6 +262,7 @@ def build_base_tarball(log) -> Path:
                 "--target",
                 str(rootfs / "usr/local/lib/python3.11/dist-packages"),
                 *project_dependencies(),
+                *extra_dependencies(),
                 "setuptools>=68",
                 "wheel",
             ],

@@ -37,6 +37,19 @@ def messages(path, topic_prefix: str = "") -> dict:
     return out
 
 
+def register_schema(store, schema, type_name: str) -> None:
+    """A recorded `ros2msg` schema's types into a rosbags type store: the type's own .msg,
+    then each type it uses after a line of `=` (rosbag2's layout), from the schema alone."""
+    from rosbags.typesys import get_types_from_msg
+
+    chunks = schema.data.decode().split("=" * 80 + "\n")
+    store.register(get_types_from_msg(chunks[0], type_name))
+    for chunk in chunks[1:]:
+        head, body = chunk.split("\n", 1)
+        package, base = head.removeprefix("MSG: ").split("/")
+        store.register(get_types_from_msg(body, f"{package}/msg/{base}"))
+
+
 def run_up(*args, timeout=150):
     return harness.run_swarm("up", *args, "--json", timeout=timeout)
 
@@ -72,15 +85,7 @@ def test_a_ros2_lockstep_run_records_the_json_runs_state_and_its_cdr(tmp_path):
             "cdr",
         )
         # the schema alone is enough to read the message (as ros2 bag and Foxglove do)
-        from rosbags.typesys import get_types_from_msg
-
-        text = schema.data.decode()
-        chunks = text.split("=" * 80 + "\n")
-        store.register(get_types_from_msg(chunks[0], type_name))
-        for chunk in chunks[1:]:
-            head, body = chunk.split("\n", 1)
-            package, base = head.removeprefix("MSG: ").split("/")
-            store.register(get_types_from_msg(body, f"{package}/msg/{base}"))
+        register_schema(store, schema, type_name)
         store.deserialize_cdr(data, type_name)
     last = store.deserialize_cdr(
         recorded["/tri_x/agent_3/neighbors"][-1][2], expected["/tri_x/agent_3/neighbors"]
