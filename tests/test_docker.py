@@ -95,8 +95,7 @@ FOREIGN = (
 
 
 # The viewer of the ROS 2 run: zenoh alone, as a ROS 2 tool sees the run (rmw_zenoh's
-# graph is its liveliness tokens). It starts with the router and connects as soon as that
-# listens (so it costs the run no time), prints every token declared and the first /state,
+# graph is its liveliness tokens). It prints every token declared and the first /state,
 # and says it is watching (its healthcheck), which the bridge waits for: so it saw the
 # bridge's tokens whatever the machine's speed. argv: its identity, the graph's key
 # expression, /state's key expression.
@@ -104,9 +103,6 @@ VIEWER = """
 import sys, time, zenoh
 config = zenoh.Config.from_file(sys.argv[1])
 config.insert_json5("connect/endpoints", '["tcp/router:7447"]')
-config.insert_json5("connect/timeout_ms", "-1")  # until the router listens
-config.insert_json5("connect/exit_on_failure", "false")
-config.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 100}')
 session = zenoh.open(config)
 def token(sample):
     if sample.kind == zenoh.SampleKind.PUT:
@@ -132,6 +128,7 @@ def add_viewer(document: dict, secure: Path, owner: int, graph: str, state_key: 
         "command": ["python3", "-c", VIEWER, "/run/secrets/viewer.json5", graph, state_key],
         "secrets": [{"source": "viewer", "target": "viewer.json5"}],
         "user": f"{owner}:0",  # the owner of the credentials, as the other services
+        "depends_on": {"router": {"condition": "service_healthy"}},
         "healthcheck": {
             "test": ["CMD", "test", "-e", "/tmp/watching"],
             "interval": "500ms",
@@ -180,6 +177,7 @@ def compose_run(
             timeout=600,
             env=engine.env,
         )
+        (folder / "up.log").write_text(up.stdout + up.stderr)  # kept for a failure's reader
         assert up.returncode == 0, (up.stdout[-3000:], up.stderr[-3000:])
         down = subprocess.run(
             [*compose, "down"], capture_output=True, text=True, timeout=300, env=engine.env
@@ -342,7 +340,8 @@ def test_the_compose_demo_runs_in_containers_json_peer_and_ros2_secured_and_conv
         for name in ("bridge", "agent-1", "agent-2", "agent-3"):
             assert "--ros2" in document["services"][name]["command"], name
         # converged: the agents moved, so the router let each in with its own identity
-        assert run.verdict is not None and run.verdict["converged"] is True, run.reason
+        assert run.verdict is not None and not run.truncated, (run.reason, output[-3000:])
+        assert run.verdict["converged"] is True
         assert run.info["secured"] == "true"
         assert all(row["malformed"] == 0 for row in run.verdict["per_agent"].values())
         secrets = [

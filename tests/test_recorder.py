@@ -243,6 +243,23 @@ def test_records_after_close_are_ignored_and_counted_not_raised(tmp_path):
     assert len(messages(path, "/state")) == 1
 
 
+def test_the_reader_counts_the_ros2_faces_cdr_copies_and_reads_the_run_whole(tmp_path):
+    """A `--ros2` recording carries CDR beside the JSON (docs/ros2.md): `swarm analyze` reads
+    the run from the JSON and counts the CDR, not "could not be decoded: incomplete"."""
+    from swarm.runtime import cdr
+    from swarm.runtime.ros2_types import TWIST
+
+    path = tmp_path / "ros2.mcap"
+    rec = Recorder(path, {"run": "r", "mode": "wall", "seed": 0}, FORMATION)
+    rec.state(0.0, FORMATION.target)
+    channel = rec.ros2_channel("/r/agent_1/cmd_vel", TWIST)
+    rec.ros2_message(channel, 0.0, cdr.encode_twist(0.5, -0.25))
+    rec.close({"converged": True})
+    run = read_run(path)
+    assert not run.truncated and run.undecodable == 0, run.reason
+    assert run.message_counts["/r/agent_1/cmd_vel"] == 1 and run.verdict == {"converged": True}
+
+
 def test_positions_of_the_wrong_shape_and_unknown_agents_are_refused(tmp_path):
     with Recorder(tmp_path / "bad.mcap", {"run": "b"}, FORMATION) as rec:
         with pytest.raises(ValueError, match=r"shape \(3, 2\)"):

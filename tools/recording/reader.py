@@ -89,6 +89,9 @@ class _RunReader:
         self.cmd: dict[int, list[dict]] = {}
         self.counts: dict[str, int] = {}
         self.undecodable = 0
+        # the ROS 2 face's CDR copies (docs/ros2.md): read by their `ros2msg` schemas (ros2
+        # bag, Foxglove), counted here but not decoded, as the run is read from its JSON
+        self.cdr_channels: set[int] = set()
 
     def fail(self, problem: str):
         raise RecordingError(f"{self.path}: {problem}")
@@ -172,13 +175,13 @@ class _RunReader:
                 chunks += 1
                 for item in inner:
                     if isinstance(item, Channel):
-                        self.channels[item.id] = item.topic
+                        self._channel(item)
                     elif isinstance(item, Message):
                         self._message(item)
             elif isinstance(record, Message):
                 self._message(record)
             elif isinstance(record, Channel):
-                self.channels[record.id] = record.topic
+                self._channel(record)
             elif isinstance(record, Metadata):
                 self.metadata[record.name] = dict(record.metadata)
             elif isinstance(record, DataEnd):
@@ -203,12 +206,19 @@ class _RunReader:
             self.problems.append(f"skipped a damaged chunk at byte {start} ({_short(error)}{span})")
             return None
 
+    def _channel(self, channel) -> None:
+        self.channels[channel.id] = channel.topic
+        if channel.message_encoding == "cdr":
+            self.cdr_channels.add(channel.id)
+
     def _message(self, message) -> None:
         topic = self.channels.get(message.channel_id)
         if topic is None:
             self.undecodable += 1
             return
         self.counts[topic] = self.counts.get(topic, 0) + 1
+        if message.channel_id in self.cdr_channels:
+            return
         if topic.startswith("/agent/") and not self.agent_messages:
             return
         if topic in (topics.SCENE,):
