@@ -97,10 +97,12 @@ FOREIGN = (
 # The viewer of the ROS 2 run: zenoh alone, as a ROS 2 tool sees the run (rmw_zenoh's
 # graph is its liveliness tokens). It prints every token declared and the first /state,
 # and says it is watching (its healthcheck), which the bridge waits for: so it saw the
-# bridge's tokens whatever the machine's speed. argv: its identity, the graph's key
+# bridge's tokens whatever the machine's speed; it stops on compose's SIGTERM (as PID 1 it
+# would otherwise wait out the 10 s grace for SIGKILL). argv: its identity, the graph's key
 # expression, /state's key expression.
 VIEWER = """
-import sys, time, zenoh
+import signal, sys, time, zenoh
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # PID 1 ignores it unless handled
 config = zenoh.Config.from_file(sys.argv[1])
 config.insert_json5("connect/endpoints", '["tcp/router:7447"]')
 session = zenoh.open(config)
