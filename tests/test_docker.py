@@ -101,8 +101,8 @@ FOREIGN = (
 # would otherwise wait out the 10 s grace for SIGKILL). argv: its identity, the graph's key
 # expression, /state's key expression.
 VIEWER = """
-import signal, sys, time, zenoh
-signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # PID 1 ignores it unless handled
+import os, signal, sys, time, zenoh
+signal.signal(signal.SIGTERM, lambda *_: os._exit(0))  # PID 1 ignores it unless handled
 config = zenoh.Config.from_file(sys.argv[1])
 config.insert_json5("connect/endpoints", '["tcp/router:7447"]')
 session = zenoh.open(config)
