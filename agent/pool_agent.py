@@ -74,6 +74,7 @@ class _Member:
     def __init__(self, ids: Sequence[int], report):
         self.ids = list(ids)
         self.name = member_name(ids)
+        self.lone = len(self.ids) == 1  # runs zenoh on one network thread, and ticks on it
         self.report = report
         self.stop = StopFlag()
         self.inbox: queue.SimpleQueue[Optional[bytes]] = queue.SimpleQueue()
@@ -133,7 +134,8 @@ class _Member:
             keys = Keys(request.run)
             stop = EitherStop(run_stop, self.stop)
             with hosted(session, keys, formation, self.ids, request.lockstep) as agents:
-                drive(session, keys, agents, request.lockstep, stop)
+                # a lone agent ticks on zenoh's receive thread, as in `swarm agent` (driver.main)
+                drive(session, keys, agents, request.lockstep, stop, receive_thread=self.lone)
             return None
         finally:
             self.current = None
@@ -151,7 +153,7 @@ def serve(
     """The agent member `ids` of pool `pool` until SIGINT / SIGTERM; returns the bad
     messages seen. `report(text)`: a line for the member's log."""
     from swarm.runtime.keys import PoolKeys
-    from swarm.runtime.session import open_with_retry, zenoh_config
+    from swarm.runtime.session import open_with_retry, use_one_network_thread, zenoh_config
     from swarm.runtime.signals import on_stop_signals
 
     keys = PoolKeys(pool)
@@ -159,6 +161,8 @@ def serve(
     member = _Member(ids, report)
     with ExitStack() as stack:
         stack.callback(on_stop_signals(member.stop_now))
+        if member.lone:  # before its first session, as a lone `swarm agent` (driver.main)
+            use_one_network_thread()
         session = open_with_retry(zconf, connect_timeout, member.stop.is_set)
         if session is None:
             return member.bad_messages

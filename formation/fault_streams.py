@@ -91,10 +91,13 @@ def radio_rng(seed: int, sender: int, receiver: int) -> np.random.Generator:
 
 
 def is_trivial(faults: LinkFaults) -> bool:
-    """A link that does nothing to its messages (and so draws nothing)."""
+    """A link that does nothing to its messages (and so draws nothing). An i.i.d. loss of
+    p = 0 (a sweep's `--drop 0` cells) loses nothing whatever it draws, and each link has
+    a stream of its own, so that no other link's draws move either."""
+    loss = faults.loss
     return (
         (faults.delay is None or faults.delay.is_zero)
-        and faults.loss is None
+        and (loss is None or (loss.kind == "iid" and loss.p == 0.0))
         and not faults.duplicate
     )
 

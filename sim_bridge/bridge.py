@@ -576,6 +576,10 @@ class Bridge:
 
     def _await_final_statuses(self) -> None:
         deadline = self.clock() + self.options.finish_grace
+        # The statuses come a few ms after the end: polled at 1 ms at first, backing off to
+        # 20 ms, so that a run does not end 20 ms late for them (a warm pool's run is about
+        # 0.25 s: benchmarks/README.md, "sweep_runs_per_min")
+        pause = 0.001
         while self.clock() < deadline:
             self._take_statuses()
             self.take_liveliness()
@@ -585,7 +589,8 @@ class Bridge:
             ]
             if not waiting:
                 return
-            time.sleep(0.02)
+            time.sleep(pause)
+            pause = min(2 * pause, 0.02)
 
     def verdict(self) -> dict:
         self.sample_verdict()

@@ -41,11 +41,14 @@ def test_of_several_commands_in_one_batch_only_an_agents_last_reaches_the_plant(
 
 
 def test_with_faults_configured_every_command_goes_through_the_fault_seam():
-    config = with_overrides(
-        load_config(PAPER),
-        faults={"links": [{"agent": "*", "direction": "cmd", "loss": {"kind": "iid", "p": 0.0}}]},
-    )
-    bridge, bus = wall_bridge(config)
+    def lossy(p):
+        link = {"agent": "*", "direction": "cmd", "loss": {"kind": "iid", "p": p}}
+        return with_overrides(load_config(PAPER), faults={"links": [link]})
+
+    # a loss of 0 loses nothing and draws nothing (a sweep's --drop 0): no fault seam
+    assert wall_bridge(lossy(0.0))[0].injector.passthrough
+    # a loss that this seed's first draws never reach: the seam, and nothing lost
+    bridge, bus = wall_bridge(lossy(1e-9))
     assert not bridge.injector.passthrough
     bridge.plant_step()
     bus.pending = [(3, encode_cmd(0, 0.0, 1.0, 0.0, 0)), (3, encode_cmd(1, 0.02, 0.0, 2.0, 0))]

@@ -107,11 +107,11 @@ def sweep(
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
     from swarm.tools.sweep import grid as sweeps
 
-    if pool:
+    if engine == "processes":  # the runs compute in processes of their own, not here
         from swarm.tools.launch import agent_fork
 
-        if agent_fork.wanted():  # before the config's modules load numpy: to fork members
-            agent_fork.import_numpy_single_threaded()
+        if agent_fork.wanted():  # before the config's modules load numpy: to fork the
+            agent_fork.import_numpy_single_threaded()  # pool's members and the painter
     base = load_config_or_fail(config)
     if exchange is not None:
         if exchange not in ("sensed", "peer"):
@@ -178,6 +178,11 @@ def sweep(
         return
     job.prepare()
     _mark_engine(out, engine)
+    painter = None
+    if engine == "processes" and len(axis_fields) <= 1:  # heatmaps to draw at the end
+        from swarm.tools.sweep.painter import Painter
+
+        painter = Painter.start()  # before any thread, and the sooner the better
     total = len(job.specs())
     todo = len(job.pending())
     typer.echo(
@@ -193,7 +198,7 @@ def sweep(
     try:
         if pool and todo:  # before any thread starts: its members can be forked from here
             runner.prestart(job.pending()[0], min(jobs, todo))
-        if todo and len(axis_fields) <= 1:  # heatmaps to draw once the runs are done
+        if painter is None and todo and len(axis_fields) <= 1:  # heatmaps to draw at the end
             sweeps.preload_plotting()
         if progress:
             rows = _run_with_bar(job, jobs, todo, runner, failed)
@@ -204,13 +209,18 @@ def sweep(
     except KeyboardInterrupt:
         fail(f"interrupted; finished runs are kept in {out}, run the same command again to resume")
     finally:
-        if pool and not ran:
-            runner.close()
+        if not ran:
+            if pool:
+                runner.close()
+            if painter is not None:
+                painter.close()
     # The pool's processes stop (mostly waiting on them) while this thread draws the
     # heatmaps: a short sweep's end is then the longer of the two, not their sum.
     closing = _closing(runner) if pool else None
     try:
-        pictures = _draw(job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields)
+        pictures = _draw(
+            job, rows, base, "lockstep" if lockstep else "wall clock", axis_fields, painter
+        )
     finally:
         if closing is not None:
             closing.join()
@@ -392,18 +402,21 @@ def _report(job, rows, base, mode: str, axis_fields: list[str]) -> None:
     _list(job, rows, _draw(job, rows, base, mode, axis_fields))
 
 
-def _draw(job, rows, base, mode: str, axis_fields: list[str]) -> list:
-    """The heatmaps (their paths)."""
+def _draw(job, rows, base, mode: str, axis_fields: list[str], painter=None) -> list:
+    """The heatmaps (their paths): drawn by `painter` (tools/sweep/painter.py) where it
+    answers, else here."""
     from swarm.tools.sweep import grid as sweeps
 
     saturation = "no speed limit" if base.v_max is None else f"v_max = {base.v_max:g}"
     label = f"{base.name} ({saturation}, {mode})"
     if not axis_fields:
-        pictures = sweeps.heatmaps(job.out, rows, label=label)
+        pictures = painter and painter.draw("heatmaps", job.out, rows, label)
+        pictures = pictures or sweeps.heatmaps(job.out, rows, label=label)
     elif len(axis_fields) == 1:
         from swarm.tools.sweep.axes import axis_heatmaps
 
-        pictures = axis_heatmaps(job.out, rows, axis_fields[0], label=label)
+        pictures = painter and painter.draw("axis_heatmaps", job.out, rows, axis_fields[0], label)
+        pictures = pictures or axis_heatmaps(job.out, rows, axis_fields[0], label=label)
     else:
         pictures = []
         typer.echo("sweep: no heatmap with more than one --set/--noise/--plant-tau axis", err=True)

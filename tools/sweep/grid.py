@@ -19,6 +19,7 @@ import csv
 import json
 import math
 import os
+import re
 import signal
 import statistics
 import subprocess
@@ -416,7 +417,7 @@ def preload_plotting() -> threading.Thread:
 
     def load() -> None:
         try:
-            _plotting()
+            load_plotting()
         except Exception:  # `heatmaps` imports it again and reports what is wrong
             pass
 
@@ -425,15 +426,18 @@ def preload_plotting() -> threading.Thread:
     return thread
 
 
-def _plotting():
-    """matplotlib (off-screen) and pyplot."""
+def load_plotting():
+    """matplotlib (off-screen) and its Figure: no pyplot, whose figure manager a file
+    written once does not need."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.colors  # noqa: F401  (the error panel's log scale)
     import matplotlib.patheffects  # noqa: F401  (heatmaps' outlines)
-    import matplotlib.pyplot as plt
+    import matplotlib.ticker  # noqa: F401  (its colour bar's labels)
+    from matplotlib.figure import Figure
 
-    return matplotlib, plt
+    return matplotlib, Figure
 
 
 # Where the heatmap's three panels and their colour bars sit, in inches of its 15 x 4.4:
@@ -446,9 +450,9 @@ _PANEL, _LEFT, _AXES, _GAP, _BAR = 4.95, 0.78, 2.9, 0.12, 0.18
 _BOTTOM, _TOP = 0.55, 0.66
 
 
-def _heatmap_figure(plt):
+def _heatmap_figure(Figure):
     """(figure, its three panels' axes, each panel's colour-bar axes) at fixed places."""
-    fig = plt.figure(figsize=(_WIDTH, _HEIGHT))
+    fig = Figure(figsize=(_WIDTH, _HEIGHT))
     height = (_HEIGHT - _BOTTOM - _TOP) / _HEIGHT
     axes, bars = [], {}
     for index in range(3):
@@ -461,12 +465,56 @@ def _heatmap_figure(plt):
     return fig, axes, bars
 
 
+_SUPERSCRIPT = str.maketrans(
+    "-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079"
+)
+_SCIENTIFIC = re.compile(r"\$\\mathdefault\{(?:([0-9.]+)\\times)?10\^\{(-?[0-9]+)\}\}\$")
+
+
+def _plain_log_labels(matplotlib, bar) -> None:
+    """A log colour bar's labels as plain text (`9.25×10⁻⁵`), not as matplotlib's mathtext
+    (`$\\mathdefault{9.25\\times10^{-5}}$`): the same ticks, labelled as matplotlib
+    chooses, read the same, without mathtext's parser, which took about a third of a
+    heatmap's drawing."""
+    ticker = matplotlib.ticker
+
+    class PlainSciNotation(ticker.LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            return _plain(super().__call__(x, pos))
+
+    axis = bar.ax.yaxis
+    for formatter, use in (
+        (axis.get_major_formatter(), axis.set_major_formatter),
+        (axis.get_minor_formatter(), axis.set_minor_formatter),
+    ):
+        if type(formatter) is ticker.LogFormatterSciNotation:
+            use(
+                PlainSciNotation(
+                    base=formatter._base,
+                    labelOnlyBase=formatter.labelOnlyBase,
+                    minor_thresholds=formatter.minor_thresholds,
+                    linthresh=formatter._linthresh,
+                )
+            )
+
+
+def _plain(label: str) -> str:
+    """`$\\mathdefault{A\\times10^{B}}$` -> `A×10ᴮ` in Unicode superscripts; any other label
+    as it is."""
+    match = _SCIENTIFIC.fullmatch(label)
+    if match is None:
+        return label
+    coefficient, exponent = match.groups()
+    power = "10" + exponent.translate(_SUPERSCRIPT)
+    return f"{coefficient}\u00d7{power}" if coefficient else power
+
+
 def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
     """One PNG per K: success rate and median convergence time over delay x drop.
 
     `label` (e.g. the config's name and saturation) goes into each title.
     """
-    matplotlib, plt = _plotting()
+    matplotlib, Figure = load_plotting()
     import matplotlib.patheffects as effects
     import numpy as np
 
@@ -490,7 +538,7 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         error = grid_of("median_final_edge_error")
         error[error <= 0] = np.nan
 
-        fig, axes, bars = _heatmap_figure(plt)
+        fig, axes, bars = _heatmap_figure(Figure)
         runs = max(
             (row["runs"] + row["errors"] + row.get("fell_behind", 0) for row in mine), default=0
         )
@@ -535,7 +583,9 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
                     text = fmt(data[i, j]) if np.isfinite(data[i, j]) else "-"
                     ax.text(j, i, text, ha="center", va="center", fontsize=9, path_effects=outline)
             if np.isfinite(data).any():
-                fig.colorbar(image, cax=bars[ax])
+                bar = fig.colorbar(image, cax=bars[ax])
+                if scale.get("norm") is not None:
+                    _plain_log_labels(matplotlib, bar)
             else:  # a colour bar of nothing would read as a scale
                 bars[ax].remove()
                 ax.text(
@@ -552,6 +602,5 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         path = out / f"heatmap_K{K:g}.png"
         # zlib level 1, not 6: a fifth of the drawing's time for a file about a third larger
         fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
-        plt.close(fig)
         paths.append(path)
     return paths

@@ -1,0 +1,174 @@
+"""A sweep's heatmaps drawn by a forked child that imports matplotlib while the sweep
+starts (docs/sweeps.md, "How fast").
+
+matplotlib's import is about 0.5 s of CPU. Imported on a thread of the sweep's, it ran
+beside the first runs and slowed them; the sweep's own start (its config, its pool's
+imports and forks) keeps one core busy and leaves the other idle. So the sweep forks
+this child as soon as its arguments are checked, before any thread of its own: the child
+imports matplotlib at a lower priority, then waits for the rows. When the runs are done
+the sweep sends them, the child draws and writes the PNGs (`grid.heatmaps` or
+`axes.axis_heatmaps`, the same functions the sweep would call) and answers with their
+paths. The files are those the sweep would draw itself; if the child cannot answer (it
+died, fork was refused, anything), the sweep draws in-process, as it did before, and
+reports a failure the same way.
+
+The child ends when the sweep closes its side of the pipe (also when the sweep dies:
+and SIGTERM from PR_SET_PDEATHSIG), has its own session (a Ctrl-C at the terminal is
+the sweep's to handle), and holds no descriptor but its pipes and /dev/null.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import sys
+from typing import Callable, Optional
+
+NICE = 10  # the child's import yields to the runs' processes
+
+
+class Painter:
+    """`draw(kind, *args)` in the forked child, or None from `start()` where it cannot be."""
+
+    def __init__(self, pid: int, request: int, reply: int):
+        self.pid = pid
+        self._request = request  # our write end
+        self._reply = reply  # our read end
+
+    @classmethod
+    def start(cls) -> Optional[Painter]:
+        """Fork the child now; None (then draw in-process) where forking is not safe: not
+        Linux, `SWARM_AGENT_START=spawn`, or a second thread in this process."""
+        from swarm.tools.launch import agent_fork
+
+        if not agent_fork.wanted() or agent_fork._threads() != 1:
+            return None
+        request_read, request_write = os.pipe()
+        reply_read, reply_write = os.pipe()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            pid = os.fork()
+        except OSError:
+            pid = -1
+        if pid == 0:  # the child: never returns
+            _child(request_read, reply_write, keep={request_read, reply_write})
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        os.close(request_read)
+        os.close(reply_write)
+        if pid < 0:
+            os.close(request_write)
+            os.close(reply_read)
+            return None
+        return cls(pid, request_write, reply_read)
+
+    def draw(self, kind: str, *args) -> Optional[list]:
+        """The child's answer, the paths it wrote; None if it gave none."""
+        try:
+            try:
+                _write_all(self._request, pickle.dumps((kind, args)))
+            finally:
+                self.close()
+            answer = _read_all(self._reply)
+        except OSError:  # it died: the sweep draws them itself
+            answer = b""
+        finally:
+            os.close(self._reply)
+            _reap(self.pid)
+        try:
+            status, value = pickle.loads(answer)
+        except Exception:
+            return None
+        return value if status == "ok" else None
+
+    def close(self) -> None:
+        """No drawing after all: the child ends (it reads an empty request)."""
+        if self._request >= 0:
+            os.close(self._request)
+            self._request = -1
+
+
+def _kinds() -> dict[str, Callable]:
+    from swarm.tools.sweep import grid
+    from swarm.tools.sweep.axes import axis_heatmaps
+
+    return {"heatmaps": grid.heatmaps, "axis_heatmaps": axis_heatmaps}
+
+
+def _child(request: int, reply: int, keep: set[int]) -> None:
+    status = 1
+    try:
+        import gc
+
+        gc.freeze()  # the sweep's objects are not ours to collect (and close)
+        os.setsid()
+        from swarm.tools.launch import agent_fork
+
+        agent_fork._prctl(agent_fork._PR_SET_PDEATHSIG, signal.SIGTERM)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_SETMASK, set())
+        null = os.open(os.devnull, os.O_RDWR)
+        for fd in (0, 1, 2):
+            os.dup2(null, fd)
+        _close_all_but({0, 1, 2, *keep})
+        try:
+            os.nice(NICE)
+        except OSError:
+            pass
+        from swarm.tools.sweep import grid
+
+        grid.load_plotting()
+        data = _read_all(request)
+        if data:
+            kind, args = pickle.loads(data)
+            try:
+                answer = ("ok", _kinds()[kind](*args))
+            except Exception as error:  # the sweep draws again in-process and says why
+                answer = ("error", f"{type(error).__name__}: {error}")
+            _write_all(reply, pickle.dumps(answer))
+        status = 0
+    except BaseException:
+        pass
+    finally:
+        os._exit(status)
+
+
+def _close_all_but(keep: set[int]) -> None:
+    try:
+        descriptors = [int(name) for name in os.listdir("/proc/self/fd")]
+    except OSError:
+        return
+    for fd in descriptors:
+        if fd not in keep:
+            try:
+                os.close(fd)
+            except OSError:  # the listing's own, closed already
+                pass
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def _read_all(fd: int) -> bytes:
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(fd, 1 << 16)
+        except InterruptedError:
+            continue
+        if not chunk:
+            return b"".join(chunks)
+        chunks.append(chunk)
+
+
+def _reap(pid: int) -> None:
+    try:
+        os.waitpid(pid, 0)
+    except ChildProcessError:
+        pass
