@@ -215,3 +215,37 @@ def test_a_sweep_refuses_a_directory_holding_another_sweep(tmp_path):
     result = CliRunner().invoke(app, ["sweep", TRIANGLE_YAML, "--out", str(out), "--no-progress"])
     assert result.exit_code == 1
     assert "holds a sweep with other settings" in result.output and "Traceback" not in result.output
+
+
+PAINT = """
+import json, os, signal, sys
+from pathlib import Path
+from swarm.tools.sweep.painter import Painter
+out, rows = Path(sys.argv[1]), json.loads(sys.argv[2])
+painter = Painter.start()
+print(json.dumps([str(p) for p in painter.draw("heatmaps", out, rows, "t")]))
+dead = Painter.start()
+os.kill(dead.pid, signal.SIGKILL)
+print(json.dumps(dead.draw("heatmaps", out, rows, "t")))
+"""
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_the_painter_draws_the_heatmaps_and_a_dead_one_gives_no_answer(tmp_path):
+    """tools/sweep/painter.py, in a process of its own (it forks); the sweep draws in-process
+    on a None (cmd_sweep._draw)."""
+    import subprocess
+    import sys
+
+    rows = sweeps.Sweep(tmp_path, settings(), CELLS, repeats=1, run_fn=FakeRuns()).run()
+    result = subprocess.run(
+        [sys.executable, "-c", PAINT, str(tmp_path), json.dumps(rows)],
+        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    drawn, dead = (json.loads(line) for line in result.stdout.splitlines())
+    assert [Path(p).name for p in drawn] == ["heatmap_K2.png", "heatmap_K20.png"]
+    for path in map(Path, drawn):
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+    assert dead is None
