@@ -131,6 +131,16 @@ def warm(
     return True
 
 
+def single_threaded() -> bool:
+    """Whether this process has one thread (the only state it is safe to fork in)."""
+    return _threads() == 1
+
+
+def die_with_parent() -> None:
+    """SIGTERM to this (forked) process when its parent dies (Linux)."""
+    _prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def _threads() -> int:
     try:
         return len(os.listdir("/proc/self/task"))

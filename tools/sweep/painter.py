@@ -12,9 +12,10 @@ paths. The files are those the sweep would draw itself; if the child cannot answ
 died, fork was refused, anything), the sweep draws in-process, as it did before, and
 reports a failure the same way.
 
-The child ends when the sweep closes its side of the pipe (also when the sweep dies:
-and SIGTERM from PR_SET_PDEATHSIG), has its own session (a Ctrl-C at the terminal is
-the sweep's to handle), and holds no descriptor but its pipes and /dev/null.
+The child ends once it has answered, or when the sweep closes its side of the pipe
+unused (a sweep that stops early; one that dies also sends it SIGTERM, PR_SET_PDEATHSIG).
+It has a session of its own (a Ctrl-C at the terminal is the sweep's to handle) and holds
+no descriptor but its two pipes and /dev/null.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ class Painter:
         Linux, `SWARM_AGENT_START=spawn`, or a second thread in this process."""
         from swarm.tools.launch import agent_fork
 
-        if not agent_fork.wanted() or agent_fork._threads() != 1:
+        if not agent_fork.wanted() or not agent_fork.single_threaded():
             return None
         request_read, request_write = os.pipe()
         reply_read, reply_write = os.pipe()
@@ -106,7 +107,7 @@ def _child(request: int, reply: int, keep: set[int]) -> None:
         os.setsid()
         from swarm.tools.launch import agent_fork
 
-        agent_fork._prctl(agent_fork._PR_SET_PDEATHSIG, signal.SIGTERM)
+        agent_fork.die_with_parent()
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.pthread_sigmask(signal.SIG_SETMASK, set())
