@@ -31,6 +31,7 @@ from swarm.runtime.messages import (
     DecodeError,
     Sense,
     Tick,
+    constructor,
 )
 from swarm.runtime.ros2_face import Ros2Names, Ros2Node
 from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, TWIST
@@ -40,6 +41,8 @@ NODE_NAME = "swarm_agent"
 
 MAX_ID = 1_000_000  # an agent id, as the JSON Sense's keys allow (runtime/messages.py)
 MAX_UNSEEN = 1024
+_sense = constructor(Sense)  # Sense.model_construct, cheaper
+_tick = constructor(Tick)
 
 
 def sense_of(payload: bytes):
@@ -49,17 +52,17 @@ def sense_of(payload: bytes):
         m = cdr.decode_neighbors(payload)  # also checks every rel finite and in range
     except DecodeError:
         return b""
-    rel, unseen = m.rel, m.unseen
+    rel, unseen, seq, t = m.rel, m.unseen, m.seq, m.t
     if (
-        m.seq > MAX_COUNT
-        or m.t > MAX_TIME
+        seq > MAX_COUNT
+        or t > MAX_TIME
         or len(unseen) > MAX_UNSEEN
-        or any(not 1 <= a <= MAX_ID for a in rel)
-        or any(not 1 <= a <= MAX_ID for a in unseen)
+        or (rel and (min(rel) < 1 or max(rel) > MAX_ID))
+        or (unseen and (min(unseen) < 1 or max(unseen) > MAX_ID))
     ):
         return b""
     # the values `decode_sense` would give for the JSON of them, without the JSON
-    return Sense.model_construct(v=VERSION, seq=m.seq, t=m.t, rel=rel, unseen=unseen)
+    return _sense(v=VERSION, seq=seq, t=t, rel=rel, unseen=unseen)
 
 
 def tick_of(payload: bytes, rate_hz: float):
@@ -73,7 +76,7 @@ def tick_of(payload: bytes, rate_hz: float):
     t = cdr.seconds_of(sec, nanosec)
     if t > MAX_TIME:
         return b""
-    return Tick.model_construct(v=VERSION, tick=round(t * rate_hz), t=t)
+    return _tick(v=VERSION, tick=round(t * rate_hz), t=t)
 
 
 class Ros2AgentBus:

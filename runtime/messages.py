@@ -197,6 +197,32 @@ def _decoder(model: type[Wire]):
     return decode
 
 
+_new = object.__new__
+_set = object.__setattr__
+
+
+def constructor(model: type[Wire]):
+    """`construct(**values)`: what `model.model_construct(**values)` returns for values
+    given for every field, already checked (a ROS 2 bus's numbers decoded from CDR), in
+    a fifth of its time: the same `__dict__` and fields set, no extra, no private state
+    (a `Wire` has neither). On every agent's path at every tick of the ROS 2 face."""
+    fields = tuple(model.model_fields)
+    if model.__pydantic_post_init__ or model.__private_attributes__:
+        raise TypeError(f"constructor: {model.__name__} needs model_construct")
+
+    def construct(**values):
+        if len(values) != len(fields):  # a field left out: model_construct fills defaults
+            return model.model_construct(**values)
+        instance = _new(model)
+        _set(instance, "__dict__", values)
+        _set(instance, "__pydantic_fields_set__", set(values))
+        _set(instance, "__pydantic_extra__", None)
+        _set(instance, "__pydantic_private__", None)
+        return instance
+
+    return construct
+
+
 def received(payload) -> bytes:
     """A zenoh payload's bytes, or `OVERSIZED` for one longer than `MAX_MESSAGE_BYTES`
     (not copied: the decoders refuse it by its length)."""

@@ -421,6 +421,9 @@ def test_the_bus_seams_numbers_give_the_same_messages_as_the_json_path():
     m = cdr.decode_neighbors(payload)
     assert sense_of(payload) == decode_sense(encode_sense(m.seq, m.t, m.rel, m.unseen))
     assert sense_of(cdr.NeighborsEncoder(3).encode(1, 0.1, {0: (1.0, 1.0)})) == b""  # id 0
+    assert sense_of(cdr.NeighborsEncoder(3).encode(1, 0.1, {10**6 + 1: (1.0, 1.0)})) == b""
+    assert sense_of(cdr.NeighborsEncoder(3).encode(1, 0.1, {}, (0,))) == b""  # unseen 0
+    assert sense_of(cdr.NeighborsEncoder(3).encode(1, 0.1, {}, (10**6 + 1,))) == b""
     assert sense_of(b"\x00\x01\x00\x00\xff") == b""
     clock = cdr.encode_clock(0.26)
     assert tick_of(clock, 50.0) == decode_tick(encode_tick(13, 0.26))

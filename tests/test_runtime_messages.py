@@ -293,3 +293,21 @@ def test_seq_hint_reads_the_seq_where_encode_cmd_writes_it_and_nothing_else():
     assert seq_hint(encode_cmd(2**53, 0.5, 0.1, 0.2, None)) == 2**53
     for other in (b'{"seq":3,"v":1}', b'{"v":1,"seq":-3,', b'{"v":1,"seq":' + b"9" * 5000, b""):
         assert seq_hint(other) is None
+
+
+def test_the_cheap_constructor_makes_what_model_construct_makes():
+    from swarm.runtime.messages import Sense, Tick, constructor
+
+    values = dict(v=1, seq=7, t=0.14, rel={1: (0.5, -0.25)}, unseen=(3,))
+    fast, slow = constructor(Sense)(**values), Sense.model_construct(**values)
+    assert type(fast) is Sense and fast == slow and fast.__dict__ == slow.__dict__
+    assert fast.model_fields_set == slow.model_fields_set
+    assert fast.model_dump_json() == slow.model_dump_json()
+    assert fast.__pydantic_extra__ is slow.__pydantic_extra__ is None
+    assert fast.__pydantic_private__ is slow.__pydantic_private__ is None
+    partial = constructor(Sense)(v=1, seq=7, t=0.14, rel={})  # a default left out
+    assert partial == Sense.model_construct(v=1, seq=7, t=0.14, rel={}) and partial.unseen == ()
+    tick = constructor(Tick)(v=1, tick=3, t=0.06)
+    assert tick == Tick.model_construct(v=1, tick=3, t=0.06) and hash(tick) == hash(
+        Tick.model_construct(v=1, tick=3, t=0.06)
+    )
