@@ -246,14 +246,69 @@ def _counted(code: str, n: int) -> struct.Struct:
     return fmt
 
 
+# Little-endian Neighbors of a shape seen before, by (payload size, frame_id's length
+# bytes): one struct for the whole payload, and the counts it must hold (n, k). Every
+# measurement an agent gets has its one shape; a stranger's shapes are not kept past
+# `_SHAPES_MAX`.
+_SHAPES: dict[tuple[int, bytes], tuple[struct.Struct, int, int]] = {}
+_SHAPES_MAX = 256
+
+
+def _whole_format(slen: int, n: int, k: int) -> str:
+    """The struct format of a little-endian Neighbors from byte 4, as `decode_neighbors`
+    reads it (alignment counts from byte 4)."""
+    parts, at = ["<iII", f"{slen}s"], 16 + slen
+    pad = (4 - at) % 8
+    parts += [f"{pad}x", "QI", f"{n}I", "I"]
+    at += pad + 12 + 4 * n + 4
+    if n:
+        pad = (4 - at) % 8
+        parts += [f"{pad}x", f"{3 * n}d"]
+        at += pad + 24 * n
+    parts += ["I", f"{k}I"]
+    return "".join(parts)
+
+
+def _known_shape(payload, size: int):
+    """The Neighbors of `payload` through its shape's one struct, or None (not a shape
+    seen before, or counts that are not the shape's: the step-by-step path decides)."""
+    shape = _SHAPES.get((size, bytes(payload[12:16])))
+    if shape is None:
+        return None
+    whole, n, k = shape
+    values = whole.unpack_from(payload, 4)
+    if values[5] != n or values[6 + n] != n or values[7 + 4 * n] != k or values[3][-1:] != b"\0":
+        return None
+    try:
+        frame_id = values[3][:-1].decode()
+    except UnicodeDecodeError:
+        return None
+    sec, nanosec = values[0], values[1]
+    if sec < 0 or nanosec >= NS:
+        return None
+    rel = {}
+    at = 7 + n
+    for agent in values[6 : 6 + n]:
+        dx, dy = values[at], values[at + 1]
+        if not (-MAX_ABS <= dx <= MAX_ABS and -MAX_ABS <= dy <= MAX_ABS):
+            return None
+        rel[agent] = (dx, dy)
+        at += 3
+    return Neighbors((sec, nanosec, frame_id, values[4], rel, values[8 + 4 * n :]))
+
+
 def decode_neighbors(payload) -> Neighbors:
     """bytes -> Neighbors, or DecodeError (also for a non-finite or out-of-range rel).
 
     Little-endian payloads (everyone's) take a path of precompiled structs: the general
-    reader below costs three times as much, on the bridge's and every agent's hot path."""
+    reader below costs three times as much, on the bridge's and every agent's hot path;
+    and a shape seen before takes one struct for the whole payload (`_known_shape`)."""
     if payload[:2] != HEADER_LE[:2] or len(payload) < 16:
         return _decode_neighbors(payload)
     size = len(payload)
+    known = _known_shape(payload, size)
+    if known is not None:
+        return known
     try:
         sec, nanosec, slen = _HEAD3.unpack_from(payload, 4)
         at = 16 + slen  # offsets from the payload's start; alignment counts from byte 4
@@ -295,6 +350,10 @@ def decode_neighbors(payload) -> Neighbors:
         if not (-MAX_ABS <= dx <= MAX_ABS and -MAX_ABS <= dy <= MAX_ABS):
             raise DecodeError(f"neighbors: rel of {agent} is not finite within +-{MAX_ABS:g}")
         rel[agent] = (dx, dy)
+    if at + 4 * k == size and len(_SHAPES) < _SHAPES_MAX:  # all of it read: a shape to keep
+        whole = struct.Struct(_whole_format(slen, n, k))
+        if whole.size == size - 4:
+            _SHAPES[(size, bytes(payload[12:16]))] = (whole, n, k)
     return Neighbors((sec, nanosec, frame_id, seq, rel, unseen))
 
 

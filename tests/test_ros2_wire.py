@@ -247,6 +247,42 @@ def test_undecodable_neighbors_are_decode_errors():
         cdr.decode_clock(b"\x00\x01\x00\x00" + (-1).to_bytes(4, "little", signed=True) + bytes(4))
 
 
+def test_a_neighbors_shape_seen_before_decodes_as_the_general_reader_does():
+    """The one-struct path of a known shape (`cdr._known_shape`) gives what the general
+    reader gives, and leaves every payload it cannot take (counts, NUL, range, stamp) to
+    the step-by-step path's errors."""
+    import random
+
+    rng = random.Random(5)
+    payloads = []
+    for agent in (1, 7, 123):
+        for n in (0, 1, 2, 3):
+            for k in (0, 1, 2):
+                rel = {i + 1: (rng.uniform(-5, 5), rng.uniform(-5, 5)) for i in range(n)}
+                payloads.append(cdr.encode_neighbors(agent, 9, 0.25, rel, tuple(range(20, 20 + k))))
+    bad = []
+    for good in payloads[:12]:
+        for at in range(16, len(good)):  # every byte flipped: same size and shape key
+            broken = bytearray(good)
+            broken[at] ^= 0xFF
+            bad.append(bytes(broken))
+    for payload in payloads + bad:
+        try:
+            general = cdr._decode_neighbors(payload)
+        except DecodeError:
+            general = DecodeError
+        for _ in range(2):  # the second time (of a good one) through its shape's struct
+            try:
+                got = cdr.decode_neighbors(payload)
+            except DecodeError:
+                got = DecodeError
+            if general is DecodeError:
+                assert got is DecodeError
+            else:
+                assert got == general and type(got) is cdr.Neighbors
+    assert len(cdr._SHAPES) >= len({(len(p), p[12:16]) for p in payloads})
+
+
 # ---- rmw_zenoh's key expressions, tokens, attachments --------------------------------------
 
 
