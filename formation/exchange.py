@@ -234,15 +234,6 @@ class PeerChannel:
         self.records: list[dict] = []
         self.dropped: list[tuple[int, int, Any, float]] = []  # sender, receiver, msg, sent at
 
-    @property
-    def passthrough(self) -> bool:
-        """Whether every broadcast reaches each child of its sender unchanged, at the time it
-        was sent, whatever else is sent: no fault on any link, no radio, no outage. Then
-        nothing is ever queued, and what one receiver hears of different senders comes in
-        no order that matters (each is held per sender), so a bridge may hand a broadcast
-        on as it comes, before `submit_slot` counts it (`sim_bridge.peer_channel`)."""
-        return self.radio is None and not self._cuts and not self._streams
-
     def submit(self, sender: int, msg: Any, seq: int, now: float, positions=None) -> None:
         """One broadcast of `sender` sent at `now` (a slot of its own)."""
         self.submit_slot(now, [(sender, msg, seq)], positions)

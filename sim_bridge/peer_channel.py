@@ -43,13 +43,6 @@ class PeerStage:
         # peer_carriage: direct: the agents hear each other through zenoh; the bridge only
         # counts the broadcasts it sees go by
         self.direct = config.peer_carriage == "direct"
-        # A channel that hands every broadcast on at once, unchanged (`PeerChannel.passthrough`):
-        # each goes on to its sender's children as it is decoded, in lockstep while the
-        # tick's last answers are awaited rather than after them, and `take_broadcasts`
-        # counts and records it in sender order as before (what a receiver hears of two
-        # senders is held per sender, so their order changes nothing it computes)
-        self._early = not self.direct and self.channel.passthrough
-        self._handed_on = False  # since the last `take_broadcasts`
         self._scene_counts: dict = {}  # link -> (sent, delivered) at the last scene
         self.scene_links = SceneLinks(self)  # the sinks' `links` (recorder and live view)
 
@@ -97,10 +90,6 @@ class PeerStage:
         if not taken:
             return
         decoded = self._decoded
-        bus = self.bridge.bus
-        # not where the bus records what it publishes (the ROS 2 face): its order would change
-        early = self._early and getattr(bus, "recorder", None) is None
-        children = self.channel.children
         for agent, payload in taken:
             try:
                 message = decode_peer(payload)
@@ -111,10 +100,6 @@ class PeerStage:
                 self.malformed += 1
                 continue
             decoded.append((agent, message.seq, len(decoded), payload))
-            if early:
-                for child in children.get(agent, ()):
-                    bus.publish_heard(child, payload)
-                self._handed_on = True
 
     def take_broadcasts(self, t: float) -> None:
         self.prefetch()
@@ -127,19 +112,14 @@ class PeerStage:
             return
         truth = self.bridge.plant.p.tolist()
         self.channel.submit_slot(t, [(a, payload, seq) for a, seq, _, payload in decoded], truth)
-        handed_on, self._handed_on = self._handed_on, False
-        self.deliver(t, handed_on)
+        self.deliver(t)
 
-    def deliver(self, t: float, handed_on: bool = False) -> None:
-        """What the channel says is due at `t`, published and recorded; `handed_on`: its
-        deliveries were published as they came (`prefetch`), so only recorded."""
+    def deliver(self, t: float) -> None:
         bridge = self.bridge
         recorder = bridge.recorder
         recording = recorder.active
-        publish = bridge.bus.publish_heard
         for delivery in self.channel.due(t):
-            if not handed_on:
-                publish(delivery.receiver, delivery.msg)
+            bridge.bus.publish_heard(delivery.receiver, delivery.msg)
             if recording:
                 recorder.peer_raw(
                     delivery.msg,

@@ -485,36 +485,6 @@ def test_the_bridge_drops_a_broadcast_that_speaks_for_another_agent_or_is_malfor
     assert {p for _, p in bus.heard_payloads} == {encode_peer(2, 0, 0.0, 1.0, 1.0)}
 
 
-def test_a_fault_free_channel_hands_each_broadcast_on_as_it_is_decoded():
-    """Without faults or radio the bridge publishes a broadcast to the sender's children as
-    it decodes it (lockstep: while the tick's last answers are awaited), and take_broadcasts
-    only counts and records it; with a fault on the peer links it waits for the channel."""
-    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
-    from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
-
-    for faults, early in (
-        ({}, True),
-        ({"links": [{"direction": "peer", "loss": {"p": 1e-9}}]}, False),
-    ):
-        formation = Formation(_config(faults=faults))
-        bus = FakeBridgeBus(formation.ids, FakeClock())
-        bridge = Bridge(formation, bus, BridgeOptions(lockstep=True))
-        assert bridge.peer.channel.passthrough is early
-        for a in (3, 1, 2):  # arrival order
-            bus.send_broadcast(a, encode_peer(a, 0, 0.0, float(a), 0.0))
-        bridge.peer.prefetch()
-        got = [(r, p) for r, p in bus.heard_payloads]
-        expected = [
-            (c, encode_peer(s, 0, 0.0, float(s), 0.0))
-            for s, c in ((3, 4), (1, 2), (1, 3), (2, 3), (2, 4))
-        ]
-        assert got == (expected if early else [])
-        bridge.peer.take_broadcasts(0.0)
-        assert sorted(bus.heard_payloads) == sorted(expected)  # each once, either way
-        stats = bridge.peer.channel.stats
-        assert all(stats[link].sent == stats[link].delivered == 1 for link in stats)
-
-
 def test_the_scene_draws_each_peer_link_coloured_by_its_delivery_ratio():
     import json as json_
 
