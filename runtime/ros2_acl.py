@@ -13,6 +13,12 @@ hold it to its own keys:
   and may only publish its own `cmd_vel` and subscribe to its own `neighbors` and
   `/clock`. So agent 4 cannot put a Twist on agent 3's `cmd_vel`, nor declare the
   `neighbors` subscription by which the bridge takes agent 3 as alive;
+- peer mode (`exchange: peer`, docs/ros2.md "Peer mode") as the JSON face's peer keys
+  (runtime/secure.py): agent k publishes only its own `peer` (PeerState), subscribes
+  only to its own `loc` (only the bridge publishes any `loc`) and `heard` (only the
+  bridge's channel publishes any `heard`) and to its parents' `peer` (direct carriage),
+  and declares tokens for those entities only. The rules are always written: the
+  exchange is a run flag (`--exchange peer`), not fixed when the directory is made;
 - a topic's type and hash are free on agent k's own topics (`*/*`): a node of another
   type on its own topic is then reported by the bridge as in an unsecured run, not
   silently dropped by the router;
@@ -23,6 +29,8 @@ Pure functions of the run id: no zenoh.
 """
 
 from __future__ import annotations
+
+from typing import Iterable
 
 from swarm.runtime import ros2_wire
 from swarm.runtime.ros2_face import Ros2Names
@@ -59,6 +67,16 @@ def every_neighbors(names: Ros2Names) -> str:
     return f"{ANY_DOMAIN}/{_ns(names)}/*/neighbors/*/*"
 
 
+def _every(names: Ros2Names, leaf: str) -> str:
+    """Every agent's topic `leaf`, of any type and hash, in any domain."""
+    return f"{ANY_DOMAIN}/{_ns(names)}/*/{leaf}/*/*"
+
+
+# In every directory made since peer mode's ROS 2 rules: how an older one is told apart
+# (tools/deploy/credentials.py); the JSON face's keys (`swarm/<run>/agent/*/loc`) differ.
+PEER_RULES_MARK = "/*/loc/*/*"
+
+
 def clock(names: Ros2Names) -> str:
     return _topic(names, names.clock)
 
@@ -68,30 +86,43 @@ def state(names: Ros2Names) -> str:
 
 
 def agent_puts(names: Ros2Names, agent: int) -> list[str]:
-    return [_topic(names, names.cmd_vel(agent))]
+    """Its Twist; peer mode: its own broadcast."""
+    return [_topic(names, names.cmd_vel(agent)), _topic(names, names.peer(agent))]
 
 
-def agent_subscribes(names: Ros2Names, agent: int) -> list[str]:
-    return [_topic(names, names.neighbors(agent)), clock(names)]
+def _heard_topics(names: Ros2Names, agent: int, parents: Iterable[int]) -> list[str]:
+    """Peer mode: its own fix, what the channel hands it, its parents' broadcasts."""
+    return [names.loc(agent), names.heard(agent), *map(names.peer, parents)]
 
 
-def agent_tokens(names: Ros2Names, agent: int) -> list[str]:
-    """Its node, its cmd_vel publisher, its neighbors and /clock subscriptions."""
+def agent_subscribes(names: Ros2Names, agent: int, parents: Iterable[int] = ()) -> list[str]:
+    """Its measurement and /clock; peer mode: its fix, its channel, its parents' `peer`."""
+    heard = [_topic(names, topic) for topic in _heard_topics(names, agent, parents)]
+    return [_topic(names, names.neighbors(agent)), clock(names), *heard]
+
+
+def agent_tokens(names: Ros2Names, agent: int, parents: Iterable[int] = ()) -> list[str]:
+    """Its node, its publishers (cmd_vel; peer mode: peer) and its subscriptions (neighbors,
+    /clock; peer mode: loc, heard and its parents' peer)."""
     namespace = names.agent_namespace(agent)
+    subscriptions = [names.neighbors(agent), names.clock, *_heard_topics(names, agent, parents)]
     return [
         _token(namespace, ros2_wire.NODE),
         _token(namespace, ros2_wire.PUBLISHER, names.cmd_vel(agent)),
-        _token(namespace, ros2_wire.SUBSCRIPTION, names.neighbors(agent)),
-        _token(namespace, ros2_wire.SUBSCRIPTION, names.clock),
+        _token(namespace, ros2_wire.PUBLISHER, names.peer(agent)),
+        *(_token(namespace, ros2_wire.SUBSCRIPTION, topic) for topic in subscriptions),
     ]
 
 
 def bridge_puts(names: Ros2Names) -> list[str]:
-    return [every_neighbors(names), clock(names), state(names)]
+    """Every neighbors, /clock, the state; peer mode: every loc and heard."""
+    every = [_every(names, "loc"), _every(names, "heard")]
+    return [every_neighbors(names), clock(names), state(names), *every]
 
 
 def bridge_subscribes(names: Ros2Names) -> list[str]:
-    return [every_cmd_vel(names)]
+    """Every cmd_vel; peer mode: every broadcast (the channel's input, or counted going by)."""
+    return [every_cmd_vel(names), _every(names, "peer")]
 
 
 def bridge_tokens(names: Ros2Names) -> list[str]:

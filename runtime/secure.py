@@ -133,7 +133,7 @@ def access_control(
                     ["declare_subscriber"],
                     [*own_out, keys.every_cmd, keys.every_status, keys.every_peer],
                 ),
-                *_ros2_agent_rules(me, ros2, agent),
+                *_ros2_agent_rules(me, ros2, agent, parents.get(agent, ())),
             ],
         )
     every_loc, every_heard = f"{keys.prefix}/agent/*/loc", f"{keys.prefix}/agent/*/heard"
@@ -193,9 +193,11 @@ def access_control(
     }
 
 
-def _ros2_agent_rules(me: str, ros2: Ros2Names, agent: int) -> list[dict]:
-    """Agent k on the ROS 2 face (`--ros2`): its own topics and tokens, and the graph."""
-    own_out, own_in = ros2_acl.agent_puts(ros2, agent), ros2_acl.agent_subscribes(ros2, agent)
+def _ros2_agent_rules(me: str, ros2: Ros2Names, agent: int, parents=()) -> list[dict]:
+    """Agent k on the ROS 2 face (`--ros2`): its own topics and tokens (peer mode: its
+    parents' broadcasts too), and the graph."""
+    own_out = ros2_acl.agent_puts(ros2, agent)
+    own_in = ros2_acl.agent_subscribes(ros2, agent, parents)
     graph = [ros2_acl.graph(ros2)]
     return [
         _rule(f"{me}-ros2-put", ["ingress"], PUB, own_out),
@@ -203,7 +205,7 @@ def _ros2_agent_rules(me: str, ros2: Ros2Names, agent: int) -> list[dict]:
             f"{me}-ros2-tokens",
             ["ingress"],
             ["liveliness_token"],
-            ros2_acl.agent_tokens(ros2, agent),
+            ros2_acl.agent_tokens(ros2, agent, parents),
         ),
         _rule(f"{me}-ros2-subscribe", ["ingress"], ["declare_subscriber"], own_in),
         _rule(f"{me}-ros2-receive", ["egress"], ["put"], own_in),

@@ -373,7 +373,10 @@ def test_compose_ros2_runs_every_service_on_the_ros2_face_from_an_image_with_the
     assert env["ZENOH_SESSION_CONFIG_URI"] == "/run/secrets/agent-3.json5"
 
 
-def test_compose_ros2_runs_peer_mode_too_but_not_yet_secured(tmp_path):
+def test_compose_ros2_runs_peer_mode_too_and_secured(tmp_path):
+    """--ros2 with exchange: peer, also with --secure (the ACL has the ROS 2 face's peer
+    rules, runtime/ros2_acl.py); a directory made before those rules is refused in one
+    line by compose and every run verb, before anything starts."""
     config = tmp_path / "four.yaml"
     config.write_text(FOUR_PEER)
     compose = generated(tmp_path, str(config), "--ros2", "--exchange", "peer")
@@ -383,21 +386,29 @@ def test_compose_ros2_runs_peer_mode_too_but_not_yet_secured(tmp_path):
     secure = tmp_path / "secure"
     assert run_swarm("secure", "init", str(config), "--out", str(secure)).exit_code == 0
     out = tmp_path / "c.yml"
-    result = run_swarm(
-        "compose",
-        str(config),
-        "--ros2",
-        "--exchange",
-        "peer",
-        "--secure",
-        str(secure),
-        "-o",
-        str(out),
-    )
-    assert result.exit_code == 1 and not out.exists()
-    lines = result.output.strip().splitlines()
-    assert len(lines) == 1, result.output
-    assert lines[0].startswith("error: --secure: not yet with --ros2 and exchange: peer")
+    flags = ("--ros2", "--exchange", "peer", "--secure", str(secure))
+    result = run_swarm("compose", str(config), *flags, "-o", str(out))
+    assert result.exit_code == 0 and out.is_file(), result.output
+    out.unlink()
+    router = secure / "router.json5"
+    router.write_text(router.read_text().replace("/*/loc/*/*", "/*/neighbors/*/*"))
+    for verb in (
+        ["compose", str(config), "-o", str(out)],
+        ["up", str(config), "--lockstep"],
+        ["bridge", str(config)],
+        ["agent", str(config), "--id", "1"],
+        ["host", str(config), "--ids", "1-2"],
+    ):
+        result = run_swarm(*verb, *flags)
+        assert result.exit_code == 1, (verb, result.output)
+        assert result.output.strip().splitlines() == [
+            f"error: --secure {secure}: made before the ROS 2 face's peer-mode access rules "
+            "(no loc, peer or heard topics): make it again with `swarm secure init CONFIG "
+            "--out DIR`"
+        ], (verb, result.output)
+    assert not out.exists()
+    # the JSON face does not need them: the same directory runs a JSON peer compose
+    assert run_swarm("compose", str(config), *flags[1:], "-o", str(out)).exit_code == 0
 
 
 def test_secured_peer_mode_is_written_and_an_older_secure_directory_is_refused_in_one_line(

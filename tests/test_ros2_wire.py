@@ -383,28 +383,6 @@ def test_ros_name_tokens():
             ros2_wire.check_ros_token(bad, "run")
 
 
-# ---- what --ros2 does not do yet: one line, exit 1 ---------------------------------------
-
-
-@pytest.mark.parametrize(
-    "args, expected",
-    [
-        (
-            ("up", "configs/triangle.yaml", "--ros2", "--exchange", "peer", "--secure", "x"),
-            "error: --secure: not yet with --ros2 and exchange: peer",
-        ),
-    ],
-)
-def test_what_ros2_does_not_do_yet_is_one_line(args, expected):
-    from typer.testing import CliRunner
-
-    from swarm.tools.cli.main import app
-
-    result = CliRunner().invoke(app, [str(ROOT / a) if a.endswith(".yaml") else a for a in args])
-    assert result.exit_code == 1 and "Traceback" not in result.output
-    assert result.output.strip().splitlines()[0].startswith(expected), result.output
-
-
 def test_the_bus_seams_numbers_give_the_same_messages_as_the_json_path():
     """The bridge's numbers make the bytes the JSON would have made; the agent's bus hands
     the Sense and Tick the JSON decoders would have given, and refuses what they refuse."""

@@ -30,6 +30,21 @@ def load_secure(path: str, formation_config, run: Optional[str] = None):
     return secure, secure.check_run(run)
 
 
+def check_ros2_peer_rules(path) -> None:
+    """`--ros2 --secure` in peer mode: a directory made before the ROS 2 face had peer
+    mode's rules (runtime/ros2_acl.py) would deny every Localisation and PeerState, and
+    the run never move (SecureError). A directory that is no secure one is load()'s to say."""
+    from swarm.runtime import ros2_acl
+    from swarm.runtime.secure import ROUTER_CONFIG, SecureError
+
+    router = Path(path) / ROUTER_CONFIG
+    if router.is_file() and ros2_acl.PEER_RULES_MARK not in router.read_text():
+        raise SecureError(
+            f"--secure {path}: made before the ROS 2 face's peer-mode access rules (no loc, "
+            "peer or heard topics): make it again with `swarm secure init CONFIG --out DIR`"
+        )
+
+
 def router_base_or_fail(path: Path):
     """(the secure directory, its router.json5) for `swarm router --secure`; or exit 1."""
     from swarm.runtime.secure import SecureError, load

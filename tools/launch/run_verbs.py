@@ -543,13 +543,14 @@ def check_record_path(record) -> None:
 
 
 def check_ros2(ros2: bool, formation_config, secure=None) -> None:
-    """What --ros2 does not do yet, one line each (docs/ros2.md). (--secure works with it:
-    the router's ACL covers the ROS 2 face too, runtime/ros2_acl.py; and peer mode.)"""
+    """--ros2 --secure in peer mode needs a directory whose ACL has the ROS 2 face's peer
+    rules (runtime/ros2_acl.py): one made before them is refused in one line."""
     if ros2 and secure is not None and formation_config.exchange == "peer":
-        fail(
-            "--secure: not yet with --ros2 and exchange: peer (the ACL has no rules for "
-            "the loc, peer and heard topics)"
-        )
+        from swarm.runtime.secure import SecureError
+        from swarm.tools.deploy.credentials import check_ros2_peer_rules
+
+        with user_errors(SecureError):
+            check_ros2_peer_rules(secure)
 
 
 def _foreign_agents(agent_cmd, agent_cmd_for, config, hosts: int, misbehave):
