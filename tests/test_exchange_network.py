@@ -237,10 +237,6 @@ def test_the_paper_formation_under_exchange_peer_and_fault_flags_equals_its_twin
     [
         (["up", "{config}", "--exchange", "mesh"], "error: --exchange: must be sensed or peer"),
         (
-            ["conformance", "{peer}", "--id", "2", "--ros2", "--", "true"],
-            "error: conformance: --ros2 with exchange: peer: not yet",
-        ),
-        (
             ["up", "{config}", "--exchange", "peer", "--noise", "0.1"],
             "error: sensing: models the relative-position sensor",
         ),

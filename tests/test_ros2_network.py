@@ -180,39 +180,6 @@ def test_what_gets_the_face_wrong_is_one_line_each_and_the_run_goes_on(tmp_path)
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(300)
-def test_conformance_checks_our_ros2_agent_by_the_same_rules(tmp_path):
-    result = harness.run_swarm(
-        "conformance",
-        TRIANGLE,
-        "--id",
-        "3",
-        "--ros2",
-        "--json",
-        "--logs",
-        tmp_path,
-        "--",
-        *harness.SWARM,
-        "agent",
-        "{config}",
-        "--id",
-        "{id}",
-        "--run",
-        "{run}",
-        "--connect",
-        "{connect}",
-        "{lockstep_flag}",
-        "--ros2",
-        timeout=240,
-    )
-    assert result.returncode == 0, result.stdout + result.stderr
-    report = json.loads(result.stdout)
-    results = {c["name"]: c["result"] for c in report["checks"]}
-    # every rule, the wall clock's too (read from the attachments: tools/conformance/ros2_wall.py)
-    assert report["passed"] and set(results.values()) == {"pass"}, report["checks"]
-
-
-@pytest.mark.slow
 @pytest.mark.timeout(200)
 def test_a_lockstep_ros2_peer_run_equals_the_peer_twin_and_records_its_cdr(tmp_path):
     """Peer mode on the face (`--ros2 --exchange peer`): fixes on `loc`, broadcasts on
@@ -256,79 +223,66 @@ def test_a_lockstep_ros2_peer_run_equals_the_peer_twin_and_records_its_cdr(tmp_p
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(150)
-def test_conformance_on_the_wall_clock_reads_a_twists_attachment(tmp_path):
-    """The zenoh-ros2-sdk agent with one mistake (tests/broken_agents.py: a Twist for every
-    measurement, however fast): it fails `throttle`, judged by its attachments' source
-    timestamps, and passes the other wall-clock rules read from them."""
-    pytest.importorskip("zenoh_ros2_sdk")
-    import broken_agents
+@pytest.mark.timeout(300)
+def test_conformance_on_the_face_passes_our_agent_and_names_each_broken_ones_mistake(tmp_path):
+    """`swarm conformance --ros2`, the kits side by side (tests/test_conformance.py's pool):
 
-    kind = "ros2-no-throttle"
-    result = harness.run_swarm(
-        "conformance",
-        TRIANGLE,
-        "--id",
-        "3",
-        "--ros2",
-        "--mode",
-        "wall",
-        "--json",
-        "--logs",
-        tmp_path,
-        "--",
-        sys.executable,
-        ROOT / "tests/broken_agents.py",
-        kind,
-        *SDK_AGENT.split()[2:],
-        timeout=120,
-    )
-    assert result.returncode == 1, result.stdout + result.stderr
-    checks = {c["name"]: c for c in json.loads(result.stdout)["checks"]}
-    mistake = broken_agents.ROS2_MISTAKES[kind][0]
+    - our agent (`swarm agent --ros2`, agent 3) passes every rule, none skipped, in both
+      modes: the wall clock's read from the attachments (tools/conformance/ros2_wall.py);
+    - on a peer config with direct carriage (the kit speaks for each parent on its own
+      `peer`; tools/conformance/ros2_peer.py) it passes every peer check in both modes;
+    - with the area term's sign flipped, on a peer config with the simulated channel (the
+      kit's broadcasts on its `heard`), in lockstep, it fails `law-area` alone;
+    - with `--misbehave world-frame` (agent/misbehave.py: the world positions from the
+      PoseArray on /<ns>/state), in lockstep, it fails `own-frame` alone;
+    - the zenoh-ros2-sdk agent with one mistake (tests/broken_agents.py: a Twist for every
+      measurement, however fast), on the wall clock, fails `throttle`, judged by its
+      attachments' source timestamps, and passes the other wall-clock rules read from them
+      (its `handshake` fails too: zenoh-ros2-sdk declares a subscription's token first,
+      docs/ros2.md)."""
+    import importlib.util
+
+    import broken_agents
+    from test_conformance import OURS, check_conformant, peer_config, side_by_side
+
+    ours, lockstep = [*OURS, "--ros2"], ("--ros2", "--mode", "lockstep")
+    sdk = importlib.util.find_spec("zenoh_ros2_sdk") is not None
+    no_throttle = [sys.executable, str(ROOT / "tests/broken_agents.py"), "ros2-no-throttle"]
+    runs = {  # the longest first, so that the pool ends together
+        "ours, peer": ((3, ours, "--ros2"), {"config": peer_config(tmp_path, "direct")}),
+        "ours": ((3, ours, "--ros2"), {}),
+        **(
+            {"ros2-no-throttle": ((3, [*no_throttle, *SDK_AGENT.split()[2:]], "--ros2", "--mode", "wall"), {})}
+            if sdk
+            else {}
+        ),
+        "flip-area, peer": ((3, [*ours, "--misbehave", "flip-area"], *lockstep), {"config": peer_config(tmp_path)}),
+        "world-frame": ((3, [*ours, "--misbehave", "world-frame"], *lockstep), {}),
+    }  # fmt: skip
+    reports = side_by_side(runs, workers=3)
+
+    def failed(name: str) -> set[str]:
+        code, report = reports[name]
+        assert code == 1 and not report["passed"], name
+        return {c["name"] for c in report["checks"] if c["result"] == "fail"}
+
+    code, report = reports["ours"]
+    assert code == 0 and report["passed"], report["checks"]
+    assert {c["result"] for c in report["checks"]} == {"pass"}, report["checks"]
+    code, report = reports["ours, peer"]
+    check_conformant("ours, peer", code, report)
+    detail = {c["name"]: c["detail"] for c in report["checks"]}
+    assert "each its fix's" in detail["peer-publish"], detail["peer-publish"]  # (the face's)
+    assert "source timestamps" in detail["throttle"], detail["throttle"]
+    assert failed("flip-area, peer") == {"law-area"}, reports["flip-area, peer"]
+    assert failed("world-frame") == {"own-frame"}, reports["world-frame"]
+    if not sdk:
+        pytest.skip(
+            "zenoh_ros2_sdk is not installed: the SDK agent's kit did not run (the rest passed)"
+        )
+    checks = {c["name"]: c for c in reports["ros2-no-throttle"][1]["checks"]}
+    mistake = broken_agents.ROS2_MISTAKES["ros2-no-throttle"][0]
     assert checks[mistake]["result"] == "fail", checks
     assert "three Twists" in checks[mistake]["detail"], checks[mistake]
     for name in ("newest", "wall-stamps", "restart", "wall-clock", "stale", "waiting", "shutdown"):
         assert checks[name]["result"] == "pass", checks[name]
-    # (handshake fails: zenoh-ros2-sdk declares a subscription's token first, docs/ros2.md)
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(150)
-def test_a_misbehaving_agent_on_the_ros2_face_fails_the_check_that_names_its_mistake(tmp_path):
-    """`swarm agent --ros2 --misbehave world-frame` (agent/misbehave.py) reads the world
-    positions from the PoseArray on /<ns>/state: the kit names only its frame."""
-    result = harness.run_swarm(
-        "conformance",
-        TRIANGLE,
-        "--id",
-        "3",
-        "--ros2",
-        "--mode",
-        "lockstep",
-        "--json",
-        "--lockstep-timeout",
-        "10",
-        "--shutdown-limit",
-        "3",
-        "--logs",
-        tmp_path,
-        "--",
-        *harness.SWARM,
-        "agent",
-        "{config}",
-        "--id",
-        "{id}",
-        "--run",
-        "{run}",
-        "--connect",
-        "{connect}",
-        "{lockstep_flag}",
-        "--ros2",
-        "--misbehave",
-        "world-frame",
-        timeout=120,
-    )
-    assert result.returncode == 1, result.stdout + result.stderr
-    checks = json.loads(result.stdout)["checks"]
-    assert {c["name"] for c in checks if c["result"] == "fail"} == {"own-frame"}, checks

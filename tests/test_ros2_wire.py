@@ -403,3 +403,46 @@ def test_the_bus_seams_numbers_give_the_same_messages_as_the_json_path():
     clock = cdr.encode_clock(0.26)
     assert tick_of(clock, 50.0) == decode_tick(encode_tick(13, 0.26))
     assert tick_of(b"\x00\x01", 50.0) == b""
+
+
+def test_the_kits_peer_messages_go_on_the_face_as_cdr_of_their_numbers_where_cdr_can_carry_them():
+    """`swarm conformance --ros2` in peer mode (tools/conformance/ros2_peer.py): each bad
+    fix and broadcast of the kit goes as CDR of its bad number where the type can hold it,
+    else as a payload that is not CDR; our agent's bus refuses every one, takes the good."""
+    from swarm.agent.ros2_peer_bus import loc_of, peer_of
+    from swarm.runtime.peer_messages import decode_loc, decode_peer, encode_loc, encode_peer
+    from swarm.tools.conformance import peer_robust
+    from swarm.tools.conformance.ros2_peer import loc_cdr, peer_cdr, peer_json
+
+    good_loc, good_peer = encode_loc(7, 0.14, 1.5, -2.0, 0.3), encode_peer(2, 6, 0.12, 3.0, 4.0)
+    assert cdr.decode_localisation(loc_cdr(good_loc)) == (7, 0.14, 1.5, -2.0, 0.3)
+    assert decode_loc(loc_of(loc_cdr(good_loc))) == decode_loc(good_loc)
+    assert decode_peer(peer_of(peer_cdr(good_peer))) == decode_peer(good_peer)
+    assert peer_json(peer_cdr(good_peer)) == good_peer
+    assert peer_json(b"\x00\x01\x00\x00\xff") == b"\x00\x01\x00\x00\xff"  # named by the kit
+    loc_fields = {"v": 1, "seq": 9, "t": 0.18, "p": [1.0, 2.0], "heading": 0.5}
+    peer_fields = {"v": 1, "id": 2, "seq": 8, "t": 0.16, "p": [1.0, 2.0]}
+    carried = {"loc": set(), "peer": set()}
+    for name in peer_robust.MALFORMED:
+        assert loc_cdr(peer_robust.malformed(name, good_loc, loc_fields)) is None, name
+        assert peer_cdr(peer_robust.malformed(name, good_peer, peer_fields)) is None, name
+    for which, kinds, fields, to_cdr, of in (
+        ("loc", peer_robust.LOC_OUT_OF_RANGE, loc_fields, loc_cdr, loc_of),
+        ("peer", peer_robust.PEER_OUT_OF_RANGE, peer_fields, peer_cdr, peer_of),
+    ):
+        for name, _field in kinds:
+            payload = to_cdr(peer_robust.out_of_range(name, fields))
+            if payload is not None:
+                carried[which].add(name)
+                assert of(payload) == b"", (which, name)  # the agent's bus refuses it
+    reachable = {"a coordinate beyond 1e9", "NaN in p", "a negative t", "seq beyond 2^53"}
+    assert carried["loc"] == reachable | {"Infinity as heading", "a heading beyond 1e9"}
+    assert carried["peer"] == reachable | {"Infinity in p"}
+    # ids no agent has: 0 is a uint32 (the agent ignores a sender it does not know); the
+    # rest (-1, beyond uint32, 1e400, null) no PeerState can hold
+    foreign = [
+        f'{{"v":1,"id":{i},"seq":3,"t":0.0,"p":[1.0,NaN]}}'.encode()
+        for i in peer_robust.FOREIGN_IDS
+    ]
+    assert [peer_cdr(p) is not None for p in foreign] == [True, False, False, False, False]
+    assert peer_of(peer_cdr(foreign[0])) == b""  # (and its NaN makes it no broadcast at all)

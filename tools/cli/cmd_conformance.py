@@ -81,8 +81,6 @@ def conformance_command(
     from swarm.tools.launch.foreign_agents import check_template
 
     formation_config = load_config_or_fail(config)
-    if formation_config.exchange == "peer" and ros2:
-        fail("conformance: --ros2 with exchange: peer: not yet (the kit's peer checks speak JSON)")
     formation = Formation(formation_config)
     if agent_id not in formation.roles:
         fail(f"--id {agent_id}: formation {formation_config.name!r} has agents 1..{formation.n}")

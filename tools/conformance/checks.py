@@ -374,13 +374,13 @@ class Kit:
                 each.close()
 
     def _bridge(self, endpoint: str, lockstep: bool):
+        peer = self.peer_setup if self.peer else None
         if self.options.ros2:
             from swarm.tools.conformance.ros2_bridge import Ros2ScriptedBridge
 
             return Ros2ScriptedBridge(
-                self.run_id, self.agent, endpoint, lockstep, self.formation.ids
+                self.run_id, self.agent, endpoint, lockstep, self.formation.ids, peer
             )
-        peer = self.peer_setup if self.peer else None
         return ScriptedBridge(self.run_id, self.agent, endpoint, lockstep, peer)
 
     # ---- lockstep -------------------------------------------------------------------------------

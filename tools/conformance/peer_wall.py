@@ -18,7 +18,10 @@ order:
 - the bridge restarts (`restart`: the law from the new bridge's scenes within 1 s).
 
 `wall-stamps` and `throttle` read the commands as in sensed mode (`Kit._wall_stamps`,
-`Kit._wall_throttle`). `peer-frame` and `peer-parents` are lockstep's only
+`Kit._wall_throttle`). On the ROS 2 face (`--ros2`) a command is a Twist read as
+tools/conformance/ros2_wall.py reads it: its attachment gives `seq` and `t`, and the fix
+whose scene's law it equals is its `sense_seq`; a broadcast's tick is then matched to no
+Twist, so `peer-publish` pairs each broadcast with its fix by time instead (`_publish_ros2`). `peer-frame` and `peer-parents` are lockstep's only
 (`PEER_LOCKSTEP_ONLY`): neither the frame's arithmetic nor which senders count depends on
 the clock, and lockstep checks them exactly.
 """
@@ -27,8 +30,10 @@ from __future__ import annotations
 
 import time
 
+from swarm.runtime import cdr
 from swarm.runtime.messages import DecodeError, decode_cmd
 from swarm.runtime.peer_messages import decode_peer, encode_loc, encode_peer
+from swarm.tools.conformance import ros2_wall
 from swarm.tools.conformance.reference import close
 
 WALL_T0 = 100.0  # s of plant time at the phase's start (not the agent's clock, on purpose)
@@ -57,6 +62,9 @@ class PeerWall:
         self.peer_seq = {p: WALL_SEQ0 for p in self.parents}
         # fix seq -> (P0, rel, t): what a command computed from that fix must follow
         self.scenes: dict[int, tuple] = {}
+        self.ros2 = kit.options.ros2  # Twists, read by their law and attachment (ros2_wall.py)
+        if self.ros2:
+            kit._sent_log = ros2_wall.SentLog(kit.reference)
 
     # ---- sending ------------------------------------------------------------------------------
 
@@ -85,6 +93,8 @@ class PeerWall:
         if fix:
             self.fix_seq += 1
             self.scenes[self.fix_seq] = (p0, rel, t)
+            if self.ros2:  # the law of this scene names this fix
+                self.kit._sent_log.add(time.monotonic(), time.time_ns(), self.fix_seq, rel)
             bridge.sense(encode_loc(self.fix_seq, t, p0[0], p0[1], 0.0))
         return self.fix_seq
 
@@ -137,6 +147,8 @@ class PeerWall:
         return self._bridge_restart()
 
     def _cmds(self) -> list:
+        if self.ros2:
+            return self.kit._wall_cmds(self.bridge.drain_cmds(), self.kit.checks["wall-clock"])
         out = []
         for item in self.bridge.drain_cmds():
             try:
@@ -144,6 +156,16 @@ class PeerWall:
             except DecodeError as error:
                 self.kit.checks["wall-clock"].saw(f"invalid Cmd: {error}")
         return out
+
+    def _one_cmd(self, item):
+        """One command that came, as the checks read it, or None if it is none."""
+        if self.ros2:
+            read = self.kit._wall_cmds([item], type(self.kit.checks["wall-clock"])(""))
+            return read[0][1] if read else None
+        try:
+            return decode_cmd(item.payload)
+        except DecodeError:
+            return None
 
     def _follows(self, cmd) -> bool:
         """Whether `cmd` is the law of the scene of the fix it names."""
@@ -206,7 +228,10 @@ class PeerWall:
         check = self.kit.checks["peer-newest"]
         for seqs, wrong, what in probes:
             law = self.kit.reference.command(wrong)
-            used = [cmd for _, cmd in cmds if cmd.sense_seq in seqs and close(cmd.u, law)]
+            # (a Twist names no fix: its law alone says it used the broadcast to ignore)
+            used = [
+                cmd for _, cmd in cmds if (self.ros2 or cmd.sense_seq in seqs) and close(cmd.u, law)
+            ]
             if used:
                 check.saw(
                     f"wall clock: command seq {used[0].seq} computed from a parent's broadcast "
@@ -267,6 +292,9 @@ class PeerWall:
     # ---- its broadcasts -----------------------------------------------------------------------
 
     def _publish(self, cmds, said) -> None:
+        if self.ros2:
+            self._publish_ros2(cmds, said)
+            return
         check, kit = self.kit.checks["peer-publish"], self.kit
         seen: dict[int, list] = {}
         for item in said:
@@ -306,6 +334,38 @@ class PeerWall:
         if not check.problems:
             check.ok(f"wall clock: a broadcast for {had} of its {len(fixed)} ticks with a fix")
 
+    def _publish_ros2(self, cmds, said) -> None:
+        """The ROS 2 face: a Twist says no tick, so each broadcast is paired with the fix it
+        carries by its time (to the nanosecond of `builtin_interfaces/Time`): its `p` must be
+        that fix's, its `id` its own, its seqs rise (one per tick), and there is a broadcast
+        for at least PUBLISH_SHARE of its Twists (each tick with a fix publishes both)."""
+        check, kit = self.kit.checks["peer-publish"], self.kit
+        fixes = {cdr.time_of(t): (seq, p0) for seq, (p0, _, t) in self.scenes.items()}
+        seqs, had = [], 0
+        for item in said:
+            try:
+                m = decode_peer(item.payload)
+            except DecodeError as error:
+                check.saw(f"wall clock: an invalid broadcast: {error}")
+                continue
+            seqs.append(m.seq)
+            fix = fixes.get(cdr.time_of(m.t))
+            if m.id != kit.agent or fix is None or not close(m.p, fix[1]):
+                what = "no fix sent" if fix is None else f"fix {fix[0]} at p = {list(fix[1])}"
+                check.saw(
+                    f"wall clock: broadcast seq {m.seq}, id {m.id}, t = {m.t!r}, p = "
+                    f"{list(m.p)}; a fix of that time: {what}"
+                )
+                break
+            had += 1
+        repeated = [b for a, b in zip(seqs, seqs[1:]) if b <= a]
+        if repeated:
+            check.saw(f"wall clock: broadcast seq {repeated[0]} after a higher or equal one")
+        if had < PUBLISH_SHARE * len(cmds):
+            check.saw(f"wall clock: {had} broadcasts for its {len(cmds)} Twists")
+        if not check.problems:
+            check.ok(f"wall clock: {had} broadcasts, each its fix's, for its {len(cmds)} Twists")
+
     # ---- the bridge's restart -------------------------------------------------------------------
 
     def _bridge_restart(self):
@@ -318,15 +378,16 @@ class PeerWall:
         self.bridge, self.origin, self.last_t = fresh, time.monotonic() + WALL_T0, 0.0
         self.fix_seq, self.peer_seq = 0, {p: -1 for p in self.parents}
         first = self.fix_seq + 1
+        if self.ros2:  # the new bridge's fixes only
+            kit._sent_log = ros2_wall.SentLog(kit.reference)
         self._paced(10 * self.period)  # the first may beat its re-declared subscriptions
         deadline = time.monotonic() + 1.0
         while True:
             item = fresh.next_cmd(deadline - time.monotonic())
             if item is None:
                 break
-            try:
-                cmd = decode_cmd(item.payload)
-            except DecodeError:
+            cmd = self._one_cmd(item)
+            if cmd is None:
                 continue  # wall-clock names invalid commands
             if (cmd.sense_seq or 0) >= first and self._follows(cmd):
                 check.ok(f"wall clock: rejoined; the law from the new bridge's fix {cmd.sense_seq}")
