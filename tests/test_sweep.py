@@ -227,14 +227,20 @@ print(json.dumps([str(p) for p in painter.draw("heatmaps", out, rows, "t")]))
 dead = Painter.start()
 os.kill(dead.pid, signal.SIGKILL)
 print(json.dumps(dead.draw("heatmaps", out, rows, "t")))
+import swarm.tools.sweep.painter as painter_module, time
+painter_module.ANSWER_TIMEOUT_S = 0.5
+hung = Painter.start()
+os.kill(hung.pid, signal.SIGSTOP)  # alive, and never answers
+began = time.monotonic()
+print(json.dumps([hung.draw("heatmaps", out, rows, "t"), time.monotonic() - began]))
 """
 
 
 @pytest.mark.network
 @pytest.mark.slow
-def test_the_painter_draws_the_heatmaps_and_a_dead_one_gives_no_answer(tmp_path):
+def test_the_painter_draws_the_heatmaps_and_a_dead_or_hung_one_gives_no_answer(tmp_path):
     """tools/sweep/painter.py, in a process of its own (it forks); the sweep draws in-process
-    on a None (cmd_sweep._draw)."""
+    on a None (cmd_sweep._draw). A hung child is killed once its answer is late."""
     import subprocess
     import sys
 
@@ -244,8 +250,9 @@ def test_the_painter_draws_the_heatmaps_and_a_dead_one_gives_no_answer(tmp_path)
         capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
-    drawn, dead = (json.loads(line) for line in result.stdout.splitlines())
+    drawn, dead, (hung, waited) = (json.loads(line) for line in result.stdout.splitlines())
     assert [Path(p).name for p in drawn] == ["heatmap_K2.png", "heatmap_K20.png"]
     for path in map(Path, drawn):
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
     assert dead is None
+    assert hung is None and 0.5 <= waited < 30  # killed at its deadline, then reaped

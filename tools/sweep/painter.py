@@ -22,11 +22,16 @@ from __future__ import annotations
 
 import os
 import pickle
+import select
 import signal
 import sys
+import time
 from typing import Callable, Optional
 
 NICE = 10  # the child's import yields to the runs' processes
+# The child's answer is awaited this long at most; then it is killed and the sweep draws
+# in-process (a hung child must not hang the sweep). Drawing takes well under a second.
+ANSWER_TIMEOUT_S = 120.0
 
 
 class Painter:
@@ -72,7 +77,10 @@ class Painter:
                 _write_all(self._request, pickle.dumps((kind, args)))
             finally:
                 self.close()
-            answer = _read_all(self._reply)
+            answer = _read_all(self._reply, time.monotonic() + ANSWER_TIMEOUT_S)
+        except TimeoutError:  # (an OSError) it hangs: ended here, the sweep draws them itself
+            os.kill(self.pid, signal.SIGKILL)
+            answer = b""
         except OSError:  # it died: the sweep draws them itself
             answer = b""
         finally:
@@ -156,9 +164,14 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
-def _read_all(fd: int) -> bytes:
+def _read_all(fd: int, deadline: Optional[float] = None) -> bytes:
+    """Everything until end of file; TimeoutError once `deadline` (monotonic) has passed."""
     chunks = []
     while True:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                raise TimeoutError
         try:
             chunk = os.read(fd, 1 << 16)
         except InterruptedError:
