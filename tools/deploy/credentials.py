@@ -13,35 +13,38 @@ def load_secure(path: str, formation_config, run: Optional[str] = None):
     """The secure directory checked against the formation (with any --exchange laid over
     it), and the run id it fixes (SecureError if they do not fit)."""
     from swarm.formation.graph import Formation
-    from swarm.runtime.secure import SecureError, load
+    from swarm.runtime.secure import load
 
     secure = load(path)
     secure.check_formation(formation_config.name, Formation(formation_config).ids)
-    if (
-        formation_config.exchange == "peer"
-        and "/agent/*/loc" not in secure.router_file().read_text()
-    ):
-        # a directory made before the ACL had peer mode's rules (runtime/secure.py): its
-        # router would deny every localisation and broadcast, and the run never move
-        raise SecureError(
-            f"--secure {path}: made before peer mode's access rules (no loc, peer or heard "
-            "keys): make it again with `swarm secure init CONFIG --out DIR`"
-        )
+    if formation_config.exchange == "peer":  # runtime/secure.py's peer rules
+        _refuse_older(path, secure.router_file(), "/agent/*/loc", "peer mode's", "keys")
     return secure, secure.check_run(run)
 
 
 def check_ros2_peer_rules(path) -> None:
-    """`--ros2 --secure` in peer mode: a directory made before the ROS 2 face had peer
-    mode's rules (runtime/ros2_acl.py) would deny every Localisation and PeerState, and
-    the run never move (SecureError). A directory that is no secure one is load()'s to say."""
+    """`--ros2 --secure` in peer mode: the directory's router must have the ROS 2 face's
+    peer rules (runtime/ros2_acl.py). A directory that is no secure one is load()'s to say."""
     from swarm.runtime import ros2_acl
-    from swarm.runtime.secure import ROUTER_CONFIG, SecureError
+    from swarm.runtime.secure import ROUTER_CONFIG
 
     router = Path(path) / ROUTER_CONFIG
-    if router.is_file() and ros2_acl.PEER_RULES_MARK not in router.read_text():
+    if router.is_file():
+        _refuse_older(
+            path, router, ros2_acl.PEER_RULES_MARK, "the ROS 2 face's peer-mode", "topics"
+        )
+
+
+def _refuse_older(path, router: Path, mark: str, rules: str, names: str) -> None:
+    """SecureError for a directory made before `rules` access rules (its router file has
+    no `mark`): that router would deny every localisation and broadcast, and the run
+    never move."""
+    from swarm.runtime.secure import SecureError
+
+    if mark not in router.read_text():
         raise SecureError(
-            f"--secure {path}: made before the ROS 2 face's peer-mode access rules (no loc, "
-            "peer or heard topics): make it again with `swarm secure init CONFIG --out DIR`"
+            f"--secure {path}: made before {rules} access rules (no loc, peer or heard "
+            f"{names}): make it again with `swarm secure init CONFIG --out DIR`"
         )
 
 
