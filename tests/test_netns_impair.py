@@ -145,6 +145,7 @@ def _deployed_config(tmp_path: Path) -> Path:
 
 LOSS, DELAY = 0.10, 20.0  # each way
 PLANT_HZ = 200  # configs/paper-fig1.yaml's plant_hz: the round trip waits up to one step
+LUMP = 10  # messages one lost packet can take: a host's 5 agents, for up to two ticks
 
 
 @pytest.mark.timeout(120)
@@ -177,25 +178,35 @@ def test_an_impaired_paper_formation_over_udp_shows_the_loss_and_delay_asked_for
         assert n > 300, (host, seen)
         assert abs(dropped[host] / n - LOSS) <= 5 * (LOSS * (1 - LOSS) / n) ** 0.5, (host, network)
     # Every datagram the rule let through reached its socket, or was counted lost at a full
-    # receive buffer (a receiver too slow on a busy machine): so what each side lost is
-    # what the kernel counted at its hosts. Loss shares of messages and of packets differ
-    # a little (a packet may carry several measurements; keepalives are packets too): 3 %.
+    # receive buffer (a receiver too slow on a busy machine): so the share of messages each
+    # side lost is, in expectation, what the kernel lost at its hosts. Not message for
+    # message: each agent host is one `swarm host` session, so zenoh carries its five
+    # agents' measurements (and their commands) of one tick in one packet, and more after a
+    # stall; a packet lost loses them all. Messages are lost in lumps of up to LUMP, which
+    # widens a share's spread by sqrt(LUMP) over a binomial's (a CI run lost 6.5 % of its
+    # measurements at a 10 % packet loss, 2.9 binomial sd); 4 of those widened sd.
     buffers = network["udp_rcvbuf_errors"]
 
     def kernel_lost(hosts):
         return sum(dropped[h] + buffers[h] for h in hosts) / sum(seen[h] for h in hosts)
 
-    assert report["cmd_counted"]["sent"] > 1500
-    assert report["cmd_delivered"] <= 1 - LOSS + 0.03, report
-    assert report["cmd_delivered"] == pytest.approx(1 - kernel_lost(["b"]), abs=0.03), report
+    def spread(messages):
+        return 4 * (LOSS * (1 - LOSS) * LUMP / messages) ** 0.5
+
+    cmds = report["cmd_counted"]["sent"]
+    assert cmds > 1500
+    assert report["cmd_delivered"] <= 1 - LOSS + spread(cmds), report
+    assert report["cmd_delivered"] == pytest.approx(1 - kernel_lost(["b"]), abs=spread(cmds)), (
+        report
+    )
     # Measurements: what arrived at the agents (their bus counts those replaced unread by a
     # newer one while the agent was busy, `overwritten`) is what the agent hosts let in.
-    assert report["sense_counted"]["sent"] > 1000
-    assert report["sense_delivered"] <= report["sense_arrived"] <= 1 - LOSS + 0.03, report
-    assert report["sense_arrived"] == pytest.approx(1 - kernel_lost(["h1", "h2"]), abs=0.03), (
-        report,
-        network,
-    )
+    senses = report["sense_counted"]["sent"]
+    assert senses > 1000
+    assert report["sense_delivered"] <= report["sense_arrived"] <= 1 - LOSS + spread(senses), report
+    assert report["sense_arrived"] == pytest.approx(
+        1 - kernel_lost(["h1", "h2"]), abs=spread(senses)
+    ), (report, network)
     # Delay: a measurement and its command cross two impaired directions, each held by its
     # delay line for what that line measured (about DELAY); on top come one plant step
     # (the command waits for the next), the agent's compute and the wake-ups of the agent
