@@ -48,7 +48,12 @@ CHECKS = 17
 
 
 def conformance(
-    agent: int, command: list[str], *options: str, timeout: float = 120.0, config=TRIANGLE
+    agent: int,
+    command: list[str],
+    *options: str,
+    timeout: float = 120.0,
+    config=TRIANGLE,
+    lockstep_timeout: float = 10.0,
 ):
     # --shutdown-limit: the 1 s of the protocol is checked by test_runtime_network on our agent.
     # --lockstep-timeout: a broken law answers as fast as a good one. Here a stall of a loaded
@@ -63,7 +68,7 @@ def conformance(
             "--shutdown-limit",
             "3",
             "--lockstep-timeout",
-            "10",
+            f"{lockstep_timeout:g}",
             "--logs",
             logs,
             *options,
@@ -84,8 +89,10 @@ def by_result(report: dict, result: str) -> set[str]:
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize("which", ["ours", "minimal"])
-@pytest.mark.parametrize("agent", [1, 2, 3])
+# Our agent in each of the three roles; the minimal example in the one that checks all 17
+# (its leader and distance roles are its role-3 code with fewer parents; a lockstep triangle
+# of minimal agents in all three roles converges in tests/test_foreign_agents.py).
+@pytest.mark.parametrize("agent, which", [(1, "ours"), (2, "ours"), (3, "ours"), (3, "minimal")])
 def test_our_agent_and_the_minimal_agent_pass_every_check(which, agent):
     code, report = conformance(agent, OURS if which == "ours" else MINIMAL)
     assert report["role"] == ROLES[agent]
@@ -161,7 +168,11 @@ def test_on_the_wall_clock_too_an_agent_that_ignores_staleness_fails_the_stale_c
 @pytest.mark.slow
 @pytest.mark.timeout(150)
 def test_a_token_declared_before_the_subscriptions_fails_the_handshake():
-    code, report = conformance(3, [*OURS, "--misbehave", "token-first"], "--mode", "lockstep")
+    # it loses the first tick, which the kit waits for until its timeout: 2 s, not 10 (a
+    # stall can add a failed check, never take the handshake's away)
+    code, report = conformance(
+        3, [*OURS, "--misbehave", "token-first"], "--mode", "lockstep", lockstep_timeout=2.0
+    )
     assert code == 1
     # it also loses the first tick, which the bridge publishes as soon as it sees the token
     assert "handshake" in by_result(report, "fail")

@@ -218,27 +218,6 @@ def longest_gap(
     return float(inside[i]), float(inside[i + 1])
 
 
-@pytest.mark.timeout(150)
-def test_the_paper_formation_converges_across_hosts_through_two_linked_site_routers(lan, tmp_path):
-    deployment = deploy(lan, tmp_path, sites=2)
-    assert sorted(deployment.names("router")) == ["router", "router-b"]
-    start_all(deployment)
-    code, run = finish(deployment)
-    log = deployment.logs["bridge"].read_text()
-    assert code == 0, log[-3000:]
-    assert run.verdict["converged"] and run.verdict["flipped_cliques"] == []
-    assert run.verdict["agents_alive"] == 10
-    for agent in run.formation.ids:
-        assert len(delivered_times(run, agent)) > 50, agent
-    # Site b's five agents came in through router-b, which is linked to the main router.
-    site_b = deployment.logs["router-b"].read_text()
-    assert site_b.count("session opened: client") == 5, site_b
-    assert "session opened: router" in site_b
-    main_router = deployment.logs["router"].read_text()
-    assert main_router.count("session opened: client") == 5, main_router
-    assert "session opened: router" in main_router and "session opened: peer" in main_router
-
-
 CUT_AGENT = 5  # parents 3 and 2; agents 4 and 6 depend on it, and 8, 9 on them
 CUT_AT, CUT_FOR = 1.0, 3.0  # s after the plant starts (the formation converges at ~9 s)
 
@@ -260,10 +239,13 @@ def distance_errors(run, agent: int, others: list[int], t: float) -> list[float]
 
 
 @pytest.mark.timeout(150)
-def test_an_agent_cut_off_goes_stale_its_dependants_hold_and_all_converge_once_it_returns(
+def test_across_two_linked_site_routers_an_agent_cut_off_goes_stale_its_dependants_hold_and_all_converge(
     lan, tmp_path
 ):
-    deployment = deploy(lan, tmp_path)
+    # One run for two things: the formation converges across hosts through two linked site
+    # routers, and an agent cut off (agent 5, at the main site) goes stale and comes back.
+    deployment = deploy(lan, tmp_path, sites=2)
+    assert sorted(deployment.names("router")) == ["router", "router-b"]
     start_all(deployment)
     time.sleep(CUT_AT)
     lan.unplug(deployment.hosts[f"agent-{CUT_AGENT}"])
@@ -271,7 +253,18 @@ def test_an_agent_cut_off_goes_stale_its_dependants_hold_and_all_converge_once_i
     lan.plug(deployment.hosts[f"agent-{CUT_AGENT}"])
     code, run = finish(deployment)
     assert code == 0, deployment.logs["bridge"].read_text()[-3000:]
-    assert run.verdict["converged"] and run.verdict["agents_alive"] == 10
+    assert run.verdict["converged"] and run.verdict["flipped_cliques"] == []
+    assert run.verdict["agents_alive"] == 10
+    for agent in run.formation.ids:
+        assert len(delivered_times(run, agent)) > 50, agent
+    # Site b's five agents came in through router-b, which is linked to the main router.
+    site_b = deployment.logs["router-b"].read_text()
+    assert site_b.count("session opened: client") == 5, site_b
+    assert "session opened: router" in site_b
+    main_router = deployment.logs["router"].read_text()
+    # the main site's five (the cut agent's session may have been opened once more)
+    assert main_router.count("session opened: client") in (5, 6), main_router
+    assert "session opened: router" in main_router and "session opened: peer" in main_router
 
     # The bridge heard nothing from the cut agent for most of the cut, and the others went on.
     gap_from, gap_to = longest_gap(delivered_times(run, CUT_AGENT))

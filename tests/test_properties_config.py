@@ -63,13 +63,13 @@ def assert_parses_or_explains(document) -> None:
 
 
 @pytest.mark.slow
-@settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(faults=near_faults)
 def test_any_faults_section_parses_or_gives_one_line_per_problem(faults):
     assert_parses_or_explains({**TRIANGLE, "faults": faults})
 
 
-@settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(changes=st.dictionaries(st.sampled_from(CONFIG_KEYS), junk, max_size=4))
 def test_any_config_document_parses_or_gives_one_line_per_problem(changes):
     assert_parses_or_explains({**TRIANGLE, **changes})

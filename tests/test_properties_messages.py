@@ -18,8 +18,9 @@ from swarm.runtime import messages as m
 from tiers import examples
 
 DECODERS = [m.decode_sense, m.decode_cmd, m.decode_status, m.decode_tick, m.decode_state]
+# 150 examples in CI, not the profile's 300: four decoders x three generators; the suite's budget
 FAST = settings(
-    max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow]
+    max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
 
 json_value = st.recursive(

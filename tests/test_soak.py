@@ -14,12 +14,14 @@ import yaml
 
 import harness
 
-WARM_UP = 15.0  # wall s after every process is up: imports, zenoh buffers, first allocations
-RUN_S = 45.0  # plant s (wall mode: wall s)
-# Many control ticks, so that anything kept per tick shows: about 6000 in the late half of
+WARM_UP = 10.0  # wall s after every process is up: imports, zenoh buffers, first allocations
+RUN_S = 28.0  # plant s (wall mode: wall s)
+# Many control ticks, so that anything kept per tick shows: about 4500 in the late half of
 # the window after warm-up, which is what the growth is measured over (a shorter run at a
-# higher rate than the 60 s at 300 Hz it was: about as many ticks, 15 s less of the suite).
-RATE_HZ = 400.0
+# higher rate than the 45 s at 400 Hz it was: 17 s less of the suite; what the bridge keeps
+# per tick is counted exactly by the in-process test below, and measured over 7-minute
+# windows by `swarm bench`'s bridge_rss).
+RATE_HZ = 500.0
 # Resident memory also moves with what Python, numpy and zenoh keep in their allocators (a stall
 # that queues messages raises the high-water mark once), up to about 2 MB on a loaded machine;
 # what the bridge itself keeps per tick is checked exactly by the test below, in-process.

@@ -180,10 +180,12 @@ def _lockstep_case(tmp_path, source: Path, faults: dict, seed: int, duration: fl
 @pytest.mark.network
 @pytest.mark.slow
 @pytest.mark.timeout(200)
-@pytest.mark.parametrize("seed", [0, 5])
-@pytest.mark.parametrize("faults", list(FAULTS))
+@pytest.mark.parametrize(
+    "faults, seed", [(name, 5 * (index % 2)) for index, name in enumerate(FAULTS)]
+)
 def test_the_twin_reproduces_a_lockstep_run_of_the_triangle_bit_for_bit(tmp_path, faults, seed):
-    # v_max on one seed: the saturation path is part of the contract too
+    # v_max and a low K on every other case: the saturation path is part of the contract too
+    # (one seed a fault kind: the paper's cases below add a second seed of each)
     run, twin = _lockstep_case(
         tmp_path,
         TRIANGLE,
