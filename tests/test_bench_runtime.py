@@ -122,7 +122,7 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
     from swarm.tools.bench.max_agents import max_agents
 
     # a floor budget of 0 s: one floor trial, enough to check the keys
-    found = max_agents(steps=(4, 8), settle=1.0, window=2.5, floor_budget_s=0.0)["max_agents_50hz"]
+    found = max_agents(steps=(4, 8), settle=0.5, window=1.5, floor_budget_s=0.0)["max_agents_50hz"]
     assert found["n"] in (0, 4, 8)
     assert found["first_failing_n"] in (None, 4, 8)
     trials = found["trials"]
@@ -134,7 +134,7 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
         # n x 50 Hz at most over the span between each agent's first and last status; on a
         # busy machine the span can be short (150 for 8 agents seen at load 5), so the
         # lower bound is only that every agent's span held some deadlines
-        assert t["n"] <= t["deadlines"] <= 1.2 * t["n"] * 50 * 3.5
+        assert t["n"] <= t["deadlines"] <= 1.2 * t["n"] * 50 * 2.5  # window + 1 s
         assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
         assert t["holds"] == (t["late_fraction"] <= 0.01 and t["control_p99_us"] < 20_000)
     assert found["n"] == max([0] + [t["n"] for t in trials if t["holds"]])
@@ -153,7 +153,7 @@ def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
     from swarm.tools.bench.max_agents import max_hosted_agents
 
     found = max_hosted_agents(
-        hosts=2, steps=(12,), resolution=100, settle=1.0, window=2.5, floor_budget_s=0.0
+        hosts=2, steps=(12,), resolution=100, settle=0.5, window=1.5, floor_budget_s=0.0
     )["max_hosted_agents_50hz"]
     (t,) = found["trials"]
     assert found["hosts"] == 2 and t["processes"] == 2 and t["n"] == 12
@@ -165,7 +165,7 @@ def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
     # its floor: the same trial over 2 pure-zenoh host stand-ins on the same keys
     (f,) = found["floor"]["trials"]
     assert (f["n"], f["processes"], f["missing_at_start"], f["agents_reporting"]) == (12, 2, 0, 12)
-    assert f["deadlines"] >= 12 * 2.5 * 50 * 0.9 and 0 < f["control_p50_us"] <= f["control_p99_us"]
+    assert f["deadlines"] >= 12 * 1.5 * 50 * 0.9 and 0 < f["control_p50_us"] <= f["control_p99_us"]
     assert found["floor_n"] == (12 if f["holds"] else 0) and f["peer_cpu_us_per_agent_tick"] > 0
     expected = round(found["n"] / found["floor_n"], 2) if found["floor_n"] else None
     assert found["ratio_to_floor"] == expected

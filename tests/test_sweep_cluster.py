@@ -122,9 +122,11 @@ def sweep(out: Path, *more: str, timeout: float = 200) -> harness.Result:
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory) -> Path:
     """The grid of `sweep()` swept locally, once: the reference both cluster tests compare
-    their cells with (a lockstep sweep repeats itself to the byte, so one is enough)."""
+    their cells with (a lockstep sweep repeats itself to the byte, so one is enough). On a
+    warm pool, which records the very bytes of fresh runs (tests/test_sweep_pool.py) in a
+    third of the time; the cluster's workers run fresh processes, so both paths meet here."""
     out = tmp_path_factory.mktemp("local") / "local"
-    result = sweep(out)
+    result = sweep(out, "--pool")
     assert result.returncode == 0, result.stderr
     return out
 
