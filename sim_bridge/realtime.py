@@ -23,7 +23,7 @@ seconds of plant time on.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from typing import Optional
 
 from swarm.runtime.clock import late_threshold
@@ -91,6 +91,15 @@ class Figures:
         return 1.0 / self.rate_hz
 
 
+# Figures' field names, once. Not `dataclasses.asdict` at every assessment: it calls
+# `fields()`, whose `tuple(<generator>)` CPython builds by resizing a tuple rather than
+# taking one from its free list, and frees into that list, where it stays (up to 2,000
+# tuples of each size). The early warning assesses twice a second, so a wall-clock bridge
+# grew by 2 such 144-byte tuples a second (~1 MB an hour) for its first 17 minutes
+# (docs/memory.md, "Where the creep was").
+_FIGURE_NAMES = tuple(f.name for f in fields(Figures))
+
+
 def _fraction(part: int, whole: int) -> float:
     return part / whole if whole > 0 else 0.0
 
@@ -137,7 +146,7 @@ def assess(f: Figures) -> dict:
     if not reasons:
         reasons = _breaches(f, MARGINAL)
         assessment = MARGINAL_ if reasons else KEPT_UP
-    figures = asdict(f)
+    figures = {name: getattr(f, name) for name in _FIGURE_NAMES}  # what asdict gives: flat
     figures["control_period_s"] = f.period_s
     return {"assessment": assessment, "reasons": reasons, "figures": figures}
 

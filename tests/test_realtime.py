@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+import gc
 import json
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -56,6 +59,20 @@ def test_one_figure_past_its_marginal_limit_makes_the_run_marginal(change, words
     judged = realtime.assess(figures(**change))
     assert judged["assessment"] == "marginal"
     assert any(words in reason for reason in judged["reasons"]), judged["reasons"]
+
+
+def test_an_assessment_leaves_nothing_behind_not_even_in_cpythons_free_lists():
+    # The early warning assesses twice a second for as long as a wall-clock run goes.
+    # `dataclasses.asdict` left one 13-tuple in CPython's tuple free list each time (up to
+    # 2,000 of them, ~1 MB an hour of the bridge's growth: docs/memory.md).
+    f = figures(missed_ticks=3)
+    judged = realtime.assess(f)
+    assert judged["figures"] == {**dataclasses.asdict(f), "control_period_s": f.period_s}
+    gc.collect()  # a full collection empties the free lists: what fills them shows
+    before = sys.getallocatedblocks()
+    for _ in range(2000):
+        realtime.assess(f)
+    assert sys.getallocatedblocks() - before < 100  # asdict: +2,099 blocks
 
 
 def test_the_issues_lattice_run_on_a_slow_machine_fell_behind():
