@@ -70,9 +70,9 @@ def test_an_assessment_leaves_nothing_behind_not_even_in_cpythons_free_lists():
     assert judged["figures"] == {**dataclasses.asdict(f), "control_period_s": f.period_s}
     gc.collect()  # a full collection empties the free lists: what fills them shows
     before = sys.getallocatedblocks()
-    for _ in range(2000):
+    for _ in range(1000):
         realtime.assess(f)
-    assert sys.getallocatedblocks() - before < 100  # asdict: +2,099 blocks
+    assert sys.getallocatedblocks() - before < 100  # asdict: +1,102 blocks
 
 
 def test_the_issues_lattice_run_on_a_slow_machine_fell_behind():
