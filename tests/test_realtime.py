@@ -64,7 +64,7 @@ def test_one_figure_past_its_marginal_limit_makes_the_run_marginal(change, words
 def test_an_assessment_leaves_nothing_behind_not_even_in_cpythons_free_lists():
     # The early warning assesses twice a second for as long as a wall-clock run goes.
     # `dataclasses.asdict` left one 13-tuple in CPython's tuple free list each time (up to
-    # 2,000 of them, ~1 MB an hour of the bridge's growth: docs/memory.md).
+    # 2,000 of them: ~1 MB an hour of the bridge's live memory until full, docs/memory.md).
     f = figures(missed_ticks=3)
     judged = realtime.assess(f)
     assert judged["figures"] == {**dataclasses.asdict(f), "control_period_s": f.period_s}
