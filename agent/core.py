@@ -114,8 +114,9 @@ class Agent:
             except DecodeError:
                 self.malformed += 1
                 return False
+        rel = sense.rel
         for parent in self.parents:
-            if parent not in sense.rel and parent not in sense.unseen:
+            if parent not in rel and parent not in sense.unseen:
                 self.malformed += 1
                 return False
         held = self.sense
@@ -209,21 +210,27 @@ class Agent:
 
     def answer_tick(self, tick, batch=None) -> None:
         """One decoded lockstep tick (`batch`: a host's pass, as in `sensed`)."""
+        t = tick.t
+        take = self.bus.take_sense
         # every measurement since the last tick; `offer` keeps the newest
         for _ in range(MAX_PER_TICK):
-            measurement = self.bus.take_sense()
+            measurement = take()
             if measurement is None:
                 break
-            self.offer(measurement, seen_at=tick.t, now_plant=tick.t)
-        self._act(tick.tick, tick.t, self._age(tick.t, tick.t), batch)
+            self.offer(measurement, t, t)
+        self._act(tick.tick, t, self._age(t, t), batch)
 
     def _act(self, seq: int, t: float, age: float, batch=None) -> None:
         lawful = self._count_tick(t, age)
+        sense = self.sense
         if batch is not None:
             batch.add(self, seq, t, lawful)  # computed and sent with the pass's others
             return
-        ux, uy = self.law(self.sense.rel) if lawful else (0.0, 0.0)
-        self.send(seq, t, ux, uy, self.sense)
+        if lawful:
+            ux, uy = self.law(sense.rel)
+        else:
+            ux = uy = 0.0
+        self.send(seq, t, ux, uy, sense)
 
     def _count_tick(self, t: float, age: float) -> bool:
         """Count one tick; whether its law applies (else it commands zero)."""

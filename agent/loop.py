@@ -13,6 +13,7 @@ import queue
 import sys
 import threading
 import time
+from functools import partial
 from typing import Callable, Optional, Protocol, Sequence
 
 from swarm.agent.core import Agent
@@ -96,7 +97,11 @@ def run_wall(
 
     for index, agent in enumerate(agents):
         queued[index] = agent.schedule.next_deadline
-        agent.bus.on_sense(lambda index=index: arrived(index))
+        # a host's receive thread only queues the index: one Python call an arrival
+        notify = (
+            (lambda index=index: arrived(index)) if on_delivery else partial(wakeups.put, index)
+        )
+        agent.bus.on_sense(notify)
         agent.bus.announce()
     deadlines = [(deadline, index) for index, deadline in enumerate(queued) if deadline < math.inf]
     heapq.heapify(deadlines)

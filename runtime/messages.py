@@ -283,7 +283,31 @@ def seq_hint(payload: bytes) -> Optional[int]:
     return int(digits) if end > start and digits.isdigit() else None
 
 
+_CMD_PLAIN = _HEAD_TEXT + '"seq":%d,"t":%r,"u":[%r,%r],"sense_seq":%d}'
+_FLOAT, _INT = float, int
+
+
 def encode_cmd(seq: int, t: float, ux: float, uy: float, sense_seq: int | None) -> bytes:
+    # Every agent's every tick: plain floats and ints in range take one test and one
+    # format, the bytes `_encode_cmd_checked` gives for them (tests/test_runtime_messages.py).
+    if (
+        type(ux) is _FLOAT
+        and type(uy) is _FLOAT
+        and type(t) is _FLOAT
+        and type(seq) is _INT
+        and type(sense_seq) is _INT
+        and -MAX_ABS <= ux <= MAX_ABS
+        and -MAX_ABS <= uy <= MAX_ABS
+        and 0.0 <= t <= MAX_TIME
+        and 0 <= seq <= MAX_COUNT
+        and 0 <= sense_seq <= MAX_COUNT
+    ):
+        return (_CMD_PLAIN % (seq, t, ux, uy, sense_seq)).encode()
+    return _encode_cmd_checked(seq, t, ux, uy, sense_seq)
+
+
+def _encode_cmd_checked(seq, t, ux, uy, sense_seq) -> bytes:
+    """Any numbers (a numpy float, a bool, None for sense_seq), each checked on its own."""
     ux = _finite(ux, MAX_ABS, "u[0]")
     uy = _finite(uy, MAX_ABS, "u[1]")
     last = "null" if sense_seq is None else _count(sense_seq, "sense_seq")

@@ -35,9 +35,14 @@ class WakeQueue(Generic[T]):
 
     def put(self, item: T) -> None:
         self._items.put(item)
+        # A host's receive thread puts a burst's arrivals one after the other while its
+        # loop is busy: the bell is rung already for all but the first, and a raised
+        # RuntimeError costs more than the rest of the put; so look first.
+        if not self._bell.locked():
+            return
         try:
             self._bell.release()
-        except RuntimeError:  # rung already, and not waited on since
+        except RuntimeError:  # rung by another thread since the look
             pass
 
     def get_nowait(self) -> T:

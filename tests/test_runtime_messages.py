@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -40,6 +41,24 @@ counts = st.integers(min_value=0, max_value=2**53)
 def test_a_cmd_decodes_to_exactly_the_numbers_encoded(seq, t, ux, uy, sense_seq):
     cmd = decode_cmd(encode_cmd(seq, t, ux, uy, sense_seq))
     assert (cmd.seq, cmd.t, cmd.u, cmd.sense_seq) == (seq, t, (ux, uy), sense_seq)
+
+
+@settings(max_examples=examples(200), deadline=None)
+@given(
+    seq=counts,
+    t=st.one_of(times, st.integers(0, 10**6)),
+    ux=st.one_of(finite, st.integers(-(10**9), 10**9), st.booleans()),
+    uy=finite,
+    sense_seq=st.one_of(st.none(), counts, st.booleans()),
+    numpy=st.booleans(),
+)
+def test_the_plain_cmd_path_writes_the_bytes_of_the_checked_one(seq, t, ux, uy, sense_seq, numpy):
+    # encode_cmd's one-test path for plain floats and ints, against each value checked alone
+    from swarm.runtime.messages import _encode_cmd_checked
+
+    if numpy:
+        ux = np.float64(ux)
+    assert encode_cmd(seq, t, ux, uy, sense_seq) == _encode_cmd_checked(seq, t, ux, uy, sense_seq)
 
 
 def test_a_cmd_is_encoded_in_the_bytes_of_the_protocol_with_each_float_as_its_repr():
