@@ -15,6 +15,7 @@ from swarm.runtime.keys import Keys
 from swarm.runtime.messages import received
 
 LOCKSTEP_SLOTS = 8  # measurements a lockstep agent holds between two ticks, the newest ones
+POLLED_SLOTS = 4  # a polled bus: measurements zenoh holds between two polls, the newest ones
 
 
 class AgentBus(Protocol):
@@ -68,8 +69,11 @@ class ZenohAgentBus:
         lockstep: bool = False,
         express: bool = True,
         sense_key=None,
+        polled: bool = False,
     ):
-        """`sense_key(agent_id)`: the key its measurements come on (peer mode: `keys.loc`)."""
+        """`sense_key(agent_id)`: the key its measurements come on (peer mode: `keys.loc`).
+        `polled` (wall clock, a host's agents): measurements wait in zenoh's own ring until
+        the host's loop polls them (`poll`), so zenoh's receive thread runs no Python."""
         import zenoh
 
         sense_at = (keys.sense if sense_key is None else sense_key)(agent_id)
@@ -82,6 +86,7 @@ class ZenohAgentBus:
         self._notify: Optional[Callable[[], None]] = None
         self.sense_arrived_at: Optional[float] = None
         self.overwritten = 0  # wall clock: unread measurements replaced by a newer one
+        self.polled = polled and not lockstep
         if lockstep:
             # filled on zenoh's receive thread, in the order of the link (see `on_tick`); a few
             # slots, so that of two measurements arriving before one tick (a delayed one
@@ -90,6 +95,14 @@ class ZenohAgentBus:
                 sense_at, zenoh.handlers.RingChannel(LOCKSTEP_SLOTS)
             )
             self._sense = self._ring
+        elif self.polled:
+            # Each arrival's Python callback took the GIL on the receive thread, against the
+            # host's loop thread in its pass: every one a hand-over both ways, about 25 µs
+            # of CPU an agent tick (benchmarks/README.md, "The agent's CPU per tick").
+            self._ring = None
+            self._sense = session.declare_subscriber(
+                sense_at, zenoh.handlers.RingChannel(POLLED_SLOTS)
+            )
         else:
             # indirect=False: run on zenoh's receive thread (it stores, and the notifier
             # ticks) rather than on a Python thread zenoh-python would start for it.
@@ -126,6 +139,25 @@ class ZenohAgentBus:
         notify = self._notify
         if notify is not None:
             notify()
+
+    def poll(self, now: float) -> bool:
+        """A polled bus: take what zenoh holds into the slot as arrived `now` (the poll's
+        time, at most a poll period after the real arrival); whether anything came."""
+        ring = self._sense
+        sample = ring.try_recv()
+        if sample is None:
+            return False
+        while True:  # the newest one is kept, the older ones counted as overwritten
+            newer = ring.try_recv()
+            if newer is None:
+                break
+            self.overwritten += 1
+            sample = newer
+        item = (received(sample.payload), now)
+        with self._slot_lock:
+            self.overwritten += self._slot is not None
+            self._slot = item
+        return True
 
     def on_sense(self, notify: Callable[[], None]) -> None:
         self._notify = notify

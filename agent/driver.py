@@ -152,6 +152,8 @@ def hosted(
                 )
                 bus.rate_hz = formation.config.rate_hz  # /clock's time -> the tick number
             else:
+                if bus_type is ZenohAgentBus and not express:  # a wall-clock host's (agent/loop.py)
+                    more["polled"] = True
                 bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express, **more)
             stack.callback(bus.close)
             # ticks from its first measurement

@@ -25,6 +25,10 @@ STOP_CHECK = 0.2  # s between checks of the stop flag, at most
 # 5 ms by default: a quarter of a 50 Hz period, for one command's put. 0.2 ms bounds
 # that wait (max_hosted_agents_50hz, benchmarks/README.md), for the host's lifetime.
 HANDOVER_SWITCH_S = 2e-4
+# A host whose buses are polled (`ZenohAgentBus(polled=True)`) looks into every agent's
+# ring this often: 50 agents' empty rings cost ~15 µs of a 1 ms period, and an arrival
+# waits at most this long for its pass (benchmarks/README.md, "The agent's CPU per tick").
+POLL_S = 1e-3
 
 
 class Stop(Protocol):  # runtime.signals.StopFlag, or a threading.Event
@@ -57,6 +61,11 @@ def run_wall(
     agent's own tick, then all their laws at once and their commands one after another.
     Every tick of a pass starts at the pass's start, so an agent's lateness is counted
     from its own measurement's arrival to that start, not behind its siblings' ticks.
+
+    A host whose buses are all polled (`bus.polled`: zenoh holds each agent's newest
+    measurements in a ring of its own, and its receive thread runs no Python) has no
+    notifiers: this thread polls every ring each `POLL_S` and takes what it finds as one
+    pass, each measurement as arrived at the poll.
     """
     from swarm.agent.batch import LawBatch, batchable
     from swarm.runtime.wake_queue import WakeQueue
@@ -64,6 +73,7 @@ def run_wall(
     if on_delivery is None:
         on_delivery = len(agents) == 1
     batch = LawBatch(agents) if not on_delivery and batchable(agents) else None
+    polled = batch is not None and all(getattr(agent.bus, "polled", False) for agent in agents)
     # not a queue.SimpleQueue: its timed get can outlive its timeout for good once a
     # signal handler ran in it, and this loop would never see the stop its SIGTERM set
     # (runtime/wake_queue.py)
@@ -101,7 +111,8 @@ def run_wall(
         notify = (
             (lambda index=index: arrived(index)) if on_delivery else partial(wakeups.put, index)
         )
-        agent.bus.on_sense(notify)
+        if not polled:
+            agent.bus.on_sense(notify)
         agent.bus.announce()
     deadlines = [(deadline, index) for index, deadline in enumerate(queued) if deadline < math.inf]
     heapq.heapify(deadlines)
@@ -128,6 +139,10 @@ def run_wall(
                 break
             if more is not None:
                 burst[more] = None
+        pass_over(burst)
+
+    def pass_over(burst) -> None:
+        """One pass over the agents `burst` (indices), each with a new arrival."""
         now = clock()
         moved = []
         for index in burst:
@@ -161,6 +176,17 @@ def run_wall(
     if not on_delivery:
         sys.setswitchinterval(HANDOVER_SWITCH_S)
     try:
+        if polled:
+            polls = [agent.bus.poll for agent in agents]
+            while not stop.is_set():
+                now = clock()
+                burst = [index for index, poll in enumerate(polls) if poll(now)]
+                if burst:
+                    pass_over(burst)
+                deadline_pass()
+                wait = POLL_S if not deadlines else min(POLL_S, deadlines[0][0] - clock())
+                if wait > 0:
+                    time.sleep(wait)
         while not stop.is_set():
             wait = STOP_CHECK if not deadlines else min(STOP_CHECK, deadlines[0][0] - clock())
             try:

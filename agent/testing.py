@@ -16,7 +16,10 @@ from swarm.runtime.messages import Cmd, Status, decode_cmd, decode_status
 
 
 class FakeAgentBus:
-    def __init__(self) -> None:
+    def __init__(self, polled: bool = False) -> None:
+        """`polled`: measurements wait, as in zenoh's ring, until `poll` (agent/loop.py)."""
+        self.polled = polled
+        self._ring: list[bytes] = []
         self._newest: Optional[tuple[bytes, Optional[float]]] = None
         self._notify: Optional[Callable[[], None]] = None
         self.sense_arrived_at: Optional[float] = None
@@ -31,6 +34,9 @@ class FakeAgentBus:
     def deliver_sense(self, payload: bytes, at: Optional[float] = None) -> None:
         """A measurement arrives (at `at`; None: whenever the agent takes it); like the
         real bus's slot of one, it replaces an unread one (counted), and the notifier is called."""
+        if self.polled:
+            self._ring.append(payload)
+            return
         self.overwritten += self._newest is not None
         self._newest = (payload, at)
         if self._notify is not None:
@@ -40,6 +46,14 @@ class FakeAgentBus:
         if self._tick is None:
             raise RuntimeError("no tick callback registered (agent.bus.on_tick)")
         self._tick(payload)
+
+    def poll(self, now: float) -> bool:
+        ring, self._ring = self._ring, []
+        if not ring:
+            return False
+        self.overwritten += len(ring) - 1 + (self._newest is not None)
+        self._newest = (ring[-1], now)
+        return True
 
     # the AgentBus interface
     def take_sense(self) -> Optional[bytes]:

@@ -442,10 +442,14 @@ def test_run_wall_ticks_a_measurement_on_the_thread_that_delivers_it_and_not_onc
     assert len(bus.cmds) == 1 and agent.ticks == 1
 
 
-def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper):
+@pytest.mark.parametrize("polled", [False, True])
+def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper, polled):
     """Several agents (a host): zenoh's receive thread only stores, so it goes on receiving
-    the siblings' measurements while the loop ticks."""
-    pair = [wall_agent(paper, agent_id) for agent_id in (2, 3)]
+    the siblings' measurements while the loop ticks. Polled buses: the loop finds them."""
+    pair = []
+    for agent_id in (2, 3):
+        bus = FakeAgentBus(polled=polled)
+        pair.append((Agent(paper, agent_id, bus, start=None), bus))
     publishers, switches = [], []
     for _, bus in pair:
         publish = bus.publish_cmd
