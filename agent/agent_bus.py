@@ -53,7 +53,8 @@ class ZenohAgentBus:
     Wall clock: measurements land in a slot of one; zenoh's receive thread stamps each
     with its arrival time, overwrites an unread older one (the agent only ever reads
     the newest) and calls the `on_sense` notifier, which ticks the agent on that same
-    thread (agent/loop.py).
+    thread (agent/loop.py). A polled bus (a wall-clock host's) leaves them in zenoh's
+    ring until the host's loop polls it, stamped with the poll's time.
     Lockstep: a ring channel of a few slots, drained when the tick comes. Publishers
     are express (no batching delay; `express=False` lets zenoh batch the commands of
     many agents sharing a session) and drop rather than block under congestion,
