@@ -117,8 +117,13 @@ class ZenohAgentBus:
             congestion_control=congestion,
             priority=zenoh.Priority.REAL_TIME,
         )
+        # A polled host ticks all its agents in the same passes, so their statuses come out
+        # together, once a second: as express puts, one batch each, the tail of them found
+        # the send queue full and was dropped, the same agents every time; batched, they fit.
         self._status = session.declare_publisher(
-            keys.status(agent_id), express=True, congestion_control=zenoh.CongestionControl.DROP
+            keys.status(agent_id),
+            express=not self.polled,
+            congestion_control=zenoh.CongestionControl.DROP,
         )
         self._keys = keys
         self._tick_subscriber = None
