@@ -195,7 +195,8 @@ class Bridge:
         return self.verdict()
 
     def _wait_for_agents(self) -> None:
-        deadline = self.clock() + self.options.start_timeout
+        began = self.clock()
+        deadline = began + self.options.start_timeout
         last_report = -math.inf
         while not self.stopping:
             self.take_liveliness()
@@ -209,7 +210,9 @@ class Bridge:
             if now - last_report >= 1.0:
                 last_report = now
                 self.report(bridge_events.Waiting(alive=len(self.alive), n=len(self.ids)))
-            time.sleep(0.01)
+            # a warm pool's agents are up a few ms after its bridge: polled at 1 ms for the
+            # first 50 ms (a 10 ms poll cost a pool run 5 ms on average), then at 10 ms
+            time.sleep(0.001 if now - began < 0.05 else 0.01)
 
     def plant_step(self) -> bool:
         """Work on plant step `step_index`, then integrate it. True when the run is over."""
@@ -575,10 +578,12 @@ class Bridge:
     # ---- the end -------------------------------------------------------------------------------
 
     def _await_final_statuses(self) -> None:
-        deadline = self.clock() + self.options.finish_grace
-        # The statuses come a few ms after the end: polled at 1 ms at first, backing off to
-        # 20 ms, so that a run does not end 20 ms late for them (a warm pool's run is about
-        # 0.25 s: benchmarks/README.md, "sweep_runs_per_min")
+        began = self.clock()
+        deadline = began + self.options.finish_grace
+        # The statuses come a few ms after the end: polled at 1 ms for the first 20 ms, then
+        # backing off to 20 ms, so that a run does not end late for them (a warm pool's run
+        # is about 0.25 s: benchmarks/README.md, "sweep_runs_per_min"; doubling from the
+        # first ms on still cost it 2-4 ms)
         pause = 0.001
         while self.clock() < deadline:
             self._take_statuses()
@@ -590,7 +595,8 @@ class Bridge:
             if not waiting:
                 return
             time.sleep(pause)
-            pause = min(2 * pause, 0.02)
+            if self.clock() - began >= 0.02:
+                pause = min(2 * pause, 0.02)
 
     def verdict(self) -> dict:
         self.sample_verdict()

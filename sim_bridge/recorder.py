@@ -15,6 +15,7 @@ null in place of non-finite numbers, never dropped and never raised.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import threading
@@ -35,7 +36,10 @@ DEFAULT_CHUNK_SIZE = 64 * 1024
 DEFAULT_COMPRESSION = "zstd"
 
 
+@functools.cache
 def software_version() -> str:
+    """The installed package's version, looked up once a process: its code does not change
+    while it runs, and a warm pool's bridge asked importlib.metadata (~0.5 ms) every run."""
     try:
         return version("swarm-formation")
     except PackageNotFoundError:

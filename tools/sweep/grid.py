@@ -509,12 +509,21 @@ def _plain(label: str) -> str:
     return f"{coefficient}\u00d7{power}" if coefficient else power
 
 
-def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
+def heatmap_figure():
+    """An empty heatmap figure (its panels and colour bars), for `heatmaps(figures=...)`:
+    a painter builds one while the runs go on (tools/sweep/painter.py)."""
+    _, Figure = load_plotting()
+    return _heatmap_figure(Figure)
+
+
+def heatmaps(out: Path, rows: list[dict], label: str = "", figures=None) -> list[Path]:
     """One PNG per K: success rate and median convergence time over delay x drop.
 
-    `label` (e.g. the config's name and saturation) goes into each title.
+    `label` (e.g. the config's name and saturation) goes into each title. `figures`: an
+    iterator of empty figures from `heatmap_figure()`, used first (the same PNGs).
     """
     matplotlib, Figure = load_plotting()
+    figures = iter(figures or ())
     import matplotlib.patheffects as effects
     import numpy as np
 
@@ -538,7 +547,7 @@ def heatmaps(out: Path, rows: list[dict], label: str = "") -> list[Path]:
         error = grid_of("median_final_edge_error")
         error[error <= 0] = np.nan
 
-        fig, axes, bars = _heatmap_figure(Figure)
+        fig, axes, bars = next(figures, None) or _heatmap_figure(Figure)
         runs = max(
             (row["runs"] + row["errors"] + row.get("fell_behind", 0) for row in mine), default=0
         )

@@ -25,10 +25,11 @@ import pickle
 import select
 import signal
 import sys
+import threading
 import time
 from typing import Callable, Optional
 
-NICE = 10  # the child's import yields to the runs' processes
+NICE = 10  # the child's import yields to the runs' processes (its drawing does not)
 # The child's answer is awaited this long at most; then it is killed and the sweep draws
 # in-process (a hung child must not hang the sweep). Drawing takes well under a second.
 ANSWER_TIMEOUT_S = 120.0
@@ -99,11 +100,15 @@ class Painter:
             self._request = -1
 
 
-def _kinds() -> dict[str, Callable]:
+def _kinds(spare: list) -> dict[str, Callable]:
+    """What the child draws; `spare`: empty heatmap figures it built while it waited."""
     from swarm.tools.sweep import grid
     from swarm.tools.sweep.axes import axis_heatmaps
 
-    return {"heatmaps": grid.heatmaps, "axis_heatmaps": axis_heatmaps}
+    def heatmaps(*args):
+        return grid.heatmaps(*args, figures=iter(spare))
+
+    return {"heatmaps": heatmaps, "axis_heatmaps": axis_heatmaps}
 
 
 def _child(request: int, reply: int, keep: set[int]) -> None:
@@ -123,18 +128,17 @@ def _child(request: int, reply: int, keep: set[int]) -> None:
         for fd in (0, 1, 2):
             os.dup2(null, fd)
         _close_all_but({0, 1, 2, *keep})
-        try:
-            os.nice(NICE)
-        except OSError:
-            pass
-        from swarm.tools.sweep import grid
-
-        grid.load_plotting()
+        spare: list = []
+        loader = threading.Thread(
+            target=_load_plotting_low, args=(spare,), name="load-plotting", daemon=True
+        )
+        loader.start()  # while this thread waits for the rows
         data = _read_all(request)
+        loader.join()
         if data:
             kind, args = pickle.loads(data)
             try:
-                answer = ("ok", _kinds()[kind](*args))
+                answer = ("ok", _kinds(spare)[kind](*args))
             except Exception as error:  # the sweep draws again in-process and says why
                 answer = ("error", f"{type(error).__name__}: {error}")
             _write_all(reply, pickle.dumps(answer))
@@ -143,6 +147,25 @@ def _child(request: int, reply: int, keep: set[int]) -> None:
         pass
     finally:
         os._exit(status)
+
+
+def _load_plotting_low(spare: list) -> None:
+    """matplotlib's import, and one empty heatmap figure into `spare` (a quarter of a
+    1-cell map's drawing), on a thread of its own at a lower priority: Linux keeps a nice
+    value per thread, so this yields to the runs' processes while the drawing, on the
+    child's main thread once the rows came, does not (at nice 10 it would get a tenth of
+    a core beside one busy process of another user, and the sweep waits for it)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
+    except OSError:
+        pass
+    try:
+        from swarm.tools.sweep import grid
+
+        grid.load_plotting()
+        spare.append(grid.heatmap_figure())
+    except Exception:  # the drawing imports it again, and answers with what is wrong
+        pass
 
 
 def _close_all_but(keep: set[int]) -> None:
