@@ -58,7 +58,7 @@ from swarm.sim_bridge.drivers import LockstepDriver, WallDriver
 from swarm.sim_bridge.faults import FaultInjector
 from swarm.sim_bridge.ledger import Ledger, assemble
 from swarm.sim_bridge.sensors import Sensors
-from swarm.sim_bridge.sink import NullRecorder
+from swarm.sim_bridge.sink import DeferredRecorder, NullRecorder
 
 Report = Callable[[bridge_events.Event], None]  # runtime/bridge_events.py
 
@@ -184,7 +184,15 @@ class Bridge:
             self._event(bridge_events.Start(self.t, missing=sorted(missing)))
             self._last_progress = self.clock()
             self.report(self.progress(0.0))  # the start, as the recording's first /state has it
-            self.driver.run()
+            recorder = self.recorder
+            if self._defers_recording():
+                self.recorder = DeferredRecorder(recorder)
+            try:
+                self.driver.run()
+            finally:
+                deferred, self.recorder = self.recorder, recorder
+                if deferred is not recorder:
+                    deferred.replay()
         self.sample_verdict()
         if self.running.samples == 0:  # stopped before the first tick: the start is all there is
             self._sample(0.0)
@@ -193,6 +201,30 @@ class Bridge:
         self.report(bridge_events.Finished(self.t, stopped_by=self.stopped_by))
         self._await_final_statuses()
         return self.verdict()
+
+    def _defers_recording(self) -> bool:
+        """Whether a lockstep run records while its agents compute (`record_deferred`):
+        with a recorder that only writes its file (`deferrable`), and where every record's
+        arguments are values nothing changes later (the ideal plant, the sensors' own
+        measurements, no peer links, no scenario) and nobody else records (a ROS 2 bus
+        records its own messages)."""
+        return (
+            self.options.lockstep
+            and getattr(self.recorder, "deferrable", False)
+            and getattr(self.bus, "recorder", None) is None
+            and self.peer is None
+            and self.sensing is None
+            and self.scenario is None
+            and self.timeline is None
+            and not isinstance(self.plant, realism.DynamicPlant)
+        )
+
+    def record_deferred(self) -> None:
+        """Make the recorder's calls held since the last tick (sim_bridge/sink.py,
+        `DeferredRecorder`), in their order; the lockstep driver calls it once a tick is
+        out, while the agents compute."""
+        if type(self.recorder) is DeferredRecorder:
+            self.recorder.replay()
 
     def _wait_for_agents(self) -> None:
         began = self.clock()

@@ -203,6 +203,7 @@ class LockstepDriver:
         barrier.open(tick, self._awaited(), began)
         bridge.bus.publish_tick(encode_tick(tick, t), (tick, t))
         bridge.sample_verdict()  # while the agents compute
+        bridge.record_deferred()  # and what was recorded since the last tick's answers
         answers = {}
         last_apart = True
         while not barrier.complete and not bridge.stopping:

@@ -130,6 +130,7 @@ def run_metadata(run_info: dict, formation: Formation) -> dict[str, str]:
 
 class Recorder:
     active = True  # what it is handed is kept (sim_bridge/sink.py)
+    deferrable = True  # its calls only write the file: they may be made later (sink.py)
 
     def __init__(
         self,

@@ -51,3 +51,39 @@ class NullRecorder:
 
     def close(self, verdict=None) -> None:
         pass
+
+
+class DeferredRecorder:
+    """A recorder's calls queued and made later, in the same order, with the same
+    arguments (`replay`): a lockstep bridge records each tick's start and answers while
+    its agents compute the next one, not between their answer and the next tick, where
+    the recording was about a sixth of the bridge's CPU a tick, on the run's critical
+    path. The recording is the same record for record, since its arguments are values
+    (numbers, copies of the positions, bytes) that nothing changes once they are handed
+    over; `Bridge.run` uses it only where that holds (`Bridge._defers_recording`)."""
+
+    active = True
+
+    def __init__(self, recorder):
+        self.recorder = recorder
+        self._calls: list = []
+
+    def __getattr__(self, name: str):
+        method = getattr(self.recorder, name)
+        if not callable(method):
+            return method
+        calls = self._calls
+
+        def later(*args, **kwargs) -> None:
+            calls.append((method, args, kwargs))
+
+        setattr(self, name, later)  # found directly from now on
+        return later
+
+    def replay(self) -> None:
+        calls = self._calls
+        while calls:
+            batch = calls[:]
+            del calls[:]
+            for method, args, kwargs in batch:
+                method(*args, **kwargs)
