@@ -444,3 +444,35 @@ def test_commands_a_bus_decoded_itself_run_as_their_json_does(triangle):
     assert np.array_equal(positions, json_positions)
     assert (rows["2"].pop("malformed"), json_rows["2"].pop("malformed")) == (1, 0)
     assert rows == json_rows  # the same answers held, the same counts otherwise
+
+
+def test_a_lockstep_run_records_while_its_agents_compute_and_writes_the_same_messages(
+    triangle, tmp_path, monkeypatch
+):
+    """sink.DeferredRecorder: a lockstep run's records are made once the next tick is out;
+    the file holds the very messages, in the same order, of a run that records at once."""
+    from mcap.reader import make_reader
+
+    from swarm.sim_bridge.recorder import Recorder
+
+    def run(path, defer: bool) -> list:
+        clock = FakeClock()
+        bus = FakeBridgeBus(triangle.ids, clock)
+        options = BridgeOptions(lockstep=True, start_timeout=0.0, limits=Limits(duration=0.5))
+        recorder = Recorder(path, {"run": "deferred", "mode": "lockstep"}, triangle)
+        bridge = Bridge(triangle, bus, options, recorder=recorder, clock=clock)
+        assert bridge._defers_recording()
+        if not defer:
+            monkeypatch.setattr(bridge, "_defers_recording", lambda: False)
+        Agents(triangle, bus)
+        recorder.close(bridge.run())
+        assert bridge.recorder is recorder
+        with open(path, "rb") as handle:
+            return [
+                (channel.topic, message.log_time, bytes(message.data))
+                for _, channel, message in make_reader(handle).iter_messages(log_time_order=False)
+            ]
+
+    deferred, direct = run(tmp_path / "deferred.mcap", True), run(tmp_path / "direct.mcap", False)
+    assert sum(topic == "/state" for topic, _, _ in direct) == 26
+    assert deferred == direct
