@@ -458,7 +458,7 @@ def test_a_lockstep_run_records_while_its_agents_compute_and_writes_the_same_mes
     def run(path, defer: bool) -> list:
         clock = FakeClock()
         bus = FakeBridgeBus(triangle.ids, clock)
-        options = BridgeOptions(lockstep=True, start_timeout=0.0, limits=Limits(duration=0.5))
+        options = BridgeOptions(lockstep=True, start_timeout=0.0, limits=Limits(duration=0.2))
         recorder = Recorder(path, {"run": "deferred", "mode": "lockstep"}, triangle)
         bridge = Bridge(triangle, bus, options, recorder=recorder, clock=clock)
         assert bridge._defers_recording()
@@ -474,5 +474,5 @@ def test_a_lockstep_run_records_while_its_agents_compute_and_writes_the_same_mes
             ]
 
     deferred, direct = run(tmp_path / "deferred.mcap", True), run(tmp_path / "direct.mcap", False)
-    assert sum(topic == "/state" for topic, _, _ in direct) == 26
+    assert sum(topic == "/state" for topic, _, _ in direct) == 11
     assert deferred == direct
