@@ -58,7 +58,7 @@ from swarm.sim_bridge.drivers import LockstepDriver, WallDriver
 from swarm.sim_bridge.faults import FaultInjector
 from swarm.sim_bridge.ledger import Ledger, assemble
 from swarm.sim_bridge.sensors import Sensors
-from swarm.sim_bridge.sink import NullRecorder
+from swarm.sim_bridge.sink import DeferredRecorder, NullRecorder
 
 Report = Callable[[bridge_events.Event], None]  # runtime/bridge_events.py
 
@@ -184,7 +184,15 @@ class Bridge:
             self._event(bridge_events.Start(self.t, missing=sorted(missing)))
             self._last_progress = self.clock()
             self.report(self.progress(0.0))  # the start, as the recording's first /state has it
-            self.driver.run()
+            recorder = self.recorder
+            if self._defers_recording():
+                self.recorder = DeferredRecorder(recorder)
+            try:
+                self.driver.run()
+            finally:
+                deferred, self.recorder = self.recorder, recorder
+                if deferred is not recorder:
+                    deferred.replay()
         self.sample_verdict()
         if self.running.samples == 0:  # stopped before the first tick: the start is all there is
             self._sample(0.0)
@@ -194,8 +202,33 @@ class Bridge:
         self._await_final_statuses()
         return self.verdict()
 
+    def _defers_recording(self) -> bool:
+        """Whether a lockstep run records while its agents compute (`record_deferred`):
+        with a recorder that only writes its file (`deferrable`), and where every record's
+        arguments are values nothing changes later (the ideal plant, the sensors' own
+        measurements, no peer links, no scenario) and nobody else records (a ROS 2 bus
+        records its own messages)."""
+        return (
+            self.options.lockstep
+            and getattr(self.recorder, "deferrable", False)
+            and getattr(self.bus, "recorder", None) is None
+            and self.peer is None
+            and self.sensing is None
+            and self.scenario is None
+            and self.timeline is None
+            and not isinstance(self.plant, realism.DynamicPlant)
+        )
+
+    def record_deferred(self) -> None:
+        """Make the recorder's calls held since the last tick (sim_bridge/sink.py,
+        `DeferredRecorder`), in their order; the lockstep driver calls it once a tick is
+        out, while the agents compute."""
+        if type(self.recorder) is DeferredRecorder:
+            self.recorder.replay()
+
     def _wait_for_agents(self) -> None:
-        deadline = self.clock() + self.options.start_timeout
+        began = self.clock()
+        deadline = began + self.options.start_timeout
         last_report = -math.inf
         while not self.stopping:
             self.take_liveliness()
@@ -209,7 +242,9 @@ class Bridge:
             if now - last_report >= 1.0:
                 last_report = now
                 self.report(bridge_events.Waiting(alive=len(self.alive), n=len(self.ids)))
-            time.sleep(0.01)
+            # a warm pool's agents are up a few ms after its bridge: polled at 1 ms for the
+            # first 50 ms (a 10 ms poll cost a pool run 5 ms on average), then at 10 ms
+            time.sleep(0.001 if now - began < 0.05 else 0.01)
 
     def plant_step(self) -> bool:
         """Work on plant step `step_index`, then integrate it. True when the run is over."""
@@ -575,10 +610,12 @@ class Bridge:
     # ---- the end -------------------------------------------------------------------------------
 
     def _await_final_statuses(self) -> None:
-        deadline = self.clock() + self.options.finish_grace
-        # The statuses come a few ms after the end: polled at 1 ms at first, backing off to
-        # 20 ms, so that a run does not end 20 ms late for them (a warm pool's run is about
-        # 0.25 s: benchmarks/README.md, "sweep_runs_per_min")
+        began = self.clock()
+        deadline = began + self.options.finish_grace
+        # The statuses come a few ms after the end: polled at 1 ms for the first 20 ms, then
+        # backing off to 20 ms, so that a run does not end late for them (a warm pool's run
+        # is about 0.25 s: benchmarks/README.md, "sweep_runs_per_min"; doubling from the
+        # first ms on still cost it 2-4 ms)
         pause = 0.001
         while self.clock() < deadline:
             self._take_statuses()
@@ -590,7 +627,8 @@ class Bridge:
             if not waiting:
                 return
             time.sleep(pause)
-            pause = min(2 * pause, 0.02)
+            if self.clock() - began >= 0.02:
+                pause = min(2 * pause, 0.02)
 
     def verdict(self) -> dict:
         self.sample_verdict()
