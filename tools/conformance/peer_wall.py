@@ -297,12 +297,7 @@ class PeerWall:
             return
         check, kit = self.kit.checks["peer-publish"], self.kit
         seen: dict[int, list] = {}
-        for item in said:
-            try:
-                message = decode_peer(item.payload)
-            except DecodeError as error:
-                check.saw(f"wall clock: an invalid broadcast: {error}")
-                continue
+        for message in _decoded(said, check):
             seen.setdefault(message.seq, []).append(message)
         fixed = {cmd.seq: cmd.sense_seq for _, cmd in cmds if cmd.sense_seq is not None}
         # (one more than the commands drained: the tick whose command was still on its way)
@@ -342,12 +337,7 @@ class PeerWall:
         check, kit = self.kit.checks["peer-publish"], self.kit
         fixes = {cdr.time_of(t): (seq, p0) for seq, (p0, _, t) in self.scenes.items()}
         seqs, had = [], 0
-        for item in said:
-            try:
-                m = decode_peer(item.payload)
-            except DecodeError as error:
-                check.saw(f"wall clock: an invalid broadcast: {error}")
-                continue
+        for m in _decoded(said, check):
             seqs.append(m.seq)
             fix = fixes.get(cdr.time_of(m.t))
             if m.id != kit.agent or fix is None or not close(m.p, fix[1]):
@@ -397,3 +387,14 @@ class PeerWall:
             "plant time from 0) within 1 s"
         )
         return fresh
+
+
+def _decoded(said, check):
+    """The broadcasts of `said` that decode; each one that does not is a problem of `check`."""
+    for item in said:
+        try:
+            message = decode_peer(item.payload)
+        except DecodeError as error:
+            check.saw(f"wall clock: an invalid broadcast: {error}")
+            continue
+        yield message
