@@ -12,7 +12,7 @@ the commands one after the other, which zenoh batches on the wire.
 
     batch = LawBatch(agents)
     for agent in due: agent.sensed(now, batch)
-    batch.flush()
+    batch.flush()                         # the commands, then the statuses that fell due
 
 Only plain `Agent`s of the layered laws are computed vectorised, and only in passes of
 at least `VECTORISED_FROM` agents; any other law, and a smaller pass, runs each agent's
@@ -63,6 +63,13 @@ class LawBatch:
                 )
         self.pending: list[tuple[Agent, int, float, Optional[object], bool]] = []
         self.vectorised_from = VECTORISED_FROM
+        # Agents whose status (about once a second) is due. All of a host's agents tick
+        # in the same passes, so their statuses fall due together: hundreds of encodes
+        # and puts that went out between the commands of one pass, and held its later
+        # commands back by milliseconds. They now follow the commands (`flush`), or the
+        # caller's whole sweep of passes (`defer_statuses`, then `publish_statuses`).
+        self.owing: list[Agent] = []
+        self.defer_statuses = False
 
     def add(self, agent: Agent, seq: int, t: float, lawful: bool) -> None:
         """Agent `agent` owes the command of tick `seq` at `t`: its law's on its held
@@ -75,9 +82,18 @@ class LawBatch:
         if not pending:
             return 0
         commands = self._commands(pending)
+        owing = self.owing
         for (agent, seq, t, sense, _), (ux, uy) in zip(pending, commands):
-            agent.send(seq, t, ux, uy, sense)
+            agent.send(seq, t, ux, uy, sense, owing)
+        if not self.defer_statuses:
+            self.publish_statuses()
         return len(pending)
+
+    def publish_statuses(self) -> None:
+        """Publish the statuses that fell due in the passes since the last call."""
+        owing, self.owing = self.owing, []
+        for agent in owing:
+            agent.publish_status()
 
     def _commands(self, pending) -> list[tuple[float, float]]:
         out = [(0.0, 0.0)] * len(pending)

@@ -248,9 +248,20 @@ class Agent:
             return False
         return True
 
-    def send(self, seq: int, t: float, ux: float, uy: float, sense: Optional[Sense]) -> None:
+    def send(
+        self,
+        seq: int,
+        t: float,
+        ux: float,
+        uy: float,
+        sense: Optional[Sense],
+        owing: Optional[list] = None,
+    ) -> None:
         """Publish the command of tick `seq`, computed from `sense`; count it, and about
-        once a second publish the statistics."""
+        once a second publish the statistics. `owing` (a host's pass): the status is left
+        to the caller, this agent appended to the list, so that it goes out after every
+        command of the pass (`agent/batch.py`); nothing of the agent changes in between,
+        so it is the same status."""
         sense_seq = None if sense is None else sense.seq
         try:
             message = encode_cmd(seq, t, ux, uy, sense_seq)
@@ -260,7 +271,10 @@ class Agent:
         self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
         if self.ticks % self.status_every == 0:
-            self.publish_status()
+            if owing is None:
+                self.publish_status()
+            else:
+                owing.append(self)
 
     # ---- statistics -------------------------------------------------------------------------
 

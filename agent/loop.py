@@ -29,6 +29,13 @@ HANDOVER_SWITCH_S = 2e-4
 # ring this often: 50 agents' empty rings cost ~15 µs of a 1 ms period, and an arrival
 # waits at most this long for its pass (benchmarks/README.md, "The agent's CPU per tick").
 POLL_S = 1e-3
+# A polled host's sweep looks into its rings this many at a time, and ticks what each
+# group found as a pass of its own, its commands put (one zenoh batch) before the next
+# group is polled. One pass over all a host's rings held the first agents' commands until
+# the last of hundreds were computed, and counted every measurement as arrived at the
+# sweep's start, so a sweep preempted for 2 ms made hundreds of ticks late at once
+# (benchmarks/README.md, "Hosts that keep the rate").
+POLL_CHUNK = 32
 
 
 class Stop(Protocol):  # runtime.signals.StopFlag, or a threading.Event
@@ -64,8 +71,10 @@ def run_wall(
 
     A host whose buses are all polled (`bus.polled`: zenoh holds each agent's newest
     measurements in a ring of its own, and its receive thread runs no Python) has no
-    notifiers: this thread polls every ring each `POLL_S` and takes what it finds as one
-    pass, each measurement as arrived at the poll.
+    notifiers: this thread sweeps over every ring each `POLL_S`, `POLL_CHUNK` rings at a
+    time, and takes what each group found as one pass (each measurement as arrived at
+    its group's poll), so the first commands of a burst leave while the later agents
+    are still being polled; the statuses that fell due go out after the whole sweep.
     """
     from swarm.agent.batch import LawBatch, batchable
     from swarm.runtime.wake_queue import WakeQueue
@@ -177,13 +186,20 @@ def run_wall(
         sys.setswitchinterval(HANDOVER_SWITCH_S)
     try:
         if polled:
-            polls = [agent.bus.poll for agent in agents]
+            polls = list(enumerate(agent.bus.poll for agent in agents))
+            groups = [
+                polls[start : start + POLL_CHUNK] for start in range(0, len(polls), POLL_CHUNK)
+            ]
+            batch.defer_statuses = True  # after the sweep's commands, not between them
             while not stop.is_set():
-                now = clock()
-                burst = [index for index, poll in enumerate(polls) if poll(now)]
-                if burst:
-                    pass_over(burst)
+                for group in groups:
+                    now = clock()
+                    burst = [index for index, poll in group if poll(now)]
+                    if burst:
+                        pass_over(burst)
+                batch.publish_statuses()
                 deadline_pass()
+                batch.publish_statuses()
                 wait = POLL_S if not deadlines else min(POLL_S, deadlines[0][0] - clock())
                 if wait > 0:
                     time.sleep(wait)

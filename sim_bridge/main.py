@@ -172,9 +172,12 @@ def main(
                 )
                 import numpy as np
 
+                from swarm.runtime.heap import frozen_heap
+
                 # A plant that blows up is the verdict's to report (null positions, NOT
                 # converged), not numpy's: no RuntimeWarning per overflow on stderr.
-                with np.errstate(over="ignore", invalid="ignore"):
+                # The start-up heap frozen: full collections pause the plant far less.
+                with np.errstate(over="ignore", invalid="ignore"), frozen_heap():
                     verdict = bridge.run()
                 if not bridge.started:  # stopped while waiting for the agents
                     if recorder is not None:

@@ -163,3 +163,75 @@ def test_a_wall_clock_pass_keeps_each_agents_schedule_staleness_and_lateness():
     # the stale ones' deadline ticks come only at the passes, up to a period late
     fresh = [a for a in hosted if a.id % 5]
     assert max(a.schedule.stats.max_lateness for a in fresh) <= 0.005 + 1e-9
+
+
+def test_a_polled_host_puts_each_groups_commands_before_polling_the_next_then_the_statuses(
+    monkeypatch,
+):
+    """A sweep over a polled host's rings (agent/loop.py): `POLL_CHUNK` rings at a time,
+    each group's commands put before the next group is polled; the statuses that fell due
+    go out after every command of the sweep, and are the statuses a lone agent sends."""
+    import threading
+    import time
+
+    from swarm.agent import loop
+
+    monkeypatch.setattr(loop, "POLL_CHUNK", 8)
+    formation = _lattice()  # 30 agents: groups of 8, 8, 8 and 6
+    hosted = [Agent(formation, a, FakeAgentBus(polled=True), start=None) for a in formation.ids]
+    lone = [Agent(formation, a, FakeAgentBus(), start=None) for a in formation.ids]
+    puts = []
+    for agent in hosted + lone:
+        agent.status_every = 1  # a status every tick, so that this one tick owes one
+    for agent in hosted:
+        bus = agent.bus
+        poll, publish_cmd, publish_status = bus.poll, bus.publish_cmd, bus.publish_status
+        bus.poll = lambda now, poll=poll, a=agent.id: poll(now) and not puts.append(("poll", a))
+        bus.publish_cmd = lambda p, u=None, f=publish_cmd, a=agent.id: (
+            puts.append(("cmd", a)),
+            f(p, u),
+        )
+        bus.publish_status = lambda p, f=publish_status, a=agent.id: (
+            puts.append(("status", a)),
+            f(p),
+        )
+    rng = random.Random(5)
+    for host_agent, lone_agent in zip(hosted, lone):
+        payload = encode_sense(
+            0, 0.0, {p: (rng.uniform(-2, 2), rng.uniform(-2, 2)) for p in host_agent.parents}
+        )
+        host_agent.bus.deliver_sense(payload)
+        lone_agent.bus.deliver_sense(payload, at=0.0)
+    stop = threading.Event()
+    runner = threading.Thread(target=loop.run_wall, args=(hosted, stop))
+    runner.start()
+    deadline = time.monotonic() + 20.0
+    while sum(1 for kind, _ in puts if kind == "status") < 30 and time.monotonic() < deadline:
+        time.sleep(0.001)
+    stop.set()
+    runner.join(20.0)
+    ids = list(formation.ids)
+    want = []
+    for start in range(0, 30, 8):
+        want += [("poll", a) for a in ids[start : start + 8]]
+        want += [("cmd", a) for a in ids[start : start + 8]]
+    want += [("status", a) for a in ids]
+    assert puts == want
+    for host_agent, lone_agent in zip(hosted, lone):
+        lone_agent.sensed(0.0)
+        assert _without_lateness(host_agent.bus.status_payloads) == _without_lateness(
+            lone_agent.bus.status_payloads
+        )
+
+
+def _without_lateness(payloads):
+    """Statuses, but for their time and lateness (a real clock's here, against 0)."""
+    import json
+
+    out = []
+    for payload in payloads:
+        status = json.loads(payload)
+        for key in ("late_ticks", "max_lateness_us", "lateness_hist", "t"):
+            status.pop(key)
+        out.append(status)
+    return out
