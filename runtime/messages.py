@@ -349,14 +349,48 @@ class SenseEncoder:
         return (self._template % (seq, t, *flat)).encode()
 
 
+def _repr_writer():
+    """pydantic-core's JSON writer (`to_json`), used to format a list of floats as `repr`
+    would, about ten times faster (1 µs for the 34 numbers of the paper formation's tick,
+    against 11.6 µs of `%r`: benchmarks/README.md, "The lockstep bridge's tick"); or None
+    where this pydantic-core does not write as `repr` does.
+
+    It writes every float from 1e-4 up to 1e16 (a measurement is within 1e9) as `repr`
+    does, the shortest digits that read back as that float, without an exponent; below
+    1e-4 `repr` writes an exponent (`1e-05`), which it does not (`0.00001`), so those come
+    out with "0.0000" or an "e" in them, and the caller formats them with `%r` instead.
+    Checked here on numbers of each kind, once, at import; tests/test_runtime_messages.py
+    checks millions more."""
+    try:
+        from pydantic_core import to_json
+    except ImportError:  # pragma: no cover - pydantic-core is what pydantic runs on
+        return None
+    alike = [0.1, -2.5, 1 / 3, 1e-4, -0.00012, 2.0**-13, 0.00099, 123.456, -1e9]
+    alike += [999999999.9999999, 0.0, -0.0, 1.0, 4.35e-1, 1e15, 9999999999999998.0]
+    expected = ("[" + ",".join(map(repr, alike)) + "]").encode()
+    unlike = to_json([1e-5, -3.3e-7, 9.99e-5, 5e-324])[1:-1].split(b",")
+    if to_json(alike) != expected or any(not _repr_unlike(text) for text in unlike):
+        return None
+    return to_json
+
+
+def _repr_unlike(text: bytes) -> bool:
+    """Whether `_repr_writer` may have written a number in `text` otherwise than `repr`."""
+    return b"0.0000" in text or b"e" in text
+
+
+_REPR_WRITER = _repr_writer()
+
+
 class SenseBatchEncoder:
     """The sense messages of several agents for one tick, the same bytes as each agent's
     `SenseEncoder` gives, formatted in one go (the lockstep bridge's hot path): the shared
-    head (`seq`, `t`) once, every agent's numbers in one formatting call.
+    head (`seq`, `t`) once, every agent's numbers in one formatting call, pydantic-core's
+    where it writes them as `repr` does (`_repr_writer`), else `%r`.
 
     `encode(seq, t, flat)` takes every agent's `[dx_1, dy_1, ...]` one after the other, in
-    the order of `neighbours` (agent -> its neighbours), already known to be finite and
-    within range, and returns one message per agent in that order.
+    the order of `neighbours` (agent -> its neighbours), as Python floats already known to
+    be finite and within range, and returns one message per agent in that order.
     """
 
     _SPLIT = b"\n"  # never in a formatted number, so it cuts the formatted body apart
@@ -364,11 +398,20 @@ class SenseBatchEncoder:
     def __init__(self, neighbours: Mapping[int, tuple[int, ...]]):
         self.agents = tuple(neighbours)
         self._head = (_HEAD_TEXT + '"seq":%d,"t":%r,"rel":{').encode()
-        bodies = (",".join(f'"{a}":[%r,%r]' for a in neighbours[agent]) for agent in self.agents)
+        bodies = [",".join(f'"{a}":[%r,%r]' for a in neighbours[agent]) for agent in self.agents]
         self._body = self._SPLIT.join((body + "}}").encode() for body in bodies)
+        # the same with the numbers already written (bytes, from `_REPR_WRITER`)
+        self._body_written = self._body.replace(b"%r", b"%s")
 
     def encode(self, seq: int, t: float, flat) -> list[bytes]:
         head = self._head % (seq, t)
+        write = _REPR_WRITER
+        if write is not None:
+            written = write(flat)
+            if not _repr_unlike(written):
+                numbers = tuple(written[1:-1].split(b",")) if len(flat) else ()
+                body = self._body_written % numbers
+                return [head + part for part in body.split(self._SPLIT)]
         return [head + part for part in (self._body % tuple(flat)).split(self._SPLIT)]
 
 

@@ -103,6 +103,34 @@ def test_a_batch_of_senses_has_the_bytes_of_each_agents_own_encoder(seq, t, rels
     assert batch == singles
 
 
+def test_the_batch_writes_numbers_of_every_decade_as_repr_does_fast_or_not():
+    """The batch's fast writer (pydantic-core's, `messages._repr_writer`) is in use here,
+    and gives `repr`'s bytes for numbers of every decade a measurement may hold, the
+    small ones (below 1e-4, written another way by it) through `%r`."""
+    import numpy as np
+
+    from swarm.runtime import messages
+
+    assert messages._REPR_WRITER is not None  # else the hot path formats with %r
+    rng = np.random.default_rng(30)
+    neighbours = {1: (2, 3), 2: (1,), 3: ()}
+    for decade in range(-9, 10):
+        for _ in range(200):
+            flat = (rng.normal(size=6) * 10.0**decade).tolist()
+            flat[rng.integers(6)] = float(rng.choice([0.0, -0.0, 1e-4, 1e9, -1e9, 5e-324]))
+            batch = SenseBatchEncoder(neighbours).encode(12, 0.24, flat)
+            singles = [
+                SenseEncoder(neighbours[1]).encode(12, 0.24, flat[:4]),
+                SenseEncoder(neighbours[2]).encode(12, 0.24, flat[4:6]),
+                SenseEncoder(()).encode(12, 0.24, []),
+            ]
+            assert batch == singles, flat
+    # and on random doubles of the range, the writer itself
+    bits = rng.integers(0, 2**63, 200_000, dtype=np.int64).view(np.float64)
+    bits = bits[np.isfinite(bits) & (np.abs(bits) >= 1e-4) & (np.abs(bits) <= 1e9)].tolist()
+    assert messages._REPR_WRITER(bits) == ("[" + ",".join(map(repr, bits)) + "]").encode()
+
+
 def test_a_tick_and_a_status_round_trip():
     assert decode_tick(encode_tick(7, 0.14)).model_dump() == {"v": 1, "tick": 7, "t": 0.14}
     status = Status(
