@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
+import time
 from typing import Iterable, NamedTuple, Optional, Protocol
 
 from swarm.runtime.keys import BRIDGE, Keys
@@ -21,6 +22,7 @@ from swarm.runtime.wake_queue import WakeQueue
 
 CMD_QUEUE = 1 << 16
 STATUS_QUEUE = 1 << 12
+ALARM_POLL_S = 0.05  # how often the wait alarm looks (`WaitAlarm`)
 
 
 class BridgeBus(Protocol):
@@ -133,6 +135,60 @@ class Arrivals:
                 return out
 
 
+class WaitAlarm:
+    """Wakes a bridge loop blocked on its command FIFO once its wait's deadline has passed:
+    a thread that looks every `ALARM_POLL_S` (or at the deadline, if sooner) and then puts
+    one empty sample on a key only this session hears (`publisher`, session-local), which
+    the FIFO hands the loop like a command. The loop sets a deadline before it blocks and
+    clears it after (`set`); nothing else passes between them, so a tick costs the alarm
+    nothing: it wakes about twenty times a second, whatever the tick rate."""
+
+    def __init__(self, publisher):
+        self._publisher = publisher
+        self._deadline: Optional[tuple[int, float]] = None  # (wait number, monotonic s)
+        self._waits = 0
+        self._closed = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+
+    def set(self, deadline: Optional[float]) -> None:
+        """The current wait's deadline (None: no wait)."""
+        if deadline is None:
+            self._deadline = None
+            return
+        self._waits += 1
+        self._deadline = (self._waits, deadline)  # one assignment: the thread sees both or neither
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="wait-alarm", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        rung = 0  # the wait last woken: each at most once
+        pause = ALARM_POLL_S
+        while not self._closed.wait(pause):
+            pause = ALARM_POLL_S
+            current = self._deadline
+            if current is None or current[0] == rung:
+                continue
+            left = current[1] - time.monotonic()
+            if left > 0:
+                pause = min(left, ALARM_POLL_S)
+                continue
+            rung = current[0]
+            try:
+                self._publisher.put(b"")
+            except Exception:  # closing: the loop is gone or going
+                return
+
+    def close(self) -> None:
+        self._closed.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        try:
+            self._publisher.undeclare()
+        except Exception:  # already undeclared with its session
+            pass
+
+
 def drain(items: queue.SimpleQueue) -> list:
     """Everything waiting in `items`, without blocking."""
     if items.empty():  # the usual case, a few times every plant step
@@ -185,16 +241,22 @@ class ZenohBridgeBus:
             keys.state, congestion_control=zenoh.CongestionControl.DROP
         )
 
-        self._arrivals = Arrivals()  # lockstep: commands in arrival order
+        # Commands wait in a FIFO that zenoh's receive thread fills with no Python on it. In
+        # lockstep the bridge loop itself blocks on it (`wait_cmds`): each command wakes the
+        # loop directly, with no Python thread between them (a callback's thread took the GIL
+        # once per command and then had to wake the loop: one more thread hop on every
+        # tick's critical path). A local alarm wakes the loop when a wait's time is up.
+        self._cmds = session.declare_subscriber(
+            keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE)
+        )
+        self._alarm = None
         if lockstep:
-            # On the thread zenoh-python starts for this subscriber: Python code on zenoh's
-            # receive thread (indirect=False) would pay for taking the GIL from a thread
-            # Python does not know, once per command, which costs more CPU than the hop.
-            self._cmds = session.declare_subscriber(keys.every_cmd, self._on_cmd)
-        else:
-            self._cmds = session.declare_subscriber(
-                keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE)
+            self._alarm = WaitAlarm(
+                session.declare_publisher(
+                    keys.cmd(BRIDGE), allowed_destination=zenoh.Locality.SESSION_LOCAL
+                )
             )
+            self._alarm_key = keys.cmd(BRIDGE)
         self._statuses = session.declare_subscriber(
             keys.every_status, zenoh.handlers.FifoChannel(STATUS_QUEUE)
         )
@@ -217,11 +279,6 @@ class ZenohBridgeBus:
 
     def _agent(self, sample) -> Optional[int]:
         return self._senders.of(str(sample.key_expr))
-
-    def _on_cmd(self, sample) -> None:
-        agent = self._agent(sample)
-        if agent is not None:
-            self._arrivals.add((agent, received(sample.payload)))
 
     def _on_liveliness(self, sample) -> None:
         key = str(sample.key_expr)
@@ -264,12 +321,42 @@ class ZenohBridgeBus:
     def take_cmds(self) -> list[tuple[int, bytes]]:
         if not self.lockstep:
             return self._drain(self._cmds)
-        return self._arrivals.take()
+        out = []
+        while True:
+            sample = self._cmds.try_recv()
+            if sample is None:
+                return out
+            key = str(sample.key_expr)
+            if key == self._alarm_key:
+                continue  # an alarm of a wait that is over
+            agent = self._senders.of(key)
+            if agent is not None:
+                out.append((agent, received(sample.payload)))
 
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
         if not self.lockstep:
             raise RuntimeError("wait_cmds is for lockstep mode")
-        return self._arrivals.wait(count, timeout)
+        cmds, senders, alarm_key, alarm = self._cmds, self._senders, self._alarm_key, self._alarm
+        out: list[tuple[int, bytes]] = []
+        deadline = None
+        while len(out) < count:
+            sample = cmds.try_recv()
+            if sample is None:
+                if deadline is None:
+                    deadline = time.monotonic() + timeout
+                    alarm.set(deadline)
+                sample = cmds.recv()  # until a command or the alarm comes
+            key = str(sample.key_expr)
+            if key == alarm_key:
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                continue  # an earlier wait's alarm
+            agent = senders.of(key)
+            if agent is not None:
+                out.append((agent, received(sample.payload)))
+        if deadline is not None:
+            alarm.set(None)
+        return out
 
     def take_statuses(self) -> list[tuple[int, bytes]]:
         return self._drain(self._statuses)
@@ -278,6 +365,8 @@ class ZenohBridgeBus:
         return drain(self._live_queue)
 
     def close(self) -> None:
+        if self._alarm is not None:
+            self._alarm.close()
         entities = [
             self._token,
             self._liveliness,

@@ -50,3 +50,24 @@ def test_wait_cmds_returns_once_the_count_is_in_and_leaves_the_rest_waiting(bus_
     assert bus.wait_cmds(5, timeout=0.5) == [(3, b"cmd of 3")]  # what came, once it times out
     assert bus.wait_cmds(1, timeout=0.1) == []
     assert bus.foreign == 1
+
+
+@pytest.mark.network
+@pytest.mark.timeout(60)
+def test_a_wait_with_nothing_coming_ends_on_its_alarm_and_a_stale_alarm_ends_none(
+    bus_and_agents,
+):
+    bus, publishers = bus_and_agents
+    started = time.monotonic()
+    assert bus.wait_cmds(1, timeout=0.2) == []  # woken by the alarm: nothing else comes
+    waited = time.monotonic() - started
+    assert 0.2 <= waited < 2.0
+    bus._alarm._publisher.put(b"")  # an alarm of a wait that is over, as one may linger
+    started = time.monotonic()
+    assert bus.wait_cmds(1, timeout=0.3) == []
+    assert time.monotonic() - started >= 0.3  # the stale one did not end this wait early
+    bus._alarm._publisher.put(b"")
+    publishers[2].put(b"cmd of 2")
+    time.sleep(0.2)
+    assert bus.take_cmds() == [(2, b"cmd of 2")]  # alarms are nobody's commands
+    assert bus.foreign == 0
