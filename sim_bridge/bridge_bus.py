@@ -2,15 +2,19 @@
 
 Incoming commands and statuses land in zenoh FIFO channels that the bridge loop
 drains once per plant step (no Python runs on zenoh's threads per message). In
-lockstep mode commands go through a callback into a list instead, and the bridge
-blocks until as many have arrived as the tick still waits for (`wait_cmds`): it
-wakes once per tick, not once per answer. Liveliness changes (rare) always come
-through a callback.
+lockstep mode the loop blocks on the command FIFO itself until as many have arrived
+as the tick still waits for (`wait_cmds`): zenoh's receive thread wakes it directly,
+with no Python thread between them, and a `WaitAlarm` ends a wait that ran out of
+time. (A callback's thread did that job until issue 30's sixth round: it took the GIL
+for every command and then woke the loop, a thread hop more on each tick's critical
+path; benchmarks/README.md, "The lockstep bridge's tick".) Liveliness changes (rare)
+always come through a callback.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import queue
 import threading
 import time
@@ -90,7 +94,8 @@ class Senders:
 class Arrivals:
     """Lockstep commands in arrival order, filled on a zenoh thread (`add`), taken by the
     bridge loop (`take`, `wait`): the loop wakes once per wait, when as many have arrived
-    as it waits for, not once per command."""
+    as it waits for, not once per command. The ROS 2 face's (sim_bridge/ros2_bus.py),
+    which decodes each command on that thread; the JSON bus waits on zenoh's FIFO."""
 
     def __init__(self):
         self._items: list = []
@@ -138,13 +143,16 @@ class Arrivals:
 class WaitAlarm:
     """Wakes a bridge loop blocked on its command FIFO once its wait's deadline has passed:
     a thread that looks every `ALARM_POLL_S` (or at the deadline, if sooner) and then puts
-    one empty sample on a key only this session hears (`publisher`, session-local), which
-    the FIFO hands the loop like a command. The loop sets a deadline before it blocks and
+    one sample on a key only this session hears (`publisher`, session-local), which the
+    FIFO hands the loop like a command. The loop sets a deadline before it blocks and
     clears it after (`set`); nothing else passes between them, so a tick costs the alarm
     nothing: it wakes about twenty times a second, whatever the tick rate."""
 
     def __init__(self, publisher):
         self._publisher = publisher
+        # what it puts: anyone else's sample on that key (a rogue publisher's) is no alarm,
+        # and is counted foreign as before
+        self._word = os.urandom(8)
         self._deadline: Optional[tuple[int, float]] = None  # (wait number, monotonic s)
         self._waits = 0
         self._closed = threading.Event()
@@ -175,9 +183,13 @@ class WaitAlarm:
                 continue
             rung = current[0]
             try:
-                self._publisher.put(b"")
+                self._publisher.put(self._word)
             except Exception:  # closing: the loop is gone or going
                 return
+
+    def rang(self, sample) -> bool:
+        """Whether `sample` (on the alarm's key) is this alarm's."""
+        return sample.payload.to_bytes() == self._word
 
     def close(self) -> None:
         self._closed.set()
@@ -327,7 +339,7 @@ class ZenohBridgeBus:
             if sample is None:
                 return out
             key = str(sample.key_expr)
-            if key == self._alarm_key:
+            if key == self._alarm_key and self._alarm.rang(sample):
                 continue  # an alarm of a wait that is over
             agent = self._senders.of(key)
             if agent is not None:
@@ -347,7 +359,7 @@ class ZenohBridgeBus:
                     alarm.set(deadline)
                 sample = cmds.recv()  # until a command or the alarm comes
             key = str(sample.key_expr)
-            if key == alarm_key:
+            if key == alarm_key and alarm.rang(sample):
                 if deadline is not None and time.monotonic() >= deadline:
                     break
                 continue  # an earlier wait's alarm

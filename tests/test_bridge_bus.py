@@ -26,7 +26,7 @@ def bus_and_agents():
     bus = ZenohBridgeBus(bridge, keys, [1, 2, 3], lockstep=True)
     publishers = {
         a: client.declare_publisher(keys.cmd(a), congestion_control=zenoh.CongestionControl.BLOCK)
-        for a in (1, 2, 3, 9)
+        for a in (1, 2, 3, 9, "bridge")  # "bridge": the key of the bus's own alarm
     }
     time.sleep(0.3)  # the client's declarations reach the bridge
     try:
@@ -62,12 +62,16 @@ def test_a_wait_with_nothing_coming_ends_on_its_alarm_and_a_stale_alarm_ends_non
     assert bus.wait_cmds(1, timeout=0.2) == []  # woken by the alarm: nothing else comes
     waited = time.monotonic() - started
     assert 0.2 <= waited < 2.0
-    bus._alarm._publisher.put(b"")  # an alarm of a wait that is over, as one may linger
+    bus._alarm._publisher.put(bus._alarm._word)  # an alarm of a wait that is over, as may linger
     started = time.monotonic()
     assert bus.wait_cmds(1, timeout=0.3) == []
     assert time.monotonic() - started >= 0.3  # the stale one did not end this wait early
-    bus._alarm._publisher.put(b"")
+    bus._alarm._publisher.put(bus._alarm._word)
     publishers[2].put(b"cmd of 2")
     time.sleep(0.2)
     assert bus.take_cmds() == [(2, b"cmd of 2")]  # alarms are nobody's commands
     assert bus.foreign == 0
+    publishers["bridge"].put(b"not the alarm's word")  # from another process: foreign
+    time.sleep(0.2)
+    assert bus.take_cmds() == []
+    assert bus.foreign == 1
