@@ -350,23 +350,25 @@ class ZenohBridgeBus:
             raise RuntimeError("wait_cmds is for lockstep mode")
         cmds, senders, alarm_key, alarm = self._cmds, self._senders, self._alarm_key, self._alarm
         out: list[tuple[int, bytes]] = []
-        deadline = None
+        deadline = time.monotonic() + timeout
+        armed = False
         while len(out) < count:
             sample = cmds.try_recv()
             if sample is None:
-                if deadline is None:
-                    deadline = time.monotonic() + timeout
+                if not armed:
+                    armed = True
                     alarm.set(deadline)
                 sample = cmds.recv()  # until a command or the alarm comes
             key = str(sample.key_expr)
-            if key == alarm_key and alarm.rang(sample):
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-                continue  # an earlier wait's alarm
-            agent = senders.of(key)
-            if agent is not None:
-                out.append((agent, received(sample.payload)))
-        if deadline is not None:
+            if key != alarm_key or not alarm.rang(sample):  # else the alarm, maybe an old one
+                agent = senders.of(key)
+                if agent is not None:
+                    out.append((agent, received(sample.payload)))
+                    continue
+            # nothing the tick waits for: a flood of foreign samples ends the wait on time too
+            if time.monotonic() >= deadline:
+                break
+        if armed:
             alarm.set(None)
         return out
 
