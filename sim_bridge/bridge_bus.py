@@ -346,6 +346,8 @@ class ZenohBridgeBus:
                 out.append((agent, received(sample.payload)))
 
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
+        """As `BridgeBus.wait_cmds`; a wait with too few ends on its alarm, up to
+        `ALARM_POLL_S` after `timeout`."""
         if not self.lockstep:
             raise RuntimeError("wait_cmds is for lockstep mode")
         cmds, senders, alarm_key, alarm = self._cmds, self._senders, self._alarm_key, self._alarm
