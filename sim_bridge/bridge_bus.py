@@ -2,17 +2,22 @@
 
 Incoming commands and statuses land in zenoh FIFO channels that the bridge loop
 drains once per plant step (no Python runs on zenoh's threads per message). In
-lockstep mode commands go through a callback into a list instead, and the bridge
-blocks until as many have arrived as the tick still waits for (`wait_cmds`): it
-wakes once per tick, not once per answer. Liveliness changes (rare) always come
-through a callback.
+lockstep mode the loop blocks on the command FIFO itself until as many have arrived
+as the tick still waits for (`wait_cmds`): zenoh's receive thread wakes it directly,
+with no Python thread between them, and a `WaitAlarm` ends a wait that ran out of
+time. (A callback's thread did that job until issue 30's sixth round: it took the GIL
+for every command and then woke the loop, a thread hop more on each tick's critical
+path; benchmarks/README.md, "The lockstep bridge's tick".) Liveliness changes (rare)
+always come through a callback.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import queue
 import threading
+import time
 from typing import Iterable, NamedTuple, Optional, Protocol
 
 from swarm.runtime.keys import BRIDGE, Keys
@@ -21,6 +26,7 @@ from swarm.runtime.wake_queue import WakeQueue
 
 CMD_QUEUE = 1 << 16
 STATUS_QUEUE = 1 << 12
+ALARM_POLL_S = 0.05  # how often the wait alarm looks (`WaitAlarm`)
 
 
 class BridgeBus(Protocol):
@@ -88,7 +94,8 @@ class Senders:
 class Arrivals:
     """Lockstep commands in arrival order, filled on a zenoh thread (`add`), taken by the
     bridge loop (`take`, `wait`): the loop wakes once per wait, when as many have arrived
-    as it waits for, not once per command."""
+    as it waits for, not once per command. The ROS 2 face's (sim_bridge/ros2_bus.py),
+    which decodes each command on that thread; the JSON bus waits on zenoh's FIFO."""
 
     def __init__(self):
         self._items: list = []
@@ -131,6 +138,67 @@ class Arrivals:
                 self._wake.get_nowait()
             except queue.Empty:
                 return out
+
+
+class WaitAlarm:
+    """Wakes a bridge loop blocked on its command FIFO once its wait's deadline has passed:
+    a thread that looks every `ALARM_POLL_S` (or at the deadline, if sooner) and then puts
+    one sample on a key only this session hears (`publisher`, session-local), which the
+    FIFO hands the loop like a command. The loop sets a deadline before it blocks and
+    clears it after (`set`); nothing else passes between them, so a tick costs the alarm
+    nothing: it wakes about twenty times a second, whatever the tick rate."""
+
+    def __init__(self, publisher):
+        self._publisher = publisher
+        # what it puts: anyone else's sample on that key (a rogue publisher's) is no alarm,
+        # and is counted foreign as before
+        self._word = os.urandom(8)
+        self._deadline: Optional[tuple[int, float]] = None  # (wait number, monotonic s)
+        self._waits = 0
+        self._closed = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+
+    def set(self, deadline: Optional[float]) -> None:
+        """The current wait's deadline (None: no wait)."""
+        if deadline is None:
+            self._deadline = None
+            return
+        self._waits += 1
+        self._deadline = (self._waits, deadline)  # one assignment: the thread sees both or neither
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="wait-alarm", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        rung = 0  # the wait last woken: each at most once
+        pause = ALARM_POLL_S
+        while not self._closed.wait(pause):
+            pause = ALARM_POLL_S
+            current = self._deadline
+            if current is None or current[0] == rung:
+                continue
+            left = current[1] - time.monotonic()
+            if left > 0:
+                pause = min(left, ALARM_POLL_S)
+                continue
+            rung = current[0]
+            try:
+                self._publisher.put(self._word)
+            except Exception:  # closing: the loop is gone or going
+                return
+
+    def rang(self, sample) -> bool:
+        """Whether `sample` (on the alarm's key) is this alarm's."""
+        return sample.payload.to_bytes() == self._word
+
+    def close(self) -> None:
+        self._closed.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        try:
+            self._publisher.undeclare()
+        except Exception:  # already undeclared with its session
+            pass
 
 
 def drain(items: queue.SimpleQueue) -> list:
@@ -185,16 +253,22 @@ class ZenohBridgeBus:
             keys.state, congestion_control=zenoh.CongestionControl.DROP
         )
 
-        self._arrivals = Arrivals()  # lockstep: commands in arrival order
+        # Commands wait in a FIFO that zenoh's receive thread fills with no Python on it. In
+        # lockstep the bridge loop itself blocks on it (`wait_cmds`): each command wakes the
+        # loop directly, with no Python thread between them (a callback's thread took the GIL
+        # once per command and then had to wake the loop: one more thread hop on every
+        # tick's critical path). A local alarm wakes the loop when a wait's time is up.
+        self._cmds = session.declare_subscriber(
+            keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE)
+        )
+        self._alarm = None
         if lockstep:
-            # On the thread zenoh-python starts for this subscriber: Python code on zenoh's
-            # receive thread (indirect=False) would pay for taking the GIL from a thread
-            # Python does not know, once per command, which costs more CPU than the hop.
-            self._cmds = session.declare_subscriber(keys.every_cmd, self._on_cmd)
-        else:
-            self._cmds = session.declare_subscriber(
-                keys.every_cmd, zenoh.handlers.FifoChannel(CMD_QUEUE)
+            self._alarm = WaitAlarm(
+                session.declare_publisher(
+                    keys.cmd(BRIDGE), allowed_destination=zenoh.Locality.SESSION_LOCAL
+                )
             )
+            self._alarm_key = keys.cmd(BRIDGE)
         self._statuses = session.declare_subscriber(
             keys.every_status, zenoh.handlers.FifoChannel(STATUS_QUEUE)
         )
@@ -217,11 +291,6 @@ class ZenohBridgeBus:
 
     def _agent(self, sample) -> Optional[int]:
         return self._senders.of(str(sample.key_expr))
-
-    def _on_cmd(self, sample) -> None:
-        agent = self._agent(sample)
-        if agent is not None:
-            self._arrivals.add((agent, received(sample.payload)))
 
     def _on_liveliness(self, sample) -> None:
         key = str(sample.key_expr)
@@ -264,12 +333,46 @@ class ZenohBridgeBus:
     def take_cmds(self) -> list[tuple[int, bytes]]:
         if not self.lockstep:
             return self._drain(self._cmds)
-        return self._arrivals.take()
+        out = []
+        while True:
+            sample = self._cmds.try_recv()
+            if sample is None:
+                return out
+            key = str(sample.key_expr)
+            if key == self._alarm_key and self._alarm.rang(sample):
+                continue  # an alarm of a wait that is over
+            agent = self._senders.of(key)
+            if agent is not None:
+                out.append((agent, received(sample.payload)))
 
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
+        """As `BridgeBus.wait_cmds`; a wait with too few ends on its alarm, up to
+        `ALARM_POLL_S` after `timeout`."""
         if not self.lockstep:
             raise RuntimeError("wait_cmds is for lockstep mode")
-        return self._arrivals.wait(count, timeout)
+        cmds, senders, alarm_key, alarm = self._cmds, self._senders, self._alarm_key, self._alarm
+        out: list[tuple[int, bytes]] = []
+        deadline = time.monotonic() + timeout
+        armed = False
+        while len(out) < count:
+            sample = cmds.try_recv()
+            if sample is None:
+                if not armed:
+                    armed = True
+                    alarm.set(deadline)
+                sample = cmds.recv()  # until a command or the alarm comes
+            key = str(sample.key_expr)
+            if key != alarm_key or not alarm.rang(sample):  # else the alarm, maybe an old one
+                agent = senders.of(key)
+                if agent is not None:
+                    out.append((agent, received(sample.payload)))
+                    continue
+            # nothing the tick waits for: a flood of foreign samples ends the wait on time too
+            if time.monotonic() >= deadline:
+                break
+        if armed:
+            alarm.set(None)
+        return out
 
     def take_statuses(self) -> list[tuple[int, bytes]]:
         return self._drain(self._statuses)
@@ -278,6 +381,8 @@ class ZenohBridgeBus:
         return drain(self._live_queue)
 
     def close(self) -> None:
+        if self._alarm is not None:
+            self._alarm.close()
         entities = [
             self._token,
             self._liveliness,
