@@ -338,19 +338,25 @@ class ZenohBridgeBus:
             sample = self._cmds.try_recv()
             if sample is None:
                 return out
-            key = str(sample.key_expr)
-            if key == self._alarm_key and self._alarm.rang(sample):
-                continue  # an alarm of a wait that is over
-            agent = self._senders.of(key)
-            if agent is not None:
-                out.append((agent, received(sample.payload)))
+            command = self._command(sample)
+            if command is not None:
+                out.append(command)
+
+    def _command(self, sample) -> Optional[tuple[int, bytes]]:
+        """Lockstep: (agent, its command) of a sample on the command FIFO; None for an alarm
+        (this wait's or an old one's) and for a sample on no agent's key (counted foreign)."""
+        key = str(sample.key_expr)
+        if key == self._alarm_key and self._alarm.rang(sample):
+            return None
+        agent = self._senders.of(key)
+        return None if agent is None else (agent, received(sample.payload))
 
     def wait_cmds(self, count: int, timeout: float) -> list[tuple[int, bytes]]:
         """As `BridgeBus.wait_cmds`; a wait with too few ends on its alarm, up to
         `ALARM_POLL_S` after `timeout`."""
         if not self.lockstep:
             raise RuntimeError("wait_cmds is for lockstep mode")
-        cmds, senders, alarm_key, alarm = self._cmds, self._senders, self._alarm_key, self._alarm
+        cmds, command_of, alarm = self._cmds, self._command, self._alarm
         out: list[tuple[int, bytes]] = []
         deadline = time.monotonic() + timeout
         armed = False
@@ -361,12 +367,10 @@ class ZenohBridgeBus:
                     armed = True
                     alarm.set(deadline)
                 sample = cmds.recv()  # until a command or the alarm comes
-            key = str(sample.key_expr)
-            if key != alarm_key or not alarm.rang(sample):  # else the alarm, maybe an old one
-                agent = senders.of(key)
-                if agent is not None:
-                    out.append((agent, received(sample.payload)))
-                    continue
+            command = command_of(sample)
+            if command is not None:
+                out.append(command)
+                continue
             # nothing the tick waits for: a flood of foreign samples ends the wait on time too
             if time.monotonic() >= deadline:
                 break
