@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 import harness
+from lockstep_compare import assert_same_states
 from swarm.tools.launch import agent_fork
 
 PAPER = harness.CONFIGS / "paper-fig1.yaml"
@@ -118,7 +119,7 @@ def test_forked_agents_are_processes_of_their_own_and_run_as_spawned_ones_to_the
     names = {name for _pid, name, *_ in _agents_of(spawned_up, 10).values()}
     assert not any(name.startswith("swarm agent") for name in names), names
     assert spawned_up.wait(180) == 0, spawned_up.stderr
-    assert _states(spawned_record) == forked
+    assert_same_states(spawned_record, forked_record, "spawned against forked agents")
     assert harness.wait_for(lambda: harness.leftovers() == [], 10), harness.leftovers()
 
 

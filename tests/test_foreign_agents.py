@@ -11,6 +11,7 @@ import pytest
 
 import harness
 from harness import CONFIGS, ROOT
+from lockstep_compare import assert_same_states
 from swarm.tools.launch.foreign_agents import ForeignAgents
 
 PAPER = CONFIGS / "paper-fig1.yaml"
@@ -92,7 +93,7 @@ def test_the_paper_formation_with_agents_4_to_6_as_minimal_agents_converges_as_w
         "up", PAPER, "--lockstep", "--until-converged", "--record", ours, "--json", timeout=150
     )
     assert result.returncode == 0, result.stderr
-    assert state_bytes(record) == state_bytes(ours)
+    assert_same_states(record, ours, "minimal agents 4-6 against ours")
 
 
 def state_bytes(path) -> list[tuple[int, bytes]]:

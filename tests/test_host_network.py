@@ -17,6 +17,7 @@ import pytest
 
 import harness
 from harness import CONFIGS
+from lockstep_compare import assert_same_states
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -172,8 +173,8 @@ def test_a_lockstep_run_with_hosted_agents_records_the_same_states_as_one_proces
         )  # its own status arrived
     same = ("converged", "convergence_time", "final_max_edge_error", "flips", "duration")
     assert {k: verdict[k] for k in same} == {k: alone[k] for k in same}
-    states = state_bytes(mixed)
-    assert len(states) > 50 and states == state_bytes(reference)
+    states = assert_same_states(mixed, reference, "hosted against one process per agent")
+    assert len(states) > 50
 
     keys, tokens = expected_bus(10)
     assert observer.keys == keys

@@ -10,9 +10,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_foreign_agents import state_bytes
 
 import harness
+from lockstep_compare import assert_same_states
 
 pytest.importorskip("rosbags")
 pytestmark = pytest.mark.network
@@ -67,7 +67,7 @@ def test_a_ros2_lockstep_run_records_the_json_runs_state_and_its_cdr(tmp_path):
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout.strip().splitlines()[-1])["converged"]
     assert run_up(*common, "--record", ours).returncode == 0
-    assert state_bytes(ros) == state_bytes(ours)
+    assert_same_states(ros, ours, "ROS 2 agents against ours")
 
     recorded = messages(ros, "/")
     store = get_typestore(Stores.EMPTY)
@@ -108,7 +108,7 @@ def test_an_agent_written_with_zenoh_ros2_sdk_takes_agents_4_to_6(tmp_path):
         row = verdict["per_agent"][agent]
         assert row["alive"] and row["deaths"] == 0 and row["malformed"] == 0
     assert run_up(*common, "--record", ours).returncode == 0
-    assert state_bytes(record) == state_bytes(ours)
+    assert_same_states(record, ours, "ROS 2 agents against ours")
 
 
 DISCOVER = """

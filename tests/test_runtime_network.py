@@ -12,6 +12,7 @@ import pytest
 
 import harness
 from harness import CONFIGS
+from lockstep_compare import anomalies, assert_same_states
 
 pytestmark = pytest.mark.network
 
@@ -42,16 +43,6 @@ def messages(path, topic_prefix: str):
         for _schema, channel, message in make_reader(handle).iter_messages():
             if channel.topic.startswith(topic_prefix):
                 yield channel.topic, message.log_time, json.loads(message.data)
-
-
-def state_bytes(path) -> list[tuple[int, bytes]]:
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as handle:
-        return [
-            (m.log_time, bytes(m.data))
-            for _s, c, m in make_reader(handle).iter_messages(topics=["/state"])
-        ]
 
 
 @pytest.fixture(scope="module")
@@ -87,14 +78,17 @@ def test_the_paper_formation_converges_in_lockstep_with_every_agent_answering_ev
             agent
         )  # none at the final tick
         assert row["dropped"] == row["malformed"] == row["stale_ticks"] == 0, agent
+    # and in both runs every answer was computed from its own tick's measurement, no agent
+    # died or joined late, none spent a tick without a fresh measurement
+    for _code, _verdict, _stderr, path in lockstep_paper:
+        assert anomalies(path) == [], path.name
 
 
 @pytest.mark.timeout(120)
 def test_two_lockstep_runs_with_one_seed_record_bit_identical_states(lockstep_paper):
     (_, first, _, path_a), (_, second, _, path_b) = lockstep_paper
-    states_a, states_b = state_bytes(path_a), state_bytes(path_b)
-    assert len(states_a) > 100
-    assert states_a == states_b
+    states = assert_same_states(path_a, path_b, "two runs of seed 5")
+    assert len(states) > 100
     assert {k: first[k] for k in SAME_VERDICT} == {k: second[k] for k in SAME_VERDICT}
     assert first["run"] != second["run"]  # two separate runs, separate keys
 
