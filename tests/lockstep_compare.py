@@ -33,12 +33,16 @@ def anomalies(path) -> list[str]:
     from mcap.reader import make_reader
 
     events, older, waiting = [], [], {}
+    started = False  # the agents up before the start joined before its event, at t = 0
     with open(path, "rb") as handle:
         for _s, channel, message in make_reader(handle).iter_messages(log_time_order=False):
             topic = channel.topic
             if topic == "/events":
                 event = json.loads(message.data)
-                if event.get("kind") in ("died", "joined") and event.get("t", 0) > 0:
+                started = started or event.get("kind") == "start"
+                # after it, even at t = 0: an agent that joined while tick 0 was out was not
+                # measured at tick 0 (a run one tick late for it)
+                if event.get("kind") in ("died", "joined") and (started or event["t"] > 0):
                     events.append(f"{event['kind']} {event.get('agent')} at t={event['t']}")
             elif topic.endswith("/cmd"):
                 cmd = json.loads(message.data)

@@ -39,6 +39,8 @@ def test_a_recordings_deaths_and_answers_from_older_measurements_are_named(tmp_p
     rec = Recorder(path, {"run": "odd", "mode": "lockstep"}, formation)
     p = formation.initial_positions()[0]
     rec.event({"t": 0.0, "kind": "joined", "agent": 1}, 0.0)  # at the start: not an anomaly
+    rec.event({"t": 0.0, "kind": "start", "missing": [2]}, 0.0)
+    rec.event({"t": 0.0, "kind": "joined", "agent": 2}, 0.0)  # while tick 0 was out: one
     rec.state(0.0, p)
     for seq, sense_seq in ((0, 0), (1, 0)):
         t = seq * 0.02
@@ -48,13 +50,13 @@ def test_a_recordings_deaths_and_answers_from_older_measurements_are_named(tmp_p
     rec.state(0.04, p + np.array([0.0, 1e-9]))
     rec.close({})
     assert anomalies(path) == [
-        "1 deaths/joins (died 3 at t=0.04)",
+        "2 deaths/joins (joined 2 at t=0.0, died 3 at t=0.04)",
         "1 answers from an older measurement (2: tick 1 from 0)",
     ]
     record_synthetic_run(tmp_path / "plain.mcap", seconds=0.1)
     with pytest.raises(pytest.fail.Exception) as failure:
         assert_same_states(tmp_path / "plain.mcap", path)
     assert failure.value.msg.splitlines()[-1] == (
-        "  odd.mcap: 1 deaths/joins (died 3 at t=0.04); "
+        "  odd.mcap: 2 deaths/joins (joined 2 at t=0.0, died 3 at t=0.04); "
         "1 answers from an older measurement (2: tick 1 from 0)"
     )
