@@ -17,11 +17,36 @@ that hands each tick to every hosted agent, in one pass (agent/batch.py).
 
 from __future__ import annotations
 
+import threading
 from contextlib import ExitStack, contextmanager
 from typing import Callable, Iterator, Optional, Sequence
 
 from swarm.runtime.messages import DecodeError, decode_tick, received
 from swarm.runtime.run_config import RunConfig
+
+CLOSE_WAIT_S = 2.0  # how long a fanout's close waits for a tick still being answered
+
+
+class TickGate:
+    """Lets a subscriber's callback run until `close`, which waits (at most `timeout`) for
+    one in flight: undeclaring a subscriber does not wait for its callback, and a tick still
+    being answered on zenoh's receive thread while the buses are undeclared ended the agent
+    with `RuntimeError: Already borrowed` (its command publisher, inside a put)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._open = True
+
+    def run(self, callback, argument) -> None:
+        with self._lock:
+            if self._open:
+                callback(argument)
+
+    def close(self, timeout: float = CLOSE_WAIT_S) -> None:
+        acquired = self._lock.acquire(timeout=timeout)
+        self._open = False
+        if acquired:
+            self._lock.release()
 
 
 def tick_handler(deliver, receive_thread: bool):
@@ -52,12 +77,13 @@ class TickFanout:
         self.agents = list(agents)
         # plain agents answer in one pass: every law at once, then every command
         self._batch = LawBatch(self.agents) if batchable(self.agents) else None
+        self._gate = TickGate()
         self._subscriber = session.declare_subscriber(
             keys.clock, tick_handler(self._deliver, receive_thread)
         )
 
     def _deliver(self, sample) -> None:
-        self.deliver(received(sample.payload))
+        self._gate.run(self.deliver, received(sample.payload))
 
     def deliver(self, payload: bytes) -> None:
         """Hand one tick's payload to every agent (in one pass, where they allow it)."""
@@ -83,6 +109,7 @@ class TickFanout:
             self._subscriber.undeclare()
         except zenoh.ZError:
             pass
+        self._gate.close()  # no tick answered any more once the buses close
 
 
 def check_ids(formation, ids: Sequence[int], option: str = "--ids") -> None:
@@ -103,10 +130,13 @@ def hosted(
     lockstep: bool,
     misbehave: Optional[str] = None,
     ros2=None,
+    receive_thread: bool = False,
 ) -> Iterator[list]:
     """The agents `ids` of `formation` on `session`, under `keys`: fresh `Agent`s on fresh
     buses. On leaving: every agent's final status, then its bus undeclared.
-    `ros2`: the run's `Ros2Names`, to speak the ROS 2 face (agent/ros2_bus.py)."""
+    `ros2`: the run's `Ros2Names`, to speak the ROS 2 face (agent/ros2_bus.py).
+    `receive_thread`: they will answer lockstep ticks on zenoh's receive thread (`drive`),
+    which their buses' congestion control must allow (agent_bus.answer_congestion)."""
     from swarm.agent.agent_bus import ZenohAgentBus
     from swarm.agent.core import Agent
 
@@ -138,6 +168,8 @@ def hosted(
         direct = formation.config.exchange == "peer" and formation.config.peer_carriage == "direct"
         for agent_id in ids:
             more = {"direct_from": formation.roles[agent_id].parents} if direct else {}
+            if receive_thread:
+                more["on_receive_thread"] = True
             if ros2 is not None:
                 bus = bus_type(
                     session,
@@ -293,17 +325,21 @@ def main(
         if session is None:
             return
         stack.callback(session.close)
-        agents = stack.enter_context(
-            hosted(session, keys, formation, ids, lockstep, misbehave, ros2=names)
-        )
-        if on_connected is not None:
-            on_connected()
         # a lone agent's process runs zenoh on one network thread (above), and ticks on it;
         # not a misbehaving one, which may stall in its tick (the thread also keeps the
         # session alive)
+        receive_thread = len(ids) == 1 and not misbehave
+        agents = stack.enter_context(
+            hosted(
+                session, keys, formation, ids, lockstep, misbehave, ros2=names,
+                receive_thread=receive_thread,
+            )
+        )  # fmt: skip
+        if on_connected is not None:
+            on_connected()
         drive(
             session, keys, agents, lockstep, stop, misbehave, ros2=names,
-            receive_thread=len(ids) == 1 and not misbehave,
+            receive_thread=receive_thread,
         )  # fmt: skip
 
 

@@ -93,10 +93,14 @@ class Ros2AgentBus:
         express: bool = True,
         counter=None,
         tokens_first: bool = False,
+        on_receive_thread: bool = False,
     ):
         """`tokens_first`: declare the subscriptions' tokens before their subscribers
-        (`--misbehave token-first`, agent/misbehave.py: the handshake done wrong)."""
+        (`--misbehave token-first`, agent/misbehave.py: the handshake done wrong).
+        `on_receive_thread`: it answers lockstep ticks there (agent_bus.answer_congestion)."""
         import zenoh
+
+        from swarm.agent.agent_bus import answer_congestion
 
         self._session = session
         self.agent_id = agent_id
@@ -108,7 +112,7 @@ class Ros2AgentBus:
         self._announced = False
         if tokens_first:
             self.announce()
-        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        congestion = answer_congestion(zenoh, lockstep, on_receive_thread)
         self._slot: Optional[tuple[bytes, float]] = None
         self._slot_lock = threading.Lock()
         self._notify: Optional[Callable[[], None]] = None
@@ -193,7 +197,7 @@ class Ros2AgentBus:
         for entity in (self._sense, self._cmd, self._status):
             try:
                 entity.undeclare()
-            except self._zerror:
+            except (self._zerror, RuntimeError):  # as agent_bus.ZenohAgentBus.close
                 pass
 
 
@@ -206,13 +210,17 @@ class Ros2TickFanout:
     ):
         self.agents = list(agents)
         self.rate_hz = rate_hz
-        from swarm.agent.driver import tick_handler
+        from swarm.agent.driver import TickGate, tick_handler
 
+        self._gate = TickGate()
         self._subscriber = session.declare_subscriber(
             names.clock_key, tick_handler(self._deliver, receive_thread)
         )
 
     def _deliver(self, sample) -> None:
+        self._gate.run(self._answer, sample)
+
+    def _answer(self, sample) -> None:
         payload = tick_of(sample.payload.to_bytes(), self.rate_hz)
         for agent in self.agents:
             agent.on_tick(payload)
@@ -224,3 +232,4 @@ class Ros2TickFanout:
             self._subscriber.undeclare()
         except zenoh.ZError:
             pass
+        self._gate.close()  # no tick answered any more once the buses close

@@ -545,3 +545,44 @@ def test_of_two_measurements_before_a_lockstep_tick_the_agent_keeps_the_higher_s
             bus.deliver_sense(encode_sense(seq, seq * 0.02, {1: (1.0 + seq, 0.0)}))
         bus.deliver_tick(encode_tick(tick, tick * 0.02))
         assert bus.cmds[-1].sense_seq == tick
+
+
+def test_a_tick_fanouts_gate_waits_for_the_tick_in_flight_and_lets_none_through_after():
+    import threading
+    import time
+
+    from swarm.agent.driver import TickGate
+
+    gate, answered, inside = TickGate(), [], threading.Event()
+
+    def slow(tick):  # a tick answered on zenoh's receive thread while the process stops
+        inside.set()
+        time.sleep(0.2)
+        answered.append(tick)
+
+    worker = threading.Thread(target=gate.run, args=(slow, 1))
+    worker.start()
+    inside.wait(5)
+    began = time.monotonic()
+    gate.close()  # the buses are undeclared only after this: none is in use any more
+    assert answered == [1] and time.monotonic() - began >= 0.1
+    gate.run(answered.append, 2)  # a tick after the close is not answered
+    assert answered == [1]
+    worker.join()
+    stuck = TickGate()
+    stuck._lock.acquire()  # a callback that never returns: the close still ends
+    began = time.monotonic()
+    stuck.close(timeout=0.1)
+    assert time.monotonic() - began < 1.0
+
+
+def test_answers_put_on_the_receive_thread_drop_rather_than_block_when_the_queue_is_full():
+    import zenoh
+
+    from swarm.agent.agent_bus import answer_congestion
+
+    block, drop = zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
+    assert answer_congestion(zenoh, lockstep=True) == block  # hosts: their own tick thread
+    # a lone agent's receive thread also sends: a blocked put there would wait for ever
+    assert answer_congestion(zenoh, lockstep=True, on_receive_thread=True) == drop
+    assert answer_congestion(zenoh, lockstep=False) == drop
