@@ -31,12 +31,16 @@ def tick_handler(deliver, receive_thread: bool):
     tick; its blocking puts there wait only if the send queue is full, and with one or
     two messages a tick in flight it never is. Else (hosts, the pool): on the thread
     zenoh-python starts for the subscriber, so that the receive thread goes on filling
-    the other agents' rings while they compute (benchmarks/README.md, "Lockstep speed")."""
+    the other agents' rings while they compute (benchmarks/README.md, "Lockstep speed").
+    On the receive thread, the callback keeps that thread's Python state from one tick to
+    the next (runtime/thread_state.py), rather than zenoh-python building a new one each."""
     if not receive_thread:
         return deliver
     import zenoh
 
-    return zenoh.handlers.Callback(deliver, indirect=False)
+    from swarm.runtime.thread_state import kept
+
+    return zenoh.handlers.Callback(kept(deliver), indirect=False)
 
 
 class TickFanout:

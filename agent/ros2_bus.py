@@ -35,6 +35,7 @@ from swarm.runtime.messages import (
 )
 from swarm.runtime.ros2_face import Ros2Names, Ros2Node
 from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, TWIST
+from swarm.runtime.thread_state import keep_thread_state
 
 NODE_NAME = "swarm_agent"
 
@@ -152,6 +153,7 @@ class Ros2AgentBus:
     _sense_of = staticmethod(sense_of)  # the payload as the agent takes it
 
     def _arrived(self, sample) -> None:  # on zenoh's thread
+        keep_thread_state()  # its Python state, from one measurement to the next
         item = (sample.payload.to_bytes(), time.monotonic())
         with self._slot_lock:
             self._slot = item

@@ -27,8 +27,8 @@ from swarm.tools.bench.settings import paper_config
 TICKS = os.sysconf("SC_CLK_TCK")
 
 
-def thread_cpu(pid: int) -> dict[str, tuple[str, float]]:
-    """tid -> (its name, user + system CPU seconds so far)."""
+def thread_cpu(pid: int, part: slice = slice(11, 13)) -> dict[str, tuple[str, float]]:
+    """tid -> (its name, CPU seconds so far: user + system, or the `part` of them)."""
     out = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
@@ -38,7 +38,7 @@ def thread_cpu(pid: int) -> dict[str, tuple[str, float]]:
             continue  # ended since the listing
         name = stat[stat.index("(") + 1 : stat.rindex(")")]
         fields = stat[stat.rindex(")") + 2 :].split()
-        out[tid] = (name, (int(fields[11]) + int(fields[12])) / TICKS)
+        out[tid] = (name, sum(int(field) for field in fields[part]) / TICKS)
     return out
 
 
@@ -57,6 +57,17 @@ def process_cpu(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS
 
 
+def _agent_threads(processes) -> dict[str, tuple[float, float]]:
+    """Thread name -> (user, system) CPU seconds so far, summed over the agent processes."""
+    out: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0])
+    for process in processes:
+        pid = process.pid
+        for i, part in enumerate((slice(11, 12), slice(12, 13))):
+            for tid, (name, cpu) in thread_cpu(pid, part).items():
+                out["main" if tid == str(pid) else name][i] += cpu
+    return {name: (user, system) for name, (user, system) in out.items()}
+
+
 def run(seconds: float, window: float) -> dict:
     config = with_overrides(paper_config(), rate_hz=100.0, plant_hz=200.0)
     with Processes() as procs:
@@ -70,9 +81,11 @@ def run(seconds: float, window: float) -> dict:
         time.sleep(0.3)  # past the start
         t0, cpu0, switches0 = time.monotonic(), thread_cpu(pid), voluntary_switches(pid, str(pid))
         agents0 = sum(process_cpu(p.pid) for p in agents.values())
+        agent_threads0 = _agent_threads(agents.values())
         time.sleep(window)
         t1, cpu1, switches1 = time.monotonic(), thread_cpu(pid), voluntary_switches(pid, str(pid))
         agents1 = sum(process_cpu(p.pid) for p in agents.values())
+        agent_threads1 = _agent_threads(agents.values())
         finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
         procs.stop(agents.values())
         _, verdict = bridge.wait_event(bridge_events.Verdict, timeout=30)
@@ -93,6 +106,21 @@ def run(seconds: float, window: float) -> dict:
             if cpu > 0
         },
         "agents_us_per_tick": round((agents1 - agents0) / ticks * 1e6),
+        # each agent's CPU a tick by thread ("main": its Python main thread), user / system
+        "agent_threads_us_per_tick": {
+            name: [
+                round(
+                    (agent_threads1[name][i] - agent_threads0.get(name, (0, 0))[i])
+                    / ticks
+                    / len(agents)
+                    * 1e6,
+                    1,
+                )
+                for i in (0, 1)
+            ]
+            for name in sorted(agent_threads1, key=lambda n: -sum(agent_threads1[n]))
+            if sum(agent_threads1[name]) > sum(agent_threads0.get(name, (0, 0)))
+        },
         "main_voluntary_switches_per_tick": round((switches1 - switches0) / ticks, 2),
         "tick_exchange_us": {k: exchange.get(k) for k in ("p50", "p99")},
         "load_1min": os.getloadavg()[0],
