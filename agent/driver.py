@@ -53,8 +53,8 @@ def tick_handler(deliver, receive_thread: bool):
     """How a process takes the bridge's ticks. `receive_thread` (a lone agent's process,
     `main`): on zenoh's receive thread (`indirect=False`), which with that process's one
     network thread (`runtime.session.use_one_network_thread`) wakes no other thread per
-    tick; its blocking puts there wait only if the send queue is full, and with one or
-    two messages a tick in flight it never is. Else (hosts, the pool): on the thread
+    tick; its puts there drop rather than block on a full send queue, which only a backlog
+    of missed ticks fills (agent_bus.answer_congestion). Else (hosts, the pool): on the thread
     zenoh-python starts for the subscriber, so that the receive thread goes on filling
     the other agents' rings while they compute (benchmarks/README.md, "Lockstep speed").
     On the receive thread, the callback keeps that thread's Python state from one tick to
