@@ -153,6 +153,11 @@ def decode_done(payload: bytes) -> Done:
 
 
 WAKE = None  # put in an inbox by whoever sets its `stop` (a signal handler may: no lock)
+# How often a member waiting for its next run looks at `stop` by itself. A stop signal
+# taken by a thread other than the main one (Python runs the handler on the main thread,
+# once that wakes) puts no WAKE until then: at 0.2 s, a warm pool's end came up to 0.2 s
+# late now and then, and the sweep with it (benchmarks/README.md, "A sweep's end").
+POLL_S = 0.02
 
 
 def requests(inbox, stop, on_bad: Callable[[PoolMessageError], None]) -> Iterator[RunRequest]:
@@ -161,7 +166,7 @@ def requests(inbox, stop, on_bad: Callable[[PoolMessageError], None]) -> Iterato
     ends a member. Put `WAKE` in the inbox after setting `stop` to end at once."""
     while not stop.is_set():
         try:
-            payload = inbox.get(timeout=0.2)
+            payload = inbox.get(timeout=POLL_S)
         except queue.Empty:
             continue
         if payload is WAKE or stop.is_set():

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import threading
 import time
 from typing import Callable, Literal, Optional
@@ -183,9 +184,34 @@ def use_one_network_thread() -> None:
 
 def open_session(config: zenoh.Config) -> zenoh.Session:
     try:
-        return zenoh.open(config)
+        return _open(config)
     except zenoh.ZError as error:
         raise TransportError(zenoh_error_text(error)) from None
+
+
+# The signals that stop our processes (runtime/signals.py), kept from zenoh's threads.
+_STOP_SIGNALS = frozenset(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM") if hasattr(signal, name)
+)
+
+
+def _open(config: zenoh.Config) -> zenoh.Session:
+    """`zenoh.open` with SIGINT and SIGTERM blocked in this thread meanwhile, so that the
+    threads zenoh starts (its runtime, its links, zenoh-python's callback thread) inherit
+    the mask and never take a stop signal meant for the process: the kernel then hands
+    it to a thread of ours, the main thread as a rule, whose handler runs at once. Taken
+    by a zenoh thread, it ran only once the main thread woke by itself: a warm pool's
+    member, waiting 0.2 s at a time for its next run, ended up to 0.2 s late, and the
+    sweep with it (benchmarks/README.md, "A sweep's end"). A signal that comes while the
+    mask is up waits until `zenoh.open` returns, when it would have been handled anyway
+    (Python runs handlers between bytecodes, not inside zenoh's call)."""
+    if not _STOP_SIGNALS or not hasattr(signal, "pthread_sigmask"):
+        return zenoh.open(config)
+    kept = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        return zenoh.open(config)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, kept)
 
 
 def open_with_retry(
@@ -242,7 +268,7 @@ class _OpenAttempt:
 
     def _open(self, config: zenoh.Config) -> None:
         try:
-            session = zenoh.open(config)
+            session = _open(config)
         except BaseException as error:  # handed to the caller's thread
             self.error = error
         else:

@@ -11,7 +11,7 @@ import threading
 import time
 
 from swarm.agent.pool_agent import EitherStop, RunStop
-from swarm.runtime.pool_messages import WAKE, RunRequest, encode_request, requests
+from swarm.runtime.pool_messages import POLL_S, WAKE, RunRequest, encode_request, requests
 from swarm.runtime.signals import StopFlag, on_stop_signals
 
 
@@ -36,7 +36,7 @@ def test_a_stop_ends_the_wait_for_run_requests_at_once_not_at_the_next_timeout()
     served = []
     for got in requests(inbox, stop, bad.append):
         served.append(got)
-        threading.Timer(0.05, stop_now).start()  # while the loop waits (0.2 s at a time)
+        threading.Timer(0.05, stop_now).start()  # while the loop waits (POLL_S at a time)
         started = time.monotonic()
     waited = time.monotonic() - started
     assert served == [request] and len(bad) == 1
@@ -53,6 +53,16 @@ def test_a_signal_ends_the_wait_for_run_requests():
     finally:
         restore()
     assert time.monotonic() - started < 2.0
+
+
+def test_a_stop_without_its_wake_still_ends_the_wait_within_a_poll():
+    """A signal taken by a thread other than the main one runs the member's handler only
+    once the main thread wakes by itself: that takes one POLL_S at most, not 0.2 s."""
+    inbox, stop, _ = _member_inbox()
+    threading.Timer(0.05, stop.set).start()  # no WAKE: as if nobody ran the handler yet
+    started = time.monotonic()
+    assert list(requests(inbox, stop, lambda error: None)) == []
+    assert time.monotonic() - started < 0.05 + POLL_S + 0.1
 
 
 def test_an_agent_members_wait_in_a_run_ends_when_the_run_ends_not_a_poll_later():

@@ -321,3 +321,46 @@ def test_zenoh_config_on_the_command_line_leaves_the_configs_unset_transport_fie
     laid = overlay(config, zenoh_config_file=str(tmp_path / "z.json5"))
     assert laid.transport.config_file == str(tmp_path / "z.json5")
     assert "mode" not in laid.transport.model_fields_set
+
+
+@pytest.mark.network
+def test_zenohs_threads_never_take_a_stop_signal_meant_for_the_process():
+    """Sessions opened by `open_session` and `open_with_retry` (on its helper thread) start
+    zenoh's threads with SIGINT and SIGTERM blocked, so a stop signal reaches the main
+    thread, whose handler runs at once (a warm pool's member ended up to 0.2 s late when a
+    zenoh thread took it). The main thread's own mask is as it was."""
+    import subprocess
+    import sys
+
+    script = (
+        "import os, signal\n"
+        "from swarm.runtime.run_config import TransportConfig\n"
+        "from swarm.runtime.session import (bound_endpoints, loopback_first, open_session,\n"
+        "    open_with_retry, zenoh_config)\n"
+        "bridge = open_session(zenoh_config(TransportConfig(), 'bridge'))\n"
+        "endpoint = loopback_first(bound_endpoints(bridge))\n"
+        "client = open_with_retry(zenoh_config(TransportConfig(), 'agent', connect=[endpoint]), 10)\n"
+        "stop = (1 << (signal.SIGINT - 1)) | (1 << (signal.SIGTERM - 1))\n"
+        "for task in sorted(os.listdir('/proc/self/task')):\n"
+        "    try:\n"
+        "        status = open(f'/proc/self/task/{task}/status').read()\n"
+        "        name = open(f'/proc/self/task/{task}/comm').read().strip()\n"
+        "    except FileNotFoundError:  # a thread that ended meanwhile (zenoh-open's)\n"
+        "        continue\n"
+        "    blocked = int(status.split('SigBlk:')[1].split()[0], 16) & stop == stop\n"
+        "    print(name, 'main' if int(task) == os.getpid() else 'thread', blocked)\n"
+        "client.close()\n"
+        "bridge.close()\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        start_new_session=True,
+    )
+    assert done.returncode == 0, done.stderr
+    rows = [line.split() for line in done.stdout.splitlines()]
+    assert [blocked for _, which, blocked in rows if which == "main"] == ["False"]
+    zenohs = [(name, blocked) for name, which, blocked in rows if "-" in name]
+    assert zenohs and all(blocked == "True" for _, blocked in zenohs), zenohs
