@@ -72,6 +72,7 @@ POOL_MODULES = (
     "numpy.random",
     "numpy.ma",
     "email.parser",
+    "swarm.agent.batch",  # and each agent (driver.TickFanout's one pass)
 )
 POOL_OPTIONAL_MODULES = ("zstandard",)  # the recording's compressor, where installed
 

@@ -12,6 +12,7 @@ pool cannot take (another set of agent ids, another transport) runs the fresh wa
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import json
 import os
@@ -159,6 +160,7 @@ class Pool:
         self.transport = config.transport
         self.members: dict[str, _Member] = {}
         self.present: set[str] = set()  # members whose liveliness token is up
+        self._presence = threading.Event()  # set when `present` changes
         self.done: queue.SimpleQueue = queue.SimpleQueue()
         self.session = None
         self.healthy = True
@@ -219,14 +221,19 @@ class Pool:
         self.drain()
         endpoint = self._endpoint(self.members["bridge"], deadline)
         self._connect(endpoint)
-        while set(self.members) - self.present:
+        while True:
+            self._presence.clear()
+            if not set(self.members) - self.present:
+                return
             dead = self._dead()
             if dead:
                 raise PoolError(f"could not start: {dead}")
             if time.monotonic() > deadline:
                 missing = ", ".join(sorted(set(self.members) - self.present))
                 raise PoolError(f"could not start: {missing} not listening after {timeout:g} s")
-            time.sleep(0.02)
+            # woken by the last token (a 20 ms sleep had the first run start 10 ms late
+            # on average), still polled for a member's death
+            self._presence.wait(0.02)
 
     def drain(self) -> None:
         """Read the members' stderr from now on (threads)."""
@@ -277,6 +284,7 @@ class Pool:
                 self.present.add(name)
             else:
                 self.present.discard(name)
+            self._presence.set()
 
         self._run = self.session.declare_publisher(self.keys.run)
         self._reset = self.session.declare_publisher(self.keys.reset)
@@ -413,9 +421,10 @@ class PoolRunner:
             return
         if not _survives_json(config, request.config):
             return
-        fork = agent_fork.wanted() and agent_fork.warm(
-            modules=agent_fork.POOL_MODULES, optional=agent_fork.POOL_OPTIONAL_MODULES
-        )
+        with _collected_once():
+            fork = agent_fork.wanted() and agent_fork.warm(
+                modules=agent_fork.POOL_MODULES, optional=agent_fork.POOL_OPTIONAL_MODULES
+            )
         pools = []  # busy while they start: close() stops them, on an interrupt too
         try:
             for _ in range(count):
@@ -523,6 +532,25 @@ class PoolRunner:
             pool.close()
 
     kill_all = close  # what `Sweep.run` calls on an interrupt
+
+
+@contextlib.contextmanager
+def _collected_once():
+    """No collection while the members' modules are imported; then what this process
+    holds is frozen (`gc.freeze`), as each forked member freezes it too. The imports
+    allocate enough to set off a full collection of everything the sweep had built,
+    16 ms on the path to the first run (benchmarks/README.md, "A sweep's end"), for
+    nothing: modules are not garbage. Called before any thread starts (`prestart`)."""
+    import gc
+
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.freeze()
+        if enabled:
+            gc.enable()
 
 
 def _free_port() -> int:
