@@ -217,45 +217,6 @@ def test_a_sweep_refuses_a_directory_holding_another_sweep(tmp_path):
     assert "holds a sweep with other settings" in result.output and "Traceback" not in result.output
 
 
-CANCELLED = """
-import os, sys
-from swarm.tools.sweep.painter import Painter
-started = []
-start = Painter.start
-Painter.start = classmethod(lambda cls: started.append(start()) or started[-1])
-from swarm.tools.cli.main import build_app
-try:
-    build_app("sweep")(args=["sweep", *sys.argv[1:]])
-except SystemExit as stop:
-    code = stop.code
-try:
-    os.waitpid(-1, os.WNOHANG)
-    left = "a child"
-except ChildProcessError:
-    left = "no child"
-print(code, started[0] is not None, left)
-"""
-
-
-@pytest.mark.network
-@pytest.mark.slow
-def test_a_sweep_that_fails_a_check_ends_its_painter_and_leaves_no_child(tmp_path):
-    """The painter forks before the options are checked (tools/cli/cmd_sweep.py); a check
-    that fails cancels it: it ends at once and is reaped, the error is the usual line."""
-    import subprocess
-    import sys
-
-    out = str(tmp_path / "s")
-    result = subprocess.run(
-        [sys.executable, "-c", CANCELLED, TRIANGLE_YAML, "--out", out, "--drop", "0,1.5"],
-        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.split() == ["1", "True", "no", "child"]
-    assert result.stderr.strip() == "error: --drop: 1.5 must be in [0, 1]"
-    assert not Path(out).exists()
-
-
 PAINT = """
 import json, os, signal, sys
 from pathlib import Path

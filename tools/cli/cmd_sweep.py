@@ -105,56 +105,6 @@ def sweep(
     ),
 ) -> None:
     """Run the grid in parallel; write results.json, results.csv and one heatmap per K."""
-    options = dict(locals())  # every option as typer read it
-    axes = len(set_axes or []) + sum(a is not None for a in (noise, noise_rel, range_, plant_tau))
-    painter = None
-    if engine == "processes" and cluster is None and cluster_share is None and axes <= 1:
-        # heatmaps to draw at the end: the painter forks first of all, before any thread
-        # and before numpy and the config load, so that its import of matplotlib runs
-        # beside the sweep's own start rather than beside the first runs
-        # (benchmarks/README.md, "A sweep's end")
-        from swarm.tools.sweep.painter import Painter
-
-        painter = Painter.start()
-    try:
-        _sweep(painter, **options)
-    except BaseException:  # a check that failed, an interrupt: no drawing after all
-        if painter is not None:
-            painter.cancel()
-        raise
-
-
-def _sweep(
-    painter,
-    *,
-    config: Path,
-    delay_ms: str,
-    drop: str,
-    K: Optional[str],
-    repeats: int,
-    lockstep: bool,
-    duration: float,
-    jobs: int,
-    out: Path,
-    jitter_ms: float,
-    v_max: Optional[float],
-    until_converged: bool,
-    run_timeout: Optional[float],
-    progress: bool,
-    set_axes: Optional[list[str]],
-    noise: Optional[str],
-    noise_rel: Optional[str],
-    range_: Optional[str],
-    plant_tau: Optional[str],
-    tolerance: Optional[float],
-    engine: str,
-    check: int,
-    pool: bool,
-    cluster: Optional[str],
-    cluster_share: Optional[Path],
-    exchange: Optional[str],
-) -> None:
-    """`sweep`'s body, with its painter (tools/sweep/painter.py) or None."""
     from swarm.tools.sweep import grid as sweeps
 
     if engine == "processes":  # the runs compute in processes of their own, not here
@@ -228,6 +178,11 @@ def _sweep(
         return
     job.prepare()
     _mark_engine(out, engine)
+    painter = None
+    if engine == "processes" and len(axis_fields) <= 1:  # heatmaps to draw at the end
+        from swarm.tools.sweep.painter import Painter
+
+        painter = Painter.start()  # before any thread, and the sooner the better
     total = len(job.specs())
     todo = len(job.pending())
     typer.echo(

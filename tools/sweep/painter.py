@@ -4,19 +4,16 @@ starts (docs/sweeps.md, "How fast").
 matplotlib's import is about 0.5 s of CPU. Imported on a thread of the sweep's, it ran
 beside the first runs and slowed them; the sweep's own start (its config, its pool's
 imports and forks) keeps one core busy and leaves the other idle. So the sweep forks
-this child first of all, before it checks its arguments, loads numpy or the config, or
-starts any thread (forked once the arguments were checked, the child's import still ran
-beside a warm pool's first run and made it ~20 ms longer): the child imports matplotlib
-at a lower priority, then waits for the rows. When the runs are done
+this child as soon as its arguments are checked, before any thread of its own: the child
+imports matplotlib at a lower priority, then waits for the rows. When the runs are done
 the sweep sends them, the child draws and writes the PNGs (`grid.heatmaps` or
 `axes.axis_heatmaps`, the same functions the sweep would call) and answers with their
 paths. The files are those the sweep would draw itself; if the child cannot answer (it
 died, fork was refused, anything), the sweep draws in-process, as it did before, and
 reports a failure the same way.
 
-The child ends once it has answered, or at once when the sweep closes its side of the
-pipe unused (`cancel`: a sweep that stops early or fails a check; one that dies also
-sends it SIGTERM, PR_SET_PDEATHSIG).
+The child ends once it has answered, or when the sweep closes its side of the pipe
+unused (a sweep that stops early; one that dies also sends it SIGTERM, PR_SET_PDEATHSIG).
 It has a session of its own (a Ctrl-C at the terminal is the sweep's to handle) and holds
 no descriptor but its two pipes and /dev/null.
 """
@@ -36,7 +33,6 @@ NICE = 10  # the child's import yields to the runs' processes (its drawing does 
 # The child's answer is awaited this long at most; then it is killed and the sweep draws
 # in-process (a hung child must not hang the sweep). Drawing takes well under a second.
 ANSWER_TIMEOUT_S = 120.0
-CANCEL_WAIT_S = 2.0  # for a child told there is nothing to draw (it ends at once)
 
 
 class Painter:
@@ -90,7 +86,6 @@ class Painter:
             answer = b""
         finally:
             os.close(self._reply)
-            self._reply = -1
             _reap(self.pid)
         try:
             status, value = pickle.loads(answer)
@@ -103,29 +98,6 @@ class Painter:
         if self._request >= 0:
             os.close(self._request)
             self._request = -1
-
-    def cancel(self) -> None:
-        """`close()`, then wait for the child's end: it ends as soon as it reads the empty
-        request (killed if it has not within `CANCEL_WAIT_S`). For a sweep that stops
-        before its drawing, a failed check included: the painter forks before the checks."""
-        self.close()
-        if self._reply < 0:  # drawn or cancelled already: reaped
-            return
-        os.close(self._reply)
-        self._reply = -1
-        deadline = time.monotonic() + CANCEL_WAIT_S
-        while time.monotonic() < deadline:
-            try:
-                if os.waitpid(self.pid, os.WNOHANG)[0]:
-                    return
-            except ChildProcessError:
-                return
-            time.sleep(0.002)
-        try:
-            os.kill(self.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        _reap(self.pid)
 
 
 def _kinds(spare: list) -> dict[str, Callable]:
@@ -162,8 +134,8 @@ def _child(request: int, reply: int, keep: set[int]) -> None:
         )
         loader.start()  # while this thread waits for the rows
         data = _read_all(request)
-        if data:  # (none: the sweep stopped early, and this ends now, mid-import or not)
-            loader.join()
+        loader.join()
+        if data:
             kind, args = pickle.loads(data)
             try:
                 answer = ("ok", _kinds(spare)[kind](*args))
