@@ -156,7 +156,8 @@ WAKE = None  # put in an inbox by whoever sets its `stop` (a signal handler may:
 # How often a member waiting for its next run looks at `stop` by itself. A stop signal
 # taken by a thread other than the main one (Python runs the handler on the main thread,
 # once that wakes) puts no WAKE until then: at 0.2 s, a warm pool's end came up to 0.2 s
-# late now and then, and the sweep with it (benchmarks/README.md, "A sweep's end").
+# late now and then, and the sweep with it (benchmarks/README.md, "A sweep's end and a
+# warm pool's start").
 POLL_S = 0.02
 
 

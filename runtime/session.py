@@ -202,9 +202,10 @@ def _open(config: zenoh.Config) -> zenoh.Session:
     it to a thread of ours, the main thread as a rule, whose handler runs at once. Taken
     by a zenoh thread, it ran only once the main thread woke by itself: a warm pool's
     member, waiting 0.2 s at a time for its next run, ended up to 0.2 s late, and the
-    sweep with it (benchmarks/README.md, "A sweep's end"). A signal that comes while the
-    mask is up waits until `zenoh.open` returns, when it would have been handled anyway
-    (Python runs handlers between bytecodes, not inside zenoh's call)."""
+    sweep with it (benchmarks/README.md, "A sweep's end and a warm pool's start"). A
+    signal that comes while the mask is up waits until `zenoh.open` returns, when it
+    would have been handled anyway (Python runs handlers between bytecodes, not inside
+    zenoh's call)."""
     if not _STOP_SIGNALS or not hasattr(signal, "pthread_sigmask"):
         return zenoh.open(config)
     kept = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)

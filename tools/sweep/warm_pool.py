@@ -539,8 +539,9 @@ def _collected_once():
     """No collection while the members' modules are imported; then what this process
     holds is frozen (`gc.freeze`), as each forked member freezes it too. The imports
     allocate enough to set off a full collection of everything the sweep had built,
-    16 ms on the path to the first run (benchmarks/README.md, "A sweep's end"), for
-    nothing: modules are not garbage. Called before any thread starts (`prestart`)."""
+    16 ms on the path to the first run, for nothing: modules are not garbage
+    (benchmarks/README.md, "A sweep's end and a warm pool's start"). Called before any
+    thread starts (`prestart`)."""
     import gc
 
     enabled = gc.isenabled()
