@@ -13,6 +13,7 @@ from typing import Callable, Optional, Protocol
 
 from swarm.runtime.keys import Keys
 from swarm.runtime.messages import received
+from swarm.runtime.thread_state import keep_thread_state
 
 LOCKSTEP_SLOTS = 8  # measurements a lockstep agent holds between two ticks, the newest ones
 POLLED_SLOTS = 4  # a polled bus: measurements zenoh holds between two polls, the newest ones
@@ -136,6 +137,7 @@ class ZenohAgentBus:
         self._token = self._session.liveliness().declare_token(self._keys.alive(self.agent_id))
 
     def _arrived(self, sample) -> None:  # on zenoh's thread
+        keep_thread_state()  # else every arrival builds and frees a Python thread state
         item = (received(sample.payload), time.monotonic())
         with self._slot_lock:
             # counted, so that a recording can tell a measurement the network lost from one

@@ -36,7 +36,13 @@ def tick_handler(deliver, receive_thread: bool):
         return deliver
     import zenoh
 
-    return zenoh.handlers.Callback(deliver, indirect=False)
+    from swarm.runtime.thread_state import keep_thread_state
+
+    def on_receive_thread(sample) -> None:
+        keep_thread_state()  # else every tick builds and frees a Python thread state
+        deliver(sample)
+
+    return zenoh.handlers.Callback(on_receive_thread, indirect=False)
 
 
 class TickFanout:

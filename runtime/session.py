@@ -7,6 +7,7 @@ Defaults (no set-up, one machine):
   has exactly one link (no peer mesh);
 - a `swarm router` is a zenoh router listening on `tcp/127.0.0.1:7447`;
 - multicast scouting is off;
+- zenoh's shared memory is off (its watchdogs' timers cost every process CPU at rest);
 - opening a link (connect and handshake) gives up after 1 s and is retried.
 
 Listening anywhere else must be asked for (`--listen` or `transport.listen`). A
@@ -165,6 +166,13 @@ def zenoh_config(
 
     if not from_file or _unset(config, "scouting/multicast/enabled"):
         _insert(config, "scouting/multicast/enabled", False, "scouting")
+    if not from_file or _unset(config, "transport/shared_memory/enabled"):
+        # zenoh's shared memory (on by default) wakes every process's network thread about
+        # 20 times a second for its watchdogs, 0.6-0.7 ms of CPU a second: a tenth of a lone
+        # wall-clock agent's CPU at 50 Hz, in each of a hundred agents. Our messages are a
+        # few hundred bytes over loopback TCP, which it would not carry anyway (it takes
+        # payloads over 3 kB), so it is off unless a zenoh file turns it on.
+        _insert(config, "transport/shared_memory/enabled", False, "shared_memory")
     if not from_file or _unset(config, "transport/unicast/open_timeout"):
         _insert(config, "transport/unicast/open_timeout", OPEN_TIMEOUT_MS, "open_timeout")
     if transport.lowlatency and (not from_file or _unset(config, "transport/unicast/lowlatency")):

@@ -173,7 +173,8 @@ def test_an_agent_publishes_its_statistics_about_once_a_second_and_a_final_one(p
             k * 0.02 + (0.05 if k == 60 else 0.0)
         )  # one tick 50 ms late: 2 deadlines skipped
     statuses = bus.statuses
-    assert len(statuses) == 2  # after 50 and 100 ticks
+    # every 50 ticks, at agent 2's phase of the second (a run's statuses spread by id)
+    assert [status.ticks for status in statuses] == [2, 52, 102]
     agent.publish_status(final=True)
     final = bus.statuses[-1]
     assert final.final and final.id == 2 and final.ticks == 120 and final.sent == 120
