@@ -26,7 +26,7 @@ class TransportConfig(Strict):
 
     Defaults work on one machine with no set-up: the bridge listens on a free
     loopback port chosen at start, agents connect to it in client mode, and
-    multicast scouting stays off.
+    multicast scouting and zenoh's shared memory stay off.
     """
 
     mode: Literal["peer", "client"] = Field(
