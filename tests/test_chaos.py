@@ -337,8 +337,7 @@ def test_a_lockstep_agent_stopped_past_the_timeout_rejoins_after_sigcont_and_exi
     timeout, 2 s), then SIGCONT.
     Expected: it is declared dead ("no answer"); the bridge ticks on without it, so the
     ticks it missed wait on its link; once resumed it answers them and rejoins (docs/
-    protocol.md), at most once more after a second death, and the formation converges
-    after the rejoin (exit 0).
+    protocol.md), and the formation converges after the rejoin (exit 0).
     Invariant: no agent process ends with a traceback. (A lone agent answers on zenoh's
     receive thread, which also sends: answers that blocked on a full send queue there waited
     for a send that only that thread could make, and the agent never rejoined; at the end
@@ -352,15 +351,12 @@ def test_a_lockstep_agent_stopped_past_the_timeout_rejoins_after_sigcont_and_exi
     os.kill(victim, signal.SIGCONT)
     code = up.wait(70)
 
-    death, *again = events(up.record, "died", 3)
+    (death,) = events(up.record, "died", 3)
     assert death["reason"] == "no answer"
     rejoins = [e for e in events(up.record, "joined", 3) if e["t"] > death["t"]]
     assert rejoins, f"agent 3 never rejoined after dying at t = {death['t']}"
-    # it may die once more right after its rejoin: the answer to the first tick that waits
-    # for it again can be dropped while its answers to the missed ticks still fill the queue
-    assert len(again) <= 1 and len(rejoins) == 1 + len(again), (again, rejoins)
     verdict = up.verdict
-    assert verdict["per_agent"]["3"]["alive"], verdict["per_agent"]["3"]
+    assert verdict["per_agent"]["3"]["alive"] and verdict["per_agent"]["3"]["deaths"] == 1
     assert code == 0 and verdict["converged"], verdict
     assert verdict["convergence_time"] > rejoins[0]["t"]
     assert "Traceback" not in up.stderr and "Already borrowed" not in up.stderr, up.stderr[-3000:]
