@@ -19,21 +19,6 @@ LOCKSTEP_SLOTS = 8  # measurements a lockstep agent holds between two ticks, the
 POLLED_SLOTS = 4  # a polled bus: measurements zenoh holds between two polls, the newest ones
 
 
-def answer_congestion(zenoh, lockstep: bool, on_receive_thread: bool = False):
-    """The congestion control of a lockstep agent's answers (commands, broadcasts): block,
-    as the protocol asks, so that a full send queue delays an answer rather than losing it;
-    but drop where they are put on zenoh's receive thread (a lone agent, agent/driver.py's
-    `tick_handler`), which in that process also runs the sending
-    (`runtime.session.ONE_THREAD_RUNTIME`): a put blocked there waits for a send only that
-    thread can make, once the callback has returned, so dropping loses nothing a block would
-    have delivered. One tick's answers never find the queue full (a message or two a tick in
-    flight); a backlog of ticks does, the ticks a dead agent missed while stopped (SIGSTOP),
-    which it answers in one go once resumed: blocked, it never rejoined."""
-    if lockstep and not on_receive_thread:
-        return zenoh.CongestionControl.BLOCK
-    return zenoh.CongestionControl.DROP
-
-
 class AgentBus(Protocol):
     def take_sense(self) -> Optional[bytes]:
         """The newest measurement payload that arrived since the last call, or None. A bus
@@ -87,19 +72,17 @@ class ZenohAgentBus:
         express: bool = True,
         sense_key=None,
         polled: bool = False,
-        on_receive_thread: bool = False,
     ):
         """`sense_key(agent_id)`: the key its measurements come on (peer mode: `keys.loc`).
         `polled` (wall clock, a host's agents): measurements wait in zenoh's own ring until
-        the host's loop polls them (`poll`), so zenoh's receive thread runs no Python.
-        `on_receive_thread`: it answers lockstep ticks there (`answer_congestion`)."""
+        the host's loop polls them (`poll`), so zenoh's receive thread runs no Python."""
         import zenoh
 
         sense_at = (keys.sense if sense_key is None else sense_key)(agent_id)
 
         self._session = session
         self.agent_id = agent_id
-        congestion = answer_congestion(zenoh, lockstep, on_receive_thread)
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         self._slot: Optional[tuple[bytes, float]] = None
         self._slot_lock = threading.Lock()
         self._notify: Optional[Callable[[], None]] = None

@@ -84,12 +84,6 @@ class Agent:
         self.earliest = -math.inf  # wall clock: no tick before this
         self.measured_ticks = 0
         self.status_every = max(1, round(config.rate_hz))  # ticks, about one second
-        # Wall clock: the tick of each second that owes the status, by id. Every agent of a
-        # run ticks first on the same measuring, so with one phase all their statuses (and
-        # the bridge's decoding of them) fell in the same tick, once a second: the CPU of a
-        # hundred statuses on top of that tick's commands (benchmarks/README.md, "A lone
-        # agent's tick and its rest"). Lockstep keeps the tick count's own phase.
-        self.status_phase = 0 if lockstep else agent_id % self.status_every
 
         self.sense: Optional[Sense] = None
         self.seen_at = -math.inf  # wall mode: when the held measurement was first seen
@@ -276,7 +270,7 @@ class Agent:
             message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
         self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
-        if (self.ticks - self.status_phase) % self.status_every == 0:
+        if self.ticks % self.status_every == 0:
             if owing is None:
                 self.publish_status()
             else:

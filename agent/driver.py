@@ -53,8 +53,9 @@ def tick_handler(deliver, receive_thread: bool):
     """How a process takes the bridge's ticks. `receive_thread` (a lone agent's process,
     `main`): on zenoh's receive thread (`indirect=False`), which with that process's one
     network thread (`runtime.session.use_one_network_thread`) wakes no other thread per
-    tick; its puts there drop rather than block on a full send queue, which only a backlog
-    of missed ticks fills (agent_bus.answer_congestion). Else (hosts, the pool): on the thread
+    tick; its blocking puts there wait only if the send queue is full, and with one or
+    two messages a tick in flight it never is (a backlog of missed ticks, after a stop past
+    the lockstep timeout, can fill it: docs/running.md). Else (hosts, the pool): on the thread
     zenoh-python starts for the subscriber, so that the receive thread goes on filling
     the other agents' rings while they compute (benchmarks/README.md, "Lockstep speed").
     On the receive thread, the callback keeps that thread's Python state from one tick to
@@ -134,13 +135,10 @@ def hosted(
     lockstep: bool,
     misbehave: Optional[str] = None,
     ros2=None,
-    receive_thread: bool = False,
 ) -> Iterator[list]:
     """The agents `ids` of `formation` on `session`, under `keys`: fresh `Agent`s on fresh
     buses. On leaving: every agent's final status, then its bus undeclared.
-    `ros2`: the run's `Ros2Names`, to speak the ROS 2 face (agent/ros2_bus.py).
-    `receive_thread`: they will answer lockstep ticks on zenoh's receive thread (`drive`),
-    which their buses' congestion control must allow (agent_bus.answer_congestion)."""
+    `ros2`: the run's `Ros2Names`, to speak the ROS 2 face (agent/ros2_bus.py)."""
     from swarm.agent.agent_bus import ZenohAgentBus
     from swarm.agent.core import Agent
 
@@ -172,8 +170,6 @@ def hosted(
         direct = formation.config.exchange == "peer" and formation.config.peer_carriage == "direct"
         for agent_id in ids:
             more = {"direct_from": formation.roles[agent_id].parents} if direct else {}
-            if receive_thread:
-                more["on_receive_thread"] = True
             if ros2 is not None:
                 bus = bus_type(
                     session,
@@ -329,21 +325,17 @@ def main(
         if session is None:
             return
         stack.callback(session.close)
+        agents = stack.enter_context(
+            hosted(session, keys, formation, ids, lockstep, misbehave, ros2=names)
+        )
+        if on_connected is not None:
+            on_connected()
         # a lone agent's process runs zenoh on one network thread (above), and ticks on it;
         # not a misbehaving one, which may stall in its tick (the thread also keeps the
         # session alive)
-        receive_thread = len(ids) == 1 and not misbehave
-        agents = stack.enter_context(
-            hosted(
-                session, keys, formation, ids, lockstep, misbehave, ros2=names,
-                receive_thread=receive_thread,
-            )
-        )  # fmt: skip
-        if on_connected is not None:
-            on_connected()
         drive(
             session, keys, agents, lockstep, stop, misbehave, ros2=names,
-            receive_thread=receive_thread,
+            receive_thread=len(ids) == 1 and not misbehave,
         )  # fmt: skip
 
 

@@ -106,7 +106,7 @@ class PeerAgent(Agent):
             message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
         self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
-        if (self.ticks - self.status_phase) % self.status_every == 0:
+        if self.ticks % self.status_every == 0:
             self.publish_status()
 
     def _broadcast(self, seq: int, t: float, x: float, y: float) -> None:
@@ -127,19 +127,15 @@ class PeerAgentBus(ZenohAgentBus):
         lockstep: bool = False,
         express: bool = True,
         direct_from: Optional[tuple[int, ...]] = None,
-        on_receive_thread: bool = False,
     ):
         """`direct_from`: peer_carriage: direct, the parents whose own `peer` keys it
         subscribes to (nothing between); None: the simulated channel's `heard`."""
         import zenoh
 
-        from swarm.agent.agent_bus import answer_congestion
-
         super().__init__(
-            session, keys, agent_id, lockstep=lockstep, express=express, sense_key=keys.loc,
-            on_receive_thread=on_receive_thread,
-        )  # fmt: skip
-        congestion = answer_congestion(zenoh, lockstep, on_receive_thread)
+            session, keys, agent_id, lockstep=lockstep, express=express, sense_key=keys.loc
+        )
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         # the same express, priority and congestion as the command, published just before
         # it: the bridge has an agent's broadcast once it has the command that follows
         self._peer = session.declare_publisher(

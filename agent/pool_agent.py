@@ -133,12 +133,9 @@ class _Member:
                 return None
             keys = Keys(request.run)
             stop = EitherStop(run_stop, self.stop)
-            # a lone agent ticks on zenoh's receive thread, as in `swarm agent` (driver.main)
-            lone = self.lone
-            with hosted(
-                session, keys, formation, self.ids, request.lockstep, receive_thread=lone
-            ) as agents:
-                drive(session, keys, agents, request.lockstep, stop, receive_thread=lone)
+            with hosted(session, keys, formation, self.ids, request.lockstep) as agents:
+                # a lone agent ticks on zenoh's receive thread, as in `swarm agent` (driver.main)
+                drive(session, keys, agents, request.lockstep, stop, receive_thread=self.lone)
             return None
         finally:
             self.current = None

@@ -94,14 +94,10 @@ class Ros2AgentBus:
         express: bool = True,
         counter=None,
         tokens_first: bool = False,
-        on_receive_thread: bool = False,
     ):
         """`tokens_first`: declare the subscriptions' tokens before their subscribers
-        (`--misbehave token-first`, agent/misbehave.py: the handshake done wrong).
-        `on_receive_thread`: it answers lockstep ticks there (agent_bus.answer_congestion)."""
+        (`--misbehave token-first`, agent/misbehave.py: the handshake done wrong)."""
         import zenoh
-
-        from swarm.agent.agent_bus import answer_congestion
 
         self._session = session
         self.agent_id = agent_id
@@ -113,7 +109,7 @@ class Ros2AgentBus:
         self._announced = False
         if tokens_first:
             self.announce()
-        congestion = answer_congestion(zenoh, lockstep, on_receive_thread)
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         self._slot: Optional[tuple[bytes, float]] = None
         self._slot_lock = threading.Lock()
         self._notify: Optional[Callable[[], None]] = None

@@ -56,19 +56,16 @@ class Ros2PeerAgentBus(Ros2AgentBus):
         counter=None,
         direct_from: Optional[tuple[int, ...]] = None,
         tokens_first: bool = False,
-        on_receive_thread: bool = False,
     ):
         """`direct_from`: peer_carriage: direct, the parents whose `peer` topics it
         subscribes to; None: the bridge's channel, on its own `heard`."""
         import zenoh
 
-        from swarm.agent.agent_bus import answer_congestion
-
         super().__init__(
             session, keys, names, agent_id, lockstep=lockstep, express=express, counter=counter,
-            tokens_first=tokens_first, on_receive_thread=on_receive_thread,
+            tokens_first=tokens_first,
         )  # fmt: skip
-        congestion = answer_congestion(zenoh, lockstep, on_receive_thread)
+        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
         # as the command, and published just before it (agent/peer.py's PeerAgentBus)
         self._peer = self.node.publisher(
             names.peer(agent_id),

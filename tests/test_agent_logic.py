@@ -173,8 +173,7 @@ def test_an_agent_publishes_its_statistics_about_once_a_second_and_a_final_one(p
             k * 0.02 + (0.05 if k == 60 else 0.0)
         )  # one tick 50 ms late: 2 deadlines skipped
     statuses = bus.statuses
-    # every 50 ticks, at agent 2's phase of the second (a run's statuses spread by id)
-    assert [status.ticks for status in statuses] == [2, 52, 102]
+    assert len(statuses) == 2  # after 50 and 100 ticks
     agent.publish_status(final=True)
     final = bus.statuses[-1]
     assert final.final and final.id == 2 and final.ticks == 120 and final.sent == 120
@@ -575,15 +574,3 @@ def test_a_tick_fanouts_gate_waits_for_the_tick_in_flight_and_lets_none_through_
     began = time.monotonic()
     stuck.close(timeout=0.1)
     assert time.monotonic() - began < 1.0
-
-
-def test_answers_put_on_the_receive_thread_drop_rather_than_block_when_the_queue_is_full():
-    import zenoh
-
-    from swarm.agent.agent_bus import answer_congestion
-
-    block, drop = zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
-    assert answer_congestion(zenoh, lockstep=True) == block  # hosts: their own tick thread
-    # a lone agent's receive thread also sends: a blocked put there would wait for ever
-    assert answer_congestion(zenoh, lockstep=True, on_receive_thread=True) == drop
-    assert answer_congestion(zenoh, lockstep=False) == drop

@@ -327,41 +327,6 @@ def test_a_killed_agent_restarted_with_the_same_id_rejoins_and_the_formation_con
     assert verdict["convergence_time"] > rejoin["t"]
 
 
-@pytest.mark.timeout(90)
-def test_a_lockstep_agent_stopped_past_the_timeout_rejoins_after_sigcont_and_exits_cleanly(
-    tmp_path,
-):
-    """Setup: the triangle in lockstep under `swarm up --until-converged` (at most 300 s of
-    plant time), agent 3 starting two lengths from its place.
-    Fault: agent 3 gets SIGSTOP as soon as the plant starts, for 2.6 s (past the lockstep
-    timeout, 2 s), then SIGCONT.
-    Expected: it is declared dead ("no answer"); the bridge ticks on without it, so the
-    ticks it missed wait on its link; once resumed it answers them and rejoins (docs/
-    protocol.md), and the formation converges after the rejoin (exit 0).
-    Invariant: no agent process ends with a traceback. (A lone agent answers on zenoh's
-    receive thread, which also sends: answers that blocked on a full send queue there waited
-    for a send that only that thread could make, and the agent never rejoined; at the end
-    its bus was undeclared under the blocked put, `RuntimeError: Already borrowed`.)"""
-    config = write_config(tmp_path, v_max=V_MAX, initial={"positions": REJOIN_START})
-    up = Up(tmp_path, config, "--lockstep", "--until-converged", "--duration", "300", timeout=80)
-    victim = up.find("agent", 3)
-    up.proc.wait_for_line(lambda line: line.startswith("up: plant started"), 60, stream="stderr")
-    os.kill(victim, signal.SIGSTOP)
-    time.sleep(2.6)
-    os.kill(victim, signal.SIGCONT)
-    code = up.wait(70)
-
-    (death,) = events(up.record, "died", 3)
-    assert death["reason"] == "no answer"
-    rejoins = [e for e in events(up.record, "joined", 3) if e["t"] > death["t"]]
-    assert rejoins, f"agent 3 never rejoined after dying at t = {death['t']}"
-    verdict = up.verdict
-    assert verdict["per_agent"]["3"]["alive"] and verdict["per_agent"]["3"]["deaths"] == 1
-    assert code == 0 and verdict["converged"], verdict
-    assert verdict["convergence_time"] > rejoins[0]["t"]
-    assert "Traceback" not in up.stderr and "Already borrowed" not in up.stderr, up.stderr[-3000:]
-
-
 @pytest.mark.timeout(60)
 def test_an_agent_stopped_past_stale_after_is_held_by_the_watchdog_and_recovers_after_sigcont(
     tmp_path,
