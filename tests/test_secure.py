@@ -391,11 +391,10 @@ def test_a_secured_paper_formation_converges_and_agent_4_cannot_command_agent_3(
         timeout=150,
     )
     assert result.returncode == 0, result.stderr
-    from test_runtime_network import state_bytes
+    from lockstep_compare import assert_same_states
 
-    secured_states, reference_states = state_bytes(record), state_bytes(reference)
+    secured_states = assert_same_states(record, reference, "secured against open")
     assert len(secured_states) > 100
-    assert secured_states == reference_states
 
 
 @pytest.mark.network
