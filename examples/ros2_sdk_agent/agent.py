@@ -30,6 +30,7 @@ from pathlib import Path
 from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber, get_message_class, get_registry
 
 HERE = Path(__file__).resolve().parent
+MEASUREMENT_WAIT_S = 1.0  # lockstep: how long a /clock waits for its tick's measurement
 p = argparse.ArgumentParser()
 for flag in ("--id", "--namespace", "--connect", "--config"):
     p.add_argument(flag, required=True)
@@ -141,8 +142,16 @@ def on_clock(msg):
         last_tick = t
         if held is not None and t < held[0] - 1e-9:
             held = None  # a clock before the held measurement: a new bridge's
-        # the tick's measurement may still be on its way (another callback thread)
-        lock.wait_for(lambda: held is not None and held[0] >= t - 1e-9, timeout=0.2)
+        # The tick's measurement came before its /clock on the link, but the SDK hands each
+        # subscription its own callback thread, so it may not have been read yet. Waiting
+        # only 0.2 s of wall time made a busy moment a different run: the first neighbors
+        # callback ran late, tick 0 was answered with no measurement (zero), and the
+        # recording differed from ours (CI, twice). Wait up to MEASUREMENT_WAIT_S, under
+        # the bridge's 2 s lockstep timeout: only a tick whose measurement was never sent
+        # (a dropped one, with faults) waits it out.
+        lock.wait_for(
+            lambda: held is not None and held[0] >= t - 1e-9, timeout=MEASUREMENT_WAIT_S
+        )
     answer(t)
 
 
