@@ -27,3 +27,22 @@ def frozen_heap() -> Iterator[None]:
         yield
     finally:
         gc.unfreeze()
+
+
+@contextmanager
+def uncollected_then_frozen() -> Iterator[None]:
+    """No collection inside the block, then what the process holds frozen (`gc.freeze`),
+    for good: a warm pool's import of its members' modules (tools/sweep/warm_pool.py), as
+    each forked member freezes it too. The imports
+    allocate enough to set off a full collection of everything the sweep had built,
+    16 ms on the path to the first run, for nothing: modules are not garbage
+    (benchmarks/README.md, "A sweep's end and a warm pool's start"). Called before any
+    thread starts (`prestart`)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.freeze()
+        if enabled:
+            gc.enable()

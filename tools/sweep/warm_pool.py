@@ -12,7 +12,6 @@ pool cannot take (another set of agent ids, another transport) runs the fresh wa
 from __future__ import annotations
 
 import collections
-import contextlib
 import dataclasses
 import json
 import os
@@ -25,6 +24,7 @@ from pathlib import Path
 from typing import Optional
 
 from swarm.runtime import bridge_events
+from swarm.runtime.heap import uncollected_then_frozen
 from swarm.tools.errors import ToolError
 from swarm.tools.flags.table import argv
 from swarm.tools.launch.up import AGENT_GRACE  # s the bridge waits for the agents' final statuses
@@ -421,7 +421,7 @@ class PoolRunner:
             return
         if not _survives_json(config, request.config):
             return
-        with _collected_once():
+        with uncollected_then_frozen():
             fork = agent_fork.wanted() and agent_fork.warm(
                 modules=agent_fork.POOL_MODULES, optional=agent_fork.POOL_OPTIONAL_MODULES
             )
@@ -532,26 +532,6 @@ class PoolRunner:
             pool.close()
 
     kill_all = close  # what `Sweep.run` calls on an interrupt
-
-
-@contextlib.contextmanager
-def _collected_once():
-    """No collection while the members' modules are imported; then what this process
-    holds is frozen (`gc.freeze`), as each forked member freezes it too. The imports
-    allocate enough to set off a full collection of everything the sweep had built,
-    16 ms on the path to the first run, for nothing: modules are not garbage
-    (benchmarks/README.md, "A sweep's end and a warm pool's start"). Called before any
-    thread starts (`prestart`)."""
-    import gc
-
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.freeze()
-        if enabled:
-            gc.enable()
 
 
 def _free_port() -> int:
