@@ -200,15 +200,36 @@ def run_wall_for(agent: Agent, seconds: float) -> float:
 
 
 def test_run_wall_ticks_on_time_without_bursts_and_stops_when_asked(paper):
+    """Every deadline of the run is ticked or counted as skipped, each once, until the stop.
+
+    The bounds come from this run's own clock, not a quiet machine's: at load 30 the 0.3 s
+    timer fires up to 80 ms late, and the run then rightly covers 19-21 deadlines, not the
+    15 of 0.3 s. A command's `t` is its tick's clock reading (the agent's origin is 0 here),
+    so each tick names the deadline it served."""
     agent, bus = make_agent(paper, 1)
-    agent.schedule.start = time.monotonic()
-    assert run_wall_for(agent, 0.3) < 0.6
-    ticks = (
-        agent.schedule.stats.ticks + agent.schedule.stats.overruns
-    )  # every deadline, run or skipped
-    assert 12 <= ticks <= 18  # 0.3 s at 50 Hz
+    start = agent.schedule.start = time.monotonic()
+    stop, stopped_at = threading.Event(), []
+
+    def stop_now() -> None:
+        stopped_at.append(time.monotonic())
+        stop.set()
+
+    threading.Timer(0.3, stop_now).start()
+    run_wall([agent], stop)
+    returned = time.monotonic()
+    assert returned - stopped_at[0] < 0.3  # one period's wait, not a STOP_CHECK more
+    period, stats = agent.schedule.period, agent.schedule.stats
+    # (+1e-6 periods: a tick exactly on its deadline must not read as the one before)
+    served = [int((cmd.t - start) / period + 1e-6) for cmd in bus.cmds]
+    assert served == sorted(set(served)), served  # never twice the same deadline: no bursts
+    assert stats.ticks == len(served)
+    # every deadline up to the last tick, run or skipped (counted as an overrun)
+    assert stats.ticks + stats.overruns == served[-1] + 1, (stats.ticks, stats.overruns, served)
+    # and it ticked until it was stopped: the deadlines from its start to the stop (less 3
+    # periods, the slack the old 12..18 gave a 0.3 s run), none after it returned
+    assert (stopped_at[0] - start) / period - 3 <= served[-1] + 1 <= (returned - start) / period + 1
     seqs = [c.seq for c in bus.cmds]
-    assert seqs == sorted(set(seqs))  # never twice the same deadline
+    assert seqs == sorted(set(seqs))
 
 
 def test_run_wall_stops_on_sigterm_whose_handler_outlasts_the_wait_it_lands_in(paper):
