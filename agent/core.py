@@ -183,6 +183,11 @@ class Agent:
     def tick(self, now: float, batch=None) -> None:
         """A wall-clock tick at a deadline: `now` >= `schedule.next_deadline`, same clock."""
         self.schedule.begin_tick(now)
+        # A tick late by more than (1 - MIN_SPACING) periods (its thread got its turn late
+        # on a loaded machine) has the next deadline closer than MIN_SPACING periods: that
+        # one is skipped too, as an overrun, or the two ticks would come closer than the
+        # protocol allows (docs/protocol.md, "Wall-clock timing").
+        self.schedule.skip_before(now + MIN_SPACING * self.schedule.period)
         payload = self.bus.take_sense()
         if payload is not None:
             self.offer(payload, seen_at=self._arrival(now))

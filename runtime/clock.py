@@ -57,7 +57,9 @@ LATENESS_EDGES_US = (
 @dataclass
 class ScheduleStats:
     ticks: int = 0
-    overruns: int = 0  # deadlines skipped because a whole period had passed
+    # deadlines skipped because a whole period had passed (or, `skip_before`, because a late
+    # tick left the next one too close)
+    overruns: int = 0
     late_ticks: int = 0  # ticks that started more than `late_after` after their trigger
     max_lateness: float = 0.0  # s
     histogram: list[int] = field(default_factory=lambda: [0] * (len(LATENESS_EDGES_US) + 1))
@@ -121,6 +123,12 @@ class FixedRateSchedule:
         self.stats.note(lateness, self.late_after)
         self.index += missed + 1
         return lateness
+
+    def skip_before(self, earliest: float) -> None:
+        """Skip the deadlines before `earliest`, each counted as an overrun."""
+        while self.next_deadline < earliest:
+            self.index += 1
+            self.stats.overruns += 1
 
     def note_tick(self, lateness: float) -> None:
         """Count a tick that something other than a deadline triggered, `lateness` s after it."""

@@ -380,6 +380,33 @@ def test_without_measurements_a_wall_clock_agent_ticks_zero_at_its_rate_once_it_
     assert agent.sensed(5.3101) and bus.cmds[-1].u != (0.0, 0.0) and bus.cmds[-1].sense_seq == 20
 
 
+def test_a_deadline_tick_late_by_most_of_a_period_skips_the_next_deadline_if_it_is_too_close(
+    paper,
+):
+    """Absolute deadlines keep the rate, but a tick that starts late by more than three
+    quarters of a period (a loaded machine's thread got its turn late) would have the next
+    deadline less than a quarter period after it: two ticks closer than the protocol allows
+    (docs/protocol.md, "Wall-clock timing"; the kit's `throttle` saw two 1-4 ms apart at
+    load 4-8). That deadline is skipped instead, counted as an overrun."""
+    agent, bus = wall_agent(paper)
+    bus.deliver_sense(sense(0), at=5.0)
+    agent.sensed(5.0)  # stale deadlines from 5.21, a period (0.02 s) apart
+    late = 5.21 + 0.017  # the next deadline, 5.23, is 3 ms after it
+    agent.tick(late)
+    assert agent.schedule.next_deadline == pytest.approx(5.25)
+    agent.tick(agent.schedule.next_deadline)
+    stats = agent.schedule.stats
+    assert [c.t for c in bus.cmds[1:]] == pytest.approx([late - 5.0, 0.25])
+    assert stats.ticks == 3 and stats.overruns == 1  # 5.21 late, 5.23 skipped, 5.25 on time
+    # a tick late by less keeps every deadline: 5.21 late by 4 ms, then 5.23 (16 ms later)
+    agent, bus = wall_agent(paper)
+    bus.deliver_sense(sense(0), at=5.0)
+    agent.sensed(5.0)
+    agent.tick(5.21 + 0.004)
+    assert agent.schedule.next_deadline == pytest.approx(5.23)
+    assert agent.schedule.stats.overruns == 0
+
+
 def test_a_wall_clock_agent_stalled_past_its_deadline_counts_the_skipped_ones_whatever_wakes_it(
     paper,
 ):
