@@ -200,15 +200,36 @@ def run_wall_for(agent: Agent, seconds: float) -> float:
 
 
 def test_run_wall_ticks_on_time_without_bursts_and_stops_when_asked(paper):
+    """Every deadline of the run is ticked or counted as skipped, each once, until the stop.
+
+    The bounds come from this run's own clock, not a quiet machine's: at load 30 the 0.3 s
+    timer fires up to 80 ms late, and the run then rightly covers 19-21 deadlines, not the
+    15 of 0.3 s. A command's `t` is its tick's clock reading (the agent's origin is 0 here),
+    so each tick names the deadline it served."""
     agent, bus = make_agent(paper, 1)
-    agent.schedule.start = time.monotonic()
-    assert run_wall_for(agent, 0.3) < 0.6
-    ticks = (
-        agent.schedule.stats.ticks + agent.schedule.stats.overruns
-    )  # every deadline, run or skipped
-    assert 12 <= ticks <= 18  # 0.3 s at 50 Hz
+    start = agent.schedule.start = time.monotonic()
+    stop, stopped_at = threading.Event(), []
+
+    def stop_now() -> None:
+        stopped_at.append(time.monotonic())
+        stop.set()
+
+    threading.Timer(0.3, stop_now).start()
+    run_wall([agent], stop)
+    returned = time.monotonic()
+    assert returned - stopped_at[0] < 0.3  # one period's wait, not a STOP_CHECK more
+    period, stats = agent.schedule.period, agent.schedule.stats
+    # (+1e-6 periods: a tick exactly on its deadline must not read as the one before)
+    served = [int((cmd.t - start) / period + 1e-6) for cmd in bus.cmds]
+    assert served == sorted(set(served)), served  # never twice the same deadline: no bursts
+    assert stats.ticks == len(served)
+    # every deadline up to the last tick, run or skipped (counted as an overrun)
+    assert stats.ticks + stats.overruns == served[-1] + 1, (stats.ticks, stats.overruns, served)
+    # and it ticked until it was stopped: the deadlines from its start to the stop (less 3
+    # periods, the slack the old 12..18 gave a 0.3 s run), none after it returned
+    assert (stopped_at[0] - start) / period - 3 <= served[-1] + 1 <= (returned - start) / period + 1
     seqs = [c.seq for c in bus.cmds]
-    assert seqs == sorted(set(seqs))  # never twice the same deadline
+    assert seqs == sorted(set(seqs))
 
 
 def test_run_wall_stops_on_sigterm_whose_handler_outlasts_the_wait_it_lands_in(paper):
@@ -357,6 +378,33 @@ def test_without_measurements_a_wall_clock_agent_ticks_zero_at_its_rate_once_it_
     assert all(c.u == (0.0, 0.0) for c in cmds[1:]) and agent.stale_ticks == 5
     bus.deliver_sense(sense(20), at=5.31)  # measurements return: a tick at once, the law again
     assert agent.sensed(5.3101) and bus.cmds[-1].u != (0.0, 0.0) and bus.cmds[-1].sense_seq == 20
+
+
+def test_a_deadline_tick_late_by_most_of_a_period_skips_the_next_deadline_if_it_is_too_close(
+    paper,
+):
+    """Absolute deadlines keep the rate, but a tick that starts late by more than three
+    quarters of a period (a loaded machine's thread got its turn late) would have the next
+    deadline less than a quarter period after it: two ticks closer than the protocol allows
+    (docs/protocol.md, "Wall-clock timing"; the kit's `throttle` saw two 1-4 ms apart at
+    load 4-8). That deadline is skipped instead, counted as an overrun."""
+    agent, bus = wall_agent(paper)
+    bus.deliver_sense(sense(0), at=5.0)
+    agent.sensed(5.0)  # stale deadlines from 5.21, a period (0.02 s) apart
+    late = 5.21 + 0.017  # the next deadline, 5.23, is 3 ms after it
+    agent.tick(late)
+    assert agent.schedule.next_deadline == pytest.approx(5.25)
+    agent.tick(agent.schedule.next_deadline)
+    stats = agent.schedule.stats
+    assert [c.t for c in bus.cmds[1:]] == pytest.approx([late - 5.0, 0.25])
+    assert stats.ticks == 3 and stats.overruns == 1  # 5.21 late, 5.23 skipped, 5.25 on time
+    # a tick late by less keeps every deadline: 5.21 late by 4 ms, then 5.23 (16 ms later)
+    agent, bus = wall_agent(paper)
+    bus.deliver_sense(sense(0), at=5.0)
+    agent.sensed(5.0)
+    agent.tick(5.21 + 0.004)
+    assert agent.schedule.next_deadline == pytest.approx(5.23)
+    assert agent.schedule.stats.overruns == 0
 
 
 def test_a_wall_clock_agent_stalled_past_its_deadline_counts_the_skipped_ones_whatever_wakes_it(
