@@ -122,7 +122,9 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
     from swarm.tools.bench.max_agents import max_agents
 
     # a floor budget of 0 s: one floor trial, enough to check the keys
-    found = max_agents(steps=(4, 8), settle=0.5, window=1.5, floor_budget_s=0.0)["max_agents_50hz"]
+    found = max_agents(steps=(4, 8), settle=0.5, window=1.5, floor_budget_s=0.0, repeats=1)[
+        "max_agents_50hz"
+    ]
     assert found["n"] in (0, 4, 8)
     assert found["first_failing_n"] in (None, 4, 8)
     trials = found["trials"]
@@ -146,6 +148,8 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
         assert t["holds"] == (t["late_fraction"] <= 0.01 and t["control_p99_us"] < 20_000)
     expected = round(found["n"] / found["floor_n"], 2) if found["floor_n"] else None
     assert found["ratio_to_floor"] == expected
+    assert found["repeats"] == 1 and found["floor"]["out_of_time"]  # a floor budget of 0 s
+    assert all(held <= tried for _n, held, tried in found["edge_votes"])
 
 
 @pytest.mark.timeout(180)

@@ -136,6 +136,32 @@ def test_the_search_steps_up_then_bisects_and_never_goes_below_a_lattice():
     assert whole.next() is None and whole.best == 6 and whole.worst is None
 
 
+def test_the_search_repeats_its_edges_until_a_majority_agrees_and_reopens_on_a_flip():
+    from swarm.tools.bench.max_agents import Bisection, ratio_range
+
+    # a clean edge at 37: each edge is tried until 2 of 3 agree
+    search, tried = Bisection((25, 50, 100), resolution=10, repeats=3), []
+    while (n := search.next()) is not None:
+        tried.append(n)
+        search.record(n, n <= 37)
+    assert tried == [25, 50, 37, 43, 37, 43] and (search.best, search.worst) == (37, 43)
+    assert search.edge_votes() == [[37, 2, 2], [43, 0, 2]]
+    # an edge that held once by chance: its repeats fail, the bisection reopens below it
+    lucky = iter([True, False, False])
+    search, tried = Bisection((25, 50, 100), resolution=10, repeats=3), []
+    while (n := search.next()) is not None:
+        tried.append(n)
+        search.record(n, next(lucky) if n == 37 else n < 37)
+    assert tried[:5] == [25, 50, 37, 43, 37] and search.best == 31 and search.worst == 37
+    assert search.confirmed(31) and search.confirmed(37)
+    assert ratio_range(search, Bisection((25,), 10)) is None  # an open bracket
+    floor = Bisection((40, 80), resolution=10)
+    for n, held in ((40, True), (80, False), (60, False), (50, True), (55, False)):
+        floor.record(n, held)
+    assert (floor.best, floor.worst) == (50, 55)
+    assert ratio_range(search, floor) == [round(31 / 55, 2), round(37 / 50, 2)]
+
+
 def test_start_up_pool_and_memory_rows_are_judged_against_their_goals():
     startup = {"up_s": 1.2, "up_cpu_s": 3.0, "help_s": 0.4, "python_s": 0.2}
     startup["met"] = {"up_s": True, "help_s": False}

@@ -283,55 +283,105 @@ class Bisection:
     fails, then bisect between the last pass and the first failure down to `resolution`,
     never below `lowest` (a lattice has at least 3 agents).
 
+    `repeats` (odd): once the bisection has closed in, its two edges (the last pass and
+    the first failure) are tried again until each has a majority of `repeats` trials
+    the same way. A single trial near the edge passes or fails by chance (a 4 s window
+    judged on its p99), so one search's N moved by a step or two between runs; the
+    majority is as hard to pass as one trial is in expectation, only less noisy. An edge
+    that flips reopens the bisection around it. `repeats=1` is the plain search.
+
         while (n := search.next()) is not None:
             search.record(n, trial(n)["holds"])
     """
 
-    def __init__(self, steps, resolution: int, lowest: int = 3):
+    def __init__(self, steps, resolution: int, lowest: int = 3, repeats: int = 1):
         self.steps = list(steps)
         self.resolution = resolution
         self.lowest = lowest
+        self.repeats = max(1, repeats)
         self.best = 0
         self.worst: Optional[int] = None
+        self.votes: dict[int, list[bool]] = {}  # N -> every trial's holds, in order
         self._step = 0
 
     def next(self) -> Optional[int]:
         """The next N to try, or None when the search is done."""
         if self.worst is None:
-            return self.steps[self._step] if self._step < len(self.steps) else None
+            if self._step < len(self.steps):
+                return self.steps[self._step]
+            return self._unconfirmed()
         middle = (self.best + self.worst) // 2
         if self.worst - self.best <= self.resolution or middle < self.lowest:
-            return None
+            return self._unconfirmed()
         return middle
 
+    def _unconfirmed(self) -> Optional[int]:
+        """The edge still short of a majority of `repeats` trials: the last pass first."""
+        for n in (self.best, self.worst):
+            if n and not self.confirmed(n):
+                return n
+        return None
+
+    def confirmed(self, n: int) -> bool:
+        votes = self.votes.get(n, [])
+        majority = self.repeats // 2 + 1
+        passes = sum(votes)
+        return passes >= majority or len(votes) - passes >= majority
+
+    def holds(self, n: int) -> bool:
+        """N's verdict so far: the majority of its trials, the latest on a tie."""
+        votes = self.votes[n]
+        passes = sum(votes)
+        return votes[-1] if 2 * passes == len(votes) else 2 * passes > len(votes)
+
     def record(self, n: int, holds: bool) -> None:
-        if self.worst is None:
+        if self.worst is None and self._step < len(self.steps) and n == self.steps[self._step]:
             self._step += 1
-        if holds:
-            self.best = max(self.best, n)
-        else:
-            self.worst = n if self.worst is None else min(self.worst, n)
+        self.votes.setdefault(n, []).append(bool(holds))
+        failing = [m for m in self.votes if not self.holds(m)]
+        self.worst = min(failing) if failing else None
+        passing = [m for m in self.votes if self.holds(m)]
+        passing = [m for m in passing if self.worst is None or m < self.worst]
+        self.best = max(passing, default=0)
 
     @property
     def searched_up_to(self) -> int:
         return max(self.steps) if self.worst is None else self.worst
 
+    def edge_votes(self) -> list[list[int]]:
+        """[N, trials that held, trials] of the last pass and the first failure."""
+        return [
+            [n, sum(self.votes[n]), len(self.votes[n])]
+            for n in (self.best, self.worst)
+            if n and n in self.votes
+        ]
+
 
 class _Search:
     """One Bisection, its trials and the time they took, within a budget."""
 
-    def __init__(self, run_trial, steps, resolution: int, budget_s: float):
-        self.bisection = Bisection(steps, resolution)
+    def __init__(self, run_trial, steps, resolution: int, budget_s: float, repeats: int = 1):
+        self.bisection = Bisection(steps, resolution, repeats=repeats)
         self.run_trial = run_trial
         self.budget_s = budget_s
         self.spent = 0.0
         self.trials: list[dict] = []
+        self.out_of_time = False
+
+    def pending(self) -> bool:
+        """True while the search has a trial to run and the time for it."""
+        if self.bisection.next() is None:
+            return False
+        if self.spent > self.budget_s:
+            self.out_of_time = True
+            return False
+        return True
 
     def step(self) -> bool:
         """Run the next trial; False when the search is done or out of time."""
-        n = self.bisection.next()
-        if n is None or self.spent > self.budget_s:
+        if not self.pending():
             return False
+        n = self.bisection.next()
         began = time.monotonic()
         result = self.run_trial(n)
         self.spent += time.monotonic() - began
@@ -346,6 +396,9 @@ class _Search:
             "searched_up_to": self.bisection.searched_up_to,
             "trials": self.trials,
             "search_s": round(self.spent, 1),
+            # the edges' trials ([N, held, trials]) and whether the budget cut the search
+            "edge_votes": self.bisection.edge_votes(),
+            "out_of_time": self.out_of_time,
         }
 
 
@@ -436,28 +489,43 @@ def max_agents(
     resolution: int = 10,
     budget_s: float = 1200.0,
     floor: bool = True,
-    floor_budget_s: float = 600.0,
+    floor_budget_s: float = 900.0,
+    repeats: int = 3,
     **trial_args,
 ) -> dict:
     """`max_agents_50hz`: one `swarm agent` process per agent; with `floor`, the same search
-    over raw echo processes (`floor_trial`), its trials alternating with the real ones."""
+    over raw echo processes (`floor_trial`), its trials alternating with the real ones.
+    `repeats`: each search's edges are tried until a majority of that many agree
+    (`Bisection`)."""
     return {
         "max_agents_50hz": _paired(
-            0, steps, resolution, budget_s, floor, floor_budget_s, trial_args
+            0, steps, resolution, budget_s, floor, floor_budget_s, trial_args, repeats
         )
     }
 
 
-def _paired(hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_args) -> dict:
-    """The real search and, with `floor`, the floor's, their trials alternating."""
-    real = _Search(lambda n: trial(n, hosts=hosts, **trial_args), steps, resolution, budget_s)
-    echo = _Search(
-        lambda n: floor_trial(n, hosts=hosts, **trial_args), steps, resolution, floor_budget_s
+def _paired(
+    hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_args, repeats=1
+) -> dict:
+    """The real search and, with `floor`, the floor's, their trials alternating, and which
+    goes first alternating too: the load drifts over a search (other work, the page
+    cache, the previous trial's exits), and a fixed order would hand one side every
+    first slot. Each side's edges are repeated (`repeats`) while the other's trials
+    still interleave, so a drift lands on both."""
+    real = _Search(
+        lambda n: trial(n, hosts=hosts, **trial_args), steps, resolution, budget_s, repeats
     )
-    while True:
-        stepped = real.step()
-        if not (floor and echo.step()) and not stepped:
-            break
+    echo = _Search(
+        lambda n: floor_trial(n, hosts=hosts, **trial_args),
+        steps,
+        resolution,
+        floor_budget_s,
+        repeats,
+    )
+    sides = [real, echo] if floor else [real]
+    round_ = 0
+    while any([side.step() for side in (sides if round_ % 2 == 0 else sides[::-1])]):
+        round_ += 1
     summary = real.summary()
     result = {
         **{k: summary[k] for k in ("n", "first_failing_n", "searched_up_to")},
@@ -466,13 +534,25 @@ def _paired(hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_arg
         "hosts": hosts or None,
         "trials": summary["trials"],
         "search_s": summary["search_s"],
+        "repeats": real.bisection.repeats,
+        "edge_votes": summary["edge_votes"],
     }
     if floor:
         floor_n = echo.bisection.best
         result["floor_n"] = floor_n
         result["ratio_to_floor"] = round(summary["n"] / floor_n, 2) if floor_n else None
+        result["ratio_range"] = ratio_range(real.bisection, echo.bisection)
         result["floor"] = echo.summary()
     return result
+
+
+def ratio_range(real: Bisection, floor: Bisection) -> Optional[list[float]]:
+    """[low, high] of the ratio the two searches' brackets allow: each edge lies between
+    its last pass and its first failure, so at a resolution of 10 near N = 100 one ratio
+    alone is only known to about ±0.1 (None when a bracket is open)."""
+    if not (real.best and floor.best and real.worst and floor.worst):
+        return None
+    return [round(real.best / floor.worst, 2), round(real.worst / floor.best, 2)]
 
 
 def max_hosted_agents(
@@ -482,11 +562,12 @@ def max_hosted_agents(
     budget_s: float = 1200.0,
     floor: bool = True,
     floor_budget_s: float = 600.0,
+    repeats: int = 1,
     **trial_args,
 ) -> dict:
     """`max_hosted_agents_50hz`: the agents in `hosts` `swarm host` processes; with
     `floor`, the same search over as many host stand-ins (`floor_trial(n, hosts)`)."""
-    result = _paired(hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_args)
+    result = _paired(hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_args, repeats)
     return {"max_hosted_agents_50hz": result}
 
 
