@@ -516,7 +516,8 @@ class Bridge:
                 ledger.status_malformed += 1
                 continue
             ledger.status = status
-            self.recorder.status(status.model_dump(mode="json"), self.t)
+            if self.recorder.active:  # its dump is for the recording alone
+                self.recorder.status(status.model_dump(mode="json"), self.t)
 
     # ---- liveliness ------------------------------------------------------------------------
 
