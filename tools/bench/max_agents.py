@@ -17,11 +17,15 @@ real `swarm bridge` in wall-clock mode, for `settle + window` plant seconds:
 
 N holds when late ticks are at most 1 % and the control p99 is under 20 ms. The
 search steps N up (`steps`) until a trial fails, then bisects between the last
-pass and the first failure down to `resolution`.
+pass and the first failure down to `resolution`; then each of those two edges is
+tried again until 2 of 3 trials agree (`repeats`, `edge_votes`), and an edge that
+flips reopens the bisection.
 
 The floor (`floor_n`, `ratio_to_floor`): the same search over raw echo processes
 (`floor_trial`, `tools.bench.echo_floor`) with the same message sizes, rate,
-durations and criteria, its trials alternating with the real ones.
+durations and criteria, its trials alternating with the real ones, and which of the
+two goes first alternating too. `ratio_range`: the ratio's bracket from the two
+searches' edges (each N lies between its last pass and its first failure).
 
 `max_agents_50hz` runs one `swarm agent` process per agent (the contract's key);
 `max_hosted_agents_50hz` runs the same trials with the agents in `hosts` processes
