@@ -152,7 +152,8 @@ def test_the_search_repeats_its_edges_until_a_majority_agrees_and_reopens_on_a_f
     while (n := search.next()) is not None:
         tried.append(n)
         search.record(n, next(lucky) if n == 37 else n < 37)
-    assert tried[:5] == [25, 50, 37, 43, 37] and search.best == 31 and search.worst == 37
+    # (the tie after its first repeat is broken at once, before the search goes on)
+    assert tried == [25, 50, 37, 43, 37, 37, 31, 31] and (search.best, search.worst) == (31, 37)
     assert search.confirmed(31) and search.confirmed(37)
     assert ratio_range(search, Bisection((25,), 10)) is None  # an open bracket
     floor = Bisection((40, 80), resolution=10)

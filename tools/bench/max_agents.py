@@ -310,6 +310,9 @@ class Bisection:
 
     def next(self) -> Optional[int]:
         """The next N to try, or None when the search is done."""
+        for n, votes in self.votes.items():
+            if 2 * sum(votes) == len(votes) and not self.confirmed(n):
+                return n  # a tie decides nothing: break it before searching on
         if self.worst is None:
             if self._step < len(self.steps):
                 return self.steps[self._step]
@@ -333,7 +336,8 @@ class Bisection:
         return passes >= majority or len(votes) - passes >= majority
 
     def holds(self, n: int) -> bool:
-        """N's verdict so far: the majority of its trials, the latest on a tie."""
+        """N's verdict so far: the majority of its trials (the latest on a tie, which
+        `next` breaks at once)."""
         votes = self.votes[n]
         passes = sum(votes)
         return votes[-1] if 2 * passes == len(votes) else 2 * passes > len(votes)
