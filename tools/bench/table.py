@@ -106,9 +106,11 @@ def _agents_floor(r: dict) -> tuple[str, Optional[bool]]:
     floor = r.get("floor") or {}
     hosts = r.get("hosts")
     what = f"agents in {hosts} pure-zenoh host stand-ins" if hosts else "raw echo processes"
+    bracket = r.get("ratio_range")  # from the two searches' edges (older results: none)
+    within = f"; between {_fmt(bracket[0])} and {_fmt(bracket[1])}" if bracket else ""
     text = (
         f"**{_fmt(r['ratio_to_floor'])}** (N {r['n']} against {r['floor_n']} {what}; "
-        f"first failing echo N {floor.get('first_failing_n')})"
+        f"first failing echo N {floor.get('first_failing_n')}{within})"
     )
     return text, None if r["ratio_to_floor"] is None else r["ratio_to_floor"] >= 0.9
 
