@@ -94,6 +94,9 @@ def test_ratios_to_the_floors_get_their_own_rows_and_older_results_say_they_lack
     assert "**0.5**" in rows["lockstep_rtf.ratio_to_floor"]
     assert rows["lockstep_rtf.ratio_to_floor"].rstrip(" |").endswith("no")
     assert rows["max_agents_50hz.ratio_to_floor"].rstrip(" |").endswith("yes")
+    agents["ratio_range"] = [1.1, 1.3]  # the bracket, when the result has it
+    row = by_key(table({"max_agents_50hz": agents}))["max_agents_50hz.ratio_to_floor"]
+    assert "between 1.1 and 1.3" in row
     old = by_key(
         table({"lockstep_rtf": {"rtf": 2.0, "rtf_recording": None, "rtf_bound_from_floor": 40.0}})
     )
@@ -134,6 +137,33 @@ def test_the_search_steps_up_then_bisects_and_never_goes_below_a_lattice():
         assert whole.next() == n
         whole.record(n, True)
     assert whole.next() is None and whole.best == 6 and whole.worst is None
+
+
+def test_the_search_repeats_its_edges_until_a_majority_agrees_and_reopens_on_a_flip():
+    from swarm.tools.bench.max_agents import Bisection, ratio_range
+
+    # a clean edge at 37: each edge is tried until 2 of 3 agree
+    search, tried = Bisection((25, 50, 100), resolution=10, repeats=3), []
+    while (n := search.next()) is not None:
+        tried.append(n)
+        search.record(n, n <= 37)
+    assert tried == [25, 50, 37, 43, 37, 43] and (search.best, search.worst) == (37, 43)
+    assert search.edge_votes() == [[37, 2, 2], [43, 0, 2]]
+    # an edge that held once by chance: its repeats fail, the bisection reopens below it
+    lucky = iter([True, False, False])
+    search, tried = Bisection((25, 50, 100), resolution=10, repeats=3), []
+    while (n := search.next()) is not None:
+        tried.append(n)
+        search.record(n, next(lucky) if n == 37 else n < 37)
+    # (the tie after its first repeat is broken at once, before the search goes on)
+    assert tried == [25, 50, 37, 43, 37, 37, 31, 31] and (search.best, search.worst) == (31, 37)
+    assert search.confirmed(31) and search.confirmed(37)
+    assert ratio_range(search, Bisection((25,), 10)) is None  # an open bracket
+    floor = Bisection((40, 80), resolution=10)
+    for n, held in ((40, True), (80, False), (60, False), (50, True), (55, False)):
+        floor.record(n, held)
+    assert (floor.best, floor.worst) == (50, 55)
+    assert ratio_range(search, floor) == [round(31 / 55, 2), round(37 / 50, 2)]
 
 
 def test_start_up_pool_and_memory_rows_are_judged_against_their_goals():
