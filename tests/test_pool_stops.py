@@ -11,7 +11,7 @@ import threading
 import time
 
 from swarm.agent.pool_agent import EitherStop, RunStop
-from swarm.runtime.pool_messages import POLL_S, WAKE, RunRequest, encode_request, requests
+from swarm.runtime.pool_messages import WAKE, RunRequest, encode_request, requests
 from swarm.runtime.signals import StopFlag, on_stop_signals
 
 
@@ -26,21 +26,36 @@ def _member_inbox():
     return inbox, stop, stop_now
 
 
-def test_a_stop_ends_the_wait_for_run_requests_at_once_not_at_the_next_timeout():
+def _stamped(action, stamps: list):
+    """`action`, noting when it ran: a timer fires late on a busy machine (80 ms at load
+    30), so a bound on how soon the wait ends counts from the stop, not from the timer's
+    start."""
+
+    def run() -> None:
+        stamps.append(time.monotonic())
+        action()
+
+    return run
+
+
+def test_a_stop_ends_the_wait_for_run_requests_at_once_not_at_the_next_timeout(monkeypatch):
+    from swarm.runtime import pool_messages
+
+    monkeypatch.setattr(pool_messages, "POLL_S", 5.0)  # a timeout the test would notice
     inbox, stop, stop_now = _member_inbox()
     request = RunRequest(run="triangle-1a2b3c", config={"name": "t"}, lockstep=True, duration=1.0)
     inbox.put(encode_request(request))
     inbox.put(b"\xff")  # skipped, counted
     inbox.put(WAKE)  # nothing while not stopping
     bad: list = []
-    served = []
+    served, stopped = [], []
     for got in requests(inbox, stop, bad.append):
         served.append(got)
-        threading.Timer(0.05, stop_now).start()  # while the loop waits (POLL_S at a time)
-        started = time.monotonic()
-    waited = time.monotonic() - started
+        # while the loop waits (POLL_S at a time)
+        threading.Timer(0.05, _stamped(stop_now, stopped)).start()
+    waited = time.monotonic() - stopped[0]
     assert served == [request] and len(bad) == 1
-    assert waited < 0.15, waited
+    assert waited < 0.1, waited
 
 
 def test_a_signal_ends_the_wait_for_run_requests():
@@ -59,10 +74,12 @@ def test_a_stop_without_its_wake_still_ends_the_wait_within_a_poll():
     """A signal taken by a thread other than the main one runs the member's handler only
     once the main thread wakes by itself: that takes one POLL_S at most, not 0.2 s."""
     inbox, stop, _ = _member_inbox()
-    threading.Timer(0.05, stop.set).start()  # no WAKE: as if nobody ran the handler yet
-    started = time.monotonic()
+    stopped: list = []
+    # no WAKE: as if nobody ran the handler yet
+    threading.Timer(0.01, _stamped(stop.set, stopped)).start()
     assert list(requests(inbox, stop, lambda error: None)) == []
-    assert time.monotonic() - started < 0.05 + POLL_S + 0.1
+    # one POLL_S (0.02 s) and slack; with the old 0.2 s poll this waits about 0.19 s
+    assert time.monotonic() - stopped[0] < 0.12
 
 
 def test_an_agent_members_wait_in_a_run_ends_when_the_run_ends_not_a_poll_later():
