@@ -19,6 +19,13 @@ LOCKSTEP_SLOTS = 8  # measurements a lockstep agent holds between two ticks, the
 POLLED_SLOTS = 4  # a polled bus: measurements zenoh holds between two polls, the newest ones
 
 
+def answer_congestion(zenoh, lockstep: bool):
+    """The congestion control of an agent's answers (commands, broadcasts): in lockstep,
+    block, as the protocol asks (a lost answer would stall the run; `swarm conformance`
+    checks it); on the wall clock, drop (a late command is worth less than the next)."""
+    return zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+
+
 class AgentBus(Protocol):
     def take_sense(self) -> Optional[bytes]:
         """The newest measurement payload that arrived since the last call, or None. A bus
@@ -82,7 +89,7 @@ class ZenohAgentBus:
 
         self._session = session
         self.agent_id = agent_id
-        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        congestion = answer_congestion(zenoh, lockstep)
         self._slot: Optional[tuple[bytes, float]] = None
         self._slot_lock = threading.Lock()
         self._notify: Optional[Callable[[], None]] = None

@@ -135,7 +135,9 @@ class PeerAgentBus(ZenohAgentBus):
         super().__init__(
             session, keys, agent_id, lockstep=lockstep, express=express, sense_key=keys.loc
         )
-        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        from swarm.agent.agent_bus import answer_congestion
+
+        congestion = answer_congestion(zenoh, lockstep)
         # the same express, priority and congestion as the command, published just before
         # it: the bridge has an agent's broadcast once it has the command that follows
         self._peer = session.declare_publisher(

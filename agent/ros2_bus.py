@@ -109,7 +109,9 @@ class Ros2AgentBus:
         self._announced = False
         if tokens_first:
             self.announce()
-        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        from swarm.agent.agent_bus import answer_congestion
+
+        congestion = answer_congestion(zenoh, lockstep)
         self._slot: Optional[tuple[bytes, float]] = None
         self._slot_lock = threading.Lock()
         self._notify: Optional[Callable[[], None]] = None

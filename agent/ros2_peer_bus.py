@@ -65,7 +65,9 @@ class Ros2PeerAgentBus(Ros2AgentBus):
             session, keys, names, agent_id, lockstep=lockstep, express=express, counter=counter,
             tokens_first=tokens_first,
         )  # fmt: skip
-        congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        from swarm.agent.agent_bus import answer_congestion
+
+        congestion = answer_congestion(zenoh, lockstep)
         # as the command, and published just before it (agent/peer.py's PeerAgentBus)
         self._peer = self.node.publisher(
             names.peer(agent_id),
