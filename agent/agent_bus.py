@@ -26,6 +26,16 @@ def answer_congestion(zenoh, lockstep: bool):
     return zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
 
 
+def final_status_put(zenoh) -> dict:
+    """How an agent's final status is put (once a run, before its bus closes): blocking, not
+    dropped under congestion, and express, so that it leaves at once. It can still arrive
+    just after its liveliness token's undeclaration, which zenoh sends at control priority,
+    ahead of queued data: the bridge waits a little for it (sim_bridge/bridge.py,
+    `FINAL_AFTER_TOKEN`); a final status lost that way was seen in a `.ci/run` on a slow
+    machine (tests/test_chaos.py)."""
+    return {"congestion_control": zenoh.CongestionControl.BLOCK, "express": True}
+
+
 class AgentBus(Protocol):
     def take_sense(self) -> Optional[bytes]:
         """The newest measurement payload that arrived since the last call, or None. A bus
@@ -42,7 +52,9 @@ class AgentBus(Protocol):
     def publish_cmd(self, payload: bytes, u: Optional[tuple[float, float]] = None) -> None:
         """`payload`: the JSON Cmd; `u`: its command (ux, uy), for a bus that encodes it itself."""
 
-    def publish_status(self, payload: bytes) -> None: ...
+    def publish_status(self, payload: bytes, final: bool = False) -> None:
+        """`final`: the agent's last status, before its bus closes, put so as not to be
+        lost (`final_status_put`)."""
 
     def on_tick(self, callback: Callable[[bytes], None]) -> None:
         """Call `callback(payload)` for every lockstep tick of the bridge (a decoded `Tick`,
@@ -133,6 +145,7 @@ class ZenohAgentBus:
             express=not self.polled,
             congestion_control=zenoh.CongestionControl.DROP,
         )
+        self._final_status = (keys.status(agent_id), final_status_put(zenoh))
         self._keys = keys
         self._tick_subscriber = None
         self._token = None
@@ -196,9 +209,13 @@ class ZenohAgentBus:
         except self._zerror:
             pass  # a put that fails is a lost message; the receiver already copes with loss
 
-    def publish_status(self, payload: bytes) -> None:
+    def publish_status(self, payload: bytes, final: bool = False) -> None:
         try:
-            self._status.put(payload)
+            if final:
+                key, options = self._final_status
+                self._session.put(key, payload, **options)
+            else:
+                self._status.put(payload)
         except self._zerror:
             pass  # a put that fails is a lost message; the receiver already copes with loss
 

@@ -307,4 +307,4 @@ class Agent:
         )
 
     def publish_status(self, final: bool = False) -> None:
-        self.bus.publish_status(encode_status(self.status(final)))
+        self.bus.publish_status(encode_status(self.status(final)), final=final)

@@ -21,7 +21,7 @@ import threading
 import time
 from typing import Callable, Optional
 
-from swarm.agent.agent_bus import LOCKSTEP_SLOTS
+from swarm.agent.agent_bus import LOCKSTEP_SLOTS, final_status_put
 from swarm.runtime import cdr
 from swarm.runtime.keys import Keys
 from swarm.runtime.messages import (
@@ -136,6 +136,7 @@ class Ros2AgentBus:
         self._status = session.declare_publisher(
             keys.status(agent_id), express=True, congestion_control=zenoh.CongestionControl.DROP
         )
+        self._final_status = (keys.status(agent_id), final_status_put(zenoh))
         self._zerror = zenoh.ZError
 
     def announce(self) -> None:
@@ -183,9 +184,13 @@ class Ros2AgentBus:
         ux, uy = u  # the numbers of our own agent's Cmd, known good
         self._cmd.put(cdr.encode_twist(ux, uy))
 
-    def publish_status(self, payload: bytes) -> None:
+    def publish_status(self, payload: bytes, final: bool = False) -> None:
         try:
-            self._status.put(payload)
+            if final:  # as agent_bus.ZenohAgentBus's
+                key, options = self._final_status
+                self._session.put(key, payload, **options)
+            else:
+                self._status.put(payload)
         except self._zerror:
             pass  # a put that fails is a lost message; the receiver already copes with loss
 

@@ -71,7 +71,7 @@ class FakeAgentBus:
     def publish_cmd(self, payload: bytes, u=None) -> None:
         self.cmd_payloads.append(payload)
 
-    def publish_status(self, payload: bytes) -> None:
+    def publish_status(self, payload: bytes, final: bool = False) -> None:
         self.status_payloads.append(payload)
 
     def on_tick(self, callback: Callable[[bytes], None]) -> None:

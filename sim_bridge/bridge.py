@@ -61,6 +61,10 @@ from swarm.sim_bridge.sensors import Sensors
 from swarm.sim_bridge.sink import DeferredRecorder, NullRecorder
 
 Report = Callable[[bridge_events.Event], None]  # runtime/bridge_events.py
+# s an agent's final status is still waited for once its liveliness token is gone: zenoh sends
+# the token's undeclaration at control priority, ahead of the status put queued just before it,
+# so on a loaded machine the status can arrive just after (agent/agent_bus.py, final_status_put)
+FINAL_AFTER_TOKEN = 0.25
 
 
 @dataclass
@@ -618,12 +622,19 @@ class Bridge:
         # is about 0.25 s: benchmarks/README.md, "sweep_runs_per_min"; doubling from the
         # first ms on still cost it 2-4 ms)
         pause = 0.001
+        gone_at: dict[int, float] = {}  # agents whose token went before their final status came
         while self.clock() < deadline:
             self._take_statuses()
             self.take_liveliness()
             self.bus.take_cmds()
-            waiting = [
-                a for a in self.alive if not (self.ledger[a].status and self.ledger[a].status.final)
+            now = self.clock()
+            finished = {
+                a for a in self.ids if self.ledger[a].status and self.ledger[a].status.final
+            }
+            for agent in (self.alive_at_end or set()) - self.alive - finished:
+                gone_at.setdefault(agent, now)
+            waiting = [a for a in self.alive if a not in finished] + [
+                a for a, at in gone_at.items() if a not in finished and now - at < FINAL_AFTER_TOKEN
             ]
             if not waiting:
                 return

@@ -17,7 +17,7 @@ from swarm.formation.graph import Formation
 from swarm.formation.twin import run_twin
 from swarm.runtime.messages import Status, decode_tick, encode_cmd, encode_status
 from swarm.sim_bridge import ledger as ledgers
-from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Limits
+from swarm.sim_bridge.bridge import FINAL_AFTER_TOKEN, Bridge, BridgeOptions, Limits
 from swarm.sim_bridge.sink import NullRecorder
 from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
 
@@ -192,6 +192,51 @@ def test_a_liveliness_death_and_return_are_counted_and_the_tick_does_not_wait_fo
     assert bridge.clock() == 0.0  # no tick waited: the dead are not waited for
     row = verdict["per_agent"]["2"]
     assert (row["deaths"], row["joins"], row["alive"]) == (1, 2, True)
+
+
+class LeavingAtTheEnd(FakeBridgeBus):
+    """At the end of a run, every agent's token goes at once; the final statuses of those in
+    `on_time` come with it, the others' `late` polls of the bridge later (or never, if None),
+    as when zenoh's control-priority undeclaration overtakes the status put before it. Each
+    poll of the statuses moves the clock by 10 ms."""
+
+    def __init__(self, formation, clock, agents, late):
+        super().__init__(formation.ids, clock)
+        self.agents, self.late, self.polls = agents, late, 0
+        self.bridge = None
+
+    def take_statuses(self):
+        if self.bridge.alive_at_end is not None:
+            self.polls += 1
+            self.clock.advance(0.01)
+            for agent_id, agent in self.agents.agents.items():
+                if self.polls == 1:
+                    self.leave(agent_id)
+                if self.polls == (1 if agent_id != 2 else self.late):
+                    self.send_status(agent_id, encode_status(agent.status(final=True)))
+        return super().take_statuses()
+
+
+@pytest.mark.parametrize("late", [5, None])
+def test_a_final_status_that_comes_just_after_its_token_went_is_still_taken(triangle, late):
+    clock = FakeClock()
+    bus = LeavingAtTheEnd(triangle, clock, None, late)
+    bridge = Bridge(
+        triangle,
+        bus,
+        BridgeOptions(
+            lockstep=True, start_timeout=0.0, limits=Limits(duration=0.2), finish_grace=3.0
+        ),
+        clock=clock,
+    )
+    bus.agents, bus.bridge = Agents(triangle, bus), bridge
+    bridge.run()
+    finals = {a for a in triangle.ids if bridge.ledger[a].status and bridge.ledger[a].status.final}
+    ended = bus.polls * 0.01
+    if late is not None:
+        assert finals == {1, 2, 3} and ended == pytest.approx(late * 0.01)
+    else:  # waited for a little after its token went, not for the whole grace
+        assert finals == {1, 3} and FINAL_AFTER_TOKEN <= ended <= FINAL_AFTER_TOKEN + 0.02
 
 
 def test_malformed_and_foreign_messages_are_counted_and_dropped_and_the_run_goes_on(triangle):
