@@ -191,9 +191,9 @@ def test_a_polled_host_puts_each_groups_commands_before_polling_the_next_then_th
             puts.append(("cmd", a)),
             f(p, u),
         )
-        bus.publish_status = lambda p, f=publish_status, a=agent.id: (
+        bus.publish_status = lambda p, final=False, f=publish_status, a=agent.id: (
             puts.append(("status", a)),
-            f(p),
+            f(p, final),
         )
     rng = random.Random(5)
     for host_agent, lone_agent in zip(hosted, lone):
