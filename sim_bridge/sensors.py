@@ -13,6 +13,13 @@ from swarm.formation.frames import ROTATION_STREAM, frame_angles  # noqa: F401 (
 from swarm.formation.graph import Formation
 from swarm.runtime.messages import MAX_ABS, SenseBatchEncoder, SenseEncoder
 
+# Up to this many (agent, neighbour) links a tick's measurement is computed on plain
+# floats (`_measured`), beyond it in numpy (`measure`): for the paper formation's 17 links
+# the floats take 2.7 us against numpy's 5.5 (measure, tolist and the range check), 4.5
+# against 10.3 with the caches flushed; numpy's calls cost the same whatever the size, the
+# floats' loop grows with it.
+PLAIN_LINKS = 48
+
 
 class Sensors:
     def __init__(self, formation: Formation, seed: int):
@@ -57,6 +64,16 @@ class Sensors:
         # x' = cos dx + sin dy, y' = (-sin) dx + cos dy, both rows at once in `measure`
         self._of_dx = np.stack([cos, -sin])
         self._of_dy = np.stack([sin, cos])
+        # the same per link on plain floats (`_measured`): where x_nb, y_nb, x_k, y_k sit in
+        # the flat positions, and cos, sin, -sin of agent k's frame
+        self._links = None
+        if len(self._k) <= PLAIN_LINKS:
+            self._links = tuple(
+                (2 * nb, 2 * nb + 1, 2 * k, 2 * k + 1, co, si, -si)
+                for k, nb, co, si in zip(
+                    self._k.tolist(), self._nb.tolist(), cos.tolist(), sin.tolist()
+                )
+            )
 
     def measure(self, p: np.ndarray) -> np.ndarray:
         """Every (agent, neighbour) relative position in the agent's frame, flat [dx, dy, ...]."""
@@ -66,6 +83,20 @@ class Sensors:
         local = self._of_dx * d[0:2]
         local += self._of_dy * d[2:4]
         return local.T.ravel()
+
+    def _measured(self, p: np.ndarray) -> list[float]:
+        """`measure(p).tolist()` on plain floats, for few links (`PLAIN_LINKS`): the same
+        numbers bit for bit, each rounded after every operation as numpy's are (cos dx,
+        then + sin dy; no fused multiply-add in either), in the same order."""
+        xy = np.asarray(p, dtype=float).ravel().tolist()
+        out: list[float] = []
+        add = out.append
+        for x_nb, y_nb, x_k, y_k, cos, sin, minus_sin in self._links:
+            dx = xy[x_nb] - xy[x_k]
+            dy = xy[y_nb] - xy[y_k]
+            add(cos * dx + sin * dy)
+            add(minus_sin * dx + cos * dy)
+        return out
 
     def rel(self, p: np.ndarray, agent: int) -> dict[int, tuple[float, float]]:
         """One agent's measurement as a dict (for tests and viewers)."""
@@ -79,11 +110,22 @@ class Sensors:
     def encode_all(self, seq: int, t: float, p: np.ndarray, agents) -> dict[int, bytes]:
         """The sense message of each of `agents`; an agent whose numbers are not finite or
         out of range (a blown-up plant) gets none."""
-        flat = self.measure(p)
-        values = self._values = flat.tolist()
+        if self._links is not None:
+            values = self._values = self._measured(p)
+            total = sum(values)  # NaN if any is, or if both infinities are there
+            in_range = total == total and (
+                not values or (max(values) <= MAX_ABS and min(values) >= -MAX_ABS)
+            )
+            flat = None
+        else:
+            flat = self.measure(p)
+            values = self._values = flat.tolist()
+            in_range = np.abs(flat).max(initial=0.0) <= MAX_ABS
         # the usual tick, everyone measured and every number in range (NaN is not): one batch
-        if tuple(agents) == self._everyone and np.abs(flat).max(initial=0.0) <= MAX_ABS:
+        if in_range and tuple(agents) == self._everyone:
             return dict(zip(self._everyone, self._batch.encode(seq, t, values)))
+        if flat is None:
+            flat = np.array(values, dtype=float)
         ok_pairs = np.abs(flat) <= MAX_ABS
         all_ok = bool(ok_pairs.all())
         out = {}

@@ -55,6 +55,39 @@ def test_encoded_measurements_are_valid_sense_messages_and_skip_blown_up_agents(
     assert set(broken) == set(paper.ids) - measuring_3
 
 
+def test_a_small_formation_measured_on_plain_floats_gives_numpys_numbers_bit_for_bit(paper):
+    """`encode_all` of a few links computes on Python floats (`_measured`): the same bits as
+    `measure`, turned frames included, and the same messages as numpy's path, blown-up
+    agents (NaN, infinities, out of range) skipped alike."""
+    from swarm.sim_bridge import sensors as module
+
+    plain = Sensors(paper, seed=3)
+    assert plain.links <= module.PLAIN_LINKS and plain._links is not None
+    rng = np.random.default_rng(30)
+    start = paper.initial_positions()[0]
+    for trial in range(200):
+        p = start + rng.normal(size=start.shape) * 10.0 ** rng.uniform(-8, 8)
+        if trial % 50 == 49:
+            plain.set_angles(rng.uniform(-np.pi, np.pi, paper.n))  # a turned frame
+        bits = [value.hex() for value in plain._measured(p)]
+        assert bits == [value.hex() for value in plain.measure(p).tolist()]
+    numpy_path = Sensors(paper, seed=3)
+    numpy_path.set_angles(plain.angles)
+    numpy_path._links = None  # as a formation beyond PLAIN_LINKS computes
+    p = start.copy()
+    for bad in (None, np.nan, np.inf, -np.inf, 2e9):
+        if bad is not None:
+            p[4] = bad
+        assert plain.encode_all(9, 0.18, p, paper.ids) == numpy_path.encode_all(
+            9, 0.18, p, paper.ids
+        )
+        assert plain.encode_all(9, 0.18, p, paper.ids[:4]) == numpy_path.encode_all(
+            9, 0.18, p, paper.ids[:4]
+        )
+        numbers = plain.numbers_of(9, 0.18, paper.ids)  # NaN included: compared as written
+        assert repr(numbers) == repr(numpy_path.numbers_of(9, 0.18, paper.ids))
+
+
 def test_the_plant_holds_each_command_and_integrates_it():
     plant = Plant(np.zeros((2, 2)))
     plant.hold(0, 1.0, -2.0, t=0.0)
