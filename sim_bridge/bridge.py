@@ -57,6 +57,7 @@ from swarm.sim_bridge.bridge_bus import BridgeBus, Command
 from swarm.sim_bridge.drivers import LockstepDriver, WallDriver
 from swarm.sim_bridge.faults import FaultInjector
 from swarm.sim_bridge.ledger import Ledger, assemble
+from swarm.sim_bridge.plant import Plant
 from swarm.sim_bridge.sensors import Sensors
 from swarm.sim_bridge.sink import DeferredRecorder, NullRecorder
 
@@ -400,16 +401,49 @@ class Bridge:
                 self.submit_cmd(agent, packets[agent], t)
             self.deliver(t)
             return
+        order = sorted(packets)
+        self._hold_all(order, packets, t)
         recorder = self.recorder
-        recording = recorder.active
-        for agent in sorted(packets):
-            packet = packets[agent]
-            self._hold(agent, packet.cmd, t)
-            if recording:
+        if recorder.active:  # after the holds: they record nothing, so the order is the same
+            for agent in order:
                 recorder.cmd_raw(
-                    agent, packet.payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None
+                    agent, packets[agent].payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None
                 )
         self.injector.handed_on("cmd", packets)
+
+    def _hold_all(self, order: list[int], packets: dict, t: float) -> None:
+        """`_hold` of each of `order`'s commands delivered at `t`, for the ideal plant in one
+        `Plant.hold_rows`: a lockstep tick's ten holds were 20 us of the bridge's serial
+        part, most of it per-agent calls and numpy's one-element writes (benchmarks/README.md,
+        "Where a lockstep tick goes"). The same decisions, counts and bits as `_hold` (the
+        rotation is `Sensors.to_world`'s, on the same floats)."""
+        plant = self.plant
+        if type(plant) is not Plant or len(order) < 2:  # a model's own hold, or nothing to gain
+            for agent in order:
+                self._hold(agent, packets[agent].cmd, t)
+            return
+        ledgers, timeout = self.ledger, self.config.cmd_timeout
+        since = plant.held_since.tolist()
+        cos, sin = self.sensors.cosines()
+        rows: list[int] = []
+        world_x: list[float] = []
+        world_y: list[float] = []
+        for agent in order:
+            cmd = packets[agent].cmd
+            ledger = ledgers[agent]
+            row = agent - 1
+            if cmd.seq > ledger.held_seq or t - since[row] > timeout:  # as in `_hold`
+                ux, uy = cmd.u
+                c, s = cos[row], sin[row]
+                rows.append(row)
+                world_x.append(c * ux - s * uy)
+                world_y.append(s * ux + c * uy)
+                ledger.held_seq = cmd.seq
+                ledger.cmd_delivered += 1
+            else:
+                ledger.cmd_discarded += 1
+        if rows:
+            plant.hold_rows(rows, world_x, world_y, t)
 
     def _submit_sense(
         self,

@@ -32,6 +32,15 @@ class Plant:
         self._silent[index] = False
         self._fresh_since = min(self._fresh_since, t)
 
+    def hold_rows(self, rows: list[int], ux: list[float], uy: list[float], t: float) -> None:
+        """`hold` of each of `rows` (distinct) at once: a few numpy writes instead of four
+        one-element writes per agent (a lockstep tick holds every agent's command)."""
+        self.u[rows, 0] = ux
+        self.u[rows, 1] = uy
+        self.held_since[rows] = t
+        self._silent[rows] = False
+        self._fresh_since = min(self._fresh_since, t)
+
     def zero(self, index: int) -> None:
         self.u[index] = 0.0
 

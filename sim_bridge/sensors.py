@@ -146,6 +146,10 @@ class Sensors:
             out[a] = (seq, t, neighbours[a], values[lo:hi])
         return out
 
+    def cosines(self) -> tuple[list[float], list[float]]:
+        """cos and sin of every agent's frame angle, in id order (plain floats, `to_world`'s)."""
+        return self._c, self._s
+
     def to_world(self, agent: int, ux: float, uy: float) -> tuple[float, float]:
         """A command from agent's frame into the world frame."""
         c, s = self._c[agent - 1], self._s[agent - 1]

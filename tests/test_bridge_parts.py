@@ -151,3 +151,52 @@ def test_each_agents_rows_of_the_measurement_are_its_neighbours_in_order(paper):
     for agent in paper.ids:
         first, end = sensors.rows[agent]
         assert rows[first:end].tolist() == [list(v) for v in sensors.rel(p, agent).values()]
+
+
+def test_a_ticks_holds_at_once_decide_count_and_turn_as_one_hold_at_a_time(paper):
+    """`Bridge._hold_all` (one `Plant.hold_rows` for a tick's commands) against `_hold` agent
+    by agent: newer, older and equal seqs, a held command timed out, random commands in turned
+    frames; the plant's arrays and every ledger the same, bit for bit."""
+    from swarm.runtime.messages import Cmd
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Packet
+    from swarm.sim_bridge.testing import FakeBridgeBus
+
+    rng = np.random.default_rng(3)
+    bridges = [Bridge(paper, FakeBridgeBus(paper.ids), BridgeOptions(lockstep=True)) for _ in "ab"]
+    timeout = paper.config.cmd_timeout
+    for step in range(40):
+        t = 0.01 * step + (3 * timeout if step == 20 else 0.0)  # at 20: every held one timed out
+        agents = sorted(rng.choice(paper.ids, size=int(rng.integers(2, 11)), replace=False))
+        packets = {}
+        for agent in agents:
+            seq = int(max(0, step + rng.integers(-3, 2)))  # some older than the held one
+            u = tuple(float(v) for v in rng.normal(0.0, 10.0 ** rng.integers(-3, 4), 2))
+            cmd = Cmd(v=1, seq=seq, t=t, u=u, sense_seq=seq)
+            packets[int(agent)] = Packet(seq, b"", cmd)
+        one_by_one, at_once = bridges
+        for agent in agents:
+            one_by_one._hold(int(agent), packets[int(agent)].cmd, t)
+        at_once._hold_all([int(a) for a in agents], packets, t)
+        for name in ("u", "held_since", "_silent"):
+            assert (
+                getattr(one_by_one.plant, name).tobytes() == getattr(at_once.plant, name).tobytes()
+            )
+        assert one_by_one.plant._fresh_since == at_once.plant._fresh_since
+        assert one_by_one.ledger == at_once.ledger
+    discarded = sum(ledger.cmd_discarded for ledger in at_once.ledger.values())
+    assert discarded and sum(ledger.cmd_delivered for ledger in at_once.ledger.values())
+    # the timeout's edge: a command as old as the held one exactly cmd_timeout after it is
+    # discarded (`_hold`'s `>`), one a step later is taken
+    one_by_one, at_once = (
+        Bridge(paper, FakeBridgeBus(paper.ids), BridgeOptions(lockstep=True)) for _ in "ab"
+    )
+    for t in (0.0, timeout, 2 * timeout + 0.01):
+        packets = {
+            a: Packet(5, b"", Cmd(v=1, seq=5, t=t, u=(1.0, 2.0), sense_seq=5)) for a in (1, 2)
+        }
+        for agent in (1, 2):
+            one_by_one._hold(agent, packets[agent].cmd, t)
+        at_once._hold_all([1, 2], packets, t)
+        assert one_by_one.ledger == at_once.ledger
+        assert one_by_one.plant.held_since.tobytes() == at_once.plant.held_since.tobytes()
+    assert [at_once.ledger[1].cmd_delivered, at_once.ledger[1].cmd_discarded] == [2, 1]
