@@ -378,6 +378,15 @@ class Bridge:
         `numbers`: agent -> the numbers of its measurement, for a bus that takes them."""
         bus, recorder, ledgers = self.bus, self.recorder, self.ledger
         recording = recorder.active
+        if not (recording or notes or numbers):  # a lockstep tick's usual case: counts and puts
+            publish = bus.publish_sense
+            for agent, payload in encoded.items():
+                ledger = ledgers[agent]
+                ledger.sense_sent += 1
+                publish(agent, payload, None)
+                ledger.sense_delivered += 1
+            self.injector.handed_on("sense", encoded)
+            return
         numbers = numbers or {}
         for agent, payload in encoded.items():
             note = None

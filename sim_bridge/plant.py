@@ -9,6 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
+# `watchdog`'s answer while every command is fresh (nearly every step): one read-only empty
+# array instead of a new one each time
+_NONE_ZEROED = np.empty(0, dtype=np.intp)
+_NONE_ZEROED.flags.writeable = False
+
 
 class Plant:
     def __init__(self, positions: np.ndarray):
@@ -33,12 +38,16 @@ class Plant:
         self._fresh_since = min(self._fresh_since, t)
 
     def hold_rows(self, rows: list[int], ux: list[float], uy: list[float], t: float) -> None:
-        """`hold` of each of `rows` (distinct) at once: a few numpy writes instead of four
-        one-element writes per agent (a lockstep tick holds every agent's command)."""
+        """`hold` of each of `rows` (distinct, ascending) at once: a few numpy writes instead of four
+        one-element writes per agent (a lockstep tick holds every agent's command). Every
+        row, in order, as in lockstep: slices, 2.3 us for ten against the index list's 7.6."""
+        if len(rows) == self.p.shape[0] and rows[0] == 0 and rows[-1] == len(rows) - 1:
+            rows = slice(None)  # distinct and sorted, so 0 .. n-1
         self.u[rows, 0] = ux
         self.u[rows, 1] = uy
         self.held_since[rows] = t
-        self._silent[rows] = False
+        if self._any_silent:  # else `_silent` holds no True to clear
+            self._silent[rows] = False
         self._fresh_since = min(self._fresh_since, t)
 
     def zero(self, index: int) -> None:
@@ -61,10 +70,10 @@ class Plant:
         # comparison of floats instead of the array operations below, at every plant step.
         if not self._any_silent:
             if t - self._fresh_since <= cmd_timeout:
-                return np.empty(0, dtype=np.intp)
+                return _NONE_ZEROED
             self._fresh_since = float(self.held_since.min())
             if t - self._fresh_since <= cmd_timeout:
-                return np.empty(0, dtype=np.intp)
+                return _NONE_ZEROED
         silent = (t - self.held_since) > cmd_timeout
         newly = silent & ~self._silent & np.isfinite(self.held_since)
         self._silent = silent
@@ -75,6 +84,9 @@ class Plant:
         return np.flatnonzero(newly)
 
     def step(self, dt: float, steps: int = 1) -> None:
+        if steps == 1:  # every step but a wall-clock run's skipped ones: no loop
+            self.p += dt * self.u
+            return
         for _ in range(steps):
             self.p += dt * self.u
 

@@ -167,9 +167,12 @@ def test_a_ticks_holds_at_once_decide_count_and_turn_as_one_hold_at_a_time(paper
     for step in range(40):
         t = 0.01 * step + (3 * timeout if step == 20 else 0.0)  # at 20: every held one timed out
         agents = sorted(rng.choice(paper.ids, size=int(rng.integers(2, 11)), replace=False))
+        if step % 5 == 4:  # a lockstep tick: every agent answers, each newer (hold_rows' slices)
+            agents = list(paper.ids)
         packets = {}
         for agent in agents:
             seq = int(max(0, step + rng.integers(-3, 2)))  # some older than the held one
+            seq += 100 * (step % 5 == 4)
             u = tuple(float(v) for v in rng.normal(0.0, 10.0 ** rng.integers(-3, 4), 2))
             cmd = Cmd(v=1, seq=seq, t=t, u=u, sense_seq=seq)
             packets[int(agent)] = Packet(seq, b"", cmd)
@@ -200,3 +203,35 @@ def test_a_ticks_holds_at_once_decide_count_and_turn_as_one_hold_at_a_time(paper
         assert one_by_one.ledger == at_once.ledger
         assert one_by_one.plant.held_since.tobytes() == at_once.plant.held_since.tobytes()
     assert [at_once.ledger[1].cmd_delivered, at_once.ledger[1].cmd_discarded] == [2, 1]
+
+
+def test_a_ticks_measurements_handed_on_unrecorded_count_and_put_as_recorded_ones(paper):
+    """`_hand_on_senses` without a recording (its plain loop) against with one: the same
+    puts in the same order, the same ledgers and fault-seam counts."""
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+    from swarm.sim_bridge.testing import FakeBridgeBus
+
+    class Recording:
+        active = True
+
+        def __init__(self):
+            self.senses = []
+
+        def sense_raw(self, agent, payload, t, **fields):
+            self.senses.append((agent, payload, t))
+
+    recording = Recording()
+    plain = Bridge(paper, FakeBridgeBus(paper.ids), BridgeOptions(lockstep=True))
+    recorded = Bridge(paper, FakeBridgeBus(paper.ids), BridgeOptions(lockstep=True))
+    recorded.recorder = recording
+    for tick in range(3):
+        agents = paper.ids if tick != 1 else paper.ids[::2]
+        encoded = plain.sensors.encode_all(tick, 0.01 * tick, plain.plant.p, agents)
+        for bridge in (plain, recorded):
+            bridge._hand_on_senses(dict(encoded), 0.01 * tick)
+    assert plain.bus.sense_payloads == recorded.bus.sense_payloads
+    assert [(a, p) for a, p, _ in recording.senses] == plain.bus.sense_payloads
+    assert plain.ledger == recorded.ledger
+    assert plain.ledger[1].sense_delivered == plain.ledger[1].sense_sent == 3
+    for agent in paper.ids:
+        assert plain.injector.counts(agent, "sense") == recorded.injector.counts(agent, "sense")

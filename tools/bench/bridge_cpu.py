@@ -14,6 +14,15 @@ in lockstep mode instead, every agent answering each tick the moment it is publi
 the figure is the bridge's CPU per control tick (best of 7 rounds of `--ticks`).
 
     python -m swarm.tools.bench.bridge_cpu --lockstep [--ticks 1500] [--profile]
+
+`--lockstep --serial`: the same run, timed (`perf_counter_ns`) only over the bridge's serial
+part of each tick, from the last command's `wait_cmds` return to the next tick's put (decode,
+hand-on, two plant steps, the verdict's sample, targets, `encode_all`, the measurement puts,
+the tick's put: what the agents wait for), median over `--ticks` ticks, with the pieces' own
+medians (each wrapped in a timer, about 0.1 us each). The fake bus's puts cost nothing:
+zenoh's (some 4 us each) are not in it.
+
+    python -m swarm.tools.bench.bridge_cpu --lockstep --serial [--ticks 1500]
 """
 
 from __future__ import annotations
@@ -114,6 +123,95 @@ def lockstep_bridge_cpu_us(ticks: int = 1500, rounds: int = 7) -> float:
     return best / ticks * 1e6
 
 
+def lockstep_serial_us(ticks: int = 1500, pieces: bool = True) -> dict[str, float]:
+    """Median us of the lockstep bridge's serial part per tick (`serial`), and with `pieces`
+    of its pieces (their timers are in `serial` then)."""
+    import statistics
+
+    from swarm.formation.config import with_overrides
+    from swarm.formation.graph import Formation
+    from swarm.runtime.messages import encode_cmd
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+    from swarm.sim_bridge.testing import FakeBridgeBus
+    from swarm.tools.bench.settings import paper_config
+
+    clock = time.perf_counter_ns
+    rate_hz = 100.0
+    config = with_overrides(paper_config(), rate_hz=rate_hz, plant_hz=2 * rate_hz)
+    formation = Formation(config)
+    warmup = 100
+    answers = [
+        [(a, encode_cmd(tick, tick / rate_hz, 0.01 * a, -0.02, tick)) for a in formation.ids]
+        for tick in range(warmup + ticks + 1)
+    ]
+    stamps: dict[str, list[int]] = {"serial": []}
+    last_in = [0]
+
+    class Bus(FakeBridgeBus):
+        def wait_cmds(self, count, timeout):
+            out = super().wait_cmds(count, timeout)
+            if not self.pending:  # the tick's last command
+                last_in[0] = clock()
+            return out
+
+        def publish_tick(self, payload, numbers=None):
+            stamps["serial"].append(clock() - last_in[0])
+            self.pending = answers[bridge.last_tick]
+
+    bus = Bus(formation.ids, keep=False)
+    options = BridgeOptions(lockstep=True)
+    options.limits.duration = 1e9
+    bridge = Bridge(formation, bus, options)
+    for agent in formation.ids:
+        bridge.joined(agent)
+
+    def timed(owner, name: str, label: str) -> None:
+        inner = getattr(owner, name)
+        stamps[label] = []
+        times = stamps[label]
+
+        def wrapper(*args, **kwargs):
+            began = clock()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                times.append(clock() - began)
+
+        setattr(owner, name, wrapper)
+
+    if pieces:
+        time_pieces(bridge, timed)
+    steps_per_tick = round(config.plant_hz / rate_hz)
+    for _ in range((warmup + ticks) * steps_per_tick):
+        bridge.plant_step()
+    out = {}
+    for label, times in stamps.items():
+        kept = times[len(times) * warmup // (warmup + ticks) :] or times
+        out[label] = statistics.median(kept) / 1e3
+    return out
+
+
+def time_pieces(bridge, timed) -> None:
+    """Each piece of a lockstep tick's serial part in a timer of its own."""
+    timed(bridge, "decode_cmd", "decode_cmd (each)")
+    timed(bridge, "hand_on_cmds", "hand_on_cmds")
+    if hasattr(bridge, "_hold_all"):
+        timed(bridge, "_hold_all", "  _hold_all")
+    if hasattr(bridge.plant, "hold_rows"):
+        timed(bridge.plant, "hold_rows", "    plant.hold_rows")
+    timed(bridge.injector, "handed_on", "handed_on (each call)")
+    timed(bridge, "_take_statuses", "_take_statuses (each step)")
+    timed(bridge, "take_liveliness", "take_liveliness (each call)")
+    timed(bridge, "deliver", "deliver (each call)")
+    timed(bridge.plant, "watchdog", "plant.watchdog (each step)")
+    timed(bridge.plant, "step", "plant.step (each step)")
+    timed(bridge, "_housekeeping", "_housekeeping (each step)")
+    timed(bridge, "_sample", "_sample")
+    timed(bridge.driver, "sense_targets", "sense_targets")
+    timed(bridge.sensors, "encode_all", "encode_all")
+    timed(bridge, "_hand_on_senses", "_hand_on_senses (fake puts)")
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1000)
@@ -124,12 +222,21 @@ if __name__ == "__main__":
         "--lockstep", action="store_true", help="the paper formation in lockstep (see above)"
     )
     parser.add_argument(
+        "--serial", action="store_true", help="with --lockstep: the serial part (see above)"
+    )
+    parser.add_argument(
         "--profile", action="store_true", help="cProfile the run, top 20 by own time"
     )
     args = parser.parse_args()
     if args.lockstep:
         ticks = 1500 if args.ticks == 30 else args.ticks  # 30: the wall figure's default
-        if args.profile:
+        if args.serial:
+            print(
+                f"{'serial, no timers inside':32s} {lockstep_serial_us(ticks, False)['serial']:7.2f} us"
+            )
+            for label, us in lockstep_serial_us(ticks).items():
+                print(f"{label:32s} {us:7.2f} us (median)")
+        elif args.profile:
             import cProfile
             import pstats
 
