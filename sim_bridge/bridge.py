@@ -432,7 +432,7 @@ class Bridge:
                 self._hold(agent, packets[agent].cmd, t)
             return
         ledgers, timeout = self.ledger, self.config.cmd_timeout
-        since = plant.held_since.tolist()
+        since = plant.held_times()
         cos, sin = self.sensors.cosines()
         rows: list[int] = []
         world_x: list[float] = []
@@ -613,6 +613,8 @@ class Bridge:
             self._unsampled = (t, p)
         else:
             self.running.add(t, p)
+        if not self.recorder.active:  # the rest is for the records alone (sim_bridge/sink.py)
+            return
         self.recorder.state(t, p)
         if self.peer is None:
             self.recorder.scene(t, p, headings=self.plant.headings())

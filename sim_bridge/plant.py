@@ -25,6 +25,7 @@ class Plant:
         self._silent = np.zeros(n, dtype=bool)
         self._any_silent = False  # whether `_silent` holds a True
         self._fresh_since = -np.inf  # never later than any `held_since` (see `watchdog`)
+        self._made_views = None  # see `_views`
 
     @property
     def n(self) -> int:
@@ -38,17 +39,38 @@ class Plant:
         self._fresh_since = min(self._fresh_since, t)
 
     def hold_rows(self, rows: list[int], ux: list[float], uy: list[float], t: float) -> None:
-        """`hold` of each of `rows` (distinct, ascending) at once: a few numpy writes instead of four
-        one-element writes per agent (a lockstep tick holds every agent's command). Every
-        row, in order, as in lockstep: slices, 2.3 us for ten against the index list's 7.6."""
-        if len(rows) == self.p.shape[0] and rows[0] == 0 and rows[-1] == len(rows) - 1:
-            rows = slice(None)  # distinct and sorted, so 0 .. n-1
-        self.u[rows, 0] = ux
-        self.u[rows, 1] = uy
-        self.held_since[rows] = t
+        """`hold` of each of `rows` (distinct) at once, written through memoryviews of `u` and
+        `held_since` (`_views`): with the caches cold, as a lockstep bridge's are once its
+        agents computed, ten rows take 4.5 us against 8.9 in four numpy slice writes and
+        about the same in forty one-element ones (benchmarks/README.md, "The bridge's
+        serial part"). The same doubles either way."""
+        u, held = self._views()
+        for row, x, y in zip(rows, ux, uy):
+            u[2 * row] = x
+            u[2 * row + 1] = y
+            held[row] = t
         if self._any_silent:  # else `_silent` holds no True to clear
             self._silent[rows] = False
         self._fresh_since = min(self._fresh_since, t)
+
+    def held_times(self) -> memoryview:
+        """`held_since` as a memoryview: each agent's as a float, without a numpy call."""
+        return self._views()[1]
+
+    def _views(self) -> tuple[memoryview, memoryview]:
+        """Flat memoryviews of `u` (x_1, y_1, x_2, ...) and `held_since`, made again if
+        either array was replaced."""
+        views = self._made_views
+        if views is None or views[0] is not self.u or views[1] is not self.held_since:
+            u, held = self.u, self.held_since
+            assert u.dtype == held.dtype == np.float64 and u.flags.c_contiguous
+            views = self._made_views = (
+                u,
+                held,
+                memoryview(u).cast("B").cast("d"),
+                memoryview(held),
+            )
+        return views[2], views[3]
 
     def zero(self, index: int) -> None:
         self.u[index] = 0.0

@@ -50,6 +50,7 @@ class Sensors:
         self._everyone = tuple(self.ids)
         self._batch = SenseBatchEncoder(self.neighbours)  # everyone's, in `ids` order
         self._values: list[float] = []  # the last `encode_all`'s measurement (`numbers_of`)
+        self._p_seen = None  # (array, its flat memoryview): see `_flat`
 
     def set_angles(self, angles: np.ndarray) -> None:
         """Turn the agents' frames (a frame-rotation bias; a unicycle's body as it turns)."""
@@ -88,7 +89,7 @@ class Sensors:
         """`measure(p).tolist()` on plain floats, for few links (`PLAIN_LINKS`): the same
         numbers bit for bit, each rounded after every operation as numpy's are (cos dx,
         then + sin dy; no fused multiply-add in either), in the same order."""
-        xy = np.asarray(p, dtype=float).ravel().tolist()
+        xy = self._flat(p)
         out: list[float] = []
         add = out.append
         for x_nb, y_nb, x_k, y_k, cos, sin, minus_sin in self._links:
@@ -97,6 +98,20 @@ class Sensors:
             add(cos * dx + sin * dy)
             add(minus_sin * dx + cos * dy)
         return out
+
+    def _flat(self, p: np.ndarray):
+        """p's numbers, flat: for the plant's own array (the same object every tick, changed
+        in place) a memoryview made once, read without a numpy call (with the caches cold,
+        as a lockstep bridge's are once its agents computed, `tolist` and its conversions
+        were some 3 us of `encode_all`); for any other array its `tolist`."""
+        seen = self._p_seen
+        if seen is not None and seen[0] is p:
+            return seen[1]
+        if type(p) is np.ndarray and p.dtype == np.float64 and p.flags.c_contiguous:
+            view = memoryview(p).cast("B").cast("d")
+            self._p_seen = (p, view)
+            return view
+        return np.asarray(p, dtype=float).ravel().tolist()
 
     def rel(self, p: np.ndarray, agent: int) -> dict[int, tuple[float, float]]:
         """One agent's measurement as a dict (for tests and viewers)."""

@@ -65,12 +65,18 @@ def test_a_small_formation_measured_on_plain_floats_gives_numpys_numbers_bit_for
     assert plain.links <= module.PLAIN_LINKS and plain._links is not None
     rng = np.random.default_rng(30)
     start = paper.initial_positions()[0]
+    plant_p = start.copy()
     for trial in range(200):
         p = start + rng.normal(size=start.shape) * 10.0 ** rng.uniform(-8, 8)
         if trial % 50 == 49:
             plain.set_angles(rng.uniform(-np.pi, np.pi, paper.n))  # a turned frame
         bits = [value.hex() for value in plain._measured(p)]
         assert bits == [value.hex() for value in plain.measure(p).tolist()]
+        # the plant's array, changed in place between ticks (`_flat`'s memoryview), and one
+        # in Fortran order (its tolist)
+        plant_p[...] = p
+        assert [value.hex() for value in plain._measured(plant_p)] == bits
+        assert [value.hex() for value in plain._measured(np.asfortranarray(p))] == bits
     numpy_path = Sensors(paper, seed=3)
     numpy_path.set_angles(plain.angles)
     numpy_path._links = None  # as a formation beyond PLAIN_LINKS computes

@@ -22,7 +22,7 @@ the tick's put: what the agents wait for), median over `--ticks` ticks, with the
 medians (each wrapped in a timer, about 0.1 us each). The fake bus's puts cost nothing:
 zenoh's (some 4 us each) are not in it.
 
-    python -m swarm.tools.bench.bridge_cpu --lockstep --serial [--ticks 1500]
+    python -m swarm.tools.bench.bridge_cpu --lockstep --serial [--ticks 1500] [--flush-mb 2]
 """
 
 from __future__ import annotations
@@ -123,10 +123,14 @@ def lockstep_bridge_cpu_us(ticks: int = 1500, rounds: int = 7) -> float:
     return best / ticks * 1e6
 
 
-def lockstep_serial_us(ticks: int = 1500, pieces: bool = True) -> dict[str, float]:
+def lockstep_serial_us(ticks: int = 1500, pieces: bool = True, flush_mb: float = 0.0) -> dict:
     """Median us of the lockstep bridge's serial part per tick (`serial`), and with `pieces`
-    of its pieces (their timers are in `serial` then)."""
+    of its pieces (their timers are in `serial` then). `flush_mb`: that many MB of memory
+    written just before each tick's last command is handed over, as the agents' processes
+    do to the bridge's caches while they compute (2 MB: this machine's L2 per core)."""
     import statistics
+
+    import numpy as np
 
     from swarm.formation.config import with_overrides
     from swarm.formation.graph import Formation
@@ -146,11 +150,14 @@ def lockstep_serial_us(ticks: int = 1500, pieces: bool = True) -> dict[str, floa
     ]
     stamps: dict[str, list[int]] = {"serial": []}
     last_in = [0]
+    flush = np.zeros(int(flush_mb * 2**20 / 8))
 
     class Bus(FakeBridgeBus):
         def wait_cmds(self, count, timeout):
             out = super().wait_cmds(count, timeout)
             if not self.pending:  # the tick's last command
+                if flush.size:
+                    np.add(flush, 1.0, out=flush)
                 last_in[0] = clock()
             return out
 
@@ -225,16 +232,21 @@ if __name__ == "__main__":
         "--serial", action="store_true", help="with --lockstep: the serial part (see above)"
     )
     parser.add_argument(
+        "--flush-mb",
+        type=float,
+        default=0.0,
+        help="with --serial: MB written before each tick's last command (cold caches)",
+    )
+    parser.add_argument(
         "--profile", action="store_true", help="cProfile the run, top 20 by own time"
     )
     args = parser.parse_args()
     if args.lockstep:
         ticks = 1500 if args.ticks == 30 else args.ticks  # 30: the wall figure's default
         if args.serial:
-            print(
-                f"{'serial, no timers inside':32s} {lockstep_serial_us(ticks, False)['serial']:7.2f} us"
-            )
-            for label, us in lockstep_serial_us(ticks).items():
+            alone = lockstep_serial_us(ticks, False, args.flush_mb)["serial"]
+            print(f"{'serial, no timers inside':32s} {alone:7.2f} us (median)")
+            for label, us in lockstep_serial_us(ticks, True, args.flush_mb).items():
                 print(f"{label:32s} {us:7.2f} us (median)")
         elif args.profile:
             import cProfile
