@@ -216,6 +216,9 @@ def time_pieces(bridge, timed) -> None:
     timed(bridge, "_sample", "_sample")
     timed(bridge.driver, "sense_targets", "sense_targets")
     timed(bridge.sensors, "encode_all", "encode_all")
+    if getattr(bridge.sensors, "_links", None) is not None:
+        timed(bridge.sensors, "_measured", "  sensors._measured")
+    timed(bridge.sensors._batch, "encode", "  SenseBatchEncoder.encode")
     timed(bridge, "_hand_on_senses", "_hand_on_senses (fake puts)")
 
 
