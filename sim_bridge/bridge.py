@@ -422,10 +422,10 @@ class Bridge:
 
     def _hold_all(self, order: list[int], packets: dict, t: float) -> None:
         """`_hold` of each of `order`'s commands delivered at `t`, for the ideal plant in one
-        `Plant.hold_rows`: a lockstep tick's ten holds were 20 us of the bridge's serial
-        part, most of it per-agent calls and numpy's one-element writes (benchmarks/README.md,
-        "Where a lockstep tick goes"). The same decisions, counts and bits as `_hold` (the
-        rotation is `Sensors.to_world`'s, on the same floats)."""
+        `Plant.hold_rows`: a lockstep tick's ten holds, on the path from its last command
+        to the next tick, 11 us warm against ten `_hold` calls' 15 (cold the two are level:
+        benchmarks/README.md, "The bridge's serial part"). The same decisions, counts and
+        bits as `_hold` (the rotation is `Sensors.to_world`'s, on the same floats)."""
         plant = self.plant
         if type(plant) is not Plant or len(order) < 2:  # a model's own hold, or nothing to gain
             for agent in order:

@@ -41,9 +41,8 @@ class Plant:
     def hold_rows(self, rows: list[int], ux: list[float], uy: list[float], t: float) -> None:
         """`hold` of each of `rows` (distinct) at once, written through memoryviews of `u` and
         `held_since` (`_views`): with the caches cold, as a lockstep bridge's are once its
-        agents computed, ten rows take 4.5 us against 8.9 in four numpy slice writes and
-        about the same in forty one-element ones (benchmarks/README.md, "The bridge's
-        serial part"). The same doubles either way."""
+        agents computed, ten rows take 4.5-5.7 us against 8.9 in four numpy slice writes
+        (benchmarks/README.md, "The bridge's serial part"). The same doubles either way."""
         u, held = self._views()
         for row, x, y in zip(rows, ux, uy):
             u[2 * row] = x

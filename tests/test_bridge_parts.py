@@ -241,3 +241,17 @@ def test_a_ticks_measurements_handed_on_unrecorded_count_and_put_as_recorded_one
     assert plain.ledger[1].sense_delivered == plain.ledger[1].sense_sent == 3
     for agent in paper.ids:
         assert plain.injector.counts(agent, "sense") == recorded.injector.counts(agent, "sense")
+
+
+def test_the_serial_part_bench_times_every_piece_of_a_lockstep_tick():
+    """`bridge_cpu --lockstep --serial`, structure only (a few ticks, a little memory
+    written): the serial part and each piece it names, finite and positive."""
+    import math
+
+    from swarm.tools.bench.bridge_cpu import lockstep_serial_us
+
+    alone = lockstep_serial_us(ticks=20, pieces=False, flush_mb=0.01)
+    assert list(alone) == ["serial"] and math.isfinite(alone["serial"]) and alone["serial"] > 0
+    pieces = lockstep_serial_us(ticks=20)
+    for label in ("serial", "decode_cmd (each)", "hand_on_cmds", "  _hold_all", "encode_all"):
+        assert math.isfinite(pieces[label]) and pieces[label] > 0, label
