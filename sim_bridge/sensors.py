@@ -13,6 +13,13 @@ from swarm.formation.frames import ROTATION_STREAM, frame_angles  # noqa: F401 (
 from swarm.formation.graph import Formation
 from swarm.runtime.messages import MAX_ABS, SenseBatchEncoder, SenseEncoder
 
+# Up to this many (agent, neighbour) links a tick's measurement is computed on plain
+# floats (`_measured`), beyond it in numpy (`measure`): for the paper formation's 17 links
+# the floats take 2.7 us against numpy's 5.5 (measure, tolist and the range check), 4.5
+# against 10.3 with the caches flushed; numpy's calls cost the same whatever the size, the
+# floats' loop grows with it.
+PLAIN_LINKS = 48
+
 
 class Sensors:
     def __init__(self, formation: Formation, seed: int):
@@ -43,6 +50,7 @@ class Sensors:
         self._everyone = tuple(self.ids)
         self._batch = SenseBatchEncoder(self.neighbours)  # everyone's, in `ids` order
         self._values: list[float] = []  # the last `encode_all`'s measurement (`numbers_of`)
+        self._p_seen = None  # (array, its flat memoryview): see `_flat`
 
     def set_angles(self, angles: np.ndarray) -> None:
         """Turn the agents' frames (a frame-rotation bias; a unicycle's body as it turns)."""
@@ -57,6 +65,16 @@ class Sensors:
         # x' = cos dx + sin dy, y' = (-sin) dx + cos dy, both rows at once in `measure`
         self._of_dx = np.stack([cos, -sin])
         self._of_dy = np.stack([sin, cos])
+        # the same per link on plain floats (`_measured`): where x_nb, y_nb, x_k, y_k sit in
+        # the flat positions, and cos, sin, -sin of agent k's frame
+        self._links = None
+        if len(self._k) <= PLAIN_LINKS:
+            self._links = tuple(
+                (2 * nb, 2 * nb + 1, 2 * k, 2 * k + 1, co, si, -si)
+                for k, nb, co, si in zip(
+                    self._k.tolist(), self._nb.tolist(), cos.tolist(), sin.tolist()
+                )
+            )
 
     def measure(self, p: np.ndarray) -> np.ndarray:
         """Every (agent, neighbour) relative position in the agent's frame, flat [dx, dy, ...]."""
@@ -66,6 +84,34 @@ class Sensors:
         local = self._of_dx * d[0:2]
         local += self._of_dy * d[2:4]
         return local.T.ravel()
+
+    def _measured(self, p: np.ndarray) -> list[float]:
+        """`measure(p).tolist()` on plain floats, for few links (`PLAIN_LINKS`): the same
+        numbers bit for bit, each rounded after every operation as numpy's are (cos dx,
+        then + sin dy; no fused multiply-add in either), in the same order."""
+        xy = self._flat(p)
+        out: list[float] = []
+        add = out.append
+        for x_nb, y_nb, x_k, y_k, cos, sin, minus_sin in self._links:
+            dx = xy[x_nb] - xy[x_k]
+            dy = xy[y_nb] - xy[y_k]
+            add(cos * dx + sin * dy)
+            add(minus_sin * dx + cos * dy)
+        return out
+
+    def _flat(self, p: np.ndarray):
+        """p's numbers, flat: for the plant's own array (the same object every tick, changed
+        in place) a memoryview made once, read without a numpy call (with the caches cold,
+        as a lockstep bridge's are once its agents computed, `tolist` and its conversions
+        were some 3 us of `encode_all`); for any other array its `tolist`."""
+        seen = self._p_seen
+        if seen is not None and seen[0] is p:
+            return seen[1]
+        if type(p) is np.ndarray and p.dtype == np.float64 and p.flags.c_contiguous:
+            view = memoryview(p).cast("B").cast("d")
+            self._p_seen = (p, view)
+            return view
+        return np.asarray(p, dtype=float).ravel().tolist()
 
     def rel(self, p: np.ndarray, agent: int) -> dict[int, tuple[float, float]]:
         """One agent's measurement as a dict (for tests and viewers)."""
@@ -79,11 +125,22 @@ class Sensors:
     def encode_all(self, seq: int, t: float, p: np.ndarray, agents) -> dict[int, bytes]:
         """The sense message of each of `agents`; an agent whose numbers are not finite or
         out of range (a blown-up plant) gets none."""
-        flat = self.measure(p)
-        values = self._values = flat.tolist()
+        if self._links is not None:
+            values = self._values = self._measured(p)
+            total = sum(values)  # NaN if any is, or if both infinities are there
+            in_range = total == total and (
+                not values or (max(values) <= MAX_ABS and min(values) >= -MAX_ABS)
+            )
+            flat = None
+        else:
+            flat = self.measure(p)
+            values = self._values = flat.tolist()
+            in_range = np.abs(flat).max(initial=0.0) <= MAX_ABS
         # the usual tick, everyone measured and every number in range (NaN is not): one batch
-        if tuple(agents) == self._everyone and np.abs(flat).max(initial=0.0) <= MAX_ABS:
+        if in_range and tuple(agents) == self._everyone:
             return dict(zip(self._everyone, self._batch.encode(seq, t, values)))
+        if flat is None:
+            flat = np.array(values, dtype=float)
         ok_pairs = np.abs(flat) <= MAX_ABS
         all_ok = bool(ok_pairs.all())
         out = {}
@@ -103,6 +160,10 @@ class Sensors:
             lo, hi = slices[a]
             out[a] = (seq, t, neighbours[a], values[lo:hi])
         return out
+
+    def cosines(self) -> tuple[list[float], list[float]]:
+        """cos and sin of every agent's frame angle, in id order (plain floats, `to_world`'s)."""
+        return self._c, self._s
 
     def to_world(self, agent: int, ux: float, uy: float) -> tuple[float, float]:
         """A command from agent's frame into the world frame."""
