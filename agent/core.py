@@ -82,6 +82,7 @@ class Agent:
         self.started = start is not None
         self.origin = 0.0 if start is None else start  # wall clock: commands' `t` counts from here
         self.earliest = -math.inf  # wall clock: no tick before this
+        self.held_for_tick = False  # wall clock: the next deadline is for a held measurement
         self.measured_ticks = 0
         self.status_every = max(1, round(config.rate_hz))  # ticks, about one second
 
@@ -165,10 +166,11 @@ class Agent:
         if not self.started:
             self.started = True
             self.origin = arrived_at
-        period = self.schedule.period
         if now < self.earliest:
             self.schedule.rephase(self.earliest)  # a deadline tick then uses it
+            self.held_for_tick = True
             return True
+        self.held_for_tick = False
         if (
             now >= self.schedule.next_deadline
         ):  # stalled past a deadline: late, and skipped ones count
@@ -177,8 +179,15 @@ class Agent:
             self.schedule.note_tick(now - max(arrived_at, self.earliest))
         self.measured_ticks += 1
         self._wall_act(now, batch)
-        self.schedule.rephase(arrived_at + max(self.stale_after, period) + DEADLINE_SLACK * period)
+        self.schedule.rephase(self._quiet_until())
         return True
+
+    def _quiet_until(self) -> float:
+        """Wall clock: the first deadline after the held measurement's arrival (`seen_at`),
+        when it goes stale (`stale_after`, at least a period, plus `DEADLINE_SLACK` periods):
+        until then a tick would only repeat the command the bridge holds."""
+        period = self.schedule.period
+        return self.seen_at + max(self.stale_after, period) + DEADLINE_SLACK * period
 
     def tick(self, now: float, batch=None) -> None:
         """A wall-clock tick at a deadline: `now` >= `schedule.next_deadline`, same clock."""
@@ -192,6 +201,13 @@ class Agent:
         if payload is not None:
             self.offer(payload, seen_at=self._arrival(now))
         self._wall_act(now, batch)
+        if self.held_for_tick:
+            # The tick a measurement that came too soon waited for (`sensed`): the next one
+            # is where that measurement goes stale, as after a tick on its arrival, not a
+            # period later, which would repeat the same command (docs/protocol.md,
+            # "Wall-clock timing").
+            self.held_for_tick = False
+            self.schedule.rephase(max(self._quiet_until(), self.schedule.next_deadline))
 
     def _arrival(self, now: float) -> float:
         arrived_at = self.bus.sense_arrived_at

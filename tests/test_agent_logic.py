@@ -358,6 +358,12 @@ def test_measurements_faster_than_a_quarter_period_wait_for_the_earliest_next_ti
     assert agent.schedule.next_deadline == pytest.approx(1.0 + 0.25 * 0.02)
     agent.tick(agent.schedule.next_deadline)
     assert [c.sense_seq for c in bus.cmds] == [0, 1] and agent.measured_ticks == 1
+    # with nothing new after it, the next tick is where measurement 1 goes stale (its
+    # arrival + stale_after + half a period), not a period later to repeat the same command
+    assert agent.schedule.next_deadline == pytest.approx(1.001 + 0.2 + 0.01)
+    agent.tick(agent.schedule.next_deadline)
+    assert bus.cmds[-1].u == (0.0, 0.0) and agent.stale_ticks == 1
+    assert agent.schedule.next_deadline == pytest.approx(1.211 + 0.02)  # then at its rate
 
 
 def test_without_measurements_a_wall_clock_agent_ticks_zero_at_its_rate_once_it_holds_a_stale_one(
