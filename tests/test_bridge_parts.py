@@ -84,12 +84,13 @@ def test_a_small_formation_measured_on_plain_floats_gives_numpys_numbers_bit_for
     for bad in (None, np.nan, np.inf, -np.inf, 2e9):
         if bad is not None:
             p[4] = bad
-        assert plain.encode_all(9, 0.18, p, paper.ids) == numpy_path.encode_all(
-            9, 0.18, p, paper.ids
-        )
-        assert plain.encode_all(9, 0.18, p, paper.ids[:4]) == numpy_path.encode_all(
-            9, 0.18, p, paper.ids[:4]
-        )
+        with np.errstate(invalid="ignore"):  # numpy's inf - inf, NaN as the floats' is
+            assert plain.encode_all(9, 0.18, p, paper.ids) == numpy_path.encode_all(
+                9, 0.18, p, paper.ids
+            )
+            assert plain.encode_all(9, 0.18, p, paper.ids[:4]) == numpy_path.encode_all(
+                9, 0.18, p, paper.ids[:4]
+            )
         numbers = plain.numbers_of(9, 0.18, paper.ids)  # NaN included: compared as written
         assert repr(numbers) == repr(numpy_path.numbers_of(9, 0.18, paper.ids))
 
