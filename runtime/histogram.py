@@ -43,6 +43,26 @@ class LogHistogram:
             if value > self.max:
                 self.max = value
 
+    def add_repeated(self, value: float, times: int) -> None:
+        """`add(value)` `times` times, the bucket found once: a wall-clock bridge's commands
+        taken in one plant step share their latency when they answer the same tick. The
+        same state, bits included (`total` adds the value once per time, in order)."""
+        if not value > self.lowest:  # also NaN: counted at the bottom, never lost
+            bucket = 0
+        else:
+            bucket = math.ceil(math.log(value / self.lowest) / self._log_step - 1e-12)
+            if self.edge(bucket) < value:  # rounding of the log: the edge must hold the value
+                bucket += 1
+        self.counts[bucket] = self.counts.get(bucket, 0) + times
+        self.count += times
+        if math.isfinite(value):
+            total = self.total
+            for _ in range(times):  # not `value * times`: the sum's rounding stays the same
+                total += value
+            self.total = total
+            if value > self.max:
+                self.max = value
+
     def percentile(self, q: float) -> Optional[float]:
         """The `q`-th percentile (0-100) as described above; None when empty."""
         if self.count == 0:

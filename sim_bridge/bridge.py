@@ -165,6 +165,8 @@ class Bridge:
         self._last_progress = -math.inf
         self._last_state = -math.inf
         self._unsampled: Optional[tuple[float, np.ndarray]] = None  # see `_sample`
+        # wall mode: commands taken this plant step that skip the fault seam (`takes_direct`)
+        self.taken: list[tuple[int, Packet]] = []
 
     # ---- control from outside --------------------------------------------------------------
 
@@ -308,6 +310,7 @@ class Bridge:
                 if self._numbers
                 else {}
             )
+            self._hold_taken(t)  # the seam would hand them on first
             if self._direct():
                 self._hand_on_senses(encoded, t, numbers=numbers)
             else:
@@ -315,6 +318,7 @@ class Bridge:
                     self._submit_sense(agent, tick, payload, t, numbers=numbers.get(agent))
         else:
             encoded = self.sensing.encode_all(tick, t, p, targets)
+            self._hold_taken(t)
             if self._direct():
                 self._hand_on_senses(encoded, t, notes=True)
             else:
@@ -369,6 +373,31 @@ class Bridge:
         """Whether messages may skip the fault seam: no faults configured (it would hand each
         on at once, unchanged) and nothing waiting in it, so nothing is handed on out of order."""
         return self._passthrough and not self.injector.pending
+
+    def takes_direct(self) -> bool:
+        """Whether the wall driver may hand the commands it takes to `taken` instead of the
+        fault seam: no faults and nothing waiting in the seam (`_direct`), and no peer
+        stage (whose deliveries come first in `deliver`)."""
+        return self.peer is None and self._direct()
+
+    def _hold_taken(self, t: float) -> None:
+        """Hold the commands in `taken` (distinct agents, in arrival order) at `t`, at the
+        point where the seam would have handed them on (`deliver`, or before a tick's
+        measurements, which the seam would have queued behind them): the same holds, counts
+        and records, in the same order, as `submit_cmd` and `deliver` without faults, with
+        one `_hold_all` for the lot instead of a `Delivery` and a `_hold` each."""
+        taken = self.taken
+        if not taken:
+            return
+        self.taken = []
+        order = [agent for agent, _ in taken]
+        self._hold_all(order, dict(taken), t)
+        recorder = self.recorder
+        if recorder.active:
+            for agent, packet in taken:
+                recorder.cmd_raw(
+                    agent, packet.payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None
+                )
 
     def _hand_on_senses(
         self, encoded: dict, t: float, notes: bool = False, numbers: Optional[dict] = None
@@ -501,6 +530,7 @@ class Bridge:
         """Hand on what the fault seam says is due at plant time `t`."""
         if self.peer is not None:
             self.peer.deliver(t)
+        self._hold_taken(t)
         if self._direct():
             return  # nothing waits in it, and without faults it has no records either
         recorder = self.recorder

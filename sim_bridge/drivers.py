@@ -28,6 +28,7 @@ from swarm.sim_bridge.bridge_bus import Command
 if TYPE_CHECKING:
     from swarm.sim_bridge.bridge import Packet
 
+_NO_SEQ = object()  # no command's sense_seq (which may be None)
 LATENCY_TICKS = 256  # control ticks whose measurement times are kept for `control_latency_us`
 
 
@@ -69,16 +70,41 @@ class WallDriver:
             packets = [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
         now, measured_at, latency = bridge.clock(), self._measured_at, self.control_latency
         scenario = bridge.scenario
+        # Without faults (and without peer links) the commands skip the fault seam: they are
+        # held together at this step's `Bridge.deliver`, where the seam would hand them on
+        # (`Bridge.takes_direct`), counted as `submit` would count them.
+        direct = bridge.takes_direct()
+        taken_now = bridge.taken if direct else None
+        first = len(taken_now) if direct else 0
+        # The latency of a run of commands answering the same tick is one value (one `now`,
+        # one measurement time): its bucket is found once (`LogHistogram.add_repeated`).
+        run_seq: object = _NO_SEQ
+        run_value = None
+        repeats = 0
         for agent, packet in packets:
             if packet is None:
                 continue
             if scenario is not None and scenario.silenced(agent):
                 bridge.ledger[agent].cmd_discarded += 1  # sent before its SIGKILL or SIGSTOP
                 continue
-            measured = measured_at.get(packet.cmd.sense_seq)
-            if measured is not None:
-                latency.add(now - measured)
-            bridge.submit_cmd(agent, packet, t)
+            sense_seq = packet.cmd.sense_seq
+            if sense_seq != run_seq:
+                if repeats:
+                    latency.add_repeated(run_value, repeats)
+                    repeats = 0
+                run_seq = sense_seq
+                measured = measured_at.get(sense_seq)
+                run_value = None if measured is None else now - measured
+            if run_value is not None:
+                repeats += 1
+            if direct:
+                taken_now.append((agent, packet))
+            else:
+                bridge.submit_cmd(agent, packet, t)
+        if repeats:
+            latency.add_repeated(run_value, repeats)
+        if direct and len(taken_now) > first:
+            bridge.injector.handed_on("cmd", [agent for agent, _ in taken_now[first:]])
 
     def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, Packet]]:
         """Of several commands an agent sent since the last plant step, the one with the
