@@ -46,11 +46,37 @@ class Calls:
         return call
 
 
+def reference_take_commands(driver, t: float) -> None:
+    """`WallDriver.take_commands` as it was before `takes_direct`: every command into the
+    fault seam (`submit_cmd`), every latency added on its own."""
+    bridge = driver.bridge
+    taken = bridge.bus.take_cmds()
+    if not taken:
+        return
+    if bridge.injector.passthrough and len(taken) > 1:
+        packets = driver._newest_only(taken, t)
+    else:
+        packets = [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
+    now, measured_at, latency = bridge.clock(), driver._measured_at, driver.control_latency
+    scenario = bridge.scenario
+    for agent, packet in packets:
+        if packet is None:
+            continue
+        if scenario is not None and scenario.silenced(agent):
+            bridge.ledger[agent].cmd_discarded += 1
+            continue
+        measured = measured_at.get(packet.cmd.sense_seq)
+        if measured is not None:
+            latency.add(now - measured)
+        bridge.submit_cmd(agent, packet, t)
+
+
 def scripted_run(formation: Formation, seam: bool, recording: bool, seed: int = 3):
     """A wall run stepped by hand: each step some agents send commands (a newest one, older
     ones, repeats, malformed ones, bus-decoded `Command`s), an agent leaves and comes back,
     and the run ends at a control tick at which commands were taken. `seam`: every
-    command through the fault seam, as before `takes_direct`."""
+    command through the fault seam and each latency added alone, as before `takes_direct`
+    (`reference_take_commands`)."""
     clock = FakeClock(100.0)
     bus = FakeBridgeBus(formation.ids)
     recorder = Calls() if recording else None
@@ -58,7 +84,8 @@ def scripted_run(formation: Formation, seam: bool, recording: bool, seed: int = 
         formation, bus, BridgeOptions(limits=Limits(duration=2.0)), recorder=recorder, clock=clock
     )
     if seam:
-        bridge.takes_direct = lambda: False
+        driver = bridge.driver
+        driver.take_commands = lambda t: reference_take_commands(driver, t)
     for agent in formation.ids:
         bus.join(agent)
     rng = random.Random(seed)
