@@ -44,6 +44,7 @@ from swarm.formation.running_verdict import RunningVerdict
 from swarm.formation.scenario import timeline_for
 from swarm.runtime import bridge_events
 from swarm.runtime.messages import (
+    MAX_MESSAGE_BYTES,
     Cmd,
     DecodeError,
     StateEncoder,
@@ -60,6 +61,9 @@ from swarm.sim_bridge.ledger import Ledger, assemble
 from swarm.sim_bridge.plant import Plant
 from swarm.sim_bridge.sensors import Sensors
 from swarm.sim_bridge.sink import DeferredRecorder, NullRecorder
+
+# what `decode_cmd` validates a command's JSON with (runtime/messages.py `_decoder`)
+_validate_cmd = Cmd.__pydantic_validator__.validate_json
 
 Report = Callable[[bridge_events.Event], None]  # runtime/bridge_events.py
 # s an agent's final status is still waited for once its liveliness token is gone: zenoh sends
@@ -517,6 +521,27 @@ class Bridge:
             ledger.cmd_malformed += 1
             return None
         return Packet(cmd.seq, payload, cmd)
+
+    def decode_cmds(self, taken: list) -> list[tuple[int, Optional[Packet]]]:
+        """`(agent, decode_cmd(agent, payload))` of each of `taken`, in one loop: a wall-clock
+        bridge takes every agent's command each control tick. A JSON command goes to the
+        validator `decode_cmd` calls; one it refuses (or an oversized one) goes through
+        `decode_cmd` itself again, so the counts and errors are its own."""
+        ledgers, validate, decode_one = self.ledger, _validate_cmd, self.decode_cmd
+        out = []
+        add = out.append
+        for agent, payload in taken:
+            if type(payload) is bytes and len(payload) <= MAX_MESSAGE_BYTES:
+                try:
+                    cmd = validate(payload)
+                except Exception:  # malformed: decode_cmd counts it (or raises what it would)
+                    add((agent, decode_one(agent, payload)))
+                    continue
+                ledgers[agent].cmd_received += 1
+                add((agent, Packet(cmd.seq, payload, cmd)))
+            else:
+                add((agent, decode_one(agent, payload)))
+        return out
 
     def submit_cmd(self, agent: int, packet: Packet, t: float) -> None:
         """Into the fault seam, at plant time `t`."""

@@ -17,6 +17,7 @@ the verdict.
 
 from __future__ import annotations
 
+from itertools import groupby
 from typing import TYPE_CHECKING, Optional
 
 from swarm.runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
@@ -28,7 +29,6 @@ from swarm.sim_bridge.bridge_bus import Command
 if TYPE_CHECKING:
     from swarm.sim_bridge.bridge import Packet
 
-_NO_SEQ = object()  # no command's sense_seq (which may be None)
 LATENCY_TICKS = 256  # control ticks whose measurement times are kept for `control_latency_us`
 
 
@@ -67,44 +67,36 @@ class WallDriver:
         if bridge.injector.passthrough and len(taken) > 1:
             packets = self._newest_only(taken, t)
         else:
-            packets = [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
+            packets = bridge.decode_cmds(taken)
         now, measured_at, latency = bridge.clock(), self._measured_at, self.control_latency
         scenario = bridge.scenario
         # Without faults (and without peer links) the commands skip the fault seam: they are
         # held together at this step's `Bridge.deliver`, where the seam would hand them on
         # (`Bridge.takes_direct`), counted as `submit` would count them.
         direct = bridge.takes_direct()
-        taken_now = bridge.taken if direct else None
-        first = len(taken_now) if direct else 0
+        kept = [item for item in packets if item[1] is not None]
+        if scenario is not None:
+            ledgers, silenced = bridge.ledger, scenario.silenced
+            heard = []
+            for agent, packet in kept:
+                if silenced(agent):
+                    ledgers[agent].cmd_discarded += 1  # sent before its SIGKILL or SIGSTOP
+                else:
+                    heard.append((agent, packet))
+            kept = heard
         # The latency of a run of commands answering the same tick is one value (one `now`,
-        # one measurement time): its bucket is found once (`LogHistogram.add_repeated`).
-        run_seq: object = _NO_SEQ
-        run_value = None
-        repeats = 0
-        for agent, packet in packets:
-            if packet is None:
-                continue
-            if scenario is not None and scenario.silenced(agent):
-                bridge.ledger[agent].cmd_discarded += 1  # sent before its SIGKILL or SIGSTOP
-                continue
-            sense_seq = packet.cmd.sense_seq
-            if sense_seq != run_seq:
-                if repeats:
-                    latency.add_repeated(run_value, repeats)
-                    repeats = 0
-                run_seq = sense_seq
-                measured = measured_at.get(sense_seq)
-                run_value = None if measured is None else now - measured
-            if run_value is not None:
-                repeats += 1
-            if direct:
-                taken_now.append((agent, packet))
-            else:
+        # one measurement time): its bucket is found once (`LogHistogram.add_repeated`), the
+        # runs in arrival order.
+        for sense_seq, run in groupby([packet.cmd.sense_seq for _, packet in kept]):
+            measured = measured_at.get(sense_seq)
+            if measured is not None:
+                latency.add_repeated(now - measured, sum(1 for _ in run))
+        if direct:
+            bridge.taken.extend(kept)
+            bridge.injector.handed_on("cmd", [agent for agent, _ in kept])
+        else:
+            for agent, packet in kept:
                 bridge.submit_cmd(agent, packet, t)
-        if repeats:
-            latency.add_repeated(run_value, repeats)
-        if direct and len(taken_now) > first:
-            bridge.injector.handed_on("cmd", [agent for agent, _ in taken_now[first:]])
 
     def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, Packet]]:
         """Of several commands an agent sent since the last plant step, the one with the
@@ -123,7 +115,7 @@ class WallDriver:
         last = {agent: index for index, (agent, _) in enumerate(taken)}
         bridge = self.bridge
         if len(last) == len(taken):
-            return [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
+            return bridge.decode_cmds(taken)
         decoded: dict[int, Optional[Packet]] = {}
         best: dict[int, tuple[int, int]] = {}  # agent -> (seq, index) of its newest
         for index, (agent, payload) in enumerate(taken):
