@@ -314,7 +314,8 @@ class Bridge:
                 if self._numbers
                 else {}
             )
-            self._hold_taken(t)  # the seam would hand them on first
+            if self.taken:  # the seam would hand them on first
+                self._hold_taken(t)
             if self._direct():
                 self._hand_on_senses(encoded, t, numbers=numbers)
             else:
@@ -322,7 +323,8 @@ class Bridge:
                     self._submit_sense(agent, tick, payload, t, numbers=numbers.get(agent))
         else:
             encoded = self.sensing.encode_all(tick, t, p, targets)
-            self._hold_taken(t)
+            if self.taken:
+                self._hold_taken(t)
             if self._direct():
                 self._hand_on_senses(encoded, t, notes=True)
             else:
@@ -391,8 +393,6 @@ class Bridge:
         and records, in the same order, as `submit_cmd` and `deliver` without faults, with
         one `_hold_all` for the lot instead of a `Delivery` and a `_hold` each."""
         taken = self.taken
-        if not taken:
-            return
         self.taken = []
         order = [agent for agent, _ in taken]
         self._hold_all(order, dict(taken), t)
@@ -555,7 +555,8 @@ class Bridge:
         """Hand on what the fault seam says is due at plant time `t`."""
         if self.peer is not None:
             self.peer.deliver(t)
-        self._hold_taken(t)
+        if self.taken:  # wall mode's commands of this step (`takes_direct`)
+            self._hold_taken(t)
         if self._direct():
             return  # nothing waits in it, and without faults it has no records either
         recorder = self.recorder
