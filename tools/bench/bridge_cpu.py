@@ -9,6 +9,9 @@ costs (publishing, taking samples off the bus) are not in this figure.
 
     python -m swarm.tools.bench.bridge_cpu [--n 1000] [--backlog 1] [--record FILE.mcap] [--profile]
 
+The heap is frozen for the run as the bridge process freezes it (`runtime/heap.py`);
+`--unfrozen`: not, as this figure was taken before 2026-12-24 16:40 UTC.
+
 `--lockstep`: the paper formation at `lockstep_rtf`'s rates (100 Hz control, 200 Hz plant)
 in lockstep mode instead, every agent answering each tick the moment it is published;
 the figure is the bridge's CPU per control tick (best of 7 rounds of `--ticks`).
@@ -37,8 +40,10 @@ def bridge_cpu_us(
     ticks: int = 30,
     record: str | None = None,
     rate_hz: float = 20.0,
+    frozen: bool = True,
 ) -> float:
-    """Bridge CPU (us) per agent and control tick."""
+    """Bridge CPU (us) per agent and control tick. `frozen`: the heap frozen for the run, as
+    the bridge process freezes it (`runtime/heap.py`)."""
     from swarm.formation.config import parse_config
     from swarm.formation.graph import Formation
     from swarm.runtime.messages import encode_cmd
@@ -77,11 +82,19 @@ def bridge_cpu_us(
                     bus.pending = answers[bridge.last_tick]
                 bridge.plant_step()
 
+    from contextlib import nullcontext
+
+    from swarm.runtime.heap import frozen_heap
+
     try:
-        run(warmup)
-        began = time.process_time()
-        run(ticks)
-        return (time.process_time() - began) / ticks / n * 1e6
+        # as `swarm bridge` runs (sim_bridge/main.py): the start-up heap, here with the
+        # answers made beforehand, frozen out of the collector's sight; without it the
+        # full collections' scans of those answers were 1.5 us of 6.4 an agent at 1,000
+        with frozen_heap() if frozen else nullcontext():
+            run(warmup)
+            began = time.process_time()
+            run(ticks)
+            return (time.process_time() - began) / ticks / n * 1e6
     finally:
         if recorder is not None:
             recorder.close()
@@ -229,6 +242,11 @@ if __name__ == "__main__":
     parser.add_argument("--ticks", type=int, default=30)
     parser.add_argument("--record", help="also record to this MCAP file")
     parser.add_argument(
+        "--unfrozen",
+        action="store_true",
+        help="wall figure without the bridge process's frozen heap (runtime/heap.py)",
+    )
+    parser.add_argument(
         "--lockstep", action="store_true", help="the paper formation in lockstep (see above)"
     )
     parser.add_argument(
@@ -266,10 +284,12 @@ if __name__ == "__main__":
         import pstats
 
         profile = cProfile.Profile()
-        profile.runcall(bridge_cpu_us, args.n, args.backlog, args.ticks, args.record)
+        profile.runcall(
+            bridge_cpu_us, args.n, args.backlog, args.ticks, args.record, frozen=not args.unfrozen
+        )
         pstats.Stats(profile).sort_stats("tottime").print_stats(20)
     else:
-        us = bridge_cpu_us(args.n, args.backlog, args.ticks, args.record)
+        us = bridge_cpu_us(args.n, args.backlog, args.ticks, args.record, frozen=not args.unfrozen)
         print(
             f"n={args.n} backlog={args.backlog}: bridge CPU {us:.1f} us per agent and control tick"
         )
