@@ -44,6 +44,7 @@ from swarm.formation.running_verdict import RunningVerdict
 from swarm.formation.scenario import timeline_for
 from swarm.runtime import bridge_events
 from swarm.runtime.messages import (
+    MAX_MESSAGE_BYTES,
     Cmd,
     DecodeError,
     StateEncoder,
@@ -60,6 +61,9 @@ from swarm.sim_bridge.ledger import Ledger, assemble
 from swarm.sim_bridge.plant import Plant
 from swarm.sim_bridge.sensors import Sensors
 from swarm.sim_bridge.sink import DeferredRecorder, NullRecorder
+
+# what `decode_cmd` validates a command's JSON with (runtime/messages.py `_decoder`)
+_validate_cmd = Cmd.__pydantic_validator__.validate_json
 
 Report = Callable[[bridge_events.Event], None]  # runtime/bridge_events.py
 # s an agent's final status is still waited for once its liveliness token is gone: zenoh sends
@@ -165,6 +169,8 @@ class Bridge:
         self._last_progress = -math.inf
         self._last_state = -math.inf
         self._unsampled: Optional[tuple[float, np.ndarray]] = None  # see `_sample`
+        # wall mode: commands taken this plant step that skip the fault seam (`takes_direct`)
+        self.taken: list[tuple[int, Packet]] = []
 
     # ---- control from outside --------------------------------------------------------------
 
@@ -308,6 +314,8 @@ class Bridge:
                 if self._numbers
                 else {}
             )
+            if self.taken:  # the seam would hand them on first
+                self._hold_taken(t)
             if self._direct():
                 self._hand_on_senses(encoded, t, numbers=numbers)
             else:
@@ -315,6 +323,8 @@ class Bridge:
                     self._submit_sense(agent, tick, payload, t, numbers=numbers.get(agent))
         else:
             encoded = self.sensing.encode_all(tick, t, p, targets)
+            if self.taken:
+                self._hold_taken(t)
             if self._direct():
                 self._hand_on_senses(encoded, t, notes=True)
             else:
@@ -369,6 +379,29 @@ class Bridge:
         """Whether messages may skip the fault seam: no faults configured (it would hand each
         on at once, unchanged) and nothing waiting in it, so nothing is handed on out of order."""
         return self._passthrough and not self.injector.pending
+
+    def takes_direct(self) -> bool:
+        """Whether the wall driver may hand the commands it takes to `taken` instead of the
+        fault seam: no faults and nothing waiting in the seam (`_direct`), and no peer
+        stage (whose deliveries come first in `deliver`)."""
+        return self.peer is None and self._direct()
+
+    def _hold_taken(self, t: float) -> None:
+        """Hold the commands in `taken` (distinct agents, in arrival order) at `t`, at the
+        point where the seam would have handed them on (`deliver`, or before a tick's
+        measurements, which the seam would have queued behind them): the same holds, counts
+        and records, in the same order, as `submit_cmd` and `deliver` without faults, with
+        one `_hold_all` for the lot instead of a `Delivery` and a `_hold` each."""
+        taken = self.taken
+        self.taken = []
+        order = [agent for agent, _ in taken]
+        self._hold_all(order, dict(taken), t)
+        recorder = self.recorder
+        if recorder.active:
+            for agent, packet in taken:
+                recorder.cmd_raw(
+                    agent, packet.payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None
+                )
 
     def _hand_on_senses(
         self, encoded: dict, t: float, notes: bool = False, numbers: Optional[dict] = None
@@ -489,6 +522,27 @@ class Bridge:
             return None
         return Packet(cmd.seq, payload, cmd)
 
+    def decode_cmds(self, taken: list) -> list[tuple[int, Optional[Packet]]]:
+        """`(agent, decode_cmd(agent, payload))` of each of `taken`, in one loop: a wall-clock
+        bridge takes every agent's command each control tick. A JSON command goes to the
+        validator `decode_cmd` calls; one it refuses (or an oversized one) goes through
+        `decode_cmd` itself again, so the counts and errors are its own."""
+        ledgers, validate, decode_one = self.ledger, _validate_cmd, self.decode_cmd
+        out = []
+        add = out.append
+        for agent, payload in taken:
+            if type(payload) is bytes and len(payload) <= MAX_MESSAGE_BYTES:
+                try:
+                    cmd = validate(payload)
+                except Exception:  # malformed: decode_cmd counts it (or raises what it would)
+                    add((agent, decode_one(agent, payload)))
+                    continue
+                ledgers[agent].cmd_received += 1
+                add((agent, Packet(cmd.seq, payload, cmd)))
+            else:
+                add((agent, decode_one(agent, payload)))
+        return out
+
     def submit_cmd(self, agent: int, packet: Packet, t: float) -> None:
         """Into the fault seam, at plant time `t`."""
         if not self.injector.submit(agent, "cmd", packet, t):
@@ -501,6 +555,8 @@ class Bridge:
         """Hand on what the fault seam says is due at plant time `t`."""
         if self.peer is not None:
             self.peer.deliver(t)
+        if self.taken:  # wall mode's commands of this step (`takes_direct`)
+            self._hold_taken(t)
         if self._direct():
             return  # nothing waits in it, and without faults it has no records either
         recorder = self.recorder

@@ -17,6 +17,7 @@ the verdict.
 
 from __future__ import annotations
 
+from itertools import groupby
 from typing import TYPE_CHECKING, Optional
 
 from swarm.runtime.clock import FixedRateSchedule, TickBarrier, sleep_until
@@ -66,19 +67,36 @@ class WallDriver:
         if bridge.injector.passthrough and len(taken) > 1:
             packets = self._newest_only(taken, t)
         else:
-            packets = [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
+            packets = bridge.decode_cmds(taken)
         now, measured_at, latency = bridge.clock(), self._measured_at, self.control_latency
         scenario = bridge.scenario
-        for agent, packet in packets:
-            if packet is None:
-                continue
-            if scenario is not None and scenario.silenced(agent):
-                bridge.ledger[agent].cmd_discarded += 1  # sent before its SIGKILL or SIGSTOP
-                continue
-            measured = measured_at.get(packet.cmd.sense_seq)
+        # Without faults (and without peer links) the commands skip the fault seam: they are
+        # held together at this step's `Bridge.deliver`, where the seam would hand them on
+        # (`Bridge.takes_direct`), counted as `submit` would count them.
+        direct = bridge.takes_direct()
+        kept = [item for item in packets if item[1] is not None]
+        if scenario is not None:
+            ledgers, silenced = bridge.ledger, scenario.silenced
+            heard = []
+            for agent, packet in kept:
+                if silenced(agent):
+                    ledgers[agent].cmd_discarded += 1  # sent before its SIGKILL or SIGSTOP
+                else:
+                    heard.append((agent, packet))
+            kept = heard
+        # The latency of a run of commands answering the same tick is one value (one `now`,
+        # one measurement time): its bucket is found once (`LogHistogram.add_repeated`), the
+        # runs in arrival order.
+        for sense_seq, run in groupby([packet.cmd.sense_seq for _, packet in kept]):
+            measured = measured_at.get(sense_seq)
             if measured is not None:
-                latency.add(now - measured)
-            bridge.submit_cmd(agent, packet, t)
+                latency.add_repeated(now - measured, sum(1 for _ in run))
+        if direct:
+            bridge.taken.extend(kept)
+            bridge.injector.handed_on("cmd", [agent for agent, _ in kept])
+        else:
+            for agent, packet in kept:
+                bridge.submit_cmd(agent, packet, t)
 
     def _newest_only(self, taken: list[tuple[int, bytes]], t: float) -> list[tuple[int, Packet]]:
         """Of several commands an agent sent since the last plant step, the one with the
@@ -97,7 +115,7 @@ class WallDriver:
         last = {agent: index for index, (agent, _) in enumerate(taken)}
         bridge = self.bridge
         if len(last) == len(taken):
-            return [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
+            return bridge.decode_cmds(taken)
         decoded: dict[int, Optional[Packet]] = {}
         best: dict[int, tuple[int, int]] = {}  # agent -> (seq, index) of its newest
         for index, (agent, payload) in enumerate(taken):
@@ -110,12 +128,16 @@ class WallDriver:
             if agent not in best or seq >= best[agent][0]:
                 best[agent] = (seq, index)
         chosen = {index for _seq, index in best.values()}
+        # the chosen ones not parsed yet, in one `decode_cmds` (it counts each as decode_cmd
+        # would; nothing below depends on the order of those counts)
+        fresh = iter(
+            bridge.decode_cmds([taken[index] for index in sorted(chosen) if index not in decoded])
+        )
         recorder = bridge.recorder
         kept = []
         for index, (agent, payload) in enumerate(taken):
             if index in chosen:
-                packet = decoded[index] if index in decoded else bridge.decode_cmd(agent, payload)
-                kept.append((agent, packet))
+                kept.append((agent, decoded[index]) if index in decoded else next(fresh))
                 continue
             if index in decoded:  # parsed already: counted received (and malformed, if it was)
                 if decoded[index] is None:
