@@ -29,13 +29,17 @@ class LogHistogram:
     def edge(self, bucket: int) -> float:
         return self.lowest * math.exp(bucket * self._log_step)
 
-    def add(self, value: float) -> None:
+    def bucket_of(self, value: float) -> int:
+        """The bucket whose edge holds `value`."""
         if not value > self.lowest:  # also NaN: counted at the bottom, never lost
-            bucket = 0
-        else:
-            bucket = math.ceil(math.log(value / self.lowest) / self._log_step - 1e-12)
-            if self.edge(bucket) < value:  # rounding of the log: the edge must hold the value
-                bucket += 1
+            return 0
+        bucket = math.ceil(math.log(value / self.lowest) / self._log_step - 1e-12)
+        if self.edge(bucket) < value:  # rounding of the log: the edge must hold the value
+            bucket += 1
+        return bucket
+
+    def add(self, value: float) -> None:
+        bucket = self.bucket_of(value)
         self.counts[bucket] = self.counts.get(bucket, 0) + 1
         self.count += 1
         if math.isfinite(value):
@@ -47,12 +51,7 @@ class LogHistogram:
         """`add(value)` `times` times, the bucket found once: a wall-clock bridge's commands
         taken in one plant step share their latency when they answer the same tick. The
         same state, bits included (`total` adds the value once per time, in order)."""
-        if not value > self.lowest:  # also NaN: counted at the bottom, never lost
-            bucket = 0
-        else:
-            bucket = math.ceil(math.log(value / self.lowest) / self._log_step - 1e-12)
-            if self.edge(bucket) < value:  # rounding of the log: the edge must hold the value
-                bucket += 1
+        bucket = self.bucket_of(value)
         self.counts[bucket] = self.counts.get(bucket, 0) + times
         self.count += times
         if math.isfinite(value):

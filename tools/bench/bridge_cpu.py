@@ -100,31 +100,55 @@ def bridge_cpu_us(
             recorder.close()
 
 
-def lockstep_bridge_cpu_us(ticks: int = 1500, rounds: int = 7) -> float:
-    """Lockstep bridge CPU (us) per control tick of the paper formation, best of `rounds`."""
+LOCKSTEP_RATE_HZ = 100.0  # `lockstep_rtf`'s control rate, the plant at twice it
+
+
+def _lockstep_formation():
+    """The paper formation at `lockstep_rtf`'s rates."""
     from swarm.formation.config import with_overrides
     from swarm.formation.graph import Formation
-    from swarm.runtime.messages import encode_cmd
-    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
-    from swarm.sim_bridge.testing import FakeBridgeBus
     from swarm.tools.bench.settings import paper_config
 
-    rate_hz = 100.0
-    config = with_overrides(paper_config(), rate_hz=rate_hz, plant_hz=2 * rate_hz)
-    formation = Formation(config)
-    bus = FakeBridgeBus(formation.ids, keep=False)
+    rate_hz = LOCKSTEP_RATE_HZ
+    return Formation(with_overrides(paper_config(), rate_hz=rate_hz, plant_hz=2 * rate_hz))
+
+
+def _lockstep_answers(formation, ticks: int) -> list:
+    """Every agent's command for each of `ticks` ticks, encoded beforehand: the agents' work
+    is not the bridge's."""
+    from swarm.runtime.messages import encode_cmd
+
+    rate_hz = LOCKSTEP_RATE_HZ
+    return [
+        [(a, encode_cmd(tick, tick / rate_hz, 0.01 * a, -0.02, tick)) for a in formation.ids]
+        for tick in range(ticks)
+    ]
+
+
+def _lockstep_bridge(formation, bus):
+    """A lockstep bridge on `bus` that runs until stopped, every agent joined."""
+    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
+
     options = BridgeOptions(lockstep=True)
     options.limits.duration = 1e9
     bridge = Bridge(formation, bus, options)
     for agent in formation.ids:
         bridge.joined(agent)
+    return bridge
+
+
+def lockstep_bridge_cpu_us(ticks: int = 1500, rounds: int = 7) -> float:
+    """Lockstep bridge CPU (us) per control tick of the paper formation, best of `rounds`."""
+    from swarm.sim_bridge.testing import FakeBridgeBus
+
+    formation = _lockstep_formation()
+    config = formation.config
+    bus = FakeBridgeBus(formation.ids, keep=False)
+    bridge = _lockstep_bridge(formation, bus)
     warmup = 100
-    answers = [  # encoded beforehand: the agents' work is not the bridge's
-        [(a, encode_cmd(tick, tick / rate_hz, 0.01 * a, -0.02, tick)) for a in formation.ids]
-        for tick in range(warmup + ticks * rounds + 1)
-    ]
+    answers = _lockstep_answers(formation, warmup + ticks * rounds + 1)
     bus.on_tick = lambda payload: setattr(bus, "pending", answers[bridge.last_tick])
-    steps_per_tick = round(config.plant_hz / rate_hz)
+    steps_per_tick = round(config.plant_hz / config.rate_hz)
     for _ in range(warmup * steps_per_tick):
         bridge.plant_step()
     best = float("inf")
@@ -145,22 +169,13 @@ def lockstep_serial_us(ticks: int = 1500, pieces: bool = True, flush_mb: float =
 
     import numpy as np
 
-    from swarm.formation.config import with_overrides
-    from swarm.formation.graph import Formation
-    from swarm.runtime.messages import encode_cmd
-    from swarm.sim_bridge.bridge import Bridge, BridgeOptions
     from swarm.sim_bridge.testing import FakeBridgeBus
-    from swarm.tools.bench.settings import paper_config
 
     clock = time.perf_counter_ns
-    rate_hz = 100.0
-    config = with_overrides(paper_config(), rate_hz=rate_hz, plant_hz=2 * rate_hz)
-    formation = Formation(config)
+    formation = _lockstep_formation()
+    config = formation.config
     warmup = 100
-    answers = [
-        [(a, encode_cmd(tick, tick / rate_hz, 0.01 * a, -0.02, tick)) for a in formation.ids]
-        for tick in range(warmup + ticks + 1)
-    ]
+    answers = _lockstep_answers(formation, warmup + ticks + 1)
     stamps: dict[str, list[int]] = {"serial": []}
     last_in = [0]
     flush = np.zeros(int(flush_mb * 2**20 / 8))
@@ -179,11 +194,7 @@ def lockstep_serial_us(ticks: int = 1500, pieces: bool = True, flush_mb: float =
             self.pending = answers[bridge.last_tick]
 
     bus = Bus(formation.ids, keep=False)
-    options = BridgeOptions(lockstep=True)
-    options.limits.duration = 1e9
-    bridge = Bridge(formation, bus, options)
-    for agent in formation.ids:
-        bridge.joined(agent)
+    bridge = _lockstep_bridge(formation, bus)
 
     def timed(owner, name: str, label: str) -> None:
         inner = getattr(owner, name)
@@ -201,7 +212,7 @@ def lockstep_serial_us(ticks: int = 1500, pieces: bool = True, flush_mb: float =
 
     if pieces:
         time_pieces(bridge, timed)
-    steps_per_tick = round(config.plant_hz / rate_hz)
+    steps_per_tick = round(config.plant_hz / config.rate_hz)
     for _ in range((warmup + ticks) * steps_per_tick):
         bridge.plant_step()
     out = {}
