@@ -44,7 +44,6 @@ from swarm.formation.running_verdict import RunningVerdict
 from swarm.formation.scenario import timeline_for
 from swarm.runtime import bridge_events
 from swarm.runtime.messages import (
-    MAX_MESSAGE_BYTES,
     Cmd,
     DecodeError,
     StateEncoder,
@@ -62,13 +61,11 @@ from swarm.sim_bridge.plant import Plant
 from swarm.sim_bridge.sensors import Sensors
 from swarm.sim_bridge.sink import DeferredRecorder, NullRecorder
 
-# what `decode_cmd` validates a command's JSON with (runtime/messages.py `_decoder`)
-_validate_cmd = Cmd.__pydantic_validator__.validate_json
-
 Report = Callable[[bridge_events.Event], None]  # runtime/bridge_events.py
-# s an agent's final status is still waited for once its liveliness token is gone: zenoh sends
-# the token's undeclaration at control priority, ahead of the status put queued just before it,
-# so on a loaded machine the status can arrive just after (agent/agent_bus.py, final_status_put)
+# Seconds an agent's final status is still waited for once its liveliness token is gone: zenoh
+# sends the token's undeclaration at control priority, ahead of the status put queued just
+# before it, so on a loaded machine the status can arrive just after (agent/agent_bus.py,
+# final_status_put).
 FINAL_AFTER_TOKEN = 0.25
 
 
@@ -523,25 +520,9 @@ class Bridge:
         return Packet(cmd.seq, payload, cmd)
 
     def decode_cmds(self, taken: list) -> list[tuple[int, Optional[Packet]]]:
-        """`(agent, decode_cmd(agent, payload))` of each of `taken`, in one loop: a wall-clock
-        bridge takes every agent's command each control tick. A JSON command goes to the
-        validator `decode_cmd` calls; one it refuses (or an oversized one) goes through
-        `decode_cmd` itself again, so the counts and errors are its own."""
-        ledgers, validate, decode_one = self.ledger, _validate_cmd, self.decode_cmd
-        out = []
-        add = out.append
-        for agent, payload in taken:
-            if type(payload) is bytes and len(payload) <= MAX_MESSAGE_BYTES:
-                try:
-                    cmd = validate(payload)
-                except Exception:  # malformed: decode_cmd counts it (or raises what it would)
-                    add((agent, decode_one(agent, payload)))
-                    continue
-                ledgers[agent].cmd_received += 1
-                add((agent, Packet(cmd.seq, payload, cmd)))
-            else:
-                add((agent, decode_one(agent, payload)))
-        return out
+        """`(agent, decode_cmd(agent, payload))` of each of `taken`, in order."""
+        decode = self.decode_cmd
+        return [(agent, decode(agent, payload)) for agent, payload in taken]
 
     def submit_cmd(self, agent: int, packet: Packet, t: float) -> None:
         """Into the fault seam, at plant time `t`."""

@@ -128,16 +128,12 @@ class WallDriver:
             if agent not in best or seq >= best[agent][0]:
                 best[agent] = (seq, index)
         chosen = {index for _seq, index in best.values()}
-        # the chosen ones not parsed yet, in one `decode_cmds` (it counts each as decode_cmd
-        # would; nothing below depends on the order of those counts)
-        fresh = iter(
-            bridge.decode_cmds([taken[index] for index in sorted(chosen) if index not in decoded])
-        )
         recorder = bridge.recorder
         kept = []
         for index, (agent, payload) in enumerate(taken):
             if index in chosen:
-                kept.append((agent, decoded[index]) if index in decoded else next(fresh))
+                packet = decoded[index] if index in decoded else bridge.decode_cmd(agent, payload)
+                kept.append((agent, packet))
                 continue
             if index in decoded:  # parsed already: counted received (and malformed, if it was)
                 if decoded[index] is None:
