@@ -16,7 +16,7 @@ from harness import CONFIGS
 from swarm.formation.config import load_config
 from swarm.formation.graph import Formation
 from swarm.runtime.histogram import LogHistogram
-from swarm.runtime.messages import encode_cmd, seq_hint
+from swarm.runtime.messages import encode_cmd
 from swarm.sim_bridge.bridge import Bridge, BridgeOptions, Limits
 from swarm.sim_bridge.bridge_bus import Command
 from swarm.sim_bridge.testing import FakeBridgeBus, FakeClock
@@ -47,49 +47,6 @@ class Calls:
         return call
 
 
-def reference_newest_only(driver, taken, t):
-    """`WallDriver._newest_only` as it was before `Bridge.decode_cmds`."""
-    last = {agent: index for index, (agent, _) in enumerate(taken)}
-    bridge = driver.bridge
-    if len(last) == len(taken):
-        return [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
-    decoded = {}
-    best = {}
-    for index, (agent, payload) in enumerate(taken):
-        seq = payload.seq if type(payload) is Command else seq_hint(payload)
-        if seq is None:
-            packet = decoded[index] = bridge.decode_cmd(agent, payload)
-            if packet is None:
-                continue
-            seq = packet.seq
-        if agent not in best or seq >= best[agent][0]:
-            best[agent] = (seq, index)
-    chosen = {index for _seq, index in best.values()}
-    recorder = bridge.recorder
-    kept = []
-    for index, (agent, payload) in enumerate(taken):
-        if index in chosen:
-            packet = decoded[index] if index in decoded else bridge.decode_cmd(agent, payload)
-            kept.append((agent, packet))
-            continue
-        if index in decoded:
-            if decoded[index] is None:
-                continue
-            if recorder.active:
-                recorder.cmd_raw(agent, payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None)
-            bridge.ledger[agent].cmd_discarded += 1
-            continue
-        if not recorder.active:
-            bridge.ledger[agent].cmd_received += 1
-        else:
-            packet = bridge.decode_cmd(agent, payload)
-            if packet is None:
-                continue
-            recorder.cmd_raw(agent, payload, t, sent_at=t, delivered_at=t, age=0.0, fault=None)
-        bridge.ledger[agent].cmd_discarded += 1
-    return kept
-
-
 def reference_take_commands(driver, t: float) -> None:
     """`WallDriver.take_commands` as it was before `takes_direct`: every command decoded on
     its own and into the fault seam (`submit_cmd`), every latency added on its own."""
@@ -98,7 +55,7 @@ def reference_take_commands(driver, t: float) -> None:
     if not taken:
         return
     if bridge.injector.passthrough and len(taken) > 1:
-        packets = reference_newest_only(driver, taken, t)
+        packets = driver._newest_only(taken, t)  # unchanged by `takes_direct`
     else:
         packets = [(agent, bridge.decode_cmd(agent, payload)) for agent, payload in taken]
     now, measured_at, latency = bridge.clock(), driver._measured_at, driver.control_latency
