@@ -432,16 +432,31 @@ class Bridge:
                 )
         self.injector.handed_on("sense", encoded)
 
-    def hand_on_cmds(self, packets: dict, t: float) -> None:
+    def holds_as_taken(self) -> bool:
+        """Whether a lockstep tick's answers may be held as they are taken (`hold_cmds`):
+        without faults, where they skip the seam. Each is held once taken, as on the wall
+        clock, so an agent declared dead later in the tick stays zeroed; the holds of all
+        but the last answers are then made while the last ones are still computed, off the
+        path from the last answer to the next tick (benchmarks/README.md)."""
+        return self._direct()
+
+    def hold_cmds(self, packets: dict, t: float) -> None:
+        """Hold the commands of one wait of a lockstep tick (agent -> its packet) now, in
+        agent order; `hand_on_cmds(..., held=True)` records them once the tick is in."""
+        self._hold_all(sorted(packets), packets, t)
+
+    def hand_on_cmds(self, packets: dict, t: float, held: bool = False) -> None:
         """Commands sent at `t` (agent -> its packet), in agent order, into the fault seam and
-        on to the plant as far as it lets them now."""
-        if not self._direct():
+        on to the plant as far as it lets them now. `held`: without faults, already held
+        as they were taken (`hold_cmds`): only recorded and counted here."""
+        if not held and not self._direct():
             for agent in sorted(packets):
                 self.submit_cmd(agent, packets[agent], t)
             self.deliver(t)
             return
         order = sorted(packets)
-        self._hold_all(order, packets, t)
+        if not held:
+            self._hold_all(order, packets, t)
         recorder = self.recorder
         if recorder.active:  # after the holds: they record nothing, so the order is the same
             for agent in order:

@@ -223,6 +223,9 @@ class LockstepDriver:
         bridge.sample_verdict()  # while the agents compute
         bridge.record_deferred()  # and what was recorded since the last tick's answers
         answers = {}
+        # without faults each wait's answers are held as they are taken, while the last
+        # ones are still computed, rather than all after the last came (`Bridge.hold_cmds`)
+        hold_as_taken = bridge.holds_as_taken()
         last_apart = True
         while not barrier.complete and not bridge.stopping:
             # no more commands than answers still owed: the tick can complete only with
@@ -242,6 +245,7 @@ class LockstepDriver:
             if bridge.peer is not None:
                 bridge.peer.prefetch()  # the broadcasts that came before these answers
             scenario = bridge.scenario
+            taken = {}
             for agent, payload in items:
                 packet = bridge.decode_cmd(agent, payload)
                 if packet is None:
@@ -250,7 +254,7 @@ class LockstepDriver:
                     bridge.ledger[agent].cmd_discarded += 1  # stopped or killed by its word
                     continue
                 if barrier.answer(agent, packet.cmd.seq):
-                    answers[agent] = packet
+                    answers[agent] = taken[agent] = packet
                     if agent not in bridge.alive:  # declared dead after a timeout, but back
                         bridge.joined(agent)
                 else:
@@ -259,9 +263,12 @@ class LockstepDriver:
                         # an answer to a tick that closed without it: it lives again, and the
                         # next tick measures it and waits for it
                         bridge.joined(agent)
+            if hold_as_taken and taken:
+                bridge.hold_cmds(taken, t)
         if barrier.complete and barrier.expected:
             self.exchanges.add(bridge.clock() - began)
-        bridge.hand_on_cmds(answers, t)  # in agent order: arrival order varies between runs
+        # in agent order: arrival order varies between runs
+        bridge.hand_on_cmds(answers, t, held=hold_as_taken)
 
     def forget(self, agent: int) -> None:
         self.barrier.forget(agent)

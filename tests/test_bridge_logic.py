@@ -194,6 +194,38 @@ def test_a_liveliness_death_and_return_are_counted_and_the_tick_does_not_wait_fo
     assert (row["deaths"], row["joins"], row["alive"]) == (1, 2, True)
 
 
+class LeavingWithTheLast(FakeBridgeBus):
+    """Once `leaving` is set, that agent's token goes while the tick's last command is taken:
+    after its own answer was taken in the tick's first wait (agents 1 and 2 of three)."""
+
+    leaving = None
+
+    def wait_cmds(self, count, timeout):
+        out = super().wait_cmds(count, timeout)
+        if out and not self.pending and self.leaving is not None:
+            self.leave(self.leaving)
+            self.leaving = None
+        return out
+
+
+def test_an_agent_that_dies_after_its_answer_was_taken_stays_zeroed(triangle):
+    """Its command is held as it is taken and zeroed by its death, as on the wall clock; it
+    is not held again once the tick is in (the dead moved on it until the watchdog's
+    `cmd_timeout`, 25 ticks here, before)."""
+    bridge, bus, agents, recorded, events = lockstep(triangle, 0.6)
+    bus.__class__ = LeavingWithTheLast
+    agents.at_tick = {5: lambda: setattr(bus, "leaving", 2)}
+    agents.silent = lambda agent, tick: agent == 2 and tick > 5
+    bridge.run()
+    assert [(e["agent"], e["reason"]) for e in events if e["event"] == "died"] == [
+        (2, "liveliness")
+    ]
+    positions = recorded.positions[:, 1]
+    assert not (positions[5] == positions[4]).all()  # it moved up to its last tick
+    assert (positions[6:] == positions[5]).all()  # and not after it: zeroed at once
+    assert not (recorded.positions[6:, 2] == recorded.positions[5, 2]).all()  # the others go on
+
+
 class LeavingAtTheEnd(FakeBridgeBus):
     """At the end of a run, every agent's token goes at once; the final statuses of those in
     `on_time` come with it, the others' `late` polls of the bridge later (or never, if None),
