@@ -85,9 +85,9 @@ class Agents:
             agent.bus.status_payloads.clear()
 
 
-def lockstep(formation: Formation, duration: float, **options):
+def lockstep(formation: Formation, duration: float, bus_type=FakeBridgeBus, **options):
     clock = FakeClock()
-    bus = FakeBridgeBus(formation.ids, clock)
+    bus = bus_type(formation.ids, clock)
     events = []
     recorder = States()
     bridge = Bridge(
@@ -212,8 +212,7 @@ def test_an_agent_that_dies_after_its_answer_was_taken_stays_zeroed(triangle):
     """Its command is held as it is taken and zeroed by its death, as on the wall clock; it
     is not held again once the tick is in (the dead moved on it until the watchdog's
     `cmd_timeout`, 25 ticks here, before)."""
-    bridge, bus, agents, recorded, events = lockstep(triangle, 0.6)
-    bus.__class__ = LeavingWithTheLast
+    bridge, bus, agents, recorded, events = lockstep(triangle, 0.6, LeavingWithTheLast)
     agents.at_tick = {5: lambda: setattr(bus, "leaving", 2)}
     agents.silent = lambda agent, tick: agent == 2 and tick > 5
     bridge.run()
