@@ -98,6 +98,9 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     ):
         assert finite(rtf[key]) and rtf[key] > 0, key
     assert rtf["plant_s"] == pytest.approx(1.0, abs=0.02)
+    (only,) = rtf["rounds"]  # one round: its ratio is the figure's, and the range is it alone
+    assert only["ratio"] == pytest.approx(rtf["ratio_to_floor"], abs=0.011)
+    assert rtf["ratio_range"] == [only["ratio"], only["ratio"]]
     assert rtf["rtf"] == pytest.approx(rtf["plant_s"] / rtf["wall_s"], rel=0.01)
     assert rtf["agents"] == 10 and rtf["rate_hz"] == 100.0
     assert rtf["ratio_to_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_rtf"], rel=0.02)

@@ -97,6 +97,9 @@ def test_ratios_to_the_floors_get_their_own_rows_and_older_results_say_they_lack
     agents["ratio_range"] = [1.1, 1.3]  # the bracket, when the result has it
     row = by_key(table({"max_agents_50hz": agents}))["max_agents_50hz.ratio_to_floor"]
     assert "between 1.1 and 1.3" in row
+    assert "rounds between" not in rows["lockstep_rtf.ratio_to_floor"]
+    row = by_key(table({"lockstep_rtf": {**lockstep, "ratio_range": [0.42, 0.61]}}))
+    assert "rounds between 0.42 and 0.61" in row["lockstep_rtf.ratio_to_floor"]
     old = by_key(
         table({"lockstep_rtf": {"rtf": 2.0, "rtf_recording": None, "rtf_bound_from_floor": 40.0}})
     )

@@ -367,10 +367,12 @@ def lockstep_rtf(
         ]
         for step in measure if index % 2 == 0 else reversed(measure):
             step()
+        floor_round = _pooled_rtf(naive[-1:], rate_hz)
         per_round.append(
             {
                 "rtf": plains[-1]["rtf"],
-                "floor_rtf": _pooled_rtf(naive[-1:], rate_hz),
+                "floor_rtf": floor_round,
+                "ratio": round(plains[-1]["rtf"] / floor_round, 2),
                 "floor_batched_rtf": _pooled_rtf(batched[-1:], rate_hz),
                 **load_record(before, snapshot()),
             }
@@ -400,6 +402,8 @@ def lockstep_rtf(
             # the stand-in of this very exchange (N measurements and a tick out, N commands back)
             "floor_rtf": floor_rtf,
             "ratio_to_floor": round(rtf / floor_rtf, 2),
+            # the rounds' own ratios, lowest and highest: how far one round moves the figure
+            "ratio_range": [min(r["ratio"] for r in per_round), max(r["ratio"] for r in per_round)],
             # the stand-in of a cheaper exchange: one message a tick carrying every measurement
             "floor_batched_rtf": floor_batched_rtf,
             "ratio_to_batched_floor": round(rtf / floor_batched_rtf, 2),

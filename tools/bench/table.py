@@ -91,10 +91,12 @@ def _rtf_floor(r: dict) -> tuple[str, Optional[bool]]:
     missing = _not_in(r, "ratio_to_floor")
     if missing:
         return missing
+    bracket = r.get("ratio_range")  # the rounds' own ratios (older results: none)
+    rounds = f"; rounds between {_fmt(bracket[0])} and {_fmt(bracket[1])}" if bracket else ""
     text = (
         f"**{_fmt(r['ratio_to_floor'])}** (RTF {_fmt(r['rtf'])} against the stand-in's "
-        f"{_fmt(r['floor_rtf'])}, {r['agents']} agents, alternating; one message a tick for "
-        f"all: {_fmt(r.get('floor_batched_rtf'))})"
+        f"{_fmt(r['floor_rtf'])}, {r['agents']} agents, alternating{rounds}; one message a "
+        f"tick for all: {_fmt(r.get('floor_batched_rtf'))})"
     )
     return text, r["ratio_to_floor"] >= 0.9
 
