@@ -137,9 +137,10 @@ class ZenohAgentBus:
             congestion_control=congestion,
             priority=zenoh.Priority.REAL_TIME,
         )
-        # A polled host ticks all its agents in the same passes, so their statuses come out
-        # together, once a second: as express puts, one batch each, the tail of them found
-        # the send queue full and was dropped, the same agents every time; batched, they fit.
+        # A polled host ticks all its agents in the same passes. When their statuses all
+        # came out together, once a second (before `Agent.status_due` spread them), as
+        # express puts, one batch each, the tail of them found the send queue full and was
+        # dropped, the same agents every time; batched, they fit.
         self._status = session.declare_publisher(
             keys.status(agent_id),
             express=not self.polled,

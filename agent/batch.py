@@ -63,11 +63,11 @@ class LawBatch:
                 )
         self.pending: list[tuple[Agent, int, float, Optional[object], bool]] = []
         self.vectorised_from = VECTORISED_FROM
-        # Agents whose status (about once a second) is due. All of a host's agents tick
-        # in the same passes, so their statuses fall due together: hundreds of encodes
-        # and puts that went out between the commands of one pass, and held its later
-        # commands back by milliseconds. They now follow the commands (`flush`), or the
-        # caller's whole sweep of passes (`defer_statuses`, then `publish_statuses`).
+        # Agents whose status (about once a second, each at its own tick) is due. When a
+        # host's agents' statuses all fell due in one pass, hundreds of encodes and puts
+        # went out between its commands and held the later ones back by milliseconds.
+        # They follow the commands (`flush`), or the caller's whole sweep of passes
+        # (`defer_statuses`, then `publish_statuses`).
         self.owing: list[Agent] = []
         self.defer_statuses = False
 

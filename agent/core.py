@@ -291,13 +291,19 @@ class Agent:
             message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
         self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
-        if self.ticks % self.status_every == 0:
+        if self.status_due():
             if owing is None:
                 self.publish_status()
             else:
                 owing.append(self)
 
     # ---- statistics -------------------------------------------------------------------------
+
+    def status_due(self) -> bool:
+        """Whether this tick publishes the statistics: every `status_every` ticks (about a
+        second), each agent at its own tick of them (its id's), so that a swarm's statuses
+        do not all fall due in one tick (docs/protocol.md, "Statuses")."""
+        return (self.ticks - self.id) % self.status_every == 0
 
     def status(self, final: bool = False) -> Status:
         stats = self.schedule.stats

@@ -106,7 +106,7 @@ class PeerAgent(Agent):
             message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
         self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
-        if self.ticks % self.status_every == 0:
+        if self.status_due():
             self.publish_status()
 
     def _broadcast(self, seq: int, t: float, x: float, y: float) -> None:

@@ -173,11 +173,29 @@ def test_an_agent_publishes_its_statistics_about_once_a_second_and_a_final_one(p
             k * 0.02 + (0.05 if k == 60 else 0.0)
         )  # one tick 50 ms late: 2 deadlines skipped
     statuses = bus.statuses
-    assert len(statuses) == 2  # after 50 and 100 ticks
+    assert [s.ticks for s in statuses] == [2, 52, 102]  # every 50 ticks, at agent 2's own one
     agent.publish_status(final=True)
     final = bus.statuses[-1]
     assert final.final and final.id == 2 and final.ticks == 120 and final.sent == 120
     assert final.late_ticks == 1 and final.max_lateness_us == pytest.approx(50_000)
+
+
+def test_the_agents_of_a_swarm_publish_their_statistics_at_ticks_of_their_own(paper):
+    """Every agent once a second (50 ticks at 50 Hz), each at its own tick of the second: a
+    swarm's statuses do not all fall due in one tick, where they lengthened that tick's
+    commands for every agent (benchmarks/README.md, "Statuses spread")."""
+    due = {}
+    for agent_id in paper.roles:
+        agent, bus = make_agent(paper, agent_id, lockstep=True)
+        bus.on_tick(agent.on_tick)
+        for k in range(1, 151):
+            bus.deliver_sense(encode_sense(k, k * 0.02, dict.fromkeys(agent.parents, (2.0, 0.0))))
+            bus.deliver_tick(encode_tick(k, k * 0.02))
+        due[agent_id] = [s.ticks for s in bus.statuses]
+    assert all(len(ticks) == 3 for ticks in due.values())
+    assert all(b - a == 50 for ticks in due.values() for a, b in zip(ticks, ticks[1:]))
+    firsts = [ticks[0] for ticks in due.values()]
+    assert sorted(firsts) == sorted(set(firsts)) and all(1 <= t <= 50 for t in firsts)
 
 
 def test_a_measurement_replaced_unread_is_counted_overwritten_in_the_status(paper):

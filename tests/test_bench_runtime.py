@@ -125,7 +125,8 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
     from swarm.tools.bench.max_agents import max_agents
 
     # a floor budget of 0 s: one floor trial, enough to check the keys
-    found = max_agents(steps=(4, 8), settle=0.5, window=1.5, floor_budget_s=0.0, repeats=1)[
+    # a window of 2.5 s: two of every agent's statuses in it, whatever the agent's phase
+    found = max_agents(steps=(4, 8), settle=0.5, window=2.5, floor_budget_s=0.0, repeats=1)[
         "max_agents_50hz"
     ]
     assert found["n"] in (0, 4, 8)
@@ -139,7 +140,7 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
         # n x 50 Hz at most over the span between each agent's first and last status; on a
         # busy machine the span can be short (150 for 8 agents seen at load 5), so the
         # lower bound is only that every agent's span held some deadlines
-        assert t["n"] <= t["deadlines"] <= 1.2 * t["n"] * 50 * 2.5  # window + 1 s
+        assert t["n"] <= t["deadlines"] <= 1.2 * t["n"] * 50 * 3.5  # window + 1 s
         assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
         assert t["holds"] == (t["late_fraction"] <= 0.01 and t["control_p99_us"] < 20_000)
     assert found["n"] == max([0] + [t["n"] for t in trials if t["holds"]])
