@@ -302,7 +302,7 @@ class Agent:
     def status_due(self) -> bool:
         """Whether this tick publishes the statistics: every `status_every` ticks (about a
         second), each agent at its own tick of them (its id's), so that a swarm's statuses
-        do not all fall due in one tick (docs/protocol.md, "Statuses")."""
+        do not all fall due in one tick (docs/protocol.md, "The status message")."""
         return (self.ticks - self.id) % self.status_every == 0
 
     def status(self, final: bool = False) -> Status:
