@@ -9,7 +9,10 @@ group, so the scheduler treats them alike). Every session comes from
 (`sim_bridge.bridge_bus.ZenohBridgeBus`, `agent.agent_bus.ZenohAgentBus`). The messages are opaque
 bytes of the real messages' sizes (`message_sizes`), and each echo answers on zenoh's
 receive thread (a callback with `indirect=False`), with one put and nothing else. The
-peer counts the answers on its receive thread too, and wakes once a tick.
+peer counts the answers on its receive thread too, and wakes once a tick. Every callback
+keeps its thread's Python state (`runtime.thread_state.kept`), as the agents' do: without
+it each call builds and tears one down, some 40 µs an answer (benchmarks/README.md,
+"The floor's thread states kept").
 
 Patterns (`--pattern`):
 - `lockstep`: today's lockstep exchange. Per tick the peer puts N measurements (one
@@ -132,6 +135,7 @@ def _echo(
 
     from swarm.runtime.run_config import TransportConfig
     from swarm.runtime.session import open_with_retry, use_one_network_thread, zenoh_config
+    from swarm.runtime.thread_state import kept
 
     transport = TransportConfig.model_validate_json(transport_json)
     stop = threading.Event()
@@ -172,8 +176,8 @@ def _echo(
         ran = time.monotonic()
         cmd.put(sample.payload.to_bytes()[:8] + struct.pack("<Id", agent, ran) + tail[12:])
 
-    def callback(handler):
-        return zenoh.handlers.Callback(handler, indirect=False)
+    def callback(handler):  # its thread's Python state kept, as the agent's (`kept`)
+        return zenoh.handlers.Callback(kept(handler), indirect=False)
 
     if pattern in ("peer", "peer_direct"):
         # the broadcast: as the agent's (agent/peer.py), published just before the command
@@ -230,6 +234,8 @@ def _host_echo(session, keys, ids: list[int], cmd_size: int, stop: threading.Eve
     the answers to one burst of measurements as it batches a host's commands."""
     import zenoh
 
+    from swarm.runtime.thread_state import kept
+
     tails = {a: _filler_of(cmd_size - HEAD.size) for a in ids}
     pack = struct.Struct("<Id").pack
     clock = time.monotonic
@@ -249,7 +255,7 @@ def _host_echo(session, keys, ids: list[int], cmd_size: int, stop: threading.Eve
 
         entities.append(
             session.declare_subscriber(
-                keys.sense(agent), zenoh.handlers.Callback(on_sense, indirect=False)
+                keys.sense(agent), zenoh.handlers.Callback(kept(on_sense), indirect=False)
             )
         )
     tokens = [session.liveliness().declare_token(keys.alive(a)) for a in ids]  # last
@@ -327,6 +333,7 @@ class EchoFloor:
             open_session,
             zenoh_config,
         )
+        from swarm.runtime.thread_state import kept
         from swarm.tools.processes import spawn
 
         transport = self.config.transport
@@ -353,7 +360,7 @@ class EchoFloor:
         self._cmds = self.session.declare_subscriber(  # on zenoh's receive thread, as the bridge's
             self.keys.every_cmd,
             zenoh.handlers.Callback(
-                lambda sample: on_cmd(sample.payload.to_bytes()), indirect=False
+                kept(lambda sample: on_cmd(sample.payload.to_bytes())), indirect=False
             ),
         )
         alive: set[str] = set()
@@ -370,7 +377,7 @@ class EchoFloor:
             self._peer_in = self.session.declare_subscriber(
                 self.keys.every_peer,
                 zenoh.handlers.Callback(
-                    lambda sample: self._broadcasts.append(sample.payload.to_bytes()),
+                    kept(lambda sample: self._broadcasts.append(sample.payload.to_bytes())),
                     indirect=False,
                 ),
             )
