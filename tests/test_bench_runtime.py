@@ -106,6 +106,12 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     assert rtf["ratio_to_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_rtf"], rel=0.02)
     (one,) = rtf["rounds"]
     assert one["floor_rtf"] == rtf["floor_rtf"] and one["load"]["cpus"] >= 1
+    # where the time goes: /proc's 10 ms resolution may read a short run's bridge as 0, but
+    # ten agents and a bridge that ran a second of plant used some CPU between them
+    for key in ("bridge_cpu_us_per_tick", "agent_cpu_us_per_answer"):
+        assert finite(rtf[key]) and rtf[key] >= 0, key
+    assert rtf["bridge_cpu_us_per_tick"] + rtf["agent_cpu_us_per_answer"] > 0
+    assert finite(rtf["floor_peer_cpu_us_per_tick"]) and rtf["floor_peer_cpu_us_per_tick"] > 0
     assert isinstance(one["loaded"], bool)
 
 

@@ -100,6 +100,16 @@ def test_ratios_to_the_floors_get_their_own_rows_and_older_results_say_they_lack
     assert "rounds between" not in rows["lockstep_rtf.ratio_to_floor"]
     row = by_key(table({"lockstep_rtf": {**lockstep, "ratio_range": [0.42, 0.61]}}))
     assert "rounds between 0.42 and 0.61" in row["lockstep_rtf.ratio_to_floor"]
+    assert "CPU µs" not in row["lockstep_rtf.ratio_to_floor"]  # a result without the split
+    split = {
+        "bridge_cpu_us_per_tick": 673.0,
+        "floor_peer_cpu_us_per_tick": 290.0,
+        "agent_cpu_us_per_answer": 117.0,
+        "floor_echo_cpu_us_per_answer": 71.2,
+    }
+    row = by_key(table({"lockstep_rtf": {**lockstep, **split}}))["lockstep_rtf.ratio_to_floor"]
+    assert "the bridge 673 a tick against the stand-in's 290" in row
+    assert "an agent 117 an answer against an echo's 71.2" in row
     old = by_key(
         table({"lockstep_rtf": {"rtf": 2.0, "rtf_recording": None, "rtf_bound_from_floor": 40.0}})
     )

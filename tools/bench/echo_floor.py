@@ -428,11 +428,13 @@ class EchoFloor:
         for _ in range(warmup):
             exchange(self._next_tick())
         cpu0 = _children_cpu(self.children)
+        peer0 = time.process_time()  # this process: the peer and zenoh's threads in it
         ticks, start = 0, time.monotonic()
         while time.monotonic() - start < seconds:
             exchange(self._next_tick())
             ticks += 1
         wall = time.monotonic() - start
+        peer_cpu = time.process_time() - peer0
         cpu1 = _children_cpu(self.children)
         return {
             "ticks_per_s": round(ticks / wall, 1),
@@ -441,6 +443,7 @@ class EchoFloor:
             "agents": self.n,
             "pattern": self.pattern,
             "echo_cpu_us_per_answer": _per(cpu1 - cpu0, ticks * self.n),
+            "peer_cpu_us_per_tick": _per(peer_cpu, ticks),
         }
 
     def round_trips(self, count: int) -> list[int]:

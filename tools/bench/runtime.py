@@ -315,19 +315,36 @@ def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> d
             path, range(1, len(config.triangles) + 3), bridge, "--lockstep", *face
         )
         started, _ = bridge.wait_event(bridge_events.Start, timeout=90)
+        cpu_at_start = _cpu_split(bridge.popen, agents.values())
         finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
+        cpu_at_end = _cpu_split(bridge.popen, agents.values())
         # Stopped as `swarm up` stops them: their final statuses come at once, and the
         # bridge's verdict does not wait out the whole --finish-grace for agents still running.
         procs.stop(agents.values())
         _, verdict = bridge.wait_event(bridge_events.Verdict, timeout=30)
     wall = finished - started
     plant = float(event.t or seconds)
+    ticks = plant * config.rate_hz
     return {
         "rtf": round(plant / wall, 2),
         "plant_s": round(plant, 3),
         "wall_s": round(wall, 3),
         "converged": verdict.verdict.get("converged"),
+        # where the time goes, against the floor's peer and echoes (`EchoFloor.lockstep`)
+        "bridge_cpu_us_per_tick": _per_tick(cpu_at_end[0] - cpu_at_start[0], ticks),
+        "agent_cpu_us_per_answer": _per_tick(cpu_at_end[1] - cpu_at_start[1], ticks * len(agents)),
     }
+
+
+def _cpu_split(bridge, agents) -> tuple[float, float]:
+    """CPU seconds so far (every thread, user and system) of the bridge and of the agents."""
+    from swarm.tools.bench.echo_floor import _children_cpu
+
+    return _children_cpu([bridge]), _children_cpu(list(agents))
+
+
+def _per_tick(cpu_s: float, count: float) -> Optional[float]:
+    return round(cpu_s / count * 1e6, 1) if count else None
 
 
 def _floor_lockstep(config, pattern: str, seconds: float) -> dict:
@@ -408,6 +425,10 @@ def lockstep_rtf(
             "floor_batched_rtf": floor_batched_rtf,
             "ratio_to_batched_floor": round(rtf / floor_batched_rtf, 2),
             "floor_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in naive),
+            # the same split for the real runs (/proc, 10 ms resolution, over their windows)
+            "bridge_cpu_us_per_tick": _mean(r["bridge_cpu_us_per_tick"] for r in plains),
+            "agent_cpu_us_per_answer": _mean(r["agent_cpu_us_per_answer"] for r in plains),
+            "floor_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in naive),
             "floor_batched_echo_cpu_us_per_answer": _mean(
                 r["echo_cpu_us_per_answer"] for r in batched
             ),

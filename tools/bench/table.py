@@ -93,10 +93,18 @@ def _rtf_floor(r: dict) -> tuple[str, Optional[bool]]:
         return missing
     bracket = r.get("ratio_range")  # the rounds' own ratios (older results: none)
     rounds = f"; rounds between {_fmt(bracket[0])} and {_fmt(bracket[1])}" if bracket else ""
+    cpu = ""
+    if r.get("bridge_cpu_us_per_tick") is not None:  # where the time goes (older results: none)
+        cpu = (
+            f"; CPU µs: the bridge {_fmt(r['bridge_cpu_us_per_tick'])} a tick against the "
+            f"stand-in's {_fmt(r.get('floor_peer_cpu_us_per_tick'))}, an agent "
+            f"{_fmt(r.get('agent_cpu_us_per_answer'))} an answer against an echo's "
+            f"{_fmt(r.get('floor_echo_cpu_us_per_answer'))}"
+        )
     text = (
         f"**{_fmt(r['ratio_to_floor'])}** (RTF {_fmt(r['rtf'])} against the stand-in's "
         f"{_fmt(r['floor_rtf'])}, {r['agents']} agents, alternating{rounds}; one message a "
-        f"tick for all: {_fmt(r.get('floor_batched_rtf'))})"
+        f"tick for all: {_fmt(r.get('floor_batched_rtf'))}{cpu})"
     )
     return text, r["ratio_to_floor"] >= 0.9
 
