@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
+
+import pytest
 
 from swarm.runtime.run_config import TransportConfig
 from swarm.runtime.session import bound_endpoints, loopback_first, open_session, zenoh_config
@@ -48,10 +54,30 @@ def _callbacks_on_the_receive_thread(wrap) -> list[tuple[int, int]]:
     return seen
 
 
+# the callbacks of the test below, unwrapped, in an interpreter of their own
+UNWRAPPED = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from test_runtime_thread_state import _callbacks_on_the_receive_thread
+print(json.dumps(_callbacks_on_the_receive_thread(lambda callback: callback)))
+"""
+
+
+@pytest.mark.network
 def test_without_it_every_callback_gets_a_fresh_thread_state():
-    # what zenoh-python does with a callback on its own thread: a thread state per call,
-    # so a thread-local never outlives the call (why runtime/thread_state.py exists)
-    seen = _callbacks_on_the_receive_thread(lambda callback: callback)
+    # What zenoh-python does with a callback on its own thread: a thread state per call, so
+    # a thread-local never outlives the call (why runtime/thread_state.py exists). In a
+    # process of its own: zenoh's threads serve every session of a process, and once any
+    # callback on them kept its state (the next test, the bench's echo floor), they keep it.
+    out = subprocess.run(
+        [sys.executable, "-c", UNWRAPPED, str(Path(__file__).parent)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        start_new_session=True,
+    )
+    assert out.returncode == 0, out.stderr
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
     assert [calls for _, calls in seen] == [1] * COUNT
 
 
