@@ -645,6 +645,12 @@ def _per(cpu_s: float, count: int) -> Optional[float]:
     return round(cpu_s / count * 1e6, 1) if count else None
 
 
+def cpu_split(bridge: subprocess.Popen, others) -> tuple[float, float]:
+    """CPU seconds so far (every thread, user and system) of the bridge and of `others`
+    (its agents or hosts), from /proc: `max_agents`' trials and `lockstep_rtf`'s runs."""
+    return _children_cpu([bridge]), _children_cpu(list(others))
+
+
 def _children_cpu(children: list[subprocess.Popen]) -> float:
     """CPU seconds (every thread, user and system) of running children, from /proc."""
     import os

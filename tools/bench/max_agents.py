@@ -98,6 +98,7 @@ def trial(
 
     from swarm.runtime.keys import Keys
     from swarm.runtime.run_config import parse_config
+    from swarm.tools.bench.echo_floor import cpu_split
     from swarm.tools.bench.load import load_record, snapshot
 
     before = snapshot()
@@ -141,13 +142,13 @@ def trial(
         else:
             children = list(procs.agents(path, ids, bridge).values())
         started, event = bridge.wait_event(bridge_events.Start, timeout=start_timeout + 30)
-        cpu_at_start = _cpu_split(bridge.popen, children)
+        cpu_at_start = cpu_split(bridge.popen, children)
         missing = event.missing or []
         baseline = _Baseline(rate_hz, delay=settle, seconds=window)
         finished, _ = _wait_collecting(
             bridge, bridge_events.Finished, settle + window + 60, channel, statuses
         )
-        cpu_at_end = _cpu_split(bridge.popen, children)
+        cpu_at_end = cpu_split(bridge.popen, children)
         procs.stop(children)
         _, verdict = _wait_collecting(bridge, bridge_events.Verdict, 30, channel, statuses)
         cpu1 = os.times()
@@ -182,13 +183,6 @@ def trial(
     result.update(load_record(before, load_now))
     result["holds"] = holds(result, n)
     return result
-
-
-def _cpu_split(bridge, children) -> tuple[float, float]:
-    """CPU seconds so far of the bridge and of the agents' processes, from /proc."""
-    from swarm.tools.bench.echo_floor import _children_cpu
-
-    return _children_cpu([bridge]), _children_cpu(children)
 
 
 def where_the_time_goes(verdict: dict, cpu0, cpu1, wall: float, n: int, rate_hz: float) -> dict:

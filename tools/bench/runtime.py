@@ -296,6 +296,8 @@ def loop_lateness(
 def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> dict:
     """One lockstep run of `config`: a bridge and one agent process per agent (as `swarm up`
     starts them), over the JSON protocol or, with `ros2`, the ROS 2 face (docs/ros2.md)."""
+    from swarm.tools.bench.echo_floor import _per, cpu_split
+
     face = ("--ros2",) if ros2 else ()
     with Processes() as procs:
         path = procs.write_config(config)
@@ -315,9 +317,9 @@ def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> d
             path, range(1, len(config.triangles) + 3), bridge, "--lockstep", *face
         )
         started, _ = bridge.wait_event(bridge_events.Start, timeout=90)
-        cpu_at_start = _cpu_split(bridge.popen, agents.values())
+        cpu_at_start = cpu_split(bridge.popen, agents.values())
         finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
-        cpu_at_end = _cpu_split(bridge.popen, agents.values())
+        cpu_at_end = cpu_split(bridge.popen, agents.values())
         # Stopped as `swarm up` stops them: their final statuses come at once, and the
         # bridge's verdict does not wait out the whole --finish-grace for agents still running.
         procs.stop(agents.values())
@@ -331,20 +333,9 @@ def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> d
         "wall_s": round(wall, 3),
         "converged": verdict.verdict.get("converged"),
         # where the time goes, against the floor's peer and echoes (`EchoFloor.lockstep`)
-        "bridge_cpu_us_per_tick": _per_tick(cpu_at_end[0] - cpu_at_start[0], ticks),
-        "agent_cpu_us_per_answer": _per_tick(cpu_at_end[1] - cpu_at_start[1], ticks * len(agents)),
+        "bridge_cpu_us_per_tick": _per(cpu_at_end[0] - cpu_at_start[0], ticks),
+        "agent_cpu_us_per_answer": _per(cpu_at_end[1] - cpu_at_start[1], ticks * len(agents)),
     }
-
-
-def _cpu_split(bridge, agents) -> tuple[float, float]:
-    """CPU seconds so far (every thread, user and system) of the bridge and of the agents."""
-    from swarm.tools.bench.echo_floor import _children_cpu
-
-    return _children_cpu([bridge]), _children_cpu(list(agents))
-
-
-def _per_tick(cpu_s: float, count: float) -> Optional[float]:
-    return round(cpu_s / count * 1e6, 1) if count else None
 
 
 def _floor_lockstep(config, pattern: str, seconds: float) -> dict:
