@@ -16,6 +16,9 @@ samples at once, with the same numbers:
   evenly spaced subsample of the tail (`steady_error["stride"]` says which).
   The tail lives in a ring of float64 allocated, and written, once: as a list of Python
   floats it took 32 bytes a sample and grew the process for those 22 minutes.
+
+A sample's flipped cliques are kept as a bit mask (bit c: clique c), so that comparing two
+samples' is one integer operation rather than numpy calls.
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ class RunningVerdict:
         self.flips = 0
         self.last_error = math.nan
         self.last_converged = False  # the latest sample's (`metrics.is_converged`)
-        self._wrong_side: Optional[np.ndarray] = None  # (C,) of the last sample
+        self._wrong_side: Optional[int] = None  # the last sample's flipped cliques, a bit mask
         # max edge errors of samples first, first + stride, ...: `_count` of them in the ring
         # from `_head` on (filled now, so that the pages are resident from the start)
         self._ring = np.full(tail_capacity + 1, np.nan)
@@ -65,7 +68,7 @@ class RunningVerdict:
     def add(self, t: float, p: np.ndarray) -> None:
         """One sample: plant time `t`, positions (n, 2) in the world frame."""
         error, wrong_side = self._sample_metrics(p)
-        ok = self.last_converged = bool(error <= self.tol) and not wrong_side.any()
+        ok = self.last_converged = error <= self.tol and not wrong_side
         index = self.samples
         self.samples += 1
         if self.first_t is None:
@@ -76,10 +79,10 @@ class RunningVerdict:
         elif self.converged_since is None:
             self.converged_since = t
         if self._wrong_side is not None:
-            self.flips += int(np.count_nonzero(wrong_side != self._wrong_side))
+            self.flips += (wrong_side ^ self._wrong_side).bit_count()
         self._wrong_side = wrong_side
         self.last_error = error
-        self._keep(index, float(error))
+        self._keep(index, error)
         if self._bodies is not None:
             self._bodies.add(t, p)
         if self._phases is not None:
@@ -114,7 +117,11 @@ class RunningVerdict:
         if self.samples == 0:
             raise ValueError("verdict: need at least one sample")
         formation = self.formation
-        final_flipped = [list(formation.cliques[c]) for c in np.flatnonzero(self._wrong_side)]
+        final_flipped = [
+            list(clique)
+            for c, clique in enumerate(formation.cliques)
+            if self._wrong_side >> c & 1
+        ]
         steady = steady_of_tail(self._tail())
         if self._stride > 1:
             steady["stride"] = self._stride
@@ -136,18 +143,33 @@ class RunningVerdict:
         return bodies.apply(verdict, self._bodies)
 
 
+PLAIN_MAX = 48  # edges and cliques up to which a sample is measured on plain floats
+
+
 class _SampleMetrics:
     """`edge_errors(formation, p).max()` and `flipped(formation, p)` of one sample (n, 2), to
-    the bit, in fewer numpy calls (it runs at every sample of a run): one gather of every
-    coordinate the edges and cliques use and one subtraction for all their differences,
-    then each later step of those functions on whole rows, in the same order of operations
-    (a 2-vector's norm is `sqrt(dx*dx + dy*dy)`, as numpy's reduction over two terms is)."""
+    the bit: the largest error as a float and the flipped cliques as a bit mask (bit c:
+    clique c), in the same order of operations as those functions (a 2-vector's norm is
+    `sqrt(dx*dx + dy*dy)`, as numpy's reduction over two terms is). It runs at every sample
+    of a run, in lockstep on the bridge's loop while the agents compute.
 
-    def __init__(self, formation: Formation):
+    Up to `PLAIN_MAX` edges and cliques (the paper's formation has 27) on plain floats: a
+    dozen numpy calls on arrays that small cost more than the arithmetic, and far more with
+    the caches cold, as ten agent processes leave them (35 against 77-110 us of the bridge's
+    CPU a sample in a live lockstep run, benchmarks/README.md, "The verdict's sample on plain
+    floats"). Larger formations in numpy: one gather of every coordinate the edges and
+    cliques use and one subtraction for all their differences, then each later step on
+    whole rows."""
+
+    def __init__(self, formation: Formation, plain: Optional[bool] = None):
+        """`plain`: force the plain-float path (True) or numpy's (False); None: by size."""
         self.formation = formation
         edges, cliques = formation.edge_index, formation.clique_index
         self._lengths = formation.edge_lengths
         self._e = len(edges)
+        if plain is None:
+            plain = len(edges) + len(cliques) <= PLAIN_MAX
+        self.plain = plain
 
         def x(column):
             return 2 * column
@@ -157,6 +179,10 @@ class _SampleMetrics:
 
         a, b = edges[:, 0], edges[:, 1]
         i, j, k = cliques[:, 0], cliques[:, 1], cliques[:, 2]
+        # indices into the flat p (x_1, y_1, x_2, ...): each edge's x of a and of b, with its
+        # length; each clique's x of i, j and k (the y follows each x)
+        self._plain_edges = list(zip(x(a).tolist(), x(b).tolist(), self._lengths.tolist()))
+        self._plain_cliques = list(zip(x(i).tolist(), x(j).tolist(), x(k).tolist()))
         # rows of the flat p, minuends then subtrahends: p_a - p_b of every edge, then
         # p_j - p_i and p_k - p_i of every clique (`graph.signed_area`'s a and b)
         minuends = [x(a), y(a), x(j), y(j), x(k), y(k)]
@@ -164,9 +190,12 @@ class _SampleMetrics:
         self._take = np.concatenate(minuends + subtrahends).astype(np.intp)
         self._half = self._take.size // 2
 
-    def __call__(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, p: np.ndarray) -> tuple[float, int]:
         if not (isinstance(p, np.ndarray) and p.shape == (self.formation.n, 2) and self._e):
-            return edge_errors(self.formation, p).max(axis=-1), flipped(self.formation, p)
+            error = float(edge_errors(self.formation, p).max(axis=-1))
+            return error, _mask(flipped(self.formation, p))
+        if self.plain:
+            return self._plain(p.ravel().tolist())
         e = self._e
         q = p.ravel().take(self._take)
         d = q[: self._half] - q[self._half :]
@@ -180,4 +209,29 @@ class _SampleMetrics:
         area = ax * by
         area -= ay * bx
         area *= 0.5
-        return length.max(), area <= 0.0
+        return float(length.max()), _mask(area <= 0.0)
+
+    def _plain(self, q: list) -> tuple[float, int]:
+        sqrt = math.sqrt
+        worst = 0.0  # every error is >= 0; a NaN one makes the maximum NaN, as numpy's
+        for a, b, length in self._plain_edges:
+            dx = q[a] - q[b]
+            dy = q[a + 1] - q[b + 1]
+            error = abs(sqrt(dx * dx + dy * dy) - length) / length
+            if error > worst:
+                worst = error
+            elif error != error:
+                worst = math.nan
+                break
+        wrong, bit = 0, 1
+        for i, j, k in self._plain_cliques:
+            xi, yi = q[i], q[i + 1]
+            if ((q[j] - xi) * (q[k + 1] - yi) - (q[j + 1] - yi) * (q[k] - xi)) * 0.5 <= 0.0:
+                wrong |= bit
+            bit <<= 1
+        return worst, wrong
+
+
+def _mask(flags: np.ndarray) -> int:
+    """Booleans (C,) as a bit mask: bit c set where flags[c]."""
+    return int.from_bytes(np.packbits(flags, bitorder="little").tobytes(), "little")

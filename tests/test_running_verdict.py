@@ -43,8 +43,14 @@ def test_on_recorded_runs_the_running_verdict_is_exactly_the_batch_one(
     assert streamed(run.formation, run.times, run.positions) == batch  # floats included
 
 
-def test_flips_convergence_and_a_nan_sample_are_tracked_like_the_batch():
+@pytest.mark.parametrize("plain", [True, False], ids=["plain-floats", "numpy"])
+def test_flips_convergence_and_a_nan_sample_are_tracked_like_the_batch(monkeypatch, plain):
+    from swarm.formation import running_verdict
+
+    if not plain:  # a formation this small is measured on plain floats unless told otherwise
+        monkeypatch.setattr(running_verdict, "PLAIN_MAX", 0)
     formation = Formation(load_config(TRIANGLE))
+    assert RunningVerdict(formation)._sample_metrics.plain is plain
     rng = np.random.default_rng(7)
     target = formation.initial_positions()[0]
     for trial in range(20):
@@ -127,13 +133,15 @@ def test_a_real_noisy_wall_clock_run_records_the_verdict_analyze_recomputes(tmp_
     assert verdict["samples"] > 100 and verdict["steady_error"]["median"] is not None
 
 
+@pytest.mark.parametrize("plain", [True, False], ids=["plain-floats", "numpy"])
 @pytest.mark.parametrize("config", [TRIANGLE, PAPER])
-def test_one_samples_metrics_are_those_of_the_metrics_module_to_the_bit(config):
+def test_one_samples_metrics_are_those_of_the_metrics_module_to_the_bit(config, plain):
     from swarm.formation.metrics import edge_errors, flipped
     from swarm.formation.running_verdict import _SampleMetrics
 
     formation = Formation(load_config(config))
-    metrics = _SampleMetrics(formation)
+    metrics = _SampleMetrics(formation, plain=plain)
+    assert metrics.plain is plain
     rng = np.random.default_rng(7)
     with np.errstate(all="ignore"):  # overflowing samples warn, in both
         for index in range(3000):
@@ -149,5 +157,8 @@ def test_one_samples_metrics_are_those_of_the_metrics_module_to_the_bit(config):
                 p = np.asfortranarray(p)
             error, wrong_side = metrics(p)
             expected = edge_errors(formation, p).max(axis=-1)
+            assert type(error) is float and type(wrong_side) is int
             assert np.float64(error).tobytes() == np.float64(expected).tobytes()
-            assert np.array_equal(wrong_side, flipped(formation, p))
+            bits = [bool(wrong_side >> c & 1) for c in range(len(formation.cliques))]
+            assert wrong_side >> len(formation.cliques) == 0
+            assert np.array_equal(bits, flipped(formation, p))
