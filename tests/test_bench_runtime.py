@@ -95,6 +95,9 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
         "ratio_to_floor",
         "floor_batched_rtf",
         "ratio_to_batched_floor",
+        "floor_json_rtf",
+        "ratio_to_json_floor",
+        "floor_json_peer_cpu_us_per_tick",
     ):
         assert finite(rtf[key]) and rtf[key] > 0, key
     assert rtf["plant_s"] == pytest.approx(1.0, abs=0.02)
@@ -104,6 +107,7 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     assert rtf["rtf"] == pytest.approx(rtf["plant_s"] / rtf["wall_s"], rel=0.01)
     assert rtf["agents"] == 10 and rtf["rate_hz"] == 100.0
     assert rtf["ratio_to_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_rtf"], rel=0.02)
+    assert rtf["ratio_to_json_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_json_rtf"], rel=0.02)
     (one,) = rtf["rounds"]
     assert one["floor_rtf"] == rtf["floor_rtf"] and one["load"]["cpus"] >= 1
     # where the time goes: /proc's 10 ms resolution may read a short run's bridge as 0, but
@@ -196,7 +200,7 @@ def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_th
     assert sizes.cmd > 40 and sizes.tick > 20 and all(size > 20 for size in sizes.sense.values())
     assert all(sizes.loc[a] > sizes.peer[a] > 20 for a in sizes.loc)  # peer mode's messages
     assert sizes.parents[3] == (1, 2)
-    for pattern in ("lockstep", "batched", "peer", "peer_direct"):
+    for pattern in ("lockstep", "json", "batched", "peer", "peer_direct"):
         with EchoFloor(config, pattern, ids=[1, 2, 3]) as floor:
             out = floor.lockstep(seconds=0.3, warmup=5)
             trips = floor.round_trips(20)

@@ -110,6 +110,10 @@ def test_ratios_to_the_floors_get_their_own_rows_and_older_results_say_they_lack
     row = by_key(table({"lockstep_rtf": {**lockstep, **split}}))["lockstep_rtf.ratio_to_floor"]
     assert "the bridge 673 a tick against the stand-in's 290" in row
     assert "an agent 117 an answer against an echo's 71.2" in row
+    assert "messages and codecs alone" not in row  # a result without the wire's own floor
+    wire = {"floor_json_rtf": 9.8, "ratio_to_json_floor": 0.71}
+    row = by_key(table({"lockstep_rtf": {**lockstep, **wire}}))["lockstep_rtf.ratio_to_floor"]
+    assert "in our messages and codecs alone 0.71 (its RTF 9.8)" in row
     old = by_key(
         table({"lockstep_rtf": {"rtf": 2.0, "rtf_recording": None, "rtf_bound_from_floor": 40.0}})
     )

@@ -18,6 +18,12 @@ Patterns (`--pattern`):
 - `lockstep`: today's lockstep exchange. Per tick the peer puts N measurements (one
   per agent key, batched) and one express tick; each echo keeps its measurement and
   answers the tick with a command; the peer waits for all N.
+- `json`: today's lockstep exchange in our own messages and codecs, and nothing else: the
+  peer writes each tick's measurements with the bridge's encoder (`Sensors.encode_all`)
+  and the tick with `encode_tick`, and decodes each answer with `decode_cmd`; each echo
+  decodes the tick and its measurement (`decode_tick`, `decode_sense`) and answers with
+  `encode_cmd`'s bytes. No law, no plant, no bookkeeping: the floor of any Python runtime
+  that speaks this wire.
 - `batched`: a cheaper lockstep exchange the runtime does not use (yet). Per tick one
   express put on a shared key carries every agent's measurement; each echo takes its
   slice and answers with a command; the peer waits for all N.
@@ -32,7 +38,7 @@ Patterns (`--pattern`):
   peer puts N measurements (a deadline it missed entirely is skipped); each echo
   answers every measurement, stamping when its handler ran.
 
-    python -m swarm.tools.bench.echo_floor lockstep|batched [--n N] [--seconds S]
+    python -m swarm.tools.bench.echo_floor lockstep|json|batched [--n N] [--seconds S]
     python -m swarm.tools.bench.echo_floor wall [--n N] [--rate-hz R] [--seconds S]
 """
 
@@ -49,7 +55,8 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
-PATTERNS = ("lockstep", "batched", "wall", "peer", "peer_direct")
+PATTERNS = ("lockstep", "json", "batched", "wall", "peer", "peer_direct")
+JSON_U = (0.1234567890123456, -0.9876543210987654)  # the json pattern's command, full-length
 HEAD = struct.Struct("<QId")  # tick, agent id, when the echo's handler ran (monotonic s)
 
 
@@ -167,6 +174,11 @@ def _echo(
     def on_tick(sample) -> None:
         cmd.put(sample.payload.to_bytes()[:8] + tail)
 
+    def on_json_tick(sample) -> None:
+        tick = decode_tick(sample.payload.to_bytes())
+        sense = decode_sense(held[0])
+        cmd.put(encode_cmd(tick.tick, tick.t, *JSON_U, sense.seq))
+
     def on_all(sample) -> None:
         message = sample.payload.to_bytes()
         held[0] = message[offset : offset + width]
@@ -207,10 +219,14 @@ def _echo(
             session.declare_subscriber(keys.tick, callback(on_peer_tick)),
         ]
         subscribers.append(broadcast)
-    elif pattern == "lockstep":
+    elif pattern in ("lockstep", "json"):
+        if pattern == "json":
+            from swarm.runtime.messages import decode_sense, decode_tick, encode_cmd
         subscribers = [
             session.declare_subscriber(keys.sense(agent), callback(on_sense)),
-            session.declare_subscriber(keys.tick, callback(on_tick)),
+            session.declare_subscriber(
+                keys.tick, callback(on_json_tick if pattern == "json" else on_tick)
+            ),
         ]
     elif pattern == "batched":
         subscribers = [session.declare_subscriber(keys.all, callback(on_all))]
@@ -356,7 +372,21 @@ class EchoFloor:
         self._head = b""  # the current tick's first 8 bytes, which its answers carry
         self._pending = 0
         self._arrivals: list[tuple[float, bytes]] = []
-        on_cmd = self._on_wall_cmd if self.pattern == "wall" else self._on_answer
+        on_cmd = {"wall": self._on_wall_cmd, "json": self._on_json_answer}.get(
+            self.pattern, self._on_answer
+        )
+        if self.pattern == "json":  # the bridge's own encoder, on the starting positions
+            import numpy as np
+
+            from swarm.formation.graph import Formation
+            from swarm.runtime.messages import decode_cmd, encode_tick
+            from swarm.sim_bridge.sensors import Sensors
+
+            formation = Formation(self.config)
+            self._sensors = Sensors(formation, self.config.seed)
+            self._p = np.asarray(formation.initial_positions(samples=1))[0]
+            self._decode_cmd, self._encode_tick = decode_cmd, encode_tick
+            self._tick_seq = -1
         self._cmds = self.session.declare_subscriber(  # on zenoh's receive thread, as the bridge's
             self.keys.every_cmd,
             zenoh.handlers.Callback(
@@ -467,7 +497,8 @@ class EchoFloor:
             raise RuntimeError(f"echo_floor: {missing} of {self.n} echoes did not start")
         if self._peer_pattern:
             return self._peer_tick
-        return self._batched_tick if self.pattern == "batched" else self._lockstep_tick
+        ticks = {"batched": self._batched_tick, "json": self._json_tick}
+        return ticks.get(self.pattern, self._lockstep_tick)
 
     def _next_tick(self) -> int:
         self._tick_count += 1
@@ -479,6 +510,25 @@ class EchoFloor:
             publisher.put(head + _filler_of(self.sizes.sense[a] - 8))
         self._tick.put(head + _filler_of(self.sizes.tick - 8))
         self._await_answers()
+
+    def _json_tick(self, tick: int) -> None:
+        t = tick / self.config.rate_hz
+        with self._lock:
+            self._tick_seq, self._pending = tick, self.n
+        for a, payload in self._sensors.encode_all(tick, t, self._p, self.ids).items():
+            self._sense[a].put(payload)
+        self._tick.put(self._encode_tick(tick, t))
+        self._await_answers()
+
+    def _on_json_answer(self, payload: bytes) -> None:  # on zenoh's receive thread
+        seq = self._decode_cmd(payload).seq
+        with self._lock:
+            if seq != self._tick_seq or self._pending <= 0:
+                return
+            self._pending -= 1
+            if self._pending:
+                return
+        self._complete.put(True)
 
     def _peer_tick(self, tick: int) -> None:
         head = self._arm(tick)

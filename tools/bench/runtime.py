@@ -357,21 +357,22 @@ def lockstep_rtf(
     rounds: int = 3,
     floor_seconds: float = 4.0,
 ) -> dict:
-    """`lockstep_rtf`, alternating in `rounds` with the two stand-ins of `tools.bench.echo_floor`
-    (every round runs all three, the real run first in one round and last in the next)."""
+    """`lockstep_rtf`, alternating in `rounds` with three stand-ins of `tools.bench.echo_floor`
+    (every round runs all four, the real run first in one round and last in the next)."""
     from swarm.formation.config import with_overrides
     from swarm.tools.bench.load import load_record, snapshot
     from swarm.tools.bench.zenoh_floor import FloorPeer, percentiles_us
 
     base = paper_config()
     config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
-    plains, naive, batched, per_round = [], [], [], []
+    plains, naive, batched, wire, per_round = [], [], [], [], []
     for index in range(max(1, rounds)):
         before = snapshot()
         measure = [
             lambda: plains.append(_lockstep_run(config, seconds, record=False)),
             lambda: naive.append(_floor_lockstep(config, "lockstep", floor_seconds)),
             lambda: batched.append(_floor_lockstep(config, "batched", floor_seconds)),
+            lambda: wire.append(_floor_lockstep(config, "json", floor_seconds)),
         ]
         for step in measure if index % 2 == 0 else reversed(measure):
             step()
@@ -382,6 +383,7 @@ def lockstep_rtf(
                 "floor_rtf": floor_round,
                 "ratio": round(plains[-1]["rtf"] / floor_round, 2),
                 "floor_batched_rtf": _pooled_rtf(batched[-1:], rate_hz),
+                "floor_json_rtf": _pooled_rtf(wire[-1:], rate_hz),
                 **load_record(before, snapshot()),
             }
         )
@@ -395,6 +397,7 @@ def lockstep_rtf(
     rtf = round(plant / wall, 2)
     floor_rtf = _pooled_rtf(naive, rate_hz)
     floor_batched_rtf = _pooled_rtf(batched, rate_hz)
+    floor_json_rtf = _pooled_rtf(wire, rate_hz)
     return {
         "lockstep_rtf": {
             "rtf": rtf,
@@ -423,6 +426,12 @@ def lockstep_rtf(
             "floor_batched_echo_cpu_us_per_answer": _mean(
                 r["echo_cpu_us_per_answer"] for r in batched
             ),
+            # the stand-in of this exchange in our own messages and codecs, nothing else: what
+            # the wire alone costs, the floor of any Python runtime that speaks it
+            "floor_json_rtf": floor_json_rtf,
+            "ratio_to_json_floor": round(rtf / floor_json_rtf, 2),
+            "floor_json_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in wire),
+            "floor_json_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in wire),
             "floor_seconds": floor_seconds,
             "rounds": per_round,
         }

@@ -101,10 +101,16 @@ def _rtf_floor(r: dict) -> tuple[str, Optional[bool]]:
             f"{_fmt(r.get('agent_cpu_us_per_answer'))} an answer against an echo's "
             f"{_fmt(r.get('floor_echo_cpu_us_per_answer'))}"
         )
+    wire = ""
+    if r.get("ratio_to_json_floor") is not None:  # the wire's own floor (older results: none)
+        wire = (
+            f"; against the same exchange in our messages and codecs alone "
+            f"{_fmt(r['ratio_to_json_floor'])} (its RTF {_fmt(r.get('floor_json_rtf'))})"
+        )
     text = (
         f"**{_fmt(r['ratio_to_floor'])}** (RTF {_fmt(r['rtf'])} against the stand-in's "
         f"{_fmt(r['floor_rtf'])}, {r['agents']} agents, alternating{rounds}; one message a "
-        f"tick for all: {_fmt(r.get('floor_batched_rtf'))}{cpu})"
+        f"tick for all: {_fmt(r.get('floor_batched_rtf'))}{wire}{cpu})"
     )
     return text, r["ratio_to_floor"] >= 0.9
 
