@@ -118,9 +118,7 @@ class RunningVerdict:
             raise ValueError("verdict: need at least one sample")
         formation = self.formation
         final_flipped = [
-            list(clique)
-            for c, clique in enumerate(formation.cliques)
-            if self._wrong_side >> c & 1
+            list(clique) for c, clique in enumerate(formation.cliques) if self._wrong_side >> c & 1
         ]
         steady = steady_of_tail(self._tail())
         if self._stride > 1:
@@ -155,11 +153,11 @@ class _SampleMetrics:
 
     Up to `PLAIN_MAX` edges and cliques (the paper's formation has 27) on plain floats: a
     dozen numpy calls on arrays that small cost more than the arithmetic, and far more with
-    the caches cold, as ten agent processes leave them (35 against 77-110 us of the bridge's
-    CPU a sample in a live lockstep run, benchmarks/README.md, "The verdict's sample on plain
-    floats"). Larger formations in numpy: one gather of every coordinate the edges and
-    cliques use and one subtraction for all their differences, then each later step on
-    whole rows."""
+    the caches cold, as ten agent processes leave them (40-46 against 87-97 us of the
+    bridge's CPU a sample in a live lockstep run: benchmarks/README.md, "The verdict's sample
+    on plain floats, and a floor in our own messages"). Larger formations in numpy: one
+    gather of every coordinate the edges and cliques use and one subtraction for all their
+    differences, then each later step on whole rows."""
 
     def __init__(self, formation: Formation, plain: Optional[bool] = None):
         """`plain`: force the plain-float path (True) or numpy's (False); None: by size."""
