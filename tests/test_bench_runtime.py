@@ -200,15 +200,25 @@ def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_th
     assert sizes.cmd > 40 and sizes.tick > 20 and all(size > 20 for size in sizes.sense.values())
     assert all(sizes.loc[a] > sizes.peer[a] > 20 for a in sizes.loc)  # peer mode's messages
     assert sizes.parents[3] == (1, 2)
-    for pattern in ("lockstep", "json", "batched", "peer", "peer_direct"):
-        with EchoFloor(config, pattern, ids=[1, 2, 3]) as floor:
+    for pattern, codecs in [
+        ("lockstep", False),
+        ("lockstep", True),
+        ("batched", False),
+        ("peer", False),
+        ("peer_direct", False),
+    ]:
+        with EchoFloor(config, pattern, ids=[1, 2, 3], codecs=codecs) as floor:
             out = floor.lockstep(seconds=0.3, warmup=5)
             trips = floor.round_trips(20)
         assert out["agents"] == 3 and out["ticks"] > 0 and out["ticks_per_s"] > 0, out
         assert len(trips) == 20 and min(trips) > 0
-    t = floor_trial(3, settle=0.3, window=0.6)
-    assert t["missing_at_start"] == 0 and t["agents_reporting"] == 3
-    assert t["deadlines"] == 3 * 30  # every deadline of the window, answered, late or skipped
-    assert 0.0 <= t["late_fraction"] <= t["late_fraction_from_put"] <= 1.0
-    assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
-    assert t["load"]["cpus"] >= 1 and isinstance(t["holds"], bool)
+    for codecs in (False, True):
+        t = floor_trial(3, settle=0.3, window=0.6, codecs=codecs)
+        assert t["missing_at_start"] == 0 and t["agents_reporting"] == 3, codecs
+        assert t["deadlines"] == 3 * 30  # every deadline of the window, answered, late or skipped
+        assert 0.0 <= t["late_fraction"] <= t["late_fraction_from_put"] <= 1.0
+        assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
+        assert t["load"]["cpus"] >= 1 and isinstance(t["holds"], bool)
+    for pattern, hosts in [("batched", 0), ("peer", 0), ("wall", 2)]:  # no codecs for these
+        with pytest.raises(ValueError, match="codecs are for"):
+            EchoFloor(config, pattern, hosts=hosts, codecs=True)

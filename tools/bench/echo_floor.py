@@ -18,12 +18,6 @@ Patterns (`--pattern`):
 - `lockstep`: today's lockstep exchange. Per tick the peer puts N measurements (one
   per agent key, batched) and one express tick; each echo keeps its measurement and
   answers the tick with a command; the peer waits for all N.
-- `json`: today's lockstep exchange in our own messages and codecs, and nothing else: the
-  peer writes each tick's measurements with the bridge's encoder (`Sensors.encode_all`)
-  and the tick with `encode_tick`, and decodes each answer with `decode_cmd`; each echo
-  decodes the tick and its measurement (`decode_tick`, `decode_sense`) and answers with
-  `encode_cmd`'s bytes. No law, no plant, no bookkeeping: the floor of any Python runtime
-  that speaks this wire.
 - `batched`: a cheaper lockstep exchange the runtime does not use (yet). Per tick one
   express put on a shared key carries every agent's measurement; each echo takes its
   slice and answers with a command; the peer waits for all N.
@@ -38,8 +32,18 @@ Patterns (`--pattern`):
   peer puts N measurements (a deadline it missed entirely is skipped); each echo
   answers every measurement, stamping when its handler ran.
 
-    python -m swarm.tools.bench.echo_floor lockstep|json|batched [--n N] [--seconds S]
-    python -m swarm.tools.bench.echo_floor wall [--n N] [--rate-hz R] [--seconds S]
+`codecs` (`--codecs`; the `lockstep` and `wall` patterns): the same exchange in our own
+messages and codecs, and nothing else. The peer writes each tick's measurements with the
+bridge's encoder (`Sensors.encode_all`, on the starting positions) and, in lockstep, the
+tick with `encode_tick`, and decodes every answer with `decode_cmd`; each echo decodes
+its measurement (`decode_sense`) and the tick (`decode_tick`) and answers with
+`encode_cmd`'s bytes. No law, plant, verdict or bookkeeping: the floor of any Python
+runtime that speaks this wire. On the wall clock each message still carries the opaque
+pattern's head before its JSON (tick; and agent, handler time), which the peer's
+accounting reads.
+
+    python -m swarm.tools.bench.echo_floor lockstep|batched [--codecs] [--n N] [--seconds S]
+    python -m swarm.tools.bench.echo_floor wall [--codecs] [--n N] [--rate-hz R] [--seconds S]
 """
 
 from __future__ import annotations
@@ -55,8 +59,9 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
-PATTERNS = ("lockstep", "json", "batched", "wall", "peer", "peer_direct")
-JSON_U = (0.1234567890123456, -0.9876543210987654)  # the json pattern's command, full-length
+PATTERNS = ("lockstep", "batched", "wall", "peer", "peer_direct")
+CODEC_PATTERNS = ("lockstep", "wall")  # the patterns that also run in our messages (`codecs`)
+CODEC_U = (0.1234567890123456, -0.9876543210987654)  # `codecs`: the command, full-length
 HEAD = struct.Struct("<QId")  # tick, agent id, when the echo's handler ran (monotonic s)
 
 
@@ -135,9 +140,11 @@ def _echo(
     peer_size: int = 0,
     parents: tuple[int, ...] = (),
     hosted: Optional[list[int]] = None,
+    codecs: bool = False,
 ) -> None:
     """One agent's stand-in: answer on zenoh's receive thread until stdin closes or SIGTERM.
-    `hosted` (the wall pattern): the ids of a host's stand-in instead, see `_host_echo`."""
+    `hosted` (the wall pattern): the ids of a host's stand-in instead, see `_host_echo`.
+    `codecs`: in our messages (the module's docstring)."""
     import zenoh
 
     from swarm.runtime.run_config import TransportConfig
@@ -174,10 +181,20 @@ def _echo(
     def on_tick(sample) -> None:
         cmd.put(sample.payload.to_bytes()[:8] + tail)
 
-    def on_json_tick(sample) -> None:
+    if codecs:
+        from swarm.runtime.messages import decode_sense, decode_tick, encode_cmd
+
+    def on_codecs_tick(sample) -> None:
         tick = decode_tick(sample.payload.to_bytes())
         sense = decode_sense(held[0])
-        cmd.put(encode_cmd(tick.tick, tick.t, *JSON_U, sense.seq))
+        cmd.put(encode_cmd(tick.tick, tick.t, *CODEC_U, sense.seq))
+
+    def on_codecs_wall_sense(sample) -> None:
+        ran = time.monotonic()
+        payload = sample.payload.to_bytes()
+        sense = decode_sense(payload[8:])
+        answer = encode_cmd(sense.seq, sense.t, *CODEC_U, sense.seq)
+        cmd.put(payload[:8] + struct.pack("<Id", agent, ran) + answer)
 
     def on_all(sample) -> None:
         message = sample.payload.to_bytes()
@@ -219,19 +236,16 @@ def _echo(
             session.declare_subscriber(keys.tick, callback(on_peer_tick)),
         ]
         subscribers.append(broadcast)
-    elif pattern in ("lockstep", "json"):
-        if pattern == "json":
-            from swarm.runtime.messages import decode_sense, decode_tick, encode_cmd
+    elif pattern == "lockstep":
         subscribers = [
             session.declare_subscriber(keys.sense(agent), callback(on_sense)),
-            session.declare_subscriber(
-                keys.tick, callback(on_json_tick if pattern == "json" else on_tick)
-            ),
+            session.declare_subscriber(keys.tick, callback(on_codecs_tick if codecs else on_tick)),
         ]
     elif pattern == "batched":
         subscribers = [session.declare_subscriber(keys.all, callback(on_all))]
     else:
-        subscribers = [session.declare_subscriber(keys.sense(agent), callback(on_wall_sense))]
+        on_measurement = on_codecs_wall_sense if codecs else on_wall_sense
+        subscribers = [session.declare_subscriber(keys.sense(agent), callback(on_measurement))]
     token = session.liveliness().declare_token(keys.alive(agent))  # last: the subscribers exist
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
     try:
@@ -301,14 +315,19 @@ class EchoFloor:
         ids: Optional[list[int]] = None,
         start_timeout: float = 60.0,
         hosts: int = 0,
+        codecs: bool = False,
     ):
         """`hosts` (the wall pattern only): the agents in that many host stand-ins
-        (`_host_echo`) instead of one echo process each."""
+        (`_host_echo`) instead of one echo process each. `codecs` (the lockstep and wall
+        patterns): in our own messages and codecs (the module's docstring)."""
         if pattern not in PATTERNS:
             raise ValueError(f"pattern must be one of {', '.join(PATTERNS)}, got {pattern!r}")
         if hosts and pattern != "wall":
             raise ValueError("echo_floor: hosts stand in for the wall pattern only")
+        if codecs and (hosts or pattern not in CODEC_PATTERNS):
+            raise ValueError("echo_floor: codecs are for the lockstep and wall patterns' echoes")
         self.hosts = hosts
+        self.codecs = codecs
         self.config = config
         self.pattern = pattern
         self.sizes = message_sizes(config)
@@ -372,10 +391,9 @@ class EchoFloor:
         self._head = b""  # the current tick's first 8 bytes, which its answers carry
         self._pending = 0
         self._arrivals: list[tuple[float, bytes]] = []
-        on_cmd = {"wall": self._on_wall_cmd, "json": self._on_json_answer}.get(
-            self.pattern, self._on_answer
-        )
-        if self.pattern == "json":  # the bridge's own encoder, on the starting positions
+        on_cmd = self._on_wall_cmd if self.pattern == "wall" else self._on_answer
+        if self.codecs:  # the bridge's own encoder, on the starting positions
+            on_cmd = self._on_codecs_wall_cmd if self.pattern == "wall" else self._on_codecs_answer
             import numpy as np
 
             from swarm.formation.graph import Formation
@@ -426,6 +444,7 @@ class EchoFloor:
         common = [sys.executable, "-m", "swarm.tools.bench.echo_floor", self.pattern]
         common += ["--echo", endpoint, "--run", self.run, "--transport", transport_json]
         common += ["--cmd-size", str(self.sizes.cmd)]
+        common += ["--codecs"] if self.codecs else []
         if self.hosts:
             from swarm.agent.host import format_ids, split_ids
 
@@ -449,6 +468,11 @@ class EchoFloor:
 
     def _on_wall_cmd(self, payload: bytes) -> None:  # on zenoh's receive thread
         self._arrivals.append((time.monotonic(), payload))
+
+    def _on_codecs_wall_cmd(self, payload: bytes) -> None:  # on zenoh's receive thread
+        arrived = time.monotonic()
+        self._decode_cmd(payload[HEAD.size :])  # as the bridge decodes each command
+        self._arrivals.append((arrived, payload))
 
     # ---- lockstep patterns -------------------------------------------------------------------
 
@@ -497,8 +521,9 @@ class EchoFloor:
             raise RuntimeError(f"echo_floor: {missing} of {self.n} echoes did not start")
         if self._peer_pattern:
             return self._peer_tick
-        ticks = {"batched": self._batched_tick, "json": self._json_tick}
-        return ticks.get(self.pattern, self._lockstep_tick)
+        if self.pattern == "batched":
+            return self._batched_tick
+        return self._codecs_tick if self.codecs else self._lockstep_tick
 
     def _next_tick(self) -> int:
         self._tick_count += 1
@@ -511,7 +536,7 @@ class EchoFloor:
         self._tick.put(head + _filler_of(self.sizes.tick - 8))
         self._await_answers()
 
-    def _json_tick(self, tick: int) -> None:
+    def _codecs_tick(self, tick: int) -> None:
         t = tick / self.config.rate_hz
         with self._lock:
             self._tick_seq, self._pending = tick, self.n
@@ -520,7 +545,7 @@ class EchoFloor:
         self._tick.put(self._encode_tick(tick, t))
         self._await_answers()
 
-    def _on_json_answer(self, payload: bytes) -> None:  # on zenoh's receive thread
+    def _on_codecs_answer(self, payload: bytes) -> None:  # on zenoh's receive thread
         seq = self._decode_cmd(payload).seq
         with self._lock:
             if seq != self._tick_seq or self._pending <= 0:
@@ -592,6 +617,7 @@ class EchoFloor:
             raise RuntimeError("wall: this floor was started for a lockstep pattern")
         period = 1.0 / rate_hz
         payloads = {a: _filler_of(size - 8) for a, size in self.sizes.sense.items()}
+        encode = self._sensors.encode_all if self.codecs else None
         puts: dict[int, list[float]] = {}  # tick -> put time of each agent's measurement
         skipped = 0
         start = time.monotonic() + 0.1
@@ -614,6 +640,8 @@ class EchoFloor:
                 peer0 = time.process_time()  # this process: the bridge's stand-in
             head = struct.pack("<Q", tick)
             stamps = []
+            if encode is not None:  # our messages, written as the bridge writes them
+                payloads = encode(tick, tick * period, self._p, self.ids)
             for a, publisher in self._sense.items():
                 stamps.append(time.monotonic())
                 publisher.put(head + payloads[a])
@@ -739,6 +767,7 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--parents", default="", help=argparse.SUPPRESS)
     parser.add_argument("--ids", help=argparse.SUPPRESS)  # a host stand-in's agents
     parser.add_argument("--hosts", type=int, default=0, help="wall: the agents in H hosts")
+    parser.add_argument("--codecs", action="store_true", help="in our own messages and codecs")
     args = parser.parse_args(argv)
     if args.echo:
         hosted = None
@@ -758,6 +787,7 @@ def main(argv: list[str]) -> None:
             args.peer_size,
             tuple(int(a) for a in args.parents.split(",") if a),
             hosted,
+            args.codecs,
         )
         return
     if args.pattern is None:
@@ -769,14 +799,14 @@ def main(argv: list[str]) -> None:
         from swarm.tools.bench.max_agents import lattice
 
         config = parse_config(lattice(args.n or 10, args.rate_hz))
-        with EchoFloor(config, "wall", hosts=args.hosts) as floor:
+        with EchoFloor(config, "wall", hosts=args.hosts, codecs=args.codecs) as floor:
             out = floor.wall(args.rate_hz, settle=1.0, window=args.seconds)
         out["round_trips_us"] = len(out["round_trips_us"])
         out["since_measured_us"] = len(out["since_measured_us"])
     else:
         config = paper_config()
         ids = None if args.n is None else list(range(1, args.n + 1))
-        with EchoFloor(config, args.pattern, ids=ids) as floor:
+        with EchoFloor(config, args.pattern, ids=ids, codecs=args.codecs) as floor:
             out = floor.lockstep(args.seconds)
     print(json.dumps(out, indent=2))
 

@@ -409,13 +409,19 @@ def _criteria() -> dict:
 
 
 def floor_trial(
-    n: int, hosts: int = 0, settle: float = 2.0, window: float = 4.0, rate_hz: float = RATE_HZ
+    n: int,
+    hosts: int = 0,
+    settle: float = 2.0,
+    window: float = 4.0,
+    rate_hz: float = RATE_HZ,
+    codecs: bool = False,
 ) -> dict:
     """A trial of N raw echo processes (`tools.bench.echo_floor`, the wall pattern) on the
     same lattice's message sizes, rate and durations, judged by the same criteria.
     `hosts`: the N agents' stand-ins in that many host stand-ins instead (the floor of
     `max_hosted_agents_50hz`): each a pure-zenoh process answering its agents'
-    measurements on their own keys, as they land, in zenoh's batches.
+    measurements on their own keys, as they land, in zenoh's batches. `codecs`: the echoes
+    and the peer in our own messages and codecs (`tools.bench.echo_floor`); no search uses it.
 
     A tick is late when it starts more than a tenth of a period after its trigger, the
     measurement's arrival as zenoh's receive thread hands it over. The echo's tick is its
@@ -439,7 +445,10 @@ def floor_trial(
 
     before = snapshot()
     config = parse_config(lattice(n, rate_hz))
-    with EchoFloor(config, "wall", start_timeout=60.0 + 0.5 * n, hosts=hosts) as floor:
+    start_timeout = 60.0 + 0.5 * n
+    with EchoFloor(
+        config, "wall", start_timeout=start_timeout, hosts=hosts, codecs=codecs
+    ) as floor:
         measured = floor.wall(rate_hz, settle, window) if floor.started == n else None
     result: dict = {"n": n, "processes": hosts or n, "missing_at_start": n - floor.started}
     if measured is None:

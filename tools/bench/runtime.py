@@ -338,10 +338,10 @@ def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> d
     }
 
 
-def _floor_lockstep(config, pattern: str, seconds: float) -> dict:
+def _floor_lockstep(config, pattern: str, seconds: float, codecs: bool = False) -> dict:
     from swarm.tools.bench.echo_floor import EchoFloor
 
-    with EchoFloor(config, pattern) as floor:
+    with EchoFloor(config, pattern, codecs=codecs) as floor:
         return floor.lockstep(seconds)
 
 
@@ -372,7 +372,7 @@ def lockstep_rtf(
             lambda: plains.append(_lockstep_run(config, seconds, record=False)),
             lambda: naive.append(_floor_lockstep(config, "lockstep", floor_seconds)),
             lambda: batched.append(_floor_lockstep(config, "batched", floor_seconds)),
-            lambda: wire.append(_floor_lockstep(config, "json", floor_seconds)),
+            lambda: wire.append(_floor_lockstep(config, "lockstep", floor_seconds, codecs=True)),
         ]
         for step in measure if index % 2 == 0 else reversed(measure):
             step()
