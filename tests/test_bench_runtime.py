@@ -164,6 +164,14 @@ def test_max_agents_searches_hex_lattices_of_real_agent_processes_and_keeps_ever
     assert found["ratio_to_floor"] == expected
     assert found["repeats"] == 1 and found["floor"]["out_of_time"]  # a floor budget of 0 s
     assert all(held <= tried for _n, held, tried in found["edge_votes"])
+    in_messages = found["json_floor"]  # the third search: echoes in our messages and codecs
+    assert [t["n"] for t in in_messages["trials"]] == [4] and in_messages["out_of_time"]
+    (t,) = in_messages["trials"]
+    assert t["missing_at_start"] == 0 and t["agents_reporting"] == 4
+    assert t["holds"] == (t["late_fraction"] <= 0.01 and t["control_p99_us"] < 20_000)
+    assert found["floor_json_n"] == (4 if t["holds"] else 0)
+    expected = round(found["n"] / found["floor_json_n"], 2) if found["floor_json_n"] else None
+    assert found["ratio_to_json_floor"] == expected
 
 
 @pytest.mark.timeout(180)

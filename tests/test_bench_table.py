@@ -97,6 +97,10 @@ def test_ratios_to_the_floors_get_their_own_rows_and_older_results_say_they_lack
     agents["ratio_range"] = [1.1, 1.3]  # the bracket, when the result has it
     row = by_key(table({"max_agents_50hz": agents}))["max_agents_50hz.ratio_to_floor"]
     assert "between 1.1 and 1.3" in row
+    assert "messages and codecs" not in row  # a result without the wire's own floor
+    agents.update(floor_json_n=8, ratio_to_json_floor=1.5)
+    row = by_key(table({"max_agents_50hz": agents}))["max_agents_50hz.ratio_to_floor"]
+    assert "echoes in our messages and codecs alone 1.5 (N 8)" in row
     assert "rounds between" not in rows["lockstep_rtf.ratio_to_floor"]
     row = by_key(table({"lockstep_rtf": {**lockstep, "ratio_range": [0.42, 0.61]}}))
     assert "rounds between 0.42 and 0.61" in row["lockstep_rtf.ratio_to_floor"]
@@ -181,6 +185,20 @@ def test_the_search_repeats_its_edges_until_a_majority_agrees_and_reopens_on_a_f
         floor.record(n, held)
     assert (floor.best, floor.worst) == (50, 55)
     assert ratio_range(search, floor) == [round(31 / 55, 2), round(37 / 50, 2)]
+
+
+def test_the_searches_take_turns_and_each_goes_first_in_turn():
+    from swarm.tools.bench.max_agents import _turns
+
+    assert [_turns(["real", "echo"], r) for r in range(3)] == [
+        ["real", "echo"],
+        ["echo", "real"],
+        ["real", "echo"],
+    ]
+    three = [_turns(["real", "echo", "json"], r) for r in range(3)]
+    assert [order[0] for order in three] == ["real", "echo", "json"]
+    assert all(sorted(order) == ["echo", "json", "real"] for order in three)
+    assert _turns(["real"], 5) == ["real"]
 
 
 def test_start_up_pool_and_memory_rows_are_judged_against_their_goals():

@@ -8,7 +8,8 @@ group, so the scheduler treats them alike). Every session comes from
 `transport`, and every publisher has the settings of the runtime's own
 (`sim_bridge.bridge_bus.ZenohBridgeBus`, `agent.agent_bus.ZenohAgentBus`). The messages are opaque
 bytes of the real messages' sizes (`message_sizes`), and each echo answers on zenoh's
-receive thread (a callback with `indirect=False`), with one put and nothing else. The
+receive thread (a callback with `indirect=False`), with one put and nothing else; a lone
+echo runs zenoh on one network thread, as a lone agent does (`use_one_network_thread`). The
 peer counts the answers on its receive thread too, and wakes once a tick. Every callback
 keeps its thread's Python state (`runtime.thread_state.kept`), as the agents' do: without
 it each call builds and tears one down, some 40 µs an answer (benchmarks/README.md,
@@ -154,10 +155,12 @@ def _echo(
     transport = TransportConfig.model_validate_json(transport_json)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    if pattern != "wall" and not hosted:
-        # zenoh's threads as a lone lockstep agent's (agent/driver.py): one network thread.
-        # Its answers are blocking puts on that thread, which wait only if the send queue
-        # is full; with one or two messages a tick in flight it never is
+    if not hosted:
+        # zenoh's threads as a lone agent's, on either clock (agent/driver.py): one network
+        # thread, whose receive task runs the answer. A lockstep answer is a blocking put on
+        # that thread, which waits only if the send queue is full; with one or two messages
+        # a tick in flight it never is. A host's stand-in keeps zenoh's usual threads, as a
+        # host does
         use_one_network_thread()
     session = open_with_retry(zenoh_config(transport, "agent", connect=[endpoint]), timeout=30.0)
     keys = _Keys(run)

@@ -502,27 +502,46 @@ def max_agents(
     floor: bool = True,
     floor_budget_s: float = 900.0,
     repeats: int = 3,
+    json_floor: bool = True,
     **trial_args,
 ) -> dict:
     """`max_agents_50hz`: one `swarm agent` process per agent; with `floor`, the same search
-    over raw echo processes (`floor_trial`), its trials alternating with the real ones.
-    `repeats`: each search's edges are tried until a majority of that many agree
-    (`Bisection`)."""
+    over raw echo processes (`floor_trial`), its trials alternating with the real ones, and
+    with `json_floor` too, a third over echoes in our own messages and codecs
+    (`floor_trial(..., codecs=True)`), with the floor's budget. `repeats`: each search's
+    edges are tried until a majority of that many agree (`Bisection`)."""
     return {
         "max_agents_50hz": _paired(
-            0, steps, resolution, budget_s, floor, floor_budget_s, trial_args, repeats
+            0,
+            steps,
+            resolution,
+            budget_s,
+            floor,
+            floor_budget_s,
+            trial_args,
+            repeats,
+            json_floor=floor and json_floor,
         )
     }
 
 
 def _paired(
-    hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_args, repeats=1
+    hosts,
+    steps,
+    resolution,
+    budget_s,
+    floor,
+    floor_budget_s,
+    trial_args,
+    repeats=1,
+    json_floor: bool = False,
 ) -> dict:
-    """The real search and, with `floor`, the floor's, their trials alternating, and which
-    goes first alternating too: the load drifts over a search (other work, the page
-    cache, the previous trial's exits), and a fixed order would hand one side every
-    first slot. Each side's edges are repeated (`repeats`) while the other's trials
-    still interleave, so a drift lands on both."""
+    """The real search and, with `floor`, the floor's (and with `json_floor` the floor's in
+    our own messages), their trials taking turns, and which goes first rotating too: the
+    load drifts over a search (other work, the page cache, the previous trial's exits),
+    and a fixed order would hand one side every first slot. Each side's edges are
+    repeated (`repeats`) while the others' trials still interleave, so a drift lands on
+    all of them."""
     real = _Search(
         lambda n: trial(n, hosts=hosts, **trial_args), steps, resolution, budget_s, repeats
     )
@@ -533,9 +552,17 @@ def _paired(
         floor_budget_s,
         repeats,
     )
+    in_messages = _Search(
+        lambda n: floor_trial(n, hosts=hosts, codecs=True, **trial_args),
+        steps,
+        resolution,
+        floor_budget_s,
+        repeats,
+    )
     sides = [real, echo] if floor else [real]
+    sides += [in_messages] if json_floor else []
     round_ = 0
-    while any([side.step() for side in (sides if round_ % 2 == 0 else sides[::-1])]):
+    while any([side.step() for side in _turns(sides, round_)]):
         round_ += 1
     summary = real.summary()
     result = {
@@ -554,7 +581,18 @@ def _paired(
         result["ratio_to_floor"] = round(summary["n"] / floor_n, 2) if floor_n else None
         result["ratio_range"] = ratio_range(real.bisection, echo.bisection)
         result["floor"] = echo.summary()
+    if json_floor:
+        json_n = in_messages.bisection.best
+        result["floor_json_n"] = json_n
+        result["ratio_to_json_floor"] = round(summary["n"] / json_n, 2) if json_n else None
+        result["json_floor"] = in_messages.summary()
     return result
+
+
+def _turns(sides: list, round_: int) -> list:
+    """The order of one round: rotated by one each round (with two sides, reversed)."""
+    shift = round_ % len(sides)
+    return sides[shift:] + sides[:shift]
 
 
 def ratio_range(real: Bisection, floor: Bisection) -> Optional[list[float]]:

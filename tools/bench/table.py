@@ -124,9 +124,15 @@ def _agents_floor(r: dict) -> tuple[str, Optional[bool]]:
     what = f"agents in {hosts} pure-zenoh host stand-ins" if hosts else "raw echo processes"
     bracket = r.get("ratio_range")  # from the two searches' edges (older results: none)
     within = f"; between {_fmt(bracket[0])} and {_fmt(bracket[1])}" if bracket else ""
+    wire = ""
+    if "floor_json_n" in r:  # the wire's own floor (older results and hosts: none)
+        wire = (
+            f"; against echoes in our messages and codecs alone "
+            f"{_fmt(r.get('ratio_to_json_floor'))} (N {r['floor_json_n']})"
+        )
     text = (
         f"**{_fmt(r['ratio_to_floor'])}** (N {r['n']} against {r['floor_n']} {what}; "
-        f"first failing echo N {floor.get('first_failing_n')}{within})"
+        f"first failing echo N {floor.get('first_failing_n')}{within}{wire})"
     )
     return text, None if r["ratio_to_floor"] is None else r["ratio_to_floor"] >= 0.9
 
