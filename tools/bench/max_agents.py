@@ -513,19 +513,8 @@ def max_agents(
     with `json_floor` too, a third over echoes in our own messages and codecs
     (`floor_trial(..., codecs=True)`), with the floor's budget. `repeats`: each search's
     edges are tried until a majority of that many agree (`Bisection`)."""
-    return {
-        "max_agents_50hz": _paired(
-            0,
-            steps,
-            resolution,
-            budget_s,
-            floor,
-            floor_budget_s,
-            trial_args,
-            repeats,
-            json_floor=floor and json_floor,
-        )
-    }
+    searches = (steps, resolution, budget_s, floor, floor_budget_s, trial_args, repeats)
+    return {"max_agents_50hz": _paired(0, *searches, json_floor=floor and json_floor)}
 
 
 def _paired(
