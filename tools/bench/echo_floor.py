@@ -391,7 +391,8 @@ class EchoFloor:
         self._all = declare(self.keys.all, **express)
         self._complete: queue.SimpleQueue = queue.SimpleQueue()  # one item per completed tick
         self._lock = threading.Lock()
-        self._head = b""  # the current tick's first 8 bytes, which its answers carry
+        # what the current tick's answers carry: its first 8 bytes, or (`codecs`) its number
+        self._expected: object = b""
         self._pending = 0
         self._arrivals: list[tuple[float, bytes]] = []
         on_cmd = self._on_wall_cmd if self.pattern == "wall" else self._on_answer
@@ -407,7 +408,6 @@ class EchoFloor:
             self._sensors = Sensors(formation, self.config.seed)
             self._p = np.asarray(formation.initial_positions(samples=1))[0]
             self._decode_cmd, self._encode_tick = decode_cmd, encode_tick
-            self._tick_seq = -1
         self._cmds = self.session.declare_subscriber(  # on zenoh's receive thread, as the bridge's
             self.keys.every_cmd,
             zenoh.handlers.Callback(
@@ -541,22 +541,14 @@ class EchoFloor:
 
     def _codecs_tick(self, tick: int) -> None:
         t = tick / self.config.rate_hz
-        with self._lock:
-            self._tick_seq, self._pending = tick, self.n
+        self._arm(tick)
         for a, payload in self._sensors.encode_all(tick, t, self._p, self.ids).items():
             self._sense[a].put(payload)
         self._tick.put(self._encode_tick(tick, t))
         self._await_answers()
 
     def _on_codecs_answer(self, payload: bytes) -> None:  # on zenoh's receive thread
-        seq = self._decode_cmd(payload).seq
-        with self._lock:
-            if seq != self._tick_seq or self._pending <= 0:
-                return
-            self._pending -= 1
-            if self._pending:
-                return
-        self._complete.put(True)
+        self._count_answer(self._decode_cmd(payload).seq)
 
     def _peer_tick(self, tick: int) -> None:
         head = self._arm(tick)
@@ -582,13 +574,16 @@ class EchoFloor:
         """Expect N answers to `tick` (before anything is put: they may come at once)."""
         head = struct.pack("<Q", tick)
         with self._lock:
-            self._head, self._pending = head, self.n
+            self._expected, self._pending = (tick if self.codecs else head), self.n
         return head
 
     def _on_answer(self, payload: bytes) -> None:  # on zenoh's receive thread
+        self._count_answer(payload[:8])
+
+    def _count_answer(self, carried) -> None:
         # Counted here, so that the waiting thread wakes once per tick, not once per answer.
         with self._lock:
-            if payload[:8] != self._head or self._pending <= 0:
+            if carried != self._expected or self._pending <= 0:
                 return
             self._pending -= 1
             if self._pending:
