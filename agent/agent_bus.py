@@ -49,8 +49,13 @@ class AgentBus(Protocol):
         """Call `notify()` (from any thread) whenever a measurement arrives (and now, if
         one is waiting)."""
 
-    def publish_cmd(self, payload: bytes, u: Optional[tuple[float, float]] = None) -> None:
-        """`payload`: the JSON Cmd; `u`: its command (ux, uy), for a bus that encodes it itself."""
+    def publish_cmd(
+        self, payload: bytes, u: Optional[tuple[float, float]] = None, more: bool = False
+    ) -> None:
+        """`payload`: the JSON Cmd; `u`: its command (ux, uy), for a bus that encodes it itself.
+        `more`: other commands of the same pass follow at once (a host's, agent/batch.py); a
+        bus may hold this one to send them together. One with `more` false goes at once,
+        and takes what its session holds with it."""
 
     def publish_status(self, payload: bytes, final: bool = False) -> None:
         """`final`: the agent's last status, before its bus closes, put so as not to be
@@ -91,10 +96,13 @@ class ZenohAgentBus:
         express: bool = True,
         sense_key=None,
         polled: bool = False,
+        passes: bool = False,
     ):
         """`sense_key(agent_id)`: the key its measurements come on (peer mode: `keys.loc`).
         `polled` (wall clock, a host's agents): measurements wait in zenoh's own ring until
-        the host's loop polls them (`poll`), so zenoh's receive thread runs no Python."""
+        the host's loop polls them (`poll`), so zenoh's receive thread runs no Python.
+        `passes` (a host's agents, ticked in passes: agent/batch.py): commands put with
+        `more` are batched, the others express, whatever `express` says."""
         import zenoh
 
         sense_at = (keys.sense if sense_key is None else sense_key)(agent_id)
@@ -133,10 +141,24 @@ class ZenohAgentBus:
             )
         self._cmd = session.declare_publisher(
             keys.cmd(agent_id),
-            express=express,
+            express=express or passes,
             congestion_control=congestion,
             priority=zenoh.Priority.REAL_TIME,
         )
+        # A host's pass puts its commands one after the other: all but the last batched, the
+        # last express. An express message leaves at once, in the batch of the messages
+        # queued before it at its priority (as the bridge's express tick takes its batched
+        # measurements), so the pass goes out in one write and wakes the bridge once. Each
+        # command express was a write each; each batched, the last waited on zenoh's
+        # batching (benchmarks/README.md, "A host's pass in one write").
+        self._cmd_more = self._cmd
+        if passes:
+            self._cmd_more = session.declare_publisher(
+                keys.cmd(agent_id),
+                express=False,
+                congestion_control=congestion,
+                priority=zenoh.Priority.REAL_TIME,
+            )
         # A polled host ticks all its agents in the same passes. When their statuses all
         # came out together, once a second (before `Agent.status_due` spread them), as
         # express puts, one batch each, the tail of them found the send queue full and was
@@ -204,9 +226,9 @@ class ZenohAgentBus:
         payload, self.sense_arrived_at = item
         return payload
 
-    def publish_cmd(self, payload: bytes, u=None) -> None:
+    def publish_cmd(self, payload: bytes, u=None, more: bool = False) -> None:
         try:
-            self._cmd.put(payload)
+            (self._cmd_more if more else self._cmd).put(payload)
         except self._zerror:
             pass  # a put that fails is a lost message; the receiver already copes with loss
 
@@ -234,7 +256,9 @@ class ZenohAgentBus:
         self._tick_subscriber = self._session.declare_subscriber(self._keys.clock, deliver)
 
     def close(self) -> None:
-        for entity in (self._token, self._tick_subscriber, self._sense, self._cmd, self._status):
+        more = self._cmd_more if self._cmd_more is not self._cmd else None
+        entities = (self._token, self._tick_subscriber, self._sense, self._cmd, more, self._status)
+        for entity in entities:
             if entity is None:
                 continue
             try:

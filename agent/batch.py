@@ -8,7 +8,8 @@ of the burst (`Agent.sensed(now, batch)`, or `Agent.answer_tick(tick, batch)` in
 lockstep), which does each agent's own bookkeeping (its measurement, schedule,
 staleness and statistics) and leaves its command here; `flush` then evaluates the laws
 of all of them in one vectorised pass (`formation.law.MeasuredBatchLaw`) and publishes
-the commands one after the other, which zenoh batches on the wire.
+the commands one after the other, all but the last with `more` (`AgentBus.publish_cmd`),
+so that zenoh sends the pass in one batch.
 
     batch = LawBatch(agents)
     for agent in due: agent.sensed(now, batch)
@@ -83,8 +84,9 @@ class LawBatch:
             return 0
         commands = self._commands(pending)
         owing = self.owing
-        for (agent, seq, t, sense, _), (ux, uy) in zip(pending, commands):
-            agent.send(seq, t, ux, uy, sense, owing)
+        last = len(pending) - 1
+        for at, ((agent, seq, t, sense, _), (ux, uy)) in enumerate(zip(pending, commands)):
+            agent.send(seq, t, ux, uy, sense, owing, at < last)  # the last takes the rest along
         if not self.defer_statuses:
             self.publish_statuses()
         return len(pending)

@@ -277,19 +277,24 @@ class Agent:
         uy: float,
         sense: Optional[Sense],
         owing: Optional[list] = None,
+        more: bool = False,
     ) -> None:
         """Publish the command of tick `seq`, computed from `sense`; count it, and about
         once a second publish the statistics. `owing` (a host's pass): the status is left
         to the caller, this agent appended to the list, so that it goes out after every
         command of the pass (`agent/batch.py`); nothing of the agent changes in between,
-        so it is the same status."""
+        so it is the same status. `more`: other commands of the pass follow at once
+        (`AgentBus.publish_cmd`)."""
         sense_seq = None if sense is None else sense.seq
         try:
             message = encode_cmd(seq, t, ux, uy, sense_seq)
         except EncodeError:  # a blown-up measurement: command zero rather than garbage
             ux = uy = 0.0
             message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
-        self.bus.publish_cmd(message, (ux, uy))
+        if more:
+            self.bus.publish_cmd(message, (ux, uy), more=True)
+        else:  # as before passes held commands: a bus of two arguments still serves lone agents
+            self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
         if self.status_due():
             if owing is None:

@@ -184,8 +184,9 @@ def hosted(
                 )
                 bus.rate_hz = formation.config.rate_hz  # /clock's time -> the tick number
             else:
-                if bus_type is ZenohAgentBus and not express:  # a wall-clock host's (agent/loop.py)
-                    more["polled"] = True
+                if bus_type is ZenohAgentBus and len(ids) > 1:  # ticked in passes (agent/batch.py)
+                    more["passes"] = True
+                    more["polled"] = not lockstep  # a wall-clock host's (agent/loop.py)
                 bus = bus_type(session, keys, agent_id, lockstep=lockstep, express=express, **more)
             stack.callback(bus.close)
             # ticks from its first measurement

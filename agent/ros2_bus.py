@@ -180,7 +180,8 @@ class Ros2AgentBus:
         payload, self.sense_arrived_at = item
         return self._sense_of(payload)
 
-    def publish_cmd(self, payload: bytes, u=None) -> None:
+    def publish_cmd(self, payload: bytes, u=None, more: bool = False) -> None:
+        # `more` is not used: each command leaves at once, express, as a ROS node's would
         ux, uy = u  # the numbers of our own agent's Cmd, known good
         self._cmd.put(cdr.encode_twist(ux, uy))
 

@@ -25,6 +25,7 @@ class FakeAgentBus:
         self.sense_arrived_at: Optional[float] = None
         self.overwritten = 0
         self.cmd_payloads: list[bytes] = []
+        self.cmd_more: list[bool] = []  # each command's `more` (agent/batch.py's passes)
         self.status_payloads: list[bytes] = []
         self._tick: Optional[Callable[[bytes], None]] = None
         self.announced = False
@@ -68,8 +69,9 @@ class FakeAgentBus:
         if self._newest is not None:
             notify()
 
-    def publish_cmd(self, payload: bytes, u=None) -> None:
+    def publish_cmd(self, payload: bytes, u=None, more: bool = False) -> None:
         self.cmd_payloads.append(payload)
+        self.cmd_more.append(more)
 
     def publish_status(self, payload: bytes, final: bool = False) -> None:
         self.status_payloads.append(payload)

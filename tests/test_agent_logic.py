@@ -525,10 +525,10 @@ def test_run_wall_hands_a_hosts_arrivals_over_to_its_own_thread(paper, polled):
     publishers, switches = [], []
     for _, bus in pair:
         publish = bus.publish_cmd
-        bus.publish_cmd = lambda payload, u=None, publish=publish: (
+        bus.publish_cmd = lambda payload, u=None, more=False, publish=publish: (
             publishers.append(threading.get_ident()),
             switches.append(sys.getswitchinterval()),
-            publish(payload, u),
+            publish(payload, u, more=more),
         )
     before = sys.getswitchinterval()
     stop = threading.Event()

@@ -98,6 +98,10 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
         "floor_json_rtf",
         "ratio_to_json_floor",
         "floor_json_peer_cpu_us_per_tick",
+        "hosted_rtf",
+        "floor_hosted_rtf",
+        "ratio_hosted_to_floor",
+        "floor_hosted_peer_cpu_us_per_tick",
     ):
         assert finite(rtf[key]) and rtf[key] > 0, key
     assert rtf["plant_s"] == pytest.approx(1.0, abs=0.02)
@@ -108,7 +112,14 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     assert rtf["agents"] == 10 and rtf["rate_hz"] == 100.0
     assert rtf["ratio_to_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_rtf"], rel=0.02)
     assert rtf["ratio_to_json_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_json_rtf"], rel=0.02)
+    # the same formation in one `swarm host`, against one host stand-in
+    assert rtf["hosts"] == 1
+    assert rtf["ratio_hosted_to_floor"] == pytest.approx(
+        rtf["hosted_rtf"] / rtf["floor_hosted_rtf"], rel=0.02
+    )
     (one,) = rtf["rounds"]
+    assert one["hosted_rtf"] == pytest.approx(rtf["hosted_rtf"], rel=0.01)  # rounded apart
+    assert one["floor_hosted_rtf"] == rtf["floor_hosted_rtf"]
     assert one["floor_rtf"] == rtf["floor_rtf"] and one["load"]["cpus"] >= 1
     # where the time goes: /proc's 10 ms resolution may read a short run's bridge as 0, but
     # ten agents and a bridge that ran a second of plant used some CPU between them
@@ -208,18 +219,22 @@ def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_th
     assert sizes.cmd > 40 and sizes.tick > 20 and all(size > 20 for size in sizes.sense.values())
     assert all(sizes.loc[a] > sizes.peer[a] > 20 for a in sizes.loc)  # peer mode's messages
     assert sizes.parents[3] == (1, 2)
-    for pattern, codecs in [
-        ("lockstep", False),
-        ("lockstep", True),
-        ("batched", False),
-        ("peer", False),
-        ("peer_direct", False),
+    for pattern, codecs, hosts in [
+        ("lockstep", False, 0),
+        ("lockstep", True, 0),
+        ("lockstep", False, 2),  # host stand-ins: 2 agents in one, 1 in the other
+        ("batched", False, 0),
+        ("peer", False, 0),
+        ("peer_direct", False, 0),
     ]:
-        with EchoFloor(config, pattern, ids=[1, 2, 3], codecs=codecs) as floor:
+        with EchoFloor(config, pattern, ids=[1, 2, 3], codecs=codecs, hosts=hosts) as floor:
             out = floor.lockstep(seconds=0.3, warmup=5)
             trips = floor.round_trips(20)
+            assert len(floor.children) == (hosts or 3)
         assert out["agents"] == 3 and out["ticks"] > 0 and out["ticks_per_s"] > 0, out
         assert len(trips) == 20 and min(trips) > 0
+    with pytest.raises(ValueError, match="hosts stand in for the wall and lockstep"):
+        EchoFloor(config, "batched", hosts=2)
     for codecs in (False, True):
         t = floor_trial(3, settle=0.3, window=0.6, codecs=codecs)
         assert t["missing_at_start"] == 0 and t["agents_reporting"] == 3, codecs

@@ -122,6 +122,27 @@ def test_ratios_to_the_floors_get_their_own_rows_and_older_results_say_they_lack
         table({"lockstep_rtf": {"rtf": 2.0, "rtf_recording": None, "rtf_bound_from_floor": 40.0}})
     )
     assert "not in this result" in old["lockstep_rtf.ratio_to_floor"]
+    assert "not in this result" in old["lockstep_rtf.ratio_hosted_to_floor"]
+    hosted = {
+        "hosts": 1,
+        "hosted_rtf": 15.1,
+        "floor_hosted_rtf": 40.2,
+        "ratio_hosted_to_floor": 0.38,
+        "hosted_bridge_cpu_us_per_tick": 430.0,
+        "floor_hosted_peer_cpu_us_per_tick": 173.0,
+        "hosted_agent_cpu_us_per_answer": 37.0,
+        "floor_hosted_echo_cpu_us_per_answer": 14.8,
+    }
+    row = by_key(table({"lockstep_rtf": {**lockstep, **hosted}}))
+    assert (
+        "**0.38** (RTF 15.1 in 1 host(s) against the host stand-ins' 40.2"
+        in row["lockstep_rtf.ratio_hosted_to_floor"]
+    )
+    assert (
+        "the bridge 430 a tick against the stand-in's 173"
+        in row["lockstep_rtf.ratio_hosted_to_floor"]
+    )
+    assert row["lockstep_rtf.ratio_hosted_to_floor"].rstrip(" |").endswith("-")  # no goal
 
 
 def test_control_ratio_is_judged_against_the_same_exchange_and_an_old_result_is_not_judged():

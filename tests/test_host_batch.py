@@ -98,11 +98,17 @@ def _lockstep(formation, hosted: bool):
         else:
             for agent in agents.values():
                 agent.on_tick(payload)
+        # a pass's commands all but the last with `more`, so that they leave in one batch;
+        # a lone agent's each alone
+        flags = [more for agent in agents.values() for more in agent.bus.cmd_more]
+        n = len(agents)
+        assert flags == ([True] * (n - 1) + [False] if fanout is not None else [False] * n)
         for agent_id, agent in agents.items():
             for cmd in agent.bus.cmd_payloads:
                 sent.append((agent_id, cmd))
                 bus.send_cmd(agent_id, cmd)
             agent.bus.cmd_payloads.clear()
+            agent.bus.cmd_more.clear()
         assert decode_tick(payload)
 
     bus.on_sense = lambda agent, payload: agents[agent].bus.deliver_sense(payload)
@@ -169,7 +175,8 @@ def test_a_polled_host_puts_each_groups_commands_before_polling_the_next_then_th
     monkeypatch,
 ):
     """A sweep over a polled host's rings (agent/loop.py): `POLL_CHUNK` rings at a time,
-    each group's commands put before the next group is polled; the statuses that fell due
+    each group's commands put before the next group is polled, all but its last with `more`
+    (`AgentBus.publish_cmd`); the statuses that fell due
     go out after every command of the sweep, and are the statuses a lone agent sends."""
     import threading
     import time
@@ -187,9 +194,9 @@ def test_a_polled_host_puts_each_groups_commands_before_polling_the_next_then_th
         bus = agent.bus
         poll, publish_cmd, publish_status = bus.poll, bus.publish_cmd, bus.publish_status
         bus.poll = lambda now, poll=poll, a=agent.id: poll(now) and not puts.append(("poll", a))
-        bus.publish_cmd = lambda p, u=None, f=publish_cmd, a=agent.id: (
-            puts.append(("cmd", a)),
-            f(p, u),
+        bus.publish_cmd = lambda p, u=None, more=False, f=publish_cmd, a=agent.id: (
+            puts.append(("cmd", a, more)),
+            f(p, u, more=more),
         )
         bus.publish_status = lambda p, final=False, f=publish_status, a=agent.id: (
             puts.append(("status", a)),
@@ -206,7 +213,7 @@ def test_a_polled_host_puts_each_groups_commands_before_polling_the_next_then_th
     runner = threading.Thread(target=loop.run_wall, args=(hosted, stop))
     runner.start()
     deadline = time.monotonic() + 20.0
-    while sum(1 for kind, _ in puts if kind == "status") < 30 and time.monotonic() < deadline:
+    while sum(1 for kind, *_ in puts if kind == "status") < 30 and time.monotonic() < deadline:
         time.sleep(0.001)
     stop.set()
     runner.join(20.0)
@@ -214,7 +221,9 @@ def test_a_polled_host_puts_each_groups_commands_before_polling_the_next_then_th
     want = []
     for start in range(0, 30, 8):
         want += [("poll", a) for a in ids[start : start + 8]]
-        want += [("cmd", a) for a in ids[start : start + 8]]
+        group = ids[start : start + 8]
+        # all but the group's last with `more`: the last takes the group's commands along
+        want += [("cmd", a, a != group[-1]) for a in group]
     want += [("status", a) for a in ids]
     assert puts == want
     for host_agent, lone_agent in zip(hosted, lone):

@@ -43,7 +43,12 @@ runtime that speaks this wire. On the wall clock each message still carries the 
 pattern's head before its JSON (tick; and agent, handler time), which the peer's
 accounting reads.
 
+`hosts` (`--hosts H`; the `lockstep` and `wall` patterns): the agents in H host stand-ins
+instead of one echo each (`_host_echo`), on the same keys: a host's process and thread
+layout, each answer still one put and nothing else.
+
     python -m swarm.tools.bench.echo_floor lockstep|batched [--codecs] [--n N] [--seconds S]
+    python -m swarm.tools.bench.echo_floor lockstep --hosts H [--n N] [--seconds S]
     python -m swarm.tools.bench.echo_floor wall [--codecs] [--n N] [--rate-hz R] [--seconds S]
 """
 
@@ -165,7 +170,7 @@ def _echo(
     session = open_with_retry(zenoh_config(transport, "agent", connect=[endpoint]), timeout=30.0)
     keys = _Keys(run)
     if hosted:
-        _host_echo(session, keys, hosted, cmd_size, stop)
+        _host_echo(session, keys, hosted, cmd_size, stop, lockstep=pattern == "lockstep")
         return
     lockstep = pattern != "wall"
     congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
@@ -259,12 +264,65 @@ def _echo(
         session.close()
 
 
-def _host_echo(session, keys, ids: list[int], cmd_size: int, stop: threading.Event) -> None:
-    """A `swarm host`'s stand-in (the wall pattern): the agents `ids` on one session, on the
-    same keys as the host's (a subscriber and a command publisher per agent). Each
+def _host_echo(
+    session, keys, ids: list[int], cmd_size: int, stop: threading.Event, lockstep: bool = False
+) -> None:
+    """A `swarm host`'s stand-in: the agents `ids` on one session, on the same keys as the
+    host's (a subscriber and a command publisher per agent). The wall pattern: each
     measurement is answered on zenoh's receive thread as it lands, with one put and
-    nothing else; the publishers are not express, as a host's are not, so zenoh batches
-    the answers to one burst of measurements as it batches a host's commands."""
+    nothing else; the publishers are not express, so zenoh batches the answers to one
+    burst of measurements as it batches a host's commands. `lockstep`: `_host_lockstep`."""
+    if lockstep:
+        entities = _host_lockstep(session, keys, ids, cmd_size)
+    else:
+        entities = _host_wall(session, keys, ids, cmd_size)
+    tokens = [session.liveliness().declare_token(keys.alive(a)) for a in ids]  # last
+    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+    try:
+        stop.wait()
+    finally:
+        for entity in (*tokens, *entities):
+            entity.undeclare()
+        session.close()
+
+
+def _host_lockstep(session, keys, ids: list[int], cmd_size: int) -> list:
+    """The lockstep host's stand-in: each agent's measurements wait in a ring of zenoh's, as
+    a lockstep host's do (agent/agent_bus.py), and the tick, on zenoh's receive thread,
+    takes each ring's newest and answers every agent in one pass, all but the last command
+    batched and the last express, as a host's pass puts them (agent/batch.py)."""
+    import zenoh
+
+    from swarm.runtime.thread_state import kept
+
+    block, realtime = zenoh.CongestionControl.BLOCK, zenoh.Priority.REAL_TIME
+    rings, puts = [], []
+    for agent in ids:
+        rings.append(session.declare_subscriber(keys.sense(agent), zenoh.handlers.RingChannel(8)))
+        more = agent != ids[-1]
+        puts.append(
+            session.declare_publisher(
+                keys.cmd(agent), express=not more, congestion_control=block, priority=realtime
+            )
+        )
+    tails = [struct.pack("<Id", a, 0.0) + _filler_of(cmd_size - HEAD.size) for a in ids]
+    held = [b""] * len(ids)  # each agent's newest measurement, what it would compute from
+    answers = list(zip(range(len(ids)), rings, [p.put for p in puts], tails))
+
+    def on_tick(sample) -> None:
+        head = sample.payload.to_bytes()[:8]
+        for at, ring, put, tail in answers:
+            while (measured := ring.try_recv()) is not None:
+                held[at] = measured.payload.to_bytes()
+            put(head + tail)
+
+    tick = session.declare_subscriber(
+        keys.tick, zenoh.handlers.Callback(kept(on_tick), indirect=False)
+    )
+    return [tick, *rings, *puts]
+
+
+def _host_wall(session, keys, ids: list[int], cmd_size: int) -> list:
     import zenoh
 
     from swarm.runtime.thread_state import kept
@@ -291,14 +349,7 @@ def _host_echo(session, keys, ids: list[int], cmd_size: int, stop: threading.Eve
                 keys.sense(agent), zenoh.handlers.Callback(kept(on_sense), indirect=False)
             )
         )
-    tokens = [session.liveliness().declare_token(keys.alive(a)) for a in ids]  # last
-    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
-    try:
-        stop.wait()
-    finally:
-        for entity in (*tokens, *entities):
-            entity.undeclare()
-        session.close()
+    return entities
 
 
 # ---- the bridge-like peer --------------------------------------------------------------------
@@ -320,13 +371,14 @@ class EchoFloor:
         hosts: int = 0,
         codecs: bool = False,
     ):
-        """`hosts` (the wall pattern only): the agents in that many host stand-ins
+        """`hosts` (the wall and lockstep patterns): the agents in that many host stand-ins
         (`_host_echo`) instead of one echo process each. `codecs` (the lockstep and wall
-        patterns): in our own messages and codecs (the module's docstring)."""
+        patterns, one echo an agent): in our own messages and codecs (the module's
+        docstring)."""
         if pattern not in PATTERNS:
             raise ValueError(f"pattern must be one of {', '.join(PATTERNS)}, got {pattern!r}")
-        if hosts and pattern != "wall":
-            raise ValueError("echo_floor: hosts stand in for the wall pattern only")
+        if hosts and pattern not in ("wall", "lockstep"):
+            raise ValueError("echo_floor: hosts stand in for the wall and lockstep patterns only")
         if codecs and (hosts or pattern not in CODEC_PATTERNS):
             raise ValueError("echo_floor: codecs are for the lockstep and wall patterns' echoes")
         self.hosts = hosts
@@ -764,7 +816,9 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--peer-size", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--parents", default="", help=argparse.SUPPRESS)
     parser.add_argument("--ids", help=argparse.SUPPRESS)  # a host stand-in's agents
-    parser.add_argument("--hosts", type=int, default=0, help="wall: the agents in H hosts")
+    parser.add_argument(
+        "--hosts", type=int, default=0, help="wall, lockstep: the agents in H host stand-ins"
+    )
     parser.add_argument("--codecs", action="store_true", help="in our own messages and codecs")
     args = parser.parse_args(argv)
     if args.echo:
@@ -804,7 +858,9 @@ def main(argv: list[str]) -> None:
     else:
         config = paper_config()
         ids = None if args.n is None else list(range(1, args.n + 1))
-        with EchoFloor(config, args.pattern, ids=ids, codecs=args.codecs) as floor:
+        with EchoFloor(
+            config, args.pattern, ids=ids, hosts=args.hosts, codecs=args.codecs
+        ) as floor:
             out = floor.lockstep(args.seconds)
     print(json.dumps(out, indent=2))
 

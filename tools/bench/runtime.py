@@ -25,7 +25,10 @@
   of a cheaper one, one message a tick carrying every measurement
   (`floor_batched_rtf`), both as ticks per wall second over `rate_hz`
   (`tools.bench.echo_floor`). Also one ping-pong round trip per tick
-  (`rtf_bound_from_floor`), a bound no lockstep runtime can pass.
+  (`rtf_bound_from_floor`), a bound no lockstep runtime can pass. Each round also runs
+  the agents in `HOSTED` `swarm host` processes (`hosted_rtf`) and the stand-in of that
+  exchange, as many host processes answering each tick in one pass
+  (`floor_hosted_rtf`, `ratio_hosted_to_floor`).
 
 - `lockstep_peer_rtf`: the paper formation at 100 Hz in lockstep peer mode, ticks per wall
   second, against the stand-in of the same exchange (`tools.bench.echo_floor` patterns
@@ -52,6 +55,9 @@ from swarm.tools.bench.procs import BenchError, Processes, status_spans
 from swarm.tools.bench.settings import paper_config
 
 CONTROL_AGENT = 3  # a triangle agent: its law needs two neighbours, the common case
+# lockstep_rtf's hosted side: the paper formation's ten agents in one `swarm host`, the
+# fastest way to run it in lockstep (benchmarks/README.md, "A host's pass in one write")
+HOSTED = 1
 
 
 def _percentiles(values_us, keys=(50, 99)) -> dict:
@@ -293,9 +299,10 @@ def loop_lateness(
 # ---- lockstep_rtf ----------------------------------------------------------------------------
 
 
-def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> dict:
+def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False, hosts: int = 0) -> dict:
     """One lockstep run of `config`: a bridge and one agent process per agent (as `swarm up`
-    starts them), over the JSON protocol or, with `ros2`, the ROS 2 face (docs/ros2.md)."""
+    starts them), over the JSON protocol or, with `ros2`, the ROS 2 face (docs/ros2.md).
+    `hosts`: the agents in that many `swarm host` processes instead (`swarm up --hosts`)."""
     from swarm.tools.bench.echo_floor import _per, cpu_split
 
     face = ("--ros2",) if ros2 else ()
@@ -313,9 +320,11 @@ def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> d
         if record:
             args += ["--record", str(procs.directory / "run.mcap")]
         bridge = procs.bridge(path, *args, *face)
-        agents = procs.agents(
-            path, range(1, len(config.triangles) + 3), bridge, "--lockstep", *face
-        )
+        ids = list(range(1, len(config.triangles) + 3))
+        if hosts:
+            agents = _hosts(procs, path, ids, bridge, hosts, ros2)
+        else:
+            agents = procs.agents(path, ids, bridge, "--lockstep", *face)
         started, _ = bridge.wait_event(bridge_events.Start, timeout=90)
         cpu_at_start = cpu_split(bridge.popen, agents.values())
         finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
@@ -334,14 +343,36 @@ def _lockstep_run(config, seconds: float, record: bool, ros2: bool = False) -> d
         "converged": verdict.verdict.get("converged"),
         # where the time goes, against the floor's peer and echoes (`EchoFloor.lockstep`)
         "bridge_cpu_us_per_tick": _per(cpu_at_end[0] - cpu_at_start[0], ticks),
-        "agent_cpu_us_per_answer": _per(cpu_at_end[1] - cpu_at_start[1], ticks * len(agents)),
+        "agent_cpu_us_per_answer": _per(cpu_at_end[1] - cpu_at_start[1], ticks * len(ids)),
     }
 
 
-def _floor_lockstep(config, pattern: str, seconds: float, codecs: bool = False) -> dict:
+def _hosts(procs, path: str, ids: list[int], bridge, hosts: int, ros2: bool) -> dict:
+    """`hosts` lockstep `swarm host` processes of the agents `ids`, as `swarm up --hosts`."""
+    from swarm.agent.host import format_ids, split_ids
+    from swarm.tools.flags.table import argv
+
+    started = {}
+    for group in split_ids(ids, hosts):
+        line = argv(
+            "host",
+            path,
+            ids=format_ids(group),
+            run=bridge.run,
+            connect=[bridge.endpoint],
+            lockstep=True,
+            ros2=ros2,
+        )
+        started[group[0]] = procs.command(line)
+    return started
+
+
+def _floor_lockstep(
+    config, pattern: str, seconds: float, codecs: bool = False, hosts: int = 0
+) -> dict:
     from swarm.tools.bench.echo_floor import EchoFloor
 
-    with EchoFloor(config, pattern, codecs=codecs) as floor:
+    with EchoFloor(config, pattern, codecs=codecs, hosts=hosts) as floor:
         return floor.lockstep(seconds)
 
 
@@ -356,9 +387,12 @@ def lockstep_rtf(
     recording: bool = True,
     rounds: int = 3,
     floor_seconds: float = 4.0,
+    hosts: int = HOSTED,
 ) -> dict:
     """`lockstep_rtf`, alternating in `rounds` with three stand-ins of `tools.bench.echo_floor`
-    (every round runs all four, the real run first in one round and last in the next)."""
+    (every round runs all four, the real run first in one round and last in the next).
+    `hosts`: each round also runs the agents in that many `swarm host` processes, and the
+    stand-in of that exchange (`EchoFloor(..., hosts=hosts)`); 0: not."""
     from swarm.formation.config import with_overrides
     from swarm.tools.bench.load import load_record, snapshot
     from swarm.tools.bench.zenoh_floor import FloorPeer, percentiles_us
@@ -366,6 +400,7 @@ def lockstep_rtf(
     base = paper_config()
     config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
     plains, naive, batched, wire, per_round = [], [], [], [], []
+    hosted, hosted_floor = [], []
     for index in range(max(1, rounds)):
         before = snapshot()
         measure = [
@@ -374,6 +409,13 @@ def lockstep_rtf(
             lambda: batched.append(_floor_lockstep(config, "batched", floor_seconds)),
             lambda: wire.append(_floor_lockstep(config, "lockstep", floor_seconds, codecs=True)),
         ]
+        if hosts:
+            measure += [
+                lambda: hosted.append(_lockstep_run(config, seconds, record=False, hosts=hosts)),
+                lambda: hosted_floor.append(
+                    _floor_lockstep(config, "lockstep", floor_seconds, hosts=hosts)
+                ),
+            ]
         for step in measure if index % 2 == 0 else reversed(measure):
             step()
         floor_round = _pooled_rtf(naive[-1:], rate_hz)
@@ -384,6 +426,7 @@ def lockstep_rtf(
                 "ratio": round(plains[-1]["rtf"] / floor_round, 2),
                 "floor_batched_rtf": _pooled_rtf(batched[-1:], rate_hz),
                 "floor_json_rtf": _pooled_rtf(wire[-1:], rate_hz),
+                **_hosted_round(hosted, hosted_floor, rate_hz),
                 **load_record(before, snapshot()),
             }
         )
@@ -432,9 +475,36 @@ def lockstep_rtf(
             "ratio_to_json_floor": round(rtf / floor_json_rtf, 2),
             "floor_json_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in wire),
             "floor_json_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in wire),
+            **_hosted_figures(hosts, hosted, hosted_floor, rate_hz),
             "floor_seconds": floor_seconds,
             "rounds": per_round,
         }
+    }
+
+
+def _hosted_round(hosted: list[dict], floor: list[dict], rate_hz: float) -> dict:
+    if not hosted:
+        return {}
+    return {"hosted_rtf": hosted[-1]["rtf"], "floor_hosted_rtf": _pooled_rtf(floor[-1:], rate_hz)}
+
+
+def _hosted_figures(hosts: int, hosted: list[dict], floor: list[dict], rate_hz: float) -> dict:
+    """The agents in `hosts` `swarm host` processes against the stand-in of that exchange:
+    as many host processes, on the same keys, each answering every tick of its agents in
+    one pass, one put an agent and nothing else (`echo_floor._host_lockstep`)."""
+    if not hosted:
+        return {}
+    rtf = round(sum(r["plant_s"] for r in hosted) / sum(r["wall_s"] for r in hosted), 2)
+    floor_rtf = _pooled_rtf(floor, rate_hz)
+    return {
+        "hosts": hosts,
+        "hosted_rtf": rtf,
+        "floor_hosted_rtf": floor_rtf,
+        "ratio_hosted_to_floor": round(rtf / floor_rtf, 2),
+        "hosted_bridge_cpu_us_per_tick": _mean(r["bridge_cpu_us_per_tick"] for r in hosted),
+        "hosted_agent_cpu_us_per_answer": _mean(r["agent_cpu_us_per_answer"] for r in hosted),
+        "floor_hosted_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in floor),
+        "floor_hosted_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in floor),
     }
 
 

@@ -87,6 +87,21 @@ def _not_in(r: dict, field: str) -> Optional[tuple[str, Optional[bool]]]:
     return None if r.get(field) is not None else (f"not in this result (no `{field}`)", None)
 
 
+def _rtf_hosted(r: dict) -> tuple[str, Optional[bool]]:
+    missing = _not_in(r, "ratio_hosted_to_floor")
+    if missing:
+        return missing
+    text = (
+        f"**{_fmt(r['ratio_hosted_to_floor'])}** (RTF {_fmt(r['hosted_rtf'])} in "
+        f"{r['hosts']} host(s) against the host stand-ins' {_fmt(r['floor_hosted_rtf'])}; "
+        f"CPU µs: the bridge {_fmt(r.get('hosted_bridge_cpu_us_per_tick'))} a tick against "
+        f"the stand-in's {_fmt(r.get('floor_hosted_peer_cpu_us_per_tick'))}, an agent "
+        f"{_fmt(r.get('hosted_agent_cpu_us_per_answer'))} an answer against "
+        f"{_fmt(r.get('floor_hosted_echo_cpu_us_per_answer'))})"
+    )
+    return text, None
+
+
 def _rtf_floor(r: dict) -> tuple[str, Optional[bool]]:
     missing = _not_in(r, "ratio_to_floor")
     if missing:
@@ -255,6 +270,12 @@ ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] =
         "that RTF over the stand-in of the same exchange",
         ">= 0.9",
         _rtf_floor,
+    ),
+    (
+        "lockstep_rtf.ratio_hosted_to_floor",
+        "the same formation in `swarm host` processes, over host stand-ins on the same keys",
+        "(no goal yet)",
+        _rtf_hosted,
     ),
     (
         "lockstep_peer_rtf",
