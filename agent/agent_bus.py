@@ -82,7 +82,8 @@ class ZenohAgentBus:
     ring until the host's loop polls it, stamped with the poll's time.
     Lockstep: a ring channel of a few slots, drained when the tick comes. Publishers
     are express (no batching delay; `express=False` lets zenoh batch the commands of
-    many agents sharing a session) and drop rather than block under congestion,
+    many agents sharing a session; `passes`: a host's pass batched but for its last
+    command) and drop rather than block under congestion,
     except in lockstep mode, where a lost tick or command would stall the run and so
     they block.
     """
