@@ -293,7 +293,7 @@ class Agent:
             message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
         if more:
             self.bus.publish_cmd(message, (ux, uy), more=True)
-        else:  # as before passes held commands: a bus of two arguments still serves lone agents
+        else:  # a bus whose `publish_cmd` takes no `more` (written before it) still serves
             self.bus.publish_cmd(message, (ux, uy))
         self.sent += 1
         if self.status_due():

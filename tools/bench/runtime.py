@@ -390,7 +390,7 @@ def lockstep_rtf(
     hosts: int = HOSTED,
 ) -> dict:
     """`lockstep_rtf`, alternating in `rounds` with three stand-ins of `tools.bench.echo_floor`
-    (every round runs all four, the real run first in one round and last in the next).
+    (every round runs all of them, the real run first in one round and last in the next).
     `hosts`: each round also runs the agents in that many `swarm host` processes, and the
     stand-in of that exchange (`EchoFloor(..., hosts=hosts)`); 0: not."""
     from swarm.formation.config import with_overrides
