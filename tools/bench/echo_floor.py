@@ -293,12 +293,14 @@ def _host_lockstep(session, keys, ids: list[int], cmd_size: int) -> list:
     batched and the last express, as a host's pass puts them (agent/batch.py)."""
     import zenoh
 
+    from swarm.agent.agent_bus import LOCKSTEP_SLOTS
     from swarm.runtime.thread_state import kept
 
     block, realtime = zenoh.CongestionControl.BLOCK, zenoh.Priority.REAL_TIME
     rings, puts = [], []
     for agent in ids:
-        rings.append(session.declare_subscriber(keys.sense(agent), zenoh.handlers.RingChannel(8)))
+        ring = zenoh.handlers.RingChannel(LOCKSTEP_SLOTS)
+        rings.append(session.declare_subscriber(keys.sense(agent), ring))
         more = agent != ids[-1]
         puts.append(
             session.declare_publisher(
@@ -323,6 +325,7 @@ def _host_lockstep(session, keys, ids: list[int], cmd_size: int) -> list:
 
 
 def _host_wall(session, keys, ids: list[int], cmd_size: int) -> list:
+    """The wall pattern's host stand-in (`_host_echo`): its subscribers and publishers."""
     import zenoh
 
     from swarm.runtime.thread_state import kept
