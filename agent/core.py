@@ -291,10 +291,7 @@ class Agent:
         except EncodeError:  # a blown-up measurement: command zero rather than garbage
             ux = uy = 0.0
             message = encode_cmd(seq, t, 0.0, 0.0, sense_seq)
-        if more:
-            self.bus.publish_cmd(message, (ux, uy), more=True)
-        else:  # a bus whose `publish_cmd` takes no `more` (written before it) still serves
-            self.bus.publish_cmd(message, (ux, uy))
+        self.bus.publish_cmd(message, (ux, uy), more=more)
         self.sent += 1
         if self.status_due():
             if owing is None:

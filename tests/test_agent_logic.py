@@ -487,9 +487,9 @@ def test_run_wall_ticks_a_measurement_on_the_thread_that_delivers_it_and_not_onc
     agent, bus = wall_agent(paper)
     publishers = []
     publish = bus.publish_cmd
-    bus.publish_cmd = lambda payload, u=None: (
+    bus.publish_cmd = lambda payload, u=None, more=False: (
         publishers.append(threading.get_ident()),
-        publish(payload, u),
+        publish(payload, u, more=more),
     )
     stop = threading.Event()
     delivered = threading.Event()

@@ -309,11 +309,11 @@ def _host_lockstep(session, keys, ids: list[int], cmd_size: int) -> list:
         )
     tails = [struct.pack("<Id", a, 0.0) + _filler_of(cmd_size - HEAD.size) for a in ids]
     held = [b""] * len(ids)  # each agent's newest measurement, what it would compute from
-    answers = list(zip(range(len(ids)), rings, [p.put for p in puts], tails))
+    answers = list(enumerate(zip(rings, [p.put for p in puts], tails)))
 
     def on_tick(sample) -> None:
         head = sample.payload.to_bytes()[:8]
-        for at, ring, put, tail in answers:
+        for at, (ring, put, tail) in answers:
             while (measured := ring.try_recv()) is not None:
                 held[at] = measured.payload.to_bytes()
             put(head + tail)

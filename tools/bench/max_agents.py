@@ -544,15 +544,16 @@ def _paired(
         floor_budget_s,
         repeats,
     )
-    in_messages = _Search(
-        lambda n: floor_trial(n, hosts=hosts, codecs=True, **trial_args),
-        steps,
-        resolution,
-        floor_budget_s,
-        repeats,
-    )
     sides = [real, echo] if floor else [real]
-    sides += [in_messages] if json_floor else []
+    if json_floor:
+        in_messages = _Search(
+            lambda n: floor_trial(n, hosts=hosts, codecs=True, **trial_args),
+            steps,
+            resolution,
+            floor_budget_s,
+            repeats,
+        )
+        sides.append(in_messages)
     round_ = 0
     while any([side.step() for side in _turns(sides, round_)]):
         round_ += 1
