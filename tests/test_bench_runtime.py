@@ -102,6 +102,9 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
         "floor_hosted_rtf",
         "ratio_hosted_to_floor",
         "floor_hosted_peer_cpu_us_per_tick",
+        "floor_json_hosted_rtf",
+        "ratio_hosted_to_json_floor",
+        "floor_json_hosted_peer_cpu_us_per_tick",
     ):
         assert finite(rtf[key]) and rtf[key] > 0, key
     assert rtf["plant_s"] == pytest.approx(1.0, abs=0.02)
@@ -120,6 +123,10 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     (one,) = rtf["rounds"]
     assert one["hosted_rtf"] == pytest.approx(rtf["hosted_rtf"], rel=0.01)  # rounded apart
     assert one["floor_hosted_rtf"] == rtf["floor_hosted_rtf"]
+    assert one["floor_json_hosted_rtf"] == rtf["floor_json_hosted_rtf"]
+    assert rtf["ratio_hosted_to_json_floor"] == pytest.approx(
+        rtf["hosted_rtf"] / rtf["floor_json_hosted_rtf"], rel=0.02
+    )
     assert one["floor_rtf"] == rtf["floor_rtf"] and one["load"]["cpus"] >= 1
     # where the time goes: /proc's 10 ms resolution may read a short run's bridge as 0, but
     # ten agents and a bridge that ran a second of plant used some CPU between them
@@ -206,6 +213,12 @@ def test_max_hosted_agents_runs_the_lattice_in_swarm_host_processes():
     assert found["floor_n"] == (12 if f["holds"] else 0) and f["peer_cpu_us_per_agent_tick"] > 0
     expected = round(found["n"] / found["floor_n"], 2) if found["floor_n"] else None
     assert found["ratio_to_floor"] == expected
+    # and over 2 host stand-ins in our own messages and codecs
+    (j,) = found["json_floor"]["trials"]
+    assert (j["n"], j["processes"], j["missing_at_start"], j["agents_reporting"]) == (12, 2, 0, 12)
+    assert found["floor_json_n"] == (12 if j["holds"] else 0)
+    expected = round(found["n"] / found["floor_json_n"], 2) if found["floor_json_n"] else None
+    assert found["ratio_to_json_floor"] == expected
 
 
 @pytest.mark.timeout(120)
@@ -223,6 +236,7 @@ def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_th
         ("lockstep", False, 0),
         ("lockstep", True, 0),
         ("lockstep", False, 2),  # host stand-ins: 2 agents in one, 1 in the other
+        ("lockstep", True, 2),  # the same in our own messages and codecs
         ("batched", False, 0),
         ("peer", False, 0),
         ("peer_direct", False, 0),
@@ -235,13 +249,14 @@ def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_th
         assert len(trips) == 20 and min(trips) > 0
     with pytest.raises(ValueError, match="hosts stand in for the wall and lockstep"):
         EchoFloor(config, "batched", hosts=2)
-    for codecs in (False, True):
-        t = floor_trial(3, settle=0.3, window=0.6, codecs=codecs)
-        assert t["missing_at_start"] == 0 and t["agents_reporting"] == 3, codecs
+    for codecs, hosts in [(False, 0), (True, 0), (True, 2)]:
+        t = floor_trial(3, hosts=hosts, settle=0.3, window=0.6, codecs=codecs)
+        assert t["missing_at_start"] == 0 and t["agents_reporting"] == 3, (codecs, hosts)
+        assert t["processes"] == (hosts or 3)
         assert t["deadlines"] == 3 * 30  # every deadline of the window, answered, late or skipped
         assert 0.0 <= t["late_fraction"] <= t["late_fraction_from_put"] <= 1.0
         assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
         assert t["load"]["cpus"] >= 1 and isinstance(t["holds"], bool)
-    for pattern, hosts in [("batched", 0), ("peer", 0), ("wall", 2)]:  # no codecs for these
+    for pattern in ("batched", "peer"):  # no codecs for these
         with pytest.raises(ValueError, match="codecs are for"):
-            EchoFloor(config, pattern, hosts=hosts, codecs=True)
+            EchoFloor(config, pattern, codecs=True)

@@ -143,6 +143,16 @@ def test_ratios_to_the_floors_get_their_own_rows_and_older_results_say_they_lack
         in row["lockstep_rtf.ratio_hosted_to_floor"]
     )
     assert row["lockstep_rtf.ratio_hosted_to_floor"].rstrip(" |").endswith("-")  # no goal
+    assert "messages and codecs" not in row["lockstep_rtf.ratio_hosted_to_floor"]
+    hosted.update(floor_json_hosted_rtf=30.5, ratio_hosted_to_json_floor=0.5)
+    row = by_key(table({"lockstep_rtf": {**lockstep, **hosted}}))
+    assert (
+        "host stand-ins in our messages and codecs alone 0.5 (their RTF 30.5)"
+        in row["lockstep_rtf.ratio_hosted_to_floor"]
+    )
+    hosted_agents = {**agents, "hosts": 2, "floor_json_n": 6, "ratio_to_json_floor": 2.0}
+    row = by_key(table({"max_hosted_agents_50hz": hosted_agents}))
+    assert "host stand-ins in our messages and codecs alone 2 (N 6)" in str(row)
 
 
 def test_control_ratio_is_judged_against_the_same_exchange_and_an_old_result_is_not_judged():

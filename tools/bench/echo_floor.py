@@ -45,10 +45,12 @@ accounting reads.
 
 `hosts` (`--hosts H`; the `lockstep` and `wall` patterns): the agents in H host stand-ins
 instead of one echo each (`_host_echo`), on the same keys: a host's process and thread
-layout, each answer still one put and nothing else.
+layout, each answer still one put and nothing else. With `codecs` too, each host
+stand-in decodes every measurement it answers (and in lockstep the tick) and answers with
+`encode_cmd`'s bytes: the floor of any Python host that speaks this wire.
 
     python -m swarm.tools.bench.echo_floor lockstep|batched [--codecs] [--n N] [--seconds S]
-    python -m swarm.tools.bench.echo_floor lockstep --hosts H [--n N] [--seconds S]
+    python -m swarm.tools.bench.echo_floor lockstep|wall --hosts H [--codecs] [--n N] [--seconds S]
     python -m swarm.tools.bench.echo_floor wall [--codecs] [--n N] [--rate-hz R] [--seconds S]
 """
 
@@ -170,7 +172,7 @@ def _echo(
     session = open_with_retry(zenoh_config(transport, "agent", connect=[endpoint]), timeout=30.0)
     keys = _Keys(run)
     if hosted:
-        _host_echo(session, keys, hosted, cmd_size, stop, lockstep=pattern == "lockstep")
+        _host_echo(session, keys, hosted, cmd_size, stop, pattern == "lockstep", codecs)
         return
     lockstep = pattern != "wall"
     congestion = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
@@ -265,17 +267,24 @@ def _echo(
 
 
 def _host_echo(
-    session, keys, ids: list[int], cmd_size: int, stop: threading.Event, lockstep: bool = False
+    session,
+    keys,
+    ids: list[int],
+    cmd_size: int,
+    stop: threading.Event,
+    lockstep: bool = False,
+    codecs: bool = False,
 ) -> None:
     """A `swarm host`'s stand-in: the agents `ids` on one session, on the same keys as the
     host's (a subscriber and a command publisher per agent). The wall pattern: each
     measurement is answered on zenoh's receive thread as it lands, with one put and
     nothing else; the publishers are not express, so zenoh batches the answers to one
-    burst of measurements as it batches a host's commands. `lockstep`: `_host_lockstep`."""
+    burst of measurements as it batches a host's commands. `lockstep`: `_host_lockstep`.
+    `codecs`: in our own messages (the module's docstring)."""
     if lockstep:
-        entities = _host_lockstep(session, keys, ids, cmd_size)
+        entities = _host_lockstep(session, keys, ids, cmd_size, codecs)
     else:
-        entities = _host_wall(session, keys, ids, cmd_size)
+        entities = _host_wall(session, keys, ids, cmd_size, codecs)
     tokens = [session.liveliness().declare_token(keys.alive(a)) for a in ids]  # last
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
     try:
@@ -286,11 +295,12 @@ def _host_echo(
         session.close()
 
 
-def _host_lockstep(session, keys, ids: list[int], cmd_size: int) -> list:
+def _host_lockstep(session, keys, ids: list[int], cmd_size: int, codecs: bool = False) -> list:
     """The lockstep host's stand-in: each agent's measurements wait in a ring of zenoh's, as
     a lockstep host's do (agent/agent_bus.py), and the tick, on zenoh's receive thread,
     takes each ring's newest and answers every agent in one pass, all but the last command
-    batched and the last express, as a host's pass puts them (agent/batch.py)."""
+    batched and the last express, as a host's pass puts them (agent/batch.py). `codecs`:
+    the tick and each agent's newest measurement decoded, each answer `encode_cmd`'s."""
     import zenoh
 
     from swarm.agent.agent_bus import LOCKSTEP_SLOTS
@@ -318,16 +328,30 @@ def _host_lockstep(session, keys, ids: list[int], cmd_size: int) -> list:
                 held[at] = measured.payload.to_bytes()
             put(head + tail)
 
+    if codecs:
+        from swarm.runtime.messages import decode_sense, decode_tick, encode_cmd
+
+    def on_codecs_tick(sample) -> None:
+        tick = decode_tick(sample.payload.to_bytes())
+        for at, (ring, put, _) in answers:
+            while (measured := ring.try_recv()) is not None:
+                held[at] = measured.payload.to_bytes()
+            sense = decode_sense(held[at])
+            put(encode_cmd(tick.tick, tick.t, *CODEC_U, sense.seq))
+
     tick = session.declare_subscriber(
-        keys.tick, zenoh.handlers.Callback(kept(on_tick), indirect=False)
+        keys.tick,
+        zenoh.handlers.Callback(kept(on_codecs_tick if codecs else on_tick), indirect=False),
     )
     return [tick, *rings, *puts]
 
 
-def _host_wall(session, keys, ids: list[int], cmd_size: int) -> list:
-    """The wall pattern's host stand-in (`_host_echo`): its subscribers and publishers."""
+def _host_wall(session, keys, ids: list[int], cmd_size: int, codecs: bool = False) -> list:
+    """The wall pattern's host stand-in (`_host_echo`): its subscribers and publishers.
+    `codecs`: each measurement decoded, each answer `encode_cmd`'s after the head."""
     import zenoh
 
+    from swarm.runtime.messages import decode_sense, encode_cmd
     from swarm.runtime.thread_state import kept
 
     tails = {a: _filler_of(cmd_size - HEAD.size) for a in ids}
@@ -347,9 +371,17 @@ def _host_wall(session, keys, ids: list[int], cmd_size: int) -> list:
             ran = clock()
             put(sample.payload.to_bytes()[:8] + pack(agent, ran) + tail)
 
+        def on_codecs_sense(sample, agent=agent, put=cmd.put) -> None:
+            ran = clock()
+            payload = sample.payload.to_bytes()
+            sense = decode_sense(payload[8:])
+            answer = encode_cmd(sense.seq, sense.t, *CODEC_U, sense.seq)
+            put(payload[:8] + pack(agent, ran) + answer)
+
+        handler = on_codecs_sense if codecs else on_sense
         entities.append(
             session.declare_subscriber(
-                keys.sense(agent), zenoh.handlers.Callback(kept(on_sense), indirect=False)
+                keys.sense(agent), zenoh.handlers.Callback(kept(handler), indirect=False)
             )
         )
     return entities
@@ -376,14 +408,14 @@ class EchoFloor:
     ):
         """`hosts` (the wall and lockstep patterns): the agents in that many host stand-ins
         (`_host_echo`) instead of one echo process each. `codecs` (the lockstep and wall
-        patterns, one echo an agent): in our own messages and codecs (the module's
-        docstring)."""
+        patterns, in echoes or host stand-ins): in our own messages and codecs (the
+        module's docstring)."""
         if pattern not in PATTERNS:
             raise ValueError(f"pattern must be one of {', '.join(PATTERNS)}, got {pattern!r}")
         if hosts and pattern not in ("wall", "lockstep"):
             raise ValueError("echo_floor: hosts stand in for the wall and lockstep patterns only")
-        if codecs and (hosts or pattern not in CODEC_PATTERNS):
-            raise ValueError("echo_floor: codecs are for the lockstep and wall patterns' echoes")
+        if codecs and pattern not in CODEC_PATTERNS:
+            raise ValueError("echo_floor: codecs are for the lockstep and wall patterns")
         self.hosts = hosts
         self.codecs = codecs
         self.config = config

@@ -26,9 +26,9 @@ The floor (`floor_n`, `ratio_to_floor`): the same search over raw echo processes
 durations and criteria, its trials alternating with the real ones, and which of the
 two goes first alternating too. `ratio_range`: the ratio's bracket from the two
 searches' edges (each N lies between its last pass and its first failure). The wire's
-own floor (`floor_json_n`, `ratio_to_json_floor`; `max_agents_50hz` only): a third
-search over echoes in our own messages and codecs (`floor_trial(n, codecs=True)`), the
-three taking turns, each going first in turn.
+own floor (`floor_json_n`, `ratio_to_json_floor`): a third
+search over echoes (or host stand-ins) in our own messages and codecs
+(`floor_trial(n, codecs=True)`), the three taking turns, each going first in turn.
 
 `max_agents_50hz` runs one `swarm agent` process per agent (the contract's key);
 `max_hosted_agents_50hz` runs the same trials with the agents in `hosts` processes
@@ -424,7 +424,7 @@ def floor_trial(
     `hosts`: the N agents' stand-ins in that many host stand-ins instead (the floor of
     `max_hosted_agents_50hz`): each a pure-zenoh process answering its agents'
     measurements on their own keys, as they land, in zenoh's batches. `codecs`: the echoes
-    and the peer in our own messages and codecs (`tools.bench.echo_floor`); no search uses it.
+    (or host stand-ins) and the peer in our own messages and codecs (`tools.bench.echo_floor`).
 
     A tick is late when it starts more than a tenth of a period after its trigger, the
     measurement's arrival as zenoh's receive thread hands it over. The echo's tick is its
@@ -605,11 +605,14 @@ def max_hosted_agents(
     floor: bool = True,
     floor_budget_s: float = 600.0,
     repeats: int = 1,
+    json_floor: bool = True,
     **trial_args,
 ) -> dict:
     """`max_hosted_agents_50hz`: the agents in `hosts` `swarm host` processes; with
-    `floor`, the same search over as many host stand-ins (`floor_trial(n, hosts)`)."""
-    result = _paired(hosts, steps, resolution, budget_s, floor, floor_budget_s, trial_args, repeats)
+    `floor`, the same search over as many host stand-ins (`floor_trial(n, hosts)`), and
+    with `json_floor` too, a third over host stand-ins in our own messages and codecs."""
+    searches = (steps, resolution, budget_s, floor, floor_budget_s, trial_args, repeats)
+    result = _paired(hosts, *searches, json_floor=floor and json_floor)
     return {"max_hosted_agents_50hz": result}
 
 

@@ -400,7 +400,7 @@ def lockstep_rtf(
     base = paper_config()
     config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
     plains, naive, batched, wire, per_round = [], [], [], [], []
-    hosted, hosted_floor = [], []
+    hosted, hosted_floor, hosted_wire = [], [], []
     for index in range(max(1, rounds)):
         before = snapshot()
         measure = [
@@ -415,6 +415,9 @@ def lockstep_rtf(
                 lambda: hosted_floor.append(
                     _floor_lockstep(config, "lockstep", floor_seconds, hosts=hosts)
                 ),
+                lambda: hosted_wire.append(
+                    _floor_lockstep(config, "lockstep", floor_seconds, codecs=True, hosts=hosts)
+                ),
             ]
         for step in measure if index % 2 == 0 else reversed(measure):
             step()
@@ -426,7 +429,7 @@ def lockstep_rtf(
                 "ratio": round(plains[-1]["rtf"] / floor_round, 2),
                 "floor_batched_rtf": _pooled_rtf(batched[-1:], rate_hz),
                 "floor_json_rtf": _pooled_rtf(wire[-1:], rate_hz),
-                **_hosted_round(hosted, hosted_floor, rate_hz),
+                **_hosted_round(hosted, hosted_floor, hosted_wire, rate_hz),
                 **load_record(before, snapshot()),
             }
         )
@@ -475,27 +478,37 @@ def lockstep_rtf(
             "ratio_to_json_floor": round(rtf / floor_json_rtf, 2),
             "floor_json_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in wire),
             "floor_json_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in wire),
-            **_hosted_figures(hosts, hosted, hosted_floor, rate_hz),
+            **_hosted_figures(hosts, hosted, hosted_floor, hosted_wire, rate_hz),
             "floor_seconds": floor_seconds,
             "rounds": per_round,
         }
     }
 
 
-def _hosted_round(hosted: list[dict], floor: list[dict], rate_hz: float) -> dict:
+def _hosted_round(hosted: list[dict], floor: list[dict], wire: list[dict], rate_hz: float) -> dict:
     if not hosted:
         return {}
-    return {"hosted_rtf": hosted[-1]["rtf"], "floor_hosted_rtf": _pooled_rtf(floor[-1:], rate_hz)}
+    return {
+        "hosted_rtf": hosted[-1]["rtf"],
+        "floor_hosted_rtf": _pooled_rtf(floor[-1:], rate_hz),
+        "floor_json_hosted_rtf": _pooled_rtf(wire[-1:], rate_hz),
+    }
 
 
-def _hosted_figures(hosts: int, hosted: list[dict], floor: list[dict], rate_hz: float) -> dict:
+def _hosted_figures(
+    hosts: int, hosted: list[dict], floor: list[dict], wire: list[dict], rate_hz: float
+) -> dict:
     """The agents in `hosts` `swarm host` processes against the stand-in of that exchange:
     as many host processes, on the same keys, each answering every tick of its agents in
-    one pass, one put an agent and nothing else (`echo_floor._host_lockstep`)."""
+    one pass, one put an agent and nothing else (`echo_floor._host_lockstep`); and against
+    the same stand-ins in our own messages and codecs (`wire`: the tick and each newest
+    measurement decoded, each answer `encode_cmd`'s), the floor of any Python host that
+    speaks this wire."""
     if not hosted:
         return {}
     rtf = round(sum(r["plant_s"] for r in hosted) / sum(r["wall_s"] for r in hosted), 2)
     floor_rtf = _pooled_rtf(floor, rate_hz)
+    json_rtf = _pooled_rtf(wire, rate_hz)
     return {
         "hosts": hosts,
         "hosted_rtf": rtf,
@@ -505,6 +518,12 @@ def _hosted_figures(hosts: int, hosted: list[dict], floor: list[dict], rate_hz: 
         "hosted_agent_cpu_us_per_answer": _mean(r["agent_cpu_us_per_answer"] for r in hosted),
         "floor_hosted_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in floor),
         "floor_hosted_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in floor),
+        "floor_json_hosted_rtf": json_rtf,
+        "ratio_hosted_to_json_floor": round(rtf / json_rtf, 2),
+        "floor_json_hosted_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in wire),
+        "floor_json_hosted_echo_cpu_us_per_answer": _mean(
+            r["echo_cpu_us_per_answer"] for r in wire
+        ),
     }
 
 

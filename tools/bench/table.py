@@ -97,9 +97,18 @@ def _rtf_hosted(r: dict) -> tuple[str, Optional[bool]]:
         f"CPU µs: the bridge {_fmt(r.get('hosted_bridge_cpu_us_per_tick'))} a tick against "
         f"the stand-in's {_fmt(r.get('floor_hosted_peer_cpu_us_per_tick'))}, an agent "
         f"{_fmt(r.get('hosted_agent_cpu_us_per_answer'))} an answer against "
-        f"{_fmt(r.get('floor_hosted_echo_cpu_us_per_answer'))})"
+        f"{_fmt(r.get('floor_hosted_echo_cpu_us_per_answer'))}{_hosted_wire(r)})"
     )
     return text, None
+
+
+def _hosted_wire(r: dict) -> str:
+    if r.get("ratio_hosted_to_json_floor") is None:  # the wire's own floor (older results: none)
+        return ""
+    return (
+        f"; against the host stand-ins in our messages and codecs alone "
+        f"{_fmt(r['ratio_hosted_to_json_floor'])} (their RTF {_fmt(r.get('floor_json_hosted_rtf'))})"
+    )
 
 
 def _rtf_floor(r: dict) -> tuple[str, Optional[bool]]:
@@ -140,9 +149,10 @@ def _agents_floor(r: dict) -> tuple[str, Optional[bool]]:
     bracket = r.get("ratio_range")  # from the two searches' edges (older results: none)
     within = f"; between {_fmt(bracket[0])} and {_fmt(bracket[1])}" if bracket else ""
     wire = ""
-    if "floor_json_n" in r:  # the wire's own floor (older results and hosts: none)
+    if "floor_json_n" in r:  # the wire's own floor (older results: none)
+        stand_ins = "host stand-ins" if hosts else "echoes"
         wire = (
-            f"; against echoes in our messages and codecs alone "
+            f"; against {stand_ins} in our messages and codecs alone "
             f"{_fmt(r.get('ratio_to_json_floor'))} (N {r['floor_json_n']})"
         )
     text = (
