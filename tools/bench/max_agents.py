@@ -26,9 +26,9 @@ The floor (`floor_n`, `ratio_to_floor`): the same search over raw echo processes
 durations and criteria, its trials alternating with the real ones, and which of the
 two goes first alternating too. `ratio_range`: the ratio's bracket from the two
 searches' edges (each N lies between its last pass and its first failure). The wire's
-own floor (`floor_json_n`, `ratio_to_json_floor`): a third
-search over echoes (or host stand-ins) in our own messages and codecs
-(`floor_trial(n, codecs=True)`), the three taking turns, each going first in turn.
+own floor (`floor_json_n`, `ratio_to_json_floor`): a third search over echoes (or host
+stand-ins) in our own messages and codecs (`floor_trial(n, codecs=True)`), the three
+taking turns, each going first in turn.
 
 `max_agents_50hz` runs one `swarm agent` process per agent (the contract's key);
 `max_hosted_agents_50hz` runs the same trials with the agents in `hosts` processes
