@@ -283,3 +283,23 @@ def test_the_peer_rtf_row_judges_the_simulated_channel_against_its_stand_in():
     row = by_key(table({"lockstep_peer_rtf": peer}))["lockstep_peer_rtf"]
     assert "**0.73**" in row and "direct carriage 0.86" in row
     assert row.rstrip(" |").endswith("no")
+
+
+def test_the_twin_row_is_met_at_a_hundred_times_with_identical_verdicts_only():
+    twin = {
+        "map": "paper-fig1.yaml, 120 runs of 30 s (lockstep)",
+        "twin_wall_s": 4.2,
+        "process_map_wall_s": 430.0,
+        "process_runs_timed": 4,
+        "speedup_wall": 102.4,
+        "speedup_cpu": 150.0,
+        "verdicts_identical": True,
+    }
+    row = by_key(table({"sweep_twin_speedup": twin}))["sweep_twin_speedup"]
+    assert "**102×** wall, 150× CPU" in row and "verdicts identical" in row
+    assert row.rstrip(" |").endswith("yes")
+    row = by_key(table({"sweep_twin_speedup": {**twin, "speedup_wall": 94.4}}))
+    assert row["sweep_twin_speedup"].rstrip(" |").endswith("no")
+    row = by_key(table({"sweep_twin_speedup": {**twin, "verdicts_identical": False}}))
+    assert "NOT identical" in row["sweep_twin_speedup"]
+    assert row["sweep_twin_speedup"].rstrip(" |").endswith("no")

@@ -225,6 +225,17 @@ def _sweep_pool(r: dict) -> tuple[str, Optional[bool]]:
     return text, r["ratio"] >= r.get("goal_ratio", 5.0)
 
 
+def _sweep_twin(r: dict) -> tuple[str, Optional[bool]]:
+    identical = r.get("verdicts_identical")
+    text = (
+        f"**{_fmt(r['speedup_wall'])}×** wall, {_fmt(r.get('speedup_cpu'))}× CPU (the twin "
+        f"{_fmt(r['twin_wall_s'])} s against {_fmt(r['process_map_wall_s'])} s of processes, "
+        f"estimated from {r.get('process_runs_timed')} timed runs; {r.get('map')}; verdicts "
+        f"{'identical' if identical else 'NOT identical'})"
+    )
+    return text, bool(identical) and r["speedup_wall"] >= 100
+
+
 def _sweep_cluster(r: dict) -> tuple[str, Optional[bool]]:
     overhead = r.get("overhead_ms") or {}
     text = (
@@ -305,6 +316,12 @@ ROWS: list[tuple[str, str, str, Callable[[dict], tuple[str, Optional[bool]]]]] =
         "`swarm up` of the paper formation to the plant's first step; `swarm --help`",
         "<= 1.5 s; <= 0.3 s",
         _startup,
+    ),
+    (
+        "sweep_twin_speedup",
+        "a delay × loss map by the twin against the same map in processes, wall time",
+        ">= 100×, verdicts identical",
+        _sweep_twin,
     ),
     (
         "sweep_runs_per_min",
