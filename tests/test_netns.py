@@ -145,6 +145,14 @@ PAPER = ROOT / "configs" / "paper-fig1.yaml"
 DEPLOYED_V_MAX = 2.0
 
 
+def opened(log: str, kind: str) -> set[str]:
+    """The zenoh ids of the `kind` sessions a router's log says were opened: a set, for
+    zenoh can report one transport's opening twice (seen in a `.ci/run`: one client's
+    "session opened" twice after a router restart, with no close between)."""
+    prefix = f"session opened: {kind} "
+    return {line[len(prefix) :].strip() for line in log.splitlines() if line.startswith(prefix)}
+
+
 def deployed_paper_config(tmp_path: Path) -> Path:
     import yaml
 
@@ -259,11 +267,11 @@ def test_across_two_linked_site_routers_an_agent_cut_off_goes_stale_its_dependan
         assert len(delivered_times(run, agent)) > 50, agent
     # Site b's five agents came in through router-b, which is linked to the main router.
     site_b = deployment.logs["router-b"].read_text()
-    assert site_b.count("session opened: client") == 5, site_b
+    assert len(opened(site_b, "client")) == 5, site_b
     assert "session opened: router" in site_b
     main_router = deployment.logs["router"].read_text()
-    # the main site's five (the cut agent's session may have been opened once more)
-    assert main_router.count("session opened: client") in (5, 6), main_router
+    # the main site's five, each once (the cut agent's may have been opened again)
+    assert len(opened(main_router, "client")) == 5, main_router
     assert "session opened: router" in main_router and "session opened: peer" in main_router
 
     # The bridge heard nothing from the cut agent for most of the cut, and the others went on.
@@ -329,7 +337,7 @@ def test_after_a_router_restart_every_session_reconnects_without_restarting_any_
     )
     # Every session came back to the new router: the bridge (a peer) and all ten agents.
     log = deployment.logs["router"].read_text()
-    assert log.count("session opened: client") == 10 and "session opened: peer" in log, log
+    assert len(opened(log, "client")) == 10 and opened(log, "peer"), log
     # In the recording: every agent fell silent while the router was away, then came back.
     for agent in run.formation.ids:
         times = delivered_times(run, agent)
