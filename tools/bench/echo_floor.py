@@ -136,6 +136,26 @@ class _Keys:
 # ---- the echo process ------------------------------------------------------------------------
 
 
+def _codec_answers():
+    """`codecs`: the answers every stand-in in our own messages gives, whether one echo or a
+    host's stand-in (imported only where `codecs` is asked for):
+    `wall(payload, agent, ran)`: to a measurement (the opaque pattern's head, then our JSON),
+    the head, this agent and when its handler ran, then `encode_cmd`'s bytes;
+    `lockstep(tick, measurement)`: to a decoded tick, from the agent's newest measurement."""
+    from swarm.runtime.messages import decode_sense, encode_cmd
+
+    pack = struct.Struct("<Id").pack
+
+    def wall(payload: bytes, agent: int, ran: float) -> bytes:
+        sense = decode_sense(payload[8:])
+        return payload[:8] + pack(agent, ran) + encode_cmd(sense.seq, sense.t, *CODEC_U, sense.seq)
+
+    def lockstep(tick, measurement: bytes) -> bytes:
+        return encode_cmd(tick.tick, tick.t, *CODEC_U, decode_sense(measurement).seq)
+
+    return wall, lockstep
+
+
 def _echo(
     endpoint: str,
     run: str,
@@ -192,19 +212,16 @@ def _echo(
         cmd.put(sample.payload.to_bytes()[:8] + tail)
 
     if codecs:
-        from swarm.runtime.messages import decode_sense, decode_tick, encode_cmd
+        from swarm.runtime.messages import decode_tick
+
+        wall_answer, tick_answer = _codec_answers()
 
     def on_codecs_tick(sample) -> None:
-        tick = decode_tick(sample.payload.to_bytes())
-        sense = decode_sense(held[0])
-        cmd.put(encode_cmd(tick.tick, tick.t, *CODEC_U, sense.seq))
+        cmd.put(tick_answer(decode_tick(sample.payload.to_bytes()), held[0]))
 
     def on_codecs_wall_sense(sample) -> None:
         ran = time.monotonic()
-        payload = sample.payload.to_bytes()
-        sense = decode_sense(payload[8:])
-        answer = encode_cmd(sense.seq, sense.t, *CODEC_U, sense.seq)
-        cmd.put(payload[:8] + struct.pack("<Id", agent, ran) + answer)
+        cmd.put(wall_answer(sample.payload.to_bytes(), agent, ran))
 
     def on_all(sample) -> None:
         message = sample.payload.to_bytes()
@@ -329,15 +346,16 @@ def _host_lockstep(session, keys, ids: list[int], cmd_size: int, codecs: bool = 
             put(head + tail)
 
     if codecs:
-        from swarm.runtime.messages import decode_sense, decode_tick, encode_cmd
+        from swarm.runtime.messages import decode_tick
+
+        _, tick_answer = _codec_answers()
 
     def on_codecs_tick(sample) -> None:
         tick = decode_tick(sample.payload.to_bytes())
         for at, (ring, put, _) in answers:
             while (measured := ring.try_recv()) is not None:
                 held[at] = measured.payload.to_bytes()
-            sense = decode_sense(held[at])
-            put(encode_cmd(tick.tick, tick.t, *CODEC_U, sense.seq))
+            put(tick_answer(tick, held[at]))
 
     tick = session.declare_subscriber(
         keys.tick,
@@ -351,9 +369,10 @@ def _host_wall(session, keys, ids: list[int], cmd_size: int, codecs: bool = Fals
     `codecs`: each measurement decoded, each answer `encode_cmd`'s after the head."""
     import zenoh
 
-    from swarm.runtime.messages import decode_sense, encode_cmd
     from swarm.runtime.thread_state import kept
 
+    if codecs:
+        wall_answer, _ = _codec_answers()
     tails = {a: _filler_of(cmd_size - HEAD.size) for a in ids}
     pack = struct.Struct("<Id").pack
     clock = time.monotonic
@@ -373,10 +392,7 @@ def _host_wall(session, keys, ids: list[int], cmd_size: int, codecs: bool = Fals
 
         def on_codecs_sense(sample, agent=agent, put=cmd.put) -> None:
             ran = clock()
-            payload = sample.payload.to_bytes()
-            sense = decode_sense(payload[8:])
-            answer = encode_cmd(sense.seq, sense.t, *CODEC_U, sense.seq)
-            put(payload[:8] + pack(agent, ran) + answer)
+            put(wall_answer(sample.payload.to_bytes(), agent, ran))
 
         handler = on_codecs_sense if codecs else on_sense
         entities.append(
