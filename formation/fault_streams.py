@@ -125,10 +125,11 @@ U_STATE, U_LOSS, U_DUP, U_JITTER, U_JITTER_DUP, Z_JITTER, Z_JITTER_DUP = range(7
 
 @dataclass
 class LinkStream:
-    """One link's stream and its Gilbert-Elliott state."""
+    """One link's stream and its Gilbert-Elliott state (`rng` None: draws are given to
+    `fates_of`, as the twin gives a stream shared by runs of the same seed)."""
 
     faults: LinkFaults
-    rng: np.random.Generator
+    rng: Optional[np.random.Generator]
     bad: bool = False
 
     def draw(self) -> list[float]:
@@ -154,12 +155,12 @@ class LinkStream:
     def next_fates(self, count: int) -> Fates:
         """The fates of the next `count` messages at once (the twin): the same draws in the
         same order, the same arithmetic on arrays."""
-        draws = rows(self.rng, count, 5, 2)  # the raw words at once, read as numpy reads them
-        if draws is None:  # not numpy's PCG64: each message's draw as `draw` takes it
-            draws = np.empty((count, 7))
-            for m in range(count):
-                self.rng.random(out=draws[m, :5])
-                self.rng.standard_normal(out=draws[m, 5:])
+        return self.fates_of(next_draws(self.rng, count))
+
+    def fates_of(self, draws: np.ndarray) -> Fates:
+        """The fates of the messages whose draws are `draws` (count, 7), in order; the
+        Gilbert-Elliott state moves on as `next_fate` moves it."""
+        count = len(draws)
         faults = self.faults
         lost = np.zeros(count, dtype=bool)
         if faults.loss is not None and faults.loss.kind == "iid":
@@ -183,6 +184,18 @@ class LinkStream:
         lost = u_loss < (loss.bad_loss if bad else loss.good_loss)
         self.bad = (u_state >= loss.r) if bad else (u_state < loss.p)
         return lost, "burst" if bad else "good_state"
+
+
+def next_draws(rng: np.random.Generator, count: int) -> np.ndarray:
+    """(count, 7): the next `count` messages' draws from `rng`, as `LinkStream.draw`
+    takes them one at a time."""
+    draws = rows(rng, count, 5, 2)  # the raw words at once, read as numpy reads them
+    if draws is None:  # not numpy's PCG64: each message's draw as `draw` takes it
+        draws = np.empty((count, 7))
+        for m in range(count):
+            rng.random(out=draws[m, :5])
+            rng.standard_normal(out=draws[m, 5:])
+    return draws
 
 
 def _delay_s(delay: Optional[DelayModel], u_jitter, z_jitter, clip):

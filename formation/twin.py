@@ -33,12 +33,12 @@ import numpy as np
 
 from swarm.formation.config import FormationConfig
 from swarm.formation.fault_streams import (
-    TIME_EPS,
     LinkStream,
     fault_seed,
     fault_windows,
     is_trivial,
     link_rng,
+    next_draws,
     window_faults,
     window_rng,
 )
@@ -47,6 +47,7 @@ from swarm.formation.frames import frame_angles
 from swarm.formation.graph import Formation
 from swarm.formation.leader import drive_for
 from swarm.formation.scenario import PROCESS, timeline_for
+from swarm.formation.twin_plan import due_step, in_delivery_order, plan_or_none
 
 # Mirrors of the runtime's constants (formation/ imports nothing above it);
 # tests/test_twin.py checks them against agent.core and runtime.messages.
@@ -83,7 +84,24 @@ MODELLED_FIELDS = frozenset(
     }
 )
 SENSE, CMD = 0, 1  # direction index, as in formation.faults_config.DIRECTIONS
-SENSE_WIDTH, BLIND = 5, 4  # a sense payload: 4 numbers and whether a parent is unseen
+# a sense payload: its seq and time, the parents' 4 numbers, and whether a parent is unseen
+SEQ, SENT, REL, BLIND, SENSE_WIDTH = 0, 1, 2, 6, 7
+
+
+def control_ticks(rate_hz: float, plant_hz: float, count: int) -> tuple[list, list, list]:
+    """The first `count` control ticks of a lockstep run: their plant steps, times and
+    tick numbers, as the twin's and the bridge's step loops find them."""
+    steps, times, ticks = [], [], []
+    last, step = -1, 0
+    while len(steps) < count:
+        tick = math.floor(step * rate_hz / plant_hz + TICK_EPS)
+        if tick > last:
+            last = tick
+            steps.append(step)
+            times.append(step / plant_hz)
+            ticks.append(tick)
+        step += 1
+    return steps, times, ticks
 
 
 def unsupported(config: FormationConfig) -> Optional[str]:
@@ -137,9 +155,10 @@ class _Links:
 
     A pending message has a delivery time, an order (submission order on the link, which
     breaks ties as the bridge's heap does), the message's seq, its send time and its
-    payload. It waits in a calendar under the plant step at which it falls due (the
-    first step whose time reaches its delivery time), so a step touches only the
-    messages due in it, not every pending one.
+    payload. The links no outage or fault window touches have theirs planned at the
+    start (`formation.twin_plan.Plan`); the others' wait in a calendar under the plant
+    step at which they fall due (the first step whose time reaches their delivery time),
+    so a step touches only the messages due in it, not every pending one.
     """
 
     def __init__(
@@ -148,11 +167,13 @@ class _Links:
         seeds: Sequence[int],
         n: int,
         direction: int,
-        messages: int,
+        ticks: tuple[list, list, list],
         plant_hz: float,
+        width: int,
     ):
         B = len(configs)
         name = DIRECTIONS[direction]
+        messages = len(ticks[0])
         self.direction, self.n, self.plant_hz = direction, n, plant_hz
         self.trivial = np.ones((B, n), dtype=bool)
         self.no_overtaking = np.zeros((B, n), dtype=bool)  # a delay model with reorder: false
@@ -160,6 +181,9 @@ class _Links:
         self.delay_s = np.zeros((B, n, messages))
         self.dup = np.zeros((B, n, messages), dtype=bool)
         self.dup_delay_s = np.zeros((B, n, messages))
+        # Runs that share a seed share their links' streams (a sweep's cells do, on purpose),
+        # so each stream is drawn once and read by every link on it, with its own faults.
+        streams: dict[tuple[int, int], list] = {}  # (seed, agent) -> (run, faults) on it
         for b, (config, seed) in enumerate(zip(configs, seeds)):
             faults = config.faults
             for a in range(n):
@@ -169,8 +193,13 @@ class _Links:
                 if is_trivial(link):
                     continue
                 self.trivial[b, a] = False
-                stream = LinkStream(link, link_rng(fault_seed(faults, seed), a + 1, name))
-                fates = stream.next_fates(messages)  # [m]: the m-th message that draws on this link
+                key = (fault_seed(faults, seed) & 0xFFFFFFFF, a + 1)  # link_rng's seed words
+                streams.setdefault(key, []).append((b, link))
+        for (seed, agent), users in streams.items():
+            draws = next_draws(link_rng(seed, agent, name), messages)
+            a = agent - 1
+            for b, link in users:  # [m]: the m-th message that draws on this link
+                fates = LinkStream(link, rng=None).fates_of(draws)
                 self.lost[b, a], self.delay_s[b, a] = fates.lost, fates.delay_s
                 self.dup[b, a], self.dup_delay_s[b, a] = fates.duplicate, fates.duplicate_delay_s
         self.drawn = np.zeros((B, n), dtype=np.int64)
@@ -183,11 +212,28 @@ class _Links:
         ]
         self.last_deliver_at = np.full((B, n), -np.inf)
         self.outages = _Outages(configs, n, name)
-        # step -> messages falling due then: (b, a, deliver_at, order, seq, sent, payload)
+        # step -> messages falling due then: (link, deliver_at, order, seq, payload),
+        # link = b * n + a
         self.calendar: dict[int, list[tuple]] = {}
+        touched = self.outages.touched()
+        for window in self.windows:
+            touched |= window.links
+        self.plan = plan_or_none(self, ~touched, ticks, width)
+        self.sent, self.sent_step = 0, -1  # messages submitted per link; the last one's step
 
     def submit(self, mask: np.ndarray, t: float, seq: int, payload: np.ndarray) -> None:
         """Messages of the links in `mask` (B, n), sent at `t` with `seq` and payload (B, n, w)."""
+        m, self.sent = self.sent, self.sent + 1
+        self.sent_step = round(t * self.plant_hz)
+        plan = self.plan
+        if plan is not None:
+            plan.store(m, payload)
+            unsent = plan.planned & ~mask
+            if unsent.any():  # not sent, so no draw: the plan's later fates are off
+                plan.leave(unsent, m)
+            mask = mask & ~plan.planned
+            if not mask.any():
+                return
         mask = mask & ~self.outages.covers(t)  # an outage loses a message before any draw
         for window in self.windows:  # a window open now takes its links' messages
             if window.start <= t < window.end:
@@ -211,16 +257,16 @@ class _Links:
             b, a, m = b[kept], a[kept], m[kept]
             hold_back = source.no_overtaking
             first = self._scheduled_at(b, a, t + source.delay_s[b, a, m], hold_back)
-            self._push(now, b, a, first, 2 * seq, t, seq, payload)
+            self._push(now, b, a, first, 2 * seq, seq, payload)
             d = source.dup[b, a, m]
             b, a, m = b[d], a[d], m[d]
             if b.size:
                 again = self._scheduled_at(b, a, t + source.dup_delay_s[b, a, m], hold_back)
-                self._push(now, b, a, again, 2 * seq + 1, t, seq, payload)
+                self._push(now, b, a, again, 2 * seq + 1, seq, payload)
         if on_time.any():
             b, a = np.nonzero(on_time)
             self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], t)
-            self._push(now, b, a, np.full(b.size, t), 2 * seq, t, seq, payload)
+            self._push(now, b, a, np.full(b.size, t), 2 * seq, seq, payload)
 
     def _scheduled_at(self, b, a, deliver_at, no_overtaking):
         hold_back = no_overtaking[b, a]
@@ -230,55 +276,43 @@ class _Links:
         self.last_deliver_at[b, a] = np.maximum(self.last_deliver_at[b, a], deliver_at)
         return deliver_at
 
-    def _due_step(self, now: int, deliver_at: np.ndarray) -> np.ndarray:
-        """The first step s >= now whose time s / plant_hz reaches deliver_at, within
-        TIME_EPS: where `take_due` would first find the message due."""
-        hz = self.plant_hz
-        step = np.ceil((deliver_at - TIME_EPS) * hz) - 1.0  # one below, by rounding
-        for _ in range(3):
-            step = np.where(deliver_at <= step / hz + TIME_EPS, step, step + 1.0)
-        return np.maximum(step, now).astype(np.int64)
-
-    def _push(self, now, b, a, deliver_at, order, t, seq, payload) -> None:
+    def _push(self, now, b, a, deliver_at, order, seq, payload) -> None:
         if b.size == 0:
             return
-        steps = self._due_step(now, deliver_at)
+        steps = due_step(now, deliver_at, self.plant_hz)
         values = payload[b, a]
         first, last = int(steps.min()), int(steps.max())
         groups = [(first, slice(None))] if first == last else None
         if groups is None:
             groups = [(int(s), steps == s) for s in np.unique(steps).tolist()]
+        link = b * self.n + a
         for step, rows in groups:
-            part = (b[rows], a[rows], deliver_at[rows], order, seq, t, values[rows])
+            part = (link[rows], deliver_at[rows], order, seq, values[rows])
             self.calendar.setdefault(step, []).append(part)
 
     def take_due(self, t: float):
         """The messages due at `t`, one per link at a time in delivery order:
-        yields (b, a, seq, sent, payload) index arrays and values."""
-        parts = self.calendar.pop(round(t * self.plant_hz), None)
+        yields (link, seq, payload) arrays, link = b * n + a."""
+        step = round(t * self.plant_hz)
+        plan = self.plan
+        planned = [] if plan is None else plan.due(step, self.sent_step == step)
+        waiting = self.calendar.pop(step, ())
+        if not waiting and len(planned) == 1 and planned[0][0]:  # one message per link
+            _, link, m, _, _ = planned[0]
+            yield (link, *plan.messages(link, m))
+            return
+        parts = [
+            (link, due, np.full(link.size, order), np.full(link.size, seq), v)
+            for link, due, order, seq, v in waiting
+        ]
+        for _, link, m, kind, due in planned:
+            seq, payload = plan.messages(link, m)
+            parts.append((link, due, 2 * seq + kind, seq, payload))
         if not parts:
             return
-        if len(parts) == 1:
-            b, a, due, order, seq, sent, payload = parts[0]
-            order = np.full(b.size, order)
-            seq, sent = np.full(b.size, seq), np.full(b.size, sent)
-        else:
-            b, a, due, payload = (np.concatenate([p[i] for p in parts]) for i in (0, 1, 2, 6))
-            order, seq, sent = (
-                np.concatenate([np.full(p[0].size, p[i]) for p in parts]) for i in (3, 4, 5)
-            )
-        link = b * self.n + a
-        by = np.lexsort((order, due, link))  # per link, by delivery time, then order
-        link = link[by]
-        if link.size < 2 or (link[1:] != link[:-1]).all():  # one message per link
-            yield b[by], a[by], seq[by], sent[by], payload[by]
-            return
-        start = np.r_[True, link[1:] != link[:-1]]
-        index = np.arange(link.size)
-        rank = index - np.maximum.accumulate(np.where(start, index, 0))
-        for r in range(int(rank.max()) + 1):
-            pick = by[rank == r]
-            yield b[pick], a[pick], seq[pick], sent[pick], payload[pick]
+        if len(parts) > 1:
+            parts = [tuple(np.concatenate(column) for column in zip(*parts))]
+        yield from in_delivery_order(*parts[0])
 
 
 class _Window:
@@ -325,6 +359,16 @@ class _Outages:
         self.agent = np.array([0 if o.agent == "*" else o.agent for _, o in rows], dtype=np.int64)
         self.start = np.array([o.start for _, o in rows], dtype=float)
         self.end = np.array([o.end for _, o in rows], dtype=float)
+
+    def touched(self) -> np.ndarray:
+        """(B, n): the links any of the outages can cover."""
+        out = np.zeros(self.shape, dtype=bool)
+        for b, agent in zip(self.run.tolist(), self.agent.tolist()):
+            if agent == 0:
+                out[b] = True
+            else:
+                out[b, agent - 1] = True
+        return out
 
     def covers(self, t: float) -> np.ndarray:
         out = np.zeros(self.shape, dtype=bool)
@@ -405,21 +449,22 @@ class _Twin:
         self.u = np.zeros((B, n, 2))
         self.held_since = np.full((B, n), -np.inf)
         self.held_seq = np.full((B, n), -1, dtype=np.int64)
-        # the measurement each agent holds, and the newest one delivered since its last tick
+        # per link (b * n + a), for the deliveries
+        self.link_cos, self.link_sin = self.cos.reshape(-1), self.sin.reshape(-1)
+        self.link_cmd_timeout = np.repeat(self.cmd_timeout[:, 0], n)
+        # the measurement each agent holds (a sense payload: parent i (x, y), parent j
+        # (x, y) in the agent's frame, ...), and whether it holds one
         self.has = np.zeros((B, n), dtype=bool)
-        self.sense_seq = np.zeros((B, n), dtype=np.int64)
-        self.sense_t = np.zeros((B, n))
-        # parent i (x, y), parent j (x, y), in the agent's frame; 1 if a parent is unseen
-        self.rel = np.zeros((B, n, SENSE_WIDTH))
-        # the lockstep bus's ring of the newest RING_SLOTS measurements since the last tick
+        self.fix = np.zeros((B, n, SENSE_WIDTH))
+        # the lockstep bus's ring of the newest RING_SLOTS measurements since the last tick:
+        # the c-th delivered goes to slot c % RING_SLOTS, over the oldest once it is full
         self.ring_count = np.zeros((B, n), dtype=np.int64)
-        self.ring_start = np.zeros((B, n), dtype=np.int64)
-        self.ring_seq = np.zeros((B, n, RING_SLOTS), dtype=np.int64)
-        self.ring_t = np.zeros((B, n, RING_SLOTS))
-        self.ring_rel = np.zeros((B, n, RING_SLOTS, SENSE_WIDTH))
-        ticks = math.floor(self.duration * self.rate_hz + 1) + 2
-        self.sense = _Links(configs, seeds, n, SENSE, ticks, self.plant_hz)
-        self.cmd = _Links(configs, seeds, n, CMD, ticks, self.plant_hz)
+        self.ring = np.zeros((B, n, RING_SLOTS, SENSE_WIDTH))
+        self.ring_rows = np.arange(B * n) * RING_SLOTS  # each link's first row in the ring
+        count = math.floor(self.duration * self.rate_hz + 1) + 2
+        ticks = control_ticks(self.rate_hz, self.plant_hz, count)
+        self.sense = _Links(configs, seeds, n, SENSE, ticks, self.plant_hz, SENSE_WIDTH)
+        self.cmd = _Links(configs, seeds, n, CMD, ticks, self.plant_hz, 2)
         pairs = [
             (k, q, parent - 1) for k, ps in enumerate(self.parents) for q, parent in enumerate(ps)
         ]
@@ -471,6 +516,7 @@ class _Twin:
 
     def _control_tick(self, tick: int, t: float) -> None:
         values, sendable = self._measure()
+        values[..., SEQ], values[..., SENT] = tick, t
         self.sense.submit(sendable, t, tick, values)
         self._deliver(t)
         u = self._agents_act(t)
@@ -486,8 +532,8 @@ class _Twin:
         x = c * dx + s * dy
         y = -s * dx + c * dy
         values = np.zeros((self.B, self.n, SENSE_WIDTH))
-        values[:, k, self.pair_slot] = x
-        values[:, k, self.pair_slot + 1] = y
+        values[:, k, REL + self.pair_slot] = x
+        values[:, k, REL + self.pair_slot + 1] = y
         for b, line in self.timelines:  # a failed sensor: the parents listed unseen
             for agent in line.blind:
                 values[b, agent - 1, BLIND] = 1.0
@@ -499,47 +545,53 @@ class _Twin:
         return values, ok
 
     def _deliver(self, t: float) -> None:
-        for b, a, seq, sent, payload in self.sense.take_due(t):  # one per link at a time
-            count, start = self.ring_count[b, a], self.ring_start[b, a]
-            full = count == RING_SLOTS  # a full ring drops its oldest, as zenoh's RingChannel
-            slot = (start + count) % RING_SLOTS
-            self.ring_seq[b, a, slot], self.ring_t[b, a, slot] = seq, sent
-            self.ring_rel[b, a, slot] = payload
-            self.ring_count[b, a] = np.where(full, count, count + 1)
-            self.ring_start[b, a] = np.where(full, (start + 1) % RING_SLOTS, start)
-        for b, a, seq, _sent, payload in self.cmd.take_due(t):
-            newer = seq > self.held_seq[b, a]
-            timed_out = t - self.held_since[b, a] > self.cmd_timeout[b, 0]
+        ring = self.ring.reshape(-1, SENSE_WIDTH)  # views: row link * RING_SLOTS + slot
+        count = self.ring_count.reshape(-1)
+        for link, _seq, payload in self.sense.take_due(t):  # one per link at a time
+            c = count[link]
+            ring[link * RING_SLOTS + c % RING_SLOTS] = payload  # full: over the oldest (zenoh)
+            count[link] = c + 1
+        u, held_seq, held_since = (
+            self.u.reshape(-1, 2),
+            self.held_seq.reshape(-1),
+            self.held_since.reshape(-1),
+        )
+        for link, seq, payload in self.cmd.take_due(t):
+            newer = seq > held_seq[link]
+            timed_out = t - held_since[link] > self.link_cmd_timeout[link]
             take = newer | timed_out
-            b, a, seq, payload = b[take], a[take], seq[take], payload[take]
-            c, s = self.cos[b, a], self.sin[b, a]
+            if not take.all():
+                link, seq, payload = link[take], seq[take], payload[take]
+            c, s = self.link_cos[link], self.link_sin[link]
             ux, uy = payload[:, 0], payload[:, 1]
-            self.u[b, a, 0] = c * ux - s * uy
-            self.u[b, a, 1] = s * ux + c * uy
-            self.held_since[b, a] = t
-            self.held_seq[b, a] = seq
+            u[link, 0] = c * ux - s * uy
+            u[link, 1] = s * ux + c * uy
+            held_since[link] = t
+            held_seq[link] = seq
 
     def _agents_act(self, t: float) -> np.ndarray:
         """Each agent's tick (`agent.core.Agent.on_tick`): its command, own frame, (B, n, 2)."""
         limit = self.stale_after + STALE_TOLERANCE
         # every measurement since the last tick, oldest first (`Agent.offer`): each is taken
         # if it is newer than the held one, or the held one has gone stale
-        for k in range(int(self.ring_count.max(initial=0))):
-            slot = ((self.ring_start + k) % RING_SLOTS)[..., None]
-            seq = np.take_along_axis(self.ring_seq, slot, axis=-1)[..., 0]
-            sent = np.take_along_axis(self.ring_t, slot, axis=-1)[..., 0]
-            rel = np.take_along_axis(self.ring_rel, slot[..., None], axis=-2)[..., 0, :]
-            offer = k < self.ring_count
-            accept = offer & (~self.has | (seq > self.sense_seq) | (t - self.sense_t > limit))
+        count = self.ring_count
+        kept = np.minimum(count, RING_SLOTS)
+        oldest = count - kept
+        ring = self.ring.reshape(-1, SENSE_WIDTH)
+        for k in range(int(kept.max(initial=0))):
+            rows = self.ring_rows + ((oldest + k) % RING_SLOTS).reshape(-1)
+            fix = np.take(ring, rows, axis=0).reshape(self.fix.shape)
+            held = self.fix
+            accept = (k < kept) & (
+                ~self.has | (fix[..., SEQ] > held[..., SEQ]) | (t - held[..., SENT] > limit)
+            )
             self.has |= accept
-            self.sense_seq = np.where(accept, seq, self.sense_seq)
-            self.sense_t = np.where(accept, sent, self.sense_t)
-            self.rel = np.where(accept[..., None], rel, self.rel)
-        self.ring_count[:] = 0
-        self.ring_start[:] = 0
+            self.fix = np.where(accept[..., None], fix, held)
+        count[:] = 0
         # a parent unseen holds the agent still (`Agent._act`), as a stale measurement does
-        fresh = self.has & ~(t - self.sense_t > limit) & ~(self.rel[..., BLIND] > 0)
-        u = self._law(self.rel)
+        fix = self.fix
+        fresh = self.has & ~(t - fix[..., SENT] > limit) & ~(fix[..., BLIND] > 0)
+        u = self._law(fix[..., REL:])
         ok = fresh & (np.abs(u[..., 0]) <= MAX_ABS) & (np.abs(u[..., 1]) <= MAX_ABS)
         return np.where(ok[..., None], u, 0.0)
 

@@ -25,12 +25,17 @@ EDGE_ERROR_TOL = 1e-12  # |twin - processes| of the final relative edge error fo
 CHECK_SEED = 0  # which cells --check picks: the same ones each time
 
 
-def run_config(spec: RunSpec):
-    """The config of one run as `swarm up` builds it from the sweep's command line."""
+def run_config(spec: RunSpec, loaded: Optional[dict] = None):
+    """The config of one run as `swarm up` builds it from the sweep's command line.
+    `loaded`: config files already read in this batch, by path (a sweep's cells share
+    one file per gain and repeat)."""
     from swarm.runtime.run_config import load_config
     from swarm.tools.flags.overlay import faults_from_flags
 
-    config = load_config(spec.config_path)
+    loaded = {} if loaded is None else loaded
+    if spec.config_path not in loaded:
+        loaded[spec.config_path] = load_config(spec.config_path)
+    config = loaded[spec.config_path]
     settings = spec.settings
     # `swarm sweep` passes each value formatted with :g; use the same numbers
     faults = faults_from_flags(
@@ -48,7 +53,8 @@ def twin_batch(specs: list[RunSpec]) -> list[RunOutcome]:
     from swarm.formation.twin import run_twin
 
     settings = specs[0].settings
-    configs = [run_config(spec) for spec in specs]
+    loaded: dict = {}
+    configs = [run_config(spec, loaded) for spec in specs]
     batch = run_twin(configs, settings.duration, until_converged=settings.until_converged)
     outcomes = []
     for b, config in enumerate(configs):
