@@ -31,7 +31,8 @@ import numpy as np
 
 from swarm.formation.fault_streams import TIME_EPS
 
-MAX_EVENTS = 8_000_000  # planned messages of one direction at most (about 25 bytes each)
+MAX_EVENTS = 8_000_000  # planned messages of one direction at most (17 bytes each, kept)
+CHUNK_LINKS = 64  # links planned at a time
 
 
 def due_step(now, deliver_at: np.ndarray, hz: float) -> np.ndarray:
@@ -74,19 +75,44 @@ class Plan:
         self.any_broken = False
         lk = np.flatnonzero(planned)  # b * n + a
         M = self.times.size
-
-        def per_link(array):  # (L, M): the planned links' rows
-            return array.reshape(B * n, M)[lk]
-
-        dup = per_link(links.dup)
-        K = 2 if dup.any() else 1
+        K = 2 if links.dup.reshape(B * n, M)[lk].any() else 1
         if lk.size * M * K > MAX_EVENTS:
             raise OverflowError("too many messages to plan")
+        # a few links at a time, so that the scratch arrays stay small
+        chunks = [
+            self._chunk(links, lk[i : i + CHUNK_LINKS], send_steps, K)
+            for i in range(0, lk.size, CHUNK_LINKS)
+        ]
+        columns = list(zip(*chunks))
+        link, m, kind, deliver_at, part = (np.concatenate(column) for column in columns[:5])
+        self.depth = max(columns[5])
+        # a stable sort by part keeps each part's messages by link, then message
+        # (numpy sorts 16-bit keys by radix, four times faster than wider ones)
+        key = part.astype(np.uint16) if part.size and part.max() < 2**16 else part
+        by = np.argsort(key, kind="stable")
+        part, link = part[by], link[by]
+        self.bounds = np.searchsorted(part, np.arange(int(part[-1]) + 2 if part.size else 1))
+        self.bounds = self.bounds.tolist()
+        same = (part[1:] == part[:-1]) & (link[1:] == link[:-1])
+        self.multi = set(np.unique(part[1:][same]).tolist())  # parts with a link twice
+        self.link, self.m, self.kind, self.deliver_at = link, m[by], kind[by], deliver_at[by]
+        self.ring = np.zeros((self.depth * B * n, width))  # row: (m % depth) * B * n + link
+        self.step, self.taken = -1, [False, False]
+
+    def _chunk(self, links, lk, send_steps, K: int) -> tuple:
+        """The messages of links `lk` (b * n + a): (link, m, kind, deliver_at, part) in
+        link-major order (link, message, kind), and the ring depth they need."""
+        M = self.times.size
+
+        def per_link(array):  # (L, M): these links' rows
+            return array.reshape(-1, M)[lk]
+
         t = self.times[None, :]
         kept = ~per_link(links.lost)
         raw = [np.where(kept, t + per_link(links.delay_s), -np.inf)]
         if K == 2:
-            raw.append(np.where(kept & dup, t + per_link(links.dup_delay_s), -np.inf))
+            again = kept & per_link(links.dup)
+            raw.append(np.where(again, t + per_link(links.dup_delay_s), -np.inf))
         # (L, M, K): message m's first delivery, then its duplicate's, in submission order;
         # no overtaking holds each back to the latest delivery before it
         raw = np.stack(raw, axis=-1)
@@ -94,31 +120,19 @@ class Plan:
         latest = np.maximum.accumulate(raw.reshape(L, M * K), axis=1).reshape(raw.shape)
         hold = links.no_overtaking.reshape(-1)[lk]
         deliver_at = np.where(hold[:, None, None], latest, raw)
-        index = np.flatnonzero(raw > -np.inf)  # link-major: (link, message, kind)
+        index = np.flatnonzero(raw > -np.inf)
         li, rest = np.divmod(index, M * K)
         m, kind = np.divmod(rest, K)
         deliver_at = deliver_at.reshape(-1)[index]
-        now = np.array(send_steps, dtype=np.int64)[m]
+        steps = np.array(send_steps, dtype=np.int64)
+        now = steps[m]
         due = due_step(now, deliver_at, links.plant_hz)
         part = 2 * due + (due == now)
-        # a stable sort by part keeps each part's messages by link, then message
-        # (numpy sorts 16-bit keys by radix, four times faster than 64-bit ones)
-        key = part.astype(np.uint16) if part.size and part.max() < 2**16 else part
-        by = np.argsort(key, kind="stable")
-        part, li, m, kind, deliver_at = part[by], li[by], m[by], kind[by], deliver_at[by]
-        self.bounds = np.searchsorted(part, np.arange(int(part[-1]) + 2 if part.size else 1))
-        self.bounds = self.bounds.tolist()
-        same = (part[1:] == part[:-1]) & (li[1:] == li[:-1])
-        self.multi = set(np.unique(part[1:][same]).tolist())  # parts with a link twice
-        self.link = lk[li].astype(np.int32)
-        self.m = m.astype(np.int32)
-        self.kind = kind.astype(np.int8)  # 1 for a duplicate: its order is 2 seq + 1
-        self.deliver_at = deliver_at
         # a message's payload is kept until the last delivery that can read it
-        read_by = np.searchsorted(np.array(send_steps), due, side="right")
-        self.depth = int((read_by - m).max()) if m.size else 1
-        self.ring = np.zeros((self.depth * B * n, width))  # row: (m % depth) * B * n + link
-        self.step, self.taken = -1, [False, False]
+        read_by = np.searchsorted(steps, due, side="right")
+        depth = int((read_by - m).max()) if m.size else 1
+        link = lk[li].astype(np.int32)
+        return link, m.astype(np.int32), kind.astype(np.int8), deliver_at, part, depth
 
     def store(self, m: int, payload: np.ndarray) -> None:
         """Message m's payload (B, n, width), as it is submitted."""
