@@ -137,6 +137,38 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     assert isinstance(one["loaded"], bool)
 
 
+@pytest.mark.timeout(240)
+def test_lockstep_peer_rtf_sets_each_carriage_against_both_stand_ins():
+    from swarm.tools.bench.runtime import lockstep_peer_rtf
+
+    peer = lockstep_peer_rtf(seconds=1.0, rounds=1, floor_seconds=0.4)["lockstep_peer_rtf"]
+    for carriage in ("simulated", "direct"):
+        got = peer[carriage]
+        for key in ("ticks_per_s", "floor_ticks_per_s", "floor_json_ticks_per_s"):
+            assert finite(got[key]) and got[key] > 0, (carriage, key)
+        assert got["ratio_to_floor"] == pytest.approx(
+            got["ticks_per_s"] / got["floor_ticks_per_s"], abs=0.011
+        )
+        assert got["ratio_to_json_floor"] == pytest.approx(
+            got["ticks_per_s"] / got["floor_json_ticks_per_s"], abs=0.011
+        )
+        (one,) = got["rounds"]
+        assert one["floor_json_ticks_per_s"] == pytest.approx(
+            got["floor_json_ticks_per_s"], rel=0.01
+        )  # the round's figure and the pooled one, rounded apart
+        for key in (
+            "floor_peer_cpu_us_per_tick",
+            "floor_echo_cpu_us_per_answer",
+            "floor_json_peer_cpu_us_per_tick",
+            "floor_json_echo_cpu_us_per_answer",
+        ):
+            assert finite(got[key]) and got[key] > 0, (carriage, key)
+        # /proc's 10 ms ticks may read a short run's bridge as 0, not the whole run
+        assert got["bridge_cpu_us_per_tick"] >= 0 and got["agent_cpu_us_per_answer"] >= 0
+        assert got["bridge_cpu_us_per_tick"] + got["agent_cpu_us_per_answer"] > 0
+    assert peer["ratio_to_json_floor"] == peer["simulated"]["ratio_to_json_floor"]
+
+
 def test_late_fraction_counts_skipped_deadlines_as_late_ticks_that_never_ran():
     from swarm.tools.bench.max_agents import late_fraction
 
@@ -239,7 +271,9 @@ def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_th
         ("lockstep", True, 2),  # the same in our own messages and codecs
         ("batched", False, 0),
         ("peer", False, 0),
+        ("peer", True, 0),  # in our messages: localisations, broadcasts, commands
         ("peer_direct", False, 0),
+        ("peer_direct", True, 0),
     ]:
         with EchoFloor(config, pattern, ids=[1, 2, 3], codecs=codecs, hosts=hosts) as floor:
             out = floor.lockstep(seconds=0.3, warmup=5)
@@ -257,6 +291,5 @@ def test_the_echo_stand_ins_run_two_agents_in_lockstep_both_ways_and_three_on_th
         assert 0.0 <= t["late_fraction"] <= t["late_fraction_from_put"] <= 1.0
         assert 0 < t["control_p50_us"] <= t["control_p99_us"] <= t["control_max_us"]
         assert t["load"]["cpus"] >= 1 and isinstance(t["holds"], bool)
-    for pattern in ("batched", "peer"):  # no codecs for these
-        with pytest.raises(ValueError, match="codecs are for"):
-            EchoFloor(config, pattern, codecs=True)
+    with pytest.raises(ValueError, match="codecs are for"):  # the one pattern without
+        EchoFloor(config, "batched", codecs=True)

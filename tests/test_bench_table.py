@@ -282,7 +282,22 @@ def test_the_peer_rtf_row_judges_the_simulated_channel_against_its_stand_in():
     }
     row = by_key(table({"lockstep_peer_rtf": peer}))["lockstep_peer_rtf"]
     assert "**0.73**" in row and "direct carriage 0.86" in row
+    assert "in our messages" not in row  # a file from before the third stand-in
     assert row.rstrip(" |").endswith("no")
+    peer |= {"ratio_to_json_floor": 0.91, "floor_json_ticks_per_s": 222.0}
+    peer["direct"]["ratio_to_json_floor"] = 0.95
+    peer["simulated"] = {
+        "bridge_cpu_us_per_tick": 1370.0,
+        "floor_peer_cpu_us_per_tick": 704.0,
+        "floor_json_peer_cpu_us_per_tick": 820.0,
+        "agent_cpu_us_per_answer": 222.0,
+        "floor_echo_cpu_us_per_answer": 106.0,
+        "floor_json_echo_cpu_us_per_answer": 134.0,
+    }
+    row = by_key(table({"lockstep_peer_rtf": peer}))["lockstep_peer_rtf"]
+    assert "in our messages and codecs alone 0.91 (its 222 ticks/s), direct 0.95" in row
+    assert "the bridge 1.37e+03 a tick against the stand-ins' 704 and 820" in row, row
+    assert row.rstrip(" |").endswith("no")  # judged against the opaque stand-in, as before
 
 
 def test_the_twin_row_is_met_at_a_hundred_times_with_identical_verdicts_only():

@@ -33,13 +33,17 @@ Patterns (`--pattern`):
   peer puts N measurements (a deadline it missed entirely is skipped); each echo
   answers every measurement, stamping when its handler ran.
 
-`codecs` (`--codecs`; the `lockstep` and `wall` patterns): the same exchange in our own
+`codecs` (`--codecs`; every pattern but `batched`): the same exchange in our own
 messages and codecs, and nothing else. The peer writes each tick's measurements with the
 bridge's encoder (`Sensors.encode_all`, on the starting positions) and, in lockstep, the
 tick with `encode_tick`, and decodes every answer with `decode_cmd`; each echo decodes
 its measurement (`decode_sense`) and the tick (`decode_tick`) and answers with
-`encode_cmd`'s bytes. No law, plant, verdict or bookkeeping: the floor of any Python
-runtime that speaks this wire. On the wall clock each message still carries the opaque
+`encode_cmd`'s bytes. In the peer patterns the measurement is a localisation
+(`encode_loc`, on the starting positions, heading 0), each echo answers the tick with
+its broadcast (`encode_peer`, from the decoded localisation) before its command and
+decodes what it hears (`decode_peer`), and the peer decodes every broadcast before it
+hands it on. No law, plant, verdict or bookkeeping: the floor of any Python runtime that
+speaks this wire. On the wall clock each message still carries the opaque
 pattern's head before its JSON (tick; and agent, handler time), which the peer's
 accounting reads.
 
@@ -68,7 +72,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 PATTERNS = ("lockstep", "batched", "wall", "peer", "peer_direct")
-CODEC_PATTERNS = ("lockstep", "wall")  # the patterns that also run in our messages (`codecs`)
+CODEC_PATTERNS = ("lockstep", "wall", "peer", "peer_direct")  # also in our messages (`codecs`)
 CODEC_U = (0.1234567890123456, -0.9876543210987654)  # `codecs`: the command, full-length
 HEAD = struct.Struct("<QId")  # tick, agent id, when the echo's handler ran (monotonic s)
 
@@ -154,6 +158,21 @@ def _codec_answers():
         return encode_cmd(tick.tick, tick.t, *CODEC_U, decode_sense(measurement).seq)
 
     return wall, lockstep
+
+
+def _codec_peer_answers(agent: int):
+    """`codecs` in the peer patterns: `answers(tick, localisation)` gives an echo's
+    broadcast (`encode_peer`: the tick, the fix's time and position, as the agent sends
+    it) and its command; and the decoder of what it hears."""
+    from swarm.runtime.messages import encode_cmd
+    from swarm.runtime.peer_messages import decode_loc, decode_peer, encode_peer
+
+    def answers(tick, localisation: bytes) -> tuple[bytes, bytes]:
+        fix = decode_loc(localisation)
+        mine = encode_peer(agent, tick.tick, fix.t, fix.p[0], fix.p[1])
+        return mine, encode_cmd(tick.tick, tick.t, *CODEC_U, fix.seq)
+
+    return answers, decode_peer
 
 
 def _echo(
@@ -256,11 +275,26 @@ def _echo(
             if len(heard) > 64:
                 del heard[:32]
 
+        if codecs:
+            peer_answers, decode_peer = _codec_peer_answers(agent)
+
+        def on_codecs_peer_tick(sample) -> None:
+            mine, command = peer_answers(decode_tick(sample.payload.to_bytes()), held[0])
+            broadcast.put(mine)
+            cmd.put(command)
+
+        def on_codecs_heard(sample) -> None:
+            heard.append(decode_peer(sample.payload.to_bytes()))
+            if len(heard) > 64:
+                del heard[:32]
+
         sources = [keys.heard(agent)] if pattern == "peer" else [keys.peer(a) for a in parents]
+        on_tick_here = on_codecs_peer_tick if codecs else on_peer_tick
+        on_heard_here = on_codecs_heard if codecs else on_heard
         subscribers = [
             session.declare_subscriber(keys.sense(agent), callback(on_sense)),
-            *(session.declare_subscriber(key, callback(on_heard)) for key in sources),
-            session.declare_subscriber(keys.tick, callback(on_peer_tick)),
+            *(session.declare_subscriber(key, callback(on_heard_here)) for key in sources),
+            session.declare_subscriber(keys.tick, callback(on_tick_here)),
         ]
         subscribers.append(broadcast)
     elif pattern == "lockstep":
@@ -511,6 +545,10 @@ class EchoFloor:
             self._sensors = Sensors(formation, self.config.seed)
             self._p = np.asarray(formation.initial_positions(samples=1))[0]
             self._decode_cmd, self._encode_tick = decode_cmd, encode_tick
+            if self.pattern in ("peer", "peer_direct"):
+                from swarm.runtime.peer_messages import decode_peer, encode_loc
+
+                self._encode_loc, self._decode_peer = encode_loc, decode_peer
         self._cmds = self.session.declare_subscriber(  # on zenoh's receive thread, as the bridge's
             self.keys.every_cmd,
             zenoh.handlers.Callback(
@@ -626,7 +664,7 @@ class EchoFloor:
             missing = self.n - self.started
             raise RuntimeError(f"echo_floor: {missing} of {self.n} echoes did not start")
         if self._peer_pattern:
-            return self._peer_tick
+            return self._codecs_peer_tick if self.codecs else self._peer_tick
         if self.pattern == "batched":
             return self._batched_tick
         return self._codecs_tick if self.codecs else self._lockstep_tick
@@ -667,6 +705,22 @@ class EchoFloor:
             for payload in taken:
                 for child in children.get(struct.unpack_from("<I", payload, 8)[0], ()):
                     heard[child].put(payload)
+
+    def _codecs_peer_tick(self, tick: int) -> None:
+        t = tick / self.config.rate_hz
+        self._arm(tick)
+        p, encode = self._p, self._encode_loc
+        for a, publisher in self._sense.items():
+            x, y = p[a - 1].tolist()
+            publisher.put(encode(tick, t, x, y, 0.0))
+        self._tick.put(self._encode_tick(tick, t))
+        self._await_answers()
+        taken, self._broadcasts = self._broadcasts, []
+        heard, children, decode = self._heard, self._children, self._decode_peer
+        for payload in taken:  # decoded as the bridge decodes them, then handed on as they came
+            sender = decode(payload).id
+            for child in children.get(sender, ()) if heard else ():
+                heard[child].put(payload)
 
     def _batched_tick(self, tick: int) -> None:
         head = self._arm(tick)

@@ -533,7 +533,8 @@ def _hosted_figures(
 def _peer_run(config, seconds: float) -> dict:
     """One lockstep peer run of `config` (the bridge and one `swarm agent` per agent, their
     command lines written by `tools.flags.table.argv`): ticks per wall second between the
-    bridge's "start" and "finished" events."""
+    bridge's "start" and "finished" events, and the CPU of each side between them."""
+    from swarm.tools.bench.echo_floor import _per, cpu_split
     from swarm.tools.flags.table import argv
 
     with Processes() as procs:
@@ -542,7 +543,7 @@ def _peer_run(config, seconds: float) -> dict:
             "bridge", path, lockstep=True, duration=seconds, start_timeout=60.0, finish_grace=2.0
         )
         bridge = procs.bridge(path, *bridge_line[2:])  # procs writes `bridge PATH --jsonl`
-        for agent in range(1, len(config.triangles) + 3):
+        agents = [
             procs.command(
                 argv(
                     "agent",
@@ -553,18 +554,26 @@ def _peer_run(config, seconds: float) -> dict:
                     lockstep=True,
                 )
             )
+            for agent in range(1, len(config.triangles) + 3)
+        ]
         started, _ = bridge.wait_event(bridge_events.Start, timeout=90)
+        cpu_at_start = cpu_split(bridge.popen, agents)
         finished, event = bridge.wait_event(bridge_events.Finished, timeout=seconds * 50 + 60)
+        cpu_at_end = cpu_split(bridge.popen, agents)
         _, verdict = bridge.wait_event(bridge_events.Verdict, timeout=30)
     wall = finished - started
     plant = float(event.t or seconds)
+    ticks = plant * config.rate_hz
     peer = verdict.verdict.get("peer") or {}
     return {
-        "ticks_per_s": round(plant * config.rate_hz / wall, 1),
-        "ticks": int(round(plant * config.rate_hz)),
+        "ticks_per_s": round(ticks / wall, 1),
+        "ticks": int(round(ticks)),
         "wall_s": round(wall, 3),
         "broadcasts": peer.get("broadcasts"),
         "converged": verdict.verdict.get("converged"),
+        # where the time goes, against the stand-ins' peer and echoes (`EchoFloor.lockstep`)
+        "bridge_cpu_us_per_tick": _per(cpu_at_end[0] - cpu_at_start[0], ticks),
+        "agent_cpu_us_per_answer": _per(cpu_at_end[1] - cpu_at_start[1], ticks * len(agents)),
     }
 
 
@@ -579,9 +588,10 @@ def lockstep_peer_rtf(
     ticks per wall second, against the pure-zenoh stand-in of the same exchange
     (`tools.bench.echo_floor` patterns `peer` and `peer_direct`: the localisation out, the
     agents' broadcasts, the commands back, and with the simulated channel the broadcasts
-    handed on to the children), alternating in `rounds` (the real run first in one round,
-    last in the next); for each carriage, the simulated channel (the default, the figure
-    judged) and direct."""
+    handed on to the children), and against the same stand-in in our own messages and
+    codecs (`ratio_to_json_floor`), alternating in `rounds` (the real run first in one
+    round, last in the next); for each carriage, the simulated channel (the default, the
+    figure judged) and direct."""
     from swarm.formation.config import with_overrides
     from swarm.runtime.run_config import parse_config
     from swarm.tools.bench.load import load_record, snapshot
@@ -591,30 +601,40 @@ def lockstep_peer_rtf(
     out: dict = {}
     for carriage, pattern in (("simulated", "peer"), ("direct", "peer_direct")):
         config = parse_config({**paper.model_dump(), "exchange": "peer", "peer_carriage": carriage})
-        runs, floors, per_round = [], [], []
+        runs, floors, wire, per_round = [], [], [], []
         for index in range(max(1, rounds)):
             before = snapshot()
-            steps = ["run", "floor"] if index % 2 == 0 else ["floor", "run"]
-            for step in steps:
-                if step == "run":
-                    runs.append(_peer_run(config, seconds))
-                else:
-                    floors.append(_floor_lockstep(config, pattern, floor_seconds))
+            measure = [  # (where to, what, its arguments)
+                (runs, _peer_run, (config, seconds), {}),
+                (floors, _floor_lockstep, (config, pattern, floor_seconds), {}),
+                (wire, _floor_lockstep, (config, pattern, floor_seconds), {"codecs": True}),
+            ]
+            for into, run, args, kwargs in measure if index % 2 == 0 else measure[::-1]:
+                into.append(run(*args, **kwargs))
             per_round.append(
                 {
                     "ticks_per_s": runs[-1]["ticks_per_s"],
                     "floor_ticks_per_s": floors[-1]["ticks_per_s"],
+                    "floor_json_ticks_per_s": wire[-1]["ticks_per_s"],
                     **load_record(before, snapshot()),
                 }
             )
-        ticks, floor = _pooled(runs), _pooled(floors)
+        ticks, floor, json_floor = _pooled(runs), _pooled(floors), _pooled(wire)
         out[carriage] = {
             "ticks_per_s": ticks,
             "floor_ticks_per_s": floor,
             "ratio_to_floor": round(ticks / floor, 2),
+            "floor_json_ticks_per_s": json_floor,
+            "ratio_to_json_floor": round(ticks / json_floor, 2),
             "rtf": round(ticks / rate_hz, 2),
             "broadcasts_per_run": [r["broadcasts"] for r in runs],
+            # CPU µs: ours, the opaque stand-ins' and those in our messages, side by side
+            "bridge_cpu_us_per_tick": _mean(r["bridge_cpu_us_per_tick"] for r in runs),
+            "agent_cpu_us_per_answer": _mean(r["agent_cpu_us_per_answer"] for r in runs),
+            "floor_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in floors),
             "floor_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in floors),
+            "floor_json_peer_cpu_us_per_tick": _mean(r["peer_cpu_us_per_tick"] for r in wire),
+            "floor_json_echo_cpu_us_per_answer": _mean(r["echo_cpu_us_per_answer"] for r in wire),
             "rounds": per_round,
         }
     main = out["simulated"]
@@ -623,6 +643,8 @@ def lockstep_peer_rtf(
             "ticks_per_s": main["ticks_per_s"],
             "floor_ticks_per_s": main["floor_ticks_per_s"],
             "ratio_to_floor": main["ratio_to_floor"],
+            "floor_json_ticks_per_s": main["floor_json_ticks_per_s"],
+            "ratio_to_json_floor": main["ratio_to_json_floor"],
             "goal_ratio": 0.8,
             "rate_hz": rate_hz,
             "agents": len(paper.triangles) + 2,

@@ -179,6 +179,19 @@ def _peer_rtf(r: dict) -> tuple[str, Optional[bool]]:
         f"{_fmt(direct.get('ratio_to_floor'))} ({_fmt(direct.get('ticks_per_s'))} against "
         f"{_fmt(direct.get('floor_ticks_per_s'))})"
     )
+    simulated = r.get("simulated") or {}
+    if r.get("ratio_to_json_floor") is not None:  # files from before the third stand-in lack it
+        text += (
+            f"; against the same exchange in our messages and codecs alone "
+            f"{_fmt(r['ratio_to_json_floor'])} (its {_fmt(r['floor_json_ticks_per_s'])} ticks/s), "
+            f"direct {_fmt(direct.get('ratio_to_json_floor'))}; CPU µs: the bridge "
+            f"{_fmt(simulated.get('bridge_cpu_us_per_tick'))} a tick against the stand-ins' "
+            f"{_fmt(simulated.get('floor_peer_cpu_us_per_tick'))} and "
+            f"{_fmt(simulated.get('floor_json_peer_cpu_us_per_tick'))} in our messages, an agent "
+            f"{_fmt(simulated.get('agent_cpu_us_per_answer'))} an answer against "
+            f"{_fmt(simulated.get('floor_echo_cpu_us_per_answer'))} and "
+            f"{_fmt(simulated.get('floor_json_echo_cpu_us_per_answer'))}"
+        )
     return text, r["ratio_to_floor"] >= r.get("goal_ratio", 0.8)
 
 
