@@ -56,6 +56,7 @@ stand-in decodes every measurement it answers (and in lockstep the tick) and ans
     python -m swarm.tools.bench.echo_floor lockstep|batched [--codecs] [--n N] [--seconds S]
     python -m swarm.tools.bench.echo_floor lockstep|wall --hosts H [--codecs] [--n N] [--seconds S]
     python -m swarm.tools.bench.echo_floor wall [--codecs] [--n N] [--rate-hz R] [--seconds S]
+    python -m swarm.tools.bench.echo_floor peer|peer_direct [--codecs] [--n N] [--seconds S]
 """
 
 from __future__ import annotations
