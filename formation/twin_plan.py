@@ -68,6 +68,7 @@ class Plan:
         send_steps, times, seqs = ticks
         B, n = planned.shape
         self.n, self.links = n, links
+        self.count = B * n  # links in the batch, planned or not
         self.planned = planned.copy()
         self.times = np.array(times)
         self.seqs = np.array(seqs, dtype=np.int64)
@@ -136,13 +137,12 @@ class Plan:
 
     def store(self, m: int, payload: np.ndarray) -> None:
         """Message m's payload (B, n, width), as it is submitted."""
-        links = self.broken_at.size
-        first = (m % self.depth) * links
-        self.ring[first : first + links] = payload.reshape(links, -1)
+        first = (m % self.depth) * self.count
+        self.ring[first : first + self.count] = payload.reshape(self.count, -1)
 
     def messages(self, link: np.ndarray, m: np.ndarray) -> tuple:
         """(seq, payload) of the messages m of `link` (np.take: a quarter of indexing's time)."""
-        rows = (m % self.depth) * self.broken_at.size + link
+        rows = (m % self.depth) * self.count + link
         return np.take(self.seqs, m), np.take(self.ring, rows, axis=0)
 
     def leave(self, links: np.ndarray, m: int) -> None:
