@@ -154,9 +154,9 @@ class _Links:
     """Every (run, agent) link of one direction: its faults, stream and pending messages.
 
     A pending message has a delivery time, an order (submission order on the link, which
-    breaks ties as the bridge's heap does), the message's seq, its send time and its
-    payload. The links no outage or fault window touches have theirs planned at the
-    start (`formation.twin_plan.Plan`); the others' wait in a calendar under the plant
+    breaks ties as the bridge's heap does), the message's seq and its payload (a sense
+    payload carries its send time). The links no outage or fault window touches have
+    theirs planned at the start (`formation.twin_plan.Plan`); the others' wait in a calendar under the plant
     step at which they fall due (the first step whose time reaches their delivery time),
     so a step touches only the messages due in it, not every pending one.
     """
