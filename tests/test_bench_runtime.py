@@ -81,10 +81,16 @@ def test_loop_lateness_sums_the_lateness_histograms_of_ten_agents_statuses():
 
 
 @pytest.mark.timeout(180)
-def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_finish():
+def test_lockstep_rtf_times_a_formation_between_the_bridges_start_and_finish():
+    from swarm.runtime.run_config import load_config
     from swarm.tools.bench.runtime import lockstep_rtf
+    from swarm.tools.bench.settings import ROOT
 
-    rtf = lockstep_rtf(seconds=1.0, recording=False, rounds=1, floor_seconds=0.5)["lockstep_rtf"]
+    # the triangle: 22 processes rather than the paper formation's 50
+    triangle = load_config(ROOT / "configs" / "triangle.yaml")
+    rtf = lockstep_rtf(
+        seconds=1.0, recording=False, rounds=1, floor_seconds=0.5, formation=triangle
+    )["lockstep_rtf"]
     assert rtf["rtf_recording"] is None
     for key in (
         "rtf",
@@ -112,7 +118,7 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     assert only["ratio"] == pytest.approx(rtf["ratio_to_floor"], abs=0.011)
     assert rtf["ratio_range"] == [only["ratio"], only["ratio"]]
     assert rtf["rtf"] == pytest.approx(rtf["plant_s"] / rtf["wall_s"], rel=0.01)
-    assert rtf["agents"] == 10 and rtf["rate_hz"] == 100.0
+    assert rtf["agents"] == 3 and rtf["rate_hz"] == 100.0
     assert rtf["ratio_to_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_rtf"], rel=0.02)
     assert rtf["ratio_to_json_floor"] == pytest.approx(rtf["rtf"] / rtf["floor_json_rtf"], rel=0.02)
     # the same formation in one `swarm host`, against one host stand-in
@@ -129,7 +135,7 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
     )
     assert one["floor_rtf"] == rtf["floor_rtf"] and one["load"]["cpus"] >= 1
     # where the time goes: /proc's 10 ms resolution may read a short run's bridge as 0, but
-    # ten agents and a bridge that ran a second of plant used some CPU between them
+    # three agents and a bridge that ran a second of plant used some CPU between them
     for key in ("bridge_cpu_us_per_tick", "agent_cpu_us_per_answer"):
         assert finite(rtf[key]) and rtf[key] >= 0, key
     assert rtf["bridge_cpu_us_per_tick"] + rtf["agent_cpu_us_per_answer"] > 0
@@ -139,9 +145,16 @@ def test_lockstep_rtf_times_the_paper_formation_between_the_bridges_start_and_fi
 
 @pytest.mark.timeout(240)
 def test_lockstep_peer_rtf_sets_each_carriage_against_both_stand_ins():
+    from swarm.runtime.run_config import load_config
     from swarm.tools.bench.runtime import lockstep_peer_rtf
+    from swarm.tools.bench.settings import ROOT
 
-    peer = lockstep_peer_rtf(seconds=1.0, rounds=1, floor_seconds=0.4)["lockstep_peer_rtf"]
+    # the triangle: 12 processes a carriage rather than the paper formation's 33
+    triangle = load_config(ROOT / "configs" / "triangle.yaml")
+    peer = lockstep_peer_rtf(seconds=1.0, rounds=1, floor_seconds=0.4, formation=triangle)[
+        "lockstep_peer_rtf"
+    ]
+    assert peer["agents"] == 3
     for carriage in ("simulated", "direct"):
         got = peer[carriage]
         for key in ("ticks_per_s", "floor_ticks_per_s", "floor_json_ticks_per_s"):

@@ -388,16 +388,18 @@ def lockstep_rtf(
     rounds: int = 3,
     floor_seconds: float = 4.0,
     hosts: int = HOSTED,
+    formation=None,
 ) -> dict:
     """`lockstep_rtf`, alternating in `rounds` with three stand-ins of `tools.bench.echo_floor`
     (every round runs all of them, the real run first in one round and last in the next).
     `hosts`: each round also runs the agents in that many `swarm host` processes, and the
-    stand-in of that exchange (`EchoFloor(..., hosts=hosts)`); 0: not."""
+    stand-in of that exchange (`EchoFloor(..., hosts=hosts)`); 0: not. `formation`: a config
+    of another formation than the paper's (a test's, for fewer processes)."""
     from swarm.formation.config import with_overrides
     from swarm.tools.bench.load import load_record, snapshot
     from swarm.tools.bench.zenoh_floor import FloorPeer, percentiles_us
 
-    base = paper_config()
+    base = formation or paper_config()
     config = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
     plains, naive, batched, wire, per_round = [], [], [], [], []
     hosted, hosted_floor, hosted_wire = [], [], []
@@ -582,7 +584,11 @@ def _pooled(runs: list[dict]) -> float:
 
 
 def lockstep_peer_rtf(
-    seconds: float = 10.0, rate_hz: float = 100.0, rounds: int = 3, floor_seconds: float = 4.0
+    seconds: float = 10.0,
+    rate_hz: float = 100.0,
+    rounds: int = 3,
+    floor_seconds: float = 4.0,
+    formation=None,
 ) -> dict:
     """`lockstep_peer_rtf`: the paper formation in lockstep peer mode (docs/exchange.md), in
     ticks per wall second, against the pure-zenoh stand-in of the same exchange
@@ -591,16 +597,17 @@ def lockstep_peer_rtf(
     handed on to the children), and against the same stand-in in our own messages and
     codecs (`ratio_to_json_floor`), alternating in `rounds` (the real run first in one
     round, last in the next); for each carriage, the simulated channel (the default, the
-    figure judged) and direct."""
+    figure judged) and direct. `formation`: a config of another formation than the
+    paper's (a test's, for fewer processes)."""
     from swarm.formation.config import with_overrides
     from swarm.runtime.run_config import parse_config
     from swarm.tools.bench.load import load_record, snapshot
 
-    base = paper_config()
-    paper = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
+    base = formation or paper_config()
+    timed = with_overrides(base, rate_hz=rate_hz, plant_hz=max(base.plant_hz, 2 * rate_hz))
     out: dict = {}
     for carriage, pattern in (("simulated", "peer"), ("direct", "peer_direct")):
-        config = parse_config({**paper.model_dump(), "exchange": "peer", "peer_carriage": carriage})
+        config = parse_config({**timed.model_dump(), "exchange": "peer", "peer_carriage": carriage})
         runs, floors, wire, per_round = [], [], [], []
         for index in range(max(1, rounds)):
             before = snapshot()
@@ -647,7 +654,7 @@ def lockstep_peer_rtf(
             "ratio_to_json_floor": main["ratio_to_json_floor"],
             "goal_ratio": 0.8,
             "rate_hz": rate_hz,
-            "agents": len(paper.triangles) + 2,
+            "agents": len(timed.triangles) + 2,
             "plant_s": seconds,
             "floor_seconds": floor_seconds,
             **out,
