@@ -55,6 +55,11 @@ def test_control_rtt_reports_its_ratio_to_a_floor_measured_in_the_same_run():
     exchange, pingpong = control["floor_exchange"]["p50"], control["floor"]["p50"]
     assert control["ratio_p50"] == pytest.approx(control["p50"] / exchange, rel=0.01)
     assert control["ratio_p50_pingpong"] == pytest.approx(control["p50"] / pingpong, rel=0.01)
+    wire = control["floor_exchange_json"]  # the same stand-in in our messages and codecs
+    assert_percentiles(wire)
+    assert wire["samples"] == 300
+    assert control["ratio_p50_json"] == pytest.approx(control["p50"] / wire["p50"], rel=0.01)
+    assert control["ratio_p99_json"] == pytest.approx(control["p99"] / wire["p99"], rel=0.01)
 
 
 @pytest.mark.timeout(120)

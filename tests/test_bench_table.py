@@ -166,6 +166,10 @@ def test_control_ratio_is_judged_against_the_same_exchange_and_an_old_result_is_
     }
     row = by_key(table({"control_rtt_us": control}))["control_rtt_us"]
     assert "stand-in of the same exchange p50 273" in row and row.rstrip(" |").endswith("yes")
+    assert "in our messages" not in row  # a result from before that stand-in
+    control |= {"floor_exchange_json": {"p50": 290.0, "p99": 520.0}, "ratio_p50_json": 1.03}
+    row = by_key(table({"control_rtt_us": control}))["control_rtt_us"]
+    assert "in our messages p50 290 (ratio 1.03)" in row and row.rstrip(" |").endswith("yes")
     del control["floor_exchange"]
     row = by_key(table({"control_rtt_us": control}))["control_rtt_us"]
     assert "to the ping-pong" in row and row.rstrip(" |").endswith("-")

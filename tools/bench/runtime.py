@@ -161,8 +161,10 @@ class ControlPeer:
 
 
 def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
-    """`control_rtt_us` with `ratio_p50` to the stand-in of the same exchange, and
-    `ratio_p50_pingpong` to the ping-pong, both measured in the same run (interleaved)."""
+    """`control_rtt_us` with `ratio_p50` to the stand-in of the same exchange,
+    `ratio_p50_json` to that stand-in in our own messages and codecs (the tick and the
+    measurement decoded, the command `encode_cmd`'s: what the wire alone costs), and
+    `ratio_p50_pingpong` to the ping-pong, all measured in the same run (interleaved)."""
     from swarm.tools.bench.echo_floor import EchoFloor
     from swarm.tools.bench.zenoh_floor import FloorPeer, percentiles_us
 
@@ -171,27 +173,35 @@ def control_rtt(rounds: int = 3000, blocks: int = 6) -> dict:
     control_ns: list[int] = []
     floor_ns: list[int] = []
     exchange_ns: list[int] = []
+    json_ns: list[int] = []
     with (
         Processes() as procs,
         FloorPeer(config.transport) as floor,
         EchoFloor(config, "lockstep", ids=[CONTROL_AGENT]) as exchange,
+        EchoFloor(config, "lockstep", ids=[CONTROL_AGENT], codecs=True) as in_messages,
     ):
         peer = ControlPeer(procs, config)
-        exchange.round_trips(200)  # warm-up, as the other two had
+        exchange.round_trips(200)  # warm-up, as the agent had
+        in_messages.round_trips(200)
         for _ in range(blocks):
             floor_ns += floor.round_trips(per_block)
             exchange_ns += exchange.round_trips(per_block)
+            json_ns += in_messages.round_trips(per_block)
             control_ns += peer.round_trips(per_block)
         floor_cpu = floor.cpu_per_round_trip_us()
     control = percentiles_us(control_ns)
     base = percentiles_us(floor_ns)
     same = percentiles_us(exchange_ns)
+    wire = percentiles_us(json_ns)
     control["ratio_p50"] = round(control["p50"] / same["p50"], 2)
     control["ratio_p99"] = round(control["p99"] / same["p99"], 2)
+    control["ratio_p50_json"] = round(control["p50"] / wire["p50"], 2)
+    control["ratio_p99_json"] = round(control["p99"] / wire["p99"], 2)
     control["ratio_p50_pingpong"] = round(control["p50"] / base["p50"], 2)
     control["ratio_p99_pingpong"] = round(control["p99"] / base["p99"], 2)
     control["floor"] = base | {"cpu_us_per_round_trip": floor_cpu}
     control["floor_exchange"] = same
+    control["floor_exchange_json"] = wire
     control["lowlatency"] = config.transport.lowlatency
     control["zenoh_runtime"] = os.environ.get("ZENOH_RUNTIME")
     return {"control_rtt_us": control}

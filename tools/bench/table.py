@@ -54,6 +54,9 @@ def _control(r: dict) -> tuple[str, Optional[bool]]:
         f"**ratio_p50 {_fmt(r['ratio_p50'])}**"
         f"; ping-pong p50 {_us(floor['p50'])} (ratio {_fmt(r.get('ratio_p50_pingpong'))})"
     )
+    wire = r.get("floor_exchange_json")
+    if wire is not None:  # the stand-in in our own messages and codecs
+        text += f"; in our messages p50 {_us(wire['p50'])} (ratio {_fmt(r['ratio_p50_json'])})"
     return text, r["ratio_p50"] <= 1.2
 
 
