@@ -91,10 +91,11 @@ def test_lockstep_rtf_times_a_formation_between_the_bridges_start_and_finish():
     from swarm.tools.bench.runtime import lockstep_rtf
     from swarm.tools.bench.settings import ROOT
 
-    # the triangle: 22 processes rather than the paper formation's 50
+    # the triangle: 22 processes rather than the paper formation's 50; 3 s of its plant,
+    # so that its few processes' CPU shows in /proc's 10 ms ticks on a fast machine too
     triangle = load_config(ROOT / "configs" / "triangle.yaml")
     rtf = lockstep_rtf(
-        seconds=1.0, recording=False, rounds=1, floor_seconds=0.5, formation=triangle
+        seconds=3.0, recording=False, rounds=1, floor_seconds=0.5, formation=triangle
     )["lockstep_rtf"]
     assert rtf["rtf_recording"] is None
     for key in (
@@ -118,7 +119,7 @@ def test_lockstep_rtf_times_a_formation_between_the_bridges_start_and_finish():
         "floor_json_hosted_peer_cpu_us_per_tick",
     ):
         assert finite(rtf[key]) and rtf[key] > 0, key
-    assert rtf["plant_s"] == pytest.approx(1.0, abs=0.02)
+    assert rtf["plant_s"] == pytest.approx(3.0, abs=0.02)
     (only,) = rtf["rounds"]  # one round: its ratio is the figure's, and the range is it alone
     assert only["ratio"] == pytest.approx(rtf["ratio_to_floor"], abs=0.011)
     assert rtf["ratio_range"] == [only["ratio"], only["ratio"]]
@@ -140,7 +141,7 @@ def test_lockstep_rtf_times_a_formation_between_the_bridges_start_and_finish():
     )
     assert one["floor_rtf"] == rtf["floor_rtf"] and one["load"]["cpus"] >= 1
     # where the time goes: /proc's 10 ms resolution may read a short run's bridge as 0, but
-    # three agents and a bridge that ran a second of plant used some CPU between them
+    # three agents and a bridge that ran 3 s of plant used some CPU between them
     for key in ("bridge_cpu_us_per_tick", "agent_cpu_us_per_answer"):
         assert finite(rtf[key]) and rtf[key] >= 0, key
     assert rtf["bridge_cpu_us_per_tick"] + rtf["agent_cpu_us_per_answer"] > 0
