@@ -623,14 +623,14 @@ class EchoFloor:
 
     def lockstep(self, seconds: float, warmup: int = 50) -> dict:
         """Lockstep ticks for `seconds` of wall time: ticks per second, CPU per answer."""
-        exchange = self._exchange()
+        prepare, send = self._exchange()
         for _ in range(warmup):
-            exchange(self._next_tick())
+            send(*prepare(self._next_tick()))
         cpu0 = _children_cpu(self.children)
         peer0 = time.process_time()  # this process: the peer and zenoh's threads in it
         ticks, start = 0, time.monotonic()
         while time.monotonic() - start < seconds:
-            exchange(self._next_tick())
+            send(*prepare(self._next_tick()))
             ticks += 1
         wall = time.monotonic() - start
         peer_cpu = time.process_time() - peer0
@@ -648,34 +648,32 @@ class EchoFloor:
     def round_trips(self, count: int) -> list[int]:
         """`count` lockstep exchanges, each one's wall time in nanoseconds (from the first put
         to the last answer)."""
-        exchange = self._exchange()
+        prepare, send = self._exchange()
         clock = time.perf_counter_ns
         out = []
-        if exchange == self._codecs_tick:  # its messages encoded before the clock starts
-            for _ in range(count):
-                payloads = self._codecs_payloads(self._next_tick())
-                start = clock()
-                self._put_codecs(*payloads)
-                out.append(clock() - start)
-            return out
         for _ in range(count):
-            tick = self._next_tick()
+            messages = prepare(self._next_tick())  # before the clock, as `ControlPeer` does
             start = clock()
-            exchange(tick)
+            send(*messages)
             out.append(clock() - start)
         return out
 
     def _exchange(self):
+        """(prepare, send) of this pattern's tick: `prepare(tick)` gives what `send` takes
+        (the tick's messages, where they are encoded apart from being put), `send` puts
+        them and waits for the answers."""
         if self.pattern == "wall":
             raise RuntimeError("echo_floor: this floor was started for the wall pattern")
         if self.started < self.n:
             missing = self.n - self.started
             raise RuntimeError(f"echo_floor: {missing} of {self.n} echoes did not start")
         if self._peer_pattern:
-            return self._codecs_peer_tick if self.codecs else self._peer_tick
+            return _as_is, self._codecs_peer_tick if self.codecs else self._peer_tick
         if self.pattern == "batched":
-            return self._batched_tick
-        return self._codecs_tick if self.codecs else self._lockstep_tick
+            return _as_is, self._batched_tick
+        if self.codecs:
+            return self._codecs_payloads, self._put_codecs
+        return _as_is, self._lockstep_tick
 
     def _next_tick(self) -> int:
         self._tick_count += 1
@@ -687,9 +685,6 @@ class EchoFloor:
             publisher.put(head + _filler_of(self.sizes.sense[a] - 8))
         self._tick.put(head + _filler_of(self.sizes.tick - 8))
         self._await_answers()
-
-    def _codecs_tick(self, tick: int) -> None:
-        self._put_codecs(*self._codecs_payloads(tick))
 
     def _codecs_payloads(self, tick: int) -> tuple[int, dict[int, bytes], bytes]:
         """A tick's messages in our codecs: each measurement (the bridge's encoder) and the tick."""
@@ -884,6 +879,10 @@ class EchoFloor:
 
 
 _FILLERS: dict[int, bytes] = {}
+
+
+def _as_is(tick: int) -> tuple[int]:
+    return (tick,)
 
 
 def _filler_of(size: int) -> bytes:
