@@ -34,11 +34,11 @@ from swarm.formation.graph import Formation
 from swarm.runtime.clock import FixedRateSchedule
 from swarm.runtime.messages import (
     VERSION,
+    DecodedSense,
+    DecodedTick,
     DecodeError,
     EncodeError,
-    Sense,
     Status,
-    Tick,
     decode_sense,
     decode_tick,
     encode_cmd,
@@ -86,7 +86,7 @@ class Agent:
         self.measured_ticks = 0
         self.status_every = max(1, round(config.rate_hz))  # ticks, about one second
 
-        self.sense: Optional[Sense] = None
+        self.sense: Optional[DecodedSense] = None
         self.seen_at = -math.inf  # wall mode: when the held measurement was first seen
         self.last_t = 0.0
         self.ticks = 0
@@ -107,7 +107,7 @@ class Agent:
         needs) are dropped and counted. An older `seq` is ignored unless the held
         measurement has gone stale (the bridge restarted and counts from 0 again).
         """
-        if type(payload) is Sense:  # decoded already, by a bus of another encoding (ROS 2)
+        if type(payload) is DecodedSense:  # decoded already, by a bus of another encoding (ROS 2)
             sense = payload
         else:
             try:
@@ -219,7 +219,7 @@ class Agent:
 
     def on_tick(self, payload: bytes) -> None:
         """One lockstep tick: answer it with a command computed from the newest measurement."""
-        if type(payload) is Tick:  # decoded already, by a bus of another encoding (ROS 2)
+        if type(payload) is DecodedTick:  # decoded already, by a bus of another encoding (ROS 2)
             tick = payload
         else:
             try:
@@ -275,7 +275,7 @@ class Agent:
         t: float,
         ux: float,
         uy: float,
-        sense: Optional[Sense],
+        sense: Optional[DecodedSense],
         owing: Optional[list] = None,
         more: bool = False,
     ) -> None:

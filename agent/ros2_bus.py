@@ -28,10 +28,9 @@ from swarm.runtime.messages import (
     MAX_COUNT,
     MAX_TIME,
     VERSION,
+    DecodedSense,
+    DecodedTick,
     DecodeError,
-    Sense,
-    Tick,
-    constructor,
 )
 from swarm.runtime.ros2_face import Ros2Names, Ros2Node
 from swarm.runtime.ros2_types import CLOCK, NEIGHBORS, TWIST
@@ -42,8 +41,6 @@ NODE_NAME = "swarm_agent"
 
 MAX_ID = 1_000_000  # an agent id, as the JSON Sense's keys allow (runtime/messages.py)
 MAX_UNSEEN = 1024
-_sense = constructor(Sense)  # Sense.model_construct, cheaper
-_tick = constructor(Tick)
 
 
 def sense_of(payload: bytes):
@@ -63,7 +60,7 @@ def sense_of(payload: bytes):
     ):
         return b""
     # the values `decode_sense` would give for the JSON of them, without the JSON
-    return _sense(v=VERSION, seq=seq, t=t, rel=rel, unseen=unseen)
+    return DecodedSense(v=VERSION, seq=seq, t=t, rel=rel, unseen=unseen)
 
 
 def tick_of(payload: bytes, rate_hz: float):
@@ -77,7 +74,7 @@ def tick_of(payload: bytes, rate_hz: float):
     t = cdr.seconds_of(sec, nanosec)
     if t > MAX_TIME:
         return b""
-    return _tick(v=VERSION, tick=round(t * rate_hz), t=t)
+    return DecodedTick(v=VERSION, tick=round(t * rate_hz), t=t)
 
 
 class Ros2AgentBus:

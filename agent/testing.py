@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Callable, Optional
 
-from swarm.runtime.messages import Cmd, Status, decode_cmd, decode_status
+from swarm.runtime.messages import DecodedCmd, Status, decode_cmd, decode_status
 
 
 class FakeAgentBus:
@@ -87,7 +87,7 @@ class FakeAgentBus:
 
     # decoded views for assertions
     @property
-    def cmds(self) -> list[Cmd]:
+    def cmds(self) -> list[DecodedCmd]:
         return [decode_cmd(p) for p in self.cmd_payloads]
 
     @property

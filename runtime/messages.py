@@ -13,10 +13,14 @@ reads it with the other.
 
 The JSON Schemas of these models (runtime/schemas.py) are what docs/protocol.md publishes.
 
-Decoding goes straight from bytes through pydantic-core (`model_validate_json`);
-anything malformed, non-finite, out of range or of another
-version raises `DecodeError`, which callers count and drop: a process never dies
-of someone else's message. Encoding formats the few fields by hand (a float's
+The pydantic models are the contract: their schemas are what docs/protocol.md publishes, and
+their validators (pydantic-core, straight from bytes) decide what a message may be. The three
+messages of every tick (sense, tick, cmd) are decoded first by msgspec into Structs of the
+same fields (`DecodedSense`, `DecodedTick`, `DecodedCmd`), three to four times faster; what
+msgspec refuses goes to the model's validator, which gives the reason, so what the decoders
+accept and refuse is the models' (tests/test_hot_decoders.py checks the two side by side).
+Anything malformed, non-finite, out of range or of another version raises `DecodeError`,
+which callers count and drop: a process never dies of someone else's message. Encoding formats the few fields by hand (a float's
 `repr` round-trips exactly, which lockstep runs rely on for bit-identical
 trajectories) and refuses non-finite or out-of-range values with `EncodeError`;
 only `/state`, ground truth that may hold a blown-up plant, writes null for them.
@@ -28,6 +32,7 @@ import json
 import math
 from typing import Annotated, Literal, Mapping, Optional
 
+import msgspec
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError
 
 from swarm.runtime.errors import SwarmRuntimeError
@@ -197,32 +202,6 @@ def _decoder(model: type[Wire]):
     return decode
 
 
-_new = object.__new__
-_set = object.__setattr__
-
-
-def constructor(model: type[Wire]):
-    """`construct(**values)`: what `model.model_construct(**values)` returns for values
-    given for every field, already checked (a ROS 2 bus's numbers decoded from CDR), in
-    a fifth of its time: the same `__dict__` and fields set, no extra, no private state
-    (a `Wire` has neither). On every agent's path at every tick of the ROS 2 face."""
-    fields = tuple(model.model_fields)
-    if model.__pydantic_post_init__ or model.__private_attributes__:
-        raise TypeError(f"constructor: {model.__name__} needs model_construct")
-
-    def construct(**values):
-        if len(values) != len(fields):  # a field left out: model_construct fills defaults
-            return model.model_construct(**values)
-        instance = _new(model)
-        _set(instance, "__dict__", values)
-        _set(instance, "__pydantic_fields_set__", set(values))
-        _set(instance, "__pydantic_extra__", None)
-        _set(instance, "__pydantic_private__", None)
-        return instance
-
-    return construct
-
-
 def received(payload) -> bytes:
     """A zenoh payload's bytes, or `OVERSIZED` for one longer than `MAX_MESSAGE_BYTES`
     (not copied: the decoders refuse it by its length)."""
@@ -236,10 +215,75 @@ def _first_problem(error: ValidationError) -> str:
     return f"{where + ': ' if where else ''}{item['msg']}{more}"
 
 
-decode_sense = _decoder(Sense)
-decode_cmd = _decoder(Cmd)
 decode_status = _decoder(Status)
-decode_tick = _decoder(Tick)
+
+
+# ---- the hot messages: msgspec first -------------------------------------------------------
+# The same fields and bounds as `Sense`, `Tick` and `Cmd`, as msgspec spells them. msgspec
+# reads an agent id as an object key only in its one spelling ("3", not "03", "+3" or "3.0"),
+# as `_agent_key` does. gc=False: a decoded message holds numbers only, so it can be in no
+# reference cycle, and the collector need not track one per message.
+_Coordinate = Annotated[float, msgspec.Meta(ge=-MAX_ABS, le=MAX_ABS)]
+_Vector = tuple[_Coordinate, _Coordinate]
+_Count = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNT)]
+_Seconds = Annotated[float, msgspec.Meta(ge=0.0, le=MAX_TIME)]
+_AgentId = Annotated[int, msgspec.Meta(ge=1, le=MAX_AGENT_ID)]
+
+
+class DecodedSense(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+    """A `Sense` as `decode_sense` gives it (and the ROS 2 bus builds it)."""
+
+    v: Literal[VERSION]
+    seq: _Count
+    t: _Seconds
+    rel: dict[_AgentId, _Vector]
+    unseen: Annotated[tuple[_AgentId, ...], msgspec.Meta(max_length=1024)] = ()
+
+
+class DecodedTick(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+    """A `Tick` as `decode_tick` gives it."""
+
+    v: Literal[VERSION]
+    tick: _Count
+    t: _Seconds
+
+
+class DecodedCmd(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+    """A `Cmd` as `decode_cmd` gives it."""
+
+    v: Literal[VERSION]
+    seq: _Count
+    t: _Seconds
+    u: _Vector
+    sense_seq: Optional[_Count]
+
+
+def _hot_decoder(struct: type[msgspec.Struct], model: type[Wire]):
+    """bytes -> `struct`, or DecodeError: msgspec first; what it refuses, the model's
+    validator decides. That validator also takes a few spellings msgspec refuses (`"v": 1.0`
+    or `true`, which equal 1 for pydantic's Literal), so those decode as before too."""
+    fast = msgspec.json.Decoder(struct).decode
+    reference = _decoder(model)
+    fields = struct.__struct_fields__
+    refused = (msgspec.DecodeError, TypeError)  # msgspec.ValidationError is a DecodeError
+
+    def decode(payload: bytes | bytearray | memoryview | str):
+        if len(payload) <= MAX_MESSAGE_BYTES:
+            try:
+                return fast(payload)
+            except refused:
+                pass
+        message = reference(payload)  # raises DecodeError with its reason
+        return struct(**{name: getattr(message, name) for name in fields})
+
+    decode.__name__ = f"decode_{model.__name__.lower()}"
+    decode.__doc__ = f"bytes -> {struct.__name__} (the fields of {model.__name__}), or DecodeError."
+    return decode
+
+
+decode_sense = _hot_decoder(DecodedSense, Sense)
+decode_tick = _hot_decoder(DecodedTick, Tick)
+decode_cmd = _hot_decoder(DecodedCmd, Cmd)
 
 
 # ---- encoding -------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from __future__ import annotations
 from typing import Callable, Iterable, Optional
 
 from swarm.runtime.keys import Keys
-from swarm.runtime.messages import Sense, State, decode_sense, decode_tick
+from swarm.runtime.messages import DecodedSense, State, decode_sense, decode_tick
 from swarm.sim_bridge.bridge_bus import Senders
 
 
@@ -159,7 +159,7 @@ class FakeBridgeBus:
 
     # ---- decoded views for assertions ----------------------------------------------------
 
-    def senses(self, agent: int) -> list[Sense]:
+    def senses(self, agent: int) -> list[DecodedSense]:
         return [decode_sense(p) for a, p in self.sense_payloads if a == agent]
 
     @property

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -132,7 +133,7 @@ def test_the_batch_writes_numbers_of_every_decade_as_repr_does_fast_or_not():
 
 
 def test_a_tick_and_a_status_round_trip():
-    assert decode_tick(encode_tick(7, 0.14)).model_dump() == {"v": 1, "tick": 7, "t": 0.14}
+    assert msgspec.structs.asdict(decode_tick(encode_tick(7, 0.14))) == {"v": 1, "tick": 7, "t": 0.14}
     status = Status(
         v=1,
         id=3,
@@ -341,20 +342,3 @@ def test_seq_hint_reads_the_seq_where_encode_cmd_writes_it_and_nothing_else():
     for other in (b'{"seq":3,"v":1}', b'{"v":1,"seq":-3,', b'{"v":1,"seq":' + b"9" * 5000, b""):
         assert seq_hint(other) is None
 
-
-def test_the_cheap_constructor_makes_what_model_construct_makes():
-    from swarm.runtime.messages import Sense, Tick, constructor
-
-    values = dict(v=1, seq=7, t=0.14, rel={1: (0.5, -0.25)}, unseen=(3,))
-    fast, slow = constructor(Sense)(**values), Sense.model_construct(**values)
-    assert type(fast) is Sense and fast == slow and fast.__dict__ == slow.__dict__
-    assert fast.model_fields_set == slow.model_fields_set
-    assert fast.model_dump_json() == slow.model_dump_json()
-    assert fast.__pydantic_extra__ is slow.__pydantic_extra__ is None
-    assert fast.__pydantic_private__ is slow.__pydantic_private__ is None
-    partial = constructor(Sense)(v=1, seq=7, t=0.14, rel={})  # a default left out
-    assert partial == Sense.model_construct(v=1, seq=7, t=0.14, rel={}) and partial.unseen == ()
-    tick = constructor(Tick)(v=1, tick=3, t=0.06)
-    assert tick == Tick.model_construct(v=1, tick=3, t=0.06) and hash(tick) == hash(
-        Tick.model_construct(v=1, tick=3, t=0.06)
-    )
