@@ -9,14 +9,16 @@ world -> agent frame is a rotation by -heading), as its localisation reports the
 included. `peer` is what an agent broadcasts of itself at its rate: its id, a sequence
 number (its tick), the time of the localisation it carries and its estimate. The simulated
 channel hands a broadcast to each child of the sender on the child's `heard` key,
-unchanged. Encoding and decoding follow `runtime.messages`: floats by `repr` (exact), and
-anything malformed raises `DecodeError`.
+unchanged. Encoding and decoding follow `runtime.messages`: floats by `repr` (exact), msgspec
+first and the model's validator for what it refuses, and anything malformed raises
+`DecodeError`.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
+import msgspec
 from pydantic import Field
 
 from swarm.runtime.messages import (
@@ -28,10 +30,14 @@ from swarm.runtime.messages import (
     Seconds,
     Vector,
     Wire,
+    _AgentId,
+    _Count,
     _count,
-    _decoder,
     _finite,
+    _hot_decoder,
+    _Seconds,
     _time,
+    _Vector,
 )
 
 
@@ -60,8 +66,28 @@ class Peer(Wire):
     p: Vector = Field(description="the sender's estimated position, world frame")
 
 
-decode_loc = _decoder(Loc)
-decode_peer = _decoder(Peer)
+class DecodedLoc(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+    """A `Loc` as `decode_loc` gives it (runtime/messages.py, "the hot messages")."""
+
+    v: Literal[VERSION]
+    seq: _Count
+    t: _Seconds
+    p: _Vector
+    heading: Annotated[float, msgspec.Meta(ge=-MAX_ABS, le=MAX_ABS)]
+
+
+class DecodedPeer(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+    """A `Peer` as `decode_peer` gives it."""
+
+    v: Literal[VERSION]
+    id: _AgentId
+    seq: _Count
+    t: _Seconds
+    p: _Vector
+
+
+decode_loc = _hot_decoder(DecodedLoc, Loc)
+decode_peer = _hot_decoder(DecodedPeer, Peer)
 
 LOC_FORMAT = _LOC = _HEAD_TEXT + '"seq":%d,"t":%r,"p":[%r,%r],"heading":%r}'
 _PEER = _HEAD_TEXT + '"id":%d,"seq":%d,"t":%r,"p":[%r,%r]}'

@@ -1,6 +1,7 @@
 """The hot decoders (runtime/messages.py) against the models they stand for.
 
-`decode_sense`, `decode_tick` and `decode_cmd` decode with msgspec first and fall back on
+`decode_sense`, `decode_tick`, `decode_cmd` and peer mode's `decode_loc` and `decode_peer`
+(runtime/peer_messages.py) decode with msgspec first and fall back on
 the pydantic model's validator for what msgspec refuses. So the models stay the judge only
 if msgspec never takes what a model refuses, and takes every number as the model reads it,
 bit for bit (a lockstep run is compared bit for bit). These tests hold msgspec's decoder on
@@ -20,12 +21,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from swarm.runtime import messages as m
+from swarm.runtime import peer_messages as pm
 from tiers import examples
 
 KINDS = {
     "sense": (m.DecodedSense, m.Sense, m.decode_sense),
     "tick": (m.DecodedTick, m.Tick, m.decode_tick),
     "cmd": (m.DecodedCmd, m.Cmd, m.decode_cmd),
+    "loc": (pm.DecodedLoc, pm.Loc, pm.decode_loc),  # peer mode's two
+    "peer": (pm.DecodedPeer, pm.Peer, pm.decode_peer),
 }
 FAST = {kind: msgspec.json.Decoder(entry[0]).decode for kind, entry in KINDS.items()}
 MODEL = {kind: entry[1].__pydantic_validator__.validate_json for kind, entry in KINDS.items()}
@@ -93,7 +97,9 @@ def outcome(decode, payload):
         value = decode(payload)
     except (msgspec.DecodeError, m.DecodeError, ValueError, TypeError):
         return None
-    fields = value.__struct_fields__ if isinstance(value, msgspec.Struct) else type(value).model_fields
+    fields = (
+        value.__struct_fields__ if isinstance(value, msgspec.Struct) else type(value).model_fields
+    )
     return repr({name: getattr(value, name) for name in fields})
 
 
@@ -124,9 +130,17 @@ def test_a_spelled_out_sense_decodes_as_the_model_reads_it(payload):
         ("cmd", b'{"v":1,"seq":1,"t":0.5,"u":[1,2],"sense_seq":-1}'),
         ("cmd", b'{"v":1,"seq":1,"t":0.5,"u":[1],"sense_seq":2}'),
         ("cmd", b'{"v":1,"seq":1,"t":0.5,"u":[1,2e9],"sense_seq":2}'),
+        ("loc", b'{"v":1,"seq":1,"t":0.5,"p":[1,2],"heading":-3}'),
+        ("loc", b'{"v":1,"seq":1,"t":0.5,"p":[1,2],"heading":1e10}'),
+        ("loc", b'{"v":1,"seq":1,"t":0.5,"p":[1,2]}'),
+        ("peer", b'{"v":1,"id":4,"seq":1,"t":0.5,"p":[1,2]}'),
+        ("peer", b'{"v":1,"id":0,"seq":1,"t":0.5,"p":[1,2]}'),
+        ("peer", b'{"v":1,"id":4.0,"seq":1,"t":0.5,"p":[1,2]}'),
+        ("peer", b'{"v":1,"id":"4","seq":1,"t":0.5,"p":[1,2]}'),
+        ("peer", b'{"v":1,"id":1000001,"seq":1,"t":0.5,"p":[1,2]}'),
     ],
 )
-def test_a_spelled_out_tick_or_command_decodes_as_the_model_reads_it(kind, payload):
+def test_a_spelled_out_tick_command_or_peer_message_decodes_as_the_model_reads_it(kind, payload):
     assert_alike(kind, payload)
 
 
@@ -211,6 +225,8 @@ VALID = {
     },
     "tick": {"v": 1, "tick": 3, "t": 0.06},
     "cmd": {"v": 1, "seq": 3, "t": 0.06, "u": [0.5, -1.25], "sense_seq": 2},
+    "loc": {"v": 1, "seq": 3, "t": 0.06, "p": [0.5, -1.25], "heading": 0.75},
+    "peer": {"v": 1, "id": 4, "seq": 3, "t": 0.06, "p": [0.5, -1.25]},
 }
 SETTINGS = settings(
     max_examples=examples(600), deadline=None, suppress_health_check=[HealthCheck.too_slow]
