@@ -133,7 +133,11 @@ def test_the_batch_writes_numbers_of_every_decade_as_repr_does_fast_or_not():
 
 
 def test_a_tick_and_a_status_round_trip():
-    assert msgspec.structs.asdict(decode_tick(encode_tick(7, 0.14))) == {"v": 1, "tick": 7, "t": 0.14}
+    assert msgspec.structs.asdict(decode_tick(encode_tick(7, 0.14))) == {
+        "v": 1,
+        "tick": 7,
+        "t": 0.14,
+    }
     status = Status(
         v=1,
         id=3,
@@ -341,4 +345,3 @@ def test_seq_hint_reads_the_seq_where_encode_cmd_writes_it_and_nothing_else():
     assert seq_hint(encode_cmd(2**53, 0.5, 0.1, 0.2, None)) == 2**53
     for other in (b'{"seq":3,"v":1}', b'{"v":1,"seq":-3,', b'{"v":1,"seq":' + b"9" * 5000, b""):
         assert seq_hint(other) is None
-
