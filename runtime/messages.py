@@ -11,19 +11,20 @@ the bridge, the recorder and the live viewer write it with the one, and whatever
 (the recording's reader, the conformance checks, the benchmarks, a misbehaving agent)
 reads it with the other.
 
-The JSON Schemas of these models (runtime/schemas.py) are what docs/protocol.md publishes.
+The pydantic models are the contract: their JSON Schemas (runtime/schemas.py) are what
+docs/protocol.md publishes, and their validators (pydantic-core, straight from bytes) decide
+what a message may be. The messages of every tick (sense, tick, cmd; peer mode's loc and
+peer, runtime/peer_messages.py) are decoded first by msgspec into Structs of the same fields
+(`DecodedSense`, `DecodedTick`, `DecodedCmd`), three times faster or more; what msgspec
+refuses goes to the model's validator, which gives the reason, so what the decoders accept
+and refuse is the models' (tests/test_hot_decoders.py holds the two side by side). Anything
+malformed, non-finite, out of range or of another version raises `DecodeError`, which
+callers count and drop: a process never dies of someone else's message.
 
-The pydantic models are the contract: their schemas are what docs/protocol.md publishes, and
-their validators (pydantic-core, straight from bytes) decide what a message may be. The three
-messages of every tick (sense, tick, cmd) are decoded first by msgspec into Structs of the
-same fields (`DecodedSense`, `DecodedTick`, `DecodedCmd`), three to four times faster; what
-msgspec refuses goes to the model's validator, which gives the reason, so what the decoders
-accept and refuse is the models' (tests/test_hot_decoders.py checks the two side by side).
-Anything malformed, non-finite, out of range or of another version raises `DecodeError`,
-which callers count and drop: a process never dies of someone else's message. Encoding formats the few fields by hand (a float's
-`repr` round-trips exactly, which lockstep runs rely on for bit-identical
-trajectories) and refuses non-finite or out-of-range values with `EncodeError`;
-only `/state`, ground truth that may hold a blown-up plant, writes null for them.
+Encoding formats the few fields by hand (a float's `repr` round-trips exactly, which
+lockstep runs rely on for bit-identical trajectories) and refuses non-finite or
+out-of-range values with `EncodeError`; only `/state`, ground truth that may hold a
+blown-up plant, writes null for them.
 """
 
 from __future__ import annotations
@@ -219,7 +220,8 @@ decode_status = _decoder(Status)
 
 
 # ---- the hot messages: msgspec first -------------------------------------------------------
-# The same fields and bounds as `Sense`, `Tick` and `Cmd`, as msgspec spells them. msgspec
+# The same fields and bounds as `Sense`, `Tick` and `Cmd`, as msgspec spells them (µs a call
+# of each decoder: benchmarks/README.md, "The hot messages decoded by msgspec"). msgspec
 # reads an agent id as an object key only in its one spelling ("3", not "03", "+3" or "3.0"),
 # as `_agent_key` does. gc=False: a decoded message holds numbers only, so it can be in no
 # reference cycle, and the collector need not track one per message.

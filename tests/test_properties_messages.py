@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 
+import msgspec
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -53,7 +54,11 @@ def fields_of(decoded) -> list[float]:
             for v in value:
                 walk(v)
 
-    walk(decoded.model_dump())
+    # the hot messages decode to msgspec Structs, status and state to their models
+    if isinstance(decoded, msgspec.Struct):
+        walk(msgspec.structs.asdict(decoded))
+    else:
+        walk(decoded.model_dump())
     return numbers
 
 
