@@ -25,6 +25,7 @@ import itertools
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Optional
 
+import msgspec
 import numpy as np
 
 from swarm.formation.fault_streams import (
@@ -87,6 +88,8 @@ def message_record(
     """The recorded form of a sense/cmd message: the message plus its fate and age."""
     if isinstance(msg, dict):
         record = dict(msg)
+    elif isinstance(msg, msgspec.Struct):  # what decode_sense and decode_cmd give
+        record = msgspec.to_builtins(msg)
     elif hasattr(msg, "model_dump"):
         record = msg.model_dump(mode="json")
     else:

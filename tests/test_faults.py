@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from swarm.formation.faults_config import FaultsConfig, LossModel
+from swarm.runtime.messages import decode_cmd, encode_cmd
 from swarm.sim_bridge.faults import FaultInjector, message_record
 from swarm.tools.flags.overlay import GE_PRESETS, faults_from_flags
 
@@ -292,6 +293,10 @@ def test_a_message_record_carries_its_send_time_delivery_time_and_age():
     )
     lost = message_record({"v": 1, "seq": 6}, sent_at=1.0, delivered_at=None, fault="drop")
     assert lost["delivered_at"] is None and lost["age"] is None
+    # a decoded command, as the bridge's decoder gives it
+    cmd = decode_cmd(encode_cmd(7, 0.5, 0.25, -1.5, 6))
+    record = message_record(cmd, sent_at=0.5, delivered_at=0.75, fault=None)
+    assert list(record["u"]) == [0.25, -1.5] and record["seq"] == 7 and record["age"] == 0.25
 
 
 def test_cli_flags_add_one_rule_for_every_link_that_overrides_the_config():
