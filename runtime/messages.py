@@ -223,8 +223,7 @@ decode_status = _decoder(Status)
 # The same fields and bounds as `Sense`, `Tick` and `Cmd`, as msgspec spells them (µs a call
 # of each decoder: benchmarks/README.md, "The hot messages decoded by msgspec"). msgspec
 # reads an agent id as an object key only in its one spelling ("3", not "03", "+3" or "3.0"),
-# as `_agent_key` does. gc=False: a decoded message holds numbers only, so it can be in no
-# reference cycle, and the collector need not track one per message.
+# as `_agent_key` does.
 _Coordinate = Annotated[float, msgspec.Meta(ge=-MAX_ABS, le=MAX_ABS)]
 _Vector = tuple[_Coordinate, _Coordinate]
 _Count = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNT)]
@@ -232,7 +231,13 @@ _Seconds = Annotated[float, msgspec.Meta(ge=0.0, le=MAX_TIME)]
 _AgentId = Annotated[int, msgspec.Meta(ge=1, le=MAX_AGENT_ID)]
 
 
-class DecodedSense(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+class DecodedMessage(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+    """What the hot decoders give; each message's Struct inherits these options. gc=False:
+    a decoded message holds numbers only, so it can be in no reference cycle, and the
+    collector need not track one per message."""
+
+
+class DecodedSense(DecodedMessage):
     """A `Sense` as `decode_sense` gives it (and the ROS 2 bus builds it)."""
 
     v: Literal[VERSION]
@@ -242,7 +247,7 @@ class DecodedSense(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=F
     unseen: Annotated[tuple[_AgentId, ...], msgspec.Meta(max_length=1024)] = ()
 
 
-class DecodedTick(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+class DecodedTick(DecodedMessage):
     """A `Tick` as `decode_tick` gives it."""
 
     v: Literal[VERSION]
@@ -250,7 +255,7 @@ class DecodedTick(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=Fa
     t: _Seconds
 
 
-class DecodedCmd(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+class DecodedCmd(DecodedMessage):
     """A `Cmd` as `decode_cmd` gives it."""
 
     v: Literal[VERSION]
@@ -260,7 +265,7 @@ class DecodedCmd(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=Fal
     sense_seq: Optional[_Count]
 
 
-def _hot_decoder(struct: type[msgspec.Struct], model: type[Wire]):
+def _hot_decoder(struct: type[DecodedMessage], model: type[Wire]):
     """bytes -> `struct`, or DecodeError: msgspec first; what it refuses, the model's
     validator decides. That validator also takes a few spellings msgspec refuses (`"v": 1.0`
     or `true`, which equal 1 for pydantic's Literal), so those decode as before too."""

@@ -16,9 +16,8 @@ first and the model's validator for what it refuses, and anything malformed rais
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Literal
 
-import msgspec
 from pydantic import Field
 
 from swarm.runtime.messages import (
@@ -27,10 +26,12 @@ from swarm.runtime.messages import (
     VERSION,
     AgentId,
     Count,
+    DecodedMessage,
     Seconds,
     Vector,
     Wire,
     _AgentId,
+    _Coordinate,
     _Count,
     _count,
     _finite,
@@ -66,17 +67,17 @@ class Peer(Wire):
     p: Vector = Field(description="the sender's estimated position, world frame")
 
 
-class DecodedLoc(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+class DecodedLoc(DecodedMessage):
     """A `Loc` as `decode_loc` gives it (runtime/messages.py, "the hot messages")."""
 
     v: Literal[VERSION]
     seq: _Count
     t: _Seconds
     p: _Vector
-    heading: Annotated[float, msgspec.Meta(ge=-MAX_ABS, le=MAX_ABS)]
+    heading: _Coordinate  # the bound of `Loc.heading`
 
 
-class DecodedPeer(msgspec.Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+class DecodedPeer(DecodedMessage):
     """A `Peer` as `decode_peer` gives it."""
 
     v: Literal[VERSION]
